@@ -1,0 +1,176 @@
+"""Kinematics of the arm at one configuration, evaluated once and shared.
+
+:class:`Kinematics` owns a plant context; :meth:`Kinematics.at` evaluates the
+frames the paper uses (F_k, F_c, F_e) at a joint vector and returns a frozen
+:class:`Configuration` that every consumer (constraint, indices, controllers)
+reads. The last configuration is cached, so asking twice for the same q costs
+one comparison.
+
+Frames and order. W is the arm's base frame (welded to Drake's world). All
+Jacobians here are *world-frame*: ``Jv_WX`` (3 x n) maps theta_dot to the linear
+velocity of X's origin, ``Jw_WX`` (3 x n) to X's angular velocity, both expressed
+in W. The paper's body Jacobians in [v; omega] order are
+``body_jacobian(cfg, "E")`` etc.: [R_WX^T Jv_WX; R_WX^T Jw_WX].
+
+Derivatives of Jacobians (used by the index gradients) are closed forms for
+revolute chains, with z_i the axis of joint i in W:
+    d Jv_j(p) / d theta_i = z_min(i,j) x Jv_max(i,j)(p)
+    d Jw_j    / d theta_i = z_i x z_j  for i < j (j on the chain of the body), else 0.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from pydrake.multibody.tree import JacobianWrtVariable
+
+from drake_constrained.robot import Arm
+
+
+@dataclass(frozen=True, eq=False)
+class Configuration:
+    """The kinematics of the arm at one joint vector q (world frame W, metres).
+
+    Attributes:
+        q: joint angles [rad], shape (n,).
+        k: the constraint joint (1-based).
+        p_WE, R_WE: end-effector point and orientation.
+        p_WK, R_WK: F_k's origin and orientation.
+        p_WC, R_WC: the constraint point and F_c's orientation (R_KC = I).
+        Jv_WE, Jw_WE: (3, n) end-effector Jacobians. Column i of Jw_WE is joint
+            i's axis z_i in W (every joint is upstream of E).
+        Jv_WK, Jv_WC, Jw_WC: (3, n); columns past k are zero.
+    """
+
+    q: np.ndarray
+    k: int
+    p_WE: np.ndarray
+    R_WE: np.ndarray
+    p_WK: np.ndarray
+    R_WK: np.ndarray
+    p_WC: np.ndarray
+    R_WC: np.ndarray
+    Jv_WE: np.ndarray
+    Jw_WE: np.ndarray
+    Jv_WK: np.ndarray
+    Jv_WC: np.ndarray
+    Jw_WC: np.ndarray
+
+    @property
+    def n(self) -> int:
+        return self.q.size
+
+    @property
+    def axes_W(self) -> np.ndarray:
+        """(3, n) joint axes z_i in W."""
+        return self.Jw_WE
+
+    @property
+    def J_kp(self) -> np.ndarray:
+        """(3, k) position Jacobian of F_k over theta_1..k (world rows)."""
+        return self.Jv_WK[:, : self.k]
+
+
+def position_jacobian_derivative(Jv: np.ndarray, axes: np.ndarray) -> np.ndarray:
+    """dJ[:, j, i] = d Jv[:, j] / d theta_i for a point's (3, c) position Jacobian.
+
+    ``axes`` holds the joint axes z (3, c) in the frame Jv is expressed in. Columns
+    of Jv for joints that do not move the point must be zero.
+    """
+    c = Jv.shape[1]
+    i, j = np.meshgrid(np.arange(c), np.arange(c), indexing="xy")
+    lo, hi = np.minimum(i, j), np.maximum(i, j)
+    # dJ[:, j, i] = z_lo x Jv_hi; axis 0 carries the xyz components.
+    return np.cross(axes[:, lo], Jv[:, hi], axis=0)
+
+
+def angular_jacobian_derivative(Jw: np.ndarray, axes: np.ndarray) -> np.ndarray:
+    """dJ[:, j, i] = d Jw[:, j] / d theta_i for a body's (3, c) angular Jacobian."""
+    c = Jw.shape[1]
+    i, j = np.meshgrid(np.arange(c), np.arange(c), indexing="xy")
+    d = np.cross(axes[:, i], Jw[:, j], axis=0)
+    d[:, i >= j] = 0.0
+    return d
+
+
+class Kinematics:
+    """Evaluates :class:`Configuration` objects on a plant context of its own.
+
+    One instance per consumer thread; a controller keeps one and calls
+    :meth:`at` once per configuration.
+    """
+
+    def __init__(self, arm: Arm):
+        self.arm = arm
+        self._plant = arm.plant
+        self._context = arm.plant.CreateDefaultContext()
+        self._frame_E = arm.end_effector_frame
+        self._frame_K = arm.constraint_link_frame
+        self._frame_W = arm.world_frame
+        self._p_KC = np.asarray(arm.spec.constraint_offset, dtype=float)
+        self._zero = np.zeros(3)
+        self._v_indices = arm.v_indices
+        self._select = not np.array_equal(arm.v_indices, np.arange(arm.plant.num_velocities()))
+        self._last: Configuration | None = None
+
+    def _arm_columns(self, J: np.ndarray) -> np.ndarray:
+        return J[:, self._v_indices] if self._select else J
+
+    def at(self, q: np.ndarray) -> Configuration:
+        """The configuration at ``q`` [rad] (cached: the same q returns the same object)."""
+        last = self._last
+        if last is not None and np.array_equal(last.q, q):
+            return last
+        q = np.array(q, dtype=float)
+        plant, ctx = self._plant, self._context
+        plant.SetPositions(ctx, self.arm.full_positions(q))
+        X_WE = plant.CalcRelativeTransform(ctx, self._frame_W, self._frame_E)
+        X_WK = plant.CalcRelativeTransform(ctx, self._frame_W, self._frame_K)
+        w, W = JacobianWrtVariable.kV, self._frame_W
+        J_E = self._arm_columns(
+            plant.CalcJacobianSpatialVelocity(ctx, w, self._frame_E, self._zero, W, W)
+        )
+        J_K = self._arm_columns(
+            plant.CalcJacobianSpatialVelocity(ctx, w, self._frame_K, self._zero, W, W)
+        )
+        R_WK = X_WK.rotation().matrix()
+        p_WK = X_WK.translation()
+        p_KC_W = R_WK @ self._p_KC
+        Jw_WK = J_K[:3]
+        Jv_WK = J_K[3:]
+        # C is fixed on link k: v_C = v_K + omega_K x p_KC.
+        Jv_WC = Jv_WK + np.cross(Jw_WK, p_KC_W[:, None], axis=0)
+        cfg = Configuration(
+            q=q,
+            k=self.arm.k,
+            p_WE=X_WE.translation(),
+            R_WE=X_WE.rotation().matrix(),
+            p_WK=p_WK,
+            R_WK=R_WK,
+            p_WC=p_WK + p_KC_W,
+            R_WC=R_WK,
+            Jv_WE=J_E[3:],
+            Jw_WE=J_E[:3],
+            Jv_WK=Jv_WK,
+            Jv_WC=Jv_WC,
+            Jw_WC=Jw_WK,
+        )
+        self._last = cfg
+        return cfg
+
+
+def body_jacobian(cfg: Configuration, frame: str) -> np.ndarray:
+    """The paper's body Jacobian J_X^B (6 x n, [v; omega], expressed in F_X).
+
+    ``frame`` is "E" (end-effector), "K" (F_k) or "C" (constraint point F_c).
+    """
+    if frame == "E":
+        R, Jv, Jw = cfg.R_WE, cfg.Jv_WE, cfg.Jw_WE
+    elif frame == "K":
+        R, Jv, Jw = cfg.R_WK, cfg.Jv_WK, cfg.Jw_WC
+    elif frame == "C":
+        R, Jv, Jw = cfg.R_WC, cfg.Jv_WC, cfg.Jw_WC
+    else:
+        raise ValueError(f"frame must be 'E', 'K' or 'C', not {frame!r}")
+    return np.vstack([R.T @ Jv, R.T @ Jw])
