@@ -1,0 +1,61 @@
+"""The command line: ``drake-constrained <command> ...``.
+
+Each command lives in :mod:`drake_constrained.commands` as a module with
+``add_arguments(parser)`` and ``run(args) -> int``; this file only dispatches and
+turns the package's errors into one line on stderr and exit code 2.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+
+from drake_constrained.errors import DrakeConstrainedError
+
+#: Command name -> (module under drake_constrained.commands, one-line help).
+COMMANDS = {
+    "inspect": ("inspect", "kinematics, constraint and indices at one configuration"),
+    "maps": ("maps", "the paper's Figures 5 and 6: w_k and w_r over joint grids"),
+    "simulate": ("simulate", "run one closed-loop simulation of a scenario"),
+    "pareto": ("pareto", "sweep alpha and draw the Pareto front of (W_k, W_r)"),
+    "reproduce": ("reproduce", "the paper's section 7, both cases, with a report"),
+}
+
+EXIT_USAGE = 2
+
+
+class _Parser(argparse.ArgumentParser):
+    """argparse with a one-line error (no usage dump) and exit code 2."""
+
+    def error(self, message: str):
+        self.exit(EXIT_USAGE, f"{self.prog}: error: {message}\n")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = _Parser(prog="drake-constrained", description=__doc__.splitlines()[0])
+    sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
+    for name, (module_name, help_text) in COMMANDS.items():
+        try:
+            module = importlib.import_module(f"drake_constrained.commands.{module_name}")
+        except ModuleNotFoundError as error:
+            if error.name != f"drake_constrained.commands.{module_name}":
+                raise
+            continue  # not built yet
+        command = sub.add_parser(name, help=help_text, description=help_text)
+        module.add_arguments(command)
+        command.set_defaults(_run=module.run)
+    return parser
+
+
+def run(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        return int(args._run(args) or 0)
+    except DrakeConstrainedError as error:
+        print(f"drake-constrained {args.command}: error: {error}", file=sys.stderr)
+        return EXIT_USAGE
+    except KeyboardInterrupt:
+        print(f"drake-constrained {args.command}: interrupted", file=sys.stderr)
+        return 130
