@@ -2,7 +2,7 @@
 <!-- Rethink Baxter right arm, written by drake-constrained from the numbers of
      baxter_description 1.2.0 (see docs/model.md). Cylinders stand in for meshes.
      Joint limits are the paper's Table 1; efforts are baxter_description's. -->
-<robot name="baxter_right_arm">
+<robot name="baxter_right_arm" xmlns:drake="http://drake.mit.edu">
   <material name="red"><color rgba="0.75 0.1 0.1 1"/></material>
   <material name="grey"><color rgba="0.3 0.3 0.3 1"/></material>
   <material name="dark"><color rgba="0.1 0.1 0.1 1"/></material>
@@ -76,4 +76,17 @@
   <transmission name="right_w0_trans"><type>transmission_interface/SimpleTransmission</type><joint name="right_w0"><hardwareInterface>EffortJointInterface</hardwareInterface></joint><actuator name="right_w0_motor"><mechanicalReduction>1</mechanicalReduction></actuator></transmission>
   <transmission name="right_w1_trans"><type>transmission_interface/SimpleTransmission</type><joint name="right_w1"><hardwareInterface>EffortJointInterface</hardwareInterface></joint><actuator name="right_w1_motor"><mechanicalReduction>1</mechanicalReduction></actuator></transmission>
   <transmission name="right_w2_trans"><type>transmission_interface/SimpleTransmission</type><joint name="right_w2"><hardwareInterface>EffortJointInterface</hardwareInterface></joint><actuator name="right_w2_motor"><mechanicalReduction>1</mechanicalReduction></actuator></transmission>
+  <!-- The collision cylinders of neighbouring links overlap at every joint, as in
+       baxter_description: the arm does not collide with itself. -->
+  <drake:collision_filter_group name="right_arm">
+    <drake:member link="right_upper_shoulder"/>
+    <drake:member link="right_lower_shoulder"/>
+    <drake:member link="right_upper_elbow"/>
+    <drake:member link="right_lower_elbow"/>
+    <drake:member link="right_upper_forearm"/>
+    <drake:member link="right_lower_forearm"/>
+    <drake:member link="right_wrist"/>
+    <drake:member link="right_hand"/>
+    <drake:ignored_collision_filter_group name="right_arm"/>
+  </drake:collision_filter_group>
 </robot>

@@ -171,11 +171,12 @@ class Arm:
             )
         for i, (value, lo, hi) in enumerate(zip(q, self.q_lower, self.q_upper)):
             name = f"{field_name}[{i + 1}] ({self.spec.joint_names[i]})"
+            # float(): the message shows "nan", not numpy's "np.float64(nan)".
             if not math.isfinite(value):
-                raise ValidationError(name, value, "a finite angle [rad]")
+                raise ValidationError(name, float(value), "a finite angle [rad]")
             if not lo <= value <= hi:
                 raise ValidationError(
-                    name, value, f"the joint limits are [{lo:g}, {hi:g}] rad"
+                    name, float(value), f"the joint limits are [{lo:g}, {hi:g}] rad"
                 )
         return q
 

@@ -1,0 +1,27 @@
+"""Shared fixtures: the Baxter right arm, its kinematics and the paper's theta(0)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from drake_constrained.kinematics import Kinematics
+from drake_constrained.robot import PAPER_THETA0, Arm, load_arm
+
+
+@pytest.fixture(scope="session")
+def arm() -> Arm:
+    """The Baxter right arm (loaded once per session; do not mutate)."""
+    return load_arm()
+
+
+@pytest.fixture(scope="session")
+def kin(arm: Arm) -> Kinematics:
+    """A Kinematics on ``arm`` (stateless apart from its one-entry cache)."""
+    return Kinematics(arm)
+
+
+@pytest.fixture
+def q0() -> np.ndarray:
+    """The paper's theta(0) [rad], a fresh copy per test."""
+    return np.array(PAPER_THETA0, dtype=float)
