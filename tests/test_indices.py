@@ -176,7 +176,9 @@ def test_gradients_near_theta0_where_w_k_vanishes(kin, q0, kind, offset):
 def test_gradients_exactly_at_theta0_follow_the_kink_branch(kin, q0, kind):
     constraint = make(kin, kind, q0)
     cfg = kin.at(q0)
-    by_branch = {b: evaluate_indices(cfg, constraint, kink_branch=b) for b in (1, -1, 0)}
+    by_branch = {
+        b: evaluate_indices(cfg, constraint, kink_branch=b) for b in (1, -1, 0)
+    }
     for indices in by_branch.values():
         assert np.all(np.isfinite(indices.grad_w_k))
         assert np.all(np.isfinite(indices.grad_w_r))

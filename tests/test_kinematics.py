@@ -90,7 +90,7 @@ def test_jacobian_derivatives_match_central_differences(arm, kin):
         cfg = kin.at(q)
         k = cfg.k
         dJw = angular_jacobian_derivative(cfg.Jw_WC[:, :k], cfg.axes_W[:, :k])
-        dJw_fd = central_difference(lambda x: kin.at(x).Jw_WC[:, :k].copy(), q)
+        dJw_fd = central_difference(lambda x, k=k: kin.at(x).Jw_WC[:, :k].copy(), q)
         np.testing.assert_allclose(dJw, dJw_fd[:, :, :k], atol=1e-8)
         np.testing.assert_allclose(dJw_fd[:, :, k:], 0.0, atol=1e-8)
 
