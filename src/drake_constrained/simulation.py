@@ -26,7 +26,11 @@ from pydrake.systems.analysis import ResetIntegratorFromFlags, Simulator
 from pydrake.systems.framework import Diagram, DiagramBuilder, LeafSystem
 from pydrake.systems.primitives import LogVectorOutput
 
-from drake_constrained.controllers import ControllerSystem, ControlProblem, make_controller
+from drake_constrained.controllers import (
+    ControllerSystem,
+    ControlProblem,
+    make_controller,
+)
 from drake_constrained.controllers.base import StepStatus
 from drake_constrained.indices import constrained_jacobian, manipulability
 from drake_constrained.internal_loop import add_dynamic_loop, add_ideal_loop

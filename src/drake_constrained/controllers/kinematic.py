@@ -20,7 +20,11 @@ from __future__ import annotations
 
 import numpy as np
 
-from drake_constrained.controllers.base import ControllerSystem, ControlProblem, StepResult
+from drake_constrained.controllers.base import (
+    ControllerSystem,
+    ControlProblem,
+    StepResult,
+)
 from drake_constrained.errors import ValidationError
 from drake_constrained.indices import constrained_jacobian, evaluate_indices
 
