@@ -169,7 +169,7 @@ class Arm:
             raise ValidationError(
                 field_name, q.tolist(), f"exactly {self.n} joint angles [rad]"
             )
-        for i, (value, lo, hi) in enumerate(zip(q, self.q_lower, self.q_upper)):
+        for i, (value, lo, hi) in enumerate(zip(q, self.q_lower, self.q_upper, strict=True)):
             name = f"{field_name}[{i + 1}] ({self.spec.joint_names[i]})"
             # float(): the message shows "nan", not numpy's "np.float64(nan)".
             if not math.isfinite(value):
@@ -188,6 +188,30 @@ def _limits(spec_value, model_value, n: int, field_name: str) -> np.ndarray:
     if values.shape != (n,) or not np.all(np.isfinite(values)):
         raise ValidationError(field_name, list(spec_value), f"{n} finite numbers")
     return values
+
+
+def _check_serial_chain(plant: MultibodyPlant, spec: ArmSpec, joints: list) -> None:
+    """Raise :class:`ValidationError` unless the joints form one chain, base to tip.
+
+    Joint i+1 must be outboard of joint i (its parent body moves with joint i), and
+    the end-effector must move with joint n. The kinematics rely on it: joint i's
+    axis is column i of the end-effector's angular Jacobian, and the Jacobian
+    derivatives assume joint i is upstream of joint j for i < j.
+    """
+    for i in range(len(joints) - 1):
+        moved = set(plant.GetBodiesKinematicallyAffectedBy([joints[i].index()]))
+        if joints[i + 1].parent_body().index() not in moved:
+            raise ValidationError(
+                f"robot.joint_names[{i + 2}]", spec.joint_names[i + 1],
+                f"a joint downstream of robot.joint_names[{i + 1}] = "
+                f"{spec.joint_names[i]!r} (the joints must form one serial chain, "
+                "listed base to tip)")
+    moved = set(plant.GetBodiesKinematicallyAffectedBy([joints[-1].index()]))
+    end_effector = plant.GetFrameByName(spec.end_effector_frame)
+    if end_effector.body().index() not in moved:
+        raise ValidationError(
+            "robot.end_effector_frame", spec.end_effector_frame,
+            f"a frame downstream of the last joint {spec.joint_names[-1]!r}")
 
 
 def load_arm(spec: ArmSpec = BAXTER_RIGHT_ARM, *, time_step: float = 0.0,
@@ -237,6 +261,7 @@ def load_arm(spec: ArmSpec = BAXTER_RIGHT_ARM, *, time_step: float = 0.0,
                                   f"a revolute joint (it is {joint.type_name()})")
         joints.append(joint)
     plant.Finalize()
+    _check_serial_chain(plant, spec, joints)
     n = spec.n
     q_lower = _limits(spec.q_lower, [j.position_lower_limits()[0] for j in joints], n,
                       "robot.q_lower")
