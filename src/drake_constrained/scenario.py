@@ -228,6 +228,11 @@ def _build(cls, data: dict, path: str):
 def from_dict(data: dict) -> Scenario:
     """Build and check a :class:`Scenario` from plain data."""
     scenario = _convert(data, Scenario, "")
+    if "q0" not in data and scenario.robot != BAXTER_RIGHT_ARM:
+        # The default q0 is the paper's theta(0), a Baxter pose: never another arm's.
+        raise ValidationError("q0", None, f"theta(0) of robot {scenario.robot.name!r}, "
+                              f"{scenario.robot.n} joint angles [rad] (the default is "
+                              "the paper's Baxter pose)")
     validate(scenario)
     return scenario
 
