@@ -34,6 +34,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from drake_constrained._linalg import skew_stack, svd
 from drake_constrained.errors import ValidationError
 from drake_constrained.kinematics import (
     Configuration,
@@ -167,29 +168,31 @@ class Constraint:
 
     def jacobian_derivative(self, cfg: Configuration) -> np.ndarray:
         """dA[:, j, i] = d A[:, j] / d theta_i, shape (m, k, n)."""
-        k, n = self.k, cfg.n
+        k, n, m = self.k, cfg.n, self.m
         axes = cfg.axes_W[:, :k]
-        dJv = position_jacobian_derivative(cfg.Jv_WC[:, :k], axes)  # (3, k, k)
-        out = np.zeros((self.m, k, n))
+        Jv = cfg.Jv_WC[:, :k]
+        dJv = position_jacobian_derivative(Jv, axes).reshape(3, k * k)  # (3, k k)
+        out = np.zeros((m, k, n))
         if self.holonomic:
-            out[:, :, :k] = np.einsum("am,ajl->mjl", self.D_W, dJv)
+            out[:, :, :k] = (self.D_W.T @ dJv).reshape(m, k, k)
             return out
         # Body kind: A = H_v R^T Jv + H_w R^T Jw, and d(R^T x)/d theta_i =
         # R^T (dx/d theta_i - z_i x x) for the joints that turn F_c (i <= k).
-        Jv, Jw = cfg.Jv_WC[:, :k], cfg.Jw_WC[:, :k]
-        dJw = angular_jacobian_derivative(Jw, axes)
-        zx_Jv = np.cross(axes[:, None, :], Jv[:, :, None], axis=0)  # [:, j, i] = z_i x Jv_j
-        zx_Jw = np.cross(axes[:, None, :], Jw[:, :, None], axis=0)
+        Jw = cfg.Jw_WC[:, :k]
+        dJw = angular_jacobian_derivative(Jw, axes).reshape(3, k * k)
+        # [a, j, i] = z_i x x_j for x = Jv, Jw: skew(z_i) @ x -> [i, a, j].
+        Z = skew_stack(axes)
+        zx_Jv = (Z @ Jv).transpose(1, 2, 0).reshape(3, k * k)
+        zx_Jw = (Z @ Jw).transpose(1, 2, 0).reshape(3, k * k)
         R_CW = cfg.R_WC.T
         Hv_R = self.H[:, :3] @ R_CW
         Hw_R = self.H[:, 3:] @ R_CW
-        out[:, :, :k] = (np.einsum("ma,ajl->mjl", Hv_R, dJv - zx_Jv)
-                         + np.einsum("ma,ajl->mjl", Hw_R, dJw - zx_Jw))
+        out[:, :, :k] = (Hv_R @ (dJv - zx_Jv) + Hw_R @ (dJw - zx_Jw)).reshape(m, k, k)
         return out
 
 
 def null_space_basis(A: np.ndarray) -> np.ndarray:
     """An orthonormal basis N (k x (k - m)) of null(A), A of full row rank m."""
     m = A.shape[0]
-    _, _, Vt = np.linalg.svd(A, full_matrices=True)
+    _, _, Vt = svd(A, full_matrices=True)
     return Vt[m:].T

@@ -27,6 +27,7 @@ from typing import NamedTuple
 
 import numpy as np
 
+from drake_constrained._linalg import singular_values, svd
 from drake_constrained.constraint import Constraint, null_space_basis
 from drake_constrained.kinematics import Configuration, position_jacobian_derivative
 
@@ -62,29 +63,58 @@ class Indices(NamedTuple):
 def constrained_jacobian(cfg: Configuration, constraint: Constraint) -> ConstrainedJacobian:
     A = constraint.jacobian(cfg)
     N = null_space_basis(A)
-    k, n = cfg.k, cfg.n
-    S = np.zeros((n, n - constraint.m))
-    S[:k, : k - constraint.m] = N
-    S[k:, k - constraint.m:] = np.eye(n - k)
-    return ConstrainedJacobian(A=A, N=N, S=S, J_rp=cfg.Jv_WE @ S)
+    k, n, m = cfg.k, cfg.n, constraint.m
+    S = np.zeros((n, n - m))
+    S[:k, : k - m] = N
+    S[k:, k - m:] = _identity(n - k)
+    # J_rp = Jv_WE S without the product by the identity block.
+    J_rp = np.empty((3, n - m))
+    J_rp[:, : k - m] = cfg.Jv_WE[:, :k] @ N
+    J_rp[:, k - m:] = cfg.Jv_WE[:, k:]
+    return ConstrainedJacobian(A=A, N=N, S=S, J_rp=J_rp)
+
+
+def _identity(size: int) -> np.ndarray:
+    identity = _IDENTITIES.get(size)
+    if identity is None:
+        identity = _IDENTITIES[size] = np.eye(size)
+        identity.flags.writeable = False
+    return identity
+
+
+_IDENTITIES: dict[int, np.ndarray] = {}
 
 
 def manipulability(J: np.ndarray) -> float:
     """Product of the singular values of J (= sqrt(det(J J^T)) for a wide J)."""
-    return float(np.prod(np.linalg.svd(J, compute_uv=False)))
+    return float(np.prod(singular_values(J)))
 
 
-def manipulability_gradient(J: np.ndarray, dJ: np.ndarray, kink_branch: int = 1
-                            ) -> tuple[float, np.ndarray]:
-    """w = prod sigma(J) and dw/dtheta, given dJ[:, j, i] = dJ[:, j] / d theta_i.
+def _cofactors(sigma: np.ndarray) -> np.ndarray:
+    """prod_{j != i} sigma_j for each i, without dividing (exact at a zero).
 
-    See the module docstring for ``kink_branch`` (+1, -1 or 0).
-    """
-    U, sigma, Vt = np.linalg.svd(J, full_matrices=False)
-    r = sigma.size
-    # d sigma_i / d theta = u_i^T dJ v_i, for every theta at once: (r, n).
-    dsigma = np.einsum("ai,ajl,ij->il", U, dJ, Vt)
-    cofactor = np.array([np.prod(np.delete(sigma, i)) for i in range(r)])
+    Plain floats: r <= 3 here, where numpy's per-call cost dominates."""
+    values = sigma.tolist()
+    r = len(values)
+    before = [1.0] * r
+    after = [1.0] * r
+    for i in range(1, r):
+        before[i] = before[i - 1] * values[i - 1]
+        after[r - 1 - i] = after[r - i] * values[r - i]
+    return np.array([b * a for b, a in zip(before, after, strict=True)])
+
+
+def _singular_value_weights(J: np.ndarray):
+    """(sigma, cofactors, M) with M[i] = u_i v_i^T (r, rows, cols): d sigma_i is
+    the contraction of M[i] with dJ."""
+    U, sigma, Vt = svd(J)
+    M = U.T[:, :, None] * Vt[:, None, :]
+    return sigma, _cofactors(sigma), M
+
+
+def _combine(sigma: np.ndarray, cofactor: np.ndarray, dsigma: np.ndarray,
+             kink_branch: int) -> tuple[float, np.ndarray]:
+    """w = prod sigma and its (sub)gradient from d sigma_i / d theta (r, n)."""
     w = float(np.prod(sigma))
     if sigma[-1] <= KINK_TOLERANCE * max(sigma[0], 1e-300):
         one_sided = cofactor[-1] * dsigma[-1]
@@ -98,6 +128,19 @@ def manipulability_gradient(J: np.ndarray, dJ: np.ndarray, kink_branch: int = 1
     else:
         grad = cofactor @ dsigma
     return w, grad
+
+
+def manipulability_gradient(J: np.ndarray, dJ: np.ndarray, kink_branch: int = 1
+                            ) -> tuple[float, np.ndarray]:
+    """w = prod sigma(J) and dw/dtheta, given dJ[:, j, i] = dJ[:, j] / d theta_i.
+
+    See the module docstring for ``kink_branch`` (+1, -1 or 0).
+    """
+    sigma, cofactor, M = _singular_value_weights(J)
+    r = sigma.size
+    # d sigma_i / d theta = u_i^T dJ v_i, for every theta at once: (r, n).
+    dsigma = M.reshape(r, -1) @ dJ.reshape(-1, dJ.shape[-1])
+    return _combine(sigma, cofactor, dsigma, kink_branch)
 
 
 def w_k(cfg: Configuration) -> float:
@@ -114,26 +157,47 @@ def evaluate_indices(cfg: Configuration, constraint: Constraint, *,
     """Both indices and their gradients at ``cfg``.
 
     Pass ``jacobian`` when the caller already has :func:`constrained_jacobian`.
+
+    Implementation: dw = sum_i c_i u_i^T dJ v_i is a contraction of dJ with
+    M_i = u_i v_i^T, so the (3, n - m, n) dJ_rp and the (k, k - m, n) dN are never
+    formed. With J_rp = [J_E1 N | J_E2] and dN_l = -A^+ dA_l N,
+
+        u^T dJ_rp,l v = <M1 N^T | M2, dJv_E[:, :, l]> - <A^+T J_E1^T M1 N^T, dA_l>
+
+    (M1, M2: M's first k - m and last n - k columns; <,> the Frobenius product).
     """
     n, k, m = cfg.n, cfg.k, constraint.m
     axes = cfg.axes_W
     # w_k: J_kp depends on theta_1..k only.
-    dJ_kp = np.zeros((3, k, n))
-    dJ_kp[:, :, :k] = position_jacobian_derivative(cfg.J_kp, axes[:, :k])
-    wk, grad_wk = manipulability_gradient(cfg.J_kp, dJ_kp, kink_branch)
+    J_kp = cfg.J_kp
+    sigma, cofactor, M = _singular_value_weights(J_kp)
+    r = sigma.size
+    dJ_kp = position_jacobian_derivative(J_kp, axes[:, :k])  # (3, k, k)
+    dsigma = np.zeros((r, n))
+    dsigma[:, :k] = M.reshape(r, 3 * k) @ dJ_kp.reshape(3 * k, k)
+    wk, grad_wk = _combine(sigma, cofactor, dsigma, kink_branch)
 
     cj = jacobian if jacobian is not None else constrained_jacobian(cfg, constraint)
-    dJv_E = position_jacobian_derivative(cfg.Jv_WE, axes)  # (3, n, n)
+    sigma, cofactor, M = _singular_value_weights(cj.J_rp)  # M: (r, 3, n - m)
+    r = sigma.size
+    Jv_E = cfg.Jv_WE
+    dJv_E = position_jacobian_derivative(Jv_E, axes)  # (3, n, n)
     dA = constraint.jacobian_derivative(cfg)  # (m, k, n)
-    dN = _null_basis_derivative(np.linalg.pinv(cj.A), dA, cj.N)  # (k, k - m, n)
-    dJ_rp = np.empty((3, n - m, n))
-    dJ_rp[:, : k - m, :] = (np.einsum("ajl,jc->acl", dJv_E[:, :k, :], cj.N)
-                            + np.einsum("aj,jcl->acl", cfg.Jv_WE[:, :k], dN))
-    dJ_rp[:, k - m:, :] = dJv_E[:, k:, :]
-    wr, grad_wr = manipulability_gradient(cj.J_rp, dJ_rp, kink_branch)
+    M_full = np.empty((r, 3, n))
+    M_full[:, :, :k] = M[:, :, : k - m] @ cj.N.T
+    M_full[:, :, k:] = M[:, :, k - m:]
+    B = (_pinv_transpose(cj.A) @ Jv_E[:, :k].T) @ M_full[:, :, :k]  # (r, m, k)
+    dsigma = (M_full.reshape(r, 3 * n) @ dJv_E.reshape(3 * n, n)
+              - B.reshape(r, m * k) @ dA.reshape(m * k, n))
+    wr, grad_wr = _combine(sigma, cofactor, dsigma, kink_branch)
     return Indices(w_k=wk, w_r=wr, grad_w_k=grad_wk, grad_w_r=grad_wr)
 
 
-def _null_basis_derivative(A_pinv: np.ndarray, dA: np.ndarray, N: np.ndarray) -> np.ndarray:
-    """dN[:, c, i] = -(A^+ dA_i N)[:, c], with dA_i = dA[:, :, i]; shape (k, k - m, n)."""
-    return -np.einsum("ja,abl,bc->jcl", A_pinv, dA, N)
+def _pinv_transpose(A: np.ndarray) -> np.ndarray:
+    """(A^+)^T = (A A^T)^-1 A for A of full row rank (m x k): a solve, not an SVD."""
+    if A.shape[0] == 1:
+        return A / (A @ A.T)
+    try:
+        return np.linalg.solve(A @ A.T, A)
+    except np.linalg.LinAlgError:
+        return np.linalg.pinv(A).T

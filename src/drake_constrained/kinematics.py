@@ -25,6 +25,7 @@ from dataclasses import dataclass
 import numpy as np
 from pydrake.multibody.tree import JacobianWrtVariable
 
+from drake_constrained._linalg import skew_stack
 from drake_constrained.robot import Arm
 
 
@@ -72,6 +73,31 @@ class Configuration:
         return self.Jv_WK[:, : self.k]
 
 
+def _pair_indices(c: int) -> tuple[np.ndarray, np.ndarray]:
+    """Flat gathers over the (j, i) grid of a c-column Jacobian derivative, cached
+    per c (the grids never change): ``pairs[a * c + b] = z_a x J_b`` is read at
+    (lo, hi) = (min(i, j), max(i, j)) for positions and at (i, j), zeroed on
+    i >= j, for angular velocities."""
+    cached = _PAIR_CACHE.get(c)
+    if cached is None:
+        j, i = np.divmod(np.arange(c * c), c)  # flat index j * c + i
+        position = np.minimum(i, j) * c + np.maximum(i, j)
+        angular = np.where(i < j, i * c + j, c * c)  # c * c: a zero column
+        cached = (position, angular)
+        _PAIR_CACHE[c] = cached
+    return cached
+
+
+_PAIR_CACHE: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+
+
+def _all_pair_crosses(axes: np.ndarray, J: np.ndarray) -> np.ndarray:
+    """(3, c * c) with column a * c + b = z_a x J_b: one batched 3 x 3 product."""
+    c = J.shape[1]
+    # skew_stack(axes) @ J: [a, :, b] = z_a x J_b.
+    return (skew_stack(axes) @ J).transpose(1, 0, 2).reshape(3, c * c)
+
+
 def position_jacobian_derivative(Jv: np.ndarray, axes: np.ndarray) -> np.ndarray:
     """dJ[:, j, i] = d Jv[:, j] / d theta_i for a point's (3, c) position Jacobian.
 
@@ -79,19 +105,18 @@ def position_jacobian_derivative(Jv: np.ndarray, axes: np.ndarray) -> np.ndarray
     of Jv for joints that do not move the point must be zero.
     """
     c = Jv.shape[1]
-    i, j = np.meshgrid(np.arange(c), np.arange(c), indexing="xy")
-    lo, hi = np.minimum(i, j), np.maximum(i, j)
+    position, _ = _pair_indices(c)
     # dJ[:, j, i] = z_lo x Jv_hi; axis 0 carries the xyz components.
-    return np.cross(axes[:, lo], Jv[:, hi], axis=0)
+    return _all_pair_crosses(axes, Jv)[:, position].reshape(3, c, c)
 
 
 def angular_jacobian_derivative(Jw: np.ndarray, axes: np.ndarray) -> np.ndarray:
     """dJ[:, j, i] = d Jw[:, j] / d theta_i for a body's (3, c) angular Jacobian."""
     c = Jw.shape[1]
-    i, j = np.meshgrid(np.arange(c), np.arange(c), indexing="xy")
-    d = np.cross(axes[:, i], Jw[:, j], axis=0)
-    d[:, i >= j] = 0.0
-    return d
+    _, angular = _pair_indices(c)
+    pairs = np.zeros((3, c * c + 1))
+    pairs[:, :-1] = _all_pair_crosses(axes, Jw)
+    return pairs[:, angular].reshape(3, c, c)
 
 
 class Kinematics:
@@ -111,7 +136,15 @@ class Kinematics:
         self._p_KC = np.asarray(arm.spec.constraint_offset, dtype=float)
         self._zero = np.zeros(3)
         self._v_indices = arm.v_indices
-        self._select = not np.array_equal(arm.v_indices, np.arange(arm.plant.num_velocities()))
+        self._select = not np.array_equal(
+            arm.v_indices, np.arange(arm.plant.num_velocities())
+        )
+        # The plant's q is the arm's q (no other joints): skip full_positions.
+        self._q_is_arm = arm.plant.num_positions() == arm.n and np.array_equal(
+            arm.q_indices, np.arange(arm.n)
+        )
+        self._jacobian_wrt = JacobianWrtVariable.kV
+        self._k = arm.k
         self._last: Configuration | None = None
 
     def _arm_columns(self, J: np.ndarray) -> np.ndarray:
@@ -119,31 +152,36 @@ class Kinematics:
 
     def at(self, q: np.ndarray) -> Configuration:
         """The configuration at ``q`` [rad] (cached: the same q returns the same object)."""
-        last = self._last
-        if last is not None and np.array_equal(last.q, q):
-            return last
         q = np.array(q, dtype=float)
+        last = self._last
+        if last is not None and last.q.shape == q.shape and (last.q == q).all():
+            return last
         plant, ctx = self._plant, self._context
-        plant.SetPositions(ctx, self.arm.full_positions(q))
-        X_WE = plant.CalcRelativeTransform(ctx, self._frame_W, self._frame_E)
-        X_WK = plant.CalcRelativeTransform(ctx, self._frame_W, self._frame_K)
-        w, W = JacobianWrtVariable.kV, self._frame_W
+        plant.SetPositions(ctx, q if self._q_is_arm else self.arm.full_positions(q))
+        W = self._frame_W
+        X_WE = plant.CalcRelativeTransform(ctx, W, self._frame_E)
+        X_WK = plant.CalcRelativeTransform(ctx, W, self._frame_K)
+        w = self._jacobian_wrt
         J_E = self._arm_columns(
             plant.CalcJacobianSpatialVelocity(ctx, w, self._frame_E, self._zero, W, W)
         )
         J_K = self._arm_columns(
             plant.CalcJacobianSpatialVelocity(ctx, w, self._frame_K, self._zero, W, W)
         )
+        # C is fixed on link k at p_KC: Drake's Jacobian of that point of F_k gives
+        # v_C = v_K + omega_K x p_KC (one cached-kinematics call, ~1 us).
+        J_C = self._arm_columns(
+            plant.CalcJacobianSpatialVelocity(ctx, w, self._frame_K, self._p_KC, W, W)
+        )
         R_WK = X_WK.rotation().matrix()
         p_WK = X_WK.translation()
         p_KC_W = R_WK @ self._p_KC
         Jw_WK = J_K[:3]
         Jv_WK = J_K[3:]
-        # C is fixed on link k: v_C = v_K + omega_K x p_KC.
-        Jv_WC = Jv_WK + np.cross(Jw_WK, p_KC_W[:, None], axis=0)
+        Jv_WC = J_C[3:]
         cfg = Configuration(
             q=q,
-            k=self.arm.k,
+            k=self._k,
             p_WE=X_WE.translation(),
             R_WE=X_WE.rotation().matrix(),
             p_WK=p_WK,
