@@ -7,7 +7,11 @@ setting can be overridden by a dotted path, e.g. ``controller.alpha=0.3``.
 
 Errors are :class:`~drake_constrained.errors.ValidationError` naming the dotted
 field, the bad value and what is allowed; nothing is simulated before the whole
-scenario has been checked.
+scenario has been checked. Two layers: :func:`from_dict` / :func:`validate` check
+the data alone (types, unknown keys, ranges, H's shape and rank);
+:func:`check_scenario` loads the model and checks what needs it (file, frame and
+joint names, q0 against the joint limits, the constraint at q0).
+:func:`load_scenario` runs both.
 """
 
 from __future__ import annotations
@@ -20,11 +24,20 @@ import typing
 from dataclasses import dataclass, field
 from pathlib import Path
 
+import numpy as np
 import yaml
 
-from drake_constrained.constraint import ConstraintKind, ConstraintSpec
+from drake_constrained.constraint import Constraint, ConstraintKind, ConstraintSpec, check_H
 from drake_constrained.errors import ValidationError
-from drake_constrained.robot import BAXTER_RIGHT_ARM, PAPER_THETA0, ArmSpec, data_dir
+from drake_constrained.kinematics import Kinematics
+from drake_constrained.robot import (
+    BAXTER_RIGHT_ARM,
+    PAPER_THETA0,
+    Arm,
+    ArmSpec,
+    data_dir,
+    load_arm,
+)
 
 SIMS_DIR = data_dir("sims")
 
@@ -186,11 +199,17 @@ def _convert(value, tp, path: str):
         if not isinstance(value, (list, tuple)):
             raise ValidationError(path, value, "a list")
         if len(args) == 2 and args[1] is Ellipsis:
+            if typing.get_origin(args[0]) is tuple and any(
+                not isinstance(v, (list, tuple)) for v in value
+            ):
+                # e.g. H: [1, 0, 0, 0, 0, 0] where a list of rows is meant.
+                raise ValidationError(path, value, "a list of rows (lists), e.g. "
+                                      "[[1, 0, 0, 0, 0, 0]]")
             return tuple(_convert(v, args[0], f"{path}[{i}]") for i, v in enumerate(value))
         if len(value) != len(args):
             raise ValidationError(path, value, f"a list of {len(args)} values")
         return tuple(_convert(v, a, f"{path}[{i}]") for i, (v, a) in
-                     enumerate(zip(value, args)))
+                     enumerate(zip(value, args, strict=True)))
     if tp is bool:
         if not isinstance(value, bool):
             raise ValidationError(path, value, "true or false")
@@ -220,9 +239,24 @@ def _build(cls, data: dict, path: str):
             where = f"{path}.{key}" if path else str(key)
             raise ValidationError(where, data[key], f"a known setting of "
                                   f"{path or 'the scenario'} ({', '.join(names)})")
+    for f in dataclasses.fields(cls):
+        required = (f.default is dataclasses.MISSING
+                    and f.default_factory is dataclasses.MISSING)
+        if required and f.name not in data:
+            where = f"{path}.{f.name}" if path else f.name
+            raise ValidationError(where, _MISSING, f"a required setting of "
+                                  f"{path or 'the scenario'} (no default)")
     kwargs = {key: _convert(value, hints[key], f"{path}.{key}" if path else key)
               for key, value in data.items()}
     return cls(**kwargs)
+
+
+class _Missing:
+    def __repr__(self) -> str:
+        return "nothing"
+
+
+_MISSING = _Missing()
 
 
 def from_dict(data: dict) -> Scenario:
@@ -279,6 +313,7 @@ def validate(s: Scenario) -> None:
              "a drift-correction gain k_c >= 0 [1/s]")
     _require(isinstance(s.constraint.kind, ConstraintKind), "constraint.kind",
              s.constraint.kind, f"one of {[k.value for k in ConstraintKind]}")
+    _validate_H(s)
     loop = s.internal_loop
     _require(loop.kind in INTERNAL_LOOP_KINDS, "internal_loop.kind", loop.kind,
              f"one of {list(INTERNAL_LOOP_KINDS)}")
@@ -293,9 +328,53 @@ def validate(s: Scenario) -> None:
                  f"a divisor of the control period T = {s.period} s")
 
 
-def load_scenario(path: str | Path, overrides: dict[str, object] | None = None
-                  ) -> Scenario:
-    """Read a scenario file (a bare name is looked up in ``sims/``) and apply overrides."""
+def _validate_H(s: Scenario) -> None:
+    """H's shape, rank and kind-specific form (k from the robot spec, no model needed)."""
+    H = s.constraint.H
+    if H is None:
+        return
+    if len(H) == 0:
+        raise ValidationError("constraint.H", [], "an m x 6 matrix, m >= 1 (or omit it "
+                              "for the kind's default)")
+    for i, row in enumerate(H):
+        _require(len(row) == 6, f"constraint.H[{i}]", list(row),
+                 "a row of 6 numbers, [v; omega] in F_c")
+    k = s.robot.constraint_joint
+    if 1 <= k <= s.robot.n:  # otherwise load_arm names robot.constraint_joint
+        check_H(ConstraintKind(s.constraint.kind), np.array(H, dtype=float), k)
+
+
+def check_scenario(scenario: Scenario) -> Arm:
+    """Every check that needs the robot model, after the data checks; returns the arm.
+
+    Loads the arm (model file, frame and joint names, limits), checks q0 against
+    the joint limits, builds the constraint at q0 (H against link k) and checks
+    that the arm can move against it there (A(q0) of full row rank m, otherwise
+    its null space is not the constraint's). A :class:`Scenario` built in Python
+    rather than loaded gets the data checks here too. Raises
+    :class:`~drake_constrained.errors.ValidationError`; nothing is simulated.
+    """
+    scenario = from_dict(to_dict(scenario))  # types and ranges, as for a file
+    arm = load_arm(scenario.robot)
+    q0 = arm.check_configuration(scenario.q0, "q0")
+    cfg0 = Kinematics(arm).at(q0)
+    constraint = Constraint(scenario.constraint, cfg0)
+    A = constraint.jacobian(cfg0)
+    rank = int(np.linalg.matrix_rank(A, tol=1e-9 * max(1.0, float(np.abs(A).max()))))
+    if rank < constraint.m:
+        raise ValidationError("constraint.H", constraint.H.tolist(),
+                              f"a constraint the arm can move against at q0 (A(q0) "
+                              f"has rank {rank} < m = {constraint.m})")
+    return arm
+
+
+def load_scenario(path: str | Path, overrides: dict[str, object] | None = None, *,
+                  check_model: bool = True) -> Scenario:
+    """Read a scenario file (a bare name is looked up in ``sims/``) and apply overrides.
+
+    With ``check_model`` (the default) the result also passes :func:`check_scenario`
+    (model file, names, q0 limits, H at q0); without it only the data checks run.
+    """
     path = Path(path)
     if not path.is_file() and not path.is_absolute():
         candidate = SIMS_DIR / path
@@ -306,17 +385,30 @@ def load_scenario(path: str | Path, overrides: dict[str, object] | None = None
     if not path.is_file():
         raise ValidationError("scenario", str(path), "an existing scenario file")
     try:
-        data = yaml.safe_load(path.read_text()) or {}
+        text = path.read_text(encoding="utf-8")
+    except (OSError, UnicodeDecodeError) as error:
+        raise ValidationError("scenario", str(path), f"a readable UTF-8 text file "
+                              f"({type(error).__name__})") from error
+    try:
+        data = yaml.safe_load(text)
     except yaml.YAMLError as error:
         mark = getattr(error, "problem_mark", None)
         where = f" at line {mark.line + 1}" if mark else ""
         raise ValidationError("scenario", str(path), f"valid YAML (parse error{where})"
                               ) from error
+    if data is None:
+        raise ValidationError("scenario", str(path), "a YAML mapping of settings (the "
+                              "file is empty; write {} for all defaults)")
     if not isinstance(data, dict):
-        raise ValidationError("scenario", str(path), "a YAML mapping of settings")
+        raise ValidationError("scenario", str(path), f"a YAML mapping of settings (it "
+                              f"holds a {type(data).__name__})")
     data.setdefault("name", path.stem)
     scenario = from_dict(data)
-    return scenario.with_overrides(overrides) if overrides else scenario
+    if overrides:
+        scenario = scenario.with_overrides(overrides)
+    if check_model:
+        check_scenario(scenario)
+    return scenario
 
 
 def parse_override(text: str) -> tuple[str, object]:

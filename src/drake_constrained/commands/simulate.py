@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import sys
+from pathlib import Path
 
 from drake_constrained.commands._scenario_args import (
     add_scenario_arguments,
@@ -18,12 +19,15 @@ def add_arguments(parser):
 
 
 def run(args) -> int:
+    from drake_constrained.errors import ValidationError
     from drake_constrained.results import write_simulation
-    from drake_constrained.robot import load_arm
+    from drake_constrained.scenario import check_scenario
     from drake_constrained.simulation import simulate
 
     scenario = scenario_from_args(args)
-    arm = load_arm(scenario.robot)
+    arm = check_scenario(scenario)  # model, names, q0 limits, H: before simulating
+    if Path(args.out).exists() and not Path(args.out).is_dir():
+        raise ValidationError("--out", str(args.out), "a folder, not a file")
     show = not args.quiet and sys.stderr.isatty()
 
     def progress(fraction: float):
