@@ -156,7 +156,9 @@ class Scenario:
                                           f"({key!r} is not a section)")
                 node = node[key]
             if keys[-1] not in node:
-                raise ValidationError(path, value, "a known setting")
+                section = ".".join(keys[:-1]) or "the scenario"
+                raise ValidationError(path, value, f"a known setting of {section} "
+                                      f"({', '.join(node)})")
             node[keys[-1]] = value
         return from_dict(data)
 
@@ -401,7 +403,7 @@ def load_scenario(path: str | Path, overrides: dict[str, object] | None = None, 
                               "file is empty; write {} for all defaults)")
     if not isinstance(data, dict):
         raise ValidationError("scenario", str(path), f"a YAML mapping of settings (it "
-                              f"holds a {type(data).__name__})")
+                              f"holds a value of type {type(data).__name__})")
     data.setdefault("name", path.stem)
     scenario = from_dict(data)
     if overrides:
