@@ -1,0 +1,80 @@
+"""The paper's Figures 8 and 10 from the content of ``pareto.json``.
+
+SQP alpha runs: non-dominated red, dominated blue, with the alpha of each front
+point written beside it; kinematic control (Table 2) green; the QP alpha runs
+(orange triangles, filled on their own front) and the diffik baselines (purple
+and brown) when present. Matplotlib's object API on the Agg canvas (no pyplot).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from matplotlib.backends.backend_agg import FigureCanvasAgg
+from matplotlib.figure import Figure
+
+from drake_constrained.results import save_figure
+
+_BASELINE_STYLE = {
+    "diffik": {"color": "purple", "marker": "D", "label": "diffik"},
+    "diffik-constrained": {"color": "saddlebrown", "marker": "P",
+                           "label": "diffik-constrained"},
+}
+
+
+def _xy(entries, keep=lambda e: True):
+    chosen = [e for e in entries if e["W_k"] is not None and keep(e)]
+    return [e["W_k"] for e in chosen], [e["W_r"] for e in chosen], chosen
+
+
+def plot_front(summary: dict, path: Path | str, title: str = "") -> Path:
+    """Draw (W_k, W_r) of every run in ``summary`` (``pareto.json``) to ``path``."""
+    fig = Figure(figsize=(8.0, 6.0))
+    FigureCanvasAgg(fig)
+    ax = fig.add_subplot()
+    runs = summary.get("runs", [])
+    x, y, _ = _xy(runs, lambda e: not e["non_dominated"])
+    if x:
+        ax.scatter(x, y, s=18, color="tab:blue", label=f"SQP dominated ({len(x)})",
+                   zorder=2)
+    x, y, front = _xy(runs, lambda e: e["non_dominated"])
+    if x:
+        ax.scatter(x, y, s=26, color="red", label=f"SQP non-dominated ({len(x)})",
+                   zorder=4)
+        for entry in front:
+            ax.annotate(f"{entry['alpha']:g}", (entry["W_k"], entry["W_r"]),
+                        textcoords="offset points", xytext=(4, 3), fontsize=7,
+                        color="darkred", zorder=5)
+    qp = summary.get("qp", [])
+    x, y, _ = _xy(qp, lambda e: not e["non_dominated"])
+    if x:
+        ax.scatter(x, y, s=22, marker="^", facecolors="none", edgecolors="darkorange",
+                   label=f"QP dominated ({len(x)})", zorder=2)
+    x, y, _ = _xy(qp, lambda e: e["non_dominated"])
+    if x:
+        ax.scatter(x, y, s=26, marker="^", color="darkorange",
+                   label=f"QP non-dominated ({len(x)})", zorder=3)
+    x, y, kinematic = _xy(summary.get("kinematic", []))
+    if x:
+        ax.scatter(x, y, s=40, marker="s", color="green",
+                   label="kinematic control (Table 2)", zorder=4)
+        for entry in kinematic:
+            ax.annotate(f"{entry['experiment']}", (entry["W_k"], entry["W_r"]),
+                        textcoords="offset points", xytext=(5, -9), fontsize=7,
+                        color="darkgreen")
+    for entry in summary.get("baselines", []):
+        if entry["W_k"] is None:
+            continue
+        style = _BASELINE_STYLE.get(entry["method"], {"color": "gray", "marker": "x",
+                                                      "label": entry["method"]})
+        ax.scatter([entry["W_k"]], [entry["W_r"]], s=50, zorder=4, **style)
+    ax.set_xlabel(r"$W_k$ [m$^3$ s]")
+    ax.set_ylabel(r"$W_r$ [m$^3$ s]")
+    ax.ticklabel_format(axis="both", style="sci", scilimits=(-3, 3), useMathText=True)
+    ax.grid(True, alpha=0.3)
+    ax.legend(fontsize=8, loc="best")
+    counts = (f"{summary.get('n_non_dominated', 0)} non-dominated, "
+              f"{summary.get('n_dominated', 0)} dominated of {len(runs)} alpha runs")
+    ax.set_title((title + "\n" if title else "") + counts, fontsize=10)
+    fig.tight_layout()
+    return save_figure(fig, path, dpi=150)
