@@ -8,7 +8,8 @@
 # F_7's x and y, the two directions across the shaft. C may slide along that line (the
 # insertion depth changes) and the shaft may pivot about C. This is not quite a remote
 # centre of motion: when the shaft tilts and C slides, the shaft leaves the fixed point
-# by about (slide x tilt); docs/own_robot.md and scripts/surgery_figure.py measure it.
+# by about (slide x tilt), ~0.3 mm on this path; docs/own_robot.md and
+# experiments/surgery_insertion_point.py measure it.
 name: panda_surgery
 robot:
   model: panda_arm.urdf
@@ -36,7 +37,7 @@ controller:
   kind: kinematic
   K_p: [2.5, 3.0, 3.75]
   alpha: 0.5
-  delta: 0.001
+  delta: 0.0002                     # sqp/qp tube half-width [m]: 0.2 mm, the path is mm
   velocity_bound: 0.5
 internal_loop:
   kind: ideal
