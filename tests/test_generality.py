@@ -260,3 +260,22 @@ def test_another_robot_must_give_its_own_q0():
     del data["q0"]
     with pytest.raises(ValidationError, match="q0"):
         from_dict(data)
+
+
+@pytest.mark.parametrize("name", ["panda_case1", "panda_surgery"])
+def test_inspect_reads_the_robot_q0_and_constraint_from_a_scenario(name, capsys):
+    import json
+
+    from drake_constrained.cli import run
+
+    assert run(["inspect", "--json", "--scenario", name]) == 0
+    info = json.loads(capsys.readouterr().out)
+    scenario = load_scenario(name)
+    kin = Kinematics(load_arm(scenario.robot))
+    cfg = kin.at(np.array(scenario.q0))
+    np.testing.assert_allclose(info["q"], scenario.q0)
+    np.testing.assert_allclose(info["p_e"], cfg.p_WE, atol=1e-12)
+    np.testing.assert_allclose(info["p_c"], cfg.p_WC, atol=1e-12)
+    m = len(scenario.constraint.H)
+    assert info["constraint_kind"] == scenario.constraint.kind.value
+    assert np.array(info["constraint_jacobian"]).shape == (m, scenario.robot.constraint_joint)

@@ -13,11 +13,12 @@ import math
 
 import numpy as np
 
-from drake_constrained.constraint import ConstraintKind
+from drake_constrained.constraint import Constraint, ConstraintKind, ConstraintSpec
 from drake_constrained.indices import evaluate_indices
-from drake_constrained.inspection import anchored_constraint, describe
+from drake_constrained.inspection import describe
 from drake_constrained.kinematics import Kinematics
 from drake_constrained.robot import PAPER_THETA0, load_arm
+from drake_constrained.scenario import load_scenario
 
 
 def joint_angles(text: str) -> list[float]:
@@ -48,8 +49,17 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--constraint",
         choices=[kind.value for kind in ConstraintKind],
-        default=ConstraintKind.PLANE.value,
-        help="constraint kind, anchored at theta(0) (default: plane)",
+        default=None,
+        help="constraint kind with its default H, anchored at theta(0) (default: the "
+        "scenario's constraint, or plane)",
+    )
+    parser.add_argument(
+        "--scenario",
+        default=None,
+        metavar="FILE",
+        help="take the robot, theta(0) (the default --q and the anchor) and the "
+        "constraint from this scenario (a bare name is looked up in sims/); "
+        "default: the paper's Baxter arm and theta(0)",
     )
     parser.add_argument(
         "--json",
@@ -59,10 +69,17 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    arm = load_arm()
-    q = arm.check_configuration(PAPER_THETA0 if args.q is None else args.q, "q")
+    if args.scenario is None:
+        arm, theta0 = load_arm(), PAPER_THETA0
+        spec = ConstraintSpec(kind=ConstraintKind(args.constraint or "plane"))
+    else:
+        scenario = load_scenario(args.scenario)
+        arm, theta0 = load_arm(scenario.robot), scenario.q0
+        spec = (scenario.constraint if args.constraint is None
+                else ConstraintSpec(kind=ConstraintKind(args.constraint)))
+    q = arm.check_configuration(theta0 if args.q is None else args.q, "q")
     kin = Kinematics(arm)
-    constraint = anchored_constraint(kin, args.constraint)
+    constraint = Constraint(spec, kin.at(np.asarray(theta0, dtype=float)))
     cfg = kin.at(q)
     indices = evaluate_indices(cfg, constraint)
     info = describe(cfg, constraint, indices)
