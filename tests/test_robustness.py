@@ -138,3 +138,100 @@ def test_kinematic_gradient_gains_from_theta0_stay_finite():
     assert_ran_to_the_end_finite(result)
     assert result.summary["degraded"] is False
     assert result.summary["tracking_error_max_m"] < 1e-3
+
+
+# --- the optimising controllers: infeasible steps, counted, with the fallback ---
+
+#: Solver codes that the controllers' docstrings name for an infeasible step.
+INFEASIBLE_CODES = {"sqp": {11, 12, 13}, "qp": {3}}
+
+INFEASIBLE = {
+    "out-of-reach": OUT_OF_REACH,
+    "velocity-bound-too-tight": {"controller.velocity_bound": 1e-4},
+    "delta-tiny-at-a-slow-speed": {"controller.delta": 1e-9,
+                                   "controller.velocity_bound": 0.01},
+}
+
+
+def optimiser(kind: str) -> str:
+    pytest.importorskip(f"drake_constrained.controllers.{kind}")
+    return kind
+
+
+def documented_fallback(kind: str, result, step: int, arm) -> np.ndarray:
+    """The fallback command their docstrings describe, recomputed from the logs.
+
+    Both start from the kinematic law with K_k = K_r = 0 and the scenario's K_p.
+    sqp clips it to the box (41, 42); qp first scales it uniformly into the speed
+    box, then clips it to the joint-limit box.
+    """
+    from drake_constrained.simulation import make_path
+
+    scenario = result.scenario
+    problem = ControlProblem.create(arm, scenario.constraint, scenario.q0)
+    law = KinematicController(problem, scenario.period, K_p=scenario.controller.K_p)
+    theta, t, T = result.theta[step], result.t[step], scenario.period
+    p_d_dot = make_path(scenario, problem).evaluate(t)[1]
+    command = law.command(theta, result.p_d[step], p_d_dot)
+    v = scenario.controller.velocity_bound
+    if kind == "qp":
+        speed = np.minimum(v, arm.v_max)
+        command = command / max(1.0, float(np.max(np.abs(command) / speed)))
+        v = speed
+    lower = np.maximum(-v, (arm.q_lower - theta) / T)
+    upper = np.minimum(v, (arm.q_upper - theta) / T)
+    return np.minimum(np.maximum(command, lower), upper)
+
+
+@pytest.mark.parametrize("overrides", list(INFEASIBLE.values()), ids=list(INFEASIBLE))
+@pytest.mark.parametrize("kind", ["sqp", "qp"])
+def test_infeasible_steps_are_counted_and_fall_back(arm, kind, overrides):
+    result = run({"controller.kind": optimiser(kind), "controller.alpha": 0.9,
+                  **overrides}, 0.5)
+    assert_ran_to_the_end_finite(result)
+    assert_failures_reported(result)
+    failed = np.flatnonzero(result.status[:, 0] == StepStatus.FALLBACK)
+    codes = {int(code) for code in result.status[failed, 1]}
+    assert codes <= INFEASIBLE_CODES[kind], codes
+    for step in failed[:: max(1, failed.size // 5)]:
+        np.testing.assert_allclose(result.theta_dot_d[step],
+                                   documented_fallback(kind, result, step, arm),
+                                   rtol=1e-9, atol=1e-12)
+    # The fallback stays inside the bounds the solver was given.
+    bound = result.scenario.controller.velocity_bound
+    assert np.abs(result.theta_dot_d).max() <= bound * (1 + 1e-9)
+    assert result.summary["joint_limit_violations"] == 0
+
+
+@pytest.mark.parametrize("kind", ["sqp", "qp"])
+def test_a_tiny_delta_alone_is_not_infeasible(kind):
+    """delta = 1e-9 m: the 7 joints can put p_e(theta~) on p_d(t+T) exactly.
+
+    So no step fails. SNOPT keeps the tube to its feasibility tolerance (1e-9 m,
+    :data:`~drake_constrained.controllers.sqp.SNOPT_OPTIONS`), not to delta when
+    delta is smaller; the QP keeps the *linearised* tube, so the true error is
+    the second-order term, ~1e-5 m here, whatever delta is.
+    """
+    result = run({"controller.kind": optimiser(kind), "controller.alpha": 0.9,
+                  "controller.delta": 1e-9}, 0.5)
+    assert_ran_to_the_end_finite(result)
+    s = result.summary
+    assert s["solver_failures"] == 0 and s["degraded"] is False
+    if kind == "sqp":
+        assert s["tracking_error_max_axis_m"] < 5e-9
+    else:
+        assert 1e-8 < s["tracking_error_max_axis_m"] < 1e-4
+
+
+@pytest.mark.xfail(strict=True, reason="SqpController's fallback clips each joint to "
+                   "the box, which breaks A x = -k_c f; the QP's scales uniformly first")
+def test_sqp_fallback_keeps_the_constraint_out_of_reach():
+    result = run({"controller.kind": optimiser("sqp"), **OUT_OF_REACH}, 0.5)
+    assert result.summary["solver_failures"] > 0
+    assert result.summary["constraint_violation_max"] < 1e-3
+
+
+def test_qp_fallback_keeps_the_constraint_out_of_reach():
+    result = run({"controller.kind": optimiser("qp"), **OUT_OF_REACH}, 0.5)
+    assert result.summary["solver_failures"] > 0
+    assert result.summary["constraint_violation_max"] < 1e-3
