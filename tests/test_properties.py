@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from hypothesis import HealthCheck, given, settings
+from hypothesis import HealthCheck, assume, given, settings
 from hypothesis import strategies as st
 
 from drake_constrained.constraint import (
@@ -18,7 +18,7 @@ from drake_constrained.constraint import (
     ConstraintSpec,
     null_space_basis,
 )
-from drake_constrained.controllers.base import ControlProblem
+from drake_constrained.controllers.base import ControlProblem, StepStatus
 from drake_constrained.controllers.kinematic import KinematicController
 from drake_constrained.indices import constrained_jacobian, evaluate_indices, manipulability
 from drake_constrained.kinematics import Kinematics
@@ -142,3 +142,51 @@ def test_constraint_anchored_at_q_has_zero_residual_there(q):
         constraint = Constraint(ConstraintSpec(kind=kind), cfg)
         np.testing.assert_array_equal(constraint.residual(cfg), 0.0)
     assert manipulability(cfg.J_kp) >= 0.0
+
+
+# --- the optimising controllers' commands, called directly through compute(...) ---
+
+#: Anchors near q (so f(q) is small but non-zero) and desired points near p_e(q).
+offsets_rad = st.tuples(*[st.floats(-1e-3, 1e-3) for _ in range(7)]).map(np.array)
+offsets_m = st.tuples(*[st.floats(-1e-3, 1e-3) for _ in range(3)]).map(np.array)
+
+#: (controller kind, solver): qp's constraint row is linearised, A x = -k_c f,
+#: solved exactly by OSQP's polishing; sqp's is f(theta + T x) = 0 (body:
+#: A(theta~) x = 0), held to SNOPT's / IPOPT's feasibility tolerance (1e-9 m).
+OPTIMISERS = [("qp", "osqp", 1e-9), ("qp", "clarabel", 1e-7), ("sqp", "snopt", 1e-8),
+              ("sqp", "ipopt", 1e-8)]
+
+
+def make_optimiser(kind: str, solver: str, problem: ControlProblem):
+    if kind == "qp":
+        module = pytest.importorskip("drake_constrained.controllers.qp")
+        return module.QpController(problem, 0.01, alpha=0.9, qp_solver=solver)
+    module = pytest.importorskip("drake_constrained.controllers.sqp")
+    return module.SqpController(problem, 0.01, alpha=0.9, solver=solver)
+
+
+@pytest.mark.parametrize("kind", KINDS, ids=lambda k: k.value)
+@pytest.mark.parametrize("controller, solver, tolerance", OPTIMISERS,
+                         ids=[f"{c}-{s}" for c, s, _ in OPTIMISERS])
+@PROPERTY_SETTINGS
+@given(q=configurations, anchor_offset=offsets_rad, target_offset=offsets_m)
+def test_optimiser_command_meets_the_constraint(kind, controller, solver, tolerance,
+                                                q, anchor_offset, target_offset):
+    anchor = np.clip(q + anchor_offset, ARM.q_lower, ARM.q_upper)
+    problem = ControlProblem.create(ARM, ConstraintSpec(kind=kind), anchor)
+    system = make_optimiser(controller, solver, problem)
+    constraint, T = problem.constraint, system.period
+    cfg = problem.kinematics.at(q)
+    A, f, p_e = constraint.jacobian(cfg), constraint.residual(cfg), cfg.p_WE.copy()
+    result = system.compute(0.0, q, p_e, np.zeros(3), p_e + target_offset)
+    x = result.theta_dot
+    assert np.all(np.isfinite(x))
+    assume(result.status == StepStatus.OK)  # fallbacks: see test_robustness.py
+    k = ARM.k
+    if controller == "qp":
+        residual = A @ x[:k] + constraint.gain * f
+    else:
+        cfg_next = problem.kinematics.at(q + T * x)
+        residual = (constraint.residual(cfg_next) if constraint.holonomic
+                    else constraint.jacobian(cfg_next) @ x[:k])
+    assert np.abs(residual).max() <= tolerance
