@@ -89,17 +89,21 @@ W_K_REFERENCE = 1.64e-4
 #:   violations in the rows' units (m), so 1e-9 m keeps f ~1e-9 m and the tube
 #:   exact to 1e-6 of its width. The rows are O(1e-2) m/(rad/s) in x, so this
 #:   is ~1e-7 relative: reachable in double precision.
-#: - "Major optimality tolerance" 1e-7: the scaled w_k gradient in x is
-#:   ~s T |grad w_k| ~ 3e-3, so 1e-7 (relative, SNOPT scales it by the
-#:   multipliers) resolves the alpha-near-1 trade-off to ~4 digits without
-#:   chasing round-off of the ~1e-10 sqrt-free index noise.
+#: - "Major optimality tolerance" 1e-6: the scaled w_k gradient in x is
+#:   ~s T |grad w_k| ~ 3e-3, so 1e-6 (relative; SNOPT scales it by the
+#:   multipliers) still resolves the alpha-near-1 trade-off to ~3 digits. 1e-7
+#:   was tried: on case II at alpha = 1, where w_k sits at its peak and only the
+#:   1e-4 regulariser curves the objective, SNOPT then stops with info 41
+#:   ("current point cannot be improved") at the path's corners (t = 30 s),
+#:   i.e. it asks for more than double precision gives; W_k and W_r agree to
+#:   <1e-3 between the two settings.
 #: - "Verify level" -1: our gradients are checked by the tests; SNOPT's own check
 #:   costs n extra evaluations per solve.
 #: - Iteration limits: a warm-started step converges in a few majors; the limits
 #:   only bound the time of a step that will fail anyway (then the fallback).
 SNOPT_OPTIONS: dict[str, float | int] = {
     "Major feasibility tolerance": 1e-9,
-    "Major optimality tolerance": 1e-7,
+    "Major optimality tolerance": 1e-6,
     "Minor feasibility tolerance": 1e-9,
     "Verify level": -1,
     "Major iterations limit": 200,
@@ -125,6 +129,8 @@ class _StepData:
     :meth:`SqpController.compute` before each Solve."""
 
     theta: np.ndarray
+    #: (theta~ as bytes, value, gradient in x) of the last AutoDiff evaluation.
+    objective: tuple | None = None
 
 
 class SqpController(ControllerSystem):
@@ -242,15 +248,25 @@ class SqpController(ControllerSystem):
         """s (-alpha w_k - (1 - alpha) w_r)(theta~) [scaled m^3]; gradient in x."""
         theta, dx = self._theta_tilde(x)
         problem = self.problem
-        cfg = problem.kinematics.at(theta)
         if dx is None:
+            cfg = problem.kinematics.at(theta)
             k_value = manipulability(cfg.J_kp) if self._weight_k else 0.0
             r_value = w_r(cfg, problem.constraint) if self._weight_r else 0.0
             return self._weight_k * k_value + self._weight_r * r_value
-        ind = evaluate_indices(cfg, problem.constraint, kink_branch=self.kink_branch)
-        value = self._weight_k * ind.w_k + self._weight_r * ind.w_r
-        grad_x = self.period * (self._weight_k * ind.grad_w_k
-                                + self._weight_r * ind.grad_w_r)
+        # SNOPT evaluates the accepted point again at the end of a solve: keep the
+        # last gradient (it depends on theta~ only).
+        key = theta.tobytes()
+        memo = self._step.objective
+        if memo is not None and memo[0] == key:
+            value, grad_x = memo[1], memo[2]
+        else:
+            cfg = problem.kinematics.at(theta)
+            ind = evaluate_indices(cfg, problem.constraint,
+                                   kink_branch=self.kink_branch)
+            value = self._weight_k * ind.w_k + self._weight_r * ind.w_r
+            grad_x = self.period * (self._weight_k * ind.grad_w_k
+                                    + self._weight_r * ind.grad_w_r)
+            self._step.objective = (key, value, grad_x)
         return AutoDiffXd(value, grad_x @ dx)
 
     def _constraint_rows(self, x):
