@@ -45,6 +45,7 @@ import json
 import multiprocessing
 import os
 import signal
+import socket
 import sys
 import time
 import traceback
@@ -193,7 +194,8 @@ def execute(rid: str, settings: dict, label: dict) -> dict:
     ``failed``, the error and its traceback.
     """
     record = {"id": rid, "label": label, "settings": settings, "status": STATUS_FAILED,
-              "summary": None, "error": None, "traceback": None}
+              "summary": None, "error": None, "traceback": None,
+              "worker": {"host": socket.gethostname(), "pid": os.getpid()}}
     try:
         from drake_constrained.simulation import simulate
 
