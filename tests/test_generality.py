@@ -279,3 +279,18 @@ def test_inspect_reads_the_robot_q0_and_constraint_from_a_scenario(name, capsys)
     m = len(scenario.constraint.H)
     assert info["constraint_kind"] == scenario.constraint.kind.value
     assert np.array(info["constraint_jacobian"]).shape == (m, scenario.robot.constraint_joint)
+
+
+@robots
+@pytest.mark.parametrize(("k", "kind", "m"), [(4, "plane", 1), (5, "point", 2),
+                                              (4, "point", 3)])
+def test_sqp_closed_loop_holds_the_constraint_in_its_tube(robot, k, kind, m):
+    scenario = scenario_for(robot, k, kind, m, duration=1.0, controller__kind="sqp")
+    summary = simulate(scenario=scenario, arm=check_scenario(scenario)).summary
+    assert summary["solver_failures"] == 0
+    # Position-level constraint (40) at every step: no drift at all.
+    assert summary["constraint_violation_max"] < 1e-8
+    # Inside the per-axis tube of half-width delta (39), so |e| <= sqrt(3) delta.
+    delta = scenario.controller.delta
+    assert summary["tracking_error_max_axis_m"] <= delta + 1e-8  # solver feasibility tol
+    assert summary["tracking_error_max_m"] <= np.sqrt(3) * (delta + 1e-8)
