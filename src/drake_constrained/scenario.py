@@ -73,6 +73,8 @@ class ControllerSettings:
         velocity_bound: |theta_dot_i| bound [rad/s] (sqp, qp, diffik).
         solver: ``snopt`` or ``ipopt`` (sqp).
         qp_solver: ``osqp`` or ``clarabel`` (qp).
+        qp_tracking: ``tube`` (the linearised eq. 39, default) or ``feedback``
+            (Jv_WE theta_dot = u_p exactly) (qp).
         kink_branch: subgradient at a zero of an index, +1, -1 or 0 (see
             :mod:`.indices`).
         objective_scale: constant factor on the objective (sqp, qp); a common
@@ -93,6 +95,7 @@ class ControllerSettings:
     velocity_bound: float = 0.5
     solver: str = "snopt"
     qp_solver: str = "osqp"
+    qp_tracking: str = "tube"
     kink_branch: int = 1
     objective_scale: float = 1000.0
     normalize_indices: bool = False
@@ -309,6 +312,8 @@ def validate(s: Scenario) -> None:
              "a weight >= 0")
     _require(c.solver in ("snopt", "ipopt"), "controller.solver", c.solver,
              "'snopt' or 'ipopt'")
+    _require(c.qp_tracking in ("tube", "feedback"), "controller.qp_tracking", c.qp_tracking,
+             "'tube' or 'feedback'")
     _require(c.qp_solver in ("osqp", "clarabel"), "controller.qp_solver", c.qp_solver,
              "'osqp' or 'clarabel'")
     _require(s.constraint.gain >= 0, "constraint.gain", s.constraint.gain,

@@ -305,4 +305,4 @@ class QpController(ControllerSystem):
                    objective_scale=settings.objective_scale,
                    normalize_indices=settings.normalize_indices,
                    regularization=settings.regularization,
-                   qp_solver=settings.qp_solver)
+                   qp_solver=settings.qp_solver, tracking=settings.qp_tracking)
