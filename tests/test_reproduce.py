@@ -1,0 +1,156 @@
+"""``reproduce``: every output of the paper's section 7 and an honest report.
+
+The default tests run it with 3 alphas and 1 s horizons (``--alphas``, ``--set``);
+the real ``--quick`` run is marked ``long``.
+"""
+
+from __future__ import annotations
+
+import json
+import re
+import sys
+
+import numpy as np
+import pytest
+
+from drake_constrained.cli import run as cli_run
+from drake_constrained.commands.reproduce import PAPER
+from drake_constrained.report import report_markdown
+from drake_constrained.scenario import load_scenario
+
+SMALL = ["--alphas", "3", "--set", "duration=1", "--workers", "2", "--quiet"]
+
+
+@pytest.fixture(scope="module")
+def reproduced(tmp_path_factory):
+    out = tmp_path_factory.mktemp("reproduce")
+    code = cli_run(["reproduce", *SMALL, "--out", str(out)])
+    return out, code
+
+
+def test_every_figure_and_table_is_written(reproduced):
+    out, code = reproduced
+    assert code == 0
+    for name in ("fig5_w_k.png", "fig5_w_k.npz", "fig6_w_r.png", "fig6_w_r.npz",
+                 "report.md", "case1/fig7_desired_path.png", "case2/fig9_desired_path.png"):
+        assert (out / name).stat().st_size > 0, name
+    for case in ("case1", "case2"):
+        for name in ("pareto.json", "pareto.png", "comparison.json", "comparison.md"):
+            assert (out / case / name).stat().st_size > 0, f"{case}/{name}"
+
+
+@pytest.mark.parametrize("case, shape", [("case1", "smooth"), ("case2", "triangle")])
+def test_each_case_has_sqp_qp_kinematic_and_baselines(reproduced, case, shape):
+    out, _ = reproduced
+    summary = json.loads((out / case / "pareto.json").read_text())
+    assert summary["settings"]["scenario"]["trajectory"]["shape"] == shape
+    assert summary["settings"]["scenario"]["duration"] == 1.0
+    assert [e["alpha"] for e in summary["runs"]] == [0.0, 0.5, 1.0]
+    assert [e["alpha"] for e in summary["qp"]] == [0.0, 0.5, 1.0]
+    assert [e["experiment"] for e in summary["kinematic"]] == [1, 2, 3, 4]
+    assert [e["method"] for e in summary["baselines"]] == ["diffik", "diffik-constrained"]
+    assert summary["n_non_dominated"] + summary["n_dominated"] + summary["n_failed"] == 3
+    rows = json.loads((out / case / "comparison.json").read_text())["rows"]
+    assert {r["method"] for r in rows} == {"sqp", "qp", "kinematic", "diffik",
+                                           "diffik-constrained"}
+    sqp_alpha1 = next(r for r in rows if r["method"] == "sqp" and r["variant"] == "alpha = 1")
+    entry = next(e for e in summary["runs"] if e["alpha"] == 1.0)
+    assert sqp_alpha1["W_k"] == entry["W_k"] and sqp_alpha1["W_r"] == entry["W_r"]
+
+
+def test_the_report_sets_the_papers_numbers_beside_ours(reproduced, kin):
+    out, _ = reproduced
+    report = (out / "report.md").read_text()
+    assert "(960.0, -426.0, 595.0)" in report
+    p0 = 1e3 * kin.at(np.asarray(load_scenario("case1").q0)).p_WE
+    assert "(" + ", ".join(f"{v:.1f}" for v in p0) + ")" in report
+    assert "`duration=1`" in report and "not the paper's experiment" in report
+    for case in ("case1", "case2"):
+        summary = json.loads((out / case / "pareto.json").read_text())
+        section = report[report.index(f"({case}/pareto.png)"):].split("\n## ")[0]
+        assert f"| non-dominated | 22 (22 %) | {summary['n_non_dominated']}" in section
+        assert f"| dominated | 79 | {summary['n_dominated']} |" in section
+        verdicts = re.search(r"\| kinematic control \(Table 2\) dominated \| all 4 \| (.*) \|",
+                             section).group(1)
+        expected = "; ".join(f"exp. {e['experiment']}: "
+                             + ("dominated" if e["dominated"] else "NOT dominated")
+                             for e in summary["kinematic"])
+        assert verdicts == expected
+    peak = float(np.load(out / "fig5_w_k.npz")["w_k"].max())
+    assert f"ours {peak:.4e} m^3" in report
+
+
+def test_a_replay_is_written_per_case_when_visualization_exists(reproduced):
+    pytest.importorskip("drake_constrained.visualization")
+    out, _ = reproduced
+    for case in ("case1", "case2"):
+        assert (out / case / "replay.html").stat().st_size > 1000
+    assert "[replay](case1/replay.html)" in (out / "report.md").read_text()
+
+
+def test_without_visualization_the_replay_is_skipped_with_a_note(reproduced, monkeypatch,
+                                                                 capsys):
+    out, _ = reproduced
+    for case in ("case1", "case2"):
+        (out / case / "replay.html").unlink(missing_ok=True)
+    monkeypatch.setitem(sys.modules, "drake_constrained.visualization", None)
+    args = [a for a in SMALL if a != "--quiet"]
+    assert cli_run(["reproduce", *args, "--out", str(out)]) == 0
+    captured = capsys.readouterr()
+    assert "visualization is absent" in captured.err
+    assert "0 runs computed, 24 reused" in captured.out  # resumed: nothing recomputed
+    assert "replay: skipped (visualization module absent)" in (out / "report.md").read_text()
+    assert not (out / "case1" / "replay.html").exists()
+
+
+def _case(front_alphas, kinematic_points, alphas=(0.0, 0.5, 1.0)):
+    """A synthetic case for :func:`report_markdown`."""
+    runs = [{"alpha": a, "W_k": 1e-4 * (1 + a), "W_r": 0.08 - 0.01 * a,
+             "non_dominated": a in front_alphas, "status": "ok", "id": f"r{a}"}
+            for a in alphas]
+    kinematic = [{"experiment": i + 1, "K_k": 0.0, "K_r": 0.0, "W_k": w_k, "W_r": w_r,
+                  "dominated": dominated, "status": "ok", "id": f"k{i}"}
+                 for i, (w_k, w_r, dominated) in enumerate(kinematic_points)]
+    summary = {"runs": runs, "kinematic": kinematic, "n_non_dominated": len(front_alphas),
+               "n_dominated": len(alphas) - len(front_alphas), "n_failed": 0,
+               "front_alphas": list(front_alphas),
+               "front_alpha_range": [min(front_alphas), max(front_alphas)]}
+    return {"title": "Case I", "summary": summary, "p0_mm": [966.4, -414.6, 602.1],
+            "path_figure": "case1/fig7_desired_path.png", "shown": None,
+            "replay": {"status": "skipped", "path": None},
+            "scenario": load_scenario("case1")}
+
+
+def _report(case):
+    maps = {"w_k_peak": 1.63e-4, "w_k_peak_theta3": 2.35, "w_r_max": 0.1, "w_r_min": 0.0,
+            "resolution": 51}
+    return report_markdown(cases={"case1": case}, maps=maps, paper=PAPER, quick=False,
+                           n_alphas=101, timing={"sweep_s": 1, "total_s": 2, "computed": 3,
+                                                 "reused": 0})
+
+
+def test_the_report_says_when_we_agree():
+    text = _report(_case([0.5, 1.0], [(1e-4, 0.07, True)]))
+    assert "agrees with the paper: the front is made of high alpha" in text
+    assert "all 1 Table 2 points are dominated by SQP runs, as in the paper" in text
+    assert "NOT dominated" not in text and "does **not** agree" not in text
+
+
+def test_the_report_says_when_we_disagree_and_where():
+    text = _report(_case([0.0, 0.5, 1.0], [(1e-4, 0.09, False), (1e-4, 0.07, True)]))
+    assert "does **not** agree with the paper's 'high alpha'" in text
+    assert "front points at alpha = 0." in text
+    assert "not dominated, unlike the paper" in text
+    assert "exp. 1: NOT dominated; exp. 2: dominated" in text
+    assert "W_r 0.0900 > every SQP run's (0.0800)" in text
+
+
+@pytest.mark.long
+def test_reproduce_quick(tmp_path):
+    """The README's main job: ``reproduce --quick`` (11 alphas, 40 s horizons)."""
+    assert cli_run(["reproduce", "--quick", "--quiet", "--out", str(tmp_path)]) == 0
+    for case in ("case1", "case2"):
+        summary = json.loads((tmp_path / case / "pareto.json").read_text())
+        assert len(summary["runs"]) == 11 and summary["n_failed"] == 0
+        assert summary["settings"]["scenario"]["duration"] == 40.0
+    assert "--quick" in (tmp_path / "report.md").read_text()
