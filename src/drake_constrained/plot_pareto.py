@@ -1,9 +1,10 @@
 """The paper's Figures 8 and 10 from the content of ``pareto.json``.
 
-SQP alpha runs: non-dominated red, dominated blue, with the alpha of each front
-point written beside it; kinematic control (Table 2) green; the QP alpha runs
-(orange triangles, filled on their own front) and the diffik baselines (purple
-and brown) when present. Matplotlib's object API on the Agg canvas (no pyplot).
+SQP alpha runs: non-dominated red, dominated blue, with the alpha of the front
+points written beside them (those not crowding a label already drawn);
+kinematic control (Table 2) green; the QP alpha runs (orange triangles, filled on
+their own front) and the diffik baselines (purple and brown) when present.
+Matplotlib's object API on the Agg canvas (no pyplot).
 """
 
 from __future__ import annotations
@@ -27,6 +28,36 @@ def _xy(entries, keep=lambda e: True):
     return [e["W_k"] for e in chosen], [e["W_r"] for e in chosen], chosen
 
 
+#: Labels closer than this (as a fraction of the axes' data span) are dropped.
+LABEL_SPACING = 0.05
+
+
+def _labelled(front: list[dict], span: tuple[float, float]) -> list[dict]:
+    """The front points that get an alpha label: the extremes of alpha first, then
+    from high alpha down, each one far enough from those already labelled."""
+    ordered = sorted(front, key=lambda e: e["alpha"], reverse=True)
+    if len(ordered) > 2:
+        ordered = [ordered[0], ordered[-1], *ordered[1:-1]]
+    chosen: list[dict] = []
+    for entry in ordered:
+        if all(abs(entry["W_k"] - c["W_k"]) / span[0] > LABEL_SPACING
+               or abs(entry["W_r"] - c["W_r"]) / span[1] > LABEL_SPACING for c in chosen):
+            chosen.append(entry)
+    return chosen
+
+
+def _spans(summary: dict) -> tuple[float, float]:
+    entries = [e for key in ("runs", "qp", "kinematic", "baselines")
+               for e in summary.get(key, []) if e["W_k"] is not None]
+    if not entries:
+        return (1.0, 1.0)
+    spans = []
+    for name in ("W_k", "W_r"):
+        values = [e[name] for e in entries]
+        spans.append(max(values) - min(values) or abs(max(values)) or 1.0)
+    return (spans[0], spans[1])
+
+
 def plot_front(summary: dict, path: Path | str, title: str = "") -> Path:
     """Draw (W_k, W_r) of every run in ``summary`` (``pareto.json``) to ``path``."""
     fig = Figure(figsize=(8.0, 6.0))
@@ -41,7 +72,7 @@ def plot_front(summary: dict, path: Path | str, title: str = "") -> Path:
     if x:
         ax.scatter(x, y, s=26, color="red", label=f"SQP non-dominated ({len(x)})",
                    zorder=4)
-        for entry in front:
+        for entry in _labelled(front, _spans(summary)):
             ax.annotate(f"{entry['alpha']:g}", (entry["W_k"], entry["W_r"]),
                         textcoords="offset points", xytext=(4, 3), fontsize=7,
                         color="darkred", zorder=5)
