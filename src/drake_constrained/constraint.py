@@ -67,9 +67,9 @@ def adjoint(R_kc: np.ndarray, r_kc: np.ndarray) -> np.ndarray:
     return Phi
 
 
-def default_H(kind: ConstraintKind) -> np.ndarray:
+def default_H(kind: ConstraintKind | str) -> np.ndarray:
     """The paper's H = [1 0 0 0 0 0] (eq. 45); all three translations for ``point``."""
-    if kind is ConstraintKind.POINT:
+    if ConstraintKind(kind) is ConstraintKind.POINT:
         return np.hstack([np.eye(3), np.zeros((3, 3))])
     return np.array([[1.0, 0, 0, 0, 0, 0]])
 

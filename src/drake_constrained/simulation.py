@@ -35,7 +35,7 @@ from drake_constrained.controllers.base import StepStatus
 from drake_constrained.indices import constrained_jacobian, manipulability
 from drake_constrained.internal_loop import add_dynamic_loop, add_ideal_loop
 from drake_constrained.robot import Arm, load_arm
-from drake_constrained.scenario import Scenario, to_dict
+from drake_constrained.scenario import Scenario, from_dict, to_dict
 from drake_constrained.trajectory import PaperPath, PathShape, TrajectorySource
 
 
@@ -178,6 +178,7 @@ def simulate(*, scenario: Scenario, arm: Arm | None = None,
     ``progress`` is called with the fraction done (0..1) about 20 times per run.
     """
     start = time.perf_counter()
+    from_dict(to_dict(scenario))  # a scenario built in Python gets the file's data checks
     built = build_diagram(scenario, arm=arm, extras=extras)
     simulator = Simulator(built.diagram)
     # The command is constant over each period: explicit Euler at T is exact for the
@@ -211,7 +212,7 @@ def _collect(scenario: Scenario, problem: ControlProblem, logs, N: int, wall: fl
     k = problem.arm.k
     velocity_residual = np.array([
         constraint.jacobian(problem.kinematics.at(q)) @ qd[:k]
-        for q, qd in zip(theta[:-1], theta_dot_d)
+        for q, qd in zip(theta[:-1], theta_dot_d, strict=True)
     ]).reshape(len(theta_dot_d), constraint.m)
     result = SimulationResult(
         scenario=scenario, t=t, theta=theta, p_d=logs["p_d"].data().T[: N + 1],
@@ -251,7 +252,9 @@ def summarize(r: SimulationResult, arm: Arm) -> dict:
             {"step": int(i), "t": float(r.t[i]), "solver_code": int(r.status[i, 1])}
             for i in failed[:200]
         ],
-        "degraded": bool(failed.size > 0 or not finite),
+        # Degraded: some step needed the fallback, or the run left the joint limits or
+        # stopped being finite (the kinematic controller has no solver to fail).
+        "degraded": bool(failed.size > 0 or not finite or np.any(below | above)),
         "joint_limit_violations": int(np.count_nonzero(below | above)),
         "solve_time_ms_median": float(np.median(solve_ms)),
         "solve_time_ms_p95": float(np.percentile(solve_ms, 95)),
