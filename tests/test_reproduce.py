@@ -154,3 +154,14 @@ def test_reproduce_quick(tmp_path):
         assert len(summary["runs"]) == 11 and summary["n_failed"] == 0
         assert summary["settings"]["scenario"]["duration"] == 40.0
     assert "--quick" in (tmp_path / "report.md").read_text()
+
+
+def test_the_report_explains_an_all_non_dominated_sweep_as_a_strict_trade_off():
+    case = _case([0.0, 0.5, 1.0], [(1e-4, 0.07, True)])
+    assert "**A strict trade-off**" in _report(case)
+    # Break the monotony: alpha = 0.5 loses in both objectives to alpha = 0.
+    runs = case["summary"]["runs"]
+    runs[1].update(W_k=0.5e-4, W_r=0.07, non_dominated=False)
+    text = _report(case)
+    assert "**A strict trade-off**" not in text
+    assert "W_k fails to rise in 1 and W_r fails to fall in 1 of the 2 steps" in text

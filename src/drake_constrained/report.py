@@ -103,6 +103,27 @@ def _differences(case: dict, paper: dict, n_alphas: int) -> list[str]:
               "to 1, so many alpha runs end at almost the same (W_k, W_r), and round-off "
               "decides whether such a point counts as dominated.")
     notes.append(count)
+    by_alpha = sorted(ok, key=lambda e: e["alpha"])
+    W_k = np.array([e["W_k"] for e in by_alpha])
+    W_r = np.array([e["W_r"] for e in by_alpha])
+    if len(by_alpha) > 1 and np.all(np.diff(W_k) > 0) and np.all(np.diff(W_r) < 0):
+        notes.append(
+            "**A strict trade-off**: over our alpha runs W_k rises and W_r falls "
+            "strictly with alpha, so no run is worse than another in both objectives and "
+            "every finished run is non-dominated. The paper's 79 dominated runs need runs "
+            "that lose in both objectives at once (e.g. a different branch taken from the "
+            "kink of w_k at theta(0), or solver failures); our per-step solutions are "
+            "deterministic, warm-started and take the same branch "
+            f"(kink_branch {case['scenario'].controller.kink_branch:+d}) for every alpha.")
+    elif len(by_alpha) > 1:
+        rises = int(np.sum(np.diff(W_k) <= 0))
+        falls = int(np.sum(np.diff(W_r) >= 0))
+        notes.append(
+            f"**Not monotone in alpha**: W_k fails to rise in {rises} and W_r fails to "
+            f"fall in {falls} of the {len(by_alpha) - 1} steps between consecutive "
+            "alphas: only such runs can be "
+            f"beaten in both objectives by another alpha's run, and {s['n_dominated']} "
+            "are.")
     span = s["front_alpha_range"]
     if span is not None:
         high = span[0] >= 0.5
