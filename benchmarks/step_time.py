@@ -1,0 +1,290 @@
+"""Per-step time of every controller on case I, in one run on one machine.
+
+    .venv/bin/python benchmarks/step_time.py [--duration S] [--json FILE] [--reproduce]
+
+Prints, for the kinematic, SQP (SNOPT), QP (OSQP) and Drake differential-IK
+(``diffik``) controllers, the per-step solve time (``status[:, 2]`` of the
+simulation: the time around ``compute()``) as median / p95 / p99 [ms], each
+median's ratio to the differential-IK figures of the same run, and the
+simulation overhead per step ((AdvanceTo wall time - sum of step times) / steps).
+A bare ``DoDifferentialInverseKinematics`` call on the states the diffik run
+visited separates Drake's solve from our LeafSystem shell.
+
+``--reproduce`` also times ``drake-constrained reproduce --quick`` and the full
+``reproduce`` (subprocesses into temporary folders) and reports each worker's peak
+resident memory (psutil, polled every 0.2 s, and ``RUSAGE_CHILDREN`` ru_maxrss).
+
+The machine (cores, CPU model, load average before and after) is printed too:
+the figures mean little when the load average exceeds the cores in use.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import resource
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+
+#: Load average above which the figures are flagged as unreliable.
+LOAD_WARNING = 1.5
+
+#: Controllers timed through the closed loop, in print order.
+CONTROLLERS = ("kinematic", "sqp", "qp", "diffik")
+
+
+def machine() -> dict:
+    model = "unknown"
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                model = line.split(":", 1)[1].strip()
+                break
+    except OSError:
+        pass
+    return {"nproc": os.cpu_count(), "usable_cores": len(os.sched_getaffinity(0)),
+            "cpu_model": model, "python": platform.python_version(),
+            "host": platform.node()}
+
+
+def load_average() -> list[float]:
+    return list(os.getloadavg())
+
+
+def percentiles_ms(seconds: np.ndarray) -> dict:
+    ms = 1e3 * np.asarray(seconds)
+    return {"median_ms": float(np.median(ms)), "p95_ms": float(np.percentile(ms, 95)),
+            "p99_ms": float(np.percentile(ms, 99)), "mean_ms": float(np.mean(ms)),
+            "max_ms": float(np.max(ms))}
+
+
+def run_closed_loop(scenario, arm) -> dict:
+    """simulate() as drake_constrained.simulation does it, with AdvanceTo timed alone."""
+    from pydrake.systems.analysis import ResetIntegratorFromFlags, Simulator
+
+    from drake_constrained.simulation import build_diagram
+
+    built = build_diagram(scenario, arm=arm)
+    simulator = Simulator(built.diagram)
+    ResetIntegratorFromFlags(simulator, "explicit_euler", scenario.period)
+    simulator.Initialize()
+    N = scenario.steps
+    start = time.perf_counter()
+    simulator.AdvanceTo(N * scenario.period)
+    wall = time.perf_counter() - start
+    context = simulator.get_context()
+    logs = {name: logger.FindLog(context) for name, logger in built.loggers.items()}
+    status = logs["status"].data().T[1: N + 1]
+    step = status[:, 2]
+    return {
+        "steps": int(N),
+        "advance_wall_s": wall,
+        "step_s": step,
+        "theta": logs["theta"].data().T[: N + 1],
+        "t": logs["theta"].sample_times()[: N + 1],
+        "command": logs["theta_dot_d"].data().T[1: N + 1],
+        "fallback_steps": int(np.count_nonzero(status[:, 0] != 0)),
+        "overhead_per_step_s": (wall - float(step.sum())) / N,
+        "wiring": built.wiring,
+    }
+
+
+def bare_diffik(scenario, arm, theta: np.ndarray, t: np.ndarray) -> np.ndarray:
+    """DoDifferentialInverseKinematics alone (timed), on the diffik run's states."""
+    from pydrake.multibody.inverse_kinematics import DoDifferentialInverseKinematics
+
+    from drake_constrained.controllers import ControlProblem
+    from drake_constrained.controllers.diffik import DiffIkController
+    from drake_constrained.simulation import make_path
+
+    problem = ControlProblem.create(arm, scenario.constraint, scenario.q0)
+    controller = DiffIkController.from_settings(problem, scenario.period,
+                                                scenario.controller)
+    path = make_path(scenario, problem)
+    plant, context = arm.plant, arm.plant.CreateDefaultContext()
+    frame_E, params = arm.end_effector_frame, controller._params
+    V_WE = np.zeros(6)
+    times = np.empty(len(theta) - 1)
+    for i, (q, ti) in enumerate(zip(theta[:-1], t[:-1], strict=True)):
+        p_d, p_d_dot = path.evaluate(float(ti))
+        p_e = problem.kinematics.at(q).p_WE
+        V_WE[3:] = controller.K_p * (p_d - p_e) + p_d_dot
+        plant.SetPositions(context, arm.full_positions(q))
+        start = time.perf_counter()
+        DoDifferentialInverseKinematics(plant, context, V_WE, frame_E, params)
+        times[i] = time.perf_counter() - start
+    return times
+
+
+class _PeakMemory:
+    """Polls the RSS of a process tree (psutil) and keeps each pid's peak."""
+
+    def __init__(self, pid: int, interval: float = 0.2):
+        self.peaks: dict[int, dict] = {}
+        self._pid, self._interval = pid, interval
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._poll, daemon=True)
+
+    def __enter__(self):
+        self._thread.start()
+        return self
+
+    def __exit__(self, *exc):
+        self._stop.set()
+        self._thread.join()
+
+    def _poll(self):
+        try:
+            import psutil
+        except ImportError:
+            return
+        try:
+            root = psutil.Process(self._pid)
+        except psutil.Error:
+            return
+        while not self._stop.is_set():
+            try:
+                processes = [root] + root.children(recursive=True)
+            except psutil.Error:
+                break
+            for process in processes:
+                try:
+                    rss = process.memory_info().rss
+                    name = " ".join(process.cmdline()[:3])[-60:]
+                except psutil.Error:
+                    continue
+                entry = self.peaks.setdefault(process.pid, {"rss": 0, "cmd": name})
+                entry["rss"] = max(entry["rss"], rss)
+            self._stop.wait(self._interval)
+
+
+def time_reproduce(quick: bool, workers: int | None) -> dict:
+    exe = Path(sys.executable).with_name("drake-constrained")
+    with tempfile.TemporaryDirectory(prefix="bench_reproduce_") as out:
+        command = [str(exe), "reproduce", "--out", out, "--quiet"]
+        if quick:
+            command.append("--quick")
+        if workers:
+            command += ["--workers", str(workers)]
+        start = time.perf_counter()
+        process = subprocess.Popen(command, stdout=subprocess.PIPE,
+                                   stderr=subprocess.STDOUT, text=True)
+        with _PeakMemory(process.pid) as memory:
+            output, _ = process.communicate()
+        wall = time.perf_counter() - start
+    peaks = sorted(memory.peaks.items(), key=lambda item: -item[1]["rss"])
+    workers_mb = [entry["rss"] / 2**20 for pid, entry in peaks if pid != process.pid]
+    coordinator = memory.peaks.get(process.pid, {"rss": 0})["rss"] / 2**20
+    return {
+        "command": " ".join(command[1:]),
+        "exit_code": process.returncode,
+        "wall_s": wall,
+        "peak_rss_worker_max_mb": max(workers_mb, default=float("nan")),
+        "peak_rss_coordinator_mb": coordinator,
+        "processes_seen": len(peaks),
+        # Max over every waited-for descendant so far (cumulative over the script).
+        "rusage_children_maxrss_mb": resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss
+        / 1024,
+        "tail": output.strip().splitlines()[-3:],
+    }
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--duration", type=float, default=40.0, help="t_f [s] (40)")
+    parser.add_argument("--scenario", default="case1", help="scenario name (case1)")
+    parser.add_argument("--controllers", default=",".join(CONTROLLERS),
+                        help="comma-separated subset of " + ",".join(CONTROLLERS))
+    parser.add_argument("--json", type=Path, metavar="FILE", help="write the figures")
+    parser.add_argument("--reproduce", action="store_true",
+                        help="also time reproduce --quick and the full reproduce")
+    parser.add_argument("--workers", type=int, help="reproduce's --workers")
+    parser.add_argument("--save-commands", type=Path, metavar="FILE",
+                        help="save each controller's commands (npz) to compare runs")
+    args = parser.parse_args(argv)
+
+    from drake_constrained.robot import load_arm
+    from drake_constrained.scenario import load_scenario
+
+    report = {"machine": machine(), "load_start": load_average(),
+              "duration_s": args.duration, "scenario": args.scenario}
+    print(f"machine: {report['machine']['nproc']} cores "
+          f"({report['machine']['usable_cores']} usable), {report['machine']['cpu_model']}")
+    print(f"load average at start: {report['load_start']}")
+    if report["load_start"][0] > LOAD_WARNING:
+        print(f"WARNING: load average {report['load_start'][0]:.2f} > {LOAD_WARNING}: "
+              "the figures are inflated by other processes", file=sys.stderr)
+
+    base = load_scenario(args.scenario).with_overrides({"duration": args.duration})
+    arm = load_arm(base.robot)
+    results, commands = {}, {}
+    bare = None
+    for kind in args.controllers.split(","):
+        scenario = base.with_overrides({"controller.kind": kind})
+        run = run_closed_loop(scenario, arm)
+        results[kind] = {**percentiles_ms(run["step_s"]), "steps": run["steps"],
+                         "fallback_steps": run["fallback_steps"],
+                         "advance_wall_s": run["advance_wall_s"],
+                         "overhead_per_step_ms": 1e3 * run["overhead_per_step_s"]}
+        commands[kind] = run["command"]
+        if kind == "diffik":
+            bare = percentiles_ms(bare_diffik(scenario, arm, run["theta"], run["t"]))
+            results["diffik_bare_call"] = bare
+    reference = results.get("diffik")
+    for figures in results.values():
+        if reference is not None:
+            figures["ratio_to_diffik_median"] = figures["median_ms"] / reference["median_ms"]
+        if bare is not None:
+            figures["ratio_to_bare_call_median"] = figures["median_ms"] / bare["median_ms"]
+    report["controllers"] = results
+
+    print(f"\ncase {args.scenario}, {args.duration:g} s, "
+          f"T = {base.period:g} s, alpha = {base.controller.alpha:g}")
+    print(f"{'controller':<18}{'median':>9}{'p95':>9}{'p99':>9}{'x diffik':>10}"
+          f"{'x bare':>9}{'sim ovh':>9}  [ms per step]")
+    for kind, figures in results.items():
+        overhead = figures.get("overhead_per_step_ms")
+        print(f"{kind:<18}{figures['median_ms']:9.3f}{figures['p95_ms']:9.3f}"
+              f"{figures['p99_ms']:9.3f}"
+              f"{figures.get('ratio_to_diffik_median', float('nan')):10.2f}"
+              f"{figures.get('ratio_to_bare_call_median', float('nan')):9.2f}"
+              + (f"{overhead:9.3f}" if overhead is not None else f"{'':9}"))
+
+    if args.save_commands:
+        np.savez(args.save_commands, **commands)
+
+    if args.reproduce:
+        report["reproduce"] = {}
+        for quick in (True, False):
+            name = "quick" if quick else "full"
+            print(f"\nreproduce {name} ...", flush=True)
+            figures = time_reproduce(quick, args.workers)
+            report["reproduce"][name] = figures
+            print(f"reproduce {name}: {figures['wall_s']:.1f} s wall, exit "
+                  f"{figures['exit_code']}, worker peak RSS "
+                  f"{figures['peak_rss_worker_max_mb']:.0f} MB, coordinator "
+                  f"{figures['peak_rss_coordinator_mb']:.0f} MB (ru_maxrss of children "
+                  f"{figures['rusage_children_maxrss_mb']:.0f} MB)")
+
+    report["load_end"] = load_average()
+    print(f"\nload average at end: {report['load_end']}")
+    if report["load_end"][0] > LOAD_WARNING:
+        print(f"WARNING: load average {report['load_end'][0]:.2f} > {LOAD_WARNING}",
+              file=sys.stderr)
+    if args.json:
+        args.json.parent.mkdir(parents=True, exist_ok=True)
+        args.json.write_text(json.dumps(report, indent=2) + "\n")
+        print(f"wrote {args.json}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
