@@ -57,11 +57,15 @@ from typing import NamedTuple
 
 import numpy as np
 
+from drake_constrained.errors import ValidationError
 from drake_constrained.results import write_json, write_npz
 from drake_constrained.scenario import Scenario, from_dict, to_dict
 
 #: Environment variable of the test-only fault hook (see the module docstring).
 TEST_FAULT_ENV = "DRAKE_CONSTRAINED_TEST_FAULT"
+
+#: How long to try to reach a dask scheduler [s].
+SCHEDULER_TIMEOUT_S = 15.0
 
 #: Sample rate of the arrays saved beside each record [Hz].
 SAVED_RATE_HZ = 20.0
@@ -230,7 +234,12 @@ class _Executors:
         if scheduler:
             from dask.distributed import Client
 
-            self.client = Client(scheduler)
+            try:
+                self.client = Client(scheduler, timeout=SCHEDULER_TIMEOUT_S)
+            except (OSError, TimeoutError, ValueError) as error:
+                raise ValidationError("--scheduler", scheduler, "the address of a running "
+                                      f"dask scheduler (could not connect: {error})"
+                                      ) from error
             threads = sum(self.client.nthreads().values()) or 1
             self.workers = workers or threads
         else:
