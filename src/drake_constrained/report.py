@@ -80,7 +80,8 @@ def _differences(case: dict, paper: dict, n_alphas: int) -> list[str]:
     d = np.asarray(case["p0_mm"]) - np.asarray(paper["p0_mm"])
     notes.append(
         f"**p(0)** differs by {_mm(d)} mm ({np.linalg.norm(d):.1f} mm in all): ours is "
-        "p_e(theta(0)) of the URDF model (Baxter's `right_gripper` frame), the paper's "
+        f"p_e(theta(0)) of the model (`{case['scenario'].robot.model}`, frame "
+        f"`{case['scenario'].robot.end_effector_frame}`), the paper's "
         "was read on the real robot (its calibration and end-effector offset). The "
         "desired path is defined around p(0) in both, so this shifts, not changes, the "
         "task.")
