@@ -195,3 +195,22 @@ def test_gradients_exactly_at_theta0_follow_the_kink_branch(kin, q0, kind):
     np.testing.assert_array_equal(by_branch[1].grad_w_r, by_branch[-1].grad_w_r)
     _, grad_r = finite_difference_gradients(kin, constraint, q0)
     np.testing.assert_allclose(by_branch[1].grad_w_r, grad_r, atol=1e-8, rtol=1e-5)
+
+
+@pytest.mark.parametrize("kind", KINDS)
+@pytest.mark.parametrize("which", [("w_k",), ("w_r",), ()])
+def test_which_skips_only_the_gradients_left_out(arm, kin, q0, kind, which):
+    constraint = make(kin, kind, q0)
+    for q in random_configurations(arm, 3, seed=31):
+        full = evaluate_indices(kin.at(q), constraint)
+        part = evaluate_indices(kin.at(q), constraint, which=which)
+        assert part.w_k == pytest.approx(full.w_k, rel=1e-13, abs=1e-300)
+        assert part.w_r == pytest.approx(full.w_r, rel=1e-13, abs=1e-300)
+        for name, got, want in (("w_k", part.grad_w_k, full.grad_w_k),
+                                ("w_r", part.grad_w_r, full.grad_w_r)):
+            if name in which:
+                np.testing.assert_allclose(got, want, rtol=1e-12, atol=1e-18)
+            else:
+                assert not got.any()
+    with pytest.raises(ValueError, match="which"):
+        evaluate_indices(kin.at(q0), constraint, which=("w_x",))

@@ -27,9 +27,9 @@ from typing import NamedTuple
 
 import numpy as np
 
-from drake_constrained._linalg import singular_values, svd
+from drake_constrained._linalg import singular_values, skew_stack, svd
 from drake_constrained.constraint import Constraint, null_space_basis
-from drake_constrained.kinematics import Configuration, position_jacobian_derivative
+from drake_constrained.kinematics import Configuration
 
 #: A singular value at or below this fraction of the largest counts as zero (a kink).
 KINK_TOLERANCE = 1e-9
@@ -87,14 +87,16 @@ _IDENTITIES: dict[int, np.ndarray] = {}
 
 def manipulability(J: np.ndarray) -> float:
     """Product of the singular values of J (= sqrt(det(J J^T)) for a wide J)."""
-    return float(np.prod(singular_values(J)))
+    w = 1.0
+    for value in singular_values(J).tolist():  # floats: r <= 3, no numpy call
+        w *= value
+    return w
 
 
-def _cofactors(sigma: np.ndarray) -> np.ndarray:
+def _cofactors(values: list[float]) -> np.ndarray:
     """prod_{j != i} sigma_j for each i, without dividing (exact at a zero).
 
     Plain floats: r <= 3 here, where numpy's per-call cost dominates."""
-    values = sigma.tolist()
     r = len(values)
     before = [1.0] * r
     after = [1.0] * r
@@ -106,16 +108,19 @@ def _cofactors(sigma: np.ndarray) -> np.ndarray:
 
 def _singular_value_weights(J: np.ndarray):
     """(sigma, cofactors, M) with M[i] = u_i v_i^T (r, rows, cols): d sigma_i is
-    the contraction of M[i] with dJ."""
+    the contraction of M[i] with dJ. sigma is a list of floats (descending)."""
     U, sigma, Vt = svd(J)
     M = U.T[:, :, None] * Vt[:, None, :]
-    return sigma, _cofactors(sigma), M
+    values = sigma.tolist()
+    return values, _cofactors(values), M
 
 
-def _combine(sigma: np.ndarray, cofactor: np.ndarray, dsigma: np.ndarray,
+def _combine(sigma: list[float], cofactor: np.ndarray, dsigma: np.ndarray,
              kink_branch: int) -> tuple[float, np.ndarray]:
     """w = prod sigma and its (sub)gradient from d sigma_i / d theta (r, n)."""
-    w = float(np.prod(sigma))
+    w = 1.0
+    for value in sigma:
+        w *= value
     if sigma[-1] <= KINK_TOLERANCE * max(sigma[0], 1e-300):
         one_sided = cofactor[-1] * dsigma[-1]
         if kink_branch == 0:
@@ -137,7 +142,7 @@ def manipulability_gradient(J: np.ndarray, dJ: np.ndarray, kink_branch: int = 1
     See the module docstring for ``kink_branch`` (+1, -1 or 0).
     """
     sigma, cofactor, M = _singular_value_weights(J)
-    r = sigma.size
+    r = len(sigma)
     # d sigma_i / d theta = u_i^T dJ v_i, for every theta at once: (r, n).
     dsigma = M.reshape(r, -1) @ dJ.reshape(-1, dJ.shape[-1])
     return _combine(sigma, cofactor, dsigma, kink_branch)
@@ -151,12 +156,20 @@ def w_r(cfg: Configuration, constraint: Constraint) -> float:
     return manipulability(constrained_jacobian(cfg, constraint).J_rp)
 
 
+#: What :func:`evaluate_indices` can be asked for (its ``which``).
+INDEX_NAMES = ("w_k", "w_r")
+
+
 def evaluate_indices(cfg: Configuration, constraint: Constraint, *,
                      kink_branch: int = 1,
-                     jacobian: ConstrainedJacobian | None = None) -> Indices:
+                     jacobian: ConstrainedJacobian | None = None,
+                     which: tuple[str, ...] = INDEX_NAMES) -> Indices:
     """Both indices and their gradients at ``cfg``.
 
     Pass ``jacobian`` when the caller already has :func:`constrained_jacobian`.
+    ``which`` names the gradients wanted (default both); an index left out still
+    has its value, and its gradient is returned as zeros (a caller that weighs it
+    by 0, e.g. the SQP at alpha = 0 or 1, skips its cost).
 
     Implementation: dw = sum_i c_i u_i^T dJ v_i is a contraction of dJ with
     M_i = u_i v_i^T, so the (3, n - m, n) dJ_rp and the (k, k - m, n) dN are never
@@ -165,32 +178,109 @@ def evaluate_indices(cfg: Configuration, constraint: Constraint, *,
         u^T dJ_rp,l v = <M1 N^T | M2, dJv_E[:, :, l]> - <A^+T J_E1^T M1 N^T, dA_l>
 
     (M1, M2: M's first k - m and last n - k columns; <,> the Frobenius product).
+    Every Jacobian derivative needed (of Jv_WE, J_kp and, for the holonomic
+    kinds, Jv_WC whose dA = D^T dJv_WC) comes from one batched product
+    [z_a]x [Jv_WE | J_kp | Jv_WC,1..k] and one gather (:func:`_derivative_gather`);
+    for w_r the two contractions are one product with stacked weights.
     """
+    for name in which:
+        if name not in INDEX_NAMES:
+            raise ValueError(f"which must name indices of {INDEX_NAMES}, not {name!r}")
+    want_k = "w_k" in which
+    want_r = "w_r" in which
     n, k, m = cfg.n, cfg.k, constraint.m
-    axes = cfg.axes_W
-    # w_k: J_kp depends on theta_1..k only.
-    J_kp = cfg.J_kp
-    sigma, cofactor, M = _singular_value_weights(J_kp)
-    r = sigma.size
-    dJ_kp = position_jacobian_derivative(J_kp, axes[:, :k])  # (3, k, k)
-    dsigma = np.zeros((r, n))
-    dsigma[:, :k] = M.reshape(r, 3 * k) @ dJ_kp.reshape(3 * k, k)
-    wk, grad_wk = _combine(sigma, cofactor, dsigma, kink_branch)
-
     cj = jacobian if jacobian is not None else constrained_jacobian(cfg, constraint)
+    J_kp = cfg.J_kp
+    if not (want_k or want_r):
+        zeros = np.zeros(n)
+        return Indices(w_k=manipulability(J_kp), w_r=manipulability(cj.J_rp),
+                       grad_w_k=zeros, grad_w_r=zeros.copy())
+    holonomic = constraint.holonomic
+    # All pair crosses z_a x J_b in one product; a zero column feeds the zero entries.
+    columns = np.zeros((3, n + 2 * k + 1))  # [Jv_WE | J_kp | Jv_WC[:, :k] | 0]
+    columns[:, :n] = cfg.Jv_WE
+    columns[:, n: n + k] = J_kp
+    columns[:, n + k: n + 2 * k] = cfg.Jv_WC[:, :k]
+    pairs = (skew_stack(cfg.axes_W) @ columns).reshape(-1)  # [a, x, b] flat
+    rows_r, gather = _derivative_gather(n, k, holonomic)
+    derivatives = pairs[gather]
+    # (3 * (n + k), n): rows x (n + k) + j: dJv_E[x, j, :] (j < n), then dJv_C[x, j - n, :].
+    D_r = derivatives[: rows_r * n].reshape(rows_r, n)
+    D_k = derivatives[rows_r * n:].reshape(3 * k, k)  # rows x k + j: dJ_kp[x, j, :]
+
+    if want_k:
+        sigma, cofactor, M = _singular_value_weights(J_kp)
+        r = len(sigma)
+        dsigma = np.zeros((r, n))
+        dsigma[:, :k] = M.reshape(r, 3 * k) @ D_k
+        wk, grad_wk = _combine(sigma, cofactor, dsigma, kink_branch)
+    else:
+        wk, grad_wk = manipulability(J_kp), np.zeros(n)
+
+    if not want_r:
+        return Indices(w_k=wk, w_r=manipulability(cj.J_rp), grad_w_k=grad_wk,
+                       grad_w_r=np.zeros(n))
     sigma, cofactor, M = _singular_value_weights(cj.J_rp)  # M: (r, 3, n - m)
-    r = sigma.size
-    Jv_E = cfg.Jv_WE
-    dJv_E = position_jacobian_derivative(Jv_E, axes)  # (3, n, n)
-    dA = constraint.jacobian_derivative(cfg)  # (m, k, n)
-    M_full = np.empty((r, 3, n))
-    M_full[:, :, :k] = M[:, :, : k - m] @ cj.N.T
-    M_full[:, :, k:] = M[:, :, k - m:]
-    B = (_pinv_transpose(cj.A) @ Jv_E[:, :k].T) @ M_full[:, :, :k]  # (r, m, k)
-    dsigma = (M_full.reshape(r, 3 * n) @ dJv_E.reshape(3 * n, n)
-              - B.reshape(r, m * k) @ dA.reshape(m * k, n))
+    r = len(sigma)
+    width = rows_r // 3  # n + k (holonomic) or n
+    weights = np.empty((r, 3, width))
+    weights[:, :, :k] = M[:, :, : k - m] @ cj.N.T
+    weights[:, :, k:n] = M[:, :, k - m:]
+    B = (_pinv_transpose(cj.A) @ cfg.Jv_WE[:, :k].T) @ weights[:, :, :k]  # (r, m, k)
+    if holonomic:
+        # <B, dA_l> = <D_W B, dJv_C[:, :, l]>: the C rows of D_r carry dJv_C.
+        weights[:, :, n:] = -(constraint.D_W @ B)
+        dsigma = weights.reshape(r, rows_r) @ D_r
+    else:
+        dA = constraint.jacobian_derivative(cfg)  # (m, k, n)
+        dsigma = (weights.reshape(r, rows_r) @ D_r
+                  - B.reshape(r, m * k) @ dA.reshape(m * k, n))
     wr, grad_wr = _combine(sigma, cofactor, dsigma, kink_branch)
     return Indices(w_k=wk, w_r=wr, grad_w_k=grad_wk, grad_w_r=grad_wr)
+
+
+def _derivative_gather(n: int, k: int, holonomic: bool) -> tuple[int, np.ndarray]:
+    """(rows of D_r, flat indices into the (n, 3, n + 2k + 1) pair crosses) that give
+    D_r (rows, n) then D_k (3k, k) in one gather, cached per (n, k, holonomic).
+
+    With P[a, :, b] = z_a x column b of [Jv_WE | J_kp | Jv_WC,1..k | 0],
+    d J[:, j] / d theta_l = z_min(j,l) x J_max(j,l) (kinematics module docstring),
+    and zero for the constraint point's l >= k.
+    """
+    key = (n, k, holonomic)
+    cached = _GATHER_CACHE.get(key)
+    if cached is not None:
+        return cached
+    stride = n + 2 * k + 1
+    zero = n + 2 * k  # the zero column
+
+    def flat(a, x, b):
+        return (a * 3 + x) * stride + b
+
+    width = n + k if holonomic else n
+    r_rows = []
+    for x in range(3):
+        for j in range(width):
+            row = []
+            for l in range(n):  # noqa: E741
+                lo, hi = min(j, l), max(j, l)
+                if j < n:
+                    row.append(flat(lo, x, hi))
+                elif l < k:
+                    jc = j - n
+                    row.append(flat(min(jc, l), x, n + k + max(jc, l)))
+                else:
+                    row.append(flat(0, x, zero))
+            r_rows.append(row)
+    k_rows = [[flat(min(j, l), x, n + max(j, l)) for l in range(k)]  # noqa: E741
+              for x in range(3) for j in range(k)]
+    gather = np.array([i for row in r_rows + k_rows for i in row], dtype=np.intp)
+    cached = (3 * width, gather)
+    _GATHER_CACHE[key] = cached
+    return cached
+
+
+_GATHER_CACHE: dict[tuple[int, int, bool], tuple[int, np.ndarray]] = {}
 
 
 def _pinv_transpose(A: np.ndarray) -> np.ndarray:
