@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import argparse
 import sys
+import time
 from pathlib import Path
 
 from drake_constrained.commands._scenario_args import (
@@ -16,6 +18,34 @@ def add_arguments(parser):
     parser.add_argument("--out", required=True, metavar="DIR", help="output folder")
     parser.add_argument("--no-plots", action="store_true", help="skip the figures")
     parser.add_argument("--quiet", action="store_true", help="no progress output")
+    view = parser.add_argument_group("visualisation (see docs/visualization.md)")
+    view.add_argument("--meshcat", action="store_true",
+                      help="live Meshcat view on localhost (prints the URL); at the end "
+                           "waits for Enter, or --meshcat-wait seconds")
+    view.add_argument("--meshcat-wait", type=_seconds, metavar="S",
+                      help="with --meshcat (implied): keep the server S seconds after "
+                           "the run instead of waiting for Enter")
+    view.add_argument("--html", metavar="FILE",
+                      help="record the run and save a self-contained HTML replay")
+
+
+def _seconds(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected seconds, got {text!r}") from None
+    if not value >= 0 or value == float("inf"):
+        raise argparse.ArgumentTypeError(f"expected finite seconds >= 0, got {text!r}")
+    return value
+
+
+def _wait_for_viewer(url: str, seconds: float | None) -> None:
+    """Keep the Meshcat server up: S seconds, or until Enter on a terminal."""
+    if seconds is not None:
+        print(f"Meshcat at {url} for {seconds:g} s", file=sys.stderr)
+        time.sleep(seconds)
+    elif sys.stdin.isatty():
+        input(f"Meshcat at {url}: press Enter to quit ")
 
 
 def run(args) -> int:
@@ -33,9 +63,23 @@ def run(args) -> int:
     def progress(fraction: float):
         print(f"\r{scenario.name}: {100 * fraction:5.1f} %", end="", file=sys.stderr)
 
-    result = simulate(scenario=scenario, arm=arm, progress=progress if show else None)
+    live = args.meshcat or args.meshcat_wait is not None
+    view = None
+    if live or args.html:
+        from drake_constrained.visualization import add_meshcat
+
+        # Recording also when live: the page gets replay controls after the run.
+        view = add_meshcat(record=True)
+        if live:
+            print(f"Meshcat: {view.meshcat.web_url()}", file=sys.stderr)
+    result = simulate(scenario=scenario, arm=arm, progress=progress if show else None,
+                      extras=[view] if view is not None else ())
     if show:
         print(file=sys.stderr)
+    if view is not None:
+        view.finish()
+        if args.html:
+            print(f"wrote {view.save_html(args.html)}")
     written = write_simulation(result, args.out, q_lower=arm.q_lower, q_upper=arm.q_upper,
                                plots=not args.no_plots)
     s = result.summary
@@ -45,4 +89,6 @@ def run(args) -> int:
           f"{s['constraint_violation_max']:.2e} ({s['constraint_violation_kind']}), "
           f"{s['solver_failures']} failed steps of {s['steps']}")
     print(f"wrote {written['summary'].parent}")
+    if live:
+        _wait_for_viewer(view.meshcat.web_url(), args.meshcat_wait)
     return 0
