@@ -34,7 +34,6 @@ scenario.
 from __future__ import annotations
 
 import math
-import os
 from pathlib import Path
 
 import numpy as np
@@ -317,13 +316,10 @@ class MeshcatView:
         return self.meshcat.StaticHtml()
 
     def save_html(self, path: str | Path) -> Path:
-        """Write :meth:`static_html` to ``path``, atomically, readable by all (0644)."""
-        from drake_constrained.results import _atomic
+        """Write :meth:`static_html` to ``path``, atomically."""
+        from drake_constrained.results import write_text
 
-        text = self.static_html()
-        written = _atomic(Path(path), lambda tmp: tmp.write_text(text, encoding="utf-8"))
-        os.chmod(written, 0o644)
-        return written
+        return write_text(path, self.static_html())
 
 
 def add_meshcat(meshcat: Meshcat | None = None, *, record: bool = False,
