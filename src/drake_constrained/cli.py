@@ -33,7 +33,8 @@ class _Parser(argparse.ArgumentParser):
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = _Parser(prog="drake-constrained", description=__doc__.splitlines()[0])
+    parser = _Parser(prog="drake-constrained",
+                     description="Redundant-arm tracking under a holonomic constraint, on Drake.")
     sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
     for name, (module_name, help_text) in COMMANDS.items():
         try:
