@@ -67,6 +67,9 @@ TEST_FAULT_ENV = "DRAKE_CONSTRAINED_TEST_FAULT"
 #: How long to try to reach a dask scheduler [s].
 SCHEDULER_TIMEOUT_S = 15.0
 
+#: How long to wait for the other runs of a broken pool to settle [s].
+BROKEN_POOL_GRACE_S = 30.0
+
 #: Sample rate of the arrays saved beside each record [Hz].
 SAVED_RATE_HZ = 20.0
 
@@ -386,8 +389,8 @@ def run_sweep(runs: Sequence[Run], directory: str | Path, *, workers: int | None
                 # Every run in flight went down with the pool: retry each alone.
                 for future, run in list(in_flight.items()):
                     try:
-                        finish(future.result())
-                    except Exception:
+                        finish(future.result(timeout=BROKEN_POOL_GRACE_S))
+                    except Exception:  # BrokenProcessPool, or never settled
                         suspects.append(run)
                 in_flight.clear()
                 executors.stop(now=True)
