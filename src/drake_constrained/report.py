@@ -144,9 +144,22 @@ def _differences(case: dict, paper: dict, n_alphas: int) -> list[str]:
         notes.append(text)
     kinematic = [e for e in s["kinematic"] if e["dominated"] is not None]
     not_dominated = [e for e in kinematic if not e["dominated"]]
+    rows = case.get("rows", [])
+    sqp_all = next((r for r in rows if r["method"] == "sqp" and r["variant"].startswith("all")),
+                   None)
+    kin_rows = [r for r in rows if r["method"] == "kinematic"
+                and r["tracking_error_rms_m"] is not None]
+    slack = ""
+    if sqp_all and sqp_all["tracking_error_rms_m"] is not None and kin_rows:
+        slack = (f" Part of the price: the SQP runs use their tracking tube (median error RMS "
+                 f"{1e3 * sqp_all['tracking_error_rms_m']:.3f} mm, max "
+                 f"{1e3 * sqp_all['tracking_error_max_m']:.3f} mm over the alphas; "
+                 f"delta = {1e3 * case['scenario'].controller.delta:g} mm per axis, a "
+                 "setting the paper does not give) where kinematic control tracks to "
+                 f"{1e3 * max(r['tracking_error_max_m'] for r in kin_rows):.3f} mm max.")
     if kinematic and not not_dominated:
         notes.append(f"**Kinematic control**: all {len(kinematic)} Table 2 points are "
-                     "dominated by SQP runs, as in the paper.")
+                     "dominated by SQP runs, as in the paper." + slack)
     elif kinematic:
         best_k = max(e["W_k"] for e in ok)
         best_r = max(e["W_r"] for e in ok)
