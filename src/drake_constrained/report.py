@@ -240,7 +240,6 @@ def report_markdown(*, cases: dict, maps: dict, paper: dict, quick: bool, n_alph
 
 def write_report(path: Path, **kwargs) -> Path:
     """Write :func:`report_markdown` to ``path`` atomically."""
-    from drake_constrained.results import _atomic
+    from drake_constrained.results import write_text
 
-    text = report_markdown(**kwargs)
-    return _atomic(Path(path), lambda tmp: tmp.write_text(text))
+    return write_text(path, report_markdown(**kwargs))

@@ -139,10 +139,9 @@ def comparison_markdown(rows: list[dict], title: str) -> str:
 
 
 def _write_markdown(path: Path, rows: list[dict], title: str) -> Path:
-    from drake_constrained.results import _atomic
+    from drake_constrained.results import write_text
 
-    text = comparison_markdown(rows, title)
-    return _atomic(path, lambda tmp: tmp.write_text(text))
+    return write_text(path, comparison_markdown(rows, title))
 
 
 def describe(summary: dict) -> str:
