@@ -146,55 +146,57 @@ class Kinematics:
         self._jacobian_wrt = JacobianWrtVariable.kV
         self._k = arm.k
         self._last: Configuration | None = None
+        self._last_key = b""
 
     def _arm_columns(self, J: np.ndarray) -> np.ndarray:
         return J[:, self._v_indices] if self._select else J
 
     def at(self, q: np.ndarray) -> Configuration:
-        """The configuration at ``q`` [rad] (cached: the same q returns the same object)."""
+        """The configuration at ``q`` [rad] (cached: the same q returns the same object).
+
+        The cache compares the bytes of q (bitwise-equal inputs give equal outputs).
+        This runs several times per solver iterate, so it is written for the
+        interpreter: few attribute look-ups and a :class:`Configuration` built
+        without the frozen dataclass's per-field ``__setattr__``.
+        """
         q = np.array(q, dtype=float)
+        key = q.tobytes()
         last = self._last
-        if last is not None and last.q.shape == q.shape and (last.q == q).all():
+        if last is not None and key == self._last_key:
             return last
         plant, ctx = self._plant, self._context
         plant.SetPositions(ctx, q if self._q_is_arm else self.arm.full_positions(q))
-        W = self._frame_W
+        W, w, zero = self._frame_W, self._jacobian_wrt, self._zero
+        frame_K = self._frame_K
         X_WE = plant.CalcRelativeTransform(ctx, W, self._frame_E)
-        X_WK = plant.CalcRelativeTransform(ctx, W, self._frame_K)
-        w = self._jacobian_wrt
-        J_E = self._arm_columns(
-            plant.CalcJacobianSpatialVelocity(ctx, w, self._frame_E, self._zero, W, W)
-        )
-        J_K = self._arm_columns(
-            plant.CalcJacobianSpatialVelocity(ctx, w, self._frame_K, self._zero, W, W)
-        )
+        X_WK = plant.CalcRelativeTransform(ctx, W, frame_K)
+        J_E = plant.CalcJacobianSpatialVelocity(ctx, w, self._frame_E, zero, W, W)
+        J_K = plant.CalcJacobianSpatialVelocity(ctx, w, frame_K, zero, W, W)
         # C is fixed on link k at p_KC: Drake's Jacobian of that point of F_k gives
         # v_C = v_K + omega_K x p_KC (one cached-kinematics call, ~1 us).
-        J_C = self._arm_columns(
-            plant.CalcJacobianSpatialVelocity(ctx, w, self._frame_K, self._p_KC, W, W)
-        )
+        J_C = plant.CalcJacobianSpatialVelocity(ctx, w, frame_K, self._p_KC, W, W)
+        if self._select:
+            J_E, J_K, J_C = (self._arm_columns(J) for J in (J_E, J_K, J_C))
         R_WK = X_WK.rotation().matrix()
         p_WK = X_WK.translation()
-        p_KC_W = R_WK @ self._p_KC
-        Jw_WK = J_K[:3]
-        Jv_WK = J_K[3:]
-        Jv_WC = J_C[3:]
-        cfg = Configuration(
+        cfg = object.__new__(Configuration)
+        cfg.__dict__.update(
             q=q,
             k=self._k,
             p_WE=X_WE.translation(),
             R_WE=X_WE.rotation().matrix(),
             p_WK=p_WK,
             R_WK=R_WK,
-            p_WC=p_WK + p_KC_W,
+            p_WC=p_WK + R_WK @ self._p_KC,
             R_WC=R_WK,
             Jv_WE=J_E[3:],
             Jw_WE=J_E[:3],
-            Jv_WK=Jv_WK,
-            Jv_WC=Jv_WC,
-            Jw_WC=Jw_WK,
+            Jv_WK=J_K[3:],
+            Jv_WC=J_C[3:],
+            Jw_WC=J_K[:3],
         )
         self._last = cfg
+        self._last_key = key
         return cfg
 
 

@@ -131,6 +131,9 @@ class _StepData:
     theta: np.ndarray
     #: (theta~ as bytes, value, gradient in x) of the last AutoDiff evaluation.
     objective: tuple | None = None
+    #: (theta~ as bytes, rows, gradient in x) of the constraint rows' last AutoDiff
+    #: evaluation in this step (they also depend on theta(t): cleared per step).
+    rows: tuple | None = None
 
 
 class SqpController(ControllerSystem):
@@ -187,6 +190,9 @@ class SqpController(ControllerSystem):
         self._weight_k = -self.objective_scale * self.alpha / self.index_scales[0]
         self._weight_r = (-self.objective_scale * (1.0 - self.alpha)
                           / self.index_scales[1])
+        # Only the gradients with a nonzero weight (alpha = 0 or 1 skips one).
+        self._wanted = tuple(name for name, weight in (("w_k", self._weight_k),
+                                                       ("w_r", self._weight_r)) if weight)
 
         self._step = _StepData(theta=problem.q0.copy())
         prog = MathematicalProgram()
@@ -262,7 +268,7 @@ class SqpController(ControllerSystem):
         else:
             cfg = problem.kinematics.at(theta)
             ind = evaluate_indices(cfg, problem.constraint,
-                                   kink_branch=self.kink_branch)
+                                   kink_branch=self.kink_branch, which=self._wanted)
             value = self._weight_k * ind.w_k + self._weight_r * ind.w_r
             grad_x = self.period * (self._weight_k * ind.grad_w_k
                                     + self._weight_r * ind.grad_w_r)
@@ -272,6 +278,12 @@ class SqpController(ControllerSystem):
     def _constraint_rows(self, x):
         """[p_e(theta~) (3) [m]; (40) (m)]: f(theta~) [m] or A(theta~) x_1..k [m/s]."""
         theta, dx = self._theta_tilde(x)
+        if dx is not None:
+            # SNOPT evaluates the accepted point again at the end of a solve.
+            key = theta.tobytes()
+            memo = self._step.rows
+            if memo is not None and memo[0] == key:
+                return InitializeAutoDiff(memo[1], memo[2] @ dx)
         problem = self.problem
         constraint = problem.constraint
         cfg = problem.kinematics.at(theta)
@@ -296,6 +308,7 @@ class SqpController(ControllerSystem):
             dA = constraint.jacobian_derivative(cfg)  # (m, k, n)
             gradient[3:, :k] = A
             gradient[3:] += T * np.einsum("mbn,b->mn", dA, x_value, optimize=False)
+        self._step.rows = (key, values, gradient)
         return InitializeAutoDiff(values, gradient @ dx)
 
     # --- one step ------------------------------------------------------------------
@@ -312,6 +325,7 @@ class SqpController(ControllerSystem):
         if t <= 0.0:
             self._guess[:] = 0.0  # a fresh run: no previous solution to start from
         self._step.theta = theta
+        self._step.rows = None
         self._lower_rows[:3] = p_d_next - self.delta
         self._upper_rows[:3] = p_d_next + self.delta
         rows = self._rows.evaluator()
