@@ -119,8 +119,11 @@ def build_diagram(scenario: Scenario, *, arm: Arm | None = None,
         builder.Connect(source.GetOutputPort(name), controller.GetInputPort(name))
     builder.Connect(loop.theta, controller.GetInputPort("theta"))
     builder.Connect(controller.GetOutputPort("theta_dot_d"), loop.theta_dot_d)
-    monitor_problem = ControlProblem.create(arm, scenario.constraint, scenario.q0)
-    monitor = builder.AddSystem(Monitor(monitor_problem))
+    # The monitor shares the controller's kinematics: it evaluates theta(t_n) when
+    # the loggers publish at the end of a step, and the controllers that read the
+    # kinematics at theta itself (all but the SQP) then get that configuration from
+    # the cache at the update that starts the next step.
+    monitor = builder.AddSystem(Monitor(problem))
     builder.Connect(loop.theta, monitor.GetInputPort("theta"))
     builder.Connect(source.GetOutputPort("p_d"), monitor.GetInputPort("p_d"))
     loggers = {
