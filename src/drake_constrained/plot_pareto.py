@@ -66,8 +66,9 @@ def plot_front(summary: dict, path: Path | str, title: str = "") -> Path:
     runs = summary.get("runs", [])
     x, y, _ = _xy(runs, lambda e: not e["non_dominated"])
     if x:
-        ax.scatter(x, y, s=18, color="tab:blue", label=f"SQP dominated ({len(x)})",
-                   zorder=2)
+        # Drawn over the front: near-ties would hide them under the red points.
+        ax.scatter(x, y, s=12, color="tab:blue", label=f"SQP dominated ({len(x)})",
+                   zorder=6)
     x, y, front = _xy(runs, lambda e: e["non_dominated"])
     if x:
         ax.scatter(x, y, s=26, color="red", label=f"SQP non-dominated ({len(x)})",
