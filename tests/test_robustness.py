@@ -162,8 +162,8 @@ def documented_fallback(kind: str, result, step: int, arm) -> np.ndarray:
     """The fallback command their docstrings describe, recomputed from the logs.
 
     Both start from the kinematic law with K_k = K_r = 0 and the scenario's K_p.
-    sqp clips it to the box (41, 42); qp first scales it uniformly into the speed
-    box, then clips it to the joint-limit box.
+    Both scale it by one factor into the speed bound (qp's bound also takes the
+    model's speed limits), then clip it to the joint-limit box.
     """
     from drake_constrained.simulation import make_path
 
@@ -175,9 +175,8 @@ def documented_fallback(kind: str, result, step: int, arm) -> np.ndarray:
     command = law.command(theta, result.p_d[step], p_d_dot)
     v = scenario.controller.velocity_bound
     if kind == "qp":
-        speed = np.minimum(v, arm.v_max)
-        command = command / max(1.0, float(np.max(np.abs(command) / speed)))
-        v = speed
+        v = np.minimum(v, arm.v_max)
+    command = command / max(1.0, float(np.max(np.abs(command) / v)))
     lower = np.maximum(-v, (arm.q_lower - theta) / T)
     upper = np.minimum(v, (arm.q_upper - theta) / T)
     return np.minimum(np.maximum(command, lower), upper)
@@ -223,8 +222,6 @@ def test_a_tiny_delta_alone_is_not_infeasible(kind):
         assert 1e-8 < s["tracking_error_max_axis_m"] < 1e-4
 
 
-@pytest.mark.xfail(strict=True, reason="SqpController's fallback clips each joint to "
-                   "the box, which breaks A x = -k_c f; the QP's scales uniformly first")
 def test_sqp_fallback_keeps_the_constraint_out_of_reach():
     result = run({"controller.kind": optimiser("sqp"), **OUT_OF_REACH}, 0.5)
     assert result.summary["solver_failures"] > 0

@@ -85,6 +85,24 @@ class KinematicController(ControllerSystem):
             z += mu - J_pinv @ (J @ mu)
         return theta_c + cj.S @ z
 
+    def bounded_command(self, theta: np.ndarray, p_d: np.ndarray, p_d_dot: np.ndarray,
+                        speed_limit, lower: np.ndarray, upper: np.ndarray) -> np.ndarray:
+        """:meth:`command` brought inside a step's bounds: the fallback of the solvers.
+
+        First scaled by one common factor into |theta_dot_i| <= speed_limit [rad/s]
+        (a common factor keeps the direction of the task and A theta_dot = -k_c f
+        up to that factor; clipping each joint alone would leave the constraint),
+        then clipped to the step's box [lower, upper] [rad/s] (joint limits).
+        Zero when the command is not finite (a singular configuration).
+        """
+        command = self.command(theta, p_d, p_d_dot)
+        if not np.all(np.isfinite(command)):
+            return np.zeros_like(command)
+        peak = np.max(np.abs(command) / speed_limit)
+        if peak > 1.0:
+            command = command / peak
+        return np.minimum(np.maximum(command, lower), upper)
+
     @classmethod
     def from_settings(cls, problem: ControlProblem, period: float, settings
                       ) -> KinematicController:

@@ -288,11 +288,7 @@ class QpController(ControllerSystem):
 
     def _fall_back(self, theta, p_d, p_d_dot, lo, hi, code: int) -> StepResult:
         """The kinematic command (K_k = K_r = 0) brought inside the bounds."""
-        command = self._fallback.command(theta, p_d, p_d_dot)
-        peak = np.max(np.abs(command) / self.speed_limit)
-        if peak > 1.0:
-            command = command / peak
-        command = np.minimum(np.maximum(command, lo), hi)
+        command = self._fallback.bounded_command(theta, p_d, p_d_dot, self.speed_limit, lo, hi)
         return StepResult(command, StepStatus.FALLBACK, code)
 
     @classmethod

@@ -43,10 +43,12 @@ Failure handling (fallback). When ``result.is_success()`` is false (infeasible,
 iteration limit, numerical trouble) the step returns
 ``StepResult(theta_dot, StepStatus.FALLBACK, solver_code)`` where theta_dot is the
 constrained-Jacobian kinematic command with K_k = K_r = 0 and this scenario's K_p
-(:meth:`KinematicController.command`: tracks p_d, keeps A theta_dot = -k_c f),
-clipped to this step's box (41, 42), so it never exceeds the speed bound nor
-steps past a joint limit. ``solver_code`` is SNOPT's ``info`` or IPOPT's
-``status`` (their own codes), else the ``SolutionResult`` as an int. The warm
+(:meth:`KinematicController.bounded_command`: tracks p_d, keeps A theta_dot =
+-k_c f), scaled by one factor into the speed bound (42) and then clipped to the
+joint-limit box (41), so it never exceeds the speed bound nor steps past a joint
+limit, and leaves the constraint only where a joint limit cuts it.
+``solver_code`` is SNOPT's ``info`` or IPOPT's ``status`` (their own codes), else
+the ``SolutionResult`` as an int. The warm
 start for the next step is then the fallback command.
 """
 
@@ -340,9 +342,8 @@ class SqpController(ControllerSystem):
         if result.is_success() and np.all(np.isfinite(x)):
             self._guess = x
             return StepResult(x, StepStatus.OK, code)
-        command = np.clip(self._fallback.command(theta, p_d, p_d_dot), lower, upper)
-        if not np.all(np.isfinite(command)):
-            command = np.zeros_like(theta)
+        command = self._fallback.bounded_command(theta, p_d, p_d_dot, self.velocity_bound,
+                                                 lower, upper)
         self._guess = command
         return StepResult(command, StepStatus.FALLBACK, code)
 
