@@ -205,3 +205,13 @@ def test_a_real_dask_cluster_runs_the_sweep_through_scheduler(tmp_path):
     summary = read_json(remote / "pareto.json")
     assert [e["status"] for e in summary["runs"]] == ["ok"] * 3
     assert summary == read_json(local / "pareto.json")
+
+
+def test_the_result_does_not_depend_on_the_number_of_workers(tmp_path):
+    one, two = tmp_path / "one", tmp_path / "two"
+    assert cli_run(pareto_args(one, "--workers", "1")) == 0  # the last --workers wins
+    assert cli_run(pareto_args(two, "--workers", "2")) == 0
+    assert read_json(one / "pareto.json") == read_json(two / "pareto.json")
+    # And the two sweeps really ran on one and on two worker processes.
+    assert len({r["worker"]["pid"] for r in all_records_parse(one)}) == 1
+    assert len({r["worker"]["pid"] for r in all_records_parse(two)}) == 2
