@@ -254,3 +254,32 @@ def comparison_rows(runs: Sequence[Run], records: dict[str, dict]) -> list[dict]
         else:
             rows.append(_row(method, "", [records.get(r.id) for r in chosen]))
     return rows
+
+
+def paired_by_alpha(runs: Sequence[Run], records: dict[str, dict], first: str = "sqp",
+                    second: str = "qp") -> list[dict]:
+    """Two swept methods point by point at equal alpha (both finished, else skipped).
+
+    Each entry: ``alpha``, ``W_k``/``W_r`` of each [m^3 s], ``dW_k``/``dW_r`` the
+    second's relative difference to the first's, and each one's median step [ms].
+    """
+
+    def by_alpha(method: str) -> dict[float, dict]:
+        return {r.label["alpha"]: records[r.id]["summary"] for r in runs
+                if r.label["method"] == method and records.get(r.id, {}).get("summary")
+                and records[r.id].get("status") != STATUS_FAILED}
+
+    a, b = by_alpha(first), by_alpha(second)
+    pairs = []
+    for alpha in sorted(set(a) & set(b)):
+        sa, sb = a[alpha], b[alpha]
+        pairs.append({
+            "alpha": alpha,
+            f"{first}_W_k": sa["W_k"], f"{second}_W_k": sb["W_k"],
+            f"{first}_W_r": sa["W_r"], f"{second}_W_r": sb["W_r"],
+            "dW_k": (sb["W_k"] - sa["W_k"]) / sa["W_k"] if sa["W_k"] else None,
+            "dW_r": (sb["W_r"] - sa["W_r"]) / sa["W_r"] if sa["W_r"] else None,
+            f"{first}_step_ms_median": sa["solve_time_ms_median"],
+            f"{second}_step_ms_median": sb["solve_time_ms_median"],
+        })
+    return pairs

@@ -93,17 +93,19 @@ def write_study(out: Path, runs, records: dict, settings: dict, title: str) -> S
     from drake_constrained.study import (
         COMPARISON_FIELDS,
         comparison_rows,
+        paired_by_alpha,
         pareto_summary,
     )
 
     out.mkdir(parents=True, exist_ok=True)
     summary = pareto_summary(runs, records, settings)
     rows = comparison_rows(runs, records)
+    pairs = paired_by_alpha(runs, records)
     paths = [write_json(out / "pareto.json", summary),
              plot_front(summary, out / "pareto.png", title),
              write_json(out / "comparison.json", {"rows": rows, "units": COMPARISON_FIELDS,
-                                                  "settings": settings})]
-    paths.append(_write_markdown(out / "comparison.md", rows, title))
+                                                  "sqp_vs_qp": pairs, "settings": settings})]
+    paths.append(_write_markdown(out / "comparison.md", rows, title, pairs))
     return StudyFiles(summary, rows, paths)
 
 
@@ -111,8 +113,8 @@ def _fmt(value, scale: float = 1.0, spec: str = ".3f") -> str:
     return "—" if value is None else format(value * scale, spec)
 
 
-def comparison_markdown(rows: list[dict], title: str) -> str:
-    """``comparison.md``: the rows as a Markdown table."""
+def comparison_markdown(rows: list[dict], title: str, pairs: list[dict] = ()) -> str:
+    """``comparison.md``: the rows as a Markdown table, then SQP and QP at equal alpha."""
     lines = [f"# Comparison of methods: {title}", "",
              "W in m^3 s; tracking error |p_d - p_e| in mm; constraint violation max "
              "|f| in mm (plane/point kinds) or m/s (body); solve time per control step "
@@ -131,6 +133,17 @@ def comparison_markdown(rows: list[dict], title: str) -> str:
             f"{_fmt(row['solve_time_ms_median'], 1, '.2f')} | "
             f"{_fmt(row['solve_time_ms_p95'], 1, '.2f')} | "
             f"{_fmt(row['solver_failures'], 1, '.0f')} | {row['runs_failed']}/{row['runs']} |")
+    if pairs:
+        lines += ["", "## SQP and QP at equal alpha (the same run of the sweep)", "",
+                  "| alpha | SQP W_k | QP W_k | QP/SQP - 1 | SQP W_r | QP W_r | QP/SQP - 1 | "
+                  "SQP step median [ms] | QP step median [ms] |",
+                  "|---|---|---|---|---|---|---|---|---|"]
+        for p in pairs:
+            lines.append(
+                f"| {p['alpha']:g} | {p['sqp_W_k']:.4e} | {p['qp_W_k']:.4e} | "
+                f"{_fmt(p['dW_k'], 1, '+.2e')} | {p['sqp_W_r']:.4f} | {p['qp_W_r']:.4f} | "
+                f"{_fmt(p['dW_r'], 1, '+.2e')} | {p['sqp_step_ms_median']:.2f} | "
+                f"{p['qp_step_ms_median']:.2f} |")
     errors = [row for row in rows if row.get("error")]
     if errors:
         lines += ["", "Failed runs (first error per row):", ""]
@@ -138,10 +151,11 @@ def comparison_markdown(rows: list[dict], title: str) -> str:
     return "\n".join(lines) + "\n"
 
 
-def _write_markdown(path: Path, rows: list[dict], title: str) -> Path:
+def _write_markdown(path: Path, rows: list[dict], title: str, pairs: list[dict] = ()
+                    ) -> Path:
     from drake_constrained.results import write_text
 
-    return write_text(path, comparison_markdown(rows, title))
+    return write_text(path, comparison_markdown(rows, title, pairs))
 
 
 def describe(summary: dict) -> str:
