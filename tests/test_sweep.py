@@ -135,9 +135,12 @@ def test_a_changed_setting_is_not_mixed_with_old_results(tmp_path):
 
 
 def _start_cli(out: Path, **kwargs) -> subprocess.Popen:
+    """The sweep in its own process group; every SQP run made 1 s slower, so that a
+    signal sent after the first records lands before the last (on any machine)."""
     args = pareto_args(out, **kwargs)
+    env = {**os.environ, TEST_FAULT_ENV: "slow:method=sqp"}
     return subprocess.Popen(CLI + args, start_new_session=True, stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, text=True)
+                            stderr=subprocess.PIPE, text=True, env=env)
 
 
 def _wait_for_records(out: Path, count: int, process: subprocess.Popen, timeout=120.0):

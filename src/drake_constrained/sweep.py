@@ -32,9 +32,10 @@ the pending runs are cancelled, the worker processes stopped and the interrupt
 re-raised (the CLI exits 130); finished runs are already on disk.
 
 Test hook (not for users): the environment variable ``DRAKE_CONSTRAINED_TEST_FAULT``
-= ``ACTION:KEY=VALUE[,...]`` with ACTION ``kill`` or ``raise`` makes the worker
-SIGKILL itself, or raise, in each run whose label has ``KEY == VALUE`` (numbers
-compared as numbers), e.g. ``kill:alpha=0.5,raise:experiment=2``.
+= ``ACTION:KEY=VALUE[,...]`` with ACTION ``kill``, ``raise`` or ``slow`` makes the
+worker SIGKILL itself, raise, or sleep 1 s first, in each run whose label has
+``KEY == VALUE`` (numbers compared as numbers), e.g.
+``kill:alpha=0.5,raise:experiment=2``.
 """
 
 from __future__ import annotations
@@ -192,6 +193,8 @@ def _test_fault(label: dict) -> None:
             os.kill(os.getpid(), signal.SIGKILL)
         if action == "raise":
             raise RuntimeError(f"test fault: raise at {key}={value}")
+        if action == "slow":
+            time.sleep(1.0)  # so that a signal sent mid-sweep lands mid-sweep
 
 
 def execute(rid: str, settings: dict, label: dict) -> dict:
