@@ -45,11 +45,14 @@ def time_series(result):
     """Tracking error, w_k, w_r, constraint error and joint angles against time."""
     t = result.t
     fig, axes = plt.subplots(5, 1, figsize=(8, 12), sharex=True)
-    err = 1e3 * np.linalg.norm(result.p_d - result.p_e, axis=1)
-    axes[0].plot(t, err, "r")
-    axes[0].axhline(1e3 * result.scenario.controller.delta, color="grey", ls=":",
-                    label="tube delta (sqp, qp)")
-    axes[0].set_ylabel("|p_d - p_e| [mm]")
+    e = result.p_d - result.p_e
+    axes[0].plot(t, 1e3 * np.linalg.norm(e, axis=1), "r", lw=1.0, label="|p_d - p_e|")
+    axes[0].plot(t, 1e3 * np.abs(e).max(axis=1), "b", lw=0.8,
+                 label="largest axis |p_d,i - p_e,i|")
+    if result.scenario.controller.kind in ("sqp", "qp"):
+        axes[0].axhline(1e3 * result.scenario.controller.delta, color="grey", ls=":",
+                        label="tube delta, per axis")
+    axes[0].set_ylabel("tracking error [mm]")
     axes[0].legend(loc="upper right", fontsize=8)
     axes[1].plot(t, 1e3 * result.w_k, "C0")
     axes[1].set_ylabel("w_k x 10^3 [m^3]")
