@@ -61,17 +61,27 @@ class Indices(NamedTuple):
 
 
 def constrained_jacobian(cfg: Configuration, constraint: Constraint) -> ConstrainedJacobian:
-    A = constraint.jacobian(cfg)
-    N = null_space_basis(A)
+    A, N, J_rp = _constrained_parts(cfg, constraint)
     k, n, m = cfg.k, cfg.n, constraint.m
     S = np.zeros((n, n - m))
     S[:k, : k - m] = N
     S[k:, k - m:] = _identity(n - k)
-    # J_rp = Jv_WE S without the product by the identity block.
-    J_rp = np.empty((3, n - m))
-    J_rp[:, : k - m] = cfg.Jv_WE[:, :k] @ N
-    J_rp[:, k - m:] = cfg.Jv_WE[:, k:]
     return ConstrainedJacobian(A=A, N=N, S=S, J_rp=J_rp)
+
+
+def _constrained_parts(cfg: Configuration, constraint: Constraint
+                       ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(A, N, J_rp) of :func:`constrained_jacobian` without S (which
+    :func:`evaluate_indices` does not read)."""
+    A = constraint.jacobian(cfg)
+    N = null_space_basis(A)
+    k = cfg.k
+    Jv_WE = cfg.Jv_WE
+    # J_rp = Jv_WE S without the product by the identity block.
+    J_rp = np.empty((3, Jv_WE.shape[1] - constraint.m))
+    J_rp[:, : k - constraint.m] = Jv_WE[:, :k] @ N
+    J_rp[:, k - constraint.m:] = Jv_WE[:, k:]
+    return A, N, J_rp
 
 
 def _identity(size: int) -> np.ndarray:
@@ -98,6 +108,9 @@ def _cofactors(values: list[float]) -> np.ndarray:
 
     Plain floats: r <= 3 here, where numpy's per-call cost dominates."""
     r = len(values)
+    if r == 3:  # the usual case (3-row Jacobians): the same products, unrolled
+        s0, s1, s2 = values
+        return np.array([s2 * s1, s0 * s2, s0 * s1])
     before = [1.0] * r
     after = [1.0] * r
     for i in range(1, r):
@@ -189,11 +202,14 @@ def evaluate_indices(cfg: Configuration, constraint: Constraint, *,
     want_k = "w_k" in which
     want_r = "w_r" in which
     n, k, m = cfg.n, cfg.k, constraint.m
-    cj = jacobian if jacobian is not None else constrained_jacobian(cfg, constraint)
+    if jacobian is not None:
+        A, N, J_rp = jacobian.A, jacobian.N, jacobian.J_rp
+    else:
+        A, N, J_rp = _constrained_parts(cfg, constraint)
     J_kp = cfg.J_kp
     if not (want_k or want_r):
         zeros = np.zeros(n)
-        return Indices(w_k=manipulability(J_kp), w_r=manipulability(cj.J_rp),
+        return Indices(w_k=manipulability(J_kp), w_r=manipulability(J_rp),
                        grad_w_k=zeros, grad_w_r=zeros.copy())
     holonomic = constraint.holonomic
     # All pair crosses z_a x J_b in one product; a zero column feeds the zero entries.
@@ -218,15 +234,15 @@ def evaluate_indices(cfg: Configuration, constraint: Constraint, *,
         wk, grad_wk = manipulability(J_kp), np.zeros(n)
 
     if not want_r:
-        return Indices(w_k=wk, w_r=manipulability(cj.J_rp), grad_w_k=grad_wk,
+        return Indices(w_k=wk, w_r=manipulability(J_rp), grad_w_k=grad_wk,
                        grad_w_r=np.zeros(n))
-    sigma, cofactor, M = _singular_value_weights(cj.J_rp)  # M: (r, 3, n - m)
+    sigma, cofactor, M = _singular_value_weights(J_rp)  # M: (r, 3, n - m)
     r = len(sigma)
     width = rows_r // 3  # n + k (holonomic) or n
     weights = np.empty((r, 3, width))
-    weights[:, :, :k] = M[:, :, : k - m] @ cj.N.T
+    weights[:, :, :k] = M[:, :, : k - m] @ N.T
     weights[:, :, k:n] = M[:, :, k - m:]
-    B = (_pinv_transpose(cj.A) @ cfg.Jv_WE[:, :k].T) @ weights[:, :, :k]  # (r, m, k)
+    B = (_pinv_transpose(A) @ cfg.Jv_WE[:, :k].T) @ weights[:, :, :k]  # (r, m, k)
     if holonomic:
         # <B, dA_l> = <D_W B, dJv_C[:, :, l]>: the C rows of D_r carry dJv_C.
         weights[:, :, n:] = -(constraint.D_W @ B)

@@ -103,6 +103,10 @@ W_K_REFERENCE = 1.64e-4
 #:   costs n extra evaluations per solve.
 #: - Iteration limits: a warm-started step converges in a few majors; the limits
 #:   only bound the time of a step that will fail anyway (then the fallback).
+#: - "Major print level" / "Minor print level" 0: SNOPT formats its iteration log
+#:   even though Drake opens no print file; at 0 it does not. Output only: the
+#:   commands are bit-for-bit the same (case I and II, alpha 0, 0.5, 1), and a
+#:   cold 7-variable solve takes 1.41 ms instead of 1.58 (``benchmarks/README.md``).
 SNOPT_OPTIONS: dict[str, float | int] = {
     "Major feasibility tolerance": 1e-9,
     "Major optimality tolerance": 1e-6,
@@ -110,6 +114,8 @@ SNOPT_OPTIONS: dict[str, float | int] = {
     "Verify level": -1,
     "Major iterations limit": 200,
     "Iterations limit": 2000,
+    "Major print level": 0,
+    "Minor print level": 0,
 }
 
 #: IPOPT options, set once: the same accuracy targets, no console output.
@@ -254,38 +260,50 @@ class SqpController(ControllerSystem):
 
     def _objective(self, x):
         """s (-alpha w_k - (1 - alpha) w_r)(theta~) [scaled m^3]; gradient in x."""
-        theta, dx = self._theta_tilde(x)
         problem = self.problem
-        if dx is None:
-            cfg = problem.kinematics.at(theta)
-            k_value = manipulability(cfg.J_kp) if self._weight_k else 0.0
-            r_value = w_r(cfg, problem.constraint) if self._weight_r else 0.0
-            return self._weight_k * k_value + self._weight_r * r_value
+        weight_k, weight_r = self._weight_k, self._weight_r
+        if x.dtype != object:
+            cfg = problem.kinematics.at(self._step.theta + self.period * x)
+            k_value = manipulability(cfg.J_kp) if weight_k else 0.0
+            r_value = w_r(cfg, problem.constraint) if weight_r else 0.0
+            return weight_k * k_value + weight_r * r_value
+        # Inlined _theta_tilde: this runs on every solver iterate.
+        theta = self._step.theta + self.period * ExtractValue(x).reshape(-1)
         # SNOPT evaluates the accepted point again at the end of a solve: keep the
         # last gradient (it depends on theta~ only).
         key = theta.tobytes()
         memo = self._step.objective
         if memo is not None and memo[0] == key:
-            value, grad_x = memo[1], memo[2]
+            return AutoDiffXd(memo[1], memo[2] @ ExtractGradient(x))
+        ind = evaluate_indices(problem.kinematics.at(theta), problem.constraint,
+                               kink_branch=self.kink_branch, which=self._wanted)
+        value = weight_k * ind.w_k + weight_r * ind.w_r
+        # A zero weight's gradient is zeros (skipped by ``which``): adding it
+        # changes no bit, so it is left out.
+        if weight_k and weight_r:
+            grad_x = self.period * (weight_k * ind.grad_w_k + weight_r * ind.grad_w_r)
+        elif weight_k:
+            grad_x = self.period * (weight_k * ind.grad_w_k)
+        elif weight_r:
+            grad_x = self.period * (weight_r * ind.grad_w_r)
         else:
-            cfg = problem.kinematics.at(theta)
-            ind = evaluate_indices(cfg, problem.constraint,
-                                   kink_branch=self.kink_branch, which=self._wanted)
-            value = self._weight_k * ind.w_k + self._weight_r * ind.w_r
-            grad_x = self.period * (self._weight_k * ind.grad_w_k
-                                    + self._weight_r * ind.grad_w_r)
-            self._step.objective = (key, value, grad_x)
-        return AutoDiffXd(value, grad_x @ dx)
+            grad_x = np.zeros(x.size)
+        self._step.objective = (key, value, grad_x)
+        return AutoDiffXd(value, grad_x @ ExtractGradient(x))
 
     def _constraint_rows(self, x):
         """[p_e(theta~) (3) [m]; (40) (m)]: f(theta~) [m] or A(theta~) x_1..k [m/s]."""
-        theta, dx = self._theta_tilde(x)
-        if dx is not None:
+        if x.dtype == object:
+            # Inlined _theta_tilde: this runs on every solver iterate.
+            theta = self._step.theta + self.period * ExtractValue(x).reshape(-1)
+            dx = ExtractGradient(x)
             # SNOPT evaluates the accepted point again at the end of a solve.
             key = theta.tobytes()
             memo = self._step.rows
             if memo is not None and memo[0] == key:
                 return InitializeAutoDiff(memo[1], memo[2] @ dx)
+        else:
+            theta, dx = self._step.theta + self.period * x, None
         problem = self.problem
         constraint = problem.constraint
         cfg = problem.kinematics.at(theta)
@@ -330,15 +348,15 @@ class SqpController(ControllerSystem):
         self._step.rows = None
         self._lower_rows[:3] = p_d_next - self.delta
         self._upper_rows[:3] = p_d_next + self.delta
-        rows = self._rows.evaluator()
-        rows.UpdateLowerBound(self._lower_rows)
-        rows.UpdateUpperBound(self._upper_rows)
+        self._rows.evaluator().set_bounds(self._lower_rows, self._upper_rows)
         lower, upper = self.step_bounds(theta)
         self._box.evaluator().set_bounds(lower, upper)
         guess = np.clip(self._guess, lower, upper)
         result = self._solver.Solve(self._prog, guess, self._options)
         code = _solver_code(result)
-        x = result.GetSolution(self._x)
+        # x is the program's only variable vector, in order: get_x_val() is
+        # GetSolution(self._x) without the per-variable look-up.
+        x = result.get_x_val()
         if result.is_success() and np.all(np.isfinite(x)):
             self._guess = x
             return StepResult(x, StepStatus.OK, code)
