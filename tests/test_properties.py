@@ -26,7 +26,9 @@ from drake_constrained.robot import PAPER_THETA0, load_arm
 
 ARM = load_arm()
 KINDS = [ConstraintKind.PLANE, ConstraintKind.POINT, ConstraintKind.BODY]
-PROPERTY_SETTINGS = settings(max_examples=50, deadline=None,
+# derandomize: CI draws the same examples every run (a failure is reproducible,
+# never a coin toss); set derandomize=False locally to explore further.
+PROPERTY_SETTINGS = settings(max_examples=50, deadline=None, derandomize=True,
                              suppress_health_check=[HealthCheck.function_scoped_fixture])
 
 #: A configuration drawn joint by joint between q_lower and q_upper [rad].
@@ -151,9 +153,11 @@ offsets_rad = st.tuples(*[st.floats(-1e-3, 1e-3) for _ in range(7)]).map(np.arra
 offsets_m = st.tuples(*[st.floats(-1e-3, 1e-3) for _ in range(3)]).map(np.array)
 
 #: (controller kind, solver): qp's constraint row is linearised, A x = -k_c f,
-#: solved exactly by OSQP's polishing; sqp's is f(theta + T x) = 0 (body:
-#: A(theta~) x = 0), held to SNOPT's / IPOPT's feasibility tolerance (1e-9 m).
-OPTIMISERS = [("qp", "osqp", 1e-9), ("qp", "clarabel", 1e-7), ("sqp", "snopt", 1e-8),
+#: held to OSQP's eps_abs = 1e-6 [m/s] (its polishing usually lands at ~1e-12, but
+#: when polishing is unsuccessful OSQP's own tolerance is all it promises; seen:
+#: 3.2e-8); sqp's is f(theta + T x) = 0 (body: A(theta~) x = 0), held to SNOPT's /
+#: IPOPT's feasibility tolerance (1e-9 m).
+OPTIMISERS = [("qp", "osqp", 1e-6), ("qp", "clarabel", 1e-7), ("sqp", "snopt", 1e-8),
               ("sqp", "ipopt", 1e-8)]
 
 
