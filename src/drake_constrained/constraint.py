@@ -7,7 +7,7 @@ paper's [v; omega] order, which gives the constraint Jacobian (eq. 10)
     A(theta_1..k) = H Phi_{c,k} J_k^B        (m x k)
 
 and the constraint-consistent joint velocities theta_dot_1..k = N u_f, N an
-orthonormal basis of null(A) (k x (k - m)); see ``formulation.md`` for why N
+orthonormal basis of null(A) (k x (k - m)); see ``docs/formulation.md`` for why N
 and not the paper's J_k^B+ Lambda^#.
 
 Three kinds share that A:

@@ -7,7 +7,7 @@ uses the plane constraint anchored there. Grids span the joint limits.
 With k = 4 the constraint Jacobian A depends on theta1..theta4 only, so over
 Figure 6's grid A, and with it N, is fixed: the map is exact for theta1..4 at
 theta(0), and only approximately "a function of theta5 and theta6" in general
-(``formulation.md``).
+(``docs/formulation.md``).
 """
 
 from __future__ import annotations

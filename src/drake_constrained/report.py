@@ -2,7 +2,7 @@
 
 The text is built from the results (:func:`report_markdown`, no I/O); every
 statement of agreement or disagreement is computed from the numbers shown, and
-each difference comes with the reason we know of (``formulation.md``).
+each difference comes with the reason we know of (``docs/formulation.md``).
 """
 
 from __future__ import annotations
@@ -200,7 +200,7 @@ def report_markdown(*, cases: dict, maps: dict, paper: dict, quick: bool, n_alph
         f"{first.constraint.gain:g} 1/s, SQP solver {c.solver}, objective scale "
         f"{c.objective_scale:g}, joint-velocity regularisation {c.regularization:g}, kink "
         f"branch {c.kink_branch:+d}, internal loop `{first.internal_loop.kind}`. "
-        "See `formulation.md` for each choice.", "",
+        "See `docs/formulation.md` for each choice.", "",
     ]
     if overrides:
         lines += ["**Overridden from the command line** (not the sims/ files): "

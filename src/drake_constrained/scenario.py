@@ -2,7 +2,7 @@
 
 A scenario file (``sims/*.yaml``) is a mapping whose keys are the fields of
 :class:`Scenario`; nested sections map to the nested dataclasses. Missing keys
-take the defaults below (the paper's values and ``formulation.md``'s). Every
+take the defaults below (the paper's values and ``docs/formulation.md``'s). Every
 setting can be overridden by a dotted path, e.g. ``controller.alpha=0.3``.
 
 Errors are :class:`~drake_constrained.errors.ValidationError` naming the dotted

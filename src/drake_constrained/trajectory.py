@@ -1,7 +1,7 @@
 """Desired end-effector paths (the paper's section 7) and their Drake source.
 
 Positions in the base frame W [m], time in seconds. Case I is eq. 47; case II
-replaces each sinusoid of case I by its triangle wave (``formulation.md``):
+replaces each sinusoid of case I by its triangle wave (``docs/formulation.md``):
 tri_sin(x) = (2/pi) asin(sin x), tri_cos(x) = (2/pi) asin(cos x), whose
 derivative is taken one-sided (from the right) at the corners.
 """

@@ -35,7 +35,7 @@ from drake_constrained.commands.pareto import _alphas, add_execution_arguments
 CASES = {"case1": ("Case I (smooth, eq. 47)", "fig7"),
          "case2": ("Case II (triangle waves: edges)", "fig9")}
 
-#: What the paper reports (formulation.md, "What the paper reports").
+#: What the paper reports (docs/formulation.md, "What the paper reports").
 PAPER = {
     "p0_mm": (960.0, -426.0, 595.0),
     "runs": 101,
@@ -43,7 +43,7 @@ PAPER = {
     "n_dominated": 79,
     "kinematic_dominated": "all 4",
     "front": "high alpha",
-    # Figure 5's peak (w_k x 10^3 on its axis); formulation.md: ~1.64e-4 m^3.
+    # Figure 5's peak (w_k x 10^3 on its axis); docs/formulation.md: ~1.64e-4 m^3.
     "w_k_peak": 1.64e-4,
 }
 

@@ -10,7 +10,7 @@ With S = blockdiag(N, I_{n-k}) and z = [u_f; theta_dot_k+1..n],
 
 so that Jv_WE theta_dot_d = u_p and A theta_dot_d[:k] = -k_c f exactly. The paper
 puts mu_k in the null space of J_kp (eq. 30), which in general leaves the
-constraint; here both gradients go through S (``formulation.md``). For the
+constraint; here both gradients go through S (``docs/formulation.md``). For the
 ``body`` kind f does not exist and theta_c = 0.
 
 Gains: K_p [1/s] (3 diagonal entries), K_k and K_r [rad/s per m^3/rad].

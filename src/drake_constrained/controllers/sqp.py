@@ -13,7 +13,7 @@ theta~ = theta(t) + T x:
   at all) and A(theta~) x_{1..k} = 0 for ``body`` (the paper's letter).
 - s = ``objective_scale`` (default 1000): w_k is ~1e-4 m^3, so unscaled the
   objective's gradient in x is ~1e-6 and lies below any solver's optimality
-  tolerance; a common factor changes no optimum (``formulation.md``).
+  tolerance; a common factor changes no optimum (``docs/formulation.md``).
 - rho = ``regularization`` (default 1e-4, in the scaled objective's units): theta7
   moves neither index nor the constraint nor p_e, and at alpha = 1 the objective
   is flat in most directions, so the per-step problem has a continuum of
@@ -82,7 +82,7 @@ from drake_constrained.errors import ValidationError
 from drake_constrained.indices import evaluate_indices, manipulability, w_r
 
 #: Scale of w_k for ``normalize_indices`` when w_k(theta(0)) is smaller: the peak
-#: of Baxter's w_k over theta3 [m^3] (``formulation.md``).
+#: of Baxter's w_k over theta3 [m^3] (``docs/formulation.md``).
 W_K_REFERENCE = 1.64e-4
 
 #: SNOPT options, set once. Why these values:
