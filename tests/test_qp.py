@@ -233,3 +233,15 @@ def test_full_horizon_case2(arm):
     at_zero = run(arm, "case2", 40.0, alpha=0.0)
     check_closed_loop(at_zero)
     assert at_zero.summary["W_r"] > kinematic["W_r"]
+
+
+def test_osqp_non_convergence_is_retried_with_clarabel_not_failed():
+    """A Panda constraint offset where ADMM runs out of iterations on some steps
+    (found by tests/test_generality.py's sweep of offsets): Clarabel solves them."""
+    overrides = {"controller.kind": "qp", "duration": 1.0,
+                 "robot.constraint_offset": [0.04, 0.03, 0.05]}
+    summary = simulate(scenario=load_scenario("panda_case1", overrides=overrides)).summary
+    assert summary["retried_steps"] > 0
+    assert summary["solver_failures"] == 0 and not summary["degraded"]
+    assert summary["constraint_violation_max"] < 1e-5
+    assert summary["tracking_error_max_axis_m"] < 1e-3 + 2e-5

@@ -233,7 +233,8 @@ def summarize(r: SimulationResult, arm: Arm) -> dict:
     scenario = r.scenario
     holonomic = scenario.constraint.kind.value != "body"
     violation = r.f if holonomic else r.velocity_residual
-    failed = np.flatnonzero(r.status[:, 0] != StepStatus.OK)
+    failed = np.flatnonzero(r.status[:, 0] == StepStatus.FALLBACK)
+    retried = int(np.count_nonzero(r.status[:, 0] == StepStatus.RETRIED))
     solve_ms = 1e3 * r.status[:, 2]
     below = r.theta < arm.q_lower - 1e-9
     above = r.theta > arm.q_upper + 1e-9
@@ -251,6 +252,7 @@ def summarize(r: SimulationResult, arm: Arm) -> dict:
         "constraint_violation_kind": "position [m]" if holonomic else "velocity [m/s]",
         "steps": int(len(r.status)),
         "solver_failures": int(failed.size),
+        "retried_steps": retried,
         "failed_steps": [
             {"step": int(i), "t": float(r.t[i]), "solver_code": int(r.status[i, 1])}
             for i in failed[:200]

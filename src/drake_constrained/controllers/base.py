@@ -37,6 +37,8 @@ class StepStatus(enum.IntEnum):
     OK = 0
     #: The solver failed or reported infeasibility; the documented fallback was used.
     FALLBACK = 1
+    #: The first solver did not converge; a second one solved the same program.
+    RETRIED = 2
 
 
 class StepResult(NamedTuple):

@@ -40,8 +40,14 @@ from the initial guess, so the previous command (read from the Context's held
 state) is passed as the guess; Clarabel is an interior-point method and has no
 warm start.
 
-Failure. A step whose solve fails (infeasible, iteration limit, OSQP's "solved
-inaccurate", which Drake would report as success) returns
+Retry. When OSQP stops without converging (its iteration limit, or "solved
+inaccurate", which Drake would report as success), Clarabel solves the same
+program; such a step is ``StepStatus.RETRIED`` with OSQP's code (it happens on
+nearly linear programs: some arms and constraint offsets, where ADMM crawls),
+counted in the summary's ``retried_steps``, not as a failure.
+
+Failure. A step whose solve fails (infeasible, or no convergence after the
+retry) returns
 ``StepStatus.FALLBACK`` with the solver's code, and the command of the kinematic
 controller with K_k = K_r = 0 (the same constrained-Jacobian law, reused from
 :class:`KinematicController`): scaled uniformly into the velocity box (which
@@ -80,6 +86,8 @@ from drake_constrained.indices import evaluate_indices, w_k, w_r
 
 #: OSQP's status_val for "solved" (OSQP 1.x, the one in Drake 1.51).
 OSQP_SOLVED = 1
+#: OSQP's "solved inaccurate" and "iteration limit": no verdict, so worth a retry.
+OSQP_NOT_CONVERGED = (2, 7)
 
 #: Solver code for a step whose joint-limit box is empty (no solve attempted).
 EMPTY_BOX_CODE = -100
@@ -226,6 +234,11 @@ class QpController(ControllerSystem):
         self._x = x
         self._solver = OsqpSolver() if qp_solver == "osqp" else ClarabelSolver()
         self._options = solver_options(qp_solver)
+        # ADMM crawls on the nearly linear programs that some arms and constraint
+        # offsets give (the objective is linear, the regulariser tiny): when OSQP
+        # runs out of iterations, the interior point solves the same program.
+        self._retry_solver = ClarabelSolver() if qp_solver == "osqp" else None
+        self._retry_options = solver_options("clarabel")
         self._warm_start: np.ndarray | None = None
 
     @property
@@ -281,10 +294,15 @@ class QpController(ControllerSystem):
         else:
             code = int(result.get_solution_result())
             ok = result.get_solution_result() == SolutionResult.kSolutionFound
+        status = StepStatus.OK
+        if not ok and self._retry_solver is not None and code in OSQP_NOT_CONVERGED:
+            result = self._retry_solver.Solve(self._prog, None, self._retry_options)
+            ok = result.get_solution_result() == SolutionResult.kSolutionFound
+            status = StepStatus.RETRIED  # the code stays OSQP's, saying why
         if not ok:
             return self._fall_back(theta, p_d, p_d_dot, lo, hi, code)
         # x is the only decision variable: get_x_val() is GetSolution(x), cheaper.
-        return StepResult(result.get_x_val(), StepStatus.OK, code)
+        return StepResult(result.get_x_val(), status, code)
 
     def _fall_back(self, theta, p_d, p_d_dot, lo, hi, code: int) -> StepResult:
         """The kinematic command (K_k = K_r = 0) brought inside the bounds."""
