@@ -360,34 +360,38 @@ def run_sweep(runs: Sequence[Run], directory: str | Path, *, workers: int | None
     try:
         executor = executors.new()
         while todo or suspects or in_flight:
-            if suspects:
-                if not in_flight:
-                    run = suspects.popleft()
-                    future = executor.submit(execute, run.id, to_dict(run.scenario),
-                                             run.label)
-                    in_flight[future] = run
-            else:
-                while todo and len(in_flight) < executors.workers:
-                    run = todo.popleft()
-                    future = executor.submit(execute, run.id, to_dict(run.scenario),
-                                             run.label)
-                    in_flight[future] = run
-            done, _ = cf.wait(list(in_flight), return_when=cf.FIRST_COMPLETED)
             broken = False
-            alone = len(in_flight) == 1
-            for future in done:
-                run = in_flight.pop(future)
-                try:
-                    finish(future.result())
-                except BrokenProcessPool as error:
-                    broken = True
-                    if alone:
-                        finish(_failed_record(run, "worker process died while running "
-                                              f"this run (BrokenProcessPool: {error})"))
-                    else:
-                        suspects.append(run)
-                except Exception as error:  # the executor's own failure (e.g. dask)
-                    finish(_failed_record(run, f"{type(error).__name__}: {error}"))
+            try:
+                if suspects:
+                    if not in_flight:
+                        run = suspects[0]
+                        in_flight[executor.submit(execute, run.id, to_dict(run.scenario),
+                                                  run.label)] = suspects.popleft()
+                else:
+                    while todo and len(in_flight) < executors.workers:
+                        run = todo[0]
+                        in_flight[executor.submit(execute, run.id, to_dict(run.scenario),
+                                                  run.label)] = todo.popleft()
+            except BrokenProcessPool:
+                # A worker died after the last wait: the run stays queued.
+                broken = True
+            if not broken:
+                done, _ = cf.wait(list(in_flight), return_when=cf.FIRST_COMPLETED)
+                alone = len(in_flight) == 1
+                for future in done:
+                    run = in_flight.pop(future)
+                    try:
+                        finish(future.result())
+                    except BrokenProcessPool as error:
+                        broken = True
+                        if alone:
+                            finish(_failed_record(run, "worker process died while "
+                                                  f"running this run (BrokenProcessPool: "
+                                                  f"{error})"))
+                        else:
+                            suspects.append(run)
+                    except Exception as error:  # the executor's own failure (e.g. dask)
+                        finish(_failed_record(run, f"{type(error).__name__}: {error}"))
             if broken:
                 # Every run in flight went down with the pool: retry each alone.
                 for future, run in list(in_flight.items()):
