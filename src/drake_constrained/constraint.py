@@ -22,6 +22,13 @@ Three kinds share that A:
 ``body``
     the paper's letter: H fixed in the moving F_c, a velocity constraint that is
     in general not integrable; it has no position residual.
+``rcm``
+    a remote centre of motion (a rigid port, the surgery case): the fixed point
+    P = p_WC(theta0) stays on the link's line through C, and C may slide along
+    it. The rows h_i of H (m <= 2, in F_c) are the directions across that line;
+    f_i = (R_WC h_i) . (P - p_WC) [m], holonomic, and
+    A_i = (u_i x d)^T Jw_WC - u_i^T Jv_WC with u_i = R_WC h_i, d = P - p_WC,
+    i.e. H(theta) = [-h_i^T, (h_i x d_C)^T] in F_c.
 
 For the holonomic kinds A = D^T Jv_WC[:, :k] is what H(theta) Phi J_k^B gives
 with H(theta) = [(R_WC^T D)^T, 0]; tests check the two agree.
@@ -47,6 +54,7 @@ class ConstraintKind(str, enum.Enum):
     PLANE = "plane"
     POINT = "point"
     BODY = "body"
+    RCM = "rcm"
 
 
 def skew(r: np.ndarray) -> np.ndarray:
@@ -71,6 +79,8 @@ def default_H(kind: ConstraintKind | str) -> np.ndarray:
     """The paper's H = [1 0 0 0 0 0] (eq. 45); all three translations for ``point``."""
     if ConstraintKind(kind) is ConstraintKind.POINT:
         return np.hstack([np.eye(3), np.zeros((3, 3))])
+    if ConstraintKind(kind) is ConstraintKind.RCM:
+        return np.hstack([np.eye(3)[:2], np.zeros((2, 3))])  # across F_c's z axis
     return np.array([[1.0, 0, 0, 0, 0, 0]])
 
 
@@ -118,6 +128,10 @@ def check_H(kind: ConstraintKind, H: np.ndarray, k: int) -> None:
     if kind is ConstraintKind.PLANE and m != 1:
         raise ValidationError("constraint.H", H.tolist(),
                               "one row for the plane kind (use point for m > 1)")
+    if kind is ConstraintKind.RCM and m > 2:
+        raise ValidationError("constraint.H", H.tolist(),
+                              "at most 2 rows for the rcm kind (directions across the "
+                              "link's axis, which the point may slide along)")
 
 
 class Constraint:
@@ -125,8 +139,9 @@ class Constraint:
 
     Attributes:
         kind, H (m x 6), m, k.
-        holonomic: whether f(theta) exists (``plane``, ``point``).
-        D_W: (3, m) world directions of the holonomic kinds (unit if H's rows are).
+        holonomic: whether f(theta) exists (``plane``, ``point``, ``rcm``).
+        world_directions: A = D_W^T Jv_WC (``plane``, ``point``).
+        D_W: (3, m) world directions of ``plane``/``point`` (unit if H's rows are).
         p_WC0: the anchor p_WC(theta0) [m].
         gain: k_c [1/s].
     """
@@ -141,6 +156,7 @@ class Constraint:
         self.k = cfg0.k
         self.gain = float(spec.gain)
         self.holonomic = kind is not ConstraintKind.BODY
+        self.world_directions = kind in (ConstraintKind.PLANE, ConstraintKind.POINT)
         # World directions fixed at theta0: (R_WC0 h_i) for each row's linear part.
         self.D_W = cfg0.R_WC @ H[:, :3].T
         self.p_WC0 = cfg0.p_WC.copy()
@@ -149,19 +165,29 @@ class Constraint:
         """f(theta) (m,) [m] for the holonomic kinds; zeros for ``body``."""
         if not self.holonomic:
             return np.zeros(self.m)
+        if self.kind is ConstraintKind.RCM:
+            return (cfg.R_WC @ self.H[:, :3].T).T @ (self.p_WC0 - cfg.p_WC)
         return self.D_W.T @ (cfg.p_WC - self.p_WC0)
 
     def H_at(self, cfg: Configuration) -> np.ndarray:
         """H at this configuration, in F_c (m x 6): constant for ``body``."""
         if not self.holonomic:
             return self.H
+        if self.kind is ConstraintKind.RCM:
+            h = self.H[:, :3]
+            d_C = cfg.R_WC.T @ (self.p_WC0 - cfg.p_WC)
+            return np.hstack([-h, np.cross(h, d_C)])
         return np.hstack([(cfg.R_WC.T @ self.D_W).T, np.zeros((self.m, 3))])
 
     def jacobian(self, cfg: Configuration) -> np.ndarray:
         """A (m x k): A theta_dot_1..k is H V_c^B (eq. 10)."""
         k = self.k
-        if self.holonomic:
+        if self.world_directions:
             return self.D_W.T @ cfg.Jv_WC[:, :k]
+        if self.kind is ConstraintKind.RCM:
+            U = cfg.R_WC @ self.H[:, :3].T  # (3, m): u_i
+            d = self.p_WC0 - cfg.p_WC
+            return np.cross(U, d, axis=0).T @ cfg.Jw_WC[:, :k] - U.T @ cfg.Jv_WC[:, :k]
         R_CW = cfg.R_WC.T
         return (self.H[:, :3] @ R_CW @ cfg.Jv_WC[:, :k]
                 + self.H[:, 3:] @ R_CW @ cfg.Jw_WC[:, :k])
@@ -173,8 +199,11 @@ class Constraint:
         Jv = cfg.Jv_WC[:, :k]
         dJv = position_jacobian_derivative(Jv, axes).reshape(3, k * k)  # (3, k k)
         out = np.zeros((m, k, n))
-        if self.holonomic:
+        if self.world_directions:
             out[:, :, :k] = (self.D_W.T @ dJv).reshape(m, k, k)
+            return out
+        if self.kind is ConstraintKind.RCM:
+            out[:, :, :k] = self._rcm_jacobian_derivative(cfg, dJv.reshape(3, k, k))
             return out
         # Body kind: A = H_v R^T Jv + H_w R^T Jw, and d(R^T x)/d theta_i =
         # R^T (dx/d theta_i - z_i x x) for the joints that turn F_c (i <= k).
@@ -188,6 +217,25 @@ class Constraint:
         Hv_R = self.H[:, :3] @ R_CW
         Hw_R = self.H[:, 3:] @ R_CW
         out[:, :, :k] = (Hv_R @ (dJv - zx_Jv) + Hw_R @ (dJw - zx_Jw)).reshape(m, k, k)
+        return out
+
+
+    def _rcm_jacobian_derivative(self, cfg: Configuration, dJv: np.ndarray) -> np.ndarray:
+        """dA[:, j, l] for ``rcm`` (m, k, k), from A_i[j] = (u_i x d).Jw_j - u_i.Jv_j
+        with du_i/dtheta_l = z_l x u_i, dd/dtheta_l = -Jv_l (l <= k)."""
+        k = self.k
+        axes = cfg.axes_W[:, :k]
+        Jv, Jw = cfg.Jv_WC[:, :k], cfg.Jw_WC[:, :k]
+        dJw = angular_jacobian_derivative(Jw, axes)  # (3, k, k): [:, j, l]
+        d = self.p_WC0 - cfg.p_WC
+        out = np.empty((self.m, k, k))
+        for i, u in enumerate((cfg.R_WC @ self.H[:, :3].T).T):
+            zu = np.cross(axes, u[:, None], axis=0)  # (3, k): z_l x u
+            out[i] = (Jw.T @ np.cross(zu, d[:, None], axis=0)  # ((z_l x u) x d).Jw_j
+                      - Jw.T @ np.cross(u[:, None], Jv, axis=0)  # (u x dd_l).Jw_j
+                      + np.einsum("a,ajl->jl", np.cross(u, d), dJw)
+                      - Jv.T @ zu  # (z_l x u).Jv_j
+                      - np.einsum("a,ajl->jl", u, dJv))
         return out
 
 

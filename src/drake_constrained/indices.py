@@ -211,7 +211,8 @@ def evaluate_indices(cfg: Configuration, constraint: Constraint, *,
         zeros = np.zeros(n)
         return Indices(w_k=manipulability(J_kp), w_r=manipulability(J_rp),
                        grad_w_k=zeros, grad_w_r=zeros.copy())
-    holonomic = constraint.holonomic
+    # The fast path for A = D_W^T Jv_WC (plane, point); others use dA directly.
+    holonomic = constraint.world_directions
     # All pair crosses z_a x J_b in one product; a zero column feeds the zero entries.
     columns = np.zeros((3, n + 2 * k + 1))  # [Jv_WE | J_kp | Jv_WC[:, :k] | 0]
     columns[:, :n] = cfg.Jv_WE

@@ -270,11 +270,12 @@ class MeshcatView:
                               PLANE_RGBA)
             meshcat.SetTransform(f"{CONSTRAINT_PATH}/plane",
                                  RigidTransform(_rotation_z_to(normal), p))
-        elif kind is ConstraintKind.POINT:
+        elif kind in (ConstraintKind.POINT, ConstraintKind.RCM):
+            # rcm: the fixed port, which the link's line must pass through.
             meshcat.SetObject(f"{CONSTRAINT_PATH}/anchor", Sphere(ANCHOR_RADIUS),
                               CONSTRAINT_RGBA)
             meshcat.SetTransform(f"{CONSTRAINT_PATH}/anchor", RigidTransform(p))
-            for i, d in enumerate(constraint.D_W.T):
+            for i, d in enumerate(constraint.D_W.T if kind is ConstraintKind.POINT else ()):
                 u = d / np.linalg.norm(d)
                 ends = np.column_stack([p - DIRECTION_HALF_LENGTH * u,
                                         p + DIRECTION_HALF_LENGTH * u])
