@@ -365,13 +365,15 @@ def run_sweep(runs: Sequence[Run], directory: str | Path, *, workers: int | None
                 if suspects:
                     if not in_flight:
                         run = suspects[0]
-                        in_flight[executor.submit(execute, run.id, to_dict(run.scenario),
-                                                  run.label)] = suspects.popleft()
+                        future = executor.submit(execute, run.id, to_dict(run.scenario),
+                                                 run.label)
+                        in_flight[future] = suspects.popleft()  # only once submitted
                 else:
                     while todo and len(in_flight) < executors.workers:
                         run = todo[0]
-                        in_flight[executor.submit(execute, run.id, to_dict(run.scenario),
-                                                  run.label)] = todo.popleft()
+                        future = executor.submit(execute, run.id, to_dict(run.scenario),
+                                                 run.label)
+                        in_flight[future] = todo.popleft()  # only once submitted
             except BrokenProcessPool:
                 # A worker died after the last wait: the run stays queued.
                 broken = True
