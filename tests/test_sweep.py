@@ -218,3 +218,32 @@ def test_the_result_does_not_depend_on_the_number_of_workers(tmp_path):
     # And the two sweeps really ran on one and on two worker processes.
     assert len({r["worker"]["pid"] for r in all_records_parse(one)}) == 1
     assert len({r["worker"]["pid"] for r in all_records_parse(two)}) == 2
+
+
+def test_a_pool_broken_at_submit_loses_no_run(tmp_path, monkeypatch):
+    """The pool can break between a wait and the next submit (a worker dying then):
+    the run must stay queued and run on the next pool."""
+    import concurrent.futures as cf
+    from concurrent.futures.process import BrokenProcessPool
+
+    import drake_constrained.sweep as sweep
+
+    class BreaksOnce(cf.ThreadPoolExecutor):
+        broke = False
+
+        def submit(self, *args, **kwargs):
+            if not BreaksOnce.broke:
+                BreaksOnce.broke = True
+                raise BrokenProcessPool("broken before this submit")
+            return super().submit(*args, **kwargs)
+
+    def new(self):
+        self.executor = BreaksOnce(max_workers=self.workers)
+        return self.executor
+
+    monkeypatch.setattr(sweep._Executors, "new", new)
+    runs = sqp_runs([0.0, 1.0], duration=0.2)
+    outcome = run_sweep(runs, tmp_path, workers=2, quiet=True)
+    assert BreaksOnce.broke
+    assert sorted(outcome.records) == sorted(r.id for r in runs)
+    assert all(r["status"] == "ok" for r in outcome.records.values())
