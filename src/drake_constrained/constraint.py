@@ -10,7 +10,7 @@ and the constraint-consistent joint velocities theta_dot_1..k = N u_f, N an
 orthonormal basis of null(A) (k x (k - m)); see ``docs/formulation.md`` for why N
 and not the paper's J_k^B+ Lambda^#.
 
-Three kinds share that A:
+Four kinds share that A:
 
 ``plane`` (default)
     C stays on the world-fixed plane through p_WC(theta0) with normal
