@@ -27,6 +27,7 @@ from pydrake.systems.framework import LeafSystem
 
 from drake_constrained.constraint import Constraint, ConstraintSpec
 from drake_constrained.errors import ValidationError
+from drake_constrained.indices import w_k, w_r
 from drake_constrained.kinematics import Kinematics
 from drake_constrained.robot import Arm
 
@@ -73,6 +74,31 @@ class ControlProblem:
         kinematics = Kinematics(arm)
         constraint = Constraint(constraint_spec, kinematics.at(q0))
         return cls(arm=arm, kinematics=kinematics, constraint=constraint, q0=q0)
+
+
+class IndexScales(NamedTuple):
+    """Magnitudes s_k, s_r [m^3] that ``normalize_indices`` divides w_k, w_r by."""
+
+    w_k: float
+    w_r: float
+
+
+def index_scales(problem: ControlProblem, samples: int = 256, seed: int = 0
+                 ) -> IndexScales:
+    """The scales of ``normalize_indices``, the same for every optimising controller.
+
+    s_r = w_r(theta(0)), the start of the task; s_k = the largest w_k over
+    ``samples`` configurations drawn (seeded, so deterministic) uniformly within
+    the joint limits, because w_k(theta(0)) can be zero (the paper's start is a
+    kink of w_k). Weighing w_k / s_k against w_r / s_r is a different problem
+    from the paper's (whose w_k ~ 1e-4 m^3 is swamped by w_r ~ 0.08 m^3 unless
+    alpha is near 1); the controllers label it so.
+    """
+    arm, constraint, kinematics = problem.arm, problem.constraint, problem.kinematics
+    rng = np.random.default_rng(seed)
+    best_k = max(w_k(kinematics.at(arm.q_lower + u * (arm.q_upper - arm.q_lower)))
+                 for u in rng.random((samples, arm.n)))
+    return IndexScales(w_k=best_k, w_r=w_r(kinematics.at(problem.q0), constraint))
 
 
 def check_positive(field: str, value: float) -> float:

@@ -62,7 +62,6 @@ solved.
 from __future__ import annotations
 
 import enum
-from typing import NamedTuple
 
 import numpy as np
 from pydrake.solvers import (
@@ -76,13 +75,15 @@ from pydrake.solvers import (
 from drake_constrained.controllers.base import (
     ControllerSystem,
     ControlProblem,
+    IndexScales,
     StepResult,
     StepStatus,
     check_positive,
+    index_scales,
 )
 from drake_constrained.controllers.kinematic import PAPER_KP, KinematicController
 from drake_constrained.errors import ValidationError
-from drake_constrained.indices import evaluate_indices, w_k, w_r
+from drake_constrained.indices import evaluate_indices
 
 #: OSQP's status_val for "solved" (OSQP 1.x, the one in Drake 1.51).
 OSQP_SOLVED = 1
@@ -118,34 +119,6 @@ class Tracking(str, enum.Enum):
 
     TUBE = "tube"
     FEEDBACK = "feedback"
-
-
-class IndexScales(NamedTuple):
-    """Typical magnitudes of w_k and w_r [m^3] used by ``normalize_indices``."""
-
-    w_k: float
-    w_r: float
-
-
-def index_scales(problem: ControlProblem, samples: int = 256, seed: int = 0
-                 ) -> IndexScales:
-    """The largest w_k and w_r over ``samples`` configurations drawn (seeded, so
-    deterministic) uniformly within the joint limits.
-
-    With ``normalize_indices`` the objective weighs w_k / s_k against w_r / s_r:
-    a different problem from the paper's (whose w_k ~ 1e-4 is swamped by
-    w_r ~ 0.08 unless alpha is near 1), labelled so by
-    :attr:`QpController.objective_label`.
-    """
-    arm, constraint = problem.arm, problem.constraint
-    rng = np.random.default_rng(seed)
-    kinematics = problem.kinematics
-    best_k, best_r = 0.0, 0.0
-    for u in rng.random((samples, arm.n)):
-        cfg = kinematics.at(arm.q_lower + u * (arm.q_upper - arm.q_lower))
-        best_k = max(best_k, w_k(cfg))
-        best_r = max(best_r, w_r(cfg, constraint))
-    return IndexScales(w_k=best_k, w_r=best_r)
 
 
 def solver_options(qp_solver: str) -> SolverOptions:

@@ -21,10 +21,10 @@ theta~ = theta(t) + T x:
   warm start reproducible). It is ~1e-4 of the scaled w_r term's change over one
   step (s T |grad w_r| |x| ~ 0.5), so it moves no trade-off by a visible amount.
 - With ``normalize_indices`` the indices are divided by their own scales first,
-  w_k / s_k - w_r / s_r with s_r = w_r(theta(0)) and s_k = max(w_k(theta(0)),
-  :data:`W_K_REFERENCE`) (w_k(theta(0)) = 0 on Baxter's paper pose). That is a
-  different problem from the paper's; reports label it
-  (:attr:`SqpController.problem_label`).
+  w_k / s_k - w_r / s_r with the scales of
+  :func:`~drake_constrained.controllers.base.index_scales` (shared with the QP, so
+  both solve the same normalised problem). That is a different problem from the
+  paper's; reports label it (:attr:`SqpController.problem_label`).
 
 Implementation. The :class:`MathematicalProgram` is built once in ``__init__``:
 one Python cost (the indices), one Drake quadratic cost (rho |x|^2), one Python
@@ -73,17 +73,15 @@ from pydrake.solvers import (
 from drake_constrained.controllers.base import (
     ControllerSystem,
     ControlProblem,
+    IndexScales,
     StepResult,
     StepStatus,
     check_positive,
+    index_scales,
 )
 from drake_constrained.controllers.kinematic import PAPER_KP, KinematicController
 from drake_constrained.errors import ValidationError
 from drake_constrained.indices import evaluate_indices, manipulability, w_r
-
-#: Scale of w_k for ``normalize_indices`` when w_k(theta(0)) is smaller: the peak
-#: of Baxter's w_k over theta3 [m^3] (``docs/formulation.md``).
-W_K_REFERENCE = 1.64e-4
 
 #: SNOPT options, set once. Why these values:
 #: - "Major feasibility tolerance" 1e-9: the tube is 1e-3 m wide and the plane
@@ -189,11 +187,8 @@ class SqpController(ControllerSystem):
         arm, constraint = problem.arm, problem.constraint
         n, m = arm.n, constraint.m
         cfg0 = problem.kinematics.at(problem.q0)
-        if self.normalize_indices:
-            self.index_scales = (max(manipulability(cfg0.J_kp), W_K_REFERENCE),
-                                 w_r(cfg0, constraint))
-        else:
-            self.index_scales = (1.0, 1.0)
+        self.index_scales = (index_scales(problem) if self.normalize_indices
+                             else IndexScales(1.0, 1.0))
         # Objective weights on w_k and w_r (negative: the program minimises).
         self._weight_k = -self.objective_scale * self.alpha / self.index_scales[0]
         self._weight_r = (-self.objective_scale * (1.0 - self.alpha)
