@@ -162,8 +162,8 @@ def documented_fallback(kind: str, result, step: int, arm) -> np.ndarray:
     """The fallback command their docstrings describe, recomputed from the logs.
 
     Both start from the kinematic law with K_k = K_r = 0 and the scenario's K_p.
-    Both scale it by one factor into the speed bound (qp's bound also takes the
-    model's speed limits), then clip it to the joint-limit box.
+    Both scale it by one factor into the speed bound (capped by the model's own
+    speed limits), then clip it to the joint-limit box.
     """
     from drake_constrained.simulation import make_path
 
@@ -173,9 +173,7 @@ def documented_fallback(kind: str, result, step: int, arm) -> np.ndarray:
     theta, t, T = result.theta[step], result.t[step], scenario.period
     p_d_dot = make_path(scenario, problem).evaluate(t)[1]
     command = law.command(theta, result.p_d[step], p_d_dot)
-    v = scenario.controller.velocity_bound
-    if kind == "qp":
-        v = np.minimum(v, arm.v_max)
+    v = np.minimum(scenario.controller.velocity_bound, arm.v_max)
     command = command / max(1.0, float(np.max(np.abs(command) / v)))
     lower = np.maximum(-v, (arm.q_lower - theta) / T)
     upper = np.minimum(v, (arm.q_upper - theta) / T)

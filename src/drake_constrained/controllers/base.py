@@ -101,6 +101,20 @@ def index_scales(problem: ControlProblem, samples: int = 256, seed: int = 0
     return IndexScales(w_k=best_k, w_r=w_r(kinematics.at(problem.q0), constraint))
 
 
+def check_gains(K_p) -> np.ndarray:
+    """K_p as an array of three positive Cartesian gains [1/s], or ValidationError."""
+    K_p = np.asarray(K_p, dtype=float)
+    if K_p.shape != (3,) or not np.all(K_p > 0):
+        raise ValidationError("K_p", K_p.tolist(), "three positive gains [1/s]")
+    return K_p
+
+
+def speed_limit(arm: Arm, velocity_bound: float) -> np.ndarray:
+    """|theta_dot_i| bound [rad/s] per joint: ``velocity_bound``, capped by the
+    model's own speed limits (eq. 42)."""
+    return np.minimum(check_positive("velocity_bound", velocity_bound), arm.v_max)
+
+
 def check_positive(field: str, value: float) -> float:
     value = float(value)
     if not (np.isfinite(value) and value > 0):

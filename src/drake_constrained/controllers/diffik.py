@@ -46,22 +46,15 @@ from drake_constrained.controllers.base import (
     ControlProblem,
     StepResult,
     StepStatus,
-    check_positive,
+    check_gains,
+    speed_limit,
 )
 from drake_constrained.controllers.kinematic import PAPER_KP
-from drake_constrained.errors import ValidationError
 
 _FOUND = DifferentialInverseKinematicsStatus.kSolutionFound
 
 #: Drake's flag order is [omega; v]: only the three translational rows.
 TRANSLATION_ONLY = np.array([False, False, False, True, True, True])
-
-
-def _check_gains(K_p) -> np.ndarray:
-    K_p = np.asarray(K_p, dtype=float)
-    if K_p.shape != (3,) or not np.all(K_p > 0):
-        raise ValidationError("K_p", K_p.tolist(), "three positive gains [1/s]")
-    return K_p
 
 
 class _DiffIkBase(ControllerSystem):
@@ -70,10 +63,9 @@ class _DiffIkBase(ControllerSystem):
     def __init__(self, problem: ControlProblem, period: float, *, K_p=PAPER_KP,
                  velocity_bound: float = 0.5, name: str):
         super().__init__(problem, period, name)
-        self.K_p = _check_gains(K_p)
+        self.K_p = check_gains(K_p)
         arm = problem.arm
-        self.speed_limit = np.minimum(check_positive("velocity_bound", velocity_bound),
-                                      arm.v_max)
+        self.speed_limit = speed_limit(arm, velocity_bound)
 
     def _parameters(self, q_lower, q_upper, v_max) -> DifferentialInverseKinematicsParameters:
         params = DifferentialInverseKinematicsParameters(q_lower.size, v_max.size)

@@ -24,6 +24,7 @@ from drake_constrained.controllers.base import (
     ControllerSystem,
     ControlProblem,
     StepResult,
+    check_gains,
 )
 from drake_constrained.errors import ValidationError
 from drake_constrained.indices import constrained_jacobian, evaluate_indices
@@ -49,9 +50,7 @@ class KinematicController(ControllerSystem):
                  K_p=PAPER_KP, K_k: float = 0.0, K_r: float = 0.0,
                  kink_branch: int = 1, name: str = "kinematic_controller"):
         super().__init__(problem, period, name)
-        K_p = np.asarray(K_p, dtype=float)
-        if K_p.shape != (3,) or not np.all(K_p > 0):
-            raise ValidationError("K_p", K_p.tolist(), "three positive gains [1/s]")
+        K_p = check_gains(K_p)
         for field, value in (("K_k", K_k), ("K_r", K_r)):
             if not (np.isfinite(value) and value >= 0):
                 raise ValidationError(field, value, "a gain >= 0")

@@ -80,6 +80,7 @@ from drake_constrained.controllers.base import (
     StepStatus,
     check_positive,
     index_scales,
+    speed_limit,
 )
 from drake_constrained.controllers.kinematic import PAPER_KP, KinematicController
 from drake_constrained.errors import ValidationError
@@ -171,8 +172,7 @@ class QpController(ControllerSystem):
         n, k, m = arm.n, arm.k, problem.constraint.m
         self.alpha = float(alpha)
         self.delta = check_positive("delta", delta)
-        self.speed_limit = np.minimum(check_positive("velocity_bound", velocity_bound),
-                                      arm.v_max)
+        self.speed_limit = speed_limit(arm, velocity_bound)
         self.kink_branch = kink_branch
         self.objective_scale = check_positive("objective_scale", objective_scale)
         self.regularization = float(regularization)

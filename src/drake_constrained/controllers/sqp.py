@@ -78,6 +78,7 @@ from drake_constrained.controllers.base import (
     StepStatus,
     check_positive,
     index_scales,
+    speed_limit,
 )
 from drake_constrained.controllers.kinematic import PAPER_KP, KinematicController
 from drake_constrained.errors import ValidationError
@@ -178,6 +179,7 @@ class SqpController(ControllerSystem):
         self.alpha = float(alpha)
         self.delta = check_positive("delta", delta)
         self.velocity_bound = check_positive("velocity_bound", velocity_bound)
+        self.speed_limit = speed_limit(problem.arm, velocity_bound)
         self.objective_scale = check_positive("objective_scale", objective_scale)
         self.regularization = float(regularization)
         self.kink_branch = int(kink_branch)
@@ -211,7 +213,7 @@ class SqpController(ControllerSystem):
             np.concatenate([p_e0 + self.delta, np.zeros(m)]),
             x, description="tube_and_constraint")
         self._box = prog.AddBoundingBoxConstraint(
-            -self.velocity_bound * np.ones(n), self.velocity_bound * np.ones(n), x)
+            -self.speed_limit, self.speed_limit, x)
         self._prog, self._x = prog, x
         self._lower_rows = np.zeros(3 + m)
         self._upper_rows = np.zeros(3 + m)
@@ -330,7 +332,7 @@ class SqpController(ControllerSystem):
 
     def step_bounds(self, theta: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """The box (41, 42) on x at theta [rad]: speed bound and joint limits."""
-        arm, T, v = self.problem.arm, self.period, self.velocity_bound
+        arm, T, v = self.problem.arm, self.period, self.speed_limit
         upper = np.minimum(v, (arm.q_upper - theta) / T)
         lower = np.minimum(np.maximum(-v, (arm.q_lower - theta) / T), upper)
         return lower, upper
@@ -355,7 +357,7 @@ class SqpController(ControllerSystem):
         if result.is_success() and np.all(np.isfinite(x)):
             self._guess = x
             return StepResult(x, StepStatus.OK, code)
-        command = self._fallback.bounded_command(theta, p_d, p_d_dot, self.velocity_bound,
+        command = self._fallback.bounded_command(theta, p_d, p_d_dot, self.speed_limit,
                                                  lower, upper)
         self._guess = command
         return StepResult(command, StepStatus.FALLBACK, code)
