@@ -5,6 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from drake_constrained.constraint import ConstraintSpec
+from drake_constrained.controllers.base import ControlProblem
 from drake_constrained.kinematics import Kinematics
 from drake_constrained.robot import PAPER_THETA0, Arm, load_arm
 
@@ -25,3 +27,9 @@ def kin(arm: Arm) -> Kinematics:
 def q0() -> np.ndarray:
     """The paper's theta(0) [rad], a fresh copy per test."""
     return np.array(PAPER_THETA0, dtype=float)
+
+
+@pytest.fixture(scope="module")
+def problem(arm: Arm) -> ControlProblem:
+    """The paper's problem: Baxter, the default plane constraint anchored at theta(0)."""
+    return ControlProblem.create(arm, ConstraintSpec(), PAPER_THETA0)

@@ -11,7 +11,6 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from drake_constrained.constraint import ConstraintSpec
 from drake_constrained.controllers import make_controller
 from drake_constrained.controllers.base import ControlProblem, StepStatus
 from drake_constrained.controllers.diffik import (
@@ -19,7 +18,6 @@ from drake_constrained.controllers.diffik import (
     DiffIkController,
 )
 from drake_constrained.controllers.kinematic import KinematicController
-from drake_constrained.robot import PAPER_THETA0
 from drake_constrained.scenario import load_scenario
 from drake_constrained.simulation import make_path, simulate
 
@@ -33,11 +31,6 @@ def run(arm, kind: str, case: str, duration: float, **controller):
     overrides = {"controller.kind": kind, "duration": duration}
     overrides.update({f"controller.{key}": value for key, value in controller.items()})
     return simulate(scenario=load_scenario(case, overrides=overrides), arm=arm)
-
-
-@pytest.fixture(scope="module")
-def problem(arm) -> ControlProblem:
-    return ControlProblem.create(arm, ConstraintSpec(), PAPER_THETA0)
 
 
 @pytest.fixture(scope="module")

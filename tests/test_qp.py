@@ -13,7 +13,6 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from drake_constrained.constraint import ConstraintSpec
 from drake_constrained.controllers import make_controller
 from drake_constrained.controllers.base import ControlProblem, StepStatus
 from drake_constrained.controllers.qp import (
@@ -23,7 +22,6 @@ from drake_constrained.controllers.qp import (
     index_scales,
 )
 from drake_constrained.indices import evaluate_indices
-from drake_constrained.robot import PAPER_THETA0
 from drake_constrained.scenario import load_scenario
 from drake_constrained.simulation import make_path, simulate
 
@@ -45,11 +43,6 @@ def run(arm, case: str, duration: float, **controller):
 def run_kinematic(arm, case: str, duration: float):
     overrides = {"controller.kind": "kinematic", "duration": duration}
     return simulate(scenario=load_scenario(case, overrides=overrides), arm=arm)
-
-
-@pytest.fixture(scope="module")
-def problem(arm) -> ControlProblem:
-    return ControlProblem.create(arm, ConstraintSpec(), PAPER_THETA0)
 
 
 @pytest.fixture(scope="module")
