@@ -1,0 +1,102 @@
+"""Run a fixed set of short simulations and write or compare their summaries, bit for bit.
+
+A refactor that should change no behaviour (a move of modules, a rewrite of a hot path
+that claims bit-identical results) is checked by recording before and comparing after:
+
+    python tools/same_numbers.py --write before.json        # on the old tree
+    python tools/same_numbers.py --against before.json      # on the new tree
+
+Fields that measure the machine (wall time, solve times) are left out; every other
+number of ``summary.json`` and every logged array (theta, theta_dot_d, w_k, w_r, ...)
+is compared exactly, as the bytes of its float64 representation. Exit code 1 names
+every run and field that differs.
+"""
+
+from __future__ import annotations
+
+import argparse
+import hashlib
+import json
+import sys
+
+import numpy as np
+
+from drake_constrained.scenario import load_scenario
+from drake_constrained.simulation import simulate
+
+#: (scenario, overrides): every controller kind, both cases, both internal loops.
+RUNS = [
+    ("case1", {"controller.kind": "kinematic", "controller.K_k": 5.0, "controller.K_r": 0.5}),
+    ("case1", {"controller.kind": "sqp", "controller.alpha": 0.5}),
+    ("case2", {"controller.kind": "sqp", "controller.alpha": 1.0}),
+    ("case1", {"controller.kind": "qp", "controller.alpha": 0.0}),
+    ("case2", {"controller.kind": "diffik"}),
+    ("case1", {"controller.kind": "diffik-constrained"}),
+    ("case1", {"controller.kind": "kinematic", "internal_loop.kind": "dynamic"}),
+]
+
+#: Machine-dependent fields of summary.json.
+TIMING = ("wall_time_s", "solve_time_ms_median", "solve_time_ms_p95", "solve_time_ms_p99")
+
+ARRAYS = ("t", "theta", "theta_dot_d", "p_d", "p_e", "w_k", "w_r", "f", "velocity_residual")
+
+
+def _digest(array) -> str:
+    return hashlib.sha256(np.ascontiguousarray(array, dtype=np.float64).tobytes()).hexdigest()
+
+
+def fingerprint(duration: float) -> dict:
+    out = {}
+    for name, overrides in RUNS:
+        scenario = load_scenario(name, {**overrides, "duration": duration})
+        result = simulate(scenario=scenario)
+        summary = {k: v for k, v in result.summary.items() if k not in TIMING}
+        arrays = {a: _digest(getattr(result, a)) for a in ARRAYS}
+        # The status log's third column is the wall-clock solve time.
+        arrays["status"] = _digest(np.asarray(result.status)[:, :2])
+        key = f"{name} " + " ".join(f"{k}={v}" for k, v in overrides.items())
+        out[key] = {"summary": json.loads(json.dumps(summary, default=str)),
+                    "arrays": arrays}
+    return out
+
+
+def _differences(before: dict, after: dict) -> list[str]:
+    lines = []
+    for key in sorted(set(before) | set(after)):
+        if key not in before or key not in after:
+            lines.append(f"{key}: only in {'after' if key in after else 'before'}")
+            continue
+        for part in ("summary", "arrays"):
+            b, a = before[key][part], after[key][part]
+            for field in sorted(set(b) | set(a)):
+                if b.get(field) != a.get(field):
+                    lines.append(f"{key}: {part}.{field}: {b.get(field)!r} -> {a.get(field)!r}")
+    return lines
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    group = parser.add_mutually_exclusive_group(required=True)
+    group.add_argument("--write", metavar="FILE", help="record the fingerprint to FILE")
+    group.add_argument("--against", metavar="FILE", help="compare with a recorded FILE")
+    parser.add_argument("--duration", type=float, default=2.0, help="seconds per run")
+    args = parser.parse_args(argv)
+    current = fingerprint(args.duration)
+    if args.write:
+        with open(args.write, "w") as f:
+            json.dump({"duration": args.duration, "runs": current}, f, indent=1)
+        print(f"wrote {len(current)} runs to {args.write}")
+        return 0
+    with open(args.against) as f:
+        recorded = json.load(f)
+    if recorded["duration"] != args.duration:
+        current = fingerprint(recorded["duration"])
+    lines = _differences(recorded["runs"], current)
+    for line in lines:
+        print(line)
+    print(f"{len(current)} runs: {'identical' if not lines else f'{len(lines)} differences'}")
+    return 1 if lines else 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
