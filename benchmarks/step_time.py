@@ -101,9 +101,9 @@ def bare_diffik(scenario, arm, theta: np.ndarray, t: np.ndarray) -> np.ndarray:
     """DoDifferentialInverseKinematics alone (timed), on the diffik run's states."""
     from pydrake.multibody.inverse_kinematics import DoDifferentialInverseKinematics
 
-    from drake_constrained.controllers import ControlProblem
-    from drake_constrained.controllers.diffik import DiffIkController
     from drake_constrained.simulation import make_path
+    from drake_constrained.systems.controllers import ControlProblem
+    from drake_constrained.systems.controllers.diffik import DiffIkController
 
     problem = ControlProblem.create(arm, scenario.constraint, scenario.q0)
     controller = DiffIkController.from_settings(problem, scenario.period,
@@ -211,7 +211,7 @@ def main(argv=None) -> int:
                         help="save each controller's commands (npz) to compare runs")
     args = parser.parse_args(argv)
 
-    from drake_constrained.robot import load_arm
+    from drake_constrained.maths.robot import load_arm
     from drake_constrained.scenario import load_scenario
 
     report = {"machine": machine(), "load_start": load_average(),

@@ -13,11 +13,11 @@ import argparse
 
 import numpy as np
 
-from drake_constrained.controllers.base import ControlProblem
-from drake_constrained.robot import load_arm
+from drake_constrained.maths.robot import load_arm
 from drake_constrained.scenario import load_scenario
 from drake_constrained.simulation import simulate
-from drake_constrained.stability import null_space_gain_limit
+from drake_constrained.studies.stability import null_space_gain_limit
+from drake_constrained.systems.controllers.base import ControlProblem
 
 
 def main():

@@ -13,9 +13,9 @@ import numpy as np
 import pytest
 
 from drake_constrained.cli import run
-from drake_constrained.indices import evaluate_indices
-from drake_constrained.inspection import DESCRIPTION_KEYS, anchored_constraint
-from drake_constrained.robot import PAPER_THETA0
+from drake_constrained.maths.indices import evaluate_indices
+from drake_constrained.maths.inspection import DESCRIPTION_KEYS, anchored_constraint
+from drake_constrained.maths.robot import PAPER_THETA0
 
 P_E_THETA0_MM = (966.4, -414.6, 602.1)
 

@@ -5,7 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from drake_constrained.constraint import (
+from drake_constrained.errors import ValidationError
+from drake_constrained.maths.constraint import (
     Constraint,
     ConstraintKind,
     ConstraintSpec,
@@ -14,8 +15,7 @@ from drake_constrained.constraint import (
     null_space_basis,
     skew,
 )
-from drake_constrained.errors import ValidationError
-from drake_constrained.kinematics import body_jacobian
+from drake_constrained.maths.kinematics import body_jacobian
 
 KINDS = list(ConstraintKind)
 H_STEP = 1e-6

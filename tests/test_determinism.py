@@ -38,7 +38,7 @@ def figures(summary: dict) -> dict:
 
 def require_controller(kind: str):
     if kind == "sqp":
-        pytest.importorskip("drake_constrained.controllers.sqp")
+        pytest.importorskip("drake_constrained.systems.controllers.sqp")
 
 
 @pytest.mark.parametrize("argv, overrides", [c[1:] for c in CASES], ids=[c[0] for c in CASES])

@@ -11,15 +11,15 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from drake_constrained.controllers import make_controller
-from drake_constrained.controllers.base import ControlProblem, StepStatus
-from drake_constrained.controllers.diffik import (
+from drake_constrained.scenario import load_scenario
+from drake_constrained.simulation import make_path, simulate
+from drake_constrained.systems.controllers import make_controller
+from drake_constrained.systems.controllers.base import ControlProblem, StepStatus
+from drake_constrained.systems.controllers.diffik import (
     ConstrainedDiffIkController,
     DiffIkController,
 )
-from drake_constrained.controllers.kinematic import KinematicController
-from drake_constrained.scenario import load_scenario
-from drake_constrained.simulation import make_path, simulate
+from drake_constrained.systems.controllers.kinematic import KinematicController
 
 #: Both variants track p_d to this, per axis [m] (measured 1.1e-5).
 TRACKING = 2e-5

@@ -16,22 +16,22 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from drake_constrained.constraint import (
+from drake_constrained.errors import ValidationError
+from drake_constrained.maths.constraint import (
     Constraint,
     ConstraintKind,
     ConstraintSpec,
     adjoint,
 )
-from drake_constrained.errors import ValidationError
-from drake_constrained.indices import (
+from drake_constrained.maths.indices import (
     constrained_jacobian,
     evaluate_indices,
     manipulability,
     w_k,
     w_r,
 )
-from drake_constrained.kinematics import Kinematics, body_jacobian
-from drake_constrained.robot import load_arm
+from drake_constrained.maths.kinematics import Kinematics, body_jacobian
+from drake_constrained.maths.robot import load_arm
 from drake_constrained.scenario import check_scenario, from_dict, load_scenario, to_dict
 from drake_constrained.simulation import simulate
 

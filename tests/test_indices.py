@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 from pydrake.multibody.tree import JacobianWrtVariable
 
-from drake_constrained.constraint import Constraint, ConstraintKind, ConstraintSpec
-from drake_constrained.indices import (
+from drake_constrained.maths.constraint import Constraint, ConstraintKind, ConstraintSpec
+from drake_constrained.maths.indices import (
     constrained_jacobian,
     evaluate_indices,
     manipulability,

@@ -6,11 +6,11 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from drake_constrained.controllers.base import ControlProblem
-from drake_constrained.controllers.kinematic import TABLE2_GAINS, KinematicController
 from drake_constrained.scenario import load_scenario
 from drake_constrained.simulation import simulate
-from drake_constrained.stability import null_space_gain_limit
+from drake_constrained.studies.stability import null_space_gain_limit
+from drake_constrained.systems.controllers.base import ControlProblem
+from drake_constrained.systems.controllers.kinematic import TABLE2_GAINS, KinematicController
 
 
 def run(arm, **overrides):

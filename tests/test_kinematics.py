@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 from pydrake.multibody.tree import JacobianWrtVariable
 
-from drake_constrained.kinematics import (
+from drake_constrained.maths.kinematics import (
     angular_jacobian_derivative,
     body_jacobian,
     position_jacobian_derivative,

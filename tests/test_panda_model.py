@@ -8,7 +8,7 @@ import math
 import numpy as np
 import pytest
 
-from drake_constrained.robot import load_arm
+from drake_constrained.maths.robot import load_arm
 from drake_constrained.scenario import load_scenario
 
 #: Franka's modified (Craig) DH table: (a_{i-1} [m], d_i [m], alpha_{i-1} [rad]),

@@ -8,7 +8,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from drake_constrained.errors import ValidationError
-from drake_constrained.pareto import dominated_by, dominates, non_dominated
+from drake_constrained.studies.dominance import dominated_by, dominates, non_dominated
 
 
 def brute_dominates(a, b) -> bool:

@@ -12,17 +12,17 @@ import pytest
 from hypothesis import HealthCheck, assume, given, settings
 from hypothesis import strategies as st
 
-from drake_constrained.constraint import (
+from drake_constrained.maths.constraint import (
     Constraint,
     ConstraintKind,
     ConstraintSpec,
     null_space_basis,
 )
-from drake_constrained.controllers.base import ControlProblem, StepStatus
-from drake_constrained.controllers.kinematic import KinematicController
-from drake_constrained.indices import constrained_jacobian, evaluate_indices, manipulability
-from drake_constrained.kinematics import Kinematics
-from drake_constrained.robot import PAPER_THETA0, load_arm
+from drake_constrained.maths.indices import constrained_jacobian, evaluate_indices, manipulability
+from drake_constrained.maths.kinematics import Kinematics
+from drake_constrained.maths.robot import PAPER_THETA0, load_arm
+from drake_constrained.systems.controllers.base import ControlProblem, StepStatus
+from drake_constrained.systems.controllers.kinematic import KinematicController
 
 ARM = load_arm()
 KINDS = [ConstraintKind.PLANE, ConstraintKind.POINT, ConstraintKind.BODY]
@@ -163,9 +163,9 @@ OPTIMISERS = [("qp", "osqp", 1e-6), ("qp", "clarabel", 1e-7), ("sqp", "snopt", 1
 
 def make_optimiser(kind: str, solver: str, problem: ControlProblem):
     if kind == "qp":
-        module = pytest.importorskip("drake_constrained.controllers.qp")
+        module = pytest.importorskip("drake_constrained.systems.controllers.qp")
         return module.QpController(problem, 0.01, alpha=0.9, qp_solver=solver)
-    module = pytest.importorskip("drake_constrained.controllers.sqp")
+    module = pytest.importorskip("drake_constrained.systems.controllers.sqp")
     return module.SqpController(problem, 0.01, alpha=0.9, solver=solver)
 
 

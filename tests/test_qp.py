@@ -13,17 +13,17 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from drake_constrained.controllers import make_controller
-from drake_constrained.controllers.base import ControlProblem, StepStatus
-from drake_constrained.controllers.qp import (
+from drake_constrained.maths.indices import evaluate_indices
+from drake_constrained.scenario import load_scenario
+from drake_constrained.simulation import make_path, simulate
+from drake_constrained.systems.controllers import make_controller
+from drake_constrained.systems.controllers.base import ControlProblem, StepStatus
+from drake_constrained.systems.controllers.qp import (
     EMPTY_BOX_CODE,
     OSQP_SOLVED,
     QpController,
     index_scales,
 )
-from drake_constrained.indices import evaluate_indices
-from drake_constrained.scenario import load_scenario
-from drake_constrained.simulation import make_path, simulate
 
 SHORT = 4.0
 DELTA = 0.001

@@ -15,8 +15,8 @@ import pytest
 
 from drake_constrained.cli import run as cli_run
 from drake_constrained.commands.reproduce import PAPER
-from drake_constrained.report import report_markdown
 from drake_constrained.scenario import load_scenario
+from drake_constrained.studies.report import report_markdown
 
 SMALL = ["--alphas", "3", "--set", "duration=1", "--workers", "2", "--quiet"]
 
@@ -81,7 +81,7 @@ def test_the_report_sets_the_papers_numbers_beside_ours(reproduced, kin):
 
 
 def test_a_replay_is_written_per_case_when_visualization_exists(reproduced):
-    pytest.importorskip("drake_constrained.visualization")
+    pytest.importorskip("drake_constrained.systems.visualization")
     out, _ = reproduced
     for case in ("case1", "case2"):
         assert (out / case / "replay.html").stat().st_size > 1000
@@ -93,7 +93,7 @@ def test_without_visualization_the_replay_is_skipped_with_a_note(reproduced, mon
     out, _ = reproduced
     for case in ("case1", "case2"):
         (out / case / "replay.html").unlink(missing_ok=True)
-    monkeypatch.setitem(sys.modules, "drake_constrained.visualization", None)
+    monkeypatch.setitem(sys.modules, "drake_constrained.systems.visualization", None)
     args = [a for a in SMALL if a != "--quiet"]
     assert cli_run(["reproduce", *args, "--out", str(out)]) == 0
     captured = capsys.readouterr()

@@ -12,13 +12,13 @@ import math
 import numpy as np
 import pytest
 
-from drake_constrained.constraint import ConstraintKind, ConstraintSpec
-from drake_constrained.controllers.base import ControlProblem, StepResult, StepStatus
-from drake_constrained.controllers.kinematic import KinematicController
-from drake_constrained.indices import evaluate_indices
-from drake_constrained.robot import PAPER_THETA0
+from drake_constrained.maths.constraint import ConstraintKind, ConstraintSpec
+from drake_constrained.maths.indices import evaluate_indices
+from drake_constrained.maths.robot import PAPER_THETA0
 from drake_constrained.scenario import load_scenario
 from drake_constrained.simulation import simulate
+from drake_constrained.systems.controllers.base import ControlProblem, StepResult, StepStatus
+from drake_constrained.systems.controllers.kinematic import KinematicController
 
 #: A path of metres around p(0): far out of the arm's reach (~1.1 m).
 OUT_OF_REACH = {"trajectory.amplitude": [2.0, 2.0, 2.0], "trajectory.period": 4.0}
@@ -154,7 +154,7 @@ INFEASIBLE = {
 
 
 def optimiser(kind: str) -> str:
-    pytest.importorskip(f"drake_constrained.controllers.{kind}")
+    pytest.importorskip(f"drake_constrained.systems.controllers.{kind}")
     return kind
 
 
@@ -205,7 +205,7 @@ def test_a_tiny_delta_alone_is_not_infeasible(kind):
     """delta = 1e-9 m: the 7 joints can put p_e(theta~) on p_d(t+T) exactly.
 
     So no step fails. SNOPT keeps the tube to its feasibility tolerance (1e-9 m,
-    :data:`~drake_constrained.controllers.sqp.SNOPT_OPTIONS`), not to delta when
+    :data:`~drake_constrained.systems.controllers.sqp.SNOPT_OPTIONS`), not to delta when
     delta is smaller; the QP keeps the *linearised* tube, so the true error is
     the second-order term, ~1e-5 m here, whatever delta is.
     """

@@ -6,12 +6,12 @@ import numpy as np
 import pytest
 from pydrake.autodiffutils import ExtractGradient, ExtractValue, InitializeAutoDiff
 
-from drake_constrained.constraint import Constraint, ConstraintKind, ConstraintSpec
-from drake_constrained.controllers.base import ControlProblem, StepStatus
-from drake_constrained.controllers.sqp import SqpController
 from drake_constrained.errors import ValidationError
+from drake_constrained.maths.constraint import Constraint, ConstraintKind, ConstraintSpec
 from drake_constrained.scenario import load_scenario
 from drake_constrained.simulation import simulate
+from drake_constrained.systems.controllers.base import ControlProblem, StepStatus
+from drake_constrained.systems.controllers.sqp import SqpController
 
 CASES = ("case1", "case2")
 ALPHAS = (0.0, 0.5, 1.0)

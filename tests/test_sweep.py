@@ -18,7 +18,7 @@ import pytest
 
 from drake_constrained.cli import run as cli_run
 from drake_constrained.scenario import load_scenario
-from drake_constrained.sweep import (
+from drake_constrained.studies.sweep import (
     TEST_FAULT_ENV,
     load_record,
     make_run,
@@ -226,7 +226,7 @@ def test_a_pool_broken_at_submit_loses_no_run(tmp_path, monkeypatch):
     import concurrent.futures as cf
     from concurrent.futures.process import BrokenProcessPool
 
-    import drake_constrained.sweep as sweep
+    import drake_constrained.studies.sweep as sweep
 
     class BreaksOnce(cf.ThreadPoolExecutor):
         broke = False

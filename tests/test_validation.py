@@ -18,10 +18,10 @@ import pytest
 import yaml
 
 from drake_constrained.cli import run
-from drake_constrained.constraint import adjoint
 from drake_constrained.errors import DrakeConstrainedError, ValidationError
-from drake_constrained.kinematics import Kinematics, body_jacobian
-from drake_constrained.robot import PAPER_THETA0, load_arm
+from drake_constrained.maths.constraint import adjoint
+from drake_constrained.maths.kinematics import Kinematics, body_jacobian
+from drake_constrained.maths.robot import PAPER_THETA0, load_arm
 from drake_constrained.scenario import (
     Scenario,
     check_scenario,

@@ -27,7 +27,7 @@ from pydrake.geometry import Meshcat
 
 from drake_constrained.scenario import load_scenario
 from drake_constrained.simulation import build_diagram, simulate
-from drake_constrained.visualization import (
+from drake_constrained.systems.visualization import (
     CONSTRAINT_PATH,
     PATH_PATH,
     ROBOT_PREFIX,

@@ -1,0 +1,72 @@
+"""Scenario options shared by ``simulate`` and ``pareto``: every setting can be
+overridden from the command line, by a named flag or by ``--set KEY=VALUE``."""
+
+from __future__ import annotations
+
+import argparse
+
+
+def _pair(text: str) -> tuple[float, float]:
+    try:
+        values = tuple(float(v) for v in text.split(","))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected K_k,K_r (two numbers), got {text!r}"
+                                         ) from None
+    if len(values) != 2:
+        raise argparse.ArgumentTypeError(f"expected K_k,K_r (two numbers), got {text!r}")
+    return values
+
+
+def _number(text: str) -> float:
+    try:
+        return float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
+
+
+def add_scenario_arguments(parser: argparse.ArgumentParser, *, controller: bool = True):
+    parser.add_argument("--scenario", required=True, metavar="FILE",
+                        help="scenario YAML (a bare name is looked up in sims/)")
+    if controller:
+        parser.add_argument("--controller",
+                            choices=["kinematic", "sqp", "qp", "diffik",
+                                     "diffik-constrained"])
+        gains = parser.add_mutually_exclusive_group()
+        gains.add_argument("--gains", type=_pair, metavar="K_k,K_r",
+                           help="null-space gains of the kinematic controller")
+        gains.add_argument("--table2", type=int, choices=[1, 2, 3, 4], metavar="N",
+                           help="the paper's Table 2 gains, experiment 1..4")
+        parser.add_argument("--alpha", type=_number, help="weight of w_k, in [0, 1]")
+    parser.add_argument("--constraint", choices=["plane", "body", "point", "rcm"])
+    parser.add_argument("--internal-loop", choices=["ideal", "dynamic"])
+    parser.add_argument("--duration", type=_number, metavar="S", help="t_f [s]")
+    parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                        help="any scenario setting by dotted path, e.g. "
+                             "controller.delta=0.002 (repeatable)")
+
+
+def scenario_from_args(args):
+    """The scenario file with the command line's overrides applied and checked."""
+    from drake_constrained.scenario import load_scenario, parse_override
+    from drake_constrained.systems.controllers.kinematic import table2_gains
+
+    overrides: dict[str, object] = {}
+    for text in args.set:
+        key, value = parse_override(text)
+        overrides[key] = value
+    named = {
+        "controller.kind": getattr(args, "controller", None),
+        "controller.alpha": getattr(args, "alpha", None),
+        "constraint.kind": args.constraint,
+        "internal_loop.kind": args.internal_loop,
+        "duration": args.duration,
+    }
+    if getattr(args, "gains", None) is not None:
+        named["controller.K_k"], named["controller.K_r"] = args.gains
+    if getattr(args, "table2", None) is not None:
+        named["controller.K_k"], named["controller.K_r"] = table2_gains(args.table2)
+    overrides.update({k: v for k, v in named.items() if v is not None})
+    if args.constraint and args.constraint != "body" and "constraint.H" not in overrides:
+        # The file's H may not suit the new kind; take the kind's default then.
+        overrides.setdefault("constraint.H", None)
+    return load_scenario(args.scenario, overrides)

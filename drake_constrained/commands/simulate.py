@@ -1,0 +1,94 @@
+"""``drake-constrained simulate``: one closed-loop run, written to ``--out``."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+from drake_constrained.commands._scenario_args import (
+    add_scenario_arguments,
+    scenario_from_args,
+)
+
+
+def add_arguments(parser):
+    add_scenario_arguments(parser)
+    parser.add_argument("--out", required=True, metavar="DIR", help="output folder")
+    parser.add_argument("--no-plots", action="store_true", help="skip the figures")
+    parser.add_argument("--quiet", action="store_true", help="no progress output")
+    view = parser.add_argument_group("visualisation (see docs/visualization.md)")
+    view.add_argument("--meshcat", action="store_true",
+                      help="live Meshcat view on localhost (prints the URL); at the end "
+                           "waits for Enter, or --meshcat-wait seconds")
+    view.add_argument("--meshcat-wait", type=_seconds, metavar="S",
+                      help="with --meshcat (implied): keep the server S seconds after "
+                           "the run instead of waiting for Enter")
+    view.add_argument("--html", metavar="FILE",
+                      help="record the run and save a self-contained HTML replay")
+
+
+def _seconds(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected seconds, got {text!r}") from None
+    if not value >= 0 or value == float("inf"):
+        raise argparse.ArgumentTypeError(f"expected finite seconds >= 0, got {text!r}")
+    return value
+
+
+def _wait_for_viewer(url: str, seconds: float | None) -> None:
+    """Keep the Meshcat server up: S seconds, or until Enter on a terminal."""
+    if seconds is not None:
+        print(f"Meshcat at {url} for {seconds:g} s", file=sys.stderr)
+        time.sleep(seconds)
+    elif sys.stdin.isatty():
+        input(f"Meshcat at {url}: press Enter to quit ")
+
+
+def run(args) -> int:
+    from drake_constrained.errors import ValidationError
+    from drake_constrained.results import write_simulation
+    from drake_constrained.scenario import check_scenario
+    from drake_constrained.simulation import simulate
+
+    scenario = scenario_from_args(args)
+    arm = check_scenario(scenario)  # model, names, q0 limits, H: before simulating
+    if Path(args.out).exists() and not Path(args.out).is_dir():
+        raise ValidationError("--out", str(args.out), "a folder, not a file")
+    show = not args.quiet and sys.stderr.isatty()
+
+    def progress(fraction: float):
+        print(f"\r{scenario.name}: {100 * fraction:5.1f} %", end="", file=sys.stderr)
+
+    live = args.meshcat or args.meshcat_wait is not None
+    view = None
+    if live or args.html:
+        from drake_constrained.systems.visualization import add_meshcat
+
+        # Recording also when live: the page gets replay controls after the run.
+        view = add_meshcat(record=True)
+        if live:
+            print(f"Meshcat: {view.meshcat.web_url()}", file=sys.stderr)
+    result = simulate(scenario=scenario, arm=arm, progress=progress if show else None,
+                      extras=[view] if view is not None else ())
+    if show:
+        print(file=sys.stderr)
+    if view is not None:
+        view.finish()
+        if args.html:
+            print(f"wrote {view.save_html(args.html)}")
+    written = write_simulation(result, args.out, q_lower=arm.q_lower, q_upper=arm.q_upper,
+                               plots=not args.no_plots)
+    s = result.summary
+    print(f"{scenario.name} [{s['controller']}]: W_k = {s['W_k']:.4e} m^3 s, "
+          f"W_r = {s['W_r']:.4f} m^3 s, tracking error max "
+          f"{1e3 * s['tracking_error_max_m']:.3f} mm, constraint violation max "
+          f"{s['constraint_violation_max']:.2e} ({s['constraint_violation_kind']}), "
+          f"{s['solver_failures']} failed steps of {s['steps']}")
+    print(f"wrote {written['summary'].parent}")
+    if live:
+        _wait_for_viewer(view.meshcat.web_url(), args.meshcat_wait)
+    return 0

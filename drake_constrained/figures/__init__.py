@@ -1,0 +1,1 @@
+"""Figures (matplotlib, Agg): index maps, Pareto fronts, paths, time series."""

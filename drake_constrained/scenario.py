@@ -1,0 +1,430 @@
+"""Scenarios as data: every setting of a simulation, loaded from YAML and checked.
+
+A scenario file (``sims/*.yaml``) is a mapping whose keys are the fields of
+:class:`Scenario`; nested sections map to the nested dataclasses. Missing keys
+take the defaults below (the paper's values and ``docs/formulation.md``'s). Every
+setting can be overridden by a dotted path, e.g. ``controller.alpha=0.3``.
+
+Errors are :class:`~drake_constrained.errors.ValidationError` naming the dotted
+field, the bad value and what is allowed; nothing is simulated before the whole
+scenario has been checked. Two layers: :func:`from_dict` / :func:`validate` check
+the data alone (types, unknown keys, ranges, H's shape and rank);
+:func:`check_scenario` loads the model and checks what needs it (file, frame and
+joint names, q0 against the joint limits, the constraint at q0).
+:func:`load_scenario` runs both.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import enum
+import math
+import types
+import typing
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import yaml
+
+from drake_constrained.errors import ValidationError
+from drake_constrained.maths.constraint import Constraint, ConstraintKind, ConstraintSpec, check_H
+from drake_constrained.maths.kinematics import Kinematics
+from drake_constrained.maths.robot import (
+    BAXTER_RIGHT_ARM,
+    PAPER_THETA0,
+    Arm,
+    ArmSpec,
+    data_dir,
+    load_arm,
+)
+
+SIMS_DIR = data_dir("sims")
+
+CONTROLLER_KINDS = ("kinematic", "sqp", "qp", "diffik", "diffik-constrained")
+INTERNAL_LOOP_KINDS = ("ideal", "dynamic")
+
+
+@dataclass(frozen=True)
+class TrajectorySettings:
+    """The desired path around p0 = p_e(q0) (see :mod:`.trajectory`).
+
+    Attributes:
+        shape: ``smooth`` (case I, eq. 47) or ``triangle`` (case II).
+        amplitude: (a_x, a_y, a_z) [m].
+        period: 2 pi / omega [s].
+    """
+
+    shape: str = "smooth"
+    amplitude: tuple[float, float, float] = (0.015, 0.066, 0.030)
+    period: float = 40.0
+
+
+@dataclass(frozen=True)
+class ControllerSettings:
+    """Settings of every controller; each reads the ones it uses.
+
+    Attributes:
+        kind: one of :data:`CONTROLLER_KINDS`.
+        K_p: Cartesian gains [1/s] (kinematic, qp, diffik).
+        K_k, K_r: null-space gradient gains (kinematic).
+        alpha: weight of w_k against w_r in [0, 1] (sqp, qp).
+        delta: half-width of the tracking tube per axis [m] (sqp, qp).
+        velocity_bound: |theta_dot_i| bound [rad/s] (sqp, qp, diffik).
+        solver: ``snopt`` or ``ipopt`` (sqp).
+        qp_solver: ``osqp`` or ``clarabel`` (qp).
+        qp_tracking: ``tube`` (the linearised eq. 39, default) or ``feedback``
+            (Jv_WE theta_dot = u_p exactly) (qp).
+        kink_branch: subgradient at a zero of an index, +1, -1 or 0 (see
+            :mod:`.indices`).
+        objective_scale: constant factor on the objective (sqp, qp); a common
+            factor changes no optimum but lets solvers see ~1e-4 m^3 differences.
+        normalize_indices: divide each index by its own scale first (a different
+            problem from the paper's, labelled so in reports).
+        regularization: weight of the joint-velocity regulariser
+            (regularization * |theta_dot|^2, in the scaled objective's units),
+            which makes the degenerate per-step problems' solutions unique.
+    """
+
+    kind: str = "kinematic"
+    K_p: tuple[float, float, float] = (2.5, 3.0, 3.75)
+    K_k: float = 0.0
+    K_r: float = 0.0
+    alpha: float = 0.5
+    delta: float = 0.001
+    velocity_bound: float = 0.5
+    solver: str = "snopt"
+    qp_solver: str = "osqp"
+    qp_tracking: str = "tube"
+    kink_branch: int = 1
+    objective_scale: float = 1000.0
+    normalize_indices: bool = False
+    regularization: float = 1e-4
+
+
+@dataclass(frozen=True)
+class InternalLoopSettings:
+    """How theta follows theta_dot_d.
+
+    Attributes:
+        kind: ``ideal`` (theta_dot = theta_dot_d exactly, the paper's Figure 2) or
+            ``dynamic`` (the MultibodyPlant with inertias and gravity, driven by a
+            velocity servo with gravity compensation).
+        time_step: the dynamic plant's and servo's step [s].
+        servo_gain: K_v [1/s] of tau = M(q) K_v (theta_dot_d - v) - tau_g(q).
+    """
+
+    kind: str = "ideal"
+    time_step: float = 0.001
+    servo_gain: float = 100.0
+
+
+@dataclass(frozen=True)
+class Scenario:
+    """Everything one simulation needs.
+
+    Attributes:
+        name: label used in file names and reports.
+        robot: the arm (:class:`~drake_constrained.maths.robot.ArmSpec`).
+        q0: theta(0) [rad].
+        period: control period T [s].
+        duration: t_f [s].
+        trajectory, constraint, controller, internal_loop: the sections above.
+    """
+
+    name: str = "scenario"
+    robot: ArmSpec = BAXTER_RIGHT_ARM
+    q0: tuple[float, ...] = PAPER_THETA0
+    period: float = 0.01
+    duration: float = 40.0
+    trajectory: TrajectorySettings = field(default_factory=TrajectorySettings)
+    constraint: ConstraintSpec = field(default_factory=ConstraintSpec)
+    controller: ControllerSettings = field(default_factory=ControllerSettings)
+    internal_loop: InternalLoopSettings = field(default_factory=InternalLoopSettings)
+
+    @property
+    def steps(self) -> int:
+        """Number of control steps, round(t_f / T)."""
+        return int(round(self.duration / self.period))
+
+    def with_overrides(self, overrides: dict[str, object]) -> Scenario:
+        """A copy with dotted-path settings replaced (values as YAML would give them)."""
+        data = to_dict(self)
+        for path, value in overrides.items():
+            node = data
+            keys = path.split(".")
+            for key in keys[:-1]:
+                if not isinstance(node.get(key), dict):
+                    raise ValidationError(path, value, "a known setting "
+                                          f"({key!r} is not a section)")
+                node = node[key]
+            if keys[-1] not in node:
+                section = ".".join(keys[:-1]) or "the scenario"
+                raise ValidationError(path, value, f"a known setting of {section} "
+                                      f"({', '.join(node)})")
+            node[keys[-1]] = value
+        return from_dict(data)
+
+
+def to_dict(obj) -> dict:
+    """The scenario as plain YAML/JSON data (tuples as lists, enums as strings)."""
+
+    def plain(value):
+        if dataclasses.is_dataclass(value):
+            return {f.name: plain(getattr(value, f.name)) for f in dataclasses.fields(value)}
+        if isinstance(value, enum.Enum):
+            return value.value
+        if isinstance(value, (tuple, list)):
+            return [plain(v) for v in value]
+        return value
+
+    return plain(obj)
+
+
+def _convert(value, tp, path: str):
+    """``value`` as type ``tp``, or ValidationError naming ``path``."""
+    origin = typing.get_origin(tp)
+    if origin in (typing.Union, types.UnionType):
+        options = typing.get_args(tp)
+        if value is None and type(None) in options:
+            return None
+        (inner,) = [t for t in options if t is not type(None)]
+        return _convert(value, inner, path)
+    if dataclasses.is_dataclass(tp):
+        if not isinstance(value, dict):
+            raise ValidationError(path or "scenario", value, "a mapping of settings")
+        return _build(tp, value, path)
+    if isinstance(tp, type) and issubclass(tp, enum.Enum):
+        allowed = [m.value for m in tp]
+        if value not in allowed:
+            raise ValidationError(path, value, f"one of {allowed}")
+        return tp(value)
+    if origin is tuple:
+        args = typing.get_args(tp)
+        if not isinstance(value, (list, tuple)):
+            raise ValidationError(path, value, "a list")
+        if len(args) == 2 and args[1] is Ellipsis:
+            if typing.get_origin(args[0]) is tuple and any(
+                not isinstance(v, (list, tuple)) for v in value
+            ):
+                # e.g. H: [1, 0, 0, 0, 0, 0] where a list of rows is meant.
+                raise ValidationError(path, value, "a list of rows (lists), e.g. "
+                                      "[[1, 0, 0, 0, 0, 0]]")
+            return tuple(_convert(v, args[0], f"{path}[{i}]") for i, v in enumerate(value))
+        if len(value) != len(args):
+            raise ValidationError(path, value, f"a list of {len(args)} values")
+        return tuple(_convert(v, a, f"{path}[{i}]") for i, (v, a) in
+                     enumerate(zip(value, args, strict=True)))
+    if tp is bool:
+        if not isinstance(value, bool):
+            raise ValidationError(path, value, "true or false")
+        return value
+    if tp is int:
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise ValidationError(path, value, "an integer")
+        return value
+    if tp is float:
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise ValidationError(path, value, "a number")
+        if not math.isfinite(value):
+            raise ValidationError(path, value, "a finite number")
+        return float(value)
+    if tp is str:
+        if not isinstance(value, str):
+            raise ValidationError(path, value, "a string")
+        return value
+    raise TypeError(f"unsupported setting type {tp!r} at {path}")
+
+
+def _build(cls, data: dict, path: str):
+    hints = typing.get_type_hints(cls)
+    names = [f.name for f in dataclasses.fields(cls)]
+    for key in data:
+        if key not in names:
+            where = f"{path}.{key}" if path else str(key)
+            raise ValidationError(where, data[key], f"a known setting of "
+                                  f"{path or 'the scenario'} ({', '.join(names)})")
+    for f in dataclasses.fields(cls):
+        required = (f.default is dataclasses.MISSING
+                    and f.default_factory is dataclasses.MISSING)
+        if required and f.name not in data:
+            where = f"{path}.{f.name}" if path else f.name
+            raise ValidationError(where, _MISSING, f"a required setting of "
+                                  f"{path or 'the scenario'} (no default)")
+    kwargs = {key: _convert(value, hints[key], f"{path}.{key}" if path else key)
+              for key, value in data.items()}
+    return cls(**kwargs)
+
+
+class _Missing:
+    def __repr__(self) -> str:
+        return "nothing"
+
+
+_MISSING = _Missing()
+
+
+def from_dict(data: dict) -> Scenario:
+    """Build and check a :class:`Scenario` from plain data."""
+    scenario = _convert(data, Scenario, "")
+    if "q0" not in data and scenario.robot != BAXTER_RIGHT_ARM:
+        # The default q0 is the paper's theta(0), a Baxter pose: never another arm's.
+        raise ValidationError("q0", None, f"theta(0) of robot {scenario.robot.name!r}, "
+                              f"{scenario.robot.n} joint angles [rad] (the default is "
+                              "the paper's Baxter pose)")
+    validate(scenario)
+    return scenario
+
+
+def _require(condition: bool, path: str, value, allowed: str):
+    if not condition:
+        raise ValidationError(path, value, allowed)
+
+
+def validate(s: Scenario) -> None:
+    """Range checks that do not need the robot model (those happen when it loads)."""
+    _require(s.period > 0, "period", s.period, "a control period T > 0 [s]")
+    _require(s.duration > 0, "duration", s.duration, "a duration > 0 [s]")
+    _require(s.duration >= s.period, "duration", s.duration,
+             f"at least one control period ({s.period} s)")
+    _require(len(s.q0) == s.robot.n, "q0", list(s.q0),
+             f"{s.robot.n} joint angles [rad], one per robot.joint_names entry")
+    _require(s.trajectory.shape in ("smooth", "triangle"), "trajectory.shape",
+             s.trajectory.shape, "'smooth' (case I) or 'triangle' (case II)")
+    _require(s.trajectory.period > 0, "trajectory.period", s.trajectory.period,
+             "a period > 0 [s]")
+    c = s.controller
+    _require(c.kind in CONTROLLER_KINDS, "controller.kind", c.kind,
+             f"one of {list(CONTROLLER_KINDS)}")
+    _require(0.0 <= c.alpha <= 1.0, "controller.alpha", c.alpha, "a weight in [0, 1]")
+    _require(c.delta > 0, "controller.delta", c.delta, "a tube half-width > 0 [m]")
+    _require(c.velocity_bound > 0, "controller.velocity_bound", c.velocity_bound,
+             "a speed bound > 0 [rad/s]")
+    _require(all(g > 0 for g in c.K_p), "controller.K_p", list(c.K_p),
+             "three gains > 0 [1/s]")
+    _require(c.K_k >= 0, "controller.K_k", c.K_k, "a gain >= 0")
+    _require(c.K_r >= 0, "controller.K_r", c.K_r, "a gain >= 0")
+    _require(c.kink_branch in (-1, 0, 1), "controller.kink_branch", c.kink_branch,
+             "-1, 0 or 1")
+    _require(c.objective_scale > 0, "controller.objective_scale", c.objective_scale,
+             "a factor > 0")
+    _require(c.regularization >= 0, "controller.regularization", c.regularization,
+             "a weight >= 0")
+    _require(c.solver in ("snopt", "ipopt"), "controller.solver", c.solver,
+             "'snopt' or 'ipopt'")
+    _require(c.qp_tracking in ("tube", "feedback"), "controller.qp_tracking", c.qp_tracking,
+             "'tube' or 'feedback'")
+    _require(c.qp_solver in ("osqp", "clarabel"), "controller.qp_solver", c.qp_solver,
+             "'osqp' or 'clarabel'")
+    _require(s.constraint.gain >= 0, "constraint.gain", s.constraint.gain,
+             "a drift-correction gain k_c >= 0 [1/s]")
+    _require(isinstance(s.constraint.kind, ConstraintKind), "constraint.kind",
+             s.constraint.kind, f"one of {[k.value for k in ConstraintKind]}")
+    _validate_H(s)
+    loop = s.internal_loop
+    _require(loop.kind in INTERNAL_LOOP_KINDS, "internal_loop.kind", loop.kind,
+             f"one of {list(INTERNAL_LOOP_KINDS)}")
+    _require(loop.time_step > 0, "internal_loop.time_step", loop.time_step,
+             "a plant step > 0 [s]")
+    _require(loop.servo_gain > 0, "internal_loop.servo_gain", loop.servo_gain,
+             "a gain > 0 [1/s]")
+    if loop.kind == "dynamic":
+        ratio = s.period / loop.time_step
+        _require(abs(ratio - round(ratio)) < 1e-9 and ratio >= 1,
+                 "internal_loop.time_step", loop.time_step,
+                 f"a divisor of the control period T = {s.period} s")
+
+
+def _validate_H(s: Scenario) -> None:
+    """H's shape, rank and kind-specific form (k from the robot spec, no model needed)."""
+    H = s.constraint.H
+    if H is None:
+        return
+    if len(H) == 0:
+        raise ValidationError("constraint.H", [], "an m x 6 matrix, m >= 1 (or omit it "
+                              "for the kind's default)")
+    for i, row in enumerate(H):
+        _require(len(row) == 6, f"constraint.H[{i}]", list(row),
+                 "a row of 6 numbers, [v; omega] in F_c")
+    k = s.robot.constraint_joint
+    if 1 <= k <= s.robot.n:  # otherwise load_arm names robot.constraint_joint
+        check_H(ConstraintKind(s.constraint.kind), np.array(H, dtype=float), k)
+
+
+def check_scenario(scenario: Scenario) -> Arm:
+    """Every check that needs the robot model, after the data checks; returns the arm.
+
+    Loads the arm (model file, frame and joint names, limits), checks q0 against
+    the joint limits, builds the constraint at q0 (H against link k) and checks
+    that the arm can move against it there (A(q0) of full row rank m, otherwise
+    its null space is not the constraint's). A :class:`Scenario` built in Python
+    rather than loaded gets the data checks here too. Raises
+    :class:`~drake_constrained.errors.ValidationError`; nothing is simulated.
+    """
+    scenario = from_dict(to_dict(scenario))  # types and ranges, as for a file
+    arm = load_arm(scenario.robot)
+    q0 = arm.check_configuration(scenario.q0, "q0")
+    cfg0 = Kinematics(arm).at(q0)
+    constraint = Constraint(scenario.constraint, cfg0)
+    A = constraint.jacobian(cfg0)
+    rank = int(np.linalg.matrix_rank(A, tol=1e-9 * max(1.0, float(np.abs(A).max()))))
+    if rank < constraint.m:
+        raise ValidationError("constraint.H", constraint.H.tolist(),
+                              f"a constraint the arm can move against at q0 (A(q0) "
+                              f"has rank {rank} < m = {constraint.m})")
+    return arm
+
+
+def load_scenario(path: str | Path, overrides: dict[str, object] | None = None, *,
+                  check_model: bool = True) -> Scenario:
+    """Read a scenario file (a bare name is looked up in ``sims/``) and apply overrides.
+
+    With ``check_model`` (the default) the result also passes :func:`check_scenario`
+    (model file, names, q0 limits, H at q0); without it only the data checks run.
+    """
+    path = Path(path)
+    if not path.is_file() and not path.is_absolute():
+        candidate = SIMS_DIR / path
+        if not candidate.suffix:
+            candidate = candidate.with_suffix(".yaml")
+        if candidate.is_file():
+            path = candidate
+    if not path.is_file():
+        raise ValidationError("scenario", str(path), "an existing scenario file")
+    try:
+        text = path.read_text(encoding="utf-8")
+    except (OSError, UnicodeDecodeError) as error:
+        raise ValidationError("scenario", str(path), f"a readable UTF-8 text file "
+                              f"({type(error).__name__})") from error
+    try:
+        data = yaml.safe_load(text)
+    except yaml.YAMLError as error:
+        mark = getattr(error, "problem_mark", None)
+        where = f" at line {mark.line + 1}" if mark else ""
+        raise ValidationError("scenario", str(path), f"valid YAML (parse error{where})"
+                              ) from error
+    if data is None:
+        raise ValidationError("scenario", str(path), "a YAML mapping of settings (the "
+                              "file is empty; write {} for all defaults)")
+    if not isinstance(data, dict):
+        raise ValidationError("scenario", str(path), f"a YAML mapping of settings (it "
+                              f"holds a value of type {type(data).__name__})")
+    data.setdefault("name", path.stem)
+    scenario = from_dict(data)
+    if overrides:
+        scenario = scenario.with_overrides(overrides)
+    if check_model:
+        check_scenario(scenario)
+    return scenario
+
+
+def parse_override(text: str) -> tuple[str, object]:
+    """``"controller.alpha=0.3"`` -> ("controller.alpha", 0.3), the value read as YAML."""
+    if "=" not in text:
+        raise ValidationError("--set", text, "KEY=VALUE, e.g. controller.alpha=0.3")
+    key, raw = text.split("=", 1)
+    try:
+        value = yaml.safe_load(raw)
+    except yaml.YAMLError:
+        value = raw
+    return key.strip(), value

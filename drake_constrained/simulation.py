@@ -1,0 +1,280 @@
+"""The closed loop as a Drake ``Diagram``, and one simulation of a scenario.
+
+    trajectory --p_d, p_d_dot, p_d_next--> controller --theta_dot_d--> internal loop
+        ^                                      ^                             |
+        |                                      +----------- theta -----------+
+    monitor(theta, p_d) -> [p_e, w_k, w_r, f]      loggers every T
+
+:func:`build_diagram` wires it; :func:`simulate` runs it and returns a
+:class:`SimulationResult` with the logs and the summary figures. No file I/O here
+(see :mod:`.results` for writing).
+
+Logging convention: samples are at t_n = n T, n = 0..N. theta, p_d, p_e, w_k, w_r
+and f are the values at t_n; ``theta_dot_d[n]`` and ``status[n]`` (n < N) are the
+command computed at t_n and applied over [t_n, t_n+1].
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from typing import NamedTuple
+
+import numpy as np
+from pydrake.systems.analysis import ResetIntegratorFromFlags, Simulator
+from pydrake.systems.framework import Diagram, DiagramBuilder, LeafSystem
+from pydrake.systems.primitives import LogVectorOutput
+
+from drake_constrained.maths.indices import constrained_jacobian, manipulability
+from drake_constrained.maths.robot import Arm, load_arm
+from drake_constrained.scenario import Scenario, from_dict, to_dict
+from drake_constrained.systems.controllers import (
+    ControllerSystem,
+    ControlProblem,
+    make_controller,
+)
+from drake_constrained.systems.controllers.base import StepStatus
+from drake_constrained.systems.internal_loop import add_dynamic_loop, add_ideal_loop
+from drake_constrained.systems.trajectory import PaperPath, PathShape, TrajectorySource
+
+
+class Monitor(LeafSystem):
+    """Computes what the loggers record from theta and p_d.
+
+    Input ports ``theta`` (n) [rad], ``p_d`` (3) [m]. Output ``metrics``
+    (5 + m): [p_e (3) in W [m], w_k [m^3], w_r [m^3], f (m) [m]] with f the
+    holonomic residual (zeros for the ``body`` kind). Computed from its inputs:
+    only the loggers pull it, once per period.
+    """
+
+    def __init__(self, problem: ControlProblem):
+        super().__init__()
+        self.set_name("monitor")
+        self._problem = problem
+        self.m = problem.constraint.m
+        self.DeclareVectorInputPort("theta", problem.arm.n)
+        self.DeclareVectorInputPort("p_d", 3)
+        self.DeclareVectorOutputPort("metrics", 5 + self.m, self._calc)
+
+    def _calc(self, context, output):
+        problem = self._problem
+        cfg = problem.kinematics.at(self.get_input_port(0).Eval(context))
+        cj = constrained_jacobian(cfg, problem.constraint)
+        values = np.empty(5 + self.m)
+        values[:3] = cfg.p_WE
+        values[3] = manipulability(cfg.J_kp)
+        values[4] = manipulability(cj.J_rp)
+        values[5:] = problem.constraint.residual(cfg)
+        output.SetFromVector(values)
+
+
+class Wiring(NamedTuple):
+    """What :func:`build_diagram` put in the builder, for extras to connect to."""
+
+    builder: DiagramBuilder
+    scenario: Scenario
+    problem: ControlProblem
+    theta: object  # output port, joint angles [rad]
+    trajectory: TrajectorySource
+    controller: ControllerSystem
+    internal_loop_arm: Arm | None
+
+
+#: An extra is called with the wiring before the diagram is built (e.g. MeshCat).
+Extra = Callable[[Wiring], None]
+
+
+@dataclass
+class SimulationDiagram:
+    diagram: Diagram
+    wiring: Wiring
+    loggers: dict[str, object]
+
+
+def make_path(scenario: Scenario, problem: ControlProblem) -> PaperPath:
+    s = scenario.trajectory
+    p0 = problem.kinematics.at(problem.q0).p_WE
+    return PaperPath(p0=tuple(p0), shape=PathShape(s.shape), amplitude=s.amplitude,
+                     period=s.period)
+
+
+def build_diagram(scenario: Scenario, *, arm: Arm | None = None,
+                  extras: Sequence[Extra] = ()) -> SimulationDiagram:
+    """Wire the closed loop of ``scenario``; ``arm`` reuses an already loaded model."""
+    arm = arm if arm is not None else load_arm(scenario.robot)
+    problem = ControlProblem.create(arm, scenario.constraint, scenario.q0)
+    T = scenario.period
+    builder = DiagramBuilder()
+    source = builder.AddSystem(TrajectorySource(make_path(scenario, problem), T))
+    controller = builder.AddSystem(make_controller(problem, T, scenario.controller))
+    loop_settings = scenario.internal_loop
+    if loop_settings.kind == "ideal":
+        loop = add_ideal_loop(builder, arm.n, problem.q0)
+    else:
+        loop = add_dynamic_loop(builder, scenario.robot, problem.q0,
+                                time_step=loop_settings.time_step,
+                                servo_gain=loop_settings.servo_gain)
+    for name in ("p_d", "p_d_dot", "p_d_next"):
+        builder.Connect(source.GetOutputPort(name), controller.GetInputPort(name))
+    builder.Connect(loop.theta, controller.GetInputPort("theta"))
+    builder.Connect(controller.GetOutputPort("theta_dot_d"), loop.theta_dot_d)
+    # The monitor shares the controller's kinematics: it evaluates theta(t_n) when
+    # the loggers publish at the end of a step, and the controllers that read the
+    # kinematics at theta itself (all but the SQP) then get that configuration from
+    # the cache at the update that starts the next step.
+    monitor = builder.AddSystem(Monitor(problem))
+    builder.Connect(loop.theta, monitor.GetInputPort("theta"))
+    builder.Connect(source.GetOutputPort("p_d"), monitor.GetInputPort("p_d"))
+    loggers = {
+        "theta": LogVectorOutput(loop.theta, builder, T),
+        "p_d": LogVectorOutput(source.GetOutputPort("p_d"), builder, T),
+        "metrics": LogVectorOutput(monitor.get_output_port(), builder, T),
+        "theta_dot_d": LogVectorOutput(controller.GetOutputPort("theta_dot_d"), builder, T),
+        "status": LogVectorOutput(controller.GetOutputPort("status"), builder, T),
+    }
+    for name, logger in loggers.items():
+        logger.set_name(f"log_{name}")
+    wiring = Wiring(builder, scenario, problem, loop.theta, source, controller, loop.arm)
+    for extra in extras:
+        extra(wiring)
+    diagram = builder.Build()
+    diagram.set_name(f"closed_loop_{scenario.controller.kind}")
+    return SimulationDiagram(diagram, wiring, loggers)
+
+
+@dataclass
+class SimulationResult:
+    """Logs of one run (see the module docstring for the time convention) and summary.
+
+    Arrays: ``t`` (N+1,) [s]; ``theta`` (N+1, n) [rad]; ``p_d``, ``p_e`` (N+1, 3)
+    [m, W]; ``w_k``, ``w_r`` (N+1,) [m^3]; ``f`` (N+1, m) [m];
+    ``theta_dot_d`` (N, n) [rad/s]; ``status`` (N, 3) [status, solver code,
+    solve time s]; ``velocity_residual`` (N, m): A(theta_n) theta_dot_d[n][:k] [m/s].
+    """
+
+    scenario: Scenario
+    t: np.ndarray
+    theta: np.ndarray
+    p_d: np.ndarray
+    p_e: np.ndarray
+    w_k: np.ndarray
+    w_r: np.ndarray
+    f: np.ndarray
+    theta_dot_d: np.ndarray
+    status: np.ndarray
+    velocity_residual: np.ndarray
+    wall_time_s: float
+    summary: dict = field(default_factory=dict)
+
+    def arrays(self) -> dict[str, np.ndarray]:
+        names = ("t", "theta", "p_d", "p_e", "w_k", "w_r", "f", "theta_dot_d", "status",
+                 "velocity_residual")
+        return {name: getattr(self, name) for name in names}
+
+
+def simulate(*, scenario: Scenario, arm: Arm | None = None,
+             extras: Sequence[Extra] = (),
+             progress: Callable[[float], None] | None = None) -> SimulationResult:
+    """Run ``scenario`` to its duration and return the logs and the summary.
+
+    ``progress`` is called with the fraction done (0..1) about 20 times per run.
+    """
+    start = time.perf_counter()
+    from_dict(to_dict(scenario))  # a scenario built in Python gets the file's data checks
+    built = build_diagram(scenario, arm=arm, extras=extras)
+    simulator = Simulator(built.diagram)
+    # The command is constant over each period: explicit Euler at T is exact for the
+    # ideal loop, and the dynamic loop has only discrete state.
+    ResetIntegratorFromFlags(simulator, "explicit_euler", scenario.period)
+    simulator.Initialize()
+    N = scenario.steps
+    t_f = N * scenario.period
+    if progress is None:
+        simulator.AdvanceTo(t_f)
+    else:
+        chunks = 20
+        for i in range(1, chunks + 1):
+            simulator.AdvanceTo(t_f * i / chunks)
+            progress(i / chunks)
+    context = simulator.get_context()
+    logs = {name: logger.FindLog(context) for name, logger in built.loggers.items()}
+    wall = time.perf_counter() - start
+    return _collect(scenario, built.wiring.problem, logs, N, wall)
+
+
+def _collect(scenario: Scenario, problem: ControlProblem, logs, N: int, wall: float
+             ) -> SimulationResult:
+    t = logs["theta"].sample_times()[: N + 1]
+    theta = logs["theta"].data().T[: N + 1]
+    metrics = logs["metrics"].data().T[: N + 1]
+    # The controller's held state logged at t_n+1 is the command computed at t_n.
+    theta_dot_d = logs["theta_dot_d"].data().T[1: N + 1]
+    status = logs["status"].data().T[1: N + 1]
+    constraint = problem.constraint
+    k = problem.arm.k
+    velocity_residual = np.array([
+        constraint.jacobian(problem.kinematics.at(q)) @ qd[:k]
+        for q, qd in zip(theta[:-1], theta_dot_d, strict=True)
+    ]).reshape(len(theta_dot_d), constraint.m)
+    result = SimulationResult(
+        scenario=scenario, t=t, theta=theta, p_d=logs["p_d"].data().T[: N + 1],
+        p_e=metrics[:, :3], w_k=metrics[:, 3], w_r=metrics[:, 4], f=metrics[:, 5:],
+        theta_dot_d=theta_dot_d, status=status, velocity_residual=velocity_residual,
+        wall_time_s=wall)
+    result.summary = summarize(result, problem.arm)
+    return result
+
+
+def summarize(r: SimulationResult, arm: Arm) -> dict:
+    """The figures of ``summary.json`` (SI units; see the README for each key)."""
+    error = np.linalg.norm(r.p_d - r.p_e, axis=1)
+    after_1s = error[r.t >= 1.0 - 1e-9]
+    scenario = r.scenario
+    holonomic = scenario.constraint.kind.value != "body"
+    violation = r.f if holonomic else r.velocity_residual
+    failed = np.flatnonzero(r.status[:, 0] == StepStatus.FALLBACK)
+    retried = int(np.count_nonzero(r.status[:, 0] == StepStatus.RETRIED))
+    solve_ms = 1e3 * r.status[:, 2]
+    below = r.theta < arm.q_lower - 1e-9
+    above = r.theta > arm.q_upper + 1e-9
+    finite = bool(np.all(np.isfinite(r.theta)))
+    return {
+        "scenario": scenario.name,
+        "controller": scenario.controller.kind,
+        "W_k": float(np.trapezoid(r.w_k, r.t)),
+        "W_r": float(np.trapezoid(r.w_r, r.t)),
+        "tracking_error_max_m": float(error.max()),
+        "tracking_error_rms_m": float(np.sqrt(np.mean(error**2))),
+        "tracking_error_max_after_1s_m": float(after_1s.max()) if after_1s.size else 0.0,
+        "tracking_error_max_axis_m": float(np.abs(r.p_d - r.p_e).max()),
+        "constraint_violation_max": float(np.abs(violation).max()),
+        "constraint_violation_kind": "position [m]" if holonomic else "velocity [m/s]",
+        "steps": int(len(r.status)),
+        "solver_failures": int(failed.size),
+        "retried_steps": retried,
+        "failed_steps": [
+            {"step": int(i), "t": float(r.t[i]), "solver_code": int(r.status[i, 1])}
+            for i in failed[:200]
+        ],
+        # Degraded: some step needed the fallback, or the run left the joint limits or
+        # stopped being finite (the kinematic controller has no solver to fail).
+        "degraded": bool(failed.size > 0 or not finite or np.any(below | above)),
+        "joint_limit_violations": int(np.count_nonzero(below | above)),
+        "solve_time_ms_median": float(np.median(solve_ms)),
+        "solve_time_ms_p95": float(np.percentile(solve_ms, 95)),
+        "solve_time_ms_p99": float(np.percentile(solve_ms, 99)),
+        "wall_time_s": float(r.wall_time_s),
+        "kink_branch": scenario.controller.kink_branch,
+        "theta_change_first_second": _change_over(r.t, r.theta, 1.0),
+        "w_k_mean": float(np.mean(r.w_k)),
+        "w_r_mean": float(np.mean(r.w_r)),
+        "theta_final": r.theta[-1].tolist(),
+        "settings": to_dict(scenario),
+    }
+
+
+def _change_over(t: np.ndarray, theta: np.ndarray, seconds: float) -> list[float]:
+    """theta(seconds) - theta(0) [rad]: which branch the run took from theta(0)."""
+    i = min(int(np.searchsorted(t, seconds - 1e-9)), len(t) - 1)
+    return (theta[i] - theta[0]).tolist()

@@ -1,0 +1,285 @@
+"""The paper's comparison on one scenario: which runs, and what they add up to.
+
+The runs (:func:`study_runs`):
+
+- ``sqp`` and ``qp``: the per-step optimisation for alpha = 0, 1/(n-1), ..., 1
+  (the paper's second wave of experiments; ``qp`` is the project's QP variant);
+- ``kinematic``: kinematic control for the four Table 2 gain sets (first wave);
+- ``diffik``, ``diffik-constrained``: one run each (baselines).
+
+:func:`pareto_summary` turns their records (see :mod:`.sweep`) into the content of
+``pareto.json``: the SQP runs flagged non-dominated or not among themselves
+(eqs. 43-44), the kinematic points and the other methods flagged as dominated or
+not by the SQP runs. :func:`comparison_rows` gives one row per method (and per
+variant) of the figures in :func:`~drake_constrained.simulation.summarize`.
+
+No I/O here.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable, Sequence
+
+import numpy as np
+
+from drake_constrained.errors import ValidationError
+from drake_constrained.scenario import Scenario, to_dict
+from drake_constrained.studies.dominance import dominated_by, non_dominated
+from drake_constrained.studies.sweep import STATUS_FAILED, Run, make_run
+from drake_constrained.systems.controllers.kinematic import TABLE2_GAINS
+
+#: Methods swept over alpha.
+SWEPT_METHODS = ("sqp", "qp")
+#: Methods run once per gain set (kinematic) or once (the baselines).
+POINT_METHODS = ("kinematic", "diffik", "diffik-constrained")
+METHODS = SWEPT_METHODS + POINT_METHODS
+#: The paper's Figures 8 and 10.
+DEFAULT_METHODS = ("sqp", "kinematic")
+
+#: Summary keys (:func:`~drake_constrained.simulation.summarize`) compared per method,
+#: with their units.
+COMPARISON_FIELDS = {
+    "W_k": "m^3 s",
+    "W_r": "m^3 s",
+    "tracking_error_max_m": "m",
+    "tracking_error_rms_m": "m",
+    "constraint_violation_max": "m (plane, point) or m/s (body)",
+    "solve_time_ms_median": "ms per control step",
+    "solve_time_ms_p95": "ms per control step",
+    "solver_failures": "failed control steps",
+}
+
+#: How the row "over all alphas" combines the runs' values, per field.
+_AGGREGATE = {
+    "W_k": np.median,
+    "W_r": np.median,
+    "tracking_error_max_m": np.max,
+    "tracking_error_rms_m": np.median,
+    "constraint_violation_max": np.max,
+    "solve_time_ms_median": np.median,
+    "solve_time_ms_p95": np.max,
+    "solver_failures": np.sum,
+}
+
+
+def alpha_grid(count: int) -> list[float]:
+    """alpha = 0, 1/(count-1), ..., 1 (the paper's 101 values for count = 101)."""
+    if isinstance(count, bool) or not isinstance(count, int) or count < 2:
+        raise ValidationError("alphas", count, "an integer >= 2 (number of alpha values)")
+    return [round(i / (count - 1), 12) for i in range(count)]
+
+
+def parse_methods(text: str | Iterable[str]) -> tuple[str, ...]:
+    """``"sqp,qp"`` -> ("sqp", "qp"), checked against :data:`METHODS`, in that order."""
+    names = [m.strip() for m in text.split(",")] if isinstance(text, str) else list(text)
+    names = [m for m in names if m]
+    unknown = [m for m in names if m not in METHODS]
+    if unknown or not names:
+        raise ValidationError("methods", ",".join(names), f"a comma-separated list of "
+                              f"{', '.join(METHODS)}")
+    return tuple(m for m in METHODS if m in names)
+
+
+def study_runs(base: Scenario, alphas: Sequence[float], methods: Sequence[str]
+               ) -> list[Run]:
+    """The runs of the study of ``base`` (its controller section is overridden)."""
+    runs = []
+    for method in methods:
+        if method in SWEPT_METHODS:
+            for alpha in alphas:
+                scenario = base.with_overrides({"controller.kind": method,
+                                                "controller.alpha": float(alpha)})
+                runs.append(make_run(scenario, {"method": method, "alpha": float(alpha)}))
+        elif method == "kinematic":
+            for experiment, (K_k, K_r) in TABLE2_GAINS.items():
+                scenario = base.with_overrides({"controller.kind": "kinematic",
+                                                "controller.K_k": K_k,
+                                                "controller.K_r": K_r})
+                runs.append(make_run(scenario, {"method": "kinematic",
+                                                "experiment": experiment,
+                                                "K_k": K_k, "K_r": K_r}))
+        else:
+            scenario = base.with_overrides({"controller.kind": method})
+            runs.append(make_run(scenario, {"method": method}))
+    return runs
+
+
+def _point(record: dict | None) -> tuple[float, float]:
+    """(W_k, W_r) of a record, NaN for a failed or missing run."""
+    if record is None or record.get("status") == STATUS_FAILED or not record.get("summary"):
+        return (float("nan"), float("nan"))
+    summary = record["summary"]
+    return (float(summary["W_k"]), float(summary["W_r"]))
+
+
+def _status(record: dict | None) -> str:
+    return "missing" if record is None else record["status"]
+
+
+def _finite_or_none(value: float) -> float | None:
+    return float(value) if np.isfinite(value) else None
+
+
+def _alpha_entries(runs: Sequence[Run], records: dict[str, dict], method: str
+                   ) -> list[dict]:
+    chosen = [r for r in runs if r.label["method"] == method]
+    points = np.array([_point(records.get(r.id)) for r in chosen]).reshape(-1, 2)
+    front = non_dominated(points)
+    entries = []
+    for run, (W_k, W_r), on_front in zip(chosen, points, front, strict=True):
+        record = records.get(run.id)
+        entries.append({
+            "alpha": run.label["alpha"], "W_k": _finite_or_none(W_k),
+            "W_r": _finite_or_none(W_r), "non_dominated": bool(on_front),
+            "status": _status(record), "id": run.id,
+            "error": record.get("error") if record else None,
+        })
+    return entries
+
+
+def _counts(entries: list[dict]) -> dict:
+    ok = [e for e in entries if e["W_k"] is not None]
+    front = [e["alpha"] for e in entries if e["non_dominated"]]
+    return {
+        "n_non_dominated": len(front),
+        "n_dominated": len(ok) - len(front),
+        "n_failed": len(entries) - len(ok),
+        "front_alphas": front,
+        "front_alpha_range": [min(front), max(front)] if front else None,
+    }
+
+
+def pareto_summary(runs: Sequence[Run], records: dict[str, dict], settings: dict) -> dict:
+    """The content of ``pareto.json`` (see the module docstring).
+
+    ``runs``/``n_*`` refer to the SQP alpha runs; ``kinematic`` and ``baselines``
+    are flagged ``dominated`` against those runs; ``qp`` holds the QP alpha runs
+    with their own front and ``dominated_by_sqp``.
+    """
+    sqp = _alpha_entries(runs, records, "sqp")
+    sqp_points = np.array([_point(records.get(e["id"])) for e in sqp]).reshape(-1, 2)
+
+    def against_sqp(points: np.ndarray) -> list[bool | None]:
+        if not sqp or points.size == 0:
+            return [None] * len(points)
+        return [bool(d) for d in dominated_by(points, sqp_points)]
+
+    kinematic = []
+    chosen = [r for r in runs if r.label["method"] == "kinematic"]
+    points = np.array([_point(records.get(r.id)) for r in chosen]).reshape(-1, 2)
+    for run, (W_k, W_r), dominated in zip(chosen, points, against_sqp(points), strict=True):
+        kinematic.append({
+            "experiment": run.label["experiment"], "K_k": run.label["K_k"],
+            "K_r": run.label["K_r"], "W_k": _finite_or_none(W_k),
+            "W_r": _finite_or_none(W_r),
+            "dominated": dominated if np.isfinite(W_k) else None,
+            "status": _status(records.get(run.id)), "id": run.id,
+        })
+    qp = _alpha_entries(runs, records, "qp")
+    qp_points = np.array([_point(records.get(e["id"])) for e in qp]).reshape(-1, 2)
+    for entry, dominated in zip(qp, against_sqp(qp_points), strict=True):
+        entry["dominated_by_sqp"] = dominated if entry["W_k"] is not None else None
+    baselines = []
+    chosen = [r for r in runs if r.label["method"] in ("diffik", "diffik-constrained")]
+    points = np.array([_point(records.get(r.id)) for r in chosen]).reshape(-1, 2)
+    for run, (W_k, W_r), dominated in zip(chosen, points, against_sqp(points), strict=True):
+        record = records.get(run.id)
+        baselines.append({
+            "method": run.label["method"], "W_k": _finite_or_none(W_k),
+            "W_r": _finite_or_none(W_r),
+            "dominated": dominated if np.isfinite(W_k) else None,
+            "status": _status(record), "id": run.id,
+            "error": record.get("error") if record else None,
+        })
+    summary = {"runs": sqp, "kinematic": kinematic, **_counts(sqp)}
+    summary["n_kinematic_dominated"] = sum(1 for e in kinematic if e["dominated"])
+    if qp:
+        summary["qp"] = qp
+        summary["qp_counts"] = _counts(qp)
+    if baselines:
+        summary["baselines"] = baselines
+    summary["settings"] = settings
+    return summary
+
+
+def study_settings(base: Scenario, alphas: Sequence[float], methods: Sequence[str]
+                   ) -> dict:
+    """What defines a study: the base scenario, the alphas and the methods."""
+    return {"scenario": to_dict(base), "alphas": list(alphas), "methods": list(methods),
+            "table2_gains": {str(k): list(v) for k, v in TABLE2_GAINS.items()}}
+
+
+def _row(method: str, variant: str, records: Sequence[dict | None]) -> dict:
+    done = [r for r in records if r is not None and r.get("status") != STATUS_FAILED
+            and r.get("summary")]
+    row = {"method": method, "variant": variant, "runs": len(records),
+           "runs_failed": len(records) - len(done)}
+    for name, combine in _AGGREGATE.items():
+        values = [d["summary"][name] for d in done if name in d["summary"]]
+        if not values:
+            row[name] = None
+        elif len(values) == 1:
+            row[name] = values[0]
+        else:
+            row[name] = combine(np.asarray(values, dtype=float)).item()
+    if done:
+        row["constraint_violation_kind"] = done[0]["summary"].get("constraint_violation_kind")
+    errors = [r.get("error") for r in records if r is not None and r.get("error")]
+    if errors:
+        row["error"] = errors[0]
+    return row
+
+
+def comparison_rows(runs: Sequence[Run], records: dict[str, dict]) -> list[dict]:
+    """One row per method and variant: alpha = 0, alpha = 1 and all alphas for the
+    swept methods (medians of W and RMS error, maxima of error, violation and p95
+    solve time, sum of failed steps), one per Table 2 gain set, one per baseline.
+    """
+    rows = []
+    methods = [m for m in METHODS if any(r.label["method"] == m for r in runs)]
+    for method in methods:
+        chosen = [r for r in runs if r.label["method"] == method]
+        if method in SWEPT_METHODS:
+            by_alpha = {r.label["alpha"]: records.get(r.id) for r in chosen}
+            for alpha in (0.0, 1.0):
+                if alpha in by_alpha:
+                    rows.append(_row(method, f"alpha = {alpha:g}", [by_alpha[alpha]]))
+            rows.append(_row(method, f"all {len(chosen)} alphas", list(by_alpha.values())))
+        elif method == "kinematic":
+            for run in chosen:
+                label = run.label
+                rows.append(_row(method, f"Table 2 exp. {label['experiment']} "
+                                 f"(K_k = {label['K_k']:g}, K_r = {label['K_r']:g})",
+                                 [records.get(run.id)]))
+        else:
+            rows.append(_row(method, "", [records.get(r.id) for r in chosen]))
+    return rows
+
+
+def paired_by_alpha(runs: Sequence[Run], records: dict[str, dict], first: str = "sqp",
+                    second: str = "qp") -> list[dict]:
+    """Two swept methods point by point at equal alpha (both finished, else skipped).
+
+    Each entry: ``alpha``, ``W_k``/``W_r`` of each [m^3 s], ``dW_k``/``dW_r`` the
+    second's relative difference to the first's, and each one's median step [ms].
+    """
+
+    def by_alpha(method: str) -> dict[float, dict]:
+        return {r.label["alpha"]: records[r.id]["summary"] for r in runs
+                if r.label["method"] == method and records.get(r.id, {}).get("summary")
+                and records[r.id].get("status") != STATUS_FAILED}
+
+    a, b = by_alpha(first), by_alpha(second)
+    pairs = []
+    for alpha in sorted(set(a) & set(b)):
+        sa, sb = a[alpha], b[alpha]
+        pairs.append({
+            "alpha": alpha,
+            f"{first}_W_k": sa["W_k"], f"{second}_W_k": sb["W_k"],
+            f"{first}_W_r": sa["W_r"], f"{second}_W_r": sb["W_r"],
+            "dW_k": (sb["W_k"] - sa["W_k"]) / sa["W_k"] if sa["W_k"] else None,
+            "dW_r": (sb["W_r"] - sa["W_r"]) / sa["W_r"] if sa["W_r"] else None,
+            f"{first}_step_ms_median": sa["solve_time_ms_median"],
+            f"{second}_step_ms_median": sb["solve_time_ms_median"],
+        })
+    return pairs

@@ -1,0 +1,422 @@
+"""Many simulations in parallel, each saved the moment it ends, resumable.
+
+A sweep is a list of :class:`Run` s (a scenario and a label saying what it stands
+for, e.g. ``{"method": "sqp", "alpha": 0.3}``) executed through a
+``concurrent.futures`` executor:
+
+- locally, a ``ProcessPoolExecutor`` on ``workers`` processes (all cores by
+  default), each initialised once with the arm loaded into a module global;
+- or, with ``scheduler=ADDRESS``, the ``dask.distributed`` cluster at that address
+  through ``Client(ADDRESS).get_executor()`` (workers load the arm lazily, once).
+
+Files, under the sweep's folder ``DIR``:
+
+- ``runs/<id>.json``: one record per finished run, written atomically by the
+  coordinating process as soon as the run ends (``status`` ``ok``, ``degraded``
+  (finished with failed solver steps or non-finite angles) or ``failed`` with the
+  error). ``<id>`` is a hash of the run's full settings
+  (:func:`~drake_constrained.scenario.to_dict`), so the same settings always map
+  to the same file and changed settings to another one.
+- ``runs/<id>.npz``: the run's t, p_d, p_e, w_k, w_r at about 20 Hz (for path
+  figures), written before the JSON; the JSON's presence marks a complete run.
+
+Resuming: a run whose record exists with identical settings and a status other
+than ``failed`` is not run again; failed runs are retried. Records of other
+settings stay in ``runs/`` but are never read by a sweep that does not list them.
+
+Failures: an exception inside a run is caught in the worker and recorded. A worker
+process that dies (``BrokenProcessPool``) takes every run then in flight with it:
+the pool is recreated and those runs are retried one at a time, so that only the
+run that kills a worker on its own is recorded as failed. On ``KeyboardInterrupt``
+the pending runs are cancelled, the worker processes stopped and the interrupt
+re-raised (the CLI exits 130); finished runs are already on disk.
+
+Test hook (not for users): the environment variable ``DRAKE_CONSTRAINED_TEST_FAULT``
+= ``ACTION:KEY=VALUE[,...]`` with ACTION ``kill``, ``raise`` or ``slow`` makes the
+worker SIGKILL itself, raise, or sleep 1 s first, in each run whose label has
+``KEY == VALUE`` (numbers compared as numbers), e.g.
+``kill:alpha=0.5,raise:experiment=2``.
+"""
+
+from __future__ import annotations
+
+import concurrent.futures as cf
+import hashlib
+import json
+import multiprocessing
+import os
+import signal
+import socket
+import sys
+import time
+import traceback
+from collections import deque
+from collections.abc import Sequence
+from concurrent.futures.process import BrokenProcessPool
+from pathlib import Path
+from typing import NamedTuple
+
+import numpy as np
+
+from drake_constrained.errors import ValidationError
+from drake_constrained.results import write_json, write_npz
+from drake_constrained.scenario import Scenario, from_dict, to_dict
+
+#: Environment variable of the test-only fault hook (see the module docstring).
+TEST_FAULT_ENV = "DRAKE_CONSTRAINED_TEST_FAULT"
+
+#: How long to try to reach a dask scheduler [s].
+SCHEDULER_TIMEOUT_S = 15.0
+
+#: How long to wait for the other runs of a broken pool to settle [s].
+BROKEN_POOL_GRACE_S = 30.0
+
+#: Sample rate of the arrays saved beside each record [Hz].
+SAVED_RATE_HZ = 20.0
+
+STATUS_OK = "ok"
+STATUS_DEGRADED = "degraded"
+STATUS_FAILED = "failed"
+
+
+class Run(NamedTuple):
+    """One simulation of a sweep.
+
+    Attributes:
+        id: hash of ``to_dict(scenario)`` (:func:`run_id`).
+        label: what the run stands for, e.g. ``{"method": "sqp", "alpha": 0.3}``
+            (JSON-able; stored in the record, not part of the id).
+        scenario: the full settings.
+    """
+
+    id: str
+    label: dict
+    scenario: Scenario
+
+
+class SweepOutcome(NamedTuple):
+    """What :func:`run_sweep` did.
+
+    Attributes:
+        records: run id -> record (as in ``runs/<id>.json``) for every run asked for.
+        reused: runs found already done on disk.
+        computed: runs executed now (including the failed ones).
+        failed: runs recorded as failed now.
+        wall_time_s: duration of the sweep [s].
+    """
+
+    records: dict[str, dict]
+    reused: int
+    computed: int
+    failed: int
+    wall_time_s: float
+
+
+def run_id(scenario: Scenario) -> str:
+    """A 16-hex-digit hash of the scenario's full settings (stable across processes)."""
+    text = json.dumps(to_dict(scenario), sort_keys=True, separators=(",", ":"))
+    return hashlib.sha256(text.encode()).hexdigest()[:16]
+
+
+def make_run(scenario: Scenario, label: dict) -> Run:
+    return Run(run_id(scenario), dict(label), scenario)
+
+
+def runs_dir(directory: str | Path) -> Path:
+    return Path(directory) / "runs"
+
+
+def record_path(directory: str | Path, rid: str) -> Path:
+    return runs_dir(directory) / f"{rid}.json"
+
+
+def arrays_path(directory: str | Path, rid: str) -> Path:
+    return runs_dir(directory) / f"{rid}.npz"
+
+
+def load_record(directory: str | Path, run: Run) -> dict | None:
+    """The stored record of ``run`` if it is complete and has ``run``'s settings."""
+    path = record_path(directory, run.id)
+    try:
+        record = json.loads(path.read_text())
+    except (OSError, ValueError):
+        return None
+    if not isinstance(record, dict) or record.get("settings") != to_dict(run.scenario):
+        return None
+    return record
+
+
+def is_done(record: dict | None) -> bool:
+    return record is not None and record.get("status") in (STATUS_OK, STATUS_DEGRADED)
+
+
+# --- worker side -------------------------------------------------------------------
+
+_ARM = None
+_ARM_SPEC = None
+
+
+def _init_worker(robot_spec) -> None:
+    """Process-pool initializer: load the arm once; leave Ctrl-C to the coordinator."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    _worker_arm(robot_spec)
+
+
+def _worker_arm(robot_spec):
+    """The arm of ``robot_spec``, loaded once per worker process."""
+    global _ARM, _ARM_SPEC
+    if _ARM is None or _ARM_SPEC != robot_spec:
+        from drake_constrained.maths.robot import load_arm
+
+        _ARM = load_arm(robot_spec)
+        _ARM_SPEC = robot_spec
+    return _ARM
+
+
+def _label_matches(label: dict, key: str, value: str) -> bool:
+    if key not in label:
+        return False
+    try:
+        return abs(float(label[key]) - float(value)) <= 1e-12
+    except (TypeError, ValueError):
+        return str(label[key]) == value
+
+
+def _test_fault(label: dict) -> None:
+    """The test-only fault hook (see the module docstring)."""
+    for item in filter(None, os.environ.get(TEST_FAULT_ENV, "").split(",")):
+        action, _, condition = item.partition(":")
+        key, _, value = condition.partition("=")
+        if not _label_matches(label, key.strip(), value.strip()):
+            continue
+        if action == "kill":
+            os.kill(os.getpid(), signal.SIGKILL)
+        if action == "raise":
+            raise RuntimeError(f"test fault: raise at {key}={value}")
+        if action == "slow":
+            time.sleep(1.0)  # so that a signal sent mid-sweep lands mid-sweep
+
+
+def execute(rid: str, settings: dict, label: dict) -> dict:
+    """Run one simulation (in a worker) and return its record, with ``_arrays``.
+
+    Never raises for a failure of the run itself: the record then has status
+    ``failed``, the error and its traceback.
+    """
+    record = {"id": rid, "label": label, "settings": settings, "status": STATUS_FAILED,
+              "summary": None, "error": None, "traceback": None,
+              "worker": {"host": socket.gethostname(), "pid": os.getpid()}}
+    try:
+        from drake_constrained.simulation import simulate
+
+        scenario = from_dict(settings)
+        arm = _worker_arm(scenario.robot)
+        _test_fault(label)
+        result = simulate(scenario=scenario, arm=arm)
+    except Exception as error:  # recorded, not lost: the sweep goes on
+        record["error"] = f"{type(error).__name__}: {error}"
+        record["traceback"] = traceback.format_exc()
+        return record
+    summary = result.summary
+    finite = np.isfinite(summary["W_k"]) and np.isfinite(summary["W_r"])
+    record["status"] = STATUS_DEGRADED if summary["degraded"] or not finite else STATUS_OK
+    record["summary"] = summary
+    stride = max(1, int(round(1.0 / (SAVED_RATE_HZ * scenario.period))))
+    record["_arrays"] = {name: getattr(result, name)[::stride]
+                         for name in ("t", "p_d", "p_e", "w_k", "w_r")}
+    return record
+
+
+# --- coordinator side --------------------------------------------------------------
+
+
+class _Executors:
+    """Makes (and remakes, after a worker died) the executor a sweep submits to."""
+
+    def __init__(self, workers: int | None, scheduler: str | None, robot_spec):
+        self.scheduler = scheduler
+        self.robot_spec = robot_spec
+        self.client = None
+        if scheduler:
+            from dask.distributed import Client
+
+            try:
+                self.client = Client(scheduler, timeout=SCHEDULER_TIMEOUT_S)
+            except (OSError, TimeoutError, ValueError) as error:
+                raise ValidationError("--scheduler", scheduler, "the address of a running "
+                                      f"dask scheduler (could not connect: {error})"
+                                      ) from error
+            threads = sum(self.client.nthreads().values()) or 1
+            self.workers = workers or threads
+        else:
+            self.workers = workers or os.cpu_count() or 1
+        self.executor = None
+
+    def new(self):
+        if self.client is not None:
+            self.executor = self.client.get_executor(pure=False)
+        else:
+            # spawn: workers start clean (no inherited threads or Drake state).
+            self.executor = cf.ProcessPoolExecutor(
+                max_workers=self.workers, mp_context=multiprocessing.get_context("spawn"),
+                initializer=_init_worker, initargs=(self.robot_spec,))
+        return self.executor
+
+    def stop(self, *, now: bool) -> None:
+        """Shut the executor down; ``now`` also stops runs in progress."""
+        executor, self.executor = self.executor, None
+        if executor is not None:
+            if now and isinstance(executor, cf.ProcessPoolExecutor):
+                # The pool has no public way to stop a running task; its processes are
+                # ours, so terminate them (cancel_futures drops the queued ones).
+                for process in list(getattr(executor, "_processes", {}).values()):
+                    process.terminate()
+            if isinstance(executor, cf.ProcessPoolExecutor):
+                executor.shutdown(wait=not now, cancel_futures=True)
+            else:  # dask's ClientExecutor: shutdown(wait) cancels what is pending
+                for future in list(getattr(executor, "_futures", ())):
+                    future.cancel()
+                executor.shutdown(wait=False)
+
+    def close(self) -> None:
+        if self.client is not None:
+            self.client.close()
+            self.client = None
+
+
+def _progress(total: int, initial: int, quiet: bool, description: str):
+    from tqdm import tqdm
+
+    return tqdm(total=total, initial=initial, unit="run", desc=description,
+                disable=quiet or not sys.stderr.isatty(), dynamic_ncols=True)
+
+
+def _failed_record(run: Run, error: str) -> dict:
+    return {"id": run.id, "label": run.label, "settings": to_dict(run.scenario),
+            "status": STATUS_FAILED, "summary": None, "error": error, "traceback": None}
+
+
+def _save(directory: Path, record: dict) -> dict:
+    arrays = record.pop("_arrays", None)
+    if arrays is not None:
+        write_npz(arrays_path(directory, record["id"]), arrays)
+    write_json(record_path(directory, record["id"]), record)
+    return record
+
+
+def run_sweep(runs: Sequence[Run], directory: str | Path, *, workers: int | None = None,
+              scheduler: str | None = None, quiet: bool = False,
+              description: str = "runs") -> SweepOutcome:
+    """Execute the runs not yet done under ``directory`` and return every record.
+
+    Args:
+        runs: the sweep; runs with the same id are executed once.
+        directory: the sweep's folder (records go to ``directory/runs``).
+        workers: local worker processes (default: all cores); with ``scheduler``,
+            the number of runs kept in flight (default: the cluster's threads).
+        scheduler: address of a ``dask.distributed`` scheduler, e.g.
+            ``tcp://127.0.0.1:8786``; ``None`` runs locally.
+        quiet: no progress bar (it is also off when stderr is not a terminal).
+        description: the progress bar's label.
+
+    Raises:
+        KeyboardInterrupt: after cancelling and stopping the workers.
+    """
+    start = time.perf_counter()
+    directory = Path(directory)
+    runs_dir(directory).mkdir(parents=True, exist_ok=True)
+    unique: dict[str, Run] = {}
+    for run in runs:
+        unique.setdefault(run.id, run)
+    records: dict[str, dict] = {}
+    todo: deque[Run] = deque()
+    for run in unique.values():
+        record = load_record(directory, run)
+        if is_done(record):
+            records[run.id] = record
+        else:
+            todo.append(run)
+    reused = len(records)
+    if not todo:
+        return SweepOutcome(records, reused, 0, 0, time.perf_counter() - start)
+
+    robot_specs = {run.scenario.robot for run in todo}
+    executors = _Executors(workers, scheduler, next(iter(robot_specs)))
+    bar = _progress(len(unique), reused, quiet, description)
+    failed = 0
+    suspects: deque[Run] = deque()  # in flight when a worker died: retried alone
+    in_flight: dict[cf.Future, Run] = {}
+
+    def finish(record: dict):
+        nonlocal failed
+        records[record["id"]] = _save(directory, record)
+        if record["status"] == STATUS_FAILED:
+            failed += 1
+            if not quiet:
+                bar.write(f"run {record['id']} {record['label']} failed: {record['error']}",
+                          file=sys.stderr)
+        bar.update(1)
+
+    try:
+        executor = executors.new()
+        while todo or suspects or in_flight:
+            broken = False
+            try:
+                if suspects:
+                    if not in_flight:
+                        run = suspects[0]
+                        future = executor.submit(execute, run.id, to_dict(run.scenario),
+                                                 run.label)
+                        in_flight[future] = suspects.popleft()  # only once submitted
+                else:
+                    while todo and len(in_flight) < executors.workers:
+                        run = todo[0]
+                        future = executor.submit(execute, run.id, to_dict(run.scenario),
+                                                 run.label)
+                        in_flight[future] = todo.popleft()  # only once submitted
+            except BrokenProcessPool:
+                # A worker died after the last wait: the run stays queued.
+                broken = True
+            if not broken:
+                done, _ = cf.wait(list(in_flight), return_when=cf.FIRST_COMPLETED)
+                alone = len(in_flight) == 1
+                for future in done:
+                    run = in_flight.pop(future)
+                    try:
+                        finish(future.result())
+                    except BrokenProcessPool as error:
+                        broken = True
+                        if alone:
+                            finish(_failed_record(run, "worker process died while "
+                                                  f"running this run (BrokenProcessPool: "
+                                                  f"{error})"))
+                        else:
+                            suspects.append(run)
+                    except Exception as error:  # the executor's own failure (e.g. dask)
+                        finish(_failed_record(run, f"{type(error).__name__}: {error}"))
+            if broken:
+                # Every run in flight went down with the pool: retry each alone.
+                for future, run in list(in_flight.items()):
+                    try:
+                        finish(future.result(timeout=BROKEN_POOL_GRACE_S))
+                    except Exception:  # BrokenProcessPool, or never settled
+                        suspects.append(run)
+                in_flight.clear()
+                executors.stop(now=True)
+                executor = executors.new()
+    except KeyboardInterrupt:
+        for future in in_flight:
+            future.cancel()
+        executors.stop(now=True)
+        bar.close()
+        done_now = sum(1 for r in records.values() if is_done(r))
+        print(f"interrupted: {done_now} of {len(unique)} runs saved under "
+              f"{runs_dir(directory)}; run the same command again to resume",
+              file=sys.stderr)
+        raise
+    finally:
+        executors.stop(now=False)
+        executors.close()
+        bar.close()
+    return SweepOutcome(records, reused, len(records) - reused, failed,
+                        time.perf_counter() - start)

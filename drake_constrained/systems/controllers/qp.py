@@ -1,0 +1,295 @@
+"""The per-step problem (eqs. 38-42) linearised at theta(t): one convex QP per step.
+
+Decision variable x = theta_dot (n) [rad/s], held over the step [t, t + T]. With
+g = alpha grad w_k + (1 - alpha) grad w_r [m^3/rad] at theta(t), the QP is
+
+    minimise    -s T g . x + rho |x|^2                                    (38')
+    subject to  p_d(t+T) - p_e - delta <= T Jv_WE x <= p_d(t+T) - p_e + delta (39')
+                A x[:k] = -k_c f            (= 0 for the ``body`` kind)    (40')
+                q_lower <= theta + T x <= q_upper                          (41)
+                |x_i| <= min(velocity_bound, v_max_i)                      (42)
+
+s = ``objective_scale`` (a common factor: no optimum moves, but the solver sees
+the ~1e-4 m^3 differences of w_k), rho = ``regularization`` [in the scaled
+objective's units per (rad/s)^2]. T g . x is the first-order change of the
+weighted index over the step, so (38') is eq. 38 linearised; (39') is eq. 39 with
+p_e(theta + T x) ~ p_e + T Jv_WE x; (40') is the velocity form of eq. 40 with the
+drift feedback k_c = ``constraint.gain`` [1/s] (the SQP's position-level
+f(theta~) = 0 is this with k_c = 1/T). See ``docs/qp_and_diffik.md``.
+
+Regularisation. rho = 1e-4 by default. The linear objective alone is flat in
+every direction g misses (theta7 moves nothing; at alpha = 1 only theta3 moves
+w_k), so the QP would have a face of optima and ADMM would wander on it;
+rho |x|^2 picks the least-speed point of that face. It is small on purpose: the
+unconstrained optimum x = s T g / (2 rho) is 5e4 g [rad/s], beyond the 0.5 rad/s
+box for any |g| > 1e-5 m^3/rad, so wherever the paper's objective has a
+preference, the regulariser does not change it.
+
+Tracking. The default (``tracking="tube"``) is the paper's eq. 39: p_e may move
+anywhere in the +-delta box around p_d(t+T), and that freedom is what the
+objective trades for manipulability; the same tube makes the QP the SQP's
+first-order model, so the two are comparable. ``tracking="feedback"`` replaces
+the tube by the equality Jv_WE x = u_p = K_p (p_d - p_e) + p_d_dot (the kinematic
+controller's task, no tube): the indices are then optimised only in the n - 3 - m
+dimensional null space, and delta is unused.
+
+Solvers. OSQP (default) or Clarabel, one instance and one ``SolverOptions`` made
+at construction (see :func:`solver_options`). The program is built once and only
+its coefficients and bounds change per step. Drake's OsqpSolver warm-starts x
+from the initial guess, so the previous command (read from the Context's held
+state) is passed as the guess; Clarabel is an interior-point method and has no
+warm start.
+
+Retry. When OSQP stops without converging (its iteration limit, or "solved
+inaccurate", which Drake would report as success), Clarabel solves the same
+program; such a step is ``StepStatus.RETRIED`` with OSQP's code (it happens on
+nearly linear programs: some arms and constraint offsets, where ADMM crawls),
+counted in the summary's ``retried_steps``, not as a failure.
+
+Failure. A step whose solve fails (infeasible, or no convergence after the
+retry) returns
+``StepStatus.FALLBACK`` with the solver's code, and the command of the kinematic
+controller with K_k = K_r = 0 (the same constrained-Jacobian law, reused from
+:class:`KinematicController`): scaled uniformly into the velocity box (which
+keeps A x = -k_c f up to that factor) and then clipped to the joint-limit box.
+Solver codes: OSQP's ``status_val`` (1 solved, 2 solved inaccurate, 3 primal
+infeasible, 5 dual infeasible, 7 iteration limit, ...); Clarabel's Drake
+``SolutionResult`` value (-2 infeasible, -6 iteration limit, ...); -100 when the
+joint-limit box is empty (theta outside its limits), in which case nothing is
+solved.
+"""
+
+from __future__ import annotations
+
+import enum
+
+import numpy as np
+from pydrake.solvers import (
+    ClarabelSolver,
+    MathematicalProgram,
+    OsqpSolver,
+    SolutionResult,
+    SolverOptions,
+)
+
+from drake_constrained.errors import ValidationError
+from drake_constrained.maths.indices import evaluate_indices
+from drake_constrained.systems.controllers.base import (
+    ControllerSystem,
+    ControlProblem,
+    IndexScales,
+    StepResult,
+    StepStatus,
+    check_positive,
+    index_scales,
+    speed_limit,
+)
+from drake_constrained.systems.controllers.kinematic import PAPER_KP, KinematicController
+
+#: OSQP's status_val for "solved" (OSQP 1.x, the one in Drake 1.51).
+OSQP_SOLVED = 1
+#: OSQP's "solved inaccurate" and "iteration limit": no verdict, so worth a retry.
+OSQP_NOT_CONVERGED = (2, 7)
+
+#: Solver code for a step whose joint-limit box is empty (no solve attempted).
+EMPTY_BOX_CODE = -100
+
+#: Tolerances. The tube is delta = 1 mm wide in position, i.e. delta / T = 0.1 m/s
+#: in the velocity units of (39'); OSQP's default eps_abs = eps_rel = 1e-3 would
+#: allow a 1e-3 m/s (10 um per step) violation of the tube rows and of the
+#: constraint row A x = -k_c f, i.e. drift off the plane. 1e-6 keeps both at the
+#: micrometre level per second. Polishing (on) then solves the KKT system of the
+#: active set exactly: the optimum of this LP-like QP lies on the boundary (tube
+#: faces, speed bounds), where ADMM alone converges slowly and polishing gives
+#: ~1e-10 accuracy. Termination is checked every 5 iterations instead of 25
+#: (each check is cheap for 7 variables), which saves iterations.
+OSQP_OPTIONS = {
+    "eps_abs": 1e-6,
+    "eps_rel": 1e-6,
+    "polishing": 1,
+    "check_termination": 5,
+    "max_iter": 10000,
+}
+#: Clarabel's interior point converges quadratically near the optimum; its
+#: defaults (1e-8) are already tight, set here so that they are visible.
+CLARABEL_OPTIONS = {"tol_gap_abs": 1e-8, "tol_gap_rel": 1e-8, "tol_feas": 1e-8}
+
+
+class Tracking(str, enum.Enum):
+    """How the QP tracks p_d: the paper's tube (39') or the feedback equality."""
+
+    TUBE = "tube"
+    FEEDBACK = "feedback"
+
+
+def solver_options(qp_solver: str) -> SolverOptions:
+    """The ``SolverOptions`` used for every step (see :data:`OSQP_OPTIONS`)."""
+    options = SolverOptions()
+    if qp_solver == "osqp":
+        solver_id, values = OsqpSolver.id(), OSQP_OPTIONS
+    else:
+        solver_id, values = ClarabelSolver.id(), CLARABEL_OPTIONS
+    for key, value in values.items():
+        options.SetOption(solver_id, key, value)
+    return options
+
+
+class QpController(ControllerSystem):
+    """The linearised per-step problem, one QP every ``period`` T [s].
+
+    Args (besides the base class's):
+        alpha: weight of w_k against w_r, in [0, 1].
+        delta: tube half-width per axis [m].
+        velocity_bound: |theta_dot_i| bound [rad/s] (also capped by the arm's v_max).
+        K_p: Cartesian gains [1/s], used by ``tracking="feedback"`` and the fallback.
+        kink_branch: subgradient choice at a zero of an index (:mod:`.indices`).
+        objective_scale: s, the constant factor on the objective.
+        normalize_indices: weigh w_k / s_k and w_r / s_r (:func:`index_scales`).
+        regularization: rho, the weight of |theta_dot|^2 (module docstring).
+        qp_solver: ``osqp`` or ``clarabel``.
+        tracking: ``tube`` (default) or ``feedback`` (module docstring).
+    """
+
+    def __init__(self, problem: ControlProblem, period: float, *,
+                 alpha: float = 0.5, delta: float = 0.001,
+                 velocity_bound: float = 0.5, K_p=PAPER_KP, kink_branch: int = 1,
+                 objective_scale: float = 1000.0, normalize_indices: bool = False,
+                 regularization: float = 1e-4, qp_solver: str = "osqp",
+                 tracking: str = "tube", name: str = "qp_controller"):
+        super().__init__(problem, period, name)
+        if not 0.0 <= alpha <= 1.0:
+            raise ValidationError("alpha", alpha, "a weight in [0, 1]")
+        if qp_solver not in ("osqp", "clarabel"):
+            raise ValidationError("qp_solver", qp_solver, "'osqp' or 'clarabel'")
+        if not (np.isfinite(regularization) and regularization >= 0):
+            raise ValidationError("regularization", regularization, "a weight >= 0")
+        try:
+            self.tracking = Tracking(tracking)
+        except ValueError as error:
+            raise ValidationError("tracking", tracking, "'tube' or 'feedback'"
+                                  ) from error
+        arm = problem.arm
+        n, k, m = arm.n, arm.k, problem.constraint.m
+        self.alpha = float(alpha)
+        self.delta = check_positive("delta", delta)
+        self.speed_limit = speed_limit(arm, velocity_bound)
+        self.kink_branch = kink_branch
+        self.objective_scale = check_positive("objective_scale", objective_scale)
+        self.regularization = float(regularization)
+        self.normalize_indices = bool(normalize_indices)
+        self.scales = (index_scales(problem) if normalize_indices
+                       else IndexScales(1.0, 1.0))
+        self.qp_solver = qp_solver
+        # The fallback law; it shares the problem (and its kinematics cache).
+        self._fallback = KinematicController(problem, period, K_p=K_p,
+                                             kink_branch=kink_branch,
+                                             name=f"{name}_fallback")
+        self.K_p = self._fallback.K_p
+
+        # The program, built once; per step only coefficients and bounds change.
+        prog = MathematicalProgram()
+        x = prog.NewContinuousVariables(n, "theta_dot")
+        # OSQP needs a quadratic cost even when rho = 0 (then Q = 0, an LP).
+        prog.AddQuadraticCost(2.0 * self.regularization * np.eye(n), np.zeros(n), x,
+                              is_convex=True)
+        self._cost = prog.AddLinearCost(np.zeros(n), 0.0, x).evaluator()
+        if self.tracking is Tracking.TUBE:
+            self._tracking = prog.AddLinearConstraint(
+                np.zeros((3, n)), -np.ones(3), np.ones(3), x).evaluator()
+        else:
+            self._tracking = prog.AddLinearEqualityConstraint(
+                np.zeros((3, n)), np.zeros(3), x).evaluator()
+        self._constraint = prog.AddLinearEqualityConstraint(
+            np.zeros((m, k)), np.zeros(m), x[:k]).evaluator()
+        self._box = prog.AddBoundingBoxConstraint(-self.speed_limit, self.speed_limit,
+                                                  x).evaluator()
+        self._prog = prog
+        self._x = x
+        self._solver = OsqpSolver() if qp_solver == "osqp" else ClarabelSolver()
+        self._options = solver_options(qp_solver)
+        # ADMM crawls on the nearly linear programs that some arms and constraint
+        # offsets give (the objective is linear, the regulariser tiny): when OSQP
+        # runs out of iterations, the interior point solves the same program.
+        self._retry_solver = ClarabelSolver() if qp_solver == "osqp" else None
+        self._retry_options = solver_options("clarabel")
+        self._warm_start: np.ndarray | None = None
+
+    @property
+    def objective_label(self) -> str:
+        """Which problem the objective is: the paper's, or the normalised variant."""
+        if self.normalize_indices:
+            return (f"normalised indices w_k/{self.scales.w_k:.3g}, "
+                    f"w_r/{self.scales.w_r:.3g} (not the paper's problem)")
+        return "paper: alpha w_k + (1 - alpha) w_r"
+
+    def _update(self, context, discrete_state):
+        # The previous command, held in the Context, is the warm start.
+        self._warm_start = context.get_discrete_state(self._command_index).value().copy()
+        super()._update(context, discrete_state)
+
+    def speed_box(self, theta: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(lo, hi) [rad/s]: (41) and (42) as one box on theta_dot."""
+        arm, T = self.problem.arm, self.period
+        lo = np.maximum(-self.speed_limit, (arm.q_lower - theta) / T)
+        hi = np.minimum(self.speed_limit, (arm.q_upper - theta) / T)
+        return lo, hi
+
+    def compute(self, t, theta, p_d, p_d_dot, p_d_next) -> StepResult:
+        problem = self.problem
+        constraint = problem.constraint
+        cfg = problem.kinematics.at(theta)
+        T = self.period
+        lo, hi = self.speed_box(cfg.q)
+        if np.any(lo > hi):
+            return self._fall_back(theta, p_d, p_d_dot, lo, hi, EMPTY_BOX_CODE)
+
+        ind = evaluate_indices(cfg, constraint, kink_branch=self.kink_branch)
+        g = (self.alpha / self.scales.w_k * ind.grad_w_k
+             + (1.0 - self.alpha) / self.scales.w_r * ind.grad_w_r)
+        self._cost.UpdateCoefficients(-self.objective_scale * T * g)
+        if self.tracking is Tracking.TUBE:
+            # (39') divided by T: rows in m/s, the tube is delta / T wide.
+            e_next = (p_d_next - cfg.p_WE) / T
+            slack = self.delta / T
+            self._tracking.UpdateCoefficients(cfg.Jv_WE, e_next - slack,
+                                              e_next + slack)
+        else:
+            u_p = self.K_p * (p_d - cfg.p_WE) + p_d_dot
+            self._tracking.UpdateCoefficients(cfg.Jv_WE, u_p)
+        self._constraint.UpdateCoefficients(
+            constraint.jacobian(cfg), -constraint.gain * constraint.residual(cfg))
+        self._box.set_bounds(lo, hi)
+
+        result = self._solver.Solve(self._prog, self._warm_start, self._options)
+        if self.qp_solver == "osqp":
+            code = int(result.get_solver_details().status_val)
+            ok = result.is_success() and code == OSQP_SOLVED
+        else:
+            code = int(result.get_solution_result())
+            ok = result.get_solution_result() == SolutionResult.kSolutionFound
+        status = StepStatus.OK
+        if not ok and self._retry_solver is not None and code in OSQP_NOT_CONVERGED:
+            result = self._retry_solver.Solve(self._prog, None, self._retry_options)
+            ok = result.get_solution_result() == SolutionResult.kSolutionFound
+            status = StepStatus.RETRIED  # the code stays OSQP's, saying why
+        if not ok:
+            return self._fall_back(theta, p_d, p_d_dot, lo, hi, code)
+        # x is the only decision variable: get_x_val() is GetSolution(x), cheaper.
+        return StepResult(result.get_x_val(), status, code)
+
+    def _fall_back(self, theta, p_d, p_d_dot, lo, hi, code: int) -> StepResult:
+        """The kinematic command (K_k = K_r = 0) brought inside the bounds."""
+        command = self._fallback.bounded_command(theta, p_d, p_d_dot, self.speed_limit, lo, hi)
+        return StepResult(command, StepStatus.FALLBACK, code)
+
+    @classmethod
+    def from_settings(cls, problem: ControlProblem, period: float, settings
+                      ) -> QpController:
+        """Built from a scenario's :class:`~drake_constrained.scenario.ControllerSettings`."""
+        return cls(problem, period, alpha=settings.alpha, delta=settings.delta,
+                   velocity_bound=settings.velocity_bound, K_p=settings.K_p,
+                   kink_branch=settings.kink_branch,
+                   objective_scale=settings.objective_scale,
+                   normalize_indices=settings.normalize_indices,
+                   regularization=settings.regularization,
+                   qp_solver=settings.qp_solver, tracking=settings.qp_tracking)

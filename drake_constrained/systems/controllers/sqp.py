@@ -1,0 +1,384 @@
+"""The paper's per-step optimisation (eqs. 33-42), solved by SQP (SNOPT) or IPOPT.
+
+At each control step t, with period T and decision variable x = theta_dot^s (n),
+theta~ = theta(t) + T x:
+
+    minimise   s (-alpha w_k(theta~) - (1 - alpha) w_r(theta~)) + rho |x|^2      (38)
+    subject to p_d(t+T) - delta <= p_e(theta~) <= p_d(t+T) + delta  per axis   (39)
+               the constraint at theta~                                      (40)
+               max(-v, (theta^- - theta)/T) <= x <= min(v, (theta^+ - theta)/T)
+                                                                       (41, 42)
+
+- (40) is f(theta~) = 0 for the holonomic kinds (``plane``, ``point``: no drift
+  at all) and A(theta~) x_{1..k} = 0 for ``body`` (the paper's letter).
+- s = ``objective_scale`` (default 1000): w_k is ~1e-4 m^3, so unscaled the
+  objective's gradient in x is ~1e-6 and lies below any solver's optimality
+  tolerance; a common factor changes no optimum (``docs/formulation.md``).
+- rho = ``regularization`` (default 1e-4, in the scaled objective's units): theta7
+  moves neither index nor the constraint nor p_e, and at alpha = 1 the objective
+  is flat in most directions, so the per-step problem has a continuum of
+  solutions. rho |x|^2 picks the smallest, which makes each step unique (and the
+  warm start reproducible). It is ~1e-4 of the scaled w_r term's change over one
+  step (s T |grad w_r| |x| ~ 0.5), so it moves no trade-off by a visible amount.
+- With ``normalize_indices`` the indices are divided by their own scales first,
+  w_k / s_k - w_r / s_r with the scales of
+  :func:`~drake_constrained.systems.controllers.base.index_scales` (shared with the QP, so
+  both solve the same normalised problem). That is a different problem from the
+  paper's; reports label it (:attr:`SqpController.problem_label`).
+
+Implementation. The :class:`MathematicalProgram` is built once in ``__init__``:
+one Python cost (the indices), one Drake quadratic cost (rho |x|^2), one Python
+constraint holding (39) and (40) as 3 + m rows (one call per iterate evaluates
+the kinematics once for both), and one bounding box for (41, 42). Each step only
+writes theta(t) into a small holder the callables read, updates the tube's
+bounds (p_d(t+T) +- delta) and the box, and warm-starts from the previous step's
+solution. The callables branch on dtype: floats give values; AutoDiffXd inputs
+give values and analytic gradients (chain rule d/dx = T d/dtheta~, combined
+with the input's own derivatives) from :func:`~drake_constrained.maths.indices.
+evaluate_indices` and the :class:`~drake_constrained.maths.kinematics.Configuration`
+Jacobians. :meth:`Kinematics.at` caches the last q, so cost and constraints at
+the same theta~ share one evaluation.
+
+Failure handling (fallback). When ``result.is_success()`` is false (infeasible,
+iteration limit, numerical trouble) the step returns
+``StepResult(theta_dot, StepStatus.FALLBACK, solver_code)`` where theta_dot is the
+constrained-Jacobian kinematic command with K_k = K_r = 0 and this scenario's K_p
+(:meth:`KinematicController.bounded_command`: tracks p_d, keeps A theta_dot =
+-k_c f), scaled by one factor into the speed bound (42) and then clipped to the
+joint-limit box (41), so it never exceeds the speed bound nor steps past a joint
+limit, and leaves the constraint only where a joint limit cuts it.
+``solver_code`` is SNOPT's ``info`` or IPOPT's ``status`` (their own codes), else
+the ``SolutionResult`` as an int. The warm
+start for the next step is then the fallback command.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from pydrake.autodiffutils import (
+    AutoDiffXd,
+    ExtractGradient,
+    ExtractValue,
+    InitializeAutoDiff,
+)
+from pydrake.solvers import (
+    IpoptSolver,
+    MathematicalProgram,
+    SnoptSolver,
+    SolverOptions,
+)
+
+from drake_constrained.errors import ValidationError
+from drake_constrained.maths.indices import evaluate_indices, manipulability, w_r
+from drake_constrained.systems.controllers.base import (
+    ControllerSystem,
+    ControlProblem,
+    IndexScales,
+    StepResult,
+    StepStatus,
+    check_positive,
+    index_scales,
+    speed_limit,
+)
+from drake_constrained.systems.controllers.kinematic import PAPER_KP, KinematicController
+
+#: SNOPT options, set once. Why these values:
+#: - "Major feasibility tolerance" 1e-9: the tube is 1e-3 m wide and the plane
+#:   constraint should hold to well below a micrometre; SNOPT measures nonlinear
+#:   violations in the rows' units (m), so 1e-9 m keeps f ~1e-9 m and the tube
+#:   exact to 1e-6 of its width. The rows are O(1e-2) m/(rad/s) in x, so this
+#:   is ~1e-7 relative: reachable in double precision.
+#: - "Major optimality tolerance" 1e-6: the scaled w_k gradient in x is
+#:   ~s T |grad w_k| ~ 3e-3, so 1e-6 (relative; SNOPT scales it by the
+#:   multipliers) still resolves the alpha-near-1 trade-off to ~3 digits. 1e-7
+#:   was tried: on case II at alpha = 1, where w_k sits at its peak and only the
+#:   1e-4 regulariser curves the objective, SNOPT then stops with info 41
+#:   ("current point cannot be improved") at the path's corners (t = 30 s),
+#:   i.e. it asks for more than double precision gives; W_k and W_r agree to
+#:   <1e-3 between the two settings.
+#: - "Verify level" -1: our gradients are checked by the tests; SNOPT's own check
+#:   costs n extra evaluations per solve.
+#: - Iteration limits: a warm-started step converges in a few majors; the limits
+#:   only bound the time of a step that will fail anyway (then the fallback).
+#: - "Major print level" / "Minor print level" 0: SNOPT formats its iteration log
+#:   even though Drake opens no print file; at 0 it does not. Output only: the
+#:   commands are bit-for-bit the same (case I and II, alpha 0, 0.5, 1), and a
+#:   cold 7-variable solve takes 1.41 ms instead of 1.58 (``benchmarks/README.md``).
+SNOPT_OPTIONS: dict[str, float | int] = {
+    "Major feasibility tolerance": 1e-9,
+    "Major optimality tolerance": 1e-6,
+    "Minor feasibility tolerance": 1e-9,
+    "Verify level": -1,
+    "Major iterations limit": 200,
+    "Iterations limit": 2000,
+    "Major print level": 0,
+    "Minor print level": 0,
+}
+
+#: IPOPT options, set once: the same accuracy targets, no console output.
+IPOPT_OPTIONS: dict[str, float | int | str] = {
+    "tol": 1e-8,
+    "constr_viol_tol": 1e-9,
+    "acceptable_tol": 1e-7,
+    "max_iter": 500,
+    "print_level": 0,
+    "sb": "yes",
+}
+
+SOLVERS = ("snopt", "ipopt")
+
+
+@dataclass
+class _StepData:
+    """What the cost and constraint callables read: theta(t) [rad], written by
+    :meth:`SqpController.compute` before each Solve."""
+
+    theta: np.ndarray
+    #: (theta~ as bytes, value, gradient in x) of the last AutoDiff evaluation.
+    objective: tuple | None = None
+    #: (theta~ as bytes, rows, gradient in x) of the constraint rows' last AutoDiff
+    #: evaluation in this step (they also depend on theta(t): cleared per step).
+    rows: tuple | None = None
+
+
+class SqpController(ControllerSystem):
+    """Eqs. 33-42 solved every ``period`` T [s]; see the module docstring.
+
+    Args:
+        problem: the arm, its kinematics and the constraint anchored at theta(0).
+        period: T [s].
+        alpha: weight of w_k against w_r, in [0, 1].
+        delta: tube half-width per axis [m].
+        velocity_bound: |theta_dot_i| bound [rad/s].
+        solver: ``snopt`` or ``ipopt``.
+        kink_branch: subgradient of an index at its zero (+1, -1, 0; see
+            :mod:`~drake_constrained.maths.indices`).
+        objective_scale: s, a positive constant factor on the index terms.
+        normalize_indices: divide each index by its scale (a different problem).
+        regularization: rho >= 0, weight of |x|^2 [scaled objective / (rad/s)^2].
+        K_p: the fallback's Cartesian gains [1/s].
+    """
+
+    def __init__(self, problem: ControlProblem, period: float, *, alpha: float = 0.5,
+                 delta: float = 1e-3, velocity_bound: float = 0.5,
+                 solver: str = "snopt", kink_branch: int = 1,
+                 objective_scale: float = 1000.0, normalize_indices: bool = False,
+                 regularization: float = 1e-4, K_p=PAPER_KP,
+                 name: str = "sqp_controller"):
+        super().__init__(problem, period, name)
+        if not (np.isfinite(alpha) and 0.0 <= alpha <= 1.0):
+            raise ValidationError("alpha", alpha, "a weight in [0, 1]")
+        if solver not in SOLVERS:
+            raise ValidationError("solver", solver, f"one of {list(SOLVERS)}")
+        if kink_branch not in (-1, 0, 1):
+            raise ValidationError("kink_branch", kink_branch, "-1, 0 or 1")
+        if not (np.isfinite(regularization) and regularization >= 0):
+            raise ValidationError("regularization", regularization, "a weight >= 0")
+        self.alpha = float(alpha)
+        self.delta = check_positive("delta", delta)
+        self.velocity_bound = check_positive("velocity_bound", velocity_bound)
+        self.speed_limit = speed_limit(problem.arm, velocity_bound)
+        self.objective_scale = check_positive("objective_scale", objective_scale)
+        self.regularization = float(regularization)
+        self.kink_branch = int(kink_branch)
+        self.normalize_indices = bool(normalize_indices)
+        self.solver_name = solver
+
+        arm, constraint = problem.arm, problem.constraint
+        n, m = arm.n, constraint.m
+        cfg0 = problem.kinematics.at(problem.q0)
+        self.index_scales = (index_scales(problem) if self.normalize_indices
+                             else IndexScales(1.0, 1.0))
+        # Objective weights on w_k and w_r (negative: the program minimises).
+        self._weight_k = -self.objective_scale * self.alpha / self.index_scales[0]
+        self._weight_r = (-self.objective_scale * (1.0 - self.alpha)
+                          / self.index_scales[1])
+        # Only the gradients with a nonzero weight (alpha = 0 or 1 skips one).
+        self._wanted = tuple(name for name, weight in (("w_k", self._weight_k),
+                                                       ("w_r", self._weight_r)) if weight)
+
+        self._step = _StepData(theta=problem.q0.copy())
+        prog = MathematicalProgram()
+        x = prog.NewContinuousVariables(n, "theta_dot_s")
+        prog.AddCost(self._objective, x, description="indices")
+        if self.regularization > 0:
+            prog.AddQuadraticCost(2.0 * self.regularization * np.eye(n), np.zeros(n),
+                                  x, is_convex=True)
+        p_e0 = cfg0.p_WE
+        self._rows = prog.AddConstraint(
+            self._constraint_rows,
+            np.concatenate([p_e0 - self.delta, np.zeros(m)]),
+            np.concatenate([p_e0 + self.delta, np.zeros(m)]),
+            x, description="tube_and_constraint")
+        self._box = prog.AddBoundingBoxConstraint(
+            -self.speed_limit, self.speed_limit, x)
+        self._prog, self._x = prog, x
+        self._lower_rows = np.zeros(3 + m)
+        self._upper_rows = np.zeros(3 + m)
+        self._guess = np.zeros(n)
+
+        options = SolverOptions()
+        if solver == "snopt":
+            self._solver = SnoptSolver()
+            for key, value in SNOPT_OPTIONS.items():
+                options.SetOption(self._solver.solver_id(), key, value)
+        else:
+            self._solver = IpoptSolver()
+            for key, value in IPOPT_OPTIONS.items():
+                options.SetOption(self._solver.solver_id(), key, value)
+        if not self._solver.available() or not self._solver.enabled():
+            raise ValidationError("solver", solver,
+                                  "a solver this Drake build provides")
+        self._options = options
+        self._fallback = KinematicController(problem, period, K_p=K_p,
+                                             kink_branch=kink_branch,
+                                             name=f"{name}_fallback")
+
+    @property
+    def problem_label(self) -> str:
+        """``paper`` (eq. 38 as printed) or ``normalized`` (each index / scale)."""
+        return "normalized" if self.normalize_indices else "paper"
+
+    @property
+    def program(self) -> MathematicalProgram:
+        """The per-step program (built once; its bounds change every step)."""
+        return self._prog
+
+    # --- the callables Drake evaluates -------------------------------------------
+
+    def _theta_tilde(self, x) -> tuple[np.ndarray, np.ndarray | None]:
+        """theta~ = theta(t) + T x as floats, and dx/d(solver variables) if AutoDiff."""
+        if x.dtype == object:
+            return self._step.theta + self.period * ExtractValue(x).reshape(-1), \
+                ExtractGradient(x)
+        return self._step.theta + self.period * x, None
+
+    def _objective(self, x):
+        """s (-alpha w_k - (1 - alpha) w_r)(theta~) [scaled m^3]; gradient in x."""
+        problem = self.problem
+        weight_k, weight_r = self._weight_k, self._weight_r
+        if x.dtype != object:
+            cfg = problem.kinematics.at(self._step.theta + self.period * x)
+            k_value = manipulability(cfg.J_kp) if weight_k else 0.0
+            r_value = w_r(cfg, problem.constraint) if weight_r else 0.0
+            return weight_k * k_value + weight_r * r_value
+        # Inlined _theta_tilde: this runs on every solver iterate.
+        theta = self._step.theta + self.period * ExtractValue(x).reshape(-1)
+        # SNOPT evaluates the accepted point again at the end of a solve: keep the
+        # last gradient (it depends on theta~ only).
+        key = theta.tobytes()
+        memo = self._step.objective
+        if memo is not None and memo[0] == key:
+            return AutoDiffXd(memo[1], memo[2] @ ExtractGradient(x))
+        ind = evaluate_indices(problem.kinematics.at(theta), problem.constraint,
+                               kink_branch=self.kink_branch, which=self._wanted)
+        value = weight_k * ind.w_k + weight_r * ind.w_r
+        # A zero weight's gradient is zeros (skipped by ``which``): adding it
+        # changes no bit, so it is left out.
+        if weight_k and weight_r:
+            grad_x = self.period * (weight_k * ind.grad_w_k + weight_r * ind.grad_w_r)
+        elif weight_k:
+            grad_x = self.period * (weight_k * ind.grad_w_k)
+        elif weight_r:
+            grad_x = self.period * (weight_r * ind.grad_w_r)
+        else:
+            grad_x = np.zeros(x.size)
+        self._step.objective = (key, value, grad_x)
+        return AutoDiffXd(value, grad_x @ ExtractGradient(x))
+
+    def _constraint_rows(self, x):
+        """[p_e(theta~) (3) [m]; (40) (m)]: f(theta~) [m] or A(theta~) x_1..k [m/s]."""
+        if x.dtype == object:
+            # Inlined _theta_tilde: this runs on every solver iterate.
+            theta = self._step.theta + self.period * ExtractValue(x).reshape(-1)
+            dx = ExtractGradient(x)
+            # SNOPT evaluates the accepted point again at the end of a solve.
+            key = theta.tobytes()
+            memo = self._step.rows
+            if memo is not None and memo[0] == key:
+                return InitializeAutoDiff(memo[1], memo[2] @ dx)
+        else:
+            theta, dx = self._step.theta + self.period * x, None
+        problem = self.problem
+        constraint = problem.constraint
+        cfg = problem.kinematics.at(theta)
+        k, m = constraint.k, constraint.m
+        values = np.empty(3 + m)
+        values[:3] = cfg.p_WE
+        A = constraint.jacobian(cfg)
+        if constraint.holonomic:
+            values[3:] = constraint.residual(cfg)
+        else:
+            x_value = (theta[:k] - self._step.theta[:k]) / self.period
+            values[3:] = A @ x_value
+        if dx is None:
+            return values
+        T = self.period
+        gradient = np.zeros((3 + m, x.size))
+        gradient[:3] = T * cfg.Jv_WE
+        if constraint.holonomic:
+            gradient[3:, :k] = T * A  # D^T Jv_WC[:, :k] T
+        else:
+            # d(A(theta~) x_1..k)/dx = [A | 0] + T sum_b dA[:, b, :] x_b.
+            dA = constraint.jacobian_derivative(cfg)  # (m, k, n)
+            gradient[3:, :k] = A
+            gradient[3:] += T * np.einsum("mbn,b->mn", dA, x_value, optimize=False)
+        self._step.rows = (key, values, gradient)
+        return InitializeAutoDiff(values, gradient @ dx)
+
+    # --- one step ------------------------------------------------------------------
+
+    def step_bounds(self, theta: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The box (41, 42) on x at theta [rad]: speed bound and joint limits."""
+        arm, T, v = self.problem.arm, self.period, self.speed_limit
+        upper = np.minimum(v, (arm.q_upper - theta) / T)
+        lower = np.minimum(np.maximum(-v, (arm.q_lower - theta) / T), upper)
+        return lower, upper
+
+    def compute(self, t, theta, p_d, p_d_dot, p_d_next) -> StepResult:
+        theta = np.array(theta, dtype=float)
+        if t <= 0.0:
+            self._guess[:] = 0.0  # a fresh run: no previous solution to start from
+        self._step.theta = theta
+        self._step.rows = None
+        self._lower_rows[:3] = p_d_next - self.delta
+        self._upper_rows[:3] = p_d_next + self.delta
+        self._rows.evaluator().set_bounds(self._lower_rows, self._upper_rows)
+        lower, upper = self.step_bounds(theta)
+        self._box.evaluator().set_bounds(lower, upper)
+        guess = np.clip(self._guess, lower, upper)
+        result = self._solver.Solve(self._prog, guess, self._options)
+        code = _solver_code(result)
+        # x is the program's only variable vector, in order: get_x_val() is
+        # GetSolution(self._x) without the per-variable look-up.
+        x = result.get_x_val()
+        if result.is_success() and np.all(np.isfinite(x)):
+            self._guess = x
+            return StepResult(x, StepStatus.OK, code)
+        command = self._fallback.bounded_command(theta, p_d, p_d_dot, self.speed_limit,
+                                                 lower, upper)
+        self._guess = command
+        return StepResult(command, StepStatus.FALLBACK, code)
+
+    @classmethod
+    def from_settings(cls, problem: ControlProblem, period: float, settings
+                      ) -> SqpController:
+        """Built from a scenario's
+        :class:`~drake_constrained.scenario.ControllerSettings`."""
+        return cls(problem, period, alpha=settings.alpha, delta=settings.delta,
+                   velocity_bound=settings.velocity_bound, solver=settings.solver,
+                   kink_branch=settings.kink_branch,
+                   objective_scale=settings.objective_scale,
+                   normalize_indices=settings.normalize_indices,
+                   regularization=settings.regularization, K_p=settings.K_p)
+
+
+def _solver_code(result) -> int:
+    """SNOPT's info, IPOPT's status, or the SolutionResult, as an int."""
+    details = result.get_solver_details()
+    for attribute in ("info", "status"):
+        if hasattr(details, attribute):
+            return int(getattr(details, attribute))
+    return int(result.get_solution_result())

@@ -1,0 +1,53 @@
+"""The wheel carries the package, its models and its scenarios, and works on its own."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+import zipfile
+from pathlib import Path
+
+import pytest
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+@pytest.fixture(scope="module")
+def wheel(tmp_path_factory) -> Path:
+    out = tmp_path_factory.mktemp("wheel")
+    subprocess.run([sys.executable, "-m", "pip", "wheel", "--no-deps", "-q", "-w", str(out),
+                    str(REPO)], check=True, capture_output=True)
+    (path,) = out.glob("drake_constrained-*.whl")
+    return path
+
+
+def test_the_wheel_holds_every_subpackage_the_models_and_the_scenarios(wheel):
+    names = set(zipfile.ZipFile(wheel).namelist())
+    for folder in ("", "maths/", "systems/", "systems/controllers/", "studies/",
+                   "figures/", "commands/"):
+        assert f"drake_constrained/{folder}__init__.py" in names
+    for model in (REPO / "models").iterdir():
+        assert f"drake_constrained/models/{model.name}" in names
+    for sim in (REPO / "sims").glob("*.yaml"):
+        assert f"drake_constrained/sims/{sim.name}" in names
+
+
+def test_the_unpacked_wheel_finds_its_own_models_and_runs_a_step(wheel, tmp_path):
+    site = tmp_path / "site"
+    zipfile.ZipFile(wheel).extractall(site)
+    script = (
+        "import drake_constrained.maths.robot as robot\n"
+        "from drake_constrained.scenario import load_scenario\n"
+        "from drake_constrained.simulation import simulate\n"
+        "print(robot.MODELS_DIR)\n"
+        "r = simulate(scenario=load_scenario('case1', {'duration': 0.05}))\n"
+        "print(r.theta.shape)\n"
+    )
+    # Run away from the repository so that nothing but the unpacked wheel is importable.
+    done = subprocess.run([sys.executable, "-c", script], cwd=tmp_path, check=True,
+                          capture_output=True, text=True,
+                          env={"PYTHONPATH": str(site), "PATH": "/usr/bin:/bin",
+                               "PYTHONNOUSERSITE": "1"})
+    models_dir, shape = done.stdout.split("\n")[:2]
+    assert Path(models_dir) == site / "drake_constrained" / "models"
+    assert shape == "(6, 7)"
