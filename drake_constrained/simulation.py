@@ -23,10 +23,9 @@ from typing import NamedTuple
 
 import numpy as np
 from pydrake.systems.analysis import ResetIntegratorFromFlags, Simulator
-from pydrake.systems.framework import Diagram, DiagramBuilder, LeafSystem
+from pydrake.systems.framework import Diagram, DiagramBuilder
 from pydrake.systems.primitives import LogVectorOutput
 
-from drake_constrained.maths.indices import constrained_jacobian, manipulability
 from drake_constrained.maths.robot import Arm, load_arm
 from drake_constrained.scenario import Scenario, from_dict, to_dict
 from drake_constrained.systems.controllers import (
@@ -36,37 +35,8 @@ from drake_constrained.systems.controllers import (
 )
 from drake_constrained.systems.controllers.base import StepStatus
 from drake_constrained.systems.internal_loop import add_dynamic_loop, add_ideal_loop
+from drake_constrained.systems.monitor import Monitor
 from drake_constrained.systems.trajectory import PaperPath, PathShape, TrajectorySource
-
-
-class Monitor(LeafSystem):
-    """Computes what the loggers record from theta and p_d.
-
-    Input ports ``theta`` (n) [rad], ``p_d`` (3) [m]. Output ``metrics``
-    (5 + m): [p_e (3) in W [m], w_k [m^3], w_r [m^3], f (m) [m]] with f the
-    holonomic residual (zeros for the ``body`` kind). Computed from its inputs:
-    only the loggers pull it, once per period.
-    """
-
-    def __init__(self, problem: ControlProblem):
-        super().__init__()
-        self.set_name("monitor")
-        self._problem = problem
-        self.m = problem.constraint.m
-        self.DeclareVectorInputPort("theta", problem.arm.n)
-        self.DeclareVectorInputPort("p_d", 3)
-        self.DeclareVectorOutputPort("metrics", 5 + self.m, self._calc)
-
-    def _calc(self, context, output):
-        problem = self._problem
-        cfg = problem.kinematics.at(self.get_input_port(0).Eval(context))
-        cj = constrained_jacobian(cfg, problem.constraint)
-        values = np.empty(5 + self.m)
-        values[:3] = cfg.p_WE
-        values[3] = manipulability(cfg.J_kp)
-        values[4] = manipulability(cj.J_rp)
-        values[5:] = problem.constraint.residual(cfg)
-        output.SetFromVector(values)
 
 
 class Wiring(NamedTuple):

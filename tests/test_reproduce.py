@@ -14,9 +14,9 @@ import numpy as np
 import pytest
 
 from drake_constrained.cli import run as cli_run
-from drake_constrained.commands.reproduce import PAPER
 from drake_constrained.scenario import load_scenario
 from drake_constrained.studies.report import report_markdown
+from drake_constrained.studies.reproduction import PAPER
 
 SMALL = ["--alphas", "3", "--set", "duration=1", "--workers", "2", "--quiet"]
 

@@ -1,53 +1,18 @@
 """``drake-constrained reproduce``: the paper's section 7, both cases, with a report.
 
-Writes to ``--out``:
-
-- ``fig5_w_k.png``/``.npz``, ``fig6_w_r.png``/``.npz``: the index maps (Figures 5, 6);
-- ``runs/``: every simulation of both cases (one sweep, resumable: see
-  :mod:`~drake_constrained.studies.sweep`);
-- ``case1/``, ``case2/``: per case the Pareto front with the QP sweep and the
-  diffik baselines (``pareto.json``, ``pareto.png``: Figures 8, 10), the
-  comparison table (``comparison.json``, ``comparison.md``), the desired path with
-  the actual path of one run (``fig7_desired_path.png``, ``fig9_desired_path.png``)
-  and, when :mod:`drake_constrained.systems.visualization` is there, a Meshcat replay of
-  that run (``replay.html``);
-- ``report.md``: the paper's reported numbers beside ours, case by case, and
-  where and why they differ.
-
-``--quick`` uses 11 alpha values and 51 x 51 map grids; the full run 101 and 101.
-Exit code 0, 1 when some runs or a replay failed (everything else is written),
-130 on Ctrl-C (rerun the same command to resume).
+The work and the files it writes are
+:func:`drake_constrained.studies.reproduction.reproduce`'s. ``--quick`` uses 11 alpha
+values and 51 x 51 map grids; the full run 101 and 101. Exit code 0, 1 when some
+runs or a replay failed (everything else is written), 130 on Ctrl-C (rerun the same
+command to resume).
 """
 
 from __future__ import annotations
 
 import argparse
-import importlib
-import sys
-import time
 from pathlib import Path
 
-import numpy as np
-
 from drake_constrained.commands.pareto import _alphas, add_execution_arguments
-
-#: The paper's two trajectories (section 7), as scenario files in sims/.
-CASES = {"case1": ("Case I (smooth, eq. 47)", "fig7"),
-         "case2": ("Case II (triangle waves: edges)", "fig9")}
-
-#: What the paper reports (docs/formulation.md, "What the paper reports").
-PAPER = {
-    "p0_mm": (960.0, -426.0, 595.0),
-    "runs": 101,
-    "n_non_dominated": 22,
-    "n_dominated": 79,
-    "kinematic_dominated": "all 4",
-    "front": "high alpha",
-    # Figure 5's peak (w_k x 10^3 on its axis); docs/formulation.md: ~1.64e-4 m^3.
-    "w_k_peak": 1.64e-4,
-}
-
-ALL_METHODS = ("sqp", "qp", "kinematic", "diffik", "diffik-constrained")
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -63,141 +28,17 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="output folder (created if missing; reused to resume)")
 
 
-def _note(message: str, quiet: bool = False) -> None:
-    if not quiet:
-        print(message, file=sys.stderr)
-
-
-def _maps(out: Path, arm, resolution: int) -> dict:
-    from drake_constrained.figures.maps import plot_w_k_surface, plot_w_r_map
-    from drake_constrained.maths.kinematics import Kinematics
-    from drake_constrained.results import write_npz
-    from drake_constrained.studies.maps import paper_maps
-
-    fig5, fig6 = paper_maps(Kinematics(arm), resolution)
-    paths = []
-    for index_map, stem, plot in ((fig5, "fig5_w_k", plot_w_k_surface),
-                                  (fig6, "fig6_w_r", plot_w_r_map)):
-        paths.append(write_npz(out / f"{stem}.npz", index_map.as_arrays()))
-        paths.append(plot(index_map, out / f"{stem}.png"))
-    i, j = np.unravel_index(np.argmax(fig5.values), fig5.values.shape)
-    return {"paths": paths, "w_k_peak": float(fig5.values.max()),
-            "w_k_peak_theta3": float(fig5.y[j]), "w_r_max": float(fig6.values.max()),
-            "w_r_min": float(fig6.values.min()), "resolution": resolution}
-
-
-def _shown_run(summary: dict) -> dict | None:
-    """The run drawn on the path figure and replayed: the front's highest alpha,
-    else the first kinematic run that finished."""
-    front = [e for e in summary["runs"] if e["non_dominated"]]
-    if front:
-        best = max(front, key=lambda e: e["alpha"])
-        return {"id": best["id"], "label": f"SQP alpha = {best['alpha']:g} (front)"}
-    for entry in summary["kinematic"]:
-        if entry["W_k"] is not None:
-            return {"id": entry["id"], "label": f"kinematic, Table 2 exp. "
-                                                f"{entry['experiment']}"}
-    return None
-
-
-def _path_figure(out: Path, case_dir: Path, stem: str, title: str, shown: dict | None,
-                 base, arm) -> Path:
-    from drake_constrained.figures.paths import plot_desired_path
-    from drake_constrained.studies.sweep import arrays_path
-
-    if shown is not None:
-        arrays = np.load(arrays_path(out, shown["id"]))
-        return plot_desired_path(arrays["p_d"], case_dir / f"{stem}_desired_path.png",
-                                 p_e=arrays["p_e"], actual_label=f"actual p_e, "
-                                 f"{shown['label']}", title=f"Desired trajectory, {title}")
-    # No run finished: the desired path alone, from the trajectory itself.
-    from drake_constrained.simulation import make_path
-    from drake_constrained.systems.controllers import ControlProblem
-
-    problem = ControlProblem.create(arm, base.constraint, base.q0)
-    path = make_path(base, problem)
-    times = np.linspace(0.0, base.duration, 801)
-    p_d = np.array([path.evaluate(t)[0] for t in times])
-    return plot_desired_path(p_d, case_dir / f"{stem}_desired_path.png",
-                             title=f"Desired trajectory, {title}")
-
-
-def _replay(case_dir: Path, scenario, arm, quiet: bool) -> dict:
-    """A Meshcat replay of ``scenario`` if the visualization module exists."""
-    try:
-        visualization = importlib.import_module("drake_constrained.systems.visualization")
-    except ModuleNotFoundError as error:
-        if error.name != "drake_constrained.systems.visualization":
-            raise
-        _note("note: drake_constrained.systems.visualization is absent: no replay written", quiet)
-        return {"status": "skipped (visualization module absent)", "path": None}
-    path = case_dir / "replay.html"
-    try:
-        visualization.save_replay(scenario, path, arm=arm)
-    except Exception as error:  # reported, not hidden: exit code 1
-        print(f"replay of {scenario.name} failed: {type(error).__name__}: {error}",
-              file=sys.stderr)
-        return {"status": f"failed: {type(error).__name__}: {error}", "path": None}
-    return {"status": "written", "path": path}
-
-
 def run(args) -> int:
-    from drake_constrained.commands.pareto import describe, write_study
-    from drake_constrained.maths.kinematics import Kinematics
-    from drake_constrained.maths.robot import load_arm
-    from drake_constrained.scenario import load_scenario, parse_override
-    from drake_constrained.studies.front import alpha_grid, study_runs, study_settings
-    from drake_constrained.studies.report import write_report
-    from drake_constrained.studies.sweep import run_sweep
+    from drake_constrained.scenario import parse_override
+    from drake_constrained.studies.front import describe
+    from drake_constrained.studies.reproduction import reproduce
 
-    start = time.perf_counter()
-    out: Path = args.out
-    out.mkdir(parents=True, exist_ok=True)
-    n_alphas = args.alphas or (11 if args.quick else 101)
-    alphas = alpha_grid(n_alphas)
     overrides = dict(parse_override(text) for text in args.set)
-    bases = {name: load_scenario(name, overrides) for name in CASES}
-    runs_by_case = {name: study_runs(base, alphas, ALL_METHODS)
-                    for name, base in bases.items()}
-    all_runs = [run for runs in runs_by_case.values() for run in runs]
-    # SQP and QP first: the longest runs start first, the short ones fill the gaps.
-    all_runs.sort(key=lambda r: r.label["method"] not in ("sqp", "qp"))
-    outcome = run_sweep(all_runs, out, workers=args.workers, scheduler=args.scheduler,
-                        quiet=args.quiet, description="reproduce")
-    sweep_time = time.perf_counter() - start
-
-    arm = load_arm(bases["case1"].robot)
-    maps = _maps(out, arm, 51 if args.quick else 101)
-    kinematics = Kinematics(arm)
-    cases = {}
-    failed = outcome.failed > 0 or any(r["status"] == "failed"
-                                       for r in outcome.records.values())
-    for name, (title, stem) in CASES.items():
-        base = bases[name]
-        case_dir = out / name
-        settings = study_settings(base, alphas, ALL_METHODS)
-        files = write_study(case_dir, runs_by_case[name], outcome.records, settings,
-                            f"{name}: {title}")
-        shown = _shown_run(files.summary)
-        figure = _path_figure(out, case_dir, stem, title, shown, base, arm)
-        replay = {"status": "no finished run to replay", "path": None}
-        if shown is not None:
-            scenario = next(r.scenario for r in runs_by_case[name] if r.id == shown["id"])
-            replay = _replay(case_dir, scenario, arm, args.quiet)
-            failed |= replay["status"].startswith("failed")
-        cases[name] = {
-            "title": title, "summary": files.summary, "rows": files.rows,
-            "p0_mm": (1e3 * kinematics.at(np.asarray(base.q0)).p_WE).tolist(),
-            "path_figure": figure, "shown": shown, "replay": replay,
-            "scenario": base,
-        }
-        print(f"{name}: {describe(files.summary)}")
-    report = write_report(out / "report.md", cases=cases, maps=maps, paper=PAPER,
-                          quick=args.quick, n_alphas=n_alphas, overrides=overrides,
-                          timing={"sweep_s": sweep_time,
-                                  "total_s": time.perf_counter() - start,
-                                  "computed": outcome.computed, "reused": outcome.reused})
-    print(f"reproduce: {outcome.computed} runs computed, {outcome.reused} reused, "
-          f"{time.perf_counter() - start:.1f} s")
-    print(f"wrote {report}")
-    return 1 if failed else 0
+    done = reproduce(args.out, quick=args.quick, alphas=args.alphas, overrides=overrides,
+                     workers=args.workers, scheduler=args.scheduler, quiet=args.quiet)
+    for name, case in done.cases.items():
+        print(f"{name}: {describe(case['summary'])}")
+    print(f"reproduce: {done.computed} runs computed, {done.reused} reused, "
+          f"{done.wall_time_s:.1f} s")
+    print(f"wrote {done.report}")
+    return 1 if done.failed else 0

@@ -11,14 +11,18 @@ The runs (:func:`study_runs`):
 ``pareto.json``: the SQP runs flagged non-dominated or not among themselves
 (eqs. 43-44), the kinematic points and the other methods flagged as dominated or
 not by the SQP runs. :func:`comparison_rows` gives one row per method (and per
-variant) of the figures in :func:`~drake_constrained.simulation.summarize`.
+variant) of the figures in :func:`~drake_constrained.simulation.summarize`, and
+:func:`comparison_markdown` the same as a table.
 
-No I/O here.
+Only :func:`write_study` touches files: ``pareto.json``, ``pareto.png``,
+``comparison.json`` and ``comparison.md`` of one study.
 """
 
 from __future__ import annotations
 
 from collections.abc import Iterable, Sequence
+from pathlib import Path
+from typing import NamedTuple
 
 import numpy as np
 
@@ -283,3 +287,87 @@ def paired_by_alpha(runs: Sequence[Run], records: dict[str, dict], first: str = 
             f"{second}_step_ms_median": sb["solve_time_ms_median"],
         })
     return pairs
+
+
+class StudyFiles(NamedTuple):
+    summary: dict  # the content of pareto.json
+    rows: list[dict]  # the content of comparison.json's "rows"
+    paths: list[Path]
+
+
+def write_study(out: Path, runs, records: dict, settings: dict, title: str) -> StudyFiles:
+    """Write pareto.json, pareto.png, comparison.json and comparison.md to ``out``."""
+    from drake_constrained.figures.front import plot_front
+    from drake_constrained.results import write_json
+
+    out.mkdir(parents=True, exist_ok=True)
+    summary = pareto_summary(runs, records, settings)
+    rows = comparison_rows(runs, records)
+    pairs = paired_by_alpha(runs, records)
+    paths = [write_json(out / "pareto.json", summary),
+             plot_front(summary, out / "pareto.png", title),
+             write_json(out / "comparison.json", {"rows": rows, "units": COMPARISON_FIELDS,
+                                                  "sqp_vs_qp": pairs, "settings": settings})]
+    paths.append(_write_markdown(out / "comparison.md", rows, title, pairs))
+    return StudyFiles(summary, rows, paths)
+
+
+def _fmt(value, scale: float = 1.0, spec: str = ".3f") -> str:
+    return "—" if value is None else format(value * scale, spec)
+
+
+def comparison_markdown(rows: list[dict], title: str, pairs: list[dict] = ()) -> str:
+    """``comparison.md``: the rows as a Markdown table, then SQP and QP at equal alpha."""
+    lines = [f"# Comparison of methods: {title}", "",
+             "W in m^3 s; tracking error |p_d - p_e| in mm; constraint violation max "
+             "|f| in mm (plane/point kinds) or m/s (body); solve time per control step "
+             "in ms. Rows over all alphas: median of W_k, W_r, RMS error and median "
+             "solve time; maximum of the maxima and of p95; sum of failed steps.", "",
+             "| method | variant | W_k | W_r | error max | error RMS | violation max | "
+             "solve median | solve p95 | failed steps | failed runs |",
+             "|---|---|---|---|---|---|---|---|---|---|---|"]
+    for row in rows:
+        body = row.get("constraint_violation_kind") == "velocity [m/s]"
+        violation = _fmt(row["constraint_violation_max"], 1.0 if body else 1e3, ".2e")
+        lines.append(
+            f"| {row['method']} | {row['variant']} | {_fmt(row['W_k'], 1, '.4e')} | "
+            f"{_fmt(row['W_r'], 1, '.4f')} | {_fmt(row['tracking_error_max_m'], 1e3)} | "
+            f"{_fmt(row['tracking_error_rms_m'], 1e3)} | {violation} | "
+            f"{_fmt(row['solve_time_ms_median'], 1, '.2f')} | "
+            f"{_fmt(row['solve_time_ms_p95'], 1, '.2f')} | "
+            f"{_fmt(row['solver_failures'], 1, '.0f')} | {row['runs_failed']}/{row['runs']} |")
+    if pairs:
+        lines += ["", "## SQP and QP at equal alpha (the same run of the sweep)", "",
+                  "| alpha | SQP W_k | QP W_k | QP/SQP - 1 | SQP W_r | QP W_r | QP/SQP - 1 | "
+                  "SQP step median [ms] | QP step median [ms] |",
+                  "|---|---|---|---|---|---|---|---|---|"]
+        for p in pairs:
+            lines.append(
+                f"| {p['alpha']:g} | {p['sqp_W_k']:.4e} | {p['qp_W_k']:.4e} | "
+                f"{_fmt(p['dW_k'], 1, '+.2e')} | {p['sqp_W_r']:.4f} | {p['qp_W_r']:.4f} | "
+                f"{_fmt(p['dW_r'], 1, '+.2e')} | {p['sqp_step_ms_median']:.2f} | "
+                f"{p['qp_step_ms_median']:.2f} |")
+    errors = [row for row in rows if row.get("error")]
+    if errors:
+        lines += ["", "Failed runs (first error per row):", ""]
+        lines += [f"- {row['method']} {row['variant']}: {row['error']}" for row in errors]
+    return "\n".join(lines) + "\n"
+
+
+def _write_markdown(path: Path, rows: list[dict], title: str, pairs: list[dict] = ()
+                    ) -> Path:
+    from drake_constrained.results import write_text
+
+    return write_text(path, comparison_markdown(rows, title, pairs))
+
+
+def describe(summary: dict) -> str:
+    """One line of counts for the terminal and the report."""
+    kinematic = summary.get("kinematic", [])
+    dominated = sum(1 for e in kinematic if e["dominated"])
+    span = summary.get("front_alpha_range")
+    span_text = f", front alpha in [{span[0]:g}, {span[1]:g}]" if span else ""
+    failed = f", {summary['n_failed']} failed" if summary.get("n_failed") else ""
+    return (f"{summary['n_non_dominated']} non-dominated, {summary['n_dominated']} "
+            f"dominated of {len(summary['runs'])} SQP alpha runs{failed}{span_text}; "
+            f"kinematic control dominated: {dominated} of {len(kinematic)}")
