@@ -3,7 +3,7 @@
     trajectory --p_d, p_d_dot, p_d_next--> controller --theta_dot_d--> internal loop
         ^                                      ^                             |
         |                                      +----------- theta -----------+
-    monitor(theta, p_d) -> [p_e, w_k, w_r, f]      loggers every T
+    monitor(theta) -> [p_e, w_k, w_r, f]      loggers every T
 
 :func:`build_diagram` wires it; :func:`simulate` runs it and returns a
 :class:`SimulationResult` with the logs and the summary figures. No file I/O here
@@ -94,12 +94,11 @@ def build_diagram(scenario: Scenario, *, arm: Arm | None = None,
     # kinematics at theta itself (all but the SQP) then get that configuration from
     # the cache at the update that starts the next step.
     monitor = builder.AddSystem(Monitor(problem))
-    builder.Connect(loop.theta, monitor.GetInputPort("theta"))
-    builder.Connect(source.GetOutputPort("p_d"), monitor.GetInputPort("p_d"))
+    builder.Connect(loop.theta, monitor.theta_input)
     loggers = {
         "theta": LogVectorOutput(loop.theta, builder, T),
         "p_d": LogVectorOutput(source.GetOutputPort("p_d"), builder, T),
-        "metrics": LogVectorOutput(monitor.get_output_port(), builder, T),
+        "metrics": LogVectorOutput(monitor.metrics_output, builder, T),
         "theta_dot_d": LogVectorOutput(controller.GetOutputPort("theta_dot_d"), builder, T),
         "status": LogVectorOutput(controller.GetOutputPort("status"), builder, T),
     }
@@ -170,17 +169,32 @@ def simulate(*, scenario: Scenario, arm: Arm | None = None,
     context = simulator.get_context()
     logs = {name: logger.FindLog(context) for name, logger in built.loggers.items()}
     wall = time.perf_counter() - start
-    return _collect(scenario, built.wiring.problem, logs, N, wall)
+    return _collect(scenario, built.wiring.problem, logs, N, wall,
+                    solve_times(built.wiring.controller, N))
 
 
-def _collect(scenario: Scenario, problem: ControlProblem, logs, N: int, wall: float
-             ) -> SimulationResult:
+def solve_times(controller, steps: int) -> np.ndarray:
+    """The wall-clock time [s] of each of the last ``steps`` control steps.
+
+    Measured by the controller and kept out of its Context (it is not simulation
+    state: :mod:`~drake_constrained.systems.controllers.base`); NaN for a user's
+    ``LeafSystem`` that does not keep ``solve_times``.
+    """
+    times = np.asarray(getattr(controller, "solve_times", ()), dtype=float)
+    if times.size < steps:
+        return np.full(steps, np.nan)
+    return times[times.size - steps:]
+
+
+def _collect(scenario: Scenario, problem: ControlProblem, logs, N: int, wall: float,
+             step_times: np.ndarray) -> SimulationResult:
     t = logs["theta"].sample_times()[: N + 1]
     theta = logs["theta"].data().T[: N + 1]
     metrics = logs["metrics"].data().T[: N + 1]
     # The controller's held state logged at t_n+1 is the command computed at t_n.
     theta_dot_d = logs["theta_dot_d"].data().T[1: N + 1]
-    status = logs["status"].data().T[1: N + 1]
+    # [status, solver code] from the Context; the solve time from the side channel.
+    status = np.column_stack([logs["status"].data().T[1: N + 1, :2], step_times])
     constraint = problem.constraint
     k = problem.arm.k
     velocity_residual = np.array([

@@ -18,6 +18,7 @@ from drake_constrained.scenario import load_scenario
 from drake_constrained.simulation import make_path, simulate
 from drake_constrained.systems.controllers import make_controller
 from drake_constrained.systems.controllers.base import ControlProblem, StepStatus
+from drake_constrained.systems.controllers.kinematic import kinematic_command
 from drake_constrained.systems.controllers.qp import (
     EMPTY_BOX_CODE,
     OSQP_SOLVED,
@@ -104,7 +105,7 @@ def test_step_improves_the_weighted_index_over_the_kinematic_command(problem, st
     for alpha in (0.0, 1.0):
         controller = QpController(problem, 0.01, alpha=alpha)
         x = controller.compute(0.0, theta, p_d, p_d_dot, p_d_next).theta_dot
-        x_kin = controller._fallback.command(theta, p_d, p_d_dot)
+        x_kin = kinematic_command(problem, theta, p_d, p_d_dot, controller.K_p)
         ind = evaluate_indices(problem.kinematics.at(theta), problem.constraint)
         g = alpha * ind.grad_w_k + (1 - alpha) * ind.grad_w_r
         # The kinematic command is feasible here, so the optimum is at least as good.

@@ -83,8 +83,8 @@ def test_a_nan_command_is_replaced_by_zero_and_counted(monkeypatch):
     """ControllerSystem's last guard: a non-finite command never reaches theta."""
     original = KinematicController.compute
 
-    def sometimes_nan(self, t, theta, p_d, p_d_dot, p_d_next):
-        result = original(self, t, theta, p_d, p_d_dot, p_d_next)
+    def sometimes_nan(self, t, theta, p_d, p_d_dot, p_d_next, previous=None):
+        result = original(self, t, theta, p_d, p_d_dot, p_d_next, previous)
         if 0.2 <= t < 0.3:
             return StepResult(np.full_like(result.theta_dot, np.nan), StepStatus.OK, 0)
         return result

@@ -67,13 +67,14 @@ class VelocityServo(LeafSystem):
         self._v_indices = arm.v_indices
         B = plant.MakeActuationMatrix()  # (nv, nu): generalized force = B u
         self._B_pinv = np.linalg.pinv(B)
-        self.DeclareVectorInputPort("state", plant.num_multibody_states())
-        self.DeclareVectorInputPort("theta_dot_d", arm.n)
-        self.DeclareVectorOutputPort("actuation", plant.num_actuators(), self._calc)
+        self.state_input = self.DeclareVectorInputPort("state", plant.num_multibody_states())
+        self.theta_dot_d_input = self.DeclareVectorInputPort("theta_dot_d", arm.n)
+        self.actuation_output = self.DeclareVectorOutputPort(
+            "actuation", plant.num_actuators(), self._calc)
 
     def _calc(self, context, output):
-        x = self.get_input_port(0).Eval(context)
-        command = self.get_input_port(1).Eval(context)
+        x = self.state_input.Eval(context)
+        command = self.theta_dot_d_input.Eval(context)
         plant, ctx = self._plant, self._context
         plant.SetPositionsAndVelocities(ctx, x)
         v = x[plant.num_positions():]
@@ -92,10 +93,10 @@ def add_dynamic_loop(builder: DiagramBuilder, spec: ArmSpec, q0: np.ndarray, *,
     q_full = arm.full_positions(q0)
     plant.SetDefaultPositions(q_full)
     servo = builder.AddSystem(VelocityServo(arm, servo_gain))
-    builder.Connect(plant.get_state_output_port(), servo.get_input_port(0))
-    builder.Connect(servo.get_output_port(), plant.get_actuation_input_port())
+    builder.Connect(plant.get_state_output_port(), servo.state_input)
+    builder.Connect(servo.actuation_output, plant.get_actuation_input_port())
     select = np.zeros((arm.n, plant.num_multibody_states()))
     select[np.arange(arm.n), arm.q_indices] = 1.0
     theta = builder.AddNamedSystem("joint_angles", MatrixGain(select))
     builder.Connect(plant.get_state_output_port(), theta.get_input_port())
-    return InternalLoop(theta.get_output_port(), servo.get_input_port(1), arm, None)
+    return InternalLoop(theta.get_output_port(), servo.theta_dot_d_input, arm, None)

@@ -1,4 +1,4 @@
-"""The monitor: what the loggers record, from the joint angles and the desired path."""
+"""The monitor: what the loggers record, from the joint angles."""
 
 from __future__ import annotations
 
@@ -10,9 +10,9 @@ from drake_constrained.systems.controllers import ControlProblem
 
 
 class Monitor(LeafSystem):
-    """Computes what the loggers record from theta and p_d.
+    """Computes what the loggers record from theta.
 
-    Input ports ``theta`` (n) [rad], ``p_d`` (3) [m]. Output ``metrics``
+    Input port ``theta`` (n) [rad] (attribute ``theta_input``). Output ``metrics``
     (5 + m): [p_e (3) in W [m], w_k [m^3], w_r [m^3], f (m) [m]] with f the
     holonomic residual (zeros for the ``body`` kind). Computed from its inputs:
     only the loggers pull it, once per period.
@@ -23,13 +23,13 @@ class Monitor(LeafSystem):
         self.set_name("monitor")
         self._problem = problem
         self.m = problem.constraint.m
-        self.DeclareVectorInputPort("theta", problem.arm.n)
-        self.DeclareVectorInputPort("p_d", 3)
-        self.DeclareVectorOutputPort("metrics", 5 + self.m, self._calc)
+        self.theta_input = self.DeclareVectorInputPort("theta", problem.arm.n)
+        self.metrics_output = self.DeclareVectorOutputPort("metrics", 5 + self.m,
+                                                           self._calc)
 
     def _calc(self, context, output):
         problem = self._problem
-        cfg = problem.kinematics.at(self.get_input_port(0).Eval(context))
+        cfg = problem.kinematics.at(self.theta_input.Eval(context))
         cj = constrained_jacobian(cfg, problem.constraint)
         values = np.empty(5 + self.m)
         values[:3] = cfg.p_WE

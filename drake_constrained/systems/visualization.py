@@ -107,8 +107,8 @@ class MarkerSystem(LeafSystem):
         self._last_t = -math.inf
         self._last_p_WE: np.ndarray | None = None
         self._segments = 0
-        self.DeclareVectorInputPort("theta", arm.n)
-        self.DeclareVectorInputPort("p_d", 3)
+        self.theta_input = self.DeclareVectorInputPort("theta", arm.n)
+        self.p_d_input = self.DeclareVectorInputPort("p_d", 3)
         self.DeclarePeriodicPublishEvent(period, 0.0, self._publish)
 
     @property
@@ -118,8 +118,8 @@ class MarkerSystem(LeafSystem):
 
     def _publish(self, context):
         t = context.get_time()
-        cfg = self._kinematics.at(self.get_input_port(0).Eval(context))
-        p_d = self.get_input_port(1).Eval(context)
+        cfg = self._kinematics.at(self.theta_input.Eval(context))
+        p_d = self.p_d_input.Eval(context)
         meshcat = self._meshcat
         when = t if self._record else None
         X_WC = RigidTransform(RotationMatrix(cfg.R_WC), cfg.p_WC)
@@ -256,8 +256,8 @@ class MeshcatView:
         period = max(1, round(period / self.publish_period)) * self.publish_period
         markers = builder.AddSystem(MarkerSystem(meshcat, problem.arm, period,
                                                  record=self.record))
-        builder.Connect(wiring.theta, markers.get_input_port(0))
-        builder.Connect(wiring.trajectory.GetOutputPort("p_d"), markers.get_input_port(1))
+        builder.Connect(wiring.theta, markers.theta_input)
+        builder.Connect(wiring.trajectory.GetOutputPort("p_d"), markers.p_d_input)
         self.markers = markers
 
     def _draw_constraint(self, constraint) -> None:

@@ -4,12 +4,29 @@ A controller is a ``LeafSystem`` with a periodic discrete update every T. At eac
 update it reads theta(t) and the desired path, computes a joint-velocity command
 theta_dot_d, and holds it (zero-order hold) until the next update.
 
-Ports (all vectors):
+Ports (all vectors; held as attributes of the same names, e.g. ``theta_input``):
     inputs  ``theta`` (n) [rad], ``p_d`` (3) [m], ``p_d_dot`` (3) [m/s],
             ``p_d_next`` (3) [m] = p_d(t + T), every position in the base frame W.
     outputs ``theta_dot_d`` (n) [rad/s], the held command;
-            ``status`` (3): [step status (:class:`StepStatus`), solver code
-            (solver-specific, 0 when the controller has no solver), solve time [s]].
+            ``status`` (2): [step status (:class:`StepStatus`), solver code
+            (solver-specific, 0 when the controller has no solver)].
+
+State. Everything that carries from one step to the next is in the Context: the
+held command (which is also the warm start of the optimising controllers: the
+previous step's solution) and the status. A Drake initialisation event sets both
+to zero when a Simulator is initialised, so every run starts the same, whatever
+its start time and whatever the Context held before. Python attributes hold only
+what each step rebuilds from its inputs (programs built once, scratch arrays,
+caches keyed by their exact inputs), so Contexts of one diagram can be advanced
+interleaved, cloned mid-run and restarted.
+
+Wall-clock time. The time each :meth:`ControllerSystem.compute` takes is measured
+but is not state: in the Context it would make the states of two identical runs
+differ (and a cloned Context would carry another run's measurement). Each
+update appends it to :attr:`ControllerSystem.solve_times`, a list on the system
+that nothing reads back (a side channel for reports, in the order the updates ran:
+with one Context per diagram, as :func:`~drake_constrained.simulation.simulate`
+runs it, entry i is step i).
 
 Both outputs are state output ports, so nothing downstream re-runs the controller.
 Subclasses implement :meth:`ControllerSystem.compute`.
@@ -101,6 +118,24 @@ def index_scales(problem: ControlProblem, samples: int = 256, seed: int = 0
     return IndexScales(w_k=best_k, w_r=w_r(kinematics.at(problem.q0), constraint))
 
 
+def task_velocity(K_p: np.ndarray, p_d: np.ndarray, p_e: np.ndarray,
+                  p_d_dot: np.ndarray) -> np.ndarray:
+    """u_p = K_p (p_d - p_e) + p_d_dot [m/s] in W (eq. 24): the Cartesian velocity
+    every controller's tracking asks for (K_p [1/s] per axis, positions [m])."""
+    return K_p * (p_d - p_e) + p_d_dot
+
+
+def step_box(arm: Arm, theta: np.ndarray, period: float, speed_limit: np.ndarray
+             ) -> tuple[np.ndarray, np.ndarray]:
+    """(lower, upper) [rad/s], eqs. 41-42 as one box on a command held for ``period``
+    T [s] from theta [rad]: max(-v, (theta^- - theta)/T) <= theta_dot <=
+    min(v, (theta^+ - theta)/T), v = ``speed_limit``. Empty (lower > upper in some
+    joint) when theta is outside its limits by more than v T."""
+    lower = np.maximum(-speed_limit, (arm.q_lower - theta) / period)
+    upper = np.minimum(speed_limit, (arm.q_upper - theta) / period)
+    return lower, upper
+
+
 def check_gains(K_p) -> np.ndarray:
     """K_p as an array of three positive Cartesian gains [1/s], or ValidationError."""
     K_p = np.asarray(K_p, dtype=float)
@@ -123,7 +158,14 @@ def check_positive(field: str, value: float) -> float:
 
 
 class ControllerSystem(LeafSystem):
-    """Drake shell of a per-step controller; subclasses provide :meth:`compute`."""
+    """Drake shell of a per-step controller; subclasses provide :meth:`compute`.
+
+    Attributes:
+        theta_input, p_d_input, p_d_dot_input, p_d_next_input: the input ports.
+        theta_dot_d_output, status_output: the output ports.
+        solve_times: wall-clock seconds of every :meth:`compute`, in call order
+            (a measurement, not state: see the module docstring).
+    """
 
     def __init__(self, problem: ControlProblem, period: float, name: str):
         super().__init__()
@@ -131,37 +173,46 @@ class ControllerSystem(LeafSystem):
         self.problem = problem
         self.period = check_positive("period", period)
         n = problem.arm.n
-        self.DeclareVectorInputPort("theta", n)
-        self.DeclareVectorInputPort("p_d", 3)
-        self.DeclareVectorInputPort("p_d_dot", 3)
-        self.DeclareVectorInputPort("p_d_next", 3)
-        command = self.DeclareDiscreteState(n)
-        status = self.DeclareDiscreteState(3)
-        self.DeclareStateOutputPort("theta_dot_d", command)
-        self.DeclareStateOutputPort("status", status)
+        self.theta_input = self.DeclareVectorInputPort("theta", n)
+        self.p_d_input = self.DeclareVectorInputPort("p_d", 3)
+        self.p_d_dot_input = self.DeclareVectorInputPort("p_d_dot", 3)
+        self.p_d_next_input = self.DeclareVectorInputPort("p_d_next", 3)
+        self._command = self.DeclareDiscreteState(n)
+        self._status = self.DeclareDiscreteState(2)
+        self.theta_dot_d_output = self.DeclareStateOutputPort("theta_dot_d", self._command)
+        self.status_output = self.DeclareStateOutputPort("status", self._status)
+        self.DeclareInitializationDiscreteUpdateEvent(self._start)
         self.DeclarePeriodicDiscreteUpdateEvent(self.period, 0.0, self._update)
-        self._command_index = command
-        self._status_index = status
+        self.solve_times: list[float] = []
 
     def compute(self, t: float, theta: np.ndarray, p_d: np.ndarray,
-                p_d_dot: np.ndarray, p_d_next: np.ndarray) -> StepResult:
-        """The command for the step starting at ``t`` [s]; see the module docstring."""
+                p_d_dot: np.ndarray, p_d_next: np.ndarray,
+                previous: np.ndarray | None = None) -> StepResult:
+        """The command for the step starting at ``t`` [s]; see the module docstring.
+
+        ``previous`` is the command held over the last step [rad/s] (zeros at the
+        start of a run; ``None`` when called outside a simulation): the warm start
+        of the optimising controllers. Nothing else may carry between calls.
+        """
         raise NotImplementedError
 
+    def _start(self, context, discrete_state):
+        # A run starts with no previous command (nor warm start) and status OK.
+        discrete_state.get_mutable_vector(self._command).SetZero()
+        discrete_state.get_mutable_vector(self._status).SetZero()
+
     def _update(self, context, discrete_state):
-        theta = self.get_input_port(0).Eval(context)
-        p_d = self.get_input_port(1).Eval(context)
-        p_d_dot = self.get_input_port(2).Eval(context)
-        p_d_next = self.get_input_port(3).Eval(context)
+        inputs = (self.theta_input.Eval(context), self.p_d_input.Eval(context),
+                  self.p_d_dot_input.Eval(context), self.p_d_next_input.Eval(context),
+                  context.get_discrete_state(self._command).value().copy())
         start = time.perf_counter()
-        result = self.compute(context.get_time(), theta, p_d, p_d_dot, p_d_next)
-        elapsed = time.perf_counter() - start
+        result = self.compute(context.get_time(), *inputs)
+        self.solve_times.append(time.perf_counter() - start)
         command = result.theta_dot
         if not np.all(np.isfinite(command)):
             # Never let NaN reach the state: hold still and say so.
             command = np.zeros_like(command)
             result = result._replace(status=StepStatus.FALLBACK)
-        discrete_state.get_mutable_vector(self._command_index).SetFromVector(command)
-        discrete_state.get_mutable_vector(self._status_index).SetFromVector(
-            [float(result.status), float(result.solver_code), elapsed]
-        )
+        discrete_state.get_mutable_vector(self._command).SetFromVector(command)
+        discrete_state.get_mutable_vector(self._status).SetFromVector(
+            [float(result.status), float(result.solver_code)])

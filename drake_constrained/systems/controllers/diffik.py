@@ -48,6 +48,7 @@ from drake_constrained.systems.controllers.base import (
     StepStatus,
     check_gains,
     speed_limit,
+    task_velocity,
 )
 from drake_constrained.systems.controllers.kinematic import PAPER_KP
 
@@ -73,10 +74,6 @@ class _DiffIkBase(ControllerSystem):
         params.set_joint_position_limits((q_lower, q_upper))
         params.set_joint_velocity_limits((-v_max, v_max))
         return params
-
-    def u_p(self, cfg, p_d: np.ndarray, p_d_dot: np.ndarray) -> np.ndarray:
-        """u_p = K_p (p_d - p_e) + p_d_dot [m/s], in W."""
-        return self.K_p * (p_d - cfg.p_WE) + p_d_dot
 
     @classmethod
     def from_settings(cls, problem: ControlProblem, period: float, settings):
@@ -109,11 +106,11 @@ class DiffIkController(_DiffIkBase):
         self._params.set_end_effector_velocity_flag(TRANSLATION_ONLY)
         self._V_WE = np.zeros(6)
 
-    def compute(self, t, theta, p_d, p_d_dot, p_d_next) -> StepResult:
+    def compute(self, t, theta, p_d, p_d_dot, p_d_next, previous=None) -> StepResult:
         arm = self.problem.arm
         cfg = self.problem.kinematics.at(theta)
         self._plant.SetPositions(self._plant_context, arm.full_positions(cfg.q))
-        self._V_WE[3:] = self.u_p(cfg, p_d, p_d_dot)
+        self._V_WE[3:] = task_velocity(self.K_p, p_d, cfg.p_WE, p_d_dot)
         result = DoDifferentialInverseKinematics(
             self._plant, self._plant_context, self._V_WE, self._frame_E, self._params)
         if result.status != _FOUND or result.joint_velocities is None:
@@ -137,13 +134,13 @@ class ConstrainedDiffIkController(_DiffIkBase):
         self._V = np.zeros(3 + m)  # [u_p; -k_c f]
         self._v_current = np.zeros(n)
 
-    def compute(self, t, theta, p_d, p_d_dot, p_d_next) -> StepResult:
+    def compute(self, t, theta, p_d, p_d_dot, p_d_next, previous=None) -> StepResult:
         constraint = self.problem.constraint
         cfg = self.problem.kinematics.at(theta)
         k = cfg.k
         self._J[:3] = cfg.Jv_WE
         self._J[3:, :k] = constraint.jacobian(cfg)
-        self._V[:3] = self.u_p(cfg, p_d, p_d_dot)
+        self._V[:3] = task_velocity(self.K_p, p_d, cfg.p_WE, p_d_dot)
         self._V[3:] = -constraint.gain * constraint.residual(cfg)
         result = DoDifferentialInverseKinematics(
             cfg.q, self._v_current, self._V, self._J, self._params)

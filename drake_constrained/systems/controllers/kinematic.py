@@ -27,6 +27,7 @@ from drake_constrained.systems.controllers.base import (
     ControlProblem,
     StepResult,
     check_gains,
+    task_velocity,
 )
 
 #: The paper's K_p = diag(2.5, 3, 3.75) [1/s].
@@ -41,6 +42,53 @@ def table2_gains(experiment: int) -> tuple[float, float]:
     if experiment not in TABLE2_GAINS:
         raise ValidationError("table2", experiment, "an experiment number 1..4")
     return TABLE2_GAINS[experiment]
+
+
+def kinematic_command(problem: ControlProblem, theta: np.ndarray, p_d: np.ndarray,
+                      p_d_dot: np.ndarray, K_p: np.ndarray, K_k: float = 0.0,
+                      K_r: float = 0.0, kink_branch: int = 1) -> np.ndarray:
+    """theta_dot_d [rad/s] of eqs. 22-32 (module docstring) at theta [rad] for the
+    desired p_d [m], p_d_dot [m/s] (W), gains K_p [1/s], K_k, K_r."""
+    constraint = problem.constraint
+    cfg = problem.kinematics.at(theta)
+    cj = constrained_jacobian(cfg, constraint)
+    k = cfg.k
+    u_p = task_velocity(K_p, p_d, cfg.p_WE, p_d_dot)
+    theta_c = np.zeros(cfg.n)
+    if constraint.holonomic:
+        f = constraint.residual(cfg)
+        theta_c[:k] = -constraint.gain * np.linalg.lstsq(cj.A, f, rcond=None)[0]
+    J = cj.J_rp
+    J_pinv = np.linalg.pinv(J)
+    z = J_pinv @ (u_p - cfg.Jv_WE @ theta_c)
+    if K_k or K_r:
+        ind = evaluate_indices(cfg, constraint, kink_branch=kink_branch, jacobian=cj)
+        mu = cj.S.T @ (K_k * ind.grad_w_k + K_r * ind.grad_w_r)
+        z += mu - J_pinv @ (J @ mu)
+    return theta_c + cj.S @ z
+
+
+def fallback_command(problem: ControlProblem, K_p: np.ndarray, theta: np.ndarray,
+                     p_d: np.ndarray, p_d_dot: np.ndarray, speed_limit: np.ndarray,
+                     lower: np.ndarray, upper: np.ndarray) -> np.ndarray:
+    """The solvers' fallback [rad/s]: :func:`kinematic_command` with K_k = K_r = 0
+    (tracks p_d with gains K_p, keeps A theta_dot = -k_c f), brought inside a step's
+    bounds.
+
+    First scaled by one common factor into |theta_dot_i| <= speed_limit [rad/s]
+    (a common factor keeps the direction of the task and A theta_dot = -k_c f
+    up to that factor; clipping each joint alone would leave the constraint),
+    then clipped to the step's box [lower, upper] [rad/s] (joint limits, see
+    :func:`~drake_constrained.systems.controllers.base.step_box`). Zero when the
+    command is not finite (a singular configuration).
+    """
+    command = kinematic_command(problem, theta, p_d, p_d_dot, K_p)
+    if not np.all(np.isfinite(command)):
+        return np.zeros_like(command)
+    peak = np.max(np.abs(command) / speed_limit)
+    if peak > 1.0:
+        command = command / peak
+    return np.minimum(np.maximum(command, lower), upper)
 
 
 class KinematicController(ControllerSystem):
@@ -59,48 +107,13 @@ class KinematicController(ControllerSystem):
         self.K_r = float(K_r)
         self.kink_branch = kink_branch
 
-    def compute(self, t, theta, p_d, p_d_dot, p_d_next) -> StepResult:
+    def compute(self, t, theta, p_d, p_d_dot, p_d_next, previous=None) -> StepResult:
         return StepResult(self.command(theta, p_d, p_d_dot))
 
     def command(self, theta: np.ndarray, p_d: np.ndarray, p_d_dot: np.ndarray) -> np.ndarray:
         """theta_dot_d [rad/s] at theta [rad] for the desired p_d [m], p_d_dot [m/s] (W)."""
-        problem = self.problem
-        constraint = problem.constraint
-        cfg = problem.kinematics.at(theta)
-        cj = constrained_jacobian(cfg, constraint)
-        k = cfg.k
-        u_p = self.K_p * (p_d - cfg.p_WE) + p_d_dot
-        theta_c = np.zeros(cfg.n)
-        if constraint.holonomic:
-            f = constraint.residual(cfg)
-            theta_c[:k] = -constraint.gain * np.linalg.lstsq(cj.A, f, rcond=None)[0]
-        J = cj.J_rp
-        J_pinv = np.linalg.pinv(J)
-        z = J_pinv @ (u_p - cfg.Jv_WE @ theta_c)
-        if self.K_k or self.K_r:
-            ind = evaluate_indices(cfg, constraint, kink_branch=self.kink_branch,
-                                   jacobian=cj)
-            mu = cj.S.T @ (self.K_k * ind.grad_w_k + self.K_r * ind.grad_w_r)
-            z += mu - J_pinv @ (J @ mu)
-        return theta_c + cj.S @ z
-
-    def bounded_command(self, theta: np.ndarray, p_d: np.ndarray, p_d_dot: np.ndarray,
-                        speed_limit, lower: np.ndarray, upper: np.ndarray) -> np.ndarray:
-        """:meth:`command` brought inside a step's bounds: the fallback of the solvers.
-
-        First scaled by one common factor into |theta_dot_i| <= speed_limit [rad/s]
-        (a common factor keeps the direction of the task and A theta_dot = -k_c f
-        up to that factor; clipping each joint alone would leave the constraint),
-        then clipped to the step's box [lower, upper] [rad/s] (joint limits).
-        Zero when the command is not finite (a singular configuration).
-        """
-        command = self.command(theta, p_d, p_d_dot)
-        if not np.all(np.isfinite(command)):
-            return np.zeros_like(command)
-        peak = np.max(np.abs(command) / speed_limit)
-        if peak > 1.0:
-            command = command / peak
-        return np.minimum(np.maximum(command, lower), upper)
+        return kinematic_command(self.problem, theta, p_d, p_d_dot, self.K_p, self.K_k,
+                                 self.K_r, self.kink_branch)
 
     @classmethod
     def from_settings(cls, problem: ControlProblem, period: float, settings

@@ -36,9 +36,9 @@ dimensional null space, and delta is unused.
 Solvers. OSQP (default) or Clarabel, one instance and one ``SolverOptions`` made
 at construction (see :func:`solver_options`). The program is built once and only
 its coefficients and bounds change per step. Drake's OsqpSolver warm-starts x
-from the initial guess, so the previous command (read from the Context's held
-state) is passed as the guess; Clarabel is an interior-point method and has no
-warm start.
+from the initial guess, so the previous command (the Context's held state, zeros
+at the start of a run: :mod:`.base`) is passed as the guess; Clarabel is an
+interior-point method and has no warm start.
 
 Retry. When OSQP stops without converging (its iteration limit, or "solved
 inaccurate", which Drake would report as success), Clarabel solves the same
@@ -49,9 +49,10 @@ counted in the summary's ``retried_steps``, not as a failure.
 Failure. A step whose solve fails (infeasible, or no convergence after the
 retry) returns
 ``StepStatus.FALLBACK`` with the solver's code, and the command of the kinematic
-controller with K_k = K_r = 0 (the same constrained-Jacobian law, reused from
-:class:`KinematicController`): scaled uniformly into the velocity box (which
-keeps A x = -k_c f up to that factor) and then clipped to the joint-limit box.
+controller with K_k = K_r = 0 (the same constrained-Jacobian law, shared with the
+SQP: :func:`~drake_constrained.systems.controllers.kinematic.fallback_command`):
+scaled uniformly into the velocity box (which keeps A x = -k_c f up to that factor)
+and then clipped to the joint-limit box.
 Solver codes: OSQP's ``status_val`` (1 solved, 2 solved inaccurate, 3 primal
 infeasible, 5 dual infeasible, 7 iteration limit, ...); Clarabel's Drake
 ``SolutionResult`` value (-2 infeasible, -6 iteration limit, ...); -100 when the
@@ -80,11 +81,14 @@ from drake_constrained.systems.controllers.base import (
     IndexScales,
     StepResult,
     StepStatus,
+    check_gains,
     check_positive,
     index_scales,
     speed_limit,
+    step_box,
+    task_velocity,
 )
-from drake_constrained.systems.controllers.kinematic import PAPER_KP, KinematicController
+from drake_constrained.systems.controllers.kinematic import PAPER_KP, fallback_command
 
 #: OSQP's status_val for "solved" (OSQP 1.x, the one in Drake 1.51).
 OSQP_SOLVED = 1
@@ -180,11 +184,7 @@ class QpController(ControllerSystem):
         self.scales = (index_scales(problem) if normalize_indices
                        else IndexScales(1.0, 1.0))
         self.qp_solver = qp_solver
-        # The fallback law; it shares the problem (and its kinematics cache).
-        self._fallback = KinematicController(problem, period, K_p=K_p,
-                                             kink_branch=kink_branch,
-                                             name=f"{name}_fallback")
-        self.K_p = self._fallback.K_p
+        self.K_p = check_gains(K_p)
 
         # The program, built once; per step only coefficients and bounds change.
         prog = MathematicalProgram()
@@ -212,7 +212,6 @@ class QpController(ControllerSystem):
         # runs out of iterations, the interior point solves the same program.
         self._retry_solver = ClarabelSolver() if qp_solver == "osqp" else None
         self._retry_options = solver_options("clarabel")
-        self._warm_start: np.ndarray | None = None
 
     @property
     def objective_label(self) -> str:
@@ -222,19 +221,13 @@ class QpController(ControllerSystem):
                     f"w_r/{self.scales.w_r:.3g} (not the paper's problem)")
         return "paper: alpha w_k + (1 - alpha) w_r"
 
-    def _update(self, context, discrete_state):
-        # The previous command, held in the Context, is the warm start.
-        self._warm_start = context.get_discrete_state(self._command_index).value().copy()
-        super()._update(context, discrete_state)
-
     def speed_box(self, theta: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """(lo, hi) [rad/s]: (41) and (42) as one box on theta_dot."""
-        arm, T = self.problem.arm, self.period
-        lo = np.maximum(-self.speed_limit, (arm.q_lower - theta) / T)
-        hi = np.minimum(self.speed_limit, (arm.q_upper - theta) / T)
-        return lo, hi
+        """(lo, hi) [rad/s]: (41) and (42) as one box on theta_dot (:func:`step_box`)."""
+        return step_box(self.problem.arm, theta, self.period, self.speed_limit)
 
-    def compute(self, t, theta, p_d, p_d_dot, p_d_next) -> StepResult:
+    def compute(self, t, theta, p_d, p_d_dot, p_d_next, previous=None) -> StepResult:
+        """One step (module docstring); ``previous`` [rad/s] is OSQP's warm start
+        (the held command; ``None``: OSQP's own cold start)."""
         problem = self.problem
         constraint = problem.constraint
         cfg = problem.kinematics.at(theta)
@@ -254,13 +247,13 @@ class QpController(ControllerSystem):
             self._tracking.UpdateCoefficients(cfg.Jv_WE, e_next - slack,
                                               e_next + slack)
         else:
-            u_p = self.K_p * (p_d - cfg.p_WE) + p_d_dot
-            self._tracking.UpdateCoefficients(cfg.Jv_WE, u_p)
+            self._tracking.UpdateCoefficients(
+                cfg.Jv_WE, task_velocity(self.K_p, p_d, cfg.p_WE, p_d_dot))
         self._constraint.UpdateCoefficients(
             constraint.jacobian(cfg), -constraint.gain * constraint.residual(cfg))
         self._box.set_bounds(lo, hi)
 
-        result = self._solver.Solve(self._prog, self._warm_start, self._options)
+        result = self._solver.Solve(self._prog, previous, self._options)
         if self.qp_solver == "osqp":
             code = int(result.get_solver_details().status_val)
             ok = result.is_success() and code == OSQP_SOLVED
@@ -279,7 +272,8 @@ class QpController(ControllerSystem):
 
     def _fall_back(self, theta, p_d, p_d_dot, lo, hi, code: int) -> StepResult:
         """The kinematic command (K_k = K_r = 0) brought inside the bounds."""
-        command = self._fallback.bounded_command(theta, p_d, p_d_dot, self.speed_limit, lo, hi)
+        command = fallback_command(self.problem, self.K_p, theta, p_d, p_d_dot,
+                                   self.speed_limit, lo, hi)
         return StepResult(command, StepStatus.FALLBACK, code)
 
     @classmethod

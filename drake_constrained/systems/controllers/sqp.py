@@ -43,13 +43,18 @@ Failure handling (fallback). When ``result.is_success()`` is false (infeasible,
 iteration limit, numerical trouble) the step returns
 ``StepResult(theta_dot, StepStatus.FALLBACK, solver_code)`` where theta_dot is the
 constrained-Jacobian kinematic command with K_k = K_r = 0 and this scenario's K_p
-(:meth:`KinematicController.bounded_command`: tracks p_d, keeps A theta_dot =
--k_c f), scaled by one factor into the speed bound (42) and then clipped to the
-joint-limit box (41), so it never exceeds the speed bound nor steps past a joint
-limit, and leaves the constraint only where a joint limit cuts it.
-``solver_code`` is SNOPT's ``info`` or IPOPT's ``status`` (their own codes), else
-the ``SolutionResult`` as an int. The warm
-start for the next step is then the fallback command.
+(:func:`~drake_constrained.systems.controllers.kinematic.fallback_command`, shared
+with the QP: tracks p_d, keeps A theta_dot = -k_c f), scaled by one factor into the
+speed bound (42) and then clipped to the joint-limit box (41), so it never exceeds
+the speed bound nor steps past a joint limit, and leaves the constraint only where
+a joint limit cuts it. ``solver_code`` is SNOPT's ``info`` or IPOPT's ``status``
+(their own codes), else the ``SolutionResult`` as an int.
+
+Warm start. Each solve starts from the previous step's command, the one the
+Context holds (:mod:`.base`): the solution, or the fallback command after a
+failed step; zeros at the start of a run (Drake's initialisation event). Nothing
+of one step is kept on the Python object for the next, so two Contexts of one
+diagram, or a Context cloned mid-run, run exactly as each would alone.
 """
 
 from __future__ import annotations
@@ -78,11 +83,13 @@ from drake_constrained.systems.controllers.base import (
     IndexScales,
     StepResult,
     StepStatus,
+    check_gains,
     check_positive,
     index_scales,
     speed_limit,
+    step_box,
 )
-from drake_constrained.systems.controllers.kinematic import PAPER_KP, KinematicController
+from drake_constrained.systems.controllers.kinematic import PAPER_KP, fallback_command
 
 #: SNOPT options, set once. Why these values:
 #: - "Major feasibility tolerance" 1e-9: the tube is 1e-3 m wide and the plane
@@ -185,6 +192,7 @@ class SqpController(ControllerSystem):
         self.kink_branch = int(kink_branch)
         self.normalize_indices = bool(normalize_indices)
         self.solver_name = solver
+        self.K_p = check_gains(K_p)
 
         arm, constraint = problem.arm, problem.constraint
         n, m = arm.n, constraint.m
@@ -217,7 +225,6 @@ class SqpController(ControllerSystem):
         self._prog, self._x = prog, x
         self._lower_rows = np.zeros(3 + m)
         self._upper_rows = np.zeros(3 + m)
-        self._guess = np.zeros(n)
 
         options = SolverOptions()
         if solver == "snopt":
@@ -232,9 +239,6 @@ class SqpController(ControllerSystem):
             raise ValidationError("solver", solver,
                                   "a solver this Drake build provides")
         self._options = options
-        self._fallback = KinematicController(problem, period, K_p=K_p,
-                                             kink_branch=kink_branch,
-                                             name=f"{name}_fallback")
 
     @property
     def problem_label(self) -> str:
@@ -332,15 +336,15 @@ class SqpController(ControllerSystem):
 
     def step_bounds(self, theta: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """The box (41, 42) on x at theta [rad]: speed bound and joint limits."""
-        arm, T, v = self.problem.arm, self.period, self.speed_limit
-        upper = np.minimum(v, (arm.q_upper - theta) / T)
-        lower = np.minimum(np.maximum(-v, (arm.q_lower - theta) / T), upper)
-        return lower, upper
+        lower, upper = step_box(self.problem.arm, theta, self.period, self.speed_limit)
+        # A bounding box needs lower <= upper: an empty box (theta outside a limit
+        # by more than v T) becomes the point of its upper bounds.
+        return np.minimum(lower, upper), upper
 
-    def compute(self, t, theta, p_d, p_d_dot, p_d_next) -> StepResult:
+    def compute(self, t, theta, p_d, p_d_dot, p_d_next, previous=None) -> StepResult:
+        """One step (module docstring); ``previous`` [rad/s] is the warm start (the
+        held command; ``None`` starts from zero)."""
         theta = np.array(theta, dtype=float)
-        if t <= 0.0:
-            self._guess[:] = 0.0  # a fresh run: no previous solution to start from
         self._step.theta = theta
         self._step.rows = None
         self._lower_rows[:3] = p_d_next - self.delta
@@ -348,18 +352,17 @@ class SqpController(ControllerSystem):
         self._rows.evaluator().set_bounds(self._lower_rows, self._upper_rows)
         lower, upper = self.step_bounds(theta)
         self._box.evaluator().set_bounds(lower, upper)
-        guess = np.clip(self._guess, lower, upper)
+        guess = np.clip(np.zeros(theta.size) if previous is None else previous,
+                        lower, upper)
         result = self._solver.Solve(self._prog, guess, self._options)
         code = _solver_code(result)
         # x is the program's only variable vector, in order: get_x_val() is
         # GetSolution(self._x) without the per-variable look-up.
         x = result.get_x_val()
         if result.is_success() and np.all(np.isfinite(x)):
-            self._guess = x
             return StepResult(x, StepStatus.OK, code)
-        command = self._fallback.bounded_command(theta, p_d, p_d_dot, self.speed_limit,
-                                                 lower, upper)
-        self._guess = command
+        command = fallback_command(self.problem, self.K_p, theta, p_d, p_d_dot,
+                                   self.speed_limit, lower, upper)
         return StepResult(command, StepStatus.FALLBACK, code)
 
     @classmethod
