@@ -65,7 +65,8 @@ class ControllerSettings:
     """Settings of every controller; each reads the ones it uses.
 
     Attributes:
-        kind: one of :data:`CONTROLLER_KINDS`.
+        kind: one of :data:`CONTROLLER_KINDS`, or a user's controller as an
+            importable ``package.module:Class`` (:mod:`.systems.controllers`).
         K_p: Cartesian gains [1/s] (kinematic, qp, diffik).
         K_k, K_r: null-space gradient gains (kinematic).
         alpha: weight of w_k against w_r in [0, 1] (sqp, qp).
@@ -294,8 +295,14 @@ def validate(s: Scenario) -> None:
     _require(s.trajectory.period > 0, "trajectory.period", s.trajectory.period,
              "a period > 0 [s]")
     c = s.controller
-    _require(c.kind in CONTROLLER_KINDS, "controller.kind", c.kind,
-             f"one of {list(CONTROLLER_KINDS)}")
+    if ":" in c.kind:  # a user's controller: importable, a LeafSystem (or error)
+        from drake_constrained.systems.controllers import controller_class
+
+        controller_class(c.kind)
+    else:
+        _require(c.kind in CONTROLLER_KINDS, "controller.kind", c.kind,
+                 f"one of {list(CONTROLLER_KINDS)} or an importable "
+                 "'package.module:Class'")
     _require(0.0 <= c.alpha <= 1.0, "controller.alpha", c.alpha, "a weight in [0, 1]")
     _require(c.delta > 0, "controller.delta", c.delta, "a tube half-width > 0 [m]")
     _require(c.velocity_bound > 0, "controller.velocity_bound", c.velocity_bound,

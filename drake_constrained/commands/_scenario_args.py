@@ -28,9 +28,10 @@ def add_scenario_arguments(parser: argparse.ArgumentParser, *, controller: bool 
     parser.add_argument("--scenario", required=True, metavar="FILE",
                         help="scenario YAML (a bare name is looked up in sims/)")
     if controller:
-        parser.add_argument("--controller",
-                            choices=["kinematic", "sqp", "qp", "diffik",
-                                     "diffik-constrained"])
+        # Checked with the scenario: a user's controller is a module:Class.
+        parser.add_argument("--controller", metavar="KIND",
+                            help="kinematic, sqp, qp, diffik, diffik-constrained, or "
+                                 "an importable package.module:Class")
         gains = parser.add_mutually_exclusive_group()
         gains.add_argument("--gains", type=_pair, metavar="K_k,K_r",
                            help="null-space gains of the kinematic controller")

@@ -72,8 +72,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--methods", type=_methods, default=("sqp", "kinematic"),
                         metavar="LIST",
                         help="comma-separated of sqp, qp, kinematic, diffik, "
-                             "diffik-constrained (default sqp,kinematic: the paper's "
-                             "figure)")
+                             "diffik-constrained and importable package.module:Class "
+                             "controllers (default sqp,kinematic: the paper's figure)")
     add_execution_arguments(parser)
     parser.add_argument("--out", type=Path, required=True, metavar="DIR",
                         help="output folder (created if missing; reused to resume)")

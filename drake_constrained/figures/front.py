@@ -3,7 +3,8 @@
 SQP alpha runs: non-dominated red, dominated blue, with the alpha of the front
 points written beside them (those not crowding a label already drawn);
 kinematic control (Table 2) green; the QP alpha runs (orange triangles, filled on
-their own front) and the diffik baselines (purple and brown) when present.
+their own front), the diffik baselines (purple and brown) and users' controllers
+(swept: down triangles, filled on their own front; run once: crosses) when present.
 Matplotlib's object API on the Agg canvas (no pyplot).
 """
 
@@ -49,6 +50,8 @@ def _labelled(front: list[dict], span: tuple[float, float]) -> list[dict]:
 def _spans(summary: dict) -> tuple[float, float]:
     entries = [e for key in ("runs", "qp", "kinematic", "baselines")
                for e in summary.get(key, []) if e["W_k"] is not None]
+    entries += [e for swept in summary.get("swept", {}).values() for e in swept["runs"]
+                if e["W_k"] is not None]
     if not entries:
         return (1.0, 1.0)
     spans = []
@@ -86,6 +89,15 @@ def plot_front(summary: dict, path: Path | str, title: str = "") -> Path:
     if x:
         ax.scatter(x, y, s=26, marker="^", color="darkorange",
                    label=f"QP non-dominated ({len(x)})", zorder=3)
+    for i, (method, swept) in enumerate(summary.get("swept", {}).items()):
+        color = f"C{(i + 4) % 10}"
+        for on_front in (False, True):
+            x, y, _ = _xy(swept["runs"], lambda e, f=on_front: e["non_dominated"] == f)
+            if x:
+                ax.scatter(x, y, s=24, marker="v", zorder=3, edgecolors=color,
+                           facecolors=color if on_front else "none",
+                           label=f"{method} {'non-' if on_front else ''}dominated "
+                                 f"({len(x)})")
     x, y, kinematic = _xy(summary.get("kinematic", []))
     if x:
         ax.scatter(x, y, s=40, marker="s", color="green",

@@ -5,7 +5,12 @@ The runs (:func:`study_runs`):
 - ``sqp`` and ``qp``: the per-step optimisation for alpha = 0, 1/(n-1), ..., 1
   (the paper's second wave of experiments; ``qp`` is the project's QP variant);
 - ``kinematic``: kinematic control for the four Table 2 gain sets (first wave);
-- ``diffik``, ``diffik-constrained``: one run each (baselines).
+- ``diffik``, ``diffik-constrained``: one run each (baselines);
+- a user's controller, named ``package.module:Class``
+  (:mod:`~drake_constrained.systems.controllers`): one run, a baseline, or swept
+  over alpha like ``sqp`` and ``qp`` when its class sets ``sweeps_alpha = True``
+  (``pareto.json``'s ``swept``: method -> its alpha runs, front and dominance by
+  the SQP runs).
 
 :func:`pareto_summary` turns their records (see :mod:`.sweep`) into the content of
 ``pareto.json``: the SQP runs flagged non-dominated or not among themselves
@@ -30,6 +35,7 @@ from drake_constrained.errors import ValidationError
 from drake_constrained.scenario import Scenario, to_dict
 from drake_constrained.studies.dominance import dominated_by, non_dominated
 from drake_constrained.studies.sweep import STATUS_FAILED, Run, make_run
+from drake_constrained.systems.controllers import controller_class, is_plugin
 from drake_constrained.systems.controllers.kinematic import TABLE2_GAINS
 
 #: Methods swept over alpha.
@@ -74,14 +80,28 @@ def alpha_grid(count: int) -> list[float]:
 
 
 def parse_methods(text: str | Iterable[str]) -> tuple[str, ...]:
-    """``"sqp,qp"`` -> ("sqp", "qp"), checked against :data:`METHODS`, in that order."""
+    """``"sqp,qp"`` -> ("sqp", "qp"): ours in the order of :data:`METHODS`, then
+    users' ``package.module:Class`` controllers in the order given."""
     names = [m.strip() for m in text.split(",")] if isinstance(text, str) else list(text)
     names = [m for m in names if m]
-    unknown = [m for m in names if m not in METHODS]
+    unknown = [m for m in names if m not in METHODS and not is_plugin(m)]
     if unknown or not names:
         raise ValidationError("methods", ",".join(names), f"a comma-separated list of "
-                              f"{', '.join(METHODS)}")
-    return tuple(m for m in METHODS if m in names)
+                              f"{', '.join(METHODS)} or package.module:Class")
+    plugins = list(dict.fromkeys(m for m in names if is_plugin(m)))
+    for plugin in plugins:
+        try:
+            controller_class(plugin)
+        except ValidationError as error:
+            raise ValidationError("methods", plugin, error.allowed) from None
+    return tuple(m for m in METHODS if m in names) + tuple(plugins)
+
+
+def is_swept(method: str) -> bool:
+    """Whether the study runs ``method`` once per alpha (sqp, qp, and a user's
+    controller whose class sets ``sweeps_alpha = True``)."""
+    return method in SWEPT_METHODS or (
+        is_plugin(method) and bool(getattr(controller_class(method), "sweeps_alpha", False)))
 
 
 def study_runs(base: Scenario, alphas: Sequence[float], methods: Sequence[str]
@@ -89,7 +109,7 @@ def study_runs(base: Scenario, alphas: Sequence[float], methods: Sequence[str]
     """The runs of the study of ``base`` (its controller section is overridden)."""
     runs = []
     for method in methods:
-        if method in SWEPT_METHODS:
+        if is_swept(method):
             for alpha in alphas:
                 scenario = base.with_overrides({"controller.kind": method,
                                                 "controller.alpha": float(alpha)})
@@ -157,8 +177,9 @@ def pareto_summary(runs: Sequence[Run], records: dict[str, dict], settings: dict
     """The content of ``pareto.json`` (see the module docstring).
 
     ``runs``/``n_*`` refer to the SQP alpha runs; ``kinematic`` and ``baselines``
-    are flagged ``dominated`` against those runs; ``qp`` holds the QP alpha runs
-    with their own front and ``dominated_by_sqp``.
+    are flagged ``dominated`` against those runs (users' controllers run once are
+    baselines too); ``qp`` holds the QP alpha runs with their own front and
+    ``dominated_by_sqp``, and ``swept`` the same for each user's swept controller.
     """
     sqp = _alpha_entries(runs, records, "sqp")
     sqp_points = np.array([_point(records.get(e["id"])) for e in sqp]).reshape(-1, 2)
@@ -183,8 +204,17 @@ def pareto_summary(runs: Sequence[Run], records: dict[str, dict], settings: dict
     qp_points = np.array([_point(records.get(e["id"])) for e in qp]).reshape(-1, 2)
     for entry, dominated in zip(qp, against_sqp(qp_points), strict=True):
         entry["dominated_by_sqp"] = dominated if entry["W_k"] is not None else None
+    swept = {}
+    for method in dict.fromkeys(r.label["method"] for r in runs):
+        if is_plugin(method) and is_swept(method):
+            entries = _alpha_entries(runs, records, method)
+            points = np.array([_point(records.get(e["id"])) for e in entries]).reshape(-1, 2)
+            for entry, dominated in zip(entries, against_sqp(points), strict=True):
+                entry["dominated_by_sqp"] = dominated if entry["W_k"] is not None else None
+            swept[method] = {"runs": entries, **_counts(entries)}
     baselines = []
-    chosen = [r for r in runs if r.label["method"] in ("diffik", "diffik-constrained")]
+    chosen = [r for r in runs if r.label["method"] in ("diffik", "diffik-constrained")
+              or (is_plugin(r.label["method"]) and not is_swept(r.label["method"]))]
     points = np.array([_point(records.get(r.id)) for r in chosen]).reshape(-1, 2)
     for run, (W_k, W_r), dominated in zip(chosen, points, against_sqp(points), strict=True):
         record = records.get(run.id)
@@ -202,6 +232,8 @@ def pareto_summary(runs: Sequence[Run], records: dict[str, dict], settings: dict
         summary["qp_counts"] = _counts(qp)
     if baselines:
         summary["baselines"] = baselines
+    if swept:
+        summary["swept"] = swept
     summary["settings"] = settings
     return summary
 
@@ -240,10 +272,11 @@ def comparison_rows(runs: Sequence[Run], records: dict[str, dict]) -> list[dict]
     solve time, sum of failed steps), one per Table 2 gain set, one per baseline.
     """
     rows = []
-    methods = [m for m in METHODS if any(r.label["method"] == m for r in runs)]
+    present = dict.fromkeys(r.label["method"] for r in runs)
+    methods = [m for m in METHODS if m in present] + [m for m in present if is_plugin(m)]
     for method in methods:
         chosen = [r for r in runs if r.label["method"] == method]
-        if method in SWEPT_METHODS:
+        if is_swept(method):
             by_alpha = {r.label["alpha"]: records.get(r.id) for r in chosen}
             for alpha in (0.0, 1.0):
                 if alpha in by_alpha:

@@ -1,0 +1,136 @@
+"""A user's controller in our harness: ``controller.kind = "package.module:Class"``.
+
+The two controllers below are defined here, in the test module, and named by
+``test_plugins:Class``: pytest puts tests/ on ``sys.path`` (no ``__init__.py``,
+the default ``prepend`` import mode), and the sweep's spawned workers get the
+parent's ``sys.path``, so they import this module too.
+"""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+from pydrake.systems.framework import LeafSystem
+
+from drake_constrained.cli import run as cli_run
+from drake_constrained.errors import ValidationError
+from drake_constrained.scenario import load_scenario
+from drake_constrained.simulation import simulate
+from drake_constrained.systems.controllers import ControllerSystem, StepResult
+from drake_constrained.systems.controllers.kinematic import kinematic_command
+
+
+class NullSpaceBlend(ControllerSystem):
+    """Kinematic control whose null-space gains blend with alpha: K_k = 5 alpha,
+    K_r = 0.5 (1 - alpha). Swept over alpha by ``pareto``."""
+
+    sweeps_alpha = True
+
+    def __init__(self, problem, period, alpha, K_p):
+        super().__init__(problem, period, "null_space_blend")
+        self.alpha, self.K_p = alpha, np.asarray(K_p, dtype=float)
+
+    def compute(self, t, theta, p_d, p_d_dot, p_d_next, previous=None):
+        return StepResult(kinematic_command(self.problem, theta, p_d, p_d_dot, self.K_p,
+                                            5.0 * self.alpha, 0.5 * (1.0 - self.alpha)))
+
+    @classmethod
+    def from_settings(cls, problem, period, settings):
+        return cls(problem, period, settings.alpha, settings.K_p)
+
+
+class HoldStill(LeafSystem):
+    """Not a ControllerSystem: a bare LeafSystem with the same ports, commanding zero."""
+
+    def __init__(self, n: int):
+        super().__init__()
+        for name, size in (("theta", n), ("p_d", 3), ("p_d_dot", 3), ("p_d_next", 3)):
+            self.DeclareVectorInputPort(name, size)
+        self.DeclareVectorOutputPort("theta_dot_d", n, lambda c, out: out.SetZero())
+        self.DeclareVectorOutputPort("status", 2, lambda c, out: out.SetZero())
+
+    @classmethod
+    def from_settings(cls, problem, period, settings):
+        return cls(problem.arm.n)
+
+
+class WrongPorts(HoldStill):
+    @classmethod
+    def from_settings(cls, problem, period, settings):
+        return cls(problem.arm.n + 1)
+
+
+def kind(cls) -> str:
+    return f"{cls.__module__}:{cls.__qualname__}"
+
+
+def test_a_users_controller_runs_like_ours(arm):
+    plugin = simulate(scenario=load_scenario(
+        "case1", {"controller.kind": kind(NullSpaceBlend), "controller.alpha": 1.0,
+                  "duration": 0.5}), arm=arm)
+    ours = simulate(scenario=load_scenario(
+        "case1", {"controller.kind": "kinematic", "controller.K_k": 5.0,
+                  "controller.K_r": 0.0, "duration": 0.5}), arm=arm)
+    assert plugin.summary["controller"] == kind(NullSpaceBlend)
+    # The same law through the same harness: the same numbers, bit for bit.
+    np.testing.assert_array_equal(plugin.theta, ours.theta)
+    assert plugin.summary["W_k"] == ours.summary["W_k"]
+    assert np.isfinite(plugin.summary["solve_time_ms_median"])
+
+
+def test_a_bare_leaf_system_runs_untimed(arm):
+    result = simulate(scenario=load_scenario(
+        "case1", {"controller.kind": kind(HoldStill), "duration": 0.3}), arm=arm)
+    np.testing.assert_array_equal(result.theta, np.tile(result.theta[0], (31, 1)))
+    assert np.isnan(result.summary["solve_time_ms_median"])  # it keeps no solve_times
+    assert result.summary["solver_failures"] == 0
+
+
+@pytest.mark.parametrize("name, says", [
+    ("no_such_module_here:Controller", "importing 'no_such_module_here'"),
+    ("math:pi", "LeafSystem with a from_settings"),
+    ("test_plugins:NoSuchClass", "LeafSystem with a from_settings"),
+])
+def test_a_kind_that_is_no_controller_is_named(name, says):
+    with pytest.raises(ValidationError, match=says) as error:
+        load_scenario("case1", {"controller.kind": name})
+    assert error.value.field == "controller.kind"
+
+
+def test_a_controller_with_wrong_ports_is_named(arm):
+    with pytest.raises(ValidationError, match="input port 'theta' of size 7"):
+        simulate(scenario=load_scenario("case1", {"controller.kind": kind(WrongPorts),
+                                                  "duration": 0.1}), arm=arm)
+
+
+def test_pareto_sweeps_a_users_controller(tmp_path, capsys):
+    swept, once = kind(NullSpaceBlend), kind(HoldStill)
+    out = tmp_path / "study"
+    code = cli_run(["pareto", "--scenario", "case1", "--alphas", "3", "--duration", "0.5",
+                    "--methods", f"{swept},{once},sqp", "--workers", "2", "--quiet",
+                    "--out", str(out)])
+    assert code == 0, capsys.readouterr().err
+    pareto = json.loads((out / "pareto.json").read_text())
+    runs = pareto["swept"][swept]["runs"]
+    assert [e["alpha"] for e in runs] == [0.0, 0.5, 1.0]
+    assert all(e["status"] == "ok" and e["dominated_by_sqp"] is not None for e in runs)
+    # Different alphas, different gains: three different points.
+    assert len({(e["W_k"], e["W_r"]) for e in runs}) == 3
+    assert [b["method"] for b in pareto["baselines"]] == [once]
+    rows = json.loads((out / "comparison.json").read_text())["rows"]
+    assert {row["method"] for row in rows} == {"sqp", swept, once}
+    assert (out / "pareto.png").stat().st_size > 0
+    assert swept in (out / "comparison.md").read_text()
+
+
+def test_simulate_command_takes_a_users_controller(tmp_path, capsys):
+    out = tmp_path / "run"
+    code = cli_run(["simulate", "--scenario", "case1", "--controller",
+                    kind(NullSpaceBlend), "--alpha", "0.5", "--duration", "0.3",
+                    "--quiet", "--out", str(out)])
+    assert code == 0, capsys.readouterr().err
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["controller"] == kind(NullSpaceBlend)
+    assert list(out.glob("*.png"))  # the figures are drawn for it too
