@@ -23,13 +23,12 @@ from typing import NamedTuple
 
 import numpy as np
 from pydrake.systems.analysis import ResetIntegratorFromFlags, Simulator
-from pydrake.systems.framework import Diagram, DiagramBuilder
+from pydrake.systems.framework import Diagram, DiagramBuilder, LeafSystem
 from pydrake.systems.primitives import LogVectorOutput
 
 from drake_constrained.maths.robot import Arm, load_arm
 from drake_constrained.scenario import Scenario, from_dict, to_dict
 from drake_constrained.systems.controllers import (
-    ControllerSystem,
     ControlProblem,
     make_controller,
 )
@@ -47,7 +46,7 @@ class Wiring(NamedTuple):
     problem: ControlProblem
     theta: object  # output port, joint angles [rad]
     trajectory: TrajectorySource
-    controller: ControllerSystem
+    controller: LeafSystem  # a ControllerSystem, or a user's LeafSystem with its ports
     internal_loop_arm: Arm | None
 
 

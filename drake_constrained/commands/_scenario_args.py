@@ -17,6 +17,17 @@ def _pair(text: str) -> tuple[float, float]:
     return values
 
 
+def _controller(text: str) -> str:
+    from drake_constrained.scenario import CONTROLLER_KINDS
+
+    # A user's module:Class is imported and checked with the scenario.
+    if text not in CONTROLLER_KINDS and ":" not in text:
+        raise argparse.ArgumentTypeError(
+            f"expected one of {', '.join(CONTROLLER_KINDS)} or package.module:Class, "
+            f"got {text!r}")
+    return text
+
+
 def _number(text: str) -> float:
     try:
         return float(text)
@@ -28,8 +39,7 @@ def add_scenario_arguments(parser: argparse.ArgumentParser, *, controller: bool 
     parser.add_argument("--scenario", required=True, metavar="FILE",
                         help="scenario YAML (a bare name is looked up in sims/)")
     if controller:
-        # Checked with the scenario: a user's controller is a module:Class.
-        parser.add_argument("--controller", metavar="KIND",
+        parser.add_argument("--controller", type=_controller, metavar="KIND",
                             help="kinematic, sqp, qp, diffik, diffik-constrained, or "
                                  "an importable package.module:Class")
         gains = parser.add_mutually_exclusive_group()
