@@ -4,6 +4,7 @@ old file or the new one, never half of one.
 
 from __future__ import annotations
 
+import hashlib
 import json
 import os
 import tempfile
@@ -52,6 +53,30 @@ def write_npz(path: str | Path, arrays: dict[str, np.ndarray]) -> Path:
             np.savez_compressed(handle, **arrays)
 
     return _atomic(Path(path), write)
+
+
+def file_sha256(path: str | Path) -> str:
+    """The SHA-256 of a file's bytes, as 64 hex digits."""
+    digest = hashlib.sha256()
+    with open(path, "rb") as handle:
+        for block in iter(lambda: handle.read(1 << 20), b""):
+            digest.update(block)
+    return digest.hexdigest()
+
+
+def as_stored(data):
+    """``data`` as :func:`write_json` stores it and ``json.load`` reads it back
+    (lists for tuples and arrays, Python numbers for numpy scalars)."""
+    return json.loads(json.dumps(data, allow_nan=True, default=_jsonable))
+
+
+def json_sha256(data) -> str:
+    """The SHA-256 of ``data``'s canonical JSON (sorted keys, no spaces) as stored
+    (:func:`as_stored`): ``data`` and the same data read back from its file give
+    the same digest."""
+    text = json.dumps(as_stored(data), sort_keys=True, separators=(",", ":"),
+                      allow_nan=True)
+    return hashlib.sha256(text.encode()).hexdigest()
 
 
 def save_figure(fig, path: str | Path, dpi: int = 120) -> Path:

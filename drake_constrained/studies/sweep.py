@@ -16,13 +16,31 @@ Files, under the sweep's folder ``DIR``:
   (finished with failed solver steps or non-finite angles) or ``failed`` with the
   error). ``<id>`` is a hash of the run's full settings
   (:func:`~drake_constrained.scenario.to_dict`), so the same settings always map
-  to the same file and changed settings to another one.
+  to the same file and changed settings to another one. The record carries the
+  SHA-256 of its ``.npz`` (``arrays``), the claim it was computed under
+  (``claimed_by``: host, pid, token) and its own SHA-256 (``checksum``, over its
+  canonical JSON without that key).
 - ``runs/<id>.npz``: the run's t, p_d, p_e, w_k, w_r at about 20 Hz (for path
   figures), written before the JSON; the JSON's presence marks a complete run.
+- ``claims/<id>.<generation>``: the claim of the process computing the run now
+  (:mod:`~drake_constrained.studies.claims`), deleted once its record is written.
 
-Resuming: a run whose record exists with identical settings and a status other
-than ``failed`` is not run again; failed runs are retried. Records of other
-settings stay in ``runs/`` but are never read by a sweep that does not list them.
+Resuming: every record is verified before it is reused (:func:`check_record`):
+the JSON parses, matches its checksum and holds the run's exact settings, and
+for a finished run the ``.npz`` exists and matches the record's SHA-256. A run
+whose record is ``ok`` or ``degraded`` and verified is not run again; a failed run
+is retried; a damaged record or ``.npz`` is recomputed, with one line on stderr
+saying what was wrong. Records of other settings stay in ``runs/`` but are never
+read by a sweep that does not list them.
+
+Sharing a folder: several processes (on one machine, or on several sharing the
+file system) may run the same sweep on one ``DIR`` at once; each claims a run
+before computing it, leaves runs claimed by live others to them and waits for
+their records, and takes over a claim whose owner died (see
+:mod:`~drake_constrained.studies.claims`: at once on the same machine, after
+``stale_after`` seconds of silence otherwise). Every process ends with every
+record, so all write the same results. A failure recorded by another process
+during this sweep is taken as it is (so that all agree); the next sweep retries it.
 
 Failures: an exception inside a run is caught in the worker and recorded. A worker
 process that dies (``BrokenProcessPool``) takes every run then in flight with it:
@@ -35,7 +53,9 @@ Test hook (not for users): the environment variable ``DRAKE_CONSTRAINED_TEST_FAU
 = ``ACTION:KEY=VALUE[,...]`` with ACTION ``kill``, ``raise`` or ``slow`` makes the
 worker SIGKILL itself, raise, or sleep 1 s first, in each run whose label has
 ``KEY == VALUE`` (numbers compared as numbers), e.g.
-``kill:alpha=0.5,raise:experiment=2``.
+``kill:alpha=0.5,raise:experiment=2``; ACTION ``hold`` makes it wait until the file
+named by ``DRAKE_CONSTRAINED_TEST_GATE`` exists. With ``DRAKE_CONSTRAINED_TEST_COUNT``
+= a file, each run that passes the hook appends ``<id> <pid>`` to it.
 """
 
 from __future__ import annotations
@@ -59,11 +79,23 @@ from typing import NamedTuple
 import numpy as np
 
 from drake_constrained.errors import ValidationError
-from drake_constrained.results import write_json, write_npz
+from drake_constrained.results import (
+    as_stored,
+    file_sha256,
+    json_sha256,
+    write_json,
+    write_npz,
+)
 from drake_constrained.scenario import Scenario, from_dict, to_dict
+from drake_constrained.studies.claims import DEFAULT_STALE_AFTER_S, Claims
 
-#: Environment variable of the test-only fault hook (see the module docstring).
+#: Environment variables of the test-only hooks (see the module docstring).
 TEST_FAULT_ENV = "DRAKE_CONSTRAINED_TEST_FAULT"
+TEST_GATE_ENV = "DRAKE_CONSTRAINED_TEST_GATE"
+TEST_COUNT_ENV = "DRAKE_CONSTRAINED_TEST_COUNT"
+
+#: How often a process waiting for runs claimed by others looks again [s].
+POLL_S = 0.5
 
 #: How long to try to reach a dask scheduler [s].
 SCHEDULER_TIMEOUT_S = 15.0
@@ -100,9 +132,10 @@ class SweepOutcome(NamedTuple):
     Attributes:
         records: run id -> record (as in ``runs/<id>.json``) for every run asked for.
         reused: runs found already done on disk.
-        computed: runs executed now (including the failed ones).
-        failed: runs recorded as failed now.
+        computed: runs executed now by this process (including the failed ones).
+        failed: runs recorded as failed now by this process.
         wall_time_s: duration of the sweep [s].
+        shared: runs finished during the sweep by other processes on the folder.
     """
 
     records: dict[str, dict]
@@ -110,6 +143,7 @@ class SweepOutcome(NamedTuple):
     computed: int
     failed: int
     wall_time_s: float
+    shared: int = 0
 
 
 def run_id(scenario: Scenario) -> str:
@@ -134,16 +168,49 @@ def arrays_path(directory: str | Path, rid: str) -> Path:
     return runs_dir(directory) / f"{rid}.npz"
 
 
-def load_record(directory: str | Path, run: Run) -> dict | None:
-    """The stored record of ``run`` if it is complete and has ``run``'s settings."""
+def check_record(directory: str | Path, run: Run) -> tuple[dict | None, str | None]:
+    """The stored record of ``run``, verified (see the module docstring).
+
+    Returns:
+        ``(record, None)`` for an intact record of ``run``'s settings (any status),
+        ``(None, None)`` when there is none, ``(None, problem)`` when there is one
+        that cannot be used, ``problem`` saying why in a few words.
+    """
     path = record_path(directory, run.id)
+    name = f"{path.parent.name}/{path.name}"
     try:
-        record = json.loads(path.read_text())
-    except (OSError, ValueError):
-        return None
-    if not isinstance(record, dict) or record.get("settings") != to_dict(run.scenario):
-        return None
-    return record
+        text = path.read_text()
+    except FileNotFoundError:
+        return None, None
+    except (OSError, UnicodeDecodeError) as error:
+        return None, f"{name} is unreadable ({type(error).__name__})"
+    try:
+        record = json.loads(text)
+    except ValueError:
+        return None, f"{name} is damaged (not valid JSON)"
+    if not isinstance(record, dict) or "checksum" not in record:
+        return None, f"{name} has no checksum (written by an older version)"
+    if record["checksum"] != json_sha256({k: v for k, v in record.items()
+                                          if k != "checksum"}):
+        return None, f"{name} is damaged (does not match its checksum)"
+    if record.get("settings") != to_dict(run.scenario):
+        return None, f"{name} holds other settings"
+    if not is_done(record):
+        return record, None
+    arrays = arrays_path(directory, run.id)
+    expected = (record.get("arrays") or {}).get("sha256")
+    try:
+        if expected is None or file_sha256(arrays) != expected:
+            return None, f"{path.parent.name}/{arrays.name} is damaged (does not match " \
+                         "the SHA-256 in its record)"
+    except FileNotFoundError:
+        return None, f"{path.parent.name}/{arrays.name} is missing"
+    return record, None
+
+
+def load_record(directory: str | Path, run: Run) -> dict | None:
+    """The stored record of ``run`` if it is intact and has ``run``'s settings."""
+    return check_record(directory, run)[0]
 
 
 def is_done(record: dict | None) -> bool:
@@ -182,7 +249,7 @@ def _label_matches(label: dict, key: str, value: str) -> bool:
         return str(label[key]) == value
 
 
-def _test_fault(label: dict) -> None:
+def _test_fault(rid: str, label: dict) -> None:
     """The test-only fault hook (see the module docstring)."""
     for item in filter(None, os.environ.get(TEST_FAULT_ENV, "").split(",")):
         action, _, condition = item.partition(":")
@@ -195,6 +262,14 @@ def _test_fault(label: dict) -> None:
             raise RuntimeError(f"test fault: raise at {key}={value}")
         if action == "slow":
             time.sleep(1.0)  # so that a signal sent mid-sweep lands mid-sweep
+        if action == "hold":
+            gate = Path(os.environ[TEST_GATE_ENV])
+            while not gate.exists():
+                time.sleep(0.05)
+    counter = os.environ.get(TEST_COUNT_ENV)
+    if counter:
+        with open(counter, "a") as handle:  # one short append: atomic
+            handle.write(f"{rid} {os.getpid()}\n")
 
 
 def execute(rid: str, settings: dict, label: dict) -> dict:
@@ -211,7 +286,7 @@ def execute(rid: str, settings: dict, label: dict) -> dict:
 
         scenario = from_dict(settings)
         arm = _worker_arm(scenario.robot)
-        _test_fault(label)
+        _test_fault(rid, label)
         result = simulate(scenario=scenario, arm=arm)
     except Exception as error:  # recorded, not lost: the sweep goes on
         record["error"] = f"{type(error).__name__}: {error}"
@@ -296,18 +371,32 @@ def _failed_record(run: Run, error: str) -> dict:
             "status": STATUS_FAILED, "summary": None, "error": error, "traceback": None}
 
 
-def _save(directory: Path, record: dict) -> dict:
+def _save(directory: Path, record: dict, claimed_by: dict) -> dict:
+    """Write the run's ``.npz``, then its record with the checksums; return the
+    record as stored (as another process reading the file gets it)."""
     arrays = record.pop("_arrays", None)
     if arrays is not None:
-        write_npz(arrays_path(directory, record["id"]), arrays)
+        path = write_npz(arrays_path(directory, record["id"]), arrays)
+        record["arrays"] = {"file": path.name, "sha256": file_sha256(path)}
+    record["claimed_by"] = claimed_by
+    record["checksum"] = json_sha256(record)
     write_json(record_path(directory, record["id"]), record)
-    return record
+    return as_stored(record)
+
+
+def _token(record: dict | None) -> str | None:
+    """The claim a record was computed under (None for none)."""
+    return ((record or {}).get("claimed_by") or {}).get("token")
 
 
 def run_sweep(runs: Sequence[Run], directory: str | Path, *, workers: int | None = None,
               scheduler: str | None = None, quiet: bool = False,
-              description: str = "runs") -> SweepOutcome:
+              description: str = "runs",
+              stale_after: float = DEFAULT_STALE_AFTER_S) -> SweepOutcome:
     """Execute the runs not yet done under ``directory`` and return every record.
+
+    Other processes may run sweeps on the same ``directory`` at the same time: the
+    runs are split between them (see the module docstring).
 
     Args:
         runs: the sweep; runs with the same id are executed once.
@@ -318,6 +407,8 @@ def run_sweep(runs: Sequence[Run], directory: str | Path, *, workers: int | None
             ``tcp://127.0.0.1:8786``; ``None`` runs locally.
         quiet: no progress bar (it is also off when stderr is not a terminal).
         description: the progress bar's label.
+        stale_after: a claim of another process silent for this long (its owner
+            lost, on another machine) is taken over [s].
 
     Raises:
         KeyboardInterrupt: after cancelling and stopping the workers.
@@ -329,94 +420,156 @@ def run_sweep(runs: Sequence[Run], directory: str | Path, *, workers: int | None
     for run in runs:
         unique.setdefault(run.id, run)
     records: dict[str, dict] = {}
-    todo: deque[Run] = deque()
+    pending: deque[Run] = deque()
+    found: dict[str, str | None] = {}  # the claim token of a failed record found at start
     for run in unique.values():
-        record = load_record(directory, run)
+        record, _ = check_record(directory, run)
         if is_done(record):
             records[run.id] = record
         else:
-            todo.append(run)
+            pending.append(run)
+            found[run.id] = _token(record)
     reused = len(records)
-    if not todo:
+    if not pending:
         return SweepOutcome(records, reused, 0, 0, time.perf_counter() - start)
 
-    robot_specs = {run.scenario.robot for run in todo}
+    claims = Claims(directory, stale_after)
+    robot_specs = {run.scenario.robot for run in pending}
     executors = _Executors(workers, scheduler, next(iter(robot_specs)))
     bar = _progress(len(unique), reused, quiet, description)
-    failed = 0
+    computed = failed = shared = 0
     suspects: deque[Run] = deque()  # in flight when a worker died: retried alone
     in_flight: dict[cf.Future, Run] = {}
+    waiting: list[Run] = []  # claimed by other live processes
+
+    def note(message: str) -> None:
+        bar.write(message, file=sys.stderr)
+
+    def settle(run: Run, record: dict | None) -> bool:
+        """Take a record on disk as the run's result if it is one: finished, or
+        failed in another process during this sweep (not the failure found at start)."""
+        nonlocal shared
+        if record is None or not (is_done(record) or _token(record) != found[run.id]):
+            return False
+        records[run.id] = record
+        shared += 1
+        bar.update(1)
+        return True
+
+    def take(run: Run) -> bool | None:
+        """True if ``run`` is this process's to compute now (claimed), False if
+        another process finished it, None if another live process has it."""
+        if settle(run, check_record(directory, run)[0]):
+            return False
+        ours, previous = claims.claim(run.id)
+        if not ours:
+            return None
+        record, problem = check_record(directory, run)  # finished before our claim?
+        if settle(run, record):
+            claims.release(run.id)
+            return False
+        if previous is not None:
+            note(f"run {run.id} {run.label}: took over the stale claim of "
+                 f"{previous.describe()}")
+        if problem is not None:
+            note(f"run {run.id} {run.label}: {problem}; recomputing it")
+        return True
 
     def finish(record: dict):
-        nonlocal failed
-        records[record["id"]] = _save(directory, record)
+        nonlocal computed, failed, shared
+        rid = record["id"]
+        run = unique[rid]
+        if claims.lost(rid):
+            # Our claim was taken over (we were silent too long): keep the taker's
+            # result if it is already there.
+            theirs, _ = check_record(directory, run)
+            if is_done(theirs):
+                records[rid] = theirs
+                shared += 1
+                claims.release(rid)
+                bar.update(1)
+                return
+        records[rid] = _save(directory, record, claims.owner_of(rid))
+        claims.release(rid)
+        computed += 1
         if record["status"] == STATUS_FAILED:
             failed += 1
             if not quiet:
-                bar.write(f"run {record['id']} {record['label']} failed: {record['error']}",
-                          file=sys.stderr)
+                note(f"run {rid} {record['label']} failed: {record['error']}")
         bar.update(1)
 
-    try:
-        executor = executors.new()
-        while todo or suspects or in_flight:
-            broken = False
-            try:
-                if suspects:
-                    if not in_flight:
-                        run = suspects[0]
-                        future = executor.submit(execute, run.id, to_dict(run.scenario),
-                                                 run.label)
-                        in_flight[future] = suspects.popleft()  # only once submitted
-                else:
-                    while todo and len(in_flight) < executors.workers:
-                        run = todo[0]
-                        future = executor.submit(execute, run.id, to_dict(run.scenario),
-                                                 run.label)
-                        in_flight[future] = todo.popleft()  # only once submitted
-            except BrokenProcessPool:
-                # A worker died after the last wait: the run stays queued.
-                broken = True
-            if not broken:
-                done, _ = cf.wait(list(in_flight), return_when=cf.FIRST_COMPLETED)
-                alone = len(in_flight) == 1
-                for future in done:
-                    run = in_flight.pop(future)
-                    try:
-                        finish(future.result())
-                    except BrokenProcessPool as error:
-                        broken = True
-                        if alone:
-                            finish(_failed_record(run, "worker process died while "
-                                                  f"running this run (BrokenProcessPool: "
-                                                  f"{error})"))
-                        else:
+    def submit(executor, queue: deque[Run]) -> None:
+        run = queue[0]
+        future = executor.submit(execute, run.id, to_dict(run.scenario), run.label)
+        in_flight[future] = queue.popleft()  # only once submitted
+
+    with claims:
+        try:
+            executor = executors.new()
+            while pending or waiting or suspects or in_flight:
+                broken = False
+                try:
+                    if suspects:
+                        if not in_flight:
+                            submit(executor, suspects)
+                    else:
+                        while pending and len(in_flight) < executors.workers:
+                            mine = take(pending[0])
+                            if mine:
+                                submit(executor, pending)
+                            elif mine is None:
+                                waiting.append(pending.popleft())
+                            else:
+                                pending.popleft()
+                except BrokenProcessPool:
+                    # A worker died after the last wait: the run stays queued.
+                    broken = True
+                if not broken and in_flight:
+                    done, _ = cf.wait(list(in_flight), timeout=POLL_S if waiting else None,
+                                      return_when=cf.FIRST_COMPLETED)
+                    alone = len(in_flight) == 1
+                    for future in done:
+                        run = in_flight.pop(future)
+                        try:
+                            finish(future.result())
+                        except BrokenProcessPool as error:
+                            broken = True
+                            if alone:
+                                finish(_failed_record(run, "worker process died while "
+                                                      "running this run (BrokenProcessPool:"
+                                                      f" {error})"))
+                            else:
+                                suspects.append(run)
+                        except Exception as error:  # the executor's own failure (dask)
+                            finish(_failed_record(run, f"{type(error).__name__}: {error}"))
+                elif not broken and waiting:
+                    time.sleep(POLL_S)  # every run left is another process's
+                if broken:
+                    # Every run in flight went down with the pool: retry each alone.
+                    for future, run in list(in_flight.items()):
+                        try:
+                            finish(future.result(timeout=BROKEN_POOL_GRACE_S))
+                        except Exception:  # BrokenProcessPool, or never settled
                             suspects.append(run)
-                    except Exception as error:  # the executor's own failure (e.g. dask)
-                        finish(_failed_record(run, f"{type(error).__name__}: {error}"))
-            if broken:
-                # Every run in flight went down with the pool: retry each alone.
-                for future, run in list(in_flight.items()):
-                    try:
-                        finish(future.result(timeout=BROKEN_POOL_GRACE_S))
-                    except Exception:  # BrokenProcessPool, or never settled
-                        suspects.append(run)
-                in_flight.clear()
-                executors.stop(now=True)
-                executor = executors.new()
-    except KeyboardInterrupt:
-        for future in in_flight:
-            future.cancel()
-        executors.stop(now=True)
-        bar.close()
-        done_now = sum(1 for r in records.values() if is_done(r))
-        print(f"interrupted: {done_now} of {len(unique)} runs saved under "
-              f"{runs_dir(directory)}; run the same command again to resume",
-              file=sys.stderr)
-        raise
-    finally:
-        executors.stop(now=False)
-        executors.close()
-        bar.close()
-    return SweepOutcome(records, reused, len(records) - reused, failed,
-                        time.perf_counter() - start)
+                    in_flight.clear()
+                    executors.stop(now=True)
+                    executor = executors.new()
+                # Look again at the runs of others: finished, released or stale?
+                pending.extend(waiting)
+                waiting.clear()
+        except KeyboardInterrupt:
+            for future in in_flight:
+                future.cancel()
+            executors.stop(now=True)
+            bar.close()
+            done_now = sum(1 for r in records.values() if is_done(r))
+            print(f"interrupted: {done_now} of {len(unique)} runs saved under "
+                  f"{runs_dir(directory)}; run the same command again to resume",
+                  file=sys.stderr)
+            raise
+        finally:
+            executors.stop(now=False)
+            executors.close()
+            bar.close()
+    return SweepOutcome(records, reused, computed, failed, time.perf_counter() - start,
+                        shared)
