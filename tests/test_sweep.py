@@ -1,4 +1,5 @@
-"""The sweep: ids, resume, failures, kills, Ctrl-C and a real dask cluster.
+"""The sweep: ids, resume, failures, kills, Ctrl-C, several processes on one
+folder, and a real dask cluster that loses a worker.
 
 Runs are short (1-4 s of simulated time) so the suite stays fast; the workers are
 real processes throughout (a spawn process pool, or dask worker processes).
@@ -14,12 +15,18 @@ import sys
 import time
 from pathlib import Path
 
+import numpy as np
 import pytest
 
+import drake_constrained.studies.claims as claims_module
 from drake_constrained.cli import run as cli_run
 from drake_constrained.scenario import load_scenario
+from drake_constrained.studies.claims import Claims, Owner
 from drake_constrained.studies.sweep import (
+    TEST_COUNT_ENV,
     TEST_FAULT_ENV,
+    TEST_GATE_ENV,
+    arrays_path,
     load_record,
     make_run,
     record_path,
@@ -191,25 +198,6 @@ def test_ctrl_c_stops_cleanly_with_130_and_the_next_run_resumes(tmp_path):
     assert len(all_records_parse(tmp_path)) == 10 >= done_before
 
 
-def test_a_real_dask_cluster_runs_the_sweep_through_scheduler(tmp_path):
-    distributed = pytest.importorskip("dask.distributed")
-    local = tmp_path / "local"
-    assert cli_run(pareto_args(local)) == 0
-    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
-                                  dashboard_address=None) as cluster:
-        remote = tmp_path / "dask"
-        args = pareto_args(remote, "--scheduler", cluster.scheduler_address)
-        assert cli_run(args) == 0
-        with distributed.Client(cluster) as client:
-            pids = client.run(os.getpid)
-    assert len(set(pids.values())) == 2 and os.getpid() not in pids.values()
-    ran_on = {record["worker"]["pid"] for record in all_records_parse(remote)}
-    assert ran_on <= set(pids.values())
-    summary = read_json(remote / "pareto.json")
-    assert [e["status"] for e in summary["runs"]] == ["ok"] * 3
-    assert summary == read_json(local / "pareto.json")
-
-
 def test_the_result_does_not_depend_on_the_number_of_workers(tmp_path):
     one, two = tmp_path / "one", tmp_path / "two"
     assert cli_run(pareto_args(one, "--workers", "1")) == 0  # the last --workers wins
@@ -247,3 +235,260 @@ def test_a_pool_broken_at_submit_loses_no_run(tmp_path, monkeypatch):
     assert BreaksOnce.broke
     assert sorted(outcome.records) == sorted(r.id for r in runs)
     assert all(r["status"] == "ok" for r in outcome.records.values())
+
+
+# --- verified resume, shared folders, a cluster losing a worker ----------------------
+
+#: Tiny sweeps: 3 SQP runs and 4 kinematic runs of 0.3 s.
+TINY = {"duration": 0.3, "alphas": 3}
+N_TINY = 7
+#: Every run of the tiny sweep waits for the gate file (see TEST_GATE_ENV).
+HOLD_ALL = "hold:method=sqp,hold:method=kinematic"
+
+
+@pytest.fixture(scope="module")
+def tiny_reference(tmp_path_factory) -> dict:
+    """``pareto.json`` of the tiny sweep run once, uninterrupted, alone."""
+    out = tmp_path_factory.mktemp("reference")
+    assert cli_run(pareto_args(out, **TINY)) == 0
+    return read_json(out / "pareto.json")
+
+
+def computations(counter: Path) -> list[str]:
+    """The run ids computed (one line per computation, see TEST_COUNT_ENV)."""
+    return [line.split()[0] for line in counter.read_text().splitlines()] \
+        if counter.exists() else []
+
+
+def _wait_for(condition, process: subprocess.Popen | None = None, timeout=120.0):
+    deadline = time.monotonic() + timeout
+    while not condition():
+        if process is not None:
+            assert process.poll() is None, process.communicate()
+        assert time.monotonic() < deadline, "timed out waiting"
+        time.sleep(0.05)
+
+
+def _claim_files(out: Path) -> list[Path]:
+    folder = out / "claims"  # not the temporary files a claim is made from
+    return sorted(p for p in folder.glob("*.*") if not p.name.startswith(".")) \
+        if folder.is_dir() else []
+
+
+def _start_pareto(out: Path, env: dict, *extra: str) -> subprocess.Popen:
+    return subprocess.Popen(CLI + pareto_args(out, *extra, **TINY), start_new_session=True,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            env={**os.environ, **env})
+
+
+def _kill_group(process: subprocess.Popen) -> None:
+    if process.poll() is None:
+        os.killpg(process.pid, signal.SIGKILL)
+    process.communicate()
+
+
+def test_a_damaged_record_or_npz_is_recomputed_and_said_so(tmp_path, monkeypatch, capsys,
+                                                          tiny_reference):
+    assert cli_run(pareto_args(tmp_path, **TINY)) == 0
+    summary = read_json(tmp_path / "pareto.json")
+    assert summary == tiny_reference
+    sqp = [e["id"] for e in summary["runs"]]
+    kinematic = [e["id"] for e in summary["kinematic"]]
+    # A truncated .npz, a missing .npz, a truncated .json, and a .json that still
+    # parses but whose W_k was changed.
+    npz = arrays_path(tmp_path, sqp[0])
+    npz.write_bytes(npz.read_bytes()[: npz.stat().st_size // 2])
+    arrays_path(tmp_path, sqp[1]).unlink()
+    truncated = record_path(tmp_path, kinematic[0])
+    truncated.write_text(truncated.read_text()[:200])
+    edited = record_path(tmp_path, kinematic[1])
+    record = read_json(edited)
+    record["summary"]["W_k"] *= 2.0
+    edited.write_text(json.dumps(record))
+    damaged = {sqp[0], sqp[1], kinematic[0], kinematic[1]}
+    capsys.readouterr()
+
+    counter = tmp_path / "count"
+    monkeypatch.setenv(TEST_COUNT_ENV, str(counter))
+    assert cli_run(pareto_args(tmp_path, **TINY)) == 0
+    out, err = capsys.readouterr()
+    assert sorted(computations(counter)) == sorted(damaged)  # those, and once each
+    assert f"4 runs computed, {N_TINY - 4} reused" in out
+    lines = [line for line in err.splitlines() if "recomputing" in line]
+    assert len(lines) == 4
+    for rid, what in [(sqp[0], f"runs/{sqp[0]}.npz is damaged"),
+                      (sqp[1], f"runs/{sqp[1]}.npz is missing"),
+                      (kinematic[0], f"runs/{kinematic[0]}.json is damaged (not valid"),
+                      (kinematic[1], f"runs/{kinematic[1]}.json is damaged (does not")]:
+        assert sum(rid in line and what in line for line in lines) == 1, (what, lines)
+    assert read_json(tmp_path / "pareto.json") == tiny_reference
+    for rid in sqp + kinematic:
+        with np.load(arrays_path(tmp_path, rid)) as arrays:
+            assert arrays["w_k"].size > 0
+    # Healed: the next call reuses everything, silently.
+    assert cli_run(pareto_args(tmp_path, **TINY)) == 0
+    out, err = capsys.readouterr()
+    assert f"0 runs computed, {N_TINY} reused" in out and "recomputing" not in err
+    assert len(computations(counter)) == 4
+
+
+def test_two_processes_on_one_folder_compute_each_run_once_and_agree(tmp_path,
+                                                                     tiny_reference):
+    """A holds its first two runs until B has finished the other five; each then
+    waits for the other's runs and both write the same pareto.json."""
+    out, counter, gate = tmp_path / "out", tmp_path / "count", tmp_path / "gate"
+    common = {TEST_COUNT_ENV: str(counter), TEST_GATE_ENV: str(gate)}
+    first = _start_pareto(out, {**common, TEST_FAULT_ENV: HOLD_ALL})
+    second = None
+    try:
+        _wait_for(lambda: len(_claim_files(out)) == 2, first)  # both of A's slots
+        second = _start_pareto(out, common)
+        _wait_for(lambda: len(all_records_parse(out)) == N_TINY - 2, second)
+        assert first.poll() is None and len(computations(counter)) == N_TINY - 2
+        gate.touch()
+        results = [p.communicate(timeout=300) for p in (first, second)]
+    finally:
+        for process in (first, second):
+            if process is not None:
+                _kill_group(process)
+    assert [p.returncode for p in (first, second)] == [0, 0], results
+    assert "2 runs computed, 0 reused, 5 by other processes" in results[0][0]
+    assert "5 runs computed, 0 reused, 2 by other processes" in results[1][0]
+    ids = computations(counter)
+    assert len(ids) == N_TINY == len(set(ids))
+    by = {r["claimed_by"]["pid"] for r in all_records_parse(out)}
+    assert by == {first.pid, second.pid}
+    assert read_json(out / "pareto.json") == tiny_reference
+    assert not _claim_files(out)  # all released
+
+
+def test_claims_of_a_sigkilled_process_are_taken_over(tmp_path, monkeypatch, capsys,
+                                                       tiny_reference):
+    counter, gate = tmp_path / "count", tmp_path / "gate"
+    killed = _start_pareto(tmp_path, {TEST_COUNT_ENV: str(counter), TEST_GATE_ENV: str(gate),
+                                      TEST_FAULT_ENV: HOLD_ALL})
+    try:
+        _wait_for(lambda: len(_claim_files(tmp_path)) == 2, killed)
+    finally:
+        _kill_group(killed)  # the CLI and its workers, no cleanup
+    left = _claim_files(tmp_path)
+    assert len(left) == 2 and all(read_json(p)["pid"] == killed.pid for p in left)
+    monkeypatch.setenv(TEST_COUNT_ENV, str(counter))
+    capsys.readouterr()
+    assert cli_run(pareto_args(tmp_path, **TINY)) == 0  # the default, long, timeout
+    out, err = capsys.readouterr()
+    assert f"{N_TINY} runs computed, 0 reused" in out
+    assert err.count(f"took over the stale claim of process {killed.pid}") == 2
+    ids = computations(counter)
+    assert len(ids) == N_TINY == len(set(ids))
+    assert read_json(tmp_path / "pareto.json") == tiny_reference
+    assert not _claim_files(tmp_path)
+
+
+def test_a_silent_claim_from_another_machine_is_taken_over_after_the_timeout(tmp_path,
+                                                                           capsys):
+    (run,) = sqp_runs([1.0], duration=0.3)
+    claims = tmp_path / "claims"
+    claims.mkdir()
+    lost = Owner("lost-machine", "some-boot", 4242, "f" * 32)
+    (claims / f"{run.id}.0").write_text(json.dumps(lost._asdict()))
+    outcome = run_sweep([run], tmp_path, workers=1, quiet=True, stale_after=1.0)
+    assert (outcome.computed, outcome.failed) == (1, 0)
+    assert "took over the stale claim of process 4242 on lost-machine" in \
+        capsys.readouterr().err
+    assert outcome.records[run.id]["claimed_by"]["pid"] == os.getpid()
+    assert not list(claims.iterdir())
+
+
+def test_a_heartbeat_keeps_a_claim_and_silence_loses_it(tmp_path, monkeypatch):
+    """The lease, on a clock of our own: an observer on another host takes a claim
+    over only after ``stale_after`` seconds without a heartbeat."""
+    clock = [1000.0]
+    monkeypatch.setattr(claims_module.time, "monotonic", lambda: clock[0])
+    owner, observer = Claims(tmp_path, 10.0), Claims(tmp_path, 10.0)
+    owner.me = owner.me._replace(host="machine-a")
+    observer.me = observer.me._replace(host="machine-b")
+    assert owner.claim("r1") == (True, None)
+    held = tmp_path / "claims" / "r1.0"
+    ours, seen = observer.claim("r1")
+    assert not ours and seen.host == "machine-a"
+    owner.heartbeat()
+    assert not owner.lost("r1")
+    for _ in range(3):  # 24 s in all, a heartbeat every 8 s (a new mtime each time,
+        clock[0] += 8.0  # whatever the file system's timestamp granularity)
+        os.utime(held, ns=(0, held.stat().st_mtime_ns + 1_000_000))
+        assert observer.claim("r1")[0] is False
+    clock[0] += 10.5  # silent for longer than stale_after
+    assert observer.claim("r1") == (True, seen)
+    assert (tmp_path / "claims" / "r1.1").exists()
+    owner.heartbeat()
+    assert owner.lost("r1")  # and the owner knows
+    observer.release("r1")
+    owner.release("r1")
+    assert not list((tmp_path / "claims").iterdir())
+
+
+def test_the_heartbeat_thread_refreshes_held_claims(tmp_path):
+    with Claims(tmp_path, 0.3) as claims:
+        assert claims.claim("r1")[0]
+        path = tmp_path / "claims" / "r1.0"
+        before = path.stat().st_mtime_ns
+        _wait_for(lambda: path.stat().st_mtime_ns != before)
+    assert not path.exists()  # released on exit
+
+
+def test_a_dask_cluster_losing_a_worker_mid_sweep_gives_the_same_result(tmp_path,
+                                                                        tiny_reference):
+    """The cluster started as its users do (``dask scheduler``, ``dask worker``);
+    every run takes >= 1 s; the worker that wrote the first record is SIGKILLed
+    (with its nanny) while the sweep goes on."""
+    distributed = pytest.importorskip("dask.distributed")
+    dask = str(Path(sys.executable).with_name("dask"))
+    scheduler_file = tmp_path / "scheduler.json"
+    logs = tmp_path / "logs"
+    logs.mkdir()
+    processes: list[subprocess.Popen] = []
+
+    def start(name: str, args: list[str], env: dict | None = None) -> subprocess.Popen:
+        process = subprocess.Popen(args, start_new_session=True, cwd=tmp_path,
+                                   stdout=open(logs / f"{name}.out", "w"),
+                                   stderr=subprocess.STDOUT, env={**os.environ, **(env or {})})
+        processes.append(process)
+        return process
+
+    out = tmp_path / "out"
+    try:
+        start("scheduler", [dask, "scheduler", "--host", "127.0.0.1", "--port", "0",
+                            "--no-dashboard", "--scheduler-file", str(scheduler_file)])
+        _wait_for(lambda: scheduler_file.exists() and scheduler_file.stat().st_size > 0,
+                  processes[0])
+        address = read_json(scheduler_file)["address"]
+        slow = {TEST_FAULT_ENV: "slow:method=sqp,slow:method=kinematic"}
+        workers = [start(f"worker{i}", [dask, "worker", address, "--nthreads", "1",
+                                        "--no-dashboard", "--local-directory",
+                                        str(tmp_path / f"w{i}")], slow) for i in range(2)]
+        with distributed.Client(address, timeout=60) as client:
+            client.wait_for_workers(2, timeout=120)
+            pids = set(client.run(os.getpid).values())
+        sweep = _start_pareto(out, {}, "--scheduler", address)
+        processes.append(sweep)
+        _wait_for(lambda: all_records_parse(out), sweep)
+        first = all_records_parse(out)[0]["worker"]["pid"]
+        (victim,) = [w for w in workers if w.pid == os.getpgid(first)]
+        os.killpg(victim.pid, signal.SIGKILL)
+        victim.wait()
+        done_at_kill = len(all_records_parse(out))
+        stdout, stderr = sweep.communicate(timeout=300)
+    finally:
+        for process in processes:
+            if process.poll() is None:
+                os.killpg(process.pid, signal.SIGKILL)
+            process.wait()
+    assert done_at_kill < N_TINY, "the kill must land mid-sweep"
+    assert sweep.returncode == 0, stderr
+    assert f"{N_TINY} runs computed, 0 reused" in stdout
+    records = all_records_parse(out)
+    ran_on = {r["worker"]["pid"] for r in records}
+    assert len(ran_on) == 2 and ran_on <= pids and os.getpid() not in ran_on
+    assert all(r["status"] == "ok" for r in records)
+    assert read_json(out / "pareto.json") == tiny_reference

@@ -5,7 +5,9 @@ the four Table 2 gain sets (``--methods`` adds the QP sweep and the diffik
 baselines), in parallel (:mod:`~drake_constrained.studies.sweep`), then writes to ``--out``:
 
 - ``runs/<id>.json`` (+ ``.npz``): one record per run, saved as it ends; running
-  the same command again skips the runs already done with the same settings;
+  the same command again skips the runs already done with the same settings
+  (verified by checksum; damaged ones are recomputed), and several processes
+  running it on one ``--out`` (one machine or several) split the runs;
 - ``pareto.json``: the alpha runs flagged non-dominated, the kinematic points
   flagged dominated, the counts and the settings (:func:`.front.pareto_summary`);
 - ``pareto.png``: the paper's Figure 8 / 10;
@@ -44,6 +46,18 @@ def _alphas(text: str) -> int:
     return value
 
 
+def _seconds(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number of seconds, got {text!r}"
+                                         ) from None
+    if not value > 0 or value == float("inf"):
+        raise argparse.ArgumentTypeError(f"expected a finite number of seconds > 0, "
+                                         f"got {text}")
+    return value
+
+
 def _methods(text: str) -> tuple[str, ...]:
     from drake_constrained.errors import ValidationError
     from drake_constrained.studies.front import parse_methods
@@ -55,13 +69,21 @@ def _methods(text: str) -> tuple[str, ...]:
 
 
 def add_execution_arguments(parser: argparse.ArgumentParser) -> None:
-    """--workers, --scheduler, --quiet (shared with ``reproduce``)."""
+    """--workers, --scheduler, --claim-timeout, --quiet (shared with ``reproduce``)."""
+    from drake_constrained.studies.claims import DEFAULT_STALE_AFTER_S
+
     parser.add_argument("--workers", type=_count, metavar="N",
                         help="local worker processes (default: all cores); with "
                              "--scheduler, runs kept in flight")
     parser.add_argument("--scheduler", metavar="ADDRESS",
                         help="run on a dask.distributed scheduler, e.g. "
                              "tcp://127.0.0.1:8786")
+    parser.add_argument("--claim-timeout", type=_seconds, default=DEFAULT_STALE_AFTER_S,
+                        metavar="SECONDS",
+                        help="with several processes on one --out: take over a run "
+                             "whose claim another machine has not refreshed for this "
+                             f"long (default {DEFAULT_STALE_AFTER_S:g}; on this "
+                             "machine a dead owner's claims are taken over at once)")
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
 
 
@@ -93,10 +115,12 @@ def run(args) -> int:
     alphas = alpha_grid(args.alphas)
     runs = study_runs(base, alphas, args.methods)
     outcome = run_sweep(runs, args.out, workers=args.workers, scheduler=args.scheduler,
-                        quiet=args.quiet, description=base.name)
+                        quiet=args.quiet, description=base.name,
+                        stale_after=args.claim_timeout)
     settings = study_settings(base, alphas, args.methods)
     files = write_study(args.out, runs, outcome.records, settings, base.name)
-    print(f"{base.name}: {outcome.computed} runs computed, {outcome.reused} reused, "
+    shared = f", {outcome.shared} by other processes" if outcome.shared else ""
+    print(f"{base.name}: {outcome.computed} runs computed, {outcome.reused} reused{shared}, "
           f"{outcome.wall_time_s:.1f} s")
     print(f"{base.name}: {describe(files.summary)}")
     for path in files.paths:

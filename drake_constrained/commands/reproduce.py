@@ -35,7 +35,8 @@ def run(args) -> int:
 
     overrides = dict(parse_override(text) for text in args.set)
     done = reproduce(args.out, quick=args.quick, alphas=args.alphas, overrides=overrides,
-                     workers=args.workers, scheduler=args.scheduler, quiet=args.quiet)
+                     workers=args.workers, scheduler=args.scheduler, quiet=args.quiet,
+                     stale_after=args.claim_timeout)
     for name, case in done.cases.items():
         print(f"{name}: {describe(case['summary'])}")
     print(f"reproduce: {done.computed} runs computed, {done.reused} reused, "

@@ -28,6 +28,7 @@ import numpy as np
 from drake_constrained.maths.kinematics import Kinematics
 from drake_constrained.maths.robot import load_arm
 from drake_constrained.scenario import load_scenario
+from drake_constrained.studies.claims import DEFAULT_STALE_AFTER_S
 from drake_constrained.studies.front import (
     alpha_grid,
     study_runs,
@@ -146,10 +147,13 @@ def _replay(case_dir: Path, scenario, arm, quiet: bool) -> dict:
 
 def reproduce(out: Path, *, quick: bool = False, alphas: int | None = None,
               overrides: dict | None = None, workers: int | None = None,
-              scheduler: str | None = None, quiet: bool = False) -> Reproduction:
+              scheduler: str | None = None, quiet: bool = False,
+              stale_after: float = DEFAULT_STALE_AFTER_S) -> Reproduction:
     """Run both cases (11 alphas and 51 x 51 maps with ``quick``, else 101 and 101).
 
-    ``overrides``: dotted-path scenario settings applied to both cases.
+    ``overrides``: dotted-path scenario settings applied to both cases;
+    ``workers``, ``scheduler``, ``quiet``, ``stale_after``: as for
+    :func:`~drake_constrained.studies.sweep.run_sweep`.
     """
     overrides = dict(overrides or {})
     out = Path(out)
@@ -164,7 +168,7 @@ def reproduce(out: Path, *, quick: bool = False, alphas: int | None = None,
     # SQP and QP first: the longest runs start first, the short ones fill the gaps.
     all_runs.sort(key=lambda r: r.label["method"] not in ("sqp", "qp"))
     outcome = run_sweep(all_runs, out, workers=workers, scheduler=scheduler,
-                        quiet=quiet, description="reproduce")
+                        quiet=quiet, description="reproduce", stale_after=stale_after)
     sweep_time = time.perf_counter() - start
 
     arm = load_arm(bases["case1"].robot)
