@@ -5,7 +5,8 @@ run the same sweep on the same folder ``DIR``. Before computing a run, a process
 claims it; a run claimed by another live process is left to it and waited for.
 
 A claim is a small file ``DIR/claims/<run id>.<generation>`` holding its owner
-(``host``, ``boot`` id, ``pid``) and a random ``token``. It is created atomically
+(``host``, ``pid``, ``pid_space``: the machine's boot id and the process's pid
+namespace, i.e. whose pids it can see) and a random ``token``. It is created atomically
 (``os.link`` of a complete temporary file, which fails if the name exists, and is
 safe on NFS; ``O_CREAT | O_EXCL`` where hard links are not supported), so exactly
 one process wins each name.
@@ -14,9 +15,10 @@ A claim is a lease: its owner refreshes the file's modification time (the
 *heartbeat*) every ``stale_after / 6`` seconds from a background thread, so a long
 run keeps its claim. A claim is *stale*
 
-- at once, when its owner is on this machine (same host name and boot id) and its
-  process is gone, or the machine has rebooted since (another boot id);
-- otherwise, when this process has seen its modification time unchanged for
+- at once, when its owner is on this machine (same host name and pid space) and
+  its process is gone;
+- otherwise (another machine, or this one rebooted, or the owner's pid now
+  someone else's), when this process has seen its modification time unchanged for
   ``stale_after`` seconds of its own clock (no comparison between clocks of
   different machines is ever made).
 
@@ -52,9 +54,12 @@ DEFAULT_STALE_AFTER_S = 120.0
 HEARTBEATS_PER_LEASE = 6
 
 
-def _boot_id() -> str:
+def _pid_space() -> str:
+    """The boot id and pid namespace of this process ("" where unknown): processes
+    with the same one (and the same host name) see each other's pids."""
     try:
-        return Path("/proc/sys/kernel/random/boot_id").read_text().strip()
+        boot = Path("/proc/sys/kernel/random/boot_id").read_text().strip()
+        return f"{boot}/{os.readlink('/proc/self/ns/pid')}"
     except OSError:
         return ""
 
@@ -73,7 +78,7 @@ class Owner(NamedTuple):
     """Who holds a claim (as stored in the claim file)."""
 
     host: str
-    boot: str
+    pid_space: str
     pid: int
     token: str
 
@@ -94,7 +99,7 @@ class Claims:
         self.folder = Path(directory) / "claims"
         self.folder.mkdir(parents=True, exist_ok=True)
         self.stale_after = float(stale_after)
-        self.me = Owner(socket.gethostname(), _boot_id(), os.getpid(), "")
+        self.me = Owner(socket.gethostname(), _pid_space(), os.getpid(), "")
         self._held: dict[str, tuple[int, str]] = {}  # run id -> (generation, token)
         self._lost: set[str] = set()
         # (run id, generation) -> (token, mtime_ns, when first seen so [monotonic s])
@@ -135,6 +140,8 @@ class Claims:
                 taken = self._path(rid, generation + 1).exists()
             except FileNotFoundError:
                 taken = True
+            except OSError:  # e.g. a file server away for a moment: next beat
+                continue
             if taken:
                 with self._lock:
                     self._lost.add(rid)
@@ -199,9 +206,7 @@ class Claims:
 
     def _is_stale(self, rid: str, generation: int, owner: Owner | None, mtime: int) -> bool:
         me = self.me
-        if owner is not None and owner.host == me.host and me.boot:
-            if owner.boot != me.boot:
-                return True  # this machine rebooted since
+        if owner is not None and (owner.host, owner.pid_space) == (me.host, me.pid_space):
             if owner.pid == me.pid:
                 with self._lock:
                     mine = any(token == owner.token for _, token in self._held.values())
@@ -231,25 +236,26 @@ class Claims:
             return True, None
         generation, previous = 0, None
         for _ in range(10_000):  # each turn moves up a generation or sees a change
-            token = uuid.uuid4().hex
             path = self._path(rid, generation)
-            if self._create(path, self.me._replace(token=token)):
-                if self._path(rid, generation + 1).exists():
-                    path.unlink(missing_ok=True)  # a later owner sits above this gap
-                    generation += 1
-                    continue
-                with self._lock:
-                    self._held[rid] = (generation, token)
-                    self._lost.discard(rid)
-                return True, previous
             found = self._read(rid, generation)
-            if found is None:
-                continue  # released meanwhile: try the same name again
-            owner, mtime = found
-            if not self._is_stale(rid, generation, owner, mtime):
-                return False, owner
-            previous = owner
-            generation += 1
+            if found is not None:
+                owner, mtime = found
+                if not self._is_stale(rid, generation, owner, mtime):
+                    return False, owner
+                previous = owner
+                generation += 1
+                continue
+            token = uuid.uuid4().hex
+            if not self._create(path, self.me._replace(token=token)):
+                continue  # another process was quicker: look at its claim
+            if self._path(rid, generation + 1).exists():
+                path.unlink(missing_ok=True)  # a later owner sits above this gap
+                generation += 1
+                continue
+            with self._lock:
+                self._held[rid] = (generation, token)
+                self._lost.discard(rid)
+            return True, previous
         raise RuntimeError(f"could not settle the claim on run {rid} under {self.folder}")
 
     def release(self, rid: str) -> None:

@@ -441,6 +441,7 @@ def run_sweep(runs: Sequence[Run], directory: str | Path, *, workers: int | None
     suspects: deque[Run] = deque()  # in flight when a worker died: retried alone
     in_flight: dict[cf.Future, Run] = {}
     waiting: list[Run] = []  # claimed by other live processes
+    said_waiting = False
 
     def note(message: str) -> None:
         bar.write(message, file=sys.stderr)
@@ -543,6 +544,10 @@ def run_sweep(runs: Sequence[Run], directory: str | Path, *, workers: int | None
                         except Exception as error:  # the executor's own failure (dask)
                             finish(_failed_record(run, f"{type(error).__name__}: {error}"))
                 elif not broken and waiting:
+                    if not said_waiting and not pending and not suspects:
+                        said_waiting = True
+                        note(f"{description}: waiting for {len(waiting)} runs claimed by "
+                             "other processes")
                     time.sleep(POLL_S)  # every run left is another process's
                 if broken:
                     # Every run in flight went down with the pool: retry each alone.
