@@ -1,7 +1,7 @@
 """The sweep: ids, resume, failures, kills, Ctrl-C, several processes on one
 folder, and a real dask cluster that loses a worker.
 
-Runs are short (1-4 s of simulated time) so the suite stays fast; the workers are
+Runs are short (0.3-4 s of simulated time) so the suite stays fast; the workers are
 real processes throughout (a spawn process pool, or dask worker processes).
 """
 
@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import json
 import os
+import shutil
 import signal
 import subprocess
 import sys
@@ -443,7 +444,10 @@ def test_a_dask_cluster_losing_a_worker_mid_sweep_gives_the_same_result(tmp_path
     every run takes >= 1 s; the worker that wrote the first record is SIGKILLed
     (with its nanny) while the sweep goes on."""
     distributed = pytest.importorskip("dask.distributed")
-    dask = str(Path(sys.executable).with_name("dask"))
+    dask = Path(sys.executable).with_name("dask")  # the command dask[distributed] installs
+    dask = str(dask) if dask.exists() else shutil.which("dask")
+    if dask is None:
+        pytest.skip("no `dask` command on PATH")
     scheduler_file = tmp_path / "scheduler.json"
     logs = tmp_path / "logs"
     logs.mkdir()
