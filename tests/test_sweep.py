@@ -496,3 +496,14 @@ def test_a_dask_cluster_losing_a_worker_mid_sweep_gives_the_same_result(tmp_path
     assert len(ran_on) == 2 and ran_on <= pids and os.getpid() not in ran_on
     assert all(r["status"] == "ok" for r in records)
     assert read_json(out / "pareto.json") == tiny_reference
+
+
+@pytest.mark.parametrize("value", ["0", "-5", "nan", "inf", "soon"])
+def test_a_bad_claim_timeout_is_refused_in_one_line(tmp_path, capsys, value):
+    out = tmp_path / "out"
+    with pytest.raises(SystemExit) as exit_:
+        cli_run(pareto_args(out, f"--claim-timeout={value}"))
+    assert exit_.value.code == 2
+    (line,) = capsys.readouterr().err.splitlines()
+    assert "--claim-timeout" in line and value in line and "seconds" in line
+    assert not out.exists()
