@@ -248,11 +248,17 @@ HOLD_ALL = "hold:method=sqp,hold:method=kinematic"
 
 
 @pytest.fixture(scope="module")
-def tiny_reference(tmp_path_factory) -> dict:
-    """``pareto.json`` of the tiny sweep run once, uninterrupted, alone."""
+def tiny_folder(tmp_path_factory) -> Path:
+    """The folder of the tiny sweep run once, uninterrupted, alone (do not modify)."""
     out = tmp_path_factory.mktemp("reference")
     assert cli_run(pareto_args(out, **TINY)) == 0
-    return read_json(out / "pareto.json")
+    return out
+
+
+@pytest.fixture(scope="module")
+def tiny_reference(tiny_folder) -> dict:
+    """``pareto.json`` of the tiny sweep run once, uninterrupted, alone."""
+    return read_json(tiny_folder / "pareto.json")
 
 
 def computations(counter: Path) -> list[str]:
@@ -289,10 +295,9 @@ def _kill_group(process: subprocess.Popen) -> None:
 
 
 def test_a_damaged_record_or_npz_is_recomputed_and_said_so(tmp_path, monkeypatch, capsys,
-                                                          tiny_reference):
-    assert cli_run(pareto_args(tmp_path, **TINY)) == 0
-    summary = read_json(tmp_path / "pareto.json")
-    assert summary == tiny_reference
+                                                          tiny_folder, tiny_reference):
+    shutil.copytree(tiny_folder / "runs", tmp_path / "runs")
+    summary = tiny_reference
     sqp = [e["id"] for e in summary["runs"]]
     kinematic = [e["id"] for e in summary["kinematic"]]
     # A truncated .npz, a missing .npz, a truncated .json, and a .json that still
