@@ -6,10 +6,10 @@ claims it; a run claimed by another live process is left to it and waited for.
 
 A claim is a small file ``DIR/claims/<run id>.<generation>`` holding its owner
 (``host``, ``pid``, ``pid_space``: the machine's boot id and the process's pid
-namespace, i.e. whose pids it can see) and a random ``token``. It is created atomically
-(``os.link`` of a complete temporary file, which fails if the name exists, and is
-safe on NFS; ``O_CREAT | O_EXCL`` where hard links are not supported), so exactly
-one process wins each name.
+namespace, i.e. whose pids it can see) and a random ``token``. It is created
+atomically (``os.link`` of a complete temporary file, which fails if the name
+exists, and is safe on NFS; ``O_CREAT | O_EXCL`` where hard links are not
+supported), so exactly one process wins each name.
 
 A claim is a lease: its owner refreshes the file's modification time (the
 *heartbeat*) every ``stale_after / 6`` seconds from a background thread, so a long
