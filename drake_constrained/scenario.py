@@ -76,6 +76,8 @@ class ControllerSettings:
         qp_solver: ``osqp`` or ``clarabel`` (qp).
         qp_tracking: ``tube`` (the linearised eq. 39, default) or ``feedback``
             (Jv_WE theta_dot = u_p exactly) (qp).
+        qp_constraint: ``position`` (f(theta~) = 0 to second order, default) or
+            ``velocity`` (A theta_dot = -k_c f, k_c = ``constraint.gain``) (qp).
         kink_branch: subgradient at a zero of an index, +1, -1 or 0 (see
             :mod:`.indices`).
         objective_scale: constant factor on the objective (sqp, qp); a common
@@ -97,6 +99,7 @@ class ControllerSettings:
     solver: str = "snopt"
     qp_solver: str = "osqp"
     qp_tracking: str = "tube"
+    qp_constraint: str = "position"
     kink_branch: int = 1
     objective_scale: float = 1000.0
     normalize_indices: bool = False
@@ -321,6 +324,8 @@ def validate(s: Scenario) -> None:
              "'snopt' or 'ipopt'")
     _require(c.qp_tracking in ("tube", "feedback"), "controller.qp_tracking", c.qp_tracking,
              "'tube' or 'feedback'")
+    _require(c.qp_constraint in ("position", "velocity"), "controller.qp_constraint",
+             c.qp_constraint, "'position' or 'velocity'")
     _require(c.qp_solver in ("osqp", "clarabel"), "controller.qp_solver", c.qp_solver,
              "'osqp' or 'clarabel'")
     _require(s.constraint.gain >= 0, "constraint.gain", s.constraint.gain,

@@ -152,11 +152,12 @@ def test_constraint_anchored_at_q_has_zero_residual_there(q):
 offsets_rad = st.tuples(*[st.floats(-1e-3, 1e-3) for _ in range(7)]).map(np.array)
 offsets_m = st.tuples(*[st.floats(-1e-3, 1e-3) for _ in range(3)]).map(np.array)
 
-#: (controller kind, solver): qp's constraint row is linearised, A x = -k_c f,
-#: held to OSQP's eps_abs = 1e-6 [m/s] (its polishing usually lands at ~1e-12, but
-#: when polishing is unsuccessful OSQP's own tolerance is all it promises; seen:
-#: 3.2e-8); sqp's is f(theta + T x) = 0 (body: A(theta~) x = 0), held to SNOPT's /
-#: IPOPT's feasibility tolerance (1e-9 m).
+#: (controller kind, solver, tolerance): every holonomic kind is checked as
+#: f(theta + T x) = 0 [m], evaluated here at the next configuration. The sqp holds it
+#: to SNOPT's / IPOPT's feasibility tolerance (1e-9 m); the qp's row is its second-order
+#: model, so what is left is the third-order term (~1e-8 m) plus OSQP's eps_abs =
+#: 1e-6 m/s times T when polishing is unsuccessful. body: the sqp's A(theta~) x = 0,
+#: the qp's A(theta) x = 0 [m/s] (OSQP's tolerance: 1e-6).
 OPTIMISERS = [("qp", "osqp", 1e-6), ("qp", "clarabel", 1e-7), ("sqp", "snopt", 1e-8),
               ("sqp", "ipopt", 1e-8)]
 
@@ -187,7 +188,7 @@ def test_optimiser_command_meets_the_constraint(kind, controller, solver, tolera
     assert np.all(np.isfinite(x))
     assume(result.status == StepStatus.OK)  # fallbacks: see test_robustness.py
     k = ARM.k
-    if controller == "qp":
+    if controller == "qp" and not constraint.holonomic:
         residual = A @ x[:k] + constraint.gain * f
     else:
         cfg_next = problem.kinematics.at(q + T * x)

@@ -5,7 +5,7 @@ Short horizons (4 s) run in CI; the paper's 40 s runs are under ``-m long``.
 Measured on case I, 40 s (T = 0.01 s, delta = 1 mm): kinematic W_k = 5.13e-4,
 W_r = 3.150; qp alpha = 1: W_k = 6.48e-3; alpha = 0: W_r = 3.362; worst axis
 error 1.015 mm (the tube plus the linearisation's second-order term), worst
-|f| = 2.6e-5 m.
+|f| = 1.1e-8 m (2.6e-5 m with the velocity-level row A x = -k_c f).
 """
 
 from __future__ import annotations
@@ -13,6 +13,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from drake_constrained.maths.constraint import ConstraintSpec
 from drake_constrained.maths.indices import evaluate_indices
 from drake_constrained.scenario import load_scenario
 from drake_constrained.simulation import make_path, simulate
@@ -30,9 +31,12 @@ SHORT = 4.0
 DELTA = 0.001
 #: What the linearisation may add to the tube over one step [m] (measured <= 15 um).
 LINEARISATION_ALLOWANCE = 3e-5
-#: Worst |f| of the velocity-level constraint A x = -k_c f at 0.5 rad/s [m]
-#: (measured 2.6e-5 m over 40 s).
-CONSTRAINT_ALLOWANCE = 5e-5
+#: Worst |f| the QP may leave [m]: the issue's bound (measured at most 1.1e-8 m on
+#: every scenario in sims/ over 40 s: experiments/qp_constraint_accuracy.py).
+CONSTRAINT_ALLOWANCE = 1e-6
+#: Worst |f| of the velocity-level row A x = -k_c f at 0.5 rad/s [m] (measured
+#: 2.6e-5 m over 40 s on case I).
+VELOCITY_LEVEL_ALLOWANCE = 5e-5
 
 
 def run(arm, case: str, duration: float, **controller):
@@ -71,16 +75,16 @@ def step(on_path):
     return theta, p_d, p_d_dot, p_d_next
 
 
-def check_step(controller, problem, theta, x, p_d_next, tol=1e-7):
-    """x satisfies (39')-(42) of the controller's QP at theta."""
+def check_step(controller, problem, theta, x, p_d_next, tol=1e-7, constraint_tol=None):
+    """x satisfies (39')-(42) of the controller's QP at theta; the constraint is
+    checked where the step lands, f(theta + T x) [m], not through the QP's model."""
     T = controller.period
     constraint = problem.constraint
     cfg = problem.kinematics.at(theta)
     tube = p_d_next - cfg.p_WE - T * cfg.Jv_WE @ x
     assert np.all(np.abs(tube) <= controller.delta + tol * T)
-    residual = constraint.jacobian(cfg) @ x[: cfg.k] + constraint.gain * (
-        constraint.residual(cfg))
-    assert np.all(np.abs(residual) <= tol)
+    landed = constraint.residual(problem.kinematics.at(theta + T * x))
+    assert np.all(np.abs(landed) <= (tol if constraint_tol is None else constraint_tol))
     lo, hi = controller.speed_box(theta)
     assert np.all(x >= lo - tol) and np.all(x <= hi + tol)
 
@@ -108,9 +112,54 @@ def test_step_improves_the_weighted_index_over_the_kinematic_command(problem, st
         x_kin = kinematic_command(problem, theta, p_d, p_d_dot, controller.K_p)
         ind = evaluate_indices(problem.kinematics.at(theta), problem.constraint)
         g = alpha * ind.grad_w_k + (1 - alpha) * ind.grad_w_r
-        # The kinematic command is feasible here, so the optimum is at least as good.
-        check_step(controller, problem, theta, x_kin, p_d_next, tol=1e-6)
+        # The kinematic command is feasible here (up to its velocity-level drift,
+        # second order in T), so the optimum is at least as good.
+        check_step(controller, problem, theta, x_kin, p_d_next, tol=1e-6,
+                   constraint_tol=1e-5)
         assert g @ x > g @ x_kin + 1e-3 * abs(g @ x_kin)
+
+
+@pytest.mark.parametrize("kind", ["plane", "point", "rcm"])
+def test_step_lands_on_the_constraint_to_third_order(arm, on_path, kind):
+    """From a point 0.2 mm off the constraint (anchor at theta(2 s) moved by 1 mrad)
+    and from rest (a cold guess, so the second-order term is re-linearised), the
+    step lands on it: f(theta + T x), computed by the kinematics, not by the QP's
+    model. The velocity-level row A x = -k_c f misses by about f (1 - k_c T)."""
+    theta, path, t = on_path
+    anchor = theta + 1e-3 * np.array([1.0, -1.0, 1.0, 1.0, 0.0, 0.0, 0.0])
+    problem = ControlProblem.create(arm, ConstraintSpec(kind=kind), anchor)
+    p_d, p_d_dot = path.evaluate(t)
+    p_d_next = path.evaluate(t + 0.01)[0]
+    f0 = problem.constraint.residual(problem.kinematics.at(theta))
+    assert np.abs(f0).max() > 1e-4
+    landed = {}
+    for level in ("position", "velocity"):
+        controller = QpController(problem, 0.01, alpha=0.5, constraint_level=level)
+        result = controller.compute(t, theta, p_d, p_d_dot, p_d_next)
+        assert result.status == StepStatus.OK
+        x = result.theta_dot
+        landed[level] = problem.constraint.residual(problem.kinematics.at(theta + 0.01 * x))
+        if level == "position":
+            assert controller.last_solves >= 2  # the cold guess was corrected
+            check_step(controller, problem, theta, x, p_d_next, constraint_tol=1e-8)
+    assert np.abs(landed["velocity"]).max() > 0.5 * np.abs(f0).max()
+
+
+@pytest.mark.parametrize("case, duration", [("case1", SHORT), ("panda_case1", 1.0),
+                                            ("panda_surgery", 1.0),
+                                            ("panda_surgery_rcm", 1.0)])
+def test_closed_loop_holds_every_holonomic_kind_to_a_micrometre(case, duration):
+    """plane (two arms), point (m = 2) and rcm: |f| <= 1e-6 m at every sample, where
+    the velocity-level row leaves micrometres (measured 1.9e-5, 6.0e-6, 2.4e-6 and
+    3.0e-6 m over 4 s)."""
+    position = simulate(scenario=load_scenario(case, {"controller.kind": "qp",
+                                                      "duration": duration})).summary
+    velocity = simulate(scenario=load_scenario(case, {
+        "controller.kind": "qp", "duration": duration,
+        "controller.qp_constraint": "velocity"})).summary
+    assert position["solver_failures"] == 0
+    assert position["constraint_violation_max"] <= CONSTRAINT_ALLOWANCE
+    assert velocity["constraint_violation_max"] > 10 * position["constraint_violation_max"]
 
 
 def test_feedback_tracking_is_an_equality(problem, step):
@@ -219,6 +268,17 @@ def test_full_horizon_case1(arm):
         check_closed_loop(result)
     assert at_one.summary["W_k"] > 10 * kinematic["W_k"]
     assert at_zero.summary["W_r"] > 1.05 * kinematic["W_r"]
+
+
+@pytest.mark.long
+@pytest.mark.parametrize("case", ["case1", "case2", "panda_case1", "panda_surgery",
+                                  "panda_surgery_rcm"])
+def test_full_horizon_holds_the_constraint_on_every_scenario(case):
+    """Every scenario in sims/ over 40 s (measured at most 1.1e-8 m)."""
+    summary = simulate(scenario=load_scenario(case, {"controller.kind": "qp",
+                                                     "duration": 40.0})).summary
+    assert summary["solver_failures"] == 0
+    assert summary["constraint_violation_max"] <= CONSTRAINT_ALLOWANCE
 
 
 @pytest.mark.long

@@ -5,7 +5,7 @@ g = alpha grad w_k + (1 - alpha) grad w_r [m^3/rad] at theta(t), the QP is
 
     minimise    -s T g . x + rho |x|^2                                    (38')
     subject to  p_d(t+T) - p_e - delta <= T Jv_WE x <= p_d(t+T) - p_e + delta (39')
-                A x[:k] = -k_c f            (= 0 for the ``body`` kind)    (40')
+                f + T A x[:k] + (T^2/2) x' F x = 0   (holonomic kinds)    (40')
                 q_lower <= theta + T x <= q_upper                          (41)
                 |x_i| <= min(velocity_bound, v_max_i)                      (42)
 
@@ -13,9 +13,25 @@ s = ``objective_scale`` (a common factor: no optimum moves, but the solver sees
 the ~1e-4 m^3 differences of w_k), rho = ``regularization`` [in the scaled
 objective's units per (rad/s)^2]. T g . x is the first-order change of the
 weighted index over the step, so (38') is eq. 38 linearised; (39') is eq. 39 with
-p_e(theta + T x) ~ p_e + T Jv_WE x; (40') is the velocity form of eq. 40 with the
-drift feedback k_c = ``constraint.gain`` [1/s] (the SQP's position-level
-f(theta~) = 0 is this with k_c = 1/T). See ``docs/qp_and_diffik.md``.
+p_e(theta + T x) ~ p_e + T Jv_WE x. See ``docs/qp_and_diffik.md``.
+
+The constraint (40'). For the holonomic kinds (``plane``, ``point``, ``rcm``) it is
+the SQP's position-level f(theta~) = 0 to second order: f, A = df/dtheta and
+F_i = d^2 f_i / dtheta^2 (k x k, :meth:`Constraint.jacobian_derivative`) at
+theta(t). The quadratic term is made linear by Newton's step about a guess x^
+(first the previous command):
+
+    (A + T x^' F) x = -f / T + (T/2) x^' F x^
+
+(the row divided by T, in m/s like the tube rows). After a solve the row is
+linearised again at the new x while the second-order model's residual
+|f + T A x + (T^2/2) x' F x| exceeds :data:`SECOND_ORDER_TOLERANCE`, at most
+:data:`MAX_RELINEARISATIONS` times (warm-started, usually none or one). What is
+left is the model's third-order error, ~ T^3 |x|^3 |f'''| / 6 ~ 1e-8 m per step,
+and it is not carried over: the next step starts from the actual f. For ``body``
+(no residual) the row is A x = 0 at theta(t). ``constraint_level="velocity"``
+keeps the earlier law A x = -k_c f, k_c = ``constraint.gain`` [1/s] (the
+position form is its k_c = 1/T with the second-order term).
 
 Regularisation. rho = 1e-4 by default. The linear objective alone is flat in
 every direction g misses (theta7 moves nothing; at alpha = 1 only theta3 moves
@@ -118,6 +134,20 @@ OSQP_OPTIONS = {
 #: defaults (1e-8) are already tight, set here so that they are visible.
 CLARABEL_OPTIONS = {"tol_gap_abs": 1e-8, "tol_gap_rel": 1e-8, "tol_feas": 1e-8}
 
+#: Residual [m] of the second-order constraint model above which the row is
+#: linearised again at the new solution (the tolerance is 1e-3 of the 1e-6 m the
+#: constraint is held to), and how many times at most.
+SECOND_ORDER_TOLERANCE = 1e-8
+MAX_RELINEARISATIONS = 3
+
+
+class ConstraintLevel(str, enum.Enum):
+    """How the QP holds a holonomic constraint: f(theta~) = 0 to second order, or
+    the velocity law A x = -k_c f (module docstring)."""
+
+    POSITION = "position"
+    VELOCITY = "velocity"
+
 
 class Tracking(str, enum.Enum):
     """How the QP tracks p_d: the paper's tube (39') or the feedback equality."""
@@ -152,6 +182,7 @@ class QpController(ControllerSystem):
         regularization: rho, the weight of |theta_dot|^2 (module docstring).
         qp_solver: ``osqp`` or ``clarabel``.
         tracking: ``tube`` (default) or ``feedback`` (module docstring).
+        constraint_level: ``position`` (default) or ``velocity`` (module docstring).
     """
 
     def __init__(self, problem: ControlProblem, period: float, *,
@@ -159,7 +190,8 @@ class QpController(ControllerSystem):
                  velocity_bound: float = 0.5, K_p=PAPER_KP, kink_branch: int = 1,
                  objective_scale: float = 1000.0, normalize_indices: bool = False,
                  regularization: float = 1e-4, qp_solver: str = "osqp",
-                 tracking: str = "tube", name: str = "qp_controller"):
+                 tracking: str = "tube", constraint_level: str = "position",
+                 name: str = "qp_controller"):
         super().__init__(problem, period, name)
         if not 0.0 <= alpha <= 1.0:
             raise ValidationError("alpha", alpha, "a weight in [0, 1]")
@@ -172,6 +204,11 @@ class QpController(ControllerSystem):
         except ValueError as error:
             raise ValidationError("tracking", tracking, "'tube' or 'feedback'"
                                   ) from error
+        try:
+            self.constraint_level = ConstraintLevel(constraint_level)
+        except ValueError as error:
+            raise ValidationError("constraint_level", constraint_level,
+                                  "'position' or 'velocity'") from error
         arm = problem.arm
         n, k, m = arm.n, arm.k, problem.constraint.m
         self.alpha = float(alpha)
@@ -201,6 +238,8 @@ class QpController(ControllerSystem):
                 np.zeros((3, n)), np.zeros(3), x).evaluator()
         self._constraint = prog.AddLinearEqualityConstraint(
             np.zeros((m, k)), np.zeros(m), x[:k]).evaluator()
+        # Solves of the last step (1 + re-linearisations), for benchmarks and tests.
+        self.last_solves = 0
         self._box = prog.AddBoundingBoxConstraint(-self.speed_limit, self.speed_limit,
                                                   x).evaluator()
         self._prog = prog
@@ -231,7 +270,7 @@ class QpController(ControllerSystem):
         problem = self.problem
         constraint = problem.constraint
         cfg = problem.kinematics.at(theta)
-        T = self.period
+        T, k = self.period, problem.arm.k
         lo, hi = self.speed_box(cfg.q)
         if np.any(lo > hi):
             return self._fall_back(theta, p_d, p_d_dot, lo, hi, EMPTY_BOX_CODE)
@@ -249,11 +288,40 @@ class QpController(ControllerSystem):
         else:
             self._tracking.UpdateCoefficients(
                 cfg.Jv_WE, task_velocity(self.K_p, p_d, cfg.p_WE, p_d_dot))
-        self._constraint.UpdateCoefficients(
-            constraint.jacobian(cfg), -constraint.gain * constraint.residual(cfg))
         self._box.set_bounds(lo, hi)
+        A = constraint.jacobian(cfg)
+        f = constraint.residual(cfg)
+        guess = previous
+        if not constraint.holonomic or self.constraint_level is ConstraintLevel.VELOCITY:
+            self._constraint.UpdateCoefficients(A, -constraint.gain * f)
+            self.last_solves = 1
+            return self._solve(theta, p_d, p_d_dot, lo, hi, guess)
+        dA = constraint.jacobian_derivative(cfg)[:, :, :k]  # (m, k, k): F_i[j, l]
+        F = 0.5 * (dA + dA.transpose(0, 2, 1))  # symmetric, as a Hessian is
+        x_hat = (np.zeros(self.problem.arm.n) if guess is None
+                 else np.clip(guess, lo, hi))
+        # The row holds the second-order term at the guess x^ (A itself never
+        # changes, so the LP-like solution moves continuously with the guess).
+        self.last_solves, retried = 0, False
+        while True:
+            xk = x_hat[:k]
+            self._constraint.UpdateCoefficients(A, -f / T - 0.5 * T * ((F @ xk) @ xk))
+            step = self._solve(theta, p_d, p_d_dot, lo, hi, x_hat)
+            self.last_solves += 1
+            retried = retried or step.status is StepStatus.RETRIED
+            x_hat = step.theta_dot
+            xk = x_hat[:k]
+            model = f + T * (A @ xk) + 0.5 * T * T * ((F @ xk) @ xk)  # [m]
+            if (step.status is StepStatus.FALLBACK
+                    or np.max(np.abs(model)) <= SECOND_ORDER_TOLERANCE
+                    or self.last_solves > MAX_RELINEARISATIONS):
+                if retried and step.status is StepStatus.OK:
+                    step = step._replace(status=StepStatus.RETRIED)
+                return step
 
-        result = self._solver.Solve(self._prog, previous, self._options)
+    def _solve(self, theta, p_d, p_d_dot, lo, hi, guess) -> StepResult:
+        """One solve of the program as it stands, with the retry and the fallback."""
+        result = self._solver.Solve(self._prog, guess, self._options)
         if self.qp_solver == "osqp":
             code = int(result.get_solver_details().status_val)
             ok = result.is_success() and code == OSQP_SOLVED
@@ -286,4 +354,5 @@ class QpController(ControllerSystem):
                    objective_scale=settings.objective_scale,
                    normalize_indices=settings.normalize_indices,
                    regularization=settings.regularization,
-                   qp_solver=settings.qp_solver, tracking=settings.qp_tracking)
+                   qp_solver=settings.qp_solver, tracking=settings.qp_tracking,
+                   constraint_level=settings.qp_constraint)
