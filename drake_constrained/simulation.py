@@ -30,6 +30,7 @@ from drake_constrained.maths.robot import Arm, load_arm
 from drake_constrained.scenario import Scenario, from_dict, to_dict
 from drake_constrained.systems.controllers import (
     ControlProblem,
+    controller_class,
     make_controller,
 )
 from drake_constrained.systems.controllers.base import StepStatus
@@ -118,7 +119,10 @@ class SimulationResult:
     Arrays: ``t`` (N+1,) [s]; ``theta`` (N+1, n) [rad]; ``p_d``, ``p_e`` (N+1, 3)
     [m, W]; ``w_k``, ``w_r`` (N+1,) [m^3]; ``f`` (N+1, m) [m];
     ``theta_dot_d`` (N, n) [rad/s]; ``status`` (N, 3) [status, solver code,
-    solve time s]; ``velocity_residual`` (N, m): A(theta_n) theta_dot_d[n][:k] [m/s].
+    solve time s]; ``velocity_residual`` (N, m): A(theta_n) theta_dot_d[n][:k] [m/s];
+    for the ``body`` kind also ``velocity_residual_predicted`` (N, m):
+    A(theta_n + T theta_dot_d[n]) theta_dot_d[n][:k] [m/s], at the configuration the
+    step is predicted to reach (what the SQP holds, eq. 40), else ``None``.
     """
 
     scenario: Scenario
@@ -134,11 +138,13 @@ class SimulationResult:
     velocity_residual: np.ndarray
     wall_time_s: float
     summary: dict = field(default_factory=dict)
+    velocity_residual_predicted: np.ndarray | None = None
 
     def arrays(self) -> dict[str, np.ndarray]:
         names = ("t", "theta", "p_d", "p_e", "w_k", "w_r", "f", "theta_dot_d", "status",
-                 "velocity_residual")
-        return {name: getattr(self, name) for name in names}
+                 "velocity_residual", "velocity_residual_predicted")
+        return {name: getattr(self, name) for name in names
+                if getattr(self, name) is not None}
 
 
 def simulate(*, scenario: Scenario, arm: Arm | None = None,
@@ -200,11 +206,18 @@ def _collect(scenario: Scenario, problem: ControlProblem, logs, N: int, wall: fl
         constraint.jacobian(problem.kinematics.at(q)) @ qd[:k]
         for q, qd in zip(theta[:-1], theta_dot_d, strict=True)
     ]).reshape(len(theta_dot_d), constraint.m)
+    predicted = None
+    if not constraint.holonomic:
+        T = scenario.period
+        predicted = np.array([
+            constraint.jacobian(problem.kinematics.at(q + T * qd)) @ qd[:k]
+            for q, qd in zip(theta[:-1], theta_dot_d, strict=True)
+        ]).reshape(len(theta_dot_d), constraint.m)
     result = SimulationResult(
         scenario=scenario, t=t, theta=theta, p_d=logs["p_d"].data().T[: N + 1],
         p_e=metrics[:, :3], w_k=metrics[:, 3], w_r=metrics[:, 4], f=metrics[:, 5:],
         theta_dot_d=theta_dot_d, status=status, velocity_residual=velocity_residual,
-        wall_time_s=wall)
+        wall_time_s=wall, velocity_residual_predicted=predicted)
     result.summary = summarize(result, problem.arm)
     return result
 
@@ -215,9 +228,11 @@ def summarize(r: SimulationResult, arm: Arm) -> dict:
     after_1s = error[r.t >= 1.0 - 1e-9]
     scenario = r.scenario
     holonomic = scenario.constraint.kind.value != "body"
-    violation = r.f if holonomic else r.velocity_residual
+    body = {} if holonomic else _body_residuals(r)
+    violation = r.f if holonomic else body.pop("_enforced")
     failed = np.flatnonzero(r.status[:, 0] == StepStatus.FALLBACK)
     retried = int(np.count_nonzero(r.status[:, 0] == StepStatus.RETRIED))
+    inaccurate = np.flatnonzero(r.status[:, 0] == StepStatus.INACCURATE)
     solve_ms = 1e3 * r.status[:, 2]
     below = r.theta < arm.q_lower - 1e-9
     above = r.theta > arm.q_upper + 1e-9
@@ -232,10 +247,15 @@ def summarize(r: SimulationResult, arm: Arm) -> dict:
         "tracking_error_max_after_1s_m": float(after_1s.max()) if after_1s.size else 0.0,
         "tracking_error_max_axis_m": float(np.abs(r.p_d - r.p_e).max()),
         "constraint_violation_max": float(np.abs(violation).max()),
-        "constraint_violation_kind": "position [m]" if holonomic else "velocity [m/s]",
+        "constraint_violation_kind": ("position [m]" if holonomic
+                                      else body.pop("_kind")),
+        **body,
         "steps": int(len(r.status)),
         "solver_failures": int(failed.size),
         "retried_steps": retried,
+        # Accepted steps whose solver could not reach the requested accuracy
+        # (SNOPT info 3); not failures, not degraded.
+        "inaccurate_steps": int(inaccurate.size),
         "failed_steps": [
             {"step": int(i), "t": float(r.t[i]), "solver_code": int(r.status[i, 1])}
             for i in failed[:200]
@@ -254,6 +274,29 @@ def summarize(r: SimulationResult, arm: Arm) -> dict:
         "w_r_mean": float(np.mean(r.w_r)),
         "theta_final": r.theta[-1].tolist(),
         "settings": to_dict(scenario),
+    }
+
+
+#: ``constraint_violation_kind`` of the body kind, by where the controller holds it.
+BODY_VIOLATION_KINDS = {
+    "theta_n": "velocity A(theta_n) theta_dot_d [m/s]",
+    "predicted": "velocity A(theta_n + T theta_dot_d) theta_dot_d [m/s] (eq. 40)",
+}
+
+
+def _body_residuals(r: SimulationResult) -> dict:
+    """The body kind's two velocity residuals [m/s], and which one the run's
+    controller enforces (``ControllerSystem.body_constraint_at``)."""
+    at = controller_class(r.scenario.controller.kind).body_constraint_at
+    start = r.velocity_residual
+    predicted = (r.velocity_residual_predicted if r.velocity_residual_predicted
+                 is not None else start)
+    return {
+        "_enforced": predicted if at == "predicted" else start,
+        "_kind": BODY_VIOLATION_KINDS[at],
+        "constraint_enforced_at": at,
+        "body_residual_at_theta_n_max": float(np.abs(start).max()),
+        "body_residual_at_predicted_max": float(np.abs(predicted).max()),
     }
 
 

@@ -62,7 +62,7 @@ def test_command_meets_the_constraint_and_the_task_exactly(arm, q0):
 def test_body_kind_keeps_the_velocity_residual_zero(arm):
     result = run(arm, duration=5.0, **{"constraint.kind": "body"})
     s = result.summary
-    assert s["constraint_violation_kind"] == "velocity [m/s]"
+    assert s["constraint_violation_kind"] == "velocity A(theta_n) theta_dot_d [m/s]"
     assert s["constraint_violation_max"] < 1e-12
     assert s["tracking_error_max_after_1s_m"] < 1e-3
 

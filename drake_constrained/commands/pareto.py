@@ -9,7 +9,9 @@ baselines), in parallel (:mod:`~drake_constrained.studies.sweep`), then writes t
   (verified by checksum; damaged ones are recomputed), and several processes
   running it on one ``--out`` (one machine or several) split the runs;
 - ``pareto.json``: the alpha runs flagged non-dominated, the kinematic points
-  flagged dominated, the counts and the settings (:func:`.front.pareto_summary`);
+  flagged dominated, every run flagged ``degraded`` or not (``--exclude-degraded``
+  leaves degraded runs out of the front), the counts and the settings
+  (:func:`.front.pareto_summary`);
 - ``pareto.png``: the paper's Figure 8 / 10;
 - ``comparison.json``, ``comparison.md``: one row per method (:func:`.front.comparison_rows`).
 
@@ -96,6 +98,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="comma-separated of sqp, qp, kinematic, diffik, "
                              "diffik-constrained and importable package.module:Class "
                              "controllers (default sqp,kinematic: the paper's figure)")
+    parser.add_argument("--exclude-degraded", action="store_true",
+                        help="leave runs that used the fallback at some steps out of "
+                             "the front and of every dominance (they are still "
+                             "listed, marked degraded)")
     add_execution_arguments(parser)
     parser.add_argument("--out", type=Path, required=True, metavar="DIR",
                         help="output folder (created if missing; reused to resume)")
@@ -118,7 +124,8 @@ def run(args) -> int:
                         quiet=args.quiet, description=base.name,
                         stale_after=args.claim_timeout)
     settings = study_settings(base, alphas, args.methods)
-    files = write_study(args.out, runs, outcome.records, settings, base.name)
+    files = write_study(args.out, runs, outcome.records, settings, base.name,
+                        exclude_degraded=args.exclude_degraded)
     shared = f", {outcome.shared} by other processes" if outcome.shared else ""
     print(f"{base.name}: {outcome.computed} runs computed, {outcome.reused} reused{shared}, "
           f"{outcome.wall_time_s:.1f} s")

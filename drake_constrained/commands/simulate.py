@@ -87,7 +87,8 @@ def run(args) -> int:
           f"W_r = {s['W_r']:.4f} m^3 s, tracking error max "
           f"{1e3 * s['tracking_error_max_m']:.3f} mm, constraint violation max "
           f"{s['constraint_violation_max']:.2e} ({s['constraint_violation_kind']}), "
-          f"{s['solver_failures']} failed steps of {s['steps']}")
+          f"{s['solver_failures']} failed steps of {s['steps']}"
+          + (f", {s['inaccurate_steps']} inaccurate" if s.get("inaccurate_steps") else ""))
     print(f"wrote {written['summary'].parent}")
     if live:
         _wait_for_viewer(view.meshcat.web_url(), args.meshcat_wait)

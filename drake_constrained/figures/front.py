@@ -4,7 +4,8 @@ SQP alpha runs: non-dominated red, dominated blue, with the alpha of the front
 points written beside them (those not crowding a label already drawn);
 kinematic control (Table 2) green; the QP alpha runs (orange triangles, filled on
 their own front), the diffik baselines (purple and brown) and users' controllers
-(swept: down triangles, filled on their own front; run once: crosses) when present.
+(swept: down triangles, filled on their own front; run once: crosses) when present;
+a black x over every degraded run (the fallback replaced some of its steps).
 Matplotlib's object API on the Agg canvas (no pyplot).
 """
 
@@ -112,6 +113,15 @@ def plot_front(summary: dict, path: Path | str, title: str = "") -> Path:
         style = _BASELINE_STYLE.get(entry["method"], {"color": "gray", "marker": "x",
                                                       "label": entry["method"]})
         ax.scatter([entry["W_k"]], [entry["W_r"]], s=50, zorder=4, **style)
+    every = [e for key in ("runs", "qp", "kinematic", "baselines")
+             for e in summary.get(key, [])]
+    every += [e for swept in summary.get("swept", {}).values() for e in swept["runs"]]
+    degraded = [e for e in every if e.get("degraded") and e["W_k"] is not None]
+    if degraded:
+        left_out = ", left out of the front" if summary.get("exclude_degraded") else ""
+        ax.scatter([e["W_k"] for e in degraded], [e["W_r"] for e in degraded], s=70,
+                   marker="x", color="black", linewidths=1.2, zorder=7,
+                   label=f"degraded: fallback at some steps ({len(degraded)}{left_out})")
     ax.set_xlabel(r"$W_k$ [m$^3$ s]")
     ax.set_ylabel(r"$W_r$ [m$^3$ s]")
     ax.ticklabel_format(axis="both", style="sci", scilimits=(-3, 3), useMathText=True)
@@ -119,6 +129,9 @@ def plot_front(summary: dict, path: Path | str, title: str = "") -> Path:
     ax.legend(fontsize=8, loc="best")
     counts = (f"{summary.get('n_non_dominated', 0)} non-dominated, "
               f"{summary.get('n_dominated', 0)} dominated of {len(runs)} alpha runs")
+    if degraded:
+        counts += (f"; {len(degraded)} degraded (x)"
+                   + (", excluded" if summary.get("exclude_degraded") else ""))
     ax.set_title((title + "\n" if title else "") + counts, fontsize=10)
     fig.tight_layout()
     return save_figure(fig, path, dpi=150)

@@ -21,7 +21,16 @@ def _title(result) -> str:
         "sqp": f"alpha={c.alpha:g}, delta={1e3 * c.delta:g} mm",
         "qp": f"alpha={c.alpha:g}, delta={1e3 * c.delta:g} mm",
     }.get(c.kind, "")
-    return f"{s.name}: {c.kind} {detail} ({s.internal_loop.kind} loop)"
+    return f"{s.name}: {c.kind} {detail} ({s.internal_loop.kind} loop){_status_note(result)}"
+
+
+def _status_note(result) -> str:
+    """The steps that were not plain solves, e.g. "; steps: 3 fallback, 2 inaccurate"."""
+    summary = result.summary or {}
+    parts = [f"{summary[key]} {label}" for key, label in (
+        ("solver_failures", "fallback"), ("inaccurate_steps", "inaccurate"),
+        ("retried_steps", "retried")) if summary.get(key)]
+    return f"\nsteps: {', '.join(parts)} of {summary.get('steps', '?')}" if parts else ""
 
 
 def path_3d(result, ax=None):

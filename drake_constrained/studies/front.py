@@ -34,7 +34,7 @@ import numpy as np
 from drake_constrained.errors import ValidationError
 from drake_constrained.scenario import Scenario, to_dict
 from drake_constrained.studies.dominance import dominated_by, non_dominated
-from drake_constrained.studies.sweep import STATUS_FAILED, Run, make_run
+from drake_constrained.studies.sweep import STATUS_DEGRADED, STATUS_FAILED, Run, make_run
 from drake_constrained.systems.controllers import controller_class, is_plugin
 from drake_constrained.systems.controllers.kinematic import TABLE2_GAINS
 
@@ -57,6 +57,7 @@ COMPARISON_FIELDS = {
     "solve_time_ms_median": "ms per control step",
     "solve_time_ms_p95": "ms per control step",
     "solver_failures": "failed control steps",
+    "inaccurate_steps": "accepted steps the solver flagged inaccurate (SNOPT info 3)",
 }
 
 #: How the row "over all alphas" combines the runs' values, per field.
@@ -69,6 +70,7 @@ _AGGREGATE = {
     "solve_time_ms_median": np.median,
     "solve_time_ms_p95": np.max,
     "solver_failures": np.sum,
+    "inaccurate_steps": np.sum,
 }
 
 
@@ -128,108 +130,148 @@ def study_runs(base: Scenario, alphas: Sequence[float], methods: Sequence[str]
     return runs
 
 
-def _point(record: dict | None) -> tuple[float, float]:
-    """(W_k, W_r) of a record, NaN for a failed or missing run."""
+def _point(record: dict | None, exclude_degraded: bool = False) -> tuple[float, float]:
+    """(W_k, W_r) of a record, NaN for a failed or missing run (and for a degraded
+    one when ``exclude_degraded``: it then takes no part in any dominance)."""
     if record is None or record.get("status") == STATUS_FAILED or not record.get("summary"):
+        return (float("nan"), float("nan"))
+    if exclude_degraded and _degraded(record):
         return (float("nan"), float("nan"))
     summary = record["summary"]
     return (float(summary["W_k"]), float(summary["W_r"]))
+
+
+def _degraded(record: dict | None) -> bool:
+    """Whether the run used the fallback at some step (or left its limits):
+    its point is not the method's own result everywhere."""
+    return bool(record and (record.get("status") == STATUS_DEGRADED
+                            or (record.get("summary") or {}).get("degraded")))
 
 
 def _status(record: dict | None) -> str:
     return "missing" if record is None else record["status"]
 
 
+def _values(record: dict | None) -> tuple[float | None, float | None]:
+    """(W_k, W_r) as reported (None for a failed run), degraded or not."""
+    W_k, W_r = _point(record)
+    return _finite_or_none(W_k), _finite_or_none(W_r)
+
+
 def _finite_or_none(value: float) -> float | None:
     return float(value) if np.isfinite(value) else None
 
 
-def _alpha_entries(runs: Sequence[Run], records: dict[str, dict], method: str
-                   ) -> list[dict]:
+def _alpha_entries(runs: Sequence[Run], records: dict[str, dict], method: str,
+                   exclude_degraded: bool = False) -> list[dict]:
     chosen = [r for r in runs if r.label["method"] == method]
-    points = np.array([_point(records.get(r.id)) for r in chosen]).reshape(-1, 2)
+    points = np.array([_point(records.get(r.id), exclude_degraded)
+                       for r in chosen]).reshape(-1, 2)
     front = non_dominated(points)
     entries = []
-    for run, (W_k, W_r), on_front in zip(chosen, points, front, strict=True):
+    for run, on_front in zip(chosen, front, strict=True):
         record = records.get(run.id)
+        W_k, W_r = _values(record)
         entries.append({
-            "alpha": run.label["alpha"], "W_k": _finite_or_none(W_k),
-            "W_r": _finite_or_none(W_r), "non_dominated": bool(on_front),
+            "alpha": run.label["alpha"], "W_k": W_k, "W_r": W_r,
+            "non_dominated": bool(on_front), "degraded": _degraded(record),
             "status": _status(record), "id": run.id,
             "error": record.get("error") if record else None,
         })
     return entries
 
 
-def _counts(entries: list[dict]) -> dict:
+def _counts(entries: list[dict], exclude_degraded: bool = False) -> dict:
     ok = [e for e in entries if e["W_k"] is not None]
     front = [e["alpha"] for e in entries if e["non_dominated"]]
+    degraded = [e for e in ok if e["degraded"]]
+    excluded = len(degraded) if exclude_degraded else 0
     return {
         "n_non_dominated": len(front),
-        "n_dominated": len(ok) - len(front),
+        "n_dominated": len(ok) - len(front) - excluded,
         "n_failed": len(entries) - len(ok),
+        "n_degraded": len(degraded),
+        "n_excluded_degraded": excluded,
         "front_alphas": front,
         "front_alpha_range": [min(front), max(front)] if front else None,
     }
 
 
-def pareto_summary(runs: Sequence[Run], records: dict[str, dict], settings: dict) -> dict:
+def pareto_summary(runs: Sequence[Run], records: dict[str, dict], settings: dict,
+                   exclude_degraded: bool = False) -> dict:
     """The content of ``pareto.json`` (see the module docstring).
 
     ``runs``/``n_*`` refer to the SQP alpha runs; ``kinematic`` and ``baselines``
     are flagged ``dominated`` against those runs (users' controllers run once are
     baselines too); ``qp`` holds the QP alpha runs with their own front and
     ``dominated_by_sqp``, and ``swept`` the same for each user's swept controller.
+    Every entry says whether its run is ``degraded`` (the fallback replaced some
+    steps). With ``exclude_degraded`` such runs keep their values but take no part
+    in any dominance: never on a front, dominating nothing, ``dominated`` None.
     """
-    sqp = _alpha_entries(runs, records, "sqp")
-    sqp_points = np.array([_point(records.get(e["id"])) for e in sqp]).reshape(-1, 2)
+    sqp = _alpha_entries(runs, records, "sqp", exclude_degraded)
+    sqp_points = np.array([_point(records.get(e["id"]), exclude_degraded)
+                           for e in sqp]).reshape(-1, 2)
 
     def against_sqp(points: np.ndarray) -> list[bool | None]:
         if not sqp or points.size == 0:
             return [None] * len(points)
         return [bool(d) for d in dominated_by(points, sqp_points)]
 
+    def entry_dominance(point, dominated):
+        return dominated if np.isfinite(point[0]) else None
+
     kinematic = []
     chosen = [r for r in runs if r.label["method"] == "kinematic"]
-    points = np.array([_point(records.get(r.id)) for r in chosen]).reshape(-1, 2)
-    for run, (W_k, W_r), dominated in zip(chosen, points, against_sqp(points), strict=True):
+    points = np.array([_point(records.get(r.id), exclude_degraded)
+                       for r in chosen]).reshape(-1, 2)
+    for run, point, dominated in zip(chosen, points, against_sqp(points), strict=True):
+        record = records.get(run.id)
+        W_k, W_r = _values(record)
         kinematic.append({
             "experiment": run.label["experiment"], "K_k": run.label["K_k"],
-            "K_r": run.label["K_r"], "W_k": _finite_or_none(W_k),
-            "W_r": _finite_or_none(W_r),
-            "dominated": dominated if np.isfinite(W_k) else None,
-            "status": _status(records.get(run.id)), "id": run.id,
+            "K_r": run.label["K_r"], "W_k": W_k, "W_r": W_r,
+            "dominated": entry_dominance(point, dominated),
+            "degraded": _degraded(record),
+            "status": _status(record), "id": run.id,
         })
-    qp = _alpha_entries(runs, records, "qp")
-    qp_points = np.array([_point(records.get(e["id"])) for e in qp]).reshape(-1, 2)
-    for entry, dominated in zip(qp, against_sqp(qp_points), strict=True):
-        entry["dominated_by_sqp"] = dominated if entry["W_k"] is not None else None
+    qp = _alpha_entries(runs, records, "qp", exclude_degraded)
+    qp_points = np.array([_point(records.get(e["id"]), exclude_degraded)
+                          for e in qp]).reshape(-1, 2)
+    for entry, point, dominated in zip(qp, qp_points, against_sqp(qp_points),
+                                       strict=True):
+        entry["dominated_by_sqp"] = entry_dominance(point, dominated)
     swept = {}
     for method in dict.fromkeys(r.label["method"] for r in runs):
         if is_plugin(method) and is_swept(method):
-            entries = _alpha_entries(runs, records, method)
-            points = np.array([_point(records.get(e["id"])) for e in entries]).reshape(-1, 2)
-            for entry, dominated in zip(entries, against_sqp(points), strict=True):
-                entry["dominated_by_sqp"] = dominated if entry["W_k"] is not None else None
-            swept[method] = {"runs": entries, **_counts(entries)}
+            entries = _alpha_entries(runs, records, method, exclude_degraded)
+            points = np.array([_point(records.get(e["id"]), exclude_degraded)
+                               for e in entries]).reshape(-1, 2)
+            for entry, point, dominated in zip(entries, points, against_sqp(points),
+                                               strict=True):
+                entry["dominated_by_sqp"] = entry_dominance(point, dominated)
+            swept[method] = {"runs": entries, **_counts(entries, exclude_degraded)}
     baselines = []
     chosen = [r for r in runs if r.label["method"] in ("diffik", "diffik-constrained")
               or (is_plugin(r.label["method"]) and not is_swept(r.label["method"]))]
-    points = np.array([_point(records.get(r.id)) for r in chosen]).reshape(-1, 2)
-    for run, (W_k, W_r), dominated in zip(chosen, points, against_sqp(points), strict=True):
+    points = np.array([_point(records.get(r.id), exclude_degraded)
+                       for r in chosen]).reshape(-1, 2)
+    for run, point, dominated in zip(chosen, points, against_sqp(points), strict=True):
         record = records.get(run.id)
+        W_k, W_r = _values(record)
         baselines.append({
-            "method": run.label["method"], "W_k": _finite_or_none(W_k),
-            "W_r": _finite_or_none(W_r),
-            "dominated": dominated if np.isfinite(W_k) else None,
+            "method": run.label["method"], "W_k": W_k, "W_r": W_r,
+            "dominated": entry_dominance(point, dominated),
+            "degraded": _degraded(record),
             "status": _status(record), "id": run.id,
             "error": record.get("error") if record else None,
         })
-    summary = {"runs": sqp, "kinematic": kinematic, **_counts(sqp)}
+    summary = {"runs": sqp, "kinematic": kinematic, **_counts(sqp, exclude_degraded)}
+    summary["exclude_degraded"] = bool(exclude_degraded)
     summary["n_kinematic_dominated"] = sum(1 for e in kinematic if e["dominated"])
     if qp:
         summary["qp"] = qp
-        summary["qp_counts"] = _counts(qp)
+        summary["qp_counts"] = _counts(qp, exclude_degraded)
     if baselines:
         summary["baselines"] = baselines
     if swept:
@@ -328,13 +370,15 @@ class StudyFiles(NamedTuple):
     paths: list[Path]
 
 
-def write_study(out: Path, runs, records: dict, settings: dict, title: str) -> StudyFiles:
-    """Write pareto.json, pareto.png, comparison.json and comparison.md to ``out``."""
+def write_study(out: Path, runs, records: dict, settings: dict, title: str,
+                exclude_degraded: bool = False) -> StudyFiles:
+    """Write pareto.json, pareto.png, comparison.json and comparison.md to ``out``
+    (``exclude_degraded``: see :func:`pareto_summary`)."""
     from drake_constrained.figures.front import plot_front
     from drake_constrained.results import write_json
 
     out.mkdir(parents=True, exist_ok=True)
-    summary = pareto_summary(runs, records, settings)
+    summary = pareto_summary(runs, records, settings, exclude_degraded)
     rows = comparison_rows(runs, records)
     pairs = paired_by_alpha(runs, records)
     paths = [write_json(out / "pareto.json", summary),
@@ -345,6 +389,14 @@ def write_study(out: Path, runs, records: dict, settings: dict, title: str) -> S
     return StudyFiles(summary, rows, paths)
 
 
+def _steps_cell(row: dict) -> str:
+    """Failed steps, and the accepted inaccurate ones (SNOPT info 3) when any."""
+    cell = _fmt(row["solver_failures"], 1, ".0f")
+    if row.get("inaccurate_steps"):
+        cell += f" (+{row['inaccurate_steps']:.0f} inaccurate)"
+    return cell
+
+
 def _fmt(value, scale: float = 1.0, spec: str = ".3f") -> str:
     return "—" if value is None else format(value * scale, spec)
 
@@ -353,22 +405,28 @@ def comparison_markdown(rows: list[dict], title: str, pairs: list[dict] = ()) ->
     """``comparison.md``: the rows as a Markdown table, then SQP and QP at equal alpha."""
     lines = [f"# Comparison of methods: {title}", "",
              "W in m^3 s; tracking error |p_d - p_e| in mm; constraint violation max "
-             "|f| in mm (plane/point kinds) or m/s (body); solve time per control step "
+             "|f| in mm (plane/point/rcm kinds) or, for body, m/s of A x at the "
+             "configuration the controller holds it (theta_n, or the predicted "
+             "theta~ = theta_n + T x of the SQP's eq. 40); solve time per control step "
              "in ms. Rows over all alphas: median of W_k, W_r, RMS error and median "
              "solve time; maximum of the maxima and of p95; sum of failed steps.", "",
              "| method | variant | W_k | W_r | error max | error RMS | violation max | "
              "solve median | solve p95 | failed steps | failed runs |",
              "|---|---|---|---|---|---|---|---|---|---|---|"]
     for row in rows:
-        body = row.get("constraint_violation_kind") == "velocity [m/s]"
+        kind = row.get("constraint_violation_kind") or ""
+        body = kind.startswith("velocity")
         violation = _fmt(row["constraint_violation_max"], 1.0 if body else 1e3, ".2e")
+        if body and row["constraint_violation_max"] is not None:
+            # Which residual: at theta_n, or at the predicted theta_n + T theta_dot.
+            violation += " at theta~" if "eq. 40" in kind else " at theta_n"
         lines.append(
             f"| {row['method']} | {row['variant']} | {_fmt(row['W_k'], 1, '.4e')} | "
             f"{_fmt(row['W_r'], 1, '.4f')} | {_fmt(row['tracking_error_max_m'], 1e3)} | "
             f"{_fmt(row['tracking_error_rms_m'], 1e3)} | {violation} | "
             f"{_fmt(row['solve_time_ms_median'], 1, '.2f')} | "
             f"{_fmt(row['solve_time_ms_p95'], 1, '.2f')} | "
-            f"{_fmt(row['solver_failures'], 1, '.0f')} | {row['runs_failed']}/{row['runs']} |")
+            f"{_steps_cell(row)} | {row['runs_failed']}/{row['runs']} |")
     if pairs:
         lines += ["", "## SQP and QP at equal alpha (the same run of the sweep)", "",
                   "| alpha | SQP W_k | QP W_k | QP/SQP - 1 | SQP W_r | QP W_r | QP/SQP - 1 | "
@@ -401,6 +459,9 @@ def describe(summary: dict) -> str:
     span = summary.get("front_alpha_range")
     span_text = f", front alpha in [{span[0]:g}, {span[1]:g}]" if span else ""
     failed = f", {summary['n_failed']} failed" if summary.get("n_failed") else ""
+    if summary.get("n_degraded"):
+        left_out = " (left out of the front)" if summary.get("exclude_degraded") else ""
+        failed += f", {summary['n_degraded']} degraded{left_out}"
     return (f"{summary['n_non_dominated']} non-dominated, {summary['n_dominated']} "
             f"dominated of {len(summary['runs'])} SQP alpha runs{failed}{span_text}; "
             f"kinematic control dominated: {dominated} of {len(kinematic)}")

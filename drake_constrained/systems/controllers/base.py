@@ -57,6 +57,9 @@ class StepStatus(enum.IntEnum):
     FALLBACK = 1
     #: The first solver did not converge; a second one solved the same program.
     RETRIED = 2
+    #: Accepted, but the solver says it could not reach the requested accuracy
+    #: (SNOPT's info 3, which Drake reports as success).
+    INACCURATE = 3
 
 
 class StepResult(NamedTuple):
@@ -166,6 +169,12 @@ class ControllerSystem(LeafSystem):
         solve_times: wall-clock seconds of every :meth:`compute`, in call order
             (a measurement, not state: see the module docstring).
     """
+
+    #: Where a controller holds the ``body`` kind's velocity constraint A x = 0:
+    #: ``"theta_n"``, A(theta(t)) at the step's start (the velocity-level laws), or
+    #: ``"predicted"``, A(theta(t) + T x) at the configuration the step reaches
+    #: (the SQP's eq. 40). The summary reports both and names this one.
+    body_constraint_at = "theta_n"
 
     def __init__(self, problem: ControlProblem, period: float, name: str):
         super().__init__()

@@ -48,7 +48,10 @@ with the QP: tracks p_d, keeps A theta_dot = -k_c f), scaled by one factor into 
 speed bound (42) and then clipped to the joint-limit box (41), so it never exceeds
 the speed bound nor steps past a joint limit, and leaves the constraint only where
 a joint limit cuts it. ``solver_code`` is SNOPT's ``info`` or IPOPT's ``status``
-(their own codes), else the ``SolutionResult`` as an int.
+(their own codes), else the ``SolutionResult`` as an int. SNOPT's info 3
+("requested accuracy could not be achieved"), which Drake counts as a success, is
+accepted and returned as ``StepStatus.INACCURATE`` (counted in the summary's
+``inaccurate_steps``).
 
 Warm start. Each solve starts from the previous step's command, the one the
 Context holds (:mod:`.base`): the solution, or the fallback command after a
@@ -136,6 +139,10 @@ IPOPT_OPTIONS: dict[str, float | int | str] = {
 
 SOLVERS = ("snopt", "ipopt")
 
+#: SNOPT's info 3, "requested accuracy could not be achieved": Drake reports it as
+#: success; the step is accepted and counted as ``StepStatus.INACCURATE``.
+SNOPT_INACCURATE = 3
+
 
 @dataclass
 class _StepData:
@@ -153,6 +160,9 @@ class _StepData:
 class SqpController(ControllerSystem):
     """Eqs. 33-42 solved every ``period`` T [s]; see the module docstring.
 
+    For ``body`` the constraint is A(theta~) x = 0 at theta~ = theta + T x (eq. 40):
+    ``body_constraint_at = "predicted"``.
+
     Args:
         problem: the arm, its kinematics and the constraint anchored at theta(0).
         period: T [s].
@@ -167,6 +177,8 @@ class SqpController(ControllerSystem):
         regularization: rho >= 0, weight of |x|^2 [scaled objective / (rad/s)^2].
         K_p: the fallback's Cartesian gains [1/s].
     """
+
+    body_constraint_at = "predicted"
 
     def __init__(self, problem: ControlProblem, period: float, *, alpha: float = 0.5,
                  delta: float = 1e-3, velocity_bound: float = 0.5,
@@ -360,7 +372,9 @@ class SqpController(ControllerSystem):
         # GetSolution(self._x) without the per-variable look-up.
         x = result.get_x_val()
         if result.is_success() and np.all(np.isfinite(x)):
-            return StepResult(x, StepStatus.OK, code)
+            inaccurate = self.solver_name == "snopt" and code == SNOPT_INACCURATE
+            return StepResult(x, StepStatus.INACCURATE if inaccurate else StepStatus.OK,
+                              code)
         command = fallback_command(self.problem, self.K_p, theta, p_d, p_d_dot,
                                    self.speed_limit, lower, upper)
         return StepResult(command, StepStatus.FALLBACK, code)
