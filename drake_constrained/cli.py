@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import logging
 import sys
 
 from drake_constrained.errors import DrakeConstrainedError
@@ -49,9 +50,21 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def _show_warnings(command: str) -> None:
+    """The package's warnings (e.g. a mesh replaced) as one stderr line each."""
+    logger = logging.getLogger("drake_constrained")
+    if not logger.handlers:
+        handler = logging.StreamHandler(sys.stderr)
+        logger.addHandler(handler)
+        logger.propagate = False
+    logger.handlers[0].setFormatter(
+        logging.Formatter(f"drake-constrained {command}: warning: %(message)s"))
+
+
 def run(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
+    _show_warnings(args.command)
     try:
         return int(args._run(args) or 0)
     except DrakeConstrainedError as error:

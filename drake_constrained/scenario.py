@@ -203,6 +203,12 @@ def _convert(value, tp, path: str):
         if value not in allowed:
             raise ValidationError(path, value, f"one of {allowed}")
         return tp(value)
+    if origin is dict:
+        key_type, value_type = typing.get_args(tp)
+        if not isinstance(value, dict):
+            raise ValidationError(path, value, "a mapping of names to values")
+        return {_convert(k, key_type, path): _convert(v, value_type, f"{path}.{k}")
+                for k, v in value.items()}
     if origin is tuple:
         args = typing.get_args(tp)
         if not isinstance(value, (list, tuple)):

@@ -342,3 +342,73 @@ def test_simulate_command_saves_the_replay(tmp_path, capsys):
     commands = embedded_commands(html.read_text(encoding="utf-8"))
     assert "set_animation" in {c.get("type") for c in commands}  # the recording
     assert (tmp_path / "out" / "summary.json").is_file()
+
+
+# Link name -> the meshes the viewer holds for it (Drake's tree is
+# .../<link>/<model>/<geometry>/mesh): "Mesh:<vertices>" for a loaded file, the
+# primitive's name (Cylinder, Box, ...) otherwise, sorted.
+MESHES_BY_LINK = (
+    "(() => { const out = {}; viewer.scene.traverse(o => { if (!o.isMesh) return;"
+    " let p = o; while (p && p.name !== 'baxter_right_arm') p = p.parent;"
+    " if (!p || !p.parent) return; const link = p.parent.name;"
+    " const what = o.parent && o.parent.name.startsWith('Mesh') ?"
+    " 'Mesh:' + o.geometry.attributes.position.count : o.parent.name.replace(/_\\d+$/, '');"
+    " (out[link] = out[link] || []).push(what); });"
+    " for (const k in out) out[k].sort(); return out; })()")
+
+
+def test_user_model_replay_draws_the_arm_in_a_browser(meshcat, tmp_path):
+    """A description as users get it (tests/user_model.py: package name mismatch,
+    COLLADA visuals, an STL and a missing mesh, extra joints) replays in the
+    browser: its COLLADA links are drawn from the .dae files, the others from the
+    stand-ins, and the arm shows as it does from the built-in model."""
+    from drake_constrained.scenario import from_dict
+    from user_model import RED_LINKS, user_scenario, write_user_model
+
+    executable = chromium_path()
+    if executable is None:
+        if os.environ.get("DRAKE_CONSTRAINED_NO_BROWSER") == "1":
+            pytest.skip("DRAKE_CONSTRAINED_NO_BROWSER=1 and no chromium")
+        pytest.fail("chromium not found: apt-get install -y chromium "
+                    "(or set DRAKE_CONSTRAINED_NO_BROWSER=1 to skip this test)")
+    ARTIFACTS.mkdir(parents=True, exist_ok=True)
+    model = write_user_model(tmp_path)
+    scenario = from_dict(user_scenario(model, duration=1.0))
+    html = ARTIFACTS / "user_model_replay.html"
+    result = save_replay(scenario, html, meshcat=meshcat)
+    assert result.summary["steps"] == 100
+    commands = embedded_commands(html.read_text(encoding="utf-8"))
+    # The COLLADA files travel inside the page (Meshcat's viewer parses them).
+    dae = [c for c in commands if c.get("type") == "set_object"
+           and "dae" in json.dumps(c, default=str)]
+    assert len(dae) >= len(RED_LINKS)
+    meshcat.Delete(f"/drake/{ROBOT_PREFIX}")
+    no_robot = ARTIFACTS / "user_model_no_robot.html"
+    no_robot.write_text(meshcat.StaticHtml(), encoding="utf-8")
+    profile = Path(tempfile.mkdtemp(prefix="chromium-", dir=ARTIFACTS))
+    devtools = DevTools(executable, profile)
+    try:
+        shots = {"user_model_replay": screenshot(devtools, html, scenario.duration,
+                                                 MESHES_BY_LINK),
+                 "user_model_no_robot": screenshot(devtools, no_robot, scenario.duration)}
+    finally:
+        devtools.close()
+        shutil.rmtree(profile, ignore_errors=True)
+    for name, (_, _, png) in shots.items():
+        (ARTIFACTS / f"{name}.png").write_bytes(png)
+    image, without_arm = shots["user_model_replay"][0], shots["user_model_no_robot"][0]
+    counts = {"red": red_pixels(image), "red_without_arm": red_pixels(without_arm),
+              "changed_by_arm": changed_pixels(image, without_arm)}
+    (ARTIFACTS / "user_model_pixel_counts.json").write_text(json.dumps(counts, indent=2))
+    # What the viewer built, per link: the COLLADA boxes as 36-vertex meshes (12
+    # triangles, parsed in the page), the STL link as its collision cylinder, the
+    # wrist's missing mesh as a stand-in cylinder.
+    meshes = shots["user_model_replay"][1]["probe"]
+    for link in RED_LINKS:
+        assert meshes.get(link) == ["Mesh:36"], meshes
+    assert meshes.get("right_lower_shoulder", [])[:1] == ["Cylinder"], meshes
+    assert meshes.get("right_wrist") == ["Cylinder"], meshes
+    # The red links fill part of the view, and the arm changes much of the picture.
+    assert counts["red"] > 0.003 * WIDTH * HEIGHT, counts
+    assert counts["red_without_arm"] < 0.05 * counts["red"], counts
+    assert counts["changed_by_arm"] > 0.01 * WIDTH * HEIGHT, counts

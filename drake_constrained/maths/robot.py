@@ -21,6 +21,7 @@ from pydrake.multibody.plant import MultibodyPlant
 from pydrake.multibody.tree import RevoluteJoint
 
 from drake_constrained.errors import ValidationError
+from drake_constrained.maths.description import prepare_model
 
 #: The package's root folder (drake_constrained/).
 _PACKAGE_DIR = Path(__file__).resolve().parents[1]
@@ -45,8 +46,7 @@ class ArmSpec:
     """What the package needs to know about a serial arm.
 
     Attributes:
-        model: URDF or SDF file; a relative path is taken from ``models/``, a
-            ``package://`` URL is resolved through ``package_xml``.
+        model: URDF or SDF file; a relative path is taken from ``models/``.
         joint_names: the n revolute joints, base to tip (theta1..thetan).
         base_frame: the model frame welded to Drake's world; it is the paper's
             inertial frame F_0, and every world-frame quantity is expressed in it.
@@ -57,6 +57,10 @@ class ArmSpec:
         q_lower, q_upper: joint position limits [rad]; ``None`` takes the model's.
         v_max: joint speed limits [rad/s]; ``None`` takes the model's.
         package_xml: ``package.xml`` for ``package://`` URLs in the model.
+        packages: package name -> folder for ``package://`` URLs (relative folders
+            are taken from the model's folder); a package the model names that is
+            in neither is looked for next to the model
+            (:mod:`~drake_constrained.maths.description`).
         name: a short label used in reports.
     """
 
@@ -70,6 +74,7 @@ class ArmSpec:
     q_upper: tuple[float, ...] | None = None
     v_max: tuple[float, ...] | None = None
     package_xml: str | None = "package.xml"
+    packages: dict[str, str] | None = None
     name: str = "arm"
 
     @property
@@ -232,14 +237,23 @@ def load_arm(spec: ArmSpec = BAXTER_RIGHT_ARM, *, time_step: float = 0.0,
     if plant is None:
         plant = MultibodyPlant(time_step)
     parser = Parser(plant)
+    package_map = parser.package_map()
+    xml = None
     if spec.package_xml:
         xml = Path(spec.package_xml)
         if not xml.is_absolute():
             xml = path.parent / xml
-        if xml.is_file():
-            parser.package_map().AddPackageXml(str(xml))
+    # Packages named in the scenario, the package.xml, then folders next to the
+    # model; meshes Drake cannot show replaced (docs/own_robot.md).
+    source = prepare_model(path, spec.packages, xml, known=package_map.Contains)
+    for name, folder in source.packages.items():
+        if not package_map.Contains(name):
+            package_map.Add(name, str(folder))
     try:
-        (model,) = parser.AddModels(str(path))
+        if source.text is None:
+            (model,) = parser.AddModels(str(path))
+        else:
+            (model,) = parser.AddModelsFromString(source.text, "urdf")
     except (RuntimeError, ValueError) as error:
         first_line = str(error).strip().splitlines()[0] if str(error) else "parse error"
         raise ValidationError("robot.model", spec.model, f"Drake cannot parse it: "
