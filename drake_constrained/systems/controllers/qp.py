@@ -18,15 +18,17 @@ p_e(theta + T x) ~ p_e + T Jv_WE x. See ``docs/qp_and_diffik.md``.
 The constraint (40'). For the holonomic kinds (``plane``, ``point``, ``rcm``) it is
 the SQP's position-level f(theta~) = 0 to second order: f, A = df/dtheta and
 F_i = d^2 f_i / dtheta^2 (k x k, :meth:`Constraint.jacobian_derivative`) at
-theta(t). The quadratic term is made linear by Newton's step about a guess x^
-(first the previous command):
+theta(t). The quadratic term is held at a guess x^ (first the previous command):
 
-    (A + T x^' F) x = -f / T + (T/2) x^' F x^
+    A x = -f / T - (T/2) x^' F x^
 
 (the row divided by T, in m/s like the tube rows). After a solve the row is
-linearised again at the new x while the second-order model's residual
-|f + T A x + (T^2/2) x' F x| exceeds :data:`SECOND_ORDER_TOLERANCE`, at most
-:data:`MAX_RELINEARISATIONS` times (warm-started, usually none or one). What is
+rebuilt at x^ = x and solved again (warm-started) while the second-order model's
+residual |f + T A x + (T^2/2) x' F x| exceeds :data:`SECOND_ORDER_TOLERANCE`, at
+most :data:`MAX_RELINEARISATIONS` times (usually once). Only the right-hand side
+moves, so the LP-like solution moves continuously with it; Newton's form, with
+A + T x^' F as the row, turns the row and makes the solution jump between
+vertices (docs/qp_and_diffik.md). What is
 left is the model's third-order error, ~ T^3 |x|^3 |f'''| / 6 ~ 1e-8 m per step,
 and it is not carried over: the next step starts from the actual f. For ``body``
 (no residual) the row is A x = 0 at theta(t). ``constraint_level="velocity"``
@@ -238,8 +240,6 @@ class QpController(ControllerSystem):
                 np.zeros((3, n)), np.zeros(3), x).evaluator()
         self._constraint = prog.AddLinearEqualityConstraint(
             np.zeros((m, k)), np.zeros(m), x[:k]).evaluator()
-        # Solves of the last step (1 + re-linearisations), for benchmarks and tests.
-        self.last_solves = 0
         self._box = prog.AddBoundingBoxConstraint(-self.speed_limit, self.speed_limit,
                                                   x).evaluator()
         self._prog = prog
@@ -251,6 +251,9 @@ class QpController(ControllerSystem):
         # runs out of iterations, the interior point solves the same program.
         self._retry_solver = ClarabelSolver() if qp_solver == "osqp" else None
         self._retry_options = solver_options("clarabel")
+        # Solves of the last step (1 + re-linearisations), for benchmarks and tests;
+        # a diagnostic only, nothing reads it back.
+        self.last_solves = 0
 
     @property
     def objective_label(self) -> str:
@@ -300,8 +303,8 @@ class QpController(ControllerSystem):
         F = 0.5 * (dA + dA.transpose(0, 2, 1))  # symmetric, as a Hessian is
         x_hat = (np.zeros(self.problem.arm.n) if guess is None
                  else np.clip(guess, lo, hi))
-        # The row holds the second-order term at the guess x^ (A itself never
-        # changes, so the LP-like solution moves continuously with the guess).
+        # The row holds the second-order term at the guess x^; A itself never
+        # changes, so the LP-like solution moves continuously with the guess.
         self.last_solves, retried = 0, False
         while True:
             xk = x_hat[:k]
