@@ -7,6 +7,7 @@ mesh is named once, and the kinematics are the built-in model's.
 from __future__ import annotations
 
 import logging
+import xml.etree.ElementTree as ET
 
 import numpy as np
 import pytest
@@ -140,3 +141,31 @@ def test_every_command_works_with_such_a_model(tmp_path, capsys):
     assert len(lines) == BAD_FILES, err
     assert all(line.startswith("drake-constrained inspect: warning: robot.model: ")
                for line in lines), lines
+
+
+def test_the_stand_in_runs_from_the_link_origin_to_its_child_joints(tmp_path):
+    from pydrake.math import RollPitchYaw
+
+    from drake_constrained.maths.description import STAND_IN_RADIUS, fix_geometry
+
+    urdf = """<robot name="r">
+      <link name="a"><visual><geometry><mesh filename="gone.dae"/></geometry>
+        <material name="m"><color rgba="1 0 0 1"/></material></visual></link>
+      <link name="b"/><link name="c"/>
+      <joint name="j1" type="revolute"><parent link="a"/><child link="b"/>
+        <origin xyz="0.1 0.2 -0.2"/><axis xyz="0 0 1"/></joint>
+      <joint name="j2" type="revolute"><parent link="a"/><child link="c"/>
+        <origin xyz="0.3 0.2 -0.2"/><axis xyz="0 0 1"/></joint></robot>"""
+    text, notes = fix_geometry(urdf, tmp_path, {})
+    assert len(notes) == 1 and "gone.dae" in notes[0] and "cylinder" in notes[0]
+    visual = ET.fromstring(text).find("link/visual")
+    tip = np.array([0.2, 0.2, -0.2])  # the mean of the two child joints
+    origin = visual.find("origin")
+    np.testing.assert_allclose([float(v) for v in origin.get("xyz").split()], tip / 2,
+                               atol=1e-12)
+    R = RollPitchYaw([float(v) for v in origin.get("rpy").split()]).ToRotationMatrix()
+    np.testing.assert_allclose(R.matrix()[:, 2], tip / np.linalg.norm(tip), atol=1e-12)
+    cylinder = visual.find("geometry/cylinder")
+    assert float(cylinder.get("length")) == pytest.approx(np.linalg.norm(tip))
+    assert float(cylinder.get("radius")) == STAND_IN_RADIUS
+    assert visual.find("material") is not None  # the link keeps its colour

@@ -31,6 +31,7 @@ Pure file reading and XML; the caller hands the result to Drake's ``Parser``.
 from __future__ import annotations
 
 import copy
+import io
 import logging
 import math
 import re
@@ -224,6 +225,11 @@ def fix_geometry(text: str, model_dir: Path, packages: dict[str, Path],
     nothing needs to change. In a rewritten document every mesh URI is an
     absolute ``file://`` one (Drake resolves no relative path in a string)."""
     root = ET.fromstring(text)
+    # Keep the document's prefixes (drake:...) when it is written back: Drake's
+    # parser matches them by name.
+    for _, (prefix, uri) in ET.iterparse(io.StringIO(text), events=("start-ns",)):
+        if not re.fullmatch(r"ns\d+", prefix):  # ElementTree's own names otherwise
+            ET.register_namespace(prefix, uri)
     children: dict[str, list[np.ndarray]] = {}
     for joint in root.findall("joint"):
         parent = joint.find("parent")
@@ -247,7 +253,8 @@ def fix_geometry(text: str, model_dir: Path, packages: dict[str, Path],
                       "left out (nothing here uses contact)", notes)
             else:
                 rewritten_uris.append((mesh, path))
-        usable = next(iter(link.findall("collision")), None)
+        usable = next((c for c in link.findall("collision")
+                       if _showable_collision(c, model_dir, packages)), None)
         for visual in link.findall("visual"):
             mesh = visual.find("geometry/mesh")
             if mesh is None or _drake_package(mesh.get("filename", ""), packages, known):
@@ -279,6 +286,21 @@ def fix_geometry(text: str, model_dir: Path, packages: dict[str, Path],
     for mesh, path in rewritten_uris:
         mesh.set("filename", path.as_uri())
     return ET.tostring(root, encoding="unicode"), notes
+
+
+def _showable_collision(collision: ET.Element, model_dir: Path,
+                        packages: dict[str, Path]) -> bool:
+    """Whether a (kept) collision element can also be drawn: a primitive, or a mesh
+    of a type both lists share (.obj, .gltf)."""
+    geometry = collision.find("geometry")
+    if geometry is None or len(geometry) == 0:
+        return False
+    mesh = geometry.find("mesh")
+    if mesh is None:
+        return True
+    path, reason = _resolve_uri(mesh.get("filename", ""), model_dir, packages)
+    both = tuple(s for s in SHOWN_MESH_SUFFIXES if s in COLLISION_MESH_SUFFIXES)
+    return not _mesh_problem(path, reason, both)
 
 
 def _drake_package(uri: str, packages: dict[str, Path], known) -> bool:
