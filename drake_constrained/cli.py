@@ -50,15 +50,21 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
-def _show_warnings(command: str) -> None:
+class _WarningLines(logging.StreamHandler):
     """The package's warnings (e.g. a mesh replaced) as one stderr line each."""
+
+
+def _show_warnings(command: str) -> None:
+    """Route the ``drake_constrained`` logger to this run's stderr, in the format of
+    the error line (a previous run's handler may hold a stream since replaced)."""
     logger = logging.getLogger("drake_constrained")
-    if not logger.handlers:
-        handler = logging.StreamHandler(sys.stderr)
-        logger.addHandler(handler)
-        logger.propagate = False
-    logger.handlers[0].setFormatter(
+    for old in [h for h in logger.handlers if isinstance(h, _WarningLines)]:
+        logger.removeHandler(old)
+    handler = _WarningLines(sys.stderr)
+    handler.setFormatter(
         logging.Formatter(f"drake-constrained {command}: warning: %(message)s"))
+    logger.addHandler(handler)
+    logger.propagate = False
 
 
 def run(argv: list[str] | None = None) -> int:

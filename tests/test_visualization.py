@@ -107,6 +107,18 @@ def chromium_path() -> str | None:
         "/usr/bin/chromium" if Path("/usr/bin/chromium").exists() else None)
 
 
+def require_chromium() -> str:
+    """Chromium's path; the test fails without it (skips with
+    DRAKE_CONSTRAINED_NO_BROWSER=1)."""
+    executable = chromium_path()
+    if executable is None:
+        if os.environ.get("DRAKE_CONSTRAINED_NO_BROWSER") == "1":
+            pytest.skip("DRAKE_CONSTRAINED_NO_BROWSER=1 and no chromium")
+        pytest.fail("chromium not found: apt-get install -y chromium "
+                    "(or set DRAKE_CONSTRAINED_NO_BROWSER=1 to skip this test)")
+    return executable
+
+
 class DevTools:
     """Headless Chromium driven through ``--remote-debugging-pipe`` (fds 3 and 4).
 
@@ -264,12 +276,7 @@ TRACE_VISIBLE = ("(() => { const t = viewer.scene.getObjectByName('trace');"
 
 
 def test_replay_draws_the_arm_in_a_browser(meshcat, arm):
-    executable = chromium_path()
-    if executable is None:
-        if os.environ.get("DRAKE_CONSTRAINED_NO_BROWSER") == "1":
-            pytest.skip("DRAKE_CONSTRAINED_NO_BROWSER=1 and no chromium")
-        pytest.fail("chromium not found: apt-get install -y chromium "
-                    "(or set DRAKE_CONSTRAINED_NO_BROWSER=1 to skip this test)")
+    executable = require_chromium()
     ARTIFACTS.mkdir(parents=True, exist_ok=True)
     scenario = short_scenario()
     html = ARTIFACTS / "replay.html"
@@ -365,12 +372,7 @@ def test_user_model_replay_draws_the_arm_in_a_browser(meshcat, tmp_path):
     from drake_constrained.scenario import from_dict
     from user_model import RED_LINKS, user_scenario, write_user_model
 
-    executable = chromium_path()
-    if executable is None:
-        if os.environ.get("DRAKE_CONSTRAINED_NO_BROWSER") == "1":
-            pytest.skip("DRAKE_CONSTRAINED_NO_BROWSER=1 and no chromium")
-        pytest.fail("chromium not found: apt-get install -y chromium "
-                    "(or set DRAKE_CONSTRAINED_NO_BROWSER=1 to skip this test)")
+    executable = require_chromium()
     ARTIFACTS.mkdir(parents=True, exist_ok=True)
     model = write_user_model(tmp_path)
     scenario = from_dict(user_scenario(model, duration=1.0))

@@ -240,12 +240,11 @@ def fix_geometry(text: str, model_dir: Path, packages: dict[str, Path],
     for link in root.findall("link"):
         name = link.get("name")
         for collision in link.findall("collision"):
-            mesh = collision.find("geometry/mesh")
-            if mesh is None or _drake_package(mesh.get("filename", ""), packages, known):
+            checked = _check_mesh(collision, model_dir, packages, known,
+                                  COLLISION_MESH_SUFFIXES)
+            if checked is None:
                 continue
-            uri = mesh.get("filename", "")
-            path, reason = _resolve_uri(uri, model_dir, packages)
-            problem = _mesh_problem(path, reason, COLLISION_MESH_SUFFIXES)
+            mesh, uri, path, problem = checked
             if problem:
                 link.remove(collision)
                 _warn(f"{model_dir}:collision:{uri}",
@@ -256,12 +255,10 @@ def fix_geometry(text: str, model_dir: Path, packages: dict[str, Path],
         usable = next((c for c in link.findall("collision")
                        if _showable_collision(c, model_dir, packages)), None)
         for visual in link.findall("visual"):
-            mesh = visual.find("geometry/mesh")
-            if mesh is None or _drake_package(mesh.get("filename", ""), packages, known):
+            checked = _check_mesh(visual, model_dir, packages, known, SHOWN_MESH_SUFFIXES)
+            if checked is None:
                 continue
-            uri = mesh.get("filename", "")
-            path, reason = _resolve_uri(uri, model_dir, packages)
-            problem = _mesh_problem(path, reason, SHOWN_MESH_SUFFIXES)
+            mesh, uri, path, problem = checked
             if not problem:
                 rewritten_uris.append((mesh, path))
                 continue
@@ -286,6 +283,18 @@ def fix_geometry(text: str, model_dir: Path, packages: dict[str, Path],
     for mesh, path in rewritten_uris:
         mesh.set("filename", path.as_uri())
     return ET.tostring(root, encoding="unicode"), notes
+
+
+def _check_mesh(element: ET.Element, model_dir: Path, packages: dict[str, Path], known,
+                suffixes: tuple[str, ...]):
+    """(mesh, uri, file, problem) of a visual/collision element's mesh, problem ""
+    when Drake can use it; None for no mesh or a mesh of Drake's own packages."""
+    mesh = element.find("geometry/mesh")
+    if mesh is None or _drake_package(mesh.get("filename", ""), packages, known):
+        return None
+    uri = mesh.get("filename", "")
+    path, reason = _resolve_uri(uri, model_dir, packages)
+    return mesh, uri, path, _mesh_problem(path, reason, suffixes)
 
 
 def _showable_collision(collision: ET.Element, model_dir: Path,
