@@ -287,7 +287,9 @@ BODY_VIOLATION_KINDS = {
 def _body_residuals(r: SimulationResult) -> dict:
     """The body kind's two velocity residuals [m/s], and which one the run's
     controller enforces (``ControllerSystem.body_constraint_at``)."""
-    at = controller_class(r.scenario.controller.kind).body_constraint_at
+    # A user's LeafSystem may not say: then it is taken at theta_n, like ours.
+    at = getattr(controller_class(r.scenario.controller.kind), "body_constraint_at",
+                 "theta_n")
     start = r.velocity_residual
     predicted = (r.velocity_residual_predicted if r.velocity_residual_predicted
                  is not None else start)
