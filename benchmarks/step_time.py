@@ -3,7 +3,7 @@
     .venv/bin/python benchmarks/step_time.py [--duration S] [--json FILE] [--reproduce]
 
 Prints, for the kinematic, SQP (SNOPT), QP (OSQP) and Drake differential-IK
-(``diffik``) controllers, the per-step solve time (``status[:, 2]`` of the
+(``diffik``) controllers, the per-step solve time (``solve_times`` of the
 simulation: the time around ``compute()``) as median / p95 / p99 [ms], each
 median's ratio to the differential-IK figures of the same run, and the
 simulation overhead per step ((AdvanceTo wall time - sum of step times) / steps).
@@ -70,7 +70,7 @@ def run_closed_loop(scenario, arm) -> dict:
     """simulate() as drake_constrained.simulation does it, with AdvanceTo timed alone."""
     from pydrake.systems.analysis import ResetIntegratorFromFlags, Simulator
 
-    from drake_constrained.simulation import build_diagram
+    from drake_constrained.simulation import build_diagram, solve_times
 
     built = build_diagram(scenario, arm=arm)
     simulator = Simulator(built.diagram)
@@ -83,7 +83,9 @@ def run_closed_loop(scenario, arm) -> dict:
     context = simulator.get_context()
     logs = {name: logger.FindLog(context) for name, logger in built.loggers.items()}
     status = logs["status"].data().T[1: N + 1]
-    step = status[:, 2]
+    # The status port is [status, code]; the step times are the controller's side
+    # channel (drake_constrained.simulation.solve_times).
+    step = solve_times(built.wiring.controller, N)
     return {
         "steps": int(N),
         "advance_wall_s": wall,
