@@ -38,6 +38,7 @@ from drake_constrained.maths.robot import (
     data_dir,
     load_arm,
 )
+from drake_constrained.systems.controllers.kinematic import NULL_SPACE_LAWS
 
 SIMS_DIR = data_dir("sims")
 
@@ -69,9 +70,14 @@ class ControllerSettings:
             importable ``package.module:Class`` (:mod:`.systems.controllers`).
         K_p: Cartesian gains [1/s] (kinematic, qp, diffik).
         K_k, K_r: null-space gradient gains (kinematic).
+        null_space: the kinematic controller's null-space law: ``gradient`` (the
+            paper's, K_r grad w_r per step) or ``bounded`` (the same ascent cut so the
+            step neither exceeds velocity_bound nor passes the index's maximum, with a
+            position-level correction; docs/kinematic_stability.md).
         alpha: weight of w_k against w_r in [0, 1] (sqp, qp).
         delta: half-width of the tracking tube per axis [m] (sqp, qp).
-        velocity_bound: |theta_dot_i| bound [rad/s] (sqp, qp, diffik).
+        velocity_bound: |theta_dot_i| bound [rad/s] (sqp, qp, diffik, kinematic
+            with ``null_space: bounded``).
         solver: ``snopt`` or ``ipopt`` (sqp).
         qp_solver: ``osqp`` or ``clarabel`` (qp).
         qp_tracking: ``tube`` (the linearised eq. 39, default) or ``feedback``
@@ -93,6 +99,7 @@ class ControllerSettings:
     K_p: tuple[float, float, float] = (2.5, 3.0, 3.75)
     K_k: float = 0.0
     K_r: float = 0.0
+    null_space: str = "gradient"
     alpha: float = 0.5
     delta: float = 0.001
     velocity_bound: float = 0.5
@@ -320,6 +327,8 @@ def validate(s: Scenario) -> None:
              "three gains > 0 [1/s]")
     _require(c.K_k >= 0, "controller.K_k", c.K_k, "a gain >= 0")
     _require(c.K_r >= 0, "controller.K_r", c.K_r, "a gain >= 0")
+    _require(c.null_space in NULL_SPACE_LAWS, "controller.null_space", c.null_space,
+             f"one of {list(NULL_SPACE_LAWS)}")
     _require(c.kink_branch in (-1, 0, 1), "controller.kink_branch", c.kink_branch,
              "-1, 0 or 1")
     _require(c.objective_scale > 0, "controller.objective_scale", c.objective_scale,

@@ -6,6 +6,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from drake_constrained.maths.indices import evaluate_indices
 from drake_constrained.scenario import load_scenario
 from drake_constrained.simulation import simulate
 from drake_constrained.studies.stability import null_space_gain_limit
@@ -96,3 +97,51 @@ def test_kr_stability_boundary_of_the_dynamic_loop(arm):
     unstable = run(arm, **loop, **{"controller.K_r": 3000.0}).summary
     assert stable["tracking_error_max_after_1s_m"] < 1e-3
     assert unstable["tracking_error_max_after_1s_m"] > 0.1
+
+
+def test_bounded_law_stays_bounded_at_a_gain_where_the_papers_law_diverges(arm):
+    """K_r = 1e5: the paper's step overshoots w_r's maximum by far and diverges; the
+    bounded step holds every requirement of issue 13 (speeds, tracking, plane, W_r)."""
+    gains = {"controller.K_r": 1e5, "duration": 3.0}
+    paper = run(arm, **gains).summary
+    assert paper["tracking_error_max_m"] > 0.01 or not np.isfinite(paper["W_r"])
+    bounded = run(arm, **gains, **{"controller.null_space": "bounded"})
+    s = bounded.summary
+    bound = bounded.scenario.controller.velocity_bound
+    assert np.abs(bounded.theta_dot_d).max() <= bound * (1 + 1e-12)
+    assert s["tracking_error_max_m"] < 1e-3
+    assert s["constraint_violation_max"] < 1e-6
+    assert s["W_r"] > run(arm, duration=3.0).summary["W_r"]
+    # It settles: the self-motion slows to the path's pace instead of chattering.
+    assert np.abs(bounded.theta_dot_d[-50:]).max() < 0.2 * bound
+
+
+def test_bounded_step_stops_at_the_maximum_along_its_direction(arm):
+    """Near w_r's maximum, with no tracking to do, the paper's step passes the
+    maximum of w_r along the null-space direction and the bounded one does not:
+    checked against w_r sampled along that line, not against the law's own secant."""
+    settled = run(arm, duration=3.0, **{"controller.K_r": 1e5,
+                                        "controller.null_space": "bounded"})
+    theta = settled.theta[-1]
+    scenario = settled.scenario
+    problem = ControlProblem.create(arm, scenario.constraint, scenario.q0)
+    T = scenario.period
+    p_e = problem.kinematics.at(theta).p_WE
+    still = np.zeros(3)
+    paper = KinematicController(problem, T, K_r=1e5).command(theta, p_e, still)
+    bounded = KinematicController(problem, T, K_r=1e5, null_space="bounded").command(
+        theta, p_e, still)
+    direction = paper / np.linalg.norm(paper)
+    # The bounded step is along the paper's direction (plus a tiny correction).
+    assert abs(direction @ bounded) > 0.999 * np.linalg.norm(bounded)
+
+    def w_r_at(s):
+        cfg = problem.kinematics.at(theta + s * direction)
+        return evaluate_indices(cfg, problem.constraint).w_r
+
+    lengths = np.linspace(0.0, 1.5 * T * np.linalg.norm(paper), 3001)
+    s_max = lengths[np.argmax([w_r_at(s) for s in lengths])]
+    assert T * np.linalg.norm(paper) > 2 * s_max  # the paper's step overshoots
+    step = T * (direction @ bounded)
+    assert 0 < step <= s_max + 2 * (lengths[1] - lengths[0])
+    assert w_r_at(step) > w_r_at(0.0)

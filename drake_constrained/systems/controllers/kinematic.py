@@ -29,9 +29,13 @@ from drake_constrained.systems.controllers.base import (
     check_gains,
     task_velocity,
 )
+from drake_constrained.systems.controllers.base import speed_limit as joint_speed_limit
 
 #: The paper's K_p = diag(2.5, 3, 3.75) [1/s].
 PAPER_KP = (2.5, 3.0, 3.75)
+
+#: ``controller.null_space``: the paper's gradient step, or the bounded one.
+NULL_SPACE_LAWS = ("gradient", "bounded")
 
 #: The paper's Table 2, experiments 1..4: (K_k, K_r).
 TABLE2_GAINS = {1: (0.0, 0.0), 2: (1.0, 0.0), 3: (0.0, 0.3), 4: (5.0, 0.5)}
@@ -44,11 +48,14 @@ def table2_gains(experiment: int) -> tuple[float, float]:
     return TABLE2_GAINS[experiment]
 
 
-def kinematic_command(problem: ControlProblem, theta: np.ndarray, p_d: np.ndarray,
-                      p_d_dot: np.ndarray, K_p: np.ndarray, K_k: float = 0.0,
-                      K_r: float = 0.0, kink_branch: int = 1) -> np.ndarray:
-    """theta_dot_d [rad/s] of eqs. 22-32 (module docstring) at theta [rad] for the
-    desired p_d [m], p_d_dot [m/s] (W), gains K_p [1/s], K_k, K_r."""
+def law_parts(problem: ControlProblem, theta: np.ndarray, p_d: np.ndarray,
+              p_d_dot: np.ndarray, K_p: np.ndarray, K_k: float = 0.0, K_r: float = 0.0,
+              kink_branch: int = 1):
+    """The pieces of eqs. 22-32 at theta: (theta_c, S, z_p, z_n, mu).
+
+    theta_c + S z_p is the tracking and drift-correction command [rad/s], S z_n the
+    null-space motion at the full gains (z_n and mu ``None`` when K_k = K_r = 0).
+    """
     constraint = problem.constraint
     cfg = problem.kinematics.at(theta)
     cj = constrained_jacobian(cfg, constraint)
@@ -60,12 +67,25 @@ def kinematic_command(problem: ControlProblem, theta: np.ndarray, p_d: np.ndarra
         theta_c[:k] = -constraint.gain * np.linalg.lstsq(cj.A, f, rcond=None)[0]
     J = cj.J_rp
     J_pinv = np.linalg.pinv(J)
-    z = J_pinv @ (u_p - cfg.Jv_WE @ theta_c)
+    z_p = J_pinv @ (u_p - cfg.Jv_WE @ theta_c)
+    z_n = mu = None
     if K_k or K_r:
-        ind = evaluate_indices(cfg, constraint, kink_branch=kink_branch, jacobian=cj)
+        which = tuple(name for name, gain in (("w_k", K_k), ("w_r", K_r)) if gain)
+        ind = evaluate_indices(cfg, constraint, kink_branch=kink_branch, jacobian=cj,
+                               which=which)
         mu = cj.S.T @ (K_k * ind.grad_w_k + K_r * ind.grad_w_r)
-        z += mu - J_pinv @ (J @ mu)
-    return theta_c + cj.S @ z
+        z_n = mu - J_pinv @ (J @ mu)
+    return theta_c, cj.S, z_p, z_n, mu
+
+
+def kinematic_command(problem: ControlProblem, theta: np.ndarray, p_d: np.ndarray,
+                      p_d_dot: np.ndarray, K_p: np.ndarray, K_k: float = 0.0,
+                      K_r: float = 0.0, kink_branch: int = 1) -> np.ndarray:
+    """theta_dot_d [rad/s] of eqs. 22-32 (module docstring) at theta [rad] for the
+    desired p_d [m], p_d_dot [m/s] (W), gains K_p [1/s], K_k, K_r."""
+    theta_c, S, z_p, z_n, _ = law_parts(problem, theta, p_d, p_d_dot, K_p, K_k, K_r,
+                                        kink_branch)
+    return theta_c + S @ (z_p + z_n if z_n is not None else z_p)
 
 
 def fallback_command(problem: ControlProblem, K_p: np.ndarray, theta: np.ndarray,
@@ -96,7 +116,8 @@ class KinematicController(ControllerSystem):
 
     def __init__(self, problem: ControlProblem, period: float, *,
                  K_p=PAPER_KP, K_k: float = 0.0, K_r: float = 0.0,
-                 kink_branch: int = 1, name: str = "kinematic_controller"):
+                 kink_branch: int = 1, null_space: str = "gradient",
+                 velocity_bound: float = 0.5, name: str = "kinematic_controller"):
         super().__init__(problem, period, name)
         K_p = check_gains(K_p)
         for field, value in (("K_k", K_k), ("K_r", K_r)):
@@ -106,18 +127,112 @@ class KinematicController(ControllerSystem):
         self.K_k = float(K_k)
         self.K_r = float(K_r)
         self.kink_branch = kink_branch
+        if null_space not in NULL_SPACE_LAWS:
+            raise ValidationError("null_space", null_space, f"one of {list(NULL_SPACE_LAWS)}")
+        self.null_space = null_space
+        #: |theta_dot_i| bound of the ``bounded`` law [rad/s], per joint.
+        self._speed_limit = joint_speed_limit(problem.arm, velocity_bound)
+        self._which = tuple(name for name, gain in (("w_k", self.K_k), ("w_r", self.K_r))
+                            if gain)
 
     def compute(self, t, theta, p_d, p_d_dot, p_d_next, previous=None) -> StepResult:
         return StepResult(self.command(theta, p_d, p_d_dot))
 
     def command(self, theta: np.ndarray, p_d: np.ndarray, p_d_dot: np.ndarray) -> np.ndarray:
-        """theta_dot_d [rad/s] at theta [rad] for the desired p_d [m], p_d_dot [m/s] (W)."""
+        """theta_dot_d [rad/s] at theta [rad] for the desired p_d [m], p_d_dot [m/s] (W).
+
+        The law ``null_space`` names: the paper's (``gradient``) or
+        :meth:`bounded_null_space_command` (``bounded``).
+        """
+        if self.null_space == "bounded":
+            return self.bounded_null_space_command(theta, p_d, p_d_dot)
         return kinematic_command(self.problem, theta, p_d, p_d_dot, self.K_p, self.K_k,
                                  self.K_r, self.kink_branch)
+
+    def bounded_null_space_command(self, theta: np.ndarray, p_d: np.ndarray,
+                                   p_d_dot: np.ndarray) -> np.ndarray:
+        """The ``bounded`` law: theta_dot_d [rad/s] = a + sigma b + c.
+
+        a = theta_c + S z_p is the paper's tracking and drift-correction command,
+        b = S z_n its null-space motion at the full gains (ascent of
+        V = K_k w_k + K_r w_r along the self-motion manifold), and sigma in [0, 1]
+        the largest share of b that
+
+        1. keeps every joint within the speed limit: |a_i + sigma b_i| <= v_i;
+        2. does not step past the maximum of V along b: the slope of V along b
+           is b . grad V(theta) = mu^T P mu >= 0 at theta; at the probe
+           theta + sigma_1 T b it is s_1 = b . grad V(probe); if s_1 < 0 the step
+           overshoots and sigma is cut to the secant root of the slope,
+           sigma_1 s_0 / (s_0 - s_1) (the maximiser of a quadratic V exactly).
+
+        c corrects the step at position level: at theta+ = theta + T (a + sigma b)
+        it is the least-norm solution of [A 0; Jv_WE](theta+) c T = r, with r
+        what the first-order law intended minus what theta+ gives, for f and for
+        p_e. It removes the O(T^2 |theta_dot|^2) drift of fast self-motion off the
+        constraint and the path. docs/kinematic_stability.md derives the law.
+        """
+        problem = self.problem
+        constraint = problem.constraint
+        kinematics = problem.kinematics
+        T = self.period
+        theta_c, S, z_p, z_n, mu = law_parts(problem, theta, p_d, p_d_dot, self.K_p,
+                                             self.K_k, self.K_r, self.kink_branch)
+        a = theta_c + S @ z_p
+        command = a
+        if z_n is not None:
+            b = S @ z_n
+            slope_0 = float(mu @ z_n)  # = mu^T P mu = b . grad V(theta) >= 0
+            sigma = _share_within(a, b, self._speed_limit)
+            if sigma > 0.0 and slope_0 > 0.0:
+                probe = kinematics.at(theta + sigma * T * b)
+                ind = evaluate_indices(probe, constraint, kink_branch=self.kink_branch,
+                                       which=self._which)
+                slope_1 = float(b @ (self.K_k * ind.grad_w_k + self.K_r * ind.grad_w_r))
+                if slope_1 < 0.0:
+                    sigma *= slope_0 / (slope_0 - slope_1)
+            command = a + sigma * b
+        command = command + self._position_correction(theta, command)
+        peak = np.max(np.abs(command) / self._speed_limit)
+        return command / peak if peak > 1.0 else command
+
+    def _position_correction(self, theta: np.ndarray, command: np.ndarray) -> np.ndarray:
+        """c [rad/s] of :meth:`bounded_null_space_command` (one Gauss-Newton step)."""
+        constraint = self.problem.constraint
+        kinematics = self.problem.kinematics
+        T = self.period
+        cfg = kinematics.at(theta)
+        k = cfg.k
+        A = constraint.jacobian(cfg)
+        intended_p = cfg.p_WE + T * (cfg.Jv_WE @ command)
+        intended_f = (constraint.residual(cfg) + T * (A @ command[:k])
+                      if constraint.holonomic else None)
+        after = kinematics.at(theta + T * command)
+        A_after = constraint.jacobian(after)
+        M = np.zeros((A.shape[0] + 3, cfg.n))
+        M[:A.shape[0], :k] = A_after
+        M[A.shape[0]:] = after.Jv_WE
+        r = np.zeros(A.shape[0] + 3)
+        if intended_f is not None:
+            r[:A.shape[0]] = intended_f - constraint.residual(after)
+        r[A.shape[0]:] = intended_p - after.p_WE
+        return np.linalg.lstsq(M, r / T, rcond=None)[0]
 
     @classmethod
     def from_settings(cls, problem: ControlProblem, period: float, settings
                       ) -> KinematicController:
         """Built from a scenario's :class:`~drake_constrained.scenario.ControllerSettings`."""
         return cls(problem, period, K_p=settings.K_p, K_k=settings.K_k, K_r=settings.K_r,
-                   kink_branch=settings.kink_branch)
+                   kink_branch=settings.kink_branch, null_space=settings.null_space,
+                   velocity_bound=settings.velocity_bound)
+
+
+def _share_within(a: np.ndarray, b: np.ndarray, limit: np.ndarray) -> float:
+    """The largest sigma in [0, 1] with |a_i + sigma b_i| <= limit_i for every i.
+
+    0 when a alone is already outside the limits (the null-space motion then waits).
+    """
+    moving = b != 0.0
+    if not np.any(moving):
+        return 1.0
+    room = (limit[moving] - np.sign(b[moving]) * a[moving]) / np.abs(b[moving])
+    return float(np.clip(room.min(), 0.0, 1.0))
