@@ -123,11 +123,14 @@ class InternalLoopSettings:
             velocity servo with gravity compensation).
         time_step: the dynamic plant's and servo's step [s].
         servo_gain: K_v [1/s] of tau = M(q) K_v (theta_dot_d - v) - tau_g(q).
+        effort_limit_scale: the servo clips tau at this multiple of the model's
+            effort limits (1: the real arm's; a large value, e.g. 1000, lifts them).
     """
 
     kind: str = "ideal"
     time_step: float = 0.001
     servo_gain: float = 100.0
+    effort_limit_scale: float = 1.0
 
 
 @dataclass(frozen=True)
@@ -355,6 +358,8 @@ def validate(s: Scenario) -> None:
              "a plant step > 0 [s]")
     _require(loop.servo_gain > 0, "internal_loop.servo_gain", loop.servo_gain,
              "a gain > 0 [1/s]")
+    _require(loop.effort_limit_scale > 0, "internal_loop.effort_limit_scale",
+             loop.effort_limit_scale, "a factor > 0 on the model's effort limits")
     if loop.kind == "dynamic":
         ratio = s.period / loop.time_step
         _require(abs(ratio - round(ratio)) < 1e-9 and ratio >= 1,

@@ -33,8 +33,13 @@ from drake_constrained.systems.controllers import (
     controller_class,
     make_controller,
 )
-from drake_constrained.systems.controllers.base import StepStatus
-from drake_constrained.systems.internal_loop import add_dynamic_loop, add_ideal_loop
+from drake_constrained.systems.controllers.base import StepStatus, speed_limit
+from drake_constrained.systems.internal_loop import (
+    Saturation,
+    VelocityServo,
+    add_dynamic_loop,
+    add_ideal_loop,
+)
 from drake_constrained.systems.monitor import Monitor
 from drake_constrained.systems.trajectory import PaperPath, PathShape, TrajectorySource
 
@@ -49,6 +54,7 @@ class Wiring(NamedTuple):
     trajectory: TrajectorySource
     controller: LeafSystem  # a ControllerSystem, or a user's LeafSystem with its ports
     internal_loop_arm: Arm | None
+    servo: VelocityServo | None = None  # the dynamic loop's (saturation counters)
 
 
 #: An extra is called with the wiring before the diagram is built (e.g. MeshCat).
@@ -84,7 +90,8 @@ def build_diagram(scenario: Scenario, *, arm: Arm | None = None,
     else:
         loop = add_dynamic_loop(builder, scenario.robot, problem.q0,
                                 time_step=loop_settings.time_step,
-                                servo_gain=loop_settings.servo_gain)
+                                servo_gain=loop_settings.servo_gain,
+                                effort_limit_scale=loop_settings.effort_limit_scale)
     for name in ("p_d", "p_d_dot", "p_d_next"):
         builder.Connect(source.GetOutputPort(name), controller.GetInputPort(name))
     builder.Connect(loop.theta, controller.GetInputPort("theta"))
@@ -104,7 +111,8 @@ def build_diagram(scenario: Scenario, *, arm: Arm | None = None,
     }
     for name, logger in loggers.items():
         logger.set_name(f"log_{name}")
-    wiring = Wiring(builder, scenario, problem, loop.theta, source, controller, loop.arm)
+    wiring = Wiring(builder, scenario, problem, loop.theta, source, controller, loop.arm,
+                    loop.servo)
     for extra in extras:
         extra(wiring)
     diagram = builder.Build()
@@ -123,6 +131,7 @@ class SimulationResult:
     for the ``body`` kind also ``velocity_residual_predicted`` (N, m):
     A(theta_n + T theta_dot_d[n]) theta_dot_d[n][:k] [m/s], at the configuration the
     step is predicted to reach (what the SQP holds, eq. 40), else ``None``.
+    ``saturation``: the dynamic loop's servo counters (``None`` for the ideal loop).
     """
 
     scenario: Scenario
@@ -137,6 +146,7 @@ class SimulationResult:
     status: np.ndarray
     velocity_residual: np.ndarray
     wall_time_s: float
+    saturation: Saturation | None = None
     summary: dict = field(default_factory=dict)
     velocity_residual_predicted: np.ndarray | None = None
 
@@ -173,9 +183,12 @@ def simulate(*, scenario: Scenario, arm: Arm | None = None,
             progress(i / chunks)
     context = simulator.get_context()
     logs = {name: logger.FindLog(context) for name, logger in built.loggers.items()}
+    servo = built.wiring.servo
+    saturation = (servo.saturation(servo.GetMyContextFromRoot(context))
+                  if servo is not None else None)
     wall = time.perf_counter() - start
     return _collect(scenario, built.wiring.problem, logs, N, wall,
-                    solve_times(built.wiring.controller, N))
+                    solve_times(built.wiring.controller, N), saturation)
 
 
 def solve_times(controller, steps: int) -> np.ndarray:
@@ -192,7 +205,8 @@ def solve_times(controller, steps: int) -> np.ndarray:
 
 
 def _collect(scenario: Scenario, problem: ControlProblem, logs, N: int, wall: float,
-             step_times: np.ndarray) -> SimulationResult:
+             step_times: np.ndarray, saturation: Saturation | None = None
+             ) -> SimulationResult:
     t = logs["theta"].sample_times()[: N + 1]
     theta = logs["theta"].data().T[: N + 1]
     metrics = logs["metrics"].data().T[: N + 1]
@@ -217,7 +231,7 @@ def _collect(scenario: Scenario, problem: ControlProblem, logs, N: int, wall: fl
         scenario=scenario, t=t, theta=theta, p_d=logs["p_d"].data().T[: N + 1],
         p_e=metrics[:, :3], w_k=metrics[:, 3], w_r=metrics[:, 4], f=metrics[:, 5:],
         theta_dot_d=theta_dot_d, status=status, velocity_residual=velocity_residual,
-        wall_time_s=wall, velocity_residual_predicted=predicted)
+        wall_time_s=wall, velocity_residual_predicted=predicted, saturation=saturation)
     result.summary = summarize(result, problem.arm)
     return result
 
@@ -273,6 +287,7 @@ def summarize(r: SimulationResult, arm: Arm) -> dict:
         "w_k_mean": float(np.mean(r.w_k)),
         "w_r_mean": float(np.mean(r.w_r)),
         "theta_final": r.theta[-1].tolist(),
+        **_limits_reached(r, arm),
         "settings": to_dict(scenario),
     }
 
@@ -299,6 +314,25 @@ def _body_residuals(r: SimulationResult) -> dict:
         "constraint_enforced_at": at,
         "body_residual_at_theta_n_max": float(np.abs(start).max()),
         "body_residual_at_predicted_max": float(np.abs(predicted).max()),
+    }
+
+
+def _limits_reached(r: SimulationResult, arm: Arm) -> dict:
+    """Torque saturation (dynamic loop; ``None`` for the ideal one) and joint speeds.
+
+    The speeds are the plant's at every plant step (dynamic loop) or the commands
+    (ideal loop, where theta_dot = theta_dot_d), against the controllers' bound
+    (velocity_bound capped by the model's limits).
+    """
+    bound = speed_limit(arm, r.scenario.controller.velocity_bound)
+    s = r.saturation
+    speed = s.speed_max if s is not None else (
+        np.abs(r.theta_dot_d).max(axis=0) if len(r.theta_dot_d) else np.zeros(arm.n))
+    return {
+        "torque_saturation_fraction": None if s is None else float(s.fraction),
+        "torque_max_over_limit": None if s is None else s.torque_over_limit.tolist(),
+        "joint_speed_max": float(speed.max()),
+        "joint_speed_max_over_bound": float(np.max(speed / bound)),
     }
 
 

@@ -48,6 +48,19 @@ def _wait_for_viewer(url: str, seconds: float | None) -> None:
         input(f"Meshcat at {url}: press Enter to quit ")
 
 
+def saturation_warning(summary: dict, joint_names) -> str | None:
+    """One line when the dynamic loop's servo met its effort limits, else ``None``."""
+    fraction = summary.get("torque_saturation_fraction")
+    if not fraction:
+        return None
+    ratios = summary["torque_max_over_limit"]
+    worst = max(range(len(ratios)), key=ratios.__getitem__)
+    return (f"warning: torque saturation in {100 * fraction:.1f} % of plant steps "
+            f"({joint_names[worst]} asked for {ratios[worst]:.2f} x its effort limit; "
+            f"joint speeds reached {summary['joint_speed_max_over_bound']:.2f} x the "
+            "bound): this run measures the actuators' limits too")
+
+
 def run(args) -> int:
     from drake_constrained.errors import ValidationError
     from drake_constrained.results import write_simulation
@@ -90,6 +103,9 @@ def run(args) -> int:
           f"{s['solver_failures']} failed steps of {s['steps']}"
           + (f", {s['inaccurate_steps']} inaccurate" if s.get("inaccurate_steps") else ""))
     print(f"wrote {written['summary'].parent}")
+    warning = saturation_warning(s, arm.spec.joint_names)
+    if warning:
+        print(warning, file=sys.stderr)
     if live:
         _wait_for_viewer(view.meshcat.web_url(), args.meshcat_wait)
     return 0

@@ -7,8 +7,10 @@
 ``dynamic``
     a discrete ``MultibodyPlant`` with the model's inertias and gravity, driven by
     :class:`VelocityServo` at the plant's step (1 kHz by default):
-    tau = M(q) K_v (theta_dot_d - v) - tau_g(q). It shows what the ideal loop hides:
-    velocity lag after every command step, and the unmodelled Coriolis terms.
+    tau = M(q) K_v (theta_dot_d - v) - tau_g(q), clipped (and counted) at the
+    actuators' effort limits. It shows what the ideal loop hides: velocity lag after
+    every command step, the unmodelled Coriolis terms, and torque saturation (Baxter's
+    50 N m on s1 is 83 % used by gravity at theta(0)).
 
 Both return the port that carries theta [rad] and the port that takes
 theta_dot_d [rad/s].
@@ -34,12 +36,15 @@ class InternalLoop(NamedTuple):
         theta_dot_d: input port of the commanded joint velocities [rad/s] (n).
         arm: the arm whose plant is in the diagram (dynamic loop) or ``None``.
         integrator: the ``Integrator`` of the ideal loop (for its initial state).
+        servo: the :class:`VelocityServo` of the dynamic loop (its saturation
+            counters), or ``None``.
     """
 
     theta: object
     theta_dot_d: object
     arm: Arm | None
     integrator: Integrator | None
+    servo: VelocityServo | None = None
 
 
 def add_ideal_loop(builder: DiagramBuilder, n: int, q0: np.ndarray) -> InternalLoop:
@@ -49,15 +54,48 @@ def add_ideal_loop(builder: DiagramBuilder, n: int, q0: np.ndarray) -> InternalL
                         None, integrator)
 
 
-class VelocityServo(LeafSystem):
-    """Joint-velocity servo with gravity compensation for a MultibodyPlant.
+class Saturation(NamedTuple):
+    """What the servo met over a run (its counters at the end).
 
-    Inputs: ``state`` (the plant's [q; v]) and ``theta_dot_d`` (n) [rad/s].
-    Output: ``actuation`` (the plant's actuators) [N m], computed from its inputs,
-    so it is evaluated once per plant step.
+    Attributes:
+        steps: plant steps counted.
+        saturated_steps: plant steps with at least one actuator's request beyond
+            its limit (so applied at the limit).
+        torque_over_limit: (n,) per arm joint, max over the steps of
+            |requested tau| / limit (above 1: clipped).
+        speed_max: (n,) per arm joint, max over the steps of |theta_dot| [rad/s].
     """
 
-    def __init__(self, arm: Arm, gain: float):
+    steps: int
+    saturated_steps: int
+    torque_over_limit: np.ndarray
+    speed_max: np.ndarray
+
+    @property
+    def fraction(self) -> float:
+        """Share of plant steps with an actuator at its limit."""
+        return self.saturated_steps / self.steps if self.steps else 0.0
+
+
+class VelocityServo(LeafSystem):
+    """Joint-velocity servo with gravity compensation for a MultibodyPlant, clipped
+    to the actuators' effort limits.
+
+    tau_req = M(q) K_v (theta_dot_d - v) - tau_g(q) (as actuation, B^+ tau), and the
+    output is tau_req clipped to +-limit, limit = ``effort_limit_scale`` x the model's
+    effort limits [N m]. The clip is ours, counted, never the plant's silent clamp:
+    :func:`add_dynamic_loop` lifts the plant's own limits.
+
+    Inputs: ``state`` (the plant's [q; v]) and ``theta_dot_d`` (n) [rad/s].
+    Outputs: ``actuation`` (the plant's actuators, clipped) and
+    ``requested_actuation`` (before the clip) [N m], computed from the inputs (no
+    delay; evaluated once per plant step and cached). Discrete state: the
+    counters of :class:`Saturation`, updated at every plant step from the same
+    cached request the plant receives.
+    """
+
+    def __init__(self, arm: Arm, gain: float, *, time_step: float,
+                 effort_limit_scale: float = 1.0):
         super().__init__()
         self.set_name("velocity_servo")
         plant = arm.plant
@@ -65,14 +103,30 @@ class VelocityServo(LeafSystem):
         self._context = plant.CreateDefaultContext()
         self._gain = float(gain)
         self._v_indices = arm.v_indices
+        n, nu = arm.n, plant.num_actuators()
         B = plant.MakeActuationMatrix()  # (nv, nu): generalized force = B u
         self._B_pinv = np.linalg.pinv(B)
+        actuators = [plant.get_joint_actuator(i) for i in plant.GetJointActuatorIndices()]
+        model_limits = np.array([a.effort_limit() for a in actuators])
+        # A model without a limit (0 or inf in the file) gets none.
+        self.limits = np.where(model_limits > 0, float(effort_limit_scale) * model_limits,
+                               np.inf)
+        # Arm joint j <- the actuator on its velocity (-1: none, reported as 0).
+        start = [a.joint().velocity_start() for a in actuators]
+        self._actuator_of_joint = np.array(
+            [start.index(v) if v in start else -1 for v in arm.v_indices])
         self.state_input = self.DeclareVectorInputPort("state", plant.num_multibody_states())
-        self.theta_dot_d_input = self.DeclareVectorInputPort("theta_dot_d", arm.n)
-        self.actuation_output = self.DeclareVectorOutputPort(
-            "actuation", plant.num_actuators(), self._calc)
+        self.theta_dot_d_input = self.DeclareVectorInputPort("theta_dot_d", n)
+        self.requested_actuation_output = self.DeclareVectorOutputPort(
+            "requested_actuation", nu, self._calc_requested)
+        self.actuation_output = self.DeclareVectorOutputPort("actuation", nu,
+                                                             self._calc_actuation)
+        # [steps, saturated steps, max |u_req| / limit (nu), max |v| (n)]
+        self._counters = self.DeclareDiscreteState(2 + nu + n)
+        self.DeclarePeriodicDiscreteUpdateEvent(time_step, 0.0, self._count)
+        self._nu = nu
 
-    def _calc(self, context, output):
+    def _calc_requested(self, context, output):
         x = self.state_input.Eval(context)
         command = self.theta_dot_d_input.Eval(context)
         plant, ctx = self._plant, self._context
@@ -84,19 +138,52 @@ class VelocityServo(LeafSystem):
         tau -= plant.CalcGravityGeneralizedForces(ctx)
         output.SetFromVector(self._B_pinv @ tau)
 
+    def _calc_actuation(self, context, output):
+        requested = self.requested_actuation_output.Eval(context)
+        output.SetFromVector(np.clip(requested, -self.limits, self.limits))
+
+    def _count(self, context, discrete_state):
+        requested = self.requested_actuation_output.Eval(context)
+        x = self.state_input.Eval(context)
+        v = np.abs(x[self._plant.num_positions():][self._v_indices])
+        old = context.get_discrete_state(self._counters).get_value()
+        nu = self._nu
+        new = old.copy()
+        ratio = np.abs(requested) / self.limits
+        new[0] += 1.0
+        new[1] += float(np.any(ratio > 1.0))
+        new[2:2 + nu] = np.maximum(old[2:2 + nu], ratio)
+        new[2 + nu:] = np.maximum(old[2 + nu:], v)
+        discrete_state.get_mutable_vector(self._counters).SetFromVector(new)
+
+    def saturation(self, context) -> Saturation:
+        """The counters in this servo's ``context`` (e.g. after a run)."""
+        c = context.get_discrete_state(self._counters).get_value()
+        nu = self._nu
+        per_actuator = c[2:2 + nu]
+        joint = self._actuator_of_joint
+        torque = np.where(joint >= 0, per_actuator[np.maximum(joint, 0)], 0.0)
+        return Saturation(int(c[0]), int(c[1]), torque, c[2 + nu:].copy())
+
 
 def add_dynamic_loop(builder: DiagramBuilder, spec: ArmSpec, q0: np.ndarray, *,
-                     time_step: float, servo_gain: float) -> InternalLoop:
+                     time_step: float, servo_gain: float,
+                     effort_limit_scale: float = 1.0) -> InternalLoop:
     plant, _ = AddMultibodyPlantSceneGraph(builder, time_step)
     plant.set_name("plant")
     arm = load_arm(spec, plant=plant)
     q_full = arm.full_positions(q0)
     plant.SetDefaultPositions(q_full)
-    servo = builder.AddSystem(VelocityServo(arm, servo_gain))
+    servo = builder.AddSystem(VelocityServo(arm, servo_gain, time_step=time_step,
+                                            effort_limit_scale=effort_limit_scale))
+    # The servo clips (and counts) at its limits; the plant's clamp would otherwise
+    # apply the model's limits again, silently, whatever the scale.
+    for index in plant.GetJointActuatorIndices():
+        plant.get_joint_actuator(index).set_effort_limit(np.inf)
     builder.Connect(plant.get_state_output_port(), servo.state_input)
     builder.Connect(servo.actuation_output, plant.get_actuation_input_port())
     select = np.zeros((arm.n, plant.num_multibody_states()))
     select[np.arange(arm.n), arm.q_indices] = 1.0
     theta = builder.AddNamedSystem("joint_angles", MatrixGain(select))
     builder.Connect(plant.get_state_output_port(), theta.get_input_port())
-    return InternalLoop(theta.get_output_port(), servo.theta_dot_d_input, arm, None)
+    return InternalLoop(theta.get_output_port(), servo.theta_dot_d_input, arm, None, servo)
