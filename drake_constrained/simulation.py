@@ -331,6 +331,7 @@ def _limits_reached(r: SimulationResult, arm: Arm) -> dict:
     return {
         "torque_saturation_fraction": None if s is None else float(s.fraction),
         "torque_max_over_limit": None if s is None else s.torque_over_limit.tolist(),
+        "torque_saturation_first_s": None if s is None else s.first_saturated_s,
         "joint_speed_max": float(speed.max()),
         "joint_speed_max_over_bound": float(np.max(speed / bound)),
     }

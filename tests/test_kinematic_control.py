@@ -9,7 +9,11 @@ import pytest
 from drake_constrained.maths.indices import evaluate_indices
 from drake_constrained.scenario import load_scenario
 from drake_constrained.simulation import simulate
-from drake_constrained.studies.stability import null_space_gain_limit
+from drake_constrained.studies.stability import (
+    lagged_gain_limit,
+    null_space_gain_limit,
+    servo_lag_map,
+)
 from drake_constrained.systems.controllers.base import ControlProblem
 from drake_constrained.systems.controllers.kinematic import TABLE2_GAINS, KinematicController
 
@@ -90,13 +94,47 @@ def test_kr_stability_boundary_matches_the_linearised_prediction(arm):
     assert above["tracking_error_max_after_1s_m"] > 0.1
 
 
-def test_kr_stability_boundary_of_the_dynamic_loop(arm):
-    """The servo's lag lowers the boundary: fine at K_r = 300, diverged at 3000."""
-    loop = {"internal_loop.kind": "dynamic", "duration": 10.0}
-    stable = run(arm, **loop, **{"controller.K_r": 300.0}).summary
-    unstable = run(arm, **loop, **{"controller.K_r": 3000.0}).summary
+def test_kr_stability_boundary_of_the_dynamic_loop_is_torque_saturation(arm):
+    """The dynamic loop's lower boundary comes from the effort limits, not the lag:
+    K_r = 3000 diverges with the servo saturated most of the run, and tracks to a
+    few mm with the limits lifted (the same servo, the same lag, no saturation)."""
+    loop = {"internal_loop.kind": "dynamic", "duration": 10.0, "controller.K_r": 3000.0}
+    stable = run(arm, **{**loop, "controller.K_r": 300.0}).summary
     assert stable["tracking_error_max_after_1s_m"] < 1e-3
-    assert unstable["tracking_error_max_after_1s_m"] > 0.1
+    limited = run(arm, **loop).summary
+    assert limited["tracking_error_max_after_1s_m"] > 0.1
+    assert limited["torque_saturation_fraction"] > 0.5
+    lifted = run(arm, **loop, **{"internal_loop.effort_limit_scale": 1000.0}).summary
+    assert lifted["torque_saturation_fraction"] == 0.0
+    assert lifted["tracking_error_max_after_1s_m"] < 0.01
+
+
+def test_servo_lag_map_matches_the_servo_stepped_by_hand():
+    """The closed form of one period behind the servo against its plant steps."""
+    T, K_v, dt, g = 0.01, 100.0, 0.001, -150.0
+    M = servo_lag_map(g, T, K_v, dt)
+    for x0, v0 in ((1.0, 0.0), (0.0, 1.0), (0.3, -2.0)):
+        x, v, u = x0, v0, g * x0
+        for _ in range(10):
+            v = v + dt * K_v * (u - v)
+            x = x + dt * v
+        np.testing.assert_allclose(M @ [x0, v0], [x, v], rtol=1e-12, atol=1e-15)
+
+
+def test_a_linear_model_of_the_lag_raises_the_boundary():
+    """Behind the servo the mode tolerates more gain than the ideal loop's
+    2 / (T |lambda|), and the returned limit is where the spectral radius crosses 1."""
+    lam, T, K_v, dt = -0.0287, 0.01, 100.0, 0.001
+    limit = lagged_gain_limit(lam, T, K_v, dt)
+    assert limit > 2.0 / (T * abs(lam))
+
+    def radius(K_r):
+        return np.abs(np.linalg.eigvals(servo_lag_map(K_r * lam, T, K_v, dt))).max()
+
+    assert radius(0.999 * limit) < 1.0 < radius(1.001 * limit)
+    # A deadbeat servo (K_v dt = 1) at 1000 plant steps per period is the ideal loop.
+    assert lagged_gain_limit(lam, T, 1000 / T, T / 1000) == pytest.approx(
+        2.0 / (T * abs(lam)), rel=1e-2)
 
 
 def test_bounded_law_stays_bounded_at_a_gain_where_the_papers_law_diverges(arm):

@@ -64,12 +64,14 @@ class Saturation(NamedTuple):
         torque_over_limit: (n,) per arm joint, max over the steps of
             |requested tau| / limit (above 1: clipped).
         speed_max: (n,) per arm joint, max over the steps of |theta_dot| [rad/s].
+        first_saturated_s: the time of the first saturated step [s] (``None``: none).
     """
 
     steps: int
     saturated_steps: int
     torque_over_limit: np.ndarray
     speed_max: np.ndarray
+    first_saturated_s: float | None = None
 
     @property
     def fraction(self) -> float:
@@ -121,8 +123,11 @@ class VelocityServo(LeafSystem):
             "requested_actuation", nu, self._calc_requested)
         self.actuation_output = self.DeclareVectorOutputPort("actuation", nu,
                                                              self._calc_actuation)
-        # [steps, saturated steps, max |u_req| / limit (nu), max |v| (n)]
-        self._counters = self.DeclareDiscreteState(2 + nu + n)
+        # [steps, saturated steps, first saturated time (-1: none),
+        #  max |u_req| / limit (nu), max |v| (n)]
+        initial = np.zeros(3 + nu + n)
+        initial[2] = -1.0
+        self._counters = self.DeclareDiscreteState(initial)
         self.DeclarePeriodicDiscreteUpdateEvent(time_step, 0.0, self._count)
         self._nu = nu
 
@@ -150,20 +155,24 @@ class VelocityServo(LeafSystem):
         nu = self._nu
         new = old.copy()
         ratio = np.abs(requested) / self.limits
+        saturated = bool(np.any(ratio > 1.0))
         new[0] += 1.0
-        new[1] += float(np.any(ratio > 1.0))
-        new[2:2 + nu] = np.maximum(old[2:2 + nu], ratio)
-        new[2 + nu:] = np.maximum(old[2 + nu:], v)
+        new[1] += float(saturated)
+        if saturated and old[2] < 0:
+            new[2] = context.get_time()
+        new[3:3 + nu] = np.maximum(old[3:3 + nu], ratio)
+        new[3 + nu:] = np.maximum(old[3 + nu:], v)
         discrete_state.get_mutable_vector(self._counters).SetFromVector(new)
 
     def saturation(self, context) -> Saturation:
         """The counters in this servo's ``context`` (e.g. after a run)."""
         c = context.get_discrete_state(self._counters).get_value()
         nu = self._nu
-        per_actuator = c[2:2 + nu]
+        per_actuator = c[3:3 + nu]
         joint = self._actuator_of_joint
         torque = np.where(joint >= 0, per_actuator[np.maximum(joint, 0)], 0.0)
-        return Saturation(int(c[0]), int(c[1]), torque, c[2 + nu:].copy())
+        return Saturation(int(c[0]), int(c[1]), torque, c[3 + nu:].copy(),
+                          float(c[2]) if c[2] >= 0 else None)
 
 
 def add_dynamic_loop(builder: DiagramBuilder, spec: ArmSpec, q0: np.ndarray, *,
