@@ -8,6 +8,7 @@ each difference comes with the reason we know of (``docs/formulation.md``).
 from __future__ import annotations
 
 import datetime
+from collections.abc import Sequence
 from pathlib import Path
 
 import numpy as np
@@ -182,8 +183,10 @@ def _differences(case: dict, paper: dict, n_alphas: int) -> list[str]:
 
 
 def report_markdown(*, cases: dict, maps: dict, paper: dict, quick: bool, n_alphas: int,
-                    timing: dict, overrides: dict | None = None) -> str:
-    """The report's text (see the module docstring)."""
+                    timing: dict, overrides: dict | None = None,
+                    sections: Sequence[str] = ()) -> str:
+    """The report's text (see the module docstring); ``sections``: markdown lines of
+    further studies, appended at the end."""
     now = datetime.datetime.now().strftime("%Y-%m-%d %H:%M")
     first = next(iter(cases.values()))["scenario"]
     c = first.controller
@@ -235,6 +238,7 @@ def report_markdown(*, cases: dict, maps: dict, paper: dict, quick: bool, n_alph
     lines += ["## Both cases", "",
               f"The paper reports the same counts (22/79) for both cases; ours are "
               f"{' and '.join(str(n) for n in same)} non-dominated.", ""]
+    lines += list(sections)
     return "\n".join(lines)
 
 

@@ -11,6 +11,9 @@
   the actual path of one run (``fig7_desired_path.png``, ``fig9_desired_path.png``)
   and, when :mod:`drake_constrained.systems.visualization` is there, a Meshcat
   replay of that run (``replay.html``);
+- ``kinematic_reach/``: case I's K_r sweep (both null-space laws, both internal
+  loops) and the SQP at equal tracking (delta = 1e-5, 1e-4, 1e-3 m) beside
+  kinematic control (:mod:`~drake_constrained.studies.kinematic_reach`);
 - ``report.md``: the paper's reported numbers (:data:`PAPER`) beside ours, case by
   case, and where and why they differ.
 """
@@ -28,6 +31,7 @@ import numpy as np
 from drake_constrained.maths.kinematics import Kinematics
 from drake_constrained.maths.robot import load_arm
 from drake_constrained.scenario import load_scenario
+from drake_constrained.studies import kinematic_reach
 from drake_constrained.studies.claims import DEFAULT_STALE_AFTER_S
 from drake_constrained.studies.front import (
     alpha_grid,
@@ -164,7 +168,8 @@ def reproduce(out: Path, *, quick: bool = False, alphas: int | None = None,
     bases = {name: load_scenario(name, overrides) for name in CASES}
     runs_by_case = {name: study_runs(base, grid, ALL_METHODS)
                     for name, base in bases.items()}
-    all_runs = [run for runs in runs_by_case.values() for run in runs]
+    reach_runs = kinematic_reach.study_runs(bases["case1"], quick=quick)
+    all_runs = [run for runs in runs_by_case.values() for run in runs] + reach_runs
     # SQP and QP first: the longest runs start first, the short ones fill the gaps.
     all_runs.sort(key=lambda r: r.label["method"] not in ("sqp", "qp"))
     outcome = run_sweep(all_runs, out, workers=workers, scheduler=scheduler,
@@ -196,7 +201,10 @@ def reproduce(out: Path, *, quick: bool = False, alphas: int | None = None,
             "path_figure": figure, "shown": shown, "replay": replay,
             "scenario": base,
         }
+    reach = kinematic_reach.write_study(out / "kinematic_reach", reach_runs,
+                                        outcome.records, report_dir=out)
     report = write_report(out / "report.md", cases=cases, maps=maps, paper=PAPER,
+                          sections=reach["markdown"],
                           quick=quick, n_alphas=n_alphas, overrides=overrides,
                           timing={"sweep_s": sweep_time,
                                   "total_s": time.perf_counter() - start,

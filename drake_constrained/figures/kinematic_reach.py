@@ -1,0 +1,99 @@
+"""Figures of :mod:`drake_constrained.studies.kinematic_reach`, from its summary.
+
+``plot_gains``: W_r, W_k, tracking and constraint against K_r (log axis), one
+line per null-space law and internal loop, diverged runs crossed out, the SQP's
+alpha = 0 W_r and alpha = 1 W_k as horizontal lines. ``plot_fronts``: the
+(W_k, W_r) plane with the SQP fronts per tube width and kinematic control.
+Matplotlib's object API on the Agg canvas (no pyplot).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from matplotlib.backends.backend_agg import FigureCanvasAgg
+from matplotlib.figure import Figure
+
+from drake_constrained.results import save_figure
+
+_STYLE = {("ideal", "gradient"): ("tab:blue", "-", "o"),
+          ("ideal", "bounded"): ("tab:green", "-", "s"),
+          ("dynamic", "gradient"): ("tab:red", "--", "o"),
+          ("dynamic", "bounded"): ("tab:olive", "--", "s")}
+_DELTA_COLOURS = ("tab:purple", "tab:orange", "tab:red")
+
+
+def plot_gains(summary: dict, path: Path | str) -> Path:
+    fig = Figure(figsize=(11, 8))
+    FigureCanvasAgg(fig)
+    axes = fig.subplots(2, 2, sharex=True)
+    panels = [("W_r", "W_r [m^3 s]", False), ("W_k", "W_k [m^3 s]", False),
+              ("tracking_error_max_m", "tracking error max [m]", True),
+              ("constraint_violation_max", "constraint violation max [m]", True)]
+    rows = [r for r in summary["gains"] if r["K_r"] > 0]
+    for ax, (key, label, log) in zip(axes.flat, panels, strict=True):
+        for (loop, law), (colour, line, marker) in _STYLE.items():
+            chosen = sorted((r for r in rows if r["loop"] == loop and r["law"] == law
+                             and r[key] is not None), key=lambda r: r["K_r"])
+            kept = [r for r in chosen if r["verdict"] != "diverged"]
+            ax.plot([r["K_r"] for r in kept], [r[key] for r in kept], line, color=colour,
+                    marker=marker, ms=4, label=f"{law}, {loop} loop")
+            gone = [r for r in chosen if r["verdict"] == "diverged"]
+            if gone and log:
+                ax.plot([r["K_r"] for r in gone], [r[key] for r in gone], "x",
+                        color=colour, ms=8)
+        ax.set_xscale("log")
+        if log:
+            ax.set_yscale("log")
+        ax.set_ylabel(label)
+        ax.grid(True, which="both", alpha=0.3)
+    ends = summary["sqp_ends"]
+    for (delta, end), colour in zip(ends.items(), _DELTA_COLOURS, strict=False):
+        if end.get("alpha=0") and end["alpha=0"]["W_r"] is not None:
+            axes[0, 0].axhline(end["alpha=0"]["W_r"], color=colour, ls=":",
+                               label=f"SQP alpha = 0, delta = {delta} m")
+        if end.get("alpha=1") and end["alpha=1"]["W_k"] is not None:
+            axes[0, 1].axhline(end["alpha=1"]["W_k"], color=colour, ls=":",
+                               label=f"SQP alpha = 1, delta = {delta} m")
+    axes[1, 0].axhline(1e-3, color="k", lw=0.8, ls=":")
+    axes[1, 1].axhline(1e-6, color="k", lw=0.8, ls=":")
+    for ax in axes[1]:
+        ax.set_xlabel("K_r [rad/s per m^3/rad]")
+    axes[0, 0].legend(fontsize=7)
+    axes[0, 1].legend(fontsize=7)
+    fig.suptitle("Kinematic control on case I against K_r (x: diverged; dotted: the "
+                 "requirements, 1 mm and 1e-6 m)")
+    fig.tight_layout()
+    return save_figure(fig, path)
+
+
+def plot_fronts(summary: dict, path: Path | str) -> Path:
+    fig = Figure(figsize=(8, 6))
+    FigureCanvasAgg(fig)
+    ax = fig.subplots()
+    sqp = summary["fronts"]["sqp"]
+    deltas = sorted({r["delta"] for r in sqp})
+    for delta, colour in zip(deltas, _DELTA_COLOURS, strict=False):
+        chosen = sorted((r for r in sqp if r["delta"] == delta and r["W_k"] is not None),
+                        key=lambda r: r["alpha"])
+        ax.plot([r["W_k"] for r in chosen], [r["W_r"] for r in chosen], "-o", ms=4,
+                color=colour, label=f"SQP, delta = {delta:g} m")
+    kin = sorted((r for r in summary["fronts"]["kinematic"] if r["W_k"] is not None),
+                 key=lambda r: r["alpha"])
+    ax.plot([r["W_k"] for r in kin], [r["W_r"] for r in kin], "--s", ms=5,
+            color="tab:green", mfc="none",
+            label=f"kinematic, bounded, (K_k, K_r) = {summary['front_gain']:g} "
+                  "(alpha, 1 - alpha)")
+    sweep = [r for r in summary["gains"] if r["loop"] == "ideal" and r["W_k"] is not None
+             and r["verdict"] != "diverged"]
+    for law, marker in (("gradient", "^"), ("bounded", "v")):
+        chosen = [r for r in sweep if r["law"] == law]
+        ax.plot([r["W_k"] for r in chosen], [r["W_r"] for r in chosen], marker, ms=5,
+                color="tab:gray", label=f"kinematic K_r sweep, {law} (not diverged)")
+    ax.set_xlabel("W_k [m^3 s]")
+    ax.set_ylabel("W_r [m^3 s]")
+    ax.grid(True, alpha=0.3)
+    ax.legend(fontsize=7)
+    ax.set_title("Case I: the SQP at three tube widths and kinematic control")
+    fig.tight_layout()
+    return save_figure(fig, path)
