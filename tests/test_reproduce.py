@@ -165,3 +165,17 @@ def test_the_report_explains_an_all_non_dominated_sweep_as_a_strict_trade_off():
     text = _report(case)
     assert "**A strict trade-off**" not in text
     assert "W_k fails to rise in 1 and W_r fails to fall in 1 of the 2 steps" in text
+
+
+def test_the_report_has_kinematic_controls_reach(reproduced):
+    """Issue 13's studies: the K_r sweep and the SQP at equal tracking, in the report."""
+    out, _ = reproduced
+    summary = json.loads((out / "kinematic_reach" / "kinematic_reach.json").read_text())
+    assert {(r["loop"], r["law"]) for r in summary["gains"]} == {
+        (loop, law) for loop in ("ideal", "dynamic") for law in ("gradient", "bounded")}
+    assert {r["delta"] for r in summary["fronts"]["sqp"]} == {1e-5, 1e-4, 1e-3}
+    for name in ("kr_sweep.png", "equal_tracking.png"):
+        assert (out / "kinematic_reach" / name).stat().st_size > 10_000
+    report = (out / "report.md").read_text()
+    assert "## Kinematic control's reach" in report
+    assert "](kinematic_reach/kr_sweep.png)" in report
