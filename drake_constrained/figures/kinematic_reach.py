@@ -1,8 +1,9 @@
 """Figures of :mod:`drake_constrained.studies.kinematic_reach`, from its summary.
 
 ``plot_gains``: W_r, W_k, tracking and constraint against K_r (log axis), one
-line per null-space law and internal loop, diverged runs crossed out, the SQP's
-alpha = 0 W_r and alpha = 1 W_k as horizontal lines. ``plot_fronts``: the
+line per null-space law and internal loop, diverged runs left out of the W panels
+and crossed in the others, the SQP's alpha = 0 W_r and alpha = 1 W_k and the
+K_r = 0 run as horizontal lines. ``plot_fronts``: the
 (W_k, W_r) plane with the SQP fronts per tube width and kinematic control.
 Matplotlib's object API on the Agg canvas (no pyplot).
 """
@@ -27,7 +28,7 @@ def plot_gains(summary: dict, path: Path | str) -> Path:
     fig = Figure(figsize=(11, 8))
     FigureCanvasAgg(fig)
     axes = fig.subplots(2, 2, sharex=True)
-    panels = [("W_r", "W_r [m^3 s]", False), ("W_k", "W_k [m^3 s]", False),
+    panels = [("W_r", "W_r [m^3 s]", False), ("W_k", "W_k [m^3 s]", True),
               ("tracking_error_max_m", "tracking error max [m]", True),
               ("constraint_violation_max", "constraint violation max [m]", True)]
     rows = [r for r in summary["gains"] if r["K_r"] > 0]
@@ -39,7 +40,7 @@ def plot_gains(summary: dict, path: Path | str) -> Path:
             ax.plot([r["K_r"] for r in kept], [r[key] for r in kept], line, color=colour,
                     marker=marker, ms=4, label=f"{law}, {loop} loop")
             gone = [r for r in chosen if r["verdict"] == "diverged"]
-            if gone and log:
+            if gone and key not in ("W_r", "W_k"):
                 ax.plot([r["K_r"] for r in gone], [r[key] for r in gone], "x",
                         color=colour, ms=8)
         ax.set_xscale("log")
@@ -55,6 +56,11 @@ def plot_gains(summary: dict, path: Path | str) -> Path:
         if end.get("alpha=1") and end["alpha=1"]["W_k"] is not None:
             axes[0, 1].axhline(end["alpha=1"]["W_k"], color=colour, ls=":",
                                label=f"SQP alpha = 1, delta = {delta} m")
+    zero = next((r for r in summary["gains"] if r["K_r"] == 0 and r["loop"] == "ideal"
+                 and r["W_r"] is not None), None)
+    if zero is not None:
+        axes[0, 0].axhline(zero["W_r"], color="k", lw=0.8, label="K_r = 0")
+        axes[0, 1].axhline(zero["W_k"], color="k", lw=0.8, label="K_r = 0")
     axes[1, 0].axhline(1e-3, color="k", lw=0.8, ls=":")
     axes[1, 1].axhline(1e-6, color="k", lw=0.8, ls=":")
     for ax in axes[1]:

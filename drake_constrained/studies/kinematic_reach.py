@@ -46,7 +46,7 @@ ALPHAS_QUICK = (0.0, 0.99, 1.0)
 #: G of the kinematic front's gains (K_k, K_r) = G (alpha, 1 - alpha), high enough
 #: that the bounded law's speed bound, not the gain, sets the pace.
 FRONT_GAIN = 1e5
-#: Duration of every run of ``--quick`` [s] (the full study takes the case's).
+#: Longest run of the quick study [s] (the full study takes the case's duration).
 QUICK_DURATION = 5.0
 
 #: Verdict thresholds: issue 13's requirements and what counts as divergence.
@@ -57,7 +57,7 @@ DIVERGED_M = 0.1
 
 def study_runs(base: Scenario, *, quick: bool = False) -> list[Run]:
     """Every run of both studies on ``base`` (its controller and loop overridden)."""
-    duration = QUICK_DURATION if quick else base.duration
+    duration = min(QUICK_DURATION, base.duration) if quick else base.duration
     gains = (0.0, *(GAINS_QUICK if quick else GAINS))
     runs = []
     for loop in LOOPS:

@@ -168,7 +168,8 @@ def reproduce(out: Path, *, quick: bool = False, alphas: int | None = None,
     bases = {name: load_scenario(name, overrides) for name in CASES}
     runs_by_case = {name: study_runs(base, grid, ALL_METHODS)
                     for name, base in bases.items()}
-    reach_runs = kinematic_reach.study_runs(bases["case1"], quick=quick)
+    # The reach study is full only in a full reproduce (101 alphas, not --quick).
+    reach_runs = kinematic_reach.study_runs(bases["case1"], quick=quick or n_alphas < 101)
     all_runs = [run for runs in runs_by_case.values() for run in runs] + reach_runs
     # SQP and QP first: the longest runs start first, the short ones fill the gaps.
     all_runs.sort(key=lambda r: r.label["method"] not in ("sqp", "qp"))
