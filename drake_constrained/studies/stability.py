@@ -11,7 +11,7 @@ overshoot and oscillate with growing amplitude:
 
 The tracking part (-K_p in the task directions) decouples from it.
 
-The dynamic internal loop's lower boundary (between 1500 and 2000, against ~7000
+The dynamic internal loop's lower boundary (between 1500 and 1750, against ~7000
 for the ideal loop) is not its servo's lag: it is torque saturation (Baxter's
 50 N m on s1, 83 % of it gravity at theta(0)); with the limits lifted the dynamic
 loop holds to between 7250 and 7500. A linear model of the lag
