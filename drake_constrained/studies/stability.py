@@ -13,7 +13,7 @@ The tracking part (-K_p in the task directions) decouples from it.
 
 The dynamic internal loop's lower boundary (between 1500 and 1750, against ~7000
 for the ideal loop) is not its servo's lag: it is torque saturation (Baxter's
-50 N m on s1, 83 % of it gravity at theta(0)); with the limits lifted the dynamic
+50 N m on s1, 84 % of it gravity at theta(0)); with the limits lifted the dynamic
 loop holds to between 7250 and 7500. A linear model of the lag
 (:func:`servo_lag_map`, :func:`lagged_gain_limit`) raises the boundary rather
 than lowering it. ``docs/kinematic_stability.md`` has the figures.

@@ -10,7 +10,7 @@
     tau = M(q) K_v (theta_dot_d - v) - tau_g(q), clipped (and counted) at the
     actuators' effort limits. It shows what the ideal loop hides: velocity lag after
     every command step, the unmodelled Coriolis terms, and torque saturation (Baxter's
-    50 N m on s1 is 83 % used by gravity at theta(0)).
+    gravity takes 84 % of s1's 50 N m at theta(0)).
 
 Both return the port that carries theta [rad] and the port that takes
 theta_dot_d [rad/s].
