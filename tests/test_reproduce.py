@@ -98,7 +98,11 @@ def test_without_visualization_the_replay_is_skipped_with_a_note(reproduced, mon
     assert cli_run(["reproduce", *args, "--out", str(out)]) == 0
     captured = capsys.readouterr()
     assert "visualization is absent" in captured.err
-    assert "0 runs computed, 24 reused" in captured.out  # resumed: nothing recomputed
+    # Resumed: nothing recomputed, every run on disk reused (24 of the paper's study
+    # and those of the kinematic-reach study).
+    records = len(list((out / "runs").glob("*.json")))
+    assert records > 24
+    assert f"0 runs computed, {records} reused" in captured.out
     assert "replay: skipped (visualization module absent)" in (out / "report.md").read_text()
     assert not (out / "case1" / "replay.html").exists()
 
