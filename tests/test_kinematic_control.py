@@ -183,3 +183,22 @@ def test_bounded_step_stops_at_the_maximum_along_its_direction(arm):
     step = T * (direction @ bounded)
     assert 0 < step <= s_max + 2 * (lengths[1] - lengths[0])
     assert w_r_at(step) > w_r_at(0.0)
+
+
+@pytest.mark.parametrize("joint, side", [(1, "upper"), (2, "lower"), (3, "lower")])
+def test_bounded_step_stops_at_a_joint_limit(arm, q0, joint, side):
+    """A joint 0.1 mrad inside a limit the paper's step would cross by metres:
+    the bounded step reaches the limit, no further (up to its 2nd-order correction)."""
+    theta = q0.copy()
+    theta[joint] = arm.q_upper[joint] - 1e-4 if side == "upper" else arm.q_lower[joint] + 1e-4
+    problem = ControlProblem.create(arm, load_scenario("case1").constraint, theta)
+    T = 0.01
+    p_e = problem.kinematics.at(theta).p_WE
+    paper = KinematicController(problem, T, K_r=1e5).command(theta, p_e, np.zeros(3))
+    bounded = KinematicController(problem, T, K_r=1e5, null_space="bounded").command(
+        theta, p_e, np.zeros(3))
+    room = (arm.q_upper[joint] - theta[joint] if side == "upper"
+            else theta[joint] - arm.q_lower[joint])
+    outward = 1.0 if side == "upper" else -1.0
+    assert outward * T * paper[joint] > 100 * room
+    assert outward * T * bounded[joint] == pytest.approx(room, abs=1e-3 * room)

@@ -14,12 +14,13 @@ def runs():
     return reach.study_runs(load_scenario("case1", check_model=False), quick=True)
 
 
-def summary_of(W_k=1e-4, W_r=0.7, error=1e-5, after=None, constraint=1e-9, speed=0.5):
+def summary_of(W_k=1e-4, W_r=0.7, error=1e-5, after=None, constraint=1e-9, speed=0.5,
+               limits=0):
     return {"W_k": W_k, "W_r": W_r, "tracking_error_max_m": error,
             "tracking_error_max_after_1s_m": error if after is None else after,
             "constraint_violation_max": constraint, "joint_speed_max": speed,
             "joint_speed_max_over_bound": speed / 0.5, "torque_saturation_fraction": None,
-            "solver_failures": 0}
+            "solver_failures": 0, "joint_limit_violations": limits}
 
 
 def test_quick_runs_cover_both_laws_loops_and_deltas(runs):
@@ -52,6 +53,7 @@ def test_verdicts():
     assert reach.verdict(summary_of(speed=0.6)) == "misses"
     assert reach.verdict(summary_of(constraint=2e-6)) == "misses"
     assert reach.verdict(summary_of(error=2e-3, after=5e-4)) == "misses"
+    assert reach.verdict(summary_of(limits=3)) == "misses"
     assert reach.verdict(summary_of(error=1.0)) == "diverged"
     assert reach.verdict(summary_of(W_r=float("nan"))) == "diverged"
     assert reach.verdict(None) == "failed"

@@ -90,7 +90,8 @@ def study_runs(base: Scenario, *, quick: bool = False) -> list[Run]:
 
 def verdict(summary: dict | None) -> str:
     """``meets`` issue 13's requirements (tracking <= 1 mm, constraint <= 1e-6 m,
-    every joint within the speed bound), ``misses`` (stable, misses one),
+    every joint within the speed bound) and stays within the joint limits (as the
+    SQP does by construction), ``misses`` (stable, misses one),
     ``diverged`` (tracking error after 1 s > 0.1 m or not finite), ``failed``."""
     if not summary:
         return "failed"
@@ -99,14 +100,15 @@ def verdict(summary: dict | None) -> str:
         return "diverged"
     if (summary["tracking_error_max_m"] <= TRACKING_LIMIT_M
             and summary["constraint_violation_max"] <= CONSTRAINT_LIMIT_M
-            and summary["joint_speed_max_over_bound"] <= 1.0 + 1e-9):
+            and summary["joint_speed_max_over_bound"] <= 1.0 + 1e-9
+            and summary["joint_limit_violations"] == 0):
         return "meets"
     return "misses"
 
 
 _ROW_KEYS = ("W_k", "W_r", "tracking_error_max_m", "tracking_error_max_after_1s_m",
              "constraint_violation_max", "joint_speed_max", "joint_speed_max_over_bound",
-             "torque_saturation_fraction", "solver_failures")
+             "torque_saturation_fraction", "solver_failures", "joint_limit_violations")
 
 
 def _row(run: Run, record: dict | None) -> dict:
@@ -216,8 +218,9 @@ def gains_table(summary: dict, delta: str = "0.001") -> list[str]:
     """Markdown table of the K_r sweep (W against the SQP's ends at ``delta``)."""
     lines = ["| loop | law | K_r | W_k [m^3 s] | W_r [m^3 s] | W_r - W_r(K_r=0) | "
              f"W_r / SQP alpha=0 | W_k / SQP alpha=1 (delta = {delta} m) | tracking max [mm] | "
-             "constraint max [m] | max speed / bound | torque saturation | verdict |",
-             "|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---|"]
+             "constraint max [m] | max speed / bound | torque saturation | "
+             "joint-limit violations | verdict |",
+             "|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---|"]
     for r in summary["gains"]:
         sat = r["torque_saturation_fraction"]
         lines.append(
@@ -228,7 +231,8 @@ def gains_table(summary: dict, delta: str = "0.001") -> list[str]:
             f"{_num(r['tracking_error_max_m'] and 1e3 * r['tracking_error_max_m'], '.3g')} | "
             f"{_num(r['constraint_violation_max'], '.2g')} | "
             f"{_num(r['joint_speed_max_over_bound'], '.3g')} | "
-            f"{'—' if sat is None else f'{100 * sat:.1f} %'} | {r['verdict']} |")
+            f"{'—' if sat is None else f'{100 * sat:.1f} %'} | "
+            f"{_num(r['joint_limit_violations'], '.0f')} | {r['verdict']} |")
     return lines
 
 
@@ -236,7 +240,7 @@ def fronts_table(summary: dict) -> list[str]:
     """Markdown table: per alpha the SQP at each delta and the kinematic front."""
     sqp, kin = summary["fronts"]["sqp"], summary["fronts"]["kinematic"]
     header = "| alpha | " + " | ".join(f"SQP delta = {d:g} m: W_k, W_r" for d in DELTAS)
-    lines = [header + " | kinematic (bounded): W_k, W_r |",
+    lines = [header + " | kinematic (bounded): W_k, W_r, verdict |",
              "|---:|" + "---|" * (len(DELTAS) + 1)]
     for k in kin:
         cells = []
@@ -245,7 +249,8 @@ def fronts_table(summary: dict) -> list[str]:
                      None)
             cells.append("—" if not s or s["W_k"] is None else
                          f"{s['W_k']:.4e}, {s['W_r']:.4f}")
-        cells.append("—" if k["W_k"] is None else f"{k['W_k']:.4e}, {k['W_r']:.4f}")
+        cells.append("—" if k["W_k"] is None else
+                     f"{k['W_k']:.4e}, {k['W_r']:.4f}, {k['verdict']}")
         lines.append(f"| {k['alpha']:g} | " + " | ".join(cells) + " |")
     return lines
 
@@ -306,12 +311,16 @@ def answer(summary: dict) -> list[str]:
                 f"{d['sqp_failed_steps']} failed SQP steps): the SQP runs dominate "
                 f"{sum(flags)} of {len(flags)} kinematic-front points and {sum(sweep)} of "
                 f"{len(sweep)} K_r-sweep points (ideal loop, meeting the requirements)")
-        free = [e["alpha"] for e, f in zip(d["same_alpha_relative"],
-                                           d["kinematic_front_dominated"], strict=True)
+        free = [k for k, f in zip(summary["fronts"]["kinematic"],
+                                  d["kinematic_front_dominated"], strict=True)
                 if f is False]
         if free:
             text += ("; not dominated: the kinematic front at alpha = "
-                     + ", ".join(f"{a:g}" for a in free))
+                     + ", ".join(f"{k['alpha']:g}" for k in free))
+            outside = [k["alpha"] for k in free if k["joint_limit_violations"]]
+            if outside:
+                text += (" (of which alpha = " + ", ".join(f"{a:g}" for a in outside)
+                         + " leave the joint limits, which the SQP keeps: not a fair win)")
         if rel_k and rel_r:
             text += (f"; at the same alpha the SQP's W_k differs by "
                      f"{100 * min(rel_k):+.2f} .. {100 * max(rel_k):+.2f} % and its W_r by "
@@ -328,7 +337,8 @@ def markdown(summary: dict, figures: dict[str, str]) -> list[str]:
              "paper's `gradient`, and `bounded`: docs/kinematic_stability.md), the ideal "
              "and the dynamic internal loop (with the model's effort limits). Verdict "
              f"`meets`: tracking <= {1e3 * TRACKING_LIMIT_M:g} mm, constraint <= "
-             f"{CONSTRAINT_LIMIT_M:g} m and every joint within the speed bound; "
+             f"{CONSTRAINT_LIMIT_M:g} m, every joint within the speed bound and its "
+             "position limits; "
              f"`misses`: stable but misses one; "
              f"`diverged`: tracking error after 1 s > {DIVERGED_M:g} m. "
              f"{summary['duration']:g} s per run.", ""]

@@ -27,6 +27,7 @@ from drake_constrained.systems.controllers.base import (
     ControlProblem,
     StepResult,
     check_gains,
+    step_box,
     task_velocity,
 )
 from drake_constrained.systems.controllers.base import speed_limit as joint_speed_limit
@@ -158,7 +159,10 @@ class KinematicController(ControllerSystem):
         V = K_k w_k + K_r w_r along the self-motion manifold), and sigma in [0, 1]
         the largest share of b that
 
-        1. keeps every joint within the speed limit: |a_i + sigma b_i| <= v_i;
+        1. keeps every joint within the speed limit and its position limits over
+           the step (the SQP's box, eqs. 41-42, :func:`~.base.step_box`):
+           max(-v_i, (q_lower_i - theta_i)/T) <= a_i + sigma b_i <=
+           min(v_i, (q_upper_i - theta_i)/T);
         2. does not step past the maximum of V along b: the slope of V along b
            is b . grad V(theta) = mu^T P mu >= 0 at theta; at the probe
            theta + sigma_1 T b it is s_1 = b . grad V(probe); if s_1 < 0 the step
@@ -182,7 +186,8 @@ class KinematicController(ControllerSystem):
         if z_n is not None:
             b = S @ z_n
             slope_0 = float(mu @ z_n)  # = mu^T P mu = b . grad V(theta) >= 0
-            sigma = _share_within(a, b, self._speed_limit)
+            lower, upper = step_box(problem.arm, theta, T, self._speed_limit)
+            sigma = _share_within(a, b, lower, upper)
             if sigma > 0.0 and slope_0 > 0.0:
                 probe = kinematics.at(theta + sigma * T * b)
                 ind = evaluate_indices(probe, constraint, kink_branch=self.kink_branch,
@@ -226,13 +231,13 @@ class KinematicController(ControllerSystem):
                    velocity_bound=settings.velocity_bound)
 
 
-def _share_within(a: np.ndarray, b: np.ndarray, limit: np.ndarray) -> float:
-    """The largest sigma in [0, 1] with |a_i + sigma b_i| <= limit_i for every i.
+def _share_within(a: np.ndarray, b: np.ndarray, lower: np.ndarray, upper: np.ndarray
+                  ) -> float:
+    """The largest sigma in [0, 1] with lower_i <= a_i + sigma b_i <= upper_i for all i.
 
-    0 when a alone is already outside the limits (the null-space motion then waits).
+    0 when a alone already leaves the box in a joint b moves further out (the
+    null-space motion then waits).
     """
-    moving = b != 0.0
-    if not np.any(moving):
-        return 1.0
-    room = (limit[moving] - np.sign(b[moving]) * a[moving]) / np.abs(b[moving])
-    return float(np.clip(room.min(), 0.0, 1.0))
+    up, down = b > 0.0, b < 0.0
+    room = np.concatenate([(upper[up] - a[up]) / b[up], (lower[down] - a[down]) / b[down]])
+    return float(np.clip(room.min(), 0.0, 1.0)) if room.size else 1.0
