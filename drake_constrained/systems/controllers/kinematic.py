@@ -13,6 +13,12 @@ puts mu_k in the null space of J_kp (eq. 30), which in general leaves the
 constraint; here both gradients go through S (``docs/formulation.md``). For the
 ``body`` kind f does not exist and theta_c = 0.
 
+``null_space="bounded"`` (not the paper's) keeps the direction of the last term
+and bounds its length: within the speed and joint limits, never past the maximum
+of K_k w_k + K_r w_r along it, with a position-level correction of the step
+(:meth:`KinematicController.bounded_null_space_command`,
+``docs/kinematic_stability.md``): stable at any gain.
+
 Gains: K_p [1/s] (3 diagonal entries), K_k and K_r [rad/s per m^3/rad].
 """
 
