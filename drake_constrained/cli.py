@@ -20,6 +20,7 @@ COMMANDS = {
     "maps": ("maps", "the paper's Figures 5 and 6: w_k and w_r over joint grids"),
     "simulate": ("simulate", "run one closed-loop simulation of a scenario"),
     "pareto": ("pareto", "sweep alpha and draw the Pareto front of (W_k, W_r)"),
+    "optimal": ("optimal", "the horizon-optimal trajectory of a scenario, replayed"),
     "reproduce": ("reproduce", "the paper's section 7, both cases, with a report"),
 }
 

@@ -75,15 +75,25 @@ def make_path(scenario: Scenario, problem: ControlProblem) -> PaperPath:
                      period=s.period)
 
 
+#: Builds the controller from the diagram's problem and period, in place of the one
+#: the scenario names (e.g. :class:`~drake_constrained.systems.replay.TrajectoryReplay`).
+ControllerFactory = Callable[[ControlProblem, float], ControllerSystem]
+
+
 def build_diagram(scenario: Scenario, *, arm: Arm | None = None,
-                  extras: Sequence[Extra] = ()) -> SimulationDiagram:
-    """Wire the closed loop of ``scenario``; ``arm`` reuses an already loaded model."""
+                  extras: Sequence[Extra] = (),
+                  controller_factory: ControllerFactory | None = None
+                  ) -> SimulationDiagram:
+    """Wire the closed loop of ``scenario``; ``arm`` reuses an already loaded model,
+    ``controller_factory`` replaces the scenario's controller."""
     arm = arm if arm is not None else load_arm(scenario.robot)
     problem = ControlProblem.create(arm, scenario.constraint, scenario.q0)
     T = scenario.period
     builder = DiagramBuilder()
     source = builder.AddSystem(TrajectorySource(make_path(scenario, problem), T))
-    controller = builder.AddSystem(make_controller(problem, T, scenario.controller))
+    controller = builder.AddSystem(
+        make_controller(problem, T, scenario.controller) if controller_factory is None
+        else controller_factory(problem, T))
     loop_settings = scenario.internal_loop
     if loop_settings.kind == "ideal":
         loop = add_ideal_loop(builder, arm.n, problem.q0)
@@ -159,14 +169,17 @@ class SimulationResult:
 
 def simulate(*, scenario: Scenario, arm: Arm | None = None,
              extras: Sequence[Extra] = (),
-             progress: Callable[[float], None] | None = None) -> SimulationResult:
+             progress: Callable[[float], None] | None = None,
+             controller_factory: ControllerFactory | None = None) -> SimulationResult:
     """Run ``scenario`` to its duration and return the logs and the summary.
 
-    ``progress`` is called with the fraction done (0..1) about 20 times per run.
+    ``progress`` is called with the fraction done (0..1) about 20 times per run;
+    ``controller_factory`` as for :func:`build_diagram`.
     """
     start = time.perf_counter()
     from_dict(to_dict(scenario))  # a scenario built in Python gets the file's data checks
-    built = build_diagram(scenario, arm=arm, extras=extras)
+    built = build_diagram(scenario, arm=arm, extras=extras,
+                          controller_factory=controller_factory)
     simulator = Simulator(built.diagram)
     # The command is constant over each period: explicit Euler at T is exact for the
     # ideal loop, and the dynamic loop has only discrete state.

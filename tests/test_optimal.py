@@ -1,0 +1,195 @@
+"""The horizon-optimal trajectory (studies/optimal.py), its replay and the command.
+
+Feasibility is checked on the replay's own logs (the monitor's p_e and f, the
+commands the loop applied), not on the optimiser's report; optimality against the
+SQP run and against a second solver; gradients against finite differences.
+"""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+from pydrake.autodiffutils import ExtractGradient, ExtractValue, InitializeAutoDiff
+
+from drake_constrained.cli import run
+from drake_constrained.scenario import load_scenario
+from drake_constrained.simulation import simulate
+from drake_constrained.studies import optimal
+from drake_constrained.systems.replay import TrajectoryReplay
+
+
+def _scenario(case: str = "case1", alpha: float = 0.5, duration: float = 0.3, **more):
+    return load_scenario(case, {"controller.kind": "sqp", "controller.alpha": alpha,
+                                "duration": duration, **more})
+
+
+@pytest.fixture(scope="module")
+def solved():
+    """case II (corners) at alpha = 0.5 over 0.4 s, from the SQP run."""
+    return optimal.solve_scenario(_scenario("case2", 0.5, 0.4))
+
+
+def test_replay_is_feasible_on_the_full_grid(solved):
+    r, s = solved.result, solved.result.summary
+    delta = r.scenario.controller.delta
+    assert np.abs(r.p_e - r.p_d).max() <= delta * (1 + 1e-6)
+    assert np.abs(r.f).max() <= 1e-6
+    bound = r.scenario.controller.velocity_bound
+    assert np.abs(r.theta_dot_d).max() <= bound * (1 + 1e-6)
+    arm = solved.task.problem.arm
+    assert np.all(r.theta >= arm.q_lower) and np.all(r.theta <= arm.q_upper)
+    # The replay reproduces the optimiser's trajectory, so its W is the objective.
+    assert np.abs(r.theta - solved.solution.theta).max() < 1e-12
+    J = 0.5 * s["W_k"] + 0.5 * s["W_r"]
+    assert J == pytest.approx(s["objective"], rel=1e-12)
+    assert s["feasibility"]["ok"] and s["solver_status"] == "converged"
+
+
+def test_optimum_is_at_least_the_sqp(solved):
+    s = solved.result.summary
+    sqp = solved.sqp.summary
+    # The SQP's own J from its own logs (the monitor's w_k, w_r).
+    J_sqp = 0.5 * sqp["W_k"] + 0.5 * sqp["W_r"]
+    assert s["sqp_objective"] == pytest.approx(J_sqp, rel=1e-12)
+    assert s["objective"] >= J_sqp * (1 - 1e-9)
+    assert s["gain_over_sqp"] == pytest.approx((s["objective"] - J_sqp) / J_sqp)
+
+
+def test_snopt_and_ipopt_reach_the_same_optimum():
+    """An independent check of optimality: two solvers, two starts."""
+    scenario = _scenario("case1", 0.5, 0.2)
+    task = optimal.HorizonTask.from_scenario(scenario)
+    sqp = simulate(scenario=scenario)
+    kinematic = simulate(scenario=scenario.with_overrides({"controller.kind": "kinematic"}))
+    by_ipopt = optimal.optimise(task, kinematic.theta, solver="ipopt")
+    by_snopt = optimal.optimise(task, sqp.theta, solver="snopt")
+    assert by_ipopt.feasibility.ok and by_snopt.feasibility.ok
+    assert by_snopt.objective == pytest.approx(by_ipopt.objective, rel=1e-8)
+    assert by_ipopt.objective >= optimal.objective(task, sqp.theta) * (1 - 1e-9)
+
+
+def test_windows_reach_the_full_horizon_optimum():
+    scenario = _scenario("case1", 1.0, 0.3)
+    task = optimal.HorizonTask.from_scenario(scenario)
+    start = simulate(scenario=scenario).theta
+    full = optimal.optimise(task, start)
+    windows = optimal.optimise(task, start, window=12, overlap=4)
+    assert windows.windows > 3 and windows.feasibility.ok
+    assert windows.objective == pytest.approx(full.objective, rel=1e-7)
+
+
+def test_window_bounds_cover_every_knot_once_at_least():
+    bounds = optimal.window_bounds(100, 30, 10)
+    covered = set()
+    for first, last in bounds:
+        assert last - first + 1 <= 30
+        covered |= set(range(first, last + 1))
+    assert covered == set(range(1, 101)) and bounds[-1][1] == 100
+    assert optimal.window_bounds(100, 200, 10) == [(1, 100)]
+
+
+@pytest.mark.parametrize("case, kind", [("case1", "plane"), ("case1", "body")])
+def test_program_gradients_match_finite_differences(case, kind):
+    """Every binding's AutoDiff gradient against central differences of its values."""
+    scenario = _scenario(case, 0.7, 0.05, **{"constraint.kind": kind})
+    task = optimal.HorizonTask.from_scenario(scenario)
+    theta = simulate(scenario=scenario).theta.copy()
+    rng = np.random.default_rng(1)
+    theta[1:] += rng.uniform(-0.05, 0.05, theta[1:].shape)
+    program = optimal.WindowProgram(task, theta, 2, 4)  # fixed knots on both sides
+    prog = program.program
+    bindings = list(prog.GetAllCosts()) + list(prog.generic_constraints())
+    assert len(bindings) >= 6
+    # Variable id -> its value in the window (knots 2..4, row-major like X).
+    values = {v.get_id(): q for v, q in zip(program.X.reshape(-1), theta[2:5].reshape(-1),
+                                            strict=True)}
+    for binding in bindings:
+        x = np.array([values[v.get_id()] for v in binding.variables()])
+        evaluator = binding.evaluator()
+        ad = np.atleast_1d(evaluator.Eval(InitializeAutoDiff(x)))
+        gradient = ExtractGradient(ad)
+        value = ExtractValue(ad).reshape(-1)
+        assert value == pytest.approx(np.atleast_1d(evaluator.Eval(x)), rel=1e-12, abs=1e-15)
+        h = 1e-6
+        numeric = np.column_stack([
+            (np.atleast_1d(evaluator.Eval(x + h * e))
+             - np.atleast_1d(evaluator.Eval(x - h * e))) / (2 * h)
+            for e in np.eye(x.size)])
+        scale = max(1.0, np.abs(numeric).max())
+        assert gradient == pytest.approx(numeric, rel=1e-5, abs=1e-7 * scale)
+
+
+def test_replay_of_an_sqp_run_gives_its_summary():
+    """The replay source through the same diagram: an SQP run replayed has the SQP's W."""
+    scenario = _scenario("case2", 0.3, 0.3)
+    sqp = simulate(scenario=scenario)
+    replay = simulate(scenario=scenario, controller_factory=lambda problem, T:
+                      TrajectoryReplay(problem, T, sqp.theta))
+    assert np.abs(replay.theta - sqp.theta).max() < 1e-13
+    for key in ("W_k", "W_r", "tracking_error_max_m", "constraint_violation_max"):
+        assert replay.summary[key] == pytest.approx(sqp.summary[key], rel=1e-9, abs=1e-15)
+
+
+def test_checkpoint_is_written_atomically_and_resumed(tmp_path, capsys, monkeypatch):
+    out = tmp_path / "opt"
+    argv = ["optimal", "--scenario", "case1", "--alpha", "1", "--duration", "0.3",
+            "--window", "10", "--out", str(out), "--no-plots"]
+    seen = []
+
+    # Interrupt the first solve after its second checkpoint.
+    import drake_constrained.results as results
+
+    original = results.write_npz
+
+    def interrupting(path, arrays):
+        written = original(path, arrays)
+        seen.append(float(arrays["objective"]))
+        if len(seen) == 2:
+            raise KeyboardInterrupt
+        return written
+
+    monkeypatch.setattr(results, "write_npz", interrupting)
+    assert run(argv) == 130
+    monkeypatch.setattr(results, "write_npz", original)
+    with np.load(out / "checkpoint.npz") as saved:
+        theta, J = saved["theta"], float(saved["objective"])
+    assert J == seen[-1] and seen[1] >= seen[0]
+    scenario = _scenario("case1", 1.0, 0.3)
+    task = optimal.HorizonTask.from_scenario(scenario)
+    assert optimal.check_feasibility(task, theta).ok  # the best so far is feasible
+    assert optimal.objective(task, theta) == pytest.approx(J, rel=1e-12)
+    assert not list(out.glob(".*.tmp"))  # no half-written file left behind
+    capsys.readouterr()
+    assert run(argv) == 0
+    assert "resuming from" in capsys.readouterr().err
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["objective"] >= J
+
+
+@pytest.mark.parametrize("argv, field", [
+    (["--alpha", "1.5"], "controller.alpha"),
+    (["--alpha", "-0.1"], "controller.alpha"),
+    (["--duration", "1", "--horizon", "2"], "horizon"),
+    (["--duration", "0.2", "--set", "controller.delta=0.000001",
+      "--set", "controller.velocity_bound=0.001"], "controller.delta"),
+    (["--duration", "0.2", "--internal-loop", "dynamic"], "internal_loop.kind"),
+])
+def test_bad_input_one_line_exit_2(tmp_path, capsys, argv, field):
+    code = run(["optimal", "--scenario", "case1", "--out", str(tmp_path / "x"),
+                "--no-plots", "--quiet", *argv])
+    assert code == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and field in err
+    assert not (tmp_path / "x" / "summary.json").exists()
+
+
+@pytest.mark.long
+@pytest.mark.parametrize("case", ["case1", "case2"])
+def test_forty_seconds_optimum_is_feasible_and_at_least_the_sqp(case):
+    done = optimal.solve_scenario(_scenario(case, 0.5, 40.0), window=400,
+                                  time_limit=1800)
+    s = done.result.summary
+    assert s["feasibility"]["ok"]
+    assert s["objective"] >= s["sqp_objective"] * (1 - 1e-9)
