@@ -193,3 +193,37 @@ def test_forty_seconds_optimum_is_feasible_and_at_least_the_sqp(case):
     s = done.result.summary
     assert s["feasibility"]["ok"]
     assert s["objective"] >= s["sqp_objective"] * (1 - 1e-9)
+
+
+def test_pareto_methods_optimal_adds_the_optimum_and_its_gap(tmp_path, capsys):
+    from drake_constrained.studies.report import _optimal_section
+
+    out = tmp_path / "front"
+    code = run(["pareto", "--scenario", "case1", "--duration", "0.3", "--alphas", "2",
+                "--methods", "sqp,kinematic,optimal", "--optimal-alphas", "0,1",
+                "--workers", "1", "--quiet", "--out", str(out)])
+    assert code == 0
+    summary = json.loads((out / "pareto.json").read_text())
+    sqp = {e["alpha"]: e for e in summary["runs"]}
+    optimum = summary["optimal"]
+    assert [e["alpha"] for e in optimum] == [0.0, 1.0]
+    for entry in optimum:
+        # The SQP inside the optimal run is the sweep's SQP run of the same alpha.
+        assert entry["sqp_W_k"] == pytest.approx(sqp[entry["alpha"]]["W_k"], rel=1e-12)
+        assert entry["gain_over_sqp"] >= -1e-9 and entry["same_task"]
+        J = entry["alpha"] * entry["W_k"] + (1 - entry["alpha"]) * entry["W_r"]
+        assert J == pytest.approx(entry["objective"], rel=1e-12)
+    gaps = json.loads((out / "comparison.json").read_text())["sqp_vs_optimal"]
+    assert len(gaps) == 2
+    assert "SQP against the horizon optimum" in (out / "comparison.md").read_text()
+    scenario = load_scenario("case1", {"duration": 0.3})
+    section = "\n".join(_optimal_section({"summary": summary, "scenario": scenario}))
+    assert "Share of the achievable" in section
+    # No per-step method beats the optimum: every share <= 1 (to solver tolerance).
+    table = section.split("Share of the achievable")[1].splitlines()[4:]
+    rows = [[cell.strip() for cell in line.split("|")[1:-1]] for line in table if line]
+    assert [row[0] for row in rows] == ["0", "1"]
+    for row in rows:
+        sqp_share, kinematic_share = float(row[1]), float(row[3])
+        assert 1 - 1e-5 <= sqp_share <= 1 + 1e-9
+        assert kinematic_share <= 1 + 1e-9

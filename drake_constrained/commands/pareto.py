@@ -89,6 +89,51 @@ def add_execution_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
 
 
+def _alpha_list(text: str) -> tuple[float, ...]:
+    try:
+        values = tuple(float(v) for v in text.split(",") if v.strip())
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected alphas like 0,0.5,1, got {text!r}"
+                                         ) from None
+    if not values or not all(0.0 <= v <= 1.0 for v in values):
+        raise argparse.ArgumentTypeError(f"expected alphas in [0, 1], got {text!r}")
+    return values
+
+
+def _positive(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
+    if not value > 0 or value == float("inf"):
+        raise argparse.ArgumentTypeError(f"expected a finite number > 0, got {text!r}")
+    return value
+
+
+def add_optimal_arguments(parser: argparse.ArgumentParser) -> None:
+    """Options of the ``optimal`` runs (shared with ``reproduce --optimal``)."""
+    group = parser.add_argument_group("horizon optimum (--methods optimal)")
+    group.add_argument("--optimal-alphas", type=_alpha_list, metavar="LIST",
+                       help="alphas of the optimal runs (default 0,0.5,1)")
+    group.add_argument("--optimal-horizon", type=_positive, metavar="S",
+                       help="optimise over [0, S] only (default the whole task; a "
+                            "shorter optimum is compared with the SQP over the same "
+                            "S and not drawn on the task's front)")
+    group.add_argument("--optimal-window", type=_count, metavar="KNOTS",
+                       help="overlapping sub-horizons of KNOTS steps (default one "
+                            "program)")
+    group.add_argument("--optimal-time-limit", type=_positive, metavar="S",
+                       help="wall-time limit of each optimal solve")
+
+
+def optimal_options(args) -> tuple[tuple[float, ...], dict]:
+    """(alphas, options of solve_scenario) from the ``--optimal-*`` arguments."""
+    options = {key: value for key, value in (
+        ("horizon", args.optimal_horizon), ("window", args.optimal_window),
+        ("time_limit", args.optimal_time_limit)) if value is not None}
+    return args.optimal_alphas or (0.0, 0.5, 1.0), options
+
+
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     add_scenario_arguments(parser, controller=False)
     parser.add_argument("--alphas", type=_alphas, default=101, metavar="N",
@@ -96,12 +141,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--methods", type=_methods, default=("sqp", "kinematic"),
                         metavar="LIST",
                         help="comma-separated of sqp, qp, kinematic, diffik, "
-                             "diffik-constrained and importable package.module:Class "
+                             "diffik-constrained, optimal (the horizon optimum, minutes "
+                             "per alpha) and importable package.module:Class "
                              "controllers (default sqp,kinematic: the paper's figure)")
     parser.add_argument("--exclude-degraded", action="store_true",
                         help="leave runs that used the fallback at some steps out of "
                              "the front and of every dominance (they are still "
                              "listed, marked degraded)")
+    add_optimal_arguments(parser)
     add_execution_arguments(parser)
     parser.add_argument("--out", type=Path, required=True, metavar="DIR",
                         help="output folder (created if missing; reused to resume)")
@@ -111,6 +158,7 @@ def run(args) -> int:
     from drake_constrained.studies.front import (
         alpha_grid,
         describe,
+        optimal_gaps,
         study_runs,
         study_settings,
         write_study,
@@ -119,7 +167,9 @@ def run(args) -> int:
 
     base = scenario_from_args(args)
     alphas = alpha_grid(args.alphas)
-    runs = study_runs(base, alphas, args.methods)
+    optimal_alphas, options = optimal_options(args)
+    runs = study_runs(base, alphas, args.methods, optimal_alphas=optimal_alphas,
+                      optimal_options=options)
     outcome = run_sweep(runs, args.out, workers=args.workers, scheduler=args.scheduler,
                         quiet=args.quiet, description=base.name,
                         stale_after=args.claim_timeout)
@@ -130,6 +180,10 @@ def run(args) -> int:
     print(f"{base.name}: {outcome.computed} runs computed, {outcome.reused} reused{shared}, "
           f"{outcome.wall_time_s:.1f} s")
     print(f"{base.name}: {describe(files.summary)}")
+    for gap in optimal_gaps(files.summary):
+        print(f"{base.name}: alpha = {gap['alpha']:g}: optimum J = "
+              f"{gap['optimal_objective']:.9g}, SQP {gap['sqp_objective']:.9g}: gap "
+              f"{gap['gap_percent']:.2e} % over {gap['horizon_s']:g} s")
     for path in files.paths:
         print(f"wrote {path}")
     failed = [r for r in outcome.records.values() if r["status"] == "failed"]

@@ -23,6 +23,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                         help="a scenario setting for both cases by dotted path, e.g. "
                              "controller.delta=0.002 (repeatable; the report lists them)")
+    parser.add_argument("--optimal", action="store_true",
+                        help="add the horizon optimum (alpha 0, 0.25, ..., 1 over the "
+                             "whole task, minutes per run; with --quick alpha 0, 0.5, 1 "
+                             "over the first 4 s) with its gap table")
     add_execution_arguments(parser)
     parser.add_argument("--out", type=Path, required=True, metavar="DIR",
                         help="output folder (created if missing; reused to resume)")
@@ -36,7 +40,7 @@ def run(args) -> int:
     overrides = dict(parse_override(text) for text in args.set)
     done = reproduce(args.out, quick=args.quick, alphas=args.alphas, overrides=overrides,
                      workers=args.workers, scheduler=args.scheduler, quiet=args.quiet,
-                     stale_after=args.claim_timeout)
+                     stale_after=args.claim_timeout, optimal=args.optimal)
     for name, case in done.cases.items():
         print(f"{name}: {describe(case['summary'])}")
     print(f"reproduce: {done.computed} runs computed, {done.reused} reused, "

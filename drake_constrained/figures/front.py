@@ -3,8 +3,9 @@
 SQP alpha runs: non-dominated red, dominated blue, with the alpha of the front
 points written beside them (those not crowding a label already drawn);
 kinematic control (Table 2) green; the QP alpha runs (orange triangles, filled on
-their own front), the diffik baselines (purple and brown) and users' controllers
-(swept: down triangles, filled on their own front; run once: crosses) when present;
+their own front), the diffik baselines (purple and brown), users' controllers
+(swept: down triangles, filled on their own front; run once: crosses) and the
+horizon optimum (black stars, only when it covers the whole task) when present;
 a black x over every degraded run (the fallback replaced some of its steps).
 Matplotlib's object API on the Agg canvas (no pyplot).
 """
@@ -107,6 +108,10 @@ def plot_front(summary: dict, path: Path | str, title: str = "") -> Path:
             ax.annotate(f"{entry['experiment']}", (entry["W_k"], entry["W_r"]),
                         textcoords="offset points", xytext=(5, -9), fontsize=7,
                         color="darkgreen")
+    x, y, _ = _xy(summary.get("optimal", []), lambda e: e.get("same_task"))
+    if x:
+        ax.scatter(x, y, s=70, marker="*", color="black", zorder=7,
+                   label=f"horizon optimum ({len(x)} alphas)")
     for entry in summary.get("baselines", []):
         if entry["W_k"] is None:
             continue

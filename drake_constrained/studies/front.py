@@ -11,6 +11,9 @@ The runs (:func:`study_runs`):
   over alpha like ``sqp`` and ``qp`` when its class sets ``sweeps_alpha = True``
   (``pareto.json``'s ``swept``: method -> its alpha runs, front and dominance by
   the SQP runs).
+- ``optimal`` (opt-in, minutes per run): the horizon optimum of the SQP's program
+  chained over the task (:mod:`.optimal`) at a few alphas, with its gap to the
+  SQP run of the same alpha (:func:`optimal_gaps`).
 
 :func:`pareto_summary` turns their records (see :mod:`.sweep`) into the content of
 ``pareto.json``: the SQP runs flagged non-dominated or not among themselves
@@ -25,6 +28,8 @@ Only :func:`write_study` touches files: ``pareto.json``, ``pareto.png``,
 
 from __future__ import annotations
 
+import hashlib
+import json
 from collections.abc import Iterable, Sequence
 from pathlib import Path
 from typing import NamedTuple
@@ -42,7 +47,11 @@ from drake_constrained.systems.controllers.kinematic import TABLE2_GAINS
 SWEPT_METHODS = ("sqp", "qp")
 #: Methods run once per gain set (kinematic) or once (the baselines).
 POINT_METHODS = ("kinematic", "diffik", "diffik-constrained")
-METHODS = SWEPT_METHODS + POINT_METHODS
+#: The horizon optimum (:mod:`.optimal`), at its own (few) alphas.
+OPTIMAL = "optimal"
+METHODS = SWEPT_METHODS + POINT_METHODS + (OPTIMAL,)
+#: Methods with one run per alpha.
+ALPHA_METHODS = SWEPT_METHODS + (OPTIMAL,)
 #: The paper's Figures 8 and 10.
 DEFAULT_METHODS = ("sqp", "kinematic")
 
@@ -106,12 +115,31 @@ def is_swept(method: str) -> bool:
         is_plugin(method) and bool(getattr(controller_class(method), "sweeps_alpha", False)))
 
 
-def study_runs(base: Scenario, alphas: Sequence[float], methods: Sequence[str]
-               ) -> list[Run]:
-    """The runs of the study of ``base`` (its controller section is overridden)."""
+def make_optimal_run(scenario: Scenario, options: dict | None = None) -> Run:
+    """The horizon optimum of ``scenario``'s SQP program as a sweep run; ``options``
+    (keywords of :func:`~drake_constrained.studies.optimal.solve_scenario`: horizon,
+    window, time_limit, ...) are part of its id."""
+    options = dict(options or {})
+    text = json.dumps({"scenario": to_dict(scenario), "options": options},
+                      sort_keys=True, separators=(",", ":"))
+    rid = "opt" + hashlib.sha256(text.encode()).hexdigest()[:13]
+    return Run(rid, {"method": OPTIMAL, "alpha": float(scenario.controller.alpha),
+                     "options": options}, scenario)
+
+
+def study_runs(base: Scenario, alphas: Sequence[float], methods: Sequence[str], *,
+               optimal_alphas: Sequence[float] | None = None,
+               optimal_options: dict | None = None) -> list[Run]:
+    """The runs of the study of ``base`` (its controller section is overridden);
+    ``optimal`` at ``optimal_alphas`` (default ``alphas``) with ``optimal_options``."""
     runs = []
     for method in methods:
-        if is_swept(method):
+        if method == OPTIMAL:
+            for alpha in (alphas if optimal_alphas is None else optimal_alphas):
+                scenario = base.with_overrides({"controller.kind": "sqp",
+                                                "controller.alpha": float(alpha)})
+                runs.append(make_optimal_run(scenario, optimal_options))
+        elif is_swept(method):
             for alpha in alphas:
                 scenario = base.with_overrides({"controller.kind": method,
                                                 "controller.alpha": float(alpha)})
@@ -268,6 +296,9 @@ def pareto_summary(runs: Sequence[Run], records: dict[str, dict], settings: dict
         })
     summary = {"runs": sqp, "kinematic": kinematic, **_counts(sqp, exclude_degraded)}
     summary["exclude_degraded"] = bool(exclude_degraded)
+    optimum = _optimal_entries(runs, records, settings)
+    if optimum:
+        summary["optimal"] = optimum
     summary["n_kinematic_dominated"] = sum(1 for e in kinematic if e["dominated"])
     if qp:
         summary["qp"] = qp
@@ -278,6 +309,42 @@ def pareto_summary(runs: Sequence[Run], records: dict[str, dict], settings: dict
         summary["swept"] = swept
     summary["settings"] = settings
     return summary
+
+
+def _optimal_entries(runs: Sequence[Run], records: dict[str, dict], settings: dict
+                     ) -> list[dict]:
+    """The optimal runs with their gap to the SQP (from the replay's summary)."""
+    entries = _alpha_entries(runs, records, OPTIMAL)
+    duration = settings.get("scenario", {}).get("duration")
+    for entry in entries:
+        record = records.get(entry["id"]) or {}
+        s = record.get("summary") if record.get("status") != STATUS_FAILED else None
+        keys = ("objective", "sqp_objective", "gain_over_sqp", "sqp_W_k", "sqp_W_r",
+                "solver_status", "optimal_wall_time_s")
+        entry.update({key: (s or {}).get(key) for key in keys})
+        horizon = s["settings"]["duration"] if s else None
+        entry["horizon_s"] = horizon
+        # Only an optimum over the whole task belongs on the task's front.
+        entry["same_task"] = horizon is not None and duration is not None and \
+            abs(horizon - duration) < 1e-9
+    return entries
+
+
+def optimal_gaps(summary: dict) -> list[dict]:
+    """Per alpha of the optimal runs: W_k, W_r [m^3 s] of the SQP and of the optimum,
+    J of each (the SQP program's weights) and the SQP's gap to the optimum [%]."""
+    gaps = []
+    for e in summary.get("optimal", []):
+        if e.get("objective") is None:
+            continue
+        gaps.append({"alpha": e["alpha"], "horizon_s": e["horizon_s"],
+                     "sqp_W_k": e["sqp_W_k"], "sqp_W_r": e["sqp_W_r"],
+                     "optimal_W_k": e["W_k"], "optimal_W_r": e["W_r"],
+                     "sqp_objective": e["sqp_objective"], "optimal_objective": e["objective"],
+                     "gap_percent": 100.0 * e["gain_over_sqp"],
+                     "solver_status": e["solver_status"],
+                     "wall_time_s": e["optimal_wall_time_s"]})
+    return gaps
 
 
 def study_settings(base: Scenario, alphas: Sequence[float], methods: Sequence[str]
@@ -318,7 +385,7 @@ def comparison_rows(runs: Sequence[Run], records: dict[str, dict]) -> list[dict]
     methods = [m for m in METHODS if m in present] + [m for m in present if is_plugin(m)]
     for method in methods:
         chosen = [r for r in runs if r.label["method"] == method]
-        if is_swept(method):
+        if is_swept(method) or method == OPTIMAL:
             by_alpha = {r.label["alpha"]: records.get(r.id) for r in chosen}
             for alpha in (0.0, 1.0):
                 if alpha in by_alpha:
@@ -381,11 +448,15 @@ def write_study(out: Path, runs, records: dict, settings: dict, title: str,
     summary = pareto_summary(runs, records, settings, exclude_degraded)
     rows = comparison_rows(runs, records)
     pairs = paired_by_alpha(runs, records)
+    gaps = optimal_gaps(summary)
+    contents = {"rows": rows, "units": COMPARISON_FIELDS, "sqp_vs_qp": pairs,
+                "settings": settings}
+    if gaps:
+        contents["sqp_vs_optimal"] = gaps
     paths = [write_json(out / "pareto.json", summary),
              plot_front(summary, out / "pareto.png", title),
-             write_json(out / "comparison.json", {"rows": rows, "units": COMPARISON_FIELDS,
-                                                  "sqp_vs_qp": pairs, "settings": settings})]
-    paths.append(_write_markdown(out / "comparison.md", rows, title, pairs))
+             write_json(out / "comparison.json", contents)]
+    paths.append(_write_markdown(out / "comparison.md", rows, title, pairs, gaps))
     return StudyFiles(summary, rows, paths)
 
 
@@ -401,7 +472,24 @@ def _fmt(value, scale: float = 1.0, spec: str = ".3f") -> str:
     return "—" if value is None else format(value * scale, spec)
 
 
-def comparison_markdown(rows: list[dict], title: str, pairs: list[dict] = ()) -> str:
+def optimal_gap_markdown(gaps: list[dict]) -> list[str]:
+    """The SQP against the horizon optimum, one line per alpha (Markdown lines)."""
+    if not gaps:
+        return []
+    lines = ["| alpha | horizon [s] | SQP W_k | optimum W_k | SQP W_r | optimum W_r | "
+             "SQP J | optimum J | gap [%] | solver | solve [s] |",
+             "|---|---|---|---|---|---|---|---|---|---|---|"]
+    for g in gaps:
+        lines.append(
+            f"| {g['alpha']:g} | {g['horizon_s']:g} | {g['sqp_W_k']:.6e} | "
+            f"{g['optimal_W_k']:.6e} | {g['sqp_W_r']:.7f} | {g['optimal_W_r']:.7f} | "
+            f"{g['sqp_objective']:.9g} | {g['optimal_objective']:.9g} | "
+            f"{g['gap_percent']:.2e} | {g['solver_status']} | {g['wall_time_s']:.0f} |")
+    return lines
+
+
+def comparison_markdown(rows: list[dict], title: str, pairs: list[dict] = (),
+                        gaps: list[dict] = ()) -> str:
     """``comparison.md``: the rows as a Markdown table, then SQP and QP at equal alpha."""
     lines = [f"# Comparison of methods: {title}", "",
              "W in m^3 s; tracking error |p_d - p_e| in mm; constraint violation max "
@@ -438,6 +526,12 @@ def comparison_markdown(rows: list[dict], title: str, pairs: list[dict] = ()) ->
                 f"{_fmt(p['dW_k'], 1, '+.2e')} | {p['sqp_W_r']:.4f} | {p['qp_W_r']:.4f} | "
                 f"{_fmt(p['dW_r'], 1, '+.2e')} | {p['sqp_step_ms_median']:.2f} | "
                 f"{p['qp_step_ms_median']:.2f} |")
+    if gaps:
+        lines += ["", "## SQP against the horizon optimum (`optimal`)", "",
+                  "J = a_k W_k + a_r W_r with the SQP program's weights (alpha, 1 - alpha "
+                  "for the paper's problem) over the horizon; gap = J_optimum / J_SQP - 1.",
+                  ""]
+        lines += optimal_gap_markdown(gaps)
     errors = [row for row in rows if row.get("error")]
     if errors:
         lines += ["", "Failed runs (first error per row):", ""]
@@ -445,11 +539,11 @@ def comparison_markdown(rows: list[dict], title: str, pairs: list[dict] = ()) ->
     return "\n".join(lines) + "\n"
 
 
-def _write_markdown(path: Path, rows: list[dict], title: str, pairs: list[dict] = ()
-                    ) -> Path:
+def _write_markdown(path: Path, rows: list[dict], title: str, pairs: list[dict] = (),
+                    gaps: list[dict] = ()) -> Path:
     from drake_constrained.results import write_text
 
-    return write_text(path, comparison_markdown(rows, title, pairs))
+    return write_text(path, comparison_markdown(rows, title, pairs, gaps))
 
 
 def describe(summary: dict) -> str:

@@ -70,12 +70,17 @@ LIMIT_TOLERANCE = 1e-12
 INNER_MARGIN = 0.0
 
 #: IPOPT: limited-memory Hessian (Drake's wrapper has no exact one), tolerances that
-#: resolve ~1e-9 of J, bounds relaxed by no more than the inner margin.
+#: resolve ~1e-9 of J, bounds relaxed by no more than the inner margin. With the
+#: L-BFGS Hessian the dual infeasibility stalls near 1e-7 long after J has settled
+#: (case I, 40 s: J constant to 1e-14 from iterate 50 of 90+), so a point counts as
+#: acceptable when J changes by < 1e-12 (relative) over 5 iterations.
 IPOPT_OPTIONS: dict[str, float | int | str] = {
     "tol": 1e-9,
     "constr_viol_tol": 1e-10,
-    "acceptable_tol": 1e-7,
-    "acceptable_iter": 10,
+    "acceptable_tol": 1e-6,
+    "acceptable_iter": 5,
+    "acceptable_constr_viol_tol": 1e-10,
+    "acceptable_obj_change_tol": 1e-12,
     "bound_relax_factor": 1e-11,
     "hessian_approximation": "limited-memory",
     "limited_memory_max_history": 20,

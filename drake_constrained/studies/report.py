@@ -182,6 +182,56 @@ def _differences(case: dict, paper: dict, n_alphas: int) -> list[str]:
     return notes
 
 
+def _optimal_section(case: dict) -> list[str]:
+    """The SQP's gap to the horizon optimum and each method's share of the optimum."""
+    from drake_constrained.studies.front import optimal_gap_markdown, optimal_gaps
+
+    s = case["summary"]
+    gaps = optimal_gaps(s)
+    if not s.get("optimal"):
+        return []
+    lines = ["### The horizon optimum (`--optimal`)", "",
+             "The per-step SQP's feasible set chained over the horizon and solved as one "
+             "program (`drake-constrained optimal`, `studies/optimal.py`): the most any "
+             "per-step method can reach in J = alpha W_k + (1 - alpha) W_r under the same "
+             "tube, speed bound and limits. gap = J_optimum / J_SQP - 1.", ""]
+    if not gaps:
+        return lines + ["No optimal run finished (see the run records).", ""]
+    lines += optimal_gap_markdown(gaps) + [""]
+    whole = [e for e in s["optimal"] if e.get("same_task") and e.get("objective")]
+    if not whole:
+        return lines + [f"The optimum covers the first {gaps[0]['horizon_s']:g} s only "
+                        "(`--quick`): the gap is against the SQP over the same horizon; "
+                        "the shares of the whole task's optimum need the full run.", ""]
+    if case["scenario"].controller.normalize_indices:
+        return lines
+    lines += ["Share of the achievable J = alpha W_k + (1 - alpha) W_r (the method's J "
+              "over the optimum's at each alpha):", "",
+              "| alpha | " + " | ".join(_SHARE_COLUMNS) + " |",
+              "|---|" + "---|" * len(_SHARE_COLUMNS)]
+    by_alpha = {e["alpha"]: e for e in s["runs"]}
+    qp = {e["alpha"]: e for e in s.get("qp", [])}
+    kinematic = {e["experiment"]: e for e in s.get("kinematic", [])}
+    baselines = {e["method"]: e for e in s.get("baselines", [])}
+    for e in whole:
+        alpha, best = e["alpha"], e["objective"]
+
+        def share(entry, alpha=alpha, best=best):
+            if not entry or entry.get("W_k") is None:
+                return "—"
+            return f"{(alpha * entry['W_k'] + (1 - alpha) * entry['W_r']) / best:.6f}"
+
+        cells = [share(by_alpha.get(alpha)), share(qp.get(alpha)),
+                 *(share(kinematic.get(x)) for x in (1, 2, 3, 4)),
+                 share(baselines.get("diffik-constrained")), share(baselines.get("diffik"))]
+        lines.append(f"| {alpha:g} | " + " | ".join(cells) + " |")
+    return lines + [""]
+
+
+_SHARE_COLUMNS = ("SQP", "QP", "kinematic exp. 1", "exp. 2", "exp. 3", "exp. 4",
+                  "diffik-constrained", "diffik (leaves the plane)")
+
+
 def report_markdown(*, cases: dict, maps: dict, paper: dict, quick: bool, n_alphas: int,
                     timing: dict, overrides: dict | None = None,
                     sections: Sequence[str] = ()) -> str:
@@ -234,6 +284,7 @@ def report_markdown(*, cases: dict, maps: dict, paper: dict, quick: bool, n_alph
         lines += ["", "Where and why they differ:", ""]
         lines += [f"- {note}" for note in _differences(case, paper, n_alphas)]
         lines.append("")
+        lines += _optimal_section(case)
     same = [case["summary"]["n_non_dominated"] for case in cases.values()]
     lines += ["## Both cases", "",
               f"The paper reports the same counts (22/79) for both cases; ours are "

@@ -60,6 +60,11 @@ PAPER = {
 
 ALL_METHODS = ("sqp", "qp", "kinematic", "diffik", "diffik-constrained")
 
+#: ``--optimal``: the horizon optimum's alphas and options, quick and full. The quick
+#: one optimises the first 4 s only (compared with the SQP over the same 4 s).
+OPTIMAL_QUICK = ((0.0, 0.5, 1.0), {"horizon": 4.0})
+OPTIMAL_FULL = ((0.0, 0.25, 0.5, 0.75, 1.0), {})
+
 
 
 class Reproduction(NamedTuple):
@@ -152,12 +157,14 @@ def _replay(case_dir: Path, scenario, arm, quiet: bool) -> dict:
 def reproduce(out: Path, *, quick: bool = False, alphas: int | None = None,
               overrides: dict | None = None, workers: int | None = None,
               scheduler: str | None = None, quiet: bool = False,
-              stale_after: float = DEFAULT_STALE_AFTER_S) -> Reproduction:
+              stale_after: float = DEFAULT_STALE_AFTER_S,
+              optimal: bool = False) -> Reproduction:
     """Run both cases (11 alphas and 51 x 51 maps with ``quick``, else 101 and 101).
 
     ``overrides``: dotted-path scenario settings applied to both cases;
     ``workers``, ``scheduler``, ``quiet``, ``stale_after``: as for
-    :func:`~drake_constrained.studies.sweep.run_sweep`.
+    :func:`~drake_constrained.studies.sweep.run_sweep`. ``optimal`` adds the horizon
+    optimum (:data:`OPTIMAL_QUICK` or :data:`OPTIMAL_FULL`).
     """
     overrides = dict(overrides or {})
     out = Path(out)
@@ -166,13 +173,18 @@ def reproduce(out: Path, *, quick: bool = False, alphas: int | None = None,
     n_alphas = alphas or (11 if quick else 101)
     grid = alpha_grid(n_alphas)
     bases = {name: load_scenario(name, overrides) for name in CASES}
-    runs_by_case = {name: study_runs(base, grid, ALL_METHODS)
+    methods = ALL_METHODS + (("optimal",) if optimal else ())
+    optimal_alphas, optimal_options = OPTIMAL_QUICK if quick else OPTIMAL_FULL
+    runs_by_case = {name: study_runs(base, grid, methods, optimal_alphas=optimal_alphas,
+                                     optimal_options=optimal_options)
                     for name, base in bases.items()}
     # The reach study is full only in a full reproduce (101 alphas, not --quick).
     reach_runs = kinematic_reach.study_runs(bases["case1"], quick=quick or n_alphas < 101)
     all_runs = [run for runs in runs_by_case.values() for run in runs] + reach_runs
-    # SQP and QP first: the longest runs start first, the short ones fill the gaps.
-    all_runs.sort(key=lambda r: r.label["method"] not in ("sqp", "qp"))
+    # The longest runs start first (optimal, then SQP and QP), the short ones fill
+    # the gaps.
+    all_runs.sort(key=lambda r: (r.label["method"] != "optimal",
+                                 r.label["method"] not in ("sqp", "qp")))
     outcome = run_sweep(all_runs, out, workers=workers, scheduler=scheduler,
                         quiet=quiet, description="reproduce", stale_after=stale_after)
     sweep_time = time.perf_counter() - start
@@ -186,7 +198,7 @@ def reproduce(out: Path, *, quick: bool = False, alphas: int | None = None,
     for name, (title, stem) in CASES.items():
         base = bases[name]
         case_dir = out / name
-        settings = study_settings(base, grid, ALL_METHODS)
+        settings = study_settings(base, grid, methods)
         files = write_study(case_dir, runs_by_case[name], outcome.records, settings,
                             f"{name}: {title}")
         shown = _shown_run(files.summary)

@@ -287,7 +287,13 @@ def execute(rid: str, settings: dict, label: dict) -> dict:
         scenario = from_dict(settings)
         arm = _worker_arm(scenario.robot)
         _test_fault(rid, label)
-        result = simulate(scenario=scenario, arm=arm)
+        if label.get("method") == "optimal":
+            # The horizon optimum of the scenario, replayed (its options in the label).
+            from drake_constrained.studies.optimal import solve_scenario
+
+            result = solve_scenario(scenario, arm=arm, **label.get("options", {})).result
+        else:
+            result = simulate(scenario=scenario, arm=arm)
     except Exception as error:  # recorded, not lost: the sweep goes on
         record["error"] = f"{type(error).__name__}: {error}"
         record["traceback"] = traceback.format_exc()
