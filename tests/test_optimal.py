@@ -227,3 +227,27 @@ def test_pareto_methods_optimal_adds_the_optimum_and_its_gap(tmp_path, capsys):
         sqp_share, kinematic_share = float(row[1]), float(row[3])
         assert 1 - 1e-5 <= sqp_share <= 1 + 1e-9
         assert kinematic_share <= 1 + 1e-9
+
+
+def test_decoupled_bound_is_above_the_optimum():
+    """Dropping the speed rows relaxes the program: its value bounds the optimum."""
+    scenario = _scenario("case1", 0.5, 0.2)
+    task = optimal.HorizonTask.from_scenario(scenario)
+    sqp = simulate(scenario=scenario).theta
+    best = optimal.optimise(task, sqp)
+    bound = optimal.decoupled_bound(task, sqp, samples=2, restarts=3)
+    assert bound.objective >= best.objective * (1 - 1e-9)
+    # Every knot's slice maximum is at least the SQP's value there.
+    assert np.all(bound.per_knot >= bound.reference_per_knot * (1 - 1e-9))
+
+
+def test_reconfigured_start_is_feasible_and_heads_for_its_target():
+    scenario = _scenario("case1", 0.5, 0.3)
+    task = optimal.HorizonTask.from_scenario(scenario)
+    sqp = simulate(scenario=scenario).theta
+    target = optimal.best_in_slice(task, sqp, 30, restarts=8)
+    start = optimal.reconfigured_start(task, target)
+    assert optimal.check_feasibility(task, start).ok
+    before = np.linalg.norm(task.q0 - target)
+    after = np.linalg.norm(start[-1] - target)
+    assert after < before - 0.9 * 0.3 * 0.5  # most of 0.3 s at 0.5 rad/s on some joint

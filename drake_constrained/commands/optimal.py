@@ -89,6 +89,10 @@ def run(args) -> int:
     def progress(info):
         if args.quiet:
             return
+        if "start" in info:
+            print(f"optimal: the {info['start']} start: knot {info['knot']}",
+                  file=sys.stderr)
+            return
         where = (f"sweep {info['sweep']} knots {info['window'][0]}-{info['window'][1]}"
                  if "sweep" in info else f"{info['iterates']} evaluations")
         value = info.get("objective")

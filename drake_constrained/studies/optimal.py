@@ -281,9 +281,15 @@ class _KnotCache:
 
 class WindowProgram:
     """The horizon program over knots ``first .. last`` (1-based, inclusive), the
-    knots around it held at ``theta`` (the current trajectory, (N + 1, n))."""
+    knots around it held at ``theta`` (the current trajectory, (N + 1, n)).
 
-    def __init__(self, task: HorizonTask, theta: np.ndarray, first: int, last: int):
+    ``coupled=False`` drops the speed rows (42): every knot alone in its slice of
+    tube, constraint and limits, the relaxation of :func:`decoupled_bound`
+    (holonomic kinds only). ``pull_to`` (n,) replaces the indices by |theta - pull_to|^2
+    [rad^2] (the steps of :func:`reconfigured_start`)."""
+
+    def __init__(self, task: HorizonTask, theta: np.ndarray, first: int, last: int,
+                 coupled: bool = True, pull_to: np.ndarray | None = None):
         self.task = task
         self.first, self.last = first, last
         problem = task.problem
@@ -304,9 +310,13 @@ class WindowProgram:
         # The first knot's step from its fixed predecessor, and the last one's to its
         # fixed successor, are boxes on the knot itself.
         before = theta[first - 1]
-        lower[0] = np.maximum(lower[0], before - step)
-        upper[0] = np.minimum(upper[0], before + step)
-        if last < task.N:
+        if not (coupled or constraint.holonomic):
+            raise ValidationError("constraint.kind", constraint.kind.value,
+                                  "a holonomic kind for the decoupled bound")
+        if coupled:
+            lower[0] = np.maximum(lower[0], before - step)
+            upper[0] = np.minimum(upper[0], before + step)
+        if last < task.N and coupled:
             after = theta[last + 1]
             lower[-1] = np.maximum(lower[-1], after - step)
             upper[-1] = np.minimum(upper[-1], after + step)
@@ -316,8 +326,12 @@ class WindowProgram:
         difference = np.hstack([-np.eye(n), np.eye(n)])
         for i in range(L):
             knot = first + i
-            prog.AddCost(self._cost_function(knot, -scale * knot_T[knot]), X[i],
-                         description=f"indices_{knot}")
+            if pull_to is None:
+                prog.AddCost(self._cost_function(knot, -scale * knot_T[knot]), X[i],
+                             description=f"indices_{knot}")
+            else:
+                prog.AddQuadraticErrorCost(np.eye(n), np.asarray(pull_to, dtype=float),
+                                           X[i])
             rows_lower = np.concatenate([task.p_d[knot] - margin_tube, np.zeros(m)])
             rows_upper = np.concatenate([task.p_d[knot] + margin_tube, np.zeros(m)])
             if constraint.holonomic:
@@ -328,7 +342,7 @@ class WindowProgram:
                                    X[i], description=f"tube_{knot}")
                 previous = X[i - 1] if i > 0 else None
                 self._add_body_row(prog, knot, previous, X[i], k)
-            if i > 0:
+            if i > 0 and coupled:
                 prog.AddLinearConstraint(difference, -step, step,
                                          np.concatenate([X[i - 1], X[i]]))
         if not constraint.holonomic and last < task.N:
@@ -673,8 +687,9 @@ def _window_objective(task: HorizonTask, theta: np.ndarray, first: int, last: in
 # --- one optimal run of a scenario: start, solve, replay --------------------------------
 
 #: Where a solve can start: the per-step SQP (the scenario's kink branch or the other
-#: one), kinematic control (the scenario's gains), the QP, or the SQP run perturbed.
-STARTS = ("sqp", "sqp-other-branch", "kinematic", "qp", "perturbed")
+#: one), kinematic control (the scenario's gains), the QP, the SQP run perturbed, or
+#: :func:`reconfigured_start` (into the best basin a search of the slice at 1 s finds).
+STARTS = ("sqp", "sqp-other-branch", "kinematic", "qp", "perturbed", "reconfigured")
 
 
 @dataclass
@@ -762,6 +777,10 @@ def solve_scenario(scenario, *, start: str = "sqp", horizon: float | None = None
         initial = np.asarray(resume, dtype=float)
     elif start == "sqp":
         initial = sqp.theta
+    elif start == "reconfigured":
+        knot = min(task.N, max(1, int(round(1.0 / task.period))))
+        target = best_in_slice(task, sqp.theta, knot, seed=seed)
+        initial = reconfigured_start(task, target, progress=progress)
     else:
         initial = simulate(scenario=_start_scenario(scenario, start), arm=arm).theta
         if start == "perturbed":
@@ -809,3 +828,159 @@ def optimal_summary(task: HorizonTask, solution: HorizonSolution, sqp, start: st
                         "speed_ratio": f.speed, "limit_overshoot_rad": f.limits,
                         "ok": f.ok},
     }
+
+
+# --- an upper bound: every knot on its own ---------------------------------------------
+
+
+@dataclass
+class DecoupledBound:
+    """J_bound = sum_n T_n max over the n-th slice (tube, constraint, limits; no speed
+    bound) of a_k w_k + a_r w_r: above every feasible trajectory's J when each
+    slice's maximum is global.
+
+    Attributes:
+        objective: J_bound (theta_0's term is its own value: it is fixed).
+        per_knot: (N + 1,) the slice maxima found (continuation from knot to knot,
+            each knot also started from ``reference``).
+        reference_per_knot: (N + 1,) a_k w_k + a_r w_r of ``reference``.
+        restart_gain: per sampled knot, the best a random restart found over the
+            continuation's value (relative; <= 0 when no better basin turned up).
+        sampled: the sampled knots.
+    """
+
+    objective: float
+    per_knot: np.ndarray
+    reference_per_knot: np.ndarray
+    restart_gain: np.ndarray
+    sampled: np.ndarray
+    wall_time_s: float
+
+
+def decoupled_bound(task: HorizonTask, reference: np.ndarray, *, samples: int = 8,
+                    restarts: int = 20, seed: int = 0, solver: str = "snopt"
+                    ) -> DecoupledBound:
+    """Maximise every knot alone (see :class:`DecoupledBound`); ``reference`` (e.g.
+    the SQP run, (N + 1, n)) is one start per knot, the previous knot's maximiser
+    the other; ``samples`` knots also get ``restarts`` random starts in the limits."""
+    started = time.perf_counter()
+    N, arm = task.N, task.problem.arm
+    reference = np.asarray(reference, dtype=float)
+    a_k, a_r = task.weights
+    wk, wr = index_values(task, reference)
+    reference_values = a_k * wk + a_r * wr
+    values = reference_values.copy()
+    best_theta = reference.copy()
+    rng = np.random.default_rng(seed)
+
+    def solve_knot(n: int, guess: np.ndarray) -> tuple[float, np.ndarray] | None:
+        trial = best_theta.copy()
+        trial[n] = guess
+        program = WindowProgram(task, trial, n, n, coupled=False)
+        x, result = program.solve(solver)
+        q = x.reshape(-1)
+        piece = _piece(task, n, n)
+        if not (result.is_success() and check_feasibility(piece, q[None, :]).ok):
+            return None
+        k_value, r_value = index_values(piece, q[None, :])
+        return float(a_k * k_value[0] + a_r * r_value[0]), q
+
+    for n in range(1, N + 1):
+        for guess in (reference[n], best_theta[n - 1]):
+            found = solve_knot(n, guess)
+            if found is not None and found[0] > values[n]:
+                values[n], best_theta[n] = found
+    sampled = np.unique(np.linspace(1, N, min(samples, N)).round().astype(int))
+    gains = np.zeros(len(sampled))
+    for i, n in enumerate(sampled):
+        best = -math.inf
+        for _ in range(restarts):
+            guess = arm.q_lower + rng.random(arm.n) * (arm.q_upper - arm.q_lower)
+            found = solve_knot(int(n), guess)
+            if found is not None:
+                best = max(best, found[0])
+        gains[i] = (best - values[n]) / abs(values[n]) if values[n] else 0.0
+    return DecoupledBound(objective=float(task.knot_weights() @ values), per_knot=values,
+                          reference_per_knot=reference_values, restart_gain=gains,
+                          sampled=sampled, wall_time_s=time.perf_counter() - started)
+
+
+# --- into another basin: what a per-step method never does -----------------------------
+
+
+def best_in_slice(task: HorizonTask, reference: np.ndarray, knot: int, *,
+                  restarts: int = 30, seed: int = 0, solver: str = "snopt") -> np.ndarray:
+    """The best maximiser of a_k w_k + a_r w_r over knot ``knot``'s slice (tube,
+    constraint, limits) found from ``restarts`` seeded random starts in the limits
+    and from ``reference[knot]`` [rad]."""
+    arm = task.problem.arm
+    rng = np.random.default_rng(seed)
+    piece = _piece(task, knot, knot)
+    a_k, a_r = task.weights
+    best, best_q = -math.inf, np.asarray(reference[knot], dtype=float)
+    guesses = [best_q] + [arm.q_lower + rng.random(arm.n) * (arm.q_upper - arm.q_lower)
+                          for _ in range(restarts)]
+    for guess in guesses:
+        trial = np.array(reference, dtype=float)
+        trial[knot] = guess
+        x, result = WindowProgram(task, trial, knot, knot, coupled=False).solve(solver)
+        q = x.reshape(-1)
+        if result.is_success() and check_feasibility(piece, q[None, :]).ok:
+            wk, wr = index_values(piece, q[None, :])
+            value = a_k * wk[0] + a_r * wr[0]
+            if value > best:
+                best, best_q = value, q
+    return best_q
+
+
+def reconfigured_start(task: HorizonTask, target: np.ndarray, *, stall_steps: int = 50,
+                       solver: str = "snopt",
+                       progress: Callable[[dict], None] | None = None) -> np.ndarray:
+    """A feasible trajectory that first moves towards ``target`` (n,) [rad] as fast as
+    the tube, the constraint, the speed bound and the limits let it (each step
+    minimises |theta_n - target|^2), and once that distance has not shrunk for
+    ``stall_steps`` steps climbs the indices greedily (each step maximises
+    a_k w_k + a_r w_r: the SQP's step without its regulariser).
+
+    The greedy step never goes down a valley of w to reach a better basin; this one
+    does, which is what the horizon optimum can do and the per-step methods cannot.
+    Returns (N + 1, n) [rad].
+    """
+    N = task.N
+    theta = np.empty((N + 1, task.problem.arm.n))
+    theta[0] = task.q0
+    target = np.asarray(target, dtype=float)
+    closest, since = math.inf, 0
+    reaching = True
+    for n in range(1, N + 1):
+        theta[n] = theta[n - 1]
+        piece = _piece(task, 0, n)
+        program = WindowProgram(piece, theta[: n + 1], n, n,
+                                pull_to=target if reaching else None)
+        x, result = program.solve(solver)
+        q = x.reshape(-1)
+        step = np.vstack([theta[n - 1], q])
+        if not (result.is_success() and np.all(np.isfinite(q))):
+            # SNOPT's "cannot be improved" (41) often stops at a fine point: keep a
+            # feasible one, else try the other solver once.
+            if not check_feasibility(_piece(task, n - 1, n), step).ok:
+                x, result = program.solve("ipopt" if solver == "snopt" else "snopt")
+                q = x.reshape(-1)
+                step = np.vstack([theta[n - 1], q])
+                if not check_feasibility(_piece(task, n - 1, n), step).ok:
+                    raise ValidationError(
+                        "start", "reconfigured", f"a start whose step {n} (t = "
+                        f"{n * task.period:g} s) solves ({solver} code "
+                        f"{_solver_code(result)})")
+        theta[n] = q
+        if reaching:
+            distance = float(np.linalg.norm(q - target))
+            if distance < closest - 1e-4:
+                closest, since = distance, 0
+            else:
+                since += 1
+            reaching = since < stall_steps
+        if progress is not None and n % 200 == 0:
+            progress({"start": "reconfigured", "knot": n, "reaching": reaching,
+                      "wall_time_s": None})
+    return theta
