@@ -111,7 +111,9 @@ def _positive(text: str) -> float:
 
 
 def add_optimal_arguments(parser: argparse.ArgumentParser) -> None:
-    """Options of the ``optimal`` runs (shared with ``reproduce --optimal``)."""
+    """Options of the ``optimal`` runs of ``--methods optimal``."""
+    from drake_constrained.studies.optimal import STARTS
+
     group = parser.add_argument_group("horizon optimum (--methods optimal)")
     group.add_argument("--optimal-alphas", type=_alpha_list, metavar="LIST",
                        help="alphas of the optimal runs (default 0,0.5,1)")
@@ -124,13 +126,18 @@ def add_optimal_arguments(parser: argparse.ArgumentParser) -> None:
                             "program)")
     group.add_argument("--optimal-time-limit", type=_positive, metavar="S",
                        help="wall-time limit of each optimal solve")
+    group.add_argument("--optimal-start", metavar="START", choices=STARTS,
+                       help="warm start of the optimal runs (default sqp: the optimum in "
+                            "the SQP's basin; reconfigured: into the best basin found at "
+                            "1 s, docs/optimal.md)")
 
 
 def optimal_options(args) -> tuple[tuple[float, ...], dict]:
     """(alphas, options of solve_scenario) from the ``--optimal-*`` arguments."""
     options = {key: value for key, value in (
         ("horizon", args.optimal_horizon), ("window", args.optimal_window),
-        ("time_limit", args.optimal_time_limit)) if value is not None}
+        ("time_limit", args.optimal_time_limit), ("start", args.optimal_start))
+        if value is not None}
     return args.optimal_alphas or (0.0, 0.5, 1.0), options
 
 

@@ -656,6 +656,10 @@ def optimise(task: HorizonTask, start: np.ndarray, *, window: int | None = None,
                 and current - sweep_start <= tolerance * abs(current)):
             status = "converged"
             break
+    if best is None and check_feasibility(task, theta).ok:
+        # An infeasible start stopped (time limit) before its first sweep ended: the
+        # windows solved so far and the start's rest may still be feasible.
+        best = theta
     if best is None:
         return HorizonSolution(theta, -math.inf, start_objective,
                                check_feasibility(task, theta), "failed", sweeps,
@@ -960,18 +964,18 @@ def reconfigured_start(task: HorizonTask, target: np.ndarray, *, stall_steps: in
         x, result = program.solve(solver)
         q = x.reshape(-1)
         step = np.vstack([theta[n - 1], q])
-        if not (result.is_success() and np.all(np.isfinite(q))):
-            # SNOPT's "cannot be improved" (41) often stops at a fine point: keep a
-            # feasible one, else try the other solver once.
+        # Whatever the solver says, a step is kept only if it is feasible: SNOPT's
+        # "cannot be improved" (41) often stops at a fine point, and a "success" can
+        # sit a feasibility tolerance outside the tube; else the other solver, once.
+        if not check_feasibility(_piece(task, n - 1, n), step).ok:
+            x, result = program.solve("ipopt" if solver == "snopt" else "snopt")
+            q = x.reshape(-1)
+            step = np.vstack([theta[n - 1], q])
             if not check_feasibility(_piece(task, n - 1, n), step).ok:
-                x, result = program.solve("ipopt" if solver == "snopt" else "snopt")
-                q = x.reshape(-1)
-                step = np.vstack([theta[n - 1], q])
-                if not check_feasibility(_piece(task, n - 1, n), step).ok:
-                    raise ValidationError(
-                        "start", "reconfigured", f"a start whose step {n} (t = "
-                        f"{n * task.period:g} s) solves ({solver} code "
-                        f"{_solver_code(result)})")
+                raise ValidationError(
+                    "start", "reconfigured", f"a start whose step {n} (t = "
+                    f"{n * task.period:g} s) solves ({solver} code "
+                    f"{_solver_code(result)})")
         theta[n] = q
         if reaching:
             distance = float(np.linalg.norm(q - target))

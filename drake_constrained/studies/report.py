@@ -194,7 +194,10 @@ def _optimal_section(case: dict) -> list[str]:
              "The per-step SQP's feasible set chained over the horizon and solved as one "
              "program (`drake-constrained optimal`, `studies/optimal.py`): the most any "
              "per-step method can reach in J = alpha W_k + (1 - alpha) W_r under the same "
-             "tube, speed bound and limits. gap = J_optimum / J_SQP - 1.", ""]
+             "tube, speed bound and limits. gap = J_optimum / J_SQP - 1. A local "
+             "optimum: from the SQP start it is the best of the SQP's basin; other "
+             "configuration families can be better by percents (the `reconfigured` "
+             "start, docs/optimal.md).", ""]
     if not gaps:
         return lines + ["No optimal run finished (see the run records).", ""]
     lines += optimal_gap_markdown(gaps) + [""]
