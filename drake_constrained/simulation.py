@@ -77,7 +77,7 @@ def make_path(scenario: Scenario, problem: ControlProblem) -> PaperPath:
 
 #: Builds the controller from the diagram's problem and period, in place of the one
 #: the scenario names (e.g. :class:`~drake_constrained.systems.replay.TrajectoryReplay`).
-ControllerFactory = Callable[[ControlProblem, float], ControllerSystem]
+ControllerFactory = Callable[[ControlProblem, float], LeafSystem]
 
 
 def build_diagram(scenario: Scenario, *, arm: Arm | None = None,

@@ -50,8 +50,6 @@ POINT_METHODS = ("kinematic", "diffik", "diffik-constrained")
 #: The horizon optimum (:mod:`.optimal`), at its own (few) alphas.
 OPTIMAL = "optimal"
 METHODS = SWEPT_METHODS + POINT_METHODS + (OPTIMAL,)
-#: Methods with one run per alpha.
-ALPHA_METHODS = SWEPT_METHODS + (OPTIMAL,)
 #: The paper's Figures 8 and 10.
 DEFAULT_METHODS = ("sqp", "kinematic")
 

@@ -39,7 +39,7 @@ class TrajectoryReplay(ControllerSystem):
             raise ValidationError("theta[0]", theta[0].tolist(), "theta(0) = q0")
         self._theta = theta
 
-    def compute(self, t, theta, p_d, p_d_dot, p_d_next) -> StepResult:
+    def compute(self, t, theta, p_d, p_d_dot, p_d_next, previous=None) -> StepResult:
         n = int(round(t / self.period))
         if n + 1 >= len(self._theta):
             return StepResult(np.zeros(self.problem.arm.n))
