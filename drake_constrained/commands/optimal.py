@@ -19,16 +19,7 @@ from drake_constrained.commands._scenario_args import (
     add_scenario_arguments,
     scenario_from_args,
 )
-
-
-def _count(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected an integer, got {text!r}") from None
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"expected an integer >= 1, got {value}")
-    return value
+from drake_constrained.commands.pareto import _count
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:

@@ -56,6 +56,7 @@ from drake_constrained.systems.controllers.base import (
     index_scales,
     speed_limit,
 )
+from drake_constrained.systems.controllers.sqp import _solver_code
 
 #: Relative slack of the acceptance checks: tube <= delta (1 + 1e-6), speeds <=
 #: T v (1 + 1e-6); |f| <= 1e-6 m (m/s for ``body``); limits exact to 1e-12 rad.
@@ -522,14 +523,6 @@ def window_bounds(N: int, window: int, overlap: int) -> list[tuple[int, int]]:
         if last == N:
             return bounds
         first += stride
-
-
-def _solver_code(result) -> int:
-    details = result.get_solver_details()
-    for attribute in ("info", "status"):
-        if hasattr(details, attribute):
-            return int(getattr(details, attribute))
-    return int(result.get_solution_result())
 
 
 def optimise(task: HorizonTask, start: np.ndarray, *, window: int | None = None,
