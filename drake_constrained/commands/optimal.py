@@ -38,7 +38,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--time-limit", type=_number, metavar="S",
                         help="stop the solve after S seconds (the best feasible "
                              "trajectory so far is kept)")
-    parser.add_argument("--seed", type=int, default=0, help="of the perturbed start")
+    parser.add_argument("--seed", type=int, default=0,
+                        help="of the perturbed and reconfigured starts")
+    parser.add_argument("--target-time", type=_number, default=1.0, metavar="S",
+                        help="the reconfigured start heads for the best configuration "
+                             "found at t = S (default 1 s)")
     parser.add_argument("--out", required=True, type=Path, metavar="DIR",
                         help="output folder (a checkpoint there is resumed)")
     parser.add_argument("--no-plots", action="store_true", help="skip the figures")
@@ -62,7 +66,8 @@ def run(args) -> int:
     if args.time_limit is not None and not args.time_limit > 0:
         raise ValidationError("--time-limit", args.time_limit, "a time > 0 [s]")
     identity = json.dumps({"scenario": to_dict(scenario), "horizon": args.horizon,
-                           "start": args.start, "seed": args.seed}, sort_keys=True)
+                           "start": args.start, "seed": args.seed,
+                           "target_time": args.target_time}, sort_keys=True)
     path = args.out / "checkpoint.npz"
     resume = None
     if path.is_file():
@@ -92,7 +97,8 @@ def run(args) -> int:
 
     done = solve_scenario(scenario, start=args.start, horizon=args.horizon,
                           window=args.window, solver=args.solver,
-                          time_limit=args.time_limit, seed=args.seed, resume=resume,
+                          time_limit=args.time_limit, seed=args.seed,
+                          target_time=args.target_time, resume=resume,
                           checkpoint=checkpoint, progress=progress, arm=arm)
     written = write_simulation(done.result, args.out, q_lower=arm.q_lower,
                                q_upper=arm.q_upper, plots=not args.no_plots)

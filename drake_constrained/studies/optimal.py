@@ -65,13 +65,14 @@ SPEED_TOLERANCE = 1e-6
 RESIDUAL_TOLERANCE = 1e-6
 LIMIT_TOLERANCE = 1e-12
 
-#: The program's own bounds are pulled in by this fraction of each width, so that a
-#: solver's feasibility tolerance (~1e-9 absolute) cannot push a solution past the
-#: acceptance checks; it costs ~1e-8 relative of J at most.
-INNER_MARGIN = 0.0
+#: The tube of the reconfigured start's steps is pulled in by this fraction of delta:
+#: their SNOPT solutions came out up to 1e-9 m (1e-6 delta) past the bound, right at
+#: the acceptance check's edge. The horizon program keeps the full tube (a margin
+#: there costs ~4e-9 of J on 0.2 s, more than IPOPT's own overshoot of ~1e-10 m).
+START_TUBE_MARGIN = 5e-7
 
 #: IPOPT: limited-memory Hessian (Drake's wrapper has no exact one), tolerances that
-#: resolve ~1e-9 of J, bounds relaxed by no more than the inner margin. With the
+#: resolve ~1e-9 of J, bounds relaxed by at most 1e-11 (relative). With the
 #: L-BFGS Hessian the dual infeasibility stalls near 1e-7 long after J has settled
 #: (case I, 40 s: J constant to 1e-14 from iterate 50 of 90+), so a point counts as
 #: acceptable when J changes by < 1e-12 (relative) over 5 iterations.
@@ -287,10 +288,12 @@ class WindowProgram:
     ``coupled=False`` drops the speed rows (42): every knot alone in its slice of
     tube, constraint and limits, the relaxation of :func:`decoupled_bound`
     (holonomic kinds only). ``pull_to`` (n,) replaces the indices by |theta - pull_to|^2
-    [rad^2] (the steps of :func:`reconfigured_start`)."""
+    [rad^2] (the steps of :func:`reconfigured_start`); ``tube_margin`` shrinks the
+    tube by that fraction of delta."""
 
     def __init__(self, task: HorizonTask, theta: np.ndarray, first: int, last: int,
-                 coupled: bool = True, pull_to: np.ndarray | None = None):
+                 coupled: bool = True, pull_to: np.ndarray | None = None,
+                 tube_margin: float = 0.0):
         self.task = task
         self.first, self.last = first, last
         problem = task.problem
@@ -302,8 +305,8 @@ class WindowProgram:
         self._theta = theta  # read for the fixed neighbours only
         prog = MathematicalProgram()
         X = prog.NewContinuousVariables(L, n, "theta")
-        margin_tube = task.delta * (1.0 - INNER_MARGIN)
-        step = T * task.speed * (1.0 - INNER_MARGIN)
+        margin_tube = task.delta * (1.0 - tube_margin)
+        step = T * task.speed
         scale = task.objective_scale
         knot_T = task.knot_weights()
         lower = np.tile(arm.q_lower, (L, 1))
@@ -735,14 +738,16 @@ def check_optimal_scenario(scenario, horizon: float | None = None) -> int:
 def solve_scenario(scenario, *, start: str = "sqp", horizon: float | None = None,
                    window: int | None = None, solver: str = "ipopt",
                    time_limit: float | None = None, seed: int = 0,
-                   perturbation: float = 0.02, resume: np.ndarray | None = None,
+                   perturbation: float = 0.02, target_time: float = 1.0,
+                   resume: np.ndarray | None = None,
                    checkpoint: Callable[[np.ndarray, dict], None] | None = None,
                    progress: Callable[[dict], None] | None = None,
                    arm=None) -> OptimalRun:
     """The horizon optimum of ``scenario`` (its SQP settings and alpha), replayed.
 
     ``start`` one of :data:`STARTS` (``perturbed``: the SQP run plus seeded uniform
-    noise of +-``perturbation`` rad, infeasible); ``resume`` a trajectory to start
+    noise of +-``perturbation`` rad, infeasible; ``reconfigured``: towards the best
+    configuration found in the slice at ``target_time`` [s]); ``resume`` a trajectory to start
     from instead (a checkpoint). ``horizon`` [s] <= the task's duration (the
     scenario is cut to it). Raises :class:`ValidationError` for an internal loop
     other than ideal, alpha outside [0, 1], a horizon longer than the task, and a
@@ -775,7 +780,9 @@ def solve_scenario(scenario, *, start: str = "sqp", horizon: float | None = None
     elif start == "sqp":
         initial = sqp.theta
     elif start == "reconfigured":
-        knot = min(task.N, max(1, int(round(1.0 / task.period))))
+        if not (math.isfinite(target_time) and target_time > 0):
+            raise ValidationError("target_time", target_time, "a time > 0 [s]")
+        knot = min(task.N, max(1, int(round(target_time / task.period))))
         target = best_in_slice(task, sqp.theta, knot, seed=seed)
         initial = reconfigured_start(task, target, progress=progress)
     else:
@@ -953,7 +960,8 @@ def reconfigured_start(task: HorizonTask, target: np.ndarray, *, stall_steps: in
         theta[n] = theta[n - 1]
         piece = _piece(task, 0, n)
         program = WindowProgram(piece, theta[: n + 1], n, n,
-                                pull_to=target if reaching else None)
+                                pull_to=target if reaching else None,
+                                tube_margin=START_TUBE_MARGIN)
         x, result = program.solve(solver)
         q = x.reshape(-1)
         step = np.vstack([theta[n - 1], q])
