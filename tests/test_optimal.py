@@ -251,3 +251,17 @@ def test_reconfigured_start_is_feasible_and_heads_for_its_target():
     before = np.linalg.norm(task.q0 - target)
     after = np.linalg.norm(start[-1] - target)
     assert after < before - 0.9 * 0.3 * 0.5  # most of 0.3 s at 0.5 rad/s on some joint
+
+
+def test_reproduce_optimal_adds_the_gap_table_to_the_report(tmp_path):
+    out = tmp_path / "reproduce"
+    code = run(["reproduce", "--alphas", "2", "--set", "duration=0.3", "--optimal",
+                "--workers", "2", "--quiet", "--out", str(out)])
+    assert code == 0
+    report = (out / "report.md").read_text()
+    assert report.count("### The horizon optimum") == 2
+    assert report.count("Share of the achievable") == 2
+    for case in ("case1", "case2"):
+        summary = json.loads((out / case / "pareto.json").read_text())
+        assert [e["alpha"] for e in summary["optimal"]] == [0.0, 0.25, 0.5, 0.75, 1.0]
+        assert all(e["gain_over_sqp"] >= -1e-9 for e in summary["optimal"])

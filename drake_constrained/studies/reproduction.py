@@ -61,7 +61,8 @@ PAPER = {
 ALL_METHODS = ("sqp", "qp", "kinematic", "diffik", "diffik-constrained")
 
 #: ``--optimal``: the horizon optimum's alphas and options, quick and full. The quick
-#: one optimises the first 4 s only (compared with the SQP over the same 4 s).
+#: one optimises the first 4 s only (compared with the SQP over the same 4 s; the
+#: whole task if it is shorter).
 OPTIMAL_QUICK = ((0.0, 0.5, 1.0), {"horizon": 4.0})
 OPTIMAL_FULL = ((0.0, 0.25, 0.5, 0.75, 1.0), {})
 
@@ -175,8 +176,16 @@ def reproduce(out: Path, *, quick: bool = False, alphas: int | None = None,
     bases = {name: load_scenario(name, overrides) for name in CASES}
     methods = ALL_METHODS + (("optimal",) if optimal else ())
     optimal_alphas, optimal_options = OPTIMAL_QUICK if quick else OPTIMAL_FULL
+
+    def options_for(base) -> dict:
+        # The quick horizon never exceeds a (shortened) task.
+        horizon = optimal_options.get("horizon")
+        if horizon is None:
+            return dict(optimal_options)
+        return {**optimal_options, "horizon": min(horizon, base.duration)}
+
     runs_by_case = {name: study_runs(base, grid, methods, optimal_alphas=optimal_alphas,
-                                     optimal_options=optimal_options)
+                                     optimal_options=options_for(base))
                     for name, base in bases.items()}
     # The reach study is full only in a full reproduce (101 alphas, not --quick).
     reach_runs = kinematic_reach.study_runs(bases["case1"], quick=quick or n_alphas < 101)
