@@ -794,6 +794,12 @@ def solve_scenario(scenario, *, start: str = "sqp", horizon: float | None = None
             initial = np.clip(initial + noise, arm.q_lower, arm.q_upper)
     solution = optimise(task, initial, window=window, solver=solver,
                         time_limit=time_limit, checkpoint=checkpoint, progress=progress)
+    if solution.status == "failed" and time_limit is not None and \
+            solution.wall_time_s >= 0.99 * time_limit:
+        raise ValidationError("time_limit", time_limit,
+                              f"enough time for a first feasible trajectory ({solver} "
+                              f"had none after {solution.wall_time_s:.0f} s from the "
+                              f"{start} start)")
     if solution.status == "failed":
         raise ValidationError("controller.delta", scenario.controller.delta,
                               "a tube in which the horizon program finds a feasible "
