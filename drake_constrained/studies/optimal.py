@@ -495,8 +495,9 @@ class HorizonSolution:
         feasibility: :class:`Feasibility` of ``theta`` on the full grid.
         status: ``converged`` (a sweep gained < tolerance), ``time_limit``,
             ``sweep_limit`` or ``failed`` (no feasible trajectory).
-        sweeps, windows, iterations (solver evaluations of the visualization hook),
-        evaluations (knot kinematics), wall_time_s, solver_codes (per window solve).
+        sweeps, windows (programs solved), evaluations (knot evaluations:
+        kinematics and indices of one knot at a new theta, about the solver's
+        evaluations times the knots), wall_time_s, solver_codes (per program).
     """
 
     theta: np.ndarray
