@@ -42,7 +42,7 @@ from drake_constrained.systems.controllers.kinematic import NULL_SPACE_LAWS
 
 SIMS_DIR = data_dir("sims")
 
-CONTROLLER_KINDS = ("kinematic", "sqp", "qp", "diffik", "diffik-constrained")
+CONTROLLER_KINDS = ("kinematic", "sqp", "qp", "diffik", "diffik-constrained", "mpc")
 INTERNAL_LOOP_KINDS = ("ideal", "dynamic")
 
 
@@ -93,6 +93,7 @@ class ControllerSettings:
         regularization: weight of the joint-velocity regulariser
             (regularization * |theta_dot|^2, in the scaled objective's units),
             which makes the degenerate per-step problems' solutions unique.
+        horizon: steps H of the receding horizon (mpc; H = 1 is the SQP's problem).
     """
 
     kind: str = "kinematic"
@@ -111,6 +112,7 @@ class ControllerSettings:
     objective_scale: float = 1000.0
     normalize_indices: bool = False
     regularization: float = 1e-4
+    horizon: int = 1
 
 
 @dataclass(frozen=True)
@@ -338,6 +340,7 @@ def validate(s: Scenario) -> None:
              "a factor > 0")
     _require(c.regularization >= 0, "controller.regularization", c.regularization,
              "a weight >= 0")
+    _require(c.horizon >= 1, "controller.horizon", c.horizon, "an integer >= 1 (steps)")
     _require(c.solver in ("snopt", "ipopt"), "controller.solver", c.solver,
              "'snopt' or 'ipopt'")
     _require(c.qp_tracking in ("tube", "feedback"), "controller.qp_tracking", c.qp_tracking,

@@ -14,6 +14,7 @@ import pytest
 from pydrake.autodiffutils import ExtractGradient, ExtractValue, InitializeAutoDiff
 
 from drake_constrained.cli import run
+from drake_constrained.errors import ValidationError
 from drake_constrained.scenario import load_scenario
 from drake_constrained.simulation import simulate
 from drake_constrained.studies import optimal
@@ -265,3 +266,26 @@ def test_reproduce_optimal_adds_the_gap_table_to_the_report(tmp_path):
         summary = json.loads((out / case / "pareto.json").read_text())
         assert [e["alpha"] for e in summary["optimal"]] == [0.0, 0.25, 0.5, 0.75, 1.0]
         assert all(e["gain_over_sqp"] >= -1e-9 for e in summary["optimal"])
+
+
+@pytest.mark.parametrize("horizon", [1, 4])
+def test_mpc_is_feasible_and_below_the_horizon_optimum(horizon):
+    scenario = _scenario("case1", 0.5, 0.2)
+    mpc = simulate(scenario=scenario.with_overrides({"controller.kind": "mpc",
+                                                     "controller.horizon": horizon}))
+    delta = scenario.controller.delta
+    assert np.abs(mpc.p_e - mpc.p_d).max() <= delta * (1 + 1e-6)
+    assert np.abs(mpc.f).max() <= 1e-6
+    assert np.abs(mpc.theta_dot_d).max() <= scenario.controller.velocity_bound * (1 + 1e-6)
+    assert mpc.summary["solver_failures"] == 0
+    task = optimal.HorizonTask.from_scenario(scenario)
+    best = optimal.optimise(task, simulate(scenario=scenario).theta)
+    J = 0.5 * mpc.summary["W_k"] + 0.5 * mpc.summary["W_r"]
+    assert J <= best.objective * (1 + 1e-9)  # a per-step method never beats the optimum
+    sqp = simulate(scenario=scenario).summary
+    assert J >= (0.5 * sqp["W_k"] + 0.5 * sqp["W_r"]) * (1 - 1e-5)
+
+
+def test_mpc_horizon_is_validated():
+    with pytest.raises(ValidationError, match="controller.horizon"):
+        load_scenario("case1", {"controller.horizon": 0})

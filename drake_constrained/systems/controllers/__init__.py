@@ -34,6 +34,7 @@ REGISTRY = {
     "qp": "qp:QpController",
     "diffik": "diffik:DiffIkController",
     "diffik-constrained": "diffik:ConstrainedDiffIkController",
+    "mpc": "mpc:MpcController",
 }
 
 _ALLOWED = f"one of {list(REGISTRY)} or an importable 'package.module:Class'"
