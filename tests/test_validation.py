@@ -120,8 +120,8 @@ FILE_CASES = [
      "-0.001"),
     ("velocity-bound-zero", with_value("controller.velocity_bound", 0.0),
      "controller.velocity_bound", "0.0"),
-    ("unknown-controller", with_value("controller.kind", "mpc"), "controller.kind",
-     "'mpc'"),
+    ("unknown-controller", with_value("controller.kind", "lqr"), "controller.kind",
+     "'lqr'"),
     ("unknown-constraint-kind", with_value("constraint.kind", "line"),
      "constraint.kind", "'line'"),
     ("q0-too-short", with_value("q0", [0.0] * 6), "q0", "[0.0, 0.0, 0.0, 0.0, 0.0, 0.0]"),
@@ -251,7 +251,7 @@ OPTION_CASES = [
      "[1.0, 0.0, 0.0]"),
     ("set-model-missing", ["--set", "robot.model=gone.urdf"], "robot.model",
      "'gone.urdf'"),
-    ("unknown-controller-flag", ["--controller", "mpc"], "--controller", "'mpc'"),
+    ("unknown-controller-flag", ["--controller", "lqr"], "--controller", "'lqr'"),
     ("table2-out-of-range", ["--table2", "5"], "--table2", "5"),
 ]
 
