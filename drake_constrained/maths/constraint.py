@@ -159,6 +159,8 @@ class Constraint:
         self.world_directions = kind in (ConstraintKind.PLANE, ConstraintKind.POINT)
         # World directions fixed at theta0: (R_WC0 h_i) for each row's linear part.
         self.D_W = cfg0.R_WC @ H[:, :3].T
+        #: D_W in C order, for the compiled kernels (one layout, one compilation).
+        self.D_W_contiguous = np.ascontiguousarray(self.D_W)
         self.p_WC0 = cfg0.p_WC.copy()
 
     def residual(self, cfg: Configuration) -> np.ndarray:

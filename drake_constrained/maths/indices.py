@@ -27,6 +27,7 @@ from typing import NamedTuple
 
 import numpy as np
 
+from drake_constrained.maths._compiled_indices import world_indices
 from drake_constrained.maths._linalg import singular_values, skew_stack, svd
 from drake_constrained.maths.constraint import Constraint, null_space_basis
 from drake_constrained.maths.kinematics import Configuration
@@ -184,6 +185,42 @@ def evaluate_indices(cfg: Configuration, constraint: Constraint, *,
     has its value, and its gradient is returned as zeros (a caller that weighs it
     by 0, e.g. the SQP at alpha = 0 or 1, skips its cost).
 
+    For the world-direction kinds (``plane``, ``point``) this is the compiled
+    kernel :func:`~drake_constrained.maths._compiled_indices.world_indices` (~8 us
+    instead of ~45); the other kinds, and ``jacobian`` given, take
+    :func:`evaluate_indices_numpy`, the same formulas in array code (the
+    reference the kernel is tested against).
+    """
+    want_k, want_r = _wanted(which)
+    if jacobian is None and constraint.world_directions:
+        n, k = cfg.n, cfg.k
+        grad_k, grad_r = np.empty(n), np.empty(n)
+        wk, wr = world_indices(cfg.Jw_WE, cfg.Jv_WE, _contiguous(cfg.Jv_WK[:, :k]),
+                               _contiguous(cfg.Jv_WC[:, :k]), constraint.D_W_contiguous,
+                               want_k, want_r, int(kink_branch), grad_k, grad_r)
+        return Indices(w_k=wk, w_r=wr, grad_w_k=grad_k, grad_w_r=grad_r)
+    return evaluate_indices_numpy(cfg, constraint, kink_branch=kink_branch,
+                                  jacobian=jacobian, which=which)
+
+
+def _contiguous(array: np.ndarray) -> np.ndarray:
+    # One memory layout for the kernel (numba compiles one specialisation per layout).
+    return np.ascontiguousarray(array)
+
+
+def _wanted(which: tuple[str, ...]) -> tuple[bool, bool]:
+    for name in which:
+        if name not in INDEX_NAMES:
+            raise ValueError(f"which must name indices of {INDEX_NAMES}, not {name!r}")
+    return "w_k" in which, "w_r" in which
+
+
+def evaluate_indices_numpy(cfg: Configuration, constraint: Constraint, *,
+                           kink_branch: int = 1,
+                           jacobian: ConstrainedJacobian | None = None,
+                           which: tuple[str, ...] = INDEX_NAMES) -> Indices:
+    """:func:`evaluate_indices` in numpy, for every constraint kind.
+
     Implementation: dw = sum_i c_i u_i^T dJ v_i is a contraction of dJ with
     M_i = u_i v_i^T, so the (3, n - m, n) dJ_rp and the (k, k - m, n) dN are never
     formed. With J_rp = [J_E1 N | J_E2] and dN_l = -A^+ dA_l N,
@@ -196,11 +233,7 @@ def evaluate_indices(cfg: Configuration, constraint: Constraint, *,
     [z_a]x [Jv_WE | J_kp | Jv_WC,1..k] and one gather (:func:`_derivative_gather`);
     for w_r the two contractions are one product with stacked weights.
     """
-    for name in which:
-        if name not in INDEX_NAMES:
-            raise ValueError(f"which must name indices of {INDEX_NAMES}, not {name!r}")
-    want_k = "w_k" in which
-    want_r = "w_r" in which
+    want_k, want_r = _wanted(which)
     n, k, m = cfg.n, cfg.k, constraint.m
     if jacobian is not None:
         A, N, J_rp = jacobian.A, jacobian.N, jacobian.J_rp

@@ -1,0 +1,270 @@
+"""Compiled (numba) kernel of :func:`~drake_constrained.maths.indices.evaluate_indices`
+for the world-direction constraints (``plane``, ``point``: A = D_W^T Jv_WC).
+
+The numpy implementation spends ~45 us per call on ~40 small array operations of
+~1 us each (the profile is in ``benchmarks/README.md``); the arithmetic itself is
+~5k flops. Here the same formulas run as loops: the two SVDs (LAPACK's dgesdd,
+as numpy's), the contractions u_i^T dJ v_i without forming dJ, and the kink
+branch. Agreement with the numpy path is to round-off (tests: 1e-12 relative).
+
+Jacobian derivatives (``kinematics`` module docstring):
+    d J[:, j] / d theta_l = z_min(j,l) x J[:, max(j,l)]
+for the position Jacobian J of a point moved by the columns given (zero past them).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import njit
+
+#: Mirrors :data:`drake_constrained.maths.indices.KINK_TOLERANCE` (checked by a test).
+KINK_TOLERANCE = 1e-9
+
+
+@njit(cache=True)
+def contract(Z, J, cols, W, out):
+    """out[i, l] += sum_{x, j < cols} W[i, x, j] (z_min(j,l) x J[:, max(j,l)])[x].
+
+    Z (3, >= cols) axes, J (3, >= cols), W (r, 3, cols), out (r, n): l < cols only
+    (the derivative is zero for joints past ``cols``). The pair cross z_a x J_b
+    (a <= b) serves both (j, l) = (a, b) and (b, a)."""
+    r = W.shape[0]
+    for a in range(cols):
+        za0, za1, za2 = Z[0, a], Z[1, a], Z[2, a]
+        for b in range(a, cols):
+            jb0, jb1, jb2 = J[0, b], J[1, b], J[2, b]
+            c0 = za1 * jb2 - za2 * jb1
+            c1 = za2 * jb0 - za0 * jb2
+            c2 = za0 * jb1 - za1 * jb0
+            for i in range(r):
+                out[i, b] += W[i, 0, a] * c0 + W[i, 1, a] * c1 + W[i, 2, a] * c2
+                if a != b:
+                    out[i, a] += W[i, 0, b] * c0 + W[i, 1, b] * c1 + W[i, 2, b] * c2
+
+
+@njit(cache=True)
+def combine(sigma, dsigma, kink_branch, grad):
+    """w = prod sigma and its (sub)gradient into ``grad`` (n,), from dsigma (r, n);
+    the kink rule of :func:`~drake_constrained.maths.indices._combine`."""
+    r = sigma.size
+    n = grad.size
+    w = 1.0
+    for i in range(r):
+        w *= sigma[i]
+    cofactor = np.empty(r)
+    for i in range(r):
+        c = 1.0
+        for j in range(r):
+            if j != i:
+                c *= sigma[j]
+        cofactor[i] = c
+    for l in range(n):  # noqa: E741
+        grad[l] = 0.0
+    kink = sigma[r - 1] <= KINK_TOLERANCE * max(sigma[0], 1e-300)
+    last = r - 1 if kink else r
+    for i in range(last):
+        for l in range(n):  # noqa: E741
+            grad[l] += cofactor[i] * dsigma[i, l]
+    if kink and kink_branch != 0:
+        one_sided = cofactor[r - 1] * dsigma[r - 1]
+        lead = 0.0
+        for l in range(n):  # noqa: E741  (first largest |.|, as np.argmax)
+            if abs(one_sided[l]) > abs(lead):
+                lead = one_sided[l]
+        flip = lead != 0.0 and np.sign(lead) != np.sign(kink_branch)
+        for l in range(n):  # noqa: E741
+            grad[l] += -one_sided[l] if flip else one_sided[l]
+    return w
+
+
+#: Below this ratio of the smallest to the largest singular value, :func:`svd3`
+#: defers to LAPACK (numpy's routine), so that at and near a kink the values and the
+#: kink branch are exactly those of the numpy path.
+JACOBI_MIN_RATIO = 0.05
+
+
+@njit(cache=True)
+def svd3(J):
+    """(U (3, 3), sigma (3,), Vt (3, c)) of J (3, c), c >= 3, sigma descending.
+
+    One-sided Jacobi on J's rows (rotations from the left until the rows are
+    orthogonal: J = U R, sigma_i = |R_i|, Vt_i = R_i / sigma_i). A 3 x c matrix
+    takes ~2 sweeps of 3 rotations; LAPACK's dgesdd through numba costs ~5 us of
+    setup for the same answer to round-off. Near rank deficiency it returns
+    LAPACK's (:data:`JACOBI_MIN_RATIO`)."""
+    c = J.shape[1]
+    R = J.copy()
+    U = np.eye(3)
+    for _ in range(30):
+        rotated = False
+        for p in range(2):
+            for q in range(p + 1, 3):
+                alpha = 0.0
+                beta = 0.0
+                gamma = 0.0
+                for j in range(c):
+                    alpha += R[p, j] * R[p, j]
+                    beta += R[q, j] * R[q, j]
+                    gamma += R[p, j] * R[q, j]
+                if abs(gamma) <= 1e-15 * np.sqrt(alpha * beta) or gamma == 0.0:
+                    continue
+                rotated = True
+                zeta = (beta - alpha) / (2.0 * gamma)
+                t = np.sign(zeta) / (abs(zeta) + np.sqrt(1.0 + zeta * zeta))
+                if zeta == 0.0:
+                    t = 1.0
+                cs = 1.0 / np.sqrt(1.0 + t * t)
+                sn = cs * t
+                for j in range(c):
+                    rp, rq = R[p, j], R[q, j]
+                    R[p, j] = cs * rp - sn * rq
+                    R[q, j] = sn * rp + cs * rq
+                for x in range(3):
+                    up, uq = U[x, p], U[x, q]
+                    U[x, p] = cs * up - sn * uq
+                    U[x, q] = sn * up + cs * uq
+        if not rotated:
+            break
+    norms = np.empty(3)
+    for i in range(3):
+        acc = 0.0
+        for j in range(c):
+            acc += R[i, j] * R[i, j]
+        norms[i] = np.sqrt(acc)
+    order = np.argsort(-norms)
+    sigma = norms[order]
+    if sigma[2] <= JACOBI_MIN_RATIO * sigma[0]:
+        return np.linalg.svd(np.ascontiguousarray(J), full_matrices=False)
+    U_sorted = np.empty((3, 3))
+    Vt = np.empty((3, c))
+    for i in range(3):
+        o = order[i]
+        U_sorted[:, i] = U[:, o]
+        Vt[i] = R[o] / sigma[i]
+    return U_sorted, sigma, Vt
+
+
+@njit(cache=True)
+def null_basis(A):
+    """An orthonormal basis (k, k - m) of null(A), A (m, k) of full row rank:
+    the last k - m columns of Q in A^T = Q R (Householder). w_r does not depend on
+    which basis (a test checks)."""
+    m, k = A.shape
+    Q = np.eye(k)
+    X = A.T.copy()  # (k, m), reduced in place
+    v = np.empty(k)
+    for col in range(m):
+        norm = 0.0
+        for i in range(col, k):
+            norm += X[i, col] * X[i, col]
+        norm = np.sqrt(norm)
+        for i in range(k):
+            v[i] = X[i, col] if i >= col else 0.0
+        v[col] += norm if X[col, col] >= 0.0 else -norm
+        vv = 0.0
+        for i in range(col, k):
+            vv += v[i] * v[i]
+        if vv == 0.0:
+            continue
+        # X <- H X and Q <- Q H with H = I - 2 v v^T / v^T v.
+        for j in range(m):
+            d = 0.0
+            for i in range(col, k):
+                d += v[i] * X[i, j]
+            d *= 2.0 / vv
+            for i in range(col, k):
+                X[i, j] -= d * v[i]
+        for row in range(k):
+            d = 0.0
+            for i in range(col, k):
+                d += Q[row, i] * v[i]
+            d *= 2.0 / vv
+            for i in range(col, k):
+                Q[row, i] -= d * v[i]
+    return np.ascontiguousarray(Q[:, m:])
+
+
+@njit(cache=True)
+def _mm(X, Y):
+    """X @ Y as loops: BLAS's per-call cost dominates at these sizes (3 x 7)."""
+    rows, inner, cols = X.shape[0], X.shape[1], Y.shape[1]
+    out = np.zeros((rows, cols))
+    for i in range(rows):
+        for p in range(inner):
+            x = X[i, p]
+            for j in range(cols):
+                out[i, j] += x * Y[p, j]
+    return out
+
+
+@njit(cache=True)
+def _weights(U, Vt, r):
+    """M[i] = u_i v_i^T, shape (r, rows, cols)."""
+    rows, cols = U.shape[0], Vt.shape[1]
+    M = np.empty((r, rows, cols))
+    for i in range(r):
+        for x in range(rows):
+            for j in range(cols):
+                M[i, x, j] = U[x, i] * Vt[i, j]
+    return M
+
+
+@njit(cache=True)
+def world_indices(Z, Jv_E, J_kp, Jv_C, D_W, want_k, want_r, kink_branch,
+                  grad_k, grad_r):
+    """(w_k, w_r) [m^3]; their gradients [m^3/rad] into grad_k, grad_r (n,).
+
+    Z, Jv_E (3, n); J_kp, Jv_C (3, k) (columns 1..k); D_W (3, m). A gradient not
+    wanted is left zero. See :func:`~drake_constrained.maths.indices.evaluate_indices`
+    for the formulas (dN = -A^+ dA N, dA = D^T dJv_C)."""
+    n = Z.shape[1]
+    k = J_kp.shape[1]
+    m = D_W.shape[1]
+    grad_k[:] = 0.0
+    grad_r[:] = 0.0
+    # w_k
+    U, s, Vt = (svd3(J_kp) if k >= 3
+                else np.linalg.svd(np.ascontiguousarray(J_kp), full_matrices=False))
+    if want_k:
+        r = s.size
+        dsigma = np.zeros((r, n))
+        contract(Z, J_kp, k, _weights(U, Vt, r), dsigma)
+        wk = combine(s, dsigma, kink_branch, grad_k)
+    else:
+        wk = 1.0
+        for value in s:
+            wk *= value
+    # w_r: J_rp = [Jv_E[:, :k] N | Jv_E[:, k:]], N an orthonormal basis of null(A).
+    A = _mm(D_W.T, Jv_C)  # (m, k)
+    N = null_basis(A)  # (k, k - m)
+    J_E1 = Jv_E[:, :k]
+    J_rp = np.empty((3, n - m))
+    J_rp[:, : k - m] = _mm(J_E1, N)
+    J_rp[:, k - m:] = Jv_E[:, k:]
+    U, s, Vt = (svd3(J_rp) if n - m >= 3
+                else np.linalg.svd(J_rp, full_matrices=False))
+    if not want_r:
+        wr = 1.0
+        for value in s:
+            wr *= value
+        return wk, wr
+    r = s.size
+    M = _weights(U, Vt, r)
+    W_E = np.empty((r, 3, n))
+    W_C = np.empty((r, 3, k))
+    # (A^+)^T = (A A^T)^-1 A.
+    if m == 1:
+        pinv_T = A / _mm(A, A.T)[0, 0]
+    else:
+        pinv_T = np.linalg.solve(_mm(A, A.T), A)  # (m, k)
+    P = _mm(pinv_T, J_E1.T)  # (m, 3)
+    for i in range(r):
+        W_E[i, :, :k] = _mm(M[i, :, : k - m], N.T)
+        W_E[i, :, k:] = M[i, :, k - m:]
+        B = _mm(P, W_E[i, :, :k])  # (m, k)
+        W_C[i] = -_mm(D_W, B)
+    dsigma = np.zeros((r, n))
+    contract(Z, Jv_E, n, W_E, dsigma)
+    contract(Z, Jv_C, k, W_C, dsigma)
+    wr = combine(s, dsigma, kink_branch, grad_r)
+    return wk, wr

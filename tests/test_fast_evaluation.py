@@ -1,0 +1,92 @@
+"""The compiled evaluation against the numpy one it replaced and against Drake.
+
+evaluate_indices (the compiled kernel for plane and point) must give the values
+and gradients of evaluate_indices_numpy (the previous implementation, kept as the
+reference and for the body and rcm kinds) to 1e-12; CompiledChain must give
+Drake's frames and Jacobians to round-off. Finite differences of the index values
+are in test_indices.py (they run through the compiled path too).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from drake_constrained.maths import _compiled_indices, indices
+from drake_constrained.maths.chain import CompiledChain
+from drake_constrained.maths.constraint import Constraint, ConstraintSpec
+from drake_constrained.maths.indices import evaluate_indices, evaluate_indices_numpy
+
+#: Relative agreement asked of the compiled kernel (the issue's 1e-12).
+AGREEMENT = 1e-12
+KINDS = ("plane", "point")
+
+
+def configurations(arm, q0, seed):
+    """Anywhere in the limits, near theta(0) (a kink of w_k), and theta(0) itself."""
+    rng = np.random.default_rng(seed)
+    far = [rng.uniform(arm.q_lower, arm.q_upper) for _ in range(20)]
+    near = [q0 + rng.normal(scale=s, size=q0.size) for s in (1e-2, 1e-4, 1e-7)
+            for _ in range(5)]
+    return far + near + [q0]
+
+
+def assert_close(got, want):
+    scale = max(abs(want), 1e-300) if np.isscalar(want) else max(np.abs(want).max(), 1e-300)
+    assert np.max(np.abs(np.asarray(got) - want)) <= AGREEMENT * scale
+
+
+@pytest.mark.parametrize("kind", KINDS)
+@pytest.mark.parametrize("kink_branch", [1, -1, 0])
+def test_compiled_indices_equal_the_numpy_implementation(arm, kin, q0, kind, kink_branch):
+    constraint = Constraint(ConstraintSpec(kind=kind), kin.at(q0))
+    assert constraint.world_directions  # the kernel's domain
+    for q in configurations(arm, q0, seed=7):
+        cfg = kin.at(q)
+        fast = evaluate_indices(cfg, constraint, kink_branch=kink_branch)
+        reference = evaluate_indices_numpy(cfg, constraint, kink_branch=kink_branch)
+        for got, want in zip(fast, reference, strict=True):
+            assert_close(got, want)
+
+
+@pytest.mark.parametrize("which", [("w_k",), ("w_r",), ()])
+def test_compiled_which_matches_the_numpy_implementation(arm, kin, q0, which):
+    constraint = Constraint(ConstraintSpec(), kin.at(q0))
+    for q in configurations(arm, q0, seed=8)[:6]:
+        cfg = kin.at(q)
+        fast = evaluate_indices(cfg, constraint, which=which)
+        reference = evaluate_indices_numpy(cfg, constraint, which=which)
+        for got, want in zip(fast, reference, strict=True):
+            assert_close(got, want)
+
+
+def test_kernel_takes_the_same_kink_tolerance():
+    assert _compiled_indices.KINK_TOLERANCE == indices.KINK_TOLERANCE
+
+
+def test_compiled_svd_and_null_basis_against_numpy():
+    rng = np.random.default_rng(3)
+    for cols in (3, 4, 6, 7):
+        J = rng.normal(size=(3, cols))
+        U, sigma, Vt = _compiled_indices.svd3(J)
+        np.testing.assert_allclose(sigma, np.linalg.svd(J, compute_uv=False), rtol=1e-14)
+        np.testing.assert_allclose(U @ np.diag(sigma) @ Vt, J, atol=1e-14)
+        np.testing.assert_allclose(U.T @ U, np.eye(3), atol=1e-14)
+        np.testing.assert_allclose(Vt @ Vt.T, np.eye(3), atol=1e-14)
+    for m, k in ((1, 4), (2, 4), (3, 4), (1, 7)):
+        A = rng.normal(size=(m, k))
+        N = _compiled_indices.null_basis(A)
+        assert N.shape == (k, k - m)
+        np.testing.assert_allclose(A @ N, 0.0, atol=1e-14)
+        np.testing.assert_allclose(N.T @ N, np.eye(k - m), atol=1e-14)
+
+
+def test_compiled_chain_equals_drakes_kinematics(arm, kin, q0):
+    chain = CompiledChain(arm)
+    for q in configurations(arm, q0, seed=9):
+        cfg = kin.at(q)
+        Z, p_WE, Jv_WE, J_kp, p_WC, Jv_WC = chain.at(q)
+        k = cfg.k
+        for got, want in ((Z, cfg.axes_W), (p_WE, cfg.p_WE), (Jv_WE, cfg.Jv_WE),
+                          (J_kp, cfg.J_kp), (p_WC, cfg.p_WC), (Jv_WC, cfg.Jv_WC[:, :k])):
+            np.testing.assert_allclose(got, want, rtol=0, atol=1e-13)
