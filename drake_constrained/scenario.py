@@ -78,7 +78,7 @@ class ControllerSettings:
         delta: half-width of the tracking tube per axis [m] (sqp, qp).
         velocity_bound: |theta_dot_i| bound [rad/s] (sqp, qp, diffik, kinematic
             with ``null_space: bounded``).
-        solver: ``snopt`` or ``ipopt`` (sqp).
+        solver: ``snopt``, ``ipopt`` or ``sqp-daqp`` (sqp; the last our own SQP).
         qp_solver: ``osqp`` or ``clarabel`` (qp).
         qp_tracking: ``tube`` (the linearised eq. 39, default) or ``feedback``
             (Jv_WE theta_dot = u_p exactly) (qp).
@@ -341,8 +341,8 @@ def validate(s: Scenario) -> None:
     _require(c.regularization >= 0, "controller.regularization", c.regularization,
              "a weight >= 0")
     _require(c.horizon >= 1, "controller.horizon", c.horizon, "an integer >= 1 (steps)")
-    _require(c.solver in ("snopt", "ipopt"), "controller.solver", c.solver,
-             "'snopt' or 'ipopt'")
+    _require(c.solver in ("snopt", "ipopt", "sqp-daqp"), "controller.solver", c.solver,
+             "'snopt', 'ipopt' or 'sqp-daqp'")
     _require(c.qp_tracking in ("tube", "feedback"), "controller.qp_tracking", c.qp_tracking,
              "'tube' or 'feedback'")
     _require(c.qp_constraint in ("position", "velocity"), "controller.qp_constraint",

@@ -79,7 +79,10 @@ from pydrake.solvers import (
 )
 
 from drake_constrained.errors import ValidationError
+from drake_constrained.maths import step_sqp
+from drake_constrained.maths.chain import chain_data
 from drake_constrained.maths.indices import evaluate_indices, manipulability, w_r
+from drake_constrained.maths.step_sqp import SqpStatus, WorldStepProgram
 from drake_constrained.systems.controllers.base import (
     ControllerSystem,
     ControlProblem,
@@ -137,7 +140,10 @@ IPOPT_OPTIONS: dict[str, float | int | str] = {
     "sb": "yes",
 }
 
-SOLVERS = ("snopt", "ipopt")
+#: ``sqp-daqp``: our own SQP on daqp (:mod:`~drake_constrained.maths.step_sqp`),
+#: compiled evaluation, for the ``plane`` and ``point`` kinds.
+FAST_SOLVER = "sqp-daqp"
+SOLVERS = ("snopt", "ipopt", FAST_SOLVER)
 
 #: SNOPT's info 3, "requested accuracy could not be achieved": Drake reports it as
 #: success; the step is accepted and counted as ``StepStatus.INACCURATE``.
@@ -238,6 +244,16 @@ class SqpController(ControllerSystem):
         self._lower_rows = np.zeros(3 + m)
         self._upper_rows = np.zeros(3 + m)
 
+        if solver == FAST_SOLVER:
+            if not constraint.world_directions:
+                raise ValidationError("solver", solver, "snopt or ipopt for the "
+                                      f"{constraint.kind.value} constraint kind "
+                                      f"({FAST_SOLVER} takes plane and point)")
+            self._fast = WorldStepProgram(
+                chain_data(arm), constraint.D_W, constraint.p_WC0, period,
+                self._weight_k, self._weight_r, self.kink_branch)
+            return
+        self._fast = None
         options = SolverOptions()
         if solver == "snopt":
             self._solver = SnoptSolver()
@@ -366,6 +382,8 @@ class SqpController(ControllerSystem):
         self._box.evaluator().set_bounds(lower, upper)
         guess = np.clip(np.zeros(theta.size) if previous is None else previous,
                         lower, upper)
+        if self._fast is not None:
+            return self._compute_fast(theta, p_d, p_d_dot, guess, lower, upper)
         result = self._solver.Solve(self._prog, guess, self._options)
         code = _solver_code(result)
         # x is the program's only variable vector, in order: get_x_val() is
@@ -378,6 +396,18 @@ class SqpController(ControllerSystem):
         command = fallback_command(self.problem, self.K_p, theta, p_d, p_d_dot,
                                    self.speed_limit, lower, upper)
         return StepResult(command, StepStatus.FALLBACK, code)
+
+    def _compute_fast(self, theta, p_d, p_d_dot, guess, lower, upper) -> StepResult:
+        """The step by :func:`~drake_constrained.maths.step_sqp.solve`; its code is
+        the :class:`~drake_constrained.maths.step_sqp.SqpStatus`."""
+        self._fast.theta = theta
+        result = step_sqp.solve(self._fast, guess, lower, upper, self._lower_rows,
+                                self._upper_rows, self.regularization)
+        if result.status is SqpStatus.CONVERGED and np.all(np.isfinite(result.x)):
+            return StepResult(result.x, StepStatus.OK, int(result.status))
+        command = fallback_command(self.problem, self.K_p, theta, p_d, p_d_dot,
+                                   self.speed_limit, lower, upper)
+        return StepResult(command, StepStatus.FALLBACK, int(result.status))
 
     @classmethod
     def from_settings(cls, problem: ControlProblem, period: float, settings

@@ -1,0 +1,282 @@
+"""A dense SQP for the per-step program (eqs. 33-42), on the QP solver daqp.
+
+The program (``docs/formulation.md``; :mod:`~drake_constrained.systems.controllers.sqp`
+states it and solves it with SNOPT) has n variables x = theta_dot^s [rad/s]:
+
+    minimise    phi(x) + rho |x|^2,  phi = s (-alpha w_k - (1 - alpha) w_r)(theta + T x)
+    subject to  row_lower <= c_i(x) <= row_upper      i = 1..3 (the tube, p_e [m])
+                c_i(x) = 0                            the m constraint rows
+                lower <= x <= upper                   (41, 42)
+
+Every function is smooth away from an index's kink and nearly linear over one
+step (theta moves by T |x| <= 5 mrad), so a local SQP converges in one or two
+iterations from the previous step's solution:
+
+- QP subproblem at x: min 1/2 d^T H d + grad^T d over the linearised rows and the
+  box (exact, linear), solved by daqp (a dual active-set method for dense QPs);
+  the first QP starts from the constraints active at x0 (the previous command,
+  the only thing that carries between steps, as for SNOPT), the next ones from
+  the QP before.
+- H = 2 rho I (the regulariser's exact Hessian) + B, B a BFGS estimate of the
+  rest of the Lagrangian's Hessian from zero (updated only along positive
+  curvature, so H >= 2 rho I; daqp needs it positive definite). At a
+  vertex (as many active rows and bounds as variables) H does not enter the
+  solution; on the faces the paper's problem mostly has (two free directions on
+  case I, theta7 among them) it sets how fast the iterates settle.
+- Globalisation: an l1 merit function phi + rho |x|^2 + mu |violation|_1 with mu
+  above the largest row multiplier, and backtracking on the step length.
+- Stop: the QP model promises less than ``optimality_tolerance`` (relative) at a
+  point within ``feasibility_tolerance``; or a full step shorter than
+  ``step_tolerance`` [rad/s] with the same active set as the step before is
+  accepted without another evaluation: the rows'
+  curvature in x is T^2 |d^2 p| ~ 1e-4 m/(rad/s)^2, so the linearised rows hold
+  at x + d to ~1e-4 |d|^2 m (1e-16 m for |d| = 1e-6), far inside the 1e-9 m
+  feasibility tolerance SNOPT is given, and the objective is exact to O(|d|^2).
+
+The evaluation is a callable ``evaluate(x, grad, rows, jacobian) -> phi`` that
+fills grad (n), rows (3 + m) and jacobian (3 + m, n) in place;
+:class:`WorldStepProgram` is the compiled one for the ``plane`` and ``point``
+kinds (kinematics, indices and rows in one numba call, ~13 us).
+"""
+
+from __future__ import annotations
+
+import enum
+from typing import NamedTuple
+
+import daqp
+import numpy as np
+from numba import njit
+
+from drake_constrained.maths._compiled_indices import world_indices
+from drake_constrained.maths.chain import ChainData, chain_kinematics
+
+
+class SqpStatus(enum.IntEnum):
+    """How :func:`solve` ended (its ``code``; daqp's exit flag is in ``qp_code``)."""
+
+    CONVERGED = 0
+    #: The QP subproblem had no solution (daqp's exit flag <= 0).
+    QP_FAILED = 1
+    #: No step length lowered the merit function.
+    LINE_SEARCH_FAILED = 2
+    ITERATION_LIMIT = 3
+
+
+class SqpOptions(NamedTuple):
+    """Tolerances of :func:`solve` (defaults match SNOPT's in ``sqp.py``)."""
+
+    #: Accept a full step shorter than this [rad/s] with an unchanged active set.
+    step_tolerance: float = 1e-7
+    #: Row violation [m] a converged point may keep (SNOPT's major feasibility).
+    feasibility_tolerance: float = 1e-9
+    #: Converged when the QP model promises less than this relative decrease.
+    optimality_tolerance: float = 1e-10
+    max_iterations: int = 50
+    max_backtracks: int = 20
+    #: daqp's primal feasibility tolerance (its default 1e-6 is far too loose).
+    qp_primal_tolerance: float = 1e-12
+
+
+DEFAULT_OPTIONS = SqpOptions()
+
+
+class SqpResult(NamedTuple):
+    """x [rad/s], status, iterations (QP solves), evaluations, daqp's last flag."""
+
+    x: np.ndarray
+    status: SqpStatus
+    iterations: int
+    evaluations: int
+    qp_code: int
+
+
+#: daqp's constraint types: inequality, equality; active flags for a warm start.
+_INEQUALITY, _EQUALITY = 0, 5
+_ACTIVE_UPPER, _ACTIVE_LOWER = 1, 3
+
+
+def solve(evaluate, x0: np.ndarray, lower: np.ndarray, upper: np.ndarray,
+          row_lower: np.ndarray, row_upper: np.ndarray, regularization: float,
+          options: SqpOptions = DEFAULT_OPTIONS) -> SqpResult:
+    """A local minimiser of the program in the module docstring, from ``x0``.
+
+    ``row_lower == row_upper`` marks an equality row; ``regularization`` is rho.
+    Nothing carries from one call to the next: the warm start is x0 alone.
+    """
+    n, rows = x0.size, row_lower.size
+    rho = float(regularization)
+    equality = row_lower == row_upper
+    x = np.minimum(np.maximum(x0, lower), upper)
+    grad, c, J = np.empty(n), np.empty(rows), np.empty((rows, n))
+    phi = evaluate(x, grad, c, J)
+    evaluations = 1
+    value = phi + rho * (x @ x)
+    gradient = grad + 2.0 * rho * x
+    B, mu = np.zeros((n, n)), 0.0
+    regularizer = max(2.0 * rho, 1e-8) * np.eye(n)
+    H = B + regularizer
+    sense = np.where(equality, _EQUALITY, _INEQUALITY).astype(np.int32)
+    sense = np.concatenate([np.zeros(n, dtype=np.int32), sense])
+    # The first QP's active set: the constraints active at x0 (daqp reads them off
+    # primal_start = 0, i.e. d = 0); later QPs start from the one before.
+    primal_start = np.zeros(n)
+    previous_active = None
+    upper_bounds = np.empty(n + rows)
+    lower_bounds = np.empty(n + rows)
+    qp_code = 0
+    trial_grad, trial_c, trial_J = np.empty(n), np.empty(rows), np.empty((rows, n))
+    for iteration in range(1, options.max_iterations + 1):
+        upper_bounds[:n] = upper - x
+        lower_bounds[:n] = lower - x
+        upper_bounds[n:] = row_upper - c
+        lower_bounds[n:] = row_lower - c
+        d, _, qp_code, info = daqp.solve(
+            H, gradient, J, upper_bounds, lower_bounds, sense,
+            primal_tol=options.qp_primal_tolerance, primal_start=primal_start)
+        primal_start = None
+        if qp_code <= 0:
+            return SqpResult(x, SqpStatus.QP_FAILED, iteration, evaluations, qp_code)
+        lam = info["lam"]
+        # daqp's sign convention: lam > 0 at an upper bound, < 0 at a lower one.
+        sense = np.where(lam > 0.0, _ACTIVE_UPPER,
+                         np.where(lam < 0.0, _ACTIVE_LOWER, _INEQUALITY)).astype(np.int32)
+        sense[n:][equality] = _EQUALITY
+        step = float(np.max(np.abs(d)))
+        same_active = previous_active is not None and np.array_equal(sense, previous_active)
+        previous_active = sense
+        violation = _violation(c, row_lower, row_upper)
+        if step <= options.step_tolerance and same_active:
+            return SqpResult(np.minimum(np.maximum(x + d, lower), upper),
+                             SqpStatus.CONVERGED, iteration, evaluations, qp_code)
+        # The QP model's decrease: on a flat face of the objective (theta7, or
+        # alpha = 1 away from theta3) d can be long while gaining nothing.
+        predicted = -float(gradient @ d + 0.5 * (d @ H @ d))
+        if (predicted <= options.optimality_tolerance * (1.0 + abs(value))
+                and violation <= options.feasibility_tolerance):
+            return SqpResult(x, SqpStatus.CONVERGED, iteration, evaluations, qp_code)
+        mu = max(mu, 1.5 * float(np.max(np.abs(lam[n:]))) if rows else 0.0)
+        merit = value + mu * violation
+        # Directional derivative of the merit along d (d meets the linearised rows).
+        slope = float(gradient @ d) - mu * violation
+        alpha = 1.0
+        for _ in range(options.max_backtracks):
+            x_trial = np.minimum(np.maximum(x + alpha * d, lower), upper)
+            phi_trial = evaluate(x_trial, trial_grad, trial_c, trial_J)
+            evaluations += 1
+            value_trial = phi_trial + rho * (x_trial @ x_trial)
+            merit_trial = value_trial + mu * _violation(trial_c, row_lower, row_upper)
+            if merit_trial <= merit + 1e-4 * alpha * min(slope, 0.0) or (
+                    alpha == 1.0 and step <= options.step_tolerance):
+                break
+            alpha *= 0.5
+        else:
+            return SqpResult(x, SqpStatus.LINE_SEARCH_FAILED, iteration, evaluations,
+                             qp_code)
+        # BFGS on the Lagrangian's Hessian less the regulariser (this QP's
+        # multipliers): y is the change of grad phi + J^T lam.
+        s = x_trial - x
+        y = (trial_grad - grad) + (trial_J - J).T @ lam[n:]
+        B = _bfgs(B, s, y)
+        H = B + regularizer
+        gradient_trial = trial_grad + 2.0 * rho * x_trial
+        x, value, gradient = x_trial, value_trial, gradient_trial
+        grad, trial_grad = trial_grad, grad
+        c, trial_c = trial_c, c
+        J, trial_J = trial_J, J
+    return SqpResult(x, SqpStatus.ITERATION_LIMIT, options.max_iterations, evaluations,
+                     qp_code)
+
+
+def _violation(c: np.ndarray, lower: np.ndarray, upper: np.ndarray) -> float:
+    """l1 norm of the rows' violation [m]."""
+    return float(np.sum(np.maximum(c - upper, 0.0) + np.maximum(lower - c, 0.0)))
+
+
+def _bfgs(B: np.ndarray, s: np.ndarray, y: np.ndarray) -> np.ndarray:
+    """BFGS update of the curvature B of the non-quadratic part (positive
+    semidefinite), skipped where that part curves down along s (the index terms
+    are not convex): H = 2 rho I + B then stays at least 2 rho I, which daqp
+    needs (a damped update of H itself drifted to eigenvalues of 1e-16)."""
+    sy = float(s @ y)
+    if sy <= 1e-12 * float(s @ s):
+        return B
+    Bs = B @ s
+    sBs = float(s @ Bs)
+    B = B + np.outer(y, y) / sy
+    if sBs > 0.0:
+        B -= np.outer(Bs, Bs) / sBs
+    return B
+
+
+@njit(cache=True)
+def _world_step_terms(x, theta, T, weight_k, weight_r, want_k, want_r, kink_branch,
+                      R_pre, p_pre, axes, k, p_KC, D_W, p_WC0, grad, rows, jacobian):
+    """phi, with grad (n), rows [p_e; f] (3 + m) and their jacobian in x filled."""
+    n = x.size
+    m = D_W.shape[1]
+    q = theta + T * x
+    Z, p_E, Jv_E, J_kp, p_C, Jv_C = chain_kinematics(q, R_pre, p_pre, axes, k, p_KC)
+    grad_k = np.empty(n)
+    grad_r = np.empty(n)
+    wk, wr = world_indices(Z, Jv_E, J_kp, Jv_C, D_W, want_k, want_r, kink_branch,
+                           grad_k, grad_r)
+    for i in range(n):
+        g = 0.0
+        if want_k:
+            g += weight_k * grad_k[i]
+        if want_r:
+            g += weight_r * grad_r[i]
+        grad[i] = T * g
+    for x_ in range(3):
+        rows[x_] = p_E[x_]
+        for i in range(n):
+            jacobian[x_, i] = T * Jv_E[x_, i]
+    for r in range(m):
+        f = 0.0
+        for x_ in range(3):
+            f += D_W[x_, r] * (p_C[x_] - p_WC0[x_])
+        rows[3 + r] = f
+        for i in range(n):
+            a = 0.0
+            if i < k:
+                for x_ in range(3):
+                    a += D_W[x_, r] * Jv_C[x_, i]
+            jacobian[3 + r, i] = T * a
+    value = 0.0
+    if weight_k != 0.0:
+        value += weight_k * wk
+    if weight_r != 0.0:
+        value += weight_r * wr
+    return value
+
+
+class WorldStepProgram:
+    """The per-step evaluation for the ``plane`` and ``point`` kinds, compiled.
+
+    Rows are [p_e(theta~) [m]; f(theta~) = D_W^T (p_WC - p_WC0) [m]], theta~ =
+    theta + T x; ``theta`` is set per step. Weights are the objective's (negative:
+    it is minimised), a zero weight skips that index's gradient.
+    """
+
+    def __init__(self, chain: ChainData, D_W: np.ndarray, p_WC0: np.ndarray,
+                 period: float, weight_k: float, weight_r: float, kink_branch: int):
+        self.chain = chain
+        self.D_W = np.ascontiguousarray(D_W, dtype=float)
+        self.p_WC0 = np.ascontiguousarray(p_WC0, dtype=float)
+        self.period = float(period)
+        self.weight_k, self.weight_r = float(weight_k), float(weight_r)
+        self.kink_branch = int(kink_branch)
+        self.theta = np.zeros(chain.axes.shape[0])
+
+    @property
+    def rows(self) -> int:
+        return 3 + self.D_W.shape[1]
+
+    def __call__(self, x, grad, rows, jacobian) -> float:
+        c = self.chain
+        return _world_step_terms(x, self.theta, self.period, self.weight_k,
+                                 self.weight_r, self.weight_k != 0.0,
+                                 self.weight_r != 0.0, self.kink_branch, c.R_pre,
+                                 c.p_pre, c.axes, c.k, c.p_KC, self.D_W, self.p_WC0,
+                                 grad, rows, jacobian)

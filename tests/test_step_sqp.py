@@ -1,0 +1,110 @@
+"""The fast per-step solver (controller.solver = sqp-daqp) against SNOPT.
+
+SNOPT runs the closed loop; on every state it visited the fast solver solves the
+same program from the same warm start (SNOPT's previous command). Both answers
+are scored by the SNOPT program's own callables (the Drake-kinematics, numpy path,
+independent of the compiled evaluation the fast solver uses).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from drake_constrained.errors import ValidationError
+from drake_constrained.maths import step_sqp
+from drake_constrained.maths.constraint import ConstraintSpec
+from drake_constrained.maths.robot import load_arm
+from drake_constrained.scenario import load_scenario
+from drake_constrained.simulation import make_path, simulate
+from drake_constrained.systems.controllers import ControlProblem, make_controller
+from drake_constrained.systems.controllers.base import StepStatus
+from drake_constrained.systems.controllers.sqp import SqpController
+
+#: SNOPT's "Major feasibility tolerance" (sqp.SNOPT_OPTIONS): rows [m].
+FEASIBILITY = 1e-9
+#: The issue's per-step agreement of the objective (relative).
+OBJECTIVE = 1e-6
+
+
+def score(controller: SqpController, theta, x):
+    """(objective, rows) of the program at theta, x by SNOPT's float callables."""
+    controller._step.theta = theta
+    objective = controller._objective(x) + controller.regularization * float(x @ x)
+    return objective, controller._constraint_rows(x)
+
+
+def replay(case: str, alpha: float, duration: float):
+    scenario = load_scenario(case).with_overrides(
+        {"duration": duration, "controller.kind": "sqp", "controller.alpha": alpha})
+    arm = load_arm(scenario.robot)
+    run = simulate(scenario=scenario, arm=arm)
+    problem = ControlProblem.create(arm, scenario.constraint, scenario.q0)
+    fast = make_controller(problem, scenario.period, scenario.controller.__class__(
+        **{**scenario.controller.__dict__, "solver": "sqp-daqp"}))
+    reference = make_controller(ControlProblem.create(arm, scenario.constraint,
+                                                      scenario.q0),
+                                scenario.period, scenario.controller)
+    path, T = make_path(scenario, problem), scenario.period
+    for i in range(scenario.steps):
+        t, theta = float(run.t[i]), run.theta[i]
+        p_d, p_d_dot = path.evaluate(t)
+        p_next = path.evaluate(t + T)[0]
+        previous = run.theta_dot_d[i - 1] if i else np.zeros(arm.n)
+        result = fast.compute(t, theta, p_d, p_d_dot, p_next, previous)
+        yield (result, run.theta_dot_d[i], run.status[i], theta, p_next, fast, reference)
+
+
+@pytest.mark.parametrize("case", ["case1", "case2"])
+@pytest.mark.parametrize("alpha", [0.0, 0.5, 1.0])
+def test_fast_solver_reaches_snopts_optimum_step_by_step(case, alpha):
+    worst_gain = 0.0
+    for result, x_snopt, status, theta, p_next, fast, reference in replay(case, alpha, 0.5):
+        assert status[0] == StepStatus.OK
+        assert result.status == StepStatus.OK, result
+        x = result.theta_dot
+        lower, upper = fast.step_bounds(theta)
+        assert np.all(x >= lower) and np.all(x <= upper)
+        objective, rows = score(reference, theta, x)
+        objective_snopt, _ = score(reference, theta, x_snopt)
+        # Never worse than SNOPT by more than the agreement; SNOPT itself stops
+        # within its optimality tolerance, so it may be the worse one.
+        assert objective <= objective_snopt + OBJECTIVE * abs(objective_snopt)
+        worst_gain = max(worst_gain, (objective_snopt - objective) / abs(objective_snopt))
+        assert np.all(np.abs(rows[:3] - p_next) <= fast.delta + FEASIBILITY)
+        assert np.all(np.abs(rows[3:]) <= FEASIBILITY)
+    # Where the fast solver is the better one, it is by SNOPT's early stop (its
+    # optimality tolerance is 1e-6 on a multiplier-scaled measure; case II at
+    # alpha = 1, where |objective| is only s w_k ~ 0.16, shows 1.2e-5): the same
+    # optimum, not another one.
+    assert worst_gain < 1e-4
+
+
+def test_fast_solver_is_selectable_and_defaults_stay(problem):
+    fast = SqpController(problem, 0.01, solver="sqp-daqp")
+    assert fast.solver_name == "sqp-daqp"
+    assert SqpController(problem, 0.01).solver_name == "snopt"
+    with pytest.raises(ValidationError, match="solver"):
+        SqpController(problem, 0.01, solver="daqp")
+
+
+def test_fast_solver_refuses_the_kinds_it_does_not_evaluate(arm):
+    body = ControlProblem.create(arm, ConstraintSpec(kind="body"), load_scenario(
+        "case1").q0)
+    with pytest.raises(ValidationError, match="sqp-daqp"):
+        SqpController(body, 0.01, solver="sqp-daqp")
+
+
+def test_sqp_on_a_problem_with_a_closed_form_answer():
+    """min -x1 + rho |x|^2 on the unit circle's linearisation-hostile arc
+    x1^2 + x2^2 = 1 (an equality row), box [-2, 2]^2: the answer is (1, 0)."""
+    def evaluate(x, grad, rows, jacobian):
+        grad[:] = (-1.0, 0.0)
+        rows[0] = x @ x
+        jacobian[0] = 2.0 * x
+        return -x[0]
+
+    result = step_sqp.solve(evaluate, np.array([0.1, 0.9]), -2 * np.ones(2),
+                            2 * np.ones(2), np.ones(1), np.ones(1), 1e-4)
+    assert result.status is step_sqp.SqpStatus.CONVERGED
+    np.testing.assert_allclose(result.x, [1.0, 0.0], atol=1e-7)
