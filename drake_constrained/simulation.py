@@ -294,6 +294,9 @@ def summarize(r: SimulationResult, arm: Arm) -> dict:
         "solve_time_ms_median": float(np.median(solve_ms)),
         "solve_time_ms_p95": float(np.percentile(solve_ms, 95)),
         "solve_time_ms_p99": float(np.percentile(solve_ms, 99)),
+        # Steps whose compute() took longer than the period T: a real-time loop at
+        # this rate would have missed its deadline there (machine-dependent).
+        "deadline_miss_fraction": float(np.mean(r.status[:, 2] > scenario.period)),
         "wall_time_s": float(r.wall_time_s),
         "kink_branch": scenario.controller.kink_branch,
         "theta_change_first_second": _change_over(r.t, r.theta, 1.0),

@@ -33,7 +33,8 @@ CASES = [
 def figures(summary: dict) -> dict:
     """The summary without its timings."""
     return {key: value for key, value in summary.items()
-            if key != "wall_time_s" and not key.startswith("solve_time_ms_")}
+            if key not in ("wall_time_s", "deadline_miss_fraction")
+            and not key.startswith("solve_time_ms_")}
 
 
 def require_controller(kind: str):

@@ -108,3 +108,15 @@ def test_sqp_on_a_problem_with_a_closed_form_answer():
                             2 * np.ones(2), np.ones(1), np.ones(1), 1e-4)
     assert result.status is step_sqp.SqpStatus.CONVERGED
     np.testing.assert_allclose(result.x, [1.0, 0.0], atol=1e-7)
+
+
+def test_a_1khz_run_reports_its_deadline_misses():
+    scenario = load_scenario("case1").with_overrides(
+        {"duration": 0.05, "period": 0.001, "controller.kind": "sqp",
+         "controller.solver": "sqp-daqp"})
+    run = simulate(scenario=scenario)
+    assert run.summary["steps"] == 50
+    assert run.summary["solver_failures"] == 0
+    missed = run.summary["deadline_miss_fraction"]
+    assert missed == np.mean(run.status[:, 2] > 0.001)
+    assert 0.0 <= missed <= 1.0

@@ -36,7 +36,8 @@ RUNS = [
 ]
 
 #: Machine-dependent fields of summary.json.
-TIMING = ("wall_time_s", "solve_time_ms_median", "solve_time_ms_p95", "solve_time_ms_p99")
+TIMING = ("wall_time_s", "solve_time_ms_median", "solve_time_ms_p95", "solve_time_ms_p99",
+          "deadline_miss_fraction")
 
 ARRAYS = ("t", "theta", "theta_dot_d", "p_d", "p_e", "w_k", "w_r", "f", "velocity_residual")
 
