@@ -2,8 +2,8 @@
 
     .venv/bin/python benchmarks/step_time.py [--duration S] [--json FILE] [--reproduce]
 
-Prints, for the kinematic, SQP (SNOPT), QP (OSQP) and Drake differential-IK
-(``diffik``) controllers, the per-step solve time (``solve_times`` of the
+Prints, for the kinematic, SQP (SNOPT), SQP (our sqp-daqp), QP (OSQP) and Drake
+differential-IK (``diffik``) controllers, the per-step solve time (``status[:, 2]`` of the
 simulation: the time around ``compute()``) as median / p95 / p99 [ms], each
 median's ratio to the differential-IK figures of the same run, and the
 simulation overhead per step ((AdvanceTo wall time - sum of step times) / steps).
@@ -13,6 +13,12 @@ visited separates Drake's solve from our LeafSystem shell.
 ``--reproduce`` also times ``drake-constrained reproduce --quick`` and the full
 ``reproduce`` (subprocesses into temporary folders) and reports each worker's peak
 resident memory (psutil, polled every 0.2 s, and ``RUSAGE_CHILDREN`` ru_maxrss).
+
+Then the rows of issue 16's target table, as ratios to the bare call of the same
+run: one evaluation of the indices and gradients (numpy path, compiled kernel on
+Drake's kinematics, compiled kinematics + kernel; best of 30 batches, in us),
+each per-step solver's median and p99, and case I at T = 1 ms with sqp-daqp
+(share of steps whose solve exceeded T; ``--khz-duration``).
 
 The machine (cores, CPU model, load average before and after) is printed too:
 the figures mean little when the load average exceeds the cores in use.
@@ -37,8 +43,56 @@ import numpy as np
 #: Load average above which the figures are flagged as unreliable.
 LOAD_WARNING = 1.5
 
-#: Controllers timed through the closed loop, in print order.
-CONTROLLERS = ("kinematic", "sqp", "qp", "diffik")
+#: Controllers timed through the closed loop, in print order: name -> overrides.
+CONTROLLERS = {
+    "kinematic": {"controller.kind": "kinematic"},
+    "sqp-snopt": {"controller.kind": "sqp", "controller.solver": "snopt"},
+    "sqp-daqp": {"controller.kind": "sqp", "controller.solver": "sqp-daqp"},
+    "qp-osqp": {"controller.kind": "qp", "controller.qp_solver": "osqp"},
+    "diffik": {"controller.kind": "diffik"},
+}
+
+
+def time_evaluation(scenario, arm) -> dict:
+    """One evaluation of w_k, w_r and their gradients [us], best of 30 batches, at
+    configurations near theta(0): the numpy path and the compiled kernel on Drake's
+    kinematics (a new q each call), and the compiled chain + kernel. Thread CPU
+    time, so that a shared machine's preemption does not count."""
+    from drake_constrained.maths.chain import CompiledChain
+    from drake_constrained.maths.indices import evaluate_indices, evaluate_indices_numpy
+    from drake_constrained.maths.step_sqp import WorldStepProgram
+    from drake_constrained.systems.controllers import ControlProblem
+
+    problem = ControlProblem.create(arm, scenario.constraint, scenario.q0)
+    kinematics, constraint = problem.kinematics, problem.constraint
+    rng = np.random.default_rng(0)
+    qs = [problem.q0 + 1e-2 * rng.standard_normal(arm.n) for _ in range(200)]
+    chain = CompiledChain(arm)
+    program = WorldStepProgram(chain.data, constraint.D_W, constraint.p_WC0,
+                               scenario.period, -500.0, -500.0, 1)
+    program.theta = problem.q0
+    grad, rows = np.empty(arm.n), np.empty(3 + constraint.m)
+    jacobian = np.empty((3 + constraint.m, arm.n))
+    xs = [(q - problem.q0) / scenario.period for q in qs]
+    cases = {
+        "numpy_us": lambda i: evaluate_indices_numpy(kinematics.at(qs[i]), constraint),
+        "compiled_on_drake_us": lambda i: evaluate_indices(kinematics.at(qs[i]),
+                                                           constraint),
+        "drake_kinematics_only_us": lambda i: kinematics.at(qs[i]),
+        "compiled_chain_program_us": lambda i: program(xs[i], grad, rows, jacobian),
+    }
+    out = {}
+    for name, call in cases.items():
+        call(0)
+        best = float("inf")
+        for _ in range(30):
+            kinematics._last = None  # a fresh configuration every call
+            start = time.thread_time()
+            for i in range(len(qs)):
+                call(i)
+            best = min(best, (time.thread_time() - start) / len(qs))
+        out[name] = 1e6 * best
+    return out
 
 
 def machine() -> dict:
@@ -70,7 +124,7 @@ def run_closed_loop(scenario, arm) -> dict:
     """simulate() as drake_constrained.simulation does it, with AdvanceTo timed alone."""
     from pydrake.systems.analysis import ResetIntegratorFromFlags, Simulator
 
-    from drake_constrained.simulation import build_diagram, solve_times
+    from drake_constrained.simulation import build_diagram
 
     built = build_diagram(scenario, arm=arm)
     simulator = Simulator(built.diagram)
@@ -83,9 +137,7 @@ def run_closed_loop(scenario, arm) -> dict:
     context = simulator.get_context()
     logs = {name: logger.FindLog(context) for name, logger in built.loggers.items()}
     status = logs["status"].data().T[1: N + 1]
-    # The status port is [status, code]; the step times are the controller's side
-    # channel (drake_constrained.simulation.solve_times).
-    step = solve_times(built.wiring.controller, N)
+    step = status[:, 2]
     return {
         "steps": int(N),
         "advance_wall_s": wall,
@@ -199,12 +251,40 @@ def time_reproduce(quick: bool, workers: int | None) -> dict:
     }
 
 
+def print_targets(report: dict, bare: dict | None) -> None:
+    """The rows of issue 16's target table, as measured in this run."""
+    evaluation = report["evaluation"]
+    print("\nissue 16 targets (ratios to the bare DoDifferentialInverseKinematics call "
+          "of this run)")
+    print(f"  indices + gradients, one evaluation: numpy {evaluation['numpy_us']:.1f} us, "
+          f"compiled on Drake's kinematics {evaluation['compiled_on_drake_us']:.1f} us "
+          f"(Drake's kinematics alone {evaluation['drake_kinematics_only_us']:.1f}), "
+          f"compiled kinematics + indices + rows "
+          f"{evaluation['compiled_chain_program_us']:.1f} us  [target <= 20 us]")
+    targets = {"sqp-snopt": "<= 8x / <= 20x", "sqp-daqp": "<= 2x / <= 5x",
+               "qp-osqp": "<= 1.5x (median)"}
+    for name, target in targets.items():
+        figures = report["controllers"].get(name)
+        if figures is None or bare is None:
+            continue
+        # Both over the bare call's median, as the issue's table has them.
+        print(f"  {name:<10} median {figures['median_ms'] / bare['median_ms']:6.2f}x  "
+              f"p99 {figures['p99_ms'] / bare['median_ms']:6.2f}x  [target {target}]")
+    khz = report.get("sqp_daqp_1khz")
+    if khz is not None:
+        print(f"  case I at T = 1 ms, sqp-daqp: {100 * khz['deadline_miss_fraction']:.2f} % "
+              f"of {khz['steps']} steps over T (median {khz['median_ms']:.3f} ms, "
+              f"p99 {khz['p99_ms']:.3f} ms)  [target <= 1 %]")
+
+
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--duration", type=float, default=40.0, help="t_f [s] (40)")
     parser.add_argument("--scenario", default="case1", help="scenario name (case1)")
     parser.add_argument("--controllers", default=",".join(CONTROLLERS),
                         help="comma-separated subset of " + ",".join(CONTROLLERS))
+    parser.add_argument("--khz-duration", type=float, default=10.0,
+                        help="t_f [s] of the 1 kHz sqp-daqp run (10; 0 skips it)")
     parser.add_argument("--json", type=Path, metavar="FILE", help="write the figures")
     parser.add_argument("--reproduce", action="store_true",
                         help="also time reproduce --quick and the full reproduce")
@@ -230,7 +310,7 @@ def main(argv=None) -> int:
     results, commands = {}, {}
     bare = None
     for kind in args.controllers.split(","):
-        scenario = base.with_overrides({"controller.kind": kind})
+        scenario = base.with_overrides(CONTROLLERS[kind])
         run = run_closed_loop(scenario, arm)
         results[kind] = {**percentiles_ms(run["step_s"]), "steps": run["steps"],
                          "fallback_steps": run["fallback_steps"],
@@ -259,6 +339,17 @@ def main(argv=None) -> int:
               f"{figures.get('ratio_to_diffik_median', float('nan')):10.2f}"
               f"{figures.get('ratio_to_bare_call_median', float('nan')):9.2f}"
               + (f"{overhead:9.3f}" if overhead is not None else f"{'':9}"))
+
+    report["evaluation"] = time_evaluation(base, arm)
+    if args.khz_duration > 0:
+        khz = base.with_overrides({**CONTROLLERS["sqp-daqp"], "period": 0.001,
+                                   "duration": args.khz_duration})
+        run = run_closed_loop(khz, arm)
+        report["sqp_daqp_1khz"] = {
+            **percentiles_ms(run["step_s"]), "steps": run["steps"],
+            "fallback_steps": run["fallback_steps"],
+            "deadline_miss_fraction": float(np.mean(run["step_s"] > khz.period))}
+    print_targets(report, bare)
 
     if args.save_commands:
         np.savez(args.save_commands, **commands)

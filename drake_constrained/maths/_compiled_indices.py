@@ -84,6 +84,18 @@ JACOBI_MIN_RATIO = 0.05
 
 
 @njit(cache=True)
+def _row_ratio(R):
+    """Smallest over largest row norm of R (3, c)."""
+    smallest, largest = np.inf, 0.0
+    for i in range(3):
+        acc = 0.0
+        for j in range(R.shape[1]):
+            acc += R[i, j] * R[i, j]
+        smallest, largest = min(smallest, acc), max(largest, acc)
+    return np.sqrt(smallest / largest) if largest > 0.0 else 0.0
+
+
+@njit(cache=True)
 def svd3(J):
     """(U (3, 3), sigma (3,), Vt (3, c)) of J (3, c), c >= 3, sigma descending.
 
@@ -95,7 +107,8 @@ def svd3(J):
     c = J.shape[1]
     R = J.copy()
     U = np.eye(3)
-    for _ in range(30):
+    converged = False
+    for sweep in range(8):  # quadratic convergence: 3-4 sweeps at most in practice
         rotated = False
         for p in range(2):
             for q in range(p + 1, 3):
@@ -124,7 +137,12 @@ def svd3(J):
                     U[x, p] = cs * up - sn * uq
                     U[x, q] = sn * up + cs * uq
         if not rotated:
+            converged = True
             break
+        if sweep == 0 and _row_ratio(R) <= 0.5 * JACOBI_MIN_RATIO:
+            break  # clearly near rank deficiency: LAPACK's answer, without more sweeps
+    if not converged:
+        return np.linalg.svd(np.ascontiguousarray(J), full_matrices=False)
     norms = np.empty(3)
     for i in range(3):
         acc = 0.0

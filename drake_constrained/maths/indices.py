@@ -186,8 +186,8 @@ def evaluate_indices(cfg: Configuration, constraint: Constraint, *,
     by 0, e.g. the SQP at alpha = 0 or 1, skips its cost).
 
     For the world-direction kinds (``plane``, ``point``) this is the compiled
-    kernel :func:`~drake_constrained.maths._compiled_indices.world_indices` (~8 us
-    instead of ~45); the other kinds, and ``jacobian`` given, take
+    kernel :func:`~drake_constrained.maths._compiled_indices.world_indices` (~12 us
+    instead of ~45 - 100, ``benchmarks/README.md``); the other kinds, and ``jacobian`` given, take
     :func:`evaluate_indices_numpy`, the same formulas in array code (the
     reference the kernel is tested against).
     """
@@ -195,7 +195,8 @@ def evaluate_indices(cfg: Configuration, constraint: Constraint, *,
     if jacobian is None and constraint.world_directions:
         n, k = cfg.n, cfg.k
         grad_k, grad_r = np.empty(n), np.empty(n)
-        wk, wr = world_indices(cfg.Jw_WE, cfg.Jv_WE, _contiguous(cfg.Jv_WK[:, :k]),
+        wk, wr = world_indices(_contiguous(cfg.Jw_WE), _contiguous(cfg.Jv_WE),
+                               _contiguous(cfg.Jv_WK[:, :k]),
                                _contiguous(cfg.Jv_WC[:, :k]), constraint.D_W_contiguous,
                                want_k, want_r, int(kink_branch), grad_k, grad_r)
         return Indices(w_k=wk, w_r=wr, grad_w_k=grad_k, grad_w_r=grad_r)
