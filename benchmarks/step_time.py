@@ -124,9 +124,21 @@ def run_closed_loop(scenario, arm) -> dict:
     """simulate() as drake_constrained.simulation does it, with AdvanceTo timed alone."""
     from pydrake.systems.analysis import ResetIntegratorFromFlags, Simulator
 
-    from drake_constrained.simulation import build_diagram
+    from drake_constrained.simulation import build_diagram, solve_times
 
     built = build_diagram(scenario, arm=arm)
+    # Thread CPU time of every compute() as well: on a shared machine the wall time
+    # also counts the time the process waited for a core.
+    controller, cpu = built.wiring.controller, []
+    compute = controller.compute
+
+    def timed_compute(*args, **kwargs):
+        start = time.thread_time()
+        result = compute(*args, **kwargs)
+        cpu.append(time.thread_time() - start)
+        return result
+
+    controller.compute = timed_compute
     simulator = Simulator(built.diagram)
     ResetIntegratorFromFlags(simulator, "explicit_euler", scenario.period)
     simulator.Initialize()
@@ -137,11 +149,12 @@ def run_closed_loop(scenario, arm) -> dict:
     context = simulator.get_context()
     logs = {name: logger.FindLog(context) for name, logger in built.loggers.items()}
     status = logs["status"].data().T[1: N + 1]
-    step = status[:, 2]
+    step = solve_times(built.wiring.controller, N)
     return {
         "steps": int(N),
         "advance_wall_s": wall,
         "step_s": step,
+        "step_cpu_s": np.asarray(cpu[-N:]),
         "theta": logs["theta"].data().T[: N + 1],
         "t": logs["theta"].sample_times()[: N + 1],
         "command": logs["theta_dot_d"].data().T[1: N + 1],
@@ -167,15 +180,17 @@ def bare_diffik(scenario, arm, theta: np.ndarray, t: np.ndarray) -> np.ndarray:
     frame_E, params = arm.end_effector_frame, controller._params
     V_WE = np.zeros(6)
     times = np.empty(len(theta) - 1)
+    cpu = np.empty(len(theta) - 1)
     for i, (q, ti) in enumerate(zip(theta[:-1], t[:-1], strict=True)):
         p_d, p_d_dot = path.evaluate(float(ti))
         p_e = problem.kinematics.at(q).p_WE
         V_WE[3:] = controller.K_p * (p_d - p_e) + p_d_dot
         plant.SetPositions(context, arm.full_positions(q))
-        start = time.perf_counter()
+        start, start_cpu = time.perf_counter(), time.thread_time()
         DoDifferentialInverseKinematics(plant, context, V_WE, frame_E, params)
         times[i] = time.perf_counter() - start
-    return times
+        cpu[i] = time.thread_time() - start_cpu
+    return times, cpu
 
 
 class _PeakMemory:
@@ -267,14 +282,19 @@ def print_targets(report: dict, bare: dict | None) -> None:
         figures = report["controllers"].get(name)
         if figures is None or bare is None:
             continue
-        # Both over the bare call's median, as the issue's table has them.
+        # Both over the bare call's median, as the issue's table has them; wall
+        # time, then thread CPU time (what a quiet machine would show).
+        cpu, bare_cpu = figures["cpu"], bare["cpu"]
         print(f"  {name:<10} median {figures['median_ms'] / bare['median_ms']:6.2f}x  "
-              f"p99 {figures['p99_ms'] / bare['median_ms']:6.2f}x  [target {target}]")
+              f"p99 {figures['p99_ms'] / bare['median_ms']:6.2f}x  (CPU time: "
+              f"{cpu['median_ms'] / bare_cpu['median_ms']:.2f}x / "
+              f"{cpu['p99_ms'] / bare_cpu['median_ms']:.2f}x)  [target {target}]")
     khz = report.get("sqp_daqp_1khz")
     if khz is not None:
         print(f"  case I at T = 1 ms, sqp-daqp: {100 * khz['deadline_miss_fraction']:.2f} % "
               f"of {khz['steps']} steps over T (median {khz['median_ms']:.3f} ms, "
-              f"p99 {khz['p99_ms']:.3f} ms)  [target <= 1 %]")
+              f"p99 {khz['p99_ms']:.3f} ms; CPU time over T: "
+              f"{100 * khz['deadline_miss_fraction_cpu']:.2f} %)  [target <= 1 %]")
 
 
 def main(argv=None) -> int:
@@ -313,12 +333,14 @@ def main(argv=None) -> int:
         scenario = base.with_overrides(CONTROLLERS[kind])
         run = run_closed_loop(scenario, arm)
         results[kind] = {**percentiles_ms(run["step_s"]), "steps": run["steps"],
+                         "cpu": percentiles_ms(run["step_cpu_s"]),
                          "fallback_steps": run["fallback_steps"],
                          "advance_wall_s": run["advance_wall_s"],
                          "overhead_per_step_ms": 1e3 * run["overhead_per_step_s"]}
         commands[kind] = run["command"]
         if kind == "diffik":
-            bare = percentiles_ms(bare_diffik(scenario, arm, run["theta"], run["t"]))
+            wall, cpu = bare_diffik(scenario, arm, run["theta"], run["t"])
+            bare = {**percentiles_ms(wall), "cpu": percentiles_ms(cpu)}
             results["diffik_bare_call"] = bare
     reference = results.get("diffik")
     for figures in results.values():
@@ -348,7 +370,8 @@ def main(argv=None) -> int:
         report["sqp_daqp_1khz"] = {
             **percentiles_ms(run["step_s"]), "steps": run["steps"],
             "fallback_steps": run["fallback_steps"],
-            "deadline_miss_fraction": float(np.mean(run["step_s"] > khz.period))}
+            "deadline_miss_fraction": float(np.mean(run["step_s"] > khz.period)),
+            "deadline_miss_fraction_cpu": float(np.mean(run["step_cpu_s"] > khz.period))}
     print_targets(report, bare)
 
     if args.save_commands:

@@ -46,6 +46,8 @@ def replay(case: str, alpha: float, duration: float):
                                                       scenario.q0),
                                 scenario.period, scenario.controller)
     path, T = make_path(scenario, problem), scenario.period
+    # The BFGS matrix the Context would carry from step to step (updated in place).
+    fast._curvature = np.zeros((arm.n, arm.n))
     for i in range(scenario.steps):
         t, theta = float(run.t[i]), run.theta[i]
         p_d, p_d_dot = path.evaluate(t)
@@ -120,3 +122,30 @@ def test_a_1khz_run_reports_its_deadline_misses():
     missed = run.summary["deadline_miss_fraction"]
     assert missed == np.mean(run.status[:, 2] > 0.001)
     assert 0.0 <= missed <= 1.0
+
+
+@pytest.mark.parametrize("case", ["case1", "case2"])
+def test_fast_solver_closed_loop_needs_no_fallback(case):
+    # 1.5 s at alpha = 0: past the step (58 on case I) where a BFGS matrix carried
+    # in the Context once went numerically indefinite and every later QP failed.
+    scenario = load_scenario(case).with_overrides(
+        {"duration": 1.5, "controller.kind": "sqp", "controller.alpha": 0.0,
+         "controller.solver": "sqp-daqp"})
+    run = simulate(scenario=scenario)
+    assert run.summary["solver_failures"] == 0
+    assert run.summary["constraint_violation_max"] <= FEASIBILITY
+
+
+@pytest.mark.long
+@pytest.mark.parametrize("case", ["case1", "case2"])
+@pytest.mark.parametrize("alpha", [0.0, 0.5, 1.0])
+def test_fast_solver_gives_snopts_W_k_and_W_r_over_40_s(case, alpha):
+    figures = {}
+    for solver in ("snopt", "sqp-daqp"):
+        scenario = load_scenario(case).with_overrides(
+            {"duration": 40.0, "controller.kind": "sqp", "controller.alpha": alpha,
+             "controller.solver": solver})
+        figures[solver] = simulate(scenario=scenario).summary
+    assert figures["sqp-daqp"]["solver_failures"] == 0
+    for key in ("W_k", "W_r"):
+        assert figures["sqp-daqp"][key] == pytest.approx(figures["snopt"][key], rel=1e-4)

@@ -82,13 +82,15 @@ DEFAULT_OPTIONS = SqpOptions()
 
 
 class SqpResult(NamedTuple):
-    """x [rad/s], status, iterations (QP solves), evaluations, daqp's last flag."""
+    """x [rad/s], status, iterations (QP solves), evaluations, daqp's last flag,
+    and the BFGS matrix B reached (to start the next step's solve from)."""
 
     x: np.ndarray
     status: SqpStatus
     iterations: int
     evaluations: int
     qp_code: int
+    curvature: np.ndarray
 
 
 #: daqp's constraint types: inequality, equality; active flags for a warm start.
@@ -98,11 +100,15 @@ _ACTIVE_UPPER, _ACTIVE_LOWER = 1, 3
 
 def solve(evaluate, x0: np.ndarray, lower: np.ndarray, upper: np.ndarray,
           row_lower: np.ndarray, row_upper: np.ndarray, regularization: float,
+          curvature: np.ndarray | None = None,
           options: SqpOptions = DEFAULT_OPTIONS) -> SqpResult:
     """A local minimiser of the program in the module docstring, from ``x0``.
 
     ``row_lower == row_upper`` marks an equality row; ``regularization`` is rho.
-    Nothing carries from one call to the next: the warm start is x0 alone.
+    ``curvature`` is the BFGS matrix B to start from (n, n; positive
+    semidefinite; ``None``: zeros), e.g. the previous step's result's: the
+    problem moves by O(T) between steps, and a B learned there saves iterations
+    (from zeros a step takes ~3x as many on case I).
     """
     n, rows = x0.size, row_lower.size
     rho = float(regularization)
@@ -113,7 +119,8 @@ def solve(evaluate, x0: np.ndarray, lower: np.ndarray, upper: np.ndarray,
     evaluations = 1
     value = phi + rho * (x @ x)
     gradient = grad + 2.0 * rho * x
-    B, mu = np.zeros((n, n)), 0.0
+    B = np.zeros((n, n)) if curvature is None else np.array(curvature, dtype=float)
+    mu = 0.0
     regularizer = max(2.0 * rho, 1e-8) * np.eye(n)
     H = B + regularizer
     sense = np.where(equality, _EQUALITY, _INEQUALITY).astype(np.int32)
@@ -134,9 +141,18 @@ def solve(evaluate, x0: np.ndarray, lower: np.ndarray, upper: np.ndarray,
         d, _, qp_code, info = daqp.solve(
             H, gradient, J, upper_bounds, lower_bounds, sense,
             primal_tol=options.qp_primal_tolerance, primal_start=primal_start)
+        if qp_code <= 0 and B.any():
+            # A BFGS matrix gone ill-conditioned (rounding in the rank-two update)
+            # makes H numerically indefinite: start B afresh and solve again.
+            B = np.zeros((n, n))
+            H = B + regularizer
+            d, _, qp_code, info = daqp.solve(
+                H, gradient, J, upper_bounds, lower_bounds,
+                np.where(sense == _EQUALITY, _EQUALITY, _INEQUALITY).astype(np.int32),
+                primal_tol=options.qp_primal_tolerance)
         primal_start = None
         if qp_code <= 0:
-            return SqpResult(x, SqpStatus.QP_FAILED, iteration, evaluations, qp_code)
+            return SqpResult(x, SqpStatus.QP_FAILED, iteration, evaluations, qp_code, B)
         lam = info["lam"]
         # daqp's sign convention: lam > 0 at an upper bound, < 0 at a lower one.
         sense = np.where(lam > 0.0, _ACTIVE_UPPER,
@@ -148,13 +164,13 @@ def solve(evaluate, x0: np.ndarray, lower: np.ndarray, upper: np.ndarray,
         violation = _violation(c, row_lower, row_upper)
         if step <= options.step_tolerance and same_active:
             return SqpResult(np.minimum(np.maximum(x + d, lower), upper),
-                             SqpStatus.CONVERGED, iteration, evaluations, qp_code)
+                             SqpStatus.CONVERGED, iteration, evaluations, qp_code, B)
         # The QP model's decrease: on a flat face of the objective (theta7, or
         # alpha = 1 away from theta3) d can be long while gaining nothing.
         predicted = -float(gradient @ d + 0.5 * (d @ H @ d))
         if (predicted <= options.optimality_tolerance * (1.0 + abs(value))
                 and violation <= options.feasibility_tolerance):
-            return SqpResult(x, SqpStatus.CONVERGED, iteration, evaluations, qp_code)
+            return SqpResult(x, SqpStatus.CONVERGED, iteration, evaluations, qp_code, B)
         mu = max(mu, 1.5 * float(np.max(np.abs(lam[n:]))) if rows else 0.0)
         merit = value + mu * violation
         # Directional derivative of the merit along d (d meets the linearised rows).
@@ -172,7 +188,7 @@ def solve(evaluate, x0: np.ndarray, lower: np.ndarray, upper: np.ndarray,
             alpha *= 0.5
         else:
             return SqpResult(x, SqpStatus.LINE_SEARCH_FAILED, iteration, evaluations,
-                             qp_code)
+                             qp_code, B)
         # BFGS on the Lagrangian's Hessian less the regulariser (this QP's
         # multipliers): y is the change of grad phi + J^T lam.
         s = x_trial - x
@@ -185,7 +201,7 @@ def solve(evaluate, x0: np.ndarray, lower: np.ndarray, upper: np.ndarray,
         c, trial_c = trial_c, c
         J, trial_J = trial_J, J
     return SqpResult(x, SqpStatus.ITERATION_LIMIT, options.max_iterations, evaluations,
-                     qp_code)
+                     qp_code, B)
 
 
 def _violation(c: np.ndarray, lower: np.ndarray, upper: np.ndarray) -> float:

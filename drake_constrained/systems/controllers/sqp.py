@@ -252,6 +252,9 @@ class SqpController(ControllerSystem):
             self._fast = WorldStepProgram(
                 chain_data(arm), constraint.D_W, constraint.p_WC0, period,
                 self._weight_k, self._weight_r, self.kink_branch)
+            # The SQP's BFGS matrix carries from step to step, so it is state.
+            self._curvature_state = self.DeclareDiscreteState(n * n)
+            self._curvature = None  # B for the compute() in progress (from the Context)
             return
         self._fast = None
         options = SolverOptions()
@@ -397,12 +400,34 @@ class SqpController(ControllerSystem):
                                    self.speed_limit, lower, upper)
         return StepResult(command, StepStatus.FALLBACK, code)
 
+    def _start(self, context, discrete_state):
+        super()._start(context, discrete_state)
+        if self._fast is not None:
+            discrete_state.get_mutable_vector(self._curvature_state).SetZero()
+
+    def _update(self, context, discrete_state):
+        if self._fast is None:
+            super()._update(context, discrete_state)
+            return
+        n = self.problem.arm.n
+        self._curvature = context.get_discrete_state(
+            self._curvature_state).value().reshape(n, n).copy()
+        super()._update(context, discrete_state)
+        discrete_state.get_mutable_vector(self._curvature_state).SetFromVector(
+            self._curvature.reshape(-1))
+        self._curvature = None
+
     def _compute_fast(self, theta, p_d, p_d_dot, guess, lower, upper) -> StepResult:
         """The step by :func:`~drake_constrained.maths.step_sqp.solve`; its code is
-        the :class:`~drake_constrained.maths.step_sqp.SqpStatus`."""
+        the :class:`~drake_constrained.maths.step_sqp.SqpStatus`. The BFGS matrix
+        comes from and goes back to the Context (:meth:`_update`); a call outside
+        a simulation starts from zeros."""
         self._fast.theta = theta
         result = step_sqp.solve(self._fast, guess, lower, upper, self._lower_rows,
-                                self._upper_rows, self.regularization)
+                                self._upper_rows, self.regularization,
+                                curvature=self._curvature)
+        if self._curvature is not None:
+            self._curvature[:] = result.curvature
         if result.status is SqpStatus.CONVERGED and np.all(np.isfinite(result.x)):
             return StepResult(result.x, StepStatus.OK, int(result.status))
         command = fallback_command(self.problem, self.K_p, theta, p_d, p_d_dot,
