@@ -2,9 +2,10 @@
 
     .venv/bin/python benchmarks/step_time.py [--duration S] [--json FILE] [--reproduce]
 
-Prints, for the kinematic, SQP (SNOPT), SQP (our sqp-daqp), QP (OSQP) and Drake
-differential-IK (``diffik``) controllers, the per-step solve time (``status[:, 2]`` of the
-simulation: the time around ``compute()``) as median / p95 / p99 [ms], each
+Prints, for the kinematic, SQP (SNOPT), SQP (our sqp-daqp), QP (OSQP), QP (one
+direct daqp call) and Drake differential-IK (``diffik``) controllers, the
+per-step solve time (``status[:, 2]`` of the simulation: the wall time around
+``compute()``; also its thread CPU time) as median / p95 / p99 [ms], each
 median's ratio to the differential-IK figures of the same run, and the
 simulation overhead per step ((AdvanceTo wall time - sum of step times) / steps).
 A bare ``DoDifferentialInverseKinematics`` call on the states the diffik run
@@ -49,6 +50,7 @@ CONTROLLERS = {
     "sqp-snopt": {"controller.kind": "sqp", "controller.solver": "snopt"},
     "sqp-daqp": {"controller.kind": "sqp", "controller.solver": "sqp-daqp"},
     "qp-osqp": {"controller.kind": "qp", "controller.qp_solver": "osqp"},
+    "qp-daqp": {"controller.kind": "qp", "controller.qp_solver": "daqp"},
     "diffik": {"controller.kind": "diffik"},
 }
 
@@ -277,7 +279,7 @@ def print_targets(report: dict, bare: dict | None) -> None:
           f"compiled kinematics + indices + rows "
           f"{evaluation['compiled_chain_program_us']:.1f} us  [target <= 20 us]")
     targets = {"sqp-snopt": "<= 8x / <= 20x", "sqp-daqp": "<= 2x / <= 5x",
-               "qp-osqp": "<= 1.5x (median)"}
+               "qp-osqp": "<= 1.5x (median)", "qp-daqp": "<= 1.5x (median)"}
     for name, target in targets.items():
         figures = report["controllers"].get(name)
         if figures is None or bare is None:

@@ -79,7 +79,7 @@ class ControllerSettings:
         velocity_bound: |theta_dot_i| bound [rad/s] (sqp, qp, diffik, kinematic
             with ``null_space: bounded``).
         solver: ``snopt``, ``ipopt`` or ``sqp-daqp`` (sqp; the last our own SQP).
-        qp_solver: ``osqp`` or ``clarabel`` (qp).
+        qp_solver: ``osqp``, ``clarabel`` or ``daqp`` (qp; daqp: a direct dense call).
         qp_tracking: ``tube`` (the linearised eq. 39, default) or ``feedback``
             (Jv_WE theta_dot = u_p exactly) (qp).
         qp_constraint: ``position`` (f(theta~) = 0 to second order, default) or
@@ -347,8 +347,8 @@ def validate(s: Scenario) -> None:
              "'tube' or 'feedback'")
     _require(c.qp_constraint in ("position", "velocity"), "controller.qp_constraint",
              c.qp_constraint, "'position' or 'velocity'")
-    _require(c.qp_solver in ("osqp", "clarabel"), "controller.qp_solver", c.qp_solver,
-             "'osqp' or 'clarabel'")
+    _require(c.qp_solver in ("osqp", "clarabel", "daqp"), "controller.qp_solver",
+             c.qp_solver, "'osqp', 'clarabel' or 'daqp'")
     _require(s.constraint.gain >= 0, "constraint.gain", s.constraint.gain,
              "a drift-correction gain k_c >= 0 [1/s]")
     _require(isinstance(s.constraint.kind, ConstraintKind), "constraint.kind",

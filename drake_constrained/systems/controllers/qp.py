@@ -82,6 +82,7 @@ from __future__ import annotations
 
 import enum
 
+import daqp
 import numpy as np
 from pydrake.solvers import (
     ClarabelSolver,
@@ -115,6 +116,13 @@ OSQP_NOT_CONVERGED = (2, 7)
 
 #: Solver code for a step whose joint-limit box is empty (no solve attempted).
 EMPTY_BOX_CODE = -100
+
+#: ``daqp``: one direct call of the dense active-set QP solver daqp per solve,
+#: without MathematicalProgram (the same program; OSQP and Clarabel are its
+#: references in tests).
+QP_SOLVERS = ("osqp", "clarabel", "daqp")
+#: daqp's primal feasibility tolerance (its default 1e-6 m/s is OSQP's loose level).
+DAQP_PRIMAL_TOLERANCE = 1e-10
 
 #: Tolerances. The tube is delta = 1 mm wide in position, i.e. delta / T = 0.1 m/s
 #: in the velocity units of (39'); OSQP's default eps_abs = eps_rel = 1e-3 would
@@ -182,7 +190,7 @@ class QpController(ControllerSystem):
         objective_scale: s, the constant factor on the objective.
         normalize_indices: weigh w_k / s_k and w_r / s_r (:func:`index_scales`).
         regularization: rho, the weight of |theta_dot|^2 (module docstring).
-        qp_solver: ``osqp`` or ``clarabel``.
+        qp_solver: ``osqp``, ``clarabel`` or ``daqp`` (a direct dense call).
         tracking: ``tube`` (default) or ``feedback`` (module docstring).
         constraint_level: ``position`` (default) or ``velocity`` (module docstring).
     """
@@ -197,8 +205,8 @@ class QpController(ControllerSystem):
         super().__init__(problem, period, name)
         if not 0.0 <= alpha <= 1.0:
             raise ValidationError("alpha", alpha, "a weight in [0, 1]")
-        if qp_solver not in ("osqp", "clarabel"):
-            raise ValidationError("qp_solver", qp_solver, "'osqp' or 'clarabel'")
+        if qp_solver not in QP_SOLVERS:
+            raise ValidationError("qp_solver", qp_solver, "'osqp', 'clarabel' or 'daqp'")
         if not (np.isfinite(regularization) and regularization >= 0):
             raise ValidationError("regularization", regularization, "a weight >= 0")
         try:
@@ -244,6 +252,16 @@ class QpController(ControllerSystem):
                                                   x).evaluator()
         self._prog = prog
         self._x = x
+        if qp_solver == "daqp":
+            if self.regularization <= 0:
+                raise ValidationError("regularization", regularization,
+                                      "a weight > 0 with qp_solver daqp (it needs a "
+                                      "positive definite Hessian)")
+            self._dense_hessian = 2.0 * self.regularization * np.eye(n)
+            equality = 5  # daqp's sense flag for an equality row
+            tracking_sense = 0 if self.tracking is Tracking.TUBE else equality
+            self._dense_sense = np.array([0] * n + [tracking_sense] * 3
+                                         + [equality] * m, dtype=np.int32)
         self._solver = OsqpSolver() if qp_solver == "osqp" else ClarabelSolver()
         self._options = solver_options(qp_solver)
         # ADMM crawls on the nearly linear programs that some arms and constraint
@@ -324,6 +342,8 @@ class QpController(ControllerSystem):
 
     def _solve(self, theta, p_d, p_d_dot, lo, hi, guess) -> StepResult:
         """One solve of the program as it stands, with the retry and the fallback."""
+        if self.qp_solver == "daqp":
+            return self._solve_dense(theta, p_d, p_d_dot, lo, hi)
         result = self._solver.Solve(self._prog, guess, self._options)
         if self.qp_solver == "osqp":
             code = int(result.get_solver_details().status_val)
@@ -340,6 +360,28 @@ class QpController(ControllerSystem):
             return self._fall_back(theta, p_d, p_d_dot, lo, hi, code)
         # x is the only decision variable: get_x_val() is GetSolution(x), cheaper.
         return StepResult(result.get_x_val(), status, code)
+
+    def _solve_dense(self, theta, p_d, p_d_dot, lo, hi) -> StepResult:
+        """The program as it stands by one direct daqp call (no MathematicalProgram
+        solve): H = 2 rho I, the box as daqp's simple bounds, then the 3 tracking
+        and m constraint rows, read back from the program's bindings. Its code is
+        daqp's exit flag (1 optimal; <= 0 infeasible or failed, then the fallback)."""
+        J = self._tracking.GetDenseA()
+        A = self._constraint.GetDenseA()
+        n, k = J.shape[1], A.shape[1]
+        rows = np.zeros((3 + A.shape[0], n))
+        rows[:3] = J
+        rows[3:, :k] = A
+        b = self._constraint.lower_bound()
+        upper = np.concatenate([hi, self._tracking.upper_bound(), b])
+        lower = np.concatenate([lo, self._tracking.lower_bound(), b])
+        x, _, code, _ = daqp.solve(self._dense_hessian, self._cost.a(), rows, upper,
+                                   lower, self._dense_sense,
+                                   primal_tol=DAQP_PRIMAL_TOLERANCE)
+        if code <= 0:
+            return self._fall_back(theta, p_d, p_d_dot, lo, hi, int(code))
+        # daqp holds bounds to its primal tolerance; the box is exact by a clip.
+        return StepResult(np.clip(x, lo, hi), StepStatus.OK, int(code))
 
     def _fall_back(self, theta, p_d, p_d_dot, lo, hi, code: int) -> StepResult:
         """The kinematic command (K_k = K_r = 0) brought inside the bounds."""
