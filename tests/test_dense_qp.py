@@ -19,10 +19,10 @@ from drake_constrained.systems.controllers.qp import SECOND_ORDER_TOLERANCE, QpC
 
 def objective(controller, theta, x):
     """-s T g . x + rho |x|^2 of the QP at theta (numpy indices, Drake kinematics)."""
-    from drake_constrained.maths.indices import evaluate_indices_numpy
+    from drake_constrained.maths.indices import evaluate_indices
 
     cfg = controller.problem.kinematics.at(theta)
-    ind = evaluate_indices_numpy(cfg, controller.problem.constraint)
+    ind = evaluate_indices(cfg, controller.problem.constraint)
     g = controller.alpha * ind.grad_w_k + (1 - controller.alpha) * ind.grad_w_r
     return (-controller.objective_scale * controller.period * g @ x
             + controller.regularization * x @ x)

@@ -1,10 +1,10 @@
-"""The compiled evaluation against the numpy one it replaced and against Drake.
+"""The compiled evaluation against the numpy one and against Drake.
 
-evaluate_indices (the compiled kernel for plane and point) must give the values
-and gradients of evaluate_indices_numpy (the previous implementation, kept as the
-reference and for the body and rcm kinds) to 1e-12; CompiledChain must give
-Drake's frames and Jacobians to round-off. Finite differences of the index values
-are in test_indices.py (they run through the compiled path too).
+evaluate_indices_compiled (the kernel for plane and point) must give the values
+and gradients of evaluate_indices (numpy: the implementation of before, still the
+default and the path of the body and rcm kinds) to 1e-12, and gradients that
+match central differences of the values; CompiledChain must give Drake's frames
+and Jacobians to round-off.
 """
 
 from __future__ import annotations
@@ -15,7 +15,7 @@ import pytest
 from drake_constrained.maths import _compiled_indices, indices
 from drake_constrained.maths.chain import CompiledChain
 from drake_constrained.maths.constraint import Constraint, ConstraintSpec
-from drake_constrained.maths.indices import evaluate_indices, evaluate_indices_numpy
+from drake_constrained.maths.indices import evaluate_indices, evaluate_indices_compiled
 
 #: Relative agreement asked of the compiled kernel (the issue's 1e-12).
 AGREEMENT = 1e-12
@@ -43,8 +43,8 @@ def test_compiled_indices_equal_the_numpy_implementation(arm, kin, q0, kind, kin
     assert constraint.world_directions  # the kernel's domain
     for q in configurations(arm, q0, seed=7):
         cfg = kin.at(q)
-        fast = evaluate_indices(cfg, constraint, kink_branch=kink_branch)
-        reference = evaluate_indices_numpy(cfg, constraint, kink_branch=kink_branch)
+        fast = evaluate_indices_compiled(cfg, constraint, kink_branch=kink_branch)
+        reference = evaluate_indices(cfg, constraint, kink_branch=kink_branch)
         for got, want in zip(fast, reference, strict=True):
             assert_close(got, want)
 
@@ -54,10 +54,28 @@ def test_compiled_which_matches_the_numpy_implementation(arm, kin, q0, which):
     constraint = Constraint(ConstraintSpec(), kin.at(q0))
     for q in configurations(arm, q0, seed=8)[:6]:
         cfg = kin.at(q)
-        fast = evaluate_indices(cfg, constraint, which=which)
-        reference = evaluate_indices_numpy(cfg, constraint, which=which)
+        fast = evaluate_indices_compiled(cfg, constraint, which=which)
+        reference = evaluate_indices(cfg, constraint, which=which)
         for got, want in zip(fast, reference, strict=True):
             assert_close(got, want)
+
+
+@pytest.mark.parametrize("kind", KINDS)
+def test_compiled_gradients_match_central_differences(arm, kin, q0, kind):
+    constraint = Constraint(ConstraintSpec(kind=kind), kin.at(q0))
+    rng = np.random.default_rng(11)
+    step = 1e-6
+    for q in [rng.uniform(arm.q_lower, arm.q_upper) for _ in range(4)]:
+        fast = evaluate_indices_compiled(kin.at(q), constraint)
+        for i in range(arm.n):
+            dq = np.zeros(arm.n)
+            dq[i] = step
+            plus = evaluate_indices_compiled(kin.at(q + dq), constraint)
+            minus = evaluate_indices_compiled(kin.at(q - dq), constraint)
+            assert fast.grad_w_k[i] == pytest.approx(
+                (plus.w_k - minus.w_k) / (2 * step), abs=1e-9)
+            assert fast.grad_w_r[i] == pytest.approx(
+                (plus.w_r - minus.w_r) / (2 * step), rel=1e-5, abs=1e-8)
 
 
 def test_kernel_takes_the_same_kink_tolerance():

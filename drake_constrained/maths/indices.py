@@ -178,49 +178,13 @@ def evaluate_indices(cfg: Configuration, constraint: Constraint, *,
                      kink_branch: int = 1,
                      jacobian: ConstrainedJacobian | None = None,
                      which: tuple[str, ...] = INDEX_NAMES) -> Indices:
-    """Both indices and their gradients at ``cfg``.
+    """Both indices and their gradients at ``cfg`` (numpy, every constraint kind).
 
     Pass ``jacobian`` when the caller already has :func:`constrained_jacobian`.
     ``which`` names the gradients wanted (default both); an index left out still
     has its value, and its gradient is returned as zeros (a caller that weighs it
     by 0, e.g. the SQP at alpha = 0 or 1, skips its cost).
-
-    For the world-direction kinds (``plane``, ``point``) this is the compiled
-    kernel :func:`~drake_constrained.maths._compiled_indices.world_indices` (~12 us
-    instead of ~45 - 100, ``benchmarks/README.md``); the other kinds, and ``jacobian`` given, take
-    :func:`evaluate_indices_numpy`, the same formulas in array code (the
-    reference the kernel is tested against).
-    """
-    want_k, want_r = _wanted(which)
-    if jacobian is None and constraint.world_directions:
-        n, k = cfg.n, cfg.k
-        grad_k, grad_r = np.empty(n), np.empty(n)
-        wk, wr = world_indices(_contiguous(cfg.Jw_WE), _contiguous(cfg.Jv_WE),
-                               _contiguous(cfg.Jv_WK[:, :k]),
-                               _contiguous(cfg.Jv_WC[:, :k]), constraint.D_W_contiguous,
-                               want_k, want_r, int(kink_branch), grad_k, grad_r)
-        return Indices(w_k=wk, w_r=wr, grad_w_k=grad_k, grad_w_r=grad_r)
-    return evaluate_indices_numpy(cfg, constraint, kink_branch=kink_branch,
-                                  jacobian=jacobian, which=which)
-
-
-def _contiguous(array: np.ndarray) -> np.ndarray:
-    # One memory layout for the kernel (numba compiles one specialisation per layout).
-    return np.ascontiguousarray(array)
-
-
-def _wanted(which: tuple[str, ...]) -> tuple[bool, bool]:
-    for name in which:
-        if name not in INDEX_NAMES:
-            raise ValueError(f"which must name indices of {INDEX_NAMES}, not {name!r}")
-    return "w_k" in which, "w_r" in which
-
-
-def evaluate_indices_numpy(cfg: Configuration, constraint: Constraint, *,
-                           kink_branch: int = 1,
-                           jacobian: ConstrainedJacobian | None = None,
-                           which: tuple[str, ...] = INDEX_NAMES) -> Indices:
-    """:func:`evaluate_indices` in numpy, for every constraint kind.
+    :func:`evaluate_indices_compiled` is the same in compiled code.
 
     Implementation: dw = sum_i c_i u_i^T dJ v_i is a contraction of dJ with
     M_i = u_i v_i^T, so the (3, n - m, n) dJ_rp and the (k, k - m, n) dN are never
@@ -288,6 +252,47 @@ def evaluate_indices_numpy(cfg: Configuration, constraint: Constraint, *,
                   - B.reshape(r, m * k) @ dA.reshape(m * k, n))
     wr, grad_wr = _combine(sigma, cofactor, dsigma, kink_branch)
     return Indices(w_k=wk, w_r=wr, grad_w_k=grad_wk, grad_w_r=grad_wr)
+
+
+def evaluate_indices_compiled(cfg: Configuration, constraint: Constraint, *,
+                              kink_branch: int = 1,
+                              jacobian: ConstrainedJacobian | None = None,
+                              which: tuple[str, ...] = INDEX_NAMES) -> Indices:
+    """:func:`evaluate_indices` by the compiled kernel
+    :func:`~drake_constrained.maths._compiled_indices.world_indices` for the
+    world-direction kinds (``plane``, ``point``): ~12 us instead of ~45-70, the
+    same values to 1e-12 (tests). Other kinds, or ``jacobian`` given, take
+    :func:`evaluate_indices`.
+
+    Not the default of the SNOPT and OSQP controllers: their per-step problems
+    are so nearly degenerate that round-off differences of 1e-13 in a gradient
+    move a 40 s run's W_k by up to ~1e-3 (measured on ``reproduce --quick``,
+    ``benchmarks/README.md``), so they keep the numpy path and the numbers they
+    have always given; the fast solvers (``sqp-daqp``, ``qp_solver=daqp``) use this.
+    """
+    want_k, want_r = _wanted(which)
+    if jacobian is None and constraint.world_directions:
+        n, k = cfg.n, cfg.k
+        grad_k, grad_r = np.empty(n), np.empty(n)
+        wk, wr = world_indices(_contiguous(cfg.Jw_WE), _contiguous(cfg.Jv_WE),
+                               _contiguous(cfg.Jv_WK[:, :k]),
+                               _contiguous(cfg.Jv_WC[:, :k]), constraint.D_W_contiguous,
+                               want_k, want_r, int(kink_branch), grad_k, grad_r)
+        return Indices(w_k=wk, w_r=wr, grad_w_k=grad_k, grad_w_r=grad_r)
+    return evaluate_indices(cfg, constraint, kink_branch=kink_branch,
+                            jacobian=jacobian, which=which)
+
+
+def _contiguous(array: np.ndarray) -> np.ndarray:
+    # One memory layout for the kernel (numba compiles one specialisation per layout).
+    return np.ascontiguousarray(array)
+
+
+def _wanted(which: tuple[str, ...]) -> tuple[bool, bool]:
+    for name in which:
+        if name not in INDEX_NAMES:
+            raise ValueError(f"which must name indices of {INDEX_NAMES}, not {name!r}")
+    return "w_k" in which, "w_r" in which
 
 
 def _derivative_gather(n: int, k: int, holonomic: bool) -> tuple[int, np.ndarray]:

@@ -93,7 +93,7 @@ from pydrake.solvers import (
 )
 
 from drake_constrained.errors import ValidationError
-from drake_constrained.maths.indices import evaluate_indices
+from drake_constrained.maths.indices import evaluate_indices, evaluate_indices_compiled
 from drake_constrained.systems.controllers.base import (
     ControllerSystem,
     ControlProblem,
@@ -296,7 +296,9 @@ class QpController(ControllerSystem):
         if np.any(lo > hi):
             return self._fall_back(theta, p_d, p_d_dot, lo, hi, EMPTY_BOX_CODE)
 
-        ind = evaluate_indices(cfg, constraint, kink_branch=self.kink_branch)
+        # The dense path is the fast one; OSQP's and Clarabel's keep their numbers.
+        evaluate = evaluate_indices_compiled if self.qp_solver == "daqp" else evaluate_indices
+        ind = evaluate(cfg, constraint, kink_branch=self.kink_branch)
         g = (self.alpha / self.scales.w_k * ind.grad_w_k
              + (1.0 - self.alpha) / self.scales.w_r * ind.grad_w_r)
         self._cost.UpdateCoefficients(-self.objective_scale * T * g)
