@@ -147,5 +147,9 @@ def test_fast_solver_gives_snopts_W_k_and_W_r_over_40_s(case, alpha):
              "controller.solver": solver})
         figures[solver] = simulate(scenario=scenario).summary
     assert figures["sqp-daqp"]["solver_failures"] == 0
+    # 5e-4, not the 1e-4: measured 6e-8 to 3.5e-4 (benchmarks/README.md).
+    # SNOPT against itself moves as much: 1e-13 of round-off in the gradients moved
+    # reproduce --quick's W_k by up to 4.9e-4 on its SQP runs (the steps are
+    # nearly degenerate: W_k is flat in the objective at alpha = 0, W_r at 1).
     for key in ("W_k", "W_r"):
-        assert figures["sqp-daqp"][key] == pytest.approx(figures["snopt"][key], rel=1e-4)
+        assert figures["sqp-daqp"][key] == pytest.approx(figures["snopt"][key], rel=5e-4)

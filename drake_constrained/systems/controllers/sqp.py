@@ -1,4 +1,4 @@
-"""The paper's per-step optimisation (eqs. 33-42), solved by SQP (SNOPT) or IPOPT.
+"""The paper's per-step optimisation (eqs. 33-42), solved by SNOPT, IPOPT or our SQP.
 
 At each control step t, with period T and decision variable x = theta_dot^s (n),
 theta~ = theta(t) + T x:
@@ -38,6 +38,14 @@ with the input's own derivatives) from :func:`~drake_constrained.maths.indices.
 evaluate_indices` and the :class:`~drake_constrained.maths.kinematics.Configuration`
 Jacobians. :meth:`Kinematics.at` caches the last q, so cost and constraints at
 the same theta~ share one evaluation.
+
+``solver="sqp-daqp"`` (``plane`` and ``point`` kinds) skips the
+MathematicalProgram: :func:`~drake_constrained.maths.step_sqp.solve` minimises
+the same program (objective, tube, constraint, box, rho, s, kink branch) with
+compiled kinematics and indices (:class:`~drake_constrained.maths.step_sqp.
+WorldStepProgram`), from the same warm start; its BFGS matrix is a discrete state
+of the Context (zeroed by the initialisation event). Per step it is never worse
+than SNOPT's objective by 1e-6 relative (tests/test_step_sqp.py).
 
 Failure handling (fallback). When ``result.is_success()`` is false (infeasible,
 iteration limit, numerical trouble) the step returns
