@@ -128,16 +128,16 @@ def solve(evaluate, x0: np.ndarray, lower: np.ndarray, upper: np.ndarray,
     # The first QP's active set: the constraints active at x0 (daqp reads them off
     # primal_start = 0, i.e. d = 0); later QPs start from the one before.
     primal_start = np.zeros(n)
-    previous_active = None
+    previous_active = False  # no QP before the first
     upper_bounds = np.empty(n + rows)
     lower_bounds = np.empty(n + rows)
     qp_code = 0
     trial_grad, trial_c, trial_J = np.empty(n), np.empty(rows), np.empty((rows, n))
+    x_trial, gradient_trial = np.empty(n), np.empty(n)
+    # The loop's small vector algebra is compiled (numba helpers below): as numpy
+    # calls of ~1 us each it cost more than the evaluations and the QPs together.
     for iteration in range(1, options.max_iterations + 1):
-        upper_bounds[:n] = upper - x
-        lower_bounds[:n] = lower - x
-        upper_bounds[n:] = row_upper - c
-        lower_bounds[n:] = row_lower - c
+        _qp_bounds(x, lower, upper, c, row_lower, row_upper, upper_bounds, lower_bounds)
         d, _, qp_code, info = daqp.solve(
             H, gradient, J, upper_bounds, lower_bounds, sense,
             primal_tol=options.qp_primal_tolerance, primal_start=primal_start)
@@ -154,34 +154,32 @@ def solve(evaluate, x0: np.ndarray, lower: np.ndarray, upper: np.ndarray,
         if qp_code <= 0:
             return SqpResult(x, SqpStatus.QP_FAILED, iteration, evaluations, qp_code, B)
         lam = info["lam"]
-        # daqp's sign convention: lam > 0 at an upper bound, < 0 at a lower one.
-        sense = np.where(lam > 0.0, _ACTIVE_UPPER,
-                         np.where(lam < 0.0, _ACTIVE_LOWER, _INEQUALITY)).astype(np.int32)
-        sense[n:][equality] = _EQUALITY
-        step = float(np.max(np.abs(d)))
-        same_active = previous_active is not None and np.array_equal(sense, previous_active)
-        previous_active = sense
-        violation = _violation(c, row_lower, row_upper)
+        new_sense = np.empty(n + rows, dtype=np.int32)
+        step, predicted, violation, lam_max, same_active = _after_qp(
+            d, lam, gradient, H, c, row_lower, row_upper, equality, sense,
+            previous_active, new_sense)
+        sense = new_sense
+        previous_active = True
         if step <= options.step_tolerance and same_active:
-            return SqpResult(np.minimum(np.maximum(x + d, lower), upper),
-                             SqpStatus.CONVERGED, iteration, evaluations, qp_code, B)
-        # The QP model's decrease: on a flat face of the objective (theta7, or
-        # alpha = 1 away from theta3) d can be long while gaining nothing.
-        predicted = -float(gradient @ d + 0.5 * (d @ H @ d))
+            _clipped_step(x, d, 1.0, lower, upper, x_trial)
+            return SqpResult(x_trial.copy(), SqpStatus.CONVERGED, iteration, evaluations,
+                             qp_code, B)
+        # The QP model's decrease (``predicted``): on a flat face of the objective
+        # (theta7, or alpha = 1 away from theta3) d can be long while gaining nothing.
         if (predicted <= options.optimality_tolerance * (1.0 + abs(value))
                 and violation <= options.feasibility_tolerance):
             return SqpResult(x, SqpStatus.CONVERGED, iteration, evaluations, qp_code, B)
-        mu = max(mu, 1.5 * float(np.max(np.abs(lam[n:]))) if rows else 0.0)
+        mu = max(mu, 1.5 * lam_max)
         merit = value + mu * violation
         # Directional derivative of the merit along d (d meets the linearised rows).
         slope = float(gradient @ d) - mu * violation
         alpha = 1.0
         for _ in range(options.max_backtracks):
-            x_trial = np.minimum(np.maximum(x + alpha * d, lower), upper)
+            _clipped_step(x, d, alpha, lower, upper, x_trial)
             phi_trial = evaluate(x_trial, trial_grad, trial_c, trial_J)
             evaluations += 1
-            value_trial = phi_trial + rho * (x_trial @ x_trial)
-            merit_trial = value_trial + mu * _violation(trial_c, row_lower, row_upper)
+            value_trial, merit_trial = _merit(phi_trial, x_trial, rho, mu, trial_c,
+                                              row_lower, row_upper)
             if merit_trial <= merit + 1e-4 * alpha * min(slope, 0.0) or (
                     alpha == 1.0 and step <= options.step_tolerance):
                 break
@@ -191,12 +189,11 @@ def solve(evaluate, x0: np.ndarray, lower: np.ndarray, upper: np.ndarray,
                              qp_code, B)
         # BFGS on the Lagrangian's Hessian less the regulariser (this QP's
         # multipliers): y is the change of grad phi + J^T lam.
-        s = x_trial - x
-        y = (trial_grad - grad) + (trial_J - J).T @ lam[n:]
-        B = _bfgs(B, s, y)
-        H = B + regularizer
-        gradient_trial = trial_grad + 2.0 * rho * x_trial
-        x, value, gradient = x_trial, value_trial, gradient_trial
+        _bfgs_step(B, x, x_trial, grad, trial_grad, J, trial_J, lam[n:], rho,
+                   regularizer, H, gradient_trial)
+        x, x_trial = x_trial, x
+        gradient, gradient_trial = gradient_trial, gradient
+        value = value_trial
         grad, trial_grad = trial_grad, grad
         c, trial_c = trial_c, c
         J, trial_J = trial_J, J
@@ -204,21 +201,98 @@ def solve(evaluate, x0: np.ndarray, lower: np.ndarray, upper: np.ndarray,
                      qp_code, B)
 
 
-def _violation(c: np.ndarray, lower: np.ndarray, upper: np.ndarray) -> float:
-    """l1 norm of the rows' violation [m]."""
-    return float(np.sum(np.maximum(c - upper, 0.0) + np.maximum(lower - c, 0.0)))
+@njit(cache=True)
+def _qp_bounds(x, lower, upper, c, row_lower, row_upper, ub, lb):
+    """The QP's bounds on d: the box less x, then the rows' bounds less c."""
+    n = x.size
+    for i in range(n):
+        ub[i] = upper[i] - x[i]
+        lb[i] = lower[i] - x[i]
+    for r in range(c.size):
+        ub[n + r] = row_upper[r] - c[r]
+        lb[n + r] = row_lower[r] - c[r]
 
 
-def _bfgs(B: np.ndarray, s: np.ndarray, y: np.ndarray) -> np.ndarray:
+@njit(cache=True)
+def _after_qp(d, lam, gradient, H, c, row_lower, row_upper, equality, sense,
+              has_previous, new_sense):
+    """(|d|_inf, the QP model's decrease, the rows' l1 violation, max |row lam|,
+    whether the active set is unchanged), and the new active set into new_sense
+    (daqp's sign convention: lam > 0 at an upper bound, < 0 at a lower one)."""
+    n = d.size
+    same = has_previous
+    for i in range(lam.size):
+        flag = _ACTIVE_UPPER if lam[i] > 0.0 else (_ACTIVE_LOWER if lam[i] < 0.0
+                                                   else _INEQUALITY)
+        if i >= n and equality[i - n]:
+            flag = _EQUALITY
+        new_sense[i] = flag
+        if flag != sense[i]:
+            same = False
+    step = 0.0
+    linear = 0.0
+    quadratic = 0.0
+    for i in range(n):
+        step = max(step, abs(d[i]))
+        linear += gradient[i] * d[i]
+        for j in range(n):
+            quadratic += d[i] * H[i, j] * d[j]
+    violation = 0.0
+    lam_max = 0.0
+    for r in range(c.size):
+        violation += max(c[r] - row_upper[r], 0.0) + max(row_lower[r] - c[r], 0.0)
+        lam_max = max(lam_max, abs(lam[n + r]))
+    return step, -(linear + 0.5 * quadratic), violation, lam_max, same
+
+
+@njit(cache=True)
+def _clipped_step(x, d, alpha, lower, upper, out):
+    for i in range(x.size):
+        out[i] = min(max(x[i] + alpha * d[i], lower[i]), upper[i])
+
+
+@njit(cache=True)
+def _merit(phi, x, rho, mu, c, row_lower, row_upper):
+    """(phi + rho |x|^2, that + mu * the rows' l1 violation)."""
+    value = phi
+    for i in range(x.size):
+        value += rho * x[i] * x[i]
+    violation = 0.0
+    for r in range(c.size):
+        violation += max(c[r] - row_upper[r], 0.0) + max(row_lower[r] - c[r], 0.0)
+    return value, value + mu * violation
+
+
+@njit(cache=True)
+def _bfgs_step(B, x, x_trial, grad, trial_grad, J, trial_J, lam_rows, rho,
+               regularizer, H, gradient_trial):
+    """B (in place) by :func:`_bfgs` along s = x_trial - x, y = d(grad phi + J^T
+    lam); H = B + regularizer and the trial point's full gradient (into H,
+    gradient_trial)."""
+    n = x.size
+    s = x_trial - x
+    y = trial_grad - grad
+    for r in range(lam_rows.size):
+        for i in range(n):
+            y[i] += (trial_J[r, i] - J[r, i]) * lam_rows[r]
+    B[:] = _bfgs(B, s, y)
+    for i in range(n):
+        gradient_trial[i] = trial_grad[i] + 2.0 * rho * x_trial[i]
+        for j in range(n):
+            H[i, j] = B[i, j] + regularizer[i, j]
+
+
+@njit(cache=True)
+def _bfgs(B, s, y):
     """BFGS update of the curvature B of the non-quadratic part (positive
     semidefinite), skipped where that part curves down along s (the index terms
     are not convex): H = 2 rho I + B then stays at least 2 rho I, which daqp
     needs (a damped update of H itself drifted to eigenvalues of 1e-16)."""
-    sy = float(s @ y)
-    if sy <= 1e-12 * float(s @ s):
-        return B
+    sy = s @ y
+    if sy <= 1e-12 * (s @ s):
+        return B.copy()
     Bs = B @ s
-    sBs = float(s @ Bs)
+    sBs = s @ Bs
     B = B + np.outer(y, y) / sy
     if sBs > 0.0:
         B -= np.outer(Bs, Bs) / sBs
