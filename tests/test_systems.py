@@ -24,6 +24,9 @@ from drake_constrained.simulation import build_diagram
 KINDS = {
     "kinematic": {"controller.K_k": 5.0, "controller.K_r": 0.5},
     "sqp": {"controller.alpha": 1.0},
+    # Our SQP keeps its BFGS matrix in the Context (a discrete state).
+    "sqp-daqp": {"controller.kind": "sqp", "controller.solver": "sqp-daqp",
+                 "controller.alpha": 0.5},
     "qp": {"controller.alpha": 1.0},
     "diffik": {},
     "diffik-constrained": {},

@@ -388,13 +388,13 @@ class SqpController(ControllerSystem):
         self._step.rows = None
         self._lower_rows[:3] = p_d_next - self.delta
         self._upper_rows[:3] = p_d_next + self.delta
-        self._rows.evaluator().set_bounds(self._lower_rows, self._upper_rows)
         lower, upper = self.step_bounds(theta)
-        self._box.evaluator().set_bounds(lower, upper)
         guess = np.clip(np.zeros(theta.size) if previous is None else previous,
                         lower, upper)
         if self._fast is not None:
             return self._compute_fast(theta, p_d, p_d_dot, guess, lower, upper)
+        self._rows.evaluator().set_bounds(self._lower_rows, self._upper_rows)
+        self._box.evaluator().set_bounds(lower, upper)
         result = self._solver.Solve(self._prog, guess, self._options)
         code = _solver_code(result)
         # x is the program's only variable vector, in order: get_x_val() is
