@@ -9,8 +9,9 @@ states it and solves it with SNOPT) has n variables x = theta_dot^s [rad/s]:
                 lower <= x <= upper                   (41, 42)
 
 Every function is smooth away from an index's kink and nearly linear over one
-step (theta moves by T |x| <= 5 mrad), so a local SQP converges in one or two
-iterations from the previous step's solution:
+step (theta moves by T |x| <= 5 mrad), so a local SQP from the previous step's
+solution needs few iterations (2.1 QPs per step on average on case I's closed
+loop):
 
 - QP subproblem at x: min 1/2 d^T H d + grad^T d over the linearised rows and the
   box (exact, linear), solved by daqp (a dual active-set method for dense QPs);
@@ -36,7 +37,7 @@ iterations from the previous step's solution:
 The evaluation is a callable ``evaluate(x, grad, rows, jacobian) -> phi`` that
 fills grad (n), rows (3 + m) and jacobian (3 + m, n) in place;
 :class:`WorldStepProgram` is the compiled one for the ``plane`` and ``point``
-kinds (kinematics, indices and rows in one numba call, ~13 us).
+kinds (kinematics, indices and rows in one numba call, ~12 us).
 """
 
 from __future__ import annotations
