@@ -30,9 +30,15 @@ def objective(controller, theta, x):
 
 @pytest.mark.parametrize("case", ["case1", "case2"])
 @pytest.mark.parametrize("alpha", [0.0, 0.5, 1.0])
-def test_daqp_solves_the_qp_clarabel_and_osqp_solve(case, alpha):
+@pytest.mark.parametrize("level", ["velocity", "position"])
+def test_daqp_solves_the_qp_clarabel_and_osqp_solve(case, alpha, level):
+    """At velocity level the three solve one program: the objectives agree. At
+    position level each re-linearises the second-order row at its own guesses, so
+    the programs differ slightly: there, each answer holds the rows and daqp is
+    never the worse one."""
     scenario = load_scenario(case).with_overrides(
-        {"duration": 0.5, "controller.kind": "qp", "controller.alpha": alpha})
+        {"duration": 0.5, "controller.kind": "qp", "controller.alpha": alpha,
+         "controller.qp_constraint": level})
     arm = load_arm(scenario.robot)
     run = simulate(scenario=scenario, arm=arm)
     controllers = {}
@@ -57,22 +63,26 @@ def test_daqp_solves_the_qp_clarabel_and_osqp_solve(case, alpha):
         assert np.all(x >= lo - 1e-12) and np.all(x <= hi + 1e-12)
         e_next = (p_next - cfg.p_WE) / T
         assert np.all(np.abs(cfg.Jv_WE @ x - e_next) <= daqp.delta / T + 1e-9)
-        # The position-level row: f + T A x + (T^2 / 2) x' F x = 0 to its tolerance.
         constraint = daqp.problem.constraint
         k = constraint.k
-        dA = constraint.jacobian_derivative(cfg)[:, :, :k]
-        F = 0.5 * (dA + dA.transpose(0, 2, 1))
-        xk = x[:k]
-        model = (constraint.residual(cfg) + T * constraint.jacobian(cfg) @ xk
-                 + 0.5 * T * T * ((F @ xk) @ xk))
-        assert np.all(np.abs(model) <= SECOND_ORDER_TOLERANCE + 1e-12)
-        # Clarabel (interior point, 1e-8 gaps) is the tight reference.
+        A, f = constraint.jacobian(cfg), constraint.residual(cfg)
+        if level == "velocity":
+            np.testing.assert_allclose(A @ x[:k], -constraint.gain * f, atol=1e-9)
+        else:  # f + T A x + (T^2 / 2) x' F x = 0 to the row's tolerance
+            dA = constraint.jacobian_derivative(cfg)[:, :, :k]
+            F = 0.5 * (dA + dA.transpose(0, 2, 1))
+            xk = x[:k]
+            model = f + T * A @ xk + 0.5 * T * T * ((F @ xk) @ xk)
+            assert np.all(np.abs(model) <= SECOND_ORDER_TOLERANCE + 1e-12)
+        # Clarabel (interior point, 1e-8 gaps) is the tight reference; daqp (an
+        # active set, exact at its vertex) may beat it by Clarabel's gap.
         f_daqp = objective(daqp, theta, x)
         f_clarabel = objective(daqp, theta, results["clarabel"].theta_dot)
         f_osqp = objective(daqp, theta, results["osqp"].theta_dot)
         assert f_daqp <= f_clarabel + 1e-6 * abs(f_clarabel) + 1e-9
-        assert f_daqp == pytest.approx(f_clarabel, rel=1e-5, abs=1e-8)
         assert f_daqp <= f_osqp + 1e-6 * abs(f_osqp) + 1e-9
+        if level == "velocity":
+            assert f_daqp == pytest.approx(f_clarabel, rel=1e-5, abs=1e-7)
 
 
 def test_daqp_needs_a_positive_regulariser(problem):
