@@ -79,7 +79,8 @@ class ControllerSettings:
         velocity_bound: |theta_dot_i| bound [rad/s] (sqp, qp, diffik, kinematic
             with ``null_space: bounded``).
         solver: ``snopt``, ``ipopt`` or ``sqp-daqp`` (sqp; the last our own SQP).
-        qp_solver: ``osqp``, ``clarabel`` or ``daqp`` (qp; daqp: a direct dense call).
+        qp_solver: ``daqp`` (default: one direct dense call), ``osqp`` or ``clarabel``
+            (qp; through MathematicalProgram, the references).
         qp_tracking: ``tube`` (the linearised eq. 39, default) or ``feedback``
             (Jv_WE theta_dot = u_p exactly) (qp).
         qp_constraint: ``position`` (f(theta~) = 0 to second order, default) or
@@ -105,7 +106,7 @@ class ControllerSettings:
     delta: float = 0.001
     velocity_bound: float = 0.5
     solver: str = "snopt"
-    qp_solver: str = "osqp"
+    qp_solver: str = "daqp"
     qp_tracking: str = "tube"
     qp_constraint: str = "position"
     kink_branch: int = 1

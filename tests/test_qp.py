@@ -21,6 +21,7 @@ from drake_constrained.systems.controllers import make_controller
 from drake_constrained.systems.controllers.base import ControlProblem, StepStatus
 from drake_constrained.systems.controllers.kinematic import kinematic_command
 from drake_constrained.systems.controllers.qp import (
+    DAQP_INFEASIBLE,
     EMPTY_BOX_CODE,
     OSQP_SOLVED,
     QpController,
@@ -247,13 +248,13 @@ def test_infeasible_setting_counts_failures_and_stays_in_bounds(arm):
     failed = result.status[:, 0] == StepStatus.FALLBACK
     assert s["solver_failures"] == int(failed.sum()) > 50
     assert s["degraded"]
-    assert {f["solver_code"] for f in s["failed_steps"]} == {3}  # primal infeasible
+    assert {f["solver_code"] for f in s["failed_steps"]} == {DAQP_INFEASIBLE}
     # The fallback is brought inside the speed bound.
     assert np.abs(result.theta_dot_d[failed]).max() <= bound + 1e-12
 
 
 def test_clarabel_closed_loop_matches_osqp(arm):
-    osqp = run(arm, "case1", 2.0, alpha=0.0).summary
+    osqp = run(arm, "case1", 2.0, alpha=0.0, qp_solver="osqp").summary
     clarabel = run(arm, "case1", 2.0, alpha=0.0, qp_solver="clarabel").summary
     assert clarabel["solver_failures"] == 0
     assert clarabel["W_r"] == pytest.approx(osqp["W_r"], rel=1e-4)
@@ -292,7 +293,7 @@ def test_full_horizon_case2(arm):
 def test_osqp_non_convergence_is_retried_with_clarabel_not_failed():
     """A Panda constraint offset where ADMM runs out of iterations on some steps
     (found by tests/test_generality.py's sweep of offsets): Clarabel solves them."""
-    overrides = {"controller.kind": "qp", "duration": 1.0,
+    overrides = {"controller.kind": "qp", "controller.qp_solver": "osqp", "duration": 1.0,
                  "robot.constraint_offset": [0.04, 0.03, 0.05]}
     summary = simulate(scenario=load_scenario("panda_case1", overrides=overrides)).summary
     assert summary["retried_steps"] > 0

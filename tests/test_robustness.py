@@ -19,6 +19,7 @@ from drake_constrained.scenario import load_scenario
 from drake_constrained.simulation import simulate
 from drake_constrained.systems.controllers.base import ControlProblem, StepResult, StepStatus
 from drake_constrained.systems.controllers.kinematic import KinematicController
+from drake_constrained.systems.controllers.qp import DAQP_INFEASIBLE
 
 #: A path of metres around p(0): far out of the arm's reach (~1.1 m).
 OUT_OF_REACH = {"trajectory.amplitude": [2.0, 2.0, 2.0], "trajectory.period": 4.0}
@@ -143,7 +144,8 @@ def test_kinematic_gradient_gains_from_theta0_stay_finite():
 # --- the optimising controllers: infeasible steps, counted, with the fallback ---
 
 #: Solver codes that the controllers' docstrings name for an infeasible step.
-INFEASIBLE_CODES = {"sqp": {11, 12, 13}, "qp": {3}}
+# SNOPT's infeasibility infos; daqp's (the QP's default solver) infeasible exit flag.
+INFEASIBLE_CODES = {"sqp": {11, 12, 13}, "qp": {DAQP_INFEASIBLE}}
 
 INFEASIBLE = {
     "out-of-reach": OUT_OF_REACH,

@@ -71,7 +71,8 @@ controller with K_k = K_r = 0 (the same constrained-Jacobian law, shared with th
 SQP: :func:`~drake_constrained.systems.controllers.kinematic.fallback_command`):
 scaled uniformly into the velocity box (which keeps A x = -k_c f up to that factor)
 and then clipped to the joint-limit box.
-Solver codes: OSQP's ``status_val`` (1 solved, 2 solved inaccurate, 3 primal
+Solver codes: daqp's exit flag (1 optimal, -1 infeasible, -2 cycling, -4
+iteration limit, ...); OSQP's ``status_val`` (1 solved, 2 solved inaccurate, 3 primal
 infeasible, 5 dual infeasible, 7 iteration limit, ...); Clarabel's Drake
 ``SolutionResult`` value (-2 infeasible, -6 iteration limit, ...); -100 when the
 joint-limit box is empty (theta outside its limits), in which case nothing is
@@ -113,6 +114,9 @@ from drake_constrained.systems.controllers.kinematic import PAPER_KP, fallback_c
 OSQP_SOLVED = 1
 #: OSQP's "solved inaccurate" and "iteration limit": no verdict, so worth a retry.
 OSQP_NOT_CONVERGED = (2, 7)
+
+#: daqp's exit flag for an infeasible program.
+DAQP_INFEASIBLE = -1
 
 #: Solver code for a step whose joint-limit box is empty (no solve attempted).
 EMPTY_BOX_CODE = -100
@@ -190,7 +194,7 @@ class QpController(ControllerSystem):
         objective_scale: s, the constant factor on the objective.
         normalize_indices: weigh w_k / s_k and w_r / s_r (:func:`index_scales`).
         regularization: rho, the weight of |theta_dot|^2 (module docstring).
-        qp_solver: ``osqp``, ``clarabel`` or ``daqp`` (a direct dense call).
+        qp_solver: ``daqp`` (default, a direct dense call), ``osqp`` or ``clarabel``.
         tracking: ``tube`` (default) or ``feedback`` (module docstring).
         constraint_level: ``position`` (default) or ``velocity`` (module docstring).
     """
@@ -199,7 +203,7 @@ class QpController(ControllerSystem):
                  alpha: float = 0.5, delta: float = 0.001,
                  velocity_bound: float = 0.5, K_p=PAPER_KP, kink_branch: int = 1,
                  objective_scale: float = 1000.0, normalize_indices: bool = False,
-                 regularization: float = 1e-4, qp_solver: str = "osqp",
+                 regularization: float = 1e-4, qp_solver: str = "daqp",
                  tracking: str = "tube", constraint_level: str = "position",
                  name: str = "qp_controller"):
         super().__init__(problem, period, name)
