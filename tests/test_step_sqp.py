@@ -154,3 +154,26 @@ def test_fast_solver_gives_snopts_W_k_and_W_r_over_40_s(case, alpha):
     # degenerate, and SNOPT stops within its 1e-6 optimality tolerance on them.
     for key in ("W_k", "W_r"):
         assert figures["sqp-daqp"][key] == pytest.approx(figures["snopt"][key], rel=1e-3)
+
+
+def test_a_step_the_fast_solver_does_not_converge_on_is_solved_by_snopt(monkeypatch):
+    """Our SQP's line search once found no descent (case I, alpha = 0.2, t = 1.87 s
+    of reproduce --quick): such a step is re-solved by SNOPT, RETRIED, not a fallback."""
+    (result, _, _, theta, p_next, fast, reference), *_ = replay("case1", 0.5, 0.01)
+    real = step_sqp.solve
+
+    def not_converging(*args, **kwargs):
+        return real(*args, **kwargs)._replace(status=step_sqp.SqpStatus.LINE_SEARCH_FAILED)
+
+    monkeypatch.setattr(step_sqp, "solve", not_converging)
+    path = make_path(load_scenario("case1"), fast.problem)
+    p_d, p_d_dot = path.evaluate(0.0)
+    previous = np.zeros(theta.size)
+    retried = fast.compute(0.0, theta, p_d, p_d_dot, p_next, previous)
+    by_snopt = reference.compute(0.0, theta, p_d, p_d_dot, p_next, previous)
+    assert retried.status == StepStatus.RETRIED
+    assert retried.solver_code == int(step_sqp.SqpStatus.LINE_SEARCH_FAILED)
+    assert by_snopt.status == StepStatus.OK
+    np.testing.assert_array_equal(retried.theta_dot, by_snopt.theta_dot)
+    # The converged answer it replaces is the same optimum, to SNOPT's tolerance.
+    np.testing.assert_allclose(retried.theta_dot, result.theta_dot, atol=1e-6)

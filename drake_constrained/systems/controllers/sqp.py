@@ -45,7 +45,10 @@ the same program (objective, tube, constraint, box, rho, s, kink branch) with
 compiled kinematics and indices (:class:`~drake_constrained.maths.step_sqp.
 WorldStepProgram`), from the same warm start; its BFGS matrix is a discrete state
 of the Context (zeroed by the initialisation event). Per step it is never worse
-than SNOPT's objective by 1e-6 relative (tests/test_step_sqp.py).
+than SNOPT's objective by 1e-6 relative (tests/test_step_sqp.py). A step it does
+not converge on is solved again by SNOPT from the same guess
+(``StepStatus.RETRIED``, our code; counted in ``retried_steps``), and falls back
+only if SNOPT fails too.
 
 Failure handling (fallback). When ``result.is_success()`` is false (infeasible,
 iteration limit, numerical trouble) the step returns
@@ -263,10 +266,11 @@ class SqpController(ControllerSystem):
             # The SQP's BFGS matrix carries from step to step, so it is state.
             self._curvature_state = self.DeclareDiscreteState(n * n)
             self._curvature = None  # B for the compute() in progress (from the Context)
-            return
-        self._fast = None
+        else:
+            self._fast = None
+        # SNOPT also re-solves the steps sqp-daqp does not converge on.
         options = SolverOptions()
-        if solver == "snopt":
+        if solver in ("snopt", FAST_SOLVER):
             self._solver = SnoptSolver()
             for key, value in SNOPT_OPTIONS.items():
                 options.SetOption(self._solver.solver_id(), key, value)
@@ -393,6 +397,16 @@ class SqpController(ControllerSystem):
                         lower, upper)
         if self._fast is not None:
             return self._compute_fast(theta, p_d, p_d_dot, guess, lower, upper)
+        result = self._solve_program(guess, lower, upper)
+        if result.status is StepStatus.FALLBACK:
+            command = fallback_command(self.problem, self.K_p, theta, p_d, p_d_dot,
+                                       self.speed_limit, lower, upper)
+            return result._replace(theta_dot=command)
+        return result
+
+    def _solve_program(self, guess, lower, upper) -> StepResult:
+        """The step's MathematicalProgram by SNOPT or IPOPT from ``guess``: OK,
+        INACCURATE (SNOPT's info 3) or FALLBACK (``theta_dot`` then unusable)."""
         self._rows.evaluator().set_bounds(self._lower_rows, self._upper_rows)
         self._box.evaluator().set_bounds(lower, upper)
         result = self._solver.Solve(self._prog, guess, self._options)
@@ -401,12 +415,11 @@ class SqpController(ControllerSystem):
         # GetSolution(self._x) without the per-variable look-up.
         x = result.get_x_val()
         if result.is_success() and np.all(np.isfinite(x)):
-            inaccurate = self.solver_name == "snopt" and code == SNOPT_INACCURATE
+            inaccurate = self._solver.solver_id() == SnoptSolver.id() \
+                and code == SNOPT_INACCURATE
             return StepResult(x, StepStatus.INACCURATE if inaccurate else StepStatus.OK,
                               code)
-        command = fallback_command(self.problem, self.K_p, theta, p_d, p_d_dot,
-                                   self.speed_limit, lower, upper)
-        return StepResult(command, StepStatus.FALLBACK, code)
+        return StepResult(x, StepStatus.FALLBACK, code)
 
     def _start(self, context, discrete_state):
         super()._start(context, discrete_state)
@@ -438,6 +451,12 @@ class SqpController(ControllerSystem):
             self._curvature[:] = result.curvature
         if result.status is SqpStatus.CONVERGED and np.all(np.isfinite(result.x)):
             return StepResult(result.x, StepStatus.OK, int(result.status))
+        # A step our SQP does not converge on (rare: one in 88,000 of reproduce
+        # --quick's) is solved by SNOPT from the same guess, like the QP's OSQP ->
+        # Clarabel retry; the code stays ours, saying why.
+        retry = self._solve_program(guess, lower, upper)
+        if retry.status is not StepStatus.FALLBACK:
+            return StepResult(retry.theta_dot, StepStatus.RETRIED, int(result.status))
         command = fallback_command(self.problem, self.K_p, theta, p_d, p_d_dot,
                                    self.speed_limit, lower, upper)
         return StepResult(command, StepStatus.FALLBACK, int(result.status))
