@@ -74,6 +74,13 @@ class ControllerSettings:
             paper's, K_r grad w_r per step) or ``bounded`` (the same ascent cut so the
             step neither exceeds velocity_bound nor passes the index's maximum, with a
             position-level correction; docs/kinematic_stability.md).
+        acceleration_bound: per-joint bound on how fast the ``bounded`` law's
+            null-space motion may change [rad/s^2] (its change per step over T);
+            ``None`` (default): none with the ideal loop, and with the dynamic loop
+            the acceleration the effort limits leave after gravity at theta(0),
+            through the servo
+            (:func:`~.systems.internal_loop.servo_acceleration_bound`); a large value
+            (1e9) sets none.
         alpha: weight of w_k against w_r in [0, 1] (sqp, qp).
         delta: half-width of the tracking tube per axis [m] (sqp, qp).
         velocity_bound: |theta_dot_i| bound [rad/s] (sqp, qp, diffik, kinematic
@@ -105,6 +112,7 @@ class ControllerSettings:
     alpha: float = 0.5
     delta: float = 0.001
     velocity_bound: float = 0.5
+    acceleration_bound: float | None = None
     solver: str = "snopt"
     qp_solver: str = "daqp"
     qp_tracking: str = "tube"
@@ -329,6 +337,9 @@ def validate(s: Scenario) -> None:
     _require(c.delta > 0, "controller.delta", c.delta, "a tube half-width > 0 [m]")
     _require(c.velocity_bound > 0, "controller.velocity_bound", c.velocity_bound,
              "a speed bound > 0 [rad/s]")
+    _require(c.acceleration_bound is None or c.acceleration_bound > 0,
+             "controller.acceleration_bound", c.acceleration_bound,
+             "a bound > 0 [rad/s^2] or null (from the internal loop)")
     _require(all(g > 0 for g in c.K_p), "controller.K_p", list(c.K_p),
              "three gains > 0 [1/s]")
     _require(c.K_k >= 0, "controller.K_k", c.K_k, "a gain >= 0")

@@ -18,7 +18,7 @@ from __future__ import annotations
 
 import time
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import NamedTuple
 
 import numpy as np
@@ -39,6 +39,7 @@ from drake_constrained.systems.internal_loop import (
     VelocityServo,
     add_dynamic_loop,
     add_ideal_loop,
+    servo_acceleration_bound,
 )
 from drake_constrained.systems.monitor import Monitor
 from drake_constrained.systems.trajectory import PaperPath, PathShape, TrajectorySource
@@ -91,10 +92,18 @@ def build_diagram(scenario: Scenario, *, arm: Arm | None = None,
     T = scenario.period
     builder = DiagramBuilder()
     source = builder.AddSystem(TrajectorySource(make_path(scenario, problem), T))
-    controller = builder.AddSystem(
-        make_controller(problem, T, scenario.controller) if controller_factory is None
-        else controller_factory(problem, T))
     loop_settings = scenario.internal_loop
+    controller_settings = scenario.controller
+    if controller_settings.acceleration_bound is None and loop_settings.kind == "dynamic":
+        # What the servo's effort limits allow after gravity (the ideal loop: no bound).
+        controller_settings = replace(
+            controller_settings, acceleration_bound=servo_acceleration_bound(
+                arm, problem.q0, servo_gain=loop_settings.servo_gain,
+                time_step=loop_settings.time_step, period=T,
+                effort_limit_scale=loop_settings.effort_limit_scale))
+    controller = builder.AddSystem(
+        make_controller(problem, T, controller_settings) if controller_factory is None
+        else controller_factory(problem, T))
     if loop_settings.kind == "ideal":
         loop = add_ideal_loop(builder, arm.n, problem.q0)
     else:

@@ -6,8 +6,9 @@
     python experiments/kr_stability.py --null-space bounded --gains 1,100,100000
 
 Prints the tracking error after 1 s, the constraint violation, W_r, the largest
-commanded joint speed and (dynamic loop) the share of plant steps with torque
-saturation per gain, and the linearised prediction K_r* (stability.py).
+commanded joint speed, the largest tracking error and joint speed over the run and
+(dynamic loop) the largest requested torque over its limit and the share of plant
+steps with torque saturation per gain, and the linearised prediction K_r* (stability.py).
 """
 
 from __future__ import annotations
@@ -57,8 +58,11 @@ def main():
         print(f"K_r = {K_r:8.1f}: err after 1 s {1e3 * s['tracking_error_max_after_1s_m']:10.4f} mm"
               f", constraint max {s['constraint_violation_max']:.2e} m, W_r {s['W_r']:.4f}, "
               f"max |theta_dot_d| {np.abs(result.theta_dot_d).max():.3f} rad/s"
+              f", tracking max {1e3 * s['tracking_error_max_m']:.4f} mm"
+              f", max |theta_dot| {s['joint_speed_max']:.3f} rad/s"
               + ("" if s["torque_saturation_fraction"] is None else
-                 f", saturated {100 * s['torque_saturation_fraction']:.1f} % of plant steps"
+                 f", max |tau|/limit {max(s['torque_max_over_limit']):.2f}"
+                 f", saturated {100 * s['torque_saturation_fraction']:.2f} % of plant steps"
                  f" (first at t = {s['torque_saturation_first_s']} s)"), flush=True)
 
 

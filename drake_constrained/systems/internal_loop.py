@@ -175,6 +175,44 @@ class VelocityServo(LeafSystem):
                           float(c[2]) if c[2] >= 0 else None)
 
 
+def servo_acceleration_bound(arm: Arm, q: np.ndarray, *, servo_gain: float,
+                             time_step: float, period: float,
+                             effort_limit_scale: float = 1.0) -> float:
+    """The per-joint bound a_max [rad/s^2] on the change of a command held over
+    ``period`` T [s] that keeps :class:`VelocityServo` within its effort limits at q.
+
+    Headroom: h_i = limit_i - |tau_g,i(q)| [N m] (gravity compensation comes first).
+    Accelerations |alpha_j| <= a ask at most a sum_j |M_ij(q)| of joint i, so
+    a <= h_i / sum_j |M_ij| for every i. A command that ramps by a T per period is
+    followed with a lag: the servo's velocity error shrinks by
+    rho = (1 - K_v dt)^(T/dt) over a period (plant step dt) and grows by a T at each
+    command step, so it peaks at a T / (1 - rho) and the servo then asks for the
+    acceleration K_v a T / (1 - rho) (1.54 a for K_v T = 1, dt = T/10). Hence
+
+        a_max = min_i h_i / sum_j |M_ij|  x  (1 - rho) / (K_v T).
+
+    Coriolis terms (small at 0.5 rad/s) are left out; so is the change of gravity
+    along the motion (q is theta(0): the bound holds where the run starts).
+    """
+    plant = arm.plant
+    context = plant.CreateDefaultContext()
+    plant.SetPositions(context, arm.full_positions(np.asarray(q, dtype=float)))
+    M = plant.CalcMassMatrix(context)[np.ix_(arm.v_indices, arm.v_indices)]
+    B = plant.MakeActuationMatrix()  # (nv, nu), one actuator per actuated joint
+    gravity = np.linalg.pinv(B) @ plant.CalcGravityGeneralizedForces(context)
+    actuators = [plant.get_joint_actuator(i) for i in plant.GetJointActuatorIndices()]
+    limits = float(effort_limit_scale) * np.array([a.effort_limit() for a in actuators])
+    # Arm joint i <- its actuator u (a joint without one, or without a limit, binds nothing).
+    bound = np.inf
+    for i, v in enumerate(arm.v_indices):
+        (on_joint,) = np.flatnonzero(B[v]) if np.any(B[v]) else (None,)
+        if on_joint is not None and np.isfinite(limits[on_joint]) and limits[on_joint] > 0:
+            headroom = max(limits[on_joint] - abs(gravity[on_joint]), 0.0)
+            bound = min(bound, headroom / np.abs(M[i]).sum())
+    rho = (1.0 - servo_gain * time_step) ** round(period / time_step)
+    return bound * (1.0 - rho) / (servo_gain * period)
+
+
 def add_dynamic_loop(builder: DiagramBuilder, spec: ArmSpec, q0: np.ndarray, *,
                      time_step: float, servo_gain: float,
                      effort_limit_scale: float = 1.0) -> InternalLoop:

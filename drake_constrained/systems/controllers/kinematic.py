@@ -124,7 +124,8 @@ class KinematicController(ControllerSystem):
     def __init__(self, problem: ControlProblem, period: float, *,
                  K_p=PAPER_KP, K_k: float = 0.0, K_r: float = 0.0,
                  kink_branch: int = 1, null_space: str = "gradient",
-                 velocity_bound: float = 0.5, name: str = "kinematic_controller"):
+                 velocity_bound: float = 0.5, acceleration_bound: float = np.inf,
+                 name: str = "kinematic_controller"):
         super().__init__(problem, period, name)
         K_p = check_gains(K_p)
         for field, value in (("K_k", K_k), ("K_r", K_r)):
@@ -139,25 +140,34 @@ class KinematicController(ControllerSystem):
         self.null_space = null_space
         #: |theta_dot_i| bound of the ``bounded`` law [rad/s], per joint.
         self._speed_limit = joint_speed_limit(problem.arm, velocity_bound)
+        if not (acceleration_bound > 0):  # also NaN
+            raise ValidationError("acceleration_bound", acceleration_bound,
+                                  "a bound > 0 [rad/s^2] (inf: none)")
+        #: Per-joint bound on the change of the ``bounded`` law's null-space motion
+        #: per step, divided by T [rad/s^2] (inf: none).
+        self.acceleration_bound = float(acceleration_bound)
         self._which = tuple(name for name, gain in (("w_k", self.K_k), ("w_r", self.K_r))
                             if gain)
 
     def compute(self, t, theta, p_d, p_d_dot, p_d_next, previous=None) -> StepResult:
-        return StepResult(self.command(theta, p_d, p_d_dot))
+        return StepResult(self.command(theta, p_d, p_d_dot, previous))
 
-    def command(self, theta: np.ndarray, p_d: np.ndarray, p_d_dot: np.ndarray) -> np.ndarray:
+    def command(self, theta: np.ndarray, p_d: np.ndarray, p_d_dot: np.ndarray,
+                previous: np.ndarray | None = None) -> np.ndarray:
         """theta_dot_d [rad/s] at theta [rad] for the desired p_d [m], p_d_dot [m/s] (W).
 
         The law ``null_space`` names: the paper's (``gradient``) or
-        :meth:`bounded_null_space_command` (``bounded``).
+        :meth:`bounded_null_space_command` (``bounded``, which alone reads
+        ``previous``, the command held over the last step [rad/s]).
         """
         if self.null_space == "bounded":
-            return self.bounded_null_space_command(theta, p_d, p_d_dot)
+            return self.bounded_null_space_command(theta, p_d, p_d_dot, previous)
         return kinematic_command(self.problem, theta, p_d, p_d_dot, self.K_p, self.K_k,
                                  self.K_r, self.kink_branch)
 
     def bounded_null_space_command(self, theta: np.ndarray, p_d: np.ndarray,
-                                   p_d_dot: np.ndarray) -> np.ndarray:
+                                   p_d_dot: np.ndarray,
+                                   previous: np.ndarray | None = None) -> np.ndarray:
         """The ``bounded`` law: theta_dot_d [rad/s] = a + sigma b + c.
 
         a = theta_c + S z_p is the paper's tracking and drift-correction command,
@@ -174,6 +184,14 @@ class KinematicController(ControllerSystem):
            theta + sigma_1 T b it is s_1 = b . grad V(probe); if s_1 < 0 the step
            overshoots and sigma is cut to the secant root of the slope,
            sigma_1 s_0 / (s_0 - s_1) (the maximiser of a quadratic V exactly).
+
+        With a finite ``acceleration_bound`` a_max and the ``previous`` command, the
+        null-space motion m = sigma b then moves from m_prev, the previous command
+        projected on the self-motion directions at theta (S P S^T previous), by at
+        most a_max T per joint: m = m_prev + beta (sigma b - m_prev), beta in [0, 1]
+        the largest that allows. Both ends lie in the self-motion directions, so m
+        does too (the task and the constraint are left alone as before); it keeps
+        a torque-limited servo from being asked for a step it cannot follow.
 
         c corrects the step at position level: at theta+ = theta + T (a + sigma b)
         it is the least-norm solution of [A 0; Jv_WE](theta+) c T = r, with r
@@ -201,10 +219,26 @@ class KinematicController(ControllerSystem):
                 slope_1 = float(b @ (self.K_k * ind.grad_w_k + self.K_r * ind.grad_w_r))
                 if slope_1 < 0.0:
                     sigma *= slope_0 / (slope_0 - slope_1)
-            command = a + sigma * b
+            motion = sigma * b
+            if previous is not None and np.isfinite(self.acceleration_bound):
+                motion = self._rate_limited(motion, previous, theta, S)
+            command = a + motion
         command = command + self._position_correction(theta, command)
         peak = np.max(np.abs(command) / self._speed_limit)
         return command / peak if peak > 1.0 else command
+
+    def _rate_limited(self, motion: np.ndarray, previous: np.ndarray, theta: np.ndarray,
+                      S: np.ndarray) -> np.ndarray:
+        """The null-space motion [rad/s] moved from the previous command's null-space
+        part by at most ``acceleration_bound`` T per joint, along the segment
+        between the two (see :meth:`bounded_null_space_command`)."""
+        J = constrained_jacobian(self.problem.kinematics.at(theta),
+                                 self.problem.constraint).J_rp
+        z = S.T @ previous
+        before = S @ (z - np.linalg.pinv(J) @ (J @ z))
+        change = motion - before
+        peak = np.max(np.abs(change)) / (self.acceleration_bound * self.period)
+        return before + change / peak if peak > 1.0 else motion
 
     def _position_correction(self, theta: np.ndarray, command: np.ndarray) -> np.ndarray:
         """c [rad/s] of :meth:`bounded_null_space_command` (one Gauss-Newton step)."""
@@ -234,7 +268,9 @@ class KinematicController(ControllerSystem):
         """Built from a scenario's :class:`~drake_constrained.scenario.ControllerSettings`."""
         return cls(problem, period, K_p=settings.K_p, K_k=settings.K_k, K_r=settings.K_r,
                    kink_branch=settings.kink_branch, null_space=settings.null_space,
-                   velocity_bound=settings.velocity_bound)
+                   velocity_bound=settings.velocity_bound,
+                   acceleration_bound=(np.inf if settings.acceleration_bound is None
+                                       else settings.acceleration_bound))
 
 
 def _share_within(a: np.ndarray, b: np.ndarray, lower: np.ndarray, upper: np.ndarray
