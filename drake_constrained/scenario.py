@@ -81,6 +81,9 @@ class ControllerSettings:
             through the servo
             (:func:`~.systems.internal_loop.servo_acceleration_bound`); a large value
             (1e9) sets none.
+        servo_feedforward: the ``bounded`` law feeds forward the dynamic loop's
+            servo velocity error (its lag and the Coriolis terms it leaves) in the
+            constraint and task directions (no effect with the ideal loop).
         alpha: weight of w_k against w_r in [0, 1] (sqp, qp).
         delta: half-width of the tracking tube per axis [m] (sqp, qp).
         velocity_bound: |theta_dot_i| bound [rad/s] (sqp, qp, diffik, kinematic
@@ -113,6 +116,7 @@ class ControllerSettings:
     delta: float = 0.001
     velocity_bound: float = 0.5
     acceleration_bound: float | None = None
+    servo_feedforward: bool = True
     solver: str = "snopt"
     qp_solver: str = "daqp"
     qp_tracking: str = "tube"

@@ -34,6 +34,7 @@ from drake_constrained.systems.controllers import (
     make_controller,
 )
 from drake_constrained.systems.controllers.base import StepStatus, speed_limit
+from drake_constrained.systems.controllers.kinematic import KinematicController
 from drake_constrained.systems.internal_loop import (
     Saturation,
     VelocityServo,
@@ -94,16 +95,20 @@ def build_diagram(scenario: Scenario, *, arm: Arm | None = None,
     source = builder.AddSystem(TrajectorySource(make_path(scenario, problem), T))
     loop_settings = scenario.internal_loop
     controller_settings = scenario.controller
-    if controller_settings.acceleration_bound is None and loop_settings.kind == "dynamic":
+    if loop_settings.kind == "dynamic":
         # What the servo's effort limits allow after gravity (the ideal loop: no bound).
-        controller_settings = replace(
-            controller_settings, acceleration_bound=servo_acceleration_bound(
-                arm, problem.q0, servo_gain=loop_settings.servo_gain,
-                time_step=loop_settings.time_step, period=T,
-                effort_limit_scale=loop_settings.effort_limit_scale))
+        if controller_settings.acceleration_bound is None:
+            controller_settings = replace(
+                controller_settings, acceleration_bound=servo_acceleration_bound(
+                    arm, problem.q0, servo_gain=loop_settings.servo_gain,
+                    time_step=loop_settings.time_step, period=T,
+                    effort_limit_scale=loop_settings.effort_limit_scale))
     controller = builder.AddSystem(
         make_controller(problem, T, controller_settings) if controller_factory is None
         else controller_factory(problem, T))
+    if (loop_settings.kind == "dynamic" and controller_settings.servo_feedforward
+            and isinstance(controller, KinematicController)):
+        controller.feed_forward_servo(loop_settings.servo_gain, loop_settings.time_step)
     if loop_settings.kind == "ideal":
         loop = add_ideal_loop(builder, arm.n, problem.q0)
     else:

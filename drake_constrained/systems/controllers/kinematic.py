@@ -146,8 +146,23 @@ class KinematicController(ControllerSystem):
         #: Per-joint bound on the change of the ``bounded`` law's null-space motion
         #: per step, divided by T [rad/s^2] (inf: none).
         self.acceleration_bound = float(acceleration_bound)
+        #: (K_v [1/s], dt [s]) of the velocity servo whose error the ``bounded`` law
+        #: feeds forward (:meth:`feed_forward_servo`), or ``None`` (no error: the
+        #: ideal loop).
+        self.servo: tuple[float, float] | None = None
+        self._plant_context = None  # scratch for the servo's bias terms
         self._which = tuple(name for name, gain in (("w_k", self.K_k), ("w_r", self.K_r))
                             if gain)
+
+    def feed_forward_servo(self, servo_gain: float, time_step: float) -> None:
+        """Let the ``bounded`` law feed forward the velocity error of the dynamic
+        loop's :class:`~drake_constrained.systems.internal_loop.VelocityServo` of gain
+        K_v = ``servo_gain`` [1/s] stepped every dt = ``time_step`` [s] (set before a
+        run: a setting, not state)."""
+        K_v, dt = float(servo_gain), float(time_step)
+        if not (np.isfinite(K_v) and K_v > 0 and 0 < dt < 1.0 / K_v):
+            raise ValidationError("servo", (K_v, dt), "K_v > 0 [1/s] and 0 < dt < 1/K_v [s]")
+        self.servo = (K_v, dt)
 
     def compute(self, t, theta, p_d, p_d_dot, p_d_next, previous=None) -> StepResult:
         return StepResult(self.command(theta, p_d, p_d_dot, previous))
@@ -223,8 +238,14 @@ class KinematicController(ControllerSystem):
             if previous is not None and np.isfinite(self.acceleration_bound):
                 motion = self._rate_limited(motion, previous, theta, S)
             command = a + motion
-        command = command + self._position_correction(theta, command)
-        peak = np.max(np.abs(command) / self._speed_limit)
+        # The servo's velocity error from the Coriolis terms it does not compensate
+        # (zero with the ideal loop): fed forward in the correction, and what the
+        # arm's speed will differ from the command by.
+        servo_error = (np.zeros_like(command) if self.servo is None
+                       else self._bias_acceleration(theta, command) / self.servo[0])
+        command = command + self._position_correction(theta, command, servo_error)
+        realised = command if self.servo is None else command - servo_error
+        peak = np.max(np.maximum(np.abs(command), np.abs(realised)) / self._speed_limit)
         return command / peak if peak > 1.0 else command
 
     def _rate_limited(self, motion: np.ndarray, previous: np.ndarray, theta: np.ndarray,
@@ -240,7 +261,8 @@ class KinematicController(ControllerSystem):
         peak = np.max(np.abs(change)) / (self.acceleration_bound * self.period)
         return before + change / peak if peak > 1.0 else motion
 
-    def _position_correction(self, theta: np.ndarray, command: np.ndarray) -> np.ndarray:
+    def _position_correction(self, theta: np.ndarray, command: np.ndarray,
+                             servo_error: np.ndarray) -> np.ndarray:
         """c [rad/s] of :meth:`bounded_null_space_command` (one Gauss-Newton step)."""
         constraint = self.problem.constraint
         kinematics = self.problem.kinematics
@@ -260,7 +282,37 @@ class KinematicController(ControllerSystem):
         if intended_f is not None:
             r[:A.shape[0]] = intended_f - constraint.residual(after)
         r[A.shape[0]:] = intended_p - after.p_WE
+        if self.servo is not None:
+            # The servo's velocity error, averaged over the step (docs/
+            # kinematic_stability.md): lag_rotation x the command's change along
+            # A and Jv_WE, -(dA/dt) theta_dot_d (A theta_dot_d stays put as the arm
+            # moves), and M^-1 C theta_dot / K_v, which it does not compensate.
+            # Ask for that much more, so the arm realises what the law intended.
+            K_v, dt = self.servo
+            lag_rotation = 1.0 / K_v - dt
+            bias = T * servo_error
+            if intended_f is not None:
+                r[:A.shape[0]] += (A @ bias[:k]
+                                   - lag_rotation * ((A_after - A) @ command[:k]))
+            r[A.shape[0]:] += (cfg.Jv_WE @ bias
+                               - lag_rotation * ((after.Jv_WE - cfg.Jv_WE) @ command))
         return np.linalg.lstsq(M, r / T, rcond=None)[0]
+
+    def _bias_acceleration(self, theta: np.ndarray, theta_dot: np.ndarray) -> np.ndarray:
+        """M^-1 C(theta, theta_dot) theta_dot [rad/s^2] of the arm joints: what the
+        Coriolis and centripetal terms, which the servo does not compensate, take
+        from the acceleration it asks for."""
+        arm = self.problem.arm
+        plant = arm.plant
+        if self._plant_context is None:
+            self._plant_context = plant.CreateDefaultContext()
+        context = self._plant_context
+        plant.SetPositions(context, arm.full_positions(theta))
+        v = np.zeros(plant.num_velocities())
+        v[arm.v_indices] = theta_dot
+        plant.SetVelocities(context, v)
+        return np.linalg.solve(plant.CalcMassMatrix(context),
+                               plant.CalcBiasTerm(context))[arm.v_indices]
 
     @classmethod
     def from_settings(cls, problem: ControlProblem, period: float, settings
