@@ -14,8 +14,9 @@ from drake_constrained.studies.stability import (
     null_space_gain_limit,
     servo_lag_map,
 )
-from drake_constrained.systems.controllers.base import ControlProblem
+from drake_constrained.systems.controllers.base import ControlProblem, StepResult
 from drake_constrained.systems.controllers.kinematic import TABLE2_GAINS, KinematicController
+from drake_constrained.systems.internal_loop import servo_acceleration_bound
 
 
 def run(arm, **overrides):
@@ -202,3 +203,55 @@ def test_bounded_step_stops_at_a_joint_limit(arm, q0, joint, side):
     outward = 1.0 if side == "upper" else -1.0
     assert outward * T * paper[joint] > 100 * room
     assert outward * T * bounded[joint] == pytest.approx(room, abs=1e-3 * room)
+
+
+def test_bounded_law_meets_the_requirements_in_the_dynamic_loop(arm):
+    """K_r = 1e5 behind the torque-limited servo: the bounded step used to jump to
+    the speed bound at once (s1 asked 1.35x its limit, the arm at 0.71 rad/s, the
+    plane left by 5.1e-6 m). Rate-limited to what the effort limits
+    leave after gravity, with the servo's velocity error fed forward, it meets every
+    requirement; without the feed-forward the plane alone is lost (servo lag and
+    Coriolis terms in the constraint direction)."""
+    dynamic = {"internal_loop.kind": "dynamic", "duration": 3.0}
+    gains = {"controller.K_r": 1e5, "controller.null_space": "bounded", **dynamic}
+    result = run(arm, **gains)
+    s = result.summary
+    assert s["torque_saturation_fraction"] == 0.0
+    assert max(s["torque_max_over_limit"]) < 1.0
+    bound = result.scenario.controller.velocity_bound
+    assert s["joint_speed_max"] <= bound * (1 + 1e-3)  # the arm's, not the command's
+    assert s["tracking_error_max_m"] < 1e-3
+    assert s["constraint_violation_max"] < 1e-6
+    assert s["W_r"] > run(arm, **dynamic).summary["W_r"]
+    without = run(arm, **gains, **{"controller.servo_feedforward": False}).summary
+    assert without["constraint_violation_max"] > 1e-6
+    assert without["torque_saturation_fraction"] == 0.0
+
+
+@pytest.mark.parametrize("scale, saturates", [(1.0, False), (1.3, True)])
+def test_servo_acceleration_bound_is_what_the_effort_limits_allow(arm, scale, saturates):
+    """A command ramped at a_max per joint, with the signs that load s1 against
+    gravity the most, asks s1 for about its limit through the dynamic loop's servo
+    (its lag, its 1 kHz steps): within it at a_max, beyond it at 1.3 a_max."""
+    scenario = load_scenario("case1", {"internal_loop.kind": "dynamic", "duration": 0.12})
+    loop = scenario.internal_loop
+    a_max = servo_acceleration_bound(arm, np.asarray(scenario.q0),
+                                     servo_gain=loop.servo_gain, time_step=loop.time_step,
+                                     period=scenario.period)
+    plant = arm.plant
+    context = plant.CreateDefaultContext()
+    plant.SetPositions(context, arm.full_positions(np.asarray(scenario.q0)))
+    M = plant.CalcMassMatrix(context)[np.ix_(arm.v_indices, arm.v_indices)]
+    gravity_s1 = plant.CalcGravityGeneralizedForces(context)[arm.v_indices][1]
+    # The servo asks M alpha - tau_g: alpha against gravity's sign loads s1 most.
+    direction = -np.sign(gravity_s1) * np.sign(M[1])
+
+    class Ramp(KinematicController):
+        def compute(self, t, theta, p_d, p_d_dot, p_d_next, previous=None):
+            return StepResult(previous + scale * a_max * self.period * direction)
+
+    result = simulate(scenario=scenario, arm=arm,
+                      controller_factory=lambda problem, T: Ramp(problem, T))
+    s1 = result.summary["torque_max_over_limit"][1]
+    assert (s1 > 1.0) == saturates
+    assert s1 > 0.9  # the bound is not loose either
