@@ -227,15 +227,25 @@ class KinematicController(ControllerSystem):
             slope_0 = float(mu @ z_n)  # = mu^T P mu = b . grad V(theta) >= 0
             lower, upper = step_box(problem.arm, theta, T, self._speed_limit)
             sigma = _share_within(a, b, lower, upper)
+            to_maximum = np.inf  # share of b that reaches the maximum along it
             if sigma > 0.0 and slope_0 > 0.0:
                 probe = kinematics.at(theta + sigma * T * b)
                 ind = evaluate_indices(probe, constraint, kink_branch=self.kink_branch,
                                        which=self._which)
                 slope_1 = float(b @ (self.K_k * ind.grad_w_k + self.K_r * ind.grad_w_r))
+                if slope_1 < slope_0:
+                    to_maximum = sigma * (slope_0 / (slope_0 - slope_1))
                 if slope_1 < 0.0:
-                    sigma *= slope_0 / (slope_0 - slope_1)
+                    sigma = to_maximum
+            rate_limited = previous is not None and np.isfinite(self.acceleration_bound)
+            if rate_limited and np.isfinite(to_maximum):
+                # Approach the maximum no faster than a_max can brake to rest at it:
+                # joint i, T to_maximum |b_i| away, at most sqrt(2 a_max that).
+                reach = np.max(np.abs(b))
+                sigma = min(sigma, np.sqrt(2.0 * self.acceleration_bound * T * to_maximum
+                                           / reach))
             motion = sigma * b
-            if previous is not None and np.isfinite(self.acceleration_bound):
+            if rate_limited:
                 motion = self._rate_limited(motion, previous, theta, S)
             command = a + motion
         # The servo's velocity error from the Coriolis terms it does not compensate
