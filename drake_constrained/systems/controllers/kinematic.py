@@ -17,7 +17,10 @@ constraint; here both gradients go through S (``docs/formulation.md``). For the
 and bounds its length: within the speed and joint limits, never past the maximum
 of K_k w_k + K_r w_r along it, with a position-level correction of the step
 (:meth:`KinematicController.bounded_null_space_command`,
-``docs/kinematic_stability.md``): stable at any gain.
+``docs/kinematic_stability.md``): stable at any gain. Behind a torque-limited
+velocity servo it also limits how fast the null-space motion changes
+(``acceleration_bound``, braking to rest at the maximum) and feeds the servo's
+velocity error forward (:meth:`KinematicController.feed_forward_servo`).
 
 Gains: K_p [1/s] (3 diagonal entries), K_k and K_r [rad/s per m^3/rad].
 """
@@ -206,13 +209,19 @@ class KinematicController(ControllerSystem):
         most a_max T per joint: m = m_prev + beta (sigma b - m_prev), beta in [0, 1]
         the largest that allows. Both ends lie in the self-motion directions, so m
         does too (the task and the constraint are left alone as before); it keeps
-        a torque-limited servo from being asked for a step it cannot follow.
+        a torque-limited servo from being asked for a step it cannot follow. So
+        that the ascent can brake to rest at the maximum, sigma is then also at most
+        sqrt(2 a_max T s* / max_i |b_i|), s* the secant's share of b to the maximum.
 
         c corrects the step at position level: at theta+ = theta + T (a + sigma b)
         it is the least-norm solution of [A 0; Jv_WE](theta+) c T = r, with r
         what the first-order law intended minus what theta+ gives, for f and for
         p_e. It removes the O(T^2 |theta_dot|^2) drift of fast self-motion off the
-        constraint and the path. docs/kinematic_stability.md derives the law.
+        constraint and the path. With :meth:`feed_forward_servo`, r also carries the
+        servo's velocity error e = (theta_ddot + M^-1 C theta_dot) / K_v along A and
+        Jv_WE (what the arm would otherwise miss), and the final speed scaling holds
+        the arm's predicted speed theta_dot_d - M^-1 C theta_dot_d / K_v within the
+        bound too. docs/kinematic_stability.md derives the law.
         """
         problem = self.problem
         constraint = problem.constraint
