@@ -79,8 +79,8 @@ class ControllerSettings:
             ``None`` (default): none with the ideal loop, and with the dynamic loop
             the acceleration the effort limits leave after gravity at theta(0),
             through the servo
-            (:func:`~.systems.internal_loop.servo_acceleration_bound`); a large value
-            (1e9) sets none.
+            (:func:`~.systems.internal_loop.servo_acceleration_bound`; none if
+            gravity alone takes a whole limit); a large value (1e9) sets none.
         servo_feedforward: the ``bounded`` law feeds forward the dynamic loop's
             servo velocity error (its lag and the Coriolis terms it leaves) in the
             constraint and task directions (no effect with the ideal loop).

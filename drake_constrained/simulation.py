@@ -95,14 +95,15 @@ def build_diagram(scenario: Scenario, *, arm: Arm | None = None,
     source = builder.AddSystem(TrajectorySource(make_path(scenario, problem), T))
     loop_settings = scenario.internal_loop
     controller_settings = scenario.controller
-    if loop_settings.kind == "dynamic":
-        # What the servo's effort limits allow after gravity (the ideal loop: no bound).
-        if controller_settings.acceleration_bound is None:
-            controller_settings = replace(
-                controller_settings, acceleration_bound=servo_acceleration_bound(
-                    arm, problem.q0, servo_gain=loop_settings.servo_gain,
-                    time_step=loop_settings.time_step, period=T,
-                    effort_limit_scale=loop_settings.effort_limit_scale))
+    if loop_settings.kind == "dynamic" and controller_settings.acceleration_bound is None:
+        # What the servo's effort limits allow after gravity (the ideal loop: no bound;
+        # none either where gravity alone takes a whole limit: nothing can help then).
+        bound = servo_acceleration_bound(
+            arm, problem.q0, servo_gain=loop_settings.servo_gain,
+            time_step=loop_settings.time_step, period=T,
+            effort_limit_scale=loop_settings.effort_limit_scale)
+        controller_settings = replace(controller_settings,
+                                      acceleration_bound=bound if bound > 0 else np.inf)
     controller = builder.AddSystem(
         make_controller(problem, T, controller_settings) if controller_factory is None
         else controller_factory(problem, T))

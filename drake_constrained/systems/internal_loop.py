@@ -192,7 +192,8 @@ def servo_acceleration_bound(arm: Arm, q: np.ndarray, *, servo_gain: float,
         a_max = min_i h_i / sum_j |M_ij|  x  (1 - rho) / (K_v T).
 
     Coriolis terms (small at 0.5 rad/s) are left out; so is the change of gravity
-    along the motion (q is theta(0): the bound holds where the run starts).
+    along the motion (q is theta(0): the bound holds where the run starts). 0 where
+    gravity alone takes a whole limit.
     """
     plant = arm.plant
     context = plant.CreateDefaultContext()
