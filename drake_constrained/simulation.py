@@ -215,8 +215,15 @@ def simulate(*, scenario: Scenario, arm: Arm | None = None,
     saturation = (servo.saturation(servo.GetMyContextFromRoot(context))
                   if servo is not None else None)
     wall = time.perf_counter() - start
-    return _collect(scenario, built.wiring.problem, logs, N, wall,
-                    solve_times(built.wiring.controller, N), saturation)
+    result = _collect(scenario, built.wiring.problem, logs, N, wall,
+                      solve_times(built.wiring.controller, N), saturation)
+    controller = built.wiring.controller
+    if isinstance(controller, KinematicController):
+        # The bound the law ran with: the scenario's, or the one derived from the
+        # servo's effort limits when the scenario leaves it unset (null) [rad/s^2].
+        bound = controller.acceleration_bound
+        result.summary["acceleration_bound_used"] = bound if np.isfinite(bound) else None
+    return result
 
 
 def solve_times(controller, steps: int) -> np.ndarray:

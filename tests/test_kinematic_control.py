@@ -255,3 +255,22 @@ def test_servo_acceleration_bound_is_what_the_effort_limits_allow(arm, scale, sa
     s1 = result.summary["torque_max_over_limit"][1]
     assert (s1 > 1.0) == saturates
     assert s1 > 0.9  # the bound is not loose either
+
+
+def test_summary_reports_the_acceleration_bound_the_law_ran_with():
+    """Unset in the scenario (null), derived from the effort limits in the dynamic
+    loop: the summary says which value was used; none in the ideal loop; a value set
+    in the scenario is reported as set."""
+    from drake_constrained.maths.robot import load_arm
+
+    base = {"controller.null_space": "bounded", "duration": 0.05}
+    dynamic = load_scenario("case1", {**base, "internal_loop.kind": "dynamic"})
+    loop = dynamic.internal_loop
+    expected = servo_acceleration_bound(
+        load_arm(dynamic.robot), np.asarray(dynamic.q0), servo_gain=loop.servo_gain,
+        time_step=loop.time_step, period=dynamic.period)
+    assert simulate(scenario=dynamic).summary["acceleration_bound_used"] == expected > 0
+    ideal = simulate(scenario=load_scenario("case1", base)).summary
+    assert ideal["acceleration_bound_used"] is None
+    chosen = load_scenario("case1", {**base, "controller.acceleration_bound": 0.7})
+    assert simulate(scenario=chosen).summary["acceleration_bound_used"] == 0.7
