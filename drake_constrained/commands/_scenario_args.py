@@ -35,6 +35,25 @@ def _number(text: str) -> float:
         raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
 
 
+def finite_number(what: str, *, minimum: float = 0.0, strict: bool = True):
+    """An argparse type: a finite number > ``minimum`` (>= with ``strict=False``);
+    anything else is refused naming ``what`` and the bound."""
+    relation = ">" if strict else ">="
+
+    def parse(text: str) -> float:
+        try:
+            value = float(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected {what}, got {text!r}") from None
+        above = value > minimum if strict else value >= minimum
+        if not above or value == float("inf"):
+            raise argparse.ArgumentTypeError(
+                f"expected a finite {what} {relation} {minimum:g}, got {text!r}")
+        return value
+
+    return parse
+
+
 def add_scenario_arguments(parser: argparse.ArgumentParser, *, controller: bool = True):
     parser.add_argument("--scenario", required=True, metavar="FILE",
                         help="scenario YAML (a bare name is looked up in sims/)")

@@ -27,6 +27,7 @@ from pathlib import Path
 
 from drake_constrained.commands._scenario_args import (
     add_scenario_arguments,
+    finite_number,
     scenario_from_args,
 )
 
@@ -48,16 +49,8 @@ def _alphas(text: str) -> int:
     return value
 
 
-def _seconds(text: str) -> float:
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a number of seconds, got {text!r}"
-                                         ) from None
-    if not value > 0 or value == float("inf"):
-        raise argparse.ArgumentTypeError(f"expected a finite number of seconds > 0, "
-                                         f"got {text}")
-    return value
+_seconds = finite_number("number of seconds")
+_positive = finite_number("number")
 
 
 def _methods(text: str) -> tuple[str, ...]:
@@ -98,16 +91,6 @@ def _alpha_list(text: str) -> tuple[float, ...]:
     if not values or not all(0.0 <= v <= 1.0 for v in values):
         raise argparse.ArgumentTypeError(f"expected alphas in [0, 1], got {text!r}")
     return values
-
-
-def _positive(text: str) -> float:
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
-    if not value > 0 or value == float("inf"):
-        raise argparse.ArgumentTypeError(f"expected a finite number > 0, got {text!r}")
-    return value
 
 
 def add_optimal_arguments(parser: argparse.ArgumentParser) -> None:

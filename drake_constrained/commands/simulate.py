@@ -2,13 +2,13 @@
 
 from __future__ import annotations
 
-import argparse
 import sys
 import time
 from pathlib import Path
 
 from drake_constrained.commands._scenario_args import (
     add_scenario_arguments,
+    finite_number,
     scenario_from_args,
 )
 
@@ -22,21 +22,12 @@ def add_arguments(parser):
     view.add_argument("--meshcat", action="store_true",
                       help="live Meshcat view on localhost (prints the URL); at the end "
                            "waits for Enter, or --meshcat-wait seconds")
-    view.add_argument("--meshcat-wait", type=_seconds, metavar="S",
+    view.add_argument("--meshcat-wait", type=finite_number("number of seconds", strict=False),
+                      metavar="S",
                       help="with --meshcat (implied): keep the server S seconds after "
                            "the run instead of waiting for Enter")
     view.add_argument("--html", metavar="FILE",
                       help="record the run and save a self-contained HTML replay")
-
-
-def _seconds(text: str) -> float:
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected seconds, got {text!r}") from None
-    if not value >= 0 or value == float("inf"):
-        raise argparse.ArgumentTypeError(f"expected finite seconds >= 0, got {text!r}")
-    return value
 
 
 def _wait_for_viewer(url: str, seconds: float | None) -> None:

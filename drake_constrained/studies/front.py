@@ -244,50 +244,45 @@ def pareto_summary(runs: Sequence[Run], records: dict[str, dict], settings: dict
             return [None] * len(points)
         return [bool(d) for d in dominated_by(points, sqp_points)]
 
-    def entry_dominance(point, dominated):
-        return dominated if np.isfinite(point[0]) else None
+    def dominance(ids: list[str]) -> list[bool | None]:
+        """Dominated by an SQP run, per run id; None where the run has no point."""
+        points = np.array([_point(records.get(i), exclude_degraded)
+                           for i in ids]).reshape(-1, 2)
+        return [dominated if np.isfinite(point[0]) else None
+                for point, dominated in zip(points, against_sqp(points), strict=True)]
 
     kinematic = []
     chosen = [r for r in runs if r.label["method"] == "kinematic"]
-    points = np.array([_point(records.get(r.id), exclude_degraded)
-                       for r in chosen]).reshape(-1, 2)
-    for run, point, dominated in zip(chosen, points, against_sqp(points), strict=True):
+    for run, dominated in zip(chosen, dominance([r.id for r in chosen]), strict=True):
         record = records.get(run.id)
         W_k, W_r = _values(record)
         kinematic.append({
             "experiment": run.label["experiment"], "K_k": run.label["K_k"],
             "K_r": run.label["K_r"], "W_k": W_k, "W_r": W_r,
-            "dominated": entry_dominance(point, dominated),
+            "dominated": dominated,
             "degraded": _degraded(record),
             "status": _status(record), "id": run.id,
         })
     qp = _alpha_entries(runs, records, "qp", exclude_degraded)
-    qp_points = np.array([_point(records.get(e["id"]), exclude_degraded)
-                          for e in qp]).reshape(-1, 2)
-    for entry, point, dominated in zip(qp, qp_points, against_sqp(qp_points),
-                                       strict=True):
-        entry["dominated_by_sqp"] = entry_dominance(point, dominated)
+    for entry, dominated in zip(qp, dominance([e["id"] for e in qp]), strict=True):
+        entry["dominated_by_sqp"] = dominated
     swept = {}
     for method in dict.fromkeys(r.label["method"] for r in runs):
         if is_plugin(method) and is_swept(method):
             entries = _alpha_entries(runs, records, method, exclude_degraded)
-            points = np.array([_point(records.get(e["id"]), exclude_degraded)
-                               for e in entries]).reshape(-1, 2)
-            for entry, point, dominated in zip(entries, points, against_sqp(points),
-                                               strict=True):
-                entry["dominated_by_sqp"] = entry_dominance(point, dominated)
+            for entry, dominated in zip(entries, dominance([e["id"] for e in entries]),
+                                        strict=True):
+                entry["dominated_by_sqp"] = dominated
             swept[method] = {"runs": entries, **_counts(entries, exclude_degraded)}
     baselines = []
     chosen = [r for r in runs if r.label["method"] in ("diffik", "diffik-constrained")
               or (is_plugin(r.label["method"]) and not is_swept(r.label["method"]))]
-    points = np.array([_point(records.get(r.id), exclude_degraded)
-                       for r in chosen]).reshape(-1, 2)
-    for run, point, dominated in zip(chosen, points, against_sqp(points), strict=True):
+    for run, dominated in zip(chosen, dominance([r.id for r in chosen]), strict=True):
         record = records.get(run.id)
         W_k, W_r = _values(record)
         baselines.append({
             "method": run.label["method"], "W_k": W_k, "W_r": W_r,
-            "dominated": entry_dominance(point, dominated),
+            "dominated": dominated,
             "degraded": _degraded(record),
             "status": _status(record), "id": run.id,
             "error": record.get("error") if record else None,

@@ -27,10 +27,13 @@ Gains: K_p [1/s] (3 diagonal entries), K_k and K_r [rad/s per m^3/rad].
 
 from __future__ import annotations
 
+from typing import NamedTuple
+
 import numpy as np
 
 from drake_constrained.errors import ValidationError
 from drake_constrained.maths.indices import constrained_jacobian, evaluate_indices
+from drake_constrained.maths.kinematics import Configuration
 from drake_constrained.systems.controllers.base import (
     ControllerSystem,
     ControlProblem,
@@ -58,14 +61,34 @@ def table2_gains(experiment: int) -> tuple[float, float]:
     return TABLE2_GAINS[experiment]
 
 
-def law_parts(problem: ControlProblem, theta: np.ndarray, p_d: np.ndarray,
-              p_d_dot: np.ndarray, K_p: np.ndarray, K_k: float = 0.0, K_r: float = 0.0,
-              kink_branch: int = 1):
-    """The pieces of eqs. 22-32 at theta: (theta_c, S, z_p, z_n, mu).
+class LawParts(NamedTuple):
+    """The pieces of eqs. 22-32 at one theta.
 
     theta_c + S z_p is the tracking and drift-correction command [rad/s], S z_n the
-    null-space motion at the full gains (z_n and mu ``None`` when K_k = K_r = 0).
+    null-space motion at the full gains (z_n and mu ``None`` when K_k = K_r = 0);
+    J = J_rp and its pseudo-inverse, from which the null-space projector
+    I - J^+ J is applied; cfg the configuration they were evaluated at.
     """
+
+    cfg: Configuration
+    theta_c: np.ndarray
+    S: np.ndarray
+    z_p: np.ndarray
+    z_n: np.ndarray | None
+    mu: np.ndarray | None
+    J: np.ndarray
+    J_pinv: np.ndarray
+
+    def null_space_part(self, z: np.ndarray) -> np.ndarray:
+        """(I - J^+ J) z: the part of z in reduced coordinates that moves neither
+        the task nor the constraint."""
+        return z - self.J_pinv @ (self.J @ z)
+
+
+def law_parts(problem: ControlProblem, theta: np.ndarray, p_d: np.ndarray,
+              p_d_dot: np.ndarray, K_p: np.ndarray, K_k: float = 0.0, K_r: float = 0.0,
+              kink_branch: int = 1) -> LawParts:
+    """The pieces of eqs. 22-32 at theta [rad] (:class:`LawParts`)."""
     constraint = problem.constraint
     cfg = problem.kinematics.at(theta)
     cj = constrained_jacobian(cfg, constraint)
@@ -85,7 +108,7 @@ def law_parts(problem: ControlProblem, theta: np.ndarray, p_d: np.ndarray,
                                which=which)
         mu = cj.S.T @ (K_k * ind.grad_w_k + K_r * ind.grad_w_r)
         z_n = mu - J_pinv @ (J @ mu)
-    return theta_c, cj.S, z_p, z_n, mu
+    return LawParts(cfg, theta_c, cj.S, z_p, z_n, mu, J, J_pinv)
 
 
 def kinematic_command(problem: ControlProblem, theta: np.ndarray, p_d: np.ndarray,
@@ -93,9 +116,9 @@ def kinematic_command(problem: ControlProblem, theta: np.ndarray, p_d: np.ndarra
                       K_r: float = 0.0, kink_branch: int = 1) -> np.ndarray:
     """theta_dot_d [rad/s] of eqs. 22-32 (module docstring) at theta [rad] for the
     desired p_d [m], p_d_dot [m/s] (W), gains K_p [1/s], K_k, K_r."""
-    theta_c, S, z_p, z_n, _ = law_parts(problem, theta, p_d, p_d_dot, K_p, K_k, K_r,
-                                        kink_branch)
-    return theta_c + S @ (z_p + z_n if z_n is not None else z_p)
+    parts = law_parts(problem, theta, p_d, p_d_dot, K_p, K_k, K_r, kink_branch)
+    z = parts.z_p + parts.z_n if parts.z_n is not None else parts.z_p
+    return parts.theta_c + parts.S @ z
 
 
 def fallback_command(problem: ControlProblem, K_p: np.ndarray, theta: np.ndarray,
@@ -227,9 +250,10 @@ class KinematicController(ControllerSystem):
         constraint = problem.constraint
         kinematics = problem.kinematics
         T = self.period
-        theta_c, S, z_p, z_n, mu = law_parts(problem, theta, p_d, p_d_dot, self.K_p,
-                                             self.K_k, self.K_r, self.kink_branch)
-        a = theta_c + S @ z_p
+        parts = law_parts(problem, theta, p_d, p_d_dot, self.K_p, self.K_k, self.K_r,
+                          self.kink_branch)
+        S, z_n, mu = parts.S, parts.z_n, parts.mu
+        a = parts.theta_c + S @ parts.z_p
         command = a
         if z_n is not None:
             b = S @ z_n
@@ -255,38 +279,36 @@ class KinematicController(ControllerSystem):
                                            / reach))
             motion = sigma * b
             if rate_limited:
-                motion = self._rate_limited(motion, previous, theta, S)
+                motion = self._rate_limited(motion, previous, parts)
             command = a + motion
         # The servo's velocity error from the Coriolis terms it does not compensate
         # (zero with the ideal loop): fed forward in the correction, and what the
         # arm's speed will differ from the command by.
         servo_error = (np.zeros_like(command) if self.servo is None
                        else self._bias_acceleration(theta, command) / self.servo[0])
-        command = command + self._position_correction(theta, command, servo_error)
+        command = command + self._position_correction(parts.cfg, command, servo_error)
         realised = command if self.servo is None else command - servo_error
         peak = np.max(np.maximum(np.abs(command), np.abs(realised)) / self._speed_limit)
         return command / peak if peak > 1.0 else command
 
-    def _rate_limited(self, motion: np.ndarray, previous: np.ndarray, theta: np.ndarray,
-                      S: np.ndarray) -> np.ndarray:
+    def _rate_limited(self, motion: np.ndarray, previous: np.ndarray, parts: LawParts
+                      ) -> np.ndarray:
         """The null-space motion [rad/s] moved from the previous command's null-space
         part by at most ``acceleration_bound`` T per joint, along the segment
         between the two (see :meth:`bounded_null_space_command`)."""
-        J = constrained_jacobian(self.problem.kinematics.at(theta),
-                                 self.problem.constraint).J_rp
-        z = S.T @ previous
-        before = S @ (z - np.linalg.pinv(J) @ (J @ z))
+        before = parts.S @ parts.null_space_part(parts.S.T @ previous)
         change = motion - before
         peak = np.max(np.abs(change)) / (self.acceleration_bound * self.period)
         return before + change / peak if peak > 1.0 else motion
 
-    def _position_correction(self, theta: np.ndarray, command: np.ndarray,
+    def _position_correction(self, cfg: Configuration, command: np.ndarray,
                              servo_error: np.ndarray) -> np.ndarray:
-        """c [rad/s] of :meth:`bounded_null_space_command` (one Gauss-Newton step)."""
+        """c [rad/s] of :meth:`bounded_null_space_command` (one Gauss-Newton step)
+        from the configuration ``cfg`` at theta."""
         constraint = self.problem.constraint
         kinematics = self.problem.kinematics
         T = self.period
-        cfg = kinematics.at(theta)
+        theta = cfg.q
         k = cfg.k
         A = constraint.jacobian(cfg)
         intended_p = cfg.p_WE + T * (cfg.Jv_WE @ command)
