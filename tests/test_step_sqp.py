@@ -112,6 +112,37 @@ def test_sqp_on_a_problem_with_a_closed_form_answer():
     np.testing.assert_allclose(result.x, [1.0, 0.0], atol=1e-7)
 
 
+def test_a_reused_workspace_carries_nothing_between_solves():
+    """Two different programs solved alternately in one workspace give, bit for
+    bit, what each gives in a fresh one (the workspace is scratch, not state)."""
+    def circle(x, grad, rows, jacobian):
+        grad[:] = (-1.0, 0.0)
+        rows[0] = x @ x
+        jacobian[0] = 2.0 * x
+        return -x[0]
+
+    def parabola(x, grad, rows, jacobian):
+        grad[:] = (0.0, -1.0)
+        rows[0] = x[1] - x[0] ** 2
+        jacobian[0] = (-2.0 * x[0], 1.0)
+        return -x[1]
+
+    box = -2 * np.ones(2), 2 * np.ones(2)
+    problems = [(circle, np.array([0.1, 0.9]), np.ones(1), np.ones(1)),
+                (parabola, np.array([1.5, -1.0]), -np.ones(1), np.zeros(1))]
+    fresh = [step_sqp.solve(f, x0, *box, lo, hi, 1e-4) for f, x0, lo, hi in problems]
+    workspace = step_sqp.SqpWorkspace(2, 1)
+    for _ in range(2):
+        for (f, x0, lo, hi), expected in zip(problems, fresh, strict=True):
+            got = step_sqp.solve(f, x0, *box, lo, hi, 1e-4, workspace=workspace)
+            assert got.status is step_sqp.SqpStatus.CONVERGED
+            assert got.x.tobytes() == expected.x.tobytes()
+            assert got.curvature.tobytes() == expected.curvature.tobytes()
+            assert got.iterations == expected.iterations
+    # The results are copies, not views of the workspace.
+    assert not np.shares_memory(got.x, workspace.points)
+
+
 def test_a_1khz_run_reports_its_deadline_misses():
     scenario = load_scenario("case1").with_overrides(
         {"duration": 0.05, "period": 0.001, "controller.kind": "sqp",

@@ -99,42 +99,65 @@ _INEQUALITY, _EQUALITY = 0, 5
 _ACTIVE_UPPER, _ACTIVE_LOWER = 1, 3
 
 
+class SqpWorkspace:
+    """The scratch arrays of :func:`solve` for programs of ``n`` variables and
+    ``rows`` rows, made once and reused (e.g. one per controller): each call
+    writes every entry before it reads it, so nothing carries from one call to
+    the next. Allocating them per call cost more than a QP solve."""
+
+    def __init__(self, n: int, rows: int):
+        self.n, self.rows = n, rows
+        self.points = np.empty((2, n))  # x and the trial point
+        self.gradients = np.empty((2, n))  # grad phi at each
+        self.full_gradients = np.empty((2, n))  # grad (phi + rho |x|^2) at each
+        self.values = np.empty((2, rows))  # the rows c(x)
+        self.jacobians = np.empty((2, rows, n))
+        self.senses = np.empty((2, n + rows), dtype=np.int32)  # daqp's, per QP
+        self.B, self.H = np.empty((n, n)), np.empty((n, n))
+        self.equality = np.empty(rows, dtype=np.bool_)
+        self.upper_bounds, self.lower_bounds = np.empty(n + rows), np.empty(n + rows)
+        self.no_curvature = np.zeros((n, n))
+        self.primal_start = np.zeros(n)
+
+
 def solve(evaluate, x0: np.ndarray, lower: np.ndarray, upper: np.ndarray,
           row_lower: np.ndarray, row_upper: np.ndarray, regularization: float,
           curvature: np.ndarray | None = None,
-          options: SqpOptions = DEFAULT_OPTIONS) -> SqpResult:
+          options: SqpOptions = DEFAULT_OPTIONS,
+          workspace: SqpWorkspace | None = None) -> SqpResult:
     """A local minimiser of the program in the module docstring, from ``x0``.
 
     ``row_lower == row_upper`` marks an equality row; ``regularization`` is rho.
     ``curvature`` is the BFGS matrix B to start from (n, n; positive
     semidefinite; ``None``: zeros), e.g. the previous step's result's: the
     problem moves by O(T) between steps, and a B learned there saves iterations
-    (from zeros a step takes ~3x as many on case I).
+    (from zeros a step takes ~3x as many on case I). ``workspace`` (made here if
+    ``None``) holds the scratch arrays; the result's arrays are copies.
     """
     n, rows = x0.size, row_lower.size
+    w = workspace if workspace is not None else SqpWorkspace(n, rows)
     rho = float(regularization)
-    equality = row_lower == row_upper
-    x = np.minimum(np.maximum(x0, lower), upper)
-    grad, c, J = np.empty(n), np.empty(rows), np.empty((rows, n))
+    regularizer = max(2.0 * rho, 1e-8)  # on H's diagonal: daqp needs H > 0
+    x, x_trial = w.points
+    grad, trial_grad = w.gradients
+    gradient, gradient_trial = w.full_gradients
+    c, trial_c = w.values
+    J, trial_J = w.jacobians
+    sense, new_sense = w.senses
+    B, H, equality = w.B, w.H, w.equality
+    _begin(x0, lower, upper, row_lower, row_upper,
+           w.no_curvature if curvature is None else curvature, regularizer,
+           x, B, H, sense, equality)
     phi = evaluate(x, grad, c, J)
     evaluations = 1
-    value = phi + rho * (x @ x)
-    gradient = grad + 2.0 * rho * x
-    B = np.zeros((n, n)) if curvature is None else np.array(curvature, dtype=float)
+    value = _objective_terms(phi, grad, x, rho, gradient)
     mu = 0.0
-    regularizer = max(2.0 * rho, 1e-8) * np.eye(n)
-    H = B + regularizer
-    sense = np.where(equality, _EQUALITY, _INEQUALITY).astype(np.int32)
-    sense = np.concatenate([np.zeros(n, dtype=np.int32), sense])
     # The first QP's active set: the constraints active at x0 (daqp reads them off
     # primal_start = 0, i.e. d = 0); later QPs start from the one before.
-    primal_start = np.zeros(n)
+    primal_start = w.primal_start
     previous_active = False  # no QP before the first
-    upper_bounds = np.empty(n + rows)
-    lower_bounds = np.empty(n + rows)
+    upper_bounds, lower_bounds = w.upper_bounds, w.lower_bounds
     qp_code = 0
-    trial_grad, trial_c, trial_J = np.empty(n), np.empty(rows), np.empty((rows, n))
-    x_trial, gradient_trial = np.empty(n), np.empty(n)
     # The loop's small vector algebra is compiled (numba helpers below): as numpy
     # calls of ~1 us each it cost more than the evaluations and the QPs together.
     for iteration in range(1, options.max_iterations + 1):
@@ -145,35 +168,34 @@ def solve(evaluate, x0: np.ndarray, lower: np.ndarray, upper: np.ndarray,
         if qp_code <= 0 and B.any():
             # A BFGS matrix gone ill-conditioned (rounding in the rank-two update)
             # makes H numerically indefinite: start B afresh and solve again.
-            B = np.zeros((n, n))
-            H = B + regularizer
+            B[:] = 0.0
+            H[:] = regularizer * np.eye(n)
             d, _, qp_code, info = daqp.solve(
                 H, gradient, J, upper_bounds, lower_bounds,
                 np.where(sense == _EQUALITY, _EQUALITY, _INEQUALITY).astype(np.int32),
                 primal_tol=options.qp_primal_tolerance)
         primal_start = None
         if qp_code <= 0:
-            return SqpResult(x, SqpStatus.QP_FAILED, iteration, evaluations, qp_code, B)
+            return _result(x, SqpStatus.QP_FAILED, iteration, evaluations, qp_code, B)
         lam = info["lam"]
-        new_sense = np.empty(n + rows, dtype=np.int32)
-        step, predicted, violation, lam_max, same_active = _after_qp(
+        step, predicted, linear, violation, lam_max, same_active = _after_qp(
             d, lam, gradient, H, c, row_lower, row_upper, equality, sense,
             previous_active, new_sense)
-        sense = new_sense
+        sense, new_sense = new_sense, sense
         previous_active = True
         if step <= options.step_tolerance and same_active:
             _clipped_step(x, d, 1.0, lower, upper, x_trial)
-            return SqpResult(x_trial.copy(), SqpStatus.CONVERGED, iteration, evaluations,
-                             qp_code, B)
+            return _result(x_trial, SqpStatus.CONVERGED, iteration, evaluations,
+                           qp_code, B)
         # The QP model's decrease (``predicted``): on a flat face of the objective
         # (theta7, or alpha = 1 away from theta3) d can be long while gaining nothing.
         if (predicted <= options.optimality_tolerance * (1.0 + abs(value))
                 and violation <= options.feasibility_tolerance):
-            return SqpResult(x, SqpStatus.CONVERGED, iteration, evaluations, qp_code, B)
+            return _result(x, SqpStatus.CONVERGED, iteration, evaluations, qp_code, B)
         mu = max(mu, 1.5 * lam_max)
         merit = value + mu * violation
         # Directional derivative of the merit along d (d meets the linearised rows).
-        slope = float(gradient @ d) - mu * violation
+        slope = linear - mu * violation
         alpha = 1.0
         for _ in range(options.max_backtracks):
             _clipped_step(x, d, alpha, lower, upper, x_trial)
@@ -186,8 +208,8 @@ def solve(evaluate, x0: np.ndarray, lower: np.ndarray, upper: np.ndarray,
                 break
             alpha *= 0.5
         else:
-            return SqpResult(x, SqpStatus.LINE_SEARCH_FAILED, iteration, evaluations,
-                             qp_code, B)
+            return _result(x, SqpStatus.LINE_SEARCH_FAILED, iteration, evaluations,
+                           qp_code, B)
         # BFGS on the Lagrangian's Hessian less the regulariser (this QP's
         # multipliers): y is the change of grad phi + J^T lam.
         _bfgs_step(B, x, x_trial, grad, trial_grad, J, trial_J, lam[n:], rho,
@@ -198,8 +220,40 @@ def solve(evaluate, x0: np.ndarray, lower: np.ndarray, upper: np.ndarray,
         grad, trial_grad = trial_grad, grad
         c, trial_c = trial_c, c
         J, trial_J = trial_J, J
-    return SqpResult(x, SqpStatus.ITERATION_LIMIT, options.max_iterations, evaluations,
-                     qp_code, B)
+    return _result(x, SqpStatus.ITERATION_LIMIT, options.max_iterations, evaluations,
+                   qp_code, B)
+
+
+def _result(x, status, iterations, evaluations, qp_code, B) -> SqpResult:
+    # Copies: x and B live in the workspace the next call overwrites.
+    return SqpResult(x.copy(), status, iterations, evaluations, qp_code, B.copy())
+
+
+@njit(cache=True)
+def _begin(x0, lower, upper, row_lower, row_upper, curvature, regularizer, x, B, H,
+           sense, equality):
+    """x = x0 clipped to the box, B = curvature, H = B + regularizer I, and daqp's
+    senses (the box, then the rows: equality where row_lower == row_upper)."""
+    n = x.size
+    for i in range(n):
+        x[i] = min(max(x0[i], lower[i]), upper[i])
+        sense[i] = _INEQUALITY
+        for j in range(n):
+            B[i, j] = curvature[i, j]
+            H[i, j] = B[i, j] + (regularizer if i == j else 0.0)
+    for r in range(row_lower.size):
+        equality[r] = row_lower[r] == row_upper[r]
+        sense[n + r] = _EQUALITY if equality[r] else _INEQUALITY
+
+
+@njit(cache=True)
+def _objective_terms(phi, grad, x, rho, gradient):
+    """phi + rho |x|^2, and its gradient grad + 2 rho x into ``gradient``."""
+    value = phi
+    for i in range(x.size):
+        value += rho * x[i] * x[i]
+        gradient[i] = grad[i] + 2.0 * rho * x[i]
+    return value
 
 
 @njit(cache=True)
@@ -217,8 +271,9 @@ def _qp_bounds(x, lower, upper, c, row_lower, row_upper, ub, lb):
 @njit(cache=True)
 def _after_qp(d, lam, gradient, H, c, row_lower, row_upper, equality, sense,
               has_previous, new_sense):
-    """(|d|_inf, the QP model's decrease, the rows' l1 violation, max |row lam|,
-    whether the active set is unchanged), and the new active set into new_sense
+    """(|d|_inf, the QP model's decrease, grad . d, the rows' l1 violation,
+    max |row lam|, whether the active set is unchanged), and the new active set into
+    new_sense
     (daqp's sign convention: lam > 0 at an upper bound, < 0 at a lower one)."""
     n = d.size
     same = has_previous
@@ -243,7 +298,7 @@ def _after_qp(d, lam, gradient, H, c, row_lower, row_upper, equality, sense,
     for r in range(c.size):
         violation += max(c[r] - row_upper[r], 0.0) + max(row_lower[r] - c[r], 0.0)
         lam_max = max(lam_max, abs(lam[n + r]))
-    return step, -(linear + 0.5 * quadratic), violation, lam_max, same
+    return step, -(linear + 0.5 * quadratic), linear, violation, lam_max, same
 
 
 @njit(cache=True)
@@ -268,7 +323,7 @@ def _merit(phi, x, rho, mu, c, row_lower, row_upper):
 def _bfgs_step(B, x, x_trial, grad, trial_grad, J, trial_J, lam_rows, rho,
                regularizer, H, gradient_trial):
     """B (in place) by :func:`_bfgs` along s = x_trial - x, y = d(grad phi + J^T
-    lam); H = B + regularizer and the trial point's full gradient (into H,
+    lam); H = B + regularizer I and the trial point's full gradient (into H,
     gradient_trial)."""
     n = x.size
     s = x_trial - x
@@ -280,7 +335,7 @@ def _bfgs_step(B, x, x_trial, grad, trial_grad, J, trial_J, lam_rows, rho,
     for i in range(n):
         gradient_trial[i] = trial_grad[i] + 2.0 * rho * x_trial[i]
         for j in range(n):
-            H[i, j] = B[i, j] + regularizer[i, j]
+            H[i, j] = B[i, j] + (regularizer if i == j else 0.0)
 
 
 @njit(cache=True)

@@ -263,6 +263,7 @@ class SqpController(ControllerSystem):
             self._fast = WorldStepProgram(
                 chain_data(arm), constraint.D_W, constraint.p_WC0, period,
                 self._weight_k, self._weight_r, self.kink_branch)
+            self._workspace = step_sqp.SqpWorkspace(n, 3 + m)
             # The SQP's BFGS matrix carries from step to step, so it is state.
             self._curvature_state = self.DeclareDiscreteState(n * n)
             self._curvature = None  # B for the compute() in progress (from the Context)
@@ -393,11 +394,10 @@ class SqpController(ControllerSystem):
         self._lower_rows[:3] = p_d_next - self.delta
         self._upper_rows[:3] = p_d_next + self.delta
         lower, upper = self.step_bounds(theta)
-        guess = np.clip(np.zeros(theta.size) if previous is None else previous,
-                        lower, upper)
+        start = np.zeros(theta.size) if previous is None else previous
         if self._fast is not None:
-            return self._compute_fast(theta, p_d, p_d_dot, guess, lower, upper)
-        result = self._solve_program(guess, lower, upper)
+            return self._compute_fast(theta, p_d, p_d_dot, start, lower, upper)
+        result = self._solve_program(np.clip(start, lower, upper), lower, upper)
         if result.status is StepStatus.FALLBACK:
             command = fallback_command(self.problem, self.K_p, theta, p_d, p_d_dot,
                                        self.speed_limit, lower, upper)
@@ -438,15 +438,16 @@ class SqpController(ControllerSystem):
             self._curvature.reshape(-1))
         self._curvature = None
 
-    def _compute_fast(self, theta, p_d, p_d_dot, guess, lower, upper) -> StepResult:
-        """The step by :func:`~drake_constrained.maths.step_sqp.solve`; its code is
-        the :class:`~drake_constrained.maths.step_sqp.SqpStatus`. The BFGS matrix
+    def _compute_fast(self, theta, p_d, p_d_dot, start, lower, upper) -> StepResult:
+        """The step by :func:`~drake_constrained.maths.step_sqp.solve` from
+        ``start`` (which it clips to the box, as the guess SNOPT gets is); its code
+        is the :class:`~drake_constrained.maths.step_sqp.SqpStatus`. The BFGS matrix
         comes from and goes back to the Context (:meth:`_update`); a call outside
         a simulation starts from zeros."""
         self._fast.theta = theta
-        result = step_sqp.solve(self._fast, guess, lower, upper, self._lower_rows,
+        result = step_sqp.solve(self._fast, start, lower, upper, self._lower_rows,
                                 self._upper_rows, self.regularization,
-                                curvature=self._curvature)
+                                curvature=self._curvature, workspace=self._workspace)
         if self._curvature is not None:
             self._curvature[:] = result.curvature
         if result.status is SqpStatus.CONVERGED and np.all(np.isfinite(result.x)):
@@ -454,6 +455,7 @@ class SqpController(ControllerSystem):
         # A step our SQP does not converge on (rare: one in 88,000 of reproduce
         # --quick's) is solved by SNOPT from the same guess, like the QP's OSQP ->
         # Clarabel retry; the code stays ours, saying why.
+        guess = np.clip(start, lower, upper)
         retry = self._solve_program(guess, lower, upper)
         if retry.status is not StepStatus.FALLBACK:
             return StepResult(retry.theta_dot, StepStatus.RETRIED, int(result.status))
