@@ -122,13 +122,53 @@ def percentiles_ms(seconds: np.ndarray) -> dict:
             "max_ms": float(np.max(ms))}
 
 
-def run_closed_loop(scenario, arm) -> dict:
-    """simulate() as drake_constrained.simulation does it, with AdvanceTo timed alone."""
+class _CallbackClock:
+    """Counts the SQP controller's two Python callables (cost, constraint rows) and
+    their thread CPU time while installed: what is left of a SNOPT step is SNOPT,
+    Drake's SnoptSolver and the pybind marshalling of the AutoDiff arguments."""
+
+    def __init__(self):
+        self.calls, self.seconds = 0, 0.0
+
+    def __enter__(self):
+        from drake_constrained.systems.controllers.sqp import SqpController
+
+        self._saved = {name: getattr(SqpController, name)
+                       for name in ("_objective", "_constraint_rows")}
+        for name, function in self._saved.items():
+            setattr(SqpController, name, self._timed(function))
+        return self
+
+    def __exit__(self, *exc):
+        from drake_constrained.systems.controllers.sqp import SqpController
+
+        for name, function in self._saved.items():
+            setattr(SqpController, name, function)
+
+    def _timed(self, function):
+        def timed(controller, x):
+            start = time.thread_time()
+            try:
+                return function(controller, x)
+            finally:
+                self.calls += 1
+                self.seconds += time.thread_time() - start
+        return timed
+
+
+def run_closed_loop(scenario, arm, callbacks: _CallbackClock | None = None) -> dict:
+    """simulate() as drake_constrained.simulation does it, with AdvanceTo timed alone.
+    ``callbacks``: count the SQP's Python callables (installed while building, as the
+    program binds them then)."""
     from pydrake.systems.analysis import ResetIntegratorFromFlags, Simulator
 
     from drake_constrained.simulation import build_diagram, solve_times
 
-    built = build_diagram(scenario, arm=arm)
+    if callbacks is not None:
+        with callbacks:
+            built = build_diagram(scenario, arm=arm)
+    else:
+        built = build_diagram(scenario, arm=arm)
     # Thread CPU time of every compute() as well: on a shared machine the wall time
     # also counts the time the process waited for a core.
     controller, cpu = built.wiring.controller, []
@@ -291,6 +331,13 @@ def print_targets(report: dict, bare: dict | None) -> None:
               f"p99 {figures['p99_ms'] / bare['median_ms']:6.2f}x  (CPU time: "
               f"{cpu['median_ms'] / bare_cpu['median_ms']:.2f}x / "
               f"{cpu['p99_ms'] / bare_cpu['median_ms']:.2f}x)  [target {target}]")
+    snopt = report["controllers"].get("sqp-snopt", {}).get("callbacks")
+    if snopt is not None and bare is not None:
+        rest = snopt["rest_cpu_ms_per_step"]
+        print(f"  sqp-snopt per step (CPU): our callables {snopt['calls_per_step']:.1f} "
+              f"calls, {snopt['callback_cpu_ms_per_step']:.3f} ms; the rest (SNOPT, "
+              f"Drake, pybind, the step's shell) {rest:.3f} ms = "
+              f"{rest / bare['cpu']['median_ms']:.2f}x the bare call on its own")
     khz = report.get("sqp_daqp_1khz")
     if khz is not None:
         print(f"  case I at T = 1 ms, sqp-daqp: {100 * khz['deadline_miss_fraction']:.2f} % "
@@ -333,12 +380,20 @@ def main(argv=None) -> int:
     bare = None
     for kind in args.controllers.split(","):
         scenario = base.with_overrides(CONTROLLERS[kind])
-        run = run_closed_loop(scenario, arm)
+        clock = _CallbackClock() if kind == "sqp-snopt" else None
+        run = run_closed_loop(scenario, arm, clock)
         results[kind] = {**percentiles_ms(run["step_s"]), "steps": run["steps"],
                          "cpu": percentiles_ms(run["step_cpu_s"]),
                          "fallback_steps": run["fallback_steps"],
                          "advance_wall_s": run["advance_wall_s"],
                          "overhead_per_step_ms": 1e3 * run["overhead_per_step_s"]}
+        if clock is not None:
+            steps = run["steps"]
+            results[kind]["callbacks"] = {
+                "calls_per_step": clock.calls / steps,
+                "callback_cpu_ms_per_step": 1e3 * clock.seconds / steps,
+                "rest_cpu_ms_per_step": 1e3 * (float(np.sum(run["step_cpu_s"]))
+                                               - clock.seconds) / steps}
         commands[kind] = run["command"]
         if kind == "diffik":
             wall, cpu = bare_diffik(scenario, arm, run["theta"], run["t"])
