@@ -121,10 +121,9 @@ def build_diagram(scenario: Scenario, *, arm: Arm | None = None,
         builder.Connect(source.GetOutputPort(name), controller.GetInputPort(name))
     builder.Connect(loop.theta, controller.GetInputPort("theta"))
     builder.Connect(controller.GetOutputPort("theta_dot_d"), loop.theta_dot_d)
-    # The monitor shares the controller's kinematics: it evaluates theta(t_n) when
-    # the loggers publish at the end of a step, and the controllers that read the
-    # kinematics at theta itself (all but the SQP) then get that configuration from
-    # the cache at the update that starts the next step.
+    # The monitor shares the controller's kinematics for the kinds it evaluates with
+    # Drake's (body, rcm: the controllers that read the kinematics at theta itself
+    # then get theta(t_n) from the cache); plane and point it evaluates compiled.
     monitor = builder.AddSystem(Monitor(problem))
     builder.Connect(loop.theta, monitor.theta_input)
     loggers = {

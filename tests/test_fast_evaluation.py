@@ -108,3 +108,33 @@ def test_compiled_chain_equals_drakes_kinematics(arm, kin, q0):
         for got, want in ((Z, cfg.axes_W), (p_WE, cfg.p_WE), (Jv_WE, cfg.Jv_WE),
                           (J_kp, cfg.J_kp), (p_WC, cfg.p_WC), (Jv_WC, cfg.Jv_WC[:, :k])):
             np.testing.assert_allclose(got, want, rtol=0, atol=1e-13)
+
+
+@pytest.mark.parametrize("kind", ["plane", "point", "body"])
+def test_the_monitor_logs_drakes_kinematics_and_the_numpy_indices(arm, q0, kind):
+    """The monitor's metrics (compiled for plane and point) at every logged theta of
+    a short run, against Drake's kinematics, the numpy indices and Constraint.residual."""
+    from drake_constrained.maths.indices import constrained_jacobian, manipulability
+    from drake_constrained.scenario import load_scenario
+    from drake_constrained.simulation import simulate
+    from drake_constrained.systems.controllers import ControlProblem
+
+    scenario = load_scenario("case1").with_overrides({
+        "duration": 0.3, "constraint.kind": kind,
+        "constraint.H": [[1.0, 0, 0, 0, 0, 0]] if kind != "point" else [
+            [1.0, 0, 0, 0, 0, 0], [0, 1.0, 0, 0, 0, 0], [0, 0, 1.0, 0, 0, 0]]})
+    run = simulate(scenario=scenario, arm=arm)
+    problem = ControlProblem.create(arm, scenario.constraint, scenario.q0)
+    constraint = problem.constraint
+    moving = np.ptp(run.w_r) > 0 and np.ptp(run.p_e[:, 1]) > 1e-4
+    assert moving  # the run goes somewhere: the logs are not one configuration
+    for i, q in enumerate(run.theta):
+        cfg = problem.kinematics.at(q)
+        np.testing.assert_allclose(run.p_e[i], cfg.p_WE, rtol=0, atol=1e-14)
+        # theta(0) is a kink of w_k (theta3 = pi/2, w_k ~ 1e-14 m^3 of round-off):
+        # there the agreement is relative to the index's scale, ~1e-4 m^3.
+        assert run.w_k[i] == pytest.approx(manipulability(cfg.J_kp), rel=AGREEMENT,
+                                           abs=AGREEMENT * 1e-4)
+        assert run.w_r[i] == pytest.approx(
+            manipulability(constrained_jacobian(cfg, constraint).J_rp), rel=AGREEMENT)
+        np.testing.assert_allclose(run.f[i], constraint.residual(cfg), rtol=0, atol=1e-15)

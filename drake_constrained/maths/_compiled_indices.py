@@ -17,6 +17,8 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
+from drake_constrained.maths.chain import chain_kinematics
+
 #: Mirrors :data:`drake_constrained.maths.indices.KINK_TOLERANCE` (checked by a test).
 KINK_TOLERANCE = 1e-9
 
@@ -286,3 +288,24 @@ def world_indices(Z, Jv_E, J_kp, Jv_C, D_W, want_k, want_r, kink_branch,
     contract(Z, Jv_C, k, W_C, dsigma)
     wr = combine(s, dsigma, kink_branch, grad_r)
     return wk, wr
+
+
+@njit(cache=True)
+def world_metrics(q, R_pre, p_pre, axes, k, p_KC, D_W, p_WC0, out):
+    """The monitor's metrics at q [rad] into ``out`` (5 + m): [p_WE (3) [m], w_k,
+    w_r [m^3], f = D_W^T (p_WC - p_WC0) (m) [m]], all in W, from the compiled chain
+    (:func:`~drake_constrained.maths.chain.chain_kinematics`) and
+    :func:`world_indices` without gradients."""
+    Z, p_E, Jv_E, J_kp, p_C, Jv_C = chain_kinematics(q, R_pre, p_pre, axes, k, p_KC)
+    n = q.size
+    unused = np.empty(n)
+    wk, wr = world_indices(Z, Jv_E, J_kp, Jv_C, D_W, False, False, 1, unused, unused)
+    for x in range(3):
+        out[x] = p_E[x]
+    out[3] = wk
+    out[4] = wr
+    for r in range(D_W.shape[1]):
+        f = 0.0
+        for x in range(3):
+            f += D_W[x, r] * (p_C[x] - p_WC0[x])
+        out[5 + r] = f

@@ -5,6 +5,8 @@ from __future__ import annotations
 import numpy as np
 from pydrake.systems.framework import LeafSystem
 
+from drake_constrained.maths._compiled_indices import world_metrics
+from drake_constrained.maths.chain import chain_data
 from drake_constrained.maths.indices import constrained_jacobian, manipulability
 from drake_constrained.systems.controllers import ControlProblem
 
@@ -16,6 +18,14 @@ class Monitor(LeafSystem):
     (5 + m): [p_e (3) in W [m], w_k [m^3], w_r [m^3], f (m) [m]] with f the
     holonomic residual (zeros for the ``body`` kind). Computed from its inputs:
     only the loggers pull it, once per period.
+
+    For the ``plane`` and ``point`` kinds all of it is one compiled call
+    (:func:`~drake_constrained.maths._compiled_indices.world_metrics`: the compiled
+    chain and index kernels): the same numbers as Drake's kinematics and the numpy
+    indices to round-off (tests), in ~1/10 of the time, which was over half of a
+    simulation's time outside the controller (``benchmarks/README.md``). Other kinds
+    take Drake's kinematics and the numpy indices. The monitor only observes: nothing
+    it computes feeds back into the loop.
     """
 
     def __init__(self, problem: ControlProblem):
@@ -23,17 +33,27 @@ class Monitor(LeafSystem):
         self.set_name("monitor")
         self._problem = problem
         self.m = problem.constraint.m
+        constraint = problem.constraint
+        self._chain = chain_data(problem.arm) if constraint.world_directions else None
         self.theta_input = self.DeclareVectorInputPort("theta", problem.arm.n)
         self.metrics_output = self.DeclareVectorOutputPort("metrics", 5 + self.m,
                                                            self._calc)
 
     def _calc(self, context, output):
         problem = self._problem
-        cfg = problem.kinematics.at(self.theta_input.Eval(context))
-        cj = constrained_jacobian(cfg, problem.constraint)
+        constraint = problem.constraint
+        theta = self.theta_input.Eval(context)
         values = np.empty(5 + self.m)
+        chain = self._chain
+        if chain is not None:
+            world_metrics(np.ascontiguousarray(theta, dtype=float), chain.R_pre,
+                          chain.p_pre, chain.axes, chain.k, chain.p_KC,
+                          constraint.D_W_contiguous, constraint.p_WC0, values)
+            output.SetFromVector(values)
+            return
+        cfg = problem.kinematics.at(theta)
         values[:3] = cfg.p_WE
         values[3] = manipulability(cfg.J_kp)
-        values[4] = manipulability(cj.J_rp)
-        values[5:] = problem.constraint.residual(cfg)
+        values[4] = manipulability(constrained_jacobian(cfg, constraint).J_rp)
+        values[5:] = constraint.residual(cfg)
         output.SetFromVector(values)
