@@ -26,6 +26,8 @@ from pydrake.systems.analysis import ResetIntegratorFromFlags, Simulator
 from pydrake.systems.framework import Diagram, DiagramBuilder, LeafSystem
 from pydrake.systems.primitives import LogVectorOutput
 
+from drake_constrained.maths._compiled_indices import world_velocity_residuals
+from drake_constrained.maths.chain import chain_data
 from drake_constrained.maths.robot import Arm, load_arm
 from drake_constrained.scenario import Scenario, from_dict, to_dict
 from drake_constrained.systems.controllers import (
@@ -250,10 +252,19 @@ def _collect(scenario: Scenario, problem: ControlProblem, logs, N: int, wall: fl
     status = np.column_stack([logs["status"].data().T[1: N + 1, :2], step_times])
     constraint = problem.constraint
     k = problem.arm.k
-    velocity_residual = np.array([
-        constraint.jacobian(problem.kinematics.at(q)) @ qd[:k]
-        for q, qd in zip(theta[:-1], theta_dot_d, strict=True)
-    ]).reshape(len(theta_dot_d), constraint.m)
+    if constraint.world_directions:
+        # One compiled pass over the run (Drake's kinematics per sample took longer
+        # than the rest of the summary).
+        chain = chain_data(problem.arm)
+        velocity_residual = np.empty((len(theta_dot_d), constraint.m))
+        world_velocity_residuals(np.ascontiguousarray(theta), np.ascontiguousarray(
+            theta_dot_d), chain.R_pre, chain.p_pre, chain.axes, chain.k, chain.p_KC,
+            constraint.D_W_contiguous, velocity_residual)
+    else:
+        velocity_residual = np.array([
+            constraint.jacobian(problem.kinematics.at(q)) @ qd[:k]
+            for q, qd in zip(theta[:-1], theta_dot_d, strict=True)
+        ]).reshape(len(theta_dot_d), constraint.m)
     predicted = None
     if not constraint.holonomic:
         T = scenario.period

@@ -138,3 +138,21 @@ def test_the_monitor_logs_drakes_kinematics_and_the_numpy_indices(arm, q0, kind)
         assert run.w_r[i] == pytest.approx(
             manipulability(constrained_jacobian(cfg, constraint).J_rp), rel=AGREEMENT)
         np.testing.assert_allclose(run.f[i], constraint.residual(cfg), rtol=0, atol=1e-15)
+
+
+def test_the_velocity_residuals_of_a_run_are_drakes(arm, q0):
+    """simulate()'s A(theta_n) theta_dot_d[n] (compiled for plane and point) against
+    Drake's kinematics and Constraint.jacobian, sample by sample."""
+    from drake_constrained.scenario import load_scenario
+    from drake_constrained.simulation import simulate
+    from drake_constrained.systems.controllers import ControlProblem
+
+    scenario = load_scenario("case1").with_overrides(
+        {"duration": 0.3, "controller.kind": "qp", "controller.qp_constraint": "velocity"})
+    run = simulate(scenario=scenario, arm=arm)
+    problem = ControlProblem.create(arm, scenario.constraint, scenario.q0)
+    k = arm.k
+    expected = np.array([problem.constraint.jacobian(problem.kinematics.at(q)) @ qd[:k]
+                         for q, qd in zip(run.theta[:-1], run.theta_dot_d, strict=True)])
+    assert np.max(np.abs(expected)) > 1e-9  # the velocity row is not held exactly
+    np.testing.assert_allclose(run.velocity_residual, expected, rtol=0, atol=1e-16)

@@ -7,6 +7,10 @@ The numpy implementation spends ~45 us per call on ~40 small array operations of
 as numpy's), the contractions u_i^T dJ v_i without forming dJ, and the kink
 branch. Agreement with the numpy path is to round-off (tests: 1e-12 relative).
 
+Also, on the compiled chain (:mod:`~drake_constrained.maths.chain`), what the
+monitor logs (:func:`world_metrics`) and the summary's A(theta) theta_dot over a
+run (:func:`world_velocity_residuals`).
+
 Jacobian derivatives (``kinematics`` module docstring):
     d J[:, j] / d theta_l = z_min(j,l) x J[:, max(j,l)]
 for the position Jacobian J of a point moved by the columns given (zero past them).
@@ -309,3 +313,21 @@ def world_metrics(q, R_pre, p_pre, axes, k, p_KC, D_W, p_WC0, out):
         for x in range(3):
             f += D_W[x, r] * (p_C[x] - p_WC0[x])
         out[5 + r] = f
+
+
+@njit(cache=True)
+def world_velocity_residuals(theta, theta_dot, R_pre, p_pre, axes, k, p_KC, D_W, out):
+    """A(theta_s) theta_dot_s[:k] [m/s] for each sample s into ``out`` (S, m), with
+    A = D_W^T Jv_WC (W) from the compiled chain: theta (>= S, n) [rad], theta_dot
+    (S, n) [rad/s]."""
+    m = D_W.shape[1]
+    for s in range(theta_dot.shape[0]):
+        Jv_C = chain_kinematics(theta[s], R_pre, p_pre, axes, k, p_KC)[5]
+        for r in range(m):
+            acc = 0.0
+            for i in range(k):
+                a = 0.0
+                for x in range(3):
+                    a += D_W[x, r] * Jv_C[x, i]
+                acc += a * theta_dot[s, i]
+            out[s, r] = acc
