@@ -94,7 +94,9 @@ from pydrake.solvers import (
 )
 
 from drake_constrained.errors import ValidationError
+from drake_constrained.maths.chain import chain_data
 from drake_constrained.maths.indices import evaluate_indices, evaluate_indices_compiled
+from drake_constrained.maths.step_qp import WorldQpTerms, qp_bounds, second_order_row
 from drake_constrained.systems.controllers.base import (
     ControllerSystem,
     ControlProblem,
@@ -266,6 +268,18 @@ class QpController(ControllerSystem):
             tracking_sense = 0 if self.tracking is Tracking.TUBE else equality
             self._dense_sense = np.array([0] * n + [tracking_sense] * 3
                                          + [equality] * m, dtype=np.int32)
+        # plane and point on daqp: the compiled terms and the dense program in
+        # buffers, overwritten every step (module docstring, "Solvers").
+        self._terms = None
+        if qp_solver == "daqp" and problem.constraint.world_directions:
+            self._terms = WorldQpTerms(
+                chain_data(arm), problem.constraint.D_W, problem.constraint.p_WC0,
+                self.alpha / self.scales.w_k, (1.0 - self.alpha) / self.scales.w_r,
+                kink_branch)
+            self._cost_scale = -self.objective_scale * period
+            self._dense_cost = np.empty(n)
+            self._dense_upper = np.empty(n + 3 + m)
+            self._dense_lower = np.empty(n + 3 + m)
         self._solver = OsqpSolver() if qp_solver == "osqp" else ClarabelSolver()
         self._options = solver_options(qp_solver)
         # ADMM crawls on the nearly linear programs that some arms and constraint
@@ -292,6 +306,8 @@ class QpController(ControllerSystem):
     def compute(self, t, theta, p_d, p_d_dot, p_d_next, previous=None) -> StepResult:
         """One step (module docstring); ``previous`` [rad/s] is OSQP's warm start
         (the held command; ``None``: OSQP's own cold start)."""
+        if self._terms is not None:
+            return self._compute_world(theta, p_d, p_d_dot, p_d_next, previous)
         problem = self.problem
         constraint = problem.constraint
         cfg = problem.kinematics.at(theta)
@@ -325,26 +341,77 @@ class QpController(ControllerSystem):
             return self._solve(theta, p_d, p_d_dot, lo, hi, guess)
         dA = constraint.jacobian_derivative(cfg)[:, :, :k]  # (m, k, k): F_i[j, l]
         F = 0.5 * (dA + dA.transpose(0, 2, 1))  # symmetric, as a Hessian is
-        x_hat = (np.zeros(self.problem.arm.n) if guess is None
-                 else np.clip(guess, lo, hi))
-        # The row holds the second-order term at the guess x^; A itself never
-        # changes, so the LP-like solution moves continuously with the guess.
-        self.last_solves, retried = 0, False
-        while True:
+
+        def solve_at(x_hat):
             xk = x_hat[:k]
             self._constraint.UpdateCoefficients(A, -f / T - 0.5 * T * ((F @ xk) @ xk))
             step = self._solve(theta, p_d, p_d_dot, lo, hi, x_hat)
+            xk = step.theta_dot[:k]
+            model = f + T * (A @ xk) + 0.5 * T * T * ((F @ xk) @ xk)  # [m]
+            return step, np.max(np.abs(model))
+
+        return self._second_order_solves(self._first_guess(guess, lo, hi), solve_at)
+
+    def _compute_world(self, theta, p_d, p_d_dot, p_d_next, previous) -> StepResult:
+        """:meth:`compute` for ``plane`` and ``point`` on daqp: the terms from one
+        compiled call (:mod:`~drake_constrained.maths.step_qp`), the program in
+        buffers made at construction, one direct daqp call per solve."""
+        terms, T, arm = self._terms, self.period, self.problem.arm
+        n = arm.n
+        upper, lower = self._dense_upper, self._dense_lower
+        terms.evaluate(theta)
+        if self.tracking is Tracking.TUBE:
+            centre, half_width = (p_d_next - terms.p_WE) / T, self.delta / T
+        else:
+            centre = task_velocity(self.K_p, p_d, terms.p_WE, p_d_dot)
+            half_width = 0.0
+        if qp_bounds(theta, arm.q_lower, arm.q_upper, self.speed_limit, T, centre,
+                     half_width, upper, lower):
+            return self._fall_back(theta, p_d, p_d_dot, lower[:n], upper[:n],
+                                   EMPTY_BOX_CODE)
+        cost = np.multiply(self._cost_scale, terms.gradient, out=self._dense_cost)
+        if self.constraint_level is ConstraintLevel.VELOCITY:
+            upper[n + 3:] = lower[n + 3:] = -self.problem.constraint.gain * terms.f
+            self.last_solves = 1
+            return self._solve_direct(theta, p_d, p_d_dot, cost, terms.rows, upper,
+                                      lower)
+
+        def solve_at(x_hat):
+            second_order_row(terms.f, terms.rows, terms.F, x_hat, T, upper, lower)
+            step = self._solve_direct(theta, p_d, p_d_dot, cost, terms.rows, upper,
+                                      lower)
+            if step.status is StepStatus.FALLBACK:
+                return step, 0.0
+            return step, second_order_row(terms.f, terms.rows, terms.F,
+                                          step.theta_dot, T, upper, lower)
+
+        return self._second_order_solves(
+            self._first_guess(previous, lower[:n], upper[:n]), solve_at)
+
+    def _first_guess(self, previous, lo, hi) -> np.ndarray:
+        """x^ of the first solve [rad/s]: the held command inside the box, or zeros."""
+        return np.zeros(lo.size) if previous is None else np.clip(previous, lo, hi)
+
+    def _second_order_solves(self, x_hat, solve_at) -> StepResult:
+        """The position-level row's solves (module docstring): ``solve_at(x^)``
+        holds the row's second-order term at the guess x^, solves, and returns the
+        step and the model's residual max |f + T A x + (T^2/2) x' F x| [m] at its
+        command x, which is the next guess while the residual is above
+        :data:`SECOND_ORDER_TOLERANCE` (at most :data:`MAX_RELINEARISATIONS` more
+        solves). A itself never changes, so the LP-like solution moves continuously
+        with the guess."""
+        self.last_solves, retried = 0, False
+        while True:
+            step, residual = solve_at(x_hat)
             self.last_solves += 1
             retried = retried or step.status is StepStatus.RETRIED
-            x_hat = step.theta_dot
-            xk = x_hat[:k]
-            model = f + T * (A @ xk) + 0.5 * T * T * ((F @ xk) @ xk)  # [m]
             if (step.status is StepStatus.FALLBACK
-                    or np.max(np.abs(model)) <= SECOND_ORDER_TOLERANCE
+                    or residual <= SECOND_ORDER_TOLERANCE
                     or self.last_solves > MAX_RELINEARISATIONS):
                 if retried and step.status is StepStatus.OK:
                     step = step._replace(status=StepStatus.RETRIED)
                 return step
+            x_hat = step.theta_dot
 
     def _solve(self, theta, p_d, p_d_dot, lo, hi, guess) -> StepResult:
         """One solve of the program as it stands, with the retry and the fallback."""
@@ -381,9 +448,18 @@ class QpController(ControllerSystem):
         b = self._constraint.lower_bound()
         upper = np.concatenate([hi, self._tracking.upper_bound(), b])
         lower = np.concatenate([lo, self._tracking.lower_bound(), b])
-        x, _, code, _ = daqp.solve(self._dense_hessian, self._cost.a(), rows, upper,
-                                   lower, self._dense_sense,
-                                   primal_tol=DAQP_PRIMAL_TOLERANCE)
+        return self._solve_direct(theta, p_d, p_d_dot, self._cost.a(), rows, upper,
+                                  lower)
+
+    def _solve_direct(self, theta, p_d, p_d_dot, cost, rows, upper, lower
+                      ) -> StepResult:
+        """min 1/2 x' H x + cost . x over lower <= [x; rows x] <= upper by daqp, H =
+        2 rho I: the first n bounds are the box (daqp's simple bounds), then the 3
+        tracking rows and the m constraint rows of ``rows`` (3 + m, n)."""
+        n = rows.shape[1]
+        lo, hi = lower[:n], upper[:n]
+        x, _, code, _ = daqp.solve(self._dense_hessian, cost, rows, upper, lower,
+                                   self._dense_sense, primal_tol=DAQP_PRIMAL_TOLERANCE)
         if code <= 0:
             return self._fall_back(theta, p_d, p_d_dot, lo, hi, int(code))
         # daqp holds bounds to its primal tolerance; the box is exact by a clip.
