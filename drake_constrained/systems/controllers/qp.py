@@ -292,6 +292,12 @@ class QpController(ControllerSystem):
         self.last_solves = 0
 
     @property
+    def fast_path(self) -> bool:
+        """Whether :meth:`compute` takes the compiled path (``plane`` and ``point``
+        on daqp; module docstring, "Solvers") rather than the MathematicalProgram's."""
+        return self._terms is not None
+
+    @property
     def objective_label(self) -> str:
         """Which problem the objective is: the paper's, or the normalised variant."""
         if self.normalize_indices:
