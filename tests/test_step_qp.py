@@ -20,7 +20,7 @@ from drake_constrained.maths.robot import load_arm
 from drake_constrained.maths.step_qp import WorldQpTerms
 from drake_constrained.scenario import load_scenario
 from drake_constrained.simulation import make_path, simulate
-from drake_constrained.systems.controllers import ControlProblem, make_controller
+from drake_constrained.systems.controllers import ControlProblem
 from drake_constrained.systems.controllers.qp import SECOND_ORDER_TOLERANCE, QpController
 
 #: Per-step agreement of the two paths' commands [rad/s]: both solve the same
@@ -95,24 +95,19 @@ def test_curvature_is_the_second_difference_of_f(arm, kin, q0, kind):
         np.testing.assert_array_equal(terms.F, terms.F.transpose(0, 2, 1))
 
 
-def program_path(controller: QpController) -> QpController:
-    """The same controller on the MathematicalProgram + daqp path (the one the
-    fast path replaced, still that of the body and rcm kinds)."""
-    controller._terms = None
-    return controller
-
-
 def replay(scenario, steps=None):
     """Per step (fast command, program command, their statuses agree) on the states
     a closed loop of the fast path visited; and the fast controller."""
     arm = load_arm(scenario.robot)
     run = simulate(scenario=scenario, arm=arm)
 
-    def controller():
+    def controller(fast_path):
+        # fast_path=False: the MathematicalProgram + daqp path the fast one replaced.
         problem = ControlProblem.create(arm, scenario.constraint, scenario.q0)
-        return make_controller(problem, scenario.period, scenario.controller)
+        return QpController.from_settings(problem, scenario.period, scenario.controller,
+                                          fast_path=fast_path)
 
-    fast, reference = controller(), program_path(controller())
+    fast, reference = controller(True), controller(False)
     assert fast.fast_path and not reference.fast_path
     path, T = make_path(scenario, fast.problem), scenario.period
     for i in range(steps or scenario.steps):

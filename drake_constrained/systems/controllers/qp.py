@@ -199,6 +199,10 @@ class QpController(ControllerSystem):
         qp_solver: ``daqp`` (default, a direct dense call), ``osqp`` or ``clarabel``.
         tracking: ``tube`` (default) or ``feedback`` (module docstring).
         constraint_level: ``position`` (default) or ``velocity`` (module docstring).
+        fast_path: take the compiled path where it applies (``plane`` and ``point``
+            on daqp; module docstring, "Solvers"); ``False`` keeps the
+            MathematicalProgram path, the fast path's reference in tests and in
+            ``benchmarks/qp_fast_path.py``.
     """
 
     def __init__(self, problem: ControlProblem, period: float, *,
@@ -207,7 +211,7 @@ class QpController(ControllerSystem):
                  objective_scale: float = 1000.0, normalize_indices: bool = False,
                  regularization: float = 1e-4, qp_solver: str = "daqp",
                  tracking: str = "tube", constraint_level: str = "position",
-                 name: str = "qp_controller"):
+                 fast_path: bool = True, name: str = "qp_controller"):
         super().__init__(problem, period, name)
         if not 0.0 <= alpha <= 1.0:
             raise ValidationError("alpha", alpha, "a weight in [0, 1]")
@@ -271,7 +275,7 @@ class QpController(ControllerSystem):
         # plane and point on daqp: the compiled terms and the dense program in
         # buffers, overwritten every step (module docstring, "Solvers").
         self._terms = None
-        if qp_solver == "daqp" and problem.constraint.world_directions:
+        if fast_path and qp_solver == "daqp" and problem.constraint.world_directions:
             self._terms = WorldQpTerms(
                 chain_data(arm), problem.constraint.D_W, problem.constraint.p_WC0,
                 self.alpha / self.scales.w_k, (1.0 - self.alpha) / self.scales.w_r,
@@ -478,8 +482,8 @@ class QpController(ControllerSystem):
         return StepResult(command, StepStatus.FALLBACK, code)
 
     @classmethod
-    def from_settings(cls, problem: ControlProblem, period: float, settings
-                      ) -> QpController:
+    def from_settings(cls, problem: ControlProblem, period: float, settings, *,
+                      fast_path: bool = True) -> QpController:
         """Built from a scenario's :class:`~drake_constrained.scenario.ControllerSettings`."""
         return cls(problem, period, alpha=settings.alpha, delta=settings.delta,
                    velocity_bound=settings.velocity_bound, K_p=settings.K_p,
@@ -488,4 +492,4 @@ class QpController(ControllerSystem):
                    normalize_indices=settings.normalize_indices,
                    regularization=settings.regularization,
                    qp_solver=settings.qp_solver, tracking=settings.qp_tracking,
-                   constraint_level=settings.qp_constraint)
+                   constraint_level=settings.qp_constraint, fast_path=fast_path)
