@@ -2,8 +2,10 @@
 
     .venv/bin/python benchmarks/step_time.py [--duration S] [--json FILE] [--reproduce]
 
-Prints, for the kinematic, SQP (SNOPT), SQP (our sqp-daqp), QP (OSQP), QP (one
-direct daqp call) and Drake differential-IK (``diffik``) controllers, the
+Prints, for the kinematic, SQP (SNOPT), SQP (our sqp-daqp), QP (OSQP), QP (daqp:
+its compiled fast path on case I's plane; ``--controllers qp-daqp-program`` adds
+the same QP through its MathematicalProgram path, the one before) and Drake
+differential-IK (``diffik``) controllers, the
 per-step solve time (``status[:, 2]`` of the simulation: the wall time around
 ``compute()``; also its thread CPU time) as median / p95 / p99 [ms], each
 median's ratio to the differential-IK figures of the same run, and the
@@ -53,6 +55,10 @@ CONTROLLERS = {
     "qp-daqp": {"controller.kind": "qp", "controller.qp_solver": "daqp"},
     "diffik": {"controller.kind": "diffik"},
 }
+#: Rows timed only when ``--controllers`` names them: the QP on daqp through its
+#: MathematicalProgram path (``QpController(fast_path=False)``, the path before
+#: the compiled one), for before/after figures from one run.
+REFERENCE_PATHS = {"qp-daqp-program": CONTROLLERS["qp-daqp"]}
 
 
 def time_evaluation(scenario, arm) -> dict:
@@ -156,19 +162,21 @@ class _CallbackClock:
         return timed
 
 
-def run_closed_loop(scenario, arm, callbacks: _CallbackClock | None = None) -> dict:
+def run_closed_loop(scenario, arm, callbacks: _CallbackClock | None = None,
+                    controller_factory=None) -> dict:
     """simulate() as drake_constrained.simulation does it, with AdvanceTo timed alone.
     ``callbacks``: count the SQP's Python callables (installed while building, as the
-    program binds them then)."""
+    program binds them then); ``controller_factory`` as for ``build_diagram``."""
     from pydrake.systems.analysis import ResetIntegratorFromFlags, Simulator
 
     from drake_constrained.simulation import build_diagram, solve_times
 
     if callbacks is not None:
         with callbacks:
-            built = build_diagram(scenario, arm=arm)
+            built = build_diagram(scenario, arm=arm,
+                                  controller_factory=controller_factory)
     else:
-        built = build_diagram(scenario, arm=arm)
+        built = build_diagram(scenario, arm=arm, controller_factory=controller_factory)
     # Thread CPU time of every compute() as well: on a shared machine the wall time
     # also counts the time the process waited for a core.
     controller, cpu = built.wiring.controller, []
@@ -204,6 +212,17 @@ def run_closed_loop(scenario, arm, callbacks: _CallbackClock | None = None) -> d
         "overhead_per_step_s": (wall - float(step.sum())) / N,
         "wiring": built.wiring,
     }
+
+
+def program_path(scenario):
+    """A controller factory: the scenario's QP on its MathematicalProgram path."""
+    from drake_constrained.systems.controllers.qp import QpController
+
+    def factory(problem, period):
+        return QpController.from_settings(problem, period, scenario.controller,
+                                          fast_path=False)
+
+    return factory
 
 
 def bare_diffik(scenario, arm, theta: np.ndarray, t: np.ndarray) -> np.ndarray:
@@ -319,7 +338,8 @@ def print_targets(report: dict, bare: dict | None) -> None:
           f"compiled kinematics + indices + rows "
           f"{evaluation['compiled_chain_program_us']:.1f} us  [target <= 20 us]")
     targets = {"sqp-snopt": "<= 8x / <= 20x", "sqp-daqp": "<= 2x / <= 5x",
-               "qp-osqp": "<= 1.5x (median)", "qp-daqp": "<= 1.5x (median)"}
+               "qp-osqp": "<= 1.5x (median)", "qp-daqp": "<= 1.5x (median)",
+               "qp-daqp-program": "<= 1.5x (median)"}
     for name, target in targets.items():
         figures = report["controllers"].get(name)
         if figures is None or bare is None:
@@ -327,7 +347,7 @@ def print_targets(report: dict, bare: dict | None) -> None:
         # Both over the bare call's median, as the issue's table has them; wall
         # time, then thread CPU time (what a quiet machine would show).
         cpu, bare_cpu = figures["cpu"], bare["cpu"]
-        print(f"  {name:<10} median {figures['median_ms'] / bare['median_ms']:6.2f}x  "
+        print(f"  {name:<15} median {figures['median_ms'] / bare['median_ms']:6.2f}x  "
               f"p99 {figures['p99_ms'] / bare['median_ms']:6.2f}x  (CPU time: "
               f"{cpu['median_ms'] / bare_cpu['median_ms']:.2f}x / "
               f"{cpu['p99_ms'] / bare_cpu['median_ms']:.2f}x)  [target {target}]")
@@ -351,7 +371,8 @@ def main(argv=None) -> int:
     parser.add_argument("--duration", type=float, default=40.0, help="t_f [s] (40)")
     parser.add_argument("--scenario", default="case1", help="scenario name (case1)")
     parser.add_argument("--controllers", default=",".join(CONTROLLERS),
-                        help="comma-separated subset of " + ",".join(CONTROLLERS))
+                        help="comma-separated subset of "
+                        + ",".join([*CONTROLLERS, *REFERENCE_PATHS]))
     parser.add_argument("--khz-duration", type=float, default=10.0,
                         help="t_f [s] of the 1 kHz sqp-daqp run (10; 0 skips it)")
     parser.add_argument("--json", type=Path, metavar="FILE", help="write the figures")
@@ -379,9 +400,10 @@ def main(argv=None) -> int:
     results, commands = {}, {}
     bare = None
     for kind in args.controllers.split(","):
-        scenario = base.with_overrides(CONTROLLERS[kind])
+        scenario = base.with_overrides({**CONTROLLERS, **REFERENCE_PATHS}[kind])
         clock = _CallbackClock() if kind == "sqp-snopt" else None
-        run = run_closed_loop(scenario, arm, clock)
+        run = run_closed_loop(scenario, arm, clock, program_path(scenario)
+                              if kind in REFERENCE_PATHS else None)
         results[kind] = {**percentiles_ms(run["step_s"]), "steps": run["steps"],
                          "cpu": percentiles_ms(run["step_cpu_s"]),
                          "fallback_steps": run["fallback_steps"],

@@ -51,11 +51,20 @@ the tube by the equality Jv_WE x = u_p = K_p (p_d - p_e) + p_d_dot (the kinemati
 controller's task, no tube): the indices are then optimised only in the n - 3 - m
 dimensional null space, and delta is unused.
 
-Solvers. OSQP (default) or Clarabel, one instance and one ``SolverOptions`` made
-at construction (see :func:`solver_options`). The program is built once and only
-its coefficients and bounds change per step. Drake's OsqpSolver warm-starts x
-from the initial guess, so the previous command (the Context's held state, zeros
-at the start of a run: :mod:`.base`) is passed as the guess; Clarabel is an
+Solvers. daqp (default), a dense active-set method, one direct ``daqp.solve``
+per solve (H = 2 rho I, so rho > 0; the box as its simple bounds). For ``plane``
+and ``point`` every term comes from one compiled call at theta(t)
+(:class:`~drake_constrained.maths.step_qp.WorldQpTerms`: the chain's kinematics,
+the weighted index gradient, f, A, F) and the program lives in buffers made at
+construction and overwritten every step, so no MathematicalProgram is touched
+(~1.1x a bare DoDifferentialInverseKinematics call; ``fast_path=False`` keeps
+the path below, its reference). For ``body`` and ``rcm`` the program's bindings
+are read back into the same daqp call. OSQP or Clarabel solve the
+MathematicalProgram: one instance and one ``SolverOptions`` made at construction
+(see :func:`solver_options`); the program is built once and only its
+coefficients and bounds change per step. Drake's OsqpSolver warm-starts x from
+the initial guess, so the previous command (the Context's held state, zeros at
+the start of a run: :mod:`.base`) is passed as the guess; Clarabel is an
 interior-point method and has no warm start.
 
 Retry. When OSQP stops without converging (its iteration limit, or "solved
