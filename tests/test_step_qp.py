@@ -1,7 +1,7 @@
 """The QP controller's compiled fast path (plane and point on daqp) against Drake's
 kinematics, finite differences and the MathematicalProgram path it replaces.
 
-world_qp_terms must give Drake's p_WE, Jv_WE, f and A and the numpy path's weighted
+WorldQpTerms must give Drake's p_WE, Jv_WE, f and A and the numpy path's weighted
 index gradient to round-off, and an F that matches second differences of f and
 Constraint.jacobian_derivative; the controller's command must be the one the
 MathematicalProgram + daqp path gives on the same states (the states a closed loop
@@ -53,7 +53,7 @@ def test_terms_equal_drake_and_the_numpy_path(arm, kin, q0, kind):
     terms = terms_for(arm, constraint)
     k = constraint.k
     for q in configurations(arm, q0, seed=3):
-        wk, wr = terms.evaluate(q)
+        phi = terms.evaluate(q)
         cfg = kin.at(q)
         ind = evaluate_indices(cfg, constraint)
         np.testing.assert_allclose(terms.p_WE, cfg.p_WE, rtol=0, atol=1e-13)
@@ -65,8 +65,8 @@ def test_terms_equal_drake_and_the_numpy_path(arm, kin, q0, kind):
                                    atol=1e-13)
         dA = constraint.jacobian_derivative(cfg)
         np.testing.assert_allclose(terms.F, dA[:, :, :k], rtol=0, atol=1e-13)
-        assert wk == pytest.approx(ind.w_k, rel=1e-12, abs=1e-15)
-        assert wr == pytest.approx(ind.w_r, rel=1e-12, abs=1e-15)
+        assert phi == pytest.approx(-0.3 * ind.w_k - 0.7 * ind.w_r, rel=1e-12,
+                                    abs=1e-15)
         g = -0.3 * ind.grad_w_k - 0.7 * ind.grad_w_r
         assert np.max(np.abs(terms.gradient - g)) <= 1e-11 * np.max(np.abs(g))
 

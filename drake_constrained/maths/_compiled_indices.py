@@ -49,6 +49,27 @@ def contract(Z, J, cols, W, out):
 
 
 @njit(cache=True)
+def constraint_curvature(Z, Jv_C, D_W, out):
+    """F_r = d^2 f_r / d theta^2 (k, k) [m/rad^2] into out (m, k, k) for the
+    world-direction rows f = D_W^T (p_WC - p_WC0): F_r[j, l] = D_W[:, r] .
+    (z_min(j,l) x Jv_C[:, max(j,l)]), the derivative of A = D_W^T Jv_C, by
+    :func:`contract` with weights that pick column j for row (r, j). Symmetric
+    exactly (one pair cross serves (j, l) and (l, j)). Z (3, >= k), Jv_C (3, k)."""
+    m, k = out.shape[0], out.shape[1]
+    W = np.zeros((m * k, 3, k))
+    for r in range(m):
+        for j in range(k):
+            for x in range(3):
+                W[r * k + j, x, j] = D_W[x, r]
+    flat = np.zeros((m * k, k))
+    contract(Z, Jv_C, k, W, flat)
+    for r in range(m):
+        for j in range(k):
+            for l in range(k):  # noqa: E741
+                out[r, j, l] = flat[r * k + j, l]
+
+
+@njit(cache=True)
 def combine(sigma, dsigma, kink_branch, grad):
     """w = prod sigma and its (sub)gradient into ``grad`` (n,), from dsigma (r, n);
     the kink rule of :func:`~drake_constrained.maths.indices._combine`."""

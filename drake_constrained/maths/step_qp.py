@@ -9,20 +9,20 @@ theta(t) [rad] (world frame W, metres):
     A = D_W^T Jv_WC (m, k)             its Jacobian [m/rad]
     F_i = d^2 f_i / d theta^2 (k, k)   its second derivatives [m/rad^2]
 
-:func:`world_qp_terms` gives all of them in one numba call: the chain's kinematics
-(:func:`~drake_constrained.maths.chain.chain_kinematics`, Drake's numbers to
-round-off), the indices' gradients
-(:func:`~drake_constrained.maths._compiled_indices.world_indices`), and F in closed
-form. For a point moved by revolute joints 1..k, d Jv[:, j] / d theta_l =
-z_min(j,l) x Jv[:, max(j,l)] (z_i the world joint axes; the ``kinematics`` module
-docstring), so
+These are the SQP's step terms (:func:`~drake_constrained.maths.step_sqp.world_step_terms`:
+the chain's kinematics, Drake's numbers to round-off, and the indices' gradients
+in one numba call) at its x = 0 for a unit period, where theta~ = theta and the
+derivatives in x are those in theta, with the kernel's curvature output for F.
+For a point moved by revolute joints 1..k, d Jv[:, j] / d theta_l = z_min(j,l) x
+Jv[:, max(j,l)] (z_i the world joint axes; the ``kinematics`` module docstring), so
 
     F_i[j, l] = D_W[:, i] . (z_min(j,l) x Jv_WC[:, max(j,l)])     j, l < k,
 
-symmetric by construction, as a Hessian is (it is
+symmetric by construction, as a Hessian is
+(:func:`~drake_constrained.maths._compiled_indices.constraint_curvature`; it is
 :meth:`~drake_constrained.maths.constraint.Constraint.jacobian_derivative`'s
-first k columns). :func:`second_order_row` then evaluates the QP's second-order
-constraint row at a guess without leaving compiled code.
+first k columns). :func:`qp_bounds` and :func:`second_order_row` then fill the
+QP's bounds without leaving compiled code.
 """
 
 from __future__ import annotations
@@ -30,62 +30,8 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-from drake_constrained.maths._compiled_indices import world_indices
-from drake_constrained.maths.chain import ChainData, chain_kinematics
-
-
-@njit(cache=True)
-def world_qp_terms(theta, R_pre, p_pre, axes, k, p_KC, D_W, p_WC0, weight_k, weight_r,
-                   kink_branch, gradient, p_WE, rows, f, F):
-    """(w_k, w_r) [m^3] at theta; the module docstring's terms into the buffers.
-
-    gradient (n,) is g (a zero weight skips that index's gradient); p_WE (3,);
-    rows (3 + m, n) is the QP's row matrix: Jv_WE in rows 0..2, then A in columns
-    0..k-1 of rows 3.. (the rest zero); f (m,); F (m, k, k). Every entry of every
-    buffer is written."""
-    n = theta.size
-    m = D_W.shape[1]
-    Z, p_E, Jv_E, J_kp, p_C, Jv_C = chain_kinematics(theta, R_pre, p_pre, axes, k,
-                                                     p_KC)
-    want_k, want_r = weight_k != 0.0, weight_r != 0.0
-    grad_k = np.empty(n)
-    grad_r = np.empty(n)
-    wk, wr = world_indices(Z, Jv_E, J_kp, Jv_C, D_W, want_k, want_r, kink_branch,
-                           grad_k, grad_r)
-    for i in range(n):
-        g = 0.0
-        if want_k:
-            g += weight_k * grad_k[i]
-        if want_r:
-            g += weight_r * grad_r[i]
-        gradient[i] = g
-    for x in range(3):
-        p_WE[x] = p_E[x]
-        for i in range(n):
-            rows[x, i] = Jv_E[x, i]
-    for r in range(m):
-        value = 0.0
-        for x in range(3):
-            value += D_W[x, r] * (p_C[x] - p_WC0[x])
-        f[r] = value
-        for i in range(n):
-            a = 0.0
-            if i < k:
-                for x in range(3):
-                    a += D_W[x, r] * Jv_C[x, i]
-            rows[3 + r, i] = a
-    for a in range(k):
-        za0, za1, za2 = Z[0, a], Z[1, a], Z[2, a]
-        for b in range(a, k):
-            jb0, jb1, jb2 = Jv_C[0, b], Jv_C[1, b], Jv_C[2, b]
-            c0 = za1 * jb2 - za2 * jb1
-            c1 = za2 * jb0 - za0 * jb2
-            c2 = za0 * jb1 - za1 * jb0
-            for r in range(m):
-                value = D_W[0, r] * c0 + D_W[1, r] * c1 + D_W[2, r] * c2
-                F[r, a, b] = value
-                F[r, b, a] = value
-    return wk, wr
+from drake_constrained.maths.chain import ChainData
+from drake_constrained.maths.step_sqp import world_step_terms
 
 
 @njit(cache=True)
@@ -138,11 +84,13 @@ def qp_bounds(theta, q_lower, q_upper, speed_limit, T, centre, half_width, upper
 
 
 class WorldQpTerms:
-    """:func:`world_qp_terms` bound to one arm and constraint, into buffers of its
+    """The module docstring's terms for one arm and constraint, into buffers of its
     own that every :meth:`evaluate` overwrites (nothing carries between calls).
 
-    Attributes (after :meth:`evaluate`): gradient, p_WE, rows, f, F as in
-    :func:`world_qp_terms`.
+    Attributes (after :meth:`evaluate`): gradient g (n,); p_WE (3,); f (m,); rows
+    (3 + m, n), the QP's row matrix: Jv_WE in rows 0..2, then A in columns 0..k-1
+    of rows 3.. (the rest zero); F (m, k, k). A zero weight skips that index's
+    gradient.
     """
 
     def __init__(self, chain: ChainData, D_W: np.ndarray, p_WC0: np.ndarray,
@@ -153,16 +101,18 @@ class WorldQpTerms:
         self.weight_k, self.weight_r = float(weight_k), float(weight_r)
         self.kink_branch = int(kink_branch)
         n, k, m = chain.axes.shape[0], chain.k, self.D_W.shape[1]
+        self._x = np.zeros(n)  # the step kernel's x: theta~ = theta
         self.gradient = np.empty(n)
-        self.p_WE = np.empty(3)
+        self._values = np.empty(3 + m)  # [p_WE; f]
+        self.p_WE, self.f = self._values[:3], self._values[3:]
         self.rows = np.empty((3 + m, n))
-        self.f = np.empty(m)
         self.F = np.empty((m, k, k))
 
-    def evaluate(self, theta: np.ndarray) -> tuple[float, float]:
-        """(w_k, w_r) [m^3] at theta [rad]; the buffers filled."""
+    def evaluate(self, theta: np.ndarray) -> float:
+        """Fill the buffers at theta [rad]; returns w_k' w_k + w_r' w_r [m^3]."""
         c = self.chain
-        return world_qp_terms(np.ascontiguousarray(theta, dtype=float), c.R_pre,
-                              c.p_pre, c.axes, c.k, c.p_KC, self.D_W, self.p_WC0,
-                              self.weight_k, self.weight_r, self.kink_branch,
-                              self.gradient, self.p_WE, self.rows, self.f, self.F)
+        return world_step_terms(self._x, np.ascontiguousarray(theta, dtype=float), 1.0,
+                                self.weight_k, self.weight_r, self.weight_k != 0.0,
+                                self.weight_r != 0.0, self.kink_branch, c.R_pre,
+                                c.p_pre, c.axes, c.k, c.p_KC, self.D_W, self.p_WC0,
+                                self.gradient, self._values, self.rows, self.F)
