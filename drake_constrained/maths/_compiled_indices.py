@@ -49,7 +49,7 @@ def contract(Z, J, cols, W, out):
 
 
 @njit(cache=True)
-def constraint_curvature(Z, Jv_C, D_W, out):
+def constraint_hessians(Z, Jv_C, D_W, out):
     """F_r = d^2 f_r / d theta^2 (k, k) [m/rad^2] into out (m, k, k) for the
     world-direction rows f = D_W^T (p_WC - p_WC0): F_r[j, l] = D_W[:, r] .
     (z_min(j,l) x Jv_C[:, max(j,l)]), the derivative of A = D_W^T Jv_C, by

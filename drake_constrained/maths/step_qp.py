@@ -12,14 +12,14 @@ theta(t) [rad] (world frame W, metres):
 These are the SQP's step terms (:func:`~drake_constrained.maths.step_sqp.world_step_terms`:
 the chain's kinematics, Drake's numbers to round-off, and the indices' gradients
 in one numba call) at its x = 0 for a unit period, where theta~ = theta and the
-derivatives in x are those in theta, with the kernel's curvature output for F.
+derivatives in x are those in theta, with the kernel's Hessian output for F.
 For a point moved by revolute joints 1..k, d Jv[:, j] / d theta_l = z_min(j,l) x
 Jv[:, max(j,l)] (z_i the world joint axes; the ``kinematics`` module docstring), so
 
     F_i[j, l] = D_W[:, i] . (z_min(j,l) x Jv_WC[:, max(j,l)])     j, l < k,
 
 symmetric by construction, as a Hessian is
-(:func:`~drake_constrained.maths._compiled_indices.constraint_curvature`; it is
+(:func:`~drake_constrained.maths._compiled_indices.constraint_hessians`; it is
 :meth:`~drake_constrained.maths.constraint.Constraint.jacobian_derivative`'s
 first k columns). :func:`qp_bounds` and :func:`second_order_row` then fill the
 QP's bounds without leaving compiled code.

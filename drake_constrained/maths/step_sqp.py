@@ -49,7 +49,7 @@ import daqp
 import numpy as np
 from numba import njit
 
-from drake_constrained.maths._compiled_indices import constraint_curvature, world_indices
+from drake_constrained.maths._compiled_indices import constraint_hessians, world_indices
 from drake_constrained.maths.chain import ChainData, chain_kinematics
 
 
@@ -358,10 +358,10 @@ def _bfgs(B, s, y):
 @njit(cache=True)
 def world_step_terms(x, theta, T, weight_k, weight_r, want_k, want_r, kink_branch,
                      R_pre, p_pre, axes, k, p_KC, D_W, p_WC0, grad, rows, jacobian,
-                     curvature):
+                     hessians):
     """phi, with grad (n), rows [p_e; f] (3 + m) and their jacobian in x filled;
-    and f's second derivatives in theta~ (m, k, k) [m/rad^2] into ``curvature``
-    unless it is empty (:func:`~._compiled_indices.constraint_curvature`)."""
+    and f's second derivatives in theta~ (m, k, k) [m/rad^2] into ``hessians``
+    unless it is empty (:func:`~._compiled_indices.constraint_hessians`)."""
     n = x.size
     m = D_W.shape[1]
     q = theta + T * x
@@ -392,8 +392,8 @@ def world_step_terms(x, theta, T, weight_k, weight_r, want_k, want_r, kink_branc
                 for x_ in range(3):
                     a += D_W[x_, r] * Jv_C[x_, i]
             jacobian[3 + r, i] = T * a
-    if curvature.size:
-        constraint_curvature(Z, Jv_C, D_W, curvature)
+    if hessians.size:
+        constraint_hessians(Z, Jv_C, D_W, hessians)
     value = 0.0
     if weight_k != 0.0:
         value += weight_k * wk
@@ -419,7 +419,7 @@ class WorldStepProgram:
         self.weight_k, self.weight_r = float(weight_k), float(weight_r)
         self.kink_branch = int(kink_branch)
         self.theta = np.zeros(chain.axes.shape[0])
-        self._no_curvature = np.empty((0, 0, 0))
+        self._no_hessians = np.empty((0, 0, 0))
 
     @property
     def rows(self) -> int:
@@ -431,4 +431,4 @@ class WorldStepProgram:
                                 self.weight_r, self.weight_k != 0.0,
                                 self.weight_r != 0.0, self.kink_branch, c.R_pre,
                                 c.p_pre, c.axes, c.k, c.p_KC, self.D_W, self.p_WC0,
-                                grad, rows, jacobian, self._no_curvature)
+                                grad, rows, jacobian, self._no_hessians)
