@@ -166,6 +166,12 @@ SECOND_ORDER_TOLERANCE = 1e-8
 MAX_RELINEARISATIONS = 3
 
 
+def _clip(x: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
+    """np.clip(x, lo, hi), the same numbers: np.clip's dispatch costs ~2.5 us at
+    n = 7, its two halves ~1 us, and the fast path clips ~3 times per step."""
+    return np.minimum(np.maximum(x, lo), hi)
+
+
 class ConstraintLevel(str, enum.Enum):
     """How the QP holds a holonomic constraint: f(theta~) = 0 to second order, or
     the velocity law A x = -k_c f (module docstring)."""
@@ -409,7 +415,7 @@ class QpController(ControllerSystem):
 
     def _first_guess(self, previous, lo, hi) -> np.ndarray:
         """x^ of the first solve [rad/s]: the held command inside the box, or zeros."""
-        return np.zeros(lo.size) if previous is None else np.clip(previous, lo, hi)
+        return np.zeros(lo.size) if previous is None else _clip(previous, lo, hi)
 
     def _second_order_solves(self, x_hat, solve_at) -> StepResult:
         """The position-level row's solves (module docstring): ``solve_at(x^)``
@@ -482,7 +488,7 @@ class QpController(ControllerSystem):
         if code <= 0:
             return self._fall_back(theta, p_d, p_d_dot, lo, hi, int(code))
         # daqp holds bounds to its primal tolerance; the box is exact by a clip.
-        return StepResult(np.clip(x, lo, hi), StepStatus.OK, int(code))
+        return StepResult(_clip(x, lo, hi), StepStatus.OK, int(code))
 
     def _fall_back(self, theta, p_d, p_d_dot, lo, hi, code: int) -> StepResult:
         """The kinematic command (K_k = K_r = 0) brought inside the bounds."""
