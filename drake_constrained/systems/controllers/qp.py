@@ -57,7 +57,7 @@ and ``point`` every term comes from one compiled call at theta(t)
 (:class:`~drake_constrained.maths.step_qp.WorldQpTerms`: the chain's kinematics,
 the weighted index gradient, f, A, F) and the program lives in buffers made at
 construction and overwritten every step, so no MathematicalProgram is touched
-(~1.1x a bare DoDifferentialInverseKinematics call; ``fast_path=False`` keeps
+(0.9-1.1x a bare DoDifferentialInverseKinematics call; ``fast_path=False`` keeps
 the path below, its reference). For ``body`` and ``rcm`` the program's bindings
 are read back into the same daqp call. OSQP or Clarabel solve the
 MathematicalProgram: one instance and one ``SolverOptions`` made at construction
