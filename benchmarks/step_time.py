@@ -1,6 +1,7 @@
 """Per-step time of every controller on case I, in one run on one machine.
 
-    .venv/bin/python benchmarks/step_time.py [--duration S] [--json FILE] [--reproduce]
+    .venv/bin/python benchmarks/step_time.py [--duration S] [--rounds N] [--json FILE]
+                                             [--reproduce]
 
 Prints, for the kinematic, SQP (SNOPT), SQP (our sqp-daqp), QP (OSQP), QP (daqp:
 its compiled fast path on case I's plane; ``--controllers qp-daqp-program`` adds
@@ -10,8 +11,14 @@ per-step solve time (``status[:, 2]`` of the simulation: the wall time around
 ``compute()``; also its thread CPU time) as median / p95 / p99 [ms], each
 median's ratio to the differential-IK figures of the same run, and the
 simulation overhead per step ((AdvanceTo wall time - sum of step times) / steps).
-A bare ``DoDifferentialInverseKinematics`` call on the states the diffik run
+A bare ``DoDifferentialInverseKinematics`` call on the states a diffik run
 visited separates Drake's solve from our LeafSystem shell.
+
+Rounds (``--rounds``, 3): every controller runs once per round, in rotation, and
+the bare call is timed again right after each run; each ratio is taken within its
+round (a controller's figure over the bare call's median of a few seconds later)
+and the table shows medians over rounds. This machine's speed drifts by up to 2x
+within minutes, so a ratio of figures taken minutes apart can be off by that much.
 
 ``--reproduce`` also times ``drake-constrained reproduce --quick`` and the full
 ``reproduce`` (subprocesses into temporary folders) and reports each worker's peak
@@ -327,7 +334,7 @@ def time_reproduce(quick: bool, workers: int | None) -> dict:
     }
 
 
-def print_targets(report: dict, bare: dict | None) -> None:
+def print_targets(report: dict) -> None:
     """The rows of issue 16's target table, as measured in this run."""
     evaluation = report["evaluation"]
     print("\nissue 16 targets (ratios to the bare DoDifferentialInverseKinematics call "
@@ -342,28 +349,61 @@ def print_targets(report: dict, bare: dict | None) -> None:
                "qp-daqp-program": "<= 1.5x (median)"}
     for name, target in targets.items():
         figures = report["controllers"].get(name)
-        if figures is None or bare is None:
+        if figures is None:
             continue
-        # Both over the bare call's median, as the issue's table has them; wall
-        # time, then thread CPU time (what a quiet machine would show).
-        cpu, bare_cpu = figures["cpu"], bare["cpu"]
-        print(f"  {name:<15} median {figures['median_ms'] / bare['median_ms']:6.2f}x  "
-              f"p99 {figures['p99_ms'] / bare['median_ms']:6.2f}x  (CPU time: "
-              f"{cpu['median_ms'] / bare_cpu['median_ms']:.2f}x / "
-              f"{cpu['p99_ms'] / bare_cpu['median_ms']:.2f}x)  [target {target}]")
+        # Both over the bare call's median, as the issue's table has them (each
+        # round's ratio, median over rounds); wall time, then thread CPU time.
+        print(f"  {name:<15} median {figures['ratio_to_bare_call_median']:6.2f}x  "
+              f"p99 {figures['ratio_to_bare_call_p99']:6.2f}x  (CPU time: "
+              f"{figures['cpu_ratio_to_bare_call_median']:.2f}x / "
+              f"{figures['cpu_ratio_to_bare_call_p99']:.2f}x)  [target {target}]")
     snopt = report["controllers"].get("sqp-snopt", {}).get("callbacks")
-    if snopt is not None and bare is not None:
-        rest = snopt["rest_cpu_ms_per_step"]
+    if snopt is not None:
         print(f"  sqp-snopt per step (CPU): our callables {snopt['calls_per_step']:.1f} "
               f"calls, {snopt['callback_cpu_ms_per_step']:.3f} ms; the rest (SNOPT, "
-              f"Drake, pybind, the step's shell) {rest:.3f} ms = "
-              f"{rest / bare['cpu']['median_ms']:.2f}x the bare call on its own")
+              f"Drake, pybind, the step's shell) {snopt['rest_cpu_ms_per_step']:.3f} ms "
+              f"= {snopt['rest_ratio_to_bare_call_cpu']:.2f}x the bare call on its own")
     khz = report.get("sqp_daqp_1khz")
     if khz is not None:
         print(f"  case I at T = 1 ms, sqp-daqp: {100 * khz['deadline_miss_fraction']:.2f} % "
               f"of {khz['steps']} steps over T (median {khz['median_ms']:.3f} ms, "
               f"p99 {khz['p99_ms']:.3f} ms; CPU time over T: "
               f"{100 * khz['deadline_miss_fraction_cpu']:.2f} %)  [target <= 1 %]")
+
+
+def summarize_rounds(rounds: list[dict]) -> dict:
+    """One controller's figures over rounds: medians of each figure, and of each
+    round's ratios to the bare call timed right after it (median and p99 over the
+    bare call's median, wall and thread CPU time)."""
+    def median(key, where=lambda r: r):
+        return float(np.median([where(r)[key] for r in rounds]))
+
+    def ratios(numerator):
+        return float(np.median([numerator(r) / r["bare"]["median_ms"] for r in rounds]))
+
+    def cpu_ratios(key):
+        return float(np.median([r["cpu"][key] / r["bare"]["cpu"]["median_ms"]
+                                for r in rounds]))
+
+    out = {key: median(key) for key in ("median_ms", "p95_ms", "p99_ms", "mean_ms",
+                                          "max_ms", "advance_wall_s",
+                                          "overhead_per_step_ms")}
+    out["cpu"] = {key: median(key, lambda r: r["cpu"])
+                  for key in ("median_ms", "p95_ms", "p99_ms")}
+    out["steps"] = rounds[0]["steps"]
+    out["fallback_steps"] = max(r["fallback_steps"] for r in rounds)
+    out["ratio_to_bare_call_median"] = ratios(lambda r: r["median_ms"])
+    out["ratio_to_bare_call_p99"] = ratios(lambda r: r["p99_ms"])
+    out["cpu_ratio_to_bare_call_median"] = cpu_ratios("median_ms")
+    out["cpu_ratio_to_bare_call_p99"] = cpu_ratios("p99_ms")
+    if "callbacks" in rounds[0]:
+        out["callbacks"] = {key: median(key, lambda r: r["callbacks"])
+                            for key in rounds[0]["callbacks"]}
+        out["callbacks"]["rest_ratio_to_bare_call_cpu"] = float(np.median(
+            [r["callbacks"]["rest_cpu_ms_per_step"] / r["bare"]["cpu"]["median_ms"]
+             for r in rounds]))
+    out["rounds"] = rounds
+    return out
 
 
 def main(argv=None) -> int:
@@ -373,6 +413,8 @@ def main(argv=None) -> int:
     parser.add_argument("--controllers", default=",".join(CONTROLLERS),
                         help="comma-separated subset of "
                         + ",".join([*CONTROLLERS, *REFERENCE_PATHS]))
+    parser.add_argument("--rounds", type=int, default=3,
+                        help="times each controller is run, in rotation (3)")
     parser.add_argument("--khz-duration", type=float, default=10.0,
                         help="t_f [s] of the 1 kHz sqp-daqp run (10; 0 skips it)")
     parser.add_argument("--json", type=Path, metavar="FILE", help="write the figures")
@@ -397,40 +439,58 @@ def main(argv=None) -> int:
 
     base = load_scenario(args.scenario).with_overrides({"duration": args.duration})
     arm = load_arm(base.robot)
-    results, commands = {}, {}
-    bare = None
-    for kind in args.controllers.split(","):
-        scenario = base.with_overrides({**CONTROLLERS, **REFERENCE_PATHS}[kind])
-        clock = _CallbackClock() if kind == "sqp-snopt" else None
-        run = run_closed_loop(scenario, arm, clock, program_path(scenario)
-                              if kind in REFERENCE_PATHS else None)
-        results[kind] = {**percentiles_ms(run["step_s"]), "steps": run["steps"],
-                         "cpu": percentiles_ms(run["step_cpu_s"]),
-                         "fallback_steps": run["fallback_steps"],
-                         "advance_wall_s": run["advance_wall_s"],
-                         "overhead_per_step_ms": 1e3 * run["overhead_per_step_s"]}
-        if clock is not None:
-            steps = run["steps"]
-            results[kind]["callbacks"] = {
-                "calls_per_step": clock.calls / steps,
-                "callback_cpu_ms_per_step": 1e3 * clock.seconds / steps,
-                "rest_cpu_ms_per_step": 1e3 * (float(np.sum(run["step_cpu_s"]))
-                                               - clock.seconds) / steps}
-        commands[kind] = run["command"]
-        if kind == "diffik":
-            wall, cpu = bare_diffik(scenario, arm, run["theta"], run["t"])
-            bare = {**percentiles_ms(wall), "cpu": percentiles_ms(cpu)}
-            results["diffik_bare_call"] = bare
-    reference = results.get("diffik")
-    for figures in results.values():
-        if reference is not None:
-            figures["ratio_to_diffik_median"] = figures["median_ms"] / reference["median_ms"]
-        if bare is not None:
-            figures["ratio_to_bare_call_median"] = figures["median_ms"] / bare["median_ms"]
+    kinds = args.controllers.split(",")
+    # The bare call is timed on the states of a diffik run, right after every
+    # controller's run: the machine's speed drifts within a run (2x seen between
+    # minutes), so each ratio divides two figures taken a few seconds apart.
+    diffik = base.with_overrides(CONTROLLERS["diffik"])
+    states = run_closed_loop(diffik, arm)
+    rounds: dict[str, list[dict]] = {kind: [] for kind in kinds}
+    commands = {}
+    for round_ in range(args.rounds):
+        for kind in kinds:
+            scenario = base.with_overrides({**CONTROLLERS, **REFERENCE_PATHS}[kind])
+            clock = _CallbackClock() if kind == "sqp-snopt" else None
+            run = run_closed_loop(scenario, arm, clock, program_path(scenario)
+                                  if kind in REFERENCE_PATHS else None)
+            wall, cpu = bare_diffik(diffik, arm, states["theta"], states["t"])
+            figures = {**percentiles_ms(run["step_s"]), "steps": run["steps"],
+                       "cpu": percentiles_ms(run["step_cpu_s"]),
+                       "fallback_steps": run["fallback_steps"],
+                       "advance_wall_s": run["advance_wall_s"],
+                       "overhead_per_step_ms": 1e3 * run["overhead_per_step_s"],
+                       "bare": {**percentiles_ms(wall), "cpu": percentiles_ms(cpu)}}
+            if clock is not None:
+                steps = run["steps"]
+                figures["callbacks"] = {
+                    "calls_per_step": clock.calls / steps,
+                    "callback_cpu_ms_per_step": 1e3 * clock.seconds / steps,
+                    "rest_cpu_ms_per_step": 1e3 * (float(np.sum(run["step_cpu_s"]))
+                                                   - clock.seconds) / steps}
+            rounds[kind].append(figures)
+            commands[kind] = run["command"]
+        print(f"round {round_ + 1} of {args.rounds} done", flush=True)
+    results = {kind: summarize_rounds(figures) for kind, figures in rounds.items()}
+    bares = [figures["bare"] for figures in sum(rounds.values(), [])]
+    bare = {"median_ms": float(np.median([b["median_ms"] for b in bares])),
+            "p95_ms": float(np.median([b["p95_ms"] for b in bares])),
+            "p99_ms": float(np.median([b["p99_ms"] for b in bares])),
+            "cpu": {"median_ms": float(np.median([b["cpu"]["median_ms"] for b in bares]))},
+            "measurements": len(bares)}
+    if "diffik" in results:
+        reference = rounds["diffik"]
+        for kind, figures in results.items():
+            figures["ratio_to_diffik_median"] = float(np.median(
+                [r["median_ms"] / d["median_ms"]
+                 for r, d in zip(rounds[kind], reference, strict=True)]))
+    results["diffik_bare_call"] = {**bare, "ratio_to_bare_call_median": 1.0}
     report["controllers"] = results
+    report["rounds"] = args.rounds
 
     print(f"\ncase {args.scenario}, {args.duration:g} s, "
-          f"T = {base.period:g} s, alpha = {base.controller.alpha:g}")
+          f"T = {base.period:g} s, alpha = {base.controller.alpha:g}, "
+          f"{args.rounds} rounds (medians over rounds; ratios to the bare call timed "
+          "after each run)")
     print(f"{'controller':<18}{'median':>9}{'p95':>9}{'p99':>9}{'x diffik':>10}"
           f"{'x bare':>9}{'sim ovh':>9}  [ms per step]")
     for kind, figures in results.items():
@@ -451,7 +511,7 @@ def main(argv=None) -> int:
             "fallback_steps": run["fallback_steps"],
             "deadline_miss_fraction": float(np.mean(run["step_s"] > khz.period)),
             "deadline_miss_fraction_cpu": float(np.mean(run["step_cpu_s"] > khz.period))}
-    print_targets(report, bare)
+    print_targets(report)
 
     if args.save_commands:
         np.savez(args.save_commands, **commands)
