@@ -143,6 +143,20 @@ def test_a_reused_workspace_carries_nothing_between_solves():
     assert not np.shares_memory(got.x, workspace.points)
 
 
+def test_an_indefinite_bfgs_matrix_is_reset_not_retried_by_snopt():
+    """Case I at alpha = 0.995 in a 0.1 mm tube: from t = 5.67 s the BFGS matrix
+    carried in the Context had lost positive semidefiniteness (rounding), daqp
+    solved a non-convex model and the line search failed at every step, each one
+    then re-solved by SNOPT. With the d'Hd < 0 check the SQP starts B afresh."""
+    scenario = load_scenario("case1").with_overrides(
+        {"duration": 6.0, "controller.kind": "sqp", "controller.solver": "sqp-daqp",
+         "controller.alpha": 0.995, "controller.delta": 1e-4})
+    run = simulate(scenario=scenario)
+    assert run.summary["solver_failures"] == 0
+    assert run.summary["retried_steps"] == 0
+    assert run.summary["tracking_error_max_axis_m"] <= 1e-4 + 1e-9
+
+
 def test_a_1khz_run_reports_its_deadline_misses():
     scenario = load_scenario("case1").with_overrides(
         {"duration": 0.05, "period": 0.001, "controller.kind": "sqp",

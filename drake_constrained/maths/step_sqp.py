@@ -165,9 +165,13 @@ def solve(evaluate, x0: np.ndarray, lower: np.ndarray, upper: np.ndarray,
         d, _, qp_code, info = daqp.solve(
             H, gradient, J, upper_bounds, lower_bounds, sense,
             primal_tol=options.qp_primal_tolerance, primal_start=primal_start)
-        if qp_code <= 0 and B.any():
-            # A BFGS matrix gone ill-conditioned (rounding in the rank-two update)
-            # makes H numerically indefinite: start B afresh and solve again.
+        if B.any() and (qp_code <= 0 or _curvature_along(d, H) < 0.0):
+            # A BFGS matrix gone indefinite (rounding in the rank-two updates, carried
+            # from step to step in the Context) makes H indefinite: daqp fails, or
+            # solves a model that is not convex, whose long step promises a decrease
+            # the function does not give (d'Hd < 0; the line search then fails:
+            # 668 of 4000 steps on case I at alpha = 0.995, delta = 0.1 mm, before
+            # this check). Start B afresh and solve again.
             B[:] = 0.0
             H[:] = regularizer * np.eye(n)
             d, _, qp_code, info = daqp.solve(
@@ -299,6 +303,16 @@ def _after_qp(d, lam, gradient, H, c, row_lower, row_upper, equality, sense,
         violation += max(c[r] - row_upper[r], 0.0) + max(row_lower[r] - c[r], 0.0)
         lam_max = max(lam_max, abs(lam[n + r]))
     return step, -(linear + 0.5 * quadratic), linear, violation, lam_max, same
+
+
+@njit(cache=True)
+def _curvature_along(d, H):
+    """d' H d."""
+    total = 0.0
+    for i in range(d.size):
+        for j in range(d.size):
+            total += d[i] * H[i, j] * d[j]
+    return total
 
 
 @njit(cache=True)
