@@ -20,7 +20,11 @@ loop):
   the QP before.
 - H = 2 rho I (the regulariser's exact Hessian) + B, B a BFGS estimate of the
   rest of the Lagrangian's Hessian from zero (updated only along positive
-  curvature, so H >= 2 rho I; daqp needs it positive definite). At a
+  curvature, so H >= 2 rho I in exact arithmetic; daqp needs it positive
+  definite). B carries from step to step (the controller keeps it in the
+  Context), and the rank-two updates' rounding can still make it indefinite over
+  thousands of steps: when daqp fails or its step d has d'Hd < 0, B restarts from
+  zero and the QP is solved again. At a
   vertex (as many active rows and bounds as variables) H does not enter the
   solution; on the faces the paper's problem mostly has (two free directions on
   case I, theta7 among them) it sets how fast the iterates settle.

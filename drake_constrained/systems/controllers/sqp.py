@@ -452,9 +452,10 @@ class SqpController(ControllerSystem):
             self._curvature[:] = result.curvature
         if result.status is SqpStatus.CONVERGED and np.all(np.isfinite(result.x)):
             return StepResult(result.x, StepStatus.OK, int(result.status))
-        # A step our SQP does not converge on (rare: one in 88,000 of reproduce
-        # --quick's) is solved by SNOPT from the same guess, like the QP's OSQP ->
-        # Clarabel retry; the code stays ours, saying why.
+        # A step our SQP does not converge on (none of the full reproduction's
+        # ~900,000 since the BFGS restart on d'Hd < 0) is solved by SNOPT from the
+        # same guess, like the QP's OSQP -> Clarabel retry; the code stays ours,
+        # saying why.
         guess = np.clip(start, lower, upper)
         retry = self._solve_program(guess, lower, upper)
         if retry.status is not StepStatus.FALLBACK:
