@@ -254,12 +254,13 @@ def _collect(scenario: Scenario, problem: ControlProblem, logs, N: int, wall: fl
     k = problem.arm.k
     if constraint.world_directions:
         # One compiled pass over the run (Drake's kinematics per sample took longer
-        # than the rest of the summary).
+        # than the rest of the summary). Writable copies: the logs are read-only, and
+        # a read-only array is another signature to compile.
         chain = chain_data(problem.arm)
         velocity_residual = np.empty((len(theta_dot_d), constraint.m))
-        world_velocity_residuals(np.ascontiguousarray(theta), np.ascontiguousarray(
-            theta_dot_d), chain.R_pre, chain.p_pre, chain.axes, chain.k, chain.p_KC,
-            constraint.D_W_contiguous, velocity_residual)
+        world_velocity_residuals(np.array(theta), np.array(theta_dot_d), chain.R_pre,
+                                 chain.p_pre, chain.axes, chain.k, chain.p_KC,
+                                 constraint.D_W_contiguous, velocity_residual)
     else:
         velocity_residual = np.array([
             constraint.jacobian(problem.kinematics.at(q)) @ qd[:k]

@@ -123,6 +123,50 @@ def _row_ratio(R):
 
 
 @njit(cache=True)
+def _descending3(values):
+    """The indices that sort three values in descending order (np.argsort(-values)
+    up to ties; a sorting network: numba's argsort alone costs ~3 s to compile)."""
+    a, b, c = 0, 1, 2
+    if values[a] < values[b]:
+        a, b = b, a
+    if values[b] < values[c]:
+        b, c = c, b
+    if values[a] < values[b]:
+        a, b = b, a
+    order = np.empty(3, dtype=np.int64)
+    order[0], order[1], order[2] = a, b, c
+    return order
+
+
+@njit(cache=True)
+def _gram_solve(A):
+    """(A A^T)^-1 A for A (m, k) of full row rank, by Cholesky of the m x m Gram
+    matrix (m <= 3 here; np.linalg.solve costs ~5 s to compile in numba)."""
+    m, k = A.shape
+    G = _mm(A, A.T)
+    L = np.zeros((m, m))
+    for i in range(m):
+        for j in range(i + 1):
+            acc = G[i, j]
+            for p in range(j):
+                acc -= L[i, p] * L[j, p]
+            L[i, j] = np.sqrt(acc) if i == j else acc / L[j, j]
+    X = A.copy()
+    for col in range(k):
+        for i in range(m):  # L y = a
+            acc = X[i, col]
+            for p in range(i):
+                acc -= L[i, p] * X[p, col]
+            X[i, col] = acc / L[i, i]
+        for i in range(m - 1, -1, -1):  # L^T x = y
+            acc = X[i, col]
+            for p in range(i + 1, m):
+                acc -= L[p, i] * X[p, col]
+            X[i, col] = acc / L[i, i]
+    return X
+
+
+@njit(cache=True)
 def svd3(J):
     """(U (3, 3), sigma (3,), Vt (3, c)) of J (3, c), c >= 3, sigma descending.
 
@@ -176,16 +220,23 @@ def svd3(J):
         for j in range(c):
             acc += R[i, j] * R[i, j]
         norms[i] = np.sqrt(acc)
-    order = np.argsort(-norms)
-    sigma = norms[order]
+    order = _descending3(norms)
+    sigma = np.empty(3)
+    for i in range(3):
+        sigma[i] = norms[order[i]]
     if sigma[2] <= JACOBI_MIN_RATIO * sigma[0]:
         return np.linalg.svd(np.ascontiguousarray(J), full_matrices=False)
     U_sorted = np.empty((3, 3))
     Vt = np.empty((3, c))
+    # Element loops, not slice assignments, here and below: numba compiles each
+    # array-to-array slice assignment with its shape-check error path (~7 s of a
+    # fresh process's compilation, benchmarks/README.md).
     for i in range(3):
         o = order[i]
-        U_sorted[:, i] = U[:, o]
-        Vt[i] = R[o] / sigma[i]
+        for x in range(3):
+            U_sorted[x, i] = U[x, o]
+        for j in range(c):
+            Vt[i, j] = R[o, j] / sigma[i]
     return U_sorted, sigma, Vt
 
 
@@ -284,8 +335,12 @@ def world_indices(Z, Jv_E, J_kp, Jv_C, D_W, want_k, want_r, kink_branch,
     N = null_basis(A)  # (k, k - m)
     J_E1 = Jv_E[:, :k]
     J_rp = np.empty((3, n - m))
-    J_rp[:, : k - m] = _mm(J_E1, N)
-    J_rp[:, k - m:] = Jv_E[:, k:]
+    J_EN = _mm(J_E1, N)
+    for x in range(3):
+        for j in range(k - m):
+            J_rp[x, j] = J_EN[x, j]
+        for j in range(n - k):
+            J_rp[x, k - m + j] = Jv_E[x, k + j]
     U, s, Vt = (svd3(J_rp) if n - m >= 3
                 else np.linalg.svd(J_rp, full_matrices=False))
     if not want_r:
@@ -301,13 +356,19 @@ def world_indices(Z, Jv_E, J_kp, Jv_C, D_W, want_k, want_r, kink_branch,
     if m == 1:
         pinv_T = A / _mm(A, A.T)[0, 0]
     else:
-        pinv_T = np.linalg.solve(_mm(A, A.T), A)  # (m, k)
+        pinv_T = _gram_solve(A)  # (m, k)
     P = _mm(pinv_T, J_E1.T)  # (m, 3)
     for i in range(r):
-        W_E[i, :, :k] = _mm(M[i, :, : k - m], N.T)
-        W_E[i, :, k:] = M[i, :, k - m:]
-        B = _mm(P, W_E[i, :, :k])  # (m, k)
-        W_C[i] = -_mm(D_W, B)
+        M_N = _mm(M[i, :, : k - m], N.T)  # (3, k)
+        for x in range(3):
+            for j in range(k):
+                W_E[i, x, j] = M_N[x, j]
+            for j in range(n - k):
+                W_E[i, x, k + j] = M[i, x, k - m + j]
+        D_B = _mm(D_W, _mm(P, M_N))  # (3, k); P M_N = P W_E[i, :, :k], (m, k)
+        for x in range(3):
+            for j in range(k):
+                W_C[i, x, j] = -D_B[x, j]
     dsigma = np.zeros((r, n))
     contract(Z, Jv_E, n, W_E, dsigma)
     contract(Z, Jv_C, k, W_C, dsigma)
@@ -316,15 +377,20 @@ def world_indices(Z, Jv_E, J_kp, Jv_C, D_W, want_k, want_r, kink_branch,
 
 
 @njit(cache=True)
-def world_metrics(q, R_pre, p_pre, axes, k, p_KC, D_W, p_WC0, out):
+def world_metrics(q, R_pre, p_pre, axes, k, p_KC, D_W, p_WC0, no_gradient, kink_branch,
+                  out):
     """The monitor's metrics at q [rad] into ``out`` (5 + m): [p_WE (3) [m], w_k,
     w_r [m^3], f = D_W^T (p_WC - p_WC0) (m) [m]], all in W, from the compiled chain
     (:func:`~drake_constrained.maths.chain.chain_kinematics`) and
-    :func:`world_indices` without gradients."""
+    :func:`world_indices` (``no_gradient``: False, ``kink_branch``: any; values
+    only). Those two are arguments, not constants in here, so that world_indices
+    is compiled once for all its callers: a literal argument is another signature,
+    ~16 s of compilation."""
     Z, p_E, Jv_E, J_kp, p_C, Jv_C = chain_kinematics(q, R_pre, p_pre, axes, k, p_KC)
     n = q.size
     unused = np.empty(n)
-    wk, wr = world_indices(Z, Jv_E, J_kp, Jv_C, D_W, False, False, 1, unused, unused)
+    wk, wr = world_indices(Z, Jv_E, J_kp, Jv_C, D_W, no_gradient, no_gradient,
+                           kink_branch, unused, unused)
     for x in range(3):
         out[x] = p_E[x]
     out[3] = wk

@@ -349,10 +349,13 @@ def _bfgs_step(B, x, x_trial, grad, trial_grad, J, trial_J, lam_rows, rho,
     for r in range(lam_rows.size):
         for i in range(n):
             y[i] += (trial_J[r, i] - J[r, i]) * lam_rows[r]
-    B[:] = _bfgs(B, s, y)
+    updated = _bfgs(B, s, y)
+    # Element loops, not B[:] = ...: numba compiles an array-to-array slice
+    # assignment with its shape-check error path, seconds of a fresh process.
     for i in range(n):
         gradient_trial[i] = trial_grad[i] + 2.0 * rho * x_trial[i]
         for j in range(n):
+            B[i, j] = updated[i, j]
             H[i, j] = B[i, j] + (regularizer if i == j else 0.0)
 
 

@@ -48,7 +48,8 @@ class Monitor(LeafSystem):
         if chain is not None:
             world_metrics(np.ascontiguousarray(theta, dtype=float), chain.R_pre,
                           chain.p_pre, chain.axes, chain.k, chain.p_KC,
-                          constraint.D_W_contiguous, constraint.p_WC0, values)
+                          constraint.D_W_contiguous, constraint.p_WC0, False, 1,
+                          values)
             output.SetFromVector(values)
             return
         cfg = problem.kinematics.at(theta)
