@@ -141,6 +141,9 @@ def test_a_reused_workspace_carries_nothing_between_solves():
             assert got.iterations == expected.iterations
     # The results are copies, not views of the workspace.
     assert not np.shares_memory(got.x, workspace.points)
+    with pytest.raises(ValueError, match="workspace for 2 variables and 1 rows"):
+        step_sqp.solve(circle, np.zeros(3), -np.ones(3), np.ones(3), np.ones(1),
+                       np.ones(1), 1e-4, workspace=workspace)
 
 
 def test_an_indefinite_bfgs_matrix_is_reset_not_retried_by_snopt():

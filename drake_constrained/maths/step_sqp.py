@@ -140,6 +140,9 @@ def solve(evaluate, x0: np.ndarray, lower: np.ndarray, upper: np.ndarray,
     """
     n, rows = x0.size, row_lower.size
     w = workspace if workspace is not None else SqpWorkspace(n, rows)
+    if (w.n, w.rows) != (n, rows):
+        raise ValueError(f"a workspace for {w.n} variables and {w.rows} rows, "
+                         f"not {n} and {rows}")
     rho = float(regularization)
     regularizer = max(2.0 * rho, 1e-8)  # on H's diagonal: daqp needs H > 0
     x, x_trial = w.points
