@@ -119,10 +119,15 @@ class VelocityServo(LeafSystem):
             [start.index(v) if v in start else -1 for v in arm.v_indices])
         self.state_input = self.DeclareVectorInputPort("state", plant.num_multibody_states())
         self.theta_dot_d_input = self.DeclareVectorInputPort("theta_dot_d", n)
+        # Both outputs depend on the two inputs only: with Drake's default
+        # prerequisites (every source, the counters among them) the counters'
+        # update at each plant step made the request be computed twice per step.
+        inputs = {self.input_port_ticket(port.get_index())
+                  for port in (self.state_input, self.theta_dot_d_input)}
         self.requested_actuation_output = self.DeclareVectorOutputPort(
-            "requested_actuation", nu, self._calc_requested)
-        self.actuation_output = self.DeclareVectorOutputPort("actuation", nu,
-                                                             self._calc_actuation)
+            "requested_actuation", nu, self._calc_requested, prerequisites_of_calc=inputs)
+        self.actuation_output = self.DeclareVectorOutputPort(
+            "actuation", nu, self._calc_actuation, prerequisites_of_calc=inputs)
         # [steps, saturated steps, first saturated time (-1: none),
         #  max |u_req| / limit (nu), max |v| (n)]
         initial = np.zeros(3 + nu + n)
