@@ -27,7 +27,6 @@ from pydrake.systems.framework import Diagram, DiagramBuilder, LeafSystem
 from pydrake.systems.primitives import LogVectorOutput
 
 from drake_constrained.maths._compiled_indices import world_velocity_residuals
-from drake_constrained.maths.chain import chain_data
 from drake_constrained.maths.robot import Arm, load_arm
 from drake_constrained.scenario import Scenario, from_dict, to_dict
 from drake_constrained.systems.controllers import (
@@ -256,7 +255,7 @@ def _collect(scenario: Scenario, problem: ControlProblem, logs, N: int, wall: fl
         # One compiled pass over the run (Drake's kinematics per sample took longer
         # than the rest of the summary). Writable copies: the logs are read-only, and
         # a read-only array is another signature to compile.
-        chain = chain_data(problem.arm)
+        chain = problem.chain
         velocity_residual = np.empty((len(theta_dot_d), constraint.m))
         world_velocity_residuals(np.array(theta), np.array(theta_dot_d), chain.R_pre,
                                  chain.p_pre, chain.axes, chain.k, chain.p_KC,

@@ -6,7 +6,6 @@ import numpy as np
 from pydrake.systems.framework import LeafSystem
 
 from drake_constrained.maths._compiled_indices import world_metrics
-from drake_constrained.maths.chain import chain_data
 from drake_constrained.maths.indices import constrained_jacobian, manipulability
 from drake_constrained.systems.controllers import ControlProblem
 
@@ -34,7 +33,7 @@ class Monitor(LeafSystem):
         self._problem = problem
         self.m = problem.constraint.m
         constraint = problem.constraint
-        self._chain = chain_data(problem.arm) if constraint.world_directions else None
+        self._chain = problem.chain if constraint.world_directions else None
         self.theta_input = self.DeclareVectorInputPort("theta", problem.arm.n)
         self.metrics_output = self.DeclareVectorOutputPort("metrics", 5 + self.m,
                                                            self._calc)

@@ -37,12 +37,14 @@ from __future__ import annotations
 import enum
 import time
 from dataclasses import dataclass
+from functools import cached_property
 from typing import NamedTuple
 
 import numpy as np
 from pydrake.systems.framework import LeafSystem
 
 from drake_constrained.errors import ValidationError
+from drake_constrained.maths.chain import ChainData, chain_data
 from drake_constrained.maths.constraint import Constraint, ConstraintSpec
 from drake_constrained.maths.indices import w_k, w_r
 from drake_constrained.maths.kinematics import Kinematics
@@ -94,6 +96,11 @@ class ControlProblem:
         kinematics = Kinematics(arm)
         constraint = Constraint(constraint_spec, kinematics.at(q0))
         return cls(arm=arm, kinematics=kinematics, constraint=constraint, q0=q0)
+
+    @cached_property
+    def chain(self) -> ChainData:
+        """The arm's constant transforms for the compiled kernels (read once)."""
+        return chain_data(self.arm)
 
 
 class IndexScales(NamedTuple):

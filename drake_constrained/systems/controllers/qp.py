@@ -103,7 +103,6 @@ from pydrake.solvers import (
 )
 
 from drake_constrained.errors import ValidationError
-from drake_constrained.maths.chain import chain_data
 from drake_constrained.maths.indices import evaluate_indices, evaluate_indices_compiled
 from drake_constrained.maths.step_qp import WorldQpTerms, qp_bounds, second_order_row
 from drake_constrained.systems.controllers.base import (
@@ -292,7 +291,7 @@ class QpController(ControllerSystem):
         self._terms = None
         if fast_path and qp_solver == "daqp" and problem.constraint.world_directions:
             self._terms = WorldQpTerms(
-                chain_data(arm), problem.constraint.D_W, problem.constraint.p_WC0,
+                problem.chain, problem.constraint.D_W, problem.constraint.p_WC0,
                 self.alpha / self.scales.w_k, (1.0 - self.alpha) / self.scales.w_r,
                 kink_branch)
             self._cost_scale = -self.objective_scale * period

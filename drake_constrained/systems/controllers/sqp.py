@@ -91,7 +91,6 @@ from pydrake.solvers import (
 
 from drake_constrained.errors import ValidationError
 from drake_constrained.maths import step_sqp
-from drake_constrained.maths.chain import chain_data
 from drake_constrained.maths.indices import evaluate_indices, manipulability, w_r
 from drake_constrained.maths.step_sqp import SqpStatus, WorldStepProgram
 from drake_constrained.systems.controllers.base import (
@@ -261,7 +260,7 @@ class SqpController(ControllerSystem):
                                       f"{constraint.kind.value} constraint kind "
                                       f"({FAST_SOLVER} takes plane and point)")
             self._fast = WorldStepProgram(
-                chain_data(arm), constraint.D_W, constraint.p_WC0, period,
+                problem.chain, constraint.D_W, constraint.p_WC0, period,
                 self._weight_k, self._weight_r, self.kink_branch)
             self._workspace = step_sqp.SqpWorkspace(n, 3 + m)
             # The SQP's BFGS matrix carries from step to step, so it is state.
