@@ -37,6 +37,8 @@ class _Parser(argparse.ArgumentParser):
 def build_parser() -> argparse.ArgumentParser:
     parser = _Parser(prog="drake-constrained",
                      description="Redundant-arm tracking under a holonomic constraint, on Drake.")
+    parser.add_argument("--version", action="version", version=version_line(),
+                        help="print the package's version and Drake's, and exit")
     sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
     for name, (module_name, help_text) in COMMANDS.items():
         try:
@@ -49,6 +51,26 @@ def build_parser() -> argparse.ArgumentParser:
         module.add_arguments(command)
         command.set_defaults(_run=module.run)
     return parser
+
+
+def version_line() -> str:
+    """``drake-constrained X.Y.Z (drake A.B.C)``: the installed distributions'
+    versions (the package's own ``__version__`` when it is not installed)."""
+    from importlib.metadata import PackageNotFoundError, version
+
+    from drake_constrained import __version__
+
+    try:
+        package = version("drake-constrained")
+    except PackageNotFoundError:
+        package = __version__
+    try:
+        drake = version("drake")
+    except PackageNotFoundError:  # a Drake built from source, not from PyPI
+        import pydrake
+
+        drake = getattr(pydrake, "__version__", "unknown")
+    return f"drake-constrained {package} (drake {drake})"
 
 
 class _WarningLines(logging.StreamHandler):
