@@ -149,6 +149,25 @@ class InternalLoopSettings:
 
 
 @dataclass(frozen=True)
+class StopSettings:
+    """When a run stops before its duration: the Simulator's monitor
+    (:mod:`~drake_constrained.systems.divergence`), checked at every control period.
+
+    Attributes:
+        tracking_error: |p_d - p_e| [m] above which the run has diverged and stops
+            (the default, 0.1 m, is the "diverged" verdict of the K_r sweeps);
+            ``None``: never.
+        constraint_residual: max |f_i| [m] (holonomic kinds) above which it stops;
+            ``None``: never.
+        non_finite: stop when theta, p_e, the indices or f are NaN or infinite.
+    """
+
+    tracking_error: float | None = 0.1
+    constraint_residual: float | None = 0.1
+    non_finite: bool = True
+
+
+@dataclass(frozen=True)
 class Scenario:
     """Everything one simulation needs.
 
@@ -158,7 +177,7 @@ class Scenario:
         q0: theta(0) [rad].
         period: control period T [s].
         duration: t_f [s].
-        trajectory, constraint, controller, internal_loop: the sections above.
+        trajectory, constraint, controller, internal_loop, stop: the sections above.
     """
 
     name: str = "scenario"
@@ -170,6 +189,7 @@ class Scenario:
     constraint: ConstraintSpec = field(default_factory=ConstraintSpec)
     controller: ControllerSettings = field(default_factory=ControllerSettings)
     internal_loop: InternalLoopSettings = field(default_factory=InternalLoopSettings)
+    stop: StopSettings = field(default_factory=StopSettings)
 
     @property
     def steps(self) -> int:
@@ -379,6 +399,10 @@ def validate(s: Scenario) -> None:
              "a gain > 0 [1/s]")
     _require(loop.effort_limit_scale > 0, "internal_loop.effort_limit_scale",
              loop.effort_limit_scale, "a factor > 0 on the model's effort limits")
+    for name in ("tracking_error", "constraint_residual"):
+        value = getattr(s.stop, name)
+        _require(value is None or value > 0, f"stop.{name}", value,
+                 "a threshold > 0 [m] or null (never stop on it)")
     if loop.kind == "dynamic":
         ratio = s.period / loop.time_step
         _require(abs(ratio - round(ratio)) < 1e-9 and ratio >= 1,

@@ -36,6 +36,7 @@ from drake_constrained.systems.controllers import (
 )
 from drake_constrained.systems.controllers.base import StepStatus, speed_limit
 from drake_constrained.systems.controllers.kinematic import KinematicController
+from drake_constrained.systems.divergence import DivergenceStop
 from drake_constrained.systems.internal_loop import (
     Saturation,
     VelocityServo,
@@ -199,16 +200,24 @@ def simulate(*, scenario: Scenario, arm: Arm | None = None,
     # The command is constant over each period: explicit Euler at T is exact for the
     # ideal loop, and the dynamic loop has only discrete state.
     ResetIntegratorFromFlags(simulator, "explicit_euler", scenario.period)
+    stop = _divergence_stop(built)
+    if stop.active:
+        simulator.set_monitor(stop)
     simulator.Initialize()
     N = scenario.steps
     t_f = N * scenario.period
-    if progress is None:
-        simulator.AdvanceTo(t_f)
-    else:
-        chunks = 20
-        for i in range(1, chunks + 1):
-            simulator.AdvanceTo(t_f * i / chunks)
-            progress(i / chunks)
+    try:
+        if progress is None:
+            simulator.AdvanceTo(t_f)
+        else:
+            chunks = 20
+            for i in range(1, chunks + 1):
+                simulator.AdvanceTo(t_f * i / chunks)
+                progress(i / chunks)
+    except RuntimeError:
+        if stop.stopped_at_s is None:
+            raise
+        N = stop.steps()  # the logs end at the sample that failed
     context = simulator.get_context()
     logs = {name: logger.FindLog(context) for name, logger in built.loggers.items()}
     servo = built.wiring.servo
@@ -217,6 +226,9 @@ def simulate(*, scenario: Scenario, arm: Arm | None = None,
     wall = time.perf_counter() - start
     result = _collect(scenario, built.wiring.problem, logs, N, wall,
                       solve_times(built.wiring.controller, N), saturation)
+    # None unless the monitor stopped the run (systems/divergence.py).
+    result.summary["stopped_at_s"] = stop.stopped_at_s
+    result.summary["stop_reason"] = stop.reason
     controller = built.wiring.controller
     if isinstance(controller, KinematicController):
         # The bound the law ran with: the scenario's, or the one derived from the
@@ -224,6 +236,14 @@ def simulate(*, scenario: Scenario, arm: Arm | None = None,
         bound = controller.acceleration_bound
         result.summary["acceleration_bound_used"] = bound if np.isfinite(bound) else None
     return result
+
+
+def _divergence_stop(built: SimulationDiagram) -> DivergenceStop:
+    """The Simulator's monitor of the run's ``stop`` settings."""
+    scenario, wiring = built.wiring.scenario, built.wiring
+    monitor = built.diagram.GetSubsystemByName("monitor")
+    return DivergenceStop(scenario.stop, scenario.period, monitor, wiring.trajectory,
+                          holonomic=wiring.problem.constraint.holonomic)
 
 
 def solve_times(controller, steps: int) -> np.ndarray:
@@ -286,6 +306,9 @@ def summarize(r: SimulationResult, arm: Arm) -> dict:
     error = np.linalg.norm(r.p_d - r.p_e, axis=1)
     after_1s = error[r.t >= 1.0 - 1e-9]
     scenario = r.scenario
+    if not after_1s.size and r.t[-1] < min(1.0, scenario.duration) - 1e-9:
+        # Stopped (diverged) before 1 s: its error there is at least the last one.
+        after_1s = error[-1:]
     holonomic = scenario.constraint.kind.value != "body"
     body = {} if holonomic else _body_residuals(r)
     violation = r.f if holonomic else body.pop("_enforced")

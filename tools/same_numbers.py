@@ -68,10 +68,22 @@ def _differences(before: dict, after: dict) -> list[str]:
             lines.append(f"{key}: only in {'after' if key in after else 'before'}")
             continue
         for part in ("summary", "arrays"):
-            b, a = before[key][part], after[key][part]
-            for field in sorted(set(b) | set(a)):
-                if b.get(field) != a.get(field):
-                    lines.append(f"{key}: {part}.{field}: {b.get(field)!r} -> {a.get(field)!r}")
+            lines += _field_differences(f"{key}: {part}", before[key][part],
+                                        after[key][part])
+    return lines
+
+
+def _field_differences(where: str, b: dict, a: dict) -> list[str]:
+    """Differing fields, nested mappings (``settings``) by their dotted path; a
+    missing field equals null (a new summary key that is null in every run
+    compares equal)."""
+    lines = []
+    for field in sorted(set(b) | set(a)):
+        old, new = b.get(field), a.get(field)
+        if isinstance(old, dict) and isinstance(new, dict):
+            lines += _field_differences(f"{where}.{field}", old, new)
+        elif old != new:
+            lines.append(f"{where}.{field}: {old!r} -> {new!r}")
     return lines
 
 

@@ -92,11 +92,13 @@ def verdict(summary: dict | None) -> str:
     """``meets`` issue 13's requirements (tracking <= 1 mm, constraint <= 1e-6 m,
     every joint within the speed bound) and stays within the joint limits (as the
     SQP does by construction), ``misses`` (stable, misses one),
-    ``diverged`` (tracking error after 1 s > 0.1 m or not finite), ``failed``."""
+    ``diverged`` (tracking error after 1 s > 0.1 m or not finite, or stopped by
+    the simulator's divergence monitor), ``failed``."""
     if not summary:
         return "failed"
     after = summary["tracking_error_max_after_1s_m"]
-    if not (np.isfinite(after) and np.isfinite(summary["W_r"])) or after > DIVERGED_M:
+    if (not (np.isfinite(after) and np.isfinite(summary["W_r"])) or after > DIVERGED_M
+            or summary.get("stop_reason")):
         return "diverged"
     if (summary["tracking_error_max_m"] <= TRACKING_LIMIT_M
             and summary["constraint_violation_max"] <= CONSTRAINT_LIMIT_M

@@ -1,0 +1,95 @@
+"""Runs that stop when they fail: a ``Simulator`` monitor for divergence and NaN.
+
+:class:`DivergenceStop` is set with ``Simulator.set_monitor``. After every
+simulator step that lands on a control sample t_n = n T it reads the tracking
+error |p_d - p_e| [m] and the holonomic residual f [m] (the monitor system's
+``metrics`` and the trajectory's ``p_d``, the values the loggers record at that
+sample, so nothing extra is computed) and returns a failed ``EventStatus`` when
+one passes its threshold of :class:`~drake_constrained.scenario.StopSettings` or
+is not finite. The Simulator then stops (``AdvanceTo`` raises); the stop's time
+and reason stay on this object for the summary. It only reads: a run that does
+not cross a threshold is bit for bit the run without it.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from pydrake.systems.framework import EventStatus
+
+
+class DivergenceStop:
+    """The monitor callable (see the module docstring).
+
+    Args:
+        settings: the scenario's ``stop`` section.
+        period: control period T [s]; only samples t = n T are checked.
+        monitor: the :class:`~drake_constrained.systems.monitor.Monitor` system.
+        trajectory: the :class:`~drake_constrained.systems.trajectory.TrajectorySource`.
+        holonomic: whether f is a position residual (not the ``body`` kind's zeros).
+
+    Attributes:
+        stopped_at_s: the sample time [s] the run stopped at, or ``None``.
+        reason: one line saying which threshold was passed and by how much.
+    """
+
+    def __init__(self, settings, period: float, monitor, trajectory, *, holonomic: bool):
+        self.settings = settings
+        self.period = float(period)
+        self._monitor = monitor
+        self._p_d = trajectory.GetOutputPort("p_d")
+        self._holonomic = holonomic
+        self.stopped_at_s: float | None = None
+        self.reason: str | None = None
+
+    @property
+    def active(self) -> bool:
+        """Whether any check is on (otherwise the monitor need not be set)."""
+        s = self.settings
+        return (s.tracking_error is not None or s.constraint_residual is not None
+                or s.non_finite)
+
+    def steps(self) -> int:
+        """Control steps done when the run stopped: round(stopped_at_s / T)."""
+        return int(round(self.stopped_at_s / self.period))
+
+    def check(self, t: float, metrics: np.ndarray, p_d: np.ndarray) -> str | None:
+        """The reason to stop at sample time ``t`` [s], or ``None`` (pure: no I/O).
+
+        ``metrics`` = [p_e (3), w_k, w_r, f (m)] as the monitor system outputs it;
+        ``p_d`` (3) [m].
+        """
+        s = self.settings
+        if s.non_finite and not (np.all(np.isfinite(metrics)) and np.all(np.isfinite(p_d))):
+            bad = [name for name, values in (("p_e", metrics[:3]), ("w_k", metrics[3:4]),
+                                             ("w_r", metrics[4:5]), ("f", metrics[5:]))
+                   if not np.all(np.isfinite(values))]
+            return f"not finite at t = {t:.4f} s: {', '.join(bad) or 'p_d'}"
+        error = float(np.linalg.norm(p_d - metrics[:3]))
+        if s.tracking_error is not None and error > s.tracking_error:
+            return (f"tracking error {error:.4g} m > stop.tracking_error = "
+                    f"{s.tracking_error:g} m at t = {t:.4f} s")
+        f = metrics[5:]
+        if s.constraint_residual is not None and self._holonomic and f.size:
+            worst = float(np.abs(f).max())
+            if worst > s.constraint_residual:
+                return (f"constraint residual {worst:.4g} m > stop.constraint_residual = "
+                        f"{s.constraint_residual:g} m at t = {t:.4f} s")
+        return None
+
+    def __call__(self, root_context) -> EventStatus:
+        t = root_context.get_time()
+        n = round(t / self.period)
+        # Between control samples (the dynamic plant's steps) there is nothing logged.
+        if not math.isclose(t, n * self.period, rel_tol=1e-9, abs_tol=1e-12):
+            return EventStatus.DidNothing()
+        monitor = self._monitor
+        metrics = monitor.metrics_output.Eval(monitor.GetMyContextFromRoot(root_context))
+        source = self._p_d.get_system()
+        p_d = self._p_d.Eval(source.GetMyContextFromRoot(root_context))
+        reason = self.check(t, np.asarray(metrics), np.asarray(p_d))
+        if reason is None:
+            return EventStatus.DidNothing()
+        self.stopped_at_s, self.reason = float(n * self.period), reason
+        return EventStatus.Failed(None, reason)

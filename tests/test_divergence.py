@@ -1,0 +1,108 @@
+"""Runs that stop when they fail: the Simulator's monitor (systems/divergence.py)."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from drake_constrained.errors import ValidationError
+from drake_constrained.results import write_simulation
+from drake_constrained.scenario import StopSettings, load_scenario
+from drake_constrained.simulation import simulate
+from drake_constrained.studies.kinematic_reach import verdict
+from drake_constrained.systems.divergence import DivergenceStop
+
+NEVER = {"stop.tracking_error": None, "stop.constraint_residual": None}
+
+
+def _first_crossing(result, threshold: float) -> float:
+    error = np.linalg.norm(result.p_d - result.p_e, axis=1)
+    (above,) = np.nonzero(error > threshold)
+    assert above.size, "the reference run never crosses the threshold"
+    return float(result.t[above[0]])
+
+
+@pytest.mark.parametrize("loop, K_r, duration", [("ideal", 7500.0, 3.0),
+                                                 ("dynamic", 3000.0, 1.0)])
+def test_a_divergent_K_r_run_stops_at_the_sample_that_crosses_the_threshold(
+        loop, K_r, duration, tmp_path):
+    overrides = {"controller.K_r": K_r, "duration": duration, "internal_loop.kind": loop}
+    stopped = simulate(scenario=load_scenario("case1", overrides))
+    full = simulate(scenario=load_scenario("case1", {**overrides, **NEVER}))
+    assert full.summary["stopped_at_s"] is None
+    crossing = _first_crossing(full, 0.1)
+    s = stopped.summary
+    assert s["stopped_at_s"] is not None
+    assert 0.0 <= s["stopped_at_s"] - crossing <= 0.1
+    assert s["stopped_at_s"] == pytest.approx(crossing, abs=1e-9)  # the same sample
+    assert "tracking error" in s["stop_reason"] and "stop.tracking_error" in s["stop_reason"]
+    # Up to the stop it is the same run, bit for bit; then it ends.
+    n = len(stopped.t)
+    assert stopped.t[-1] == pytest.approx(s["stopped_at_s"])
+    assert n < len(full.t)
+    np.testing.assert_array_equal(stopped.theta, full.theta[:n])
+    np.testing.assert_array_equal(stopped.theta_dot_d, full.theta_dot_d[:n - 1])
+    assert s["steps"] == n - 1
+    assert s["tracking_error_max_after_1s_m"] > 0.1
+    assert verdict(s) == "diverged"
+    # summary.json says why, and the figures are drawn up to the stop.
+    written = write_simulation(stopped, tmp_path, q_lower=-np.ones(7) * 4,
+                               q_upper=np.ones(7) * 4)
+    saved = json.loads(written["summary"].read_text())
+    assert saved["stopped_at_s"] == s["stopped_at_s"]
+    assert saved["stop_reason"] == s["stop_reason"]
+    for name in ("path", "time_series", "joint_limits"):
+        assert written[name].stat().st_size > 0
+
+
+def test_a_run_that_does_not_diverge_is_the_run_without_the_monitor():
+    overrides = {"controller.kind": "qp", "duration": 0.5}
+    watched = simulate(scenario=load_scenario("case1", overrides))
+    free = simulate(scenario=load_scenario("case1", {**overrides, **NEVER,
+                                                     "stop.non_finite": False}))
+    assert watched.summary["stopped_at_s"] is None and watched.summary["stop_reason"] is None
+    for name, array in free.arrays().items():
+        if name != "status":
+            np.testing.assert_array_equal(getattr(watched, name), array, err_msg=name)
+
+
+def test_a_lower_constraint_threshold_stops_on_the_residual():
+    # The kinematic law holds the plane to ~1e-9 m: a 1e-12 m threshold is passed.
+    result = simulate(scenario=load_scenario("case1", {
+        "duration": 1.0, "stop.tracking_error": None, "stop.constraint_residual": 1e-12}))
+    s = result.summary
+    assert s["stopped_at_s"] is not None and "constraint residual" in s["stop_reason"]
+    assert np.abs(result.f[-1]).max() > 1e-12
+    assert np.all(np.abs(result.f[:-1]) <= 1e-12)
+
+
+def test_check_names_what_is_not_finite_and_each_threshold():
+    stop = DivergenceStop(StopSettings(), 0.01, None, _NoPort(), holonomic=True)
+    p_d = np.zeros(3)
+    fine = np.array([0.05, 0.0, 0.0, 1e-4, 0.08, 0.01])  # |e| = 0.05 m, f = 0.01 m
+    assert stop.check(1.0, fine, p_d) is None
+    far = fine.copy()
+    far[0] = 0.2
+    assert "tracking error 0.2 m" in stop.check(1.0, far, p_d)
+    bent = fine.copy()
+    bent[5] = -0.3
+    assert "constraint residual 0.3 m" in stop.check(1.0, bent, p_d)
+    nan = fine.copy()
+    nan[3] = np.nan
+    assert "not finite" in stop.check(1.0, nan, p_d) and "w_k" in stop.check(1.0, nan, p_d)
+    off = DivergenceStop(StopSettings(None, None, False), 0.01, None, _NoPort(),
+                         holonomic=True)
+    assert not off.active and off.check(1.0, nan, p_d) is None
+
+
+@pytest.mark.parametrize("field", ["tracking_error", "constraint_residual"])
+def test_a_threshold_must_be_positive_or_null(field):
+    with pytest.raises(ValidationError, match=f"stop.{field}"):
+        load_scenario("case1", {f"stop.{field}": -0.1}, check_model=False)
+
+
+class _NoPort:
+    def GetOutputPort(self, name):
+        return None
