@@ -186,11 +186,14 @@ class SimulationResult:
 def simulate(*, scenario: Scenario, arm: Arm | None = None,
              extras: Sequence[Extra] = (),
              progress: Callable[[float], None] | None = None,
-             controller_factory: ControllerFactory | None = None) -> SimulationResult:
+             controller_factory: ControllerFactory | None = None,
+             realtime_rate: float = 0.0) -> SimulationResult:
     """Run ``scenario`` to its duration and return the logs and the summary.
 
     ``progress`` is called with the fraction done (0..1) about 20 times per run;
-    ``controller_factory`` as for :func:`build_diagram`.
+    ``controller_factory`` as for :func:`build_diagram`; ``realtime_rate`` > 0
+    paces the run at that multiple of real time (live tuning), 0 runs it as fast
+    as it goes.
     """
     start = time.perf_counter()
     from_dict(to_dict(scenario))  # a scenario built in Python gets the file's data checks
@@ -200,6 +203,8 @@ def simulate(*, scenario: Scenario, arm: Arm | None = None,
     # The command is constant over each period: explicit Euler at T is exact for the
     # ideal loop, and the dynamic loop has only discrete state.
     ResetIntegratorFromFlags(simulator, "explicit_euler", scenario.period)
+    if realtime_rate > 0:
+        simulator.set_target_realtime_rate(realtime_rate)
     stop = _divergence_stop(built)
     if stop.active:
         simulator.set_monitor(stop)

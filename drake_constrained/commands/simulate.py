@@ -12,6 +12,9 @@ from drake_constrained.commands._scenario_args import (
     scenario_from_args,
 )
 
+#: Controllers whose gains ``--interactive`` tunes (their gain input ports).
+TUNABLE = ("sqp", "qp", "kinematic")
+
 
 def add_arguments(parser):
     add_scenario_arguments(parser)
@@ -26,6 +29,11 @@ def add_arguments(parser):
                       metavar="S",
                       help="with --meshcat (implied): keep the server S seconds after "
                            "the run instead of waiting for Enter")
+    view.add_argument("--interactive", action="store_true",
+                      help="with --meshcat (implied): sliders in MeshCat's control panel "
+                           "for the controller's gains (alpha of sqp and qp, K_k and K_r "
+                           "of kinematic), read by the controller at every step; the run "
+                           "is paced at real time")
     view.add_argument("--html", metavar="FILE",
                       help="record the run and save a self-contained HTML replay")
 
@@ -67,17 +75,28 @@ def run(args) -> int:
     def progress(fraction: float):
         print(f"\r{scenario.name}: {100 * fraction:5.1f} %", end="", file=sys.stderr)
 
-    live = args.meshcat or args.meshcat_wait is not None
+    if args.interactive and scenario.controller.kind not in TUNABLE:
+        raise ValidationError("--interactive", scenario.controller.kind,
+                              f"a controller with tunable gains ({', '.join(TUNABLE)})")
+    live = args.meshcat or args.meshcat_wait is not None or args.interactive
+    extras = []
     view = None
     if live or args.html:
         from drake_constrained.systems.visualization import add_meshcat
 
         # Recording also when live: the page gets replay controls after the run.
         view = add_meshcat(record=True)
+        extras.append(view)
         if live:
             print(f"Meshcat: {view.meshcat.web_url()}", file=sys.stderr)
+    if args.interactive:
+        from drake_constrained.systems.tuning import add_gain_sliders
+
+        extras.append(add_gain_sliders(view.meshcat))
+        print(f"gains from the sliders of {view.meshcat.web_url()} (Ctrl-C ends the run)",
+              file=sys.stderr)
     result = simulate(scenario=scenario, arm=arm, progress=progress if show else None,
-                      extras=[view] if view is not None else ())
+                      extras=extras, realtime_rate=1.0 if args.interactive else 0.0)
     if show:
         print(file=sys.stderr)
     if view is not None:
@@ -93,6 +112,8 @@ def run(args) -> int:
           f"{s['constraint_violation_max']:.2e} ({s['constraint_violation_kind']}), "
           f"{s['solver_failures']} failed steps of {s['steps']}"
           + (f", {s['inaccurate_steps']} inaccurate" if s.get("inaccurate_steps") else ""))
+    if s.get("stopped_at_s") is not None:
+        print(f"stopped at t = {s['stopped_at_s']:g} s: {s['stop_reason']}", file=sys.stderr)
     print(f"wrote {written['summary'].parent}")
     warning = saturation_warning(s, arm.spec.joint_names)
     if warning:

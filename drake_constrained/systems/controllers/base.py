@@ -7,6 +7,9 @@ theta_dot_d, and holds it (zero-order hold) until the next update.
 Ports (all vectors; held as attributes of the same names, e.g. ``theta_input``):
     inputs  ``theta`` (n) [rad], ``p_d`` (3) [m], ``p_d_dot`` (3) [m/s],
             ``p_d_next`` (3) [m] = p_d(t + T), every position in the base frame W.
+    optional inputs, one per tunable gain (``alpha`` of the SQP and the QP, ``K_k``
+            and ``K_r`` of the kinematic law), size 1: unconnected, the gain is
+            the one the controller was built with (:meth:`ControllerSystem.declare_gain_input`);
     outputs ``theta_dot_d`` (n) [rad/s], the held command;
             ``status`` (2): [step status (:class:`StepStatus`), solver code
             (solver-specific, 0 when the controller has no solver)].
@@ -200,6 +203,37 @@ class ControllerSystem(LeafSystem):
         self.DeclareInitializationDiscreteUpdateEvent(self._start)
         self.DeclarePeriodicDiscreteUpdateEvent(self.period, 0.0, self._update)
         self.solve_times: list[float] = []
+        #: gain name -> (optional input port, the constructor's value).
+        self._gain_inputs: dict[str, tuple[object, float]] = {}
+
+    def declare_gain_input(self, name: str):
+        """An optional input port ``name`` (size 1) that sets the gain of that name
+        at every step (e.g. from a MeshCat slider: :mod:`..tuning`).
+
+        Unconnected, the gain is the value the controller was built with, so a run
+        without it is the run it always was. Subclasses apply a new value in
+        :meth:`set_gain`; returns the port.
+        """
+        port = self.DeclareVectorInputPort(name, 1)
+        self._gain_inputs[name] = (port, float(getattr(self, name)))
+        return port
+
+    @property
+    def gain_names(self) -> tuple[str, ...]:
+        """The gains that have an input port (:meth:`declare_gain_input`)."""
+        return tuple(self._gain_inputs)
+
+    def set_gain(self, name: str, value: float) -> None:
+        """Apply gain ``name`` = ``value`` from the next :meth:`compute` on."""
+        raise NotImplementedError(f"{type(self).__name__} has no tunable gain {name!r}")
+
+    def _read_gains(self, context) -> None:
+        # The step's gains come from this Context's inputs (or the built value), so
+        # Contexts advanced interleaved each run with their own.
+        for name, (port, built) in self._gain_inputs.items():
+            value = float(port.Eval(context)[0]) if port.HasValue(context) else built
+            if value != getattr(self, name):
+                self.set_gain(name, value)
 
     def compute(self, t: float, theta: np.ndarray, p_d: np.ndarray,
                 p_d_dot: np.ndarray, p_d_next: np.ndarray,
@@ -218,6 +252,8 @@ class ControllerSystem(LeafSystem):
         discrete_state.get_mutable_vector(self._status).SetZero()
 
     def _update(self, context, discrete_state):
+        if self._gain_inputs:
+            self._read_gains(context)
         inputs = (self.theta_input.Eval(context), self.p_d_input.Eval(context),
                   self.p_d_dot_input.Eval(context), self.p_d_next_input.Eval(context),
                   context.get_discrete_state(self._command).value().copy())

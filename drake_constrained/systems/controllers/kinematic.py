@@ -179,6 +179,18 @@ class KinematicController(ControllerSystem):
         self._plant_context = None  # scratch for the servo's bias terms
         self._which = tuple(name for name, gain in (("w_k", self.K_k), ("w_r", self.K_r))
                             if gain)
+        self.K_k_input = self.declare_gain_input("K_k")
+        self.K_r_input = self.declare_gain_input("K_r")
+
+    def set_gain(self, name: str, value: float) -> None:
+        """``K_k`` or ``K_r`` (>= 0), from the next step on."""
+        if name not in ("K_k", "K_r"):
+            super().set_gain(name, value)
+        if not (np.isfinite(value) and value >= 0):
+            raise ValidationError(name, value, "a gain >= 0")
+        setattr(self, name, float(value))
+        self._which = tuple(name for name, gain in (("w_k", self.K_k), ("w_r", self.K_r))
+                            if gain)
 
     def feed_forward_servo(self, servo_gain: float, time_step: float) -> None:
         """Let the ``bounded`` law feed forward the velocity error of the dynamic

@@ -246,6 +246,7 @@ class QpController(ControllerSystem):
         arm = problem.arm
         n, k, m = arm.n, arm.k, problem.constraint.m
         self.alpha = float(alpha)
+        self.alpha_input = self.declare_gain_input("alpha")
         self.delta = check_positive("delta", delta)
         self.speed_limit = speed_limit(arm, velocity_bound)
         self.kink_branch = kink_branch
@@ -308,6 +309,17 @@ class QpController(ControllerSystem):
         # Solves of the last step (1 + re-linearisations), for benchmarks and tests;
         # a diagnostic only, nothing reads it back.
         self.last_solves = 0
+
+    def set_gain(self, name: str, value: float) -> None:
+        """``alpha`` (the only tunable gain) in [0, 1], from the next step on."""
+        if name != "alpha":
+            super().set_gain(name, value)
+        if not (np.isfinite(value) and 0.0 <= value <= 1.0):
+            raise ValidationError("alpha", value, "a weight in [0, 1]")
+        self.alpha = float(value)
+        if self._terms is not None:
+            self._terms.weight_k = self.alpha / self.scales.w_k
+            self._terms.weight_r = (1.0 - self.alpha) / self.scales.w_r
 
     @property
     def fast_path(self) -> bool:

@@ -212,6 +212,7 @@ class SqpController(ControllerSystem):
         if not (np.isfinite(regularization) and regularization >= 0):
             raise ValidationError("regularization", regularization, "a weight >= 0")
         self.alpha = float(alpha)
+        self.alpha_input = self.declare_gain_input("alpha")
         self.delta = check_positive("delta", delta)
         self.velocity_bound = check_positive("velocity_bound", velocity_bound)
         self.speed_limit = speed_limit(problem.arm, velocity_bound)
@@ -227,13 +228,7 @@ class SqpController(ControllerSystem):
         cfg0 = problem.kinematics.at(problem.q0)
         self.index_scales = (index_scales(problem) if self.normalize_indices
                              else IndexScales(1.0, 1.0))
-        # Objective weights on w_k and w_r (negative: the program minimises).
-        self._weight_k = -self.objective_scale * self.alpha / self.index_scales[0]
-        self._weight_r = (-self.objective_scale * (1.0 - self.alpha)
-                          / self.index_scales[1])
-        # Only the gradients with a nonzero weight (alpha = 0 or 1 skips one).
-        self._wanted = tuple(name for name, weight in (("w_k", self._weight_k),
-                                                       ("w_r", self._weight_r)) if weight)
+        self._set_weights()
 
         self._step = _StepData(theta=problem.q0.copy())
         prog = MathematicalProgram()
@@ -282,6 +277,27 @@ class SqpController(ControllerSystem):
             raise ValidationError("solver", solver,
                                   "a solver this Drake build provides")
         self._options = options
+
+    def _set_weights(self) -> None:
+        # Objective weights on w_k and w_r (negative: the program minimises).
+        self._weight_k = -self.objective_scale * self.alpha / self.index_scales[0]
+        self._weight_r = (-self.objective_scale * (1.0 - self.alpha)
+                          / self.index_scales[1])
+        # Only the gradients with a nonzero weight (alpha = 0 or 1 skips one).
+        self._wanted = tuple(name for name, weight in (("w_k", self._weight_k),
+                                                       ("w_r", self._weight_r)) if weight)
+
+    def set_gain(self, name: str, value: float) -> None:
+        """``alpha`` (the only tunable gain) in [0, 1], from the next step on."""
+        if name != "alpha":
+            super().set_gain(name, value)
+        if not (np.isfinite(value) and 0.0 <= value <= 1.0):
+            raise ValidationError("alpha", value, "a weight in [0, 1]")
+        self.alpha = float(value)
+        self._set_weights()
+        self._step.objective = None  # memoised at the old weights
+        if self._fast is not None:
+            self._fast.weight_k, self._fast.weight_r = self._weight_k, self._weight_r
 
     @property
     def problem_label(self) -> str:
