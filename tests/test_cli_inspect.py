@@ -42,9 +42,10 @@ def test_json_at_theta0(kin, q0, capsys):
     assert list(info) == list(DESCRIPTION_KEYS)
     assert set(info) == {
         "q", "p_e", "p_c", "w_k", "w_r", "grad_w_k", "grad_w_r",
-        "constraint_jacobian", "ee_position_jacobian", "constraint_kind",
+        "constraint_jacobian", "ee_position_jacobian", "constraint_kind", "f",
     }
     assert info["q"] == list(PAPER_THETA0)
+    assert info["f"] == [0.0]  # the plane is anchored at theta(0)
     np.testing.assert_allclose(np.array(info["p_e"]) * 1e3, P_E_THETA0_MM, atol=1.0)
     assert info["constraint_kind"] == "plane"
     assert np.array(info["constraint_jacobian"]).shape == (1, 4)

@@ -280,7 +280,9 @@ def test_replay_draws_the_arm_in_a_browser(meshcat, arm):
     ARTIFACTS.mkdir(parents=True, exist_ok=True)
     scenario = short_scenario()
     html = ARTIFACTS / "replay.html"
-    result = save_replay(scenario, html, arm=arm, meshcat=meshcat)
+    # The arm and the path alone: the drawings of debug_view (test_debug_view.py)
+    # would cover part of the red links this test counts.
+    result = save_replay(scenario, html, arm=arm, meshcat=meshcat, debug=False)
     assert result.summary["steps"] == 200
     text = html.read_text(encoding="utf-8")
     assert "<script src=" not in text  # self-contained: three.js and the scene inline
@@ -377,7 +379,7 @@ def test_user_model_replay_draws_the_arm_in_a_browser(meshcat, tmp_path):
     model = write_user_model(tmp_path)
     scenario = from_dict(user_scenario(model, duration=1.0))
     html = ARTIFACTS / "user_model_replay.html"
-    result = save_replay(scenario, html, meshcat=meshcat)
+    result = save_replay(scenario, html, meshcat=meshcat, debug=False)
     assert result.summary["steps"] == 100
     commands = embedded_commands(html.read_text(encoding="utf-8"))
     # The COLLADA files travel inside the page (Meshcat's viewer parses them).

@@ -27,6 +27,7 @@ DESCRIPTION_KEYS = (
     "constraint_jacobian",
     "ee_position_jacobian",
     "constraint_kind",
+    "f",
 )
 
 
@@ -57,7 +58,9 @@ def describe(
         grad_w_k, grad_w_r: their gradients d w / d theta [m^3/rad], length n.
         constraint_jacobian: A (m x k) [m/rad for H's linear rows].
         ee_position_jacobian: Jv_WE (3 x n) [m/rad].
-        constraint_kind: ``plane``, ``point`` or ``body``.
+        constraint_kind: ``plane``, ``point``, ``body`` or ``rcm``.
+        f: the holonomic residual f(q) [m] (length m; ``None`` for ``body``,
+            which constrains velocities only).
 
     ``indices`` defaults to :func:`~drake_constrained.maths.indices.evaluate_indices`
     at ``cfg`` (kink branch +1).
@@ -75,9 +78,44 @@ def describe(
         "constraint_jacobian": _floats(constraint.jacobian(cfg)),
         "ee_position_jacobian": _floats(cfg.Jv_WE),
         "constraint_kind": constraint.kind.value,
+        "f": _floats(constraint.residual(cfg)) if constraint.holonomic else None,
     }
 
 
 def _floats(array) -> list:
     """A nested list of Python floats (``tolist`` already gives floats for float64)."""
     return np.asarray(array, dtype=float).tolist()
+
+
+def limit_margins(q, lower, upper) -> np.ndarray:
+    """Distance of each joint to its nearer limit [rad]: min(q - lower, upper - q)
+    (negative outside the limits). All arguments (n,) [rad]."""
+    q = np.asarray(q, dtype=float)
+    return np.minimum(q - np.asarray(lower, dtype=float), np.asarray(upper, dtype=float) - q)
+
+
+def limit_proximity(q, lower, upper) -> np.ndarray:
+    """How near each joint is to a limit, in [0, 1]: 0 at the middle of its range,
+    1 at (or past) a limit; 1 - margin / half-range. A joint with infinite limits
+    is 0."""
+    half = 0.5 * (np.asarray(upper, dtype=float) - np.asarray(lower, dtype=float))
+    with np.errstate(invalid="ignore", divide="ignore"):
+        near = 1.0 - limit_margins(q, lower, upper) / half
+    return np.where(np.isfinite(near), np.clip(near, 0.0, 1.0), 0.0)
+
+
+def ellipsoid_axes(J: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The manipulability ellipsoid {J u : |u| <= 1} of a 3 x r Jacobian.
+
+    Returns (R, radii): R (3, 3) a rotation whose columns are the ellipsoid's axes
+    (J's left singular vectors, in J's row frame), radii (3,) the singular values
+    (zero past J's rank; units of J, e.g. m/s per unit of u). A squashed ellipsoid
+    (a radius near zero) is a singularity coming.
+    """
+    J = np.asarray(J, dtype=float).reshape(3, -1)
+    U, sigma, _ = np.linalg.svd(J)  # U (3, 3): full, also when r < 3
+    radii = np.zeros(3)
+    radii[:sigma.size] = sigma[:3]
+    if np.linalg.det(U) < 0:
+        U[:, 2] = -U[:, 2]  # the same axes as a proper rotation
+    return U, radii

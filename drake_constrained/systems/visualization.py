@@ -198,13 +198,16 @@ class MeshcatView:
         publish_period: the visualizer's period and the animation's frame period [s].
         trace_period: period of the markers and of the trace segments [s]; ``None``
             picks max(4 publish periods, duration / 400).
+        debug: also draw what the controller sees (:mod:`.debug_view`: the tube,
+            the ellipsoid of J_rp, the joints' limits, the indices' chart), each
+            under its own toggle in MeshCat's control panel.
         visualizer: the ``MeshcatVisualizer`` once the diagram is wired.
         markers: the :class:`MarkerSystem` once the diagram is wired.
     """
 
     def __init__(self, meshcat: Meshcat | None = None, *, record: bool = False,
                  publish_period: float = 1.0 / 32.0, trace_period: float | None = None,
-                 camera: bool = True):
+                 camera: bool = True, debug: bool = True):
         if not (math.isfinite(publish_period) and publish_period > 0):
             raise ValidationError("publish_period", publish_period, "a period > 0 [s]")
         if trace_period is not None and not (math.isfinite(trace_period)
@@ -217,11 +220,15 @@ class MeshcatView:
         self.camera = camera
         self.visualizer: MeshcatVisualizer | None = None
         self.markers: MarkerSystem | None = None
+        self.debug = bool(debug)
+        self.drawings = None
         self._finished = False
 
     def clear(self) -> None:
         """Delete what this view draws and any recording (Meshcat's own scene stays)."""
-        for path in ("/drake", CONSTRAINT_PATH, PATH_PATH, TRACE_PATH):
+        from drake_constrained.systems.debug_view import DEBUG_PATHS
+
+        for path in ("/drake", CONSTRAINT_PATH, PATH_PATH, TRACE_PATH, *DEBUG_PATHS):
             self.meshcat.Delete(path)
         self.meshcat.DeleteRecording()
 
@@ -259,6 +266,28 @@ class MeshcatView:
         builder.Connect(wiring.theta, markers.theta_input)
         builder.Connect(wiring.trajectory.GetOutputPort("p_d"), markers.p_d_input)
         self.markers = markers
+        if self.debug:
+            self._add_drawings(wiring, period)
+
+    def _add_drawings(self, wiring, period: float) -> None:
+        """The tube, the ellipsoid, the joints' limits and the indices' chart
+        (:mod:`.debug_view`), on the markers' clock."""
+        from drake_constrained.systems.controllers import ControlProblem
+        from drake_constrained.systems.debug_view import DebugDrawings
+
+        scenario = wiring.scenario
+        settings = scenario.controller
+        tube = settings.kind in ("sqp", "mpc") or (settings.kind == "qp"
+                                                   and settings.qp_tracking == "tube")
+        # Its own kinematics: the controller's cache stays the controller's.
+        problem = ControlProblem.create(wiring.problem.arm, scenario.constraint,
+                                        scenario.q0)
+        drawings = wiring.builder.AddSystem(DebugDrawings(
+            self.meshcat, problem, period, scenario.duration,
+            delta=settings.delta if tube else None, record=self.record))
+        wiring.builder.Connect(wiring.theta, drawings.theta_input)
+        wiring.builder.Connect(wiring.trajectory.GetOutputPort("p_d"), drawings.p_d_input)
+        self.drawings = drawings
 
     def _draw_constraint(self, constraint) -> None:
         meshcat = self.meshcat
@@ -332,16 +361,17 @@ def add_meshcat(meshcat: Meshcat | None = None, *, record: bool = False,
 
 
 def save_replay(scenario, path: str | Path, *, arm: Arm | None = None,
-                meshcat: Meshcat | None = None):
+                meshcat: Meshcat | None = None, **options):
     """Simulate ``scenario`` with a recording Meshcat view and save the replay.
 
     Writes one self-contained HTML file at ``path`` (it plays the motion in a
     browser with no server) and returns the
-    :class:`~drake_constrained.simulation.SimulationResult` of the run.
+    :class:`~drake_constrained.simulation.SimulationResult` of the run; ``options``
+    go to :class:`MeshcatView` (e.g. ``debug=False``: the arm and the path only).
     """
     from drake_constrained.simulation import simulate
 
-    view = add_meshcat(meshcat, record=True)
+    view = add_meshcat(meshcat, record=True, **options)
     result = simulate(scenario=scenario, arm=arm, extras=[view])
     view.finish()
     view.save_html(path)
