@@ -66,6 +66,20 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         action="store_true",
         help="print one JSON object (SI units, base frame) instead of text",
     )
+    parser.add_argument(
+        "--meshcat",
+        action="store_true",
+        help="live MeshCat view (prints the URL): the arm under Drake's JointSliders "
+        "from --q, with w_k, w_r, f and the joint-limit margins in the control panel "
+        "and on the terminal as the sliders move; Ctrl-C ends it",
+    )
+    parser.add_argument(
+        "--meshcat-wait",
+        type=_seconds,
+        default=None,
+        metavar="S",
+        help="with --meshcat (implied): end after S seconds instead of at Ctrl-C",
+    )
 
 
 def run(args: argparse.Namespace) -> int:
@@ -78,6 +92,8 @@ def run(args: argparse.Namespace) -> int:
         spec = (scenario.constraint if args.constraint is None
                 else ConstraintSpec(kind=ConstraintKind(args.constraint)))
     q = arm.check_configuration(theta0 if args.q is None else args.q, "q")
+    if args.meshcat or args.meshcat_wait is not None:
+        return _live(arm, spec, theta0, q, args.meshcat_wait)
     kin = Kinematics(arm)
     constraint = Constraint(spec, kin.at(np.asarray(theta0, dtype=float)))
     cfg = kin.at(q)
@@ -88,6 +104,37 @@ def run(args: argparse.Namespace) -> int:
         return 0
     residual = constraint.residual(cfg)
     print(_text(arm.spec.name, info, residual, constraint.m, constraint.k))
+    return 0
+
+
+def _seconds(text: str) -> float:
+    """argparse type: a finite number of seconds >= 0."""
+    try:
+        value = float(text)
+    except ValueError:
+        value = math.nan
+    if not (math.isfinite(value) and value >= 0):
+        raise argparse.ArgumentTypeError(f"{text!r} is not a number of seconds >= 0")
+    return value
+
+
+def _live(arm, spec, theta0, q, seconds: float | None) -> int:
+    """The sliders' view from ``q`` (the constraint anchored at ``theta0``)."""
+    import sys
+
+    from drake_constrained.systems.inspect_view import InspectView, report_line
+
+    view = InspectView(arm.spec, spec, theta0)
+    for name, value in zip(arm.spec.joint_names, q, strict=True):
+        view.meshcat.SetSliderValue(name, float(value))
+    until = "Ctrl-C" if seconds is None else f"{seconds:g} s or Ctrl-C"
+    print(f"Meshcat: {view.meshcat.web_url()} (move the joint sliders; {until} ends it)",
+          file=sys.stderr)
+    try:
+        view.run(lambda values: print(report_line(values, arm.spec.joint_names),
+                                      flush=True), duration=seconds)
+    except KeyboardInterrupt:
+        print("inspect: stopped", file=sys.stderr)
     return 0
 
 

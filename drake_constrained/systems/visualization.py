@@ -189,6 +189,42 @@ def _add_geometry_plant(builder: DiagramBuilder, arm: Arm, theta) -> SceneGraph:
     return scene_graph
 
 
+def draw_constraint(meshcat: Meshcat, constraint) -> None:
+    """Where the constraint acts, under ``/constraint`` (the module docstring), with
+    the moving point at p_WC0 until something moves it."""
+    p = constraint.p_WC0
+    kind = ConstraintKind(constraint.kind)
+    if kind is ConstraintKind.PLANE:
+        normal = constraint.D_W[:, 0]
+        meshcat.SetObject(f"{CONSTRAINT_PATH}/plane", Box(PLANE_SIZE, PLANE_SIZE, 0.002),
+                          PLANE_RGBA)
+        meshcat.SetTransform(f"{CONSTRAINT_PATH}/plane",
+                             RigidTransform(_rotation_z_to(normal), p))
+    elif kind in (ConstraintKind.POINT, ConstraintKind.RCM):
+        # rcm: the fixed port, which the link's line must pass through.
+        meshcat.SetObject(f"{CONSTRAINT_PATH}/anchor", Sphere(ANCHOR_RADIUS),
+                          CONSTRAINT_RGBA)
+        meshcat.SetTransform(f"{CONSTRAINT_PATH}/anchor", RigidTransform(p))
+        for i, d in enumerate(constraint.D_W.T if kind is ConstraintKind.POINT else ()):
+            u = d / np.linalg.norm(d)
+            ends = np.column_stack([p - DIRECTION_HALF_LENGTH * u,
+                                    p + DIRECTION_HALF_LENGTH * u])
+            meshcat.SetLine(f"{CONSTRAINT_PATH}/direction_{i}", ends, 3.0,
+                            CONSTRAINT_RGBA)
+    point = f"{CONSTRAINT_PATH}/point"
+    meshcat.SetObject(f"{point}/marker", Sphere(CONSTRAINT_POINT_RADIUS),
+                      CONSTRAINT_POINT_RGBA)
+    if kind is ConstraintKind.BODY:
+        # H's linear rows in F_c: they turn with the link, drawn on the marker.
+        for i, h in enumerate(constraint.H[:, :3]):
+            if np.linalg.norm(h) > 0:
+                u = h / np.linalg.norm(h)
+                ends = np.column_stack([-DIRECTION_HALF_LENGTH * u,
+                                        DIRECTION_HALF_LENGTH * u])
+                meshcat.SetLine(f"{point}/direction_{i}", ends, 3.0, CONSTRAINT_RGBA)
+    meshcat.SetTransform(point, RigidTransform(p))
+
+
 class MeshcatView:
     """An extra that draws the run in Meshcat (see the module docstring).
 
@@ -290,38 +326,7 @@ class MeshcatView:
         self.drawings = drawings
 
     def _draw_constraint(self, constraint) -> None:
-        meshcat = self.meshcat
-        p = constraint.p_WC0
-        kind = ConstraintKind(constraint.kind)
-        if kind is ConstraintKind.PLANE:
-            normal = constraint.D_W[:, 0]
-            meshcat.SetObject(f"{CONSTRAINT_PATH}/plane", Box(PLANE_SIZE, PLANE_SIZE, 0.002),
-                              PLANE_RGBA)
-            meshcat.SetTransform(f"{CONSTRAINT_PATH}/plane",
-                                 RigidTransform(_rotation_z_to(normal), p))
-        elif kind in (ConstraintKind.POINT, ConstraintKind.RCM):
-            # rcm: the fixed port, which the link's line must pass through.
-            meshcat.SetObject(f"{CONSTRAINT_PATH}/anchor", Sphere(ANCHOR_RADIUS),
-                              CONSTRAINT_RGBA)
-            meshcat.SetTransform(f"{CONSTRAINT_PATH}/anchor", RigidTransform(p))
-            for i, d in enumerate(constraint.D_W.T if kind is ConstraintKind.POINT else ()):
-                u = d / np.linalg.norm(d)
-                ends = np.column_stack([p - DIRECTION_HALF_LENGTH * u,
-                                        p + DIRECTION_HALF_LENGTH * u])
-                meshcat.SetLine(f"{CONSTRAINT_PATH}/direction_{i}", ends, 3.0,
-                                CONSTRAINT_RGBA)
-        point = f"{CONSTRAINT_PATH}/point"
-        meshcat.SetObject(f"{point}/marker", Sphere(CONSTRAINT_POINT_RADIUS),
-                          CONSTRAINT_POINT_RGBA)
-        if kind is ConstraintKind.BODY:
-            # H's linear rows in F_c: they turn with the link, drawn on the marker.
-            for i, h in enumerate(constraint.H[:, :3]):
-                if np.linalg.norm(h) > 0:
-                    u = h / np.linalg.norm(h)
-                    ends = np.column_stack([-DIRECTION_HALF_LENGTH * u,
-                                            DIRECTION_HALF_LENGTH * u])
-                    meshcat.SetLine(f"{point}/direction_{i}", ends, 3.0, CONSTRAINT_RGBA)
-        meshcat.SetTransform(point, RigidTransform(p))
+        draw_constraint(self.meshcat, constraint)
 
     def _draw_path(self, path, duration: float) -> None:
         samples = int(min(4000, max(200, 50 * duration)))
