@@ -36,6 +36,9 @@ def main():
     parser.add_argument("--null-space", choices=["gradient", "bounded"], default="gradient")
     parser.add_argument("--effort-limit-scale", type=float, default=1.0,
                         help="multiple of the model's effort limits (dynamic loop)")
+    parser.add_argument("--full", action="store_true",
+                        help="run diverging gains to the end (stop thresholds off) instead "
+                             "of stopping them at 0.1 m (the scenario's stop section)")
     args = parser.parse_args()
     arm = load_arm()
     settled = simulate(scenario=load_scenario("case1", {"controller.K_r": 200.0,
@@ -52,7 +55,9 @@ def main():
         scenario = load_scenario("case1", {
             "controller.K_r": K_r, "duration": args.duration, "internal_loop.kind": args.loop,
             "controller.null_space": args.null_space,
-            "internal_loop.effort_limit_scale": args.effort_limit_scale})
+            "internal_loop.effort_limit_scale": args.effort_limit_scale,
+            **({"stop.tracking_error": None, "stop.constraint_residual": None}
+               if args.full else {})})
         result = simulate(scenario=scenario, arm=arm)
         s = result.summary
         print(f"K_r = {K_r:8.1f}: err after 1 s {1e3 * s['tracking_error_max_after_1s_m']:10.4f} mm"
@@ -60,6 +65,7 @@ def main():
               f"max |theta_dot_d| {np.abs(result.theta_dot_d).max():.3f} rad/s"
               f", tracking max {1e3 * s['tracking_error_max_m']:.4f} mm"
               f", max |theta_dot| {s['joint_speed_max']:.3f} rad/s"
+              + (f", stopped at {s['stopped_at_s']:g} s" if s["stopped_at_s"] else "")
               + ("" if s["torque_saturation_fraction"] is None else
                  f", max |tau|/limit {max(s['torque_max_over_limit']):.2f}"
                  f", saturated {100 * s['torque_saturation_fraction']:.2f} % of plant steps"

@@ -59,8 +59,8 @@ def test_the_sliders_at_a_configuration_give_inspect_jsons_values(meshcat, capsy
     np.testing.assert_allclose(values["margins"], expected, atol=1e-12)
     np.testing.assert_allclose(limit_margins(q, arm.q_lower, arm.q_upper), expected)
     # In the view: the control panel's value sliders, the constraint point.
-    assert meshcat.GetSliderValue(value_slider_name("w_r [m^3]")) == pytest.approx(
-        values["w_r"], abs=1e-6)
+    assert meshcat.GetSliderValue(value_slider_name("w_r [cm^3]")) == pytest.approx(
+        1e6 * values["w_r"], abs=0.01)
     assert meshcat.GetSliderValue(value_slider_name(
         f"margin {s.robot.joint_names[0]} [rad]")) == pytest.approx(expected[0], abs=1e-4)
     for path in ("/drake/robot", "/constraint/point", "/inspect/end_effector/x",

@@ -8,7 +8,7 @@ frame W: the constraint (anchored at theta(0), as ``inspect`` anchors it) and th
 constraint point p_WC(q), the end-effector frame F_e (x, y, z axes as red, green,
 blue lines under ``/inspect/end_effector``), and :mod:`.debug_view`'s ellipsoid
 of J_rp and joints coloured by their distance to a limit. The values w_k, w_r
-[m^3], f [m] and each joint's margin to its nearer limit [rad] are shown in
+[cm^3], f [mm] and each joint's margin to its nearer limit [rad] are shown in
 MeshCat's control panel as read-only value sliders (:data:`VALUE_PREFIX` ...) and
 returned for the terminal. The numbers are ``inspect --json``'s: the same
 kinematics, constraint and indices.
@@ -125,13 +125,14 @@ class InspectView:
     def _add_value_sliders(self) -> None:
         meshcat, arm = self.meshcat, self.arm
         scales = index_scales(self.problem)
+        # cm^3 and mm: the panel shows a few digits of each.
         self._values = {
-            "w_k [m^3]": (0.0, 2.0 * scales.w_k, 1e-7),
-            "w_r [m^3]": (0.0, 3.0 * scales.w_r, 1e-6),
+            "w_k [cm^3]": (0.0, 2e6 * scales.w_k, 0.01),
+            "w_r [cm^3]": (0.0, 3e6 * scales.w_r, 0.01),
         }
         if self.problem.constraint.holonomic:
             for i in range(self.problem.constraint.m):
-                self._values[f"f_{i} [m]"] = (-1.0, 1.0, 1e-6)
+                self._values[f"f_{i} [mm]"] = (-1000.0, 1000.0, 0.001)
         half = 0.5 * (arm.q_upper - arm.q_lower)
         for name, h in zip(arm.spec.joint_names, half, strict=True):
             upper = float(h) if np.isfinite(h) else 10.0
@@ -167,9 +168,9 @@ class InspectView:
         meshcat.SetTransform(f"{INSPECT_PATH}/end_effector",
                              RigidTransform(RotationMatrix(cfg.R_WE), cfg.p_WE))
         self._drawings.draw(0.0, theta, None)
-        shown = {"w_k [m^3]": indices.w_k, "w_r [m^3]": indices.w_r}
+        shown = {"w_k [cm^3]": 1e6 * indices.w_k, "w_r [cm^3]": 1e6 * indices.w_r}
         if f is not None:
-            shown.update({f"f_{i} [m]": v for i, v in enumerate(f)})
+            shown.update({f"f_{i} [mm]": 1e3 * v for i, v in enumerate(f)})
         shown.update({f"margin {name} [rad]": v
                       for name, v in zip(arm.spec.joint_names, margins, strict=True)})
         for what, value in shown.items():
