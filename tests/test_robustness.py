@@ -1,6 +1,8 @@
 """Trouble on purpose: infeasible steps, paths out of reach, singular configurations.
 
-A run that cannot do what it is asked runs to the end anyway: every failed step
+A run that cannot do what it is asked runs to the end anyway (with the scenario's
+stop thresholds off: by default a run that far off its path stops at 0.1 m,
+tests/test_divergence.py): every failed step
 is counted with its solver code, the documented fallback is used, the summary
 says ``degraded``, and no NaN reaches the state.
 """
@@ -21,8 +23,9 @@ from drake_constrained.systems.controllers.base import ControlProblem, StepResul
 from drake_constrained.systems.controllers.kinematic import KinematicController
 from drake_constrained.systems.controllers.qp import DAQP_INFEASIBLE
 
-#: A path of metres around p(0): far out of the arm's reach (~1.1 m).
-OUT_OF_REACH = {"trajectory.amplitude": [2.0, 2.0, 2.0], "trajectory.period": 4.0}
+#: A path of metres around p(0): far out of the arm's reach (~1.1 m), run to the end.
+OUT_OF_REACH = {"trajectory.amplitude": [2.0, 2.0, 2.0], "trajectory.period": 4.0,
+                "stop.tracking_error": None, "stop.constraint_residual": None}
 
 
 def run(overrides: dict, duration: float = 1.0):

@@ -92,4 +92,6 @@ class DivergenceStop:
         if reason is None:
             return EventStatus.DidNothing()
         self.stopped_at_s, self.reason = float(n * self.period), reason
+        # No system named: Failed(monitor_system, ...) with our Python Monitor crashed
+        # pydrake 1.51 when the Simulator formatted its message (a C++ system did not).
         return EventStatus.Failed(None, reason)
