@@ -39,6 +39,7 @@ class DivergenceStop:
         self.period = float(period)
         self._monitor = monitor
         self._p_d = trajectory.GetOutputPort("p_d")
+        self._source = trajectory
         self._holonomic = holonomic
         self.stopped_at_s: float | None = None
         self.reason: str | None = None
@@ -60,19 +61,23 @@ class DivergenceStop:
         ``metrics`` = [p_e (3), w_k, w_r, f (m)] as the monitor system outputs it;
         ``p_d`` (3) [m].
         """
+        # Plain floats: this runs at every control sample (a few us, not tens).
         s = self.settings
-        if s.non_finite and not (np.all(np.isfinite(metrics)) and np.all(np.isfinite(p_d))):
-            bad = [name for name, values in (("p_e", metrics[:3]), ("w_k", metrics[3:4]),
-                                             ("w_r", metrics[4:5]), ("f", metrics[5:]))
-                   if not np.all(np.isfinite(values))]
+        values = metrics.tolist()
+        target = p_d.tolist()
+        if s.non_finite and not math.isfinite(sum(map(abs, values + target))):
+            bad = [name for name, part in (("p_e", values[:3]), ("w_k", values[3:4]),
+                                           ("w_r", values[4:5]), ("f", values[5:]))
+                   if not all(map(math.isfinite, part))]
             return f"not finite at t = {t:.4f} s: {', '.join(bad) or 'p_d'}"
-        error = float(np.linalg.norm(p_d - metrics[:3]))
-        if s.tracking_error is not None and error > s.tracking_error:
-            return (f"tracking error {error:.4g} m > stop.tracking_error = "
-                    f"{s.tracking_error:g} m at t = {t:.4f} s")
-        f = metrics[5:]
-        if s.constraint_residual is not None and self._holonomic and f.size:
-            worst = float(np.abs(f).max())
+        if s.tracking_error is not None:
+            error = math.dist(target, values[:3])
+            if error > s.tracking_error:
+                return (f"tracking error {error:.4g} m > stop.tracking_error = "
+                        f"{s.tracking_error:g} m at t = {t:.4f} s")
+        f = values[5:]
+        if s.constraint_residual is not None and self._holonomic and f:
+            worst = max(map(abs, f))
             if worst > s.constraint_residual:
                 return (f"constraint residual {worst:.4g} m > stop.constraint_residual = "
                         f"{s.constraint_residual:g} m at t = {t:.4f} s")
@@ -86,9 +91,8 @@ class DivergenceStop:
             return EventStatus.DidNothing()
         monitor = self._monitor
         metrics = monitor.metrics_output.Eval(monitor.GetMyContextFromRoot(root_context))
-        source = self._p_d.get_system()
-        p_d = self._p_d.Eval(source.GetMyContextFromRoot(root_context))
-        reason = self.check(t, np.asarray(metrics), np.asarray(p_d))
+        p_d = self._p_d.Eval(self._source.GetMyContextFromRoot(root_context))
+        reason = self.check(t, metrics, p_d)
         if reason is None:
             return EventStatus.DidNothing()
         self.stopped_at_s, self.reason = float(n * self.period), reason
