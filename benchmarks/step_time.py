@@ -5,7 +5,8 @@
 
 Prints, for the kinematic, SQP (SNOPT), SQP (our sqp-daqp), QP (OSQP), QP (daqp:
 its compiled fast path on case I's plane; ``--controllers qp-daqp-program`` adds
-the same QP through its MathematicalProgram path, the one before) and Drake
+the same QP through its MathematicalProgram path, the one before, and
+``sqp-daqp-python`` the SQP's Python loop, the one before its compiled loop) and Drake
 differential-IK (``diffik``) controllers, the
 per-step solve time (``status[:, 2]`` of the simulation: the wall time around
 ``compute()``; also its thread CPU time) as median / p95 / p99 [ms], each
@@ -65,7 +66,9 @@ CONTROLLERS = {
 #: Rows timed only when ``--controllers`` names them: the QP on daqp through its
 #: MathematicalProgram path (``QpController(fast_path=False)``, the path before
 #: the compiled one), for before/after figures from one run.
-REFERENCE_PATHS = {"qp-daqp-program": CONTROLLERS["qp-daqp"]}
+REFERENCE_PATHS = {"qp-daqp-program": CONTROLLERS["qp-daqp"],
+                   # sqp-daqp's Python loop (SqpController(fast_path=False)).
+                   "sqp-daqp-python": CONTROLLERS["sqp-daqp"]}
 
 
 def time_evaluation(scenario, arm) -> dict:
@@ -222,12 +225,15 @@ def run_closed_loop(scenario, arm, callbacks: _CallbackClock | None = None,
 
 
 def program_path(scenario):
-    """A controller factory: the scenario's QP on its MathematicalProgram path."""
+    """A controller factory: the scenario's QP on its MathematicalProgram path, or
+    its sqp-daqp on the Python loop (``fast_path=False``)."""
     from drake_constrained.systems.controllers.qp import QpController
+    from drake_constrained.systems.controllers.sqp import SqpController
+
+    cls = SqpController if scenario.controller.kind == "sqp" else QpController
 
     def factory(problem, period):
-        return QpController.from_settings(problem, period, scenario.controller,
-                                          fast_path=False)
+        return cls.from_settings(problem, period, scenario.controller, fast_path=False)
 
     return factory
 

@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 from drake_constrained.errors import ValidationError
-from drake_constrained.maths import step_sqp
+from drake_constrained.maths import daqp_native, step_sqp
 from drake_constrained.maths.constraint import ConstraintSpec
 from drake_constrained.maths.robot import load_arm
 from drake_constrained.scenario import load_scenario
@@ -208,12 +208,14 @@ def test_a_step_the_fast_solver_does_not_converge_on_is_solved_by_snopt(monkeypa
     """Our SQP's line search once found no descent (case I, alpha = 0.2, t = 1.87 s
     of reproduce --quick): such a step is re-solved by SNOPT, RETRIED, not a fallback."""
     (result, _, _, theta, p_next, fast, reference), *_ = replay("case1", 0.5, 0.01)
-    real = step_sqp.solve
+    assert fast.compiled_loop == daqp_native.AVAILABLE
+    name = "solve_world" if fast.compiled_loop else "solve"
+    real = getattr(step_sqp, name)
 
     def not_converging(*args, **kwargs):
         return real(*args, **kwargs)._replace(status=step_sqp.SqpStatus.LINE_SEARCH_FAILED)
 
-    monkeypatch.setattr(step_sqp, "solve", not_converging)
+    monkeypatch.setattr(step_sqp, name, not_converging)
     path = make_path(load_scenario("case1"), fast.problem)
     p_d, p_d_dot = path.evaluate(0.0)
     previous = np.zeros(theta.size)
@@ -225,3 +227,58 @@ def test_a_step_the_fast_solver_does_not_converge_on_is_solved_by_snopt(monkeypa
     np.testing.assert_array_equal(retried.theta_dot, by_snopt.theta_dot)
     # The converged answer it replaces is the same optimum, to SNOPT's tolerance.
     np.testing.assert_allclose(retried.theta_dot, result.theta_dot, atol=1e-6)
+
+
+@pytest.mark.skipif(not daqp_native.AVAILABLE, reason="no daqp C interface")
+@pytest.mark.parametrize(("case", "alpha"), [("case1", 0.5), ("case2", 0.0),
+                                             ("case1", 1.0)])
+def test_the_compiled_loop_is_the_python_loop_bit_for_bit(case, alpha):
+    """On every state of a closed-loop run, from the same warm start and the same
+    carried BFGS matrix, solve_world (daqp's C calls from numba) and solve (the
+    Python loop, daqp.solve) give the same bits: command, B, counts, flags."""
+    scenario = load_scenario(case).with_overrides(
+        {"duration": 1.0, "controller.kind": "sqp", "controller.alpha": alpha,
+         "controller.solver": "sqp-daqp"})
+    arm = load_arm(scenario.robot)
+    run = simulate(scenario=scenario, arm=arm)
+    problem = ControlProblem.create(arm, scenario.constraint, scenario.q0)
+    controller = make_controller(problem, scenario.period, scenario.controller)
+    assert controller.compiled_loop
+    path, T = make_path(scenario, problem), scenario.period
+    rows = controller._workspace.rows
+    workspaces = step_sqp.SqpWorkspace(arm.n, rows), step_sqp.SqpWorkspace(arm.n, rows)
+    curvature = [np.zeros((arm.n, arm.n)), np.zeros((arm.n, arm.n))]
+    qps = 0
+    for i in range(scenario.steps):
+        theta = run.theta[i]
+        p_next = path.evaluate(float(run.t[i]) + T)[0]
+        previous = run.theta_dot_d[i - 1] if i else np.zeros(arm.n)
+        lower, upper = controller.step_bounds(theta)
+        row_lower = np.concatenate([p_next - controller.delta, np.zeros(rows - 3)])
+        row_upper = np.concatenate([p_next + controller.delta, np.zeros(rows - 3)])
+        controller._fast.theta = theta
+        results = [solve(controller._fast, previous, lower, upper, row_lower,
+                         row_upper, controller.regularization, curvature=B,
+                         workspace=w)
+                   for solve, B, w in zip((step_sqp.solve, step_sqp.solve_world),
+                                          curvature, workspaces, strict=True)]
+        python, compiled = results
+        assert python.status is compiled.status is step_sqp.SqpStatus.CONVERGED
+        assert (python.iterations, python.evaluations, python.qp_code) == (
+            compiled.iterations, compiled.evaluations, compiled.qp_code)
+        assert python.x.tobytes() == compiled.x.tobytes(), i
+        assert python.curvature.tobytes() == compiled.curvature.tobytes(), i
+        # The command the run logged is the compiled loop's (carried B included).
+        assert compiled.x.tobytes() == run.theta_dot_d[i].tobytes(), i
+        for B, result in zip(curvature, results, strict=True):
+            B[:] = result.curvature
+        qps += python.iterations
+    assert qps > scenario.steps  # steps of more than one QP ran
+
+
+def test_the_python_loop_stays_reachable(problem):
+    assert SqpController(problem, 0.01, solver="sqp-daqp").compiled_loop == (
+        daqp_native.AVAILABLE)
+    assert not SqpController(problem, 0.01, solver="sqp-daqp",
+                             fast_path=False).compiled_loop
+    assert not SqpController(problem, 0.01).compiled_loop  # SNOPT's has no loop

@@ -33,6 +33,14 @@ RUNS = [
     ("case2", {"controller.kind": "diffik"}),
     ("case1", {"controller.kind": "diffik-constrained"}),
     ("case1", {"controller.kind": "kinematic", "internal_loop.kind": "dynamic"}),
+    # The fast per-step solvers' compiled loops (sqp-daqp; the QP's fast path above).
+    ("case1", {"controller.kind": "sqp", "controller.solver": "sqp-daqp",
+               "controller.alpha": 0.5}),
+    ("case2", {"controller.kind": "sqp", "controller.solver": "sqp-daqp",
+               "controller.alpha": 0.0}),
+    ("case1", {"controller.kind": "sqp", "controller.solver": "sqp-daqp",
+               "controller.alpha": 1.0}),
+    ("case2", {"controller.kind": "qp", "controller.alpha": 0.5}),
 ]
 
 #: Machine-dependent fields of summary.json.

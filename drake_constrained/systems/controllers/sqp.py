@@ -44,7 +44,11 @@ MathematicalProgram: :func:`~drake_constrained.maths.step_sqp.solve` minimises
 the same program (objective, tube, constraint, box, rho, s, kink branch) with
 compiled kinematics and indices (:class:`~drake_constrained.maths.step_sqp.
 WorldStepProgram`), from the same warm start; its BFGS matrix is a discrete state
-of the Context (zeroed by the initialisation event). Per step it is never worse
+of the Context (zeroed by the initialisation event). The SQP's loop runs
+compiled (:func:`~drake_constrained.maths.step_sqp.solve_world`: the evaluations
+and daqp's C interface from numba, no Python per QP), bit for bit the Python loop
+:func:`~drake_constrained.maths.step_sqp.solve` that ``fast_path=False`` keeps as
+its reference (tests/test_step_sqp.py). Per step it is never worse
 than SNOPT's objective by 1e-6 relative (tests/test_step_sqp.py). A step it does
 not converge on is solved again by SNOPT from the same guess
 (``StepStatus.RETRIED``, our code; counted in ``retried_steps``), and falls back
@@ -90,7 +94,7 @@ from pydrake.solvers import (
 )
 
 from drake_constrained.errors import ValidationError
-from drake_constrained.maths import step_sqp
+from drake_constrained.maths import daqp_native, step_sqp
 from drake_constrained.maths.indices import evaluate_indices, manipulability, w_r
 from drake_constrained.maths.step_sqp import SqpStatus, WorldStepProgram
 from drake_constrained.systems.controllers.base import (
@@ -192,6 +196,12 @@ class SqpController(ControllerSystem):
         normalize_indices: divide each index by its scale (a different problem).
         regularization: rho >= 0, weight of |x|^2 [scaled objective / (rad/s)^2].
         K_p: the fallback's Cartesian gains [1/s].
+        fast_path: with ``sqp-daqp``, run the SQP's loop compiled
+            (:func:`~drake_constrained.maths.step_sqp.solve_world`, daqp's C
+            interface; where :data:`~drake_constrained.maths.daqp_native.AVAILABLE`).
+            ``False`` keeps the Python loop (:func:`~drake_constrained.maths.
+            step_sqp.solve`, ``daqp.solve`` per QP): the reference it equals bit
+            for bit.
     """
 
     body_constraint_at = "predicted"
@@ -201,7 +211,7 @@ class SqpController(ControllerSystem):
                  solver: str = "snopt", kink_branch: int = 1,
                  objective_scale: float = 1000.0, normalize_indices: bool = False,
                  regularization: float = 1e-4, K_p=PAPER_KP,
-                 name: str = "sqp_controller"):
+                 fast_path: bool = True, name: str = "sqp_controller"):
         super().__init__(problem, period, name)
         if not (np.isfinite(alpha) and 0.0 <= alpha <= 1.0):
             raise ValidationError("alpha", alpha, "a weight in [0, 1]")
@@ -263,6 +273,9 @@ class SqpController(ControllerSystem):
             self._curvature = None  # B for the compute() in progress (from the Context)
         else:
             self._fast = None
+        #: Whether compute() runs the compiled SQP loop (``fast_path`` above).
+        self.compiled_loop = bool(fast_path and self._fast is not None
+                                  and daqp_native.AVAILABLE)
         # SNOPT also re-solves the steps sqp-daqp does not converge on.
         options = SolverOptions()
         if solver in ("snopt", FAST_SOLVER):
@@ -460,9 +473,10 @@ class SqpController(ControllerSystem):
         comes from and goes back to the Context (:meth:`_update`); a call outside
         a simulation starts from zeros."""
         self._fast.theta = theta
-        result = step_sqp.solve(self._fast, start, lower, upper, self._lower_rows,
-                                self._upper_rows, self.regularization,
-                                curvature=self._curvature, workspace=self._workspace)
+        solve = step_sqp.solve_world if self.compiled_loop else step_sqp.solve
+        result = solve(self._fast, start, lower, upper, self._lower_rows,
+                       self._upper_rows, self.regularization,
+                       curvature=self._curvature, workspace=self._workspace)
         if self._curvature is not None:
             self._curvature[:] = result.curvature
         if result.status is SqpStatus.CONVERGED and np.all(np.isfinite(result.x)):
@@ -480,8 +494,8 @@ class SqpController(ControllerSystem):
         return StepResult(command, StepStatus.FALLBACK, int(result.status))
 
     @classmethod
-    def from_settings(cls, problem: ControlProblem, period: float, settings
-                      ) -> SqpController:
+    def from_settings(cls, problem: ControlProblem, period: float, settings, *,
+                      fast_path: bool = True) -> SqpController:
         """Built from a scenario's
         :class:`~drake_constrained.scenario.ControllerSettings`."""
         return cls(problem, period, alpha=settings.alpha, delta=settings.delta,
@@ -489,7 +503,8 @@ class SqpController(ControllerSystem):
                    kink_branch=settings.kink_branch,
                    objective_scale=settings.objective_scale,
                    normalize_indices=settings.normalize_indices,
-                   regularization=settings.regularization, K_p=settings.K_p)
+                   regularization=settings.regularization, K_p=settings.K_p,
+                   fast_path=fast_path)
 
 
 def _solver_code(result) -> int:
