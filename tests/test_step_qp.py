@@ -13,6 +13,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from drake_constrained.maths import daqp_native
 from drake_constrained.maths.chain import chain_data
 from drake_constrained.maths.constraint import Constraint, ConstraintSpec
 from drake_constrained.maths.indices import evaluate_indices
@@ -21,6 +22,7 @@ from drake_constrained.maths.step_qp import WorldQpTerms
 from drake_constrained.scenario import load_scenario
 from drake_constrained.simulation import make_path, simulate
 from drake_constrained.systems.controllers import ControlProblem
+from drake_constrained.systems.controllers.base import StepStatus
 from drake_constrained.systems.controllers.qp import SECOND_ORDER_TOLERANCE, QpController
 
 #: Per-step agreement of the two paths' commands [rad/s]: both solve the same
@@ -170,3 +172,53 @@ def test_rcm_keeps_the_program_path():
     arm = load_arm(scenario.robot)
     problem = ControlProblem.create(arm, scenario.constraint, scenario.q0)
     assert not QpController(problem, scenario.period, qp_solver="daqp").fast_path
+
+
+@pytest.mark.skipif(not daqp_native.AVAILABLE, reason="no daqp C interface")
+@pytest.mark.parametrize("scenario_name, overrides", [
+    ("case1", {"controller.alpha": 0.5}), ("case2", {"controller.alpha": 0.0}),
+    ("case1", {"controller.alpha": 1.0, "controller.normalize_indices": True}),
+    ("case1", {"constraint.kind": "point", "constraint.H": [list(r) for r in POINT_H]}),
+    ("panda_surgery", {}),
+], ids=["case1", "case2", "normalised", "point-m3", "panda-point"])
+def test_the_compiled_step_is_the_python_fast_path_bit_for_bit(scenario_name,
+                                                               overrides):
+    """On every state of a closed loop, the compiled step (tube_step: daqp's C call
+    from numba) and the fast path's Python loop (daqp.solve) give the same bits:
+    command, status, daqp's flag, solves."""
+    scenario = load_scenario(scenario_name).with_overrides(
+        {"duration": 0.5, "controller.kind": "qp", **overrides})
+    arm = load_arm(scenario.robot)
+    run = simulate(scenario=scenario, arm=arm)
+
+    def controller(compiled):
+        problem = ControlProblem.create(arm, scenario.constraint, scenario.q0)
+        return QpController.from_settings(problem, scenario.period,
+                                          scenario.controller, compiled=compiled)
+
+    compiled, python = controller(True), controller(False)
+    assert compiled.compiled_step and not python.compiled_step and python.fast_path
+    path, T = make_path(scenario, compiled.problem), scenario.period
+    solves = 0
+    for i in range(scenario.steps):
+        t, theta = float(run.t[i]), run.theta[i]
+        p_d, p_d_dot = path.evaluate(t)
+        p_next = path.evaluate(t + T)[0]
+        previous = run.theta_dot_d[i - 1] if i else None
+        a = compiled.compute(t, theta, p_d, p_d_dot, p_next, previous)
+        b = python.compute(t, theta, p_d, p_d_dot, p_next, previous)
+        assert (a.status, a.solver_code) == (b.status, b.solver_code) == (
+            StepStatus.OK, 1)
+        assert compiled.last_solves == python.last_solves
+        assert a.theta_dot.tobytes() == b.theta_dot.tobytes(), i
+        assert a.theta_dot.tobytes() == run.theta_dot_d[i].tobytes(), i
+        solves += compiled.last_solves
+    assert solves > scenario.steps  # re-linearised solves ran
+
+
+def test_the_compiled_step_takes_the_tube_and_the_position_row_only(arm, q0):
+    problem = ControlProblem.create(arm, ConstraintSpec(kind="plane"), q0)
+    assert QpController(problem, 0.01).compiled_step == daqp_native.AVAILABLE
+    for options in ({"compiled": False}, {"tracking": "feedback"},
+                    {"constraint_level": "velocity"}, {"qp_solver": "osqp"}):
+        assert not QpController(problem, 0.01, **options).compiled_step, options

@@ -30,6 +30,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
+from drake_constrained.maths import daqp_native
 from drake_constrained.maths.chain import ChainData
 from drake_constrained.maths.step_sqp import world_step_terms
 
@@ -116,3 +117,66 @@ class WorldQpTerms:
                                 self.weight_r != 0.0, self.kink_branch, c.R_pre,
                                 c.p_pre, c.axes, c.k, c.p_KC, self.D_W, self.p_WC0,
                                 self.gradient, self._values, self.rows, self.F)
+
+
+@njit(cache=True)
+def _clip(x, lo, hi, out):
+    """np.minimum(np.maximum(x, lo), hi) element by element, numpy's choice at
+    ties included (the first argument, so -0.0 stays -0.0 against 0.0)."""
+    for i in range(x.size):
+        v = x[i] if (x[i] >= lo[i] or x[i] != x[i]) else lo[i]
+        out[i] = v if (v <= hi[i] or v != v) else hi[i]
+
+
+@njit(cache=True)
+def tube_step(theta, p_d_next, weight_k, weight_r, kink_branch, R_pre, p_pre, axes,
+              k, p_KC, D_W, p_WC0, q_lower, q_upper, speed_limit, T, delta,
+              cost_scale, H, sense, previous, has_previous, tolerance,
+              max_relinearisations, zero, gradient, values, rows, F, cost, upper,
+              lower, x_hat, command, problem, settings, result, daqp_workspace,
+              sense_copy, setup_time, x, lam):
+    """The QP controller's step for ``plane`` and ``point`` on daqp with the tube
+    and the position-level row, compiled end to end: the terms at theta
+    (:func:`~drake_constrained.maths.step_sqp.world_step_terms`), the bounds, the
+    cost -s T g, and the second-order row's solves by daqp's C call
+    (:mod:`~drake_constrained.maths.daqp_native`), the row rebuilt at each
+    solution while its model's residual exceeds ``tolerance`` [m] (at most
+    ``max_relinearisations`` more solves). The same operations in the same order
+    as the controller's Python fast path, so the same bits.
+
+    Returns (daqp's last flag, solves, whether the box is empty); the command
+    [rad/s] is in ``command`` when the flag is > 0 (nothing is solved on an empty
+    box, flag 0)."""
+    n = theta.size
+    world_step_terms(zero, theta, 1.0, weight_k, weight_r, weight_k != 0.0,
+                     weight_r != 0.0, kink_branch, R_pre, p_pre, axes, k, p_KC, D_W,
+                     p_WC0, gradient, values, rows, F)
+    centre = np.empty(3)
+    for i in range(3):
+        centre[i] = (p_d_next[i] - values[i]) / T
+    if qp_bounds(theta, q_lower, q_upper, speed_limit, T, centre, delta / T, upper,
+                 lower):
+        return 0, 0, True
+    for i in range(n):
+        cost[i] = cost_scale * gradient[i]
+    if has_previous:
+        _clip(previous, lower[:n], upper[:n], x_hat)
+    else:
+        for i in range(n):
+            x_hat[i] = 0.0
+    f = values[3:]
+    solves = 0
+    while True:
+        second_order_row(f, rows, F, x_hat, T, upper, lower)
+        code = daqp_native.quadprog(H, cost, rows, upper, lower, sense, x_hat, False,
+                                    problem, settings, result, daqp_workspace,
+                                    sense_copy, setup_time, x, lam)
+        solves += 1
+        if code <= 0:
+            return code, solves, False
+        _clip(x, lower[:n], upper[:n], command)
+        residual = second_order_row(f, rows, F, command, T, upper, lower)
+        if residual <= tolerance or solves > max_relinearisations:
+            return code, solves, False
+        for i in range(n):
+            x_hat[i] = command[i]

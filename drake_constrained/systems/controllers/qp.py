@@ -58,7 +58,11 @@ and ``point`` every term comes from one compiled call at theta(t)
 the weighted index gradient, f, A, F) and the program lives in buffers made at
 construction and overwritten every step, so no MathematicalProgram is touched
 (0.9-1.1x a bare DoDifferentialInverseKinematics call; ``fast_path=False`` keeps
-the path below, its reference). For ``body`` and ``rcm`` the program's bindings
+the path below, its reference). With the tube and the position-level row (the
+defaults) the whole step is one compiled call
+(:func:`~drake_constrained.maths.step_qp.tube_step`, daqp's C interface from
+numba: no Python per solve), bit for bit the Python loop ``compiled=False``
+keeps. For ``body`` and ``rcm`` the program's bindings
 are read back into the same daqp call. OSQP or Clarabel solve the
 MathematicalProgram: one instance and one ``SolverOptions`` made at construction
 (see :func:`solver_options`); the program is built once and only its
@@ -103,8 +107,14 @@ from pydrake.solvers import (
 )
 
 from drake_constrained.errors import ValidationError
+from drake_constrained.maths import daqp_native
 from drake_constrained.maths.indices import evaluate_indices, evaluate_indices_compiled
-from drake_constrained.maths.step_qp import WorldQpTerms, qp_bounds, second_order_row
+from drake_constrained.maths.step_qp import (
+    WorldQpTerms,
+    qp_bounds,
+    second_order_row,
+    tube_step,
+)
 from drake_constrained.systems.controllers.base import (
     ControllerSystem,
     ControlProblem,
@@ -217,6 +227,12 @@ class QpController(ControllerSystem):
             on daqp; module docstring, "Solvers"); ``False`` keeps the
             MathematicalProgram path, the fast path's reference in tests and in
             ``benchmarks/qp_fast_path.py``.
+        compiled: on the fast path with the tube and the position-level row, run
+            the whole step compiled (:func:`~drake_constrained.maths.step_qp.
+            tube_step`, daqp's C interface; where
+            :data:`~drake_constrained.maths.daqp_native.AVAILABLE`). ``False``
+            keeps the fast path's Python loop (``daqp.solve`` per solve), the
+            reference it equals bit for bit.
     """
 
     def __init__(self, problem: ControlProblem, period: float, *,
@@ -225,7 +241,8 @@ class QpController(ControllerSystem):
                  objective_scale: float = 1000.0, normalize_indices: bool = False,
                  regularization: float = 1e-4, qp_solver: str = "daqp",
                  tracking: str = "tube", constraint_level: str = "position",
-                 fast_path: bool = True, name: str = "qp_controller"):
+                 fast_path: bool = True, compiled: bool = True,
+                 name: str = "qp_controller"):
         super().__init__(problem, period, name)
         if not 0.0 <= alpha <= 1.0:
             raise ValidationError("alpha", alpha, "a weight in [0, 1]")
@@ -299,6 +316,16 @@ class QpController(ControllerSystem):
             self._dense_cost = np.empty(n)
             self._dense_upper = np.empty(n + 3 + m)
             self._dense_lower = np.empty(n + 3 + m)
+        #: Whether compute() runs the step compiled (``compiled`` above).
+        self.compiled_step = bool(
+            compiled and self._terms is not None and daqp_native.AVAILABLE
+            and self.tracking is Tracking.TUBE
+            and self.constraint_level is ConstraintLevel.POSITION)
+        if self.compiled_step:
+            self._daqp = daqp_native.DaqpBuffers(n, n + 3 + m, DAQP_PRIMAL_TOLERANCE)
+            self._guess = np.empty(n)
+            self._compiled_command = np.empty(n)
+            self._no_previous = np.zeros(n)
         self._solver = OsqpSolver() if qp_solver == "osqp" else ClarabelSolver()
         self._options = solver_options(qp_solver)
         # ADMM crawls on the nearly linear programs that some arms and constraint
@@ -342,6 +369,8 @@ class QpController(ControllerSystem):
     def compute(self, t, theta, p_d, p_d_dot, p_d_next, previous=None) -> StepResult:
         """One step (module docstring); ``previous`` [rad/s] is OSQP's warm start
         (the held command; ``None``: OSQP's own cold start)."""
+        if self.compiled_step:
+            return self._compute_compiled(theta, p_d, p_d_dot, p_d_next, previous)
         if self._terms is not None:
             return self._compute_world(theta, p_d, p_d_dot, p_d_next, previous)
         problem = self.problem
@@ -423,6 +452,36 @@ class QpController(ControllerSystem):
 
         return self._second_order_solves(
             self._first_guess(previous, lower[:n], upper[:n]), solve_at)
+
+    def _compute_compiled(self, theta, p_d, p_d_dot, p_d_next, previous
+                          ) -> StepResult:
+        """:meth:`_compute_world` with the tube and the position-level row as one
+        compiled call (:func:`~drake_constrained.maths.step_qp.tube_step`)."""
+        terms, arm, b = self._terms, self.problem.arm, self._daqp
+        c = terms.chain
+        has_previous = previous is not None
+        code, solves, empty = tube_step(
+            np.ascontiguousarray(theta, dtype=float),
+            np.ascontiguousarray(p_d_next, dtype=float), terms.weight_k,
+            terms.weight_r, terms.kink_branch, c.R_pre, c.p_pre, c.axes, c.k, c.p_KC,
+            terms.D_W, terms.p_WC0, arm.q_lower, arm.q_upper, self.speed_limit,
+            self.period, self.delta, self._cost_scale, self._dense_hessian,
+            self._dense_sense,
+            np.ascontiguousarray(previous, dtype=float) if has_previous
+            else self._no_previous, has_previous, SECOND_ORDER_TOLERANCE,
+            MAX_RELINEARISATIONS, terms._x, terms.gradient, terms._values, terms.rows,
+            terms.F, self._dense_cost, self._dense_upper, self._dense_lower,
+            self._guess, self._compiled_command, b.problem, b.settings, b.result,
+            b.workspace, b.sense_copy, b.setup_time, b.x, b.lam)
+        self.last_solves = solves
+        n = arm.n
+        if empty:
+            return self._fall_back(theta, p_d, p_d_dot, self._dense_lower[:n],
+                                   self._dense_upper[:n], EMPTY_BOX_CODE)
+        if code <= 0:
+            return self._fall_back(theta, p_d, p_d_dot, self._dense_lower[:n],
+                                   self._dense_upper[:n], int(code))
+        return StepResult(self._compiled_command.copy(), StepStatus.OK, int(code))
 
     def _first_guess(self, previous, lo, hi) -> np.ndarray:
         """x^ of the first solve [rad/s]: the held command inside the box, or zeros."""
@@ -509,7 +568,7 @@ class QpController(ControllerSystem):
 
     @classmethod
     def from_settings(cls, problem: ControlProblem, period: float, settings, *,
-                      fast_path: bool = True) -> QpController:
+                      fast_path: bool = True, compiled: bool = True) -> QpController:
         """Built from a scenario's :class:`~drake_constrained.scenario.ControllerSettings`."""
         return cls(problem, period, alpha=settings.alpha, delta=settings.delta,
                    velocity_bound=settings.velocity_bound, K_p=settings.K_p,
@@ -518,4 +577,5 @@ class QpController(ControllerSystem):
                    normalize_indices=settings.normalize_indices,
                    regularization=settings.regularization,
                    qp_solver=settings.qp_solver, tracking=settings.qp_tracking,
-                   constraint_level=settings.qp_constraint, fast_path=fast_path)
+                   constraint_level=settings.qp_constraint, fast_path=fast_path,
+                   compiled=compiled)
