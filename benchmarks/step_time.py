@@ -6,7 +6,8 @@
 Prints, for the kinematic, SQP (SNOPT), SQP (our sqp-daqp), QP (OSQP), QP (daqp:
 its compiled fast path on case I's plane; ``--controllers qp-daqp-program`` adds
 the same QP through its MathematicalProgram path, the one before, and
-``sqp-daqp-python`` the SQP's Python loop, the one before its compiled loop) and Drake
+``sqp-daqp-python`` and ``qp-daqp-python`` the SQP's and the QP fast path's
+Python loops, the ones before their compiled loops) and Drake
 differential-IK (``diffik``) controllers, the
 per-step solve time (``status[:, 2]`` of the simulation: the wall time around
 ``compute()``; also its thread CPU time) as median / p95 / p99 [ms], each
@@ -67,8 +68,15 @@ CONTROLLERS = {
 #: MathematicalProgram path (``QpController(fast_path=False)``, the path before
 #: the compiled one), for before/after figures from one run.
 REFERENCE_PATHS = {"qp-daqp-program": CONTROLLERS["qp-daqp"],
-                   # sqp-daqp's Python loop (SqpController(fast_path=False)).
-                   "sqp-daqp-python": CONTROLLERS["sqp-daqp"]}
+                   # sqp-daqp's Python loop (SqpController(fast_path=False)) and the
+                   # QP fast path's (QpController(compiled=False)): the paths before
+                   # their compiled loops (issue 24).
+                   "sqp-daqp-python": CONTROLLERS["sqp-daqp"],
+                   "qp-daqp-python": CONTROLLERS["qp-daqp"]}
+#: The controller's keyword arguments that select each reference path.
+_REFERENCE_KEYWORDS = {"qp-daqp-program": {"fast_path": False},
+                       "sqp-daqp-python": {"fast_path": False},
+                       "qp-daqp-python": {"compiled": False}}
 
 
 def time_evaluation(scenario, arm) -> dict:
@@ -224,16 +232,18 @@ def run_closed_loop(scenario, arm, callbacks: _CallbackClock | None = None,
     }
 
 
-def program_path(scenario):
-    """A controller factory: the scenario's QP on its MathematicalProgram path, or
-    its sqp-daqp on the Python loop (``fast_path=False``)."""
+def program_path(scenario, kind: str = "qp-daqp-program"):
+    """A controller factory: the scenario's controller on the reference path
+    ``kind`` of :data:`REFERENCE_PATHS` (the QP's MathematicalProgram path or its
+    fast path's Python loop, sqp-daqp's Python loop)."""
     from drake_constrained.systems.controllers.qp import QpController
     from drake_constrained.systems.controllers.sqp import SqpController
 
     cls = SqpController if scenario.controller.kind == "sqp" else QpController
+    keywords = _REFERENCE_KEYWORDS[kind]
 
     def factory(problem, period):
-        return cls.from_settings(problem, period, scenario.controller, fast_path=False)
+        return cls.from_settings(problem, period, scenario.controller, **keywords)
 
     return factory
 
@@ -350,8 +360,11 @@ def print_targets(report: dict) -> None:
           f"(Drake's kinematics alone {evaluation['drake_kinematics_only_us']:.1f}), "
           f"compiled kinematics + indices + rows "
           f"{evaluation['compiled_chain_program_us']:.1f} us  [target <= 20 us]")
-    targets = {"sqp-snopt": "<= 8x / <= 20x", "sqp-daqp": "<= 2x / <= 5x",
-               "qp-osqp": "<= 1.5x (median)", "qp-daqp": "<= 1.5x (median)",
+    # sqp-daqp and qp-daqp: issue 24's targets (issue 16's were 2x / 5x and 1.5x).
+    targets = {"sqp-snopt": "<= 8x / <= 20x", "sqp-daqp": "<= 1x / <= 3x",
+               "sqp-daqp-python": "(before) <= 1x / <= 3x",
+               "qp-osqp": "<= 1.5x (median)", "qp-daqp": "<= 1x (median)",
+               "qp-daqp-python": "(before) <= 1x (median)",
                "qp-daqp-program": "<= 1.5x (median)"}
     for name, target in targets.items():
         figures = report["controllers"].get(name)
@@ -457,7 +470,7 @@ def main(argv=None) -> int:
         for kind in kinds:
             scenario = base.with_overrides({**CONTROLLERS, **REFERENCE_PATHS}[kind])
             clock = _CallbackClock() if kind == "sqp-snopt" else None
-            run = run_closed_loop(scenario, arm, clock, program_path(scenario)
+            run = run_closed_loop(scenario, arm, clock, program_path(scenario, kind)
                                   if kind in REFERENCE_PATHS else None)
             wall, cpu = bare_diffik(diffik, arm, states["theta"], states["t"])
             figures = {**percentiles_ms(run["step_s"]), "steps": run["steps"],

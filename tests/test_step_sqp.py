@@ -282,3 +282,21 @@ def test_the_python_loop_stays_reachable(problem):
     assert not SqpController(problem, 0.01, solver="sqp-daqp",
                              fast_path=False).compiled_loop
     assert not SqpController(problem, 0.01).compiled_loop  # SNOPT's has no loop
+
+
+def test_the_compiled_box_is_step_bounds_bit_for_bit(problem):
+    """Inside, at and beyond the joint limits (an empty box becomes its upper
+    bounds' point)."""
+    controller = SqpController(problem, 0.01, solver="sqp-daqp")
+    arm = problem.arm
+    rng = np.random.default_rng(3)
+    lower, upper = np.empty(arm.n), np.empty(arm.n)
+    span = arm.q_upper - arm.q_lower
+    for _ in range(200):
+        theta = rng.uniform(arm.q_lower - 0.1 * span, arm.q_upper + 0.1 * span)
+        theta[0] = arm.q_upper[0]  # on a limit: (q_upper - theta) / T = 0
+        step_sqp.step_box(theta, arm.q_lower, arm.q_upper, controller.speed_limit,
+                          0.01, lower, upper)
+        expected = controller.step_bounds(theta)
+        assert lower.tobytes() == expected[0].tobytes()
+        assert upper.tobytes() == expected[1].tobytes()

@@ -625,3 +625,18 @@ def _solve_world(theta, T, weight_k, weight_r, want_k, want_r, kink_branch, R_pr
         J, trial_J = trial_J, J
     _copy(x, answer)
     return _ITERATION_LIMIT, max_iterations, evaluations, qp_code
+
+
+@njit(cache=True)
+def step_box(theta, q_lower, q_upper, speed_limit, T, lower, upper):
+    """The SQP's box on x [rad/s] into lower, upper: np.maximum(-v, (q_lower -
+    theta) / T), np.minimum(v, (q_upper - theta) / T), then lower =
+    np.minimum(lower, upper) (``SqpController.step_bounds``; numpy's choices at
+    ties and NaN: the first argument), without numpy's per-call cost."""
+    for i in range(theta.size):
+        a, b = -speed_limit[i], (q_lower[i] - theta[i]) / T
+        lo = a if (a >= b or a != a) else b
+        a, b = speed_limit[i], (q_upper[i] - theta[i]) / T
+        hi = a if (a <= b or a != a) else b
+        lower[i] = lo if (lo <= hi or lo != lo) else hi
+        upper[i] = hi

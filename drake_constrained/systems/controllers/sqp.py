@@ -276,6 +276,7 @@ class SqpController(ControllerSystem):
         #: Whether compute() runs the compiled SQP loop (``fast_path`` above).
         self.compiled_loop = bool(fast_path and self._fast is not None
                                   and daqp_native.AVAILABLE)
+        self._compiled_box = np.empty(n), np.empty(n)
         # SNOPT also re-solves the steps sqp-daqp does not converge on.
         options = SolverOptions()
         if solver in ("snopt", FAST_SOLVER):
@@ -421,7 +422,14 @@ class SqpController(ControllerSystem):
         self._step.rows = None
         self._lower_rows[:3] = p_d_next - self.delta
         self._upper_rows[:3] = p_d_next + self.delta
-        lower, upper = self.step_bounds(theta)
+        if self.compiled_loop:
+            # step_bounds as one compiled call into buffers (read only below).
+            lower, upper = self._compiled_box
+            arm = self.problem.arm
+            step_sqp.step_box(theta, arm.q_lower, arm.q_upper, self.speed_limit,
+                              self.period, lower, upper)
+        else:
+            lower, upper = self.step_bounds(theta)
         start = np.zeros(theta.size) if previous is None else previous
         if self._fast is not None:
             return self._compute_fast(theta, p_d, p_d_dot, start, lower, upper)
