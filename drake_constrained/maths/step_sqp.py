@@ -131,6 +131,14 @@ class SqpWorkspace:
         self.daqp = daqp_native.DaqpBuffers(n, n + rows, DEFAULT_OPTIONS.qp_primal_tolerance)
         self.restart_senses = np.empty(n + rows, dtype=np.int32)
         self.answer = np.empty(n)
+        b = self.daqp
+        #: :func:`solve_world`'s scratch arguments, in its kernel's order.
+        self.kernel_arguments = (
+            self.points, self.gradients, self.full_gradients, self.values,
+            self.jacobians, self.senses, self.B, self.H, self.equality,
+            self.upper_bounds, self.lower_bounds, self.primal_start,
+            self.restart_senses, self.answer, b.problem, b.settings, b.result,
+            b.workspace, b.sense_copy, b.setup_time, b.x, b.lam)
 
 
 def solve(evaluate, x0: np.ndarray, lower: np.ndarray, upper: np.ndarray,
@@ -453,6 +461,12 @@ class WorldStepProgram:
         self.kink_branch = int(kink_branch)
         self.theta = np.zeros(chain.axes.shape[0])
         self._no_hessians = np.empty((0, 0, 0))
+        c = chain
+        #: The compiled loop's constant arguments after theta (:func:`solve_world`).
+        self.kernel_arguments = (
+            self.period, self.weight_k, self.weight_r, self.weight_k != 0.0,
+            self.weight_r != 0.0, self.kink_branch, c.R_pre, c.p_pre, c.axes, c.k,
+            c.p_KC, self.D_W, self.p_WC0, self._no_hessians)
 
     @property
     def rows(self) -> int:
@@ -483,23 +497,20 @@ def solve_world(program: WorldStepProgram, x0: np.ndarray, lower: np.ndarray,
     if (w.n, w.rows) != (n, rows):
         raise ValueError(f"a workspace for {w.n} variables and {w.rows} rows, "
                          f"not {n} and {rows}")
-    buffers = w.daqp
+    scratch = w.kernel_arguments
     if options.qp_primal_tolerance != DEFAULT_OPTIONS.qp_primal_tolerance:
         buffers = daqp_native.DaqpBuffers(n, n + rows, options.qp_primal_tolerance)
-    c = program.chain
+        scratch = scratch[:-8] + (buffers.problem, buffers.settings, buffers.result,
+                                  buffers.workspace, buffers.sense_copy,
+                                  buffers.setup_time, buffers.x, buffers.lam)
+    # The constant arguments come as tuples made once (the program's, the
+    # workspace's): looking up ~40 attributes per call cost ~1 us.
     status, iterations, evaluations, qp_code = _solve_world(
-        program.theta, program.period, program.weight_k, program.weight_r,
-        program.weight_k != 0.0, program.weight_r != 0.0, program.kink_branch,
-        c.R_pre, c.p_pre, c.axes, c.k, c.p_KC, program.D_W, program.p_WC0,
-        program._no_hessians, x0, lower, upper, row_lower, row_upper,
-        float(regularization), w.no_curvature if curvature is None else curvature,
-        options.step_tolerance, options.feasibility_tolerance,
-        options.optimality_tolerance, options.max_iterations, options.max_backtracks,
-        w.points, w.gradients, w.full_gradients, w.values, w.jacobians, w.senses,
-        w.B, w.H, w.equality, w.upper_bounds, w.lower_bounds, w.primal_start,
-        w.restart_senses, w.answer, buffers.problem, buffers.settings, buffers.result,
-        buffers.workspace, buffers.sense_copy, buffers.setup_time, buffers.x,
-        buffers.lam)
+        program.theta, *program.kernel_arguments, x0, lower, upper, row_lower,
+        row_upper, float(regularization),
+        w.no_curvature if curvature is None else curvature, options.step_tolerance,
+        options.feasibility_tolerance, options.optimality_tolerance,
+        options.max_iterations, options.max_backtracks, *scratch)
     return SqpResult(w.answer.copy(), SqpStatus(status), iterations, evaluations,
                      qp_code, w.B.copy())
 

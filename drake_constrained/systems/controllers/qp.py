@@ -322,10 +322,23 @@ class QpController(ControllerSystem):
             and self.tracking is Tracking.TUBE
             and self.constraint_level is ConstraintLevel.POSITION)
         if self.compiled_step:
-            self._daqp = daqp_native.DaqpBuffers(n, n + 3 + m, DAQP_PRIMAL_TOLERANCE)
-            self._guess = np.empty(n)
+            b = daqp_native.DaqpBuffers(n, n + 3 + m, DAQP_PRIMAL_TOLERANCE)
+            terms, c = self._terms, self._terms.chain
             self._compiled_command = np.empty(n)
             self._no_previous = np.zeros(n)
+            # tube_step's arguments but theta, p_d_next and the warm start, as two
+            # tuples made once (~40 attribute look-ups per step cost ~1 us).
+            self._step_constants = (
+                terms.weight_k, terms.weight_r, terms.kink_branch, c.R_pre, c.p_pre,
+                c.axes, c.k, c.p_KC, terms.D_W, terms.p_WC0, arm.q_lower, arm.q_upper,
+                self.speed_limit, self.period, self.delta, self._cost_scale,
+                self._dense_hessian, self._dense_sense)
+            self._step_buffers = (
+                SECOND_ORDER_TOLERANCE, MAX_RELINEARISATIONS, terms._x, terms.gradient,
+                terms._values, terms.rows, terms.F, self._dense_cost,
+                self._dense_upper, self._dense_lower, np.empty(n),
+                self._compiled_command, b.problem, b.settings, b.result, b.workspace,
+                b.sense_copy, b.setup_time, b.x, b.lam)
         self._solver = OsqpSolver() if qp_solver == "osqp" else ClarabelSolver()
         self._options = solver_options(qp_solver)
         # ADMM crawls on the nearly linear programs that some arms and constraint
@@ -457,24 +470,14 @@ class QpController(ControllerSystem):
                           ) -> StepResult:
         """:meth:`_compute_world` with the tube and the position-level row as one
         compiled call (:func:`~drake_constrained.maths.step_qp.tube_step`)."""
-        terms, arm, b = self._terms, self.problem.arm, self._daqp
-        c = terms.chain
         has_previous = previous is not None
         code, solves, empty = tube_step(
             np.ascontiguousarray(theta, dtype=float),
-            np.ascontiguousarray(p_d_next, dtype=float), terms.weight_k,
-            terms.weight_r, terms.kink_branch, c.R_pre, c.p_pre, c.axes, c.k, c.p_KC,
-            terms.D_W, terms.p_WC0, arm.q_lower, arm.q_upper, self.speed_limit,
-            self.period, self.delta, self._cost_scale, self._dense_hessian,
-            self._dense_sense,
+            np.ascontiguousarray(p_d_next, dtype=float), *self._step_constants,
             np.ascontiguousarray(previous, dtype=float) if has_previous
-            else self._no_previous, has_previous, SECOND_ORDER_TOLERANCE,
-            MAX_RELINEARISATIONS, terms._x, terms.gradient, terms._values, terms.rows,
-            terms.F, self._dense_cost, self._dense_upper, self._dense_lower,
-            self._guess, self._compiled_command, b.problem, b.settings, b.result,
-            b.workspace, b.sense_copy, b.setup_time, b.x, b.lam)
+            else self._no_previous, has_previous, *self._step_buffers)
         self.last_solves = solves
-        n = arm.n
+        n = self.problem.arm.n
         if empty:
             return self._fall_back(theta, p_d, p_d_dot, self._dense_lower[:n],
                                    self._dense_upper[:n], EMPTY_BOX_CODE)
