@@ -353,8 +353,8 @@ def time_reproduce(quick: bool, workers: int | None) -> dict:
 def print_targets(report: dict) -> None:
     """The rows of issue 16's target table, as measured in this run."""
     evaluation = report["evaluation"]
-    print("\nissue 16 targets (ratios to the bare DoDifferentialInverseKinematics call "
-          "of this run)")
+    print("\nissue 16 targets, sqp-daqp's and qp-daqp's since issue 24 (ratios to the "
+          "bare DoDifferentialInverseKinematics call of this run)")
     print(f"  indices + gradients, one evaluation: numpy {evaluation['numpy_us']:.1f} us, "
           f"compiled on Drake's kinematics {evaluation['compiled_on_drake_us']:.1f} us "
           f"(Drake's kinematics alone {evaluation['drake_kinematics_only_us']:.1f}), "
