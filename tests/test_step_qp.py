@@ -23,7 +23,11 @@ from drake_constrained.scenario import load_scenario
 from drake_constrained.simulation import make_path, simulate
 from drake_constrained.systems.controllers import ControlProblem
 from drake_constrained.systems.controllers.base import StepStatus
-from drake_constrained.systems.controllers.qp import SECOND_ORDER_TOLERANCE, QpController
+from drake_constrained.systems.controllers.qp import (
+    DAQP_INFEASIBLE,
+    SECOND_ORDER_TOLERANCE,
+    QpController,
+)
 
 #: Per-step agreement of the two paths' commands [rad/s]: both solve the same
 #: program, whose terms differ by the chain's ~1e-15 against Drake's kinematics,
@@ -180,12 +184,14 @@ def test_rcm_keeps_the_program_path():
     ("case1", {"controller.alpha": 1.0, "controller.normalize_indices": True}),
     ("case1", {"constraint.kind": "point", "constraint.H": [list(r) for r in POINT_H]}),
     ("panda_surgery", {}),
-], ids=["case1", "case2", "normalised", "point-m3", "panda-point"])
+    # 1 mrad/s cannot follow p_d: infeasible steps, daqp's -1 and the fallback.
+    ("case1", {"controller.velocity_bound": 0.001}),
+], ids=["case1", "case2", "normalised", "point-m3", "panda-point", "infeasible"])
 def test_the_compiled_step_is_the_python_fast_path_bit_for_bit(scenario_name,
                                                                overrides):
     """On every state of a closed loop, the compiled step (tube_step: daqp's C call
     from numba) and the fast path's Python loop (daqp.solve) give the same bits:
-    command, status, daqp's flag, solves."""
+    command, status, daqp's flag, solves; the fallback's too."""
     scenario = load_scenario(scenario_name).with_overrides(
         {"duration": 0.5, "controller.kind": "qp", **overrides})
     arm = load_arm(scenario.robot)
@@ -199,7 +205,7 @@ def test_the_compiled_step_is_the_python_fast_path_bit_for_bit(scenario_name,
     compiled, python = controller(True), controller(False)
     assert compiled.compiled_step and not python.compiled_step and python.fast_path
     path, T = make_path(scenario, compiled.problem), scenario.period
-    solves = 0
+    solves, statuses = 0, set()
     for i in range(scenario.steps):
         t, theta = float(run.t[i]), run.theta[i]
         p_d, p_d_dot = path.evaluate(t)
@@ -207,13 +213,17 @@ def test_the_compiled_step_is_the_python_fast_path_bit_for_bit(scenario_name,
         previous = run.theta_dot_d[i - 1] if i else None
         a = compiled.compute(t, theta, p_d, p_d_dot, p_next, previous)
         b = python.compute(t, theta, p_d, p_d_dot, p_next, previous)
-        assert (a.status, a.solver_code) == (b.status, b.solver_code) == (
-            StepStatus.OK, 1)
+        assert (a.status, a.solver_code) == (b.status, b.solver_code)
         assert compiled.last_solves == python.last_solves
         assert a.theta_dot.tobytes() == b.theta_dot.tobytes(), i
         assert a.theta_dot.tobytes() == run.theta_dot_d[i].tobytes(), i
         solves += compiled.last_solves
-    assert solves > scenario.steps  # re-linearised solves ran
+        statuses.add((a.status, a.solver_code))
+    if "controller.velocity_bound" in overrides:
+        assert (StepStatus.FALLBACK, DAQP_INFEASIBLE) in statuses
+    else:
+        assert statuses == {(StepStatus.OK, 1)}
+        assert solves > scenario.steps  # re-linearised solves ran
 
 
 def test_the_compiled_step_takes_the_tube_and_the_position_row_only(arm, q0):

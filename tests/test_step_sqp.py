@@ -230,15 +230,17 @@ def test_a_step_the_fast_solver_does_not_converge_on_is_solved_by_snopt(monkeypa
 
 
 @pytest.mark.skipif(not daqp_native.AVAILABLE, reason="no daqp C interface")
-@pytest.mark.parametrize(("case", "alpha"), [("case1", 0.5), ("case2", 0.0),
-                                             ("case1", 1.0)])
-def test_the_compiled_loop_is_the_python_loop_bit_for_bit(case, alpha):
+@pytest.mark.parametrize(("case", "alpha", "bound"), [
+    ("case1", 0.5, 0.5), ("case2", 0.0, 0.5), ("case1", 1.0, 0.5),
+    # 1 mrad/s cannot follow p_d: QPs without a solution, SNOPT's retries.
+    ("case1", 0.5, 0.001)])
+def test_the_compiled_loop_is_the_python_loop_bit_for_bit(case, alpha, bound):
     """On every state of a closed-loop run, from the same warm start and the same
     carried BFGS matrix, solve_world (daqp's C calls from numba) and solve (the
     Python loop, daqp.solve) give the same bits: command, B, counts, flags."""
     scenario = load_scenario(case).with_overrides(
         {"duration": 1.0, "controller.kind": "sqp", "controller.alpha": alpha,
-         "controller.solver": "sqp-daqp"})
+         "controller.solver": "sqp-daqp", "controller.velocity_bound": bound})
     arm = load_arm(scenario.robot)
     run = simulate(scenario=scenario, arm=arm)
     problem = ControlProblem.create(arm, scenario.constraint, scenario.q0)
@@ -248,7 +250,7 @@ def test_the_compiled_loop_is_the_python_loop_bit_for_bit(case, alpha):
     rows = controller._workspace.rows
     workspaces = step_sqp.SqpWorkspace(arm.n, rows), step_sqp.SqpWorkspace(arm.n, rows)
     curvature = [np.zeros((arm.n, arm.n)), np.zeros((arm.n, arm.n))]
-    qps = 0
+    qps, statuses = 0, set()
     for i in range(scenario.steps):
         theta = run.theta[i]
         p_next = path.evaluate(float(run.t[i]) + T)[0]
@@ -263,17 +265,23 @@ def test_the_compiled_loop_is_the_python_loop_bit_for_bit(case, alpha):
                    for solve, B, w in zip((step_sqp.solve, step_sqp.solve_world),
                                           curvature, workspaces, strict=True)]
         python, compiled = results
-        assert python.status is compiled.status is step_sqp.SqpStatus.CONVERGED
+        assert python.status is compiled.status
         assert (python.iterations, python.evaluations, python.qp_code) == (
             compiled.iterations, compiled.evaluations, compiled.qp_code)
         assert python.x.tobytes() == compiled.x.tobytes(), i
         assert python.curvature.tobytes() == compiled.curvature.tobytes(), i
-        # The command the run logged is the compiled loop's (carried B included).
-        assert compiled.x.tobytes() == run.theta_dot_d[i].tobytes(), i
+        if compiled.status is step_sqp.SqpStatus.CONVERGED:
+            # The command the run logged is the compiled loop's (carried B too).
+            assert compiled.x.tobytes() == run.theta_dot_d[i].tobytes(), i
         for B, result in zip(curvature, results, strict=True):
             B[:] = result.curvature
         qps += python.iterations
-    assert qps > scenario.steps  # steps of more than one QP ran
+        statuses.add(compiled.status)
+    if bound < 0.5:
+        assert step_sqp.SqpStatus.QP_FAILED in statuses
+    else:
+        assert statuses == {step_sqp.SqpStatus.CONVERGED}
+        assert qps > scenario.steps  # steps of more than one QP ran
 
 
 def test_the_python_loop_stays_reachable(problem):
