@@ -457,12 +457,17 @@ class WorldStepProgram:
         self.D_W = np.ascontiguousarray(D_W, dtype=float)
         self.p_WC0 = np.ascontiguousarray(p_WC0, dtype=float)
         self.period = float(period)
-        self.weight_k, self.weight_r = float(weight_k), float(weight_r)
         self.kink_branch = int(kink_branch)
         self.theta = np.zeros(chain.axes.shape[0])
         self._no_hessians = np.empty((0, 0, 0))
-        c = chain
-        #: The compiled loop's constant arguments after theta (:func:`solve_world`).
+        self.set_weights(weight_k, weight_r)
+
+    def set_weights(self, weight_k: float, weight_r: float) -> None:
+        """The objective's weights on w_k and w_r (e.g. a tuned alpha's)."""
+        self.weight_k, self.weight_r = float(weight_k), float(weight_r)
+        c = self.chain
+        #: The compiled loop's constant arguments after theta (:func:`solve_world`),
+        #: made again only when a weight changes.
         self.kernel_arguments = (
             self.period, self.weight_k, self.weight_r, self.weight_k != 0.0,
             self.weight_r != 0.0, self.kink_branch, c.R_pre, c.p_pre, c.axes, c.k,

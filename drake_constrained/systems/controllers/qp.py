@@ -360,6 +360,10 @@ class QpController(ControllerSystem):
         if self._terms is not None:
             self._terms.weight_k = self.alpha / self.scales.w_k
             self._terms.weight_r = (1.0 - self.alpha) / self.scales.w_r
+        if self.compiled_step:
+            # The compiled step reads its weights from the constants' first two.
+            self._step_constants = ((self._terms.weight_k, self._terms.weight_r)
+                                    + self._step_constants[2:])
 
     @property
     def fast_path(self) -> bool:

@@ -311,7 +311,7 @@ class SqpController(ControllerSystem):
         self._set_weights()
         self._step.objective = None  # memoised at the old weights
         if self._fast is not None:
-            self._fast.weight_k, self._fast.weight_r = self._weight_k, self._weight_r
+            self._fast.set_weights(self._weight_k, self._weight_r)
 
     @property
     def problem_label(self) -> str:
