@@ -2,17 +2,23 @@
 
 Each command lives in :mod:`drake_constrained.commands` as a module with
 ``add_arguments(parser)`` and ``run(args) -> int``; this file only dispatches and
-turns the package's errors into one line on stderr and exit code 2.
+turns the package's errors into one line on stderr and an exit code: 2 for bad
+input, 1 when the environment failed the work (a full disk, a lost scheduler:
+``DrakeConstrainedError.exit_code``), 130 on Ctrl-C and 128 + the signal's number
+on SIGTERM (143) or SIGHUP (129), which are handled like Ctrl-C.
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import importlib
 import logging
+import signal
 import sys
+import threading
 
-from drake_constrained.errors import DrakeConstrainedError
+from drake_constrained.errors import DrakeConstrainedError, Stopped
 
 #: Command name -> (module under drake_constrained.commands, one-line help).
 COMMANDS = {
@@ -90,15 +96,61 @@ def _show_warnings(command: str) -> None:
     logger.propagate = False
 
 
+#: The signals handled like Ctrl-C: the exit code is 128 + the signal's number
+#: (143 for SIGTERM, 129 for SIGHUP), as a shell reports a process they killed.
+STOP_SIGNALS = ("SIGTERM", "SIGHUP")
+
+
+def _stop(signum, frame):
+    # Once: a second signal during the clean-up must not interrupt the clean-up.
+    for name in STOP_SIGNALS:
+        signal.signal(getattr(signal, name), signal.SIG_IGN)
+    raise Stopped(signum)
+
+
+@contextlib.contextmanager
+def _signals_as_interrupts():
+    """SIGTERM and SIGHUP raise :class:`Stopped` (a KeyboardInterrupt) in the main
+    thread while the command runs; the previous handlers come back after it."""
+    if threading.current_thread() is not threading.main_thread():
+        yield  # signal handlers can only be set from the main thread
+        return
+    previous = {}
+    for name in STOP_SIGNALS:
+        number = getattr(signal, name, None)
+        if number is not None:
+            previous[number] = signal.signal(number, _stop)
+    try:
+        yield
+    finally:
+        for number, handler in previous.items():
+            signal.signal(number, handler)
+
+
+def _interrupted(command: str, error: KeyboardInterrupt) -> int:
+    """The one line of an interrupted command, and its exit code."""
+    if isinstance(error, Stopped):
+        what, code = f"stopped by {signal.Signals(error.signum).name}", 128 + error.signum
+    else:
+        what, code = "interrupted", 130
+    saved = getattr(error, "saved", None)  # the sweep's count of what is on disk
+    tail = f": {saved}; run the same command again to resume" if saved else ""
+    print(f"drake-constrained {command}: {what}{tail}", file=sys.stderr)
+    return code
+
+
 def run(argv: list[str] | None = None) -> int:
+    from drake_constrained.systems.controllers import importing_allowed
+
     parser = build_parser()
     args = parser.parse_args(argv)
     _show_warnings(args.command)
     try:
-        return int(args._run(args) or 0)
+        with _signals_as_interrupts(), importing_allowed(getattr(args, "allow_import",
+                                                                 False)):
+            return int(args._run(args) or 0)
     except DrakeConstrainedError as error:
         print(f"drake-constrained {args.command}: error: {error}", file=sys.stderr)
-        return EXIT_USAGE
-    except KeyboardInterrupt:
-        print(f"drake-constrained {args.command}: interrupted", file=sys.stderr)
-        return 130
+        return error.exit_code
+    except KeyboardInterrupt as error:
+        return _interrupted(args.command, error)

@@ -1,5 +1,8 @@
 """Writing results to disk: atomically, so a kill at any moment leaves either the
-old file or the new one, never half of one.
+old file or the new one, never half of one; an OS error while writing (ENOSPC,
+EFBIG, EACCES, EROFS, EIO, ...) is one :class:`~drake_constrained.errors.OutputError`
+naming the file; :func:`check_output_folder` refuses an unwritable ``--out`` before
+any work.
 """
 
 from __future__ import annotations
@@ -13,24 +16,81 @@ from pathlib import Path
 
 import numpy as np
 
+from drake_constrained.errors import OutputError
+
 
 def _atomic(path: Path, write: Callable[[Path], None]) -> Path:
+    """Write ``path`` through a temporary file beside it, renamed over it at the end.
+
+    Any OS error (no room, file too large, no permission, a read-only or failing
+    file system, a file where a folder should be) raises
+    :class:`~drake_constrained.errors.OutputError` naming ``path`` and the reason;
+    the temporary file is removed, so nothing partial is left.
+    """
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    os.close(fd)
-    tmp = Path(tmp)
-    # mkstemp makes the file private (0600); results are ordinary files.
-    umask = os.umask(0)
-    os.umask(umask)
-    os.chmod(tmp, 0o666 & ~umask)
+    tmp = None
     try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        fd, name = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+        os.close(fd)
+        tmp = Path(name)
+        # mkstemp makes the file private (0600); results are ordinary files.
+        umask = os.umask(0)
+        os.umask(umask)
+        os.chmod(tmp, 0o666 & ~umask)
         write(tmp)
         with open(tmp, "rb+") as handle:
             os.fsync(handle.fileno())
         os.replace(tmp, path)
+    except OSError as error:
+        raise OutputError(path, error) from error
     finally:
-        tmp.unlink(missing_ok=True)
+        if tmp is not None:
+            try:
+                tmp.unlink(missing_ok=True)
+            except OSError:
+                pass  # the folder itself failing: the OutputError says so
+    return path
+
+
+def check_output_folder(folder: str | Path, field: str = "--out") -> Path:
+    """Refuse, before any work, a folder that cannot be created or written.
+
+    ``folder`` must be a folder or not exist; the nearest existing folder above
+    (or ``folder`` itself) must take a new file (a probe file is created there and
+    removed at once; nothing else is created). Raises
+    :class:`~drake_constrained.errors.ValidationError` naming ``field``.
+    """
+    from drake_constrained.errors import ValidationError
+
+    folder = Path(folder)
+    existing = folder
+    while not existing.exists() and existing != existing.parent:
+        existing = existing.parent
+    if not existing.is_dir():
+        where = "" if existing == folder else f" ({existing} is a file)"
+        raise ValidationError(field, str(folder), f"a folder that can be created, not "
+                              f"a path through a file{where}" if where else
+                              "a folder, not a file")
+    try:
+        fd, probe = tempfile.mkstemp(dir=existing, prefix=".write-probe.", suffix=".tmp")
+        os.close(fd)
+        os.unlink(probe)
+    except OSError as error:
+        raise ValidationError(field, str(folder), f"a folder this process can write "
+                              f"({existing}: {error.strerror or error})") from None
+    return folder
+
+
+def check_output_file(path: str | Path, field: str) -> Path:
+    """:func:`check_output_folder` for the folder of the file ``path`` (and ``path``
+    not a folder)."""
+    from drake_constrained.errors import ValidationError
+
+    path = Path(path)
+    if path.is_dir():
+        raise ValidationError(field, str(path), "a file name, not a folder")
+    check_output_folder(path.parent if str(path.parent) else Path("."), field)
     return path
 
 

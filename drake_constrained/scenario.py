@@ -16,9 +16,11 @@ joint names, q0 against the joint limits, the constraint at q0).
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import enum
 import math
+import re
 import types
 import typing
 from dataclasses import dataclass, field
@@ -41,6 +43,46 @@ from drake_constrained.maths.robot import (
 from drake_constrained.systems.controllers.kinematic import NULL_SPACE_LAWS
 
 SIMS_DIR = data_dir("sims")
+
+#: A number as YAML 1.2 writes it (core schema) where YAML 1.1, which PyYAML
+#: follows, reads a string: ``1e-5``, ``1E5``, ``-.5``, ``1.0e5``, ``+2.``. Integers
+#: without an exponent are left to the integer resolver (``5`` stays an int).
+_YAML12_FLOAT = re.compile(r"""^(?:[-+]?(?:\.[0-9]+|[0-9]+\.[0-9]*)(?:[eE][-+]?[0-9]+)?
+                              |[-+]?[0-9]+[eE][-+]?[0-9]+
+                              |[-+]?\.(?:inf|Inf|INF)
+                              |\.(?:nan|NaN|NAN))$""", re.X)
+
+
+class NumberLoader(yaml.SafeLoader):
+    """PyYAML's safe loader reading numbers as YAML 1.2 does (:data:`_YAML12_FLOAT`):
+    every number a scenario file or ``--set`` holds is a number, however written."""
+
+
+# Added after the YAML 1.1 resolvers: a scalar they read as an int, a float, a bool
+# or null keeps that meaning; only what they would leave a string is read again.
+NumberLoader.add_implicit_resolver("tag:yaml.org,2002:float", _YAML12_FLOAT,
+                                   list("-+0123456789."))
+
+
+def load_yaml(text: str):
+    """``text`` parsed as YAML with :class:`NumberLoader` (``yaml.YAMLError`` on
+    bad syntax)."""
+    return yaml.load(text, Loader=NumberLoader)  # noqa: S506 (a SafeLoader subclass)
+
+
+def read_number(text: str) -> float:
+    """A number written as in a scenario file (``0.3``, ``5``, ``1e-5``, ``.5``);
+    ``ValueError`` for anything else (a word, an empty string, ``.nan`` included:
+    it is finite numbers that commands take)."""
+    stripped = text.strip()
+    try:
+        value = load_yaml(stripped) if stripped else None
+    except yaml.YAMLError:
+        value = None
+    if isinstance(value, bool) or not isinstance(value, (int, float)) \
+            or not math.isfinite(value):
+        raise ValueError(f"not a number: {text!r}")
+    return float(value)
 
 CONTROLLER_KINDS = ("kinematic", "sqp", "qp", "diffik", "diffik-constrained", "mpc")
 INTERNAL_LOOP_KINDS = ("ideal", "dynamic")
@@ -349,14 +391,14 @@ def validate(s: Scenario) -> None:
     _require(s.trajectory.period > 0, "trajectory.period", s.trajectory.period,
              "a period > 0 [s]")
     c = s.controller
-    if ":" in c.kind:  # a user's controller: importable, a LeafSystem (or error)
-        from drake_constrained.systems.controllers import controller_class
+    if c.kind not in CONTROLLER_KINDS:
+        # A user's controller: allowed to be imported, importable, a LeafSystem.
+        from drake_constrained.systems.controllers import controller_class, is_plugin
 
+        _require(is_plugin(c.kind), "controller.kind", c.kind,
+                 f"one of {list(CONTROLLER_KINDS)}, an importable 'package.module:Class' "
+                 "or an installed controller's name")
         controller_class(c.kind)
-    else:
-        _require(c.kind in CONTROLLER_KINDS, "controller.kind", c.kind,
-                 f"one of {list(CONTROLLER_KINDS)} or an importable "
-                 "'package.module:Class'")
     _require(0.0 <= c.alpha <= 1.0, "controller.alpha", c.alpha, "a weight in [0, 1]")
     _require(c.delta > 0, "controller.delta", c.delta, "a tube half-width > 0 [m]")
     _require(c.velocity_bound > 0, "controller.velocity_bound", c.velocity_bound,
@@ -451,12 +493,23 @@ def check_scenario(scenario: Scenario) -> Arm:
 
 
 def load_scenario(path: str | Path, overrides: dict[str, object] | None = None, *,
-                  check_model: bool = True) -> Scenario:
+                  check_model: bool = True, allow_import: bool = False) -> Scenario:
     """Read a scenario file (a bare name is looked up in ``sims/``) and apply overrides.
 
     With ``check_model`` (the default) the result also passes :func:`check_scenario`
     (model file, names, q0 limits, H at q0); without it only the data checks run.
+    A ``controller.kind`` of the form ``package.module:Class`` imports its module
+    only with ``allow_import`` (the CLI's ``--allow-import``), unless it is imported
+    already or installed as an entry point (:mod:`.systems.controllers`).
     """
+    from drake_constrained.systems.controllers import importing_allowed
+
+    # Without allow_import, the caller's permission holds (the CLI's flag).
+    with importing_allowed() if allow_import else contextlib.nullcontext():
+        return _load_scenario(path, overrides, check_model)
+
+
+def _load_scenario(path, overrides, check_model: bool) -> Scenario:
     path = Path(path)
     if not path.is_file() and not path.is_absolute():
         candidate = SIMS_DIR / path
@@ -472,7 +525,7 @@ def load_scenario(path: str | Path, overrides: dict[str, object] | None = None, 
         raise ValidationError("scenario", str(path), f"a readable UTF-8 text file "
                               f"({type(error).__name__})") from error
     try:
-        data = yaml.safe_load(text)
+        data = load_yaml(text)
     except yaml.YAMLError as error:
         mark = getattr(error, "problem_mark", None)
         where = f" at line {mark.line + 1}" if mark else ""
@@ -494,12 +547,13 @@ def load_scenario(path: str | Path, overrides: dict[str, object] | None = None, 
 
 
 def parse_override(text: str) -> tuple[str, object]:
-    """``"controller.alpha=0.3"`` -> ("controller.alpha", 0.3), the value read as YAML."""
+    """``"controller.alpha=0.3"`` -> ("controller.alpha", 0.3), the value read as YAML
+    (numbers as YAML 1.2 reads them: ``controller.delta=1e-5`` is a number)."""
     if "=" not in text:
         raise ValidationError("--set", text, "KEY=VALUE, e.g. controller.alpha=0.3")
     key, raw = text.split("=", 1)
     try:
-        value = yaml.safe_load(raw)
+        value = load_yaml(raw)
     except yaml.YAMLError:
         value = raw
     return key.strip(), value

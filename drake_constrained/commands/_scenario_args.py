@@ -8,7 +8,7 @@ import argparse
 
 def _pair(text: str) -> tuple[float, float]:
     try:
-        values = tuple(float(v) for v in text.split(","))
+        values = tuple(number(v) for v in text.split(","))
     except ValueError:
         raise argparse.ArgumentTypeError(f"expected K_k,K_r (two numbers), got {text!r}"
                                          ) from None
@@ -19,18 +19,27 @@ def _pair(text: str) -> tuple[float, float]:
 
 def _controller(text: str) -> str:
     from drake_constrained.scenario import CONTROLLER_KINDS
+    from drake_constrained.systems.controllers import is_plugin
 
-    # A user's module:Class is imported and checked with the scenario.
-    if text not in CONTROLLER_KINDS and ":" not in text:
+    # A user's module:Class is imported (if allowed) and checked with the scenario.
+    if text not in CONTROLLER_KINDS and not is_plugin(text):
         raise argparse.ArgumentTypeError(
-            f"expected one of {', '.join(CONTROLLER_KINDS)} or package.module:Class, "
-            f"got {text!r}")
+            f"expected one of {', '.join(CONTROLLER_KINDS)}, package.module:Class or "
+            f"an installed controller's name, got {text!r}")
     return text
+
+
+def number(text: str) -> float:
+    """A finite number as a scenario file writes it (``0.3``, ``1e-5``, ``.5``:
+    :func:`~drake_constrained.scenario.read_number`), or ValueError."""
+    from drake_constrained.scenario import read_number
+
+    return read_number(text)
 
 
 def _number(text: str) -> float:
     try:
-        return float(text)
+        return number(text)
     except ValueError:
         raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
 
@@ -42,11 +51,11 @@ def finite_number(what: str, *, minimum: float = 0.0, strict: bool = True):
 
     def parse(text: str) -> float:
         try:
-            value = float(text)
+            value = number(text)
         except ValueError:
             raise argparse.ArgumentTypeError(f"expected {what}, got {text!r}") from None
         above = value > minimum if strict else value >= minimum
-        if not above or value == float("inf"):
+        if not above:
             raise argparse.ArgumentTypeError(
                 f"expected a finite {what} {relation} {minimum:g}, got {text!r}")
         return value
@@ -73,6 +82,33 @@ def add_scenario_arguments(parser: argparse.ArgumentParser, *, controller: bool 
     parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                         help="any scenario setting by dotted path, e.g. "
                              "controller.delta=0.002 (repeatable)")
+    parser.add_argument("--no-memory-check", action="store_true",
+                        help="start a run whose logs may not fit in the available "
+                             "memory (refused otherwise, before any work)")
+    add_allow_import(parser)
+
+
+def check_memory(args, scenario, runs_at_once: int = 1) -> None:
+    """Refuse, before any work, runs whose logs exceed the available memory (unless
+    ``--no-memory-check``); print the plan of a long run (one line on stderr)."""
+    import sys
+
+    from drake_constrained.run_plan import LONG_RUN_STEPS, check_plan, plan_run
+
+    plan = plan_run(scenario, runs_at_once)
+    if not args.no_memory_check:
+        check_plan(plan, value=scenario.duration)
+    if plan.steps > LONG_RUN_STEPS and not getattr(args, "quiet", False):
+        print(f"{scenario.name}: plan: {plan.describe()}", file=sys.stderr)
+
+
+def add_allow_import(parser: argparse.ArgumentParser) -> None:
+    """``--allow-import``: a ``controller.kind`` ``package.module:Class`` may import
+    its module (the CLI runs the command inside ``importing_allowed``)."""
+    parser.add_argument("--allow-import", action="store_true",
+                        help="let controller.kind = package.module:Class import its "
+                             "module (importing runs its code; installed entry points "
+                             "of drake_constrained.controllers need no flag)")
 
 
 def scenario_from_args(args):
@@ -99,4 +135,5 @@ def scenario_from_args(args):
     if args.constraint and args.constraint != "body" and "constraint.H" not in overrides:
         # The file's H may not suit the new kind; take the kind's default then.
         overrides.setdefault("constraint.H", None)
-    return load_scenario(args.scenario, overrides)
+    return load_scenario(args.scenario, overrides,
+                         allow_import=getattr(args, "allow_import", False))

@@ -13,6 +13,7 @@ import math
 
 import numpy as np
 
+from drake_constrained.commands._scenario_args import add_allow_import
 from drake_constrained.maths.constraint import Constraint, ConstraintKind, ConstraintSpec
 from drake_constrained.maths.indices import evaluate_indices
 from drake_constrained.maths.inspection import describe
@@ -27,7 +28,7 @@ def joint_angles(text: str) -> list[float]:
     values = []
     for i, part in enumerate(parts, start=1):
         try:
-            values.append(float(part))
+            values.append(float(part))  # reads 1e-5 and .5; nan, inf refused later
         except ValueError:
             raise argparse.ArgumentTypeError(
                 f"entry {i} of {text!r} is not a number: {part!r} "
@@ -61,6 +62,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "constraint from this scenario (a bare name is looked up in sims/); "
         "default: the paper's Baxter arm and theta(0)",
     )
+    add_allow_import(parser)
     parser.add_argument(
         "--json",
         action="store_true",

@@ -11,9 +11,6 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-import numpy as np
-
-from drake_constrained.errors import ValidationError
 from drake_constrained.maths.kinematics import Kinematics
 from drake_constrained.maths.robot import load_arm
 from drake_constrained.studies.maps import DEFAULT_RESOLUTION, paper_maps
@@ -48,16 +45,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     # Imported here so that `inspect` does not pay for matplotlib.
     from drake_constrained.figures.maps import plot_w_k_surface, plot_w_r_map
+    from drake_constrained.results import check_output_folder, write_npz
 
-    out: Path = args.out
-    if out.exists() and not out.is_dir():
-        raise ValidationError("--out", str(out), "a folder, not a file")
-    out.mkdir(parents=True, exist_ok=True)
+    out: Path = check_output_folder(args.out)
     fig5, fig6 = paper_maps(Kinematics(load_arm()), args.resolution)
     written = []
     for index_map, stem, plot in ((fig5, "fig5_w_k", plot_w_k_surface),
                                   (fig6, "fig6_w_r", plot_w_r_map)):
-        np.savez(out / f"{stem}.npz", **index_map.as_arrays())
+        write_npz(out / f"{stem}.npz", index_map.as_arrays())
         written += [plot(index_map, out / f"{stem}.png"), out / f"{stem}.npz"]
     print(f"w_k over theta2 x theta3: max {fig5.values.max():.4e} m^3, "
           f"min {fig5.values.min():.2e} m^3")

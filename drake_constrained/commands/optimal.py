@@ -17,6 +17,7 @@ from pathlib import Path
 from drake_constrained.commands._scenario_args import (
     _number,
     add_scenario_arguments,
+    check_memory,
     scenario_from_args,
 )
 from drake_constrained.commands.pareto import _count
@@ -53,7 +54,7 @@ def run(args) -> int:
     import numpy as np
 
     from drake_constrained.errors import ValidationError
-    from drake_constrained.results import write_npz, write_simulation
+    from drake_constrained.results import check_output_folder, write_npz, write_simulation
     from drake_constrained.scenario import check_scenario, to_dict
     from drake_constrained.studies.optimal import solve_scenario
 
@@ -61,8 +62,8 @@ def run(args) -> int:
         args.set = [*args.set, f"controller.alpha={args.alpha!r}"]
     scenario = scenario_from_args(args)
     arm = check_scenario(scenario)
-    if args.out.exists() and not args.out.is_dir():
-        raise ValidationError("--out", str(args.out), "a folder, not a file")
+    check_output_folder(args.out)
+    check_memory(args, scenario)  # the SQP warm start's logs, at least
     if args.time_limit is not None and not args.time_limit > 0:
         raise ValidationError("--time-limit", args.time_limit, "a time > 0 [s]")
     identity = json.dumps({"scenario": to_dict(scenario), "horizon": args.horizon,

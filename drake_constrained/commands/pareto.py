@@ -16,18 +16,25 @@ baselines), in parallel (:mod:`~drake_constrained.studies.sweep`), then writes t
 - ``comparison.json``, ``comparison.md``: one row per method (:func:`.front.comparison_rows`).
 
 Exit code 0, or 1 when some runs failed (their errors are in the records and in
-``pareto.json``; every other output is still written), 130 on Ctrl-C.
+``pareto.json``; every other output is still written, or a result could not be
+written, or the dask scheduler went away), 2 for bad input (an unwritable
+``--out`` included, refused before any run), 130 on Ctrl-C, 143 on SIGTERM and
+129 on SIGHUP (the runs in flight are stopped, the finished ones kept: the same
+command resumes).
 """
 
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 from pathlib import Path
 
 from drake_constrained.commands._scenario_args import (
     add_scenario_arguments,
+    check_memory,
     finite_number,
+    number,
     scenario_from_args,
 )
 
@@ -57,8 +64,8 @@ def _methods(text: str) -> tuple[str, ...]:
     from drake_constrained.errors import ValidationError
     from drake_constrained.studies.front import parse_methods
 
-    try:
-        return parse_methods(text)
+    try:  # names only: a user's module is imported (if allowed) by run()
+        return parse_methods(text, load=False)
     except ValidationError as error:
         raise argparse.ArgumentTypeError(str(error)) from None
 
@@ -84,7 +91,7 @@ def add_execution_arguments(parser: argparse.ArgumentParser) -> None:
 
 def _alpha_list(text: str) -> tuple[float, ...]:
     try:
-        values = tuple(float(v) for v in text.split(",") if v.strip())
+        values = tuple(number(v) for v in text.split(",") if v.strip())
     except ValueError:
         raise argparse.ArgumentTypeError(f"expected alphas like 0,0.5,1, got {text!r}"
                                          ) from None
@@ -145,10 +152,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args) -> int:
+    from drake_constrained.results import check_output_folder
     from drake_constrained.studies.front import (
         alpha_grid,
         describe,
         optimal_gaps,
+        parse_methods,
         study_runs,
         study_settings,
         write_study,
@@ -156,14 +165,19 @@ def run(args) -> int:
     from drake_constrained.studies.sweep import run_sweep
 
     base = scenario_from_args(args)
+    methods = parse_methods(args.methods)  # a user's controller loaded, if allowed
+    check_output_folder(args.out)
     alphas = alpha_grid(args.alphas)
     optimal_alphas, options = optimal_options(args)
-    runs = study_runs(base, alphas, args.methods, optimal_alphas=optimal_alphas,
+    runs = study_runs(base, alphas, methods, optimal_alphas=optimal_alphas,
                       optimal_options=options)
+    # Local workers each hold one run's logs; a cluster's workers are elsewhere.
+    at_once = 1 if args.scheduler else min(len(runs), args.workers or os.cpu_count() or 1)
+    check_memory(args, max((r.scenario for r in runs), key=lambda s: s.steps), at_once)
     outcome = run_sweep(runs, args.out, workers=args.workers, scheduler=args.scheduler,
                         quiet=args.quiet, description=base.name,
                         stale_after=args.claim_timeout)
-    settings = study_settings(base, alphas, args.methods)
+    settings = study_settings(base, alphas, methods)
     files = write_study(args.out, runs, outcome.records, settings, base.name,
                         exclude_degraded=args.exclude_degraded)
     shared = f", {outcome.shared} by other processes" if outcome.shared else ""

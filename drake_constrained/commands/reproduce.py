@@ -12,6 +12,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from drake_constrained.commands._scenario_args import add_allow_import
 from drake_constrained.commands.pareto import _alphas, add_execution_arguments
 
 
@@ -27,17 +28,20 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="add the horizon optimum (alpha 0, 0.25, ..., 1 over the "
                              "whole task, minutes per run; with --quick alpha 0, 0.5, 1 "
                              "over the first 4 s) with its gap table")
+    add_allow_import(parser)
     add_execution_arguments(parser)
     parser.add_argument("--out", type=Path, required=True, metavar="DIR",
                         help="output folder (created if missing; reused to resume)")
 
 
 def run(args) -> int:
+    from drake_constrained.results import check_output_folder
     from drake_constrained.scenario import parse_override
     from drake_constrained.studies.front import describe
     from drake_constrained.studies.reproduction import reproduce
 
     overrides = dict(parse_override(text) for text in args.set)
+    check_output_folder(args.out)
     done = reproduce(args.out, quick=args.quick, alphas=args.alphas, overrides=overrides,
                      workers=args.workers, scheduler=args.scheduler, quiet=args.quiet,
                      stale_after=args.claim_timeout, optimal=args.optimal)

@@ -4,10 +4,10 @@ from __future__ import annotations
 
 import sys
 import time
-from pathlib import Path
 
 from drake_constrained.commands._scenario_args import (
     add_scenario_arguments,
+    check_memory,
     finite_number,
     scenario_from_args,
 )
@@ -61,15 +61,16 @@ def saturation_warning(summary: dict, joint_names) -> str | None:
 
 
 def run(args) -> int:
-    from drake_constrained.errors import ValidationError
-    from drake_constrained.results import write_simulation
+    from drake_constrained.results import check_output_file, check_output_folder, write_simulation
     from drake_constrained.scenario import check_scenario
     from drake_constrained.simulation import simulate
 
     scenario = scenario_from_args(args)
     arm = check_scenario(scenario)  # model, names, q0 limits, H: before simulating
-    if Path(args.out).exists() and not Path(args.out).is_dir():
-        raise ValidationError("--out", str(args.out), "a folder, not a file")
+    check_output_folder(args.out)  # and where the results go
+    check_memory(args, scenario)  # and that the logs fit
+    if args.html:
+        check_output_file(args.html, "--html")
     show = not args.quiet and sys.stderr.isatty()
 
     def progress(fraction: float):

@@ -83,5 +83,6 @@ def plot_w_r_map(index_map: IndexMap, path: Path | str) -> Path:
 def _save(fig: Figure, path: Path | str) -> Path:
     path = Path(path)
     fig.tight_layout()
-    fig.savefig(path, dpi=_DPI)
-    return path
+    from drake_constrained.results import save_figure
+
+    return save_figure(fig, path, dpi=_DPI)  # atomic; an OS error is one OutputError

@@ -88,9 +88,10 @@ def alpha_grid(count: int) -> list[float]:
     return [round(i / (count - 1), 12) for i in range(count)]
 
 
-def parse_methods(text: str | Iterable[str]) -> tuple[str, ...]:
+def parse_methods(text: str | Iterable[str], *, load: bool = True) -> tuple[str, ...]:
     """``"sqp,qp"`` -> ("sqp", "qp"): ours in the order of :data:`METHODS`, then
-    users' ``package.module:Class`` controllers in the order given."""
+    users' ``package.module:Class`` controllers in the order given (each loaded and
+    checked, unless ``load`` is false: the names alone)."""
     names = [m.strip() for m in text.split(",")] if isinstance(text, str) else list(text)
     names = [m for m in names if m]
     unknown = [m for m in names if m not in METHODS and not is_plugin(m)]
@@ -98,7 +99,7 @@ def parse_methods(text: str | Iterable[str]) -> tuple[str, ...]:
         raise ValidationError("methods", ",".join(names), f"a comma-separated list of "
                               f"{', '.join(METHODS)} or package.module:Class")
     plugins = list(dict.fromkeys(m for m in names if is_plugin(m)))
-    for plugin in plugins:
+    for plugin in plugins if load else ():
         try:
             controller_class(plugin)
         except ValidationError as error:

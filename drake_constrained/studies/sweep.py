@@ -46,8 +46,15 @@ Failures: an exception inside a run is caught in the worker and recorded. A work
 process that dies (``BrokenProcessPool``) takes every run then in flight with it:
 the pool is recreated and those runs are retried one at a time, so that only the
 run that kills a worker on its own is recorded as failed. On ``KeyboardInterrupt``
-the pending runs are cancelled, the worker processes stopped and the interrupt
-re-raised (the CLI exits 130); finished runs are already on disk.
+(Ctrl-C, or SIGTERM/SIGHUP turned into one by the CLI), on a result that cannot be
+written (:class:`~drake_constrained.errors.OutputError`) and when the dask
+scheduler goes away (:class:`~drake_constrained.errors.SchedulerLost`, its
+cancelled futures are not failures) the pending runs are cancelled, the worker
+processes killed, the claims released and the exception re-raised with
+``saved`` ("N of M runs saved under DIR/runs"; the CLI prints it in its one line);
+finished runs are already on disk, and the same call resumes. Pool workers
+ignore SIGINT, SIGTERM and SIGHUP (the coordinator stops them) and, on Linux, are
+SIGKILLed by the kernel when the coordinator dies.
 
 Test hook (not for users): the environment variable ``DRAKE_CONSTRAINED_TEST_FAULT``
 = ``ACTION:KEY=VALUE[,...]`` with ACTION ``kill``, ``raise`` or ``slow`` makes the
@@ -78,7 +85,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from drake_constrained.errors import ValidationError
+from drake_constrained.errors import DrakeConstrainedError, SchedulerLost, ValidationError
 from drake_constrained.results import (
     as_stored,
     file_sha256,
@@ -223,9 +230,33 @@ _ARM = None
 _ARM_SPEC = None
 
 
+#: Signals a pool worker leaves to its coordinator (a Ctrl-C, a batch scheduler's
+#: SIGTERM to the whole job, a closed terminal): the coordinator stops the workers.
+_COORDINATOR_SIGNALS = ("SIGINT", "SIGTERM", "SIGHUP")
+
+
+def _die_with_parent() -> None:
+    """On Linux, have the kernel SIGKILL this process when its parent dies (even by
+    SIGKILL): a pool worker never outlives its coordinator."""
+    if not sys.platform.startswith("linux"):
+        return
+    import ctypes
+
+    try:
+        libc = ctypes.CDLL(None, use_errno=True)
+        libc.prctl(1, int(signal.SIGKILL), 0, 0, 0)  # PR_SET_PDEATHSIG
+    except (OSError, AttributeError):
+        return
+    if os.getppid() == 1:  # the parent died before the call: nobody will kill us
+        os._exit(1)
+
+
 def _init_worker(robot_spec) -> None:
-    """Process-pool initializer: load the arm once; leave Ctrl-C to the coordinator."""
-    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    """Process-pool initializer: load the arm once; leave the signals to the
+    coordinator, and die with it."""
+    for name in _COORDINATOR_SIGNALS:
+        signal.signal(getattr(signal, name), signal.SIG_IGN)
+    _die_with_parent()
     _worker_arm(robot_spec)
 
 
@@ -283,8 +314,12 @@ def execute(rid: str, settings: dict, label: dict) -> dict:
               "worker": {"host": socket.gethostname(), "pid": os.getpid()}}
     try:
         from drake_constrained.simulation import simulate
+        from drake_constrained.systems.controllers import importing_allowed
 
-        scenario = from_dict(settings)
+        # The coordinator read the scenario and checked its permission to import a
+        # user's controller; what it sends is its own.
+        with importing_allowed():
+            scenario = from_dict(settings)
         arm = _worker_arm(scenario.robot)
         _test_fault(rid, label)
         if label.get("method") == "optimal":
@@ -349,9 +384,13 @@ class _Executors:
         if executor is not None:
             if now and isinstance(executor, cf.ProcessPoolExecutor):
                 # The pool has no public way to stop a running task; its processes are
-                # ours, so terminate them (cancel_futures drops the queued ones).
-                for process in list(getattr(executor, "_processes", {}).values()):
-                    process.terminate()
+                # ours, so kill them (they ignore SIGTERM, left to us; cancel_futures
+                # drops the queued ones).
+                processes = list((getattr(executor, "_processes", None) or {}).values())
+                for process in processes:
+                    process.kill()
+                for process in processes:
+                    process.join(timeout=10)
             if isinstance(executor, cf.ProcessPoolExecutor):
                 executor.shutdown(wait=not now, cancel_futures=True)
             else:  # dask's ClientExecutor: shutdown(wait) cancels what is pending
@@ -361,8 +400,15 @@ class _Executors:
 
     def close(self) -> None:
         if self.client is not None:
-            self.client.close()
-            self.client = None
+            client, self.client = self.client, None
+            try:
+                client.close(timeout=SCHEDULER_TIMEOUT_S)
+            except Exception:  # a scheduler already gone: nothing left to close
+                pass
+
+    def lost(self) -> bool:
+        """Whether this sweep's dask client has lost its scheduler."""
+        return self.client is not None and self.client.status != "running"
 
 
 def _progress(total: int, initial: int, quiet: bool, description: str):
@@ -370,6 +416,12 @@ def _progress(total: int, initial: int, quiet: bool, description: str):
 
     return tqdm(total=total, initial=initial, unit="run", desc=description,
                 disable=quiet or not sys.stderr.isatty(), dynamic_ncols=True)
+
+
+def _scheduler_lost(address: str | None) -> SchedulerLost:
+    return SchedulerLost(f"the dask scheduler at {address} went away mid-sweep; start a "
+                         "scheduler and workers (docs/cluster.md) and give the same "
+                         "command its address")
 
 
 def _failed_record(run: Run, error: str) -> dict:
@@ -418,6 +470,8 @@ def run_sweep(runs: Sequence[Run], directory: str | Path, *, workers: int | None
 
     Raises:
         KeyboardInterrupt: after cancelling and stopping the workers.
+        OutputError: a record could not be written (the same, then).
+        SchedulerLost: the dask scheduler went away (the same, then).
     """
     start = time.perf_counter()
     directory = Path(directory)
@@ -547,7 +601,13 @@ def run_sweep(runs: Sequence[Run], directory: str | Path, *, workers: int | None
                                                       f" {error})"))
                             else:
                                 suspects.append(run)
+                        except cf.CancelledError:
+                            # Not by us: dask cancels every future when its scheduler
+                            # goes away. The run is not failed, it is still to do.
+                            raise _scheduler_lost(executors.scheduler) from None
                         except Exception as error:  # the executor's own failure (dask)
+                            if executors.lost():
+                                raise _scheduler_lost(executors.scheduler) from None
                             finish(_failed_record(run, f"{type(error).__name__}: {error}"))
                 elif not broken and waiting:
                     if not said_waiting and not pending and not suspects:
@@ -568,15 +628,17 @@ def run_sweep(runs: Sequence[Run], directory: str | Path, *, workers: int | None
                 # Look again at the runs of others: finished, released or stale?
                 pending.extend(waiting)
                 waiting.clear()
-        except KeyboardInterrupt:
+        except (KeyboardInterrupt, DrakeConstrainedError) as error:
+            # Ctrl-C, SIGTERM/SIGHUP (the CLI's Stopped), a result that cannot be
+            # written, a lost scheduler: stop every run in flight now; the runs
+            # written are kept (the claims are released on leaving `with claims`).
             for future in in_flight:
                 future.cancel()
             executors.stop(now=True)
             bar.close()
             done_now = sum(1 for r in records.values() if is_done(r))
-            print(f"interrupted: {done_now} of {len(unique)} runs saved under "
-                  f"{runs_dir(directory)}; run the same command again to resume",
-                  file=sys.stderr)
+            error.saved = (f"{done_now} of {len(unique)} runs saved under "
+                           f"{runs_dir(directory)}")
             raise
         finally:
             executors.stop(now=False)
