@@ -150,7 +150,9 @@ def run(argv: list[str] | None = None) -> int:
                                                                  False)):
             return int(args._run(args) or 0)
     except DrakeConstrainedError as error:
-        print(f"drake-constrained {args.command}: error: {error}", file=sys.stderr)
+        saved = getattr(error, "saved", None)  # a sweep stopped by it: what is on disk
+        tail = f" ({saved}; run the same command again to resume)" if saved else ""
+        print(f"drake-constrained {args.command}: error: {error}{tail}", file=sys.stderr)
         return error.exit_code
     except KeyboardInterrupt as error:
         return _interrupted(args.command, error)

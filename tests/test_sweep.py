@@ -512,3 +512,266 @@ def test_a_bad_claim_timeout_is_refused_in_one_line(tmp_path, capsys, value):
     (line,) = capsys.readouterr().err.splitlines()
     assert "--claim-timeout" in line and value in line and "seconds" in line
     assert not out.exists()
+
+
+# --- faults from outside: signals, a lost scheduler, TLS ---------------------------
+
+def _sweep_processes(pid: int) -> list:
+    """The process ``pid`` and every process under it (pool workers, the resource
+    tracker), as psutil handles."""
+    import psutil
+
+    root = psutil.Process(pid)
+    return [root, *root.children(recursive=True)]
+
+
+def _gone_within(processes: list, seconds: float) -> list:
+    """The processes still alive ``seconds`` from now (zombies count as gone)."""
+    import psutil
+
+    deadline = time.monotonic() + seconds
+    alive = processes
+    while alive and time.monotonic() < deadline:
+        time.sleep(0.1)
+        alive = [p for p in alive
+                 if p.is_running() and p.status() != psutil.STATUS_ZOMBIE]
+    return alive
+
+
+@pytest.mark.parametrize("signum, code", [(signal.SIGTERM, 143), (signal.SIGHUP, 129)])
+def test_sigterm_or_sighup_stops_a_pool_sweep_like_ctrl_c(tmp_path, tiny_reference,
+                                                          signum, code):
+    """What ``timeout``, a batch scheduler's cancel or a closed terminal send, to the
+    command alone: the SQP runs finish, the kinematic ones are held in both workers
+    when the signal comes."""
+    out = tmp_path / "out"
+    sweep = _start_pareto(out, {TEST_FAULT_ENV: "hold:method=kinematic",
+                                TEST_GATE_ENV: str(tmp_path / "never")})
+    try:
+        _wait_for(lambda: len(all_records_parse(out)) == 3, sweep)
+        _wait_for(lambda: len(_claim_files(out)) == 2, sweep)  # both workers held
+        processes = _sweep_processes(sweep.pid)
+        assert len(processes) >= 3  # the CLI, its two workers (and the tracker)
+        os.kill(sweep.pid, signum)  # the command only, not its process group
+        _, stderr = sweep.communicate(timeout=60)
+        alive = _gone_within(processes, 5.0)
+    finally:
+        _kill_group(sweep)
+    assert sweep.returncode == code
+    (line,) = stderr.splitlines()
+    assert line == (f"drake-constrained pareto: stopped by {signal.Signals(signum).name}: "
+                    f"3 of {N_TINY} runs saved under {out / 'runs'}; run the same "
+                    "command again to resume")
+    assert alive == [], f"left behind: {alive}"
+    assert _claim_files(out) == []
+    resumed = subprocess.run(CLI + pareto_args(out, **TINY), capture_output=True, text=True,
+                             timeout=300)
+    assert resumed.returncode == 0, resumed.stderr
+    assert f"{N_TINY - 3} runs computed, 3 reused" in resumed.stdout
+    assert read_json(out / "pareto.json") == tiny_reference
+
+
+def test_pool_workers_die_with_a_sigkilled_coordinator(tmp_path):
+    """The kernel kills a pool worker whose coordinator died without any clean-up
+    (PR_SET_PDEATHSIG), so even SIGKILL leaves no worker computing for nobody."""
+    out = tmp_path / "out"
+    sweep = _start_pareto(out, {TEST_FAULT_ENV: HOLD_ALL,
+                                TEST_GATE_ENV: str(tmp_path / "never")})
+    try:
+        _wait_for(lambda: len(_claim_files(out)) == 2, sweep)
+        workers = _sweep_processes(sweep.pid)[1:]
+        os.kill(sweep.pid, signal.SIGKILL)
+        sweep.wait()
+        alive = _gone_within([w for w in workers if "resource_tracker" not in
+                              " ".join(w.cmdline())], 5.0)
+    finally:
+        _kill_group(sweep)
+    assert alive == []
+
+
+def _dask_command() -> str:
+    pytest.importorskip("dask.distributed")
+    dask = Path(sys.executable).with_name("dask")  # the command dask[distributed] installs
+    dask = str(dask) if dask.exists() else shutil.which("dask")
+    if dask is None:
+        pytest.fail("no `dask` command beside the interpreter or on PATH")
+    return dask
+
+
+class _Cluster:
+    """A dask scheduler and workers started by subprocess, as users start them
+    (``dask scheduler``, ``dask worker``), each in its own process group."""
+
+    def __init__(self, folder: Path, tls: dict | None = None):
+        self.dask = _dask_command()
+        self.folder = folder
+        self.tls = tls  # {"ca": ..., "cert": ..., "key": ...} or None
+        self.processes: list[subprocess.Popen] = []
+        self.logs = folder / "logs"
+        self.logs.mkdir(parents=True, exist_ok=True)
+
+    def _security(self) -> list[str]:
+        if not self.tls:
+            return []
+        return ["--tls-ca-file", self.tls["ca"], "--tls-cert", self.tls["cert"],
+                "--tls-key", self.tls["key"]]
+
+    def _start(self, name: str, args: list[str], env: dict | None = None):
+        process = subprocess.Popen(args, start_new_session=True, cwd=self.folder,
+                                   stdout=open(self.logs / f"{name}.out", "w"),
+                                   stderr=subprocess.STDOUT,
+                                   env={**os.environ, **(env or {})})
+        self.processes.append(process)
+        return process
+
+    def scheduler(self, name: str = "scheduler") -> tuple[subprocess.Popen, str]:
+        info = self.folder / f"{name}.json"
+        protocol = ["--protocol", "tls"] if self.tls else []
+        process = self._start(name, [self.dask, "scheduler", *protocol, "--host",
+                                     "127.0.0.1", "--port", "0", "--no-dashboard",
+                                     "--scheduler-file", str(info), *self._security()])
+        _wait_for(lambda: info.exists() and info.stat().st_size > 0, process)
+        return process, read_json(info)["address"]
+
+    def workers(self, address: str, count: int, env: dict | None = None, tag: str = "w"):
+        return [self._start(f"{tag}{i}", [self.dask, "worker", address, "--nthreads", "1",
+                                          "--no-dashboard", "--local-directory",
+                                          str(self.folder / f"{tag}{i}"),
+                                          *self._security()], env)
+                for i in range(count)]
+
+    def client_env(self) -> dict:
+        if not self.tls:
+            return {}
+        return {"DASK_DISTRIBUTED__COMM__TLS__CA_FILE": self.tls["ca"],
+                "DASK_DISTRIBUTED__COMM__TLS__CLIENT__CERT": self.tls["cert"],
+                "DASK_DISTRIBUTED__COMM__TLS__CLIENT__KEY": self.tls["key"],
+                "DASK_DISTRIBUTED__COMM__REQUIRE_ENCRYPTION": "True"}
+
+    def wait_for_workers(self, address: str, count: int) -> None:
+        import dask
+        from dask.distributed import Client
+
+        with dask.config.set(_dask_config(self.client_env())), \
+                Client(address, timeout=60) as client:
+            client.wait_for_workers(count, timeout=120)
+
+    def stop(self) -> None:
+        for process in self.processes:
+            if process.poll() is None:
+                os.killpg(process.pid, signal.SIGKILL)
+            process.wait()
+
+
+def _dask_config(env: dict) -> dict:
+    """The dask configuration the DASK_* variables ``env`` stand for."""
+    keys = {"DASK_DISTRIBUTED__COMM__TLS__CA_FILE": "distributed.comm.tls.ca-file",
+            "DASK_DISTRIBUTED__COMM__TLS__CLIENT__CERT": "distributed.comm.tls.client.cert",
+            "DASK_DISTRIBUTED__COMM__TLS__CLIENT__KEY": "distributed.comm.tls.client.key",
+            "DASK_DISTRIBUTED__COMM__REQUIRE_ENCRYPTION":
+                "distributed.comm.require-encryption"}
+    return {keys[k]: (v == "True" if k.endswith("ENCRYPTION") else v) for k, v in env.items()}
+
+
+def test_sigterm_stops_a_dask_sweep_and_the_same_command_resumes(tmp_path, tiny_reference):
+    cluster = _Cluster(tmp_path)
+    out, gate = tmp_path / "out", tmp_path / "gate"
+    try:
+        _, address = cluster.scheduler()
+        cluster.workers(address, 2, {TEST_FAULT_ENV: "hold:method=kinematic",
+                                     TEST_GATE_ENV: str(gate)})
+        cluster.wait_for_workers(address, 2)
+        sweep = _start_pareto(out, {}, "--scheduler", address)
+        cluster.processes.append(sweep)
+        _wait_for(lambda: len(all_records_parse(out)) == 3, sweep)
+        _wait_for(lambda: len(_claim_files(out)) == 2, sweep)
+        processes = _sweep_processes(sweep.pid)
+        os.kill(sweep.pid, signal.SIGTERM)
+        _, stderr = sweep.communicate(timeout=60)
+        alive = _gone_within(processes, 5.0)
+        assert sweep.returncode == 143, stderr
+        assert "stopped by SIGTERM: 3 of 7 runs saved" in stderr.splitlines()[-1]
+        assert alive == [] and _claim_files(out) == []
+        gate.touch()  # the held runs end (a dask thread cannot be stopped), unread
+        resumed = subprocess.run(CLI + pareto_args(out, "--scheduler", address, **TINY),
+                                 capture_output=True, text=True, timeout=300)
+    finally:
+        cluster.stop()
+    assert resumed.returncode == 0, resumed.stderr
+    assert f"{N_TINY - 3} runs computed, 3 reused" in resumed.stdout
+    assert read_json(out / "pareto.json") == tiny_reference
+
+
+def test_a_scheduler_killed_mid_sweep_ends_it_in_one_line_and_a_new_one_resumes(
+        tmp_path, tiny_reference):
+    cluster = _Cluster(tmp_path)
+    out = tmp_path / "out"
+    try:
+        scheduler, address = cluster.scheduler()
+        cluster.workers(address, 2, {TEST_FAULT_ENV: "hold:method=kinematic",
+                                     TEST_GATE_ENV: str(tmp_path / "never")})
+        cluster.wait_for_workers(address, 2)
+        sweep = _start_pareto(out, {}, "--scheduler", address)
+        cluster.processes.append(sweep)
+        _wait_for(lambda: len(all_records_parse(out)) == 3, sweep)
+        _wait_for(lambda: len(_claim_files(out)) == 2, sweep)
+        os.killpg(scheduler.pid, signal.SIGKILL)
+        _, stderr = sweep.communicate(timeout=120)
+        assert sweep.returncode == 1, stderr
+        lines = [line for line in stderr.splitlines() if line.startswith("drake-constrained")]
+        assert lines == [f"drake-constrained pareto: error: the dask scheduler at {address} "
+                         "went away mid-sweep; start a scheduler and workers "
+                         "(docs/cluster.md) and give the same command its address "
+                         f"(3 of {N_TINY} runs saved under {out / 'runs'}; run the same "
+                         "command again to resume)"]
+        assert "Traceback" not in stderr
+        assert _claim_files(out) == []
+        records = all_records_parse(out)
+        assert len(records) == 3 and all(r["status"] == "ok" for r in records)
+        cluster.stop()  # the old workers too
+        _, address = cluster.scheduler("scheduler2")
+        cluster.workers(address, 2, tag="v")
+        cluster.wait_for_workers(address, 2)
+        resumed = subprocess.run(CLI + pareto_args(out, "--scheduler", address, **TINY),
+                                 capture_output=True, text=True, timeout=300)
+    finally:
+        cluster.stop()
+    assert resumed.returncode == 0, resumed.stderr
+    assert f"{N_TINY - 3} runs computed, 3 reused" in resumed.stdout
+    assert read_json(out / "pareto.json") == tiny_reference
+
+
+def test_a_tls_cluster_runs_the_sweep_and_refuses_plain_clients(tmp_path, tiny_reference):
+    """Certificates made by tools/cluster_certificates.sh (docs/cluster.md), a TLS
+    scheduler and worker, the client's certificates from the dask configuration."""
+    if shutil.which("openssl") is None:
+        pytest.fail("openssl is needed to make the test's certificates")
+    certs = tmp_path / "certs"
+    tool = Path(__file__).resolve().parents[1] / "tools" / "cluster_certificates.sh"
+    subprocess.run(["sh", str(tool), str(certs)], check=True, capture_output=True)
+    tls = {"ca": str(certs / "ca.pem"), "cert": str(certs / "node.pem"),
+           "key": str(certs / "node.key")}
+    cluster = _Cluster(tmp_path, tls)
+    out = tmp_path / "out"
+    try:
+        _, address = cluster.scheduler()
+        assert address.startswith("tls://")
+        cluster.workers(address, 1)
+        cluster.wait_for_workers(address, 1)
+        plain = subprocess.run(CLI + pareto_args(tmp_path / "plain", "--scheduler", address,
+                                                 **TINY),
+                               capture_output=True, text=True, timeout=120)
+        sweep = subprocess.run(CLI + pareto_args(out, "--scheduler", address, **TINY),
+                               capture_output=True, text=True, timeout=300,
+                               env={**os.environ, **cluster.client_env()})
+    finally:
+        cluster.stop()
+    # No certificates: one line saying what is missing, nothing run.
+    assert plain.returncode == 2
+    (line,) = plain.stderr.splitlines()
+    assert "--scheduler" in line and "DASK_DISTRIBUTED__COMM__TLS__CA_FILE" in line
+    assert not (tmp_path / "plain" / "runs").exists() or \
+        not list((tmp_path / "plain" / "runs").glob("*.json"))
+    assert sweep.returncode == 0, sweep.stderr
+    assert f"{N_TINY} runs computed, 0 reused" in sweep.stdout
+    assert read_json(out / "pareto.json") == tiny_reference

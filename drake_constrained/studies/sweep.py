@@ -70,6 +70,7 @@ from __future__ import annotations
 import concurrent.futures as cf
 import hashlib
 import json
+import logging
 import multiprocessing
 import os
 import signal
@@ -358,10 +359,22 @@ class _Executors:
 
             try:
                 self.client = Client(scheduler, timeout=SCHEDULER_TIMEOUT_S)
+            except TypeError as error:  # dask's words for a tls:// without its context
+                raise ValidationError("--scheduler", scheduler, "a scheduler this process "
+                                      "can reach: a tls:// address needs the cluster's "
+                                      "certificates in the dask configuration, e.g. "
+                                      "DASK_DISTRIBUTED__COMM__TLS__CA_FILE, "
+                                      "..._TLS__CLIENT__CERT, ..._TLS__CLIENT__KEY "
+                                      f"(docs/cluster.md; dask: {error})") from error
             except (OSError, TimeoutError, ValueError) as error:
                 raise ValidationError("--scheduler", scheduler, "the address of a running "
                                       f"dask scheduler (could not connect: {error})"
                                       ) from error
+            # The client logs each failed reconnection with a traceback when the
+            # scheduler goes away; the sweep says it in one line (SchedulerLost).
+            self._client_log = logging.getLogger("distributed.client")
+            self._client_level = self._client_log.level
+            self._client_log.setLevel(logging.CRITICAL)
             threads = sum(self.client.nthreads().values()) or 1
             self.workers = workers or threads
         else:
@@ -405,6 +418,7 @@ class _Executors:
                 client.close(timeout=SCHEDULER_TIMEOUT_S)
             except Exception:  # a scheduler already gone: nothing left to close
                 pass
+            self._client_log.setLevel(self._client_level)
 
     def lost(self) -> bool:
         """Whether this sweep's dask client has lost its scheduler."""
