@@ -18,10 +18,12 @@ from typing import NamedTuple
 from drake_constrained.errors import ValidationError
 from drake_constrained.scenario import Scenario
 
-#: Peak memory per stored number [bytes]: 8 per float64 times 3, for Drake's logs
-#: (whose capacity doubles as they grow: up to 2x their content) and the result's
-#: copies made from them at the end. Measured: case I's arrays hold 223 B per step
-#: (28 numbers), the process peaks at about 3x that above its start.
+#: Peak memory per logged number [bytes]: 8 per float64 times 3, for Drake's logs
+#: (whose capacity grows ahead of their content) and the result's copies made
+#: from them at the end. Measured (kinematic control, case I, 40 000 and 160 000
+#: steps): the result's arrays hold 224 B per step (28 numbers), the process's
+#: peak resident memory grew by 510 and 460 B per step; the estimate (30 numbers,
+#: 720 B) keeps ~1.5x of room.
 BYTES_PER_NUMBER = 24
 
 #: Runs of more steps than this get their plan printed before they start.

@@ -606,7 +606,7 @@ def run_sweep(runs: Sequence[Run], directory: str | Path, *, workers: int | None
                     for future in done:
                         run = in_flight.pop(future)
                         try:
-                            finish(future.result())
+                            record = future.result()
                         except BrokenProcessPool as error:
                             broken = True
                             if alone:
@@ -623,6 +623,8 @@ def run_sweep(runs: Sequence[Run], directory: str | Path, *, workers: int | None
                             if executors.lost():
                                 raise _scheduler_lost(executors.scheduler) from None
                             finish(_failed_record(run, f"{type(error).__name__}: {error}"))
+                        else:  # outside the try: a failed write (OutputError) stops all
+                            finish(record)
                 elif not broken and waiting:
                     if not said_waiting and not pending and not suspects:
                         said_waiting = True
@@ -633,9 +635,11 @@ def run_sweep(runs: Sequence[Run], directory: str | Path, *, workers: int | None
                     # Every run in flight went down with the pool: retry each alone.
                     for future, run in list(in_flight.items()):
                         try:
-                            finish(future.result(timeout=BROKEN_POOL_GRACE_S))
+                            record = future.result(timeout=BROKEN_POOL_GRACE_S)
                         except Exception:  # BrokenProcessPool, or never settled
                             suspects.append(run)
+                        else:
+                            finish(record)
                     in_flight.clear()
                     executors.stop(now=True)
                     executor = executors.new()
