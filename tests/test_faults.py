@@ -258,3 +258,28 @@ def test_check_plan_passes_what_fits():
     check_plan(plan._replace(available_bytes=plan.total_bytes))
     with pytest.raises(ValidationError, match="0.0001 GB available"):
         check_plan(plan._replace(available_bytes=100_000), value=40.0)
+
+
+# --- signals outside a sweep (the sweep's: test_sweep.py) -----------------------
+
+@pytest.mark.parametrize("signum, code", [("SIGTERM", 143), ("SIGHUP", 129)])
+def test_a_signal_stops_simulate_in_one_line_and_restores_the_handlers(
+        tmp_path, capsys, monkeypatch, signum, code):
+    import signal
+    import time
+
+    number = getattr(signal, signum)
+    before = signal.getsignal(number)
+
+    def signalled(**kwargs):  # a real signal, delivered mid-run to this process
+        os.kill(os.getpid(), number)
+        time.sleep(5)
+        pytest.fail("the signal did not stop the run")
+
+    monkeypatch.setattr("drake_constrained.simulation.simulate", signalled)
+    out = tmp_path / "run"
+    assert cli_run(["simulate", "--scenario", "case1", "--duration", "0.1", "--quiet",
+                    "--out", str(out)]) == code
+    assert one_line(capsys) == f"drake-constrained simulate: stopped by {signum}"
+    assert not out.exists()
+    assert signal.getsignal(number) is before
