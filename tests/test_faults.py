@@ -181,6 +181,7 @@ def test_simulate_on_a_full_disk_ends_in_one_line_exit_1_nothing_partial(tmp_pat
     assert list(out.iterdir()) == []
 
 
+@pytest.mark.long  # ~40 s; the default suite has the mid-sweep failure below
 def test_a_sweep_on_a_full_disk_keeps_its_runs_and_resumes(tmp_path):
     """Records (~6 KB) fit under ``ulimit -f 20``, pareto.png (~45 KB) does not."""
     out = tmp_path / "out"

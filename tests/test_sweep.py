@@ -538,7 +538,11 @@ def _gone_within(processes: list, seconds: float) -> list:
     return alive
 
 
-@pytest.mark.parametrize("signum, code", [(signal.SIGTERM, 143), (signal.SIGHUP, 129)])
+@pytest.mark.parametrize("signum, code", [
+    (signal.SIGTERM, 143),
+    # The same path (the CLI's handler): kept out of the default suite for time.
+    pytest.param(signal.SIGHUP, 129, marks=pytest.mark.long),
+])
 def test_sigterm_or_sighup_stops_a_pool_sweep_like_ctrl_c(tmp_path, tiny_reference,
                                                           signum, code):
     """What ``timeout``, a batch scheduler's cancel or a closed terminal send, to the
