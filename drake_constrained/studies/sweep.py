@@ -86,7 +86,12 @@ from typing import NamedTuple
 
 import numpy as np
 
-from drake_constrained.errors import DrakeConstrainedError, SchedulerLost, ValidationError
+from drake_constrained.errors import (
+    DrakeConstrainedError,
+    OutputError,
+    SchedulerLost,
+    ValidationError,
+)
 from drake_constrained.results import (
     as_stored,
     file_sha256,
@@ -489,7 +494,10 @@ def run_sweep(runs: Sequence[Run], directory: str | Path, *, workers: int | None
     """
     start = time.perf_counter()
     directory = Path(directory)
-    runs_dir(directory).mkdir(parents=True, exist_ok=True)
+    try:
+        runs_dir(directory).mkdir(parents=True, exist_ok=True)
+    except OSError as error:  # a file in the way, no permission: one line, not a trace
+        raise OutputError(runs_dir(directory), error) from error
     unique: dict[str, Run] = {}
     for run in runs:
         unique.setdefault(run.id, run)
