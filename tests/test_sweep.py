@@ -538,6 +538,11 @@ def _gone_within(processes: list, seconds: float) -> list:
     return alive
 
 
+def _held(gate: Path) -> int:
+    """How many workers wait at ``gate`` now (the hold hook's ``<gate>.held.<pid>``)."""
+    return len(list(gate.parent.glob(f"{gate.name}.held.*")))
+
+
 @pytest.mark.parametrize("signum, code", [
     (signal.SIGTERM, 143),
     # The same path (the CLI's handler): kept out of the default suite for time.
@@ -548,12 +553,12 @@ def test_sigterm_or_sighup_stops_a_pool_sweep_like_ctrl_c(tmp_path, tiny_referen
     """What ``timeout``, a batch scheduler's cancel or a closed terminal send, to the
     command alone: the SQP runs finish, the kinematic ones are held in both workers
     when the signal comes."""
-    out = tmp_path / "out"
+    out, gate = tmp_path / "out", tmp_path / "never"
     sweep = _start_pareto(out, {TEST_FAULT_ENV: "hold:method=kinematic",
-                                TEST_GATE_ENV: str(tmp_path / "never")})
+                                TEST_GATE_ENV: str(gate)})
     try:
         _wait_for(lambda: len(all_records_parse(out)) == 3, sweep)
-        _wait_for(lambda: len(_claim_files(out)) == 2, sweep)  # both workers held
+        _wait_for(lambda: _held(gate) == 2, sweep)  # both workers in a held run
         processes = _sweep_processes(sweep.pid)
         assert len(processes) >= 3  # the CLI, its two workers (and the tracker)
         os.kill(sweep.pid, signum)  # the command only, not its process group
@@ -578,17 +583,21 @@ def test_sigterm_or_sighup_stops_a_pool_sweep_like_ctrl_c(tmp_path, tiny_referen
 def test_pool_workers_die_with_a_sigkilled_coordinator(tmp_path):
     """The kernel kills a pool worker whose coordinator died without any clean-up
     (PR_SET_PDEATHSIG), so even SIGKILL leaves no worker computing for nobody."""
-    out = tmp_path / "out"
-    sweep = _start_pareto(out, {TEST_FAULT_ENV: HOLD_ALL,
-                                TEST_GATE_ENV: str(tmp_path / "never")})
+    out, gate = tmp_path / "out", tmp_path / "never"
+    sweep = _start_pareto(out, {TEST_FAULT_ENV: HOLD_ALL, TEST_GATE_ENV: str(gate)})
+    workers: list = []
     try:
-        _wait_for(lambda: len(_claim_files(out)) == 2, sweep)
-        workers = _sweep_processes(sweep.pid)[1:]
+        _wait_for(lambda: _held(gate) == 2, sweep)
+        # (The resource tracker leaves by itself once every end of its pipe closes.)
+        workers = [p for p in _sweep_processes(sweep.pid)[1:]
+                   if "resource_tracker" not in " ".join(p.cmdline())]
+        assert len(workers) == 2
         os.kill(sweep.pid, signal.SIGKILL)
         sweep.wait()
-        alive = _gone_within([w for w in workers if "resource_tracker" not in
-                              " ".join(w.cmdline())], 5.0)
+        alive = _gone_within(workers, 5.0)
     finally:
+        for worker in _gone_within(workers, 0.0):  # else they hold the pipes open
+            worker.kill()
         _kill_group(sweep)
     assert alive == []
 
@@ -688,7 +697,7 @@ def test_sigterm_stops_a_dask_sweep_and_the_same_command_resumes(tmp_path, tiny_
         sweep = _start_pareto(out, {}, "--scheduler", address)
         cluster.processes.append(sweep)
         _wait_for(lambda: len(all_records_parse(out)) == 3, sweep)
-        _wait_for(lambda: len(_claim_files(out)) == 2, sweep)
+        _wait_for(lambda: _held(gate) == 2, sweep)
         processes = _sweep_processes(sweep.pid)
         os.kill(sweep.pid, signal.SIGTERM)
         _, stderr = sweep.communicate(timeout=60)
@@ -709,16 +718,16 @@ def test_sigterm_stops_a_dask_sweep_and_the_same_command_resumes(tmp_path, tiny_
 def test_a_scheduler_killed_mid_sweep_ends_it_in_one_line_and_a_new_one_resumes(
         tmp_path, tiny_reference):
     cluster = _Cluster(tmp_path)
-    out = tmp_path / "out"
+    out, gate = tmp_path / "out", tmp_path / "never"
     try:
         scheduler, address = cluster.scheduler()
         cluster.workers(address, 2, {TEST_FAULT_ENV: "hold:method=kinematic",
-                                     TEST_GATE_ENV: str(tmp_path / "never")})
+                                     TEST_GATE_ENV: str(gate)})
         cluster.wait_for_workers(address, 2)
         sweep = _start_pareto(out, {}, "--scheduler", address)
         cluster.processes.append(sweep)
         _wait_for(lambda: len(all_records_parse(out)) == 3, sweep)
-        _wait_for(lambda: len(_claim_files(out)) == 2, sweep)
+        _wait_for(lambda: _held(gate) == 2, sweep)
         os.killpg(scheduler.pid, signal.SIGKILL)
         _, stderr = sweep.communicate(timeout=120)
         assert sweep.returncode == 1, stderr

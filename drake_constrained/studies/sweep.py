@@ -61,7 +61,8 @@ Test hook (not for users): the environment variable ``DRAKE_CONSTRAINED_TEST_FAU
 worker SIGKILL itself, raise, or sleep 1 s first, in each run whose label has
 ``KEY == VALUE`` (numbers compared as numbers), e.g.
 ``kill:alpha=0.5,raise:experiment=2``; ACTION ``hold`` makes it wait until the file
-named by ``DRAKE_CONSTRAINED_TEST_GATE`` exists. With ``DRAKE_CONSTRAINED_TEST_COUNT``
+named by ``DRAKE_CONSTRAINED_TEST_GATE`` exists (with ``<gate>.held.<pid>`` beside it
+while it waits). With ``DRAKE_CONSTRAINED_TEST_COUNT``
 = a file, each run that passes the hook appends ``<id> <pid>`` to it.
 """
 
@@ -100,6 +101,7 @@ from drake_constrained.results import (
     write_npz,
 )
 from drake_constrained.scenario import Scenario, from_dict, to_dict
+from drake_constrained.studies import pool_worker
 from drake_constrained.studies.claims import DEFAULT_STALE_AFTER_S, Claims
 
 #: Environment variables of the test-only hooks (see the module docstring).
@@ -236,36 +238,6 @@ _ARM = None
 _ARM_SPEC = None
 
 
-#: Signals a pool worker leaves to its coordinator (a Ctrl-C, a batch scheduler's
-#: SIGTERM to the whole job, a closed terminal): the coordinator stops the workers.
-_COORDINATOR_SIGNALS = ("SIGINT", "SIGTERM", "SIGHUP")
-
-
-def _die_with_parent() -> None:
-    """On Linux, have the kernel SIGKILL this process when its parent dies (even by
-    SIGKILL): a pool worker never outlives its coordinator."""
-    if not sys.platform.startswith("linux"):
-        return
-    import ctypes
-
-    try:
-        libc = ctypes.CDLL(None, use_errno=True)
-        libc.prctl(1, int(signal.SIGKILL), 0, 0, 0)  # PR_SET_PDEATHSIG
-    except (OSError, AttributeError):
-        return
-    if os.getppid() == 1:  # the parent died before the call: nobody will kill us
-        os._exit(1)
-
-
-def _init_worker(robot_spec) -> None:
-    """Process-pool initializer: load the arm once; leave the signals to the
-    coordinator, and die with it."""
-    for name in _COORDINATOR_SIGNALS:
-        signal.signal(getattr(signal, name), signal.SIG_IGN)
-    _die_with_parent()
-    _worker_arm(robot_spec)
-
-
 def _worker_arm(robot_spec):
     """The arm of ``robot_spec``, loaded once per worker process."""
     global _ARM, _ARM_SPEC
@@ -301,8 +273,11 @@ def _test_fault(rid: str, label: dict) -> None:
             time.sleep(1.0)  # so that a signal sent mid-sweep lands mid-sweep
         if action == "hold":
             gate = Path(os.environ[TEST_GATE_ENV])
+            held = gate.with_name(f"{gate.name}.held.{os.getpid()}")
+            held.touch()  # so that a test knows this worker is in its run
             while not gate.exists():
                 time.sleep(0.05)
+            held.unlink(missing_ok=True)
     counter = os.environ.get(TEST_COUNT_ENV)
     if counter:
         with open(counter, "a") as handle:  # one short append: atomic
@@ -393,7 +368,7 @@ class _Executors:
             # spawn: workers start clean (no inherited threads or Drake state).
             self.executor = cf.ProcessPoolExecutor(
                 max_workers=self.workers, mp_context=multiprocessing.get_context("spawn"),
-                initializer=_init_worker, initargs=(self.robot_spec,))
+                initializer=pool_worker.init, initargs=(self.robot_spec,))
         return self.executor
 
     def stop(self, *, now: bool) -> None:

@@ -1,0 +1,44 @@
+"""The start of a sweep's local worker process (the process pool's initializer).
+
+Kept free of heavy imports (numpy, Drake): unpickling the initializer imports this
+module first, and the protection below must be in place before the seconds the
+worker spends importing the rest, or a coordinator dying then would leave it
+running.
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+import sys
+
+#: Signals a pool worker leaves to its coordinator (a Ctrl-C, a batch scheduler's
+#: SIGTERM to the whole job, a closed terminal): the coordinator stops the workers.
+COORDINATOR_SIGNALS = ("SIGINT", "SIGTERM", "SIGHUP")
+
+
+def die_with_parent() -> None:
+    """On Linux, have the kernel SIGKILL this process when its parent dies (even by
+    SIGKILL): a pool worker never outlives its coordinator."""
+    if not sys.platform.startswith("linux"):
+        return
+    import ctypes
+
+    parent = os.getppid()
+    try:
+        libc = ctypes.CDLL(None, use_errno=True)
+        libc.prctl(1, int(signal.SIGKILL), 0, 0, 0)  # PR_SET_PDEATHSIG
+    except (OSError, AttributeError):
+        return
+    if os.getppid() != parent:  # the parent died before the call: nobody will kill us
+        os._exit(1)
+
+
+def init(robot_spec) -> None:
+    """Leave the signals to the coordinator, die with it, then load the arm once."""
+    for name in COORDINATOR_SIGNALS:
+        signal.signal(getattr(signal, name), signal.SIG_IGN)
+    die_with_parent()
+    from drake_constrained.studies.sweep import _worker_arm
+
+    _worker_arm(robot_spec)
