@@ -686,6 +686,7 @@ def _dask_config(env: dict) -> dict:
     return {keys[k]: (v == "True" if k.endswith("ENCRYPTION") else v) for k, v in env.items()}
 
 
+@pytest.mark.long  # ~45 s on a loaded machine; the lost scheduler below takes the same path
 def test_sigterm_stops_a_dask_sweep_and_the_same_command_resumes(tmp_path, tiny_reference):
     cluster = _Cluster(tmp_path)
     out, gate = tmp_path / "out", tmp_path / "gate"
