@@ -96,8 +96,13 @@ def run(args) -> int:
         extras.append(add_gain_sliders(view.meshcat))
         print(f"gains from the sliders of {view.meshcat.web_url()} (Ctrl-C ends the run)",
               file=sys.stderr)
-    result = simulate(scenario=scenario, arm=arm, progress=progress if show else None,
-                      extras=extras, realtime_rate=1.0 if args.interactive else 0.0)
+    try:
+        result = simulate(scenario=scenario, arm=arm, progress=progress if show else None,
+                          extras=extras, realtime_rate=1.0 if args.interactive else 0.0)
+    except KeyboardInterrupt:  # Ctrl-C, SIGTERM: the CLI's line after the progress
+        if show:
+            print(file=sys.stderr)
+        raise
     if show:
         print(file=sys.stderr)
     if view is not None:
