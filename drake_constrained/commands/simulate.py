@@ -61,6 +61,7 @@ def saturation_warning(summary: dict, joint_names) -> str | None:
 
 
 def run(args) -> int:
+    from drake_constrained.errors import ValidationError
     from drake_constrained.results import check_output_file, check_output_folder, write_simulation
     from drake_constrained.scenario import check_scenario
     from drake_constrained.simulation import simulate
