@@ -43,7 +43,7 @@ from drake_constrained.systems.controllers.kinematic import NULL_SPACE_LAWS
 SIMS_DIR = data_dir("sims")
 
 CONTROLLER_KINDS = ("kinematic", "sqp", "qp", "diffik", "diffik-constrained", "mpc")
-INTERNAL_LOOP_KINDS = ("ideal", "dynamic")
+INTERNAL_LOOP_KINDS = ("ideal", "dynamic", "dynamic-python")
 
 
 @dataclass(frozen=True)
@@ -77,12 +77,14 @@ class ControllerSettings:
         acceleration_bound: per-joint bound on how fast the ``bounded`` law's
             null-space motion may change [rad/s^2] (its change per step over T);
             ``None`` (default): none with the ideal loop, and with the dynamic loop
-            the acceleration the effort limits leave after gravity at theta(0),
-            through the servo
+            the acceleration the effort limits leave after gravity (and the
+            Coriolis terms at velocity_bound, ``dynamic``) at theta(0), through the
+            servo
             (:func:`~.systems.internal_loop.servo_acceleration_bound`; none if
             gravity alone takes a whole limit); a large value (1e9) sets none.
         servo_feedforward: the ``bounded`` law feeds forward the dynamic loop's
-            servo velocity error (its lag and the Coriolis terms it leaves) in the
+            servo velocity error (its lag, and with ``dynamic-python`` the
+            Coriolis terms it leaves) in the
             constraint and task directions (no effect with the ideal loop).
         alpha: weight of w_k against w_r in [0, 1] (sqp, qp).
         delta: half-width of the tracking tube per axis [m] (sqp, qp).
@@ -133,11 +135,15 @@ class InternalLoopSettings:
     """How theta follows theta_dot_d.
 
     Attributes:
-        kind: ``ideal`` (theta_dot = theta_dot_d exactly, the paper's Figure 2) or
+        kind: ``ideal`` (theta_dot = theta_dot_d exactly, the paper's Figure 2),
             ``dynamic`` (the MultibodyPlant with inertias and gravity, driven by a
-            velocity servo with gravity compensation).
+            velocity servo of Drake's systems: inverse dynamics, an effort-limit
+            ``Saturation``) or ``dynamic-python`` (the same plant behind the servo
+            before, a Python ``LeafSystem`` without Coriolis compensation;
+            :mod:`~.systems.internal_loop`).
         time_step: the dynamic plant's and servo's step [s].
-        servo_gain: K_v [1/s] of tau = M(q) K_v (theta_dot_d - v) - tau_g(q).
+        servo_gain: K_v [1/s] of tau = M(q) K_v (theta_dot_d - v) + C(q, v) v -
+            tau_g(q) (``dynamic``; ``dynamic-python`` without C(q, v) v).
         effort_limit_scale: the servo clips tau at this multiple of the model's
             effort limits (1: the real arm's; a large value, e.g. 1000, lifts them).
     """
@@ -379,7 +385,7 @@ def validate(s: Scenario) -> None:
              "a gain > 0 [1/s]")
     _require(loop.effort_limit_scale > 0, "internal_loop.effort_limit_scale",
              loop.effort_limit_scale, "a factor > 0 on the model's effort limits")
-    if loop.kind == "dynamic":
+    if loop.kind != "ideal":
         ratio = s.period / loop.time_step
         _require(abs(ratio - round(ratio)) < 1e-9 and ratio >= 1,
                  "internal_loop.time_step", loop.time_step,

@@ -37,10 +37,12 @@ from drake_constrained.systems.controllers import (
 from drake_constrained.systems.controllers.base import StepStatus, speed_limit
 from drake_constrained.systems.controllers.kinematic import KinematicController
 from drake_constrained.systems.internal_loop import (
+    DrakeServo,
     Saturation,
     VelocityServo,
     add_dynamic_loop,
     add_ideal_loop,
+    add_python_dynamic_loop,
     servo_acceleration_bound,
 )
 from drake_constrained.systems.monitor import Monitor
@@ -57,7 +59,7 @@ class Wiring(NamedTuple):
     trajectory: TrajectorySource
     controller: LeafSystem  # a ControllerSystem, or a user's LeafSystem with its ports
     internal_loop_arm: Arm | None
-    servo: VelocityServo | None = None  # the dynamic loop's (saturation counters)
+    servo: DrakeServo | VelocityServo | None = None  # the dynamic loop's (saturation)
 
 
 #: An extra is called with the wiring before the diagram is built (e.g. MeshCat).
@@ -96,25 +98,34 @@ def build_diagram(scenario: Scenario, *, arm: Arm | None = None,
     source = builder.AddSystem(TrajectorySource(make_path(scenario, problem), T))
     loop_settings = scenario.internal_loop
     controller_settings = scenario.controller
-    if loop_settings.kind == "dynamic" and controller_settings.acceleration_bound is None:
-        # What the servo's effort limits allow after gravity (the ideal loop: no bound;
+    dynamic = loop_settings.kind != "ideal"
+    # The Drake servo compensates the Coriolis and centripetal terms, the Python one
+    # does not (systems/internal_loop.py).
+    drake_servo = loop_settings.kind == "dynamic"
+    if dynamic and controller_settings.acceleration_bound is None:
+        # What the servo's effort limits allow after gravity (and, for the Drake
+        # servo, the Coriolis terms at the speed bound) (the ideal loop: no bound;
         # none either where gravity alone takes a whole limit: nothing can help then).
+        speeds = (speed_limit(arm, controller_settings.velocity_bound)
+                  if drake_servo else None)
         bound = servo_acceleration_bound(
             arm, problem.q0, servo_gain=loop_settings.servo_gain,
             time_step=loop_settings.time_step, period=T,
-            effort_limit_scale=loop_settings.effort_limit_scale)
+            effort_limit_scale=loop_settings.effort_limit_scale, coriolis_speeds=speeds)
         controller_settings = replace(controller_settings,
                                       acceleration_bound=bound if bound > 0 else np.inf)
     controller = builder.AddSystem(
         make_controller(problem, T, controller_settings) if controller_factory is None
         else controller_factory(problem, T))
-    if (loop_settings.kind == "dynamic" and controller_settings.servo_feedforward
+    if (dynamic and controller_settings.servo_feedforward
             and isinstance(controller, KinematicController)):
-        controller.feed_forward_servo(loop_settings.servo_gain, loop_settings.time_step)
+        controller.feed_forward_servo(loop_settings.servo_gain, loop_settings.time_step,
+                                      compensates_coriolis=drake_servo)
     if loop_settings.kind == "ideal":
         loop = add_ideal_loop(builder, arm.n, problem.q0)
     else:
-        loop = add_dynamic_loop(builder, scenario.robot, problem.q0,
+        add = add_dynamic_loop if drake_servo else add_python_dynamic_loop
+        loop = add(builder, scenario.robot, problem.q0,
                                 time_step=loop_settings.time_step,
                                 servo_gain=loop_settings.servo_gain,
                                 effort_limit_scale=loop_settings.effort_limit_scale)
@@ -212,8 +223,7 @@ def simulate(*, scenario: Scenario, arm: Arm | None = None,
     context = simulator.get_context()
     logs = {name: logger.FindLog(context) for name, logger in built.loggers.items()}
     servo = built.wiring.servo
-    saturation = (servo.saturation(servo.GetMyContextFromRoot(context))
-                  if servo is not None else None)
+    saturation = servo.saturation_in(context) if servo is not None else None
     wall = time.perf_counter() - start
     result = _collect(scenario, built.wiring.problem, logs, N, wall,
                       solve_times(built.wiring.controller, N), saturation)

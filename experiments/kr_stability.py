@@ -4,6 +4,8 @@
     python experiments/kr_stability.py --loop dynamic --duration 10 --gains 1,100,300,800,3000
     python experiments/kr_stability.py --loop dynamic --effort-limit-scale 1000 --gains 7000,9000
     python experiments/kr_stability.py --null-space bounded --gains 1,100,100000
+    python experiments/kr_stability.py --loop dynamic --null-space bounded --gains 100000 \
+        --set controller.servo_feedforward=false
 
 Prints the tracking error after 1 s, the constraint violation, W_r, the largest
 commanded joint speed, the largest tracking error and joint speed over the run and
@@ -18,7 +20,7 @@ import argparse
 import numpy as np
 
 from drake_constrained.maths.robot import load_arm
-from drake_constrained.scenario import load_scenario
+from drake_constrained.scenario import load_scenario, parse_override
 from drake_constrained.simulation import simulate
 from drake_constrained.studies.stability import (
     lagged_gain_limit,
@@ -30,13 +32,17 @@ from drake_constrained.systems.controllers.base import ControlProblem
 
 def main():
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--loop", choices=["ideal", "dynamic"], default="ideal")
+    parser.add_argument("--loop", choices=["ideal", "dynamic", "dynamic-python"],
+                        default="ideal")
     parser.add_argument("--duration", type=float, default=40.0)
     parser.add_argument("--gains", default="0.5,5,50,500,2000,4000,8000")
     parser.add_argument("--null-space", choices=["gradient", "bounded"], default="gradient")
     parser.add_argument("--effort-limit-scale", type=float, default=1.0,
                         help="multiple of the model's effort limits (dynamic loop)")
+    parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                        help="any other scenario setting (repeatable)")
     args = parser.parse_args()
+    overrides = dict(parse_override(text) for text in args.set)
     arm = load_arm()
     settled = simulate(scenario=load_scenario("case1", {"controller.K_r": 200.0,
                                                         "duration": 10.0}), arm=arm)
@@ -52,7 +58,7 @@ def main():
         scenario = load_scenario("case1", {
             "controller.K_r": K_r, "duration": args.duration, "internal_loop.kind": args.loop,
             "controller.null_space": args.null_space,
-            "internal_loop.effort_limit_scale": args.effort_limit_scale})
+            "internal_loop.effort_limit_scale": args.effort_limit_scale, **overrides})
         result = simulate(scenario=scenario, arm=arm)
         s = result.summary
         print(f"K_r = {K_r:8.1f}: err after 1 s {1e3 * s['tracking_error_max_after_1s_m']:10.4f} mm"

@@ -63,3 +63,109 @@ def test_the_ideal_loop_reports_speeds_not_torques(arm):
     s = result.summary
     assert s["torque_saturation_fraction"] is None
     assert s["joint_speed_max"] == pytest.approx(np.abs(result.theta_dot_d).max())
+
+
+def run_servo(spec, q0, command, duration, **options):
+    """The dynamic loop alone under a constant command [rad/s]; its servo and the
+    final Context."""
+    from pydrake.systems.analysis import Simulator
+    from pydrake.systems.framework import DiagramBuilder
+    from pydrake.systems.primitives import ConstantVectorSource
+
+    from drake_constrained.systems.internal_loop import add_dynamic_loop
+
+    builder = DiagramBuilder()
+    loop = add_dynamic_loop(builder, spec, np.asarray(q0), time_step=0.001,
+                            servo_gain=100.0, **options)
+    source = builder.AddSystem(ConstantVectorSource(np.asarray(command, dtype=float)))
+    builder.Connect(source.get_output_port(), loop.theta_dot_d)
+    simulator = Simulator(builder.Build())
+    simulator.Initialize()
+    simulator.AdvanceTo(duration)
+    return loop.servo, simulator.get_context()
+
+
+@pytest.mark.parametrize("speed", [0.005, 0.05])
+def test_the_drake_servo_asks_for_inverse_dynamics_and_the_plant_gets_the_clip(arm, speed):
+    """The logged request against M(q) K_v (c - v) + C(q, v) v - tau_g(q) from the
+    arm's own (continuous) plant at each logged state; the applied torque is the
+    request clipped at the limits; behind it the velocity error shrinks by exactly
+    1 - K_v dt per plant step while nothing saturates (the lag the bounded law's
+    feed-forward models), and not when the clip bites (0.05 rad/s from rest asks s1
+    for more than 50 N m)."""
+    q0 = load_scenario("case1").q0
+    plant = arm.plant
+    ctx = plant.CreateDefaultContext()
+    plant.SetPositions(ctx, arm.full_positions(np.asarray(q0)))
+    # The signs that load s1 against gravity the most.
+    direction = (np.sign(gravity_torque(arm, q0)[1])
+                 * np.sign(plant.CalcMassMatrix(ctx)[1]))
+    command = speed * direction
+    servo, context = run_servo(arm.spec, q0, command, 0.2)
+    logs = servo.logs(context)
+    assert len(logs["t"]) == 200
+    np.testing.assert_allclose(logs["t"], 0.001 * np.arange(200), atol=1e-12)
+    x = servo.state.FindLog(context).data().T
+    K_v, dt = 100.0, 0.001
+    for k in (0, 1, 50, 199):
+        plant.SetPositionsAndVelocities(ctx, x[k])
+        v = x[k][plant.num_positions():]
+        expected = (plant.CalcMassMatrix(ctx) @ (K_v * (command - v))
+                    + plant.CalcBiasTerm(ctx) - plant.CalcGravityGeneralizedForces(ctx))
+        np.testing.assert_allclose(logs["requested"][k], expected, rtol=1e-9, atol=1e-9)
+    np.testing.assert_array_equal(
+        logs["applied"], np.clip(logs["requested"], -servo.limits, servo.limits))
+    saturation = servo.saturation_in(context)
+    clipped = np.any(np.abs(logs["requested"]) > servo.limits, axis=1)
+    error = command - logs["v"]
+    predicted = (1.0 - K_v * dt) * error[:-1]
+    free = ~clipped[:-1]
+    if speed == 0.005:
+        assert saturation.saturated_steps == 0 and saturation.first_saturated_s is None
+        np.testing.assert_allclose(error[1:], predicted, atol=1e-9)
+    else:
+        assert saturation.first_saturated_s == 0.0
+        assert saturation.saturated_steps == np.count_nonzero(clipped) > 0
+        assert saturation.torque_over_limit[1] > 1.0
+        # Where it clipped, the arm fell behind the lag model; where it did not, not.
+        assert np.abs(error[1:][~free] - predicted[~free]).max() > 1e-4
+        np.testing.assert_allclose(error[1:][free], predicted[free], atol=1e-9)
+
+
+def test_the_dynamic_loops_plant_has_no_scene_graph_and_steps_with_tamsi(arm):
+    """No geometry query at the plant's step; Drake's defaults on request."""
+    from pydrake.geometry import SceneGraph
+    from pydrake.systems.framework import DiagramBuilder
+
+    from drake_constrained.systems.internal_loop import add_dynamic_loop
+
+    q0 = np.asarray(load_scenario("case1").q0)
+    for options, graphs in (({}, 0), ({"scene_graph": True,
+                                       "discrete_approximation": "lagged"}, 1)):
+        builder = DiagramBuilder()
+        loop = add_dynamic_loop(builder, arm.spec, q0, time_step=0.001, servo_gain=100.0,
+                                **options)
+        found = [s for s in builder.GetSystems() if isinstance(s, SceneGraph)]
+        assert len(found) == graphs
+        plant = loop.arm.plant
+        assert plant.get_discrete_contact_approximation().name == (
+            "kLagged" if graphs else "kTamsi")
+        assert plant.has_sampled_output_ports() is False
+        names = {s.get_name() for s in builder.GetSystems()}
+        assert "velocity_servo" not in names  # no Python system at the plant's step
+        assert {"servo_inverse_dynamics", "servo_saturation"} <= names
+
+
+def test_both_dynamic_loops_agree_where_the_coriolis_terms_are_small(arm):
+    """The Drake servo and the Python one differ by the Coriolis terms only (the
+    former compensates them): on a slow run (0.03 rad/s) their theta agree to
+    5e-5 rad (1.7e-5 measured, where the servo lag alone moves theta by ~3e-4 rad:
+    the lag of 0.01 s at 0.03 rad/s), and their torque ratios to 3e-3 (1.4e-3)."""
+    runs = {loop: simulate(scenario=load_scenario(
+        "case1", {**DYNAMIC, "internal_loop.kind": loop}), arm=arm)
+        for loop in ("dynamic", "dynamic-python")}
+    a, b = runs["dynamic"], runs["dynamic-python"]
+    assert np.abs(a.theta - b.theta).max() < 5e-5
+    np.testing.assert_allclose(a.summary["torque_max_over_limit"],
+                               b.summary["torque_max_over_limit"], atol=3e-3)
+    assert a.saturation.steps == b.saturation.steps == 1000

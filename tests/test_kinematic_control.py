@@ -14,9 +14,9 @@ from drake_constrained.studies.stability import (
     null_space_gain_limit,
     servo_lag_map,
 )
-from drake_constrained.systems.controllers.base import ControlProblem, StepResult
+from drake_constrained.systems.controllers.base import ControlProblem, StepResult, speed_limit
 from drake_constrained.systems.controllers.kinematic import TABLE2_GAINS, KinematicController
-from drake_constrained.systems.internal_loop import servo_acceleration_bound
+from drake_constrained.systems.internal_loop import coriolis_torque_bound, servo_acceleration_bound
 
 
 def run(arm, **overrides):
@@ -237,7 +237,8 @@ def test_servo_acceleration_bound_is_what_the_effort_limits_allow(arm, scale, sa
     loop = scenario.internal_loop
     a_max = servo_acceleration_bound(arm, np.asarray(scenario.q0),
                                      servo_gain=loop.servo_gain, time_step=loop.time_step,
-                                     period=scenario.period)
+                                     period=scenario.period,
+                                     coriolis_speeds=speed_limit(arm, 0.5))
     plant = arm.plant
     context = plant.CreateDefaultContext()
     plant.SetPositions(context, arm.full_positions(np.asarray(scenario.q0)))
@@ -266,11 +267,42 @@ def test_summary_reports_the_acceleration_bound_the_law_ran_with():
     base = {"controller.null_space": "bounded", "duration": 0.05}
     dynamic = load_scenario("case1", {**base, "internal_loop.kind": "dynamic"})
     loop = dynamic.internal_loop
+    arm = load_arm(dynamic.robot)
+    # The Drake servo asks for the Coriolis terms too: less headroom at the speed
+    # bound than the Python servo's, which leaves them.
     expected = servo_acceleration_bound(
-        load_arm(dynamic.robot), np.asarray(dynamic.q0), servo_gain=loop.servo_gain,
-        time_step=loop.time_step, period=dynamic.period)
+        arm, np.asarray(dynamic.q0), servo_gain=loop.servo_gain,
+        time_step=loop.time_step, period=dynamic.period,
+        coriolis_speeds=speed_limit(arm, dynamic.controller.velocity_bound))
     assert simulate(scenario=dynamic).summary["acceleration_bound_used"] == expected > 0
+    python = load_scenario("case1", {**base, "internal_loop.kind": "dynamic-python"})
+    before = servo_acceleration_bound(
+        arm, np.asarray(python.q0), servo_gain=loop.servo_gain,
+        time_step=loop.time_step, period=python.period)
+    assert simulate(scenario=python).summary["acceleration_bound_used"] == before > expected
     ideal = simulate(scenario=load_scenario("case1", base)).summary
     assert ideal["acceleration_bound_used"] is None
     chosen = load_scenario("case1", {**base, "controller.acceleration_bound": 0.7})
     assert simulate(scenario=chosen).summary["acceleration_bound_used"] == 0.7
+
+
+def test_coriolis_torque_bound_covers_every_speed_within_the_box(arm):
+    """max |C(q, v) v| over |v_j| <= 0.5 rad/s: above Drake's bias term at every
+    corner of the box and at random speeds inside it, and close to the largest of
+    them on s1 (the joint whose headroom binds)."""
+    import itertools
+
+    q0 = np.asarray(load_scenario("case1").q0)
+    speeds = np.full(arm.n, 0.5)
+    bound = coriolis_torque_bound(arm, q0, speeds)
+    plant = arm.plant
+    context = plant.CreateDefaultContext()
+    plant.SetPositions(context, q0)
+    seen = np.zeros(arm.n)
+    rng = np.random.default_rng(0)
+    corners = [speeds * np.array(signs) for signs in itertools.product((-1, 1), repeat=7)]
+    for v in [*corners, *rng.uniform(-speeds, speeds, (200, arm.n))]:
+        plant.SetVelocities(context, v)
+        seen = np.maximum(seen, np.abs(plant.CalcBiasTerm(context)))
+    assert np.all(bound >= seen - 1e-12)
+    assert seen[1] > 0.9 * bound[1]

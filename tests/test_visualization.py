@@ -66,7 +66,7 @@ def short_scenario(**overrides):
 # --- building ----------------------------------------------------------------------
 
 
-@pytest.mark.parametrize("loop", ["ideal", "dynamic"])
+@pytest.mark.parametrize("loop", ["ideal", "dynamic", "dynamic-python"])
 @pytest.mark.parametrize("kind", ["plane", "point", "body"])
 def test_meshcat_extra_builds(meshcat, arm, loop, kind):
     scenario = short_scenario(**{"internal_loop.kind": loop, "constraint.kind": kind,
@@ -75,8 +75,9 @@ def test_meshcat_extra_builds(meshcat, arm, loop, kind):
     built = build_diagram(scenario, arm=arm, extras=[view])
     names = {s.get_name() for s in built.diagram.GetSystems()}
     assert {"meshcat_markers", "scene_graph"} <= names
-    # The ideal loop gets a geometry-only copy; the dynamic loop's plant is reused.
-    assert ("theta_to_geometry_pose" in names) == (loop == "ideal")
+    # The ideal loop and the dynamic loop (its plant has no SceneGraph) get a
+    # geometry-only copy; the dynamic-python loop's plant is reused.
+    assert ("theta_to_geometry_pose" in names) == (loop != "dynamic-python")
     assert view.visualizer is not None
     context = built.diagram.CreateDefaultContext()
     built.diagram.ForcedPublish(context)

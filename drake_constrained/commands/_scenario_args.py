@@ -68,7 +68,7 @@ def add_scenario_arguments(parser: argparse.ArgumentParser, *, controller: bool 
                            help="the paper's Table 2 gains, experiment 1..4")
         parser.add_argument("--alpha", type=_number, help="weight of w_k, in [0, 1]")
     parser.add_argument("--constraint", choices=["plane", "body", "point", "rcm"])
-    parser.add_argument("--internal-loop", choices=["ideal", "dynamic"])
+    parser.add_argument("--internal-loop", choices=["ideal", "dynamic", "dynamic-python"])
     parser.add_argument("--duration", type=_number, metavar="S", help="t_f [s]")
     parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                         help="any scenario setting by dotted path, e.g. "

@@ -5,12 +5,23 @@
     The command is held over each period T, so explicit Euler with step T is
     the exact solution.
 ``dynamic``
-    a discrete ``MultibodyPlant`` with the model's inertias and gravity, driven by
-    :class:`VelocityServo` at the plant's step (1 kHz by default):
-    tau = M(q) K_v (theta_dot_d - v) - tau_g(q), clipped (and counted) at the
-    actuators' effort limits. It shows what the ideal loop hides: velocity lag after
-    every command step, the unmodelled Coriolis terms, and torque saturation (Baxter's
-    gravity takes 84 % of s1's 50 N m at theta(0)).
+    a discrete ``MultibodyPlant`` with the model's inertias and gravity, driven at
+    the plant's step (1 kHz by default) by a velocity servo made of Drake's own C++
+    systems (:func:`add_dynamic_loop`): Drake's ``InverseDynamics`` asked for the
+    acceleration K_v (theta_dot_d - v), i.e. tau = M(q) K_v (theta_dot_d - v) +
+    C(q, v) v - tau_g(q), then a ``Saturation`` at the actuators' effort limits.
+    The requested and the applied torque and the plant's state are logged at every
+    plant step (``LogVectorOutput``), and the saturation figures are read from the
+    logs (:class:`DrakeServo`). No Python system is evaluated at the plant's step.
+    It shows what the ideal loop hides: velocity lag after every command step and
+    torque saturation (Baxter's gravity takes 84 % of s1's 50 N m at theta(0)).
+``dynamic-python``
+    the loop before: the same plant (registered with a ``SceneGraph``, Drake's
+    default discrete solver) driven by :class:`VelocityServo`, a Python
+    ``LeafSystem`` evaluated at every plant step: tau = M(q) K_v (theta_dot_d - v)
+    - tau_g(q), without the Coriolis and centripetal terms, clipped and counted.
+    Kept to compare against (its runs are bit for bit the ``dynamic`` loop's of
+    before); about 4x slower.
 
 Both return the port that carries theta [rad] and the port that takes
 theta_dot_d [rad/s].
@@ -21,9 +32,20 @@ from __future__ import annotations
 from typing import NamedTuple
 
 import numpy as np
-from pydrake.multibody.plant import AddMultibodyPlantSceneGraph
+from pydrake.multibody.plant import (
+    AddMultibodyPlantSceneGraph,
+    DiscreteContactApproximation,
+    MultibodyPlant,
+)
+from pydrake.systems.controllers import InverseDynamics
 from pydrake.systems.framework import DiagramBuilder, LeafSystem
-from pydrake.systems.primitives import Integrator, MatrixGain
+from pydrake.systems.primitives import (
+    Integrator,
+    LogVectorOutput,
+    MatrixGain,
+    Multiplexer,
+)
+from pydrake.systems.primitives import Saturation as SaturationSystem
 
 from drake_constrained.maths.robot import Arm, ArmSpec, load_arm
 
@@ -36,15 +58,15 @@ class InternalLoop(NamedTuple):
         theta_dot_d: input port of the commanded joint velocities [rad/s] (n).
         arm: the arm whose plant is in the diagram (dynamic loop) or ``None``.
         integrator: the ``Integrator`` of the ideal loop (for its initial state).
-        servo: the :class:`VelocityServo` of the dynamic loop (its saturation
-            counters), or ``None``.
+        servo: the dynamic loop's servo (:class:`DrakeServo` or
+            :class:`VelocityServo`; ``saturation_in`` gives its counters), or ``None``.
     """
 
     theta: object
     theta_dot_d: object
     arm: Arm | None
     integrator: Integrator | None
-    servo: VelocityServo | None = None
+    servo: DrakeServo | VelocityServo | None = None
 
 
 def add_ideal_loop(builder: DiagramBuilder, n: int, q0: np.ndarray) -> InternalLoop:
@@ -169,6 +191,10 @@ class VelocityServo(LeafSystem):
         new[3 + nu:] = np.maximum(old[3 + nu:], v)
         discrete_state.get_mutable_vector(self._counters).SetFromVector(new)
 
+    def saturation_in(self, root_context) -> Saturation:
+        """The counters in the diagram's ``root_context`` (e.g. after a run)."""
+        return self.saturation(self.GetMyContextFromRoot(root_context))
+
     def saturation(self, context) -> Saturation:
         """The counters in this servo's ``context`` (e.g. after a run)."""
         c = context.get_discrete_state(self._counters).get_value()
@@ -180,32 +206,66 @@ class VelocityServo(LeafSystem):
                           float(c[2]) if c[2] >= 0 else None)
 
 
+def coriolis_torque_bound(arm: Arm, q: np.ndarray, speeds: np.ndarray) -> np.ndarray:
+    """max |C(q, v) v| [N m] per plant velocity over |v_j| <= speeds_j on the arm's
+    joints (others at rest): (C v)_i = v^T G_i v with G_i symmetric, recovered
+    from Drake's bias term by polarisation (C(e_j + e_k) = G_jj + G_kk + 2 G_jk),
+    and bounded by sum_jk |G_i,jk| s_j s_k."""
+    plant = arm.plant
+    context = plant.CreateDefaultContext()
+    plant.SetPositions(context, arm.full_positions(np.asarray(q, dtype=float)))
+    nv, n = plant.num_velocities(), arm.n
+    speeds = np.asarray(speeds, dtype=float)
+
+    def bias(*joints):
+        v = np.zeros(nv)
+        v[arm.v_indices[list(joints)]] = 1.0
+        plant.SetVelocities(context, v)
+        return plant.CalcBiasTerm(context)
+
+    diagonal = [bias(j) for j in range(n)]
+    bound = np.zeros(nv)
+    for j in range(n):
+        bound += np.abs(diagonal[j]) * speeds[j] ** 2
+        for k in range(j + 1, n):
+            G_jk = 0.5 * (bias(j, k) - diagonal[j] - diagonal[k])
+            bound += 2.0 * np.abs(G_jk) * speeds[j] * speeds[k]
+    return bound
+
+
 def servo_acceleration_bound(arm: Arm, q: np.ndarray, *, servo_gain: float,
                              time_step: float, period: float,
-                             effort_limit_scale: float = 1.0) -> float:
+                             effort_limit_scale: float = 1.0,
+                             coriolis_speeds: np.ndarray | None = None) -> float:
     """The per-joint bound a_max [rad/s^2] on the change of a command held over
-    ``period`` T [s] that keeps :class:`VelocityServo` within its effort limits at q.
+    ``period`` T [s] that keeps the dynamic loop's servo within its effort limits at q.
 
-    Headroom: h_i = limit_i - |tau_g,i(q)| [N m] (gravity compensation comes first).
-    Accelerations |alpha_j| <= a ask at most a sum_j |M_ij(q)| of joint i, so
-    a <= h_i / sum_j |M_ij| for every i. A command that ramps by a T per period is
-    followed with a lag: the servo's velocity error shrinks by
-    rho = (1 - K_v dt)^(T/dt) over a period (plant step dt) and grows by a T at each
-    command step, so it peaks at a T / (1 - rho) and the servo then asks for the
-    acceleration K_v a T / (1 - rho) (1.54 a for K_v T = 1, dt = T/10). Hence
+    Headroom: h_i = limit_i - |tau_g,i(q)| [N m] (gravity compensation comes first),
+    less max |(C(q, v) v)_i| over joint speeds within ``coriolis_speeds`` [rad/s]
+    when the servo compensates the Coriolis and centripetal terms
+    (:func:`add_dynamic_loop`'s Drake servo asks for them too;
+    :class:`VelocityServo` does not, ``None``). Accelerations |alpha_j| <= a ask at
+    most a sum_j |M_ij(q)| of joint i, so a <= h_i / sum_j |M_ij| for every i. A
+    command that ramps by a T per period is followed with a lag: the servo's
+    velocity error shrinks by rho = (1 - K_v dt)^(T/dt) over a period (plant step
+    dt) and grows by a T at each command step, so it peaks at a T / (1 - rho) and
+    the servo then asks for the acceleration K_v a T / (1 - rho) (1.54 a for
+    K_v T = 1, dt = T/10). Hence
 
         a_max = min_i h_i / sum_j |M_ij|  x  (1 - rho) / (K_v T).
 
-    Coriolis terms (small at 0.5 rad/s) are left out; so is the change of gravity
-    along the motion (q is theta(0): the bound holds where the run starts). 0 where
-    gravity alone takes a whole limit.
+    The change of gravity along the motion is left out (q is theta(0): the bound
+    holds where the run starts). 0 where gravity alone takes a whole limit.
     """
     plant = arm.plant
     context = plant.CreateDefaultContext()
     plant.SetPositions(context, arm.full_positions(np.asarray(q, dtype=float)))
     M = plant.CalcMassMatrix(context)[np.ix_(arm.v_indices, arm.v_indices)]
     B = plant.MakeActuationMatrix()  # (nv, nu), one actuator per actuated joint
-    gravity = np.linalg.pinv(B) @ plant.CalcGravityGeneralizedForces(context)
+    B_pinv = np.linalg.pinv(B)
+    demand = np.abs(B_pinv @ plant.CalcGravityGeneralizedForces(context))
+    if coriolis_speeds is not None:
+        demand += np.abs(B_pinv) @ coriolis_torque_bound(arm, q, coriolis_speeds)
     actuators = [plant.get_joint_actuator(i) for i in plant.GetJointActuatorIndices()]
     limits = float(effort_limit_scale) * np.array([a.effort_limit() for a in actuators])
     # Arm joint i <- its actuator u (a joint without one, or without a limit, binds nothing).
@@ -213,15 +273,179 @@ def servo_acceleration_bound(arm: Arm, q: np.ndarray, *, servo_gain: float,
     for i, v in enumerate(arm.v_indices):
         (on_joint,) = np.flatnonzero(B[v]) if np.any(B[v]) else (None,)
         if on_joint is not None and np.isfinite(limits[on_joint]) and limits[on_joint] > 0:
-            headroom = max(limits[on_joint] - abs(gravity[on_joint]), 0.0)
+            headroom = max(limits[on_joint] - demand[on_joint], 0.0)
             bound = min(bound, headroom / np.abs(M[i]).sum())
     rho = (1.0 - servo_gain * time_step) ** round(period / time_step)
     return bound * (1.0 - rho) / (servo_gain * period)
 
 
+def _actuation_limits(plant: MultibodyPlant, effort_limit_scale: float) -> np.ndarray:
+    """The actuators' limits [N m]: the scale times the model's (inf where the model
+    has none, 0 or inf in the file)."""
+    actuators = [plant.get_joint_actuator(i) for i in plant.GetJointActuatorIndices()]
+    model_limits = np.array([a.effort_limit() for a in actuators])
+    return np.where(model_limits > 0, float(effort_limit_scale) * model_limits, np.inf)
+
+
+def _actuator_of_joint(arm: Arm) -> np.ndarray:
+    """Arm joint j <- the actuator on its velocity (-1: none)."""
+    plant = arm.plant
+    actuators = [plant.get_joint_actuator(i) for i in plant.GetJointActuatorIndices()]
+    start = [a.joint().velocity_start() for a in actuators]
+    return np.array([start.index(v) if v in start else -1 for v in arm.v_indices])
+
+
+class DrakeServo(NamedTuple):
+    """The dynamic loop's servo in Drake's systems, and its logs.
+
+    The loggers sample at every plant step dt, at the state the plant steps from
+    (a publish at t_k comes after the step to t_k and before the update at t_k), so
+    sample k is what the plant received over [t_k, t_k+1]; the sample at the final
+    time is no step and is dropped.
+
+    Attributes:
+        requested: the logger of the request B^+ (M K_v e + C v - tau_g) [N m].
+        applied: the logger of what the plant received (the request clipped).
+        state: the logger of the plant's state [q; v].
+        limits: (nu,) the clip [N m] (inf: none).
+        actuator_of_joint: (n,) arm joint -> actuator (-1: none, reported as 0).
+        v_indices: the arm joints' velocities in the plant's v.
+        num_positions: the plant's nq.
+        time_step: dt [s].
+    """
+
+    requested: object
+    applied: object
+    state: object
+    limits: np.ndarray
+    actuator_of_joint: np.ndarray
+    v_indices: np.ndarray
+    num_positions: int
+    time_step: float
+
+    def _steps(self, root_context, logger) -> np.ndarray:
+        log = logger.FindLog(root_context)
+        before_end = log.sample_times() < root_context.get_time() - 0.5 * self.time_step
+        return log.data()[:, before_end]
+
+    def logs(self, root_context) -> dict[str, np.ndarray]:
+        """The logs of the plant steps so far: ``t`` (K,) [s], ``requested`` and
+        ``applied`` (K, nu) [N m], ``v`` (K, n) the arm's joint speeds [rad/s]."""
+        log = self.requested.FindLog(root_context)
+        t = log.sample_times()
+        t = t[t < root_context.get_time() - 0.5 * self.time_step]
+        state = self._steps(root_context, self.state)
+        return {"t": t, "requested": self._steps(root_context, self.requested).T,
+                "applied": self._steps(root_context, self.applied).T,
+                "v": state[self.num_positions:][self.v_indices].T}
+
+    def saturation_in(self, root_context) -> Saturation:
+        """The figures of :class:`Saturation` from the logs in the diagram's
+        ``root_context`` (e.g. after a run)."""
+        logs = self.logs(root_context)
+        steps = len(logs["t"])
+        if steps == 0:
+            return Saturation(0, 0, np.zeros(len(self.v_indices)),
+                              np.zeros(len(self.v_indices)))
+        ratio = np.abs(logs["requested"]) / self.limits
+        saturated = np.any(ratio > 1.0, axis=1)
+        per_actuator = ratio.max(axis=0)
+        joint = self.actuator_of_joint
+        torque = np.where(joint >= 0, per_actuator[np.maximum(joint, 0)], 0.0)
+        first = np.flatnonzero(saturated)
+        return Saturation(steps, int(np.count_nonzero(saturated)), torque,
+                          np.abs(logs["v"]).max(axis=0),
+                          float(logs["t"][first[0]]) if first.size else None)
+
+
+#: ``add_dynamic_loop``'s plant: Drake's discrete approximation by name.
+DISCRETE_APPROXIMATIONS = {
+    "tamsi": DiscreteContactApproximation.kTamsi,
+    "sap": DiscreteContactApproximation.kSap,
+    "similar": DiscreteContactApproximation.kSimilar,
+    "lagged": DiscreteContactApproximation.kLagged,
+}
+
+
 def add_dynamic_loop(builder: DiagramBuilder, spec: ArmSpec, q0: np.ndarray, *,
                      time_step: float, servo_gain: float,
+                     effort_limit_scale: float = 1.0,
+                     discrete_approximation: str = "tamsi",
+                     scene_graph: bool = False,
+                     sampled_output_ports: bool = False) -> InternalLoop:
+    """The ``dynamic`` loop: a discrete plant and a servo of Drake's C++ systems.
+
+        [theta_dot_d; x] -> MatrixGain (vd = K_v (theta_dot_d - v) on the arm's
+        joints) -> InverseDynamics (M vd + C v - tau_g) -> MatrixGain (B^+) ->
+        Saturation (+-limit) -> plant
+
+    The plant has no contact to compute: no ``SceneGraph`` (no geometry is
+    registered, so no geometry query at each step), unsampled output ports (the
+    plant's step does not also compute its outputs) and the TAMSI discrete
+    solver, which on a plant without contact is the semi-implicit Euler step with
+    the joint limits as penalty forces. The three keyword options after
+    ``effort_limit_scale`` put Drake's defaults back (``"lagged"``, ``True``,
+    ``True``) for benchmarks/dynamic_loop.py. The plant's own silent clamp at the
+    model's limits is lifted: the ``Saturation`` applies them (times
+    ``effort_limit_scale``), and the request before it is logged.
+    """
+    if scene_graph:
+        plant, _ = AddMultibodyPlantSceneGraph(builder, time_step)
+    else:
+        plant = builder.AddSystem(MultibodyPlant(time_step))
+    plant.set_name("plant")
+    plant.set_discrete_contact_approximation(DISCRETE_APPROXIMATIONS[discrete_approximation])
+    plant.SetUseSampledOutputPorts(sampled_output_ports)
+    arm = load_arm(spec, plant=plant)
+    plant.SetDefaultPositions(arm.full_positions(q0))
+    limits = _actuation_limits(plant, effort_limit_scale)
+    for index in plant.GetJointActuatorIndices():
+        plant.get_joint_actuator(index).set_effort_limit(np.inf)
+    n, nq, nv = arm.n, plant.num_positions(), plant.num_velocities()
+    K_v = float(servo_gain)
+    command = builder.AddNamedSystem("servo_input", Multiplexer([n, nq + nv]))
+    # The desired acceleration K_v (theta_dot_d - v) on the arm's joints; none on any
+    # other joint of the model (as the Python servo: their velocity error is 0).
+    D = np.zeros((nv, n + nq + nv))
+    D[arm.v_indices, np.arange(n)] = K_v
+    D[arm.v_indices, n + nq + arm.v_indices] = -K_v
+    acceleration = builder.AddNamedSystem("servo_acceleration", MatrixGain(D))
+    inverse_dynamics = builder.AddNamedSystem(
+        "servo_inverse_dynamics",
+        InverseDynamics(plant, InverseDynamics.InverseDynamicsMode.kInverseDynamics))
+    to_actuation = builder.AddNamedSystem(
+        "servo_requested_actuation", MatrixGain(np.linalg.pinv(plant.MakeActuationMatrix())))
+    clip = builder.AddNamedSystem("servo_saturation", SaturationSystem(-limits, limits))
+    state = plant.get_state_output_port()
+    builder.Connect(state, command.get_input_port(1))
+    builder.Connect(command.get_output_port(), acceleration.get_input_port())
+    builder.Connect(acceleration.get_output_port(),
+                    inverse_dynamics.get_input_port_desired_acceleration())
+    builder.Connect(state, inverse_dynamics.get_input_port_estimated_state())
+    builder.Connect(inverse_dynamics.get_output_port_generalized_force(),
+                    to_actuation.get_input_port())
+    builder.Connect(to_actuation.get_output_port(), clip.get_input_port())
+    builder.Connect(clip.get_output_port(), plant.get_actuation_input_port())
+    loggers = []
+    for name, port in (("requested", to_actuation.get_output_port()),
+                       ("applied", clip.get_output_port()), ("state", state)):
+        logger = LogVectorOutput(port, builder, time_step)
+        logger.set_name(f"log_servo_{name}")
+        loggers.append(logger)
+    select = np.zeros((n, nq + nv))
+    select[np.arange(n), arm.q_indices] = 1.0
+    theta = builder.AddNamedSystem("joint_angles", MatrixGain(select))
+    builder.Connect(state, theta.get_input_port())
+    servo = DrakeServo(*loggers, limits, _actuator_of_joint(arm), arm.v_indices, nq,
+                       float(time_step))
+    return InternalLoop(theta.get_output_port(), command.get_input_port(0), arm, None,
+                        servo)
+
+
+def add_python_dynamic_loop(builder: DiagramBuilder, spec: ArmSpec, q0: np.ndarray, *,
+                     time_step: float, servo_gain: float,
                      effort_limit_scale: float = 1.0) -> InternalLoop:
+    """The ``dynamic-python`` loop: the plant driven by :class:`VelocityServo`."""
     plant, _ = AddMultibodyPlantSceneGraph(builder, time_step)
     plant.set_name("plant")
     arm = load_arm(spec, plant=plant)

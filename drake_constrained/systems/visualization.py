@@ -7,10 +7,11 @@
 
 ``/drake/robot``
     the arm from the model's illustration geometry, moved by a
-    ``MeshcatVisualizer``. The ideal loop has no plant in the diagram, so a
+    ``MeshcatVisualizer``. The ideal loop has no plant in the diagram, and the
+    ``dynamic`` loop's has no ``SceneGraph`` (no geometry query at its steps), so a
     geometry-only ``MultibodyPlant`` (registered with a ``SceneGraph``, not added
     as a system) is fed from theta through ``MultibodyPositionToGeometryPose``;
-    the dynamic loop's plant and scene graph are used as they are.
+    the ``dynamic-python`` loop's plant and scene graph are used as they are.
 ``/constraint``
     where the constraint acts: for ``plane`` a translucent square patch through
     p_WC0 with normal D_W[:, 0]; for ``point`` a sphere at p_WC0 and a line along
@@ -230,7 +231,7 @@ class MeshcatView:
         self.clear()
         self._finished = False
         builder, problem = wiring.builder, wiring.problem
-        if wiring.internal_loop_arm is None:
+        if not any(isinstance(s, SceneGraph) for s in builder.GetSystems()):
             scene_graph = _add_geometry_plant(builder, problem.arm, wiring.theta)
         else:
             scene_graph = _find_scene_graph(builder)

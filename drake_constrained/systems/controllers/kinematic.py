@@ -176,19 +176,28 @@ class KinematicController(ControllerSystem):
         #: feeds forward (:meth:`feed_forward_servo`), or ``None`` (no error: the
         #: ideal loop).
         self.servo: tuple[float, float] | None = None
+        #: Whether that servo compensates C(q, v) v itself (no Coriolis error).
+        self.servo_compensates_coriolis = True
         self._plant_context = None  # scratch for the servo's bias terms
         self._which = tuple(name for name, gain in (("w_k", self.K_k), ("w_r", self.K_r))
                             if gain)
 
-    def feed_forward_servo(self, servo_gain: float, time_step: float) -> None:
+    def feed_forward_servo(self, servo_gain: float, time_step: float, *,
+                           compensates_coriolis: bool = True) -> None:
         """Let the ``bounded`` law feed forward the velocity error of the dynamic
-        loop's :class:`~drake_constrained.systems.internal_loop.VelocityServo` of gain
-        K_v = ``servo_gain`` [1/s] stepped every dt = ``time_step`` [s] (set before a
-        run: a setting, not state)."""
+        loop's servo of gain K_v = ``servo_gain`` [1/s] stepped every
+        dt = ``time_step`` [s] (set before a run: a setting, not state).
+
+        ``compensates_coriolis``: the servo asks for C(q, v) v too (the ``dynamic``
+        loop's Drake servo), so its error is the lag alone; ``False`` for
+        :class:`~drake_constrained.systems.internal_loop.VelocityServo`
+        (``dynamic-python``), which leaves M^-1 C v / K_v to feed forward as well.
+        """
         K_v, dt = float(servo_gain), float(time_step)
         if not (np.isfinite(K_v) and K_v > 0 and 0 < dt < 1.0 / K_v):
             raise ValidationError("servo", (K_v, dt), "K_v > 0 [1/s] and 0 < dt < 1/K_v [s]")
         self.servo = (K_v, dt)
+        self.servo_compensates_coriolis = bool(compensates_coriolis)
 
     def compute(self, t, theta, p_d, p_d_dot, p_d_next, previous=None) -> StepResult:
         return StepResult(self.command(theta, p_d, p_d_dot, previous))
@@ -241,10 +250,13 @@ class KinematicController(ControllerSystem):
         what the first-order law intended minus what theta+ gives, for f and for
         p_e. It removes the O(T^2 |theta_dot|^2) drift of fast self-motion off the
         constraint and the path. With :meth:`feed_forward_servo`, r also carries the
-        servo's velocity error e = (theta_ddot + M^-1 C theta_dot) / K_v along A and
-        Jv_WE (what the arm would otherwise miss), and the final speed scaling holds
-        the arm's predicted speed theta_dot_d - M^-1 C theta_dot_d / K_v within the
-        bound too. docs/kinematic_stability.md derives the law.
+        servo's velocity error along A and Jv_WE (what the arm would otherwise
+        miss): its lag behind the turning command, (1/K_v - dt) (dA/dt)
+        theta_dot_d; behind a servo that leaves the Coriolis terms
+        (``dynamic-python``) also M^-1 C theta_dot / K_v, and the final speed
+        scaling then holds the arm's predicted speed theta_dot_d - M^-1 C
+        theta_dot_d / K_v within the bound too. docs/kinematic_stability.md derives
+        the law.
         """
         problem = self.problem
         constraint = problem.constraint
@@ -282,9 +294,11 @@ class KinematicController(ControllerSystem):
                 motion = self._rate_limited(motion, previous, parts)
             command = a + motion
         # The servo's velocity error from the Coriolis terms it does not compensate
-        # (zero with the ideal loop): fed forward in the correction, and what the
-        # arm's speed will differ from the command by.
-        servo_error = (np.zeros_like(command) if self.servo is None
+        # (zero with the ideal loop and behind the Drake servo, which asks for
+        # C(q, v) v): fed forward in the correction, and what the arm's speed will
+        # differ from the command by.
+        servo_error = (np.zeros_like(command)
+                       if self.servo is None or self.servo_compensates_coriolis
                        else self._bias_acceleration(theta, command) / self.servo[0])
         command = command + self._position_correction(parts.cfg, command, servo_error)
         realised = command if self.servo is None else command - servo_error

@@ -1,0 +1,211 @@
+"""The dynamic loop's cost against the ideal loop's, and what its plant step costs.
+
+    .venv/bin/python benchmarks/dynamic_loop.py [--duration S] [--rounds N] [--json FILE]
+
+Part 1, closed loop (case I, ``--duration`` 40 s): ``simulate()``'s ``wall_time_s``
+(building the diagram included) of the kinematic controller (Table 2 exp. 1) and
+of the SQP on ``sqp-daqp``, each with the ``ideal``, ``dynamic`` (Drake's servo)
+and ``dynamic-python`` (the Python servo before) loop, in rotation over
+``--rounds`` rounds; the table shows medians over rounds and each dynamic run's
+ratio to the ideal run of the same round. A bare ``DoDifferentialInverseKinematics``
+call is timed after each round (benchmarks/step_time.py), so the figures can be
+read against it.
+
+Part 2, the loop alone (no controller; a constant command of 0.05 rad/s per
+joint from theta(0), 5 s): the cost of one plant step [us] of the dynamic loop as
+built (no SceneGraph, TAMSI, unsampled output ports) and with each of Drake's
+defaults put back, without its three loggers, of the plant alone (no servo;
+gravity off, so the arm stays at rest off its limits), of a trivial discrete
+system at 1 kHz (the Simulator's own cost per step), and at a 2 ms plant step.
+Variants in rotation, best of ``--rounds``.
+
+The machine is shared: the load average before and after is printed.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+CONTROLLERS = {
+    "kinematic (Table 2 exp. 1)": {"controller.kind": "kinematic", "controller.K_k": 0.0,
+                                   "controller.K_r": 0.0},
+    "sqp-daqp": {"controller.kind": "sqp", "controller.solver": "sqp-daqp"},
+}
+LOOPS = ("ideal", "dynamic", "dynamic-python")
+
+#: Part 2's variants: add_dynamic_loop's keyword options (and the plant step).
+VARIANTS = {
+    "as built": {},
+    "+ SceneGraph": {"scene_graph": True},
+    "+ sampled output ports": {"sampled_output_ports": True},
+    "SAP (lagged)": {"discrete_approximation": "lagged"},
+    "Drake's defaults (all three)": {"scene_graph": True, "sampled_output_ports": True,
+                                     "discrete_approximation": "lagged"},
+    "as built, no loggers": {"_loggers": False},
+    "as built, dt = 2 ms": {"_time_step": 0.002},
+}
+
+
+def closed_loop(duration: float, rounds: int) -> dict:
+    from step_time import bare_diffik, run_closed_loop
+
+    from drake_constrained.maths.robot import load_arm
+    from drake_constrained.scenario import load_scenario
+    from drake_constrained.simulation import simulate
+
+    base = load_scenario("case1", {"duration": duration})
+    arm = load_arm(base.robot)
+    diffik = base.with_overrides({"controller.kind": "diffik"})
+    states = run_closed_loop(diffik, arm)
+    # Compile every kernel first (a fresh process compiles on its first run).
+    for overrides in CONTROLLERS.values():
+        simulate(scenario=base.with_overrides({**overrides, "duration": 0.1}), arm=arm)
+    walls = {(c, loop): [] for c in CONTROLLERS for loop in LOOPS}
+    summaries = {}
+    bare = []
+    for round_ in range(rounds):
+        for name, overrides in CONTROLLERS.items():
+            for loop in LOOPS:
+                scenario = base.with_overrides({**overrides, "internal_loop.kind": loop})
+                result = simulate(scenario=scenario, arm=arm)
+                walls[(name, loop)].append(result.wall_time_s)
+                summaries[(name, loop)] = result.summary
+        wall, _ = bare_diffik(diffik, arm, states["theta"], states["t"])
+        bare.append(float(np.median(wall)))
+        print(f"round {round_ + 1} of {rounds} done", flush=True)
+    rows = {}
+    for name in CONTROLLERS:
+        ideal = np.array(walls[(name, "ideal")])
+        for loop in LOOPS:
+            w = np.array(walls[(name, loop)])
+            s = summaries[(name, loop)]
+            rows[f"{name} / {loop}"] = {
+                "wall_s_median": float(np.median(w)),
+                "ratio_to_ideal_median": float(np.median(w / ideal)),
+                "walls_s": w.tolist(),
+                "tracking_error_max_m": s["tracking_error_max_m"],
+                "constraint_violation_max": s["constraint_violation_max"],
+                "torque_saturation_fraction": s["torque_saturation_fraction"]}
+    return {"rows": rows, "bare_diffik_median_ms": 1e3 * float(np.median(bare)),
+            "steps": base.steps}
+
+
+def loop_alone(options: dict, seconds: float = 5.0) -> float:
+    """us per plant step of the dynamic loop alone under a constant command."""
+    from pydrake.systems.framework import DiagramBuilder
+    from pydrake.systems.primitives import ConstantVectorSource
+
+    from drake_constrained.maths.robot import BAXTER_RIGHT_ARM, PAPER_THETA0
+    from drake_constrained.systems.internal_loop import add_dynamic_loop
+
+    options = dict(options)
+    loggers = options.pop("_loggers", True)
+    dt = options.pop("_time_step", 0.001)
+    builder = DiagramBuilder()
+    loop = add_dynamic_loop(builder, BAXTER_RIGHT_ARM, np.array(PAPER_THETA0),
+                            time_step=dt, servo_gain=100.0, **options)
+    if not loggers:
+        for logger in loop.servo[:3]:
+            builder.RemoveSystem(logger)
+    command = builder.AddSystem(ConstantVectorSource(np.full(7, 0.05)))
+    builder.Connect(command.get_output_port(), loop.theta_dot_d)
+    return _per_step(builder.Build(), seconds, dt)
+
+
+def plant_alone(seconds: float = 5.0) -> float:
+    from pydrake.multibody.plant import DiscreteContactApproximation, MultibodyPlant
+    from pydrake.systems.framework import DiagramBuilder
+    from pydrake.systems.primitives import ConstantVectorSource
+
+    from drake_constrained.maths.robot import BAXTER_RIGHT_ARM, PAPER_THETA0, load_arm
+
+    builder = DiagramBuilder()
+    plant = builder.AddSystem(MultibodyPlant(0.001))
+    plant.set_discrete_contact_approximation(DiscreteContactApproximation.kTamsi)
+    plant.SetUseSampledOutputPorts(False)
+    plant.mutable_gravity_field().set_gravity_vector([0.0, 0.0, 0.0])
+    arm = load_arm(BAXTER_RIGHT_ARM, plant=plant)
+    plant.SetDefaultPositions(arm.full_positions(np.array(PAPER_THETA0)))
+    zero = builder.AddSystem(ConstantVectorSource(np.zeros(plant.num_actuators())))
+    builder.Connect(zero.get_output_port(), plant.get_actuation_input_port())
+    return _per_step(builder.Build(), seconds, 0.001)
+
+
+def trivial(seconds: float = 5.0) -> float:
+    from pydrake.systems.framework import DiagramBuilder
+    from pydrake.systems.primitives import ConstantVectorSource, LinearSystem
+
+    builder = DiagramBuilder()
+    system = builder.AddSystem(LinearSystem(np.eye(14), np.zeros((14, 1)), np.eye(14),
+                                            np.zeros((14, 1)), 0.001))
+    zero = builder.AddSystem(ConstantVectorSource([0.0]))
+    builder.Connect(zero.get_output_port(), system.get_input_port())
+    return _per_step(builder.Build(), seconds, 0.001)
+
+
+def _per_step(diagram, seconds: float, dt: float) -> float:
+    from pydrake.systems.analysis import Simulator
+
+    simulator = Simulator(diagram)
+    simulator.Initialize()
+    start = time.perf_counter()
+    simulator.AdvanceTo(seconds)
+    return 1e6 * (time.perf_counter() - start) / round(seconds / dt)
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--duration", type=float, default=40.0, help="t_f [s] (40)")
+    parser.add_argument("--rounds", type=int, default=3, help="rounds (3)")
+    parser.add_argument("--json", type=Path, metavar="FILE", help="write the figures")
+    parser.add_argument("--skip-closed-loop", action="store_true")
+    args = parser.parse_args(argv)
+    report = {"load_start": list(os.getloadavg()), "cores": len(os.sched_getaffinity(0))}
+    print(f"load average {report['load_start']} on {report['cores']} cores", flush=True)
+    if not args.skip_closed_loop:
+        closed = closed_loop(args.duration, args.rounds)
+        report["closed_loop"] = closed
+        print(f"\ncase I, {args.duration:g} s ({closed['steps']} control steps), "
+              f"{args.rounds} rounds; bare diff-IK call "
+              f"{closed['bare_diffik_median_ms']:.3f} ms (median)")
+        print(f"{'controller / loop':<46}{'wall [s]':>9}{'x ideal':>9}"
+              f"{'track [mm]':>11}{'plane [m]':>11}{'sat.':>8}")
+        for name, row in closed["rows"].items():
+            sat = row["torque_saturation_fraction"]
+            print(f"{name:<46}{row['wall_s_median']:9.3f}"
+                  f"{row['ratio_to_ideal_median']:9.2f}"
+                  f"{1e3 * row['tracking_error_max_m']:11.4f}"
+                  f"{row['constraint_violation_max']:11.2e}"
+                  + (f"{100 * sat:7.2f}%" if sat is not None else f"{'-':>8}"))
+    figures = {name: [] for name in [*VARIANTS, "plant alone (no servo, no gravity)",
+                                     "trivial discrete system"]}
+    for _ in range(args.rounds):
+        for name, options in VARIANTS.items():
+            figures[name].append(loop_alone(options))
+        figures["plant alone (no servo, no gravity)"].append(plant_alone())
+        figures["trivial discrete system"].append(trivial())
+    report["per_plant_step_us"] = {name: float(min(v)) for name, v in figures.items()}
+    print("\nthe dynamic loop alone, constant command, 5 s: us per plant step "
+          f"(best of {args.rounds})")
+    for name, us in report["per_plant_step_us"].items():
+        print(f"  {name:<40}{us:8.1f}")
+    report["load_end"] = list(os.getloadavg())
+    print(f"\nload average at end: {report['load_end']}")
+    if args.json:
+        args.json.parent.mkdir(parents=True, exist_ok=True)
+        args.json.write_text(json.dumps(report, indent=2) + "\n")
+        print(f"wrote {args.json}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
