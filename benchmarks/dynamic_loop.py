@@ -6,8 +6,10 @@ Part 1, closed loop (case I, ``--duration`` 40 s): ``simulate()``'s ``wall_time_
 (building the diagram included) of the kinematic controller (Table 2 exp. 1) and
 of the SQP on ``sqp-daqp``, each with the ``ideal``, ``dynamic`` (Drake's servo)
 and ``dynamic-python`` (the Python servo before) loop, in rotation over
-``--rounds`` rounds; the table shows medians over rounds and each dynamic run's
-ratio to the ideal run of the same round. A bare ``DoDifferentialInverseKinematics``
+``--rounds`` rounds; the table shows medians over rounds, each dynamic run's
+ratio to the ideal run of the same round, and "rest": the wall time less the sum
+of the controller's step times (the loop, monitor, loggers, Simulator and the
+diagram's building). A bare ``DoDifferentialInverseKinematics``
 call is timed after each round (benchmarks/step_time.py), so the figures can be
 read against it.
 
@@ -70,6 +72,7 @@ def closed_loop(duration: float, rounds: int) -> dict:
     for overrides in CONTROLLERS.values():
         simulate(scenario=base.with_overrides({**overrides, "duration": 0.1}), arm=arm)
     walls = {(c, loop): [] for c in CONTROLLERS for loop in LOOPS}
+    rests = {(c, loop): [] for c in CONTROLLERS for loop in LOOPS}
     summaries = {}
     bare = []
     for round_ in range(rounds):
@@ -78,6 +81,10 @@ def closed_loop(duration: float, rounds: int) -> dict:
                 scenario = base.with_overrides({**overrides, "internal_loop.kind": loop})
                 result = simulate(scenario=scenario, arm=arm)
                 walls[(name, loop)].append(result.wall_time_s)
+                # What is not the controller's compute(): the loop, monitor, loggers,
+                # the Simulator, building the diagram.
+                rests[(name, loop)].append(result.wall_time_s
+                                           - float(np.sum(result.status[:, 2])))
                 summaries[(name, loop)] = result.summary
         wall, _ = bare_diffik(diffik, arm, states["theta"], states["t"])
         bare.append(float(np.median(wall)))
@@ -90,6 +97,7 @@ def closed_loop(duration: float, rounds: int) -> dict:
             s = summaries[(name, loop)]
             rows[f"{name} / {loop}"] = {
                 "wall_s_median": float(np.median(w)),
+                "rest_s_median": float(np.median(rests[(name, loop)])),
                 "ratio_to_ideal_median": float(np.median(w / ideal)),
                 "walls_s": w.tolist(),
                 "tracking_error_max_m": s["tracking_error_max_m"],
@@ -177,12 +185,12 @@ def main(argv=None) -> int:
         print(f"\ncase I, {args.duration:g} s ({closed['steps']} control steps), "
               f"{args.rounds} rounds; bare diff-IK call "
               f"{closed['bare_diffik_median_ms']:.3f} ms (median)")
-        print(f"{'controller / loop':<46}{'wall [s]':>9}{'x ideal':>9}"
+        print(f"{'controller / loop':<46}{'wall [s]':>9}{'x ideal':>9}{'rest [s]':>9}"
               f"{'track [mm]':>11}{'plane [m]':>11}{'sat.':>8}")
         for name, row in closed["rows"].items():
             sat = row["torque_saturation_fraction"]
             print(f"{name:<46}{row['wall_s_median']:9.3f}"
-                  f"{row['ratio_to_ideal_median']:9.2f}"
+                  f"{row['ratio_to_ideal_median']:9.2f}{row['rest_s_median']:9.3f}"
                   f"{1e3 * row['tracking_error_max_m']:11.4f}"
                   f"{row['constraint_violation_max']:11.2e}"
                   + (f"{100 * sat:7.2f}%" if sat is not None else f"{'-':>8}"))

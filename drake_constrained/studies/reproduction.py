@@ -16,11 +16,18 @@
   kinematic control (:mod:`~drake_constrained.studies.kinematic_reach`);
 - ``report.md``: the paper's reported numbers (:data:`PAPER`) beside ours, case by
   case, and where and why they differ.
+
+What does not need the sweep's runs is done beside it: the index maps are computed
+in a process of their own while the sweep runs, and the two replays (one
+simulation each, with a recording Meshcat) run in two processes while this one
+writes the fronts, the figures and the reach study.
 """
 
 from __future__ import annotations
 
+import concurrent.futures as cf
 import importlib
+import multiprocessing
 import sys
 import time
 from pathlib import Path
@@ -82,6 +89,11 @@ def _note(message: str, quiet: bool = False) -> None:
         print(message, file=sys.stderr)
 
 
+def _maps_of(out: Path, robot, resolution: int) -> dict:
+    """:func:`_maps` in a process of its own (the arm loaded there)."""
+    return _maps(out, load_arm(robot), resolution)
+
+
 def _maps(out: Path, arm, resolution: int) -> dict:
     from drake_constrained.figures.maps import plot_w_k_surface, plot_w_r_map
     from drake_constrained.maths.kinematics import Kinematics
@@ -136,23 +148,42 @@ def _path_figure(out: Path, case_dir: Path, stem: str, title: str, shown: dict |
                              title=f"Desired trajectory, {title}")
 
 
-def _replay(case_dir: Path, scenario, arm, quiet: bool) -> dict:
-    """A Meshcat replay of ``scenario`` if the visualization module exists."""
+def _replay(case_dir: Path, scenario, pool: cf.Executor, quiet: bool):
+    """A Meshcat replay of ``scenario`` if the visualization module exists: its
+    status now (skipped), or a future of it (run in ``pool``)."""
     try:
-        visualization = importlib.import_module("drake_constrained.systems.visualization")
+        importlib.import_module("drake_constrained.systems.visualization")
     except ModuleNotFoundError as error:
         if error.name != "drake_constrained.systems.visualization":
             raise
         _note("note: drake_constrained.systems.visualization is absent: no replay written", quiet)
         return {"status": "skipped (visualization module absent)", "path": None}
-    path = case_dir / "replay.html"
+    return pool.submit(_write_replay, case_dir / "replay.html", scenario)
+
+
+def _write_replay(path: Path, scenario) -> dict:
+    """Simulate ``scenario`` with a recording Meshcat view into ``path`` (in a worker
+    process: the arm is loaded there)."""
+    from drake_constrained.systems.visualization import save_replay
+
     try:
-        visualization.save_replay(scenario, path, arm=arm)
+        save_replay(scenario, path, arm=load_arm(scenario.robot))
     except Exception as error:  # reported, not hidden: exit code 1
         print(f"replay of {scenario.name} failed: {type(error).__name__}: {error}",
               file=sys.stderr)
         return {"status": f"failed: {type(error).__name__}: {error}", "path": None}
     return {"status": "written", "path": path}
+
+
+def _replay_status(replay) -> dict:
+    """The status of a replay from :func:`_replay` (waiting for it if it runs)."""
+    if not isinstance(replay, cf.Future):
+        return replay
+    try:
+        return replay.result()
+    except Exception as error:  # the process died (e.g. BrokenProcessPool)
+        print(f"replay failed: {type(error).__name__}: {error}", file=sys.stderr)
+        return {"status": f"failed: {type(error).__name__}: {error}", "path": None}
 
 
 def reproduce(out: Path, *, quick: bool = False, alphas: int | None = None,
@@ -194,12 +225,29 @@ def reproduce(out: Path, *, quick: bool = False, alphas: int | None = None,
     # the gaps.
     all_runs.sort(key=lambda r: (r.label["method"] != "optimal",
                                  r.label["method"] not in ("sqp", "qp")))
+    # Two processes beside this one: the maps while the sweep runs, then the two
+    # replays while the fronts and figures are written here (spawn: clean Drake).
+    pool = cf.ProcessPoolExecutor(max_workers=2,
+                                  mp_context=multiprocessing.get_context("spawn"))
+    try:
+        return _reproduce(out, pool, bases, runs_by_case, reach_runs, all_runs, grid,
+                          methods, quick=quick, n_alphas=n_alphas, overrides=overrides,
+                          workers=workers, scheduler=scheduler, quiet=quiet,
+                          stale_after=stale_after, start=start)
+    finally:
+        pool.shutdown(wait=True, cancel_futures=True)
+
+
+def _reproduce(out: Path, pool, bases, runs_by_case, reach_runs, all_runs, grid,
+               methods, *, quick, n_alphas, overrides, workers, scheduler, quiet,
+               stale_after, start) -> Reproduction:
+    robot = bases["case1"].robot
+    maps_future = pool.submit(_maps_of, out, robot, 51 if quick else 101)
     outcome = run_sweep(all_runs, out, workers=workers, scheduler=scheduler,
                         quiet=quiet, description="reproduce", stale_after=stale_after)
     sweep_time = time.perf_counter() - start
 
-    arm = load_arm(bases["case1"].robot)
-    maps = _maps(out, arm, 51 if quick else 101)
+    arm = load_arm(robot)
     kinematics = Kinematics(arm)
     cases = {}
     failed = outcome.failed > 0 or any(r["status"] == "failed"
@@ -215,8 +263,7 @@ def reproduce(out: Path, *, quick: bool = False, alphas: int | None = None,
         replay = {"status": "no finished run to replay", "path": None}
         if shown is not None:
             scenario = next(r.scenario for r in runs_by_case[name] if r.id == shown["id"])
-            replay = _replay(case_dir, scenario, arm, quiet)
-            failed |= replay["status"].startswith("failed")
+            replay = _replay(case_dir, scenario, pool, quiet)
         cases[name] = {
             "title": title, "summary": files.summary, "rows": files.rows,
             "p0_mm": (1e3 * kinematics.at(np.asarray(base.q0)).p_WE).tolist(),
@@ -225,6 +272,10 @@ def reproduce(out: Path, *, quick: bool = False, alphas: int | None = None,
         }
     reach = kinematic_reach.write_study(out / "kinematic_reach", reach_runs,
                                         outcome.records, report_dir=out)
+    for case in cases.values():
+        case["replay"] = _replay_status(case["replay"])
+        failed |= case["replay"]["status"].startswith("failed")
+    maps = maps_future.result()
     report = write_report(out / "report.md", cases=cases, maps=maps, paper=PAPER,
                           sections=reach["markdown"],
                           quick=quick, n_alphas=n_alphas, overrides=overrides,
