@@ -33,6 +33,7 @@ from drake_constrained.studies.sweep import (
     record_path,
     run_id,
     run_sweep,
+    warm_kernels,
 )
 
 CLI = [sys.executable, "-m", "drake_constrained"]
@@ -83,6 +84,35 @@ def test_sweep_writes_each_run_and_reuses_finished_ones(tmp_path):
     assert (second.reused, second.computed) == (2, 1)
     assert [record_path(tmp_path, r.id).stat().st_mtime_ns for r in runs] == mtimes
     assert second.records[runs[0].id]["summary"] == first.records[runs[0].id]["summary"]
+
+
+def test_on_start_is_called_once_before_the_runs_and_not_when_all_are_done(tmp_path):
+    runs = sqp_runs([0.0, 1.0], duration=0.05)
+    calls = []
+
+    def on_start():
+        calls.append(len(list((tmp_path / "runs").glob("*.json"))))
+
+    run_sweep(runs, tmp_path, workers=2, quiet=True, on_start=on_start)
+    assert calls == [0]  # once, before any record was written
+    run_sweep(runs, tmp_path, workers=2, quiet=True, on_start=on_start)
+    assert calls == [0]
+
+
+@pytest.mark.long
+def test_warm_kernels_compiles_each_kind_once_into_the_cache(tmp_path, monkeypatch):
+    """In a fresh numba cache, one warm-up of two SQP runs (one kind) leaves the SQP
+    step's kernels cached for the workers, which then only load them."""
+    monkeypatch.setenv("NUMBA_CACHE_DIR", str(tmp_path / "cache"))
+    runs = sqp_runs([0.0, 1.0], duration=0.05)
+    runs = [make_run(r.scenario.with_overrides({"controller.solver": "sqp-daqp"}), r.label)
+            for r in runs]
+    seconds = warm_kernels(runs)
+    cached = [p.name for p in (tmp_path / "cache").rglob("*.nbi")]
+    assert any(name.startswith("step_sqp.") for name in cached), cached
+    assert any(name.startswith("_compiled_indices.") for name in cached), cached
+    # Loading what is cached is much faster than compiling it.
+    assert warm_kernels(runs) < 0.5 * seconds
 
 
 def test_a_record_with_other_settings_under_the_same_name_is_not_reused(tmp_path):

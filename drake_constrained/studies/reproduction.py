@@ -242,9 +242,16 @@ def _reproduce(out: Path, pool, bases, runs_by_case, reach_runs, all_runs, grid,
                methods, *, quick, n_alphas, overrides, workers, scheduler, quiet,
                stale_after, start) -> Reproduction:
     robot = bases["case1"].robot
-    maps_future = pool.submit(_maps_of, out, robot, 51 if quick else 101)
+    maps_future = []
+
+    def start_maps() -> None:  # after the sweep has warmed the compiled kernels
+        maps_future.append(pool.submit(_maps_of, out, robot, 51 if quick else 101))
+
     outcome = run_sweep(all_runs, out, workers=workers, scheduler=scheduler,
-                        quiet=quiet, description="reproduce", stale_after=stale_after)
+                        quiet=quiet, description="reproduce", stale_after=stale_after,
+                        on_start=start_maps)
+    if not maps_future:  # every run was done already
+        start_maps()
     sweep_time = time.perf_counter() - start
 
     arm = load_arm(robot)
@@ -275,7 +282,7 @@ def _reproduce(out: Path, pool, bases, runs_by_case, reach_runs, all_runs, grid,
     for case in cases.values():
         case["replay"] = _replay_status(case["replay"])
         failed |= case["replay"]["status"].startswith("failed")
-    maps = maps_future.result()
+    maps = maps_future[0].result()
     report = write_report(out / "report.md", cases=cases, maps=maps, paper=PAPER,
                           sections=reach["markdown"],
                           quick=quick, n_alphas=n_alphas, overrides=overrides,

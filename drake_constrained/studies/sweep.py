@@ -49,6 +49,13 @@ run that kills a worker on its own is recorded as failed. On ``KeyboardInterrupt
 the pending runs are cancelled, the worker processes stopped and the interrupt
 re-raised (the CLI exits 130); finished runs are already on disk.
 
+Compiled kernels: numba compiles them in the first process that needs them and
+caches them on disk; a fresh install's workers, started together, would each
+compile the same kernels (~27 s of CPU each for the kinematic, QP and SQP ones).
+A local sweep of several workers therefore first runs two control steps of each
+kind of pending run in one process of its own (:func:`warm_kernels`), and the
+workers then load the cache.
+
 Test hook (not for users): the environment variable ``DRAKE_CONSTRAINED_TEST_FAULT``
 = ``ACTION:KEY=VALUE[,...]`` with ACTION ``kill``, ``raise`` or ``slow`` makes the
 worker SIGKILL itself, raise, or sleep 1 s first, in each run whose label has
@@ -71,7 +78,7 @@ import sys
 import time
 import traceback
 from collections import deque
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from concurrent.futures.process import BrokenProcessPool
 from pathlib import Path
 from typing import NamedTuple
@@ -308,6 +315,44 @@ def execute(rid: str, settings: dict, label: dict) -> dict:
     return record
 
 
+def _kernel_key(run: Run) -> tuple:
+    """What decides which compiled kernels a run needs."""
+    c = run.scenario.controller
+    return (c.kind, c.solver, c.qp_solver, run.scenario.constraint.kind,
+            run.scenario.internal_loop.kind, run.label.get("method") == "optimal")
+
+
+def _warm(settings: list[dict]) -> None:
+    """Two control steps of each scenario (in a process of its own)."""
+    from drake_constrained.simulation import simulate
+
+    for one in settings:
+        scenario = from_dict(one)
+        try:
+            simulate(scenario=scenario.with_overrides({"duration": 2 * scenario.period}),
+                     arm=_worker_arm(scenario.robot))
+        except Exception:  # the run itself will say what is wrong
+            pass
+
+
+def warm_kernels(runs: Sequence[Run]) -> float:
+    """Compile (or load) the kernels ``runs`` need, once, in a spawned process: one
+    short simulation per kind of run (the horizon optimum's runs are left out: their
+    kernels are the SQP's). Returns the seconds it took; a crash there is ignored
+    (the runs report their own errors)."""
+    start = time.perf_counter()
+    kinds: dict[tuple, dict] = {}
+    for run in runs:
+        if run.label.get("method") != "optimal":
+            kinds.setdefault(_kernel_key(run), to_dict(run.scenario))
+    if kinds:
+        process = multiprocessing.get_context("spawn").Process(
+            target=_warm, args=(list(kinds.values()),), daemon=True)
+        process.start()
+        process.join()
+    return time.perf_counter() - start
+
+
 # --- coordinator side --------------------------------------------------------------
 
 
@@ -398,7 +443,8 @@ def _token(record: dict | None) -> str | None:
 def run_sweep(runs: Sequence[Run], directory: str | Path, *, workers: int | None = None,
               scheduler: str | None = None, quiet: bool = False,
               description: str = "runs",
-              stale_after: float = DEFAULT_STALE_AFTER_S) -> SweepOutcome:
+              stale_after: float = DEFAULT_STALE_AFTER_S,
+              on_start: Callable[[], None] | None = None) -> SweepOutcome:
     """Execute the runs not yet done under ``directory`` and return every record.
 
     Other processes may run sweeps on the same ``directory`` at the same time: the
@@ -415,6 +461,8 @@ def run_sweep(runs: Sequence[Run], directory: str | Path, *, workers: int | None
         description: the progress bar's label.
         stale_after: a claim of another process silent for this long (its owner
             lost, on another machine) is taken over [s].
+        on_start: called once the kernels are warm, before the first run starts
+            (not called when every run is done already).
 
     Raises:
         KeyboardInterrupt: after cancelling and stopping the workers.
@@ -442,6 +490,10 @@ def run_sweep(runs: Sequence[Run], directory: str | Path, *, workers: int | None
     claims = Claims(directory, stale_after)
     robot_specs = {run.scenario.robot for run in pending}
     executors = _Executors(workers, scheduler, next(iter(robot_specs)))
+    if scheduler is None and executors.workers > 1 and len(pending) > 1:
+        warm_kernels(pending)
+    if on_start is not None:
+        on_start()
     bar = _progress(len(unique), reused, quiet, description)
     computed = failed = shared = 0
     suspects: deque[Run] = deque()  # in flight when a worker died: retried alone
