@@ -15,8 +15,8 @@ read against it.
 
 Part 2, the loop alone (no controller; a constant command of 0.05 rad/s per
 joint from theta(0), 5 s): the cost of one plant step [us] of the dynamic loop as
-built (no SceneGraph, TAMSI, unsampled output ports) and with each of Drake's
-defaults put back, without its three loggers, of the plant alone (no servo;
+built (no SceneGraph, SAP, unsampled output ports), with each of Drake's
+other defaults put back, on TAMSI, without its three loggers, of the plant alone (no servo;
 gravity off, so the arm stays at rest off its limits), of a trivial discrete
 system at 1 kHz (the Simulator's own cost per step), and at a 2 ms plant step.
 Variants in rotation, best of ``--rounds``.
@@ -49,9 +49,9 @@ VARIANTS = {
     "as built": {},
     "+ SceneGraph": {"scene_graph": True},
     "+ sampled output ports": {"sampled_output_ports": True},
-    "SAP (lagged)": {"discrete_approximation": "lagged"},
-    "Drake's defaults (all three)": {"scene_graph": True, "sampled_output_ports": True,
-                                     "discrete_approximation": "lagged"},
+    "TAMSI": {"discrete_approximation": "tamsi"},
+    "Drake's defaults (SceneGraph, sampled)": {"scene_graph": True,
+                                               "sampled_output_ports": True},
     "as built, no loggers": {"_loggers": False},
     "as built, dt = 2 ms": {"_time_step": 0.002},
 }
@@ -138,7 +138,7 @@ def plant_alone(seconds: float = 5.0) -> float:
 
     builder = DiagramBuilder()
     plant = builder.AddSystem(MultibodyPlant(0.001))
-    plant.set_discrete_contact_approximation(DiscreteContactApproximation.kTamsi)
+    plant.set_discrete_contact_approximation(DiscreteContactApproximation.kLagged)
     plant.SetUseSampledOutputPorts(False)
     plant.mutable_gravity_field().set_gravity_vector([0.0, 0.0, 0.0])
     arm = load_arm(BAXTER_RIGHT_ARM, plant=plant)

@@ -132,8 +132,9 @@ def test_the_drake_servo_asks_for_inverse_dynamics_and_the_plant_gets_the_clip(a
         np.testing.assert_allclose(error[1:][free], predicted[free], atol=1e-9)
 
 
-def test_the_dynamic_loops_plant_has_no_scene_graph_and_steps_with_tamsi(arm):
-    """No geometry query at the plant's step; Drake's defaults on request."""
+def test_the_dynamic_loops_plant_has_no_scene_graph_and_unsampled_ports(arm):
+    """No geometry query at the plant's step, SAP (Drake's default solver, whose
+    joint-limit constraints keep a diverging run finite); the others on request."""
     from pydrake.geometry import SceneGraph
     from pydrake.systems.framework import DiagramBuilder
 
@@ -141,7 +142,7 @@ def test_the_dynamic_loops_plant_has_no_scene_graph_and_steps_with_tamsi(arm):
 
     q0 = np.asarray(load_scenario("case1").q0)
     for options, graphs in (({}, 0), ({"scene_graph": True,
-                                       "discrete_approximation": "lagged"}, 1)):
+                                       "discrete_approximation": "tamsi"}, 1)):
         builder = DiagramBuilder()
         loop = add_dynamic_loop(builder, arm.spec, q0, time_step=0.001, servo_gain=100.0,
                                 **options)
@@ -149,7 +150,7 @@ def test_the_dynamic_loops_plant_has_no_scene_graph_and_steps_with_tamsi(arm):
         assert len(found) == graphs
         plant = loop.arm.plant
         assert plant.get_discrete_contact_approximation().name == (
-            "kLagged" if graphs else "kTamsi")
+            "kTamsi" if graphs else "kLagged")
         assert plant.has_sampled_output_ports() is False
         names = {s.get_name() for s in builder.GetSystems()}
         assert "velocity_servo" not in names  # no Python system at the plant's step

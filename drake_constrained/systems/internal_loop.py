@@ -370,7 +370,7 @@ DISCRETE_APPROXIMATIONS = {
 def add_dynamic_loop(builder: DiagramBuilder, spec: ArmSpec, q0: np.ndarray, *,
                      time_step: float, servo_gain: float,
                      effort_limit_scale: float = 1.0,
-                     discrete_approximation: str = "tamsi",
+                     discrete_approximation: str = "lagged",
                      scene_graph: bool = False,
                      sampled_output_ports: bool = False) -> InternalLoop:
     """The ``dynamic`` loop: a discrete plant and a servo of Drake's C++ systems.
@@ -380,14 +380,17 @@ def add_dynamic_loop(builder: DiagramBuilder, spec: ArmSpec, q0: np.ndarray, *,
         Saturation (+-limit) -> plant
 
     The plant has no contact to compute: no ``SceneGraph`` (no geometry is
-    registered, so no geometry query at each step), unsampled output ports (the
-    plant's step does not also compute its outputs) and the TAMSI discrete
-    solver, which on a plant without contact is the semi-implicit Euler step with
-    the joint limits as penalty forces. The three keyword options after
-    ``effort_limit_scale`` put Drake's defaults back (``"lagged"``, ``True``,
-    ``True``) for benchmarks/dynamic_loop.py. The plant's own silent clamp at the
-    model's limits is lifted: the ``Saturation`` applies them (times
-    ``effort_limit_scale``), and the request before it is logged.
+    registered, so no geometry query at each step) and unsampled output ports (the
+    plant's step does not also compute its outputs). Its discrete solver stays
+    Drake's default, SAP (``"lagged"``): TAMSI (``"tamsi"``) steps ~15 % faster but
+    holds the joint limits by penalty forces, which let a diverging run's joints
+    far past them until the state overflowed (the paper's law at K_r = 10^5,
+    40 s: NaN at t = 37 s; SAP's limit constraints keep it finite). The keyword
+    options after ``effort_limit_scale`` put Drake's other defaults back
+    (``True``, ``True``) or choose the solver, for benchmarks/dynamic_loop.py.
+    The plant's own silent clamp at the model's limits is lifted: the
+    ``Saturation`` applies them (times ``effort_limit_scale``), and the request
+    before it is logged.
     """
     if scene_graph:
         plant, _ = AddMultibodyPlantSceneGraph(builder, time_step)
