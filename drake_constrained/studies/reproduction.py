@@ -230,12 +230,18 @@ def reproduce(out: Path, *, quick: bool = False, alphas: int | None = None,
     pool = cf.ProcessPoolExecutor(max_workers=2,
                                   mp_context=multiprocessing.get_context("spawn"))
     try:
-        return _reproduce(out, pool, bases, runs_by_case, reach_runs, all_runs, grid,
+        done = _reproduce(out, pool, bases, runs_by_case, reach_runs, all_runs, grid,
                           methods, quick=quick, n_alphas=n_alphas, overrides=overrides,
                           workers=workers, scheduler=scheduler, quiet=quiet,
                           stale_after=stale_after, start=start)
-    finally:
-        pool.shutdown(wait=True, cancel_futures=True)
+    except BaseException:  # Ctrl-C or an error: stop the maps or replays at once
+        # (the pool has no public way to stop a running task; its processes are ours)
+        for process in list(getattr(pool, "_processes", {}).values()):
+            process.terminate()
+        pool.shutdown(wait=False, cancel_futures=True)
+        raise
+    pool.shutdown(wait=True)
+    return done
 
 
 def _reproduce(out: Path, pool, bases, runs_by_case, reach_runs, all_runs, grid,
