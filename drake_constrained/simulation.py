@@ -36,6 +36,8 @@ from drake_constrained.systems.controllers import (
 )
 from drake_constrained.systems.controllers.base import StepStatus, speed_limit
 from drake_constrained.systems.controllers.kinematic import KinematicController
+from drake_constrained.systems.controllers.qp import QpController
+from drake_constrained.systems.controllers.sqp import SqpController
 from drake_constrained.systems.internal_loop import (
     DrakeServo,
     Saturation,
@@ -121,6 +123,11 @@ def build_diagram(scenario: Scenario, *, arm: Arm | None = None,
             and isinstance(controller, KinematicController)):
         controller.feed_forward_servo(loop_settings.servo_gain, loop_settings.time_step,
                                       compensates_coriolis=drake_servo)
+    elif (dynamic and controller_settings.servo_feedforward
+          and isinstance(controller, SqpController | QpController)):
+        # The per-step optimisers hold the tube and the constraint where the
+        # servo's lag takes the arm (ControllerSystem.predict_servo).
+        controller.predict_servo(loop_settings.servo_gain, loop_settings.time_step)
     if loop_settings.kind == "ideal":
         loop = add_ideal_loop(builder, arm.n, problem.q0)
     else:
@@ -228,7 +235,7 @@ def simulate(*, scenario: Scenario, arm: Arm | None = None,
     result = _collect(scenario, built.wiring.problem, logs, N, wall,
                       solve_times(built.wiring.controller, N), saturation)
     controller = built.wiring.controller
-    if isinstance(controller, KinematicController):
+    if isinstance(controller, KinematicController | SqpController | QpController):
         # The bound the law ran with: the scenario's, or the one derived from the
         # servo's effort limits when the scenario leaves it unset (null) [rad/s^2].
         bound = controller.acceleration_bound

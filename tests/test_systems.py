@@ -9,7 +9,9 @@ For each controller kind, on one closed-loop Diagram (case I, ideal loop), bit f
 
 A controller that kept a step's result on the Python object (the SQP's old warm
 start) fails all three: the other Context, the original run or the previous run
-would leave it behind. Each case simulates a few tenths of a second.
+would leave it behind. Each case simulates a few tenths of a second. The SQP and
+the QP also run behind the dynamic loop's servo, whose predicted arm velocity
+(ControllerSystem.predict_servo) is a discrete state of theirs.
 """
 
 from __future__ import annotations
@@ -30,6 +32,11 @@ KINDS = {
     "qp": {"controller.alpha": 1.0},
     "diffik": {},
     "diffik-constrained": {},
+    # Behind the servo: the predicted arm velocity is state too.
+    "sqp-daqp-dynamic": {"controller.kind": "sqp", "controller.solver": "sqp-daqp",
+                         "controller.alpha": 0.5, "internal_loop.kind": "dynamic"},
+    "qp-dynamic": {"controller.kind": "qp", "controller.alpha": 0.5,
+                   "internal_loop.kind": "dynamic"},
 }
 
 T = 0.01
@@ -38,7 +45,8 @@ T = 0.01
 @pytest.fixture(scope="module", params=list(KINDS))
 def built(request, arm):
     kind = request.param
-    scenario = load_scenario("case1", {"controller.kind": kind, **KINDS[kind]})
+    scenario = load_scenario("case1", {"controller.kind": kind.split("-dynamic")[0],
+                                       **KINDS[kind]})
     assert scenario.period == T
     return build_diagram(scenario, arm=arm)
 
@@ -57,9 +65,28 @@ def state(context) -> np.ndarray:
     return np.concatenate(parts)
 
 
+def is_dynamic(built) -> bool:
+    return built.wiring.scenario.internal_loop.kind != "ideal"
+
+
 def set_theta(built, context, theta) -> None:
+    """theta [rad] into the loop's state (the dynamic plant's at rest)."""
+    if is_dynamic(built):
+        plant = built.diagram.GetSubsystemByName("plant")
+        plant_context = plant.GetMyMutableContextFromRoot(context)
+        plant.SetPositions(plant_context, built.wiring.internal_loop_arm.full_positions(theta))
+        plant.SetVelocities(plant_context, np.zeros(plant.num_velocities()))
+        return
     loop = built.diagram.GetSubsystemByName("ideal_internal_loop")
     loop.set_integral_value(loop.GetMyMutableContextFromRoot(context), theta)
+
+
+def get_theta(built, context) -> np.ndarray:
+    if is_dynamic(built):
+        port = built.wiring.theta
+        return port.Eval(port.get_system().GetMyContextFromRoot(context))
+    loop = built.diagram.GetSubsystemByName("ideal_internal_loop")
+    return loop.GetMyContextFromRoot(context).get_continuous_state_vector().CopyToVector()
 
 
 def test_two_contexts_interleaved_end_where_each_ends_alone(built):
@@ -99,9 +126,7 @@ def test_a_reinitialised_simulator_steps_as_a_fresh_one(built):
     t0 = 0.5
     used = simulator(built)
     used.AdvanceTo(0.2)  # a run whose command (the warm start) is now in the Context
-    loop = built.diagram.GetSubsystemByName("ideal_internal_loop")
-    theta = loop.GetMyContextFromRoot(used.get_context()).get_continuous_state_vector(
-        ).CopyToVector()
+    theta = get_theta(built, used.get_context())
     ends = []
     for sim in (simulator(built), used):  # a fresh Simulator first, then the used one
         context = sim.get_mutable_context()

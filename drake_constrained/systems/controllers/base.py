@@ -146,6 +146,109 @@ def step_box(arm: Arm, theta: np.ndarray, period: float, speed_limit: np.ndarray
     return lower, upper
 
 
+class ServoLag(NamedTuple):
+    """How the dynamic loop's velocity servo follows a command held over a period.
+
+    The servo asks for the acceleration K_v (theta_dot_d - v) at every plant step
+    dt (after gravity and, behind Drake's servo, the Coriolis terms:
+    :func:`~drake_constrained.systems.internal_loop.add_dynamic_loop`); the plant
+    steps semi-implicitly, q += dt v+. A command u that a controller computes at
+    t_n reaches the plant one plant step later (the plant's step at t_n reads the
+    command held before), so with c = K_v dt, N = T / dt and v_0 the velocity at
+    t_n:
+
+        v_1 = v_0 + c (u_prev - v_0),   v_j - u = (1 - c)^(j-1) (v_1 - u), j = 1..N
+        theta(t_n + T) - theta(t_n) = dt sum_j v_j = (T - G) u + G v_1,
+        G = ``lead`` = dt (1 - (1 - c)^N) / c [s],
+        v(t_n + T) = u + ``decay`` (v_1 - u),   ``decay`` = (1 - c)^(N-1).
+
+    (G = 6.5 ms of T = 10 ms at K_v = 100 /s, dt = 1 ms: the arm covers barely a
+    third of a new command's step within it.) Exact for the servo as modelled
+    (no saturation, no joint-limit penalty), which the rate limit keeps it.
+    """
+
+    gain: float
+    time_step: float
+    lead: float
+    decay: float
+
+    @classmethod
+    def of(cls, servo_gain: float, time_step: float, period: float) -> ServoLag:
+        K_v, dt, T = float(servo_gain), float(time_step), float(period)
+        if not (np.isfinite(K_v) and K_v > 0 and 0 < dt < 1.0 / K_v and dt <= T):
+            raise ValidationError("servo", (K_v, dt),
+                                  "K_v > 0 [1/s] and 0 < dt < min(1/K_v, T) [s]")
+        c, N = K_v * dt, max(int(round(T / dt)), 1)
+        return cls(K_v, dt, dt * (1.0 - (1.0 - c) ** N) / c, (1.0 - c) ** (N - 1))
+
+    def first_velocity(self, v0: np.ndarray, previous: np.ndarray) -> np.ndarray:
+        """v_1 [rad/s]: the velocity after the plant's step at t_n, which still
+        follows the ``previous`` command."""
+        return v0 + (self.gain * self.time_step) * (previous - v0)
+
+    def end_velocity(self, v1: np.ndarray, command: np.ndarray) -> np.ndarray:
+        """v(t_n + T) [rad/s] under ``command`` held from t_n."""
+        return command + self.decay * (v1 - command)
+
+
+def rate_limited_box(lower: np.ndarray, upper: np.ndarray, previous: np.ndarray,
+                     change: float) -> tuple[np.ndarray, np.ndarray]:
+    """The step box [lower, upper] [rad/s] intersected with |x - previous| <=
+    ``change`` (a_max T) per joint.
+
+    Where the two do not meet (the joint-limit box has moved past the rate limit's
+    reach, or ``previous`` is outside it), the step box wins: that joint's bounds
+    become the point of [lower, upper] nearest to the rate-limited interval, so
+    the box stays non-empty whenever the step box is (the limits first, the rate
+    limit where it can be kept). Expects lower <= upper.
+    """
+    lo = np.minimum(np.maximum(previous - change, lower), upper)
+    hi = np.minimum(np.maximum(previous + change, lower), upper)
+    return lo, hi
+
+
+def lookahead_time(problem: ControlProblem, period: float, delta: float,
+                   acceleration_bound: float, lag: ServoLag) -> float:
+    """tau [s] of the optimisers' look-ahead tube behind a rate-limited servo.
+
+    A greedy step drives p_e to the tube's wall (the indices gain there); with the
+    command's change bounded by a_max T per step the arm then cannot stop at it.
+    The look-ahead rows also hold p_e + tau (Jv_WE x - p_d_dot) within the tube
+    (the command held tau longer), so the relative speed towards a wall stays
+    below its distance / tau. Braking from there within one step's worth of
+    headroom needs the task acceleration 2 delta / (tau (T + tau)); the rate
+    limit gives at least a_max sigma_min(Jv_WE) at theta(0) in any direction, of
+    which half is left to the task (the rest brakes the self-motion and keeps the
+    constraint): tau (T + tau) = 4 delta / (a_max sigma_min), plus the servo's
+    lead G (:class:`ServoLag`), the time a new command takes to show. 0 without a
+    rate limit (a_max = inf: the arm stops at once).
+    """
+    if not np.isfinite(acceleration_bound):
+        return 0.0
+    cfg = problem.kinematics.at(problem.q0)
+    sigma = max(float(np.linalg.svd(cfg.Jv_WE, compute_uv=False)[-1]), 1e-9)
+    need = 4.0 * delta / (acceleration_bound * sigma)
+    return 0.5 * (np.sqrt(period * period + 4.0 * need) - period) + lag.lead
+
+
+def lookahead_tube(p_e0: np.ndarray, p_d_next: np.ndarray, p_d_dot: np.ndarray,
+                   delta: float, period: float, lookahead: float
+                   ) -> tuple[np.ndarray, np.ndarray]:
+    """(lower, upper) [m] on p_e(theta~) at the step's end: the tube p_d(t+T) +-
+    delta, and with the command held ``lookahead`` tau [s] longer (p_e moving on at
+    its step's mean velocity (p_e(theta~) - p_e0) / T', p_d at p_d_dot) the tube
+    there too; to first order that is p_e(theta~) within p_e0 + T' / (T' + tau)
+    (p_d(t+T) + tau p_d_dot - p_e0 +- delta), p_e0 = p_e(theta_0) [m], T' =
+    ``period`` (:meth:`ControllerSystem.predicted_step`). Where the two do not meet
+    the tube at t + T wins (the look-ahead's interval clipped into it)."""
+    lower, upper = p_d_next - delta, p_d_next + delta
+    share = period / (period + lookahead)
+    ahead = p_d_next + lookahead * p_d_dot - p_e0
+    lo = np.minimum(np.maximum(p_e0 + share * (ahead - delta), lower), upper)
+    hi = np.minimum(np.maximum(p_e0 + share * (ahead + delta), lower), upper)
+    return lo, hi
+
+
 def check_gains(K_p) -> np.ndarray:
     """K_p as an array of three positive Cartesian gains [1/s], or ValidationError."""
     K_p = np.asarray(K_p, dtype=float)
@@ -200,6 +303,34 @@ class ControllerSystem(LeafSystem):
         self.DeclareInitializationDiscreteUpdateEvent(self._start)
         self.DeclarePeriodicDiscreteUpdateEvent(self.period, 0.0, self._update)
         self.solve_times: list[float] = []
+        #: The dynamic loop's servo the optimisers predict (:meth:`predict_servo`),
+        #: or ``None`` (the ideal loop: theta~ = theta + T x).
+        self.servo_lag: ServoLag | None = None
+        self._servo_state = None
+        self._servo_velocity = None  # v(t_n) for the compute() in progress
+
+    def predict_servo(self, servo_gain: float, time_step: float) -> None:
+        """Predict the dynamic loop's servo (:class:`ServoLag`) of gain K_v =
+        ``servo_gain`` [1/s] and plant step dt = ``time_step`` [s]: a setting made
+        before the diagram is built. The predicted arm velocity v(t_n) carries from
+        step to step as a discrete state of the Context (zero at initialisation:
+        the arm starts at rest)."""
+        self.servo_lag = ServoLag.of(servo_gain, time_step, self.period)
+        if self._servo_state is None:
+            self._servo_state = self.DeclareDiscreteState(self.problem.arm.n)
+
+    def predicted_step(self, theta: np.ndarray, previous: np.ndarray | None
+                       ) -> tuple[np.ndarray, float]:
+        """(theta_0 [rad], T' [s]) with theta(t_n + T) = theta_0 + T' u for the command
+        u held from t_n: (theta, T) with the ideal loop, (theta + G v_1, T - G)
+        behind the predicted servo (:class:`ServoLag`; outside a simulation v(t_n)
+        is taken as ``previous``, the servo at rest on it)."""
+        lag = self.servo_lag
+        if lag is None:
+            return theta, self.period
+        previous = np.zeros_like(theta) if previous is None else previous
+        v0 = previous if self._servo_velocity is None else self._servo_velocity
+        return theta + lag.lead * lag.first_velocity(v0, previous), self.period - lag.lead
 
     def compute(self, t: float, theta: np.ndarray, p_d: np.ndarray,
                 p_d_dot: np.ndarray, p_d_next: np.ndarray,
@@ -216,11 +347,16 @@ class ControllerSystem(LeafSystem):
         # A run starts with no previous command (nor warm start) and status OK.
         discrete_state.get_mutable_vector(self._command).SetZero()
         discrete_state.get_mutable_vector(self._status).SetZero()
+        if self._servo_state is not None:
+            discrete_state.get_mutable_vector(self._servo_state).SetZero()
 
     def _update(self, context, discrete_state):
         inputs = (self.theta_input.Eval(context), self.p_d_input.Eval(context),
                   self.p_d_dot_input.Eval(context), self.p_d_next_input.Eval(context),
                   context.get_discrete_state(self._command).value().copy())
+        if self._servo_state is not None:
+            self._servo_velocity = context.get_discrete_state(
+                self._servo_state).value().copy()
         start = time.perf_counter()
         result = self.compute(context.get_time(), *inputs)
         self.solve_times.append(time.perf_counter() - start)
@@ -229,6 +365,12 @@ class ControllerSystem(LeafSystem):
             # Never let NaN reach the state: hold still and say so.
             command = np.zeros_like(command)
             result = result._replace(status=StepStatus.FALLBACK)
+        if self._servo_state is not None:
+            lag = self.servo_lag
+            v1 = lag.first_velocity(self._servo_velocity, inputs[4])
+            discrete_state.get_mutable_vector(self._servo_state).SetFromVector(
+                lag.end_velocity(v1, command))
+            self._servo_velocity = None
         discrete_state.get_mutable_vector(self._command).SetFromVector(command)
         discrete_state.get_mutable_vector(self._status).SetFromVector(
             [float(result.status), float(result.solver_code)])

@@ -114,6 +114,9 @@ from drake_constrained.systems.controllers.base import (
     check_gains,
     check_positive,
     index_scales,
+    lookahead_time,
+    lookahead_tube,
+    rate_limited_box,
     speed_limit,
     step_box,
     task_velocity,
@@ -225,7 +228,8 @@ class QpController(ControllerSystem):
                  objective_scale: float = 1000.0, normalize_indices: bool = False,
                  regularization: float = 1e-4, qp_solver: str = "daqp",
                  tracking: str = "tube", constraint_level: str = "position",
-                 fast_path: bool = True, name: str = "qp_controller"):
+                 fast_path: bool = True, acceleration_bound: float = np.inf,
+                 name: str = "qp_controller"):
         super().__init__(problem, period, name)
         if not 0.0 <= alpha <= 1.0:
             raise ValidationError("alpha", alpha, "a weight in [0, 1]")
@@ -256,6 +260,15 @@ class QpController(ControllerSystem):
                        else IndexScales(1.0, 1.0))
         self.qp_solver = qp_solver
         self.K_p = check_gains(K_p)
+        if not (acceleration_bound > 0):  # also NaN
+            raise ValidationError("acceleration_bound", acceleration_bound,
+                                  "a bound > 0 [rad/s^2] (inf: none)")
+        #: Per-joint bound a_max on the command's change per step over T [rad/s^2]
+        #: (inf: none), the rate limit of the box (:func:`~.base.rate_limited_box`).
+        self.acceleration_bound = float(acceleration_bound)
+        #: tau [s] of the look-ahead tube behind the servo (:meth:`predict_servo`;
+        #: 0: none).
+        self.lookahead = 0.0
 
         # The program, built once; per step only coefficients and bounds change.
         prog = MathematicalProgram()
@@ -309,6 +322,16 @@ class QpController(ControllerSystem):
         # a diagnostic only, nothing reads it back.
         self.last_solves = 0
 
+    def predict_servo(self, servo_gain: float, time_step: float) -> None:
+        """Solve each step where the dynamic loop's servo takes the arm
+        (:meth:`~.base.ControllerSystem.predict_servo`), with the look-ahead tube
+        of :func:`~.base.lookahead_time` when the rate limit is finite (``tube``
+        tracking)."""
+        super().predict_servo(servo_gain, time_step)
+        if self.tracking is Tracking.TUBE:
+            self.lookahead = lookahead_time(self.problem, self.period, self.delta,
+                                            self.acceleration_bound, self.servo_lag)
+
     @property
     def fast_path(self) -> bool:
         """Whether :meth:`compute` takes the compiled path (``plane`` and ``point``
@@ -323,9 +346,20 @@ class QpController(ControllerSystem):
                     f"w_r/{self.scales.w_r:.3g} (not the paper's problem)")
         return "paper: alpha w_k + (1 - alpha) w_r"
 
-    def speed_box(self, theta: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """(lo, hi) [rad/s]: (41) and (42) as one box on theta_dot (:func:`step_box`)."""
-        return step_box(self.problem.arm, theta, self.period, self.speed_limit)
+    def speed_box(self, theta: np.ndarray, period: float | None = None
+                  ) -> tuple[np.ndarray, np.ndarray]:
+        """(lo, hi) [rad/s]: (41) and (42) as one box on theta_dot (:func:`step_box`)
+        over ``period`` (default T)."""
+        return step_box(self.problem.arm, theta,
+                        self.period if period is None else period, self.speed_limit)
+
+    def _rate_limited(self, lo: np.ndarray, hi: np.ndarray, previous
+                      ) -> tuple[np.ndarray, np.ndarray]:
+        """The box intersected with |x - previous| <= a_max T (unchanged without a
+        finite ``acceleration_bound`` or a previous command)."""
+        if previous is None or not np.isfinite(self.acceleration_bound):
+            return lo, hi
+        return rate_limited_box(lo, hi, previous, self.acceleration_bound * self.period)
 
     def compute(self, t, theta, p_d, p_d_dot, p_d_next, previous=None) -> StepResult:
         """One step (module docstring); ``previous`` [rad/s] is OSQP's warm start
@@ -334,11 +368,15 @@ class QpController(ControllerSystem):
             return self._compute_world(theta, p_d, p_d_dot, p_d_next, previous)
         problem = self.problem
         constraint = problem.constraint
-        cfg = problem.kinematics.at(theta)
-        T, k = self.period, problem.arm.k
-        lo, hi = self.speed_box(cfg.q)
+        # Linearised where the step starts, or where the servo takes the arm with
+        # the previous command: theta~ = theta_0 + T x (predicted_step).
+        theta_0, T = self.predicted_step(theta, previous)
+        cfg = problem.kinematics.at(theta_0)
+        k = problem.arm.k
+        lo, hi = self.speed_box(cfg.q, T)
         if np.any(lo > hi):
             return self._fall_back(theta, p_d, p_d_dot, lo, hi, EMPTY_BOX_CODE)
+        lo, hi = self._rate_limited(lo, hi, previous)
 
         # The dense path is the fast one; OSQP's and Clarabel's keep their numbers.
         evaluate = evaluate_indices_compiled if self.qp_solver == "daqp" else evaluate_indices
@@ -348,10 +386,16 @@ class QpController(ControllerSystem):
         self._cost.UpdateCoefficients(-self.objective_scale * T * g)
         if self.tracking is Tracking.TUBE:
             # (39') divided by T: rows in m/s, the tube is delta / T wide.
-            e_next = (p_d_next - cfg.p_WE) / T
-            slack = self.delta / T
-            self._tracking.UpdateCoefficients(cfg.Jv_WE, e_next - slack,
-                                              e_next + slack)
+            if self.lookahead > 0.0:
+                tube_lo, tube_hi = lookahead_tube(cfg.p_WE, p_d_next, p_d_dot, self.delta,
+                                                  T, self.lookahead)
+                self._tracking.UpdateCoefficients(cfg.Jv_WE, (tube_lo - cfg.p_WE) / T,
+                                                  (tube_hi - cfg.p_WE) / T)
+            else:
+                e_next = (p_d_next - cfg.p_WE) / T
+                slack = self.delta / T
+                self._tracking.UpdateCoefficients(cfg.Jv_WE, e_next - slack,
+                                                  e_next + slack)
         else:
             self._tracking.UpdateCoefficients(
                 cfg.Jv_WE, task_velocity(self.K_p, p_d, cfg.p_WE, p_d_dot))
@@ -380,20 +424,30 @@ class QpController(ControllerSystem):
         """:meth:`compute` for ``plane`` and ``point`` on daqp: the terms from one
         compiled call (:mod:`~drake_constrained.maths.step_qp`), the program in
         buffers made at construction, one direct daqp call per solve."""
-        terms, T, arm = self._terms, self.period, self.problem.arm
+        terms, arm = self._terms, self.problem.arm
         n = arm.n
         upper, lower = self._dense_upper, self._dense_lower
-        terms.evaluate(theta)
+        theta_0, T = self.predicted_step(theta, previous)
+        terms.evaluate(theta_0)
         if self.tracking is Tracking.TUBE:
             centre, half_width = (p_d_next - terms.p_WE) / T, self.delta / T
         else:
             centre = task_velocity(self.K_p, p_d, terms.p_WE, p_d_dot)
             half_width = 0.0
-        if qp_bounds(theta, arm.q_lower, arm.q_upper, self.speed_limit, T, centre,
+        if qp_bounds(theta_0, arm.q_lower, arm.q_upper, self.speed_limit, T, centre,
                      half_width, upper, lower):
             return self._fall_back(theta, p_d, p_d_dot, lower[:n], upper[:n],
                                    EMPTY_BOX_CODE)
-        cost = np.multiply(self._cost_scale, terms.gradient, out=self._dense_cost)
+        if previous is not None and np.isfinite(self.acceleration_bound):
+            lower[:n], upper[:n] = self._rate_limited(lower[:n], upper[:n], previous)
+        if self.lookahead > 0.0:
+            tube_lo, tube_hi = lookahead_tube(terms.p_WE, p_d_next, p_d_dot, self.delta,
+                                              T, self.lookahead)
+            lower[n:n + 3] = (tube_lo - terms.p_WE) / T
+            upper[n:n + 3] = (tube_hi - terms.p_WE) / T
+        cost_scale = (self._cost_scale if T == self.period
+                      else -self.objective_scale * T)
+        cost = np.multiply(cost_scale, terms.gradient, out=self._dense_cost)
         if self.constraint_level is ConstraintLevel.VELOCITY:
             upper[n + 3:] = lower[n + 3:] = -self.problem.constraint.gain * terms.f
             self.last_solves = 1
@@ -506,4 +560,6 @@ class QpController(ControllerSystem):
                    normalize_indices=settings.normalize_indices,
                    regularization=settings.regularization,
                    qp_solver=settings.qp_solver, tracking=settings.qp_tracking,
-                   constraint_level=settings.qp_constraint, fast_path=fast_path)
+                   constraint_level=settings.qp_constraint, fast_path=fast_path,
+                   acceleration_bound=(np.inf if settings.acceleration_bound is None
+                                       else settings.acceleration_bound))

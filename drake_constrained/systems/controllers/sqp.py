@@ -102,6 +102,9 @@ from drake_constrained.systems.controllers.base import (
     check_gains,
     check_positive,
     index_scales,
+    lookahead_time,
+    lookahead_tube,
+    rate_limited_box,
     speed_limit,
     step_box,
 )
@@ -166,6 +169,9 @@ class _StepData:
     :meth:`SqpController.compute` before each Solve."""
 
     theta: np.ndarray
+    #: T' [s] of theta~ = theta + T' x: T, or less behind the predicted servo
+    #: (:meth:`~.base.ControllerSystem.predicted_step`, theta then theta_0).
+    period: float = 0.0
     #: (theta~ as bytes, value, gradient in x) of the last AutoDiff evaluation.
     objective: tuple | None = None
     #: (theta~ as bytes, rows, gradient in x) of the constraint rows' last AutoDiff
@@ -201,6 +207,7 @@ class SqpController(ControllerSystem):
                  solver: str = "snopt", kink_branch: int = 1,
                  objective_scale: float = 1000.0, normalize_indices: bool = False,
                  regularization: float = 1e-4, K_p=PAPER_KP,
+                 acceleration_bound: float = np.inf,
                  name: str = "sqp_controller"):
         super().__init__(problem, period, name)
         if not (np.isfinite(alpha) and 0.0 <= alpha <= 1.0):
@@ -221,6 +228,15 @@ class SqpController(ControllerSystem):
         self.normalize_indices = bool(normalize_indices)
         self.solver_name = solver
         self.K_p = check_gains(K_p)
+        if not (acceleration_bound > 0):  # also NaN
+            raise ValidationError("acceleration_bound", acceleration_bound,
+                                  "a bound > 0 [rad/s^2] (inf: none)")
+        #: Per-joint bound a_max on the command's change per step over T [rad/s^2]
+        #: (inf: none), the rate limit of the step box.
+        self.acceleration_bound = float(acceleration_bound)
+        #: tau [s] of the look-ahead tube behind the servo (:meth:`predict_servo`;
+        #: 0: none).
+        self.lookahead = 0.0
 
         arm, constraint = problem.arm, problem.constraint
         n, m = arm.n, constraint.m
@@ -235,7 +251,7 @@ class SqpController(ControllerSystem):
         self._wanted = tuple(name for name, weight in (("w_k", self._weight_k),
                                                        ("w_r", self._weight_r)) if weight)
 
-        self._step = _StepData(theta=problem.q0.copy())
+        self._step = _StepData(theta=problem.q0.copy(), period=self.period)
         prog = MathematicalProgram()
         x = prog.NewContinuousVariables(n, "theta_dot_s")
         prog.AddCost(self._objective, x, description="indices")
@@ -283,6 +299,14 @@ class SqpController(ControllerSystem):
                                   "a solver this Drake build provides")
         self._options = options
 
+    def predict_servo(self, servo_gain: float, time_step: float) -> None:
+        """Solve each step where the dynamic loop's servo takes the arm
+        (:meth:`~.base.ControllerSystem.predict_servo`), with the look-ahead tube
+        of :func:`~.base.lookahead_time` when the rate limit is finite."""
+        super().predict_servo(servo_gain, time_step)
+        self.lookahead = lookahead_time(self.problem, self.period, self.delta,
+                                        self.acceleration_bound, self.servo_lag)
+
     @property
     def problem_label(self) -> str:
         """``paper`` (eq. 38 as printed) or ``normalized`` (each index / scale)."""
@@ -298,21 +322,21 @@ class SqpController(ControllerSystem):
     def _theta_tilde(self, x) -> tuple[np.ndarray, np.ndarray | None]:
         """theta~ = theta(t) + T x as floats, and dx/d(solver variables) if AutoDiff."""
         if x.dtype == object:
-            return self._step.theta + self.period * ExtractValue(x).reshape(-1), \
+            return self._step.theta + self._step.period * ExtractValue(x).reshape(-1), \
                 ExtractGradient(x)
-        return self._step.theta + self.period * x, None
+        return self._step.theta + self._step.period * x, None
 
     def _objective(self, x):
         """s (-alpha w_k - (1 - alpha) w_r)(theta~) [scaled m^3]; gradient in x."""
         problem = self.problem
         weight_k, weight_r = self._weight_k, self._weight_r
         if x.dtype != object:
-            cfg = problem.kinematics.at(self._step.theta + self.period * x)
+            cfg = problem.kinematics.at(self._step.theta + self._step.period * x)
             k_value = manipulability(cfg.J_kp) if weight_k else 0.0
             r_value = w_r(cfg, problem.constraint) if weight_r else 0.0
             return weight_k * k_value + weight_r * r_value
         # Inlined _theta_tilde: this runs on every solver iterate.
-        theta = self._step.theta + self.period * ExtractValue(x).reshape(-1)
+        theta = self._step.theta + self._step.period * ExtractValue(x).reshape(-1)
         # SNOPT evaluates the accepted point again at the end of a solve: keep the
         # last gradient (it depends on theta~ only).
         key = theta.tobytes()
@@ -325,11 +349,12 @@ class SqpController(ControllerSystem):
         # A zero weight's gradient is zeros (skipped by ``which``): adding it
         # changes no bit, so it is left out.
         if weight_k and weight_r:
-            grad_x = self.period * (weight_k * ind.grad_w_k + weight_r * ind.grad_w_r)
+            grad_x = self._step.period * (weight_k * ind.grad_w_k
+                                          + weight_r * ind.grad_w_r)
         elif weight_k:
-            grad_x = self.period * (weight_k * ind.grad_w_k)
+            grad_x = self._step.period * (weight_k * ind.grad_w_k)
         elif weight_r:
-            grad_x = self.period * (weight_r * ind.grad_w_r)
+            grad_x = self._step.period * (weight_r * ind.grad_w_r)
         else:
             grad_x = np.zeros(x.size)
         self._step.objective = (key, value, grad_x)
@@ -339,7 +364,7 @@ class SqpController(ControllerSystem):
         """[p_e(theta~) (3) [m]; (40) (m)]: f(theta~) [m] or A(theta~) x_1..k [m/s]."""
         if x.dtype == object:
             # Inlined _theta_tilde: this runs on every solver iterate.
-            theta = self._step.theta + self.period * ExtractValue(x).reshape(-1)
+            theta = self._step.theta + self._step.period * ExtractValue(x).reshape(-1)
             dx = ExtractGradient(x)
             # SNOPT evaluates the accepted point again at the end of a solve.
             key = theta.tobytes()
@@ -347,7 +372,7 @@ class SqpController(ControllerSystem):
             if memo is not None and memo[0] == key:
                 return InitializeAutoDiff(memo[1], memo[2] @ dx)
         else:
-            theta, dx = self._step.theta + self.period * x, None
+            theta, dx = self._step.theta + self._step.period * x, None
         problem = self.problem
         constraint = problem.constraint
         cfg = problem.kinematics.at(theta)
@@ -358,11 +383,11 @@ class SqpController(ControllerSystem):
         if constraint.holonomic:
             values[3:] = constraint.residual(cfg)
         else:
-            x_value = (theta[:k] - self._step.theta[:k]) / self.period
+            x_value = (theta[:k] - self._step.theta[:k]) / self._step.period
             values[3:] = A @ x_value
         if dx is None:
             return values
-        T = self.period
+        T = self._step.period
         gradient = np.zeros((3 + m, x.size))
         gradient[:3] = T * cfg.Jv_WE
         if constraint.holonomic:
@@ -377,25 +402,42 @@ class SqpController(ControllerSystem):
 
     # --- one step ------------------------------------------------------------------
 
-    def step_bounds(self, theta: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """The box (41, 42) on x at theta [rad]: speed bound and joint limits."""
-        lower, upper = step_box(self.problem.arm, theta, self.period, self.speed_limit)
+    def step_bounds(self, theta: np.ndarray, previous: np.ndarray | None = None,
+                    period: float | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """The box (41, 42) on x at theta [rad]: speed bound and joint limits over
+        ``period`` (default T), and with a finite ``acceleration_bound`` a_max and
+        the ``previous`` command [rad/s] the rate limit |x - previous| <= a_max T
+        (:func:`~.base.rate_limited_box`)."""
+        T = self.period if period is None else period
+        lower, upper = step_box(self.problem.arm, theta, T, self.speed_limit)
         # A bounding box needs lower <= upper: an empty box (theta outside a limit
         # by more than v T) becomes the point of its upper bounds.
-        return np.minimum(lower, upper), upper
+        lower = np.minimum(lower, upper)
+        if previous is not None and np.isfinite(self.acceleration_bound):
+            return rate_limited_box(lower, upper, previous,
+                                    self.acceleration_bound * self.period)
+        return lower, upper
 
     def compute(self, t, theta, p_d, p_d_dot, p_d_next, previous=None) -> StepResult:
         """One step (module docstring); ``previous`` [rad/s] is the warm start (the
         held command; ``None`` starts from zero)."""
         theta = np.array(theta, dtype=float)
-        self._step.theta = theta
+        # theta~ = theta_0 + T' x: (theta, T), or where the servo takes the arm.
+        theta_0, T = self.predicted_step(theta, previous)
+        self._step.theta = theta_0
+        self._step.period = T
         self._step.rows = None
         self._lower_rows[:3] = p_d_next - self.delta
         self._upper_rows[:3] = p_d_next + self.delta
-        lower, upper = self.step_bounds(theta)
+        if self.lookahead > 0.0:
+            self._lower_rows[:3], self._upper_rows[:3] = lookahead_tube(
+                self.problem.kinematics.at(theta_0).p_WE, p_d_next, p_d_dot, self.delta,
+                T, self.lookahead)
+        lower, upper = self.step_bounds(theta_0, previous, T)
         start = np.zeros(theta.size) if previous is None else previous
         if self._fast is not None:
-            return self._compute_fast(theta, p_d, p_d_dot, start, lower, upper)
+            self._fast.period = T
+            return self._compute_fast(theta, theta_0, p_d, p_d_dot, start, lower, upper)
         result = self._solve_program(np.clip(start, lower, upper), lower, upper)
         if result.status is StepStatus.FALLBACK:
             command = fallback_command(self.problem, self.K_p, theta, p_d, p_d_dot,
@@ -437,13 +479,14 @@ class SqpController(ControllerSystem):
             self._curvature.reshape(-1))
         self._curvature = None
 
-    def _compute_fast(self, theta, p_d, p_d_dot, start, lower, upper) -> StepResult:
+    def _compute_fast(self, theta, theta_0, p_d, p_d_dot, start, lower, upper
+                      ) -> StepResult:
         """The step by :func:`~drake_constrained.maths.step_sqp.solve` from
         ``start`` (which it clips to the box, as the guess SNOPT gets is); its code
         is the :class:`~drake_constrained.maths.step_sqp.SqpStatus`. The BFGS matrix
         comes from and goes back to the Context (:meth:`_update`); a call outside
         a simulation starts from zeros."""
-        self._fast.theta = theta
+        self._fast.theta = theta_0
         result = step_sqp.solve(self._fast, start, lower, upper, self._lower_rows,
                                 self._upper_rows, self.regularization,
                                 curvature=self._curvature, workspace=self._workspace)
@@ -473,7 +516,9 @@ class SqpController(ControllerSystem):
                    kink_branch=settings.kink_branch,
                    objective_scale=settings.objective_scale,
                    normalize_indices=settings.normalize_indices,
-                   regularization=settings.regularization, K_p=settings.K_p)
+                   regularization=settings.regularization, K_p=settings.K_p,
+                   acceleration_bound=(np.inf if settings.acceleration_bound is None
+                                       else settings.acceleration_bound))
 
 
 def _solver_code(result) -> int:

@@ -1,0 +1,143 @@
+"""The per-step optimisers (SQP, QP) behind the dynamic loop's servo.
+
+The servo's lag model against a step-by-step recurrence of the servo law; the
+rate-limited box and the look-ahead tube; the step box at every step of a run
+(an infeasible box falls back inside it); and the dynamic-loop figures of the
+issue on a short run (the 40 s runs: experiments/optimisers_behind_servo.py).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from drake_constrained.scenario import load_scenario
+from drake_constrained.simulation import simulate
+from drake_constrained.systems.controllers.base import (
+    ServoLag,
+    StepStatus,
+    lookahead_tube,
+    rate_limited_box,
+)
+
+T = 0.01
+
+
+def test_servo_lag_matches_the_servo_stepped_plant_step_by_plant_step():
+    rng = np.random.default_rng(3)
+    K_v, dt = 100.0, 0.001
+    lag = ServoLag.of(K_v, dt, T)
+    v0, previous, command = rng.normal(size=(3, 7))
+    # The servo law v+ = v + dt K_v (u - v), q+ = q + dt v+; the plant's step at t_n
+    # still reads the previous command.
+    v, q = v0.copy(), np.zeros(7)
+    for j in range(10):
+        u = previous if j == 0 else command
+        v = v + dt * K_v * (u - v)
+        q = q + dt * v
+    v1 = lag.first_velocity(v0, previous)
+    np.testing.assert_allclose(q, (T - lag.lead) * command + lag.lead * v1, atol=1e-15)
+    np.testing.assert_allclose(v, lag.end_velocity(v1, command), atol=1e-14)
+
+
+def test_servo_lag_refuses_an_unstable_servo():
+    with pytest.raises(ValueError, match="servo"):
+        ServoLag.of(100.0, 0.02, T)
+
+
+def test_rate_limited_box_is_inside_both_and_the_step_box_wins_where_they_miss():
+    rng = np.random.default_rng(0)
+    for _ in range(200):
+        a, b = rng.uniform(-1, 1, size=(2, 7))
+        lower, upper = np.minimum(a, b), np.maximum(a, b)
+        previous = rng.uniform(-1.5, 1.5, 7)
+        change = rng.uniform(0.0, 0.5)
+        lo, hi = rate_limited_box(lower, upper, previous, change)
+        assert np.all(lo <= hi)
+        assert np.all(lower <= lo) and np.all(hi <= upper)
+        meet = (previous - change <= upper) & (previous + change >= lower)
+        # Where they meet: exactly the intersection.
+        np.testing.assert_array_equal(lo[meet], np.maximum(lower, previous - change)[meet])
+        np.testing.assert_array_equal(hi[meet], np.minimum(upper, previous + change)[meet])
+        # Where not: one point of the step box, its end nearest the rate limit's.
+        miss = ~meet
+        np.testing.assert_array_equal(lo[miss], hi[miss])
+        nearest = np.where(previous[miss] > upper[miss], upper[miss], lower[miss])
+        np.testing.assert_array_equal(lo[miss], nearest)
+
+
+def test_lookahead_tube_is_the_tube_without_lookahead_and_inside_it_with():
+    rng = np.random.default_rng(1)
+    delta = 1e-3
+    for _ in range(100):
+        p_d_next = rng.normal(size=3)
+        p_e0 = p_d_next + rng.uniform(-2 * delta, 2 * delta, 3)
+        p_d_dot = rng.normal(scale=0.02, size=3)
+        lo, hi = lookahead_tube(p_e0, p_d_next, p_d_dot, delta, 0.0035, 0.0)
+        np.testing.assert_allclose(lo, p_d_next - delta, atol=1e-15)
+        np.testing.assert_allclose(hi, p_d_next + delta, atol=1e-15)
+        lo, hi = lookahead_tube(p_e0, p_d_next, p_d_dot, delta, 0.0035, 0.12)
+        assert np.all(p_d_next - delta <= lo) and np.all(lo <= hi)
+        assert np.all(hi <= p_d_next + delta)
+        # Where the look-ahead's interval meets the tube, an end point inside it,
+        # held 0.12 s longer at its mean velocity, stays within delta of p_d there.
+        share = 0.0035 / (0.0035 + 0.12)
+        ahead = p_d_next + 0.12 * p_d_dot - p_e0
+        meet = ((p_e0 + share * (ahead - delta) <= p_d_next + delta)
+                & (p_e0 + share * (ahead + delta) >= p_d_next - delta))
+        end = 0.5 * (lo + hi)
+        later = end + 0.12 * (end - p_e0) / 0.0035
+        miss = np.abs(later - (p_d_next + 0.12 * p_d_dot))
+        assert np.all(miss[meet] <= delta * (1 + 1e-9))
+
+
+def _run(method: dict, alpha: float, duration: float, **extra):
+    scenario = load_scenario("case1", {**method, "controller.alpha": alpha,
+                                       "duration": duration, **extra})
+    return scenario, simulate(scenario=scenario)
+
+
+SQP_DAQP = {"controller.kind": "sqp", "controller.solver": "sqp-daqp"}
+QP = {"controller.kind": "qp"}
+
+
+@pytest.mark.parametrize("method, alpha", [(SQP_DAQP, 0.5), (QP, 0.0), (QP, 0.5),
+                                           (QP, 1.0)])
+def test_behind_the_servo_the_optimisers_keep_tube_plane_limits_and_rate(method, alpha):
+    scenario, result = _run(method, alpha, 2.0, **{"internal_loop.kind": "dynamic"})
+    s = result.summary
+    delta = scenario.controller.delta
+    assert s["solver_failures"] == 0
+    assert s["tracking_error_max_axis_m"] <= 1.1 * delta
+    assert s["constraint_violation_max"] <= 1e-6
+    assert s["torque_saturation_fraction"] == 0.0
+    assert s["joint_speed_max_over_bound"] <= 1.0 + 1e-3
+    a_max = s["acceleration_bound_used"]
+    assert a_max is not None and 0.5 < a_max < 5.0
+    # Every command inside the rate-limited step box (from rest at t = 0).
+    commands = np.vstack([np.zeros(7), result.theta_dot_d])
+    assert np.abs(np.diff(commands, axis=0)).max() <= a_max * T * (1 + 1e-9)
+    bound = scenario.controller.velocity_bound
+    assert np.abs(result.theta_dot_d).max() <= bound * (1 + 1e-12)
+
+
+def test_without_the_rate_limit_and_feed_forward_the_sqp_saturates_the_servo():
+    # The same run as the optimisers were (no rate limit, no prediction): the
+    # figures the issue started from, so the test above measures the change.
+    scenario, result = _run(SQP_DAQP, 0.5, 2.0, **{
+        "internal_loop.kind": "dynamic", "controller.acceleration_bound": 1e9,
+        "controller.servo_feedforward": False})
+    s = result.summary
+    assert s["torque_saturation_fraction"] > 0.0
+    assert s["joint_speed_max_over_bound"] > 1.1
+
+
+@pytest.mark.parametrize("method", [SQP_DAQP, QP, {"controller.kind": "sqp"}])
+def test_an_explicit_rate_limit_holds_in_the_ideal_loop_infeasible_steps_inside_it(method):
+    a_max = 0.05  # too slow to keep up with the path: some steps are infeasible
+    scenario, result = _run(method, 0.5, 0.6, **{"controller.acceleration_bound": a_max})
+    assert result.summary["acceleration_bound_used"] == a_max
+    commands = np.vstack([np.zeros(7), result.theta_dot_d])
+    assert np.abs(np.diff(commands, axis=0)).max() <= a_max * T * (1 + 1e-9)
+    status = np.asarray(result.status)[:, 0]
+    assert np.any(status == StepStatus.FALLBACK)
