@@ -207,6 +207,27 @@ def rate_limited_box(lower: np.ndarray, upper: np.ndarray, previous: np.ndarray,
     return lo, hi
 
 
+def braking_box(arm: Arm, theta: np.ndarray, lower: np.ndarray, upper: np.ndarray,
+                acceleration_bound: float, delay: float
+                ) -> tuple[np.ndarray, np.ndarray]:
+    """The step box [lower, upper] [rad/s] cut so that each joint can still stop
+    before its limit at a_max = ``acceleration_bound`` [rad/s^2]: towards a limit d
+    [rad] away, |x| <= b(d) with b^2 / (2 a_max) + b ``delay`` = d (``delay`` [s]:
+    the step's own T and the servo's lead, before a slower command shows), i.e.
+    b = a_max (sqrt(delay^2 + 2 d / a_max) - delay). Without it the joint-limit box
+    (eq. 41) would stop a fast joint within one step, which no rate limit allows:
+    the step becomes infeasible and the servo saturates. Keeps lower <= upper
+    where the box had it (b >= 0)."""
+    a = float(acceleration_bound)
+    to_upper = np.maximum(arm.q_upper - theta, 0.0)
+    to_lower = np.maximum(theta - arm.q_lower, 0.0)
+    up = a * (np.sqrt(delay * delay + 2.0 * to_upper / a) - delay)
+    down = a * (np.sqrt(delay * delay + 2.0 * to_lower / a) - delay)
+    hi = np.maximum(np.minimum(upper, up), lower)
+    lo = np.minimum(np.maximum(lower, -down), hi)
+    return lo, hi
+
+
 def lookahead_time(problem: ControlProblem, period: float, delta: float,
                    acceleration_bound: float, lag: ServoLag) -> float:
     """tau [s] of the optimisers' look-ahead tube behind a rate-limited servo.

@@ -111,6 +111,7 @@ from drake_constrained.systems.controllers.base import (
     IndexScales,
     StepResult,
     StepStatus,
+    braking_box,
     check_gains,
     check_positive,
     index_scales,
@@ -353,12 +354,16 @@ class QpController(ControllerSystem):
         return step_box(self.problem.arm, theta,
                         self.period if period is None else period, self.speed_limit)
 
-    def _rate_limited(self, lo: np.ndarray, hi: np.ndarray, previous
-                      ) -> tuple[np.ndarray, np.ndarray]:
-        """The box intersected with |x - previous| <= a_max T (unchanged without a
-        finite ``acceleration_bound`` or a previous command)."""
+    def _rate_limited(self, theta_0: np.ndarray, lo: np.ndarray, hi: np.ndarray,
+                      previous) -> tuple[np.ndarray, np.ndarray]:
+        """The box at theta_0 [rad] cut to brake before the joint limits
+        (:func:`~.base.braking_box`) and intersected with |x - previous| <= a_max T
+        (unchanged without a finite ``acceleration_bound`` or a previous command)."""
         if previous is None or not np.isfinite(self.acceleration_bound):
             return lo, hi
+        delay = self.period + (0.0 if self.servo_lag is None else self.servo_lag.lead)
+        lo, hi = braking_box(self.problem.arm, theta_0, lo, hi, self.acceleration_bound,
+                             delay)
         return rate_limited_box(lo, hi, previous, self.acceleration_bound * self.period)
 
     def compute(self, t, theta, p_d, p_d_dot, p_d_next, previous=None) -> StepResult:
@@ -376,7 +381,7 @@ class QpController(ControllerSystem):
         lo, hi = self.speed_box(cfg.q, T)
         if np.any(lo > hi):
             return self._fall_back(theta, p_d, p_d_dot, lo, hi, EMPTY_BOX_CODE)
-        lo, hi = self._rate_limited(lo, hi, previous)
+        lo, hi = self._rate_limited(theta_0, lo, hi, previous)
 
         # The dense path is the fast one; OSQP's and Clarabel's keep their numbers.
         evaluate = evaluate_indices_compiled if self.qp_solver == "daqp" else evaluate_indices
@@ -439,7 +444,8 @@ class QpController(ControllerSystem):
             return self._fall_back(theta, p_d, p_d_dot, lower[:n], upper[:n],
                                    EMPTY_BOX_CODE)
         if previous is not None and np.isfinite(self.acceleration_bound):
-            lower[:n], upper[:n] = self._rate_limited(lower[:n], upper[:n], previous)
+            lower[:n], upper[:n] = self._rate_limited(theta_0, lower[:n], upper[:n],
+                                                      previous)
         if self.lookahead > 0.0:
             tube_lo, tube_hi = lookahead_tube(terms.p_WE, p_d_next, p_d_dot, self.delta,
                                               T, self.lookahead)

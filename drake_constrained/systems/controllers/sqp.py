@@ -99,6 +99,7 @@ from drake_constrained.systems.controllers.base import (
     IndexScales,
     StepResult,
     StepStatus,
+    braking_box,
     check_gains,
     check_positive,
     index_scales,
@@ -299,6 +300,10 @@ class SqpController(ControllerSystem):
                                   "a solver this Drake build provides")
         self._options = options
 
+    def _braking_delay(self) -> float:
+        """T, plus the servo's lead G behind the predicted servo [s]."""
+        return self.period + (0.0 if self.servo_lag is None else self.servo_lag.lead)
+
     def predict_servo(self, servo_gain: float, time_step: float) -> None:
         """Solve each step where the dynamic loop's servo takes the arm
         (:meth:`~.base.ControllerSystem.predict_servo`), with the look-ahead tube
@@ -414,6 +419,8 @@ class SqpController(ControllerSystem):
         # by more than v T) becomes the point of its upper bounds.
         lower = np.minimum(lower, upper)
         if previous is not None and np.isfinite(self.acceleration_bound):
+            lower, upper = braking_box(self.problem.arm, theta, lower, upper,
+                                       self.acceleration_bound, self._braking_delay())
             return rate_limited_box(lower, upper, previous,
                                     self.acceleration_bound * self.period)
         return lower, upper
@@ -430,6 +437,7 @@ class SqpController(ControllerSystem):
         self._lower_rows[:3] = p_d_next - self.delta
         self._upper_rows[:3] = p_d_next + self.delta
         if self.lookahead > 0.0:
+            self._tube_centre = np.array(p_d_next, dtype=float)
             self._lower_rows[:3], self._upper_rows[:3] = lookahead_tube(
                 self.problem.kinematics.at(theta_0).p_WE, p_d_next, p_d_dot, self.delta,
                 T, self.lookahead)
@@ -439,6 +447,9 @@ class SqpController(ControllerSystem):
             self._fast.period = T
             return self._compute_fast(theta, theta_0, p_d, p_d_dot, start, lower, upper)
         result = self._solve_program(np.clip(start, lower, upper), lower, upper)
+        if result.status is StepStatus.FALLBACK and self.lookahead > 0.0:
+            result = self._without_lookahead(np.clip(start, lower, upper), lower, upper,
+                                             p_d_next, result.solver_code)
         if result.status is StepStatus.FALLBACK:
             command = fallback_command(self.problem, self.K_p, theta, p_d, p_d_dot,
                                        self.speed_limit, lower, upper)
@@ -461,6 +472,20 @@ class SqpController(ControllerSystem):
             return StepResult(x, StepStatus.INACCURATE if inaccurate else StepStatus.OK,
                               code)
         return StepResult(x, StepStatus.FALLBACK, code)
+
+    def _without_lookahead(self, guess, lower, upper, p_d_next, code) -> StepResult:
+        """The step again by SNOPT with the plain tube p_d(t+T) +- delta (no
+        look-ahead rows' bounds; ``p_d_next`` [m], ``None``: read back from the
+        tube's centre): where the look-ahead leaves no room, the tube itself may
+        (RETRIED, with the first solver's ``code``; FALLBACK if not)."""
+        if p_d_next is None:
+            p_d_next = self._tube_centre
+        self._lower_rows[:3] = p_d_next - self.delta
+        self._upper_rows[:3] = p_d_next + self.delta
+        step = self._solve_program(guess, lower, upper)
+        if step.status is StepStatus.FALLBACK:
+            return step
+        return StepResult(step.theta_dot, StepStatus.RETRIED, int(code))
 
     def _start(self, context, discrete_state):
         super()._start(context, discrete_state)
@@ -500,6 +525,9 @@ class SqpController(ControllerSystem):
         # saying why.
         guess = np.clip(start, lower, upper)
         retry = self._solve_program(guess, lower, upper)
+        if retry.status is StepStatus.FALLBACK and self.lookahead > 0.0:
+            retry = self._without_lookahead(guess, lower, upper, p_d_next=None,
+                                            code=int(result.status))
         if retry.status is not StepStatus.FALLBACK:
             return StepResult(retry.theta_dot, StepStatus.RETRIED, int(result.status))
         command = fallback_command(self.problem, self.K_p, theta, p_d, p_d_dot,
