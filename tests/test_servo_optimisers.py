@@ -141,3 +141,27 @@ def test_an_explicit_rate_limit_holds_in_the_ideal_loop_infeasible_steps_inside_
     assert np.abs(np.diff(commands, axis=0)).max() <= a_max * T * (1 + 1e-9)
     status = np.asarray(result.status)[:, 0]
     assert np.any(status == StepStatus.FALLBACK)
+
+
+def test_braking_box_leaves_every_joint_room_to_stop_before_its_limit(arm):
+    from drake_constrained.systems.controllers.base import braking_box, step_box
+    rng = np.random.default_rng(5)
+    a_max, delay = 1.2, 0.0165
+    limit = np.full(arm.n, 0.5)
+    for _ in range(200):
+        # Near a limit, at most 0.2 rad inside it.
+        near = np.where(rng.random(arm.n) < 0.5, arm.q_lower, arm.q_upper)
+        theta = near + np.sign(0.5 * (arm.q_lower + arm.q_upper) - near) * rng.uniform(
+            0.0, 0.2, arm.n)
+        lower, upper = step_box(arm, theta, T, limit)
+        lo, hi = braking_box(arm, theta, lower, upper, a_max, delay)
+        assert np.all(lower <= lo) and np.all(lo <= hi) and np.all(hi <= upper)
+        for x in (lo, hi):
+            # Held over the delay, then slowed by a_max T every T: the stopping
+            # point, stepped, stays within the limits.
+            position, v = theta + delay * x, x.copy()
+            while np.any(v != 0.0):
+                v = np.sign(v) * np.maximum(np.abs(v) - a_max * T, 0.0)
+                position = position + T * v
+            assert np.all(position <= arm.q_upper + 1e-12)
+            assert np.all(position >= arm.q_lower - 1e-12)
