@@ -165,3 +165,43 @@ def test_braking_box_leaves_every_joint_room_to_stop_before_its_limit(arm):
                 position = position + T * v
             assert np.all(position <= arm.q_upper + 1e-12)
             assert np.all(position >= arm.q_lower - 1e-12)
+
+
+def test_tracking_fallback_keeps_the_constraint_and_the_box_and_tracks_best(arm):
+    from drake_constrained.systems.controllers.base import ControlProblem
+    from drake_constrained.systems.controllers.behind_servo import tracking_fallback
+    scenario = load_scenario("case1", {})
+    problem = ControlProblem.create(arm, scenario.constraint, scenario.q0)
+    rng = np.random.default_rng(2)
+    Tp = 0.0035
+    solved = 0
+    for _ in range(20):
+        # On the plane (f = 0 at theta(0)), from a previous command along it.
+        theta = np.asarray(scenario.q0, dtype=float)
+        A0 = np.zeros((1, 7))
+        A0[:, :arm.k] = problem.constraint.jacobian(problem.kinematics.at(theta))
+        previous = rng.normal(scale=0.1, size=7)
+        previous = previous - np.linalg.pinv(A0) @ (A0 @ previous)
+        lower, upper = previous - 0.0122, previous + 0.0122
+        p_d_next = problem.kinematics.at(theta).p_WE + rng.normal(scale=2e-3, size=3)
+        x = tracking_fallback(problem, theta, Tp, p_d_next, previous, lower, upper)
+        if x is None:
+            continue
+        solved += 1
+        cfg = problem.kinematics.at(theta)
+        A = problem.constraint.jacobian(cfg)
+        f = problem.constraint.residual(cfg)
+        assert np.all(lower <= x) and np.all(x <= upper)
+        np.testing.assert_allclose(A @ x[:arm.k], -f / Tp, atol=1e-8)
+        # No point of the box on the constraint's row tracks better: random ones
+        # projected on the row (least-norm) and kept if inside the box.
+        best = np.linalg.norm(cfg.p_WE + Tp * cfg.Jv_WE @ x - p_d_next)
+        for _ in range(200):
+            y = rng.uniform(lower, upper)
+            row = np.zeros((A.shape[0], 7))
+            row[:, :arm.k] = A
+            y = y - np.linalg.pinv(row) @ (row @ y + f / Tp)
+            if np.all(lower <= y) and np.all(y <= upper):
+                other = np.linalg.norm(cfg.p_WE + Tp * cfg.Jv_WE @ y - p_d_next)
+                assert other >= best - 1e-9
+    assert solved >= 10

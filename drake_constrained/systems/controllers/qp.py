@@ -122,6 +122,7 @@ from drake_constrained.systems.controllers.base import (
     step_box,
     task_velocity,
 )
+from drake_constrained.systems.controllers.behind_servo import tracking_fallback
 from drake_constrained.systems.controllers.kinematic import PAPER_KP, fallback_command
 
 #: OSQP's status_val for "solved" (OSQP 1.x, the one in Drake 1.51).
@@ -469,8 +470,16 @@ class QpController(ControllerSystem):
             return step, second_order_row(terms.f, terms.rows, terms.F,
                                           step.theta_dot, T, upper, lower)
 
-        return self._second_order_solves(
+        step = self._second_order_solves(
             self._first_guess(previous, lower[:n], upper[:n]), solve_at)
+        if step.status is StepStatus.FALLBACK and self.lookahead > 0.0:
+            # Behind the servo (behind_servo.py): keep the constraint and the box.
+            start = np.zeros(n) if previous is None else previous
+            command = tracking_fallback(self.problem, theta_0, T, p_d_next, start,
+                                        lower[:n].copy(), upper[:n].copy())
+            if command is not None:
+                return step._replace(theta_dot=command)
+        return step
 
     def _first_guess(self, previous, lo, hi) -> np.ndarray:
         """x^ of the first solve [rad/s]: the held command inside the box, or zeros."""

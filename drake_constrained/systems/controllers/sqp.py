@@ -109,6 +109,7 @@ from drake_constrained.systems.controllers.base import (
     speed_limit,
     step_box,
 )
+from drake_constrained.systems.controllers.behind_servo import tracking_fallback
 from drake_constrained.systems.controllers.kinematic import PAPER_KP, fallback_command
 
 #: SNOPT options, set once. Why these values:
@@ -450,6 +451,11 @@ class SqpController(ControllerSystem):
         if result.status is StepStatus.FALLBACK and self.lookahead > 0.0:
             result = self._without_lookahead(np.clip(start, lower, upper), lower, upper,
                                              p_d_next, result.solver_code)
+        if result.status is StepStatus.FALLBACK and self.lookahead > 0.0:
+            command = tracking_fallback(self.problem, theta_0, T, p_d_next, start, lower,
+                                        upper)
+            if command is not None:
+                return result._replace(theta_dot=command)
         if result.status is StepStatus.FALLBACK:
             command = fallback_command(self.problem, self.K_p, theta, p_d, p_d_dot,
                                        self.speed_limit, lower, upper)
@@ -530,6 +536,11 @@ class SqpController(ControllerSystem):
                                             code=int(result.status))
         if retry.status is not StepStatus.FALLBACK:
             return StepResult(retry.theta_dot, StepStatus.RETRIED, int(result.status))
+        if self.lookahead > 0.0:
+            command = tracking_fallback(self.problem, theta_0, self._step.period,
+                                        self._tube_centre, start, lower, upper)
+            if command is not None:
+                return StepResult(command, StepStatus.FALLBACK, int(result.status))
         command = fallback_command(self.problem, self.K_p, theta, p_d, p_d_dot,
                                    self.speed_limit, lower, upper)
         return StepResult(command, StepStatus.FALLBACK, int(result.status))
