@@ -82,10 +82,16 @@ class ControllerSettings:
             servo
             (:func:`~.systems.internal_loop.servo_acceleration_bound`; none if
             gravity alone takes a whole limit); a large value (1e9) sets none.
+            For sqp and qp it bounds the whole command's change per step
+            (and cuts the box to brake before the joint limits), set or derived
+            the same way (docs/optimisers_behind_servo.md).
         servo_feedforward: the ``bounded`` law feeds forward the dynamic loop's
             servo velocity error (its lag, and with ``dynamic-python`` the
             Coriolis terms it leaves) in the
             constraint and task directions (no effect with the ideal loop).
+            For sqp and qp (dynamic loop): each step solved where the servo's
+            lag takes the arm, with a look-ahead tube
+            (docs/optimisers_behind_servo.md).
         alpha: weight of w_k against w_r in [0, 1] (sqp, qp).
         delta: half-width of the tracking tube per axis [m] (sqp, qp).
         velocity_bound: |theta_dot_i| bound [rad/s] (sqp, qp, diffik, kinematic

@@ -15,7 +15,9 @@ State. Everything that carries from one step to the next is in the Context: the
 held command (which is also the warm start of the optimising controllers: the
 previous step's solution) and the status. A Drake initialisation event sets both
 to zero when a Simulator is initialised, so every run starts the same, whatever
-its start time and whatever the Context held before. Python attributes hold only
+its start time and whatever the Context held before. Behind the dynamic loop's
+servo the optimisers also keep the arm velocity they predict
+(:meth:`ControllerSystem.predict_servo`) as a discrete state. Python attributes hold only
 what each step rebuilds from its inputs (programs built once, scratch arrays,
 caches keyed by their exact inputs), so Contexts of one diagram can be advanced
 interleaved, cloned mid-run and restarted.

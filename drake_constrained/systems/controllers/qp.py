@@ -73,6 +73,13 @@ program; such a step is ``StepStatus.RETRIED`` with OSQP's code (it happens on
 nearly linear programs: some arms and constraint offsets, where ADMM crawls),
 counted in the summary's ``retried_steps``, not as a failure.
 
+Behind the dynamic loop's servo (:meth:`QpController.predict_servo`): linearised
+at theta_0 with the period T' of the servo's predicted lag
+(:meth:`~.base.ControllerSystem.predicted_step`), the box rate-limited and cut to
+brake before the joint limits, the tube rows also held tau ahead; the compiled path
+falls back to :func:`~.behind_servo.tracking_fallback`
+(docs/optimisers_behind_servo.md).
+
 Failure. A step whose solve fails (infeasible, or no convergence after the
 retry) returns
 ``StepStatus.FALLBACK`` with the solver's code, and the command of the kinematic

@@ -50,6 +50,14 @@ not converge on is solved again by SNOPT from the same guess
 (``StepStatus.RETRIED``, our code; counted in ``retried_steps``), and falls back
 only if SNOPT fails too.
 
+Behind the dynamic loop's servo (:meth:`predict_servo`, called by
+``build_diagram``): theta~ = theta_0 + T' x with theta_0 and T' from the servo's
+predicted lag (:meth:`~.base.ControllerSystem.predicted_step`), the box
+rate-limited by ``acceleration_bound`` and cut to brake before the joint limits,
+the tube rows also held tau ahead (:func:`~.base.lookahead_tube`), and a step left
+empty even by the plain tube falls back to
+:func:`~.behind_servo.tracking_fallback` (docs/optimisers_behind_servo.md).
+
 Failure handling (fallback). When ``result.is_success()`` is false (infeasible,
 iteration limit, numerical trouble) the step returns
 ``StepResult(theta_dot, StepStatus.FALLBACK, solver_code)`` where theta_dot is the
