@@ -465,9 +465,19 @@ class WorldStepProgram:
     def set_weights(self, weight_k: float, weight_r: float) -> None:
         """The objective's weights on w_k and w_r (e.g. a tuned alpha's)."""
         self.weight_k, self.weight_r = float(weight_k), float(weight_r)
+        self._refresh_arguments()
+
+    def set_period(self, period: float) -> None:
+        """The step's period T' [s] in theta~ = theta + T' x (T, or less behind the
+        predicted servo's lead)."""
+        if period != self.period:
+            self.period = float(period)
+            self._refresh_arguments()
+
+    def _refresh_arguments(self) -> None:
         c = self.chain
         #: The compiled loop's constant arguments after theta (:func:`solve_world`),
-        #: made again only when a weight changes.
+        #: made again only when a weight or the period changes.
         self.kernel_arguments = (
             self.period, self.weight_k, self.weight_r, self.weight_k != 0.0,
             self.weight_r != 0.0, self.kink_branch, c.R_pre, c.p_pre, c.axes, c.k,

@@ -1,0 +1,207 @@
+"""The per-step optimisers (SQP, QP) behind the dynamic loop's servo.
+
+The servo's lag model against a step-by-step recurrence of the servo law; the
+rate-limited box and the look-ahead tube; the step box at every step of a run
+(an infeasible box falls back inside it); and the dynamic-loop figures of the
+issue on a short run (the 40 s runs: experiments/optimisers_behind_servo.py).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from drake_constrained.scenario import load_scenario
+from drake_constrained.simulation import simulate
+from drake_constrained.systems.controllers.base import (
+    ServoLag,
+    StepStatus,
+    lookahead_tube,
+    rate_limited_box,
+)
+
+T = 0.01
+
+
+def test_servo_lag_matches_the_servo_stepped_plant_step_by_plant_step():
+    rng = np.random.default_rng(3)
+    K_v, dt = 100.0, 0.001
+    lag = ServoLag.of(K_v, dt, T)
+    v0, previous, command = rng.normal(size=(3, 7))
+    # The servo law v+ = v + dt K_v (u - v), q+ = q + dt v+; the plant's step at t_n
+    # still reads the previous command.
+    v, q = v0.copy(), np.zeros(7)
+    for j in range(10):
+        u = previous if j == 0 else command
+        v = v + dt * K_v * (u - v)
+        q = q + dt * v
+    v1 = lag.first_velocity(v0, previous)
+    np.testing.assert_allclose(q, (T - lag.lead) * command + lag.lead * v1, atol=1e-15)
+    np.testing.assert_allclose(v, lag.end_velocity(v1, command), atol=1e-14)
+
+
+def test_servo_lag_refuses_an_unstable_servo():
+    with pytest.raises(ValueError, match="servo"):
+        ServoLag.of(100.0, 0.02, T)
+
+
+def test_rate_limited_box_is_inside_both_and_the_step_box_wins_where_they_miss():
+    rng = np.random.default_rng(0)
+    for _ in range(200):
+        a, b = rng.uniform(-1, 1, size=(2, 7))
+        lower, upper = np.minimum(a, b), np.maximum(a, b)
+        previous = rng.uniform(-1.5, 1.5, 7)
+        change = rng.uniform(0.0, 0.5)
+        lo, hi = rate_limited_box(lower, upper, previous, change)
+        assert np.all(lo <= hi)
+        assert np.all(lower <= lo) and np.all(hi <= upper)
+        meet = (previous - change <= upper) & (previous + change >= lower)
+        # Where they meet: exactly the intersection.
+        np.testing.assert_array_equal(lo[meet], np.maximum(lower, previous - change)[meet])
+        np.testing.assert_array_equal(hi[meet], np.minimum(upper, previous + change)[meet])
+        # Where not: one point of the step box, its end nearest the rate limit's.
+        miss = ~meet
+        np.testing.assert_array_equal(lo[miss], hi[miss])
+        nearest = np.where(previous[miss] > upper[miss], upper[miss], lower[miss])
+        np.testing.assert_array_equal(lo[miss], nearest)
+
+
+def test_lookahead_tube_is_the_tube_without_lookahead_and_inside_it_with():
+    rng = np.random.default_rng(1)
+    delta = 1e-3
+    for _ in range(100):
+        p_d_next = rng.normal(size=3)
+        p_e0 = p_d_next + rng.uniform(-2 * delta, 2 * delta, 3)
+        p_d_dot = rng.normal(scale=0.02, size=3)
+        lo, hi = lookahead_tube(p_e0, p_d_next, p_d_dot, delta, 0.0035, 0.0)
+        np.testing.assert_allclose(lo, p_d_next - delta, atol=1e-15)
+        np.testing.assert_allclose(hi, p_d_next + delta, atol=1e-15)
+        lo, hi = lookahead_tube(p_e0, p_d_next, p_d_dot, delta, 0.0035, 0.12)
+        assert np.all(p_d_next - delta <= lo) and np.all(lo <= hi)
+        assert np.all(hi <= p_d_next + delta)
+        # Where the look-ahead's interval meets the tube, an end point inside it,
+        # held 0.12 s longer at its mean velocity, stays within delta of p_d there.
+        share = 0.0035 / (0.0035 + 0.12)
+        ahead = p_d_next + 0.12 * p_d_dot - p_e0
+        meet = ((p_e0 + share * (ahead - delta) <= p_d_next + delta)
+                & (p_e0 + share * (ahead + delta) >= p_d_next - delta))
+        end = 0.5 * (lo + hi)
+        later = end + 0.12 * (end - p_e0) / 0.0035
+        miss = np.abs(later - (p_d_next + 0.12 * p_d_dot))
+        assert np.all(miss[meet] <= delta * (1 + 1e-9))
+
+
+def _run(method: dict, alpha: float, duration: float, **extra):
+    scenario = load_scenario("case1", {**method, "controller.alpha": alpha,
+                                       "duration": duration, **extra})
+    return scenario, simulate(scenario=scenario)
+
+
+SQP_DAQP = {"controller.kind": "sqp", "controller.solver": "sqp-daqp"}
+QP = {"controller.kind": "qp"}
+
+
+@pytest.mark.parametrize("method, alpha", [(SQP_DAQP, 0.5), (QP, 0.0), (QP, 0.5),
+                                           (QP, 1.0)])
+def test_behind_the_servo_the_optimisers_keep_tube_plane_limits_and_rate(method, alpha):
+    scenario, result = _run(method, alpha, 2.0, **{"internal_loop.kind": "dynamic"})
+    s = result.summary
+    delta = scenario.controller.delta
+    assert s["solver_failures"] == 0
+    assert s["tracking_error_max_axis_m"] <= 1.1 * delta
+    assert s["constraint_violation_max"] <= 1e-6
+    assert s["torque_saturation_fraction"] == 0.0
+    assert s["joint_speed_max_over_bound"] <= 1.0 + 1e-3
+    a_max = s["acceleration_bound_used"]
+    assert a_max is not None and 0.5 < a_max < 5.0
+    # Every command inside the rate-limited step box (from rest at t = 0).
+    commands = np.vstack([np.zeros(7), result.theta_dot_d])
+    assert np.abs(np.diff(commands, axis=0)).max() <= a_max * T * (1 + 1e-9)
+    bound = scenario.controller.velocity_bound
+    assert np.abs(result.theta_dot_d).max() <= bound * (1 + 1e-12)
+
+
+def test_without_the_rate_limit_and_feed_forward_the_sqp_saturates_the_servo():
+    # The same run as the optimisers were (no rate limit, no prediction): the
+    # figures the issue started from, so the test above measures the change.
+    scenario, result = _run(SQP_DAQP, 0.5, 2.0, **{
+        "internal_loop.kind": "dynamic", "controller.acceleration_bound": 1e9,
+        "controller.servo_feedforward": False})
+    s = result.summary
+    assert s["torque_saturation_fraction"] > 0.0
+    assert s["joint_speed_max_over_bound"] > 1.1
+
+
+@pytest.mark.parametrize("method", [SQP_DAQP, QP, {"controller.kind": "sqp"}])
+def test_an_explicit_rate_limit_holds_in_the_ideal_loop_infeasible_steps_inside_it(method):
+    a_max = 0.05  # too slow to keep up with the path: some steps are infeasible
+    scenario, result = _run(method, 0.5, 0.6, **{"controller.acceleration_bound": a_max})
+    assert result.summary["acceleration_bound_used"] == a_max
+    commands = np.vstack([np.zeros(7), result.theta_dot_d])
+    assert np.abs(np.diff(commands, axis=0)).max() <= a_max * T * (1 + 1e-9)
+    status = np.asarray(result.status)[:, 0]
+    assert np.any(status == StepStatus.FALLBACK)
+
+
+def test_braking_box_leaves_every_joint_room_to_stop_before_its_limit(arm):
+    from drake_constrained.systems.controllers.base import braking_box, step_box
+    rng = np.random.default_rng(5)
+    a_max, delay = 1.2, 0.0165
+    limit = np.full(arm.n, 0.5)
+    for _ in range(200):
+        # Near a limit, at most 0.2 rad inside it.
+        near = np.where(rng.random(arm.n) < 0.5, arm.q_lower, arm.q_upper)
+        theta = near + np.sign(0.5 * (arm.q_lower + arm.q_upper) - near) * rng.uniform(
+            0.0, 0.2, arm.n)
+        lower, upper = step_box(arm, theta, T, limit)
+        lo, hi = braking_box(arm, theta, lower, upper, a_max, delay)
+        assert np.all(lower <= lo) and np.all(lo <= hi) and np.all(hi <= upper)
+        for x in (lo, hi):
+            # Held over the delay, then slowed by a_max T every T: the stopping
+            # point, stepped, stays within the limits.
+            position, v = theta + delay * x, x.copy()
+            while np.any(v != 0.0):
+                v = np.sign(v) * np.maximum(np.abs(v) - a_max * T, 0.0)
+                position = position + T * v
+            assert np.all(position <= arm.q_upper + 1e-12)
+            assert np.all(position >= arm.q_lower - 1e-12)
+
+
+def test_tracking_fallback_keeps_the_constraint_and_the_box_and_tracks_best(arm):
+    from drake_constrained.systems.controllers.base import ControlProblem
+    from drake_constrained.systems.controllers.behind_servo import tracking_fallback
+    scenario = load_scenario("case1", {})
+    problem = ControlProblem.create(arm, scenario.constraint, scenario.q0)
+    rng = np.random.default_rng(2)
+    Tp = 0.0035
+    solved = 0
+    for _ in range(20):
+        # On the plane (f = 0 at theta(0)), from a previous command along it.
+        theta = np.asarray(scenario.q0, dtype=float)
+        A0 = np.zeros((1, 7))
+        A0[:, :arm.k] = problem.constraint.jacobian(problem.kinematics.at(theta))
+        previous = rng.normal(scale=0.1, size=7)
+        previous = previous - np.linalg.pinv(A0) @ (A0 @ previous)
+        lower, upper = previous - 0.0122, previous + 0.0122
+        p_d_next = problem.kinematics.at(theta).p_WE + rng.normal(scale=2e-3, size=3)
+        x = tracking_fallback(problem, theta, Tp, p_d_next, previous, lower, upper)
+        if x is None:
+            continue
+        solved += 1
+        cfg = problem.kinematics.at(theta)
+        A = problem.constraint.jacobian(cfg)
+        f = problem.constraint.residual(cfg)
+        assert np.all(lower <= x) and np.all(x <= upper)
+        np.testing.assert_allclose(A @ x[:arm.k], -f / Tp, atol=1e-8)
+        # No point of the box on the constraint's row tracks better: random ones
+        # projected on the row (least-norm) and kept if inside the box.
+        best = np.linalg.norm(cfg.p_WE + Tp * cfg.Jv_WE @ x - p_d_next)
+        for _ in range(200):
+            y = rng.uniform(lower, upper)
+            row = np.zeros((A.shape[0], 7))
+            row[:, :arm.k] = A
+            y = y - np.linalg.pinv(row) @ (row @ y + f / Tp)
+            if np.all(lower <= y) and np.all(y <= upper):
+                other = np.linalg.norm(cfg.p_WE + Tp * cfg.Jv_WE @ y - p_d_next)
+                assert other >= best - 1e-9
+    assert solved >= 10
