@@ -331,6 +331,11 @@ class ControllerSystem(LeafSystem):
         self.solve_times: list[float] = []
         #: gain name -> (optional input port, the constructor's value).
         self._gain_inputs: dict[str, tuple[object, float]] = {}
+        #: The dynamic loop's servo the optimisers predict (:meth:`predict_servo`),
+        #: or ``None`` (the ideal loop: theta~ = theta + T x).
+        self.servo_lag: ServoLag | None = None
+        self._servo_state = None
+        self._servo_velocity = None  # v(t_n) for the compute() in progress
 
     def declare_gain_input(self, name: str):
         """An optional input port ``name`` (size 1) that sets the gain of that name
@@ -360,11 +365,6 @@ class ControllerSystem(LeafSystem):
             value = float(port.Eval(context)[0]) if port.HasValue(context) else built
             if value != getattr(self, name):
                 self.set_gain(name, value)
-        #: The dynamic loop's servo the optimisers predict (:meth:`predict_servo`),
-        #: or ``None`` (the ideal loop: theta~ = theta + T x).
-        self.servo_lag: ServoLag | None = None
-        self._servo_state = None
-        self._servo_velocity = None  # v(t_n) for the compute() in progress
 
     def predict_servo(self, servo_gain: float, time_step: float) -> None:
         """Predict the dynamic loop's servo (:class:`ServoLag`) of gain K_v =
