@@ -1,0 +1,308 @@
+"""Configuration families and the starts that reach them: the global search's parts.
+
+A per-step method stays in the configuration family it starts in; the horizon
+optimum can leave it (docs/optimal.md). This module finds the families of a task
+and builds, for each family and each arrival plan, a feasible trajectory into it:
+
+- :func:`find_families`: local maxima of g = a_k w_k + a_r w_r over the slices
+  (tube, constraint, limits; no speed bound) of a few sample knots along the task,
+  from seeded random starts in the limits and from the reference run; each
+  maximum is followed by continuation over a coarse grid of knots (its *ridge*:
+  the family's best configuration at every time), and maxima whose ridges
+  coincide (median joint distance below ``distance`` rad over the grid) are one
+  family. The reference's own family (the SQP's) is always kept, ``sqp``.
+  ``cheap=True`` (a controller's initialisation, issue 22) samples two knots with
+  few restarts: a few seconds.
+- :func:`reconfiguring_start`: the reference run up to a departure knot, then
+  each step moves towards the family (a fixed target: its ridge at the plan's
+  target time; or the ridge itself, knot by knot) as fast as the tube, the
+  constraint, the speed bound and the limits let it, and once that distance stops
+  shrinking climbs the indices greedily (the step of
+  :func:`~drake_constrained.studies.optimal.reconfigured_start`, generalised).
+- :func:`plans`: the arrival plans tried per family.
+
+No file I/O here: a caller evaluates the starts where it likes (the command: on
+the process pool or a Dask cluster) and polishes the promising ones with
+:func:`~drake_constrained.studies.optimal.optimise`.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from drake_constrained.errors import ValidationError
+from drake_constrained.studies.optimal import (
+    START_TUBE_MARGIN,
+    HorizonTask,
+    WindowProgram,
+    _piece,
+    check_feasibility,
+    index_values,
+)
+from drake_constrained.systems.controllers.sqp import _solver_code
+
+
+@dataclass
+class Family:
+    """One configuration family of a task.
+
+    Attributes:
+        label: ``sqp`` (the reference run's own family) or ``family-<i>``.
+        knots: (K,) the coarse grid of knots its ridge is known at.
+        ridge: (K, n) [rad] the family's slice maximiser at those knots (NaN rows
+            where continuation lost it).
+        values: (K,) g there (NaN where lost).
+        ridge_objective: sum of T_n g over the grid (each grid knot standing for
+            its stretch of knots): J of a trajectory that could sit on the ridge
+            all the way, an optimistic figure used for ranking.
+        found_at: the sample knots at which a random restart landed in it.
+    """
+
+    label: str
+    knots: np.ndarray
+    ridge: np.ndarray
+    values: np.ndarray
+    ridge_objective: float
+    found_at: list[int]
+
+    def at(self, knot: int) -> np.ndarray:
+        """The ridge's configuration nearest ``knot`` (a known grid point) [rad]."""
+        known = np.flatnonzero(np.all(np.isfinite(self.ridge), axis=1))
+        if not len(known):
+            raise ValueError(f"family {self.label} has no known configuration")
+        i = known[np.argmin(np.abs(self.knots[known] - knot))]
+        return self.ridge[i]
+
+    def as_dict(self) -> dict:
+        return {"label": self.label, "ridge_objective": self.ridge_objective,
+                "found_at_knots": [int(k) for k in self.found_at],
+                "ridge_first": [float(v) for v in self.at(int(self.knots[0]))]}
+
+
+def _slice_max(task: HorizonTask, knot: int, guess: np.ndarray, scratch: np.ndarray,
+               solver: str) -> tuple[float, np.ndarray] | None:
+    scratch[knot] = np.clip(guess, task.problem.arm.q_lower, task.problem.arm.q_upper)
+    x, result = WindowProgram(task, scratch, knot, knot, coupled=False).solve(solver)
+    q = np.asarray(x, dtype=float).reshape(-1)
+    piece = _piece(task, knot, knot)
+    if not (result.is_success() and np.all(np.isfinite(q))
+            and check_feasibility(piece, q[None, :]).ok):
+        return None
+    a_k, a_r = task.weights
+    wk, wr = index_values(piece, q[None, :])
+    return float(a_k * wk[0] + a_r * wr[0]), q
+
+
+def _follow(task: HorizonTask, grid: np.ndarray, start_index: int, q: np.ndarray,
+            scratch: np.ndarray, solver: str) -> tuple[np.ndarray, np.ndarray]:
+    """Continuation of a maximum found at grid[start_index] both ways over ``grid``."""
+    n = task.problem.arm.n
+    ridge = np.full((len(grid), n), np.nan)
+    values = np.full(len(grid), np.nan)
+    ridge[start_index] = q
+    a_k, a_r = task.weights
+    piece = _piece(task, int(grid[start_index]), int(grid[start_index]))
+    wk, wr = index_values(piece, q[None, :])
+    values[start_index] = a_k * wk[0] + a_r * wr[0]
+    for order in (range(start_index + 1, len(grid)), range(start_index - 1, -1, -1)):
+        previous = q
+        for i in order:
+            found = _slice_max(task, int(grid[i]), previous, scratch, solver)
+            if found is None:
+                break
+            values[i], ridge[i] = found
+            previous = found[1]
+    return ridge, values
+
+
+def _distance(a: np.ndarray, b: np.ndarray, active: np.ndarray) -> float:
+    """Median over the grid (where both are known) of the max distance [rad] of the
+    ``active`` joints."""
+    both = np.all(np.isfinite(a), axis=1) & np.all(np.isfinite(b), axis=1)
+    if not both.any():
+        return math.inf
+    return float(np.median(np.abs(a[both][:, active] - b[both][:, active]).max(axis=1)))
+
+
+def active_joints(task: HorizonTask, configurations: np.ndarray) -> np.ndarray:
+    """(n,) bool: the joints that move the end effector, the constraint or the indices
+    at some of ``configurations`` (e.g. a last joint turning a flange on its axis
+    moves none: two maxima differing only there are one family)."""
+    kin, constraint = task.problem.kinematics, task.problem.constraint
+    n = task.problem.arm.n
+    active = np.zeros(n, dtype=bool)
+    h = 1e-4
+    for q in configurations:
+        base = kin.at(q)
+        values = np.concatenate([base.p_WE, constraint.residual(base)
+                                 if constraint.holonomic else [],
+                                 index_values(task, q[None, :])[0],
+                                 index_values(task, q[None, :])[1]])
+        for j in range(n):
+            if active[j]:
+                continue
+            moved = q.copy()
+            moved[j] += h
+            cfg = kin.at(moved)
+            other = np.concatenate([cfg.p_WE, constraint.residual(cfg)
+                                    if constraint.holonomic else [],
+                                    index_values(task, moved[None, :])[0],
+                                    index_values(task, moved[None, :])[1]])
+            active[j] = np.abs(other - values).max() > 1e-10
+    return active
+
+
+def find_families(task: HorizonTask, reference: np.ndarray, *,
+                  times: Sequence[float] | None = None, restarts: int = 12,
+                  seed: int = 0, distance: float = 0.1, grid_step: float = 0.25,
+                  max_families: int = 4, cheap: bool = False, solver: str = "snopt",
+                  progress: Callable[[dict], None] | None = None) -> list[Family]:
+    """The families of ``task`` (see the module), best ridge first, the reference's
+    own (``sqp``) always among them; at most ``max_families`` others.
+
+    ``reference`` (N + 1, n) [rad]: a feasible run (the SQP's). ``times`` [s]: the
+    sample times (default 1 s and 1/4, 1/2, 3/4 of the horizon; ``cheap``: 1 s and
+    the middle, 4 restarts). ``grid_step`` [s]: the ridges' grid.
+    """
+    N, T, arm = task.N, task.period, task.problem.arm
+    reference = np.asarray(reference, dtype=float)
+    if reference.shape != (N + 1, arm.n):
+        raise ValidationError("reference", list(reference.shape),
+                              f"a trajectory of shape ({N + 1}, {arm.n})")
+    duration = N * T
+    if times is None:
+        times = [1.0, 0.5 * duration] if cheap else \
+            [1.0, 0.25 * duration, 0.5 * duration, 0.75 * duration]
+        if cheap:
+            restarts = min(restarts, 4)
+    sample_knots = sorted({min(N, max(1, int(round(t / T)))) for t in times})
+    stride = max(1, int(round(grid_step / T)))
+    grid = np.unique(np.concatenate([np.arange(1, N + 1, stride), [N], sample_knots]))
+    scratch = np.repeat(task.q0[None, :], N + 1, axis=0)
+    rng = np.random.default_rng(seed)
+    picks = reference[np.linspace(0, N, 5).round().astype(int)]
+    active = active_joints(task, np.vstack([picks, arm.q_lower + rng.random((3, arm.n))
+                                            * (arm.q_upper - arm.q_lower)]))
+    # The reference's family: its ridge from the reference's own configuration.
+    first = int(np.searchsorted(grid, sample_knots[0]))
+    own = _slice_max(task, int(grid[first]), reference[grid[first]], scratch, solver)
+    start_q = own[1] if own is not None else reference[grid[first]]
+    ridge, values = _follow(task, grid, first, start_q, scratch, solver)
+    found: list[tuple[np.ndarray, np.ndarray, list[int]]] = [(ridge, values, [])]
+    for knot in sample_knots:
+        i = int(np.searchsorted(grid, knot))
+        for _ in range(restarts):
+            guess = arm.q_lower + rng.random(arm.n) * (arm.q_upper - arm.q_lower)
+            hit = _slice_max(task, knot, guess, scratch, solver)
+            if hit is None:
+                continue
+            # Already on a known ridge there? (cheap test first, at this knot)
+            same = [f for f in found if np.all(np.isfinite(f[0][i]))
+                    and np.abs(f[0][i] - hit[1])[active].max() < distance]
+            if same:
+                same[0][2].append(knot)
+                continue
+            ridge, values = _follow(task, grid, i, hit[1], scratch, solver)
+            twin = [f for f in found if _distance(f[0], ridge, active) < distance]
+            if twin:
+                twin[0][2].append(knot)
+            else:
+                found.append((ridge, values, [knot]))
+        if progress is not None:
+            progress({"families": len(found), "knot": int(knot)})
+    weights = np.diff(np.concatenate([[0], grid])) * T  # each grid knot's stretch
+
+    def ridge_objective(values: np.ndarray) -> float:
+        # A lost stretch counts as nothing: such a ridge is not followable there.
+        return float(weights @ np.where(np.isfinite(values), values, 0.0))
+
+    families = [Family("sqp", grid, found[0][0], found[0][1],
+                       ridge_objective(found[0][1]), found[0][2])]
+    others = sorted(found[1:], key=lambda f: -ridge_objective(f[1]))[:max_families]
+    families += [Family(f"family-{j + 1}", grid, r, v, ridge_objective(v), at)
+                 for j, (r, v, at) in enumerate(others)]
+    return families
+
+
+@dataclass(frozen=True)
+class Plan:
+    """How a start heads for a family: it follows the reference run up to
+    ``depart`` [s], then moves towards the family's ridge at ``target`` [s] (a
+    fixed configuration) or, with ``target`` None, towards the ridge knot by knot."""
+
+    depart: float = 0.0
+    target: float | None = 1.0
+
+    @property
+    def label(self) -> str:
+        aim = "ridge" if self.target is None else f"target {self.target:g} s"
+        return f"depart {self.depart:g} s, {aim}"
+
+
+def plans(duration: float, *, cheap: bool = False) -> list[Plan]:
+    """The arrival plans tried per family over a task of ``duration`` [s]."""
+    if cheap:
+        return [Plan(0.0, min(1.0, duration))]
+    targets = [t for t in (1.0, 3.0) if t <= duration] or [duration]
+    return [Plan(0.0, t) for t in targets] + [Plan(0.0, None)]
+
+
+def reconfiguring_start(task: HorizonTask, reference: np.ndarray, family: Family,
+                        plan: Plan, *, stall_steps: int = 50, solver: str = "snopt",
+                        progress: Callable[[dict], None] | None = None) -> np.ndarray:
+    """A feasible trajectory (N + 1, n) [rad] into ``family`` by ``plan`` (see
+    :class:`Plan`): ``reference`` up to the departure knot, then each step
+    minimises |theta_n - target_n|^2 in the tube (pulled in by
+    :data:`~drake_constrained.studies.optimal.START_TUBE_MARGIN`), on the
+    constraint, within the speeds and limits; once the distance has not shrunk for
+    ``stall_steps`` steps, each step maximises g (the greedy step). Raises
+    :class:`ValidationError` when a step cannot be solved feasibly."""
+    N = task.N
+    reference = np.asarray(reference, dtype=float)
+    depart = min(N, max(0, int(round(plan.depart / task.period))))
+    theta = np.empty((N + 1, task.problem.arm.n))
+    theta[: depart + 1] = reference[: depart + 1]
+    theta[0] = task.q0
+    fixed = None if plan.target is None else family.at(int(round(plan.target / task.period)))
+    closest, since = math.inf, 0
+    reaching = True
+    for n in range(depart + 1, N + 1):
+        theta[n] = theta[n - 1]
+        target = fixed if fixed is not None else family.at(n)
+        program = WindowProgram(_piece(task, 0, n), theta[: n + 1], n, n,
+                                pull_to=target if reaching else None,
+                                tube_margin=START_TUBE_MARGIN)
+        q = _feasible_step(task, program, theta[n - 1], n, solver)
+        theta[n] = q
+        if reaching:
+            distance = float(np.linalg.norm(q - target))
+            if distance < closest - 1e-4:
+                closest, since = distance, 0
+            else:
+                since += 1
+            # A moving target (the ridge) is reached when the step sits on it.
+            reaching = since < stall_steps and not (fixed is None and distance < 1e-3)
+        if progress is not None and n % 500 == 0:
+            progress({"start": family.label, "plan": plan.label, "knot": n})
+    return theta
+
+
+def _feasible_step(task: HorizonTask, program: WindowProgram, previous: np.ndarray,
+                   n: int, solver: str) -> np.ndarray:
+    x, result = program.solve(solver)
+    q = np.asarray(x, dtype=float).reshape(-1)
+    if check_feasibility(_piece(task, n - 1, n), np.vstack([previous, q])).ok:
+        return q
+    # SNOPT's "cannot be improved" often stops at a fine point and a "success" can
+    # sit a tolerance outside the tube: the other solver, once.
+    x, result = program.solve("ipopt" if solver == "snopt" else "snopt")
+    q = np.asarray(x, dtype=float).reshape(-1)
+    if check_feasibility(_piece(task, n - 1, n), np.vstack([previous, q])).ok:
+        return q
+    raise ValidationError("start", "reconfiguring", f"a start whose step {n} (t = "
+                          f"{n * task.period:g} s) solves ({solver} code "
+                          f"{_solver_code(result)})")
