@@ -136,7 +136,7 @@ def test_replay_of_an_sqp_run_gives_its_summary():
 def test_checkpoint_is_written_atomically_and_resumed(tmp_path, capsys, monkeypatch):
     out = tmp_path / "opt"
     argv = ["optimal", "--scenario", "case1", "--alpha", "1", "--duration", "0.3",
-            "--window", "10", "--out", str(out), "--no-plots"]
+            "--search", "local", "--window", "10", "--out", str(out), "--no-plots"]
     seen = []
 
     # Interrupt the first solve after its second checkpoint.

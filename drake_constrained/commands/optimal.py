@@ -1,10 +1,14 @@
 """``drake-constrained optimal``: the horizon-optimal trajectory of a scenario, replayed.
 
-The work is :func:`drake_constrained.studies.optimal.solve_scenario`'s. Writes to
-``--out`` what ``simulate`` writes (``summary.json`` with the optimum's keys added,
-``timeseries.npz``, figures) and ``checkpoint.npz``: the best feasible trajectory
-so far, written atomically whenever it improves, so an interrupted solve loses
-nothing; the same command run again resumes from it (same settings only).
+The work is :func:`drake_constrained.studies.search.solve`'s: ``--search global``
+(the default) searches the configuration families and their starts (on
+``--workers`` processes or ``--scheduler``), ``--search local --start NAME`` solves
+from one start; both add the upper bound (``upper_bound``, ``gap_to_bound``,
+``bound``). Writes to ``--out`` what ``simulate`` writes (``summary.json`` with the
+optimum's keys added, ``timeseries.npz``, figures), ``checkpoint.npz``: the best
+feasible trajectory so far, written atomically whenever it improves, and (global)
+``starts/``: each start's outcome, so an interrupted search loses nothing; the
+same command run again resumes from them (same settings only).
 """
 
 from __future__ import annotations
@@ -30,8 +34,18 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--alpha", type=_number, help="weight of w_k, in [0, 1]")
     parser.add_argument("--horizon", type=_number, metavar="S",
                         help="optimise over [0, S] (default: the task's duration)")
-    parser.add_argument("--start", choices=STARTS, default="sqp",
-                        help="the warm start (default: the per-step SQP run)")
+    parser.add_argument("--search", metavar="KIND",
+                        help="global (default: the configuration families and their "
+                             "starts) or local (one --start)")
+    parser.add_argument("--start", choices=STARTS,
+                        help="the warm start of --search local (default: the per-step "
+                             "SQP run)")
+    parser.add_argument("--cheap", action="store_true",
+                        help="global: two sample times, few restarts, one plan per family")
+    parser.add_argument("--workers", type=_count, metavar="N",
+                        help="global: local processes for the starts (default 2)")
+    parser.add_argument("--scheduler", metavar="ADDRESS",
+                        help="global: run the starts on a dask.distributed scheduler")
     parser.add_argument("--solver", choices=SOLVERS, default="ipopt")
     parser.add_argument("--window", type=_count, metavar="KNOTS",
                         help="overlapping sub-horizons of KNOTS steps swept to "
@@ -56,7 +70,7 @@ def run(args) -> int:
     from drake_constrained.errors import ValidationError
     from drake_constrained.results import check_output_folder, write_npz, write_simulation
     from drake_constrained.scenario import check_scenario, to_dict
-    from drake_constrained.studies.optimal import solve_scenario
+    from drake_constrained.studies.search import SEARCHES, solve
 
     if args.alpha is not None:
         args.set = [*args.set, f"controller.alpha={args.alpha!r}"]
@@ -66,7 +80,14 @@ def run(args) -> int:
     check_memory(args, scenario)  # the SQP warm start's logs, at least
     if args.time_limit is not None and not args.time_limit > 0:
         raise ValidationError("--time-limit", args.time_limit, "a time > 0 [s]")
+    search = args.search or ("local" if args.start else "global")
+    if search not in SEARCHES:
+        raise ValidationError("--search", search, f"one of {', '.join(SEARCHES)}")
+    if search == "global" and args.start:
+        raise ValidationError("--start", args.start, "only with --search local (the "
+                              "global search tries its own starts)")
     identity = json.dumps({"scenario": to_dict(scenario), "horizon": args.horizon,
+                           "search": search, "cheap": args.cheap,
                            "start": args.start, "seed": args.seed,
                            "target_time": args.target_time}, sort_keys=True)
     path = args.out / "checkpoint.npz"
@@ -86,6 +107,23 @@ def run(args) -> int:
     def progress(info):
         if args.quiet:
             return
+        if "families" in info:
+            print(f"optimal: {info['families']} maxima after the slice at knot "
+                  f"{info['knot']}", file=sys.stderr)
+            return
+        if "bound" in info:
+            where = f"knot {info['knot']}" if "knot" in info else f"track {info['track']}"
+            print(f"optimal: bound, {info['bound']} {where}: {info['objective']:.10g} "
+                  f"({info['wall_time_s']:.0f} s)", file=sys.stderr)
+            return
+        if "start" in info and "plan" in info and "knot" not in info:
+            value = info["objective"] if info["objective"] is not None else \
+                info["estimate"]
+            what = "estimate" if info["objective"] is None else "J"
+            shown = f"{what} = {value:.10g}" if value is not None else "failed"
+            print(f"optimal: start {info['start']} ({info['plan']}): {shown} "
+                  f"({info['wall_time_s']:.0f} s)", file=sys.stderr)
+            return
         if "start" in info:
             print(f"optimal: the {info['start']} start: knot {info['knot']}",
                   file=sys.stderr)
@@ -96,17 +134,72 @@ def run(args) -> int:
         shown = f"J = {value:.10g}" if value is not None else "not yet feasible"
         print(f"optimal: {where}: {shown} ({info['wall_time_s']:.0f} s)", file=sys.stderr)
 
-    done = solve_scenario(scenario, start=args.start, horizon=args.horizon,
-                          window=args.window, solver=args.solver,
-                          time_limit=args.time_limit, seed=args.seed,
-                          target_time=args.target_time, resume=resume,
-                          checkpoint=checkpoint, progress=progress, arm=arm)
+    executors = None
+    map_fn = None
+    if search == "global":
+        from drake_constrained.studies.sweep import _Executors
+
+        executors = _Executors(args.workers or 2, args.scheduler, scenario.robot)
+        map_fn = executors.new().map
+    try:
+        done = solve(scenario, search=search, start=args.start, horizon=args.horizon,
+                     window=args.window, solver=args.solver, time_limit=args.time_limit,
+                     seed=args.seed, target_time=args.target_time, cheap=args.cheap,
+                     resume=resume, map_fn=map_fn,
+                     store=_StartStore(args.out / "starts", identity),
+                     checkpoint=checkpoint, progress=progress, arm=arm)
+    finally:
+        if executors is not None:
+            executors.stop(now=False)
+            executors.close()
     written = write_simulation(done.result, args.out, q_lower=arm.q_lower,
                                q_upper=arm.q_upper, plots=not args.no_plots)
     s = done.result.summary
-    print(f"{scenario.name} [optimal, alpha = {s['alpha']:g}]: J = {s['objective']:.10g} "
-          f"(SQP {s['sqp_objective']:.10g}, gain {s['gain_over_sqp']:+.3e}), W_k = "
-          f"{s['W_k']:.4e} m^3 s, W_r = {s['W_r']:.4f} m^3 s, {s['solver']} "
-          f"{s['solver_status']}, {s['optimal_wall_time_s']:.1f} s")
+    print(f"{scenario.name} [optimal, {search}, alpha = {s['alpha']:g}]: J = "
+          f"{s['objective']:.10g} (SQP {s['sqp_objective']:.10g}, gain "
+          f"{s['gain_over_sqp']:+.3e}), bound {s['upper_bound']:.10g} (gap "
+          f"{100 * s['gap_to_bound']:.2f} %), W_k = {s['W_k']:.4e} m^3 s, W_r = "
+          f"{s['W_r']:.4f} m^3 s, {s['start']}, {s['solver']} {s['solver_status']}, "
+          f"{s['optimal_wall_time_s']:.1f} s")
     print(f"wrote {written['summary'].parent}")
     return 0
+
+
+class _StartStore:
+    """The global search's starts kept as files (``DIR/<hash>.npz``: the outcome and
+    its trajectory), keyed by the start and the command's identity: a mapping for
+    :func:`~drake_constrained.studies.search.global_search`'s ``store``."""
+
+    def __init__(self, directory: Path, identity: str):
+        self.directory, self.identity = directory, identity
+
+    def _path(self, key: str) -> Path:
+        import hashlib
+
+        digest = hashlib.sha256(f"{self.identity}|{key}".encode()).hexdigest()[:16]
+        return self.directory / f"{digest}.npz"
+
+    def __contains__(self, key: str) -> bool:
+        return self._path(key).is_file()
+
+    def __getitem__(self, key: str):
+        import numpy as np
+
+        from drake_constrained.studies.search import StartOutcome
+
+        with np.load(self._path(key)) as saved:
+            meta = json.loads(str(saved["meta"]))
+            theta = saved["theta"] if saved["theta"].size else None
+        return StartOutcome(theta=theta, **meta)
+
+    def __setitem__(self, key: str, outcome) -> None:
+        import numpy as np
+
+        from drake_constrained.results import write_npz
+
+        self.directory.mkdir(parents=True, exist_ok=True)
+        meta = {"family": outcome.family, "plan": outcome.plan,
+                "objective": outcome.objective, "wall_time_s": outcome.wall_time_s,
+                "error": outcome.error, "estimate": outcome.estimate}
+        theta = outcome.theta if outcome.theta is not None else np.zeros(0)
+        write_npz(self._path(key), {"meta": json.dumps(meta), "theta": theta})

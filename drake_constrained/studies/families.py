@@ -253,6 +253,7 @@ def plans(duration: float, *, cheap: bool = False) -> list[Plan]:
 
 def reconfiguring_start(task: HorizonTask, reference: np.ndarray, family: Family,
                         plan: Plan, *, stall_steps: int = 50, solver: str = "snopt",
+                        until_arrival: bool = False,
                         progress: Callable[[dict], None] | None = None) -> np.ndarray:
     """A feasible trajectory (N + 1, n) [rad] into ``family`` by ``plan`` (see
     :class:`Plan`): ``reference`` up to the departure knot, then each step
@@ -260,7 +261,9 @@ def reconfiguring_start(task: HorizonTask, reference: np.ndarray, family: Family
     :data:`~drake_constrained.studies.optimal.START_TUBE_MARGIN`), on the
     constraint, within the speeds and limits; once the distance has not shrunk for
     ``stall_steps`` steps, each step maximises g (the greedy step). Raises
-    :class:`ValidationError` when a step cannot be solved feasibly."""
+    :class:`ValidationError` when a step cannot be solved feasibly.
+    ``until_arrival``: stop there, returning the knots 0 .. arrival only (for
+    :func:`estimate_start`)."""
     N = task.N
     reference = np.asarray(reference, dtype=float)
     depart = min(N, max(0, int(round(plan.depart / task.period))))
@@ -286,9 +289,35 @@ def reconfiguring_start(task: HorizonTask, reference: np.ndarray, family: Family
                 since += 1
             # A moving target (the ridge) is reached when the step sits on it.
             reaching = since < stall_steps and not (fixed is None and distance < 1e-3)
+            if not reaching and until_arrival:
+                return theta[: n + 1]
         if progress is not None and n % 500 == 0:
             progress({"start": family.label, "plan": plan.label, "knot": n})
     return theta
+
+
+def estimate_start(task: HorizonTask, prefix: np.ndarray, family: Family) -> float:
+    """J of a start that arrived in ``family`` at knot len(prefix) - 1 (the knots
+    of ``prefix`` (M + 1, n)) and then sits on the family's ridge: the prefix's own
+    trapezoid plus the ridge's values (interpolated over its grid; a lost stretch
+    counts as nothing) on the rest. A ranking figure, cheaper than the whole start.
+    """
+    M = len(prefix) - 1
+    weights = task.knot_weights()
+    a_k, a_r = task.weights
+    wk, wr = index_values(task, prefix)
+    head = weights[:M + 1].copy()
+    if M < task.N:
+        head[M] = task.period * 0.5  # the junction's other half goes to the tail
+    value = float(head @ (a_k * wk + a_r * wr))
+    if M >= task.N:
+        return value
+    known = np.isfinite(family.values)
+    ridge = np.interp(np.arange(M, task.N + 1), family.knots[known],
+                      family.values[known]) if known.any() else np.zeros(task.N + 1 - M)
+    tail = weights[M:].copy()
+    tail[0] = task.period * 0.5
+    return value + float(tail @ ridge)
 
 
 def _feasible_step(task: HorizonTask, program: WindowProgram, previous: np.ndarray,
