@@ -214,9 +214,22 @@ def test_pareto_methods_optimal_adds_the_optimum_and_its_gap(tmp_path, capsys):
         assert entry["gain_over_sqp"] >= -1e-9 and entry["same_task"]
         J = entry["alpha"] * entry["W_k"] + (1 - entry["alpha"]) * entry["W_r"]
         assert J == pytest.approx(entry["objective"], rel=1e-12)
+        # The global search by default, with its bound above what it found.
+        assert entry["search"] == "global"
+        assert entry["upper_bound"] >= entry["objective"]
+        assert entry["gap_to_bound"] == pytest.approx(1 - J / entry["upper_bound"])
     gaps = json.loads((out / "comparison.json").read_text())["sqp_vs_optimal"]
     assert len(gaps) == 2
-    assert "SQP against the horizon optimum" in (out / "comparison.md").read_text()
+    for gap in gaps:
+        # Which greedy points the optimum dominates, checked here from the points.
+        point = np.array([gap["optimal_W_k"], gap["optimal_W_r"]])
+        beaten = [e["alpha"] for e in summary["runs"]
+                  if np.all(point >= [e["W_k"], e["W_r"]])
+                  and np.any(point > [e["W_k"], e["W_r"]])]
+        listed = any(d.startswith("SQP") for d in gap["dominates"])
+        assert listed == bool(beaten)
+    markdown = (out / "comparison.md").read_text()
+    assert "SQP against the horizon optimum" in markdown and "gap to bound" in markdown
     scenario = load_scenario("case1", {"duration": 0.3})
     section = "\n".join(_optimal_section({"summary": summary, "scenario": scenario}))
     assert "Share of the achievable" in section

@@ -14,6 +14,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import numpy as np
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
@@ -108,10 +109,11 @@ def plot_front(summary: dict, path: Path | str, title: str = "") -> Path:
             ax.annotate(f"{entry['experiment']}", (entry["W_k"], entry["W_r"]),
                         textcoords="offset points", xytext=(5, -9), fontsize=7,
                         color="darkgreen")
-    x, y, _ = _xy(summary.get("optimal", []), lambda e: e.get("same_task"))
+    x, y, optima = _xy(summary.get("optimal", []), lambda e: e.get("same_task"))
     if x:
         ax.scatter(x, y, s=70, marker="*", color="black", zorder=7,
-                   label=f"horizon optimum ({len(x)} alphas)")
+                   label=f"horizon optimum, global search ({len(x)} alphas)")
+        _bound_lines(ax, optima)
     for entry in summary.get("baselines", []):
         if entry["W_k"] is None:
             continue
@@ -140,3 +142,30 @@ def plot_front(summary: dict, path: Path | str, title: str = "") -> Path:
     ax.set_title((title + "\n" if title else "") + counts, fontsize=10)
     fig.tight_layout()
     return save_figure(fig, path, dpi=150)
+
+
+def _bound_lines(ax, optima: list[dict]) -> None:
+    """Per alpha, the upper bound as the line a_k W_k + a_r W_r = J_bound (a_k, a_r the
+    run's weights: alpha, 1 - alpha for the paper's problem): no feasible trajectory
+    lies beyond it (the achievable set is below every line)."""
+    bounded = [e for e in optima if e.get("upper_bound")]
+    if not bounded:
+        return
+    ax.autoscale_view()
+    x_lo, x_hi = ax.get_xlim()
+    y_lo, y_hi = ax.get_ylim()
+    x_hi = max(x_hi, max(e["W_k"] for e in bounded) * 1.05)
+    y_hi = max(y_hi, max(e["W_r"] for e in bounded) * 1.05)
+    W_k = np.linspace(x_lo, x_hi, 200)
+    for i, e in enumerate(bounded):
+        a_k, a_r = e.get("weights") or (e["alpha"], 1.0 - e["alpha"])
+        J = e["upper_bound"]
+        if a_r <= 0.0:
+            ax.plot([J / a_k] * 2, [y_lo, y_hi], ls="--", lw=0.8, color="0.35",
+                    label="upper bound per alpha" if i == 0 else None)
+            continue
+        W_r = (J - a_k * W_k) / a_r
+        ax.plot(W_k, W_r, ls="--", lw=0.8, color="0.35",
+                label="upper bound per alpha" if i == 0 else None)
+    ax.set_xlim(x_lo, x_hi)
+    ax.set_ylim(y_lo, y_hi)

@@ -314,7 +314,8 @@ def _optimal_entries(runs: Sequence[Run], records: dict[str, dict], settings: di
         record = records.get(entry["id"]) or {}
         s = record.get("summary") if record.get("status") != STATUS_FAILED else None
         keys = ("objective", "sqp_objective", "gain_over_sqp", "sqp_W_k", "sqp_W_r",
-                "solver_status", "optimal_wall_time_s")
+                "solver_status", "optimal_wall_time_s", "upper_bound", "gap_to_bound",
+                "search", "start", "weights")
         entry.update({key: (s or {}).get(key) for key in keys})
         horizon = s["settings"]["duration"] if s else None
         entry["horizon_s"] = horizon
@@ -331,14 +332,58 @@ def optimal_gaps(summary: dict) -> list[dict]:
     for e in summary.get("optimal", []):
         if e.get("objective") is None:
             continue
+        bound = e.get("upper_bound")
         gaps.append({"alpha": e["alpha"], "horizon_s": e["horizon_s"],
                      "sqp_W_k": e["sqp_W_k"], "sqp_W_r": e["sqp_W_r"],
                      "optimal_W_k": e["W_k"], "optimal_W_r": e["W_r"],
                      "sqp_objective": e["sqp_objective"], "optimal_objective": e["objective"],
                      "gap_percent": 100.0 * e["gain_over_sqp"],
+                     "upper_bound": bound,
+                     "gap_to_bound_percent": None if e.get("gap_to_bound") is None
+                     else 100.0 * e["gap_to_bound"],
+                     "search": e.get("search"), "start": e.get("start"),
+                     "dominates": dominated_greedy_points(summary, e)
+                     if e.get("same_task") else [],
                      "solver_status": e["solver_status"],
                      "wall_time_s": e["optimal_wall_time_s"]})
     return gaps
+
+
+def dominated_greedy_points(summary: dict, entry: dict) -> list[str]:
+    """The per-step points of the study (SQP alphas, kinematic experiments, QP alphas,
+    the baselines) that the optimum ``entry`` (W_k, W_r) dominates (eqs. 43-44)."""
+    from drake_constrained.studies.dominance import dominates
+
+    point = (entry["W_k"], entry["W_r"])
+    out = []
+    for key, name in (("runs", "SQP"), ("qp", "QP")):
+        alphas = [e["alpha"] for e in summary.get(key, []) if e.get("W_k") is not None
+                  and dominates(point, (e["W_k"], e["W_r"]))]
+        if alphas:
+            out.append(f"{name} alpha {_alpha_ranges(alphas)}")
+    for e in summary.get("kinematic", []):
+        if e.get("W_k") is not None and dominates(point, (e["W_k"], e["W_r"])):
+            out.append(f"kinematic exp. {e['experiment']}")
+    for e in summary.get("baselines", []):
+        if e.get("W_k") is not None and dominates(point, (e["W_k"], e["W_r"])):
+            out.append(e["method"])
+    return out
+
+
+def _alpha_ranges(alphas: list[float]) -> str:
+    """[0, 0.1, 0.2, 0.5] -> "0-0.2, 0.5" on the study's own grid (consecutive runs)."""
+    alphas = sorted(alphas)
+    if len(alphas) == 1:
+        return f"{alphas[0]:g}"
+    steps = np.diff(alphas)
+    unit = steps.min() if len(steps) else 0
+    groups, first = [], alphas[0]
+    for previous, current in zip(alphas, alphas[1:], strict=False):
+        if current - previous > unit * 1.5:
+            groups.append((first, previous))
+            first = current
+    groups.append((first, alphas[-1]))
+    return ", ".join(f"{a:g}" if a == b else f"{a:g}-{b:g}" for a, b in groups)
 
 
 def study_settings(base: Scenario, alphas: Sequence[float], methods: Sequence[str]
@@ -471,14 +516,20 @@ def optimal_gap_markdown(gaps: list[dict]) -> list[str]:
     if not gaps:
         return []
     lines = ["| alpha | horizon [s] | SQP W_k | optimum W_k | SQP W_r | optimum W_r | "
-             "SQP J | optimum J | gap [%] | solver | solve [s] |",
-             "|---|---|---|---|---|---|---|---|---|---|---|"]
+             "SQP J | optimum J | gap [%] | bound J | gap to bound [%] | found by | "
+             "dominates | solver | solve [s] |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for g in gaps:
+        bound = "—" if g.get("upper_bound") is None else f"{g['upper_bound']:.9g}"
+        to_bound = "—" if g.get("gap_to_bound_percent") is None else \
+            f"{g['gap_to_bound_percent']:.2f}"
+        dominated = ", ".join(g.get("dominates") or []) or "—"
         lines.append(
             f"| {g['alpha']:g} | {g['horizon_s']:g} | {g['sqp_W_k']:.6e} | "
             f"{g['optimal_W_k']:.6e} | {g['sqp_W_r']:.7f} | {g['optimal_W_r']:.7f} | "
             f"{g['sqp_objective']:.9g} | {g['optimal_objective']:.9g} | "
-            f"{g['gap_percent']:.2e} | {g['solver_status']} | {g['wall_time_s']:.0f} |")
+            f"{g['gap_percent']:+.2e} | {bound} | {to_bound} | {g.get('start') or '—'} | "
+            f"{dominated} | {g['solver_status']} | {g['wall_time_s']:.0f} |")
     return lines
 
 
@@ -523,8 +574,10 @@ def comparison_markdown(rows: list[dict], title: str, pairs: list[dict] = (),
     if gaps:
         lines += ["", "## SQP against the horizon optimum (`optimal`)", "",
                   "J = a_k W_k + a_r W_r with the SQP program's weights (alpha, 1 - alpha "
-                  "for the paper's problem) over the horizon; gap = J_optimum / J_SQP - 1.",
-                  ""]
+                  "for the paper's problem) over the horizon; gap = J_optimum / J_SQP - 1; "
+                  "bound: the reach-limited decoupled upper bound (studies/bound.py), "
+                  "gap to bound = 1 - J_optimum / J_bound; dominates: the per-step points "
+                  "the optimum beats in both W_k and W_r.", ""]
         lines += optimal_gap_markdown(gaps)
     errors = [row for row in rows if row.get("error")]
     if errors:

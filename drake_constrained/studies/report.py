@@ -194,10 +194,15 @@ def _optimal_section(case: dict) -> list[str]:
              "The per-step SQP's feasible set chained over the horizon and solved as one "
              "program (`drake-constrained optimal`, `studies/optimal.py`): the most any "
              "per-step method can reach in J = alpha W_k + (1 - alpha) W_r under the same "
-             "tube, speed bound and limits. gap = J_optimum / J_SQP - 1. A local "
-             "optimum: from the SQP start it is the best of the SQP's basin; other "
-             "configuration families can be better by percents (the `reconfigured` "
-             "start, docs/optimal.md).", ""]
+             "tube, speed bound and limits. The optimum is the best of a global search "
+             "over configuration families (`studies/families.py`, `studies/search.py`: "
+             "the SQP's own family and the others reached by reconfiguring starts, "
+             "polished), unless the run says `search: local`. gap = J_optimum / J_SQP - 1; "
+             "bound: an upper bound on J of every feasible trajectory (every knot's slice "
+             "maximum within what the speed bound can reach from theta_0, "
+             "`studies/bound.py`), gap to bound = 1 - J_optimum / J_bound: at most that "
+             "much is left above the optimum found. dominates: the per-step points the "
+             "optimum beats in both W_k and W_r.", ""]
     if not gaps:
         return lines + ["No optimal run finished (see the run records).", ""]
     lines += optimal_gap_markdown(gaps) + [""]
@@ -209,9 +214,10 @@ def _optimal_section(case: dict) -> list[str]:
     if case["scenario"].controller.normalize_indices:
         return lines
     lines += ["Share of the achievable J = alpha W_k + (1 - alpha) W_r (the method's J "
-              "over the optimum's at each alpha):", "",
-              "| alpha | " + " | ".join(_SHARE_COLUMNS) + " |",
-              "|---|" + "---|" * len(_SHARE_COLUMNS)]
+              "over the optimum's at each alpha; the last column the optimum's over the "
+              "bound):", "",
+              "| alpha | " + " | ".join(_SHARE_COLUMNS) + " | optimum / bound |",
+              "|---|" + "---|" * (len(_SHARE_COLUMNS) + 1)]
     by_alpha = {e["alpha"]: e for e in s["runs"]}
     qp = {e["alpha"]: e for e in s.get("qp", [])}
     kinematic = {e["experiment"]: e for e in s.get("kinematic", [])}
@@ -227,6 +233,8 @@ def _optimal_section(case: dict) -> list[str]:
         cells = [share(by_alpha.get(alpha)), share(qp.get(alpha)),
                  *(share(kinematic.get(x)) for x in (1, 2, 3, 4)),
                  share(baselines.get("diffik-constrained")), share(baselines.get("diffik"))]
+        bound = e.get("upper_bound")
+        cells.append(f"{best / bound:.6f}" if bound else "—")
         lines.append(f"| {alpha:g} | " + " | ".join(cells) + " |")
     return lines + [""]
 

@@ -362,10 +362,11 @@ def global_search(task: HorizonTask, sqp_theta: np.ndarray, *, settings: dict | 
                          wall_time_s=time.perf_counter() - started, timings=timings)
 
 
-def bound_summary(bound: bounds.UpperBound, J: float) -> dict:
-    """``upper_bound``, ``gap_to_bound`` and the evidence (``bound``)."""
+def bound_summary(bound: bounds.UpperBound, J: float, task: HorizonTask) -> dict:
+    """``upper_bound``, ``gap_to_bound``, the evidence (``bound``) and the weights
+    (a_k, a_r) J and the bound are in."""
     return {"upper_bound": bound.objective, "gap_to_bound": bound.gap(J),
-            "bound": bound.summary()}
+            "bound": bound.summary(), "weights": [float(w) for w in task.weights]}
 
 
 def solve(scenario, *, search: str = "global", start: str | None = None,
@@ -400,7 +401,7 @@ def solve(scenario, *, search: str = "global", start: str | None = None,
         found = bounds.upper_bound(run.task, [run.sqp.theta, run.solution.theta],
                                    samples=bound_samples, restarts=bound_restarts,
                                    seed=seed, progress=progress)
-        run.result.summary.update(bound_summary(found, run.solution.objective))
+        run.result.summary.update(bound_summary(found, run.solution.objective, run.task))
         run.result.summary["search"] = "local"
         run.result.summary["search_timings_s"] = {"bound_s": time.perf_counter() - tick}
         return run
@@ -437,7 +438,7 @@ def solve(scenario, *, search: str = "global", start: str | None = None,
     replay = simulate(scenario=scenario, arm=arm, controller_factory=lambda problem, T:
                       TrajectoryReplay(problem, T, solution.theta))
     replay.summary.update(optimal_summary(task, solution, sqp, outcome.start))
-    replay.summary.update(bound_summary(outcome.bound, solution.objective))
+    replay.summary.update(bound_summary(outcome.bound, solution.objective, task))
     replay.summary.update({"search": "global", "families": outcome.families,
                            "search_wall_time_s": outcome.wall_time_s,
                            "search_timings_s": outcome.timings})

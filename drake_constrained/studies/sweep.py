@@ -304,10 +304,11 @@ def execute(rid: str, settings: dict, label: dict) -> dict:
         arm = _worker_arm(scenario.robot)
         _test_fault(rid, label)
         if label.get("method") == "optimal":
-            # The horizon optimum of the scenario, replayed (its options in the label).
-            from drake_constrained.studies.optimal import solve_scenario
+            # The horizon optimum of the scenario (the global search unless the options
+            # say search=local), replayed, with its bound; options in the label.
+            from drake_constrained.studies.search import solve
 
-            result = solve_scenario(scenario, arm=arm, **label.get("options", {})).result
+            result = solve(scenario, arm=arm, **label.get("options", {})).result
         else:
             result = simulate(scenario=scenario, arm=arm)
     except Exception as error:  # recorded, not lost: the sweep goes on
