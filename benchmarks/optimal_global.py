@@ -39,6 +39,14 @@ def replay_feasibility(run) -> dict:
                                   and np.all(r.theta <= arm.q_upper))}
 
 
+def _progress(info: dict) -> None:
+    """Stage by stage on stderr (the families, each start, the bound, each window)."""
+    if "knot" in info and "bound" not in info and "families" not in info:
+        return
+    shown = {k: (round(v, 7) if isinstance(v, float) else v) for k, v in info.items()}
+    print(f"  {shown}", file=sys.stderr, flush=True)
+
+
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--cases", default="case1,case2")
@@ -60,7 +68,7 @@ def main(argv=None) -> int:
                 scenario = base.with_overrides({"controller.alpha": alpha})
                 started = time.perf_counter()
                 run = search.solve(scenario, time_limit=args.time_limit,
-                                   map_fn=executors.new().map)
+                                   map_fn=executors.new().map, progress=_progress)
                 s = run.result.summary
                 row = {"case": case, "alpha": alpha, "duration": scenario.duration,
                        "objective": s["objective"], "sqp_objective": s["sqp_objective"],

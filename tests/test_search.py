@@ -128,3 +128,15 @@ def test_bad_search_one_line_exit_2(tmp_path, capsys, argv, field):
     assert code == 2
     err = capsys.readouterr().err.strip()
     assert len(err.splitlines()) == 1 and field in err
+
+
+@pytest.mark.parametrize("name", ["panda_case1", "panda_surgery_rcm"])
+def test_global_search_on_the_panda(tmp_path, name):
+    """Any arm, any holonomic kind: the same command, its bound above its result."""
+    out = tmp_path / name
+    assert run(["optimal", "--scenario", name, "--alpha", "0.5", "--duration", "0.3",
+                "--cheap", "--workers", "1", "--out", str(out), "--no-plots",
+                "--quiet"]) == 0
+    s = json.loads((out / "summary.json").read_text())
+    assert s["feasibility"]["ok"] and s["upper_bound"] >= s["objective"]
+    assert s["objective"] >= s["sqp_objective"] * (1 - 1e-9)
