@@ -49,10 +49,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--solver", choices=SOLVERS, default="ipopt")
     parser.add_argument("--window", type=_count, metavar="KNOTS",
                         help="overlapping sub-horizons of KNOTS steps swept to "
-                             "convergence (default: one program over the horizon)")
+                             "convergence (default: local one program over the horizon, "
+                             "global 300)")
     parser.add_argument("--time-limit", type=_number, metavar="S",
-                        help="stop the solve after S seconds (the best feasible "
-                             "trajectory so far is kept)")
+                        help="stop the solve (global: the polish, default 300 s) "
+                             "after S seconds (the best feasible trajectory so far is "
+                             "kept)")
     parser.add_argument("--seed", type=int, default=0,
                         help="of the perturbed and reconfigured starts")
     parser.add_argument("--target-time", type=_number, default=1.0, metavar="S",

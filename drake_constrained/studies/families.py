@@ -68,6 +68,7 @@ class Family:
     values: np.ndarray
     ridge_objective: float
     found_at: list[int]
+    active: np.ndarray | None = None  # (n,) bool: the joints that move anything
 
     def at(self, knot: int) -> np.ndarray:
         """The ridge's configuration nearest ``knot`` (a known grid point) [rad]."""
@@ -98,7 +99,8 @@ def _slice_max(task: HorizonTask, knot: int, guess: np.ndarray, scratch: np.ndar
 
 
 def _follow(task: HorizonTask, grid: np.ndarray, start_index: int, q: np.ndarray,
-            scratch: np.ndarray, solver: str) -> tuple[np.ndarray, np.ndarray]:
+            scratch: np.ndarray, solver: str, max_misses: int = 8
+            ) -> tuple[np.ndarray, np.ndarray]:
     """Continuation of a maximum found at grid[start_index] both ways over ``grid``."""
     n = task.problem.arm.n
     ridge = np.full((len(grid), n), np.nan)
@@ -110,10 +112,17 @@ def _follow(task: HorizonTask, grid: np.ndarray, start_index: int, q: np.ndarray
     values[start_index] = a_k * wk[0] + a_r * wr[0]
     for order in (range(start_index + 1, len(grid)), range(start_index - 1, -1, -1)):
         previous = q
+        misses = 0
         for i in order:
             found = _slice_max(task, int(grid[i]), previous, scratch, solver)
             if found is None:
-                break
+                # A failed solve (a corner of the path, a solver stop) is skipped: the
+                # next grid knot starts from the last maximum found.
+                misses += 1
+                if misses > max_misses:
+                    break
+                continue
+            misses = 0
             values[i], ridge[i] = found
             previous = found[1]
     return ridge, values
@@ -159,7 +168,7 @@ def active_joints(task: HorizonTask, configurations: np.ndarray) -> np.ndarray:
 def find_families(task: HorizonTask, reference: np.ndarray, *,
                   times: Sequence[float] | None = None, restarts: int = 12,
                   seed: int = 0, distance: float = 0.1, grid_step: float = 0.25,
-                  max_families: int = 4, cheap: bool = False, solver: str = "snopt",
+                  max_families: int = 6, cheap: bool = False, solver: str = "snopt",
                   progress: Callable[[dict], None] | None = None) -> list[Family]:
     """The families of ``task`` (see the module), best ridge first, the reference's
     own (``sqp``) always among them; at most ``max_families`` others.
@@ -217,13 +226,21 @@ def find_families(task: HorizonTask, reference: np.ndarray, *,
     weights = np.diff(np.concatenate([[0], grid])) * T  # each grid knot's stretch
 
     def ridge_objective(values: np.ndarray) -> float:
-        # A lost stretch counts as nothing: such a ridge is not followable there.
-        return float(weights @ np.where(np.isfinite(values), values, 0.0))
+        # A knot whose solve failed takes its neighbours' value; a stretch where the
+        # ridge was lost for good (before its first or after its last known knot)
+        # counts as nothing: such a ridge is not followable there.
+        known = np.flatnonzero(np.isfinite(values))
+        if not len(known):
+            return 0.0
+        filled = np.zeros_like(values)
+        inside = slice(known[0], known[-1] + 1)
+        filled[inside] = np.interp(np.arange(len(values))[inside], known, values[known])
+        return float(weights @ filled)
 
     families = [Family("sqp", grid, found[0][0], found[0][1],
-                       ridge_objective(found[0][1]), found[0][2])]
+                       ridge_objective(found[0][1]), found[0][2], active)]
     others = sorted(found[1:], key=lambda f: -ridge_objective(f[1]))[:max_families]
-    families += [Family(f"family-{j + 1}", grid, r, v, ridge_objective(v), at)
+    families += [Family(f"family-{j + 1}", grid, r, v, ridge_objective(v), at, active)
                  for j, (r, v, at) in enumerate(others)]
     return families
 
@@ -248,7 +265,7 @@ def plans(duration: float, *, cheap: bool = False) -> list[Plan]:
     if cheap:
         return [Plan(0.0, min(1.0, duration))]
     targets = [t for t in (1.0, 3.0) if t <= duration] or [duration]
-    return [Plan(0.0, t) for t in targets] + [Plan(0.0, None)]
+    return [Plan(0.0, t) for t in targets]
 
 
 def reconfiguring_start(task: HorizonTask, reference: np.ndarray, family: Family,
@@ -276,6 +293,10 @@ def reconfiguring_start(task: HorizonTask, reference: np.ndarray, family: Family
     for n in range(depart + 1, N + 1):
         theta[n] = theta[n - 1]
         target = fixed if fixed is not None else family.at(n)
+        if family.active is not None:
+            # A joint that moves nothing is not pulled (nor counted in the distance):
+            # its target is arbitrary and would only delay the greedy climb.
+            target = np.where(family.active, target, theta[n - 1])
         program = WindowProgram(_piece(task, 0, n), theta[: n + 1], n, n,
                                 pull_to=target if reaching else None,
                                 tube_margin=START_TUBE_MARGIN)

@@ -246,7 +246,7 @@ class SearchOutcome:
 def global_search(task: HorizonTask, sqp_theta: np.ndarray, *, settings: dict | None = None,
                   cheap: bool = False, seed: int = 0, window: int = DEFAULT_WINDOW,
                   time_limit: float | None = DEFAULT_POLISH_TIME_S, polish_best: int = 1,
-                  full_starts: int = 2,
+                  full_starts: int = 3,
                   bound_samples: int = 12, bound_restarts: int = 12,
                   map_fn: Callable[[Callable, Iterable], Iterable] | None = None,
                   store: dict | None = None, extra_starts: Iterable[StartOutcome] = (),
@@ -300,10 +300,15 @@ def global_search(task: HorizonTask, sqp_theta: np.ndarray, *, settings: dict | 
 
     pairs = [(f, p) for f in found[1:] for p in plans]
     screened = run(pairs, screen=True) if pairs else []
-    # The whole start only for the best estimates (and those better than the SQP).
+    # The whole start for the best plan of each of the ``full_starts`` families with
+    # the best estimates (an estimate ranks families well, plans less so).
     order = sorted((i for i, o in enumerate(screened) if o.estimate is not None),
                    key=lambda i: -screened[i].estimate)
-    chosen = [pairs[i] for i in order[:max(1, full_starts)]] if order else []
+    chosen, seen = [], set()
+    for i in order:
+        if pairs[i][0].label not in seen and len(chosen) < max(1, full_starts):
+            seen.add(pairs[i][0].label)
+            chosen.append(pairs[i])
     full = run(chosen, screen=False) if chosen else []
     for outcome in full:
         match = [o for o in screened if o.family == outcome.family
