@@ -212,24 +212,54 @@ def slice_values(task: HorizonTask, theta: np.ndarray) -> np.ndarray:
     return a_k * wk + a_r * wr
 
 
-def _track(slices: SliceSolver, values: np.ndarray, maximisers: np.ndarray,
-           knots: range, start: np.ndarray, guide: np.ndarray | None,
-           refresh: int) -> None:
-    """Continuation over ``knots`` (in order) from ``start``; every improvement of a
-    knot's maximum goes into ``values`` / ``maximisers`` (in place)."""
-    previous = np.asarray(start, dtype=float)
+def _tracks(slices: SliceSolver, values: np.ndarray, maximisers: np.ndarray,
+            knots: range, starts: Sequence[np.ndarray],
+            guides: Sequence[np.ndarray | None], refresh: int,
+            on_track: np.ndarray | None = None, stop_on_known: bool = False) -> None:
+    """Continuation over ``knots`` (in order), one track per start (each with its
+    guide, or None); every improvement of a knot's maximum goes into ``values`` /
+    ``maximisers`` (in place) and is flagged in ``on_track``.
+
+    Tracks whose starts at a knot coincide (to 1e-9 rad) share one solve: the
+    continuation is deterministic, so once two tracks meet they stay together and
+    cost one. ``stop_on_known``: a track stops where it lands on a maximum another
+    track already produced (from there it would retrace that track)."""
+    previous = [np.asarray(q, dtype=float) for q in starts]
+    alive = [True] * len(previous)
     for i, n in enumerate(knots):
-        found = slices.solve(n, previous)
-        if guide is not None and (found is None or i % refresh == 0):
-            other = slices.solve(n, guide[n])
-            if other is not None and (found is None or other[0] > found[0]):
-                found = other
-        if found is None:
-            continue
-        value, q = found
-        previous = q
-        if value > values[n]:
-            values[n], maximisers[n] = value, q
+        solved: list[tuple[np.ndarray, tuple[float, np.ndarray] | None]] = []
+
+        def solve(q: np.ndarray, n: int = n, solved: list = solved):
+            for known, result in solved:
+                if np.abs(known - q).max() <= 1e-9:
+                    return result
+            result = slices.solve(n, q)
+            solved.append((q, result))
+            return result
+
+        for j, q in enumerate(previous):
+            if not alive[j]:
+                continue
+            found = solve(q)
+            guide = guides[j]
+            if guide is not None and (found is None or i % refresh == 0):
+                other = solve(guide[n])
+                if other is not None and (found is None or other[0] > found[0]):
+                    found = other
+            if found is None:
+                continue
+            value, q_new = found
+            if stop_on_known and on_track is not None and on_track[n] and \
+                    np.abs(maximisers[n] - q_new).max() <= 1e-7:
+                alive[j] = False
+                continue
+            previous[j] = q_new
+            if value > values[n]:
+                values[n], maximisers[n] = value, q_new
+                if on_track is not None:
+                    on_track[n] = True
+        if not any(alive):
+            return
 
 
 def upper_bound(task: HorizonTask, guides: Sequence[np.ndarray], *, reach: bool = True,
@@ -261,12 +291,13 @@ def upper_bound(task: HorizonTask, guides: Sequence[np.ndarray], *, reach: bool 
         better = own > values
         values[better], maximisers[better] = own[better], g[better]
     values[0], maximisers[0] = slice_values(task, task.q0[None, :])[0], task.q0
-    for i, g in enumerate(guides):
-        _track(slices, values, maximisers, range(1, N + 1), g[1], g, refresh)
-        if progress is not None:
-            progress({"bound": "track", "track": i + 1, "tracks": len(guides),
-                      "objective": float(task.knot_weights() @ values),
-                      "wall_time_s": time.perf_counter() - started})
+    on_track = np.zeros(N + 1, dtype=bool)
+    _tracks(slices, values, maximisers, range(1, N + 1), [g[1] for g in guides], guides,
+            refresh, on_track)
+    if progress is not None:
+        progress({"bound": "track", "track": len(guides), "tracks": len(guides),
+                  "objective": float(task.knot_weights() @ values),
+                  "wall_time_s": time.perf_counter() - started})
     tracks = len(guides)
     reach_active = np.array([reach and bool(np.any(
         slices.box(n)[0] > arm.q_lower) or np.any(slices.box(n)[1] < arm.q_upper))
@@ -293,10 +324,10 @@ def upper_bound(task: HorizonTask, guides: Sequence[np.ndarray], *, reach: bool 
                 raised = True
                 tracks += 1
                 values[n], maximisers[n] = best_value, best_q
-                _track(slices, values, maximisers, range(n + 1, N + 1), best_q, None,
-                       refresh)
-                _track(slices, values, maximisers, range(n - 1, 0, -1), best_q, None,
-                       refresh)
+                on_track[n] = True
+                for knots in (range(n + 1, N + 1), range(n - 1, 0, -1)):
+                    _tracks(slices, values, maximisers, knots, [best_q], [None], refresh,
+                            on_track, stop_on_known=True)
         top = values[n]
         reached = sum(1 for v, _ in found if v >= top - REACHED_TOLERANCE * abs(top))
         spread = ((max(v for v, _ in found) - min(v for v, _ in found)) / abs(top)
@@ -315,8 +346,8 @@ def upper_bound(task: HorizonTask, guides: Sequence[np.ndarray], *, reach: bool 
         free = SliceSolver(task, reach=False, solver=solver)
         plain_values = values.copy()
         plain_max = maximisers.copy()
-        _track(free, plain_values, plain_max, range(1, N + 1), maximisers[1], maximisers,
-               refresh)
+        _tracks(free, plain_values, plain_max, range(1, N + 1), [maximisers[1]],
+                [maximisers], refresh)
         plain = float(task.knot_weights() @ plain_values)
         slices.solves += free.solves
     return UpperBound(objective=float(task.knot_weights() @ values), decoupled=plain,
