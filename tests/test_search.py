@@ -140,3 +140,16 @@ def test_global_search_on_the_panda(tmp_path, name):
     s = json.loads((out / "summary.json").read_text())
     assert s["feasibility"]["ok"] and s["upper_bound"] >= s["objective"]
     assert s["objective"] >= s["sqp_objective"] * (1 - 1e-9)
+
+
+def test_pareto_optimal_start_means_the_local_search():
+    import argparse
+
+    from drake_constrained.commands.pareto import optimal_options
+
+    args = argparse.Namespace(optimal_horizon=None, optimal_window=None,
+                              optimal_time_limit=None, optimal_start="reconfigured",
+                              optimal_alphas=None)
+    assert optimal_options(args)[1] == {"start": "reconfigured", "search": "local"}
+    args.optimal_start = None
+    assert "search" not in optimal_options(args)[1]  # the global search by default

@@ -117,9 +117,10 @@ def add_optimal_arguments(parser: argparse.ArgumentParser) -> None:
     group.add_argument("--optimal-time-limit", type=_positive, metavar="S",
                        help="wall-time limit of each optimal solve")
     group.add_argument("--optimal-start", metavar="START", choices=STARTS,
-                       help="warm start of the optimal runs (default sqp: the optimum in "
-                            "the SQP's basin; reconfigured: into the best basin found at "
-                            "1 s, docs/optimal.md)")
+                       help="solve the optimal runs from this one start (--search local: "
+                            "sqp, the optimum in the SQP's basin; reconfigured, into the "
+                            "best basin found at 1 s) instead of the global search "
+                            "(default, docs/optimal.md)")
 
 
 def optimal_options(args) -> tuple[tuple[float, ...], dict]:
@@ -128,6 +129,8 @@ def optimal_options(args) -> tuple[tuple[float, ...], dict]:
         ("horizon", args.optimal_horizon), ("window", args.optimal_window),
         ("time_limit", args.optimal_time_limit), ("start", args.optimal_start))
         if value is not None}
+    if "start" in options:
+        options["search"] = "local"  # one named start; the default is the global search
     return args.optimal_alphas or (0.0, 0.5, 1.0), options
 
 
