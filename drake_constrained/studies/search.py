@@ -267,8 +267,13 @@ def global_search(task: HorizonTask, sqp_theta: np.ndarray, *, settings: dict | 
     found = fam.find_families(task, sqp_theta, cheap=cheap, seed=seed, progress=progress)
     timings["families_s"] = time.perf_counter() - started
     plans = fam.plans(task.N * task.period, cheap=cheap)
+    sqp_feasible = check_feasibility(task, sqp_theta).ok
+    # An SQP run a solver tolerance outside the tube (SNOPT's 1e-6) is no candidate:
+    # its family then gets a start of its own (the greedy climb along its ridge).
     outcomes: list[StartOutcome] = [
-        StartOutcome("sqp", "the SQP run", sqp_objective, 0.0, theta=sqp_theta),
+        StartOutcome("sqp", "the SQP run", sqp_objective if sqp_feasible else None, 0.0,
+                     None if sqp_feasible else "outside the acceptance tolerances",
+                     theta=sqp_theta),
         *extra_starts]
     store = {} if store is None else store
     tick = time.perf_counter()
@@ -309,6 +314,8 @@ def global_search(task: HorizonTask, sqp_theta: np.ndarray, *, settings: dict | 
         if pairs[i][0].label not in seen and len(chosen) < max(1, full_starts):
             seen.add(pairs[i][0].label)
             chosen.append(pairs[i])
+    if not sqp_feasible:
+        chosen.append((found[0], fam.Plan(0.0, None)))
     full = run(chosen, screen=False) if chosen else []
     for outcome in full:
         match = [o for o in screened if o.family == outcome.family
@@ -321,6 +328,9 @@ def global_search(task: HorizonTask, sqp_theta: np.ndarray, *, settings: dict | 
     timings["starts_s"] = time.perf_counter() - tick
     ranked = sorted((o for o in outcomes if o.objective is not None),
                     key=lambda o: -o.objective)
+    if not ranked:
+        raise ValidationError("controller.delta", task.delta, "a tube in which some start "
+                              "of the global search is feasible (none was)")
     # A bound from the SQP run and the best start tells where polish can still pay.
     tick = time.perf_counter()
     guides = [sqp_theta] + ([ranked[0].theta] if ranked[0].family != "sqp" else [])
@@ -338,6 +348,13 @@ def global_search(task: HorizonTask, sqp_theta: np.ndarray, *, settings: dict | 
             1.0, time_limit - (time.perf_counter() - tick))
         solution = polish(task, outcome.theta, window=window, only=only, time_limit=left,
                           checkpoint=checkpoint, progress=progress)
+        if not (solution.feasibility.ok and solution.objective >= outcome.objective):
+            # The polish never loses a feasible start (it only accepts gains; this
+            # guards a time limit hit before its first feasible window).
+            solution = HorizonSolution(
+                outcome.theta, outcome.objective, outcome.objective,
+                check_feasibility(task, outcome.theta), "start", 0, 0, 0,
+                solution.wall_time_s, solution.solver, solution.solver_codes)
         polished[outcome.key()] = solution.objective
         if best is None or solution.objective > best.objective:
             best, best_label = solution, f"{outcome.family}: {outcome.plan}"
