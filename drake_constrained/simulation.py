@@ -105,7 +105,15 @@ def build_diagram(scenario: Scenario, *, arm: Arm | None = None,
     # The Drake servo compensates the Coriolis and centripetal terms, the Python one
     # does not (systems/internal_loop.py).
     drake_servo = loop_settings.kind == "dynamic"
-    if dynamic and controller_settings.acceleration_bound is None:
+    # The per-step optimisers' rate limit and lag prediction are derived for Drake's
+    # servo. Behind the Python servo (kept for comparison) they made things worse
+    # (its uncompensated Coriolis terms: case I, alpha 0.5, 10 s, sqp-daqp: 13.7 mm
+    # per axis, plane 7.3e-4 m, against 1.49 mm, 1.1e-5 m without), so there the
+    # optimisers run as they always did.
+    optimiser_behind_python_servo = (dynamic and not drake_servo
+                                     and controller_settings.kind in ("sqp", "qp"))
+    if (dynamic and controller_settings.acceleration_bound is None
+            and not optimiser_behind_python_servo):
         # What the servo's effort limits allow after gravity (and, for the Drake
         # servo, the Coriolis terms at the speed bound) (the ideal loop: no bound;
         # none either where gravity alone takes a whole limit: nothing can help then).
@@ -124,7 +132,7 @@ def build_diagram(scenario: Scenario, *, arm: Arm | None = None,
             and isinstance(controller, KinematicController)):
         controller.feed_forward_servo(loop_settings.servo_gain, loop_settings.time_step,
                                       compensates_coriolis=drake_servo)
-    elif (dynamic and controller_settings.servo_feedforward
+    elif (drake_servo and controller_settings.servo_feedforward
           and isinstance(controller, SqpController | QpController)):
         # The per-step optimisers hold the tube and the constraint where the
         # servo's lag takes the arm (ControllerSystem.predict_servo).
