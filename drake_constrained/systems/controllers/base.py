@@ -275,6 +275,13 @@ def lookahead_tube(p_e0: np.ndarray, p_d_next: np.ndarray, p_d_dot: np.ndarray,
     return lo, hi
 
 
+def check_alpha(alpha: float) -> float:
+    """alpha, the weight of w_k against w_r, as a float in [0, 1], or ValidationError."""
+    if not (np.isfinite(alpha) and 0.0 <= alpha <= 1.0):
+        raise ValidationError("alpha", alpha, "a weight in [0, 1]")
+    return float(alpha)
+
+
 def check_gains(K_p) -> np.ndarray:
     """K_p as an array of three positive Cartesian gains [1/s], or ValidationError."""
     K_p = np.asarray(K_p, dtype=float)

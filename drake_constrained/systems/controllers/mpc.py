@@ -27,6 +27,7 @@ from drake_constrained.systems.controllers.base import (
     IndexScales,
     StepResult,
     StepStatus,
+    check_alpha,
     check_positive,
     index_scales,
     speed_limit,
@@ -52,8 +53,7 @@ class MpcController(ControllerSystem):
 
         if isinstance(horizon, bool) or not isinstance(horizon, int) or horizon < 1:
             raise ValidationError("controller.horizon", horizon, "an integer >= 1 (steps)")
-        if not (np.isfinite(alpha) and 0.0 <= alpha <= 1.0):
-            raise ValidationError("alpha", alpha, "a weight in [0, 1]")
+        check_alpha(alpha)
         if solver not in SOLVERS:
             raise ValidationError("solver", solver, f"one of {list(SOLVERS)}")
         self.horizon = horizon

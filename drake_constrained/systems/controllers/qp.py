@@ -129,6 +129,7 @@ from drake_constrained.systems.controllers.base import (
     StepResult,
     StepStatus,
     braking_box,
+    check_alpha,
     check_gains,
     check_positive,
     index_scales,
@@ -257,8 +258,7 @@ class QpController(ControllerSystem):
                  acceleration_bound: float = np.inf,
                  name: str = "qp_controller"):
         super().__init__(problem, period, name)
-        if not 0.0 <= alpha <= 1.0:
-            raise ValidationError("alpha", alpha, "a weight in [0, 1]")
+        check_alpha(alpha)
         if qp_solver not in QP_SOLVERS:
             raise ValidationError("qp_solver", qp_solver, "'osqp', 'clarabel' or 'daqp'")
         if not (np.isfinite(regularization) and regularization >= 0):
@@ -376,9 +376,7 @@ class QpController(ControllerSystem):
         """``alpha`` (the only tunable gain) in [0, 1], from the next step on."""
         if name != "alpha":
             super().set_gain(name, value)
-        if not (np.isfinite(value) and 0.0 <= value <= 1.0):
-            raise ValidationError("alpha", value, "a weight in [0, 1]")
-        self.alpha = float(value)
+        self.alpha = check_alpha(value)
         if self._terms is not None:
             self._terms.weight_k = self.alpha / self.scales.w_k
             self._terms.weight_r = (1.0 - self.alpha) / self.scales.w_r

@@ -112,6 +112,7 @@ from drake_constrained.systems.controllers.base import (
     StepResult,
     StepStatus,
     braking_box,
+    check_alpha,
     check_gains,
     check_positive,
     index_scales,
@@ -230,8 +231,7 @@ class SqpController(ControllerSystem):
                  acceleration_bound: float = np.inf, fast_path: bool = True,
                  name: str = "sqp_controller"):
         super().__init__(problem, period, name)
-        if not (np.isfinite(alpha) and 0.0 <= alpha <= 1.0):
-            raise ValidationError("alpha", alpha, "a weight in [0, 1]")
+        check_alpha(alpha)
         if solver not in SOLVERS:
             raise ValidationError("solver", solver, f"one of {list(SOLVERS)}")
         if kink_branch not in (-1, 0, 1):
@@ -331,9 +331,7 @@ class SqpController(ControllerSystem):
         """``alpha`` (the only tunable gain) in [0, 1], from the next step on."""
         if name != "alpha":
             super().set_gain(name, value)
-        if not (np.isfinite(value) and 0.0 <= value <= 1.0):
-            raise ValidationError("alpha", value, "a weight in [0, 1]")
-        self.alpha = float(value)
+        self.alpha = check_alpha(value)
         self._set_weights()
         self._step.objective = None  # memoised at the old weights
         if self._fast is not None:
