@@ -736,6 +736,32 @@ def check_optimal_scenario(scenario, horizon: float | None = None) -> int:
     return steps
 
 
+def prepare_task(scenario, horizon: float | None = None, arm=None):
+    """(scenario cut to ``horizon`` [s], its arm, the per-step SQP run over it, the
+    :class:`HorizonTask`): what every horizon solve of a scenario starts from.
+
+    Raises :class:`ValidationError` as :func:`check_optimal_scenario` does, and for a
+    tube the arm cannot keep (the per-step SQP needed its fallback)."""
+    from drake_constrained.maths.robot import load_arm
+    from drake_constrained.simulation import simulate
+
+    steps = check_optimal_scenario(scenario, horizon)
+    scenario = scenario.with_overrides({"duration": steps * scenario.period})
+    arm = arm if arm is not None else load_arm(scenario.robot)
+    sqp = simulate(scenario=scenario.with_overrides({"controller.kind": "sqp"}), arm=arm)
+    failed = sqp.summary["failed_steps"]
+    if failed:
+        raise ValidationError(
+            "controller.delta", scenario.controller.delta,
+            f"a tube the arm can keep at velocity_bound = "
+            f"{scenario.controller.velocity_bound:g} rad/s (the per-step SQP needed its "
+            f"fallback at {sqp.summary['solver_failures']} steps, first at t = "
+            f"{failed[0]['t']:g} s)")
+    task = HorizonTask.from_scenario(scenario, ControlProblem.create(
+        arm, scenario.constraint, scenario.q0))
+    return scenario, arm, sqp, task
+
+
 def solve_scenario(scenario, *, start: str = "sqp", horizon: float | None = None,
                    window: int | None = None, solver: str = "ipopt",
                    time_limit: float | None = None, seed: int = 0,
@@ -754,7 +780,6 @@ def solve_scenario(scenario, *, start: str = "sqp", horizon: float | None = None
     other than ideal, alpha outside [0, 1], a horizon longer than the task, and a
     tube the arm cannot keep (the per-step SQP needed its fallback).
     """
-    from drake_constrained.maths.robot import load_arm
     from drake_constrained.simulation import simulate
     from drake_constrained.systems.replay import TrajectoryReplay
 
@@ -762,20 +787,7 @@ def solve_scenario(scenario, *, start: str = "sqp", horizon: float | None = None
         raise ValidationError("start", start, f"one of {list(STARTS)}")
     if solver not in SOLVERS:
         raise ValidationError("solver", solver, f"one of {list(SOLVERS)}")
-    steps = check_optimal_scenario(scenario, horizon)
-    scenario = scenario.with_overrides({"duration": steps * scenario.period})
-    arm = arm if arm is not None else load_arm(scenario.robot)
-    sqp = simulate(scenario=scenario.with_overrides({"controller.kind": "sqp"}), arm=arm)
-    failed = sqp.summary["failed_steps"]
-    if failed:
-        raise ValidationError(
-            "controller.delta", scenario.controller.delta,
-            f"a tube the arm can keep at velocity_bound = "
-            f"{scenario.controller.velocity_bound:g} rad/s (the per-step SQP needed its "
-            f"fallback at {sqp.summary['solver_failures']} steps, first at t = "
-            f"{failed[0]['t']:g} s)")
-    task = HorizonTask.from_scenario(scenario, ControlProblem.create(
-        arm, scenario.constraint, scenario.q0))
+    scenario, arm, sqp, task = prepare_task(scenario, horizon, arm)
     if resume is not None:
         initial = np.asarray(resume, dtype=float)
     elif start == "sqp":

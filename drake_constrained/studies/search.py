@@ -402,11 +402,9 @@ def solve(scenario, *, search: str = "global", start: str | None = None,
     """``optimal``'s solve of ``scenario`` by ``search`` (see the module), replayed;
     returns :class:`~drake_constrained.studies.optimal.OptimalRun` whose summary
     has the bound's keys and, for the global search, ``families``."""
-    from drake_constrained.maths.robot import load_arm
     from drake_constrained.scenario import to_dict
     from drake_constrained.simulation import simulate
     from drake_constrained.studies import optimal
-    from drake_constrained.systems.controllers.base import ControlProblem
     from drake_constrained.systems.replay import TrajectoryReplay
 
     if search not in SEARCHES:
@@ -429,20 +427,7 @@ def solve(scenario, *, search: str = "global", start: str | None = None,
         return run
     if solver not in optimal.SOLVERS:
         raise ValidationError("solver", solver, f"one of {list(optimal.SOLVERS)}")
-    steps = optimal.check_optimal_scenario(scenario, horizon)
-    scenario = scenario.with_overrides({"duration": steps * scenario.period})
-    arm = arm if arm is not None else load_arm(scenario.robot)
-    sqp = simulate(scenario=scenario.with_overrides({"controller.kind": "sqp"}), arm=arm)
-    if sqp.summary["failed_steps"]:
-        first = sqp.summary["failed_steps"][0]
-        raise ValidationError(
-            "controller.delta", scenario.controller.delta,
-            f"a tube the arm can keep at velocity_bound = "
-            f"{scenario.controller.velocity_bound:g} rad/s (the per-step SQP needed its "
-            f"fallback at {sqp.summary['solver_failures']} steps, first at t = "
-            f"{first['t']:g} s)")
-    task = HorizonTask.from_scenario(scenario, ControlProblem.create(
-        arm, scenario.constraint, scenario.q0))
+    scenario, arm, sqp, task = optimal.prepare_task(scenario, horizon, arm)
     extra = []
     if resume is not None and np.shape(resume) == (task.N + 1, task.problem.arm.n) \
             and check_feasibility(task, resume).ok:
