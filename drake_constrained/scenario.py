@@ -40,6 +40,7 @@ from drake_constrained.maths.robot import (
     data_dir,
     load_arm,
 )
+from drake_constrained.solvers import QP_SOLVERS, STEP_SOLVERS
 from drake_constrained.systems.controllers.kinematic import NULL_SPACE_LAWS
 
 SIMS_DIR = data_dir("sims")
@@ -431,14 +432,14 @@ def validate(s: Scenario) -> None:
     _require(c.regularization >= 0, "controller.regularization", c.regularization,
              "a weight >= 0")
     _require(c.horizon >= 1, "controller.horizon", c.horizon, "an integer >= 1 (steps)")
-    _require(c.solver in ("snopt", "ipopt", "sqp-daqp"), "controller.solver", c.solver,
-             "'snopt', 'ipopt' or 'sqp-daqp'")
+    _require(c.solver in STEP_SOLVERS, "controller.solver", c.solver,
+             f"one of {list(STEP_SOLVERS)}")
     _require(c.qp_tracking in ("tube", "feedback"), "controller.qp_tracking", c.qp_tracking,
              "'tube' or 'feedback'")
     _require(c.qp_constraint in ("position", "velocity"), "controller.qp_constraint",
              c.qp_constraint, "'position' or 'velocity'")
-    _require(c.qp_solver in ("osqp", "clarabel", "daqp"), "controller.qp_solver",
-             c.qp_solver, "'osqp', 'clarabel' or 'daqp'")
+    _require(c.qp_solver in QP_SOLVERS, "controller.qp_solver", c.qp_solver,
+             f"one of {list(QP_SOLVERS)}")
     _require(s.constraint.gain >= 0, "constraint.gain", s.constraint.gain,
              "a drift-correction gain k_c >= 0 [1/s]")
     _require(isinstance(s.constraint.kind, ConstraintKind), "constraint.kind",

@@ -210,7 +210,7 @@ def test_a_tiny_delta_alone_is_not_infeasible(kind):
     """delta = 1e-9 m: the 7 joints can put p_e(theta~) on p_d(t+T) exactly.
 
     So no step fails. SNOPT keeps the tube to its feasibility tolerance (1e-9 m,
-    :data:`~drake_constrained.systems.controllers.sqp.SNOPT_OPTIONS`), not to delta when
+    :data:`~drake_constrained.solvers.STEP_SNOPT_OPTIONS`), not to delta when
     delta is smaller; the QP keeps the *linearised* tube, so the true error is
     the second-order term, ~1e-5 m here, whatever delta is.
     """

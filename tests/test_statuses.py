@@ -9,6 +9,7 @@ import json
 import numpy as np
 import pytest
 
+from drake_constrained import solvers
 from drake_constrained.cli import build_parser
 from drake_constrained.maths.kinematics import Kinematics
 from drake_constrained.scenario import load_scenario
@@ -22,7 +23,6 @@ from drake_constrained.studies.front import (
     write_study,
 )
 from drake_constrained.studies.sweep import STATUS_DEGRADED, STATUS_OK
-from drake_constrained.systems.controllers import sqp
 from drake_constrained.systems.controllers.base import StepStatus
 
 
@@ -30,15 +30,15 @@ def test_snopt_info_3_is_accepted_and_counted_as_inaccurate(monkeypatch, arm):
     # Tolerances below what double precision gives: SNOPT then stops some steps
     # with info 3 ("requested accuracy could not be achieved"), which Drake calls a
     # success (measured: 1 of 30 steps over 0.3 s of case I).
-    monkeypatch.setitem(sqp.SNOPT_OPTIONS, "Major feasibility tolerance", 1e-13)
-    monkeypatch.setitem(sqp.SNOPT_OPTIONS, "Major optimality tolerance", 1e-12)
+    monkeypatch.setitem(solvers.STEP_SNOPT_OPTIONS, "Major feasibility tolerance", 1e-13)
+    monkeypatch.setitem(solvers.STEP_SNOPT_OPTIONS, "Major optimality tolerance", 1e-12)
     result = simulate(scenario=load_scenario("case1", {"duration": 0.3,
                                                        "controller.kind": "sqp"}), arm=arm)
     status, code = result.status[:, 0].astype(int), result.status[:, 1].astype(int)
     inaccurate = status == StepStatus.INACCURATE
     assert inaccurate.any()
     # Exactly the steps whose SNOPT info is 3, and only those.
-    np.testing.assert_array_equal(inaccurate, code == sqp.SNOPT_INACCURATE)
+    np.testing.assert_array_equal(inaccurate, code == solvers.SNOPT_INACCURATE)
     s = result.summary
     assert s["inaccurate_steps"] == int(inaccurate.sum())
     assert s["solver_failures"] == int(np.count_nonzero(status == StepStatus.FALLBACK))

@@ -21,7 +21,7 @@ from drake_constrained.systems.controllers import ControlProblem, make_controlle
 from drake_constrained.systems.controllers.base import StepStatus
 from drake_constrained.systems.controllers.sqp import SqpController
 
-#: SNOPT's "Major feasibility tolerance" (sqp.SNOPT_OPTIONS): rows [m].
+#: SNOPT's "Major feasibility tolerance" (solvers.STEP_SNOPT_OPTIONS): rows [m].
 FEASIBILITY = 1e-9
 #: The issue's per-step agreement of the objective (relative).
 OBJECTIVE = 1e-6

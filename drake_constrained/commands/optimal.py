@@ -28,7 +28,8 @@ from drake_constrained.commands.pareto import _count
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    from drake_constrained.studies.optimal import SOLVERS, STARTS
+    from drake_constrained.solvers import HORIZON_SOLVERS
+    from drake_constrained.studies.optimal import STARTS
 
     add_scenario_arguments(parser, controller=False)
     parser.add_argument("--alpha", type=_number, help="weight of w_k, in [0, 1]")
@@ -46,7 +47,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="global: local processes for the starts (default 2)")
     parser.add_argument("--scheduler", metavar="ADDRESS",
                         help="global: run the starts on a dask.distributed scheduler")
-    parser.add_argument("--solver", choices=SOLVERS, default="ipopt")
+    parser.add_argument("--solver", choices=HORIZON_SOLVERS, default="ipopt")
     parser.add_argument("--window", type=_count, metavar="KNOTS",
                         help="overlapping sub-horizons of KNOTS steps swept to "
                              "convergence (default: local one program over the horizon, "

@@ -35,6 +35,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from drake_constrained.errors import ValidationError
+from drake_constrained.solvers import solver_code
 from drake_constrained.studies.optimal import (
     START_TUBE_MARGIN,
     HorizonTask,
@@ -43,7 +44,6 @@ from drake_constrained.studies.optimal import (
     check_feasibility,
     index_values,
 )
-from drake_constrained.systems.controllers.sqp import _solver_code
 
 
 @dataclass
@@ -355,4 +355,4 @@ def _feasible_step(task: HorizonTask, program: WindowProgram, previous: np.ndarr
         return q
     raise ValidationError("start", "reconfiguring", f"a start whose step {n} (t = "
                           f"{n * task.period:g} s) solves ({solver} code "
-                          f"{_solver_code(result)})")
+                          f"{solver_code(result)})")

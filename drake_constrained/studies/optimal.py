@@ -46,17 +46,23 @@ from dataclasses import dataclass, field
 
 import numpy as np
 from pydrake.autodiffutils import AutoDiffXd, ExtractGradient, ExtractValue, InitializeAutoDiff
-from pydrake.solvers import IpoptSolver, MathematicalProgram, SnoptSolver, SolverOptions
+from pydrake.solvers import IpoptSolver, MathematicalProgram, SnoptSolver
 
 from drake_constrained.errors import ValidationError
 from drake_constrained.maths.indices import evaluate_indices, manipulability, w_r
+from drake_constrained.solvers import (
+    HORIZON_IPOPT_OPTIONS,
+    HORIZON_SNOPT_OPTIONS,
+    HORIZON_SOLVERS,
+    solver_code,
+    solver_options,
+)
 from drake_constrained.systems.controllers.base import (
     ControlProblem,
     IndexScales,
     index_scales,
     speed_limit,
 )
-from drake_constrained.systems.controllers.sqp import _solver_code
 
 #: Relative slack of the acceptance checks: tube <= delta (1 + 1e-6), speeds <=
 #: T v (1 + 1e-6); |f| <= 1e-6 m (m/s for ``body``); limits exact to 1e-12 rad.
@@ -70,42 +76,6 @@ LIMIT_TOLERANCE = 1e-12
 #: the acceptance check's edge. The horizon program keeps the full tube (a margin
 #: there costs ~4e-9 of J on 0.2 s, more than IPOPT's own overshoot of ~1e-10 m).
 START_TUBE_MARGIN = 5e-7
-
-#: IPOPT: limited-memory Hessian (Drake's wrapper has no exact one), tolerances that
-#: resolve ~1e-9 of J, bounds relaxed by at most 1e-11 (relative). With the
-#: L-BFGS Hessian the dual infeasibility stalls near 1e-7 long after J has settled
-#: (case I, 40 s: J constant to 1e-14 from iterate 50 of 90+), so a point counts as
-#: acceptable when J changes by < 1e-12 (relative) over 5 iterations.
-IPOPT_OPTIONS: dict[str, float | int | str] = {
-    "tol": 1e-9,
-    "constr_viol_tol": 1e-10,
-    "acceptable_tol": 1e-6,
-    "acceptable_iter": 5,
-    "acceptable_constr_viol_tol": 1e-10,
-    "acceptable_obj_change_tol": 1e-12,
-    "bound_relax_factor": 1e-11,
-    "hessian_approximation": "limited-memory",
-    "limited_memory_max_history": 20,
-    "max_iter": 3000,
-    "print_level": 0,
-    "sb": "yes",
-}
-
-#: SNOPT (the independent check on short horizons: it needs few free variables).
-SNOPT_OPTIONS: dict[str, float | int] = {
-    "Major feasibility tolerance": 1e-10,
-    "Major optimality tolerance": 1e-9,
-    "Minor feasibility tolerance": 1e-10,
-    "Verify level": -1,
-    "Major iterations limit": 3000,
-    "Iterations limit": 200000,
-    "Superbasics limit": 20000,
-    "Major print level": 0,
-    "Minor print level": 0,
-}
-
-SOLVERS = ("ipopt", "snopt")
-
 
 @dataclass(frozen=True)
 class HorizonTask:
@@ -453,21 +423,14 @@ class WindowProgram:
               on_iterate: Callable[[np.ndarray], None] | None = None):
         """Solve from the current trajectory's window; returns (theta_window, result)."""
         guess = np.clip(self._theta[self.first: self.last + 1], self.lower, self.upper)
-        options = SolverOptions()
         if solver == "ipopt":
-            engine = IpoptSolver()
-            for key, value in IPOPT_OPTIONS.items():
-                options.SetOption(engine.solver_id(), key, value)
-            if time_limit is not None:
-                options.SetOption(engine.solver_id(), "max_wall_time", max(1.0, time_limit))
+            engine, table, limit_key = IpoptSolver(), HORIZON_IPOPT_OPTIONS, "max_wall_time"
         elif solver == "snopt":
-            engine = SnoptSolver()
-            for key, value in SNOPT_OPTIONS.items():
-                options.SetOption(engine.solver_id(), key, value)
-            if time_limit is not None:
-                options.SetOption(engine.solver_id(), "Time limit", max(1.0, time_limit))
+            engine, table, limit_key = SnoptSolver(), HORIZON_SNOPT_OPTIONS, "Time limit"
         else:
-            raise ValidationError("solver", solver, f"one of {list(SOLVERS)}")
+            raise ValidationError("solver", solver, f"one of {list(HORIZON_SOLVERS)}")
+        limit = {} if time_limit is None else {limit_key: max(1.0, time_limit)}
+        options = solver_options(engine.solver_id(), table, **limit)
         if on_iterate is not None:
             self.program.AddVisualizationCallback(
                 lambda x: on_iterate(np.asarray(x).reshape(self.X.shape)),
@@ -617,7 +580,7 @@ def optimise(task: HorizonTask, start: np.ndarray, *, window: int | None = None,
                                       on_iterate=watcher(first, last) if long_solve else None)
             evaluations += program.evaluations
             windows_solved += 1
-            codes.append(_solver_code(result))
+            codes.append(solver_code(result))
             if np.all(np.isfinite(x)):
                 candidate = theta.copy()
                 candidate[first: last + 1] = x
@@ -785,8 +748,8 @@ def solve_scenario(scenario, *, start: str = "sqp", horizon: float | None = None
 
     if start not in STARTS:
         raise ValidationError("start", start, f"one of {list(STARTS)}")
-    if solver not in SOLVERS:
-        raise ValidationError("solver", solver, f"one of {list(SOLVERS)}")
+    if solver not in HORIZON_SOLVERS:
+        raise ValidationError("solver", solver, f"one of {list(HORIZON_SOLVERS)}")
     scenario, arm, sqp, task = prepare_task(scenario, horizon, arm)
     if resume is not None:
         initial = np.asarray(resume, dtype=float)
@@ -995,7 +958,7 @@ def reconfigured_start(task: HorizonTask, target: np.ndarray, *, stall_steps: in
                 raise ValidationError(
                     "start", "reconfigured", f"a start whose step {n} (t = "
                     f"{n * task.period:g} s) solves ({solver} code "
-                    f"{_solver_code(result)})")
+                    f"{solver_code(result)})")
         theta[n] = q
         if reaching:
             distance = float(np.linalg.norm(q - target))

@@ -35,6 +35,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from drake_constrained.errors import ValidationError
+from drake_constrained.solvers import HORIZON_SOLVERS, solver_code
 from drake_constrained.studies import bound as bounds
 from drake_constrained.studies import families as fam
 from drake_constrained.studies.optimal import (
@@ -49,7 +50,6 @@ from drake_constrained.studies.optimal import (
     optimise,
     window_bounds,
 )
-from drake_constrained.systems.controllers.sqp import _solver_code
 
 SEARCHES = ("global", "local")
 
@@ -177,7 +177,7 @@ def polish(task: HorizonTask, theta: np.ndarray, *, window: int = DEFAULT_WINDOW
             x, result = program.solve(solver, time_limit=left)
             evaluations += program.evaluations
             solved += 1
-            codes.append(_solver_code(result))
+            codes.append(solver_code(result))
             if np.all(np.isfinite(x)):
                 candidate = theta.copy()
                 candidate[first: last + 1] = x
@@ -425,8 +425,8 @@ def solve(scenario, *, search: str = "global", start: str | None = None,
         run.result.summary["search"] = "local"
         run.result.summary["search_timings_s"] = {"bound_s": time.perf_counter() - tick}
         return run
-    if solver not in optimal.SOLVERS:
-        raise ValidationError("solver", solver, f"one of {list(optimal.SOLVERS)}")
+    if solver not in HORIZON_SOLVERS:
+        raise ValidationError("solver", solver, f"one of {list(HORIZON_SOLVERS)}")
     scenario, arm, sqp, task = optimal.prepare_task(scenario, horizon, arm)
     extra = []
     if resume is not None and np.shape(resume) == (task.N + 1, task.problem.arm.n) \

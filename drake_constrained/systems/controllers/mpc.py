@@ -21,6 +21,7 @@ from __future__ import annotations
 import numpy as np
 
 from drake_constrained.errors import ValidationError
+from drake_constrained.solvers import HORIZON_SOLVERS, solver_code
 from drake_constrained.systems.controllers.base import (
     ControllerSystem,
     ControlProblem,
@@ -49,13 +50,11 @@ class MpcController(ControllerSystem):
                  objective_scale: float = 1000.0, normalize_indices: bool = False,
                  K_p=PAPER_KP, name: str = "mpc_controller"):
         super().__init__(problem, period, name)
-        from drake_constrained.studies.optimal import SOLVERS
-
         if isinstance(horizon, bool) or not isinstance(horizon, int) or horizon < 1:
             raise ValidationError("controller.horizon", horizon, "an integer >= 1 (steps)")
         check_alpha(alpha)
-        if solver not in SOLVERS:
-            raise ValidationError("solver", solver, f"one of {list(SOLVERS)}")
+        if solver not in HORIZON_SOLVERS:
+            raise ValidationError("solver", solver, f"one of {list(HORIZON_SOLVERS)}")
         self.horizon = horizon
         self.alpha = float(alpha)
         self.delta = check_positive("delta", delta)
@@ -72,7 +71,6 @@ class MpcController(ControllerSystem):
             HorizonTask,
             WindowProgram,
             _piece,
-            _solver_code,
             check_feasibility,
         )
 
@@ -102,10 +100,10 @@ class MpcController(ControllerSystem):
                 break
             if np.all(np.isfinite(x)) and check_feasibility(
                     _piece(task, 0, 1), np.vstack([theta, x[0]])).ok:
-                return StepResult((x[0] - theta) / T, status, _solver_code(result))
+                return StepResult((x[0] - theta) / T, status, solver_code(result))
         command = fallback_command(self.problem, self.K_p, theta, p_d, p_d_dot,
                                    self.speed_limit, np.minimum(lower, upper), upper)
-        code = _solver_code(result) if result is not None else 0
+        code = solver_code(result) if result is not None else 0
         return StepResult(command, StepStatus.FALLBACK, code)
 
     @classmethod

@@ -105,13 +105,7 @@ import enum
 
 import daqp
 import numpy as np
-from pydrake.solvers import (
-    ClarabelSolver,
-    MathematicalProgram,
-    OsqpSolver,
-    SolutionResult,
-    SolverOptions,
-)
+from pydrake.solvers import ClarabelSolver, MathematicalProgram, OsqpSolver, SolutionResult
 
 from drake_constrained.errors import ValidationError
 from drake_constrained.maths import daqp_native
@@ -122,6 +116,7 @@ from drake_constrained.maths.step_qp import (
     second_order_row,
     tube_step,
 )
+from drake_constrained.solvers import DAQP_PRIMAL_TOLERANCE, QP_SOLVERS, qp_solver_options
 from drake_constrained.systems.controllers.base import (
     ControllerSystem,
     ControlProblem,
@@ -154,33 +149,6 @@ DAQP_INFEASIBLE = -1
 #: Solver code for a step whose joint-limit box is empty (no solve attempted).
 EMPTY_BOX_CODE = -100
 
-#: ``daqp``: one direct call of the dense active-set QP solver daqp per solve,
-#: without MathematicalProgram (the same program; OSQP and Clarabel are its
-#: references in tests).
-QP_SOLVERS = ("osqp", "clarabel", "daqp")
-#: daqp's primal feasibility tolerance (its default 1e-6 m/s is OSQP's loose level).
-DAQP_PRIMAL_TOLERANCE = 1e-10
-
-#: Tolerances. The tube is delta = 1 mm wide in position, i.e. delta / T = 0.1 m/s
-#: in the velocity units of (39'); OSQP's default eps_abs = eps_rel = 1e-3 would
-#: allow a 1e-3 m/s (10 um per step) violation of the tube rows and of the
-#: constraint row A x = -k_c f, i.e. drift off the plane. 1e-6 keeps both at the
-#: micrometre level per second. Polishing (on) then solves the KKT system of the
-#: active set exactly: the optimum of this LP-like QP lies on the boundary (tube
-#: faces, speed bounds), where ADMM alone converges slowly and polishing gives
-#: ~1e-10 accuracy. Termination is checked every 5 iterations instead of 25
-#: (each check is cheap for 7 variables), which saves iterations.
-OSQP_OPTIONS = {
-    "eps_abs": 1e-6,
-    "eps_rel": 1e-6,
-    "polishing": 1,
-    "check_termination": 5,
-    "max_iter": 10000,
-}
-#: Clarabel's interior point converges quadratically near the optimum; its
-#: defaults (1e-8) are already tight, set here so that they are visible.
-CLARABEL_OPTIONS = {"tol_gap_abs": 1e-8, "tol_gap_rel": 1e-8, "tol_feas": 1e-8}
-
 #: Residual [m] of the second-order constraint model above which the row is
 #: linearised again at the new solution (the tolerance is 1e-3 of the 1e-6 m the
 #: constraint is held to), and how many times at most.
@@ -207,18 +175,6 @@ class Tracking(str, enum.Enum):
 
     TUBE = "tube"
     FEEDBACK = "feedback"
-
-
-def solver_options(qp_solver: str) -> SolverOptions:
-    """The ``SolverOptions`` used for every step (see :data:`OSQP_OPTIONS`)."""
-    options = SolverOptions()
-    if qp_solver == "osqp":
-        solver_id, values = OsqpSolver.id(), OSQP_OPTIONS
-    else:
-        solver_id, values = ClarabelSolver.id(), CLARABEL_OPTIONS
-    for key, value in values.items():
-        options.SetOption(solver_id, key, value)
-    return options
 
 
 class QpController(ControllerSystem):
@@ -362,12 +318,12 @@ class QpController(ControllerSystem):
                 self._compiled_command, b.problem, b.settings, b.result, b.workspace,
                 b.sense_copy, b.setup_time, b.x, b.lam)
         self._solver = OsqpSolver() if qp_solver == "osqp" else ClarabelSolver()
-        self._options = solver_options(qp_solver)
+        self._options = qp_solver_options(qp_solver)
         # ADMM crawls on the nearly linear programs that some arms and constraint
         # offsets give (the objective is linear, the regulariser tiny): when OSQP
         # runs out of iterations, the interior point solves the same program.
         self._retry_solver = ClarabelSolver() if qp_solver == "osqp" else None
-        self._retry_options = solver_options("clarabel")
+        self._retry_options = qp_solver_options("clarabel")
         # Solves of the last step (1 + re-linearisations), for benchmarks and tests;
         # a diagnostic only, nothing reads it back.
         self.last_solves = 0

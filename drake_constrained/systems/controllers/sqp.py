@@ -94,17 +94,21 @@ from pydrake.autodiffutils import (
     ExtractValue,
     InitializeAutoDiff,
 )
-from pydrake.solvers import (
-    IpoptSolver,
-    MathematicalProgram,
-    SnoptSolver,
-    SolverOptions,
-)
+from pydrake.solvers import IpoptSolver, MathematicalProgram, SnoptSolver
 
 from drake_constrained.errors import ValidationError
 from drake_constrained.maths import daqp_native, step_sqp
 from drake_constrained.maths.indices import evaluate_indices, manipulability, w_r
 from drake_constrained.maths.step_sqp import SqpStatus, WorldStepProgram
+from drake_constrained.solvers import (
+    FAST_SOLVER,
+    SNOPT_INACCURATE,
+    STEP_IPOPT_OPTIONS,
+    STEP_SNOPT_OPTIONS,
+    STEP_SOLVERS,
+    solver_code,
+    solver_options,
+)
 from drake_constrained.systems.controllers.base import (
     ControllerSystem,
     ControlProblem,
@@ -124,58 +128,6 @@ from drake_constrained.systems.controllers.base import (
 )
 from drake_constrained.systems.controllers.behind_servo import tracking_fallback
 from drake_constrained.systems.controllers.kinematic import PAPER_KP, fallback_command
-
-#: SNOPT options, set once. Why these values:
-#: - "Major feasibility tolerance" 1e-9: the tube is 1e-3 m wide and the plane
-#:   constraint should hold to well below a micrometre; SNOPT measures nonlinear
-#:   violations in the rows' units (m), so 1e-9 m keeps f ~1e-9 m and the tube
-#:   exact to 1e-6 of its width. The rows are O(1e-2) m/(rad/s) in x, so this
-#:   is ~1e-7 relative: reachable in double precision.
-#: - "Major optimality tolerance" 1e-6: the scaled w_k gradient in x is
-#:   ~s T |grad w_k| ~ 3e-3, so 1e-6 (relative; SNOPT scales it by the
-#:   multipliers) still resolves the alpha-near-1 trade-off to ~3 digits. 1e-7
-#:   was tried: on case II at alpha = 1, where w_k sits at its peak and only the
-#:   1e-4 regulariser curves the objective, SNOPT then stops with info 41
-#:   ("current point cannot be improved") at the path's corners (t = 30 s),
-#:   i.e. it asks for more than double precision gives; W_k and W_r agree to
-#:   <1e-3 between the two settings.
-#: - "Verify level" -1: our gradients are checked by the tests; SNOPT's own check
-#:   costs n extra evaluations per solve.
-#: - Iteration limits: a warm-started step converges in a few majors; the limits
-#:   only bound the time of a step that will fail anyway (then the fallback).
-#: - "Major print level" / "Minor print level" 0: SNOPT formats its iteration log
-#:   even though Drake opens no print file; at 0 it does not. Output only: the
-#:   commands are bit-for-bit the same (case I and II, alpha 0, 0.5, 1), and a
-#:   cold 7-variable solve takes 1.41 ms instead of 1.58 (``benchmarks/README.md``).
-SNOPT_OPTIONS: dict[str, float | int] = {
-    "Major feasibility tolerance": 1e-9,
-    "Major optimality tolerance": 1e-6,
-    "Minor feasibility tolerance": 1e-9,
-    "Verify level": -1,
-    "Major iterations limit": 200,
-    "Iterations limit": 2000,
-    "Major print level": 0,
-    "Minor print level": 0,
-}
-
-#: IPOPT options, set once: the same accuracy targets, no console output.
-IPOPT_OPTIONS: dict[str, float | int | str] = {
-    "tol": 1e-8,
-    "constr_viol_tol": 1e-9,
-    "acceptable_tol": 1e-7,
-    "max_iter": 500,
-    "print_level": 0,
-    "sb": "yes",
-}
-
-#: ``sqp-daqp``: our own SQP on daqp (:mod:`~drake_constrained.maths.step_sqp`),
-#: compiled evaluation, for the ``plane`` and ``point`` kinds.
-FAST_SOLVER = "sqp-daqp"
-SOLVERS = ("snopt", "ipopt", FAST_SOLVER)
-
-#: SNOPT's info 3, "requested accuracy could not be achieved": Drake reports it as
-#: success; the step is accepted and counted as ``StepStatus.INACCURATE``.
-SNOPT_INACCURATE = 3
 
 
 @dataclass
@@ -232,8 +184,8 @@ class SqpController(ControllerSystem):
                  name: str = "sqp_controller"):
         super().__init__(problem, period, name)
         check_alpha(alpha)
-        if solver not in SOLVERS:
-            raise ValidationError("solver", solver, f"one of {list(SOLVERS)}")
+        if solver not in STEP_SOLVERS:
+            raise ValidationError("solver", solver, f"one of {list(STEP_SOLVERS)}")
         if kink_branch not in (-1, 0, 1):
             raise ValidationError("kink_branch", kink_branch, "-1, 0 or 1")
         if not (np.isfinite(regularization) and regularization >= 0):
@@ -304,19 +256,14 @@ class SqpController(ControllerSystem):
                                   and daqp_native.AVAILABLE)
         self._compiled_box = np.empty(n), np.empty(n)
         # SNOPT also re-solves the steps sqp-daqp does not converge on.
-        options = SolverOptions()
         if solver in ("snopt", FAST_SOLVER):
-            self._solver = SnoptSolver()
-            for key, value in SNOPT_OPTIONS.items():
-                options.SetOption(self._solver.solver_id(), key, value)
+            self._solver, table = SnoptSolver(), STEP_SNOPT_OPTIONS
         else:
-            self._solver = IpoptSolver()
-            for key, value in IPOPT_OPTIONS.items():
-                options.SetOption(self._solver.solver_id(), key, value)
+            self._solver, table = IpoptSolver(), STEP_IPOPT_OPTIONS
         if not self._solver.available() or not self._solver.enabled():
             raise ValidationError("solver", solver,
                                   "a solver this Drake build provides")
-        self._options = options
+        self._options = solver_options(self._solver.solver_id(), table)
 
     def _set_weights(self) -> None:
         # Objective weights on w_k and w_r (negative: the program minimises).
@@ -512,7 +459,7 @@ class SqpController(ControllerSystem):
         self._rows.evaluator().set_bounds(self._lower_rows, self._upper_rows)
         self._box.evaluator().set_bounds(lower, upper)
         result = self._solver.Solve(self._prog, guess, self._options)
-        code = _solver_code(result)
+        code = solver_code(result)
         # x is the program's only variable vector, in order: get_x_val() is
         # GetSolution(self._x) without the per-variable look-up.
         x = result.get_x_val()
@@ -604,12 +551,3 @@ class SqpController(ControllerSystem):
                    acceleration_bound=(np.inf if settings.acceleration_bound is None
                                        else settings.acceleration_bound),
                    fast_path=fast_path)
-
-
-def _solver_code(result) -> int:
-    """SNOPT's info, IPOPT's status, or the SolutionResult, as an int."""
-    details = result.get_solver_details()
-    for attribute in ("info", "status"):
-        if hasattr(details, attribute):
-            return int(getattr(details, attribute))
-    return int(result.get_solution_result())
