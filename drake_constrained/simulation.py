@@ -26,6 +26,7 @@ from pydrake.systems.analysis import ResetIntegratorFromFlags, Simulator
 from pydrake.systems.framework import Diagram, DiagramBuilder, LeafSystem
 from pydrake.systems.primitives import LogVectorOutput
 
+from drake_constrained.laws.problem import StepStatus, speed_limit
 from drake_constrained.maths._compiled_indices import world_velocity_residuals
 from drake_constrained.maths.robot import Arm, load_arm
 from drake_constrained.scenario import Scenario, from_dict, to_dict
@@ -34,7 +35,6 @@ from drake_constrained.systems.controllers import (
     controller_class,
     make_controller,
 )
-from drake_constrained.systems.controllers.base import StepStatus, speed_limit
 from drake_constrained.systems.controllers.kinematic import KinematicController
 from drake_constrained.systems.controllers.qp import QpController
 from drake_constrained.systems.controllers.sqp import SqpController

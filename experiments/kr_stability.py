@@ -19,6 +19,7 @@ import argparse
 
 import numpy as np
 
+from drake_constrained.laws.problem import ControlProblem
 from drake_constrained.maths.robot import load_arm
 from drake_constrained.scenario import load_scenario, parse_override
 from drake_constrained.simulation import simulate
@@ -27,7 +28,6 @@ from drake_constrained.studies.stability import (
     null_space_eigenvalue,
     null_space_gain_limit,
 )
-from drake_constrained.systems.controllers.base import ControlProblem
 
 
 def main():

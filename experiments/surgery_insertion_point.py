@@ -21,9 +21,9 @@ from pathlib import Path
 
 import numpy as np
 
+from drake_constrained.laws.problem import ControlProblem
 from drake_constrained.scenario import check_scenario, load_scenario
 from drake_constrained.simulation import simulate
-from drake_constrained.systems.controllers.base import ControlProblem
 
 
 def insertion_point_errors(problem: ControlProblem, theta: np.ndarray

@@ -5,10 +5,10 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from drake_constrained.laws.problem import ControlProblem
 from drake_constrained.maths.constraint import ConstraintSpec
 from drake_constrained.maths.kinematics import Kinematics
 from drake_constrained.maths.robot import PAPER_THETA0, Arm, load_arm
-from drake_constrained.systems.controllers.base import ControlProblem
 
 
 @pytest.fixture(scope="session")

@@ -11,10 +11,10 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from drake_constrained.laws.problem import ControlProblem, StepStatus
 from drake_constrained.scenario import load_scenario
 from drake_constrained.simulation import make_path, simulate
 from drake_constrained.systems.controllers import make_controller
-from drake_constrained.systems.controllers.base import ControlProblem, StepStatus
 from drake_constrained.systems.controllers.diffik import (
     ConstrainedDiffIkController,
     DiffIkController,

@@ -12,6 +12,7 @@ import pytest
 from hypothesis import HealthCheck, assume, given, settings
 from hypothesis import strategies as st
 
+from drake_constrained.laws.problem import ControlProblem, StepStatus
 from drake_constrained.maths.constraint import (
     Constraint,
     ConstraintKind,
@@ -21,7 +22,6 @@ from drake_constrained.maths.constraint import (
 from drake_constrained.maths.indices import constrained_jacobian, evaluate_indices, manipulability
 from drake_constrained.maths.kinematics import Kinematics
 from drake_constrained.maths.robot import PAPER_THETA0, load_arm
-from drake_constrained.systems.controllers.base import ControlProblem, StepStatus
 from drake_constrained.systems.controllers.kinematic import KinematicController
 
 ARM = load_arm()

@@ -13,12 +13,12 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from drake_constrained.laws.problem import ControlProblem, StepStatus
 from drake_constrained.maths.constraint import ConstraintSpec
 from drake_constrained.maths.indices import evaluate_indices
 from drake_constrained.scenario import load_scenario
 from drake_constrained.simulation import make_path, simulate
 from drake_constrained.systems.controllers import make_controller
-from drake_constrained.systems.controllers.base import ControlProblem, StepStatus
 from drake_constrained.systems.controllers.kinematic import kinematic_command
 from drake_constrained.systems.controllers.qp import (
     DAQP_INFEASIBLE,

@@ -5,9 +5,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from drake_constrained.laws.problem import ControlProblem
 from drake_constrained.scenario import check_scenario, load_scenario
 from drake_constrained.simulation import simulate
-from drake_constrained.systems.controllers.base import ControlProblem
 
 
 def port_distance_and_slide(scenario, theta):

@@ -11,14 +11,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from drake_constrained.laws.problem import ServoLag, StepStatus, lookahead_tube, rate_limited_box
 from drake_constrained.scenario import load_scenario
 from drake_constrained.simulation import simulate
-from drake_constrained.systems.controllers.base import (
-    ServoLag,
-    StepStatus,
-    lookahead_tube,
-    rate_limited_box,
-)
 
 T = 0.01
 
@@ -144,7 +139,7 @@ def test_an_explicit_rate_limit_holds_in_the_ideal_loop_infeasible_steps_inside_
 
 
 def test_braking_box_leaves_every_joint_room_to_stop_before_its_limit(arm):
-    from drake_constrained.systems.controllers.base import braking_box, step_box
+    from drake_constrained.laws.problem import braking_box, step_box
     rng = np.random.default_rng(5)
     a_max, delay = 1.2, 0.0165
     limit = np.full(arm.n, 0.5)
@@ -168,7 +163,7 @@ def test_braking_box_leaves_every_joint_room_to_stop_before_its_limit(arm):
 
 
 def test_tracking_fallback_keeps_the_constraint_and_the_box_and_tracks_best(arm):
-    from drake_constrained.systems.controllers.base import ControlProblem
+    from drake_constrained.laws.problem import ControlProblem
     from drake_constrained.systems.controllers.behind_servo import tracking_fallback
     scenario = load_scenario("case1", {})
     problem = ControlProblem.create(arm, scenario.constraint, scenario.q0)

@@ -7,10 +7,10 @@ import pytest
 from pydrake.autodiffutils import ExtractGradient, ExtractValue, InitializeAutoDiff
 
 from drake_constrained.errors import ValidationError
+from drake_constrained.laws.problem import ControlProblem, StepStatus
 from drake_constrained.maths.constraint import Constraint, ConstraintKind, ConstraintSpec
 from drake_constrained.scenario import load_scenario
 from drake_constrained.simulation import simulate
-from drake_constrained.systems.controllers.base import ControlProblem, StepStatus
 from drake_constrained.systems.controllers.sqp import SqpController
 
 CASES = ("case1", "case2")

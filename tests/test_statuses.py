@@ -11,6 +11,7 @@ import pytest
 
 from drake_constrained import solvers
 from drake_constrained.cli import build_parser
+from drake_constrained.laws.problem import StepStatus
 from drake_constrained.maths.kinematics import Kinematics
 from drake_constrained.scenario import load_scenario
 from drake_constrained.simulation import BODY_VIOLATION_KINDS, simulate
@@ -23,7 +24,6 @@ from drake_constrained.studies.front import (
     write_study,
 )
 from drake_constrained.studies.sweep import STATUS_DEGRADED, STATUS_OK
-from drake_constrained.systems.controllers.base import StepStatus
 
 
 def test_snopt_info_3_is_accepted_and_counted_as_inaccurate(monkeypatch, arm):

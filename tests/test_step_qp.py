@@ -13,6 +13,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from drake_constrained.laws.problem import StepStatus
 from drake_constrained.maths import daqp_native
 from drake_constrained.maths.chain import chain_data
 from drake_constrained.maths.constraint import Constraint, ConstraintSpec
@@ -22,7 +23,6 @@ from drake_constrained.maths.step_qp import WorldQpTerms
 from drake_constrained.scenario import load_scenario
 from drake_constrained.simulation import make_path, simulate
 from drake_constrained.systems.controllers import ControlProblem
-from drake_constrained.systems.controllers.base import StepStatus
 from drake_constrained.systems.controllers.qp import (
     DAQP_INFEASIBLE,
     SECOND_ORDER_TOLERANCE,

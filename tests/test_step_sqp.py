@@ -12,13 +12,13 @@ import numpy as np
 import pytest
 
 from drake_constrained.errors import ValidationError
+from drake_constrained.laws.problem import StepStatus
 from drake_constrained.maths import daqp_native, step_sqp
 from drake_constrained.maths.constraint import ConstraintSpec
 from drake_constrained.maths.robot import load_arm
 from drake_constrained.scenario import load_scenario
 from drake_constrained.simulation import make_path, simulate
 from drake_constrained.systems.controllers import ControlProblem, make_controller
-from drake_constrained.systems.controllers.base import StepStatus
 from drake_constrained.systems.controllers.sqp import SqpController
 
 #: SNOPT's "Major feasibility tolerance" (solvers.STEP_SNOPT_OPTIONS): rows [m].

@@ -68,7 +68,7 @@ def qp_bounds(theta, q_lower, q_upper, speed_limit, T, centre, half_width, upper
     """The QP's bounds into upper, lower (n + 3 + m; the last m, the constraint
     rows', are left to the caller): the box max(-v, (q_lower - theta) / T) <= x <=
     min(v, (q_upper - theta) / T) [rad/s] (eqs. 41-42, as
-    :func:`~drake_constrained.systems.controllers.base.step_box`), then the three
+    :func:`~drake_constrained.laws.problem.step_box`), then the three
     tracking rows centre +- half_width [m/s]. Returns whether the box is empty."""
     n = theta.size
     empty = False

@@ -49,6 +49,7 @@ from pydrake.autodiffutils import AutoDiffXd, ExtractGradient, ExtractValue, Ini
 from pydrake.solvers import IpoptSolver, MathematicalProgram, SnoptSolver
 
 from drake_constrained.errors import ValidationError
+from drake_constrained.laws.problem import ControlProblem, IndexScales, index_scales, speed_limit
 from drake_constrained.maths.indices import evaluate_indices, manipulability, w_r
 from drake_constrained.solvers import (
     HORIZON_IPOPT_OPTIONS,
@@ -56,12 +57,6 @@ from drake_constrained.solvers import (
     HORIZON_SOLVERS,
     solver_code,
     solver_options,
-)
-from drake_constrained.systems.controllers.base import (
-    ControlProblem,
-    IndexScales,
-    index_scales,
-    speed_limit,
 )
 
 #: Relative slack of the acceptance checks: tube <= delta (1 + 1e-6), speeds <=

@@ -23,8 +23,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from drake_constrained.laws.problem import ControlProblem
 from drake_constrained.maths.indices import constrained_jacobian, evaluate_indices
-from drake_constrained.systems.controllers.base import ControlProblem
 
 
 def null_space_gradient(problem: ControlProblem, theta: np.ndarray) -> np.ndarray:

@@ -24,7 +24,7 @@ of the HTML replay); all in Drake's world frame W (the arm's base frame F_0):
     w_k(t) and w_r(t) as two growing polylines on a chart beside the arm (time to
     the right over the run's duration, height w_k / s_k and w_r / (2 s_r) of
     :data:`CHART_HEIGHT`, s_k the largest w_k over sampled configurations and s_r
-    = w_r(theta(0)): :func:`~drake_constrained.systems.controllers.base.index_scales`),
+    = w_r(theta(0)): :func:`~drake_constrained.laws.problem.index_scales`),
     one segment per drawing period, under ``/indices/w_k`` and ``/indices/w_r``.
 
 Everything is computed from theta by the same kinematics and indices the
@@ -40,9 +40,9 @@ from pydrake.geometry import Box, Meshcat, Rgba, Sphere
 from pydrake.math import RigidTransform, RotationMatrix
 from pydrake.systems.framework import LeafSystem
 
+from drake_constrained.laws.problem import ControlProblem, index_scales
 from drake_constrained.maths.indices import constrained_jacobian, evaluate_indices
 from drake_constrained.maths.inspection import ellipsoid_axes, limit_proximity
-from drake_constrained.systems.controllers.base import ControlProblem, index_scales
 
 TUBE_PATH = "/tube"
 ELLIPSOID_PATH = "/ellipsoid"

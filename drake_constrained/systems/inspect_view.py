@@ -33,10 +33,10 @@ from pydrake.multibody.plant import MultibodyPlant
 from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.rendering import MultibodyPositionToGeometryPose
 
+from drake_constrained.laws.problem import ControlProblem, index_scales
 from drake_constrained.maths.indices import evaluate_indices
 from drake_constrained.maths.inspection import limit_margins
 from drake_constrained.maths.robot import load_arm
-from drake_constrained.systems.controllers.base import ControlProblem, index_scales
 from drake_constrained.systems.debug_view import DEBUG_PATHS, DebugDrawings
 from drake_constrained.systems.visualization import (
     CAMERA_POSITION,

@@ -15,11 +15,8 @@ from __future__ import annotations
 import numpy as np
 
 from drake_constrained.errors import ValidationError
-from drake_constrained.systems.controllers.base import (
-    ControllerSystem,
-    ControlProblem,
-    StepResult,
-)
+from drake_constrained.laws.problem import ControlProblem, StepResult
+from drake_constrained.systems.controllers.base import ControllerSystem
 
 
 class TrajectoryReplay(ControllerSystem):

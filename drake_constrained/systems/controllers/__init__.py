@@ -32,12 +32,8 @@ import sys
 from pydrake.systems.framework import LeafSystem
 
 from drake_constrained.errors import ValidationError
-from drake_constrained.systems.controllers.base import (
-    ControllerSystem,
-    ControlProblem,
-    StepResult,
-    StepStatus,
-)
+from drake_constrained.laws.problem import ControlProblem, StepResult, StepStatus
+from drake_constrained.systems.controllers.base import ControllerSystem
 
 #: controller kind -> "module:Class" under drake_constrained.systems.controllers.
 REGISTRY = {

@@ -14,7 +14,7 @@ from __future__ import annotations
 import daqp
 import numpy as np
 
-from drake_constrained.systems.controllers.base import ControlProblem
+from drake_constrained.laws.problem import ControlProblem
 
 #: Weight of |x - previous|^2 against the squared tracking error [m^2 per
 #: (rad/s)^2]: small, it only makes the least-squares problem strictly convex

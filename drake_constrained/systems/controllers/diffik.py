@@ -41,8 +41,7 @@ from pydrake.multibody.inverse_kinematics import (
     DoDifferentialInverseKinematics,
 )
 
-from drake_constrained.systems.controllers.base import (
-    ControllerSystem,
+from drake_constrained.laws.problem import (
     ControlProblem,
     StepResult,
     StepStatus,
@@ -50,6 +49,7 @@ from drake_constrained.systems.controllers.base import (
     speed_limit,
     task_velocity,
 )
+from drake_constrained.systems.controllers.base import ControllerSystem
 from drake_constrained.systems.controllers.kinematic import PAPER_KP
 
 _FOUND = DifferentialInverseKinematicsStatus.kSolutionFound

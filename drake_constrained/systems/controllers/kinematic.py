@@ -32,17 +32,17 @@ from typing import NamedTuple
 import numpy as np
 
 from drake_constrained.errors import ValidationError
-from drake_constrained.maths.indices import constrained_jacobian, evaluate_indices
-from drake_constrained.maths.kinematics import Configuration
-from drake_constrained.systems.controllers.base import (
-    ControllerSystem,
+from drake_constrained.laws.problem import (
     ControlProblem,
     StepResult,
     check_gains,
     step_box,
     task_velocity,
 )
-from drake_constrained.systems.controllers.base import speed_limit as joint_speed_limit
+from drake_constrained.laws.problem import speed_limit as joint_speed_limit
+from drake_constrained.maths.indices import constrained_jacobian, evaluate_indices
+from drake_constrained.maths.kinematics import Configuration
+from drake_constrained.systems.controllers.base import ControllerSystem
 
 #: The paper's K_p = diag(2.5, 3, 3.75) [1/s].
 PAPER_KP = (2.5, 3.0, 3.75)
@@ -132,7 +132,7 @@ def fallback_command(problem: ControlProblem, K_p: np.ndarray, theta: np.ndarray
     (a common factor keeps the direction of the task and A theta_dot = -k_c f
     up to that factor; clipping each joint alone would leave the constraint),
     then clipped to the step's box [lower, upper] [rad/s] (joint limits, see
-    :func:`~drake_constrained.systems.controllers.base.step_box`). Zero when the
+    :func:`~drake_constrained.laws.problem.step_box`). Zero when the
     command is not finite (a singular configuration).
     """
     command = kinematic_command(problem, theta, p_d, p_d_dot, K_p)
@@ -238,7 +238,7 @@ class KinematicController(ControllerSystem):
         the largest share of b that
 
         1. keeps every joint within the speed limit and its position limits over
-           the step (the SQP's box, eqs. 41-42, :func:`~.base.step_box`):
+           the step (the SQP's box, eqs. 41-42, :func:`~drake_constrained.laws.problem.step_box`):
            max(-v_i, (q_lower_i - theta_i)/T) <= a_i + sigma b_i <=
            min(v_i, (q_upper_i - theta_i)/T);
         2. does not step past the maximum of V along b: the slope of V along b

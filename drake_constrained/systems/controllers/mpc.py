@@ -21,9 +21,7 @@ from __future__ import annotations
 import numpy as np
 
 from drake_constrained.errors import ValidationError
-from drake_constrained.solvers import HORIZON_SOLVERS, solver_code
-from drake_constrained.systems.controllers.base import (
-    ControllerSystem,
+from drake_constrained.laws.problem import (
     ControlProblem,
     IndexScales,
     StepResult,
@@ -34,6 +32,8 @@ from drake_constrained.systems.controllers.base import (
     speed_limit,
     step_box,
 )
+from drake_constrained.solvers import HORIZON_SOLVERS, solver_code
+from drake_constrained.systems.controllers.base import ControllerSystem
 from drake_constrained.systems.controllers.kinematic import PAPER_KP, fallback_command
 
 

@@ -108,17 +108,7 @@ import numpy as np
 from pydrake.solvers import ClarabelSolver, MathematicalProgram, OsqpSolver, SolutionResult
 
 from drake_constrained.errors import ValidationError
-from drake_constrained.maths import daqp_native
-from drake_constrained.maths.indices import evaluate_indices, evaluate_indices_compiled
-from drake_constrained.maths.step_qp import (
-    WorldQpTerms,
-    qp_bounds,
-    second_order_row,
-    tube_step,
-)
-from drake_constrained.solvers import DAQP_PRIMAL_TOLERANCE, QP_SOLVERS, qp_solver_options
-from drake_constrained.systems.controllers.base import (
-    ControllerSystem,
+from drake_constrained.laws.problem import (
     ControlProblem,
     IndexScales,
     StepResult,
@@ -135,6 +125,16 @@ from drake_constrained.systems.controllers.base import (
     step_box,
     task_velocity,
 )
+from drake_constrained.maths import daqp_native
+from drake_constrained.maths.indices import evaluate_indices, evaluate_indices_compiled
+from drake_constrained.maths.step_qp import (
+    WorldQpTerms,
+    qp_bounds,
+    second_order_row,
+    tube_step,
+)
+from drake_constrained.solvers import DAQP_PRIMAL_TOLERANCE, QP_SOLVERS, qp_solver_options
+from drake_constrained.systems.controllers.base import ControllerSystem
 from drake_constrained.systems.controllers.behind_servo import tracking_fallback
 from drake_constrained.systems.controllers.kinematic import PAPER_KP, fallback_command
 
@@ -247,7 +247,7 @@ class QpController(ControllerSystem):
             raise ValidationError("acceleration_bound", acceleration_bound,
                                   "a bound > 0 [rad/s^2] (inf: none)")
         #: Per-joint bound a_max on the command's change per step over T [rad/s^2]
-        #: (inf: none), the rate limit of the box (:func:`~.base.rate_limited_box`).
+        #: (inf: none), the rate limit of the box (:func:`~.problem.rate_limited_box`).
         self.acceleration_bound = float(acceleration_bound)
         #: tau [s] of the look-ahead tube behind the servo (:meth:`predict_servo`;
         #: 0: none).
@@ -344,7 +344,7 @@ class QpController(ControllerSystem):
     def predict_servo(self, servo_gain: float, time_step: float) -> None:
         """Solve each step where the dynamic loop's servo takes the arm
         (:meth:`~.base.ControllerSystem.predict_servo`), with the look-ahead tube
-        of :func:`~.base.lookahead_time` when the rate limit is finite (``tube``
+        of :func:`~.problem.lookahead_time` when the rate limit is finite (``tube``
         tracking)."""
         super().predict_servo(servo_gain, time_step)
         if self.tracking is Tracking.TUBE:
@@ -375,7 +375,7 @@ class QpController(ControllerSystem):
     def _rate_limited(self, theta_0: np.ndarray, lo: np.ndarray, hi: np.ndarray,
                       previous) -> tuple[np.ndarray, np.ndarray]:
         """The box at theta_0 [rad] cut to brake before the joint limits
-        (:func:`~.base.braking_box`) and intersected with |x - previous| <= a_max T
+        (:func:`~.problem.braking_box`) and intersected with |x - previous| <= a_max T
         (unchanged without a finite ``acceleration_bound`` or a previous command)."""
         if previous is None or not np.isfinite(self.acceleration_bound):
             return lo, hi

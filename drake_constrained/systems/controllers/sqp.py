@@ -22,7 +22,7 @@ theta~ = theta(t) + T x:
   step (s T |grad w_r| |x| ~ 0.5), so it moves no trade-off by a visible amount.
 - With ``normalize_indices`` the indices are divided by their own scales first,
   w_k / s_k - w_r / s_r with the scales of
-  :func:`~drake_constrained.systems.controllers.base.index_scales` (shared with the QP, so
+  :func:`~.problem.index_scales` (shared with the QP, so
   both solve the same normalised problem). That is a different problem from the
   paper's; reports label it (:attr:`SqpController.problem_label`).
 
@@ -58,7 +58,7 @@ Behind the dynamic loop's servo (:meth:`predict_servo`, called by
 ``build_diagram``): theta~ = theta_0 + T' x with theta_0 and T' from the servo's
 predicted lag (:meth:`~.base.ControllerSystem.predicted_step`), the box
 rate-limited by ``acceleration_bound`` and cut to brake before the joint limits,
-the tube rows also held tau ahead (:func:`~.base.lookahead_tube`), and a step left
+the tube rows also held tau ahead (:func:`~.problem.lookahead_tube`), and a step left
 empty even by the plain tube falls back to
 :func:`~.behind_servo.tracking_fallback` (docs/optimisers_behind_servo.md).
 
@@ -97,20 +97,7 @@ from pydrake.autodiffutils import (
 from pydrake.solvers import IpoptSolver, MathematicalProgram, SnoptSolver
 
 from drake_constrained.errors import ValidationError
-from drake_constrained.maths import daqp_native, step_sqp
-from drake_constrained.maths.indices import evaluate_indices, manipulability, w_r
-from drake_constrained.maths.step_sqp import SqpStatus, WorldStepProgram
-from drake_constrained.solvers import (
-    FAST_SOLVER,
-    SNOPT_INACCURATE,
-    STEP_IPOPT_OPTIONS,
-    STEP_SNOPT_OPTIONS,
-    STEP_SOLVERS,
-    solver_code,
-    solver_options,
-)
-from drake_constrained.systems.controllers.base import (
-    ControllerSystem,
+from drake_constrained.laws.problem import (
     ControlProblem,
     IndexScales,
     StepResult,
@@ -126,6 +113,19 @@ from drake_constrained.systems.controllers.base import (
     speed_limit,
     step_box,
 )
+from drake_constrained.maths import daqp_native, step_sqp
+from drake_constrained.maths.indices import evaluate_indices, manipulability, w_r
+from drake_constrained.maths.step_sqp import SqpStatus, WorldStepProgram
+from drake_constrained.solvers import (
+    FAST_SOLVER,
+    SNOPT_INACCURATE,
+    STEP_IPOPT_OPTIONS,
+    STEP_SNOPT_OPTIONS,
+    STEP_SOLVERS,
+    solver_code,
+    solver_options,
+)
+from drake_constrained.systems.controllers.base import ControllerSystem
 from drake_constrained.systems.controllers.behind_servo import tracking_fallback
 from drake_constrained.systems.controllers.kinematic import PAPER_KP, fallback_command
 
@@ -291,7 +291,7 @@ class SqpController(ControllerSystem):
     def predict_servo(self, servo_gain: float, time_step: float) -> None:
         """Solve each step where the dynamic loop's servo takes the arm
         (:meth:`~.base.ControllerSystem.predict_servo`), with the look-ahead tube
-        of :func:`~.base.lookahead_time` when the rate limit is finite."""
+        of :func:`~.problem.lookahead_time` when the rate limit is finite."""
         super().predict_servo(servo_gain, time_step)
         self.lookahead = lookahead_time(self.problem, self.period, self.delta,
                                         self.acceleration_bound, self.servo_lag)
@@ -396,7 +396,7 @@ class SqpController(ControllerSystem):
         """The box (41, 42) on x at theta [rad]: speed bound and joint limits over
         ``period`` (default T), and with a finite ``acceleration_bound`` a_max and
         the ``previous`` command [rad/s] the rate limit |x - previous| <= a_max T
-        (:func:`~.base.rate_limited_box`)."""
+        (:func:`~.problem.rate_limited_box`)."""
         T = self.period if period is None else period
         lower, upper = step_box(self.problem.arm, theta, T, self.speed_limit)
         # A bounding box needs lower <= upper: an empty box (theta outside a limit
