@@ -47,6 +47,21 @@ RUNS = [
 TIMING = ("wall_time_s", "solve_time_ms_median", "solve_time_ms_p95", "solve_time_ms_p99",
           "deadline_miss_fraction")
 
+#: (scenario, overrides, duration [s]) of short runs with their own duration (the MPC
+#: is slow per step).
+TIMED_RUNS = [
+    ("case1", {"controller.kind": "mpc", "controller.horizon": 2}, 1.0),
+]
+
+#: (scenario, overrides, keywords of ``solve_scenario``): the horizon optimum, its
+#: trajectory, J and its replay.
+OPTIMA = [
+    ("case1", {"controller.alpha": 0.5}, {"start": "sqp", "horizon": 0.5}),
+]
+
+#: Machine-dependent fields of the optimum's part of summary.json.
+OPTIMAL_TIMING = ("optimal_wall_time_s",)
+
 ARRAYS = ("t", "theta", "theta_dot_d", "p_d", "p_e", "w_k", "w_r", "f", "velocity_residual")
 
 
@@ -54,18 +69,38 @@ def _digest(array) -> str:
     return hashlib.sha256(np.ascontiguousarray(array, dtype=np.float64).tobytes()).hexdigest()
 
 
+def _record(result) -> dict:
+    summary = {k: v for k, v in result.summary.items()
+               if k not in TIMING and k not in OPTIMAL_TIMING}
+    arrays = {a: _digest(getattr(result, a)) for a in ARRAYS}
+    # The status log's third column is the wall-clock solve time.
+    arrays["status"] = _digest(np.asarray(result.status)[:, :2])
+    return {"summary": json.loads(json.dumps(summary, default=str)), "arrays": arrays}
+
+
+def _key(name: str, overrides: dict, extra: str = "") -> str:
+    return f"{name} " + " ".join(f"{k}={v}" for k, v in overrides.items()) + extra
+
+
 def fingerprint(duration: float) -> dict:
+    from drake_constrained.studies.optimal import solve_scenario
+
     out = {}
     for name, overrides in RUNS:
         scenario = load_scenario(name, {**overrides, "duration": duration})
-        result = simulate(scenario=scenario)
-        summary = {k: v for k, v in result.summary.items() if k not in TIMING}
-        arrays = {a: _digest(getattr(result, a)) for a in ARRAYS}
-        # The status log's third column is the wall-clock solve time.
-        arrays["status"] = _digest(np.asarray(result.status)[:, :2])
-        key = f"{name} " + " ".join(f"{k}={v}" for k, v in overrides.items())
-        out[key] = {"summary": json.loads(json.dumps(summary, default=str)),
-                    "arrays": arrays}
+        out[_key(name, overrides)] = _record(simulate(scenario=scenario))
+    for name, overrides, seconds in TIMED_RUNS:
+        scenario = load_scenario(name, {**overrides, "duration": seconds})
+        out[_key(name, overrides, f" duration={seconds}")] = _record(
+            simulate(scenario=scenario))
+    for name, overrides, keywords in OPTIMA:
+        run = solve_scenario(load_scenario(name, overrides), **keywords)
+        record = _record(run.result)
+        # The optimiser's own trajectory and J (the replay's are above), exactly.
+        record["arrays"]["optimal_theta"] = _digest(run.solution.theta)
+        record["summary"]["optimal_J_hex"] = float(run.solution.objective).hex()
+        out[_key(name, overrides, " optimal " + " ".join(
+            f"{k}={v}" for k, v in keywords.items()))] = record
     return out
 
 
