@@ -6,7 +6,7 @@
 Runs the SQP over ``--duration`` s, then maximises a_k w_k + a_r w_r over the slice
 of the knot at ``--time`` s (tube, constraint, limits; no speed bound) from
 ``--restarts`` seeded random starts and the SQP's own configuration
-(:func:`drake_constrained.studies.optimal.best_in_slice`), and prints both
+(:func:`drake_constrained.studies.best_in_slice`), and prints both
 configurations, their w_k, w_r [m^3] and the relative excess of the best.
 """
 
@@ -17,9 +17,10 @@ import sys
 
 import numpy as np
 
+from drake_constrained.horizon.task import HorizonTask, index_values, restrict
 from drake_constrained.scenario import load_scenario
 from drake_constrained.simulation import simulate
-from drake_constrained.studies import optimal
+from drake_constrained.studies.bound import best_in_slice
 
 
 def main(argv=None) -> int:
@@ -34,15 +35,15 @@ def main(argv=None) -> int:
     scenario = load_scenario(args.scenario, {"controller.kind": "sqp",
                                              "controller.alpha": args.alpha,
                                              "duration": args.duration})
-    task = optimal.HorizonTask.from_scenario(scenario)
+    task = HorizonTask.from_scenario(scenario)
     sqp = simulate(scenario=scenario).theta
     knot = min(task.N, max(1, int(round(args.time / task.period))))
-    best = optimal.best_in_slice(task, sqp, knot, restarts=args.restarts, seed=args.seed)
-    piece = optimal._piece(task, knot, knot)
+    best = best_in_slice(task, sqp, knot, restarts=args.restarts, seed=args.seed)
+    piece = restrict(task, knot, knot)
     a_k, a_r = task.weights
     values = {}
     for name, q in (("SQP", sqp[knot]), ("best", best)):
-        wk, wr = optimal.index_values(piece, q[None, :])
+        wk, wr = index_values(piece, q[None, :])
         values[name] = a_k * wk[0] + a_r * wr[0]
         print(f"{name:4s} theta={np.round(q, 3)} w_k={wk[0]:.4e} w_r={wr[0]:.5f} "
               f"J per knot={values[name]:.6g}")

@@ -6,7 +6,7 @@
 For each case and alpha: J of the SQP run, the optimum by IPOPT from the kinematic-
 control run and by SNOPT from the SQP run, their relative difference, each one's
 gain over the SQP, the wall time of each solve, and the decoupled upper bound
-(:func:`drake_constrained.studies.optimal.decoupled_bound`, continuation only).
+(:func:`drake_constrained.studies.decoupled_bound`, continuation only).
 """
 
 from __future__ import annotations
@@ -14,9 +14,11 @@ from __future__ import annotations
 import argparse
 import sys
 
+from drake_constrained.horizon.optimiser import optimise
+from drake_constrained.horizon.task import HorizonTask, objective
 from drake_constrained.scenario import load_scenario
 from drake_constrained.simulation import simulate
-from drake_constrained.studies import optimal
+from drake_constrained.studies.bound import decoupled_bound
 
 
 def main(argv=None) -> int:
@@ -30,14 +32,14 @@ def main(argv=None) -> int:
             scenario = load_scenario(case, {"controller.kind": "sqp",
                                             "controller.alpha": alpha,
                                             "duration": args.duration})
-            task = optimal.HorizonTask.from_scenario(scenario)
+            task = HorizonTask.from_scenario(scenario)
             sqp = simulate(scenario=scenario).theta
             kinematic = simulate(scenario=scenario.with_overrides(
                 {"controller.kind": "kinematic"})).theta
-            J = optimal.objective(task, sqp)
-            ipopt = optimal.optimise(task, kinematic, solver="ipopt")
-            snopt = optimal.optimise(task, sqp, solver="snopt")
-            bound = optimal.decoupled_bound(task, sqp, samples=0, restarts=0)
+            J = objective(task, sqp)
+            ipopt = optimise(task, kinematic, solver="ipopt")
+            snopt = optimise(task, sqp, solver="snopt")
+            bound = decoupled_bound(task, sqp, samples=0, restarts=0)
             print(f"{case} alpha={alpha:g} {args.duration:g}s: J_sqp={J:.12g} "
                   f"ipopt(kinematic start)={ipopt.objective:.12g} "
                   f"[{ipopt.status}, {ipopt.wall_time_s:.1f}s, "

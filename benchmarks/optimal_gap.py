@@ -21,6 +21,7 @@ import os
 import sys
 import time
 
+from drake_constrained.horizon.task import HorizonTask
 from drake_constrained.results import write_json
 from drake_constrained.scenario import load_scenario, parse_override
 from drake_constrained.simulation import simulate
@@ -97,7 +98,7 @@ def main(argv=None) -> int:
                      "best_gain_over_sqp": (best - found[0]["sqp_objective"])
                      / abs(found[0]["sqp_objective"])}
             if not args.no_methods:
-                task = optimal.HorizonTask.from_scenario(scenario)
+                task = HorizonTask.from_scenario(scenario)
                 group["share_of_optimum"] = {
                     name: J / best for name, J in method_objectives(scenario, task).items()}
             groups.append(group)

@@ -11,15 +11,17 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from drake_constrained.horizon.optimiser import optimise
+from drake_constrained.horizon.task import HorizonTask, check_feasibility, objective
 from drake_constrained.scenario import load_scenario
 from drake_constrained.simulation import simulate
-from drake_constrained.studies import bound, families, optimal
+from drake_constrained.studies import bound, families
 
 
 def _task(case: str, alpha: float, duration: float):
     scenario = load_scenario(case, {"controller.kind": "sqp", "controller.alpha": alpha,
                                     "duration": duration})
-    return optimal.HorizonTask.from_scenario(scenario), simulate(scenario=scenario).theta
+    return HorizonTask.from_scenario(scenario), simulate(scenario=scenario).theta
 
 
 def _random_feasible(task, reference, seed: int) -> np.ndarray:
@@ -42,21 +44,21 @@ def short():
 
 def test_bound_is_above_every_feasible_trajectory(short):
     task, sqp, found = short
-    optimum = optimal.optimise(task, sqp)
+    optimum = optimise(task, sqp)
     trajectories = [sqp, optimum.theta] + [_random_feasible(task, sqp, s) for s in (1, 2, 3)]
     checked = 0
     for theta in trajectories:
-        if not optimal.check_feasibility(task, theta).ok:
+        if not check_feasibility(task, theta).ok:
             continue
         checked += 1
-        J = optimal.objective(task, theta)
+        J = objective(task, theta)
         assert J <= found.objective
         # and knot by knot: every slice maximum is above the trajectory's value.
         g = bound.slice_values(task, theta)
         assert np.all(g[1:] <= found.per_knot[1:] * (1 + 1e-7) + 1e-12)
     assert checked >= 4
     # The random trajectories are real competitors, not the bound's own guides.
-    assert found.gap(optimal.objective(task, trajectories[2])) > 1e-4
+    assert found.gap(objective(task, trajectories[2])) > 1e-4
 
 
 def test_the_reach_box_tightens_the_plain_decoupled_bound(short):
@@ -89,6 +91,6 @@ def test_bound_evidence_counts_restarts(short):
 def test_bound_of_a_body_constraint_is_refused():
     scenario = load_scenario("case1", {"controller.kind": "sqp", "duration": 0.05,
                                        "constraint.kind": "body"})
-    task = optimal.HorizonTask.from_scenario(scenario)
+    task = HorizonTask.from_scenario(scenario)
     with pytest.raises(Exception, match="holonomic"):
         bound.SliceSolver(task)

@@ -15,9 +15,14 @@ from pydrake.autodiffutils import ExtractGradient, ExtractValue, InitializeAutoD
 
 from drake_constrained.cli import run
 from drake_constrained.errors import ValidationError
+from drake_constrained.horizon.optimiser import optimise
+from drake_constrained.horizon.program import WindowProgram, window_bounds
+from drake_constrained.horizon.task import HorizonTask, check_feasibility, objective
 from drake_constrained.scenario import load_scenario
 from drake_constrained.simulation import simulate
 from drake_constrained.studies import optimal
+from drake_constrained.studies.bound import best_in_slice, decoupled_bound
+from drake_constrained.studies.families import reconfigured_start
 from drake_constrained.systems.replay import TrajectoryReplay
 
 
@@ -61,45 +66,45 @@ def test_optimum_is_at_least_the_sqp(solved):
 def test_snopt_and_ipopt_reach_the_same_optimum():
     """An independent check of optimality: two solvers, two starts."""
     scenario = _scenario("case1", 0.5, 0.2)
-    task = optimal.HorizonTask.from_scenario(scenario)
+    task = HorizonTask.from_scenario(scenario)
     sqp = simulate(scenario=scenario)
     kinematic = simulate(scenario=scenario.with_overrides({"controller.kind": "kinematic"}))
-    by_ipopt = optimal.optimise(task, kinematic.theta, solver="ipopt")
-    by_snopt = optimal.optimise(task, sqp.theta, solver="snopt")
+    by_ipopt = optimise(task, kinematic.theta, solver="ipopt")
+    by_snopt = optimise(task, sqp.theta, solver="snopt")
     assert by_ipopt.feasibility.ok and by_snopt.feasibility.ok
     assert by_snopt.objective == pytest.approx(by_ipopt.objective, rel=1e-8)
-    assert by_ipopt.objective >= optimal.objective(task, sqp.theta) * (1 - 1e-9)
+    assert by_ipopt.objective >= objective(task, sqp.theta) * (1 - 1e-9)
 
 
 def test_windows_reach_the_full_horizon_optimum():
     scenario = _scenario("case1", 1.0, 0.3)
-    task = optimal.HorizonTask.from_scenario(scenario)
+    task = HorizonTask.from_scenario(scenario)
     start = simulate(scenario=scenario).theta
-    full = optimal.optimise(task, start)
-    windows = optimal.optimise(task, start, window=12, overlap=4)
+    full = optimise(task, start)
+    windows = optimise(task, start, window=12, overlap=4)
     assert windows.windows > 3 and windows.feasibility.ok
     assert windows.objective == pytest.approx(full.objective, rel=1e-7)
 
 
 def test_window_bounds_cover_every_knot_once_at_least():
-    bounds = optimal.window_bounds(100, 30, 10)
+    bounds = window_bounds(100, 30, 10)
     covered = set()
     for first, last in bounds:
         assert last - first + 1 <= 30
         covered |= set(range(first, last + 1))
     assert covered == set(range(1, 101)) and bounds[-1][1] == 100
-    assert optimal.window_bounds(100, 200, 10) == [(1, 100)]
+    assert window_bounds(100, 200, 10) == [(1, 100)]
 
 
 @pytest.mark.parametrize("case, kind", [("case1", "plane"), ("case1", "body")])
 def test_program_gradients_match_finite_differences(case, kind):
     """Every binding's AutoDiff gradient against central differences of its values."""
     scenario = _scenario(case, 0.7, 0.05, **{"constraint.kind": kind})
-    task = optimal.HorizonTask.from_scenario(scenario)
+    task = HorizonTask.from_scenario(scenario)
     theta = simulate(scenario=scenario).theta.copy()
     rng = np.random.default_rng(1)
     theta[1:] += rng.uniform(-0.05, 0.05, theta[1:].shape)
-    program = optimal.WindowProgram(task, theta, 2, 4)  # fixed knots on both sides
+    program = WindowProgram(task, theta, 2, 4)  # fixed knots on both sides
     prog = program.program
     bindings = list(prog.GetAllCosts()) + list(prog.generic_constraints())
     assert len(bindings) >= 6
@@ -158,9 +163,9 @@ def test_checkpoint_is_written_atomically_and_resumed(tmp_path, capsys, monkeypa
         theta, J = saved["theta"], float(saved["objective"])
     assert J == seen[-1] and seen[1] >= seen[0]
     scenario = _scenario("case1", 1.0, 0.3)
-    task = optimal.HorizonTask.from_scenario(scenario)
-    assert optimal.check_feasibility(task, theta).ok  # the best so far is feasible
-    assert optimal.objective(task, theta) == pytest.approx(J, rel=1e-12)
+    task = HorizonTask.from_scenario(scenario)
+    assert check_feasibility(task, theta).ok  # the best so far is feasible
+    assert objective(task, theta) == pytest.approx(J, rel=1e-12)
     assert not list(out.glob(".*.tmp"))  # no half-written file left behind
     capsys.readouterr()
     assert run(argv) == 0
@@ -246,10 +251,10 @@ def test_pareto_methods_optimal_adds_the_optimum_and_its_gap(tmp_path, capsys):
 def test_decoupled_bound_is_above_the_optimum():
     """Dropping the speed rows relaxes the program: its value bounds the optimum."""
     scenario = _scenario("case1", 0.5, 0.2)
-    task = optimal.HorizonTask.from_scenario(scenario)
+    task = HorizonTask.from_scenario(scenario)
     sqp = simulate(scenario=scenario).theta
-    best = optimal.optimise(task, sqp)
-    bound = optimal.decoupled_bound(task, sqp, samples=2, restarts=3)
+    best = optimise(task, sqp)
+    bound = decoupled_bound(task, sqp, samples=2, restarts=3)
     assert bound.objective >= best.objective * (1 - 1e-9)
     # Every knot's slice maximum is at least the SQP's value there.
     assert np.all(bound.per_knot >= bound.reference_per_knot * (1 - 1e-9))
@@ -257,11 +262,11 @@ def test_decoupled_bound_is_above_the_optimum():
 
 def test_reconfigured_start_is_feasible_and_heads_for_its_target():
     scenario = _scenario("case1", 0.5, 0.3)
-    task = optimal.HorizonTask.from_scenario(scenario)
+    task = HorizonTask.from_scenario(scenario)
     sqp = simulate(scenario=scenario).theta
-    target = optimal.best_in_slice(task, sqp, 30, restarts=8)
-    start = optimal.reconfigured_start(task, target)
-    assert optimal.check_feasibility(task, start).ok
+    target = best_in_slice(task, sqp, 30, restarts=8)
+    start = reconfigured_start(task, target)
+    assert check_feasibility(task, start).ok
     before = np.linalg.norm(task.q0 - target)
     after = np.linalg.norm(start[-1] - target)
     assert after < before - 0.9 * 0.3 * 0.5  # most of 0.3 s at 0.5 rad/s on some joint
@@ -291,8 +296,8 @@ def test_mpc_is_feasible_and_below_the_horizon_optimum(horizon):
     assert np.abs(mpc.f).max() <= 1e-6
     assert np.abs(mpc.theta_dot_d).max() <= scenario.controller.velocity_bound * (1 + 1e-6)
     assert mpc.summary["solver_failures"] == 0
-    task = optimal.HorizonTask.from_scenario(scenario)
-    best = optimal.optimise(task, simulate(scenario=scenario).theta)
+    task = HorizonTask.from_scenario(scenario)
+    best = optimise(task, simulate(scenario=scenario).theta)
     J = 0.5 * mpc.summary["W_k"] + 0.5 * mpc.summary["W_r"]
     assert J <= best.objective * (1 + 1e-9)  # a per-step method never beats the optimum
     sqp = simulate(scenario=scenario).summary

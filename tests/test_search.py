@@ -14,15 +14,16 @@ import numpy as np
 import pytest
 
 from drake_constrained.cli import run
+from drake_constrained.horizon.task import HorizonTask, check_feasibility, objective
 from drake_constrained.scenario import load_scenario
 from drake_constrained.simulation import simulate
-from drake_constrained.studies import bound, families, optimal, search
+from drake_constrained.studies import bound, families, search
 
 
 def _setup(duration: float = 1.0, alpha: float = 0.5):
     scenario = load_scenario("case1", {"controller.kind": "sqp", "controller.alpha": alpha,
                                        "duration": duration})
-    return scenario, optimal.HorizonTask.from_scenario(scenario), \
+    return scenario, HorizonTask.from_scenario(scenario), \
         simulate(scenario=scenario).theta
 
 
@@ -39,8 +40,8 @@ def _poor_reference(task, sqp):
         theta = families.reconfiguring_start(task, sqp, family,
                                              families.Plan(0.0, task.period),
                                              stall_steps=10 ** 6)
-        J = optimal.objective(task, theta)
-        if optimal.check_feasibility(task, theta).ok and J < worst_J:
+        J = objective(task, theta)
+        if check_feasibility(task, theta).ok and J < worst_J:
             worst, worst_J = theta, J
     return worst
 
@@ -48,7 +49,7 @@ def _poor_reference(task, sqp):
 def test_search_leaves_a_planted_losing_family():
     _, task, sqp = _setup()
     poor = _poor_reference(task, sqp)
-    J_poor, J_sqp = optimal.objective(task, poor), optimal.objective(task, sqp)
+    J_poor, J_sqp = objective(task, poor), objective(task, sqp)
     assert J_poor < 0.97 * J_sqp  # the premise: the planted family loses
     found = search.global_search(task, poor, time_limit=60, bound_samples=2,
                                  bound_restarts=2)

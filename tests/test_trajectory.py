@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from drake_constrained.systems.trajectory import PaperPath, PathShape
+from drake_constrained.maths.path import PaperPath, PathShape
 
 P0 = (0.9, -0.4, 0.6)
 

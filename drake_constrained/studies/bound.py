@@ -42,15 +42,15 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from drake_constrained.studies.optimal import (
+from drake_constrained.horizon.program import WindowProgram
+from drake_constrained.horizon.task import (
     SPEED_TOLERANCE,
     TUBE_TOLERANCE,
     HorizonTask,
-    WindowProgram,
-    _piece,
     check_feasibility,
     index_values,
 )
+from drake_constrained.horizon.task import restrict as _piece
 
 #: A restart "reached" the slice maximum when within this (relative) of it.
 REACHED_TOLERANCE = 1e-6
@@ -368,3 +368,106 @@ def _sample_knots(N: int, samples: int, reach_active: np.ndarray) -> np.ndarray:
         picks += list(np.linspace(active[0], active[-1], early).round().astype(int))
     picks += list(np.linspace(1, N, samples - early).round().astype(int))
     return np.unique(np.clip(picks, 1, N))
+
+
+# --- an upper bound: every knot on its own ---------------------------------------------
+
+
+@dataclass
+class DecoupledBound:
+    """J_bound = sum_n T_n max over the n-th slice (tube, constraint, limits; no speed
+    bound) of a_k w_k + a_r w_r: above every feasible trajectory's J when each
+    slice's maximum is global.
+
+    Attributes:
+        objective: J_bound (theta_0's term is its own value: it is fixed).
+        per_knot: (N + 1,) the slice maxima found (continuation from knot to knot,
+            each knot also started from ``reference``).
+        reference_per_knot: (N + 1,) a_k w_k + a_r w_r of ``reference``.
+        restart_gain: per sampled knot, the best a random restart found over the
+            continuation's value (relative; <= 0 when no better basin turned up).
+        sampled: the sampled knots.
+    """
+
+    objective: float
+    per_knot: np.ndarray
+    reference_per_knot: np.ndarray
+    restart_gain: np.ndarray
+    sampled: np.ndarray
+    wall_time_s: float
+
+
+def decoupled_bound(task: HorizonTask, reference: np.ndarray, *, samples: int = 8,
+                    restarts: int = 20, seed: int = 0, solver: str = "snopt"
+                    ) -> DecoupledBound:
+    """Maximise every knot alone (see :class:`DecoupledBound`); ``reference`` (e.g.
+    the SQP run, (N + 1, n)) is one start per knot, the previous knot's maximiser
+    the other; ``samples`` knots also get ``restarts`` random starts in the limits."""
+    started = time.perf_counter()
+    N, arm = task.N, task.problem.arm
+    reference = np.asarray(reference, dtype=float)
+    a_k, a_r = task.weights
+    wk, wr = index_values(task, reference)
+    reference_values = a_k * wk + a_r * wr
+    values = reference_values.copy()
+    best_theta = reference.copy()
+    rng = np.random.default_rng(seed)
+
+    def solve_knot(n: int, guess: np.ndarray) -> tuple[float, np.ndarray] | None:
+        trial = best_theta.copy()
+        trial[n] = guess
+        program = WindowProgram(task, trial, n, n, coupled=False)
+        x, result = program.solve(solver)
+        q = x.reshape(-1)
+        piece = _piece(task, n, n)
+        if not (result.is_success() and check_feasibility(piece, q[None, :]).ok):
+            return None
+        k_value, r_value = index_values(piece, q[None, :])
+        return float(a_k * k_value[0] + a_r * r_value[0]), q
+
+    for n in range(1, N + 1):
+        for guess in (reference[n], best_theta[n - 1]):
+            found = solve_knot(n, guess)
+            if found is not None and found[0] > values[n]:
+                values[n], best_theta[n] = found
+    sampled = np.unique(np.linspace(1, N, min(samples, N)).round().astype(int))
+    gains = np.zeros(len(sampled))
+    for i, n in enumerate(sampled):
+        best = -math.inf
+        for _ in range(restarts):
+            guess = arm.q_lower + rng.random(arm.n) * (arm.q_upper - arm.q_lower)
+            found = solve_knot(int(n), guess)
+            if found is not None:
+                best = max(best, found[0])
+        gains[i] = (best - values[n]) / abs(values[n]) if values[n] else 0.0
+    return DecoupledBound(objective=float(task.knot_weights() @ values), per_knot=values,
+                          reference_per_knot=reference_values, restart_gain=gains,
+                          sampled=sampled, wall_time_s=time.perf_counter() - started)
+
+
+# --- into another basin: what a per-step method never does -----------------------------
+
+
+def best_in_slice(task: HorizonTask, reference: np.ndarray, knot: int, *,
+                  restarts: int = 30, seed: int = 0, solver: str = "snopt") -> np.ndarray:
+    """The best maximiser of a_k w_k + a_r w_r over knot ``knot``'s slice (tube,
+    constraint, limits) found from ``restarts`` seeded random starts in the limits
+    and from ``reference[knot]`` [rad]."""
+    arm = task.problem.arm
+    rng = np.random.default_rng(seed)
+    piece = _piece(task, knot, knot)
+    a_k, a_r = task.weights
+    best, best_q = -math.inf, np.asarray(reference[knot], dtype=float)
+    guesses = [best_q] + [arm.q_lower + rng.random(arm.n) * (arm.q_upper - arm.q_lower)
+                          for _ in range(restarts)]
+    for guess in guesses:
+        trial = np.array(reference, dtype=float)
+        trial[knot] = guess
+        x, result = WindowProgram(task, trial, knot, knot, coupled=False).solve(solver)
+        q = x.reshape(-1)
+        if result.is_success() and check_feasibility(piece, q[None, :]).ok:
+            wk, wr = index_values(piece, q[None, :])
+            value = a_k * wk[0] + a_r * wr[0]
+            if value > best:
+                best, best_q = value, q
+    return best_q

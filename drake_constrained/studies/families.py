@@ -35,15 +35,10 @@ from dataclasses import dataclass
 import numpy as np
 
 from drake_constrained.errors import ValidationError
+from drake_constrained.horizon.program import START_TUBE_MARGIN, WindowProgram
+from drake_constrained.horizon.task import HorizonTask, check_feasibility, index_values
+from drake_constrained.horizon.task import restrict as _piece
 from drake_constrained.solvers import solver_code
-from drake_constrained.studies.optimal import (
-    START_TUBE_MARGIN,
-    HorizonTask,
-    WindowProgram,
-    _piece,
-    check_feasibility,
-    index_values,
-)
 
 
 @dataclass
@@ -356,3 +351,57 @@ def _feasible_step(task: HorizonTask, program: WindowProgram, previous: np.ndarr
     raise ValidationError("start", "reconfiguring", f"a start whose step {n} (t = "
                           f"{n * task.period:g} s) solves ({solver} code "
                           f"{solver_code(result)})")
+
+
+def reconfigured_start(task: HorizonTask, target: np.ndarray, *, stall_steps: int = 50,
+                       solver: str = "snopt",
+                       progress: Callable[[dict], None] | None = None) -> np.ndarray:
+    """A feasible trajectory that first moves towards ``target`` (n,) [rad] as fast as
+    the tube, the constraint, the speed bound and the limits let it (each step
+    minimises |theta_n - target|^2), and once that distance has not shrunk for
+    ``stall_steps`` steps climbs the indices greedily (each step maximises
+    a_k w_k + a_r w_r: the SQP's step without its regulariser).
+
+    The greedy step never goes down a valley of w to reach a better basin; this one
+    does, which is what the horizon optimum can do and the per-step methods cannot.
+    Returns (N + 1, n) [rad].
+    """
+    N = task.N
+    theta = np.empty((N + 1, task.problem.arm.n))
+    theta[0] = task.q0
+    target = np.asarray(target, dtype=float)
+    closest, since = math.inf, 0
+    reaching = True
+    for n in range(1, N + 1):
+        theta[n] = theta[n - 1]
+        piece = _piece(task, 0, n)
+        program = WindowProgram(piece, theta[: n + 1], n, n,
+                                pull_to=target if reaching else None,
+                                tube_margin=START_TUBE_MARGIN)
+        x, result = program.solve(solver)
+        q = x.reshape(-1)
+        step = np.vstack([theta[n - 1], q])
+        # Whatever the solver says, a step is kept only if it is feasible: SNOPT's
+        # "cannot be improved" (41) often stops at a fine point, and a "success" can
+        # sit a feasibility tolerance outside the tube; else the other solver, once.
+        if not check_feasibility(_piece(task, n - 1, n), step).ok:
+            x, result = program.solve("ipopt" if solver == "snopt" else "snopt")
+            q = x.reshape(-1)
+            step = np.vstack([theta[n - 1], q])
+            if not check_feasibility(_piece(task, n - 1, n), step).ok:
+                raise ValidationError(
+                    "start", "reconfigured", f"a start whose step {n} (t = "
+                    f"{n * task.period:g} s) solves ({solver} code "
+                    f"{solver_code(result)})")
+        theta[n] = q
+        if reaching:
+            distance = float(np.linalg.norm(q - target))
+            if distance < closest - 1e-4:
+                closest, since = distance, 0
+            else:
+                since += 1
+            reaching = since < stall_steps
+        if progress is not None and n % 200 == 0:
+            progress({"start": "reconfigured", "knot": n, "reaching": reaching,
+                      "wall_time_s": None})
+    return theta

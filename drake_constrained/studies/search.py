@@ -35,21 +35,15 @@ from dataclasses import dataclass
 import numpy as np
 
 from drake_constrained.errors import ValidationError
+from drake_constrained.horizon.optimiser import HorizonSolution, optimise
+from drake_constrained.horizon.program import WindowProgram, window_bounds
+from drake_constrained.horizon.program import window_objective as _window_objective
+from drake_constrained.horizon.task import HorizonTask, check_feasibility, objective
+from drake_constrained.horizon.task import restrict as _piece
 from drake_constrained.solvers import HORIZON_SOLVERS, solver_code
 from drake_constrained.studies import bound as bounds
 from drake_constrained.studies import families as fam
-from drake_constrained.studies.optimal import (
-    HorizonSolution,
-    HorizonTask,
-    WindowProgram,
-    _piece,
-    _window_objective,
-    check_feasibility,
-    objective,
-    optimal_summary,
-    optimise,
-    window_bounds,
-)
+from drake_constrained.studies.optimal import optimal_summary
 
 SEARCHES = ("global", "local")
 

@@ -67,12 +67,9 @@ class MpcController(ControllerSystem):
         self.K_p = np.asarray(K_p, dtype=float)
 
     def compute(self, t, theta, p_d, p_d_dot, p_d_next, previous=None) -> StepResult:
-        from drake_constrained.studies.optimal import (
-            HorizonTask,
-            WindowProgram,
-            _piece,
-            check_feasibility,
-        )
+        from drake_constrained.horizon.program import WindowProgram
+        from drake_constrained.horizon.task import HorizonTask, check_feasibility
+        from drake_constrained.horizon.task import restrict as _piece
 
         theta = np.array(theta, dtype=float)
         T, H = self.period, self.horizon

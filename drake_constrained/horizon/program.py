@@ -1,0 +1,282 @@
+"""The horizon program over a window of knots, one Drake ``MathematicalProgram``.
+
+One cost and one constraint per knot (tube and f of theta_n: 3 + m rows over 7
+variables; the speed rows are one linear constraint per knot over
+(theta_n-1, theta_n)), so the solver sees the banded sparsity. Costs and constraints
+are Python callables returning AutoDiffXd from value and analytic gradient
+(:func:`~drake_constrained.maths.indices.evaluate_indices`, the
+:class:`~drake_constrained.maths.kinematics.Configuration` Jacobians); each knot's
+kinematics and indices are evaluated once per iterate and shared by its cost and its
+constraint (:class:`_KnotCache`). The task is :mod:`~drake_constrained.horizon.task`.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import numpy as np
+from pydrake.autodiffutils import AutoDiffXd, ExtractGradient, ExtractValue, InitializeAutoDiff
+from pydrake.solvers import IpoptSolver, MathematicalProgram, SnoptSolver
+
+from drake_constrained.errors import ValidationError
+from drake_constrained.horizon.task import HorizonTask, index_values
+from drake_constrained.maths.indices import evaluate_indices
+from drake_constrained.solvers import (
+    HORIZON_IPOPT_OPTIONS,
+    HORIZON_SNOPT_OPTIONS,
+    HORIZON_SOLVERS,
+    solver_options,
+)
+
+#: The tube of the reconfigured start's steps is pulled in by this fraction of delta:
+#: their SNOPT solutions came out up to 1e-9 m (1e-6 delta) past the bound, right at
+#: the acceptance check's edge. The horizon program keeps the full tube (a margin
+#: there costs ~4e-9 of J on 0.2 s, more than IPOPT's own overshoot of ~1e-10 m).
+START_TUBE_MARGIN = 5e-7
+
+
+@dataclass
+class _KnotCache:
+    """Per knot: the last theta_n evaluated and everything its cost and constraint need
+    (Drake evaluates all costs, then all constraints: one kinematics per knot)."""
+
+    entries: dict = field(default_factory=dict)
+    evaluations: int = 0
+
+    def at(self, task: HorizonTask, knot: int, q: np.ndarray):
+        key = q.tobytes()
+        hit = self.entries.get(knot)
+        if hit is not None and hit[0] == key:
+            return hit[1]
+        problem = task.problem
+        cfg = problem.kinematics.at(q)
+        constraint = problem.constraint
+        a_k, a_r = task.weights
+        wanted = tuple(name for name, a in (("w_k", a_k), ("w_r", a_r)) if a)
+        ind = evaluate_indices(cfg, constraint, kink_branch=task.kink_branch, which=wanted)
+        value = a_k * ind.w_k + a_r * ind.w_r
+        grad = a_k * ind.grad_w_k + a_r * ind.grad_w_r
+        A = constraint.jacobian(cfg)
+        entry = (cfg, value, grad, A)
+        self.entries[knot] = (key, entry)
+        self.evaluations += 1
+        return entry
+
+
+class WindowProgram:
+    """The horizon program over knots ``first .. last`` (1-based, inclusive), the
+    knots around it held at ``theta`` (the current trajectory, (N + 1, n)).
+
+    ``coupled=False`` drops the speed rows (42): every knot alone in its slice of
+    tube, constraint and limits, the relaxation of :func:`decoupled_bound`
+    (holonomic kinds only). ``pull_to`` (n,) replaces the indices by |theta - pull_to|^2
+    [rad^2] (the steps of :func:`reconfigured_start`); ``tube_margin`` shrinks the
+    tube by that fraction of delta."""
+
+    def __init__(self, task: HorizonTask, theta: np.ndarray, first: int, last: int,
+                 coupled: bool = True, pull_to: np.ndarray | None = None,
+                 tube_margin: float = 0.0):
+        self.task = task
+        self.first, self.last = first, last
+        problem = task.problem
+        arm, constraint = problem.arm, problem.constraint
+        n, m, k = arm.n, constraint.m, constraint.k
+        L = last - first + 1
+        T = task.period
+        self._cache = _KnotCache()
+        self._theta = theta  # read for the fixed neighbours only
+        prog = MathematicalProgram()
+        X = prog.NewContinuousVariables(L, n, "theta")
+        margin_tube = task.delta * (1.0 - tube_margin)
+        step = T * task.speed
+        scale = task.objective_scale
+        knot_T = task.knot_weights()
+        lower = np.tile(arm.q_lower, (L, 1))
+        upper = np.tile(arm.q_upper, (L, 1))
+        # The first knot's step from its fixed predecessor, and the last one's to its
+        # fixed successor, are boxes on the knot itself.
+        before = theta[first - 1]
+        if not (coupled or constraint.holonomic):
+            raise ValidationError("constraint.kind", constraint.kind.value,
+                                  "a holonomic kind for the decoupled bound")
+        if coupled:
+            lower[0] = np.maximum(lower[0], before - step)
+            upper[0] = np.minimum(upper[0], before + step)
+        if last < task.N and coupled:
+            after = theta[last + 1]
+            lower[-1] = np.maximum(lower[-1], after - step)
+            upper[-1] = np.minimum(upper[-1], after + step)
+        if np.any(lower > upper):
+            raise ValidationError("trajectory", f"knots {first}..{last}",
+                                  "fixed neighbours within one speed-bounded step")
+        difference = np.hstack([-np.eye(n), np.eye(n)])
+        for i in range(L):
+            knot = first + i
+            if pull_to is None:
+                prog.AddCost(self._cost_function(knot, -scale * knot_T[knot]), X[i],
+                             description=f"indices_{knot}")
+            else:
+                prog.AddQuadraticErrorCost(np.eye(n), np.asarray(pull_to, dtype=float),
+                                           X[i])
+            rows_lower = np.concatenate([task.p_d[knot] - margin_tube, np.zeros(m)])
+            rows_upper = np.concatenate([task.p_d[knot] + margin_tube, np.zeros(m)])
+            if constraint.holonomic:
+                prog.AddConstraint(self._holonomic_rows(knot), rows_lower, rows_upper,
+                                   X[i], description=f"tube_f_{knot}")
+            else:
+                prog.AddConstraint(self._tube_rows(knot), rows_lower[:3], rows_upper[:3],
+                                   X[i], description=f"tube_{knot}")
+                previous = X[i - 1] if i > 0 else None
+                self._add_body_row(prog, knot, previous, X[i], k)
+            if i > 0 and coupled:
+                prog.AddLinearConstraint(difference, -step, step,
+                                         np.concatenate([X[i - 1], X[i]]))
+        if not constraint.holonomic and last < task.N:
+            self._add_body_row(prog, last + 1, X[-1], None, k)
+        prog.AddBoundingBoxConstraint(lower.reshape(-1), upper.reshape(-1), X.reshape(-1))
+        self.program, self.X = prog, X
+        self.lower, self.upper = lower, upper
+
+    @property
+    def evaluations(self) -> int:
+        """Knot evaluations (kinematics + indices) so far."""
+        return self._cache.evaluations
+
+    # The callables (floats give values; AutoDiffXd gives value and gradient).
+
+    def _cost_function(self, knot: int, factor: float):
+        task, cache = self.task, self._cache
+
+        def cost(x):
+            if x.dtype != object:
+                _, value, _, _ = cache.at(task, knot, np.asarray(x, dtype=float))
+                return factor * value
+            _, value, grad, _ = cache.at(task, knot, ExtractValue(x).reshape(-1))
+            return AutoDiffXd(factor * value, (factor * grad) @ ExtractGradient(x))
+
+        return cost
+
+    def _holonomic_rows(self, knot: int):
+        task, cache = self.task, self._cache
+        constraint = task.problem.constraint
+        m, k = constraint.m, constraint.k
+
+        def rows(x):
+            autodiff = x.dtype == object
+            q = ExtractValue(x).reshape(-1) if autodiff else np.asarray(x, dtype=float)
+            cfg, _, _, A = cache.at(task, knot, q)
+            values = np.concatenate([cfg.p_WE, constraint.residual(cfg)])
+            if not autodiff:
+                return values
+            gradient = np.zeros((3 + m, q.size))
+            gradient[:3] = cfg.Jv_WE
+            gradient[3:, :k] = A  # df/dtheta = A for the holonomic kinds
+            return InitializeAutoDiff(values, gradient @ ExtractGradient(x))
+
+        return rows
+
+    def _tube_rows(self, knot: int):
+        task, cache = self.task, self._cache
+
+        def rows(x):
+            autodiff = x.dtype == object
+            q = ExtractValue(x).reshape(-1) if autodiff else np.asarray(x, dtype=float)
+            cfg = cache.at(task, knot, q)[0]
+            if not autodiff:
+                return cfg.p_WE.copy()
+            return InitializeAutoDiff(cfg.p_WE, cfg.Jv_WE @ ExtractGradient(x))
+
+        return rows
+
+    def _add_body_row(self, prog, knot: int, previous, current, k: int) -> None:
+        """A(theta_knot) (theta_knot - theta_knot-1)_1..k = 0 [rad, times 1/T: m/s],
+        with whichever of the two knots is not a variable held at the trajectory."""
+        task, cache = self.task, self._cache
+        constraint = task.problem.constraint
+        m, n = constraint.m, task.problem.arm.n
+        fixed_previous = self._theta[knot - 1] if previous is None else None
+        fixed_current = self._theta[knot] if current is None else None
+
+        def split(x):
+            if previous is None:
+                return fixed_previous, x, None
+            if current is None:
+                return x, fixed_current, None
+            return x[:n], x[n:], True
+
+        def row(x):
+            autodiff = x.dtype == object
+            values = ExtractValue(x).reshape(-1) if autodiff else np.asarray(x, dtype=float)
+            q_prev, q_cur, both = split(values)
+            cfg, _, _, A = cache.at(task, knot, q_cur)
+            dq = q_cur[:k] - q_prev[:k]
+            value = A @ dq
+            if not autodiff:
+                return value
+            # d/dq_cur = [A | 0] + sum_b dA[:, b, :] dq_b; d/dq_prev = -[A | 0].
+            d_cur = np.zeros((m, n))
+            d_cur[:, :k] = A
+            d_cur += np.einsum("mbn,b->mn", constraint.jacobian_derivative(cfg), dq)
+            d_prev = np.zeros((m, n))
+            d_prev[:, :k] = -A
+            if both:
+                gradient = np.hstack([d_prev, d_cur])
+            elif previous is None:
+                gradient = d_cur
+            else:
+                gradient = d_prev
+            return InitializeAutoDiff(value, gradient @ ExtractGradient(x))
+
+        variables = [v for v in (previous, current) if v is not None]
+        prog.AddConstraint(row, np.zeros(m), np.zeros(m), np.concatenate(variables),
+                           description=f"body_{knot}")
+
+    def solve(self, solver: str = "ipopt", time_limit: float | None = None,
+              on_iterate: Callable[[np.ndarray], None] | None = None):
+        """Solve from the current trajectory's window; returns (theta_window, result)."""
+        guess = np.clip(self._theta[self.first: self.last + 1], self.lower, self.upper)
+        if solver == "ipopt":
+            engine, table, limit_key = IpoptSolver(), HORIZON_IPOPT_OPTIONS, "max_wall_time"
+        elif solver == "snopt":
+            engine, table, limit_key = SnoptSolver(), HORIZON_SNOPT_OPTIONS, "Time limit"
+        else:
+            raise ValidationError("solver", solver, f"one of {list(HORIZON_SOLVERS)}")
+        limit = {} if time_limit is None else {limit_key: max(1.0, time_limit)}
+        options = solver_options(engine.solver_id(), table, **limit)
+        if on_iterate is not None:
+            self.program.AddVisualizationCallback(
+                lambda x: on_iterate(np.asarray(x).reshape(self.X.shape)),
+                self.X.reshape(-1))
+        # X is column-major in the program's variable order: go through Drake's
+        # variable look-up rather than reshaping the raw vectors.
+        initial = np.zeros(self.program.num_vars())
+        initial[self.program.FindDecisionVariableIndices(self.X.reshape(-1))] = \
+            guess.reshape(-1)
+        result = engine.Solve(self.program, initial, options)
+        return result.GetSolution(self.X), result
+
+
+def window_bounds(N: int, window: int, overlap: int) -> list[tuple[int, int]]:
+    """(first, last) knots of the windows covering 1..N (1-based, inclusive)."""
+    if window >= N:
+        return [(1, N)]
+    stride = max(1, window - overlap)
+    bounds = []
+    first = 1
+    while True:
+        last = min(N, first + window - 1)
+        bounds.append((first, last))
+        if last == N:
+            return bounds
+        first += stride
+
+
+
+def window_objective(task: HorizonTask, theta: np.ndarray, first: int, last: int) -> float:
+    """J's terms of knots ``first .. last`` of ``theta`` (N + 1, n): what a window's
+    solve changes, with its two junctions."""
+    piece = theta[first: last + 1]
+    wk, wr = index_values(task, piece)
+    a_k, a_r = task.weights
+    return float(task.knot_weights()[first: last + 1] @ (a_k * wk + a_r * wr))
