@@ -155,28 +155,19 @@ def _jsonable(value):
     raise TypeError(f"not JSON serialisable: {type(value).__name__}")
 
 
-def write_simulation(result, out_dir: str | Path, *, q_lower, q_upper,
-                     plots: bool = True) -> dict[str, Path]:
-    """Write one run: ``summary.json``, ``timeseries.npz`` and its figures.
+def write_simulation(result, out_dir: str | Path, *,
+                     figures: Callable[[Path], dict[str, Path]] | None = None
+                     ) -> dict[str, Path]:
+    """Write one run: ``timeseries.npz``, then what ``figures(out_dir)`` saves (e.g.
+    :func:`drake_constrained.figures.simulation.save_figures`: a figure saves
+    itself), then ``summary.json``.
 
     Returns the paths written, by name. The summary is written last, so its
     presence means the run's files are complete.
     """
     out = Path(out_dir)
     written = {"timeseries": write_npz(out / "timeseries.npz", result.arrays())}
-    if plots:
-        import matplotlib.pyplot as plt
-
-        from drake_constrained.figures import simulation as plot_simulation
-
-        figures = {
-            "path": (plot_simulation.path_3d(result), "path_3d.png"),
-            "time_series": (plot_simulation.time_series(result), "time_series.png"),
-            "joint_limits": (plot_simulation.joint_limits(result, q_lower, q_upper),
-                             "joint_limits.png"),
-        }
-        for name, (fig, filename) in figures.items():
-            written[name] = save_figure(fig, out / filename)
-            plt.close(fig)
+    if figures is not None:
+        written.update(figures(out))
     written["summary"] = write_json(out / "summary.json", result.summary)
     return written

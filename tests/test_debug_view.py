@@ -15,6 +15,7 @@ import pytest
 from pydrake.geometry import Meshcat
 
 from drake_constrained.maths.indices import constrained_jacobian
+from drake_constrained.meshcat_replay import save_replay
 from drake_constrained.scenario import load_scenario
 from drake_constrained.simulation import build_diagram
 from drake_constrained.systems.controllers import ControlProblem
@@ -24,7 +25,6 @@ from drake_constrained.systems.debug_view import (
     LEVELS,
     level_of,
 )
-from drake_constrained.systems.visualization import save_replay
 from test_visualization import ARTIFACTS, DevTools, require_chromium, screenshot
 
 #: The replay's time the geometry is checked at [s] (a drawing sample).

@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 from drake_constrained.errors import ValidationError
+from drake_constrained.figures.simulation import save_figures
 from drake_constrained.results import write_simulation
 from drake_constrained.scenario import StopSettings, load_scenario
 from drake_constrained.simulation import simulate
@@ -48,8 +49,8 @@ def test_a_divergent_K_r_run_stops_at_the_sample_that_crosses_the_threshold(
     assert s["tracking_error_max_after_1s_m"] > 0.1
     assert verdict(s) == "diverged"
     # summary.json says why, and the figures are drawn up to the stop.
-    written = write_simulation(stopped, tmp_path, q_lower=-np.ones(7) * 4,
-                               q_upper=np.ones(7) * 4)
+    written = write_simulation(stopped, tmp_path, figures=lambda out: save_figures(
+        stopped, out, q_lower=-np.ones(7) * 4, q_upper=np.ones(7) * 4))
     saved = json.loads(written["summary"].read_text())
     assert saved["stopped_at_s"] == s["stopped_at_s"]
     assert saved["stop_reason"] == s["stop_reason"]

@@ -114,7 +114,7 @@ def test_a_file_where_the_folder_should_be_is_refused_before_any_work(
         tmp_path, capsys, no_work, monkeypatch, command):
     monkeypatch.setattr("drake_constrained.studies.reproduction.reproduce",
                         lambda *a, **k: pytest.fail("reproduce started"))
-    monkeypatch.setattr("drake_constrained.studies.maps.paper_maps",
+    monkeypatch.setattr("drake_constrained.maths.index_maps.paper_maps",
                         lambda *a, **k: pytest.fail("maps computed"))
     readme = tmp_path / "README.md"
     readme.write_text("a file\n")

@@ -10,9 +10,9 @@ from matplotlib.image import imread
 
 from drake_constrained.cli import run
 from drake_constrained.errors import ValidationError
+from drake_constrained.maths.index_maps import index_map, joint_grid, paper_maps
 from drake_constrained.maths.indices import w_r
 from drake_constrained.maths.inspection import anchored_constraint
-from drake_constrained.studies.maps import index_map, joint_grid, paper_maps
 
 W_K_PEAK = 1.64e-4  # [m^3]
 

@@ -25,6 +25,7 @@ import numpy as np
 import pytest
 from pydrake.geometry import Meshcat
 
+from drake_constrained.meshcat_replay import save_replay
 from drake_constrained.scenario import load_scenario
 from drake_constrained.simulation import build_diagram, simulate
 from drake_constrained.systems.visualization import (
@@ -33,7 +34,6 @@ from drake_constrained.systems.visualization import (
     ROBOT_PREFIX,
     TRACE_PATH,
     add_meshcat,
-    save_replay,
 )
 
 REPO = Path(__file__).resolve().parents[1]

@@ -22,9 +22,9 @@ from pathlib import Path
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO / "tests"))
 
+from drake_constrained.meshcat_replay import save_replay  # noqa: E402
 from drake_constrained.scenario import load_scenario  # noqa: E402
 from drake_constrained.systems.inspect_view import InspectView  # noqa: E402
-from drake_constrained.systems.visualization import save_replay  # noqa: E402
 from test_visualization import DevTools, chromium_path, seek_and_render  # noqa: E402
 
 WIDTH, HEIGHT = 1280, 800

@@ -11,9 +11,9 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from drake_constrained.maths.index_maps import DEFAULT_RESOLUTION, paper_maps
 from drake_constrained.maths.kinematics import Kinematics
 from drake_constrained.maths.robot import load_arm
-from drake_constrained.studies.maps import DEFAULT_RESOLUTION, paper_maps
 
 #: Above this the maps take minutes; refuse rather than hang.
 MAX_RESOLUTION = 1000

@@ -70,6 +70,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def run(args) -> int:
     import numpy as np
 
+    from drake_constrained.commands.simulate import figure_writer
     from drake_constrained.errors import ValidationError
     from drake_constrained.results import check_output_folder, write_npz, write_simulation
     from drake_constrained.scenario import check_scenario, to_dict
@@ -155,8 +156,8 @@ def run(args) -> int:
         if executors is not None:
             executors.stop(now=False)
             executors.close()
-    written = write_simulation(done.result, args.out, q_lower=arm.q_lower,
-                               q_upper=arm.q_upper, plots=not args.no_plots)
+    written = write_simulation(done.result, args.out, figures=None if args.no_plots else
+                               figure_writer(done.result, arm))
     s = done.result.summary
     print(f"{scenario.name} [optimal, {search}, alpha = {s['alpha']:g}]: J = "
           f"{s['objective']:.10g} (SQP {s['sqp_objective']:.10g}, gain "

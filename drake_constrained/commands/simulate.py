@@ -60,6 +60,13 @@ def saturation_warning(summary: dict, joint_names) -> str | None:
             "bound): this run measures the actuators' limits too")
 
 
+def figure_writer(result, arm):
+    """The figure writer of one run for :func:`~drake_constrained.results.write_simulation`."""
+    from drake_constrained.figures.simulation import save_figures
+
+    return lambda out: save_figures(result, out, arm.q_lower, arm.q_upper)
+
+
 def run(args) -> int:
     from drake_constrained.errors import ValidationError
     from drake_constrained.results import check_output_file, check_output_folder, write_simulation
@@ -110,8 +117,8 @@ def run(args) -> int:
         view.finish()
         if args.html:
             print(f"wrote {view.save_html(args.html)}")
-    written = write_simulation(result, args.out, q_lower=arm.q_lower, q_upper=arm.q_upper,
-                               plots=not args.no_plots)
+    written = write_simulation(result, args.out, figures=None if args.no_plots else
+                               figure_writer(result, arm))
     s = result.summary
     print(f"{scenario.name} [{s['controller']}]: W_k = {s['W_k']:.4e} m^3 s, "
           f"W_r = {s['W_r']:.4f} m^3 s, tracking error max "

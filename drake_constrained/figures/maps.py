@@ -1,4 +1,4 @@
-"""Figures 5 and 6 of the paper from :class:`~drake_constrained.studies.maps.IndexMap` grids.
+"""Figures 5 and 6 of the paper from :class:`~drake_constrained.maths.index_maps.IndexMap` grids.
 
 Matplotlib through its object API on the Agg canvas (no pyplot, no display, no
 global backend switch), so it is safe in worker processes and tests.
@@ -12,7 +12,7 @@ import numpy as np
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
-from drake_constrained.studies.maps import IndexMap
+from drake_constrained.maths.index_maps import IndexMap
 
 _DPI = 150
 

@@ -6,6 +6,8 @@ Pure plotting (matplotlib, Agg): each function takes a
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import matplotlib
 
 matplotlib.use("Agg")
@@ -100,3 +102,23 @@ def joint_limits(result, q_lower, q_upper):
     np.atleast_1d(axes)[0].set_title("joint angles (blue) and limits (red)", fontsize=9)
     fig.tight_layout()
     return fig
+
+
+def save_figures(result, out_dir: str | Path, q_lower, q_upper) -> dict[str, Path]:
+    """Draw and save, atomically, the three figures of one run in ``out_dir``:
+    ``path_3d.png``, ``time_series.png``, ``joint_limits.png`` (the joint limits
+    ``q_lower``, ``q_upper`` [rad]). Returns the paths by name (``path``,
+    ``time_series``, ``joint_limits``)."""
+    from drake_constrained.results import save_figure
+
+    out = Path(out_dir)
+    figures = {
+        "path": (path_3d(result), "path_3d.png"),
+        "time_series": (time_series(result), "time_series.png"),
+        "joint_limits": (joint_limits(result, q_lower, q_upper), "joint_limits.png"),
+    }
+    written = {}
+    for name, (fig, filename) in figures.items():
+        written[name] = save_figure(fig, out / filename)
+        plt.close(fig)
+    return written

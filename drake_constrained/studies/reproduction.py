@@ -98,9 +98,9 @@ def _maps_of(out: Path, robot, resolution: int) -> dict:
 
 def _maps(out: Path, arm, resolution: int) -> dict:
     from drake_constrained.figures.maps import plot_w_k_surface, plot_w_r_map
+    from drake_constrained.maths.index_maps import paper_maps
     from drake_constrained.maths.kinematics import Kinematics
     from drake_constrained.results import write_npz
-    from drake_constrained.studies.maps import paper_maps
 
     fig5, fig6 = paper_maps(Kinematics(arm), resolution)
     paths = []
@@ -166,7 +166,7 @@ def _replay(case_dir: Path, scenario, pool: cf.Executor, quiet: bool):
 def _write_replay(path: Path, scenario) -> dict:
     """Simulate ``scenario`` with a recording Meshcat view into ``path`` (in a worker
     process: the arm is loaded there)."""
-    from drake_constrained.systems.visualization import save_replay
+    from drake_constrained.meshcat_replay import save_replay
 
     try:
         save_replay(scenario, path, arm=load_arm(scenario.robot))

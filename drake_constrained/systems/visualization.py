@@ -28,8 +28,8 @@ With ``record=True`` the run is recorded as a Meshcat animation (the
 visualizer's frames, the markers' transforms and, through the ``visible``
 property, the trace segments appearing one by one); call :meth:`MeshcatView.finish`
 after the simulation, then :meth:`MeshcatView.save_html` writes one HTML file that
-plays the motion with no server. :func:`save_replay` does all of that for one
-scenario.
+plays the motion with no server. :func:`drake_constrained.meshcat_replay.save_replay`
+does all of that for one scenario.
 """
 
 from __future__ import annotations
@@ -309,7 +309,7 @@ class MeshcatView:
     def _add_drawings(self, wiring, period: float) -> None:
         """The tube, the ellipsoid, the joints' limits and the indices' chart
         (:mod:`.debug_view`), on the markers' clock."""
-        from drake_constrained.systems.controllers import ControlProblem
+        from drake_constrained.laws.problem import ControlProblem
         from drake_constrained.systems.debug_view import DebugDrawings
 
         scenario = wiring.scenario
@@ -364,21 +364,3 @@ def add_meshcat(meshcat: Meshcat | None = None, *, record: bool = False,
     in ``meshcat`` (a new ``Meshcat`` if ``None``); ``options`` go to
     :class:`MeshcatView`. Call ``finish()`` on it after the run when recording."""
     return MeshcatView(meshcat, record=record, **options)
-
-
-def save_replay(scenario, path: str | Path, *, arm: Arm | None = None,
-                meshcat: Meshcat | None = None, **options):
-    """Simulate ``scenario`` with a recording Meshcat view and save the replay.
-
-    Writes one self-contained HTML file at ``path`` (it plays the motion in a
-    browser with no server) and returns the
-    :class:`~drake_constrained.simulation.SimulationResult` of the run; ``options``
-    go to :class:`MeshcatView` (e.g. ``debug=False``: the arm and the path only).
-    """
-    from drake_constrained.simulation import simulate
-
-    view = add_meshcat(meshcat, record=True, **options)
-    result = simulate(scenario=scenario, arm=arm, extras=[view])
-    view.finish()
-    view.save_html(path)
-    return result
