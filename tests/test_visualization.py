@@ -24,6 +24,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 from pydrake.geometry import Meshcat
+from pydrake.systems.analysis import Simulator
 
 from drake_constrained.meshcat_replay import save_replay
 from drake_constrained.scenario import load_scenario
@@ -94,10 +95,56 @@ def test_markers_follow_the_run(meshcat, arm):
     view = add_meshcat(meshcat, trace_period=0.25)
     result = simulate(scenario=short_scenario(), arm=arm, extras=[view])
     # One segment per trace period after the first sample: 2 s / 0.25 s.
-    assert view.markers.segments == 8
     assert meshcat.HasPath(f"{TRACE_PATH}/00007")
     assert not meshcat.HasPath(f"{TRACE_PATH}/00008")
     assert result.summary["steps"] == 200
+
+
+def _marker_run(built, markers, theta_offset=None):
+    """A Simulator of ``built`` (its theta moved by ``theta_offset`` [rad]) and the
+    markers' Context in it."""
+    simulator = Simulator(built.diagram)
+    context = simulator.get_mutable_context()
+    if theta_offset is not None:
+        loop = built.diagram.GetSubsystemByName("ideal_internal_loop")
+        loop.set_integral_value(loop.GetMyMutableContextFromRoot(context),
+                                built.wiring.problem.q0 + theta_offset)
+    simulator.Initialize()
+    return simulator, markers.GetMyContextFromRoot(context)
+
+
+def test_two_contexts_interleaved_keep_two_traces(meshcat, arm):
+    """The trace is the Context's: two runs of one diagram advanced in turns each
+    end with the trace it has alone (its segments, its last point), and a run
+    started again begins a new one."""
+    view = add_meshcat(meshcat, trace_period=1 / 16)  # two publish periods
+    built = build_diagram(short_scenario(), arm=arm, extras=[view])
+    markers = view.markers
+    offset = np.array([0.0, 0.02, 0.0, -0.02, 0.0, 0.02, 0.0])
+    alone = []
+    for theta_offset in (None, offset):
+        simulator, context = _marker_run(built, markers, theta_offset)
+        simulator.AdvanceTo(0.375)
+        trace = context.get_abstract_state(0).get_value()
+        alone.append((markers.segments(context), trace.last_p_WE.copy()))
+    runs = [_marker_run(built, markers), _marker_run(built, markers, offset)]
+    # Each advance of one run publishes samples the other has not reached.
+    for i in range(1, 13):
+        for simulator, _ in runs:
+            simulator.AdvanceTo(i / 32)
+    assert alone[0][0] == alone[1][0] == 6  # 0.375 s / (1/16 s)
+    assert not np.array_equal(alone[0][1], alone[1][1])
+    for (_, context), (segments, last) in zip(runs, alone, strict=True):
+        assert markers.segments(context) == segments
+        np.testing.assert_array_equal(context.get_abstract_state(0).get_value().last_p_WE,
+                                      last)
+    # A new run of the first Simulator: a new trace, whatever its time.
+    simulator, context = runs[0]
+    simulator.get_mutable_context().SetTime(0.0)
+    simulator.Initialize()
+    assert markers.segments(context) == 0
+    simulator.AdvanceTo(0.125)
+    assert markers.segments(context) == 2
 
 
 # --- the replay in a browser -------------------------------------------------------

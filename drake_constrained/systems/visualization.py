@@ -38,6 +38,7 @@ import math
 from pathlib import Path
 
 import numpy as np
+from pydrake.common.value import AbstractValue
 from pydrake.geometry import (
     Box,
     Meshcat,
@@ -88,15 +89,31 @@ CAMERA_POSITION = (1.35, -1.15, 0.85)
 CAMERA_TARGET = (0.5, -0.3, 0.25)
 
 
+class _Trace:
+    """The markers' trace of one run: the last end-effector point drawn [m, W] and
+    the segments drawn so far."""
+
+    def __init__(self):
+        self.last_p_WE: np.ndarray | None = None
+        self.segments = 0
+
+
 class MarkerSystem(LeafSystem):
     """Moves the constraint-point and desired-point markers and extends the trace.
 
     Input ports ``theta`` (n) [rad] and ``p_d`` (3) [m, W]. Every ``period`` [s]
     it evaluates the kinematics once and sends to Meshcat the pose of the
     constraint point (p_WC, R_WC), the desired point p_d and one trace segment
-    from the previous end-effector point to p_WE. A sink like a logger: the last
-    trace point is kept on ``self`` (Meshcat's scene is outside the Context), and
-    a time that goes back (a new simulation) starts a new trace.
+    from the previous end-effector point to p_WE. A sink like a logger: it draws
+    what the loggers record (the state after the updates at t, which only a publish
+    event sees).
+
+    The trace (its last point, the segments drawn) is the Context's abstract state:
+    an initialisation event gives every run a new one (and clears the trace in
+    Meshcat), so two Contexts run interleaved keep two traces and a cloned Context
+    continues its own. The publish event extends the trace object its Context holds
+    (a publish gets a const Context: the write is to that Python object, not a
+    state update, and nothing else reads it).
     """
 
     def __init__(self, meshcat: Meshcat, arm: Arm, period: float, *, record: bool):
@@ -105,17 +122,25 @@ class MarkerSystem(LeafSystem):
         self._meshcat = meshcat
         self._kinematics = Kinematics(arm)
         self._record = record
-        self._last_t = -math.inf
-        self._last_p_WE: np.ndarray | None = None
-        self._segments = 0
         self.theta_input = self.DeclareVectorInputPort("theta", arm.n)
         self.p_d_input = self.DeclareVectorInputPort("p_d", 3)
+        self._trace_index = self.DeclareAbstractState(AbstractValue.Make(_Trace()))
+        self.DeclareInitializationUnrestrictedUpdateEvent(self._new_trace)
+        self.DeclareInitializationPublishEvent(self._clear_trace)
         self.DeclarePeriodicPublishEvent(period, 0.0, self._publish)
 
-    @property
-    def segments(self) -> int:
-        """Number of trace segments drawn so far."""
-        return self._segments
+    def segments(self, context) -> int:
+        """Number of trace segments drawn so far in ``context``'s run."""
+        return self._trace(context).segments
+
+    def _trace(self, context) -> _Trace:
+        return context.get_abstract_state(self._trace_index).get_value()
+
+    def _new_trace(self, context, state) -> None:
+        state.get_mutable_abstract_state(self._trace_index).set_value(_Trace())
+
+    def _clear_trace(self, context) -> None:
+        self._meshcat.Delete(TRACE_PATH)
 
     def _publish(self, context):
         t = context.get_time()
@@ -126,22 +151,18 @@ class MarkerSystem(LeafSystem):
         X_WC = RigidTransform(RotationMatrix(cfg.R_WC), cfg.p_WC)
         meshcat.SetTransform(f"{CONSTRAINT_PATH}/point", X_WC, when)
         meshcat.SetTransform(f"{PATH_PATH}/desired_point", RigidTransform(p_d), when)
-        if t <= self._last_t:
-            meshcat.Delete(TRACE_PATH)
-            self._last_p_WE = None
-            self._segments = 0
-        self._last_t = t
+        trace = self._trace(context)
         p_WE = cfg.p_WE.copy()
-        if self._last_p_WE is not None:
-            path = f"{TRACE_PATH}/{self._segments:05d}"
-            meshcat.SetLine(path, np.column_stack([self._last_p_WE, p_WE]), 3.0,
+        if trace.last_p_WE is not None:
+            path = f"{TRACE_PATH}/{trace.segments:05d}"
+            meshcat.SetLine(path, np.column_stack([trace.last_p_WE, p_WE]), 3.0,
                             TRACE_RGBA)
             if self._record:
                 # Hidden from the start of the replay until the arm gets there.
                 meshcat.SetProperty(path, "visible", False, 0.0)
                 meshcat.SetProperty(path, "visible", True, t)
-            self._segments += 1
-        self._last_p_WE = p_WE
+            trace.segments += 1
+        trace.last_p_WE = p_WE
 
 
 def _rotation_z_to(normal: np.ndarray) -> RotationMatrix:
