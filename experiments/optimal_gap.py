@@ -1,6 +1,6 @@
 """The greedy gap: per-step methods against the horizon optimum, several starts.
 
-    nice .venv/bin/python benchmarks/optimal_gap.py --cases case1,case2 --alphas 0,0.5,1 \
+    nice .venv/bin/python experiments/optimal_gap.py --cases case1,case2 --alphas 0,0.5,1 \
         --duration 4 [--starts sqp,sqp-other-branch,kinematic,qp,perturbed] \
         [--window KNOTS] [--time-limit S] [--set KEY=VALUE ...] [--json FILE]
 

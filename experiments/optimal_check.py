@@ -1,6 +1,6 @@
 """An independent check of the horizon optimum on a short horizon: two solvers, two starts.
 
-    nice .venv/bin/python benchmarks/optimal_check.py [--cases case1,case2] [--alphas 0,0.5,1]
+    nice .venv/bin/python experiments/optimal_check.py [--cases case1,case2] [--alphas 0,0.5,1]
         [--duration 2]
 
 For each case and alpha: J of the SQP run, the optimum by IPOPT from the kinematic-

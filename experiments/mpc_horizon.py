@@ -1,6 +1,6 @@
 """Gain of the receding horizon over the per-step SQP, for several horizons H.
 
-    nice .venv/bin/python benchmarks/mpc_horizon.py --scenario case1 --alpha 1 \
+    nice .venv/bin/python experiments/mpc_horizon.py --scenario case1 --alpha 1 \
         --duration 4 [--horizons 1,5,20]
 
 Prints J = a_k W_k + a_r W_r (the paper's weights: alpha, 1 - alpha) of the SQP run

@@ -1,6 +1,6 @@
 """Other configuration families: the best of one knot's slice against the SQP's point.
 
-    nice .venv/bin/python benchmarks/optimal_basins.py --scenario case1 --alpha 0.5 \
+    nice .venv/bin/python experiments/optimal_basins.py --scenario case1 --alpha 0.5 \
         --duration 1 --time 1 [--restarts 30] [--seed 0]
 
 Runs the SQP over ``--duration`` s, then maximises a_k w_k + a_r w_r over the slice
