@@ -32,6 +32,19 @@ COMMANDS = {
 
 EXIT_USAGE = 2
 
+#: The exit code of a command whose module does not import (a bug).
+EXIT_BROKEN = 1
+
+
+class CommandImportError(ImportError):
+    """A command's module failed to import: ``str`` is the one line the CLI prints
+    (the command, its module and the import error's own last line)."""
+
+    def __init__(self, command: str, module: str, error: ImportError):
+        super().__init__(f"the module of command {command!r}, {module}, does not import "
+                         f"({type(error).__name__}: {error}): a bug, please report it")
+        self.command = command
+
 
 class _Parser(argparse.ArgumentParser):
     """argparse with a one-line error (no usage dump) and exit code 2."""
@@ -47,12 +60,13 @@ def build_parser() -> argparse.ArgumentParser:
                         help="print the package's version and Drake's, and exit")
     sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
     for name, (module_name, help_text) in COMMANDS.items():
+        # Every command's module must import: one that fails is a bug, never a
+        # command quietly missing from the list (CommandImportError).
+        qualified = f"drake_constrained.commands.{module_name}"
         try:
-            module = importlib.import_module(f"drake_constrained.commands.{module_name}")
-        except ModuleNotFoundError as error:
-            if error.name != f"drake_constrained.commands.{module_name}":
-                raise
-            continue  # not built yet
+            module = importlib.import_module(qualified)
+        except ImportError as error:
+            raise CommandImportError(name, qualified, error) from error
         command = sub.add_parser(name, help=help_text, description=help_text)
         module.add_arguments(command)
         command.set_defaults(_run=module.run)
@@ -142,7 +156,11 @@ def _interrupted(command: str, error: KeyboardInterrupt) -> int:
 def run(argv: list[str] | None = None) -> int:
     from drake_constrained.systems.controllers import importing_allowed
 
-    parser = build_parser()
+    try:
+        parser = build_parser()
+    except CommandImportError as error:
+        print(f"drake-constrained: error: {error}", file=sys.stderr)
+        return EXIT_BROKEN
     args = parser.parse_args(argv)
     _show_warnings(args.command)
     try:
