@@ -20,6 +20,7 @@ PACKAGE = Path(__file__).resolve().parents[1] / "drake_constrained"
 #: (``__init__`` is the package's own ``__init__.py``).
 LAYERS = [
     {"errors"},
+    {"model_files"},
     {"__init__", "maths", "results", "solvers"},
     {"laws"},
     {"horizon"},

@@ -17,9 +17,9 @@ from pydrake.multibody.plant import MultibodyPlant
 
 from drake_constrained.cli import run
 from drake_constrained.errors import ValidationError
-from drake_constrained.maths.description import prepare_model
 from drake_constrained.maths.kinematics import Kinematics
 from drake_constrained.maths.robot import MODELS_DIR, PAPER_THETA0, load_arm
+from drake_constrained.model_files import prepare_model
 from drake_constrained.scenario import from_dict
 from user_model import DECLARED, PACKAGE, RED_LINKS, user_scenario, write_user_model
 
@@ -146,7 +146,7 @@ def test_every_command_works_with_such_a_model(tmp_path, capsys):
 def test_the_stand_in_runs_from_the_link_origin_to_its_child_joints(tmp_path):
     from pydrake.math import RollPitchYaw
 
-    from drake_constrained.maths.description import STAND_IN_RADIUS, fix_geometry
+    from drake_constrained.model_files import STAND_IN_RADIUS, fix_geometry
 
     urdf = """<robot name="r">
       <link name="a"><visual><geometry><mesh filename="gone.dae"/></geometry>

@@ -21,7 +21,7 @@ from pydrake.multibody.plant import MultibodyPlant
 from pydrake.multibody.tree import RevoluteJoint
 
 from drake_constrained.errors import ValidationError
-from drake_constrained.maths.description import prepare_model
+from drake_constrained.model_files import prepare_model
 
 #: The package's root folder (drake_constrained/).
 _PACKAGE_DIR = Path(__file__).resolve().parents[1]
@@ -60,7 +60,7 @@ class ArmSpec:
         packages: package name -> folder for ``package://`` URLs (relative folders
             are taken from the model's folder); a package the model names that is
             in neither is looked for next to the model
-            (:mod:`~drake_constrained.maths.description`).
+            (:mod:`~drake_constrained.model_files`).
         name: a short label used in reports.
     """
 
