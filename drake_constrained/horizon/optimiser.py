@@ -89,115 +89,150 @@ def optimise(task: HorizonTask, start: np.ndarray, *, window: int | None = None,
     window = N if window is None else max(1, min(int(window), N))
     overlap = window // 4 if overlap is None else max(0, min(int(overlap), window - 1))
     bounds = window_bounds(N, window, overlap)
-    feasible = check_feasibility(task, theta).ok
-    current = objective(task, theta) if feasible else None
-    start_objective = current
-    best = theta.copy() if feasible else None
-    best_objective = current if feasible else -math.inf
-    codes: list[int] = []
-    history: list[dict] = []
-    evaluations = windows_solved = sweeps = 0
+    run = _Run(task, theta, started, solver=solver, time_limit=time_limit,
+               checkpoint=checkpoint, progress=progress, check_every_s=check_every_s)
     status = "sweep_limit"
-
-    def elapsed() -> float:
-        return time.perf_counter() - started
-
-    def remaining() -> float | None:
-        return None if time_limit is None else time_limit - elapsed()
-
-    def offer(candidate: np.ndarray, value: float, label: str) -> None:
-        nonlocal best, best_objective
-        if value > best_objective:
-            best, best_objective = candidate.copy(), value
-            if checkpoint is not None:
-                checkpoint(best, {"objective": value, "start_objective": start_objective,
-                                  "label": label, "wall_time_s": elapsed()})
-
-    def watcher(first: int, last: int):
-        """The solver's iterates of one long program: progress, and a checkpoint when
-        an iterate is feasible on the full grid and better."""
-        state = {"next": elapsed() + check_every_s, "iterates": 0}
-
-        def on_iterate(x: np.ndarray) -> None:
-            state["iterates"] += 1
-            if elapsed() < state["next"]:
-                return
-            state["next"] = elapsed() + check_every_s
-            candidate = theta.copy()
-            candidate[first: last + 1] = x
-            info = {"window": [first, last], "iterates": state["iterates"],
-                    "wall_time_s": elapsed()}
-            if check_feasibility(task, candidate).ok:
-                info["objective"] = objective(task, candidate)
-                offer(candidate, info["objective"], f"iterate {state['iterates']}")
-            if progress is not None:
-                progress(info)
-
-        return on_iterate
-
     for sweep in range(1, max_sweeps + 1):
-        sweeps = sweep
-        sweep_start = current
-        out_of_time = False
-        for first, last in bounds:
-            left = remaining()
-            if left is not None and left <= 0:
-                out_of_time = True
-                break
-            program = WindowProgram(task, theta, first, last)
-            long_solve = len(bounds) == 1 and (checkpoint is not None or progress is not None)
-            x, result = program.solve(solver, time_limit=left,
-                                      on_iterate=watcher(first, last) if long_solve else None)
-            evaluations += program.evaluations
-            windows_solved += 1
-            codes.append(solver_code(result))
-            if np.all(np.isfinite(x)):
-                candidate = theta.copy()
-                candidate[first: last + 1] = x
-                if feasible:
-                    # Only the window's knots and its two junctions changed.
-                    lo, hi = first - 1, min(N, last + 1)
-                    gain = (window_objective(task, candidate, first, last)
-                            - window_objective(task, theta, first, last))
-                    if gain >= 0 and check_feasibility(restrict(task, lo, hi),
-                                                       candidate[lo: hi + 1]).ok:
-                        theta, current = candidate, current + gain
-                else:
-                    theta = candidate  # an infeasible start: take every solve
-                    if last == N and check_feasibility(task, theta).ok:
-                        feasible, current = True, objective(task, theta)
-            if feasible:
-                offer(theta, current, f"sweep {sweep}, knots {first}-{last}")
-            info = {"sweep": sweep, "window": [first, last], "windows": len(bounds),
-                    "solver_code": codes[-1], "success": bool(result.is_success()),
-                    "feasible": feasible, "objective": current,
-                    "wall_time_s": elapsed()}
-            history.append(info)
-            if progress is not None:
-                progress(info)
-        if out_of_time:
+        run.sweeps = sweep
+        sweep_start = run.current
+        result = run.sweep(sweep, bounds)
+        if result is None:
             status = "time_limit"
             break
         if len(bounds) == 1:
-            status = ("time_limit" if codes[-1] == _IPOPT_WALL_TIME and solver == "ipopt"
+            status = ("time_limit" if run.codes[-1] == _IPOPT_WALL_TIME and solver == "ipopt"
                       else "converged" if result.is_success() else "solver_stop")
             break
-        if (sweep_start is not None and current is not None
-                and current - sweep_start <= tolerance * abs(current)):
+        if (sweep_start is not None and run.current is not None
+                and run.current - sweep_start <= tolerance * abs(run.current)):
             status = "converged"
             break
-    if best is None and check_feasibility(task, theta).ok:
-        # An infeasible start stopped (time limit) before its first sweep ended: the
-        # windows solved so far and the start's rest may still be feasible.
-        best = theta
-    if best is None:
-        return HorizonSolution(theta, -math.inf, start_objective,
-                               check_feasibility(task, theta), "failed", sweeps,
-                               windows_solved, evaluations, elapsed(), solver, codes,
-                               history)
-    return HorizonSolution(best, objective(task, best), start_objective,
-                           check_feasibility(task, best), status, sweeps, windows_solved,
-                           evaluations, elapsed(), solver, codes, history)
+    return run.solution(status)
+
+
+class _Run:
+    """One :func:`optimise` call: the trajectory, its J, the best feasible one so
+    far and the counts, as the windows are solved."""
+
+    def __init__(self, task: HorizonTask, theta: np.ndarray, started: float, *,
+                 solver: str, time_limit: float | None,
+                 checkpoint: Callable[[np.ndarray, dict], None] | None,
+                 progress: Callable[[dict], None] | None, check_every_s: float):
+        self.task, self.theta, self.started = task, theta, started
+        self.solver, self.time_limit = solver, time_limit
+        self.checkpoint, self.progress = checkpoint, progress
+        self.check_every_s = check_every_s
+        self.feasible = check_feasibility(task, theta).ok
+        self.current = objective(task, theta) if self.feasible else None
+        self.start_objective = self.current
+        self.best = theta.copy() if self.feasible else None
+        self.best_objective = self.current if self.feasible else -math.inf
+        self.codes: list[int] = []
+        self.history: list[dict] = []
+        self.evaluations = self.windows_solved = self.sweeps = 0
+
+    def elapsed(self) -> float:
+        return time.perf_counter() - self.started
+
+    def remaining(self) -> float | None:
+        return None if self.time_limit is None else self.time_limit - self.elapsed()
+
+    def offer(self, candidate: np.ndarray, value: float, label: str) -> None:
+        if value > self.best_objective:
+            self.best, self.best_objective = candidate.copy(), value
+            if self.checkpoint is not None:
+                self.checkpoint(self.best, {"objective": value,
+                                            "start_objective": self.start_objective,
+                                            "label": label, "wall_time_s": self.elapsed()})
+
+    def watcher(self, first: int, last: int):
+        """The solver's iterates of one long program: progress, and a checkpoint when
+        an iterate is feasible on the full grid and better."""
+        state = {"next": self.elapsed() + self.check_every_s, "iterates": 0}
+
+        def on_iterate(x: np.ndarray) -> None:
+            state["iterates"] += 1
+            if self.elapsed() < state["next"]:
+                return
+            state["next"] = self.elapsed() + self.check_every_s
+            candidate = self.theta.copy()
+            candidate[first: last + 1] = x
+            info = {"window": [first, last], "iterates": state["iterates"],
+                    "wall_time_s": self.elapsed()}
+            if check_feasibility(self.task, candidate).ok:
+                info["objective"] = objective(self.task, candidate)
+                self.offer(candidate, info["objective"], f"iterate {state['iterates']}")
+            if self.progress is not None:
+                self.progress(info)
+
+        return on_iterate
+
+    def sweep(self, sweep: int, bounds: list[tuple[int, int]]):
+        """Solve every window of ``bounds`` once; the last window's result, or None
+        when the time limit came first."""
+        result = None
+        for first, last in bounds:
+            left = self.remaining()
+            if left is not None and left <= 0:
+                return None
+            long_solve = len(bounds) == 1 and (self.checkpoint is not None
+                                               or self.progress is not None)
+            result = self.solve_window(first, last, left, long_solve)
+            if self.feasible:
+                self.offer(self.theta, self.current, f"sweep {sweep}, knots {first}-{last}")
+            info = {"sweep": sweep, "window": [first, last], "windows": len(bounds),
+                    "solver_code": self.codes[-1], "success": bool(result.is_success()),
+                    "feasible": self.feasible, "objective": self.current,
+                    "wall_time_s": self.elapsed()}
+            self.history.append(info)
+            if self.progress is not None:
+                self.progress(info)
+        return result
+
+    def solve_window(self, first: int, last: int, left: float | None, long_solve: bool):
+        """One window's program from the current trajectory, its solution kept when it
+        keeps the trajectory feasible and J does not drop (every solution while the
+        start is infeasible); the solver's result."""
+        task = self.task
+        program = WindowProgram(task, self.theta, first, last)
+        x, result = program.solve(self.solver, time_limit=left,
+                                  on_iterate=self.watcher(first, last) if long_solve
+                                  else None)
+        self.evaluations += program.evaluations
+        self.windows_solved += 1
+        self.codes.append(solver_code(result))
+        if not np.all(np.isfinite(x)):
+            return result
+        candidate = self.theta.copy()
+        candidate[first: last + 1] = x
+        if self.feasible:
+            # Only the window's knots and its two junctions changed.
+            lo, hi = first - 1, min(task.N, last + 1)
+            gain = (window_objective(task, candidate, first, last)
+                    - window_objective(task, self.theta, first, last))
+            if gain >= 0 and check_feasibility(restrict(task, lo, hi),
+                                               candidate[lo: hi + 1]).ok:
+                self.theta, self.current = candidate, self.current + gain
+        else:
+            self.theta = candidate  # an infeasible start: take every solve
+            if last == task.N and check_feasibility(task, self.theta).ok:
+                self.feasible, self.current = True, objective(task, self.theta)
+        return result
+
+    def solution(self, status: str) -> HorizonSolution:
+        task, theta = self.task, self.theta
+        best = self.best
+        if best is None and check_feasibility(task, theta).ok:
+            # An infeasible start stopped (time limit) before its first sweep ended:
+            # the windows solved so far and the start's rest may still be feasible.
+            best = theta
+        counts = (self.sweeps, self.windows_solved, self.evaluations, self.elapsed(),
+                  self.solver, self.codes, self.history)
+        if best is None:
+            return HorizonSolution(theta, -math.inf, self.start_objective,
+                                   check_feasibility(task, theta), "failed", *counts)
+        return HorizonSolution(best, objective(task, best), self.start_objective,
+                               check_feasibility(task, best), status, *counts)
 
 
 #: Drake's IpoptSolverDetails.status for "Wall time exceeded".
