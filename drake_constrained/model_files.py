@@ -238,51 +238,67 @@ def fix_geometry(text: str, model_dir: Path, packages: dict[str, Path],
     notes: list[str] = []
     rewritten_uris: list[tuple[ET.Element, Path]] = []
     for link in root.findall("link"):
-        name = link.get("name")
-        for collision in link.findall("collision"):
-            checked = _check_mesh(collision, model_dir, packages, known,
-                                  COLLISION_MESH_SUFFIXES)
-            if checked is None:
-                continue
-            mesh, uri, path, problem = checked
-            if problem:
-                link.remove(collision)
-                _warn(f"{model_dir}:collision:{uri}",
-                      f"robot.model: collision mesh {uri} of link {name!r}: {problem}; "
-                      "left out (nothing here uses contact)", notes)
-            else:
-                rewritten_uris.append((mesh, path))
-        usable = next((c for c in link.findall("collision")
-                       if _showable_collision(c, model_dir, packages)), None)
-        for visual in link.findall("visual"):
-            checked = _check_mesh(visual, model_dir, packages, known, SHOWN_MESH_SUFFIXES)
-            if checked is None:
-                continue
-            mesh, uri, path, problem = checked
-            if not problem:
-                rewritten_uris.append((mesh, path))
-                continue
-            if usable is not None:
-                for element in visual.findall("origin") + visual.findall("geometry"):
-                    visual.remove(element)
-                for position, element in enumerate(usable.findall("origin")
-                                                   + usable.findall("geometry")):
-                    visual.insert(position, copy.deepcopy(element))
-                how = "with its collision geometry"
-                replacement = visual.find("geometry/mesh")
-                if replacement is not None:
-                    rewritten_uris.append((replacement, _resolve_uri(
-                        replacement.get("filename", ""), model_dir, packages)[0]))
-            else:
-                how = _stand_in(visual, children.get(name, []))
-            _warn(f"{model_dir}:visual:{uri}",
-                  f"robot.model: mesh {uri} of link {name!r}: {problem}; drawn {how}",
-                  notes)
+        _fix_collisions(link, model_dir, packages, known, notes, rewritten_uris)
+        _fix_visuals(link, children.get(link.get("name"), []), model_dir, packages, known,
+                     notes, rewritten_uris)
     if not notes:
         return None, []
     for mesh, path in rewritten_uris:
         mesh.set("filename", path.as_uri())
     return ET.tostring(root, encoding="unicode"), notes
+
+
+def _fix_collisions(link: ET.Element, model_dir: Path, packages: dict[str, Path], known,
+                    notes: list[str], rewritten_uris: list) -> None:
+    """Leave out ``link``'s collision meshes Drake cannot use (a note each); the
+    usable ones' (mesh, file) go to ``rewritten_uris``."""
+    name = link.get("name")
+    for collision in link.findall("collision"):
+        checked = _check_mesh(collision, model_dir, packages, known, COLLISION_MESH_SUFFIXES)
+        if checked is None:
+            continue
+        mesh, uri, path, problem = checked
+        if problem:
+            link.remove(collision)
+            _warn(f"{model_dir}:collision:{uri}",
+                  f"robot.model: collision mesh {uri} of link {name!r}: {problem}; "
+                  "left out (nothing here uses contact)", notes)
+        else:
+            rewritten_uris.append((mesh, path))
+
+
+def _fix_visuals(link: ET.Element, child_origins: list[np.ndarray], model_dir: Path,
+                 packages: dict[str, Path], known, notes: list[str],
+                 rewritten_uris: list) -> None:
+    """Replace ``link``'s visual meshes Drake cannot show by its (kept) collision
+    geometry, else by a stand-in (a note each); every mesh kept or copied goes to
+    ``rewritten_uris`` with its file."""
+    name = link.get("name")
+    usable = next((c for c in link.findall("collision")
+                   if _showable_collision(c, model_dir, packages)), None)
+    for visual in link.findall("visual"):
+        checked = _check_mesh(visual, model_dir, packages, known, SHOWN_MESH_SUFFIXES)
+        if checked is None:
+            continue
+        mesh, uri, path, problem = checked
+        if not problem:
+            rewritten_uris.append((mesh, path))
+            continue
+        if usable is not None:
+            for element in visual.findall("origin") + visual.findall("geometry"):
+                visual.remove(element)
+            for position, element in enumerate(usable.findall("origin")
+                                               + usable.findall("geometry")):
+                visual.insert(position, copy.deepcopy(element))
+            how = "with its collision geometry"
+            replacement = visual.find("geometry/mesh")
+            if replacement is not None:
+                rewritten_uris.append((replacement, _resolve_uri(
+                    replacement.get("filename", ""), model_dir, packages)[0]))
+        else:
+            how = _stand_in(visual, child_origins)
+        _warn(f"{model_dir}:visual:{uri}",
+              f"robot.model: mesh {uri} of link {name!r}: {problem}; drawn {how}", notes)
 
 
 def _check_mesh(element: ET.Element, model_dir: Path, packages: dict[str, Path], known,

@@ -220,22 +220,9 @@ def _check_serial_chain(plant: MultibodyPlant, spec: ArmSpec, joints: list) -> N
             f"a frame downstream of the last joint {spec.joint_names[-1]!r}")
 
 
-def load_arm(spec: ArmSpec = BAXTER_RIGHT_ARM, *, time_step: float = 0.0,
-             plant: MultibodyPlant | None = None) -> Arm:
-    """Parse the model into ``plant`` (a new one if ``None``), weld its base, finalise.
-
-    Pass ``plant`` to load into one made by ``AddMultibodyPlant`` in a builder
-    (it must not be finalised yet). ``time_step`` is used only for a new plant.
-    """
-    if not spec.joint_names:
-        raise ValidationError("robot.joint_names", [], "at least one joint name")
-    if not 1 <= spec.constraint_joint <= spec.n:
-        raise ValidationError(
-            "robot.constraint_joint", spec.constraint_joint, f"an integer in 1..{spec.n}"
-        )
-    path = resolve_model_path(spec)
-    if plant is None:
-        plant = MultibodyPlant(time_step)
+def _add_model(plant: MultibodyPlant, spec: ArmSpec, path: Path):
+    """Parse the model at ``path`` into ``plant`` (its packages and meshes made
+    loadable first, docs/own_robot.md); the model instance, its base frame checked."""
     parser = Parser(plant)
     package_map = parser.package_map()
     xml = None
@@ -261,10 +248,11 @@ def load_arm(spec: ArmSpec = BAXTER_RIGHT_ARM, *, time_step: float = 0.0,
     if not plant.HasFrameNamed(spec.base_frame, model):
         raise ValidationError("robot.base_frame", spec.base_frame,
                               "a frame of the model")
-    plant.WeldFrames(plant.world_frame(), plant.GetFrameByName(spec.base_frame, model))
-    if not plant.HasFrameNamed(spec.end_effector_frame, model):
-        raise ValidationError("robot.end_effector_frame", spec.end_effector_frame,
-                              "a frame of the model")
+    return model
+
+
+def _revolute_joints(plant: MultibodyPlant, spec: ArmSpec, model) -> list:
+    """The joints ``spec.joint_names`` of ``model``, each checked to be revolute."""
     joints = []
     for i, name in enumerate(spec.joint_names):
         if not plant.HasJointNamed(name, model):
@@ -275,6 +263,31 @@ def load_arm(spec: ArmSpec = BAXTER_RIGHT_ARM, *, time_step: float = 0.0,
             raise ValidationError(f"robot.joint_names[{i + 1}]", name,
                                   f"a revolute joint (it is {joint.type_name()})")
         joints.append(joint)
+    return joints
+
+
+def load_arm(spec: ArmSpec = BAXTER_RIGHT_ARM, *, time_step: float = 0.0,
+             plant: MultibodyPlant | None = None) -> Arm:
+    """Parse the model into ``plant`` (a new one if ``None``), weld its base, finalise.
+
+    Pass ``plant`` to load into one made by ``AddMultibodyPlant`` in a builder
+    (it must not be finalised yet). ``time_step`` is used only for a new plant.
+    """
+    if not spec.joint_names:
+        raise ValidationError("robot.joint_names", [], "at least one joint name")
+    if not 1 <= spec.constraint_joint <= spec.n:
+        raise ValidationError(
+            "robot.constraint_joint", spec.constraint_joint, f"an integer in 1..{spec.n}"
+        )
+    path = resolve_model_path(spec)
+    if plant is None:
+        plant = MultibodyPlant(time_step)
+    model = _add_model(plant, spec, path)
+    plant.WeldFrames(plant.world_frame(), plant.GetFrameByName(spec.base_frame, model))
+    if not plant.HasFrameNamed(spec.end_effector_frame, model):
+        raise ValidationError("robot.end_effector_frame", spec.end_effector_frame,
+                              "a frame of the model")
+    joints = _revolute_joints(plant, spec, model)
     plant.Finalize()
     _check_serial_chain(plant, spec, joints)
     n = spec.n
