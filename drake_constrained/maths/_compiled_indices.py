@@ -214,6 +214,16 @@ def svd3(J):
             break  # clearly near rank deficiency: LAPACK's answer, without more sweeps
     if not converged:
         return np.linalg.svd(np.ascontiguousarray(J), full_matrices=False)
+    return _sorted_svd(J, R, U)
+
+
+# Inlined into svd3 (numba IR): a call there costs ~10 % of its time.
+@njit(cache=True, inline="always")
+def _sorted_svd(J, R, U):
+    """svd3's answer from its converged rotation J = U R (rows of R orthogonal):
+    sigma the row norms, descending; LAPACK's when sigma_3 / sigma_1 is too small
+    (:data:`JACOBI_MIN_RATIO`)."""
+    c = J.shape[1]
     norms = np.empty(3)
     for i in range(3):
         acc = 0.0
