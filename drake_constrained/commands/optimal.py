@@ -67,9 +67,54 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--quiet", action="store_true", help="no progress output")
 
 
-def run(args) -> int:
+def _resume(path, identity: str, quiet: bool):
+    """The checkpoint's trajectory when ``path`` holds one of the same command
+    (``identity``), else None."""
     import numpy as np
 
+    if not path.is_file():
+        return None
+    with np.load(path) as saved:
+        if str(saved["identity"]) != identity:
+            return None
+        if not quiet:
+            print(f"resuming from {path} (J = {float(saved['objective']):.10g})",
+                  file=sys.stderr)
+        return saved["theta"]
+
+
+def _show_progress(info: dict) -> None:
+    """One stderr line per progress report of the search (families, bound, starts,
+    windows or iterates)."""
+    if "families" in info:
+        print(f"optimal: {info['families']} maxima after the slice at knot "
+              f"{info['knot']}", file=sys.stderr)
+        return
+    if "bound" in info:
+        where = f"knot {info['knot']}" if "knot" in info else f"track {info['track']}"
+        print(f"optimal: bound, {info['bound']} {where}: {info['objective']:.10g} "
+              f"({info['wall_time_s']:.0f} s)", file=sys.stderr)
+        return
+    if "start" in info and "plan" in info and "knot" not in info:
+        value = info["objective"] if info["objective"] is not None else \
+            info["estimate"]
+        what = "estimate" if info["objective"] is None else "J"
+        shown = f"{what} = {value:.10g}" if value is not None else "failed"
+        print(f"optimal: start {info['start']} ({info['plan']}): {shown} "
+              f"({info['wall_time_s']:.0f} s)", file=sys.stderr)
+        return
+    if "start" in info:
+        print(f"optimal: the {info['start']} start: knot {info['knot']}",
+              file=sys.stderr)
+        return
+    where = (f"sweep {info['sweep']} knots {info['window'][0]}-{info['window'][1]}"
+             if "sweep" in info else f"{info['iterates']} evaluations")
+    value = info.get("objective")
+    shown = f"J = {value:.10g}" if value is not None else "not yet feasible"
+    print(f"optimal: {where}: {shown} ({info['wall_time_s']:.0f} s)", file=sys.stderr)
+
+
+def run(args) -> int:
     from drake_constrained.commands.simulate import figure_writer
     from drake_constrained.errors import ValidationError
     from drake_constrained.results import check_output_folder, write_npz, write_simulation
@@ -95,48 +140,15 @@ def run(args) -> int:
                            "start": args.start, "seed": args.seed,
                            "target_time": args.target_time}, sort_keys=True)
     path = args.out / "checkpoint.npz"
-    resume = None
-    if path.is_file():
-        with np.load(path) as saved:
-            if str(saved["identity"]) == identity:
-                resume = saved["theta"]
-                if not args.quiet:
-                    print(f"resuming from {path} (J = {float(saved['objective']):.10g})",
-                          file=sys.stderr)
+    resume = _resume(path, identity, args.quiet)
 
     def checkpoint(theta, info):
         write_npz(path, {"theta": theta, "objective": info["objective"],
                          "identity": identity})
 
     def progress(info):
-        if args.quiet:
-            return
-        if "families" in info:
-            print(f"optimal: {info['families']} maxima after the slice at knot "
-                  f"{info['knot']}", file=sys.stderr)
-            return
-        if "bound" in info:
-            where = f"knot {info['knot']}" if "knot" in info else f"track {info['track']}"
-            print(f"optimal: bound, {info['bound']} {where}: {info['objective']:.10g} "
-                  f"({info['wall_time_s']:.0f} s)", file=sys.stderr)
-            return
-        if "start" in info and "plan" in info and "knot" not in info:
-            value = info["objective"] if info["objective"] is not None else \
-                info["estimate"]
-            what = "estimate" if info["objective"] is None else "J"
-            shown = f"{what} = {value:.10g}" if value is not None else "failed"
-            print(f"optimal: start {info['start']} ({info['plan']}): {shown} "
-                  f"({info['wall_time_s']:.0f} s)", file=sys.stderr)
-            return
-        if "start" in info:
-            print(f"optimal: the {info['start']} start: knot {info['knot']}",
-                  file=sys.stderr)
-            return
-        where = (f"sweep {info['sweep']} knots {info['window'][0]}-{info['window'][1]}"
-                 if "sweep" in info else f"{info['iterates']} evaluations")
-        value = info.get("objective")
-        shown = f"J = {value:.10g}" if value is not None else "not yet feasible"
-        print(f"optimal: {where}: {shown} ({info['wall_time_s']:.0f} s)", file=sys.stderr)
+        if not args.quiet:
+            _show_progress(info)
 
     executors = None
     map_fn = None
