@@ -23,9 +23,11 @@ def wheel(tmp_path_factory) -> Path:
 
 def test_the_wheel_holds_every_subpackage_the_models_and_the_scenarios(wheel):
     names = set(zipfile.ZipFile(wheel).namelist())
-    for folder in ("", "maths/", "systems/", "systems/controllers/", "studies/",
-                   "figures/", "commands/"):
+    for folder in ("", "maths/", "laws/", "horizon/", "systems/", "systems/controllers/",
+                   "studies/", "figures/", "commands/"):
         assert f"drake_constrained/{folder}__init__.py" in names
+    # PEP 561: type checkers read the package's own annotations.
+    assert "drake_constrained/py.typed" in names
     for model in (REPO / "models").iterdir():
         assert f"drake_constrained/models/{model.name}" in names
     for sim in (REPO / "sims").glob("*.yaml"):
