@@ -115,29 +115,38 @@ def _marker_run(built, markers, theta_offset=None):
 
 def test_two_contexts_interleaved_keep_two_traces(meshcat, arm):
     """The trace is the Context's: two runs of one diagram advanced in turns each
-    end with the trace it has alone (its segments, its last point), and a run
-    started again begins a new one."""
+    end with the trace it has alone (its segments, its last point; the debug
+    drawings' chart likewise), and a run started again begins a new one."""
     view = add_meshcat(meshcat, trace_period=1 / 16)  # two publish periods
     built = build_diagram(short_scenario(), arm=arm, extras=[view])
-    markers = view.markers
+    markers, drawings = view.markers, view.drawings
     offset = np.array([0.0, 0.02, 0.0, -0.02, 0.0, 0.02, 0.0])
     alone = []
     for theta_offset in (None, offset):
         simulator, context = _marker_run(built, markers, theta_offset)
         simulator.AdvanceTo(0.375)
         trace = context.get_abstract_state(0).get_value()
-        alone.append((markers.segments(context), trace.last_p_WE.copy()))
+        chart = drawings.GetMyContextFromRoot(simulator.get_context())
+        alone.append((markers.segments(context), trace.last_p_WE.copy(),
+                      drawings.segments(chart),
+                      chart.get_abstract_state(0).get_value().last_point[1].copy()))
     runs = [_marker_run(built, markers), _marker_run(built, markers, offset)]
     # Each advance of one run publishes samples the other has not reached.
     for i in range(1, 13):
         for simulator, _ in runs:
             simulator.AdvanceTo(i / 32)
-    assert alone[0][0] == alone[1][0] == 6  # 0.375 s / (1/16 s)
+    assert alone[0][0] == alone[1][0] == alone[0][2] == alone[1][2] == 6  # 0.375 / (1/16)
     assert not np.array_equal(alone[0][1], alone[1][1])
-    for (_, context), (segments, last) in zip(runs, alone, strict=True):
+    assert not np.array_equal(alone[0][3], alone[1][3])  # w_r's chart point
+    for (simulator, context), (segments, last, chart_segments, chart_last) in zip(
+            runs, alone, strict=True):
         assert markers.segments(context) == segments
         np.testing.assert_array_equal(context.get_abstract_state(0).get_value().last_p_WE,
                                       last)
+        chart = drawings.GetMyContextFromRoot(simulator.get_context())
+        assert drawings.segments(chart) == chart_segments
+        np.testing.assert_array_equal(
+            chart.get_abstract_state(0).get_value().last_point[1], chart_last)
     # A new run of the first Simulator: a new trace, whatever its time.
     simulator, context = runs[0]
     simulator.get_mutable_context().SetTime(0.0)
@@ -145,6 +154,7 @@ def test_two_contexts_interleaved_keep_two_traces(meshcat, arm):
     assert markers.segments(context) == 0
     simulator.AdvanceTo(0.125)
     assert markers.segments(context) == 2
+    assert drawings.segments(drawings.GetMyContextFromRoot(simulator.get_context())) == 2
 
 
 # --- the replay in a browser -------------------------------------------------------

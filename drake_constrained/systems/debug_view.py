@@ -36,6 +36,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
+from pydrake.common.value import AbstractValue
 from pydrake.geometry import Box, Meshcat, Rgba, Sphere
 from pydrake.math import RigidTransform, RotationMatrix
 from pydrake.systems.framework import LeafSystem
@@ -108,6 +109,16 @@ class JointFrames:
                          for f in self._frames])
 
 
+class _Drawn:
+    """What one run has drawn: each joint's colour level, the chart's last point,
+    the chart's segments."""
+
+    def __init__(self):
+        self.levels: np.ndarray | None = None
+        self.last_point: tuple | None = None
+        self.segments = 0
+
+
 class DebugDrawings(LeafSystem):
     """Draws the module docstring's items from ``theta`` (n) [rad] and ``p_d`` (3)
     [m, W] every ``period`` [s] (a sink: Meshcat's scene is outside the Context).
@@ -115,6 +126,11 @@ class DebugDrawings(LeafSystem):
     ``delta`` is the tube's half-width [m] (``None``: no tube); ``duration`` [s]
     sets the chart's time axis. With ``record`` every change is keyed at the
     sample's time in the Meshcat recording, as the markers are.
+
+    What a run has drawn (the joints' levels, the chart) is the Context's abstract
+    state, a new one per run from an initialisation event (which also sets the
+    static objects up again), as for the markers; :meth:`draw` called outside a
+    simulation (``inspect --meshcat``) keeps its own.
     """
 
     def __init__(self, meshcat: Meshcat, problem: ControlProblem, period: float,
@@ -127,10 +143,7 @@ class DebugDrawings(LeafSystem):
         self._delta = delta
         self._duration = float(duration)
         self._joints = JointFrames(problem.arm)
-        self._levels: np.ndarray | None = None
-        self._last_t = -math.inf
-        self._last_point: tuple | None = None
-        self._segments = 0
+        self._own = _Drawn()  # draw() outside a simulation
         scales = index_scales(problem)
         self._scales = (scales.w_k if scales.w_k > 0 else 1.0,
                         scales.w_r if scales.w_r > 0 else 1.0)
@@ -138,13 +151,24 @@ class DebugDrawings(LeafSystem):
         self._chart_origin = p0 + np.asarray(CHART_OFFSET)
         self.theta_input = self.DeclareVectorInputPort("theta", problem.arm.n)
         self.p_d_input = self.DeclareVectorInputPort("p_d", 3)
+        self._drawn_index = self.DeclareAbstractState(AbstractValue.Make(_Drawn()))
+        self.DeclareInitializationUnrestrictedUpdateEvent(self._new_run)
+        self.DeclareInitializationPublishEvent(lambda context: self.setup())
         self.DeclarePeriodicPublishEvent(period, 0.0, self._publish)
         self.setup()
 
-    @property
-    def segments(self) -> int:
-        """Chart segments drawn so far (per index)."""
-        return self._segments
+    def segments(self, context=None) -> int:
+        """Chart segments drawn so far (per index) in ``context``'s run (None: by
+        :meth:`draw` outside a simulation)."""
+        return self._drawn(context).segments
+
+    def _drawn(self, context) -> _Drawn:
+        if context is None:
+            return self._own
+        return context.get_abstract_state(self._drawn_index).get_value()
+
+    def _new_run(self, context, state) -> None:
+        state.get_mutable_abstract_state(self._drawn_index).set_value(_Drawn())
 
     def setup(self) -> None:
         """(Re)create the static objects; the moving ones are posed by :meth:`draw`."""
@@ -165,9 +189,7 @@ class DebugDrawings(LeafSystem):
         up = np.array([0.0, 0.0, CHART_HEIGHT])
         meshcat.SetLine(f"{INDICES_PATH}/axes", np.column_stack([o + up, o, o + right]),
                         1.0, AXES_RGBA)
-        self._levels = None
-        self._last_point = None
-        self._segments = 0
+        self._own = _Drawn()
 
     def chart_point(self, t: float, w_k: float, w_r: float) -> tuple[np.ndarray, np.ndarray]:
         """Where (t, w_k) and (t, w_r) sit on the chart [m, W]."""
@@ -178,16 +200,18 @@ class DebugDrawings(LeafSystem):
         return k, r
 
     def _publish(self, context):
-        t = context.get_time()
-        if t <= self._last_t:  # a new simulation: start the drawings again
-            self.setup()
-        self._last_t = t
-        self.draw(t, self.theta_input.Eval(context), self.p_d_input.Eval(context))
+        # The run's drawn state is the object its Context holds (a publish gets a
+        # const Context: the write is to that object, which nothing else reads).
+        self.draw(context.get_time(), self.theta_input.Eval(context),
+                  self.p_d_input.Eval(context), self._drawn(context))
 
-    def draw(self, t: float, theta: np.ndarray, p_d: np.ndarray | None) -> dict:
+    def draw(self, t: float, theta: np.ndarray, p_d: np.ndarray | None,
+             drawn: _Drawn | None = None) -> dict:
         """Pose everything at theta [rad] (and p_d [m], ``None``: no tube, no chart
         point); returns what was drawn (p_WE, R and radii of the ellipsoid, the
-        joint levels, w_k, w_r) for the terminal and the tests."""
+        joint levels, w_k, w_r) for the terminal and the tests. ``drawn``: what
+        this run drew before (None: the drawings' own, outside a simulation)."""
+        drawn = self._own if drawn is None else drawn
         meshcat = self._meshcat
         problem = self._problem
         when = t if self._record else None
@@ -206,7 +230,7 @@ class DebugDrawings(LeafSystem):
         levels = level_of(limit_proximity(theta, arm.q_lower, arm.q_upper))
         for i, p in enumerate(self._joints.at(theta)):
             meshcat.SetTransform(f"{LIMITS_PATH}/joint_{i}", RigidTransform(p), when)
-            old = None if self._levels is None else self._levels[i]
+            old = None if drawn.levels is None else drawn.levels[i]
             if old != levels[i]:
                 if old is not None:
                     meshcat.SetProperty(f"{LIMITS_PATH}/joint_{i}/level_{old}", "visible",
@@ -217,21 +241,21 @@ class DebugDrawings(LeafSystem):
                                             "visible", False, 0.0)
                 meshcat.SetProperty(f"{LIMITS_PATH}/joint_{i}/level_{levels[i]}",
                                     "visible", True, when)
-        self._levels = levels
+        drawn.levels = levels
         if p_d is not None:
-            self._extend_chart(t, ind.w_k, ind.w_r)
+            self._extend_chart(t, ind.w_k, ind.w_r, drawn)
         return {"p_WE": cfg.p_WE.copy(), "R": R, "radii": radii, "levels": levels,
                 "w_k": float(ind.w_k), "w_r": float(ind.w_r)}
 
-    def _extend_chart(self, t: float, w_k: float, w_r: float) -> None:
+    def _extend_chart(self, t: float, w_k: float, w_r: float, drawn: _Drawn) -> None:
         point = self.chart_point(t, w_k, w_r)
-        if self._last_point is not None:
-            for name, rgba, a, b in (("w_k", W_K_RGBA, self._last_point[0], point[0]),
-                                     ("w_r", W_R_RGBA, self._last_point[1], point[1])):
-                path = f"{INDICES_PATH}/{name}/{self._segments:05d}"
+        if drawn.last_point is not None:
+            for name, rgba, a, b in (("w_k", W_K_RGBA, drawn.last_point[0], point[0]),
+                                     ("w_r", W_R_RGBA, drawn.last_point[1], point[1])):
+                path = f"{INDICES_PATH}/{name}/{drawn.segments:05d}"
                 self._meshcat.SetLine(path, np.column_stack([a, b]), 2.0, rgba)
                 if self._record:
                     self._meshcat.SetProperty(path, "visible", False, 0.0)
                     self._meshcat.SetProperty(path, "visible", True, t)
-            self._segments += 1
-        self._last_point = point
+            drawn.segments += 1
+        drawn.last_point = point
