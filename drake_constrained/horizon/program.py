@@ -69,10 +69,11 @@ class WindowProgram:
     knots around it held at ``theta`` (the current trajectory, (N + 1, n)).
 
     ``coupled=False`` drops the speed rows (42): every knot alone in its slice of
-    tube, constraint and limits, the relaxation of :func:`decoupled_bound`
-    (holonomic kinds only). ``pull_to`` (n,) replaces the indices by |theta - pull_to|^2
-    [rad^2] (the steps of :func:`reconfigured_start`); ``tube_margin`` shrinks the
-    tube by that fraction of delta."""
+    tube, constraint and limits, the relaxation of
+    :func:`~drake_constrained.studies.bound.decoupled_bound` (holonomic kinds only).
+    ``pull_to`` (n,) replaces the indices by |theta - pull_to|^2 [rad^2] (the steps of
+    the starts of :mod:`~drake_constrained.studies.families`); ``tube_margin`` shrinks
+    the tube by that fraction of delta."""
 
     def __init__(self, task: HorizonTask, theta: np.ndarray, first: int, last: int,
                  coupled: bool = True, pull_to: np.ndarray | None = None,
