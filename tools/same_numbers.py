@@ -24,7 +24,8 @@ import numpy as np
 from drake_constrained.scenario import load_scenario
 from drake_constrained.simulation import simulate
 
-#: (scenario, overrides): every controller kind, both cases, both internal loops.
+#: (scenario, overrides): every controller kind and solver, both cases, both internal
+#: loops, every constraint kind a scenario has (``duration`` in the overrides: that run's).
 RUNS = [
     ("case1", {"controller.kind": "kinematic", "controller.K_k": 5.0, "controller.K_r": 0.5}),
     ("case1", {"controller.kind": "sqp", "controller.alpha": 0.5}),
@@ -41,6 +42,31 @@ RUNS = [
     ("case1", {"controller.kind": "sqp", "controller.solver": "sqp-daqp",
                "controller.alpha": 1.0}),
     ("case2", {"controller.kind": "qp", "controller.alpha": 0.5}),
+    # The reference solvers, the horizon, the optimisers behind the servo and the
+    # other constraint kinds (issue 23: each law's paths; short runs).
+    ("case1", {"controller.kind": "qp", "controller.qp_solver": "osqp",
+               "controller.alpha": 0.5, "duration": 1.0}),
+    ("case1", {"controller.kind": "qp", "controller.qp_solver": "clarabel",
+               "controller.alpha": 0.5, "duration": 1.0}),
+    ("case1", {"controller.kind": "sqp", "controller.solver": "ipopt",
+               "controller.alpha": 0.5, "duration": 1.0}),
+    ("case1", {"controller.kind": "mpc", "controller.horizon": 2, "duration": 1.0}),
+    ("case1", {"controller.kind": "sqp", "controller.alpha": 0.5,
+               "internal_loop.kind": "dynamic", "duration": 1.0}),
+    ("case1", {"controller.kind": "sqp", "controller.solver": "sqp-daqp",
+               "controller.alpha": 0.5, "internal_loop.kind": "dynamic",
+               "duration": 1.0}),
+    ("case1", {"controller.kind": "qp", "controller.alpha": 0.5,
+               "internal_loop.kind": "dynamic", "duration": 1.0}),
+    ("panda_surgery", {"controller.kind": "qp", "controller.alpha": 0.5,
+                       "duration": 1.0}),
+    ("panda_surgery", {"controller.kind": "sqp", "controller.solver": "sqp-daqp",
+                       "controller.alpha": 0.5, "duration": 1.0}),
+    ("panda_surgery_rcm", {"controller.kind": "qp", "controller.alpha": 0.5,
+                           "duration": 1.0}),
+    ("panda_surgery_rcm", {"controller.kind": "sqp", "controller.alpha": 0.5,
+                           "duration": 0.5}),
+    ("panda_surgery_rcm", {"controller.kind": "kinematic", "duration": 1.0}),
 ]
 
 #: Machine-dependent fields of summary.json.
@@ -57,7 +83,8 @@ def _digest(array) -> str:
 def fingerprint(duration: float) -> dict:
     out = {}
     for name, overrides in RUNS:
-        scenario = load_scenario(name, {**overrides, "duration": duration})
+        # A run's own ``duration`` (a short one for the slow solvers) wins.
+        scenario = load_scenario(name, {"duration": duration, **overrides})
         result = simulate(scenario=scenario)
         summary = {k: v for k, v in result.summary.items() if k not in TIMING}
         arrays = {a: _digest(getattr(result, a)) for a in ARRAYS}
