@@ -30,6 +30,7 @@ import numpy as np
 import yaml
 
 from drake_constrained.errors import ValidationError
+from drake_constrained.laws.kinematic import NULL_SPACE_LAWS
 from drake_constrained.maths.constraint import Constraint, ConstraintKind, ConstraintSpec, check_H
 from drake_constrained.maths.kinematics import Kinematics
 from drake_constrained.maths.robot import (
@@ -41,7 +42,6 @@ from drake_constrained.maths.robot import (
     load_arm,
 )
 from drake_constrained.solvers import QP_SOLVERS, STEP_SOLVERS
-from drake_constrained.systems.controllers.kinematic import NULL_SPACE_LAWS
 
 SIMS_DIR = data_dir("sims")
 

@@ -163,8 +163,8 @@ def test_braking_box_leaves_every_joint_room_to_stop_before_its_limit(arm):
 
 
 def test_tracking_fallback_keeps_the_constraint_and_the_box_and_tracks_best(arm):
+    from drake_constrained.laws.fallback import tracking_fallback
     from drake_constrained.laws.problem import ControlProblem
-    from drake_constrained.systems.controllers.behind_servo import tracking_fallback
     scenario = load_scenario("case1", {})
     problem = ControlProblem.create(arm, scenario.constraint, scenario.q0)
     rng = np.random.default_rng(2)

@@ -41,6 +41,7 @@ from pydrake.multibody.inverse_kinematics import (
     DoDifferentialInverseKinematics,
 )
 
+from drake_constrained.laws.kinematic import PAPER_KP
 from drake_constrained.laws.problem import (
     ControlProblem,
     StepResult,
@@ -50,7 +51,6 @@ from drake_constrained.laws.problem import (
     task_velocity,
 )
 from drake_constrained.systems.controllers.base import ControllerSystem
-from drake_constrained.systems.controllers.kinematic import PAPER_KP
 
 _FOUND = DifferentialInverseKinematicsStatus.kSolutionFound
 

@@ -16,132 +16,40 @@ constraint; here both gradients go through S (``docs/formulation.md``). For the
 ``null_space="bounded"`` (not the paper's) keeps the direction of the last term
 and bounds its length: within the speed and joint limits, never past the maximum
 of K_k w_k + K_r w_r along it, with a position-level correction of the step
-(:meth:`KinematicController.bounded_null_space_command`,
+(:func:`~drake_constrained.laws.kinematic.bounded_command`,
 ``docs/kinematic_stability.md``): stable at any gain. Behind a torque-limited
 velocity servo it also limits how fast the null-space motion changes
 (``acceleration_bound``, braking to rest at the maximum) and feeds the servo's
 velocity error forward (:meth:`KinematicController.feed_forward_servo`).
+
+The law itself is :mod:`drake_constrained.laws.kinematic` (functions of the
+problem, the inputs and :class:`~drake_constrained.laws.kinematic.KinematicLaw`);
+this module is its Drake shell.
 
 Gains: K_p [1/s] (3 diagonal entries), K_k and K_r [rad/s per m^3/rad].
 """
 
 from __future__ import annotations
 
-from typing import NamedTuple
-
 import numpy as np
 
 from drake_constrained.errors import ValidationError
-from drake_constrained.laws.problem import (
-    ControlProblem,
-    StepResult,
-    check_gains,
-    step_box,
-    task_velocity,
+from drake_constrained.laws import kinematic as law
+
+# The law's names, re-exported for the studies and scripts that import them from here.
+from drake_constrained.laws.kinematic import (  # noqa: F401
+    NULL_SPACE_LAWS,
+    PAPER_KP,
+    TABLE2_GAINS,
+    KinematicLaw,
+    LawParts,
+    kinematic_command,
+    law_parts,
+    table2_gains,
 )
+from drake_constrained.laws.problem import ControlProblem, StepResult, check_gains
 from drake_constrained.laws.problem import speed_limit as joint_speed_limit
-from drake_constrained.maths.indices import constrained_jacobian, evaluate_indices
-from drake_constrained.maths.kinematics import Configuration
 from drake_constrained.systems.controllers.base import ControllerSystem
-
-#: The paper's K_p = diag(2.5, 3, 3.75) [1/s].
-PAPER_KP = (2.5, 3.0, 3.75)
-
-#: ``controller.null_space``: the paper's gradient step, or the bounded one.
-NULL_SPACE_LAWS = ("gradient", "bounded")
-
-#: The paper's Table 2, experiments 1..4: (K_k, K_r).
-TABLE2_GAINS = {1: (0.0, 0.0), 2: (1.0, 0.0), 3: (0.0, 0.3), 4: (5.0, 0.5)}
-
-
-def table2_gains(experiment: int) -> tuple[float, float]:
-    """(K_k, K_r) of the paper's Table 2 experiment 1..4."""
-    if experiment not in TABLE2_GAINS:
-        raise ValidationError("table2", experiment, "an experiment number 1..4")
-    return TABLE2_GAINS[experiment]
-
-
-class LawParts(NamedTuple):
-    """The pieces of eqs. 22-32 at one theta.
-
-    theta_c + S z_p is the tracking and drift-correction command [rad/s], S z_n the
-    null-space motion at the full gains (z_n and mu ``None`` when K_k = K_r = 0);
-    J = J_rp and its pseudo-inverse, from which the null-space projector
-    I - J^+ J is applied; cfg the configuration they were evaluated at.
-    """
-
-    cfg: Configuration
-    theta_c: np.ndarray
-    S: np.ndarray
-    z_p: np.ndarray
-    z_n: np.ndarray | None
-    mu: np.ndarray | None
-    J: np.ndarray
-    J_pinv: np.ndarray
-
-    def null_space_part(self, z: np.ndarray) -> np.ndarray:
-        """(I - J^+ J) z: the part of z in reduced coordinates that moves neither
-        the task nor the constraint."""
-        return z - self.J_pinv @ (self.J @ z)
-
-
-def law_parts(problem: ControlProblem, theta: np.ndarray, p_d: np.ndarray,
-              p_d_dot: np.ndarray, K_p: np.ndarray, K_k: float = 0.0, K_r: float = 0.0,
-              kink_branch: int = 1) -> LawParts:
-    """The pieces of eqs. 22-32 at theta [rad] (:class:`LawParts`)."""
-    constraint = problem.constraint
-    cfg = problem.kinematics.at(theta)
-    cj = constrained_jacobian(cfg, constraint)
-    k = cfg.k
-    u_p = task_velocity(K_p, p_d, cfg.p_WE, p_d_dot)
-    theta_c = np.zeros(cfg.n)
-    if constraint.holonomic:
-        f = constraint.residual(cfg)
-        theta_c[:k] = -constraint.gain * np.linalg.lstsq(cj.A, f, rcond=None)[0]
-    J = cj.J_rp
-    J_pinv = np.linalg.pinv(J)
-    z_p = J_pinv @ (u_p - cfg.Jv_WE @ theta_c)
-    z_n = mu = None
-    if K_k or K_r:
-        which = tuple(name for name, gain in (("w_k", K_k), ("w_r", K_r)) if gain)
-        ind = evaluate_indices(cfg, constraint, kink_branch=kink_branch, jacobian=cj,
-                               which=which)
-        mu = cj.S.T @ (K_k * ind.grad_w_k + K_r * ind.grad_w_r)
-        z_n = mu - J_pinv @ (J @ mu)
-    return LawParts(cfg, theta_c, cj.S, z_p, z_n, mu, J, J_pinv)
-
-
-def kinematic_command(problem: ControlProblem, theta: np.ndarray, p_d: np.ndarray,
-                      p_d_dot: np.ndarray, K_p: np.ndarray, K_k: float = 0.0,
-                      K_r: float = 0.0, kink_branch: int = 1) -> np.ndarray:
-    """theta_dot_d [rad/s] of eqs. 22-32 (module docstring) at theta [rad] for the
-    desired p_d [m], p_d_dot [m/s] (W), gains K_p [1/s], K_k, K_r."""
-    parts = law_parts(problem, theta, p_d, p_d_dot, K_p, K_k, K_r, kink_branch)
-    z = parts.z_p + parts.z_n if parts.z_n is not None else parts.z_p
-    return parts.theta_c + parts.S @ z
-
-
-def fallback_command(problem: ControlProblem, K_p: np.ndarray, theta: np.ndarray,
-                     p_d: np.ndarray, p_d_dot: np.ndarray, speed_limit: np.ndarray,
-                     lower: np.ndarray, upper: np.ndarray) -> np.ndarray:
-    """The solvers' fallback [rad/s]: :func:`kinematic_command` with K_k = K_r = 0
-    (tracks p_d with gains K_p, keeps A theta_dot = -k_c f), brought inside a step's
-    bounds.
-
-    First scaled by one common factor into |theta_dot_i| <= speed_limit [rad/s]
-    (a common factor keeps the direction of the task and A theta_dot = -k_c f
-    up to that factor; clipping each joint alone would leave the constraint),
-    then clipped to the step's box [lower, upper] [rad/s] (joint limits, see
-    :func:`~drake_constrained.laws.problem.step_box`). Zero when the
-    command is not finite (a singular configuration).
-    """
-    command = kinematic_command(problem, theta, p_d, p_d_dot, K_p)
-    if not np.all(np.isfinite(command)):
-        return np.zeros_like(command)
-    peak = np.max(np.abs(command) / speed_limit)
-    if peak > 1.0:
-        command = command / peak
-    return np.minimum(np.maximum(command, lower), upper)
 
 
 class KinematicController(ControllerSystem):
@@ -178,9 +86,7 @@ class KinematicController(ControllerSystem):
         self.servo: tuple[float, float] | None = None
         #: Whether that servo compensates C(q, v) v itself (no Coriolis error).
         self.servo_compensates_coriolis = True
-        self._plant_context = None  # scratch for the servo's bias terms
-        self._which = tuple(name for name, gain in (("w_k", self.K_k), ("w_r", self.K_r))
-                            if gain)
+        self._scratch = law.BiasScratch()  # a plant Context for the servo's bias terms
         self.K_k_input = self.declare_gain_input("K_k")
         self.K_r_input = self.declare_gain_input("K_r")
 
@@ -191,8 +97,6 @@ class KinematicController(ControllerSystem):
         if not (np.isfinite(value) and value >= 0):
             raise ValidationError(name, value, "a gain >= 0")
         setattr(self, name, float(value))
-        self._which = tuple(name for name, gain in (("w_k", self.K_k), ("w_r", self.K_r))
-                            if gain)
 
     def feed_forward_servo(self, servo_gain: float, time_step: float, *,
                            compensates_coriolis: bool = True) -> None:
@@ -214,172 +118,31 @@ class KinematicController(ControllerSystem):
     def compute(self, t, theta, p_d, p_d_dot, p_d_next, previous=None) -> StepResult:
         return StepResult(self.command(theta, p_d, p_d_dot, previous))
 
+    @property
+    def law(self) -> KinematicLaw:
+        """The law's constants as they stand (the gains may change between steps:
+        :meth:`set_gain`)."""
+        return KinematicLaw(
+            period=self.period, K_p=self.K_p, speed_limit=self._speed_limit,
+            K_k=self.K_k, K_r=self.K_r, kink_branch=self.kink_branch,
+            null_space=self.null_space, acceleration_bound=self.acceleration_bound,
+            servo=self.servo, servo_compensates_coriolis=self.servo_compensates_coriolis)
+
     def command(self, theta: np.ndarray, p_d: np.ndarray, p_d_dot: np.ndarray,
                 previous: np.ndarray | None = None) -> np.ndarray:
-        """theta_dot_d [rad/s] at theta [rad] for the desired p_d [m], p_d_dot [m/s] (W).
-
-        The law ``null_space`` names: the paper's (``gradient``) or
-        :meth:`bounded_null_space_command` (``bounded``, which alone reads
-        ``previous``, the command held over the last step [rad/s]).
-        """
-        if self.null_space == "bounded":
-            return self.bounded_null_space_command(theta, p_d, p_d_dot, previous)
-        return kinematic_command(self.problem, theta, p_d, p_d_dot, self.K_p, self.K_k,
-                                 self.K_r, self.kink_branch)
+        """theta_dot_d [rad/s] at theta [rad] for the desired p_d [m], p_d_dot [m/s] (W):
+        :func:`~drake_constrained.laws.kinematic.command` (``previous``, the command
+        held over the last step [rad/s], is read by the ``bounded`` law alone)."""
+        return law.command(self.problem, self.law, theta, p_d, p_d_dot, previous,
+                           self._scratch)
 
     def bounded_null_space_command(self, theta: np.ndarray, p_d: np.ndarray,
                                    p_d_dot: np.ndarray,
                                    previous: np.ndarray | None = None) -> np.ndarray:
-        """The ``bounded`` law: theta_dot_d [rad/s] = a + sigma b + c.
+        """The ``bounded`` law (:func:`~drake_constrained.laws.kinematic.bounded_command`)."""
+        return law.bounded_command(self.problem, self.law, theta, p_d, p_d_dot, previous,
+                                   self._scratch)
 
-        a = theta_c + S z_p is the paper's tracking and drift-correction command,
-        b = S z_n its null-space motion at the full gains (ascent of
-        V = K_k w_k + K_r w_r along the self-motion manifold), and sigma in [0, 1]
-        the largest share of b that
-
-        1. keeps every joint within the speed limit and its position limits over
-           the step (the SQP's box, eqs. 41-42, :func:`~drake_constrained.laws.problem.step_box`):
-           max(-v_i, (q_lower_i - theta_i)/T) <= a_i + sigma b_i <=
-           min(v_i, (q_upper_i - theta_i)/T);
-        2. does not step past the maximum of V along b: the slope of V along b
-           is b . grad V(theta) = mu^T P mu >= 0 at theta; at the probe
-           theta + sigma_1 T b it is s_1 = b . grad V(probe); if s_1 < 0 the step
-           overshoots and sigma is cut to the secant root of the slope,
-           sigma_1 s_0 / (s_0 - s_1) (the maximiser of a quadratic V exactly).
-
-        With a finite ``acceleration_bound`` a_max and the ``previous`` command, the
-        null-space motion m = sigma b then moves from m_prev, the previous command
-        projected on the self-motion directions at theta (S P S^T previous), by at
-        most a_max T per joint: m = m_prev + beta (sigma b - m_prev), beta in [0, 1]
-        the largest that allows. Both ends lie in the self-motion directions, so m
-        does too (the task and the constraint are left alone as before); it keeps
-        a torque-limited servo from being asked for a step it cannot follow. So
-        that the ascent can brake to rest at the maximum, sigma is then also at most
-        sqrt(2 a_max T s* / max_i |b_i|), s* the secant's share of b to the maximum.
-
-        c corrects the step at position level: at theta+ = theta + T (a + sigma b)
-        it is the least-norm solution of [A 0; Jv_WE](theta+) c T = r, with r
-        what the first-order law intended minus what theta+ gives, for f and for
-        p_e. It removes the O(T^2 |theta_dot|^2) drift of fast self-motion off the
-        constraint and the path. With :meth:`feed_forward_servo`, r also carries the
-        servo's velocity error along A and Jv_WE (what the arm would otherwise
-        miss): its lag behind the turning command, (1/K_v - dt) (dA/dt)
-        theta_dot_d; behind a servo that leaves the Coriolis terms
-        (``dynamic-python``) also M^-1 C theta_dot / K_v, and the final speed
-        scaling then holds the arm's predicted speed theta_dot_d - M^-1 C
-        theta_dot_d / K_v within the bound too. docs/kinematic_stability.md derives
-        the law.
-        """
-        problem = self.problem
-        constraint = problem.constraint
-        kinematics = problem.kinematics
-        T = self.period
-        parts = law_parts(problem, theta, p_d, p_d_dot, self.K_p, self.K_k, self.K_r,
-                          self.kink_branch)
-        S, z_n, mu = parts.S, parts.z_n, parts.mu
-        a = parts.theta_c + S @ parts.z_p
-        command = a
-        if z_n is not None:
-            b = S @ z_n
-            slope_0 = float(mu @ z_n)  # = mu^T P mu = b . grad V(theta) >= 0
-            lower, upper = step_box(problem.arm, theta, T, self._speed_limit)
-            sigma = _share_within(a, b, lower, upper)
-            to_maximum = np.inf  # share of b that reaches the maximum along it
-            if sigma > 0.0 and slope_0 > 0.0:
-                probe = kinematics.at(theta + sigma * T * b)
-                ind = evaluate_indices(probe, constraint, kink_branch=self.kink_branch,
-                                       which=self._which)
-                slope_1 = float(b @ (self.K_k * ind.grad_w_k + self.K_r * ind.grad_w_r))
-                if slope_1 < slope_0:
-                    to_maximum = sigma * (slope_0 / (slope_0 - slope_1))
-                if slope_1 < 0.0:
-                    sigma = to_maximum
-            rate_limited = previous is not None and np.isfinite(self.acceleration_bound)
-            if rate_limited and np.isfinite(to_maximum):
-                # Approach the maximum no faster than a_max can brake to rest at it:
-                # joint i, T to_maximum |b_i| away, at most sqrt(2 a_max that).
-                reach = np.max(np.abs(b))
-                sigma = min(sigma, np.sqrt(2.0 * self.acceleration_bound * T * to_maximum
-                                           / reach))
-            motion = sigma * b
-            if rate_limited:
-                motion = self._rate_limited(motion, previous, parts)
-            command = a + motion
-        # The servo's velocity error from the Coriolis terms it does not compensate
-        # (zero with the ideal loop and behind the Drake servo, which asks for
-        # C(q, v) v): fed forward in the correction, and what the arm's speed will
-        # differ from the command by.
-        servo_error = (np.zeros_like(command)
-                       if self.servo is None or self.servo_compensates_coriolis
-                       else self._bias_acceleration(theta, command) / self.servo[0])
-        command = command + self._position_correction(parts.cfg, command, servo_error)
-        realised = command if self.servo is None else command - servo_error
-        peak = np.max(np.maximum(np.abs(command), np.abs(realised)) / self._speed_limit)
-        return command / peak if peak > 1.0 else command
-
-    def _rate_limited(self, motion: np.ndarray, previous: np.ndarray, parts: LawParts
-                      ) -> np.ndarray:
-        """The null-space motion [rad/s] moved from the previous command's null-space
-        part by at most ``acceleration_bound`` T per joint, along the segment
-        between the two (see :meth:`bounded_null_space_command`)."""
-        before = parts.S @ parts.null_space_part(parts.S.T @ previous)
-        change = motion - before
-        peak = np.max(np.abs(change)) / (self.acceleration_bound * self.period)
-        return before + change / peak if peak > 1.0 else motion
-
-    def _position_correction(self, cfg: Configuration, command: np.ndarray,
-                             servo_error: np.ndarray) -> np.ndarray:
-        """c [rad/s] of :meth:`bounded_null_space_command` (one Gauss-Newton step)
-        from the configuration ``cfg`` at theta."""
-        constraint = self.problem.constraint
-        kinematics = self.problem.kinematics
-        T = self.period
-        theta = cfg.q
-        k = cfg.k
-        A = constraint.jacobian(cfg)
-        intended_p = cfg.p_WE + T * (cfg.Jv_WE @ command)
-        intended_f = (constraint.residual(cfg) + T * (A @ command[:k])
-                      if constraint.holonomic else None)
-        after = kinematics.at(theta + T * command)
-        A_after = constraint.jacobian(after)
-        M = np.zeros((A.shape[0] + 3, cfg.n))
-        M[:A.shape[0], :k] = A_after
-        M[A.shape[0]:] = after.Jv_WE
-        r = np.zeros(A.shape[0] + 3)
-        if intended_f is not None:
-            r[:A.shape[0]] = intended_f - constraint.residual(after)
-        r[A.shape[0]:] = intended_p - after.p_WE
-        if self.servo is not None:
-            # The servo's velocity error, averaged over the step (docs/
-            # kinematic_stability.md): lag_rotation x the command's change along
-            # A and Jv_WE, -(dA/dt) theta_dot_d (A theta_dot_d stays put as the arm
-            # moves), and M^-1 C theta_dot / K_v, which it does not compensate.
-            # Ask for that much more, so the arm realises what the law intended.
-            K_v, dt = self.servo
-            lag_rotation = 1.0 / K_v - dt
-            bias = T * servo_error
-            if intended_f is not None:
-                r[:A.shape[0]] += (A @ bias[:k]
-                                   - lag_rotation * ((A_after - A) @ command[:k]))
-            r[A.shape[0]:] += (cfg.Jv_WE @ bias
-                               - lag_rotation * ((after.Jv_WE - cfg.Jv_WE) @ command))
-        return np.linalg.lstsq(M, r / T, rcond=None)[0]
-
-    def _bias_acceleration(self, theta: np.ndarray, theta_dot: np.ndarray) -> np.ndarray:
-        """M^-1 C(theta, theta_dot) theta_dot [rad/s^2] of the arm joints: what the
-        Coriolis and centripetal terms, which the servo does not compensate, take
-        from the acceleration it asks for."""
-        arm = self.problem.arm
-        plant = arm.plant
-        if self._plant_context is None:
-            self._plant_context = plant.CreateDefaultContext()
-        context = self._plant_context
-        plant.SetPositions(context, arm.full_positions(theta))
-        v = np.zeros(plant.num_velocities())
-        v[arm.v_indices] = theta_dot
-        plant.SetVelocities(context, v)
-        return np.linalg.solve(plant.CalcMassMatrix(context),
-                               plant.CalcBiasTerm(context))[arm.v_indices]
 
     @classmethod
     def from_settings(cls, problem: ControlProblem, period: float, settings
@@ -390,15 +153,3 @@ class KinematicController(ControllerSystem):
                    velocity_bound=settings.velocity_bound,
                    acceleration_bound=(np.inf if settings.acceleration_bound is None
                                        else settings.acceleration_bound))
-
-
-def _share_within(a: np.ndarray, b: np.ndarray, lower: np.ndarray, upper: np.ndarray
-                  ) -> float:
-    """The largest sigma in [0, 1] with lower_i <= a_i + sigma b_i <= upper_i for all i.
-
-    0 when a alone already leaves the box in a joint b moves further out (the
-    null-space motion then waits).
-    """
-    up, down = b > 0.0, b < 0.0
-    room = np.concatenate([(upper[up] - a[up]) / b[up], (lower[down] - a[down]) / b[down]])
-    return float(np.clip(room.min(), 0.0, 1.0)) if room.size else 1.0

@@ -21,6 +21,8 @@ from __future__ import annotations
 import numpy as np
 
 from drake_constrained.errors import ValidationError
+from drake_constrained.laws.fallback import fallback_command
+from drake_constrained.laws.kinematic import PAPER_KP
 from drake_constrained.laws.problem import (
     ControlProblem,
     IndexScales,
@@ -34,7 +36,6 @@ from drake_constrained.laws.problem import (
 )
 from drake_constrained.solvers import HORIZON_SOLVERS, solver_code
 from drake_constrained.systems.controllers.base import ControllerSystem
-from drake_constrained.systems.controllers.kinematic import PAPER_KP, fallback_command
 
 
 class MpcController(ControllerSystem):

@@ -81,14 +81,14 @@ Behind the dynamic loop's servo (:meth:`QpController.predict_servo`): linearised
 at theta_0 with the period T' of the servo's predicted lag
 (:meth:`~.base.ControllerSystem.predicted_step`), the box rate-limited and cut to
 brake before the joint limits, the tube rows also held tau ahead; the compiled path
-falls back to :func:`~.behind_servo.tracking_fallback`
+falls back to :func:`~drake_constrained.laws.fallback.tracking_fallback`
 (docs/optimisers_behind_servo.md).
 
 Failure. A step whose solve fails (infeasible, or no convergence after the
 retry) returns
 ``StepStatus.FALLBACK`` with the solver's code, and the command of the kinematic
 controller with K_k = K_r = 0 (the same constrained-Jacobian law, shared with the
-SQP: :func:`~drake_constrained.systems.controllers.kinematic.fallback_command`):
+SQP: :func:`~drake_constrained.laws.fallback.fallback_command`):
 scaled uniformly into the velocity box (which keeps A x = -k_c f up to that factor)
 and then clipped to the joint-limit box.
 Solver codes: daqp's exit flag (1 optimal, -1 infeasible, -2 cycling, -4
@@ -108,6 +108,8 @@ import numpy as np
 from pydrake.solvers import ClarabelSolver, MathematicalProgram, OsqpSolver, SolutionResult
 
 from drake_constrained.errors import ValidationError
+from drake_constrained.laws.fallback import fallback_command, tracking_fallback
+from drake_constrained.laws.kinematic import PAPER_KP
 from drake_constrained.laws.problem import (
     ControlProblem,
     IndexScales,
@@ -135,8 +137,6 @@ from drake_constrained.maths.step_qp import (
 )
 from drake_constrained.solvers import DAQP_PRIMAL_TOLERANCE, QP_SOLVERS, qp_solver_options
 from drake_constrained.systems.controllers.base import ControllerSystem
-from drake_constrained.systems.controllers.behind_servo import tracking_fallback
-from drake_constrained.systems.controllers.kinematic import PAPER_KP, fallback_command
 
 #: OSQP's status_val for "solved" (OSQP 1.x, the one in Drake 1.51).
 OSQP_SOLVED = 1
@@ -494,7 +494,7 @@ class QpController(ControllerSystem):
         step = self._second_order_solves(
             self._first_guess(previous, lower[:n], upper[:n]), solve_at)
         if step.status is StepStatus.FALLBACK and self.lookahead > 0.0:
-            # Behind the servo (behind_servo.py): keep the constraint and the box.
+            # Behind the servo (laws/fallback.py): keep the constraint and the box.
             start = np.zeros(n) if previous is None else previous
             command = tracking_fallback(self.problem, theta_0, T, p_d_next, start,
                                         lower[:n].copy(), upper[:n].copy())

@@ -60,13 +60,13 @@ predicted lag (:meth:`~.base.ControllerSystem.predicted_step`), the box
 rate-limited by ``acceleration_bound`` and cut to brake before the joint limits,
 the tube rows also held tau ahead (:func:`~.problem.lookahead_tube`), and a step left
 empty even by the plain tube falls back to
-:func:`~.behind_servo.tracking_fallback` (docs/optimisers_behind_servo.md).
+:func:`~drake_constrained.laws.fallback.tracking_fallback` (docs/optimisers_behind_servo.md).
 
 Failure handling (fallback). When ``result.is_success()`` is false (infeasible,
 iteration limit, numerical trouble) the step returns
 ``StepResult(theta_dot, StepStatus.FALLBACK, solver_code)`` where theta_dot is the
 constrained-Jacobian kinematic command with K_k = K_r = 0 and this scenario's K_p
-(:func:`~drake_constrained.systems.controllers.kinematic.fallback_command`, shared
+(:func:`~drake_constrained.laws.fallback.fallback_command`, shared
 with the QP: tracks p_d, keeps A theta_dot = -k_c f), scaled by one factor into the
 speed bound (42) and then clipped to the joint-limit box (41), so it never exceeds
 the speed bound nor steps past a joint limit, and leaves the constraint only where
@@ -97,6 +97,8 @@ from pydrake.autodiffutils import (
 from pydrake.solvers import IpoptSolver, MathematicalProgram, SnoptSolver
 
 from drake_constrained.errors import ValidationError
+from drake_constrained.laws.fallback import fallback_command, tracking_fallback
+from drake_constrained.laws.kinematic import PAPER_KP
 from drake_constrained.laws.problem import (
     ControlProblem,
     IndexScales,
@@ -126,8 +128,6 @@ from drake_constrained.solvers import (
     solver_options,
 )
 from drake_constrained.systems.controllers.base import ControllerSystem
-from drake_constrained.systems.controllers.behind_servo import tracking_fallback
-from drake_constrained.systems.controllers.kinematic import PAPER_KP, fallback_command
 
 
 @dataclass
