@@ -59,7 +59,7 @@ def test_daqp_solves_the_qp_clarabel_and_osqp_solve(case, alpha, level):
         daqp = controllers["daqp"]
         x = results["daqp"].theta_dot
         cfg = daqp.problem.kinematics.at(theta)
-        lo, hi = daqp.speed_box(theta)
+        lo, hi = daqp.step_bounds(theta)
         assert np.all(x >= lo - 1e-12) and np.all(x <= hi + 1e-12)
         e_next = (p_next - cfg.p_WE) / T
         assert np.all(np.abs(cfg.Jv_WE @ x - e_next) <= daqp.delta / T + 1e-9)

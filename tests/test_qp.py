@@ -86,7 +86,7 @@ def check_step(controller, problem, theta, x, p_d_next, tol=1e-7, constraint_tol
     assert np.all(np.abs(tube) <= controller.delta + tol * T)
     landed = constraint.residual(problem.kinematics.at(theta + T * x))
     assert np.all(np.abs(landed) <= (tol if constraint_tol is None else constraint_tol))
-    lo, hi = controller.speed_box(theta)
+    lo, hi = controller.step_bounds(theta)
     assert np.all(x >= lo - tol) and np.all(x <= hi + tol)
 
 

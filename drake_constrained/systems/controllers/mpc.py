@@ -32,13 +32,13 @@ from drake_constrained.laws.problem import (
     check_positive,
     index_scales,
     speed_limit,
-    step_box,
 )
+from drake_constrained.laws.step_problem import StepObjective, StepProblem
 from drake_constrained.solvers import HORIZON_SOLVERS, solver_code
-from drake_constrained.systems.controllers.base import ControllerSystem
+from drake_constrained.systems.controllers.base import OptimiserSystem
 
 
-class MpcController(ControllerSystem):
+class MpcController(OptimiserSystem):
     """The H-step horizon program every ``period`` T [s]; see the module docstring.
 
     Args (as :class:`~drake_constrained.systems.controllers.sqp.SqpController`'s,
@@ -57,14 +57,18 @@ class MpcController(ControllerSystem):
         if solver not in HORIZON_SOLVERS:
             raise ValidationError("solver", solver, f"one of {list(HORIZON_SOLVERS)}")
         self.horizon = horizon
-        self.alpha = float(alpha)
-        self.delta = check_positive("delta", delta)
-        self.speed_limit = speed_limit(problem.arm, velocity_bound)
         self.solver_name = solver
-        self.kink_branch = int(kink_branch)
-        self.objective_scale = check_positive("objective_scale", objective_scale)
-        scales = index_scales(problem) if normalize_indices else IndexScales(1.0, 1.0)
-        self.weights = (self.alpha / scales.w_k, (1.0 - self.alpha) / scales.w_r)
+        # Each knot's problem is the per-step one without its regulariser.
+        self.step_problem = StepProblem.create(
+            problem, self.period, speed_limit(problem.arm, velocity_bound),
+            check_positive("delta", delta),
+            StepObjective(float(alpha),
+                          index_scales(problem) if normalize_indices
+                          else IndexScales(1.0, 1.0),
+                          check_positive("objective_scale", objective_scale), 0.0,
+                          int(kink_branch)))
+        #: (a_k, a_r): the weights of w_k and w_r in J.
+        self.weights = self.step_problem.objective.index_weights
         self.K_p = np.asarray(K_p, dtype=float)
 
     def compute(self, t, theta, p_d, p_d_dot, p_d_next, previous=None) -> StepResult:
@@ -87,7 +91,7 @@ class MpcController(ControllerSystem):
         guess = np.clip(theta + np.outer(np.arange(H + 1) * T, rate),
                         arm.q_lower, arm.q_upper)
         guess[0] = theta
-        lower, upper = step_box(arm, theta, T, self.speed_limit)
+        lower, upper, _ = self.step_problem.box.bounds(theta)
         other = "ipopt" if self.solver_name == "snopt" else "snopt"
         result = None
         for status, solver in ((StepStatus.OK, self.solver_name),
@@ -103,7 +107,7 @@ class MpcController(ControllerSystem):
                     _piece(task, 0, 1), np.vstack([theta, x[0]])).ok:
                 return StepResult((x[0] - theta) / T, status, solver_code(result))
         command = fallback_command(self.problem, self.K_p, theta, p_d, p_d_dot,
-                                   self.speed_limit, np.minimum(lower, upper), upper)
+                                   self.speed_limit, lower, upper)
         code = solver_code(result) if result is not None else 0
         return StepResult(command, StepStatus.FALLBACK, code)
 

@@ -115,18 +115,15 @@ from drake_constrained.laws.problem import (
     IndexScales,
     StepResult,
     StepStatus,
-    braking_box,
     check_alpha,
     check_gains,
     check_positive,
     index_scales,
     lookahead_time,
-    lookahead_tube,
-    rate_limited_box,
     speed_limit,
-    step_box,
     task_velocity,
 )
+from drake_constrained.laws.step_problem import StepObjective, StepProblem
 from drake_constrained.maths import daqp_native
 from drake_constrained.maths.indices import evaluate_indices, evaluate_indices_compiled
 from drake_constrained.maths.step_qp import (
@@ -136,7 +133,7 @@ from drake_constrained.maths.step_qp import (
     tube_step,
 )
 from drake_constrained.solvers import DAQP_PRIMAL_TOLERANCE, QP_SOLVERS, qp_solver_options
-from drake_constrained.systems.controllers.base import ControllerSystem
+from drake_constrained.systems.controllers.base import OptimiserSystem
 
 #: OSQP's status_val for "solved" (OSQP 1.x, the one in Drake 1.51).
 OSQP_SOLVED = 1
@@ -177,7 +174,7 @@ class Tracking(str, enum.Enum):
     FEEDBACK = "feedback"
 
 
-class QpController(ControllerSystem):
+class QpController(OptimiserSystem):
     """The linearised per-step problem, one QP every ``period`` T [s].
 
     Args (besides the base class's):
@@ -231,27 +228,25 @@ class QpController(ControllerSystem):
                                   "'position' or 'velocity'") from error
         arm = problem.arm
         n, k, m = arm.n, arm.k, problem.constraint.m
-        self.alpha = float(alpha)
-        self.alpha_input = self.declare_gain_input("alpha")
-        self.delta = check_positive("delta", delta)
-        self.speed_limit = speed_limit(arm, velocity_bound)
-        self.kink_branch = kink_branch
-        self.objective_scale = check_positive("objective_scale", objective_scale)
-        self.regularization = float(regularization)
         self.normalize_indices = bool(normalize_indices)
-        self.scales = (index_scales(problem) if normalize_indices
-                       else IndexScales(1.0, 1.0))
         self.qp_solver = qp_solver
         self.K_p = check_gains(K_p)
         if not (acceleration_bound > 0):  # also NaN
             raise ValidationError("acceleration_bound", acceleration_bound,
                                   "a bound > 0 [rad/s^2] (inf: none)")
-        #: Per-joint bound a_max on the command's change per step over T [rad/s^2]
-        #: (inf: none), the rate limit of the box (:func:`~.problem.rate_limited_box`).
-        self.acceleration_bound = float(acceleration_bound)
-        #: tau [s] of the look-ahead tube behind the servo (:meth:`predict_servo`;
-        #: 0: none).
-        self.lookahead = 0.0
+        #: Eqs. 33-42 as this controller states them (:mod:`~drake_constrained.laws.
+        #: step_problem`), linearised below: the box (a finite a_max rate-limits it),
+        #: the tube (its look-ahead set by :meth:`predict_servo`), the weights.
+        self.step_problem = StepProblem.create(
+            problem, self.period, speed_limit(arm, velocity_bound),
+            check_positive("delta", delta),
+            StepObjective(float(alpha),
+                          index_scales(problem) if normalize_indices
+                          else IndexScales(1.0, 1.0),
+                          check_positive("objective_scale", objective_scale),
+                          float(regularization), kink_branch),
+            float(acceleration_bound))
+        self.alpha_input = self.declare_gain_input("alpha")
 
         # The program, built once; per step only coefficients and bounds change.
         prog = MathematicalProgram()
@@ -285,11 +280,10 @@ class QpController(ControllerSystem):
         # plane and point on daqp: the compiled terms and the dense program in
         # buffers, overwritten every step (module docstring, "Solvers").
         self._terms = None
-        if fast_path and qp_solver == "daqp" and problem.constraint.world_directions:
+        if fast_path and qp_solver == "daqp" and self.step_problem.world_directions:
             self._terms = WorldQpTerms(
                 problem.chain, problem.constraint.D_W, problem.constraint.p_WC0,
-                self.alpha / self.scales.w_k, (1.0 - self.alpha) / self.scales.w_r,
-                kink_branch)
+                *self.step_problem.objective.index_weights, kink_branch)
             self._cost_scale = -self.objective_scale * period
             self._dense_cost = np.empty(n)
             self._dense_upper = np.empty(n + 3 + m)
@@ -327,15 +321,23 @@ class QpController(ControllerSystem):
         # Solves of the last step (1 + re-linearisations), for benchmarks and tests;
         # a diagnostic only, nothing reads it back.
         self.last_solves = 0
+        self._decide_compiled_step()
+
+    def _decide_compiled_step(self) -> None:
+        # The compiled step knows the plain box only (no rate limit, no lag):
+        # decided when those are set, not per step.
+        self._plain_compiled_step = bool(
+            self.compiled_step and self.servo_lag is None
+            and not self.step_problem.box.rate_limited)
 
     def set_gain(self, name: str, value: float) -> None:
         """``alpha`` (the only tunable gain) in [0, 1], from the next step on."""
         if name != "alpha":
             super().set_gain(name, value)
-        self.alpha = check_alpha(value)
+        self.step_problem = self.step_problem.with_alpha(check_alpha(value))
         if self._terms is not None:
-            self._terms.weight_k = self.alpha / self.scales.w_k
-            self._terms.weight_r = (1.0 - self.alpha) / self.scales.w_r
+            self._terms.weight_k, self._terms.weight_r = \
+                self.step_problem.objective.index_weights
         if self.compiled_step:
             # The compiled step reads its weights from the constants' first two.
             self._step_constants = ((self._terms.weight_k, self._terms.weight_r)
@@ -347,9 +349,11 @@ class QpController(ControllerSystem):
         of :func:`~.problem.lookahead_time` when the rate limit is finite (``tube``
         tracking)."""
         super().predict_servo(servo_gain, time_step)
-        if self.tracking is Tracking.TUBE:
-            self.lookahead = lookahead_time(self.problem, self.period, self.delta,
-                                            self.acceleration_bound, self.servo_lag)
+        lookahead = (lookahead_time(self.problem, self.period, self.delta,
+                                    self.acceleration_bound, self.servo_lag)
+                     if self.tracking is Tracking.TUBE else 0.0)
+        self.step_problem = self.step_problem.behind_servo(self.servo_lag.lead, lookahead)
+        self._decide_compiled_step()
 
     @property
     def fast_path(self) -> bool:
@@ -361,35 +365,14 @@ class QpController(ControllerSystem):
     def objective_label(self) -> str:
         """Which problem the objective is: the paper's, or the normalised variant."""
         if self.normalize_indices:
-            return (f"normalised indices w_k/{self.scales.w_k:.3g}, "
-                    f"w_r/{self.scales.w_r:.3g} (not the paper's problem)")
+            return (f"normalised indices w_k/{self.index_scales.w_k:.3g}, "
+                    f"w_r/{self.index_scales.w_r:.3g} (not the paper's problem)")
         return "paper: alpha w_k + (1 - alpha) w_r"
-
-    def speed_box(self, theta: np.ndarray, period: float | None = None
-                  ) -> tuple[np.ndarray, np.ndarray]:
-        """(lo, hi) [rad/s]: (41) and (42) as one box on theta_dot (:func:`step_box`)
-        over ``period`` (default T)."""
-        return step_box(self.problem.arm, theta,
-                        self.period if period is None else period, self.speed_limit)
-
-    def _rate_limited(self, theta_0: np.ndarray, lo: np.ndarray, hi: np.ndarray,
-                      previous) -> tuple[np.ndarray, np.ndarray]:
-        """The box at theta_0 [rad] cut to brake before the joint limits
-        (:func:`~.problem.braking_box`) and intersected with |x - previous| <= a_max T
-        (unchanged without a finite ``acceleration_bound`` or a previous command)."""
-        if previous is None or not np.isfinite(self.acceleration_bound):
-            return lo, hi
-        delay = self.period + (0.0 if self.servo_lag is None else self.servo_lag.lead)
-        lo, hi = braking_box(self.problem.arm, theta_0, lo, hi, self.acceleration_bound,
-                             delay)
-        return rate_limited_box(lo, hi, previous, self.acceleration_bound * self.period)
 
     def compute(self, t, theta, p_d, p_d_dot, p_d_next, previous=None) -> StepResult:
         """One step (module docstring); ``previous`` [rad/s] is OSQP's warm start
         (the held command; ``None``: OSQP's own cold start)."""
-        if self.compiled_step and self.servo_lag is None \
-                and not np.isfinite(self.acceleration_bound):
-            # The compiled step knows the plain box only (no rate limit, no lag).
+        if self._plain_compiled_step:
             return self._compute_compiled(theta, p_d, p_d_dot, p_d_next, previous)
         if self._terms is not None:
             return self._compute_world(theta, p_d, p_d_dot, p_d_next, previous)
@@ -400,29 +383,22 @@ class QpController(ControllerSystem):
         theta_0, T = self.predicted_step(theta, previous)
         cfg = problem.kinematics.at(theta_0)
         k = problem.arm.k
-        lo, hi = self.speed_box(cfg.q, T)
-        if np.any(lo > hi):
+        box = self.step_problem.box
+        lo, hi, empty = box.bounds(cfg.q, T)
+        if empty:
             return self._fall_back(theta, p_d, p_d_dot, lo, hi, EMPTY_BOX_CODE)
-        lo, hi = self._rate_limited(theta_0, lo, hi, previous)
+        lo, hi = box.limit(theta_0, lo, hi, previous)
 
         # The dense path is the fast one; OSQP's and Clarabel's keep their numbers.
         evaluate = evaluate_indices_compiled if self.qp_solver == "daqp" else evaluate_indices
         ind = evaluate(cfg, constraint, kink_branch=self.kink_branch)
-        g = (self.alpha / self.scales.w_k * ind.grad_w_k
-             + (1.0 - self.alpha) / self.scales.w_r * ind.grad_w_r)
+        weight_k, weight_r = self.step_problem.objective.index_weights
+        g = weight_k * ind.grad_w_k + weight_r * ind.grad_w_r
         self._cost.UpdateCoefficients(-self.objective_scale * T * g)
         if self.tracking is Tracking.TUBE:
             # (39') divided by T: rows in m/s, the tube is delta / T wide.
-            if self.lookahead > 0.0:
-                tube_lo, tube_hi = lookahead_tube(cfg.p_WE, p_d_next, p_d_dot, self.delta,
-                                                  T, self.lookahead)
-                self._tracking.UpdateCoefficients(cfg.Jv_WE, (tube_lo - cfg.p_WE) / T,
-                                                  (tube_hi - cfg.p_WE) / T)
-            else:
-                e_next = (p_d_next - cfg.p_WE) / T
-                slack = self.delta / T
-                self._tracking.UpdateCoefficients(cfg.Jv_WE, e_next - slack,
-                                                  e_next + slack)
+            self._tracking.UpdateCoefficients(cfg.Jv_WE, *self.step_problem.tube.
+                                              velocity_rows(cfg.p_WE, p_d_next, p_d_dot, T))
         else:
             self._tracking.UpdateCoefficients(
                 cfg.Jv_WE, task_velocity(self.K_p, p_d, cfg.p_WE, p_d_dot))
@@ -465,14 +441,12 @@ class QpController(ControllerSystem):
                      half_width, upper, lower):
             return self._fall_back(theta, p_d, p_d_dot, lower[:n], upper[:n],
                                    EMPTY_BOX_CODE)
-        if previous is not None and np.isfinite(self.acceleration_bound):
-            lower[:n], upper[:n] = self._rate_limited(theta_0, lower[:n], upper[:n],
-                                                      previous)
+        box = self.step_problem.box
+        if previous is not None and box.rate_limited:
+            lower[:n], upper[:n] = box.limit(theta_0, lower[:n], upper[:n], previous)
         if self.lookahead > 0.0:
-            tube_lo, tube_hi = lookahead_tube(terms.p_WE, p_d_next, p_d_dot, self.delta,
-                                              T, self.lookahead)
-            lower[n:n + 3] = (tube_lo - terms.p_WE) / T
-            upper[n:n + 3] = (tube_hi - terms.p_WE) / T
+            lower[n:n + 3], upper[n:n + 3] = self.step_problem.tube.velocity_rows(
+                terms.p_WE, p_d_next, p_d_dot, T)
         cost_scale = (self._cost_scale if T == self.period
                       else -self.objective_scale * T)
         cost = np.multiply(cost_scale, terms.gradient, out=self._dense_cost)

@@ -104,17 +104,14 @@ from drake_constrained.laws.problem import (
     IndexScales,
     StepResult,
     StepStatus,
-    braking_box,
     check_alpha,
     check_gains,
     check_positive,
     index_scales,
     lookahead_time,
-    lookahead_tube,
-    rate_limited_box,
     speed_limit,
-    step_box,
 )
+from drake_constrained.laws.step_problem import StepObjective, StepProblem
 from drake_constrained.maths import daqp_native, step_sqp
 from drake_constrained.maths.indices import evaluate_indices, manipulability, w_r
 from drake_constrained.maths.step_sqp import SqpStatus, WorldStepProgram
@@ -127,7 +124,7 @@ from drake_constrained.solvers import (
     solver_code,
     solver_options,
 )
-from drake_constrained.systems.controllers.base import ControllerSystem
+from drake_constrained.systems.controllers.base import OptimiserSystem
 
 
 @dataclass
@@ -146,7 +143,7 @@ class _StepData:
     rows: tuple | None = None
 
 
-class SqpController(ControllerSystem):
+class SqpController(OptimiserSystem):
     """Eqs. 33-42 solved every ``period`` T [s]; see the module docstring.
 
     For ``body`` the constraint is A(theta~) x = 0 at theta~ = theta + T x (eq. 40):
@@ -190,32 +187,29 @@ class SqpController(ControllerSystem):
             raise ValidationError("kink_branch", kink_branch, "-1, 0 or 1")
         if not (np.isfinite(regularization) and regularization >= 0):
             raise ValidationError("regularization", regularization, "a weight >= 0")
-        self.alpha = float(alpha)
-        self.alpha_input = self.declare_gain_input("alpha")
-        self.delta = check_positive("delta", delta)
         self.velocity_bound = check_positive("velocity_bound", velocity_bound)
-        self.speed_limit = speed_limit(problem.arm, velocity_bound)
-        self.objective_scale = check_positive("objective_scale", objective_scale)
-        self.regularization = float(regularization)
-        self.kink_branch = int(kink_branch)
         self.normalize_indices = bool(normalize_indices)
         self.solver_name = solver
         self.K_p = check_gains(K_p)
         if not (acceleration_bound > 0):  # also NaN
             raise ValidationError("acceleration_bound", acceleration_bound,
                                   "a bound > 0 [rad/s^2] (inf: none)")
-        #: Per-joint bound a_max on the command's change per step over T [rad/s^2]
-        #: (inf: none), the rate limit of the step box.
-        self.acceleration_bound = float(acceleration_bound)
-        #: tau [s] of the look-ahead tube behind the servo (:meth:`predict_servo`;
-        #: 0: none).
-        self.lookahead = 0.0
-
         arm, constraint = problem.arm, problem.constraint
         n, m = arm.n, constraint.m
         cfg0 = problem.kinematics.at(problem.q0)
-        self.index_scales = (index_scales(problem) if self.normalize_indices
-                             else IndexScales(1.0, 1.0))
+        #: Eqs. 33-42 as this controller states them (:mod:`~drake_constrained.laws.
+        #: step_problem`): the box (a finite a_max rate-limits it), the tube (its
+        #: look-ahead set by :meth:`predict_servo`), the objective's weights.
+        self.step_problem = StepProblem.create(
+            problem, self.period, speed_limit(arm, velocity_bound),
+            check_positive("delta", delta),
+            StepObjective(float(alpha),
+                          index_scales(problem) if self.normalize_indices
+                          else IndexScales(1.0, 1.0),
+                          check_positive("objective_scale", objective_scale),
+                          float(regularization), int(kink_branch)),
+            float(acceleration_bound))
+        self.alpha_input = self.declare_gain_input("alpha")
         self._set_weights()
 
         self._step = _StepData(theta=problem.q0.copy(), period=self.period)
@@ -238,7 +232,7 @@ class SqpController(ControllerSystem):
         self._upper_rows = np.zeros(3 + m)
 
         if solver == FAST_SOLVER:
-            if not constraint.world_directions:
+            if not self.step_problem.world_directions:
                 raise ValidationError("solver", solver, "snopt or ipopt for the "
                                       f"{constraint.kind.value} constraint kind "
                                       f"({FAST_SOLVER} takes plane and point)")
@@ -255,6 +249,7 @@ class SqpController(ControllerSystem):
         self.compiled_loop = bool(fast_path and self._fast is not None
                                   and daqp_native.AVAILABLE)
         self._compiled_box = np.empty(n), np.empty(n)
+        self._decide_compiled_box()
         # SNOPT also re-solves the steps sqp-daqp does not converge on.
         if solver in ("snopt", FAST_SOLVER):
             self._solver, table = SnoptSolver(), STEP_SNOPT_OPTIONS
@@ -265,11 +260,16 @@ class SqpController(ControllerSystem):
                                   "a solver this Drake build provides")
         self._options = solver_options(self._solver.solver_id(), table)
 
+    def _decide_compiled_box(self) -> None:
+        # The compiled loop's plain box applies without a rate limit and a lag:
+        # decided when those are set, not per step.
+        self._plain_compiled_box = bool(
+            self.compiled_loop and self.servo_lag is None
+            and not self.step_problem.box.rate_limited)
+
     def _set_weights(self) -> None:
         # Objective weights on w_k and w_r (negative: the program minimises).
-        self._weight_k = -self.objective_scale * self.alpha / self.index_scales[0]
-        self._weight_r = (-self.objective_scale * (1.0 - self.alpha)
-                          / self.index_scales[1])
+        self._weight_k, self._weight_r = self.step_problem.objective.minimised_weights
         # Only the gradients with a nonzero weight (alpha = 0 or 1 skips one).
         self._wanted = tuple(name for name, weight in (("w_k", self._weight_k),
                                                        ("w_r", self._weight_r)) if weight)
@@ -278,23 +278,21 @@ class SqpController(ControllerSystem):
         """``alpha`` (the only tunable gain) in [0, 1], from the next step on."""
         if name != "alpha":
             super().set_gain(name, value)
-        self.alpha = check_alpha(value)
+        self.step_problem = self.step_problem.with_alpha(check_alpha(value))
         self._set_weights()
         self._step.objective = None  # memoised at the old weights
         if self._fast is not None:
             self._fast.set_weights(self._weight_k, self._weight_r)
-
-    def _braking_delay(self) -> float:
-        """T, plus the servo's lead G behind the predicted servo [s]."""
-        return self.period + (0.0 if self.servo_lag is None else self.servo_lag.lead)
 
     def predict_servo(self, servo_gain: float, time_step: float) -> None:
         """Solve each step where the dynamic loop's servo takes the arm
         (:meth:`~.base.ControllerSystem.predict_servo`), with the look-ahead tube
         of :func:`~.problem.lookahead_time` when the rate limit is finite."""
         super().predict_servo(servo_gain, time_step)
-        self.lookahead = lookahead_time(self.problem, self.period, self.delta,
-                                        self.acceleration_bound, self.servo_lag)
+        self.step_problem = self.step_problem.behind_servo(
+            self.servo_lag.lead, lookahead_time(self.problem, self.period, self.delta,
+                                                self.acceleration_bound, self.servo_lag))
+        self._decide_compiled_box()
 
     @property
     def problem_label(self) -> str:
@@ -391,24 +389,6 @@ class SqpController(ControllerSystem):
 
     # --- one step ------------------------------------------------------------------
 
-    def step_bounds(self, theta: np.ndarray, previous: np.ndarray | None = None,
-                    period: float | None = None) -> tuple[np.ndarray, np.ndarray]:
-        """The box (41, 42) on x at theta [rad]: speed bound and joint limits over
-        ``period`` (default T), and with a finite ``acceleration_bound`` a_max and
-        the ``previous`` command [rad/s] the rate limit |x - previous| <= a_max T
-        (:func:`~.problem.rate_limited_box`)."""
-        T = self.period if period is None else period
-        lower, upper = step_box(self.problem.arm, theta, T, self.speed_limit)
-        # A bounding box needs lower <= upper: an empty box (theta outside a limit
-        # by more than v T) becomes the point of its upper bounds.
-        lower = np.minimum(lower, upper)
-        if previous is not None and np.isfinite(self.acceleration_bound):
-            lower, upper = braking_box(self.problem.arm, theta, lower, upper,
-                                       self.acceleration_bound, self._braking_delay())
-            return rate_limited_box(lower, upper, previous,
-                                    self.acceleration_bound * self.period)
-        return lower, upper
-
     def compute(self, t, theta, p_d, p_d_dot, p_d_next, previous=None) -> StepResult:
         """One step (module docstring); ``previous`` [rad/s] is the warm start (the
         held command; ``None`` starts from zero)."""
@@ -418,20 +398,18 @@ class SqpController(ControllerSystem):
         self._step.theta = theta_0
         self._step.period = T
         self._step.rows = None
-        self._lower_rows[:3] = p_d_next - self.delta
-        self._upper_rows[:3] = p_d_next + self.delta
-        if self.lookahead > 0.0:
+        tube = self.step_problem.tube
+        if tube.lookahead > 0.0:
             self._tube_centre = np.array(p_d_next, dtype=float)
-            self._lower_rows[:3], self._upper_rows[:3] = lookahead_tube(
-                self.problem.kinematics.at(theta_0).p_WE, p_d_next, p_d_dot, self.delta,
-                T, self.lookahead)
-        if self.compiled_loop and self.servo_lag is None \
-                and not np.isfinite(self.acceleration_bound):
+            p_e0 = self.problem.kinematics.at(theta_0).p_WE
+        else:
+            p_e0 = None
+        self._lower_rows[:3], self._upper_rows[:3] = tube.position_bounds(
+            p_e0, p_d_next, p_d_dot, T)
+        if self._plain_compiled_box:
             # step_bounds as one compiled call into buffers (read only below).
             lower, upper = self._compiled_box
-            arm = self.problem.arm
-            step_sqp.step_box(theta, arm.q_lower, arm.q_upper, self.speed_limit,
-                              self.period, lower, upper)
+            self.step_problem.box.bounds_into(theta, lower, upper)
         else:
             lower, upper = self.step_bounds(theta_0, previous, T)
         start = np.zeros(theta.size) if previous is None else previous
@@ -477,8 +455,7 @@ class SqpController(ControllerSystem):
         (RETRIED, with the first solver's ``code``; FALLBACK if not)."""
         if p_d_next is None:
             p_d_next = self._tube_centre
-        self._lower_rows[:3] = p_d_next - self.delta
-        self._upper_rows[:3] = p_d_next + self.delta
+        self._lower_rows[:3], self._upper_rows[:3] = self.step_problem.tube.plain(p_d_next)
         step = self._solve_program(guess, lower, upper)
         if step.status is StepStatus.FALLBACK:
             return step
