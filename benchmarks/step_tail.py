@@ -72,16 +72,20 @@ def controller_rows(scenario, arm, repeats: int) -> dict:
             incoming = carried.copy()  # B at the step's start (zeros at step 0)
             same = [True]
             is_sqp = isinstance(controller, SqpController)
+            law_state = [None]  # the SQP's BFGS matrix, passed as its law's state
 
             def before(state, controller=controller, carried=carried,
-                       incoming=incoming, is_sqp=is_sqp):
+                       incoming=incoming, is_sqp=is_sqp, law_state=law_state):
                 if is_sqp:  # each repeat from the step's incoming B
                     carried[:] = incoming
-                    controller._curvature = carried
+                    law_state[0] = carried.reshape(-1)
 
-            def call(state, controller=controller, run=run, same=same):
+            def call(state, controller=controller, run=run, same=same,
+                     law_state=law_state):
                 i, t, theta, p_d, p_d_dot, p_next, previous = state
-                result = controller.compute(t, theta, p_d, p_d_dot, p_next, previous)
+                keywords = {} if law_state[0] is None else {"state": law_state[0]}
+                result = controller.compute(t, theta, p_d, p_d_dot, p_next, previous,
+                                            **keywords)
                 same[0] = same[0] and (result.theta_dot.tobytes()
                                        == run.theta_dot_d[i].tobytes())
 

@@ -141,7 +141,7 @@ def test_step_lands_on_the_constraint_to_third_order(arm, on_path, kind):
         x = result.theta_dot
         landed[level] = problem.constraint.residual(problem.kinematics.at(theta + 0.01 * x))
         if level == "position":
-            assert controller.last_solves >= 2  # the cold guess was corrected
+            assert result.solves >= 2  # the cold guess was corrected
             check_step(controller, problem, theta, x, p_d_next, constraint_tol=1e-8)
     assert np.abs(landed["velocity"]).max() > 0.5 * np.abs(f0).max()
 

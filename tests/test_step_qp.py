@@ -124,7 +124,7 @@ def replay(scenario, steps=None):
         a = fast.compute(t, theta, p_d, p_d_dot, p_next, previous)
         b = reference.compute(t, theta, p_d, p_d_dot, p_next, previous)
         assert (a.status, a.solver_code) == (b.status, b.solver_code)
-        assert fast.last_solves == reference.last_solves
+        assert a.solves == b.solves
         np.testing.assert_allclose(a.theta_dot, b.theta_dot, rtol=0,
                                    atol=COMMAND_AGREEMENT)
         yield fast, theta, a.theta_dot
@@ -214,10 +214,10 @@ def test_the_compiled_step_is_the_python_fast_path_bit_for_bit(scenario_name,
         a = compiled.compute(t, theta, p_d, p_d_dot, p_next, previous)
         b = python.compute(t, theta, p_d, p_d_dot, p_next, previous)
         assert (a.status, a.solver_code) == (b.status, b.solver_code)
-        assert compiled.last_solves == python.last_solves
+        assert a.solves == b.solves
         assert a.theta_dot.tobytes() == b.theta_dot.tobytes(), i
         assert a.theta_dot.tobytes() == run.theta_dot_d[i].tobytes(), i
-        solves += compiled.last_solves
+        solves += a.solves
         statuses.add((a.status, a.solver_code))
     if "controller.velocity_bound" in overrides:
         assert (StepStatus.FALLBACK, DAQP_INFEASIBLE) in statuses

@@ -46,14 +46,15 @@ def replay(case: str, alpha: float, duration: float):
                                                       scenario.q0),
                                 scenario.period, scenario.controller)
     path, T = make_path(scenario, problem), scenario.period
-    # The BFGS matrix the Context would carry from step to step (updated in place).
-    fast._curvature = np.zeros((arm.n, arm.n))
+    # The BFGS matrix the Context would carry from step to step (the law's state,
+    # updated in place).
+    curvature = np.zeros(arm.n * arm.n)
     for i in range(scenario.steps):
         t, theta = float(run.t[i]), run.theta[i]
         p_d, p_d_dot = path.evaluate(t)
         p_next = path.evaluate(t + T)[0]
         previous = run.theta_dot_d[i - 1] if i else np.zeros(arm.n)
-        result = fast.compute(t, theta, p_d, p_d_dot, p_next, previous)
+        result = fast.compute(t, theta, p_d, p_d_dot, p_next, previous, state=curvature)
         yield (result, run.theta_dot_d[i], run.status[i], theta, p_next, fast, reference)
 
 

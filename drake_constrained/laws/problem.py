@@ -50,11 +50,18 @@ class StepResult(NamedTuple):
         theta_dot: (n,) joint-velocity command [rad/s].
         status: :class:`StepStatus`.
         solver_code: the solver's own status code (0 if no solver).
+        solves: how many programs the step solved (the QP's re-linearisations;
+            a diagnostic, nothing reads it back).
+        state: the law's state for the next step (the SQP-on-daqp's BFGS matrix,
+            flattened), which the Drake shell keeps in the Context; ``None``: the
+            law has none.
     """
 
     theta_dot: np.ndarray
     status: StepStatus = StepStatus.OK
     solver_code: int = 0
+    solves: int = 1
+    state: np.ndarray | None = None
 
 
 @dataclass

@@ -95,6 +95,7 @@ class ControllerSystem(LeafSystem):
         self.servo_lag: ServoLag | None = None
         self._servo_state = None
         self._servo_velocity = None  # v(t_n) for the compute() in progress
+        self._law_state = None  # declare_law_state()
 
     def declare_gain_input(self, name: str):
         """An optional input port ``name`` (size 1) that sets the gain of that name
@@ -124,6 +125,12 @@ class ControllerSystem(LeafSystem):
             value = float(port.Eval(context)[0]) if port.HasValue(context) else built
             if value != getattr(self, name):
                 self.set_gain(name, value)
+
+    def declare_law_state(self, size: int) -> None:
+        """A discrete state of ``size`` the law carries from step to step (zero at
+        initialisation): :meth:`compute` gets a copy as ``state`` and returns the
+        next one as :attr:`StepResult.state`, which goes back to the Context."""
+        self._law_state = self.DeclareDiscreteState(size)
 
     def predict_servo(self, servo_gain: float, time_step: float) -> None:
         """Predict the dynamic loop's servo (:class:`ServoLag`) of gain K_v =
@@ -155,7 +162,10 @@ class ControllerSystem(LeafSystem):
 
         ``previous`` is the command held over the last step [rad/s] (zeros at the
         start of a run; ``None`` when called outside a simulation): the warm start
-        of the optimising controllers. Nothing else may carry between calls.
+        of the optimising controllers. A law with a state of its own
+        (:meth:`declare_law_state`) also gets ``state=`` (a copy from the Context)
+        and returns the next one in the result. Nothing else may carry between
+        calls.
         """
         raise NotImplementedError
 
@@ -165,6 +175,8 @@ class ControllerSystem(LeafSystem):
         discrete_state.get_mutable_vector(self._status).SetZero()
         if self._servo_state is not None:
             discrete_state.get_mutable_vector(self._servo_state).SetZero()
+        if self._law_state is not None:
+            discrete_state.get_mutable_vector(self._law_state).SetZero()
 
     def _update(self, context, discrete_state):
         if self._gain_inputs:
@@ -175,9 +187,16 @@ class ControllerSystem(LeafSystem):
         if self._servo_state is not None:
             self._servo_velocity = context.get_discrete_state(
                 self._servo_state).value().copy()
-        start = time.perf_counter()
-        result = self.compute(context.get_time(), *inputs)
+        if self._law_state is None:
+            start = time.perf_counter()
+            result = self.compute(context.get_time(), *inputs)
+        else:
+            state = context.get_discrete_state(self._law_state).value().copy()
+            start = time.perf_counter()
+            result = self.compute(context.get_time(), *inputs, state=state)
         self.solve_times.append(time.perf_counter() - start)
+        if self._law_state is not None and result.state is not None:
+            discrete_state.get_mutable_vector(self._law_state).SetFromVector(result.state)
         command = result.theta_dot
         if not np.all(np.isfinite(command)):
             # Never let NaN reach the state: hold still and say so.

@@ -318,9 +318,6 @@ class QpController(OptimiserSystem):
         # runs out of iterations, the interior point solves the same program.
         self._retry_solver = ClarabelSolver() if qp_solver == "osqp" else None
         self._retry_options = qp_solver_options("clarabel")
-        # Solves of the last step (1 + re-linearisations), for benchmarks and tests;
-        # a diagnostic only, nothing reads it back.
-        self.last_solves = 0
         self._decide_compiled_step()
 
     def _decide_compiled_step(self) -> None:
@@ -408,7 +405,6 @@ class QpController(OptimiserSystem):
         guess = previous
         if not constraint.holonomic or self.constraint_level is ConstraintLevel.VELOCITY:
             self._constraint.UpdateCoefficients(A, -constraint.gain * f)
-            self.last_solves = 1
             return self._solve(theta, p_d, p_d_dot, lo, hi, guess)
         dA = constraint.jacobian_derivative(cfg)[:, :, :k]  # (m, k, k): F_i[j, l]
         F = 0.5 * (dA + dA.transpose(0, 2, 1))  # symmetric, as a Hessian is
@@ -452,7 +448,6 @@ class QpController(OptimiserSystem):
         cost = np.multiply(cost_scale, terms.gradient, out=self._dense_cost)
         if self.constraint_level is ConstraintLevel.VELOCITY:
             upper[n + 3:] = lower[n + 3:] = -self.problem.constraint.gain * terms.f
-            self.last_solves = 1
             return self._solve_direct(theta, p_d, p_d_dot, cost, terms.rows, upper,
                                       lower)
 
@@ -486,15 +481,14 @@ class QpController(OptimiserSystem):
             np.ascontiguousarray(p_d_next, dtype=float), *self._step_constants,
             np.ascontiguousarray(previous, dtype=float) if has_previous
             else self._no_previous, has_previous, *self._step_buffers)
-        self.last_solves = solves
         n = self.problem.arm.n
         if empty:
             return self._fall_back(theta, p_d, p_d_dot, self._dense_lower[:n],
                                    self._dense_upper[:n], EMPTY_BOX_CODE)
         if code <= 0:
             return self._fall_back(theta, p_d, p_d_dot, self._dense_lower[:n],
-                                   self._dense_upper[:n], int(code))
-        return StepResult(self._compiled_command.copy(), StepStatus.OK, int(code))
+                                   self._dense_upper[:n], int(code))._replace(solves=solves)
+        return StepResult(self._compiled_command.copy(), StepStatus.OK, int(code), solves)
 
     def _first_guess(self, previous, lo, hi) -> np.ndarray:
         """x^ of the first solve [rad/s]: the held command inside the box, or zeros."""
@@ -507,18 +501,18 @@ class QpController(OptimiserSystem):
         command x, which is the next guess while the residual is above
         :data:`SECOND_ORDER_TOLERANCE` (at most :data:`MAX_RELINEARISATIONS` more
         solves). A itself never changes, so the LP-like solution moves continuously
-        with the guess."""
-        self.last_solves, retried = 0, False
+        with the guess. The step's ``solves`` counts them."""
+        solves, retried = 0, False
         while True:
             step, residual = solve_at(x_hat)
-            self.last_solves += 1
+            solves += 1
             retried = retried or step.status is StepStatus.RETRIED
             if (step.status is StepStatus.FALLBACK
                     or residual <= SECOND_ORDER_TOLERANCE
-                    or self.last_solves > MAX_RELINEARISATIONS):
+                    or solves > MAX_RELINEARISATIONS):
                 if retried and step.status is StepStatus.OK:
                     step = step._replace(status=StepStatus.RETRIED)
-                return step
+                return step._replace(solves=solves)
             x_hat = step.theta_dot
 
     def _solve(self, theta, p_d, p_d_dot, lo, hi, guess) -> StepResult:
@@ -574,10 +568,12 @@ class QpController(OptimiserSystem):
         return StepResult(_clip(x, lo, hi), StepStatus.OK, int(code))
 
     def _fall_back(self, theta, p_d, p_d_dot, lo, hi, code: int) -> StepResult:
-        """The kinematic command (K_k = K_r = 0) brought inside the bounds."""
+        """The kinematic command (K_k = K_r = 0) brought inside the bounds (after
+        one solve, or none on an empty box)."""
         command = fallback_command(self.problem, self.K_p, theta, p_d, p_d_dot,
                                    self.speed_limit, lo, hi)
-        return StepResult(command, StepStatus.FALLBACK, code)
+        return StepResult(command, StepStatus.FALLBACK, code,
+                          0 if code == EMPTY_BOX_CODE else 1)
 
     @classmethod
     def from_settings(cls, problem: ControlProblem, period: float, settings, *,

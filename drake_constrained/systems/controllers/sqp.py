@@ -240,9 +240,9 @@ class SqpController(OptimiserSystem):
                 problem.chain, constraint.D_W, constraint.p_WC0, period,
                 self._weight_k, self._weight_r, self.kink_branch)
             self._workspace = step_sqp.SqpWorkspace(n, 3 + m)
-            # The SQP's BFGS matrix carries from step to step, so it is state.
-            self._curvature_state = self.DeclareDiscreteState(n * n)
-            self._curvature = None  # B for the compute() in progress (from the Context)
+            # The SQP's BFGS matrix carries from step to step: the law's state,
+            # in the Context (declare_law_state).
+            self.declare_law_state(n * n)
         else:
             self._fast = None
         #: Whether compute() runs the compiled SQP loop (``fast_path`` above).
@@ -389,9 +389,12 @@ class SqpController(OptimiserSystem):
 
     # --- one step ------------------------------------------------------------------
 
-    def compute(self, t, theta, p_d, p_d_dot, p_d_next, previous=None) -> StepResult:
+    def compute(self, t, theta, p_d, p_d_dot, p_d_next, previous=None, state=None
+                ) -> StepResult:
         """One step (module docstring); ``previous`` [rad/s] is the warm start (the
-        held command; ``None`` starts from zero)."""
+        held command; ``None`` starts from zero); ``state`` the ``sqp-daqp`` law's
+        BFGS matrix B (n * n, from the Context; ``None``: zeros, not carried), which
+        the result carries on."""
         theta = np.array(theta, dtype=float)
         # theta~ = theta_0 + T' x: (theta, T), or where the servo takes the arm.
         theta_0, T = self.predicted_step(theta, previous)
@@ -415,7 +418,10 @@ class SqpController(OptimiserSystem):
         start = np.zeros(theta.size) if previous is None else previous
         if self._fast is not None:
             self._fast.set_period(T)
-            return self._compute_fast(theta, theta_0, p_d, p_d_dot, start, lower, upper)
+            curvature = None if state is None else state.reshape(theta.size, theta.size)
+            step = self._compute_fast(theta, theta_0, p_d, p_d_dot, start, lower, upper,
+                                      curvature)
+            return step if state is None else step._replace(state=state)
         result = self._solve_program(np.clip(start, lower, upper), lower, upper)
         if result.status is StepStatus.FALLBACK and self.lookahead > 0.0:
             result = self._without_lookahead(np.clip(start, lower, upper), lower, upper,
@@ -461,37 +467,20 @@ class SqpController(OptimiserSystem):
             return step
         return StepResult(step.theta_dot, StepStatus.RETRIED, int(code))
 
-    def _start(self, context, discrete_state):
-        super()._start(context, discrete_state)
-        if self._fast is not None:
-            discrete_state.get_mutable_vector(self._curvature_state).SetZero()
-
-    def _update(self, context, discrete_state):
-        if self._fast is None:
-            super()._update(context, discrete_state)
-            return
-        n = self.problem.arm.n
-        self._curvature = context.get_discrete_state(
-            self._curvature_state).value().reshape(n, n).copy()
-        super()._update(context, discrete_state)
-        discrete_state.get_mutable_vector(self._curvature_state).SetFromVector(
-            self._curvature.reshape(-1))
-        self._curvature = None
-
-    def _compute_fast(self, theta, theta_0, p_d, p_d_dot, start, lower, upper
-                      ) -> StepResult:
+    def _compute_fast(self, theta, theta_0, p_d, p_d_dot, start, lower, upper,
+                      curvature) -> StepResult:
         """The step by :func:`~drake_constrained.maths.step_sqp.solve` from
         ``start`` (which it clips to the box, as the guess SNOPT gets is); its code
         is the :class:`~drake_constrained.maths.step_sqp.SqpStatus`. The BFGS matrix
-        comes from and goes back to the Context (:meth:`_update`); a call outside
-        a simulation starts from zeros."""
+        ``curvature`` (a view of the Context's copy, updated in place; ``None``
+        outside a simulation: zeros) is the law's state."""
         self._fast.theta = theta_0
         solve = step_sqp.solve_world if self.compiled_loop else step_sqp.solve
         result = solve(self._fast, start, lower, upper, self._lower_rows,
                        self._upper_rows, self.regularization,
-                       curvature=self._curvature, workspace=self._workspace)
-        if self._curvature is not None:
-            self._curvature[:] = result.curvature
+                       curvature=curvature, workspace=self._workspace)
+        if curvature is not None:
+            curvature[:] = result.curvature
         if result.status is SqpStatus.CONVERGED and np.all(np.isfinite(result.x)):
             return StepResult(result.x, StepStatus.OK, int(result.status))
         # A step our SQP does not converge on (none of the full reproduction's
