@@ -29,8 +29,9 @@ from pathlib import Path
 import numpy as np
 import yaml
 
+from drake_constrained.controller_kinds import KINDS, importing_allowed, is_plugin, plugin_class
 from drake_constrained.errors import ValidationError
-from drake_constrained.laws.kinematic import NULL_SPACE_LAWS
+from drake_constrained.laws.settings import SETTINGS, check_section, settings_for
 from drake_constrained.maths.constraint import Constraint, ConstraintKind, ConstraintSpec, check_H
 from drake_constrained.maths.kinematics import Kinematics
 from drake_constrained.maths.robot import (
@@ -41,7 +42,6 @@ from drake_constrained.maths.robot import (
     data_dir,
     load_arm,
 )
-from drake_constrained.solvers import QP_SOLVERS, STEP_SOLVERS
 
 SIMS_DIR = data_dir("sims")
 
@@ -85,7 +85,8 @@ def read_number(text: str) -> float:
         raise ValueError(f"not a number: {text!r}")
     return float(value)
 
-CONTROLLER_KINDS = ("kinematic", "sqp", "qp", "diffik", "diffik-constrained", "mpc")
+#: Our controller kinds (the registry below the scenario and the systems).
+CONTROLLER_KINDS = KINDS
 INTERNAL_LOOP_KINDS = ("ideal", "dynamic", "dynamic-python")
 
 
@@ -106,7 +107,10 @@ class TrajectorySettings:
 
 @dataclass(frozen=True)
 class ControllerSettings:
-    """Settings of every controller; each reads the ones it uses.
+    """Settings of every controller, the flat ``controller:`` section; each reads the
+    ones it uses, as its own frozen dataclass cut from it
+    (:func:`~drake_constrained.laws.settings.settings_for`), and every range is
+    stated once (:data:`~drake_constrained.laws.settings.CHECKS`).
 
     Attributes:
         kind: one of :data:`CONTROLLER_KINDS`, or a user's controller as an
@@ -406,40 +410,15 @@ def validate(s: Scenario) -> None:
     c = s.controller
     if c.kind not in CONTROLLER_KINDS:
         # A user's controller: allowed to be imported, importable, a LeafSystem.
-        from drake_constrained.systems.controllers import controller_class, is_plugin
-
         _require(is_plugin(c.kind), "controller.kind", c.kind,
                  f"one of {list(CONTROLLER_KINDS)}, an importable 'package.module:Class' "
                  "or an installed controller's name")
-        controller_class(c.kind)
-    _require(0.0 <= c.alpha <= 1.0, "controller.alpha", c.alpha, "a weight in [0, 1]")
-    _require(c.delta > 0, "controller.delta", c.delta, "a tube half-width > 0 [m]")
-    _require(c.velocity_bound > 0, "controller.velocity_bound", c.velocity_bound,
-             "a speed bound > 0 [rad/s]")
-    _require(c.acceleration_bound is None or c.acceleration_bound > 0,
-             "controller.acceleration_bound", c.acceleration_bound,
-             "a bound > 0 [rad/s^2] or null (from the internal loop)")
-    _require(all(g > 0 for g in c.K_p), "controller.K_p", list(c.K_p),
-             "three gains > 0 [1/s]")
-    _require(c.K_k >= 0, "controller.K_k", c.K_k, "a gain >= 0")
-    _require(c.K_r >= 0, "controller.K_r", c.K_r, "a gain >= 0")
-    _require(c.null_space in NULL_SPACE_LAWS, "controller.null_space", c.null_space,
-             f"one of {list(NULL_SPACE_LAWS)}")
-    _require(c.kink_branch in (-1, 0, 1), "controller.kink_branch", c.kink_branch,
-             "-1, 0 or 1")
-    _require(c.objective_scale > 0, "controller.objective_scale", c.objective_scale,
-             "a factor > 0")
-    _require(c.regularization >= 0, "controller.regularization", c.regularization,
-             "a weight >= 0")
-    _require(c.horizon >= 1, "controller.horizon", c.horizon, "an integer >= 1 (steps)")
-    _require(c.solver in STEP_SOLVERS, "controller.solver", c.solver,
-             f"one of {list(STEP_SOLVERS)}")
-    _require(c.qp_tracking in ("tube", "feedback"), "controller.qp_tracking", c.qp_tracking,
-             "'tube' or 'feedback'")
-    _require(c.qp_constraint in ("position", "velocity"), "controller.qp_constraint",
-             c.qp_constraint, "'position' or 'velocity'")
-    _require(c.qp_solver in QP_SOLVERS, "controller.qp_solver", c.qp_solver,
-             f"one of {list(QP_SOLVERS)}")
+        plugin_class(c.kind)
+    # Every key of the section (laws/settings.py: one statement of each range),
+    # then the kind's own settings, which may narrow one (the MPC's solver).
+    check_section(c)
+    if c.kind in SETTINGS:
+        settings_for(c.kind, c)
     _require(s.constraint.gain >= 0, "constraint.gain", s.constraint.gain,
              "a drift-correction gain k_c >= 0 [1/s]")
     _require(isinstance(s.constraint.kind, ConstraintKind), "constraint.kind",
@@ -515,8 +494,6 @@ def load_scenario(path: str | Path, overrides: dict[str, object] | None = None, 
     only with ``allow_import`` (the CLI's ``--allow-import``), unless it is imported
     already or installed as an entry point (:mod:`.systems.controllers`).
     """
-    from drake_constrained.systems.controllers import importing_allowed
-
     # Without allow_import, the caller's permission holds (the CLI's flag).
     with importing_allowed() if allow_import else contextlib.nullcontext():
         return _load_scenario(path, overrides, check_model)

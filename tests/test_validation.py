@@ -253,6 +253,10 @@ OPTION_CASES = [
      "'gone.urdf'"),
     ("unknown-controller-flag", ["--controller", "lqr"], "--controller", "'lqr'"),
     ("table2-out-of-range", ["--table2", "5"], "--table2", "5"),
+    # The kind's own settings narrow a key: the MPC solves a horizon program.
+    ("mpc-solver-not-a-horizon-solver",
+     ["--controller", "mpc", "--set", "controller.solver=sqp-daqp"], "controller.solver",
+     "'sqp-daqp'"),
 ]
 
 

@@ -50,6 +50,7 @@ from drake_constrained.laws.problem import (
     speed_limit,
     task_velocity,
 )
+from drake_constrained.laws.settings import settings_for
 from drake_constrained.systems.controllers.base import ControllerSystem
 
 _FOUND = DifferentialInverseKinematicsStatus.kSolutionFound
@@ -77,7 +78,9 @@ class _DiffIkBase(ControllerSystem):
 
     @classmethod
     def from_settings(cls, problem: ControlProblem, period: float, settings):
-        """Built from a scenario's :class:`~drake_constrained.scenario.ControllerSettings`."""
+        """Built from a scenario's ``controller:`` section
+        (:class:`~drake_constrained.laws.settings.DiffIkSettings`)."""
+        settings = settings_for("diffik", settings)
         return cls(problem, period, K_p=settings.K_p,
                    velocity_bound=settings.velocity_bound)
 

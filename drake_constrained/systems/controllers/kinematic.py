@@ -49,6 +49,7 @@ from drake_constrained.laws.kinematic import (  # noqa: F401
 )
 from drake_constrained.laws.problem import ControlProblem, StepResult, check_gains
 from drake_constrained.laws.problem import speed_limit as joint_speed_limit
+from drake_constrained.laws.settings import settings_for
 from drake_constrained.systems.controllers.base import ControllerSystem
 
 
@@ -147,7 +148,9 @@ class KinematicController(ControllerSystem):
     @classmethod
     def from_settings(cls, problem: ControlProblem, period: float, settings
                       ) -> KinematicController:
-        """Built from a scenario's :class:`~drake_constrained.scenario.ControllerSettings`."""
+        """Built from a scenario's ``controller:`` section
+        (:class:`~drake_constrained.laws.settings.KinematicSettings`)."""
+        settings = settings_for("kinematic", settings)
         return cls(problem, period, K_p=settings.K_p, K_k=settings.K_k, K_r=settings.K_r,
                    kink_branch=settings.kink_branch, null_space=settings.null_space,
                    velocity_bound=settings.velocity_bound,

@@ -33,6 +33,7 @@ from drake_constrained.laws.problem import (
     index_scales,
     speed_limit,
 )
+from drake_constrained.laws.settings import settings_for
 from drake_constrained.laws.step_problem import StepObjective, StepProblem
 from drake_constrained.solvers import HORIZON_SOLVERS, solver_code
 from drake_constrained.systems.controllers.base import OptimiserSystem
@@ -114,8 +115,9 @@ class MpcController(OptimiserSystem):
     @classmethod
     def from_settings(cls, problem: ControlProblem, period: float, settings
                       ) -> MpcController:
-        """Built from a scenario's
-        :class:`~drake_constrained.scenario.ControllerSettings` (``horizon``)."""
+        """Built from a scenario's ``controller:`` section
+        (:class:`~drake_constrained.laws.settings.MpcSettings`)."""
+        settings = settings_for("mpc", settings)
         return cls(problem, period, horizon=settings.horizon, alpha=settings.alpha,
                    delta=settings.delta, velocity_bound=settings.velocity_bound,
                    solver=settings.solver, kink_branch=settings.kink_branch,

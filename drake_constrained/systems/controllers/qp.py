@@ -101,8 +101,6 @@ solved.
 
 from __future__ import annotations
 
-import enum
-
 import daqp
 import numpy as np
 from pydrake.solvers import ClarabelSolver, MathematicalProgram, OsqpSolver, SolutionResult
@@ -123,6 +121,7 @@ from drake_constrained.laws.problem import (
     speed_limit,
     task_velocity,
 )
+from drake_constrained.laws.settings import ConstraintLevel, Tracking, settings_for
 from drake_constrained.laws.step_problem import StepObjective, StepProblem
 from drake_constrained.maths import daqp_native
 from drake_constrained.maths.indices import evaluate_indices, evaluate_indices_compiled
@@ -157,21 +156,6 @@ def _clip(x: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
     """np.clip(x, lo, hi), the same numbers: np.clip's dispatch costs ~2.5 us at
     n = 7, its two halves ~1 us, and the fast path clips ~3 times per step."""
     return np.minimum(np.maximum(x, lo), hi)
-
-
-class ConstraintLevel(str, enum.Enum):
-    """How the QP holds a holonomic constraint: f(theta~) = 0 to second order, or
-    the velocity law A x = -k_c f (module docstring)."""
-
-    POSITION = "position"
-    VELOCITY = "velocity"
-
-
-class Tracking(str, enum.Enum):
-    """How the QP tracks p_d: the paper's tube (39') or the feedback equality."""
-
-    TUBE = "tube"
-    FEEDBACK = "feedback"
 
 
 class QpController(OptimiserSystem):
@@ -578,7 +562,9 @@ class QpController(OptimiserSystem):
     @classmethod
     def from_settings(cls, problem: ControlProblem, period: float, settings, *,
                       fast_path: bool = True, compiled: bool = True) -> QpController:
-        """Built from a scenario's :class:`~drake_constrained.scenario.ControllerSettings`."""
+        """Built from a scenario's ``controller:`` section
+        (:class:`~drake_constrained.laws.settings.QpSettings`)."""
+        settings = settings_for("qp", settings)
         return cls(problem, period, alpha=settings.alpha, delta=settings.delta,
                    velocity_bound=settings.velocity_bound, K_p=settings.K_p,
                    kink_branch=settings.kink_branch,

@@ -111,6 +111,7 @@ from drake_constrained.laws.problem import (
     lookahead_time,
     speed_limit,
 )
+from drake_constrained.laws.settings import settings_for
 from drake_constrained.laws.step_problem import StepObjective, StepProblem
 from drake_constrained.maths import daqp_native, step_sqp
 from drake_constrained.maths.indices import evaluate_indices, manipulability, w_r
@@ -506,8 +507,9 @@ class SqpController(OptimiserSystem):
     @classmethod
     def from_settings(cls, problem: ControlProblem, period: float, settings, *,
                       fast_path: bool = True) -> SqpController:
-        """Built from a scenario's
-        :class:`~drake_constrained.scenario.ControllerSettings`."""
+        """Built from a scenario's ``controller:`` section
+        (:class:`~drake_constrained.laws.settings.SqpSettings`)."""
+        settings = settings_for("sqp", settings)
         return cls(problem, period, alpha=settings.alpha, delta=settings.delta,
                    velocity_bound=settings.velocity_bound, solver=settings.solver,
                    kink_branch=settings.kink_branch,
