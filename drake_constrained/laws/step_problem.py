@@ -225,3 +225,41 @@ class StepProblem:
 
     def with_alpha(self, alpha: float) -> StepProblem:
         return replace(self, objective=self.objective.with_alpha(alpha))
+
+
+class StepProblemView:
+    """Read-only attributes of a :class:`StepProblem` held as ``step_problem`` (the
+    laws and their Drake shells name the same settings the same way)."""
+
+    step_problem: StepProblem
+
+    alpha = property(lambda self: self.step_problem.objective.alpha,
+                     doc="alpha, the weight of w_k against w_r in [0, 1].")
+    delta = property(lambda self: self.step_problem.tube.delta,
+                     doc="The tube's half-width per axis [m].")
+    lookahead = property(lambda self: self.step_problem.tube.lookahead,
+                         doc="tau [s] of the look-ahead tube behind the servo (0: none).")
+    speed_limit = property(lambda self: self.step_problem.box.speed_limit,
+                           doc="|theta_dot_i| bound per joint [rad/s] (eq. 42).")
+    acceleration_bound = property(
+        lambda self: self.step_problem.box.acceleration_bound,
+        doc="Per-joint bound a_max on the command's change per step over T "
+            "[rad/s^2] (inf: none), the rate limit of the step box.")
+    objective_scale = property(lambda self: self.step_problem.objective.scale,
+                               doc="s, the constant factor on the index terms.")
+    regularization = property(lambda self: self.step_problem.objective.regularization,
+                              doc="rho, the weight of |theta_dot|^2.")
+    kink_branch = property(lambda self: self.step_problem.objective.kink_branch,
+                           doc="The subgradient choice at an index's zero.")
+    index_scales = property(lambda self: self.step_problem.objective.scales,
+                            doc="(s_k, s_r) [m^3] the indices are divided by ((1, 1): "
+                                "the paper's problem).")
+
+    def step_bounds(self, theta: np.ndarray, previous: np.ndarray | None = None,
+                    period: float | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """The box (41, 42) on theta_dot at theta [rad] over ``period`` (default T),
+        with a finite ``acceleration_bound`` and the ``previous`` command [rad/s]
+        cut to brake and rate-limited (:meth:`StepBox.bounds`; an empty box becomes
+        the point of its upper bounds)."""
+        lower, upper, _ = self.step_problem.box.bounds(theta, period, previous)
+        return lower, upper

@@ -52,7 +52,7 @@ from drake_constrained.laws.problem import (
     StepStatus,
     check_positive,
 )
-from drake_constrained.laws.step_problem import StepProblem
+from drake_constrained.laws.step_problem import StepProblemView
 
 
 class ControllerSystem(LeafSystem):
@@ -213,41 +213,8 @@ class ControllerSystem(LeafSystem):
             [float(result.status), float(result.solver_code)])
 
 
-class OptimiserSystem(ControllerSystem):
+class OptimiserSystem(StepProblemView, ControllerSystem):
     """The shell of a law that solves the per-step problem of eqs. 33-42 (the SQP,
-    the QP, the MPC): its settings as :attr:`step_problem` states them (one
-    :class:`~drake_constrained.laws.step_problem.StepProblem`, made by the
-    subclass's constructor, replaced by :meth:`set_alpha` and behind the servo)."""
-
-    step_problem: StepProblem
-
-    alpha = property(lambda self: self.step_problem.objective.alpha,
-                     doc="alpha, the weight of w_k against w_r in [0, 1].")
-    delta = property(lambda self: self.step_problem.tube.delta,
-                     doc="The tube's half-width per axis [m].")
-    lookahead = property(lambda self: self.step_problem.tube.lookahead,
-                         doc="tau [s] of the look-ahead tube behind the servo (0: none).")
-    speed_limit = property(lambda self: self.step_problem.box.speed_limit,
-                           doc="|theta_dot_i| bound per joint [rad/s] (eq. 42).")
-    acceleration_bound = property(
-        lambda self: self.step_problem.box.acceleration_bound,
-        doc="Per-joint bound a_max on the command's change per step over T "
-            "[rad/s^2] (inf: none), the rate limit of the step box.")
-    objective_scale = property(lambda self: self.step_problem.objective.scale,
-                               doc="s, the constant factor on the index terms.")
-    regularization = property(lambda self: self.step_problem.objective.regularization,
-                              doc="rho, the weight of |theta_dot|^2.")
-    kink_branch = property(lambda self: self.step_problem.objective.kink_branch,
-                           doc="The subgradient choice at an index's zero.")
-    index_scales = property(lambda self: self.step_problem.objective.scales,
-                            doc="(s_k, s_r) [m^3] the indices are divided by ((1, 1): "
-                                "the paper's problem).")
-
-    def step_bounds(self, theta: np.ndarray, previous: np.ndarray | None = None,
-                    period: float | None = None) -> tuple[np.ndarray, np.ndarray]:
-        """The box (41, 42) on theta_dot at theta [rad] over ``period`` (default T),
-        with a finite ``acceleration_bound`` and the ``previous`` command [rad/s]
-        cut to brake and rate-limited (:meth:`~drake_constrained.laws.step_problem.
-        StepBox.bounds`; an empty box becomes the point of its upper bounds)."""
-        lower, upper, _ = self.step_problem.box.bounds(theta, period, previous)
-        return lower, upper
+    the QP, the MPC): its settings as its law's
+    :class:`~drake_constrained.laws.step_problem.StepProblem` states them
+    (:class:`~drake_constrained.laws.step_problem.StepProblemView`)."""
