@@ -65,22 +65,22 @@ def test_autodiff_gradients_match_finite_differences_of_the_float_path(arm, kind
     controller = make_controller(arm, kind, alpha=alpha)
     rng = np.random.default_rng(40)
     for _ in range(4):
-        controller._step.theta = rng.uniform(arm.q_lower + 0.2, arm.q_upper - 0.2)
+        controller.law._step.theta = rng.uniform(arm.q_lower + 0.2, arm.q_upper - 0.2)
         x = rng.uniform(-0.5, 0.5, size=arm.n)
         # A non-identity input derivative checks the chain rule through dx.
         dx = rng.normal(size=(arm.n, arm.n))
         x_ad = InitializeAutoDiff(x, dx)
 
-        cost = controller._objective(x_ad)
-        cost_fd = central_difference(lambda z: controller._objective(z), x)
-        assert cost.value() == pytest.approx(controller._objective(x), rel=1e-12)
+        cost = controller.law._objective(x_ad)
+        cost_fd = central_difference(lambda z: controller.law._objective(z), x)
+        assert cost.value() == pytest.approx(controller.law._objective(x), rel=1e-12)
         np.testing.assert_allclose(cost.derivatives(), cost_fd @ dx, rtol=1e-5,
                                    atol=1e-9)
 
-        rows = controller._constraint_rows(x_ad)
-        rows_fd = central_difference(lambda z: controller._constraint_rows(z), x)
+        rows = controller.law._constraint_rows(x_ad)
+        rows_fd = central_difference(lambda z: controller.law._constraint_rows(z), x)
         np.testing.assert_allclose(ExtractValue(rows).ravel(),
-                                   controller._constraint_rows(x), atol=1e-15)
+                                   controller.law._constraint_rows(x), atol=1e-15)
         np.testing.assert_allclose(ExtractGradient(rows), rows_fd @ dx, rtol=1e-6,
                                    atol=1e-9)
 
@@ -88,11 +88,11 @@ def test_autodiff_gradients_match_finite_differences_of_the_float_path(arm, kind
 def test_constraint_rows_are_p_e_and_the_residual_at_theta_tilde(arm, kin):
     controller = make_controller(arm, "plane")
     theta = np.array(load_scenario("case1").q0) + 0.05
-    controller._step.theta = theta
+    controller.law._step.theta = theta
     x = np.linspace(-0.3, 0.3, arm.n)
     cfg = kin.at(theta + 0.01 * x)
     constraint = Constraint(ConstraintSpec(), kin.at(controller.problem.q0))
-    rows = controller._constraint_rows(x)
+    rows = controller.law._constraint_rows(x)
     np.testing.assert_allclose(rows[:3], cfg.p_WE, atol=1e-15)
     np.testing.assert_allclose(rows[3:], constraint.residual(cfg), atol=1e-15)
 
@@ -113,7 +113,7 @@ def test_program_is_built_once_and_only_its_bounds_change(arm):
         theta = theta + 0.01 * result.theta_dot
     assert controller.program is prog
     assert (len(prog.GetAllCosts()), len(prog.GetAllConstraints())) == counts
-    lower = controller._rows.evaluator().lower_bound()
+    lower = controller.law._rows.evaluator().lower_bound()
     np.testing.assert_allclose(lower[:3], target - controller.delta)
 
 

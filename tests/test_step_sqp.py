@@ -29,9 +29,9 @@ OBJECTIVE = 1e-6
 
 def score(controller: SqpController, theta, x):
     """(objective, rows) of the program at theta, x by SNOPT's float callables."""
-    controller._step.theta = theta
-    objective = controller._objective(x) + controller.regularization * float(x @ x)
-    return objective, controller._constraint_rows(x)
+    controller.law._step.theta = theta
+    objective = controller.law._objective(x) + controller.regularization * float(x @ x)
+    return objective, controller.law._constraint_rows(x)
 
 
 def replay(case: str, alpha: float, duration: float):
@@ -248,7 +248,7 @@ def test_the_compiled_loop_is_the_python_loop_bit_for_bit(case, alpha, bound):
     controller = make_controller(problem, scenario.period, scenario.controller)
     assert controller.compiled_loop
     path, T = make_path(scenario, problem), scenario.period
-    rows = controller._workspace.rows
+    rows = controller.law._workspace.rows
     workspaces = step_sqp.SqpWorkspace(arm.n, rows), step_sqp.SqpWorkspace(arm.n, rows)
     curvature = [np.zeros((arm.n, arm.n)), np.zeros((arm.n, arm.n))]
     qps, statuses = 0, set()
@@ -259,8 +259,8 @@ def test_the_compiled_loop_is_the_python_loop_bit_for_bit(case, alpha, bound):
         lower, upper = controller.step_bounds(theta)
         row_lower = np.concatenate([p_next - controller.delta, np.zeros(rows - 3)])
         row_upper = np.concatenate([p_next + controller.delta, np.zeros(rows - 3)])
-        controller._fast.theta = theta
-        results = [solve(controller._fast, previous, lower, upper, row_lower,
+        controller.law._fast.theta = theta
+        results = [solve(controller.law._fast, previous, lower, upper, row_lower,
                          row_upper, controller.regularization, curvature=B,
                          workspace=w)
                    for solve, B, w in zip((step_sqp.solve, step_sqp.solve_world),
