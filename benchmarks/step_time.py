@@ -155,7 +155,8 @@ class _CallbackClock:
         self.calls, self.seconds = 0, 0.0
 
     def __enter__(self):
-        from drake_constrained.systems.controllers.sqp import SqpController
+        # The callables are the SQP law's (laws/sqp.py).
+        from drake_constrained.laws.sqp import SqpLaw as SqpController
 
         self._saved = {name: getattr(SqpController, name)
                        for name in ("_objective", "_constraint_rows")}
@@ -164,7 +165,7 @@ class _CallbackClock:
         return self
 
     def __exit__(self, *exc):
-        from drake_constrained.systems.controllers.sqp import SqpController
+        from drake_constrained.laws.sqp import SqpLaw as SqpController
 
         for name, function in self._saved.items():
             setattr(SqpController, name, function)
