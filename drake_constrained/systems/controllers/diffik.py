@@ -1,80 +1,48 @@
-"""Baselines on Drake's differential IK (``DoDifferentialInverseKinematics``).
-
-Drake's differential IK solves, per step (see its documentation),
-
-    max alpha - |P v|^2 / 100  s.t.  J v = alpha V, 0 <= alpha <= 1,
-                                     q_lower <= q + T v <= q_upper, |v| <= v_max
-
-(P spans null(J); the joint-centering term is off here), i.e. the least-norm
-joint velocity whose task velocity is V scaled down only as far as the limits
-force. Both controllers ask for V = u_p = K_p (p_d - p_e) + p_d_dot [m/s, W]:
-
-:class:`DiffIkController`
-    what a Drake user writes first: the plant/frame overload with frame E, the
-    desired spatial velocity V_WE = [0; u_p] (Drake's [omega; v] order) and
-    ``end_effector_velocity_flag`` = translational rows only, joint position
-    limits, velocity limits +-velocity_bound, time step T. It knows nothing of
-    the constraint, so the constraint point leaves the plane: the baseline.
-:class:`ConstrainedDiffIkController`
-    the known workaround: the constraint row(s) stacked under the task in the
-    lower-level overload (q, v, V, J), with J = [Jv_WE; A | 0] and
-    V = [u_p; -k_c f] (f = 0 for the ``body`` kind). Drake scales the whole V by
-    one alpha, so when the limits force alpha < 1 the constraint row is scaled
-    too, which still holds A v = -alpha k_c f (a slower drift correction).
-
-A step whose status is not ``kSolutionFound`` (``kNoSolutionFound`` = 1, or
-``kStuck`` = 2: alpha below 0.01) returns ``StepStatus.FALLBACK`` with that code
-and zero joint velocity: holding still is always within every limit and keeps
-the constraint (only the drift is not corrected for that step).
-
-Solver options are Drake's own (OSQP through ``get_mutable_solver_options``,
-left at Drake's defaults) on purpose: these are the baselines as a Drake user
-gets them.
+"""Baselines on Drake's differential IK: the Drake shells of
+:mod:`drake_constrained.laws.diffik` (:class:`DiffIkController`, what a Drake user
+writes first, which knows nothing of the constraint; :class:`ConstrainedDiffIkController`,
+the constraint rows stacked under the task). A step whose status is not
+``kSolutionFound`` returns ``StepStatus.FALLBACK`` with that code and zero joint
+velocity.
 """
 
 from __future__ import annotations
 
-import numpy as np
-from pydrake.multibody.inverse_kinematics import (
-    DifferentialInverseKinematicsParameters,
-    DifferentialInverseKinematicsStatus,
-    DoDifferentialInverseKinematics,
+from drake_constrained.laws.diffik import (  # noqa: F401 (re-exported)
+    TRANSLATION_ONLY,
+    ConstrainedDiffIkLaw,
+    DiffIkLaw,
 )
-
 from drake_constrained.laws.kinematic import PAPER_KP
 from drake_constrained.laws.problem import (
     ControlProblem,
     StepResult,
-    StepStatus,
     check_gains,
     speed_limit,
-    task_velocity,
 )
 from drake_constrained.laws.settings import settings_for
 from drake_constrained.systems.controllers.base import ControllerSystem
 
-_FOUND = DifferentialInverseKinematicsStatus.kSolutionFound
-
-#: Drake's flag order is [omega; v]: only the three translational rows.
-TRANSLATION_ONLY = np.array([False, False, False, True, True, True])
-
 
 class _DiffIkBase(ControllerSystem):
-    """What both variants share: u_p, the limits and the failure handling."""
+    """What both variants share: u_p's gains, the speed limit, the law it runs."""
+
+    LAW: type = DiffIkLaw
 
     def __init__(self, problem: ControlProblem, period: float, *, K_p=PAPER_KP,
                  velocity_bound: float = 0.5, name: str):
         super().__init__(problem, period, name)
         self.K_p = check_gains(K_p)
-        arm = problem.arm
-        self.speed_limit = speed_limit(arm, velocity_bound)
+        self.speed_limit = speed_limit(problem.arm, velocity_bound)
+        self.law = self.LAW(problem, self.period, self.K_p, self.speed_limit)
 
-    def _parameters(self, q_lower, q_upper, v_max) -> DifferentialInverseKinematicsParameters:
-        params = DifferentialInverseKinematicsParameters(q_lower.size, v_max.size)
-        params.set_time_step(self.period)
-        params.set_joint_position_limits((q_lower, q_upper))
-        params.set_joint_velocity_limits((-v_max, v_max))
-        return params
+    @property
+    def _params(self):
+        """Drake's parameters the law calls with (benchmarks read them)."""
+        return self.law.params
+
+    def compute(self, t, theta, p_d, p_d_dot, p_d_next, previous=None) -> StepResult:
+        return self.law.step(theta, p_d, p_d_dot)
 
     @classmethod
     def from_settings(cls, problem: ControlProblem, period: float, settings):
@@ -92,62 +60,15 @@ class DiffIkController(_DiffIkBase):
                  velocity_bound: float = 0.5, name: str = "diffik_controller"):
         super().__init__(problem, period, K_p=K_p, velocity_bound=velocity_bound,
                          name=name)
-        arm = problem.arm
-        plant = arm.plant
-        self._plant = plant
-        self._plant_context = plant.CreateDefaultContext()
-        self._frame_E = arm.end_effector_frame
-        # The overload works on the plant's whole q and v: the arm's limits at the
-        # arm's indices, the model's own (or +-inf) for anything else.
-        q_lower = plant.GetPositionLowerLimits()
-        q_upper = plant.GetPositionUpperLimits()
-        v_max = np.full(plant.num_velocities(), np.inf)
-        q_lower[arm.q_indices] = arm.q_lower
-        q_upper[arm.q_indices] = arm.q_upper
-        v_max[arm.v_indices] = self.speed_limit
-        self._params = self._parameters(q_lower, q_upper, v_max)
-        self._params.set_end_effector_velocity_flag(TRANSLATION_ONLY)
-        self._V_WE = np.zeros(6)
-
-    def compute(self, t, theta, p_d, p_d_dot, p_d_next, previous=None) -> StepResult:
-        arm = self.problem.arm
-        cfg = self.problem.kinematics.at(theta)
-        self._plant.SetPositions(self._plant_context, arm.full_positions(cfg.q))
-        self._V_WE[3:] = task_velocity(self.K_p, p_d, cfg.p_WE, p_d_dot)
-        result = DoDifferentialInverseKinematics(
-            self._plant, self._plant_context, self._V_WE, self._frame_E, self._params)
-        if result.status != _FOUND or result.joint_velocities is None:
-            return StepResult(np.zeros(arm.n), StepStatus.FALLBACK, int(result.status))
-        v = np.asarray(result.joint_velocities)
-        return StepResult(v[arm.v_indices], StepStatus.OK, int(result.status))
 
 
 class ConstrainedDiffIkController(_DiffIkBase):
     """Drake's differential IK with the constraint rows stacked under the task."""
+
+    LAW = ConstrainedDiffIkLaw
 
     def __init__(self, problem: ControlProblem, period: float, *, K_p=PAPER_KP,
                  velocity_bound: float = 0.5,
                  name: str = "constrained_diffik_controller"):
         super().__init__(problem, period, K_p=K_p, velocity_bound=velocity_bound,
                          name=name)
-        arm = problem.arm
-        n, m = arm.n, problem.constraint.m
-        self._params = self._parameters(arm.q_lower, arm.q_upper, self.speed_limit)
-        self._J = np.zeros((3 + m, n))  # [Jv_WE; A | 0]
-        self._V = np.zeros(3 + m)  # [u_p; -k_c f]
-        self._v_current = np.zeros(n)
-
-    def compute(self, t, theta, p_d, p_d_dot, p_d_next, previous=None) -> StepResult:
-        constraint = self.problem.constraint
-        cfg = self.problem.kinematics.at(theta)
-        k = cfg.k
-        self._J[:3] = cfg.Jv_WE
-        self._J[3:, :k] = constraint.jacobian(cfg)
-        self._V[:3] = task_velocity(self.K_p, p_d, cfg.p_WE, p_d_dot)
-        self._V[3:] = -constraint.gain * constraint.residual(cfg)
-        result = DoDifferentialInverseKinematics(
-            cfg.q, self._v_current, self._V, self._J, self._params)
-        if result.status != _FOUND or result.joint_velocities is None:
-            return StepResult(np.zeros(cfg.n), StepStatus.FALLBACK, int(result.status))
-        return StepResult(np.asarray(result.joint_velocities), StepStatus.OK,
-                          int(result.status))
