@@ -13,7 +13,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from drake_constrained.laws.problem import ControlProblem, StepStatus
+from drake_constrained.laws.problem import ControlProblem, StepStatus, index_scales
 from drake_constrained.maths.constraint import ConstraintSpec
 from drake_constrained.maths.indices import evaluate_indices
 from drake_constrained.scenario import load_scenario
@@ -25,7 +25,6 @@ from drake_constrained.systems.controllers.qp import (
     EMPTY_BOX_CODE,
     OSQP_SOLVED,
     QpController,
-    index_scales,
 )
 
 SHORT = 4.0

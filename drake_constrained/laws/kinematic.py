@@ -9,8 +9,17 @@ With S = blockdiag(N, I_{n-k}) and z = [u_f; theta_dot_k+1..n],
     theta_dot_d = theta_c + S z
 
 so that Jv_WE theta_dot_d = u_p and A theta_dot_d[:k] = -k_c f exactly
-(:func:`kinematic_command`); :func:`bounded_command` is the ``bounded`` null-space
-law (docs/kinematic_stability.md). Both read the arm and its constraint
+(:func:`kinematic_command`). The paper puts mu_k in the null space of J_kp (eq.
+30), which in general leaves the constraint; here both gradients go through S
+(``docs/formulation.md``). For the ``body`` kind f does not exist and theta_c = 0.
+
+:func:`bounded_command` is the ``bounded`` null-space law (not the paper's): it
+keeps the direction of the last term and bounds its length, within the speed and
+joint limits, never past the maximum of K_k w_k + K_r w_r along it, with a
+position-level correction of the step (docs/kinematic_stability.md); behind a
+torque-limited servo it also limits how fast the null-space motion changes
+(``acceleration_bound``) and feeds the servo's velocity error forward
+(:attr:`KinematicLaw.servo`). Both read the arm and its constraint
 (:class:`~drake_constrained.laws.problem.ControlProblem`) and the law's constants
 (:class:`KinematicLaw`), and keep nothing between calls. The Drake shell is
 :class:`~drake_constrained.systems.controllers.kinematic.KinematicController`.

@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import dataclasses
 import enum
+import math
 from collections.abc import Callable
 from dataclasses import dataclass
 
@@ -118,34 +119,34 @@ class KinematicSettings(_Checked):
 
 
 @dataclass(frozen=True)
-class SqpSettings(_Checked):
-    """The per-step program's (eqs. 33-42) on SNOPT, IPOPT or our SQP."""
+class _Optimising(_Checked):
+    """What the optimising laws (SQP, QP, MPC) share: eq. 38's weights, the tube,
+    the speed bound, the fallback's gains."""
 
-    KIND = "sqp"
     alpha: float = 0.5
     delta: float = 0.001
     velocity_bound: float = 0.5
-    solver: str = "snopt"
+    K_p: tuple[float, float, float] = PAPER_KP
     kink_branch: int = 1
     objective_scale: float = 1000.0
     normalize_indices: bool = False
+
+
+@dataclass(frozen=True)
+class SqpSettings(_Optimising):
+    """The per-step program's (eqs. 33-42) on SNOPT, IPOPT or our SQP."""
+
+    KIND = "sqp"
+    solver: str = "snopt"
     regularization: float = 1e-4
-    K_p: tuple[float, float, float] = PAPER_KP
     acceleration_bound: float | None = None
 
 
 @dataclass(frozen=True)
-class QpSettings(_Checked):
+class QpSettings(_Optimising):
     """The linearised per-step problem's, one QP per step."""
 
     KIND = "qp"
-    alpha: float = 0.5
-    delta: float = 0.001
-    velocity_bound: float = 0.5
-    K_p: tuple[float, float, float] = PAPER_KP
-    kink_branch: int = 1
-    objective_scale: float = 1000.0
-    normalize_indices: bool = False
     regularization: float = 1e-4
     qp_solver: str = "daqp"
     qp_tracking: str = "tube"
@@ -163,19 +164,12 @@ class DiffIkSettings(_Checked):
 
 
 @dataclass(frozen=True)
-class MpcSettings(_Checked):
+class MpcSettings(_Optimising):
     """The receding horizon's (the horizon program over H steps, each step)."""
 
     KIND = "mpc"
     horizon: int = 1
-    alpha: float = 0.5
-    delta: float = 0.001
-    velocity_bound: float = 0.5
     solver: str = "snopt"
-    kink_branch: int = 1
-    objective_scale: float = 1000.0
-    normalize_indices: bool = False
-    K_p: tuple[float, float, float] = PAPER_KP
 
 
 #: controller kind -> its settings (every kind of :data:`~drake_constrained.
@@ -199,3 +193,18 @@ def settings_for(kind: str, section):
     if isinstance(section, cls):
         return section
     return cls(**{f.name: getattr(section, f.name) for f in dataclasses.fields(cls)})
+
+
+def constructor_arguments(settings, **renamed: str) -> dict:
+    """A controller's settings as its constructor's keywords: each field under its
+    own name or the keyword ``renamed`` gives it (``keyword="field"``), and
+    ``acceleration_bound`` null as inf (none)."""
+    keyword_of = {field: keyword for keyword, field in renamed.items()}
+    arguments = {}
+    for f in dataclasses.fields(settings):
+        value = getattr(settings, f.name)
+        if f.name == "acceleration_bound" and value is None:
+            value = math.inf
+        arguments[keyword_of.get(f.name, f.name)] = value
+    return arguments
+

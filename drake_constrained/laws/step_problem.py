@@ -227,33 +227,34 @@ class StepProblem:
         return replace(self, objective=self.objective.with_alpha(alpha))
 
 
+def _setting(part: str, name: str, doc: str) -> property:
+    """A read-only attribute: ``step_problem.<part>.<name>``."""
+    return property(lambda self: getattr(getattr(self.step_problem, part), name), doc=doc)
+
+
 class StepProblemView:
     """Read-only attributes of a :class:`StepProblem` held as ``step_problem`` (the
     laws and their Drake shells name the same settings the same way)."""
 
     step_problem: StepProblem
 
-    alpha = property(lambda self: self.step_problem.objective.alpha,
-                     doc="alpha, the weight of w_k against w_r in [0, 1].")
-    delta = property(lambda self: self.step_problem.tube.delta,
-                     doc="The tube's half-width per axis [m].")
-    lookahead = property(lambda self: self.step_problem.tube.lookahead,
-                         doc="tau [s] of the look-ahead tube behind the servo (0: none).")
-    speed_limit = property(lambda self: self.step_problem.box.speed_limit,
-                           doc="|theta_dot_i| bound per joint [rad/s] (eq. 42).")
-    acceleration_bound = property(
-        lambda self: self.step_problem.box.acceleration_bound,
-        doc="Per-joint bound a_max on the command's change per step over T "
-            "[rad/s^2] (inf: none), the rate limit of the step box.")
-    objective_scale = property(lambda self: self.step_problem.objective.scale,
-                               doc="s, the constant factor on the index terms.")
-    regularization = property(lambda self: self.step_problem.objective.regularization,
-                              doc="rho, the weight of |theta_dot|^2.")
-    kink_branch = property(lambda self: self.step_problem.objective.kink_branch,
-                           doc="The subgradient choice at an index's zero.")
-    index_scales = property(lambda self: self.step_problem.objective.scales,
-                            doc="(s_k, s_r) [m^3] the indices are divided by ((1, 1): "
-                                "the paper's problem).")
+    alpha = _setting("objective", "alpha", "alpha, the weight of w_k against w_r in [0, 1].")
+    delta = _setting("tube", "delta", "The tube's half-width per axis [m].")
+    lookahead = _setting("tube", "lookahead",
+                         "tau [s] of the look-ahead tube behind the servo (0: none).")
+    speed_limit = _setting("box", "speed_limit",
+                           "|theta_dot_i| bound per joint [rad/s] (eq. 42).")
+    acceleration_bound = _setting(
+        "box", "acceleration_bound", "Per-joint bound a_max on the command's change "
+        "per step over T [rad/s^2] (inf: none), the rate limit of the step box.")
+    objective_scale = _setting("objective", "scale",
+                               "s, the constant factor on the index terms.")
+    regularization = _setting("objective", "regularization", "rho, the weight of "
+                              "|theta_dot|^2.")
+    kink_branch = _setting("objective", "kink_branch",
+                           "The subgradient choice at an index's zero.")
+    index_scales = _setting("objective", "scales", "(s_k, s_r) [m^3] the indices are "
+                            "divided by ((1, 1): the paper's problem).")
 
     def step_bounds(self, theta: np.ndarray, previous: np.ndarray | None = None,
                     period: float | None = None) -> tuple[np.ndarray, np.ndarray]:

@@ -45,14 +45,21 @@ import time
 import numpy as np
 from pydrake.systems.framework import LeafSystem
 
+from drake_constrained.errors import ValidationError
 from drake_constrained.laws.problem import (
     ControlProblem,
+    IndexScales,
     ServoLag,
     StepResult,
     StepStatus,
+    check_alpha,
     check_positive,
+    index_scales,
+    lookahead_time,
+    speed_limit,
 )
-from drake_constrained.laws.step_problem import StepProblemView
+from drake_constrained.laws.settings import constructor_arguments, settings_for
+from drake_constrained.laws.step_problem import StepObjective, StepProblem, StepProblemView
 
 
 class ControllerSystem(LeafSystem):
@@ -213,8 +220,86 @@ class ControllerSystem(LeafSystem):
             [float(result.status), float(result.solver_code)])
 
 
+class BuiltFromSettings:
+    """``from_settings`` for a shell whose constructor takes its kind's settings
+    (:mod:`drake_constrained.laws.settings`) as keywords."""
+
+    #: The kind whose settings the constructor takes (laws/settings.py SETTINGS).
+    settings_kind: str = ""
+    #: constructor keyword -> settings field, where the two names differ.
+    renamed_settings: dict[str, str] = {}
+
+    @classmethod
+    def from_settings(cls, problem: ControlProblem, period: float, settings, **options):
+        """Built from a scenario's ``controller:`` section (the kind's settings:
+        :func:`~drake_constrained.laws.settings.settings_for`); ``options`` are the
+        constructor's other keywords (e.g. ``fast_path``)."""
+        arguments = constructor_arguments(settings_for(cls.settings_kind, settings),
+                                          **cls.renamed_settings)
+        return cls(problem, period, **arguments, **options)
+
+
+def law_attribute(name: str, doc: str) -> property:
+    """A read-only attribute of the shell's law (``self.law.<name>``)."""
+    return property(lambda self: getattr(self.law, name), doc=doc)
+
+
 class OptimiserSystem(StepProblemView, ControllerSystem):
     """The shell of a law that solves the per-step problem of eqs. 33-42 (the SQP,
     the QP, the MPC): its settings as its law's
     :class:`~drake_constrained.laws.step_problem.StepProblem` states them
     (:class:`~drake_constrained.laws.step_problem.StepProblemView`)."""
+
+    @property
+    def step_problem(self) -> StepProblem:
+        """Eqs. 33-42 as the law states them (:mod:`~drake_constrained.laws.
+        step_problem`)."""
+        return self.law.step_problem
+
+    def set_gain(self, name: str, value: float) -> None:
+        """``alpha`` (the only tunable gain) in [0, 1], from the next step on."""
+        if name != "alpha":
+            super().set_gain(name, value)
+        self.law.set_alpha(check_alpha(value))
+
+    #: Whether the per-step problem has the tube the look-ahead applies to.
+    has_tube = True
+
+    def predict_servo(self, servo_gain: float, time_step: float) -> None:
+        """Solve each step where the dynamic loop's servo takes the arm
+        (:meth:`ControllerSystem.predict_servo`), with the look-ahead tube of
+        :func:`~drake_constrained.laws.problem.lookahead_time` when the rate limit
+        is finite (and the law has a tube)."""
+        super().predict_servo(servo_gain, time_step)
+        lookahead = (lookahead_time(self.problem, self.period, self.delta,
+                                    self.acceleration_bound, self.servo_lag)
+                     if self.has_tube else 0.0)
+        self.law.behind_servo(self.servo_lag.lead, lookahead)
+
+    def make_step_problem(self, alpha: float, delta: float, velocity_bound: float,
+                          objective_scale: float, normalize_indices: bool,
+                          regularization: float, kink_branch: int,
+                          acceleration_bound: float = np.inf) -> StepProblem:
+        """The constructor's settings checked (field-named ValidationErrors) and
+        stated as one :class:`~drake_constrained.laws.step_problem.StepProblem`
+        (eqs. 33-42): the box (the speed bound capped by the arm's, eq. 42; a finite
+        ``acceleration_bound`` rate-limits it), the tube (its look-ahead set by
+        :meth:`~ControllerSystem.predict_servo`), the objective's weights (the
+        index scales when ``normalize_indices``)."""
+        check_alpha(alpha)
+        if not (np.isfinite(regularization) and regularization >= 0):
+            raise ValidationError("regularization", regularization, "a weight >= 0")
+        if not (acceleration_bound > 0):  # also NaN
+            raise ValidationError("acceleration_bound", acceleration_bound,
+                                  "a bound > 0 [rad/s^2] (inf: none)")
+        problem = self.problem
+        return StepProblem.create(
+            problem, self.period, speed_limit(problem.arm, velocity_bound),
+            check_positive("delta", delta),
+            StepObjective(float(alpha),
+                          index_scales(problem) if normalize_indices
+                          else IndexScales(1.0, 1.0),
+                          check_positive("objective_scale", objective_scale),
+                          float(regularization), int(kink_branch)),
+            float(acceleration_bound))
+

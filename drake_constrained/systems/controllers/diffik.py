@@ -20,14 +20,14 @@ from drake_constrained.laws.problem import (
     check_gains,
     speed_limit,
 )
-from drake_constrained.laws.settings import settings_for
-from drake_constrained.systems.controllers.base import ControllerSystem
+from drake_constrained.systems.controllers.base import BuiltFromSettings, ControllerSystem
 
 
-class _DiffIkBase(ControllerSystem):
+class _DiffIkBase(BuiltFromSettings, ControllerSystem):
     """What both variants share: u_p's gains, the speed limit, the law it runs."""
 
     LAW: type = DiffIkLaw
+    settings_kind = "diffik"
 
     def __init__(self, problem: ControlProblem, period: float, *, K_p=PAPER_KP,
                  velocity_bound: float = 0.5, name: str):
@@ -43,14 +43,6 @@ class _DiffIkBase(ControllerSystem):
 
     def compute(self, t, theta, p_d, p_d_dot, p_d_next, previous=None) -> StepResult:
         return self.law.step(theta, p_d, p_d_dot)
-
-    @classmethod
-    def from_settings(cls, problem: ControlProblem, period: float, settings):
-        """Built from a scenario's ``controller:`` section
-        (:class:`~drake_constrained.laws.settings.DiffIkSettings`)."""
-        settings = settings_for("diffik", settings)
-        return cls(problem, period, K_p=settings.K_p,
-                   velocity_bound=settings.velocity_bound)
 
 
 class DiffIkController(_DiffIkBase):

@@ -1,30 +1,11 @@
-"""Kinematic control in Cartesian space through the constrained Jacobian (eqs. 22-32).
+"""The kinematic controller: the Drake shell of :mod:`drake_constrained.laws.kinematic`.
 
-With S = blockdiag(N, I_{n-k}) and z = [u_f; theta_dot_k+1..n],
-
-    e_p  = p_d - p_e,   u_p = K_p e_p + p_d_dot                    (W frame)
-    theta_c = [-A^+ k_c f; 0]             drift correction, A theta_c = -k_c f
-    mu   = S^T (K_k grad w_k + K_r grad w_r)
-    z    = J_rp^+ (u_p - Jv_WE theta_c) + (I - J_rp^+ J_rp) mu
-    theta_dot_d = theta_c + S z
-
-so that Jv_WE theta_dot_d = u_p and A theta_dot_d[:k] = -k_c f exactly. The paper
-puts mu_k in the null space of J_kp (eq. 30), which in general leaves the
-constraint; here both gradients go through S (``docs/formulation.md``). For the
-``body`` kind f does not exist and theta_c = 0.
-
-``null_space="bounded"`` (not the paper's) keeps the direction of the last term
-and bounds its length: within the speed and joint limits, never past the maximum
-of K_k w_k + K_r w_r along it, with a position-level correction of the step
-(:func:`~drake_constrained.laws.kinematic.bounded_command`,
-``docs/kinematic_stability.md``): stable at any gain. Behind a torque-limited
-velocity servo it also limits how fast the null-space motion changes
-(``acceleration_bound``, braking to rest at the maximum) and feeds the servo's
-velocity error forward (:meth:`KinematicController.feed_forward_servo`).
-
-The law itself is :mod:`drake_constrained.laws.kinematic` (functions of the
-problem, the inputs and :class:`~drake_constrained.laws.kinematic.KinematicLaw`);
-this module is its Drake shell.
+The law (eqs. 22-32 through the constrained Jacobian, and the ``bounded``
+null-space law, stable at any gain: ``docs/kinematic_stability.md``) is a function
+of the problem, the inputs and :class:`~drake_constrained.laws.kinematic.
+KinematicLaw`; this system holds its ports, its tunable gains K_k and K_r and,
+behind a torque-limited velocity servo, the servo whose velocity error the
+``bounded`` law feeds forward (:meth:`KinematicController.feed_forward_servo`).
 
 Gains: K_p [1/s] (3 diagonal entries), K_k and K_r [rad/s per m^3/rad].
 """
@@ -49,12 +30,13 @@ from drake_constrained.laws.kinematic import (  # noqa: F401
 )
 from drake_constrained.laws.problem import ControlProblem, StepResult, check_gains
 from drake_constrained.laws.problem import speed_limit as joint_speed_limit
-from drake_constrained.laws.settings import settings_for
-from drake_constrained.systems.controllers.base import ControllerSystem
+from drake_constrained.systems.controllers.base import BuiltFromSettings, ControllerSystem
 
 
-class KinematicController(ControllerSystem):
+class KinematicController(BuiltFromSettings, ControllerSystem):
     """The paper's kinematic controller, one update every ``period`` T [s]."""
+
+    settings_kind = "kinematic"
 
     def __init__(self, problem: ControlProblem, period: float, *,
                  K_p=PAPER_KP, K_k: float = 0.0, K_r: float = 0.0,
@@ -143,16 +125,3 @@ class KinematicController(ControllerSystem):
         """The ``bounded`` law (:func:`~drake_constrained.laws.kinematic.bounded_command`)."""
         return law.bounded_command(self.problem, self.law, theta, p_d, p_d_dot, previous,
                                    self._scratch)
-
-
-    @classmethod
-    def from_settings(cls, problem: ControlProblem, period: float, settings
-                      ) -> KinematicController:
-        """Built from a scenario's ``controller:`` section
-        (:class:`~drake_constrained.laws.settings.KinematicSettings`)."""
-        settings = settings_for("kinematic", settings)
-        return cls(problem, period, K_p=settings.K_p, K_k=settings.K_k, K_r=settings.K_r,
-                   kink_branch=settings.kink_branch, null_space=settings.null_space,
-                   velocity_bound=settings.velocity_bound,
-                   acceleration_bound=(np.inf if settings.acceleration_bound is None
-                                       else settings.acceleration_bound))

@@ -25,26 +25,21 @@ from drake_constrained.laws.fallback import fallback_command
 from drake_constrained.laws.kinematic import PAPER_KP
 from drake_constrained.laws.problem import (
     ControlProblem,
-    IndexScales,
     StepResult,
     StepStatus,
-    check_alpha,
-    check_positive,
-    index_scales,
-    speed_limit,
 )
-from drake_constrained.laws.settings import settings_for
-from drake_constrained.laws.step_problem import StepObjective, StepProblem
 from drake_constrained.solvers import HORIZON_SOLVERS, solver_code
-from drake_constrained.systems.controllers.base import OptimiserSystem
+from drake_constrained.systems.controllers.base import BuiltFromSettings, OptimiserSystem
 
 
-class MpcController(OptimiserSystem):
+class MpcController(BuiltFromSettings, OptimiserSystem):
     """The H-step horizon program every ``period`` T [s]; see the module docstring.
 
     Args (as :class:`~drake_constrained.systems.controllers.sqp.SqpController`'s,
     plus): horizon: H >= 1 steps; solver: ``snopt`` (default) or ``ipopt``.
     """
+
+    settings_kind = "mpc"
 
     def __init__(self, problem: ControlProblem, period: float, *, horizon: int = 1,
                  alpha: float = 0.5, delta: float = 1e-3, velocity_bound: float = 0.5,
@@ -54,23 +49,22 @@ class MpcController(OptimiserSystem):
         super().__init__(problem, period, name)
         if isinstance(horizon, bool) or not isinstance(horizon, int) or horizon < 1:
             raise ValidationError("controller.horizon", horizon, "an integer >= 1 (steps)")
-        check_alpha(alpha)
         if solver not in HORIZON_SOLVERS:
             raise ValidationError("solver", solver, f"one of {list(HORIZON_SOLVERS)}")
         self.horizon = horizon
         self.solver_name = solver
         # Each knot's problem is the per-step one without its regulariser.
-        self.step_problem = StepProblem.create(
-            problem, self.period, speed_limit(problem.arm, velocity_bound),
-            check_positive("delta", delta),
-            StepObjective(float(alpha),
-                          index_scales(problem) if normalize_indices
-                          else IndexScales(1.0, 1.0),
-                          check_positive("objective_scale", objective_scale), 0.0,
-                          int(kink_branch)))
+        self._step_problem = self.make_step_problem(
+            alpha, delta, velocity_bound, objective_scale, normalize_indices, 0.0,
+            kink_branch)
         #: (a_k, a_r): the weights of w_k and w_r in J.
         self.weights = self.step_problem.objective.index_weights
         self.K_p = np.asarray(K_p, dtype=float)
+
+    @property
+    def step_problem(self):
+        """Each knot's per-step problem (the MPC's horizon program reads its parts)."""
+        return self._step_problem
 
     def compute(self, t, theta, p_d, p_d_dot, p_d_next, previous=None) -> StepResult:
         from drake_constrained.studies.optimal import (
@@ -111,15 +105,3 @@ class MpcController(OptimiserSystem):
                                    self.speed_limit, lower, upper)
         code = solver_code(result) if result is not None else 0
         return StepResult(command, StepStatus.FALLBACK, code)
-
-    @classmethod
-    def from_settings(cls, problem: ControlProblem, period: float, settings
-                      ) -> MpcController:
-        """Built from a scenario's ``controller:`` section
-        (:class:`~drake_constrained.laws.settings.MpcSettings`)."""
-        settings = settings_for("mpc", settings)
-        return cls(problem, period, horizon=settings.horizon, alpha=settings.alpha,
-                   delta=settings.delta, velocity_bound=settings.velocity_bound,
-                   solver=settings.solver, kink_branch=settings.kink_branch,
-                   objective_scale=settings.objective_scale,
-                   normalize_indices=settings.normalize_indices, K_p=settings.K_p)

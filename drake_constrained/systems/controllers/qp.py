@@ -15,14 +15,8 @@ from drake_constrained.errors import ValidationError
 from drake_constrained.laws.kinematic import PAPER_KP
 from drake_constrained.laws.problem import (
     ControlProblem,
-    IndexScales,
     StepResult,
-    check_alpha,
     check_gains,
-    check_positive,
-    index_scales,
-    lookahead_time,
-    speed_limit,
 )
 
 # The law's names, re-exported for the tests and scripts that import them from here.
@@ -35,13 +29,16 @@ from drake_constrained.laws.qp import (  # noqa: F401
     SECOND_ORDER_TOLERANCE,
     QpLaw,
 )
-from drake_constrained.laws.settings import ConstraintLevel, Tracking, settings_for
-from drake_constrained.laws.step_problem import StepObjective, StepProblem
+from drake_constrained.laws.settings import ConstraintLevel, Tracking
 from drake_constrained.solvers import QP_SOLVERS
-from drake_constrained.systems.controllers.base import OptimiserSystem
+from drake_constrained.systems.controllers.base import (
+    BuiltFromSettings,
+    OptimiserSystem,
+    law_attribute,
+)
 
 
-class QpController(OptimiserSystem):
+class QpController(BuiltFromSettings, OptimiserSystem):
     """The linearised per-step problem, one QP every ``period`` T [s].
 
     Args (besides the base class's):
@@ -68,6 +65,9 @@ class QpController(OptimiserSystem):
             reference it equals bit for bit.
     """
 
+    settings_kind = "qp"
+    renamed_settings = {"tracking": "qp_tracking", "constraint_level": "qp_constraint"}
+
     def __init__(self, problem: ControlProblem, period: float, *,
                  alpha: float = 0.5, delta: float = 0.001,
                  velocity_bound: float = 0.5, K_p=PAPER_KP, kink_branch: int = 1,
@@ -78,11 +78,9 @@ class QpController(OptimiserSystem):
                  acceleration_bound: float = np.inf,
                  name: str = "qp_controller"):
         super().__init__(problem, period, name)
-        check_alpha(alpha)
         if qp_solver not in QP_SOLVERS:
             raise ValidationError("qp_solver", qp_solver, "'osqp', 'clarabel' or 'daqp'")
-        if not (np.isfinite(regularization) and regularization >= 0):
-            raise ValidationError("regularization", regularization, "a weight >= 0")
+        self.qp_solver = qp_solver
         try:
             self.tracking = Tracking(tracking)
         except ValueError as error:
@@ -93,63 +91,27 @@ class QpController(OptimiserSystem):
         except ValueError as error:
             raise ValidationError("constraint_level", constraint_level,
                                   "'position' or 'velocity'") from error
-        arm = problem.arm
         self.normalize_indices = bool(normalize_indices)
-        self.qp_solver = qp_solver
         self.K_p = check_gains(K_p)
-        if not (acceleration_bound > 0):  # also NaN
-            raise ValidationError("acceleration_bound", acceleration_bound,
-                                  "a bound > 0 [rad/s^2] (inf: none)")
-        #: Eqs. 33-42 as this controller states them (:mod:`~drake_constrained.laws.
-        #: step_problem`), linearised below: the box (a finite a_max rate-limits it),
-        #: the tube (its look-ahead set by :meth:`predict_servo`), the weights.
-        step_problem = StepProblem.create(
-            problem, self.period, speed_limit(arm, velocity_bound),
-            check_positive("delta", delta),
-            StepObjective(float(alpha),
-                          index_scales(problem) if normalize_indices
-                          else IndexScales(1.0, 1.0),
-                          check_positive("objective_scale", objective_scale),
-                          float(regularization), kink_branch),
-            float(acceleration_bound))
+        # The law linearises it (laws/qp.py).
+        step_problem = self.make_step_problem(
+            alpha, delta, velocity_bound, objective_scale, self.normalize_indices,
+            regularization, kink_branch, acceleration_bound)
         self.law = QpLaw(step_problem, K_p=self.K_p, qp_solver=qp_solver,
                          tracking=self.tracking, constraint_level=self.constraint_level,
                          fast_path=fast_path, compiled=compiled)
         self.alpha_input = self.declare_gain_input("alpha")
 
-    @property
-    def step_problem(self) -> StepProblem:
-        """Eqs. 33-42 as the law states them (:mod:`~drake_constrained.laws.
-        step_problem`)."""
-        return self.law.step_problem
+    compiled_step = law_attribute("compiled_step", "Whether the law runs the step "
+                                  "compiled (``compiled``).")
+    fast_path = law_attribute("fast_path", "Whether the law takes the compiled path "
+                              "(``plane`` and ``point`` on daqp) rather than the "
+                              "MathematicalProgram's.")
 
     @property
-    def compiled_step(self) -> bool:
-        """Whether the law runs the step compiled (``compiled``)."""
-        return self.law.compiled_step
-
-    @property
-    def fast_path(self) -> bool:
-        """Whether the law takes the compiled path (``plane`` and ``point`` on daqp)
-        rather than the MathematicalProgram's."""
-        return self.law.fast_path
-
-    def set_gain(self, name: str, value: float) -> None:
-        """``alpha`` (the only tunable gain) in [0, 1], from the next step on."""
-        if name != "alpha":
-            super().set_gain(name, value)
-        self.law.set_alpha(check_alpha(value))
-
-    def predict_servo(self, servo_gain: float, time_step: float) -> None:
-        """Solve each step where the dynamic loop's servo takes the arm
-        (:meth:`~.base.ControllerSystem.predict_servo`), with the look-ahead tube
-        of :func:`~.problem.lookahead_time` when the rate limit is finite (``tube``
-        tracking)."""
-        super().predict_servo(servo_gain, time_step)
-        lookahead = (lookahead_time(self.problem, self.period, self.delta,
-                                    self.acceleration_bound, self.servo_lag)
-                     if self.tracking is Tracking.TUBE else 0.0)
-        self.law.behind_servo(self.servo_lag.lead, lookahead)
+    def has_tube(self) -> bool:
+        """The look-ahead applies to the tube only (not to ``feedback`` tracking)."""
+        return self.tracking is Tracking.TUBE
 
     @property
     def objective_label(self) -> str:
@@ -168,21 +130,3 @@ class QpController(OptimiserSystem):
                                  previous)
         theta_0, T = self.predicted_step(theta, previous)
         return self.law.step(theta, theta_0, T, p_d, p_d_dot, p_d_next, previous)
-
-    @classmethod
-    def from_settings(cls, problem: ControlProblem, period: float, settings, *,
-                      fast_path: bool = True, compiled: bool = True) -> QpController:
-        """Built from a scenario's ``controller:`` section
-        (:class:`~drake_constrained.laws.settings.QpSettings`)."""
-        settings = settings_for("qp", settings)
-        return cls(problem, period, alpha=settings.alpha, delta=settings.delta,
-                   velocity_bound=settings.velocity_bound, K_p=settings.K_p,
-                   kink_branch=settings.kink_branch,
-                   objective_scale=settings.objective_scale,
-                   normalize_indices=settings.normalize_indices,
-                   regularization=settings.regularization,
-                   qp_solver=settings.qp_solver, tracking=settings.qp_tracking,
-                   constraint_level=settings.qp_constraint, fast_path=fast_path,
-                   acceleration_bound=(np.inf if settings.acceleration_bound is None
-                                       else settings.acceleration_bound),
-                   compiled=compiled)

@@ -11,29 +11,25 @@ law's BFGS matrix as a discrete state of the Context
 from __future__ import annotations
 
 import numpy as np
-from pydrake.solvers import MathematicalProgram
 
 from drake_constrained.errors import ValidationError
 from drake_constrained.laws.kinematic import PAPER_KP
 from drake_constrained.laws.problem import (
     ControlProblem,
-    IndexScales,
     StepResult,
-    check_alpha,
     check_gains,
     check_positive,
-    index_scales,
-    lookahead_time,
-    speed_limit,
 )
-from drake_constrained.laws.settings import settings_for
 from drake_constrained.laws.sqp import SqpLaw
-from drake_constrained.laws.step_problem import StepObjective, StepProblem
 from drake_constrained.solvers import STEP_SOLVERS
-from drake_constrained.systems.controllers.base import OptimiserSystem
+from drake_constrained.systems.controllers.base import (
+    BuiltFromSettings,
+    OptimiserSystem,
+    law_attribute,
+)
 
 
-class SqpController(OptimiserSystem):
+class SqpController(BuiltFromSettings, OptimiserSystem):
     """Eqs. 33-42 solved every ``period`` T [s]; see :mod:`drake_constrained.laws.sqp`.
 
     For ``body`` the constraint is A(theta~) x = 0 at theta~ = theta + T x (eq. 40):
@@ -61,6 +57,7 @@ class SqpController(OptimiserSystem):
     """
 
     body_constraint_at = "predicted"
+    settings_kind = "sqp"
 
     def __init__(self, problem: ControlProblem, period: float, *, alpha: float = 0.5,
                  delta: float = 1e-3, velocity_bound: float = 0.5,
@@ -70,67 +67,26 @@ class SqpController(OptimiserSystem):
                  acceleration_bound: float = np.inf, fast_path: bool = True,
                  name: str = "sqp_controller"):
         super().__init__(problem, period, name)
-        check_alpha(alpha)
         if solver not in STEP_SOLVERS:
             raise ValidationError("solver", solver, f"one of {list(STEP_SOLVERS)}")
         if kink_branch not in (-1, 0, 1):
             raise ValidationError("kink_branch", kink_branch, "-1, 0 or 1")
-        if not (np.isfinite(regularization) and regularization >= 0):
-            raise ValidationError("regularization", regularization, "a weight >= 0")
         self.velocity_bound = check_positive("velocity_bound", velocity_bound)
         self.normalize_indices = bool(normalize_indices)
         self.solver_name = solver
         self.K_p = check_gains(K_p)
-        if not (acceleration_bound > 0):  # also NaN
-            raise ValidationError("acceleration_bound", acceleration_bound,
-                                  "a bound > 0 [rad/s^2] (inf: none)")
-        arm = problem.arm
-        #: Eqs. 33-42 as this controller states them (:mod:`~drake_constrained.laws.
-        #: step_problem`): the box (a finite a_max rate-limits it), the tube (its
-        #: look-ahead set by :meth:`predict_servo`), the objective's weights.
-        step_problem = StepProblem.create(
-            problem, self.period, speed_limit(arm, velocity_bound),
-            check_positive("delta", delta),
-            StepObjective(float(alpha),
-                          index_scales(problem) if self.normalize_indices
-                          else IndexScales(1.0, 1.0),
-                          check_positive("objective_scale", objective_scale),
-                          float(regularization), int(kink_branch)),
-            float(acceleration_bound))
+        step_problem = self.make_step_problem(
+            alpha, delta, velocity_bound, objective_scale, self.normalize_indices,
+            regularization, kink_branch, acceleration_bound)
         self.law = SqpLaw(step_problem, solver=solver, K_p=self.K_p, fast_path=fast_path)
         if self.law.state_size:
             self.declare_law_state(self.law.state_size)
         self.alpha_input = self.declare_gain_input("alpha")
-    @property
-    def step_problem(self) -> StepProblem:
-        """Eqs. 33-42 as the law states them (:mod:`~drake_constrained.laws.
-        step_problem`)."""
-        return self.law.step_problem
 
-    @property
-    def compiled_loop(self) -> bool:
-        """Whether the law runs the SQP's loop compiled (``fast_path``)."""
-        return self.law.compiled_loop
-
-    @property
-    def program(self) -> MathematicalProgram:
-        """The law's per-step program (built once; its bounds change every step)."""
-        return self.law.program
-
-    def set_gain(self, name: str, value: float) -> None:
-        """``alpha`` (the only tunable gain) in [0, 1], from the next step on."""
-        if name != "alpha":
-            super().set_gain(name, value)
-        self.law.set_alpha(check_alpha(value))
-
-    def predict_servo(self, servo_gain: float, time_step: float) -> None:
-        """Solve each step where the dynamic loop's servo takes the arm
-        (:meth:`~.base.ControllerSystem.predict_servo`), with the look-ahead tube
-        of :func:`~.problem.lookahead_time` when the rate limit is finite."""
-        super().predict_servo(servo_gain, time_step)
-        self.law.behind_servo(
-            self.servo_lag.lead, lookahead_time(self.problem, self.period, self.delta,
-                                                self.acceleration_bound, self.servo_lag))
+    compiled_loop = law_attribute("compiled_loop", "Whether the law runs the SQP's "
+                                  "loop compiled (``fast_path``).")
+    program = law_attribute("program", "The law's per-step program (built once; its "
+                            "bounds change every step).")
 
     @property
     def problem_label(self) -> str:
@@ -146,19 +102,3 @@ class SqpController(OptimiserSystem):
         # theta~ = theta_0 + T' x: (theta, T), or where the servo takes the arm.
         theta_0, T = self.predicted_step(theta, previous)
         return self.law.step(theta, theta_0, T, p_d, p_d_dot, p_d_next, previous, state)
-
-    @classmethod
-    def from_settings(cls, problem: ControlProblem, period: float, settings, *,
-                      fast_path: bool = True) -> SqpController:
-        """Built from a scenario's ``controller:`` section
-        (:class:`~drake_constrained.laws.settings.SqpSettings`)."""
-        settings = settings_for("sqp", settings)
-        return cls(problem, period, alpha=settings.alpha, delta=settings.delta,
-                   velocity_bound=settings.velocity_bound, solver=settings.solver,
-                   kink_branch=settings.kink_branch,
-                   objective_scale=settings.objective_scale,
-                   normalize_indices=settings.normalize_indices,
-                   regularization=settings.regularization, K_p=settings.K_p,
-                   acceleration_bound=(np.inf if settings.acceleration_bound is None
-                                       else settings.acceleration_bound),
-                   fast_path=fast_path)
