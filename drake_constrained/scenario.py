@@ -308,46 +308,68 @@ def _convert(value, tp, path: str):
             raise ValidationError(path, value, f"one of {allowed}")
         return tp(value)
     if origin is dict:
-        key_type, value_type = typing.get_args(tp)
-        if not isinstance(value, dict):
-            raise ValidationError(path, value, "a mapping of names to values")
-        return {_convert(k, key_type, path): _convert(v, value_type, f"{path}.{k}")
-                for k, v in value.items()}
+        return _convert_mapping(value, tp, path)
     if origin is tuple:
-        args = typing.get_args(tp)
-        if not isinstance(value, (list, tuple)):
-            raise ValidationError(path, value, "a list")
-        if len(args) == 2 and args[1] is Ellipsis:
-            if typing.get_origin(args[0]) is tuple and any(
-                not isinstance(v, (list, tuple)) for v in value
-            ):
-                # e.g. H: [1, 0, 0, 0, 0, 0] where a list of rows is meant.
-                raise ValidationError(path, value, "a list of rows (lists), e.g. "
-                                      "[[1, 0, 0, 0, 0, 0]]")
-            return tuple(_convert(v, args[0], f"{path}[{i}]") for i, v in enumerate(value))
-        if len(value) != len(args):
-            raise ValidationError(path, value, f"a list of {len(args)} values")
-        return tuple(_convert(v, a, f"{path}[{i}]") for i, (v, a) in
-                     enumerate(zip(value, args, strict=True)))
-    if tp is bool:
-        if not isinstance(value, bool):
-            raise ValidationError(path, value, "true or false")
-        return value
-    if tp is int:
-        if isinstance(value, bool) or not isinstance(value, int):
-            raise ValidationError(path, value, "an integer")
-        return value
-    if tp is float:
-        if isinstance(value, bool) or not isinstance(value, (int, float)):
-            raise ValidationError(path, value, "a number")
-        if not math.isfinite(value):
-            raise ValidationError(path, value, "a finite number")
-        return float(value)
-    if tp is str:
-        if not isinstance(value, str):
-            raise ValidationError(path, value, "a string")
-        return value
+        return _convert_tuple(value, tp, path)
+    if tp in _SCALARS:
+        return _SCALARS[tp](value, path)
     raise TypeError(f"unsupported setting type {tp!r} at {path}")
+
+
+def _convert_mapping(value, tp, path: str) -> dict:
+    key_type, value_type = typing.get_args(tp)
+    if not isinstance(value, dict):
+        raise ValidationError(path, value, "a mapping of names to values")
+    return {_convert(k, key_type, path): _convert(v, value_type, f"{path}.{k}")
+            for k, v in value.items()}
+
+
+def _convert_tuple(value, tp, path: str) -> tuple:
+    args = typing.get_args(tp)
+    if not isinstance(value, (list, tuple)):
+        raise ValidationError(path, value, "a list")
+    if len(args) == 2 and args[1] is Ellipsis:
+        if typing.get_origin(args[0]) is tuple and any(
+            not isinstance(v, (list, tuple)) for v in value
+        ):
+            # e.g. H: [1, 0, 0, 0, 0, 0] where a list of rows is meant.
+            raise ValidationError(path, value, "a list of rows (lists), e.g. "
+                                  "[[1, 0, 0, 0, 0, 0]]")
+        return tuple(_convert(v, args[0], f"{path}[{i}]") for i, v in enumerate(value))
+    if len(value) != len(args):
+        raise ValidationError(path, value, f"a list of {len(args)} values")
+    return tuple(_convert(v, a, f"{path}[{i}]") for i, (v, a) in
+                 enumerate(zip(value, args, strict=True)))
+
+
+def _to_bool(value, path: str) -> bool:
+    if not isinstance(value, bool):
+        raise ValidationError(path, value, "true or false")
+    return value
+
+
+def _to_int(value, path: str) -> int:
+    if isinstance(value, bool) or not isinstance(value, int):
+        raise ValidationError(path, value, "an integer")
+    return value
+
+
+def _to_float(value, path: str) -> float:
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise ValidationError(path, value, "a number")
+    if not math.isfinite(value):
+        raise ValidationError(path, value, "a finite number")
+    return float(value)
+
+
+def _to_str(value, path: str) -> str:
+    if not isinstance(value, str):
+        raise ValidationError(path, value, "a string")
+    return value
+
+
+#: A scalar setting's type -> its check and conversion.
+_SCALARS = {bool: _to_bool, int: _to_int, float: _to_float, str: _to_str}
 
 
 def _build(cls, data: dict, path: str):

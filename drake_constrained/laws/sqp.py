@@ -107,7 +107,8 @@ from drake_constrained.laws.problem import StepResult, StepStatus
 from drake_constrained.laws.step_problem import StepProblem, StepProblemView
 from drake_constrained.maths import daqp_native, step_sqp
 from drake_constrained.maths.indices import evaluate_indices, manipulability, w_r
-from drake_constrained.maths.step_sqp import SqpStatus, WorldStepProgram
+from drake_constrained.maths.step_sqp import SqpStatus
+from drake_constrained.maths.step_terms import WorldStepProgram
 from drake_constrained.solvers import (
     FAST_SOLVER,
     SNOPT_INACCURATE,

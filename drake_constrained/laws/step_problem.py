@@ -19,7 +19,7 @@ each built once per controller from its settings and evaluated per step:
   |x - previous| <= a_max T (:func:`~drake_constrained.laws.problem.braking_box`,
   :func:`~drake_constrained.laws.problem.rate_limited_box`); a numpy evaluation
   (:meth:`StepBox.bounds`) and a compiled one into buffers for the plain box
-  (:meth:`StepBox.bounds_into`, :func:`~drake_constrained.maths.step_sqp.step_box`),
+  (:meth:`StepBox.bounds_into`, :func:`~drake_constrained.maths.step_terms.step_box`),
   the same numbers;
 - :class:`Tube`: p_d(t+T) +- delta, with the look-ahead tau behind the servo
   (:func:`~drake_constrained.laws.problem.lookahead_tube`), as position bounds on
@@ -50,7 +50,7 @@ from drake_constrained.laws.problem import (
     rate_limited_box,
     step_box,
 )
-from drake_constrained.maths import step_sqp
+from drake_constrained.maths import step_terms
 from drake_constrained.maths.robot import Arm
 
 
@@ -120,7 +120,7 @@ class StepBox:
                     ) -> None:
         """The plain box over T (no rate limit, no lag) into ``lower``, ``upper`` by
         one compiled call, the numbers of :meth:`bounds`."""
-        step_sqp.step_box(theta, self.arm.q_lower, self.arm.q_upper, self.speed_limit,
+        step_terms.step_box(theta, self.arm.q_lower, self.arm.q_upper, self.speed_limit,
                           self.period, lower, upper)
 
 

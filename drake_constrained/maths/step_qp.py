@@ -9,7 +9,7 @@ theta(t) [rad] (world frame W, metres):
     A = D_W^T Jv_WC (m, k)             its Jacobian [m/rad]
     F_i = d^2 f_i / d theta^2 (k, k)   its second derivatives [m/rad^2]
 
-These are the SQP's step terms (:func:`~drake_constrained.maths.step_sqp.world_step_terms`:
+These are the SQP's step terms (:func:`~drake_constrained.maths.step_terms.world_step_terms`:
 the chain's kinematics, Drake's numbers to round-off, and the indices' gradients
 in one numba call) at its x = 0 for a unit period, where theta~ = theta and the
 derivatives in x are those in theta, with the kernel's Hessian output for F.
@@ -32,7 +32,7 @@ from numba import njit
 
 from drake_constrained.maths import daqp_native
 from drake_constrained.maths.chain import ChainData
-from drake_constrained.maths.step_sqp import world_step_terms
+from drake_constrained.maths.step_terms import world_step_terms
 
 
 @njit(cache=True)
@@ -137,7 +137,7 @@ def tube_step(theta, p_d_next, weight_k, weight_r, kink_branch, R_pre, p_pre, ax
               sense_copy, setup_time, x, lam):
     """The QP controller's step for ``plane`` and ``point`` on daqp with the tube
     and the position-level row, compiled end to end: the terms at theta
-    (:func:`~drake_constrained.maths.step_sqp.world_step_terms`), the bounds, the
+    (:func:`~drake_constrained.maths.step_terms.world_step_terms`), the bounds, the
     cost -s T g, and the second-order row's solves by daqp's C call
     (:mod:`~drake_constrained.maths.daqp_native`), the row rebuilt at each
     solution while its model's residual exceeds ``tolerance`` [m] (at most

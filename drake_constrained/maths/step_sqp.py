@@ -57,8 +57,13 @@ import numpy as np
 from numba import njit
 
 from drake_constrained.maths import daqp_native
-from drake_constrained.maths._compiled_indices import constraint_hessians, world_indices
-from drake_constrained.maths.chain import ChainData, chain_kinematics
+
+# The program's terms for plane and point, compiled (maths/step_terms.py).
+from drake_constrained.maths.step_terms import (  # noqa: F401 (re-exported)
+    WorldStepProgram,
+    step_box,
+    world_step_terms,
+)
 
 
 class SqpStatus(enum.IntEnum):
@@ -396,106 +401,6 @@ def _bfgs(B, s, y):
     return B
 
 
-@njit(cache=True)
-def world_step_terms(x, theta, T, weight_k, weight_r, want_k, want_r, kink_branch,
-                     R_pre, p_pre, axes, k, p_KC, D_W, p_WC0, grad, rows, jacobian,
-                     hessians):
-    """phi, with grad (n), rows [p_e; f] (3 + m) and their jacobian in x filled;
-    and f's second derivatives in theta~ (m, k, k) [m/rad^2] into ``hessians``
-    unless it is empty (:func:`~._compiled_indices.constraint_hessians`)."""
-    n = x.size
-    m = D_W.shape[1]
-    q = theta + T * x
-    Z, p_E, Jv_E, J_kp, p_C, Jv_C = chain_kinematics(q, R_pre, p_pre, axes, k, p_KC)
-    grad_k = np.empty(n)
-    grad_r = np.empty(n)
-    wk, wr = world_indices(Z, Jv_E, J_kp, Jv_C, D_W, want_k, want_r, kink_branch,
-                           grad_k, grad_r)
-    for i in range(n):
-        g = 0.0
-        if want_k:
-            g += weight_k * grad_k[i]
-        if want_r:
-            g += weight_r * grad_r[i]
-        grad[i] = T * g
-    for x_ in range(3):
-        rows[x_] = p_E[x_]
-        for i in range(n):
-            jacobian[x_, i] = T * Jv_E[x_, i]
-    for r in range(m):
-        f = 0.0
-        for x_ in range(3):
-            f += D_W[x_, r] * (p_C[x_] - p_WC0[x_])
-        rows[3 + r] = f
-        for i in range(n):
-            a = 0.0
-            if i < k:
-                for x_ in range(3):
-                    a += D_W[x_, r] * Jv_C[x_, i]
-            jacobian[3 + r, i] = T * a
-    if hessians.size:
-        constraint_hessians(Z, Jv_C, D_W, hessians)
-    value = 0.0
-    if weight_k != 0.0:
-        value += weight_k * wk
-    if weight_r != 0.0:
-        value += weight_r * wr
-    return value
-
-
-class WorldStepProgram:
-    """The per-step evaluation for the ``plane`` and ``point`` kinds, compiled.
-
-    Rows are [p_e(theta~) [m]; f(theta~) = D_W^T (p_WC - p_WC0) [m]], theta~ =
-    theta + T x; ``theta`` is set per step. Weights are the objective's (negative:
-    it is minimised), a zero weight skips that index's gradient.
-    """
-
-    def __init__(self, chain: ChainData, D_W: np.ndarray, p_WC0: np.ndarray,
-                 period: float, weight_k: float, weight_r: float, kink_branch: int):
-        self.chain = chain
-        self.D_W = np.ascontiguousarray(D_W, dtype=float)
-        self.p_WC0 = np.ascontiguousarray(p_WC0, dtype=float)
-        self.period = float(period)
-        self.kink_branch = int(kink_branch)
-        self.theta = np.zeros(chain.axes.shape[0])
-        self._no_hessians = np.empty((0, 0, 0))
-        self.set_weights(weight_k, weight_r)
-
-    def set_weights(self, weight_k: float, weight_r: float) -> None:
-        """The objective's weights on w_k and w_r (e.g. a tuned alpha's)."""
-        self.weight_k, self.weight_r = float(weight_k), float(weight_r)
-        self._refresh_arguments()
-
-    def set_period(self, period: float) -> None:
-        """The step's period T' [s] in theta~ = theta + T' x (T, or less behind the
-        predicted servo's lead)."""
-        if period != self.period:
-            self.period = float(period)
-            self._refresh_arguments()
-
-    def _refresh_arguments(self) -> None:
-        c = self.chain
-        #: The compiled loop's constant arguments after theta (:func:`solve_world`),
-        #: made again only when a weight or the period changes.
-        self.kernel_arguments = (
-            self.period, self.weight_k, self.weight_r, self.weight_k != 0.0,
-            self.weight_r != 0.0, self.kink_branch, c.R_pre, c.p_pre, c.axes, c.k,
-            c.p_KC, self.D_W, self.p_WC0, self._no_hessians)
-
-    @property
-    def rows(self) -> int:
-        return 3 + self.D_W.shape[1]
-
-    def __call__(self, x, grad, rows, jacobian) -> float:
-        c = self.chain
-        return world_step_terms(x, self.theta, self.period, self.weight_k,
-                                self.weight_r, self.weight_k != 0.0,
-                                self.weight_r != 0.0, self.kink_branch, c.R_pre,
-                                c.p_pre, c.axes, c.k, c.p_KC, self.D_W, self.p_WC0,
-                                grad, rows, jacobian, self._no_hessians)
-
-
 def solve_world(program: WorldStepProgram, x0: np.ndarray, lower: np.ndarray,
                 upper: np.ndarray, row_lower: np.ndarray, row_upper: np.ndarray,
                 regularization: float, curvature: np.ndarray | None = None,
@@ -651,18 +556,3 @@ def _solve_world(theta, T, weight_k, weight_r, want_k, want_r, kink_branch, R_pr
         J, trial_J = trial_J, J
     _copy(x, answer)
     return _ITERATION_LIMIT, max_iterations, evaluations, qp_code
-
-
-@njit(cache=True)
-def step_box(theta, q_lower, q_upper, speed_limit, T, lower, upper):
-    """The SQP's box on x [rad/s] into lower, upper: np.maximum(-v, (q_lower -
-    theta) / T), np.minimum(v, (q_upper - theta) / T), then lower =
-    np.minimum(lower, upper) (``SqpController.step_bounds``; numpy's choices at
-    ties and NaN: the first argument), without numpy's per-call cost."""
-    for i in range(theta.size):
-        a, b = -speed_limit[i], (q_lower[i] - theta[i]) / T
-        lo = a if (a >= b or a != a) else b
-        a, b = speed_limit[i], (q_upper[i] - theta[i]) / T
-        hi = a if (a <= b or a != a) else b
-        lower[i] = lo if (lo <= hi or lo != lo) else hi
-        upper[i] = hi
