@@ -29,7 +29,9 @@ from pathlib import Path
 import numpy as np
 import yaml
 
+from drake_constrained.controller_kinds import KINDS, importing_allowed, is_plugin, plugin_class
 from drake_constrained.errors import ValidationError
+from drake_constrained.laws.settings import SETTINGS, check_section, settings_for
 from drake_constrained.maths.constraint import Constraint, ConstraintKind, ConstraintSpec, check_H
 from drake_constrained.maths.kinematics import Kinematics
 from drake_constrained.maths.robot import (
@@ -40,8 +42,6 @@ from drake_constrained.maths.robot import (
     data_dir,
     load_arm,
 )
-from drake_constrained.solvers import QP_SOLVERS, STEP_SOLVERS
-from drake_constrained.systems.controllers.kinematic import NULL_SPACE_LAWS
 
 SIMS_DIR = data_dir("sims")
 
@@ -85,7 +85,8 @@ def read_number(text: str) -> float:
         raise ValueError(f"not a number: {text!r}")
     return float(value)
 
-CONTROLLER_KINDS = ("kinematic", "sqp", "qp", "diffik", "diffik-constrained", "mpc")
+#: Our controller kinds (the registry below the scenario and the systems).
+CONTROLLER_KINDS = KINDS
 INTERNAL_LOOP_KINDS = ("ideal", "dynamic", "dynamic-python")
 
 
@@ -106,7 +107,10 @@ class TrajectorySettings:
 
 @dataclass(frozen=True)
 class ControllerSettings:
-    """Settings of every controller; each reads the ones it uses.
+    """Settings of every controller, the flat ``controller:`` section; each reads the
+    ones it uses, as its own frozen dataclass cut from it
+    (:func:`~drake_constrained.laws.settings.settings_for`), and every range is
+    stated once (:data:`~drake_constrained.laws.settings.CHECKS`).
 
     Attributes:
         kind: one of :data:`CONTROLLER_KINDS`, or a user's controller as an
@@ -304,46 +308,68 @@ def _convert(value, tp, path: str):
             raise ValidationError(path, value, f"one of {allowed}")
         return tp(value)
     if origin is dict:
-        key_type, value_type = typing.get_args(tp)
-        if not isinstance(value, dict):
-            raise ValidationError(path, value, "a mapping of names to values")
-        return {_convert(k, key_type, path): _convert(v, value_type, f"{path}.{k}")
-                for k, v in value.items()}
+        return _convert_mapping(value, tp, path)
     if origin is tuple:
-        args = typing.get_args(tp)
-        if not isinstance(value, (list, tuple)):
-            raise ValidationError(path, value, "a list")
-        if len(args) == 2 and args[1] is Ellipsis:
-            if typing.get_origin(args[0]) is tuple and any(
-                not isinstance(v, (list, tuple)) for v in value
-            ):
-                # e.g. H: [1, 0, 0, 0, 0, 0] where a list of rows is meant.
-                raise ValidationError(path, value, "a list of rows (lists), e.g. "
-                                      "[[1, 0, 0, 0, 0, 0]]")
-            return tuple(_convert(v, args[0], f"{path}[{i}]") for i, v in enumerate(value))
-        if len(value) != len(args):
-            raise ValidationError(path, value, f"a list of {len(args)} values")
-        return tuple(_convert(v, a, f"{path}[{i}]") for i, (v, a) in
-                     enumerate(zip(value, args, strict=True)))
-    if tp is bool:
-        if not isinstance(value, bool):
-            raise ValidationError(path, value, "true or false")
-        return value
-    if tp is int:
-        if isinstance(value, bool) or not isinstance(value, int):
-            raise ValidationError(path, value, "an integer")
-        return value
-    if tp is float:
-        if isinstance(value, bool) or not isinstance(value, (int, float)):
-            raise ValidationError(path, value, "a number")
-        if not math.isfinite(value):
-            raise ValidationError(path, value, "a finite number")
-        return float(value)
-    if tp is str:
-        if not isinstance(value, str):
-            raise ValidationError(path, value, "a string")
-        return value
+        return _convert_tuple(value, tp, path)
+    if tp in _SCALARS:
+        return _SCALARS[tp](value, path)
     raise TypeError(f"unsupported setting type {tp!r} at {path}")
+
+
+def _convert_mapping(value, tp, path: str) -> dict:
+    key_type, value_type = typing.get_args(tp)
+    if not isinstance(value, dict):
+        raise ValidationError(path, value, "a mapping of names to values")
+    return {_convert(k, key_type, path): _convert(v, value_type, f"{path}.{k}")
+            for k, v in value.items()}
+
+
+def _convert_tuple(value, tp, path: str) -> tuple:
+    args = typing.get_args(tp)
+    if not isinstance(value, (list, tuple)):
+        raise ValidationError(path, value, "a list")
+    if len(args) == 2 and args[1] is Ellipsis:
+        if typing.get_origin(args[0]) is tuple and any(
+            not isinstance(v, (list, tuple)) for v in value
+        ):
+            # e.g. H: [1, 0, 0, 0, 0, 0] where a list of rows is meant.
+            raise ValidationError(path, value, "a list of rows (lists), e.g. "
+                                  "[[1, 0, 0, 0, 0, 0]]")
+        return tuple(_convert(v, args[0], f"{path}[{i}]") for i, v in enumerate(value))
+    if len(value) != len(args):
+        raise ValidationError(path, value, f"a list of {len(args)} values")
+    return tuple(_convert(v, a, f"{path}[{i}]") for i, (v, a) in
+                 enumerate(zip(value, args, strict=True)))
+
+
+def _to_bool(value, path: str) -> bool:
+    if not isinstance(value, bool):
+        raise ValidationError(path, value, "true or false")
+    return value
+
+
+def _to_int(value, path: str) -> int:
+    if isinstance(value, bool) or not isinstance(value, int):
+        raise ValidationError(path, value, "an integer")
+    return value
+
+
+def _to_float(value, path: str) -> float:
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise ValidationError(path, value, "a number")
+    if not math.isfinite(value):
+        raise ValidationError(path, value, "a finite number")
+    return float(value)
+
+
+def _to_str(value, path: str) -> str:
+    if not isinstance(value, str):
+        raise ValidationError(path, value, "a string")
+    return value
+
+
+#: A scalar setting's type -> its check and conversion.
+_SCALARS = {bool: _to_bool, int: _to_int, float: _to_float, str: _to_str}
 
 
 def _build(cls, data: dict, path: str):
@@ -406,40 +432,15 @@ def validate(s: Scenario) -> None:
     c = s.controller
     if c.kind not in CONTROLLER_KINDS:
         # A user's controller: allowed to be imported, importable, a LeafSystem.
-        from drake_constrained.systems.controllers import controller_class, is_plugin
-
         _require(is_plugin(c.kind), "controller.kind", c.kind,
                  f"one of {list(CONTROLLER_KINDS)}, an importable 'package.module:Class' "
                  "or an installed controller's name")
-        controller_class(c.kind)
-    _require(0.0 <= c.alpha <= 1.0, "controller.alpha", c.alpha, "a weight in [0, 1]")
-    _require(c.delta > 0, "controller.delta", c.delta, "a tube half-width > 0 [m]")
-    _require(c.velocity_bound > 0, "controller.velocity_bound", c.velocity_bound,
-             "a speed bound > 0 [rad/s]")
-    _require(c.acceleration_bound is None or c.acceleration_bound > 0,
-             "controller.acceleration_bound", c.acceleration_bound,
-             "a bound > 0 [rad/s^2] or null (from the internal loop)")
-    _require(all(g > 0 for g in c.K_p), "controller.K_p", list(c.K_p),
-             "three gains > 0 [1/s]")
-    _require(c.K_k >= 0, "controller.K_k", c.K_k, "a gain >= 0")
-    _require(c.K_r >= 0, "controller.K_r", c.K_r, "a gain >= 0")
-    _require(c.null_space in NULL_SPACE_LAWS, "controller.null_space", c.null_space,
-             f"one of {list(NULL_SPACE_LAWS)}")
-    _require(c.kink_branch in (-1, 0, 1), "controller.kink_branch", c.kink_branch,
-             "-1, 0 or 1")
-    _require(c.objective_scale > 0, "controller.objective_scale", c.objective_scale,
-             "a factor > 0")
-    _require(c.regularization >= 0, "controller.regularization", c.regularization,
-             "a weight >= 0")
-    _require(c.horizon >= 1, "controller.horizon", c.horizon, "an integer >= 1 (steps)")
-    _require(c.solver in STEP_SOLVERS, "controller.solver", c.solver,
-             f"one of {list(STEP_SOLVERS)}")
-    _require(c.qp_tracking in ("tube", "feedback"), "controller.qp_tracking", c.qp_tracking,
-             "'tube' or 'feedback'")
-    _require(c.qp_constraint in ("position", "velocity"), "controller.qp_constraint",
-             c.qp_constraint, "'position' or 'velocity'")
-    _require(c.qp_solver in QP_SOLVERS, "controller.qp_solver", c.qp_solver,
-             f"one of {list(QP_SOLVERS)}")
+        plugin_class(c.kind)
+    # Every key of the section (laws/settings.py: one statement of each range),
+    # then the kind's own settings, which may narrow one (the MPC's solver).
+    check_section(c)
+    if c.kind in SETTINGS:
+        settings_for(c.kind, c)
     _require(s.constraint.gain >= 0, "constraint.gain", s.constraint.gain,
              "a drift-correction gain k_c >= 0 [1/s]")
     _require(isinstance(s.constraint.kind, ConstraintKind), "constraint.kind",
@@ -515,8 +516,6 @@ def load_scenario(path: str | Path, overrides: dict[str, object] | None = None, 
     only with ``allow_import`` (the CLI's ``--allow-import``), unless it is imported
     already or installed as an entry point (:mod:`.systems.controllers`).
     """
-    from drake_constrained.systems.controllers import importing_allowed
-
     # Without allow_import, the caller's permission holds (the CLI's flag).
     with importing_allowed() if allow_import else contextlib.nullcontext():
         return _load_scenario(path, overrides, check_model)

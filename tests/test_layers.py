@@ -21,7 +21,7 @@ PACKAGE = Path(__file__).resolve().parents[1] / "drake_constrained"
 LAYERS = [
     {"errors"},
     {"model_files"},
-    {"__init__", "maths", "results", "solvers"},
+    {"__init__", "maths", "results", "solvers", "controller_kinds"},
     {"laws"},
     {"horizon"},
     {"systems", "scenario"},
@@ -35,11 +35,7 @@ LAYERS = [
 
 #: Edges that still climb, in files another open issue owns, with the issue that
 #: removes them: the lead drops the entry after the merge (the test then keeps it out).
-KNOWN_EXCEPTIONS = {
-    # scenario.py validates the controller kinds through systems.controllers' registry
-    # (issue 23, parts 1-3: the registry of kinds moves below both).
-    ("scenario", "systems"): "issue 23",
-}
+KNOWN_EXCEPTIONS: dict[tuple[str, str], str] = {}
 
 #: The edges the issue names, checked on their own whatever the order says.
 FORBIDDEN = [("systems", "studies"), ("systems", "simulation"), ("systems", "scenario"),

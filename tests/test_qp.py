@@ -13,7 +13,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from drake_constrained.laws.problem import ControlProblem, StepStatus
+from drake_constrained.laws.problem import ControlProblem, StepStatus, index_scales
 from drake_constrained.maths.constraint import ConstraintSpec
 from drake_constrained.maths.indices import evaluate_indices
 from drake_constrained.scenario import load_scenario
@@ -25,7 +25,6 @@ from drake_constrained.systems.controllers.qp import (
     EMPTY_BOX_CODE,
     OSQP_SOLVED,
     QpController,
-    index_scales,
 )
 
 SHORT = 4.0
@@ -86,7 +85,7 @@ def check_step(controller, problem, theta, x, p_d_next, tol=1e-7, constraint_tol
     assert np.all(np.abs(tube) <= controller.delta + tol * T)
     landed = constraint.residual(problem.kinematics.at(theta + T * x))
     assert np.all(np.abs(landed) <= (tol if constraint_tol is None else constraint_tol))
-    lo, hi = controller.speed_box(theta)
+    lo, hi = controller.step_bounds(theta)
     assert np.all(x >= lo - tol) and np.all(x <= hi + tol)
 
 
@@ -141,7 +140,7 @@ def test_step_lands_on_the_constraint_to_third_order(arm, on_path, kind):
         x = result.theta_dot
         landed[level] = problem.constraint.residual(problem.kinematics.at(theta + 0.01 * x))
         if level == "position":
-            assert controller.last_solves >= 2  # the cold guess was corrected
+            assert result.solves >= 2  # the cold guess was corrected
             check_step(controller, problem, theta, x, p_d_next, constraint_tol=1e-8)
     assert np.abs(landed["velocity"]).max() > 0.5 * np.abs(f0).max()
 

@@ -29,9 +29,9 @@ OBJECTIVE = 1e-6
 
 def score(controller: SqpController, theta, x):
     """(objective, rows) of the program at theta, x by SNOPT's float callables."""
-    controller._step.theta = theta
-    objective = controller._objective(x) + controller.regularization * float(x @ x)
-    return objective, controller._constraint_rows(x)
+    controller.law._step.theta = theta
+    objective = controller.law._objective(x) + controller.regularization * float(x @ x)
+    return objective, controller.law._constraint_rows(x)
 
 
 def replay(case: str, alpha: float, duration: float):
@@ -46,14 +46,15 @@ def replay(case: str, alpha: float, duration: float):
                                                       scenario.q0),
                                 scenario.period, scenario.controller)
     path, T = make_path(scenario, problem), scenario.period
-    # The BFGS matrix the Context would carry from step to step (updated in place).
-    fast._curvature = np.zeros((arm.n, arm.n))
+    # The BFGS matrix the Context would carry from step to step (the law's state,
+    # updated in place).
+    curvature = np.zeros(arm.n * arm.n)
     for i in range(scenario.steps):
         t, theta = float(run.t[i]), run.theta[i]
         p_d, p_d_dot = path.evaluate(t)
         p_next = path.evaluate(t + T)[0]
         previous = run.theta_dot_d[i - 1] if i else np.zeros(arm.n)
-        result = fast.compute(t, theta, p_d, p_d_dot, p_next, previous)
+        result = fast.compute(t, theta, p_d, p_d_dot, p_next, previous, state=curvature)
         yield (result, run.theta_dot_d[i], run.status[i], theta, p_next, fast, reference)
 
 
@@ -247,7 +248,7 @@ def test_the_compiled_loop_is_the_python_loop_bit_for_bit(case, alpha, bound):
     controller = make_controller(problem, scenario.period, scenario.controller)
     assert controller.compiled_loop
     path, T = make_path(scenario, problem), scenario.period
-    rows = controller._workspace.rows
+    rows = controller.law._workspace.rows
     workspaces = step_sqp.SqpWorkspace(arm.n, rows), step_sqp.SqpWorkspace(arm.n, rows)
     curvature = [np.zeros((arm.n, arm.n)), np.zeros((arm.n, arm.n))]
     qps, statuses = 0, set()
@@ -258,8 +259,8 @@ def test_the_compiled_loop_is_the_python_loop_bit_for_bit(case, alpha, bound):
         lower, upper = controller.step_bounds(theta)
         row_lower = np.concatenate([p_next - controller.delta, np.zeros(rows - 3)])
         row_upper = np.concatenate([p_next + controller.delta, np.zeros(rows - 3)])
-        controller._fast.theta = theta
-        results = [solve(controller._fast, previous, lower, upper, row_lower,
+        controller.law._fast.theta = theta
+        results = [solve(controller.law._fast, previous, lower, upper, row_lower,
                          row_upper, controller.regularization, curvature=B,
                          workspace=w)
                    for solve, B, w in zip((step_sqp.solve, step_sqp.solve_world),

@@ -21,28 +21,25 @@ from __future__ import annotations
 import numpy as np
 
 from drake_constrained.errors import ValidationError
+from drake_constrained.laws.fallback import fallback_command
+from drake_constrained.laws.kinematic import PAPER_KP
 from drake_constrained.laws.problem import (
     ControlProblem,
-    IndexScales,
     StepResult,
     StepStatus,
-    check_alpha,
-    check_positive,
-    index_scales,
-    speed_limit,
-    step_box,
 )
 from drake_constrained.solvers import HORIZON_SOLVERS, solver_code
-from drake_constrained.systems.controllers.base import ControllerSystem
-from drake_constrained.systems.controllers.kinematic import PAPER_KP, fallback_command
+from drake_constrained.systems.controllers.base import BuiltFromSettings, OptimiserSystem
 
 
-class MpcController(ControllerSystem):
+class MpcController(BuiltFromSettings, OptimiserSystem):
     """The H-step horizon program every ``period`` T [s]; see the module docstring.
 
     Args (as :class:`~drake_constrained.systems.controllers.sqp.SqpController`'s,
     plus): horizon: H >= 1 steps; solver: ``snopt`` (default) or ``ipopt``.
     """
+
+    settings_kind = "mpc"
 
     def __init__(self, problem: ControlProblem, period: float, *, horizon: int = 1,
                  alpha: float = 0.5, delta: float = 1e-3, velocity_bound: float = 0.5,
@@ -52,19 +49,22 @@ class MpcController(ControllerSystem):
         super().__init__(problem, period, name)
         if isinstance(horizon, bool) or not isinstance(horizon, int) or horizon < 1:
             raise ValidationError("controller.horizon", horizon, "an integer >= 1 (steps)")
-        check_alpha(alpha)
         if solver not in HORIZON_SOLVERS:
             raise ValidationError("solver", solver, f"one of {list(HORIZON_SOLVERS)}")
         self.horizon = horizon
-        self.alpha = float(alpha)
-        self.delta = check_positive("delta", delta)
-        self.speed_limit = speed_limit(problem.arm, velocity_bound)
         self.solver_name = solver
-        self.kink_branch = int(kink_branch)
-        self.objective_scale = check_positive("objective_scale", objective_scale)
-        scales = index_scales(problem) if normalize_indices else IndexScales(1.0, 1.0)
-        self.weights = (self.alpha / scales.w_k, (1.0 - self.alpha) / scales.w_r)
+        # Each knot's problem is the per-step one without its regulariser.
+        self._step_problem = self.make_step_problem(
+            alpha, delta, velocity_bound, objective_scale, normalize_indices, 0.0,
+            kink_branch)
+        #: (a_k, a_r): the weights of w_k and w_r in J.
+        self.weights = self.step_problem.objective.index_weights
         self.K_p = np.asarray(K_p, dtype=float)
+
+    @property
+    def step_problem(self):
+        """Each knot's per-step problem (the MPC's horizon program reads its parts)."""
+        return self._step_problem
 
     def compute(self, t, theta, p_d, p_d_dot, p_d_next, previous=None) -> StepResult:
         from drake_constrained.horizon.program import WindowProgram
@@ -83,7 +83,7 @@ class MpcController(ControllerSystem):
         guess = np.clip(theta + np.outer(np.arange(H + 1) * T, rate),
                         arm.q_lower, arm.q_upper)
         guess[0] = theta
-        lower, upper = step_box(arm, theta, T, self.speed_limit)
+        lower, upper, _ = self.step_problem.box.bounds(theta)
         other = "ipopt" if self.solver_name == "snopt" else "snopt"
         result = None
         for status, solver in ((StepStatus.OK, self.solver_name),
@@ -99,17 +99,6 @@ class MpcController(ControllerSystem):
                     _piece(task, 0, 1), np.vstack([theta, x[0]])).ok:
                 return StepResult((x[0] - theta) / T, status, solver_code(result))
         command = fallback_command(self.problem, self.K_p, theta, p_d, p_d_dot,
-                                   self.speed_limit, np.minimum(lower, upper), upper)
+                                   self.speed_limit, lower, upper)
         code = solver_code(result) if result is not None else 0
         return StepResult(command, StepStatus.FALLBACK, code)
-
-    @classmethod
-    def from_settings(cls, problem: ControlProblem, period: float, settings
-                      ) -> MpcController:
-        """Built from a scenario's
-        :class:`~drake_constrained.scenario.ControllerSettings` (``horizon``)."""
-        return cls(problem, period, horizon=settings.horizon, alpha=settings.alpha,
-                   delta=settings.delta, velocity_bound=settings.velocity_bound,
-                   solver=settings.solver, kink_branch=settings.kink_branch,
-                   objective_scale=settings.objective_scale,
-                   normalize_indices=settings.normalize_indices, K_p=settings.K_p)
