@@ -51,3 +51,24 @@ def test_case2_is_piecewise_linear_with_corners_and_right_derivatives():
     assert path.evaluate(10.0 - 1e-3)[1][0] == pytest.approx(slope)
     # z = 30 tri_sin(2 w t) mm has its corner at t = 5 s.
     assert path.evaluate(5.0)[1][2] == pytest.approx(-0.030 / 5.0)
+
+
+def test_the_source_gives_each_context_the_path_at_its_own_time():
+    # The source keeps its last evaluations (one step reads p_d, p_d_dot and
+    # p_d(t + T)): two Contexts at different times, read in turns, each get the
+    # path's own numbers bit for bit.
+    from drake_constrained.systems.trajectory import TrajectorySource
+
+    path = PaperPath(p0=P0, shape=PathShape.TRIANGLE)
+    T = 0.01
+    source = TrajectorySource(path, T)
+    contexts = [source.CreateDefaultContext() for _ in range(2)]
+    for t in (0.0, 3.7, 0.01, 3.71, 9.995, 0.0, 3.7, 10.005):
+        for i, context in enumerate(contexts):
+            time = t + 5.0 * i
+            context.SetTime(time)
+            for name, expected in (("p_d", path.evaluate(time)[0]),
+                                   ("p_d_dot", path.evaluate(time)[1]),
+                                   ("p_d_next", path.evaluate(time + T)[0])):
+                value = source.GetOutputPort(name).Eval(context)
+                assert np.array_equal(value, expected), (name, time)

@@ -87,6 +87,11 @@ class TrajectorySource(LeafSystem):
         self.set_name("trajectory")
         self._path = path
         self._T = float(period)
+        # The last two evaluations, keyed by the exact time: one control step reads
+        # p_d and p_d_dot at t (one evaluation) and p_d(t + T), which the next step
+        # reads again as p_d. A memo of a pure function of t: any Context gets the
+        # same numbers.
+        self._memo: tuple = ((None, None), (None, None))
         self.DeclareVectorOutputPort("p_d", 3, self._calc_p_d)
         self.DeclareVectorOutputPort("p_d_dot", 3, self._calc_p_d_dot)
         self.DeclareVectorOutputPort("p_d_next", 3, self._calc_p_d_next)
@@ -95,11 +100,21 @@ class TrajectorySource(LeafSystem):
     def path(self) -> PaperPath:
         return self._path
 
+    def _evaluate(self, t: float) -> tuple[np.ndarray, np.ndarray]:
+        newer, older = self._memo
+        if newer[0] == t:
+            return newer[1]
+        if older[0] == t:
+            return older[1]
+        value = self._path.evaluate(t)
+        self._memo = ((t, value), newer)
+        return value
+
     def _calc_p_d(self, context, output: BasicVector):
-        output.SetFromVector(self._path.evaluate(context.get_time())[0])
+        output.SetFromVector(self._evaluate(context.get_time())[0])
 
     def _calc_p_d_dot(self, context, output: BasicVector):
-        output.SetFromVector(self._path.evaluate(context.get_time())[1])
+        output.SetFromVector(self._evaluate(context.get_time())[1])
 
     def _calc_p_d_next(self, context, output: BasicVector):
-        output.SetFromVector(self._path.evaluate(context.get_time() + self._T)[0])
+        output.SetFromVector(self._evaluate(context.get_time() + self._T)[0])
