@@ -9,6 +9,7 @@ from drake_constrained.maths.constraint import ConstraintSpec
 from drake_constrained.maths.kinematics import Kinematics
 from drake_constrained.maths.robot import PAPER_THETA0, Arm, load_arm
 from drake_constrained.systems.controllers.base import ControlProblem
+from fault_injection import fault_env
 
 
 @pytest.fixture(scope="session")
@@ -33,3 +34,13 @@ def q0() -> np.ndarray:
 def problem(arm: Arm) -> ControlProblem:
     """The paper's problem: Baxter, the default plane constraint anchored at theta(0)."""
     return ControlProblem.create(arm, ConstraintSpec(), PAPER_THETA0)
+
+
+@pytest.fixture
+def inject_faults(monkeypatch):
+    """``inject_faults(fault, gate=..., count=...)``: the fault hook's variables
+    (tests/fault_injection.py) set for every worker process this test starts."""
+    def inject(fault: str | None = None, *, gate=None, count=None) -> None:
+        for name, value in fault_env(fault, gate=gate, count=count).items():
+            monkeypatch.setenv(name, value)
+    return inject

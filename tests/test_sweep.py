@@ -24,9 +24,6 @@ from drake_constrained.cli import run as cli_run
 from drake_constrained.scenario import load_scenario
 from drake_constrained.studies.claims import Claims, Owner
 from drake_constrained.studies.sweep import (
-    TEST_COUNT_ENV,
-    TEST_FAULT_ENV,
-    TEST_GATE_ENV,
     arrays_path,
     load_record,
     make_run,
@@ -35,6 +32,7 @@ from drake_constrained.studies.sweep import (
     run_sweep,
     warm_kernels,
 )
+from fault_injection import FAULT_ENV, fault_env
 
 CLI = [sys.executable, "-m", "drake_constrained"]
 
@@ -126,8 +124,9 @@ def test_a_record_with_other_settings_under_the_same_name_is_not_reused(tmp_path
     assert outcome.records[run.id]["summary"]["W_k"] < 1e-2
 
 
-def test_a_raising_run_and_a_killed_worker_are_recorded_as_failed(tmp_path, monkeypatch):
-    monkeypatch.setenv(TEST_FAULT_ENV, "raise:alpha=0.25,kill:alpha=0.5")
+def test_a_raising_run_and_a_killed_worker_are_recorded_as_failed(tmp_path, monkeypatch,
+                                                                    inject_faults):
+    inject_faults("raise:alpha=0.25,kill:alpha=0.5")
     runs = sqp_runs([0.0, 0.25, 0.5, 0.75, 1.0])
     outcome = run_sweep(runs, tmp_path, workers=2, quiet=True)
     status = {r.label["alpha"]: outcome.records[r.id]["status"] for r in runs}
@@ -138,13 +137,13 @@ def test_a_raising_run_and_a_killed_worker_are_recorded_as_failed(tmp_path, monk
     assert "BrokenProcessPool" in outcome.records[runs[2].id]["error"]
     assert all_records_parse(tmp_path)  # every file complete
     # Failed runs are retried by the next sweep (here without the fault).
-    monkeypatch.delenv(TEST_FAULT_ENV)
+    monkeypatch.delenv(FAULT_ENV)
     again = run_sweep(runs, tmp_path, workers=2, quiet=True)
     assert (again.reused, again.computed, again.failed) == (3, 2, 0)
 
 
-def test_pareto_cli_records_failures_and_finishes_the_rest(tmp_path, monkeypatch):
-    monkeypatch.setenv(TEST_FAULT_ENV, "kill:alpha=0.5")
+def test_pareto_cli_records_failures_and_finishes_the_rest(tmp_path, inject_faults):
+    inject_faults("kill:alpha=0.5")
     assert cli_run(pareto_args(tmp_path)) == 1
     summary = read_json(tmp_path / "pareto.json")
     assert [e["status"] for e in summary["runs"]] == ["ok", "failed", "ok"]
@@ -176,7 +175,7 @@ def _start_cli(out: Path, **kwargs) -> subprocess.Popen:
     """The sweep in its own process group; every SQP run made 1 s slower, so that a
     signal sent after the first records lands before the last (on any machine)."""
     args = pareto_args(out, **kwargs)
-    env = {**os.environ, TEST_FAULT_ENV: "slow:method=sqp"}
+    env = {**os.environ, **fault_env("slow:method=sqp")}
     return subprocess.Popen(CLI + args, start_new_session=True, stdout=subprocess.PIPE,
                             stderr=subprocess.PIPE, text=True, env=env)
 
@@ -273,7 +272,7 @@ def test_a_pool_broken_at_submit_loses_no_run(tmp_path, monkeypatch):
 #: Tiny sweeps: 3 SQP runs and 4 kinematic runs of 0.3 s.
 TINY = {"duration": 0.3, "alphas": 3}
 N_TINY = 7
-#: Every run of the tiny sweep waits for the gate file (see TEST_GATE_ENV).
+#: Every run of the tiny sweep waits for the gate file (fault_injection.GATE_ENV).
 HOLD_ALL = "hold:method=sqp,hold:method=kinematic"
 
 
@@ -292,7 +291,7 @@ def tiny_reference(tiny_folder) -> dict:
 
 
 def computations(counter: Path) -> list[str]:
-    """The run ids computed (one line per computation, see TEST_COUNT_ENV)."""
+    """The run ids computed (one line per computation, fault_injection.COUNT_ENV)."""
     return [line.split()[0] for line in counter.read_text().splitlines()] \
         if counter.exists() else []
 
@@ -324,7 +323,7 @@ def _kill_group(process: subprocess.Popen) -> None:
     process.communicate()
 
 
-def test_a_damaged_record_or_npz_is_recomputed_and_said_so(tmp_path, monkeypatch, capsys,
+def test_a_damaged_record_or_npz_is_recomputed_and_said_so(tmp_path, inject_faults, capsys,
                                                           tiny_folder, tiny_reference):
     shutil.copytree(tiny_folder / "runs", tmp_path / "runs")
     summary = tiny_reference
@@ -345,7 +344,7 @@ def test_a_damaged_record_or_npz_is_recomputed_and_said_so(tmp_path, monkeypatch
     capsys.readouterr()
 
     counter = tmp_path / "count"
-    monkeypatch.setenv(TEST_COUNT_ENV, str(counter))
+    inject_faults(count=counter)
     assert cli_run(pareto_args(tmp_path, **TINY)) == 0
     out, err = capsys.readouterr()
     assert sorted(computations(counter)) == sorted(damaged)  # those, and once each
@@ -373,8 +372,8 @@ def test_two_processes_on_one_folder_compute_each_run_once_and_agree(tmp_path,
     """A holds its first two runs until B has finished the other five; each then
     waits for the other's runs and both write the same pareto.json."""
     out, counter, gate = tmp_path / "out", tmp_path / "count", tmp_path / "gate"
-    common = {TEST_COUNT_ENV: str(counter), TEST_GATE_ENV: str(gate)}
-    first = _start_pareto(out, {**common, TEST_FAULT_ENV: HOLD_ALL})
+    common = fault_env(count=counter, gate=gate)
+    first = _start_pareto(out, fault_env(HOLD_ALL, count=counter, gate=gate))
     second = None
     try:
         _wait_for(lambda: len(_claim_files(out)) == 2, first)  # both of A's slots
@@ -398,18 +397,17 @@ def test_two_processes_on_one_folder_compute_each_run_once_and_agree(tmp_path,
     assert not _claim_files(out)  # all released
 
 
-def test_claims_of_a_sigkilled_process_are_taken_over(tmp_path, monkeypatch, capsys,
+def test_claims_of_a_sigkilled_process_are_taken_over(tmp_path, inject_faults, capsys,
                                                        tiny_reference):
     counter, gate = tmp_path / "count", tmp_path / "gate"
-    killed = _start_pareto(tmp_path, {TEST_COUNT_ENV: str(counter), TEST_GATE_ENV: str(gate),
-                                      TEST_FAULT_ENV: HOLD_ALL})
+    killed = _start_pareto(tmp_path, fault_env(HOLD_ALL, count=counter, gate=gate))
     try:
         _wait_for(lambda: len(_claim_files(tmp_path)) == 2, killed)
     finally:
         _kill_group(killed)  # the CLI and its workers, no cleanup
     left = _claim_files(tmp_path)
     assert len(left) == 2 and all(read_json(p)["pid"] == killed.pid for p in left)
-    monkeypatch.setenv(TEST_COUNT_ENV, str(counter))
+    inject_faults(count=counter)
     capsys.readouterr()
     assert cli_run(pareto_args(tmp_path, **TINY)) == 0  # the default, long, timeout
     out, err = capsys.readouterr()
@@ -502,7 +500,7 @@ def test_a_dask_cluster_losing_a_worker_mid_sweep_gives_the_same_result(tmp_path
         _wait_for(lambda: scheduler_file.exists() and scheduler_file.stat().st_size > 0,
                   processes[0])
         address = read_json(scheduler_file)["address"]
-        slow = {TEST_FAULT_ENV: "slow:method=sqp,slow:method=kinematic"}
+        slow = fault_env("slow:method=sqp,slow:method=kinematic")
         workers = [start(f"worker{i}", [dask, "worker", address, "--nthreads", "1",
                                         "--no-dashboard", "--local-directory",
                                         str(tmp_path / f"w{i}")], slow) for i in range(2)]
@@ -584,8 +582,7 @@ def test_sigterm_or_sighup_stops_a_pool_sweep_like_ctrl_c(tmp_path, tiny_referen
     command alone: the SQP runs finish, the kinematic ones are held in both workers
     when the signal comes."""
     out, gate = tmp_path / "out", tmp_path / "never"
-    sweep = _start_pareto(out, {TEST_FAULT_ENV: "hold:method=kinematic",
-                                TEST_GATE_ENV: str(gate)})
+    sweep = _start_pareto(out, fault_env("hold:method=kinematic", gate=gate))
     try:
         _wait_for(lambda: len(all_records_parse(out)) == 3, sweep)
         _wait_for(lambda: _held(gate) == 2, sweep)  # both workers in a held run
@@ -614,7 +611,7 @@ def test_pool_workers_die_with_a_sigkilled_coordinator(tmp_path):
     """The kernel kills a pool worker whose coordinator died without any clean-up
     (PR_SET_PDEATHSIG), so even SIGKILL leaves no worker computing for nobody."""
     out, gate = tmp_path / "out", tmp_path / "never"
-    sweep = _start_pareto(out, {TEST_FAULT_ENV: HOLD_ALL, TEST_GATE_ENV: str(gate)})
+    sweep = _start_pareto(out, fault_env(HOLD_ALL, gate=gate))
     workers: list = []
     try:
         _wait_for(lambda: _held(gate) == 2, sweep)
@@ -722,8 +719,7 @@ def test_sigterm_stops_a_dask_sweep_and_the_same_command_resumes(tmp_path, tiny_
     out, gate = tmp_path / "out", tmp_path / "gate"
     try:
         _, address = cluster.scheduler()
-        cluster.workers(address, 2, {TEST_FAULT_ENV: "hold:method=kinematic",
-                                     TEST_GATE_ENV: str(gate)})
+        cluster.workers(address, 2, fault_env("hold:method=kinematic", gate=gate))
         cluster.wait_for_workers(address, 2)
         sweep = _start_pareto(out, {}, "--scheduler", address)
         cluster.processes.append(sweep)
@@ -752,8 +748,7 @@ def test_a_scheduler_killed_mid_sweep_ends_it_in_one_line_and_a_new_one_resumes(
     out, gate = tmp_path / "out", tmp_path / "never"
     try:
         scheduler, address = cluster.scheduler()
-        cluster.workers(address, 2, {TEST_FAULT_ENV: "hold:method=kinematic",
-                                     TEST_GATE_ENV: str(gate)})
+        cluster.workers(address, 2, fault_env("hold:method=kinematic", gate=gate))
         cluster.wait_for_workers(address, 2)
         sweep = _start_pareto(out, {}, "--scheduler", address)
         cluster.processes.append(sweep)

@@ -123,7 +123,16 @@ def make_optimal_run(scenario: Scenario, options: dict | None = None) -> Run:
                       sort_keys=True, separators=(",", ":"))
     rid = "opt" + hashlib.sha256(text.encode()).hexdigest()[:13]
     return Run(rid, {"method": OPTIMAL, "alpha": float(scenario.controller.alpha),
-                     "options": options}, scenario)
+                     "options": options}, scenario, optimal_result)
+
+
+def optimal_result(scenario: Scenario, arm, label: dict):
+    """The horizon optimum of ``scenario`` (the global search unless the label's
+    options say search=local), replayed, with its bound: how the sweep computes an
+    ``optimal`` run (``Run.compute``)."""
+    from drake_constrained.studies.search import solve
+
+    return solve(scenario, arm=arm, **label.get("options", {})).result
 
 
 def study_runs(base: Scenario, alphas: Sequence[float], methods: Sequence[str], *,

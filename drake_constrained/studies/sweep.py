@@ -63,14 +63,11 @@ A local sweep of several workers therefore first runs two control steps of each
 kind of pending run in one process of its own (:func:`warm_kernels`), and the
 workers then load the cache.
 
-Test hook (not for users): the environment variable ``DRAKE_CONSTRAINED_TEST_FAULT``
-= ``ACTION:KEY=VALUE[,...]`` with ACTION ``kill``, ``raise`` or ``slow`` makes the
-worker SIGKILL itself, raise, or sleep 1 s first, in each run whose label has
-``KEY == VALUE`` (numbers compared as numbers), e.g.
-``kill:alpha=0.5,raise:experiment=2``; ACTION ``hold`` makes it wait until the file
-named by ``DRAKE_CONSTRAINED_TEST_GATE`` exists (with ``<gate>.held.<pid>`` beside it
-while it waits). With ``DRAKE_CONSTRAINED_TEST_COUNT``
-= a file, each run that passes the hook appends ``<id> <pid>`` to it.
+How a run is computed: :func:`~drake_constrained.simulation.simulate` of its
+scenario, unless the run names its own ``compute`` function (``Run.compute``: a
+module-level callable ``(scenario, arm, label) -> result``, e.g. the horizon optimum
+of :func:`~drake_constrained.studies.front.make_optimal_run`); a result has the
+``summary`` and the arrays of a :class:`~drake_constrained.simulation.SimulationResult`.
 """
 
 from __future__ import annotations
@@ -81,7 +78,6 @@ import json
 import logging
 import multiprocessing
 import os
-import signal
 import socket
 import sys
 import time
@@ -111,11 +107,6 @@ from drake_constrained.scenario import Scenario, from_dict, to_dict
 from drake_constrained.studies import pool_worker
 from drake_constrained.studies.claims import DEFAULT_STALE_AFTER_S, Claims
 
-#: Environment variables of the test-only hooks (see the module docstring).
-TEST_FAULT_ENV = "DRAKE_CONSTRAINED_TEST_FAULT"
-TEST_GATE_ENV = "DRAKE_CONSTRAINED_TEST_GATE"
-TEST_COUNT_ENV = "DRAKE_CONSTRAINED_TEST_COUNT"
-
 #: How often a process waiting for runs claimed by others looks again [s].
 POLL_S = 0.5
 
@@ -141,11 +132,14 @@ class Run(NamedTuple):
         label: what the run stands for, e.g. ``{"method": "sqp", "alpha": 0.3}``
             (JSON-able; stored in the record, not part of the id).
         scenario: the full settings.
+        compute: how the run is computed, ``(scenario, arm, label) -> result``
+            (module-level, so that it pickles by name); ``None``: simulated.
     """
 
     id: str
     label: dict
     scenario: Scenario
+    compute: Callable | None = None
 
 
 class SweepOutcome(NamedTuple):
@@ -256,44 +250,11 @@ def _worker_arm(robot_spec):
     return _ARM
 
 
-def _label_matches(label: dict, key: str, value: str) -> bool:
-    if key not in label:
-        return False
-    try:
-        return abs(float(label[key]) - float(value)) <= 1e-12
-    except (TypeError, ValueError):
-        return str(label[key]) == value
-
-
-def _test_fault(rid: str, label: dict) -> None:
-    """The test-only fault hook (see the module docstring)."""
-    for item in filter(None, os.environ.get(TEST_FAULT_ENV, "").split(",")):
-        action, _, condition = item.partition(":")
-        key, _, value = condition.partition("=")
-        if not _label_matches(label, key.strip(), value.strip()):
-            continue
-        if action == "kill":
-            os.kill(os.getpid(), signal.SIGKILL)
-        if action == "raise":
-            raise RuntimeError(f"test fault: raise at {key}={value}")
-        if action == "slow":
-            time.sleep(1.0)  # so that a signal sent mid-sweep lands mid-sweep
-        if action == "hold":
-            gate = Path(os.environ[TEST_GATE_ENV])
-            held = gate.with_name(f"{gate.name}.held.{os.getpid()}")
-            held.touch()  # so that a test knows this worker is in its run
-            while not gate.exists():
-                time.sleep(0.05)
-            held.unlink(missing_ok=True)
-    counter = os.environ.get(TEST_COUNT_ENV)
-    if counter:
-        with open(counter, "a") as handle:  # one short append: atomic
-            handle.write(f"{rid} {os.getpid()}\n")
-
-
-def execute(rid: str, settings: dict, label: dict) -> dict:
+def execute(rid: str, settings: dict, label: dict, compute: Callable | None = None
+            ) -> dict:
     """Run one simulation (in a worker) and return its record, with ``_arrays``.
 
+    ``compute``: the run's own (``Run.compute``), else the scenario is simulated.
     Never raises for a failure of the run itself: the record then has status
     ``failed``, the error and its traceback.
     """
@@ -301,23 +262,13 @@ def execute(rid: str, settings: dict, label: dict) -> dict:
               "summary": None, "error": None, "traceback": None,
               "worker": {"host": socket.gethostname(), "pid": os.getpid()}}
     try:
-        from drake_constrained.simulation import simulate
         from drake_constrained.systems.controllers import importing_allowed
 
         # The coordinator read the scenario and checked its permission to import a
         # user's controller; what it sends is its own.
         with importing_allowed():
             scenario = from_dict(settings)
-        arm = _worker_arm(scenario.robot)
-        _test_fault(rid, label)
-        if label.get("method") == "optimal":
-            # The horizon optimum of the scenario (the global search unless the options
-            # say search=local), replayed, with its bound; options in the label.
-            from drake_constrained.studies.search import solve
-
-            result = solve(scenario, arm=arm, **label.get("options", {})).result
-        else:
-            result = simulate(scenario=scenario, arm=arm)
+        result = _compute(rid, label, scenario, _worker_arm(scenario.robot), compute)
     except Exception as error:  # recorded, not lost: the sweep goes on
         record["error"] = f"{type(error).__name__}: {error}"
         record["traceback"] = traceback.format_exc()
@@ -332,11 +283,21 @@ def execute(rid: str, settings: dict, label: dict) -> dict:
     return record
 
 
+def _compute(rid: str, label: dict, scenario: Scenario, arm, compute: Callable | None):
+    """The result of one run (the seam where tests inject faults into workers:
+    tests/faults/sitecustomize.py)."""
+    if compute is not None:
+        return compute(scenario, arm, label)
+    from drake_constrained.simulation import simulate
+
+    return simulate(scenario=scenario, arm=arm)
+
+
 def _kernel_key(run: Run) -> tuple:
     """What decides which compiled kernels a run needs."""
     c = run.scenario.controller
     return (c.kind, c.solver, c.qp_solver, run.scenario.constraint.kind,
-            run.scenario.internal_loop.kind, run.label.get("method") == "optimal")
+            run.scenario.internal_loop.kind, run.compute)
 
 
 def _warm(settings: list[dict]) -> None:
@@ -354,13 +315,13 @@ def _warm(settings: list[dict]) -> None:
 
 def warm_kernels(runs: Sequence[Run]) -> float:
     """Compile (or load) the kernels ``runs`` need, once, in a spawned process: one
-    short simulation per kind of run (the horizon optimum's runs are left out: their
-    kernels are the SQP's). Returns the seconds it took; a crash there is ignored
-    (the runs report their own errors)."""
+    short simulation per kind of run (runs with their own ``compute`` are left out:
+    the horizon optimum's kernels are the SQP's). Returns the seconds it took; a
+    crash there is ignored (the runs report their own errors)."""
     start = time.perf_counter()
     kinds: dict[tuple, dict] = {}
     for run in runs:
-        if run.label.get("method") != "optimal":
+        if run.compute is None:
             kinds.setdefault(_kernel_key(run), to_dict(run.scenario))
     if kinds:
         process = multiprocessing.get_context("spawn").Process(
@@ -611,7 +572,8 @@ def run_sweep(runs: Sequence[Run], directory: str | Path, *, workers: int | None
 
     def submit(executor, queue: deque[Run]) -> None:
         run = queue[0]
-        future = executor.submit(execute, run.id, to_dict(run.scenario), run.label)
+        future = executor.submit(execute, run.id, to_dict(run.scenario), run.label,
+                                 run.compute)
         in_flight[future] = queue.popleft()  # only once submitted
 
     with claims:
