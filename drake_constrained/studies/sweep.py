@@ -486,16 +486,7 @@ def run_sweep(runs: Sequence[Run], directory: str | Path, *, workers: int | None
     unique: dict[str, Run] = {}
     for run in runs:
         unique.setdefault(run.id, run)
-    records: dict[str, dict] = {}
-    pending: deque[Run] = deque()
-    found: dict[str, str | None] = {}  # the claim token of a failed record found at start
-    for run in unique.values():
-        record, _ = check_record(directory, run)
-        if is_done(record):
-            records[run.id] = record
-        else:
-            pending.append(run)
-            found[run.id] = _token(record)
+    records, pending, found = _scan(directory, unique)
     reused = len(records)
     if not pending:
         return SweepOutcome(records, reused, 0, 0, time.perf_counter() - start)
@@ -508,157 +499,220 @@ def run_sweep(runs: Sequence[Run], directory: str | Path, *, workers: int | None
     if on_start is not None:
         on_start()
     bar = _progress(len(unique), reused, quiet, description)
-    computed = failed = shared = 0
-    suspects: deque[Run] = deque()  # in flight when a worker died: retried alone
-    in_flight: dict[cf.Future, Run] = {}
-    waiting: list[Run] = []  # claimed by other live processes
-    said_waiting = False
+    sweep = _Sweep(directory, unique, records, pending, found, claims, executors, bar,
+                   quiet=quiet, description=description)
+    sweep.run()
+    return SweepOutcome(records, reused, sweep.computed, sweep.failed,
+                        time.perf_counter() - start, sweep.shared)
 
-    def note(message: str) -> None:
-        bar.write(message, file=sys.stderr)
 
-    def settle(run: Run, record: dict | None) -> bool:
+def _scan(directory: Path, unique: dict[str, Run]
+          ) -> tuple[dict[str, dict], deque[Run], dict[str, str | None]]:
+    """The verified records of the runs done, the runs still to do, and for those
+    the claim token of a failed record found (None for none)."""
+    records: dict[str, dict] = {}
+    pending: deque[Run] = deque()
+    found: dict[str, str | None] = {}
+    for run in unique.values():
+        record, _ = check_record(directory, run)
+        if is_done(record):
+            records[run.id] = record
+        else:
+            pending.append(run)
+            found[run.id] = _token(record)
+    return records, pending, found
+
+
+class _Sweep:
+    """The loop of one :func:`run_sweep` over its pending runs: claims them, keeps
+    the workers busy, saves each record as it comes, retries the runs of a broken
+    pool one at a time, and waits for the runs other processes hold."""
+
+    def __init__(self, directory: Path, unique: dict[str, Run], records: dict[str, dict],
+                 pending: deque[Run], found: dict[str, str | None], claims: Claims,
+                 executors: _Executors, bar, *, quiet: bool, description: str):
+        self.directory = directory
+        self.unique = unique
+        self.records = records  # filled in place: run_sweep returns it
+        self.pending = pending
+        self.found = found
+        self.claims = claims
+        self.executors = executors
+        self.bar = bar
+        self.quiet = quiet
+        self.description = description
+        self.executor = None
+        self.computed = self.failed = self.shared = 0
+        self.suspects: deque[Run] = deque()  # in flight when a worker died: retried alone
+        self.in_flight: dict[cf.Future, Run] = {}
+        self.waiting: list[Run] = []  # claimed by other live processes
+        self.said_waiting = False
+
+    def note(self, message: str) -> None:
+        self.bar.write(message, file=sys.stderr)
+
+    def run(self) -> None:
+        with self.claims:
+            try:
+                self.executor = self.executors.new()
+                while self.pending or self.waiting or self.suspects or self.in_flight:
+                    self._step()
+            except (KeyboardInterrupt, DrakeConstrainedError) as error:
+                # Ctrl-C, SIGTERM/SIGHUP (the CLI's Stopped), a result that cannot be
+                # written, a lost scheduler: stop every run in flight now; the runs
+                # written are kept (the claims are released on leaving `with claims`).
+                self._stop_now(error)
+                raise
+            finally:
+                self.executors.stop(now=False)
+                self.executors.close()
+                self.bar.close()
+
+    def _step(self) -> None:
+        broken = self._fill()
+        if not broken and self.in_flight:
+            broken = self._collect()
+        elif not broken and self.waiting:
+            if not self.said_waiting and not self.pending and not self.suspects:
+                self.said_waiting = True
+                self.note(f"{self.description}: waiting for {len(self.waiting)} runs "
+                          "claimed by other processes")
+            time.sleep(POLL_S)  # every run left is another process's
+        if broken:
+            self._renew_pool()
+        # Look again at the runs of others: finished, released or stale?
+        self.pending.extend(self.waiting)
+        self.waiting.clear()
+
+    def _fill(self) -> bool:
+        """Submit what the workers can take; True if the pool broke meanwhile."""
+        try:
+            if self.suspects:
+                if not self.in_flight:
+                    self._submit(self.suspects)
+            else:
+                while self.pending and len(self.in_flight) < self.executors.workers:
+                    mine = self._take(self.pending[0])
+                    if mine:
+                        self._submit(self.pending)
+                    elif mine is None:
+                        self.waiting.append(self.pending.popleft())
+                    else:
+                        self.pending.popleft()
+        except BrokenProcessPool:
+            # A worker died after the last wait: the run stays queued.
+            return True
+        return False
+
+    def _submit(self, queue: deque[Run]) -> None:
+        run = queue[0]
+        future = self.executor.submit(execute, run.id, to_dict(run.scenario), run.label,
+                                      run.compute)
+        self.in_flight[future] = queue.popleft()  # only once submitted
+
+    def _collect(self) -> bool:
+        """Wait for runs to end and take their records; True if a worker died."""
+        done, _ = cf.wait(list(self.in_flight), timeout=POLL_S if self.waiting else None,
+                          return_when=cf.FIRST_COMPLETED)
+        alone = len(self.in_flight) == 1
+        broken = False
+        for future in done:
+            broken |= self._take_result(future, alone)
+        return broken
+
+    def _take_result(self, future: cf.Future, alone: bool) -> bool:
+        """The record of one finished future; True if its worker died."""
+        run = self.in_flight.pop(future)
+        try:
+            record = future.result()
+        except BrokenProcessPool as error:
+            if alone:
+                self._finish(_failed_record(run, "worker process died while running "
+                                                 f"this run (BrokenProcessPool: {error})"))
+            else:
+                self.suspects.append(run)
+            return True
+        except cf.CancelledError:
+            # Not by us: dask cancels every future when its scheduler goes away. The
+            # run is not failed, it is still to do.
+            raise _scheduler_lost(self.executors.scheduler) from None
+        except Exception as error:  # the executor's own failure (dask)
+            if self.executors.lost():
+                raise _scheduler_lost(self.executors.scheduler) from None
+            self._finish(_failed_record(run, f"{type(error).__name__}: {error}"))
+            return False
+        self._finish(record)  # outside the try: a failed write (OutputError) stops all
+        return False
+
+    def _renew_pool(self) -> None:
+        """Every run in flight went down with the pool: retry each alone."""
+        for future, run in list(self.in_flight.items()):
+            try:
+                record = future.result(timeout=BROKEN_POOL_GRACE_S)
+            except Exception:  # BrokenProcessPool, or never settled
+                self.suspects.append(run)
+            else:
+                self._finish(record)
+        self.in_flight.clear()
+        self.executors.stop(now=True)
+        self.executor = self.executors.new()
+
+    def _stop_now(self, error: BaseException) -> None:
+        for future in self.in_flight:
+            future.cancel()
+        self.executors.stop(now=True)
+        self.bar.close()
+        done_now = sum(1 for r in self.records.values() if is_done(r))
+        error.saved = (f"{done_now} of {len(self.unique)} runs saved under "
+                       f"{runs_dir(self.directory)}")
+
+    def _settle(self, run: Run, record: dict | None) -> bool:
         """Take a record on disk as the run's result if it is one: finished, or
         failed in another process during this sweep (not the failure found at start)."""
-        nonlocal shared
-        if record is None or not (is_done(record) or _token(record) != found[run.id]):
+        if record is None or not (is_done(record) or _token(record) != self.found[run.id]):
             return False
-        records[run.id] = record
-        shared += 1
-        bar.update(1)
+        self.records[run.id] = record
+        self.shared += 1
+        self.bar.update(1)
         return True
 
-    def take(run: Run) -> bool | None:
+    def _take(self, run: Run) -> bool | None:
         """True if ``run`` is this process's to compute now (claimed), False if
         another process finished it, None if another live process has it."""
-        if settle(run, check_record(directory, run)[0]):
+        if self._settle(run, check_record(self.directory, run)[0]):
             return False
-        ours, previous = claims.claim(run.id)
+        ours, previous = self.claims.claim(run.id)
         if not ours:
             return None
-        record, problem = check_record(directory, run)  # finished before our claim?
-        if settle(run, record):
-            claims.release(run.id)
+        record, problem = check_record(self.directory, run)  # finished before our claim?
+        if self._settle(run, record):
+            self.claims.release(run.id)
             return False
         if previous is not None:
-            note(f"run {run.id} {run.label}: took over the stale claim of "
-                 f"{previous.describe()}")
+            self.note(f"run {run.id} {run.label}: took over the stale claim of "
+                      f"{previous.describe()}")
         if problem is not None:
-            note(f"run {run.id} {run.label}: {problem}; recomputing it")
+            self.note(f"run {run.id} {run.label}: {problem}; recomputing it")
         return True
 
-    def finish(record: dict):
-        nonlocal computed, failed, shared
+    def _finish(self, record: dict) -> None:
         rid = record["id"]
-        run = unique[rid]
-        if claims.lost(rid):
+        run = self.unique[rid]
+        if self.claims.lost(rid):
             # Our claim was taken over (we were silent too long): keep the taker's
             # result if it is already there.
-            theirs, _ = check_record(directory, run)
+            theirs, _ = check_record(self.directory, run)
             if is_done(theirs):
-                records[rid] = theirs
-                shared += 1
-                claims.release(rid)
-                bar.update(1)
+                self.records[rid] = theirs
+                self.shared += 1
+                self.claims.release(rid)
+                self.bar.update(1)
                 return
-        records[rid] = _save(directory, record, claims.owner_of(rid))
-        claims.release(rid)
-        computed += 1
+        self.records[rid] = _save(self.directory, record, self.claims.owner_of(rid))
+        self.claims.release(rid)
+        self.computed += 1
         if record["status"] == STATUS_FAILED:
-            failed += 1
-            if not quiet:
-                note(f"run {rid} {record['label']} failed: {record['error']}")
-        bar.update(1)
-
-    def submit(executor, queue: deque[Run]) -> None:
-        run = queue[0]
-        future = executor.submit(execute, run.id, to_dict(run.scenario), run.label,
-                                 run.compute)
-        in_flight[future] = queue.popleft()  # only once submitted
-
-    with claims:
-        try:
-            executor = executors.new()
-            while pending or waiting or suspects or in_flight:
-                broken = False
-                try:
-                    if suspects:
-                        if not in_flight:
-                            submit(executor, suspects)
-                    else:
-                        while pending and len(in_flight) < executors.workers:
-                            mine = take(pending[0])
-                            if mine:
-                                submit(executor, pending)
-                            elif mine is None:
-                                waiting.append(pending.popleft())
-                            else:
-                                pending.popleft()
-                except BrokenProcessPool:
-                    # A worker died after the last wait: the run stays queued.
-                    broken = True
-                if not broken and in_flight:
-                    done, _ = cf.wait(list(in_flight), timeout=POLL_S if waiting else None,
-                                      return_when=cf.FIRST_COMPLETED)
-                    alone = len(in_flight) == 1
-                    for future in done:
-                        run = in_flight.pop(future)
-                        try:
-                            record = future.result()
-                        except BrokenProcessPool as error:
-                            broken = True
-                            if alone:
-                                finish(_failed_record(run, "worker process died while "
-                                                      "running this run (BrokenProcessPool:"
-                                                      f" {error})"))
-                            else:
-                                suspects.append(run)
-                        except cf.CancelledError:
-                            # Not by us: dask cancels every future when its scheduler
-                            # goes away. The run is not failed, it is still to do.
-                            raise _scheduler_lost(executors.scheduler) from None
-                        except Exception as error:  # the executor's own failure (dask)
-                            if executors.lost():
-                                raise _scheduler_lost(executors.scheduler) from None
-                            finish(_failed_record(run, f"{type(error).__name__}: {error}"))
-                        else:  # outside the try: a failed write (OutputError) stops all
-                            finish(record)
-                elif not broken and waiting:
-                    if not said_waiting and not pending and not suspects:
-                        said_waiting = True
-                        note(f"{description}: waiting for {len(waiting)} runs claimed by "
-                             "other processes")
-                    time.sleep(POLL_S)  # every run left is another process's
-                if broken:
-                    # Every run in flight went down with the pool: retry each alone.
-                    for future, run in list(in_flight.items()):
-                        try:
-                            record = future.result(timeout=BROKEN_POOL_GRACE_S)
-                        except Exception:  # BrokenProcessPool, or never settled
-                            suspects.append(run)
-                        else:
-                            finish(record)
-                    in_flight.clear()
-                    executors.stop(now=True)
-                    executor = executors.new()
-                # Look again at the runs of others: finished, released or stale?
-                pending.extend(waiting)
-                waiting.clear()
-        except (KeyboardInterrupt, DrakeConstrainedError) as error:
-            # Ctrl-C, SIGTERM/SIGHUP (the CLI's Stopped), a result that cannot be
-            # written, a lost scheduler: stop every run in flight now; the runs
-            # written are kept (the claims are released on leaving `with claims`).
-            for future in in_flight:
-                future.cancel()
-            executors.stop(now=True)
-            bar.close()
-            done_now = sum(1 for r in records.values() if is_done(r))
-            error.saved = (f"{done_now} of {len(unique)} runs saved under "
-                           f"{runs_dir(directory)}")
-            raise
-        finally:
-            executors.stop(now=False)
-            executors.close()
-            bar.close()
-    return SweepOutcome(records, reused, computed, failed, time.perf_counter() - start,
-                        shared)
+            self.failed += 1
+            if not self.quiet:
+                self.note(f"run {rid} {record['label']} failed: {record['error']}")
+        self.bar.update(1)
