@@ -21,6 +21,17 @@ gravity off, so the arm stays at rest off its limits), of a trivial discrete
 system at 1 kHz (the Simulator's own cost per step), and at a 2 ms plant step.
 Variants in rotation, best of ``--rounds``.
 
+Part 3, the plant's step broken down (the plant alone, no servo, a zero torque,
+5 s; us per plant step, best of ``--rounds``): each discrete approximation
+(``lagged``, the one built, ``sap``, ``similar``, ``tamsi``), without the joint
+limits (set to +-inf before the plant is finalised: SAP then has no limit
+constraint), with gravity (the arm falls onto its limits: SAP's limit
+constraints become active), with sampled output ports; and what the closed loop
+adds per plant step beside it: the servo's ``InverseDynamics`` (its own
+plant context, one inverse-dynamics pass per step), the three 1 kHz loggers,
+and a Python ``Simulator`` monitor that returns at once (as
+``DivergenceStop`` does between control samples).
+
 The machine is shared: the load average before and after is printed.
 """
 
@@ -28,6 +39,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import os
 import sys
 import time
@@ -129,23 +141,79 @@ def loop_alone(options: dict, seconds: float = 5.0) -> float:
     return _per_step(builder.Build(), seconds, dt)
 
 
-def plant_alone(seconds: float = 5.0) -> float:
-    from pydrake.multibody.plant import DiscreteContactApproximation, MultibodyPlant
-    from pydrake.systems.framework import DiagramBuilder
-    from pydrake.systems.primitives import ConstantVectorSource
+def plant_alone(seconds: float = 5.0, *, approximation: str = "lagged",
+                gravity: bool = False, limits: bool = True, sampled: bool = False,
+                inverse_dynamics: bool = False, loggers: bool = False,
+                python_monitor: bool = False) -> float:
+    """us per step of the plant alone at 1 ms under a zero torque (part 3)."""
+    from pydrake.multibody.plant import MultibodyPlant
+    from pydrake.multibody.tree import JointIndex
+    from pydrake.systems.controllers import InverseDynamics
+    from pydrake.systems.framework import DiagramBuilder, EventStatus
+    from pydrake.systems.primitives import ConstantVectorSource, LogVectorOutput
 
     from drake_constrained.maths.robot import BAXTER_RIGHT_ARM, PAPER_THETA0, load_arm
+    from drake_constrained.systems.internal_loop import DISCRETE_APPROXIMATIONS
 
     builder = DiagramBuilder()
     plant = builder.AddSystem(MultibodyPlant(0.001))
-    plant.set_discrete_contact_approximation(DiscreteContactApproximation.kLagged)
-    plant.SetUseSampledOutputPorts(False)
-    plant.mutable_gravity_field().set_gravity_vector([0.0, 0.0, 0.0])
-    arm = load_arm(BAXTER_RIGHT_ARM, plant=plant)
+    plant.set_discrete_contact_approximation(DISCRETE_APPROXIMATIONS[approximation])
+    plant.SetUseSampledOutputPorts(sampled)
+    if not gravity:
+        plant.mutable_gravity_field().set_gravity_vector([0.0, 0.0, 0.0])
+    finalize = MultibodyPlant.Finalize
+    if not limits:
+        def without_limits(self, *args):
+            for i in range(self.num_joints()):
+                joint = self.get_joint(JointIndex(i))
+                if joint.num_positions() == 1:
+                    joint.set_position_limits([-np.inf], [np.inf])
+                    joint.set_velocity_limits([-np.inf], [np.inf])
+            return finalize(self, *args)
+        MultibodyPlant.Finalize = without_limits
+    try:
+        arm = load_arm(BAXTER_RIGHT_ARM, plant=plant)
+    finally:
+        MultibodyPlant.Finalize = finalize
     plant.SetDefaultPositions(arm.full_positions(np.array(PAPER_THETA0)))
     zero = builder.AddSystem(ConstantVectorSource(np.zeros(plant.num_actuators())))
     builder.Connect(zero.get_output_port(), plant.get_actuation_input_port())
-    return _per_step(builder.Build(), seconds, 0.001)
+    if inverse_dynamics:  # computed and dropped (a logger pulls it), as the servo's
+        dynamics = builder.AddSystem(InverseDynamics(
+            plant, InverseDynamics.InverseDynamicsMode.kInverseDynamics))
+        acceleration = builder.AddSystem(ConstantVectorSource(np.zeros(plant.num_velocities())))
+        builder.Connect(acceleration.get_output_port(),
+                        dynamics.get_input_port_desired_acceleration())
+        builder.Connect(plant.get_state_output_port(),
+                        dynamics.get_input_port_estimated_state())
+        LogVectorOutput(dynamics.get_output_port_generalized_force(), builder, 0.001)
+    if loggers:
+        for port in (zero.get_output_port(), zero.get_output_port(),
+                     plant.get_state_output_port()):
+            LogVectorOutput(port, builder, 0.001)
+    monitor = None
+    if python_monitor:
+        def monitor(root_context):  # DivergenceStop's test between control samples
+            t = root_context.get_time()
+            math.isclose(t, round(t / 0.01) * 0.01, rel_tol=1e-9, abs_tol=1e-12)
+            return EventStatus.DidNothing()
+    return _per_step(builder.Build(), seconds, 0.001, monitor)
+
+
+#: Part 3's rows: plant_alone's keyword options.
+PLANT_VARIANTS = {
+    "plant alone (SAP lagged, no gravity)": {},
+    "  discrete approximation sap": {"approximation": "sap"},
+    "  discrete approximation similar": {"approximation": "similar"},
+    "  discrete approximation tamsi": {"approximation": "tamsi"},
+    "  no joint limits (no SAP limit constraint)": {"limits": False},
+    "  no joint limits, tamsi": {"limits": False, "approximation": "tamsi"},
+    "  gravity on (falls onto its limits)": {"gravity": True},
+    "  sampled output ports": {"sampled": True},
+    "  + the servo's InverseDynamics": {"inverse_dynamics": True},
+    "  + three 1 kHz loggers": {"loggers": True},
+    "  + a Python Simulator monitor": {"python_monitor": True},
+}
 
 
 def trivial(seconds: float = 5.0) -> float:
@@ -160,10 +228,12 @@ def trivial(seconds: float = 5.0) -> float:
     return _per_step(builder.Build(), seconds, 0.001)
 
 
-def _per_step(diagram, seconds: float, dt: float) -> float:
+def _per_step(diagram, seconds: float, dt: float, monitor=None) -> float:
     from pydrake.systems.analysis import Simulator
 
     simulator = Simulator(diagram)
+    if monitor is not None:
+        simulator.set_monitor(monitor)
     simulator.Initialize()
     start = time.perf_counter()
     simulator.AdvanceTo(seconds)
@@ -176,6 +246,7 @@ def main(argv=None) -> int:
     parser.add_argument("--rounds", type=int, default=3, help="rounds (3)")
     parser.add_argument("--json", type=Path, metavar="FILE", help="write the figures")
     parser.add_argument("--skip-closed-loop", action="store_true")
+    parser.add_argument("--skip-loop-alone", action="store_true", help="skip part 2")
     args = parser.parse_args(argv)
     report = {"load_start": list(os.getloadavg()), "cores": len(os.sched_getaffinity(0))}
     print(f"load average {report['load_start']} on {report['cores']} cores", flush=True)
@@ -194,18 +265,29 @@ def main(argv=None) -> int:
                   f"{1e3 * row['tracking_error_max_m']:11.4f}"
                   f"{row['constraint_violation_max']:11.2e}"
                   + (f"{100 * sat:7.2f}%" if sat is not None else f"{'-':>8}"))
-    figures = {name: [] for name in [*VARIANTS, "plant alone (no servo, no gravity)",
-                                     "trivial discrete system"]}
+    if not args.skip_loop_alone:
+        figures = {name: [] for name in [*VARIANTS, "plant alone (no servo, no gravity)",
+                                         "trivial discrete system"]}
+        for _ in range(args.rounds):
+            for name, options in VARIANTS.items():
+                figures[name].append(loop_alone(options))
+            figures["plant alone (no servo, no gravity)"].append(plant_alone())
+            figures["trivial discrete system"].append(trivial())
+        report["per_plant_step_us"] = {name: float(min(v)) for name, v in figures.items()}
+        print("\nthe dynamic loop alone, constant command, 5 s: us per plant step "
+              f"(best of {args.rounds})")
+        for name, us in report["per_plant_step_us"].items():
+            print(f"  {name:<40}{us:8.1f}")
+    plant = {name: [] for name in [*PLANT_VARIANTS, "trivial discrete system"]}
     for _ in range(args.rounds):
-        for name, options in VARIANTS.items():
-            figures[name].append(loop_alone(options))
-        figures["plant alone (no servo, no gravity)"].append(plant_alone())
-        figures["trivial discrete system"].append(trivial())
-    report["per_plant_step_us"] = {name: float(min(v)) for name, v in figures.items()}
-    print("\nthe dynamic loop alone, constant command, 5 s: us per plant step "
-          f"(best of {args.rounds})")
-    for name, us in report["per_plant_step_us"].items():
-        print(f"  {name:<40}{us:8.1f}")
+        for name, options in PLANT_VARIANTS.items():
+            plant[name].append(plant_alone(**options))
+        plant["trivial discrete system"].append(trivial())
+    report["plant_step_us"] = {name: float(min(v)) for name, v in plant.items()}
+    print(f"\nthe plant's step broken down, zero torque, 5 s: us per plant step (best of "
+          f"{args.rounds})")
+    for name, us in report["plant_step_us"].items():
+        print(f"  {name:<48}{us:8.1f}")
     report["load_end"] = list(os.getloadavg())
     print(f"\nload average at end: {report['load_end']}")
     if args.json:

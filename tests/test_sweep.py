@@ -30,7 +30,6 @@ from drake_constrained.studies.sweep import (
     record_path,
     run_id,
     run_sweep,
-    warm_kernels,
 )
 from fault_injection import FAULT_ENV, fault_env
 
@@ -98,19 +97,21 @@ def test_on_start_is_called_once_before_the_runs_and_not_when_all_are_done(tmp_p
 
 
 @pytest.mark.long
-def test_warm_kernels_compiles_each_kind_once_into_the_cache(tmp_path, monkeypatch):
-    """In a fresh numba cache, one warm-up of two SQP runs (one kind) leaves the SQP
-    step's kernels cached for the workers, which then only load them."""
+def test_the_workers_compile_the_kernels_once_before_their_runs(tmp_path, monkeypatch):
+    """In a fresh numba cache, the first worker compiles the SQP step's kernels in
+    its warm-up while the other waits, then loads them: no run's own time holds a
+    compilation (~30 s of CPU; the runs take well under a second)."""
     monkeypatch.setenv("NUMBA_CACHE_DIR", str(tmp_path / "cache"))
-    runs = sqp_runs([0.0, 1.0], duration=0.05)
     runs = [make_run(r.scenario.with_overrides({"controller.solver": "sqp-daqp"}), r.label)
-            for r in runs]
-    seconds = warm_kernels(runs)
+            for r in sqp_runs([0.0, 0.5, 1.0], duration=0.05)]
+    outcome = run_sweep(runs, tmp_path / "out", workers=2, quiet=True)
+    assert outcome.computed == 3 and outcome.failed == 0
     cached = [p.name for p in (tmp_path / "cache").rglob("*.nbi")]
     assert any(name.startswith("step_sqp.") for name in cached), cached
     assert any(name.startswith("_compiled_indices.") for name in cached), cached
-    # Loading what is cached is much faster than compiling it.
-    assert warm_kernels(runs) < 0.5 * seconds
+    walls = [r["summary"]["wall_time_s"] for r in outcome.records.values()]
+    assert max(walls) < 0.2 * outcome.wall_time_s, (walls, outcome.wall_time_s)
+    assert len({r["worker"]["pid"] for r in outcome.records.values()}) == 2
 
 
 def test_a_record_with_other_settings_under_the_same_name_is_not_reused(tmp_path):

@@ -17,10 +17,10 @@
 - ``report.md``: the paper's reported numbers (:data:`PAPER`) beside ours, case by
   case, and where and why they differ.
 
-What does not need the sweep's runs is done beside it: the index maps are computed
-in a process of their own while the sweep runs, and the two replays (one
-simulation each, with a recording Meshcat) run in two processes while this one
-writes the fronts, the figures and the reach study.
+What does not need the sweep's runs is done beside it, in one process of its own:
+the index maps while the sweep runs, then the two replays (one simulation each,
+with a recording Meshcat) while this one writes the fronts, the figures and the
+reach study.
 """
 
 from __future__ import annotations
@@ -227,9 +227,10 @@ def reproduce(out: Path, *, quick: bool = False, alphas: int | None = None,
     # the gaps.
     all_runs.sort(key=lambda r: (r.label["method"] != "optimal",
                                  r.label["method"] not in ("sqp", "qp")))
-    # Two processes beside this one: the maps while the sweep runs, then the two
-    # replays while the fronts and figures are written here (spawn: clean Drake).
-    pool = cf.ProcessPoolExecutor(max_workers=2,
+    # One process beside this one (spawn: clean Drake): the maps while the sweep
+    # runs, then the two replays while the fronts and figures are written here (a
+    # second process would cost its start-up, ~1.5 s of CPU, to save less).
+    pool = cf.ProcessPoolExecutor(max_workers=1,
                                   mp_context=multiprocessing.get_context("spawn"))
     try:
         done = _reproduce(out, pool, bases, runs_by_case, reach_runs, all_runs, grid,

@@ -59,9 +59,9 @@ SIGKILLed by the kernel when the coordinator dies.
 Compiled kernels: numba compiles them in the first process that needs them and
 caches them on disk; a fresh install's workers, started together, would each
 compile the same kernels (~27 s of CPU each for the kinematic, QP and SQP ones).
-A local sweep of several workers therefore first runs two control steps of each
-kind of pending run in one process of its own (:func:`warm_kernels`), and the
-workers then load the cache.
+The workers of a local sweep of several therefore warm up in turn: the first to
+start runs two control steps of each kind of pending run (:func:`warm_up`) while
+the others wait for it, then they load the cache (~0.4 s).
 
 How a run is computed: :func:`~drake_constrained.simulation.simulate` of its
 scenario, unless the run names its own ``compute`` function (``Run.compute``: a
@@ -300,8 +300,8 @@ def _kernel_key(run: Run) -> tuple:
             run.scenario.internal_loop.kind, run.compute)
 
 
-def _warm(settings: list[dict]) -> None:
-    """Two control steps of each scenario (in a process of its own)."""
+def warm_up(settings: list[dict]) -> None:
+    """Two control steps of each scenario (in a worker, before its first run)."""
     from drake_constrained.simulation import simulate
 
     for one in settings:
@@ -313,22 +313,15 @@ def _warm(settings: list[dict]) -> None:
             pass
 
 
-def warm_kernels(runs: Sequence[Run]) -> float:
-    """Compile (or load) the kernels ``runs`` need, once, in a spawned process: one
-    short simulation per kind of run (runs with their own ``compute`` are left out:
-    the horizon optimum's kernels are the SQP's). Returns the seconds it took; a
-    crash there is ignored (the runs report their own errors)."""
-    start = time.perf_counter()
+def warm_up_settings(runs: Sequence[Run]) -> list[dict]:
+    """The settings of one run of each kind of ``runs`` that needs compiled kernels
+    (runs with their own ``compute`` are left out: the horizon optimum's kernels
+    are the SQP's)."""
     kinds: dict[tuple, dict] = {}
     for run in runs:
         if run.compute is None:
             kinds.setdefault(_kernel_key(run), to_dict(run.scenario))
-    if kinds:
-        process = multiprocessing.get_context("spawn").Process(
-            target=_warm, args=(list(kinds.values()),), daemon=True)
-        process.start()
-        process.join()
-    return time.perf_counter() - start
+    return list(kinds.values())
 
 
 # --- coordinator side --------------------------------------------------------------
@@ -337,10 +330,13 @@ def warm_kernels(runs: Sequence[Run]) -> float:
 class _Executors:
     """Makes (and remakes, after a worker died) the executor a sweep submits to."""
 
-    def __init__(self, workers: int | None, scheduler: str | None, robot_spec):
+    def __init__(self, workers: int | None, scheduler: str | None, robot_spec,
+                 warm: list[dict] | None = None):
         self.scheduler = scheduler
         self.robot_spec = robot_spec
         self.client = None
+        #: (lock, done, settings) of the local workers' warm-up (pool_worker.init).
+        self.warm_state = None
         if scheduler:
             from dask.distributed import Client
 
@@ -366,7 +362,14 @@ class _Executors:
             self.workers = workers or threads
         else:
             self.workers = workers or os.cpu_count() or 1
+            if warm and self.workers > 1:
+                context = multiprocessing.get_context("spawn")
+                self.warm_state = (context.Lock(), context.Value("b", 0), warm)
         self.executor = None
+
+    def kernels_warm(self) -> bool:
+        """Whether the workers' warm-up is done (or there is none)."""
+        return self.warm_state is None or bool(self.warm_state[1].value)
 
     def new(self):
         if self.client is not None:
@@ -375,7 +378,7 @@ class _Executors:
             # spawn: workers start clean (no inherited threads or Drake state).
             self.executor = cf.ProcessPoolExecutor(
                 max_workers=self.workers, mp_context=multiprocessing.get_context("spawn"),
-                initializer=pool_worker.init, initargs=(self.robot_spec,))
+                initializer=pool_worker.init, initargs=(self.robot_spec, self.warm_state))
         return self.executor
 
     def stop(self, *, now: bool) -> None:
@@ -469,8 +472,9 @@ def run_sweep(runs: Sequence[Run], directory: str | Path, *, workers: int | None
         description: the progress bar's label.
         stale_after: a claim of another process silent for this long (its owner
             lost, on another machine) is taken over [s].
-        on_start: called once the kernels are warm, before the first run starts
-            (not called when every run is done already).
+        on_start: called once the kernels are warm (the workers' warm-up done),
+            before the first record is written (not called when every run is done
+            already).
 
     Raises:
         KeyboardInterrupt: after cancelling and stopping the workers.
@@ -493,14 +497,11 @@ def run_sweep(runs: Sequence[Run], directory: str | Path, *, workers: int | None
 
     claims = Claims(directory, stale_after)
     robot_specs = {run.scenario.robot for run in pending}
-    executors = _Executors(workers, scheduler, next(iter(robot_specs)))
-    if scheduler is None and executors.workers > 1 and len(pending) > 1:
-        warm_kernels(pending)
-    if on_start is not None:
-        on_start()
+    warm = warm_up_settings(pending) if scheduler is None and len(pending) > 1 else None
+    executors = _Executors(workers, scheduler, next(iter(robot_specs)), warm)
     bar = _progress(len(unique), reused, quiet, description)
     sweep = _Sweep(directory, unique, records, pending, found, claims, executors, bar,
-                   quiet=quiet, description=description)
+                   quiet=quiet, description=description, on_start=on_start)
     sweep.run()
     return SweepOutcome(records, reused, sweep.computed, sweep.failed,
                         time.perf_counter() - start, sweep.shared)
@@ -530,7 +531,8 @@ class _Sweep:
 
     def __init__(self, directory: Path, unique: dict[str, Run], records: dict[str, dict],
                  pending: deque[Run], found: dict[str, str | None], claims: Claims,
-                 executors: _Executors, bar, *, quiet: bool, description: str):
+                 executors: _Executors, bar, *, quiet: bool, description: str,
+                 on_start: Callable[[], None] | None = None):
         self.directory = directory
         self.unique = unique
         self.records = records  # filled in place: run_sweep returns it
@@ -547,6 +549,7 @@ class _Sweep:
         self.in_flight: dict[cf.Future, Run] = {}
         self.waiting: list[Run] = []  # claimed by other live processes
         self.said_waiting = False
+        self.on_start = on_start  # None once called
 
     def note(self, message: str) -> None:
         self.bar.write(message, file=sys.stderr)
@@ -555,8 +558,12 @@ class _Sweep:
         with self.claims:
             try:
                 self.executor = self.executors.new()
+                self._started()
                 while self.pending or self.waiting or self.suspects or self.in_flight:
                     self._step()
+                if self.on_start is not None:  # no worker of ours started (all others')
+                    on_start, self.on_start = self.on_start, None
+                    on_start()
             except (KeyboardInterrupt, DrakeConstrainedError) as error:
                 # Ctrl-C, SIGTERM/SIGHUP (the CLI's Stopped), a result that cannot be
                 # written, a lost scheduler: stop every run in flight now; the runs
@@ -567,6 +574,12 @@ class _Sweep:
                 self.executors.stop(now=False)
                 self.executors.close()
                 self.bar.close()
+
+    def _started(self) -> None:
+        """Call ``on_start`` once the workers' kernels are warm."""
+        if self.on_start is not None and self.executors.kernels_warm():
+            on_start, self.on_start = self.on_start, None
+            on_start()
 
     def _step(self) -> None:
         broken = self._fill()
@@ -612,8 +625,11 @@ class _Sweep:
 
     def _collect(self) -> bool:
         """Wait for runs to end and take their records; True if a worker died."""
-        done, _ = cf.wait(list(self.in_flight), timeout=POLL_S if self.waiting else None,
+        polling = self.waiting or self.on_start is not None
+        done, _ = cf.wait(list(self.in_flight), timeout=POLL_S if polling else None,
                           return_when=cf.FIRST_COMPLETED)
+        # A run ends after the warm-up: on_start comes before the first record.
+        self._started()
         alone = len(self.in_flight) == 1
         broken = False
         for future in done:
