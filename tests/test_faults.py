@@ -187,6 +187,13 @@ def test_a_sweep_on_a_full_disk_keeps_its_runs_and_resumes(tmp_path):
     out = tmp_path / "out"
     args = ["pareto", "--scenario", "case1", "--alphas", "3", "--duration", "0.3",
             "--workers", "2", "--quiet", "--out", str(out)]
+    # numba's cache files (up to ~1 MB) do not fit either: a kernel compiled under
+    # the limit fails its run (OSError EFBIG when numba saves it), which the resume
+    # then recomputes (3 of 7 runs, once, after the SQP kernels' source changed).
+    # The same sweep elsewhere first leaves every kernel cached.
+    warm = subprocess.run(CLI + args[:-1] + [str(tmp_path / "warm")], capture_output=True,
+                          text=True, timeout=600)
+    assert warm.returncode == 0, warm.stderr
     done = _limited(CLI + args, 20, tmp_path)
     assert done.returncode == 1, done.stderr
     (line,) = done.stderr.splitlines()

@@ -96,6 +96,32 @@ def test_on_start_is_called_once_before_the_runs_and_not_when_all_are_done(tmp_p
     assert calls == [0]
 
 
+def test_a_warm_up_leaves_a_stamp_and_the_next_sweep_skips_it(tmp_path, monkeypatch):
+    import drake_constrained.studies.sweep as sweep
+
+    runs = sqp_runs([0.0, 1.0], duration=0.05)
+    stamp = sweep.warm_stamp(runs)
+    assert stamp is not None  # the kernels' cache folder exists (other tests ran)
+    stamp.unlink(missing_ok=True)
+    warms = []
+    made = sweep._Executors.__init__
+
+    def recording(self, workers, scheduler, robot_spec, warm=None):
+        warms.append(warm)
+        made(self, workers, scheduler, robot_spec, warm)
+
+    monkeypatch.setattr(sweep._Executors, "__init__", recording)
+    run_sweep(runs, tmp_path / "first", workers=2, quiet=True)
+    assert warms[0] is not None and len(warms[0][0]) == 1  # one kind: the SQP
+    assert stamp.exists()
+    run_sweep(runs, tmp_path / "second", workers=2, quiet=True)
+    assert warms[1] is None
+    # Another kind of run is another stamp: warmed again.
+    kinematic = [make_run(r.scenario.with_overrides({"controller.kind": "kinematic"}),
+                          {"method": "kinematic", "alpha": r.label["alpha"]}) for r in runs]
+    assert sweep.warm_stamp(kinematic) != stamp
+
+
 @pytest.mark.long
 def test_the_workers_compile_the_kernels_once_before_their_runs(tmp_path, monkeypatch):
     """In a fresh numba cache, the first worker compiles the SQP step's kernels in

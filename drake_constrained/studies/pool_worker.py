@@ -37,10 +37,11 @@ def die_with_parent() -> None:
 def init(robot_spec, warm=None) -> None:
     """Leave the signals to the coordinator, die with it, then load the arm once.
 
-    ``warm``: ``(lock, done, settings)`` (a lock and a flag shared by the pool's
-    workers, the settings of one run of each kind): the first worker to take the
-    lock compiles (or loads) the kernels of each kind while the others wait for it,
-    then load them from the cache (:func:`~drake_constrained.studies.sweep.warm_up`).
+    ``warm``: ``(lock, done, settings, stamp)`` (a lock and a flag shared by the
+    pool's workers, the settings of one run of each kind, the stamp to leave): the
+    first worker to take the lock compiles (or loads) the kernels of each kind while
+    the others wait for it, then load them from the cache
+    (:func:`~drake_constrained.studies.sweep.warm_up`).
     """
     for name in COORDINATOR_SIGNALS:
         signal.signal(getattr(signal, name), signal.SIG_IGN)
@@ -49,8 +50,8 @@ def init(robot_spec, warm=None) -> None:
 
     _worker_arm(robot_spec)
     if warm is not None:
-        lock, done, settings = warm
+        lock, done, settings, stamp = warm
         with lock:
             if not done.value:
-                warm_up(settings)
+                warm_up(settings, stamp)
                 done.value = 1

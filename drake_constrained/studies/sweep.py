@@ -61,7 +61,11 @@ caches them on disk; a fresh install's workers, started together, would each
 compile the same kernels (~27 s of CPU each for the kinematic, QP and SQP ones).
 The workers of a local sweep of several therefore warm up in turn: the first to
 start runs two control steps of each kind of pending run (:func:`warm_up`) while
-the others wait for it, then they load the cache (~0.4 s).
+the others wait for it, then they load the cache (~0.4 s). A warm-up that went
+through leaves a stamp in numba's cache (:func:`warm_stamp`: named after the
+package's sources, numba, Python, the CPU and the kinds warmed); while it is there
+the workers skip the warm-up and start at once (a stamp that lies costs time, not
+results: both workers would compile).
 
 How a run is computed: :func:`~drake_constrained.simulation.simulate` of its
 scenario, unless the run names its own ``compute`` function (``Run.compute``: a
@@ -300,17 +304,52 @@ def _kernel_key(run: Run) -> tuple:
             run.scenario.internal_loop.kind, run.compute)
 
 
-def warm_up(settings: list[dict]) -> None:
-    """Two control steps of each scenario (in a worker, before its first run)."""
+def warm_up(settings: list[dict], stamp: Path | None = None) -> None:
+    """Two control steps of each scenario (in a worker, before its first run); if
+    all went through, ``stamp`` is written (:func:`warm_stamp`)."""
     from drake_constrained.simulation import simulate
 
+    ok = True
     for one in settings:
         scenario = from_dict(one)
         try:
             simulate(scenario=scenario.with_overrides({"duration": 2 * scenario.period}),
                      arm=_worker_arm(scenario.robot))
         except Exception:  # the run itself will say what is wrong
+            ok = False
+    if ok and stamp is not None:
+        try:
+            stamp.touch()
+        except OSError:  # no stamp: the next sweep warms up again
             pass
+
+
+def warm_stamp(runs: Sequence[Run]) -> Path | None:
+    """The stamp that says the kernels of ``runs``' kinds are in numba's cache:
+    in ``NUMBA_CACHE_DIR`` if set, else in ``maths/__pycache__`` (where numba
+    caches the kernels, all in ``maths/``); ``None`` where that folder does not
+    exist yet or cannot be written."""
+    import platform
+
+    import llvmlite.binding
+    import numba
+
+    import drake_constrained
+
+    package = Path(drake_constrained.__file__).resolve().parent
+    folder = Path(os.environ.get("NUMBA_CACHE_DIR") or package / "maths" / "__pycache__")
+    if not (folder.is_dir() and os.access(folder, os.W_OK)):
+        return None
+    digest = hashlib.sha256()
+    for part in (numba.__version__, sys.version, platform.machine(),
+                 llvmlite.binding.get_host_cpu_name(),
+                 repr(sorted({repr(_kernel_key(r)) for r in runs if r.compute is None}))):
+        digest.update(part.encode() + b"\0")
+    for source in sorted(package.rglob("*.py")):
+        status = source.stat()
+        digest.update(f"{source.relative_to(package)} {status.st_mtime_ns} "
+                      f"{status.st_size}\0".encode())
+    return folder / f"warm-{digest.hexdigest()[:16]}.stamp"
 
 
 def warm_up_settings(runs: Sequence[Run]) -> list[dict]:
@@ -331,11 +370,12 @@ class _Executors:
     """Makes (and remakes, after a worker died) the executor a sweep submits to."""
 
     def __init__(self, workers: int | None, scheduler: str | None, robot_spec,
-                 warm: list[dict] | None = None):
+                 warm: tuple[list[dict], Path | None] | None = None):
         self.scheduler = scheduler
         self.robot_spec = robot_spec
         self.client = None
-        #: (lock, done, settings) of the local workers' warm-up (pool_worker.init).
+        #: (lock, done, settings, stamp) of the local workers' warm-up
+        #: (pool_worker.init); ``warm`` is (settings, stamp).
         self.warm_state = None
         if scheduler:
             from dask.distributed import Client
@@ -362,9 +402,9 @@ class _Executors:
             self.workers = workers or threads
         else:
             self.workers = workers or os.cpu_count() or 1
-            if warm and self.workers > 1:
+            if warm and warm[0] and self.workers > 1:
                 context = multiprocessing.get_context("spawn")
-                self.warm_state = (context.Lock(), context.Value("b", 0), warm)
+                self.warm_state = (context.Lock(), context.Value("b", 0), *warm)
         self.executor = None
 
     def kernels_warm(self) -> bool:
@@ -497,7 +537,11 @@ def run_sweep(runs: Sequence[Run], directory: str | Path, *, workers: int | None
 
     claims = Claims(directory, stale_after)
     robot_specs = {run.scenario.robot for run in pending}
-    warm = warm_up_settings(pending) if scheduler is None and len(pending) > 1 else None
+    warm = None
+    if scheduler is None and len(pending) > 1:
+        stamp = warm_stamp(pending)
+        if stamp is None or not stamp.exists():
+            warm = (warm_up_settings(pending), stamp)
     executors = _Executors(workers, scheduler, next(iter(robot_specs)), warm)
     bar = _progress(len(unique), reused, quiet, description)
     sweep = _Sweep(directory, unique, records, pending, found, claims, executors, bar,
