@@ -308,14 +308,18 @@ def warm_up(settings: list[dict], stamp: Path | None = None) -> None:
     """Two control steps of each scenario (in a worker, before its first run); if
     all went through, ``stamp`` is written (:func:`warm_stamp`)."""
     from drake_constrained.simulation import simulate
+    from drake_constrained.systems.controllers import importing_allowed
 
     ok = True
     for one in settings:
-        scenario = from_dict(one)
         try:
+            # As in execute: the coordinator checked the permission to import a
+            # user's controller; these settings are its own.
+            with importing_allowed():
+                scenario = from_dict(one)
             simulate(scenario=scenario.with_overrides({"duration": 2 * scenario.period}),
                      arm=_worker_arm(scenario.robot))
-        except Exception:  # the run itself will say what is wrong
+        except Exception:  # never fails the worker: the run itself says what is wrong
             ok = False
     if ok and stamp is not None:
         try:
