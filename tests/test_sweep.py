@@ -841,3 +841,20 @@ def test_a_tls_cluster_runs_the_sweep_and_refuses_plain_clients(tmp_path, tiny_r
     assert sweep.returncode == 0, sweep.stderr
     assert f"{N_TINY} runs computed, 0 reused" in sweep.stdout
     assert read_json(out / "pareto.json") == tiny_reference
+
+
+def test_the_warm_up_reads_a_users_controller_and_never_raises(tmp_path):
+    """It runs in the workers' initializer: an exception there breaks the pool."""
+    from drake_constrained.scenario import to_dict
+    from drake_constrained.studies.sweep import warm_up
+    from drake_constrained.systems.controllers import importing_allowed
+
+    with importing_allowed():
+        users = load_scenario("case1", {"controller.kind": "test_plugins:HoldStill",
+                                        "duration": 0.05})
+    stamp = tmp_path / "stamp"
+    warm_up([to_dict(users)], stamp)  # outside importing_allowed(), as in a worker
+    assert stamp.exists()  # it went through
+    broken = {**to_dict(users), "duration": -1.0}
+    warm_up([broken], tmp_path / "not")
+    assert not (tmp_path / "not").exists()
