@@ -59,18 +59,19 @@ SIGKILLed by the kernel when the coordinator dies.
 Compiled kernels: numba compiles them in the first process that needs them and
 caches them on disk; a fresh install's workers, started together, would each
 compile the same kernels (~27 s of CPU each for the kinematic, QP and SQP ones).
-A local sweep of several workers therefore first runs two control steps of each
-kind of pending run in one process of its own (:func:`warm_kernels`), and the
-workers then load the cache.
+The workers of a local sweep of several therefore warm up in turn: the first to
+start runs two control steps of each kind of pending run (:func:`warm_up`) while
+the others wait for it, then they load the cache (~0.4 s). A warm-up that went
+through leaves a stamp in numba's cache (:func:`warm_stamp`: named after the
+package's sources, numba, Python, the CPU and the kinds warmed); while it is there
+the workers skip the warm-up and start at once (a stamp that lies costs time, not
+results: both workers would compile).
 
-Test hook (not for users): the environment variable ``DRAKE_CONSTRAINED_TEST_FAULT``
-= ``ACTION:KEY=VALUE[,...]`` with ACTION ``kill``, ``raise`` or ``slow`` makes the
-worker SIGKILL itself, raise, or sleep 1 s first, in each run whose label has
-``KEY == VALUE`` (numbers compared as numbers), e.g.
-``kill:alpha=0.5,raise:experiment=2``; ACTION ``hold`` makes it wait until the file
-named by ``DRAKE_CONSTRAINED_TEST_GATE`` exists (with ``<gate>.held.<pid>`` beside it
-while it waits). With ``DRAKE_CONSTRAINED_TEST_COUNT``
-= a file, each run that passes the hook appends ``<id> <pid>`` to it.
+How a run is computed: :func:`~drake_constrained.simulation.simulate` of its
+scenario, unless the run names its own ``compute`` function (``Run.compute``: a
+module-level callable ``(scenario, arm, label) -> result``, e.g. the horizon optimum
+of :func:`~drake_constrained.studies.front.make_optimal_run`); a result has the
+``summary`` and the arrays of a :class:`~drake_constrained.simulation.SimulationResult`.
 """
 
 from __future__ import annotations
@@ -81,7 +82,6 @@ import json
 import logging
 import multiprocessing
 import os
-import signal
 import socket
 import sys
 import time
@@ -111,11 +111,6 @@ from drake_constrained.scenario import Scenario, from_dict, to_dict
 from drake_constrained.studies import pool_worker
 from drake_constrained.studies.claims import DEFAULT_STALE_AFTER_S, Claims
 
-#: Environment variables of the test-only hooks (see the module docstring).
-TEST_FAULT_ENV = "DRAKE_CONSTRAINED_TEST_FAULT"
-TEST_GATE_ENV = "DRAKE_CONSTRAINED_TEST_GATE"
-TEST_COUNT_ENV = "DRAKE_CONSTRAINED_TEST_COUNT"
-
 #: How often a process waiting for runs claimed by others looks again [s].
 POLL_S = 0.5
 
@@ -141,11 +136,14 @@ class Run(NamedTuple):
         label: what the run stands for, e.g. ``{"method": "sqp", "alpha": 0.3}``
             (JSON-able; stored in the record, not part of the id).
         scenario: the full settings.
+        compute: how the run is computed, ``(scenario, arm, label) -> result``
+            (module-level, so that it pickles by name); ``None``: simulated.
     """
 
     id: str
     label: dict
     scenario: Scenario
+    compute: Callable | None = None
 
 
 class SweepOutcome(NamedTuple):
@@ -256,44 +254,11 @@ def _worker_arm(robot_spec):
     return _ARM
 
 
-def _label_matches(label: dict, key: str, value: str) -> bool:
-    if key not in label:
-        return False
-    try:
-        return abs(float(label[key]) - float(value)) <= 1e-12
-    except (TypeError, ValueError):
-        return str(label[key]) == value
-
-
-def _test_fault(rid: str, label: dict) -> None:
-    """The test-only fault hook (see the module docstring)."""
-    for item in filter(None, os.environ.get(TEST_FAULT_ENV, "").split(",")):
-        action, _, condition = item.partition(":")
-        key, _, value = condition.partition("=")
-        if not _label_matches(label, key.strip(), value.strip()):
-            continue
-        if action == "kill":
-            os.kill(os.getpid(), signal.SIGKILL)
-        if action == "raise":
-            raise RuntimeError(f"test fault: raise at {key}={value}")
-        if action == "slow":
-            time.sleep(1.0)  # so that a signal sent mid-sweep lands mid-sweep
-        if action == "hold":
-            gate = Path(os.environ[TEST_GATE_ENV])
-            held = gate.with_name(f"{gate.name}.held.{os.getpid()}")
-            held.touch()  # so that a test knows this worker is in its run
-            while not gate.exists():
-                time.sleep(0.05)
-            held.unlink(missing_ok=True)
-    counter = os.environ.get(TEST_COUNT_ENV)
-    if counter:
-        with open(counter, "a") as handle:  # one short append: atomic
-            handle.write(f"{rid} {os.getpid()}\n")
-
-
-def execute(rid: str, settings: dict, label: dict) -> dict:
+def execute(rid: str, settings: dict, label: dict, compute: Callable | None = None
+            ) -> dict:
     """Run one simulation (in a worker) and return its record, with ``_arrays``.
 
+    ``compute``: the run's own (``Run.compute``), else the scenario is simulated.
     Never raises for a failure of the run itself: the record then has status
     ``failed``, the error and its traceback.
     """
@@ -301,23 +266,13 @@ def execute(rid: str, settings: dict, label: dict) -> dict:
               "summary": None, "error": None, "traceback": None,
               "worker": {"host": socket.gethostname(), "pid": os.getpid()}}
     try:
-        from drake_constrained.simulation import simulate
         from drake_constrained.systems.controllers import importing_allowed
 
         # The coordinator read the scenario and checked its permission to import a
         # user's controller; what it sends is its own.
         with importing_allowed():
             scenario = from_dict(settings)
-        arm = _worker_arm(scenario.robot)
-        _test_fault(rid, label)
-        if label.get("method") == "optimal":
-            # The horizon optimum of the scenario (the global search unless the options
-            # say search=local), replayed, with its bound; options in the label.
-            from drake_constrained.studies.search import solve
-
-            result = solve(scenario, arm=arm, **label.get("options", {})).result
-        else:
-            result = simulate(scenario=scenario, arm=arm)
+        result = _compute(rid, label, scenario, _worker_arm(scenario.robot), compute)
     except Exception as error:  # recorded, not lost: the sweep goes on
         record["error"] = f"{type(error).__name__}: {error}"
         record["traceback"] = traceback.format_exc()
@@ -332,42 +287,84 @@ def execute(rid: str, settings: dict, label: dict) -> dict:
     return record
 
 
+def _compute(rid: str, label: dict, scenario: Scenario, arm, compute: Callable | None):
+    """The result of one run (the seam where tests inject faults into workers:
+    tests/faults/sitecustomize.py)."""
+    if compute is not None:
+        return compute(scenario, arm, label)
+    from drake_constrained.simulation import simulate
+
+    return simulate(scenario=scenario, arm=arm)
+
+
 def _kernel_key(run: Run) -> tuple:
     """What decides which compiled kernels a run needs."""
     c = run.scenario.controller
     return (c.kind, c.solver, c.qp_solver, run.scenario.constraint.kind,
-            run.scenario.internal_loop.kind, run.label.get("method") == "optimal")
+            run.scenario.internal_loop.kind, run.compute)
 
 
-def _warm(settings: list[dict]) -> None:
-    """Two control steps of each scenario (in a process of its own)."""
+def warm_up(settings: list[dict], stamp: Path | None = None) -> None:
+    """Two control steps of each scenario (in a worker, before its first run); if
+    all went through, ``stamp`` is written (:func:`warm_stamp`)."""
     from drake_constrained.simulation import simulate
+    from drake_constrained.systems.controllers import importing_allowed
 
+    ok = True
     for one in settings:
-        scenario = from_dict(one)
         try:
+            # As in execute: the coordinator checked the permission to import a
+            # user's controller; these settings are its own.
+            with importing_allowed():
+                scenario = from_dict(one)
             simulate(scenario=scenario.with_overrides({"duration": 2 * scenario.period}),
                      arm=_worker_arm(scenario.robot))
-        except Exception:  # the run itself will say what is wrong
+        except Exception:  # never fails the worker: the run itself says what is wrong
+            ok = False
+    if ok and stamp is not None:
+        try:
+            stamp.touch()
+        except OSError:  # no stamp: the next sweep warms up again
             pass
 
 
-def warm_kernels(runs: Sequence[Run]) -> float:
-    """Compile (or load) the kernels ``runs`` need, once, in a spawned process: one
-    short simulation per kind of run (the horizon optimum's runs are left out: their
-    kernels are the SQP's). Returns the seconds it took; a crash there is ignored
-    (the runs report their own errors)."""
-    start = time.perf_counter()
+def warm_stamp(runs: Sequence[Run]) -> Path | None:
+    """The stamp that says the kernels of ``runs``' kinds are in numba's cache:
+    in ``NUMBA_CACHE_DIR`` if set, else in ``maths/__pycache__`` (where numba
+    caches the kernels, all in ``maths/``); ``None`` where that folder does not
+    exist yet or cannot be written."""
+    import platform
+
+    import llvmlite.binding
+    import numba
+
+    import drake_constrained
+
+    package = Path(drake_constrained.__file__).resolve().parent
+    folder = Path(os.environ.get("NUMBA_CACHE_DIR") or package / "maths" / "__pycache__")
+    if not (folder.is_dir() and os.access(folder, os.W_OK)):
+        return None
+    digest = hashlib.sha256()
+    for part in (numba.__version__, sys.version, platform.machine(),
+                 llvmlite.binding.get_host_cpu_name(),
+                 repr(sorted({repr(_kernel_key(r)) for r in runs if r.compute is None}))):
+        digest.update(part.encode() + b"\0")
+    for source in sorted(package.rglob("*.py")):
+        status = source.stat()
+        digest.update(f"{source.relative_to(package)} {status.st_mtime_ns} "
+                      f"{status.st_size}\0".encode())
+    return folder / f"warm-{digest.hexdigest()[:16]}.stamp"
+
+
+def warm_up_settings(runs: Sequence[Run]) -> list[dict]:
+    """The settings of one run of each kind of ``runs`` that needs compiled kernels
+    (runs with their own ``compute`` are left out: the horizon optimum's kernels
+    are the SQP's)."""
     kinds: dict[tuple, dict] = {}
     for run in runs:
-        if run.label.get("method") != "optimal":
+        if run.compute is None:
             kinds.setdefault(_kernel_key(run), to_dict(run.scenario))
-    if kinds:
-        process = multiprocessing.get_context("spawn").Process(
-            target=_warm, args=(list(kinds.values()),), daemon=True)
-        process.start()
-        process.join()
-    return time.perf_counter() - start
+    return list(kinds.values())
 
 
 # --- coordinator side --------------------------------------------------------------
@@ -376,10 +373,14 @@ def warm_kernels(runs: Sequence[Run]) -> float:
 class _Executors:
     """Makes (and remakes, after a worker died) the executor a sweep submits to."""
 
-    def __init__(self, workers: int | None, scheduler: str | None, robot_spec):
+    def __init__(self, workers: int | None, scheduler: str | None, robot_spec,
+                 warm: tuple[list[dict], Path | None] | None = None):
         self.scheduler = scheduler
         self.robot_spec = robot_spec
         self.client = None
+        #: (lock, done, settings, stamp) of the local workers' warm-up
+        #: (pool_worker.init); ``warm`` is (settings, stamp).
+        self.warm_state = None
         if scheduler:
             from dask.distributed import Client
 
@@ -405,7 +406,14 @@ class _Executors:
             self.workers = workers or threads
         else:
             self.workers = workers or os.cpu_count() or 1
+            if warm and warm[0] and self.workers > 1:
+                context = multiprocessing.get_context("spawn")
+                self.warm_state = (context.Lock(), context.Value("b", 0), *warm)
         self.executor = None
+
+    def kernels_warm(self) -> bool:
+        """Whether the workers' warm-up is done (or there is none)."""
+        return self.warm_state is None or bool(self.warm_state[1].value)
 
     def new(self):
         if self.client is not None:
@@ -414,7 +422,7 @@ class _Executors:
             # spawn: workers start clean (no inherited threads or Drake state).
             self.executor = cf.ProcessPoolExecutor(
                 max_workers=self.workers, mp_context=multiprocessing.get_context("spawn"),
-                initializer=pool_worker.init, initargs=(self.robot_spec,))
+                initializer=pool_worker.init, initargs=(self.robot_spec, self.warm_state))
         return self.executor
 
     def stop(self, *, now: bool) -> None:
@@ -508,8 +516,9 @@ def run_sweep(runs: Sequence[Run], directory: str | Path, *, workers: int | None
         description: the progress bar's label.
         stale_after: a claim of another process silent for this long (its owner
             lost, on another machine) is taken over [s].
-        on_start: called once the kernels are warm, before the first run starts
-            (not called when every run is done already).
+        on_start: called once the kernels are warm (the workers' warm-up done),
+            before the first record is written (not called when every run is done
+            already).
 
     Raises:
         KeyboardInterrupt: after cancelling and stopping the workers.
@@ -525,9 +534,34 @@ def run_sweep(runs: Sequence[Run], directory: str | Path, *, workers: int | None
     unique: dict[str, Run] = {}
     for run in runs:
         unique.setdefault(run.id, run)
+    records, pending, found = _scan(directory, unique)
+    reused = len(records)
+    if not pending:
+        return SweepOutcome(records, reused, 0, 0, time.perf_counter() - start)
+
+    claims = Claims(directory, stale_after)
+    robot_specs = {run.scenario.robot for run in pending}
+    warm = None
+    if scheduler is None and len(pending) > 1:
+        stamp = warm_stamp(pending)
+        if stamp is None or not stamp.exists():
+            warm = (warm_up_settings(pending), stamp)
+    executors = _Executors(workers, scheduler, next(iter(robot_specs)), warm)
+    bar = _progress(len(unique), reused, quiet, description)
+    sweep = _Sweep(directory, unique, records, pending, found, claims, executors, bar,
+                   quiet=quiet, description=description, on_start=on_start)
+    sweep.run()
+    return SweepOutcome(records, reused, sweep.computed, sweep.failed,
+                        time.perf_counter() - start, sweep.shared)
+
+
+def _scan(directory: Path, unique: dict[str, Run]
+          ) -> tuple[dict[str, dict], deque[Run], dict[str, str | None]]:
+    """The verified records of the runs done, the runs still to do, and for those
+    the claim token of a failed record found (None for none)."""
     records: dict[str, dict] = {}
     pending: deque[Run] = deque()
-    found: dict[str, str | None] = {}  # the claim token of a failed record found at start
+    found: dict[str, str | None] = {}
     for run in unique.values():
         record, _ = check_record(directory, run)
         if is_done(record):
@@ -535,168 +569,214 @@ def run_sweep(runs: Sequence[Run], directory: str | Path, *, workers: int | None
         else:
             pending.append(run)
             found[run.id] = _token(record)
-    reused = len(records)
-    if not pending:
-        return SweepOutcome(records, reused, 0, 0, time.perf_counter() - start)
+    return records, pending, found
 
-    claims = Claims(directory, stale_after)
-    robot_specs = {run.scenario.robot for run in pending}
-    executors = _Executors(workers, scheduler, next(iter(robot_specs)))
-    if scheduler is None and executors.workers > 1 and len(pending) > 1:
-        warm_kernels(pending)
-    if on_start is not None:
-        on_start()
-    bar = _progress(len(unique), reused, quiet, description)
-    computed = failed = shared = 0
-    suspects: deque[Run] = deque()  # in flight when a worker died: retried alone
-    in_flight: dict[cf.Future, Run] = {}
-    waiting: list[Run] = []  # claimed by other live processes
-    said_waiting = False
 
-    def note(message: str) -> None:
-        bar.write(message, file=sys.stderr)
+class _Sweep:
+    """The loop of one :func:`run_sweep` over its pending runs: claims them, keeps
+    the workers busy, saves each record as it comes, retries the runs of a broken
+    pool one at a time, and waits for the runs other processes hold."""
 
-    def settle(run: Run, record: dict | None) -> bool:
+    def __init__(self, directory: Path, unique: dict[str, Run], records: dict[str, dict],
+                 pending: deque[Run], found: dict[str, str | None], claims: Claims,
+                 executors: _Executors, bar, *, quiet: bool, description: str,
+                 on_start: Callable[[], None] | None = None):
+        self.directory = directory
+        self.unique = unique
+        self.records = records  # filled in place: run_sweep returns it
+        self.pending = pending
+        self.found = found
+        self.claims = claims
+        self.executors = executors
+        self.bar = bar
+        self.quiet = quiet
+        self.description = description
+        self.executor = None
+        self.computed = self.failed = self.shared = 0
+        self.suspects: deque[Run] = deque()  # in flight when a worker died: retried alone
+        self.in_flight: dict[cf.Future, Run] = {}
+        self.waiting: list[Run] = []  # claimed by other live processes
+        self.said_waiting = False
+        self.on_start = on_start  # None once called
+
+    def note(self, message: str) -> None:
+        self.bar.write(message, file=sys.stderr)
+
+    def run(self) -> None:
+        with self.claims:
+            try:
+                self.executor = self.executors.new()
+                self._started()
+                while self.pending or self.waiting or self.suspects or self.in_flight:
+                    self._step()
+                if self.on_start is not None:  # no worker of ours started (all others')
+                    on_start, self.on_start = self.on_start, None
+                    on_start()
+            except (KeyboardInterrupt, DrakeConstrainedError) as error:
+                # Ctrl-C, SIGTERM/SIGHUP (the CLI's Stopped), a result that cannot be
+                # written, a lost scheduler: stop every run in flight now; the runs
+                # written are kept (the claims are released on leaving `with claims`).
+                self._stop_now(error)
+                raise
+            finally:
+                self.executors.stop(now=False)
+                self.executors.close()
+                self.bar.close()
+
+    def _started(self) -> None:
+        """Call ``on_start`` once the workers' kernels are warm."""
+        if self.on_start is not None and self.executors.kernels_warm():
+            on_start, self.on_start = self.on_start, None
+            on_start()
+
+    def _step(self) -> None:
+        broken = self._fill()
+        if not broken and self.in_flight:
+            broken = self._collect()
+        elif not broken and self.waiting:
+            if not self.said_waiting and not self.pending and not self.suspects:
+                self.said_waiting = True
+                self.note(f"{self.description}: waiting for {len(self.waiting)} runs "
+                          "claimed by other processes")
+            time.sleep(POLL_S)  # every run left is another process's
+        if broken:
+            self._renew_pool()
+        # Look again at the runs of others: finished, released or stale?
+        self.pending.extend(self.waiting)
+        self.waiting.clear()
+
+    def _fill(self) -> bool:
+        """Submit what the workers can take; True if the pool broke meanwhile."""
+        try:
+            if self.suspects:
+                if not self.in_flight:
+                    self._submit(self.suspects)
+            else:
+                while self.pending and len(self.in_flight) < self.executors.workers:
+                    mine = self._take(self.pending[0])
+                    if mine:
+                        self._submit(self.pending)
+                    elif mine is None:
+                        self.waiting.append(self.pending.popleft())
+                    else:
+                        self.pending.popleft()
+        except BrokenProcessPool:
+            # A worker died after the last wait: the run stays queued.
+            return True
+        return False
+
+    def _submit(self, queue: deque[Run]) -> None:
+        run = queue[0]
+        future = self.executor.submit(execute, run.id, to_dict(run.scenario), run.label,
+                                      run.compute)
+        self.in_flight[future] = queue.popleft()  # only once submitted
+
+    def _collect(self) -> bool:
+        """Wait for runs to end and take their records; True if a worker died."""
+        polling = self.waiting or self.on_start is not None
+        done, _ = cf.wait(list(self.in_flight), timeout=POLL_S if polling else None,
+                          return_when=cf.FIRST_COMPLETED)
+        # A run ends after the warm-up: on_start comes before the first record.
+        self._started()
+        alone = len(self.in_flight) == 1
+        broken = False
+        for future in done:
+            broken |= self._take_result(future, alone)
+        return broken
+
+    def _take_result(self, future: cf.Future, alone: bool) -> bool:
+        """The record of one finished future; True if its worker died."""
+        run = self.in_flight.pop(future)
+        try:
+            record = future.result()
+        except BrokenProcessPool as error:
+            if alone:
+                self._finish(_failed_record(run, "worker process died while running "
+                                                 f"this run (BrokenProcessPool: {error})"))
+            else:
+                self.suspects.append(run)
+            return True
+        except cf.CancelledError:
+            # Not by us: dask cancels every future when its scheduler goes away. The
+            # run is not failed, it is still to do.
+            raise _scheduler_lost(self.executors.scheduler) from None
+        except Exception as error:  # the executor's own failure (dask)
+            if self.executors.lost():
+                raise _scheduler_lost(self.executors.scheduler) from None
+            self._finish(_failed_record(run, f"{type(error).__name__}: {error}"))
+            return False
+        self._finish(record)  # outside the try: a failed write (OutputError) stops all
+        return False
+
+    def _renew_pool(self) -> None:
+        """Every run in flight went down with the pool: retry each alone."""
+        for future, run in list(self.in_flight.items()):
+            try:
+                record = future.result(timeout=BROKEN_POOL_GRACE_S)
+            except Exception:  # BrokenProcessPool, or never settled
+                self.suspects.append(run)
+            else:
+                self._finish(record)
+        self.in_flight.clear()
+        self.executors.stop(now=True)
+        self.executor = self.executors.new()
+
+    def _stop_now(self, error: BaseException) -> None:
+        for future in self.in_flight:
+            future.cancel()
+        self.executors.stop(now=True)
+        self.bar.close()
+        done_now = sum(1 for r in self.records.values() if is_done(r))
+        error.saved = (f"{done_now} of {len(self.unique)} runs saved under "
+                       f"{runs_dir(self.directory)}")
+
+    def _settle(self, run: Run, record: dict | None) -> bool:
         """Take a record on disk as the run's result if it is one: finished, or
         failed in another process during this sweep (not the failure found at start)."""
-        nonlocal shared
-        if record is None or not (is_done(record) or _token(record) != found[run.id]):
+        if record is None or not (is_done(record) or _token(record) != self.found[run.id]):
             return False
-        records[run.id] = record
-        shared += 1
-        bar.update(1)
+        self.records[run.id] = record
+        self.shared += 1
+        self.bar.update(1)
         return True
 
-    def take(run: Run) -> bool | None:
+    def _take(self, run: Run) -> bool | None:
         """True if ``run`` is this process's to compute now (claimed), False if
         another process finished it, None if another live process has it."""
-        if settle(run, check_record(directory, run)[0]):
+        if self._settle(run, check_record(self.directory, run)[0]):
             return False
-        ours, previous = claims.claim(run.id)
+        ours, previous = self.claims.claim(run.id)
         if not ours:
             return None
-        record, problem = check_record(directory, run)  # finished before our claim?
-        if settle(run, record):
-            claims.release(run.id)
+        record, problem = check_record(self.directory, run)  # finished before our claim?
+        if self._settle(run, record):
+            self.claims.release(run.id)
             return False
         if previous is not None:
-            note(f"run {run.id} {run.label}: took over the stale claim of "
-                 f"{previous.describe()}")
+            self.note(f"run {run.id} {run.label}: took over the stale claim of "
+                      f"{previous.describe()}")
         if problem is not None:
-            note(f"run {run.id} {run.label}: {problem}; recomputing it")
+            self.note(f"run {run.id} {run.label}: {problem}; recomputing it")
         return True
 
-    def finish(record: dict):
-        nonlocal computed, failed, shared
+    def _finish(self, record: dict) -> None:
         rid = record["id"]
-        run = unique[rid]
-        if claims.lost(rid):
+        run = self.unique[rid]
+        if self.claims.lost(rid):
             # Our claim was taken over (we were silent too long): keep the taker's
             # result if it is already there.
-            theirs, _ = check_record(directory, run)
+            theirs, _ = check_record(self.directory, run)
             if is_done(theirs):
-                records[rid] = theirs
-                shared += 1
-                claims.release(rid)
-                bar.update(1)
+                self.records[rid] = theirs
+                self.shared += 1
+                self.claims.release(rid)
+                self.bar.update(1)
                 return
-        records[rid] = _save(directory, record, claims.owner_of(rid))
-        claims.release(rid)
-        computed += 1
+        self.records[rid] = _save(self.directory, record, self.claims.owner_of(rid))
+        self.claims.release(rid)
+        self.computed += 1
         if record["status"] == STATUS_FAILED:
-            failed += 1
-            if not quiet:
-                note(f"run {rid} {record['label']} failed: {record['error']}")
-        bar.update(1)
-
-    def submit(executor, queue: deque[Run]) -> None:
-        run = queue[0]
-        future = executor.submit(execute, run.id, to_dict(run.scenario), run.label)
-        in_flight[future] = queue.popleft()  # only once submitted
-
-    with claims:
-        try:
-            executor = executors.new()
-            while pending or waiting or suspects or in_flight:
-                broken = False
-                try:
-                    if suspects:
-                        if not in_flight:
-                            submit(executor, suspects)
-                    else:
-                        while pending and len(in_flight) < executors.workers:
-                            mine = take(pending[0])
-                            if mine:
-                                submit(executor, pending)
-                            elif mine is None:
-                                waiting.append(pending.popleft())
-                            else:
-                                pending.popleft()
-                except BrokenProcessPool:
-                    # A worker died after the last wait: the run stays queued.
-                    broken = True
-                if not broken and in_flight:
-                    done, _ = cf.wait(list(in_flight), timeout=POLL_S if waiting else None,
-                                      return_when=cf.FIRST_COMPLETED)
-                    alone = len(in_flight) == 1
-                    for future in done:
-                        run = in_flight.pop(future)
-                        try:
-                            record = future.result()
-                        except BrokenProcessPool as error:
-                            broken = True
-                            if alone:
-                                finish(_failed_record(run, "worker process died while "
-                                                      "running this run (BrokenProcessPool:"
-                                                      f" {error})"))
-                            else:
-                                suspects.append(run)
-                        except cf.CancelledError:
-                            # Not by us: dask cancels every future when its scheduler
-                            # goes away. The run is not failed, it is still to do.
-                            raise _scheduler_lost(executors.scheduler) from None
-                        except Exception as error:  # the executor's own failure (dask)
-                            if executors.lost():
-                                raise _scheduler_lost(executors.scheduler) from None
-                            finish(_failed_record(run, f"{type(error).__name__}: {error}"))
-                        else:  # outside the try: a failed write (OutputError) stops all
-                            finish(record)
-                elif not broken and waiting:
-                    if not said_waiting and not pending and not suspects:
-                        said_waiting = True
-                        note(f"{description}: waiting for {len(waiting)} runs claimed by "
-                             "other processes")
-                    time.sleep(POLL_S)  # every run left is another process's
-                if broken:
-                    # Every run in flight went down with the pool: retry each alone.
-                    for future, run in list(in_flight.items()):
-                        try:
-                            record = future.result(timeout=BROKEN_POOL_GRACE_S)
-                        except Exception:  # BrokenProcessPool, or never settled
-                            suspects.append(run)
-                        else:
-                            finish(record)
-                    in_flight.clear()
-                    executors.stop(now=True)
-                    executor = executors.new()
-                # Look again at the runs of others: finished, released or stale?
-                pending.extend(waiting)
-                waiting.clear()
-        except (KeyboardInterrupt, DrakeConstrainedError) as error:
-            # Ctrl-C, SIGTERM/SIGHUP (the CLI's Stopped), a result that cannot be
-            # written, a lost scheduler: stop every run in flight now; the runs
-            # written are kept (the claims are released on leaving `with claims`).
-            for future in in_flight:
-                future.cancel()
-            executors.stop(now=True)
-            bar.close()
-            done_now = sum(1 for r in records.values() if is_done(r))
-            error.saved = (f"{done_now} of {len(unique)} runs saved under "
-                           f"{runs_dir(directory)}")
-            raise
-        finally:
-            executors.stop(now=False)
-            executors.close()
-            bar.close()
-    return SweepOutcome(records, reused, computed, failed, time.perf_counter() - start,
-                        shared)
+            self.failed += 1
+            if not self.quiet:
+                self.note(f"run {rid} {record['label']} failed: {record['error']}")
+        self.bar.update(1)
