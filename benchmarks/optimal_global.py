@@ -39,6 +39,20 @@ def replay_feasibility(run) -> dict:
                                   and np.all(r.theta <= arm.q_upper))}
 
 
+def save_point(folder: str, case: str, alpha: float, run) -> str:
+    """The point's trajectories, so a later bound can be computed without the search."""
+    os.makedirs(folder, exist_ok=True)
+    path = os.path.join(folder, f"{case}_alpha{alpha:g}.npz")
+    bound = getattr(run, "bound", None)
+    extra = {} if bound is None else {"bound_per_knot": bound.per_knot,
+                                      "bound_maximisers": bound.maximisers}
+    tmp = path + ".tmp.npz"
+    np.savez_compressed(tmp, theta=run.solution.theta, sqp_theta=run.sqp.theta,
+                        alpha=alpha, **extra)
+    os.replace(tmp, path)
+    return path
+
+
 def _progress(info: dict) -> None:
     """Stage by stage on stderr (the families, each start, the bound, each window)."""
     if "knot" in info and "bound" not in info and "families" not in info:
@@ -55,6 +69,8 @@ def main(argv=None) -> int:
     parser.add_argument("--workers", type=int, default=2)
     parser.add_argument("--time-limit", type=float)
     parser.add_argument("--json")
+    parser.add_argument("--save", help="folder for each point's trajectories (npz: the "
+                        "optimum, the SQP run, the bound's per-knot maxima and maximisers)")
     args = parser.parse_args(argv)
     rows = []
     for case in args.cases.split(","):
@@ -94,6 +110,8 @@ def main(argv=None) -> int:
                       f"{f['inside_limits']}; {row['wall_time_s']:.0f} s "
                       f"({', '.join(f'{k} {v:.0f}' for k, v in row['timings_s'].items())})"
                       f", load {row['load_average'][0]:.1f}", flush=True)
+                if args.save:
+                    save_point(args.save, case, alpha, run)
                 if args.json:
                     write_json(args.json, rows)
         finally:

@@ -114,7 +114,9 @@ def run(args) -> int:
                   f"{info['knot']}", file=sys.stderr)
             return
         if "bound" in info:
-            where = f"knot {info['knot']}" if "knot" in info else f"track {info['track']}"
+            where = {"track": f"track {info.get('track')}",
+                     "branch": f"split {info.get('split')}, {info.get('leaves')} parts"
+                     }.get(info["bound"], f"knot {info.get('knot')}")
             print(f"optimal: bound, {info['bound']} {where}: {info['objective']:.10g} "
                   f"({info['wall_time_s']:.0f} s)", file=sys.stderr)
             return

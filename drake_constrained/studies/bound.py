@@ -112,6 +112,7 @@ class UpperBound:
     raised: bool
     solves: int
     wall_time_s: float
+    branched: object | None = None  # a branch_bound.BranchedBound when branched
 
     def gap(self, J: float) -> float:
         """1 - J / J_bound (how much at most is left above J)."""
@@ -138,6 +139,9 @@ class UpperBound:
             "solves": self.solves,
             "wall_time_s": self.wall_time_s,
             "evidence": [e.as_dict() for e in self.evidence],
+            **({} if self.branched is None else {
+                "per_knot_objective": float(self.branched.root_objective),
+                "branched": self.branched.summary()}),
         }
 
 
@@ -160,7 +164,8 @@ class SliceSolver:
     """max g over the slice of one knot (tube, constraint, limits; optionally cut by
     R_n), from a given guess, on a relaxed task (:func:`relaxed_task`)."""
 
-    def __init__(self, task: HorizonTask, *, reach: bool = True, solver: str = "snopt"):
+    def __init__(self, task: HorizonTask, *, reach: bool = True, solver: str = "snopt",
+                 boxes: tuple[np.ndarray, np.ndarray] | None = None):
         if not task.problem.constraint.holonomic:
             from drake_constrained.errors import ValidationError
             raise ValidationError("constraint.kind", task.problem.constraint.kind.value,
@@ -169,11 +174,16 @@ class SliceSolver:
         self.relaxed = relaxed_task(task)
         self.reach = reach
         self.solver = solver
+        # (N + 1, n) lower and upper [rad] replacing R_n cap limits (a part of the
+        # branch and bound, studies/branch_bound.py); they already hold the limits.
+        self.boxes = boxes
         self.solves = 0
         self._scratch = np.repeat(task.q0[None, :], task.N + 1, axis=0)
 
     def box(self, knot: int) -> tuple[np.ndarray, np.ndarray]:
         arm = self.task.problem.arm
+        if self.boxes is not None:
+            return self.boxes[0][knot], self.boxes[1][knot]
         if self.reach:
             return reach_box(self.relaxed, knot)
         return arm.q_lower.copy(), arm.q_upper.copy()
@@ -185,7 +195,7 @@ class SliceSolver:
         trial = self._scratch
         trial[knot] = np.clip(guess, lower, upper)
         program = WindowProgram(self.relaxed, trial, knot, knot, coupled=False)
-        if self.reach:
+        if self.reach or self.boxes is not None:
             program.program.AddBoundingBoxConstraint(lower, upper, program.X.reshape(-1))
             program.lower = np.maximum(program.lower, lower[None, :])
             program.upper = np.minimum(program.upper, upper[None, :])

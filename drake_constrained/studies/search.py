@@ -36,6 +36,7 @@ import numpy as np
 
 from drake_constrained.errors import ValidationError
 from drake_constrained.studies import bound as bounds
+from drake_constrained.studies import branch_bound
 from drake_constrained.studies import families as fam
 from drake_constrained.studies.optimal import (
     HorizonSolution,
@@ -56,6 +57,9 @@ SEARCHES = ("global", "local")
 #: Defaults of the global search's pieces (``cheap``: issue 22's controller start).
 DEFAULT_WINDOW = 300
 DEFAULT_POLISH_TIME_S = 300.0
+#: The branch and bound of the final bound: its time budget [s] and the gap it stops at.
+DEFAULT_BRANCH_TIME_S = 300.0
+DEFAULT_TARGET_GAP = 0.01
 
 
 @dataclass
@@ -243,70 +247,9 @@ class SearchOutcome:
     timings: dict
 
 
-def global_search(task: HorizonTask, sqp_theta: np.ndarray, *, settings: dict | None = None,
-                  cheap: bool = False, seed: int = 0, window: int = DEFAULT_WINDOW,
-                  time_limit: float | None = DEFAULT_POLISH_TIME_S, polish_best: int = 1,
-                  full_starts: int = 3,
-                  bound_samples: int = 12, bound_restarts: int = 12,
-                  map_fn: Callable[[Callable, Iterable], Iterable] | None = None,
-                  store: dict | None = None, extra_starts: Iterable[StartOutcome] = (),
-                  checkpoint: Callable[[np.ndarray, dict], None] | None = None,
-                  progress: Callable[[dict], None] | None = None) -> SearchOutcome:
-    """The best trajectory over the families of ``task`` (see the module).
-
-    ``settings`` (the scenario as a dict) lets ``map_fn`` (e.g. an executor's
-    ``map``) run the starts in other processes; without it they run here.
-    ``store`` (a mapping, e.g. a folder of files) keeps each start's outcome by
-    :meth:`StartOutcome.key`: those already in it are not recomputed;
-    ``extra_starts`` (e.g. a checkpoint's trajectory) compete with the others.
-    """
-    started = time.perf_counter()
-    timings = {}
-    sqp_theta = np.asarray(sqp_theta, dtype=float)
-    sqp_objective = objective(task, sqp_theta)
-    found = fam.find_families(task, sqp_theta, cheap=cheap, seed=seed, progress=progress)
-    timings["families_s"] = time.perf_counter() - started
-    plans = fam.plans(task.N * task.period, cheap=cheap)
-    sqp_feasible = check_feasibility(task, sqp_theta).ok
-    # An SQP run a solver tolerance outside the tube (SNOPT's 1e-6) is no candidate:
-    # its family then gets a start of its own (the greedy climb along its ridge).
-    outcomes: list[StartOutcome] = [
-        StartOutcome("sqp", "the SQP run", sqp_objective if sqp_feasible else None, 0.0,
-                     None if sqp_feasible else "outside the acceptance tolerances",
-                     theta=sqp_theta),
-        *extra_starts]
-    store = {} if store is None else store
-    tick = time.perf_counter()
-
-    def run(pairs, screen):
-        """The outcomes of (family, plan) pairs, from the store or computed."""
-        done, todo = {}, []
-        for f, p in pairs:
-            key = f"{f.label}|{p.label}|{'screen' if screen else 'full'}"
-            if key in store:
-                done[key] = store[key]
-            else:
-                todo.append((key, f, p))
-        if todo and map_fn is not None and settings is not None:
-            results = map_fn(start_job, [(settings, task.N, sqp_theta, f, p, screen)
-                                         for _, f, p in todo])
-        else:
-            results = (evaluate_start(task, sqp_theta, f, p, screen) for _, f, p in todo)
-        for (key, _, _), outcome in zip(todo, results, strict=True):
-            store[key] = outcome
-            done[key] = outcome
-            if progress is not None:
-                progress({"start": outcome.family, "plan": outcome.plan,
-                          "screen": screen, "objective": outcome.objective,
-                          "estimate": outcome.estimate,
-                          "wall_time_s": time.perf_counter() - started})
-        return [done[f"{f.label}|{p.label}|{'screen' if screen else 'full'}"]
-                for f, p in pairs]
-
-    pairs = [(f, p) for f in found[1:] for p in plans]
-    screened = run(pairs, screen=True) if pairs else []
-    # The whole start for the best plan of each of the ``full_starts`` families with
-    # the best estimates (an estimate ranks families well, plans less so).
+def _choose_full(pairs: list, screened: list[StartOutcome], full_starts: int) -> list:
+    """The best plan of each of the ``full_starts`` families with the best screening
+    estimates (an estimate ranks families well, plans less so)."""
     order = sorted((i for i, o in enumerate(screened) if o.estimate is not None),
                    key=lambda i: -screened[i].estimate)
     chosen, seen = [], set()
@@ -314,30 +257,39 @@ def global_search(task: HorizonTask, sqp_theta: np.ndarray, *, settings: dict | 
         if pairs[i][0].label not in seen and len(chosen) < max(1, full_starts):
             seen.add(pairs[i][0].label)
             chosen.append(pairs[i])
-    if not sqp_feasible:
-        chosen.append((found[0], fam.Plan(0.0, None)))
-    full = run(chosen, screen=False) if chosen else []
-    for outcome in full:
-        match = [o for o in screened if o.family == outcome.family
-                 and o.plan == outcome.plan]
-        if match:
-            outcome.estimate = match[0].estimate
-    outcomes += full
-    outcomes += [o for o in screened if (o.family, o.plan) not in
-                 {(f.family, f.plan) for f in full}]
-    timings["starts_s"] = time.perf_counter() - tick
-    ranked = sorted((o for o in outcomes if o.objective is not None),
-                    key=lambda o: -o.objective)
-    if not ranked:
-        raise ValidationError("controller.delta", task.delta, "a tube in which some start "
-                              "of the global search is feasible (none was)")
-    # A bound from the SQP run and the best start tells where polish can still pay.
-    tick = time.perf_counter()
-    guides = [sqp_theta] + ([ranked[0].theta] if ranked[0].family != "sqp" else [])
-    first_bound = bounds.upper_bound(task, guides, samples=bound_samples,
-                                     restarts=bound_restarts, seed=seed,
-                                     progress=progress)
-    timings["bound_s"] = time.perf_counter() - tick
+    return chosen
+
+
+def _run_starts(task, sqp_theta, settings, map_fn, store, started, progress):
+    """run(pairs, screen): the outcomes of (family, plan) pairs, from ``store`` or
+    computed (on ``map_fn`` when the scenario's ``settings`` let a worker build it)."""
+
+    def key(f, p, screen):
+        return f"{f.label}|{p.label}|{'screen' if screen else 'full'}"
+
+    def run(pairs, screen):
+        todo = [(key(f, p, screen), f, p) for f, p in pairs if key(f, p, screen) not in store]
+        if todo and map_fn is not None and settings is not None:
+            results = map_fn(start_job, [(settings, task.N, sqp_theta, f, p, screen)
+                                         for _, f, p in todo])
+        else:
+            results = (evaluate_start(task, sqp_theta, f, p, screen) for _, f, p in todo)
+        for (k, _, _), outcome in zip(todo, results, strict=True):
+            store[k] = outcome
+            if progress is not None:
+                progress({"start": outcome.family, "plan": outcome.plan,
+                          "screen": screen, "objective": outcome.objective,
+                          "estimate": outcome.estimate,
+                          "wall_time_s": time.perf_counter() - started})
+        return [store[key(f, p, screen)] for f, p in pairs]
+
+    return run
+
+
+def _polish_best(task, ranked, first_bound, *, polish_best, window, time_limit,
+                 checkpoint, progress):
+    """The best ``polish_best`` starts polished where they lie below the bound's slice
+    maxima; (best solution, its label, J by start key)."""
     tick = time.perf_counter()
     best: HorizonSolution | None = None
     best_label = ""
@@ -358,18 +310,10 @@ def global_search(task: HorizonTask, sqp_theta: np.ndarray, *, settings: dict | 
         polished[outcome.key()] = solution.objective
         if best is None or solution.objective > best.objective:
             best, best_label = solution, f"{outcome.family}: {outcome.plan}"
-    timings["polish_s"] = time.perf_counter() - tick
-    final_bound = first_bound
-    if np.any(bounds.slice_values(task, best.theta) > first_bound.per_knot
-              + 1e-9 * np.abs(first_bound.per_knot)):
-        # The polish found a configuration above a slice maximum (it was not global
-        # there): track the slices again from the polished trajectory too.
-        tick = time.perf_counter()
-        final_bound = bounds.upper_bound(task, guides + [best.theta],
-                                         samples=bound_samples, restarts=bound_restarts,
-                                         seed=seed + 1, progress=progress)
-        final_bound.raised = True
-        timings["bound_s"] += time.perf_counter() - tick
+    return best, best_label, polished
+
+
+def _family_table(found, outcomes, polished, sqp_objective) -> list[dict]:
     table = []
     for family in found:
         mine = [o for o in outcomes if o.family == family.label]
@@ -379,7 +323,117 @@ def global_search(task: HorizonTask, sqp_theta: np.ndarray, *, settings: dict | 
         table.append({**family.as_dict(), "objective": J,
                       "gain_over_sqp": None if J is None else J / sqp_objective - 1.0,
                       "starts": [o.as_dict(sqp_objective) for o in mine]})
-    return SearchOutcome(solution=best, start=f"global ({best_label})", families=table,
+    return table
+
+
+def certified_bound(task: HorizonTask, guides: list[np.ndarray], J: float, *,
+                    samples: int, restarts: int, seed: int,
+                    branch_time_limit: float | None = DEFAULT_BRANCH_TIME_S,
+                    target_gap: float = DEFAULT_TARGET_GAP,
+                    first: bounds.UpperBound | None = None,
+                    progress: Callable[[dict], None] | None = None
+                    ) -> tuple[bounds.UpperBound, dict]:
+    """The per-knot bound of ``guides`` (or ``first``, when it is that already) and
+    its branch and bound down to ``target_gap`` above ``J`` or ``branch_time_limit``
+    [s] (0: none); (bound, timings)."""
+    timings = {}
+    tick = time.perf_counter()
+    found = first if first is not None else bounds.upper_bound(
+        task, guides, samples=samples, restarts=restarts, seed=seed, progress=progress)
+    timings["bound_s"] = time.perf_counter() - tick
+    if branch_time_limit is None or branch_time_limit > 0:
+        tick = time.perf_counter()
+        branched = branch_bound.branch_and_bound(
+            task, found, J, floors=guides, target_gap=target_gap,
+            time_limit=branch_time_limit, seed=seed, progress=progress)
+        found = branch_bound.with_branches(found, branched)
+        timings["branch_s"] = time.perf_counter() - tick
+    return found, timings
+
+
+def global_search(task: HorizonTask, sqp_theta: np.ndarray, *, settings: dict | None = None,
+                  cheap: bool = False, seed: int = 0, window: int = DEFAULT_WINDOW,
+                  time_limit: float | None = DEFAULT_POLISH_TIME_S, polish_best: int = 1,
+                  full_starts: int = 3,
+                  bound_samples: int = 12, bound_restarts: int = 12,
+                  branch_time_limit: float | None = DEFAULT_BRANCH_TIME_S,
+                  map_fn: Callable[[Callable, Iterable], Iterable] | None = None,
+                  store: dict | None = None, extra_starts: Iterable[StartOutcome] = (),
+                  checkpoint: Callable[[np.ndarray, dict], None] | None = None,
+                  progress: Callable[[dict], None] | None = None) -> SearchOutcome:
+    """The best trajectory over the families of ``task`` (see the module).
+
+    ``settings`` (the scenario as a dict) lets ``map_fn`` (e.g. an executor's
+    ``map``) run the starts in other processes; without it they run here.
+    ``store`` (a mapping, e.g. a folder of files) keeps each start's outcome by
+    :meth:`StartOutcome.key`: those already in it are not recomputed;
+    ``extra_starts`` (e.g. a checkpoint's trajectory) compete with the others.
+    ``branch_time_limit`` [s] bounds the branch and bound of the final bound (0: the
+    per-knot bound only).
+    """
+    started = time.perf_counter()
+    timings = {}
+    sqp_theta = np.asarray(sqp_theta, dtype=float)
+    sqp_objective = objective(task, sqp_theta)
+    found = fam.find_families(task, sqp_theta, cheap=cheap, seed=seed, progress=progress)
+    timings["families_s"] = time.perf_counter() - started
+    plans = fam.plans(task.N * task.period, cheap=cheap)
+    sqp_feasible = check_feasibility(task, sqp_theta).ok
+    # An SQP run a solver tolerance outside the tube (SNOPT's 1e-6) is no candidate:
+    # its family then gets a start of its own (the greedy climb along its ridge).
+    outcomes: list[StartOutcome] = [
+        StartOutcome("sqp", "the SQP run", sqp_objective if sqp_feasible else None, 0.0,
+                     None if sqp_feasible else "outside the acceptance tolerances",
+                     theta=sqp_theta),
+        *extra_starts]
+    store = {} if store is None else store
+    tick = time.perf_counter()
+    run = _run_starts(task, sqp_theta, settings, map_fn, store, started, progress)
+    pairs = [(f, p) for f in found[1:] for p in plans]
+    screened = run(pairs, screen=True) if pairs else []
+    chosen = _choose_full(pairs, screened, full_starts)
+    if not sqp_feasible:
+        chosen.append((found[0], fam.Plan(0.0, None)))
+    full = run(chosen, screen=False) if chosen else []
+    estimates = {(o.family, o.plan): o.estimate for o in screened}
+    for outcome in full:
+        outcome.estimate = estimates.get((outcome.family, outcome.plan), outcome.estimate)
+    outcomes += full
+    outcomes += [o for o in screened if (o.family, o.plan) not in
+                 {(f.family, f.plan) for f in full}]
+    timings["starts_s"] = time.perf_counter() - tick
+    ranked = sorted((o for o in outcomes if o.objective is not None),
+                    key=lambda o: -o.objective)
+    if not ranked:
+        raise ValidationError("controller.delta", task.delta, "a tube in which some start "
+                              "of the global search is feasible (none was)")
+    # A bound from the SQP run and the best start tells where polish can still pay.
+    tick = time.perf_counter()
+    guides = [sqp_theta] + ([ranked[0].theta] if ranked[0].family != "sqp" else [])
+    first_bound = bounds.upper_bound(task, guides, samples=bound_samples,
+                                     restarts=bound_restarts, seed=seed,
+                                     progress=progress)
+    timings["bound_s"] = time.perf_counter() - tick
+    tick = time.perf_counter()
+    best, best_label, polished = _polish_best(
+        task, ranked, first_bound, polish_best=polish_best, window=window,
+        time_limit=time_limit, checkpoint=checkpoint, progress=progress)
+    timings["polish_s"] = time.perf_counter() - tick
+    again = np.any(bounds.slice_values(task, best.theta) > first_bound.per_knot
+                   + 1e-9 * np.abs(first_bound.per_knot))
+    # The polish found a configuration above a slice maximum (it was not global there):
+    # then the slices are tracked again from the polished trajectory too.
+    final_bound, more = certified_bound(
+        task, guides + [best.theta], best.objective, samples=bound_samples,
+        restarts=bound_restarts, seed=seed + 1, branch_time_limit=branch_time_limit,
+        first=None if again else first_bound, progress=progress)
+    if again:
+        final_bound.raised = True
+        timings["bound_s"] += more.pop("bound_s")
+    more.pop("bound_s", None)
+    timings.update(more)
+    return SearchOutcome(solution=best, start=f"global ({best_label})",
+                         families=_family_table(found, outcomes, polished, sqp_objective),
                          starts=outcomes, bound=final_bound,
                          wall_time_s=time.perf_counter() - started, timings=timings)
 
@@ -397,6 +451,7 @@ def solve(scenario, *, search: str = "global", start: str | None = None,
           cheap: bool = False, resume: np.ndarray | None = None,
           map_fn=None, store: dict | None = None,
           bound_samples: int = 12, bound_restarts: int = 12,
+          branch_time_limit: float | None = DEFAULT_BRANCH_TIME_S,
           checkpoint: Callable[[np.ndarray, dict], None] | None = None,
           progress: Callable[[dict], None] | None = None, arm=None):
     """``optimal``'s solve of ``scenario`` by ``search`` (see the module), replayed;
@@ -417,13 +472,14 @@ def solve(scenario, *, search: str = "global", start: str | None = None,
                                      window=window, solver=solver, time_limit=time_limit,
                                      seed=seed, target_time=target_time, resume=resume,
                                      checkpoint=checkpoint, progress=progress, arm=arm)
-        tick = time.perf_counter()
-        found = bounds.upper_bound(run.task, [run.sqp.theta, run.solution.theta],
-                                   samples=bound_samples, restarts=bound_restarts,
-                                   seed=seed, progress=progress)
+        found, timings = certified_bound(
+            run.task, [run.sqp.theta, run.solution.theta], run.solution.objective,
+            samples=bound_samples, restarts=bound_restarts, seed=seed,
+            branch_time_limit=branch_time_limit, progress=progress)
         run.result.summary.update(bound_summary(found, run.solution.objective, run.task))
         run.result.summary["search"] = "local"
-        run.result.summary["search_timings_s"] = {"bound_s": time.perf_counter() - tick}
+        run.result.summary["search_timings_s"] = timings
+        run.bound = found
         return run
     if solver not in optimal.SOLVERS:
         raise ValidationError("solver", solver, f"one of {list(optimal.SOLVERS)}")
@@ -438,7 +494,8 @@ def solve(scenario, *, search: str = "global", start: str | None = None,
                             time_limit=DEFAULT_POLISH_TIME_S if time_limit is None
                             else time_limit,
                             bound_samples=bound_samples, bound_restarts=bound_restarts,
-                            map_fn=map_fn, store=store, extra_starts=extra,
+                            branch_time_limit=branch_time_limit, map_fn=map_fn,
+                            store=store, extra_starts=extra,
                             checkpoint=checkpoint,
                             progress=progress)
     solution = outcome.solution
@@ -450,4 +507,6 @@ def solve(scenario, *, search: str = "global", start: str | None = None,
                            "search_wall_time_s": outcome.wall_time_s,
                            "search_timings_s": outcome.timings})
     replay.summary["optimal_wall_time_s"] = outcome.wall_time_s
-    return optimal.OptimalRun(result=replay, solution=solution, sqp=sqp, task=task)
+    run = optimal.OptimalRun(result=replay, solution=solution, sqp=sqp, task=task)
+    run.bound = outcome.bound  # the UpperBound itself (per-knot maxima and maximisers)
+    return run
