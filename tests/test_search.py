@@ -153,3 +153,25 @@ def test_pareto_optimal_start_means_the_local_search():
     assert optimal_options(args)[1] == {"start": "reconfigured", "search": "local"}
     args.optimal_start = None
     assert "search" not in optimal_options(args)[1]  # the global search by default
+
+
+def test_global_search_on_a_local_dask_cluster(tmp_path):
+    """--scheduler: the starts on a dask LocalCluster (2 worker processes) give the
+    same result as on the process pool."""
+    distributed = pytest.importorskip("dask.distributed")
+    base = ["optimal", "--scenario", "case1", "--alpha", "0.5", "--duration", "0.5",
+            "--cheap", "--no-plots", "--quiet"]
+    assert run([*base, "--workers", "1", "--out", str(tmp_path / "pool")]) == 0
+    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
+                                  dashboard_address=None) as cluster:
+        assert run([*base, "--scheduler", cluster.scheduler_address,
+                    "--out", str(tmp_path / "dask")]) == 0
+    pool, dask = (json.loads((tmp_path / d / "summary.json").read_text())
+                  for d in ("pool", "dask"))
+    # families besides the SQP's: their starts ran on the workers.
+    assert len(dask["families"]) == len(pool["families"]) >= 2
+    assert sum(len(f["starts"]) for f in dask["families"][1:]) >= 1
+    assert [f["objective"] for f in dask["families"]] == \
+        [f["objective"] for f in pool["families"]]
+    assert dask["objective"] == pytest.approx(pool["objective"], rel=1e-12)
+    assert dask["start"] == pool["start"]

@@ -83,24 +83,7 @@ def plot_front(summary: dict, path: Path | str, title: str = "") -> Path:
             ax.annotate(f"{entry['alpha']:g}", (entry["W_k"], entry["W_r"]),
                         textcoords="offset points", xytext=(4, 3), fontsize=7,
                         color="darkred", zorder=5)
-    qp = summary.get("qp", [])
-    x, y, _ = _xy(qp, lambda e: not e["non_dominated"])
-    if x:
-        ax.scatter(x, y, s=22, marker="^", facecolors="none", edgecolors="darkorange",
-                   label=f"QP dominated ({len(x)})", zorder=2)
-    x, y, _ = _xy(qp, lambda e: e["non_dominated"])
-    if x:
-        ax.scatter(x, y, s=26, marker="^", color="darkorange",
-                   label=f"QP non-dominated ({len(x)})", zorder=3)
-    for i, (method, swept) in enumerate(summary.get("swept", {}).items()):
-        color = f"C{(i + 4) % 10}"
-        for on_front in (False, True):
-            x, y, _ = _xy(swept["runs"], lambda e, f=on_front: e["non_dominated"] == f)
-            if x:
-                ax.scatter(x, y, s=24, marker="v", zorder=3, edgecolors=color,
-                           facecolors=color if on_front else "none",
-                           label=f"{method} {'non-' if on_front else ''}dominated "
-                                 f"({len(x)})")
+    _draw_swept(ax, summary)
     x, y, kinematic = _xy(summary.get("kinematic", []))
     if x:
         ax.scatter(x, y, s=40, marker="s", color="green",
@@ -142,6 +125,28 @@ def plot_front(summary: dict, path: Path | str, title: str = "") -> Path:
     ax.set_title((title + "\n" if title else "") + counts, fontsize=10)
     fig.tight_layout()
     return save_figure(fig, path, dpi=150)
+
+
+def _draw_swept(ax, summary: dict) -> None:
+    """The QP's alpha runs and every other swept method's, dominated ones hollow."""
+    qp = summary.get("qp", [])
+    x, y, _ = _xy(qp, lambda e: not e["non_dominated"])
+    if x:
+        ax.scatter(x, y, s=22, marker="^", facecolors="none", edgecolors="darkorange",
+                   label=f"QP dominated ({len(x)})", zorder=2)
+    x, y, _ = _xy(qp, lambda e: e["non_dominated"])
+    if x:
+        ax.scatter(x, y, s=26, marker="^", color="darkorange",
+                   label=f"QP non-dominated ({len(x)})", zorder=3)
+    for i, (method, swept) in enumerate(summary.get("swept", {}).items()):
+        color = f"C{(i + 4) % 10}"
+        for on_front in (False, True):
+            x, y, _ = _xy(swept["runs"], lambda e, f=on_front: e["non_dominated"] == f)
+            if x:
+                ax.scatter(x, y, s=24, marker="v", zorder=3, edgecolors=color,
+                           facecolors=color if on_front else "none",
+                           label=f"{method} {'non-' if on_front else ''}dominated "
+                                 f"({len(x)})")
 
 
 def _bound_lines(ax, optima: list[dict]) -> None:
