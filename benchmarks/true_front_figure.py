@@ -4,6 +4,7 @@
         --methods sqp,kinematic --out FRONT
     .venv/bin/python benchmarks/true_front_figure.py --pareto FRONT/pareto.json \
         --results benchmarks/results/optimal_global_case1*.json --case case1 \
+        [--bounds benchmarks/results/branched_bound_case1_*.json] \
         --out docs/figures/true_front_case1.png
 
 Draws ``pareto.json`` (the SQP alpha runs and the kinematic points of one study) with
@@ -30,12 +31,27 @@ def main(argv=None) -> int:
     parser.add_argument("--pareto", required=True, type=Path)
     parser.add_argument("--results", required=True, nargs="+", type=Path)
     parser.add_argument("--case", required=True)
+    parser.add_argument("--bounds", nargs="*", type=Path, default=[],
+                        help="benchmarks/branched_bound.py JSONs: their branched bound "
+                             "replaces a point's upper_bound (same case, alpha, horizon)")
     parser.add_argument("--out", required=True, type=Path)
     args = parser.parse_args(argv)
     summary = json.loads(args.pareto.read_text())
     duration = summary["settings"]["scenario"]["duration"]
     rows = [r for path in args.results for r in json.loads(path.read_text())
             if r["case"] == args.case and abs(r["duration"] - duration) < 1e-9]
+    # The latest row per alpha (a rerun of a point replaces the older one).
+    rows = list({r["alpha"]: r for r in rows}.values())
+    branched = {(b["case"], b["alpha"]): b for path in args.bounds
+                for b in json.loads(path.read_text())
+                if abs(b["duration"] - duration) < 1e-9}
+    for r in rows:
+        b = branched.get((r["case"], r["alpha"]))
+        if b is not None:
+            if abs(b["objective"] - r["objective"]) > 1e-9 * abs(r["objective"]):
+                raise SystemExit(f"{r['case']} alpha {r['alpha']:g}: the bound's J "
+                                 f"{b['objective']} is not the result's {r['objective']}")
+            r["upper_bound"] = b["upper_bound"]
     summary["optimal"] = [{"alpha": r["alpha"], "W_k": r["W_k"], "W_r": r["W_r"],
                            "objective": r["objective"], "upper_bound": r["upper_bound"],
                            "weights": [r["alpha"], 1.0 - r["alpha"]], "same_task": True}

@@ -163,7 +163,7 @@ def test_global_search_on_a_local_dask_cluster(tmp_path):
             "--cheap", "--no-plots", "--quiet"]
     assert run([*base, "--workers", "1", "--out", str(tmp_path / "pool")]) == 0
     with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
-                                  dashboard_address=None) as cluster:
+                                  dashboard_address=":0") as cluster:
         assert run([*base, "--scheduler", cluster.scheduler_address,
                     "--out", str(tmp_path / "dask")]) == 0
     pool, dask = (json.loads((tmp_path / d / "summary.json").read_text())

@@ -60,6 +60,7 @@ DEFAULT_POLISH_TIME_S = 300.0
 #: The branch and bound of the final bound: its time budget [s] and the gap it stops at.
 DEFAULT_BRANCH_TIME_S = 300.0
 DEFAULT_TARGET_GAP = 0.01
+CHEAP_BRANCH_TIME_S = 10.0
 
 
 @dataclass
@@ -423,6 +424,8 @@ def global_search(task: HorizonTask, sqp_theta: np.ndarray, *, settings: dict | 
                    + 1e-9 * np.abs(first_bound.per_knot))
     # The polish found a configuration above a slice maximum (it was not global there):
     # then the slices are tracked again from the polished trajectory too.
+    if cheap and branch_time_limit is not None:
+        branch_time_limit = min(branch_time_limit, CHEAP_BRANCH_TIME_S)
     final_bound, more = certified_bound(
         task, guides + [best.theta], best.objective, samples=bound_samples,
         restarts=bound_restarts, seed=seed + 1, branch_time_limit=branch_time_limit,
