@@ -159,7 +159,7 @@ class BranchedBound:
     def gap(self, J: float) -> float:
         return 1.0 - J / self.objective if self.objective else math.nan
 
-    def summary(self, top: int = 8) -> dict:
+    def summary(self, top: int = 48) -> dict:
         """The keys under ``bound`` → ``branched`` in summary.json."""
         leaves = sorted(self.leaves, key=lambda p: -p.objective)
         return {

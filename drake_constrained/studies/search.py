@@ -58,7 +58,7 @@ SEARCHES = ("global", "local")
 DEFAULT_WINDOW = 300
 DEFAULT_POLISH_TIME_S = 300.0
 #: The branch and bound of the final bound: its time budget [s] and the gap it stops at.
-DEFAULT_BRANCH_TIME_S = 300.0
+DEFAULT_BRANCH_TIME_S = 600.0
 DEFAULT_TARGET_GAP = 0.01
 CHEAP_BRANCH_TIME_S = 10.0
 
