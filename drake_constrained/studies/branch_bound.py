@@ -155,6 +155,7 @@ class BranchedBound:
     history: list[tuple[int, float]]
     target_gap: float
     finds: int = 0  # slice points found above a parent's maximum (the root's not global)
+    finds_excess: tuple[float, float] = (0.0, 0.0)  # _Finds.excess
 
     def gap(self, J: float) -> float:
         return 1.0 - J / self.objective if self.objective else math.nan
@@ -177,6 +178,8 @@ class BranchedBound:
             "fallback_knots": sum(p.fallback for p in self.leaves),
             "exceeded_parent_knots": sum(p.exceeded for p in self.leaves),
             "finds_above_parent": self.finds,
+            "finds_above_root_objective": self.finds_excess[0],
+            "finds_above_root_relative_max": self.finds_excess[1],
             "raised_knots": sum(p.raised for p in self.leaves),
             "history": [[s, v] for s, v in self.history],
             "top_parts": [p.as_dict() for p in leaves[:top]],
@@ -288,8 +291,21 @@ class _Finds:
     parts' maximum there is at least its g: every leaf is raised by it, and so is every
     later part, or the max over the leaves could miss what one part found."""
 
-    def __init__(self, N: int):
+    def __init__(self, root: Part):
         self.by_knot: dict[int, list[tuple[float, np.ndarray]]] = {}
+        self.root = root.per_knot.copy()
+
+    def excess(self, task: HorizonTask) -> tuple[float, float]:
+        """(sum_k T_k (best find - root's maximum), the largest relative excess): how
+        much the root's per-knot bound was below slice points found later."""
+        weights = task.knot_weights()
+        total = largest = 0.0
+        for k, points in self.by_knot.items():
+            above = max(v for v, _ in points) - self.root[k]
+            if above > 0:
+                total += weights[k] * above
+                largest = max(largest, above / abs(self.root[k]) if self.root[k] else 0.0)
+        return total, largest
 
     def add(self, child: Part, parent: Part) -> bool:
         more = np.flatnonzero(child.per_knot > parent.per_knot
@@ -432,7 +448,7 @@ def branch_and_bound(task: HorizonTask, root: UpperBound, J: float, *,
                  float(task.knot_weights() @ root.per_knot))
     first.box = part_box(task, first.conditions)
     leaves = [first]
-    finds = _Finds(task.N)
+    finds = _Finds(first)
     active = active_joints(task, root.maximisers[:: max(1, task.N // 40)])
     rng = np.random.default_rng(seed)
     splits = empty = solves = 0
@@ -487,7 +503,8 @@ def branch_and_bound(task: HorizonTask, root: UpperBound, J: float, *,
                          leaves=leaves, splits=splits, empty_parts=empty, solves=solves,
                          wall_time_s=time.perf_counter() - started, stop=stop,
                          history=history, target_gap=target_gap,
-                         finds=sum(len(v) for v in finds.by_knot.values()))
+                         finds=sum(len(v) for v in finds.by_knot.values()),
+                         finds_excess=finds.excess(task))
 
 
 def with_branches(bound: UpperBound, branched: BranchedBound) -> UpperBound:
