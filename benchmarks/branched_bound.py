@@ -25,9 +25,10 @@ from pathlib import Path
 
 import numpy as np
 
+from drake_constrained.horizon.task import HorizonTask, check_feasibility, objective
 from drake_constrained.results import write_json
 from drake_constrained.scenario import load_scenario
-from drake_constrained.studies import bound, branch_bound, optimal
+from drake_constrained.studies import bound, branch_bound
 
 
 def _progress(info: dict) -> None:
@@ -44,11 +45,11 @@ def point(path: Path, duration: float, **options) -> dict:
     saved = np.load(path)
     scenario = load_scenario(case, {"controller.kind": "sqp", "controller.alpha": alpha,
                                     "duration": duration})
-    task = optimal.HorizonTask.from_scenario(scenario)
+    task = HorizonTask.from_scenario(scenario)
     theta, sqp = saved["theta"], saved["sqp_theta"]
-    feasible = {"optimum": optimal.check_feasibility(task, theta).ok,
-                "sqp": optimal.check_feasibility(task, sqp).ok}
-    J = optimal.objective(task, theta)
+    feasible = {"optimum": check_feasibility(task, theta).ok,
+                "sqp": check_feasibility(task, sqp).ok}
+    J = objective(task, theta)
     per_knot = saved["bound_per_knot"]
     root = bound.UpperBound(objective=float(task.knot_weights() @ per_knot),
                             decoupled=None, per_knot=per_knot,
@@ -62,7 +63,7 @@ def point(path: Path, duration: float, **options) -> dict:
     branched = branch_bound.branch_and_bound(task, root, J, floors=[sqp, theta],
                                              progress=_progress, **options)
     return {"case": case, "alpha": alpha, "duration": duration, "objective": J,
-            "sqp_objective": optimal.objective(task, sqp), "feasible": feasible,
+            "sqp_objective": objective(task, sqp), "feasible": feasible,
             "knots_above_per_knot_bound": above,
             "per_knot_bound": root.objective, "per_knot_gap": root.gap(J),
             "upper_bound": branched.objective, "gap_to_bound": branched.gap(J),

@@ -13,9 +13,11 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from drake_constrained.horizon.optimiser import optimise
+from drake_constrained.horizon.task import HorizonTask, check_feasibility, objective
 from drake_constrained.scenario import load_scenario
 from drake_constrained.simulation import simulate
-from drake_constrained.studies import bound, branch_bound, families, optimal
+from drake_constrained.studies import bound, branch_bound, families
 
 
 def _random_feasible(task, reference, seed: int) -> np.ndarray:
@@ -32,11 +34,11 @@ def _random_feasible(task, reference, seed: int) -> np.ndarray:
 def planted():
     scenario = load_scenario("case1", {"controller.kind": "sqp", "controller.alpha": 0.5,
                                        "duration": 3.0})
-    task = optimal.HorizonTask.from_scenario(scenario)
+    task = HorizonTask.from_scenario(scenario)
     sqp = simulate(scenario=scenario).theta
     # 6 x 6 restarts find a family the speed bound cannot join (it raises the root).
     root = bound.upper_bound(task, [sqp], samples=6, restarts=6)
-    J = optimal.objective(task, sqp)
+    J = objective(task, sqp)
     branched = branch_bound.branch_and_bound(task, root, J, floors=[sqp], target_gap=0.0,
                                              max_parts=8, time_limit=300)
     return task, sqp, root, branched
@@ -44,7 +46,7 @@ def planted():
 
 def test_branching_tightens_a_loose_per_knot_bound(planted):
     task, sqp, root, branched = planted
-    J = optimal.objective(task, sqp)
+    J = objective(task, sqp)
     assert root.gap(J) > 5e-4  # the premise: the per-knot bound is loose here
     assert branched.splits >= 1
     assert branched.gap(J) < 0.1 * root.gap(J)
@@ -57,14 +59,14 @@ def test_branching_tightens_a_loose_per_knot_bound(planted):
 
 def test_branched_bound_is_above_every_feasible_trajectory(planted):
     task, sqp, _, branched = planted
-    optimum = optimal.optimise(task, sqp, window=150)
+    optimum = optimise(task, sqp, window=150)
     trajectories = [sqp, optimum.theta] + [_random_feasible(task, sqp, s) for s in (1, 2)]
     checked = 0
     for theta in trajectories:
-        if not optimal.check_feasibility(task, theta).ok:
+        if not check_feasibility(task, theta).ok:
             continue
         checked += 1
-        J = optimal.objective(task, theta)
+        J = objective(task, theta)
         assert J <= branched.objective
         # The parts cover it: some leaf's boxes hold it at every knot, and that leaf's
         # own bound is above its J, knot by knot.
@@ -75,12 +77,12 @@ def test_branched_bound_is_above_every_feasible_trajectory(planted):
         assert any(J <= p.objective and np.all(g[1:] <= p.per_knot[1:] * (1 + 1e-7)
                                                 + 1e-12) for p in holders)
     assert checked >= 3
-    assert optimum.objective > optimal.objective(task, sqp)  # a real competitor
+    assert optimum.objective > objective(task, sqp)  # a real competitor
 
 
 def test_part_box_by_hand():
     scenario = load_scenario("case1", {"controller.kind": "sqp", "duration": 0.1})
-    task = optimal.HorizonTask.from_scenario(scenario)
+    task = HorizonTask.from_scenario(scenario)
     arm, q0, T = task.problem.arm, task.q0, task.period
     v = task.speed * (1 + 1e-6)
     b, lo, hi = 6, q0 + 0.01, q0 + 0.2
