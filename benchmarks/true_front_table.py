@@ -38,6 +38,15 @@ def main(argv=None) -> int:
     print("|---|---:|---:|---:|---:|---:|---:|---|---|---:|---:|---:|---|---:|")
     for (case, alpha), r in sorted(rows.items(), key=lambda kv: (kv[0][0], kv[0][1])):
         b = bounds.get((case, alpha))
+        inside = r.get("bound", {}).get("branched")
+        if b is None and inside is not None:
+            # A run of the search that branched itself (optimal since issue 21's bound).
+            b = {"objective": r["objective"], "upper_bound": r["upper_bound"],
+                 "gap_to_bound": r["gap_to_bound"],
+                 "per_knot_bound": r["bound"]["per_knot_objective"],
+                 "per_knot_gap": 1 - r["objective"] / r["bound"]["per_knot_objective"],
+                 "branched": inside, "wall_time_s": r["timings_s"]["branch_s"],
+                 "load_average": r["load_average"]}
         f = r["replay"]
         t = r["timings_s"]
         stages = ", ".join(f"{t[k]:.0f}" for k in ("families_s", "starts_s", "bound_s",
