@@ -43,32 +43,55 @@ def point(path: Path, duration: float, **options) -> dict:
         raise SystemExit(f"{path}: not a CASE_alphaA.npz of optimal_global.py --save")
     case, alpha = match[1], float(match[2])
     saved = np.load(path)
-    scenario = load_scenario(case, {"controller.kind": "sqp", "controller.alpha": alpha,
-                                    "duration": duration})
+    scenario = load_scenario(
+        case, {"controller.kind": "sqp", "controller.alpha": alpha, "duration": duration}
+    )
     task = HorizonTask.from_scenario(scenario)
     theta, sqp = saved["theta"], saved["sqp_theta"]
-    feasible = {"optimum": check_feasibility(task, theta).ok,
-                "sqp": check_feasibility(task, sqp).ok}
+    feasible = {
+        "optimum": check_feasibility(task, theta).ok,
+        "sqp": check_feasibility(task, sqp).ok,
+    }
     J = objective(task, theta)
     per_knot = saved["bound_per_knot"]
-    root = bound.UpperBound(objective=float(task.knot_weights() @ per_knot),
-                            decoupled=None, per_knot=per_knot,
-                            maximisers=saved["bound_maximisers"], reach_knots=0, tracks=0,
-                            evidence=[], raised=False, solves=0, wall_time_s=0.0)
+    root = bound.UpperBound(
+        objective=float(task.knot_weights() @ per_knot),
+        decoupled=None,
+        per_knot=per_knot,
+        maximisers=saved["bound_maximisers"],
+        reach_knots=0,
+        tracks=0,
+        evidence=[],
+        raised=False,
+        solves=0,
+        wall_time_s=0.0,
+    )
     # The saved maxima are floors of the slices only where the trajectories reach them:
     # a trajectory above a saved maximum would mean the per-knot bound was not global.
-    above = [int(np.sum(bound.slice_values(task, t) > per_knot * (1 + 1e-9) + 1e-15))
-             for t in (theta, sqp)]
+    above = [
+        int(np.sum(bound.slice_values(task, t) > per_knot * (1 + 1e-9) + 1e-15))
+        for t in (theta, sqp)
+    ]
     started = time.perf_counter()
-    branched = branch_bound.branch_and_bound(task, root, J, floors=[sqp, theta],
-                                             progress=_progress, **options)
-    return {"case": case, "alpha": alpha, "duration": duration, "objective": J,
-            "sqp_objective": objective(task, sqp), "feasible": feasible,
-            "knots_above_per_knot_bound": above,
-            "per_knot_bound": root.objective, "per_knot_gap": root.gap(J),
-            "upper_bound": branched.objective, "gap_to_bound": branched.gap(J),
-            "branched": branched.summary(),
-            "wall_time_s": time.perf_counter() - started, "load_average": os.getloadavg()}
+    branched = branch_bound.branch_and_bound(
+        task, root, J, floors=[sqp, theta], progress=_progress, **options
+    )
+    return {
+        "case": case,
+        "alpha": alpha,
+        "duration": duration,
+        "objective": J,
+        "sqp_objective": objective(task, sqp),
+        "feasible": feasible,
+        "knots_above_per_knot_bound": above,
+        "per_knot_bound": root.objective,
+        "per_knot_gap": root.gap(J),
+        "upper_bound": branched.objective,
+        "gap_to_bound": branched.gap(J),
+        "branched": branched.summary(),
+        "wall_time_s": time.perf_counter() - started,
+        "load_average": os.getloadavg(),
+    }
 
 
 def main(argv=None) -> int:
@@ -82,15 +105,23 @@ def main(argv=None) -> int:
     args = parser.parse_args(argv)
     rows = []
     for path in args.points:
-        row = point(path, args.duration, time_limit=args.time_limit,
-                    target_gap=args.target_gap, max_parts=args.max_parts)
+        row = point(
+            path,
+            args.duration,
+            time_limit=args.time_limit,
+            target_gap=args.target_gap,
+            max_parts=args.max_parts,
+        )
         rows.append(row)
-        print(f"{row['case']} alpha={row['alpha']:g}: J={row['objective']:.7g}, per-knot "
-              f"bound {row['per_knot_bound']:.7g} (gap {100 * row['per_knot_gap']:.3f} %), "
-              f"branched {row['upper_bound']:.7g} (gap {100 * row['gap_to_bound']:.3f} %), "
-              f"{row['branched']['splits']} splits, {row['branched']['leaves']} parts, "
-              f"stop {row['branched']['stop']}; {row['wall_time_s']:.0f} s, load "
-              f"{row['load_average'][0]:.1f}", flush=True)
+        print(
+            f"{row['case']} alpha={row['alpha']:g}: J={row['objective']:.7g}, per-knot "
+            f"bound {row['per_knot_bound']:.7g} (gap {100 * row['per_knot_gap']:.3f} %), "
+            f"branched {row['upper_bound']:.7g} (gap {100 * row['gap_to_bound']:.3f} %), "
+            f"{row['branched']['splits']} splits, {row['branched']['leaves']} parts, "
+            f"stop {row['branched']['stop']}; {row['wall_time_s']:.0f} s, load "
+            f"{row['load_average'][0]:.1f}",
+            flush=True,
+        )
         if args.json:
             write_json(args.json, rows)
     return 0

@@ -50,8 +50,11 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 CONTROLLERS = {
-    "kinematic (Table 2 exp. 1)": {"controller.kind": "kinematic", "controller.K_k": 0.0,
-                                   "controller.K_r": 0.0},
+    "kinematic (Table 2 exp. 1)": {
+        "controller.kind": "kinematic",
+        "controller.K_k": 0.0,
+        "controller.K_r": 0.0,
+    },
     "sqp-daqp": {"controller.kind": "sqp", "controller.solver": "sqp-daqp"},
 }
 LOOPS = ("ideal", "dynamic", "dynamic-python")
@@ -62,8 +65,7 @@ VARIANTS = {
     "+ SceneGraph": {"scene_graph": True},
     "+ sampled output ports": {"sampled_output_ports": True},
     "TAMSI": {"discrete_approximation": "tamsi"},
-    "Drake's defaults (SceneGraph, sampled)": {"scene_graph": True,
-                                               "sampled_output_ports": True},
+    "Drake's defaults (SceneGraph, sampled)": {"scene_graph": True, "sampled_output_ports": True},
     "as built, no loggers": {"_loggers": False},
     "as built, dt = 2 ms": {"_time_step": 0.002},
 }
@@ -95,8 +97,7 @@ def closed_loop(duration: float, rounds: int) -> dict:
                 walls[(name, loop)].append(result.wall_time_s)
                 # What is not the controller's compute(): the loop, monitor, loggers,
                 # the Simulator, building the diagram.
-                rests[(name, loop)].append(result.wall_time_s
-                                           - float(np.sum(result.status[:, 2])))
+                rests[(name, loop)].append(result.wall_time_s - float(np.sum(result.status[:, 2])))
                 summaries[(name, loop)] = result.summary
         wall, _ = bare_diffik(diffik, arm, states["theta"], states["t"])
         bare.append(float(np.median(wall)))
@@ -114,9 +115,13 @@ def closed_loop(duration: float, rounds: int) -> dict:
                 "walls_s": w.tolist(),
                 "tracking_error_max_m": s["tracking_error_max_m"],
                 "constraint_violation_max": s["constraint_violation_max"],
-                "torque_saturation_fraction": s["torque_saturation_fraction"]}
-    return {"rows": rows, "bare_diffik_median_ms": 1e3 * float(np.median(bare)),
-            "steps": base.steps}
+                "torque_saturation_fraction": s["torque_saturation_fraction"],
+            }
+    return {
+        "rows": rows,
+        "bare_diffik_median_ms": 1e3 * float(np.median(bare)),
+        "steps": base.steps,
+    }
 
 
 def loop_alone(options: dict, seconds: float = 5.0) -> float:
@@ -131,8 +136,9 @@ def loop_alone(options: dict, seconds: float = 5.0) -> float:
     loggers = options.pop("_loggers", True)
     dt = options.pop("_time_step", 0.001)
     builder = DiagramBuilder()
-    loop = add_dynamic_loop(builder, BAXTER_RIGHT_ARM, np.array(PAPER_THETA0),
-                            time_step=dt, servo_gain=100.0, **options)
+    loop = add_dynamic_loop(
+        builder, BAXTER_RIGHT_ARM, np.array(PAPER_THETA0), time_step=dt, servo_gain=100.0, **options
+    )
     if not loggers:
         for logger in loop.servo[:3]:
             builder.RemoveSystem(logger)
@@ -141,10 +147,17 @@ def loop_alone(options: dict, seconds: float = 5.0) -> float:
     return _per_step(builder.Build(), seconds, dt)
 
 
-def plant_alone(seconds: float = 5.0, *, approximation: str = "lagged",
-                gravity: bool = False, limits: bool = True, sampled: bool = False,
-                inverse_dynamics: bool = False, loggers: bool = False,
-                python_monitor: bool = False) -> float:
+def plant_alone(
+    seconds: float = 5.0,
+    *,
+    approximation: str = "lagged",
+    gravity: bool = False,
+    limits: bool = True,
+    sampled: bool = False,
+    inverse_dynamics: bool = False,
+    loggers: bool = False,
+    python_monitor: bool = False,
+) -> float:
     """us per step of the plant alone at 1 ms under a zero torque (part 3)."""
     from pydrake.multibody.plant import MultibodyPlant
     from pydrake.multibody.tree import JointIndex
@@ -163,6 +176,7 @@ def plant_alone(seconds: float = 5.0, *, approximation: str = "lagged",
         plant.mutable_gravity_field().set_gravity_vector([0.0, 0.0, 0.0])
     finalize = MultibodyPlant.Finalize
     if not limits:
+
         def without_limits(self, *args):
             for i in range(self.num_joints()):
                 joint = self.get_joint(JointIndex(i))
@@ -170,6 +184,7 @@ def plant_alone(seconds: float = 5.0, *, approximation: str = "lagged",
                     joint.set_position_limits([-np.inf], [np.inf])
                     joint.set_velocity_limits([-np.inf], [np.inf])
             return finalize(self, *args)
+
         MultibodyPlant.Finalize = without_limits
     try:
         arm = load_arm(BAXTER_RIGHT_ARM, plant=plant)
@@ -179,24 +194,26 @@ def plant_alone(seconds: float = 5.0, *, approximation: str = "lagged",
     zero = builder.AddSystem(ConstantVectorSource(np.zeros(plant.num_actuators())))
     builder.Connect(zero.get_output_port(), plant.get_actuation_input_port())
     if inverse_dynamics:  # computed and dropped (a logger pulls it), as the servo's
-        dynamics = builder.AddSystem(InverseDynamics(
-            plant, InverseDynamics.InverseDynamicsMode.kInverseDynamics))
+        dynamics = builder.AddSystem(
+            InverseDynamics(plant, InverseDynamics.InverseDynamicsMode.kInverseDynamics)
+        )
         acceleration = builder.AddSystem(ConstantVectorSource(np.zeros(plant.num_velocities())))
-        builder.Connect(acceleration.get_output_port(),
-                        dynamics.get_input_port_desired_acceleration())
-        builder.Connect(plant.get_state_output_port(),
-                        dynamics.get_input_port_estimated_state())
+        builder.Connect(
+            acceleration.get_output_port(), dynamics.get_input_port_desired_acceleration()
+        )
+        builder.Connect(plant.get_state_output_port(), dynamics.get_input_port_estimated_state())
         LogVectorOutput(dynamics.get_output_port_generalized_force(), builder, 0.001)
     if loggers:
-        for port in (zero.get_output_port(), zero.get_output_port(),
-                     plant.get_state_output_port()):
+        for port in (zero.get_output_port(), zero.get_output_port(), plant.get_state_output_port()):
             LogVectorOutput(port, builder, 0.001)
     monitor = None
     if python_monitor:
+
         def monitor(root_context):  # DivergenceStop's test between control samples
             t = root_context.get_time()
             math.isclose(t, round(t / 0.01) * 0.01, rel_tol=1e-9, abs_tol=1e-12)
             return EventStatus.DidNothing()
+
     return _per_step(builder.Build(), seconds, 0.001, monitor)
 
 
@@ -221,8 +238,9 @@ def trivial(seconds: float = 5.0) -> float:
     from pydrake.systems.primitives import ConstantVectorSource, LinearSystem
 
     builder = DiagramBuilder()
-    system = builder.AddSystem(LinearSystem(np.eye(14), np.zeros((14, 1)), np.eye(14),
-                                            np.zeros((14, 1)), 0.001))
+    system = builder.AddSystem(
+        LinearSystem(np.eye(14), np.zeros((14, 1)), np.eye(14), np.zeros((14, 1)), 0.001)
+    )
     zero = builder.AddSystem(ConstantVectorSource([0.0]))
     builder.Connect(zero.get_output_port(), system.get_input_port())
     return _per_step(builder.Build(), seconds, 0.001)
@@ -253,29 +271,39 @@ def main(argv=None) -> int:
     if not args.skip_closed_loop:
         closed = closed_loop(args.duration, args.rounds)
         report["closed_loop"] = closed
-        print(f"\ncase I, {args.duration:g} s ({closed['steps']} control steps), "
-              f"{args.rounds} rounds; bare diff-IK call "
-              f"{closed['bare_diffik_median_ms']:.3f} ms (median)")
-        print(f"{'controller / loop':<46}{'wall [s]':>9}{'x ideal':>9}{'rest [s]':>9}"
-              f"{'track [mm]':>11}{'plane [m]':>11}{'sat.':>8}")
+        print(
+            f"\ncase I, {args.duration:g} s ({closed['steps']} control steps), "
+            f"{args.rounds} rounds; bare diff-IK call "
+            f"{closed['bare_diffik_median_ms']:.3f} ms (median)"
+        )
+        print(
+            f"{'controller / loop':<46}{'wall [s]':>9}{'x ideal':>9}{'rest [s]':>9}"
+            f"{'track [mm]':>11}{'plane [m]':>11}{'sat.':>8}"
+        )
         for name, row in closed["rows"].items():
             sat = row["torque_saturation_fraction"]
-            print(f"{name:<46}{row['wall_s_median']:9.3f}"
-                  f"{row['ratio_to_ideal_median']:9.2f}{row['rest_s_median']:9.3f}"
-                  f"{1e3 * row['tracking_error_max_m']:11.4f}"
-                  f"{row['constraint_violation_max']:11.2e}"
-                  + (f"{100 * sat:7.2f}%" if sat is not None else f"{'-':>8}"))
+            print(
+                f"{name:<46}{row['wall_s_median']:9.3f}"
+                f"{row['ratio_to_ideal_median']:9.2f}{row['rest_s_median']:9.3f}"
+                f"{1e3 * row['tracking_error_max_m']:11.4f}"
+                f"{row['constraint_violation_max']:11.2e}"
+                + (f"{100 * sat:7.2f}%" if sat is not None else f"{'-':>8}")
+            )
     if not args.skip_loop_alone:
-        figures = {name: [] for name in [*VARIANTS, "plant alone (no servo, no gravity)",
-                                         "trivial discrete system"]}
+        figures = {
+            name: []
+            for name in [*VARIANTS, "plant alone (no servo, no gravity)", "trivial discrete system"]
+        }
         for _ in range(args.rounds):
             for name, options in VARIANTS.items():
                 figures[name].append(loop_alone(options))
             figures["plant alone (no servo, no gravity)"].append(plant_alone())
             figures["trivial discrete system"].append(trivial())
         report["per_plant_step_us"] = {name: float(min(v)) for name, v in figures.items()}
-        print("\nthe dynamic loop alone, constant command, 5 s: us per plant step "
-              f"(best of {args.rounds})")
+        print(
+            "\nthe dynamic loop alone, constant command, 5 s: us per plant step "
+            f"(best of {args.rounds})"
+        )
         for name, us in report["per_plant_step_us"].items():
             print(f"  {name:<40}{us:8.1f}")
     plant = {name: [] for name in [*PLANT_VARIANTS, "trivial discrete system"]}
@@ -284,8 +312,10 @@ def main(argv=None) -> int:
             plant[name].append(plant_alone(**options))
         plant["trivial discrete system"].append(trivial())
     report["plant_step_us"] = {name: float(min(v)) for name, v in plant.items()}
-    print(f"\nthe plant's step broken down, zero torque, 5 s: us per plant step (best of "
-          f"{args.rounds})")
+    print(
+        f"\nthe plant's step broken down, zero torque, 5 s: us per plant step (best of "
+        f"{args.rounds})"
+    )
     for name, us in report["plant_step_us"].items():
         print(f"  {name:<48}{us:8.1f}")
     report["load_end"] = list(os.getloadavg())

@@ -32,11 +32,12 @@ def replay_feasibility(run) -> dict:
     r = run.result
     c = r.scenario.controller
     arm = run.task.problem.arm
-    return {"tube_ratio": float(np.abs(r.p_e - r.p_d).max() / c.delta),
-            "residual_m": float(np.abs(r.f).max()),
-            "speed_ratio": float(np.abs(r.theta_dot_d).max() / c.velocity_bound),
-            "inside_limits": bool(np.all(r.theta >= arm.q_lower)
-                                  and np.all(r.theta <= arm.q_upper))}
+    return {
+        "tube_ratio": float(np.abs(r.p_e - r.p_d).max() / c.delta),
+        "residual_m": float(np.abs(r.f).max()),
+        "speed_ratio": float(np.abs(r.theta_dot_d).max() / c.velocity_bound),
+        "inside_limits": bool(np.all(r.theta >= arm.q_lower) and np.all(r.theta <= arm.q_upper)),
+    }
 
 
 def save_point(folder: str, case: str, alpha: float, run) -> str:
@@ -44,11 +45,15 @@ def save_point(folder: str, case: str, alpha: float, run) -> str:
     os.makedirs(folder, exist_ok=True)
     path = os.path.join(folder, f"{case}_alpha{alpha:g}.npz")
     bound = getattr(run, "bound", None)
-    extra = {} if bound is None else {"bound_per_knot": bound.per_knot,
-                                      "bound_maximisers": bound.maximisers}
+    extra = (
+        {}
+        if bound is None
+        else {"bound_per_knot": bound.per_knot, "bound_maximisers": bound.maximisers}
+    )
     tmp = path + ".tmp.npz"
-    np.savez_compressed(tmp, theta=run.solution.theta, sqp_theta=run.sqp.theta,
-                        alpha=alpha, **extra)
+    np.savez_compressed(
+        tmp, theta=run.solution.theta, sqp_theta=run.sqp.theta, alpha=alpha, **extra
+    )
     os.replace(tmp, path)
     return path
 
@@ -69,8 +74,11 @@ def main(argv=None) -> int:
     parser.add_argument("--workers", type=int, default=2)
     parser.add_argument("--time-limit", type=float)
     parser.add_argument("--json")
-    parser.add_argument("--save", help="folder for each point's trajectories (npz: the "
-                        "optimum, the SQP run, the bound's per-knot maxima and maximisers)")
+    parser.add_argument(
+        "--save",
+        help="folder for each point's trajectories (npz: the "
+        "optimum, the SQP run, the bound's per-knot maxima and maximisers)",
+    )
     args = parser.parse_args(argv)
     rows = []
     for case in args.cases.split(","):
@@ -83,33 +91,49 @@ def main(argv=None) -> int:
             for alpha in (float(a) for a in args.alphas.split(",")):
                 scenario = base.with_overrides({"controller.alpha": alpha})
                 started = time.perf_counter()
-                run = search.solve(scenario, time_limit=args.time_limit,
-                                   map_fn=executors.new().map, progress=_progress)
+                run = search.solve(
+                    scenario,
+                    time_limit=args.time_limit,
+                    map_fn=executors.new().map,
+                    progress=_progress,
+                )
                 s = run.result.summary
-                row = {"case": case, "alpha": alpha, "duration": scenario.duration,
-                       "objective": s["objective"], "sqp_objective": s["sqp_objective"],
-                       "gain_over_sqp": s["gain_over_sqp"], "upper_bound": s["upper_bound"],
-                       "gap_to_bound": s["gap_to_bound"], "start": s["start"],
-                       "W_k": s["W_k"], "W_r": s["W_r"],
-                       "solver_status": s["solver_status"],
-                       "replay": replay_feasibility(run),
-                       "families": [{k: f[k] for k in ("label", "objective",
-                                                       "gain_over_sqp")}
-                                    for f in s["families"]],
-                       "bound": {k: v for k, v in s["bound"].items() if k != "evidence"},
-                       "timings_s": s["search_timings_s"],
-                       "wall_time_s": time.perf_counter() - started,
-                       "load_average": os.getloadavg()}
+                row = {
+                    "case": case,
+                    "alpha": alpha,
+                    "duration": scenario.duration,
+                    "objective": s["objective"],
+                    "sqp_objective": s["sqp_objective"],
+                    "gain_over_sqp": s["gain_over_sqp"],
+                    "upper_bound": s["upper_bound"],
+                    "gap_to_bound": s["gap_to_bound"],
+                    "start": s["start"],
+                    "W_k": s["W_k"],
+                    "W_r": s["W_r"],
+                    "solver_status": s["solver_status"],
+                    "replay": replay_feasibility(run),
+                    "families": [
+                        {k: f[k] for k in ("label", "objective", "gain_over_sqp")}
+                        for f in s["families"]
+                    ],
+                    "bound": {k: v for k, v in s["bound"].items() if k != "evidence"},
+                    "timings_s": s["search_timings_s"],
+                    "wall_time_s": time.perf_counter() - started,
+                    "load_average": os.getloadavg(),
+                }
                 rows.append(row)
                 f = row["replay"]
-                print(f"{case} alpha={alpha:g}: J={row['objective']:.7g} (SQP "
-                      f"{row['sqp_objective']:.7g}, {100 * row['gain_over_sqp']:+.2f} %), "
-                      f"bound {row['upper_bound']:.7g}, gap {100 * row['gap_to_bound']:.2f} %"
-                      f", {row['start']}; tube {f['tube_ratio']:.9f} |f| "
-                      f"{f['residual_m']:.1e} speed {f['speed_ratio']:.9f} limits "
-                      f"{f['inside_limits']}; {row['wall_time_s']:.0f} s "
-                      f"({', '.join(f'{k} {v:.0f}' for k, v in row['timings_s'].items())})"
-                      f", load {row['load_average'][0]:.1f}", flush=True)
+                print(
+                    f"{case} alpha={alpha:g}: J={row['objective']:.7g} (SQP "
+                    f"{row['sqp_objective']:.7g}, {100 * row['gain_over_sqp']:+.2f} %), "
+                    f"bound {row['upper_bound']:.7g}, gap {100 * row['gap_to_bound']:.2f} %"
+                    f", {row['start']}; tube {f['tube_ratio']:.9f} |f| "
+                    f"{f['residual_m']:.1e} speed {f['speed_ratio']:.9f} limits "
+                    f"{f['inside_limits']}; {row['wall_time_s']:.0f} s "
+                    f"({', '.join(f'{k} {v:.0f}' for k, v in row['timings_s'].items())})"
+                    f", load {row['load_average'][0]:.1f}",
+                    flush=True,
+                )
                 if args.save:
                     save_point(args.save, case, alpha, run)
                 if args.json:

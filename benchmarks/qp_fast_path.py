@@ -32,8 +32,7 @@ from drake_constrained.systems.controllers.qp import QpController
 
 def run(scenario, arm, fast_path: bool):
     def factory(problem, period):
-        return QpController.from_settings(problem, period, scenario.controller,
-                                          fast_path=fast_path)
+        return QpController.from_settings(problem, period, scenario.controller, fast_path=fast_path)
 
     return simulate(scenario=scenario, arm=arm, controller_factory=factory)
 
@@ -48,15 +47,22 @@ def main(argv=None) -> None:
     parser.add_argument("--cases", default="case1,case2")
     parser.add_argument("--alphas", default="0,0.5,1")
     args = parser.parse_args(argv)
-    print(f"{'case':6s} {'alpha':>5s} {'W_k (fast)':>12s} {'rel dW_k':>9s} "
-          f"{'W_r (fast)':>12s} {'rel dW_r':>9s} {'nudged dW_k':>11s} "
-          f"{'nudged dW_r':>11s} {'max|f| fast':>11s} {'max|f| prog':>11s} "
-          f"{'max|dx|':>9s}")
+    print(
+        f"{'case':6s} {'alpha':>5s} {'W_k (fast)':>12s} {'rel dW_k':>9s} "
+        f"{'W_r (fast)':>12s} {'rel dW_r':>9s} {'nudged dW_k':>11s} "
+        f"{'nudged dW_r':>11s} {'max|f| fast':>11s} {'max|f| prog':>11s} "
+        f"{'max|dx|':>9s}"
+    )
     for case in args.cases.split(","):
         for alpha in (float(a) for a in args.alphas.split(",")):
             scenario = load_scenario(case).with_overrides(
-                {"duration": args.duration, "controller.kind": "qp",
-                 "controller.qp_solver": "daqp", "controller.alpha": alpha})
+                {
+                    "duration": args.duration,
+                    "controller.kind": "qp",
+                    "controller.qp_solver": "daqp",
+                    "controller.alpha": alpha,
+                }
+            )
             arm = load_arm(scenario.robot)
             fast, program = run(scenario, arm, True), run(scenario, arm, False)
             q0 = list(scenario.q0)
@@ -64,13 +70,15 @@ def main(argv=None) -> None:
             nudged = run(scenario.with_overrides({"q0": q0}), arm, False).summary
             a, b = fast.summary, program.summary
             dx = np.max(np.abs(fast.theta_dot_d - program.theta_dot_d))
-            print(f"{case:6s} {alpha:5.2f} {a['W_k']:12.6e} "
-                  f"{relative(a['W_k'], b['W_k']):9.1e} {a['W_r']:12.6e} "
-                  f"{relative(a['W_r'], b['W_r']):9.1e} "
-                  f"{relative(nudged['W_k'], b['W_k']):11.1e} "
-                  f"{relative(nudged['W_r'], b['W_r']):11.1e} "
-                  f"{a['constraint_violation_max']:11.2e} "
-                  f"{b['constraint_violation_max']:11.2e} {dx:9.1e}")
+            print(
+                f"{case:6s} {alpha:5.2f} {a['W_k']:12.6e} "
+                f"{relative(a['W_k'], b['W_k']):9.1e} {a['W_r']:12.6e} "
+                f"{relative(a['W_r'], b['W_r']):9.1e} "
+                f"{relative(nudged['W_k'], b['W_k']):11.1e} "
+                f"{relative(nudged['W_r'], b['W_r']):11.1e} "
+                f"{a['constraint_violation_max']:11.2e} "
+                f"{b['constraint_violation_max']:11.2e} {dx:9.1e}"
+            )
 
 
 if __name__ == "__main__":

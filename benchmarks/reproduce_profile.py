@@ -60,12 +60,15 @@ SIMULATE = "simulate (drake_constrained/simulation.py"
 
 #: Inside simulate(): the Python frame right below it (C++ in between is not seen).
 RUN_PARTS = {
-    "SqpController._update": "SQP step", "QpController._update": "QP step",
+    "SqpController._update": "SQP step",
+    "QpController._update": "QP step",
     "ControllerSystem._update": "controller step (kinematic, QP, diffik)",
     "Monitor._calc": "monitor (p_e, w_k, w_r, f)",
     "DivergenceStop.__call__": "divergence stop (Simulator monitor)",
-    "TrajectorySource._calc_p_d": "trajectory", "_collect": "summary (_collect)",
-    "build_diagram": "building the diagram", "": "Simulator's C++ (plant step, integrator)",
+    "TrajectorySource._calc_p_d": "trajectory",
+    "_collect": "summary (_collect)",
+    "build_diagram": "building the diagram",
+    "": "Simulator's C++ (plant step, integrator)",
 }
 
 
@@ -97,13 +100,21 @@ def split_samples(raw: Path, rate: float = 100.0) -> dict:
         if below:
             child = frames[below[-1] + 1].split(" (")[0] if below[-1] + 1 < len(frames) else ""
             parts[RUN_PARTS.get(child, "other" if child else RUN_PARTS[""])] += seconds
-            for name in ("KinematicController", "SqpController", "QpController",
-                         "ConstrainedDiffIkController", "DiffIkController"):
+            for name in (
+                "KinematicController",
+                "SqpController",
+                "QpController",
+                "ConstrainedDiffIkController",
+                "DiffIkController",
+            ):
                 if f"{name}.compute" in stack:
                     controllers[name] += seconds
                     break
-    return {"phases_s": dict(phases.most_common()), "simulate_parts_s": dict(parts.most_common()),
-            "controller_compute_s": dict(controllers.most_common())}
+    return {
+        "phases_s": dict(phases.most_common()),
+        "simulate_parts_s": dict(parts.most_common()),
+        "controller_compute_s": dict(controllers.most_common()),
+    }
 
 
 def run_kinds(out: Path) -> dict:
@@ -114,14 +125,17 @@ def run_kinds(out: Path) -> dict:
         if not record.get("summary"):
             continue
         label, settings = record["label"], record["settings"]
-        key = (f"{label.get('study', 'front')} {label['method']} "
-               f"{settings['controller'].get('solver', '') if label['method'] == 'sqp' else ''}"
-               f" {settings['internal_loop']['kind']} {settings['duration']:g} s")
+        key = (
+            f"{label.get('study', 'front')} {label['method']} "
+            f"{settings['controller'].get('solver', '') if label['method'] == 'sqp' else ''}"
+            f" {settings['internal_loop']['kind']} {settings['duration']:g} s"
+        )
         entry = kinds.setdefault(" ".join(key.split()), [0, 0.0])
         entry[0] += 1
         entry[1] += float(record["summary"]["wall_time_s"])
-    return {k: {"runs": n, "wall_s": w} for k, (n, w) in
-            sorted(kinds.items(), key=lambda kv: -kv[1][1])}
+    return {
+        k: {"runs": n, "wall_s": w} for k, (n, w) in sorted(kinds.items(), key=lambda kv: -kv[1][1])
+    }
 
 
 def fresh_clone(folder: Path) -> Path:
@@ -129,27 +143,42 @@ def fresh_clone(folder: Path) -> Path:
     subprocess.run(["git", "clone", "-q", str(ROOT), str(folder / "repo")], check=True)
     subprocess.run([sys.executable, "-m", "venv", str(folder / "repo" / ".venv")], check=True)
     pip = folder / "repo" / ".venv" / "bin" / "pip"
-    subprocess.run([str(pip), "install", "-q", "-e", str(folder / "repo")], check=True,
-                   stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    subprocess.run(
+        [str(pip), "install", "-q", "-e", str(folder / "repo")],
+        check=True,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+    )
     return folder / "repo" / ".venv" / "bin" / "drake-constrained"
 
 
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--full", action="store_true", help="the full reproduce (not --quick)")
-    parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
-                        help="reproduce's --set (repeatable)")
+    parser.add_argument(
+        "--set",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="reproduce's --set (repeatable)",
+    )
     parser.add_argument("--spy", action="store_true", help="sample it with py-spy")
-    parser.add_argument("--fresh", action="store_true",
-                        help="time a fresh clone of HEAD (new venv, empty numba cache)")
+    parser.add_argument(
+        "--fresh",
+        action="store_true",
+        help="time a fresh clone of HEAD (new venv, empty numba cache)",
+    )
     parser.add_argument("--workers", type=int, help="reproduce's --workers")
     parser.add_argument("--out", type=Path, help="reproduce's folder (kept; default: temporary)")
     parser.add_argument("--json", type=Path, metavar="FILE", help="write the figures")
     args = parser.parse_args(argv)
     with tempfile.TemporaryDirectory(prefix="reproduce_profile_") as scratch:
         scratch = Path(scratch)
-        exe = (fresh_clone(scratch) if args.fresh
-               else Path(sys.executable).with_name("drake-constrained"))
+        exe = (
+            fresh_clone(scratch)
+            if args.fresh
+            else Path(sys.executable).with_name("drake-constrained")
+        )
         out = args.out or scratch / "out"
         command = [str(exe), "reproduce", "--out", str(out), "--quiet"]
         command += [] if args.full else ["--quick"]
@@ -160,10 +189,25 @@ def main(argv=None) -> int:
         raw = scratch / "spy.txt"
         if args.spy:
             spy = Path(sys.executable).with_name("py-spy")
-            command = [str(spy), "record", "--subprocesses", "-r", "100", "-f", "raw",
-                       "-o", str(raw), "--nonblocking", "--", *command]
-        report = {"command": " ".join(command), "load_start": list(os.getloadavg()),
-                  "cores": len(os.sched_getaffinity(0))}
+            command = [
+                str(spy),
+                "record",
+                "--subprocesses",
+                "-r",
+                "100",
+                "-f",
+                "raw",
+                "-o",
+                str(raw),
+                "--nonblocking",
+                "--",
+                *command,
+            ]
+        report = {
+            "command": " ".join(command),
+            "load_start": list(os.getloadavg()),
+            "cores": len(os.sched_getaffinity(0)),
+        }
         print(f"load average {report['load_start']} on {report['cores']} cores", flush=True)
         before = resource.getrusage(resource.RUSAGE_CHILDREN)
         start = time.perf_counter()
@@ -178,18 +222,22 @@ def main(argv=None) -> int:
         report["run_kinds"] = run_kinds(out)
         if args.spy and raw.exists():
             report["samples"] = split_samples(raw)
-    print(f"{report['command']}\n  exit {report['exit_code']}, {report['wall_s']:.1f} s wall, "
-          f"CPU {report['cpu_user_s']:.1f} s user + {report['cpu_sys_s']:.1f} s sys, "
-          f"peak RSS {report['peak_rss_mb']:.0f} MB (one process); load average "
-          f"{report['load_start'][0]:.1f} -> {report['load_end'][0]:.1f}")
+    print(
+        f"{report['command']}\n  exit {report['exit_code']}, {report['wall_s']:.1f} s wall, "
+        f"CPU {report['cpu_user_s']:.1f} s user + {report['cpu_sys_s']:.1f} s sys, "
+        f"peak RSS {report['peak_rss_mb']:.0f} MB (one process); load average "
+        f"{report['load_start'][0]:.1f} -> {report['load_end'][0]:.1f}"
+    )
     if done.returncode != 0:
         print(done.stderr[-2000:], file=sys.stderr)
     print("\nper kind of run: runs, sum of their wall_time_s [s]")
     for kind, entry in report["run_kinds"].items():
         print(f"  {kind:<48}{entry['runs']:5d}{entry['wall_s']:9.1f}")
-    for title, key in (("sampled seconds by phase", "phases_s"),
-                       ("inside simulate()", "simulate_parts_s"),
-                       ("controllers' compute()", "controller_compute_s")):
+    for title, key in (
+        ("sampled seconds by phase", "phases_s"),
+        ("inside simulate()", "simulate_parts_s"),
+        ("controllers' compute()", "controller_compute_s"),
+    ):
         if "samples" in report:
             print(f"\n{title}")
             for name, seconds in report["samples"][key].items():

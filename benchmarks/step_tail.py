@@ -50,11 +50,14 @@ def controller_rows(scenario, arm, repeats: int) -> dict:
 
     rows = {}
     for kind, cls, variants in (
-            ("sqp-daqp", SqpController, {"": {}, "-python": {"fast_path": False}}),
-            ("qp-daqp", QpController, {"": {}, "-python": {"compiled": False}})):
-        overrides = ({"controller.kind": "sqp", "controller.solver": "sqp-daqp"}
-                     if cls is SqpController else
-                     {"controller.kind": "qp", "controller.qp_solver": "daqp"})
+        ("sqp-daqp", SqpController, {"": {}, "-python": {"fast_path": False}}),
+        ("qp-daqp", QpController, {"": {}, "-python": {"compiled": False}}),
+    ):
+        overrides = (
+            {"controller.kind": "sqp", "controller.solver": "sqp-daqp"}
+            if cls is SqpController
+            else {"controller.kind": "qp", "controller.qp_solver": "daqp"}
+        )
         s = scenario.with_overrides(overrides)
         run = simulate(scenario=s, arm=arm)
         problem = ControlProblem.create(arm, s.constraint, s.q0)
@@ -64,8 +67,7 @@ def controller_rows(scenario, arm, repeats: int) -> dict:
             t = float(run.t[i])
             p_d, p_d_dot = path.evaluate(t)
             previous = run.theta_dot_d[i - 1] if i else np.zeros(arm.n)
-            states.append((i, t, run.theta[i], p_d, p_d_dot, path.evaluate(t + T)[0],
-                           previous))
+            states.append((i, t, run.theta[i], p_d, p_d_dot, path.evaluate(t + T)[0], previous))
         for suffix, keywords in variants.items():
             controller = cls.from_settings(problem, T, s.controller, **keywords)
             carried = np.zeros((arm.n, arm.n))  # the Context's BFGS matrix (SQP)
@@ -74,20 +76,23 @@ def controller_rows(scenario, arm, repeats: int) -> dict:
             is_sqp = isinstance(controller, SqpController)
             law_state = [None]  # the SQP's BFGS matrix, passed as its law's state
 
-            def before(state, controller=controller, carried=carried,
-                       incoming=incoming, is_sqp=is_sqp, law_state=law_state):
+            def before(
+                state,
+                controller=controller,
+                carried=carried,
+                incoming=incoming,
+                is_sqp=is_sqp,
+                law_state=law_state,
+            ):
                 if is_sqp:  # each repeat from the step's incoming B
                     carried[:] = incoming
                     law_state[0] = carried.reshape(-1)
 
-            def call(state, controller=controller, run=run, same=same,
-                     law_state=law_state):
+            def call(state, controller=controller, run=run, same=same, law_state=law_state):
                 i, t, theta, p_d, p_d_dot, p_next, previous = state
                 keywords = {} if law_state[0] is None else {"state": law_state[0]}
-                result = controller.compute(t, theta, p_d, p_d_dot, p_next, previous,
-                                            **keywords)
-                same[0] = same[0] and (result.theta_dot.tobytes()
-                                       == run.theta_dot_d[i].tobytes())
+                result = controller.compute(t, theta, p_d, p_d_dot, p_next, previous, **keywords)
+                same[0] = same[0] and (result.theta_dot.tobytes() == run.theta_dot_d[i].tobytes())
 
             times = np.empty(len(states))
             for j, state in enumerate(states):
@@ -137,8 +142,11 @@ def main(argv=None) -> int:
     parser.add_argument("--json", type=Path, metavar="FILE", help="write the figures")
     args = parser.parse_args(argv)
     if args.duration <= 0 or args.repeats < 1:
-        print(f"error: --duration {args.duration} / --repeats {args.repeats}: need a "
-              "positive duration and at least 1 repeat", file=sys.stderr)
+        print(
+            f"error: --duration {args.duration} / --repeats {args.repeats}: need a "
+            "positive duration and at least 1 repeat",
+            file=sys.stderr,
+        )
         return 2
     scenario = load_scenario("case1").with_overrides({"duration": args.duration})
     arm = load_arm(scenario.robot)
@@ -146,24 +154,28 @@ def main(argv=None) -> int:
     bare = bare_row(scenario, arm, args.repeats)
     bare_median = float(np.median(bare))
     report = {"duration_s": args.duration, "repeats": args.repeats, "rows": {}}
-    print(f"case I, {args.duration:g} s, best of {args.repeats} per state, thread CPU "
-          f"time; bare call's median {1e3 * bare_median:.4f} ms")
-    print(f"{'row':<18}{'median':>9}{'p99':>9}{'max':>9}{'x bare':>8}{'p99 x':>8}"
-          "  same commands")
-    for name, row in {**rows, "bare call": {"seconds": bare, "same_commands": None}
-                      }.items():
+    print(
+        f"case I, {args.duration:g} s, best of {args.repeats} per state, thread CPU "
+        f"time; bare call's median {1e3 * bare_median:.4f} ms"
+    )
+    print(f"{'row':<18}{'median':>9}{'p99':>9}{'max':>9}{'x bare':>8}{'p99 x':>8}  same commands")
+    for name, row in {**rows, "bare call": {"seconds": bare, "same_commands": None}}.items():
         seconds = row["seconds"]
-        figures = {"median_ms": 1e3 * float(np.median(seconds)),
-                   "p99_ms": 1e3 * float(np.percentile(seconds, 99)),
-                   "max_ms": 1e3 * float(np.max(seconds)),
-                   "ratio_median": float(np.median(seconds)) / bare_median,
-                   "ratio_p99": float(np.percentile(seconds, 99)) / bare_median,
-                   "same_commands": row["same_commands"]}
+        figures = {
+            "median_ms": 1e3 * float(np.median(seconds)),
+            "p99_ms": 1e3 * float(np.percentile(seconds, 99)),
+            "max_ms": 1e3 * float(np.max(seconds)),
+            "ratio_median": float(np.median(seconds)) / bare_median,
+            "ratio_p99": float(np.percentile(seconds, 99)) / bare_median,
+            "same_commands": row["same_commands"],
+        }
         report["rows"][name] = figures
         same = "" if row["same_commands"] is None else str(row["same_commands"])
-        print(f"{name:<18}{figures['median_ms']:9.4f}{figures['p99_ms']:9.4f}"
-              f"{figures['max_ms']:9.4f}{figures['ratio_median']:8.2f}"
-              f"{figures['ratio_p99']:8.2f}  {same}")
+        print(
+            f"{name:<18}{figures['median_ms']:9.4f}{figures['p99_ms']:9.4f}"
+            f"{figures['max_ms']:9.4f}{figures['ratio_median']:8.2f}"
+            f"{figures['ratio_p99']:8.2f}  {same}"
+        )
     if args.json:
         args.json.parent.mkdir(parents=True, exist_ok=True)
         args.json.write_text(json.dumps(report, indent=2) + "\n")

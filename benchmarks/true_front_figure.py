@@ -31,37 +31,62 @@ def main(argv=None) -> int:
     parser.add_argument("--pareto", required=True, type=Path)
     parser.add_argument("--results", required=True, nargs="+", type=Path)
     parser.add_argument("--case", required=True)
-    parser.add_argument("--bounds", nargs="*", type=Path, default=[],
-                        help="benchmarks/branched_bound.py JSONs: their branched bound "
-                             "replaces a point's upper_bound (same case, alpha, horizon)")
+    parser.add_argument(
+        "--bounds",
+        nargs="*",
+        type=Path,
+        default=[],
+        help="benchmarks/branched_bound.py JSONs: their branched bound "
+        "replaces a point's upper_bound (same case, alpha, horizon)",
+    )
     parser.add_argument("--out", required=True, type=Path)
     args = parser.parse_args(argv)
     summary = json.loads(args.pareto.read_text())
     duration = summary["settings"]["scenario"]["duration"]
-    rows = [r for path in args.results for r in json.loads(path.read_text())
-            if r["case"] == args.case and abs(r["duration"] - duration) < 1e-9]
+    rows = [
+        r
+        for path in args.results
+        for r in json.loads(path.read_text())
+        if r["case"] == args.case and abs(r["duration"] - duration) < 1e-9
+    ]
     # The latest row per alpha (a rerun of a point replaces the older one).
     rows = list({r["alpha"]: r for r in rows}.values())
-    branched = {(b["case"], b["alpha"]): b for path in args.bounds
-                for b in json.loads(path.read_text())
-                if abs(b["duration"] - duration) < 1e-9}
+    branched = {
+        (b["case"], b["alpha"]): b
+        for path in args.bounds
+        for b in json.loads(path.read_text())
+        if abs(b["duration"] - duration) < 1e-9
+    }
     for r in rows:
         b = branched.get((r["case"], r["alpha"]))
         if b is not None:
             if abs(b["objective"] - r["objective"]) > 1e-9 * abs(r["objective"]):
-                raise SystemExit(f"{r['case']} alpha {r['alpha']:g}: the bound's J "
-                                 f"{b['objective']} is not the result's {r['objective']}")
+                raise SystemExit(
+                    f"{r['case']} alpha {r['alpha']:g}: the bound's J "
+                    f"{b['objective']} is not the result's {r['objective']}"
+                )
             r["upper_bound"] = b["upper_bound"]
-    summary["optimal"] = [{"alpha": r["alpha"], "W_k": r["W_k"], "W_r": r["W_r"],
-                           "objective": r["objective"], "upper_bound": r["upper_bound"],
-                           "weights": [r["alpha"], 1.0 - r["alpha"]], "same_task": True}
-                          for r in sorted(rows, key=lambda r: r["alpha"])]
+    summary["optimal"] = [
+        {
+            "alpha": r["alpha"],
+            "W_k": r["W_k"],
+            "W_r": r["W_r"],
+            "objective": r["objective"],
+            "upper_bound": r["upper_bound"],
+            "weights": [r["alpha"], 1.0 - r["alpha"]],
+            "same_task": True,
+        }
+        for r in sorted(rows, key=lambda r: r["alpha"])
+    ]
     for entry in summary["optimal"]:
-        print(f"alpha {entry['alpha']:g}: W_k {entry['W_k']:.4e}, W_r {entry['W_r']:.4f}, "
-              f"dominates {', '.join(dominated_greedy_points(summary, entry)) or 'none'}")
+        print(
+            f"alpha {entry['alpha']:g}: W_k {entry['W_k']:.4e}, W_r {entry['W_r']:.4f}, "
+            f"dominates {', '.join(dominated_greedy_points(summary, entry)) or 'none'}"
+        )
     args.out.parent.mkdir(parents=True, exist_ok=True)
-    plot_front(summary, args.out, f"{args.case}: greedy fronts, the global optimum and "
-                                  "the bound per alpha")
+    plot_front(
+        summary, args.out, f"{args.case}: greedy fronts, the global optimum and the bound per alpha"
+    )
     print(f"wrote {args.out}")
     return 0
 

@@ -30,44 +30,54 @@ def main(argv=None) -> int:
     for path in args.results:
         for r in json.loads(path.read_text()):
             rows[(r["case"], r["alpha"])] = r
-    bounds = {(b["case"], b["alpha"]): b for path in args.bounds
-              for b in json.loads(path.read_text())}
-    print("| case | alpha | SQP J | optimum J | gain | per-knot bound (gap) | branched bound "
-          "(gap) | parts, splits, B&B wall [s] | found by | tube / delta | max abs f [m] | "
-          "speed / v | wall [s] (families, starts, bound, polish) | load |")
+    bounds = {
+        (b["case"], b["alpha"]): b for path in args.bounds for b in json.loads(path.read_text())
+    }
+    print(
+        "| case | alpha | SQP J | optimum J | gain | per-knot bound (gap) | branched bound "
+        "(gap) | parts, splits, B&B wall [s] | found by | tube / delta | max abs f [m] | "
+        "speed / v | wall [s] (families, starts, bound, polish) | load |"
+    )
     print("|---|---:|---:|---:|---:|---:|---:|---|---|---:|---:|---:|---|---:|")
     for (case, alpha), r in sorted(rows.items(), key=lambda kv: (kv[0][0], kv[0][1])):
         b = bounds.get((case, alpha))
         inside = r.get("bound", {}).get("branched")
         if b is None and inside is not None:
             # A run of the search that branched itself (optimal since issue 21's bound).
-            b = {"objective": r["objective"], "upper_bound": r["upper_bound"],
-                 "gap_to_bound": r["gap_to_bound"],
-                 "per_knot_bound": r["bound"]["per_knot_objective"],
-                 "per_knot_gap": 1 - r["objective"] / r["bound"]["per_knot_objective"],
-                 "branched": inside, "wall_time_s": r["timings_s"]["branch_s"],
-                 "load_average": r["load_average"]}
+            b = {
+                "objective": r["objective"],
+                "upper_bound": r["upper_bound"],
+                "gap_to_bound": r["gap_to_bound"],
+                "per_knot_bound": r["bound"]["per_knot_objective"],
+                "per_knot_gap": 1 - r["objective"] / r["bound"]["per_knot_objective"],
+                "branched": inside,
+                "wall_time_s": r["timings_s"]["branch_s"],
+                "load_average": r["load_average"],
+            }
         f = r["replay"]
         t = r["timings_s"]
-        stages = ", ".join(f"{t[k]:.0f}" for k in ("families_s", "starts_s", "bound_s",
-                                                   "polish_s"))
+        stages = ", ".join(f"{t[k]:.0f}" for k in ("families_s", "starts_s", "bound_s", "polish_s"))
         if b is not None:
             assert abs(b["objective"] - r["objective"]) <= 1e-9 * abs(r["objective"])
             per_knot = f"{b['per_knot_bound']:.6g} ({100 * b['per_knot_gap']:.2f} %)"
             branched = f"**{b['upper_bound']:.6g} ({100 * b['gap_to_bound']:.2f} %)**"
-            tree = (f"{b['branched']['leaves']}, {b['branched']['splits']}, "
-                    f"{b['wall_time_s']:.0f} (load {b['load_average'][0]:.0f})")
+            tree = (
+                f"{b['branched']['leaves']}, {b['branched']['splits']}, "
+                f"{b['wall_time_s']:.0f} (load {b['load_average'][0]:.0f})"
+            )
         else:
             per_knot = f"{r['upper_bound']:.6g} ({100 * r['gap_to_bound']:.2f} %)"
             done = r["gap_to_bound"] <= 0.01
             branched = "= per-knot (gap <= 1 %: no split)" if done else "not run"
             tree = "1, 0, 0" if done else "—"
         found = r["start"].removeprefix("global (").removesuffix(")")
-        print(f"| {case.replace('case', '')} | {alpha:g} | {r['sqp_objective']:.6g} | "
-              f"{r['objective']:.6g} | {100 * r['gain_over_sqp']:+.2f} % | {per_knot} | "
-              f"{branched} | {tree} | {found} | {f['tube_ratio']:.9f} | "
-              f"{f['residual_m']:.1e} | {f['speed_ratio']:.9f} | "
-              f"{r['wall_time_s']:.0f} ({stages}) | {r['load_average'][0]:.1f} |")
+        print(
+            f"| {case.replace('case', '')} | {alpha:g} | {r['sqp_objective']:.6g} | "
+            f"{r['objective']:.6g} | {100 * r['gain_over_sqp']:+.2f} % | {per_knot} | "
+            f"{branched} | {tree} | {found} | {f['tube_ratio']:.9f} | "
+            f"{f['residual_m']:.1e} | {f['speed_ratio']:.9f} | "
+            f"{r['wall_time_s']:.0f} ({stages}) | {r['load_average'][0]:.1f} |"
+        )
     return 0
 
 

@@ -41,8 +41,10 @@ class CommandImportError(ImportError):
     (the command, its module and the import error's own last line)."""
 
     def __init__(self, command: str, module: str, error: ImportError):
-        super().__init__(f"the module of command {command!r}, {module}, does not import "
-                         f"({type(error).__name__}: {error}): a bug, please report it")
+        super().__init__(
+            f"the module of command {command!r}, {module}, does not import "
+            f"({type(error).__name__}: {error}): a bug, please report it"
+        )
         self.command = command
 
 
@@ -54,10 +56,16 @@ class _Parser(argparse.ArgumentParser):
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = _Parser(prog="drake-constrained",
-                     description="Redundant-arm tracking under a holonomic constraint, on Drake.")
-    parser.add_argument("--version", action="version", version=version_line(),
-                        help="print the package's version and Drake's, and exit")
+    parser = _Parser(
+        prog="drake-constrained",
+        description="Redundant-arm tracking under a holonomic constraint, on Drake.",
+    )
+    parser.add_argument(
+        "--version",
+        action="version",
+        version=version_line(),
+        help="print the package's version and Drake's, and exit",
+    )
     sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
     for name, (module_name, help_text) in COMMANDS.items():
         # Every command's module must import: one that fails is a bug, never a
@@ -104,8 +112,7 @@ def _show_warnings(command: str) -> None:
     for old in [h for h in logger.handlers if isinstance(h, _WarningLines)]:
         logger.removeHandler(old)
     handler = _WarningLines(sys.stderr)
-    handler.setFormatter(
-        logging.Formatter(f"drake-constrained {command}: warning: %(message)s"))
+    handler.setFormatter(logging.Formatter(f"drake-constrained {command}: warning: %(message)s"))
     logger.addHandler(handler)
     logger.propagate = False
 
@@ -164,8 +171,7 @@ def run(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     _show_warnings(args.command)
     try:
-        with _signals_as_interrupts(), importing_allowed(getattr(args, "allow_import",
-                                                                 False)):
+        with _signals_as_interrupts(), importing_allowed(getattr(args, "allow_import", False)):
             return int(args._run(args) or 0)
     except DrakeConstrainedError as error:
         saved = getattr(error, "saved", None)  # a sweep stopped by it: what is on disk

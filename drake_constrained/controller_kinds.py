@@ -71,11 +71,13 @@ def import_refused(kind: str) -> ValidationError:
     """The one-line refusal of importing ``kind``'s module, saying how to allow it."""
     module_name = kind.partition(":")[0]
     return ValidationError(
-        "controller.kind", kind,
+        "controller.kind",
+        kind,
         f"a controller allowed to run code: importing {module_name!r} runs it, so pass "
         f"--allow-import (Python: load_scenario(..., allow_import=True) or "
         f"importing_allowed()), or install it as an entry point of group "
-        f"{ENTRY_POINT_GROUP!r}")
+        f"{ENTRY_POINT_GROUP!r}",
+    )
 
 
 def plugin_class(kind: str) -> type:
@@ -86,9 +88,13 @@ def plugin_class(kind: str) -> type:
         try:
             cls = installed.load()
         except Exception as error:  # the user's package: any error of its import
-            raise ValidationError("controller.kind", kind, f"an installed controller "
-                                  f"that loads (entry point {installed.value!r}: "
-                                  f"{type(error).__name__}: {error})") from None
+            raise ValidationError(
+                "controller.kind",
+                kind,
+                f"an installed controller "
+                f"that loads (entry point {installed.value!r}: "
+                f"{type(error).__name__}: {error})",
+            ) from None
         return _checked(cls, kind)
     module_name, _, class_name = kind.partition(":")
     if not (module_name and class_name):
@@ -98,15 +104,22 @@ def plugin_class(kind: str) -> type:
     try:
         module = importlib.import_module(module_name)
     except ImportError as error:
-        raise ValidationError("controller.kind", kind,
-                              f"{ALLOWED} (importing {module_name!r}: {error})") from None
+        raise ValidationError(
+            "controller.kind", kind, f"{ALLOWED} (importing {module_name!r}: {error})"
+        ) from None
     return _checked(getattr(module, class_name, None), kind)
 
 
 def _checked(cls, kind: str) -> type:
-    if not (isinstance(cls, type) and issubclass(cls, LeafSystem)
-            and callable(getattr(cls, "from_settings", None))):
-        raise ValidationError("controller.kind", kind,
-                              f"{ALLOWED}, whose Class is a LeafSystem with a "
-                              "from_settings(problem, period, settings) classmethod")
+    if not (
+        isinstance(cls, type)
+        and issubclass(cls, LeafSystem)
+        and callable(getattr(cls, "from_settings", None))
+    ):
+        raise ValidationError(
+            "controller.kind",
+            kind,
+            f"{ALLOWED}, whose Class is a LeafSystem with a "
+            "from_settings(problem, period, settings) classmethod",
+        )
     return cls

@@ -16,8 +16,9 @@ from drake_constrained.simulation import simulate
 from drake_constrained.systems.visualization import add_meshcat
 
 
-def save_replay(scenario, path: str | Path, *, arm: Arm | None = None,
-                meshcat: Meshcat | None = None, **options):
+def save_replay(
+    scenario, path: str | Path, *, arm: Arm | None = None, meshcat: Meshcat | None = None, **options
+):
     """Simulate ``scenario`` with a recording Meshcat view and save the replay.
 
     Writes one self-contained HTML file at ``path`` (it plays the motion in a

@@ -107,9 +107,13 @@ def find_package(model_path: Path, name: str) -> Path | None:
     return None
 
 
-def resolve_packages(model_path: Path, text: str, explicit: dict[str, str] | None,
-                     package_xml: Path | None, known=lambda name: False
-                     ) -> dict[str, Path]:
+def resolve_packages(
+    model_path: Path,
+    text: str,
+    explicit: dict[str, str] | None,
+    package_xml: Path | None,
+    known=lambda name: False,
+) -> dict[str, Path]:
     """name -> folder for every package the model refers to that can be found.
 
     ``explicit`` is ``robot.packages`` (folders relative to the model's folder);
@@ -121,9 +125,12 @@ def resolve_packages(model_path: Path, text: str, explicit: dict[str, str] | Non
         if not path.is_absolute():
             path = model_path.parent / path
         if not path.is_dir():
-            raise ValidationError(f"robot.packages.{name}", folder,
-                                  "the package's folder (a relative path is taken "
-                                  f"from the model's folder {model_path.parent})")
+            raise ValidationError(
+                f"robot.packages.{name}",
+                folder,
+                "the package's folder (a relative path is taken "
+                f"from the model's folder {model_path.parent})",
+            )
         packages[name] = path.resolve()
     if package_xml is not None and package_xml.is_file():
         declared = package_name(package_xml)
@@ -138,11 +145,10 @@ def resolve_packages(model_path: Path, text: str, explicit: dict[str, str] | Non
     return packages
 
 
-def _resolve_uri(uri: str, model_dir: Path, packages: dict[str, Path]
-                 ) -> tuple[Path | None, str]:
+def _resolve_uri(uri: str, model_dir: Path, packages: dict[str, Path]) -> tuple[Path | None, str]:
     """(file, "") for a mesh URI, or (None, why it cannot be found)."""
     if uri.startswith("package://"):
-        name, _, rest = uri[len("package://"):].partition("/")
+        name, _, rest = uri[len("package://") :].partition("/")
         if name not in packages:
             return None, f"package {name!r} not found (name it in robot.packages)"
         path = packages[name] / unquote(rest)
@@ -203,10 +209,10 @@ def _stand_in(visual: ET.Element, child_origins: list[np.ndarray]) -> str:
         how = "as a sphere at its origin"
     else:
         mid = 0.5 * tip
-        ET.SubElement(visual, "origin", xyz=" ".join(f"{v:.12g}" for v in mid),
-                      rpy=_rpy_z_to(tip / length))
-        ET.SubElement(geometry, "cylinder", radius=f"{STAND_IN_RADIUS:g}",
-                      length=f"{length:.12g}")
+        ET.SubElement(
+            visual, "origin", xyz=" ".join(f"{v:.12g}" for v in mid), rpy=_rpy_z_to(tip / length)
+        )
+        ET.SubElement(geometry, "cylinder", radius=f"{STAND_IN_RADIUS:g}", length=f"{length:.12g}")
         how = "as a cylinder along the link"
     visual.insert(len(visual.findall("origin")), geometry)
     return how
@@ -219,8 +225,9 @@ def _warn(key: str, message: str, notes: list[str]) -> None:
         LOG.warning("%s", message)
 
 
-def fix_geometry(text: str, model_dir: Path, packages: dict[str, Path],
-                 known=lambda name: False) -> tuple[str | None, list[str]]:
+def fix_geometry(
+    text: str, model_dir: Path, packages: dict[str, Path], known=lambda name: False
+) -> tuple[str | None, list[str]]:
     """The URDF with every mesh made usable (module docstring), or (None, []) when
     nothing needs to change. In a rewritten document every mesh URI is an
     absolute ``file://`` one (Drake resolves no relative path in a string)."""
@@ -239,8 +246,15 @@ def fix_geometry(text: str, model_dir: Path, packages: dict[str, Path],
     rewritten_uris: list[tuple[ET.Element, Path]] = []
     for link in root.findall("link"):
         _fix_collisions(link, model_dir, packages, known, notes, rewritten_uris)
-        _fix_visuals(link, children.get(link.get("name"), []), model_dir, packages, known,
-                     notes, rewritten_uris)
+        _fix_visuals(
+            link,
+            children.get(link.get("name"), []),
+            model_dir,
+            packages,
+            known,
+            notes,
+            rewritten_uris,
+        )
     if not notes:
         return None, []
     for mesh, path in rewritten_uris:
@@ -248,8 +262,14 @@ def fix_geometry(text: str, model_dir: Path, packages: dict[str, Path],
     return ET.tostring(root, encoding="unicode"), notes
 
 
-def _fix_collisions(link: ET.Element, model_dir: Path, packages: dict[str, Path], known,
-                    notes: list[str], rewritten_uris: list) -> None:
+def _fix_collisions(
+    link: ET.Element,
+    model_dir: Path,
+    packages: dict[str, Path],
+    known,
+    notes: list[str],
+    rewritten_uris: list,
+) -> None:
     """Leave out ``link``'s collision meshes Drake cannot use (a note each); the
     usable ones' (mesh, file) go to ``rewritten_uris``."""
     name = link.get("name")
@@ -260,22 +280,32 @@ def _fix_collisions(link: ET.Element, model_dir: Path, packages: dict[str, Path]
         mesh, uri, path, problem = checked
         if problem:
             link.remove(collision)
-            _warn(f"{model_dir}:collision:{uri}",
-                  f"robot.model: collision mesh {uri} of link {name!r}: {problem}; "
-                  "left out (nothing here uses contact)", notes)
+            _warn(
+                f"{model_dir}:collision:{uri}",
+                f"robot.model: collision mesh {uri} of link {name!r}: {problem}; "
+                "left out (nothing here uses contact)",
+                notes,
+            )
         else:
             rewritten_uris.append((mesh, path))
 
 
-def _fix_visuals(link: ET.Element, child_origins: list[np.ndarray], model_dir: Path,
-                 packages: dict[str, Path], known, notes: list[str],
-                 rewritten_uris: list) -> None:
+def _fix_visuals(
+    link: ET.Element,
+    child_origins: list[np.ndarray],
+    model_dir: Path,
+    packages: dict[str, Path],
+    known,
+    notes: list[str],
+    rewritten_uris: list,
+) -> None:
     """Replace ``link``'s visual meshes Drake cannot show by its (kept) collision
     geometry, else by a stand-in (a note each); every mesh kept or copied goes to
     ``rewritten_uris`` with its file."""
     name = link.get("name")
-    usable = next((c for c in link.findall("collision")
-                   if _showable_collision(c, model_dir, packages)), None)
+    usable = next(
+        (c for c in link.findall("collision") if _showable_collision(c, model_dir, packages)), None
+    )
     for visual in link.findall("visual"):
         checked = _check_mesh(visual, model_dir, packages, known, SHOWN_MESH_SUFFIXES)
         if checked is None:
@@ -287,22 +317,35 @@ def _fix_visuals(link: ET.Element, child_origins: list[np.ndarray], model_dir: P
         if usable is not None:
             for element in visual.findall("origin") + visual.findall("geometry"):
                 visual.remove(element)
-            for position, element in enumerate(usable.findall("origin")
-                                               + usable.findall("geometry")):
+            for position, element in enumerate(
+                usable.findall("origin") + usable.findall("geometry")
+            ):
                 visual.insert(position, copy.deepcopy(element))
             how = "with its collision geometry"
             replacement = visual.find("geometry/mesh")
             if replacement is not None:
-                rewritten_uris.append((replacement, _resolve_uri(
-                    replacement.get("filename", ""), model_dir, packages)[0]))
+                rewritten_uris.append(
+                    (
+                        replacement,
+                        _resolve_uri(replacement.get("filename", ""), model_dir, packages)[0],
+                    )
+                )
         else:
             how = _stand_in(visual, child_origins)
-        _warn(f"{model_dir}:visual:{uri}",
-              f"robot.model: mesh {uri} of link {name!r}: {problem}; drawn {how}", notes)
+        _warn(
+            f"{model_dir}:visual:{uri}",
+            f"robot.model: mesh {uri} of link {name!r}: {problem}; drawn {how}",
+            notes,
+        )
 
 
-def _check_mesh(element: ET.Element, model_dir: Path, packages: dict[str, Path], known,
-                suffixes: tuple[str, ...]):
+def _check_mesh(
+    element: ET.Element,
+    model_dir: Path,
+    packages: dict[str, Path],
+    known,
+    suffixes: tuple[str, ...],
+):
     """(mesh, uri, file, problem) of a visual/collision element's mesh, problem ""
     when Drake can use it; None for no mesh or a mesh of Drake's own packages."""
     mesh = element.find("geometry/mesh")
@@ -313,8 +356,7 @@ def _check_mesh(element: ET.Element, model_dir: Path, packages: dict[str, Path],
     return mesh, uri, path, _mesh_problem(path, reason, suffixes)
 
 
-def _showable_collision(collision: ET.Element, model_dir: Path,
-                        packages: dict[str, Path]) -> bool:
+def _showable_collision(collision: ET.Element, model_dir: Path, packages: dict[str, Path]) -> bool:
     """Whether a (kept) collision element can also be drawn: a primitive, or a mesh
     of a type both lists share (.obj, .gltf)."""
     geometry = collision.find("geometry")
@@ -332,20 +374,23 @@ def _drake_package(uri: str, packages: dict[str, Path], known) -> bool:
     """A ``package://`` URL of a package Drake itself provides: left to Drake."""
     if not uri.startswith("package://"):
         return False
-    name = uri[len("package://"):].partition("/")[0]
+    name = uri[len("package://") :].partition("/")[0]
     return name not in packages and known(name)
 
 
-def prepare_model(model_path: Path, explicit_packages: dict[str, str] | None,
-                  package_xml: Path | None, known=lambda name: False) -> ModelSource:
+def prepare_model(
+    model_path: Path,
+    explicit_packages: dict[str, str] | None,
+    package_xml: Path | None,
+    known=lambda name: False,
+) -> ModelSource:
     """The packages and (for a URDF whose meshes need it) the fixed text of a model."""
     text = model_path.read_text(encoding="utf-8", errors="replace")
     packages = resolve_packages(model_path, text, explicit_packages, package_xml, known)
     source = ModelSource(path=model_path, packages=packages)
     if model_path.suffix.lower() == ".urdf":
         try:
-            source.text, source.notes = fix_geometry(text, model_path.parent, packages,
-                                                     known)
+            source.text, source.notes = fix_geometry(text, model_path.parent, packages, known)
         except ET.ParseError:
             pass  # Drake's parser reports it, naming the file
     return source

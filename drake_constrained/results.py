@@ -69,16 +69,23 @@ def check_output_folder(folder: str | Path, field: str = "--out") -> Path:
         existing = existing.parent
     if not existing.is_dir():
         where = "" if existing == folder else f" ({existing} is a file)"
-        raise ValidationError(field, str(folder), f"a folder that can be created, not "
-                              f"a path through a file{where}" if where else
-                              "a folder, not a file")
+        raise ValidationError(
+            field,
+            str(folder),
+            f"a folder that can be created, not a path through a file{where}"
+            if where
+            else "a folder, not a file",
+        )
     try:
         fd, probe = tempfile.mkstemp(dir=existing, prefix=".write-probe.", suffix=".tmp")
         os.close(fd)
         os.unlink(probe)
     except OSError as error:
-        raise ValidationError(field, str(folder), f"a folder this process can write "
-                              f"({existing}: {error.strerror or error})") from None
+        raise ValidationError(
+            field,
+            str(folder),
+            f"a folder this process can write ({existing}: {error.strerror or error})",
+        ) from None
     return folder
 
 
@@ -134,8 +141,7 @@ def json_sha256(data) -> str:
     """The SHA-256 of ``data``'s canonical JSON (sorted keys, no spaces) as stored
     (:func:`as_stored`): ``data`` and the same data read back from its file give
     the same digest."""
-    text = json.dumps(as_stored(data), sort_keys=True, separators=(",", ":"),
-                      allow_nan=True)
+    text = json.dumps(as_stored(data), sort_keys=True, separators=(",", ":"), allow_nan=True)
     return hashlib.sha256(text.encode()).hexdigest()
 
 
@@ -155,9 +161,9 @@ def _jsonable(value):
     raise TypeError(f"not JSON serialisable: {type(value).__name__}")
 
 
-def write_simulation(result, out_dir: str | Path, *,
-                     figures: Callable[[Path], dict[str, Path]] | None = None
-                     ) -> dict[str, Path]:
+def write_simulation(
+    result, out_dir: str | Path, *, figures: Callable[[Path], dict[str, Path]] | None = None
+) -> dict[str, Path]:
     """Write one run: ``timeseries.npz``, then what ``figures(out_dir)`` saves (e.g.
     :func:`drake_constrained.figures.simulation.save_figures`: a figure saves
     itself), then ``summary.json``.

@@ -52,10 +52,13 @@ class RunPlan(NamedTuple):
 
     def describe(self) -> str:
         at_once = f" x {self.runs_at_once} runs at once" if self.runs_at_once > 1 else ""
-        available = (f", {_gb(self.available_bytes)} available"
-                     if self.available_bytes is not None else "")
-        return (f"{self.steps:,} control steps per run, logs ~{_gb(self.bytes_per_run)}"
-                f"{at_once}{available}")
+        available = (
+            f", {_gb(self.available_bytes)} available" if self.available_bytes is not None else ""
+        )
+        return (
+            f"{self.steps:,} control steps per run, logs ~{_gb(self.bytes_per_run)}"
+            f"{at_once}{available}"
+        )
 
 
 def _gb(value: float) -> str:
@@ -81,9 +84,13 @@ def available_memory() -> int | None:
                 found.append(int(line.split()[1]) * 1024)
     except (OSError, ValueError, IndexError):
         pass
-    for limit, usage in (("/sys/fs/cgroup/memory.max", "/sys/fs/cgroup/memory.current"),
-                         ("/sys/fs/cgroup/memory/memory.limit_in_bytes",
-                          "/sys/fs/cgroup/memory/memory.usage_in_bytes")):
+    for limit, usage in (
+        ("/sys/fs/cgroup/memory.max", "/sys/fs/cgroup/memory.current"),
+        (
+            "/sys/fs/cgroup/memory/memory.limit_in_bytes",
+            "/sys/fs/cgroup/memory/memory.usage_in_bytes",
+        ),
+    ):
         try:
             cap = Path(limit).read_text().strip()
             if cap != "max" and int(cap) < 1 << 60:
@@ -102,16 +109,25 @@ def available_memory() -> int | None:
 def plan_run(scenario: Scenario, runs_at_once: int = 1) -> RunPlan:
     """The plan of running ``scenario`` (``runs_at_once`` copies at a time)."""
     steps = scenario.steps
-    return RunPlan(steps, (steps + 1) * numbers_per_step(scenario) * BYTES_PER_NUMBER,
-                   max(1, int(runs_at_once)), available_memory())
+    return RunPlan(
+        steps,
+        (steps + 1) * numbers_per_step(scenario) * BYTES_PER_NUMBER,
+        max(1, int(runs_at_once)),
+        available_memory(),
+    )
 
 
-def check_plan(plan: RunPlan, *, field: str = "duration", value=None,
-               flag: str = "--no-memory-check") -> None:
+def check_plan(
+    plan: RunPlan, *, field: str = "duration", value=None, flag: str = "--no-memory-check"
+) -> None:
     """ValidationError naming ``field`` when the plan's logs exceed the available
     memory (``flag`` is how the user goes on anyway)."""
     if plan.available_bytes is None or plan.total_bytes <= plan.available_bytes:
         return
-    raise ValidationError(field, value, f"a run whose logs fit in memory: "
-                          f"{plan.describe()}; shorten the run, or pass {flag} to "
-                          "start it anyway")
+    raise ValidationError(
+        field,
+        value,
+        f"a run whose logs fit in memory: "
+        f"{plan.describe()}; shorten the run, or pass {flag} to "
+        "start it anyway",
+    )

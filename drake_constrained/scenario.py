@@ -48,10 +48,13 @@ SIMS_DIR = data_dir("sims")
 #: A number as YAML 1.2 writes it (core schema) where YAML 1.1, which PyYAML
 #: follows, reads a string: ``1e-5``, ``1E5``, ``-.5``, ``1.0e5``, ``+2.``. Integers
 #: without an exponent are left to the integer resolver (``5`` stays an int).
-_YAML12_FLOAT = re.compile(r"""^(?:[-+]?(?:\.[0-9]+|[0-9]+\.[0-9]*)(?:[eE][-+]?[0-9]+)?
+_YAML12_FLOAT = re.compile(
+    r"""^(?:[-+]?(?:\.[0-9]+|[0-9]+\.[0-9]*)(?:[eE][-+]?[0-9]+)?
                               |[-+]?[0-9]+[eE][-+]?[0-9]+
                               |[-+]?\.(?:inf|Inf|INF)
-                              |\.(?:nan|NaN|NAN))$""", re.X)
+                              |\.(?:nan|NaN|NAN))$""",
+    re.X,
+)
 
 
 class NumberLoader(yaml.SafeLoader):
@@ -61,8 +64,7 @@ class NumberLoader(yaml.SafeLoader):
 
 # Added after the YAML 1.1 resolvers: a scalar they read as an int, a float, a bool
 # or null keeps that meaning; only what they would leave a string is read again.
-NumberLoader.add_implicit_resolver("tag:yaml.org,2002:float", _YAML12_FLOAT,
-                                   list("-+0123456789."))
+NumberLoader.add_implicit_resolver("tag:yaml.org,2002:float", _YAML12_FLOAT, list("-+0123456789."))
 
 
 def load_yaml(text: str):
@@ -80,10 +82,10 @@ def read_number(text: str) -> float:
         value = load_yaml(stripped) if stripped else None
     except yaml.YAMLError:
         value = None
-    if isinstance(value, bool) or not isinstance(value, (int, float)) \
-            or not math.isfinite(value):
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
         raise ValueError(f"not a number: {text!r}")
     return float(value)
+
 
 #: Our controller kinds (the registry below the scenario and the systems).
 CONTROLLER_KINDS = KINDS
@@ -263,13 +265,15 @@ class Scenario:
             keys = path.split(".")
             for key in keys[:-1]:
                 if not isinstance(node.get(key), dict):
-                    raise ValidationError(path, value, "a known setting "
-                                          f"({key!r} is not a section)")
+                    raise ValidationError(
+                        path, value, f"a known setting ({key!r} is not a section)"
+                    )
                 node = node[key]
             if keys[-1] not in node:
                 section = ".".join(keys[:-1]) or "the scenario"
-                raise ValidationError(path, value, f"a known setting of {section} "
-                                      f"({', '.join(node)})")
+                raise ValidationError(
+                    path, value, f"a known setting of {section} ({', '.join(node)})"
+                )
             node[keys[-1]] = value
         return from_dict(data)
 
@@ -320,8 +324,10 @@ def _convert_mapping(value, tp, path: str) -> dict:
     key_type, value_type = typing.get_args(tp)
     if not isinstance(value, dict):
         raise ValidationError(path, value, "a mapping of names to values")
-    return {_convert(k, key_type, path): _convert(v, value_type, f"{path}.{k}")
-            for k, v in value.items()}
+    return {
+        _convert(k, key_type, path): _convert(v, value_type, f"{path}.{k}")
+        for k, v in value.items()
+    }
 
 
 def _convert_tuple(value, tp, path: str) -> tuple:
@@ -333,13 +339,13 @@ def _convert_tuple(value, tp, path: str) -> tuple:
             not isinstance(v, (list, tuple)) for v in value
         ):
             # e.g. H: [1, 0, 0, 0, 0, 0] where a list of rows is meant.
-            raise ValidationError(path, value, "a list of rows (lists), e.g. "
-                                  "[[1, 0, 0, 0, 0, 0]]")
+            raise ValidationError(path, value, "a list of rows (lists), e.g. [[1, 0, 0, 0, 0, 0]]")
         return tuple(_convert(v, args[0], f"{path}[{i}]") for i, v in enumerate(value))
     if len(value) != len(args):
         raise ValidationError(path, value, f"a list of {len(args)} values")
-    return tuple(_convert(v, a, f"{path}[{i}]") for i, (v, a) in
-                 enumerate(zip(value, args, strict=True)))
+    return tuple(
+        _convert(v, a, f"{path}[{i}]") for i, (v, a) in enumerate(zip(value, args, strict=True))
+    )
 
 
 def _to_bool(value, path: str) -> bool:
@@ -378,17 +384,22 @@ def _build(cls, data: dict, path: str):
     for key in data:
         if key not in names:
             where = f"{path}.{key}" if path else str(key)
-            raise ValidationError(where, data[key], f"a known setting of "
-                                  f"{path or 'the scenario'} ({', '.join(names)})")
+            raise ValidationError(
+                where,
+                data[key],
+                f"a known setting of {path or 'the scenario'} ({', '.join(names)})",
+            )
     for f in dataclasses.fields(cls):
-        required = (f.default is dataclasses.MISSING
-                    and f.default_factory is dataclasses.MISSING)
+        required = f.default is dataclasses.MISSING and f.default_factory is dataclasses.MISSING
         if required and f.name not in data:
             where = f"{path}.{f.name}" if path else f.name
-            raise ValidationError(where, _MISSING, f"a required setting of "
-                                  f"{path or 'the scenario'} (no default)")
-    kwargs = {key: _convert(value, hints[key], f"{path}.{key}" if path else key)
-              for key, value in data.items()}
+            raise ValidationError(
+                where, _MISSING, f"a required setting of {path or 'the scenario'} (no default)"
+            )
+    kwargs = {
+        key: _convert(value, hints[key], f"{path}.{key}" if path else key)
+        for key, value in data.items()
+    }
     return cls(**kwargs)
 
 
@@ -405,9 +416,13 @@ def from_dict(data: dict) -> Scenario:
     scenario = _convert(data, Scenario, "")
     if "q0" not in data and scenario.robot != BAXTER_RIGHT_ARM:
         # The default q0 is the paper's theta(0), a Baxter pose: never another arm's.
-        raise ValidationError("q0", None, f"theta(0) of robot {scenario.robot.name!r}, "
-                              f"{scenario.robot.n} joint angles [rad] (the default is "
-                              "the paper's Baxter pose)")
+        raise ValidationError(
+            "q0",
+            None,
+            f"theta(0) of robot {scenario.robot.name!r}, "
+            f"{scenario.robot.n} joint angles [rad] (the default is "
+            "the paper's Baxter pose)",
+        )
     validate(scenario)
     return scenario
 
@@ -421,49 +436,85 @@ def validate(s: Scenario) -> None:
     """Range checks that do not need the robot model (those happen when it loads)."""
     _require(s.period > 0, "period", s.period, "a control period T > 0 [s]")
     _require(s.duration > 0, "duration", s.duration, "a duration > 0 [s]")
-    _require(s.duration >= s.period, "duration", s.duration,
-             f"at least one control period ({s.period} s)")
-    _require(len(s.q0) == s.robot.n, "q0", list(s.q0),
-             f"{s.robot.n} joint angles [rad], one per robot.joint_names entry")
-    _require(s.trajectory.shape in ("smooth", "triangle"), "trajectory.shape",
-             s.trajectory.shape, "'smooth' (case I) or 'triangle' (case II)")
-    _require(s.trajectory.period > 0, "trajectory.period", s.trajectory.period,
-             "a period > 0 [s]")
+    _require(
+        s.duration >= s.period,
+        "duration",
+        s.duration,
+        f"at least one control period ({s.period} s)",
+    )
+    _require(
+        len(s.q0) == s.robot.n,
+        "q0",
+        list(s.q0),
+        f"{s.robot.n} joint angles [rad], one per robot.joint_names entry",
+    )
+    _require(
+        s.trajectory.shape in ("smooth", "triangle"),
+        "trajectory.shape",
+        s.trajectory.shape,
+        "'smooth' (case I) or 'triangle' (case II)",
+    )
+    _require(s.trajectory.period > 0, "trajectory.period", s.trajectory.period, "a period > 0 [s]")
     c = s.controller
     if c.kind not in CONTROLLER_KINDS:
         # A user's controller: allowed to be imported, importable, a LeafSystem.
-        _require(is_plugin(c.kind), "controller.kind", c.kind,
-                 f"one of {list(CONTROLLER_KINDS)}, an importable 'package.module:Class' "
-                 "or an installed controller's name")
+        _require(
+            is_plugin(c.kind),
+            "controller.kind",
+            c.kind,
+            f"one of {list(CONTROLLER_KINDS)}, an importable 'package.module:Class' "
+            "or an installed controller's name",
+        )
         plugin_class(c.kind)
     # Every key of the section (laws/settings.py: one statement of each range),
     # then the kind's own settings, which may narrow one (the MPC's solver).
     check_section(c)
     if c.kind in SETTINGS:
         settings_for(c.kind, c)
-    _require(s.constraint.gain >= 0, "constraint.gain", s.constraint.gain,
-             "a drift-correction gain k_c >= 0 [1/s]")
-    _require(isinstance(s.constraint.kind, ConstraintKind), "constraint.kind",
-             s.constraint.kind, f"one of {[k.value for k in ConstraintKind]}")
+    _require(
+        s.constraint.gain >= 0,
+        "constraint.gain",
+        s.constraint.gain,
+        "a drift-correction gain k_c >= 0 [1/s]",
+    )
+    _require(
+        isinstance(s.constraint.kind, ConstraintKind),
+        "constraint.kind",
+        s.constraint.kind,
+        f"one of {[k.value for k in ConstraintKind]}",
+    )
     _validate_H(s)
     loop = s.internal_loop
-    _require(loop.kind in INTERNAL_LOOP_KINDS, "internal_loop.kind", loop.kind,
-             f"one of {list(INTERNAL_LOOP_KINDS)}")
-    _require(loop.time_step > 0, "internal_loop.time_step", loop.time_step,
-             "a plant step > 0 [s]")
-    _require(loop.servo_gain > 0, "internal_loop.servo_gain", loop.servo_gain,
-             "a gain > 0 [1/s]")
-    _require(loop.effort_limit_scale > 0, "internal_loop.effort_limit_scale",
-             loop.effort_limit_scale, "a factor > 0 on the model's effort limits")
+    _require(
+        loop.kind in INTERNAL_LOOP_KINDS,
+        "internal_loop.kind",
+        loop.kind,
+        f"one of {list(INTERNAL_LOOP_KINDS)}",
+    )
+    _require(loop.time_step > 0, "internal_loop.time_step", loop.time_step, "a plant step > 0 [s]")
+    _require(loop.servo_gain > 0, "internal_loop.servo_gain", loop.servo_gain, "a gain > 0 [1/s]")
+    _require(
+        loop.effort_limit_scale > 0,
+        "internal_loop.effort_limit_scale",
+        loop.effort_limit_scale,
+        "a factor > 0 on the model's effort limits",
+    )
     for name in ("tracking_error", "constraint_residual"):
         value = getattr(s.stop, name)
-        _require(value is None or value > 0, f"stop.{name}", value,
-                 "a threshold > 0 [m] or null (never stop on it)")
+        _require(
+            value is None or value > 0,
+            f"stop.{name}",
+            value,
+            "a threshold > 0 [m] or null (never stop on it)",
+        )
     if loop.kind != "ideal":
         ratio = s.period / loop.time_step
-        _require(abs(ratio - round(ratio)) < 1e-9 and ratio >= 1,
-                 "internal_loop.time_step", loop.time_step,
-                 f"a divisor of the control period T = {s.period} s")
+        _require(
+            abs(ratio - round(ratio)) < 1e-9 and ratio >= 1,
+            "internal_loop.time_step",
+            loop.time_step,
+            f"a divisor of the control period T = {s.period} s",
+        )
 
 
 def _validate_H(s: Scenario) -> None:
@@ -472,11 +523,13 @@ def _validate_H(s: Scenario) -> None:
     if H is None:
         return
     if len(H) == 0:
-        raise ValidationError("constraint.H", [], "an m x 6 matrix, m >= 1 (or omit it "
-                              "for the kind's default)")
+        raise ValidationError(
+            "constraint.H", [], "an m x 6 matrix, m >= 1 (or omit it for the kind's default)"
+        )
     for i, row in enumerate(H):
-        _require(len(row) == 6, f"constraint.H[{i}]", list(row),
-                 "a row of 6 numbers, [v; omega] in F_c")
+        _require(
+            len(row) == 6, f"constraint.H[{i}]", list(row), "a row of 6 numbers, [v; omega] in F_c"
+        )
     k = s.robot.constraint_joint
     if 1 <= k <= s.robot.n:  # otherwise load_arm names robot.constraint_joint
         check_H(ConstraintKind(s.constraint.kind), np.array(H, dtype=float), k)
@@ -500,14 +553,22 @@ def check_scenario(scenario: Scenario) -> Arm:
     A = constraint.jacobian(cfg0)
     rank = int(np.linalg.matrix_rank(A, tol=1e-9 * max(1.0, float(np.abs(A).max()))))
     if rank < constraint.m:
-        raise ValidationError("constraint.H", constraint.H.tolist(),
-                              f"a constraint the arm can move against at q0 (A(q0) "
-                              f"has rank {rank} < m = {constraint.m})")
+        raise ValidationError(
+            "constraint.H",
+            constraint.H.tolist(),
+            f"a constraint the arm can move against at q0 (A(q0) "
+            f"has rank {rank} < m = {constraint.m})",
+        )
     return arm
 
 
-def load_scenario(path: str | Path, overrides: dict[str, object] | None = None, *,
-                  check_model: bool = True, allow_import: bool = False) -> Scenario:
+def load_scenario(
+    path: str | Path,
+    overrides: dict[str, object] | None = None,
+    *,
+    check_model: bool = True,
+    allow_import: bool = False,
+) -> Scenario:
     """Read a scenario file (a bare name is looked up in ``sims/``) and apply overrides.
 
     With ``check_model`` (the default) the result also passes :func:`check_scenario`
@@ -534,21 +595,27 @@ def _load_scenario(path, overrides, check_model: bool) -> Scenario:
     try:
         text = path.read_text(encoding="utf-8")
     except (OSError, UnicodeDecodeError) as error:
-        raise ValidationError("scenario", str(path), f"a readable UTF-8 text file "
-                              f"({type(error).__name__})") from error
+        raise ValidationError(
+            "scenario", str(path), f"a readable UTF-8 text file ({type(error).__name__})"
+        ) from error
     try:
         data = load_yaml(text)
     except yaml.YAMLError as error:
         mark = getattr(error, "problem_mark", None)
         where = f" at line {mark.line + 1}" if mark else ""
-        raise ValidationError("scenario", str(path), f"valid YAML (parse error{where})"
-                              ) from error
+        raise ValidationError("scenario", str(path), f"valid YAML (parse error{where})") from error
     if data is None:
-        raise ValidationError("scenario", str(path), "a YAML mapping of settings (the "
-                              "file is empty; write {} for all defaults)")
+        raise ValidationError(
+            "scenario",
+            str(path),
+            "a YAML mapping of settings (the file is empty; write {} for all defaults)",
+        )
     if not isinstance(data, dict):
-        raise ValidationError("scenario", str(path), f"a YAML mapping of settings (it "
-                              f"holds a value of type {type(data).__name__})")
+        raise ValidationError(
+            "scenario",
+            str(path),
+            f"a YAML mapping of settings (it holds a value of type {type(data).__name__})",
+        )
     data.setdefault("name", path.stem)
     scenario = from_dict(data)
     if overrides:

@@ -79,8 +79,7 @@ class SimulationDiagram:
 def make_path(scenario: Scenario, problem: ControlProblem) -> PaperPath:
     s = scenario.trajectory
     p0 = problem.kinematics.at(problem.q0).p_WE
-    return PaperPath(p0=tuple(p0), shape=PathShape(s.shape), amplitude=s.amplitude,
-                     period=s.period)
+    return PaperPath(p0=tuple(p0), shape=PathShape(s.shape), amplitude=s.amplitude, period=s.period)
 
 
 #: Builds the controller from the diagram's problem and period, in place of the one
@@ -88,10 +87,13 @@ def make_path(scenario: Scenario, problem: ControlProblem) -> PaperPath:
 ControllerFactory = Callable[[ControlProblem, float], LeafSystem]
 
 
-def build_diagram(scenario: Scenario, *, arm: Arm | None = None,
-                  extras: Sequence[Extra] = (),
-                  controller_factory: ControllerFactory | None = None
-                  ) -> SimulationDiagram:
+def build_diagram(
+    scenario: Scenario,
+    *,
+    arm: Arm | None = None,
+    extras: Sequence[Extra] = (),
+    controller_factory: ControllerFactory | None = None,
+) -> SimulationDiagram:
     """Wire the closed loop of ``scenario``; ``arm`` reuses an already loaded model,
     ``controller_factory`` replaces the scenario's controller."""
     arm = arm if arm is not None else load_arm(scenario.robot)
@@ -110,30 +112,48 @@ def build_diagram(scenario: Scenario, *, arm: Arm | None = None,
     # (its uncompensated Coriolis terms: case I, alpha 0.5, 10 s, sqp-daqp: 13.7 mm
     # per axis, plane 7.3e-4 m, against 1.49 mm, 1.1e-5 m without), so there the
     # optimisers run as they always did.
-    optimiser_behind_python_servo = (dynamic and not drake_servo
-                                     and controller_settings.kind in ("sqp", "qp"))
-    if (dynamic and controller_settings.acceleration_bound is None
-            and not optimiser_behind_python_servo):
+    optimiser_behind_python_servo = (
+        dynamic and not drake_servo and controller_settings.kind in ("sqp", "qp")
+    )
+    if (
+        dynamic
+        and controller_settings.acceleration_bound is None
+        and not optimiser_behind_python_servo
+    ):
         # What the servo's effort limits allow after gravity (and, for the Drake
         # servo, the Coriolis terms at the speed bound) (the ideal loop: no bound;
         # none either where gravity alone takes a whole limit: nothing can help then).
-        speeds = (speed_limit(arm, controller_settings.velocity_bound)
-                  if drake_servo else None)
+        speeds = speed_limit(arm, controller_settings.velocity_bound) if drake_servo else None
         bound = servo_acceleration_bound(
-            arm, problem.q0, servo_gain=loop_settings.servo_gain,
-            time_step=loop_settings.time_step, period=T,
-            effort_limit_scale=loop_settings.effort_limit_scale, coriolis_speeds=speeds)
-        controller_settings = replace(controller_settings,
-                                      acceleration_bound=bound if bound > 0 else np.inf)
+            arm,
+            problem.q0,
+            servo_gain=loop_settings.servo_gain,
+            time_step=loop_settings.time_step,
+            period=T,
+            effort_limit_scale=loop_settings.effort_limit_scale,
+            coriolis_speeds=speeds,
+        )
+        controller_settings = replace(
+            controller_settings, acceleration_bound=bound if bound > 0 else np.inf
+        )
     controller = builder.AddSystem(
-        make_controller(problem, T, controller_settings) if controller_factory is None
-        else controller_factory(problem, T))
-    if (dynamic and controller_settings.servo_feedforward
-            and isinstance(controller, KinematicController)):
-        controller.feed_forward_servo(loop_settings.servo_gain, loop_settings.time_step,
-                                      compensates_coriolis=drake_servo)
-    elif (drake_servo and controller_settings.servo_feedforward
-          and isinstance(controller, SqpController | QpController)):
+        make_controller(problem, T, controller_settings)
+        if controller_factory is None
+        else controller_factory(problem, T)
+    )
+    if (
+        dynamic
+        and controller_settings.servo_feedforward
+        and isinstance(controller, KinematicController)
+    ):
+        controller.feed_forward_servo(
+            loop_settings.servo_gain, loop_settings.time_step, compensates_coriolis=drake_servo
+        )
+    elif (
+        drake_servo
+        and controller_settings.servo_feedforward
+        and isinstance(controller, SqpController | QpController)
+    ):
         # The per-step optimisers hold the tube and the constraint where the
         # servo's lag takes the arm (ControllerSystem.predict_servo).
         controller.predict_servo(loop_settings.servo_gain, loop_settings.time_step)
@@ -141,10 +161,14 @@ def build_diagram(scenario: Scenario, *, arm: Arm | None = None,
         loop = add_ideal_loop(builder, arm.n, problem.q0)
     else:
         add = add_dynamic_loop if drake_servo else add_python_dynamic_loop
-        loop = add(builder, scenario.robot, problem.q0,
-                                time_step=loop_settings.time_step,
-                                servo_gain=loop_settings.servo_gain,
-                                effort_limit_scale=loop_settings.effort_limit_scale)
+        loop = add(
+            builder,
+            scenario.robot,
+            problem.q0,
+            time_step=loop_settings.time_step,
+            servo_gain=loop_settings.servo_gain,
+            effort_limit_scale=loop_settings.effort_limit_scale,
+        )
     for name in ("p_d", "p_d_dot", "p_d_next"):
         builder.Connect(source.GetOutputPort(name), controller.GetInputPort(name))
     builder.Connect(loop.theta, controller.GetInputPort("theta"))
@@ -163,8 +187,9 @@ def build_diagram(scenario: Scenario, *, arm: Arm | None = None,
     }
     for name, logger in loggers.items():
         logger.set_name(f"log_{name}")
-    wiring = Wiring(builder, scenario, problem, loop.theta, source, controller, loop.arm,
-                    loop.servo)
+    wiring = Wiring(
+        builder, scenario, problem, loop.theta, source, controller, loop.arm, loop.servo
+    )
     for extra in extras:
         extra(wiring)
     diagram = builder.Build()
@@ -203,17 +228,31 @@ class SimulationResult:
     velocity_residual_predicted: np.ndarray | None = None
 
     def arrays(self) -> dict[str, np.ndarray]:
-        names = ("t", "theta", "p_d", "p_e", "w_k", "w_r", "f", "theta_dot_d", "status",
-                 "velocity_residual", "velocity_residual_predicted")
-        return {name: getattr(self, name) for name in names
-                if getattr(self, name) is not None}
+        names = (
+            "t",
+            "theta",
+            "p_d",
+            "p_e",
+            "w_k",
+            "w_r",
+            "f",
+            "theta_dot_d",
+            "status",
+            "velocity_residual",
+            "velocity_residual_predicted",
+        )
+        return {name: getattr(self, name) for name in names if getattr(self, name) is not None}
 
 
-def simulate(*, scenario: Scenario, arm: Arm | None = None,
-             extras: Sequence[Extra] = (),
-             progress: Callable[[float], None] | None = None,
-             controller_factory: ControllerFactory | None = None,
-             realtime_rate: float = 0.0) -> SimulationResult:
+def simulate(
+    *,
+    scenario: Scenario,
+    arm: Arm | None = None,
+    extras: Sequence[Extra] = (),
+    progress: Callable[[float], None] | None = None,
+    controller_factory: ControllerFactory | None = None,
+    realtime_rate: float = 0.0,
+) -> SimulationResult:
     """Run ``scenario`` to its duration and return the logs and the summary.
 
     ``progress`` is called with the fraction done (0..1) about 20 times per run;
@@ -223,8 +262,7 @@ def simulate(*, scenario: Scenario, arm: Arm | None = None,
     """
     start = time.perf_counter()
     from_dict(to_dict(scenario))  # a scenario built in Python gets the file's data checks
-    built = build_diagram(scenario, arm=arm, extras=extras,
-                          controller_factory=controller_factory)
+    built = build_diagram(scenario, arm=arm, extras=extras, controller_factory=controller_factory)
     simulator = Simulator(built.diagram)
     # The command is constant over each period: explicit Euler at T is exact for the
     # ideal loop, and the dynamic loop has only discrete state.
@@ -254,8 +292,15 @@ def simulate(*, scenario: Scenario, arm: Arm | None = None,
     servo = built.wiring.servo
     saturation = servo.saturation_in(context) if servo is not None else None
     wall = time.perf_counter() - start
-    result = _collect(scenario, built.wiring.problem, logs, N, wall,
-                      solve_times(built.wiring.controller, N), saturation)
+    result = _collect(
+        scenario,
+        built.wiring.problem,
+        logs,
+        N,
+        wall,
+        solve_times(built.wiring.controller, N),
+        saturation,
+    )
     # None unless the monitor stopped the run (systems/divergence.py).
     result.summary["stopped_at_s"] = stop.stopped_at_s
     result.summary["stop_reason"] = stop.reason
@@ -272,8 +317,13 @@ def _divergence_stop(built: SimulationDiagram) -> DivergenceStop:
     """The Simulator's monitor of the run's ``stop`` settings."""
     scenario, wiring = built.wiring.scenario, built.wiring
     monitor = built.diagram.GetSubsystemByName("monitor")
-    return DivergenceStop(scenario.stop, scenario.period, monitor, wiring.trajectory,
-                          holonomic=wiring.problem.constraint.holonomic)
+    return DivergenceStop(
+        scenario.stop,
+        scenario.period,
+        monitor,
+        wiring.trajectory,
+        holonomic=wiring.problem.constraint.holonomic,
+    )
 
 
 def solve_times(controller, steps: int) -> np.ndarray:
@@ -286,19 +336,25 @@ def solve_times(controller, steps: int) -> np.ndarray:
     times = np.asarray(getattr(controller, "solve_times", ()), dtype=float)
     if times.size < steps:
         return np.full(steps, np.nan)
-    return times[times.size - steps:]
+    return times[times.size - steps :]
 
 
-def _collect(scenario: Scenario, problem: ControlProblem, logs, N: int, wall: float,
-             step_times: np.ndarray, saturation: Saturation | None = None
-             ) -> SimulationResult:
+def _collect(
+    scenario: Scenario,
+    problem: ControlProblem,
+    logs,
+    N: int,
+    wall: float,
+    step_times: np.ndarray,
+    saturation: Saturation | None = None,
+) -> SimulationResult:
     t = logs["theta"].sample_times()[: N + 1]
     theta = logs["theta"].data().T[: N + 1]
     metrics = logs["metrics"].data().T[: N + 1]
     # The controller's held state logged at t_n+1 is the command computed at t_n.
-    theta_dot_d = logs["theta_dot_d"].data().T[1: N + 1]
+    theta_dot_d = logs["theta_dot_d"].data().T[1 : N + 1]
     # [status, solver code] from the Context; the solve time from the side channel.
-    status = np.column_stack([logs["status"].data().T[1: N + 1, :2], step_times])
+    status = np.column_stack([logs["status"].data().T[1 : N + 1, :2], step_times])
     constraint = problem.constraint
     k = problem.arm.k
     if constraint.world_directions:
@@ -307,26 +363,49 @@ def _collect(scenario: Scenario, problem: ControlProblem, logs, N: int, wall: fl
         # a read-only array is another signature to compile.
         chain = problem.chain
         velocity_residual = np.empty((len(theta_dot_d), constraint.m))
-        world_velocity_residuals(np.array(theta), np.array(theta_dot_d), chain.R_pre,
-                                 chain.p_pre, chain.axes, chain.k, chain.p_KC,
-                                 constraint.D_W_contiguous, velocity_residual)
+        world_velocity_residuals(
+            np.array(theta),
+            np.array(theta_dot_d),
+            chain.R_pre,
+            chain.p_pre,
+            chain.axes,
+            chain.k,
+            chain.p_KC,
+            constraint.D_W_contiguous,
+            velocity_residual,
+        )
     else:
-        velocity_residual = np.array([
-            constraint.jacobian(problem.kinematics.at(q)) @ qd[:k]
-            for q, qd in zip(theta[:-1], theta_dot_d, strict=True)
-        ]).reshape(len(theta_dot_d), constraint.m)
+        velocity_residual = np.array(
+            [
+                constraint.jacobian(problem.kinematics.at(q)) @ qd[:k]
+                for q, qd in zip(theta[:-1], theta_dot_d, strict=True)
+            ]
+        ).reshape(len(theta_dot_d), constraint.m)
     predicted = None
     if not constraint.holonomic:
         T = scenario.period
-        predicted = np.array([
-            constraint.jacobian(problem.kinematics.at(q + T * qd)) @ qd[:k]
-            for q, qd in zip(theta[:-1], theta_dot_d, strict=True)
-        ]).reshape(len(theta_dot_d), constraint.m)
+        predicted = np.array(
+            [
+                constraint.jacobian(problem.kinematics.at(q + T * qd)) @ qd[:k]
+                for q, qd in zip(theta[:-1], theta_dot_d, strict=True)
+            ]
+        ).reshape(len(theta_dot_d), constraint.m)
     result = SimulationResult(
-        scenario=scenario, t=t, theta=theta, p_d=logs["p_d"].data().T[: N + 1],
-        p_e=metrics[:, :3], w_k=metrics[:, 3], w_r=metrics[:, 4], f=metrics[:, 5:],
-        theta_dot_d=theta_dot_d, status=status, velocity_residual=velocity_residual,
-        wall_time_s=wall, velocity_residual_predicted=predicted, saturation=saturation)
+        scenario=scenario,
+        t=t,
+        theta=theta,
+        p_d=logs["p_d"].data().T[: N + 1],
+        p_e=metrics[:, :3],
+        w_k=metrics[:, 3],
+        w_r=metrics[:, 4],
+        f=metrics[:, 5:],
+        theta_dot_d=theta_dot_d,
+        status=status,
+        velocity_residual=velocity_residual,
+        wall_time_s=wall,
+        velocity_residual_predicted=predicted,
+        saturation=saturation,
+    )
     result.summary = summarize(result, problem.arm)
     return result
 
@@ -359,8 +438,7 @@ def summarize(r: SimulationResult, arm: Arm) -> dict:
         "tracking_error_max_after_1s_m": float(after_1s.max()) if after_1s.size else 0.0,
         "tracking_error_max_axis_m": float(np.abs(r.p_d - r.p_e).max()),
         "constraint_violation_max": float(np.abs(violation).max()),
-        "constraint_violation_kind": ("position [m]" if holonomic
-                                      else body.pop("_kind")),
+        "constraint_violation_kind": ("position [m]" if holonomic else body.pop("_kind")),
         **body,
         "steps": int(len(r.status)),
         "solver_failures": int(failed.size),
@@ -404,11 +482,11 @@ def _body_residuals(r: SimulationResult) -> dict:
     """The body kind's two velocity residuals [m/s], and which one the run's
     controller enforces (``ControllerSystem.body_constraint_at``)."""
     # A user's LeafSystem may not say: then it is taken at theta_n, like ours.
-    at = getattr(controller_class(r.scenario.controller.kind), "body_constraint_at",
-                 "theta_n")
+    at = getattr(controller_class(r.scenario.controller.kind), "body_constraint_at", "theta_n")
     start = r.velocity_residual
-    predicted = (r.velocity_residual_predicted if r.velocity_residual_predicted
-                 is not None else start)
+    predicted = (
+        r.velocity_residual_predicted if r.velocity_residual_predicted is not None else start
+    )
     return {
         "_enforced": predicted if at == "predicted" else start,
         "_kind": BODY_VIOLATION_KINDS[at],
@@ -427,8 +505,11 @@ def _limits_reached(r: SimulationResult, arm: Arm) -> dict:
     """
     bound = speed_limit(arm, r.scenario.controller.velocity_bound)
     s = r.saturation
-    speed = s.speed_max if s is not None else (
-        np.abs(r.theta_dot_d).max(axis=0) if len(r.theta_dot_d) else np.zeros(arm.n))
+    speed = (
+        s.speed_max
+        if s is not None
+        else (np.abs(r.theta_dot_d).max(axis=0) if len(r.theta_dot_d) else np.zeros(arm.n))
+    )
     return {
         "torque_saturation_fraction": None if s is None else float(s.fraction),
         "torque_max_over_limit": None if s is None else s.torque_over_limit.tolist(),

@@ -138,8 +138,9 @@ OSQP_OPTIONS = {
 CLARABEL_OPTIONS = {"tol_gap_abs": 1e-8, "tol_gap_rel": 1e-8, "tol_feas": 1e-8}
 
 
-def solver_options(solver_id, table: Mapping[str, float | int | str],
-                   **extra: float | int | str) -> SolverOptions:
+def solver_options(
+    solver_id, table: Mapping[str, float | int | str], **extra: float | int | str
+) -> SolverOptions:
     """``SolverOptions`` with every entry of ``table`` (and ``extra``) for one solver."""
     options = SolverOptions()
     for key, value in {**table, **extra}.items():

@@ -25,10 +25,10 @@ def main():
     args = parser.parse_args()
     runs = kinematic_reach.study_runs(load_scenario("case1"), quick=args.quick)
     outcome = run_sweep(runs, args.out, workers=args.workers, description="reach")
-    print(f"{outcome.computed} runs computed, {outcome.reused} reused, "
-          f"{outcome.wall_time_s:.0f} s")
-    reach = kinematic_reach.write_study(args.out / "kinematic_reach", runs,
-                                        outcome.records, report_dir=args.out)
+    print(f"{outcome.computed} runs computed, {outcome.reused} reused, {outcome.wall_time_s:.0f} s")
+    reach = kinematic_reach.write_study(
+        args.out / "kinematic_reach", runs, outcome.records, report_dir=args.out
+    )
     print("\n".join(reach["markdown"]))
 
 

@@ -24,21 +24,25 @@ def main(argv=None) -> int:
     parser.add_argument("--duration", type=float, default=4.0)
     parser.add_argument("--horizons", default="1,5,20")
     args = parser.parse_args(argv)
-    base = load_scenario(args.scenario, {"controller.alpha": args.alpha,
-                                         "duration": args.duration})
+    base = load_scenario(args.scenario, {"controller.alpha": args.alpha, "duration": args.duration})
 
     def J(summary):
         return args.alpha * summary["W_k"] + (1 - args.alpha) * summary["W_r"]
 
     sqp = simulate(scenario=base.with_overrides({"controller.kind": "sqp"})).summary
-    print(f"{args.scenario} alpha={args.alpha:g} {args.duration:g}s: SQP J={J(sqp):.12g}",
-          flush=True)
+    print(
+        f"{args.scenario} alpha={args.alpha:g} {args.duration:g}s: SQP J={J(sqp):.12g}", flush=True
+    )
     for H in (int(h) for h in args.horizons.split(",")):
-        s = simulate(scenario=base.with_overrides({"controller.kind": "mpc",
-                                                   "controller.horizon": H})).summary
-        print(f"  mpc H={H:3d}: J={J(s):.12g} gain over SQP {J(s) / J(sqp) - 1:+.3e} "
-              f"failed steps {s['solver_failures']} step median "
-              f"{s['solve_time_ms_median']:.1f} ms", flush=True)
+        s = simulate(
+            scenario=base.with_overrides({"controller.kind": "mpc", "controller.horizon": H})
+        ).summary
+        print(
+            f"  mpc H={H:3d}: J={J(s):.12g} gain over SQP {J(s) / J(sqp) - 1:+.3e} "
+            f"failed steps {s['solver_failures']} step median "
+            f"{s['solve_time_ms_median']:.1f} ms",
+            flush=True,
+        )
     return 0
 
 

@@ -32,9 +32,10 @@ def main(argv=None) -> int:
     parser.add_argument("--restarts", type=int, default=30)
     parser.add_argument("--seed", type=int, default=0)
     args = parser.parse_args(argv)
-    scenario = load_scenario(args.scenario, {"controller.kind": "sqp",
-                                             "controller.alpha": args.alpha,
-                                             "duration": args.duration})
+    scenario = load_scenario(
+        args.scenario,
+        {"controller.kind": "sqp", "controller.alpha": args.alpha, "duration": args.duration},
+    )
     task = HorizonTask.from_scenario(scenario)
     sqp = simulate(scenario=scenario).theta
     knot = min(task.N, max(1, int(round(args.time / task.period))))
@@ -45,10 +46,14 @@ def main(argv=None) -> int:
     for name, q in (("SQP", sqp[knot]), ("best", best)):
         wk, wr = index_values(piece, q[None, :])
         values[name] = a_k * wk[0] + a_r * wr[0]
-        print(f"{name:4s} theta={np.round(q, 3)} w_k={wk[0]:.4e} w_r={wr[0]:.5f} "
-              f"J per knot={values[name]:.6g}")
-    print(f"{args.scenario} alpha={args.alpha:g} t={knot * task.period:g}s: best / SQP - 1 "
-          f"= {values['best'] / values['SQP'] - 1:+.4f}")
+        print(
+            f"{name:4s} theta={np.round(q, 3)} w_k={wk[0]:.4e} w_r={wr[0]:.5f} "
+            f"J per knot={values[name]:.6g}"
+        )
+    print(
+        f"{args.scenario} alpha={args.alpha:g} t={knot * task.period:g}s: best / SQP - 1 "
+        f"= {values['best'] / values['SQP'] - 1:+.4f}"
+    )
     return 0
 
 

@@ -29,26 +29,31 @@ def main(argv=None) -> int:
     args = parser.parse_args(argv)
     for case in args.cases.split(","):
         for alpha in (float(a) for a in args.alphas.split(",")):
-            scenario = load_scenario(case, {"controller.kind": "sqp",
-                                            "controller.alpha": alpha,
-                                            "duration": args.duration})
+            scenario = load_scenario(
+                case,
+                {"controller.kind": "sqp", "controller.alpha": alpha, "duration": args.duration},
+            )
             task = HorizonTask.from_scenario(scenario)
             sqp = simulate(scenario=scenario).theta
-            kinematic = simulate(scenario=scenario.with_overrides(
-                {"controller.kind": "kinematic"})).theta
+            kinematic = simulate(
+                scenario=scenario.with_overrides({"controller.kind": "kinematic"})
+            ).theta
             J = objective(task, sqp)
             ipopt = optimise(task, kinematic, solver="ipopt")
             snopt = optimise(task, sqp, solver="snopt")
             bound = decoupled_bound(task, sqp, samples=0, restarts=0)
-            print(f"{case} alpha={alpha:g} {args.duration:g}s: J_sqp={J:.12g} "
-                  f"ipopt(kinematic start)={ipopt.objective:.12g} "
-                  f"[{ipopt.status}, {ipopt.wall_time_s:.1f}s, "
-                  f"gain {ipopt.objective / J - 1:+.2e}] "
-                  f"snopt(sqp start)={snopt.objective:.12g} "
-                  f"[{snopt.status}, {snopt.wall_time_s:.1f}s, "
-                  f"gain {snopt.objective / J - 1:+.2e}] "
-                  f"ipopt/snopt-1={ipopt.objective / snopt.objective - 1:+.2e} "
-                  f"decoupled bound/J_sqp-1={bound.objective / J - 1:+.2e}", flush=True)
+            print(
+                f"{case} alpha={alpha:g} {args.duration:g}s: J_sqp={J:.12g} "
+                f"ipopt(kinematic start)={ipopt.objective:.12g} "
+                f"[{ipopt.status}, {ipopt.wall_time_s:.1f}s, "
+                f"gain {ipopt.objective / J - 1:+.2e}] "
+                f"snopt(sqp start)={snopt.objective:.12g} "
+                f"[{snopt.status}, {snopt.wall_time_s:.1f}s, "
+                f"gain {snopt.objective / J - 1:+.2e}] "
+                f"ipopt/snopt-1={ipopt.objective / snopt.objective - 1:+.2e} "
+                f"decoupled bound/J_sqp-1={bound.objective / J - 1:+.2e}",
+                flush=True,
+            )
     return 0
 
 

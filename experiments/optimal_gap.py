@@ -31,12 +31,17 @@ from drake_constrained.systems.controllers.kinematic import TABLE2_GAINS
 
 def method_objectives(scenario, task) -> dict[str, float]:
     """J of every per-step method's own run (weights of ``task``)."""
-    runs = {"sqp": {"controller.kind": "sqp"}, "qp": {"controller.kind": "qp"},
-            "diffik-constrained": {"controller.kind": "diffik-constrained"}}
+    runs = {
+        "sqp": {"controller.kind": "sqp"},
+        "qp": {"controller.kind": "qp"},
+        "diffik-constrained": {"controller.kind": "diffik-constrained"},
+    }
     for experiment, (K_k, K_r) in TABLE2_GAINS.items():
-        runs[f"kinematic exp. {experiment}"] = {"controller.kind": "kinematic",
-                                                "controller.K_k": K_k,
-                                                "controller.K_r": K_r}
+        runs[f"kinematic exp. {experiment}"] = {
+            "controller.kind": "kinematic",
+            "controller.K_k": K_k,
+            "controller.K_r": K_r,
+        }
     a_k, a_r = task.weights
     out = {}
     for name, overrides in runs.items():
@@ -55,8 +60,7 @@ def main(argv=None) -> int:
     parser.add_argument("--solver", default="ipopt")
     parser.add_argument("--time-limit", type=float)
     parser.add_argument("--set", action="append", default=[])
-    parser.add_argument("--no-methods", action="store_true",
-                        help="skip the other methods' runs")
+    parser.add_argument("--no-methods", action="store_true", help="skip the other methods' runs")
     parser.add_argument("--json")
     args = parser.parse_args(argv)
     overrides = dict(parse_override(text) for text in args.set)
@@ -64,49 +68,73 @@ def main(argv=None) -> int:
     print(f"# load average {os.getloadavg()[0]:.2f}, {os.cpu_count()} cores", flush=True)
     for case in args.cases.split(","):
         for alpha in (float(a) for a in args.alphas.split(",")):
-            scenario = load_scenario(case, {**overrides, "controller.alpha": alpha,
-                                            "duration": args.duration})
+            scenario = load_scenario(
+                case, {**overrides, "controller.alpha": alpha, "duration": args.duration}
+            )
             found = []
             for start in args.starts.split(","):
                 began = time.perf_counter()
-                done = optimal.solve_scenario(scenario, start=start, window=args.window,
-                                              solver=args.solver,
-                                              time_limit=args.time_limit)
+                done = optimal.solve_scenario(
+                    scenario,
+                    start=start,
+                    window=args.window,
+                    solver=args.solver,
+                    time_limit=args.time_limit,
+                )
                 s = done.result.summary
-                row = {"case": case, "alpha": alpha, "start": start,
-                       "duration": args.duration, "objective": s["objective"],
-                       "sqp_objective": s["sqp_objective"],
-                       "gain_over_sqp": s["gain_over_sqp"],
-                       "start_objective": s["start_objective"], "W_k": s["W_k"],
-                       "W_r": s["W_r"], "sqp_W_k": s["sqp_W_k"], "sqp_W_r": s["sqp_W_r"],
-                       "status": s["solver_status"], "feasible": s["feasibility"]["ok"],
-                       "solve_s": s["optimal_wall_time_s"],
-                       "total_s": time.perf_counter() - began,
-                       "evaluations": s["solver_evaluations"],
-                       "settings": overrides}
+                row = {
+                    "case": case,
+                    "alpha": alpha,
+                    "start": start,
+                    "duration": args.duration,
+                    "objective": s["objective"],
+                    "sqp_objective": s["sqp_objective"],
+                    "gain_over_sqp": s["gain_over_sqp"],
+                    "start_objective": s["start_objective"],
+                    "W_k": s["W_k"],
+                    "W_r": s["W_r"],
+                    "sqp_W_k": s["sqp_W_k"],
+                    "sqp_W_r": s["sqp_W_r"],
+                    "status": s["solver_status"],
+                    "feasible": s["feasibility"]["ok"],
+                    "solve_s": s["optimal_wall_time_s"],
+                    "total_s": time.perf_counter() - began,
+                    "evaluations": s["solver_evaluations"],
+                    "settings": overrides,
+                }
                 rows.append(row)
                 found.append(row)
-                print(f"{case} alpha={alpha:g} start={start:17s} J={row['objective']:.12g} "
-                      f"gain_over_sqp={row['gain_over_sqp']:+.3e} status={row['status']} "
-                      f"feasible={row['feasible']} solve={row['solve_s']:.1f}s", flush=True)
+                print(
+                    f"{case} alpha={alpha:g} start={start:17s} J={row['objective']:.12g} "
+                    f"gain_over_sqp={row['gain_over_sqp']:+.3e} status={row['status']} "
+                    f"feasible={row['feasible']} solve={row['solve_s']:.1f}s",
+                    flush=True,
+                )
                 if args.json:
                     write_json(args.json, {"rows": rows, "groups": groups})
             best = max(r["objective"] for r in found)
             worst = min(r["objective"] for r in found)
-            group = {"case": case, "alpha": alpha, "best": best,
-                     "spread": (best - worst) / abs(best),
-                     "best_gain_over_sqp": (best - found[0]["sqp_objective"])
-                     / abs(found[0]["sqp_objective"])}
+            group = {
+                "case": case,
+                "alpha": alpha,
+                "best": best,
+                "spread": (best - worst) / abs(best),
+                "best_gain_over_sqp": (best - found[0]["sqp_objective"])
+                / abs(found[0]["sqp_objective"]),
+            }
             if not args.no_methods:
                 task = HorizonTask.from_scenario(scenario)
                 group["share_of_optimum"] = {
-                    name: J / best for name, J in method_objectives(scenario, task).items()}
+                    name: J / best for name, J in method_objectives(scenario, task).items()
+                }
             groups.append(group)
-            shares = "".join(f" {k}={v:.9f}" for k, v in
-                             group.get("share_of_optimum", {}).items())
-            print(f"== {case} alpha={alpha:g}: best J={best:.12g} gain over SQP "
-                  f"{group['best_gain_over_sqp']:+.3e}, spread over starts "
-                  f"{group['spread']:.2e};{shares}", flush=True)
+            shares = "".join(f" {k}={v:.9f}" for k, v in group.get("share_of_optimum", {}).items())
+            print(
+                f"== {case} alpha={alpha:g}: best J={best:.12g} gain over SQP "
+                f"{group['best_gain_over_sqp']:+.3e}, spread over starts "
+                f"{group['spread']:.2e};{shares}",
+                flush=True,
+            )
             if args.json:
                 write_json(args.json, {"rows": rows, "groups": groups})
     return 0

@@ -44,14 +44,21 @@ def _value(text: str):
 
 
 def run(case: str, alpha: float, method: str, duration: float, extra: dict) -> dict:
-    overrides = {**METHODS[method], "controller.alpha": alpha,
-                 "internal_loop.kind": "dynamic", "duration": duration, **extra}
+    overrides = {
+        **METHODS[method],
+        "controller.alpha": alpha,
+        "internal_loop.kind": "dynamic",
+        "duration": duration,
+        **extra,
+    }
     scenario = load_scenario(case, overrides)
     start = time.perf_counter()
     s = simulate(scenario=scenario).summary
     delta = scenario.controller.delta
     return {
-        "case": case, "alpha": alpha, "method": method,
+        "case": case,
+        "alpha": alpha,
+        "method": method,
         "tracking_max_axis_over_delta": s["tracking_error_max_axis_m"] / delta,
         "f_max_m": s["constraint_violation_max"],
         "saturation_fraction": s["torque_saturation_fraction"],
@@ -59,15 +66,19 @@ def run(case: str, alpha: float, method: str, duration: float, extra: dict) -> d
         "speed_max_over_bound": s["joint_speed_max_over_bound"],
         "fallback_steps": s["solver_failures"],
         "acceleration_bound_used": s.get("acceleration_bound_used"),
-        "W_k": s["W_k"], "W_r": s["W_r"],
+        "W_k": s["W_k"],
+        "W_r": s["W_r"],
         "wall_s": time.perf_counter() - start,
     }
 
 
 def meets(row: dict) -> bool:
-    return (row["tracking_max_axis_over_delta"] <= 1.1 and row["f_max_m"] <= 1e-6
-            and row["saturation_fraction"] == 0.0
-            and row["speed_max_over_bound"] <= 1.0 + 1e-3)
+    return (
+        row["tracking_max_axis_over_delta"] <= 1.1
+        and row["f_max_m"] <= 1e-6
+        and row["saturation_fraction"] == 0.0
+        and row["speed_max_over_bound"] <= 1.0 + 1e-3
+    )
 
 
 def main(argv=None) -> int:
@@ -82,8 +93,7 @@ def main(argv=None) -> int:
     methods = args.methods.split(",")
     for method in methods:
         if method not in METHODS:
-            print(f"error: --methods: {method!r} is not one of {list(METHODS)}",
-                  file=sys.stderr)
+            print(f"error: --methods: {method!r} is not one of {list(METHODS)}", file=sys.stderr)
             return 2
     extra = {}
     for item in args.set:
@@ -93,8 +103,10 @@ def main(argv=None) -> int:
             return 2
         extra[key] = _value(value)
     rows = []
-    header = ("case   alpha method     err/delta  max|f| [m]  sat.frac  tau/limit "
-              "speed/bound fallb. a_max   ok")
+    header = (
+        "case   alpha method     err/delta  max|f| [m]  sat.frac  tau/limit "
+        "speed/bound fallb. a_max   ok"
+    )
     print(header, flush=True)
     for case in args.cases.split(","):
         for alpha in (float(a) for a in args.alphas.split(",")):
@@ -102,13 +114,15 @@ def main(argv=None) -> int:
                 row = run(case, alpha, method, args.duration, extra)
                 rows.append(row)
                 a_max = row["acceleration_bound_used"]
-                print(f"{case:6} {alpha:5.2f} {method:10} "
-                      f"{row['tracking_max_axis_over_delta']:9.3f}  {row['f_max_m']:10.2e} "
-                      f"{row['saturation_fraction']:8.4f}  {row['torque_max_over_limit']:9.3f} "
-                      f"{row['speed_max_over_bound']:11.4f} {row['fallback_steps']:6d} "
-                      f"{'-' if a_max is None else f'{a_max:.3f}':6} "
-                      f"{'yes' if meets(row) else 'NO'}   ({row['wall_s']:.0f} s)",
-                      flush=True)
+                print(
+                    f"{case:6} {alpha:5.2f} {method:10} "
+                    f"{row['tracking_max_axis_over_delta']:9.3f}  {row['f_max_m']:10.2e} "
+                    f"{row['saturation_fraction']:8.4f}  {row['torque_max_over_limit']:9.3f} "
+                    f"{row['speed_max_over_bound']:11.4f} {row['fallback_steps']:6d} "
+                    f"{'-' if a_max is None else f'{a_max:.3f}':6} "
+                    f"{'yes' if meets(row) else 'NO'}   ({row['wall_s']:.0f} s)",
+                    flush=True,
+                )
     if args.json:
         with open(args.json, "w") as f:
             json.dump({"duration": args.duration, "set": extra, "rows": rows}, f, indent=1)

@@ -26,8 +26,9 @@ from drake_constrained.scenario import check_scenario, load_scenario
 from drake_constrained.simulation import simulate
 
 
-def insertion_point_errors(problem: ControlProblem, theta: np.ndarray
-                           ) -> tuple[np.ndarray, np.ndarray]:
+def insertion_point_errors(
+    problem: ControlProblem, theta: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
     """(distance from P to the shaft line [m], slide of C along the q0 axis [m]) per row."""
     cfg0 = problem.kinematics.at(problem.q0)
     P, axis0 = cfg0.p_WC.copy(), cfg0.R_WC[:, 2].copy()
@@ -65,11 +66,13 @@ def main(argv=None):
         distance, slide = insertion_point_errors(problem, result.theta)
         tracking = np.linalg.norm(result.p_d - result.p_e, axis=1)
         s = result.summary
-        print(f"{kind:10s} tracking max {1e3 * s['tracking_error_max_m']:.4f} mm, "
-              f"|f| max {1e6 * s['constraint_violation_max']:.3f} um, "
-              f"RCM distance max {1e6 * distance.max():.3f} um, "
-              f"slide {1e3 * slide.min():+.2f}..{1e3 * slide.max():+.2f} mm, "
-              f"W_r {s['W_r']:.4f} m^3 s, failed steps {s['solver_failures']}")
+        print(
+            f"{kind:10s} tracking max {1e3 * s['tracking_error_max_m']:.4f} mm, "
+            f"|f| max {1e6 * s['constraint_violation_max']:.3f} um, "
+            f"RCM distance max {1e6 * distance.max():.3f} um, "
+            f"slide {1e3 * slide.min():+.2f}..{1e3 * slide.max():+.2f} mm, "
+            f"W_r {s['W_r']:.4f} m^3 s, failed steps {s['solver_failures']}"
+        )
         t = result.t
         axes[0].plot(t, 1e3 * tracking, label=kind)
         for j in range(result.f.shape[1]):

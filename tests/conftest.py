@@ -40,7 +40,9 @@ def problem(arm: Arm) -> ControlProblem:
 def inject_faults(monkeypatch):
     """``inject_faults(fault, gate=..., count=...)``: the fault hook's variables
     (tests/fault_injection.py) set for every worker process this test starts."""
+
     def inject(fault: str | None = None, *, gate=None, count=None) -> None:
         for name, value in fault_env(fault, gate=gate, count=count).items():
             monkeypatch.setenv(name, value)
+
     return inject

@@ -35,8 +35,9 @@ def python_path() -> str:
     return os.pathsep.join([str(HOOK_DIR), *([rest] if rest else [])])
 
 
-def fault_env(fault: str | None = None, *, gate: Path | None = None,
-              count: Path | None = None) -> dict:
+def fault_env(
+    fault: str | None = None, *, gate: Path | None = None, count: Path | None = None
+) -> dict:
     """The variables that inject ``fault`` (and the gate and the counter) into the
     processes started with them (merge into ``os.environ``)."""
     env = {"PYTHONPATH": python_path()}

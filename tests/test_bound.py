@@ -19,8 +19,9 @@ from drake_constrained.studies import bound, families
 
 
 def _task(case: str, alpha: float, duration: float):
-    scenario = load_scenario(case, {"controller.kind": "sqp", "controller.alpha": alpha,
-                                    "duration": duration})
+    scenario = load_scenario(
+        case, {"controller.kind": "sqp", "controller.alpha": alpha, "duration": duration}
+    )
     return HorizonTask.from_scenario(scenario), simulate(scenario=scenario).theta
 
 
@@ -29,10 +30,8 @@ def _random_feasible(task, reference, seed: int) -> np.ndarray:
     arm = task.problem.arm
     rng = np.random.default_rng(seed)
     target = arm.q_lower + rng.random(arm.n) * (arm.q_upper - arm.q_lower)
-    family = families.Family("random", np.array([1]), target[None, :],
-                             np.array([np.nan]), 0.0, [])
-    return families.reconfiguring_start(task, reference, family,
-                                        families.Plan(0.0, task.period))
+    family = families.Family("random", np.array([1]), target[None, :], np.array([np.nan]), 0.0, [])
+    return families.reconfiguring_start(task, reference, family, families.Plan(0.0, task.period))
 
 
 @pytest.fixture(scope="module")
@@ -89,8 +88,9 @@ def test_bound_evidence_counts_restarts(short):
 
 
 def test_bound_of_a_body_constraint_is_refused():
-    scenario = load_scenario("case1", {"controller.kind": "sqp", "duration": 0.05,
-                                       "constraint.kind": "body"})
+    scenario = load_scenario(
+        "case1", {"controller.kind": "sqp", "duration": 0.05, "constraint.kind": "body"}
+    )
     task = HorizonTask.from_scenario(scenario)
     with pytest.raises(Exception, match="holonomic"):
         bound.SliceSolver(task)

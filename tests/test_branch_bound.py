@@ -24,23 +24,23 @@ def _random_feasible(task, reference, seed: int) -> np.ndarray:
     arm = task.problem.arm
     rng = np.random.default_rng(seed)
     target = arm.q_lower + rng.random(arm.n) * (arm.q_upper - arm.q_lower)
-    family = families.Family("random", np.array([1]), target[None, :],
-                             np.array([np.nan]), 0.0, [])
-    return families.reconfiguring_start(task, reference, family,
-                                        families.Plan(0.0, task.period))
+    family = families.Family("random", np.array([1]), target[None, :], np.array([np.nan]), 0.0, [])
+    return families.reconfiguring_start(task, reference, family, families.Plan(0.0, task.period))
 
 
 @pytest.fixture(scope="module")
 def planted():
-    scenario = load_scenario("case1", {"controller.kind": "sqp", "controller.alpha": 0.5,
-                                       "duration": 3.0})
+    scenario = load_scenario(
+        "case1", {"controller.kind": "sqp", "controller.alpha": 0.5, "duration": 3.0}
+    )
     task = HorizonTask.from_scenario(scenario)
     sqp = simulate(scenario=scenario).theta
     # 6 x 6 restarts find a family the speed bound cannot join (it raises the root).
     root = bound.upper_bound(task, [sqp], samples=6, restarts=6)
     J = objective(task, sqp)
-    branched = branch_bound.branch_and_bound(task, root, J, floors=[sqp], target_gap=0.0,
-                                             max_parts=8, time_limit=300)
+    branched = branch_bound.branch_and_bound(
+        task, root, J, floors=[sqp], target_gap=0.0, max_parts=8, time_limit=300
+    )
     return task, sqp, root, branched
 
 
@@ -70,12 +70,13 @@ def test_branched_bound_is_above_every_feasible_trajectory(planted):
         assert J <= branched.objective
         # The parts cover it: some leaf's boxes hold it at every knot, and that leaf's
         # own bound is above its J, knot by knot.
-        holders = [p for p in branched.leaves
-                   if np.all((theta >= p.box[0]) & (theta <= p.box[1]))]
+        holders = [p for p in branched.leaves if np.all((theta >= p.box[0]) & (theta <= p.box[1]))]
         assert holders, "a feasible trajectory in no part"
         g = bound.slice_values(task, theta)
-        assert any(J <= p.objective and np.all(g[1:] <= p.per_knot[1:] * (1 + 1e-7)
-                                                + 1e-12) for p in holders)
+        assert any(
+            J <= p.objective and np.all(g[1:] <= p.per_knot[1:] * (1 + 1e-7) + 1e-12)
+            for p in holders
+        )
     assert checked >= 3
     assert optimum.objective > objective(task, sqp)  # a real competitor
 
@@ -108,17 +109,23 @@ def test_part_box_by_hand():
 def test_an_unjoinable_part_is_empty(planted):
     task, _, root, _ = planted
     q0 = task.q0
-    first = branch_bound.Part({0: (q0, q0)}, root.per_knot.copy(), root.maximisers.copy(),
-                              float(task.knot_weights() @ root.per_knot))
+    first = branch_bound.Part(
+        {0: (q0, q0)},
+        root.per_knot.copy(),
+        root.maximisers.copy(),
+        float(task.knot_weights() @ root.per_knot),
+    )
     # theta_1 1 rad above q0 after 0.5 s is out of reach at 0.5 rad/s.
     lo = np.full_like(q0, -np.inf)
     lo[0] = q0[0] + 1.0
-    part = branch_bound.evaluate_part(task, first, {0: (q0, q0), 50: (lo, np.full_like(
-        q0, np.inf))}, rng=np.random.default_rng(0))
+    part = branch_bound.evaluate_part(
+        task, first, {0: (q0, q0), 50: (lo, np.full_like(q0, np.inf))}, rng=np.random.default_rng(0)
+    )
     assert part.empty and part.objective == -np.inf
     # and one within reach is not, and lies below its parent.
     lo[0] = q0[0] + 0.1
-    part = branch_bound.evaluate_part(task, first, {0: (q0, q0), 50: (lo, np.full_like(
-        q0, np.inf))}, rng=np.random.default_rng(0))
+    part = branch_bound.evaluate_part(
+        task, first, {0: (q0, q0), 50: (lo, np.full_like(q0, np.inf))}, rng=np.random.default_rng(0)
+    )
     assert not part.empty and part.resolved > 0
     assert part.objective <= first.objective

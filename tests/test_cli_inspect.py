@@ -41,8 +41,17 @@ def test_json_at_theta0(kin, q0, capsys):
     info = inspect_json([], capsys)
     assert list(info) == list(DESCRIPTION_KEYS)
     assert set(info) == {
-        "q", "p_e", "p_c", "w_k", "w_r", "grad_w_k", "grad_w_r",
-        "constraint_jacobian", "ee_position_jacobian", "constraint_kind", "f",
+        "q",
+        "p_e",
+        "p_c",
+        "w_k",
+        "w_r",
+        "grad_w_k",
+        "grad_w_r",
+        "constraint_jacobian",
+        "ee_position_jacobian",
+        "constraint_kind",
+        "f",
     }
     assert info["q"] == list(PAPER_THETA0)
     assert info["f"] == [0.0]  # the plane is anchored at theta(0)
@@ -135,13 +144,15 @@ def _console_script() -> str:
 
 def test_console_script_json_and_bad_input():
     script = _console_script()
-    done = subprocess.run([script, "inspect", "--json"], capture_output=True,
-                          text=True, timeout=120)
+    done = subprocess.run(
+        [script, "inspect", "--json"], capture_output=True, text=True, timeout=120
+    )
     assert done.returncode == 0, done.stderr
     info = json.loads(done.stdout)
     np.testing.assert_allclose(np.array(info["p_e"]) * 1e3, P_E_THETA0_MM, atol=1.0)
-    bad = subprocess.run([script, "inspect", "--q", "0,5,0,0,0,0,0"],
-                         capture_output=True, text=True, timeout=120)
+    bad = subprocess.run(
+        [script, "inspect", "--q", "0,5,0,0,0,0,0"], capture_output=True, text=True, timeout=120
+    )
     assert bad.returncode == 2
     assert bad.stdout == ""
     assert len(bad.stderr.strip().splitlines()) == 1

@@ -19,8 +19,12 @@ def _declared() -> str:
 
 def test_version_prints_the_package_version_and_drakes():
     declared = _declared()
-    done = subprocess.run([sys.executable, "-m", "drake_constrained", "--version"],
-                          capture_output=True, text=True, check=False)
+    done = subprocess.run(
+        [sys.executable, "-m", "drake_constrained", "--version"],
+        capture_output=True,
+        text=True,
+        check=False,
+    )
     assert done.returncode == 0, done.stderr
     assert done.stdout.strip() == f"drake-constrained {declared} (drake {version('drake')})"
 

@@ -42,8 +42,7 @@ def test_adjoint_moves_a_twist_to_a_rigidly_attached_frame():
 def test_body_jacobian_of_c_is_the_adjoint_of_link_k(kin, q0):
     cfg = kin.at(q0)
     Phi = adjoint(np.eye(3), np.array(kin.arm.spec.constraint_offset))
-    np.testing.assert_allclose(body_jacobian(cfg, "C"), Phi @ body_jacobian(cfg, "K"),
-                               atol=1e-14)
+    np.testing.assert_allclose(body_jacobian(cfg, "C"), Phi @ body_jacobian(cfg, "K"), atol=1e-14)
 
 
 @pytest.mark.parametrize("kind", KINDS)
@@ -110,8 +109,7 @@ def test_residual_is_zero_at_the_anchor_and_not_elsewhere(kin, q0):
 
 def test_plane_H_at_the_anchor_is_the_papers_H(kin, q0):
     constraint = make(kin, "plane", q0)
-    np.testing.assert_allclose(constraint.H_at(kin.at(q0)), [[1, 0, 0, 0, 0, 0]],
-                               atol=1e-15)
+    np.testing.assert_allclose(constraint.H_at(kin.at(q0)), [[1, 0, 0, 0, 0, 0]], atol=1e-15)
 
 
 @pytest.mark.parametrize("kind", KINDS)
@@ -123,8 +121,9 @@ def test_jacobian_derivative_matches_central_differences(arm, kin, q0, kind):
         for i in range(7):
             dq = np.zeros(7)
             dq[i] = H_STEP
-            fd = (constraint.jacobian(kin.at(q + dq))
-                  - constraint.jacobian(kin.at(q - dq))) / (2 * H_STEP)
+            fd = (constraint.jacobian(kin.at(q + dq)) - constraint.jacobian(kin.at(q - dq))) / (
+                2 * H_STEP
+            )
             np.testing.assert_allclose(dA[:, :, i], fd, atol=1e-8)
 
 

@@ -34,15 +34,18 @@ def test_defaults_are_the_sections_defaults():
         assert settings_for(kind, section) == cls(), kind
 
 
-@pytest.mark.parametrize("cls, field, value, allowed", [
-    (SqpSettings, "alpha", 1.5, "a weight in [0, 1]"),
-    (SqpSettings, "solver", "daqp", str(list(STEP_SOLVERS))),
-    (QpSettings, "qp_solver", "snopt", str(list(QP_SOLVERS))),
-    (QpSettings, "qp_tracking", "loose", "'tube' or 'feedback'"),
-    (QpSettings, "qp_constraint", "exact", "'position' or 'velocity'"),
-    (MpcSettings, "solver", "sqp-daqp", str(list(HORIZON_SOLVERS))),
-    (MpcSettings, "horizon", 0, "an integer >= 1"),
-])
+@pytest.mark.parametrize(
+    "cls, field, value, allowed",
+    [
+        (SqpSettings, "alpha", 1.5, "a weight in [0, 1]"),
+        (SqpSettings, "solver", "daqp", str(list(STEP_SOLVERS))),
+        (QpSettings, "qp_solver", "snopt", str(list(QP_SOLVERS))),
+        (QpSettings, "qp_tracking", "loose", "'tube' or 'feedback'"),
+        (QpSettings, "qp_constraint", "exact", "'position' or 'velocity'"),
+        (MpcSettings, "solver", "sqp-daqp", str(list(HORIZON_SOLVERS))),
+        (MpcSettings, "horizon", 0, "an integer >= 1"),
+    ],
+)
 def test_a_bad_value_is_refused_naming_its_field(cls, field, value, allowed):
     with pytest.raises(ValidationError) as error:
         cls(**{field: value})
@@ -58,13 +61,20 @@ def test_settings_are_frozen():
 
 def test_the_scenario_checks_the_kinds_own_settings():
     # sqp-daqp is a per-step solver: allowed for the SQP, not for the MPC's horizon.
-    assert load_scenario("case1", {"controller.kind": "sqp",
-                                   "controller.solver": "sqp-daqp"},
-                         check_model=False).controller.solver == "sqp-daqp"
+    assert (
+        load_scenario(
+            "case1", {"controller.kind": "sqp", "controller.solver": "sqp-daqp"}, check_model=False
+        ).controller.solver
+        == "sqp-daqp"
+    )
     with pytest.raises(ValidationError, match=r"controller\.solver.*'sqp-daqp'"):
-        load_scenario("case1", {"controller.kind": "mpc", "controller.solver": "sqp-daqp"},
-                      check_model=False)
+        load_scenario(
+            "case1", {"controller.kind": "mpc", "controller.solver": "sqp-daqp"}, check_model=False
+        )
     # A key another kind reads is still checked, as the section always was.
     with pytest.raises(ValidationError, match=r"controller\.qp_solver"):
-        load_scenario("case1", {"controller.kind": "kinematic",
-                                "controller.qp_solver": "nope"}, check_model=False)
+        load_scenario(
+            "case1",
+            {"controller.kind": "kinematic", "controller.qp_solver": "nope"},
+            check_model=False,
+        )

@@ -8,8 +8,9 @@ import pytest
 
 from drake_constrained.maths import daqp_native
 
-pytestmark = pytest.mark.skipif(not daqp_native.AVAILABLE,
-                                reason="daqp is not the release whose layout it writes")
+pytestmark = pytest.mark.skipif(
+    not daqp_native.AVAILABLE, reason="daqp is not the release whose layout it writes"
+)
 
 
 def programs(seed: int, count: int):
@@ -43,10 +44,12 @@ def test_the_c_call_gives_daqp_solve_bit_for_bit():
     codes = set()
     for H, f, A, upper, lower, sense, start in programs(0, 120):
         sense_py, sense_c = sense.copy(), sense.copy()
-        x, _, code, info = daqp.solve(H, f, A, upper, lower, sense_py,
-                                      primal_tol=1e-12, primal_start=start)
-        x_c, code_c, lam_c = daqp_native.solve(H, f, A, upper, lower, sense_c,
-                                               buffers, primal_start=start)
+        x, _, code, info = daqp.solve(
+            H, f, A, upper, lower, sense_py, primal_tol=1e-12, primal_start=start
+        )
+        x_c, code_c, lam_c = daqp_native.solve(
+            H, f, A, upper, lower, sense_c, buffers, primal_start=start
+        )
         codes.add(code)
         assert code_c == code
         # The senses daqp leaves behind matter: the SQP reads its active set there.
@@ -60,11 +63,29 @@ def test_the_c_call_gives_daqp_solve_bit_for_bit():
 def test_settings_are_daqp_solves_defaults():
     """The struct's values are daqp.solve's keyword defaults (read from the
     compiled function; its keywords in the order of daqp 0.11.0's daqp.pyx)."""
-    keywords = ("primal_tol", "dual_tol", "zero_tol", "pivot_tol", "progress_tol",
-                "cycle_tol", "iter_limit", "fval_bound", "eps_prox", "eta_prox",
-                "rho_soft", "w_soft", "rel_subopt", "abs_subopt", "sing_tol",
-                "refactor_tol", "time_limit", "primal_start", "dual_start",
-                "eq_reduction", "presolve")
+    keywords = (
+        "primal_tol",
+        "dual_tol",
+        "zero_tol",
+        "pivot_tol",
+        "progress_tol",
+        "cycle_tol",
+        "iter_limit",
+        "fval_bound",
+        "eps_prox",
+        "eta_prox",
+        "rho_soft",
+        "w_soft",
+        "rel_subopt",
+        "abs_subopt",
+        "sing_tol",
+        "refactor_tol",
+        "time_limit",
+        "primal_start",
+        "dual_start",
+        "eq_reduction",
+        "presolve",
+    )
     # The first four defaults are blower, sense, break_points and is_avi's.
     defaults = dict(zip(keywords, daqp.solve.__defaults__[4:], strict=True))
     assert len(daqp_native._SETTINGS) == 19

@@ -104,8 +104,7 @@ def test_replay_draws_the_tube_the_ellipsoid_and_the_limits_and_toggles_hide_the
     # The tube: a cube of side 2 delta around p_d(t).
     np.testing.assert_allclose(_matrix(drawn["tube"])[:3, 3], result.p_d[i], atol=1e-6)
     side = 2 * scenario.controller.delta
-    assert [drawn["box"][k] for k in ("width", "height", "depth")] == pytest.approx(
-        [side] * 3)
+    assert [drawn["box"][k] for k in ("width", "height", "depth")] == pytest.approx([side] * 3)
 
     # The ellipsoid: centred at p_e, M M^T = scale^2 J_rp J_rp^T (its axes and radii,
     # whatever the signs of the axes), against J J^T's eigen-decomposition.
@@ -113,11 +112,9 @@ def test_replay_draws_the_tube_the_ellipsoid_and_the_limits_and_toggles_hide_the
     np.testing.assert_allclose(M[:3, 3], cfg.p_WE, atol=1e-6)
     J = constrained_jacobian(cfg, problem.constraint).J_rp
     JJ = J @ J.T
-    np.testing.assert_allclose(M[:3, :3] @ M[:3, :3].T, ELLIPSOID_SCALE**2 * JJ,
-                               atol=1e-6)
+    np.testing.assert_allclose(M[:3, :3] @ M[:3, :3].T, ELLIPSOID_SCALE**2 * JJ, atol=1e-6)
     radii = np.sort(np.linalg.norm(M[:3, :3], axis=0))
-    np.testing.assert_allclose(radii, ELLIPSOID_SCALE * np.sqrt(np.linalg.eigvalsh(JJ)),
-                               rtol=1e-5)
+    np.testing.assert_allclose(radii, ELLIPSOID_SCALE * np.sqrt(np.linalg.eigvalsh(JJ)), rtol=1e-5)
 
     # The joints: a sphere on each axis, the one level of its distance to a limit.
     context = arm.plant.CreateDefaultContext()
@@ -129,10 +126,10 @@ def test_replay_draws_the_tube_the_ellipsoid_and_the_limits_and_toggles_hide_the
     expected_levels = np.minimum((LEVELS * (1 - margin / half)).astype(int), LEVELS - 1)
     assert len(drawn["joints"]) == arm.n
     for j, name in enumerate(arm.spec.joint_names):
-        origin = arm.plant.GetJointByName(name).frame_on_child().CalcPoseInWorld(
-            context).translation()
-        np.testing.assert_allclose(_matrix(drawn["joints"][j]["matrix"])[:3, 3], origin,
-                                   atol=1e-6)
+        origin = (
+            arm.plant.GetJointByName(name).frame_on_child().CalcPoseInWorld(context).translation()
+        )
+        np.testing.assert_allclose(_matrix(drawn["joints"][j]["matrix"])[:3, 3], origin, atol=1e-6)
         assert drawn["joints"][j]["visible"] == [int(expected_levels[j])], j
     assert list(level_of(1 - margin / half)) == list(expected_levels)
     # The chart has grown to t: segments of later samples are still hidden.
@@ -141,8 +138,9 @@ def test_replay_draws_the_tube_the_ellipsoid_and_the_limits_and_toggles_hide_the
     # The toggles: each hides its item, and the yellow ellipsoid leaves the picture.
     assert hidden_info["probe"] == {p.strip("/"): False for p in DEBUG_PATHS}
     before, after = yellow_pixels(image), yellow_pixels(hidden)
-    (ARTIFACTS / "debug_pixel_counts.json").write_text(json.dumps(
-        {"yellow": before, "yellow_hidden": after}))
+    (ARTIFACTS / "debug_pixel_counts.json").write_text(
+        json.dumps({"yellow": before, "yellow_hidden": after})
+    )
     assert before > 500 and after < 0.1 * before, (before, after)
 
 
@@ -151,13 +149,18 @@ def test_the_drawings_are_built_for_every_controller_and_kind(arm):
 
     meshcat = Meshcat()
     for kind, constraint in (("kinematic", "plane"), ("qp", "point"), ("sqp", "body")):
-        scenario = load_scenario("case1", {"duration": 0.5, "controller.kind": kind,
-                                           "constraint.kind": constraint,
-                                           "constraint.H": None})
+        scenario = load_scenario(
+            "case1",
+            {
+                "duration": 0.5,
+                "controller.kind": kind,
+                "constraint.kind": constraint,
+                "constraint.H": None,
+            },
+        )
         view = add_meshcat(meshcat)
         built = build_diagram(scenario, arm=arm, extras=[view])
         built.diagram.ForcedPublish(built.diagram.CreateDefaultContext())
         assert meshcat.HasPath("/tube/box") == (kind != "kinematic")
-        for path in ("/ellipsoid/axes/shape", "/joint_limits/joint_6/level_0",
-                     "/indices/axes"):
+        for path in ("/ellipsoid/axes/shape", "/joint_limits/joint_6/level_0", "/indices/axes"):
             assert meshcat.HasPath(path), (kind, path)

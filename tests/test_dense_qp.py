@@ -24,8 +24,9 @@ def objective(controller, theta, x):
     cfg = controller.problem.kinematics.at(theta)
     ind = evaluate_indices(cfg, controller.problem.constraint)
     g = controller.alpha * ind.grad_w_k + (1 - controller.alpha) * ind.grad_w_r
-    return (-controller.objective_scale * controller.period * g @ x
-            + controller.regularization * x @ x)
+    return (
+        -controller.objective_scale * controller.period * g @ x + controller.regularization * x @ x
+    )
 
 
 @pytest.mark.parametrize("case", ["case1", "case2"])
@@ -37,8 +38,13 @@ def test_daqp_solves_the_qp_clarabel_and_osqp_solve(case, alpha, level):
     the programs differ slightly: there, each answer holds the rows and daqp is
     never the worse one."""
     scenario = load_scenario(case).with_overrides(
-        {"duration": 0.5, "controller.kind": "qp", "controller.alpha": alpha,
-         "controller.qp_constraint": level})
+        {
+            "duration": 0.5,
+            "controller.kind": "qp",
+            "controller.alpha": alpha,
+            "controller.qp_constraint": level,
+        }
+    )
     arm = load_arm(scenario.robot)
     run = simulate(scenario=scenario, arm=arm)
     controllers = {}
@@ -52,8 +58,10 @@ def test_daqp_solves_the_qp_clarabel_and_osqp_solve(case, alpha, level):
         p_d, p_d_dot = path.evaluate(t)
         p_next = path.evaluate(t + T)[0]
         previous = run.theta_dot_d[i - 1] if i else np.zeros(arm.n)
-        results = {name: c.compute(t, theta, p_d, p_d_dot, p_next, previous)
-                   for name, c in controllers.items()}
+        results = {
+            name: c.compute(t, theta, p_d, p_d_dot, p_next, previous)
+            for name, c in controllers.items()
+        }
         for result in results.values():
             assert result.status != StepStatus.FALLBACK
         daqp = controllers["daqp"]

@@ -22,19 +22,32 @@ from drake_constrained.simulation import simulate
 
 #: (id, CLI arguments, same as overrides); sqp is skipped until its module lands.
 CASES = [
-    ("kinematic", ["--controller", "kinematic", "--gains", "5,0.5", "--duration", "1"],
-     {"controller.kind": "kinematic", "controller.K_k": 5.0, "controller.K_r": 0.5,
-      "duration": 1.0}),
-    ("sqp", ["--controller", "sqp", "--alpha", "0.9", "--duration", "0.5"],
-     {"controller.kind": "sqp", "controller.alpha": 0.9, "duration": 0.5}),
+    (
+        "kinematic",
+        ["--controller", "kinematic", "--gains", "5,0.5", "--duration", "1"],
+        {
+            "controller.kind": "kinematic",
+            "controller.K_k": 5.0,
+            "controller.K_r": 0.5,
+            "duration": 1.0,
+        },
+    ),
+    (
+        "sqp",
+        ["--controller", "sqp", "--alpha", "0.9", "--duration", "0.5"],
+        {"controller.kind": "sqp", "controller.alpha": 0.9, "duration": 0.5},
+    ),
 ]
 
 
 def figures(summary: dict) -> dict:
     """The summary without its timings."""
-    return {key: value for key, value in summary.items()
-            if key not in ("wall_time_s", "deadline_miss_fraction")
-            and not key.startswith("solve_time_ms_")}
+    return {
+        key: value
+        for key, value in summary.items()
+        if key not in ("wall_time_s", "deadline_miss_fraction")
+        and not key.startswith("solve_time_ms_")
+    }
 
 
 def require_controller(kind: str):
@@ -67,9 +80,24 @@ def test_same_figures_in_two_processes(tmp_path, argv, overrides):
         out = tmp_path / f"run{seed}"
         env = {**os.environ, "PYTHONHASHSEED": seed}
         done = subprocess.run(
-            [sys.executable, "-m", "drake_constrained", "simulate", "--scenario", "case1",
-             *argv, "--out", str(out), "--no-plots", "--quiet"],
-            capture_output=True, text=True, env=env, timeout=300, check=False,
+            [
+                sys.executable,
+                "-m",
+                "drake_constrained",
+                "simulate",
+                "--scenario",
+                "case1",
+                *argv,
+                "--out",
+                str(out),
+                "--no-plots",
+                "--quiet",
+            ],
+            capture_output=True,
+            text=True,
+            env=env,
+            timeout=300,
+            check=False,
         )
         assert done.returncode == 0, done.stderr
         results.append(json.loads(Path(out / "summary.json").read_text()))

@@ -38,8 +38,7 @@ def step(arm):
     """(theta, p_d, p_d_dot) at t = 2 s of a kinematic run, with p_d 0.3 mm off."""
     scenario = load_scenario("case1", overrides={"duration": 2.0})
     result = simulate(scenario=scenario, arm=arm)
-    path = make_path(scenario, ControlProblem.create(arm, scenario.constraint,
-                                                     scenario.q0))
+    path = make_path(scenario, ControlProblem.create(arm, scenario.constraint, scenario.q0))
     p_d, p_d_dot = path.evaluate(result.t[-1])
     return result.theta[-1], p_d + np.array([3e-4, -2e-4, 1e-4]), p_d_dot
 
@@ -51,8 +50,7 @@ def test_plain_diffik_is_the_least_norm_task_solution(problem, step):
     assert result.status == StepStatus.OK
     cfg = problem.kinematics.at(theta)
     u_p = controller.K_p * (p_d - cfg.p_WE) + p_d_dot
-    np.testing.assert_allclose(result.theta_dot, np.linalg.pinv(cfg.Jv_WE) @ u_p,
-                               atol=1e-8)
+    np.testing.assert_allclose(result.theta_dot, np.linalg.pinv(cfg.Jv_WE) @ u_p, atol=1e-8)
 
 
 def test_constrained_diffik_is_the_kinematic_command(problem, step):
@@ -67,7 +65,9 @@ def test_constrained_diffik_is_the_kinematic_command(problem, step):
     constraint = problem.constraint
     np.testing.assert_allclose(
         constraint.jacobian(cfg) @ result.theta_dot[: cfg.k],
-        -constraint.gain * constraint.residual(cfg), atol=1e-10)
+        -constraint.gain * constraint.residual(cfg),
+        atol=1e-10,
+    )
 
 
 @pytest.mark.parametrize("cls", [DiffIkController, ConstrainedDiffIkController])
@@ -83,8 +83,9 @@ def test_no_solution_is_a_fallback_to_zero(problem, step, arm, cls):
 
 @pytest.mark.parametrize("kind", ["diffik", "diffik-constrained"])
 def test_registry_builds_both(problem, kind):
-    scenario = load_scenario("case1", overrides={"controller.kind": kind,
-                                                 "controller.velocity_bound": 0.3})
+    scenario = load_scenario(
+        "case1", overrides={"controller.kind": kind, "controller.velocity_bound": 0.3}
+    )
     controller = make_controller(problem, scenario.period, scenario.controller)
     expected = DiffIkController if kind == "diffik" else ConstrainedDiffIkController
     assert type(controller) is expected

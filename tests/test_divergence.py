@@ -25,10 +25,10 @@ def _first_crossing(result, threshold: float) -> float:
     return float(result.t[above[0]])
 
 
-@pytest.mark.parametrize("loop, K_r, duration", [("ideal", 7500.0, 3.0),
-                                                 ("dynamic", 3000.0, 1.0)])
+@pytest.mark.parametrize("loop, K_r, duration", [("ideal", 7500.0, 3.0), ("dynamic", 3000.0, 1.0)])
 def test_a_divergent_K_r_run_stops_at_the_sample_that_crosses_the_threshold(
-        loop, K_r, duration, tmp_path):
+    loop, K_r, duration, tmp_path
+):
     overrides = {"controller.K_r": K_r, "duration": duration, "internal_loop.kind": loop}
     stopped = simulate(scenario=load_scenario("case1", overrides))
     full = simulate(scenario=load_scenario("case1", {**overrides, **NEVER}))
@@ -44,13 +44,18 @@ def test_a_divergent_K_r_run_stops_at_the_sample_that_crosses_the_threshold(
     assert stopped.t[-1] == pytest.approx(s["stopped_at_s"])
     assert n < len(full.t)
     np.testing.assert_array_equal(stopped.theta, full.theta[:n])
-    np.testing.assert_array_equal(stopped.theta_dot_d, full.theta_dot_d[:n - 1])
+    np.testing.assert_array_equal(stopped.theta_dot_d, full.theta_dot_d[: n - 1])
     assert s["steps"] == n - 1
     assert s["tracking_error_max_after_1s_m"] > 0.1
     assert verdict(s) == "diverged"
     # summary.json says why, and the figures are drawn up to the stop.
-    written = write_simulation(stopped, tmp_path, figures=lambda out: save_figures(
-        stopped, out, q_lower=-np.ones(7) * 4, q_upper=np.ones(7) * 4))
+    written = write_simulation(
+        stopped,
+        tmp_path,
+        figures=lambda out: save_figures(
+            stopped, out, q_lower=-np.ones(7) * 4, q_upper=np.ones(7) * 4
+        ),
+    )
     saved = json.loads(written["summary"].read_text())
     assert saved["stopped_at_s"] == s["stopped_at_s"]
     assert saved["stop_reason"] == s["stop_reason"]
@@ -61,8 +66,9 @@ def test_a_divergent_K_r_run_stops_at_the_sample_that_crosses_the_threshold(
 def test_a_run_that_does_not_diverge_is_the_run_without_the_monitor():
     overrides = {"controller.kind": "qp", "duration": 0.5}
     watched = simulate(scenario=load_scenario("case1", overrides))
-    free = simulate(scenario=load_scenario("case1", {**overrides, **NEVER,
-                                                     "stop.non_finite": False}))
+    free = simulate(
+        scenario=load_scenario("case1", {**overrides, **NEVER, "stop.non_finite": False})
+    )
     assert watched.summary["stopped_at_s"] is None and watched.summary["stop_reason"] is None
     for name, array in free.arrays().items():
         if name != "status":
@@ -71,8 +77,12 @@ def test_a_run_that_does_not_diverge_is_the_run_without_the_monitor():
 
 def test_a_lower_constraint_threshold_stops_on_the_residual():
     # The kinematic law holds the plane to ~1e-9 m: a 1e-12 m threshold is passed.
-    result = simulate(scenario=load_scenario("case1", {
-        "duration": 1.0, "stop.tracking_error": None, "stop.constraint_residual": 1e-12}))
+    result = simulate(
+        scenario=load_scenario(
+            "case1",
+            {"duration": 1.0, "stop.tracking_error": None, "stop.constraint_residual": 1e-12},
+        )
+    )
     s = result.summary
     assert s["stopped_at_s"] is not None and "constraint residual" in s["stop_reason"]
     assert np.abs(result.f[-1]).max() > 1e-12
@@ -93,8 +103,7 @@ def test_check_names_what_is_not_finite_and_each_threshold():
     nan = fine.copy()
     nan[3] = np.nan
     assert "not finite" in stop.check(1.0, nan, p_d) and "w_k" in stop.check(1.0, nan, p_d)
-    off = DivergenceStop(StopSettings(None, None, False), 0.01, None, _NoPort(),
-                         holonomic=True)
+    off = DivergenceStop(StopSettings(None, None, False), 0.01, None, _NoPort(), holonomic=True)
     assert not off.active and off.check(1.0, nan, p_d) is None
 
 

@@ -17,14 +17,13 @@ DOC = Path(__file__).resolve().parent.parent / "docs" / "controllers_in_diagrams
 
 def section_code(heading: str) -> str:
     text = DOC.read_text()
-    section = text[text.index(f"## {heading}"):]
+    section = text[text.index(f"## {heading}") :]
     return re.search(r"```python\n(.*?)```", section, re.S).group(1)
 
 
 def test_our_controller_runs_in_a_users_diagram(capsys):
     namespace: dict = {}
-    exec(compile(section_code("Our controller in your diagram"), str(DOC), "exec"),
-         namespace)
+    exec(compile(section_code("Our controller in your diagram"), str(DOC), "exec"), namespace)
     printed = capsys.readouterr().out
     assert "tracking error max" in printed
     plant, context = namespace["plant"], namespace["simulator"].get_context()

@@ -26,8 +26,7 @@ def configurations(arm, q0, seed):
     """Anywhere in the limits, near theta(0) (a kink of w_k), and theta(0) itself."""
     rng = np.random.default_rng(seed)
     far = [rng.uniform(arm.q_lower, arm.q_upper) for _ in range(20)]
-    near = [q0 + rng.normal(scale=s, size=q0.size) for s in (1e-2, 1e-4, 1e-7)
-            for _ in range(5)]
+    near = [q0 + rng.normal(scale=s, size=q0.size) for s in (1e-2, 1e-4, 1e-7) for _ in range(5)]
     return far + near + [q0]
 
 
@@ -72,10 +71,10 @@ def test_compiled_gradients_match_central_differences(arm, kin, q0, kind):
             dq[i] = step
             plus = evaluate_indices_compiled(kin.at(q + dq), constraint)
             minus = evaluate_indices_compiled(kin.at(q - dq), constraint)
-            assert fast.grad_w_k[i] == pytest.approx(
-                (plus.w_k - minus.w_k) / (2 * step), abs=1e-9)
+            assert fast.grad_w_k[i] == pytest.approx((plus.w_k - minus.w_k) / (2 * step), abs=1e-9)
             assert fast.grad_w_r[i] == pytest.approx(
-                (plus.w_r - minus.w_r) / (2 * step), rel=1e-5, abs=1e-8)
+                (plus.w_r - minus.w_r) / (2 * step), rel=1e-5, abs=1e-8
+            )
 
 
 def test_kernel_takes_the_same_kink_tolerance():
@@ -105,8 +104,14 @@ def test_compiled_chain_equals_drakes_kinematics(arm, kin, q0):
         cfg = kin.at(q)
         Z, p_WE, Jv_WE, J_kp, p_WC, Jv_WC = chain.at(q)
         k = cfg.k
-        for got, want in ((Z, cfg.axes_W), (p_WE, cfg.p_WE), (Jv_WE, cfg.Jv_WE),
-                          (J_kp, cfg.J_kp), (p_WC, cfg.p_WC), (Jv_WC, cfg.Jv_WC[:, :k])):
+        for got, want in (
+            (Z, cfg.axes_W),
+            (p_WE, cfg.p_WE),
+            (Jv_WE, cfg.Jv_WE),
+            (J_kp, cfg.J_kp),
+            (p_WC, cfg.p_WC),
+            (Jv_WC, cfg.Jv_WC[:, :k]),
+        ):
             np.testing.assert_allclose(got, want, rtol=0, atol=1e-13)
 
 
@@ -119,10 +124,15 @@ def test_the_monitor_logs_drakes_kinematics_and_the_numpy_indices(arm, q0, kind)
     from drake_constrained.simulation import simulate
     from drake_constrained.systems.controllers import ControlProblem
 
-    scenario = load_scenario("case1").with_overrides({
-        "duration": 0.3, "constraint.kind": kind,
-        "constraint.H": [[1.0, 0, 0, 0, 0, 0]] if kind != "point" else [
-            [1.0, 0, 0, 0, 0, 0], [0, 1.0, 0, 0, 0, 0], [0, 0, 1.0, 0, 0, 0]]})
+    scenario = load_scenario("case1").with_overrides(
+        {
+            "duration": 0.3,
+            "constraint.kind": kind,
+            "constraint.H": [[1.0, 0, 0, 0, 0, 0]]
+            if kind != "point"
+            else [[1.0, 0, 0, 0, 0, 0], [0, 1.0, 0, 0, 0, 0], [0, 0, 1.0, 0, 0, 0]],
+        }
+    )
     run = simulate(scenario=scenario, arm=arm)
     problem = ControlProblem.create(arm, scenario.constraint, scenario.q0)
     constraint = problem.constraint
@@ -133,10 +143,12 @@ def test_the_monitor_logs_drakes_kinematics_and_the_numpy_indices(arm, q0, kind)
         np.testing.assert_allclose(run.p_e[i], cfg.p_WE, rtol=0, atol=1e-14)
         # theta(0) is a kink of w_k (theta3 = pi/2, w_k ~ 1e-14 m^3 of round-off):
         # there the agreement is relative to the index's scale, ~1e-4 m^3.
-        assert run.w_k[i] == pytest.approx(manipulability(cfg.J_kp), rel=AGREEMENT,
-                                           abs=AGREEMENT * 1e-4)
+        assert run.w_k[i] == pytest.approx(
+            manipulability(cfg.J_kp), rel=AGREEMENT, abs=AGREEMENT * 1e-4
+        )
         assert run.w_r[i] == pytest.approx(
-            manipulability(constrained_jacobian(cfg, constraint).J_rp), rel=AGREEMENT)
+            manipulability(constrained_jacobian(cfg, constraint).J_rp), rel=AGREEMENT
+        )
         np.testing.assert_allclose(run.f[i], constraint.residual(cfg), rtol=0, atol=1e-15)
 
 
@@ -148,11 +160,16 @@ def test_the_velocity_residuals_of_a_run_are_drakes(arm, q0):
     from drake_constrained.systems.controllers import ControlProblem
 
     scenario = load_scenario("case1").with_overrides(
-        {"duration": 0.3, "controller.kind": "qp", "controller.qp_constraint": "velocity"})
+        {"duration": 0.3, "controller.kind": "qp", "controller.qp_constraint": "velocity"}
+    )
     run = simulate(scenario=scenario, arm=arm)
     problem = ControlProblem.create(arm, scenario.constraint, scenario.q0)
     k = arm.k
-    expected = np.array([problem.constraint.jacobian(problem.kinematics.at(q)) @ qd[:k]
-                         for q, qd in zip(run.theta[:-1], run.theta_dot_d, strict=True)])
+    expected = np.array(
+        [
+            problem.constraint.jacobian(problem.kinematics.at(q)) @ qd[:k]
+            for q, qd in zip(run.theta[:-1], run.theta_dot_d, strict=True)
+        ]
+    )
     assert np.max(np.abs(expected)) > 1e-9  # the velocity row is not held exactly
     np.testing.assert_allclose(run.velocity_residual, expected, rtol=0, atol=1e-16)

@@ -40,8 +40,10 @@ def one_line(capsys) -> str:
 
 # --- numbers --------------------------------------------------------------------
 
-@pytest.mark.parametrize("text", ["1e-5", "1E5", ".5", "-1e-3", "-.5", "1.0e5", "+2.",
-                                  "2.5e+3", "0.3", "7"])
+
+@pytest.mark.parametrize(
+    "text", ["1e-5", "1E5", ".5", "-1e-3", "-.5", "1.0e5", "+2.", "2.5e+3", "0.3", "7"]
+)
 def test_numbers_are_read_as_yaml_1_2_writes_them(text):
     key, value = parse_override(f"controller.delta={text}")
     assert key == "controller.delta"
@@ -60,42 +62,96 @@ def test_an_integer_stays_an_integer_and_a_word_stays_a_word():
 
 def test_scientific_notation_in_a_scenario_file_and_on_the_command_line(tmp_path):
     path = tmp_path / "mine.yaml"
-    path.write_text("period: 1e-2\nduration: 5E-1\ncontroller:\n  kind: sqp\n"
-                    "  delta: 1e-5\n  alpha: .25\n  velocity_bound: 5e-1\n"
-                    "q0: [0, -5.2359877559829887e-1, 1.5707963267948966, 7.853981633974483e-1,"
-                    " -1.0471975511965976, .7853981633974483, 0]\n")
+    path.write_text(
+        "period: 1e-2\nduration: 5E-1\ncontroller:\n  kind: sqp\n"
+        "  delta: 1e-5\n  alpha: .25\n  velocity_bound: 5e-1\n"
+        "q0: [0, -5.2359877559829887e-1, 1.5707963267948966, 7.853981633974483e-1,"
+        " -1.0471975511965976, .7853981633974483, 0]\n"
+    )
     scenario = load_scenario(path, {"constraint.gain": parse_override("x=1e1")[1]})
     assert (scenario.period, scenario.duration) == (0.01, 0.5)
     assert scenario.controller.delta == 1e-5 and scenario.controller.alpha == 0.25
     assert scenario.q0[1] == -np.pi / 6 and scenario.constraint.gain == 10.0
-    args = build_parser().parse_args(["simulate", "--scenario", "case1", "--duration",
-                                      "2E-1", "--alpha", "5e-1", "--gains", "5e0,.5",
-                                      "--out", "x"])
+    args = build_parser().parse_args(
+        [
+            "simulate",
+            "--scenario",
+            "case1",
+            "--duration",
+            "2E-1",
+            "--alpha",
+            "5e-1",
+            "--gains",
+            "5e0,.5",
+            "--out",
+            "x",
+        ]
+    )
     assert (args.duration, args.alpha, args.gains) == (0.2, 0.5, (5.0, 0.5))
-    args = build_parser().parse_args(["pareto", "--scenario", "case1", "--claim-timeout",
-                                      "1.2e2", "--optimal-alphas", "0,5e-1,1e0",
-                                      "--out", "x"])
+    args = build_parser().parse_args(
+        [
+            "pareto",
+            "--scenario",
+            "case1",
+            "--claim-timeout",
+            "1.2e2",
+            "--optimal-alphas",
+            "0,5e-1,1e0",
+            "--out",
+            "x",
+        ]
+    )
     assert args.claim_timeout == 120.0 and args.optimal_alphas == (0.0, 0.5, 1.0)
 
 
 def test_set_with_scientific_notation_runs_and_a_word_is_refused(tmp_path, capsys):
     out = tmp_path / "run"
-    assert cli_run(["simulate", "--scenario", "case1", "--controller", "sqp",
-                    "--set", "controller.delta=1e-4", "--set", "period=2e-2",
-                    "--duration", "2e-1", "--no-plots", "--quiet", "--out", str(out)]) == 0
+    assert (
+        cli_run(
+            [
+                "simulate",
+                "--scenario",
+                "case1",
+                "--controller",
+                "sqp",
+                "--set",
+                "controller.delta=1e-4",
+                "--set",
+                "period=2e-2",
+                "--duration",
+                "2e-1",
+                "--no-plots",
+                "--quiet",
+                "--out",
+                str(out),
+            ]
+        )
+        == 0
+    )
     summary = json.loads((out / "summary.json").read_text())
     assert summary["steps"] == 10  # 0.2 s at T = 0.02 s
-    code = cli_run(["simulate", "--scenario", "case1", "--set", "controller.delta=abc",
-                    "--out", str(tmp_path / "bad")])
+    code = cli_run(
+        [
+            "simulate",
+            "--scenario",
+            "case1",
+            "--set",
+            "controller.delta=abc",
+            "--out",
+            str(tmp_path / "bad"),
+        ]
+    )
     assert code == 2
     assert one_line(capsys).endswith("error: controller.delta: got 'abc'; a number")
 
 
 # --- the output folder, checked before any work ---------------------------------
 
+
 @pytest.fixture
 def no_work(monkeypatch):
     """Any simulation or sweep started fails the test."""
+
     def refuse(*args, **kwargs):
         raise AssertionError("work started before the output was checked")
 
@@ -103,19 +159,27 @@ def no_work(monkeypatch):
     monkeypatch.setattr("drake_constrained.studies.sweep.run_sweep", refuse)
 
 
-@pytest.mark.parametrize("command", [
-    ["simulate", "--scenario", "case1", "--duration", "0.1"],
-    ["pareto", "--scenario", "case1", "--alphas", "3", "--duration", "0.1"],
-    ["optimal", "--scenario", "case1", "--duration", "0.1"],
-    ["reproduce", "--quick"],
-    ["maps", "--resolution", "3"],
-])
+@pytest.mark.parametrize(
+    "command",
+    [
+        ["simulate", "--scenario", "case1", "--duration", "0.1"],
+        ["pareto", "--scenario", "case1", "--alphas", "3", "--duration", "0.1"],
+        ["optimal", "--scenario", "case1", "--duration", "0.1"],
+        ["reproduce", "--quick"],
+        ["maps", "--resolution", "3"],
+    ],
+)
 def test_a_file_where_the_folder_should_be_is_refused_before_any_work(
-        tmp_path, capsys, no_work, monkeypatch, command):
-    monkeypatch.setattr("drake_constrained.studies.reproduction.reproduce",
-                        lambda *a, **k: pytest.fail("reproduce started"))
-    monkeypatch.setattr("drake_constrained.maths.index_maps.paper_maps",
-                        lambda *a, **k: pytest.fail("maps computed"))
+    tmp_path, capsys, no_work, monkeypatch, command
+):
+    monkeypatch.setattr(
+        "drake_constrained.studies.reproduction.reproduce",
+        lambda *a, **k: pytest.fail("reproduce started"),
+    )
+    monkeypatch.setattr(
+        "drake_constrained.maths.index_maps.paper_maps",
+        lambda *a, **k: pytest.fail("maps computed"),
+    )
     readme = tmp_path / "README.md"
     readme.write_text("a file\n")
     assert cli_run([*command, "--out", str(readme / "x")]) == 2
@@ -126,13 +190,15 @@ def test_a_file_where_the_folder_should_be_is_refused_before_any_work(
     assert readme.read_text() == "a file\n"
 
 
-def test_html_in_a_file_path_and_an_unwritable_folder_are_refused(tmp_path, capsys,
-                                                                  no_work, monkeypatch):
+def test_html_in_a_file_path_and_an_unwritable_folder_are_refused(
+    tmp_path, capsys, no_work, monkeypatch
+):
     blocker = tmp_path / "blocker"
     blocker.write_text("")
     base = ["simulate", "--scenario", "case1", "--duration", "0.1"]
-    assert cli_run([*base, "--out", str(tmp_path / "ok"),
-                    "--html", str(blocker / "replay.html")]) == 2
+    assert (
+        cli_run([*base, "--out", str(tmp_path / "ok"), "--html", str(blocker / "replay.html")]) == 2
+    )
     assert "--html" in one_line(capsys)
 
     def denied(*args, **kwargs):  # EACCES as a non-root user would meet it
@@ -147,10 +213,9 @@ def test_html_in_a_file_path_and_an_unwritable_folder_are_refused(tmp_path, caps
 
 # --- OS errors while writing ----------------------------------------------------
 
-@pytest.mark.parametrize("code", [errno.ENOSPC, errno.EFBIG, errno.EACCES, errno.EROFS,
-                                  errno.EIO])
-def test_an_os_error_while_writing_names_the_file_and_leaves_nothing(tmp_path,
-                                                                     monkeypatch, code):
+
+@pytest.mark.parametrize("code", [errno.ENOSPC, errno.EFBIG, errno.EACCES, errno.EROFS, errno.EIO])
+def test_an_os_error_while_writing_names_the_file_and_leaves_nothing(tmp_path, monkeypatch, code):
     def fails(fd):
         raise OSError(code, os.strerror(code))
 
@@ -158,26 +223,37 @@ def test_an_os_error_while_writing_names_the_file_and_leaves_nothing(tmp_path,
     target = tmp_path / "summary.json"
     with pytest.raises(OutputError) as error:
         results.write_json(target, {"a": 1})
-    assert str(error.value) == (f"cannot write {target}: {os.strerror(code)} "
-                                f"({errno.errorcode[code]})")
+    assert str(error.value) == (
+        f"cannot write {target}: {os.strerror(code)} ({errno.errorcode[code]})"
+    )
     assert list(tmp_path.iterdir()) == []  # no partial file, no temporary one
 
 
 def _limited(args: list[str], kib: int, cwd: Path) -> subprocess.CompletedProcess:
     """``args`` under ``ulimit -f KIB`` (a full disk's stand-in: EFBIG)."""
     command = " ".join(f"'{a}'" for a in args)
-    return subprocess.run(["sh", "-c", f"ulimit -f {kib} && exec {command}"], cwd=cwd,
-                          capture_output=True, text=True, timeout=600)
+    return subprocess.run(
+        ["sh", "-c", f"ulimit -f {kib} && exec {command}"],
+        cwd=cwd,
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
 
 
 def test_simulate_on_a_full_disk_ends_in_one_line_exit_1_nothing_partial(tmp_path):
     out = tmp_path / "run"
-    done = _limited(CLI + ["simulate", "--scenario", "case1", "--duration", "2",
-                           "--quiet", "--out", str(out)], 20, tmp_path)
+    done = _limited(
+        CLI + ["simulate", "--scenario", "case1", "--duration", "2", "--quiet", "--out", str(out)],
+        20,
+        tmp_path,
+    )
     assert done.returncode == 1, done.stderr
     (line,) = done.stderr.splitlines()
-    assert line == (f"drake-constrained simulate: error: cannot write "
-                    f"{out / 'timeseries.npz'}: File too large (EFBIG)")
+    assert line == (
+        f"drake-constrained simulate: error: cannot write "
+        f"{out / 'timeseries.npz'}: File too large (EFBIG)"
+    )
     assert list(out.iterdir()) == []
 
 
@@ -185,20 +261,35 @@ def test_simulate_on_a_full_disk_ends_in_one_line_exit_1_nothing_partial(tmp_pat
 def test_a_sweep_on_a_full_disk_keeps_its_runs_and_resumes(tmp_path):
     """Records (~6 KB) fit under ``ulimit -f 20``, pareto.png (~45 KB) does not."""
     out = tmp_path / "out"
-    args = ["pareto", "--scenario", "case1", "--alphas", "3", "--duration", "0.3",
-            "--workers", "2", "--quiet", "--out", str(out)]
+    args = [
+        "pareto",
+        "--scenario",
+        "case1",
+        "--alphas",
+        "3",
+        "--duration",
+        "0.3",
+        "--workers",
+        "2",
+        "--quiet",
+        "--out",
+        str(out),
+    ]
     # numba's cache files (up to ~1 MB) do not fit either: a kernel compiled under
     # the limit fails its run (OSError EFBIG when numba saves it), which the resume
     # then recomputes (3 of 7 runs, once, after the SQP kernels' source changed).
     # The same sweep elsewhere first leaves every kernel cached.
-    warm = subprocess.run(CLI + args[:-1] + [str(tmp_path / "warm")], capture_output=True,
-                          text=True, timeout=600)
+    warm = subprocess.run(
+        CLI + args[:-1] + [str(tmp_path / "warm")], capture_output=True, text=True, timeout=600
+    )
     assert warm.returncode == 0, warm.stderr
     done = _limited(CLI + args, 20, tmp_path)
     assert done.returncode == 1, done.stderr
     (line,) = done.stderr.splitlines()
-    assert line == (f"drake-constrained pareto: error: cannot write {out / 'pareto.png'}: "
-                    "File too large (EFBIG)")
+    assert line == (
+        f"drake-constrained pareto: error: cannot write {out / 'pareto.png'}: "
+        "File too large (EFBIG)"
+    )
     assert len(list((out / "runs").glob("*.json"))) == 7
     assert not list(out.rglob("*.tmp"))
     resumed = subprocess.run(CLI + args, capture_output=True, text=True, timeout=300)
@@ -206,11 +297,12 @@ def test_a_sweep_on_a_full_disk_keeps_its_runs_and_resumes(tmp_path):
     assert "0 runs computed, 7 reused" in resumed.stdout
 
 
-def test_a_write_failing_mid_sweep_stops_it_and_keeps_what_was_written(tmp_path,
-                                                                       monkeypatch):
+def test_a_write_failing_mid_sweep_stops_it_and_keeps_what_was_written(tmp_path, monkeypatch):
     base = load_scenario("case1", {"duration": 0.3, "controller.kind": "sqp"})
-    runs = [make_run(base.with_overrides({"controller.alpha": a}),
-                     {"method": "sqp", "alpha": a}) for a in (0.0, 0.5, 1.0)]
+    runs = [
+        make_run(base.with_overrides({"controller.alpha": a}), {"method": "sqp", "alpha": a})
+        for a in (0.0, 0.5, 1.0)
+    ]
     real, calls = sweep.write_npz, []
 
     def third_fails(path, arrays):
@@ -232,6 +324,7 @@ def test_a_write_failing_mid_sweep_stops_it_and_keeps_what_was_written(tmp_path,
 
 # --- the plan of a long run -----------------------------------------------------
 
+
 def test_the_plan_counts_at_least_the_numbers_a_run_logs(arm):
     scenario = load_scenario("case1", {"duration": 0.2})
     result = simulate(scenario=scenario, arm=arm)
@@ -242,23 +335,50 @@ def test_the_plan_counts_at_least_the_numbers_a_run_logs(arm):
     assert plan.total_bytes == 2 * 4001 * numbers_per_step(scenario) * 24
 
 
-def test_a_run_beyond_the_memory_is_refused_in_one_line_unless_asked(tmp_path, capsys,
-                                                                     no_work):
+def test_a_run_beyond_the_memory_is_refused_in_one_line_unless_asked(tmp_path, capsys, no_work):
     out = tmp_path / "run"
-    assert cli_run(["simulate", "--scenario", "case1", "--duration", "1e7",
-                    "--out", str(out)]) == 2
+    assert cli_run(["simulate", "--scenario", "case1", "--duration", "1e7", "--out", str(out)]) == 2
     line = one_line(capsys)
-    assert line.startswith("drake-constrained simulate: error: duration: got 10000000.0; "
-                           "a run whose logs fit in memory: 1,000,000,000 control steps "
-                           "per run, logs ~720 GB")
+    assert line.startswith(
+        "drake-constrained simulate: error: duration: got 10000000.0; "
+        "a run whose logs fit in memory: 1,000,000,000 control steps "
+        "per run, logs ~720 GB"
+    )
     assert "--no-memory-check" in line and not out.exists()
     # A sweep multiplies by the runs held at once.
-    assert cli_run(["pareto", "--scenario", "case1", "--alphas", "3", "--duration", "1e6",
-                    "--workers", "2", "--out", str(out)]) == 2
+    assert (
+        cli_run(
+            [
+                "pareto",
+                "--scenario",
+                "case1",
+                "--alphas",
+                "3",
+                "--duration",
+                "1e6",
+                "--workers",
+                "2",
+                "--out",
+                str(out),
+            ]
+        )
+        == 2
+    )
     assert "x 2 runs at once" in one_line(capsys)
     with pytest.raises(AssertionError, match="work started"):  # let through: it starts
-        cli_run(["simulate", "--scenario", "case1", "--duration", "1e7",
-                 "--no-memory-check", "--quiet", "--out", str(out)])
+        cli_run(
+            [
+                "simulate",
+                "--scenario",
+                "case1",
+                "--duration",
+                "1e7",
+                "--no-memory-check",
+                "--quiet",
+                "--out",
+                str(out),
+            ]
+        )
 
 
 def test_check_plan_passes_what_fits():
@@ -270,9 +390,11 @@ def test_check_plan_passes_what_fits():
 
 # --- signals outside a sweep (the sweep's: test_sweep.py) -----------------------
 
+
 @pytest.mark.parametrize("signum, code", [("SIGTERM", 143), ("SIGHUP", 129)])
 def test_a_signal_stops_simulate_in_one_line_and_restores_the_handlers(
-        tmp_path, capsys, monkeypatch, signum, code):
+    tmp_path, capsys, monkeypatch, signum, code
+):
     import signal
     import time
 
@@ -286,8 +408,12 @@ def test_a_signal_stops_simulate_in_one_line_and_restores_the_handlers(
 
     monkeypatch.setattr("drake_constrained.simulation.simulate", signalled)
     out = tmp_path / "run"
-    assert cli_run(["simulate", "--scenario", "case1", "--duration", "0.1", "--quiet",
-                    "--out", str(out)]) == code
+    assert (
+        cli_run(
+            ["simulate", "--scenario", "case1", "--duration", "0.1", "--quiet", "--out", str(out)]
+        )
+        == code
+    )
     assert one_line(capsys) == f"drake-constrained simulate: stopped by {signum}"
     assert not out.exists()
     assert signal.getsignal(number) is before

@@ -96,8 +96,12 @@ def test_points(robot: str, count: int = 4) -> list[np.ndarray]:
     kin_arm = kinematics_for(robot, 4).arm
     q0 = np.array(base_scenario(robot).q0)
     rng = np.random.default_rng(7)
-    return [np.clip(q0 + rng.uniform(-0.3, 0.3, q0.size), kin_arm.q_lower + 0.05,
-                    kin_arm.q_upper - 0.05) for _ in range(count)]
+    return [
+        np.clip(
+            q0 + rng.uniform(-0.3, 0.3, q0.size), kin_arm.q_lower + 0.05, kin_arm.q_upper - 0.05
+        )
+        for _ in range(count)
+    ]
 
 
 test_points.__test__ = False  # a helper, not a test
@@ -133,7 +137,7 @@ def test_A_is_eq10_and_N_spans_its_null_space(robot, k, kind, m):
         np.testing.assert_allclose(A @ cj.N, 0.0, atol=1e-13)
         np.testing.assert_allclose(cj.N.T @ cj.N, np.eye(k - m), atol=1e-13)
         # The joints past k are untouched by S: theta_dot_k+1..n = z's last n - k.
-        np.testing.assert_array_equal(cj.S[k:, k - m:], np.eye(cfg.n - k))
+        np.testing.assert_array_equal(cj.S[k:, k - m :], np.eye(cfg.n - k))
 
 
 @robots
@@ -167,8 +171,7 @@ def test_gradients_match_central_differences(robot, k, kind, m):
             fd_r[i] = (w_r(hi, constraint) - w_r(lo, constraint)) / (2 * FD_STEP)
         scale_k = max(np.abs(fd_k).max(), 1e-6)
         np.testing.assert_allclose(indices.grad_w_k, fd_k, rtol=0, atol=1e-6 * scale_k)
-        np.testing.assert_allclose(indices.grad_w_r, fd_r, rtol=0,
-                                   atol=1e-6 * np.abs(fd_r).max())
+        np.testing.assert_allclose(indices.grad_w_r, fd_r, rtol=0, atol=1e-6 * np.abs(fd_r).max())
         # Joints past k do not move F_k.
         np.testing.assert_array_equal(indices.grad_w_k[k:], 0.0)
 
@@ -237,8 +240,7 @@ def test_the_trajectory_starts_at_the_robots_own_end_effector(robot):
     scenario = replace(base_scenario(robot), duration=0.05)
     result = simulate(scenario=scenario)
     kin = kinematics_for(robot, scenario.robot.constraint_joint)
-    np.testing.assert_allclose(result.p_d[0], kin.at(np.array(scenario.q0)).p_WE,
-                               atol=1e-12)
+    np.testing.assert_allclose(result.p_d[0], kin.at(np.array(scenario.q0)).p_WE, atol=1e-12)
 
 
 def test_joints_out_of_chain_order_are_refused():
@@ -282,8 +284,7 @@ def test_inspect_reads_the_robot_q0_and_constraint_from_a_scenario(name, capsys)
 
 
 @robots
-@pytest.mark.parametrize(("k", "kind", "m"), [(4, "plane", 1), (5, "point", 2),
-                                              (4, "point", 3)])
+@pytest.mark.parametrize(("k", "kind", "m"), [(4, "plane", 1), (5, "point", 2), (4, "point", 3)])
 def test_sqp_closed_loop_holds_the_constraint_in_its_tube(robot, k, kind, m):
     scenario = scenario_for(robot, k, kind, m, duration=1.0, controller__kind="sqp")
     summary = simulate(scenario=scenario, arm=check_scenario(scenario)).summary

@@ -122,7 +122,7 @@ def test_w_r_does_not_depend_on_the_null_space_basis(arm, kin, q0, kind):
         Q, _ = np.linalg.qr(rng.normal(size=(k - m, k - m)))
         S = np.zeros((n, n - m))
         S[:k, : k - m] = N @ Q
-        S[k:, k - m:] = np.eye(n - k)
+        S[k:, k - m :] = np.eye(n - k)
         J_rp = cfg.Jv_WE @ S
         by_hand = math.sqrt(np.linalg.det(J_rp @ J_rp.T))
         assert w_r(cfg, constraint) == pytest.approx(by_hand, rel=1e-9)
@@ -153,8 +153,7 @@ def test_gradients_match_central_differences(arm, kin, q0, kind):
         indices = evaluate_indices(kin.at(q), constraint)
         grad_k, grad_r = finite_difference_gradients(kin, constraint, q)
         np.testing.assert_allclose(indices.grad_w_k, grad_k, atol=1e-9)
-        np.testing.assert_allclose(indices.grad_w_r, grad_r, atol=1e-8,
-                                   rtol=1e-5)
+        np.testing.assert_allclose(indices.grad_w_r, grad_r, atol=1e-8, rtol=1e-5)
 
 
 @pytest.mark.parametrize("kind", KINDS)
@@ -176,9 +175,7 @@ def test_gradients_near_theta0_where_w_k_vanishes(kin, q0, kind, offset):
 def test_gradients_exactly_at_theta0_follow_the_kink_branch(kin, q0, kind):
     constraint = make(kin, kind, q0)
     cfg = kin.at(q0)
-    by_branch = {
-        b: evaluate_indices(cfg, constraint, kink_branch=b) for b in (1, -1, 0)
-    }
+    by_branch = {b: evaluate_indices(cfg, constraint, kink_branch=b) for b in (1, -1, 0)}
     for indices in by_branch.values():
         assert np.all(np.isfinite(indices.grad_w_k))
         assert np.all(np.isfinite(indices.grad_w_r))
@@ -206,8 +203,10 @@ def test_which_skips_only_the_gradients_left_out(arm, kin, q0, kind, which):
         part = evaluate_indices(kin.at(q), constraint, which=which)
         assert part.w_k == pytest.approx(full.w_k, rel=1e-13, abs=1e-300)
         assert part.w_r == pytest.approx(full.w_r, rel=1e-13, abs=1e-300)
-        for name, got, want in (("w_k", part.grad_w_k, full.grad_w_k),
-                                ("w_r", part.grad_w_r, full.grad_w_r)):
+        for name, got, want in (
+            ("w_k", part.grad_w_k, full.grad_w_k),
+            ("w_r", part.grad_w_r, full.grad_w_r),
+        ):
             if name in which:
                 np.testing.assert_allclose(got, want, rtol=1e-12, atol=1e-18)
             else:

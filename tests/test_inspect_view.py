@@ -32,12 +32,14 @@ def _inspect_json(argv, capsys) -> dict:
     return json.loads(out)
 
 
-@pytest.mark.parametrize("scenario, q", [
-    ("case1", [0.2, -0.4, 1.3, 0.9, -0.8, 0.6, 0.3]),
-    ("panda_surgery", [0.1, 0.2, -0.1, -1.9, 0.1, 2.0, 0.5]),
-])
-def test_the_sliders_at_a_configuration_give_inspect_jsons_values(meshcat, capsys,
-                                                                    scenario, q):
+@pytest.mark.parametrize(
+    "scenario, q",
+    [
+        ("case1", [0.2, -0.4, 1.3, 0.9, -0.8, 0.6, 0.3]),
+        ("panda_surgery", [0.1, 0.2, -0.1, -1.9, 0.1, 2.0, 0.5]),
+    ],
+)
+def test_the_sliders_at_a_configuration_give_inspect_jsons_values(meshcat, capsys, scenario, q):
     s = load_scenario(scenario)
     view = InspectView(s.robot, s.constraint, s.q0, meshcat=meshcat)
     first = view.update(force=True)
@@ -48,8 +50,9 @@ def test_the_sliders_at_a_configuration_give_inspect_jsons_values(meshcat, capsy
     assert values is not None
     np.testing.assert_allclose(values["q"], q, atol=1e-12)  # on the sliders' grid
     assert view.update() is None  # nothing moved since
-    reference = _inspect_json(["--scenario", scenario, "--q=" + ",".join(
-        repr(v) for v in values["q"])], capsys)
+    reference = _inspect_json(
+        ["--scenario", scenario, "--q=" + ",".join(repr(v) for v in values["q"])], capsys
+    )
     assert values["w_k"] == pytest.approx(reference["w_k"], rel=1e-12, abs=1e-15)
     assert values["w_r"] == pytest.approx(reference["w_r"], rel=1e-12)
     np.testing.assert_allclose(values["f"], reference["f"], rtol=1e-12, atol=1e-15)
@@ -60,11 +63,18 @@ def test_the_sliders_at_a_configuration_give_inspect_jsons_values(meshcat, capsy
     np.testing.assert_allclose(limit_margins(q, arm.q_lower, arm.q_upper), expected)
     # In the view: the control panel's value sliders, the constraint point.
     assert meshcat.GetSliderValue(value_slider_name("w_r [cm^3]")) == pytest.approx(
-        1e6 * values["w_r"], abs=0.01)
-    assert meshcat.GetSliderValue(value_slider_name(
-        f"margin {s.robot.joint_names[0]} [rad]")) == pytest.approx(expected[0], abs=1e-4)
-    for path in ("/drake/robot", "/constraint/point", "/inspect/end_effector/x",
-                 "/ellipsoid/axes/shape", "/joint_limits/joint_0/level_0"):
+        1e6 * values["w_r"], abs=0.01
+    )
+    assert meshcat.GetSliderValue(
+        value_slider_name(f"margin {s.robot.joint_names[0]} [rad]")
+    ) == pytest.approx(expected[0], abs=1e-4)
+    for path in (
+        "/drake/robot",
+        "/constraint/point",
+        "/inspect/end_effector/x",
+        "/ellipsoid/axes/shape",
+        "/joint_limits/joint_0/level_0",
+    ):
         assert meshcat.HasPath(path), path
     line = report_line(values, s.robot.joint_names)
     assert f"w_r = {values['w_r']:.4e} m^3" in line and values["nearest_limit"] in line
@@ -93,9 +103,12 @@ def test_ctrl_c_ends_inspect_meshcat():
     import sys
     import time
 
-    process = subprocess.Popen([sys.executable, "-m", "drake_constrained", "inspect",
-                                "--meshcat"], stdout=subprocess.PIPE,
-                               stderr=subprocess.PIPE, text=True)
+    process = subprocess.Popen(
+        [sys.executable, "-m", "drake_constrained", "inspect", "--meshcat"],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
     try:
         deadline = time.monotonic() + 120
         for line in process.stderr:  # wait until the view is up

@@ -47,9 +47,22 @@ def test_limits_below_gravity_saturate_and_the_clip_is_applied(arm, tmp_path, ca
     assert s["tracking_error_max_m"] > 0.01
     # The command line says so in one line on stderr.
     out = tmp_path / "weak"
-    code = cli(["simulate", "--scenario", "case1", "--internal-loop", "dynamic",
-                "--duration", "0.3", "--set", "internal_loop.effort_limit_scale=0.5",
-                "--no-plots", "--out", str(out)])
+    code = cli(
+        [
+            "simulate",
+            "--scenario",
+            "case1",
+            "--internal-loop",
+            "dynamic",
+            "--duration",
+            "0.3",
+            "--set",
+            "internal_loop.effort_limit_scale=0.5",
+            "--no-plots",
+            "--out",
+            str(out),
+        ]
+    )
     assert code == 0
     err = capsys.readouterr().err
     warnings = [line for line in err.splitlines() if line.startswith("warning: torque")]
@@ -75,8 +88,9 @@ def run_servo(spec, q0, command, duration, **options):
     from drake_constrained.systems.internal_loop import add_dynamic_loop
 
     builder = DiagramBuilder()
-    loop = add_dynamic_loop(builder, spec, np.asarray(q0), time_step=0.001,
-                            servo_gain=100.0, **options)
+    loop = add_dynamic_loop(
+        builder, spec, np.asarray(q0), time_step=0.001, servo_gain=100.0, **options
+    )
     source = builder.AddSystem(ConstantVectorSource(np.asarray(command, dtype=float)))
     builder.Connect(source.get_output_port(), loop.theta_dot_d)
     simulator = Simulator(builder.Build())
@@ -98,8 +112,7 @@ def test_the_drake_servo_asks_for_inverse_dynamics_and_the_plant_gets_the_clip(a
     ctx = plant.CreateDefaultContext()
     plant.SetPositions(ctx, arm.full_positions(np.asarray(q0)))
     # The signs that load s1 against gravity the most.
-    direction = (np.sign(gravity_torque(arm, q0)[1])
-                 * np.sign(plant.CalcMassMatrix(ctx)[1]))
+    direction = np.sign(gravity_torque(arm, q0)[1]) * np.sign(plant.CalcMassMatrix(ctx)[1])
     command = speed * direction
     servo, context = run_servo(arm.spec, q0, command, 0.2)
     logs = servo.logs(context)
@@ -109,12 +122,16 @@ def test_the_drake_servo_asks_for_inverse_dynamics_and_the_plant_gets_the_clip(a
     K_v, dt = 100.0, 0.001
     for k in (0, 1, 50, 199):
         plant.SetPositionsAndVelocities(ctx, x[k])
-        v = x[k][plant.num_positions():]
-        expected = (plant.CalcMassMatrix(ctx) @ (K_v * (command - v))
-                    + plant.CalcBiasTerm(ctx) - plant.CalcGravityGeneralizedForces(ctx))
+        v = x[k][plant.num_positions() :]
+        expected = (
+            plant.CalcMassMatrix(ctx) @ (K_v * (command - v))
+            + plant.CalcBiasTerm(ctx)
+            - plant.CalcGravityGeneralizedForces(ctx)
+        )
         np.testing.assert_allclose(logs["requested"][k], expected, rtol=1e-9, atol=1e-9)
     np.testing.assert_array_equal(
-        logs["applied"], np.clip(logs["requested"], -servo.limits, servo.limits))
+        logs["applied"], np.clip(logs["requested"], -servo.limits, servo.limits)
+    )
     saturation = servo.saturation_in(context)
     clipped = np.any(np.abs(logs["requested"]) > servo.limits, axis=1)
     error = command - logs["v"]
@@ -141,16 +158,15 @@ def test_the_dynamic_loops_plant_has_no_scene_graph_and_unsampled_ports(arm):
     from drake_constrained.systems.internal_loop import add_dynamic_loop
 
     q0 = np.asarray(load_scenario("case1").q0)
-    for options, graphs in (({}, 0), ({"scene_graph": True,
-                                       "discrete_approximation": "tamsi"}, 1)):
+    for options, graphs in (({}, 0), ({"scene_graph": True, "discrete_approximation": "tamsi"}, 1)):
         builder = DiagramBuilder()
-        loop = add_dynamic_loop(builder, arm.spec, q0, time_step=0.001, servo_gain=100.0,
-                                **options)
+        loop = add_dynamic_loop(builder, arm.spec, q0, time_step=0.001, servo_gain=100.0, **options)
         found = [s for s in builder.GetSystems() if isinstance(s, SceneGraph)]
         assert len(found) == graphs
         plant = loop.arm.plant
         assert plant.get_discrete_contact_approximation().name == (
-            "kTamsi" if graphs else "kLagged")
+            "kTamsi" if graphs else "kLagged"
+        )
         assert plant.has_sampled_output_ports() is False
         names = {s.get_name() for s in builder.GetSystems()}
         assert "velocity_servo" not in names  # no Python system at the plant's step
@@ -162,11 +178,15 @@ def test_both_dynamic_loops_agree_where_the_coriolis_terms_are_small(arm):
     former compensates them): on a slow run (0.03 rad/s) their theta agree to
     5e-5 rad (1.7e-5 measured, where the servo lag alone moves theta by ~3e-4 rad:
     the lag of 0.01 s at 0.03 rad/s), and their torque ratios to 3e-3 (1.4e-3)."""
-    runs = {loop: simulate(scenario=load_scenario(
-        "case1", {**DYNAMIC, "internal_loop.kind": loop}), arm=arm)
-        for loop in ("dynamic", "dynamic-python")}
+    runs = {
+        loop: simulate(
+            scenario=load_scenario("case1", {**DYNAMIC, "internal_loop.kind": loop}), arm=arm
+        )
+        for loop in ("dynamic", "dynamic-python")
+    }
     a, b = runs["dynamic"], runs["dynamic-python"]
     assert np.abs(a.theta - b.theta).max() < 5e-5
-    np.testing.assert_allclose(a.summary["torque_max_over_limit"],
-                               b.summary["torque_max_over_limit"], atol=3e-3)
+    np.testing.assert_allclose(
+        a.summary["torque_max_over_limit"], b.summary["torque_max_over_limit"], atol=3e-3
+    )
     assert a.saturation.steps == b.saturation.steps == 1000

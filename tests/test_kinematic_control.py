@@ -135,7 +135,8 @@ def test_a_linear_model_of_the_lag_raises_the_boundary():
     assert radius(0.999 * limit) < 1.0 < radius(1.001 * limit)
     # A deadbeat servo (K_v dt = 1) at 1000 plant steps per period is the ideal loop.
     assert lagged_gain_limit(lam, T, 1000 / T, T / 1000) == pytest.approx(
-        2.0 / (T * abs(lam)), rel=1e-2)
+        2.0 / (T * abs(lam)), rel=1e-2
+    )
 
 
 def test_bounded_law_stays_bounded_at_a_gain_where_the_papers_law_diverges(arm):
@@ -159,8 +160,7 @@ def test_bounded_step_stops_at_the_maximum_along_its_direction(arm):
     """Near w_r's maximum, with no tracking to do, the paper's step passes the
     maximum of w_r along the null-space direction and the bounded one does not:
     checked against w_r sampled along that line, not against the law's own secant."""
-    settled = run(arm, duration=3.0, **{"controller.K_r": 1e5,
-                                        "controller.null_space": "bounded"})
+    settled = run(arm, duration=3.0, **{"controller.K_r": 1e5, "controller.null_space": "bounded"})
     theta = settled.theta[-1]
     scenario = settled.scenario
     problem = ControlProblem.create(arm, scenario.constraint, scenario.q0)
@@ -169,7 +169,8 @@ def test_bounded_step_stops_at_the_maximum_along_its_direction(arm):
     still = np.zeros(3)
     paper = KinematicController(problem, T, K_r=1e5).command(theta, p_e, still)
     bounded = KinematicController(problem, T, K_r=1e5, null_space="bounded").command(
-        theta, p_e, still)
+        theta, p_e, still
+    )
     direction = paper / np.linalg.norm(paper)
     # The bounded step is along the paper's direction (plus a tiny correction).
     assert abs(direction @ bounded) > 0.999 * np.linalg.norm(bounded)
@@ -197,9 +198,11 @@ def test_bounded_step_stops_at_a_joint_limit(arm, q0, joint, side):
     p_e = problem.kinematics.at(theta).p_WE
     paper = KinematicController(problem, T, K_r=1e5).command(theta, p_e, np.zeros(3))
     bounded = KinematicController(problem, T, K_r=1e5, null_space="bounded").command(
-        theta, p_e, np.zeros(3))
-    room = (arm.q_upper[joint] - theta[joint] if side == "upper"
-            else theta[joint] - arm.q_lower[joint])
+        theta, p_e, np.zeros(3)
+    )
+    room = (
+        arm.q_upper[joint] - theta[joint] if side == "upper" else theta[joint] - arm.q_lower[joint]
+    )
     outward = 1.0 if side == "upper" else -1.0
     assert outward * T * paper[joint] > 100 * room
     assert outward * T * bounded[joint] == pytest.approx(room, abs=1e-3 * room)
@@ -235,10 +238,14 @@ def test_servo_acceleration_bound_is_what_the_effort_limits_allow(arm, scale, sa
     (its lag, its 1 kHz steps): within it at a_max, beyond it at 1.3 a_max."""
     scenario = load_scenario("case1", {"internal_loop.kind": "dynamic", "duration": 0.12})
     loop = scenario.internal_loop
-    a_max = servo_acceleration_bound(arm, np.asarray(scenario.q0),
-                                     servo_gain=loop.servo_gain, time_step=loop.time_step,
-                                     period=scenario.period,
-                                     coriolis_speeds=speed_limit(arm, 0.5))
+    a_max = servo_acceleration_bound(
+        arm,
+        np.asarray(scenario.q0),
+        servo_gain=loop.servo_gain,
+        time_step=loop.time_step,
+        period=scenario.period,
+        coriolis_speeds=speed_limit(arm, 0.5),
+    )
     plant = arm.plant
     context = plant.CreateDefaultContext()
     plant.SetPositions(context, arm.full_positions(np.asarray(scenario.q0)))
@@ -251,8 +258,9 @@ def test_servo_acceleration_bound_is_what_the_effort_limits_allow(arm, scale, sa
         def compute(self, t, theta, p_d, p_d_dot, p_d_next, previous=None):
             return StepResult(previous + scale * a_max * self.period * direction)
 
-    result = simulate(scenario=scenario, arm=arm,
-                      controller_factory=lambda problem, T: Ramp(problem, T))
+    result = simulate(
+        scenario=scenario, arm=arm, controller_factory=lambda problem, T: Ramp(problem, T)
+    )
     s1 = result.summary["torque_max_over_limit"][1]
     assert (s1 > 1.0) == saturates
     assert s1 > 0.9  # the bound is not loose either
@@ -271,14 +279,22 @@ def test_summary_reports_the_acceleration_bound_the_law_ran_with():
     # The Drake servo asks for the Coriolis terms too: less headroom at the speed
     # bound than the Python servo's, which leaves them.
     expected = servo_acceleration_bound(
-        arm, np.asarray(dynamic.q0), servo_gain=loop.servo_gain,
-        time_step=loop.time_step, period=dynamic.period,
-        coriolis_speeds=speed_limit(arm, dynamic.controller.velocity_bound))
+        arm,
+        np.asarray(dynamic.q0),
+        servo_gain=loop.servo_gain,
+        time_step=loop.time_step,
+        period=dynamic.period,
+        coriolis_speeds=speed_limit(arm, dynamic.controller.velocity_bound),
+    )
     assert simulate(scenario=dynamic).summary["acceleration_bound_used"] == expected > 0
     python = load_scenario("case1", {**base, "internal_loop.kind": "dynamic-python"})
     before = servo_acceleration_bound(
-        arm, np.asarray(python.q0), servo_gain=loop.servo_gain,
-        time_step=loop.time_step, period=python.period)
+        arm,
+        np.asarray(python.q0),
+        servo_gain=loop.servo_gain,
+        time_step=loop.time_step,
+        period=python.period,
+    )
     assert simulate(scenario=python).summary["acceleration_bound_used"] == before > expected
     ideal = simulate(scenario=load_scenario("case1", base)).summary
     assert ideal["acceleration_bound_used"] is None

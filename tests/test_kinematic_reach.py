@@ -14,28 +14,35 @@ def runs():
     return reach.study_runs(load_scenario("case1", check_model=False), quick=True)
 
 
-def summary_of(W_k=1e-4, W_r=0.7, error=1e-5, after=None, constraint=1e-9, speed=0.5,
-               limits=0):
-    return {"W_k": W_k, "W_r": W_r, "tracking_error_max_m": error,
-            "tracking_error_max_after_1s_m": error if after is None else after,
-            "constraint_violation_max": constraint, "joint_speed_max": speed,
-            "joint_speed_max_over_bound": speed / 0.5, "torque_saturation_fraction": None,
-            "solver_failures": 0, "joint_limit_violations": limits}
+def summary_of(W_k=1e-4, W_r=0.7, error=1e-5, after=None, constraint=1e-9, speed=0.5, limits=0):
+    return {
+        "W_k": W_k,
+        "W_r": W_r,
+        "tracking_error_max_m": error,
+        "tracking_error_max_after_1s_m": error if after is None else after,
+        "constraint_violation_max": constraint,
+        "joint_speed_max": speed,
+        "joint_speed_max_over_bound": speed / 0.5,
+        "torque_saturation_fraction": None,
+        "solver_failures": 0,
+        "joint_limit_violations": limits,
+    }
 
 
 def test_quick_runs_cover_both_laws_loops_and_deltas(runs):
     gains = [r for r in runs if r.label["study"] == "gains"]
     assert {(r.label["loop"], r.label["law"]) for r in gains} == {
-        (loop, law) for loop in reach.LOOPS for law in reach.LAWS}
+        (loop, law) for loop in reach.LOOPS for law in reach.LAWS
+    }
     # K_r = 0 once per loop, as the paper's law (nothing to bound).
     zero = [r for r in gains if r.label["K_r"] == 0.0]
     assert sorted(r.label["loop"] for r in zero) == ["dynamic", "ideal"]
     assert all(r.scenario.controller.null_space == "gradient" for r in zero)
-    sqp = [r for r in runs if r.label["study"] == "equal_tracking"
-           and r.label["method"] == "sqp"]
+    sqp = [r for r in runs if r.label["study"] == "equal_tracking" and r.label["method"] == "sqp"]
     assert {r.scenario.controller.delta for r in sqp} == set(reach.DELTAS)
-    front = [r for r in runs if r.label["study"] == "equal_tracking"
-             and r.label["method"] == "kinematic"]
+    front = [
+        r for r in runs if r.label["study"] == "equal_tracking" and r.label["method"] == "kinematic"
+    ]
     for r in front:
         c = r.scenario.controller
         assert c.null_space == "bounded"
@@ -43,8 +50,13 @@ def test_quick_runs_cover_both_laws_loops_and_deltas(runs):
     assert all(r.scenario.duration <= reach.QUICK_DURATION for r in runs)
     # One run is shared: the front's alpha = 0 is the sweep's K_r = 1e5, bounded, ideal.
     assert len({r.id for r in runs}) == len(runs) - 1
-    sweep_top = next(r for r in gains if r.label["K_r"] == reach.FRONT_GAIN
-                     and r.label["law"] == "bounded" and r.label["loop"] == "ideal")
+    sweep_top = next(
+        r
+        for r in gains
+        if r.label["K_r"] == reach.FRONT_GAIN
+        and r.label["law"] == "bounded"
+        and r.label["loop"] == "ideal"
+    )
     assert next(r for r in front if r.label["alpha"] == 0.0).id == sweep_top.id
 
 
@@ -68,9 +80,11 @@ def test_dominance_and_answers_follow_the_numbers(runs):
             s = summary_of(W_r=0.70 + 0.01 * (label["K_r"] > 0))
         elif label["method"] == "sqp":
             wide = label["delta"] == 1e-3
-            s = summary_of(W_k=1e-4 + 1e-3 * label["alpha"] + (1e-5 if wide else -1e-5),
-                           W_r=0.75 - 0.1 * label["alpha"] + (0.01 if wide else -0.01),
-                           error=1.7 * label["delta"])
+            s = summary_of(
+                W_k=1e-4 + 1e-3 * label["alpha"] + (1e-5 if wide else -1e-5),
+                W_r=0.75 - 0.1 * label["alpha"] + (0.01 if wide else -0.01),
+                error=1.7 * label["delta"],
+            )
         else:
             s = summary_of(W_k=1e-4 + 1e-3 * label["alpha"], W_r=0.75 - 0.1 * label["alpha"])
         records[run.id] = {"status": "ok", "summary": s}

@@ -47,7 +47,7 @@ def test_position_jacobians_match_central_differences(arm, kin, q0, point):
 def test_columns_past_k_of_link_k_jacobians_are_zero(kin, q0):
     cfg = kin.at(q0)
     for J in (cfg.Jv_WK, cfg.Jv_WC, cfg.Jw_WC):
-        assert np.all(J[:, cfg.k:] == 0.0)
+        assert np.all(J[:, cfg.k :] == 0.0)
 
 
 def _drake_body_jacobian(arm, q, frame, p_FoP):
@@ -72,8 +72,7 @@ def test_body_jacobians_match_drake(arm, kin, q0, which):
     frame, p_FoP = frames[which]
     for q in [q0, *random_configurations(arm, 4, seed=2)]:
         expected = _drake_body_jacobian(arm, q, frame, p_FoP)
-        np.testing.assert_allclose(body_jacobian(kin.at(q), which), expected,
-                                   atol=1e-12)
+        np.testing.assert_allclose(body_jacobian(kin.at(q), which), expected, atol=1e-12)
 
 
 def test_body_jacobian_rejects_unknown_frame(kin, q0):

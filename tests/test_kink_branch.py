@@ -13,9 +13,15 @@ from drake_constrained.simulation import simulate
 def branches(arm):
     runs = {}
     for branch in (1, -1):
-        scenario = load_scenario("case1", {"controller.kind": "sqp", "controller.alpha": 1.0,
-                                           "controller.kink_branch": branch,
-                                           "duration": 3.0})
+        scenario = load_scenario(
+            "case1",
+            {
+                "controller.kind": "sqp",
+                "controller.alpha": 1.0,
+                "controller.kink_branch": branch,
+                "duration": 3.0,
+            },
+        )
         runs[branch] = simulate(scenario=scenario, arm=arm).summary
     return runs
 

@@ -20,16 +20,18 @@ def _steps(scenario, problem, times):
         yield theta, p_d, p_d_dot, path.evaluate(t + T)[0]
 
 
-@pytest.mark.parametrize("overrides", [
-    {"controller.kind": "qp"},
-    {"controller.kind": "qp", "controller.qp_solver": "osqp"},
-    {"controller.kind": "sqp"},
-    {"controller.kind": "sqp", "controller.solver": "sqp-daqp"},
-    {"controller.kind": "kinematic", "controller.K_r": 0.5,
-     "controller.null_space": "bounded"},
-    {"controller.kind": "diffik-constrained"},
-], ids=["qp-daqp", "qp-osqp", "sqp-snopt", "sqp-daqp", "kinematic-bounded",
-        "diffik-constrained"])
+@pytest.mark.parametrize(
+    "overrides",
+    [
+        {"controller.kind": "qp"},
+        {"controller.kind": "qp", "controller.qp_solver": "osqp"},
+        {"controller.kind": "sqp"},
+        {"controller.kind": "sqp", "controller.solver": "sqp-daqp"},
+        {"controller.kind": "kinematic", "controller.K_r": 0.5, "controller.null_space": "bounded"},
+        {"controller.kind": "diffik-constrained"},
+    ],
+    ids=["qp-daqp", "qp-osqp", "sqp-snopt", "sqp-daqp", "kinematic-bounded", "diffik-constrained"],
+)
 def test_a_step_does_not_depend_on_the_step_before(arm, overrides):
     scenario = load_scenario("case1", {**overrides, "controller.alpha": 0.5})
     problem = ControlProblem.create(arm, scenario.constraint, scenario.q0)
@@ -51,7 +53,10 @@ def test_a_step_does_not_depend_on_the_step_before(arm, overrides):
     again = controller.compute(1.0, *a, previous, **keywords)
     assert again.theta_dot.tobytes() == first.theta_dot.tobytes()
     assert (again.status, again.solver_code, again.solves) == (
-        first.status, first.solver_code, first.solves)
+        first.status,
+        first.solver_code,
+        first.solves,
+    )
     if state_out is not None:
         # The state that goes out is the same both times (that it is the Context's,
         # step after step: tests/test_step_sqp.py replays a run with it).

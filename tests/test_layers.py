@@ -38,9 +38,16 @@ LAYERS = [
 KNOWN_EXCEPTIONS: dict[tuple[str, str], str] = {}
 
 #: The edges the issue names, checked on their own whatever the order says.
-FORBIDDEN = [("systems", "studies"), ("systems", "simulation"), ("systems", "scenario"),
-             ("figures", "studies"), ("results", "figures"), ("horizon", "systems"),
-             ("horizon", "studies"), ("horizon", "simulation")]
+FORBIDDEN = [
+    ("systems", "studies"),
+    ("systems", "simulation"),
+    ("systems", "scenario"),
+    ("figures", "studies"),
+    ("results", "figures"),
+    ("horizon", "systems"),
+    ("horizon", "studies"),
+    ("horizon", "simulation"),
+]
 
 
 def _rank() -> dict[str, int]:
@@ -83,8 +90,9 @@ def imports_of(source: str, module: str, is_package: bool = False) -> set[str]:
                 # ``from drake_constrained import results``, ``from . import bound``:
                 # the modules named.
                 if target == "drake_constrained":
-                    found |= {f"{target}.{a.name}" if _is_module(a.name) else target
-                              for a in node.names}
+                    found |= {
+                        f"{target}.{a.name}" if _is_module(a.name) else target for a in node.names
+                    }
                 elif node.module is None:
                     found |= {f"{target}.{a.name}" for a in node.names}
                 else:
@@ -111,9 +119,10 @@ def climbs(edges: dict[str, set[str]]) -> list[str]:
 
 
 def package_edges() -> dict[str, set[str]]:
-    return {(name := _module_name(path)): imports_of(path.read_text(), name,
-                                                     path.name == "__init__.py")
-            for path in PACKAGE.rglob("*.py")}
+    return {
+        (name := _module_name(path)): imports_of(path.read_text(), name, path.name == "__init__.py")
+        for path in PACKAGE.rglob("*.py")
+    }
 
 
 def test_no_import_climbs_a_layer():
@@ -128,30 +137,35 @@ def test_every_part_of_the_package_has_a_layer():
 def test_the_known_exceptions_still_exist():
     """An exception that no longer climbs is dropped from the list, so it cannot
     come back unseen."""
-    edges = {(part_of(a), part_of(b)) for a, targets in package_edges().items()
-             for b in targets}
+    edges = {(part_of(a), part_of(b)) for a, targets in package_edges().items() for b in targets}
     assert set(KNOWN_EXCEPTIONS) <= edges
 
 
-@pytest.mark.parametrize("source, module", [
-    # a climb inside a function, as visualization.py's save_replay had
-    ("def f():\n    from drake_constrained.simulation import simulate\n",
-     "drake_constrained.systems.visualization"),
-    # a relative one
-    ("from ...studies import optimal\n", "drake_constrained.systems.controllers.mpc"),
-    # a sibling
-    ("import drake_constrained.scenario\n", "drake_constrained.systems.monitor"),
-    # the package itself
-    ("from drake_constrained import figures\n", "drake_constrained.results"),
-])
+@pytest.mark.parametrize(
+    "source, module",
+    [
+        # a climb inside a function, as visualization.py's save_replay had
+        (
+            "def f():\n    from drake_constrained.simulation import simulate\n",
+            "drake_constrained.systems.visualization",
+        ),
+        # a relative one
+        ("from ...studies import optimal\n", "drake_constrained.systems.controllers.mpc"),
+        # a sibling
+        ("import drake_constrained.scenario\n", "drake_constrained.systems.monitor"),
+        # the package itself
+        ("from drake_constrained import figures\n", "drake_constrained.results"),
+    ],
+)
 def test_the_check_sees_a_climb(source, module):
     assert climbs({module: imports_of(source, module)}) != []
 
 
 def test_the_check_lets_a_downward_import_through():
     module = "drake_constrained.studies.optimal"
-    source = ("from drake_constrained.horizon.task import HorizonTask\n"
-              "from . import bound\n")
-    assert imports_of(source, module) == {"drake_constrained.horizon.task",
-                                          "drake_constrained.studies.bound"}
+    source = "from drake_constrained.horizon.task import HorizonTask\nfrom . import bound\n"
+    assert imports_of(source, module) == {
+        "drake_constrained.horizon.task",
+        "drake_constrained.studies.bound",
+    }
     assert climbs({module: imports_of(source, module)}) == []

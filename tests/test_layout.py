@@ -37,8 +37,11 @@ def sections(block: str) -> dict[str, str]:
 
 def modules() -> list[Path]:
     """Every module of the package but the ``__init__``/``__main__`` ones."""
-    return sorted(p.relative_to(PACKAGE) for p in PACKAGE.rglob("*.py")
-                  if not p.name.startswith("__") and "__pycache__" not in p.parts)
+    return sorted(
+        p.relative_to(PACKAGE)
+        for p in PACKAGE.rglob("*.py")
+        if not p.name.startswith("__") and "__pycache__" not in p.parts
+    )
 
 
 def test_the_layout_names_every_module_of_the_package():
@@ -63,4 +66,5 @@ def test_the_layout_names_no_module_that_does_not_exist():
     opened = set(re.findall(r"^ {4}(\w+)/", block, re.M))
     assert opened <= subpackages, f"README's layout opens {sorted(opened - subpackages)}"
     assert subpackages <= opened | {"commands"}, (
-        f"README's layout has no section for {sorted(subpackages - opened - {'commands'})}")
+        f"README's layout has no section for {sorted(subpackages - opened - {'commands'})}"
+    )

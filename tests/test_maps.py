@@ -35,8 +35,9 @@ def test_grids_span_the_joint_limits(arm, maps):
 def test_fig5_w_k_depends_on_theta3_only_and_peaks_as_the_paper(maps):
     fig5, _ = maps
     # Rows are theta2, columns theta3: every theta2 row is the same curve.
-    np.testing.assert_allclose(fig5.values, fig5.values[:1].repeat(41, axis=0),
-                               rtol=1e-8, atol=1e-13)
+    np.testing.assert_allclose(
+        fig5.values, fig5.values[:1].repeat(41, axis=0), rtol=1e-8, atol=1e-13
+    )
     curve = fig5.values[0]
     expected = W_K_PEAK * np.abs(np.sin(2 * fig5.y))
     np.testing.assert_allclose(curve, expected, rtol=5e-3, atol=1e-12)
@@ -51,8 +52,7 @@ def test_fig6_w_r_holds_theta1_to_4_at_theta0(kin, q0, maps):
     for i, j in ((0, 0), (10, 30), (40, 17)):
         q = q0.copy()
         q[4], q[5] = fig6.x[i], fig6.y[j]
-        assert fig6.values[i, j] == pytest.approx(w_r(kin.at(q), constraint),
-                                                  rel=1e-12)
+        assert fig6.values[i, j] == pytest.approx(w_r(kin.at(q), constraint), rel=1e-12)
     assert np.all(fig6.values > 0)
     # theta6 = 0 is a wrist singularity: the minimum lies on the theta6 ~ 0 row.
     _, j_min = np.unravel_index(np.argmin(fig6.values), fig6.values.shape)
@@ -83,8 +83,7 @@ def test_maps_command_writes_figures_and_data(tmp_path, capsys):
     assert fig5["w_k"].shape == (41, 41)
     assert fig5["w_k"].max() == pytest.approx(W_K_PEAK, rel=0.01)
     i_max = np.argmax(fig5["w_k"][0])
-    assert min(abs(fig5["theta3"][i_max] - odd * math.pi / 4)
-               for odd in (-3, -1, 1, 3)) < 0.1
+    assert min(abs(fig5["theta3"][i_max] - odd * math.pi / 4) for odd in (-3, -1, 1, 3)) < 0.1
     fig6 = np.load(out / "fig6_w_r.npz")
     assert set(fig6.files) == {"theta5", "theta6", "w_r", "q_ref"}
     assert fig6["w_r"].shape == (41, 41)

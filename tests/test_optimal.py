@@ -27,8 +27,9 @@ from drake_constrained.systems.replay import TrajectoryReplay
 
 
 def _scenario(case: str = "case1", alpha: float = 0.5, duration: float = 0.3, **more):
-    return load_scenario(case, {"controller.kind": "sqp", "controller.alpha": alpha,
-                                "duration": duration, **more})
+    return load_scenario(
+        case, {"controller.kind": "sqp", "controller.alpha": alpha, "duration": duration, **more}
+    )
 
 
 @pytest.fixture(scope="module")
@@ -109,8 +110,9 @@ def test_program_gradients_match_finite_differences(case, kind):
     bindings = list(prog.GetAllCosts()) + list(prog.generic_constraints())
     assert len(bindings) >= 6
     # Variable id -> its value in the window (knots 2..4, row-major like X).
-    values = {v.get_id(): q for v, q in zip(program.X.reshape(-1), theta[2:5].reshape(-1),
-                                            strict=True)}
+    values = {
+        v.get_id(): q for v, q in zip(program.X.reshape(-1), theta[2:5].reshape(-1), strict=True)
+    }
     for binding in bindings:
         x = np.array([values[v.get_id()] for v in binding.variables()])
         evaluator = binding.evaluator()
@@ -119,10 +121,16 @@ def test_program_gradients_match_finite_differences(case, kind):
         value = ExtractValue(ad).reshape(-1)
         assert value == pytest.approx(np.atleast_1d(evaluator.Eval(x)), rel=1e-12, abs=1e-15)
         h = 1e-6
-        numeric = np.column_stack([
-            (np.atleast_1d(evaluator.Eval(x + h * e))
-             - np.atleast_1d(evaluator.Eval(x - h * e))) / (2 * h)
-            for e in np.eye(x.size)])
+        numeric = np.column_stack(
+            [
+                (
+                    np.atleast_1d(evaluator.Eval(x + h * e))
+                    - np.atleast_1d(evaluator.Eval(x - h * e))
+                )
+                / (2 * h)
+                for e in np.eye(x.size)
+            ]
+        )
         scale = max(1.0, np.abs(numeric).max())
         assert gradient == pytest.approx(numeric, rel=1e-5, abs=1e-7 * scale)
 
@@ -131,8 +139,10 @@ def test_replay_of_an_sqp_run_gives_its_summary():
     """The replay source through the same diagram: an SQP run replayed has the SQP's W."""
     scenario = _scenario("case2", 0.3, 0.3)
     sqp = simulate(scenario=scenario)
-    replay = simulate(scenario=scenario, controller_factory=lambda problem, T:
-                      TrajectoryReplay(problem, T, sqp.theta))
+    replay = simulate(
+        scenario=scenario,
+        controller_factory=lambda problem, T: TrajectoryReplay(problem, T, sqp.theta),
+    )
     assert np.abs(replay.theta - sqp.theta).max() < 1e-13
     for key in ("W_k", "W_r", "tracking_error_max_m", "constraint_violation_max"):
         assert replay.summary[key] == pytest.approx(sqp.summary[key], rel=1e-9, abs=1e-15)
@@ -140,8 +150,22 @@ def test_replay_of_an_sqp_run_gives_its_summary():
 
 def test_checkpoint_is_written_atomically_and_resumed(tmp_path, capsys, monkeypatch):
     out = tmp_path / "opt"
-    argv = ["optimal", "--scenario", "case1", "--alpha", "1", "--duration", "0.3",
-            "--search", "local", "--window", "10", "--out", str(out), "--no-plots"]
+    argv = [
+        "optimal",
+        "--scenario",
+        "case1",
+        "--alpha",
+        "1",
+        "--duration",
+        "0.3",
+        "--search",
+        "local",
+        "--window",
+        "10",
+        "--out",
+        str(out),
+        "--no-plots",
+    ]
     seen = []
 
     # Interrupt the first solve after its second checkpoint.
@@ -174,17 +198,39 @@ def test_checkpoint_is_written_atomically_and_resumed(tmp_path, capsys, monkeypa
     assert summary["objective"] >= J
 
 
-@pytest.mark.parametrize("argv, field", [
-    (["--alpha", "1.5"], "controller.alpha"),
-    (["--alpha", "-0.1"], "controller.alpha"),
-    (["--duration", "1", "--horizon", "2"], "horizon"),
-    (["--duration", "0.2", "--set", "controller.delta=0.000001",
-      "--set", "controller.velocity_bound=0.001"], "controller.delta"),
-    (["--duration", "0.2", "--internal-loop", "dynamic"], "internal_loop.kind"),
-])
+@pytest.mark.parametrize(
+    "argv, field",
+    [
+        (["--alpha", "1.5"], "controller.alpha"),
+        (["--alpha", "-0.1"], "controller.alpha"),
+        (["--duration", "1", "--horizon", "2"], "horizon"),
+        (
+            [
+                "--duration",
+                "0.2",
+                "--set",
+                "controller.delta=0.000001",
+                "--set",
+                "controller.velocity_bound=0.001",
+            ],
+            "controller.delta",
+        ),
+        (["--duration", "0.2", "--internal-loop", "dynamic"], "internal_loop.kind"),
+    ],
+)
 def test_bad_input_one_line_exit_2(tmp_path, capsys, argv, field):
-    code = run(["optimal", "--scenario", "case1", "--out", str(tmp_path / "x"),
-                "--no-plots", "--quiet", *argv])
+    code = run(
+        [
+            "optimal",
+            "--scenario",
+            "case1",
+            "--out",
+            str(tmp_path / "x"),
+            "--no-plots",
+            "--quiet",
+            *argv,
+        ]
+    )
     assert code == 2
     err = capsys.readouterr().err.strip()
     assert len(err.splitlines()) == 1 and field in err
@@ -194,8 +240,7 @@ def test_bad_input_one_line_exit_2(tmp_path, capsys, argv, field):
 @pytest.mark.long
 @pytest.mark.parametrize("case", ["case1", "case2"])
 def test_forty_seconds_optimum_is_feasible_and_at_least_the_sqp(case):
-    done = optimal.solve_scenario(_scenario(case, 0.5, 40.0), window=400,
-                                  time_limit=1800)
+    done = optimal.solve_scenario(_scenario(case, 0.5, 40.0), window=400, time_limit=1800)
     s = done.result.summary
     assert s["feasibility"]["ok"]
     assert s["objective"] >= s["sqp_objective"] * (1 - 1e-9)
@@ -205,9 +250,26 @@ def test_pareto_methods_optimal_adds_the_optimum_and_its_gap(tmp_path, capsys):
     from drake_constrained.studies.report import _optimal_section
 
     out = tmp_path / "front"
-    code = run(["pareto", "--scenario", "case1", "--duration", "0.3", "--alphas", "2",
-                "--methods", "sqp,kinematic,optimal", "--optimal-alphas", "0,1",
-                "--workers", "1", "--quiet", "--out", str(out)])
+    code = run(
+        [
+            "pareto",
+            "--scenario",
+            "case1",
+            "--duration",
+            "0.3",
+            "--alphas",
+            "2",
+            "--methods",
+            "sqp,kinematic,optimal",
+            "--optimal-alphas",
+            "0,1",
+            "--workers",
+            "1",
+            "--quiet",
+            "--out",
+            str(out),
+        ]
+    )
     assert code == 0
     summary = json.loads((out / "pareto.json").read_text())
     sqp = {e["alpha"]: e for e in summary["runs"]}
@@ -228,9 +290,11 @@ def test_pareto_methods_optimal_adds_the_optimum_and_its_gap(tmp_path, capsys):
     for gap in gaps:
         # Which greedy points the optimum dominates, checked here from the points.
         point = np.array([gap["optimal_W_k"], gap["optimal_W_r"]])
-        beaten = [e["alpha"] for e in summary["runs"]
-                  if np.all(point >= [e["W_k"], e["W_r"]])
-                  and np.any(point > [e["W_k"], e["W_r"]])]
+        beaten = [
+            e["alpha"]
+            for e in summary["runs"]
+            if np.all(point >= [e["W_k"], e["W_r"]]) and np.any(point > [e["W_k"], e["W_r"]])
+        ]
         listed = any(d.startswith("SQP") for d in gap["dominates"])
         assert listed == bool(beaten)
     markdown = (out / "comparison.md").read_text()
@@ -274,8 +338,21 @@ def test_reconfigured_start_is_feasible_and_heads_for_its_target():
 
 def test_reproduce_optimal_adds_the_gap_table_to_the_report(tmp_path):
     out = tmp_path / "reproduce"
-    code = run(["reproduce", "--alphas", "2", "--set", "duration=0.3", "--optimal",
-                "--workers", "2", "--quiet", "--out", str(out)])
+    code = run(
+        [
+            "reproduce",
+            "--alphas",
+            "2",
+            "--set",
+            "duration=0.3",
+            "--optimal",
+            "--workers",
+            "2",
+            "--quiet",
+            "--out",
+            str(out),
+        ]
+    )
     assert code == 0
     report = (out / "report.md").read_text()
     assert report.count("### The horizon optimum") == 2
@@ -289,8 +366,9 @@ def test_reproduce_optimal_adds_the_gap_table_to_the_report(tmp_path):
 @pytest.mark.parametrize("horizon", [1, 4])
 def test_mpc_is_feasible_and_below_the_horizon_optimum(horizon):
     scenario = _scenario("case1", 0.5, 0.2)
-    mpc = simulate(scenario=scenario.with_overrides({"controller.kind": "mpc",
-                                                     "controller.horizon": horizon}))
+    mpc = simulate(
+        scenario=scenario.with_overrides({"controller.kind": "mpc", "controller.horizon": horizon})
+    )
     delta = scenario.controller.delta
     assert np.abs(mpc.p_e - mpc.p_d).max() <= delta * (1 + 1e-6)
     assert np.abs(mpc.f).max() <= 1e-6

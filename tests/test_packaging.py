@@ -15,16 +15,28 @@ REPO = Path(__file__).resolve().parents[1]
 @pytest.fixture(scope="module")
 def wheel(tmp_path_factory) -> Path:
     out = tmp_path_factory.mktemp("wheel")
-    subprocess.run([sys.executable, "-m", "pip", "wheel", "--no-deps", "-q", "-w", str(out),
-                    str(REPO)], check=True, capture_output=True)
+    subprocess.run(
+        [sys.executable, "-m", "pip", "wheel", "--no-deps", "-q", "-w", str(out), str(REPO)],
+        check=True,
+        capture_output=True,
+    )
     (path,) = out.glob("drake_constrained-*.whl")
     return path
 
 
 def test_the_wheel_holds_every_subpackage_the_models_and_the_scenarios(wheel):
     names = set(zipfile.ZipFile(wheel).namelist())
-    for folder in ("", "maths/", "laws/", "horizon/", "systems/", "systems/controllers/",
-                   "studies/", "figures/", "commands/"):
+    for folder in (
+        "",
+        "maths/",
+        "laws/",
+        "horizon/",
+        "systems/",
+        "systems/controllers/",
+        "studies/",
+        "figures/",
+        "commands/",
+    ):
         assert f"drake_constrained/{folder}__init__.py" in names
     # PEP 561: type checkers read the package's own annotations.
     assert "drake_constrained/py.typed" in names
@@ -46,10 +58,14 @@ def test_the_unpacked_wheel_finds_its_own_models_and_runs_a_step(wheel, tmp_path
         "print(r.theta.shape)\n"
     )
     # Run away from the repository so that nothing but the unpacked wheel is importable.
-    done = subprocess.run([sys.executable, "-c", script], cwd=tmp_path, check=True,
-                          capture_output=True, text=True,
-                          env={"PYTHONPATH": str(site), "PATH": "/usr/bin:/bin",
-                               "PYTHONNOUSERSITE": "1"})
+    done = subprocess.run(
+        [sys.executable, "-c", script],
+        cwd=tmp_path,
+        check=True,
+        capture_output=True,
+        text=True,
+        env={"PYTHONPATH": str(site), "PATH": "/usr/bin:/bin", "PYTHONNOUSERSITE": "1"},
+    )
     models_dir, shape = done.stdout.split("\n")[:2]
     assert Path(models_dir) == site / "drake_constrained" / "models"
     assert shape == "(6, 7)"

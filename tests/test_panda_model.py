@@ -31,12 +31,14 @@ FRANKA_SPEED = (2.175, 2.175, 2.175, 2.175, 2.61, 2.61, 2.61)
 def modified_dh(a: float, d: float, alpha: float, theta: float) -> np.ndarray:
     """T_{i-1,i} = RotX(alpha) TransX(a) RotZ(theta) TransZ(d) (Craig's convention)."""
     ca, sa, ct, st = math.cos(alpha), math.sin(alpha), math.cos(theta), math.sin(theta)
-    return np.array([
-        [ct, -st, 0.0, a],
-        [st * ca, ct * ca, -sa, -d * sa],
-        [st * sa, ct * sa, ca, d * ca],
-        [0.0, 0.0, 0.0, 1.0],
-    ])
+    return np.array(
+        [
+            [ct, -st, 0.0, a],
+            [st * ca, ct * ca, -sa, -d * sa],
+            [st * sa, ct * sa, ca, d * ca],
+            [0.0, 0.0, 0.0, 1.0],
+        ]
+    )
 
 
 def dh_frames(q: np.ndarray) -> list[np.ndarray]:
@@ -67,10 +69,12 @@ def test_forward_kinematics_matches_the_published_dh_table(panda):
     for q in configurations(panda, 20, seed=3):
         plant.SetPositions(context, panda.full_positions(q))
         for name, X_dh in zip(names, dh_frames(q), strict=True):
-            X = plant.CalcRelativeTransform(context, plant.world_frame(),
-                                            plant.GetFrameByName(name))
-            np.testing.assert_allclose(X.GetAsMatrix4(), X_dh, atol=1e-12,
-                                       err_msg=f"{name} at q = {q}")
+            X = plant.CalcRelativeTransform(
+                context, plant.world_frame(), plant.GetFrameByName(name)
+            )
+            np.testing.assert_allclose(
+                X.GetAsMatrix4(), X_dh, atol=1e-12, err_msg=f"{name} at q = {q}"
+            )
 
 
 def test_flange_at_zero_is_franka_s_published_position(panda):
@@ -78,8 +82,9 @@ def test_flange_at_zero_is_franka_s_published_position(panda):
     plant = panda.plant
     context = plant.CreateDefaultContext()
     plant.SetPositions(context, np.zeros(7))
-    p = plant.CalcRelativeTransform(context, plant.world_frame(),
-                                    plant.GetFrameByName("panda_link8")).translation()
+    p = plant.CalcRelativeTransform(
+        context, plant.world_frame(), plant.GetFrameByName("panda_link8")
+    ).translation()
     np.testing.assert_allclose(p, [0.088, 0.0, 0.333 + 0.316 + 0.384 - 0.107], atol=1e-12)
 
 

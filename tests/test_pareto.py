@@ -25,16 +25,19 @@ point = st.tuples(coordinate, coordinate)
 @given(st.lists(point, min_size=0, max_size=12))
 def test_non_dominated_matches_the_definition(points):
     flags = non_dominated(np.array(points, dtype=float).reshape(-1, 2))
-    expected = [not any(brute_dominates(q, p) for j, q in enumerate(points) if j != i)
-                for i, p in enumerate(points)]
+    expected = [
+        not any(brute_dominates(q, p) for j, q in enumerate(points) if j != i)
+        for i, p in enumerate(points)
+    ]
     assert flags.tolist() == expected
 
 
 @settings(max_examples=200, deadline=None)
 @given(st.lists(point, min_size=0, max_size=6), st.lists(point, min_size=0, max_size=10))
 def test_dominated_by_matches_the_definition(extra, reference):
-    flags = dominated_by(np.array(extra, dtype=float).reshape(-1, 2),
-                         np.array(reference, dtype=float).reshape(-1, 2))
+    flags = dominated_by(
+        np.array(extra, dtype=float).reshape(-1, 2), np.array(reference, dtype=float).reshape(-1, 2)
+    )
     expected = [any(brute_dominates(q, p) for q in reference) for p in extra]
     assert flags.tolist() == expected
 

@@ -40,8 +40,17 @@ class NullSpaceBlend(ControllerSystem):
         self.alpha, self.K_p = alpha, np.asarray(K_p, dtype=float)
 
     def compute(self, t, theta, p_d, p_d_dot, p_d_next, previous=None):
-        return StepResult(kinematic_command(self.problem, theta, p_d, p_d_dot, self.K_p,
-                                            5.0 * self.alpha, 0.5 * (1.0 - self.alpha)))
+        return StepResult(
+            kinematic_command(
+                self.problem,
+                theta,
+                p_d,
+                p_d_dot,
+                self.K_p,
+                5.0 * self.alpha,
+                0.5 * (1.0 - self.alpha),
+            )
+        )
 
     @classmethod
     def from_settings(cls, problem, period, settings):
@@ -74,12 +83,25 @@ def kind(cls) -> str:
 
 
 def test_a_users_controller_runs_like_ours(arm):
-    plugin = simulate(scenario=load_scenario(
-        "case1", {"controller.kind": kind(NullSpaceBlend), "controller.alpha": 1.0,
-                  "duration": 0.5}), arm=arm)
-    ours = simulate(scenario=load_scenario(
-        "case1", {"controller.kind": "kinematic", "controller.K_k": 5.0,
-                  "controller.K_r": 0.0, "duration": 0.5}), arm=arm)
+    plugin = simulate(
+        scenario=load_scenario(
+            "case1",
+            {"controller.kind": kind(NullSpaceBlend), "controller.alpha": 1.0, "duration": 0.5},
+        ),
+        arm=arm,
+    )
+    ours = simulate(
+        scenario=load_scenario(
+            "case1",
+            {
+                "controller.kind": "kinematic",
+                "controller.K_k": 5.0,
+                "controller.K_r": 0.0,
+                "duration": 0.5,
+            },
+        ),
+        arm=arm,
+    )
     assert plugin.summary["controller"] == kind(NullSpaceBlend)
     # The same law through the same harness: the same numbers, bit for bit.
     np.testing.assert_array_equal(plugin.theta, ours.theta)
@@ -88,18 +110,23 @@ def test_a_users_controller_runs_like_ours(arm):
 
 
 def test_a_bare_leaf_system_runs_untimed(arm):
-    result = simulate(scenario=load_scenario(
-        "case1", {"controller.kind": kind(HoldStill), "duration": 0.3}), arm=arm)
+    result = simulate(
+        scenario=load_scenario("case1", {"controller.kind": kind(HoldStill), "duration": 0.3}),
+        arm=arm,
+    )
     np.testing.assert_array_equal(result.theta, np.tile(result.theta[0], (31, 1)))
     assert np.isnan(result.summary["solve_time_ms_median"])  # it keeps no solve_times
     assert result.summary["solver_failures"] == 0
 
 
-@pytest.mark.parametrize("name, says", [
-    ("no_such_module_here:Controller", "importing 'no_such_module_here'"),
-    ("math:pi", "LeafSystem with a from_settings"),
-    ("test_plugins:NoSuchClass", "LeafSystem with a from_settings"),
-])
+@pytest.mark.parametrize(
+    "name, says",
+    [
+        ("no_such_module_here:Controller", "importing 'no_such_module_here'"),
+        ("math:pi", "LeafSystem with a from_settings"),
+        ("test_plugins:NoSuchClass", "LeafSystem with a from_settings"),
+    ],
+)
 def test_a_kind_that_is_no_controller_is_named(name, says):
     with pytest.raises(ValidationError, match=says) as error:
         load_scenario("case1", {"controller.kind": name}, allow_import=True)
@@ -108,16 +135,34 @@ def test_a_kind_that_is_no_controller_is_named(name, says):
 
 def test_a_controller_with_wrong_ports_is_named(arm):
     with pytest.raises(ValidationError, match="input port 'theta' of size 7"):
-        simulate(scenario=load_scenario("case1", {"controller.kind": kind(WrongPorts),
-                                                  "duration": 0.1}), arm=arm)
+        simulate(
+            scenario=load_scenario("case1", {"controller.kind": kind(WrongPorts), "duration": 0.1}),
+            arm=arm,
+        )
 
 
 def test_pareto_sweeps_a_users_controller(tmp_path, capsys):
     swept, once = kind(NullSpaceBlend), kind(HoldStill)
     out = tmp_path / "study"
-    code = cli_run(["pareto", "--scenario", "case1", "--alphas", "3", "--duration", "0.5",
-                    "--methods", f"{swept},{once},sqp", "--workers", "2", "--quiet",
-                    "--allow-import", "--out", str(out)])
+    code = cli_run(
+        [
+            "pareto",
+            "--scenario",
+            "case1",
+            "--alphas",
+            "3",
+            "--duration",
+            "0.5",
+            "--methods",
+            f"{swept},{once},sqp",
+            "--workers",
+            "2",
+            "--quiet",
+            "--allow-import",
+            "--out",
+            str(out),
+        ]
+    )
     assert code == 0, capsys.readouterr().err
     pareto = json.loads((out / "pareto.json").read_text())
     runs = pareto["swept"][swept]["runs"]
@@ -134,9 +179,23 @@ def test_pareto_sweeps_a_users_controller(tmp_path, capsys):
 
 def test_simulate_command_takes_a_users_controller(tmp_path, capsys):
     out = tmp_path / "run"
-    code = cli_run(["simulate", "--scenario", "case1", "--controller",
-                    kind(NullSpaceBlend), "--alpha", "0.5", "--duration", "0.3",
-                    "--quiet", "--allow-import", "--out", str(out)])
+    code = cli_run(
+        [
+            "simulate",
+            "--scenario",
+            "case1",
+            "--controller",
+            kind(NullSpaceBlend),
+            "--alpha",
+            "0.5",
+            "--duration",
+            "0.3",
+            "--quiet",
+            "--allow-import",
+            "--out",
+            str(out),
+        ]
+    )
     assert code == 0, capsys.readouterr().err
     summary = json.loads((out / "summary.json").read_text())
     assert summary["controller"] == kind(NullSpaceBlend)
@@ -158,7 +217,8 @@ def gated(tmp_path, monkeypatch):
         "import pathlib\n"
         f"pathlib.Path({str(marker)!r}).write_text('imported')\n"
         "from test_plugins import HoldStill\n\n\n"
-        "class Hold(HoldStill):\n    pass\n")
+        "class Hold(HoldStill):\n    pass\n"
+    )
     scenario = tmp_path / "shared.yaml"
     scenario.write_text(f"duration: 0.2\ncontroller:\n  kind: {name}:Hold\n")
     monkeypatch.syspath_prepend(str(tmp_path))
@@ -184,16 +244,15 @@ def test_a_scenario_file_does_not_import_a_module_unless_allowed(gated):
 
 
 def test_every_command_refuses_an_import_in_one_line_and_allow_import_runs_it(
-        gated, tmp_path, capsys):
+    gated, tmp_path, capsys
+):
     kind_, marker, scenario = gated
     commands = [
         ["simulate", "--scenario", str(scenario), "--out", str(tmp_path / "a")],
-        ["simulate", "--scenario", "case1", "--controller", kind_, "--out",
-         str(tmp_path / "a")],
+        ["simulate", "--scenario", "case1", "--controller", kind_, "--out", str(tmp_path / "a")],
         ["pareto", "--scenario", "case1", "--methods", kind_, "--out", str(tmp_path / "b")],
         ["inspect", "--scenario", str(scenario)],
-        ["reproduce", "--quick", "--set", f"controller.kind={kind_}", "--out",
-         str(tmp_path / "c")],
+        ["reproduce", "--quick", "--set", f"controller.kind={kind_}", "--out", str(tmp_path / "c")],
         ["optimal", "--scenario", str(scenario), "--out", str(tmp_path / "d")],
     ]
     for argv in commands:
@@ -205,13 +264,24 @@ def test_every_command_refuses_an_import_in_one_line_and_allow_import_runs_it(
     assert not marker.exists()
     # In a fresh process, as a user runs it: refused, then allowed.
     env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(tmp_path), str(TESTS)])}
-    argv = [sys.executable, "-m", "drake_constrained", "simulate", "--scenario",
-            str(scenario), "--quiet", "--no-plots", "--out", str(tmp_path / "run")]
+    argv = [
+        sys.executable,
+        "-m",
+        "drake_constrained",
+        "simulate",
+        "--scenario",
+        str(scenario),
+        "--quiet",
+        "--no-plots",
+        "--out",
+        str(tmp_path / "run"),
+    ]
     refused = subprocess.run(argv, capture_output=True, text=True, env=env, timeout=300)
     assert refused.returncode == 2 and "--allow-import" in refused.stderr
     assert not marker.exists()
-    allowed = subprocess.run([*argv, "--allow-import"], capture_output=True, text=True,
-                             env=env, timeout=300)
+    allowed = subprocess.run(
+        [*argv, "--allow-import"], capture_output=True, text=True, env=env, timeout=300
+    )
     assert allowed.returncode == 0, allowed.stderr
     assert marker.read_text() == "imported"
     assert json.loads((tmp_path / "run" / "summary.json").read_text())["controller"] == kind_
@@ -223,12 +293,14 @@ def installed(tmp_path, monkeypatch):
     (a distribution's metadata on sys.path, as pip leaves it)."""
     name = f"plugged_{os.getpid()}_{tmp_path.name}".replace("-", "_")
     (tmp_path / f"{name}.py").write_text(
-        "from test_plugins import HoldStill\n\n\nclass Hold(HoldStill):\n    pass\n")
+        "from test_plugins import HoldStill\n\n\nclass Hold(HoldStill):\n    pass\n"
+    )
     info = tmp_path / f"{name}-0.1.dist-info"
     info.mkdir()
     (info / "METADATA").write_text(f"Metadata-Version: 2.1\nName: {name}\nVersion: 0.1\n")
     (info / "entry_points.txt").write_text(
-        f"[drake_constrained.controllers]\nhold-still-{tmp_path.name} = {name}:Hold\n")
+        f"[drake_constrained.controllers]\nhold-still-{tmp_path.name} = {name}:Hold\n"
+    )
     monkeypatch.syspath_prepend(str(tmp_path))
     yield f"hold-still-{tmp_path.name}", f"{name}:Hold"
     sys.modules.pop(name, None)
@@ -245,12 +317,29 @@ def test_an_installed_controller_needs_no_flag(installed, tmp_path, capsys):
         np.testing.assert_array_equal(result.theta, np.tile(result.theta[0], (21, 1)))
         sys.modules.pop(value.split(":")[0], None)
     out = tmp_path / "run"
-    assert cli_run(["simulate", "--scenario", "case1", "--controller", entry,
-                    "--duration", "0.2", "--quiet", "--no-plots", "--out", str(out)]) == 0
+    assert (
+        cli_run(
+            [
+                "simulate",
+                "--scenario",
+                "case1",
+                "--controller",
+                entry,
+                "--duration",
+                "0.2",
+                "--quiet",
+                "--no-plots",
+                "--out",
+                str(out),
+            ]
+        )
+        == 0
+    )
     assert json.loads((out / "summary.json").read_text())["controller"] == entry
     # An unknown plain name is still refused as before.
     with pytest.raises(SystemExit) as exit_:
-        cli_run(["simulate", "--scenario", "case1", "--controller", "hold-still",
-                 "--out", str(out)])
+        cli_run(
+            ["simulate", "--scenario", "case1", "--controller", "hold-still", "--out", str(out)]
+        )
     assert exit_.value.code == 2
     assert "installed controller's name" in capsys.readouterr().err

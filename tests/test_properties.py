@@ -28,14 +28,20 @@ ARM = load_arm()
 KINDS = [ConstraintKind.PLANE, ConstraintKind.POINT, ConstraintKind.BODY]
 # derandomize: CI draws the same examples every run (a failure is reproducible,
 # never a coin toss); set derandomize=False locally to explore further.
-PROPERTY_SETTINGS = settings(max_examples=50, deadline=None, derandomize=True,
-                             suppress_health_check=[HealthCheck.function_scoped_fixture])
+PROPERTY_SETTINGS = settings(
+    max_examples=50,
+    deadline=None,
+    derandomize=True,
+    suppress_health_check=[HealthCheck.function_scoped_fixture],
+)
 
 #: A configuration drawn joint by joint between q_lower and q_upper [rad].
-configurations = st.tuples(*[
-    st.floats(float(lo), float(hi), allow_nan=False, allow_infinity=False)
-    for lo, hi in zip(ARM.q_lower, ARM.q_upper, strict=True)
-]).map(np.array)
+configurations = st.tuples(
+    *[
+        st.floats(float(lo), float(hi), allow_nan=False, allow_infinity=False)
+        for lo, hi in zip(ARM.q_lower, ARM.q_upper, strict=True)
+    ]
+).map(np.array)
 
 #: A small Cartesian vector [m] or [m/s].
 small_vectors = st.tuples(*[st.floats(-0.05, 0.05) for _ in range(3)]).map(np.array)
@@ -68,7 +74,8 @@ def test_indices_are_finite_and_nonnegative(kind, q):
     # The product of singular values is sqrt(det(J J^T)) (to round-off at scale).
     J_rp = constrained_jacobian(cfg, problem.constraint).J_rp
     assert ind.w_r == pytest.approx(
-        np.sqrt(max(np.linalg.det(J_rp @ J_rp.T), 0.0)), rel=1e-6, abs=1e-9)
+        np.sqrt(max(np.linalg.det(J_rp @ J_rp.T), 0.0)), rel=1e-6, abs=1e-9
+    )
 
 
 @pytest.mark.parametrize("kind", KINDS, ids=lambda k: k.value)
@@ -97,7 +104,7 @@ def test_w_r_does_not_depend_on_the_null_space_basis(kind, q, seed):
     Q = random_orthogonal(k - m, seed)
     S = np.zeros((n, n - m))
     S[:k, : k - m] = N @ Q
-    S[k:, k - m:] = np.eye(n - k)
+    S[k:, k - m :] = np.eye(n - k)
     # Product of singular values: sqrt(det) carries ~1e-10 of round-off at a
     # singularity (q = 0 with the point kind), more than w_r itself there.
     w_r_rotated = float(np.prod(np.linalg.svd(cfg.Jv_WE @ S, compute_uv=False)))
@@ -110,8 +117,13 @@ def test_w_r_does_not_depend_on_the_null_space_basis(kind, q, seed):
 
 @pytest.mark.parametrize("kind", KINDS, ids=lambda k: k.value)
 @PROPERTY_SETTINGS
-@given(q=configurations, offset=small_vectors, p_d_dot=small_vectors,
-       K_k=st.floats(0.0, 5.0), K_r=st.floats(0.0, 0.5))
+@given(
+    q=configurations,
+    offset=small_vectors,
+    p_d_dot=small_vectors,
+    K_k=st.floats(0.0, 5.0),
+    K_r=st.floats(0.0, 0.5),
+)
 def test_kinematic_command_meets_the_constraint(kind, q, offset, p_d_dot, K_k, K_r):
     """A theta_dot[:k] = -k_c f exactly (and 0 for body), whatever q, p_d and gains."""
     problem = _problem(kind)  # a fresh one: the controller owns its kinematics
@@ -158,8 +170,12 @@ offsets_m = st.tuples(*[st.floats(-1e-3, 1e-3) for _ in range(3)]).map(np.array)
 #: model, so what is left is the third-order term (~1e-8 m) plus OSQP's eps_abs =
 #: 1e-6 m/s times T when polishing is unsuccessful. body: the sqp's A(theta~) x = 0,
 #: the qp's A(theta) x = 0 [m/s] (OSQP's tolerance: 1e-6).
-OPTIMISERS = [("qp", "osqp", 1e-6), ("qp", "clarabel", 1e-7), ("sqp", "snopt", 1e-8),
-              ("sqp", "ipopt", 1e-8)]
+OPTIMISERS = [
+    ("qp", "osqp", 1e-6),
+    ("qp", "clarabel", 1e-7),
+    ("sqp", "snopt", 1e-8),
+    ("sqp", "ipopt", 1e-8),
+]
 
 
 def make_optimiser(kind: str, solver: str, problem: ControlProblem):
@@ -171,12 +187,14 @@ def make_optimiser(kind: str, solver: str, problem: ControlProblem):
 
 
 @pytest.mark.parametrize("kind", KINDS, ids=lambda k: k.value)
-@pytest.mark.parametrize("controller, solver, tolerance", OPTIMISERS,
-                         ids=[f"{c}-{s}" for c, s, _ in OPTIMISERS])
+@pytest.mark.parametrize(
+    "controller, solver, tolerance", OPTIMISERS, ids=[f"{c}-{s}" for c, s, _ in OPTIMISERS]
+)
 @PROPERTY_SETTINGS
 @given(q=configurations, anchor_offset=offsets_rad, target_offset=offsets_m)
-def test_optimiser_command_meets_the_constraint(kind, controller, solver, tolerance,
-                                                q, anchor_offset, target_offset):
+def test_optimiser_command_meets_the_constraint(
+    kind, controller, solver, tolerance, q, anchor_offset, target_offset
+):
     anchor = np.clip(q + anchor_offset, ARM.q_lower, ARM.q_upper)
     problem = ControlProblem.create(ARM, ConstraintSpec(kind=kind), anchor)
     system = make_optimiser(controller, solver, problem)
@@ -192,6 +210,9 @@ def test_optimiser_command_meets_the_constraint(kind, controller, solver, tolera
         residual = A @ x[:k] + constraint.gain * f
     else:
         cfg_next = problem.kinematics.at(q + T * x)
-        residual = (constraint.residual(cfg_next) if constraint.holonomic
-                    else constraint.jacobian(cfg_next) @ x[:k])
+        residual = (
+            constraint.residual(cfg_next)
+            if constraint.holonomic
+            else constraint.jacobian(cfg_next) @ x[:k]
+        )
     assert np.abs(residual).max() <= tolerance

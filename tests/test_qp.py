@@ -60,8 +60,7 @@ def on_path(arm):
     """theta at t = 2 s of a kinematic run (on the plane), and the path there."""
     scenario = load_scenario("case1", overrides={"duration": 2.0})
     result = simulate(scenario=scenario, arm=arm)
-    path = make_path(scenario, ControlProblem.create(arm, scenario.constraint,
-                                                     scenario.q0))
+    path = make_path(scenario, ControlProblem.create(arm, scenario.constraint, scenario.q0))
     return result.theta[-1], path, result.t[-1]
 
 
@@ -114,8 +113,7 @@ def test_step_improves_the_weighted_index_over_the_kinematic_command(problem, st
         g = alpha * ind.grad_w_k + (1 - alpha) * ind.grad_w_r
         # The kinematic command is feasible here (up to its velocity-level drift,
         # second order in T), so the optimum is at least as good.
-        check_step(controller, problem, theta, x_kin, p_d_next, tol=1e-6,
-                   constraint_tol=1e-5)
+        check_step(controller, problem, theta, x_kin, p_d_next, tol=1e-6, constraint_tol=1e-5)
         assert g @ x > g @ x_kin + 1e-3 * abs(g @ x_kin)
 
 
@@ -145,18 +143,23 @@ def test_step_lands_on_the_constraint_to_third_order(arm, on_path, kind):
     assert np.abs(landed["velocity"]).max() > 0.5 * np.abs(f0).max()
 
 
-@pytest.mark.parametrize("case, duration", [("case1", SHORT), ("panda_case1", 1.0),
-                                            ("panda_surgery", 1.0),
-                                            ("panda_surgery_rcm", 1.0)])
+@pytest.mark.parametrize(
+    "case, duration",
+    [("case1", SHORT), ("panda_case1", 1.0), ("panda_surgery", 1.0), ("panda_surgery_rcm", 1.0)],
+)
 def test_closed_loop_holds_every_holonomic_kind_to_a_micrometre(case, duration):
     """plane (two arms), point (m = 2) and rcm: |f| <= 1e-6 m at every sample, where
     the velocity-level row leaves micrometres (measured 1.9e-5, 6.0e-6, 2.4e-6 and
     3.0e-6 m over 4 s)."""
-    position = simulate(scenario=load_scenario(case, {"controller.kind": "qp",
-                                                      "duration": duration})).summary
-    velocity = simulate(scenario=load_scenario(case, {
-        "controller.kind": "qp", "duration": duration,
-        "controller.qp_constraint": "velocity"})).summary
+    position = simulate(
+        scenario=load_scenario(case, {"controller.kind": "qp", "duration": duration})
+    ).summary
+    velocity = simulate(
+        scenario=load_scenario(
+            case,
+            {"controller.kind": "qp", "duration": duration, "controller.qp_constraint": "velocity"},
+        )
+    ).summary
     assert position["solver_failures"] == 0
     assert position["constraint_violation_max"] <= CONSTRAINT_ALLOWANCE
     assert velocity["constraint_violation_max"] > 10 * position["constraint_violation_max"]
@@ -205,9 +208,14 @@ def test_bad_settings_are_named(problem):
 
 
 def test_registry_builds_the_qp_from_settings(problem):
-    scenario = load_scenario("case1", overrides={"controller.kind": "qp",
-                                                 "controller.alpha": 0.25,
-                                                 "controller.qp_solver": "clarabel"})
+    scenario = load_scenario(
+        "case1",
+        overrides={
+            "controller.kind": "qp",
+            "controller.alpha": 0.25,
+            "controller.qp_solver": "clarabel",
+        },
+    )
     controller = make_controller(problem, scenario.period, scenario.controller)
     assert isinstance(controller, QpController)
     assert controller.alpha == 0.25 and controller.qp_solver == "clarabel"
@@ -271,12 +279,14 @@ def test_full_horizon_case1(arm):
 
 
 @pytest.mark.long
-@pytest.mark.parametrize("case", ["case1", "case2", "panda_case1", "panda_surgery",
-                                  "panda_surgery_rcm"])
+@pytest.mark.parametrize(
+    "case", ["case1", "case2", "panda_case1", "panda_surgery", "panda_surgery_rcm"]
+)
 def test_full_horizon_holds_the_constraint_on_every_scenario(case):
     """Every scenario in sims/ over 40 s (measured at most 1.1e-8 m)."""
-    summary = simulate(scenario=load_scenario(case, {"controller.kind": "qp",
-                                                     "duration": 40.0})).summary
+    summary = simulate(
+        scenario=load_scenario(case, {"controller.kind": "qp", "duration": 40.0})
+    ).summary
     assert summary["solver_failures"] == 0
     assert summary["constraint_violation_max"] <= CONSTRAINT_ALLOWANCE
 
@@ -292,8 +302,12 @@ def test_full_horizon_case2(arm):
 def test_osqp_non_convergence_is_retried_with_clarabel_not_failed():
     """A Panda constraint offset where ADMM runs out of iterations on some steps
     (found by tests/test_generality.py's sweep of offsets): Clarabel solves them."""
-    overrides = {"controller.kind": "qp", "controller.qp_solver": "osqp", "duration": 1.0,
-                 "robot.constraint_offset": [0.04, 0.03, 0.05]}
+    overrides = {
+        "controller.kind": "qp",
+        "controller.qp_solver": "osqp",
+        "duration": 1.0,
+        "robot.constraint_offset": [0.04, 0.03, 0.05],
+    }
     summary = simulate(scenario=load_scenario("panda_case1", overrides=overrides)).summary
     assert summary["retried_steps"] > 0
     assert summary["solver_failures"] == 0 and not summary["degraded"]

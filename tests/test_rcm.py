@@ -28,8 +28,7 @@ def port_distance_and_slide(scenario, theta):
 
 @pytest.mark.parametrize("controller", ["kinematic", "sqp", "qp"])
 def test_rcm_keeps_the_shaft_through_the_port_while_it_slides(controller):
-    scenario = load_scenario("panda_surgery_rcm", {"controller.kind": controller,
-                                                   "duration": 6.0})
+    scenario = load_scenario("panda_surgery_rcm", {"controller.kind": controller, "duration": 6.0})
     result = simulate(scenario=scenario)
     distance, slide = port_distance_and_slide(scenario, result.theta)
     assert np.ptp(slide) > 1e-3  # the insertion depth really changes (mm)

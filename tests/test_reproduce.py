@@ -31,8 +31,15 @@ def reproduced(tmp_path_factory):
 def test_every_figure_and_table_is_written(reproduced):
     out, code = reproduced
     assert code == 0
-    for name in ("fig5_w_k.png", "fig5_w_k.npz", "fig6_w_r.png", "fig6_w_r.npz",
-                 "report.md", "case1/fig7_desired_path.png", "case2/fig9_desired_path.png"):
+    for name in (
+        "fig5_w_k.png",
+        "fig5_w_k.npz",
+        "fig6_w_r.png",
+        "fig6_w_r.npz",
+        "report.md",
+        "case1/fig7_desired_path.png",
+        "case2/fig9_desired_path.png",
+    ):
         assert (out / name).stat().st_size > 0, name
     for case in ("case1", "case2"):
         for name in ("pareto.json", "pareto.png", "comparison.json", "comparison.md"):
@@ -51,8 +58,7 @@ def test_each_case_has_sqp_qp_kinematic_and_baselines(reproduced, case, shape):
     assert [e["method"] for e in summary["baselines"]] == ["diffik", "diffik-constrained"]
     assert summary["n_non_dominated"] + summary["n_dominated"] + summary["n_failed"] == 3
     rows = json.loads((out / case / "comparison.json").read_text())["rows"]
-    assert {r["method"] for r in rows} == {"sqp", "qp", "kinematic", "diffik",
-                                           "diffik-constrained"}
+    assert {r["method"] for r in rows} == {"sqp", "qp", "kinematic", "diffik", "diffik-constrained"}
     sqp_alpha1 = next(r for r in rows if r["method"] == "sqp" and r["variant"] == "alpha = 1")
     entry = next(e for e in summary["runs"] if e["alpha"] == 1.0)
     assert sqp_alpha1["W_k"] == entry["W_k"] and sqp_alpha1["W_r"] == entry["W_r"]
@@ -67,14 +73,16 @@ def test_the_report_sets_the_papers_numbers_beside_ours(reproduced, kin):
     assert "`duration=1`" in report and "not the paper's experiment" in report
     for case in ("case1", "case2"):
         summary = json.loads((out / case / "pareto.json").read_text())
-        section = report[report.index(f"({case}/pareto.png)"):].split("\n## ")[0]
+        section = report[report.index(f"({case}/pareto.png)") :].split("\n## ")[0]
         assert f"| non-dominated | 22 (22 %) | {summary['n_non_dominated']}" in section
         assert f"| dominated | 79 | {summary['n_dominated']} |" in section
-        verdicts = re.search(r"\| kinematic control \(Table 2\) dominated \| all 4 \| (.*) \|",
-                             section).group(1)
-        expected = "; ".join(f"exp. {e['experiment']}: "
-                             + ("dominated" if e["dominated"] else "NOT dominated")
-                             for e in summary["kinematic"])
+        verdicts = re.search(
+            r"\| kinematic control \(Table 2\) dominated \| all 4 \| (.*) \|", section
+        ).group(1)
+        expected = "; ".join(
+            f"exp. {e['experiment']}: " + ("dominated" if e["dominated"] else "NOT dominated")
+            for e in summary["kinematic"]
+        )
         assert verdicts == expected
     peak = float(np.load(out / "fig5_w_k.npz")["w_k"].max())
     assert f"ours {peak:.4e} m^3" in report
@@ -88,8 +96,7 @@ def test_a_replay_is_written_per_case_when_visualization_exists(reproduced):
     assert "[replay](case1/replay.html)" in (out / "report.md").read_text()
 
 
-def test_without_visualization_the_replay_is_skipped_with_a_note(reproduced, monkeypatch,
-                                                                 capsys):
+def test_without_visualization_the_replay_is_skipped_with_a_note(reproduced, monkeypatch, capsys):
     out, _ = reproduced
     for case in ("case1", "case2"):
         (out / case / "replay.html").unlink(missing_ok=True)
@@ -109,28 +116,66 @@ def test_without_visualization_the_replay_is_skipped_with_a_note(reproduced, mon
 
 def _case(front_alphas, kinematic_points, alphas=(0.0, 0.5, 1.0)):
     """A synthetic case for :func:`report_markdown`."""
-    runs = [{"alpha": a, "W_k": 1e-4 * (1 + a), "W_r": 0.08 - 0.01 * a,
-             "non_dominated": a in front_alphas, "status": "ok", "id": f"r{a}"}
-            for a in alphas]
-    kinematic = [{"experiment": i + 1, "K_k": 0.0, "K_r": 0.0, "W_k": w_k, "W_r": w_r,
-                  "dominated": dominated, "status": "ok", "id": f"k{i}"}
-                 for i, (w_k, w_r, dominated) in enumerate(kinematic_points)]
-    summary = {"runs": runs, "kinematic": kinematic, "n_non_dominated": len(front_alphas),
-               "n_dominated": len(alphas) - len(front_alphas), "n_failed": 0,
-               "front_alphas": list(front_alphas),
-               "front_alpha_range": [min(front_alphas), max(front_alphas)]}
-    return {"title": "Case I", "summary": summary, "p0_mm": [966.4, -414.6, 602.1],
-            "path_figure": "case1/fig7_desired_path.png", "shown": None,
-            "replay": {"status": "skipped", "path": None},
-            "scenario": load_scenario("case1")}
+    runs = [
+        {
+            "alpha": a,
+            "W_k": 1e-4 * (1 + a),
+            "W_r": 0.08 - 0.01 * a,
+            "non_dominated": a in front_alphas,
+            "status": "ok",
+            "id": f"r{a}",
+        }
+        for a in alphas
+    ]
+    kinematic = [
+        {
+            "experiment": i + 1,
+            "K_k": 0.0,
+            "K_r": 0.0,
+            "W_k": w_k,
+            "W_r": w_r,
+            "dominated": dominated,
+            "status": "ok",
+            "id": f"k{i}",
+        }
+        for i, (w_k, w_r, dominated) in enumerate(kinematic_points)
+    ]
+    summary = {
+        "runs": runs,
+        "kinematic": kinematic,
+        "n_non_dominated": len(front_alphas),
+        "n_dominated": len(alphas) - len(front_alphas),
+        "n_failed": 0,
+        "front_alphas": list(front_alphas),
+        "front_alpha_range": [min(front_alphas), max(front_alphas)],
+    }
+    return {
+        "title": "Case I",
+        "summary": summary,
+        "p0_mm": [966.4, -414.6, 602.1],
+        "path_figure": "case1/fig7_desired_path.png",
+        "shown": None,
+        "replay": {"status": "skipped", "path": None},
+        "scenario": load_scenario("case1"),
+    }
 
 
 def _report(case):
-    maps = {"w_k_peak": 1.63e-4, "w_k_peak_theta3": 2.35, "w_r_max": 0.1, "w_r_min": 0.0,
-            "resolution": 51}
-    return report_markdown(cases={"case1": case}, maps=maps, paper=PAPER, quick=False,
-                           n_alphas=101, timing={"sweep_s": 1, "total_s": 2, "computed": 3,
-                                                 "reused": 0})
+    maps = {
+        "w_k_peak": 1.63e-4,
+        "w_k_peak_theta3": 2.35,
+        "w_r_max": 0.1,
+        "w_r_min": 0.0,
+        "resolution": 51,
+    }
+    return report_markdown(
+        cases={"case1": case},
+        maps=maps,
+        paper=PAPER,
+        quick=False,
+        n_alphas=101,
+        timing={"sweep_s": 1, "total_s": 2, "computed": 3, "reused": 0},
+    )
 
 
 def test_the_report_says_when_we_agree():
@@ -176,7 +221,8 @@ def test_the_report_has_kinematic_controls_reach(reproduced):
     out, _ = reproduced
     summary = json.loads((out / "kinematic_reach" / "kinematic_reach.json").read_text())
     assert {(r["loop"], r["law"]) for r in summary["gains"]} == {
-        (loop, law) for loop in ("ideal", "dynamic") for law in ("gradient", "bounded")}
+        (loop, law) for loop in ("ideal", "dynamic") for law in ("gradient", "bounded")
+    }
     assert {r["delta"] for r in summary["fronts"]["sqp"]} == {1e-5, 1e-4, 1e-3}
     for name in ("kr_sweep.png", "equal_tracking.png"):
         assert (out / "kinematic_reach" / name).stat().st_size > 10_000

@@ -24,8 +24,12 @@ from drake_constrained.systems.controllers.kinematic import KinematicController
 from drake_constrained.systems.controllers.qp import DAQP_INFEASIBLE
 
 #: A path of metres around p(0): far out of the arm's reach (~1.1 m), run to the end.
-OUT_OF_REACH = {"trajectory.amplitude": [2.0, 2.0, 2.0], "trajectory.period": 4.0,
-                "stop.tracking_error": None, "stop.constraint_residual": None}
+OUT_OF_REACH = {
+    "trajectory.amplitude": [2.0, 2.0, 2.0],
+    "trajectory.period": 4.0,
+    "stop.tracking_error": None,
+    "stop.constraint_residual": None,
+}
 
 
 def run(overrides: dict, duration: float = 1.0):
@@ -55,6 +59,7 @@ def assert_failures_reported(result):
 
 # --- the kinematic controller: no solver, so no failed steps; it must stay finite ---
 
+
 @pytest.mark.parametrize("kind", ["plane", "point", "body"])
 def test_kinematic_out_of_reach_stays_finite_and_says_how_badly_it_tracks(kind):
     result = run({**OUT_OF_REACH, "constraint.kind": kind, "constraint.H": None}, 2.0)
@@ -73,8 +78,7 @@ def test_kinematic_command_at_a_stretched_arm_is_finite_but_unbounded(arm):
     damping), so the command is finite but astronomically large. Recorded as is:
     this documents an unhandled failure mode, not a desired behaviour.
     """
-    problem = ControlProblem.create(arm, ConstraintSpec(kind=ConstraintKind.POINT),
-                                    PAPER_THETA0)
+    problem = ControlProblem.create(arm, ConstraintSpec(kind=ConstraintKind.POINT), PAPER_THETA0)
     controller = KinematicController(problem, 0.01)
     q = np.zeros(7)
     p_e = problem.kinematics.at(q).p_WE
@@ -106,11 +110,17 @@ def test_a_nan_command_is_replaced_by_zero_and_counted(monkeypatch):
 
 SINGULAR = {
     "theta0 (w_k = 0, theta3 = pi/2)": PAPER_THETA0,
-    "theta3 = 0 (w_k = 0)": (0.0, -math.pi / 6, 0.0, math.pi / 4, -math.pi / 3,
-                             math.pi / 4, 0.0),
+    "theta3 = 0 (w_k = 0)": (0.0, -math.pi / 6, 0.0, math.pi / 4, -math.pi / 3, math.pi / 4, 0.0),
     "stretched (q = 0)": (0.0,) * 7,
-    "elbow straight (theta4 = 0)": (0.0, -math.pi / 6, math.pi / 2, 0.0, -math.pi / 3,
-                                    math.pi / 4, 0.0),
+    "elbow straight (theta4 = 0)": (
+        0.0,
+        -math.pi / 6,
+        math.pi / 2,
+        0.0,
+        -math.pi / 3,
+        math.pi / 4,
+        0.0,
+    ),
 }
 
 
@@ -119,8 +129,9 @@ SINGULAR = {
 @pytest.mark.parametrize("branch", [1, -1, 0])
 def test_gradients_at_singular_configurations_are_finite(arm, kind, q, branch):
     problem = ControlProblem.create(arm, ConstraintSpec(kind=kind), PAPER_THETA0)
-    ind = evaluate_indices(problem.kinematics.at(np.array(q)), problem.constraint,
-                           kink_branch=branch)
+    ind = evaluate_indices(
+        problem.kinematics.at(np.array(q)), problem.constraint, kink_branch=branch
+    )
     assert np.isfinite(ind.w_k) and np.isfinite(ind.w_r)
     assert np.all(np.isfinite(ind.grad_w_k)) and np.all(np.isfinite(ind.grad_w_r))
     # A gradient is bounded by the index's own scale per radian (no blow-up).
@@ -130,8 +141,9 @@ def test_gradients_at_singular_configurations_are_finite(arm, kind, q, branch):
 def test_kink_branches_at_theta0_differ_in_sign_and_zero_is_their_mean(arm):
     problem = ControlProblem.create(arm, ConstraintSpec(), PAPER_THETA0)
     cfg = problem.kinematics.at(np.array(PAPER_THETA0))
-    up, down, mid = (evaluate_indices(cfg, problem.constraint, kink_branch=b).grad_w_k
-                     for b in (1, -1, 0))
+    up, down, mid = (
+        evaluate_indices(cfg, problem.constraint, kink_branch=b).grad_w_k for b in (1, -1, 0)
+    )
     assert np.abs(up - down).max() > 1e-5  # the one-sided part is not round-off
     np.testing.assert_allclose(mid, (up + down) / 2, atol=1e-15)
 
@@ -153,8 +165,7 @@ INFEASIBLE_CODES = {"sqp": {11, 12, 13}, "qp": {DAQP_INFEASIBLE}}
 INFEASIBLE = {
     "out-of-reach": OUT_OF_REACH,
     "velocity-bound-too-tight": {"controller.velocity_bound": 1e-4},
-    "delta-tiny-at-a-slow-speed": {"controller.delta": 1e-9,
-                                   "controller.velocity_bound": 0.01},
+    "delta-tiny-at-a-slow-speed": {"controller.delta": 1e-9, "controller.velocity_bound": 0.01},
 }
 
 
@@ -188,17 +199,19 @@ def documented_fallback(kind: str, result, step: int, arm) -> np.ndarray:
 @pytest.mark.parametrize("overrides", list(INFEASIBLE.values()), ids=list(INFEASIBLE))
 @pytest.mark.parametrize("kind", ["sqp", "qp"])
 def test_infeasible_steps_are_counted_and_fall_back(arm, kind, overrides):
-    result = run({"controller.kind": optimiser(kind), "controller.alpha": 0.9,
-                  **overrides}, 0.5)
+    result = run({"controller.kind": optimiser(kind), "controller.alpha": 0.9, **overrides}, 0.5)
     assert_ran_to_the_end_finite(result)
     assert_failures_reported(result)
     failed = np.flatnonzero(result.status[:, 0] == StepStatus.FALLBACK)
     codes = {int(code) for code in result.status[failed, 1]}
     assert codes <= INFEASIBLE_CODES[kind], codes
     for step in failed[:: max(1, failed.size // 5)]:
-        np.testing.assert_allclose(result.theta_dot_d[step],
-                                   documented_fallback(kind, result, step, arm),
-                                   rtol=1e-9, atol=1e-12)
+        np.testing.assert_allclose(
+            result.theta_dot_d[step],
+            documented_fallback(kind, result, step, arm),
+            rtol=1e-9,
+            atol=1e-12,
+        )
     # The fallback stays inside the bounds the solver was given.
     bound = result.scenario.controller.velocity_bound
     assert np.abs(result.theta_dot_d).max() <= bound * (1 + 1e-9)
@@ -214,8 +227,9 @@ def test_a_tiny_delta_alone_is_not_infeasible(kind):
     delta is smaller; the QP keeps the *linearised* tube, so the true error is
     the second-order term, ~1e-5 m here, whatever delta is.
     """
-    result = run({"controller.kind": optimiser(kind), "controller.alpha": 0.9,
-                  "controller.delta": 1e-9}, 0.5)
+    result = run(
+        {"controller.kind": optimiser(kind), "controller.alpha": 0.9, "controller.delta": 1e-9}, 0.5
+    )
     assert_ran_to_the_end_finite(result)
     s = result.summary
     assert s["solver_failures"] == 0 and s["degraded"] is False

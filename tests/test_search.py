@@ -21,10 +21,10 @@ from drake_constrained.studies import bound, families, search
 
 
 def _setup(duration: float = 1.0, alpha: float = 0.5):
-    scenario = load_scenario("case1", {"controller.kind": "sqp", "controller.alpha": alpha,
-                                       "duration": duration})
-    return scenario, HorizonTask.from_scenario(scenario), \
-        simulate(scenario=scenario).theta
+    scenario = load_scenario(
+        "case1", {"controller.kind": "sqp", "controller.alpha": alpha, "duration": duration}
+    )
+    return scenario, HorizonTask.from_scenario(scenario), simulate(scenario=scenario).theta
 
 
 def _poor_reference(task, sqp):
@@ -35,11 +35,12 @@ def _poor_reference(task, sqp):
     worst, worst_J = None, np.inf
     for _ in range(4):
         target = arm.q_lower + rng.random(arm.n) * (arm.q_upper - arm.q_lower)
-        family = families.Family("poor", np.array([1]), target[None, :],
-                                 np.array([np.nan]), 0.0, [])
-        theta = families.reconfiguring_start(task, sqp, family,
-                                             families.Plan(0.0, task.period),
-                                             stall_steps=10 ** 6)
+        family = families.Family(
+            "poor", np.array([1]), target[None, :], np.array([np.nan]), 0.0, []
+        )
+        theta = families.reconfiguring_start(
+            task, sqp, family, families.Plan(0.0, task.period), stall_steps=10**6
+        )
         J = objective(task, theta)
         if check_feasibility(task, theta).ok and J < worst_J:
             worst, worst_J = theta, J
@@ -51,8 +52,7 @@ def test_search_leaves_a_planted_losing_family():
     poor = _poor_reference(task, sqp)
     J_poor, J_sqp = objective(task, poor), objective(task, sqp)
     assert J_poor < 0.97 * J_sqp  # the premise: the planted family loses
-    found = search.global_search(task, poor, time_limit=60, bound_samples=2,
-                                 bound_restarts=2)
+    found = search.global_search(task, poor, time_limit=60, bound_samples=2, bound_restarts=2)
     best = found.solution
     assert best.feasibility.ok
     assert best.objective > J_poor * 1.02
@@ -70,7 +70,7 @@ def test_families_are_distinct_and_keep_the_reference_family():
     assert found[0].label == "sqp"
     active = families.active_joints(task, sqp[::50])
     for i, a in enumerate(found):
-        for b in found[i + 1:]:
+        for b in found[i + 1 :]:
             assert families._distance(a.ridge, b.ridge, active) >= 0.1
     # The reference's family's ridge is at least the reference at its grid knots.
     g = bound.slice_values(task, sqp)
@@ -90,8 +90,22 @@ def test_cheap_family_search_is_fast_and_keeps_the_sqp_family():
 
 def test_optimal_global_writes_families_bound_and_a_feasible_replay(tmp_path, capsys):
     out = tmp_path / "opt"
-    argv = ["optimal", "--scenario", "case1", "--alpha", "0.5", "--duration", "0.5",
-            "--cheap", "--workers", "1", "--out", str(out), "--no-plots", "--quiet"]
+    argv = [
+        "optimal",
+        "--scenario",
+        "case1",
+        "--alpha",
+        "0.5",
+        "--duration",
+        "0.5",
+        "--cheap",
+        "--workers",
+        "1",
+        "--out",
+        str(out),
+        "--no-plots",
+        "--quiet",
+    ]
     assert run(argv) == 0
     s = json.loads((out / "summary.json").read_text())
     assert s["search"] == "global" and s["families"][0]["label"] == "sqp"
@@ -111,21 +125,55 @@ def test_optimal_global_writes_families_bound_and_a_feasible_replay(tmp_path, ca
 
 def test_optimal_local_has_the_bound_too(tmp_path):
     out = tmp_path / "opt"
-    assert run(["optimal", "--scenario", "case2", "--alpha", "1", "--duration", "0.3",
-                "--search", "local", "--start", "sqp", "--out", str(out), "--no-plots",
-                "--quiet"]) == 0
+    assert (
+        run(
+            [
+                "optimal",
+                "--scenario",
+                "case2",
+                "--alpha",
+                "1",
+                "--duration",
+                "0.3",
+                "--search",
+                "local",
+                "--start",
+                "sqp",
+                "--out",
+                str(out),
+                "--no-plots",
+                "--quiet",
+            ]
+        )
+        == 0
+    )
     s = json.loads((out / "summary.json").read_text())
     assert s["search"] == "local" and s["upper_bound"] >= s["objective"] > 0
     assert 0 <= s["gap_to_bound"] < 1
 
 
-@pytest.mark.parametrize("argv, field", [
-    (["--search", "nowhere"], "--search"),
-    (["--search", "global", "--start", "sqp"], "--start"),
-])
+@pytest.mark.parametrize(
+    "argv, field",
+    [
+        (["--search", "nowhere"], "--search"),
+        (["--search", "global", "--start", "sqp"], "--start"),
+    ],
+)
 def test_bad_search_one_line_exit_2(tmp_path, capsys, argv, field):
-    code = run(["optimal", "--scenario", "case1", "--duration", "0.2", "--out",
-                str(tmp_path / "x"), "--no-plots", "--quiet", *argv])
+    code = run(
+        [
+            "optimal",
+            "--scenario",
+            "case1",
+            "--duration",
+            "0.2",
+            "--out",
+            str(tmp_path / "x"),
+            "--no-plots",
+            "--quiet",
+            *argv,
+        ]
+    )
     assert code == 2
     err = capsys.readouterr().err.strip()
     assert len(err.splitlines()) == 1 and field in err
@@ -135,9 +183,27 @@ def test_bad_search_one_line_exit_2(tmp_path, capsys, argv, field):
 def test_global_search_on_the_panda(tmp_path, name):
     """Any arm, any holonomic kind: the same command, its bound above its result."""
     out = tmp_path / name
-    assert run(["optimal", "--scenario", name, "--alpha", "0.5", "--duration", "0.3",
-                "--cheap", "--workers", "1", "--out", str(out), "--no-plots",
-                "--quiet"]) == 0
+    assert (
+        run(
+            [
+                "optimal",
+                "--scenario",
+                name,
+                "--alpha",
+                "0.5",
+                "--duration",
+                "0.3",
+                "--cheap",
+                "--workers",
+                "1",
+                "--out",
+                str(out),
+                "--no-plots",
+                "--quiet",
+            ]
+        )
+        == 0
+    )
     s = json.loads((out / "summary.json").read_text())
     assert s["feasibility"]["ok"] and s["upper_bound"] >= s["objective"]
     assert s["objective"] >= s["sqp_objective"] * (1 - 1e-9)
@@ -148,9 +214,13 @@ def test_pareto_optimal_start_means_the_local_search():
 
     from drake_constrained.commands.pareto import optimal_options
 
-    args = argparse.Namespace(optimal_horizon=None, optimal_window=None,
-                              optimal_time_limit=None, optimal_start="reconfigured",
-                              optimal_alphas=None)
+    args = argparse.Namespace(
+        optimal_horizon=None,
+        optimal_window=None,
+        optimal_time_limit=None,
+        optimal_start="reconfigured",
+        optimal_alphas=None,
+    )
     assert optimal_options(args)[1] == {"start": "reconfigured", "search": "local"}
     args.optimal_start = None
     assert "search" not in optimal_options(args)[1]  # the global search by default
@@ -160,19 +230,30 @@ def test_global_search_on_a_local_dask_cluster(tmp_path):
     """--scheduler: the starts on a dask LocalCluster (2 worker processes) give the
     same result as on the process pool."""
     distributed = pytest.importorskip("dask.distributed")
-    base = ["optimal", "--scenario", "case1", "--alpha", "0.5", "--duration", "0.5",
-            "--cheap", "--no-plots", "--quiet"]
+    base = [
+        "optimal",
+        "--scenario",
+        "case1",
+        "--alpha",
+        "0.5",
+        "--duration",
+        "0.5",
+        "--cheap",
+        "--no-plots",
+        "--quiet",
+    ]
     assert run([*base, "--workers", "1", "--out", str(tmp_path / "pool")]) == 0
-    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
-                                  dashboard_address=":0") as cluster:
-        assert run([*base, "--scheduler", cluster.scheduler_address,
-                    "--out", str(tmp_path / "dask")]) == 0
-    pool, dask = (json.loads((tmp_path / d / "summary.json").read_text())
-                  for d in ("pool", "dask"))
+    with distributed.LocalCluster(
+        n_workers=2, threads_per_worker=1, processes=True, dashboard_address=":0"
+    ) as cluster:
+        assert (
+            run([*base, "--scheduler", cluster.scheduler_address, "--out", str(tmp_path / "dask")])
+            == 0
+        )
+    pool, dask = (json.loads((tmp_path / d / "summary.json").read_text()) for d in ("pool", "dask"))
     # families besides the SQP's: their starts ran on the workers.
     assert len(dask["families"]) == len(pool["families"]) >= 2
     assert sum(len(f["starts"]) for f in dask["families"][1:]) >= 1
-    assert [f["objective"] for f in dask["families"]] == \
-        [f["objective"] for f in pool["families"]]
+    assert [f["objective"] for f in dask["families"]] == [f["objective"] for f in pool["families"]]
     assert dask["objective"] == pytest.approx(pool["objective"], rel=1e-12)
     assert dask["start"] == pool["start"]

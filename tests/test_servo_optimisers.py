@@ -78,8 +78,9 @@ def test_lookahead_tube_is_the_tube_without_lookahead_and_inside_it_with():
         # held 0.12 s longer at its mean velocity, stays within delta of p_d there.
         share = 0.0035 / (0.0035 + 0.12)
         ahead = p_d_next + 0.12 * p_d_dot - p_e0
-        meet = ((p_e0 + share * (ahead - delta) <= p_d_next + delta)
-                & (p_e0 + share * (ahead + delta) >= p_d_next - delta))
+        meet = (p_e0 + share * (ahead - delta) <= p_d_next + delta) & (
+            p_e0 + share * (ahead + delta) >= p_d_next - delta
+        )
         end = 0.5 * (lo + hi)
         later = end + 0.12 * (end - p_e0) / 0.0035
         miss = np.abs(later - (p_d_next + 0.12 * p_d_dot))
@@ -87,8 +88,9 @@ def test_lookahead_tube_is_the_tube_without_lookahead_and_inside_it_with():
 
 
 def _run(method: dict, alpha: float, duration: float, **extra):
-    scenario = load_scenario("case1", {**method, "controller.alpha": alpha,
-                                       "duration": duration, **extra})
+    scenario = load_scenario(
+        "case1", {**method, "controller.alpha": alpha, "duration": duration, **extra}
+    )
     return scenario, simulate(scenario=scenario)
 
 
@@ -96,8 +98,7 @@ SQP_DAQP = {"controller.kind": "sqp", "controller.solver": "sqp-daqp"}
 QP = {"controller.kind": "qp"}
 
 
-@pytest.mark.parametrize("method, alpha", [(SQP_DAQP, 0.5), (QP, 0.0), (QP, 0.5),
-                                           (QP, 1.0)])
+@pytest.mark.parametrize("method, alpha", [(SQP_DAQP, 0.5), (QP, 0.0), (QP, 0.5), (QP, 1.0)])
 def test_behind_the_servo_the_optimisers_keep_tube_plane_limits_and_rate(method, alpha):
     scenario, result = _run(method, alpha, 2.0, **{"internal_loop.kind": "dynamic"})
     s = result.summary
@@ -119,9 +120,16 @@ def test_behind_the_servo_the_optimisers_keep_tube_plane_limits_and_rate(method,
 def test_without_the_rate_limit_and_feed_forward_the_sqp_saturates_the_servo():
     # The same run as the optimisers were (no rate limit, no prediction): the
     # figures the issue started from, so the test above measures the change.
-    scenario, result = _run(SQP_DAQP, 0.5, 2.0, **{
-        "internal_loop.kind": "dynamic", "controller.acceleration_bound": 1e9,
-        "controller.servo_feedforward": False})
+    scenario, result = _run(
+        SQP_DAQP,
+        0.5,
+        2.0,
+        **{
+            "internal_loop.kind": "dynamic",
+            "controller.acceleration_bound": 1e9,
+            "controller.servo_feedforward": False,
+        },
+    )
     s = result.summary
     assert s["torque_saturation_fraction"] > 0.0
     assert s["joint_speed_max_over_bound"] > 1.1
@@ -140,6 +148,7 @@ def test_an_explicit_rate_limit_holds_in_the_ideal_loop_infeasible_steps_inside_
 
 def test_braking_box_leaves_every_joint_room_to_stop_before_its_limit(arm):
     from drake_constrained.laws.problem import braking_box, step_box
+
     rng = np.random.default_rng(5)
     a_max, delay = 1.2, 0.0165
     limit = np.full(arm.n, 0.5)
@@ -147,7 +156,8 @@ def test_braking_box_leaves_every_joint_room_to_stop_before_its_limit(arm):
         # Near a limit, at most 0.2 rad inside it.
         near = np.where(rng.random(arm.n) < 0.5, arm.q_lower, arm.q_upper)
         theta = near + np.sign(0.5 * (arm.q_lower + arm.q_upper) - near) * rng.uniform(
-            0.0, 0.2, arm.n)
+            0.0, 0.2, arm.n
+        )
         lower, upper = step_box(arm, theta, T, limit)
         lo, hi = braking_box(arm, theta, lower, upper, a_max, delay)
         assert np.all(lower <= lo) and np.all(lo <= hi) and np.all(hi <= upper)
@@ -165,6 +175,7 @@ def test_braking_box_leaves_every_joint_room_to_stop_before_its_limit(arm):
 def test_tracking_fallback_keeps_the_constraint_and_the_box_and_tracks_best(arm):
     from drake_constrained.laws.fallback import tracking_fallback
     from drake_constrained.laws.problem import ControlProblem
+
     scenario = load_scenario("case1", {})
     problem = ControlProblem.create(arm, scenario.constraint, scenario.q0)
     rng = np.random.default_rng(2)
@@ -174,7 +185,7 @@ def test_tracking_fallback_keeps_the_constraint_and_the_box_and_tracks_best(arm)
         # On the plane (f = 0 at theta(0)), from a previous command along it.
         theta = np.asarray(scenario.q0, dtype=float)
         A0 = np.zeros((1, 7))
-        A0[:, :arm.k] = problem.constraint.jacobian(problem.kinematics.at(theta))
+        A0[:, : arm.k] = problem.constraint.jacobian(problem.kinematics.at(theta))
         previous = rng.normal(scale=0.1, size=7)
         previous = previous - np.linalg.pinv(A0) @ (A0 @ previous)
         lower, upper = previous - 0.0122, previous + 0.0122
@@ -187,14 +198,14 @@ def test_tracking_fallback_keeps_the_constraint_and_the_box_and_tracks_best(arm)
         A = problem.constraint.jacobian(cfg)
         f = problem.constraint.residual(cfg)
         assert np.all(lower <= x) and np.all(x <= upper)
-        np.testing.assert_allclose(A @ x[:arm.k], -f / Tp, atol=1e-8)
+        np.testing.assert_allclose(A @ x[: arm.k], -f / Tp, atol=1e-8)
         # No point of the box on the constraint's row tracks better: random ones
         # projected on the row (least-norm) and kept if inside the box.
         best = np.linalg.norm(cfg.p_WE + Tp * cfg.Jv_WE @ x - p_d_next)
         for _ in range(200):
             y = rng.uniform(lower, upper)
             row = np.zeros((A.shape[0], 7))
-            row[:, :arm.k] = A
+            row[:, : arm.k] = A
             y = y - np.linalg.pinv(row) @ (row @ y + f / Tp)
             if np.all(lower <= y) and np.all(y <= upper):
                 other = np.linalg.norm(cfg.p_WE + Tp * cfg.Jv_WE @ y - p_d_next)

@@ -41,8 +41,9 @@ def cached_run(case: str, duration: float, **controller):
 
 
 def make_controller(arm, kind: str, **kwargs) -> SqpController:
-    problem = ControlProblem.create(arm, ConstraintSpec(kind=ConstraintKind(kind)),
-                                    load_scenario("case1").q0)
+    problem = ControlProblem.create(
+        arm, ConstraintSpec(kind=ConstraintKind(kind)), load_scenario("case1").q0
+    )
     return SqpController(problem, 0.01, **kwargs)
 
 
@@ -60,8 +61,7 @@ def central_difference(f, x, h=H_STEP):
 
 @pytest.mark.parametrize("kind", list(ConstraintKind))
 @pytest.mark.parametrize("alpha", [0.0, 0.3, 1.0])
-def test_autodiff_gradients_match_finite_differences_of_the_float_path(arm, kind,
-                                                                       alpha):
+def test_autodiff_gradients_match_finite_differences_of_the_float_path(arm, kind, alpha):
     controller = make_controller(arm, kind, alpha=alpha)
     rng = np.random.default_rng(40)
     for _ in range(4):
@@ -74,15 +74,14 @@ def test_autodiff_gradients_match_finite_differences_of_the_float_path(arm, kind
         cost = controller.law._objective(x_ad)
         cost_fd = central_difference(lambda z: controller.law._objective(z), x)
         assert cost.value() == pytest.approx(controller.law._objective(x), rel=1e-12)
-        np.testing.assert_allclose(cost.derivatives(), cost_fd @ dx, rtol=1e-5,
-                                   atol=1e-9)
+        np.testing.assert_allclose(cost.derivatives(), cost_fd @ dx, rtol=1e-5, atol=1e-9)
 
         rows = controller.law._constraint_rows(x_ad)
         rows_fd = central_difference(lambda z: controller.law._constraint_rows(z), x)
-        np.testing.assert_allclose(ExtractValue(rows).ravel(),
-                                   controller.law._constraint_rows(x), atol=1e-15)
-        np.testing.assert_allclose(ExtractGradient(rows), rows_fd @ dx, rtol=1e-6,
-                                   atol=1e-9)
+        np.testing.assert_allclose(
+            ExtractValue(rows).ravel(), controller.law._constraint_rows(x), atol=1e-15
+        )
+        np.testing.assert_allclose(ExtractGradient(rows), rows_fd @ dx, rtol=1e-6, atol=1e-9)
 
 
 def test_constraint_rows_are_p_e_and_the_residual_at_theta_tilde(arm, kin):
@@ -127,8 +126,9 @@ def test_box_combines_joint_limits_and_the_speed_bound(arm):
     np.testing.assert_array_equal(upper[[0, 2, 3, 4, 5, 6]], 0.5)
 
 
-@pytest.mark.parametrize("field, value", [("alpha", 1.5), ("solver", "gurobi"),
-                                          ("delta", 0.0), ("kink_branch", 2)])
+@pytest.mark.parametrize(
+    "field, value", [("alpha", 1.5), ("solver", "gurobi"), ("delta", 0.0), ("kink_branch", 2)]
+)
 def test_bad_settings_are_refused_with_the_field_named(arm, field, value):
     with pytest.raises(ValidationError, match=field):
         make_controller(arm, "plane", **{field: value})
@@ -180,10 +180,8 @@ def test_full_horizon_every_step_solves_inside_the_tube(case, alpha):
 @pytest.mark.parametrize("case", CASES)
 def test_full_horizon_optimising_beats_kinematic_control(case):
     kinematic = cached_run(case, FULL, kind="kinematic").summary
-    assert cached_run(case, FULL, kind="sqp", alpha=1.0).summary["W_k"] > (
-        10 * kinematic["W_k"])
-    assert cached_run(case, FULL, kind="sqp", alpha=0.0).summary["W_r"] > (
-        1.03 * kinematic["W_r"])
+    assert cached_run(case, FULL, kind="sqp", alpha=1.0).summary["W_k"] > (10 * kinematic["W_k"])
+    assert cached_run(case, FULL, kind="sqp", alpha=0.0).summary["W_r"] > (1.03 * kinematic["W_r"])
 
 
 def test_ipopt_is_selectable_and_solves(arm):
@@ -205,8 +203,11 @@ def test_normalized_indices_are_a_labelled_other_problem(arm):
 
 
 def test_body_kind_holds_the_velocity_constraint():
-    result = simulate(scenario=load_scenario("case1", {
-        "duration": 0.5, "controller.kind": "sqp", "constraint.kind": "body"}))
+    result = simulate(
+        scenario=load_scenario(
+            "case1", {"duration": 0.5, "controller.kind": "sqp", "constraint.kind": "body"}
+        )
+    )
     assert result.summary["solver_failures"] == 0
     # A(theta~) x = 0 at theta~; at theta(t) the residual is O(T |dA| |x|^2).
     assert result.summary["constraint_violation_max"] < 1e-3

@@ -32,8 +32,9 @@ def test_snopt_info_3_is_accepted_and_counted_as_inaccurate(monkeypatch, arm):
     # success (measured: 1 of 30 steps over 0.3 s of case I).
     monkeypatch.setitem(solvers.STEP_SNOPT_OPTIONS, "Major feasibility tolerance", 1e-13)
     monkeypatch.setitem(solvers.STEP_SNOPT_OPTIONS, "Major optimality tolerance", 1e-12)
-    result = simulate(scenario=load_scenario("case1", {"duration": 0.3,
-                                                       "controller.kind": "sqp"}), arm=arm)
+    result = simulate(
+        scenario=load_scenario("case1", {"duration": 0.3, "controller.kind": "sqp"}), arm=arm
+    )
     status, code = result.status[:, 0].astype(int), result.status[:, 1].astype(int)
     inaccurate = status == StepStatus.INACCURATE
     assert inaccurate.any()
@@ -48,17 +49,24 @@ def test_snopt_info_3_is_accepted_and_counted_as_inaccurate(monkeypatch, arm):
 
 
 def test_the_default_snopt_options_give_plain_successes(arm):
-    result = simulate(scenario=load_scenario("case1", {"duration": 0.2,
-                                                       "controller.kind": "sqp"}), arm=arm)
+    result = simulate(
+        scenario=load_scenario("case1", {"duration": 0.2, "controller.kind": "sqp"}), arm=arm
+    )
     assert result.summary["inaccurate_steps"] == 0
     assert set(result.status[:, 1].astype(int)) == {1}
 
 
 @pytest.fixture(scope="module")
 def body_runs(arm):
-    return {kind: simulate(scenario=load_scenario("case1", {
-        "duration": 1.0, "controller.kind": kind, "constraint.kind": "body"}), arm=arm)
-        for kind in ("sqp", "qp")}
+    return {
+        kind: simulate(
+            scenario=load_scenario(
+                "case1", {"duration": 1.0, "controller.kind": kind, "constraint.kind": "body"}
+            ),
+            arm=arm,
+        )
+        for kind in ("sqp", "qp")
+    }
 
 
 def test_body_kind_reports_what_each_controller_enforces(arm, body_runs):
@@ -72,13 +80,16 @@ def test_body_kind_reports_what_each_controller_enforces(arm, body_runs):
         problem = ControlProblem.create(arm, result.scenario.constraint, result.scenario.q0)
         at_start, at_predicted = [], []
         for q, qd in zip(result.theta[:-1], result.theta_dot_d, strict=True):
-            at_start.append(problem.constraint.jacobian(kinematics.at(q)) @ qd[:arm.k])
+            at_start.append(problem.constraint.jacobian(kinematics.at(q)) @ qd[: arm.k])
             at_predicted.append(
-                problem.constraint.jacobian(kinematics.at(q + T * qd)) @ qd[:arm.k])
+                problem.constraint.jacobian(kinematics.at(q + T * qd)) @ qd[: arm.k]
+            )
         assert s["body_residual_at_theta_n_max"] == pytest.approx(
-            np.abs(at_start).max(), rel=1e-9, abs=1e-15)
+            np.abs(at_start).max(), rel=1e-9, abs=1e-15
+        )
         assert s["body_residual_at_predicted_max"] == pytest.approx(
-            np.abs(at_predicted).max(), rel=1e-9, abs=1e-15)
+            np.abs(at_predicted).max(), rel=1e-9, abs=1e-15
+        )
         enforced = "predicted" if kind == "sqp" else "theta_n"
         assert s["constraint_enforced_at"] == enforced
         assert s["constraint_violation_kind"] == BODY_VIOLATION_KINDS[enforced]
@@ -88,15 +99,19 @@ def test_body_kind_reports_what_each_controller_enforces(arm, body_runs):
         assert s["constraint_violation_max"] == s[key] < 1e-8
         other = "theta_n" if kind == "sqp" else "predicted"
         assert s[f"body_residual_at_{other}_max"] > 1e-4
-    assert (body_runs["sqp"].summary["constraint_violation_kind"]
-            != body_runs["qp"].summary["constraint_violation_kind"])
+    assert (
+        body_runs["sqp"].summary["constraint_violation_kind"]
+        != body_runs["qp"].summary["constraint_violation_kind"]
+    )
 
 
 def test_comparison_names_the_body_residual(body_runs):
     scenario = body_runs["sqp"].scenario
     runs = study_runs(scenario, [0.5], ["sqp", "qp"])
-    records = {run.id: {"status": STATUS_OK, "summary": body_runs[run.label["method"]].summary}
-               for run in runs}
+    records = {
+        run.id: {"status": STATUS_OK, "summary": body_runs[run.label["method"]].summary}
+        for run in runs
+    }
     text = comparison_markdown(comparison_rows(runs, records), "body")
     assert "at theta~" in text and "at theta_n" in text
 
@@ -108,8 +123,10 @@ def fake_records(runs, points: dict, degraded: set) -> dict:
         key = (run.label["method"], run.label.get("alpha", run.label.get("experiment")))
         W_k, W_r = points[key]
         bad = key in degraded
-        records[run.id] = {"status": STATUS_DEGRADED if bad else STATUS_OK,
-                           "summary": {"W_k": W_k, "W_r": W_r, "degraded": bad}}
+        records[run.id] = {
+            "status": STATUS_DEGRADED if bad else STATUS_OK,
+            "summary": {"W_k": W_k, "W_r": W_r, "degraded": bad},
+        }
     return records
 
 
@@ -152,8 +169,6 @@ def test_pareto_can_leave_degraded_runs_out(study, tmp_path):
 
 def test_pareto_command_has_the_flag():
     parser = build_parser()
-    args = parser.parse_args(["pareto", "--scenario", "case1", "--out", "x",
-                              "--exclude-degraded"])
+    args = parser.parse_args(["pareto", "--scenario", "case1", "--out", "x", "--exclude-degraded"])
     assert args.exclude_degraded
-    assert not parser.parse_args(["pareto", "--scenario", "case1", "--out",
-                                                 "x"]).exclude_degraded
+    assert not parser.parse_args(["pareto", "--scenario", "case1", "--out", "x"]).exclude_degraded

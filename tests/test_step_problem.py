@@ -58,8 +58,9 @@ def test_an_empty_box_is_flagged_and_becomes_its_upper_bounds(problem):
 def test_rate_limited_box_keeps_the_change_within_a_max_T(problem):
     arm = problem.arm
     a_max, T = 20.0, 0.01
-    step = StepProblem.create(problem, T, np.full(arm.n, 0.5), 1e-3, StepObjective(0.5),
-                              acceleration_bound=a_max)
+    step = StepProblem.create(
+        problem, T, np.full(arm.n, 0.5), 1e-3, StepObjective(0.5), acceleration_bound=a_max
+    )
     theta = 0.5 * (arm.q_lower + arm.q_upper)
     previous = np.linspace(-0.4, 0.4, arm.n)
     lower, upper, _ = step.box.bounds(theta, previous=previous)
@@ -74,8 +75,7 @@ def test_tube_as_rows_is_the_tube_as_positions_divided_by_T(problem):
     p_d_next = p_e0 + np.array([1e-4, -2e-4, 3e-4])
     p_d_dot = np.array([0.01, 0.0, -0.02])
     T = 0.0035
-    base = StepProblem.create(problem, 0.01, np.full(problem.arm.n, 0.5), 1e-3,
-                              StepObjective(0.5))
+    base = StepProblem.create(problem, 0.01, np.full(problem.arm.n, 0.5), 1e-3, StepObjective(0.5))
     for step in (base, base.behind_servo(0.0065, 0.12)):
         lo, hi = step.tube.position_bounds(p_e0, p_d_next, p_d_dot, T)
         rows_lo, rows_hi = step.tube.velocity_rows(p_e0, p_d_next, p_d_dot, T)
@@ -84,8 +84,7 @@ def test_tube_as_rows_is_the_tube_as_positions_divided_by_T(problem):
     # Without the look-ahead the tube is p_d(t+T) +- delta; with it, inside that.
     lo, hi = base.tube.position_bounds(None, p_d_next, p_d_dot, T)
     np.testing.assert_allclose(hi - lo, 2e-3)
-    ahead = base.behind_servo(0.0065, 0.12).tube.position_bounds(p_e0, p_d_next,
-                                                                  p_d_dot, T)
+    ahead = base.behind_servo(0.0065, 0.12).tube.position_bounds(p_e0, p_d_next, p_d_dot, T)
     assert np.all(ahead[0] >= lo) and np.all(ahead[1] <= hi)
 
 
@@ -93,5 +92,6 @@ def test_objective_weights():
     objective = StepObjective(0.25, IndexScales(2e-4, 0.08), scale=1000.0)
     assert objective.index_weights == pytest.approx((0.25 / 2e-4, 0.75 / 0.08))
     assert objective.minimised_weights == pytest.approx(
-        (-1000.0 * 0.25 / 2e-4, -1000.0 * 0.75 / 0.08))
+        (-1000.0 * 0.25 / 2e-4, -1000.0 * 0.75 / 0.08)
+    )
     assert objective.with_alpha(1.0).index_weights == pytest.approx((1.0 / 2e-4, 0.0))

@@ -43,14 +43,14 @@ def constraint_for(kin, kind, q0):
 
 
 def terms_for(arm, constraint, weight_k=-0.3, weight_r=-0.7):
-    return WorldQpTerms(chain_data(arm), constraint.D_W, constraint.p_WC0, weight_k,
-                        weight_r, 1)
+    return WorldQpTerms(chain_data(arm), constraint.D_W, constraint.p_WC0, weight_k, weight_r, 1)
 
 
 def configurations(arm, q0, seed):
     rng = np.random.default_rng(seed)
-    return ([rng.uniform(arm.q_lower, arm.q_upper) for _ in range(10)]
-            + [q0 + rng.normal(scale=1e-2, size=q0.size) for _ in range(5)])
+    return [rng.uniform(arm.q_lower, arm.q_upper) for _ in range(10)] + [
+        q0 + rng.normal(scale=1e-2, size=q0.size) for _ in range(5)
+    ]
 
 
 @pytest.mark.parametrize("kind", ["plane", "point"])
@@ -64,15 +64,12 @@ def test_terms_equal_drake_and_the_numpy_path(arm, kin, q0, kind):
         ind = evaluate_indices(cfg, constraint)
         np.testing.assert_allclose(terms.p_WE, cfg.p_WE, rtol=0, atol=1e-13)
         np.testing.assert_allclose(terms.rows[:3], cfg.Jv_WE, rtol=0, atol=1e-13)
-        np.testing.assert_allclose(terms.rows[3:, :k], constraint.jacobian(cfg),
-                                   rtol=0, atol=1e-13)
+        np.testing.assert_allclose(terms.rows[3:, :k], constraint.jacobian(cfg), rtol=0, atol=1e-13)
         assert not terms.rows[3:, k:].any()
-        np.testing.assert_allclose(terms.f, constraint.residual(cfg), rtol=0,
-                                   atol=1e-13)
+        np.testing.assert_allclose(terms.f, constraint.residual(cfg), rtol=0, atol=1e-13)
         dA = constraint.jacobian_derivative(cfg)
         np.testing.assert_allclose(terms.F, dA[:, :, :k], rtol=0, atol=1e-13)
-        assert phi == pytest.approx(-0.3 * ind.w_k - 0.7 * ind.w_r, rel=1e-12,
-                                    abs=1e-15)
+        assert phi == pytest.approx(-0.3 * ind.w_k - 0.7 * ind.w_r, rel=1e-12, abs=1e-15)
         g = -0.3 * ind.grad_w_k - 0.7 * ind.grad_w_r
         assert np.max(np.abs(terms.gradient - g)) <= 1e-11 * np.max(np.abs(g))
 
@@ -92,11 +89,16 @@ def test_curvature_is_the_second_difference_of_f(arm, kin, q0, kind):
         terms.evaluate(q)
         e = np.eye(q.size) * h
         for j in range(k):
-            np.testing.assert_allclose(terms.rows[3:, j], (f(q + e[j]) - f(q - e[j]))
-                                       / (2 * h), rtol=0, atol=1e-8)
+            np.testing.assert_allclose(
+                terms.rows[3:, j], (f(q + e[j]) - f(q - e[j])) / (2 * h), rtol=0, atol=1e-8
+            )
             for l in range(k):  # noqa: E741
-                second = (f(q + e[j] + e[l]) - f(q + e[j] - e[l])
-                          - f(q - e[j] + e[l]) + f(q - e[j] - e[l])) / (4 * h * h)
+                second = (
+                    f(q + e[j] + e[l])
+                    - f(q + e[j] - e[l])
+                    - f(q - e[j] + e[l])
+                    + f(q - e[j] - e[l])
+                ) / (4 * h * h)
                 np.testing.assert_allclose(terms.F[:, j, l], second, rtol=0, atol=1e-6)
         np.testing.assert_array_equal(terms.F, terms.F.transpose(0, 2, 1))
 
@@ -110,8 +112,9 @@ def replay(scenario, steps=None):
     def controller(fast_path):
         # fast_path=False: the MathematicalProgram + daqp path the fast one replaced.
         problem = ControlProblem.create(arm, scenario.constraint, scenario.q0)
-        return QpController.from_settings(problem, scenario.period, scenario.controller,
-                                          fast_path=fast_path)
+        return QpController.from_settings(
+            problem, scenario.period, scenario.controller, fast_path=fast_path
+        )
 
     fast, reference = controller(True), controller(False)
     assert fast.fast_path and not reference.fast_path
@@ -125,8 +128,7 @@ def replay(scenario, steps=None):
         b = reference.compute(t, theta, p_d, p_d_dot, p_next, previous)
         assert (a.status, a.solver_code) == (b.status, b.solver_code)
         assert a.solves == b.solves
-        np.testing.assert_allclose(a.theta_dot, b.theta_dot, rtol=0,
-                                   atol=COMMAND_AGREEMENT)
+        np.testing.assert_allclose(a.theta_dot, b.theta_dot, rtol=0, atol=COMMAND_AGREEMENT)
         yield fast, theta, a.theta_dot
 
 
@@ -136,7 +138,8 @@ def test_fast_path_gives_the_program_paths_command(case, alpha):
     """And the plane is held as on the program path: the second-order model of f
     (Drake's f, A and F) at the fast command is within the row's tolerance."""
     scenario = load_scenario(case).with_overrides(
-        {"duration": 0.5, "controller.kind": "qp", "controller.alpha": alpha})
+        {"duration": 0.5, "controller.kind": "qp", "controller.alpha": alpha}
+    )
     T = scenario.period
     for controller, theta, x in replay(scenario):
         constraint = controller.problem.constraint
@@ -144,28 +147,42 @@ def test_fast_path_gives_the_program_paths_command(case, alpha):
         k = constraint.k
         xk = x[:k]
         F = constraint.jacobian_derivative(cfg)[:, :, :k]
-        model = (constraint.residual(cfg) + T * constraint.jacobian(cfg) @ xk
-                 + 0.5 * T * T * ((F @ xk) @ xk))
+        model = (
+            constraint.residual(cfg)
+            + T * constraint.jacobian(cfg) @ xk
+            + 0.5 * T * T * ((F @ xk) @ xk)
+        )
         assert np.max(np.abs(model)) <= SECOND_ORDER_TOLERANCE + 1e-12
 
 
-@pytest.mark.parametrize("scenario_name, overrides", [
-    ("case1", {"controller.qp_constraint": "velocity"}),
-    ("case2", {"controller.qp_tracking": "feedback"}),
-    ("case1", {"controller.normalize_indices": True, "controller.kink_branch": -1}),
-    ("case1", {"constraint.kind": "point", "constraint.H": [list(r) for r in POINT_H]}),
-    ("panda_surgery", {}),  # point, m = 2, k = n = 7
-], ids=["velocity-level", "feedback", "normalised", "point-m3", "panda-point"])
+@pytest.mark.parametrize(
+    "scenario_name, overrides",
+    [
+        ("case1", {"controller.qp_constraint": "velocity"}),
+        ("case2", {"controller.qp_tracking": "feedback"}),
+        ("case1", {"controller.normalize_indices": True, "controller.kink_branch": -1}),
+        ("case1", {"constraint.kind": "point", "constraint.H": [list(r) for r in POINT_H]}),
+        ("panda_surgery", {}),  # point, m = 2, k = n = 7
+    ],
+    ids=["velocity-level", "feedback", "normalised", "point-m3", "panda-point"],
+)
 def test_fast_path_variants_give_the_program_paths_command(scenario_name, overrides):
     scenario = load_scenario(scenario_name).with_overrides(
-        {"duration": 0.2, "controller.kind": "qp", **overrides})
+        {"duration": 0.2, "controller.kind": "qp", **overrides}
+    )
     assert len(list(replay(scenario))) == scenario.steps
 
 
-@pytest.mark.parametrize("kind, solver, fast", [
-    ("plane", "daqp", True), ("point", "daqp", True), ("body", "daqp", False),
-    ("plane", "osqp", False), ("plane", "clarabel", False),
-])
+@pytest.mark.parametrize(
+    "kind, solver, fast",
+    [
+        ("plane", "daqp", True),
+        ("point", "daqp", True),
+        ("body", "daqp", False),
+        ("plane", "osqp", False),
+        ("plane", "clarabel", False),
+    ],
+)
 def test_which_controllers_take_the_fast_path(arm, q0, kind, solver, fast):
     problem = ControlProblem.create(arm, ConstraintSpec(kind=kind), q0)
     assert QpController(problem, 0.01, qp_solver=solver).fast_path is fast
@@ -179,28 +196,34 @@ def test_rcm_keeps_the_program_path():
 
 
 @pytest.mark.skipif(not daqp_native.AVAILABLE, reason="no daqp C interface")
-@pytest.mark.parametrize("scenario_name, overrides", [
-    ("case1", {"controller.alpha": 0.5}), ("case2", {"controller.alpha": 0.0}),
-    ("case1", {"controller.alpha": 1.0, "controller.normalize_indices": True}),
-    ("case1", {"constraint.kind": "point", "constraint.H": [list(r) for r in POINT_H]}),
-    ("panda_surgery", {}),
-    # 1 mrad/s cannot follow p_d: infeasible steps, daqp's -1 and the fallback.
-    ("case1", {"controller.velocity_bound": 0.001}),
-], ids=["case1", "case2", "normalised", "point-m3", "panda-point", "infeasible"])
-def test_the_compiled_step_is_the_python_fast_path_bit_for_bit(scenario_name,
-                                                               overrides):
+@pytest.mark.parametrize(
+    "scenario_name, overrides",
+    [
+        ("case1", {"controller.alpha": 0.5}),
+        ("case2", {"controller.alpha": 0.0}),
+        ("case1", {"controller.alpha": 1.0, "controller.normalize_indices": True}),
+        ("case1", {"constraint.kind": "point", "constraint.H": [list(r) for r in POINT_H]}),
+        ("panda_surgery", {}),
+        # 1 mrad/s cannot follow p_d: infeasible steps, daqp's -1 and the fallback.
+        ("case1", {"controller.velocity_bound": 0.001}),
+    ],
+    ids=["case1", "case2", "normalised", "point-m3", "panda-point", "infeasible"],
+)
+def test_the_compiled_step_is_the_python_fast_path_bit_for_bit(scenario_name, overrides):
     """On every state of a closed loop, the compiled step (tube_step: daqp's C call
     from numba) and the fast path's Python loop (daqp.solve) give the same bits:
     command, status, daqp's flag, solves; the fallback's too."""
     scenario = load_scenario(scenario_name).with_overrides(
-        {"duration": 0.5, "controller.kind": "qp", **overrides})
+        {"duration": 0.5, "controller.kind": "qp", **overrides}
+    )
     arm = load_arm(scenario.robot)
     run = simulate(scenario=scenario, arm=arm)
 
     def controller(compiled):
         problem = ControlProblem.create(arm, scenario.constraint, scenario.q0)
-        return QpController.from_settings(problem, scenario.period,
-                                          scenario.controller, compiled=compiled)
+        return QpController.from_settings(
+            problem, scenario.period, scenario.controller, compiled=compiled
+        )
 
     compiled, python = controller(True), controller(False)
     assert compiled.compiled_step and not python.compiled_step and python.fast_path
@@ -229,6 +252,10 @@ def test_the_compiled_step_is_the_python_fast_path_bit_for_bit(scenario_name,
 def test_the_compiled_step_takes_the_tube_and_the_position_row_only(arm, q0):
     problem = ControlProblem.create(arm, ConstraintSpec(kind="plane"), q0)
     assert QpController(problem, 0.01).compiled_step == daqp_native.AVAILABLE
-    for options in ({"compiled": False}, {"tracking": "feedback"},
-                    {"constraint_level": "velocity"}, {"qp_solver": "osqp"}):
+    for options in (
+        {"compiled": False},
+        {"tracking": "feedback"},
+        {"constraint_level": "velocity"},
+        {"qp_solver": "osqp"},
+    ):
         assert not QpController(problem, 0.01, **options).compiled_step, options

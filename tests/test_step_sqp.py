@@ -36,15 +36,21 @@ def score(controller: SqpController, theta, x):
 
 def replay(case: str, alpha: float, duration: float):
     scenario = load_scenario(case).with_overrides(
-        {"duration": duration, "controller.kind": "sqp", "controller.alpha": alpha})
+        {"duration": duration, "controller.kind": "sqp", "controller.alpha": alpha}
+    )
     arm = load_arm(scenario.robot)
     run = simulate(scenario=scenario, arm=arm)
     problem = ControlProblem.create(arm, scenario.constraint, scenario.q0)
-    fast = make_controller(problem, scenario.period, scenario.controller.__class__(
-        **{**scenario.controller.__dict__, "solver": "sqp-daqp"}))
-    reference = make_controller(ControlProblem.create(arm, scenario.constraint,
-                                                      scenario.q0),
-                                scenario.period, scenario.controller)
+    fast = make_controller(
+        problem,
+        scenario.period,
+        scenario.controller.__class__(**{**scenario.controller.__dict__, "solver": "sqp-daqp"}),
+    )
+    reference = make_controller(
+        ControlProblem.create(arm, scenario.constraint, scenario.q0),
+        scenario.period,
+        scenario.controller,
+    )
     path, T = make_path(scenario, problem), scenario.period
     # The BFGS matrix the Context would carry from step to step (the law's state,
     # updated in place).
@@ -92,8 +98,7 @@ def test_fast_solver_is_selectable_and_defaults_stay(problem):
 
 
 def test_fast_solver_refuses_the_kinds_it_does_not_evaluate(arm):
-    body = ControlProblem.create(arm, ConstraintSpec(kind="body"), load_scenario(
-        "case1").q0)
+    body = ControlProblem.create(arm, ConstraintSpec(kind="body"), load_scenario("case1").q0)
     with pytest.raises(ValidationError, match="sqp-daqp"):
         SqpController(body, 0.01, solver="sqp-daqp")
 
@@ -101,14 +106,22 @@ def test_fast_solver_refuses_the_kinds_it_does_not_evaluate(arm):
 def test_sqp_on_a_problem_with_a_closed_form_answer():
     """min -x1 + rho |x|^2 on the unit circle's linearisation-hostile arc
     x1^2 + x2^2 = 1 (an equality row), box [-2, 2]^2: the answer is (1, 0)."""
+
     def evaluate(x, grad, rows, jacobian):
         grad[:] = (-1.0, 0.0)
         rows[0] = x @ x
         jacobian[0] = 2.0 * x
         return -x[0]
 
-    result = step_sqp.solve(evaluate, np.array([0.1, 0.9]), -2 * np.ones(2),
-                            2 * np.ones(2), np.ones(1), np.ones(1), 1e-4)
+    result = step_sqp.solve(
+        evaluate,
+        np.array([0.1, 0.9]),
+        -2 * np.ones(2),
+        2 * np.ones(2),
+        np.ones(1),
+        np.ones(1),
+        1e-4,
+    )
     assert result.status is step_sqp.SqpStatus.CONVERGED
     np.testing.assert_allclose(result.x, [1.0, 0.0], atol=1e-7)
 
@@ -116,6 +129,7 @@ def test_sqp_on_a_problem_with_a_closed_form_answer():
 def test_a_reused_workspace_carries_nothing_between_solves():
     """Two different programs solved alternately in one workspace give, bit for
     bit, what each gives in a fresh one (the workspace is scratch, not state)."""
+
     def circle(x, grad, rows, jacobian):
         grad[:] = (-1.0, 0.0)
         rows[0] = x @ x
@@ -129,8 +143,10 @@ def test_a_reused_workspace_carries_nothing_between_solves():
         return -x[1]
 
     box = -2 * np.ones(2), 2 * np.ones(2)
-    problems = [(circle, np.array([0.1, 0.9]), np.ones(1), np.ones(1)),
-                (parabola, np.array([1.5, -1.0]), -np.ones(1), np.zeros(1))]
+    problems = [
+        (circle, np.array([0.1, 0.9]), np.ones(1), np.ones(1)),
+        (parabola, np.array([1.5, -1.0]), -np.ones(1), np.zeros(1)),
+    ]
     fresh = [step_sqp.solve(f, x0, *box, lo, hi, 1e-4) for f, x0, lo, hi in problems]
     workspace = step_sqp.SqpWorkspace(2, 1)
     for _ in range(2):
@@ -143,8 +159,16 @@ def test_a_reused_workspace_carries_nothing_between_solves():
     # The results are copies, not views of the workspace.
     assert not np.shares_memory(got.x, workspace.points)
     with pytest.raises(ValueError, match="workspace for 2 variables and 1 rows"):
-        step_sqp.solve(circle, np.zeros(3), -np.ones(3), np.ones(3), np.ones(1),
-                       np.ones(1), 1e-4, workspace=workspace)
+        step_sqp.solve(
+            circle,
+            np.zeros(3),
+            -np.ones(3),
+            np.ones(3),
+            np.ones(1),
+            np.ones(1),
+            1e-4,
+            workspace=workspace,
+        )
 
 
 def test_an_indefinite_bfgs_matrix_is_reset_not_retried_by_snopt():
@@ -153,8 +177,14 @@ def test_an_indefinite_bfgs_matrix_is_reset_not_retried_by_snopt():
     solved a non-convex model and the line search failed at every step, each one
     then re-solved by SNOPT. With the d'Hd < 0 check the SQP starts B afresh."""
     scenario = load_scenario("case1").with_overrides(
-        {"duration": 6.0, "controller.kind": "sqp", "controller.solver": "sqp-daqp",
-         "controller.alpha": 0.995, "controller.delta": 1e-4})
+        {
+            "duration": 6.0,
+            "controller.kind": "sqp",
+            "controller.solver": "sqp-daqp",
+            "controller.alpha": 0.995,
+            "controller.delta": 1e-4,
+        }
+    )
     run = simulate(scenario=scenario)
     assert run.summary["solver_failures"] == 0
     assert run.summary["retried_steps"] == 0
@@ -163,8 +193,13 @@ def test_an_indefinite_bfgs_matrix_is_reset_not_retried_by_snopt():
 
 def test_a_1khz_run_reports_its_deadline_misses():
     scenario = load_scenario("case1").with_overrides(
-        {"duration": 0.05, "period": 0.001, "controller.kind": "sqp",
-         "controller.solver": "sqp-daqp"})
+        {
+            "duration": 0.05,
+            "period": 0.001,
+            "controller.kind": "sqp",
+            "controller.solver": "sqp-daqp",
+        }
+    )
     run = simulate(scenario=scenario)
     assert run.summary["steps"] == 50
     assert run.summary["solver_failures"] == 0
@@ -178,8 +213,13 @@ def test_fast_solver_closed_loop_needs_no_fallback(case):
     # 1.5 s at alpha = 0: past the step (58 on case I) where a BFGS matrix carried
     # in the Context once went numerically indefinite and every later QP failed.
     scenario = load_scenario(case).with_overrides(
-        {"duration": 1.5, "controller.kind": "sqp", "controller.alpha": 0.0,
-         "controller.solver": "sqp-daqp"})
+        {
+            "duration": 1.5,
+            "controller.kind": "sqp",
+            "controller.alpha": 0.0,
+            "controller.solver": "sqp-daqp",
+        }
+    )
     run = simulate(scenario=scenario)
     assert run.summary["solver_failures"] == 0
     assert run.summary["constraint_violation_max"] <= FEASIBILITY
@@ -192,8 +232,13 @@ def test_fast_solver_gives_snopts_W_k_and_W_r_over_40_s(case, alpha):
     figures = {}
     for solver in ("snopt", "sqp-daqp"):
         scenario = load_scenario(case).with_overrides(
-            {"duration": 40.0, "controller.kind": "sqp", "controller.alpha": alpha,
-             "controller.solver": solver})
+            {
+                "duration": 40.0,
+                "controller.kind": "sqp",
+                "controller.alpha": alpha,
+                "controller.solver": solver,
+            }
+        )
         figures[solver] = simulate(scenario=scenario).summary
     assert figures["sqp-daqp"]["solver_failures"] == 0
     # 1e-3, not the issue's 1e-4: measured 6e-8 to 5.2e-4 (benchmarks/README.md),
@@ -231,17 +276,29 @@ def test_a_step_the_fast_solver_does_not_converge_on_is_solved_by_snopt(monkeypa
 
 
 @pytest.mark.skipif(not daqp_native.AVAILABLE, reason="no daqp C interface")
-@pytest.mark.parametrize(("case", "alpha", "bound"), [
-    ("case1", 0.5, 0.5), ("case2", 0.0, 0.5), ("case1", 1.0, 0.5),
-    # 1 mrad/s cannot follow p_d: QPs without a solution, SNOPT's retries.
-    ("case1", 0.5, 0.001)])
+@pytest.mark.parametrize(
+    ("case", "alpha", "bound"),
+    [
+        ("case1", 0.5, 0.5),
+        ("case2", 0.0, 0.5),
+        ("case1", 1.0, 0.5),
+        # 1 mrad/s cannot follow p_d: QPs without a solution, SNOPT's retries.
+        ("case1", 0.5, 0.001),
+    ],
+)
 def test_the_compiled_loop_is_the_python_loop_bit_for_bit(case, alpha, bound):
     """On every state of a closed-loop run, from the same warm start and the same
     carried BFGS matrix, solve_world (daqp's C calls from numba) and solve (the
     Python loop, daqp.solve) give the same bits: command, B, counts, flags."""
     scenario = load_scenario(case).with_overrides(
-        {"duration": 1.0, "controller.kind": "sqp", "controller.alpha": alpha,
-         "controller.solver": "sqp-daqp", "controller.velocity_bound": bound})
+        {
+            "duration": 1.0,
+            "controller.kind": "sqp",
+            "controller.alpha": alpha,
+            "controller.solver": "sqp-daqp",
+            "controller.velocity_bound": bound,
+        }
+    )
     arm = load_arm(scenario.robot)
     run = simulate(scenario=scenario, arm=arm)
     problem = ControlProblem.create(arm, scenario.constraint, scenario.q0)
@@ -260,15 +317,29 @@ def test_the_compiled_loop_is_the_python_loop_bit_for_bit(case, alpha, bound):
         row_lower = np.concatenate([p_next - controller.delta, np.zeros(rows - 3)])
         row_upper = np.concatenate([p_next + controller.delta, np.zeros(rows - 3)])
         controller.law._fast.theta = theta
-        results = [solve(controller.law._fast, previous, lower, upper, row_lower,
-                         row_upper, controller.regularization, curvature=B,
-                         workspace=w)
-                   for solve, B, w in zip((step_sqp.solve, step_sqp.solve_world),
-                                          curvature, workspaces, strict=True)]
+        results = [
+            solve(
+                controller.law._fast,
+                previous,
+                lower,
+                upper,
+                row_lower,
+                row_upper,
+                controller.regularization,
+                curvature=B,
+                workspace=w,
+            )
+            for solve, B, w in zip(
+                (step_sqp.solve, step_sqp.solve_world), curvature, workspaces, strict=True
+            )
+        ]
         python, compiled = results
         assert python.status is compiled.status
         assert (python.iterations, python.evaluations, python.qp_code) == (
-            compiled.iterations, compiled.evaluations, compiled.qp_code)
+            compiled.iterations,
+            compiled.evaluations,
+            compiled.qp_code,
+        )
         assert python.x.tobytes() == compiled.x.tobytes(), i
         assert python.curvature.tobytes() == compiled.curvature.tobytes(), i
         if compiled.status is step_sqp.SqpStatus.CONVERGED:
@@ -286,10 +357,8 @@ def test_the_compiled_loop_is_the_python_loop_bit_for_bit(case, alpha, bound):
 
 
 def test_the_python_loop_stays_reachable(problem):
-    assert SqpController(problem, 0.01, solver="sqp-daqp").compiled_loop == (
-        daqp_native.AVAILABLE)
-    assert not SqpController(problem, 0.01, solver="sqp-daqp",
-                             fast_path=False).compiled_loop
+    assert SqpController(problem, 0.01, solver="sqp-daqp").compiled_loop == (daqp_native.AVAILABLE)
+    assert not SqpController(problem, 0.01, solver="sqp-daqp", fast_path=False).compiled_loop
     assert not SqpController(problem, 0.01).compiled_loop  # SNOPT's has no loop
 
 
@@ -304,8 +373,9 @@ def test_the_compiled_box_is_step_bounds_bit_for_bit(problem):
     for _ in range(200):
         theta = rng.uniform(arm.q_lower - 0.1 * span, arm.q_upper + 0.1 * span)
         theta[0] = arm.q_upper[0]  # on a limit: (q_upper - theta) / T = 0
-        step_sqp.step_box(theta, arm.q_lower, arm.q_upper, controller.speed_limit,
-                          0.01, lower, upper)
+        step_sqp.step_box(
+            theta, arm.q_lower, arm.q_upper, controller.speed_limit, 0.01, lower, upper
+        )
         expected = controller.step_bounds(theta)
         assert lower.tobytes() == expected[0].tobytes()
         assert upper.tobytes() == expected[1].tobytes()

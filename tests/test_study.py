@@ -10,8 +10,22 @@ from drake_constrained.cli import run as cli_run
 
 
 def test_sqp_and_qp_are_paired_at_equal_alpha(tmp_path):
-    args = ["pareto", "--scenario", "case2", "--alphas", "3", "--duration", "1",
-            "--methods", "sqp,qp", "--workers", "2", "--quiet", "--out", str(tmp_path)]
+    args = [
+        "pareto",
+        "--scenario",
+        "case2",
+        "--alphas",
+        "3",
+        "--duration",
+        "1",
+        "--methods",
+        "sqp,qp",
+        "--workers",
+        "2",
+        "--quiet",
+        "--out",
+        str(tmp_path),
+    ]
     assert cli_run(args) == 0
     front = json.loads((tmp_path / "pareto.json").read_text())
     pairs = json.loads((tmp_path / "comparison.json").read_text())["sqp_vs_qp"]

@@ -37,8 +37,21 @@ CLI = [sys.executable, "-m", "drake_constrained"]
 
 
 def pareto_args(out: Path, *extra: str, duration: float = 1.0, alphas: int = 3) -> list[str]:
-    return ["pareto", "--scenario", "case1", "--alphas", str(alphas), "--duration",
-            str(duration), "--workers", "2", "--quiet", "--out", str(out), *extra]
+    return [
+        "pareto",
+        "--scenario",
+        "case1",
+        "--alphas",
+        str(alphas),
+        "--duration",
+        str(duration),
+        "--workers",
+        "2",
+        "--quiet",
+        "--out",
+        str(out),
+        *extra,
+    ]
 
 
 def read_json(path: Path) -> dict:
@@ -52,17 +65,26 @@ def all_records_parse(out: Path) -> list[dict]:
 
 def sqp_runs(alphas, duration=1.0):
     base = load_scenario("case1", {"duration": duration, "controller.kind": "sqp"})
-    return [make_run(base.with_overrides({"controller.alpha": a}),
-                     {"method": "sqp", "alpha": a}) for a in alphas]
+    return [
+        make_run(base.with_overrides({"controller.alpha": a}), {"method": "sqp", "alpha": a})
+        for a in alphas
+    ]
 
 
 def test_run_id_is_a_hash_of_the_full_settings():
     a = load_scenario("case1")
     assert run_id(a) == run_id(load_scenario("case1"))
     assert len(run_id(a)) == 16
-    changed = {run_id(a.with_overrides({key: value})) for key, value in [
-        ("controller.alpha", 0.25), ("duration", 39.0), ("controller.delta", 0.002),
-        ("trajectory.shape", "triangle"), ("constraint.gain", 5.0)]}
+    changed = {
+        run_id(a.with_overrides({key: value}))
+        for key, value in [
+            ("controller.alpha", 0.25),
+            ("duration", 39.0),
+            ("controller.delta", 0.002),
+            ("trajectory.shape", "triangle"),
+            ("constraint.gain", 5.0),
+        ]
+    }
     assert len(changed) == 5 and run_id(a) not in changed
 
 
@@ -117,8 +139,13 @@ def test_a_warm_up_leaves_a_stamp_and_the_next_sweep_skips_it(tmp_path, monkeypa
     run_sweep(runs, tmp_path / "second", workers=2, quiet=True)
     assert warms[1] is None
     # Another kind of run is another stamp: warmed again.
-    kinematic = [make_run(r.scenario.with_overrides({"controller.kind": "kinematic"}),
-                          {"method": "kinematic", "alpha": r.label["alpha"]}) for r in runs]
+    kinematic = [
+        make_run(
+            r.scenario.with_overrides({"controller.kind": "kinematic"}),
+            {"method": "kinematic", "alpha": r.label["alpha"]},
+        )
+        for r in runs
+    ]
     assert sweep.warm_stamp(kinematic) != stamp
 
 
@@ -128,8 +155,10 @@ def test_the_workers_compile_the_kernels_once_before_their_runs(tmp_path, monkey
     its warm-up while the other waits, then loads them: no run's own time holds a
     compilation (~30 s of CPU; the runs take well under a second)."""
     monkeypatch.setenv("NUMBA_CACHE_DIR", str(tmp_path / "cache"))
-    runs = [make_run(r.scenario.with_overrides({"controller.solver": "sqp-daqp"}), r.label)
-            for r in sqp_runs([0.0, 0.5, 1.0], duration=0.05)]
+    runs = [
+        make_run(r.scenario.with_overrides({"controller.solver": "sqp-daqp"}), r.label)
+        for r in sqp_runs([0.0, 0.5, 1.0], duration=0.05)
+    ]
     outcome = run_sweep(runs, tmp_path / "out", workers=2, quiet=True)
     assert outcome.computed == 3 and outcome.failed == 0
     cached = [p.name for p in (tmp_path / "cache").rglob("*.nbi")]
@@ -143,16 +172,21 @@ def test_the_workers_compile_the_kernels_once_before_their_runs(tmp_path, monkey
 def test_a_record_with_other_settings_under_the_same_name_is_not_reused(tmp_path):
     (run,) = sqp_runs([1.0])
     record_path(tmp_path, run.id).parent.mkdir(parents=True)
-    forged = {"id": run.id, "status": "ok", "settings": {"duration": 99},
-              "summary": {"W_k": 1.0, "W_r": 1.0}}
+    forged = {
+        "id": run.id,
+        "status": "ok",
+        "settings": {"duration": 99},
+        "summary": {"W_k": 1.0, "W_r": 1.0},
+    }
     record_path(tmp_path, run.id).write_text(json.dumps(forged))
     outcome = run_sweep([run], tmp_path, workers=1, quiet=True)
     assert outcome.computed == 1
     assert outcome.records[run.id]["summary"]["W_k"] < 1e-2
 
 
-def test_a_raising_run_and_a_killed_worker_are_recorded_as_failed(tmp_path, monkeypatch,
-                                                                    inject_faults):
+def test_a_raising_run_and_a_killed_worker_are_recorded_as_failed(
+    tmp_path, monkeypatch, inject_faults
+):
     inject_faults("raise:alpha=0.25,kill:alpha=0.5")
     runs = sqp_runs([0.0, 0.25, 0.5, 0.75, 1.0])
     outcome = run_sweep(runs, tmp_path, workers=2, quiet=True)
@@ -203,8 +237,14 @@ def _start_cli(out: Path, **kwargs) -> subprocess.Popen:
     signal sent after the first records lands before the last (on any machine)."""
     args = pareto_args(out, **kwargs)
     env = {**os.environ, **fault_env("slow:method=sqp")}
-    return subprocess.Popen(CLI + args, start_new_session=True, stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, text=True, env=env)
+    return subprocess.Popen(
+        CLI + args,
+        start_new_session=True,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        env=env,
+    )
 
 
 def _wait_for_records(out: Path, count: int, process: subprocess.Popen, timeout=120.0):
@@ -229,8 +269,9 @@ def test_a_sweep_killed_mid_way_resumes_to_the_same_result(tmp_path):
     done_before = len(all_records_parse(killed))  # complete JSON only, or this raises
     assert 2 <= done_before < total, "the kill must land mid-sweep"
     assert not (killed / "pareto.json").exists()
-    resumed = subprocess.run(CLI + pareto_args(killed, **settings), capture_output=True,
-                             text=True, timeout=300)
+    resumed = subprocess.run(
+        CLI + pareto_args(killed, **settings), capture_output=True, text=True, timeout=300
+    )
     assert resumed.returncode == 0, resumed.stderr
     assert f"{total - done_before} runs computed, {done_before} reused" in resumed.stdout
     assert read_json(killed / "pareto.json") == read_json(reference / "pareto.json")
@@ -319,8 +360,9 @@ def tiny_reference(tiny_folder) -> dict:
 
 def computations(counter: Path) -> list[str]:
     """The run ids computed (one line per computation, fault_injection.COUNT_ENV)."""
-    return [line.split()[0] for line in counter.read_text().splitlines()] \
-        if counter.exists() else []
+    return (
+        [line.split()[0] for line in counter.read_text().splitlines()] if counter.exists() else []
+    )
 
 
 def _wait_for(condition, process: subprocess.Popen | None = None, timeout=120.0):
@@ -334,14 +376,22 @@ def _wait_for(condition, process: subprocess.Popen | None = None, timeout=120.0)
 
 def _claim_files(out: Path) -> list[Path]:
     folder = out / "claims"  # not the temporary files a claim is made from
-    return sorted(p for p in folder.glob("*.*") if not p.name.startswith(".")) \
-        if folder.is_dir() else []
+    return (
+        sorted(p for p in folder.glob("*.*") if not p.name.startswith("."))
+        if folder.is_dir()
+        else []
+    )
 
 
 def _start_pareto(out: Path, env: dict, *extra: str) -> subprocess.Popen:
-    return subprocess.Popen(CLI + pareto_args(out, *extra, **TINY), start_new_session=True,
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                            env={**os.environ, **env})
+    return subprocess.Popen(
+        CLI + pareto_args(out, *extra, **TINY),
+        start_new_session=True,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        env={**os.environ, **env},
+    )
 
 
 def _kill_group(process: subprocess.Popen) -> None:
@@ -350,8 +400,9 @@ def _kill_group(process: subprocess.Popen) -> None:
     process.communicate()
 
 
-def test_a_damaged_record_or_npz_is_recomputed_and_said_so(tmp_path, inject_faults, capsys,
-                                                          tiny_folder, tiny_reference):
+def test_a_damaged_record_or_npz_is_recomputed_and_said_so(
+    tmp_path, inject_faults, capsys, tiny_folder, tiny_reference
+):
     shutil.copytree(tiny_folder / "runs", tmp_path / "runs")
     summary = tiny_reference
     sqp = [e["id"] for e in summary["runs"]]
@@ -378,10 +429,12 @@ def test_a_damaged_record_or_npz_is_recomputed_and_said_so(tmp_path, inject_faul
     assert f"4 runs computed, {N_TINY - 4} reused" in out
     lines = [line for line in err.splitlines() if "recomputing" in line]
     assert len(lines) == 4
-    for rid, what in [(sqp[0], f"runs/{sqp[0]}.npz is damaged"),
-                      (sqp[1], f"runs/{sqp[1]}.npz is missing"),
-                      (kinematic[0], f"runs/{kinematic[0]}.json is damaged (not valid"),
-                      (kinematic[1], f"runs/{kinematic[1]}.json is damaged (does not")]:
+    for rid, what in [
+        (sqp[0], f"runs/{sqp[0]}.npz is damaged"),
+        (sqp[1], f"runs/{sqp[1]}.npz is missing"),
+        (kinematic[0], f"runs/{kinematic[0]}.json is damaged (not valid"),
+        (kinematic[1], f"runs/{kinematic[1]}.json is damaged (does not"),
+    ]:
         assert sum(rid in line and what in line for line in lines) == 1, (what, lines)
     assert read_json(tmp_path / "pareto.json") == tiny_reference
     for rid in sqp + kinematic:
@@ -394,8 +447,7 @@ def test_a_damaged_record_or_npz_is_recomputed_and_said_so(tmp_path, inject_faul
     assert len(computations(counter)) == 4
 
 
-def test_two_processes_on_one_folder_compute_each_run_once_and_agree(tmp_path,
-                                                                     tiny_reference):
+def test_two_processes_on_one_folder_compute_each_run_once_and_agree(tmp_path, tiny_reference):
     """A holds its first two runs until B has finished the other five; each then
     waits for the other's runs and both write the same pareto.json."""
     out, counter, gate = tmp_path / "out", tmp_path / "count", tmp_path / "gate"
@@ -424,8 +476,9 @@ def test_two_processes_on_one_folder_compute_each_run_once_and_agree(tmp_path,
     assert not _claim_files(out)  # all released
 
 
-def test_claims_of_a_sigkilled_process_are_taken_over(tmp_path, inject_faults, capsys,
-                                                       tiny_reference):
+def test_claims_of_a_sigkilled_process_are_taken_over(
+    tmp_path, inject_faults, capsys, tiny_reference
+):
     counter, gate = tmp_path / "count", tmp_path / "gate"
     killed = _start_pareto(tmp_path, fault_env(HOLD_ALL, count=counter, gate=gate))
     try:
@@ -446,8 +499,7 @@ def test_claims_of_a_sigkilled_process_are_taken_over(tmp_path, inject_faults, c
     assert not _claim_files(tmp_path)
 
 
-def test_a_silent_claim_from_another_machine_is_taken_over_after_the_timeout(tmp_path,
-                                                                           capsys):
+def test_a_silent_claim_from_another_machine_is_taken_over_after_the_timeout(tmp_path, capsys):
     (run,) = sqp_runs([1.0], duration=0.3)
     claims = tmp_path / "claims"
     claims.mkdir()
@@ -455,8 +507,7 @@ def test_a_silent_claim_from_another_machine_is_taken_over_after_the_timeout(tmp
     (claims / f"{run.id}.0").write_text(json.dumps(lost._asdict()))
     outcome = run_sweep([run], tmp_path, workers=1, quiet=True, stale_after=1.0)
     assert (outcome.computed, outcome.failed) == (1, 0)
-    assert "took over the stale claim of process 4242 on lost-machine" in \
-        capsys.readouterr().err
+    assert "took over the stale claim of process 4242 on lost-machine" in capsys.readouterr().err
     assert outcome.records[run.id]["claimed_by"]["pid"] == os.getpid()
     assert not list(claims.iterdir())
 
@@ -498,8 +549,7 @@ def test_the_heartbeat_thread_refreshes_held_claims(tmp_path):
     assert not path.exists()  # released on exit
 
 
-def test_a_dask_cluster_losing_a_worker_mid_sweep_gives_the_same_result(tmp_path,
-                                                                        tiny_reference):
+def test_a_dask_cluster_losing_a_worker_mid_sweep_gives_the_same_result(tmp_path, tiny_reference):
     """The cluster started as its users do (``dask scheduler``, ``dask worker``);
     every run takes >= 1 s; the worker that wrote the first record is SIGKILLed
     (with its nanny) while the sweep goes on."""
@@ -514,23 +564,55 @@ def test_a_dask_cluster_losing_a_worker_mid_sweep_gives_the_same_result(tmp_path
     processes: list[subprocess.Popen] = []
 
     def start(name: str, args: list[str], env: dict | None = None) -> subprocess.Popen:
-        process = subprocess.Popen(args, start_new_session=True, cwd=tmp_path,
-                                   stdout=open(logs / f"{name}.out", "w"),
-                                   stderr=subprocess.STDOUT, env={**os.environ, **(env or {})})
+        process = subprocess.Popen(
+            args,
+            start_new_session=True,
+            cwd=tmp_path,
+            stdout=open(logs / f"{name}.out", "w"),
+            stderr=subprocess.STDOUT,
+            env={**os.environ, **(env or {})},
+        )
         processes.append(process)
         return process
 
     out = tmp_path / "out"
     try:
-        start("scheduler", [dask, "scheduler", "--host", "127.0.0.1", "--port", "0",
-                            "--no-dashboard", "--scheduler-file", str(scheduler_file)])
-        _wait_for(lambda: scheduler_file.exists() and scheduler_file.stat().st_size > 0,
-                  processes[0])
+        start(
+            "scheduler",
+            [
+                dask,
+                "scheduler",
+                "--host",
+                "127.0.0.1",
+                "--port",
+                "0",
+                "--no-dashboard",
+                "--scheduler-file",
+                str(scheduler_file),
+            ],
+        )
+        _wait_for(
+            lambda: scheduler_file.exists() and scheduler_file.stat().st_size > 0, processes[0]
+        )
         address = read_json(scheduler_file)["address"]
         slow = fault_env("slow:method=sqp,slow:method=kinematic")
-        workers = [start(f"worker{i}", [dask, "worker", address, "--nthreads", "1",
-                                        "--no-dashboard", "--local-directory",
-                                        str(tmp_path / f"w{i}")], slow) for i in range(2)]
+        workers = [
+            start(
+                f"worker{i}",
+                [
+                    dask,
+                    "worker",
+                    address,
+                    "--nthreads",
+                    "1",
+                    "--no-dashboard",
+                    "--local-directory",
+                    str(tmp_path / f"w{i}"),
+                ],
+                slow,
+            )
+            for i in range(2)
+        ]
         with distributed.Client(address, timeout=60) as client:
             client.wait_for_workers(2, timeout=120)
             pids = set(client.run(os.getpid).values())
@@ -571,6 +653,7 @@ def test_a_bad_claim_timeout_is_refused_in_one_line(tmp_path, capsys, value):
 
 # --- faults from outside: signals, a lost scheduler, TLS ---------------------------
 
+
 def _sweep_processes(pid: int) -> list:
     """The process ``pid`` and every process under it (pool workers, the resource
     tracker), as psutil handles."""
@@ -588,8 +671,7 @@ def _gone_within(processes: list, seconds: float) -> list:
     alive = processes
     while alive and time.monotonic() < deadline:
         time.sleep(0.1)
-        alive = [p for p in alive
-                 if p.is_running() and p.status() != psutil.STATUS_ZOMBIE]
+        alive = [p for p in alive if p.is_running() and p.status() != psutil.STATUS_ZOMBIE]
     return alive
 
 
@@ -598,13 +680,15 @@ def _held(gate: Path) -> int:
     return len(list(gate.parent.glob(f"{gate.name}.held.*")))
 
 
-@pytest.mark.parametrize("signum, code", [
-    (signal.SIGTERM, 143),
-    # The same path (the CLI's handler): kept out of the default suite for time.
-    pytest.param(signal.SIGHUP, 129, marks=pytest.mark.long),
-])
-def test_sigterm_or_sighup_stops_a_pool_sweep_like_ctrl_c(tmp_path, tiny_reference,
-                                                          signum, code):
+@pytest.mark.parametrize(
+    "signum, code",
+    [
+        (signal.SIGTERM, 143),
+        # The same path (the CLI's handler): kept out of the default suite for time.
+        pytest.param(signal.SIGHUP, 129, marks=pytest.mark.long),
+    ],
+)
+def test_sigterm_or_sighup_stops_a_pool_sweep_like_ctrl_c(tmp_path, tiny_reference, signum, code):
     """What ``timeout``, a batch scheduler's cancel or a closed terminal send, to the
     command alone: the SQP runs finish, the kinematic ones are held in both workers
     when the signal comes."""
@@ -622,13 +706,16 @@ def test_sigterm_or_sighup_stops_a_pool_sweep_like_ctrl_c(tmp_path, tiny_referen
         _kill_group(sweep)
     assert sweep.returncode == code
     (line,) = stderr.splitlines()
-    assert line == (f"drake-constrained pareto: stopped by {signal.Signals(signum).name}: "
-                    f"3 of {N_TINY} runs saved under {out / 'runs'}; run the same "
-                    "command again to resume")
+    assert line == (
+        f"drake-constrained pareto: stopped by {signal.Signals(signum).name}: "
+        f"3 of {N_TINY} runs saved under {out / 'runs'}; run the same "
+        "command again to resume"
+    )
     assert alive == [], f"left behind: {alive}"
     assert _claim_files(out) == []
-    resumed = subprocess.run(CLI + pareto_args(out, **TINY), capture_output=True, text=True,
-                             timeout=300)
+    resumed = subprocess.run(
+        CLI + pareto_args(out, **TINY), capture_output=True, text=True, timeout=300
+    )
     assert resumed.returncode == 0, resumed.stderr
     assert f"{N_TINY - 3} runs computed, 3 reused" in resumed.stdout
     assert read_json(out / "pareto.json") == tiny_reference
@@ -643,8 +730,11 @@ def test_pool_workers_die_with_a_sigkilled_coordinator(tmp_path):
     try:
         _wait_for(lambda: _held(gate) == 2, sweep)
         # (The resource tracker leaves by itself once every end of its pipe closes.)
-        workers = [p for p in _sweep_processes(sweep.pid)[1:]
-                   if "resource_tracker" not in " ".join(p.cmdline())]
+        workers = [
+            p
+            for p in _sweep_processes(sweep.pid)[1:]
+            if "resource_tracker" not in " ".join(p.cmdline())
+        ]
         assert len(workers) == 2
         os.kill(sweep.pid, signal.SIGKILL)
         sweep.wait()
@@ -680,47 +770,87 @@ class _Cluster:
     def _security(self) -> list[str]:
         if not self.tls:
             return []
-        return ["--tls-ca-file", self.tls["ca"], "--tls-cert", self.tls["cert"],
-                "--tls-key", self.tls["key"]]
+        return [
+            "--tls-ca-file",
+            self.tls["ca"],
+            "--tls-cert",
+            self.tls["cert"],
+            "--tls-key",
+            self.tls["key"],
+        ]
 
     def _start(self, name: str, args: list[str], env: dict | None = None):
-        process = subprocess.Popen(args, start_new_session=True, cwd=self.folder,
-                                   stdout=open(self.logs / f"{name}.out", "w"),
-                                   stderr=subprocess.STDOUT,
-                                   env={**os.environ, **(env or {})})
+        process = subprocess.Popen(
+            args,
+            start_new_session=True,
+            cwd=self.folder,
+            stdout=open(self.logs / f"{name}.out", "w"),
+            stderr=subprocess.STDOUT,
+            env={**os.environ, **(env or {})},
+        )
         self.processes.append(process)
         return process
 
     def scheduler(self, name: str = "scheduler") -> tuple[subprocess.Popen, str]:
         info = self.folder / f"{name}.json"
         protocol = ["--protocol", "tls"] if self.tls else []
-        process = self._start(name, [self.dask, "scheduler", *protocol, "--host",
-                                     "127.0.0.1", "--port", "0", "--no-dashboard",
-                                     "--scheduler-file", str(info), *self._security()])
+        process = self._start(
+            name,
+            [
+                self.dask,
+                "scheduler",
+                *protocol,
+                "--host",
+                "127.0.0.1",
+                "--port",
+                "0",
+                "--no-dashboard",
+                "--scheduler-file",
+                str(info),
+                *self._security(),
+            ],
+        )
         _wait_for(lambda: info.exists() and info.stat().st_size > 0, process)
         return process, read_json(info)["address"]
 
     def workers(self, address: str, count: int, env: dict | None = None, tag: str = "w"):
-        return [self._start(f"{tag}{i}", [self.dask, "worker", address, "--nthreads", "1",
-                                          "--no-dashboard", "--local-directory",
-                                          str(self.folder / f"{tag}{i}"),
-                                          *self._security()], env)
-                for i in range(count)]
+        return [
+            self._start(
+                f"{tag}{i}",
+                [
+                    self.dask,
+                    "worker",
+                    address,
+                    "--nthreads",
+                    "1",
+                    "--no-dashboard",
+                    "--local-directory",
+                    str(self.folder / f"{tag}{i}"),
+                    *self._security(),
+                ],
+                env,
+            )
+            for i in range(count)
+        ]
 
     def client_env(self) -> dict:
         if not self.tls:
             return {}
-        return {"DASK_DISTRIBUTED__COMM__TLS__CA_FILE": self.tls["ca"],
-                "DASK_DISTRIBUTED__COMM__TLS__CLIENT__CERT": self.tls["cert"],
-                "DASK_DISTRIBUTED__COMM__TLS__CLIENT__KEY": self.tls["key"],
-                "DASK_DISTRIBUTED__COMM__REQUIRE_ENCRYPTION": "True"}
+        return {
+            "DASK_DISTRIBUTED__COMM__TLS__CA_FILE": self.tls["ca"],
+            "DASK_DISTRIBUTED__COMM__TLS__CLIENT__CERT": self.tls["cert"],
+            "DASK_DISTRIBUTED__COMM__TLS__CLIENT__KEY": self.tls["key"],
+            "DASK_DISTRIBUTED__COMM__REQUIRE_ENCRYPTION": "True",
+        }
 
     def wait_for_workers(self, address: str, count: int) -> None:
         import dask
         from dask.distributed import Client
 
-        with dask.config.set(_dask_config(self.client_env())), \
-                Client(address, timeout=60) as client:
+        with (
+            dask.config.set(_dask_config(self.client_env())),
+            Client(address, timeout=60) as client,
+        ):
             client.wait_for_workers(count, timeout=120)
 
     def stop(self) -> None:
@@ -732,11 +862,12 @@ class _Cluster:
 
 def _dask_config(env: dict) -> dict:
     """The dask configuration the DASK_* variables ``env`` stand for."""
-    keys = {"DASK_DISTRIBUTED__COMM__TLS__CA_FILE": "distributed.comm.tls.ca-file",
-            "DASK_DISTRIBUTED__COMM__TLS__CLIENT__CERT": "distributed.comm.tls.client.cert",
-            "DASK_DISTRIBUTED__COMM__TLS__CLIENT__KEY": "distributed.comm.tls.client.key",
-            "DASK_DISTRIBUTED__COMM__REQUIRE_ENCRYPTION":
-                "distributed.comm.require-encryption"}
+    keys = {
+        "DASK_DISTRIBUTED__COMM__TLS__CA_FILE": "distributed.comm.tls.ca-file",
+        "DASK_DISTRIBUTED__COMM__TLS__CLIENT__CERT": "distributed.comm.tls.client.cert",
+        "DASK_DISTRIBUTED__COMM__TLS__CLIENT__KEY": "distributed.comm.tls.client.key",
+        "DASK_DISTRIBUTED__COMM__REQUIRE_ENCRYPTION": "distributed.comm.require-encryption",
+    }
     return {keys[k]: (v == "True" if k.endswith("ENCRYPTION") else v) for k, v in env.items()}
 
 
@@ -760,8 +891,12 @@ def test_sigterm_stops_a_dask_sweep_and_the_same_command_resumes(tmp_path, tiny_
         assert "stopped by SIGTERM: 3 of 7 runs saved" in stderr.splitlines()[-1]
         assert alive == [] and _claim_files(out) == []
         gate.touch()  # the held runs end (a dask thread cannot be stopped), unread
-        resumed = subprocess.run(CLI + pareto_args(out, "--scheduler", address, **TINY),
-                                 capture_output=True, text=True, timeout=300)
+        resumed = subprocess.run(
+            CLI + pareto_args(out, "--scheduler", address, **TINY),
+            capture_output=True,
+            text=True,
+            timeout=300,
+        )
     finally:
         cluster.stop()
     assert resumed.returncode == 0, resumed.stderr
@@ -770,7 +905,8 @@ def test_sigterm_stops_a_dask_sweep_and_the_same_command_resumes(tmp_path, tiny_
 
 
 def test_a_scheduler_killed_mid_sweep_ends_it_in_one_line_and_a_new_one_resumes(
-        tmp_path, tiny_reference):
+    tmp_path, tiny_reference
+):
     cluster = _Cluster(tmp_path)
     out, gate = tmp_path / "out", tmp_path / "never"
     try:
@@ -785,11 +921,13 @@ def test_a_scheduler_killed_mid_sweep_ends_it_in_one_line_and_a_new_one_resumes(
         _, stderr = sweep.communicate(timeout=120)
         assert sweep.returncode == 1, stderr
         lines = [line for line in stderr.splitlines() if line.startswith("drake-constrained")]
-        assert lines == [f"drake-constrained pareto: error: the dask scheduler at {address} "
-                         "went away mid-sweep; start a scheduler and workers "
-                         "(docs/cluster.md) and give the same command its address "
-                         f"(3 of {N_TINY} runs saved under {out / 'runs'}; run the same "
-                         "command again to resume)"]
+        assert lines == [
+            f"drake-constrained pareto: error: the dask scheduler at {address} "
+            "went away mid-sweep; start a scheduler and workers "
+            "(docs/cluster.md) and give the same command its address "
+            f"(3 of {N_TINY} runs saved under {out / 'runs'}; run the same "
+            "command again to resume)"
+        ]
         assert "Traceback" not in stderr
         assert _claim_files(out) == []
         records = all_records_parse(out)
@@ -798,8 +936,12 @@ def test_a_scheduler_killed_mid_sweep_ends_it_in_one_line_and_a_new_one_resumes(
         _, address = cluster.scheduler("scheduler2")
         cluster.workers(address, 2, tag="v")
         cluster.wait_for_workers(address, 2)
-        resumed = subprocess.run(CLI + pareto_args(out, "--scheduler", address, **TINY),
-                                 capture_output=True, text=True, timeout=300)
+        resumed = subprocess.run(
+            CLI + pareto_args(out, "--scheduler", address, **TINY),
+            capture_output=True,
+            text=True,
+            timeout=300,
+        )
     finally:
         cluster.stop()
     assert resumed.returncode == 0, resumed.stderr
@@ -815,8 +957,11 @@ def test_a_tls_cluster_runs_the_sweep_and_refuses_plain_clients(tmp_path, tiny_r
     certs = tmp_path / "certs"
     tool = Path(__file__).resolve().parents[1] / "tools" / "cluster_certificates.sh"
     subprocess.run(["sh", str(tool), str(certs)], check=True, capture_output=True)
-    tls = {"ca": str(certs / "ca.pem"), "cert": str(certs / "node.pem"),
-           "key": str(certs / "node.key")}
+    tls = {
+        "ca": str(certs / "ca.pem"),
+        "cert": str(certs / "node.pem"),
+        "key": str(certs / "node.key"),
+    }
     cluster = _Cluster(tmp_path, tls)
     out = tmp_path / "out"
     try:
@@ -824,20 +969,28 @@ def test_a_tls_cluster_runs_the_sweep_and_refuses_plain_clients(tmp_path, tiny_r
         assert address.startswith("tls://")
         cluster.workers(address, 1)
         cluster.wait_for_workers(address, 1)
-        plain = subprocess.run(CLI + pareto_args(tmp_path / "plain", "--scheduler", address,
-                                                 **TINY),
-                               capture_output=True, text=True, timeout=120)
-        sweep = subprocess.run(CLI + pareto_args(out, "--scheduler", address, **TINY),
-                               capture_output=True, text=True, timeout=300,
-                               env={**os.environ, **cluster.client_env()})
+        plain = subprocess.run(
+            CLI + pareto_args(tmp_path / "plain", "--scheduler", address, **TINY),
+            capture_output=True,
+            text=True,
+            timeout=120,
+        )
+        sweep = subprocess.run(
+            CLI + pareto_args(out, "--scheduler", address, **TINY),
+            capture_output=True,
+            text=True,
+            timeout=300,
+            env={**os.environ, **cluster.client_env()},
+        )
     finally:
         cluster.stop()
     # No certificates: one line saying what is missing, nothing run.
     assert plain.returncode == 2
     (line,) = plain.stderr.splitlines()
     assert "--scheduler" in line and "DASK_DISTRIBUTED__COMM__TLS__CA_FILE" in line
-    assert not (tmp_path / "plain" / "runs").exists() or \
-        not list((tmp_path / "plain" / "runs").glob("*.json"))
+    assert not (tmp_path / "plain" / "runs").exists() or not list(
+        (tmp_path / "plain" / "runs").glob("*.json")
+    )
     assert sweep.returncode == 0, sweep.stderr
     assert f"{N_TINY} runs computed, 0 reused" in sweep.stdout
     assert read_json(out / "pareto.json") == tiny_reference
@@ -850,8 +1003,9 @@ def test_the_warm_up_reads_a_users_controller_and_never_raises(tmp_path):
     from drake_constrained.systems.controllers import importing_allowed
 
     with importing_allowed():
-        users = load_scenario("case1", {"controller.kind": "test_plugins:HoldStill",
-                                        "duration": 0.05})
+        users = load_scenario(
+            "case1", {"controller.kind": "test_plugins:HoldStill", "duration": 0.05}
+        )
     stamp = tmp_path / "stamp"
     warm_up([to_dict(users)], stamp)  # outside importing_allowed(), as in a worker
     assert stamp.exists()  # it went through

@@ -27,16 +27,26 @@ KINDS = {
     "kinematic": {"controller.K_k": 5.0, "controller.K_r": 0.5},
     "sqp": {"controller.alpha": 1.0},
     # Our SQP keeps its BFGS matrix in the Context (a discrete state).
-    "sqp-daqp": {"controller.kind": "sqp", "controller.solver": "sqp-daqp",
-                 "controller.alpha": 0.5},
+    "sqp-daqp": {
+        "controller.kind": "sqp",
+        "controller.solver": "sqp-daqp",
+        "controller.alpha": 0.5,
+    },
     "qp": {"controller.alpha": 1.0},
     "diffik": {},
     "diffik-constrained": {},
     # Behind the servo: the predicted arm velocity is state too.
-    "sqp-daqp-dynamic": {"controller.kind": "sqp", "controller.solver": "sqp-daqp",
-                         "controller.alpha": 0.5, "internal_loop.kind": "dynamic"},
-    "qp-dynamic": {"controller.kind": "qp", "controller.alpha": 0.5,
-                   "internal_loop.kind": "dynamic"},
+    "sqp-daqp-dynamic": {
+        "controller.kind": "sqp",
+        "controller.solver": "sqp-daqp",
+        "controller.alpha": 0.5,
+        "internal_loop.kind": "dynamic",
+    },
+    "qp-dynamic": {
+        "controller.kind": "qp",
+        "controller.alpha": 0.5,
+        "internal_loop.kind": "dynamic",
+    },
 }
 
 T = 0.01
@@ -45,8 +55,7 @@ T = 0.01
 @pytest.fixture(scope="module", params=list(KINDS))
 def built(request, arm):
     kind = request.param
-    scenario = load_scenario("case1", {"controller.kind": kind.split("-dynamic")[0],
-                                       **KINDS[kind]})
+    scenario = load_scenario("case1", {"controller.kind": kind.split("-dynamic")[0], **KINDS[kind]})
     assert scenario.period == T
     return build_diagram(scenario, arm=arm)
 

@@ -24,7 +24,8 @@ def test_case1_is_equation_47():
     t = 7.3
     w = 2 * math.pi / 40
     expected = np.array(P0) + 1e-3 * np.array(
-        [15 * math.sin(w * t), 66 * math.cos(2 * w * t) - 66, 30 * math.sin(2 * w * t)])
+        [15 * math.sin(w * t), 66 * math.cos(2 * w * t) - 66, 30 * math.sin(2 * w * t)]
+    )
     np.testing.assert_allclose(path.evaluate(t)[0], expected, atol=1e-15)
 
 
@@ -67,8 +68,10 @@ def test_the_source_gives_each_context_the_path_at_its_own_time():
         for i, context in enumerate(contexts):
             time = t + 5.0 * i
             context.SetTime(time)
-            for name, expected in (("p_d", path.evaluate(time)[0]),
-                                   ("p_d_dot", path.evaluate(time)[1]),
-                                   ("p_d_next", path.evaluate(time + T)[0])):
+            for name, expected in (
+                ("p_d", path.evaluate(time)[0]),
+                ("p_d_dot", path.evaluate(time)[1]),
+                ("p_d_next", path.evaluate(time + T)[0]),
+            ):
                 value = source.GetOutputPort(name).Eval(context)
                 assert np.array_equal(value, expected), (name, time)

@@ -26,28 +26,32 @@ def _fresh_command(scenario, root_context, controller, gains: dict) -> np.ndarra
     settings = scenario.controller
     for name, value in gains.items():
         settings = type(settings)(**{**settings.__dict__, name: value})
-    problem = ControlProblem.create(controller.problem.arm, scenario.constraint,
-                                    scenario.q0)
+    problem = ControlProblem.create(controller.problem.arm, scenario.constraint, scenario.q0)
     fresh = make_controller(problem, scenario.period, settings)
     run_context = controller.GetMyContextFromRoot(root_context)
     context = fresh.CreateDefaultContext()
     context.SetTime(run_context.get_time())
     context.get_mutable_discrete_state().SetFrom(run_context.get_discrete_state())
     for name in INPUTS:
-        fresh.GetInputPort(name).FixValue(
-            context, controller.GetInputPort(name).Eval(run_context))
+        fresh.GetInputPort(name).FixValue(context, controller.GetInputPort(name).Eval(run_context))
     update = fresh.EvalUniquePeriodicDiscreteUpdate(context)
     return update.get_vector(0).value().copy()
 
 
-@pytest.mark.parametrize("overrides, gain, old, new", [
-    ({"controller.kind": "qp", "controller.alpha": 0.5}, "alpha", 0.5, 1.0),
-    ({"controller.kind": "sqp", "controller.solver": "sqp-daqp", "controller.alpha": 0.5},
-     "alpha", 0.5, 1.0),
-    ({"controller.kind": "kinematic", "controller.K_r": 1.0}, "K_r", 1.0, 50.0),
-])
-def test_a_slider_moved_mid_run_sets_the_gain_of_the_next_step(meshcat, overrides, gain,
-                                                                old, new):
+@pytest.mark.parametrize(
+    "overrides, gain, old, new",
+    [
+        ({"controller.kind": "qp", "controller.alpha": 0.5}, "alpha", 0.5, 1.0),
+        (
+            {"controller.kind": "sqp", "controller.solver": "sqp-daqp", "controller.alpha": 0.5},
+            "alpha",
+            0.5,
+            1.0,
+        ),
+        ({"controller.kind": "kinematic", "controller.K_r": 1.0}, "K_r", 1.0, 50.0),
+    ],
+)
+def test_a_slider_moved_mid_run_sets_the_gain_of_the_next_step(meshcat, overrides, gain, old, new):
     scenario = load_scenario("case1", {**overrides, "duration": 1.0})
     sliders = add_gain_sliders(meshcat)
     built = build_diagram(scenario, extras=[sliders])
@@ -85,9 +89,23 @@ def test_unconnected_gain_inputs_keep_the_scenarios_gains():
 def test_simulate_interactive_runs_at_real_time_with_the_sliders(tmp_path, capsys):
     from drake_constrained.cli import run
 
-    code = run(["simulate", "--scenario", "case1", "--controller", "qp", "--duration",
-                "0.3", "--out", str(tmp_path / "run"), "--interactive", "--meshcat-wait",
-                "0", "--no-plots"])
+    code = run(
+        [
+            "simulate",
+            "--scenario",
+            "case1",
+            "--controller",
+            "qp",
+            "--duration",
+            "0.3",
+            "--out",
+            str(tmp_path / "run"),
+            "--interactive",
+            "--meshcat-wait",
+            "0",
+            "--no-plots",
+        ]
+    )
     assert code == 0
     err = capsys.readouterr().err
     assert "gains from the sliders of http://" in err
@@ -101,8 +119,20 @@ def test_simulate_interactive_runs_at_real_time_with_the_sliders(tmp_path, capsy
 def test_simulate_interactive_refuses_a_controller_without_gains(tmp_path, capsys):
     from drake_constrained.cli import run
 
-    code = run(["simulate", "--scenario", "case1", "--controller", "diffik", "--duration",
-                "0.1", "--out", str(tmp_path / "run"), "--interactive"])
+    code = run(
+        [
+            "simulate",
+            "--scenario",
+            "case1",
+            "--controller",
+            "diffik",
+            "--duration",
+            "0.1",
+            "--out",
+            str(tmp_path / "run"),
+            "--interactive",
+        ]
+    )
     assert code == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "--interactive" in err[0] and "diffik" in err[0]

@@ -75,8 +75,11 @@ def test_the_model_loads_with_geometry_and_keeps_the_kinematics(tmp_path, warned
     messages = list(warned)
     # One line per file Drake cannot use, naming it; a second load says nothing.
     assert len(messages) == BAD_FILES
-    for name in ("right_lower_shoulder.stl", "missing_wrist.dae",
-                 *(f"{link}_collision.dae" for link in RED_LINKS)):
+    for name in (
+        "right_lower_shoulder.stl",
+        "missing_wrist.dae",
+        *(f"{link}_collision.dae" for link in RED_LINKS),
+    ):
         assert sum(name in m for m in messages) == 1, messages
     load_with_scene_graph(spec)
     assert len(warned) == BAD_FILES
@@ -129,18 +132,49 @@ def test_every_command_works_with_such_a_model(tmp_path, capsys):
     scenario.write_text(yaml.safe_dump(user_scenario(model, duration=0.3)))
     assert run(["inspect", "--scenario", str(scenario), "--json"]) == 0
     html = tmp_path / "replay.html"
-    assert run(["simulate", "--scenario", str(scenario), "--out", str(tmp_path / "out"),
-                "--no-plots", "--quiet", "--html", str(html), "--meshcat-wait", "0"]) == 0
+    assert (
+        run(
+            [
+                "simulate",
+                "--scenario",
+                str(scenario),
+                "--out",
+                str(tmp_path / "out"),
+                "--no-plots",
+                "--quiet",
+                "--html",
+                str(html),
+                "--meshcat-wait",
+                "0",
+            ]
+        )
+        == 0
+    )
     assert html.stat().st_size > 0
     # The dynamic loop registers its plant with a SceneGraph too.
-    assert run(["simulate", "--scenario", str(scenario), "--out", str(tmp_path / "dyn"),
-                "--no-plots", "--quiet", "--set", "internal_loop.kind=dynamic"]) == 0
+    assert (
+        run(
+            [
+                "simulate",
+                "--scenario",
+                str(scenario),
+                "--out",
+                str(tmp_path / "dyn"),
+                "--no-plots",
+                "--quiet",
+                "--set",
+                "internal_loop.kind=dynamic",
+            ]
+        )
+        == 0
+    )
     err = capsys.readouterr().err
     lines = [line for line in err.splitlines() if ": warning: " in line]
     # One line per file, once per process, in the CLI's own format.
     assert len(lines) == BAD_FILES, err
-    assert all(line.startswith("drake-constrained inspect: warning: robot.model: ")
-               for line in lines), lines
+    assert all(
+        line.startswith("drake-constrained inspect: warning: robot.model: ") for line in lines
+    ), lines
 
 
 def test_the_stand_in_runs_from_the_link_origin_to_its_child_joints(tmp_path):
@@ -161,8 +195,7 @@ def test_the_stand_in_runs_from_the_link_origin_to_its_child_joints(tmp_path):
     visual = ET.fromstring(text).find("link/visual")
     tip = np.array([0.2, 0.2, -0.2])  # the mean of the two child joints
     origin = visual.find("origin")
-    np.testing.assert_allclose([float(v) for v in origin.get("xyz").split()], tip / 2,
-                               atol=1e-12)
+    np.testing.assert_allclose([float(v) for v in origin.get("xyz").split()], tip / 2, atol=1e-12)
     R = RollPitchYaw([float(v) for v in origin.get("rpy").split()]).ToRotationMatrix()
     np.testing.assert_allclose(R.matrix()[:, 2], tip / np.linalg.norm(tip), atol=1e-12)
     cylinder = visual.find("geometry/cylinder")

@@ -40,9 +40,16 @@ from drake_constrained.systems.visualization import (
 REPO = Path(__file__).resolve().parents[1]
 ARTIFACTS = REPO / "test-artifacts" / "visualization"
 CHROMIUM_FLAGS = (
-    "--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
-    "--disable-background-networking", "--disable-component-update", "--disable-sync",
-    "--window-size=1024,768", "--remote-debugging-pipe",
+    "--headless",
+    "--no-sandbox",
+    "--disable-gpu",
+    "--disable-quic",
+    "--no-first-run",
+    "--disable-background-networking",
+    "--disable-component-update",
+    "--disable-sync",
+    "--window-size=1024,768",
+    "--remote-debugging-pipe",
 )
 WIDTH, HEIGHT = 1024, 768
 TRAMPOLINE = (
@@ -70,8 +77,9 @@ def short_scenario(**overrides):
 @pytest.mark.parametrize("loop", ["ideal", "dynamic", "dynamic-python"])
 @pytest.mark.parametrize("kind", ["plane", "point", "body"])
 def test_meshcat_extra_builds(meshcat, arm, loop, kind):
-    scenario = short_scenario(**{"internal_loop.kind": loop, "constraint.kind": kind,
-                                 "constraint.H": None})
+    scenario = short_scenario(
+        **{"internal_loop.kind": loop, "constraint.kind": kind, "constraint.H": None}
+    )
     view = add_meshcat(meshcat)
     built = build_diagram(scenario, arm=arm, extras=[view])
     names = {s.get_name() for s in built.diagram.GetSystems()}
@@ -107,8 +115,9 @@ def _marker_run(built, markers, theta_offset=None):
     context = simulator.get_mutable_context()
     if theta_offset is not None:
         loop = built.diagram.GetSubsystemByName("ideal_internal_loop")
-        loop.set_integral_value(loop.GetMyMutableContextFromRoot(context),
-                                built.wiring.problem.q0 + theta_offset)
+        loop.set_integral_value(
+            loop.GetMyMutableContextFromRoot(context), built.wiring.problem.q0 + theta_offset
+        )
     simulator.Initialize()
     return simulator, markers.GetMyContextFromRoot(context)
 
@@ -127,9 +136,14 @@ def test_two_contexts_interleaved_keep_two_traces(meshcat, arm):
         simulator.AdvanceTo(0.375)
         trace = context.get_abstract_state(0).get_value()
         chart = drawings.GetMyContextFromRoot(simulator.get_context())
-        alone.append((markers.segments(context), trace.last_p_WE.copy(),
-                      drawings.segments(chart),
-                      chart.get_abstract_state(0).get_value().last_point[1].copy()))
+        alone.append(
+            (
+                markers.segments(context),
+                trace.last_p_WE.copy(),
+                drawings.segments(chart),
+                chart.get_abstract_state(0).get_value().last_point[1].copy(),
+            )
+        )
     runs = [_marker_run(built, markers), _marker_run(built, markers, offset)]
     # Each advance of one run publishes samples the other has not reached.
     for i in range(1, 13):
@@ -139,14 +153,15 @@ def test_two_contexts_interleaved_keep_two_traces(meshcat, arm):
     assert not np.array_equal(alone[0][1], alone[1][1])
     assert not np.array_equal(alone[0][3], alone[1][3])  # w_r's chart point
     for (simulator, context), (segments, last, chart_segments, chart_last) in zip(
-            runs, alone, strict=True):
+        runs, alone, strict=True
+    ):
         assert markers.segments(context) == segments
-        np.testing.assert_array_equal(context.get_abstract_state(0).get_value().last_p_WE,
-                                      last)
+        np.testing.assert_array_equal(context.get_abstract_state(0).get_value().last_p_WE, last)
         chart = drawings.GetMyContextFromRoot(simulator.get_context())
         assert drawings.segments(chart) == chart_segments
         np.testing.assert_array_equal(
-            chart.get_abstract_state(0).get_value().last_point[1], chart_last)
+            chart.get_abstract_state(0).get_value().last_point[1], chart_last
+        )
     # A new run of the first Simulator: a new trace, whatever its time.
     simulator, context = runs[0]
     simulator.get_mutable_context().SetTime(0.0)
@@ -162,7 +177,8 @@ def test_two_contexts_interleaved_keep_two_traces(meshcat, arm):
 
 def chromium_path() -> str | None:
     return shutil.which("chromium") or (
-        "/usr/bin/chromium" if Path("/usr/bin/chromium").exists() else None)
+        "/usr/bin/chromium" if Path("/usr/bin/chromium").exists() else None
+    )
 
 
 def require_chromium() -> str:
@@ -172,8 +188,10 @@ def require_chromium() -> str:
     if executable is None:
         if os.environ.get("DRAKE_CONSTRAINED_NO_BROWSER") == "1":
             pytest.skip("DRAKE_CONSTRAINED_NO_BROWSER=1 and no chromium")
-        pytest.fail("chromium not found: apt-get install -y chromium "
-                    "(or set DRAKE_CONSTRAINED_NO_BROWSER=1 to skip this test)")
+        pytest.fail(
+            "chromium not found: apt-get install -y chromium "
+            "(or set DRAKE_CONSTRAINED_NO_BROWSER=1 to skip this test)"
+        )
     return executable
 
 
@@ -189,20 +207,36 @@ class DevTools:
         self._from_browser, from_browser_w = os.pipe()
         # A Python trampoline puts the pipe ends on fds 3 and 4 and execs Chromium
         # (no preexec_fn: Drake has threads running; dash cannot redirect fds > 9).
-        command = [sys.executable, "-c", TRAMPOLINE, str(to_browser_r),
-                   str(from_browser_w), executable, *CHROMIUM_FLAGS,
-                   f"--user-data-dir={profile}", "about:blank"]
-        self._process = subprocess.Popen(command, pass_fds=(to_browser_r, from_browser_w),
-                                         stdout=subprocess.DEVNULL,
-                                         stderr=subprocess.DEVNULL)
+        command = [
+            sys.executable,
+            "-c",
+            TRAMPOLINE,
+            str(to_browser_r),
+            str(from_browser_w),
+            executable,
+            *CHROMIUM_FLAGS,
+            f"--user-data-dir={profile}",
+            "about:blank",
+        ]
+        self._process = subprocess.Popen(
+            command,
+            pass_fds=(to_browser_r, from_browser_w),
+            stdout=subprocess.DEVNULL,
+            stderr=subprocess.DEVNULL,
+        )
         os.close(to_browser_r)
         os.close(from_browser_w)
         self._buffer = b""
         self._next_id = 0
         self.timeout = timeout
 
-    def call(self, method: str, params: dict | None = None, session: str | None = None,
-             timeout: float | None = None) -> dict:
+    def call(
+        self,
+        method: str,
+        params: dict | None = None,
+        session: str | None = None,
+        timeout: float | None = None,
+    ) -> dict:
         self._next_id += 1
         message = {"id": self._next_id, "method": method, "params": params or {}}
         if session:
@@ -242,20 +276,25 @@ class DevTools:
 
 
 # Counts the objects of the three.js scene, or -1 before the viewer exists.
-COUNT_OBJECTS = ("(() => { if (typeof viewer === 'undefined') return -1; let n = 0;"
-                 " viewer.scene.traverse(() => n++); return n; })()")
+COUNT_OBJECTS = (
+    "(() => { if (typeof viewer === 'undefined') return -1; let n = 0;"
+    " viewer.scene.traverse(() => n++); return n; })()"
+)
 
 
 def seek_and_render(seconds: float) -> str:
     """JS that pauses the replay at ``seconds`` and resolves after two frames."""
-    return (f"(async () => {{ const a = viewer.animator; a.pause(); a.seek({seconds});"
-            " viewer.set_dirty(); viewer.render();"
-            " for (let i = 0; i < 2; i++) await new Promise(r => requestAnimationFrame(r));"
-            " return a.duration; })()")
+    return (
+        f"(async () => {{ const a = viewer.animator; a.pause(); a.seek({seconds});"
+        " viewer.set_dirty(); viewer.render();"
+        " for (let i = 0; i < 2; i++) await new Promise(r => requestAnimationFrame(r));"
+        " return a.duration; })()"
+    )
 
 
-def screenshot(devtools: DevTools, html: Path, seconds: float, probe: str | None = None
-               ) -> tuple[np.ndarray, dict, bytes]:
+def screenshot(
+    devtools: DevTools, html: Path, seconds: float, probe: str | None = None
+) -> tuple[np.ndarray, dict, bytes]:
     """The page of ``html`` rendered with the replay paused at ``seconds``.
 
     Waits until the three.js scene has stopped growing (the static page decodes
@@ -266,17 +305,20 @@ def screenshot(devtools: DevTools, html: Path, seconds: float, probe: str | None
     from PIL import Image
 
     target = devtools.call("Target.createTarget", {"url": html.as_uri()})["targetId"]
-    session = devtools.call("Target.attachToTarget", {"targetId": target,
-                                                      "flatten": True})["sessionId"]
-    devtools.call("Emulation.setDeviceMetricsOverride", {
-        "width": WIDTH, "height": HEIGHT, "deviceScaleFactor": 1, "mobile": False},
-        session)
+    session = devtools.call("Target.attachToTarget", {"targetId": target, "flatten": True})[
+        "sessionId"
+    ]
+    devtools.call(
+        "Emulation.setDeviceMetricsOverride",
+        {"width": WIDTH, "height": HEIGHT, "deviceScaleFactor": 1, "mobile": False},
+        session,
+    )
     start = time.monotonic()
     counts: list[int] = []
     while True:
-        value = devtools.call("Runtime.evaluate", {"expression": COUNT_OBJECTS,
-                                                   "returnByValue": True},
-                              session)["result"].get("value", -1)
+        value = devtools.call(
+            "Runtime.evaluate", {"expression": COUNT_OBJECTS, "returnByValue": True}, session
+        )["result"].get("value", -1)
         counts.append(value)
         # Loaded: the count is positive and unchanged over the last second.
         if len(counts) >= 5 and counts[-1] > 0 and len(set(counts[-5:])) == 1:
@@ -284,20 +326,28 @@ def screenshot(devtools: DevTools, html: Path, seconds: float, probe: str | None
         if time.monotonic() - start > 60:
             raise TimeoutError(f"the scene never settled: object counts {counts[-10:]}")
         time.sleep(0.25)
-    duration = devtools.call("Runtime.evaluate", {
-        "expression": seek_and_render(seconds), "awaitPromise": True,
-        "returnByValue": True}, session)["result"].get("value")
+    duration = devtools.call(
+        "Runtime.evaluate",
+        {"expression": seek_and_render(seconds), "awaitPromise": True, "returnByValue": True},
+        session,
+    )["result"].get("value")
     probed = None
     if probe is not None:
-        probed = devtools.call("Runtime.evaluate", {"expression": probe,
-                                                    "returnByValue": True},
-                               session)["result"].get("value")
+        probed = devtools.call(
+            "Runtime.evaluate", {"expression": probe, "returnByValue": True}, session
+        )["result"].get("value")
     png = devtools.call("Page.captureScreenshot", {"format": "png"}, session)["data"]
     devtools.call("Target.closeTarget", {"targetId": target})
-    image = np.asarray(Image.open(io.BytesIO(base64.b64decode(png))).convert("RGB"),
-                       dtype=float) / 255.0
-    info = {"objects": counts[-1], "wait_s": time.monotonic() - start,
-            "animation_duration_s": duration, "probe": probed}
+    image = (
+        np.asarray(Image.open(io.BytesIO(base64.b64decode(png))).convert("RGB"), dtype=float)
+        / 255.0
+    )
+    info = {
+        "objects": counts[-1],
+        "wait_s": time.monotonic() - start,
+        "animation_duration_s": duration,
+        "probe": probed,
+    }
     return image, info, base64.b64decode(png)
 
 
@@ -328,9 +378,11 @@ def blue_pixels(image: np.ndarray) -> int:
 
 # The first trace segment's visibility: hidden at the start of the replay, shown
 # once the arm has passed it.
-TRACE_VISIBLE = ("(() => { const t = viewer.scene.getObjectByName('trace');"
-                 " const s = t && t.getObjectByName('00000'); return s ? s.visible : null;"
-                 " })()")
+TRACE_VISIBLE = (
+    "(() => { const t = viewer.scene.getObjectByName('trace');"
+    " const s = t && t.getObjectByName('00000'); return s ? s.visible : null;"
+    " })()"
+)
 
 
 def test_replay_draws_the_arm_in_a_browser(meshcat, arm):
@@ -372,7 +424,8 @@ def test_replay_draws_the_arm_in_a_browser(meshcat, arm):
     background = shots["empty_scene"][0]
     without_arm = shots["replay_no_robot"][0]
     counts = {
-        "red": red_pixels(image), "red_without_arm": red_pixels(without_arm),
+        "red": red_pixels(image),
+        "red_without_arm": red_pixels(without_arm),
         "changed": changed_pixels(image, background),
         "changed_without_arm": changed_pixels(without_arm, background),
         "blue_without_arm": blue_pixels(without_arm),
@@ -399,9 +452,23 @@ def test_simulate_command_saves_the_replay(tmp_path, capsys):
     from drake_constrained.cli import run
 
     html = tmp_path / "replay.html"
-    code = run(["simulate", "--scenario", "case1", "--duration", "0.5", "--out",
-                str(tmp_path / "out"), "--no-plots", "--quiet", "--html", str(html),
-                "--meshcat-wait", "0"])
+    code = run(
+        [
+            "simulate",
+            "--scenario",
+            "case1",
+            "--duration",
+            "0.5",
+            "--out",
+            str(tmp_path / "out"),
+            "--no-plots",
+            "--quiet",
+            "--html",
+            str(html),
+            "--meshcat-wait",
+            "0",
+        ]
+    )
     assert code == 0
     out, err = capsys.readouterr()
     assert f"wrote {html}" in out
@@ -421,7 +488,8 @@ MESHES_BY_LINK = (
     " const what = o.parent && o.parent.name.startsWith('Mesh') ?"
     " 'Mesh:' + o.geometry.attributes.position.count : o.parent.name.replace(/_\\d+$/, '');"
     " (out[link] = out[link] || []).push(what); });"
-    " for (const k in out) out[k].sort(); return out; })()")
+    " for (const k in out) out[k].sort(); return out; })()"
+)
 
 
 def test_user_model_replay_draws_the_arm_in_a_browser(meshcat, tmp_path):
@@ -441,8 +509,9 @@ def test_user_model_replay_draws_the_arm_in_a_browser(meshcat, tmp_path):
     assert result.summary["steps"] == 100
     commands = embedded_commands(html.read_text(encoding="utf-8"))
     # The COLLADA files travel inside the page (Meshcat's viewer parses them).
-    dae = [c for c in commands if c.get("type") == "set_object"
-           and "dae" in json.dumps(c, default=str)]
+    dae = [
+        c for c in commands if c.get("type") == "set_object" and "dae" in json.dumps(c, default=str)
+    ]
     assert len(dae) >= len(RED_LINKS)
     meshcat.Delete(f"/drake/{ROBOT_PREFIX}")
     no_robot = ARTIFACTS / "user_model_no_robot.html"
@@ -450,17 +519,21 @@ def test_user_model_replay_draws_the_arm_in_a_browser(meshcat, tmp_path):
     profile = Path(tempfile.mkdtemp(prefix="chromium-", dir=ARTIFACTS))
     devtools = DevTools(executable, profile)
     try:
-        shots = {"user_model_replay": screenshot(devtools, html, scenario.duration,
-                                                 MESHES_BY_LINK),
-                 "user_model_no_robot": screenshot(devtools, no_robot, scenario.duration)}
+        shots = {
+            "user_model_replay": screenshot(devtools, html, scenario.duration, MESHES_BY_LINK),
+            "user_model_no_robot": screenshot(devtools, no_robot, scenario.duration),
+        }
     finally:
         devtools.close()
         shutil.rmtree(profile, ignore_errors=True)
     for name, (_, _, png) in shots.items():
         (ARTIFACTS / f"{name}.png").write_bytes(png)
     image, without_arm = shots["user_model_replay"][0], shots["user_model_no_robot"][0]
-    counts = {"red": red_pixels(image), "red_without_arm": red_pixels(without_arm),
-              "changed_by_arm": changed_pixels(image, without_arm)}
+    counts = {
+        "red": red_pixels(image),
+        "red_without_arm": red_pixels(without_arm),
+        "changed_by_arm": changed_pixels(image, without_arm),
+    }
     (ARTIFACTS / "user_model_pixel_counts.json").write_text(json.dumps(counts, indent=2))
     # What the viewer built, per link: the COLLADA boxes as 36-vertex meshes (12
     # triangles, parsed in the page), the STL link as its collision cylinder, the

@@ -35,43 +35,91 @@ RUNS = [
     ("case1", {"controller.kind": "diffik-constrained"}),
     ("case1", {"controller.kind": "kinematic", "internal_loop.kind": "dynamic"}),
     # The fast per-step solvers' compiled loops (sqp-daqp; the QP's fast path above).
-    ("case1", {"controller.kind": "sqp", "controller.solver": "sqp-daqp",
-               "controller.alpha": 0.5}),
-    ("case2", {"controller.kind": "sqp", "controller.solver": "sqp-daqp",
-               "controller.alpha": 0.0}),
-    ("case1", {"controller.kind": "sqp", "controller.solver": "sqp-daqp",
-               "controller.alpha": 1.0}),
+    ("case1", {"controller.kind": "sqp", "controller.solver": "sqp-daqp", "controller.alpha": 0.5}),
+    ("case2", {"controller.kind": "sqp", "controller.solver": "sqp-daqp", "controller.alpha": 0.0}),
+    ("case1", {"controller.kind": "sqp", "controller.solver": "sqp-daqp", "controller.alpha": 1.0}),
     ("case2", {"controller.kind": "qp", "controller.alpha": 0.5}),
     # The reference solvers, the horizon, the optimisers behind the servo and the
     # other constraint kinds (issue 23: each law's paths; short runs).
-    ("case1", {"controller.kind": "qp", "controller.qp_solver": "osqp",
-               "controller.alpha": 0.5, "duration": 1.0}),
-    ("case1", {"controller.kind": "qp", "controller.qp_solver": "clarabel",
-               "controller.alpha": 0.5, "duration": 1.0}),
-    ("case1", {"controller.kind": "sqp", "controller.solver": "ipopt",
-               "controller.alpha": 0.5, "duration": 1.0}),
+    (
+        "case1",
+        {
+            "controller.kind": "qp",
+            "controller.qp_solver": "osqp",
+            "controller.alpha": 0.5,
+            "duration": 1.0,
+        },
+    ),
+    (
+        "case1",
+        {
+            "controller.kind": "qp",
+            "controller.qp_solver": "clarabel",
+            "controller.alpha": 0.5,
+            "duration": 1.0,
+        },
+    ),
+    (
+        "case1",
+        {
+            "controller.kind": "sqp",
+            "controller.solver": "ipopt",
+            "controller.alpha": 0.5,
+            "duration": 1.0,
+        },
+    ),
     ("case1", {"controller.kind": "mpc", "controller.horizon": 2, "duration": 1.0}),
-    ("case1", {"controller.kind": "sqp", "controller.alpha": 0.5,
-               "internal_loop.kind": "dynamic", "duration": 1.0}),
-    ("case1", {"controller.kind": "sqp", "controller.solver": "sqp-daqp",
-               "controller.alpha": 0.5, "internal_loop.kind": "dynamic",
-               "duration": 1.0}),
-    ("case1", {"controller.kind": "qp", "controller.alpha": 0.5,
-               "internal_loop.kind": "dynamic", "duration": 1.0}),
-    ("panda_surgery", {"controller.kind": "qp", "controller.alpha": 0.5,
-                       "duration": 1.0}),
-    ("panda_surgery", {"controller.kind": "sqp", "controller.solver": "sqp-daqp",
-                       "controller.alpha": 0.5, "duration": 1.0}),
-    ("panda_surgery_rcm", {"controller.kind": "qp", "controller.alpha": 0.5,
-                           "duration": 1.0}),
-    ("panda_surgery_rcm", {"controller.kind": "sqp", "controller.alpha": 0.5,
-                           "duration": 0.5}),
+    (
+        "case1",
+        {
+            "controller.kind": "sqp",
+            "controller.alpha": 0.5,
+            "internal_loop.kind": "dynamic",
+            "duration": 1.0,
+        },
+    ),
+    (
+        "case1",
+        {
+            "controller.kind": "sqp",
+            "controller.solver": "sqp-daqp",
+            "controller.alpha": 0.5,
+            "internal_loop.kind": "dynamic",
+            "duration": 1.0,
+        },
+    ),
+    (
+        "case1",
+        {
+            "controller.kind": "qp",
+            "controller.alpha": 0.5,
+            "internal_loop.kind": "dynamic",
+            "duration": 1.0,
+        },
+    ),
+    ("panda_surgery", {"controller.kind": "qp", "controller.alpha": 0.5, "duration": 1.0}),
+    (
+        "panda_surgery",
+        {
+            "controller.kind": "sqp",
+            "controller.solver": "sqp-daqp",
+            "controller.alpha": 0.5,
+            "duration": 1.0,
+        },
+    ),
+    ("panda_surgery_rcm", {"controller.kind": "qp", "controller.alpha": 0.5, "duration": 1.0}),
+    ("panda_surgery_rcm", {"controller.kind": "sqp", "controller.alpha": 0.5, "duration": 0.5}),
     ("panda_surgery_rcm", {"controller.kind": "kinematic", "duration": 1.0}),
 ]
 
 #: Machine-dependent fields of summary.json.
-TIMING = ("wall_time_s", "solve_time_ms_median", "solve_time_ms_p95", "solve_time_ms_p99",
-          "deadline_miss_fraction")
+TIMING = (
+    "wall_time_s",
+    "solve_time_ms_median",
+    "solve_time_ms_p95",
+    "solve_time_ms_p99",
+    "deadline_miss_fraction",
+)
 
 #: (scenario, overrides, keywords of ``solve_scenario``): the horizon optimum, its
 #: trajectory, J and its replay.
@@ -90,8 +138,9 @@ def _digest(array) -> str:
 
 
 def _record(result) -> dict:
-    summary = {k: v for k, v in result.summary.items()
-               if k not in TIMING and k not in OPTIMAL_TIMING}
+    summary = {
+        k: v for k, v in result.summary.items() if k not in TIMING and k not in OPTIMAL_TIMING
+    }
     arrays = {a: _digest(getattr(result, a)) for a in ARRAYS}
     # The status log's third column is the wall-clock solve time.
     arrays["status"] = _digest(np.asarray(result.status)[:, :2])
@@ -116,8 +165,9 @@ def fingerprint(duration: float) -> dict:
         # The optimiser's own trajectory and J (the replay's are above), exactly.
         record["arrays"]["optimal_theta"] = _digest(run.solution.theta)
         record["summary"]["optimal_J_hex"] = float(run.solution.objective).hex()
-        out[_key(name, overrides, " optimal " + " ".join(
-            f"{k}={v}" for k, v in keywords.items()))] = record
+        out[
+            _key(name, overrides, " optimal " + " ".join(f"{k}={v}" for k, v in keywords.items()))
+        ] = record
     return out
 
 
@@ -128,8 +178,7 @@ def _differences(before: dict, after: dict) -> list[str]:
             lines.append(f"{key}: only in {'after' if key in after else 'before'}")
             continue
         for part in ("summary", "arrays"):
-            lines += _field_differences(f"{key}: {part}", before[key][part],
-                                        after[key][part])
+            lines += _field_differences(f"{key}: {part}", before[key][part], after[key][part])
     return lines
 
 

@@ -10,8 +10,7 @@ def _pair(text: str) -> tuple[float, float]:
     try:
         values = tuple(number(v) for v in text.split(","))
     except ValueError:
-        raise argparse.ArgumentTypeError(f"expected K_k,K_r (two numbers), got {text!r}"
-                                         ) from None
+        raise argparse.ArgumentTypeError(f"expected K_k,K_r (two numbers), got {text!r}") from None
     if len(values) != 2:
         raise argparse.ArgumentTypeError(f"expected K_k,K_r (two numbers), got {text!r}")
     return values
@@ -25,7 +24,8 @@ def _controller(text: str) -> str:
     if text not in CONTROLLER_KINDS and not is_plugin(text):
         raise argparse.ArgumentTypeError(
             f"expected one of {', '.join(CONTROLLER_KINDS)}, package.module:Class or "
-            f"an installed controller's name, got {text!r}")
+            f"an installed controller's name, got {text!r}"
+        )
     return text
 
 
@@ -57,34 +57,59 @@ def finite_number(what: str, *, minimum: float = 0.0, strict: bool = True):
         above = value > minimum if strict else value >= minimum
         if not above:
             raise argparse.ArgumentTypeError(
-                f"expected a finite {what} {relation} {minimum:g}, got {text!r}")
+                f"expected a finite {what} {relation} {minimum:g}, got {text!r}"
+            )
         return value
 
     return parse
 
 
 def add_scenario_arguments(parser: argparse.ArgumentParser, *, controller: bool = True):
-    parser.add_argument("--scenario", required=True, metavar="FILE",
-                        help="scenario YAML (a bare name is looked up in sims/)")
+    parser.add_argument(
+        "--scenario",
+        required=True,
+        metavar="FILE",
+        help="scenario YAML (a bare name is looked up in sims/)",
+    )
     if controller:
-        parser.add_argument("--controller", type=_controller, metavar="KIND",
-                            help="kinematic, sqp, qp, diffik, diffik-constrained, or "
-                                 "an importable package.module:Class")
+        parser.add_argument(
+            "--controller",
+            type=_controller,
+            metavar="KIND",
+            help="kinematic, sqp, qp, diffik, diffik-constrained, or "
+            "an importable package.module:Class",
+        )
         gains = parser.add_mutually_exclusive_group()
-        gains.add_argument("--gains", type=_pair, metavar="K_k,K_r",
-                           help="null-space gains of the kinematic controller")
-        gains.add_argument("--table2", type=int, choices=[1, 2, 3, 4], metavar="N",
-                           help="the paper's Table 2 gains, experiment 1..4")
+        gains.add_argument(
+            "--gains",
+            type=_pair,
+            metavar="K_k,K_r",
+            help="null-space gains of the kinematic controller",
+        )
+        gains.add_argument(
+            "--table2",
+            type=int,
+            choices=[1, 2, 3, 4],
+            metavar="N",
+            help="the paper's Table 2 gains, experiment 1..4",
+        )
         parser.add_argument("--alpha", type=_number, help="weight of w_k, in [0, 1]")
     parser.add_argument("--constraint", choices=["plane", "body", "point", "rcm"])
     parser.add_argument("--internal-loop", choices=["ideal", "dynamic", "dynamic-python"])
     parser.add_argument("--duration", type=_number, metavar="S", help="t_f [s]")
-    parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
-                        help="any scenario setting by dotted path, e.g. "
-                             "controller.delta=0.002 (repeatable)")
-    parser.add_argument("--no-memory-check", action="store_true",
-                        help="start a run whose logs may not fit in the available "
-                             "memory (refused otherwise, before any work)")
+    parser.add_argument(
+        "--set",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="any scenario setting by dotted path, e.g. controller.delta=0.002 (repeatable)",
+    )
+    parser.add_argument(
+        "--no-memory-check",
+        action="store_true",
+        help="start a run whose logs may not fit in the available "
+        "memory (refused otherwise, before any work)",
+    )
     add_allow_import(parser)
 
 
@@ -105,10 +130,13 @@ def check_memory(args, scenario, runs_at_once: int = 1) -> None:
 def add_allow_import(parser: argparse.ArgumentParser) -> None:
     """``--allow-import``: a ``controller.kind`` ``package.module:Class`` may import
     its module (the CLI runs the command inside ``importing_allowed``)."""
-    parser.add_argument("--allow-import", action="store_true",
-                        help="let controller.kind = package.module:Class import its "
-                             "module (importing runs its code; installed entry points "
-                             "of drake_constrained.controllers need no flag)")
+    parser.add_argument(
+        "--allow-import",
+        action="store_true",
+        help="let controller.kind = package.module:Class import its "
+        "module (importing runs its code; installed entry points "
+        "of drake_constrained.controllers need no flag)",
+    )
 
 
 def scenario_from_args(args):
@@ -135,5 +163,6 @@ def scenario_from_args(args):
     if args.constraint and args.constraint != "body" and "constraint.H" not in overrides:
         # The file's H may not suit the new kind; take the kind's default then.
         overrides.setdefault("constraint.H", None)
-    return load_scenario(args.scenario, overrides,
-                         allow_import=getattr(args, "allow_import", False))
+    return load_scenario(
+        args.scenario, overrides, allow_import=getattr(args, "allow_import", False)
+    )

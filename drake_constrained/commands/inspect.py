@@ -91,8 +91,11 @@ def run(args: argparse.Namespace) -> int:
     else:
         scenario = load_scenario(args.scenario)
         arm, theta0 = load_arm(scenario.robot), scenario.q0
-        spec = (scenario.constraint if args.constraint is None
-                else ConstraintSpec(kind=ConstraintKind(args.constraint)))
+        spec = (
+            scenario.constraint
+            if args.constraint is None
+            else ConstraintSpec(kind=ConstraintKind(args.constraint))
+        )
     q = arm.check_configuration(theta0 if args.q is None else args.q, "q")
     if args.meshcat or args.meshcat_wait is not None:
         return _live(arm, spec, theta0, q, args.meshcat_wait)
@@ -130,11 +133,15 @@ def _live(arm, spec, theta0, q, seconds: float | None) -> int:
     for name, value in zip(arm.spec.joint_names, q, strict=True):
         view.meshcat.SetSliderValue(name, float(value))
     until = "Ctrl-C" if seconds is None else f"{seconds:g} s or Ctrl-C"
-    print(f"Meshcat: {view.meshcat.web_url()} (move the joint sliders; {until} ends it)",
-          file=sys.stderr)
+    print(
+        f"Meshcat: {view.meshcat.web_url()} (move the joint sliders; {until} ends it)",
+        file=sys.stderr,
+    )
     try:
-        view.run(lambda values: print(report_line(values, arm.spec.joint_names),
-                                      flush=True), duration=seconds)
+        view.run(
+            lambda values: print(report_line(values, arm.spec.joint_names), flush=True),
+            duration=seconds,
+        )
     except KeyboardInterrupt:
         print("inspect: stopped", file=sys.stderr)
     return 0
@@ -157,8 +164,7 @@ def _text(name: str, info: dict, residual: np.ndarray, m: int, k: int) -> str:
         f"           [deg]   {_vector(q_deg, fmt='{:+.2f}')}",
         f"  p_e      [mm]    {_vector(info['p_e'], 1e3, '{:.1f}')}  (end-effector)",
         f"  p_c      [mm]    {_vector(info['p_c'], 1e3, '{:.1f}')}  (constraint point)",
-        f"constraint: {info['constraint_kind']} (m = {m}, k = {k}), anchored at "
-        "theta(0)",
+        f"constraint: {info['constraint_kind']} (m = {m}, k = {k}), anchored at theta(0)",
     ]
     if info["constraint_kind"] == ConstraintKind.BODY.value:
         lines.append("  f(q)     (velocity constraint: no position residual)")

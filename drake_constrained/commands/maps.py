@@ -35,11 +35,16 @@ def resolution(text: str) -> int:
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--out", type=Path, required=True, metavar="DIR",
-                        help="output folder (created if missing)")
-    parser.add_argument("--resolution", type=resolution, default=DEFAULT_RESOLUTION,
-                        metavar="N",
-                        help=f"grid points per axis (default {DEFAULT_RESOLUTION})")
+    parser.add_argument(
+        "--out", type=Path, required=True, metavar="DIR", help="output folder (created if missing)"
+    )
+    parser.add_argument(
+        "--resolution",
+        type=resolution,
+        default=DEFAULT_RESOLUTION,
+        metavar="N",
+        help=f"grid points per axis (default {DEFAULT_RESOLUTION})",
+    )
 
 
 def run(args: argparse.Namespace) -> int:
@@ -50,14 +55,20 @@ def run(args: argparse.Namespace) -> int:
     out: Path = check_output_folder(args.out)
     fig5, fig6 = paper_maps(Kinematics(load_arm()), args.resolution)
     written = []
-    for index_map, stem, plot in ((fig5, "fig5_w_k", plot_w_k_surface),
-                                  (fig6, "fig6_w_r", plot_w_r_map)):
+    for index_map, stem, plot in (
+        (fig5, "fig5_w_k", plot_w_k_surface),
+        (fig6, "fig6_w_r", plot_w_r_map),
+    ):
         write_npz(out / f"{stem}.npz", index_map.as_arrays())
         written += [plot(index_map, out / f"{stem}.png"), out / f"{stem}.npz"]
-    print(f"w_k over theta2 x theta3: max {fig5.values.max():.4e} m^3, "
-          f"min {fig5.values.min():.2e} m^3")
-    print(f"w_r over theta5 x theta6: max {fig6.values.max():.4e} m^3, "
-          f"min {fig6.values.min():.2e} m^3")
+    print(
+        f"w_k over theta2 x theta3: max {fig5.values.max():.4e} m^3, "
+        f"min {fig5.values.min():.2e} m^3"
+    )
+    print(
+        f"w_r over theta5 x theta6: max {fig6.values.max():.4e} m^3, "
+        f"min {fig6.values.min():.2e} m^3"
+    )
     for path in written:
         print(f"wrote {path}")
     return 0

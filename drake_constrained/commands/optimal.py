@@ -33,36 +33,72 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
     add_scenario_arguments(parser, controller=False)
     parser.add_argument("--alpha", type=_number, help="weight of w_k, in [0, 1]")
-    parser.add_argument("--horizon", type=_number, metavar="S",
-                        help="optimise over [0, S] (default: the task's duration)")
-    parser.add_argument("--search", metavar="KIND",
-                        help="global (default: the configuration families and their "
-                             "starts) or local (one --start)")
-    parser.add_argument("--start", choices=STARTS,
-                        help="the warm start of --search local (default: the per-step "
-                             "SQP run)")
-    parser.add_argument("--cheap", action="store_true",
-                        help="global: two sample times, few restarts, one plan per family")
-    parser.add_argument("--workers", type=_count, metavar="N",
-                        help="global: local processes for the starts (default 2)")
-    parser.add_argument("--scheduler", metavar="ADDRESS",
-                        help="global: run the starts on a dask.distributed scheduler")
+    parser.add_argument(
+        "--horizon",
+        type=_number,
+        metavar="S",
+        help="optimise over [0, S] (default: the task's duration)",
+    )
+    parser.add_argument(
+        "--search",
+        metavar="KIND",
+        help="global (default: the configuration families and their starts) or local (one --start)",
+    )
+    parser.add_argument(
+        "--start",
+        choices=STARTS,
+        help="the warm start of --search local (default: the per-step SQP run)",
+    )
+    parser.add_argument(
+        "--cheap",
+        action="store_true",
+        help="global: two sample times, few restarts, one plan per family",
+    )
+    parser.add_argument(
+        "--workers",
+        type=_count,
+        metavar="N",
+        help="global: local processes for the starts (default 2)",
+    )
+    parser.add_argument(
+        "--scheduler",
+        metavar="ADDRESS",
+        help="global: run the starts on a dask.distributed scheduler",
+    )
     parser.add_argument("--solver", choices=HORIZON_SOLVERS, default="ipopt")
-    parser.add_argument("--window", type=_count, metavar="KNOTS",
-                        help="overlapping sub-horizons of KNOTS steps swept to "
-                             "convergence (default: local one program over the horizon, "
-                             "global 300)")
-    parser.add_argument("--time-limit", type=_number, metavar="S",
-                        help="stop the solve (global: the polish, default 300 s) "
-                             "after S seconds (the best feasible trajectory so far is "
-                             "kept)")
-    parser.add_argument("--seed", type=int, default=0,
-                        help="of the perturbed and reconfigured starts")
-    parser.add_argument("--target-time", type=_number, default=1.0, metavar="S",
-                        help="the reconfigured start heads for the best configuration "
-                             "found at t = S (default 1 s)")
-    parser.add_argument("--out", required=True, type=Path, metavar="DIR",
-                        help="output folder (a checkpoint there is resumed)")
+    parser.add_argument(
+        "--window",
+        type=_count,
+        metavar="KNOTS",
+        help="overlapping sub-horizons of KNOTS steps swept to "
+        "convergence (default: local one program over the horizon, "
+        "global 300)",
+    )
+    parser.add_argument(
+        "--time-limit",
+        type=_number,
+        metavar="S",
+        help="stop the solve (global: the polish, default 300 s) "
+        "after S seconds (the best feasible trajectory so far is "
+        "kept)",
+    )
+    parser.add_argument(
+        "--seed", type=int, default=0, help="of the perturbed and reconfigured starts"
+    )
+    parser.add_argument(
+        "--target-time",
+        type=_number,
+        default=1.0,
+        metavar="S",
+        help="the reconfigured start heads for the best configuration found at t = S (default 1 s)",
+    )
+    parser.add_argument(
+        "--out",
+        required=True,
+        type=Path,
+        metavar="DIR",
+        help="output folder (a checkpoint there is resumed)",
+    )
     parser.add_argument("--no-plots", action="store_true", help="skip the figures")
     parser.add_argument("--quiet", action="store_true", help="no progress output")
 
@@ -78,8 +114,7 @@ def _resume(path, identity: str, quiet: bool):
         if str(saved["identity"]) != identity:
             return None
         if not quiet:
-            print(f"resuming from {path} (J = {float(saved['objective']):.10g})",
-                  file=sys.stderr)
+            print(f"resuming from {path} (J = {float(saved['objective']):.10g})", file=sys.stderr)
         return saved["theta"]
 
 
@@ -87,30 +122,40 @@ def _show_progress(info: dict) -> None:
     """One stderr line per progress report of the search (families, bound, starts,
     windows or iterates)."""
     if "families" in info:
-        print(f"optimal: {info['families']} maxima after the slice at knot "
-              f"{info['knot']}", file=sys.stderr)
+        print(
+            f"optimal: {info['families']} maxima after the slice at knot {info['knot']}",
+            file=sys.stderr,
+        )
         return
     if "bound" in info:
-        where = {"track": f"track {info.get('track')}",
-                 "branch": f"split {info.get('split')}, {info.get('leaves')} parts"
-                 }.get(info["bound"], f"knot {info.get('knot')}")
-        print(f"optimal: bound, {info['bound']} {where}: {info['objective']:.10g} "
-              f"({info['wall_time_s']:.0f} s)", file=sys.stderr)
+        where = {
+            "track": f"track {info.get('track')}",
+            "branch": f"split {info.get('split')}, {info.get('leaves')} parts",
+        }.get(info["bound"], f"knot {info.get('knot')}")
+        print(
+            f"optimal: bound, {info['bound']} {where}: {info['objective']:.10g} "
+            f"({info['wall_time_s']:.0f} s)",
+            file=sys.stderr,
+        )
         return
     if "start" in info and "plan" in info and "knot" not in info:
-        value = info["objective"] if info["objective"] is not None else \
-            info["estimate"]
+        value = info["objective"] if info["objective"] is not None else info["estimate"]
         what = "estimate" if info["objective"] is None else "J"
         shown = f"{what} = {value:.10g}" if value is not None else "failed"
-        print(f"optimal: start {info['start']} ({info['plan']}): {shown} "
-              f"({info['wall_time_s']:.0f} s)", file=sys.stderr)
+        print(
+            f"optimal: start {info['start']} ({info['plan']}): {shown} "
+            f"({info['wall_time_s']:.0f} s)",
+            file=sys.stderr,
+        )
         return
     if "start" in info:
-        print(f"optimal: the {info['start']} start: knot {info['knot']}",
-              file=sys.stderr)
+        print(f"optimal: the {info['start']} start: knot {info['knot']}", file=sys.stderr)
         return
-    where = (f"sweep {info['sweep']} knots {info['window'][0]}-{info['window'][1]}"
-             if "sweep" in info else f"{info['iterates']} evaluations")
+    where = (
+        f"sweep {info['sweep']} knots {info['window'][0]}-{info['window'][1]}"
+        if "sweep" in info
+        else f"{info['iterates']} evaluations"
+    )
     value = info.get("objective")
     shown = f"J = {value:.10g}" if value is not None else "not yet feasible"
     print(f"optimal: {where}: {shown} ({info['wall_time_s']:.0f} s)", file=sys.stderr)
@@ -135,18 +180,28 @@ def run(args) -> int:
     if search not in SEARCHES:
         raise ValidationError("--search", search, f"one of {', '.join(SEARCHES)}")
     if search == "global" and args.start:
-        raise ValidationError("--start", args.start, "only with --search local (the "
-                              "global search tries its own starts)")
-    identity = json.dumps({"scenario": to_dict(scenario), "horizon": args.horizon,
-                           "search": search, "cheap": args.cheap,
-                           "start": args.start, "seed": args.seed,
-                           "target_time": args.target_time}, sort_keys=True)
+        raise ValidationError(
+            "--start",
+            args.start,
+            "only with --search local (the global search tries its own starts)",
+        )
+    identity = json.dumps(
+        {
+            "scenario": to_dict(scenario),
+            "horizon": args.horizon,
+            "search": search,
+            "cheap": args.cheap,
+            "start": args.start,
+            "seed": args.seed,
+            "target_time": args.target_time,
+        },
+        sort_keys=True,
+    )
     path = args.out / "checkpoint.npz"
     resume = _resume(path, identity, args.quiet)
 
     def checkpoint(theta, info):
-        write_npz(path, {"theta": theta, "objective": info["objective"],
-                         "identity": identity})
+        write_npz(path, {"theta": theta, "objective": info["objective"], "identity": identity})
 
     def progress(info):
         if not args.quiet:
@@ -160,25 +215,40 @@ def run(args) -> int:
         executors = _Executors(args.workers or 2, args.scheduler, scenario.robot)
         map_fn = executors.new().map
     try:
-        done = solve(scenario, search=search, start=args.start, horizon=args.horizon,
-                     window=args.window, solver=args.solver, time_limit=args.time_limit,
-                     seed=args.seed, target_time=args.target_time, cheap=args.cheap,
-                     resume=resume, map_fn=map_fn,
-                     store=_StartStore(args.out / "starts", identity),
-                     checkpoint=checkpoint, progress=progress, arm=arm)
+        done = solve(
+            scenario,
+            search=search,
+            start=args.start,
+            horizon=args.horizon,
+            window=args.window,
+            solver=args.solver,
+            time_limit=args.time_limit,
+            seed=args.seed,
+            target_time=args.target_time,
+            cheap=args.cheap,
+            resume=resume,
+            map_fn=map_fn,
+            store=_StartStore(args.out / "starts", identity),
+            checkpoint=checkpoint,
+            progress=progress,
+            arm=arm,
+        )
     finally:
         if executors is not None:
             executors.stop(now=False)
             executors.close()
-    written = write_simulation(done.result, args.out, figures=None if args.no_plots else
-                               figure_writer(done.result, arm))
+    written = write_simulation(
+        done.result, args.out, figures=None if args.no_plots else figure_writer(done.result, arm)
+    )
     s = done.result.summary
-    print(f"{scenario.name} [optimal, {search}, alpha = {s['alpha']:g}]: J = "
-          f"{s['objective']:.10g} (SQP {s['sqp_objective']:.10g}, gain "
-          f"{s['gain_over_sqp']:+.3e}), bound {s['upper_bound']:.10g} (gap "
-          f"{100 * s['gap_to_bound']:.2f} %), W_k = {s['W_k']:.4e} m^3 s, W_r = "
-          f"{s['W_r']:.4f} m^3 s, {s['start']}, {s['solver']} {s['solver_status']}, "
-          f"{s['optimal_wall_time_s']:.1f} s")
+    print(
+        f"{scenario.name} [optimal, {search}, alpha = {s['alpha']:g}]: J = "
+        f"{s['objective']:.10g} (SQP {s['sqp_objective']:.10g}, gain "
+        f"{s['gain_over_sqp']:+.3e}), bound {s['upper_bound']:.10g} (gap "
+        f"{100 * s['gap_to_bound']:.2f} %), W_k = {s['W_k']:.4e} m^3 s, W_r = "
+        f"{s['W_r']:.4f} m^3 s, {s['start']}, {s['solver']} {s['solver_status']}, "
+        f"{s['optimal_wall_time_s']:.1f} s"
+    )
     print(f"wrote {written['summary'].parent}")
     return 0
 
@@ -216,8 +286,13 @@ class _StartStore:
         from drake_constrained.results import write_npz
 
         self.directory.mkdir(parents=True, exist_ok=True)
-        meta = {"family": outcome.family, "plan": outcome.plan,
-                "objective": outcome.objective, "wall_time_s": outcome.wall_time_s,
-                "error": outcome.error, "estimate": outcome.estimate}
+        meta = {
+            "family": outcome.family,
+            "plan": outcome.plan,
+            "objective": outcome.objective,
+            "wall_time_s": outcome.wall_time_s,
+            "error": outcome.error,
+            "estimate": outcome.estimate,
+        }
         theta = outcome.theta if outcome.theta is not None else np.zeros(0)
         write_npz(self._path(key), {"meta": json.dumps(meta), "theta": theta})

@@ -17,21 +17,41 @@ from drake_constrained.commands.pareto import _alphas, add_execution_arguments
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--quick", action="store_true",
-                        help="11 alpha values and coarser maps (a few minutes on 2 cores)")
-    parser.add_argument("--alphas", type=_alphas, metavar="N",
-                        help="number of alpha values (default 101, or 11 with --quick)")
-    parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
-                        help="a scenario setting for both cases by dotted path, e.g. "
-                             "controller.delta=0.002 (repeatable; the report lists them)")
-    parser.add_argument("--optimal", action="store_true",
-                        help="add the horizon optimum (alpha 0, 0.25, ..., 1 over the "
-                             "whole task, minutes per run; with --quick alpha 0, 0.5, 1 "
-                             "over the first 4 s) with its gap table")
+    parser.add_argument(
+        "--quick",
+        action="store_true",
+        help="11 alpha values and coarser maps (a few minutes on 2 cores)",
+    )
+    parser.add_argument(
+        "--alphas",
+        type=_alphas,
+        metavar="N",
+        help="number of alpha values (default 101, or 11 with --quick)",
+    )
+    parser.add_argument(
+        "--set",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="a scenario setting for both cases by dotted path, e.g. "
+        "controller.delta=0.002 (repeatable; the report lists them)",
+    )
+    parser.add_argument(
+        "--optimal",
+        action="store_true",
+        help="add the horizon optimum (alpha 0, 0.25, ..., 1 over the "
+        "whole task, minutes per run; with --quick alpha 0, 0.5, 1 "
+        "over the first 4 s) with its gap table",
+    )
     add_allow_import(parser)
     add_execution_arguments(parser)
-    parser.add_argument("--out", type=Path, required=True, metavar="DIR",
-                        help="output folder (created if missing; reused to resume)")
+    parser.add_argument(
+        "--out",
+        type=Path,
+        required=True,
+        metavar="DIR",
+        help="output folder (created if missing; reused to resume)",
+    )
 
 
 def run(args) -> int:
@@ -42,12 +62,21 @@ def run(args) -> int:
 
     overrides = dict(parse_override(text) for text in args.set)
     check_output_folder(args.out)
-    done = reproduce(args.out, quick=args.quick, alphas=args.alphas, overrides=overrides,
-                     workers=args.workers, scheduler=args.scheduler, quiet=args.quiet,
-                     stale_after=args.claim_timeout, optimal=args.optimal)
+    done = reproduce(
+        args.out,
+        quick=args.quick,
+        alphas=args.alphas,
+        overrides=overrides,
+        workers=args.workers,
+        scheduler=args.scheduler,
+        quiet=args.quiet,
+        stale_after=args.claim_timeout,
+        optimal=args.optimal,
+    )
     for name, case in done.cases.items():
         print(f"{name}: {describe(case['summary'])}")
-    print(f"reproduce: {done.computed} runs computed, {done.reused} reused, "
-          f"{done.wall_time_s:.1f} s")
+    print(
+        f"reproduce: {done.computed} runs computed, {done.reused} reused, {done.wall_time_s:.1f} s"
+    )
     print(f"wrote {done.report}")
     return 1 if done.failed else 0

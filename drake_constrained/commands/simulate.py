@@ -22,20 +22,30 @@ def add_arguments(parser):
     parser.add_argument("--no-plots", action="store_true", help="skip the figures")
     parser.add_argument("--quiet", action="store_true", help="no progress output")
     view = parser.add_argument_group("visualisation (see docs/visualization.md)")
-    view.add_argument("--meshcat", action="store_true",
-                      help="live Meshcat view on localhost (prints the URL); at the end "
-                           "waits for Enter, or --meshcat-wait seconds")
-    view.add_argument("--meshcat-wait", type=finite_number("number of seconds", strict=False),
-                      metavar="S",
-                      help="with --meshcat (implied): keep the server S seconds after "
-                           "the run instead of waiting for Enter")
-    view.add_argument("--interactive", action="store_true",
-                      help="with --meshcat (implied): sliders in MeshCat's control panel "
-                           "for the controller's gains (alpha of sqp and qp, K_k and K_r "
-                           "of kinematic), read by the controller at every step; the run "
-                           "is paced at real time")
-    view.add_argument("--html", metavar="FILE",
-                      help="record the run and save a self-contained HTML replay")
+    view.add_argument(
+        "--meshcat",
+        action="store_true",
+        help="live Meshcat view on localhost (prints the URL); at the end "
+        "waits for Enter, or --meshcat-wait seconds",
+    )
+    view.add_argument(
+        "--meshcat-wait",
+        type=finite_number("number of seconds", strict=False),
+        metavar="S",
+        help="with --meshcat (implied): keep the server S seconds after "
+        "the run instead of waiting for Enter",
+    )
+    view.add_argument(
+        "--interactive",
+        action="store_true",
+        help="with --meshcat (implied): sliders in MeshCat's control panel "
+        "for the controller's gains (alpha of sqp and qp, K_k and K_r "
+        "of kinematic), read by the controller at every step; the run "
+        "is paced at real time",
+    )
+    view.add_argument(
+        "--html", metavar="FILE", help="record the run and save a self-contained HTML replay"
+    )
 
 
 def _wait_for_viewer(url: str, seconds: float | None) -> None:
@@ -54,10 +64,12 @@ def saturation_warning(summary: dict, joint_names) -> str | None:
         return None
     ratios = summary["torque_max_over_limit"]
     worst = max(range(len(ratios)), key=ratios.__getitem__)
-    return (f"warning: torque saturation in {100 * fraction:.1f} % of plant steps "
-            f"({joint_names[worst]} asked for {ratios[worst]:.2f} x its effort limit; "
-            f"joint speeds reached {summary['joint_speed_max_over_bound']:.2f} x the "
-            "bound): this run measures the actuators' limits too")
+    return (
+        f"warning: torque saturation in {100 * fraction:.1f} % of plant steps "
+        f"({joint_names[worst]} asked for {ratios[worst]:.2f} x its effort limit; "
+        f"joint speeds reached {summary['joint_speed_max_over_bound']:.2f} x the "
+        "bound): this run measures the actuators' limits too"
+    )
 
 
 def figure_writer(result, arm):
@@ -85,8 +97,11 @@ def run(args) -> int:
         print(f"\r{scenario.name}: {100 * fraction:5.1f} %", end="", file=sys.stderr)
 
     if args.interactive and scenario.controller.kind not in TUNABLE:
-        raise ValidationError("--interactive", scenario.controller.kind,
-                              f"a controller with tunable gains ({', '.join(TUNABLE)})")
+        raise ValidationError(
+            "--interactive",
+            scenario.controller.kind,
+            f"a controller with tunable gains ({', '.join(TUNABLE)})",
+        )
     live = args.meshcat or args.meshcat_wait is not None or args.interactive
     extras = []
     view = None
@@ -102,11 +117,18 @@ def run(args) -> int:
         from drake_constrained.systems.tuning import add_gain_sliders
 
         extras.append(add_gain_sliders(view.meshcat))
-        print(f"gains from the sliders of {view.meshcat.web_url()} (Ctrl-C ends the run)",
-              file=sys.stderr)
+        print(
+            f"gains from the sliders of {view.meshcat.web_url()} (Ctrl-C ends the run)",
+            file=sys.stderr,
+        )
     try:
-        result = simulate(scenario=scenario, arm=arm, progress=progress if show else None,
-                          extras=extras, realtime_rate=1.0 if args.interactive else 0.0)
+        result = simulate(
+            scenario=scenario,
+            arm=arm,
+            progress=progress if show else None,
+            extras=extras,
+            realtime_rate=1.0 if args.interactive else 0.0,
+        )
     except KeyboardInterrupt:  # Ctrl-C, SIGTERM: the CLI's line after the progress
         if show:
             print(file=sys.stderr)
@@ -117,15 +139,18 @@ def run(args) -> int:
         view.finish()
         if args.html:
             print(f"wrote {view.save_html(args.html)}")
-    written = write_simulation(result, args.out, figures=None if args.no_plots else
-                               figure_writer(result, arm))
+    written = write_simulation(
+        result, args.out, figures=None if args.no_plots else figure_writer(result, arm)
+    )
     s = result.summary
-    print(f"{scenario.name} [{s['controller']}]: W_k = {s['W_k']:.4e} m^3 s, "
-          f"W_r = {s['W_r']:.4f} m^3 s, tracking error max "
-          f"{1e3 * s['tracking_error_max_m']:.3f} mm, constraint violation max "
-          f"{s['constraint_violation_max']:.2e} ({s['constraint_violation_kind']}), "
-          f"{s['solver_failures']} failed steps of {s['steps']}"
-          + (f", {s['inaccurate_steps']} inaccurate" if s.get("inaccurate_steps") else ""))
+    print(
+        f"{scenario.name} [{s['controller']}]: W_k = {s['W_k']:.4e} m^3 s, "
+        f"W_r = {s['W_r']:.4f} m^3 s, tracking error max "
+        f"{1e3 * s['tracking_error_max_m']:.3f} mm, constraint violation max "
+        f"{s['constraint_violation_max']:.2e} ({s['constraint_violation_kind']}), "
+        f"{s['solver_failures']} failed steps of {s['steps']}"
+        + (f", {s['inaccurate_steps']} inaccurate" if s.get("inaccurate_steps") else "")
+    )
     if s.get("stopped_at_s") is not None:
         print(f"stopped at t = {s['stopped_at_s']:g} s: {s['stop_reason']}", file=sys.stderr)
     print(f"wrote {written['summary'].parent}")

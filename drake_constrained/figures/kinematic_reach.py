@@ -17,10 +17,12 @@ from matplotlib.figure import Figure
 
 from drake_constrained.results import save_figure
 
-_STYLE = {("ideal", "gradient"): ("tab:blue", "-", "o"),
-          ("ideal", "bounded"): ("tab:green", "-", "s"),
-          ("dynamic", "gradient"): ("tab:red", "--", "o"),
-          ("dynamic", "bounded"): ("tab:olive", "--", "s")}
+_STYLE = {
+    ("ideal", "gradient"): ("tab:blue", "-", "o"),
+    ("ideal", "bounded"): ("tab:green", "-", "s"),
+    ("dynamic", "gradient"): ("tab:red", "--", "o"),
+    ("dynamic", "bounded"): ("tab:olive", "--", "s"),
+}
 _DELTA_COLOURS = ("tab:purple", "tab:orange", "tab:red")
 
 
@@ -28,21 +30,32 @@ def plot_gains(summary: dict, path: Path | str) -> Path:
     fig = Figure(figsize=(11, 8))
     FigureCanvasAgg(fig)
     axes = fig.subplots(2, 2, sharex=True)
-    panels = [("W_r", "W_r [m^3 s]", False), ("W_k", "W_k [m^3 s]", True),
-              ("tracking_error_max_m", "tracking error max [m]", True),
-              ("constraint_violation_max", "constraint violation max [m]", True)]
+    panels = [
+        ("W_r", "W_r [m^3 s]", False),
+        ("W_k", "W_k [m^3 s]", True),
+        ("tracking_error_max_m", "tracking error max [m]", True),
+        ("constraint_violation_max", "constraint violation max [m]", True),
+    ]
     rows = [r for r in summary["gains"] if r["K_r"] > 0]
     for ax, (key, label, log) in zip(axes.flat, panels, strict=True):
         for (loop, law), (colour, line, marker) in _STYLE.items():
-            chosen = sorted((r for r in rows if r["loop"] == loop and r["law"] == law
-                             and r[key] is not None), key=lambda r: r["K_r"])
+            chosen = sorted(
+                (r for r in rows if r["loop"] == loop and r["law"] == law and r[key] is not None),
+                key=lambda r: r["K_r"],
+            )
             kept = [r for r in chosen if r["verdict"] != "diverged"]
-            ax.plot([r["K_r"] for r in kept], [r[key] for r in kept], line, color=colour,
-                    marker=marker, ms=4, label=f"{law}, {loop} loop")
+            ax.plot(
+                [r["K_r"] for r in kept],
+                [r[key] for r in kept],
+                line,
+                color=colour,
+                marker=marker,
+                ms=4,
+                label=f"{law}, {loop} loop",
+            )
             gone = [r for r in chosen if r["verdict"] == "diverged"]
             if gone and key not in ("W_r", "W_k"):
-                ax.plot([r["K_r"] for r in gone], [r[key] for r in gone], "x",
-                        color=colour, ms=8)
+                ax.plot([r["K_r"] for r in gone], [r[key] for r in gone], "x", color=colour, ms=8)
         ax.set_xscale("log")
         if log:
             ax.set_yscale("log")
@@ -51,13 +64,27 @@ def plot_gains(summary: dict, path: Path | str) -> Path:
     ends = summary["sqp_ends"]
     for (delta, end), colour in zip(ends.items(), _DELTA_COLOURS, strict=False):
         if end.get("alpha=0") and end["alpha=0"]["W_r"] is not None:
-            axes[0, 0].axhline(end["alpha=0"]["W_r"], color=colour, ls=":",
-                               label=f"SQP alpha = 0, delta = {delta} m")
+            axes[0, 0].axhline(
+                end["alpha=0"]["W_r"],
+                color=colour,
+                ls=":",
+                label=f"SQP alpha = 0, delta = {delta} m",
+            )
         if end.get("alpha=1") and end["alpha=1"]["W_k"] is not None:
-            axes[0, 1].axhline(end["alpha=1"]["W_k"], color=colour, ls=":",
-                               label=f"SQP alpha = 1, delta = {delta} m")
-    zero = next((r for r in summary["gains"] if r["K_r"] == 0 and r["loop"] == "ideal"
-                 and r["W_r"] is not None), None)
+            axes[0, 1].axhline(
+                end["alpha=1"]["W_k"],
+                color=colour,
+                ls=":",
+                label=f"SQP alpha = 1, delta = {delta} m",
+            )
+    zero = next(
+        (
+            r
+            for r in summary["gains"]
+            if r["K_r"] == 0 and r["loop"] == "ideal" and r["W_r"] is not None
+        ),
+        None,
+    )
     if zero is not None:
         axes[0, 0].axhline(zero["W_r"], color="k", lw=0.8, label="K_r = 0")
         axes[0, 1].axhline(zero["W_k"], color="k", lw=0.8, label="K_r = 0")
@@ -67,8 +94,10 @@ def plot_gains(summary: dict, path: Path | str) -> Path:
         ax.set_xlabel("K_r [rad/s per m^3/rad]")
     axes[0, 0].legend(fontsize=7)
     axes[0, 1].legend(fontsize=7)
-    fig.suptitle("Kinematic control on case I against K_r (x: diverged; dotted: the "
-                 "requirements, 1 mm and 1e-6 m)")
+    fig.suptitle(
+        "Kinematic control on case I against K_r (x: diverged; dotted: the "
+        "requirements, 1 mm and 1e-6 m)"
+    )
     fig.tight_layout()
     return save_figure(fig, path)
 
@@ -80,22 +109,46 @@ def plot_fronts(summary: dict, path: Path | str) -> Path:
     sqp = summary["fronts"]["sqp"]
     deltas = sorted({r["delta"] for r in sqp})
     for delta, colour in zip(deltas, _DELTA_COLOURS, strict=False):
-        chosen = sorted((r for r in sqp if r["delta"] == delta and r["W_k"] is not None),
-                        key=lambda r: r["alpha"])
-        ax.plot([r["W_k"] for r in chosen], [r["W_r"] for r in chosen], "-o", ms=4,
-                color=colour, label=f"SQP, delta = {delta:g} m")
-    kin = sorted((r for r in summary["fronts"]["kinematic"] if r["W_k"] is not None),
-                 key=lambda r: r["alpha"])
-    ax.plot([r["W_k"] for r in kin], [r["W_r"] for r in kin], "--s", ms=5,
-            color="tab:green", mfc="none",
-            label=f"kinematic, bounded, (K_k, K_r) = {summary['front_gain']:g} "
-                  "(alpha, 1 - alpha)")
-    sweep = [r for r in summary["gains"] if r["loop"] == "ideal" and r["W_k"] is not None
-             and r["verdict"] != "diverged"]
+        chosen = sorted(
+            (r for r in sqp if r["delta"] == delta and r["W_k"] is not None),
+            key=lambda r: r["alpha"],
+        )
+        ax.plot(
+            [r["W_k"] for r in chosen],
+            [r["W_r"] for r in chosen],
+            "-o",
+            ms=4,
+            color=colour,
+            label=f"SQP, delta = {delta:g} m",
+        )
+    kin = sorted(
+        (r for r in summary["fronts"]["kinematic"] if r["W_k"] is not None),
+        key=lambda r: r["alpha"],
+    )
+    ax.plot(
+        [r["W_k"] for r in kin],
+        [r["W_r"] for r in kin],
+        "--s",
+        ms=5,
+        color="tab:green",
+        mfc="none",
+        label=f"kinematic, bounded, (K_k, K_r) = {summary['front_gain']:g} (alpha, 1 - alpha)",
+    )
+    sweep = [
+        r
+        for r in summary["gains"]
+        if r["loop"] == "ideal" and r["W_k"] is not None and r["verdict"] != "diverged"
+    ]
     for law, marker in (("gradient", "^"), ("bounded", "v")):
         chosen = [r for r in sweep if r["law"] == law]
-        ax.plot([r["W_k"] for r in chosen], [r["W_r"] for r in chosen], marker, ms=5,
-                color="tab:gray", label=f"kinematic K_r sweep, {law} (not diverged)")
+        ax.plot(
+            [r["W_k"] for r in chosen],
+            [r["W_r"] for r in chosen],
+            marker,
+            ms=5,
+            color="tab:gray",
+            label=f"kinematic K_r sweep, {law} (not diverged)",
+        )
     ax.set_xlabel("W_k [m^3 s]")
     ax.set_ylabel("W_r [m^3 s]")
     ax.grid(True, alpha=0.3)

@@ -34,19 +34,33 @@ def plot_w_k_surface(index_map: IndexMap, path: Path | str) -> Path:
     FigureCanvasAgg(fig)
     ax = fig.add_subplot(projection="3d")
     surface = ax.plot_surface(
-        X, Y, Z, cmap="jet", vmin=0.0, vmax=Z.max(), rstride=1, cstride=1,
-        linewidth=0, antialiased=True,
+        X,
+        Y,
+        Z,
+        cmap="jet",
+        vmin=0.0,
+        vmax=Z.max(),
+        rstride=1,
+        cstride=1,
+        linewidth=0,
+        antialiased=True,
     )
     ax.set_xlabel(_theta_label(index_map.x_joint))
     ax.set_ylabel(_theta_label(index_map.y_joint))
     ax.set_zlabel(r"$w_k \times 10^3$ [m$^3$]")
     ax.view_init(elev=25, azim=-35)  # theta3 across: every zero in view
-    held = [j for j in range(1, index_map.q_ref.size + 1)
-            if j not in (index_map.x_joint, index_map.y_joint)]
+    held = [
+        j
+        for j in range(1, index_map.q_ref.size + 1)
+        if j not in (index_map.x_joint, index_map.y_joint)
+    ]
     ax.set_title(
         r"Manipulability $w_k$ ($k = 4$, position Jacobian of $F_4$), "
-        r"$\times 10^3$" + "\n" + _reference_note(index_map, held)
-        + f"; peak {Z.max():.3f}" + r" $\times 10^{-3}$ m$^3$",
+        r"$\times 10^3$"
+        + "\n"
+        + _reference_note(index_map, held)
+        + f"; peak {Z.max():.3f}"
+        + r" $\times 10^{-3}$ m$^3$",
         fontsize=10,
     )
     colorbar = fig.colorbar(surface, ax=ax, shrink=0.6, pad=0.1)
@@ -62,16 +76,18 @@ def plot_w_r_map(index_map: IndexMap, path: Path | str) -> Path:
     fig = Figure(figsize=(7.0, 5.5))
     FigureCanvasAgg(fig)
     ax = fig.add_subplot()
-    mesh = ax.pcolormesh(
-        index_map.x, index_map.y, index_map.values.T, cmap="jet", shading="auto"
-    )
+    mesh = ax.pcolormesh(index_map.x, index_map.y, index_map.values.T, cmap="jet", shading="auto")
     ax.set_xlabel(_theta_label(index_map.x_joint))
     ax.set_ylabel(_theta_label(index_map.y_joint))
-    held = [j for j in range(1, index_map.q_ref.size + 1)
-            if j not in (index_map.x_joint, index_map.y_joint)]
+    held = [
+        j
+        for j in range(1, index_map.q_ref.size + 1)
+        if j not in (index_map.x_joint, index_map.y_joint)
+    ]
     ax.set_title(
         r"Manipulability $w_r$ with the plane constraint between $F_4$ and $F_5$"
-        + "\n" + _reference_note(index_map, held)
+        + "\n"
+        + _reference_note(index_map, held)
         + r" ($w_r$ does not depend on $\theta_7$)",
         fontsize=10,
     )

@@ -16,16 +16,21 @@ from matplotlib.figure import Figure
 from drake_constrained.results import save_figure
 
 
-def plot_desired_path(p_d: np.ndarray, path: Path | str, *, p_e: np.ndarray | None = None,
-                      actual_label: str = "actual p_e", title: str = "") -> Path:
+def plot_desired_path(
+    p_d: np.ndarray,
+    path: Path | str,
+    *,
+    p_e: np.ndarray | None = None,
+    actual_label: str = "actual p_e",
+    title: str = "",
+) -> Path:
     """3D plot of ``p_d`` (N, 3) [m] and optionally ``p_e`` (M, 3) [m]; writes ``path``."""
     p0 = np.asarray(p_d[0])
     desired = 1e3 * (np.asarray(p_d) - p0)  # [mm]
     fig = Figure(figsize=(7.0, 5.8))
     FigureCanvasAgg(fig)
     ax = fig.add_subplot(projection="3d")
-    ax.plot(desired[:, 0], desired[:, 1], desired[:, 2], "b-", lw=1.6,
-            label=r"desired $p_d$")
+    ax.plot(desired[:, 0], desired[:, 1], desired[:, 2], "b-", lw=1.6, label=r"desired $p_d$")
     ax.scatter([0.0], [0.0], [0.0], color="k", s=20, label=r"$p(0)$")
     if p_e is not None:
         actual = 1e3 * (np.asarray(p_e) - p0)

@@ -29,9 +29,15 @@ def _title(result) -> str:
 def _status_note(result) -> str:
     """The steps that were not plain solves, e.g. "; steps: 3 fallback, 2 inaccurate"."""
     summary = result.summary or {}
-    parts = [f"{summary[key]} {label}" for key, label in (
-        ("solver_failures", "fallback"), ("inaccurate_steps", "inaccurate"),
-        ("retried_steps", "retried")) if summary.get(key)]
+    parts = [
+        f"{summary[key]} {label}"
+        for key, label in (
+            ("solver_failures", "fallback"),
+            ("inaccurate_steps", "inaccurate"),
+            ("retried_steps", "retried"),
+        )
+        if summary.get(key)
+    ]
     return f"\nsteps: {', '.join(parts)} of {summary.get('steps', '?')}" if parts else ""
 
 
@@ -58,11 +64,14 @@ def time_series(result):
     fig, axes = plt.subplots(5, 1, figsize=(8, 12), sharex=True)
     e = result.p_d - result.p_e
     axes[0].plot(t, 1e3 * np.linalg.norm(e, axis=1), "r", lw=1.0, label="|p_d - p_e|")
-    axes[0].plot(t, 1e3 * np.abs(e).max(axis=1), "b", lw=0.8,
-                 label="largest axis |p_d,i - p_e,i|")
+    axes[0].plot(t, 1e3 * np.abs(e).max(axis=1), "b", lw=0.8, label="largest axis |p_d,i - p_e,i|")
     if result.scenario.controller.kind in ("sqp", "qp"):
-        axes[0].axhline(1e3 * result.scenario.controller.delta, color="grey", ls=":",
-                        label="tube delta, per axis")
+        axes[0].axhline(
+            1e3 * result.scenario.controller.delta,
+            color="grey",
+            ls=":",
+            label="tube delta, per axis",
+        )
     axes[0].set_ylabel("tracking error [mm]")
     axes[0].legend(loc="upper right", fontsize=8)
     axes[1].plot(t, 1e3 * result.w_k, "C0")

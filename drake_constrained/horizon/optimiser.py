@@ -62,13 +62,20 @@ class HorizonSolution:
     history: list[dict] = field(default_factory=list)
 
 
-def optimise(task: HorizonTask, start: np.ndarray, *, window: int | None = None,
-             overlap: int | None = None, solver: str = "ipopt",
-             time_limit: float | None = None, max_sweeps: int = 20,
-             tolerance: float = 1e-9,
-             checkpoint: Callable[[np.ndarray, dict], None] | None = None,
-             progress: Callable[[dict], None] | None = None,
-             check_every_s: float = 20.0) -> HorizonSolution:
+def optimise(
+    task: HorizonTask,
+    start: np.ndarray,
+    *,
+    window: int | None = None,
+    overlap: int | None = None,
+    solver: str = "ipopt",
+    time_limit: float | None = None,
+    max_sweeps: int = 20,
+    tolerance: float = 1e-9,
+    checkpoint: Callable[[np.ndarray, dict], None] | None = None,
+    progress: Callable[[dict], None] | None = None,
+    check_every_s: float = 20.0,
+) -> HorizonSolution:
     """Maximise J from ``start`` ((N + 1, n), start[0] = q0; it need not be feasible).
 
     ``window`` knots per program (None: the whole horizon) overlapping by
@@ -83,14 +90,23 @@ def optimise(task: HorizonTask, start: np.ndarray, *, window: int | None = None,
     N = task.N
     theta = np.array(start, dtype=float)
     if theta.shape != (N + 1, task.problem.arm.n):
-        raise ValidationError("start", list(theta.shape),
-                              f"a trajectory of shape ({N + 1}, {task.problem.arm.n})")
+        raise ValidationError(
+            "start", list(theta.shape), f"a trajectory of shape ({N + 1}, {task.problem.arm.n})"
+        )
     theta[0] = task.q0
     window = N if window is None else max(1, min(int(window), N))
     overlap = window // 4 if overlap is None else max(0, min(int(overlap), window - 1))
     bounds = window_bounds(N, window, overlap)
-    run = _Run(task, theta, started, solver=solver, time_limit=time_limit,
-               checkpoint=checkpoint, progress=progress, check_every_s=check_every_s)
+    run = _Run(
+        task,
+        theta,
+        started,
+        solver=solver,
+        time_limit=time_limit,
+        checkpoint=checkpoint,
+        progress=progress,
+        check_every_s=check_every_s,
+    )
     status = "sweep_limit"
     for sweep in range(1, max_sweeps + 1):
         run.sweeps = sweep
@@ -100,11 +116,19 @@ def optimise(task: HorizonTask, start: np.ndarray, *, window: int | None = None,
             status = "time_limit"
             break
         if len(bounds) == 1:
-            status = ("time_limit" if run.codes[-1] == _IPOPT_WALL_TIME and solver == "ipopt"
-                      else "converged" if result.is_success() else "solver_stop")
+            status = (
+                "time_limit"
+                if run.codes[-1] == _IPOPT_WALL_TIME and solver == "ipopt"
+                else "converged"
+                if result.is_success()
+                else "solver_stop"
+            )
             break
-        if (sweep_start is not None and run.current is not None
-                and run.current - sweep_start <= tolerance * abs(run.current)):
+        if (
+            sweep_start is not None
+            and run.current is not None
+            and run.current - sweep_start <= tolerance * abs(run.current)
+        ):
             status = "converged"
             break
     return run.solution(status)
@@ -114,10 +138,18 @@ class _Run:
     """One :func:`optimise` call: the trajectory, its J, the best feasible one so
     far and the counts, as the windows are solved."""
 
-    def __init__(self, task: HorizonTask, theta: np.ndarray, started: float, *,
-                 solver: str, time_limit: float | None,
-                 checkpoint: Callable[[np.ndarray, dict], None] | None,
-                 progress: Callable[[dict], None] | None, check_every_s: float):
+    def __init__(
+        self,
+        task: HorizonTask,
+        theta: np.ndarray,
+        started: float,
+        *,
+        solver: str,
+        time_limit: float | None,
+        checkpoint: Callable[[np.ndarray, dict], None] | None,
+        progress: Callable[[dict], None] | None,
+        check_every_s: float,
+    ):
         self.task, self.theta, self.started = task, theta, started
         self.solver, self.time_limit = solver, time_limit
         self.checkpoint, self.progress = checkpoint, progress
@@ -141,9 +173,15 @@ class _Run:
         if value > self.best_objective:
             self.best, self.best_objective = candidate.copy(), value
             if self.checkpoint is not None:
-                self.checkpoint(self.best, {"objective": value,
-                                            "start_objective": self.start_objective,
-                                            "label": label, "wall_time_s": self.elapsed()})
+                self.checkpoint(
+                    self.best,
+                    {
+                        "objective": value,
+                        "start_objective": self.start_objective,
+                        "label": label,
+                        "wall_time_s": self.elapsed(),
+                    },
+                )
 
     def watcher(self, first: int, last: int):
         """The solver's iterates of one long program: progress, and a checkpoint when
@@ -156,9 +194,12 @@ class _Run:
                 return
             state["next"] = self.elapsed() + self.check_every_s
             candidate = self.theta.copy()
-            candidate[first: last + 1] = x
-            info = {"window": [first, last], "iterates": state["iterates"],
-                    "wall_time_s": self.elapsed()}
+            candidate[first : last + 1] = x
+            info = {
+                "window": [first, last],
+                "iterates": state["iterates"],
+                "wall_time_s": self.elapsed(),
+            }
             if check_feasibility(self.task, candidate).ok:
                 info["objective"] = objective(self.task, candidate)
                 self.offer(candidate, info["objective"], f"iterate {state['iterates']}")
@@ -175,15 +216,22 @@ class _Run:
             left = self.remaining()
             if left is not None and left <= 0:
                 return None
-            long_solve = len(bounds) == 1 and (self.checkpoint is not None
-                                               or self.progress is not None)
+            long_solve = len(bounds) == 1 and (
+                self.checkpoint is not None or self.progress is not None
+            )
             result = self.solve_window(first, last, left, long_solve)
             if self.feasible:
                 self.offer(self.theta, self.current, f"sweep {sweep}, knots {first}-{last}")
-            info = {"sweep": sweep, "window": [first, last], "windows": len(bounds),
-                    "solver_code": self.codes[-1], "success": bool(result.is_success()),
-                    "feasible": self.feasible, "objective": self.current,
-                    "wall_time_s": self.elapsed()}
+            info = {
+                "sweep": sweep,
+                "window": [first, last],
+                "windows": len(bounds),
+                "solver_code": self.codes[-1],
+                "success": bool(result.is_success()),
+                "feasible": self.feasible,
+                "objective": self.current,
+                "wall_time_s": self.elapsed(),
+            }
             self.history.append(info)
             if self.progress is not None:
                 self.progress(info)
@@ -195,23 +243,25 @@ class _Run:
         start is infeasible); the solver's result."""
         task = self.task
         program = WindowProgram(task, self.theta, first, last)
-        x, result = program.solve(self.solver, time_limit=left,
-                                  on_iterate=self.watcher(first, last) if long_solve
-                                  else None)
+        x, result = program.solve(
+            self.solver,
+            time_limit=left,
+            on_iterate=self.watcher(first, last) if long_solve else None,
+        )
         self.evaluations += program.evaluations
         self.windows_solved += 1
         self.codes.append(solver_code(result))
         if not np.all(np.isfinite(x)):
             return result
         candidate = self.theta.copy()
-        candidate[first: last + 1] = x
+        candidate[first : last + 1] = x
         if self.feasible:
             # Only the window's knots and its two junctions changed.
             lo, hi = first - 1, min(task.N, last + 1)
-            gain = (window_objective(task, candidate, first, last)
-                    - window_objective(task, self.theta, first, last))
-            if gain >= 0 and check_feasibility(restrict(task, lo, hi),
-                                               candidate[lo: hi + 1]).ok:
+            gain = window_objective(task, candidate, first, last) - window_objective(
+                task, self.theta, first, last
+            )
+            if gain >= 0 and check_feasibility(restrict(task, lo, hi), candidate[lo : hi + 1]).ok:
                 self.theta, self.current = candidate, self.current + gain
         else:
             self.theta = candidate  # an infeasible start: take every solve
@@ -226,13 +276,32 @@ class _Run:
             # An infeasible start stopped (time limit) before its first sweep ended:
             # the windows solved so far and the start's rest may still be feasible.
             best = theta
-        counts = (self.sweeps, self.windows_solved, self.evaluations, self.elapsed(),
-                  self.solver, self.codes, self.history)
+        counts = (
+            self.sweeps,
+            self.windows_solved,
+            self.evaluations,
+            self.elapsed(),
+            self.solver,
+            self.codes,
+            self.history,
+        )
         if best is None:
-            return HorizonSolution(theta, -math.inf, self.start_objective,
-                                   check_feasibility(task, theta), "failed", *counts)
-        return HorizonSolution(best, objective(task, best), self.start_objective,
-                               check_feasibility(task, best), status, *counts)
+            return HorizonSolution(
+                theta,
+                -math.inf,
+                self.start_objective,
+                check_feasibility(task, theta),
+                "failed",
+                *counts,
+            )
+        return HorizonSolution(
+            best,
+            objective(task, best),
+            self.start_objective,
+            check_feasibility(task, best),
+            status,
+            *counts,
+        )
 
 
 #: Drake's IpoptSolverDetails.status for "Wall time exceeded".

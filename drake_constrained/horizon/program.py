@@ -75,9 +75,16 @@ class WindowProgram:
     the starts of :mod:`~drake_constrained.studies.families`); ``tube_margin`` shrinks
     the tube by that fraction of delta."""
 
-    def __init__(self, task: HorizonTask, theta: np.ndarray, first: int, last: int,
-                 coupled: bool = True, pull_to: np.ndarray | None = None,
-                 tube_margin: float = 0.0):
+    def __init__(
+        self,
+        task: HorizonTask,
+        theta: np.ndarray,
+        first: int,
+        last: int,
+        coupled: bool = True,
+        pull_to: np.ndarray | None = None,
+        tube_margin: float = 0.0,
+    ):
         self.task = task
         self.first, self.last = first, last
         problem = task.problem
@@ -99,8 +106,9 @@ class WindowProgram:
         # fixed successor, are boxes on the knot itself.
         before = theta[first - 1]
         if not (coupled or constraint.holonomic):
-            raise ValidationError("constraint.kind", constraint.kind.value,
-                                  "a holonomic kind for the decoupled bound")
+            raise ValidationError(
+                "constraint.kind", constraint.kind.value, "a holonomic kind for the decoupled bound"
+            )
         if coupled:
             lower[0] = np.maximum(lower[0], before - step)
             upper[0] = np.minimum(upper[0], before + step)
@@ -109,30 +117,44 @@ class WindowProgram:
             lower[-1] = np.maximum(lower[-1], after - step)
             upper[-1] = np.minimum(upper[-1], after + step)
         if np.any(lower > upper):
-            raise ValidationError("trajectory", f"knots {first}..{last}",
-                                  "fixed neighbours within one speed-bounded step")
+            raise ValidationError(
+                "trajectory",
+                f"knots {first}..{last}",
+                "fixed neighbours within one speed-bounded step",
+            )
         difference = np.hstack([-np.eye(n), np.eye(n)])
         for i in range(L):
             knot = first + i
             if pull_to is None:
-                prog.AddCost(self._cost_function(knot, -scale * knot_T[knot]), X[i],
-                             description=f"indices_{knot}")
+                prog.AddCost(
+                    self._cost_function(knot, -scale * knot_T[knot]),
+                    X[i],
+                    description=f"indices_{knot}",
+                )
             else:
-                prog.AddQuadraticErrorCost(np.eye(n), np.asarray(pull_to, dtype=float),
-                                           X[i])
+                prog.AddQuadraticErrorCost(np.eye(n), np.asarray(pull_to, dtype=float), X[i])
             rows_lower = np.concatenate([task.p_d[knot] - margin_tube, np.zeros(m)])
             rows_upper = np.concatenate([task.p_d[knot] + margin_tube, np.zeros(m)])
             if constraint.holonomic:
-                prog.AddConstraint(self._holonomic_rows(knot), rows_lower, rows_upper,
-                                   X[i], description=f"tube_f_{knot}")
+                prog.AddConstraint(
+                    self._holonomic_rows(knot),
+                    rows_lower,
+                    rows_upper,
+                    X[i],
+                    description=f"tube_f_{knot}",
+                )
             else:
-                prog.AddConstraint(self._tube_rows(knot), rows_lower[:3], rows_upper[:3],
-                                   X[i], description=f"tube_{knot}")
+                prog.AddConstraint(
+                    self._tube_rows(knot),
+                    rows_lower[:3],
+                    rows_upper[:3],
+                    X[i],
+                    description=f"tube_{knot}",
+                )
                 previous = X[i - 1] if i > 0 else None
                 self._add_body_row(prog, knot, previous, X[i], k)
             if i > 0 and coupled:
-                prog.AddLinearConstraint(difference, -step, step,
-                                         np.concatenate([X[i - 1], X[i]]))
+                prog.AddLinearConstraint(difference, -step, step, np.concatenate([X[i - 1], X[i]]))
         if not constraint.holonomic and last < task.N:
             self._add_body_row(prog, last + 1, X[-1], None, k)
         prog.AddBoundingBoxConstraint(lower.reshape(-1), upper.reshape(-1), X.reshape(-1))
@@ -230,13 +252,18 @@ class WindowProgram:
             return InitializeAutoDiff(value, gradient @ ExtractGradient(x))
 
         variables = [v for v in (previous, current) if v is not None]
-        prog.AddConstraint(row, np.zeros(m), np.zeros(m), np.concatenate(variables),
-                           description=f"body_{knot}")
+        prog.AddConstraint(
+            row, np.zeros(m), np.zeros(m), np.concatenate(variables), description=f"body_{knot}"
+        )
 
-    def solve(self, solver: str = "ipopt", time_limit: float | None = None,
-              on_iterate: Callable[[np.ndarray], None] | None = None):
+    def solve(
+        self,
+        solver: str = "ipopt",
+        time_limit: float | None = None,
+        on_iterate: Callable[[np.ndarray], None] | None = None,
+    ):
         """Solve from the current trajectory's window; returns (theta_window, result)."""
-        guess = np.clip(self._theta[self.first: self.last + 1], self.lower, self.upper)
+        guess = np.clip(self._theta[self.first : self.last + 1], self.lower, self.upper)
         if solver == "ipopt":
             engine, table, limit_key = IpoptSolver(), HORIZON_IPOPT_OPTIONS, "max_wall_time"
         elif solver == "snopt":
@@ -247,13 +274,12 @@ class WindowProgram:
         options = solver_options(engine.solver_id(), table, **limit)
         if on_iterate is not None:
             self.program.AddVisualizationCallback(
-                lambda x: on_iterate(np.asarray(x).reshape(self.X.shape)),
-                self.X.reshape(-1))
+                lambda x: on_iterate(np.asarray(x).reshape(self.X.shape)), self.X.reshape(-1)
+            )
         # X is column-major in the program's variable order: go through Drake's
         # variable look-up rather than reshaping the raw vectors.
         initial = np.zeros(self.program.num_vars())
-        initial[self.program.FindDecisionVariableIndices(self.X.reshape(-1))] = \
-            guess.reshape(-1)
+        initial[self.program.FindDecisionVariableIndices(self.X.reshape(-1))] = guess.reshape(-1)
         result = engine.Solve(self.program, initial, options)
         return result.GetSolution(self.X), result
 
@@ -273,11 +299,10 @@ def window_bounds(N: int, window: int, overlap: int) -> list[tuple[int, int]]:
         first += stride
 
 
-
 def window_objective(task: HorizonTask, theta: np.ndarray, first: int, last: int) -> float:
     """J's terms of knots ``first .. last`` of ``theta`` (N + 1, n): what a window's
     solve changes, with its two junctions."""
-    piece = theta[first: last + 1]
+    piece = theta[first : last + 1]
     wk, wr = index_values(task, piece)
     a_k, a_r = task.weights
-    return float(task.knot_weights()[first: last + 1] @ (a_k * wk + a_r * wr))
+    return float(task.knot_weights()[first : last + 1] @ (a_k * wk + a_r * wr))

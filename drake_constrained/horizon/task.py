@@ -85,35 +85,44 @@ class HorizonTask:
         return w
 
     @classmethod
-    def from_scenario(cls, scenario, problem: ControlProblem | None = None,
-                      horizon_steps: int | None = None) -> HorizonTask:
+    def from_scenario(
+        cls, scenario, problem: ControlProblem | None = None, horizon_steps: int | None = None
+    ) -> HorizonTask:
         """The task of ``scenario`` (the SQP's settings) over its first
         ``horizon_steps`` steps (default: all of it)."""
         from drake_constrained.maths.robot import load_arm
 
         if problem is None:
-            problem = ControlProblem.create(load_arm(scenario.robot), scenario.constraint,
-                                            scenario.q0)
+            problem = ControlProblem.create(
+                load_arm(scenario.robot), scenario.constraint, scenario.q0
+            )
         c = scenario.controller
         if not (math.isfinite(c.alpha) and 0.0 <= c.alpha <= 1.0):
             raise ValidationError("controller.alpha", c.alpha, "a weight in [0, 1]")
         steps = scenario.steps if horizon_steps is None else int(horizon_steps)
         if not 1 <= steps <= scenario.steps:
-            raise ValidationError("horizon", steps * scenario.period,
-                                  f"a horizon of at least one step and at most the "
-                                  f"task's duration ({scenario.duration:g} s)")
-        path = PaperPath.from_settings(scenario.trajectory,
-                                       problem.kinematics.at(problem.q0).p_WE)
+            raise ValidationError(
+                "horizon",
+                steps * scenario.period,
+                f"a horizon of at least one step and at most the "
+                f"task's duration ({scenario.duration:g} s)",
+            )
+        path = PaperPath.from_settings(scenario.trajectory, problem.kinematics.at(problem.q0).p_WE)
         T = scenario.period
         p_d = np.array([path.evaluate(n * T)[0] for n in range(steps + 1)])
         scales = index_scales(problem) if c.normalize_indices else IndexScales(1.0, 1.0)
         weights = (c.alpha / scales.w_k, (1.0 - c.alpha) / scales.w_r)
-        return cls(problem=problem, period=T, p_d=p_d, alpha=float(c.alpha),
-                   weights=weights, delta=float(c.delta),
-                   speed=speed_limit(problem.arm, c.velocity_bound),
-                   kink_branch=int(c.kink_branch),
-                   objective_scale=float(c.objective_scale))
-
+        return cls(
+            problem=problem,
+            period=T,
+            p_d=p_d,
+            alpha=float(c.alpha),
+            weights=weights,
+            delta=float(c.delta),
+            speed=speed_limit(problem.arm, c.velocity_bound),
+            kink_branch=int(c.kink_branch),
+            objective_scale=float(c.objective_scale),
+        )
 
 
 # --- objective and feasibility on the full grid -------------------------------------------
@@ -122,8 +131,9 @@ class HorizonTask:
 def index_values(task: HorizonTask, theta: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """(w_k, w_r) [m^3] at every row of ``theta`` (N + 1, n)."""
     kin, constraint = task.problem.kinematics, task.problem.constraint
-    values = np.array([(manipulability(cfg.J_kp), w_r(cfg, constraint))
-                       for cfg in (kin.at(q) for q in theta)])
+    values = np.array(
+        [(manipulability(cfg.J_kp), w_r(cfg, constraint)) for cfg in (kin.at(q) for q in theta)]
+    )
     return values[:, 0], values[:, 1]
 
 
@@ -155,9 +165,13 @@ class Feasibility:
 
     @property
     def ok(self) -> bool:
-        return (self.tube <= 1.0 + TUBE_TOLERANCE and self.residual <= RESIDUAL_TOLERANCE
-                and self.speed <= 1.0 + SPEED_TOLERANCE and self.limits <= LIMIT_TOLERANCE
-                and all(math.isfinite(v) for v in (self.tube, self.residual, self.speed)))
+        return (
+            self.tube <= 1.0 + TUBE_TOLERANCE
+            and self.residual <= RESIDUAL_TOLERANCE
+            and self.speed <= 1.0 + SPEED_TOLERANCE
+            and self.limits <= LIMIT_TOLERANCE
+            and all(math.isfinite(v) for v in (self.tube, self.residual, self.speed))
+        )
 
 
 def check_feasibility(task: HorizonTask, theta: np.ndarray) -> Feasibility:
@@ -182,14 +196,25 @@ def check_feasibility(task: HorizonTask, theta: np.ndarray) -> Feasibility:
         residual = max(residual, float(np.abs(r).max()))
     steps = np.abs(np.diff(theta, axis=0)) / (task.period * task.speed)
     limits = max(0.0, float((arm.q_lower - theta).max()), float((theta - arm.q_upper).max()))
-    return Feasibility(tube=float(tube.max()), residual=residual,
-                       speed=float(steps.max()) if len(steps) else 0.0, limits=limits,
-                       worst_knot=int(tube.argmax()))
+    return Feasibility(
+        tube=float(tube.max()),
+        residual=residual,
+        speed=float(steps.max()) if len(steps) else 0.0,
+        limits=limits,
+        worst_knot=int(tube.argmax()),
+    )
 
 
 def restrict(task: HorizonTask, lo: int, hi: int) -> HorizonTask:
     """The task restricted to knots lo..hi (for the local feasibility check)."""
-    return HorizonTask(task.problem, task.period, task.p_d[lo: hi + 1], task.alpha,
-                       task.weights, task.delta, task.speed, task.kink_branch,
-                       task.objective_scale)
-
+    return HorizonTask(
+        task.problem,
+        task.period,
+        task.p_d[lo : hi + 1],
+        task.alpha,
+        task.weights,
+        task.delta,
+        task.speed,
+        task.kink_branch,
+        task.objective_scale,
+    )

@@ -58,8 +58,7 @@ _FOUND = DifferentialInverseKinematicsStatus.kSolutionFound
 TRANSLATION_ONLY = np.array([False, False, False, True, True, True])
 
 
-def parameters(period: float, q_lower, q_upper, v_max
-               ) -> DifferentialInverseKinematicsParameters:
+def parameters(period: float, q_lower, q_upper, v_max) -> DifferentialInverseKinematicsParameters:
     """Drake's parameters: time step T [s], joint position limits [rad] and
     velocity limits +-v_max [rad/s]."""
     params = DifferentialInverseKinematicsParameters(q_lower.size, v_max.size)
@@ -73,8 +72,9 @@ class DiffIkLaw:
     """Drake's frame-E differential IK on the end-effector position only: K_p [1/s],
     ``speed_limit`` (n,) [rad/s], period T [s]."""
 
-    def __init__(self, problem: ControlProblem, period: float, K_p: np.ndarray,
-                 speed_limit: np.ndarray):
+    def __init__(
+        self, problem: ControlProblem, period: float, K_p: np.ndarray, speed_limit: np.ndarray
+    ):
         self.problem, self.K_p = problem, K_p
         arm = problem.arm
         plant = arm.plant
@@ -100,7 +100,8 @@ class DiffIkLaw:
         self._plant.SetPositions(self._plant_context, arm.full_positions(cfg.q))
         self._V_WE[3:] = task_velocity(self.K_p, p_d, cfg.p_WE, p_d_dot)
         result = DoDifferentialInverseKinematics(
-            self._plant, self._plant_context, self._V_WE, self._frame_E, self.params)
+            self._plant, self._plant_context, self._V_WE, self._frame_E, self.params
+        )
         if result.status != _FOUND or result.joint_velocities is None:
             return StepResult(np.zeros(arm.n), StepStatus.FALLBACK, int(result.status))
         v = np.asarray(result.joint_velocities)
@@ -110,8 +111,9 @@ class DiffIkLaw:
 class ConstrainedDiffIkLaw:
     """Drake's differential IK with the constraint rows stacked under the task."""
 
-    def __init__(self, problem: ControlProblem, period: float, K_p: np.ndarray,
-                 speed_limit: np.ndarray):
+    def __init__(
+        self, problem: ControlProblem, period: float, K_p: np.ndarray, speed_limit: np.ndarray
+    ):
         self.problem, self.K_p = problem, K_p
         arm = problem.arm
         n, m = arm.n, problem.constraint.m
@@ -130,8 +132,8 @@ class ConstrainedDiffIkLaw:
         self._V[:3] = task_velocity(self.K_p, p_d, cfg.p_WE, p_d_dot)
         self._V[3:] = -constraint.gain * constraint.residual(cfg)
         result = DoDifferentialInverseKinematics(
-            cfg.q, self._v_current, self._V, self._J, self.params)
+            cfg.q, self._v_current, self._V, self._J, self.params
+        )
         if result.status != _FOUND or result.joint_velocities is None:
             return StepResult(np.zeros(cfg.n), StepStatus.FALLBACK, int(result.status))
-        return StepResult(np.asarray(result.joint_velocities), StepStatus.OK,
-                          int(result.status))
+        return StepResult(np.asarray(result.joint_velocities), StepStatus.OK, int(result.status))

@@ -25,9 +25,16 @@ from drake_constrained.laws.problem import ControlProblem
 REGULARIZATION = 1e-10
 
 
-def fallback_command(problem: ControlProblem, K_p: np.ndarray, theta: np.ndarray,
-                     p_d: np.ndarray, p_d_dot: np.ndarray, speed_limit: np.ndarray,
-                     lower: np.ndarray, upper: np.ndarray) -> np.ndarray:
+def fallback_command(
+    problem: ControlProblem,
+    K_p: np.ndarray,
+    theta: np.ndarray,
+    p_d: np.ndarray,
+    p_d_dot: np.ndarray,
+    speed_limit: np.ndarray,
+    lower: np.ndarray,
+    upper: np.ndarray,
+) -> np.ndarray:
     """The solvers' fallback [rad/s]: :func:`kinematic_command` with K_k = K_r = 0
     (tracks p_d with gains K_p, keeps A theta_dot = -k_c f), brought inside a step's
     bounds.
@@ -48,9 +55,15 @@ def fallback_command(problem: ControlProblem, K_p: np.ndarray, theta: np.ndarray
     return np.minimum(np.maximum(command, lower), upper)
 
 
-def tracking_fallback(problem: ControlProblem, theta_0: np.ndarray, period: float,
-                      p_d_next: np.ndarray, previous: np.ndarray, lower: np.ndarray,
-                      upper: np.ndarray) -> np.ndarray | None:
+def tracking_fallback(
+    problem: ControlProblem,
+    theta_0: np.ndarray,
+    period: float,
+    p_d_next: np.ndarray,
+    previous: np.ndarray,
+    lower: np.ndarray,
+    upper: np.ndarray,
+) -> np.ndarray | None:
     """x [rad/s] minimising |p_e(theta_0) + T' Jv_WE x - p_d(t+T)|^2 (+ a tiny
     |x - previous|^2) subject to the constraint to first order, A x_1..k = -f / T'
     (A x_1..k = 0 for ``body``), and lower <= x <= upper (the rate-limited box),
@@ -73,8 +86,7 @@ def tracking_fallback(problem: ControlProblem, theta_0: np.ndarray, period: floa
     upper_all = np.concatenate([upper, b])
     lower_all = np.concatenate([lower, b])
     sense = np.array([0] * n + [5] * m, dtype=np.int32)
-    x, _, code, _ = daqp.solve(H, g, rows, upper_all, lower_all, sense,
-                               primal_tol=1e-10)
+    x, _, code, _ = daqp.solve(H, g, rows, upper_all, lower_all, sense, primal_tol=1e-10)
     if code <= 0 or not np.all(np.isfinite(x)):
         return None
     return np.minimum(np.maximum(x, lower), upper)

@@ -81,9 +81,16 @@ class LawParts(NamedTuple):
         return z - self.J_pinv @ (self.J @ z)
 
 
-def law_parts(problem: ControlProblem, theta: np.ndarray, p_d: np.ndarray,
-              p_d_dot: np.ndarray, K_p: np.ndarray, K_k: float = 0.0, K_r: float = 0.0,
-              kink_branch: int = 1) -> LawParts:
+def law_parts(
+    problem: ControlProblem,
+    theta: np.ndarray,
+    p_d: np.ndarray,
+    p_d_dot: np.ndarray,
+    K_p: np.ndarray,
+    K_k: float = 0.0,
+    K_r: float = 0.0,
+    kink_branch: int = 1,
+) -> LawParts:
     """The pieces of eqs. 22-32 at theta [rad] (:class:`LawParts`)."""
     constraint = problem.constraint
     cfg = problem.kinematics.at(theta)
@@ -100,22 +107,27 @@ def law_parts(problem: ControlProblem, theta: np.ndarray, p_d: np.ndarray,
     z_n = mu = None
     if K_k or K_r:
         which = tuple(name for name, gain in (("w_k", K_k), ("w_r", K_r)) if gain)
-        ind = evaluate_indices(cfg, constraint, kink_branch=kink_branch, jacobian=cj,
-                               which=which)
+        ind = evaluate_indices(cfg, constraint, kink_branch=kink_branch, jacobian=cj, which=which)
         mu = cj.S.T @ (K_k * ind.grad_w_k + K_r * ind.grad_w_r)
         z_n = mu - J_pinv @ (J @ mu)
     return LawParts(cfg, theta_c, cj.S, z_p, z_n, mu, J, J_pinv)
 
 
-def kinematic_command(problem: ControlProblem, theta: np.ndarray, p_d: np.ndarray,
-                      p_d_dot: np.ndarray, K_p: np.ndarray, K_k: float = 0.0,
-                      K_r: float = 0.0, kink_branch: int = 1) -> np.ndarray:
+def kinematic_command(
+    problem: ControlProblem,
+    theta: np.ndarray,
+    p_d: np.ndarray,
+    p_d_dot: np.ndarray,
+    K_p: np.ndarray,
+    K_k: float = 0.0,
+    K_r: float = 0.0,
+    kink_branch: int = 1,
+) -> np.ndarray:
     """theta_dot_d [rad/s] of eqs. 22-32 (module docstring) at theta [rad] for the
     desired p_d [m], p_d_dot [m/s] (W), gains K_p [1/s], K_k, K_r."""
     parts = law_parts(problem, theta, p_d, p_d_dot, K_p, K_k, K_r, kink_branch)
     z = parts.z_p + parts.z_n if parts.z_n is not None else parts.z_p
     return parts.theta_c + parts.S @ z
-
 
 
 @dataclass(frozen=True)
@@ -149,8 +161,7 @@ class KinematicLaw:
     @property
     def which(self) -> tuple[str, ...]:
         """The indices whose gradient the null-space term needs (a zero gain skips it)."""
-        return tuple(name for name, gain in (("w_k", self.K_k), ("w_r", self.K_r))
-                     if gain)
+        return tuple(name for name, gain in (("w_k", self.K_k), ("w_r", self.K_r)) if gain)
 
 
 class BiasScratch:
@@ -161,23 +172,35 @@ class BiasScratch:
         self.context = None
 
 
-def command(problem: ControlProblem, law: KinematicLaw, theta: np.ndarray,
-            p_d: np.ndarray, p_d_dot: np.ndarray, previous: np.ndarray | None = None,
-            scratch: BiasScratch | None = None) -> np.ndarray:
+def command(
+    problem: ControlProblem,
+    law: KinematicLaw,
+    theta: np.ndarray,
+    p_d: np.ndarray,
+    p_d_dot: np.ndarray,
+    previous: np.ndarray | None = None,
+    scratch: BiasScratch | None = None,
+) -> np.ndarray:
     """theta_dot_d [rad/s] at theta [rad] for the desired p_d [m], p_d_dot [m/s] (W):
     the law ``law.null_space`` names, the paper's (``gradient``) or
     :func:`bounded_command` (``bounded``, which alone reads ``previous``, the
     command held over the last step [rad/s])."""
     if law.null_space == "bounded":
         return bounded_command(problem, law, theta, p_d, p_d_dot, previous, scratch)
-    return kinematic_command(problem, theta, p_d, p_d_dot, law.K_p, law.K_k, law.K_r,
-                             law.kink_branch)
+    return kinematic_command(
+        problem, theta, p_d, p_d_dot, law.K_p, law.K_k, law.K_r, law.kink_branch
+    )
 
 
-def bounded_command(problem: ControlProblem, law: KinematicLaw, theta: np.ndarray,
-                    p_d: np.ndarray, p_d_dot: np.ndarray,
-                    previous: np.ndarray | None = None,
-                    scratch: BiasScratch | None = None) -> np.ndarray:
+def bounded_command(
+    problem: ControlProblem,
+    law: KinematicLaw,
+    theta: np.ndarray,
+    p_d: np.ndarray,
+    p_d_dot: np.ndarray,
+    previous: np.ndarray | None = None,
+    scratch: BiasScratch | None = None,
+) -> np.ndarray:
     """The ``bounded`` law: theta_dot_d [rad/s] = a + sigma b + c.
 
     a = theta_c + S z_p is the paper's tracking and drift-correction command,
@@ -221,8 +244,7 @@ def bounded_command(problem: ControlProblem, law: KinematicLaw, theta: np.ndarra
     constraint = problem.constraint
     kinematics = problem.kinematics
     T = law.period
-    parts = law_parts(problem, theta, p_d, p_d_dot, law.K_p, law.K_k, law.K_r,
-                      law.kink_branch)
+    parts = law_parts(problem, theta, p_d, p_d_dot, law.K_p, law.K_k, law.K_r, law.kink_branch)
     S, z_n, mu = parts.S, parts.z_n, parts.mu
     a = parts.theta_c + S @ parts.z_p
     command = a
@@ -234,8 +256,7 @@ def bounded_command(problem: ControlProblem, law: KinematicLaw, theta: np.ndarra
         to_maximum = np.inf  # share of b that reaches the maximum along it
         if sigma > 0.0 and slope_0 > 0.0:
             probe = kinematics.at(theta + sigma * T * b)
-            ind = evaluate_indices(probe, constraint, kink_branch=law.kink_branch,
-                                   which=law.which)
+            ind = evaluate_indices(probe, constraint, kink_branch=law.kink_branch, which=law.which)
             slope_1 = float(b @ (law.K_k * ind.grad_w_k + law.K_r * ind.grad_w_r))
             if slope_1 < slope_0:
                 to_maximum = sigma * (slope_0 / (slope_0 - slope_1))
@@ -246,8 +267,7 @@ def bounded_command(problem: ControlProblem, law: KinematicLaw, theta: np.ndarra
             # Approach the maximum no faster than a_max can brake to rest at it:
             # joint i, T to_maximum |b_i| away, at most sqrt(2 a_max that).
             reach = np.max(np.abs(b))
-            sigma = min(sigma, np.sqrt(2.0 * law.acceleration_bound * T * to_maximum
-                                       / reach))
+            sigma = min(sigma, np.sqrt(2.0 * law.acceleration_bound * T * to_maximum / reach))
         motion = sigma * b
         if rate_limited:
             motion = _rate_limited(law, motion, previous, parts)
@@ -256,18 +276,20 @@ def bounded_command(problem: ControlProblem, law: KinematicLaw, theta: np.ndarra
     # (zero with the ideal loop and behind the Drake servo, which asks for
     # C(q, v) v): fed forward in the correction, and what the arm's speed will
     # differ from the command by.
-    servo_error = (np.zeros_like(command)
-                   if law.servo is None or law.servo_compensates_coriolis
-                   else bias_acceleration(problem, theta, command, scratch)
-                   / law.servo[0])
-    command = command + _position_correction(problem, law, parts.cfg, command,
-                                             servo_error)
+    servo_error = (
+        np.zeros_like(command)
+        if law.servo is None or law.servo_compensates_coriolis
+        else bias_acceleration(problem, theta, command, scratch) / law.servo[0]
+    )
+    command = command + _position_correction(problem, law, parts.cfg, command, servo_error)
     realised = command if law.servo is None else command - servo_error
     peak = np.max(np.maximum(np.abs(command), np.abs(realised)) / law.speed_limit)
     return command / peak if peak > 1.0 else command
 
-def _rate_limited(law: KinematicLaw, motion: np.ndarray, previous: np.ndarray, parts: LawParts
-                  ) -> np.ndarray:
+
+def _rate_limited(
+    law: KinematicLaw, motion: np.ndarray, previous: np.ndarray, parts: LawParts
+) -> np.ndarray:
     """The null-space motion [rad/s] moved from the previous command's null-space
     part by at most ``acceleration_bound`` T per joint, along the segment
     between the two (see :func:`bounded_command`)."""
@@ -276,8 +298,14 @@ def _rate_limited(law: KinematicLaw, motion: np.ndarray, previous: np.ndarray, p
     peak = np.max(np.abs(change)) / (law.acceleration_bound * law.period)
     return before + change / peak if peak > 1.0 else motion
 
-def _position_correction(problem: ControlProblem, law: KinematicLaw, cfg: Configuration,
-                         command: np.ndarray, servo_error: np.ndarray) -> np.ndarray:
+
+def _position_correction(
+    problem: ControlProblem,
+    law: KinematicLaw,
+    cfg: Configuration,
+    command: np.ndarray,
+    servo_error: np.ndarray,
+) -> np.ndarray:
     """c [rad/s] of :func:`bounded_command` (one Gauss-Newton step)
     from the configuration ``cfg`` at theta."""
     constraint = problem.constraint
@@ -287,17 +315,16 @@ def _position_correction(problem: ControlProblem, law: KinematicLaw, cfg: Config
     k = cfg.k
     A = constraint.jacobian(cfg)
     intended_p = cfg.p_WE + T * (cfg.Jv_WE @ command)
-    intended_f = (constraint.residual(cfg) + T * (A @ command[:k])
-                  if constraint.holonomic else None)
+    intended_f = constraint.residual(cfg) + T * (A @ command[:k]) if constraint.holonomic else None
     after = kinematics.at(theta + T * command)
     A_after = constraint.jacobian(after)
     M = np.zeros((A.shape[0] + 3, cfg.n))
-    M[:A.shape[0], :k] = A_after
-    M[A.shape[0]:] = after.Jv_WE
+    M[: A.shape[0], :k] = A_after
+    M[A.shape[0] :] = after.Jv_WE
     r = np.zeros(A.shape[0] + 3)
     if intended_f is not None:
-        r[:A.shape[0]] = intended_f - constraint.residual(after)
-    r[A.shape[0]:] = intended_p - after.p_WE
+        r[: A.shape[0]] = intended_f - constraint.residual(after)
+    r[A.shape[0] :] = intended_p - after.p_WE
     if law.servo is not None:
         # The servo's velocity error, averaged over the step (docs/
         # kinematic_stability.md): lag_rotation x the command's change along
@@ -308,14 +335,17 @@ def _position_correction(problem: ControlProblem, law: KinematicLaw, cfg: Config
         lag_rotation = 1.0 / K_v - dt
         bias = T * servo_error
         if intended_f is not None:
-            r[:A.shape[0]] += (A @ bias[:k]
-                               - lag_rotation * ((A_after - A) @ command[:k]))
-        r[A.shape[0]:] += (cfg.Jv_WE @ bias
-                           - lag_rotation * ((after.Jv_WE - cfg.Jv_WE) @ command))
+            r[: A.shape[0]] += A @ bias[:k] - lag_rotation * ((A_after - A) @ command[:k])
+        r[A.shape[0] :] += cfg.Jv_WE @ bias - lag_rotation * ((after.Jv_WE - cfg.Jv_WE) @ command)
     return np.linalg.lstsq(M, r / T, rcond=None)[0]
 
-def bias_acceleration(problem: ControlProblem, theta: np.ndarray, theta_dot: np.ndarray,
-                      scratch: BiasScratch | None = None) -> np.ndarray:
+
+def bias_acceleration(
+    problem: ControlProblem,
+    theta: np.ndarray,
+    theta_dot: np.ndarray,
+    scratch: BiasScratch | None = None,
+) -> np.ndarray:
     """M^-1 C(theta, theta_dot) theta_dot [rad/s^2] of the arm joints: what the
     Coriolis and centripetal terms, which the servo does not compensate, take
     from the acceleration it asks for (``scratch``: a plant Context to reuse)."""
@@ -329,12 +359,12 @@ def bias_acceleration(problem: ControlProblem, theta: np.ndarray, theta_dot: np.
     v = np.zeros(plant.num_velocities())
     v[arm.v_indices] = theta_dot
     plant.SetVelocities(context, v)
-    return np.linalg.solve(plant.CalcMassMatrix(context),
-                           plant.CalcBiasTerm(context))[arm.v_indices]
+    return np.linalg.solve(plant.CalcMassMatrix(context), plant.CalcBiasTerm(context))[
+        arm.v_indices
+    ]
 
 
-def _share_within(a: np.ndarray, b: np.ndarray, lower: np.ndarray, upper: np.ndarray
-                  ) -> float:
+def _share_within(a: np.ndarray, b: np.ndarray, lower: np.ndarray, upper: np.ndarray) -> float:
     """The largest sigma in [0, 1] with lower_i <= a_i + sigma b_i <= upper_i for all i.
 
     0 when a alone already leaves the box in a joint b moves further out (the

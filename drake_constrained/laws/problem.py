@@ -96,8 +96,7 @@ class IndexScales(NamedTuple):
     w_r: float
 
 
-def index_scales(problem: ControlProblem, samples: int = 256, seed: int = 0
-                 ) -> IndexScales:
+def index_scales(problem: ControlProblem, samples: int = 256, seed: int = 0) -> IndexScales:
     """The scales of ``normalize_indices``, the same for every optimising controller.
 
     s_r = w_r(theta(0)), the start of the task; s_k = the largest w_k over
@@ -109,20 +108,24 @@ def index_scales(problem: ControlProblem, samples: int = 256, seed: int = 0
     """
     arm, constraint, kinematics = problem.arm, problem.constraint, problem.kinematics
     rng = np.random.default_rng(seed)
-    best_k = max(w_k(kinematics.at(arm.q_lower + u * (arm.q_upper - arm.q_lower)))
-                 for u in rng.random((samples, arm.n)))
+    best_k = max(
+        w_k(kinematics.at(arm.q_lower + u * (arm.q_upper - arm.q_lower)))
+        for u in rng.random((samples, arm.n))
+    )
     return IndexScales(w_k=best_k, w_r=w_r(kinematics.at(problem.q0), constraint))
 
 
-def task_velocity(K_p: np.ndarray, p_d: np.ndarray, p_e: np.ndarray,
-                  p_d_dot: np.ndarray) -> np.ndarray:
+def task_velocity(
+    K_p: np.ndarray, p_d: np.ndarray, p_e: np.ndarray, p_d_dot: np.ndarray
+) -> np.ndarray:
     """u_p = K_p (p_d - p_e) + p_d_dot [m/s] in W (eq. 24): the Cartesian velocity
     every controller's tracking asks for (K_p [1/s] per axis, positions [m])."""
     return K_p * (p_d - p_e) + p_d_dot
 
 
-def step_box(arm: Arm, theta: np.ndarray, period: float, speed_limit: np.ndarray
-             ) -> tuple[np.ndarray, np.ndarray]:
+def step_box(
+    arm: Arm, theta: np.ndarray, period: float, speed_limit: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
     """(lower, upper) [rad/s], eqs. 41-42 as one box on a command held for ``period``
     T [s] from theta [rad]: max(-v, (theta^- - theta)/T) <= theta_dot <=
     min(v, (theta^+ - theta)/T), v = ``speed_limit``. Empty (lower > upper in some
@@ -162,8 +165,9 @@ class ServoLag(NamedTuple):
     def of(cls, servo_gain: float, time_step: float, period: float) -> ServoLag:
         K_v, dt, T = float(servo_gain), float(time_step), float(period)
         if not (np.isfinite(K_v) and K_v > 0 and 0 < dt < 1.0 / K_v and dt <= T):
-            raise ValidationError("servo", (K_v, dt),
-                                  "K_v > 0 [1/s] and 0 < dt < min(1/K_v, T) [s]")
+            raise ValidationError(
+                "servo", (K_v, dt), "K_v > 0 [1/s] and 0 < dt < min(1/K_v, T) [s]"
+            )
         c, N = K_v * dt, max(int(round(T / dt)), 1)
         return cls(K_v, dt, dt * (1.0 - (1.0 - c) ** N) / c, (1.0 - c) ** (N - 1))
 
@@ -177,8 +181,9 @@ class ServoLag(NamedTuple):
         return command + self.decay * (v1 - command)
 
 
-def rate_limited_box(lower: np.ndarray, upper: np.ndarray, previous: np.ndarray,
-                     change: float) -> tuple[np.ndarray, np.ndarray]:
+def rate_limited_box(
+    lower: np.ndarray, upper: np.ndarray, previous: np.ndarray, change: float
+) -> tuple[np.ndarray, np.ndarray]:
     """The step box [lower, upper] [rad/s] intersected with |x - previous| <=
     ``change`` (a_max T) per joint.
 
@@ -193,9 +198,14 @@ def rate_limited_box(lower: np.ndarray, upper: np.ndarray, previous: np.ndarray,
     return lo, hi
 
 
-def braking_box(arm: Arm, theta: np.ndarray, lower: np.ndarray, upper: np.ndarray,
-                acceleration_bound: float, delay: float
-                ) -> tuple[np.ndarray, np.ndarray]:
+def braking_box(
+    arm: Arm,
+    theta: np.ndarray,
+    lower: np.ndarray,
+    upper: np.ndarray,
+    acceleration_bound: float,
+    delay: float,
+) -> tuple[np.ndarray, np.ndarray]:
     """The step box [lower, upper] [rad/s] cut so that each joint can still stop
     before its limit at a_max = ``acceleration_bound`` [rad/s^2]: towards a limit d
     [rad] away, |x| <= b(d) with b^2 / (2 a_max) + b ``delay`` = d (``delay`` [s]:
@@ -214,8 +224,9 @@ def braking_box(arm: Arm, theta: np.ndarray, lower: np.ndarray, upper: np.ndarra
     return lo, hi
 
 
-def lookahead_time(problem: ControlProblem, period: float, delta: float,
-                   acceleration_bound: float, lag: ServoLag) -> float:
+def lookahead_time(
+    problem: ControlProblem, period: float, delta: float, acceleration_bound: float, lag: ServoLag
+) -> float:
     """tau [s] of the optimisers' look-ahead tube behind a rate-limited servo.
 
     A greedy step drives p_e to the tube's wall (the indices gain there); with the
@@ -238,9 +249,14 @@ def lookahead_time(problem: ControlProblem, period: float, delta: float,
     return 0.5 * (np.sqrt(period * period + 4.0 * need) - period) + lag.lead
 
 
-def lookahead_tube(p_e0: np.ndarray, p_d_next: np.ndarray, p_d_dot: np.ndarray,
-                   delta: float, period: float, lookahead: float
-                   ) -> tuple[np.ndarray, np.ndarray]:
+def lookahead_tube(
+    p_e0: np.ndarray,
+    p_d_next: np.ndarray,
+    p_d_dot: np.ndarray,
+    delta: float,
+    period: float,
+    lookahead: float,
+) -> tuple[np.ndarray, np.ndarray]:
     """(lower, upper) [m] on p_e(theta~) at the step's end: the tube p_d(t+T) +-
     delta, and with the command held ``lookahead`` tau [s] longer (p_e moving on at
     its step's mean velocity (p_e(theta~) - p_e0) / T', p_d at p_d_dot) the tube

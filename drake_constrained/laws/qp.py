@@ -164,9 +164,17 @@ class QpLaw(StepProblemView):
             qp.QpController`).
     """
 
-    def __init__(self, step_problem: StepProblem, *, K_p: np.ndarray, qp_solver: str,
-                 tracking: Tracking, constraint_level: ConstraintLevel,
-                 fast_path: bool = True, compiled: bool = True):
+    def __init__(
+        self,
+        step_problem: StepProblem,
+        *,
+        K_p: np.ndarray,
+        qp_solver: str,
+        tracking: Tracking,
+        constraint_level: ConstraintLevel,
+        fast_path: bool = True,
+        compiled: bool = True,
+    ):
         self.step_problem = step_problem
         self.problem = problem = step_problem.problem
         self.period = period = step_problem.period
@@ -182,47 +190,60 @@ class QpLaw(StepProblemView):
         prog = MathematicalProgram()
         x = prog.NewContinuousVariables(n, "theta_dot")
         # OSQP needs a quadratic cost even when rho = 0 (then Q = 0, an LP).
-        prog.AddQuadraticCost(2.0 * self.regularization * np.eye(n), np.zeros(n), x,
-                              is_convex=True)
+        prog.AddQuadraticCost(2.0 * self.regularization * np.eye(n), np.zeros(n), x, is_convex=True)
         self._cost = prog.AddLinearCost(np.zeros(n), 0.0, x).evaluator()
         if self.tracking is Tracking.TUBE:
             self._tracking = prog.AddLinearConstraint(
-                np.zeros((3, n)), -np.ones(3), np.ones(3), x).evaluator()
+                np.zeros((3, n)), -np.ones(3), np.ones(3), x
+            ).evaluator()
         else:
             self._tracking = prog.AddLinearEqualityConstraint(
-                np.zeros((3, n)), np.zeros(3), x).evaluator()
+                np.zeros((3, n)), np.zeros(3), x
+            ).evaluator()
         self._constraint = prog.AddLinearEqualityConstraint(
-            np.zeros((m, k)), np.zeros(m), x[:k]).evaluator()
-        self._box = prog.AddBoundingBoxConstraint(-self.speed_limit, self.speed_limit,
-                                                  x).evaluator()
+            np.zeros((m, k)), np.zeros(m), x[:k]
+        ).evaluator()
+        self._box = prog.AddBoundingBoxConstraint(
+            -self.speed_limit, self.speed_limit, x
+        ).evaluator()
         self._prog = prog
         self._x = x
         if qp_solver == "daqp":
             if self.regularization <= 0:
-                raise ValidationError("regularization", self.regularization,
-                                      "a weight > 0 with qp_solver daqp (it needs a "
-                                      "positive definite Hessian)")
+                raise ValidationError(
+                    "regularization",
+                    self.regularization,
+                    "a weight > 0 with qp_solver daqp (it needs a positive definite Hessian)",
+                )
             self._dense_hessian = 2.0 * self.regularization * np.eye(n)
             equality = 5  # daqp's sense flag for an equality row
             tracking_sense = 0 if self.tracking is Tracking.TUBE else equality
-            self._dense_sense = np.array([0] * n + [tracking_sense] * 3
-                                         + [equality] * m, dtype=np.int32)
+            self._dense_sense = np.array(
+                [0] * n + [tracking_sense] * 3 + [equality] * m, dtype=np.int32
+            )
         # plane and point on daqp: the compiled terms and the dense program in
         # buffers, overwritten every step (module docstring, "Solvers").
         self._terms = None
         if fast_path and qp_solver == "daqp" and step_problem.world_directions:
             self._terms = WorldQpTerms(
-                problem.chain, problem.constraint.D_W, problem.constraint.p_WC0,
-                *self.step_problem.objective.index_weights, kink_branch)
+                problem.chain,
+                problem.constraint.D_W,
+                problem.constraint.p_WC0,
+                *self.step_problem.objective.index_weights,
+                kink_branch,
+            )
             self._cost_scale = -self.objective_scale * period
             self._dense_cost = np.empty(n)
             self._dense_upper = np.empty(n + 3 + m)
             self._dense_lower = np.empty(n + 3 + m)
         #: Whether compute() runs the step compiled (``compiled`` above).
         self.compiled_step = bool(
-            compiled and self._terms is not None and daqp_native.AVAILABLE
+            compiled
+            and self._terms is not None
+            and daqp_native.AVAILABLE
             and self.tracking is Tracking.TUBE
-            and self.constraint_level is ConstraintLevel.POSITION)
+            and self.constraint_level is ConstraintLevel.POSITION
+        )
         if self.compiled_step:
             b = daqp_native.DaqpBuffers(n, n + 3 + m, DAQP_PRIMAL_TOLERANCE)
             terms, c = self._terms, self._terms.chain
@@ -231,16 +252,47 @@ class QpLaw(StepProblemView):
             # tube_step's arguments but theta, p_d_next and the warm start, as two
             # tuples made once (~40 attribute look-ups per step cost ~1 us).
             self._step_constants = (
-                terms.weight_k, terms.weight_r, terms.kink_branch, c.R_pre, c.p_pre,
-                c.axes, c.k, c.p_KC, terms.D_W, terms.p_WC0, arm.q_lower, arm.q_upper,
-                self.speed_limit, self.period, self.delta, self._cost_scale,
-                self._dense_hessian, self._dense_sense)
+                terms.weight_k,
+                terms.weight_r,
+                terms.kink_branch,
+                c.R_pre,
+                c.p_pre,
+                c.axes,
+                c.k,
+                c.p_KC,
+                terms.D_W,
+                terms.p_WC0,
+                arm.q_lower,
+                arm.q_upper,
+                self.speed_limit,
+                self.period,
+                self.delta,
+                self._cost_scale,
+                self._dense_hessian,
+                self._dense_sense,
+            )
             self._step_buffers = (
-                SECOND_ORDER_TOLERANCE, MAX_RELINEARISATIONS, terms._x, terms.gradient,
-                terms._values, terms.rows, terms.F, self._dense_cost,
-                self._dense_upper, self._dense_lower, np.empty(n),
-                self._compiled_command, b.problem, b.settings, b.result, b.workspace,
-                b.sense_copy, b.setup_time, b.x, b.lam)
+                SECOND_ORDER_TOLERANCE,
+                MAX_RELINEARISATIONS,
+                terms._x,
+                terms.gradient,
+                terms._values,
+                terms.rows,
+                terms.F,
+                self._dense_cost,
+                self._dense_upper,
+                self._dense_lower,
+                np.empty(n),
+                self._compiled_command,
+                b.problem,
+                b.settings,
+                b.result,
+                b.workspace,
+                b.sense_copy,
+                b.setup_time,
+                b.x,
+                b.lam,
+            )
         self._solver = OsqpSolver() if qp_solver == "osqp" else ClarabelSolver()
         self._options = qp_solver_options(qp_solver)
         # ADMM crawls on the nearly linear programs that some arms and constraint
@@ -254,19 +306,20 @@ class QpLaw(StepProblemView):
         # The compiled step knows the plain box only (no rate limit, no lag):
         # decided when those are set, not per step.
         self._plain_compiled_step = bool(
-            self.compiled_step and not self._behind_servo
-            and not self.step_problem.box.rate_limited)
+            self.compiled_step and not self._behind_servo and not self.step_problem.box.rate_limited
+        )
 
     def set_alpha(self, alpha: float) -> None:
         """alpha in [0, 1] (checked by the caller), from the next step on."""
         self.step_problem = self.step_problem.with_alpha(alpha)
         if self._terms is not None:
-            self._terms.weight_k, self._terms.weight_r = \
-                self.step_problem.objective.index_weights
+            self._terms.weight_k, self._terms.weight_r = self.step_problem.objective.index_weights
         if self.compiled_step:
             # The compiled step reads its weights from the constants' first two.
-            self._step_constants = ((self._terms.weight_k, self._terms.weight_r)
-                                    + self._step_constants[2:])
+            self._step_constants = (
+                self._terms.weight_k,
+                self._terms.weight_r,
+            ) + self._step_constants[2:]
 
     def behind_servo(self, lead: float, lookahead: float) -> None:
         """Solve each step where the servo takes the arm: braking delayed by its lead
@@ -281,8 +334,7 @@ class QpLaw(StepProblemView):
         on daqp; module docstring, "Solvers") rather than the MathematicalProgram's."""
         return self._terms is not None
 
-    def step(self, theta, theta_0, T, p_d, p_d_dot, p_d_next, previous=None
-             ) -> StepResult:
+    def step(self, theta, theta_0, T, p_d, p_d_dot, p_d_next, previous=None) -> StepResult:
         """One step (module docstring) from theta [rad], linearised at theta_0 [rad]
         with theta~ = theta_0 + T x (T [s]: the period, or less behind the servo,
         :meth:`~drake_constrained.systems.controllers.base.ControllerSystem.
@@ -291,8 +343,7 @@ class QpLaw(StepProblemView):
         if self._plain_compiled_step:
             return self._compute_compiled(theta, p_d, p_d_dot, p_d_next, previous)
         if self._terms is not None:
-            return self._compute_world(theta, theta_0, T, p_d, p_d_dot, p_d_next,
-                                       previous)
+            return self._compute_world(theta, theta_0, T, p_d, p_d_dot, p_d_next, previous)
         problem = self.problem
         constraint = problem.constraint
         # Linearised where the step starts, or where the servo takes the arm with
@@ -313,11 +364,13 @@ class QpLaw(StepProblemView):
         self._cost.UpdateCoefficients(-self.objective_scale * T * g)
         if self.tracking is Tracking.TUBE:
             # (39') divided by T: rows in m/s, the tube is delta / T wide.
-            self._tracking.UpdateCoefficients(cfg.Jv_WE, *self.step_problem.tube.
-                                              velocity_rows(cfg.p_WE, p_d_next, p_d_dot, T))
+            self._tracking.UpdateCoefficients(
+                cfg.Jv_WE, *self.step_problem.tube.velocity_rows(cfg.p_WE, p_d_next, p_d_dot, T)
+            )
         else:
             self._tracking.UpdateCoefficients(
-                cfg.Jv_WE, task_velocity(self.K_p, p_d, cfg.p_WE, p_d_dot))
+                cfg.Jv_WE, task_velocity(self.K_p, p_d, cfg.p_WE, p_d_dot)
+            )
         self._box.set_bounds(lo, hi)
         A = constraint.jacobian(cfg)
         f = constraint.residual(cfg)
@@ -338,8 +391,7 @@ class QpLaw(StepProblemView):
 
         return self._second_order_solves(self._first_guess(guess, lo, hi), solve_at)
 
-    def _compute_world(self, theta, theta_0, T, p_d, p_d_dot, p_d_next, previous
-                       ) -> StepResult:
+    def _compute_world(self, theta, theta_0, T, p_d, p_d_dot, p_d_next, previous) -> StepResult:
         """:meth:`step` for ``plane`` and ``point`` on daqp: the terms from one
         compiled call (:mod:`~drake_constrained.maths.step_qp`), the program in
         buffers made at construction, one direct daqp call per solve."""
@@ -352,61 +404,66 @@ class QpLaw(StepProblemView):
         else:
             centre = task_velocity(self.K_p, p_d, terms.p_WE, p_d_dot)
             half_width = 0.0
-        if qp_bounds(theta_0, arm.q_lower, arm.q_upper, self.speed_limit, T, centre,
-                     half_width, upper, lower):
-            return self._fall_back(theta, p_d, p_d_dot, lower[:n], upper[:n],
-                                   EMPTY_BOX_CODE)
+        if qp_bounds(
+            theta_0, arm.q_lower, arm.q_upper, self.speed_limit, T, centre, half_width, upper, lower
+        ):
+            return self._fall_back(theta, p_d, p_d_dot, lower[:n], upper[:n], EMPTY_BOX_CODE)
         box = self.step_problem.box
         if previous is not None and box.rate_limited:
             lower[:n], upper[:n] = box.limit(theta_0, lower[:n], upper[:n], previous)
         if self.lookahead > 0.0:
-            lower[n:n + 3], upper[n:n + 3] = self.step_problem.tube.velocity_rows(
-                terms.p_WE, p_d_next, p_d_dot, T)
-        cost_scale = (self._cost_scale if T == self.period
-                      else -self.objective_scale * T)
+            lower[n : n + 3], upper[n : n + 3] = self.step_problem.tube.velocity_rows(
+                terms.p_WE, p_d_next, p_d_dot, T
+            )
+        cost_scale = self._cost_scale if T == self.period else -self.objective_scale * T
         cost = np.multiply(cost_scale, terms.gradient, out=self._dense_cost)
         if self.constraint_level is ConstraintLevel.VELOCITY:
-            upper[n + 3:] = lower[n + 3:] = -self.problem.constraint.gain * terms.f
-            return self._solve_direct(theta, p_d, p_d_dot, cost, terms.rows, upper,
-                                      lower)
+            upper[n + 3 :] = lower[n + 3 :] = -self.problem.constraint.gain * terms.f
+            return self._solve_direct(theta, p_d, p_d_dot, cost, terms.rows, upper, lower)
 
         def solve_at(x_hat):
             second_order_row(terms.f, terms.rows, terms.F, x_hat, T, upper, lower)
-            step = self._solve_direct(theta, p_d, p_d_dot, cost, terms.rows, upper,
-                                      lower)
+            step = self._solve_direct(theta, p_d, p_d_dot, cost, terms.rows, upper, lower)
             if step.status is StepStatus.FALLBACK:
                 return step, 0.0
-            return step, second_order_row(terms.f, terms.rows, terms.F,
-                                          step.theta_dot, T, upper, lower)
+            return step, second_order_row(
+                terms.f, terms.rows, terms.F, step.theta_dot, T, upper, lower
+            )
 
         step = self._second_order_solves(
-            self._first_guess(previous, lower[:n], upper[:n]), solve_at)
+            self._first_guess(previous, lower[:n], upper[:n]), solve_at
+        )
         if step.status is StepStatus.FALLBACK and self.lookahead > 0.0:
             # Behind the servo (laws/fallback.py): keep the constraint and the box.
             start = np.zeros(n) if previous is None else previous
-            command = tracking_fallback(self.problem, theta_0, T, p_d_next, start,
-                                        lower[:n].copy(), upper[:n].copy())
+            command = tracking_fallback(
+                self.problem, theta_0, T, p_d_next, start, lower[:n].copy(), upper[:n].copy()
+            )
             if command is not None:
                 return step._replace(theta_dot=command)
         return step
 
-    def _compute_compiled(self, theta, p_d, p_d_dot, p_d_next, previous
-                          ) -> StepResult:
+    def _compute_compiled(self, theta, p_d, p_d_dot, p_d_next, previous) -> StepResult:
         """:meth:`_compute_world` with the tube and the position-level row as one
         compiled call (:func:`~drake_constrained.maths.step_qp.tube_step`)."""
         has_previous = previous is not None
         code, solves, empty = tube_step(
             np.ascontiguousarray(theta, dtype=float),
-            np.ascontiguousarray(p_d_next, dtype=float), *self._step_constants,
-            np.ascontiguousarray(previous, dtype=float) if has_previous
-            else self._no_previous, has_previous, *self._step_buffers)
+            np.ascontiguousarray(p_d_next, dtype=float),
+            *self._step_constants,
+            np.ascontiguousarray(previous, dtype=float) if has_previous else self._no_previous,
+            has_previous,
+            *self._step_buffers,
+        )
         n = self.problem.arm.n
         if empty:
-            return self._fall_back(theta, p_d, p_d_dot, self._dense_lower[:n],
-                                   self._dense_upper[:n], EMPTY_BOX_CODE)
+            return self._fall_back(
+                theta, p_d, p_d_dot, self._dense_lower[:n], self._dense_upper[:n], EMPTY_BOX_CODE
+            )
         if code <= 0:
-            return self._fall_back(theta, p_d, p_d_dot, self._dense_lower[:n],
-                                   self._dense_upper[:n], int(code))._replace(solves=solves)
+            return self._fall_back(
+                theta, p_d, p_d_dot, self._dense_lower[:n], self._dense_upper[:n], int(code)
+            )._replace(solves=solves)
         return StepResult(self._compiled_command.copy(), StepStatus.OK, int(code), solves)
 
     def _first_guess(self, previous, lo, hi) -> np.ndarray:
@@ -426,9 +483,11 @@ class QpLaw(StepProblemView):
             step, residual = solve_at(x_hat)
             solves += 1
             retried = retried or step.status is StepStatus.RETRIED
-            if (step.status is StepStatus.FALLBACK
-                    or residual <= SECOND_ORDER_TOLERANCE
-                    or solves > MAX_RELINEARISATIONS):
+            if (
+                step.status is StepStatus.FALLBACK
+                or residual <= SECOND_ORDER_TOLERANCE
+                or solves > MAX_RELINEARISATIONS
+            ):
                 if retried and step.status is StepStatus.OK:
                     step = step._replace(status=StepStatus.RETRIED)
                 return step._replace(solves=solves)
@@ -469,18 +528,23 @@ class QpLaw(StepProblemView):
         b = self._constraint.lower_bound()
         upper = np.concatenate([hi, self._tracking.upper_bound(), b])
         lower = np.concatenate([lo, self._tracking.lower_bound(), b])
-        return self._solve_direct(theta, p_d, p_d_dot, self._cost.a(), rows, upper,
-                                  lower)
+        return self._solve_direct(theta, p_d, p_d_dot, self._cost.a(), rows, upper, lower)
 
-    def _solve_direct(self, theta, p_d, p_d_dot, cost, rows, upper, lower
-                      ) -> StepResult:
+    def _solve_direct(self, theta, p_d, p_d_dot, cost, rows, upper, lower) -> StepResult:
         """min 1/2 x' H x + cost . x over lower <= [x; rows x] <= upper by daqp, H =
         2 rho I: the first n bounds are the box (daqp's simple bounds), then the 3
         tracking rows and the m constraint rows of ``rows`` (3 + m, n)."""
         n = rows.shape[1]
         lo, hi = lower[:n], upper[:n]
-        x, _, code, _ = daqp.solve(self._dense_hessian, cost, rows, upper, lower,
-                                   self._dense_sense, primal_tol=DAQP_PRIMAL_TOLERANCE)
+        x, _, code, _ = daqp.solve(
+            self._dense_hessian,
+            cost,
+            rows,
+            upper,
+            lower,
+            self._dense_sense,
+            primal_tol=DAQP_PRIMAL_TOLERANCE,
+        )
         if code <= 0:
             return self._fall_back(theta, p_d, p_d_dot, lo, hi, int(code))
         # daqp holds bounds to its primal tolerance; the box is exact by a clip.
@@ -489,7 +553,7 @@ class QpLaw(StepProblemView):
     def _fall_back(self, theta, p_d, p_d_dot, lo, hi, code: int) -> StepResult:
         """The kinematic command (K_k = K_r = 0) brought inside the bounds (after
         one solve, or none on an empty box)."""
-        command = fallback_command(self.problem, self.K_p, theta, p_d, p_d_dot,
-                                   self.speed_limit, lo, hi)
-        return StepResult(command, StepStatus.FALLBACK, code,
-                          0 if code == EMPTY_BOX_CODE else 1)
+        command = fallback_command(
+            self.problem, self.K_p, theta, p_d, p_d_dot, self.speed_limit, lo, hi
+        )
+        return StepResult(command, StepStatus.FALLBACK, code, 0 if code == EMPTY_BOX_CODE else 1)

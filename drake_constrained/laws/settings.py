@@ -55,8 +55,10 @@ CHECKS: dict[str, tuple[Callable[[object], bool], str]] = {
     "alpha": (lambda v: 0.0 <= v <= 1.0, "a weight in [0, 1]"),
     "delta": (lambda v: v > 0, "a tube half-width > 0 [m]"),
     "velocity_bound": (lambda v: v > 0, "a speed bound > 0 [rad/s]"),
-    "acceleration_bound": (lambda v: v is None or v > 0,
-                           "a bound > 0 [rad/s^2] or null (from the internal loop)"),
+    "acceleration_bound": (
+        lambda v: v is None or v > 0,
+        "a bound > 0 [rad/s^2] or null (from the internal loop)",
+    ),
     "K_p": (lambda v: all(g > 0 for g in v), "three gains > 0 [1/s]"),
     "K_k": (lambda v: v >= 0, "a gain >= 0"),
     "K_r": (lambda v: v >= 0, "a gain >= 0"),
@@ -67,8 +69,7 @@ CHECKS: dict[str, tuple[Callable[[object], bool], str]] = {
     "horizon": (lambda v: v >= 1, "an integer >= 1 (steps)"),
     "solver": (lambda v: v in STEP_SOLVERS, f"one of {list(STEP_SOLVERS)}"),
     "qp_tracking": (lambda v: v in _values(Tracking), _quoted(_values(Tracking))),
-    "qp_constraint": (lambda v: v in _values(ConstraintLevel),
-                      _quoted(_values(ConstraintLevel))),
+    "qp_constraint": (lambda v: v in _values(ConstraintLevel), _quoted(_values(ConstraintLevel))),
     "qp_solver": (lambda v: v in QP_SOLVERS, f"one of {list(QP_SOLVERS)}"),
 }
 
@@ -83,8 +84,9 @@ def check(field: str, value, kind: str | None = None) -> None:
     ``kind``, where it narrows the check)."""
     ok, allowed = NARROWED.get((kind, field), CHECKS[field])
     if not ok(value):
-        raise ValidationError(f"controller.{field}", list(value) if isinstance(value, tuple)
-                              else value, allowed)
+        raise ValidationError(
+            f"controller.{field}", list(value) if isinstance(value, tuple) else value, allowed
+        )
 
 
 def check_section(section) -> None:
@@ -207,4 +209,3 @@ def constructor_arguments(settings, **renamed: str) -> dict:
             value = math.inf
         arguments[keyword_of.get(f.name, f.name)] = value
     return arguments
-

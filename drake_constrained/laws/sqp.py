@@ -153,8 +153,9 @@ class SqpLaw(StepProblemView):
             step), else 0.
     """
 
-    def __init__(self, step_problem: StepProblem, *, solver: str, K_p: np.ndarray,
-                 fast_path: bool = True):
+    def __init__(
+        self, step_problem: StepProblem, *, solver: str, K_p: np.ndarray, fast_path: bool = True
+    ):
         self.step_problem = step_problem
         self.problem = problem = step_problem.problem
         self.period = step_problem.period
@@ -171,28 +172,40 @@ class SqpLaw(StepProblemView):
         x = prog.NewContinuousVariables(n, "theta_dot_s")
         prog.AddCost(self._objective, x, description="indices")
         if self.regularization > 0:
-            prog.AddQuadraticCost(2.0 * self.regularization * np.eye(n), np.zeros(n),
-                                  x, is_convex=True)
+            prog.AddQuadraticCost(
+                2.0 * self.regularization * np.eye(n), np.zeros(n), x, is_convex=True
+            )
         p_e0 = cfg0.p_WE
         self._rows = prog.AddConstraint(
             self._constraint_rows,
             np.concatenate([p_e0 - self.delta, np.zeros(m)]),
             np.concatenate([p_e0 + self.delta, np.zeros(m)]),
-            x, description="tube_and_constraint")
-        self._box = prog.AddBoundingBoxConstraint(
-            -self.speed_limit, self.speed_limit, x)
+            x,
+            description="tube_and_constraint",
+        )
+        self._box = prog.AddBoundingBoxConstraint(-self.speed_limit, self.speed_limit, x)
         self._prog, self._x = prog, x
         self._lower_rows = np.zeros(3 + m)
         self._upper_rows = np.zeros(3 + m)
 
         if solver == FAST_SOLVER:
             if not step_problem.world_directions:
-                raise ValidationError("solver", solver, "snopt or ipopt for the "
-                                      f"{constraint.kind.value} constraint kind "
-                                      f"({FAST_SOLVER} takes plane and point)")
+                raise ValidationError(
+                    "solver",
+                    solver,
+                    "snopt or ipopt for the "
+                    f"{constraint.kind.value} constraint kind "
+                    f"({FAST_SOLVER} takes plane and point)",
+                )
             self._fast = WorldStepProgram(
-                problem.chain, constraint.D_W, constraint.p_WC0, self.period,
-                self._weight_k, self._weight_r, self.kink_branch)
+                problem.chain,
+                constraint.D_W,
+                constraint.p_WC0,
+                self.period,
+                self._weight_k,
+                self._weight_r,
+                self.kink_branch,
+            )
             self._workspace = step_sqp.SqpWorkspace(n, 3 + m)
             # The SQP's BFGS matrix carries from step to step: the law's state
             # (the shell keeps it in the Context).
@@ -201,8 +214,7 @@ class SqpLaw(StepProblemView):
             self._fast = None
             self.state_size = 0
         #: Whether compute() runs the compiled SQP loop (``fast_path`` above).
-        self.compiled_loop = bool(fast_path and self._fast is not None
-                                  and daqp_native.AVAILABLE)
+        self.compiled_loop = bool(fast_path and self._fast is not None and daqp_native.AVAILABLE)
         self._compiled_box = np.empty(n), np.empty(n)
         self._decide_compiled_box()
         # SNOPT also re-solves the steps sqp-daqp does not converge on.
@@ -211,23 +223,23 @@ class SqpLaw(StepProblemView):
         else:
             self._solver, table = IpoptSolver(), STEP_IPOPT_OPTIONS
         if not self._solver.available() or not self._solver.enabled():
-            raise ValidationError("solver", solver,
-                                  "a solver this Drake build provides")
+            raise ValidationError("solver", solver, "a solver this Drake build provides")
         self._options = solver_options(self._solver.solver_id(), table)
 
     def _decide_compiled_box(self) -> None:
         # The compiled loop's plain box applies without a rate limit and a lag:
         # decided when those are set, not per step.
         self._plain_compiled_box = bool(
-            self.compiled_loop and not self._behind_servo
-            and not self.step_problem.box.rate_limited)
+            self.compiled_loop and not self._behind_servo and not self.step_problem.box.rate_limited
+        )
 
     def _set_weights(self) -> None:
         # Objective weights on w_k and w_r (negative: the program minimises).
         self._weight_k, self._weight_r = self.step_problem.objective.minimised_weights
         # Only the gradients with a nonzero weight (alpha = 0 or 1 skips one).
-        self._wanted = tuple(name for name, weight in (("w_k", self._weight_k),
-                                                       ("w_r", self._weight_r)) if weight)
+        self._wanted = tuple(
+            name for name, weight in (("w_k", self._weight_k), ("w_r", self._weight_r)) if weight
+        )
 
     def set_alpha(self, alpha: float) -> None:
         """alpha in [0, 1] (checked by the caller), from the next step on."""
@@ -254,8 +266,9 @@ class SqpLaw(StepProblemView):
     def _theta_tilde(self, x) -> tuple[np.ndarray, np.ndarray | None]:
         """theta~ = theta(t) + T x as floats, and dx/d(solver variables) if AutoDiff."""
         if x.dtype == object:
-            return self._step.theta + self._step.period * ExtractValue(x).reshape(-1), \
-                ExtractGradient(x)
+            return self._step.theta + self._step.period * ExtractValue(x).reshape(
+                -1
+            ), ExtractGradient(x)
         return self._step.theta + self._step.period * x, None
 
     def _objective(self, x):
@@ -275,14 +288,17 @@ class SqpLaw(StepProblemView):
         memo = self._step.objective
         if memo is not None and memo[0] == key:
             return AutoDiffXd(memo[1], memo[2] @ ExtractGradient(x))
-        ind = evaluate_indices(problem.kinematics.at(theta), problem.constraint,
-                               kink_branch=self.kink_branch, which=self._wanted)
+        ind = evaluate_indices(
+            problem.kinematics.at(theta),
+            problem.constraint,
+            kink_branch=self.kink_branch,
+            which=self._wanted,
+        )
         value = weight_k * ind.w_k + weight_r * ind.w_r
         # A zero weight's gradient is zeros (skipped by ``which``): adding it
         # changes no bit, so it is left out.
         if weight_k and weight_r:
-            grad_x = self._step.period * (weight_k * ind.grad_w_k
-                                          + weight_r * ind.grad_w_r)
+            grad_x = self._step.period * (weight_k * ind.grad_w_k + weight_r * ind.grad_w_r)
         elif weight_k:
             grad_x = self._step.period * (weight_k * ind.grad_w_k)
         elif weight_r:
@@ -334,8 +350,9 @@ class SqpLaw(StepProblemView):
 
     # --- one step ------------------------------------------------------------------
 
-    def step(self, theta, theta_0, T, p_d, p_d_dot, p_d_next, previous=None, state=None
-             ) -> StepResult:
+    def step(
+        self, theta, theta_0, T, p_d, p_d_dot, p_d_next, previous=None, state=None
+    ) -> StepResult:
         """One step (module docstring) from theta [rad] with theta~ = theta_0 + T x
         (theta_0 [rad], T [s]: theta and the period, or where the servo takes the
         arm); ``previous`` [rad/s] is the warm start (the held command; ``None``
@@ -352,7 +369,8 @@ class SqpLaw(StepProblemView):
         else:
             p_e0 = None
         self._lower_rows[:3], self._upper_rows[:3] = tube.position_bounds(
-            p_e0, p_d_next, p_d_dot, T)
+            p_e0, p_d_next, p_d_dot, T
+        )
         if self._plain_compiled_box:
             # step_bounds as one compiled call into buffers (read only below).
             lower, upper = self._compiled_box
@@ -363,21 +381,21 @@ class SqpLaw(StepProblemView):
         if self._fast is not None:
             self._fast.set_period(T)
             curvature = None if state is None else state.reshape(theta.size, theta.size)
-            step = self._compute_fast(theta, theta_0, p_d, p_d_dot, start, lower, upper,
-                                      curvature)
+            step = self._compute_fast(theta, theta_0, p_d, p_d_dot, start, lower, upper, curvature)
             return step if state is None else step._replace(state=state)
         result = self._solve_program(np.clip(start, lower, upper), lower, upper)
         if result.status is StepStatus.FALLBACK and self.lookahead > 0.0:
-            result = self._without_lookahead(np.clip(start, lower, upper), lower, upper,
-                                             p_d_next, result.solver_code)
+            result = self._without_lookahead(
+                np.clip(start, lower, upper), lower, upper, p_d_next, result.solver_code
+            )
         if result.status is StepStatus.FALLBACK and self.lookahead > 0.0:
-            command = tracking_fallback(self.problem, theta_0, T, p_d_next, start, lower,
-                                        upper)
+            command = tracking_fallback(self.problem, theta_0, T, p_d_next, start, lower, upper)
             if command is not None:
                 return result._replace(theta_dot=command)
         if result.status is StepStatus.FALLBACK:
-            command = fallback_command(self.problem, self.K_p, theta, p_d, p_d_dot,
-                                       self.speed_limit, lower, upper)
+            command = fallback_command(
+                self.problem, self.K_p, theta, p_d, p_d_dot, self.speed_limit, lower, upper
+            )
             return result._replace(theta_dot=command)
         return result
 
@@ -392,10 +410,8 @@ class SqpLaw(StepProblemView):
         # GetSolution(self._x) without the per-variable look-up.
         x = result.get_x_val()
         if result.is_success() and np.all(np.isfinite(x)):
-            inaccurate = self._solver.solver_id() == SnoptSolver.id() \
-                and code == SNOPT_INACCURATE
-            return StepResult(x, StepStatus.INACCURATE if inaccurate else StepStatus.OK,
-                              code)
+            inaccurate = self._solver.solver_id() == SnoptSolver.id() and code == SNOPT_INACCURATE
+            return StepResult(x, StepStatus.INACCURATE if inaccurate else StepStatus.OK, code)
         return StepResult(x, StepStatus.FALLBACK, code)
 
     def _without_lookahead(self, guess, lower, upper, p_d_next, code) -> StepResult:
@@ -411,8 +427,9 @@ class SqpLaw(StepProblemView):
             return step
         return StepResult(step.theta_dot, StepStatus.RETRIED, int(code))
 
-    def _compute_fast(self, theta, theta_0, p_d, p_d_dot, start, lower, upper,
-                      curvature) -> StepResult:
+    def _compute_fast(
+        self, theta, theta_0, p_d, p_d_dot, start, lower, upper, curvature
+    ) -> StepResult:
         """The step by :func:`~drake_constrained.maths.step_sqp.solve` from
         ``start`` (which it clips to the box, as the guess SNOPT gets is); its code
         is the :class:`~drake_constrained.maths.step_sqp.SqpStatus`. The BFGS matrix
@@ -420,9 +437,17 @@ class SqpLaw(StepProblemView):
         outside a simulation: zeros) is the law's state."""
         self._fast.theta = theta_0
         solve = step_sqp.solve_world if self.compiled_loop else step_sqp.solve
-        result = solve(self._fast, start, lower, upper, self._lower_rows,
-                       self._upper_rows, self.regularization,
-                       curvature=curvature, workspace=self._workspace)
+        result = solve(
+            self._fast,
+            start,
+            lower,
+            upper,
+            self._lower_rows,
+            self._upper_rows,
+            self.regularization,
+            curvature=curvature,
+            workspace=self._workspace,
+        )
         if curvature is not None:
             curvature[:] = result.curvature
         if result.status is SqpStatus.CONVERGED and np.all(np.isfinite(result.x)):
@@ -434,15 +459,18 @@ class SqpLaw(StepProblemView):
         guess = np.clip(start, lower, upper)
         retry = self._solve_program(guess, lower, upper)
         if retry.status is StepStatus.FALLBACK and self.lookahead > 0.0:
-            retry = self._without_lookahead(guess, lower, upper, p_d_next=None,
-                                            code=int(result.status))
+            retry = self._without_lookahead(
+                guess, lower, upper, p_d_next=None, code=int(result.status)
+            )
         if retry.status is not StepStatus.FALLBACK:
             return StepResult(retry.theta_dot, StepStatus.RETRIED, int(result.status))
         if self.lookahead > 0.0:
-            command = tracking_fallback(self.problem, theta_0, self._step.period,
-                                        self._tube_centre, start, lower, upper)
+            command = tracking_fallback(
+                self.problem, theta_0, self._step.period, self._tube_centre, start, lower, upper
+            )
             if command is not None:
                 return StepResult(command, StepStatus.FALLBACK, int(result.status))
-        command = fallback_command(self.problem, self.K_p, theta, p_d, p_d_dot,
-                                   self.speed_limit, lower, upper)
+        command = fallback_command(
+            self.problem, self.K_p, theta, p_d, p_d_dot, self.speed_limit, lower, upper
+        )
         return StepResult(command, StepStatus.FALLBACK, int(result.status))

@@ -83,9 +83,9 @@ class StepBox:
         """T plus the servo's lead G [s]: how long before a slower command shows."""
         return self.period + self.lead
 
-    def bounds(self, theta: np.ndarray, period: float | None = None,
-               previous: np.ndarray | None = None
-               ) -> tuple[np.ndarray, np.ndarray, bool]:
+    def bounds(
+        self, theta: np.ndarray, period: float | None = None, previous: np.ndarray | None = None
+    ) -> tuple[np.ndarray, np.ndarray, bool]:
         """(lower, upper [rad/s], empty) at theta [rad] over ``period`` (default T).
 
         ``empty``: the joint-limit box is empty (theta outside a limit by more than
@@ -99,29 +99,32 @@ class StepBox:
         empty = bool(np.any(lower > upper))
         lower = np.minimum(lower, upper)
         if previous is not None and self.rate_limited:
-            lower, upper = braking_box(self.arm, theta, lower, upper,
-                                       self.acceleration_bound, self.braking_delay)
-            lower, upper = rate_limited_box(lower, upper, previous,
-                                            self.acceleration_bound * self.period)
+            lower, upper = braking_box(
+                self.arm, theta, lower, upper, self.acceleration_bound, self.braking_delay
+            )
+            lower, upper = rate_limited_box(
+                lower, upper, previous, self.acceleration_bound * self.period
+            )
         return lower, upper, empty
 
-    def limit(self, theta: np.ndarray, lower: np.ndarray, upper: np.ndarray,
-              previous: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:
+    def limit(
+        self, theta: np.ndarray, lower: np.ndarray, upper: np.ndarray, previous: np.ndarray | None
+    ) -> tuple[np.ndarray, np.ndarray]:
         """An unempty box [lower, upper] at theta cut to brake and rate-limited as in
         :meth:`bounds` (unchanged without ``previous`` or a finite a_max)."""
         if previous is None or not self.rate_limited:
             return lower, upper
-        lower, upper = braking_box(self.arm, theta, lower, upper,
-                                   self.acceleration_bound, self.braking_delay)
-        return rate_limited_box(lower, upper, previous,
-                                self.acceleration_bound * self.period)
+        lower, upper = braking_box(
+            self.arm, theta, lower, upper, self.acceleration_bound, self.braking_delay
+        )
+        return rate_limited_box(lower, upper, previous, self.acceleration_bound * self.period)
 
-    def bounds_into(self, theta: np.ndarray, lower: np.ndarray, upper: np.ndarray
-                    ) -> None:
+    def bounds_into(self, theta: np.ndarray, lower: np.ndarray, upper: np.ndarray) -> None:
         """The plain box over T (no rate limit, no lag) into ``lower``, ``upper`` by
         one compiled call, the numbers of :meth:`bounds`."""
-        step_terms.step_box(theta, self.arm.q_lower, self.arm.q_upper, self.speed_limit,
-                          self.period, lower, upper)
+        step_terms.step_box(
+            theta, self.arm.q_lower, self.arm.q_upper, self.speed_limit, self.period, lower, upper
+        )
 
 
 @dataclass(frozen=True)
@@ -137,24 +140,22 @@ class Tube:
         """(lower, upper) [m]: p_d(t+T) -+ delta, no look-ahead."""
         return p_d_next - self.delta, p_d_next + self.delta
 
-    def position_bounds(self, p_e0: np.ndarray | None, p_d_next: np.ndarray,
-                        p_d_dot: np.ndarray, period: float
-                        ) -> tuple[np.ndarray, np.ndarray]:
+    def position_bounds(
+        self, p_e0: np.ndarray | None, p_d_next: np.ndarray, p_d_dot: np.ndarray, period: float
+    ) -> tuple[np.ndarray, np.ndarray]:
         """(lower, upper) [m] on p_e(theta~): :meth:`plain`, or with the look-ahead
         from p_e0 = p_e(theta_0) [m] over T' = ``period`` [s]."""
         if self.lookahead > 0.0:
-            return lookahead_tube(p_e0, p_d_next, p_d_dot, self.delta, period,
-                                  self.lookahead)
+            return lookahead_tube(p_e0, p_d_next, p_d_dot, self.delta, period, self.lookahead)
         return self.plain(p_d_next)
 
-    def velocity_rows(self, p_e0: np.ndarray, p_d_next: np.ndarray,
-                      p_d_dot: np.ndarray, period: float
-                      ) -> tuple[np.ndarray, np.ndarray]:
+    def velocity_rows(
+        self, p_e0: np.ndarray, p_d_next: np.ndarray, p_d_dot: np.ndarray, period: float
+    ) -> tuple[np.ndarray, np.ndarray]:
         """(lower, upper) [m/s] on Jv_WE x: the tube linearised at p_e0 = p_e(theta_0)
         and divided by T' = ``period`` (the QP's rows (39'))."""
         if self.lookahead > 0.0:
-            lo, hi = lookahead_tube(p_e0, p_d_next, p_d_dot, self.delta, period,
-                                    self.lookahead)
+            lo, hi = lookahead_tube(p_e0, p_d_next, p_d_dot, self.delta, period, self.lookahead)
             return (lo - p_e0) / period, (hi - p_e0) / period
         centre, slack = (p_d_next - p_e0) / period, self.delta / period
         return centre - slack, centre + slack
@@ -181,8 +182,10 @@ class StepObjective:
     def minimised_weights(self) -> tuple[float, float]:
         """(-s alpha / s_k, -s (1 - alpha) / s_r): the weights of w_k, w_r in the
         minimised objective (the SQP's)."""
-        return (-self.scale * self.alpha / self.scales.w_k,
-                -self.scale * (1.0 - self.alpha) / self.scales.w_r)
+        return (
+            -self.scale * self.alpha / self.scales.w_k,
+            -self.scale * (1.0 - self.alpha) / self.scales.w_r,
+        )
 
     def with_alpha(self, alpha: float) -> StepObjective:
         return replace(self, alpha=float(alpha))
@@ -200,11 +203,21 @@ class StepProblem:
     objective: StepObjective
 
     @classmethod
-    def create(cls, problem: ControlProblem, period: float, speed_limit: np.ndarray,
-               delta: float, objective: StepObjective,
-               acceleration_bound: float = np.inf) -> StepProblem:
-        return cls(problem, StepBox(problem.arm, period, speed_limit, acceleration_bound),
-                   Tube(delta), objective)
+    def create(
+        cls,
+        problem: ControlProblem,
+        period: float,
+        speed_limit: np.ndarray,
+        delta: float,
+        objective: StepObjective,
+        acceleration_bound: float = np.inf,
+    ) -> StepProblem:
+        return cls(
+            problem,
+            StepBox(problem.arm, period, speed_limit, acceleration_bound),
+            Tube(delta),
+            objective,
+        )
 
     @property
     def period(self) -> float:
@@ -220,8 +233,11 @@ class StepProblem:
     def behind_servo(self, lead: float, lookahead: float) -> StepProblem:
         """The problem behind the dynamic loop's servo: braking delayed by its lead
         G [s], and the tube's look-ahead tau [s] (0: none)."""
-        return replace(self, box=replace(self.box, lead=float(lead)),
-                       tube=replace(self.tube, lookahead=float(lookahead)))
+        return replace(
+            self,
+            box=replace(self.box, lead=float(lead)),
+            tube=replace(self.tube, lookahead=float(lookahead)),
+        )
 
     def with_alpha(self, alpha: float) -> StepProblem:
         return replace(self, objective=self.objective.with_alpha(alpha))
@@ -240,24 +256,28 @@ class StepProblemView:
 
     alpha = _setting("objective", "alpha", "alpha, the weight of w_k against w_r in [0, 1].")
     delta = _setting("tube", "delta", "The tube's half-width per axis [m].")
-    lookahead = _setting("tube", "lookahead",
-                         "tau [s] of the look-ahead tube behind the servo (0: none).")
-    speed_limit = _setting("box", "speed_limit",
-                           "|theta_dot_i| bound per joint [rad/s] (eq. 42).")
+    lookahead = _setting(
+        "tube", "lookahead", "tau [s] of the look-ahead tube behind the servo (0: none)."
+    )
+    speed_limit = _setting("box", "speed_limit", "|theta_dot_i| bound per joint [rad/s] (eq. 42).")
     acceleration_bound = _setting(
-        "box", "acceleration_bound", "Per-joint bound a_max on the command's change "
-        "per step over T [rad/s^2] (inf: none), the rate limit of the step box.")
-    objective_scale = _setting("objective", "scale",
-                               "s, the constant factor on the index terms.")
-    regularization = _setting("objective", "regularization", "rho, the weight of "
-                              "|theta_dot|^2.")
-    kink_branch = _setting("objective", "kink_branch",
-                           "The subgradient choice at an index's zero.")
-    index_scales = _setting("objective", "scales", "(s_k, s_r) [m^3] the indices are "
-                            "divided by ((1, 1): the paper's problem).")
+        "box",
+        "acceleration_bound",
+        "Per-joint bound a_max on the command's change "
+        "per step over T [rad/s^2] (inf: none), the rate limit of the step box.",
+    )
+    objective_scale = _setting("objective", "scale", "s, the constant factor on the index terms.")
+    regularization = _setting("objective", "regularization", "rho, the weight of |theta_dot|^2.")
+    kink_branch = _setting("objective", "kink_branch", "The subgradient choice at an index's zero.")
+    index_scales = _setting(
+        "objective",
+        "scales",
+        "(s_k, s_r) [m^3] the indices are divided by ((1, 1): the paper's problem).",
+    )
 
-    def step_bounds(self, theta: np.ndarray, previous: np.ndarray | None = None,
-                    period: float | None = None) -> tuple[np.ndarray, np.ndarray]:
+    def step_bounds(
+        self, theta: np.ndarray, previous: np.ndarray | None = None, period: float | None = None
+    ) -> tuple[np.ndarray, np.ndarray]:
         """The box (41, 42) on theta_dot at theta [rad] over ``period`` (default T),
         with a finite ``acceleration_bound`` and the ``previous`` command [rad/s]
         cut to brake and rate-limited (:meth:`StepBox.bounds`; an empty box becomes

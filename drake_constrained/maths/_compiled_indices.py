@@ -316,8 +316,7 @@ def _weights(U, Vt, r):
 
 
 @njit(cache=True)
-def world_indices(Z, Jv_E, J_kp, Jv_C, D_W, want_k, want_r, kink_branch,
-                  grad_k, grad_r):
+def world_indices(Z, Jv_E, J_kp, Jv_C, D_W, want_k, want_r, kink_branch, grad_k, grad_r):
     """(w_k, w_r) [m^3]; their gradients [m^3/rad] into grad_k, grad_r (n,).
 
     Z, Jv_E (3, n); J_kp, Jv_C (3, k) (columns 1..k); D_W (3, m). A gradient not
@@ -329,8 +328,9 @@ def world_indices(Z, Jv_E, J_kp, Jv_C, D_W, want_k, want_r, kink_branch,
     grad_k[:] = 0.0
     grad_r[:] = 0.0
     # w_k
-    U, s, Vt = (svd3(J_kp) if k >= 3
-                else np.linalg.svd(np.ascontiguousarray(J_kp), full_matrices=False))
+    U, s, Vt = (
+        svd3(J_kp) if k >= 3 else np.linalg.svd(np.ascontiguousarray(J_kp), full_matrices=False)
+    )
     if want_k:
         r = s.size
         dsigma = np.zeros((r, n))
@@ -351,8 +351,7 @@ def world_indices(Z, Jv_E, J_kp, Jv_C, D_W, want_k, want_r, kink_branch,
             J_rp[x, j] = J_EN[x, j]
         for j in range(n - k):
             J_rp[x, k - m + j] = Jv_E[x, k + j]
-    U, s, Vt = (svd3(J_rp) if n - m >= 3
-                else np.linalg.svd(J_rp, full_matrices=False))
+    U, s, Vt = svd3(J_rp) if n - m >= 3 else np.linalg.svd(J_rp, full_matrices=False)
     if not want_r:
         wr = 1.0
         for value in s:
@@ -387,8 +386,7 @@ def world_indices(Z, Jv_E, J_kp, Jv_C, D_W, want_k, want_r, kink_branch,
 
 
 @njit(cache=True)
-def world_metrics(q, R_pre, p_pre, axes, k, p_KC, D_W, p_WC0, no_gradient, kink_branch,
-                  out):
+def world_metrics(q, R_pre, p_pre, axes, k, p_KC, D_W, p_WC0, no_gradient, kink_branch, out):
     """The monitor's metrics at q [rad] into ``out`` (5 + m): [p_WE (3) [m], w_k,
     w_r [m^3], f = D_W^T (p_WC - p_WC0) (m) [m]], all in W, from the compiled chain
     (:func:`~drake_constrained.maths.chain.chain_kinematics`) and
@@ -399,8 +397,9 @@ def world_metrics(q, R_pre, p_pre, axes, k, p_KC, D_W, p_WC0, no_gradient, kink_
     Z, p_E, Jv_E, J_kp, p_C, Jv_C = chain_kinematics(q, R_pre, p_pre, axes, k, p_KC)
     n = q.size
     unused = np.empty(n)
-    wk, wr = world_indices(Z, Jv_E, J_kp, Jv_C, D_W, no_gradient, no_gradient,
-                           kink_branch, unused, unused)
+    wk, wr = world_indices(
+        Z, Jv_E, J_kp, Jv_C, D_W, no_gradient, no_gradient, kink_branch, unused, unused
+    )
     for x in range(3):
         out[x] = p_E[x]
     out[3] = wk

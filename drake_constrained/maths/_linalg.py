@@ -14,8 +14,14 @@ from scipy.linalg.lapack import dgesdd
 
 #: skew(z) = z . EPSILON_SKEW reshaped: skew(z)[x, y] = sum_m eps[x, m, y] z_m.
 _EPS = np.zeros((3, 3, 3))
-for _x, _m, _y, _sign in ((0, 1, 2, 1), (1, 2, 0, 1), (2, 0, 1, 1),
-                          (0, 2, 1, -1), (2, 1, 0, -1), (1, 0, 2, -1)):
+for _x, _m, _y, _sign in (
+    (0, 1, 2, 1),
+    (1, 2, 0, 1),
+    (2, 0, 1, 1),
+    (0, 2, 1, -1),
+    (2, 1, 0, -1),
+    (1, 0, 2, -1),
+):
     _EPS[_x, _m, _y] = _sign
 #: (3, 9): row m holds skew(e_m) flattened, so (z^T @ SKEW_BASIS) is skew(z) flat.
 SKEW_BASIS = np.ascontiguousarray(_EPS.transpose(1, 0, 2).reshape(3, 9))

@@ -56,8 +56,13 @@ def chain_data(arm: Arm) -> ChainData:
         R_pre[i] = X.rotation().matrix()
         p_pre[i] = X.translation()
     axes = np.array([joint.revolute_axis() for joint in arm.joints], dtype=float)
-    return ChainData(R_pre=R_pre, p_pre=p_pre, axes=axes, k=int(arm.k),
-                     p_KC=np.asarray(arm.spec.constraint_offset, dtype=float))
+    return ChainData(
+        R_pre=R_pre,
+        p_pre=p_pre,
+        axes=axes,
+        k=int(arm.k),
+        p_KC=np.asarray(arm.spec.constraint_offset, dtype=float),
+    )
 
 
 @njit(cache=True)
@@ -149,5 +154,6 @@ class CompiledChain:
     def at(self, q: np.ndarray):
         """(Z, p_WE, Jv_WE, J_kp, p_WC, Jv_WC) at q [rad]; see :func:`chain_kinematics`."""
         d = self.data
-        return chain_kinematics(np.ascontiguousarray(q, dtype=float), d.R_pre, d.p_pre,
-                                d.axes, d.k, d.p_KC)
+        return chain_kinematics(
+            np.ascontiguousarray(q, dtype=float), d.R_pre, d.p_pre, d.axes, d.k, d.p_KC
+        )

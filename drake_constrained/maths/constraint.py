@@ -100,8 +100,10 @@ class ConstraintSpec:
     gain: float = 10.0
 
     def H_matrix(self) -> np.ndarray:
-        return default_H(self.kind) if self.H is None else np.atleast_2d(
-            np.asarray(self.H, dtype=float)
+        return (
+            default_H(self.kind)
+            if self.H is None
+            else np.atleast_2d(np.asarray(self.H, dtype=float))
         )
 
 
@@ -113,25 +115,33 @@ def check_H(kind: ConstraintKind, H: np.ndarray, k: int) -> None:
         raise ValidationError("constraint.H", H.tolist(), "finite numbers")
     m = H.shape[0]
     if m > k:
-        raise ValidationError("constraint.H", H.tolist(),
-                              f"at most k = {k} rows (the joints before the constraint)")
+        raise ValidationError(
+            "constraint.H", H.tolist(), f"at most k = {k} rows (the joints before the constraint)"
+        )
     if np.linalg.matrix_rank(H, tol=1e-9) < m:
         raise ValidationError("constraint.H", H.tolist(), "linearly independent rows")
     if kind is not ConstraintKind.BODY:
         if np.any(H[:, 3:] != 0.0):
-            raise ValidationError("constraint.H", H.tolist(),
-                                  f"no angular part for the {kind.value} kind "
-                                  "(columns 4-6 zero)")
+            raise ValidationError(
+                "constraint.H",
+                H.tolist(),
+                f"no angular part for the {kind.value} kind (columns 4-6 zero)",
+            )
         if m > 3:
-            raise ValidationError("constraint.H", H.tolist(),
-                                  f"at most 3 rows for the {kind.value} kind")
+            raise ValidationError(
+                "constraint.H", H.tolist(), f"at most 3 rows for the {kind.value} kind"
+            )
     if kind is ConstraintKind.PLANE and m != 1:
-        raise ValidationError("constraint.H", H.tolist(),
-                              "one row for the plane kind (use point for m > 1)")
+        raise ValidationError(
+            "constraint.H", H.tolist(), "one row for the plane kind (use point for m > 1)"
+        )
     if kind is ConstraintKind.RCM and m > 2:
-        raise ValidationError("constraint.H", H.tolist(),
-                              "at most 2 rows for the rcm kind (directions across the "
-                              "link's axis, which the point may slide along)")
+        raise ValidationError(
+            "constraint.H",
+            H.tolist(),
+            "at most 2 rows for the rcm kind (directions across the "
+            "link's axis, which the point may slide along)",
+        )
 
 
 class Constraint:
@@ -191,8 +201,7 @@ class Constraint:
             d = self.p_WC0 - cfg.p_WC
             return np.cross(U, d, axis=0).T @ cfg.Jw_WC[:, :k] - U.T @ cfg.Jv_WC[:, :k]
         R_CW = cfg.R_WC.T
-        return (self.H[:, :3] @ R_CW @ cfg.Jv_WC[:, :k]
-                + self.H[:, 3:] @ R_CW @ cfg.Jw_WC[:, :k])
+        return self.H[:, :3] @ R_CW @ cfg.Jv_WC[:, :k] + self.H[:, 3:] @ R_CW @ cfg.Jw_WC[:, :k]
 
     def jacobian_derivative(self, cfg: Configuration) -> np.ndarray:
         """dA[:, j, i] = d A[:, j] / d theta_i, shape (m, k, n)."""
@@ -221,7 +230,6 @@ class Constraint:
         out[:, :, :k] = (Hv_R @ (dJv - zx_Jv) + Hw_R @ (dJw - zx_Jw)).reshape(m, k, k)
         return out
 
-
     def _rcm_jacobian_derivative(self, cfg: Configuration, dJv: np.ndarray) -> np.ndarray:
         """dA[:, j, l] for ``rcm`` (m, k, k), from A_i[j] = (u_i x d).Jw_j - u_i.Jv_j
         with du_i/dtheta_l = z_l x u_i, dd/dtheta_l = -Jv_l (l <= k)."""
@@ -233,11 +241,13 @@ class Constraint:
         out = np.empty((self.m, k, k))
         for i, u in enumerate((cfg.R_WC @ self.H[:, :3].T).T):
             zu = np.cross(axes, u[:, None], axis=0)  # (3, k): z_l x u
-            out[i] = (Jw.T @ np.cross(zu, d[:, None], axis=0)  # ((z_l x u) x d).Jw_j
-                      - Jw.T @ np.cross(u[:, None], Jv, axis=0)  # (u x dd_l).Jw_j
-                      + np.einsum("a,ajl->jl", np.cross(u, d), dJw)
-                      - Jv.T @ zu  # (z_l x u).Jv_j
-                      - np.einsum("a,ajl->jl", u, dJv))
+            out[i] = (
+                Jw.T @ np.cross(zu, d[:, None], axis=0)  # ((z_l x u) x d).Jw_j
+                - Jw.T @ np.cross(u[:, None], Jv, axis=0)  # (u x dd_l).Jw_j
+                + np.einsum("a,ajl->jl", np.cross(u, d), dJw)
+                - Jv.T @ zu  # (z_l x u).Jv_j
+                - np.einsum("a,ajl->jl", u, dJv)
+            )
         return out
 
 

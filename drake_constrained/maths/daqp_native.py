@@ -51,17 +51,18 @@ def _load() -> bool:
 AVAILABLE = _load()
 
 _void_p = types.voidptr
-_daqp_quadprog = types.ExternalFunction(
-    "daqp_quadprog", types.void(_void_p, _void_p, _void_p))
+_daqp_quadprog = types.ExternalFunction("daqp_quadprog", types.void(_void_p, _void_p, _void_p))
 _daqp_primal_init_active = types.ExternalFunction(
-    "daqp_primal_init_active", types.void(_void_p, _void_p))
+    "daqp_primal_init_active", types.void(_void_p, _void_p)
+)
 _setup_daqp_main = types.ExternalFunction(
-    "setup_daqp_main", types.intc(_void_p, _void_p, _void_p, types.intc))
+    "setup_daqp_main", types.intc(_void_p, _void_p, _void_p, types.intc)
+)
 _daqp_set_primal_start = types.ExternalFunction(
-    "daqp_set_primal_start", types.void(_void_p, _void_p))
+    "daqp_set_primal_start", types.void(_void_p, _void_p)
+)
 _daqp_solve = types.ExternalFunction("daqp_solve", types.void(_void_p, _void_p))
-_free_daqp_workspace = types.ExternalFunction(
-    "free_daqp_workspace", types.void(_void_p))
+_free_daqp_workspace = types.ExternalFunction("free_daqp_workspace", types.void(_void_p))
 _free_daqp_ldp = types.ExternalFunction("free_daqp_ldp", types.void(_void_p))
 
 #: DAQP_UPDATE_unconstrained | DAQP_UPDATE_eliminate: daqp.solve's setup flags.
@@ -74,12 +75,24 @@ _WORKSPACE_SETTINGS_WORD = 28
 #: daqp.solve's keyword defaults in DAQPSettings' order (daqp 0.11.0):
 #: name, C type, value.
 _SETTINGS = (
-    ("primal_tol", "d", 1e-6), ("dual_tol", "d", 1e-12), ("zero_tol", "d", 1e-11),
-    ("pivot_tol", "d", 1e-8), ("progress_tol", "d", 1e-14), ("cycle_tol", "i", 10),
-    ("iter_limit", "i", 10000), ("fval_bound", "d", 1e30), ("eps_prox", "d", -1e-6),
-    ("eta_prox", "d", -1.0), ("rho_soft", "d", 1e-6), ("rel_subopt", "d", 0.0),
-    ("abs_subopt", "d", 0.0), ("sing_tol", "d", 3.7e-11), ("refactor_tol", "d", 1e-9),
-    ("time_limit", "d", 0.0), ("w_soft", "d", 0.0), ("eq_reduction", "i", 0),
+    ("primal_tol", "d", 1e-6),
+    ("dual_tol", "d", 1e-12),
+    ("zero_tol", "d", 1e-11),
+    ("pivot_tol", "d", 1e-8),
+    ("progress_tol", "d", 1e-14),
+    ("cycle_tol", "i", 10),
+    ("iter_limit", "i", 10000),
+    ("fval_bound", "d", 1e30),
+    ("eps_prox", "d", -1e-6),
+    ("eta_prox", "d", -1.0),
+    ("rho_soft", "d", 1e-6),
+    ("rel_subopt", "d", 0.0),
+    ("abs_subopt", "d", 0.0),
+    ("sing_tol", "d", 3.7e-11),
+    ("refactor_tol", "d", 1e-9),
+    ("time_limit", "d", 0.0),
+    ("w_soft", "d", 0.0),
+    ("eq_reduction", "i", 0),
     ("presolve", "i", 1),
 )
 
@@ -92,12 +105,12 @@ def settings(primal_tol: float) -> np.ndarray:
     offset = 0
     for name, kind, value in _SETTINGS:
         if kind == "i":
-            raw[offset:offset + 4] = np.array([value], dtype=np.int32).view(np.uint8)
+            raw[offset : offset + 4] = np.array([value], dtype=np.int32).view(np.uint8)
             offset += 4
         else:
             offset = (offset + 7) // 8 * 8
             value = primal_tol if name == "primal_tol" else value
-            raw[offset:offset + 8] = np.array([value], dtype=np.float64).view(np.uint8)
+            raw[offset : offset + 8] = np.array([value], dtype=np.float64).view(np.uint8)
             offset += 8
     assert offset == 136
     return words
@@ -119,8 +132,24 @@ class DaqpBuffers:
 
 
 @njit(cache=True)
-def quadprog(H, f, A, bupper, blower, sense, primal_start, warm, problem, settings,
-             result, workspace, sense_copy, setup_time, x, lam):
+def quadprog(
+    H,
+    f,
+    A,
+    bupper,
+    blower,
+    sense,
+    primal_start,
+    warm,
+    problem,
+    settings,
+    result,
+    workspace,
+    sense_copy,
+    setup_time,
+    x,
+    lam,
+):
     """daqp.solve(H, f, A, bupper, blower, sense, primal_tol, primal_start) into
     x (n) and lam (m); returns daqp's exit flag. ``warm``: use ``primal_start``
     (else it is ignored, as ``primal_start=None``). The arrays must be
@@ -155,8 +184,7 @@ def quadprog(H, f, A, bupper, blower, sense, primal_start, warm, problem, settin
             workspace[i] = 0
         workspace[_WORKSPACE_SETTINGS_WORD] = settings.ctypes.data
         setup_time[0] = 0.0
-        flag = _setup_daqp_main(problem.ctypes, workspace.ctypes, setup_time.ctypes,
-                                _SETUP_FLAGS)
+        flag = _setup_daqp_main(problem.ctypes, workspace.ctypes, setup_time.ctypes, _SETUP_FLAGS)
         result.view(np.int32)[8] = flag
         if flag >= 0:
             _daqp_set_primal_start(workspace.ctypes, primal_start.ctypes)
@@ -167,14 +195,29 @@ def quadprog(H, f, A, bupper, blower, sense, primal_start, warm, problem, settin
     return result.view(np.int32)[8]
 
 
-def solve(H, f, A, bupper, blower, sense, buffers: DaqpBuffers,
-          primal_start=None) -> tuple[np.ndarray, int, np.ndarray]:
+def solve(
+    H, f, A, bupper, blower, sense, buffers: DaqpBuffers, primal_start=None
+) -> tuple[np.ndarray, int, np.ndarray]:
     """(x, exit flag, lam) of :func:`quadprog` from Python (tests, references);
     x and lam are the buffers' (overwritten by the next call)."""
     warm = primal_start is not None
-    start = (np.ascontiguousarray(primal_start, dtype=float) if warm
-             else buffers.x)
-    code = quadprog(H, f, A, bupper, blower, sense, start, warm, buffers.problem,
-                    buffers.settings, buffers.result, buffers.workspace,
-                    buffers.sense_copy, buffers.setup_time, buffers.x, buffers.lam)
+    start = np.ascontiguousarray(primal_start, dtype=float) if warm else buffers.x
+    code = quadprog(
+        H,
+        f,
+        A,
+        bupper,
+        blower,
+        sense,
+        start,
+        warm,
+        buffers.problem,
+        buffers.settings,
+        buffers.result,
+        buffers.workspace,
+        buffers.sense_copy,
+        buffers.setup_time,
+        buffers.x,
+        buffers.lam,
+    )
     return buffers.x, int(code), buffers.lam

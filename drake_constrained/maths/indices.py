@@ -66,12 +66,13 @@ def constrained_jacobian(cfg: Configuration, constraint: Constraint) -> Constrai
     k, n, m = cfg.k, cfg.n, constraint.m
     S = np.zeros((n, n - m))
     S[:k, : k - m] = N
-    S[k:, k - m:] = _identity(n - k)
+    S[k:, k - m :] = _identity(n - k)
     return ConstrainedJacobian(A=A, N=N, S=S, J_rp=J_rp)
 
 
-def _constrained_parts(cfg: Configuration, constraint: Constraint
-                       ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def _constrained_parts(
+    cfg: Configuration, constraint: Constraint
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(A, N, J_rp) of :func:`constrained_jacobian` without S (which
     :func:`evaluate_indices` does not read)."""
     A = constraint.jacobian(cfg)
@@ -81,7 +82,7 @@ def _constrained_parts(cfg: Configuration, constraint: Constraint
     # J_rp = Jv_WE S without the product by the identity block.
     J_rp = np.empty((3, Jv_WE.shape[1] - constraint.m))
     J_rp[:, : k - constraint.m] = Jv_WE[:, :k] @ N
-    J_rp[:, k - constraint.m:] = Jv_WE[:, k:]
+    J_rp[:, k - constraint.m :] = Jv_WE[:, k:]
     return A, N, J_rp
 
 
@@ -129,8 +130,9 @@ def _singular_value_weights(J: np.ndarray):
     return values, _cofactors(values), M
 
 
-def _combine(sigma: list[float], cofactor: np.ndarray, dsigma: np.ndarray,
-             kink_branch: int) -> tuple[float, np.ndarray]:
+def _combine(
+    sigma: list[float], cofactor: np.ndarray, dsigma: np.ndarray, kink_branch: int
+) -> tuple[float, np.ndarray]:
     """w = prod sigma and its (sub)gradient from d sigma_i / d theta (r, n)."""
     w = 1.0
     for value in sigma:
@@ -149,8 +151,9 @@ def _combine(sigma: list[float], cofactor: np.ndarray, dsigma: np.ndarray,
     return w, grad
 
 
-def manipulability_gradient(J: np.ndarray, dJ: np.ndarray, kink_branch: int = 1
-                            ) -> tuple[float, np.ndarray]:
+def manipulability_gradient(
+    J: np.ndarray, dJ: np.ndarray, kink_branch: int = 1
+) -> tuple[float, np.ndarray]:
     """w = prod sigma(J) and dw/dtheta, given dJ[:, j, i] = dJ[:, j] / d theta_i.
 
     See the module docstring for ``kink_branch`` (+1, -1 or 0).
@@ -174,10 +177,14 @@ def w_r(cfg: Configuration, constraint: Constraint) -> float:
 INDEX_NAMES = ("w_k", "w_r")
 
 
-def evaluate_indices(cfg: Configuration, constraint: Constraint, *,
-                     kink_branch: int = 1,
-                     jacobian: ConstrainedJacobian | None = None,
-                     which: tuple[str, ...] = INDEX_NAMES) -> Indices:
+def evaluate_indices(
+    cfg: Configuration,
+    constraint: Constraint,
+    *,
+    kink_branch: int = 1,
+    jacobian: ConstrainedJacobian | None = None,
+    which: tuple[str, ...] = INDEX_NAMES,
+) -> Indices:
     """Both indices and their gradients at ``cfg`` (numpy, every constraint kind).
 
     Pass ``jacobian`` when the caller already has :func:`constrained_jacobian`.
@@ -207,21 +214,25 @@ def evaluate_indices(cfg: Configuration, constraint: Constraint, *,
     J_kp = cfg.J_kp
     if not (want_k or want_r):
         zeros = np.zeros(n)
-        return Indices(w_k=manipulability(J_kp), w_r=manipulability(J_rp),
-                       grad_w_k=zeros, grad_w_r=zeros.copy())
+        return Indices(
+            w_k=manipulability(J_kp),
+            w_r=manipulability(J_rp),
+            grad_w_k=zeros,
+            grad_w_r=zeros.copy(),
+        )
     # The fast path for A = D_W^T Jv_WC (plane, point); others use dA directly.
     holonomic = constraint.world_directions
     # All pair crosses z_a x J_b in one product; a zero column feeds the zero entries.
     columns = np.zeros((3, n + 2 * k + 1))  # [Jv_WE | J_kp | Jv_WC[:, :k] | 0]
     columns[:, :n] = cfg.Jv_WE
-    columns[:, n: n + k] = J_kp
-    columns[:, n + k: n + 2 * k] = cfg.Jv_WC[:, :k]
+    columns[:, n : n + k] = J_kp
+    columns[:, n + k : n + 2 * k] = cfg.Jv_WC[:, :k]
     pairs = (skew_stack(cfg.axes_W) @ columns).reshape(-1)  # [a, x, b] flat
     rows_r, gather = _derivative_gather(n, k, holonomic)
     derivatives = pairs[gather]
     # (3 * (n + k), n): rows x (n + k) + j: dJv_E[x, j, :] (j < n), then dJv_C[x, j - n, :].
     D_r = derivatives[: rows_r * n].reshape(rows_r, n)
-    D_k = derivatives[rows_r * n:].reshape(3 * k, k)  # rows x k + j: dJ_kp[x, j, :]
+    D_k = derivatives[rows_r * n :].reshape(3 * k, k)  # rows x k + j: dJ_kp[x, j, :]
 
     if want_k:
         sigma, cofactor, M = _singular_value_weights(J_kp)
@@ -233,14 +244,13 @@ def evaluate_indices(cfg: Configuration, constraint: Constraint, *,
         wk, grad_wk = manipulability(J_kp), np.zeros(n)
 
     if not want_r:
-        return Indices(w_k=wk, w_r=manipulability(J_rp), grad_w_k=grad_wk,
-                       grad_w_r=np.zeros(n))
+        return Indices(w_k=wk, w_r=manipulability(J_rp), grad_w_k=grad_wk, grad_w_r=np.zeros(n))
     sigma, cofactor, M = _singular_value_weights(J_rp)  # M: (r, 3, n - m)
     r = len(sigma)
     width = rows_r // 3  # n + k (holonomic) or n
     weights = np.empty((r, 3, width))
     weights[:, :, :k] = M[:, :, : k - m] @ N.T
-    weights[:, :, k:n] = M[:, :, k - m:]
+    weights[:, :, k:n] = M[:, :, k - m :]
     B = (_pinv_transpose(A) @ cfg.Jv_WE[:, :k].T) @ weights[:, :, :k]  # (r, m, k)
     if holonomic:
         # <B, dA_l> = <D_W B, dJv_C[:, :, l]>: the C rows of D_r carry dJv_C.
@@ -248,16 +258,19 @@ def evaluate_indices(cfg: Configuration, constraint: Constraint, *,
         dsigma = weights.reshape(r, rows_r) @ D_r
     else:
         dA = constraint.jacobian_derivative(cfg)  # (m, k, n)
-        dsigma = (weights.reshape(r, rows_r) @ D_r
-                  - B.reshape(r, m * k) @ dA.reshape(m * k, n))
+        dsigma = weights.reshape(r, rows_r) @ D_r - B.reshape(r, m * k) @ dA.reshape(m * k, n)
     wr, grad_wr = _combine(sigma, cofactor, dsigma, kink_branch)
     return Indices(w_k=wk, w_r=wr, grad_w_k=grad_wk, grad_w_r=grad_wr)
 
 
-def evaluate_indices_compiled(cfg: Configuration, constraint: Constraint, *,
-                              kink_branch: int = 1,
-                              jacobian: ConstrainedJacobian | None = None,
-                              which: tuple[str, ...] = INDEX_NAMES) -> Indices:
+def evaluate_indices_compiled(
+    cfg: Configuration,
+    constraint: Constraint,
+    *,
+    kink_branch: int = 1,
+    jacobian: ConstrainedJacobian | None = None,
+    which: tuple[str, ...] = INDEX_NAMES,
+) -> Indices:
     """:func:`evaluate_indices` by the compiled kernel
     :func:`~drake_constrained.maths._compiled_indices.world_indices` for the
     world-direction kinds (``plane``, ``point``): ~12 us instead of ~45-70, the
@@ -274,13 +287,22 @@ def evaluate_indices_compiled(cfg: Configuration, constraint: Constraint, *,
     if jacobian is None and constraint.world_directions:
         n, k = cfg.n, cfg.k
         grad_k, grad_r = np.empty(n), np.empty(n)
-        wk, wr = world_indices(_contiguous(cfg.Jw_WE), _contiguous(cfg.Jv_WE),
-                               _contiguous(cfg.Jv_WK[:, :k]),
-                               _contiguous(cfg.Jv_WC[:, :k]), constraint.D_W_contiguous,
-                               want_k, want_r, int(kink_branch), grad_k, grad_r)
+        wk, wr = world_indices(
+            _contiguous(cfg.Jw_WE),
+            _contiguous(cfg.Jv_WE),
+            _contiguous(cfg.Jv_WK[:, :k]),
+            _contiguous(cfg.Jv_WC[:, :k]),
+            constraint.D_W_contiguous,
+            want_k,
+            want_r,
+            int(kink_branch),
+            grad_k,
+            grad_r,
+        )
         return Indices(w_k=wk, w_r=wr, grad_w_k=grad_k, grad_w_r=grad_r)
-    return evaluate_indices(cfg, constraint, kink_branch=kink_branch,
-                            jacobian=jacobian, which=which)
+    return evaluate_indices(
+        cfg, constraint, kink_branch=kink_branch, jacobian=jacobian, which=which
+    )
 
 
 def _contiguous(array: np.ndarray) -> np.ndarray:
@@ -328,8 +350,11 @@ def _derivative_gather(n: int, k: int, holonomic: bool) -> tuple[int, np.ndarray
                 else:
                     row.append(flat(0, x, zero))
             r_rows.append(row)
-    k_rows = [[flat(min(j, l), x, n + max(j, l)) for l in range(k)]  # noqa: E741
-              for x in range(3) for j in range(k)]
+    k_rows = [
+        [flat(min(j, l), x, n + max(j, l)) for l in range(k)]  # noqa: E741
+        for x in range(3)
+        for j in range(k)
+    ]
     gather = np.array([i for row in r_rows + k_rows for i in row], dtype=np.intp)
     cached = (3 * width, gather)
     _GATHER_CACHE[key] = cached

@@ -45,9 +45,7 @@ def anchored_constraint(
     return Constraint(spec, kin.at(np.asarray(q_anchor, dtype=float)))
 
 
-def describe(
-    cfg: Configuration, constraint: Constraint, indices: Indices | None = None
-) -> dict:
+def describe(cfg: Configuration, constraint: Constraint, indices: Indices | None = None) -> dict:
     """A JSON-ready snapshot of the arm at ``cfg`` (SI units, base frame W).
 
     Keys (:data:`DESCRIPTION_KEYS`):
@@ -115,7 +113,7 @@ def ellipsoid_axes(J: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     J = np.asarray(J, dtype=float).reshape(3, -1)
     U, sigma, _ = np.linalg.svd(J)  # U (3, 3): full, also when r < 3
     radii = np.zeros(3)
-    radii[:sigma.size] = sigma[:3]
+    radii[: sigma.size] = sigma[:3]
     if np.linalg.det(U) < 0:
         U[:, 2] = -U[:, 2]  # the same axes as a proper rotation
     return U, radii

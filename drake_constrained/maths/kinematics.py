@@ -136,9 +136,7 @@ class Kinematics:
         self._p_KC = np.asarray(arm.spec.constraint_offset, dtype=float)
         self._zero = np.zeros(3)
         self._v_indices = arm.v_indices
-        self._select = not np.array_equal(
-            arm.v_indices, np.arange(arm.plant.num_velocities())
-        )
+        self._select = not np.array_equal(arm.v_indices, np.arange(arm.plant.num_velocities()))
         # The plant's q is the arm's q (no other joints): skip full_positions.
         self._q_is_arm = arm.plant.num_positions() == arm.n and np.array_equal(
             arm.q_indices, np.arange(arm.n)

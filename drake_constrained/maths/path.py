@@ -77,5 +77,9 @@ class PaperPath:
     def from_settings(cls, settings, p0) -> PaperPath:
         """The path of a scenario's ``trajectory`` section (shape, amplitude, period)
         starting at ``p0`` (3,) [m] in W."""
-        return cls(p0=tuple(p0), shape=PathShape(settings.shape),
-                   amplitude=settings.amplitude, period=settings.period)
+        return cls(
+            p0=tuple(p0),
+            shape=PathShape(settings.shape),
+            amplitude=settings.amplitude,
+            period=settings.period,
+        )

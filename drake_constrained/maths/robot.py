@@ -172,9 +172,7 @@ class Arm:
         except (TypeError, ValueError) as error:
             raise ValidationError(field_name, q, f"{self.n} numbers [rad]") from error
         if q.size != self.n:
-            raise ValidationError(
-                field_name, q.tolist(), f"exactly {self.n} joint angles [rad]"
-            )
+            raise ValidationError(field_name, q.tolist(), f"exactly {self.n} joint angles [rad]")
         for i, (value, lo, hi) in enumerate(zip(q, self.q_lower, self.q_upper, strict=True)):
             name = f"{field_name}[{i + 1}] ({self.spec.joint_names[i]})"
             # float(): the message shows "nan", not numpy's "np.float64(nan)".
@@ -208,16 +206,20 @@ def _check_serial_chain(plant: MultibodyPlant, spec: ArmSpec, joints: list) -> N
         moved = set(plant.GetBodiesKinematicallyAffectedBy([joints[i].index()]))
         if joints[i + 1].parent_body().index() not in moved:
             raise ValidationError(
-                f"robot.joint_names[{i + 2}]", spec.joint_names[i + 1],
+                f"robot.joint_names[{i + 2}]",
+                spec.joint_names[i + 1],
                 f"a joint downstream of robot.joint_names[{i + 1}] = "
                 f"{spec.joint_names[i]!r} (the joints must form one serial chain, "
-                "listed base to tip)")
+                "listed base to tip)",
+            )
     moved = set(plant.GetBodiesKinematicallyAffectedBy([joints[-1].index()]))
     end_effector = plant.GetFrameByName(spec.end_effector_frame)
     if end_effector.body().index() not in moved:
         raise ValidationError(
-            "robot.end_effector_frame", spec.end_effector_frame,
-            f"a frame downstream of the last joint {spec.joint_names[-1]!r}")
+            "robot.end_effector_frame",
+            spec.end_effector_frame,
+            f"a frame downstream of the last joint {spec.joint_names[-1]!r}",
+        )
 
 
 def _add_model(plant: MultibodyPlant, spec: ArmSpec, path: Path):
@@ -243,11 +245,11 @@ def _add_model(plant: MultibodyPlant, spec: ArmSpec, path: Path):
             (model,) = parser.AddModelsFromString(source.text, "urdf")
     except (RuntimeError, ValueError) as error:
         first_line = str(error).strip().splitlines()[0] if str(error) else "parse error"
-        raise ValidationError("robot.model", spec.model, f"Drake cannot parse it: "
-                              f"{first_line}") from error
+        raise ValidationError(
+            "robot.model", spec.model, f"Drake cannot parse it: {first_line}"
+        ) from error
     if not plant.HasFrameNamed(spec.base_frame, model):
-        raise ValidationError("robot.base_frame", spec.base_frame,
-                              "a frame of the model")
+        raise ValidationError("robot.base_frame", spec.base_frame, "a frame of the model")
     return model
 
 
@@ -256,18 +258,19 @@ def _revolute_joints(plant: MultibodyPlant, spec: ArmSpec, model) -> list:
     joints = []
     for i, name in enumerate(spec.joint_names):
         if not plant.HasJointNamed(name, model):
-            raise ValidationError(f"robot.joint_names[{i + 1}]", name,
-                                  "a joint of the model")
+            raise ValidationError(f"robot.joint_names[{i + 1}]", name, "a joint of the model")
         joint = plant.GetJointByName(name, model)
         if not isinstance(joint, RevoluteJoint):
-            raise ValidationError(f"robot.joint_names[{i + 1}]", name,
-                                  f"a revolute joint (it is {joint.type_name()})")
+            raise ValidationError(
+                f"robot.joint_names[{i + 1}]", name, f"a revolute joint (it is {joint.type_name()})"
+            )
         joints.append(joint)
     return joints
 
 
-def load_arm(spec: ArmSpec = BAXTER_RIGHT_ARM, *, time_step: float = 0.0,
-             plant: MultibodyPlant | None = None) -> Arm:
+def load_arm(
+    spec: ArmSpec = BAXTER_RIGHT_ARM, *, time_step: float = 0.0, plant: MultibodyPlant | None = None
+) -> Arm:
     """Parse the model into ``plant`` (a new one if ``None``), weld its base, finalise.
 
     Pass ``plant`` to load into one made by ``AddMultibodyPlant`` in a builder
@@ -285,21 +288,24 @@ def load_arm(spec: ArmSpec = BAXTER_RIGHT_ARM, *, time_step: float = 0.0,
     model = _add_model(plant, spec, path)
     plant.WeldFrames(plant.world_frame(), plant.GetFrameByName(spec.base_frame, model))
     if not plant.HasFrameNamed(spec.end_effector_frame, model):
-        raise ValidationError("robot.end_effector_frame", spec.end_effector_frame,
-                              "a frame of the model")
+        raise ValidationError(
+            "robot.end_effector_frame", spec.end_effector_frame, "a frame of the model"
+        )
     joints = _revolute_joints(plant, spec, model)
     plant.Finalize()
     _check_serial_chain(plant, spec, joints)
     n = spec.n
-    q_lower = _limits(spec.q_lower, [j.position_lower_limits()[0] for j in joints], n,
-                      "robot.q_lower")
-    q_upper = _limits(spec.q_upper, [j.position_upper_limits()[0] for j in joints], n,
-                      "robot.q_upper")
+    q_lower = _limits(
+        spec.q_lower, [j.position_lower_limits()[0] for j in joints], n, "robot.q_lower"
+    )
+    q_upper = _limits(
+        spec.q_upper, [j.position_upper_limits()[0] for j in joints], n, "robot.q_upper"
+    )
     if np.any(q_lower >= q_upper):
-        raise ValidationError("robot.q_lower", q_lower.tolist(),
-                              "each lower limit below its upper limit")
-    v_max = _limits(spec.v_max, [j.velocity_upper_limits()[0] for j in joints], n,
-                    "robot.v_max")
+        raise ValidationError(
+            "robot.q_lower", q_lower.tolist(), "each lower limit below its upper limit"
+        )
+    v_max = _limits(spec.v_max, [j.velocity_upper_limits()[0] for j in joints], n, "robot.v_max")
     arm = Arm(
         spec=spec,
         plant=plant,

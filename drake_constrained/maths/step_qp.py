@@ -63,8 +63,7 @@ def second_order_row(f, rows, F, x, T, upper, lower):
 
 
 @njit(cache=True)
-def qp_bounds(theta, q_lower, q_upper, speed_limit, T, centre, half_width, upper,
-              lower):
+def qp_bounds(theta, q_lower, q_upper, speed_limit, T, centre, half_width, upper, lower):
     """The QP's bounds into upper, lower (n + 3 + m; the last m, the constraint
     rows', are left to the caller): the box max(-v, (q_lower - theta) / T) <= x <=
     min(v, (q_upper - theta) / T) [rad/s] (eqs. 41-42, as
@@ -94,8 +93,15 @@ class WorldQpTerms:
     gradient.
     """
 
-    def __init__(self, chain: ChainData, D_W: np.ndarray, p_WC0: np.ndarray,
-                 weight_k: float, weight_r: float, kink_branch: int):
+    def __init__(
+        self,
+        chain: ChainData,
+        D_W: np.ndarray,
+        p_WC0: np.ndarray,
+        weight_k: float,
+        weight_r: float,
+        kink_branch: int,
+    ):
         self.chain = chain
         self.D_W = np.ascontiguousarray(D_W, dtype=float)
         self.p_WC0 = np.ascontiguousarray(p_WC0, dtype=float)
@@ -112,11 +118,27 @@ class WorldQpTerms:
     def evaluate(self, theta: np.ndarray) -> float:
         """Fill the buffers at theta [rad]; returns w_k' w_k + w_r' w_r [m^3]."""
         c = self.chain
-        return world_step_terms(self._x, np.ascontiguousarray(theta, dtype=float), 1.0,
-                                self.weight_k, self.weight_r, self.weight_k != 0.0,
-                                self.weight_r != 0.0, self.kink_branch, c.R_pre,
-                                c.p_pre, c.axes, c.k, c.p_KC, self.D_W, self.p_WC0,
-                                self.gradient, self._values, self.rows, self.F)
+        return world_step_terms(
+            self._x,
+            np.ascontiguousarray(theta, dtype=float),
+            1.0,
+            self.weight_k,
+            self.weight_r,
+            self.weight_k != 0.0,
+            self.weight_r != 0.0,
+            self.kink_branch,
+            c.R_pre,
+            c.p_pre,
+            c.axes,
+            c.k,
+            c.p_KC,
+            self.D_W,
+            self.p_WC0,
+            self.gradient,
+            self._values,
+            self.rows,
+            self.F,
+        )
 
 
 @njit(cache=True)
@@ -129,12 +151,50 @@ def _clip(x, lo, hi, out):
 
 
 @njit(cache=True)
-def tube_step(theta, p_d_next, weight_k, weight_r, kink_branch, R_pre, p_pre, axes,
-              k, p_KC, D_W, p_WC0, q_lower, q_upper, speed_limit, T, delta,
-              cost_scale, H, sense, previous, has_previous, tolerance,
-              max_relinearisations, zero, gradient, values, rows, F, cost, upper,
-              lower, x_hat, command, problem, settings, result, daqp_workspace,
-              sense_copy, setup_time, x, lam):
+def tube_step(
+    theta,
+    p_d_next,
+    weight_k,
+    weight_r,
+    kink_branch,
+    R_pre,
+    p_pre,
+    axes,
+    k,
+    p_KC,
+    D_W,
+    p_WC0,
+    q_lower,
+    q_upper,
+    speed_limit,
+    T,
+    delta,
+    cost_scale,
+    H,
+    sense,
+    previous,
+    has_previous,
+    tolerance,
+    max_relinearisations,
+    zero,
+    gradient,
+    values,
+    rows,
+    F,
+    cost,
+    upper,
+    lower,
+    x_hat,
+    command,
+    problem,
+    settings,
+    result,
+    daqp_workspace,
+    sense_copy,
+    setup_time,
+    x,
+    lam,
+):
     """The QP controller's step for ``plane`` and ``point`` on daqp with the tube
     and the position-level row, compiled end to end: the terms at theta
     (:func:`~drake_constrained.maths.step_terms.world_step_terms`), the bounds, the
@@ -148,14 +208,31 @@ def tube_step(theta, p_d_next, weight_k, weight_r, kink_branch, R_pre, p_pre, ax
     [rad/s] is in ``command`` when the flag is > 0 (nothing is solved on an empty
     box, flag 0)."""
     n = theta.size
-    world_step_terms(zero, theta, 1.0, weight_k, weight_r, weight_k != 0.0,
-                     weight_r != 0.0, kink_branch, R_pre, p_pre, axes, k, p_KC, D_W,
-                     p_WC0, gradient, values, rows, F)
+    world_step_terms(
+        zero,
+        theta,
+        1.0,
+        weight_k,
+        weight_r,
+        weight_k != 0.0,
+        weight_r != 0.0,
+        kink_branch,
+        R_pre,
+        p_pre,
+        axes,
+        k,
+        p_KC,
+        D_W,
+        p_WC0,
+        gradient,
+        values,
+        rows,
+        F,
+    )
     centre = np.empty(3)
     for i in range(3):
         centre[i] = (p_d_next[i] - values[i]) / T
-    if qp_bounds(theta, q_lower, q_upper, speed_limit, T, centre, delta / T, upper,
-                 lower):
+    if qp_bounds(theta, q_lower, q_upper, speed_limit, T, centre, delta / T, upper, lower):
         return 0, 0, True
     for i in range(n):
         cost[i] = cost_scale * gradient[i]
@@ -168,9 +245,24 @@ def tube_step(theta, p_d_next, weight_k, weight_r, kink_branch, R_pre, p_pre, ax
     solves = 0
     while True:
         second_order_row(f, rows, F, x_hat, T, upper, lower)
-        code = daqp_native.quadprog(H, cost, rows, upper, lower, sense, x_hat, False,
-                                    problem, settings, result, daqp_workspace,
-                                    sense_copy, setup_time, x, lam)
+        code = daqp_native.quadprog(
+            H,
+            cost,
+            rows,
+            upper,
+            lower,
+            sense,
+            x_hat,
+            False,
+            problem,
+            settings,
+            result,
+            daqp_workspace,
+            sense_copy,
+            setup_time,
+            x,
+            lam,
+        )
         solves += 1
         if code <= 0:
             return code, solves, False

@@ -139,18 +139,43 @@ class SqpWorkspace:
         b = self.daqp
         #: :func:`solve_world`'s scratch arguments, in its kernel's order.
         self.kernel_arguments = (
-            self.points, self.gradients, self.full_gradients, self.values,
-            self.jacobians, self.senses, self.B, self.H, self.equality,
-            self.upper_bounds, self.lower_bounds, self.primal_start,
-            self.restart_senses, self.answer, b.problem, b.settings, b.result,
-            b.workspace, b.sense_copy, b.setup_time, b.x, b.lam)
+            self.points,
+            self.gradients,
+            self.full_gradients,
+            self.values,
+            self.jacobians,
+            self.senses,
+            self.B,
+            self.H,
+            self.equality,
+            self.upper_bounds,
+            self.lower_bounds,
+            self.primal_start,
+            self.restart_senses,
+            self.answer,
+            b.problem,
+            b.settings,
+            b.result,
+            b.workspace,
+            b.sense_copy,
+            b.setup_time,
+            b.x,
+            b.lam,
+        )
 
 
-def solve(evaluate, x0: np.ndarray, lower: np.ndarray, upper: np.ndarray,
-          row_lower: np.ndarray, row_upper: np.ndarray, regularization: float,
-          curvature: np.ndarray | None = None,
-          options: SqpOptions = DEFAULT_OPTIONS,
-          workspace: SqpWorkspace | None = None) -> SqpResult:
+def solve(
+    evaluate,
+    x0: np.ndarray,
+    lower: np.ndarray,
+    upper: np.ndarray,
+    row_lower: np.ndarray,
+    row_upper: np.ndarray,
+    regularization: float,
+    curvature: np.ndarray | None = None,
+    options: SqpOptions = DEFAULT_OPTIONS,
+    workspace: SqpWorkspace | None = None,
+) -> SqpResult:
     """A local minimiser of the program in the module docstring, from ``x0``.
 
     ``row_lower == row_upper`` marks an equality row; ``regularization`` is rho.
@@ -163,8 +188,7 @@ def solve(evaluate, x0: np.ndarray, lower: np.ndarray, upper: np.ndarray,
     n, rows = x0.size, row_lower.size
     w = workspace if workspace is not None else SqpWorkspace(n, rows)
     if (w.n, w.rows) != (n, rows):
-        raise ValueError(f"a workspace for {w.n} variables and {w.rows} rows, "
-                         f"not {n} and {rows}")
+        raise ValueError(f"a workspace for {w.n} variables and {w.rows} rows, not {n} and {rows}")
     rho = float(regularization)
     regularizer = max(2.0 * rho, 1e-8)  # on H's diagonal: daqp needs H > 0
     x, x_trial = w.points
@@ -174,9 +198,20 @@ def solve(evaluate, x0: np.ndarray, lower: np.ndarray, upper: np.ndarray,
     J, trial_J = w.jacobians
     sense, new_sense = w.senses
     B, H, equality = w.B, w.H, w.equality
-    _begin(x0, lower, upper, row_lower, row_upper,
-           w.no_curvature if curvature is None else curvature, regularizer,
-           x, B, H, sense, equality)
+    _begin(
+        x0,
+        lower,
+        upper,
+        row_lower,
+        row_upper,
+        w.no_curvature if curvature is None else curvature,
+        regularizer,
+        x,
+        B,
+        H,
+        sense,
+        equality,
+    )
     phi = evaluate(x, grad, c, J)
     evaluations = 1
     value = _objective_terms(phi, grad, x, rho, gradient)
@@ -192,8 +227,15 @@ def solve(evaluate, x0: np.ndarray, lower: np.ndarray, upper: np.ndarray,
     for iteration in range(1, options.max_iterations + 1):
         _qp_bounds(x, lower, upper, c, row_lower, row_upper, upper_bounds, lower_bounds)
         d, _, qp_code, info = daqp.solve(
-            H, gradient, J, upper_bounds, lower_bounds, sense,
-            primal_tol=options.qp_primal_tolerance, primal_start=primal_start)
+            H,
+            gradient,
+            J,
+            upper_bounds,
+            lower_bounds,
+            sense,
+            primal_tol=options.qp_primal_tolerance,
+            primal_start=primal_start,
+        )
         if B.any() and (qp_code <= 0 or _curvature_along(d, H) < 0.0):
             # A BFGS matrix gone indefinite (rounding in the rank-two updates, carried
             # from step to step in the Context) makes H indefinite: daqp fails, or
@@ -204,26 +246,42 @@ def solve(evaluate, x0: np.ndarray, lower: np.ndarray, upper: np.ndarray,
             B[:] = 0.0
             H[:] = regularizer * np.eye(n)
             d, _, qp_code, info = daqp.solve(
-                H, gradient, J, upper_bounds, lower_bounds,
+                H,
+                gradient,
+                J,
+                upper_bounds,
+                lower_bounds,
                 np.where(sense == _EQUALITY, _EQUALITY, _INEQUALITY).astype(np.int32),
-                primal_tol=options.qp_primal_tolerance)
+                primal_tol=options.qp_primal_tolerance,
+            )
         primal_start = None
         if qp_code <= 0:
             return _result(x, SqpStatus.QP_FAILED, iteration, evaluations, qp_code, B)
         lam = info["lam"]
         step, predicted, linear, violation, lam_max, same_active = _after_qp(
-            d, lam, gradient, H, c, row_lower, row_upper, equality, sense,
-            previous_active, new_sense)
+            d,
+            lam,
+            gradient,
+            H,
+            c,
+            row_lower,
+            row_upper,
+            equality,
+            sense,
+            previous_active,
+            new_sense,
+        )
         sense, new_sense = new_sense, sense
         previous_active = True
         if step <= options.step_tolerance and same_active:
             _clipped_step(x, d, 1.0, lower, upper, x_trial)
-            return _result(x_trial, SqpStatus.CONVERGED, iteration, evaluations,
-                           qp_code, B)
+            return _result(x_trial, SqpStatus.CONVERGED, iteration, evaluations, qp_code, B)
         # The QP model's decrease (``predicted``): on a flat face of the objective
         # (theta7, or alpha = 1 away from theta3) d can be long while gaining nothing.
-        if (predicted <= options.optimality_tolerance * (1.0 + abs(value))
-                and violation <= options.feasibility_tolerance):
+        if (
+            predicted <= options.optimality_tolerance * (1.0 + abs(value))
+            and violation <= options.feasibility_tolerance
+        ):
             return _result(x, SqpStatus.CONVERGED, iteration, evaluations, qp_code, B)
         mu = max(mu, 1.5 * lam_max)
         merit = value + mu * violation
@@ -234,27 +292,39 @@ def solve(evaluate, x0: np.ndarray, lower: np.ndarray, upper: np.ndarray,
             _clipped_step(x, d, alpha, lower, upper, x_trial)
             phi_trial = evaluate(x_trial, trial_grad, trial_c, trial_J)
             evaluations += 1
-            value_trial, merit_trial = _merit(phi_trial, x_trial, rho, mu, trial_c,
-                                              row_lower, row_upper)
+            value_trial, merit_trial = _merit(
+                phi_trial, x_trial, rho, mu, trial_c, row_lower, row_upper
+            )
             if merit_trial <= merit + 1e-4 * alpha * min(slope, 0.0) or (
-                    alpha == 1.0 and step <= options.step_tolerance):
+                alpha == 1.0 and step <= options.step_tolerance
+            ):
                 break
             alpha *= 0.5
         else:
-            return _result(x, SqpStatus.LINE_SEARCH_FAILED, iteration, evaluations,
-                           qp_code, B)
+            return _result(x, SqpStatus.LINE_SEARCH_FAILED, iteration, evaluations, qp_code, B)
         # BFGS on the Lagrangian's Hessian less the regulariser (this QP's
         # multipliers): y is the change of grad phi + J^T lam.
-        _bfgs_step(B, x, x_trial, grad, trial_grad, J, trial_J, lam[n:], rho,
-                   regularizer, H, gradient_trial)
+        _bfgs_step(
+            B,
+            x,
+            x_trial,
+            grad,
+            trial_grad,
+            J,
+            trial_J,
+            lam[n:],
+            rho,
+            regularizer,
+            H,
+            gradient_trial,
+        )
         x, x_trial = x_trial, x
         gradient, gradient_trial = gradient_trial, gradient
         value = value_trial
         grad, trial_grad = trial_grad, grad
         c, trial_c = trial_c, c
         J, trial_J = trial_J, J
-    return _result(x, SqpStatus.ITERATION_LIMIT, options.max_iterations, evaluations,
-                   qp_code, B)
+    return _result(x, SqpStatus.ITERATION_LIMIT, options.max_iterations, evaluations, qp_code, B)
 
 
 def _result(x, status, iterations, evaluations, qp_code, B) -> SqpResult:
@@ -263,8 +333,9 @@ def _result(x, status, iterations, evaluations, qp_code, B) -> SqpResult:
 
 
 @njit(cache=True)
-def _begin(x0, lower, upper, row_lower, row_upper, curvature, regularizer, x, B, H,
-           sense, equality):
+def _begin(
+    x0, lower, upper, row_lower, row_upper, curvature, regularizer, x, B, H, sense, equality
+):
     """x = x0 clipped to the box, B = curvature, H = B + regularizer I, and daqp's
     senses (the box, then the rows: equality where row_lower == row_upper)."""
     n = x.size
@@ -302,8 +373,9 @@ def _qp_bounds(x, lower, upper, c, row_lower, row_upper, ub, lb):
 
 
 @njit(cache=True)
-def _after_qp(d, lam, gradient, H, c, row_lower, row_upper, equality, sense,
-              has_previous, new_sense):
+def _after_qp(
+    d, lam, gradient, H, c, row_lower, row_upper, equality, sense, has_previous, new_sense
+):
     """(|d|_inf, the QP model's decrease, grad . d, the rows' l1 violation,
     max |row lam|, whether the active set is unchanged), and the new active set into
     new_sense
@@ -311,8 +383,7 @@ def _after_qp(d, lam, gradient, H, c, row_lower, row_upper, equality, sense,
     n = d.size
     same = has_previous
     for i in range(lam.size):
-        flag = _ACTIVE_UPPER if lam[i] > 0.0 else (_ACTIVE_LOWER if lam[i] < 0.0
-                                                   else _INEQUALITY)
+        flag = _ACTIVE_UPPER if lam[i] > 0.0 else (_ACTIVE_LOWER if lam[i] < 0.0 else _INEQUALITY)
         if i >= n and equality[i - n]:
             flag = _EQUALITY
         new_sense[i] = flag
@@ -363,8 +434,9 @@ def _merit(phi, x, rho, mu, c, row_lower, row_upper):
 
 
 @njit(cache=True)
-def _bfgs_step(B, x, x_trial, grad, trial_grad, J, trial_J, lam_rows, rho,
-               regularizer, H, gradient_trial):
+def _bfgs_step(
+    B, x, x_trial, grad, trial_grad, J, trial_J, lam_rows, rho, regularizer, H, gradient_trial
+):
     """B (in place) by :func:`_bfgs` along s = x_trial - x, y = d(grad phi + J^T
     lam); H = B + regularizer I and the trial point's full gradient (into H,
     gradient_trial)."""
@@ -401,11 +473,18 @@ def _bfgs(B, s, y):
     return B
 
 
-def solve_world(program: WorldStepProgram, x0: np.ndarray, lower: np.ndarray,
-                upper: np.ndarray, row_lower: np.ndarray, row_upper: np.ndarray,
-                regularization: float, curvature: np.ndarray | None = None,
-                options: SqpOptions = DEFAULT_OPTIONS,
-                workspace: SqpWorkspace | None = None) -> SqpResult:
+def solve_world(
+    program: WorldStepProgram,
+    x0: np.ndarray,
+    lower: np.ndarray,
+    upper: np.ndarray,
+    row_lower: np.ndarray,
+    row_upper: np.ndarray,
+    regularization: float,
+    curvature: np.ndarray | None = None,
+    options: SqpOptions = DEFAULT_OPTIONS,
+    workspace: SqpWorkspace | None = None,
+) -> SqpResult:
     """:func:`solve` with ``evaluate = program``, the whole loop compiled: the
     evaluations are :func:`world_step_terms` and each QP is daqp's C call
     (:mod:`~drake_constrained.maths.daqp_native`), so no Python runs per
@@ -415,24 +494,42 @@ def solve_world(program: WorldStepProgram, x0: np.ndarray, lower: np.ndarray,
     n, rows = x0.size, row_lower.size
     w = workspace if workspace is not None else SqpWorkspace(n, rows)
     if (w.n, w.rows) != (n, rows):
-        raise ValueError(f"a workspace for {w.n} variables and {w.rows} rows, "
-                         f"not {n} and {rows}")
+        raise ValueError(f"a workspace for {w.n} variables and {w.rows} rows, not {n} and {rows}")
     scratch = w.kernel_arguments
     if options.qp_primal_tolerance != DEFAULT_OPTIONS.qp_primal_tolerance:
         buffers = daqp_native.DaqpBuffers(n, n + rows, options.qp_primal_tolerance)
-        scratch = scratch[:-8] + (buffers.problem, buffers.settings, buffers.result,
-                                  buffers.workspace, buffers.sense_copy,
-                                  buffers.setup_time, buffers.x, buffers.lam)
+        scratch = scratch[:-8] + (
+            buffers.problem,
+            buffers.settings,
+            buffers.result,
+            buffers.workspace,
+            buffers.sense_copy,
+            buffers.setup_time,
+            buffers.x,
+            buffers.lam,
+        )
     # The constant arguments come as tuples made once (the program's, the
     # workspace's): looking up ~40 attributes per call cost ~1 us.
     status, iterations, evaluations, qp_code = _solve_world(
-        program.theta, *program.kernel_arguments, x0, lower, upper, row_lower,
-        row_upper, float(regularization),
-        w.no_curvature if curvature is None else curvature, options.step_tolerance,
-        options.feasibility_tolerance, options.optimality_tolerance,
-        options.max_iterations, options.max_backtracks, *scratch)
-    return SqpResult(w.answer.copy(), SqpStatus(status), iterations, evaluations,
-                     qp_code, w.B.copy())
+        program.theta,
+        *program.kernel_arguments,
+        x0,
+        lower,
+        upper,
+        row_lower,
+        row_upper,
+        float(regularization),
+        w.no_curvature if curvature is None else curvature,
+        options.step_tolerance,
+        options.feasibility_tolerance,
+        options.optimality_tolerance,
+        options.max_iterations,
+        options.max_backtracks,
+        *scratch,
+    )
+    return SqpResult(
+        w.answer.copy(), SqpStatus(status), iterations, evaluations, qp_code, w.B.copy()
+    )
 
 
 #: SqpStatus as the compiled loop returns it.
@@ -458,14 +555,57 @@ def _any_nonzero(B):
 
 
 @njit(cache=True)
-def _solve_world(theta, T, weight_k, weight_r, want_k, want_r, kink_branch, R_pre,
-                 p_pre, axes, k, p_KC, D_W, p_WC0, no_hessians, x0, lower, upper,
-                 row_lower, row_upper, rho, curvature, step_tolerance,
-                 feasibility_tolerance, optimality_tolerance, max_iterations,
-                 max_backtracks, points, gradients, full_gradients, values, jacobians,
-                 senses, B, H, equality, upper_bounds, lower_bounds, primal_start,
-                 restart_senses, answer, problem, settings, result, daqp_workspace,
-                 sense_copy, setup_time, d, lam):
+def _solve_world(
+    theta,
+    T,
+    weight_k,
+    weight_r,
+    want_k,
+    want_r,
+    kink_branch,
+    R_pre,
+    p_pre,
+    axes,
+    k,
+    p_KC,
+    D_W,
+    p_WC0,
+    no_hessians,
+    x0,
+    lower,
+    upper,
+    row_lower,
+    row_upper,
+    rho,
+    curvature,
+    step_tolerance,
+    feasibility_tolerance,
+    optimality_tolerance,
+    max_iterations,
+    max_backtracks,
+    points,
+    gradients,
+    full_gradients,
+    values,
+    jacobians,
+    senses,
+    B,
+    H,
+    equality,
+    upper_bounds,
+    lower_bounds,
+    primal_start,
+    restart_senses,
+    answer,
+    problem,
+    settings,
+    result,
+    daqp_workspace,
+    sense_copy,
+    setup_time,
+    d,
+    lam,
+):
     """:func:`solve`'s loop line for line (see there for the why), on the
     workspace's arrays; the answer into ``answer``, B stays in ``B``. Returns
     (status, iterations, evaluations, daqp's last flag)."""
@@ -477,11 +617,28 @@ def _solve_world(theta, T, weight_k, weight_r, want_k, want_r, kink_branch, R_pr
     c, trial_c = values[0], values[1]
     J, trial_J = jacobians[0], jacobians[1]
     sense, new_sense = senses[0], senses[1]
-    _begin(x0, lower, upper, row_lower, row_upper, curvature, regularizer, x, B, H,
-           sense, equality)
-    phi = world_step_terms(x, theta, T, weight_k, weight_r, want_k, want_r,
-                           kink_branch, R_pre, p_pre, axes, k, p_KC, D_W, p_WC0,
-                           grad, c, J, no_hessians)
+    _begin(x0, lower, upper, row_lower, row_upper, curvature, regularizer, x, B, H, sense, equality)
+    phi = world_step_terms(
+        x,
+        theta,
+        T,
+        weight_k,
+        weight_r,
+        want_k,
+        want_r,
+        kink_branch,
+        R_pre,
+        p_pre,
+        axes,
+        k,
+        p_KC,
+        D_W,
+        p_WC0,
+        grad,
+        c,
+        J,
+        no_hessians,
+    )
     evaluations = 1
     value = _objective_terms(phi, grad, x, rho, gradient)
     mu = 0.0
@@ -490,10 +647,24 @@ def _solve_world(theta, T, weight_k, weight_r, want_k, want_r, kink_branch, R_pr
     qp_code = 0
     for iteration in range(1, max_iterations + 1):
         _qp_bounds(x, lower, upper, c, row_lower, row_upper, upper_bounds, lower_bounds)
-        qp_code = daqp_native.quadprog(H, gradient, J, upper_bounds, lower_bounds,
-                                       sense, primal_start, warm, problem, settings,
-                                       result, daqp_workspace, sense_copy, setup_time,
-                                       d, lam)
+        qp_code = daqp_native.quadprog(
+            H,
+            gradient,
+            J,
+            upper_bounds,
+            lower_bounds,
+            sense,
+            primal_start,
+            warm,
+            problem,
+            settings,
+            result,
+            daqp_workspace,
+            sense_copy,
+            setup_time,
+            d,
+            lam,
+        )
         if _any_nonzero(B) and (qp_code <= 0 or _curvature_along(d, H) < 0.0):
             # B gone indefinite: start it afresh and solve again (solve()).
             for i in range(n):
@@ -502,25 +673,51 @@ def _solve_world(theta, T, weight_k, weight_r, want_k, want_r, kink_branch, R_pr
                     H[i, j] = regularizer if i == j else 0.0
             for i in range(sense.size):
                 restart_senses[i] = _EQUALITY if sense[i] == _EQUALITY else _INEQUALITY
-            qp_code = daqp_native.quadprog(H, gradient, J, upper_bounds, lower_bounds,
-                                           restart_senses, primal_start, False,
-                                           problem, settings, result, daqp_workspace,
-                                           sense_copy, setup_time, d, lam)
+            qp_code = daqp_native.quadprog(
+                H,
+                gradient,
+                J,
+                upper_bounds,
+                lower_bounds,
+                restart_senses,
+                primal_start,
+                False,
+                problem,
+                settings,
+                result,
+                daqp_workspace,
+                sense_copy,
+                setup_time,
+                d,
+                lam,
+            )
         warm = False
         if qp_code <= 0:
             _copy(x, answer)
             return _QP_FAILED, iteration, evaluations, qp_code
         step, predicted, linear, violation, lam_max, same_active = _after_qp(
-            d, lam, gradient, H, c, row_lower, row_upper, equality, sense,
-            previous_active, new_sense)
+            d,
+            lam,
+            gradient,
+            H,
+            c,
+            row_lower,
+            row_upper,
+            equality,
+            sense,
+            previous_active,
+            new_sense,
+        )
         sense, new_sense = new_sense, sense
         previous_active = True
         if step <= step_tolerance and same_active:
             _clipped_step(x, d, 1.0, lower, upper, x_trial)
             _copy(x_trial, answer)
             return _CONVERGED, iteration, evaluations, qp_code
-        if (predicted <= optimality_tolerance * (1.0 + abs(value))
-                and violation <= feasibility_tolerance):
+        if (
+            predicted <= optimality_tolerance * (1.0 + abs(value))
+            and violation <= feasibility_tolerance
+        ):
             _copy(x, answer)
             return _CONVERGED, iteration, evaluations, qp_code
         mu = max(mu, 1.5 * lam_max)
@@ -531,23 +728,54 @@ def _solve_world(theta, T, weight_k, weight_r, want_k, want_r, kink_branch, R_pr
         value_trial = 0.0
         for _ in range(max_backtracks):
             _clipped_step(x, d, alpha, lower, upper, x_trial)
-            phi_trial = world_step_terms(x_trial, theta, T, weight_k, weight_r, want_k,
-                                         want_r, kink_branch, R_pre, p_pre, axes, k,
-                                         p_KC, D_W, p_WC0, trial_grad, trial_c,
-                                         trial_J, no_hessians)
+            phi_trial = world_step_terms(
+                x_trial,
+                theta,
+                T,
+                weight_k,
+                weight_r,
+                want_k,
+                want_r,
+                kink_branch,
+                R_pre,
+                p_pre,
+                axes,
+                k,
+                p_KC,
+                D_W,
+                p_WC0,
+                trial_grad,
+                trial_c,
+                trial_J,
+                no_hessians,
+            )
             evaluations += 1
-            value_trial, merit_trial = _merit(phi_trial, x_trial, rho, mu, trial_c,
-                                              row_lower, row_upper)
+            value_trial, merit_trial = _merit(
+                phi_trial, x_trial, rho, mu, trial_c, row_lower, row_upper
+            )
             if merit_trial <= merit + 1e-4 * alpha * min(slope, 0.0) or (
-                    alpha == 1.0 and step <= step_tolerance):
+                alpha == 1.0 and step <= step_tolerance
+            ):
                 accepted = True
                 break
             alpha *= 0.5
         if not accepted:
             _copy(x, answer)
             return _LINE_SEARCH_FAILED, iteration, evaluations, qp_code
-        _bfgs_step(B, x, x_trial, grad, trial_grad, J, trial_J, lam[n:], rho,
-                   regularizer, H, gradient_trial)
+        _bfgs_step(
+            B,
+            x,
+            x_trial,
+            grad,
+            trial_grad,
+            J,
+            trial_J,
+            lam[n:],
+            rho,
+            regularizer,
+            H,
+            gradient_trial,
+        )
         x, x_trial = x_trial, x
         gradient, gradient_trial = gradient_trial, gradient
         value = value_trial

@@ -20,9 +20,27 @@ from drake_constrained.maths.chain import ChainData, chain_kinematics
 
 
 @njit(cache=True)
-def world_step_terms(x, theta, T, weight_k, weight_r, want_k, want_r, kink_branch,
-                     R_pre, p_pre, axes, k, p_KC, D_W, p_WC0, grad, rows, jacobian,
-                     hessians):
+def world_step_terms(
+    x,
+    theta,
+    T,
+    weight_k,
+    weight_r,
+    want_k,
+    want_r,
+    kink_branch,
+    R_pre,
+    p_pre,
+    axes,
+    k,
+    p_KC,
+    D_W,
+    p_WC0,
+    grad,
+    rows,
+    jacobian,
+    hessians,
+):
     """phi, with grad (n), rows [p_e; f] (3 + m) and their jacobian in x filled;
     and f's second derivatives in theta~ (m, k, k) [m/rad^2] into ``hessians``
     unless it is empty (:func:`~._compiled_indices.constraint_hessians`)."""
@@ -32,8 +50,7 @@ def world_step_terms(x, theta, T, weight_k, weight_r, want_k, want_r, kink_branc
     Z, p_E, Jv_E, J_kp, p_C, Jv_C = chain_kinematics(q, R_pre, p_pre, axes, k, p_KC)
     grad_k = np.empty(n)
     grad_r = np.empty(n)
-    wk, wr = world_indices(Z, Jv_E, J_kp, Jv_C, D_W, want_k, want_r, kink_branch,
-                           grad_k, grad_r)
+    wk, wr = world_indices(Z, Jv_E, J_kp, Jv_C, D_W, want_k, want_r, kink_branch, grad_k, grad_r)
     for i in range(n):
         g = 0.0
         if want_k:
@@ -74,8 +91,16 @@ class WorldStepProgram:
     it is minimised), a zero weight skips that index's gradient.
     """
 
-    def __init__(self, chain: ChainData, D_W: np.ndarray, p_WC0: np.ndarray,
-                 period: float, weight_k: float, weight_r: float, kink_branch: int):
+    def __init__(
+        self,
+        chain: ChainData,
+        D_W: np.ndarray,
+        p_WC0: np.ndarray,
+        period: float,
+        weight_k: float,
+        weight_r: float,
+        kink_branch: int,
+    ):
         self.chain = chain
         self.D_W = np.ascontiguousarray(D_W, dtype=float)
         self.p_WC0 = np.ascontiguousarray(p_WC0, dtype=float)
@@ -102,9 +127,21 @@ class WorldStepProgram:
         #: The compiled loop's constant arguments after theta (:func:`solve_world`),
         #: made again only when a weight or the period changes.
         self.kernel_arguments = (
-            self.period, self.weight_k, self.weight_r, self.weight_k != 0.0,
-            self.weight_r != 0.0, self.kink_branch, c.R_pre, c.p_pre, c.axes, c.k,
-            c.p_KC, self.D_W, self.p_WC0, self._no_hessians)
+            self.period,
+            self.weight_k,
+            self.weight_r,
+            self.weight_k != 0.0,
+            self.weight_r != 0.0,
+            self.kink_branch,
+            c.R_pre,
+            c.p_pre,
+            c.axes,
+            c.k,
+            c.p_KC,
+            self.D_W,
+            self.p_WC0,
+            self._no_hessians,
+        )
 
     @property
     def rows(self) -> int:
@@ -112,11 +149,27 @@ class WorldStepProgram:
 
     def __call__(self, x, grad, rows, jacobian) -> float:
         c = self.chain
-        return world_step_terms(x, self.theta, self.period, self.weight_k,
-                                self.weight_r, self.weight_k != 0.0,
-                                self.weight_r != 0.0, self.kink_branch, c.R_pre,
-                                c.p_pre, c.axes, c.k, c.p_KC, self.D_W, self.p_WC0,
-                                grad, rows, jacobian, self._no_hessians)
+        return world_step_terms(
+            x,
+            self.theta,
+            self.period,
+            self.weight_k,
+            self.weight_r,
+            self.weight_k != 0.0,
+            self.weight_r != 0.0,
+            self.kink_branch,
+            c.R_pre,
+            c.p_pre,
+            c.axes,
+            c.k,
+            c.p_KC,
+            self.D_W,
+            self.p_WC0,
+            grad,
+            rows,
+            jacobian,
+            self._no_hessians,
+        )
 
 
 @njit(cache=True)

@@ -124,7 +124,7 @@ class UpperBound:
         reached = sum(e.reached for e in self.evidence)
         return {
             "definition": "sum_n T_n max g over the n-th slice (tube, constraint, limits) "
-                          "cut by the reach box |theta - theta_0| <= n T v per joint",
+            "cut by the reach box |theta - theta_0| <= n T v per joint",
             "objective": self.objective,
             "decoupled_objective": self.decoupled,
             "reach_knots": self.reach_knots,
@@ -139,37 +139,52 @@ class UpperBound:
             "solves": self.solves,
             "wall_time_s": self.wall_time_s,
             "evidence": [e.as_dict() for e in self.evidence],
-            **({} if self.branched is None else {
-                "per_knot_objective": float(self.branched.root_objective),
-                "branched": self.branched.summary()}),
+            **(
+                {}
+                if self.branched is None
+                else {
+                    "per_knot_objective": float(self.branched.root_objective),
+                    "branched": self.branched.summary(),
+                }
+            ),
         }
 
 
 def relaxed_task(task: HorizonTask) -> HorizonTask:
     """``task`` with the tube and the speed bound widened to the acceptance checks'
     tolerances (a bound on this one holds for every accepted trajectory)."""
-    return dataclasses.replace(task, delta=task.delta * (1.0 + TUBE_TOLERANCE),
-                               speed=task.speed * (1.0 + SPEED_TOLERANCE))
+    return dataclasses.replace(
+        task, delta=task.delta * (1.0 + TUBE_TOLERANCE), speed=task.speed * (1.0 + SPEED_TOLERANCE)
+    )
 
 
 def reach_box(task: HorizonTask, knot: int) -> tuple[np.ndarray, np.ndarray]:
     """R_knot cap the joint limits: (lower, upper) [rad]."""
     arm = task.problem.arm
     radius = knot * task.period * task.speed
-    return (np.maximum(arm.q_lower, task.q0 - radius),
-            np.minimum(arm.q_upper, task.q0 + radius))
+    return (np.maximum(arm.q_lower, task.q0 - radius), np.minimum(arm.q_upper, task.q0 + radius))
 
 
 class SliceSolver:
     """max g over the slice of one knot (tube, constraint, limits; optionally cut by
     R_n), from a given guess, on a relaxed task (:func:`relaxed_task`)."""
 
-    def __init__(self, task: HorizonTask, *, reach: bool = True, solver: str = "snopt",
-                 boxes: tuple[np.ndarray, np.ndarray] | None = None):
+    def __init__(
+        self,
+        task: HorizonTask,
+        *,
+        reach: bool = True,
+        solver: str = "snopt",
+        boxes: tuple[np.ndarray, np.ndarray] | None = None,
+    ):
         if not task.problem.constraint.holonomic:
             from drake_constrained.errors import ValidationError
-            raise ValidationError("constraint.kind", task.problem.constraint.kind.value,
-                                  "a holonomic kind (plane, point, rcm) for the bound")
+
+            raise ValidationError(
+                "constraint.kind",
+                task.problem.constraint.kind.value,
+                "a holonomic kind (plane, point, rcm) for the bound",
+            )
         self.task = task
         self.relaxed = relaxed_task(task)
         self.reach = reach
@@ -222,10 +237,17 @@ def slice_values(task: HorizonTask, theta: np.ndarray) -> np.ndarray:
     return a_k * wk + a_r * wr
 
 
-def _tracks(slices: SliceSolver, values: np.ndarray, maximisers: np.ndarray,
-            knots: range, starts: Sequence[np.ndarray],
-            guides: Sequence[np.ndarray | None], refresh: int,
-            on_track: np.ndarray | None = None, stop_on_known: bool = False) -> None:
+def _tracks(
+    slices: SliceSolver,
+    values: np.ndarray,
+    maximisers: np.ndarray,
+    knots: range,
+    starts: Sequence[np.ndarray],
+    guides: Sequence[np.ndarray | None],
+    refresh: int,
+    on_track: np.ndarray | None = None,
+    stop_on_known: bool = False,
+) -> None:
     """Continuation over ``knots`` (in order), one track per start (each with its
     guide, or None); every improvement of a knot's maximum goes into ``values`` /
     ``maximisers`` (in place) and is flagged in ``on_track``.
@@ -259,8 +281,12 @@ def _tracks(slices: SliceSolver, values: np.ndarray, maximisers: np.ndarray,
             if found is None:
                 continue
             value, q_new = found
-            if stop_on_known and on_track is not None and on_track[n] and \
-                    np.abs(maximisers[n] - q_new).max() <= 1e-7:
+            if (
+                stop_on_known
+                and on_track is not None
+                and on_track[n]
+                and np.abs(maximisers[n] - q_new).max() <= 1e-7
+            ):
                 alive[j] = False
                 continue
             previous[j] = q_new
@@ -272,10 +298,19 @@ def _tracks(slices: SliceSolver, values: np.ndarray, maximisers: np.ndarray,
             return
 
 
-def upper_bound(task: HorizonTask, guides: Sequence[np.ndarray], *, reach: bool = True,
-                samples: int = 12, restarts: int = 12, seed: int = 0,
-                refresh: int = 50, decoupled: bool = False, solver: str = "snopt",
-                progress: Callable[[dict], None] | None = None) -> UpperBound:
+def upper_bound(
+    task: HorizonTask,
+    guides: Sequence[np.ndarray],
+    *,
+    reach: bool = True,
+    samples: int = 12,
+    restarts: int = 12,
+    seed: int = 0,
+    refresh: int = 50,
+    decoupled: bool = False,
+    solver: str = "snopt",
+    progress: Callable[[dict], None] | None = None,
+) -> UpperBound:
     """J_bound of ``task`` (see the module); ``guides`` are feasible trajectories
     ((N + 1, n) [rad], e.g. the SQP run, the best found, family ridges), one
     continuation track each; ``samples`` knots (spread over the horizon, denser
@@ -302,16 +337,36 @@ def upper_bound(task: HorizonTask, guides: Sequence[np.ndarray], *, reach: bool 
         values[better], maximisers[better] = own[better], g[better]
     values[0], maximisers[0] = slice_values(task, task.q0[None, :])[0], task.q0
     on_track = np.zeros(N + 1, dtype=bool)
-    _tracks(slices, values, maximisers, range(1, N + 1), [g[1] for g in guides], guides,
-            refresh, on_track)
+    _tracks(
+        slices,
+        values,
+        maximisers,
+        range(1, N + 1),
+        [g[1] for g in guides],
+        guides,
+        refresh,
+        on_track,
+    )
     if progress is not None:
-        progress({"bound": "track", "track": len(guides), "tracks": len(guides),
-                  "objective": float(task.knot_weights() @ values),
-                  "wall_time_s": time.perf_counter() - started})
+        progress(
+            {
+                "bound": "track",
+                "track": len(guides),
+                "tracks": len(guides),
+                "objective": float(task.knot_weights() @ values),
+                "wall_time_s": time.perf_counter() - started,
+            }
+        )
     tracks = len(guides)
-    reach_active = np.array([reach and bool(np.any(
-        slices.box(n)[0] > arm.q_lower) or np.any(slices.box(n)[1] < arm.q_upper))
-        for n in range(N + 1)])
+    reach_active = np.array(
+        [
+            reach
+            and bool(
+                np.any(slices.box(n)[0] > arm.q_lower) or np.any(slices.box(n)[1] < arm.q_upper)
+            )
+            for n in range(N + 1)
+        ]
+    )
     sampled = _sample_knots(N, samples, reach_active)
     rng = np.random.default_rng(seed)
     evidence = []
@@ -336,35 +391,67 @@ def upper_bound(task: HorizonTask, guides: Sequence[np.ndarray], *, reach: bool 
                 values[n], maximisers[n] = best_value, best_q
                 on_track[n] = True
                 for knots in (range(n + 1, N + 1), range(n - 1, 0, -1)):
-                    _tracks(slices, values, maximisers, knots, [best_q], [None], refresh,
-                            on_track, stop_on_known=True)
+                    _tracks(
+                        slices,
+                        values,
+                        maximisers,
+                        knots,
+                        [best_q],
+                        [None],
+                        refresh,
+                        on_track,
+                        stop_on_known=True,
+                    )
         top = values[n]
         reached = sum(1 for v, _ in found if v >= top - REACHED_TOLERANCE * abs(top))
-        spread = ((max(v for v, _ in found) - min(v for v, _ in found)) / abs(top)
-                  if found and top else 0.0)
-        evidence.append(SliceEvidence(knot=int(n), t=float(n * task.period),
-                                      restarts=restarts, converged=len(found),
-                                      reached=reached, spread=float(spread),
-                                      excess=float(excess),
-                                      reach_active=bool(reach_active[n])))
+        spread = (
+            (max(v for v, _ in found) - min(v for v, _ in found)) / abs(top)
+            if found and top
+            else 0.0
+        )
+        evidence.append(
+            SliceEvidence(
+                knot=int(n),
+                t=float(n * task.period),
+                restarts=restarts,
+                converged=len(found),
+                reached=reached,
+                spread=float(spread),
+                excess=float(excess),
+                reach_active=bool(reach_active[n]),
+            )
+        )
         if progress is not None:
-            progress({"bound": "restarts", "knot": int(n),
-                      "objective": float(task.knot_weights() @ values),
-                      "wall_time_s": time.perf_counter() - started})
+            progress(
+                {
+                    "bound": "restarts",
+                    "knot": int(n),
+                    "objective": float(task.knot_weights() @ values),
+                    "wall_time_s": time.perf_counter() - started,
+                }
+            )
     plain = None
     if decoupled:
         free = SliceSolver(task, reach=False, solver=solver)
         plain_values = values.copy()
         plain_max = maximisers.copy()
-        _tracks(free, plain_values, plain_max, range(1, N + 1), [maximisers[1]],
-                [maximisers], refresh)
+        _tracks(
+            free, plain_values, plain_max, range(1, N + 1), [maximisers[1]], [maximisers], refresh
+        )
         plain = float(task.knot_weights() @ plain_values)
         slices.solves += free.solves
-    return UpperBound(objective=float(task.knot_weights() @ values), decoupled=plain,
-                      per_knot=values, maximisers=maximisers,
-                      reach_knots=int(reach_active.sum()), tracks=tracks,
-                      evidence=evidence, raised=raised, solves=slices.solves,
-                      wall_time_s=time.perf_counter() - started)
+    return UpperBound(
+        objective=float(task.knot_weights() @ values),
+        decoupled=plain,
+        per_knot=values,
+        maximisers=maximisers,
+        reach_knots=int(reach_active.sum()),
+        tracks=tracks,
+        evidence=evidence,
+        raised=raised,
+        solves=slices.solves,
+        wall_time_s=time.perf_counter() - started,
+    )
 
 
 def _sample_knots(N: int, samples: int, reach_active: np.ndarray) -> np.ndarray:
@@ -407,9 +494,15 @@ class DecoupledBound:
     wall_time_s: float
 
 
-def decoupled_bound(task: HorizonTask, reference: np.ndarray, *, samples: int = 8,
-                    restarts: int = 20, seed: int = 0, solver: str = "snopt"
-                    ) -> DecoupledBound:
+def decoupled_bound(
+    task: HorizonTask,
+    reference: np.ndarray,
+    *,
+    samples: int = 8,
+    restarts: int = 20,
+    seed: int = 0,
+    solver: str = "snopt",
+) -> DecoupledBound:
     """Maximise every knot alone (see :class:`DecoupledBound`); ``reference`` (e.g.
     the SQP run, (N + 1, n)) is one start per knot, the previous knot's maximiser
     the other; ``samples`` knots also get ``restarts`` random starts in the limits."""
@@ -450,16 +543,28 @@ def decoupled_bound(task: HorizonTask, reference: np.ndarray, *, samples: int = 
             if found is not None:
                 best = max(best, found[0])
         gains[i] = (best - values[n]) / abs(values[n]) if values[n] else 0.0
-    return DecoupledBound(objective=float(task.knot_weights() @ values), per_knot=values,
-                          reference_per_knot=reference_values, restart_gain=gains,
-                          sampled=sampled, wall_time_s=time.perf_counter() - started)
+    return DecoupledBound(
+        objective=float(task.knot_weights() @ values),
+        per_knot=values,
+        reference_per_knot=reference_values,
+        restart_gain=gains,
+        sampled=sampled,
+        wall_time_s=time.perf_counter() - started,
+    )
 
 
 # --- into another basin: what a per-step method never does -----------------------------
 
 
-def best_in_slice(task: HorizonTask, reference: np.ndarray, knot: int, *,
-                  restarts: int = 30, seed: int = 0, solver: str = "snopt") -> np.ndarray:
+def best_in_slice(
+    task: HorizonTask,
+    reference: np.ndarray,
+    knot: int,
+    *,
+    restarts: int = 30,
+    seed: int = 0,
+    solver: str = "snopt",
+) -> np.ndarray:
     """The best maximiser of a_k w_k + a_r w_r over knot ``knot``'s slice (tube,
     constraint, limits) found from ``restarts`` seeded random starts in the limits
     and from ``reference[knot]`` [rad]."""
@@ -468,8 +573,9 @@ def best_in_slice(task: HorizonTask, reference: np.ndarray, knot: int, *,
     piece = _piece(task, knot, knot)
     a_k, a_r = task.weights
     best, best_q = -math.inf, np.asarray(reference[knot], dtype=float)
-    guesses = [best_q] + [arm.q_lower + rng.random(arm.n) * (arm.q_upper - arm.q_lower)
-                          for _ in range(restarts)]
+    guesses = [best_q] + [
+        arm.q_lower + rng.random(arm.n) * (arm.q_upper - arm.q_lower) for _ in range(restarts)
+    ]
     for guess in guesses:
         trial = np.array(reference, dtype=float)
         trial[knot] = guess

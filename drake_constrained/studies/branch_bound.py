@@ -107,13 +107,20 @@ class Part:
     raised: int = 0  # knots raised by another part's find (see _Finds)
 
     def as_dict(self) -> dict:
-        return {"objective": self.objective, "cuts": list(self.cuts),
-                "resolved_knots": self.resolved, "solves": self.solves,
-                "restarts": self.restarts, "restarts_converged": self.restarts_converged,
-                "restarts_above_track": self.restarts_above, "fallback_knots": self.fallback,
-                "exceeded_parent_knots": self.exceeded, "raised_knots": self.raised,
-                "empty": self.empty,
-                "tight": self.tight}
+        return {
+            "objective": self.objective,
+            "cuts": list(self.cuts),
+            "resolved_knots": self.resolved,
+            "solves": self.solves,
+            "restarts": self.restarts,
+            "restarts_converged": self.restarts_converged,
+            "restarts_above_track": self.restarts_above,
+            "fallback_knots": self.fallback,
+            "exceeded_parent_knots": self.exceeded,
+            "raised_knots": self.raised,
+            "empty": self.empty,
+            "tight": self.tight,
+        }
 
 
 @dataclass
@@ -126,8 +133,7 @@ class Cut:
     jump: float  # the largest step of the part's maximisers, in T v of that joint
 
     def text(self, period: float, side: str) -> str:
-        return (f"theta{self.joint + 1}({self.knot * period:.2f} s) {side} "
-                f"{self.value:.4f} rad")
+        return f"theta{self.joint + 1}({self.knot * period:.2f} s) {side} {self.value:.4f} rad"
 
 
 @dataclass
@@ -165,12 +171,16 @@ class BranchedBound:
         leaves = sorted(self.leaves, key=lambda p: -p.objective)
         return {
             "definition": "max over the parts of a partition of the feasible trajectories "
-                          "(box conditions on theta at branch times) of each part's "
-                          "per-knot bound within the boxes the speed bound spreads",
-            "objective": self.objective, "root_objective": self.root_objective,
-            "splits": self.splits, "leaves": len(self.leaves),
-            "empty_parts": self.empty_parts, "solves": self.solves,
-            "wall_time_s": self.wall_time_s, "stop": self.stop,
+            "(box conditions on theta at branch times) of each part's "
+            "per-knot bound within the boxes the speed bound spreads",
+            "objective": self.objective,
+            "root_objective": self.root_objective,
+            "splits": self.splits,
+            "leaves": len(self.leaves),
+            "empty_parts": self.empty_parts,
+            "solves": self.solves,
+            "wall_time_s": self.wall_time_s,
+            "stop": self.stop,
             "target_gap": self.target_gap,
             "restarts": sum(p.restarts for p in self.leaves),
             "restarts_converged": sum(p.restarts_converged for p in self.leaves),
@@ -186,8 +196,9 @@ class BranchedBound:
         }
 
 
-def part_box(task: HorizonTask, conditions: dict[int, tuple[np.ndarray, np.ndarray]]
-             ) -> tuple[np.ndarray, np.ndarray]:
+def part_box(
+    task: HorizonTask, conditions: dict[int, tuple[np.ndarray, np.ndarray]]
+) -> tuple[np.ndarray, np.ndarray]:
     """(lower, upper), each (N + 1, n) [rad]: R_n of the part (module docstring) with
     the relaxed speeds, cut by the joint limits. The root's ({0: (q0, q0)}) is
     :func:`~drake_constrained.studies.bound.reach_box` at every knot."""
@@ -214,12 +225,19 @@ def _runs(knots: np.ndarray) -> list[tuple[int, int]]:
     return list(zip(starts.tolist(), ends.tolist(), strict=True))
 
 
-def evaluate_part(task: HorizonTask, parent: Part,
-                  conditions: dict[int, tuple[np.ndarray, np.ndarray]], *,
-                  floors: Sequence[np.ndarray] = (), restarts: int = 4,
-                  samples: int = 2, refresh: int = 10, rescue: int = 3,
-                  rng: np.random.Generator,
-                  solver: str = "snopt") -> Part:
+def evaluate_part(
+    task: HorizonTask,
+    parent: Part,
+    conditions: dict[int, tuple[np.ndarray, np.ndarray]],
+    *,
+    floors: Sequence[np.ndarray] = (),
+    restarts: int = 4,
+    samples: int = 2,
+    refresh: int = 10,
+    rescue: int = 3,
+    rng: np.random.Generator,
+    solver: str = "snopt",
+) -> Part:
     """The per-knot bound of the part ``conditions`` (a subset of ``parent``'s):
     the parent's maximum wherever its maximiser is in the part's box, solved again
     elsewhere. ``floors`` are feasible trajectories (relaxed task): a point of one
@@ -227,16 +245,18 @@ def evaluate_part(task: HorizonTask, parent: Part,
     N = task.N
     lower, upper = part_box(task, conditions)
     if np.any(lower > upper):
-        return Part(conditions, parent.per_knot.copy(), parent.maximisers.copy(),
-                    -math.inf, empty=True)
+        return Part(
+            conditions, parent.per_knot.copy(), parent.maximisers.copy(), -math.inf, empty=True
+        )
     inside = np.all((parent.maximisers >= lower) & (parent.maximisers <= upper), axis=1)
     inside[0] = True
     values = parent.per_knot.copy()
     maximisers = parent.maximisers.copy()
     # Where the parent itself kept its own parent's value (every solve failed there),
     # a smaller box will not do better: the child keeps that value without a solve.
-    inherited = ~inside & (~parent.inbox if parent.inbox is not None
-                           else np.zeros(N + 1, dtype=bool))
+    inherited = ~inside & (
+        ~parent.inbox if parent.inbox is not None else np.zeros(N + 1, dtype=bool)
+    )
     todo = np.flatnonzero(~inside & ~inherited)
     values[todo] = -math.inf
     for theta in floors:
@@ -249,29 +269,57 @@ def evaluate_part(task: HorizonTask, parent: Part,
     on_track = np.zeros(N + 1, dtype=bool)
     runs = _runs(todo)
     for a, b in runs:
-        _tracks(slices, values, maximisers, range(a, b + 1),
-                [np.clip(maximisers[a - 1], lower[a], upper[a])], [guide], refresh,
-                on_track)
+        _tracks(
+            slices,
+            values,
+            maximisers,
+            range(a, b + 1),
+            [np.clip(maximisers[a - 1], lower[a], upper[a])],
+            [guide],
+            refresh,
+            on_track,
+        )
         if b < N:
-            _tracks(slices, values, maximisers, range(b, a - 1, -1),
-                    [np.clip(maximisers[b + 1], lower[b], upper[b])], [None], refresh,
-                    on_track, stop_on_known=True)
+            _tracks(
+                slices,
+                values,
+                maximisers,
+                range(b, a - 1, -1),
+                [np.clip(maximisers[b + 1], lower[b], upper[b])],
+                [None],
+                refresh,
+                on_track,
+                stop_on_known=True,
+            )
     # Knots every start failed at (a box the clipped starts land badly in): from the
     # previous knot's maximiser again, then a few random points of the box.
     for n in np.flatnonzero(~np.isfinite(values)):
-        starts = [np.clip(maximisers[n - 1], lower[n], upper[n])] \
-            if np.isfinite(values[n - 1]) else []
-        starts += [lower[n] + rng.random(len(lower[n])) * (upper[n] - lower[n])
-                   for _ in range(rescue)]
+        starts = (
+            [np.clip(maximisers[n - 1], lower[n], upper[n])] if np.isfinite(values[n - 1]) else []
+        )
+        starts += [
+            lower[n] + rng.random(len(lower[n])) * (upper[n] - lower[n]) for _ in range(rescue)
+        ]
         for q in starts:
             hit = slices.solve(n, q)
             if hit is not None:
                 values[n], maximisers[n] = hit
                 break
-    part = Part(conditions, values, maximisers, -math.inf, resolved=len(todo),
-                fallback=int(inherited.sum()))
-    _restart(slices, part, parent, todo, runs, on_track, restarts=restarts,
-             samples=samples, refresh=refresh, rng=rng)
+    part = Part(
+        conditions, values, maximisers, -math.inf, resolved=len(todo), fallback=int(inherited.sum())
+    )
+    _restart(
+        slices,
+        part,
+        parent,
+        todo,
+        runs,
+        on_track,
+        restarts=restarts,
+        samples=samples,
+        refresh=refresh,
+        rng=rng,
+    )
     lost = ~np.isfinite(values)
     part.fallback += int(lost.sum())
     values[lost] = parent.per_knot[lost]
@@ -308,44 +356,59 @@ class _Finds:
         return total, largest
 
     def add(self, child: Part, parent: Part) -> bool:
-        more = np.flatnonzero(child.per_knot > parent.per_knot
-                              + 1e-9 * np.abs(parent.per_knot))
+        more = np.flatnonzero(child.per_knot > parent.per_knot + 1e-9 * np.abs(parent.per_knot))
         for k in more:
             self.by_knot.setdefault(int(k), []).append(
-                (float(child.per_knot[k]), child.maximisers[k].copy()))
+                (float(child.per_knot[k]), child.maximisers[k].copy())
+            )
         return bool(len(more))
 
     def apply(self, task: HorizonTask, part: Part) -> None:
         lower, upper = part.box
         for k, points in self.by_knot.items():
             for value, q in points:
-                if value > part.per_knot[k] and np.all(q >= lower[k]) and \
-                        np.all(q <= upper[k]):
+                if value > part.per_knot[k] and np.all(q >= lower[k]) and np.all(q <= upper[k]):
                     part.per_knot[k], part.maximisers[k] = value, q
                     part.raised += 1
         part.objective = float(task.knot_weights() @ part.per_knot)
 
 
-def _restart(slices: SliceSolver, part: Part, parent: Part, todo: np.ndarray,
-             runs: list[tuple[int, int]], on_track: np.ndarray, *, restarts: int,
-             samples: int, refresh: int, rng: np.random.Generator) -> None:
+def _restart(
+    slices: SliceSolver,
+    part: Part,
+    parent: Part,
+    todo: np.ndarray,
+    runs: list[tuple[int, int]],
+    on_track: np.ndarray,
+    *,
+    restarts: int,
+    samples: int,
+    refresh: int,
+    rng: np.random.Generator,
+) -> None:
     """Seeded restarts where the part lost most against its parent (and at
     ``samples`` - 1 more re-solved knots): a basin the continuation missed would make
     the part's bound too low; one found is followed through its stretch of knots."""
     if not len(todo) or samples <= 0:
         return
     values, maximisers = part.per_knot, part.maximisers
-    loss = np.where(np.isfinite(values[todo]), parent.per_knot[todo] - values[todo],
-                    math.inf)
+    loss = np.where(np.isfinite(values[todo]), parent.per_knot[todo] - values[todo], math.inf)
     picks = [int(todo[int(np.argmax(loss))])]
     if samples > 1:
-        picks += [int(todo[i]) for i in np.linspace(0, len(todo) - 1, samples + 1)
-                  .round().astype(int)[1:-1]]
+        picks += [
+            int(todo[i])
+            for i in np.linspace(0, len(todo) - 1, samples + 1).round().astype(int)[1:-1]
+        ]
     for n in dict.fromkeys(picks):
         lower, upper = slices.box(n)
-        found = [hit for hit in (slices.solve(n, lower + rng.random(len(lower))
-                                              * (upper - lower))
-                                 for _ in range(restarts)) if hit is not None]
+        found = [
+            hit
+            for hit in (
+                slices.solve(n, lower + rng.random(len(lower)) * (upper - lower))
+                for _ in range(restarts)
+            )
+            if hit is not None
+        ]
         part.restarts += restarts
         part.restarts_converged += len(found)
         if not found:
@@ -357,12 +420,22 @@ def _restart(slices: SliceSolver, part: Part, parent: Part, todo: np.ndarray,
             on_track[n] = True
             first, last = next((a, b) for a, b in runs if a <= n <= b)
             for knots in (range(n + 1, last + 1), range(n - 1, first - 1, -1)):
-                _tracks(slices, values, maximisers, knots, [best_q], [None], refresh,
-                        on_track, stop_on_known=True)
+                _tracks(
+                    slices,
+                    values,
+                    maximisers,
+                    knots,
+                    [best_q],
+                    [None],
+                    refresh,
+                    on_track,
+                    stop_on_known=True,
+                )
 
 
-def candidate_cuts(task: HorizonTask, part: Part, active: np.ndarray,
-                   count: int = 3, spacing_s: float = 0.25) -> list[Cut]:
+def candidate_cuts(
+    task: HorizonTask, part: Part, active: np.ndarray, count: int = 3, spacing_s: float = 0.25
+) -> list[Cut]:
     """Up to ``count`` cuts at the part's largest jumps (module docstring), at knots at
     least ``spacing_s`` apart or on different joints; none when its maximisers obey
     the speed bound on every joint that moves anything (the part is tight)."""
@@ -402,8 +475,9 @@ def _child_conditions(conditions, cut: Cut, side: str, n: int):
     return out
 
 
-def _strong_split(task: HorizonTask, top: Part, cuts: list[Cut], finds: _Finds, **options
-                  ) -> tuple[Cut, list[Part]]:
+def _strong_split(
+    task: HorizonTask, top: Part, cuts: list[Cut], finds: _Finds, **options
+) -> tuple[Cut, list[Part]]:
     """Strong branching: each candidate's children are bounded and the cut whose worse
     child is lowest is kept (the others' finds above ``top`` are kept in ``finds``)."""
     n = task.problem.arm.n
@@ -412,8 +486,9 @@ def _strong_split(task: HorizonTask, top: Part, cuts: list[Cut], finds: _Finds, 
     for cut in cuts:
         children = []
         for side in ("<=", ">="):
-            child = evaluate_part(task, top, _child_conditions(top.conditions, cut, side, n),
-                                  **options)
+            child = evaluate_part(
+                task, top, _child_conditions(top.conditions, cut, side, n), **options
+            )
             child.cuts = top.cuts + [cut.text(task.period, side)]
             children.append(child)
             spent += child.solves
@@ -428,12 +503,22 @@ def _strong_split(task: HorizonTask, top: Part, cuts: list[Cut], finds: _Finds, 
     return cut, children
 
 
-def branch_and_bound(task: HorizonTask, root: UpperBound, J: float, *,
-                     floors: Sequence[np.ndarray] = (), target_gap: float = 0.01,
-                     max_parts: int = 48, time_limit: float | None = 600.0,
-                     restarts: int = 4, samples: int = 2, strong: int = 3, seed: int = 0,
-                     solver: str = "snopt",
-                     progress: Callable[[dict], None] | None = None) -> BranchedBound:
+def branch_and_bound(
+    task: HorizonTask,
+    root: UpperBound,
+    J: float,
+    *,
+    floors: Sequence[np.ndarray] = (),
+    target_gap: float = 0.01,
+    max_parts: int = 48,
+    time_limit: float | None = 600.0,
+    restarts: int = 4,
+    samples: int = 2,
+    strong: int = 3,
+    seed: int = 0,
+    solver: str = "snopt",
+    progress: Callable[[dict], None] | None = None,
+) -> BranchedBound:
     """The branched bound of ``task`` from the per-knot bound ``root`` (module
     docstring), split until 1 - J / bound <= ``target_gap``, ``max_parts`` leaves or
     ``time_limit`` [s]. ``J`` is the best trajectory's (only for the stop);
@@ -441,11 +526,18 @@ def branch_and_bound(task: HorizonTask, root: UpperBound, J: float, *,
     validity)."""
     started = time.perf_counter()
     relaxed = relaxed_task(task)
-    floors = [np.asarray(f, dtype=float) for f in floors
-              if check_feasibility(relaxed, np.asarray(f, dtype=float)).ok]
+    floors = [
+        np.asarray(f, dtype=float)
+        for f in floors
+        if check_feasibility(relaxed, np.asarray(f, dtype=float)).ok
+    ]
     q0 = task.q0.astype(float)
-    first = Part({0: (q0.copy(), q0.copy())}, root.per_knot.copy(), root.maximisers.copy(),
-                 float(task.knot_weights() @ root.per_knot))
+    first = Part(
+        {0: (q0.copy(), q0.copy())},
+        root.per_knot.copy(),
+        root.maximisers.copy(),
+        float(task.knot_weights() @ root.per_knot),
+    )
     first.box = part_box(task, first.conditions)
     leaves = [first]
     finds = _Finds(first)
@@ -472,9 +564,17 @@ def branch_and_bound(task: HorizonTask, root: UpperBound, J: float, *,
             top.tight = True
             stop = "tight"
             break
-        cut, children = _strong_split(task, top, cuts, finds, floors=floors,
-                                      restarts=restarts, samples=samples, rng=rng,
-                                      solver=solver)
+        cut, children = _strong_split(
+            task,
+            top,
+            cuts,
+            finds,
+            floors=floors,
+            restarts=restarts,
+            samples=samples,
+            rng=rng,
+            solver=solver,
+        )
         solves += sum(c.solves for c in children)
         leaves = [p for p in leaves if p is not top]
         splits += 1
@@ -495,16 +595,32 @@ def branch_and_bound(task: HorizonTask, root: UpperBound, J: float, *,
         value = max(p.objective for p in leaves)
         history.append((splits, value))
         if progress is not None:
-            progress({"bound": "branch", "split": splits, "cut": cut.text(task.period, "|"),
-                      "jump": cut.jump, "leaves": len(leaves), "objective": value,
-                      "gap": 1.0 - J / value, "wall_time_s": time.perf_counter() - started})
-    return BranchedBound(objective=max(p.objective for p in leaves),
-                         root_objective=history[0][1],
-                         leaves=leaves, splits=splits, empty_parts=empty, solves=solves,
-                         wall_time_s=time.perf_counter() - started, stop=stop,
-                         history=history, target_gap=target_gap,
-                         finds=sum(len(v) for v in finds.by_knot.values()),
-                         finds_excess=finds.excess(task))
+            progress(
+                {
+                    "bound": "branch",
+                    "split": splits,
+                    "cut": cut.text(task.period, "|"),
+                    "jump": cut.jump,
+                    "leaves": len(leaves),
+                    "objective": value,
+                    "gap": 1.0 - J / value,
+                    "wall_time_s": time.perf_counter() - started,
+                }
+            )
+    return BranchedBound(
+        objective=max(p.objective for p in leaves),
+        root_objective=history[0][1],
+        leaves=leaves,
+        splits=splits,
+        empty_parts=empty,
+        solves=solves,
+        wall_time_s=time.perf_counter() - started,
+        stop=stop,
+        history=history,
+        target_gap=target_gap,
+        finds=sum(len(v) for v in finds.by_knot.values()),
+        finds_excess=finds.excess(task),
+    )
 
 
 def with_branches(bound: UpperBound, branched: BranchedBound) -> UpperBound:

@@ -112,8 +112,7 @@ class Claims:
 
     def __enter__(self) -> Claims:
         self._stop.clear()
-        self._thread = threading.Thread(target=self._beat, name="claims-heartbeat",
-                                        daemon=True)
+        self._thread = threading.Thread(target=self._beat, name="claims-heartbeat", daemon=True)
         self._thread.start()
         return self
 

@@ -74,28 +74,39 @@ class Family:
         return self.ridge[i]
 
     def as_dict(self) -> dict:
-        return {"label": self.label, "ridge_objective": self.ridge_objective,
-                "found_at_knots": [int(k) for k in self.found_at],
-                "ridge_first": [float(v) for v in self.at(int(self.knots[0]))]}
+        return {
+            "label": self.label,
+            "ridge_objective": self.ridge_objective,
+            "found_at_knots": [int(k) for k in self.found_at],
+            "ridge_first": [float(v) for v in self.at(int(self.knots[0]))],
+        }
 
 
-def _slice_max(task: HorizonTask, knot: int, guess: np.ndarray, scratch: np.ndarray,
-               solver: str) -> tuple[float, np.ndarray] | None:
+def _slice_max(
+    task: HorizonTask, knot: int, guess: np.ndarray, scratch: np.ndarray, solver: str
+) -> tuple[float, np.ndarray] | None:
     scratch[knot] = np.clip(guess, task.problem.arm.q_lower, task.problem.arm.q_upper)
     x, result = WindowProgram(task, scratch, knot, knot, coupled=False).solve(solver)
     q = np.asarray(x, dtype=float).reshape(-1)
     piece = _piece(task, knot, knot)
-    if not (result.is_success() and np.all(np.isfinite(q))
-            and check_feasibility(piece, q[None, :]).ok):
+    if not (
+        result.is_success() and np.all(np.isfinite(q)) and check_feasibility(piece, q[None, :]).ok
+    ):
         return None
     a_k, a_r = task.weights
     wk, wr = index_values(piece, q[None, :])
     return float(a_k * wk[0] + a_r * wr[0]), q
 
 
-def _follow(task: HorizonTask, grid: np.ndarray, start_index: int, q: np.ndarray,
-            scratch: np.ndarray, solver: str, max_misses: int = 8
-            ) -> tuple[np.ndarray, np.ndarray]:
+def _follow(
+    task: HorizonTask,
+    grid: np.ndarray,
+    start_index: int,
+    q: np.ndarray,
+    scratch: np.ndarray,
+    solver: str,
+    max_misses: int = 8,
+) -> tuple[np.ndarray, np.ndarray]:
     """Continuation of a maximum found at grid[start_index] both ways over ``grid``."""
     n = task.problem.arm.n
     ridge = np.full((len(grid), n), np.nan)
@@ -142,29 +153,46 @@ def active_joints(task: HorizonTask, configurations: np.ndarray) -> np.ndarray:
     h = 1e-4
     for q in configurations:
         base = kin.at(q)
-        values = np.concatenate([base.p_WE, constraint.residual(base)
-                                 if constraint.holonomic else [],
-                                 index_values(task, q[None, :])[0],
-                                 index_values(task, q[None, :])[1]])
+        values = np.concatenate(
+            [
+                base.p_WE,
+                constraint.residual(base) if constraint.holonomic else [],
+                index_values(task, q[None, :])[0],
+                index_values(task, q[None, :])[1],
+            ]
+        )
         for j in range(n):
             if active[j]:
                 continue
             moved = q.copy()
             moved[j] += h
             cfg = kin.at(moved)
-            other = np.concatenate([cfg.p_WE, constraint.residual(cfg)
-                                    if constraint.holonomic else [],
-                                    index_values(task, moved[None, :])[0],
-                                    index_values(task, moved[None, :])[1]])
+            other = np.concatenate(
+                [
+                    cfg.p_WE,
+                    constraint.residual(cfg) if constraint.holonomic else [],
+                    index_values(task, moved[None, :])[0],
+                    index_values(task, moved[None, :])[1],
+                ]
+            )
             active[j] = np.abs(other - values).max() > 1e-10
     return active
 
 
-def find_families(task: HorizonTask, reference: np.ndarray, *,
-                  times: Sequence[float] | None = None, restarts: int = 12,
-                  seed: int = 0, distance: float = 0.1, grid_step: float = 0.25,
-                  max_families: int = 6, cheap: bool = False, solver: str = "snopt",
-                  progress: Callable[[dict], None] | None = None) -> list[Family]:
+def find_families(
+    task: HorizonTask,
+    reference: np.ndarray,
+    *,
+    times: Sequence[float] | None = None,
+    restarts: int = 12,
+    seed: int = 0,
+    distance: float = 0.1,
+    grid_step: float = 0.25,
+    max_families: int = 6,
+    cheap: bool = False,
+    solver: str = "snopt",
+    progress: Callable[[dict], None] | None = None,
+) -> list[Family]:
     """The families of ``task`` (see the module), best ridge first, the reference's
     own (``sqp``) always among them; at most ``max_families`` others.
 
@@ -175,12 +203,16 @@ def find_families(task: HorizonTask, reference: np.ndarray, *,
     N, T, arm = task.N, task.period, task.problem.arm
     reference = np.asarray(reference, dtype=float)
     if reference.shape != (N + 1, arm.n):
-        raise ValidationError("reference", list(reference.shape),
-                              f"a trajectory of shape ({N + 1}, {arm.n})")
+        raise ValidationError(
+            "reference", list(reference.shape), f"a trajectory of shape ({N + 1}, {arm.n})"
+        )
     duration = N * T
     if times is None:
-        times = [1.0, 0.5 * duration] if cheap else \
-            [1.0, 0.25 * duration, 0.5 * duration, 0.75 * duration]
+        times = (
+            [1.0, 0.5 * duration]
+            if cheap
+            else [1.0, 0.25 * duration, 0.5 * duration, 0.75 * duration]
+        )
         if cheap:
             restarts = min(restarts, 4)
     sample_knots = sorted({min(N, max(1, int(round(t / T)))) for t in times})
@@ -189,8 +221,9 @@ def find_families(task: HorizonTask, reference: np.ndarray, *,
     scratch = np.repeat(task.q0[None, :], N + 1, axis=0)
     rng = np.random.default_rng(seed)
     picks = reference[np.linspace(0, N, 5).round().astype(int)]
-    active = active_joints(task, np.vstack([picks, arm.q_lower + rng.random((3, arm.n))
-                                            * (arm.q_upper - arm.q_lower)]))
+    active = active_joints(
+        task, np.vstack([picks, arm.q_lower + rng.random((3, arm.n)) * (arm.q_upper - arm.q_lower)])
+    )
     # The reference's family: its ridge from the reference's own configuration.
     first = int(np.searchsorted(grid, sample_knots[0]))
     own = _slice_max(task, int(grid[first]), reference[grid[first]], scratch, solver)
@@ -205,8 +238,12 @@ def find_families(task: HorizonTask, reference: np.ndarray, *,
             if hit is None:
                 continue
             # Already on a known ridge there? (cheap test first, at this knot)
-            same = [f for f in found if np.all(np.isfinite(f[0][i]))
-                    and np.abs(f[0][i] - hit[1])[active].max() < distance]
+            same = [
+                f
+                for f in found
+                if np.all(np.isfinite(f[0][i]))
+                and np.abs(f[0][i] - hit[1])[active].max() < distance
+            ]
             if same:
                 same[0][2].append(knot)
                 continue
@@ -232,11 +269,16 @@ def find_families(task: HorizonTask, reference: np.ndarray, *,
         filled[inside] = np.interp(np.arange(len(values))[inside], known, values[known])
         return float(weights @ filled)
 
-    families = [Family("sqp", grid, found[0][0], found[0][1],
-                       ridge_objective(found[0][1]), found[0][2], active)]
+    families = [
+        Family(
+            "sqp", grid, found[0][0], found[0][1], ridge_objective(found[0][1]), found[0][2], active
+        )
+    ]
     others = sorted(found[1:], key=lambda f: -ridge_objective(f[1]))[:max_families]
-    families += [Family(f"family-{j + 1}", grid, r, v, ridge_objective(v), at, active)
-                 for j, (r, v, at) in enumerate(others)]
+    families += [
+        Family(f"family-{j + 1}", grid, r, v, ridge_objective(v), at, active)
+        for j, (r, v, at) in enumerate(others)
+    ]
     return families
 
 
@@ -263,10 +305,17 @@ def plans(duration: float, *, cheap: bool = False) -> list[Plan]:
     return [Plan(0.0, t) for t in targets]
 
 
-def reconfiguring_start(task: HorizonTask, reference: np.ndarray, family: Family,
-                        plan: Plan, *, stall_steps: int = 50, solver: str = "snopt",
-                        until_arrival: bool = False,
-                        progress: Callable[[dict], None] | None = None) -> np.ndarray:
+def reconfiguring_start(
+    task: HorizonTask,
+    reference: np.ndarray,
+    family: Family,
+    plan: Plan,
+    *,
+    stall_steps: int = 50,
+    solver: str = "snopt",
+    until_arrival: bool = False,
+    progress: Callable[[dict], None] | None = None,
+) -> np.ndarray:
     """A feasible trajectory (N + 1, n) [rad] into ``family`` by ``plan`` (see
     :class:`Plan`): ``reference`` up to the departure knot, then each step
     minimises |theta_n - target_n|^2 in the tube (pulled in by
@@ -292,9 +341,14 @@ def reconfiguring_start(task: HorizonTask, reference: np.ndarray, family: Family
             # A joint that moves nothing is not pulled (nor counted in the distance):
             # its target is arbitrary and would only delay the greedy climb.
             target = np.where(family.active, target, theta[n - 1])
-        program = WindowProgram(_piece(task, 0, n), theta[: n + 1], n, n,
-                                pull_to=target if reaching else None,
-                                tube_margin=START_TUBE_MARGIN)
+        program = WindowProgram(
+            _piece(task, 0, n),
+            theta[: n + 1],
+            n,
+            n,
+            pull_to=target if reaching else None,
+            tube_margin=START_TUBE_MARGIN,
+        )
         q = _feasible_step(task, program, theta[n - 1], n, solver)
         theta[n] = q
         if reaching:
@@ -322,22 +376,26 @@ def estimate_start(task: HorizonTask, prefix: np.ndarray, family: Family) -> flo
     weights = task.knot_weights()
     a_k, a_r = task.weights
     wk, wr = index_values(task, prefix)
-    head = weights[:M + 1].copy()
+    head = weights[: M + 1].copy()
     if M < task.N:
         head[M] = task.period * 0.5  # the junction's other half goes to the tail
     value = float(head @ (a_k * wk + a_r * wr))
     if M >= task.N:
         return value
     known = np.isfinite(family.values)
-    ridge = np.interp(np.arange(M, task.N + 1), family.knots[known],
-                      family.values[known]) if known.any() else np.zeros(task.N + 1 - M)
+    ridge = (
+        np.interp(np.arange(M, task.N + 1), family.knots[known], family.values[known])
+        if known.any()
+        else np.zeros(task.N + 1 - M)
+    )
     tail = weights[M:].copy()
     tail[0] = task.period * 0.5
     return value + float(tail @ ridge)
 
 
-def _feasible_step(task: HorizonTask, program: WindowProgram, previous: np.ndarray,
-                   n: int, solver: str) -> np.ndarray:
+def _feasible_step(
+    task: HorizonTask, program: WindowProgram, previous: np.ndarray, n: int, solver: str
+) -> np.ndarray:
     x, result = program.solve(solver)
     q = np.asarray(x, dtype=float).reshape(-1)
     if check_feasibility(_piece(task, n - 1, n), np.vstack([previous, q])).ok:
@@ -348,14 +406,23 @@ def _feasible_step(task: HorizonTask, program: WindowProgram, previous: np.ndarr
     q = np.asarray(x, dtype=float).reshape(-1)
     if check_feasibility(_piece(task, n - 1, n), np.vstack([previous, q])).ok:
         return q
-    raise ValidationError("start", "reconfiguring", f"a start whose step {n} (t = "
-                          f"{n * task.period:g} s) solves ({solver} code "
-                          f"{solver_code(result)})")
+    raise ValidationError(
+        "start",
+        "reconfiguring",
+        f"a start whose step {n} (t = "
+        f"{n * task.period:g} s) solves ({solver} code "
+        f"{solver_code(result)})",
+    )
 
 
-def reconfigured_start(task: HorizonTask, target: np.ndarray, *, stall_steps: int = 50,
-                       solver: str = "snopt",
-                       progress: Callable[[dict], None] | None = None) -> np.ndarray:
+def reconfigured_start(
+    task: HorizonTask,
+    target: np.ndarray,
+    *,
+    stall_steps: int = 50,
+    solver: str = "snopt",
+    progress: Callable[[dict], None] | None = None,
+) -> np.ndarray:
     """A feasible trajectory that first moves towards ``target`` (n,) [rad] as fast as
     the tube, the constraint, the speed bound and the limits let it (each step
     minimises |theta_n - target|^2), and once that distance has not shrunk for
@@ -375,9 +442,14 @@ def reconfigured_start(task: HorizonTask, target: np.ndarray, *, stall_steps: in
     for n in range(1, N + 1):
         theta[n] = theta[n - 1]
         piece = _piece(task, 0, n)
-        program = WindowProgram(piece, theta[: n + 1], n, n,
-                                pull_to=target if reaching else None,
-                                tube_margin=START_TUBE_MARGIN)
+        program = WindowProgram(
+            piece,
+            theta[: n + 1],
+            n,
+            n,
+            pull_to=target if reaching else None,
+            tube_margin=START_TUBE_MARGIN,
+        )
         x, result = program.solve(solver)
         q = x.reshape(-1)
         step = np.vstack([theta[n - 1], q])
@@ -390,9 +462,12 @@ def reconfigured_start(task: HorizonTask, target: np.ndarray, *, stall_steps: in
             step = np.vstack([theta[n - 1], q])
             if not check_feasibility(_piece(task, n - 1, n), step).ok:
                 raise ValidationError(
-                    "start", "reconfigured", f"a start whose step {n} (t = "
+                    "start",
+                    "reconfigured",
+                    f"a start whose step {n} (t = "
                     f"{n * task.period:g} s) solves ({solver} code "
-                    f"{solver_code(result)})")
+                    f"{solver_code(result)})",
+                )
         theta[n] = q
         if reaching:
             distance = float(np.linalg.norm(q - target))
@@ -402,6 +477,7 @@ def reconfigured_start(task: HorizonTask, target: np.ndarray, *, stall_steps: in
                 since += 1
             reaching = since < stall_steps
         if progress is not None and n % 200 == 0:
-            progress({"start": "reconfigured", "knot": n, "reaching": reaching,
-                      "wall_time_s": None})
+            progress(
+                {"start": "reconfigured", "knot": n, "reaching": reaching, "wall_time_s": None}
+            )
     return theta

@@ -96,8 +96,11 @@ def parse_methods(text: str | Iterable[str], *, load: bool = True) -> tuple[str,
     names = [m for m in names if m]
     unknown = [m for m in names if m not in METHODS and not is_plugin(m)]
     if unknown or not names:
-        raise ValidationError("methods", ",".join(names), f"a comma-separated list of "
-                              f"{', '.join(METHODS)} or package.module:Class")
+        raise ValidationError(
+            "methods",
+            ",".join(names),
+            f"a comma-separated list of {', '.join(METHODS)} or package.module:Class",
+        )
     plugins = list(dict.fromkeys(m for m in names if is_plugin(m)))
     for plugin in plugins if load else ():
         try:
@@ -111,7 +114,8 @@ def is_swept(method: str) -> bool:
     """Whether the study runs ``method`` once per alpha (sqp, qp, and a user's
     controller whose class sets ``sweeps_alpha = True``)."""
     return method in SWEPT_METHODS or (
-        is_plugin(method) and bool(getattr(controller_class(method), "sweeps_alpha", False)))
+        is_plugin(method) and bool(getattr(controller_class(method), "sweeps_alpha", False))
+    )
 
 
 def make_optimal_run(scenario: Scenario, options: dict | None = None) -> Run:
@@ -119,11 +123,16 @@ def make_optimal_run(scenario: Scenario, options: dict | None = None) -> Run:
     (keywords of :func:`~drake_constrained.studies.optimal.solve_scenario`: horizon,
     window, time_limit, ...) are part of its id."""
     options = dict(options or {})
-    text = json.dumps({"scenario": to_dict(scenario), "options": options},
-                      sort_keys=True, separators=(",", ":"))
+    text = json.dumps(
+        {"scenario": to_dict(scenario), "options": options}, sort_keys=True, separators=(",", ":")
+    )
     rid = "opt" + hashlib.sha256(text.encode()).hexdigest()[:13]
-    return Run(rid, {"method": OPTIMAL, "alpha": float(scenario.controller.alpha),
-                     "options": options}, scenario, optimal_result)
+    return Run(
+        rid,
+        {"method": OPTIMAL, "alpha": float(scenario.controller.alpha), "options": options},
+        scenario,
+        optimal_result,
+    )
 
 
 def optimal_result(scenario: Scenario, arm, label: dict):
@@ -135,31 +144,41 @@ def optimal_result(scenario: Scenario, arm, label: dict):
     return solve(scenario, arm=arm, **label.get("options", {})).result
 
 
-def study_runs(base: Scenario, alphas: Sequence[float], methods: Sequence[str], *,
-               optimal_alphas: Sequence[float] | None = None,
-               optimal_options: dict | None = None) -> list[Run]:
+def study_runs(
+    base: Scenario,
+    alphas: Sequence[float],
+    methods: Sequence[str],
+    *,
+    optimal_alphas: Sequence[float] | None = None,
+    optimal_options: dict | None = None,
+) -> list[Run]:
     """The runs of the study of ``base`` (its controller section is overridden);
     ``optimal`` at ``optimal_alphas`` (default ``alphas``) with ``optimal_options``."""
     runs = []
     for method in methods:
         if method == OPTIMAL:
-            for alpha in (alphas if optimal_alphas is None else optimal_alphas):
-                scenario = base.with_overrides({"controller.kind": "sqp",
-                                                "controller.alpha": float(alpha)})
+            for alpha in alphas if optimal_alphas is None else optimal_alphas:
+                scenario = base.with_overrides(
+                    {"controller.kind": "sqp", "controller.alpha": float(alpha)}
+                )
                 runs.append(make_optimal_run(scenario, optimal_options))
         elif is_swept(method):
             for alpha in alphas:
-                scenario = base.with_overrides({"controller.kind": method,
-                                                "controller.alpha": float(alpha)})
+                scenario = base.with_overrides(
+                    {"controller.kind": method, "controller.alpha": float(alpha)}
+                )
                 runs.append(make_run(scenario, {"method": method, "alpha": float(alpha)}))
         elif method == "kinematic":
             for experiment, (K_k, K_r) in TABLE2_GAINS.items():
-                scenario = base.with_overrides({"controller.kind": "kinematic",
-                                                "controller.K_k": K_k,
-                                                "controller.K_r": K_r})
-                runs.append(make_run(scenario, {"method": "kinematic",
-                                                "experiment": experiment,
-                                                "K_k": K_k, "K_r": K_r}))
+                scenario = base.with_overrides(
+                    {"controller.kind": "kinematic", "controller.K_k": K_k, "controller.K_r": K_r}
+                )
+                runs.append(
+                    make_run(
+                        scenario,
+                        {"method": "kinematic", "experiment": experiment, "K_k": K_k, "K_r": K_r},
+                    )
+                )
         else:
             scenario = base.with_overrides({"controller.kind": method})
             runs.append(make_run(scenario, {"method": method}))
@@ -180,8 +199,12 @@ def _point(record: dict | None, exclude_degraded: bool = False) -> tuple[float, 
 def _degraded(record: dict | None) -> bool:
     """Whether the run used the fallback at some step (or left its limits):
     its point is not the method's own result everywhere."""
-    return bool(record and (record.get("status") == STATUS_DEGRADED
-                            or (record.get("summary") or {}).get("degraded")))
+    return bool(
+        record
+        and (
+            record.get("status") == STATUS_DEGRADED or (record.get("summary") or {}).get("degraded")
+        )
+    )
 
 
 def _status(record: dict | None) -> str:
@@ -198,22 +221,28 @@ def _finite_or_none(value: float) -> float | None:
     return float(value) if np.isfinite(value) else None
 
 
-def _alpha_entries(runs: Sequence[Run], records: dict[str, dict], method: str,
-                   exclude_degraded: bool = False) -> list[dict]:
+def _alpha_entries(
+    runs: Sequence[Run], records: dict[str, dict], method: str, exclude_degraded: bool = False
+) -> list[dict]:
     chosen = [r for r in runs if r.label["method"] == method]
-    points = np.array([_point(records.get(r.id), exclude_degraded)
-                       for r in chosen]).reshape(-1, 2)
+    points = np.array([_point(records.get(r.id), exclude_degraded) for r in chosen]).reshape(-1, 2)
     front = non_dominated(points)
     entries = []
     for run, on_front in zip(chosen, front, strict=True):
         record = records.get(run.id)
         W_k, W_r = _values(record)
-        entries.append({
-            "alpha": run.label["alpha"], "W_k": W_k, "W_r": W_r,
-            "non_dominated": bool(on_front), "degraded": _degraded(record),
-            "status": _status(record), "id": run.id,
-            "error": record.get("error") if record else None,
-        })
+        entries.append(
+            {
+                "alpha": run.label["alpha"],
+                "W_k": W_k,
+                "W_r": W_r,
+                "non_dominated": bool(on_front),
+                "degraded": _degraded(record),
+                "status": _status(record),
+                "id": run.id,
+                "error": record.get("error") if record else None,
+            }
+        )
     return entries
 
 
@@ -233,8 +262,9 @@ def _counts(entries: list[dict], exclude_degraded: bool = False) -> dict:
     }
 
 
-def pareto_summary(runs: Sequence[Run], records: dict[str, dict], settings: dict,
-                   exclude_degraded: bool = False) -> dict:
+def pareto_summary(
+    runs: Sequence[Run], records: dict[str, dict], settings: dict, exclude_degraded: bool = False
+) -> dict:
     """The content of ``pareto.json`` (see the module docstring).
 
     ``runs``/``n_*`` refer to the SQP alpha runs; ``kinematic`` and ``baselines``
@@ -246,8 +276,9 @@ def pareto_summary(runs: Sequence[Run], records: dict[str, dict], settings: dict
     in any dominance: never on a front, dominating nothing, ``dominated`` None.
     """
     sqp = _alpha_entries(runs, records, "sqp", exclude_degraded)
-    sqp_points = np.array([_point(records.get(e["id"]), exclude_degraded)
-                           for e in sqp]).reshape(-1, 2)
+    sqp_points = np.array([_point(records.get(e["id"]), exclude_degraded) for e in sqp]).reshape(
+        -1, 2
+    )
 
     def against_sqp(points: np.ndarray) -> list[bool | None]:
         if not sqp or points.size == 0:
@@ -256,23 +287,30 @@ def pareto_summary(runs: Sequence[Run], records: dict[str, dict], settings: dict
 
     def dominance(ids: list[str]) -> list[bool | None]:
         """Dominated by an SQP run, per run id; None where the run has no point."""
-        points = np.array([_point(records.get(i), exclude_degraded)
-                           for i in ids]).reshape(-1, 2)
-        return [dominated if np.isfinite(point[0]) else None
-                for point, dominated in zip(points, against_sqp(points), strict=True)]
+        points = np.array([_point(records.get(i), exclude_degraded) for i in ids]).reshape(-1, 2)
+        return [
+            dominated if np.isfinite(point[0]) else None
+            for point, dominated in zip(points, against_sqp(points), strict=True)
+        ]
 
     kinematic = []
     chosen = [r for r in runs if r.label["method"] == "kinematic"]
     for run, dominated in zip(chosen, dominance([r.id for r in chosen]), strict=True):
         record = records.get(run.id)
         W_k, W_r = _values(record)
-        kinematic.append({
-            "experiment": run.label["experiment"], "K_k": run.label["K_k"],
-            "K_r": run.label["K_r"], "W_k": W_k, "W_r": W_r,
-            "dominated": dominated,
-            "degraded": _degraded(record),
-            "status": _status(record), "id": run.id,
-        })
+        kinematic.append(
+            {
+                "experiment": run.label["experiment"],
+                "K_k": run.label["K_k"],
+                "K_r": run.label["K_r"],
+                "W_k": W_k,
+                "W_r": W_r,
+                "dominated": dominated,
+                "degraded": _degraded(record),
+                "status": _status(record),
+                "id": run.id,
+            }
+        )
     qp = _alpha_entries(runs, records, "qp", exclude_degraded)
     for entry, dominated in zip(qp, dominance([e["id"] for e in qp]), strict=True):
         entry["dominated_by_sqp"] = dominated
@@ -280,23 +318,33 @@ def pareto_summary(runs: Sequence[Run], records: dict[str, dict], settings: dict
     for method in dict.fromkeys(r.label["method"] for r in runs):
         if is_plugin(method) and is_swept(method):
             entries = _alpha_entries(runs, records, method, exclude_degraded)
-            for entry, dominated in zip(entries, dominance([e["id"] for e in entries]),
-                                        strict=True):
+            for entry, dominated in zip(
+                entries, dominance([e["id"] for e in entries]), strict=True
+            ):
                 entry["dominated_by_sqp"] = dominated
             swept[method] = {"runs": entries, **_counts(entries, exclude_degraded)}
     baselines = []
-    chosen = [r for r in runs if r.label["method"] in ("diffik", "diffik-constrained")
-              or (is_plugin(r.label["method"]) and not is_swept(r.label["method"]))]
+    chosen = [
+        r
+        for r in runs
+        if r.label["method"] in ("diffik", "diffik-constrained")
+        or (is_plugin(r.label["method"]) and not is_swept(r.label["method"]))
+    ]
     for run, dominated in zip(chosen, dominance([r.id for r in chosen]), strict=True):
         record = records.get(run.id)
         W_k, W_r = _values(record)
-        baselines.append({
-            "method": run.label["method"], "W_k": W_k, "W_r": W_r,
-            "dominated": dominated,
-            "degraded": _degraded(record),
-            "status": _status(record), "id": run.id,
-            "error": record.get("error") if record else None,
-        })
+        baselines.append(
+            {
+                "method": run.label["method"],
+                "W_k": W_k,
+                "W_r": W_r,
+                "dominated": dominated,
+                "degraded": _degraded(record),
+                "status": _status(record),
+                "id": run.id,
+                "error": record.get("error") if record else None,
+            }
+        )
     summary = {"runs": sqp, "kinematic": kinematic, **_counts(sqp, exclude_degraded)}
     summary["exclude_degraded"] = bool(exclude_degraded)
     optimum = _optimal_entries(runs, records, settings)
@@ -314,23 +362,34 @@ def pareto_summary(runs: Sequence[Run], records: dict[str, dict], settings: dict
     return summary
 
 
-def _optimal_entries(runs: Sequence[Run], records: dict[str, dict], settings: dict
-                     ) -> list[dict]:
+def _optimal_entries(runs: Sequence[Run], records: dict[str, dict], settings: dict) -> list[dict]:
     """The optimal runs with their gap to the SQP (from the replay's summary)."""
     entries = _alpha_entries(runs, records, OPTIMAL)
     duration = settings.get("scenario", {}).get("duration")
     for entry in entries:
         record = records.get(entry["id"]) or {}
         s = record.get("summary") if record.get("status") != STATUS_FAILED else None
-        keys = ("objective", "sqp_objective", "gain_over_sqp", "sqp_W_k", "sqp_W_r",
-                "solver_status", "optimal_wall_time_s", "upper_bound", "gap_to_bound",
-                "search", "start", "weights")
+        keys = (
+            "objective",
+            "sqp_objective",
+            "gain_over_sqp",
+            "sqp_W_k",
+            "sqp_W_r",
+            "solver_status",
+            "optimal_wall_time_s",
+            "upper_bound",
+            "gap_to_bound",
+            "search",
+            "start",
+            "weights",
+        )
         entry.update({key: (s or {}).get(key) for key in keys})
         horizon = s["settings"]["duration"] if s else None
         entry["horizon_s"] = horizon
         # Only an optimum over the whole task belongs on the task's front.
-        entry["same_task"] = horizon is not None and duration is not None and \
-            abs(horizon - duration) < 1e-9
+        entry["same_task"] = (
+            horizon is not None and duration is not None and abs(horizon - duration) < 1e-9
+        )
     return entries
 
 
@@ -342,19 +401,28 @@ def optimal_gaps(summary: dict) -> list[dict]:
         if e.get("objective") is None:
             continue
         bound = e.get("upper_bound")
-        gaps.append({"alpha": e["alpha"], "horizon_s": e["horizon_s"],
-                     "sqp_W_k": e["sqp_W_k"], "sqp_W_r": e["sqp_W_r"],
-                     "optimal_W_k": e["W_k"], "optimal_W_r": e["W_r"],
-                     "sqp_objective": e["sqp_objective"], "optimal_objective": e["objective"],
-                     "gap_percent": 100.0 * e["gain_over_sqp"],
-                     "upper_bound": bound,
-                     "gap_to_bound_percent": None if e.get("gap_to_bound") is None
-                     else 100.0 * e["gap_to_bound"],
-                     "search": e.get("search"), "start": e.get("start"),
-                     "dominates": dominated_greedy_points(summary, e)
-                     if e.get("same_task") else [],
-                     "solver_status": e["solver_status"],
-                     "wall_time_s": e["optimal_wall_time_s"]})
+        gaps.append(
+            {
+                "alpha": e["alpha"],
+                "horizon_s": e["horizon_s"],
+                "sqp_W_k": e["sqp_W_k"],
+                "sqp_W_r": e["sqp_W_r"],
+                "optimal_W_k": e["W_k"],
+                "optimal_W_r": e["W_r"],
+                "sqp_objective": e["sqp_objective"],
+                "optimal_objective": e["objective"],
+                "gap_percent": 100.0 * e["gain_over_sqp"],
+                "upper_bound": bound,
+                "gap_to_bound_percent": None
+                if e.get("gap_to_bound") is None
+                else 100.0 * e["gap_to_bound"],
+                "search": e.get("search"),
+                "start": e.get("start"),
+                "dominates": dominated_greedy_points(summary, e) if e.get("same_task") else [],
+                "solver_status": e["solver_status"],
+                "wall_time_s": e["optimal_wall_time_s"],
+            }
+        )
     return gaps
 
 
@@ -366,8 +434,11 @@ def dominated_greedy_points(summary: dict, entry: dict) -> list[str]:
     point = (entry["W_k"], entry["W_r"])
     out = []
     for key, name in (("runs", "SQP"), ("qp", "QP")):
-        alphas = [e["alpha"] for e in summary.get(key, []) if e.get("W_k") is not None
-                  and dominates(point, (e["W_k"], e["W_r"]))]
+        alphas = [
+            e["alpha"]
+            for e in summary.get(key, [])
+            if e.get("W_k") is not None and dominates(point, (e["W_k"], e["W_r"]))
+        ]
         if alphas:
             out.append(f"{name} alpha {_alpha_ranges(alphas)}")
     for e in summary.get("kinematic", []):
@@ -395,18 +466,28 @@ def _alpha_ranges(alphas: list[float]) -> str:
     return ", ".join(f"{a:g}" if a == b else f"{a:g}-{b:g}" for a, b in groups)
 
 
-def study_settings(base: Scenario, alphas: Sequence[float], methods: Sequence[str]
-                   ) -> dict:
+def study_settings(base: Scenario, alphas: Sequence[float], methods: Sequence[str]) -> dict:
     """What defines a study: the base scenario, the alphas and the methods."""
-    return {"scenario": to_dict(base), "alphas": list(alphas), "methods": list(methods),
-            "table2_gains": {str(k): list(v) for k, v in TABLE2_GAINS.items()}}
+    return {
+        "scenario": to_dict(base),
+        "alphas": list(alphas),
+        "methods": list(methods),
+        "table2_gains": {str(k): list(v) for k, v in TABLE2_GAINS.items()},
+    }
 
 
 def _row(method: str, variant: str, records: Sequence[dict | None]) -> dict:
-    done = [r for r in records if r is not None and r.get("status") != STATUS_FAILED
-            and r.get("summary")]
-    row = {"method": method, "variant": variant, "runs": len(records),
-           "runs_failed": len(records) - len(done)}
+    done = [
+        r
+        for r in records
+        if r is not None and r.get("status") != STATUS_FAILED and r.get("summary")
+    ]
+    row = {
+        "method": method,
+        "variant": variant,
+        "runs": len(records),
+        "runs_failed": len(records) - len(done),
+    }
     for name, combine in _AGGREGATE.items():
         values = [d["summary"][name] for d in done if name in d["summary"]]
         if not values:
@@ -442,16 +523,22 @@ def comparison_rows(runs: Sequence[Run], records: dict[str, dict]) -> list[dict]
         elif method == "kinematic":
             for run in chosen:
                 label = run.label
-                rows.append(_row(method, f"Table 2 exp. {label['experiment']} "
-                                 f"(K_k = {label['K_k']:g}, K_r = {label['K_r']:g})",
-                                 [records.get(run.id)]))
+                rows.append(
+                    _row(
+                        method,
+                        f"Table 2 exp. {label['experiment']} "
+                        f"(K_k = {label['K_k']:g}, K_r = {label['K_r']:g})",
+                        [records.get(run.id)],
+                    )
+                )
         else:
             rows.append(_row(method, "", [records.get(r.id) for r in chosen]))
     return rows
 
 
-def paired_by_alpha(runs: Sequence[Run], records: dict[str, dict], first: str = "sqp",
-                    second: str = "qp") -> list[dict]:
+def paired_by_alpha(
+    runs: Sequence[Run], records: dict[str, dict], first: str = "sqp", second: str = "qp"
+) -> list[dict]:
     """Two swept methods point by point at equal alpha (both finished, else skipped).
 
     Each entry: ``alpha``, ``W_k``/``W_r`` of each [m^3 s], ``dW_k``/``dW_r`` the
@@ -459,23 +546,31 @@ def paired_by_alpha(runs: Sequence[Run], records: dict[str, dict], first: str = 
     """
 
     def by_alpha(method: str) -> dict[float, dict]:
-        return {r.label["alpha"]: records[r.id]["summary"] for r in runs
-                if r.label["method"] == method and records.get(r.id, {}).get("summary")
-                and records[r.id].get("status") != STATUS_FAILED}
+        return {
+            r.label["alpha"]: records[r.id]["summary"]
+            for r in runs
+            if r.label["method"] == method
+            and records.get(r.id, {}).get("summary")
+            and records[r.id].get("status") != STATUS_FAILED
+        }
 
     a, b = by_alpha(first), by_alpha(second)
     pairs = []
     for alpha in sorted(set(a) & set(b)):
         sa, sb = a[alpha], b[alpha]
-        pairs.append({
-            "alpha": alpha,
-            f"{first}_W_k": sa["W_k"], f"{second}_W_k": sb["W_k"],
-            f"{first}_W_r": sa["W_r"], f"{second}_W_r": sb["W_r"],
-            "dW_k": (sb["W_k"] - sa["W_k"]) / sa["W_k"] if sa["W_k"] else None,
-            "dW_r": (sb["W_r"] - sa["W_r"]) / sa["W_r"] if sa["W_r"] else None,
-            f"{first}_step_ms_median": sa["solve_time_ms_median"],
-            f"{second}_step_ms_median": sb["solve_time_ms_median"],
-        })
+        pairs.append(
+            {
+                "alpha": alpha,
+                f"{first}_W_k": sa["W_k"],
+                f"{second}_W_k": sb["W_k"],
+                f"{first}_W_r": sa["W_r"],
+                f"{second}_W_r": sb["W_r"],
+                "dW_k": (sb["W_k"] - sa["W_k"]) / sa["W_k"] if sa["W_k"] else None,
+                "dW_r": (sb["W_r"] - sa["W_r"]) / sa["W_r"] if sa["W_r"] else None,
+                f"{first}_step_ms_median": sa["solve_time_ms_median"],
+                f"{second}_step_ms_median": sb["solve_time_ms_median"],
+            }
+        )
     return pairs
 
 
@@ -485,8 +580,9 @@ class StudyFiles(NamedTuple):
     paths: list[Path]
 
 
-def write_study(out: Path, runs, records: dict, settings: dict, title: str,
-                exclude_degraded: bool = False) -> StudyFiles:
+def write_study(
+    out: Path, runs, records: dict, settings: dict, title: str, exclude_degraded: bool = False
+) -> StudyFiles:
     """Write pareto.json, pareto.png, comparison.json and comparison.md to ``out``
     (``exclude_degraded``: see :func:`pareto_summary`)."""
     from drake_constrained.figures.front import plot_front
@@ -497,13 +593,14 @@ def write_study(out: Path, runs, records: dict, settings: dict, title: str,
     rows = comparison_rows(runs, records)
     pairs = paired_by_alpha(runs, records)
     gaps = optimal_gaps(summary)
-    contents = {"rows": rows, "units": COMPARISON_FIELDS, "sqp_vs_qp": pairs,
-                "settings": settings}
+    contents = {"rows": rows, "units": COMPARISON_FIELDS, "sqp_vs_qp": pairs, "settings": settings}
     if gaps:
         contents["sqp_vs_optimal"] = gaps
-    paths = [write_json(out / "pareto.json", summary),
-             plot_front(summary, out / "pareto.png", title),
-             write_json(out / "comparison.json", contents)]
+    paths = [
+        write_json(out / "pareto.json", summary),
+        plot_front(summary, out / "pareto.png", title),
+        write_json(out / "comparison.json", contents),
+    ]
     paths.append(_write_markdown(out / "comparison.md", rows, title, pairs, gaps))
     return StudyFiles(summary, rows, paths)
 
@@ -524,37 +621,46 @@ def optimal_gap_markdown(gaps: list[dict]) -> list[str]:
     """The SQP against the horizon optimum, one line per alpha (Markdown lines)."""
     if not gaps:
         return []
-    lines = ["| alpha | horizon [s] | SQP W_k | optimum W_k | SQP W_r | optimum W_r | "
-             "SQP J | optimum J | gap [%] | bound J | gap to bound [%] | found by | "
-             "dominates | solver | solve [s] |",
-             "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+    lines = [
+        "| alpha | horizon [s] | SQP W_k | optimum W_k | SQP W_r | optimum W_r | "
+        "SQP J | optimum J | gap [%] | bound J | gap to bound [%] | found by | "
+        "dominates | solver | solve [s] |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
+    ]
     for g in gaps:
         bound = "—" if g.get("upper_bound") is None else f"{g['upper_bound']:.9g}"
-        to_bound = "—" if g.get("gap_to_bound_percent") is None else \
-            f"{g['gap_to_bound_percent']:.2f}"
+        to_bound = (
+            "—" if g.get("gap_to_bound_percent") is None else f"{g['gap_to_bound_percent']:.2f}"
+        )
         dominated = ", ".join(g.get("dominates") or []) or "—"
         lines.append(
             f"| {g['alpha']:g} | {g['horizon_s']:g} | {g['sqp_W_k']:.6e} | "
             f"{g['optimal_W_k']:.6e} | {g['sqp_W_r']:.7f} | {g['optimal_W_r']:.7f} | "
             f"{g['sqp_objective']:.9g} | {g['optimal_objective']:.9g} | "
             f"{g['gap_percent']:+.2e} | {bound} | {to_bound} | {g.get('start') or '—'} | "
-            f"{dominated} | {g['solver_status']} | {g['wall_time_s']:.0f} |")
+            f"{dominated} | {g['solver_status']} | {g['wall_time_s']:.0f} |"
+        )
     return lines
 
 
-def comparison_markdown(rows: list[dict], title: str, pairs: list[dict] = (),
-                        gaps: list[dict] = ()) -> str:
+def comparison_markdown(
+    rows: list[dict], title: str, pairs: list[dict] = (), gaps: list[dict] = ()
+) -> str:
     """``comparison.md``: the rows as a Markdown table, then SQP and QP at equal alpha."""
-    lines = [f"# Comparison of methods: {title}", "",
-             "W in m^3 s; tracking error |p_d - p_e| in mm; constraint violation max "
-             "|f| in mm (plane/point/rcm kinds) or, for body, m/s of A x at the "
-             "configuration the controller holds it (theta_n, or the predicted "
-             "theta~ = theta_n + T x of the SQP's eq. 40); solve time per control step "
-             "in ms. Rows over all alphas: median of W_k, W_r, RMS error and median "
-             "solve time; maximum of the maxima and of p95; sum of failed steps.", "",
-             "| method | variant | W_k | W_r | error max | error RMS | violation max | "
-             "solve median | solve p95 | failed steps | failed runs |",
-             "|---|---|---|---|---|---|---|---|---|---|---|"]
+    lines = [
+        f"# Comparison of methods: {title}",
+        "",
+        "W in m^3 s; tracking error |p_d - p_e| in mm; constraint violation max "
+        "|f| in mm (plane/point/rcm kinds) or, for body, m/s of A x at the "
+        "configuration the controller holds it (theta_n, or the predicted "
+        "theta~ = theta_n + T x of the SQP's eq. 40); solve time per control step "
+        "in ms. Rows over all alphas: median of W_k, W_r, RMS error and median "
+        "solve time; maximum of the maxima and of p95; sum of failed steps.",
+        "",
+        "| method | variant | W_k | W_r | error max | error RMS | violation max | "
+        "solve median | solve p95 | failed steps | failed runs |",
+        "|---|---|---|---|---|---|---|---|---|---|---|",
+    ]
     for row in rows:
         kind = row.get("constraint_violation_kind") or ""
         body = kind.startswith("velocity")
@@ -568,25 +674,36 @@ def comparison_markdown(rows: list[dict], title: str, pairs: list[dict] = (),
             f"{_fmt(row['tracking_error_rms_m'], 1e3)} | {violation} | "
             f"{_fmt(row['solve_time_ms_median'], 1, '.2f')} | "
             f"{_fmt(row['solve_time_ms_p95'], 1, '.2f')} | "
-            f"{_steps_cell(row)} | {row['runs_failed']}/{row['runs']} |")
+            f"{_steps_cell(row)} | {row['runs_failed']}/{row['runs']} |"
+        )
     if pairs:
-        lines += ["", "## SQP and QP at equal alpha (the same run of the sweep)", "",
-                  "| alpha | SQP W_k | QP W_k | QP/SQP - 1 | SQP W_r | QP W_r | QP/SQP - 1 | "
-                  "SQP step median [ms] | QP step median [ms] |",
-                  "|---|---|---|---|---|---|---|---|---|"]
+        lines += [
+            "",
+            "## SQP and QP at equal alpha (the same run of the sweep)",
+            "",
+            "| alpha | SQP W_k | QP W_k | QP/SQP - 1 | SQP W_r | QP W_r | QP/SQP - 1 | "
+            "SQP step median [ms] | QP step median [ms] |",
+            "|---|---|---|---|---|---|---|---|---|",
+        ]
         for p in pairs:
             lines.append(
                 f"| {p['alpha']:g} | {p['sqp_W_k']:.4e} | {p['qp_W_k']:.4e} | "
                 f"{_fmt(p['dW_k'], 1, '+.2e')} | {p['sqp_W_r']:.4f} | {p['qp_W_r']:.4f} | "
                 f"{_fmt(p['dW_r'], 1, '+.2e')} | {p['sqp_step_ms_median']:.2f} | "
-                f"{p['qp_step_ms_median']:.2f} |")
+                f"{p['qp_step_ms_median']:.2f} |"
+            )
     if gaps:
-        lines += ["", "## SQP against the horizon optimum (`optimal`)", "",
-                  "J = a_k W_k + a_r W_r with the SQP program's weights (alpha, 1 - alpha "
-                  "for the paper's problem) over the horizon; gap = J_optimum / J_SQP - 1; "
-                  "bound: the reach-limited decoupled upper bound (studies/bound.py), "
-                  "gap to bound = 1 - J_optimum / J_bound; dominates: the per-step points "
-                  "the optimum beats in both W_k and W_r.", ""]
+        lines += [
+            "",
+            "## SQP against the horizon optimum (`optimal`)",
+            "",
+            "J = a_k W_k + a_r W_r with the SQP program's weights (alpha, 1 - alpha "
+            "for the paper's problem) over the horizon; gap = J_optimum / J_SQP - 1; "
+            "bound: the reach-limited decoupled upper bound (studies/bound.py), "
+            "gap to bound = 1 - J_optimum / J_bound; dominates: the per-step points "
+            "the optimum beats in both W_k and W_r.",
+            "",
+        ]
         lines += optimal_gap_markdown(gaps)
     errors = [row for row in rows if row.get("error")]
     if errors:
@@ -595,8 +712,9 @@ def comparison_markdown(rows: list[dict], title: str, pairs: list[dict] = (),
     return "\n".join(lines) + "\n"
 
 
-def _write_markdown(path: Path, rows: list[dict], title: str, pairs: list[dict] = (),
-                    gaps: list[dict] = ()) -> Path:
+def _write_markdown(
+    path: Path, rows: list[dict], title: str, pairs: list[dict] = (), gaps: list[dict] = ()
+) -> Path:
     from drake_constrained.results import write_text
 
     return write_text(path, comparison_markdown(rows, title, pairs, gaps))
@@ -612,6 +730,8 @@ def describe(summary: dict) -> str:
     if summary.get("n_degraded"):
         left_out = " (left out of the front)" if summary.get("exclude_degraded") else ""
         failed += f", {summary['n_degraded']} degraded{left_out}"
-    return (f"{summary['n_non_dominated']} non-dominated, {summary['n_dominated']} "
-            f"dominated of {len(summary['runs'])} SQP alpha runs{failed}{span_text}; "
-            f"kinematic control dominated: {dominated} of {len(kinematic)}")
+    return (
+        f"{summary['n_non_dominated']} non-dominated, {summary['n_dominated']} "
+        f"dominated of {len(summary['runs'])} SQP alpha runs{failed}{span_text}; "
+        f"kinematic control dominated: {dominated} of {len(kinematic)}"
+    )

@@ -52,8 +52,9 @@ def _start_scenario(scenario, start: str):
     if start in ("sqp", "perturbed"):
         return scenario.with_overrides({"controller.kind": "sqp"})
     if start == "sqp-other-branch":
-        return scenario.with_overrides({"controller.kind": "sqp",
-                                        "controller.kink_branch": -c.kink_branch or 1})
+        return scenario.with_overrides(
+            {"controller.kind": "sqp", "controller.kink_branch": -c.kink_branch or 1}
+        )
     return scenario.with_overrides({"controller.kind": start})
 
 
@@ -61,9 +62,11 @@ def check_optimal_scenario(scenario, horizon: float | None = None) -> int:
     """The number of knots N of the horizon, or :class:`ValidationError` for what the
     horizon program cannot take (the tube is checked once the SQP has run)."""
     if scenario.internal_loop.kind != "ideal":
-        raise ValidationError("internal_loop.kind", scenario.internal_loop.kind,
-                              "ideal (the horizon program is kinematic: theta_dot = "
-                              "theta_dot_d)")
+        raise ValidationError(
+            "internal_loop.kind",
+            scenario.internal_loop.kind,
+            "ideal (the horizon program is kinematic: theta_dot = theta_dot_d)",
+        )
     alpha = scenario.controller.alpha
     if not (math.isfinite(alpha) and 0.0 <= alpha <= 1.0):
         raise ValidationError("controller.alpha", alpha, "a weight in [0, 1]")
@@ -73,9 +76,13 @@ def check_optimal_scenario(scenario, horizon: float | None = None) -> int:
         raise ValidationError("horizon", horizon, "a horizon > 0 [s]")
     steps = int(round(horizon / scenario.period))
     if horizon > scenario.duration * (1 + 1e-12) or steps < 1:
-        raise ValidationError("horizon", horizon, f"a horizon of at least one control "
-                              f"period ({scenario.period:g} s) and at most the task's "
-                              f"duration ({scenario.duration:g} s)")
+        raise ValidationError(
+            "horizon",
+            horizon,
+            f"a horizon of at least one control "
+            f"period ({scenario.period:g} s) and at most the task's "
+            f"duration ({scenario.duration:g} s)",
+        )
     return steps
 
 
@@ -95,24 +102,35 @@ def prepare_task(scenario, horizon: float | None = None, arm=None):
     failed = sqp.summary["failed_steps"]
     if failed:
         raise ValidationError(
-            "controller.delta", scenario.controller.delta,
+            "controller.delta",
+            scenario.controller.delta,
             f"a tube the arm can keep at velocity_bound = "
             f"{scenario.controller.velocity_bound:g} rad/s (the per-step SQP needed its "
             f"fallback at {sqp.summary['solver_failures']} steps, first at t = "
-            f"{failed[0]['t']:g} s)")
-    task = HorizonTask.from_scenario(scenario, ControlProblem.create(
-        arm, scenario.constraint, scenario.q0))
+            f"{failed[0]['t']:g} s)",
+        )
+    task = HorizonTask.from_scenario(
+        scenario, ControlProblem.create(arm, scenario.constraint, scenario.q0)
+    )
     return scenario, arm, sqp, task
 
 
-def solve_scenario(scenario, *, start: str = "sqp", horizon: float | None = None,
-                   window: int | None = None, solver: str = "ipopt",
-                   time_limit: float | None = None, seed: int = 0,
-                   perturbation: float = 0.02, target_time: float = 1.0,
-                   resume: np.ndarray | None = None,
-                   checkpoint: Callable[[np.ndarray, dict], None] | None = None,
-                   progress: Callable[[dict], None] | None = None,
-                   arm=None) -> OptimalRun:
+def solve_scenario(
+    scenario,
+    *,
+    start: str = "sqp",
+    horizon: float | None = None,
+    window: int | None = None,
+    solver: str = "ipopt",
+    time_limit: float | None = None,
+    seed: int = 0,
+    perturbation: float = 0.02,
+    target_time: float = 1.0,
+    resume: np.ndarray | None = None,
+    checkpoint: Callable[[np.ndarray, dict], None] | None = None,
+    progress: Callable[[dict], None] | None = None,
+    arm=None,
+) -> OptimalRun:
     """The horizon optimum of ``scenario`` (its SQP settings and alpha), replayed.
 
     ``start`` one of :data:`STARTS` (``perturbed``: the SQP run plus seeded uniform
@@ -144,24 +162,42 @@ def solve_scenario(scenario, *, start: str = "sqp", horizon: float | None = None
     else:
         initial = simulate(scenario=_start_scenario(scenario, start), arm=arm).theta
         if start == "perturbed":
-            noise = np.random.default_rng(seed).uniform(-perturbation, perturbation,
-                                                        initial.shape)
+            noise = np.random.default_rng(seed).uniform(-perturbation, perturbation, initial.shape)
             noise[0] = 0.0
             initial = np.clip(initial + noise, arm.q_lower, arm.q_upper)
-    solution = optimise(task, initial, window=window, solver=solver,
-                        time_limit=time_limit, checkpoint=checkpoint, progress=progress)
-    if solution.status == "failed" and time_limit is not None and \
-            solution.wall_time_s >= 0.99 * time_limit:
-        raise ValidationError("time_limit", time_limit,
-                              f"enough time for a first feasible trajectory ({solver} "
-                              f"had none after {solution.wall_time_s:.0f} s from the "
-                              f"{start} start)")
+    solution = optimise(
+        task,
+        initial,
+        window=window,
+        solver=solver,
+        time_limit=time_limit,
+        checkpoint=checkpoint,
+        progress=progress,
+    )
+    if (
+        solution.status == "failed"
+        and time_limit is not None
+        and solution.wall_time_s >= 0.99 * time_limit
+    ):
+        raise ValidationError(
+            "time_limit",
+            time_limit,
+            f"enough time for a first feasible trajectory ({solver} "
+            f"had none after {solution.wall_time_s:.0f} s from the "
+            f"{start} start)",
+        )
     if solution.status == "failed":
-        raise ValidationError("controller.delta", scenario.controller.delta,
-                              "a tube in which the horizon program finds a feasible "
-                              f"trajectory ({solver} found none from the {start} start)")
-    replay = simulate(scenario=scenario, arm=arm, controller_factory=lambda problem, T:
-                      TrajectoryReplay(problem, T, solution.theta))
+        raise ValidationError(
+            "controller.delta",
+            scenario.controller.delta,
+            "a tube in which the horizon program finds a feasible "
+            f"trajectory ({solver} found none from the {start} start)",
+        )
+    replay = simulate(
+        scenario=scenario,
+        arm=arm,
+        controller_factory=lambda problem, T: TrajectoryReplay(problem, T, solution.theta),
+    )
     replay.summary.update(optimal_summary(task, solution, sqp, start))
     return OptimalRun(result=replay, solution=solution, sqp=sqp, task=task)
 
@@ -175,12 +211,13 @@ def optimal_summary(task: HorizonTask, solution: HorizonSolution, sqp, start: st
         "alpha": task.alpha,
         "objective": solution.objective,
         "objective_definition": "sum_n T_n (a_k w_k + a_r w_r)(theta_n), trapezoid, "
-                                f"a_k = {task.weights[0]:.6g}, a_r = {task.weights[1]:.6g}",
+        f"a_k = {task.weights[0]:.6g}, a_r = {task.weights[1]:.6g}",
         "sqp_objective": sqp_objective,
         "sqp_W_k": sqp.summary["W_k"],
         "sqp_W_r": sqp.summary["W_r"],
         "gain_over_sqp": (solution.objective - sqp_objective) / abs(sqp_objective)
-        if sqp_objective else None,
+        if sqp_objective
+        else None,
         "start": start,
         "start_objective": solution.start_objective,
         "solver": solution.solver,
@@ -190,7 +227,11 @@ def optimal_summary(task: HorizonTask, solution: HorizonSolution, sqp, start: st
         "windows": solution.windows,
         "sweeps": solution.sweeps,
         "optimal_wall_time_s": solution.wall_time_s,
-        "feasibility": {"tube_ratio": f.tube, "residual": f.residual,
-                        "speed_ratio": f.speed, "limit_overshoot_rad": f.limits,
-                        "ok": f.ok},
+        "feasibility": {
+            "tube_ratio": f.tube,
+            "residual": f.residual,
+            "speed_ratio": f.speed,
+            "limit_overshoot_rad": f.limits,
+            "ok": f.ok,
+        },
     }

@@ -50,8 +50,10 @@ from drake_constrained.studies.report import write_report
 from drake_constrained.studies.sweep import run_sweep
 
 #: The paper's two trajectories (section 7), as scenario files in sims/.
-CASES = {"case1": ("Case I (smooth, eq. 47)", "fig7"),
-         "case2": ("Case II (triangle waves: edges)", "fig9")}
+CASES = {
+    "case1": ("Case I (smooth, eq. 47)", "fig7"),
+    "case2": ("Case II (triangle waves: edges)", "fig9"),
+}
 
 #: What the paper reports (docs/formulation.md, "What the paper reports").
 PAPER = {
@@ -74,7 +76,6 @@ ALL_METHODS = ("sqp", "qp", "kinematic", "diffik", "diffik-constrained")
 #: ~10 min of 2 cores: issue 21's 0, 0.1, ..., 1 is 11 of them per case).
 OPTIMAL_QUICK = ((0.0, 0.5, 1.0), {"horizon": 4.0, "cheap": True})
 OPTIMAL_FULL = ((0.0, 0.25, 0.5, 0.75, 1.0), {})
-
 
 
 class Reproduction(NamedTuple):
@@ -104,14 +105,21 @@ def _maps(out: Path, arm, resolution: int) -> dict:
 
     fig5, fig6 = paper_maps(Kinematics(arm), resolution)
     paths = []
-    for index_map, stem, plot in ((fig5, "fig5_w_k", plot_w_k_surface),
-                                  (fig6, "fig6_w_r", plot_w_r_map)):
+    for index_map, stem, plot in (
+        (fig5, "fig5_w_k", plot_w_k_surface),
+        (fig6, "fig6_w_r", plot_w_r_map),
+    ):
         paths.append(write_npz(out / f"{stem}.npz", index_map.as_arrays()))
         paths.append(plot(index_map, out / f"{stem}.png"))
     i, j = np.unravel_index(np.argmax(fig5.values), fig5.values.shape)
-    return {"paths": paths, "w_k_peak": float(fig5.values.max()),
-            "w_k_peak_theta3": float(fig5.y[j]), "w_r_max": float(fig6.values.max()),
-            "w_r_min": float(fig6.values.min()), "resolution": resolution}
+    return {
+        "paths": paths,
+        "w_k_peak": float(fig5.values.max()),
+        "w_k_peak_theta3": float(fig5.y[j]),
+        "w_r_max": float(fig6.values.max()),
+        "w_r_min": float(fig6.values.min()),
+        "resolution": resolution,
+    }
 
 
 def _shown_run(summary: dict) -> dict | None:
@@ -123,21 +131,25 @@ def _shown_run(summary: dict) -> dict | None:
         return {"id": best["id"], "label": f"SQP alpha = {best['alpha']:g} (front)"}
     for entry in summary["kinematic"]:
         if entry["W_k"] is not None:
-            return {"id": entry["id"], "label": f"kinematic, Table 2 exp. "
-                                                f"{entry['experiment']}"}
+            return {"id": entry["id"], "label": f"kinematic, Table 2 exp. {entry['experiment']}"}
     return None
 
 
-def _path_figure(out: Path, case_dir: Path, stem: str, title: str, shown: dict | None,
-                 base, arm) -> Path:
+def _path_figure(
+    out: Path, case_dir: Path, stem: str, title: str, shown: dict | None, base, arm
+) -> Path:
     from drake_constrained.figures.paths import plot_desired_path
     from drake_constrained.studies.sweep import arrays_path
 
     if shown is not None:
         arrays = np.load(arrays_path(out, shown["id"]))
-        return plot_desired_path(arrays["p_d"], case_dir / f"{stem}_desired_path.png",
-                                 p_e=arrays["p_e"], actual_label=f"actual p_e, "
-                                 f"{shown['label']}", title=f"Desired trajectory, {title}")
+        return plot_desired_path(
+            arrays["p_d"],
+            case_dir / f"{stem}_desired_path.png",
+            p_e=arrays["p_e"],
+            actual_label=f"actual p_e, {shown['label']}",
+            title=f"Desired trajectory, {title}",
+        )
     # No run finished: the desired path alone, from the trajectory itself.
     from drake_constrained.simulation import make_path
     from drake_constrained.systems.controllers import ControlProblem
@@ -146,8 +158,9 @@ def _path_figure(out: Path, case_dir: Path, stem: str, title: str, shown: dict |
     path = make_path(base, problem)
     times = np.linspace(0.0, base.duration, 801)
     p_d = np.array([path.evaluate(t)[0] for t in times])
-    return plot_desired_path(p_d, case_dir / f"{stem}_desired_path.png",
-                             title=f"Desired trajectory, {title}")
+    return plot_desired_path(
+        p_d, case_dir / f"{stem}_desired_path.png", title=f"Desired trajectory, {title}"
+    )
 
 
 def _replay(case_dir: Path, scenario, pool: cf.Executor, quiet: bool):
@@ -171,8 +184,7 @@ def _write_replay(path: Path, scenario) -> dict:
     try:
         save_replay(scenario, path, arm=load_arm(scenario.robot))
     except Exception as error:  # reported, not hidden: exit code 1
-        print(f"replay of {scenario.name} failed: {type(error).__name__}: {error}",
-              file=sys.stderr)
+        print(f"replay of {scenario.name} failed: {type(error).__name__}: {error}", file=sys.stderr)
         return {"status": f"failed: {type(error).__name__}: {error}", "path": None}
     return {"status": "written", "path": path}
 
@@ -188,11 +200,18 @@ def _replay_status(replay) -> dict:
         return {"status": f"failed: {type(error).__name__}: {error}", "path": None}
 
 
-def reproduce(out: Path, *, quick: bool = False, alphas: int | None = None,
-              overrides: dict | None = None, workers: int | None = None,
-              scheduler: str | None = None, quiet: bool = False,
-              stale_after: float = DEFAULT_STALE_AFTER_S,
-              optimal: bool = False) -> Reproduction:
+def reproduce(
+    out: Path,
+    *,
+    quick: bool = False,
+    alphas: int | None = None,
+    overrides: dict | None = None,
+    workers: int | None = None,
+    scheduler: str | None = None,
+    quiet: bool = False,
+    stale_after: float = DEFAULT_STALE_AFTER_S,
+    optimal: bool = False,
+) -> Reproduction:
     """Run both cases (11 alphas and 51 x 51 maps with ``quick``, else 101 and 101).
 
     ``overrides``: dotted-path scenario settings applied to both cases;
@@ -217,26 +236,43 @@ def reproduce(out: Path, *, quick: bool = False, alphas: int | None = None,
             return dict(optimal_options)
         return {**optimal_options, "horizon": min(horizon, base.duration)}
 
-    runs_by_case = {name: study_runs(base, grid, methods, optimal_alphas=optimal_alphas,
-                                     optimal_options=options_for(base))
-                    for name, base in bases.items()}
+    runs_by_case = {
+        name: study_runs(
+            base, grid, methods, optimal_alphas=optimal_alphas, optimal_options=options_for(base)
+        )
+        for name, base in bases.items()
+    }
     # The reach study is full only in a full reproduce (101 alphas, not --quick).
     reach_runs = kinematic_reach.study_runs(bases["case1"], quick=quick or n_alphas < 101)
     all_runs = [run for runs in runs_by_case.values() for run in runs] + reach_runs
     # The longest runs start first (optimal, then SQP and QP), the short ones fill
     # the gaps.
-    all_runs.sort(key=lambda r: (r.label["method"] != "optimal",
-                                 r.label["method"] not in ("sqp", "qp")))
+    all_runs.sort(
+        key=lambda r: (r.label["method"] != "optimal", r.label["method"] not in ("sqp", "qp"))
+    )
     # One process beside this one (spawn: clean Drake): the maps while the sweep
     # runs, then the two replays while the fronts and figures are written here (a
     # second process would cost its start-up, ~1.5 s of CPU, to save less).
-    pool = cf.ProcessPoolExecutor(max_workers=1,
-                                  mp_context=multiprocessing.get_context("spawn"))
+    pool = cf.ProcessPoolExecutor(max_workers=1, mp_context=multiprocessing.get_context("spawn"))
     try:
-        done = _reproduce(out, pool, bases, runs_by_case, reach_runs, all_runs, grid,
-                          methods, quick=quick, n_alphas=n_alphas, overrides=overrides,
-                          workers=workers, scheduler=scheduler, quiet=quiet,
-                          stale_after=stale_after, start=start)
+        done = _reproduce(
+            out,
+            pool,
+            bases,
+            runs_by_case,
+            reach_runs,
+            all_runs,
+            grid,
+            methods,
+            quick=quick,
+            n_alphas=n_alphas,
+            overrides=overrides,
+            workers=workers,
+            scheduler=scheduler,
+            quiet=quiet,
+            stale_after=stale_after,
+            start=start,
+        )
     except BaseException:  # Ctrl-C or an error: stop the maps or replays at once
         # (the pool has no public way to stop a running task; its processes are ours)
         for process in list(getattr(pool, "_processes", {}).values()):
@@ -247,18 +283,41 @@ def reproduce(out: Path, *, quick: bool = False, alphas: int | None = None,
     return done
 
 
-def _reproduce(out: Path, pool, bases, runs_by_case, reach_runs, all_runs, grid,
-               methods, *, quick, n_alphas, overrides, workers, scheduler, quiet,
-               stale_after, start) -> Reproduction:
+def _reproduce(
+    out: Path,
+    pool,
+    bases,
+    runs_by_case,
+    reach_runs,
+    all_runs,
+    grid,
+    methods,
+    *,
+    quick,
+    n_alphas,
+    overrides,
+    workers,
+    scheduler,
+    quiet,
+    stale_after,
+    start,
+) -> Reproduction:
     robot = bases["case1"].robot
     maps_future = []
 
     def start_maps() -> None:  # after the sweep has warmed the compiled kernels
         maps_future.append(pool.submit(_maps_of, out, robot, 51 if quick else 101))
 
-    outcome = run_sweep(all_runs, out, workers=workers, scheduler=scheduler,
-                        quiet=quiet, description="reproduce", stale_after=stale_after,
-                        on_start=start_maps)
+    outcome = run_sweep(
+        all_runs,
+        out,
+        workers=workers,
+        scheduler=scheduler,
+        quiet=quiet,
+        description="reproduce",
+        stale_after=stale_after,
+        on_start=start_maps,
+    )
     if not maps_future:  # every run was done already
         start_maps()
     sweep_time = time.perf_counter() - start
@@ -266,14 +325,14 @@ def _reproduce(out: Path, pool, bases, runs_by_case, reach_runs, all_runs, grid,
     arm = load_arm(robot)
     kinematics = Kinematics(arm)
     cases = {}
-    failed = outcome.failed > 0 or any(r["status"] == "failed"
-                                       for r in outcome.records.values())
+    failed = outcome.failed > 0 or any(r["status"] == "failed" for r in outcome.records.values())
     for name, (title, stem) in CASES.items():
         base = bases[name]
         case_dir = out / name
         settings = study_settings(base, grid, methods)
-        files = write_study(case_dir, runs_by_case[name], outcome.records, settings,
-                            f"{name}: {title}")
+        files = write_study(
+            case_dir, runs_by_case[name], outcome.records, settings, f"{name}: {title}"
+        )
         shown = _shown_run(files.summary)
         figure = _path_figure(out, case_dir, stem, title, shown, base, arm)
         replay = {"status": "no finished run to replay", "path": None}
@@ -281,23 +340,43 @@ def _reproduce(out: Path, pool, bases, runs_by_case, reach_runs, all_runs, grid,
             scenario = next(r.scenario for r in runs_by_case[name] if r.id == shown["id"])
             replay = _replay(case_dir, scenario, pool, quiet)
         cases[name] = {
-            "title": title, "summary": files.summary, "rows": files.rows,
+            "title": title,
+            "summary": files.summary,
+            "rows": files.rows,
             "p0_mm": (1e3 * kinematics.at(np.asarray(base.q0)).p_WE).tolist(),
-            "path_figure": figure, "shown": shown, "replay": replay,
+            "path_figure": figure,
+            "shown": shown,
+            "replay": replay,
             "scenario": base,
         }
-    reach = kinematic_reach.write_study(out / "kinematic_reach", reach_runs,
-                                        outcome.records, report_dir=out)
+    reach = kinematic_reach.write_study(
+        out / "kinematic_reach", reach_runs, outcome.records, report_dir=out
+    )
     for case in cases.values():
         case["replay"] = _replay_status(case["replay"])
         failed |= case["replay"]["status"].startswith("failed")
     maps = maps_future[0].result()
-    report = write_report(out / "report.md", cases=cases, maps=maps, paper=PAPER,
-                          sections=reach["markdown"],
-                          quick=quick, n_alphas=n_alphas, overrides=overrides,
-                          timing={"sweep_s": sweep_time,
-                                  "total_s": time.perf_counter() - start,
-                                  "computed": outcome.computed, "reused": outcome.reused})
-    return Reproduction(report=report, cases=cases, computed=outcome.computed,
-                        reused=outcome.reused, failed=failed,
-                        wall_time_s=time.perf_counter() - start)
+    report = write_report(
+        out / "report.md",
+        cases=cases,
+        maps=maps,
+        paper=PAPER,
+        sections=reach["markdown"],
+        quick=quick,
+        n_alphas=n_alphas,
+        overrides=overrides,
+        timing={
+            "sweep_s": sweep_time,
+            "total_s": time.perf_counter() - start,
+            "computed": outcome.computed,
+            "reused": outcome.reused,
+        },
+    )
+    return Reproduction(
+        report=report,
+        cases=cases,
+        computed=outcome.computed,
+        reused=outcome.reused,
+        failed=failed,
+        wall_time_s=time.perf_counter() - start,
+    )

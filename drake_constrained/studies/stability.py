@@ -37,8 +37,9 @@ def null_space_gradient(problem: ControlProblem, theta: np.ndarray) -> np.ndarra
     return cj.S @ (mu - np.linalg.pinv(J) @ (J @ mu))
 
 
-def null_space_gain_limit(problem: ControlProblem, theta: np.ndarray, period: float,
-                          step: float = 1e-6) -> float:
+def null_space_gain_limit(
+    problem: ControlProblem, theta: np.ndarray, period: float, step: float = 1e-6
+) -> float:
     """K_r* = 2 / (T |lambda_min(dg/dtheta)|) at ``theta`` (near a maximum of w_r).
 
     dg/dtheta by central differences of the analytic gradient (step [rad]).
@@ -47,8 +48,7 @@ def null_space_gain_limit(problem: ControlProblem, theta: np.ndarray, period: fl
     return float("inf") if lam >= 0 else 2.0 / (period * abs(lam))
 
 
-def servo_lag_map(g: float, period: float, servo_gain: float, time_step: float
-                  ) -> np.ndarray:
+def servo_lag_map(g: float, period: float, servo_gain: float, time_step: float) -> np.ndarray:
     """One control period of a self-motion mode theta_dot_d = g x behind the servo.
 
     The mode's state [x [rad], v [rad/s]]; the command u = g x is held over the
@@ -66,8 +66,7 @@ def servo_lag_map(g: float, period: float, servo_gain: float, time_step: float
     return np.array([[1.0 + (T - h) * g, h], [(1.0 - a) * g, a]])
 
 
-def lagged_gain_limit(lam: float, period: float, servo_gain: float, time_step: float
-                      ) -> float:
+def lagged_gain_limit(lam: float, period: float, servo_gain: float, time_step: float) -> float:
     """The smallest K_r >= 0 at which :func:`servo_lag_map` of g = K_r lam is unstable.
 
     lam [rad/s per unit K_r, < 0] is the mode's eigenvalue of dg/dtheta (as in
@@ -93,14 +92,14 @@ def lagged_gain_limit(lam: float, period: float, servo_gain: float, time_step: f
     return float(hi)
 
 
-def null_space_eigenvalue(problem: ControlProblem, theta: np.ndarray,
-                          step: float = 1e-6) -> float:
+def null_space_eigenvalue(problem: ControlProblem, theta: np.ndarray, step: float = 1e-6) -> float:
     """lambda_min of dg/dtheta at ``theta`` [rad/s per unit K_r] (central differences)."""
     n = theta.size
     G = np.empty((n, n))
     for i in range(n):
         e = np.zeros(n)
         e[i] = step
-        G[:, i] = (null_space_gradient(problem, theta + e)
-                   - null_space_gradient(problem, theta - e)) / (2 * step)
+        G[:, i] = (
+            null_space_gradient(problem, theta + e) - null_space_gradient(problem, theta - e)
+        ) / (2 * step)
     return float(np.linalg.eigvals(G).real.min())

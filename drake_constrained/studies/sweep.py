@@ -210,8 +210,7 @@ def check_record(directory: str | Path, run: Run) -> tuple[dict | None, str | No
         return None, f"{name} is damaged (not valid JSON)"
     if not isinstance(record, dict) or "checksum" not in record:
         return None, f"{name} has no checksum (written by an older version)"
-    if record["checksum"] != json_sha256({k: v for k, v in record.items()
-                                          if k != "checksum"}):
+    if record["checksum"] != json_sha256({k: v for k, v in record.items() if k != "checksum"}):
         return None, f"{name} is damaged (does not match its checksum)"
     if record.get("settings") != to_dict(run.scenario):
         return None, f"{name} holds other settings"
@@ -221,8 +220,11 @@ def check_record(directory: str | Path, run: Run) -> tuple[dict | None, str | No
     expected = (record.get("arrays") or {}).get("sha256")
     try:
         if expected is None or file_sha256(arrays) != expected:
-            return None, f"{path.parent.name}/{arrays.name} is damaged (does not match " \
-                         "the SHA-256 in its record)"
+            return (
+                None,
+                f"{path.parent.name}/{arrays.name} is damaged (does not match "
+                "the SHA-256 in its record)",
+            )
     except FileNotFoundError:
         return None, f"{path.parent.name}/{arrays.name} is missing"
     return record, None
@@ -254,17 +256,23 @@ def _worker_arm(robot_spec):
     return _ARM
 
 
-def execute(rid: str, settings: dict, label: dict, compute: Callable | None = None
-            ) -> dict:
+def execute(rid: str, settings: dict, label: dict, compute: Callable | None = None) -> dict:
     """Run one simulation (in a worker) and return its record, with ``_arrays``.
 
     ``compute``: the run's own (``Run.compute``), else the scenario is simulated.
     Never raises for a failure of the run itself: the record then has status
     ``failed``, the error and its traceback.
     """
-    record = {"id": rid, "label": label, "settings": settings, "status": STATUS_FAILED,
-              "summary": None, "error": None, "traceback": None,
-              "worker": {"host": socket.gethostname(), "pid": os.getpid()}}
+    record = {
+        "id": rid,
+        "label": label,
+        "settings": settings,
+        "status": STATUS_FAILED,
+        "summary": None,
+        "error": None,
+        "traceback": None,
+        "worker": {"host": socket.gethostname(), "pid": os.getpid()},
+    }
     try:
         from drake_constrained.systems.controllers import importing_allowed
 
@@ -282,8 +290,9 @@ def execute(rid: str, settings: dict, label: dict, compute: Callable | None = No
     record["status"] = STATUS_DEGRADED if summary["degraded"] or not finite else STATUS_OK
     record["summary"] = summary
     stride = max(1, int(round(1.0 / (SAVED_RATE_HZ * scenario.period))))
-    record["_arrays"] = {name: getattr(result, name)[::stride]
-                         for name in ("t", "p_d", "p_e", "w_k", "w_r")}
+    record["_arrays"] = {
+        name: getattr(result, name)[::stride] for name in ("t", "p_d", "p_e", "w_k", "w_r")
+    }
     return record
 
 
@@ -300,8 +309,14 @@ def _compute(rid: str, label: dict, scenario: Scenario, arm, compute: Callable |
 def _kernel_key(run: Run) -> tuple:
     """What decides which compiled kernels a run needs."""
     c = run.scenario.controller
-    return (c.kind, c.solver, c.qp_solver, run.scenario.constraint.kind,
-            run.scenario.internal_loop.kind, run.compute)
+    return (
+        c.kind,
+        c.solver,
+        c.qp_solver,
+        run.scenario.constraint.kind,
+        run.scenario.internal_loop.kind,
+        run.compute,
+    )
 
 
 def warm_up(settings: list[dict], stamp: Path | None = None) -> None:
@@ -317,8 +332,10 @@ def warm_up(settings: list[dict], stamp: Path | None = None) -> None:
             # user's controller; these settings are its own.
             with importing_allowed():
                 scenario = from_dict(one)
-            simulate(scenario=scenario.with_overrides({"duration": 2 * scenario.period}),
-                     arm=_worker_arm(scenario.robot))
+            simulate(
+                scenario=scenario.with_overrides({"duration": 2 * scenario.period}),
+                arm=_worker_arm(scenario.robot),
+            )
         except Exception:  # never fails the worker: the run itself says what is wrong
             ok = False
     if ok and stamp is not None:
@@ -345,14 +362,19 @@ def warm_stamp(runs: Sequence[Run]) -> Path | None:
     if not (folder.is_dir() and os.access(folder, os.W_OK)):
         return None
     digest = hashlib.sha256()
-    for part in (numba.__version__, sys.version, platform.machine(),
-                 llvmlite.binding.get_host_cpu_name(),
-                 repr(sorted({repr(_kernel_key(r)) for r in runs if r.compute is None}))):
+    for part in (
+        numba.__version__,
+        sys.version,
+        platform.machine(),
+        llvmlite.binding.get_host_cpu_name(),
+        repr(sorted({repr(_kernel_key(r)) for r in runs if r.compute is None})),
+    ):
         digest.update(part.encode() + b"\0")
     for source in sorted(package.rglob("*.py")):
         status = source.stat()
-        digest.update(f"{source.relative_to(package)} {status.st_mtime_ns} "
-                      f"{status.st_size}\0".encode())
+        digest.update(
+            f"{source.relative_to(package)} {status.st_mtime_ns} {status.st_size}\0".encode()
+        )
     return folder / f"warm-{digest.hexdigest()[:16]}.stamp"
 
 
@@ -373,8 +395,13 @@ def warm_up_settings(runs: Sequence[Run]) -> list[dict]:
 class _Executors:
     """Makes (and remakes, after a worker died) the executor a sweep submits to."""
 
-    def __init__(self, workers: int | None, scheduler: str | None, robot_spec,
-                 warm: tuple[list[dict], Path | None] | None = None):
+    def __init__(
+        self,
+        workers: int | None,
+        scheduler: str | None,
+        robot_spec,
+        warm: tuple[list[dict], Path | None] | None = None,
+    ):
         self.scheduler = scheduler
         self.robot_spec = robot_spec
         self.client = None
@@ -387,16 +414,22 @@ class _Executors:
             try:
                 self.client = Client(scheduler, timeout=SCHEDULER_TIMEOUT_S)
             except TypeError as error:  # dask's words for a tls:// without its context
-                raise ValidationError("--scheduler", scheduler, "a scheduler this process "
-                                      "can reach: a tls:// address needs the cluster's "
-                                      "certificates in the dask configuration, e.g. "
-                                      "DASK_DISTRIBUTED__COMM__TLS__CA_FILE, "
-                                      "..._TLS__CLIENT__CERT, ..._TLS__CLIENT__KEY "
-                                      f"(docs/cluster.md; dask: {error})") from error
+                raise ValidationError(
+                    "--scheduler",
+                    scheduler,
+                    "a scheduler this process "
+                    "can reach: a tls:// address needs the cluster's "
+                    "certificates in the dask configuration, e.g. "
+                    "DASK_DISTRIBUTED__COMM__TLS__CA_FILE, "
+                    "..._TLS__CLIENT__CERT, ..._TLS__CLIENT__KEY "
+                    f"(docs/cluster.md; dask: {error})",
+                ) from error
             except (OSError, TimeoutError, ValueError) as error:
-                raise ValidationError("--scheduler", scheduler, "the address of a running "
-                                      f"dask scheduler (could not connect: {error})"
-                                      ) from error
+                raise ValidationError(
+                    "--scheduler",
+                    scheduler,
+                    f"the address of a running dask scheduler (could not connect: {error})",
+                ) from error
             # The client logs each failed reconnection with a traceback when the
             # scheduler goes away; the sweep says it in one line (SchedulerLost).
             self._client_log = logging.getLogger("distributed.client")
@@ -421,8 +454,11 @@ class _Executors:
         else:
             # spawn: workers start clean (no inherited threads or Drake state).
             self.executor = cf.ProcessPoolExecutor(
-                max_workers=self.workers, mp_context=multiprocessing.get_context("spawn"),
-                initializer=pool_worker.init, initargs=(self.robot_spec, self.warm_state))
+                max_workers=self.workers,
+                mp_context=multiprocessing.get_context("spawn"),
+                initializer=pool_worker.init,
+                initargs=(self.robot_spec, self.warm_state),
+            )
         return self.executor
 
     def stop(self, *, now: bool) -> None:
@@ -462,19 +498,34 @@ class _Executors:
 def _progress(total: int, initial: int, quiet: bool, description: str):
     from tqdm import tqdm
 
-    return tqdm(total=total, initial=initial, unit="run", desc=description,
-                disable=quiet or not sys.stderr.isatty(), dynamic_ncols=True)
+    return tqdm(
+        total=total,
+        initial=initial,
+        unit="run",
+        desc=description,
+        disable=quiet or not sys.stderr.isatty(),
+        dynamic_ncols=True,
+    )
 
 
 def _scheduler_lost(address: str | None) -> SchedulerLost:
-    return SchedulerLost(f"the dask scheduler at {address} went away mid-sweep; start a "
-                         "scheduler and workers (docs/cluster.md) and give the same "
-                         "command its address")
+    return SchedulerLost(
+        f"the dask scheduler at {address} went away mid-sweep; start a "
+        "scheduler and workers (docs/cluster.md) and give the same "
+        "command its address"
+    )
 
 
 def _failed_record(run: Run, error: str) -> dict:
-    return {"id": run.id, "label": run.label, "settings": to_dict(run.scenario),
-            "status": STATUS_FAILED, "summary": None, "error": error, "traceback": None}
+    return {
+        "id": run.id,
+        "label": run.label,
+        "settings": to_dict(run.scenario),
+        "status": STATUS_FAILED,
+        "summary": None,
+        "error": error,
+        "traceback": None,
+    }
 
 
 def _save(directory: Path, record: dict, claimed_by: dict) -> dict:
@@ -495,11 +546,17 @@ def _token(record: dict | None) -> str | None:
     return ((record or {}).get("claimed_by") or {}).get("token")
 
 
-def run_sweep(runs: Sequence[Run], directory: str | Path, *, workers: int | None = None,
-              scheduler: str | None = None, quiet: bool = False,
-              description: str = "runs",
-              stale_after: float = DEFAULT_STALE_AFTER_S,
-              on_start: Callable[[], None] | None = None) -> SweepOutcome:
+def run_sweep(
+    runs: Sequence[Run],
+    directory: str | Path,
+    *,
+    workers: int | None = None,
+    scheduler: str | None = None,
+    quiet: bool = False,
+    description: str = "runs",
+    stale_after: float = DEFAULT_STALE_AFTER_S,
+    on_start: Callable[[], None] | None = None,
+) -> SweepOutcome:
     """Execute the runs not yet done under ``directory`` and return every record.
 
     Other processes may run sweeps on the same ``directory`` at the same time: the
@@ -548,15 +605,28 @@ def run_sweep(runs: Sequence[Run], directory: str | Path, *, workers: int | None
             warm = (warm_up_settings(pending), stamp)
     executors = _Executors(workers, scheduler, next(iter(robot_specs)), warm)
     bar = _progress(len(unique), reused, quiet, description)
-    sweep = _Sweep(directory, unique, records, pending, found, claims, executors, bar,
-                   quiet=quiet, description=description, on_start=on_start)
+    sweep = _Sweep(
+        directory,
+        unique,
+        records,
+        pending,
+        found,
+        claims,
+        executors,
+        bar,
+        quiet=quiet,
+        description=description,
+        on_start=on_start,
+    )
     sweep.run()
-    return SweepOutcome(records, reused, sweep.computed, sweep.failed,
-                        time.perf_counter() - start, sweep.shared)
+    return SweepOutcome(
+        records, reused, sweep.computed, sweep.failed, time.perf_counter() - start, sweep.shared
+    )
 
 
-def _scan(directory: Path, unique: dict[str, Run]
-          ) -> tuple[dict[str, dict], deque[Run], dict[str, str | None]]:
+def _scan(
+    directory: Path, unique: dict[str, Run]
+) -> tuple[dict[str, dict], deque[Run], dict[str, str | None]]:
     """The verified records of the runs done, the runs still to do, and for those
     the claim token of a failed record found (None for none)."""
     records: dict[str, dict] = {}
@@ -577,10 +647,21 @@ class _Sweep:
     the workers busy, saves each record as it comes, retries the runs of a broken
     pool one at a time, and waits for the runs other processes hold."""
 
-    def __init__(self, directory: Path, unique: dict[str, Run], records: dict[str, dict],
-                 pending: deque[Run], found: dict[str, str | None], claims: Claims,
-                 executors: _Executors, bar, *, quiet: bool, description: str,
-                 on_start: Callable[[], None] | None = None):
+    def __init__(
+        self,
+        directory: Path,
+        unique: dict[str, Run],
+        records: dict[str, dict],
+        pending: deque[Run],
+        found: dict[str, str | None],
+        claims: Claims,
+        executors: _Executors,
+        bar,
+        *,
+        quiet: bool,
+        description: str,
+        on_start: Callable[[], None] | None = None,
+    ):
         self.directory = directory
         self.unique = unique
         self.records = records  # filled in place: run_sweep returns it
@@ -636,8 +717,10 @@ class _Sweep:
         elif not broken and self.waiting:
             if not self.said_waiting and not self.pending and not self.suspects:
                 self.said_waiting = True
-                self.note(f"{self.description}: waiting for {len(self.waiting)} runs "
-                          "claimed by other processes")
+                self.note(
+                    f"{self.description}: waiting for {len(self.waiting)} runs "
+                    "claimed by other processes"
+                )
             time.sleep(POLL_S)  # every run left is another process's
         if broken:
             self._renew_pool()
@@ -667,15 +750,19 @@ class _Sweep:
 
     def _submit(self, queue: deque[Run]) -> None:
         run = queue[0]
-        future = self.executor.submit(execute, run.id, to_dict(run.scenario), run.label,
-                                      run.compute)
+        future = self.executor.submit(
+            execute, run.id, to_dict(run.scenario), run.label, run.compute
+        )
         self.in_flight[future] = queue.popleft()  # only once submitted
 
     def _collect(self) -> bool:
         """Wait for runs to end and take their records; True if a worker died."""
         polling = self.waiting or self.on_start is not None
-        done, _ = cf.wait(list(self.in_flight), timeout=POLL_S if polling else None,
-                          return_when=cf.FIRST_COMPLETED)
+        done, _ = cf.wait(
+            list(self.in_flight),
+            timeout=POLL_S if polling else None,
+            return_when=cf.FIRST_COMPLETED,
+        )
         # A run ends after the warm-up: on_start comes before the first record.
         self._started()
         alone = len(self.in_flight) == 1
@@ -691,8 +778,12 @@ class _Sweep:
             record = future.result()
         except BrokenProcessPool as error:
             if alone:
-                self._finish(_failed_record(run, "worker process died while running "
-                                                 f"this run (BrokenProcessPool: {error})"))
+                self._finish(
+                    _failed_record(
+                        run,
+                        f"worker process died while running this run (BrokenProcessPool: {error})",
+                    )
+                )
             else:
                 self.suspects.append(run)
             return True
@@ -727,8 +818,9 @@ class _Sweep:
         self.executors.stop(now=True)
         self.bar.close()
         done_now = sum(1 for r in self.records.values() if is_done(r))
-        error.saved = (f"{done_now} of {len(self.unique)} runs saved under "
-                       f"{runs_dir(self.directory)}")
+        error.saved = (
+            f"{done_now} of {len(self.unique)} runs saved under {runs_dir(self.directory)}"
+        )
 
     def _settle(self, run: Run, record: dict | None) -> bool:
         """Take a record on disk as the run's result if it is one: finished, or
@@ -753,8 +845,9 @@ class _Sweep:
             self.claims.release(run.id)
             return False
         if previous is not None:
-            self.note(f"run {run.id} {run.label}: took over the stale claim of "
-                      f"{previous.describe()}")
+            self.note(
+                f"run {run.id} {run.label}: took over the stale claim of {previous.describe()}"
+            )
         if problem is not None:
             self.note(f"run {run.id} {run.label}: {problem}; recomputing it")
         return True

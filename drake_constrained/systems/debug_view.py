@@ -97,16 +97,16 @@ class JointFrames:
         self._arm = arm
         self._plant = arm.plant
         self._context = arm.plant.CreateDefaultContext()
-        self._frames = [arm.plant.GetJointByName(name).frame_on_child()
-                        for name in arm.spec.joint_names]
+        self._frames = [
+            arm.plant.GetJointByName(name).frame_on_child() for name in arm.spec.joint_names
+        ]
 
     def at(self, theta: np.ndarray) -> np.ndarray:
         """(n, 3) joint origins in W at theta [rad]."""
         q = self._plant.GetPositions(self._context)
         q[self._arm.q_indices] = theta
         self._plant.SetPositions(self._context, q)
-        return np.array([f.CalcPoseInWorld(self._context).translation()
-                         for f in self._frames])
+        return np.array([f.CalcPoseInWorld(self._context).translation() for f in self._frames])
 
 
 class _Drawn:
@@ -133,8 +133,16 @@ class DebugDrawings(LeafSystem):
     simulation (``inspect --meshcat``) keeps its own.
     """
 
-    def __init__(self, meshcat: Meshcat, problem: ControlProblem, period: float,
-                 duration: float, *, delta: float | None, record: bool):
+    def __init__(
+        self,
+        meshcat: Meshcat,
+        problem: ControlProblem,
+        period: float,
+        duration: float,
+        *,
+        delta: float | None,
+        record: bool,
+    ):
         super().__init__()
         self.set_name("meshcat_debug")
         self._meshcat = meshcat
@@ -145,8 +153,10 @@ class DebugDrawings(LeafSystem):
         self._joints = JointFrames(problem.arm)
         self._own = _Drawn()  # draw() outside a simulation
         scales = index_scales(problem)
-        self._scales = (scales.w_k if scales.w_k > 0 else 1.0,
-                        scales.w_r if scales.w_r > 0 else 1.0)
+        self._scales = (
+            scales.w_k if scales.w_k > 0 else 1.0,
+            scales.w_r if scales.w_r > 0 else 1.0,
+        )
         p0 = problem.kinematics.at(problem.q0).p_WE
         self._chart_origin = p0 + np.asarray(CHART_OFFSET)
         self.theta_input = self.DeclareVectorInputPort("theta", problem.arm.n)
@@ -187,8 +197,9 @@ class DebugDrawings(LeafSystem):
         o = self._chart_origin
         right = np.asarray(CHART_RIGHT) * CHART_WIDTH
         up = np.array([0.0, 0.0, CHART_HEIGHT])
-        meshcat.SetLine(f"{INDICES_PATH}/axes", np.column_stack([o + up, o, o + right]),
-                        1.0, AXES_RGBA)
+        meshcat.SetLine(
+            f"{INDICES_PATH}/axes", np.column_stack([o + up, o, o + right]), 1.0, AXES_RGBA
+        )
         self._own = _Drawn()
 
     def chart_point(self, t: float, w_k: float, w_r: float) -> tuple[np.ndarray, np.ndarray]:
@@ -202,11 +213,16 @@ class DebugDrawings(LeafSystem):
     def _publish(self, context):
         # The run's drawn state is the object its Context holds (a publish gets a
         # const Context: the write is to that object, which nothing else reads).
-        self.draw(context.get_time(), self.theta_input.Eval(context),
-                  self.p_d_input.Eval(context), self._drawn(context))
+        self.draw(
+            context.get_time(),
+            self.theta_input.Eval(context),
+            self.p_d_input.Eval(context),
+            self._drawn(context),
+        )
 
-    def draw(self, t: float, theta: np.ndarray, p_d: np.ndarray | None,
-             drawn: _Drawn | None = None) -> dict:
+    def draw(
+        self, t: float, theta: np.ndarray, p_d: np.ndarray | None, drawn: _Drawn | None = None
+    ) -> dict:
         """Pose everything at theta [rad] (and p_d [m], ``None``: no tube, no chart
         point); returns what was drawn (p_WE, R and radii of the ellipsoid, the
         joint levels, w_k, w_r) for the terminal and the tests. ``drawn``: what
@@ -222,8 +238,9 @@ class DebugDrawings(LeafSystem):
         if self._delta is not None and p_d is not None:
             meshcat.SetTransform(f"{TUBE_PATH}/box", RigidTransform(np.asarray(p_d)), when)
         R, radii = ellipsoid_axes(cj.J_rp)
-        meshcat.SetTransform(f"{ELLIPSOID_PATH}/axes",
-                             RigidTransform(RotationMatrix(R), cfg.p_WE), when)
+        meshcat.SetTransform(
+            f"{ELLIPSOID_PATH}/axes", RigidTransform(RotationMatrix(R), cfg.p_WE), when
+        )
         scale = np.maximum(ELLIPSOID_SCALE * radii, MIN_RADIUS)
         meshcat.SetProperty(f"{ELLIPSOID_PATH}/axes/shape", "scale", scale.tolist(), when)
         arm = problem.arm
@@ -233,25 +250,36 @@ class DebugDrawings(LeafSystem):
             old = None if drawn.levels is None else drawn.levels[i]
             if old != levels[i]:
                 if old is not None:
-                    meshcat.SetProperty(f"{LIMITS_PATH}/joint_{i}/level_{old}", "visible",
-                                        False, when)
+                    meshcat.SetProperty(
+                        f"{LIMITS_PATH}/joint_{i}/level_{old}", "visible", False, when
+                    )
                 elif self._record:
                     for level in range(LEVELS):  # hidden at the start of the replay
-                        meshcat.SetProperty(f"{LIMITS_PATH}/joint_{i}/level_{level}",
-                                            "visible", False, 0.0)
-                meshcat.SetProperty(f"{LIMITS_PATH}/joint_{i}/level_{levels[i]}",
-                                    "visible", True, when)
+                        meshcat.SetProperty(
+                            f"{LIMITS_PATH}/joint_{i}/level_{level}", "visible", False, 0.0
+                        )
+                meshcat.SetProperty(
+                    f"{LIMITS_PATH}/joint_{i}/level_{levels[i]}", "visible", True, when
+                )
         drawn.levels = levels
         if p_d is not None:
             self._extend_chart(t, ind.w_k, ind.w_r, drawn)
-        return {"p_WE": cfg.p_WE.copy(), "R": R, "radii": radii, "levels": levels,
-                "w_k": float(ind.w_k), "w_r": float(ind.w_r)}
+        return {
+            "p_WE": cfg.p_WE.copy(),
+            "R": R,
+            "radii": radii,
+            "levels": levels,
+            "w_k": float(ind.w_k),
+            "w_r": float(ind.w_r),
+        }
 
     def _extend_chart(self, t: float, w_k: float, w_r: float, drawn: _Drawn) -> None:
         point = self.chart_point(t, w_k, w_r)
         if drawn.last_point is not None:
-            for name, rgba, a, b in (("w_k", W_K_RGBA, drawn.last_point[0], point[0]),
-                                     ("w_r", W_R_RGBA, drawn.last_point[1], point[1])):
+            for name, rgba, a, b in (
+                ("w_k", W_K_RGBA, drawn.last_point[0], point[0]),
+                ("w_r", W_R_RGBA, drawn.last_point[1], point[1]),
+            ):
                 path = f"{INDICES_PATH}/{name}/{drawn.segments:05d}"
                 self._meshcat.SetLine(path, np.column_stack([a, b]), 2.0, rgba)
                 if self._record:

@@ -48,8 +48,7 @@ class DivergenceStop:
     def active(self) -> bool:
         """Whether any check is on (otherwise the monitor need not be set)."""
         s = self.settings
-        return (s.tracking_error is not None or s.constraint_residual is not None
-                or s.non_finite)
+        return s.tracking_error is not None or s.constraint_residual is not None or s.non_finite
 
     def steps(self) -> int:
         """Control steps done when the run stopped: round(stopped_at_s / T)."""
@@ -66,21 +65,32 @@ class DivergenceStop:
         values = metrics.tolist()
         target = p_d.tolist()
         if s.non_finite and not math.isfinite(sum(map(abs, values + target))):
-            bad = [name for name, part in (("p_e", values[:3]), ("w_k", values[3:4]),
-                                           ("w_r", values[4:5]), ("f", values[5:]))
-                   if not all(map(math.isfinite, part))]
+            bad = [
+                name
+                for name, part in (
+                    ("p_e", values[:3]),
+                    ("w_k", values[3:4]),
+                    ("w_r", values[4:5]),
+                    ("f", values[5:]),
+                )
+                if not all(map(math.isfinite, part))
+            ]
             return f"not finite at t = {t:.4f} s: {', '.join(bad) or 'p_d'}"
         if s.tracking_error is not None:
             error = math.dist(target, values[:3])
             if error > s.tracking_error:
-                return (f"tracking error {error:.4g} m > stop.tracking_error = "
-                        f"{s.tracking_error:g} m at t = {t:.4f} s")
+                return (
+                    f"tracking error {error:.4g} m > stop.tracking_error = "
+                    f"{s.tracking_error:g} m at t = {t:.4f} s"
+                )
         f = values[5:]
         if s.constraint_residual is not None and self._holonomic and f:
             worst = max(map(abs, f))
             if worst > s.constraint_residual:
-                return (f"constraint residual {worst:.4g} m > stop.constraint_residual = "
-                        f"{s.constraint_residual:g} m at t = {t:.4f} s")
+                return (
+                    f"constraint residual {worst:.4g} m > stop.constraint_residual = "
+                    f"{s.constraint_residual:g} m at t = {t:.4f} s"
+                )
         return None
 
     def __call__(self, root_context) -> EventStatus:

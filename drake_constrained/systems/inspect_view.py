@@ -93,14 +93,24 @@ class InspectView:
         lower, upper = np.full(nq, -10.0), np.full(nq, 10.0)
         lower[self._geometry_arm.q_indices] = np.maximum(self.arm.q_lower, -10.0)
         upper[self._geometry_arm.q_indices] = np.minimum(self.arm.q_upper, 10.0)
-        self.sliders = builder.AddNamedSystem("joint_sliders", JointSliders(
-            meshcat, plant, initial_value=q_start, lower_limit=lower, upper_limit=upper,
-            step=SLIDER_STEP))
-        to_pose = builder.AddNamedSystem("positions_to_geometry_pose",
-                                         MultibodyPositionToGeometryPose(plant))
+        self.sliders = builder.AddNamedSystem(
+            "joint_sliders",
+            JointSliders(
+                meshcat,
+                plant,
+                initial_value=q_start,
+                lower_limit=lower,
+                upper_limit=upper,
+                step=SLIDER_STEP,
+            ),
+        )
+        to_pose = builder.AddNamedSystem(
+            "positions_to_geometry_pose", MultibodyPositionToGeometryPose(plant)
+        )
         builder.Connect(self.sliders.get_output_port(), to_pose.get_input_port())
-        builder.Connect(to_pose.get_output_port(),
-                        scene_graph.get_source_pose_port(plant.get_source_id()))
+        builder.Connect(
+            to_pose.get_output_port(), scene_graph.get_source_pose_port(plant.get_source_id())
+        )
         params = MeshcatVisualizerParams()
         params.role = Role.kIllustration
         params.prefix = ROBOT_PREFIX
@@ -116,8 +126,7 @@ class InspectView:
             axis[i, 1] = FRAME_LENGTH
             meshcat.SetLine(f"{INSPECT_PATH}/end_effector/{'xyz'[i]}", axis, 4.0, rgba)
         # Not in the Diagram: drawn on demand (no tube, no chart: no path here).
-        self._drawings = DebugDrawings(meshcat, self.problem, 1.0, 1.0, delta=None,
-                                       record=False)
+        self._drawings = DebugDrawings(meshcat, self.problem, 1.0, 1.0, delta=None, record=False)
         meshcat.SetCameraPose(np.array(CAMERA_POSITION), np.array(CAMERA_TARGET))
         self._add_value_sliders()
         self._last: np.ndarray | None = None
@@ -163,24 +172,34 @@ class InspectView:
         f = constraint.residual(cfg) if constraint.holonomic else None
         margins = limit_margins(theta, arm.q_lower, arm.q_upper)
         meshcat = self.meshcat
-        meshcat.SetTransform(f"{CONSTRAINT_PATH}/point",
-                             RigidTransform(RotationMatrix(cfg.R_WC), cfg.p_WC))
-        meshcat.SetTransform(f"{INSPECT_PATH}/end_effector",
-                             RigidTransform(RotationMatrix(cfg.R_WE), cfg.p_WE))
+        meshcat.SetTransform(
+            f"{CONSTRAINT_PATH}/point", RigidTransform(RotationMatrix(cfg.R_WC), cfg.p_WC)
+        )
+        meshcat.SetTransform(
+            f"{INSPECT_PATH}/end_effector", RigidTransform(RotationMatrix(cfg.R_WE), cfg.p_WE)
+        )
         self._drawings.draw(0.0, theta, None)
         shown = {"w_k [cm^3]": 1e6 * indices.w_k, "w_r [cm^3]": 1e6 * indices.w_r}
         if f is not None:
             shown.update({f"f_{i} [mm]": 1e3 * v for i, v in enumerate(f)})
-        shown.update({f"margin {name} [rad]": v
-                      for name, v in zip(arm.spec.joint_names, margins, strict=True)})
+        shown.update(
+            {
+                f"margin {name} [rad]": v
+                for name, v in zip(arm.spec.joint_names, margins, strict=True)
+            }
+        )
         for what, value in shown.items():
             lower, upper, _ = self._values[what]
-            meshcat.SetSliderValue(value_slider_name(what),
-                                   float(np.clip(value, lower, upper)))
+            meshcat.SetSliderValue(value_slider_name(what), float(np.clip(value, lower, upper)))
         nearest = int(np.argmin(margins))
-        return {"q": theta.tolist(), "w_k": float(indices.w_k), "w_r": float(indices.w_r),
-                "f": None if f is None else [float(v) for v in f],
-                "margins": margins.tolist(), "nearest_limit": arm.spec.joint_names[nearest]}
+        return {
+            "q": theta.tolist(),
+            "w_k": float(indices.w_k),
+            "w_r": float(indices.w_r),
+            "f": None if f is None else [float(v) for v in f],
+            "margins": margins.tolist(),
+            "nearest_limit": arm.spec.joint_names[nearest],
+        }
 
     def run(self, report, period: float = 0.05, duration: float | None = None) -> None:
         """Poll the sliders every ``period`` [s] and call ``report(values)`` after each
@@ -200,7 +219,8 @@ def report_line(values: dict, joint_names) -> str:
     f = values["f"]
     nearest = values["nearest_limit"]
     margin = values["margins"][list(joint_names).index(nearest)]
-    residual = "" if f is None else (
-        " f = [" + ", ".join(f"{1e3 * v:+.3f}" for v in f) + "] mm,")
-    return (f"w_k = {values['w_k']:.4e} m^3, w_r = {values['w_r']:.4e} m^3,{residual} "
-            f"nearest limit: {nearest} {margin:+.3f} rad")
+    residual = "" if f is None else (" f = [" + ", ".join(f"{1e3 * v:+.3f}" for v in f) + "] mm,")
+    return (
+        f"w_k = {values['w_k']:.4e} m^3, w_r = {values['w_r']:.4e} m^3,{residual} "
+        f"nearest limit: {nearest} {margin:+.3f} rad"
+    )

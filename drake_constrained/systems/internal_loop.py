@@ -72,8 +72,7 @@ class InternalLoop(NamedTuple):
 def add_ideal_loop(builder: DiagramBuilder, n: int, q0: np.ndarray) -> InternalLoop:
     integrator = builder.AddNamedSystem("ideal_internal_loop", Integrator(n))
     integrator.set_default_integral_value(np.asarray(q0, dtype=float))
-    return InternalLoop(integrator.get_output_port(), integrator.get_input_port(),
-                        None, integrator)
+    return InternalLoop(integrator.get_output_port(), integrator.get_input_port(), None, integrator)
 
 
 class Saturation(NamedTuple):
@@ -118,8 +117,7 @@ class VelocityServo(LeafSystem):
     cached request the plant receives.
     """
 
-    def __init__(self, arm: Arm, gain: float, *, time_step: float,
-                 effort_limit_scale: float = 1.0):
+    def __init__(self, arm: Arm, gain: float, *, time_step: float, effort_limit_scale: float = 1.0):
         super().__init__()
         self.set_name("velocity_servo")
         plant = arm.plant
@@ -133,23 +131,27 @@ class VelocityServo(LeafSystem):
         actuators = [plant.get_joint_actuator(i) for i in plant.GetJointActuatorIndices()]
         model_limits = np.array([a.effort_limit() for a in actuators])
         # A model without a limit (0 or inf in the file) gets none.
-        self.limits = np.where(model_limits > 0, float(effort_limit_scale) * model_limits,
-                               np.inf)
+        self.limits = np.where(model_limits > 0, float(effort_limit_scale) * model_limits, np.inf)
         # Arm joint j <- the actuator on its velocity (-1: none, reported as 0).
         start = [a.joint().velocity_start() for a in actuators]
         self._actuator_of_joint = np.array(
-            [start.index(v) if v in start else -1 for v in arm.v_indices])
+            [start.index(v) if v in start else -1 for v in arm.v_indices]
+        )
         self.state_input = self.DeclareVectorInputPort("state", plant.num_multibody_states())
         self.theta_dot_d_input = self.DeclareVectorInputPort("theta_dot_d", n)
         # Both outputs depend on the two inputs only: with Drake's default
         # prerequisites (every source, the counters among them) the counters'
         # update at each plant step made the request be computed twice per step.
-        inputs = {self.input_port_ticket(port.get_index())
-                  for port in (self.state_input, self.theta_dot_d_input)}
+        inputs = {
+            self.input_port_ticket(port.get_index())
+            for port in (self.state_input, self.theta_dot_d_input)
+        }
         self.requested_actuation_output = self.DeclareVectorOutputPort(
-            "requested_actuation", nu, self._calc_requested, prerequisites_of_calc=inputs)
+            "requested_actuation", nu, self._calc_requested, prerequisites_of_calc=inputs
+        )
         self.actuation_output = self.DeclareVectorOutputPort(
-            "actuation", nu, self._calc_actuation, prerequisites_of_calc=inputs)
+            "actuation", nu, self._calc_actuation, prerequisites_of_calc=inputs
+        )
         # [steps, saturated steps, first saturated time (-1: none),
         #  max |u_req| / limit (nu), max |v| (n)]
         initial = np.zeros(3 + nu + n)
@@ -163,7 +165,7 @@ class VelocityServo(LeafSystem):
         command = self.theta_dot_d_input.Eval(context)
         plant, ctx = self._plant, self._context
         plant.SetPositionsAndVelocities(ctx, x)
-        v = x[plant.num_positions():]
+        v = x[plant.num_positions() :]
         v_error = np.zeros(plant.num_velocities())
         v_error[self._v_indices] = command - v[self._v_indices]
         tau = plant.CalcMassMatrix(ctx) @ (self._gain * v_error)
@@ -177,7 +179,7 @@ class VelocityServo(LeafSystem):
     def _count(self, context, discrete_state):
         requested = self.requested_actuation_output.Eval(context)
         x = self.state_input.Eval(context)
-        v = np.abs(x[self._plant.num_positions():][self._v_indices])
+        v = np.abs(x[self._plant.num_positions() :][self._v_indices])
         old = context.get_discrete_state(self._counters).get_value()
         nu = self._nu
         new = old.copy()
@@ -187,8 +189,8 @@ class VelocityServo(LeafSystem):
         new[1] += float(saturated)
         if saturated and old[2] < 0:
             new[2] = context.get_time()
-        new[3:3 + nu] = np.maximum(old[3:3 + nu], ratio)
-        new[3 + nu:] = np.maximum(old[3 + nu:], v)
+        new[3 : 3 + nu] = np.maximum(old[3 : 3 + nu], ratio)
+        new[3 + nu :] = np.maximum(old[3 + nu :], v)
         discrete_state.get_mutable_vector(self._counters).SetFromVector(new)
 
     def saturation_in(self, root_context) -> Saturation:
@@ -199,11 +201,12 @@ class VelocityServo(LeafSystem):
         """The counters in this servo's ``context`` (e.g. after a run)."""
         c = context.get_discrete_state(self._counters).get_value()
         nu = self._nu
-        per_actuator = c[3:3 + nu]
+        per_actuator = c[3 : 3 + nu]
         joint = self._actuator_of_joint
         torque = np.where(joint >= 0, per_actuator[np.maximum(joint, 0)], 0.0)
-        return Saturation(int(c[0]), int(c[1]), torque, c[3 + nu:].copy(),
-                          float(c[2]) if c[2] >= 0 else None)
+        return Saturation(
+            int(c[0]), int(c[1]), torque, c[3 + nu :].copy(), float(c[2]) if c[2] >= 0 else None
+        )
 
 
 def coriolis_torque_bound(arm: Arm, q: np.ndarray, speeds: np.ndarray) -> np.ndarray:
@@ -233,10 +236,16 @@ def coriolis_torque_bound(arm: Arm, q: np.ndarray, speeds: np.ndarray) -> np.nda
     return bound
 
 
-def servo_acceleration_bound(arm: Arm, q: np.ndarray, *, servo_gain: float,
-                             time_step: float, period: float,
-                             effort_limit_scale: float = 1.0,
-                             coriolis_speeds: np.ndarray | None = None) -> float:
+def servo_acceleration_bound(
+    arm: Arm,
+    q: np.ndarray,
+    *,
+    servo_gain: float,
+    time_step: float,
+    period: float,
+    effort_limit_scale: float = 1.0,
+    coriolis_speeds: np.ndarray | None = None,
+) -> float:
     """The per-joint bound a_max [rad/s^2] on the change of a command held over
     ``period`` T [s] that keeps the dynamic loop's servo within its effort limits at q.
 
@@ -335,9 +344,12 @@ class DrakeServo(NamedTuple):
         t = log.sample_times()
         t = t[t < root_context.get_time() - 0.5 * self.time_step]
         state = self._steps(root_context, self.state)
-        return {"t": t, "requested": self._steps(root_context, self.requested).T,
-                "applied": self._steps(root_context, self.applied).T,
-                "v": state[self.num_positions:][self.v_indices].T}
+        return {
+            "t": t,
+            "requested": self._steps(root_context, self.requested).T,
+            "applied": self._steps(root_context, self.applied).T,
+            "v": state[self.num_positions :][self.v_indices].T,
+        }
 
     def saturation_in(self, root_context) -> Saturation:
         """The figures of :class:`Saturation` from the logs in the diagram's
@@ -345,17 +357,20 @@ class DrakeServo(NamedTuple):
         logs = self.logs(root_context)
         steps = len(logs["t"])
         if steps == 0:
-            return Saturation(0, 0, np.zeros(len(self.v_indices)),
-                              np.zeros(len(self.v_indices)))
+            return Saturation(0, 0, np.zeros(len(self.v_indices)), np.zeros(len(self.v_indices)))
         ratio = np.abs(logs["requested"]) / self.limits
         saturated = np.any(ratio > 1.0, axis=1)
         per_actuator = ratio.max(axis=0)
         joint = self.actuator_of_joint
         torque = np.where(joint >= 0, per_actuator[np.maximum(joint, 0)], 0.0)
         first = np.flatnonzero(saturated)
-        return Saturation(steps, int(np.count_nonzero(saturated)), torque,
-                          np.abs(logs["v"]).max(axis=0),
-                          float(logs["t"][first[0]]) if first.size else None)
+        return Saturation(
+            steps,
+            int(np.count_nonzero(saturated)),
+            torque,
+            np.abs(logs["v"]).max(axis=0),
+            float(logs["t"][first[0]]) if first.size else None,
+        )
 
 
 #: ``add_dynamic_loop``'s plant: Drake's discrete approximation by name.
@@ -367,12 +382,18 @@ DISCRETE_APPROXIMATIONS = {
 }
 
 
-def add_dynamic_loop(builder: DiagramBuilder, spec: ArmSpec, q0: np.ndarray, *,
-                     time_step: float, servo_gain: float,
-                     effort_limit_scale: float = 1.0,
-                     discrete_approximation: str = "lagged",
-                     scene_graph: bool = False,
-                     sampled_output_ports: bool = False) -> InternalLoop:
+def add_dynamic_loop(
+    builder: DiagramBuilder,
+    spec: ArmSpec,
+    q0: np.ndarray,
+    *,
+    time_step: float,
+    servo_gain: float,
+    effort_limit_scale: float = 1.0,
+    discrete_approximation: str = "lagged",
+    scene_graph: bool = False,
+    sampled_output_ports: bool = False,
+) -> InternalLoop:
     """The ``dynamic`` loop: a discrete plant and a servo of Drake's C++ systems.
 
         [theta_dot_d; x] -> MatrixGain (vd = K_v (theta_dot_d - v) on the arm's
@@ -415,23 +436,30 @@ def add_dynamic_loop(builder: DiagramBuilder, spec: ArmSpec, q0: np.ndarray, *,
     acceleration = builder.AddNamedSystem("servo_acceleration", MatrixGain(D))
     inverse_dynamics = builder.AddNamedSystem(
         "servo_inverse_dynamics",
-        InverseDynamics(plant, InverseDynamics.InverseDynamicsMode.kInverseDynamics))
+        InverseDynamics(plant, InverseDynamics.InverseDynamicsMode.kInverseDynamics),
+    )
     to_actuation = builder.AddNamedSystem(
-        "servo_requested_actuation", MatrixGain(np.linalg.pinv(plant.MakeActuationMatrix())))
+        "servo_requested_actuation", MatrixGain(np.linalg.pinv(plant.MakeActuationMatrix()))
+    )
     clip = builder.AddNamedSystem("servo_saturation", SaturationSystem(-limits, limits))
     state = plant.get_state_output_port()
     builder.Connect(state, command.get_input_port(1))
     builder.Connect(command.get_output_port(), acceleration.get_input_port())
-    builder.Connect(acceleration.get_output_port(),
-                    inverse_dynamics.get_input_port_desired_acceleration())
+    builder.Connect(
+        acceleration.get_output_port(), inverse_dynamics.get_input_port_desired_acceleration()
+    )
     builder.Connect(state, inverse_dynamics.get_input_port_estimated_state())
-    builder.Connect(inverse_dynamics.get_output_port_generalized_force(),
-                    to_actuation.get_input_port())
+    builder.Connect(
+        inverse_dynamics.get_output_port_generalized_force(), to_actuation.get_input_port()
+    )
     builder.Connect(to_actuation.get_output_port(), clip.get_input_port())
     builder.Connect(clip.get_output_port(), plant.get_actuation_input_port())
     loggers = []
-    for name, port in (("requested", to_actuation.get_output_port()),
-                       ("applied", clip.get_output_port()), ("state", state)):
+    for name, port in (
+        ("requested", to_actuation.get_output_port()),
+        ("applied", clip.get_output_port()),
+        ("state", state),
+    ):
         logger = LogVectorOutput(port, builder, time_step)
         logger.set_name(f"log_servo_{name}")
         loggers.append(logger)
@@ -439,23 +467,30 @@ def add_dynamic_loop(builder: DiagramBuilder, spec: ArmSpec, q0: np.ndarray, *,
     select[np.arange(n), arm.q_indices] = 1.0
     theta = builder.AddNamedSystem("joint_angles", MatrixGain(select))
     builder.Connect(state, theta.get_input_port())
-    servo = DrakeServo(*loggers, limits, _actuator_of_joint(arm), arm.v_indices, nq,
-                       float(time_step))
-    return InternalLoop(theta.get_output_port(), command.get_input_port(0), arm, None,
-                        servo)
+    servo = DrakeServo(
+        *loggers, limits, _actuator_of_joint(arm), arm.v_indices, nq, float(time_step)
+    )
+    return InternalLoop(theta.get_output_port(), command.get_input_port(0), arm, None, servo)
 
 
-def add_python_dynamic_loop(builder: DiagramBuilder, spec: ArmSpec, q0: np.ndarray, *,
-                     time_step: float, servo_gain: float,
-                     effort_limit_scale: float = 1.0) -> InternalLoop:
+def add_python_dynamic_loop(
+    builder: DiagramBuilder,
+    spec: ArmSpec,
+    q0: np.ndarray,
+    *,
+    time_step: float,
+    servo_gain: float,
+    effort_limit_scale: float = 1.0,
+) -> InternalLoop:
     """The ``dynamic-python`` loop: the plant driven by :class:`VelocityServo`."""
     plant, _ = AddMultibodyPlantSceneGraph(builder, time_step)
     plant.set_name("plant")
     arm = load_arm(spec, plant=plant)
     q_full = arm.full_positions(q0)
     plant.SetDefaultPositions(q_full)
-    servo = builder.AddSystem(VelocityServo(arm, servo_gain, time_step=time_step,
-                                            effort_limit_scale=effort_limit_scale))
+    servo = builder.AddSystem(
+        VelocityServo(arm, servo_gain, time_step=time_step, effort_limit_scale=effort_limit_scale)
+    )
     # The servo clips (and counts) at its limits; the plant's clamp would otherwise
     # apply the model's limits again, silently, whatever the scale.
     for index in plant.GetJointActuatorIndices():

@@ -35,8 +35,7 @@ class Monitor(LeafSystem):
         constraint = problem.constraint
         self._chain = problem.chain if constraint.world_directions else None
         self.theta_input = self.DeclareVectorInputPort("theta", problem.arm.n)
-        self.metrics_output = self.DeclareVectorOutputPort("metrics", 5 + self.m,
-                                                           self._calc)
+        self.metrics_output = self.DeclareVectorOutputPort("metrics", 5 + self.m, self._calc)
 
     def _calc(self, context, output):
         problem = self._problem
@@ -45,10 +44,19 @@ class Monitor(LeafSystem):
         values = np.empty(5 + self.m)
         chain = self._chain
         if chain is not None:
-            world_metrics(np.ascontiguousarray(theta, dtype=float), chain.R_pre,
-                          chain.p_pre, chain.axes, chain.k, chain.p_KC,
-                          constraint.D_W_contiguous, constraint.p_WC0, False, 1,
-                          values)
+            world_metrics(
+                np.ascontiguousarray(theta, dtype=float),
+                chain.R_pre,
+                chain.p_pre,
+                chain.axes,
+                chain.k,
+                chain.p_KC,
+                constraint.D_W_contiguous,
+                constraint.p_WC0,
+                False,
+                1,
+                values,
+            )
             output.SetFromVector(values)
             return
         cfg = problem.kinematics.at(theta)

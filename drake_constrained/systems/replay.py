@@ -25,13 +25,21 @@ class TrajectoryReplay(ControllerSystem):
     After the last knot the command is zero (the arm holds theta_N).
     """
 
-    def __init__(self, problem: ControlProblem, period: float, theta: np.ndarray,
-                 name: str = "trajectory_replay"):
+    def __init__(
+        self,
+        problem: ControlProblem,
+        period: float,
+        theta: np.ndarray,
+        name: str = "trajectory_replay",
+    ):
         super().__init__(problem, period, name)
         theta = np.asarray(theta, dtype=float)
         if theta.ndim != 2 or theta.shape[1] != problem.arm.n or len(theta) < 2:
-            raise ValidationError("theta", list(theta.shape),
-                                  f"a trajectory of shape (N + 1, {problem.arm.n}), N >= 1")
+            raise ValidationError(
+                "theta",
+                list(theta.shape),
+                f"a trajectory of shape (N + 1, {problem.arm.n}), N >= 1",
+            )
         if not np.allclose(theta[0], problem.q0, rtol=0.0, atol=1e-12):
             raise ValidationError("theta[0]", theta[0].tolist(), "theta(0) = q0")
         self._theta = theta

@@ -30,8 +30,9 @@ class SliderSource(LeafSystem):
     source of the user's input, like a joystick's).
     """
 
-    def __init__(self, meshcat: Meshcat, name: str, value: float, lower: float,
-                 upper: float, step: float):
+    def __init__(
+        self, meshcat: Meshcat, name: str, value: float, lower: float, upper: float, step: float
+    ):
         super().__init__()
         self.set_name(f"slider_{name}")
         self._meshcat = meshcat
@@ -67,7 +68,8 @@ class GainSliders:
             value = float(getattr(controller, name))
             lower, upper, step = slider_range(name, value)
             source = wiring.builder.AddSystem(
-                SliderSource(self.meshcat, name, value, lower, upper, step))
+                SliderSource(self.meshcat, name, value, lower, upper, step)
+            )
             wiring.builder.Connect(source.value_output, controller.GetInputPort(name))
             self.sources[name] = source
 

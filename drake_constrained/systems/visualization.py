@@ -155,8 +155,7 @@ class MarkerSystem(LeafSystem):
         p_WE = cfg.p_WE.copy()
         if trace.last_p_WE is not None:
             path = f"{TRACE_PATH}/{trace.segments:05d}"
-            meshcat.SetLine(path, np.column_stack([trace.last_p_WE, p_WE]), 3.0,
-                            TRACE_RGBA)
+            meshcat.SetLine(path, np.column_stack([trace.last_p_WE, p_WE]), 3.0, TRACE_RGBA)
             if self._record:
                 # Hidden from the start of the replay until the arm gets there.
                 meshcat.SetProperty(path, "visible", False, 0.0)
@@ -188,10 +187,12 @@ def _add_geometry_plant(builder: DiagramBuilder, arm: Arm, theta) -> SceneGraph:
     plant.set_name("geometry_plant")
     plant.RegisterAsSourceForSceneGraph(scene_graph)
     geometry_arm = load_arm(arm.spec, plant=plant)
-    to_pose = builder.AddNamedSystem("theta_to_geometry_pose",
-                                     MultibodyPositionToGeometryPose(plant))
-    builder.Connect(to_pose.get_output_port(),
-                    scene_graph.get_source_pose_port(plant.get_source_id()))
+    to_pose = builder.AddNamedSystem(
+        "theta_to_geometry_pose", MultibodyPositionToGeometryPose(plant)
+    )
+    builder.Connect(
+        to_pose.get_output_port(), scene_graph.get_source_pose_port(plant.get_source_id())
+    )
     n, nq = geometry_arm.n, plant.num_positions()
     if nq == n and np.array_equal(geometry_arm.q_indices, np.arange(n)):
         builder.Connect(theta, to_pose.get_input_port())
@@ -218,31 +219,26 @@ def draw_constraint(meshcat: Meshcat, constraint) -> None:
     kind = ConstraintKind(constraint.kind)
     if kind is ConstraintKind.PLANE:
         normal = constraint.D_W[:, 0]
-        meshcat.SetObject(f"{CONSTRAINT_PATH}/plane", Box(PLANE_SIZE, PLANE_SIZE, 0.002),
-                          PLANE_RGBA)
-        meshcat.SetTransform(f"{CONSTRAINT_PATH}/plane",
-                             RigidTransform(_rotation_z_to(normal), p))
+        meshcat.SetObject(
+            f"{CONSTRAINT_PATH}/plane", Box(PLANE_SIZE, PLANE_SIZE, 0.002), PLANE_RGBA
+        )
+        meshcat.SetTransform(f"{CONSTRAINT_PATH}/plane", RigidTransform(_rotation_z_to(normal), p))
     elif kind in (ConstraintKind.POINT, ConstraintKind.RCM):
         # rcm: the fixed port, which the link's line must pass through.
-        meshcat.SetObject(f"{CONSTRAINT_PATH}/anchor", Sphere(ANCHOR_RADIUS),
-                          CONSTRAINT_RGBA)
+        meshcat.SetObject(f"{CONSTRAINT_PATH}/anchor", Sphere(ANCHOR_RADIUS), CONSTRAINT_RGBA)
         meshcat.SetTransform(f"{CONSTRAINT_PATH}/anchor", RigidTransform(p))
         for i, d in enumerate(constraint.D_W.T if kind is ConstraintKind.POINT else ()):
             u = d / np.linalg.norm(d)
-            ends = np.column_stack([p - DIRECTION_HALF_LENGTH * u,
-                                    p + DIRECTION_HALF_LENGTH * u])
-            meshcat.SetLine(f"{CONSTRAINT_PATH}/direction_{i}", ends, 3.0,
-                            CONSTRAINT_RGBA)
+            ends = np.column_stack([p - DIRECTION_HALF_LENGTH * u, p + DIRECTION_HALF_LENGTH * u])
+            meshcat.SetLine(f"{CONSTRAINT_PATH}/direction_{i}", ends, 3.0, CONSTRAINT_RGBA)
     point = f"{CONSTRAINT_PATH}/point"
-    meshcat.SetObject(f"{point}/marker", Sphere(CONSTRAINT_POINT_RADIUS),
-                      CONSTRAINT_POINT_RGBA)
+    meshcat.SetObject(f"{point}/marker", Sphere(CONSTRAINT_POINT_RADIUS), CONSTRAINT_POINT_RGBA)
     if kind is ConstraintKind.BODY:
         # H's linear rows in F_c: they turn with the link, drawn on the marker.
         for i, h in enumerate(constraint.H[:, :3]):
             if np.linalg.norm(h) > 0:
                 u = h / np.linalg.norm(h)
-                ends = np.column_stack([-DIRECTION_HALF_LENGTH * u,
-                                        DIRECTION_HALF_LENGTH * u])
+                ends = np.column_stack([-DIRECTION_HALF_LENGTH * u, DIRECTION_HALF_LENGTH * u])
                 meshcat.SetLine(f"{point}/direction_{i}", ends, 3.0, CONSTRAINT_RGBA)
     meshcat.SetTransform(point, RigidTransform(p))
 
@@ -263,13 +259,19 @@ class MeshcatView:
         markers: the :class:`MarkerSystem` once the diagram is wired.
     """
 
-    def __init__(self, meshcat: Meshcat | None = None, *, record: bool = False,
-                 publish_period: float = 1.0 / 32.0, trace_period: float | None = None,
-                 camera: bool = True, debug: bool = True):
+    def __init__(
+        self,
+        meshcat: Meshcat | None = None,
+        *,
+        record: bool = False,
+        publish_period: float = 1.0 / 32.0,
+        trace_period: float | None = None,
+        camera: bool = True,
+        debug: bool = True,
+    ):
         if not (math.isfinite(publish_period) and publish_period > 0):
             raise ValidationError("publish_period", publish_period, "a period > 0 [s]")
-        if trace_period is not None and not (math.isfinite(trace_period)
-                                             and trace_period > 0):
+        if trace_period is not None and not (math.isfinite(trace_period) and trace_period > 0):
             raise ValidationError("trace_period", trace_period, "a period > 0 [s]")
         self.meshcat = meshcat if meshcat is not None else Meshcat()
         self.record = bool(record)
@@ -304,8 +306,7 @@ class MeshcatView:
         params.prefix = ROBOT_PREFIX
         params.publish_period = self.publish_period
         params.delete_on_initialization_event = False
-        self.visualizer = MeshcatVisualizer.AddToBuilder(builder, scene_graph, meshcat,
-                                                         params)
+        self.visualizer = MeshcatVisualizer.AddToBuilder(builder, scene_graph, meshcat, params)
         duration = wiring.scenario.duration
         self._draw_constraint(problem.constraint)
         self._draw_path(wiring.trajectory.path, duration)
@@ -319,8 +320,7 @@ class MeshcatView:
             period = max(4 * self.publish_period, duration / 400.0)
         # On the animation's frame grid, so every marker update lands on a frame.
         period = max(1, round(period / self.publish_period)) * self.publish_period
-        markers = builder.AddSystem(MarkerSystem(meshcat, problem.arm, period,
-                                                 record=self.record))
+        markers = builder.AddSystem(MarkerSystem(meshcat, problem.arm, period, record=self.record))
         builder.Connect(wiring.theta, markers.theta_input)
         builder.Connect(wiring.trajectory.GetOutputPort("p_d"), markers.p_d_input)
         self.markers = markers
@@ -335,14 +335,21 @@ class MeshcatView:
 
         scenario = wiring.scenario
         settings = scenario.controller
-        tube = settings.kind in ("sqp", "mpc") or (settings.kind == "qp"
-                                                   and settings.qp_tracking == "tube")
+        tube = settings.kind in ("sqp", "mpc") or (
+            settings.kind == "qp" and settings.qp_tracking == "tube"
+        )
         # Its own kinematics: the controller's cache stays the controller's.
-        problem = ControlProblem.create(wiring.problem.arm, scenario.constraint,
-                                        scenario.q0)
-        drawings = wiring.builder.AddSystem(DebugDrawings(
-            self.meshcat, problem, period, scenario.duration,
-            delta=settings.delta if tube else None, record=self.record))
+        problem = ControlProblem.create(wiring.problem.arm, scenario.constraint, scenario.q0)
+        drawings = wiring.builder.AddSystem(
+            DebugDrawings(
+                self.meshcat,
+                problem,
+                period,
+                scenario.duration,
+                delta=settings.delta if tube else None,
+                record=self.record,
+            )
+        )
         wiring.builder.Connect(wiring.theta, drawings.theta_input)
         wiring.builder.Connect(wiring.trajectory.GetOutputPort("p_d"), drawings.p_d_input)
         self.drawings = drawings
@@ -355,8 +362,7 @@ class MeshcatView:
         t = np.linspace(0.0, duration, samples + 1)
         p_d = np.column_stack([path.evaluate(float(ti))[0] for ti in t])  # (3, samples+1)
         self.meshcat.SetLine(f"{PATH_PATH}/desired", p_d, 2.0, PATH_RGBA)
-        self.meshcat.SetObject(f"{PATH_PATH}/desired_point", Sphere(MARKER_RADIUS),
-                               PATH_RGBA)
+        self.meshcat.SetObject(f"{PATH_PATH}/desired_point", Sphere(MARKER_RADIUS), PATH_RGBA)
         self.meshcat.SetTransform(f"{PATH_PATH}/desired_point", RigidTransform(p_d[:, 0]))
 
     def finish(self) -> None:
@@ -379,8 +385,7 @@ class MeshcatView:
         return write_text(path, self.static_html())
 
 
-def add_meshcat(meshcat: Meshcat | None = None, *, record: bool = False,
-                **options) -> MeshcatView:
+def add_meshcat(meshcat: Meshcat | None = None, *, record: bool = False, **options) -> MeshcatView:
     """An extra for :func:`~drake_constrained.simulation.simulate` that draws the run
     in ``meshcat`` (a new ``Meshcat`` if ``None``); ``options`` go to
     :class:`MeshcatView`. Call ``finish()`` on it after the run when recording."""

@@ -6,8 +6,11 @@ from __future__ import annotations
 
 import os
 
-_NAMES = ("DRAKE_CONSTRAINED_TEST_FAULT", "DRAKE_CONSTRAINED_TEST_GATE",
-          "DRAKE_CONSTRAINED_TEST_COUNT")
+_NAMES = (
+    "DRAKE_CONSTRAINED_TEST_FAULT",
+    "DRAKE_CONSTRAINED_TEST_GATE",
+    "DRAKE_CONSTRAINED_TEST_COUNT",
+)
 
 
 def _label_matches(label: dict, key: str, value: str) -> bool:

@@ -49,8 +49,14 @@ REGISTRY = {
 assert tuple(REGISTRY) == KINDS, "every kind has its shell"
 
 #: Ports every controller has: name -> (input?, size; None = the arm's n).
-PORTS = {"theta": (True, None), "p_d": (True, 3), "p_d_dot": (True, 3),
-         "p_d_next": (True, 3), "theta_dot_d": (False, None), "status": (False, 2)}
+PORTS = {
+    "theta": (True, None),
+    "p_d": (True, 3),
+    "p_d_dot": (True, 3),
+    "p_d_next": (True, 3),
+    "theta_dot_d": (False, None),
+    "status": (False, 2),
+}
 
 
 def controller_class(kind: str) -> type:
@@ -59,8 +65,7 @@ def controller_class(kind: str) -> type:
     plugin_class`)."""
     if kind in REGISTRY:
         module_name, class_name = REGISTRY[kind].split(":")
-        module = importlib.import_module(
-            f"drake_constrained.systems.controllers.{module_name}")
+        module = importlib.import_module(f"drake_constrained.systems.controllers.{module_name}")
         return getattr(module, class_name)
     return plugin_class(kind)
 
@@ -75,12 +80,13 @@ def check_ports(system: LeafSystem, kind: str, n: int) -> None:
             port = system.GetOutputPort(name) if system.HasOutputPort(name) else None
         # ``status`` may carry more than the two columns the harness reads.
         at_least = name == "status"
-        if port is None or (port.size() < expected if at_least
-                            else port.size() != expected):
+        if port is None or (port.size() < expected if at_least else port.size() != expected):
             raise ValidationError(
-                "controller.kind", kind,
+                "controller.kind",
+                kind,
                 f"a controller with an {'input' if is_input else 'output'} port "
-                f"{name!r} of size {expected}{' or more' if at_least else ''}")
+                f"{name!r} of size {expected}{' or more' if at_least else ''}",
+            )
 
 
 def make_controller(problem: ControlProblem, period: float, settings) -> LeafSystem:
@@ -91,6 +97,15 @@ def make_controller(problem: ControlProblem, period: float, settings) -> LeafSys
     return system
 
 
-__all__ = ["ENTRY_POINT_GROUP", "ControlProblem", "ControllerSystem", "StepResult",
-           "StepStatus", "controller_class", "importing_allowed", "installed_controllers",
-           "is_plugin", "make_controller"]
+__all__ = [
+    "ENTRY_POINT_GROUP",
+    "ControlProblem",
+    "ControllerSystem",
+    "StepResult",
+    "StepStatus",
+    "controller_class",
+    "importing_allowed",
+    "installed_controllers",
+    "is_plugin",
+    "make_controller",
+]

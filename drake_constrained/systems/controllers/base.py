@@ -149,8 +149,9 @@ class ControllerSystem(LeafSystem):
         if self._servo_state is None:
             self._servo_state = self.DeclareDiscreteState(self.problem.arm.n)
 
-    def predicted_step(self, theta: np.ndarray, previous: np.ndarray | None
-                       ) -> tuple[np.ndarray, float]:
+    def predicted_step(
+        self, theta: np.ndarray, previous: np.ndarray | None
+    ) -> tuple[np.ndarray, float]:
         """(theta_0 [rad], T' [s]) with theta(t_n + T) = theta_0 + T' u for the command
         u held from t_n: (theta, T) with the ideal loop, (theta + G v_1, T - G)
         behind the predicted servo (:class:`ServoLag`; outside a simulation v(t_n)
@@ -162,9 +163,15 @@ class ControllerSystem(LeafSystem):
         v0 = previous if self._servo_velocity is None else self._servo_velocity
         return theta + lag.lead * lag.first_velocity(v0, previous), self.period - lag.lead
 
-    def compute(self, t: float, theta: np.ndarray, p_d: np.ndarray,
-                p_d_dot: np.ndarray, p_d_next: np.ndarray,
-                previous: np.ndarray | None = None) -> StepResult:
+    def compute(
+        self,
+        t: float,
+        theta: np.ndarray,
+        p_d: np.ndarray,
+        p_d_dot: np.ndarray,
+        p_d_next: np.ndarray,
+        previous: np.ndarray | None = None,
+    ) -> StepResult:
         """The command for the step starting at ``t`` [s]; see the module docstring.
 
         ``previous`` is the command held over the last step [rad/s] (zeros at the
@@ -188,12 +195,15 @@ class ControllerSystem(LeafSystem):
     def _update(self, context, discrete_state):
         if self._gain_inputs:
             self._read_gains(context)
-        inputs = (self.theta_input.Eval(context), self.p_d_input.Eval(context),
-                  self.p_d_dot_input.Eval(context), self.p_d_next_input.Eval(context),
-                  context.get_discrete_state(self._command).value().copy())
+        inputs = (
+            self.theta_input.Eval(context),
+            self.p_d_input.Eval(context),
+            self.p_d_dot_input.Eval(context),
+            self.p_d_next_input.Eval(context),
+            context.get_discrete_state(self._command).value().copy(),
+        )
         if self._servo_state is not None:
-            self._servo_velocity = context.get_discrete_state(
-                self._servo_state).value().copy()
+            self._servo_velocity = context.get_discrete_state(self._servo_state).value().copy()
         if self._law_state is None:
             start = time.perf_counter()
             result = self.compute(context.get_time(), *inputs)
@@ -213,11 +223,13 @@ class ControllerSystem(LeafSystem):
             lag = self.servo_lag
             v1 = lag.first_velocity(self._servo_velocity, inputs[4])
             discrete_state.get_mutable_vector(self._servo_state).SetFromVector(
-                lag.end_velocity(v1, command))
+                lag.end_velocity(v1, command)
+            )
             self._servo_velocity = None
         discrete_state.get_mutable_vector(self._command).SetFromVector(command)
         discrete_state.get_mutable_vector(self._status).SetFromVector(
-            [float(result.status), float(result.solver_code)])
+            [float(result.status), float(result.solver_code)]
+        )
 
 
 class BuiltFromSettings:
@@ -234,8 +246,9 @@ class BuiltFromSettings:
         """Built from a scenario's ``controller:`` section (the kind's settings:
         :func:`~drake_constrained.laws.settings.settings_for`); ``options`` are the
         constructor's other keywords (e.g. ``fast_path``)."""
-        arguments = constructor_arguments(settings_for(cls.settings_kind, settings),
-                                          **cls.renamed_settings)
+        arguments = constructor_arguments(
+            settings_for(cls.settings_kind, settings), **cls.renamed_settings
+        )
         return cls(problem, period, **arguments, **options)
 
 
@@ -271,15 +284,26 @@ class OptimiserSystem(StepProblemView, ControllerSystem):
         :func:`~drake_constrained.laws.problem.lookahead_time` when the rate limit
         is finite (and the law has a tube)."""
         super().predict_servo(servo_gain, time_step)
-        lookahead = (lookahead_time(self.problem, self.period, self.delta,
-                                    self.acceleration_bound, self.servo_lag)
-                     if self.has_tube else 0.0)
+        lookahead = (
+            lookahead_time(
+                self.problem, self.period, self.delta, self.acceleration_bound, self.servo_lag
+            )
+            if self.has_tube
+            else 0.0
+        )
         self.law.behind_servo(self.servo_lag.lead, lookahead)
 
-    def make_step_problem(self, alpha: float, delta: float, velocity_bound: float,
-                          objective_scale: float, normalize_indices: bool,
-                          regularization: float, kink_branch: int,
-                          acceleration_bound: float = np.inf) -> StepProblem:
+    def make_step_problem(
+        self,
+        alpha: float,
+        delta: float,
+        velocity_bound: float,
+        objective_scale: float,
+        normalize_indices: bool,
+        regularization: float,
+        kink_branch: int,
+        acceleration_bound: float = np.inf,
+    ) -> StepProblem:
         """The constructor's settings checked (field-named ValidationErrors) and
         stated as one :class:`~drake_constrained.laws.step_problem.StepProblem`
         (eqs. 33-42): the box (the speed bound capped by the arm's, eq. 42; a finite
@@ -290,16 +314,21 @@ class OptimiserSystem(StepProblemView, ControllerSystem):
         if not (np.isfinite(regularization) and regularization >= 0):
             raise ValidationError("regularization", regularization, "a weight >= 0")
         if not (acceleration_bound > 0):  # also NaN
-            raise ValidationError("acceleration_bound", acceleration_bound,
-                                  "a bound > 0 [rad/s^2] (inf: none)")
+            raise ValidationError(
+                "acceleration_bound", acceleration_bound, "a bound > 0 [rad/s^2] (inf: none)"
+            )
         problem = self.problem
         return StepProblem.create(
-            problem, self.period, speed_limit(problem.arm, velocity_bound),
+            problem,
+            self.period,
+            speed_limit(problem.arm, velocity_bound),
             check_positive("delta", delta),
-            StepObjective(float(alpha),
-                          index_scales(problem) if normalize_indices
-                          else IndexScales(1.0, 1.0),
-                          check_positive("objective_scale", objective_scale),
-                          float(regularization), int(kink_branch)),
-            float(acceleration_bound))
-
+            StepObjective(
+                float(alpha),
+                index_scales(problem) if normalize_indices else IndexScales(1.0, 1.0),
+                check_positive("objective_scale", objective_scale),
+                float(regularization),
+                int(kink_branch),
+            ),
+            float(acceleration_bound),
+        )

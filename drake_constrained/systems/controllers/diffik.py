@@ -29,8 +29,15 @@ class _DiffIkBase(BuiltFromSettings, ControllerSystem):
     LAW: type = DiffIkLaw
     settings_kind = "diffik"
 
-    def __init__(self, problem: ControlProblem, period: float, *, K_p=PAPER_KP,
-                 velocity_bound: float = 0.5, name: str):
+    def __init__(
+        self,
+        problem: ControlProblem,
+        period: float,
+        *,
+        K_p=PAPER_KP,
+        velocity_bound: float = 0.5,
+        name: str,
+    ):
         super().__init__(problem, period, name)
         self.K_p = check_gains(K_p)
         self.speed_limit = speed_limit(problem.arm, velocity_bound)
@@ -48,10 +55,16 @@ class _DiffIkBase(BuiltFromSettings, ControllerSystem):
 class DiffIkController(_DiffIkBase):
     """Drake's frame-E differential IK on the end-effector position only."""
 
-    def __init__(self, problem: ControlProblem, period: float, *, K_p=PAPER_KP,
-                 velocity_bound: float = 0.5, name: str = "diffik_controller"):
-        super().__init__(problem, period, K_p=K_p, velocity_bound=velocity_bound,
-                         name=name)
+    def __init__(
+        self,
+        problem: ControlProblem,
+        period: float,
+        *,
+        K_p=PAPER_KP,
+        velocity_bound: float = 0.5,
+        name: str = "diffik_controller",
+    ):
+        super().__init__(problem, period, K_p=K_p, velocity_bound=velocity_bound, name=name)
 
 
 class ConstrainedDiffIkController(_DiffIkBase):
@@ -59,8 +72,13 @@ class ConstrainedDiffIkController(_DiffIkBase):
 
     LAW = ConstrainedDiffIkLaw
 
-    def __init__(self, problem: ControlProblem, period: float, *, K_p=PAPER_KP,
-                 velocity_bound: float = 0.5,
-                 name: str = "constrained_diffik_controller"):
-        super().__init__(problem, period, K_p=K_p, velocity_bound=velocity_bound,
-                         name=name)
+    def __init__(
+        self,
+        problem: ControlProblem,
+        period: float,
+        *,
+        K_p=PAPER_KP,
+        velocity_bound: float = 0.5,
+        name: str = "constrained_diffik_controller",
+    ):
+        super().__init__(problem, period, K_p=K_p, velocity_bound=velocity_bound, name=name)

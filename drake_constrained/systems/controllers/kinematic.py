@@ -38,11 +38,20 @@ class KinematicController(BuiltFromSettings, ControllerSystem):
 
     settings_kind = "kinematic"
 
-    def __init__(self, problem: ControlProblem, period: float, *,
-                 K_p=PAPER_KP, K_k: float = 0.0, K_r: float = 0.0,
-                 kink_branch: int = 1, null_space: str = "gradient",
-                 velocity_bound: float = 0.5, acceleration_bound: float = np.inf,
-                 name: str = "kinematic_controller"):
+    def __init__(
+        self,
+        problem: ControlProblem,
+        period: float,
+        *,
+        K_p=PAPER_KP,
+        K_k: float = 0.0,
+        K_r: float = 0.0,
+        kink_branch: int = 1,
+        null_space: str = "gradient",
+        velocity_bound: float = 0.5,
+        acceleration_bound: float = np.inf,
+        name: str = "kinematic_controller",
+    ):
         super().__init__(problem, period, name)
         K_p = check_gains(K_p)
         for field, value in (("K_k", K_k), ("K_r", K_r)):
@@ -58,8 +67,9 @@ class KinematicController(BuiltFromSettings, ControllerSystem):
         #: |theta_dot_i| bound of the ``bounded`` law [rad/s], per joint.
         self._speed_limit = joint_speed_limit(problem.arm, velocity_bound)
         if not (acceleration_bound > 0):  # also NaN
-            raise ValidationError("acceleration_bound", acceleration_bound,
-                                  "a bound > 0 [rad/s^2] (inf: none)")
+            raise ValidationError(
+                "acceleration_bound", acceleration_bound, "a bound > 0 [rad/s^2] (inf: none)"
+            )
         #: Per-joint bound on the change of the ``bounded`` law's null-space motion
         #: per step, divided by T [rad/s^2] (inf: none).
         self.acceleration_bound = float(acceleration_bound)
@@ -81,8 +91,9 @@ class KinematicController(BuiltFromSettings, ControllerSystem):
             raise ValidationError(name, value, "a gain >= 0")
         setattr(self, name, float(value))
 
-    def feed_forward_servo(self, servo_gain: float, time_step: float, *,
-                           compensates_coriolis: bool = True) -> None:
+    def feed_forward_servo(
+        self, servo_gain: float, time_step: float, *, compensates_coriolis: bool = True
+    ) -> None:
         """Let the ``bounded`` law feed forward the velocity error of the dynamic
         loop's servo of gain K_v = ``servo_gain`` [1/s] stepped every
         dt = ``time_step`` [s] (set before a run: a setting, not state).
@@ -106,22 +117,38 @@ class KinematicController(BuiltFromSettings, ControllerSystem):
         """The law's constants as they stand (the gains may change between steps:
         :meth:`set_gain`)."""
         return KinematicLaw(
-            period=self.period, K_p=self.K_p, speed_limit=self._speed_limit,
-            K_k=self.K_k, K_r=self.K_r, kink_branch=self.kink_branch,
-            null_space=self.null_space, acceleration_bound=self.acceleration_bound,
-            servo=self.servo, servo_compensates_coriolis=self.servo_compensates_coriolis)
+            period=self.period,
+            K_p=self.K_p,
+            speed_limit=self._speed_limit,
+            K_k=self.K_k,
+            K_r=self.K_r,
+            kink_branch=self.kink_branch,
+            null_space=self.null_space,
+            acceleration_bound=self.acceleration_bound,
+            servo=self.servo,
+            servo_compensates_coriolis=self.servo_compensates_coriolis,
+        )
 
-    def command(self, theta: np.ndarray, p_d: np.ndarray, p_d_dot: np.ndarray,
-                previous: np.ndarray | None = None) -> np.ndarray:
+    def command(
+        self,
+        theta: np.ndarray,
+        p_d: np.ndarray,
+        p_d_dot: np.ndarray,
+        previous: np.ndarray | None = None,
+    ) -> np.ndarray:
         """theta_dot_d [rad/s] at theta [rad] for the desired p_d [m], p_d_dot [m/s] (W):
         :func:`~drake_constrained.laws.kinematic.command` (``previous``, the command
         held over the last step [rad/s], is read by the ``bounded`` law alone)."""
-        return law.command(self.problem, self.law, theta, p_d, p_d_dot, previous,
-                           self._scratch)
+        return law.command(self.problem, self.law, theta, p_d, p_d_dot, previous, self._scratch)
 
-    def bounded_null_space_command(self, theta: np.ndarray, p_d: np.ndarray,
-                                   p_d_dot: np.ndarray,
-                                   previous: np.ndarray | None = None) -> np.ndarray:
+    def bounded_null_space_command(
+        self,
+        theta: np.ndarray,
+        p_d: np.ndarray,
+        p_d_dot: np.ndarray,
+        previous: np.ndarray | None = None,
+    ) -> np.ndarray:
         """The ``bounded`` law (:func:`~drake_constrained.laws.kinematic.bounded_command`)."""
-        return law.bounded_command(self.problem, self.law, theta, p_d, p_d_dot, previous,
-                                   self._scratch)
+        return law.bounded_command(
+            self.problem, self.law, theta, p_d, p_d_dot, previous, self._scratch
+        )

@@ -41,11 +41,22 @@ class MpcController(BuiltFromSettings, OptimiserSystem):
 
     settings_kind = "mpc"
 
-    def __init__(self, problem: ControlProblem, period: float, *, horizon: int = 1,
-                 alpha: float = 0.5, delta: float = 1e-3, velocity_bound: float = 0.5,
-                 solver: str = "snopt", kink_branch: int = 1,
-                 objective_scale: float = 1000.0, normalize_indices: bool = False,
-                 K_p=PAPER_KP, name: str = "mpc_controller"):
+    def __init__(
+        self,
+        problem: ControlProblem,
+        period: float,
+        *,
+        horizon: int = 1,
+        alpha: float = 0.5,
+        delta: float = 1e-3,
+        velocity_bound: float = 0.5,
+        solver: str = "snopt",
+        kink_branch: int = 1,
+        objective_scale: float = 1000.0,
+        normalize_indices: bool = False,
+        K_p=PAPER_KP,
+        name: str = "mpc_controller",
+    ):
         super().__init__(problem, period, name)
         if isinstance(horizon, bool) or not isinstance(horizon, int) or horizon < 1:
             raise ValidationError("controller.horizon", horizon, "an integer >= 1 (steps)")
@@ -55,8 +66,8 @@ class MpcController(BuiltFromSettings, OptimiserSystem):
         self.solver_name = solver
         # Each knot's problem is the per-step one without its regulariser.
         self._step_problem = self.make_step_problem(
-            alpha, delta, velocity_bound, objective_scale, normalize_indices, 0.0,
-            kink_branch)
+            alpha, delta, velocity_bound, objective_scale, normalize_indices, 0.0, kink_branch
+        )
         #: (a_k, a_r): the weights of w_k and w_r in J.
         self.weights = self.step_problem.objective.index_weights
         self.K_p = np.asarray(K_p, dtype=float)
@@ -75,19 +86,25 @@ class MpcController(BuiltFromSettings, OptimiserSystem):
         T, H = self.period, self.horizon
         preview = [np.asarray(p_d), np.asarray(p_d_next)]
         preview += [np.asarray(p_d) + j * T * np.asarray(p_d_dot) for j in range(2, H + 1)]
-        task = HorizonTask(self.problem, T, np.array(preview), self.alpha, self.weights,
-                           self.delta, self.speed_limit, self.kink_branch,
-                           self.objective_scale)
+        task = HorizonTask(
+            self.problem,
+            T,
+            np.array(preview),
+            self.alpha,
+            self.weights,
+            self.delta,
+            self.speed_limit,
+            self.kink_branch,
+            self.objective_scale,
+        )
         arm = self.problem.arm
         rate = np.zeros(theta.size) if previous is None else np.asarray(previous)
-        guess = np.clip(theta + np.outer(np.arange(H + 1) * T, rate),
-                        arm.q_lower, arm.q_upper)
+        guess = np.clip(theta + np.outer(np.arange(H + 1) * T, rate), arm.q_lower, arm.q_upper)
         guess[0] = theta
         lower, upper, _ = self.step_problem.box.bounds(theta)
         other = "ipopt" if self.solver_name == "snopt" else "snopt"
         result = None
-        for status, solver in ((StepStatus.OK, self.solver_name),
-                               (StepStatus.RETRIED, other)):
+        for status, solver in ((StepStatus.OK, self.solver_name), (StepStatus.RETRIED, other)):
             # SNOPT's "accuracy not achieved" (3) and "cannot be improved" (41) stop
             # a feasibility tolerance outside the tube now and then: the other
             # solver gets the same program once.
@@ -95,10 +112,13 @@ class MpcController(BuiltFromSettings, OptimiserSystem):
                 x, result = WindowProgram(task, guess, 1, H).solve(solver)
             except ValidationError:  # an empty box: theta outside its limits
                 break
-            if np.all(np.isfinite(x)) and check_feasibility(
-                    _piece(task, 0, 1), np.vstack([theta, x[0]])).ok:
+            if (
+                np.all(np.isfinite(x))
+                and check_feasibility(_piece(task, 0, 1), np.vstack([theta, x[0]])).ok
+            ):
                 return StepResult((x[0] - theta) / T, status, solver_code(result))
-        command = fallback_command(self.problem, self.K_p, theta, p_d, p_d_dot,
-                                   self.speed_limit, lower, upper)
+        command = fallback_command(
+            self.problem, self.K_p, theta, p_d, p_d_dot, self.speed_limit, lower, upper
+        )
         code = solver_code(result) if result is not None else 0
         return StepResult(command, StepStatus.FALLBACK, code)

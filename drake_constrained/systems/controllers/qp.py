@@ -68,15 +68,27 @@ class QpController(BuiltFromSettings, OptimiserSystem):
     settings_kind = "qp"
     renamed_settings = {"tracking": "qp_tracking", "constraint_level": "qp_constraint"}
 
-    def __init__(self, problem: ControlProblem, period: float, *,
-                 alpha: float = 0.5, delta: float = 0.001,
-                 velocity_bound: float = 0.5, K_p=PAPER_KP, kink_branch: int = 1,
-                 objective_scale: float = 1000.0, normalize_indices: bool = False,
-                 regularization: float = 1e-4, qp_solver: str = "daqp",
-                 tracking: str = "tube", constraint_level: str = "position",
-                 fast_path: bool = True, compiled: bool = True,
-                 acceleration_bound: float = np.inf,
-                 name: str = "qp_controller"):
+    def __init__(
+        self,
+        problem: ControlProblem,
+        period: float,
+        *,
+        alpha: float = 0.5,
+        delta: float = 0.001,
+        velocity_bound: float = 0.5,
+        K_p=PAPER_KP,
+        kink_branch: int = 1,
+        objective_scale: float = 1000.0,
+        normalize_indices: bool = False,
+        regularization: float = 1e-4,
+        qp_solver: str = "daqp",
+        tracking: str = "tube",
+        constraint_level: str = "position",
+        fast_path: bool = True,
+        compiled: bool = True,
+        acceleration_bound: float = np.inf,
+        name: str = "qp_controller",
+    ):
         super().__init__(problem, period, name)
         if qp_solver not in QP_SOLVERS:
             raise ValidationError("qp_solver", qp_solver, "'osqp', 'clarabel' or 'daqp'")
@@ -84,29 +96,46 @@ class QpController(BuiltFromSettings, OptimiserSystem):
         try:
             self.tracking = Tracking(tracking)
         except ValueError as error:
-            raise ValidationError("tracking", tracking, "'tube' or 'feedback'"
-                                  ) from error
+            raise ValidationError("tracking", tracking, "'tube' or 'feedback'") from error
         try:
             self.constraint_level = ConstraintLevel(constraint_level)
         except ValueError as error:
-            raise ValidationError("constraint_level", constraint_level,
-                                  "'position' or 'velocity'") from error
+            raise ValidationError(
+                "constraint_level", constraint_level, "'position' or 'velocity'"
+            ) from error
         self.normalize_indices = bool(normalize_indices)
         self.K_p = check_gains(K_p)
         # The law linearises it (laws/qp.py).
         step_problem = self.make_step_problem(
-            alpha, delta, velocity_bound, objective_scale, self.normalize_indices,
-            regularization, kink_branch, acceleration_bound)
-        self.law = QpLaw(step_problem, K_p=self.K_p, qp_solver=qp_solver,
-                         tracking=self.tracking, constraint_level=self.constraint_level,
-                         fast_path=fast_path, compiled=compiled)
+            alpha,
+            delta,
+            velocity_bound,
+            objective_scale,
+            self.normalize_indices,
+            regularization,
+            kink_branch,
+            acceleration_bound,
+        )
+        self.law = QpLaw(
+            step_problem,
+            K_p=self.K_p,
+            qp_solver=qp_solver,
+            tracking=self.tracking,
+            constraint_level=self.constraint_level,
+            fast_path=fast_path,
+            compiled=compiled,
+        )
         self.alpha_input = self.declare_gain_input("alpha")
 
-    compiled_step = law_attribute("compiled_step", "Whether the law runs the step "
-                                  "compiled (``compiled``).")
-    fast_path = law_attribute("fast_path", "Whether the law takes the compiled path "
-                              "(``plane`` and ``point`` on daqp) rather than the "
-                              "MathematicalProgram's.")
+    compiled_step = law_attribute(
+        "compiled_step", "Whether the law runs the step compiled (``compiled``)."
+    )
+    fast_path = law_attribute(
+        "fast_path",
+        "Whether the law takes the compiled path "
+        "(``plane`` and ``point`` on daqp) rather than the "
+        "MathematicalProgram's.",
+    )
 
     @property
     def has_tube(self) -> bool:
@@ -117,8 +146,10 @@ class QpController(BuiltFromSettings, OptimiserSystem):
     def objective_label(self) -> str:
         """Which problem the objective is: the paper's, or the normalised variant."""
         if self.normalize_indices:
-            return (f"normalised indices w_k/{self.index_scales.w_k:.3g}, "
-                    f"w_r/{self.index_scales.w_r:.3g} (not the paper's problem)")
+            return (
+                f"normalised indices w_k/{self.index_scales.w_k:.3g}, "
+                f"w_r/{self.index_scales.w_r:.3g} (not the paper's problem)"
+            )
         return "paper: alpha w_k + (1 - alpha) w_r"
 
     def compute(self, t, theta, p_d, p_d_dot, p_d_next, previous=None) -> StepResult:
@@ -126,7 +157,6 @@ class QpController(BuiltFromSettings, OptimiserSystem):
         theta [rad], linearised where the servo takes the arm (the ideal loop: at
         theta); ``previous`` [rad/s] is the held command (``None``: a cold start)."""
         if self.servo_lag is None:
-            return self.law.step(theta, theta, self.period, p_d, p_d_dot, p_d_next,
-                                 previous)
+            return self.law.step(theta, theta, self.period, p_d, p_d_dot, p_d_next, previous)
         theta_0, T = self.predicted_step(theta, previous)
         return self.law.step(theta, theta_0, T, p_d, p_d_dot, p_d_next, previous)

@@ -59,13 +59,24 @@ class SqpController(BuiltFromSettings, OptimiserSystem):
     body_constraint_at = "predicted"
     settings_kind = "sqp"
 
-    def __init__(self, problem: ControlProblem, period: float, *, alpha: float = 0.5,
-                 delta: float = 1e-3, velocity_bound: float = 0.5,
-                 solver: str = "snopt", kink_branch: int = 1,
-                 objective_scale: float = 1000.0, normalize_indices: bool = False,
-                 regularization: float = 1e-4, K_p=PAPER_KP,
-                 acceleration_bound: float = np.inf, fast_path: bool = True,
-                 name: str = "sqp_controller"):
+    def __init__(
+        self,
+        problem: ControlProblem,
+        period: float,
+        *,
+        alpha: float = 0.5,
+        delta: float = 1e-3,
+        velocity_bound: float = 0.5,
+        solver: str = "snopt",
+        kink_branch: int = 1,
+        objective_scale: float = 1000.0,
+        normalize_indices: bool = False,
+        regularization: float = 1e-4,
+        K_p=PAPER_KP,
+        acceleration_bound: float = np.inf,
+        fast_path: bool = True,
+        name: str = "sqp_controller",
+    ):
         super().__init__(problem, period, name)
         if solver not in STEP_SOLVERS:
             raise ValidationError("solver", solver, f"one of {list(STEP_SOLVERS)}")
@@ -76,25 +87,33 @@ class SqpController(BuiltFromSettings, OptimiserSystem):
         self.solver_name = solver
         self.K_p = check_gains(K_p)
         step_problem = self.make_step_problem(
-            alpha, delta, velocity_bound, objective_scale, self.normalize_indices,
-            regularization, kink_branch, acceleration_bound)
+            alpha,
+            delta,
+            velocity_bound,
+            objective_scale,
+            self.normalize_indices,
+            regularization,
+            kink_branch,
+            acceleration_bound,
+        )
         self.law = SqpLaw(step_problem, solver=solver, K_p=self.K_p, fast_path=fast_path)
         if self.law.state_size:
             self.declare_law_state(self.law.state_size)
         self.alpha_input = self.declare_gain_input("alpha")
 
-    compiled_loop = law_attribute("compiled_loop", "Whether the law runs the SQP's "
-                                  "loop compiled (``fast_path``).")
-    program = law_attribute("program", "The law's per-step program (built once; its "
-                            "bounds change every step).")
+    compiled_loop = law_attribute(
+        "compiled_loop", "Whether the law runs the SQP's loop compiled (``fast_path``)."
+    )
+    program = law_attribute(
+        "program", "The law's per-step program (built once; its bounds change every step)."
+    )
 
     @property
     def problem_label(self) -> str:
         """``paper`` (eq. 38 as printed) or ``normalized`` (each index / scale)."""
         return "normalized" if self.normalize_indices else "paper"
 
-    def compute(self, t, theta, p_d, p_d_dot, p_d_next, previous=None, state=None
-                ) -> StepResult:
+    def compute(self, t, theta, p_d, p_d_dot, p_d_next, previous=None, state=None) -> StepResult:
         """One step of the law (:meth:`~drake_constrained.laws.sqp.SqpLaw.step`) where
         the servo takes the arm (the ideal loop: from theta); ``previous`` [rad/s] is
         the warm start, ``state`` the law's (``sqp-daqp``: its BFGS matrix)."""
