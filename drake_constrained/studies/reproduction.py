@@ -72,10 +72,11 @@ ALL_METHODS = ("sqp", "qp", "kinematic", "diffik", "diffik-constrained")
 #: ``--optimal``: the horizon optimum's alphas and options, quick and full (both the
 #: global search of studies/search.py, with its bound). The quick one optimises the
 #: first 4 s only (compared with the SQP over the same 4 s; the whole task if it is
-#: shorter) with the cheap family search; the full one five alphas (a 40 s alpha is
-#: ~10 min of 2 cores: issue 21's 0, 0.1, ..., 1 is 11 of them per case).
+#: shorter) with the cheap family search; the full one the paper's alpha grid, 0, 0.1,
+#: ..., 1, over the whole task (a 40 s alpha is 4-5 min of 2 idle cores, the branch and
+#: bound included: 22 of them, some 1.5-2 h, resumable like the sweep).
 OPTIMAL_QUICK = ((0.0, 0.5, 1.0), {"horizon": 4.0, "cheap": True})
-OPTIMAL_FULL = ((0.0, 0.25, 0.5, 0.75, 1.0), {})
+OPTIMAL_FULL = (tuple(round(0.1 * i, 1) for i in range(11)), {})
 
 
 class Reproduction(NamedTuple):
