@@ -1,9 +1,9 @@
 """The branched bound of saved global-search points, without running the search again.
 
-    nice .venv/bin/python benchmarks/branched_bound.py \
+    nice .venv/bin/python experiments/branched_bound.py \
         benchmarks/results/optimal_global_runs/case1_alpha0.5.npz [...] \
         [--time-limit 600] [--target-gap 0.01] [--max-parts 48] \
-        [--json benchmarks/results/branched_bound.json]
+        [--json experiments/results/branched_bound.json]
 
 Each ``.npz`` is what ``benchmarks/optimal_global.py --save DIR`` wrote for one point
 (the best trajectory, the SQP run, the per-knot bound's maxima and maximisers). The

@@ -2,9 +2,9 @@
 
     .venv/bin/python -m drake_constrained pareto --scenario case1 --alphas 11 \
         --methods sqp,kinematic --out FRONT
-    .venv/bin/python benchmarks/true_front_figure.py --pareto FRONT/pareto.json \
+    .venv/bin/python experiments/true_front_figure.py --pareto FRONT/pareto.json \
         --results benchmarks/results/optimal_global_case1*.json --case case1 \
-        [--bounds benchmarks/results/branched_bound_case1_*.json] \
+        [--bounds experiments/results/branched_bound_case1_*.json] \
         --out docs/figures/true_front_case1.png
 
 Draws ``pareto.json`` (the SQP alpha runs and the kinematic points of one study) with
@@ -36,7 +36,7 @@ def main(argv=None) -> int:
         nargs="*",
         type=Path,
         default=[],
-        help="benchmarks/branched_bound.py JSONs: their branched bound "
+        help="experiments/branched_bound.py JSONs: their branched bound "
         "replaces a point's upper_bound (same case, alpha, horizon)",
     )
     parser.add_argument("--out", required=True, type=Path)

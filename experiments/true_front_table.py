@@ -1,13 +1,13 @@
 """docs/optimal.md's table of the true front: the global search's points with their bounds.
 
-    .venv/bin/python benchmarks/true_front_table.py \
+    .venv/bin/python experiments/true_front_table.py \
         --results benchmarks/results/optimal_global_case1.json \
                   benchmarks/results/optimal_global_case1_i21.json ... \
-        --bounds benchmarks/results/branched_bound_*.json
+        --bounds experiments/results/branched_bound_*.json
 
 One markdown row per (case, alpha): the SQP's J, the optimum's, the gain, the per-knot
 bound and its gap (what ``optimal`` reported), the branched bound and its gap
-(``benchmarks/branched_bound.py``; where a point has none, the per-knot bound already
+(``experiments/branched_bound.py``; where a point has none, the per-knot bound already
 met the 1 % target and the branch and bound would stop at once), the winner, the
 replay's feasibility, the wall times and the load. A later results file replaces an
 earlier one's row of the same point.
