@@ -359,7 +359,8 @@ def test_reproduce_optimal_adds_the_gap_table_to_the_report(tmp_path):
     assert report.count("Share of the achievable") == 2
     for case in ("case1", "case2"):
         summary = json.loads((out / case / "pareto.json").read_text())
-        assert [e["alpha"] for e in summary["optimal"]] == [0.0, 0.25, 0.5, 0.75, 1.0]
+        # The paper's grid, 0, 0.1, ..., 1 (issue 21), to the digit.
+        assert [e["alpha"] for e in summary["optimal"]] == [i / 10 for i in range(11)]
         assert all(e["gain_over_sqp"] >= -1e-9 for e in summary["optimal"])
 
 
