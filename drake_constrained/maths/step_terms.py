@@ -124,9 +124,10 @@ class WorldStepProgram:
 
     def _refresh_arguments(self) -> None:
         c = self.chain
-        #: The compiled loop's constant arguments after theta (:func:`solve_world`),
-        #: made again only when a weight or the period changes.
-        self.kernel_arguments = (
+        # world_step_terms' constant arguments after theta, made again only when a
+        # weight or the period changes; :func:`solve_world`'s are the same and the
+        # (empty) Hessians.
+        self._term_arguments = (
             self.period,
             self.weight_k,
             self.weight_r,
@@ -140,35 +141,17 @@ class WorldStepProgram:
             c.p_KC,
             self.D_W,
             self.p_WC0,
-            self._no_hessians,
         )
+        #: The compiled loop's constant arguments after theta (:func:`solve_world`).
+        self.kernel_arguments = (*self._term_arguments, self._no_hessians)
 
     @property
     def rows(self) -> int:
         return 3 + self.D_W.shape[1]
 
     def __call__(self, x, grad, rows, jacobian) -> float:
-        c = self.chain
         return world_step_terms(
-            x,
-            self.theta,
-            self.period,
-            self.weight_k,
-            self.weight_r,
-            self.weight_k != 0.0,
-            self.weight_r != 0.0,
-            self.kink_branch,
-            c.R_pre,
-            c.p_pre,
-            c.axes,
-            c.k,
-            c.p_KC,
-            self.D_W,
-            self.p_WC0,
-            grad,
-            rows,
-            jacobian,
-            self._no_hessians,
+            x, self.theta, *self._term_arguments, grad, rows, jacobian, self._no_hessians
         )
 
 
