@@ -2,7 +2,7 @@
 
 The trajectories are made independently of the bound: the per-step SQP run, the
 horizon optimum from it, and feasible trajectories towards random configurations
-(each step the nearest feasible point: studies/families.reconfiguring_start), each
+(each step the nearest feasible point: horizon/families.reconfiguring_start), each
 checked feasible on the full grid before it is compared.
 """
 
@@ -11,11 +11,12 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from drake_constrained.horizon import families
 from drake_constrained.horizon.optimiser import optimise
 from drake_constrained.horizon.task import HorizonTask, check_feasibility, objective
 from drake_constrained.scenario import load_scenario
 from drake_constrained.simulation import simulate
-from drake_constrained.studies import bound, families
+from drake_constrained.studies import bound
 
 
 def _task(case: str, alpha: float, duration: float):

@@ -13,11 +13,12 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from drake_constrained.horizon import families
 from drake_constrained.horizon.optimiser import optimise
 from drake_constrained.horizon.task import HorizonTask, check_feasibility, objective
 from drake_constrained.scenario import load_scenario
 from drake_constrained.simulation import simulate
-from drake_constrained.studies import bound, branch_bound, families
+from drake_constrained.studies import bound, branch_bound
 
 
 def _random_feasible(task, reference, seed: int) -> np.ndarray:

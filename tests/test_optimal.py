@@ -15,6 +15,7 @@ from pydrake.autodiffutils import ExtractGradient, ExtractValue, InitializeAutoD
 
 from drake_constrained.cli import run
 from drake_constrained.errors import ValidationError
+from drake_constrained.horizon.families import reconfigured_start
 from drake_constrained.horizon.optimiser import optimise
 from drake_constrained.horizon.program import WindowProgram, window_bounds
 from drake_constrained.horizon.task import HorizonTask, check_feasibility, objective
@@ -22,7 +23,6 @@ from drake_constrained.scenario import load_scenario
 from drake_constrained.simulation import simulate
 from drake_constrained.studies import optimal
 from drake_constrained.studies.bound import best_in_slice, decoupled_bound
-from drake_constrained.studies.families import reconfigured_start
 from drake_constrained.systems.replay import TrajectoryReplay
 
 

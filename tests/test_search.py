@@ -1,4 +1,4 @@
-"""The global search of ``optimal`` (studies/families.py, studies/search.py).
+"""The global search of ``optimal`` (horizon/families.py, studies/search.py).
 
 The planted case: the search is handed, as its reference, a feasible trajectory
 that heads for a poor configuration (a family known to lose against the per-step
@@ -14,10 +14,11 @@ import numpy as np
 import pytest
 
 from drake_constrained.cli import run
+from drake_constrained.horizon import families
 from drake_constrained.horizon.task import HorizonTask, check_feasibility, objective
 from drake_constrained.scenario import load_scenario
 from drake_constrained.simulation import simulate
-from drake_constrained.studies import bound, families, search
+from drake_constrained.studies import bound, search
 
 
 def _setup(duration: float = 1.0, alpha: float = 0.5):

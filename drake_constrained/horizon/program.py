@@ -72,7 +72,7 @@ class WindowProgram:
     tube, constraint and limits, the relaxation of
     :func:`~drake_constrained.studies.bound.decoupled_bound` (holonomic kinds only).
     ``pull_to`` (n,) replaces the indices by |theta - pull_to|^2 [rad^2] (the steps of
-    the starts of :mod:`~drake_constrained.studies.families`); ``tube_margin`` shrinks
+    the starts of :mod:`~drake_constrained.horizon.families`); ``tube_margin`` shrinks
     the tube by that fraction of delta."""
 
     def __init__(

@@ -49,6 +49,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from drake_constrained.horizon.families import active_joints
 from drake_constrained.horizon.task import HorizonTask, check_feasibility
 from drake_constrained.studies.bound import (
     REACHED_TOLERANCE,
@@ -58,7 +59,6 @@ from drake_constrained.studies.bound import (
     relaxed_task,
     slice_values,
 )
-from drake_constrained.studies.families import active_joints
 
 #: A speed step counts as a jump above this many T v (the relaxed speeds' own slack).
 JUMP_TOLERANCE = 1e-6

@@ -242,7 +242,7 @@ def _optimal_section(case: dict) -> list[str]:
         "program (`drake-constrained optimal`, `studies/optimal.py`): the most any "
         "per-step method can reach in J = alpha W_k + (1 - alpha) W_r under the same "
         "tube, speed bound and limits. The optimum is the best of a global search "
-        "over configuration families (`studies/families.py`, `studies/search.py`: "
+        "over configuration families (`horizon/families.py`, `studies/search.py`: "
         "the SQP's own family and the others reached by reconfiguring starts, "
         "polished), unless the run says `search: local`. gap = J_optimum / J_SQP - 1; "
         "bound: an upper bound on J of every feasible trajectory (every knot's slice "

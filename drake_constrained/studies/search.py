@@ -6,11 +6,11 @@ runs) call. ``search="local"`` is the solve from one named start
 (the default):
 
 1. the per-step SQP run (the reference, and the ``sqp`` family's start);
-2. the configuration families (:func:`~drake_constrained.studies.families.
+2. the configuration families (:func:`~drake_constrained.horizon.families.
    find_families`), the SQP's own always kept;
 3. for every other family and every arrival plan
-   (:func:`~drake_constrained.studies.families.plans`) a feasible reconfiguring
-   start (:func:`~drake_constrained.studies.families.reconfiguring_start`),
+   (:func:`~drake_constrained.horizon.families.plans`) a feasible reconfiguring
+   start (:func:`~drake_constrained.horizon.families.reconfiguring_start`),
    evaluated through ``map`` (the caller's process pool or Dask executor) and kept
    by ``store`` (a resumable search skips the starts already done);
 4. the best ``polish`` starts polished by overlapping windows of the horizon
@@ -35,6 +35,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from drake_constrained.errors import ValidationError
+from drake_constrained.horizon import families as fam
 from drake_constrained.horizon.optimiser import HorizonSolution, optimise
 from drake_constrained.horizon.program import WindowProgram, window_bounds
 from drake_constrained.horizon.program import window_objective as _window_objective
@@ -43,7 +44,6 @@ from drake_constrained.horizon.task import restrict as _piece
 from drake_constrained.solvers import HORIZON_SOLVERS, solver_code
 from drake_constrained.studies import bound as bounds
 from drake_constrained.studies import branch_bound
-from drake_constrained.studies import families as fam
 from drake_constrained.studies.optimal import optimal_summary
 
 SEARCHES = ("global", "local")
@@ -125,7 +125,7 @@ def evaluate_start(
     screen: bool = False,
 ) -> StartOutcome:
     """The start of ``family`` by ``plan`` and its J; ``screen``: only up to its
-    arrival, with :func:`~drake_constrained.studies.families.estimate_start`'s
+    arrival, with :func:`~drake_constrained.horizon.families.estimate_start`'s
     figure (``objective`` None)."""
     started = time.perf_counter()
     try:
