@@ -31,6 +31,7 @@ from drake_constrained.maths._compiled_indices import world_velocity_residuals
 from drake_constrained.maths.robot import Arm, load_arm
 from drake_constrained.scenario import Scenario, from_dict, to_dict
 from drake_constrained.systems.controllers import (
+    ControllerSystem,
     ControlProblem,
     controller_class,
     make_controller,
@@ -141,6 +142,8 @@ def build_diagram(
         if controller_factory is None
         else controller_factory(problem, T)
     )
+    if isinstance(controller, ControllerSystem):
+        controller.preview_path(source.path, scenario.duration)
     if (
         dynamic
         and controller_settings.servo_feedforward

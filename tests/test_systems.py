@@ -145,3 +145,17 @@ def test_a_reinitialised_simulator_steps_as_a_fresh_one(built):
         sim.AdvanceTo(t0 + 3 * T)
         ends.append(state(sim.get_context()))
     np.testing.assert_array_equal(ends[1], ends[0])
+
+
+def test_the_controller_previews_the_path_its_source_outputs(built):
+    # The preview (ControllerSystem.preview_path) is the source's own path over the
+    # task: at any time ahead it gives what the source's port will output then.
+    controller = built.wiring.controller
+    assert controller.task_duration == built.wiring.scenario.duration
+    source = built.diagram.GetSubsystemByName("trajectory")
+    context = source.CreateDefaultContext()
+    for t in (0.0, 3.7, controller.task_duration):
+        context.SetTime(t)
+        p_d, p_d_dot = controller.path_preview.evaluate(t)
+        np.testing.assert_array_equal(p_d, source.GetOutputPort("p_d").Eval(context))
+        np.testing.assert_array_equal(p_d_dot, source.GetOutputPort("p_d_dot").Eval(context))

@@ -60,6 +60,7 @@ from drake_constrained.laws.problem import (
 )
 from drake_constrained.laws.settings import constructor_arguments, settings_for
 from drake_constrained.laws.step_problem import StepObjective, StepProblem, StepProblemView
+from drake_constrained.maths.path import PaperPath
 
 
 class ControllerSystem(LeafSystem):
@@ -103,6 +104,10 @@ class ControllerSystem(LeafSystem):
         self._servo_state = None
         self._servo_velocity = None  # v(t_n) for the compute() in progress
         self._law_state = None  # declare_law_state()
+        #: The desired path over the task (:meth:`preview_path`), or ``None``: the
+        #: controller sees p_d, p_d_dot and p_d(t + T) only.
+        self.path_preview: PaperPath | None = None
+        self.task_duration: float | None = None
 
     def declare_gain_input(self, name: str):
         """An optional input port ``name`` (size 1) that sets the gain of that name
@@ -148,6 +153,18 @@ class ControllerSystem(LeafSystem):
         self.servo_lag = ServoLag.of(servo_gain, time_step, self.period)
         if self._servo_state is None:
             self._servo_state = self.DeclareDiscreteState(self.problem.arm.n)
+
+    def preview_path(self, path: PaperPath, duration: float) -> None:
+        """Let the controller look ahead along the desired path: ``path`` gives p_d(t)
+        and p_d_dot(t) in W [m], [m/s] for any t in [0, ``duration``] [s] (the task).
+
+        A setting made before the diagram is built, like :meth:`predict_servo`: the
+        path is a pure function of time, the same for every Context, so reading it
+        ahead carries nothing between steps. Controllers that do not look ahead
+        ignore it.
+        """
+        self.path_preview = path
+        self.task_duration = check_positive("duration", duration)
 
     def predicted_step(
         self, theta: np.ndarray, previous: np.ndarray | None
