@@ -114,6 +114,20 @@ HORIZON_SNOPT_OPTIONS: dict[str, float | int] = {
     "Minor print level": 0,
 }
 
+#: SNOPT on the slices of the cheap family search (a controller's initialisation,
+#: issue 22): the horizon table with the per-step table's optimality tolerance and
+#: a short iteration limit. The ridges it follows are ranked, not polished: a third
+#: fewer evaluations per slice, the ridge values within 1e-8 relative and the
+#: configurations within 1e-4 rad of the horizon table's (case I, alpha 0.5, 40 s);
+#: a random restart that has not converged in 100 majors is dropped (one on
+#: panda_surgery took 1.5 s of the search's 2 s before it failed anyway).
+CHEAP_SLICE_SNOPT_OPTIONS: dict[str, float | int] = {
+    **HORIZON_SNOPT_OPTIONS,
+    "Major optimality tolerance": 1e-6,
+    "Major iterations limit": 100,
+    "Iterations limit": 10000,
+}
+
 #: daqp's primal feasibility tolerance (its default 1e-6 m/s is OSQP's loose level).
 DAQP_PRIMAL_TOLERANCE = 1e-10
 

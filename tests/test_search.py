@@ -89,6 +89,58 @@ def test_cheap_family_search_is_fast_and_keeps_the_sqp_family():
     assert found[0].label == "sqp" and len(found) >= 2
 
 
+def test_cheap_search_from_theta0_finds_the_reconfigured_targets_family():
+    """Issue 22's initialisation: the whole of case I (alpha 0.5, 40 s), theta(0)
+    held as the reference. The family the ``reconfigured`` start heads for (the
+    best of 30 restarts in the slice at 1 s, found independently of the families)
+    is among the cheap search's, and it is the best ridge."""
+    import time
+
+    scenario = load_scenario("case1", {"controller.kind": "sqp", "controller.alpha": 0.5})
+    task = HorizonTask.from_scenario(scenario)
+    held = np.repeat(task.q0[None, :], task.N + 1, axis=0)
+    cpu = time.process_time()
+    found = families.find_families(task, held, cheap=True)
+    cpu = time.process_time() - cpu
+    assert cpu < 2.0  # 0.7-0.9 s measured (benchmarks/family_search.py)
+    target = bound.best_in_slice(task, held, 100)
+    on = [f for f in found if np.abs(f.at(100) - target)[f.active].max() < 0.1]
+    assert len(on) == 1 and on[0].label != "sqp"
+    assert on[0].ridge_objective == max(f.ridge_objective for f in found)
+    # ... and it pays: its ridge is > 10 % above the reference family's.
+    assert on[0].ridge_objective > 1.1 * found[0].ridge_objective
+
+
+def test_cheap_search_on_a_one_family_task_returns_just_sqp():
+    """Planted: the joint limits cut to the SQP run's range (+- 0.1 rad), where every
+    slice has one maximum; both searches return the reference's family alone, and
+    its ridge is at least the SQP run at every grid knot."""
+    import dataclasses
+
+    from drake_constrained.laws.problem import ControlProblem
+    from drake_constrained.maths.robot import load_arm
+
+    scenario, _, sqp = _setup(2.0)
+    arm = load_arm(scenario.robot)
+    narrow = dataclasses.replace(
+        arm,
+        q_lower=np.maximum(arm.q_lower, sqp.min(axis=0) - 0.1),
+        q_upper=np.minimum(arm.q_upper, sqp.max(axis=0) + 0.1),
+    )
+    task = HorizonTask.from_scenario(
+        scenario, ControlProblem.create(narrow, scenario.constraint, scenario.q0)
+    )
+    held = np.repeat(task.q0[None, :], task.N + 1, axis=0)
+    cheap = families.find_families(task, held, cheap=True)
+    assert [f.label for f in cheap] == ["sqp"]
+    assert len(cheap[0].found_at) == families.CHEAP_RESTARTS  # every restart landed there
+    assert [f.label for f in families.find_families(task, held)] == ["sqp"]
+    g = bound.slice_values(task, sqp)
+    known = np.isfinite(cheap[0].values)
+    assert known.all()
+    assert np.all(cheap[0].values >= g[cheap[0].knots] * (1 - 1e-6))
+
+
 def test_optimal_global_writes_families_bound_and_a_feasible_replay(tmp_path, capsys):
     out = tmp_path / "opt"
     argv = [

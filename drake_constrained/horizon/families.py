@@ -11,8 +11,11 @@ and builds, for each family and each arrival plan, a feasible trajectory into it
   the family's best configuration at every time), and maxima whose ridges
   coincide (median joint distance below ``distance`` rad over the grid) are one
   family. The reference's own family (the SQP's) is always kept, ``sqp``.
-  ``cheap=True`` (a controller's initialisation, issue 22) samples two knots with
-  few restarts: a few seconds.
+  ``cheap=True`` (a controller's initialisation, issue 22) samples two knots, solves
+  all their restarts first and follows only the best few new maxima, over a 1 s
+  grid instead of 0.25 s, with a looser SNOPT table: the follows were nearly all of
+  the time, and the ridges are smooth enough that the ridge objectives move by
+  < 1e-3 relative (benchmarks/family_search.py, docs/optimal.md).
 - :func:`reconfiguring_start`: the reference run up to a departure knot, then
   each step moves towards the family (a fixed target: its ridge at the plan's
   target time; or the ridge itself, knot by knot) as fast as the tube, the
@@ -29,7 +32,7 @@ the process pool or a Dask cluster) and polishes the promising ones with
 from __future__ import annotations
 
 import math
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -38,7 +41,13 @@ from drake_constrained.errors import ValidationError
 from drake_constrained.horizon.program import START_TUBE_MARGIN, WindowProgram
 from drake_constrained.horizon.task import HorizonTask, check_feasibility, index_values
 from drake_constrained.horizon.task import restrict as _piece
-from drake_constrained.solvers import solver_code
+from drake_constrained.solvers import CHEAP_SLICE_SNOPT_OPTIONS, solver_code
+
+#: The ridges' grid [s]: the full search's, and the cheap one's (a controller's
+#: initialisation: case I, alpha 0.5, 40 s, the same five families with ridge
+#: objectives within 3e-4 relative, in a quarter of the slice solves).
+GRID_STEP_S = 0.25
+CHEAP_GRID_STEP_S = 1.0
 
 
 @dataclass
@@ -83,10 +92,16 @@ class Family:
 
 
 def _slice_max(
-    task: HorizonTask, knot: int, guess: np.ndarray, scratch: np.ndarray, solver: str
+    task: HorizonTask,
+    knot: int,
+    guess: np.ndarray,
+    scratch: np.ndarray,
+    solver: str,
+    options: Mapping | None = None,
 ) -> tuple[float, np.ndarray] | None:
     scratch[knot] = np.clip(guess, task.problem.arm.q_lower, task.problem.arm.q_upper)
-    x, result = WindowProgram(task, scratch, knot, knot, coupled=False).solve(solver)
+    program = WindowProgram(task, scratch, knot, knot, coupled=False)
+    x, result = program.solve(solver, options=options)
     q = np.asarray(x, dtype=float).reshape(-1)
     piece = _piece(task, knot, knot)
     if not (
@@ -106,6 +121,7 @@ def _follow(
     scratch: np.ndarray,
     solver: str,
     max_misses: int = 8,
+    options: Mapping | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Continuation of a maximum found at grid[start_index] both ways over ``grid``."""
     n = task.problem.arm.n
@@ -120,7 +136,7 @@ def _follow(
         previous = q
         misses = 0
         for i in order:
-            found = _slice_max(task, int(grid[i]), previous, scratch, solver)
+            found = _slice_max(task, int(grid[i]), previous, scratch, solver, options)
             if found is None:
                 # A failed solve (a corner of the path, a solver stop) is skipped: the
                 # next grid knot starts from the last maximum found.
@@ -179,6 +195,75 @@ def active_joints(task: HorizonTask, configurations: np.ndarray) -> np.ndarray:
     return active
 
 
+#: The cheap search's restarts per sample knot, and how many new maxima of each
+#: knot it follows (the best by g there; the full search follows every one).
+CHEAP_RESTARTS = 12
+CHEAP_FOLLOWS = 3
+
+
+class _Ridges:
+    """The ridges found so far over ``grid`` (each: ridge, values, the sample knots
+    restarts landed on it at), and how a new maximum joins them."""
+
+    def __init__(self, task, grid, scratch, solver, active, distance, options=None):
+        self.task, self.grid, self.scratch, self.solver = task, grid, scratch, solver
+        self.active, self.distance, self.options = active, distance, options
+        self.found: list[tuple[np.ndarray, np.ndarray, list[int]]] = []
+
+    def slice_max(self, knot: int, guess: np.ndarray):
+        return _slice_max(self.task, knot, guess, self.scratch, self.solver, self.options)
+
+    def known_at(self, i: int, q: np.ndarray):
+        """The first ridge within ``distance`` of ``q`` at grid[i] (None: none)."""
+        for f in self.found:
+            if np.all(np.isfinite(f[0][i])) and np.abs(f[0][i] - q)[self.active].max() < (
+                self.distance
+            ):
+                return f
+        return None
+
+    def add(self, i: int, q: np.ndarray, knot: int | None) -> None:
+        """Follow the maximum ``q`` at grid[i]; a new family unless its ridge is a
+        known one's twin (then ``knot`` counts as a landing on that one)."""
+        ridge, values = _follow(
+            self.task, self.grid, i, q, self.scratch, self.solver, options=self.options
+        )
+        twin = [f for f in self.found if _distance(f[0], ridge, self.active) < self.distance]
+        if twin:
+            twin[0][2].append(knot)
+        else:
+            self.found.append((ridge, values, [] if knot is None else [knot]))
+
+    def restart(self, i: int, knot: int, guess: np.ndarray) -> None:
+        """One random restart at ``knot``, followed at once when it is new (the full
+        search)."""
+        hit = self.slice_max(knot, guess)
+        if hit is None:
+            return
+        same = self.known_at(i, hit[1])  # the cheap test first, at this knot
+        if same is not None:
+            same[2].append(knot)
+        else:
+            self.add(i, hit[1], knot)
+
+    def screen(self, i: int, knot: int, guesses: list[np.ndarray], follows: int) -> None:
+        """All restarts at ``knot`` first, then only the ``follows`` best new maxima
+        by g there are followed (the cheap search: the follows are its cost)."""
+        new: list[tuple[float, np.ndarray]] = []
+        for guess in guesses:
+            hit = self.slice_max(knot, guess)
+            if hit is None:
+                continue
+            same = self.known_at(i, hit[1])
+            if same is not None:
+                same[2].append(knot)
+            elif not any(np.abs(q - hit[1])[self.active].max() < self.distance for _, q in new):
+                new.append(hit)
+        for _, q in sorted(new, key=lambda h: -h[0])[:follows]:
+            if self.known_at(i, q) is None:
+                self.add(i, q, knot)
+
+
 def find_families(
     task: HorizonTask,
     reference: np.ndarray,
@@ -187,18 +272,25 @@ def find_families(
     restarts: int = 12,
     seed: int = 0,
     distance: float = 0.1,
-    grid_step: float = 0.25,
+    grid_step: float | None = None,
     max_families: int = 6,
     cheap: bool = False,
+    follows: int | None = None,
     solver: str = "snopt",
     progress: Callable[[dict], None] | None = None,
 ) -> list[Family]:
     """The families of ``task`` (see the module), best ridge first, the reference's
     own (``sqp``) always among them; at most ``max_families`` others.
 
-    ``reference`` (N + 1, n) [rad]: a feasible run (the SQP's). ``times`` [s]: the
-    sample times (default 1 s and 1/4, 1/2, 3/4 of the horizon; ``cheap``: 1 s and
-    the middle, 4 restarts). ``grid_step`` [s]: the ridges' grid.
+    ``reference`` (N + 1, n) [rad]: a feasible run (the SQP's), or theta(0) held
+    (a controller's initialisation). ``times`` [s]: the sample times (default 1 s
+    and 1/4, 1/2, 3/4 of the horizon; ``cheap``: 1 s and the middle, at most
+    :data:`CHEAP_RESTARTS` restarts each). ``grid_step`` [s]: the ridges' grid
+    (default :data:`GRID_STEP_S`, ``cheap``: :data:`CHEAP_GRID_STEP_S`).
+    ``follows``: follow only that many new maxima per sample knot, the best by g
+    there, after all its restarts (default: every one as it is found;
+    ``cheap``: :data:`CHEAP_FOLLOWS`). ``cheap`` also solves the slices to
+    :data:`~drake_constrained.solvers.CHEAP_SLICE_SNOPT_OPTIONS`.
     """
     N, T, arm = task.N, task.period, task.problem.arm
     reference = np.asarray(reference, dtype=float)
@@ -213,8 +305,11 @@ def find_families(
             if cheap
             else [1.0, 0.25 * duration, 0.5 * duration, 0.75 * duration]
         )
-        if cheap:
-            restarts = min(restarts, 4)
+    if cheap:
+        restarts = min(restarts, CHEAP_RESTARTS)
+        follows = CHEAP_FOLLOWS if follows is None else follows
+    if grid_step is None:
+        grid_step = CHEAP_GRID_STEP_S if cheap else GRID_STEP_S
     sample_knots = sorted({min(N, max(1, int(round(t / T)))) for t in times})
     stride = max(1, int(round(grid_step / T)))
     grid = np.unique(np.concatenate([np.arange(1, N + 1, stride), [N], sample_knots]))
@@ -224,38 +319,39 @@ def find_families(
     active = active_joints(
         task, np.vstack([picks, arm.q_lower + rng.random((3, arm.n)) * (arm.q_upper - arm.q_lower)])
     )
+    options = CHEAP_SLICE_SNOPT_OPTIONS if cheap and solver == "snopt" else None
+    ridges = _Ridges(task, grid, scratch, solver, active, distance, options)
     # The reference's family: its ridge from the reference's own configuration.
     first = int(np.searchsorted(grid, sample_knots[0]))
-    own = _slice_max(task, int(grid[first]), reference[grid[first]], scratch, solver)
+    own = ridges.slice_max(int(grid[first]), reference[grid[first]])
     start_q = own[1] if own is not None else reference[grid[first]]
-    ridge, values = _follow(task, grid, first, start_q, scratch, solver)
-    found: list[tuple[np.ndarray, np.ndarray, list[int]]] = [(ridge, values, [])]
+    ridge, values = _follow(task, grid, first, start_q, scratch, solver, options=options)
+    ridges.found.append((ridge, values, []))
     for knot in sample_knots:
         i = int(np.searchsorted(grid, knot))
-        for _ in range(restarts):
-            guess = arm.q_lower + rng.random(arm.n) * (arm.q_upper - arm.q_lower)
-            hit = _slice_max(task, knot, guess, scratch, solver)
-            if hit is None:
-                continue
-            # Already on a known ridge there? (cheap test first, at this knot)
-            same = [
-                f
-                for f in found
-                if np.all(np.isfinite(f[0][i]))
-                and np.abs(f[0][i] - hit[1])[active].max() < distance
-            ]
-            if same:
-                same[0][2].append(knot)
-                continue
-            ridge, values = _follow(task, grid, i, hit[1], scratch, solver)
-            twin = [f for f in found if _distance(f[0], ridge, active) < distance]
-            if twin:
-                twin[0][2].append(knot)
-            else:
-                found.append((ridge, values, [knot]))
+        guesses = [
+            arm.q_lower + rng.random(arm.n) * (arm.q_upper - arm.q_lower) for _ in range(restarts)
+        ]
+        if follows is None:
+            for guess in guesses:
+                ridges.restart(i, knot, guess)
+        else:
+            ridges.screen(i, knot, guesses, follows)
         if progress is not None:
-            progress({"families": len(found), "knot": int(knot)})
-    weights = np.diff(np.concatenate([[0], grid])) * T  # each grid knot's stretch
+            progress({"families": len(ridges.found), "knot": int(knot)})
+    return _ranked(ridges.found, task, grid, max_families, active, trapezoid=cheap)
+
+
+def _ranked(
+    found, task: HorizonTask, grid: np.ndarray, max_families: int, active, trapezoid: bool
+) -> list[Family]:
+    """The reference's family first, then the ``max_families`` best by ridge
+    objective. ``trapezoid``: J's own trapezoid over every knot of the ridge's
+    values interpolated between its grid knots (the cheap search's coarse grid; a
+    rectangle per grid knot is off by half a grid step's change of g, 0.8 % on a
+    2 s task); else a rectangle per grid knot (the full search's figures)."""
+    weights = np.diff(np.concatenate([[0], grid])) * task.period  # each grid knot's stretch
+    knots = np.arange(task.N + 1)
 
     def ridge_objective(values: np.ndarray) -> float:
         # A knot whose solve failed takes its neighbours' value; a stretch where the
@@ -264,6 +360,11 @@ def find_families(
         known = np.flatnonzero(np.isfinite(values))
         if not len(known):
             return 0.0
+        if trapezoid:
+            lo = 0 if known[0] == 0 else grid[known[0]]
+            inside = (knots >= lo) & (knots <= grid[known[-1]])
+            filled = np.where(inside, np.interp(knots, grid[known], values[known]), 0.0)
+            return float(task.knot_weights() @ filled)
         filled = np.zeros_like(values)
         inside = slice(known[0], known[-1] + 1)
         filled[inside] = np.interp(np.arange(len(values))[inside], known, values[known])

@@ -12,7 +12,7 @@ constraint (:class:`_KnotCache`). The task is :mod:`~drake_constrained.horizon.t
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -261,8 +261,11 @@ class WindowProgram:
         solver: str = "ipopt",
         time_limit: float | None = None,
         on_iterate: Callable[[np.ndarray], None] | None = None,
+        options: Mapping[str, float | int | str] | None = None,
     ):
-        """Solve from the current trajectory's window; returns (theta_window, result)."""
+        """Solve from the current trajectory's window; returns (theta_window, result).
+        ``options``: the solver's table instead of the horizon's (e.g.
+        :data:`~drake_constrained.solvers.CHEAP_SLICE_SNOPT_OPTIONS`)."""
         guess = np.clip(self._theta[self.first : self.last + 1], self.lower, self.upper)
         if solver == "ipopt":
             engine, table, limit_key = IpoptSolver(), HORIZON_IPOPT_OPTIONS, "max_wall_time"
@@ -270,6 +273,8 @@ class WindowProgram:
             engine, table, limit_key = SnoptSolver(), HORIZON_SNOPT_OPTIONS, "Time limit"
         else:
             raise ValidationError("solver", solver, f"one of {list(HORIZON_SOLVERS)}")
+        if options is not None:
+            table = options
         limit = {} if time_limit is None else {limit_key: max(1.0, time_limit)}
         options = solver_options(engine.solver_id(), table, **limit)
         if on_iterate is not None:
