@@ -20,12 +20,14 @@ from pydrake.autodiffutils import AutoDiffXd, ExtractGradient, ExtractValue, Ini
 from pydrake.solvers import IpoptSolver, MathematicalProgram, SnoptSolver
 
 from drake_constrained.errors import ValidationError
-from drake_constrained.horizon.task import HorizonTask, index_values
+from drake_constrained.horizon.task import HorizonTask, check_feasibility, index_values
+from drake_constrained.horizon.task import restrict as _piece
 from drake_constrained.maths.indices import evaluate_indices
 from drake_constrained.solvers import (
     HORIZON_IPOPT_OPTIONS,
     HORIZON_SNOPT_OPTIONS,
     HORIZON_SOLVERS,
+    solver_code,
     solver_options,
 )
 
@@ -287,6 +289,29 @@ class WindowProgram:
         initial[self.program.FindDecisionVariableIndices(self.X.reshape(-1))] = guess.reshape(-1)
         result = engine.Solve(self.program, initial, options)
         return result.GetSolution(self.X), result
+
+
+def receding_first_step(
+    step_problem, p_d: np.ndarray, theta: np.ndarray, guess: np.ndarray, solver: str
+) -> tuple[np.ndarray | None, int, bool]:
+    """The receding horizon's program (:mod:`~drake_constrained.laws.mpc`): the task
+    of ``step_problem`` along ``p_d`` (H + 1, 3) [m]
+    (:meth:`HorizonTask.from_step_problem`) over knots 1 .. H, knot 0 = ``theta``
+    [rad] fixed, solved by ``solver`` from ``guess`` (H + 1, n) [rad]. Returns
+    (theta_1 [rad] when the solution is finite and its first step feasible, else
+    None; the solver's code; whether the program could be built: False for an
+    empty box, theta outside its limits)."""
+    task = HorizonTask.from_step_problem(step_problem, p_d)
+    try:
+        x, result = WindowProgram(task, guess, 1, task.N).solve(solver)
+    except ValidationError:  # an empty box: theta outside its limits
+        return None, 0, False
+    if (
+        np.all(np.isfinite(x))
+        and check_feasibility(_piece(task, 0, 1), np.vstack([theta, x[0]])).ok
+    ):
+        return x[0], solver_code(result), True
+    return None, solver_code(result), True
 
 
 def window_bounds(N: int, window: int, overlap: int) -> list[tuple[int, int]]:

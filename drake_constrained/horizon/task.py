@@ -85,6 +85,25 @@ class HorizonTask:
         return w
 
     @classmethod
+    def from_step_problem(cls, step_problem, p_d: np.ndarray) -> HorizonTask:
+        """The task of a per-step problem (:class:`~drake_constrained.laws.
+        step_problem.StepProblem`: its arm, period, tube, speed bound and weights)
+        along ``p_d`` (N + 1, 3) [m]: each knot is that step's problem without its
+        regulariser (the receding horizon's, :mod:`~drake_constrained.laws.mpc`)."""
+        objective = step_problem.objective
+        return cls(
+            step_problem.problem,
+            step_problem.period,
+            np.asarray(p_d),
+            objective.alpha,
+            objective.index_weights,
+            step_problem.tube.delta,
+            step_problem.box.speed_limit,
+            objective.kink_branch,
+            objective.scale,
+        )
+
+    @classmethod
     def from_scenario(
         cls, scenario, problem: ControlProblem | None = None, horizon_steps: int | None = None
     ) -> HorizonTask:

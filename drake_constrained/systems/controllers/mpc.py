@@ -1,39 +1,28 @@
-"""A receding-horizon controller: the horizon program over the next H steps, each step.
+"""The receding-horizon controller: the Drake shell of :mod:`drake_constrained.laws.mpc`.
 
-At t_k, from theta(t_k) (fixed), the program of
-:mod:`~drake_constrained.studies.optimal` over the knots t_k+1 .. t_k+H (the SQP's
-tube, constraint, speed bound and limits, J = sum_j T_j (a_k w_k + a_r w_r), the
-trapezoid's half weight on the last knot) is solved and its first step applied:
-theta_dot_d = (theta_1 - theta(t_k)) / T. H = 1 is the per-step SQP's problem
-without its regulariser rho |x|^2.
-
-The path is previewed from what every controller's ports carry: p_d(t + T) exactly
-(``p_d_next``), p_d(t) + j T p_d_dot(t) for j >= 2 (a linear preview, off by
-(j T)^2 |p_d''| / 2: 0.13 mm at j T = 0.2 s on case I, an eighth of the tube).
-The warm start is theta(t) + j T times the held command (the Context's previous
-command, :mod:`.base`). A step whose solution is not feasible on its first knot is
-solved again by the other solver (counted as retried), then falls back to the
-SQP's fallback command (counted as failed).
+The law (the horizon program over the next H steps, its first step applied; the
+linear preview, the warm start, the retry and the fallback) is
+:class:`~drake_constrained.laws.mpc.MpcLaw`, with the program of
+:mod:`drake_constrained.horizon` handed in; this system holds its ports and calls
+the law once a period.
 """
 
 from __future__ import annotations
 
-import numpy as np
-
-from drake_constrained.errors import ValidationError
-from drake_constrained.laws.fallback import fallback_command
+from drake_constrained.horizon.program import receding_first_step
 from drake_constrained.laws.kinematic import PAPER_KP
-from drake_constrained.laws.problem import (
-    ControlProblem,
-    StepResult,
-    StepStatus,
+from drake_constrained.laws.mpc import MpcLaw, check_settings
+from drake_constrained.laws.problem import ControlProblem, StepResult
+from drake_constrained.systems.controllers.base import (
+    BuiltFromSettings,
+    OptimiserSystem,
+    law_attribute,
 )
-from drake_constrained.solvers import HORIZON_SOLVERS, solver_code
-from drake_constrained.systems.controllers.base import BuiltFromSettings, OptimiserSystem
 
 
 class MpcController(BuiltFromSettings, OptimiserSystem):
-    """The H-step horizon program every ``period`` T [s]; see the module docstring.
+    """The H-step horizon program every ``period`` T [s] (:mod:`drake_constrained.
+    laws.mpc`).
 
     Args (as :class:`~drake_constrained.systems.controllers.sqp.SqpController`'s,
     plus): horizon: H >= 1 steps; solver: ``snopt`` (default) or ``ipopt``.
@@ -58,67 +47,24 @@ class MpcController(BuiltFromSettings, OptimiserSystem):
         name: str = "mpc_controller",
     ):
         super().__init__(problem, period, name)
-        if isinstance(horizon, bool) or not isinstance(horizon, int) or horizon < 1:
-            raise ValidationError("controller.horizon", horizon, "an integer >= 1 (steps)")
-        if solver not in HORIZON_SOLVERS:
-            raise ValidationError("solver", solver, f"one of {list(HORIZON_SOLVERS)}")
-        self.horizon = horizon
-        self.solver_name = solver
+        check_settings(horizon, solver)
         # Each knot's problem is the per-step one without its regulariser.
-        self._step_problem = self.make_step_problem(
+        step_problem = self.make_step_problem(
             alpha, delta, velocity_bound, objective_scale, normalize_indices, 0.0, kink_branch
         )
-        #: (a_k, a_r): the weights of w_k and w_r in J.
-        self.weights = self.step_problem.objective.index_weights
-        self.K_p = np.asarray(K_p, dtype=float)
+        self.law = MpcLaw(
+            step_problem,
+            horizon=horizon,
+            solver=solver,
+            K_p=K_p,
+            first_step=receding_first_step,
+        )
 
-    @property
-    def step_problem(self):
-        """Each knot's per-step problem (the MPC's horizon program reads its parts)."""
-        return self._step_problem
+    horizon = law_attribute("horizon", "H, the steps of the receding horizon.")
+    solver_name = law_attribute("solver_name", "The horizon program's solver.")
+    weights = law_attribute("weights", "(a_k, a_r): the weights of w_k and w_r in J.")
+    K_p = law_attribute("K_p", "The fallback's Cartesian gains [1/s].")
 
     def compute(self, t, theta, p_d, p_d_dot, p_d_next, previous=None) -> StepResult:
-        from drake_constrained.horizon.program import WindowProgram
-        from drake_constrained.horizon.task import HorizonTask, check_feasibility
-        from drake_constrained.horizon.task import restrict as _piece
-
-        theta = np.array(theta, dtype=float)
-        T, H = self.period, self.horizon
-        preview = [np.asarray(p_d), np.asarray(p_d_next)]
-        preview += [np.asarray(p_d) + j * T * np.asarray(p_d_dot) for j in range(2, H + 1)]
-        task = HorizonTask(
-            self.problem,
-            T,
-            np.array(preview),
-            self.alpha,
-            self.weights,
-            self.delta,
-            self.speed_limit,
-            self.kink_branch,
-            self.objective_scale,
-        )
-        arm = self.problem.arm
-        rate = np.zeros(theta.size) if previous is None else np.asarray(previous)
-        guess = np.clip(theta + np.outer(np.arange(H + 1) * T, rate), arm.q_lower, arm.q_upper)
-        guess[0] = theta
-        lower, upper, _ = self.step_problem.box.bounds(theta)
-        other = "ipopt" if self.solver_name == "snopt" else "snopt"
-        result = None
-        for status, solver in ((StepStatus.OK, self.solver_name), (StepStatus.RETRIED, other)):
-            # SNOPT's "accuracy not achieved" (3) and "cannot be improved" (41) stop
-            # a feasibility tolerance outside the tube now and then: the other
-            # solver gets the same program once.
-            try:
-                x, result = WindowProgram(task, guess, 1, H).solve(solver)
-            except ValidationError:  # an empty box: theta outside its limits
-                break
-            if (
-                np.all(np.isfinite(x))
-                and check_feasibility(_piece(task, 0, 1), np.vstack([theta, x[0]])).ok
-            ):
-                return StepResult((x[0] - theta) / T, status, solver_code(result))
-        command = fallback_command(
-            self.problem, self.K_p, theta, p_d, p_d_dot, self.speed_limit, lower, upper
-        )
-        code = solver_code(result) if result is not None else 0
-        return StepResult(command, StepStatus.FALLBACK, code)
+        """One step of the law (:meth:`~drake_constrained.laws.mpc.MpcLaw.step`)."""
+        return self.law.step(theta, p_d, p_d_dot, p_d_next, previous)
