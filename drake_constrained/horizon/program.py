@@ -93,13 +93,15 @@ class WindowProgram:
         arm, constraint = problem.arm, problem.constraint
         n, m, k = arm.n, constraint.m, constraint.k
         L = last - first + 1
-        T = task.period
         self._cache = _KnotCache()
         self._theta = theta  # read for the fixed neighbours only
         prog = MathematicalProgram()
         X = prog.NewContinuousVariables(L, n, "theta")
-        margin_tube = task.delta * (1.0 - tube_margin)
-        step = T * task.speed
+        # Each knot is the per-step problem's (laws/step_problem.py): its tube, its
+        # box on the configuration, and the speed bound of eq. 42 as the rows
+        # between two free knots.
+        box, tube = task.box, task.tube(tube_margin)
+        step = box.period * box.speed_limit
         scale = task.objective_scale
         knot_T = task.knot_weights()
         lower = np.tile(arm.q_lower, (L, 1))
@@ -112,12 +114,11 @@ class WindowProgram:
                 "constraint.kind", constraint.kind.value, "a holonomic kind for the decoupled bound"
             )
         if coupled:
-            lower[0] = np.maximum(lower[0], before - step)
-            upper[0] = np.minimum(upper[0], before + step)
+            lower[0], upper[0] = box.position_bounds(before)
         if last < task.N and coupled:
-            after = theta[last + 1]
-            lower[-1] = np.maximum(lower[-1], after - step)
-            upper[-1] = np.minimum(upper[-1], after + step)
+            lo, hi = box.position_bounds(theta[last + 1])
+            lower[-1] = np.maximum(lower[-1], lo)
+            upper[-1] = np.minimum(upper[-1], hi)
         if np.any(lower > upper):
             raise ValidationError(
                 "trajectory",
@@ -135,8 +136,9 @@ class WindowProgram:
                 )
             else:
                 prog.AddQuadraticErrorCost(np.eye(n), np.asarray(pull_to, dtype=float), X[i])
-            rows_lower = np.concatenate([task.p_d[knot] - margin_tube, np.zeros(m)])
-            rows_upper = np.concatenate([task.p_d[knot] + margin_tube, np.zeros(m)])
+            tube_lower, tube_upper = tube.plain(task.p_d[knot])
+            rows_lower = np.concatenate([tube_lower, np.zeros(m)])
+            rows_upper = np.concatenate([tube_upper, np.zeros(m)])
             if constraint.holonomic:
                 prog.AddConstraint(
                     self._holonomic_rows(knot),

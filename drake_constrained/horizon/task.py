@@ -32,6 +32,7 @@ import numpy as np
 
 from drake_constrained.errors import ValidationError
 from drake_constrained.laws.problem import ControlProblem, IndexScales, index_scales, speed_limit
+from drake_constrained.laws.step_problem import StepBox, StepObjective, Tube
 from drake_constrained.maths.indices import manipulability, w_r
 from drake_constrained.maths.path import PaperPath
 
@@ -77,6 +78,18 @@ class HorizonTask:
     @property
     def q0(self) -> np.ndarray:
         return self.problem.q0
+
+    @property
+    def box(self) -> StepBox:
+        """Eqs. 41-42 of every knot, the per-step problem's box (its
+        :meth:`~drake_constrained.laws.step_problem.StepBox.position_bounds` on the
+        configuration one step from a fixed neighbour)."""
+        return StepBox(self.problem.arm, self.period, self.speed)
+
+    def tube(self, margin: float = 0.0) -> Tube:
+        """Eq. 39 of every knot, the per-step problem's tube, pulled in by ``margin``
+        (a fraction of delta)."""
+        return Tube(self.delta * (1.0 - margin))
 
     def knot_weights(self) -> np.ndarray:
         """T_n [s] of the trapezoid over n = 0..N."""
@@ -130,7 +143,7 @@ class HorizonTask:
         T = scenario.period
         p_d = np.array([path.evaluate(n * T)[0] for n in range(steps + 1)])
         scales = index_scales(problem) if c.normalize_indices else IndexScales(1.0, 1.0)
-        weights = (c.alpha / scales.w_k, (1.0 - c.alpha) / scales.w_r)
+        weights = StepObjective(c.alpha, scales).index_weights  # eq. 38's, the SQP's
         return cls(
             problem=problem,
             period=T,

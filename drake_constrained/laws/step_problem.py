@@ -119,6 +119,16 @@ class StepBox:
         )
         return rate_limited_box(lower, upper, previous, self.acceleration_bound * self.period)
 
+    def position_bounds(self, neighbour: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Eqs. 41-42 on a configuration [rad] one step from ``neighbour`` [rad] (a
+        knot of the horizon program next to a fixed one): theta^- <= theta <=
+        theta^+ and |theta - neighbour| <= T v per joint."""
+        step = self.period * self.speed_limit
+        return (
+            np.maximum(self.arm.q_lower, neighbour - step),
+            np.minimum(self.arm.q_upper, neighbour + step),
+        )
+
     def bounds_into(self, theta: np.ndarray, lower: np.ndarray, upper: np.ndarray) -> None:
         """The plain box over T (no rate limit, no lag) into ``lower``, ``upper`` by
         one compiled call, the numbers of :meth:`bounds`."""
