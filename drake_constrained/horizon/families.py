@@ -122,8 +122,12 @@ def _follow(
     solver: str,
     max_misses: int = 8,
     options: Mapping | None = None,
+    halve: bool = False,
 ) -> tuple[np.ndarray, np.ndarray]:
-    """Continuation of a maximum found at grid[start_index] both ways over ``grid``."""
+    """Continuation of a maximum found at grid[start_index] both ways over ``grid``.
+    ``halve``: a failed knot is tried once more from the maximum of the knot halfway
+    back to the last one found (the cheap search's 1 s steps: case II's family-4
+    lost its first second, 2.5 % of its ridge objective, to one such failure)."""
     n = task.problem.arm.n
     ridge = np.full((len(grid), n), np.nan)
     values = np.full(len(grid), np.nan)
@@ -133,10 +137,14 @@ def _follow(
     wk, wr = index_values(piece, q[None, :])
     values[start_index] = a_k * wk[0] + a_r * wr[0]
     for order in (range(start_index + 1, len(grid)), range(start_index - 1, -1, -1)):
-        previous = q
+        previous, previous_knot = q, int(grid[start_index])
         misses = 0
         for i in order:
             found = _slice_max(task, int(grid[i]), previous, scratch, solver, options)
+            if found is None and halve:
+                found = _halved(
+                    task, previous_knot, int(grid[i]), previous, scratch, solver, options
+                )
             if found is None:
                 # A failed solve (a corner of the path, a solver stop) is skipped: the
                 # next grid knot starts from the last maximum found.
@@ -146,8 +154,18 @@ def _follow(
                 continue
             misses = 0
             values[i], ridge[i] = found
-            previous = found[1]
+            previous, previous_knot = found[1], int(grid[i])
     return ridge, values
+
+
+def _halved(task, known: int, knot: int, q, scratch, solver, options):
+    """The slice maximum at ``knot`` continued from ``q`` (the maximum at knot
+    ``known``) through the knot halfway between (None: either solve failed)."""
+    middle = (known + knot) // 2
+    if middle in (known, knot):
+        return None
+    step = _slice_max(task, middle, q, scratch, solver, options)
+    return None if step is None else _slice_max(task, knot, step[1], scratch, solver, options)
 
 
 def _distance(a: np.ndarray, b: np.ndarray, active: np.ndarray) -> float:
@@ -205,9 +223,10 @@ class _Ridges:
     """The ridges found so far over ``grid`` (each: ridge, values, the sample knots
     restarts landed on it at), and how a new maximum joins them."""
 
-    def __init__(self, task, grid, scratch, solver, active, distance, options=None):
+    def __init__(self, task, grid, scratch, solver, active, distance, options=None, halve=False):
         self.task, self.grid, self.scratch, self.solver = task, grid, scratch, solver
         self.active, self.distance, self.options = active, distance, options
+        self.halve = halve
         self.found: list[tuple[np.ndarray, np.ndarray, list[int]]] = []
 
     def slice_max(self, knot: int, guess: np.ndarray):
@@ -222,17 +241,28 @@ class _Ridges:
                 return f
         return None
 
-    def add(self, i: int, q: np.ndarray, knot: int | None) -> None:
+    def follow(self, i: int, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The ridge through the maximum ``q`` at grid[i] (:func:`_follow`)."""
+        return _follow(
+            self.task,
+            self.grid,
+            i,
+            q,
+            self.scratch,
+            self.solver,
+            options=self.options,
+            halve=self.halve,
+        )
+
+    def add(self, i: int, q: np.ndarray, knot: int) -> None:
         """Follow the maximum ``q`` at grid[i]; a new family unless its ridge is a
         known one's twin (then ``knot`` counts as a landing on that one)."""
-        ridge, values = _follow(
-            self.task, self.grid, i, q, self.scratch, self.solver, options=self.options
-        )
+        ridge, values = self.follow(i, q)
         twin = [f for f in self.found if _distance(f[0], ridge, self.active) < self.distance]
         if twin:
             twin[0][2].append(knot)
         else:
-            self.found.append((ridge, values, [] if knot is None else [knot]))
+            self.found.append((ridge, values, [knot]))
 
     def restart(self, i: int, knot: int, guess: np.ndarray) -> None:
         """One random restart at ``knot``, followed at once when it is new (the full
@@ -320,12 +350,12 @@ def find_families(
         task, np.vstack([picks, arm.q_lower + rng.random((3, arm.n)) * (arm.q_upper - arm.q_lower)])
     )
     options = CHEAP_SLICE_SNOPT_OPTIONS if cheap and solver == "snopt" else None
-    ridges = _Ridges(task, grid, scratch, solver, active, distance, options)
+    ridges = _Ridges(task, grid, scratch, solver, active, distance, options, halve=cheap)
     # The reference's family: its ridge from the reference's own configuration.
     first = int(np.searchsorted(grid, sample_knots[0]))
     own = ridges.slice_max(int(grid[first]), reference[grid[first]])
     start_q = own[1] if own is not None else reference[grid[first]]
-    ridge, values = _follow(task, grid, first, start_q, scratch, solver, options=options)
+    ridge, values = ridges.follow(first, start_q)
     ridges.found.append((ridge, values, []))
     for knot in sample_knots:
         i = int(np.searchsorted(grid, knot))
