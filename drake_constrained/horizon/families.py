@@ -44,8 +44,9 @@ from drake_constrained.horizon.task import restrict as _piece
 from drake_constrained.solvers import CHEAP_SLICE_SNOPT_OPTIONS, solver_code
 
 #: The ridges' grid [s]: the full search's, and the cheap one's (a controller's
-#: initialisation: case I, alpha 0.5, 40 s, the same five families with ridge
-#: objectives within 3e-4 relative, in a quarter of the slice solves).
+#: initialisation: on case I and II, 40 s, the full search's families with ridge
+#: objectives within 3.5e-4 relative, in a quarter of the slice solves; the table
+#: in docs/optimal.md).
 GRID_STEP_S = 0.25
 CHEAP_GRID_STEP_S = 1.0
 
