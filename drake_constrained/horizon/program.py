@@ -12,7 +12,7 @@ constraint (:class:`_KnotCache`). The task is :mod:`~drake_constrained.horizon.t
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -20,12 +20,14 @@ from pydrake.autodiffutils import AutoDiffXd, ExtractGradient, ExtractValue, Ini
 from pydrake.solvers import IpoptSolver, MathematicalProgram, SnoptSolver
 
 from drake_constrained.errors import ValidationError
-from drake_constrained.horizon.task import HorizonTask, index_values
+from drake_constrained.horizon.task import HorizonTask, check_feasibility, index_values
+from drake_constrained.horizon.task import restrict as _piece
 from drake_constrained.maths.indices import evaluate_indices
 from drake_constrained.solvers import (
     HORIZON_IPOPT_OPTIONS,
     HORIZON_SNOPT_OPTIONS,
     HORIZON_SOLVERS,
+    solver_code,
     solver_options,
 )
 
@@ -91,13 +93,15 @@ class WindowProgram:
         arm, constraint = problem.arm, problem.constraint
         n, m, k = arm.n, constraint.m, constraint.k
         L = last - first + 1
-        T = task.period
         self._cache = _KnotCache()
         self._theta = theta  # read for the fixed neighbours only
         prog = MathematicalProgram()
         X = prog.NewContinuousVariables(L, n, "theta")
-        margin_tube = task.delta * (1.0 - tube_margin)
-        step = T * task.speed
+        # Each knot is the per-step problem's (laws/step_problem.py): its tube, its
+        # box on the configuration, and the speed bound of eq. 42 as the rows
+        # between two free knots.
+        box, tube = task.box, task.tube(tube_margin)
+        step = box.period * box.speed_limit
         scale = task.objective_scale
         knot_T = task.knot_weights()
         lower = np.tile(arm.q_lower, (L, 1))
@@ -110,12 +114,11 @@ class WindowProgram:
                 "constraint.kind", constraint.kind.value, "a holonomic kind for the decoupled bound"
             )
         if coupled:
-            lower[0] = np.maximum(lower[0], before - step)
-            upper[0] = np.minimum(upper[0], before + step)
+            lower[0], upper[0] = box.position_bounds(before)
         if last < task.N and coupled:
-            after = theta[last + 1]
-            lower[-1] = np.maximum(lower[-1], after - step)
-            upper[-1] = np.minimum(upper[-1], after + step)
+            lo, hi = box.position_bounds(theta[last + 1])
+            lower[-1] = np.maximum(lower[-1], lo)
+            upper[-1] = np.minimum(upper[-1], hi)
         if np.any(lower > upper):
             raise ValidationError(
                 "trajectory",
@@ -133,8 +136,9 @@ class WindowProgram:
                 )
             else:
                 prog.AddQuadraticErrorCost(np.eye(n), np.asarray(pull_to, dtype=float), X[i])
-            rows_lower = np.concatenate([task.p_d[knot] - margin_tube, np.zeros(m)])
-            rows_upper = np.concatenate([task.p_d[knot] + margin_tube, np.zeros(m)])
+            tube_lower, tube_upper = tube.plain(task.p_d[knot])
+            rows_lower = np.concatenate([tube_lower, np.zeros(m)])
+            rows_upper = np.concatenate([tube_upper, np.zeros(m)])
             if constraint.holonomic:
                 prog.AddConstraint(
                     self._holonomic_rows(knot),
@@ -261,8 +265,11 @@ class WindowProgram:
         solver: str = "ipopt",
         time_limit: float | None = None,
         on_iterate: Callable[[np.ndarray], None] | None = None,
+        options: Mapping[str, float | int | str] | None = None,
     ):
-        """Solve from the current trajectory's window; returns (theta_window, result)."""
+        """Solve from the current trajectory's window; returns (theta_window, result).
+        ``options``: the solver's table instead of the horizon's (e.g.
+        :data:`~drake_constrained.solvers.CHEAP_SLICE_SNOPT_OPTIONS`)."""
         guess = np.clip(self._theta[self.first : self.last + 1], self.lower, self.upper)
         if solver == "ipopt":
             engine, table, limit_key = IpoptSolver(), HORIZON_IPOPT_OPTIONS, "max_wall_time"
@@ -270,6 +277,8 @@ class WindowProgram:
             engine, table, limit_key = SnoptSolver(), HORIZON_SNOPT_OPTIONS, "Time limit"
         else:
             raise ValidationError("solver", solver, f"one of {list(HORIZON_SOLVERS)}")
+        if options is not None:
+            table = options
         limit = {} if time_limit is None else {limit_key: max(1.0, time_limit)}
         options = solver_options(engine.solver_id(), table, **limit)
         if on_iterate is not None:
@@ -282,6 +291,29 @@ class WindowProgram:
         initial[self.program.FindDecisionVariableIndices(self.X.reshape(-1))] = guess.reshape(-1)
         result = engine.Solve(self.program, initial, options)
         return result.GetSolution(self.X), result
+
+
+def receding_first_step(
+    step_problem, p_d: np.ndarray, theta: np.ndarray, guess: np.ndarray, solver: str
+) -> tuple[np.ndarray | None, int, bool]:
+    """The receding horizon's program (:mod:`~drake_constrained.laws.mpc`): the task
+    of ``step_problem`` along ``p_d`` (H + 1, 3) [m]
+    (:meth:`HorizonTask.from_step_problem`) over knots 1 .. H, knot 0 = ``theta``
+    [rad] fixed, solved by ``solver`` from ``guess`` (H + 1, n) [rad]. Returns
+    (theta_1 [rad] when the solution is finite and its first step feasible, else
+    None; the solver's code; whether the program could be built: False for an
+    empty box, theta outside its limits)."""
+    task = HorizonTask.from_step_problem(step_problem, p_d)
+    try:
+        x, result = WindowProgram(task, guess, 1, task.N).solve(solver)
+    except ValidationError:  # an empty box: theta outside its limits
+        return None, 0, False
+    if (
+        np.all(np.isfinite(x))
+        and check_feasibility(_piece(task, 0, 1), np.vstack([theta, x[0]])).ok
+    ):
+        return x[0], solver_code(result), True
+    return None, solver_code(result), True
 
 
 def window_bounds(N: int, window: int, overlap: int) -> list[tuple[int, int]]:
