@@ -16,7 +16,7 @@ from pathlib import Path
 from typing import NamedTuple
 
 from drake_constrained.errors import ValidationError
-from drake_constrained.scenario import Scenario
+from drake_constrained.scenario_data import Scenario
 
 #: Peak memory per logged number [bytes]: 8 per float64 times 3, for Drake's logs
 #: (whose capacity grows ahead of their content) and the result's copies made

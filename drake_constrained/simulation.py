@@ -29,7 +29,7 @@ from pydrake.systems.primitives import LogVectorOutput
 from drake_constrained.laws.problem import StepStatus, speed_limit
 from drake_constrained.maths._compiled_indices import world_velocity_residuals
 from drake_constrained.maths.robot import Arm, load_arm
-from drake_constrained.scenario import Scenario, from_dict, to_dict
+from drake_constrained.scenario_data import Scenario, from_dict, to_dict
 from drake_constrained.systems.controllers import (
     ControllerSystem,
     ControlProblem,

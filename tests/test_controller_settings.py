@@ -15,7 +15,8 @@ from drake_constrained.laws.settings import (
     SqpSettings,
     settings_for,
 )
-from drake_constrained.scenario import ControllerSettings, load_scenario
+from drake_constrained.scenario import load_scenario
+from drake_constrained.scenario_data import ControllerSettings
 from drake_constrained.solvers import HORIZON_SOLVERS, QP_SOLVERS, STEP_SOLVERS
 
 

@@ -10,7 +10,8 @@ import pytest
 from drake_constrained.errors import ValidationError
 from drake_constrained.figures.simulation import save_figures
 from drake_constrained.results import write_simulation
-from drake_constrained.scenario import StopSettings, load_scenario
+from drake_constrained.scenario import load_scenario
+from drake_constrained.scenario_data import StopSettings
 from drake_constrained.simulation import simulate
 from drake_constrained.studies.kinematic_reach import verdict
 from drake_constrained.systems.divergence import DivergenceStop

@@ -32,7 +32,8 @@ from drake_constrained.maths.indices import (
 )
 from drake_constrained.maths.kinematics import Kinematics, body_jacobian
 from drake_constrained.maths.robot import load_arm
-from drake_constrained.scenario import check_scenario, from_dict, load_scenario, to_dict
+from drake_constrained.scenario import check_scenario, load_scenario
+from drake_constrained.scenario_data import from_dict, to_dict
 from drake_constrained.simulation import simulate
 
 #: The scenario file each robot's spec and q0 come from.

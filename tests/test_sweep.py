@@ -998,7 +998,7 @@ def test_a_tls_cluster_runs_the_sweep_and_refuses_plain_clients(tmp_path, tiny_r
 
 def test_the_warm_up_reads_a_users_controller_and_never_raises(tmp_path):
     """It runs in the workers' initializer: an exception there breaks the pool."""
-    from drake_constrained.scenario import to_dict
+    from drake_constrained.scenario_data import to_dict
     from drake_constrained.studies.sweep import warm_up
     from drake_constrained.systems.controllers import importing_allowed
 

@@ -20,7 +20,7 @@ from drake_constrained.errors import ValidationError
 from drake_constrained.maths.kinematics import Kinematics
 from drake_constrained.maths.robot import MODELS_DIR, PAPER_THETA0, load_arm
 from drake_constrained.model_files import prepare_model
-from drake_constrained.scenario import from_dict
+from drake_constrained.scenario_data import from_dict
 from user_model import DECLARED, PACKAGE, RED_LINKS, user_scenario, write_user_model
 
 #: The files write_user_model makes Drake unable to use: three COLLADA collision

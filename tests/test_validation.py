@@ -22,12 +22,8 @@ from drake_constrained.errors import DrakeConstrainedError, ValidationError
 from drake_constrained.maths.constraint import adjoint
 from drake_constrained.maths.kinematics import Kinematics, body_jacobian
 from drake_constrained.maths.robot import PAPER_THETA0, load_arm
-from drake_constrained.scenario import (
-    Scenario,
-    check_scenario,
-    load_scenario,
-    to_dict,
-)
+from drake_constrained.scenario import check_scenario, load_scenario
+from drake_constrained.scenario_data import Scenario, to_dict
 from drake_constrained.simulation import simulate
 
 PREFIX = "drake-constrained simulate: error: "

@@ -497,7 +497,7 @@ def test_user_model_replay_draws_the_arm_in_a_browser(meshcat, tmp_path):
     COLLADA visuals, an STL and a missing mesh, extra joints) replays in the
     browser: its COLLADA links are drawn from the .dae files, the others from the
     stand-ins, and the arm shows as it does from the built-in model."""
-    from drake_constrained.scenario import from_dict
+    from drake_constrained.scenario_data import from_dict
     from user_model import RED_LINKS, user_scenario, write_user_model
 
     executable = require_chromium()

@@ -17,7 +17,7 @@ def _pair(text: str) -> tuple[float, float]:
 
 
 def _controller(text: str) -> str:
-    from drake_constrained.scenario import CONTROLLER_KINDS
+    from drake_constrained.scenario_data import CONTROLLER_KINDS
     from drake_constrained.systems.controllers import is_plugin
 
     # A user's module:Class is imported (if allowed) and checked with the scenario.

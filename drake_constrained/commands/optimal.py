@@ -165,7 +165,8 @@ def run(args) -> int:
     from drake_constrained.commands.simulate import figure_writer
     from drake_constrained.errors import ValidationError
     from drake_constrained.results import check_output_folder, write_npz, write_simulation
-    from drake_constrained.scenario import check_scenario, to_dict
+    from drake_constrained.scenario import check_scenario
+    from drake_constrained.scenario_data import to_dict
     from drake_constrained.studies.search import SEARCHES, solve
 
     if args.alpha is not None:

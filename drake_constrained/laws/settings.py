@@ -1,6 +1,6 @@
 """Each controller's settings, as frozen dataclasses that validate themselves.
 
-A scenario's ``controller:`` section (:class:`~drake_constrained.scenario.
+A scenario's ``controller:`` section (:class:`~drake_constrained.scenario_data.
 ControllerSettings`) holds every controller's keys, flat, as scenario files and
 ``--set controller.X=...`` write them; :func:`settings_for` cuts from it the
 section of one kind (:data:`SETTINGS`: kind -> its dataclass), which is what that

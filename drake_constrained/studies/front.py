@@ -37,7 +37,7 @@ from typing import NamedTuple
 import numpy as np
 
 from drake_constrained.errors import ValidationError
-from drake_constrained.scenario import Scenario, to_dict
+from drake_constrained.scenario_data import Scenario, to_dict
 from drake_constrained.studies.dominance import dominated_by, non_dominated
 from drake_constrained.studies.sweep import STATUS_DEGRADED, STATUS_FAILED, Run, make_run
 from drake_constrained.systems.controllers import controller_class, is_plugin

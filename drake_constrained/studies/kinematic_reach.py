@@ -29,7 +29,7 @@ from pathlib import Path
 
 import numpy as np
 
-from drake_constrained.scenario import Scenario
+from drake_constrained.scenario_data import Scenario
 from drake_constrained.studies.dominance import dominated_by
 from drake_constrained.studies.sweep import STATUS_FAILED, Run, make_run
 

@@ -95,7 +95,7 @@ _TASKS: dict[str, HorizonTask] = {}
 def _task_for(settings: dict, steps: int) -> HorizonTask:
     """The task of a scenario (a worker builds it once per scenario and horizon)."""
     from drake_constrained.laws.problem import ControlProblem
-    from drake_constrained.scenario import from_dict
+    from drake_constrained.scenario_data import from_dict
     from drake_constrained.studies.sweep import _worker_arm
 
     key = json.dumps([settings, steps], sort_keys=True)
@@ -619,7 +619,7 @@ def solve(
     """``optimal``'s solve of ``scenario`` by ``search`` (see the module), replayed;
     returns :class:`~drake_constrained.studies.optimal.OptimalRun` whose summary
     has the bound's keys and, for the global search, ``families``."""
-    from drake_constrained.scenario import to_dict
+    from drake_constrained.scenario_data import to_dict
     from drake_constrained.simulation import simulate
     from drake_constrained.studies import optimal
     from drake_constrained.systems.replay import TrajectoryReplay

@@ -15,7 +15,7 @@ Files, under the sweep's folder ``DIR``:
   coordinating process as soon as the run ends (``status`` ``ok``, ``degraded``
   (finished with failed solver steps or non-finite angles) or ``failed`` with the
   error). ``<id>`` is a hash of the run's full settings
-  (:func:`~drake_constrained.scenario.to_dict`), so the same settings always map
+  (:func:`~drake_constrained.scenario_data.to_dict`), so the same settings always map
   to the same file and changed settings to another one. The record carries the
   SHA-256 of its ``.npz`` (``arrays``), the claim it was computed under
   (``claimed_by``: host, pid, token) and its own SHA-256 (``checksum``, over its
@@ -107,7 +107,7 @@ from drake_constrained.results import (
     write_json,
     write_npz,
 )
-from drake_constrained.scenario import Scenario, from_dict, to_dict
+from drake_constrained.scenario_data import Scenario, from_dict, to_dict
 from drake_constrained.studies import pool_worker
 from drake_constrained.studies.claims import DEFAULT_STALE_AFTER_S, Claims
 

@@ -5,7 +5,7 @@ simulator step that lands on a control sample t_n = n T it reads the tracking
 error |p_d - p_e| [m] and the holonomic residual f [m] (the monitor system's
 ``metrics`` and the trajectory's ``p_d``, the values the loggers record at that
 sample, so nothing extra is computed) and returns a failed ``EventStatus`` when
-one passes its threshold of :class:`~drake_constrained.scenario.StopSettings` or
+one passes its threshold of :class:`~drake_constrained.scenario_data.StopSettings` or
 is not finite. The Simulator then stops (``AdvanceTo`` raises); the stop's time
 and reason stay on this object for the summary. It only reads: a run that does
 not cross a threshold is bit for bit the run without it.
