@@ -49,7 +49,7 @@ PHASES = (
     ("aux: replays", "_write_replay ("),
     ("worker: runs", "execute (drake_constrained/studies/sweep.py"),
     ("worker: start-up (imports, arm)", "pool_worker.py"),
-    ("coordinator: fronts (write_study)", "write_study (drake_constrained/studies/front.py"),
+    ("coordinator: fronts (write_study)", "write_study (drake_constrained/studies/front_files.py"),
     ("coordinator: reach study", "write_study (drake_constrained/studies/kinematic_reach"),
     ("coordinator: report", "write_report ("),
     ("coordinator: path figures", "_path_figure ("),

@@ -23,7 +23,7 @@ import sys
 from pathlib import Path
 
 from drake_constrained.figures.front import plot_front
-from drake_constrained.studies.front import dominated_greedy_points
+from drake_constrained.studies.front_summary import dominated_greedy_points
 
 
 def main(argv=None) -> int:

@@ -15,14 +15,9 @@ from drake_constrained.laws.problem import StepStatus
 from drake_constrained.maths.kinematics import Kinematics
 from drake_constrained.scenario import load_scenario
 from drake_constrained.simulation import BODY_VIOLATION_KINDS, simulate
-from drake_constrained.studies.front import (
-    comparison_markdown,
-    comparison_rows,
-    describe,
-    pareto_summary,
-    study_runs,
-    write_study,
-)
+from drake_constrained.studies.front import study_runs
+from drake_constrained.studies.front_files import comparison_markdown, describe, write_study
+from drake_constrained.studies.front_summary import comparison_rows, pareto_summary
 from drake_constrained.studies.sweep import STATUS_DEGRADED, STATUS_OK
 
 

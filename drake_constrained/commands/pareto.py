@@ -11,9 +11,10 @@ baselines), in parallel (:mod:`~drake_constrained.studies.sweep`), then writes t
 - ``pareto.json``: the alpha runs flagged non-dominated, the kinematic points
   flagged dominated, every run flagged ``degraded`` or not (``--exclude-degraded``
   leaves degraded runs out of the front), the counts and the settings
-  (:func:`.front.pareto_summary`);
+  (:func:`.front_summary.pareto_summary`);
 - ``pareto.png``: the paper's Figure 8 / 10;
-- ``comparison.json``, ``comparison.md``: one row per method (:func:`.front.comparison_rows`).
+- ``comparison.json``, ``comparison.md``: one row per method
+  (:func:`.front_summary.comparison_rows`).
 
 Exit code 0, or 1 when some runs failed (their errors are in the records and in
 ``pareto.json``; every other output is still written, or a result could not be
@@ -208,13 +209,12 @@ def run(args) -> int:
     from drake_constrained.results import check_output_folder
     from drake_constrained.studies.front import (
         alpha_grid,
-        describe,
-        optimal_gaps,
         parse_methods,
         study_runs,
         study_settings,
-        write_study,
     )
+    from drake_constrained.studies.front_files import describe, write_study
+    from drake_constrained.studies.front_summary import optimal_gaps
     from drake_constrained.studies.sweep import run_sweep
 
     base = scenario_from_args(args)

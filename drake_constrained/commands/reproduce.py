@@ -57,7 +57,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def run(args) -> int:
     from drake_constrained.results import check_output_folder
     from drake_constrained.scenario import parse_override
-    from drake_constrained.studies.front import describe
+    from drake_constrained.studies.front_files import describe
     from drake_constrained.studies.reproduction import reproduce
 
     overrides = dict(parse_override(text) for text in args.set)

@@ -229,7 +229,8 @@ def _differences(case: dict, paper: dict, n_alphas: int) -> list[str]:
 
 def _optimal_section(case: dict) -> list[str]:
     """The SQP's gap to the horizon optimum and each method's share of the optimum."""
-    from drake_constrained.studies.front import optimal_gap_markdown, optimal_gaps
+    from drake_constrained.studies.front_files import optimal_gap_markdown
+    from drake_constrained.studies.front_summary import optimal_gaps
 
     s = case["summary"]
     gaps = optimal_gaps(s)

@@ -40,12 +40,8 @@ from drake_constrained.maths.robot import load_arm
 from drake_constrained.scenario import load_scenario
 from drake_constrained.studies import kinematic_reach
 from drake_constrained.studies.claims import DEFAULT_STALE_AFTER_S
-from drake_constrained.studies.front import (
-    alpha_grid,
-    study_runs,
-    study_settings,
-    write_study,
-)
+from drake_constrained.studies.front import alpha_grid, study_runs, study_settings
+from drake_constrained.studies.front_files import write_study
 from drake_constrained.studies.report import write_report
 from drake_constrained.studies.sweep import run_sweep
 
