@@ -274,7 +274,7 @@ class _StartStore:
     def __getitem__(self, key: str):
         import numpy as np
 
-        from drake_constrained.studies.search import StartOutcome
+        from drake_constrained.studies.search_starts import StartOutcome
 
         with np.load(self._path(key)) as saved:
             meta = json.loads(str(saved["meta"]))

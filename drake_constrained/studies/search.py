@@ -22,12 +22,13 @@ runs) call. ``search="local"`` is the solve from one named start
    global: ``upper_bound``, ``gap_to_bound`` = 1 - J / J_bound and the evidence
    under ``bound``.
 
-No file I/O here: ``store``, ``checkpoint`` and ``progress`` are callables.
+The starts and their evaluation: :mod:`.search_starts`; the polish:
+:mod:`.search_polish`. No file I/O here: ``store``, ``checkpoint`` and ``progress``
+are callables.
 """
 
 from __future__ import annotations
 
-import json
 import time
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass
@@ -36,255 +37,25 @@ import numpy as np
 
 from drake_constrained.errors import ValidationError
 from drake_constrained.horizon import families as fam
-from drake_constrained.horizon.optimiser import HorizonSolution, optimise
-from drake_constrained.horizon.program import WindowProgram, window_bounds
-from drake_constrained.horizon.program import window_objective as _window_objective
+from drake_constrained.horizon.optimiser import HorizonSolution
 from drake_constrained.horizon.task import HorizonTask, check_feasibility, objective
-from drake_constrained.horizon.task import restrict as _piece
-from drake_constrained.solvers import HORIZON_SOLVERS, solver_code
+from drake_constrained.solvers import HORIZON_SOLVERS
 from drake_constrained.studies import bound as bounds
 from drake_constrained.studies import branch_bound
 from drake_constrained.studies.optimal import optimal_summary
+from drake_constrained.studies.search_polish import (
+    DEFAULT_POLISH_TIME_S,
+    DEFAULT_WINDOW,
+    _polish_best,
+)
+from drake_constrained.studies.search_starts import StartOutcome, _choose_full, _run_starts
 
 SEARCHES = ("global", "local")
 
-#: Defaults of the global search's pieces (``cheap``: issue 22's controller start).
-DEFAULT_WINDOW = 300
-DEFAULT_POLISH_TIME_S = 300.0
 #: The branch and bound of the final bound: its time budget [s] and the gap it stops at.
 DEFAULT_BRANCH_TIME_S = 600.0
 DEFAULT_TARGET_GAP = 0.01
 CHEAP_BRANCH_TIME_S = 10.0
-
-
-@dataclass
-class StartOutcome:
-    """One start of the global search: its family, its plan and its J (None when
-    it could not be built feasibly: ``error``)."""
-
-    family: str
-    plan: str
-    objective: float | None
-    wall_time_s: float
-    error: str | None = None
-    theta: np.ndarray | None = None
-    estimate: float | None = None  # of the screening (arrival, then the ridge)
-
-    def key(self) -> str:
-        return f"{self.family}|{self.plan}"
-
-    def as_dict(self, sqp_objective: float | None = None) -> dict:
-        out = {
-            "family": self.family,
-            "plan": self.plan,
-            "objective": self.objective,
-            "estimate": self.estimate,
-            "wall_time_s": self.wall_time_s,
-            "error": self.error,
-        }
-        if sqp_objective and self.objective is not None:
-            out["gain_over_sqp"] = self.objective / sqp_objective - 1.0
-        return out
-
-
-# --- the starts, in a worker or here -------------------------------------------------------
-
-_TASKS: dict[str, HorizonTask] = {}
-
-
-def _task_for(settings: dict, steps: int) -> HorizonTask:
-    """The task of a scenario (a worker builds it once per scenario and horizon)."""
-    from drake_constrained.laws.problem import ControlProblem
-    from drake_constrained.scenario_data import from_dict
-    from drake_constrained.studies.sweep import _worker_arm
-
-    key = json.dumps([settings, steps], sort_keys=True)
-    if key not in _TASKS:
-        scenario = from_dict(settings)
-        arm = _worker_arm(scenario.robot)
-        _TASKS.clear()
-        _TASKS[key] = HorizonTask.from_scenario(
-            scenario, ControlProblem.create(arm, scenario.constraint, scenario.q0), steps
-        )
-    return _TASKS[key]
-
-
-def start_job(job: tuple) -> StartOutcome:
-    """One reconfiguring start (a picklable job for a process pool or Dask):
-    ``(settings, steps, reference, family, plan, screen)``; a start that cannot be
-    built is an outcome with ``error``, not an exception."""
-    settings, steps, reference, family, plan, screen = job
-    return evaluate_start(_task_for(settings, steps), reference, family, plan, screen)
-
-
-def evaluate_start(
-    task: HorizonTask,
-    reference: np.ndarray,
-    family: fam.Family,
-    plan: fam.Plan,
-    screen: bool = False,
-) -> StartOutcome:
-    """The start of ``family`` by ``plan`` and its J; ``screen``: only up to its
-    arrival, with :func:`~drake_constrained.horizon.families.estimate_start`'s
-    figure (``objective`` None)."""
-    started = time.perf_counter()
-    try:
-        theta = fam.reconfiguring_start(task, reference, family, plan, until_arrival=screen)
-    except ValidationError as error:
-        return StartOutcome(
-            family.label, plan.label, None, time.perf_counter() - started, str(error)
-        )
-    if screen:
-        return StartOutcome(
-            family.label,
-            plan.label,
-            None,
-            time.perf_counter() - started,
-            estimate=fam.estimate_start(task, theta, family),
-        )
-    if not check_feasibility(task, theta).ok:
-        return StartOutcome(
-            family.label,
-            plan.label,
-            None,
-            time.perf_counter() - started,
-            "infeasible on the full grid",
-        )
-    return StartOutcome(
-        family.label, plan.label, objective(task, theta), time.perf_counter() - started, theta=theta
-    )
-
-
-# --- the polish --------------------------------------------------------------------------
-
-
-def polish(
-    task: HorizonTask,
-    theta: np.ndarray,
-    *,
-    window: int = DEFAULT_WINDOW,
-    only: np.ndarray | None = None,
-    time_limit: float | None = None,
-    tolerance: float = 1e-9,
-    max_sweeps: int = 20,
-    solver: str = "ipopt",
-    checkpoint: Callable[[np.ndarray, dict], None] | None = None,
-    progress: Callable[[dict], None] | None = None,
-) -> HorizonSolution:
-    """Overlapping windows (a quarter overlap) of the horizon program over a feasible
-    ``theta``, each accepted only if it gains and keeps its junctions feasible,
-    swept until two sweeps in a row gain < ``tolerance`` relative, ``max_sweeps``
-    or ``time_limit`` [s]. ``only`` (N + 1,) bool: the knots worth polishing (the
-    windows touching none are skipped)."""
-    started = time.perf_counter()
-    N = task.N
-    theta = np.array(theta, dtype=float)
-    if not check_feasibility(task, theta).ok:
-        # E.g. an SQP run a solver tolerance outside the tube: every window is taken
-        # until the whole is feasible (optimise's scheme for infeasible starts).
-        return optimise(
-            task,
-            theta,
-            window=window,
-            solver=solver,
-            time_limit=time_limit,
-            tolerance=tolerance,
-            checkpoint=checkpoint,
-            progress=progress,
-        )
-    window = max(1, min(int(window), N))
-    windows = window_bounds(N, window, window // 4)
-    if only is not None:
-        windows = [(a, b) for a, b in windows if np.any(only[a : b + 1])]
-    current = start_objective = objective(task, theta)
-    codes, history = [], []
-    evaluations = solved = sweeps = quiet_sweeps = 0
-    status = "converged" if not windows else "sweep_limit"
-    for sweep in range(1, max_sweeps + 1) if windows else ():
-        sweeps = sweep
-        before = current
-        out_of_time = False
-        for first, last in windows:
-            left = None if time_limit is None else time_limit - (time.perf_counter() - started)
-            if left is not None and left <= 0:
-                out_of_time = True
-                break
-            program = WindowProgram(task, theta, first, last)
-            x, result = program.solve(solver, time_limit=left)
-            evaluations += program.evaluations
-            solved += 1
-            codes.append(solver_code(result))
-            if np.all(np.isfinite(x)):
-                candidate = theta.copy()
-                candidate[first : last + 1] = x
-                lo, hi = first - 1, min(N, last + 1)
-                gain = _window_objective(task, candidate, first, last) - _window_objective(
-                    task, theta, first, last
-                )
-                if gain > 0 and check_feasibility(_piece(task, lo, hi), candidate[lo : hi + 1]).ok:
-                    theta, current = candidate, current + gain
-                    if checkpoint is not None:
-                        checkpoint(
-                            theta,
-                            {
-                                "objective": current,
-                                "label": f"polish sweep {sweep}, knots {first}-{last}",
-                            },
-                        )
-            info = {
-                "sweep": sweep,
-                "window": [first, last],
-                "windows": len(windows),
-                "objective": current,
-                "feasible": True,
-                "wall_time_s": time.perf_counter() - started,
-            }
-            history.append(info)
-            if progress is not None:
-                progress(info)
-        if out_of_time:
-            status = "time_limit"
-            break
-        quiet_sweeps = quiet_sweeps + 1 if current - before <= tolerance * abs(current) else 0
-        if quiet_sweeps >= 2:
-            status = "converged"
-            break
-    return HorizonSolution(
-        theta,
-        objective(task, theta),
-        start_objective,
-        check_feasibility(task, theta),
-        status,
-        sweeps,
-        solved,
-        evaluations,
-        time.perf_counter() - started,
-        solver,
-        codes,
-        history,
-    )
-
-
-def below_bound(
-    task: HorizonTask,
-    theta: np.ndarray,
-    per_knot: np.ndarray,
-    relative: float = 1e-6,
-    margin: int | None = None,
-) -> np.ndarray:
-    """(N + 1,) bool: knots where g(theta_n) is below the slice maximum by more than
-    ``relative``, widened by ``margin`` knots (default 1 s) either side."""
-    g = bounds.slice_values(task, theta)
-    low = g < per_knot - relative * np.abs(per_knot)
-    low[0] = False
-    margin = int(round(1.0 / task.period)) if margin is None else margin
-    if margin and low.any():
-        idx = np.flatnonzero(low)
-        widened = np.zeros_like(low)
-        for i in idx:
-            widened[max(1, i - margin) : i + margin + 1] = True
-        low = widened
-    return low
 
 
 # --- the whole thing ---------------------------------------------------------------------
@@ -301,97 +72,6 @@ class SearchOutcome:
     bound: bounds.UpperBound
     wall_time_s: float
     timings: dict
-
-
-def _choose_full(pairs: list, screened: list[StartOutcome], full_starts: int) -> list:
-    """The best plan of each of the ``full_starts`` families with the best screening
-    estimates (an estimate ranks families well, plans less so)."""
-    order = sorted(
-        (i for i, o in enumerate(screened) if o.estimate is not None),
-        key=lambda i: -screened[i].estimate,
-    )
-    chosen, seen = [], set()
-    for i in order:
-        if pairs[i][0].label not in seen and len(chosen) < max(1, full_starts):
-            seen.add(pairs[i][0].label)
-            chosen.append(pairs[i])
-    return chosen
-
-
-def _run_starts(task, sqp_theta, settings, map_fn, store, started, progress):
-    """run(pairs, screen): the outcomes of (family, plan) pairs, from ``store`` or
-    computed (on ``map_fn`` when the scenario's ``settings`` let a worker build it)."""
-
-    def key(f, p, screen):
-        return f"{f.label}|{p.label}|{'screen' if screen else 'full'}"
-
-    def run(pairs, screen):
-        todo = [(key(f, p, screen), f, p) for f, p in pairs if key(f, p, screen) not in store]
-        if todo and map_fn is not None and settings is not None:
-            results = map_fn(
-                start_job, [(settings, task.N, sqp_theta, f, p, screen) for _, f, p in todo]
-            )
-        else:
-            results = (evaluate_start(task, sqp_theta, f, p, screen) for _, f, p in todo)
-        for (k, _, _), outcome in zip(todo, results, strict=True):
-            store[k] = outcome
-            if progress is not None:
-                progress(
-                    {
-                        "start": outcome.family,
-                        "plan": outcome.plan,
-                        "screen": screen,
-                        "objective": outcome.objective,
-                        "estimate": outcome.estimate,
-                        "wall_time_s": time.perf_counter() - started,
-                    }
-                )
-        return [store[key(f, p, screen)] for f, p in pairs]
-
-    return run
-
-
-def _polish_best(
-    task, ranked, first_bound, *, polish_best, window, time_limit, checkpoint, progress
-):
-    """The best ``polish_best`` starts polished where they lie below the bound's slice
-    maxima; (best solution, its label, J by start key)."""
-    tick = time.perf_counter()
-    best: HorizonSolution | None = None
-    best_label = ""
-    polished = {}
-    for outcome in ranked[: max(1, polish_best)]:
-        only = below_bound(task, outcome.theta, first_bound.per_knot)
-        left = None if time_limit is None else max(1.0, time_limit - (time.perf_counter() - tick))
-        solution = polish(
-            task,
-            outcome.theta,
-            window=window,
-            only=only,
-            time_limit=left,
-            checkpoint=checkpoint,
-            progress=progress,
-        )
-        if not (solution.feasibility.ok and solution.objective >= outcome.objective):
-            # The polish never loses a feasible start (it only accepts gains; this
-            # guards a time limit hit before its first feasible window).
-            solution = HorizonSolution(
-                outcome.theta,
-                outcome.objective,
-                outcome.objective,
-                check_feasibility(task, outcome.theta),
-                "start",
-                0,
-                0,
-                0,
-                solution.wall_time_s,
-                solution.solver,
-                solution.solver_codes,
-            )
-        polished[outcome.key()] = solution.objective
-        if best is None or solution.objective > best.objective:
-            best, best_label = solution, f"{outcome.family}: {outcome.plan}"
-    return best, best_label, polished
 
 
 def _family_table(found, outcomes, polished, sqp_objective) -> list[dict]:
