@@ -18,7 +18,7 @@ from drake_constrained.horizon.optimiser import optimise
 from drake_constrained.horizon.task import HorizonTask, check_feasibility, objective
 from drake_constrained.scenario import load_scenario
 from drake_constrained.simulation import simulate
-from drake_constrained.studies import bound, branch_bound
+from drake_constrained.studies import bound, branch_bound, branch_parts, part_bound
 
 
 def _random_feasible(task, reference, seed: int) -> np.ndarray:
@@ -88,7 +88,7 @@ def test_part_box_by_hand():
     arm, q0, T = task.problem.arm, task.q0, task.period
     v = task.speed * (1 + 1e-6)
     b, lo, hi = 6, q0 + 0.01, q0 + 0.2
-    lower, upper = branch_bound.part_box(task, {0: (q0, q0), b: (lo, hi)})
+    lower, upper = branch_parts.part_box(task, {0: (q0, q0), b: (lo, hi)})
     for n in (0, 3, 6, 10):
         for i in range(arm.n):
             want_lo = max(arm.q_lower[i], q0[i] - n * T * v[i], lo[i] - abs(n - b) * T * v[i])
@@ -98,10 +98,10 @@ def test_part_box_by_hand():
     # theta(t_6) >= q0 + 0.01 is within reach (0.06 s at 0.5 rad/s: 0.03 rad), q0 + 0.05
     # is not: that box is empty at knot 6.
     assert not np.any(lower > upper)
-    lower, upper = branch_bound.part_box(task, {0: (q0, q0), b: (q0 + 0.05, hi)})
+    lower, upper = branch_parts.part_box(task, {0: (q0, q0), b: (q0 + 0.05, hi)})
     assert np.all(lower[b] > upper[b])
     # The root part's box is the reach box of studies/bound.py, bit for bit.
-    lower0, upper0 = branch_bound.part_box(task, {0: (q0, q0)})
+    lower0, upper0 = branch_parts.part_box(task, {0: (q0, q0)})
     for n in (0, 1, 5, task.N):
         box = bound.reach_box(bound.relaxed_task(task), n)
         assert np.array_equal(lower0[n], box[0]) and np.array_equal(upper0[n], box[1])
@@ -110,7 +110,7 @@ def test_part_box_by_hand():
 def test_an_unjoinable_part_is_empty(planted):
     task, _, root, _ = planted
     q0 = task.q0
-    first = branch_bound.Part(
+    first = branch_parts.Part(
         {0: (q0, q0)},
         root.per_knot.copy(),
         root.maximisers.copy(),
@@ -119,13 +119,13 @@ def test_an_unjoinable_part_is_empty(planted):
     # theta_1 1 rad above q0 after 0.5 s is out of reach at 0.5 rad/s.
     lo = np.full_like(q0, -np.inf)
     lo[0] = q0[0] + 1.0
-    part = branch_bound.evaluate_part(
+    part = part_bound.evaluate_part(
         task, first, {0: (q0, q0), 50: (lo, np.full_like(q0, np.inf))}, rng=np.random.default_rng(0)
     )
     assert part.empty and part.objective == -np.inf
     # and one within reach is not, and lies below its parent.
     lo[0] = q0[0] + 0.1
-    part = branch_bound.evaluate_part(
+    part = part_bound.evaluate_part(
         task, first, {0: (q0, q0), 50: (lo, np.full_like(q0, np.inf))}, rng=np.random.default_rng(0)
     )
     assert not part.empty and part.resolved > 0

@@ -112,7 +112,7 @@ class UpperBound:
     raised: bool
     solves: int
     wall_time_s: float
-    branched: object | None = None  # a branch_bound.BranchedBound when branched
+    branched: object | None = None  # a branch_parts.BranchedBound when branched
 
     def gap(self, J: float) -> float:
         """1 - J / J_bound (how much at most is left above J)."""
