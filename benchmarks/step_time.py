@@ -90,7 +90,7 @@ def time_evaluation(scenario, arm) -> dict:
     time, so that a shared machine's preemption does not count."""
     from drake_constrained.maths.chain import CompiledChain
     from drake_constrained.maths.indices import evaluate_indices, evaluate_indices_compiled
-    from drake_constrained.maths.step_sqp import WorldStepProgram
+    from drake_constrained.maths.step_terms import WorldStepProgram
     from drake_constrained.systems.controllers import ControlProblem
 
     problem = ControlProblem.create(arm, scenario.constraint, scenario.q0)

@@ -28,6 +28,7 @@ from pydrake.systems.primitives import LogVectorOutput
 
 from drake_constrained.laws.problem import StepStatus, speed_limit
 from drake_constrained.maths._compiled_indices import world_velocity_residuals
+from drake_constrained.maths.path import PaperPath, PathShape
 from drake_constrained.maths.robot import Arm, load_arm
 from drake_constrained.scenario_data import Scenario, from_dict, to_dict
 from drake_constrained.systems.controllers import (
@@ -50,7 +51,7 @@ from drake_constrained.systems.internal_loop import (
     servo_acceleration_bound,
 )
 from drake_constrained.systems.monitor import Monitor
-from drake_constrained.systems.trajectory import PaperPath, PathShape, TrajectorySource
+from drake_constrained.systems.trajectory import TrajectorySource
 
 
 class Wiring(NamedTuple):

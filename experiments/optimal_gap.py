@@ -22,11 +22,11 @@ import sys
 import time
 
 from drake_constrained.horizon.task import HorizonTask
+from drake_constrained.laws.kinematic import TABLE2_GAINS
 from drake_constrained.results import write_json
 from drake_constrained.scenario import load_scenario, parse_override
 from drake_constrained.simulation import simulate
 from drake_constrained.studies import optimal
-from drake_constrained.systems.controllers.kinematic import TABLE2_GAINS
 
 
 def method_objectives(scenario, task) -> dict[str, float]:

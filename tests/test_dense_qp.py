@@ -10,11 +10,12 @@ import pytest
 
 from drake_constrained.errors import ValidationError
 from drake_constrained.laws.problem import StepStatus
+from drake_constrained.laws.qp import SECOND_ORDER_TOLERANCE
 from drake_constrained.maths.robot import load_arm
 from drake_constrained.scenario import load_scenario
 from drake_constrained.simulation import make_path, simulate
 from drake_constrained.systems.controllers import ControlProblem, make_controller
-from drake_constrained.systems.controllers.qp import SECOND_ORDER_TOLERANCE, QpController
+from drake_constrained.systems.controllers.qp import QpController
 
 
 def objective(controller, theta, x):

@@ -6,6 +6,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from drake_constrained.laws.kinematic import TABLE2_GAINS
 from drake_constrained.laws.problem import ControlProblem, StepResult, speed_limit
 from drake_constrained.maths.indices import evaluate_indices
 from drake_constrained.scenario import load_scenario
@@ -15,7 +16,7 @@ from drake_constrained.studies.stability import (
     null_space_gain_limit,
     servo_lag_map,
 )
-from drake_constrained.systems.controllers.kinematic import TABLE2_GAINS, KinematicController
+from drake_constrained.systems.controllers.kinematic import KinematicController
 from drake_constrained.systems.internal_loop import coriolis_torque_bound, servo_acceleration_bound
 
 

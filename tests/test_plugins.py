@@ -23,10 +23,10 @@ from pydrake.systems.framework import LeafSystem
 
 from drake_constrained.cli import run as cli_run
 from drake_constrained.errors import ValidationError
+from drake_constrained.laws.kinematic import kinematic_command
 from drake_constrained.scenario import load_scenario
 from drake_constrained.simulation import simulate
 from drake_constrained.systems.controllers import ControllerSystem, StepResult
-from drake_constrained.systems.controllers.kinematic import kinematic_command
 
 
 class NullSpaceBlend(ControllerSystem):

@@ -13,19 +13,15 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from drake_constrained.laws.kinematic import kinematic_command
 from drake_constrained.laws.problem import ControlProblem, StepStatus, index_scales
+from drake_constrained.laws.qp import DAQP_INFEASIBLE, EMPTY_BOX_CODE, OSQP_SOLVED
 from drake_constrained.maths.constraint import ConstraintSpec
 from drake_constrained.maths.indices import evaluate_indices
 from drake_constrained.scenario import load_scenario
 from drake_constrained.simulation import make_path, simulate
 from drake_constrained.systems.controllers import make_controller
-from drake_constrained.systems.controllers.kinematic import kinematic_command
-from drake_constrained.systems.controllers.qp import (
-    DAQP_INFEASIBLE,
-    EMPTY_BOX_CODE,
-    OSQP_SOLVED,
-    QpController,
-)
+from drake_constrained.systems.controllers.qp import QpController
 
 SHORT = 4.0
 DELTA = 0.001

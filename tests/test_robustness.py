@@ -15,13 +15,13 @@ import numpy as np
 import pytest
 
 from drake_constrained.laws.problem import ControlProblem, StepResult, StepStatus
+from drake_constrained.laws.qp import DAQP_INFEASIBLE
 from drake_constrained.maths.constraint import ConstraintKind, ConstraintSpec
 from drake_constrained.maths.indices import evaluate_indices
 from drake_constrained.maths.robot import PAPER_THETA0
 from drake_constrained.scenario import load_scenario
 from drake_constrained.simulation import simulate
 from drake_constrained.systems.controllers.kinematic import KinematicController
-from drake_constrained.systems.controllers.qp import DAQP_INFEASIBLE
 
 #: A path of metres around p(0): far out of the arm's reach (~1.1 m), run to the end.
 OUT_OF_REACH = {

@@ -14,6 +14,7 @@ import numpy as np
 import pytest
 
 from drake_constrained.laws.problem import StepStatus
+from drake_constrained.laws.qp import DAQP_INFEASIBLE, SECOND_ORDER_TOLERANCE
 from drake_constrained.maths import daqp_native
 from drake_constrained.maths.chain import chain_data
 from drake_constrained.maths.constraint import Constraint, ConstraintSpec
@@ -23,11 +24,7 @@ from drake_constrained.maths.step_qp import WorldQpTerms
 from drake_constrained.scenario import load_scenario
 from drake_constrained.simulation import make_path, simulate
 from drake_constrained.systems.controllers import ControlProblem
-from drake_constrained.systems.controllers.qp import (
-    DAQP_INFEASIBLE,
-    SECOND_ORDER_TOLERANCE,
-    QpController,
-)
+from drake_constrained.systems.controllers.qp import QpController
 
 #: Per-step agreement of the two paths' commands [rad/s]: both solve the same
 #: program, whose terms differ by the chain's ~1e-15 against Drake's kinematics,

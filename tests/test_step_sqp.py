@@ -13,7 +13,7 @@ import pytest
 
 from drake_constrained.errors import ValidationError
 from drake_constrained.laws.problem import StepStatus
-from drake_constrained.maths import daqp_native, step_sqp
+from drake_constrained.maths import daqp_native, step_sqp, step_terms
 from drake_constrained.maths.constraint import ConstraintSpec
 from drake_constrained.maths.robot import load_arm
 from drake_constrained.scenario import load_scenario
@@ -373,7 +373,7 @@ def test_the_compiled_box_is_step_bounds_bit_for_bit(problem):
     for _ in range(200):
         theta = rng.uniform(arm.q_lower - 0.1 * span, arm.q_upper + 0.1 * span)
         theta[0] = arm.q_upper[0]  # on a limit: (q_upper - theta) / T = 0
-        step_sqp.step_box(
+        step_terms.step_box(
             theta, arm.q_lower, arm.q_upper, controller.speed_limit, 0.01, lower, upper
         )
         expected = controller.step_bounds(theta)

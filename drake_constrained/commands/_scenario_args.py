@@ -141,8 +141,8 @@ def add_allow_import(parser: argparse.ArgumentParser) -> None:
 
 def scenario_from_args(args):
     """The scenario file with the command line's overrides applied and checked."""
+    from drake_constrained.laws.kinematic import table2_gains
     from drake_constrained.scenario import load_scenario, parse_override
-    from drake_constrained.systems.controllers.kinematic import table2_gains
 
     overrides: dict[str, object] = {}
     for text in args.set:

@@ -7,9 +7,9 @@ from __future__ import annotations
 import numpy as np
 from pydrake.systems.framework import BasicVector, LeafSystem
 
-from drake_constrained.maths.path import PaperPath, PathShape
+from drake_constrained.maths.path import PaperPath
 
-__all__ = ["PaperPath", "PathShape", "TrajectorySource"]
+__all__ = ["TrajectorySource"]
 
 
 class TrajectorySource(LeafSystem):

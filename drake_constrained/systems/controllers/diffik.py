@@ -8,8 +8,7 @@ velocity.
 
 from __future__ import annotations
 
-from drake_constrained.laws.diffik import (  # noqa: F401 (re-exported)
-    TRANSLATION_ONLY,
+from drake_constrained.laws.diffik import (
     ConstrainedDiffIkLaw,
     DiffIkLaw,
 )

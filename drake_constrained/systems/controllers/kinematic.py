@@ -16,17 +16,10 @@ import numpy as np
 
 from drake_constrained.errors import ValidationError
 from drake_constrained.laws import kinematic as law
-
-# The law's names, re-exported for the studies and scripts that import them from here.
-from drake_constrained.laws.kinematic import (  # noqa: F401
+from drake_constrained.laws.kinematic import (
     NULL_SPACE_LAWS,
     PAPER_KP,
-    TABLE2_GAINS,
     KinematicLaw,
-    LawParts,
-    kinematic_command,
-    law_parts,
-    table2_gains,
 )
 from drake_constrained.laws.problem import ControlProblem, StepResult, check_gains
 from drake_constrained.laws.problem import speed_limit as joint_speed_limit

@@ -18,15 +18,7 @@ from drake_constrained.laws.problem import (
     StepResult,
     check_gains,
 )
-
-# The law's names, re-exported for the tests and scripts that import them from here.
-from drake_constrained.laws.qp import (  # noqa: F401
-    DAQP_INFEASIBLE,
-    EMPTY_BOX_CODE,
-    MAX_RELINEARISATIONS,
-    OSQP_NOT_CONVERGED,
-    OSQP_SOLVED,
-    SECOND_ORDER_TOLERANCE,
+from drake_constrained.laws.qp import (
     QpLaw,
 )
 from drake_constrained.laws.settings import ConstraintLevel, Tracking
