@@ -4,6 +4,7 @@ overridden from the command line, by a named flag or by ``--set KEY=VALUE``."""
 from __future__ import annotations
 
 import argparse
+from pathlib import Path
 
 
 def _pair(text: str) -> tuple[float, float]:
@@ -125,6 +126,15 @@ def check_memory(args, scenario, runs_at_once: int = 1) -> None:
         check_plan(plan, value=scenario.duration)
     if plan.steps > LONG_RUN_STEPS and not getattr(args, "quiet", False):
         print(f"{scenario.name}: plan: {plan.describe()}", file=sys.stderr)
+
+
+#: ``--out``'s help for the commands a second call on the same folder resumes.
+RESUMABLE_OUT = "output folder (created if missing; reused to resume)"
+
+
+def add_output_folder(parser: argparse.ArgumentParser, help: str) -> None:
+    """``--out DIR`` (required, a :class:`~pathlib.Path`): the command's output folder."""
+    parser.add_argument("--out", type=Path, required=True, metavar="DIR", help=help)
 
 
 def add_allow_import(parser: argparse.ArgumentParser) -> None:

@@ -11,6 +11,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from drake_constrained.commands._scenario_args import add_output_folder
 from drake_constrained.maths.index_maps import DEFAULT_RESOLUTION, paper_maps
 from drake_constrained.maths.kinematics import Kinematics
 from drake_constrained.maths.robot import load_arm
@@ -35,9 +36,7 @@ def resolution(text: str) -> int:
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument(
-        "--out", type=Path, required=True, metavar="DIR", help="output folder (created if missing)"
-    )
+    add_output_folder(parser, "output folder (created if missing)")
     parser.add_argument(
         "--resolution",
         type=resolution,

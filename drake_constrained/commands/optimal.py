@@ -20,6 +20,7 @@ from pathlib import Path
 
 from drake_constrained.commands._scenario_args import (
     _number,
+    add_output_folder,
     add_scenario_arguments,
     check_memory,
     scenario_from_args,
@@ -92,13 +93,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         metavar="S",
         help="the reconfigured start heads for the best configuration found at t = S (default 1 s)",
     )
-    parser.add_argument(
-        "--out",
-        required=True,
-        type=Path,
-        metavar="DIR",
-        help="output folder (a checkpoint there is resumed)",
-    )
+    add_output_folder(parser, "output folder (a checkpoint there is resumed)")
     parser.add_argument("--no-plots", action="store_true", help="skip the figures")
     parser.add_argument("--quiet", action="store_true", help="no progress output")
 

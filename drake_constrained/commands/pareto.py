@@ -29,9 +29,10 @@ from __future__ import annotations
 import argparse
 import os
 import sys
-from pathlib import Path
 
 from drake_constrained.commands._scenario_args import (
+    RESUMABLE_OUT,
+    add_output_folder,
     add_scenario_arguments,
     check_memory,
     finite_number,
@@ -196,13 +197,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
     add_optimal_arguments(parser)
     add_execution_arguments(parser)
-    parser.add_argument(
-        "--out",
-        type=Path,
-        required=True,
-        metavar="DIR",
-        help="output folder (created if missing; reused to resume)",
-    )
+    add_output_folder(parser, RESUMABLE_OUT)
 
 
 def run(args) -> int:

@@ -10,9 +10,12 @@ command to resume).
 from __future__ import annotations
 
 import argparse
-from pathlib import Path
 
-from drake_constrained.commands._scenario_args import add_allow_import
+from drake_constrained.commands._scenario_args import (
+    RESUMABLE_OUT,
+    add_allow_import,
+    add_output_folder,
+)
 from drake_constrained.commands.pareto import _alphas, add_execution_arguments
 
 
@@ -45,13 +48,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
     add_allow_import(parser)
     add_execution_arguments(parser)
-    parser.add_argument(
-        "--out",
-        type=Path,
-        required=True,
-        metavar="DIR",
-        help="output folder (created if missing; reused to resume)",
-    )
+    add_output_folder(parser, RESUMABLE_OUT)
 
 
 def run(args) -> int:
