@@ -75,6 +75,17 @@ def _status(record: dict | None) -> str:
     return "missing" if record is None else record["status"]
 
 
+def _run_fields(run: Run, record: dict | None) -> dict:
+    """What an entry of ``pareto.json`` says of its run's outcome: degraded, status,
+    its id and its error (None when it has none)."""
+    return {
+        "degraded": _degraded(record),
+        "status": _status(record),
+        "id": run.id,
+        "error": record.get("error") if record else None,
+    }
+
+
 def _values(record: dict | None) -> tuple[float | None, float | None]:
     """(W_k, W_r) as reported (None for a failed run), degraded or not."""
     W_k, W_r = _point(record)
@@ -101,10 +112,7 @@ def _alpha_entries(
                 "W_k": W_k,
                 "W_r": W_r,
                 "non_dominated": bool(on_front),
-                "degraded": _degraded(record),
-                "status": _status(record),
-                "id": run.id,
-                "error": record.get("error") if record else None,
+                **_run_fields(run, record),
             }
         )
     return entries
@@ -203,10 +211,7 @@ def pareto_summary(
                 "W_k": W_k,
                 "W_r": W_r,
                 "dominated": dominated,
-                "degraded": _degraded(record),
-                "status": _status(record),
-                "id": run.id,
-                "error": record.get("error") if record else None,
+                **_run_fields(run, record),
             }
         )
     summary = {"runs": sqp, "kinematic": kinematic, **_counts(sqp, exclude_degraded)}
