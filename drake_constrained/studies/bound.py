@@ -237,6 +237,28 @@ def slice_values(task: HorizonTask, theta: np.ndarray) -> np.ndarray:
     return a_k * wk + a_r * wr
 
 
+def follow_both_ways(
+    slices: SliceSolver,
+    values: np.ndarray,
+    maximisers: np.ndarray,
+    n: int,
+    value: float,
+    q: np.ndarray,
+    stretch: tuple[int, int],
+    refresh: int,
+    on_track: np.ndarray,
+) -> None:
+    """A restart's find (``value`` at ``q``, above the tracks at knot ``n``) set there
+    and followed both ways within the knots ``stretch`` = (first, last), in place."""
+    first, last = stretch
+    values[n], maximisers[n] = value, q
+    on_track[n] = True
+    for knots in (range(n + 1, last + 1), range(n - 1, first - 1, -1)):
+        _tracks(
+            slices, values, maximisers, knots, [q], [None], refresh, on_track, stop_on_known=True
+        )
+
+
 def _tracks(
     slices: SliceSolver,
     values: np.ndarray,
@@ -388,20 +410,9 @@ def upper_bound(
                 # A basin the tracks missed: follow it both ways.
                 raised = True
                 tracks += 1
-                values[n], maximisers[n] = best_value, best_q
-                on_track[n] = True
-                for knots in (range(n + 1, N + 1), range(n - 1, 0, -1)):
-                    _tracks(
-                        slices,
-                        values,
-                        maximisers,
-                        knots,
-                        [best_q],
-                        [None],
-                        refresh,
-                        on_track,
-                        stop_on_known=True,
-                    )
+                follow_both_ways(
+                    slices, values, maximisers, n, best_value, best_q, (1, N), refresh, on_track
+                )
         top = values[n]
         reached = sum(1 for v, _ in found if v >= top - REACHED_TOLERANCE * abs(top))
         spread = (

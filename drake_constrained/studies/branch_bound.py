@@ -55,15 +55,15 @@ from drake_constrained.studies.branch_parts import (
     BranchedBound,
     Cut,
     Part,
-    _child_conditions,
     candidate_cuts,
+    child_conditions,
     part_box,
 )
-from drake_constrained.studies.part_bound import _Finds, evaluate_part
+from drake_constrained.studies.part_bound import Finds, evaluate_part
 
 
 def _strong_split(
-    task: HorizonTask, top: Part, cuts: list[Cut], finds: _Finds, **options
+    task: HorizonTask, top: Part, cuts: list[Cut], finds: Finds, **options
 ) -> tuple[Cut, list[Part]]:
     """Strong branching: each candidate's children are bounded and the cut whose worse
     child is lowest is kept (the others' finds above ``top`` are kept in ``finds``)."""
@@ -74,7 +74,7 @@ def _strong_split(
         children = []
         for side in ("<=", ">="):
             child = evaluate_part(
-                task, top, _child_conditions(top.conditions, cut, side, n), **options
+                task, top, child_conditions(top.conditions, cut, side, n), **options
             )
             child.cuts = top.cuts + [cut.text(task.period, side)]
             children.append(child)
@@ -127,7 +127,7 @@ def branch_and_bound(
     )
     first.box = part_box(task, first.conditions)
     leaves = [first]
-    finds = _Finds(first)
+    finds = Finds(first)
     active = active_joints(task, root.maximisers[:: max(1, task.N // 40)])
     rng = np.random.default_rng(seed)
     splits = empty = solves = 0

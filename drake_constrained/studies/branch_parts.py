@@ -61,7 +61,7 @@ class Part:
     # whose value is the parent's); None: everywhere.
     inbox: np.ndarray | None = None
     box: tuple[np.ndarray, np.ndarray] | None = None  # part_box of its conditions
-    raised: int = 0  # knots raised by another part's find (see _Finds)
+    raised: int = 0  # knots raised by another part's find (see Finds)
 
     def as_dict(self) -> dict:
         return {
@@ -118,7 +118,7 @@ class BranchedBound:
     history: list[tuple[int, float]]
     target_gap: float
     finds: int = 0  # slice points found above a parent's maximum (the root's not global)
-    finds_excess: tuple[float, float] = (0.0, 0.0)  # _Finds.excess
+    finds_excess: tuple[float, float] = (0.0, 0.0)  # Finds.excess
 
     def gap(self, J: float) -> float:
         return 1.0 - J / self.objective if self.objective else math.nan
@@ -202,7 +202,7 @@ def candidate_cuts(
     return cuts
 
 
-def _child_conditions(conditions, cut: Cut, side: str, n: int):
+def child_conditions(conditions, cut: Cut, side: str, n: int):
     out = {k: (lo.copy(), hi.copy()) for k, (lo, hi) in conditions.items()}
     lo, hi = out.get(cut.knot, (np.full(n, -math.inf), np.full(n, math.inf)))
     lo, hi = lo.copy(), hi.copy()

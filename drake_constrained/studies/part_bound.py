@@ -2,7 +2,7 @@
 
 :func:`evaluate_part` solves again only the knots where the parent's maximiser lies
 outside the part's box (continuation along each stretch, random restarts at a
-few); :class:`_Finds` keeps the slice points found above a parent's maximum and
+few); :class:`Finds` keeps the slice points found above a parent's maximum and
 raises every part that holds them. The method: :mod:`.branch_bound`.
 """
 
@@ -14,7 +14,13 @@ from collections.abc import Sequence
 import numpy as np
 
 from drake_constrained.horizon.task import HorizonTask
-from drake_constrained.studies.bound import REACHED_TOLERANCE, SliceSolver, _tracks, slice_values
+from drake_constrained.studies.bound import (
+    REACHED_TOLERANCE,
+    SliceSolver,
+    _tracks,
+    follow_both_ways,
+    slice_values,
+)
 from drake_constrained.studies.branch_parts import Part, part_box
 
 
@@ -135,7 +141,7 @@ def evaluate_part(
     return part
 
 
-class _Finds:
+class Finds:
     """Slice points above a parent's maximum (its maximum was not global there).
 
     Such a point lies in every part whose box holds it at that knot, and each of those
@@ -219,18 +225,7 @@ def _restart(
         best_value, best_q = max(found, key=lambda h: h[0])
         if best_value > values[n] + REACHED_TOLERANCE * abs(values[n]):
             part.restarts_above += 1
-            values[n], maximisers[n] = best_value, best_q
-            on_track[n] = True
-            first, last = next((a, b) for a, b in runs if a <= n <= b)
-            for knots in (range(n + 1, last + 1), range(n - 1, first - 1, -1)):
-                _tracks(
-                    slices,
-                    values,
-                    maximisers,
-                    knots,
-                    [best_q],
-                    [None],
-                    refresh,
-                    on_track,
-                    stop_on_known=True,
-                )
+            stretch = next((a, b) for a, b in runs if a <= n <= b)
+            follow_both_ways(
+                slices, values, maximisers, n, best_value, best_q, stretch, refresh, on_track
+            )
