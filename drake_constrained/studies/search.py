@@ -46,9 +46,9 @@ from drake_constrained.studies.optimal import optimal_summary
 from drake_constrained.studies.search_polish import (
     DEFAULT_POLISH_TIME_S,
     DEFAULT_WINDOW,
-    _polish_best,
+    polish_ranked,
 )
-from drake_constrained.studies.search_starts import StartOutcome, _choose_full, _run_starts
+from drake_constrained.studies.search_starts import StartOutcome, choose_full, run_starts
 
 SEARCHES = ("global", "local")
 
@@ -187,10 +187,10 @@ def global_search(
     ]
     store = {} if store is None else store
     tick = time.perf_counter()
-    run = _run_starts(task, sqp_theta, settings, map_fn, store, started, progress)
+    run = run_starts(task, sqp_theta, settings, map_fn, store, started, progress)
     pairs = [(f, p) for f in found[1:] for p in plans]
     screened = run(pairs, screen=True) if pairs else []
-    chosen = _choose_full(pairs, screened, full_starts)
+    chosen = choose_full(pairs, screened, full_starts)
     if not sqp_feasible:
         chosen.append((found[0], fam.Plan(0.0, None)))
     full = run(chosen, screen=False) if chosen else []
@@ -217,7 +217,7 @@ def global_search(
     )
     timings["bound_s"] = time.perf_counter() - tick
     tick = time.perf_counter()
-    best, best_label, polished = _polish_best(
+    best, best_label, polished = polish_ranked(
         task,
         ranked,
         first_bound,

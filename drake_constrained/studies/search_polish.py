@@ -153,7 +153,7 @@ def below_bound(
     return low
 
 
-def _polish_best(
+def polish_ranked(
     task, ranked, first_bound, *, polish_best, window, time_limit, checkpoint, progress
 ):
     """The best ``polish_best`` starts polished where they lie below the bound's slice

@@ -118,7 +118,7 @@ def evaluate_start(
     )
 
 
-def _choose_full(pairs: list, screened: list[StartOutcome], full_starts: int) -> list:
+def choose_full(pairs: list, screened: list[StartOutcome], full_starts: int) -> list:
     """The best plan of each of the ``full_starts`` families with the best screening
     estimates (an estimate ranks families well, plans less so)."""
     order = sorted(
@@ -133,7 +133,7 @@ def _choose_full(pairs: list, screened: list[StartOutcome], full_starts: int) ->
     return chosen
 
 
-def _run_starts(task, sqp_theta, settings, map_fn, store, started, progress):
+def run_starts(task, sqp_theta, settings, map_fn, store, started, progress):
     """run(pairs, screen): the outcomes of (family, plan) pairs, from ``store`` or
     computed (on ``map_fn`` when the scenario's ``settings`` let a worker build it)."""
 
