@@ -4,6 +4,7 @@ overridden from the command line, by a named flag or by ``--set KEY=VALUE``."""
 from __future__ import annotations
 
 import argparse
+from pathlib import Path
 
 
 def _pair(text: str) -> tuple[float, float]:
@@ -17,7 +18,7 @@ def _pair(text: str) -> tuple[float, float]:
 
 
 def _controller(text: str) -> str:
-    from drake_constrained.scenario import CONTROLLER_KINDS
+    from drake_constrained.scenario_data import CONTROLLER_KINDS
     from drake_constrained.systems.controllers import is_plugin
 
     # A user's module:Class is imported (if allowed) and checked with the scenario.
@@ -127,6 +128,15 @@ def check_memory(args, scenario, runs_at_once: int = 1) -> None:
         print(f"{scenario.name}: plan: {plan.describe()}", file=sys.stderr)
 
 
+#: ``--out``'s help for the commands a second call on the same folder resumes.
+RESUMABLE_OUT = "output folder (created if missing; reused to resume)"
+
+
+def add_output_folder(parser: argparse.ArgumentParser, help: str) -> None:
+    """``--out DIR`` (required, a :class:`~pathlib.Path`): the command's output folder."""
+    parser.add_argument("--out", type=Path, required=True, metavar="DIR", help=help)
+
+
 def add_allow_import(parser: argparse.ArgumentParser) -> None:
     """``--allow-import``: a ``controller.kind`` ``package.module:Class`` may import
     its module (the CLI runs the command inside ``importing_allowed``)."""
@@ -141,8 +151,8 @@ def add_allow_import(parser: argparse.ArgumentParser) -> None:
 
 def scenario_from_args(args):
     """The scenario file with the command line's overrides applied and checked."""
+    from drake_constrained.laws.kinematic import table2_gains
     from drake_constrained.scenario import load_scenario, parse_override
-    from drake_constrained.systems.controllers.kinematic import table2_gains
 
     overrides: dict[str, object] = {}
     for text in args.set:

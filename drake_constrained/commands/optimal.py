@@ -20,6 +20,7 @@ from pathlib import Path
 
 from drake_constrained.commands._scenario_args import (
     _number,
+    add_output_folder,
     add_scenario_arguments,
     check_memory,
     scenario_from_args,
@@ -92,13 +93,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         metavar="S",
         help="the reconfigured start heads for the best configuration found at t = S (default 1 s)",
     )
-    parser.add_argument(
-        "--out",
-        required=True,
-        type=Path,
-        metavar="DIR",
-        help="output folder (a checkpoint there is resumed)",
-    )
+    add_output_folder(parser, "output folder (a checkpoint there is resumed)")
     parser.add_argument("--no-plots", action="store_true", help="skip the figures")
     parser.add_argument("--quiet", action="store_true", help="no progress output")
 
@@ -165,7 +160,8 @@ def run(args) -> int:
     from drake_constrained.commands.simulate import figure_writer
     from drake_constrained.errors import ValidationError
     from drake_constrained.results import check_output_folder, write_npz, write_simulation
-    from drake_constrained.scenario import check_scenario, to_dict
+    from drake_constrained.scenario import check_scenario
+    from drake_constrained.scenario_data import to_dict
     from drake_constrained.studies.search import SEARCHES, solve
 
     if args.alpha is not None:
@@ -273,7 +269,7 @@ class _StartStore:
     def __getitem__(self, key: str):
         import numpy as np
 
-        from drake_constrained.studies.search import StartOutcome
+        from drake_constrained.studies.search_starts import StartOutcome
 
         with np.load(self._path(key)) as saved:
             meta = json.loads(str(saved["meta"]))

@@ -10,9 +10,12 @@ command to resume).
 from __future__ import annotations
 
 import argparse
-from pathlib import Path
 
-from drake_constrained.commands._scenario_args import add_allow_import
+from drake_constrained.commands._scenario_args import (
+    RESUMABLE_OUT,
+    add_allow_import,
+    add_output_folder,
+)
 from drake_constrained.commands.pareto import _alphas, add_execution_arguments
 
 
@@ -45,19 +48,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
     add_allow_import(parser)
     add_execution_arguments(parser)
-    parser.add_argument(
-        "--out",
-        type=Path,
-        required=True,
-        metavar="DIR",
-        help="output folder (created if missing; reused to resume)",
-    )
+    add_output_folder(parser, RESUMABLE_OUT)
 
 
 def run(args) -> int:
     from drake_constrained.results import check_output_folder
     from drake_constrained.scenario import parse_override
-    from drake_constrained.studies.front import describe
+    from drake_constrained.studies.front_files import describe
     from drake_constrained.studies.reproduction import reproduce
 
     overrides = dict(parse_override(text) for text in args.set)
