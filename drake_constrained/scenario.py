@@ -162,6 +162,11 @@ class ControllerSettings:
             (regularization * |theta_dot|^2, in the scaled objective's units),
             which makes the degenerate per-step problems' solutions unique.
         horizon: steps H of the receding horizon (mpc; H = 1 is the SQP's problem).
+        reconfigure: ``off`` (default) or ``auto``: search the configuration
+            families of the previewed path at initialisation and head for one
+            when it pays (sqp, qp; docs/reconfigure.md).
+        reconfigure_period: how often [s] the decision is revisited while staying.
+        preview: how far ahead [s] the search looks (``None``: the whole task).
     """
 
     kind: str = "kinematic"
@@ -183,6 +188,9 @@ class ControllerSettings:
     normalize_indices: bool = False
     regularization: float = 1e-4
     horizon: int = 1
+    reconfigure: str = "off"
+    reconfigure_period: float = 10.0
+    preview: float | None = None
 
 
 @dataclass(frozen=True)

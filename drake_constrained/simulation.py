@@ -313,6 +313,9 @@ def simulate(
         # servo's effort limits when the scenario leaves it unset (null) [rad/s^2].
         bound = controller.acceleration_bound
         result.summary["acceleration_bound_used"] = bound if np.isfinite(bound) else None
+        if controller.reconfigure != "off":
+            # The searches and decisions of controller.reconfigure (docs/reconfigure.md).
+            result.summary["reconfigure"] = controller.reconfigure_log
     return result
 
 

@@ -71,6 +71,12 @@ CHECKS: dict[str, tuple[Callable[[object], bool], str]] = {
     "qp_tracking": (lambda v: v in _values(Tracking), _quoted(_values(Tracking))),
     "qp_constraint": (lambda v: v in _values(ConstraintLevel), _quoted(_values(ConstraintLevel))),
     "qp_solver": (lambda v: v in QP_SOLVERS, f"one of {list(QP_SOLVERS)}"),
+    "reconfigure": (lambda v: v in ("off", "auto"), "'off' or 'auto'"),
+    "reconfigure_period": (lambda v: v > 0 and math.isfinite(v), "a period > 0 [s]"),
+    "preview": (
+        lambda v: v is None or (v > 0 and math.isfinite(v)),
+        "a horizon > 0 [s] or null (the whole task)",
+    ),
 }
 
 #: Checks a kind narrows: the MPC's solver is a horizon program's.
@@ -142,6 +148,9 @@ class SqpSettings(_Optimising):
     solver: str = "snopt"
     regularization: float = 1e-4
     acceleration_bound: float | None = None
+    reconfigure: str = "off"
+    reconfigure_period: float = 10.0
+    preview: float | None = None
 
 
 @dataclass(frozen=True)
@@ -154,6 +163,9 @@ class QpSettings(_Optimising):
     qp_tracking: str = "tube"
     qp_constraint: str = "position"
     acceleration_bound: float | None = None
+    reconfigure: str = "off"
+    reconfigure_period: float = 10.0
+    preview: float | None = None
 
 
 @dataclass(frozen=True)

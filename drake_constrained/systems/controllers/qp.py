@@ -36,9 +36,10 @@ from drake_constrained.systems.controllers.base import (
     OptimiserSystem,
     law_attribute,
 )
+from drake_constrained.systems.controllers.reconfigure import Reconfiguring
 
 
-class QpController(BuiltFromSettings, OptimiserSystem):
+class QpController(Reconfiguring, BuiltFromSettings, OptimiserSystem):
     """The linearised per-step problem, one QP every ``period`` T [s].
 
     Args (besides the base class's):
@@ -87,6 +88,9 @@ class QpController(BuiltFromSettings, OptimiserSystem):
         fast_path: bool = True,
         compiled: bool = True,
         acceleration_bound: float = np.inf,
+        reconfigure: str = "off",
+        reconfigure_period: float = 10.0,
+        preview: float | None = None,
         name: str = "qp_controller",
     ):
         super().__init__(problem, period, name)
@@ -126,6 +130,8 @@ class QpController(BuiltFromSettings, OptimiserSystem):
             compiled=compiled,
         )
         self.alpha_input = self.declare_gain_input("alpha")
+        # controller.reconfigure (systems/controllers/reconfigure.py): off declares nothing.
+        self.enable_reconfigure(reconfigure, reconfigure_period, preview)
 
     compiled_step = law_attribute(
         "compiled_step", "Whether the law runs the step compiled (``compiled``)."
@@ -156,6 +162,10 @@ class QpController(BuiltFromSettings, OptimiserSystem):
         """One step of the law (:meth:`~drake_constrained.laws.qp.QpLaw.step`) from
         theta [rad], linearised where the servo takes the arm (the ideal loop: at
         theta); ``previous`` [rad/s] is the held command (``None``: a cold start)."""
+        if self._heading is not None:
+            heading = self.reconfigured_step(t, theta, p_d_next, p_d_dot, previous)
+            if heading is not None:
+                return heading
         if self.servo_lag is None:
             return self.law.step(theta, theta, self.period, p_d, p_d_dot, p_d_next, previous)
         theta_0, T = self.predicted_step(theta, previous)

@@ -27,9 +27,10 @@ from drake_constrained.systems.controllers.base import (
     OptimiserSystem,
     law_attribute,
 )
+from drake_constrained.systems.controllers.reconfigure import Reconfiguring
 
 
-class SqpController(BuiltFromSettings, OptimiserSystem):
+class SqpController(Reconfiguring, BuiltFromSettings, OptimiserSystem):
     """Eqs. 33-42 solved every ``period`` T [s]; see :mod:`drake_constrained.laws.sqp`.
 
     For ``body`` the constraint is A(theta~) x = 0 at theta~ = theta + T x (eq. 40):
@@ -75,6 +76,9 @@ class SqpController(BuiltFromSettings, OptimiserSystem):
         K_p=PAPER_KP,
         acceleration_bound: float = np.inf,
         fast_path: bool = True,
+        reconfigure: str = "off",
+        reconfigure_period: float = 10.0,
+        preview: float | None = None,
         name: str = "sqp_controller",
     ):
         super().__init__(problem, period, name)
@@ -100,6 +104,8 @@ class SqpController(BuiltFromSettings, OptimiserSystem):
         if self.law.state_size:
             self.declare_law_state(self.law.state_size)
         self.alpha_input = self.declare_gain_input("alpha")
+        # controller.reconfigure (systems/controllers/reconfigure.py): off declares nothing.
+        self.enable_reconfigure(reconfigure, reconfigure_period, preview)
 
     compiled_loop = law_attribute(
         "compiled_loop", "Whether the law runs the SQP's loop compiled (``fast_path``)."
@@ -118,6 +124,10 @@ class SqpController(BuiltFromSettings, OptimiserSystem):
         the servo takes the arm (the ideal loop: from theta); ``previous`` [rad/s] is
         the warm start, ``state`` the law's (``sqp-daqp``: its BFGS matrix)."""
         theta = np.array(theta, dtype=float)
+        if self._heading is not None:
+            heading = self.reconfigured_step(t, theta, p_d_next, p_d_dot, previous)
+            if heading is not None:
+                return heading._replace(state=state)
         # theta~ = theta_0 + T' x: (theta, T), or where the servo takes the arm.
         theta_0, T = self.predicted_step(theta, previous)
         return self.law.step(theta, theta_0, T, p_d, p_d_dot, p_d_next, previous, state)

@@ -1,0 +1,403 @@
+"""The reconfiguring law (``controller.reconfigure: auto``): earn a better family online.
+
+A per-step method stays in the configuration family it starts in; the horizon
+optimum (docs/optimal.md) leaves it: it heads for a better family at the speed
+bound, inside the tube and on the constraint, and then climbs greedily. This
+module is that as a control law, wrapped around a controller's own law (SQP, QP):
+
+- **Search** (:func:`plan_reconfiguration`, once at initialisation): the
+  :class:`~drake_constrained.horizon.task.HorizonTask` of the previewed path
+  p_d(t) over [t0, t0 + preview] from theta(t0), and its families by
+  :func:`~drake_constrained.horizon.families.find_families` (``cheap=True``, the
+  reference theta(t0) held).
+- **Decision** (:func:`decide`): per family, the prediction of
+  :func:`~drake_constrained.horizon.families.estimate_start`: the journey to the
+  family's ridge configuration at t0 + 1 s, rolled out with the heading step below
+  in the ideal loop (its own J, the deficit on the way included), then the ridge's
+  values for the rest of the preview; staying is the current family's ridge from
+  theta(t) on. A family is headed for only when it pays by :data:`MARGIN`
+  (relative) over staying. Revisited every ``reconfigure_period`` [s] while the
+  controller stays; once it has headed for a family the choice is final (the
+  hysteresis: it never heads back).
+- **Heading** (:class:`HeadingStep`): each step minimises |theta~ - target|^2
+  (theta~ = theta_0 + T' x where the step lands, over the joints that move
+  anything) on daqp under the controller's own constraints: the tube (its
+  look-ahead behind the servo), the constraint row, the speed box with its rate
+  limit and braking cut (laws/step_problem.StepBox), the joint limits. The
+  linearised tube and constraint rows are corrected by the exact p_e and f at the
+  solution and solved again (a fixed point: the rows' right-hand sides only), and
+  the step is kept only if p_e(theta~) and f(theta~) then hold the tube (pulled in
+  by :data:`TUBE_MARGIN`) and 1e-7 m; otherwise the controller's own step is taken.
+  Once the distance to the target has not shrunk by 1e-4 rad for
+  :data:`STALL_STEPS` steps the controller's own objective takes over.
+
+Everything here is maths on numpy arrays: no Drake system, no file I/O. The Drake
+shell part (the Context's states, the initialisation event) is
+:class:`~drake_constrained.systems.controllers.reconfigure.Reconfiguring`.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass
+
+import daqp
+import numpy as np
+
+from drake_constrained.errors import ValidationError
+from drake_constrained.horizon.families import Family, estimate_start, find_families
+from drake_constrained.horizon.task import HorizonTask
+from drake_constrained.laws.step_problem import StepBox, StepProblem, Tube
+from drake_constrained.maths.step_qp import WorldQpTerms
+from drake_constrained.solvers import DAQP_PRIMAL_TOLERANCE
+
+#: Relative gain over staying a family's prediction must show to be headed for.
+MARGIN = 0.02
+#: Steps without the distance to the target shrinking by 1e-4 rad: arrived.
+STALL_STEPS = 50
+#: The heading step's tube is delta (1 - TUBE_MARGIN): the exact check has room.
+TUBE_MARGIN = 0.02
+#: |f(theta~)| [m] a heading step must keep (the runs are held to 1e-6 m).
+RESIDUAL_LIMIT = 1e-7
+#: The plan's target time after its start [s] (horizon.families.plans, cheap).
+TARGET_AFTER = 1.0
+#: Longest journey a rollout follows [s] before it counts as not arriving.
+MAX_JOURNEY = 15.0
+#: Corrections of the heading step's rows by the exact p_e and f.
+CORRECTIONS = 4
+#: The search's random restarts per sample knot (1 s and the preview's middle).
+#: ``cheap=True``'s 4 miss the family that pays on case I (seed 0, measured):
+#: 12 find it, in about 3 s at load 5.
+SEARCH_RESTARTS = 12
+#: A journey arrives only if, after its heading and :data:`CLIMB` s of the
+#: greedy climb (the QP law's step), it ends within this max joint distance [rad]
+#: of the family's ridge over the joints that move anything: a heading stalled far
+#: from its target (the tube in the way) climbs into another family.
+ARRIVAL_DISTANCE = 0.15
+CLIMB = 2.0
+
+#: Decision modes (the first entry of the Context's decision vector).
+STAYING, HEADING, ARRIVED = 0.0, 1.0, 2.0
+
+
+class HeadingStep:
+    """The heading step for one :class:`StepProblem` (``plane`` and ``point``):
+    the module docstring's QP, solved by daqp with the compiled terms of
+    :class:`~drake_constrained.maths.step_qp.WorldQpTerms`."""
+
+    def __init__(self, step_problem: StepProblem):
+        problem = step_problem.problem
+        if not step_problem.world_directions:
+            raise ValidationError(
+                "controller.reconfigure",
+                "auto",
+                "off with this constraint kind (auto needs 'plane' or 'point')",
+            )
+        self.problem = problem
+        n, m = problem.arm.n, problem.constraint.m
+        a_k, a_r = step_problem.objective.index_weights
+        # The gradient is not used: zero weights skip it.
+        self._terms = WorldQpTerms(
+            problem.chain, problem.constraint.D_W, problem.constraint.p_WC0, 0.0, 0.0, 1
+        )
+        self._exact = WorldQpTerms(
+            problem.chain, problem.constraint.D_W, problem.constraint.p_WC0, 0.0, 0.0, 1
+        )
+        self._sense = np.array([0] * n + [0] * 3 + [5] * m, dtype=np.int32)
+        self.n, self.m = n, m
+
+    def step(
+        self,
+        theta_0: np.ndarray,
+        T: float,
+        target: np.ndarray,
+        active: np.ndarray,
+        tube_bounds: tuple[np.ndarray, np.ndarray],
+        box: tuple[np.ndarray, np.ndarray],
+    ) -> np.ndarray | None:
+        """The command x [rad/s] towards ``target`` [rad] over the ``active`` joints
+        from theta_0 [rad] with theta~ = theta_0 + T x (T [s]); ``tube_bounds``
+        (lower, upper) [m] on p_e(theta~) in W, ``box`` (lower, upper) [rad/s] on x.
+        ``None`` when no step holds them (the caller takes its own law's step)."""
+        n, m = self.n, self.m
+        lower_box, upper_box = box
+        if np.any(lower_box > upper_box):
+            return None
+        terms = self._terms
+        terms.evaluate(theta_0)
+        p_e0, f0 = terms.p_WE.copy(), terms.f.copy()
+        rows = terms.rows.copy()
+        # |theta_0 + T x - target|^2 / T^2 = |x - (target - theta_0)/T|^2 on the
+        # active joints; the others only by a tiny weight (they move nothing).
+        weight = np.where(active, 1.0, 1e-6)
+        H = np.diag(2.0 * weight)
+        cost = -2.0 * weight * (target - theta_0) / T
+        lo_p, hi_p = tube_bounds
+        slack = 0.5 * TUBE_MARGIN * (hi_p - lo_p)
+        lo_p, hi_p = lo_p + slack, hi_p - slack
+        e_p, e_f = np.zeros(3), np.zeros(m)
+        upper, lower = np.empty(n + 3 + m), np.empty(n + 3 + m)
+        x = None
+        for _ in range(CORRECTIONS):
+            lower[:n], upper[:n] = lower_box, upper_box
+            lower[n : n + 3] = (lo_p - p_e0 - e_p) / T
+            upper[n : n + 3] = (hi_p - p_e0 - e_p) / T
+            upper[n + 3 :] = lower[n + 3 :] = (-f0 - e_f) / T
+            solution, _, code, _ = daqp.solve(
+                H, cost, rows, upper, lower, self._sense, primal_tol=DAQP_PRIMAL_TOLERANCE
+            )
+            if code <= 0:
+                return None
+            x = np.minimum(np.maximum(solution, lower_box), upper_box)
+            exact = self._exact
+            exact.evaluate(theta_0 + T * x)
+            # What the linear rows miss at this x, held fixed for the next solve.
+            e_p = exact.p_WE - p_e0 - T * (rows[:3] @ x)
+            e_f = exact.f - f0 - T * (rows[3:] @ x)
+            inside = np.all(exact.p_WE >= tube_bounds[0]) and np.all(exact.p_WE <= tube_bounds[1])
+            if inside and np.abs(exact.f).max() <= RESIDUAL_LIMIT:
+                return x
+        return None
+
+
+@dataclass(frozen=True)
+class Prediction:
+    """One family's predicted J over the preview [m^3 s for the paper's weights]
+    and the journey the rollout took (``arrival`` [s] after the start; NaN if the
+    rollout did not arrive)."""
+
+    label: str
+    value: float
+    arrival: float
+
+
+@dataclass(frozen=True)
+class ReconfigurationPlan:
+    """The search's result, held in the Context (plain arrays: it is copied with
+    every cloned Context). ``start`` [s]: the search's time; ``families``: as
+    :func:`find_families` found them (knots counted from ``start``);
+    ``predictions``: the decision at ``start`` (one per family, ``sqp`` first: the
+    stay)."""
+
+    start: float
+    theta_start: np.ndarray
+    horizon_steps: int
+    families: tuple[Family, ...]
+    predictions: tuple[Prediction, ...]
+    search_wall_time_s: float
+
+    def as_dict(self) -> dict:
+        return {
+            "start": self.start,
+            "families": [f.label for f in self.families],
+            "predictions": [dataclasses.asdict(p) for p in self.predictions],
+            "search_wall_time_s": self.search_wall_time_s,
+        }
+
+
+def horizon_task(step_problem: StepProblem, path, start: float, theta: np.ndarray, steps: int):
+    """The :class:`HorizonTask` of ``path`` (p_d(t) in W [m]) over ``steps`` periods
+    from ``start`` [s], its theta_0 = ``theta`` [rad]; the controller's own tube,
+    speeds and weights."""
+    T = step_problem.period
+    problem = dataclasses.replace(step_problem.problem, q0=np.array(theta, dtype=float))
+    p_d = np.array([path.evaluate(start + n * T)[0] for n in range(steps + 1)])
+    objective = step_problem.objective
+    return HorizonTask(
+        problem=problem,
+        period=T,
+        p_d=p_d,
+        alpha=float(objective.alpha),
+        weights=objective.index_weights,
+        delta=float(step_problem.tube.delta),
+        speed=np.asarray(step_problem.box.speed_limit, dtype=float),
+        kink_branch=int(objective.kink_branch),
+        objective_scale=float(objective.scale),
+    )
+
+
+def target_of(family: Family, knot: int) -> np.ndarray:
+    """The configuration [rad] a journey heads for: the ridge at ``knot``."""
+    return family.at(knot)
+
+
+def rollout(
+    heading: HeadingStep,
+    task: HorizonTask,
+    target: np.ndarray,
+    active: np.ndarray,
+    climb=None,
+) -> np.ndarray | None:
+    """The journey from task.q0 towards ``target`` by the heading step in the ideal
+    loop (theta_n+1 = theta_n + T x, the plain tube and box), until the distance
+    stalls (:data:`STALL_STEPS`), then :data:`CLIMB` s of ``climb`` (a
+    :class:`~drake_constrained.laws.qp.QpLaw`'s step) if given: its knots
+    (M + 1, n) [rad], ``None`` if a step fails or it has not arrived after
+    :data:`MAX_JOURNEY` s."""
+    T, N = task.period, task.N
+    box = StepBox(task.problem.arm, T, task.speed)
+    tube = Tube(task.delta)
+    theta = [np.array(task.q0, dtype=float)]
+    closest, since = math.inf, 0
+    for n in range(min(N, int(round(MAX_JOURNEY / T)))):
+        q = theta[-1]
+        lower, upper, empty = box.bounds(q)
+        if empty:
+            return None
+        x = heading.step(q, T, target, active, tube.plain(task.p_d[n + 1]), (lower, upper))
+        if x is None:
+            return None
+        theta.append(q + T * x)
+        distance = float(np.linalg.norm((theta[-1] - target)[active]))
+        if distance < closest - 1e-4:
+            closest, since = distance, 0
+        else:
+            since += 1
+            if since >= STALL_STEPS:
+                return _climbed(climb, task, theta)
+    return np.array(theta) if len(theta) - 1 == N else None
+
+
+def _climbed(climb, task: HorizonTask, theta: list) -> np.ndarray:
+    T = task.period
+    previous = None
+    for _ in range(int(round(CLIMB / T)) if climb is not None else 0):
+        n = len(theta) - 1
+        if n >= task.N:
+            break
+        q = theta[-1]
+        p_d_next = task.p_d[n + 1]
+        step = climb.step(q, q, T, task.p_d[n], (p_d_next - task.p_d[n]) / T, p_d_next, previous)
+        previous = step.theta_dot
+        theta.append(q + T * previous)
+    return np.array(theta)
+
+
+def shifted(family: Family, knots: int) -> Family:
+    """``family`` with its knots counted ``knots`` later (a task starting then)."""
+    keep = family.knots >= knots
+    return dataclasses.replace(
+        family,
+        knots=family.knots[keep] - knots,
+        ridge=family.ridge[keep],
+        values=family.values[keep],
+    )
+
+
+def climbing_law(step_problem: StepProblem):
+    """The greedy climb of the rollouts: the QP law (daqp, the tube, the
+    position-level row) of ``step_problem`` in the ideal loop."""
+    from drake_constrained.laws.kinematic import PAPER_KP
+    from drake_constrained.laws.qp import QpLaw
+    from drake_constrained.laws.settings import ConstraintLevel, Tracking
+
+    plain = dataclasses.replace(
+        step_problem,
+        box=dataclasses.replace(step_problem.box, acceleration_bound=np.inf, lead=0.0),
+        tube=Tube(step_problem.tube.delta),
+    )
+    return QpLaw(
+        plain,
+        K_p=np.asarray(PAPER_KP, dtype=float),
+        qp_solver="daqp",
+        tracking=Tracking.TUBE,
+        constraint_level=ConstraintLevel.POSITION,
+    )
+
+
+def predict(
+    heading: HeadingStep,
+    task: HorizonTask,
+    families: tuple[Family, ...],
+    current: int,
+    climb=None,
+) -> tuple[Prediction, ...]:
+    """Each family's prediction over ``task`` (from its q0): ``current`` (index in
+    ``families``) by staying on its ridge, every other by a rollout to its ridge
+    configuration :data:`TARGET_AFTER` s in and then its ridge (module docstring)."""
+    target_knot = min(task.N, int(round(TARGET_AFTER / task.period)))
+    out = []
+    for i, family in enumerate(families):
+        if not np.isfinite(family.values).any():
+            out.append(Prediction(family.label, -math.inf, math.nan))
+            continue
+        if i == current:
+            value = estimate_start(task, task.q0[None, :], family)
+            out.append(Prediction(family.label, value, 0.0))
+            continue
+        active = family.active if family.active is not None else np.ones(task.q0.size, bool)
+        target = np.where(active, target_of(family, target_knot), task.q0)
+        journey = rollout(heading, task, target, active, climb)
+        if journey is None or (
+            np.abs(journey[-1] - family.at(len(journey) - 1))[active].max() > ARRIVAL_DISTANCE
+        ):
+            out.append(Prediction(family.label, -math.inf, math.nan))
+            continue
+        value = estimate_start(task, journey, family)
+        out.append(Prediction(family.label, value, (len(journey) - 1) * task.period))
+    return tuple(out)
+
+
+def decide(predictions: tuple[Prediction, ...], current: int, margin: float = MARGIN) -> int:
+    """The family to head for (its index), or ``current`` to stay: the best
+    prediction, if it beats staying by ``margin`` (relative)."""
+    stay = predictions[current].value
+    best = max(range(len(predictions)), key=lambda i: predictions[i].value)
+    if best != current and predictions[best].value > stay + margin * abs(stay):
+        return best
+    return current
+
+
+def plan_reconfiguration(
+    step_problem: StepProblem,
+    heading: HeadingStep,
+    path,
+    start: float,
+    theta: np.ndarray,
+    steps: int,
+) -> ReconfigurationPlan:
+    """The search at ``start`` [s] from theta [rad] over ``steps`` periods of
+    ``path`` and the first decision (module docstring)."""
+    import time
+
+    begin = time.perf_counter()
+    task = horizon_task(step_problem, path, start, theta, steps)
+    reference = np.repeat(task.q0[None, :], task.N + 1, axis=0)
+    families = tuple(
+        find_families(
+            task,
+            reference,
+            times=[TARGET_AFTER, 0.5 * task.N * task.period],
+            restarts=SEARCH_RESTARTS,
+        )
+    )
+    predictions = predict(heading, task, families, 0, climbing_law(step_problem))
+    return ReconfigurationPlan(
+        start=float(start),
+        theta_start=np.array(theta, dtype=float),
+        horizon_steps=int(steps),
+        families=families,
+        predictions=predictions,
+        search_wall_time_s=time.perf_counter() - begin,
+    )
+
+
+def revisit(
+    plan: ReconfigurationPlan,
+    step_problem: StepProblem,
+    heading: HeadingStep,
+    path,
+    t: float,
+    theta: np.ndarray,
+) -> tuple[Prediction, ...]:
+    """The decision again at ``t`` [s] from theta [rad] over the rest of the
+    preview, with the families the search found (the ``sqp`` one the current)."""
+    T = step_problem.period
+    offset = int(round((t - plan.start) / T))
+    steps = plan.horizon_steps - offset
+    if steps < 1:
+        return tuple(Prediction(f.label, -math.inf, math.nan) for f in plan.families)
+    task = horizon_task(step_problem, path, t, theta, steps)
+    families = tuple(shifted(f, offset) for f in plan.families)
+    return predict(heading, task, families, 0, climbing_law(step_problem))
