@@ -19,6 +19,7 @@ from __future__ import annotations
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field, replace
+from functools import partial
 from typing import NamedTuple
 
 import numpy as np
@@ -160,6 +161,23 @@ def build_diagram(
         # The per-step optimisers hold the tube and the constraint where the
         # servo's lag takes the arm (ControllerSystem.predict_servo).
         controller.predict_servo(loop_settings.servo_gain, loop_settings.time_step)
+        if getattr(controller, "reconfigure", "off") != "off" and np.isfinite(
+            controller.acceleration_bound
+        ):
+            # controller.reconfigure: a family is headed for only where the effort
+            # limits allow the rate limit (derived at theta(0)) all the way.
+            speeds = speed_limit(arm, controller_settings.velocity_bound)
+            controller.limit_efforts(
+                partial(
+                    servo_acceleration_bound,
+                    arm,
+                    servo_gain=loop_settings.servo_gain,
+                    time_step=loop_settings.time_step,
+                    period=T,
+                    effort_limit_scale=loop_settings.effort_limit_scale,
+                    coriolis_speeds=speeds,
+                )
+            )
     if loop_settings.kind == "ideal":
         loop = add_ideal_loop(builder, arm.n, problem.q0)
     else:
@@ -313,7 +331,7 @@ def simulate(
         # servo's effort limits when the scenario leaves it unset (null) [rad/s^2].
         bound = controller.acceleration_bound
         result.summary["acceleration_bound_used"] = bound if np.isfinite(bound) else None
-        if controller.reconfigure != "off":
+        if getattr(controller, "reconfigure", "off") != "off":
             # The searches and decisions of controller.reconfigure (docs/reconfigure.md).
             result.summary["reconfigure"] = controller.reconfigure_log
     return result

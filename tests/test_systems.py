@@ -47,6 +47,25 @@ KINDS = {
         "controller.alpha": 0.5,
         "internal_loop.kind": "dynamic",
     },
+    # controller.reconfigure: the search (an abstract state, at initialisation) and
+    # the decision (a discrete state), revisited every 0.1 s (a 2 s preview keeps
+    # the search short).
+    "sqp-daqp-reconfigure": {
+        "controller.kind": "sqp",
+        "controller.solver": "sqp-daqp",
+        "controller.alpha": 0.5,
+        "controller.reconfigure": "auto",
+        "controller.reconfigure_period": 0.1,
+        "controller.preview": 2.0,
+    },
+    "qp-reconfigure-dynamic": {
+        "controller.kind": "qp",
+        "controller.alpha": 0.5,
+        "controller.reconfigure": "auto",
+        "controller.reconfigure_period": 0.1,
+        "controller.preview": 2.0,
+        "internal_loop.kind": "dynamic",
+    },
 }
 
 T = 0.01

@@ -5,34 +5,36 @@ optimum (docs/optimal.md) leaves it: it heads for a better family at the speed
 bound, inside the tube and on the constraint, and then climbs greedily. This
 module is that as a control law, wrapped around a controller's own law (SQP, QP):
 
-- **Search** (:func:`plan_reconfiguration`, once at initialisation): the
-  :class:`~drake_constrained.horizon.task.HorizonTask` of the previewed path
-  p_d(t) over [t0, t0 + preview] from theta(t0), and its families by
-  :func:`~drake_constrained.horizon.families.find_families` (``cheap=True``, the
-  reference theta(t0) held).
-- **Decision** (:func:`decide`): per family, the prediction of
-  :func:`~drake_constrained.horizon.families.estimate_start`: the journey to the
-  family's ridge configuration at t0 + 1 s, rolled out with the heading step below
-  in the ideal loop (its own J, the deficit on the way included), then the ridge's
-  values for the rest of the preview; staying is the current family's ridge from
-  theta(t) on. A family is headed for only when it pays by :data:`MARGIN`
-  (relative) over staying. Revisited every ``reconfigure_period`` [s] while the
+- **Search** (at initialisation; the horizon layer's part, so in the shell:
+  :func:`~drake_constrained.systems.controllers.reconfigure.plan_reconfiguration`):
+  the families of the previewed path (:func:`~drake_constrained.horizon.families.
+  find_families`, the reference theta(t0) held, :data:`SEARCH_RESTARTS`).
+- **Decision** (:func:`decide`): per family, a prediction of its J over the rest of
+  the preview: the journey to its ridge configuration :data:`TARGET_AFTER` s in,
+  rolled out by :func:`rollout` (the heading step in the ideal loop, then
+  :data:`CLIMB` s of the QP law's greedy step: the deficit on the way is in its
+  own J), then the family's ridge values (``estimate_start``); a journey that ends
+  further than :data:`ARRIVAL_DISTANCE` from the ridge does not count. Staying is
+  the current family's ridge. A family is headed for only when it beats staying by
+  :data:`MARGIN` (relative). Revisited every ``reconfigure_period`` [s] while the
   controller stays; once it has headed for a family the choice is final (the
-  hysteresis: it never heads back).
+  hysteresis: it never heads back, so it cannot oscillate).
 - **Heading** (:class:`HeadingStep`): each step minimises |theta~ - target|^2
   (theta~ = theta_0 + T' x where the step lands, over the joints that move
   anything) on daqp under the controller's own constraints: the tube (its
   look-ahead behind the servo), the constraint row, the speed box with its rate
   limit and braking cut (laws/step_problem.StepBox), the joint limits. The
-  linearised tube and constraint rows are corrected by the exact p_e and f at the
-  solution and solved again (a fixed point: the rows' right-hand sides only), and
-  the step is kept only if p_e(theta~) and f(theta~) then hold the tube (pulled in
-  by :data:`TUBE_MARGIN`) and 1e-7 m; otherwise the controller's own step is taken.
+  linearised tube rows (pulled in by :data:`TUBE_MARGIN`) and constraint row are
+  corrected by what they miss of the exact p_e and f at the solution and solved
+  again (the rows' right-hand sides only), and a step is kept only once
+  p_e(theta~) is inside the tube and |f(theta~)| <= :data:`RESIDUAL_LIMIT`
+  (:data:`CORRECTIONS` solves at most); otherwise the controller's own step is
+  taken.
   Once the distance to the target has not shrunk by 1e-4 rad for
   :data:`STALL_STEPS` steps the controller's own objective takes over.
 
-Everything here is maths on numpy arrays: no Drake system, no file I/O. The Drake
-shell part (the Context's states, the initialisation event) is
+Everything here is maths on numpy arrays: no Drake system, no file I/O. The
+search and the Drake shell part (the Context's states, the initialisation event) are
 :class:`~drake_constrained.systems.controllers.reconfigure.Reconfiguring`.
 """
 
@@ -46,8 +48,6 @@ import daqp
 import numpy as np
 
 from drake_constrained.errors import ValidationError
-from drake_constrained.horizon.families import Family, estimate_start, find_families
-from drake_constrained.horizon.task import HorizonTask
 from drake_constrained.laws.step_problem import StepBox, StepProblem, Tube
 from drake_constrained.maths.step_qp import WorldQpTerms
 from drake_constrained.solvers import DAQP_PRIMAL_TOLERANCE
@@ -163,68 +163,22 @@ class HeadingStep:
 
 @dataclass(frozen=True)
 class Prediction:
-    """One family's predicted J over the preview [m^3 s for the paper's weights]
-    and the journey the rollout took (``arrival`` [s] after the start; NaN if the
-    rollout did not arrive)."""
+    """One family's predicted J over the preview [m^3 s for the paper's weights],
+    the journey the rollout took (``arrival`` [s] after the start; NaN if none) and,
+    for a family that cannot be headed for, why (``no journey``: a heading step
+    failed or it took longer than :data:`MAX_JOURNEY`; ``not arrived``: it ended
+    away from the ridge; ``effort limits``: the servo's effort limits do not allow
+    the controller's rate limit somewhere on the journey or the ridge)."""
 
     label: str
     value: float
     arrival: float
-
-
-@dataclass(frozen=True)
-class ReconfigurationPlan:
-    """The search's result, held in the Context (plain arrays: it is copied with
-    every cloned Context). ``start`` [s]: the search's time; ``families``: as
-    :func:`find_families` found them (knots counted from ``start``);
-    ``predictions``: the decision at ``start`` (one per family, ``sqp`` first: the
-    stay)."""
-
-    start: float
-    theta_start: np.ndarray
-    horizon_steps: int
-    families: tuple[Family, ...]
-    predictions: tuple[Prediction, ...]
-    search_wall_time_s: float
-
-    def as_dict(self) -> dict:
-        return {
-            "start": self.start,
-            "families": [f.label for f in self.families],
-            "predictions": [dataclasses.asdict(p) for p in self.predictions],
-            "search_wall_time_s": self.search_wall_time_s,
-        }
-
-
-def horizon_task(step_problem: StepProblem, path, start: float, theta: np.ndarray, steps: int):
-    """The :class:`HorizonTask` of ``path`` (p_d(t) in W [m]) over ``steps`` periods
-    from ``start`` [s], its theta_0 = ``theta`` [rad]; the controller's own tube,
-    speeds and weights."""
-    T = step_problem.period
-    problem = dataclasses.replace(step_problem.problem, q0=np.array(theta, dtype=float))
-    p_d = np.array([path.evaluate(start + n * T)[0] for n in range(steps + 1)])
-    objective = step_problem.objective
-    return HorizonTask(
-        problem=problem,
-        period=T,
-        p_d=p_d,
-        alpha=float(objective.alpha),
-        weights=objective.index_weights,
-        delta=float(step_problem.tube.delta),
-        speed=np.asarray(step_problem.box.speed_limit, dtype=float),
-        kink_branch=int(objective.kink_branch),
-        objective_scale=float(objective.scale),
-    )
-
-
-def target_of(family: Family, knot: int) -> np.ndarray:
-    """The configuration [rad] a journey heads for: the ridge at ``knot``."""
-    return family.at(knot)
+    reason: str = ""
 
 
 def rollout(
     heading: HeadingStep,
-    task: HorizonTask,
+    task,
     target: np.ndarray,
     active: np.ndarray,
     climb=None,
@@ -259,7 +213,7 @@ def rollout(
     return np.array(theta) if len(theta) - 1 == N else None
 
 
-def _climbed(climb, task: HorizonTask, theta: list) -> np.ndarray:
+def _climbed(climb, task, theta: list) -> np.ndarray:
     T = task.period
     previous = None
     for _ in range(int(round(CLIMB / T)) if climb is not None else 0):
@@ -272,17 +226,6 @@ def _climbed(climb, task: HorizonTask, theta: list) -> np.ndarray:
         previous = step.theta_dot
         theta.append(q + T * previous)
     return np.array(theta)
-
-
-def shifted(family: Family, knots: int) -> Family:
-    """``family`` with its knots counted ``knots`` later (a task starting then)."""
-    keep = family.knots >= knots
-    return dataclasses.replace(
-        family,
-        knots=family.knots[keep] - knots,
-        ridge=family.ridge[keep],
-        values=family.values[keep],
-    )
 
 
 def climbing_law(step_problem: StepProblem):
@@ -306,39 +249,6 @@ def climbing_law(step_problem: StepProblem):
     )
 
 
-def predict(
-    heading: HeadingStep,
-    task: HorizonTask,
-    families: tuple[Family, ...],
-    current: int,
-    climb=None,
-) -> tuple[Prediction, ...]:
-    """Each family's prediction over ``task`` (from its q0): ``current`` (index in
-    ``families``) by staying on its ridge, every other by a rollout to its ridge
-    configuration :data:`TARGET_AFTER` s in and then its ridge (module docstring)."""
-    target_knot = min(task.N, int(round(TARGET_AFTER / task.period)))
-    out = []
-    for i, family in enumerate(families):
-        if not np.isfinite(family.values).any():
-            out.append(Prediction(family.label, -math.inf, math.nan))
-            continue
-        if i == current:
-            value = estimate_start(task, task.q0[None, :], family)
-            out.append(Prediction(family.label, value, 0.0))
-            continue
-        active = family.active if family.active is not None else np.ones(task.q0.size, bool)
-        target = np.where(active, target_of(family, target_knot), task.q0)
-        journey = rollout(heading, task, target, active, climb)
-        if journey is None or (
-            np.abs(journey[-1] - family.at(len(journey) - 1))[active].max() > ARRIVAL_DISTANCE
-        ):
-            out.append(Prediction(family.label, -math.inf, math.nan))
-            continue
-        value = estimate_start(task, journey, family)
-        out.append(Prediction(family.label, value, (len(journey) - 1) * task.period))
-    return tuple(out)
-
-
 def decide(predictions: tuple[Prediction, ...], current: int, margin: float = MARGIN) -> int:
     """The family to head for (its index), or ``current`` to stay: the best
     prediction, if it beats staying by ``margin`` (relative)."""
@@ -347,57 +257,3 @@ def decide(predictions: tuple[Prediction, ...], current: int, margin: float = MA
     if best != current and predictions[best].value > stay + margin * abs(stay):
         return best
     return current
-
-
-def plan_reconfiguration(
-    step_problem: StepProblem,
-    heading: HeadingStep,
-    path,
-    start: float,
-    theta: np.ndarray,
-    steps: int,
-) -> ReconfigurationPlan:
-    """The search at ``start`` [s] from theta [rad] over ``steps`` periods of
-    ``path`` and the first decision (module docstring)."""
-    import time
-
-    begin = time.perf_counter()
-    task = horizon_task(step_problem, path, start, theta, steps)
-    reference = np.repeat(task.q0[None, :], task.N + 1, axis=0)
-    families = tuple(
-        find_families(
-            task,
-            reference,
-            times=[TARGET_AFTER, 0.5 * task.N * task.period],
-            restarts=SEARCH_RESTARTS,
-        )
-    )
-    predictions = predict(heading, task, families, 0, climbing_law(step_problem))
-    return ReconfigurationPlan(
-        start=float(start),
-        theta_start=np.array(theta, dtype=float),
-        horizon_steps=int(steps),
-        families=families,
-        predictions=predictions,
-        search_wall_time_s=time.perf_counter() - begin,
-    )
-
-
-def revisit(
-    plan: ReconfigurationPlan,
-    step_problem: StepProblem,
-    heading: HeadingStep,
-    path,
-    t: float,
-    theta: np.ndarray,
-) -> tuple[Prediction, ...]:
-    """The decision again at ``t`` [s] from theta [rad] over the rest of the
-    preview, with the families the search found (the ``sqp`` one the current)."""
-    T = step_problem.period
-    offset = int(round((t - plan.start) / T))
-    steps = plan.horizon_steps - offset
-    if steps < 1:
-        return tuple(Prediction(f.label, -math.inf, math.nan) for f in plan.families)
-    task = horizon_task(step_problem, path, t, theta, steps)
-    families = tuple(shifted(f, offset) for f in plan.families)
-    return predict(heading, task, families, 0, climbing_law(step_problem))

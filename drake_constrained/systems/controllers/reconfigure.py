@@ -5,7 +5,7 @@
 controller's own, bit for bit. With ``auto`` it declares, in the Context:
 
 - an abstract state holding the search's
-  :class:`~drake_constrained.laws.reconfigure.ReconfigurationPlan` (plain arrays),
+  :class:`ReconfigurationPlan` (plain arrays),
   written by a Drake initialisation event (an unrestricted update: it reads
   theta(t0) from the input port and searches the previewed path);
 - a discrete state, the decision: [mode (staying, heading, arrived), the family
@@ -20,15 +20,194 @@ velocity).
 
 from __future__ import annotations
 
+import dataclasses
 import math
+from collections.abc import Callable
+from dataclasses import dataclass
 
 import numpy as np
 from pydrake.common.value import Value
 from pydrake.systems.framework import EventStatus
 
 from drake_constrained.errors import ValidationError
+from drake_constrained.horizon.families import Family, estimate_start, find_families
+from drake_constrained.horizon.task import HorizonTask
 from drake_constrained.laws import reconfigure as law
 from drake_constrained.laws.problem import StepResult, StepStatus
+from drake_constrained.laws.reconfigure import (
+    ARRIVAL_DISTANCE,
+    SEARCH_RESTARTS,
+    TARGET_AFTER,
+    HeadingStep,
+    Prediction,
+    climbing_law,
+    rollout,
+)
+from drake_constrained.laws.step_problem import StepProblem
+
+
+@dataclass(frozen=True)
+class ReconfigurationPlan:
+    """The search's result, held in the Context (plain arrays: it is copied with
+    every cloned Context). ``start`` [s]: the search's time; ``families``: as
+    :func:`find_families` found them (knots counted from ``start``);
+    ``predictions``: the decision at ``start`` (one per family, ``sqp`` first: the
+    stay)."""
+
+    start: float
+    theta_start: np.ndarray
+    horizon_steps: int
+    families: tuple[Family, ...]
+    predictions: tuple[Prediction, ...]
+    search_wall_time_s: float
+
+    def as_dict(self) -> dict:
+        return {
+            "start": self.start,
+            "families": [f.label for f in self.families],
+            "predictions": [dataclasses.asdict(p) for p in self.predictions],
+            "search_wall_time_s": self.search_wall_time_s,
+        }
+
+
+def horizon_task(step_problem: StepProblem, path, start: float, theta: np.ndarray, steps: int):
+    """The :class:`HorizonTask` of ``path`` (p_d(t) in W [m]) over ``steps`` periods
+    from ``start`` [s], its theta_0 = ``theta`` [rad]; the controller's own tube,
+    speeds and weights."""
+    T = step_problem.period
+    problem = dataclasses.replace(step_problem.problem, q0=np.array(theta, dtype=float))
+    p_d = np.array([path.evaluate(start + n * T)[0] for n in range(steps + 1)])
+    objective = step_problem.objective
+    return HorizonTask(
+        problem=problem,
+        period=T,
+        p_d=p_d,
+        alpha=float(objective.alpha),
+        weights=objective.index_weights,
+        delta=float(step_problem.tube.delta),
+        speed=np.asarray(step_problem.box.speed_limit, dtype=float),
+        kink_branch=int(objective.kink_branch),
+        objective_scale=float(objective.scale),
+    )
+
+
+def target_of(family: Family, knot: int) -> np.ndarray:
+    """The configuration [rad] a journey heads for: the ridge at ``knot``."""
+    return family.at(knot)
+
+
+def shifted(family: Family, knots: int) -> Family:
+    """``family`` with its knots counted ``knots`` later (a task starting then)."""
+    keep = family.knots >= knots
+    return dataclasses.replace(
+        family,
+        knots=family.knots[keep] - knots,
+        ridge=family.ridge[keep],
+        values=family.values[keep],
+    )
+
+
+def predict(
+    heading: HeadingStep,
+    task: HorizonTask,
+    families: tuple[Family, ...],
+    current: int,
+    climb=None,
+    reachable: Callable[[np.ndarray], bool] | None = None,
+) -> tuple[Prediction, ...]:
+    """Each family's prediction over ``task`` (from its q0): ``current`` (index in
+    ``families``) by staying on its ridge, every other by a rollout to its ridge
+    configuration :data:`TARGET_AFTER` s in and then its ridge (module docstring).
+    ``reachable(configurations)``: whether the loop can follow the controller
+    through those (k, n) [rad] (behind the servo: its effort limits), else
+    everywhere."""
+    target_knot = min(task.N, int(round(TARGET_AFTER / task.period)))
+    out = []
+    for i, family in enumerate(families):
+        if not np.isfinite(family.values).any():
+            out.append(Prediction(family.label, -math.inf, math.nan, "no ridge"))
+            continue
+        if i == current:
+            value = estimate_start(task, task.q0[None, :], family)
+            out.append(Prediction(family.label, value, 0.0))
+            continue
+        active = family.active if family.active is not None else np.ones(task.q0.size, bool)
+        target = np.where(active, target_of(family, target_knot), task.q0)
+        journey = rollout(heading, task, target, active, climb)
+        if journey is None:
+            out.append(Prediction(family.label, -math.inf, math.nan, "no journey"))
+            continue
+        arrival = (len(journey) - 1) * task.period
+        if np.abs(journey[-1] - family.at(len(journey) - 1))[active].max() > ARRIVAL_DISTANCE:
+            out.append(Prediction(family.label, -math.inf, arrival, "not arrived"))
+            continue
+        ridge = family.ridge[np.all(np.isfinite(family.ridge), axis=1)]
+        if reachable is not None and not reachable(np.vstack([journey[::EFFORT_STRIDE], ridge])):
+            out.append(Prediction(family.label, -math.inf, arrival, "effort limits"))
+            continue
+        value = estimate_start(task, journey, family)
+        out.append(Prediction(family.label, value, arrival))
+    return tuple(out)
+
+
+def plan_reconfiguration(
+    step_problem: StepProblem,
+    heading: HeadingStep,
+    path,
+    start: float,
+    theta: np.ndarray,
+    steps: int,
+    reachable: Callable[[np.ndarray], bool] | None = None,
+) -> ReconfigurationPlan:
+    """The search at ``start`` [s] from theta [rad] over ``steps`` periods of
+    ``path`` and the first decision (module docstring)."""
+    import time
+
+    begin = time.perf_counter()
+    task = horizon_task(step_problem, path, start, theta, steps)
+    reference = np.repeat(task.q0[None, :], task.N + 1, axis=0)
+    families = tuple(
+        find_families(
+            task,
+            reference,
+            times=[TARGET_AFTER, 0.5 * task.N * task.period],
+            restarts=SEARCH_RESTARTS,
+        )
+    )
+    predictions = predict(heading, task, families, 0, climbing_law(step_problem), reachable)
+    return ReconfigurationPlan(
+        start=float(start),
+        theta_start=np.array(theta, dtype=float),
+        horizon_steps=int(steps),
+        families=families,
+        predictions=predictions,
+        search_wall_time_s=time.perf_counter() - begin,
+    )
+
+
+def revisit(
+    plan: ReconfigurationPlan,
+    step_problem: StepProblem,
+    heading: HeadingStep,
+    path,
+    t: float,
+    theta: np.ndarray,
+    reachable: Callable[[np.ndarray], bool] | None = None,
+) -> tuple[Prediction, ...]:
+    """The decision again at ``t`` [s] from theta [rad] over the rest of the
+    preview, with the families the search found (the ``sqp`` one the current)."""
+    T = step_problem.period
+    offset = int(round((t - plan.start) / T))
+    steps = plan.horizon_steps - offset
+    if steps < 1:
+        return tuple(Prediction(f.label, -math.inf, math.nan) for f in plan.families)
+    task = horizon_task(step_problem, path, t, theta, steps)
+    families = tuple(shifted(f, offset) for f in plan.families)
+    return predict(heading, task, families, 0, climbing_law(step_problem), reachable)
+
+
+#: Every how many knots of a journey the effort limits are checked.
+EFFORT_STRIDE = 10
 
 #: The decision vector's size (module docstring).
 DECISION_SIZE = 6
@@ -53,6 +232,9 @@ class Reconfiguring:
     constructor, and its ``compute`` calls :meth:`reconfigured_step` first."""
 
     reconfigure = "off"
+    #: The relative gain a family must show (:func:`~drake_constrained.laws.
+    #: reconfigure.decide`); a test may lower it to force a heading.
+    reconfigure_margin = law.MARGIN
     _heading = None
     _step_plan = None
     _step_decision = None
@@ -72,6 +254,24 @@ class Reconfiguring:
         #: ``solve_times``: nothing reads it back).
         self.reconfigure_log: list[dict] = []
 
+    _effort_bound = None
+
+    def limit_efforts(self, bound: Callable[[np.ndarray], float]) -> None:
+        """Behind the dynamic loop's servo: ``bound(q)`` [rad/s^2] is the rate limit
+        its effort limits allow at q (:func:`~drake_constrained.systems.
+        internal_loop.servo_acceleration_bound`). A family is headed for only if
+        that stays >= the controller's own rate limit on the journey and the
+        family's ridge (the limit was derived at theta(0) only). A setting made
+        before the diagram is built."""
+        self._effort_bound = bound
+
+    def _reachable(self, configurations: np.ndarray) -> bool:
+        a_max = self.step_problem.box.acceleration_bound
+        return all(self._effort_bound(q) >= a_max for q in configurations)
+
+    def _reachability(self):
+        return None if self._effort_bound is None else self._reachable
+
     def _search(self, context, state):
         if self.path_preview is None:
             raise ValidationError(
@@ -82,10 +282,16 @@ class Reconfiguring:
         remaining = self.task_duration - t
         horizon = remaining if self.preview is None else min(self.preview, remaining)
         steps = max(1, int(round(horizon / self.period)))
-        plan = law.plan_reconfiguration(
-            self.step_problem, self._heading, self.path_preview, t, theta, steps
+        plan = plan_reconfiguration(
+            self.step_problem,
+            self._heading,
+            self.path_preview,
+            t,
+            theta,
+            steps,
+            self._reachability(),
         )
-        choice = law.decide(plan.predictions, 0)
+        choice = law.decide(plan.predictions, 0, self.reconfigure_margin)
         decision = self._fresh_decision(t, 0)
         if choice != 0:
             decision[:2] = law.HEADING, choice
@@ -116,11 +322,17 @@ class Reconfiguring:
         if plan is None:
             return None
         if d[0] == law.STAYING and t >= d[4] - 1e-9:
-            predictions = law.revisit(
-                plan, self.step_problem, self._heading, self.path_preview, t, theta
+            predictions = revisit(
+                plan,
+                self.step_problem,
+                self._heading,
+                self.path_preview,
+                t,
+                theta,
+                self._reachability(),
             )
             offset = int(round((t - plan.start) / self.period))
-            choice = law.decide(predictions, 0)
+            choice = law.decide(predictions, 0, self.reconfigure_margin)
             d[:] = self._fresh_decision(t, offset)
             if choice != 0:
                 d[:2] = law.HEADING, choice

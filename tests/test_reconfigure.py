@@ -1,0 +1,252 @@
+"""controller.reconfigure: the search, the decision, the heading step, the settings.
+
+The decision is checked on case I at alpha = 0.5, where docs/optimal.md's global
+search found a family 13 % above the SQP's (theta2 ~ +0.45, theta3 ~ 2.72, theta5
+~ +1.97 rad at t = 1 s), and at alpha = 1, where the SQP's own family is optimal;
+the heading's journey is checked with the horizon program's own feasibility check
+(horizon/task.check_feasibility: tube, f, speeds, limits on every knot); the
+Context tests of tests/test_systems.py run with ``reconfigure: auto`` too (KINDS).
+The 40 s runs against the global optimum are behind ``-m long``.
+"""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+from pydrake.systems.analysis import InitializeParams, ResetIntegratorFromFlags, Simulator
+
+from drake_constrained.errors import ValidationError
+from drake_constrained.horizon.task import check_feasibility, restrict
+from drake_constrained.laws import reconfigure as law
+from drake_constrained.laws.reconfigure import Prediction, decide
+from drake_constrained.laws.step_problem import StepBox, Tube
+from drake_constrained.scenario import load_scenario
+from drake_constrained.simulation import build_diagram, simulate
+from drake_constrained.systems.controllers import reconfigure as shell
+
+#: docs/optimal.md: the family the global search lands in (case I, t = 1 s) [rad].
+PAYING_FAMILY_AT_1S = {1: 0.45, 2: 2.72, 4: 1.97}
+#: docs/optimal.md: the SQP's J over 40 s, case I, alpha 0.5 [m^3 s].
+SQP_J_CASE1_HALF = 1.682411
+
+
+def controller(case="case1", alpha=0.5, **more):
+    overrides = {
+        "controller.kind": "sqp",
+        "controller.solver": "sqp-daqp",
+        "controller.alpha": alpha,
+        "controller.reconfigure": "auto",
+        **more,
+    }
+    return build_diagram(load_scenario(case, overrides)).wiring.controller
+
+
+@pytest.fixture(scope="module")
+def plan_half():
+    """The search and the first decision of case I, alpha 0.5, over the whole task."""
+    c = controller()
+    steps = int(round(c.task_duration / c.period))
+    plan = shell.plan_reconfiguration(
+        c.step_problem, c._heading, c.path_preview, 0.0, c.problem.q0, steps
+    )
+    return c, plan
+
+
+def test_the_decision_heads_for_the_family_that_pays(plan_half):
+    c, plan = plan_half
+    choice = decide(plan.predictions, 0)
+    assert choice != 0
+    family = plan.families[choice]
+    at_1s = family.at(int(round(1.0 / c.period)))
+    for joint, value in PAYING_FAMILY_AT_1S.items():
+        assert abs(at_1s[joint] - value) < 0.1, (joint, at_1s)
+    # Staying is predicted as the SQP's own run (docs/optimal.md), within 0.5 %,
+    # and the family's prediction is the ~13 % the global optimum gains, within 2 %.
+    stay = plan.predictions[0].value
+    assert abs(stay / SQP_J_CASE1_HALF - 1) < 5e-3
+    assert 1.11 < plan.predictions[choice].value / stay < 1.15
+
+
+def test_a_journey_keeps_every_constraint_at_every_knot(plan_half):
+    c, plan = plan_half
+    choice = decide(plan.predictions, 0)
+    family = plan.families[choice]
+    steps = int(round(c.task_duration / c.period))
+    task = shell.horizon_task(c.step_problem, c.path_preview, 0.0, c.problem.q0, steps)
+    target = np.where(family.active, family.at(100), task.q0)
+    journey = law.rollout(c._heading, task, target, family.active)
+    assert journey is not None and len(journey) > 100
+    piece = restrict(task, 0, len(journey) - 1)
+    feasibility = check_feasibility(piece, journey)
+    assert feasibility.ok, feasibility
+    # It moved a long way (docs/optimal.md: theta3 1.57 -> 2.9 rad in ~3 s).
+    assert np.abs(journey[-1] - journey[0]).max() > 1.0
+
+
+def test_a_heading_step_keeps_a_rate_limited_box_and_the_exact_tube(problem):
+    # As behind the dynamic loop's servo: the rate limit a_max T per step, and the
+    # look-ahead tube that lets a rate-limited arm stop at the tube's wall.
+    from drake_constrained.laws.problem import IndexScales, ServoLag, lookahead_time
+    from drake_constrained.laws.step_problem import StepObjective, StepProblem
+
+    T, a_max, delta = 0.01, 1.2, 1e-3
+    step_problem = StepProblem.create(
+        problem, T, np.full(7, 0.5), delta, StepObjective(0.5, IndexScales(1.0, 1.0)), a_max
+    )
+    tau = lookahead_time(problem, T, delta, a_max, ServoLag.of(100.0, 0.001, T))
+    tube = Tube(delta, tau)
+    heading = law.HeadingStep(step_problem)
+    kin = problem.kinematics
+    q = problem.q0.copy()
+    target = q + np.array([0.5, 1.0, 1.2, 0.1, 3.0, -0.5, 0.0])
+    active = np.array([True] * 6 + [False])
+    previous = np.zeros(7)
+    p_d = kin.at(q).p_WE.copy()  # a fixed point: the tube does not move
+    box = StepBox(problem.arm, T, np.full(7, 0.5), a_max)
+    kept = 0
+    for _ in range(200):
+        lower, upper, _ = box.bounds(q, T, previous)
+        bounds = tube.position_bounds(kin.at(q).p_WE, p_d, np.zeros(3), T)
+        x = heading.step(q, T, target, active, bounds, (lower, upper))
+        if x is None:
+            break
+        kept += 1
+        assert np.all(x >= lower) and np.all(x <= upper)
+        assert np.abs(x - previous).max() <= a_max * T * (1 + 1e-9)
+        q = q + T * x
+        cfg = kin.at(q)
+        assert np.abs(cfg.p_WE - p_d).max() <= delta
+        assert np.abs(problem.constraint.residual(cfg)).max() <= law.RESIDUAL_LIMIT
+        previous = x
+    assert kept == 200
+    # It did move towards the target.
+    assert (
+        np.linalg.norm((q - target)[active]) < np.linalg.norm((problem.q0 - target)[active]) - 0.1
+    )
+
+
+def test_decide_stays_unless_a_family_pays_by_the_margin():
+    stay = Prediction("sqp", 1.0, 0.0)
+    assert decide((stay, Prediction("a", 1.01, 2.0)), 0) == 0
+    assert decide((stay, Prediction("a", 1.03, 2.0), Prediction("b", 1.05, 3.0)), 0) == 2
+    assert decide((stay, Prediction("a", -np.inf, np.nan, "no journey")), 0) == 0
+
+
+@pytest.mark.long
+def test_the_decision_stays_where_no_family_pays():
+    c = controller(alpha=1.0)
+    steps = int(round(c.task_duration / c.period))
+    plan = shell.plan_reconfiguration(
+        c.step_problem, c._heading, c.path_preview, 0.0, c.problem.q0, steps
+    )
+    assert decide(plan.predictions, 0) == 0
+
+
+def test_a_cloned_context_carries_the_search_and_a_heading(arm):
+    # A forced heading (margin -inf: any reachable family), so the decision's
+    # heading state is exercised: the clone continues bit for bit.
+    scenario = load_scenario(
+        "case1",
+        {
+            "controller.kind": "sqp",
+            "controller.solver": "sqp-daqp",
+            "controller.reconfigure": "auto",
+            "duration": 10.0,
+        },
+    )
+    built = build_diagram(scenario, arm=arm)
+    c = built.wiring.controller
+    c.reconfigure_margin = -np.inf
+
+    def sim(context=None):
+        s = Simulator(built.diagram, context or built.diagram.CreateDefaultContext())
+        ResetIntegratorFromFlags(s, "explicit_euler", scenario.period)
+        return s
+
+    first = sim()
+    first.AdvanceTo(0.2)
+    decision = (
+        c.GetMyContextFromRoot(first.get_context()).get_discrete_state(c._decision_state).value()
+    )
+    assert decision[0] == law.HEADING
+    clone = first.get_context().Clone()
+    first.AdvanceTo(0.4)
+    resumed = sim(clone)
+    resumed.Initialize(InitializeParams(suppress_initialization_events=True))
+    resumed.AdvanceTo(0.4)
+    a = c.GetMyContextFromRoot(first.get_context())
+    b = c.GetMyContextFromRoot(resumed.get_context())
+    for i in range(a.get_discrete_state().num_groups()):
+        np.testing.assert_array_equal(
+            a.get_discrete_state(i).value(), b.get_discrete_state(i).value()
+        )
+    plan_a = a.get_abstract_state(c._plan_state).get_value()
+    plan_b = b.get_abstract_state(c._plan_state).get_value()
+    assert plan_a.predictions == plan_b.predictions
+
+
+def test_off_declares_nothing(arm):
+    base = build_diagram(load_scenario("case1", {"controller.kind": "sqp"}), arm=arm)
+    c = base.wiring.controller
+    assert c.reconfigure == "off" and c._heading is None
+    assert c.num_abstract_states() == 0
+
+
+def test_a_constraint_kind_without_world_directions_is_refused():
+    with pytest.raises(ValidationError, match="controller.reconfigure"):
+        controller(**{"constraint.kind": "body", "controller.kind": "qp"})
+
+
+@pytest.mark.parametrize(
+    "setting, value",
+    [
+        ("controller.reconfigure", "maybe"),
+        ("controller.reconfigure_period", "-1"),
+        ("controller.preview", "0"),
+    ],
+)
+def test_a_bad_setting_exits_2_with_one_line(tmp_path, setting, value):
+    run = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "drake_constrained",
+            "simulate",
+            "--scenario",
+            "case1",
+            "--controller",
+            "sqp",
+            "--set",
+            f"{setting}={value}",
+            "--out",
+            str(tmp_path / "out"),
+        ],
+        capture_output=True,
+        text=True,
+    )
+    assert run.returncode == 2
+    lines = run.stderr.strip().splitlines()
+    assert len(lines) == 1 and setting in lines[0], run.stderr
+
+
+@pytest.mark.long
+@pytest.mark.parametrize("case, optimum", [("case1", 1.901747), ("case2", 1.910267)])
+def test_forty_seconds_reach_the_global_optimum(case, optimum):
+    scenario = load_scenario(
+        case,
+        {
+            "controller.kind": "sqp",
+            "controller.solver": "sqp-daqp",
+            "controller.alpha": 0.5,
+            "controller.reconfigure": "auto",
+        },
+    )
+    s = simulate(scenario=scenario).summary
+    J = 0.5 * s["W_k"] + 0.5 * s["W_r"]
+    assert J >= 0.99 * optimum
+    assert s["tracking_error_max_axis_m"] <= 1e-3 * (1 + 1e-6)
+    assert s["constraint_violation_max"] <= 1e-6
+    assert s["joint_speed_max_over_bound"] <= 1 + 1e-6
