@@ -63,6 +63,19 @@ CONTROLLERS = {
     "qp-osqp": {"controller.kind": "qp", "controller.qp_solver": "osqp"},
     "qp-daqp": {"controller.kind": "qp", "controller.qp_solver": "daqp"},
     "diffik": {"controller.kind": "diffik"},
+    # controller.reconfigure (docs/reconfigure.md): the same controllers heading for
+    # a better family first (case I, alpha 0.5: it does), revisits included; the
+    # search at initialisation is not a step (the summary's search_wall_time_s).
+    "sqp-daqp-reconfigure": {
+        "controller.kind": "sqp",
+        "controller.solver": "sqp-daqp",
+        "controller.reconfigure": "auto",
+    },
+    "qp-daqp-reconfigure": {
+        "controller.kind": "qp",
+        "controller.qp_solver": "daqp",
+        "controller.reconfigure": "auto",
+    },
 }
 #: Rows timed only when ``--controllers`` names them: the QP on daqp through its
 #: MathematicalProgram path (``QpController(fast_path=False)``, the path before
@@ -389,6 +402,9 @@ def print_targets(report: dict) -> None:
         "qp-daqp": "<= 1x (median)",
         "qp-daqp-python": "(before) <= 1x (median)",
         "qp-daqp-program": "<= 1.5x (median)",
+        # issue 22: within 1.2x of the same controller without it (see below).
+        "sqp-daqp-reconfigure": "<= 1.2x sqp-daqp's",
+        "qp-daqp-reconfigure": "<= 1.2x qp-daqp's",
     }
     for name, target in targets.items():
         figures = report["controllers"].get(name)

@@ -45,11 +45,14 @@ from drake_constrained.systems.controllers.kinematic import TABLE2_GAINS
 
 #: Methods swept over alpha.
 SWEPT_METHODS = ("sqp", "qp")
+#: The swept methods with ``controller.reconfigure: auto`` (docs/reconfigure.md):
+#: method -> its controller kind. Swept too; their summary is under ``swept``.
+RECONFIGURING = {"sqp-reconfigure": "sqp", "qp-reconfigure": "qp"}
 #: Methods run once per gain set (kinematic) or once (the baselines).
 POINT_METHODS = ("kinematic", "diffik", "diffik-constrained")
 #: The horizon optimum (:mod:`.optimal`), at its own (few) alphas.
 OPTIMAL = "optimal"
-METHODS = SWEPT_METHODS + POINT_METHODS + (OPTIMAL,)
+METHODS = SWEPT_METHODS + tuple(RECONFIGURING) + POINT_METHODS + (OPTIMAL,)
 #: The paper's Figures 8 and 10.
 DEFAULT_METHODS = ("sqp", "kinematic")
 
@@ -113,8 +116,10 @@ def parse_methods(text: str | Iterable[str], *, load: bool = True) -> tuple[str,
 def is_swept(method: str) -> bool:
     """Whether the study runs ``method`` once per alpha (sqp, qp, and a user's
     controller whose class sets ``sweeps_alpha = True``)."""
-    return method in SWEPT_METHODS or (
-        is_plugin(method) and bool(getattr(controller_class(method), "sweeps_alpha", False))
+    return (
+        method in SWEPT_METHODS
+        or method in RECONFIGURING
+        or (is_plugin(method) and bool(getattr(controller_class(method), "sweeps_alpha", False)))
     )
 
 
@@ -164,9 +169,13 @@ def study_runs(
                 runs.append(make_optimal_run(scenario, optimal_options))
         elif is_swept(method):
             for alpha in alphas:
-                scenario = base.with_overrides(
-                    {"controller.kind": method, "controller.alpha": float(alpha)}
-                )
+                overrides = {
+                    "controller.kind": RECONFIGURING.get(method, method),
+                    "controller.alpha": float(alpha),
+                }
+                if method in RECONFIGURING:
+                    overrides["controller.reconfigure"] = "auto"
+                scenario = base.with_overrides(overrides)
                 runs.append(make_run(scenario, {"method": method, "alpha": float(alpha)}))
         elif method == "kinematic":
             for experiment, (K_k, K_r) in TABLE2_GAINS.items():
@@ -316,7 +325,7 @@ def pareto_summary(
         entry["dominated_by_sqp"] = dominated
     swept = {}
     for method in dict.fromkeys(r.label["method"] for r in runs):
-        if is_plugin(method) and is_swept(method):
+        if (is_plugin(method) and is_swept(method)) or method in RECONFIGURING:
             entries = _alpha_entries(runs, records, method, exclude_degraded)
             for entry, dominated in zip(
                 entries, dominance([e["id"] for e in entries]), strict=True
