@@ -43,6 +43,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "whole task, minutes per run; with --quick alpha 0, 0.5, 1 "
         "over the first 4 s) with its gap table",
     )
+    parser.add_argument(
+        "--reconfigure",
+        action="store_true",
+        help="add the SQP with controller.reconfigure=auto at every alpha (the row "
+        "'sqp-reconfigure'; docs/reconfigure.md)",
+    )
     add_allow_import(parser)
     add_execution_arguments(parser)
     parser.add_argument(
@@ -72,6 +78,7 @@ def run(args) -> int:
         quiet=args.quiet,
         stale_after=args.claim_timeout,
         optimal=args.optimal,
+        reconfigure=args.reconfigure,
     )
     for name, case in done.cases.items():
         print(f"{name}: {describe(case['summary'])}")

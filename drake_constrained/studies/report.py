@@ -265,13 +265,20 @@ def _optimal_section(case: dict) -> list[str]:
         ]
     if case["scenario"].controller.normalize_indices:
         return lines
+    # reproduce --reconfigure: the SQP heading for a better family (docs/reconfigure.md).
+    reconfigured = {
+        e["alpha"]: e for e in s.get("swept", {}).get("sqp-reconfigure", {}).get("runs", [])
+    }
+    columns = list(_SHARE_COLUMNS)
+    if reconfigured:
+        columns.insert(1, "SQP + reconfigure")
     lines += [
         "Share of the achievable J = alpha W_k + (1 - alpha) W_r (the method's J "
         "over the optimum's at each alpha; the last column the optimum's over the "
         "bound):",
         "",
-        "| alpha | " + " | ".join(_SHARE_COLUMNS) + " | optimum / bound |",
-        "|---|" + "---|" * (len(_SHARE_COLUMNS) + 1),
+        "| alpha | " + " | ".join(columns) + " | optimum / bound |",
+        "|---|" + "---|" * (len(columns) + 1),
     ]
     by_alpha = {e["alpha"]: e for e in s["runs"]}
     qp = {e["alpha"]: e for e in s.get("qp", [])}
@@ -292,6 +299,8 @@ def _optimal_section(case: dict) -> list[str]:
             share(baselines.get("diffik-constrained")),
             share(baselines.get("diffik")),
         ]
+        if reconfigured:
+            cells.insert(1, share(reconfigured.get(alpha)))
         bound = e.get("upper_bound")
         cells.append(f"{best / bound:.6f}" if bound else "—")
         lines.append(f"| {alpha:g} | " + " | ".join(cells) + " |")

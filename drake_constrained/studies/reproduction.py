@@ -212,13 +212,15 @@ def reproduce(
     quiet: bool = False,
     stale_after: float = DEFAULT_STALE_AFTER_S,
     optimal: bool = False,
+    reconfigure: bool = False,
 ) -> Reproduction:
     """Run both cases (11 alphas and 51 x 51 maps with ``quick``, else 101 and 101).
 
     ``overrides``: dotted-path scenario settings applied to both cases;
     ``workers``, ``scheduler``, ``quiet``, ``stale_after``: as for
     :func:`~drake_constrained.studies.sweep.run_sweep`. ``optimal`` adds the horizon
-    optimum (:data:`OPTIMAL_QUICK` or :data:`OPTIMAL_FULL`).
+    optimum (:data:`OPTIMAL_QUICK` or :data:`OPTIMAL_FULL`); ``reconfigure`` the
+    SQP with ``controller.reconfigure: auto`` at every alpha (docs/reconfigure.md).
     """
     overrides = dict(overrides or {})
     out = Path(out)
@@ -227,7 +229,11 @@ def reproduce(
     n_alphas = alphas or (11 if quick else 101)
     grid = alpha_grid(n_alphas)
     bases = {name: load_scenario(name, overrides) for name in CASES}
-    methods = ALL_METHODS + (("optimal",) if optimal else ())
+    methods = (
+        ALL_METHODS
+        + (("sqp-reconfigure",) if reconfigure else ())
+        + (("optimal",) if optimal else ())
+    )
     optimal_alphas, optimal_options = OPTIMAL_QUICK if quick else OPTIMAL_FULL
 
     def options_for(base) -> dict:
