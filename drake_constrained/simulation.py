@@ -161,23 +161,26 @@ def build_diagram(
         # The per-step optimisers hold the tube and the constraint where the
         # servo's lag takes the arm (ControllerSystem.predict_servo).
         controller.predict_servo(loop_settings.servo_gain, loop_settings.time_step)
-        if getattr(controller, "reconfigure", "off") != "off" and np.isfinite(
-            controller.acceleration_bound
-        ):
-            # controller.reconfigure: a family is headed for only where the effort
-            # limits allow the rate limit (derived at theta(0)) all the way.
-            speeds = speed_limit(arm, controller_settings.velocity_bound)
-            controller.limit_efforts(
-                partial(
-                    servo_acceleration_bound,
-                    arm,
-                    servo_gain=loop_settings.servo_gain,
-                    time_step=loop_settings.time_step,
-                    period=T,
-                    effort_limit_scale=loop_settings.effort_limit_scale,
-                    coriolis_speeds=speeds,
-                )
+    if (
+        dynamic
+        and getattr(controller, "reconfigure", "off") != "off"
+        and np.isfinite(controller.acceleration_bound)
+    ):
+        # controller.reconfigure: a family is headed for only where the effort
+        # limits allow the rate limit (derived at theta(0)) all the way.
+        controller.limit_efforts(
+            partial(
+                servo_acceleration_bound,
+                arm,
+                servo_gain=loop_settings.servo_gain,
+                time_step=loop_settings.time_step,
+                period=T,
+                effort_limit_scale=loop_settings.effort_limit_scale,
+                coriolis_speeds=speed_limit(arm, controller_settings.velocity_bound)
+                if drake_servo
+                else None,
             )
+        )
     if loop_settings.kind == "ideal":
         loop = add_ideal_loop(builder, arm.n, problem.q0)
     else:

@@ -124,6 +124,9 @@ class KinematicSettings(_Checked):
     kink_branch: int = 1
     velocity_bound: float = 0.5
     acceleration_bound: float | None = None
+    reconfigure: str = "off"
+    reconfigure_period: float = 10.0
+    preview: float | None = None
 
 
 @dataclass(frozen=True)

@@ -30,10 +30,16 @@ from drake_constrained.laws.kinematic import (  # noqa: F401
 )
 from drake_constrained.laws.problem import ControlProblem, StepResult, check_gains
 from drake_constrained.laws.problem import speed_limit as joint_speed_limit
+from drake_constrained.laws.step_problem import StepObjective, StepProblem
 from drake_constrained.systems.controllers.base import BuiltFromSettings, ControllerSystem
+from drake_constrained.systems.controllers.reconfigure import Reconfiguring
+
+#: The tube [m] per axis the ``bounded`` law keeps while heading for a family
+#: (``controller.reconfigure: auto``; the issue's 1 mm for kinematic control).
+HEADING_TUBE = 1e-3
 
 
-class KinematicController(BuiltFromSettings, ControllerSystem):
+class KinematicController(Reconfiguring, BuiltFromSettings, ControllerSystem):
     """The paper's kinematic controller, one update every ``period`` T [s]."""
 
     settings_kind = "kinematic"
@@ -50,6 +56,9 @@ class KinematicController(BuiltFromSettings, ControllerSystem):
         null_space: str = "gradient",
         velocity_bound: float = 0.5,
         acceleration_bound: float = np.inf,
+        reconfigure: str = "off",
+        reconfigure_period: float = 10.0,
+        preview: float | None = None,
         name: str = "kinematic_controller",
     ):
         super().__init__(problem, period, name)
@@ -82,6 +91,38 @@ class KinematicController(BuiltFromSettings, ControllerSystem):
         self._scratch = law.BiasScratch()  # a plant Context for the servo's bias terms
         self.K_k_input = self.declare_gain_input("K_k")
         self.K_r_input = self.declare_gain_input("K_r")
+        self._reconfigure_problem = None
+        if reconfigure != "off":
+            self._reconfigure_problem = self._heading_problem(reconfigure)
+        # controller.reconfigure (systems/controllers/reconfigure.py): off declares nothing.
+        self.enable_reconfigure(reconfigure, reconfigure_period, preview)
+
+    def _heading_problem(self, mode: str) -> StepProblem:
+        """What ``reconfigure: auto`` keeps while heading and searches with: the
+        bounded law's speed box and rate limit, a tube of :data:`HEADING_TUBE` (the
+        law tracks by feedback, the tube the issue allows it), and the weights the
+        null-space ascent climbs, (K_k, K_r) normalised (the gains as built: a gain
+        changed from its port later does not move the search)."""
+        if self.null_space != "bounded":
+            raise ValidationError(
+                "controller.reconfigure", mode, "off unless controller.null_space is 'bounded'"
+            )
+        if self.K_k + self.K_r <= 0:
+            raise ValidationError(
+                "controller.reconfigure", mode, "off with K_k = K_r = 0 (no index is climbed)"
+            )
+        return StepProblem.create(
+            self.problem,
+            self.period,
+            self._speed_limit,
+            HEADING_TUBE,
+            StepObjective(self.K_k / (self.K_k + self.K_r), kink_branch=int(self.kink_branch)),
+            self.acceleration_bound,
+        )
+
+    @property
+    def reconfigure_problem(self) -> StepProblem:
+        return self._reconfigure_problem
 
     def set_gain(self, name: str, value: float) -> None:
         """``K_k`` or ``K_r`` (>= 0), from the next step on."""
@@ -110,6 +151,10 @@ class KinematicController(BuiltFromSettings, ControllerSystem):
         self.servo_compensates_coriolis = bool(compensates_coriolis)
 
     def compute(self, t, theta, p_d, p_d_dot, p_d_next, previous=None) -> StepResult:
+        if self._heading is not None:
+            heading = self.reconfigured_step(t, theta, p_d_next, p_d_dot, previous)
+            if heading is not None:
+                return heading
         return StepResult(self.command(theta, p_d, p_d_dot, previous))
 
     @property

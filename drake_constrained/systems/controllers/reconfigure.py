@@ -239,6 +239,12 @@ class Reconfiguring:
     _step_plan = None
     _step_decision = None
 
+    @property
+    def reconfigure_problem(self) -> StepProblem:
+        """The per-step problem the heading keeps (box, tube) and whose weights the
+        search uses: the optimiser's own (the kinematic shell states one)."""
+        return self.step_problem
+
     def enable_reconfigure(self, mode: str, period: float, preview: float | None) -> None:
         check_reconfigure(mode, period, preview)
         self.reconfigure = mode
@@ -246,7 +252,7 @@ class Reconfiguring:
         self.preview = None if preview is None else float(preview)
         if mode == "off":
             return
-        self._heading = law.HeadingStep(self.step_problem)
+        self._heading = law.HeadingStep(self.reconfigure_problem)
         self._plan_state = self.DeclareAbstractState(Value[object](None))
         self._decision_state = self.DeclareDiscreteState(DECISION_SIZE)
         self.DeclareInitializationUnrestrictedUpdateEvent(self._search)
@@ -266,7 +272,7 @@ class Reconfiguring:
         self._effort_bound = bound
 
     def _reachable(self, configurations: np.ndarray) -> bool:
-        a_max = self.step_problem.box.acceleration_bound
+        a_max = self.reconfigure_problem.box.acceleration_bound
         return all(self._effort_bound(q) >= a_max for q in configurations)
 
     def _reachability(self):
@@ -283,7 +289,7 @@ class Reconfiguring:
         horizon = remaining if self.preview is None else min(self.preview, remaining)
         steps = max(1, int(round(horizon / self.period)))
         plan = plan_reconfiguration(
-            self.step_problem,
+            self.reconfigure_problem,
             self._heading,
             self.path_preview,
             t,
@@ -324,7 +330,7 @@ class Reconfiguring:
         if d[0] == law.STAYING and t >= d[4] - 1e-9:
             predictions = revisit(
                 plan,
-                self.step_problem,
+                self.reconfigure_problem,
                 self._heading,
                 self.path_preview,
                 t,
@@ -357,9 +363,9 @@ class Reconfiguring:
             d[0] = law.ARRIVED
             return None
         theta_0, T = self.predicted_step(theta, previous)
-        lower, upper, _ = self.step_problem.box.bounds(theta_0, T, previous)
+        lower, upper, _ = self.reconfigure_problem.box.bounds(theta_0, T, previous)
         p_e0 = self.problem.kinematics.at(theta_0).p_WE
-        tube = self.step_problem.tube.position_bounds(p_e0, p_d_next, p_d_dot, T)
+        tube = self.reconfigure_problem.tube.position_bounds(p_e0, p_d_next, p_d_dot, T)
         x = self._heading.step(theta_0, T, target, active, tube, (lower, upper))
         if x is None:
             return None
