@@ -200,6 +200,14 @@ def test_a_constraint_kind_without_world_directions_is_refused():
         controller(**{"constraint.kind": "body", "controller.kind": "qp"})
 
 
+def test_kinematic_control_reconfigures_with_the_bounded_law_only():
+    overrides = {"controller.kind": "kinematic", "controller.reconfigure": "auto"}
+    with pytest.raises(ValidationError, match="null_space"):
+        build_diagram(load_scenario("case1", {**overrides, "controller.K_r": 0.5}))
+    with pytest.raises(ValidationError, match="K_k = K_r = 0"):
+        build_diagram(load_scenario("case1", {**overrides, "controller.null_space": "bounded"}))
+
+
 @pytest.mark.parametrize(
     "setting, value",
     [

@@ -58,6 +58,15 @@ KINDS = {
         "controller.reconfigure_period": 0.1,
         "controller.preview": 2.0,
     },
+    "kinematic-reconfigure": {
+        "controller.kind": "kinematic",
+        "controller.null_space": "bounded",
+        "controller.K_k": 5.0,
+        "controller.K_r": 0.5,
+        "controller.reconfigure": "auto",
+        "controller.reconfigure_period": 0.1,
+        "controller.preview": 2.0,
+    },
     "qp-reconfigure-dynamic": {
         "controller.kind": "qp",
         "controller.alpha": 0.5,
