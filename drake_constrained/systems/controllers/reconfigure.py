@@ -36,6 +36,7 @@ from drake_constrained.laws import reconfigure as law
 from drake_constrained.laws.problem import StepResult, StepStatus
 from drake_constrained.laws.reconfigure import (
     ARRIVAL_DISTANCE,
+    MARGIN,
     SEARCH_RESTARTS,
     TARGET_AFTER,
     HeadingStep,
@@ -114,14 +115,17 @@ def predict(
     current: int,
     climb=None,
     reachable: Callable[[np.ndarray], bool] | None = None,
+    margin: float = MARGIN,
 ) -> tuple[Prediction, ...]:
     """Each family's prediction over ``task`` (from its q0): ``current`` (index in
     ``families``) by staying on its ridge, every other by a rollout to its ridge
     configuration :data:`TARGET_AFTER` s in and then its ridge (module docstring).
     ``reachable(configurations)``: whether the loop can follow the controller
     through those (k, n) [rad] (behind the servo: its effort limits), else
-    everywhere."""
+    everywhere. A family whose ridge alone does not beat staying by ``margin`` is
+    not rolled out (``ridge below``)."""
     target_knot = min(task.N, int(round(TARGET_AFTER / task.period)))
+    stay = estimate_start(task, task.q0[None, :], families[current])
     out = []
     for i, family in enumerate(families):
         if not np.isfinite(family.values).any():
@@ -130,6 +134,12 @@ def predict(
         if i == current:
             value = estimate_start(task, task.q0[None, :], family)
             out.append(Prediction(family.label, value, 0.0))
+            continue
+        # Its ridge from now on is the most it could pay (the journey only costs):
+        # no rollout for a family that could not pay even so.
+        ceiling = estimate_start(task, task.q0[None, :], family)
+        if ceiling <= stay + margin * abs(stay):
+            out.append(Prediction(family.label, -math.inf, math.nan, "ridge below"))
             continue
         active = family.active if family.active is not None else np.ones(task.q0.size, bool)
         target = np.where(active, target_of(family, target_knot), task.q0)
@@ -158,6 +168,7 @@ def plan_reconfiguration(
     theta: np.ndarray,
     steps: int,
     reachable: Callable[[np.ndarray], bool] | None = None,
+    margin: float = MARGIN,
 ) -> ReconfigurationPlan:
     """The search at ``start`` [s] from theta [rad] over ``steps`` periods of
     ``path`` and the first decision (module docstring)."""
@@ -174,7 +185,7 @@ def plan_reconfiguration(
             restarts=SEARCH_RESTARTS,
         )
     )
-    predictions = predict(heading, task, families, 0, climbing_law(step_problem), reachable)
+    predictions = predict(heading, task, families, 0, climbing_law(step_problem), reachable, margin)
     return ReconfigurationPlan(
         start=float(start),
         theta_start=np.array(theta, dtype=float),
@@ -193,6 +204,7 @@ def revisit(
     t: float,
     theta: np.ndarray,
     reachable: Callable[[np.ndarray], bool] | None = None,
+    margin: float = MARGIN,
 ) -> tuple[Prediction, ...]:
     """The decision again at ``t`` [s] from theta [rad] over the rest of the
     preview, with the families the search found (the ``sqp`` one the current)."""
@@ -203,7 +215,7 @@ def revisit(
         return tuple(Prediction(f.label, -math.inf, math.nan) for f in plan.families)
     task = horizon_task(step_problem, path, t, theta, steps)
     families = tuple(shifted(f, offset) for f in plan.families)
-    return predict(heading, task, families, 0, climbing_law(step_problem), reachable)
+    return predict(heading, task, families, 0, climbing_law(step_problem), reachable, margin)
 
 
 #: Every how many knots of a journey the effort limits are checked.
@@ -296,6 +308,7 @@ class Reconfiguring:
             theta,
             steps,
             self._reachability(),
+            self.reconfigure_margin,
         )
         choice = law.decide(plan.predictions, 0, self.reconfigure_margin)
         decision = self._fresh_decision(t, 0)
@@ -336,6 +349,7 @@ class Reconfiguring:
                 t,
                 theta,
                 self._reachability(),
+                self.reconfigure_margin,
             )
             offset = int(round((t - plan.start) / self.period))
             choice = law.decide(predictions, 0, self.reconfigure_margin)
