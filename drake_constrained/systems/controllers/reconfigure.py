@@ -1,13 +1,14 @@
 """The Drake shell of ``controller.reconfigure: auto`` (:mod:`~drake_constrained.laws.reconfigure`).
 
-:class:`Reconfiguring` is mixed into the SQP's and the QP's shells. With
-``reconfigure: off`` (the default) it declares nothing and every step is the
-controller's own, bit for bit. With ``auto`` it declares, in the Context:
+:class:`Reconfiguring` is mixed into the SQP's, the QP's and the kinematic shells
+(the search, :func:`plan_reconfiguration`, is here: it is the horizon layer's,
+above the laws). With ``reconfigure: off`` (the default) it declares nothing and
+every step is the controller's own, bit for bit. With ``auto`` it declares, in the
+Context:
 
-- an abstract state holding the search's
-  :class:`ReconfigurationPlan` (plain arrays),
-  written by a Drake initialisation event (an unrestricted update: it reads
-  theta(t0) from the input port and searches the previewed path);
+- an abstract state holding the search's :class:`ReconfigurationPlan` (plain
+  arrays), written by a Drake initialisation event (an unrestricted update: it
+  reads theta(t0) from the input port and searches the previewed path);
 - a discrete state, the decision: [mode (staying, heading, arrived), the family
   headed for, the closest distance to its target [rad], steps since it shrank,
   the next revisit time [s], the target's knot (counted from the search)].
@@ -22,6 +23,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import time
 from collections.abc import Callable
 from dataclasses import dataclass
 
@@ -172,8 +174,6 @@ def plan_reconfiguration(
 ) -> ReconfigurationPlan:
     """The search at ``start`` [s] from theta [rad] over ``steps`` periods of
     ``path`` and the first decision (module docstring)."""
-    import time
-
     begin = time.perf_counter()
     task = horizon_task(step_problem, path, start, theta, steps)
     reference = np.repeat(task.q0[None, :], task.N + 1, axis=0)
