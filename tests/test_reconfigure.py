@@ -258,3 +258,24 @@ def test_forty_seconds_reach_the_global_optimum(case, optimum):
     assert s["tracking_error_max_axis_m"] <= 1e-3 * (1 + 1e-6)
     assert s["constraint_violation_max"] <= 1e-6
     assert s["joint_speed_max_over_bound"] <= 1 + 1e-6
+
+
+def test_pareto_sweeps_the_reconfiguring_methods_as_their_controllers():
+    from drake_constrained.studies.front import is_swept, parse_methods, study_runs
+
+    assert parse_methods("qp-reconfigure,sqp,sqp-reconfigure") == (
+        "sqp",
+        "sqp-reconfigure",
+        "qp-reconfigure",
+    )
+    base = load_scenario("case1")
+    runs = study_runs(base, [0.0, 1.0], ("sqp", "sqp-reconfigure", "qp-reconfigure"))
+    by_method = {}
+    for run in runs:
+        by_method.setdefault(run.label["method"], []).append(run.scenario.controller)
+    assert [c.reconfigure for c in by_method["sqp"]] == ["off", "off"]
+    assert [(c.kind, c.reconfigure) for c in by_method["sqp-reconfigure"]] == [("sqp", "auto")] * 2
+    assert [(c.kind, c.alpha) for c in by_method["qp-reconfigure"]] == [("qp", 0.0), ("qp", 1.0)]
+    assert is_swept("sqp-reconfigure") and is_swept("qp-reconfigure")
+    # Distinct runs (their ids differ from the plain controller's at the same alpha).
+    assert len({run.id for run in runs}) == len(runs)
