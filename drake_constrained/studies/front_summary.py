@@ -17,7 +17,7 @@ from collections.abc import Sequence
 import numpy as np
 
 from drake_constrained.studies.dominance import dominated_by, non_dominated
-from drake_constrained.studies.front import METHODS, OPTIMAL, is_swept
+from drake_constrained.studies.front import METHODS, OPTIMAL, RECONFIGURING, is_swept
 from drake_constrained.studies.sweep import STATUS_DEGRADED, STATUS_FAILED, Run
 from drake_constrained.systems.controllers import is_plugin
 
@@ -188,7 +188,7 @@ def pareto_summary(
         entry["dominated_by_sqp"] = dominated
     swept = {}
     for method in dict.fromkeys(r.label["method"] for r in runs):
-        if is_plugin(method) and is_swept(method):
+        if (is_plugin(method) and is_swept(method)) or method in RECONFIGURING:
             entries = _alpha_entries(runs, records, method, exclude_degraded)
             for entry, dominated in zip(
                 entries, dominance([e["id"] for e in entries]), strict=True
