@@ -13,7 +13,7 @@ import pytest
 
 from drake_constrained.errors import ValidationError
 from drake_constrained.laws.problem import StepStatus
-from drake_constrained.maths import daqp_native, step_sqp
+from drake_constrained.maths import daqp_native, step_sqp, step_sqp_compiled
 from drake_constrained.maths.constraint import ConstraintSpec
 from drake_constrained.maths.robot import load_arm
 from drake_constrained.scenario import load_scenario
@@ -256,12 +256,13 @@ def test_a_step_the_fast_solver_does_not_converge_on_is_solved_by_snopt(monkeypa
     (result, _, _, theta, p_next, fast, reference), *_ = replay("case1", 0.5, 0.01)
     assert fast.compiled_loop == daqp_native.AVAILABLE
     name = "solve_world" if fast.compiled_loop else "solve"
-    real = getattr(step_sqp, name)
+    module = step_sqp_compiled if fast.compiled_loop else step_sqp
+    real = getattr(module, name)
 
     def not_converging(*args, **kwargs):
         return real(*args, **kwargs)._replace(status=step_sqp.SqpStatus.LINE_SEARCH_FAILED)
 
-    monkeypatch.setattr(step_sqp, name, not_converging)
+    monkeypatch.setattr(module, name, not_converging)
     path = make_path(load_scenario("case1"), fast.problem)
     p_d, p_d_dot = path.evaluate(0.0)
     previous = np.zeros(theta.size)
@@ -330,7 +331,7 @@ def test_the_compiled_loop_is_the_python_loop_bit_for_bit(case, alpha, bound):
                 workspace=w,
             )
             for solve, B, w in zip(
-                (step_sqp.solve, step_sqp.solve_world), curvature, workspaces, strict=True
+                (step_sqp.solve, step_sqp_compiled.solve_world), curvature, workspaces, strict=True
             )
         ]
         python, compiled = results
