@@ -159,7 +159,11 @@ def build_diagram(
     ):
         # The per-step optimisers hold the tube and the constraint where the
         # servo's lag takes the arm (ControllerSystem.predict_servo).
-        controller.predict_servo(loop_settings.servo_gain, loop_settings.time_step)
+        controller.predict_servo(
+            loop_settings.servo_gain,
+            loop_settings.time_step,
+            effort_limit_scale=loop_settings.effort_limit_scale,
+        )
     if loop_settings.kind == "ideal":
         loop = add_ideal_loop(builder, arm.n, problem.q0)
     else:

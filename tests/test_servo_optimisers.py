@@ -211,3 +211,153 @@ def test_tracking_fallback_keeps_the_constraint_and_the_box_and_tracks_best(arm)
                 other = np.linalg.norm(cfg.p_WE + Tp * cfg.Jv_WE @ y - p_d_next)
                 assert other >= best - 1e-9
     assert solved >= 10
+
+
+def _servo_logs(scenario, command, duration):
+    """Drake's servo (the dynamic loop's diagram) from rest at theta(0) under a
+    constant ``command``: its logs and the plant's states at every plant step."""
+    from pydrake.systems.analysis import Simulator
+    from pydrake.systems.framework import DiagramBuilder
+    from pydrake.systems.primitives import ConstantVectorSource
+
+    from drake_constrained.systems.internal_loop import add_dynamic_loop
+
+    loop_settings = scenario.internal_loop
+    builder = DiagramBuilder()
+    loop = add_dynamic_loop(
+        builder,
+        scenario.robot,
+        np.asarray(scenario.q0, dtype=float),
+        time_step=loop_settings.time_step,
+        servo_gain=loop_settings.servo_gain,
+    )
+    source = builder.AddSystem(ConstantVectorSource(command))
+    builder.Connect(source.get_output_port(), loop.theta_dot_d)
+    simulator = Simulator(builder.Build())
+    simulator.AdvanceTo(duration + 1e-9)
+    context = simulator.get_context()
+    states = loop.servo.state.FindLog(context).data()
+    return loop, loop.servo.logs(context), states
+
+
+def test_servo_torque_is_drakes_servo_request_plant_step_by_plant_step():
+    """The affine model of the request (laws/servo_torque.py) against what Drake's
+    InverseDynamics servo logged at every plant step (an unsaturated command: the
+    servo's own law then runs unclipped), and the rows' first request from v_1 of
+    the lag model against the logged one."""
+    from drake_constrained.laws.servo_torque import TORQUE_MARGIN, ServoTorque
+    from drake_constrained.maths.robot import load_arm
+
+    scenario = load_scenario("case1")
+    dt, K_v = scenario.internal_loop.time_step, scenario.internal_loop.servo_gain
+    arm = load_arm(scenario.robot)
+    q0 = np.asarray(scenario.q0, dtype=float)
+    command = np.array([0.3, -0.4, 0.2, 0.5, -0.3, 0.4, 0.1]) * 0.03
+    _, logs, states = _servo_logs(scenario, command, T)
+    torque = ServoTorque(arm, K_v, dt)
+    assert torque.rows.size == 7  # every Baxter joint has an effort limit
+    requested = logs["requested"][:, torque.rows]
+    assert np.all(np.abs(requested) < torque.limits)  # unclipped
+    n = arm.n
+    for k in range(len(logs["t"])):
+        q, v = states[:n, k], states[n:, k]
+        np.testing.assert_allclose(torque.request(q, v, command), requested[k], atol=1e-10)
+    # The rows from theta(t_n) and v_1: the plant's step at t_n followed the command
+    # (here the same constant one) from rest.
+    lag = ServoLag.of(K_v, dt, T)
+    v1 = lag.first_velocity(np.zeros(n), command)
+    theta_0, period = q0 + lag.lead * v1, T - lag.lead
+    rows = torque.rows_for(q0, v1, theta_0, period)
+    r = torque.rows.size
+    assert rows.matrix.shape == (torque.size, n) == (2 * r, n)
+    bound = (1.0 - TORQUE_MARGIN) * torque.limits
+    first = rows.matrix[:r] @ command - (bound + rows.lower[:r])  # L x + b: lower = -bound - b
+    np.testing.assert_allclose(first, requested[1], atol=1e-10)
+    np.testing.assert_allclose(rows.upper[:r] - rows.lower[:r], 2 * bound)
+    assert rows.violation(command) == 0.0
+    # A command far past what the limits allow violates its rows by the excess.
+    fast = command * 20.0
+    excess = np.max(np.abs(rows.matrix[:r] @ fast - (bound + rows.lower[:r])) - bound)
+    assert rows.violation(fast) >= excess > 0.0
+
+
+def test_servo_torque_gravity_rows_are_gravity_at_the_step_end_held_the_horizon():
+    """The gravity rows against Drake's gravity term at theta_0 + (T' + h) x (a
+    small x: first order), and relaxed to "no further" where the load is past."""
+    from drake_constrained.laws.servo_torque import GRAVITY_MARGIN, ServoTorque
+    from drake_constrained.maths.robot import load_arm
+
+    scenario = load_scenario("case1")
+    arm = load_arm(scenario.robot)
+    plant = arm.plant
+    context = plant.CreateDefaultContext()
+    q0 = np.asarray(scenario.q0, dtype=float)
+    horizon, period = 0.12, 0.0035
+    torque = ServoTorque(arm, 100.0, 0.001, horizon=horizon)
+    r = torque.rows.size
+    x = np.array([0.3, -0.4, 0.2, 0.5, -0.3, 0.4, 0.1]) * 1e-3
+    rows = torque.rows_for(q0, np.zeros(7), q0, period)
+
+    def gravity(q):
+        plant.SetPositions(context, arm.full_positions(q))
+        return -plant.CalcGravityGeneralizedForces(context)[arm.v_indices][torque.rows]
+
+    change = gravity(q0 + (period + horizon) * x) - gravity(q0)
+    np.testing.assert_allclose(rows.matrix[r:] @ x, change, rtol=1e-3, atol=1e-6)
+    g = gravity(q0)
+    limit = (1.0 - GRAVITY_MARGIN) * torque.limits
+    np.testing.assert_allclose(rows.upper[r:], np.maximum(limit - g, 0.0))
+    np.testing.assert_allclose(rows.lower[r:], np.minimum(-limit - g, 0.0))
+    # Baxter's s1 carries 84 % of its limit in gravity at theta(0): inside the margin.
+    assert 0.8 < abs(g[1]) / torque.limits[1] < 1.0 - GRAVITY_MARGIN
+    # Past the margin (a scale of 0.8 on the limits): that row holds "no further".
+    weak = ServoTorque(arm, 100.0, 0.001, effort_limit_scale=0.8, horizon=horizon)
+    past = weak.rows_for(q0, np.zeros(7), q0, period)
+    s1 = r + 1
+    assert past.lower[s1] <= 0.0 <= past.upper[s1]
+    assert min(-past.lower[s1], past.upper[s1]) == 0.0
+
+
+def test_lookahead_tube_aimed_at_the_previewed_point_is_the_extrapolated_one_on_a_line():
+    """On a straight stretch p_d(t + T + tau) = p_d(t+T) + tau p_d_dot: the same
+    bounds; where the path turns, the look-ahead's interval moves with the turn."""
+    rng = np.random.default_rng(5)
+    delta, period, tau = 1e-3, 0.0035, 0.12
+    for _ in range(50):
+        p_d_next = rng.normal(size=3)
+        p_e0 = p_d_next + rng.uniform(-delta, delta, 3)
+        p_d_dot = rng.normal(scale=0.02, size=3)
+        plain = lookahead_tube(p_e0, p_d_next, p_d_dot, delta, period, tau)
+        aimed = lookahead_tube(
+            p_e0, p_d_next, p_d_dot, delta, period, tau, p_d_next + tau * p_d_dot
+        )
+        np.testing.assert_allclose(aimed, plain, atol=1e-15)
+        # A turn of the path ahead moves the look-ahead's interval by T' / (T' + tau)
+        # of it, where that stays inside the tube at t + T.
+        turn = rng.normal(scale=1e-4, size=3)
+        share = period / (period + tau)
+        ahead = p_d_next + tau * p_d_dot - p_e0
+        lo_free = p_e0 + share * (ahead + turn - delta)
+        hi_free = p_e0 + share * (ahead + turn + delta)
+        lo, hi = lookahead_tube(
+            p_e0, p_d_next, p_d_dot, delta, period, tau, p_d_next + tau * p_d_dot + turn
+        )
+        inside = (lo_free > p_d_next - delta) & (hi_free < p_d_next + delta)
+        np.testing.assert_allclose(lo[inside], lo_free[inside], atol=1e-14)
+        np.testing.assert_allclose(hi[inside], hi_free[inside], atol=1e-14)
+
+
+def test_the_controllers_aim_the_lookahead_at_the_previewed_path_behind_the_servo_only():
+    from drake_constrained.simulation import build_diagram
+
+    for loop in ("ideal", "dynamic"):
+        scenario = load_scenario("case2", {**QP, "internal_loop.kind": loop, "duration": 0.1})
+        built = build_diagram(scenario)
+        controller = built.wiring.controller
+        target = controller.previewed_target(1.0)
+        if loop == "ideal":
+            assert controller.lookahead == 0.0 and target is None
+            continue
+        assert controller.path_preview is not None and controller.lookahead > 0.1
+        expected, _ = controller.path_preview.evaluate(1.0 + T + controller.lookahead)
+        np.testing.assert_array_equal(target, expected)

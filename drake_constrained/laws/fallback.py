@@ -63,13 +63,16 @@ def tracking_fallback(
     previous: np.ndarray,
     lower: np.ndarray,
     upper: np.ndarray,
+    torque_rows=None,
 ) -> np.ndarray | None:
     """x [rad/s] minimising |p_e(theta_0) + T' Jv_WE x - p_d(t+T)|^2 (+ a tiny
     |x - previous|^2) subject to the constraint to first order, A x_1..k = -f / T'
     (A x_1..k = 0 for ``body``), and lower <= x <= upper (the rate-limited box),
     at theta_0 [rad] with T' = ``period`` [s] (:meth:`~drake_constrained.systems.
-    controllers.base.ControllerSystem.predicted_step`); ``None`` when even that is
-    empty (then the usual fallback)."""
+    controllers.base.ControllerSystem.predicted_step`), and within ``torque_rows``
+    (:class:`~drake_constrained.laws.servo_torque.TorqueRows`: the servo's request
+    within its limits) if given; ``None`` when even that is empty (then the usual
+    fallback)."""
     constraint = problem.constraint
     cfg = problem.kinematics.at(theta_0)
     n, k = cfg.n, cfg.k
@@ -86,6 +89,11 @@ def tracking_fallback(
     upper_all = np.concatenate([upper, b])
     lower_all = np.concatenate([lower, b])
     sense = np.array([0] * n + [5] * m, dtype=np.int32)
+    if torque_rows is not None:
+        rows = np.vstack([rows, torque_rows.matrix])
+        upper_all = np.concatenate([upper_all, torque_rows.upper])
+        lower_all = np.concatenate([lower_all, torque_rows.lower])
+        sense = np.concatenate([sense, np.zeros(torque_rows.matrix.shape[0], dtype=np.int32)])
     x, _, code, _ = daqp.solve(H, g, rows, upper_all, lower_all, sense, primal_tol=1e-10)
     if code <= 0 or not np.all(np.isfinite(x)):
         return None

@@ -256,17 +256,24 @@ def lookahead_tube(
     delta: float,
     period: float,
     lookahead: float,
+    p_d_ahead: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """(lower, upper) [m] on p_e(theta~) at the step's end: the tube p_d(t+T) +-
     delta, and with the command held ``lookahead`` tau [s] longer (p_e moving on at
     its step's mean velocity (p_e(theta~) - p_e0) / T', p_d at p_d_dot) the tube
     there too; to first order that is p_e(theta~) within p_e0 + T' / (T' + tau)
     (p_d(t+T) + tau p_d_dot - p_e0 +- delta), p_e0 = p_e(theta_0) [m], T' =
-    ``period`` (:meth:`ControllerSystem.predicted_step`). Where the two do not meet
+    ``period`` (:meth:`ControllerSystem.predicted_step`). With ``p_d_ahead`` =
+    p_d(t + T + tau) [m] read from the path ahead (:meth:`ControllerSystem.
+    preview_path`) that point replaces the extrapolation p_d(t+T) + tau p_d_dot,
+    so the look-ahead turns before a corner of the path. Where the two do not meet
     the tube at t + T wins (the look-ahead's interval clipped into it)."""
     lower, upper = p_d_next - delta, p_d_next + delta
     share = period / (period + lookahead)
-    ahead = p_d_next + lookahead * p_d_dot - p_e0
+    if p_d_ahead is None:
+        ahead = p_d_next + lookahead * p_d_dot - p_e0
+    else:
+        ahead = p_d_ahead - p_e0
     lo = np.minimum(np.maximum(p_e0 + share * (ahead - delta), lower), upper)
     hi = np.minimum(np.maximum(p_e0 + share * (ahead + delta), lower), upper)
     return lo, hi

@@ -113,6 +113,7 @@ from pydrake.solvers import ClarabelSolver, MathematicalProgram, OsqpSolver, Sol
 from drake_constrained.errors import ValidationError
 from drake_constrained.laws.fallback import fallback_command, tracking_fallback
 from drake_constrained.laws.problem import StepResult, StepStatus, task_velocity
+from drake_constrained.laws.servo_torque import ServoTorque, TorqueRows
 from drake_constrained.laws.settings import ConstraintLevel, Tracking
 from drake_constrained.laws.step_problem import StepProblem, StepProblemView
 from drake_constrained.maths import daqp_native
@@ -186,6 +187,9 @@ class QpLaw(StepProblemView):
         arm = problem.arm
         n, k, m = arm.n, arm.k, problem.constraint.m
         self._behind_servo = False
+        #: The servo's torque rows (:meth:`limit_torque`), or ``None``.
+        self.servo_torque: ServoTorque | None = None
+        self._torque_rows: TorqueRows | None = None  # this step's
         # The program, built once; per step only coefficients and bounds change.
         prog = MathematicalProgram()
         x = prog.NewContinuousVariables(n, "theta_dot")
@@ -328,22 +332,40 @@ class QpLaw(StepProblemView):
         self._behind_servo = True
         self._decide_compiled_step()
 
+    def limit_torque(self, torque: ServoTorque) -> None:
+        """Bound the servo's predicted request within its effort limits in every
+        step's QP (:mod:`~drake_constrained.laws.servo_torque`: linear rows on x,
+        daqp's general rows; the compiled ``plane``/``point`` path only); behind the
+        servo only (after :meth:`behind_servo`), a setting made before a run."""
+        if not self._behind_servo:
+            raise ValueError("limit_torque needs behind_servo first (the servo's lead)")
+        if self._terms is not None:
+            self.servo_torque = torque
+            self._torque_sense = np.concatenate(
+                [self._dense_sense, np.zeros(torque.size, dtype=np.int32)]
+            )
+
     @property
     def fast_path(self) -> bool:
         """Whether :meth:`compute` takes the compiled path (``plane`` and ``point``
         on daqp; module docstring, "Solvers") rather than the MathematicalProgram's."""
         return self._terms is not None
 
-    def step(self, theta, theta_0, T, p_d, p_d_dot, p_d_next, previous=None) -> StepResult:
+    def step(
+        self, theta, theta_0, T, p_d, p_d_dot, p_d_next, previous=None, p_d_ahead=None
+    ) -> StepResult:
         """One step (module docstring) from theta [rad], linearised at theta_0 [rad]
         with theta~ = theta_0 + T x (T [s]: the period, or less behind the servo,
         :meth:`~drake_constrained.systems.controllers.base.ControllerSystem.
         predicted_step`); ``previous`` [rad/s] is the held command (OSQP's warm
-        start; ``None``: a cold start)."""
+        start; ``None``: a cold start); ``p_d_ahead`` [m]: p_d(t + T + tau) from the
+        path's preview, where the look-ahead tube aims (``None``: extrapolated)."""
         if self._plain_compiled_step:
             return self._compute_compiled(theta, p_d, p_d_dot, p_d_next, previous)
         if self._terms is not None:
-            return self._compute_world(theta, theta_0, T, p_d, p_d_dot, p_d_next, previous)
+            return self._compute_world(
+                theta, theta_0, T, p_d, p_d_dot, p_d_next, previous, p_d_ahead
+            )
         problem = self.problem
         constraint = problem.constraint
         # Linearised where the step starts, or where the servo takes the arm with
@@ -365,7 +387,8 @@ class QpLaw(StepProblemView):
         if self.tracking is Tracking.TUBE:
             # (39') divided by T: rows in m/s, the tube is delta / T wide.
             self._tracking.UpdateCoefficients(
-                cfg.Jv_WE, *self.step_problem.tube.velocity_rows(cfg.p_WE, p_d_next, p_d_dot, T)
+                cfg.Jv_WE,
+                *self.step_problem.tube.velocity_rows(cfg.p_WE, p_d_next, p_d_dot, T, p_d_ahead),
             )
         else:
             self._tracking.UpdateCoefficients(
@@ -391,7 +414,9 @@ class QpLaw(StepProblemView):
 
         return self._second_order_solves(self._first_guess(guess, lo, hi), solve_at)
 
-    def _compute_world(self, theta, theta_0, T, p_d, p_d_dot, p_d_next, previous) -> StepResult:
+    def _compute_world(
+        self, theta, theta_0, T, p_d, p_d_dot, p_d_next, previous, p_d_ahead=None
+    ) -> StepResult:
         """:meth:`step` for ``plane`` and ``point`` on daqp: the terms from one
         compiled call (:mod:`~drake_constrained.maths.step_qp`), the program in
         buffers made at construction, one direct daqp call per solve."""
@@ -399,6 +424,10 @@ class QpLaw(StepProblemView):
         n = arm.n
         upper, lower = self._dense_upper, self._dense_lower
         terms.evaluate(theta_0)
+        if self.servo_torque is not None:
+            # v_1 = (theta_0 - theta) / G: predicted_step moves theta by G v_1.
+            v1 = (theta_0 - theta) / self.step_problem.box.lead
+            self._torque_rows = self.servo_torque.rows_for(theta, v1, theta_0, T)
         if self.tracking is Tracking.TUBE:
             centre, half_width = (p_d_next - terms.p_WE) / T, self.delta / T
         else:
@@ -413,7 +442,7 @@ class QpLaw(StepProblemView):
             lower[:n], upper[:n] = box.limit(theta_0, lower[:n], upper[:n], previous)
         if self.lookahead > 0.0:
             lower[n : n + 3], upper[n : n + 3] = self.step_problem.tube.velocity_rows(
-                terms.p_WE, p_d_next, p_d_dot, T
+                terms.p_WE, p_d_next, p_d_dot, T, p_d_ahead
             )
         cost_scale = self._cost_scale if T == self.period else -self.objective_scale * T
         cost = np.multiply(cost_scale, terms.gradient, out=self._dense_cost)
@@ -430,18 +459,57 @@ class QpLaw(StepProblemView):
                 terms.f, terms.rows, terms.F, step.theta_dot, T, upper, lower
             )
 
-        step = self._second_order_solves(
-            self._first_guess(previous, lower[:n], upper[:n]), solve_at
-        )
-        if step.status is StepStatus.FALLBACK and self.lookahead > 0.0:
-            # Behind the servo (laws/fallback.py): keep the constraint and the box.
-            start = np.zeros(n) if previous is None else previous
-            command = tracking_fallback(
-                self.problem, theta_0, T, p_d_next, start, lower[:n].copy(), upper[:n].copy()
+        def solve_in(box_lower, box_upper):
+            lower[:n], upper[:n] = box_lower, box_upper
+            return self._second_order_solves(
+                self._first_guess(previous, lower[:n], upper[:n]), solve_at
             )
-            if command is not None:
-                return step._replace(theta_dot=command)
+
+        step = solve_in(lower[:n], upper[:n])
+        if step.status is StepStatus.FALLBACK and self.lookahead > 0.0:
+            step = self._behind_servo_retries(step, solve_in, theta_0, T, p_d_next, previous)
         return step
+
+    def _behind_servo_retries(self, step, solve_in, theta_0, T, p_d_next, previous):
+        """A step left empty behind the servo: again without gravity's rows, then
+        without the rate limit (the torque rows bound the change of command), then
+        the closest approach within the torque rows and the box, or without them
+        (:func:`~drake_constrained.laws.fallback.tracking_fallback`); ``solve_in(lo,
+        hi)`` solves the step in that box, which it keeps in the buffers."""
+        n = self.problem.arm.n
+        lower, upper = self._dense_lower, self._dense_upper
+        if self._relax_gravity():
+            step = solve_in(lower[:n].copy(), upper[:n].copy())
+            if step.status is StepStatus.OK:
+                return step._replace(status=StepStatus.RETRIED)
+        if step.status is StepStatus.FALLBACK and self._torque_rows is not None:
+            # The rate limit is a constant bound from theta(0); the torque rows are
+            # the servo's limits where the arm is: without the former, once.
+            step = solve_in(*self.step_problem.box.braking_bounds(theta_0, T))
+            if step.status is StepStatus.OK:
+                return step._replace(status=StepStatus.RETRIED)
+        if step.status is not StepStatus.FALLBACK:
+            return step
+        # Behind the servo (laws/fallback.py): keep the constraint and the box.
+        start = np.zeros(n) if previous is None else previous
+        box = lower[:n].copy(), upper[:n].copy()
+        command = None
+        if self._torque_rows is not None:
+            command = tracking_fallback(
+                self.problem, theta_0, T, p_d_next, start, *box, self._torque_rows
+            )
+        if command is None:
+            command = tracking_fallback(self.problem, theta_0, T, p_d_next, start, *box)
+        return step if command is None else step._replace(theta_dot=command)
+
+    def _relax_gravity(self) -> bool:
+        """This step's torque rows without gravity's (:meth:`~drake_constrained.laws.
+        servo_torque.TorqueRows.without_gravity`); whether there were any to drop."""
+        rows = self._torque_rows
+        if rows is None or not rows.has_gravity:
+            return False
+        self._torque_rows = rows.without_gravity()
+        return True
 
     def _compute_compiled(self, theta, p_d, p_d_dot, p_d_next, previous) -> StepResult:
         """:meth:`_compute_world` with the tube and the position-level row as one
@@ -536,13 +604,22 @@ class QpLaw(StepProblemView):
         tracking rows and the m constraint rows of ``rows`` (3 + m, n)."""
         n = rows.shape[1]
         lo, hi = lower[:n], upper[:n]
+        sense = self._dense_sense
+        torque = self._torque_rows
+        if torque is not None:
+            # Behind the servo: its predicted request within the limits, as rows
+            # after the tracking and constraint rows.
+            rows = np.vstack([rows, torque.matrix])
+            upper = np.concatenate([upper, torque.upper])
+            lower = np.concatenate([lower, torque.lower])
+            sense = self._torque_sense
         x, _, code, _ = daqp.solve(
             self._dense_hessian,
             cost,
             rows,
             upper,
             lower,
-            self._dense_sense,
+            sense,
             primal_tol=DAQP_PRIMAL_TOLERANCE,
         )
         if code <= 0:

@@ -104,6 +104,7 @@ from pydrake.solvers import IpoptSolver, MathematicalProgram, SnoptSolver
 from drake_constrained.errors import ValidationError
 from drake_constrained.laws.fallback import fallback_command, tracking_fallback
 from drake_constrained.laws.problem import StepResult, StepStatus
+from drake_constrained.laws.servo_torque import ServoTorque, TorqueRows
 from drake_constrained.laws.step_problem import StepProblem, StepProblemView
 from drake_constrained.maths import daqp_native, step_sqp, step_sqp_compiled
 from drake_constrained.maths.indices import evaluate_indices, manipulability, w_r
@@ -162,6 +163,10 @@ class SqpLaw(StepProblemView):
         self.solver_name = solver
         self.K_p = K_p
         self._behind_servo = False
+        #: The servo's torque rows (:meth:`limit_torque`), or ``None``.
+        self.servo_torque: ServoTorque | None = None
+        self._torque_rows: TorqueRows | None = None  # this step's
+        self._wide_box = False  # in the step's retry without the rate limit
         arm, constraint = problem.arm, problem.constraint
         n, m = arm.n, constraint.m
         cfg0 = problem.kinematics.at(problem.q0)
@@ -255,6 +260,45 @@ class SqpLaw(StepProblemView):
         self.step_problem = self.step_problem.behind_servo(lead, lookahead)
         self._behind_servo = True
         self._decide_compiled_box()
+
+    def limit_torque(self, torque: ServoTorque) -> None:
+        """Bound the servo's predicted request within its effort limits in every
+        step's program (:mod:`~drake_constrained.laws.servo_torque`: linear rows on
+        x; SNOPT's linear constraint, the SQP's extra rows); behind the servo only
+        (after :meth:`behind_servo`), a setting made before a run."""
+        if not self._behind_servo:
+            raise ValueError("limit_torque needs behind_servo first (the servo's lead)")
+        self.servo_torque = torque
+        n, r = self.problem.arm.n, torque.size
+        self._torque_binding = self._prog.AddLinearConstraint(
+            np.zeros((r, n)), np.full(r, -np.inf), np.full(r, np.inf), self._x
+        )
+        if self._fast is not None:
+            self._torque_matrix = np.zeros((r, n))
+            self._fast.set_linear_rows(self._torque_matrix)
+            self._workspace = step_sqp.SqpWorkspace(n, self._fast.rows)
+
+    def _set_torque_rows(self, theta, theta_0) -> None:
+        """This step's torque rows from theta and the servo's v_1 = (theta_0 - theta)
+        / G (:meth:`~.base.ControllerSystem.predicted_step` moves theta by G v_1)."""
+        lead = self.step_problem.box.lead
+        rows = self.servo_torque.rows_for(
+            theta, (theta_0 - theta) / lead, theta_0, self._step.period
+        )
+        self._torque_rows = rows
+        self._torque_binding.evaluator().UpdateCoefficients(rows.matrix, rows.lower, rows.upper)
+        if self._fast is not None:
+            self._torque_matrix[:] = rows.matrix
+
+    def _relax_gravity(self) -> bool:
+        """This step's torque rows without gravity's (:meth:`~drake_constrained.laws.
+        servo_torque.TorqueRows.without_gravity`); whether there were any to drop."""
+        rows = self._torque_rows
+        if rows is None or not rows.has_gravity:
+            return False
+        self._torque_rows = rows = rows.without_gravity()
+        self._torque_binding.evaluator().set_bounds(rows.lower, rows.upper)
+        return True
 
     @property
     def program(self) -> MathematicalProgram:
@@ -351,14 +395,15 @@ class SqpLaw(StepProblemView):
     # --- one step ------------------------------------------------------------------
 
     def step(
-        self, theta, theta_0, T, p_d, p_d_dot, p_d_next, previous=None, state=None
+        self, theta, theta_0, T, p_d, p_d_dot, p_d_next, previous=None, state=None, p_d_ahead=None
     ) -> StepResult:
         """One step (module docstring) from theta [rad] with theta~ = theta_0 + T x
         (theta_0 [rad], T [s]: theta and the period, or where the servo takes the
         arm); ``previous`` [rad/s] is the warm start (the held command; ``None``
         starts from zero); ``state`` the ``sqp-daqp`` law's BFGS matrix B (n * n,
         from the Context; ``None``: zeros, not carried), which the result carries
-        on."""
+        on. ``p_d_ahead`` [m]: p_d(t + T + tau) from the path's preview, where the
+        look-ahead tube aims (``None``: extrapolated from p_d_dot)."""
         self._step.theta = theta_0
         self._step.period = T
         self._step.rows = None
@@ -369,7 +414,7 @@ class SqpLaw(StepProblemView):
         else:
             p_e0 = None
         self._lower_rows[:3], self._upper_rows[:3] = tube.position_bounds(
-            p_e0, p_d_next, p_d_dot, T
+            p_e0, p_d_next, p_d_dot, T, p_d_ahead
         )
         if self._plain_compiled_box:
             # step_bounds as one compiled call into buffers (read only below).
@@ -378,18 +423,31 @@ class SqpLaw(StepProblemView):
         else:
             lower, upper = self.step_bounds(theta_0, previous, T)
         start = np.zeros(theta.size) if previous is None else previous
+        if self.servo_torque is not None:
+            self._set_torque_rows(theta, theta_0)
         if self._fast is not None:
             self._fast.set_period(T)
             curvature = None if state is None else state.reshape(theta.size, theta.size)
             step = self._compute_fast(theta, theta_0, p_d, p_d_dot, start, lower, upper, curvature)
             return step if state is None else step._replace(state=state)
         result = self._solve_program(np.clip(start, lower, upper), lower, upper)
+        if result.status is StepStatus.FALLBACK and self._relax_gravity():
+            result = self._solve_program(np.clip(start, lower, upper), lower, upper)
+            if result.status is not StepStatus.FALLBACK:
+                result = result._replace(status=StepStatus.RETRIED)
+        if result.status is StepStatus.FALLBACK and self._torque_rows is not None:
+            # Without the rate limit (a constant from theta(0)), the torque rows
+            # bounding the change of command where the arm is.
+            wide = self.step_problem.box.braking_bounds(theta_0, T)
+            retry = self._solve_program(np.clip(start, *wide), *wide)
+            if retry.status is not StepStatus.FALLBACK:
+                return retry._replace(status=StepStatus.RETRIED)
         if result.status is StepStatus.FALLBACK and self.lookahead > 0.0:
             result = self._without_lookahead(
                 np.clip(start, lower, upper), lower, upper, p_d_next, result.solver_code
             )
         if result.status is StepStatus.FALLBACK and self.lookahead > 0.0:
-            command = tracking_fallback(self.problem, theta_0, T, p_d_next, start, lower, upper)
+            command = self._tracking_fallback(theta_0, T, p_d_next, start, lower, upper)
             if command is not None:
                 return result._replace(theta_dot=command)
         if result.status is StepStatus.FALLBACK:
@@ -437,13 +495,17 @@ class SqpLaw(StepProblemView):
         outside a simulation: zeros) is the law's state."""
         self._fast.theta = theta_0
         solve = step_sqp_compiled.solve_world if self.compiled_loop else step_sqp.solve
+        row_lower, row_upper = self._lower_rows, self._upper_rows
+        if self._torque_rows is not None:
+            row_lower = np.concatenate([row_lower, self._torque_rows.lower])
+            row_upper = np.concatenate([row_upper, self._torque_rows.upper])
         result = solve(
             self._fast,
             start,
             lower,
             upper,
-            self._lower_rows,
-            self._upper_rows,
+            row_lower,
+            row_upper,
             self.regularization,
             curvature=curvature,
             workspace=self._workspace,
@@ -452,6 +514,22 @@ class SqpLaw(StepProblemView):
             curvature[:] = result.curvature
         if result.status is SqpStatus.CONVERGED and np.all(np.isfinite(result.x)):
             return StepResult(result.x, StepStatus.OK, int(result.status))
+        if self._relax_gravity():
+            step = self._compute_fast(theta, theta_0, p_d, p_d_dot, start, lower, upper, curvature)
+            if step.status is StepStatus.OK:
+                return step._replace(status=StepStatus.RETRIED)
+            return step
+        if self._torque_rows is not None and not self._wide_box:
+            # Without the rate limit (a constant from theta(0)), the torque rows
+            # bounding the change of command where the arm is; once.
+            self._wide_box = True
+            wide = self.step_problem.box.braking_bounds(theta_0, self._step.period)
+            step = self._compute_fast(theta, theta_0, p_d, p_d_dot, start, *wide, curvature)
+            self._wide_box = False
+            # (its own fallback, if it has to, within the torque rows and that box)
+            return (
+                step._replace(status=StepStatus.RETRIED) if step.status is StepStatus.OK else step
+            )
         # A step our SQP does not converge on (none of the full reproduction's
         # ~900,000 since the BFGS restart on d'Hd < 0) is solved by SNOPT from the
         # same guess, like the QP's OSQP -> Clarabel retry; the code stays ours,
@@ -465,8 +543,8 @@ class SqpLaw(StepProblemView):
         if retry.status is not StepStatus.FALLBACK:
             return StepResult(retry.theta_dot, StepStatus.RETRIED, int(result.status))
         if self.lookahead > 0.0:
-            command = tracking_fallback(
-                self.problem, theta_0, self._step.period, self._tube_centre, start, lower, upper
+            command = self._tracking_fallback(
+                theta_0, self._step.period, self._tube_centre, start, lower, upper
             )
             if command is not None:
                 return StepResult(command, StepStatus.FALLBACK, int(result.status))
@@ -474,3 +552,14 @@ class SqpLaw(StepProblemView):
             self.problem, self.K_p, theta, p_d, p_d_dot, self.speed_limit, lower, upper
         )
         return StepResult(command, StepStatus.FALLBACK, int(result.status))
+
+    def _tracking_fallback(self, theta_0, T, p_d_next, start, lower, upper):
+        """:func:`~drake_constrained.laws.fallback.tracking_fallback` with this step's
+        torque rows, else (they and the box do not meet, or none) without them."""
+        if self._torque_rows is not None:
+            command = tracking_fallback(
+                self.problem, theta_0, T, p_d_next, start, lower, upper, self._torque_rows
+            )
+            if command is not None:
+                return command
+        return tracking_fallback(self.problem, theta_0, T, p_d_next, start, lower, upper)

@@ -119,6 +119,18 @@ class StepBox:
         )
         return rate_limited_box(lower, upper, previous, self.acceleration_bound * self.period)
 
+    def braking_bounds(self, theta: np.ndarray, period: float) -> tuple[np.ndarray, np.ndarray]:
+        """The box at theta [rad] over ``period`` [s] cut to brake before the joint
+        limits but not rate-limited: the step box where the servo's torque rows
+        (:mod:`~drake_constrained.laws.servo_torque`) bound the change of command
+        instead, for a step the rate limit leaves empty."""
+        lower, upper, _ = self.bounds(theta, period)
+        if not self.rate_limited:
+            return lower, upper
+        return braking_box(
+            self.arm, theta, lower, upper, self.acceleration_bound, self.braking_delay
+        )
+
     def bounds_into(self, theta: np.ndarray, lower: np.ndarray, upper: np.ndarray) -> None:
         """The plain box over T (no rate limit, no lag) into ``lower``, ``upper`` by
         one compiled call, the numbers of :meth:`bounds`."""
@@ -141,21 +153,36 @@ class Tube:
         return p_d_next - self.delta, p_d_next + self.delta
 
     def position_bounds(
-        self, p_e0: np.ndarray | None, p_d_next: np.ndarray, p_d_dot: np.ndarray, period: float
+        self,
+        p_e0: np.ndarray | None,
+        p_d_next: np.ndarray,
+        p_d_dot: np.ndarray,
+        period: float,
+        p_d_ahead: np.ndarray | None = None,
     ) -> tuple[np.ndarray, np.ndarray]:
         """(lower, upper) [m] on p_e(theta~): :meth:`plain`, or with the look-ahead
-        from p_e0 = p_e(theta_0) [m] over T' = ``period`` [s]."""
+        from p_e0 = p_e(theta_0) [m] over T' = ``period`` [s] (aimed at
+        ``p_d_ahead`` = p_d(t + T + tau) from the path's preview if given)."""
         if self.lookahead > 0.0:
-            return lookahead_tube(p_e0, p_d_next, p_d_dot, self.delta, period, self.lookahead)
+            return lookahead_tube(
+                p_e0, p_d_next, p_d_dot, self.delta, period, self.lookahead, p_d_ahead
+            )
         return self.plain(p_d_next)
 
     def velocity_rows(
-        self, p_e0: np.ndarray, p_d_next: np.ndarray, p_d_dot: np.ndarray, period: float
+        self,
+        p_e0: np.ndarray,
+        p_d_next: np.ndarray,
+        p_d_dot: np.ndarray,
+        period: float,
+        p_d_ahead: np.ndarray | None = None,
     ) -> tuple[np.ndarray, np.ndarray]:
         """(lower, upper) [m/s] on Jv_WE x: the tube linearised at p_e0 = p_e(theta_0)
         and divided by T' = ``period`` (the QP's rows (39'))."""
         if self.lookahead > 0.0:
-            lo, hi = lookahead_tube(p_e0, p_d_next, p_d_dot, self.delta, period, self.lookahead)
+            lo, hi = lookahead_tube(
+                p_e0, p_d_next, p_d_dot, self.delta, period, self.lookahead, p_d_ahead
+            )
             return (lo - p_e0) / period, (hi - p_e0) / period
         centre, slack = (p_d_next - p_e0) / period, self.delta / period
         return centre - slack, centre + slack

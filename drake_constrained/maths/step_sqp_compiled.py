@@ -34,7 +34,11 @@ from drake_constrained.maths.step_sqp import (
     _objective_terms,
     _qp_bounds,
 )
-from drake_constrained.maths.step_terms import WorldStepProgram, world_step_terms
+from drake_constrained.maths.step_terms import (
+    WorldStepProgram,
+    linear_rows_into,
+    world_step_terms,
+)
 
 
 def solve_world(
@@ -135,6 +139,7 @@ def _solve_world(
     D_W,
     p_WC0,
     no_hessians,
+    linear_rows,
     x0,
     lower,
     upper,
@@ -203,6 +208,8 @@ def _solve_world(
         J,
         no_hessians,
     )
+    if linear_rows.shape[0]:
+        linear_rows_into(x, linear_rows, c, J)
     evaluations = 1
     value = _objective_terms(phi, grad, x, rho, gradient)
     mu = 0.0
@@ -313,6 +320,8 @@ def _solve_world(
                 trial_J,
                 no_hessians,
             )
+            if linear_rows.shape[0]:
+                linear_rows_into(x_trial, linear_rows, trial_c, trial_J)
             evaluations += 1
             value_trial, merit_trial = _merit(
                 phi_trial, x_trial, rho, mu, trial_c, row_lower, row_upper

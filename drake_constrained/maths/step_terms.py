@@ -83,6 +83,20 @@ def world_step_terms(
     return value
 
 
+@njit(cache=True)
+def linear_rows_into(x, matrix, rows, jacobian):
+    """The program's linear rows after its 3 + m: rows[start + r] = matrix[r] . x,
+    jacobian[start + r] = matrix[r], start = rows.size - matrix.shape[0] (none when
+    ``matrix`` is empty: the plain program)."""
+    start = rows.size - matrix.shape[0]
+    for r in range(matrix.shape[0]):
+        value = 0.0
+        for i in range(x.size):
+            value += matrix[r, i] * x[i]
+            jacobian[start + r, i] = matrix[r, i]
+        rows[start + r] = value
+
+
 class WorldStepProgram:
     """The per-step evaluation for the ``plane`` and ``point`` kinds, compiled.
 
@@ -108,7 +122,16 @@ class WorldStepProgram:
         self.kink_branch = int(kink_branch)
         self.theta = np.zeros(chain.axes.shape[0])
         self._no_hessians = np.empty((0, 0, 0))
+        #: Linear rows (r, n) on x after the 3 + m (the servo's torque rows,
+        #: :mod:`~drake_constrained.laws.servo_torque`); none: the plain program.
+        self.linear_rows = np.zeros((0, chain.axes.shape[0]))
         self.set_weights(weight_k, weight_r)
+
+    def set_linear_rows(self, matrix: np.ndarray) -> None:
+        """Linear rows (r, n) after the 3 + m (e.g. a buffer rewritten every step);
+        the rows' count is :attr:`rows` from then on."""
+        self.linear_rows = matrix
+        self._refresh_arguments()
 
     def set_weights(self, weight_k: float, weight_r: float) -> None:
         """The objective's weights on w_k and w_r (e.g. a tuned alpha's)."""
@@ -143,16 +166,19 @@ class WorldStepProgram:
             self.p_WC0,
         )
         #: The compiled loop's constant arguments after theta (:func:`solve_world`).
-        self.kernel_arguments = (*self._term_arguments, self._no_hessians)
+        self.kernel_arguments = (*self._term_arguments, self._no_hessians, self.linear_rows)
 
     @property
     def rows(self) -> int:
-        return 3 + self.D_W.shape[1]
+        return 3 + self.D_W.shape[1] + self.linear_rows.shape[0]
 
     def __call__(self, x, grad, rows, jacobian) -> float:
-        return world_step_terms(
+        value = world_step_terms(
             x, self.theta, *self._term_arguments, grad, rows, jacobian, self._no_hessians
         )
+        if self.linear_rows.shape[0]:
+            linear_rows_into(x, self.linear_rows, rows, jacobian)
+        return value
 
 
 @njit(cache=True)

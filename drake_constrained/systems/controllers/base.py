@@ -58,6 +58,7 @@ from drake_constrained.laws.problem import (
     lookahead_time,
     speed_limit,
 )
+from drake_constrained.laws.servo_torque import ServoTorque
 from drake_constrained.laws.settings import constructor_arguments, settings_for
 from drake_constrained.laws.step_problem import StepObjective, StepProblem, StepProblemView
 from drake_constrained.maths.path import PaperPath
@@ -165,6 +166,16 @@ class ControllerSystem(LeafSystem):
         """
         self.path_preview = path
         self.task_duration = check_positive("duration", duration)
+
+    def previewed_target(self, t: float) -> np.ndarray | None:
+        """p_d(t + T + tau) [m] from the path's preview (:meth:`preview_path`), where
+        an optimiser's look-ahead tube of tau = ``lookahead`` [s] aims at the step
+        from t [s]; ``None`` without a preview or a look-ahead (the ideal loop: the
+        tube as it always was)."""
+        lookahead = getattr(self, "lookahead", 0.0)
+        if self.path_preview is None or not lookahead > 0.0:
+            return None
+        return self.path_preview.evaluate(t + self.period + lookahead)[0]
 
     def predicted_step(
         self, theta: np.ndarray, previous: np.ndarray | None
@@ -295,11 +306,16 @@ class OptimiserSystem(StepProblemView, ControllerSystem):
     #: Whether the per-step problem has the tube the look-ahead applies to.
     has_tube = True
 
-    def predict_servo(self, servo_gain: float, time_step: float) -> None:
+    def predict_servo(
+        self, servo_gain: float, time_step: float, effort_limit_scale: float | None = None
+    ) -> None:
         """Solve each step where the dynamic loop's servo takes the arm
         (:meth:`ControllerSystem.predict_servo`), with the look-ahead tube of
         :func:`~drake_constrained.laws.problem.lookahead_time` when the rate limit
-        is finite (and the law has a tube)."""
+        is finite (and the law has a tube); with ``effort_limit_scale`` (the loop's
+        scale on the model's limits) also the servo's request within those limits
+        in every step (:mod:`~drake_constrained.laws.servo_torque`, laws that have
+        ``limit_torque``)."""
         super().predict_servo(servo_gain, time_step)
         lookahead = (
             lookahead_time(
@@ -309,6 +325,16 @@ class OptimiserSystem(StepProblemView, ControllerSystem):
             else 0.0
         )
         self.law.behind_servo(self.servo_lag.lead, lookahead)
+        if effort_limit_scale is not None and hasattr(self.law, "limit_torque"):
+            self.law.limit_torque(
+                ServoTorque(
+                    self.problem.arm,
+                    servo_gain,
+                    time_step,
+                    effort_limit_scale,
+                    horizon=lookahead,
+                )
+            )
 
     def make_step_problem(
         self,

@@ -159,4 +159,6 @@ class QpController(BuiltFromSettings, OptimiserSystem):
         if self.servo_lag is None:
             return self.law.step(theta, theta, self.period, p_d, p_d_dot, p_d_next, previous)
         theta_0, T = self.predicted_step(theta, previous)
-        return self.law.step(theta, theta_0, T, p_d, p_d_dot, p_d_next, previous)
+        return self.law.step(
+            theta, theta_0, T, p_d, p_d_dot, p_d_next, previous, self.previewed_target(t)
+        )

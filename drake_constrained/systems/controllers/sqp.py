@@ -120,4 +120,6 @@ class SqpController(BuiltFromSettings, OptimiserSystem):
         theta = np.array(theta, dtype=float)
         # theta~ = theta_0 + T' x: (theta, T), or where the servo takes the arm.
         theta_0, T = self.predicted_step(theta, previous)
-        return self.law.step(theta, theta_0, T, p_d, p_d_dot, p_d_next, previous, state)
+        return self.law.step(
+            theta, theta_0, T, p_d, p_d_dot, p_d_next, previous, state, self.previewed_target(t)
+        )
