@@ -65,6 +65,7 @@ def run(case: str, alpha: float, method: str, duration: float, extra: dict) -> d
         "torque_max_over_limit": max(s["torque_max_over_limit"]),
         "speed_max_over_bound": s["joint_speed_max_over_bound"],
         "fallback_steps": s["solver_failures"],
+        "retried_steps": s.get("retried_steps"),
         "acceleration_bound_used": s.get("acceleration_bound_used"),
         "W_k": s["W_k"],
         "W_r": s["W_r"],

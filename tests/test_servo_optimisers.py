@@ -361,3 +361,36 @@ def test_the_controllers_aim_the_lookahead_at_the_previewed_path_behind_the_serv
         assert controller.path_preview is not None and controller.lookahead > 0.1
         expected, _ = controller.path_preview.evaluate(1.0 + T + controller.lookahead)
         np.testing.assert_array_equal(target, expected)
+
+
+def _case2_alpha1(method, duration):
+    scenario = load_scenario(
+        "case2",
+        {**method, "controller.alpha": 1.0, "duration": duration, "internal_loop.kind": "dynamic"},
+    )
+    return scenario, simulate(scenario=scenario).summary
+
+
+def _assert_meets(scenario, s):
+    assert s["solver_failures"] == 0
+    assert s["tracking_error_max_axis_m"] <= 1.1 * scenario.controller.delta
+    assert s["constraint_violation_max"] <= 1e-6
+    assert s["torque_saturation_fraction"] == 0.0
+    # The rows hold the request within 0.995 of every limit (laws/servo_torque.py).
+    assert max(s["torque_max_over_limit"]) <= 0.995 + 1e-6
+    assert s["joint_speed_max_over_bound"] <= 1.0 + 1e-3
+
+
+def test_through_case_twos_first_corner_at_alpha_one_the_qp_keeps_every_limit():
+    """Case II, alpha 1, behind Drake's servo: before the torque rows and the
+    path's preview the QP's steps were empty from the first corner (t = 10 s) on,
+    4 % of plant steps saturated and the plane left by 1.2e-3 m over 40 s."""
+    scenario, s = _case2_alpha1(QP, 10.6)
+    _assert_meets(scenario, s)
+
+
+@pytest.mark.long
+@pytest.mark.parametrize("method", [QP, SQP_DAQP, {"controller.kind": "sqp"}])
+def test_case_two_at_alpha_one_over_the_whole_task_behind_the_servo(method):
+    scenario, s = _case2_alpha1(method, 40.0)
+    _assert_meets(scenario, s)
