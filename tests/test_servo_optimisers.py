@@ -394,3 +394,74 @@ def test_through_case_twos_first_corner_at_alpha_one_the_qp_keeps_every_limit():
 def test_case_two_at_alpha_one_over_the_whole_task_behind_the_servo(method):
     scenario, s = _case2_alpha1(method, 40.0)
     _assert_meets(scenario, s)
+
+
+@pytest.mark.skipif(
+    not __import__("drake_constrained.maths.daqp_native", fromlist=["AVAILABLE"]).AVAILABLE,
+    reason="no daqp C interface",
+)
+def test_with_the_torque_rows_the_compiled_sqp_loop_is_the_python_loop_bit_for_bit():
+    """sqp-daqp behind the servo with the torque rows (tight limits: a scale of 0.95,
+    so s1 has 12 % of its limit to spare and its rows bind): the compiled loop
+    (solve_world with the extra linear rows) and the Python reference loop give
+    the same bits on a sequence of states, and each solved command meets its rows."""
+    from drake_constrained.maths.robot import load_arm
+    from drake_constrained.simulation import make_path
+    from drake_constrained.systems.controllers import ControlProblem
+    from drake_constrained.systems.controllers.sqp import SqpController
+
+    scenario = load_scenario("case1")
+    arm = load_arm(scenario.robot)
+    problem = ControlProblem.create(arm, scenario.constraint, scenario.q0)
+    laws = []
+    for fast_path in (True, False):
+        controller = SqpController(
+            problem,
+            T,
+            alpha=1.0,
+            solver="sqp-daqp",
+            acceleration_bound=1.2,
+            fast_path=fast_path,
+        )
+        controller.predict_servo(100.0, 0.001, effort_limit_scale=0.95)
+        laws.append(controller.law)
+    compiled, python = laws
+    assert compiled.compiled_loop and not python.compiled_loop
+    assert compiled.servo_torque is not None and compiled._fast.rows == 3 + 1 + 14
+    path = make_path(scenario, problem)
+    rng = np.random.default_rng(7)
+    theta = problem.q0.copy()
+    previous = np.zeros(7)
+    lag = ServoLag.of(100.0, 0.001, T)
+    states = [np.zeros(49), np.zeros(49)]
+    bound_hit = False
+    statuses = []
+    for step in range(30):
+        t = step * T
+        p_d, p_d_dot = path.evaluate(t)
+        p_d_next, _ = path.evaluate(t + T)
+        v1 = lag.first_velocity(previous, previous)
+        theta_0, period = theta + lag.lead * v1, T - lag.lead
+        results = [
+            law.step(theta, theta_0, period, p_d, p_d_dot, p_d_next, previous, state)
+            for law, state in zip(laws, states, strict=True)
+        ]
+        np.testing.assert_array_equal(results[0].theta_dot, results[1].theta_dot)
+        assert results[0].status == results[1].status
+        np.testing.assert_array_equal(states[0], states[1])
+        statuses.append(results[0].status)
+        rows = compiled._torque_rows
+        if results[0].status is StepStatus.FALLBACK:
+            continue
+        assert rows.violation(results[0].theta_dot) <= 1e-6
+        r = rows.gravity_start
+        value = rows.matrix[:r] @ results[0].theta_dot
+        bound_hit |= bool(
+            np.any(np.isclose(value, rows.upper[:r]) | np.isclose(value, rows.lower[:r]))
+        )
+        previous = results[0].theta_dot
+        theta = theta_0 + period * previous + rng.normal(scale=1e-6, size=7)
+    assert bound_hit  # the rows did bind somewhere
+    # States stepped open loop (not the servo's): later steps turn infeasible, which
+    # runs the retries and the fallbacks through both loops too.
+    assert statuses.count(StepStatus.OK) >= 5 and StepStatus.RETRIED in statuses

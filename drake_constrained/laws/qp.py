@@ -467,32 +467,34 @@ class QpLaw(StepProblemView):
 
         step = solve_in(lower[:n], upper[:n])
         if step.status is StepStatus.FALLBACK and self.lookahead > 0.0:
-            step = self._behind_servo_retries(step, solve_in, theta_0, T, p_d_next, previous)
+            step = self._behind_servo_retries(
+                step, solve_in, theta_0, T, p_d_next, previous, (theta, p_d, p_d_dot)
+            )
         return step
 
-    def _behind_servo_retries(self, step, solve_in, theta_0, T, p_d_next, previous):
+    def _behind_servo_retries(self, step, solve_in, theta_0, T, p_d_next, previous, kinematic):
         """A step left empty behind the servo: again without gravity's rows, then
         without the rate limit (the torque rows bound the change of command), then
         the closest approach within the torque rows and the box, or without them
         (:func:`~drake_constrained.laws.fallback.tracking_fallback`); ``solve_in(lo,
-        hi)`` solves the step in that box, which it keeps in the buffers."""
+        hi)`` solves the step in that box, which it keeps in the buffers;
+        ``kinematic`` = (theta, p_d, p_d_dot), the last resort's inputs."""
         n = self.problem.arm.n
         lower, upper = self._dense_lower, self._dense_upper
+        box = lower[:n].copy(), upper[:n].copy()  # rate-limited: the fallback's
         if self._relax_gravity():
-            step = solve_in(lower[:n].copy(), upper[:n].copy())
-            if step.status is StepStatus.OK:
+            step = solve_in(*box)
+            if step.status is not StepStatus.FALLBACK:
                 return step._replace(status=StepStatus.RETRIED)
-        if step.status is StepStatus.FALLBACK and self._torque_rows is not None:
+        if self._torque_rows is not None:
             # The rate limit is a constant bound from theta(0); the torque rows are
             # the servo's limits where the arm is: without the former, once.
             step = solve_in(*self.step_problem.box.braking_bounds(theta_0, T))
-            if step.status is StepStatus.OK:
+            if step.status is not StepStatus.FALLBACK:
                 return step._replace(status=StepStatus.RETRIED)
-        if step.status is not StepStatus.FALLBACK:
-            return step
+            lower[:n], upper[:n] = box
         # Behind the servo (laws/fallback.py): keep the constraint and the box.
         start = np.zeros(n) if previous is None else previous
-        box = lower[:n].copy(), upper[:n].copy()
         command = None
         if self._torque_rows is not None:
             command = tracking_fallback(
@@ -500,7 +502,12 @@ class QpLaw(StepProblemView):
             )
         if command is None:
             command = tracking_fallback(self.problem, theta_0, T, p_d_next, start, *box)
-        return step if command is None else step._replace(theta_dot=command)
+        if command is not None:
+            return step._replace(theta_dot=command)
+        if self._torque_rows is None:
+            return step  # its kinematic command, within this box
+        # The kinematic command, within the rate-limited box (not the retry's).
+        return self._fall_back(*kinematic, *box, step.solver_code)
 
     def _relax_gravity(self) -> bool:
         """This step's torque rows without gravity's (:meth:`~drake_constrained.laws.

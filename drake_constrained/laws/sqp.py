@@ -526,10 +526,8 @@ class SqpLaw(StepProblemView):
             wide = self.step_problem.box.braking_bounds(theta_0, self._step.period)
             step = self._compute_fast(theta, theta_0, p_d, p_d_dot, start, *wide, curvature)
             self._wide_box = False
-            # (its own fallback, if it has to, within the torque rows and that box)
-            return (
-                step._replace(status=StepStatus.RETRIED) if step.status is StepStatus.OK else step
-            )
+            if step.status is not StepStatus.FALLBACK:
+                return step._replace(status=StepStatus.RETRIED)
         # A step our SQP does not converge on (none of the full reproduction's
         # ~900,000 since the BFGS restart on d'Hd < 0) is solved by SNOPT from the
         # same guess, like the QP's OSQP -> Clarabel retry; the code stays ours,
@@ -542,6 +540,10 @@ class SqpLaw(StepProblemView):
             )
         if retry.status is not StepStatus.FALLBACK:
             return StepResult(retry.theta_dot, StepStatus.RETRIED, int(result.status))
+        if self._wide_box:
+            # The retry without the rate limit failed too: the caller falls back
+            # within the rate-limited box.
+            return StepResult(start, StepStatus.FALLBACK, int(result.status))
         if self.lookahead > 0.0:
             command = self._tracking_fallback(
                 theta_0, self._step.period, self._tube_centre, start, lower, upper
