@@ -80,8 +80,13 @@ counted in the summary's ``retried_steps``, not as a failure.
 Behind the dynamic loop's servo (:meth:`QpLaw.behind_servo`): linearised
 at theta_0 with the period T' of the servo's predicted lag
 (:meth:`~.base.ControllerSystem.predicted_step`), the box rate-limited and cut to
-brake before the joint limits, the tube rows also held tau ahead; the compiled path
-falls back to :func:`~drake_constrained.laws.fallback.tracking_fallback`
+brake before the joint limits, the tube rows also held tau ahead (aimed at p_d(t +
+T + tau) from the path's preview when the shell passes ``p_d_ahead``); on the
+compiled path also the servo's request and gravity's load within the effort
+limits as daqp rows (:meth:`QpLaw.limit_torque`,
+:mod:`~drake_constrained.laws.servo_torque`), a step left empty retried without
+gravity's rows and then without the rate limit, then
+:func:`~drake_constrained.laws.fallback.tracking_fallback`
 (docs/optimisers_behind_servo.md).
 
 Failure. A step whose solve fails (infeasible, or no convergence after the

@@ -58,8 +58,13 @@ Behind the dynamic loop's servo (:meth:`predict_servo`, called by
 ``build_diagram``): theta~ = theta_0 + T' x with theta_0 and T' from the servo's
 predicted lag (:meth:`~.base.ControllerSystem.predicted_step`), the box
 rate-limited by ``acceleration_bound`` and cut to brake before the joint limits,
-the tube rows also held tau ahead (:func:`~.problem.lookahead_tube`), and a step left
-empty even by the plain tube falls back to
+the tube rows also held tau ahead (:func:`~.problem.lookahead_tube`, aimed at
+p_d(t + T + tau) from the path's preview when the shell passes ``p_d_ahead``),
+the servo's request and gravity's load within the effort limits as linear rows
+(:meth:`SqpLaw.limit_torque`, :mod:`~drake_constrained.laws.servo_torque`: SNOPT's
+linear constraint, extra rows of our SQP), a step left empty retried without
+gravity's rows and then without the rate limit, and one left empty even by the
+plain tube falls back to
 :func:`~drake_constrained.laws.fallback.tracking_fallback` (docs/optimisers_behind_servo.md).
 
 Failure handling (fallback). When ``result.is_success()`` is false (infeasible,
