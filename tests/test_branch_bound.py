@@ -13,7 +13,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from drake_constrained.horizon import families
+from drake_constrained.horizon import families, starts
 from drake_constrained.horizon.optimiser import optimise
 from drake_constrained.horizon.task import HorizonTask, check_feasibility, objective
 from drake_constrained.scenario import load_scenario
@@ -26,7 +26,7 @@ def _random_feasible(task, reference, seed: int) -> np.ndarray:
     rng = np.random.default_rng(seed)
     target = arm.q_lower + rng.random(arm.n) * (arm.q_upper - arm.q_lower)
     family = families.Family("random", np.array([1]), target[None, :], np.array([np.nan]), 0.0, [])
-    return families.reconfiguring_start(task, reference, family, families.Plan(0.0, task.period))
+    return starts.reconfiguring_start(task, reference, family, starts.Plan(0.0, task.period))
 
 
 @pytest.fixture(scope="module")

@@ -15,9 +15,9 @@ from pydrake.autodiffutils import ExtractGradient, ExtractValue, InitializeAutoD
 
 from drake_constrained.cli import run
 from drake_constrained.errors import ValidationError
-from drake_constrained.horizon.families import reconfigured_start
 from drake_constrained.horizon.optimiser import optimise
 from drake_constrained.horizon.program import WindowProgram, window_bounds
+from drake_constrained.horizon.starts import reconfigured_start
 from drake_constrained.horizon.task import HorizonTask, check_feasibility, objective
 from drake_constrained.scenario import load_scenario
 from drake_constrained.simulation import simulate

@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 
 from drake_constrained.cli import run
-from drake_constrained.horizon import families
+from drake_constrained.horizon import families, starts
 from drake_constrained.horizon.task import HorizonTask, check_feasibility, objective
 from drake_constrained.scenario import load_scenario
 from drake_constrained.simulation import simulate
@@ -39,8 +39,8 @@ def _poor_reference(task, sqp):
         family = families.Family(
             "poor", np.array([1]), target[None, :], np.array([np.nan]), 0.0, []
         )
-        theta = families.reconfiguring_start(
-            task, sqp, family, families.Plan(0.0, task.period), stall_steps=10**6
+        theta = starts.reconfiguring_start(
+            task, sqp, family, starts.Plan(0.0, task.period), stall_steps=10**6
         )
         J = objective(task, theta)
         if check_feasibility(task, theta).ok and J < worst_J:

@@ -1,8 +1,9 @@
-"""Configuration families and the starts that reach them: the global search's parts.
+"""Configuration families of a horizon task: the global search's parts, and the
+reconfiguring controller's search at initialisation.
 
 A per-step method stays in the configuration family it starts in; the horizon
 optimum can leave it (docs/optimal.md). This module finds the families of a task
-and builds, for each family and each arrival plan, a feasible trajectory into it:
+(each family's best configurations along the task):
 
 - :func:`find_families`: local maxima of g = a_k w_k + a_r w_r over the slices
   (tube, constraint, limits; no speed bound) of a few sample knots along the task,
@@ -16,17 +17,9 @@ and builds, for each family and each arrival plan, a feasible trajectory into it
   grid instead of 0.25 s, with a looser SNOPT table: the follows were nearly all of
   the time, and the ridges are smooth enough that the ridge objectives move by
   < 1e-3 relative (benchmarks/family_search.py, docs/optimal.md).
-- :func:`reconfiguring_start`: the reference run up to a departure knot, then
-  each step moves towards the family (a fixed target: its ridge at the plan's
-  target time; or the ridge itself, knot by knot) as fast as the tube, the
-  constraint, the speed bound and the limits let it, and once that distance stops
-  shrinking climbs the indices greedily (the step of
-  :func:`~drake_constrained.studies.optimal.reconfigured_start`, generalised).
-- :func:`plans`: the arrival plans tried per family.
+The starts into a family: :mod:`~drake_constrained.horizon.starts`.
 
-No file I/O here: a caller evaluates the starts where it likes (the command: on
-the process pool or a Dask cluster) and polishes the promising ones with
-:func:`~drake_constrained.studies.optimal.optimise`.
+No file I/O here.
 """
 
 from __future__ import annotations
@@ -38,10 +31,10 @@ from dataclasses import dataclass
 import numpy as np
 
 from drake_constrained.errors import ValidationError
-from drake_constrained.horizon.program import START_TUBE_MARGIN, WindowProgram
+from drake_constrained.horizon.program import WindowProgram
 from drake_constrained.horizon.task import HorizonTask, check_feasibility, index_values
 from drake_constrained.horizon.task import restrict as _piece
-from drake_constrained.solvers import CHEAP_SLICE_SNOPT_OPTIONS, solver_code
+from drake_constrained.solvers import CHEAP_SLICE_SNOPT_OPTIONS
 
 #: The ridges' grid [s]: the full search's, and the cheap one's (a controller's
 #: initialisation: on case I and II, 40 s, the full search's families with ridge
@@ -412,204 +405,3 @@ def _ranked(
         for j, (r, v, at) in enumerate(others)
     ]
     return families
-
-
-@dataclass(frozen=True)
-class Plan:
-    """How a start heads for a family: it follows the reference run up to
-    ``depart`` [s], then moves towards the family's ridge at ``target`` [s] (a
-    fixed configuration) or, with ``target`` None, towards the ridge knot by knot."""
-
-    depart: float = 0.0
-    target: float | None = 1.0
-
-    @property
-    def label(self) -> str:
-        aim = "ridge" if self.target is None else f"target {self.target:g} s"
-        return f"depart {self.depart:g} s, {aim}"
-
-
-def plans(duration: float, *, cheap: bool = False) -> list[Plan]:
-    """The arrival plans tried per family over a task of ``duration`` [s]."""
-    if cheap:
-        return [Plan(0.0, min(1.0, duration))]
-    targets = [t for t in (1.0, 3.0) if t <= duration] or [duration]
-    return [Plan(0.0, t) for t in targets]
-
-
-def reconfiguring_start(
-    task: HorizonTask,
-    reference: np.ndarray,
-    family: Family,
-    plan: Plan,
-    *,
-    stall_steps: int = 50,
-    solver: str = "snopt",
-    until_arrival: bool = False,
-    progress: Callable[[dict], None] | None = None,
-) -> np.ndarray:
-    """A feasible trajectory (N + 1, n) [rad] into ``family`` by ``plan`` (see
-    :class:`Plan`): ``reference`` up to the departure knot, then each step
-    minimises |theta_n - target_n|^2 in the tube (pulled in by
-    :data:`~drake_constrained.studies.optimal.START_TUBE_MARGIN`), on the
-    constraint, within the speeds and limits; once the distance has not shrunk for
-    ``stall_steps`` steps, each step maximises g (the greedy step). Raises
-    :class:`ValidationError` when a step cannot be solved feasibly.
-    ``until_arrival``: stop there, returning the knots 0 .. arrival only (for
-    :func:`estimate_start`)."""
-    N = task.N
-    reference = np.asarray(reference, dtype=float)
-    depart = min(N, max(0, int(round(plan.depart / task.period))))
-    theta = np.empty((N + 1, task.problem.arm.n))
-    theta[: depart + 1] = reference[: depart + 1]
-    theta[0] = task.q0
-    fixed = None if plan.target is None else family.at(int(round(plan.target / task.period)))
-    closest, since = math.inf, 0
-    reaching = True
-    for n in range(depart + 1, N + 1):
-        theta[n] = theta[n - 1]
-        target = fixed if fixed is not None else family.at(n)
-        if family.active is not None:
-            # A joint that moves nothing is not pulled (nor counted in the distance):
-            # its target is arbitrary and would only delay the greedy climb.
-            target = np.where(family.active, target, theta[n - 1])
-        program = WindowProgram(
-            _piece(task, 0, n),
-            theta[: n + 1],
-            n,
-            n,
-            pull_to=target if reaching else None,
-            tube_margin=START_TUBE_MARGIN,
-        )
-        q = _feasible_step(task, program, theta[n - 1], n, solver)
-        theta[n] = q
-        if reaching:
-            distance = float(np.linalg.norm(q - target))
-            if distance < closest - 1e-4:
-                closest, since = distance, 0
-            else:
-                since += 1
-            # A moving target (the ridge) is reached when the step sits on it.
-            reaching = since < stall_steps and not (fixed is None and distance < 1e-3)
-            if not reaching and until_arrival:
-                return theta[: n + 1]
-        if progress is not None and n % 500 == 0:
-            progress({"start": family.label, "plan": plan.label, "knot": n})
-    return theta
-
-
-def estimate_start(task: HorizonTask, prefix: np.ndarray, family: Family) -> float:
-    """J of a start that arrived in ``family`` at knot len(prefix) - 1 (the knots
-    of ``prefix`` (M + 1, n)) and then sits on the family's ridge: the prefix's own
-    trapezoid plus the ridge's values (interpolated over its grid; a lost stretch
-    counts as nothing) on the rest. A ranking figure, cheaper than the whole start.
-    """
-    M = len(prefix) - 1
-    weights = task.knot_weights()
-    a_k, a_r = task.weights
-    wk, wr = index_values(task, prefix)
-    head = weights[: M + 1].copy()
-    if M < task.N:
-        head[M] = task.period * 0.5  # the junction's other half goes to the tail
-    value = float(head @ (a_k * wk + a_r * wr))
-    if M >= task.N:
-        return value
-    known = np.isfinite(family.values)
-    ridge = (
-        np.interp(np.arange(M, task.N + 1), family.knots[known], family.values[known])
-        if known.any()
-        else np.zeros(task.N + 1 - M)
-    )
-    tail = weights[M:].copy()
-    tail[0] = task.period * 0.5
-    return value + float(tail @ ridge)
-
-
-def _feasible_step(
-    task: HorizonTask, program: WindowProgram, previous: np.ndarray, n: int, solver: str
-) -> np.ndarray:
-    x, result = program.solve(solver)
-    q = np.asarray(x, dtype=float).reshape(-1)
-    if check_feasibility(_piece(task, n - 1, n), np.vstack([previous, q])).ok:
-        return q
-    # SNOPT's "cannot be improved" often stops at a fine point and a "success" can
-    # sit a tolerance outside the tube: the other solver, once.
-    x, result = program.solve("ipopt" if solver == "snopt" else "snopt")
-    q = np.asarray(x, dtype=float).reshape(-1)
-    if check_feasibility(_piece(task, n - 1, n), np.vstack([previous, q])).ok:
-        return q
-    raise ValidationError(
-        "start",
-        "reconfiguring",
-        f"a start whose step {n} (t = "
-        f"{n * task.period:g} s) solves ({solver} code "
-        f"{solver_code(result)})",
-    )
-
-
-def reconfigured_start(
-    task: HorizonTask,
-    target: np.ndarray,
-    *,
-    stall_steps: int = 50,
-    solver: str = "snopt",
-    progress: Callable[[dict], None] | None = None,
-) -> np.ndarray:
-    """A feasible trajectory that first moves towards ``target`` (n,) [rad] as fast as
-    the tube, the constraint, the speed bound and the limits let it (each step
-    minimises |theta_n - target|^2), and once that distance has not shrunk for
-    ``stall_steps`` steps climbs the indices greedily (each step maximises
-    a_k w_k + a_r w_r: the SQP's step without its regulariser).
-
-    The greedy step never goes down a valley of w to reach a better basin; this one
-    does, which is what the horizon optimum can do and the per-step methods cannot.
-    Returns (N + 1, n) [rad].
-    """
-    N = task.N
-    theta = np.empty((N + 1, task.problem.arm.n))
-    theta[0] = task.q0
-    target = np.asarray(target, dtype=float)
-    closest, since = math.inf, 0
-    reaching = True
-    for n in range(1, N + 1):
-        theta[n] = theta[n - 1]
-        piece = _piece(task, 0, n)
-        program = WindowProgram(
-            piece,
-            theta[: n + 1],
-            n,
-            n,
-            pull_to=target if reaching else None,
-            tube_margin=START_TUBE_MARGIN,
-        )
-        x, result = program.solve(solver)
-        q = x.reshape(-1)
-        step = np.vstack([theta[n - 1], q])
-        # Whatever the solver says, a step is kept only if it is feasible: SNOPT's
-        # "cannot be improved" (41) often stops at a fine point, and a "success" can
-        # sit a feasibility tolerance outside the tube; else the other solver, once.
-        if not check_feasibility(_piece(task, n - 1, n), step).ok:
-            x, result = program.solve("ipopt" if solver == "snopt" else "snopt")
-            q = x.reshape(-1)
-            step = np.vstack([theta[n - 1], q])
-            if not check_feasibility(_piece(task, n - 1, n), step).ok:
-                raise ValidationError(
-                    "start",
-                    "reconfigured",
-                    f"a start whose step {n} (t = "
-                    f"{n * task.period:g} s) solves ({solver} code "
-                    f"{solver_code(result)})",
-                )
-        theta[n] = q
-        if reaching:
-            distance = float(np.linalg.norm(q - target))
-            if distance < closest - 1e-4:
-                closest, since = distance, 0
-            else:
-                since += 1
-            reaching = since < stall_steps
-        if progress is not None and n % 200 == 0:
-            progress(
-                {"start": "reconfigured", "knot": n, "reaching": reaching, "wall_time_s": None}
-            )
-    return theta

@@ -60,7 +60,7 @@ STALL_STEPS = 50
 TUBE_MARGIN = 0.02
 #: |f(theta~)| [m] a heading step must keep (the runs are held to 1e-6 m).
 RESIDUAL_LIMIT = 1e-7
-#: The plan's target time after its start [s] (horizon.families.plans, cheap).
+#: The plan's target time after its start [s] (horizon.starts.plans, cheap).
 TARGET_AFTER = 1.0
 #: Longest journey a rollout follows [s] before it counts as not arriving.
 MAX_JOURNEY = 15.0

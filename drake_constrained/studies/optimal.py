@@ -8,7 +8,7 @@ through the same Diagram (:func:`solve_scenario`) and the keys it adds to the
 replay's summary (:func:`optimal_summary`). The bound is
 :func:`~drake_constrained.studies.bound.decoupled_bound`, the slice search
 :func:`~drake_constrained.studies.bound.best_in_slice`, the reconfigured start
-:func:`~drake_constrained.horizon.families.reconfigured_start`; the global search
+:func:`~drake_constrained.horizon.starts.reconfigured_start`; the global search
 over families is :mod:`~drake_constrained.studies.search`.
 
 No file I/O here: ``checkpoint`` and ``progress`` are callables passed in.
@@ -23,8 +23,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from drake_constrained.errors import ValidationError
-from drake_constrained.horizon.families import reconfigured_start
 from drake_constrained.horizon.optimiser import HorizonSolution, optimise
+from drake_constrained.horizon.starts import reconfigured_start
 from drake_constrained.horizon.task import HorizonTask, objective
 from drake_constrained.laws.problem import ControlProblem
 from drake_constrained.solvers import HORIZON_SOLVERS

@@ -9,8 +9,8 @@ runs) call. ``search="local"`` is the solve from one named start
 2. the configuration families (:func:`~drake_constrained.horizon.families.
    find_families`), the SQP's own always kept;
 3. for every other family and every arrival plan
-   (:func:`~drake_constrained.horizon.families.plans`) a feasible reconfiguring
-   start (:func:`~drake_constrained.horizon.families.reconfiguring_start`),
+   (:func:`~drake_constrained.horizon.starts.plans`) a feasible reconfiguring
+   start (:func:`~drake_constrained.horizon.starts.reconfiguring_start`),
    evaluated through ``map`` (the caller's process pool or Dask executor) and kept
    by ``store`` (a resumable search skips the starts already done);
 4. the best ``polish`` starts polished by overlapping windows of the horizon
@@ -37,6 +37,7 @@ import numpy as np
 
 from drake_constrained.errors import ValidationError
 from drake_constrained.horizon import families as fam
+from drake_constrained.horizon import starts
 from drake_constrained.horizon.optimiser import HorizonSolution
 from drake_constrained.horizon.task import HorizonTask, check_feasibility, objective
 from drake_constrained.solvers import HORIZON_SOLVERS
@@ -170,7 +171,7 @@ def global_search(
     sqp_objective = objective(task, sqp_theta)
     found = fam.find_families(task, sqp_theta, cheap=cheap, seed=seed, progress=progress)
     timings["families_s"] = time.perf_counter() - started
-    plans = fam.plans(task.N * task.period, cheap=cheap)
+    plans = starts.plans(task.N * task.period, cheap=cheap)
     sqp_feasible = check_feasibility(task, sqp_theta).ok
     # An SQP run a solver tolerance outside the tube (SNOPT's 1e-6) is no candidate:
     # its family then gets a start of its own (the greedy climb along its ridge).
@@ -192,7 +193,7 @@ def global_search(
     screened = run(pairs, screen=True) if pairs else []
     chosen = choose_full(pairs, screened, full_starts)
     if not sqp_feasible:
-        chosen.append((found[0], fam.Plan(0.0, None)))
+        chosen.append((found[0], starts.Plan(0.0, None)))
     full = run(chosen, screen=False) if chosen else []
     estimates = {(o.family, o.plan): o.estimate for o in screened}
     for outcome in full:

@@ -1,7 +1,7 @@
 """The global search's starts: one per configuration family and arrival plan, and their J.
 
 :func:`evaluate_start` builds the reconfiguring start of a family by a plan
-(:func:`~drake_constrained.horizon.families.reconfiguring_start`) and evaluates
+(:func:`~drake_constrained.horizon.starts.reconfiguring_start`) and evaluates
 it (or only screens it up to its arrival); :func:`start_job` is the same as a
 picklable job for a process pool or Dask, the task built once per worker.
 The search that uses them: :mod:`.search`.
@@ -17,6 +17,7 @@ import numpy as np
 
 from drake_constrained.errors import ValidationError
 from drake_constrained.horizon import families as fam
+from drake_constrained.horizon import starts
 from drake_constrained.horizon.task import HorizonTask, check_feasibility, objective
 
 
@@ -84,15 +85,15 @@ def evaluate_start(
     task: HorizonTask,
     reference: np.ndarray,
     family: fam.Family,
-    plan: fam.Plan,
+    plan: starts.Plan,
     screen: bool = False,
 ) -> StartOutcome:
     """The start of ``family`` by ``plan`` and its J; ``screen``: only up to its
-    arrival, with :func:`~drake_constrained.horizon.families.estimate_start`'s
+    arrival, with :func:`~drake_constrained.horizon.starts.estimate_start`'s
     figure (``objective`` None)."""
     started = time.perf_counter()
     try:
-        theta = fam.reconfiguring_start(task, reference, family, plan, until_arrival=screen)
+        theta = starts.reconfiguring_start(task, reference, family, plan, until_arrival=screen)
     except ValidationError as error:
         return StartOutcome(
             family.label, plan.label, None, time.perf_counter() - started, str(error)
@@ -103,7 +104,7 @@ def evaluate_start(
             plan.label,
             None,
             time.perf_counter() - started,
-            estimate=fam.estimate_start(task, theta, family),
+            estimate=starts.estimate_start(task, theta, family),
         )
     if not check_feasibility(task, theta).ok:
         return StartOutcome(

@@ -32,7 +32,8 @@ from pydrake.common.value import Value
 from pydrake.systems.framework import EventStatus
 
 from drake_constrained.errors import ValidationError
-from drake_constrained.horizon.families import Family, estimate_start, find_families
+from drake_constrained.horizon.families import Family, find_families
+from drake_constrained.horizon.starts import estimate_start
 from drake_constrained.horizon.task import HorizonTask
 from drake_constrained.laws import reconfigure as law
 from drake_constrained.laws.problem import StepResult, StepStatus
