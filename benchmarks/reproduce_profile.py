@@ -47,7 +47,7 @@ PHASES = (
     ("worker: warm-up (kernels)", "_warm ("),
     ("aux: index maps", "_maps_of ("),
     ("aux: replays", "_write_replay ("),
-    ("worker: runs", "execute (drake_constrained/studies/sweep.py"),
+    ("worker: runs", "execute (drake_constrained/studies/execution.py"),
     ("worker: start-up (imports, arm)", "pool_worker.py"),
     ("coordinator: fronts (write_study)", "write_study (drake_constrained/studies/front.py"),
     ("coordinator: reach study", "write_study (drake_constrained/studies/kinematic_reach"),

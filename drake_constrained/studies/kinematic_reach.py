@@ -31,7 +31,7 @@ import numpy as np
 
 from drake_constrained.scenario import Scenario
 from drake_constrained.studies.dominance import dominated_by
-from drake_constrained.studies.sweep import STATUS_FAILED, Run, make_run
+from drake_constrained.studies.records import STATUS_FAILED, Run, make_run
 
 #: K_r of the gain sweep (K_r = 0 is added as the reference).
 GAINS = (0.3, 1.0, 3.0, 10.0, 30.0, 100.0, 300.0, 1e3, 2e3, 3e3, 5e3, 1e4, 3e4, 1e5)

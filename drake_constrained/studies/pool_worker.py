@@ -41,12 +41,13 @@ def init(robot_spec, warm=None) -> None:
     pool's workers, the settings of one run of each kind, the stamp to leave): the
     first worker to take the lock compiles (or loads) the kernels of each kind while
     the others wait for it, then load them from the cache
-    (:func:`~drake_constrained.studies.sweep.warm_up`).
+    (:func:`~drake_constrained.studies.warm_up.warm_up`).
     """
     for name in COORDINATOR_SIGNALS:
         signal.signal(getattr(signal, name), signal.SIG_IGN)
     die_with_parent()
-    from drake_constrained.studies.sweep import _worker_arm, warm_up
+    from drake_constrained.studies.execution import _worker_arm
+    from drake_constrained.studies.warm_up import warm_up
 
     _worker_arm(robot_spec)
     if warm is not None:

@@ -140,7 +140,7 @@ def _path_figure(
     out: Path, case_dir: Path, stem: str, title: str, shown: dict | None, base, arm
 ) -> Path:
     from drake_constrained.figures.paths import plot_desired_path
-    from drake_constrained.studies.sweep import arrays_path
+    from drake_constrained.studies.records import arrays_path
 
     if shown is not None:
         arrays = np.load(arrays_path(out, shown["id"]))

@@ -77,28 +77,18 @@ of :func:`~drake_constrained.studies.front.make_optimal_run`); a result has the
 from __future__ import annotations
 
 import concurrent.futures as cf
-import hashlib
-import json
-import logging
-import multiprocessing
-import os
-import socket
 import sys
 import time
-import traceback
 from collections import deque
 from collections.abc import Callable, Sequence
 from concurrent.futures.process import BrokenProcessPool
 from pathlib import Path
 from typing import NamedTuple
 
-import numpy as np
-
 from drake_constrained.errors import (
     DrakeConstrainedError,
     OutputError,
     SchedulerLost,
-    ValidationError,
 )
 from drake_constrained.results import (
     as_stored,
@@ -107,43 +97,60 @@ from drake_constrained.results import (
     write_json,
     write_npz,
 )
-from drake_constrained.scenario import Scenario, from_dict, to_dict
-from drake_constrained.studies import pool_worker
+from drake_constrained.scenario import to_dict
 from drake_constrained.studies.claims import DEFAULT_STALE_AFTER_S, Claims
+from drake_constrained.studies.execution import _compute, _worker_arm, execute
+from drake_constrained.studies.executors import SCHEDULER_TIMEOUT_S, _Executors
+from drake_constrained.studies.records import (
+    SAVED_RATE_HZ,
+    STATUS_DEGRADED,
+    STATUS_FAILED,
+    STATUS_OK,
+    Run,
+    arrays_path,
+    check_record,
+    is_done,
+    load_record,
+    make_run,
+    record_path,
+    run_id,
+    runs_dir,
+)
+from drake_constrained.studies.warm_up import warm_stamp, warm_up, warm_up_settings
+
+#: What other modules take from here (the sweep's public face; the pieces live in
+#: records, execution, warm_up and executors).
+__all__ = [
+    "SAVED_RATE_HZ",
+    "SCHEDULER_TIMEOUT_S",
+    "STATUS_DEGRADED",
+    "STATUS_FAILED",
+    "STATUS_OK",
+    "Run",
+    "SweepOutcome",
+    "_Executors",
+    "_compute",
+    "_worker_arm",
+    "arrays_path",
+    "check_record",
+    "execute",
+    "is_done",
+    "load_record",
+    "make_run",
+    "record_path",
+    "run_id",
+    "run_sweep",
+    "runs_dir",
+    "warm_stamp",
+    "warm_up",
+    "warm_up_settings",
+]
 
 #: How often a process waiting for runs claimed by others looks again [s].
 POLL_S = 0.5
 
-#: How long to try to reach a dask scheduler [s].
-SCHEDULER_TIMEOUT_S = 15.0
-
 #: How long to wait for the other runs of a broken pool to settle [s].
 BROKEN_POOL_GRACE_S = 30.0
-
-#: Sample rate of the arrays saved beside each record [Hz].
-SAVED_RATE_HZ = 20.0
-
-STATUS_OK = "ok"
-STATUS_DEGRADED = "degraded"
-STATUS_FAILED = "failed"
-
-
-class Run(NamedTuple):
-    """One simulation of a sweep.
-
-    Attributes:
-        id: hash of ``to_dict(scenario)`` (:func:`run_id`).
-        label: what the run stands for, e.g. ``{"method": "sqp", "alpha": 0.3}``
-            (JSON-able; stored in the record, not part of the id).
-        scenario: the full settings.
-        compute: how the run is computed, ``(scenario, arm, label) -> result``
-            (module-level, so that it pickles by name); ``None``: simulated.
-    """
-
-    id: str
-    label: dict
-    scenario: Scenario
-    compute: Callable | None = None
 
 
 class SweepOutcome(NamedTuple):
@@ -166,333 +173,7 @@ class SweepOutcome(NamedTuple):
     shared: int = 0
 
 
-def run_id(scenario: Scenario) -> str:
-    """A 16-hex-digit hash of the scenario's full settings (stable across processes)."""
-    text = json.dumps(to_dict(scenario), sort_keys=True, separators=(",", ":"))
-    return hashlib.sha256(text.encode()).hexdigest()[:16]
-
-
-def make_run(scenario: Scenario, label: dict) -> Run:
-    return Run(run_id(scenario), dict(label), scenario)
-
-
-def runs_dir(directory: str | Path) -> Path:
-    return Path(directory) / "runs"
-
-
-def record_path(directory: str | Path, rid: str) -> Path:
-    return runs_dir(directory) / f"{rid}.json"
-
-
-def arrays_path(directory: str | Path, rid: str) -> Path:
-    return runs_dir(directory) / f"{rid}.npz"
-
-
-def check_record(directory: str | Path, run: Run) -> tuple[dict | None, str | None]:
-    """The stored record of ``run``, verified (see the module docstring).
-
-    Returns:
-        ``(record, None)`` for an intact record of ``run``'s settings (any status),
-        ``(None, None)`` when there is none, ``(None, problem)`` when there is one
-        that cannot be used, ``problem`` saying why in a few words.
-    """
-    path = record_path(directory, run.id)
-    name = f"{path.parent.name}/{path.name}"
-    try:
-        text = path.read_text()
-    except FileNotFoundError:
-        return None, None
-    except (OSError, UnicodeDecodeError) as error:
-        return None, f"{name} is unreadable ({type(error).__name__})"
-    try:
-        record = json.loads(text)
-    except ValueError:
-        return None, f"{name} is damaged (not valid JSON)"
-    if not isinstance(record, dict) or "checksum" not in record:
-        return None, f"{name} has no checksum (written by an older version)"
-    if record["checksum"] != json_sha256({k: v for k, v in record.items() if k != "checksum"}):
-        return None, f"{name} is damaged (does not match its checksum)"
-    if record.get("settings") != to_dict(run.scenario):
-        return None, f"{name} holds other settings"
-    if not is_done(record):
-        return record, None
-    arrays = arrays_path(directory, run.id)
-    expected = (record.get("arrays") or {}).get("sha256")
-    try:
-        if expected is None or file_sha256(arrays) != expected:
-            return (
-                None,
-                f"{path.parent.name}/{arrays.name} is damaged (does not match "
-                "the SHA-256 in its record)",
-            )
-    except FileNotFoundError:
-        return None, f"{path.parent.name}/{arrays.name} is missing"
-    return record, None
-
-
-def load_record(directory: str | Path, run: Run) -> dict | None:
-    """The stored record of ``run`` if it is intact and has ``run``'s settings."""
-    return check_record(directory, run)[0]
-
-
-def is_done(record: dict | None) -> bool:
-    return record is not None and record.get("status") in (STATUS_OK, STATUS_DEGRADED)
-
-
-# --- worker side -------------------------------------------------------------------
-
-_ARM = None
-_ARM_SPEC = None
-
-
-def _worker_arm(robot_spec):
-    """The arm of ``robot_spec``, loaded once per worker process."""
-    global _ARM, _ARM_SPEC
-    if _ARM is None or _ARM_SPEC != robot_spec:
-        from drake_constrained.maths.robot import load_arm
-
-        _ARM = load_arm(robot_spec)
-        _ARM_SPEC = robot_spec
-    return _ARM
-
-
-def execute(rid: str, settings: dict, label: dict, compute: Callable | None = None) -> dict:
-    """Run one simulation (in a worker) and return its record, with ``_arrays``.
-
-    ``compute``: the run's own (``Run.compute``), else the scenario is simulated.
-    Never raises for a failure of the run itself: the record then has status
-    ``failed``, the error and its traceback.
-    """
-    record = {
-        "id": rid,
-        "label": label,
-        "settings": settings,
-        "status": STATUS_FAILED,
-        "summary": None,
-        "error": None,
-        "traceback": None,
-        "worker": {"host": socket.gethostname(), "pid": os.getpid()},
-    }
-    try:
-        from drake_constrained.systems.controllers import importing_allowed
-
-        # The coordinator read the scenario and checked its permission to import a
-        # user's controller; what it sends is its own.
-        with importing_allowed():
-            scenario = from_dict(settings)
-        result = _compute(rid, label, scenario, _worker_arm(scenario.robot), compute)
-    except Exception as error:  # recorded, not lost: the sweep goes on
-        record["error"] = f"{type(error).__name__}: {error}"
-        record["traceback"] = traceback.format_exc()
-        return record
-    summary = result.summary
-    finite = np.isfinite(summary["W_k"]) and np.isfinite(summary["W_r"])
-    record["status"] = STATUS_DEGRADED if summary["degraded"] or not finite else STATUS_OK
-    record["summary"] = summary
-    stride = max(1, int(round(1.0 / (SAVED_RATE_HZ * scenario.period))))
-    record["_arrays"] = {
-        name: getattr(result, name)[::stride] for name in ("t", "p_d", "p_e", "w_k", "w_r")
-    }
-    return record
-
-
-def _compute(rid: str, label: dict, scenario: Scenario, arm, compute: Callable | None):
-    """The result of one run (the seam where tests inject faults into workers:
-    tests/faults/sitecustomize.py)."""
-    if compute is not None:
-        return compute(scenario, arm, label)
-    from drake_constrained.simulation import simulate
-
-    return simulate(scenario=scenario, arm=arm)
-
-
-def _kernel_key(run: Run) -> tuple:
-    """What decides which compiled kernels a run needs."""
-    c = run.scenario.controller
-    return (
-        c.kind,
-        c.solver,
-        c.qp_solver,
-        run.scenario.constraint.kind,
-        run.scenario.internal_loop.kind,
-        run.compute,
-    )
-
-
-def warm_up(settings: list[dict], stamp: Path | None = None) -> None:
-    """Two control steps of each scenario (in a worker, before its first run); if
-    all went through, ``stamp`` is written (:func:`warm_stamp`)."""
-    from drake_constrained.simulation import simulate
-    from drake_constrained.systems.controllers import importing_allowed
-
-    ok = True
-    for one in settings:
-        try:
-            # As in execute: the coordinator checked the permission to import a
-            # user's controller; these settings are its own.
-            with importing_allowed():
-                scenario = from_dict(one)
-            simulate(
-                scenario=scenario.with_overrides({"duration": 2 * scenario.period}),
-                arm=_worker_arm(scenario.robot),
-            )
-        except Exception:  # never fails the worker: the run itself says what is wrong
-            ok = False
-    if ok and stamp is not None:
-        try:
-            stamp.touch()
-        except OSError:  # no stamp: the next sweep warms up again
-            pass
-
-
-def warm_stamp(runs: Sequence[Run]) -> Path | None:
-    """The stamp that says the kernels of ``runs``' kinds are in numba's cache:
-    in ``NUMBA_CACHE_DIR`` if set, else in ``maths/__pycache__`` (where numba
-    caches the kernels, all in ``maths/``); ``None`` where that folder does not
-    exist yet or cannot be written."""
-    import platform
-
-    import llvmlite.binding
-    import numba
-
-    import drake_constrained
-
-    package = Path(drake_constrained.__file__).resolve().parent
-    folder = Path(os.environ.get("NUMBA_CACHE_DIR") or package / "maths" / "__pycache__")
-    if not (folder.is_dir() and os.access(folder, os.W_OK)):
-        return None
-    digest = hashlib.sha256()
-    for part in (
-        numba.__version__,
-        sys.version,
-        platform.machine(),
-        llvmlite.binding.get_host_cpu_name(),
-        repr(sorted({repr(_kernel_key(r)) for r in runs if r.compute is None})),
-    ):
-        digest.update(part.encode() + b"\0")
-    for source in sorted(package.rglob("*.py")):
-        status = source.stat()
-        digest.update(
-            f"{source.relative_to(package)} {status.st_mtime_ns} {status.st_size}\0".encode()
-        )
-    return folder / f"warm-{digest.hexdigest()[:16]}.stamp"
-
-
-def warm_up_settings(runs: Sequence[Run]) -> list[dict]:
-    """The settings of one run of each kind of ``runs`` that needs compiled kernels
-    (runs with their own ``compute`` are left out: the horizon optimum's kernels
-    are the SQP's)."""
-    kinds: dict[tuple, dict] = {}
-    for run in runs:
-        if run.compute is None:
-            kinds.setdefault(_kernel_key(run), to_dict(run.scenario))
-    return list(kinds.values())
-
-
 # --- coordinator side --------------------------------------------------------------
-
-
-class _Executors:
-    """Makes (and remakes, after a worker died) the executor a sweep submits to."""
-
-    def __init__(
-        self,
-        workers: int | None,
-        scheduler: str | None,
-        robot_spec,
-        warm: tuple[list[dict], Path | None] | None = None,
-    ):
-        self.scheduler = scheduler
-        self.robot_spec = robot_spec
-        self.client = None
-        #: (lock, done, settings, stamp) of the local workers' warm-up
-        #: (pool_worker.init); ``warm`` is (settings, stamp).
-        self.warm_state = None
-        if scheduler:
-            from dask.distributed import Client
-
-            try:
-                self.client = Client(scheduler, timeout=SCHEDULER_TIMEOUT_S)
-            except TypeError as error:  # dask's words for a tls:// without its context
-                raise ValidationError(
-                    "--scheduler",
-                    scheduler,
-                    "a scheduler this process "
-                    "can reach: a tls:// address needs the cluster's "
-                    "certificates in the dask configuration, e.g. "
-                    "DASK_DISTRIBUTED__COMM__TLS__CA_FILE, "
-                    "..._TLS__CLIENT__CERT, ..._TLS__CLIENT__KEY "
-                    f"(docs/cluster.md; dask: {error})",
-                ) from error
-            except (OSError, TimeoutError, ValueError) as error:
-                raise ValidationError(
-                    "--scheduler",
-                    scheduler,
-                    f"the address of a running dask scheduler (could not connect: {error})",
-                ) from error
-            # The client logs each failed reconnection with a traceback when the
-            # scheduler goes away; the sweep says it in one line (SchedulerLost).
-            self._client_log = logging.getLogger("distributed.client")
-            self._client_level = self._client_log.level
-            self._client_log.setLevel(logging.CRITICAL)
-            threads = sum(self.client.nthreads().values()) or 1
-            self.workers = workers or threads
-        else:
-            self.workers = workers or os.cpu_count() or 1
-            if warm and warm[0] and self.workers > 1:
-                context = multiprocessing.get_context("spawn")
-                self.warm_state = (context.Lock(), context.Value("b", 0), *warm)
-        self.executor = None
-
-    def kernels_warm(self) -> bool:
-        """Whether the workers' warm-up is done (or there is none)."""
-        return self.warm_state is None or bool(self.warm_state[1].value)
-
-    def new(self):
-        if self.client is not None:
-            self.executor = self.client.get_executor(pure=False)
-        else:
-            # spawn: workers start clean (no inherited threads or Drake state).
-            self.executor = cf.ProcessPoolExecutor(
-                max_workers=self.workers,
-                mp_context=multiprocessing.get_context("spawn"),
-                initializer=pool_worker.init,
-                initargs=(self.robot_spec, self.warm_state),
-            )
-        return self.executor
-
-    def stop(self, *, now: bool) -> None:
-        """Shut the executor down; ``now`` also stops runs in progress."""
-        executor, self.executor = self.executor, None
-        if executor is not None:
-            if now and isinstance(executor, cf.ProcessPoolExecutor):
-                # The pool has no public way to stop a running task; its processes are
-                # ours, so kill them (they ignore SIGTERM, left to us; cancel_futures
-                # drops the queued ones).
-                processes = list((getattr(executor, "_processes", None) or {}).values())
-                for process in processes:
-                    process.kill()
-                for process in processes:
-                    process.join(timeout=10)
-            if isinstance(executor, cf.ProcessPoolExecutor):
-                executor.shutdown(wait=not now, cancel_futures=True)
-            else:  # dask's ClientExecutor: shutdown(wait) cancels what is pending
-                for future in list(getattr(executor, "_futures", ())):
-                    future.cancel()
-                executor.shutdown(wait=False)
-
-    def close(self) -> None:
-        if self.client is not None:
-            client, self.client = self.client, None
-            try:
-                client.close(timeout=SCHEDULER_TIMEOUT_S)
-            except Exception:  # a scheduler already gone: nothing left to close
-                pass
-            self._client_log.setLevel(self._client_level)
-
-    def lost(self) -> bool:
-        """Whether this sweep's dask client has lost its scheduler."""
-        return self.client is not None and self.client.status != "running"
 
 
 def _progress(total: int, initial: int, quiet: bool, description: str):

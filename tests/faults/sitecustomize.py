@@ -52,15 +52,15 @@ def _fault(rid: str, label: dict) -> None:
 
 
 def _install() -> None:
-    from drake_constrained.studies import sweep
+    from drake_constrained.studies import execution
 
-    compute = sweep._compute
+    compute = execution._compute
 
     def faulty_compute(rid, label, scenario, arm, run_compute):
         _fault(rid, label)
         return compute(rid, label, scenario, arm, run_compute)
 
-    sweep._compute = faulty_compute
+    execution._compute = faulty_compute
 
 
 if any(os.environ.get(name) for name in _NAMES):

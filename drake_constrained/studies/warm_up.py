@@ -1,0 +1,99 @@
+"""The workers' warm-up: the compiled kernels of each kind of run compiled (or
+loaded) once before a local sweep's first run, and the stamp that says they are in
+numba's cache (why: :mod:`~drake_constrained.studies.sweep`'s docstring,
+"Compiled kernels")."""
+
+from __future__ import annotations
+
+import hashlib
+import os
+import sys
+from collections.abc import Sequence
+from pathlib import Path
+
+from drake_constrained.scenario import from_dict, to_dict
+from drake_constrained.studies.execution import _worker_arm
+from drake_constrained.studies.records import Run
+
+
+def _kernel_key(run: Run) -> tuple:
+    """What decides which compiled kernels a run needs."""
+    c = run.scenario.controller
+    return (
+        c.kind,
+        c.solver,
+        c.qp_solver,
+        run.scenario.constraint.kind,
+        run.scenario.internal_loop.kind,
+        run.compute,
+    )
+
+
+def warm_up(settings: list[dict], stamp: Path | None = None) -> None:
+    """Two control steps of each scenario (in a worker, before its first run); if
+    all went through, ``stamp`` is written (:func:`warm_stamp`)."""
+    from drake_constrained.simulation import simulate
+    from drake_constrained.systems.controllers import importing_allowed
+
+    ok = True
+    for one in settings:
+        try:
+            # As in execute: the coordinator checked the permission to import a
+            # user's controller; these settings are its own.
+            with importing_allowed():
+                scenario = from_dict(one)
+            simulate(
+                scenario=scenario.with_overrides({"duration": 2 * scenario.period}),
+                arm=_worker_arm(scenario.robot),
+            )
+        except Exception:  # never fails the worker: the run itself says what is wrong
+            ok = False
+    if ok and stamp is not None:
+        try:
+            stamp.touch()
+        except OSError:  # no stamp: the next sweep warms up again
+            pass
+
+
+def warm_stamp(runs: Sequence[Run]) -> Path | None:
+    """The stamp that says the kernels of ``runs``' kinds are in numba's cache:
+    in ``NUMBA_CACHE_DIR`` if set, else in ``maths/__pycache__`` (where numba
+    caches the kernels, all in ``maths/``); ``None`` where that folder does not
+    exist yet or cannot be written."""
+    import platform
+
+    import llvmlite.binding
+    import numba
+
+    import drake_constrained
+
+    package = Path(drake_constrained.__file__).resolve().parent
+    folder = Path(os.environ.get("NUMBA_CACHE_DIR") or package / "maths" / "__pycache__")
+    if not (folder.is_dir() and os.access(folder, os.W_OK)):
+        return None
+    digest = hashlib.sha256()
+    for part in (
+        numba.__version__,
+        sys.version,
+        platform.machine(),
+        llvmlite.binding.get_host_cpu_name(),
+        repr(sorted({repr(_kernel_key(r)) for r in runs if r.compute is None})),
+    ):
+        digest.update(part.encode() + b"\0")
+    for source in sorted(package.rglob("*.py")):
+        status = source.stat()
+        digest.update(
+            f"{source.relative_to(package)} {status.st_mtime_ns} {status.st_size}\0".encode()
+        )
+    return folder / f"warm-{digest.hexdigest()[:16]}.stamp"
+
+
+def warm_up_settings(runs: Sequence[Run]) -> list[dict]:
+    """The settings of one run of each kind of ``runs`` that needs compiled kernels
+    (runs with their own ``compute`` are left out: the horizon optimum's kernels
+    are the SQP's)."""
+    kinds: dict[tuple, dict] = {}
+    for run in runs:
+        if run.compute is None:
+            kinds.setdefault(_kernel_key(run), to_dict(run.scenario))
+    return list(kinds.values())
