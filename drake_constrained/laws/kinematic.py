@@ -37,6 +37,7 @@ import numpy as np
 
 from drake_constrained.errors import ValidationError
 from drake_constrained.laws.problem import ControlProblem, step_box, task_velocity
+from drake_constrained.maths import _linalg
 from drake_constrained.maths.indices import constrained_jacobian, evaluate_indices
 from drake_constrained.maths.kinematics import Configuration
 
@@ -100,9 +101,9 @@ def law_parts(
     theta_c = np.zeros(cfg.n)
     if constraint.holonomic:
         f = constraint.residual(cfg)
-        theta_c[:k] = -constraint.gain * np.linalg.lstsq(cj.A, f, rcond=None)[0]
+        theta_c[:k] = -constraint.gain * _linalg.lstsq(cj.A, f)
     J = cj.J_rp
-    J_pinv = np.linalg.pinv(J)
+    J_pinv = _linalg.pinv(J)
     z_p = J_pinv @ (u_p - cfg.Jv_WE @ theta_c)
     z_n = mu = None
     if K_k or K_r:
@@ -337,7 +338,7 @@ def _position_correction(
         if intended_f is not None:
             r[: A.shape[0]] += A @ bias[:k] - lag_rotation * ((A_after - A) @ command[:k])
         r[A.shape[0] :] += cfg.Jv_WE @ bias - lag_rotation * ((after.Jv_WE - cfg.Jv_WE) @ command)
-    return np.linalg.lstsq(M, r / T, rcond=None)[0]
+    return _linalg.lstsq(M, r / T)
 
 
 def bias_acceleration(

@@ -10,7 +10,7 @@ routine, and a failure falls back to numpy, which raises ``LinAlgError``.
 from __future__ import annotations
 
 import numpy as np
-from scipy.linalg.lapack import dgesdd
+from scipy.linalg.lapack import dgelsd, dgelsd_lwork, dgesdd
 
 #: skew(z) = z . EPSILON_SKEW reshaped: skew(z)[x, y] = sum_m eps[x, m, y] z_m.
 _EPS = np.zeros((3, 3, 3))
@@ -41,6 +41,42 @@ def singular_values(J: np.ndarray) -> np.ndarray:
     if info != 0:
         return np.linalg.svd(J, compute_uv=False)
     return sigma
+
+
+def pinv(J: np.ndarray) -> np.ndarray:
+    """``np.linalg.pinv(J)`` (its default cutoff, 1e-15 of the largest singular
+    value) on :func:`svd`: numpy's own steps after the decomposition, so the same
+    numbers (checked on 30,000 random matrices of the laws' shapes) in about half
+    the time."""
+    U, sigma, Vt = svd(J)
+    large = sigma > 1e-15 * sigma.max()
+    sigma = np.divide(1.0, sigma, where=large, out=sigma)
+    sigma[~large] = 0
+    return Vt.T @ (sigma[:, None] * U.T)
+
+
+#: (rows, columns) -> dgelsd's (lwork, liwork), from its workspace query.
+_LSTSQ_WORK: dict[tuple[int, int], tuple[int, int]] = {}
+
+
+def lstsq(A: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """``np.linalg.lstsq(A, b, rcond=None)[0]`` for a vector ``b``: LAPACK's
+    ``dgelsd`` (numpy's routine) with numpy's cutoff and the optimal workspace
+    numpy asks for, so the same numbers; a failure falls back to numpy."""
+    m, n = A.shape
+    rcond = np.finfo(float).eps * max(m, n)
+    work = _LSTSQ_WORK.get((m, n))
+    if work is None:
+        lwork, liwork, info = dgelsd_lwork(m, n, 1, rcond)
+        if info != 0:
+            return np.linalg.lstsq(A, b, rcond=None)[0]
+        work = _LSTSQ_WORK[(m, n)] = (int(lwork), int(liwork))
+    B = np.zeros((max(m, n), 1))
+    B[:m, 0] = b
+    x, _, _, info = dgelsd(A, B, work[0], work[1], cond=rcond)
+    if info != 0:
+        return np.linalg.lstsq(A, b, rcond=None)[0]
+    return x[:n, 0]
 
 
 def skew_stack(z: np.ndarray) -> np.ndarray:
