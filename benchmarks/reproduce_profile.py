@@ -64,6 +64,7 @@ RUN_PARTS = {
     "QpController._update": "QP step",
     "ControllerSystem._update": "controller step (kinematic, QP, diffik)",
     "Monitor._calc": "monitor (p_e, w_k, w_r, f)",
+    "DivergenceWatch._publish": "divergence stop (a publish event at T)",
     "DivergenceStop.__call__": "divergence stop (Simulator monitor)",
     "TrajectorySource._calc_p_d": "trajectory",
     "_collect": "summary (_collect)",

@@ -16,6 +16,7 @@ command computed at t_n and applied over [t_n, t_n+1].
 
 from __future__ import annotations
 
+import contextlib
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field, replace
@@ -39,7 +40,7 @@ from drake_constrained.systems.controllers import (
 from drake_constrained.systems.controllers.kinematic import KinematicController
 from drake_constrained.systems.controllers.qp import QpController
 from drake_constrained.systems.controllers.sqp import SqpController
-from drake_constrained.systems.divergence import DivergenceStop
+from drake_constrained.systems.divergence import DivergenceStop, DivergenceWatch
 from drake_constrained.systems.internal_loop import (
     DrakeServo,
     Saturation,
@@ -50,6 +51,7 @@ from drake_constrained.systems.internal_loop import (
     servo_acceleration_bound,
 )
 from drake_constrained.systems.monitor import Monitor
+from drake_constrained.systems.step_times import StepTimes
 from drake_constrained.systems.trajectory import PaperPath, PathShape, TrajectorySource
 
 
@@ -75,6 +77,8 @@ class SimulationDiagram:
     diagram: Diagram
     wiring: Wiring
     loggers: dict[str, object]
+    #: The run's divergence stop when the diagram watches it (``watch_divergence``).
+    stop: DivergenceStop | None = None
 
 
 def make_path(scenario: Scenario, problem: ControlProblem) -> PaperPath:
@@ -94,9 +98,13 @@ def build_diagram(
     arm: Arm | None = None,
     extras: Sequence[Extra] = (),
     controller_factory: ControllerFactory | None = None,
+    watch_divergence: bool = False,
 ) -> SimulationDiagram:
     """Wire the closed loop of ``scenario``; ``arm`` reuses an already loaded model,
-    ``controller_factory`` replaces the scenario's controller."""
+    ``controller_factory`` replaces the scenario's controller; ``watch_divergence``
+    adds the scenario's ``stop`` checks (when any is on) as a
+    :class:`~drake_constrained.systems.divergence.DivergenceWatch` (the diagram's
+    Simulator then stops at the sample that fails them: :func:`simulate`)."""
     arm = arm if arm is not None else load_arm(scenario.robot)
     problem = ControlProblem.create(arm, scenario.constraint, scenario.q0)
     T = scenario.period
@@ -190,6 +198,15 @@ def build_diagram(
     }
     for name, logger in loggers.items():
         logger.set_name(f"log_{name}")
+    stop = None
+    if watch_divergence:
+        stop = DivergenceStop(
+            scenario.stop, T, monitor, source, holonomic=problem.constraint.holonomic
+        )
+        if stop.active:
+            watch = builder.AddSystem(DivergenceWatch(stop, monitor.metrics_output.size()))
+            builder.Connect(monitor.metrics_output, watch.metrics_input)
+            builder.Connect(source.GetOutputPort("p_d"), watch.p_d_input)
     wiring = Wiring(
         builder, scenario, problem, loop.theta, source, controller, loop.arm, loop.servo
     )
@@ -197,7 +214,7 @@ def build_diagram(
         extra(wiring)
     diagram = builder.Build()
     diagram.set_name(f"closed_loop_{scenario.controller.kind}")
-    return SimulationDiagram(diagram, wiring, loggers)
+    return SimulationDiagram(diagram, wiring, loggers, stop)
 
 
 @dataclass
@@ -265,31 +282,46 @@ def simulate(
     """
     start = time.perf_counter()
     from_dict(to_dict(scenario))  # a scenario built in Python gets the file's data checks
-    built = build_diagram(scenario, arm=arm, extras=extras, controller_factory=controller_factory)
+    built = build_diagram(
+        scenario,
+        arm=arm,
+        extras=extras,
+        controller_factory=controller_factory,
+        watch_divergence=True,
+    )
     simulator = Simulator(built.diagram)
     # The command is constant over each period: explicit Euler at T is exact for the
     # ideal loop, and the dynamic loop has only discrete state.
     ResetIntegratorFromFlags(simulator, "explicit_euler", scenario.period)
     if realtime_rate > 0:
         simulator.set_target_realtime_rate(realtime_rate)
-    stop = _divergence_stop(built)
-    if stop.active:
-        simulator.set_monitor(stop)
-    simulator.Initialize()
+    # The stop's checks run in the diagram, at the control samples only
+    # (systems/divergence.py).
+    stop = built.stop
     N = scenario.steps
     t_f = N * scenario.period
-    try:
-        if progress is None:
-            simulator.AdvanceTo(t_f)
-        else:
-            chunks = 20
-            for i in range(1, chunks + 1):
-                simulator.AdvanceTo(t_f * i / chunks)
-                progress(i / chunks)
-    except RuntimeError:
-        if stop.stopped_at_s is None:
-            raise
-        N = stop.steps()  # the logs end at the sample that failed
+    # This run's step times, on no system: the controller only adds to it.
+    times = StepTimes()
+    controller = built.wiring.controller
+    timing = (
+        controller.timed_into(times)
+        if isinstance(controller, ControllerSystem)
+        else contextlib.nullcontext()
+    )
+    with timing:
+        simulator.Initialize()
+        try:
+            if progress is None:
+                simulator.AdvanceTo(t_f)
+            else:
+                chunks = 20
+                for i in range(1, chunks + 1):
+                    simulator.AdvanceTo(t_f * i / chunks)
+                    progress(i / chunks)
+        except RuntimeError:
+            if stop.stopped_at_s is None:
+                raise
+            N = stop.steps()  # the logs end at the sample that failed
     context = simulator.get_context()
     logs = {name: logger.FindLog(context) for name, logger in built.loggers.items()}
     servo = built.wiring.servo
@@ -301,13 +333,12 @@ def simulate(
         logs,
         N,
         wall,
-        solve_times(built.wiring.controller, N),
+        times.last(N) if isinstance(controller, ControllerSystem) else solve_times(controller, N),
         saturation,
     )
     # None unless the monitor stopped the run (systems/divergence.py).
     result.summary["stopped_at_s"] = stop.stopped_at_s
     result.summary["stop_reason"] = stop.reason
-    controller = built.wiring.controller
     if isinstance(controller, KinematicController | SqpController | QpController):
         # The bound the law ran with: the scenario's, or the one derived from the
         # servo's effort limits when the scenario leaves it unset (null) [rad/s^2].
@@ -316,25 +347,12 @@ def simulate(
     return result
 
 
-def _divergence_stop(built: SimulationDiagram) -> DivergenceStop:
-    """The Simulator's monitor of the run's ``stop`` settings."""
-    scenario, wiring = built.wiring.scenario, built.wiring
-    monitor = built.diagram.GetSubsystemByName("monitor")
-    return DivergenceStop(
-        scenario.stop,
-        scenario.period,
-        monitor,
-        wiring.trajectory,
-        holonomic=wiring.problem.constraint.holonomic,
-    )
-
-
 def solve_times(controller, steps: int) -> np.ndarray:
-    """The wall-clock time [s] of each of the last ``steps`` control steps.
-
-    Measured by the controller and kept out of its Context (it is not simulation
-    state: :mod:`~drake_constrained.systems.controllers.base`); NaN for a user's
-    ``LeafSystem`` that does not keep ``solve_times``.
+    """The wall-clock time [s] of each of the last ``steps`` control steps of a
+    diagram run outside :func:`simulate` (a Simulator of one's own: the
+    controller's own recorder, ``controller.solve_times``; :func:`simulate` times
+    each run into a :class:`~drake_constrained.systems.step_times.StepTimes` of its
+    own). NaN for a user's ``LeafSystem`` that does not keep ``solve_times``.
     """
     times = np.asarray(getattr(controller, "solve_times", ()), dtype=float)
     if times.size < steps:

@@ -1,4 +1,5 @@
-"""Runs that stop when they fail: the Simulator's monitor (systems/divergence.py)."""
+"""Runs that stop when they fail: the divergence watch, and the same check as the
+Simulator's monitor (systems/divergence.py)."""
 
 from __future__ import annotations
 
@@ -116,3 +117,51 @@ def test_a_threshold_must_be_positive_or_null(field):
 class _NoPort:
     def GetOutputPort(self, name):
         return None
+
+
+@pytest.mark.parametrize("loop, K_r, duration", [("ideal", 7500.0, 3.0), ("dynamic", 3000.0, 1.0)])
+def test_the_watch_in_the_diagram_stops_where_the_simulator_monitor_stops(loop, K_r, duration):
+    # simulate() checks at the control samples only (a publish event at T); the
+    # same check as the Simulator's monitor (called after every Simulator step,
+    # after its publishes) must stop at the same sample with the same logs.
+    from pydrake.systems.analysis import ResetIntegratorFromFlags, Simulator
+
+    from drake_constrained.simulation import build_diagram
+
+    scenario = load_scenario(
+        "case1", {"controller.K_r": K_r, "duration": duration, "internal_loop.kind": loop}
+    )
+    watched = simulate(scenario=scenario)
+    assert watched.summary["stopped_at_s"] is not None
+    built = build_diagram(scenario)
+    assert built.stop is None  # build_diagram alone adds no watch
+    stop = DivergenceStop(
+        scenario.stop,
+        scenario.period,
+        built.diagram.GetSubsystemByName("monitor"),
+        built.wiring.trajectory,
+        holonomic=True,
+    )
+    simulator = Simulator(built.diagram)
+    ResetIntegratorFromFlags(simulator, "explicit_euler", scenario.period)
+    stop.bind(simulator.get_context())
+    simulator.set_monitor(stop)
+    simulator.Initialize()
+    with pytest.raises(RuntimeError):
+        simulator.AdvanceTo(duration)
+    context = simulator.get_context()
+    assert stop.stopped_at_s == watched.summary["stopped_at_s"]
+    assert stop.reason == watched.summary["stop_reason"]
+    assert context.get_time() == pytest.approx(stop.stopped_at_s, abs=1e-12)
+    theta = built.loggers["theta"].FindLog(context).data().T
+    np.testing.assert_array_equal(theta, watched.theta)
+    command = built.loggers["theta_dot_d"].FindLog(context).data().T[1:]
+    np.testing.assert_array_equal(command, watched.theta_dot_d)
+    servo = built.wiring.servo
+    if servo is not None:
+        mine, theirs = servo.saturation_in(context), watched.saturation
+        assert mine.steps == theirs.steps > 0
+        assert mine.saturated_steps == theirs.saturated_steps
+        assert mine.first_saturated_s == theirs.first_saturated_s
+        np.testing.assert_array_equal(mine.torque_over_limit, theirs.torque_over_limit)
+        np.testing.assert_array_equal(mine.speed_max, theirs.speed_max)

@@ -1,14 +1,27 @@
-"""Runs that stop when they fail: a ``Simulator`` monitor for divergence and NaN.
+"""Runs that stop when they fail: a check for divergence and NaN at every control
+sample.
 
-:class:`DivergenceStop` is set with ``Simulator.set_monitor``. After every
-simulator step that lands on a control sample t_n = n T it reads the tracking
-error |p_d - p_e| [m] and the holonomic residual f [m] (the monitor system's
-``metrics`` and the trajectory's ``p_d``, the values the loggers record at that
-sample, so nothing extra is computed) and returns a failed ``EventStatus`` when
-one passes its threshold of :class:`~drake_constrained.scenario.StopSettings` or
-is not finite. The Simulator then stops (``AdvanceTo`` raises); the stop's time
-and reason stay on this object for the summary. It only reads: a run that does
-not cross a threshold is bit for bit the run without it.
+:class:`DivergenceStop` holds the check. At every control sample t_n = n T it
+reads the tracking error |p_d - p_e| [m] and the holonomic residual f [m] (the
+monitor system's ``metrics`` and the trajectory's ``p_d``, the values the loggers
+record at that sample, so nothing extra is computed) and returns a failed
+``EventStatus`` when one passes its threshold of
+:class:`~drake_constrained.scenario.StopSettings` or is not finite. The Simulator
+then stops (``AdvanceTo`` raises); the stop's time and reason stay on the stop
+for the summary. It only reads: a run that does not cross a threshold is bit for
+bit the run without it.
+
+Two ways to run it, with the same result (tests/test_divergence.py):
+
+- :class:`DivergenceWatch`, what :func:`~drake_constrained.simulation.simulate`
+  uses: a system in the diagram with a periodic publish event at T, so Python is
+  called once per control step, also on the dynamic loop whose Simulator steps
+  every 1 ms plant step. A failed publish stops the Simulator after every publish
+  event of that step has run (Drake dispatches all of a step's publish events and
+  throws afterwards), so the loggers hold the failing sample t_n, as before;
+- the stop itself as ``Simulator.set_monitor(stop)``: Drake calls it after every
+  Simulator step, after that step's publish events; it skips the steps between
+  control samples (10 of 11 Python calls wasted on the dynamic loop).
 """
 
 from __future__ import annotations
@@ -16,7 +29,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from pydrake.systems.framework import EventStatus
+from pydrake.systems.framework import EventStatus, LeafSystem
 
 
 class DivergenceStop:
@@ -43,6 +56,17 @@ class DivergenceStop:
         self._holonomic = holonomic
         self.stopped_at_s: float | None = None
         self.reason: str | None = None
+        self._contexts = None  # (root, monitor's, trajectory's): bind()
+
+    def bind(self, root_context) -> None:
+        """Watch the Simulator whose Context is ``root_context``: the monitor's
+        and the trajectory's Contexts are found in it once, not at every call
+        (calls with another root Context look them up as before)."""
+        self._contexts = (
+            root_context,
+            self._monitor.GetMyContextFromRoot(root_context),
+            self._source.GetMyContextFromRoot(root_context),
+        )
 
     @property
     def active(self) -> bool:
@@ -99,13 +123,50 @@ class DivergenceStop:
         # Between control samples (the dynamic plant's steps) there is nothing logged.
         if not math.isclose(t, n * self.period, rel_tol=1e-9, abs_tol=1e-12):
             return EventStatus.DidNothing()
-        monitor = self._monitor
-        metrics = monitor.metrics_output.Eval(monitor.GetMyContextFromRoot(root_context))
-        p_d = self._p_d.Eval(self._source.GetMyContextFromRoot(root_context))
+        bound = self._contexts
+        if bound is not None and bound[0] is root_context:  # pybind: the same object
+            monitor_context, source_context = bound[1], bound[2]
+        else:
+            monitor_context = self._monitor.GetMyContextFromRoot(root_context)
+            source_context = self._source.GetMyContextFromRoot(root_context)
+        metrics = self._monitor.metrics_output.Eval(monitor_context)
+        p_d = self._p_d.Eval(source_context)
         reason = self.check(t, metrics, p_d)
         if reason is None:
             return EventStatus.DidNothing()
+        return self._stop_at(n, reason)
+
+    def observe(self, t: float, metrics: np.ndarray, p_d: np.ndarray) -> EventStatus:
+        """The verdict at the control sample ``t`` = n T [s] (:class:`DivergenceWatch`)."""
+        reason = self.check(t, metrics, p_d)
+        if reason is None:
+            return EventStatus.DidNothing()
+        return self._stop_at(round(t / self.period), reason)
+
+    def _stop_at(self, n: int, reason: str) -> EventStatus:
         self.stopped_at_s, self.reason = float(n * self.period), reason
         # No system named: Failed(monitor_system, ...) with our Python Monitor crashed
         # pydrake 1.51 when the Simulator formatted its message (a C++ system did not).
         return EventStatus.Failed(None, reason)
+
+
+class DivergenceWatch(LeafSystem):
+    """A :class:`DivergenceStop` as a system: its check as a periodic publish
+    event at every control sample t_n = n T.
+
+    Input ports ``metrics`` (5 + m: the monitor's [p_e, w_k, w_r, f]) and ``p_d``
+    (3) [m, W] (attributes ``metrics_input``, ``p_d_input``); no output, no state.
+    """
+
+    def __init__(self, stop: DivergenceStop, metrics_size: int):
+        super().__init__()
+        self.set_name("divergence_stop")
+        self.stop = stop
+        self.metrics_input = self.DeclareVectorInputPort("metrics", metrics_size)
+        self.p_d_input = self.DeclareVectorInputPort("p_d", 3)
+        self.DeclarePeriodicPublishEvent(stop.period, 0.0, self._publish)
+
+    def _publish(self, context) -> EventStatus:
+        return self.stop.observe(
+            context.get_time(), self.metrics_input.Eval(context), self.p_d_input.Eval(context)
+        )

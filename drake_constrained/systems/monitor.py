@@ -33,19 +33,12 @@ class Monitor(LeafSystem):
         self._problem = problem
         self.m = problem.constraint.m
         constraint = problem.constraint
-        self._chain = problem.chain if constraint.world_directions else None
-        self.theta_input = self.DeclareVectorInputPort("theta", problem.arm.n)
-        self.metrics_output = self.DeclareVectorOutputPort("metrics", 5 + self.m, self._calc)
-
-    def _calc(self, context, output):
-        problem = self._problem
-        constraint = problem.constraint
-        theta = self.theta_input.Eval(context)
-        values = np.empty(5 + self.m)
-        chain = self._chain
-        if chain is not None:
-            world_metrics(
-                np.ascontiguousarray(theta, dtype=float),
+        chain = problem.chain if constraint.world_directions else None
+        #: world_metrics' constant arguments, gathered once (the call is per step).
+        self._world_arguments = (
+            None
+            if chain is None
+            else (
                 chain.R_pre,
                 chain.p_pre,
                 chain.axes,
@@ -55,10 +48,21 @@ class Monitor(LeafSystem):
                 constraint.p_WC0,
                 False,
                 1,
-                values,
             )
+        )
+        self.theta_input = self.DeclareVectorInputPort("theta", problem.arm.n)
+        self.metrics_output = self.DeclareVectorOutputPort("metrics", 5 + self.m, self._calc)
+
+    def _calc(self, context, output):
+        theta = self.theta_input.Eval(context)
+        values = np.empty(5 + self.m)
+        arguments = self._world_arguments
+        if arguments is not None:
+            world_metrics(np.ascontiguousarray(theta, dtype=float), *arguments, values)
             output.SetFromVector(values)
             return
+        problem = self._problem
+        constraint = problem.constraint
         cfg = problem.kinematics.at(theta)
         values[:3] = cfg.p_WE
         values[3] = manipulability(cfg.J_kp)

@@ -27,12 +27,11 @@ caches keyed by their exact inputs), so Contexts of one diagram can be advanced
 interleaved, cloned mid-run and restarted.
 
 Wall-clock time. The time each :meth:`ControllerSystem.compute` takes is measured
-but is not state: in the Context it would make the states of two identical runs
-differ (and a cloned Context would carry another run's measurement). Each
-update appends it to :attr:`ControllerSystem.solve_times`, a list on the system
-that nothing reads back (a side channel for reports, in the order the updates ran:
-with one Context per diagram, as :func:`~drake_constrained.simulation.simulate`
-runs it, entry i is step i).
+but is not state (:mod:`~drake_constrained.systems.step_times`): each update adds
+it to the :class:`~drake_constrained.systems.step_times.StepTimes` of the run in
+progress, the one :func:`~drake_constrained.simulation.simulate` lends the
+controller for its run (:meth:`ControllerSystem.timed_into`), else the
+controller's own (:attr:`ControllerSystem.solve_times`, for a user's Simulator).
 
 Both outputs are state output ports, so nothing downstream re-runs the controller.
 Subclasses implement :meth:`ControllerSystem.compute`.
@@ -40,7 +39,9 @@ Subclasses implement :meth:`ControllerSystem.compute`.
 
 from __future__ import annotations
 
+import contextlib
 import time
+from collections.abc import Iterator
 
 import numpy as np
 from pydrake.systems.framework import LeafSystem
@@ -61,6 +62,7 @@ from drake_constrained.laws.problem import (
 from drake_constrained.laws.settings import constructor_arguments, settings_for
 from drake_constrained.laws.step_problem import StepObjective, StepProblem, StepProblemView
 from drake_constrained.maths.path import PaperPath
+from drake_constrained.systems.step_times import StepTimes
 
 
 class ControllerSystem(LeafSystem):
@@ -69,8 +71,9 @@ class ControllerSystem(LeafSystem):
     Attributes:
         theta_input, p_d_input, p_d_dot_input, p_d_next_input: the input ports.
         theta_dot_d_output, status_output: the output ports.
-        solve_times: wall-clock seconds of every :meth:`compute`, in call order
-            (a measurement, not state: see the module docstring).
+        solve_times: wall-clock seconds of every :meth:`compute` run outside
+            :meth:`timed_into` (a user's Simulator), in call order (a measurement,
+            not state: see the module docstring).
     """
 
     #: Where a controller holds the ``body`` kind's velocity constraint A x = 0:
@@ -95,7 +98,8 @@ class ControllerSystem(LeafSystem):
         self.status_output = self.DeclareStateOutputPort("status", self._status)
         self.DeclareInitializationDiscreteUpdateEvent(self._start)
         self.DeclarePeriodicDiscreteUpdateEvent(self.period, 0.0, self._update)
-        self.solve_times: list[float] = []
+        self._own_times = StepTimes()
+        self._add_time = self._own_times.seconds.append
         #: gain name -> (optional input port, the constructor's value).
         self._gain_inputs: dict[str, tuple[object, float]] = {}
         #: The dynamic loop's servo the optimisers predict (:meth:`predict_servo`),
@@ -108,6 +112,21 @@ class ControllerSystem(LeafSystem):
         #: controller sees p_d, p_d_dot and p_d(t + T) only.
         self.path_preview: PaperPath | None = None
         self.task_duration: float | None = None
+
+    @property
+    def solve_times(self) -> list[float]:
+        """Wall-clock seconds [s] of the steps timed outside :meth:`timed_into`."""
+        return self._own_times.seconds
+
+    @contextlib.contextmanager
+    def timed_into(self, times: StepTimes) -> Iterator[StepTimes]:
+        """Within the block, every step's time goes to ``times`` (one run's
+        recorder) instead of :attr:`solve_times`."""
+        previous, self._add_time = self._add_time, times.seconds.append
+        try:
+            yield times
+        finally:
+            self._add_time = previous
 
     def declare_gain_input(self, name: str):
         """An optional input port ``name`` (size 1) that sets the gain of that name
@@ -217,18 +236,18 @@ class ControllerSystem(LeafSystem):
             self.p_d_input.Eval(context),
             self.p_d_dot_input.Eval(context),
             self.p_d_next_input.Eval(context),
-            context.get_discrete_state(self._command).value().copy(),
+            context.get_discrete_state(self._command).CopyToVector(),
         )
         if self._servo_state is not None:
-            self._servo_velocity = context.get_discrete_state(self._servo_state).value().copy()
+            self._servo_velocity = context.get_discrete_state(self._servo_state).CopyToVector()
         if self._law_state is None:
             start = time.perf_counter()
             result = self.compute(context.get_time(), *inputs)
         else:
-            state = context.get_discrete_state(self._law_state).value().copy()
+            state = context.get_discrete_state(self._law_state).CopyToVector()
             start = time.perf_counter()
             result = self.compute(context.get_time(), *inputs, state=state)
-        self.solve_times.append(time.perf_counter() - start)
+        self._add_time(time.perf_counter() - start)
         if self._law_state is not None and result.state is not None:
             discrete_state.get_mutable_vector(self._law_state).SetFromVector(result.state)
         command = result.theta_dot
