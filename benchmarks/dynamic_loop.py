@@ -29,8 +29,10 @@ constraint), with gravity (the arm falls onto its limits: SAP's limit
 constraints become active), with sampled output ports; and what the closed loop
 adds per plant step beside it: the servo's ``InverseDynamics`` (its own
 plant context, one inverse-dynamics pass per step), the three 1 kHz loggers,
-and a Python ``Simulator`` monitor that returns at once (as
-``DivergenceStop`` does between control samples).
+and a Python ``Simulator`` monitor that returns at once (what
+``DivergenceStop`` cost between control samples while it was the Simulator's
+monitor; ``simulate`` now checks at the control samples only, a publish event
+at T: systems/divergence.py).
 
 The machine is shared: the load average before and after is printed.
 """
@@ -209,7 +211,7 @@ def plant_alone(
     monitor = None
     if python_monitor:
 
-        def monitor(root_context):  # DivergenceStop's test between control samples
+        def monitor(root_context):  # the old stop's test between control samples
             t = root_context.get_time()
             math.isclose(t, round(t / 0.01) * 0.01, rel_tol=1e-9, abs_tol=1e-12)
             return EventStatus.DidNothing()

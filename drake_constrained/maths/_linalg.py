@@ -55,6 +55,9 @@ def pinv(J: np.ndarray) -> np.ndarray:
     return Vt.T @ (sigma[:, None] * U.T)
 
 
+#: np.finfo(float).eps (np.finfo costs microseconds a call).
+_DOUBLE_EPS = float(np.finfo(float).eps)
+
 #: (rows, columns) -> dgelsd's (lwork, liwork), from its workspace query.
 _LSTSQ_WORK: dict[tuple[int, int], tuple[int, int]] = {}
 
@@ -64,7 +67,7 @@ def lstsq(A: np.ndarray, b: np.ndarray) -> np.ndarray:
     ``dgelsd`` (numpy's routine) with numpy's cutoff and the optimal workspace
     numpy asks for, so the same numbers; a failure falls back to numpy."""
     m, n = A.shape
-    rcond = np.finfo(float).eps * max(m, n)
+    rcond = _DOUBLE_EPS * max(m, n)
     work = _LSTSQ_WORK.get((m, n))
     if work is None:
         lwork, liwork, info = dgelsd_lwork(m, n, 1, rcond)
