@@ -40,8 +40,9 @@ loop):
 
 The evaluation is a callable ``evaluate(x, grad, rows, jacobian) -> phi`` that
 fills grad (n), rows (3 + m) and jacobian (3 + m, n) in place;
-:class:`WorldStepProgram` is the compiled one for the ``plane`` and ``point``
-kinds (kinematics, indices and rows in one numba call, ~12 us), and
+:class:`~drake_constrained.maths.step_terms.WorldStepProgram` is the compiled one
+for the ``plane`` and ``point`` kinds (kinematics, indices and rows in one numba
+call, ~12 us), and
 :func:`~drake_constrained.maths.step_sqp_compiled.solve_world` runs this loop
 with it compiled end to end (each QP by daqp's C interface,
 :mod:`~drake_constrained.maths.daqp_native`): the same numbers as :func:`solve`,
@@ -58,13 +59,6 @@ import numpy as np
 from numba import njit
 
 from drake_constrained.maths import daqp_native
-
-# The program's terms for plane and point, compiled (maths/step_terms.py).
-from drake_constrained.maths.step_terms import (  # noqa: F401 (re-exported)
-    WorldStepProgram,
-    step_box,
-    world_step_terms,
-)
 
 
 class SqpStatus(enum.IntEnum):
