@@ -73,6 +73,7 @@ def run(case: str, alpha: float, loop: str, method: str, mode: str, duration: fl
         "solve_time_ms_median": s["solve_time_ms_median"],
         "wall_s": time.perf_counter() - start,
         "search_wall_s": decisions[0]["search_wall_time_s"] if decisions else None,
+        "search_cpu_s": decisions[0].get("search_cpu_time_s") if decisions else None,
         "choices": [d["choice"] for d in decisions],
     }
 
@@ -80,8 +81,8 @@ def run(case: str, alpha: float, loop: str, method: str, mode: str, duration: fl
 def text_table(rows: list[dict]) -> str:
     head = (
         "| case | alpha | loop | method | reconfigure | J | J / optimum | J / off | tube / delta"
-        " | max abs f [m] | speed / v | saturation | search [s] | choices |\n"
-        "|---|---:|---|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---|\n"
+        " | max abs f [m] | speed / v | saturation | search [s] | search CPU [s] | choices |\n"
+        "|---|---:|---|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---|\n"
     )
     lines = []
     for r in rows:
@@ -95,6 +96,7 @@ def text_table(rows: list[dict]) -> str:
         optimum = OPTIMUM.get((r["case"], r["alpha"]))
         sat = r["torque_saturation_fraction"]
         search = r["search_wall_s"]
+        cpu = r.get("search_cpu_s")
         of_optimum = "-" if optimum is None else f"{r['J'] / optimum:.4f}"
         lines.append(
             f"| {r['case']} | {r['alpha']:g} | {r['loop']} | {r['method']} | {r['reconfigure']} "
@@ -103,6 +105,7 @@ def text_table(rows: list[dict]) -> str:
             f"{r['residual_max_m']:.1e} | {r['speed_over_bound']:.6f} | "
             f"{'-' if sat is None else f'{sat:.4f}'} | "
             f"{'-' if search is None else f'{search:.1f}'} | "
+            f"{'-' if cpu is None else f'{cpu:.1f}'} | "
             f"{', '.join(r['choices']) or '-'} |"
         )
     return head + "\n".join(lines) + "\n"

@@ -68,6 +68,10 @@ def test_the_decision_heads_for_the_family_that_pays(plan_half):
     stay = plan.predictions[0].value
     assert abs(stay / SQP_J_CASE1_HALF - 1) < 5e-3
     assert 1.11 < plan.predictions[choice].value / stay < 1.15
+    # The two parts of the search are timed within its whole.
+    parts = plan.families_wall_time_s + plan.rollouts_wall_time_s
+    assert 0 < plan.rollouts_wall_time_s and parts <= plan.search_wall_time_s
+    assert 0 < plan.search_cpu_time_s
 
 
 def test_a_journey_keeps_every_constraint_at_every_knot(plan_half):

@@ -8,7 +8,7 @@ module is that as a control law, wrapped around a controller's own law (SQP, QP)
 - **Search** (at initialisation; the horizon layer's part, so in the shell:
   :func:`~drake_constrained.systems.controllers.reconfigure.plan_reconfiguration`):
   the families of the previewed path (:func:`~drake_constrained.horizon.families.
-  find_families`, the reference theta(t0) held, :data:`SEARCH_RESTARTS`).
+  find_families`, the reference theta(t0) held, its ``cheap`` mode).
 - **Decision** (:func:`decide`): per family, a prediction of its J over the rest of
   the preview: the journey to its ridge configuration :data:`TARGET_AFTER` s in,
   rolled out by :func:`rollout` (the heading step in the ideal loop, then
@@ -66,10 +66,6 @@ TARGET_AFTER = 1.0
 MAX_JOURNEY = 15.0
 #: Corrections of the heading step's rows by the exact p_e and f.
 CORRECTIONS = 4
-#: The search's random restarts per sample knot (1 s and the preview's middle).
-#: ``cheap=True``'s 4 miss the family that pays on case I (seed 0, measured):
-#: 12 find it, in about 3 s at load 5.
-SEARCH_RESTARTS = 12
 #: A journey arrives only if, after its heading and :data:`CLIMB` s of the
 #: greedy climb (the QP law's step), it ends within this max joint distance [rad]
 #: of the family's ridge over the joints that move anything: a heading stalled far

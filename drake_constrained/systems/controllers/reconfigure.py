@@ -39,7 +39,6 @@ from drake_constrained.laws.problem import StepResult, StepStatus
 from drake_constrained.laws.reconfigure import (
     ARRIVAL_DISTANCE,
     MARGIN,
-    SEARCH_RESTARTS,
     TARGET_AFTER,
     HeadingStep,
     Prediction,
@@ -55,7 +54,8 @@ class ReconfigurationPlan:
     every cloned Context). ``start`` [s]: the search's time; ``families``: as
     :func:`find_families` found them (knots counted from ``start``);
     ``predictions``: the decision at ``start`` (one per family, ``sqp`` first: the
-    stay)."""
+    stay). The times [s]: the whole search's wall and CPU (this process) time, and
+    the wall time of its two parts, ``find_families`` and the rollouts."""
 
     start: float
     theta_start: np.ndarray
@@ -63,6 +63,9 @@ class ReconfigurationPlan:
     families: tuple[Family, ...]
     predictions: tuple[Prediction, ...]
     search_wall_time_s: float
+    search_cpu_time_s: float = math.nan
+    families_wall_time_s: float = math.nan
+    rollouts_wall_time_s: float = math.nan
 
     def as_dict(self) -> dict:
         return {
@@ -70,6 +73,9 @@ class ReconfigurationPlan:
             "families": [f.label for f in self.families],
             "predictions": [dataclasses.asdict(p) for p in self.predictions],
             "search_wall_time_s": self.search_wall_time_s,
+            "search_cpu_time_s": self.search_cpu_time_s,
+            "families_wall_time_s": self.families_wall_time_s,
+            "rollouts_wall_time_s": self.rollouts_wall_time_s,
         }
 
 
@@ -174,25 +180,27 @@ def plan_reconfiguration(
 ) -> ReconfigurationPlan:
     """The search at ``start`` [s] from theta [rad] over ``steps`` periods of
     ``path`` and the first decision (module docstring)."""
-    begin = time.perf_counter()
+    begin, begin_cpu = time.perf_counter(), time.process_time()
     task = horizon_task(step_problem, path, start, theta, steps)
     reference = np.repeat(task.q0[None, :], task.N + 1, axis=0)
+    # find_families' cheap mode as it is (its own restarts, ridge grid and SNOPT
+    # table): on cases I and II it finds the family that pays (docs/reconfigure.md).
     families = tuple(
-        find_families(
-            task,
-            reference,
-            times=[TARGET_AFTER, 0.5 * task.N * task.period],
-            restarts=SEARCH_RESTARTS,
-        )
+        find_families(task, reference, times=[TARGET_AFTER, 0.5 * task.N * task.period], cheap=True)
     )
+    found = time.perf_counter()
     predictions = predict(heading, task, families, 0, climbing_law(step_problem), reachable, margin)
+    end = time.perf_counter()
     return ReconfigurationPlan(
         start=float(start),
         theta_start=np.array(theta, dtype=float),
         horizon_steps=int(steps),
         families=families,
         predictions=predictions,
-        search_wall_time_s=time.perf_counter() - begin,
+        search_wall_time_s=end - begin,
+        search_cpu_time_s=time.process_time() - begin_cpu,
+        families_wall_time_s=found - begin,
+        rollouts_wall_time_s=end - found,
     )
 
 
