@@ -80,8 +80,13 @@ counted in the summary's ``retried_steps``, not as a failure.
 Behind the dynamic loop's servo (:meth:`QpLaw.behind_servo`): linearised
 at theta_0 with the period T' of the servo's predicted lag
 (:meth:`~.base.ControllerSystem.predicted_step`), the box rate-limited and cut to
-brake before the joint limits, the tube rows also held tau ahead; the compiled path
-falls back to :func:`~drake_constrained.laws.fallback.tracking_fallback`
+brake before the joint limits, the tube rows also held tau ahead (aimed at p_d(t +
+T + tau) from the path's preview when the shell passes ``p_d_ahead``); on the
+compiled path also the servo's request and gravity's load within the effort
+limits as daqp rows (:meth:`QpLaw.limit_torque`,
+:mod:`~drake_constrained.laws.servo_torque`), a step left empty retried without
+gravity's rows and then without the rate limit, then
+:func:`~drake_constrained.laws.fallback.tracking_fallback`
 (docs/optimisers_behind_servo.md).
 
 Failure. A step whose solve fails (infeasible, or no convergence after the
@@ -111,8 +116,10 @@ import numpy as np
 from pydrake.solvers import ClarabelSolver, MathematicalProgram, OsqpSolver, SolutionResult
 
 from drake_constrained.errors import ValidationError
-from drake_constrained.laws.fallback import fallback_command, tracking_fallback
+from drake_constrained.laws.fallback import fallback_command
 from drake_constrained.laws.problem import StepResult, StepStatus, task_velocity
+from drake_constrained.laws.qp_behind_servo import QpBehindServo
+from drake_constrained.laws.servo_torque import ServoTorque, TorqueRows
 from drake_constrained.laws.settings import ConstraintLevel, Tracking
 from drake_constrained.laws.step_problem import StepProblem, StepProblemView
 from drake_constrained.maths import daqp_native
@@ -149,7 +156,7 @@ def _clip(x: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
     return np.minimum(np.maximum(x, lo), hi)
 
 
-class QpLaw(StepProblemView):
+class QpLaw(StepProblemView, QpBehindServo):
     """The QP law for one :class:`~drake_constrained.laws.step_problem.StepProblem`
     (module docstring).
 
@@ -186,6 +193,9 @@ class QpLaw(StepProblemView):
         arm = problem.arm
         n, k, m = arm.n, arm.k, problem.constraint.m
         self._behind_servo = False
+        #: The servo's torque rows (:meth:`limit_torque`), or ``None``.
+        self.servo_torque: ServoTorque | None = None
+        self._torque_rows: TorqueRows | None = None  # this step's
         # The program, built once; per step only coefficients and bounds change.
         prog = MathematicalProgram()
         x = prog.NewContinuousVariables(n, "theta_dot")
@@ -334,16 +344,21 @@ class QpLaw(StepProblemView):
         on daqp; module docstring, "Solvers") rather than the MathematicalProgram's."""
         return self._terms is not None
 
-    def step(self, theta, theta_0, T, p_d, p_d_dot, p_d_next, previous=None) -> StepResult:
+    def step(
+        self, theta, theta_0, T, p_d, p_d_dot, p_d_next, previous=None, p_d_ahead=None
+    ) -> StepResult:
         """One step (module docstring) from theta [rad], linearised at theta_0 [rad]
         with theta~ = theta_0 + T x (T [s]: the period, or less behind the servo,
         :meth:`~drake_constrained.systems.controllers.base.ControllerSystem.
         predicted_step`); ``previous`` [rad/s] is the held command (OSQP's warm
-        start; ``None``: a cold start)."""
+        start; ``None``: a cold start); ``p_d_ahead`` [m]: p_d(t + T + tau) from the
+        path's preview, where the look-ahead tube aims (``None``: extrapolated)."""
         if self._plain_compiled_step:
             return self._compute_compiled(theta, p_d, p_d_dot, p_d_next, previous)
         if self._terms is not None:
-            return self._compute_world(theta, theta_0, T, p_d, p_d_dot, p_d_next, previous)
+            return self._compute_world(
+                theta, theta_0, T, p_d, p_d_dot, p_d_next, previous, p_d_ahead
+            )
         problem = self.problem
         constraint = problem.constraint
         # Linearised where the step starts, or where the servo takes the arm with
@@ -365,7 +380,8 @@ class QpLaw(StepProblemView):
         if self.tracking is Tracking.TUBE:
             # (39') divided by T: rows in m/s, the tube is delta / T wide.
             self._tracking.UpdateCoefficients(
-                cfg.Jv_WE, *self.step_problem.tube.velocity_rows(cfg.p_WE, p_d_next, p_d_dot, T)
+                cfg.Jv_WE,
+                *self.step_problem.tube.velocity_rows(cfg.p_WE, p_d_next, p_d_dot, T, p_d_ahead),
             )
         else:
             self._tracking.UpdateCoefficients(
@@ -391,7 +407,9 @@ class QpLaw(StepProblemView):
 
         return self._second_order_solves(self._first_guess(guess, lo, hi), solve_at)
 
-    def _compute_world(self, theta, theta_0, T, p_d, p_d_dot, p_d_next, previous) -> StepResult:
+    def _compute_world(
+        self, theta, theta_0, T, p_d, p_d_dot, p_d_next, previous, p_d_ahead=None
+    ) -> StepResult:
         """:meth:`step` for ``plane`` and ``point`` on daqp: the terms from one
         compiled call (:mod:`~drake_constrained.maths.step_qp`), the program in
         buffers made at construction, one direct daqp call per solve."""
@@ -399,6 +417,10 @@ class QpLaw(StepProblemView):
         n = arm.n
         upper, lower = self._dense_upper, self._dense_lower
         terms.evaluate(theta_0)
+        if self.servo_torque is not None:
+            # v_1 = (theta_0 - theta) / G: predicted_step moves theta by G v_1.
+            v1 = (theta_0 - theta) / self.step_problem.box.lead
+            self._torque_rows = self.servo_torque.rows_for(theta, v1, theta_0, T)
         if self.tracking is Tracking.TUBE:
             centre, half_width = (p_d_next - terms.p_WE) / T, self.delta / T
         else:
@@ -413,7 +435,7 @@ class QpLaw(StepProblemView):
             lower[:n], upper[:n] = box.limit(theta_0, lower[:n], upper[:n], previous)
         if self.lookahead > 0.0:
             lower[n : n + 3], upper[n : n + 3] = self.step_problem.tube.velocity_rows(
-                terms.p_WE, p_d_next, p_d_dot, T
+                terms.p_WE, p_d_next, p_d_dot, T, p_d_ahead
             )
         cost_scale = self._cost_scale if T == self.period else -self.objective_scale * T
         cost = np.multiply(cost_scale, terms.gradient, out=self._dense_cost)
@@ -430,17 +452,17 @@ class QpLaw(StepProblemView):
                 terms.f, terms.rows, terms.F, step.theta_dot, T, upper, lower
             )
 
-        step = self._second_order_solves(
-            self._first_guess(previous, lower[:n], upper[:n]), solve_at
-        )
-        if step.status is StepStatus.FALLBACK and self.lookahead > 0.0:
-            # Behind the servo (laws/fallback.py): keep the constraint and the box.
-            start = np.zeros(n) if previous is None else previous
-            command = tracking_fallback(
-                self.problem, theta_0, T, p_d_next, start, lower[:n].copy(), upper[:n].copy()
+        def solve_in(box_lower, box_upper):
+            lower[:n], upper[:n] = box_lower, box_upper
+            return self._second_order_solves(
+                self._first_guess(previous, lower[:n], upper[:n]), solve_at
             )
-            if command is not None:
-                return step._replace(theta_dot=command)
+
+        step = solve_in(lower[:n], upper[:n])
+        if step.status is StepStatus.FALLBACK and self.lookahead > 0.0:
+            step = self._behind_servo_retries(
+                step, solve_in, theta_0, T, p_d_next, previous, (theta, p_d, p_d_dot)
+            )
         return step
 
     def _compute_compiled(self, theta, p_d, p_d_dot, p_d_next, previous) -> StepResult:
@@ -536,13 +558,22 @@ class QpLaw(StepProblemView):
         tracking rows and the m constraint rows of ``rows`` (3 + m, n)."""
         n = rows.shape[1]
         lo, hi = lower[:n], upper[:n]
+        sense = self._dense_sense
+        torque = self._torque_rows
+        if torque is not None:
+            # Behind the servo: its predicted request within the limits, as rows
+            # after the tracking and constraint rows.
+            rows = np.vstack([rows, torque.matrix])
+            upper = np.concatenate([upper, torque.upper])
+            lower = np.concatenate([lower, torque.lower])
+            sense = self._torque_sense
         x, _, code, _ = daqp.solve(
             self._dense_hessian,
             cost,
             rows,
             upper,
             lower,
-            self._dense_sense,
+            sense,
             primal_tol=DAQP_PRIMAL_TOLERANCE,
         )
         if code <= 0:

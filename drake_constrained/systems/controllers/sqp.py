@@ -50,7 +50,7 @@ class SqpController(Reconfiguring, BuiltFromSettings, OptimiserSystem):
         regularization: rho >= 0, weight of |x|^2 [scaled objective / (rad/s)^2].
         K_p: the fallback's Cartesian gains [1/s].
         fast_path: with ``sqp-daqp``, run the SQP's loop compiled
-            (:func:`~drake_constrained.maths.step_sqp.solve_world`, daqp's C
+            (:func:`~drake_constrained.maths.step_sqp_compiled.solve_world`, daqp's C
             interface; where :data:`~drake_constrained.maths.daqp_native.AVAILABLE`).
             ``False`` keeps the Python loop (:func:`~drake_constrained.maths.
             step_sqp.solve`, ``daqp.solve`` per QP): the reference it equals bit
@@ -130,4 +130,6 @@ class SqpController(Reconfiguring, BuiltFromSettings, OptimiserSystem):
                 return heading._replace(state=state)
         # theta~ = theta_0 + T' x: (theta, T), or where the servo takes the arm.
         theta_0, T = self.predicted_step(theta, previous)
-        return self.law.step(theta, theta_0, T, p_d, p_d_dot, p_d_next, previous, state)
+        return self.law.step(
+            theta, theta_0, T, p_d, p_d_dot, p_d_next, previous, state, self.previewed_target(t)
+        )
