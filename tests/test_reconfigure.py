@@ -132,6 +132,83 @@ def test_a_heading_step_keeps_a_rate_limited_box_and_the_exact_tube(problem):
     )
 
 
+@pytest.fixture(scope="module")
+def behind_servo():
+    """The controller behind Drake's servo (its torque rows), case I, alpha 0.5, and
+    the families of the search over the whole task."""
+    from drake_constrained.horizon.families import find_families
+
+    c = controller(**{"internal_loop.kind": "dynamic"})
+    steps = int(round(c.task_duration / c.period))
+    task = shell.horizon_task(c.reconfigure_problem, c.path_preview, 0.0, c.problem.q0, steps)
+    reference = np.repeat(task.q0[None, :], task.N + 1, axis=0)
+    families = find_families(task, reference, times=[1.0, 0.5 * task.N * task.period], cheap=True)
+    return c, task, families
+
+
+def _s1_gravity_share(arm, q):
+    """|gravity's torque| / effort limit on Baxter's s1 at q, from the plant itself."""
+    plant = arm.plant
+    context = plant.CreateDefaultContext()
+    plant.SetPositions(context, arm.full_positions(q))
+    tau_g = plant.CalcGravityGeneralizedForces(context)[arm.v_indices]
+    limits = np.array(
+        [plant.get_joint_actuator(i).effort_limit() for i in plant.GetJointActuatorIndices()]
+    )
+    return abs(tau_g[1]) / limits[1]
+
+
+def test_behind_the_servo_the_effort_limits_stop_the_heading_to_the_paying_family(behind_servo):
+    # docs/reconfigure.md: the paying family's ridge asks ~0.99 of s1's limit for
+    # gravity alone; gravity's rows (0.95 of it) stop the heading before it.
+    c, task, families = behind_servo
+    servo = c._servo_model()
+    assert servo is not None and np.isfinite(servo[1]) and servo[2].lookahead > 0
+    paying = [
+        f
+        for f in families[1:]
+        if np.isfinite(f.values).any()
+        and shell.estimate_start(task, task.q0[None, :], f)
+        > 1.02 * shell.estimate_start(task, task.q0[None, :], families[0])
+    ]
+    assert paying
+    for f in paying:
+        ridge = f.ridge[np.all(np.isfinite(f.ridge), axis=1)]
+        assert max(_s1_gravity_share(c.problem.arm, q) for q in ridge) > 0.95
+    f = paying[0]
+    target = np.where(f.active, f.at(100), task.q0)
+    # In the ideal loop it arrives; as behind the servo the rows stop it.
+    assert law.rollout(c._heading, task, target, f.active) is not None
+    with pytest.raises(law.EffortLimited) as stop:
+        law.rollout(c._heading, task, target, f.active, None, servo)
+    assert 0 < stop.value.time < 5.0
+    assert _s1_gravity_share(c.problem.arm, stop.value.configuration) > 0.9
+
+
+def test_a_heading_step_behind_the_servo_keeps_its_torque_rows(behind_servo):
+    c, task, families = behind_servo
+    torque, a_max, tube = c._servo_model()
+    f = families[1]
+    target = np.where(f.active, f.at(100), task.q0)
+    box = StepBox(c.problem.arm, task.period, task.speed, a_max)
+    q, previous, T = task.q0.copy(), np.zeros(7), task.period
+    for n in range(60):
+        lower, upper, _ = box.bounds(q, T, previous)
+        rows = torque.rows_for(q, previous, q, T)
+        p_e = c.problem.kinematics.at(q).p_WE
+        bounds = tube.position_bounds(p_e, task.p_d[n + 1], (task.p_d[n + 1] - task.p_d[n]) / T, T)
+        x = c._heading.step(q, T, target, f.active, bounds, (lower, upper), rows)
+        assert x is not None
+        # The servo's request for x, from Drake's M, C v and gravity at its first
+        # plant step (ServoTorque.request, not the rows): within the limits.
+        request = torque.request(q + torque.time_step * previous, previous, x)
+        assert np.all(np.abs(request) <= torque.limits * (1 + 1e-9))
+        value = rows.matrix @ x
+        assert np.all(value <= rows.upper + 1e-6) and np.all(value >= rows.lower - 1e-6)
+        q, previous = q + T * x, x
+    assert np.linalg.norm((q - target)[f.active]) < np.linalg.norm((task.q0 - target)[f.active])
+
+
 def test_decide_stays_unless_a_family_pays_by_the_margin():
     stay = Prediction("sqp", 1.0, 0.0)
     assert decide((stay, Prediction("a", 1.01, 2.0)), 0) == 0

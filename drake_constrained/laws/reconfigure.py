@@ -111,11 +111,15 @@ class HeadingStep:
         active: np.ndarray,
         tube_bounds: tuple[np.ndarray, np.ndarray],
         box: tuple[np.ndarray, np.ndarray],
+        torque=None,
     ) -> np.ndarray | None:
         """The command x [rad/s] towards ``target`` [rad] over the ``active`` joints
         from theta_0 [rad] with theta~ = theta_0 + T x (T [s]); ``tube_bounds``
-        (lower, upper) [m] on p_e(theta~) in W, ``box`` (lower, upper) [rad/s] on x.
-        ``None`` when no step holds them (the caller takes its own law's step)."""
+        (lower, upper) [m] on p_e(theta~) in W, ``box`` (lower, upper) [rad/s] on x;
+        ``torque``: behind the servo, its :class:`~drake_constrained.laws.
+        servo_torque.TorqueRows` (the predicted request and gravity within the
+        effort limits, exact linear rows on x, so not corrected). ``None`` when no
+        step holds them (the caller takes its own law's step)."""
         n, m = self.n, self.m
         lower_box, upper_box = box
         if np.any(lower_box > upper_box):
@@ -124,6 +128,10 @@ class HeadingStep:
         terms.evaluate(theta_0)
         p_e0, f0 = terms.p_WE.copy(), terms.f.copy()
         rows = terms.rows.copy()
+        sense = self._sense
+        if torque is not None:
+            rows = np.vstack([rows, torque.matrix])
+            sense = np.concatenate([sense, np.zeros(torque.matrix.shape[0], dtype=np.int32)])
         # |theta_0 + T x - target|^2 / T^2 = |x - (target - theta_0)/T|^2 on the
         # active joints; the others only by a tiny weight (they move nothing).
         weight = np.where(active, 1.0, 1e-6)
@@ -133,15 +141,17 @@ class HeadingStep:
         slack = 0.5 * TUBE_MARGIN * (hi_p - lo_p)
         lo_p, hi_p = lo_p + slack, hi_p - slack
         e_p, e_f = np.zeros(3), np.zeros(m)
-        upper, lower = np.empty(n + 3 + m), np.empty(n + 3 + m)
+        upper, lower = np.empty(n + rows.shape[0]), np.empty(n + rows.shape[0])
+        if torque is not None:
+            lower[n + 3 + m :], upper[n + 3 + m :] = torque.lower, torque.upper
         x = None
         for _ in range(CORRECTIONS):
             lower[:n], upper[:n] = lower_box, upper_box
             lower[n : n + 3] = (lo_p - p_e0 - e_p) / T
             upper[n : n + 3] = (hi_p - p_e0 - e_p) / T
-            upper[n + 3 :] = lower[n + 3 :] = (-f0 - e_f) / T
+            upper[n + 3 : n + 3 + m] = lower[n + 3 : n + 3 + m] = (-f0 - e_f) / T
             solution, _, code, _ = daqp.solve(
-                H, cost, rows, upper, lower, self._sense, primal_tol=DAQP_PRIMAL_TOLERANCE
+                H, cost, rows, upper, lower, sense, primal_tol=DAQP_PRIMAL_TOLERANCE
             )
             if code <= 0:
                 return None
@@ -150,7 +160,7 @@ class HeadingStep:
             exact.evaluate(theta_0 + T * x)
             # What the linear rows miss at this x, held fixed for the next solve.
             e_p = exact.p_WE - p_e0 - T * (rows[:3] @ x)
-            e_f = exact.f - f0 - T * (rows[3:] @ x)
+            e_f = exact.f - f0 - T * (rows[3 : 3 + m] @ x)
             inside = np.all(exact.p_WE >= tube_bounds[0]) and np.all(exact.p_WE <= tube_bounds[1])
             if inside and np.abs(exact.f).max() <= RESIDUAL_LIMIT:
                 return x
@@ -163,13 +173,26 @@ class Prediction:
     the journey the rollout took (``arrival`` [s] after the start; NaN if none) and,
     for a family that cannot be headed for, why (``no journey``: a heading step
     failed or it took longer than :data:`MAX_JOURNEY`; ``not arrived``: it ended
-    away from the ridge; ``effort limits``: the servo's effort limits do not allow
-    the controller's rate limit somewhere on the journey or the ridge)."""
+    away from the ridge; ``effort limits``: behind the servo with its torque rows,
+    they stop the rollout's heading (``arrival``: when), or without them, the
+    servo's effort limits do not allow the controller's rate limit somewhere on the
+    journey or the ridge)."""
 
     label: str
     value: float
     arrival: float
     reason: str = ""
+
+
+class EffortLimited(Exception):
+    """A rollout behind the servo stopped by the servo's torque rows: the heading
+    step meets everything else there but not them. ``time`` [s]: how far it got;
+    ``configuration`` [rad]: where."""
+
+    def __init__(self, time: float, configuration: np.ndarray):
+        super().__init__(f"the effort limits stop the heading at t = {time:.2f} s")
+        self.time = time
+        self.configuration = configuration
 
 
 def rollout(
@@ -178,24 +201,49 @@ def rollout(
     target: np.ndarray,
     active: np.ndarray,
     climb=None,
+    servo=None,
 ) -> np.ndarray | None:
     """The journey from task.q0 towards ``target`` by the heading step in the ideal
     loop (theta_n+1 = theta_n + T x, the plain tube and box), until the distance
     stalls (:data:`STALL_STEPS`), then :data:`CLIMB` s of ``climb`` (a
     :class:`~drake_constrained.laws.qp.QpLaw`'s step) if given: its knots
     (M + 1, n) [rad], ``None`` if a step fails or it has not arrived after
-    :data:`MAX_JOURNEY` s."""
+    :data:`MAX_JOURNEY` s.
+
+    ``servo`` (a :class:`~drake_constrained.laws.servo_torque.ServoTorque`, the
+    controller's rate limit a_max [rad/s^2] and its :class:`Tube` with the
+    look-ahead): the heading behind the servo, as modelled: each step
+    rate-limited around the previous command, in the look-ahead tube (aimed at
+    the previewed p_d), within the servo's torque rows, gravity's included (the
+    servo's velocity taken as the previous command); :class:`EffortLimited` when
+    only the rows stop it (the same step without them exists)."""
     T, N = task.period, task.N
-    box = StepBox(task.problem.arm, T, task.speed)
-    tube = Tube(task.delta)
+    torque, a_max, tube = servo if servo is not None else (None, np.inf, Tube(task.delta))
+    box = StepBox(task.problem.arm, T, task.speed, a_max)
+    ahead = int(round(tube.lookahead / T))
     theta = [np.array(task.q0, dtype=float)]
+    previous = np.zeros_like(theta[0]) if servo is not None else None
     closest, since = math.inf, 0
     for n in range(min(N, int(round(MAX_JOURNEY / T)))):
         q = theta[-1]
-        lower, upper, empty = box.bounds(q)
+        lower, upper, empty = box.bounds(q, T, previous)
         if empty:
             return None
-        x = heading.step(q, T, target, active, tube.plain(task.p_d[n + 1]), (lower, upper))
+        if tube.lookahead > 0.0:
+            p_d_dot = (task.p_d[n + 1] - task.p_d[n]) / T
+            p_e = heading.problem.kinematics.at(q).p_WE
+            p_ahead = task.p_d[min(N, n + 1 + ahead)]
+            tube_n = tube.position_bounds(p_e, task.p_d[n + 1], p_d_dot, T, p_ahead)
+        else:
+            tube_n = tube.plain(task.p_d[n + 1])
+        if torque is None:
+            x = heading.step(q, T, target, active, tube_n, (lower, upper))
+        else:
+            rows = torque.rows_for(q, previous, q, T)
+            x = heading.step(q, T, target, active, tube_n, (lower, upper), rows)
+            if x is None and heading.step(q, T, target, active, tube_n, (lower, upper)) is not None:
+                raise EffortLimited(n * T, q)
+            previous = x
         if x is None:
             return None
         theta.append(q + T * x)

@@ -124,14 +124,17 @@ def predict(
     climb=None,
     reachable: Callable[[np.ndarray], bool] | None = None,
     margin: float = MARGIN,
+    servo=None,
 ) -> tuple[Prediction, ...]:
     """Each family's prediction over ``task`` (from its q0): ``current`` (index in
     ``families``) by staying on its ridge, every other by a rollout to its ridge
     configuration :data:`TARGET_AFTER` s in and then its ridge (module docstring).
     ``reachable(configurations)``: whether the loop can follow the controller
     through those (k, n) [rad] (behind the servo: its effort limits), else
-    everywhere. A family whose ridge alone does not beat staying by ``margin`` is
-    not rolled out (``ridge below``)."""
+    everywhere. ``servo``: the rollouts head as behind the servo (its torque rows
+    and the rate limit, :func:`~drake_constrained.laws.reconfigure.rollout`). A
+    family whose ridge alone does not beat staying by ``margin`` is not rolled out
+    (``ridge below``)."""
     target_knot = min(task.N, int(round(TARGET_AFTER / task.period)))
     stay = estimate_start(task, task.q0[None, :], families[current])
     out = []
@@ -151,7 +154,11 @@ def predict(
             continue
         active = family.active if family.active is not None else np.ones(task.q0.size, bool)
         target = np.where(active, target_of(family, target_knot), task.q0)
-        journey = rollout(heading, task, target, active, climb)
+        try:
+            journey = rollout(heading, task, target, active, climb, servo)
+        except law.EffortLimited as stop:
+            out.append(Prediction(family.label, -math.inf, stop.time, "effort limits"))
+            continue
         if journey is None:
             out.append(Prediction(family.label, -math.inf, math.nan, "no journey"))
             continue
@@ -177,6 +184,7 @@ def plan_reconfiguration(
     steps: int,
     reachable: Callable[[np.ndarray], bool] | None = None,
     margin: float = MARGIN,
+    servo=None,
 ) -> ReconfigurationPlan:
     """The search at ``start`` [s] from theta [rad] over ``steps`` periods of
     ``path`` and the first decision (module docstring)."""
@@ -189,7 +197,8 @@ def plan_reconfiguration(
         find_families(task, reference, times=[TARGET_AFTER, 0.5 * task.N * task.period], cheap=True)
     )
     found = time.perf_counter()
-    predictions = predict(heading, task, families, 0, climbing_law(step_problem), reachable, margin)
+    climb = climbing_law(step_problem)
+    predictions = predict(heading, task, families, 0, climb, reachable, margin, servo)
     end = time.perf_counter()
     return ReconfigurationPlan(
         start=float(start),
@@ -213,6 +222,7 @@ def revisit(
     theta: np.ndarray,
     reachable: Callable[[np.ndarray], bool] | None = None,
     margin: float = MARGIN,
+    servo=None,
 ) -> tuple[Prediction, ...]:
     """The decision again at ``t`` [s] from theta [rad] over the rest of the
     preview, with the families the search found (the ``sqp`` one the current)."""
@@ -223,7 +233,8 @@ def revisit(
         return tuple(Prediction(f.label, -math.inf, math.nan) for f in plan.families)
     task = horizon_task(step_problem, path, t, theta, steps)
     families = tuple(shifted(f, offset) for f in plan.families)
-    return predict(heading, task, families, 0, climbing_law(step_problem), reachable, margin)
+    climb = climbing_law(step_problem)
+    return predict(heading, task, families, 0, climb, reachable, margin, servo)
 
 
 #: Every how many knots of a journey the effort limits are checked.
@@ -296,7 +307,30 @@ class Reconfiguring:
         return all(self._effort_bound(q) >= a_max for q in configurations)
 
     def _reachability(self):
-        return None if self._effort_bound is None else self._reachable
+        # With the servo's torque rows the rollouts model the effort limits
+        # themselves (_servo_model): no refusal by the rate limit at theta(0).
+        if self._effort_bound is None or self._servo_model() is not None:
+            return None
+        return self._reachable
+
+    #: Behind the servo with its torque rows: head within them and decide by
+    #: rollouts that model them (else the ``effort limits`` refusal). A test or
+    #: experiment may turn it off to compare.
+    reconfigure_torque_rows = True
+
+    def _servo_torque(self):
+        """The law's :class:`~drake_constrained.laws.servo_torque.ServoTorque`
+        (behind Drake's servo with ``limit_torque``), or ``None``."""
+        if not self.reconfigure_torque_rows:
+            return None
+        return getattr(getattr(self, "law", None), "servo_torque", None)
+
+    def _servo_model(self):
+        torque = self._servo_torque()
+        if torque is None:
+            return None
+        problem = self.reconfigure_problem
+        return torque, float(problem.box.acceleration_bound), problem.tube
 
     def _search(self, context, state):
         if self.path_preview is None:
@@ -317,6 +351,7 @@ class Reconfiguring:
             steps,
             self._reachability(),
             self.reconfigure_margin,
+            self._servo_model(),
         )
         choice = law.decide(plan.predictions, 0, self.reconfigure_margin)
         decision = self._fresh_decision(t, 0)
@@ -358,6 +393,7 @@ class Reconfiguring:
                 theta,
                 self._reachability(),
                 self.reconfigure_margin,
+                self._servo_model(),
             )
             offset = int(round((t - plan.start) / self.period))
             choice = law.decide(predictions, 0, self.reconfigure_margin)
@@ -388,7 +424,17 @@ class Reconfiguring:
         lower, upper, _ = self.reconfigure_problem.box.bounds(theta_0, T, previous)
         p_e0 = self.problem.kinematics.at(theta_0).p_WE
         tube = self.reconfigure_problem.tube.position_bounds(p_e0, p_d_next, p_d_dot, T)
-        x = self._heading.step(theta_0, T, target, active, tube, (lower, upper))
+        box = (lower, upper)
+        torque = self._servo_torque()
+        if torque is None:
+            x = self._heading.step(theta_0, T, target, active, tube, box)
+        else:
+            # The servo's v_1: predicted_step moved theta by lead v_1.
+            lead = self.reconfigure_problem.box.lead
+            rows = torque.rows_for(theta, (theta_0 - theta) / lead, theta_0, T)
+            # Gravity's rows are kept: a heading that only the relaxed rows allow
+            # goes where gravity takes the limits; the controller's own step then.
+            x = self._heading.step(theta_0, T, target, active, tube, box, rows)
         if x is None:
             return None
         return StepResult(x, StepStatus.OK, 0)
