@@ -2,7 +2,7 @@
 
     nice .venv/bin/python experiments/reconfigure.py [--cases case1,case2] \
         [--alphas 0,0.5,1] [--loops ideal,dynamic] [--methods sqp-daqp,qp] \
-        [--duration 40] [--json experiments/results/reconfigure.json]
+        [--duration 40] [--effort-limit-scale 1] [--json experiments/results/reconfigure.json]
 
 For each case, alpha, internal loop and method (``sqp-daqp``: the SQP on our
 daqp SQP, ``sqp``: SNOPT, ``qp``): the run with ``controller.reconfigure: off``
@@ -43,7 +43,9 @@ METHODS = {
 }
 
 
-def run(case: str, alpha: float, loop: str, method: str, mode: str, duration: float) -> dict:
+def run(
+    case: str, alpha: float, loop: str, method: str, mode: str, duration: float, scale: float = 1.0
+) -> dict:
     overrides = {
         **METHODS[method],
         "controller.alpha": alpha,
@@ -51,6 +53,8 @@ def run(case: str, alpha: float, loop: str, method: str, mode: str, duration: fl
         "internal_loop.kind": loop,
         "duration": duration,
     }
+    if scale != 1.0:
+        overrides["internal_loop.effort_limit_scale"] = scale
     scenario = load_scenario(case, overrides)
     start = time.perf_counter()
     s = simulate(scenario=scenario).summary
@@ -62,6 +66,7 @@ def run(case: str, alpha: float, loop: str, method: str, mode: str, duration: fl
         "loop": loop,
         "method": method,
         "reconfigure": mode,
+        "effort_limit_scale": scale,
         "J": J,
         "W_k": s["W_k"],
         "W_r": s["W_r"],
@@ -118,6 +123,9 @@ def main(argv=None) -> int:
     parser.add_argument("--loops", default="ideal,dynamic")
     parser.add_argument("--methods", default="sqp-daqp")
     parser.add_argument("--duration", type=float, default=40.0)
+    parser.add_argument(
+        "--effort-limit-scale", type=float, default=1.0, help="internal_loop.effort_limit_scale"
+    )
     parser.add_argument("--json", default="experiments/results/reconfigure.json")
     args = parser.parse_args(argv)
     for method in args.methods.split(","):
@@ -131,7 +139,17 @@ def main(argv=None) -> int:
             for loop in args.loops.split(","):
                 for method in args.methods.split(","):
                     for mode in ("off", "auto"):
-                        rows.append(run(case, alpha, loop, method, mode, args.duration))
+                        rows.append(
+                            run(
+                                case,
+                                alpha,
+                                loop,
+                                method,
+                                mode,
+                                args.duration,
+                                args.effort_limit_scale,
+                            )
+                        )
                         r = rows[-1]
                         print(
                             f"{case} alpha {alpha:g} {loop} {method} {mode}: J {r['J']:.6g} "

@@ -266,6 +266,10 @@ class Reconfiguring:
     #: The relative gain a family must show (:func:`~drake_constrained.laws.
     #: reconfigure.decide`); a test may lower it to force a heading.
     reconfigure_margin = law.MARGIN
+    #: A family's label to head for at the search whatever the decision says
+    #: (experiments/reconfigure_behind_servo.py: what a family pays when headed
+    #: for anyway); ``None``: the decision's.
+    reconfigure_forced: str | None = None
     _heading = None
     _step_plan = None
     _step_decision = None
@@ -354,6 +358,9 @@ class Reconfiguring:
             self._servo_model(),
         )
         choice = law.decide(plan.predictions, 0, self.reconfigure_margin)
+        labels = [f.label for f in plan.families]
+        if self.reconfigure_forced in labels:
+            choice = labels.index(self.reconfigure_forced)
         decision = self._fresh_decision(t, 0)
         if choice != 0:
             decision[:2] = law.HEADING, choice
