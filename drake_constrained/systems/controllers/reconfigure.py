@@ -391,6 +391,7 @@ class Reconfiguring:
         if plan is None:
             return None
         if d[0] == law.STAYING and t >= d[4] - 1e-9:
+            begin = time.process_time()
             predictions = revisit(
                 plan,
                 self.reconfigure_problem,
@@ -412,6 +413,8 @@ class Reconfiguring:
                     "revisit": t,
                     "choice": plan.families[choice].label,
                     "predictions": [p.value for p in predictions],
+                    # Inside this one control step: the real-time spike it costs.
+                    "revisit_cpu_time_s": time.process_time() - begin,
                 }
             )
         if d[0] != law.HEADING:
