@@ -2,7 +2,7 @@
 
     nice .venv/bin/python experiments/reconfigure.py [--cases case1,case2] \
         [--alphas 0,0.5,1] [--loops ideal,dynamic] [--methods sqp-daqp,qp] \
-        [--duration 40] [--json experiments/results/reconfigure.json]
+        [--duration 40] [--effort-limit-scale 1] [--json experiments/results/reconfigure.json]
 
 For each case, alpha, internal loop and method (``sqp-daqp``: the SQP on our
 daqp SQP, ``sqp``: SNOPT, ``qp``): the run with ``controller.reconfigure: off``
@@ -43,7 +43,9 @@ METHODS = {
 }
 
 
-def run(case: str, alpha: float, loop: str, method: str, mode: str, duration: float) -> dict:
+def run(
+    case: str, alpha: float, loop: str, method: str, mode: str, duration: float, scale: float = 1.0
+) -> dict:
     overrides = {
         **METHODS[method],
         "controller.alpha": alpha,
@@ -51,6 +53,8 @@ def run(case: str, alpha: float, loop: str, method: str, mode: str, duration: fl
         "internal_loop.kind": loop,
         "duration": duration,
     }
+    if scale != 1.0:
+        overrides["internal_loop.effort_limit_scale"] = scale
     scenario = load_scenario(case, overrides)
     start = time.perf_counter()
     s = simulate(scenario=scenario).summary
@@ -62,6 +66,7 @@ def run(case: str, alpha: float, loop: str, method: str, mode: str, duration: fl
         "loop": loop,
         "method": method,
         "reconfigure": mode,
+        "effort_limit_scale": scale,
         "J": J,
         "W_k": s["W_k"],
         "W_r": s["W_r"],
@@ -73,6 +78,7 @@ def run(case: str, alpha: float, loop: str, method: str, mode: str, duration: fl
         "solve_time_ms_median": s["solve_time_ms_median"],
         "wall_s": time.perf_counter() - start,
         "search_wall_s": decisions[0]["search_wall_time_s"] if decisions else None,
+        "search_cpu_s": decisions[0].get("search_cpu_time_s") if decisions else None,
         "choices": [d["choice"] for d in decisions],
     }
 
@@ -80,8 +86,8 @@ def run(case: str, alpha: float, loop: str, method: str, mode: str, duration: fl
 def text_table(rows: list[dict]) -> str:
     head = (
         "| case | alpha | loop | method | reconfigure | J | J / optimum | J / off | tube / delta"
-        " | max abs f [m] | speed / v | saturation | search [s] | choices |\n"
-        "|---|---:|---|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---|\n"
+        " | max abs f [m] | speed / v | saturation | search [s] | search CPU [s] | choices |\n"
+        "|---|---:|---|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---|\n"
     )
     lines = []
     for r in rows:
@@ -95,6 +101,7 @@ def text_table(rows: list[dict]) -> str:
         optimum = OPTIMUM.get((r["case"], r["alpha"]))
         sat = r["torque_saturation_fraction"]
         search = r["search_wall_s"]
+        cpu = r.get("search_cpu_s")
         of_optimum = "-" if optimum is None else f"{r['J'] / optimum:.4f}"
         lines.append(
             f"| {r['case']} | {r['alpha']:g} | {r['loop']} | {r['method']} | {r['reconfigure']} "
@@ -103,6 +110,7 @@ def text_table(rows: list[dict]) -> str:
             f"{r['residual_max_m']:.1e} | {r['speed_over_bound']:.6f} | "
             f"{'-' if sat is None else f'{sat:.4f}'} | "
             f"{'-' if search is None else f'{search:.1f}'} | "
+            f"{'-' if cpu is None else f'{cpu:.1f}'} | "
             f"{', '.join(r['choices']) or '-'} |"
         )
     return head + "\n".join(lines) + "\n"
@@ -115,6 +123,9 @@ def main(argv=None) -> int:
     parser.add_argument("--loops", default="ideal,dynamic")
     parser.add_argument("--methods", default="sqp-daqp")
     parser.add_argument("--duration", type=float, default=40.0)
+    parser.add_argument(
+        "--effort-limit-scale", type=float, default=1.0, help="internal_loop.effort_limit_scale"
+    )
     parser.add_argument("--json", default="experiments/results/reconfigure.json")
     args = parser.parse_args(argv)
     for method in args.methods.split(","):
@@ -128,7 +139,17 @@ def main(argv=None) -> int:
             for loop in args.loops.split(","):
                 for method in args.methods.split(","):
                     for mode in ("off", "auto"):
-                        rows.append(run(case, alpha, loop, method, mode, args.duration))
+                        rows.append(
+                            run(
+                                case,
+                                alpha,
+                                loop,
+                                method,
+                                mode,
+                                args.duration,
+                                args.effort_limit_scale,
+                            )
+                        )
                         r = rows[-1]
                         print(
                             f"{case} alpha {alpha:g} {loop} {method} {mode}: J {r['J']:.6g} "

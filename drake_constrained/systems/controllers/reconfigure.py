@@ -40,7 +40,6 @@ from drake_constrained.laws.problem import StepResult, StepStatus
 from drake_constrained.laws.reconfigure import (
     ARRIVAL_DISTANCE,
     MARGIN,
-    SEARCH_RESTARTS,
     TARGET_AFTER,
     HeadingStep,
     Prediction,
@@ -56,7 +55,8 @@ class ReconfigurationPlan:
     every cloned Context). ``start`` [s]: the search's time; ``families``: as
     :func:`find_families` found them (knots counted from ``start``);
     ``predictions``: the decision at ``start`` (one per family, ``sqp`` first: the
-    stay)."""
+    stay). The times [s]: the whole search's wall and CPU (this process) time, and
+    the wall time of its two parts, ``find_families`` and the rollouts."""
 
     start: float
     theta_start: np.ndarray
@@ -64,6 +64,9 @@ class ReconfigurationPlan:
     families: tuple[Family, ...]
     predictions: tuple[Prediction, ...]
     search_wall_time_s: float
+    search_cpu_time_s: float = math.nan
+    families_wall_time_s: float = math.nan
+    rollouts_wall_time_s: float = math.nan
 
     def as_dict(self) -> dict:
         return {
@@ -71,6 +74,9 @@ class ReconfigurationPlan:
             "families": [f.label for f in self.families],
             "predictions": [dataclasses.asdict(p) for p in self.predictions],
             "search_wall_time_s": self.search_wall_time_s,
+            "search_cpu_time_s": self.search_cpu_time_s,
+            "families_wall_time_s": self.families_wall_time_s,
+            "rollouts_wall_time_s": self.rollouts_wall_time_s,
         }
 
 
@@ -119,14 +125,17 @@ def predict(
     climb=None,
     reachable: Callable[[np.ndarray], bool] | None = None,
     margin: float = MARGIN,
+    servo=None,
 ) -> tuple[Prediction, ...]:
     """Each family's prediction over ``task`` (from its q0): ``current`` (index in
     ``families``) by staying on its ridge, every other by a rollout to its ridge
     configuration :data:`TARGET_AFTER` s in and then its ridge (module docstring).
     ``reachable(configurations)``: whether the loop can follow the controller
     through those (k, n) [rad] (behind the servo: its effort limits), else
-    everywhere. A family whose ridge alone does not beat staying by ``margin`` is
-    not rolled out (``ridge below``)."""
+    everywhere. ``servo``: the rollouts head as behind the servo (its torque rows
+    and the rate limit, :func:`~drake_constrained.laws.reconfigure.rollout`). A
+    family whose ridge alone does not beat staying by ``margin`` is not rolled out
+    (``ridge below``)."""
     target_knot = min(task.N, int(round(TARGET_AFTER / task.period)))
     stay = estimate_start(task, task.q0[None, :], families[current])
     out = []
@@ -146,7 +155,11 @@ def predict(
             continue
         active = family.active if family.active is not None else np.ones(task.q0.size, bool)
         target = np.where(active, target_of(family, target_knot), task.q0)
-        journey = rollout(heading, task, target, active, climb)
+        try:
+            journey = rollout(heading, task, target, active, climb, servo)
+        except law.EffortLimited as stop:
+            out.append(Prediction(family.label, -math.inf, stop.time, "effort limits"))
+            continue
         if journey is None:
             out.append(Prediction(family.label, -math.inf, math.nan, "no journey"))
             continue
@@ -172,28 +185,32 @@ def plan_reconfiguration(
     steps: int,
     reachable: Callable[[np.ndarray], bool] | None = None,
     margin: float = MARGIN,
+    servo=None,
 ) -> ReconfigurationPlan:
     """The search at ``start`` [s] from theta [rad] over ``steps`` periods of
     ``path`` and the first decision (module docstring)."""
-    begin = time.perf_counter()
+    begin, begin_cpu = time.perf_counter(), time.process_time()
     task = horizon_task(step_problem, path, start, theta, steps)
     reference = np.repeat(task.q0[None, :], task.N + 1, axis=0)
+    # find_families' cheap mode as it is (its own restarts, ridge grid and SNOPT
+    # table): on cases I and II it finds the family that pays (docs/reconfigure.md).
     families = tuple(
-        find_families(
-            task,
-            reference,
-            times=[TARGET_AFTER, 0.5 * task.N * task.period],
-            restarts=SEARCH_RESTARTS,
-        )
+        find_families(task, reference, times=[TARGET_AFTER, 0.5 * task.N * task.period], cheap=True)
     )
-    predictions = predict(heading, task, families, 0, climbing_law(step_problem), reachable, margin)
+    found = time.perf_counter()
+    climb = climbing_law(step_problem)
+    predictions = predict(heading, task, families, 0, climb, reachable, margin, servo)
+    end = time.perf_counter()
     return ReconfigurationPlan(
         start=float(start),
         theta_start=np.array(theta, dtype=float),
         horizon_steps=int(steps),
         families=families,
         predictions=predictions,
-        search_wall_time_s=time.perf_counter() - begin,
+        search_wall_time_s=end - begin,
+        search_cpu_time_s=time.process_time() - begin_cpu,
+        families_wall_time_s=found - begin,
+        rollouts_wall_time_s=end - found,
     )
 
 
@@ -206,6 +223,7 @@ def revisit(
     theta: np.ndarray,
     reachable: Callable[[np.ndarray], bool] | None = None,
     margin: float = MARGIN,
+    servo=None,
 ) -> tuple[Prediction, ...]:
     """The decision again at ``t`` [s] from theta [rad] over the rest of the
     preview, with the families the search found (the ``sqp`` one the current)."""
@@ -216,7 +234,8 @@ def revisit(
         return tuple(Prediction(f.label, -math.inf, math.nan) for f in plan.families)
     task = horizon_task(step_problem, path, t, theta, steps)
     families = tuple(shifted(f, offset) for f in plan.families)
-    return predict(heading, task, families, 0, climbing_law(step_problem), reachable, margin)
+    climb = climbing_law(step_problem)
+    return predict(heading, task, families, 0, climb, reachable, margin, servo)
 
 
 #: Every how many knots of a journey the effort limits are checked.
@@ -248,6 +267,10 @@ class Reconfiguring:
     #: The relative gain a family must show (:func:`~drake_constrained.laws.
     #: reconfigure.decide`); a test may lower it to force a heading.
     reconfigure_margin = law.MARGIN
+    #: A family's label to head for at the search whatever the decision says
+    #: (experiments/reconfigure_behind_servo.py: what a family pays when headed
+    #: for anyway); ``None``: the decision's.
+    reconfigure_forced: str | None = None
     _heading = None
     _step_plan = None
     _step_decision = None
@@ -289,7 +312,30 @@ class Reconfiguring:
         return all(self._effort_bound(q) >= a_max for q in configurations)
 
     def _reachability(self):
-        return None if self._effort_bound is None else self._reachable
+        # With the servo's torque rows the rollouts model the effort limits
+        # themselves (_servo_model): no refusal by the rate limit at theta(0).
+        if self._effort_bound is None or self._servo_model() is not None:
+            return None
+        return self._reachable
+
+    #: Behind the servo with its torque rows: head within them and decide by
+    #: rollouts that model them (else the ``effort limits`` refusal). A test or
+    #: experiment may turn it off to compare.
+    reconfigure_torque_rows = True
+
+    def _servo_torque(self):
+        """The law's :class:`~drake_constrained.laws.servo_torque.ServoTorque`
+        (behind Drake's servo with ``limit_torque``), or ``None``."""
+        if not self.reconfigure_torque_rows:
+            return None
+        return getattr(getattr(self, "law", None), "servo_torque", None)
+
+    def _servo_model(self):
+        torque = self._servo_torque()
+        if torque is None:
+            return None
+        problem = self.reconfigure_problem
+        return torque, float(problem.box.acceleration_bound), problem.tube
 
     def _search(self, context, state):
         if self.path_preview is None:
@@ -310,8 +356,12 @@ class Reconfiguring:
             steps,
             self._reachability(),
             self.reconfigure_margin,
+            self._servo_model(),
         )
         choice = law.decide(plan.predictions, 0, self.reconfigure_margin)
+        labels = [f.label for f in plan.families]
+        if self.reconfigure_forced in labels:
+            choice = labels.index(self.reconfigure_forced)
         decision = self._fresh_decision(t, 0)
         if choice != 0:
             decision[:2] = law.HEADING, choice
@@ -342,6 +392,7 @@ class Reconfiguring:
         if plan is None:
             return None
         if d[0] == law.STAYING and t >= d[4] - 1e-9:
+            begin = time.process_time()
             predictions = revisit(
                 plan,
                 self.reconfigure_problem,
@@ -351,6 +402,7 @@ class Reconfiguring:
                 theta,
                 self._reachability(),
                 self.reconfigure_margin,
+                self._servo_model(),
             )
             offset = int(round((t - plan.start) / self.period))
             choice = law.decide(predictions, 0, self.reconfigure_margin)
@@ -362,6 +414,8 @@ class Reconfiguring:
                     "revisit": t,
                     "choice": plan.families[choice].label,
                     "predictions": [p.value for p in predictions],
+                    # Inside this one control step: the real-time spike it costs.
+                    "revisit_cpu_time_s": time.process_time() - begin,
                 }
             )
         if d[0] != law.HEADING:
@@ -381,7 +435,17 @@ class Reconfiguring:
         lower, upper, _ = self.reconfigure_problem.box.bounds(theta_0, T, previous)
         p_e0 = self.problem.kinematics.at(theta_0).p_WE
         tube = self.reconfigure_problem.tube.position_bounds(p_e0, p_d_next, p_d_dot, T)
-        x = self._heading.step(theta_0, T, target, active, tube, (lower, upper))
+        box = (lower, upper)
+        torque = self._servo_torque()
+        if torque is None:
+            x = self._heading.step(theta_0, T, target, active, tube, box)
+        else:
+            # The servo's v_1: predicted_step moved theta by lead v_1.
+            lead = self.reconfigure_problem.box.lead
+            rows = torque.rows_for(theta, (theta_0 - theta) / lead, theta_0, T)
+            # Gravity's rows are kept: a heading that only the relaxed rows allow
+            # goes where gravity takes the limits; the controller's own step then.
+            x = self._heading.step(theta_0, T, target, active, tube, box, rows)
         if x is None:
             return None
         return StepResult(x, StepStatus.OK, 0)
