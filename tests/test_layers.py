@@ -21,7 +21,7 @@ PACKAGE = Path(__file__).resolve().parents[1] / "drake_constrained"
 LAYERS = [
     {"errors"},
     {"model_files"},
-    {"__init__", "maths", "results", "solvers", "controller_kinds"},
+    {"__init__", "maths", "results", "run_summary", "solvers", "controller_kinds"},
     {"laws"},
     {"horizon"},
     {"systems", "scenario_data"},
