@@ -158,6 +158,10 @@ def _jsonable(value):
         return value.item()
     if isinstance(value, Path):
         return str(value)
+    if callable(getattr(value, "to_json", None)):
+        # A record that gives its own JSON data (run_summary.RunSummary: a sibling of
+        # this layer, so by its method, not its type).
+        return value.to_json()
     raise TypeError(f"not JSON serialisable: {type(value).__name__}")
 
 
@@ -175,5 +179,5 @@ def write_simulation(
     written = {"timeseries": write_npz(out / "timeseries.npz", result.arrays())}
     if figures is not None:
         written.update(figures(out))
-    written["summary"] = write_json(out / "summary.json", result.summary)
+    written["summary"] = write_json(out / "summary.json", result.summary.to_json())
     return written

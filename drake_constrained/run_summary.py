@@ -291,9 +291,13 @@ class RunSummary:
         # module is being changed by others; it will pass them in).
         if key not in _STOP_KEYS + (_BOUND_KEY,):
             raise TypeError(f"a RunSummary is frozen; {key!r} is set through .updated()")
-        new = self.updated({key: value})
-        object.__setattr__(self, "stop", new.stop)
-        object.__setattr__(self, "acceleration_bound", new.acceleration_bound)
+        stop = self.stop or Stop(None, None)
+        if key == _BOUND_KEY:
+            object.__setattr__(self, "acceleration_bound", AccelerationBound(value))
+        elif key == "stopped_at_s":
+            object.__setattr__(self, "stop", Stop(value, stop.reason))
+        else:
+            object.__setattr__(self, "stop", Stop(stop.at_s, value))
         self.__dict__.pop("_flat", None)
 
 

@@ -18,7 +18,7 @@ from __future__ import annotations
 
 import time
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, replace
 from typing import NamedTuple
 
 import numpy as np
@@ -30,6 +30,7 @@ from drake_constrained.laws.problem import StepStatus, speed_limit
 from drake_constrained.maths._compiled_indices import world_velocity_residuals
 from drake_constrained.maths.path import PaperPath, PathShape
 from drake_constrained.maths.robot import Arm, load_arm
+from drake_constrained.run_summary import BodyResiduals, FailedStep, RunSummary, TorqueSaturation
 from drake_constrained.scenario_data import Scenario, from_dict, to_dict
 from drake_constrained.systems.controllers import (
     ControllerSystem,
@@ -228,7 +229,7 @@ class SimulationResult:
     velocity_residual: np.ndarray
     wall_time_s: float
     saturation: Saturation | None = None
-    summary: dict = field(default_factory=dict)
+    summary: RunSummary | None = None
     velocity_residual_predicted: np.ndarray | None = None
 
     def arrays(self) -> dict[str, np.ndarray]:
@@ -414,7 +415,7 @@ def _collect(
     return result
 
 
-def summarize(r: SimulationResult, arm: Arm) -> dict:
+def summarize(r: SimulationResult, arm: Arm) -> RunSummary:
     """The figures of ``summary.json`` (SI units; see the README for each key)."""
     error = np.linalg.norm(r.p_d - r.p_e, axis=1)
     after_1s = error[r.t >= 1.0 - 1e-9]
@@ -423,8 +424,9 @@ def summarize(r: SimulationResult, arm: Arm) -> dict:
         # Stopped (diverged) before 1 s: its error there is at least the last one.
         after_1s = error[-1:]
     holonomic = scenario.constraint.kind.value != "body"
-    body = {} if holonomic else _body_residuals(r)
-    violation = r.f if holonomic else body.pop("_enforced")
+    body, violation, violation_kind = (None, r.f, "position [m]")
+    if not holonomic:
+        body, violation, violation_kind = _body_residuals(r)
     failed = np.flatnonzero(r.status[:, 0] == StepStatus.FALLBACK)
     retried = int(np.count_nonzero(r.status[:, 0] == StepStatus.RETRIED))
     inaccurate = np.flatnonzero(r.status[:, 0] == StepStatus.INACCURATE)
@@ -432,47 +434,50 @@ def summarize(r: SimulationResult, arm: Arm) -> dict:
     below = r.theta < arm.q_lower - 1e-9
     above = r.theta > arm.q_upper + 1e-9
     finite = bool(np.all(np.isfinite(r.theta)))
-    return {
-        "scenario": scenario.name,
-        "controller": scenario.controller.kind,
-        "W_k": float(np.trapezoid(r.w_k, r.t)),
-        "W_r": float(np.trapezoid(r.w_r, r.t)),
-        "tracking_error_max_m": float(error.max()),
-        "tracking_error_rms_m": float(np.sqrt(np.mean(error**2))),
-        "tracking_error_max_after_1s_m": float(after_1s.max()) if after_1s.size else 0.0,
-        "tracking_error_max_axis_m": float(np.abs(r.p_d - r.p_e).max()),
-        "constraint_violation_max": float(np.abs(violation).max()),
-        "constraint_violation_kind": ("position [m]" if holonomic else body.pop("_kind")),
-        **body,
-        "steps": int(len(r.status)),
-        "solver_failures": int(failed.size),
-        "retried_steps": retried,
+    speed, speed_over_bound = _joint_speeds(r, arm)
+    return RunSummary(
+        scenario=scenario.name,
+        controller=scenario.controller.kind,
+        W_k=float(np.trapezoid(r.w_k, r.t)),
+        W_r=float(np.trapezoid(r.w_r, r.t)),
+        tracking_error_max_m=float(error.max()),
+        tracking_error_rms_m=float(np.sqrt(np.mean(error**2))),
+        tracking_error_max_after_1s_m=float(after_1s.max()) if after_1s.size else 0.0,
+        tracking_error_max_axis_m=float(np.abs(r.p_d - r.p_e).max()),
+        constraint_violation_max=float(np.abs(violation).max()),
+        constraint_violation_kind=violation_kind,
+        body=body,
+        steps=int(len(r.status)),
+        solver_failures=int(failed.size),
+        retried_steps=retried,
         # Accepted steps whose solver could not reach the requested accuracy
         # (SNOPT info 3); not failures, not degraded.
-        "inaccurate_steps": int(inaccurate.size),
-        "failed_steps": [
-            {"step": int(i), "t": float(r.t[i]), "solver_code": int(r.status[i, 1])}
+        inaccurate_steps=int(inaccurate.size),
+        failed_steps=tuple(
+            FailedStep(step=int(i), t=float(r.t[i]), solver_code=int(r.status[i, 1]))
             for i in failed[:200]
-        ],
+        ),
         # Degraded: some step needed the fallback, or the run left the joint limits or
         # stopped being finite (the kinematic controller has no solver to fail).
-        "degraded": bool(failed.size > 0 or not finite or np.any(below | above)),
-        "joint_limit_violations": int(np.count_nonzero(below | above)),
-        "solve_time_ms_median": float(np.median(solve_ms)),
-        "solve_time_ms_p95": float(np.percentile(solve_ms, 95)),
-        "solve_time_ms_p99": float(np.percentile(solve_ms, 99)),
+        degraded=bool(failed.size > 0 or not finite or np.any(below | above)),
+        joint_limit_violations=int(np.count_nonzero(below | above)),
+        solve_time_ms_median=float(np.median(solve_ms)),
+        solve_time_ms_p95=float(np.percentile(solve_ms, 95)),
+        solve_time_ms_p99=float(np.percentile(solve_ms, 99)),
         # Steps whose compute() took longer than the period T: a real-time loop at
         # this rate would have missed its deadline there (machine-dependent).
-        "deadline_miss_fraction": float(np.mean(r.status[:, 2] > scenario.period)),
-        "wall_time_s": float(r.wall_time_s),
-        "kink_branch": scenario.controller.kink_branch,
-        "theta_change_first_second": _change_over(r.t, r.theta, 1.0),
-        "w_k_mean": float(np.mean(r.w_k)),
-        "w_r_mean": float(np.mean(r.w_r)),
-        "theta_final": r.theta[-1].tolist(),
-        **_limits_reached(r, arm),
-        "settings": to_dict(scenario),
-    }
+        deadline_miss_fraction=float(np.mean(r.status[:, 2] > scenario.period)),
+        wall_time_s=float(r.wall_time_s),
+        kink_branch=scenario.controller.kink_branch,
+        theta_change_first_second=tuple(_change_over(r.t, r.theta, 1.0)),
+        w_k_mean=float(np.mean(r.w_k)),
+        w_r_mean=float(np.mean(r.w_r)),
+        theta_final=tuple(r.theta[-1].tolist()),
+        saturation=_torque_saturation(r),
+        joint_speed_max=speed,
+        joint_speed_max_over_bound=speed_over_bound,
+        settings=to_dict(scenario),
+    )
 
 
 #: ``constraint_violation_kind`` of the body kind, by where the controller holds it.
@@ -482,26 +487,37 @@ BODY_VIOLATION_KINDS = {
 }
 
 
-def _body_residuals(r: SimulationResult) -> dict:
-    """The body kind's two velocity residuals [m/s], and which one the run's
-    controller enforces (``ControllerSystem.body_constraint_at``)."""
+def _body_residuals(r: SimulationResult) -> tuple[BodyResiduals, np.ndarray, str]:
+    """The body kind's two velocity residuals [m/s], the one the run's controller
+    enforces (``ControllerSystem.body_constraint_at``) and its violation kind."""
     # A user's LeafSystem may not say: then it is taken at theta_n, like ours.
     at = getattr(controller_class(r.scenario.controller.kind), "body_constraint_at", "theta_n")
     start = r.velocity_residual
     predicted = (
         r.velocity_residual_predicted if r.velocity_residual_predicted is not None else start
     )
-    return {
-        "_enforced": predicted if at == "predicted" else start,
-        "_kind": BODY_VIOLATION_KINDS[at],
-        "constraint_enforced_at": at,
-        "body_residual_at_theta_n_max": float(np.abs(start).max()),
-        "body_residual_at_predicted_max": float(np.abs(predicted).max()),
-    }
+    body = BodyResiduals(
+        constraint_enforced_at=at,
+        at_theta_n_max=float(np.abs(start).max()),
+        at_predicted_max=float(np.abs(predicted).max()),
+    )
+    return body, (predicted if at == "predicted" else start), BODY_VIOLATION_KINDS[at]
 
 
-def _limits_reached(r: SimulationResult, arm: Arm) -> dict:
-    """Torque saturation (dynamic loop; ``None`` for the ideal one) and joint speeds.
+def _torque_saturation(r: SimulationResult) -> TorqueSaturation | None:
+    """The dynamic loop's torque saturation (``None`` for the ideal loop)."""
+    s = r.saturation
+    if s is None:
+        return None
+    return TorqueSaturation(
+        fraction=float(s.fraction),
+        max_over_limit=tuple(s.torque_over_limit.tolist()),
+        first_s=s.first_saturated_s,
+    )
+
+
+def _joint_speeds(r: SimulationResult, arm: Arm) -> tuple[float, float]:
+    """The largest joint speed [rad/s] and its ratio to the controllers' bound.
 
     The speeds are the plant's at every plant step (dynamic loop) or the commands
     (ideal loop, where theta_dot = theta_dot_d), against the controllers' bound
@@ -514,13 +530,7 @@ def _limits_reached(r: SimulationResult, arm: Arm) -> dict:
         if s is not None
         else (np.abs(r.theta_dot_d).max(axis=0) if len(r.theta_dot_d) else np.zeros(arm.n))
     )
-    return {
-        "torque_saturation_fraction": None if s is None else float(s.fraction),
-        "torque_max_over_limit": None if s is None else s.torque_over_limit.tolist(),
-        "torque_saturation_first_s": None if s is None else s.first_saturated_s,
-        "joint_speed_max": float(speed.max()),
-        "joint_speed_max_over_bound": float(np.max(speed / bound)),
-    }
+    return float(speed.max()), float(np.max(speed / bound))
 
 
 def _change_over(t: np.ndarray, theta: np.ndarray, seconds: float) -> list[float]:

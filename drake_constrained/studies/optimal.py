@@ -198,7 +198,7 @@ def solve_scenario(
         arm=arm,
         controller_factory=lambda problem, T: TrajectoryReplay(problem, T, solution.theta),
     )
-    replay.summary.update(optimal_summary(task, solution, sqp, start))
+    replay.summary = replay.summary.updated(optimal_summary(task, solution, sqp, start))
     return OptimalRun(result=replay, solution=solution, sqp=sqp, task=task)
 
 

@@ -338,9 +338,13 @@ def solve(
             branch_time_limit=branch_time_limit,
             progress=progress,
         )
-        run.result.summary.update(bound_summary(found, run.solution.objective, run.task))
-        run.result.summary["search"] = "local"
-        run.result.summary["search_timings_s"] = timings
+        run.result.summary = run.result.summary.updated(
+            {
+                **bound_summary(found, run.solution.objective, run.task),
+                "search": "local",
+                "search_timings_s": timings,
+            }
+        )
         run.bound = found
         return run
     if solver not in HORIZON_SOLVERS:
@@ -384,17 +388,17 @@ def solve(
         arm=arm,
         controller_factory=lambda problem, T: TrajectoryReplay(problem, T, solution.theta),
     )
-    replay.summary.update(optimal_summary(task, solution, sqp, outcome.start))
-    replay.summary.update(bound_summary(outcome.bound, solution.objective, task))
-    replay.summary.update(
+    replay.summary = replay.summary.updated(
         {
+            **optimal_summary(task, solution, sqp, outcome.start),
+            **bound_summary(outcome.bound, solution.objective, task),
             "search": "global",
             "families": outcome.families,
             "search_wall_time_s": outcome.wall_time_s,
             "search_timings_s": outcome.timings,
+            "optimal_wall_time_s": outcome.wall_time_s,
         }
     )
-    replay.summary["optimal_wall_time_s"] = outcome.wall_time_s
     run = optimal.OptimalRun(result=replay, solution=solution, sqp=sqp, task=task)
     run.bound = outcome.bound  # the UpperBound itself (per-knot maxima and maximisers)
     return run
