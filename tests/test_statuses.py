@@ -4,6 +4,7 @@ the front, and the body kind's residual at the configuration each controller hol
 
 from __future__ import annotations
 
+import functools
 import json
 
 import numpy as np
@@ -111,16 +112,24 @@ def test_comparison_names_the_body_residual(body_runs):
     assert "at theta~" in text and "at theta_n" in text
 
 
+@functools.cache
+def _template_summary():
+    """A real run's summary (every key), the fake records' values set on it."""
+    return simulate(scenario=load_scenario("case1", {"duration": 0.05})).summary
+
+
 def fake_records(runs, points: dict, degraded: set) -> dict:
-    """Records with the given (W_k, W_r) per (method, alpha or experiment)."""
+    """Records with the given (W_k, W_r) per (method, alpha or experiment), their
+    summaries as a record read from disk holds them (JSON data)."""
     records = {}
     for run in runs:
         key = (run.label["method"], run.label.get("alpha", run.label.get("experiment")))
         W_k, W_r = points[key]
         bad = key in degraded
+        summary = _template_summary().updated({"W_k": W_k, "W_r": W_r, "degraded": bad})
         records[run.id] = {
             "status": STATUS_DEGRADED if bad else STATUS_OK,
-            "summary": {"W_k": W_k, "W_r": W_r, "degraded": bad},
+            "summary": summary.to_json(),
         }
     return records
 

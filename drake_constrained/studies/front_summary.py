@@ -16,6 +16,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
+from drake_constrained.run_summary import RunSummary
 from drake_constrained.studies.dominance import dominated_by, non_dominated
 from drake_constrained.studies.front import METHODS, OPTIMAL, is_swept
 from drake_constrained.studies.sweep import STATUS_DEGRADED, STATUS_FAILED, Run
@@ -49,26 +50,31 @@ _AGGREGATE = {
 }
 
 
+def _summary(record: dict | None) -> RunSummary | None:
+    """A sweep record's run summary (a record read from disk holds its JSON data),
+    ``None`` for a failed or missing run."""
+    if record is None or record.get("status") == STATUS_FAILED or not record.get("summary"):
+        return None
+    summary = record["summary"]
+    return summary if isinstance(summary, RunSummary) else RunSummary.from_json(summary)
+
+
 def _point(record: dict | None, exclude_degraded: bool = False) -> tuple[float, float]:
     """(W_k, W_r) of a record, NaN for a failed or missing run (and for a degraded
     one when ``exclude_degraded``: it then takes no part in any dominance)."""
-    if record is None or record.get("status") == STATUS_FAILED or not record.get("summary"):
+    summary = _summary(record)
+    if summary is None or (exclude_degraded and _degraded(record)):
         return (float("nan"), float("nan"))
-    if exclude_degraded and _degraded(record):
-        return (float("nan"), float("nan"))
-    summary = record["summary"]
-    return (float(summary["W_k"]), float(summary["W_r"]))
+    return (float(summary.W_k), float(summary.W_r))
 
 
 def _degraded(record: dict | None) -> bool:
     """Whether the run used the fallback at some step (or left its limits):
     its point is not the method's own result everywhere."""
-    return bool(
-        record
-        and (
-            record.get("status") == STATUS_DEGRADED or (record.get("summary") or {}).get("degraded")
-        )
-    )
+    if record is None:
+        return False
+    summary = _summary(record)
+    return record.get("status") == STATUS_DEGRADED or (summary is not None and summary.degraded)
 
 
 def _status(record: dict | None) -> str:
@@ -236,8 +242,7 @@ def _optimal_entries(runs: Sequence[Run], records: dict[str, dict], settings: di
     entries = _alpha_entries(runs, records, OPTIMAL)
     duration = settings.get("scenario", {}).get("duration")
     for entry in entries:
-        record = records.get(entry["id"]) or {}
-        s = record.get("summary") if record.get("status") != STATUS_FAILED else None
+        s = _summary(records.get(entry["id"]))
         keys = (
             "objective",
             "sqp_objective",
@@ -252,8 +257,8 @@ def _optimal_entries(runs: Sequence[Run], records: dict[str, dict], settings: di
             "start",
             "weights",
         )
-        entry.update({key: (s or {}).get(key) for key in keys})
-        horizon = s["settings"]["duration"] if s else None
+        entry.update({key: None if s is None else s.study.get(key) for key in keys})
+        horizon = s.settings["duration"] if s else None
         entry["horizon_s"] = horizon
         # Only an optimum over the whole task belongs on the task's front.
         entry["same_task"] = (
@@ -336,11 +341,7 @@ def _alpha_ranges(alphas: list[float]) -> str:
 
 
 def _row(method: str, variant: str, records: Sequence[dict | None]) -> dict:
-    done = [
-        r
-        for r in records
-        if r is not None and r.get("status") != STATUS_FAILED and r.get("summary")
-    ]
+    done = [s for s in map(_summary, records) if s is not None]
     row = {
         "method": method,
         "variant": variant,
@@ -348,7 +349,7 @@ def _row(method: str, variant: str, records: Sequence[dict | None]) -> dict:
         "runs_failed": len(records) - len(done),
     }
     for name, combine in _AGGREGATE.items():
-        values = [d["summary"][name] for d in done if name in d["summary"]]
+        values = [getattr(d, name) for d in done]
         if not values:
             row[name] = None
         elif len(values) == 1:
@@ -356,7 +357,7 @@ def _row(method: str, variant: str, records: Sequence[dict | None]) -> dict:
         else:
             row[name] = combine(np.asarray(values, dtype=float)).item()
     if done:
-        row["constraint_violation_kind"] = done[0]["summary"].get("constraint_violation_kind")
+        row["constraint_violation_kind"] = done[0].constraint_violation_kind
     errors = [r.get("error") for r in records if r is not None and r.get("error")]
     if errors:
         row["error"] = errors[0]
@@ -404,14 +405,13 @@ def paired_by_alpha(
     second's relative difference to the first's, and each one's median step [ms].
     """
 
-    def by_alpha(method: str) -> dict[float, dict]:
-        return {
-            r.label["alpha"]: records[r.id]["summary"]
+    def by_alpha(method: str) -> dict[float, RunSummary]:
+        summaries = {
+            r.label["alpha"]: _summary(records.get(r.id))
             for r in runs
             if r.label["method"] == method
-            and records.get(r.id, {}).get("summary")
-            and records[r.id].get("status") != STATUS_FAILED
         }
+        return {alpha: s for alpha, s in summaries.items() if s is not None}
 
     a, b = by_alpha(first), by_alpha(second)
     pairs = []
@@ -420,14 +420,14 @@ def paired_by_alpha(
         pairs.append(
             {
                 "alpha": alpha,
-                f"{first}_W_k": sa["W_k"],
-                f"{second}_W_k": sb["W_k"],
-                f"{first}_W_r": sa["W_r"],
-                f"{second}_W_r": sb["W_r"],
-                "dW_k": (sb["W_k"] - sa["W_k"]) / sa["W_k"] if sa["W_k"] else None,
-                "dW_r": (sb["W_r"] - sa["W_r"]) / sa["W_r"] if sa["W_r"] else None,
-                f"{first}_step_ms_median": sa["solve_time_ms_median"],
-                f"{second}_step_ms_median": sb["solve_time_ms_median"],
+                f"{first}_W_k": sa.W_k,
+                f"{second}_W_k": sb.W_k,
+                f"{first}_W_r": sa.W_r,
+                f"{second}_W_r": sb.W_r,
+                "dW_k": (sb.W_k - sa.W_k) / sa.W_k if sa.W_k else None,
+                "dW_r": (sb.W_r - sa.W_r) / sa.W_r if sa.W_r else None,
+                f"{first}_step_ms_median": sa.solve_time_ms_median,
+                f"{second}_step_ms_median": sb.solve_time_ms_median,
             }
         )
     return pairs
