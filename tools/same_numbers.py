@@ -139,7 +139,9 @@ def _digest(array) -> str:
 
 def _record(result) -> dict:
     summary = {
-        k: v for k, v in result.summary.items() if k not in TIMING and k not in OPTIMAL_TIMING
+        k: v
+        for k, v in result.summary.to_json().items()
+        if k not in TIMING and k not in OPTIMAL_TIMING
     }
     arrays = {a: _digest(getattr(result, a)) for a in ARRAYS}
     # The status log's third column is the wall-clock solve time.

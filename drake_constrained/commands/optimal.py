@@ -237,13 +237,14 @@ def run(args) -> int:
         done.result, args.out, figures=None if args.no_plots else figure_writer(done.result, arm)
     )
     s = done.result.summary
+    o = s.study  # the optimum's keys (studies/optimal.py, search.py)
     print(
-        f"{scenario.name} [optimal, {search}, alpha = {s['alpha']:g}]: J = "
-        f"{s['objective']:.10g} (SQP {s['sqp_objective']:.10g}, gain "
-        f"{s['gain_over_sqp']:+.3e}), bound {s['upper_bound']:.10g} (gap "
-        f"{100 * s['gap_to_bound']:.2f} %), W_k = {s['W_k']:.4e} m^3 s, W_r = "
-        f"{s['W_r']:.4f} m^3 s, {s['start']}, {s['solver']} {s['solver_status']}, "
-        f"{s['optimal_wall_time_s']:.1f} s"
+        f"{scenario.name} [optimal, {search}, alpha = {o['alpha']:g}]: J = "
+        f"{o['objective']:.10g} (SQP {o['sqp_objective']:.10g}, gain "
+        f"{o['gain_over_sqp']:+.3e}), bound {o['upper_bound']:.10g} (gap "
+        f"{100 * o['gap_to_bound']:.2f} %), W_k = {s.W_k:.4e} m^3 s, W_r = "
+        f"{s.W_r:.4f} m^3 s, {o['start']}, {o['solver']} {o['solver_status']}, "
+        f"{o['optimal_wall_time_s']:.1f} s"
     )
     print(f"wrote {written['summary'].parent}")
     return 0

@@ -11,6 +11,7 @@ from drake_constrained.commands._scenario_args import (
     finite_number,
     scenario_from_args,
 )
+from drake_constrained.run_summary import RunSummary
 
 #: Controllers whose gains ``--interactive`` tunes (their gain input ports).
 TUNABLE = ("sqp", "qp", "kinematic")
@@ -57,17 +58,17 @@ def _wait_for_viewer(url: str, seconds: float | None) -> None:
         input(f"Meshcat at {url}: press Enter to quit ")
 
 
-def saturation_warning(summary: dict, joint_names) -> str | None:
+def saturation_warning(summary: RunSummary, joint_names) -> str | None:
     """One line when the dynamic loop's servo met its effort limits, else ``None``."""
-    fraction = summary.get("torque_saturation_fraction")
-    if not fraction:
+    saturation = summary.saturation
+    if saturation is None or not saturation.fraction:
         return None
-    ratios = summary["torque_max_over_limit"]
+    ratios = saturation.max_over_limit
     worst = max(range(len(ratios)), key=ratios.__getitem__)
     return (
-        f"warning: torque saturation in {100 * fraction:.1f} % of plant steps "
+        f"warning: torque saturation in {100 * saturation.fraction:.1f} % of plant steps "
         f"({joint_names[worst]} asked for {ratios[worst]:.2f} x its effort limit; "
-        f"joint speeds reached {summary['joint_speed_max_over_bound']:.2f} x the "
+        f"joint speeds reached {summary.joint_speed_max_over_bound:.2f} x the "
         "bound): this run measures the actuators' limits too"
     )
 
@@ -144,15 +145,15 @@ def run(args) -> int:
     )
     s = result.summary
     print(
-        f"{scenario.name} [{s['controller']}]: W_k = {s['W_k']:.4e} m^3 s, "
-        f"W_r = {s['W_r']:.4f} m^3 s, tracking error max "
-        f"{1e3 * s['tracking_error_max_m']:.3f} mm, constraint violation max "
-        f"{s['constraint_violation_max']:.2e} ({s['constraint_violation_kind']}), "
-        f"{s['solver_failures']} failed steps of {s['steps']}"
-        + (f", {s['inaccurate_steps']} inaccurate" if s.get("inaccurate_steps") else "")
+        f"{scenario.name} [{s.controller}]: W_k = {s.W_k:.4e} m^3 s, "
+        f"W_r = {s.W_r:.4f} m^3 s, tracking error max "
+        f"{1e3 * s.tracking_error_max_m:.3f} mm, constraint violation max "
+        f"{s.constraint_violation_max:.2e} ({s.constraint_violation_kind}), "
+        f"{s.solver_failures} failed steps of {s.steps}"
+        + (f", {s.inaccurate_steps} inaccurate" if s.inaccurate_steps else "")
     )
-    if s.get("stopped_at_s") is not None:
-        print(f"stopped at t = {s['stopped_at_s']:g} s: {s['stop_reason']}", file=sys.stderr)
+    if s.stopped:
+        print(f"stopped at t = {s.stop.at_s:g} s: {s.stop.reason}", file=sys.stderr)
     print(f"wrote {written['summary'].parent}")
     warning = saturation_warning(s, arm.spec.joint_names)
     if warning:

@@ -28,17 +28,19 @@ def _title(result) -> str:
 
 def _status_note(result) -> str:
     """The steps that were not plain solves, e.g. "; steps: 3 fallback, 2 inaccurate"."""
-    summary = result.summary or {}
+    s = result.summary
+    if s is None:
+        return ""
     parts = [
-        f"{summary[key]} {label}"
-        for key, label in (
-            ("solver_failures", "fallback"),
-            ("inaccurate_steps", "inaccurate"),
-            ("retried_steps", "retried"),
+        f"{count} {label}"
+        for count, label in (
+            (s.solver_failures, "fallback"),
+            (s.inaccurate_steps, "inaccurate"),
+            (s.retried_steps, "retried"),
         )
-        if summary.get(key)
+        if count
     ]
-    return f"\nsteps: {', '.join(parts)} of {summary.get('steps', '?')}" if parts else ""
+    return f"\nsteps: {', '.join(parts)} of {s.steps}" if parts else ""
 
 
 def path_3d(result, ax=None):

@@ -99,15 +99,15 @@ def prepare_task(scenario, horizon: float | None = None, arm=None):
     scenario = scenario.with_overrides({"duration": steps * scenario.period})
     arm = arm if arm is not None else load_arm(scenario.robot)
     sqp = simulate(scenario=scenario.with_overrides({"controller.kind": "sqp"}), arm=arm)
-    failed = sqp.summary["failed_steps"]
+    failed = sqp.summary.failed_steps
     if failed:
         raise ValidationError(
             "controller.delta",
             scenario.controller.delta,
             f"a tube the arm can keep at velocity_bound = "
             f"{scenario.controller.velocity_bound:g} rad/s (the per-step SQP needed its "
-            f"fallback at {sqp.summary['solver_failures']} steps, first at t = "
-            f"{failed[0]['t']:g} s)",
+            f"fallback at {sqp.summary.solver_failures} steps, first at t = "
+            f"{failed[0].t:g} s)",
         )
     task = HorizonTask.from_scenario(
         scenario, ControlProblem.create(arm, scenario.constraint, scenario.q0)
@@ -213,8 +213,8 @@ def optimal_summary(task: HorizonTask, solution: HorizonSolution, sqp, start: st
         "objective_definition": "sum_n T_n (a_k w_k + a_r w_r)(theta_n), trapezoid, "
         f"a_k = {task.weights[0]:.6g}, a_r = {task.weights[1]:.6g}",
         "sqp_objective": sqp_objective,
-        "sqp_W_k": sqp.summary["W_k"],
-        "sqp_W_r": sqp.summary["W_r"],
+        "sqp_W_k": sqp.summary.W_k,
+        "sqp_W_r": sqp.summary.W_r,
         "gain_over_sqp": (solution.objective - sqp_objective) / abs(sqp_objective)
         if sqp_objective
         else None,
