@@ -104,4 +104,4 @@ def test_same_figures_in_two_processes(tmp_path, argv, overrides):
     assert figures(results[0]) == figures(results[1])
     # And the same as this process's run of the same scenario.
     here = simulate(scenario=load_scenario("case1", overrides)).summary
-    assert figures(json.loads(json.dumps(here))) == figures(results[0])
+    assert figures(json.loads(json.dumps(here.to_json()))) == figures(results[0])

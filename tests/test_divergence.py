@@ -33,21 +33,21 @@ def test_a_divergent_K_r_run_stops_at_the_sample_that_crosses_the_threshold(
     overrides = {"controller.K_r": K_r, "duration": duration, "internal_loop.kind": loop}
     stopped = simulate(scenario=load_scenario("case1", overrides))
     full = simulate(scenario=load_scenario("case1", {**overrides, **NEVER}))
-    assert full.summary["stopped_at_s"] is None
+    assert not full.summary.stopped and full.summary.stop.at_s is None
     crossing = _first_crossing(full, 0.1)
     s = stopped.summary
-    assert s["stopped_at_s"] is not None
-    assert 0.0 <= s["stopped_at_s"] - crossing <= 0.1
-    assert s["stopped_at_s"] == pytest.approx(crossing, abs=1e-9)  # the same sample
-    assert "tracking error" in s["stop_reason"] and "stop.tracking_error" in s["stop_reason"]
+    assert s.stopped
+    assert 0.0 <= s.stop.at_s - crossing <= 0.1
+    assert s.stop.at_s == pytest.approx(crossing, abs=1e-9)  # the same sample
+    assert "tracking error" in s.stop.reason and "stop.tracking_error" in s.stop.reason
     # Up to the stop it is the same run, bit for bit; then it ends.
     n = len(stopped.t)
-    assert stopped.t[-1] == pytest.approx(s["stopped_at_s"])
+    assert stopped.t[-1] == pytest.approx(s.stop.at_s)
     assert n < len(full.t)
     np.testing.assert_array_equal(stopped.theta, full.theta[:n])
     np.testing.assert_array_equal(stopped.theta_dot_d, full.theta_dot_d[: n - 1])
-    assert s["steps"] == n - 1
-    assert s["tracking_error_max_after_1s_m"] > 0.1
+    assert s.steps == n - 1
+    assert s.tracking_error_max_after_1s_m > 0.1
     assert verdict(s) == "diverged"
     # summary.json says why, and the figures are drawn up to the stop.
     written = write_simulation(
@@ -58,8 +58,8 @@ def test_a_divergent_K_r_run_stops_at_the_sample_that_crosses_the_threshold(
         ),
     )
     saved = json.loads(written["summary"].read_text())
-    assert saved["stopped_at_s"] == s["stopped_at_s"]
-    assert saved["stop_reason"] == s["stop_reason"]
+    assert saved["stopped_at_s"] == s.stop.at_s
+    assert saved["stop_reason"] == s.stop.reason
     for name in ("path", "time_series", "joint_limits"):
         assert written[name].stat().st_size > 0
 
@@ -70,7 +70,7 @@ def test_a_run_that_does_not_diverge_is_the_run_without_the_monitor():
     free = simulate(
         scenario=load_scenario("case1", {**overrides, **NEVER, "stop.non_finite": False})
     )
-    assert watched.summary["stopped_at_s"] is None and watched.summary["stop_reason"] is None
+    assert watched.summary.stop.at_s is None and watched.summary.stop.reason is None
     for name, array in free.arrays().items():
         if name != "status":
             np.testing.assert_array_equal(getattr(watched, name), array, err_msg=name)
@@ -85,7 +85,7 @@ def test_a_lower_constraint_threshold_stops_on_the_residual():
         )
     )
     s = result.summary
-    assert s["stopped_at_s"] is not None and "constraint residual" in s["stop_reason"]
+    assert s.stopped and "constraint residual" in s.stop.reason
     assert np.abs(result.f[-1]).max() > 1e-12
     assert np.all(np.abs(result.f[:-1]) <= 1e-12)
 

@@ -220,20 +220,20 @@ def test_kinematic_closed_loop_holds_the_constraint_and_tracks(robot, k, kind, m
     arm = check_scenario(scenario)
     result = simulate(scenario=scenario, arm=arm)
     summary = result.summary
-    assert summary["steps"] == 200
-    assert summary["solver_failures"] == 0
-    assert summary["joint_limit_violations"] == 0
+    assert summary.steps == 200
+    assert summary.solver_failures == 0
+    assert summary.joint_limit_violations == 0
     # Every command satisfies the constraint at velocity level exactly:
     # A theta_dot = -k_c f (holonomic kinds) or A theta_dot = 0 (body).
     target = -scenario.constraint.gain * result.f[:-1] if kind != "body" else 0.0
     np.testing.assert_allclose(result.velocity_residual, target, rtol=0, atol=1e-10)
     # Holonomic kinds: |f| [m] is then the Euler step's O(T^2) drift that k_c keeps
     # down, ~T |a_C| / (2 k_c) <= 10 um at these speeds; body: |A theta_dot| [m/s].
-    assert summary["constraint_violation_max"] < (2e-5 if kind != "body" else 1e-10)
+    assert summary.constraint_violation_max < (2e-5 if kind != "body" else 1e-10)
     # The path moves ~10 mm in 2 s; exact Cartesian velocity tracking leaves only the
     # Euler error of one step.
-    assert summary["tracking_error_max_m"] < 1e-4
-    assert summary["W_r"] > 0
+    assert summary.tracking_error_max_m < 1e-4
+    assert summary.W_r > 0
 
 
 @robots
@@ -289,10 +289,10 @@ def test_inspect_reads_the_robot_q0_and_constraint_from_a_scenario(name, capsys)
 def test_sqp_closed_loop_holds_the_constraint_in_its_tube(robot, k, kind, m):
     scenario = scenario_for(robot, k, kind, m, duration=1.0, controller__kind="sqp")
     summary = simulate(scenario=scenario, arm=check_scenario(scenario)).summary
-    assert summary["solver_failures"] == 0
+    assert summary.solver_failures == 0
     # Position-level constraint (40) at every step: no drift at all.
-    assert summary["constraint_violation_max"] < 1e-8
+    assert summary.constraint_violation_max < 1e-8
     # Inside the per-axis tube of half-width delta (39), so |e| <= sqrt(3) delta.
     delta = scenario.controller.delta
-    assert summary["tracking_error_max_axis_m"] <= delta + 1e-8  # solver feasibility tol
-    assert summary["tracking_error_max_m"] <= np.sqrt(3) * (delta + 1e-8)
+    assert summary.tracking_error_max_axis_m <= delta + 1e-8  # solver feasibility tol
+    assert summary.tracking_error_max_m <= np.sqrt(3) * (delta + 1e-8)

@@ -24,14 +24,14 @@ def gravity_torque(arm, q) -> np.ndarray:
 
 def test_a_gentle_run_counts_no_saturation(arm):
     s = simulate(scenario=load_scenario("case1", DYNAMIC), arm=arm).summary
-    assert s["torque_saturation_fraction"] == 0.0
-    ratios = np.array(s["torque_max_over_limit"])
+    assert s.saturation.fraction == 0.0
+    ratios = np.array(s.saturation.max_over_limit)
     assert np.all(ratios < 1.0)
     # s1 carries the arm against gravity: its share of the limit is at least that.
     limit_s1 = arm.plant.GetJointActuatorByName("right_s1_motor").effort_limit()
     q0 = load_scenario("case1").q0
     assert ratios[1] >= abs(gravity_torque(arm, q0)[1]) / limit_s1 - 1e-9
-    assert s["joint_speed_max_over_bound"] < 1.0
+    assert s.joint_speed_max_over_bound < 1.0
 
 
 def test_limits_below_gravity_saturate_and_the_clip_is_applied(arm, tmp_path, capsys):
@@ -42,9 +42,9 @@ def test_limits_below_gravity_saturate_and_the_clip_is_applied(arm, tmp_path, ca
     assert abs(gravity_torque(arm, q0)[1]) > 0.5 * limit_s1
     weak = {**DYNAMIC, "internal_loop.effort_limit_scale": 0.5}
     s = simulate(scenario=load_scenario("case1", weak), arm=arm).summary
-    assert s["torque_saturation_fraction"] == pytest.approx(1.0)
-    assert s["torque_max_over_limit"][1] > 1.0
-    assert s["tracking_error_max_m"] > 0.01
+    assert s.saturation.fraction == pytest.approx(1.0)
+    assert s.saturation.max_over_limit[1] > 1.0
+    assert s.tracking_error_max_m > 0.01
     # The command line says so in one line on stderr.
     out = tmp_path / "weak"
     code = cli(
@@ -74,8 +74,8 @@ def test_limits_below_gravity_saturate_and_the_clip_is_applied(arm, tmp_path, ca
 def test_the_ideal_loop_reports_speeds_not_torques(arm):
     result = simulate(scenario=load_scenario("case1", {"duration": 1.0}), arm=arm)
     s = result.summary
-    assert s["torque_saturation_fraction"] is None
-    assert s["joint_speed_max"] == pytest.approx(np.abs(result.theta_dot_d).max())
+    assert s.saturation is None
+    assert s.joint_speed_max == pytest.approx(np.abs(result.theta_dot_d).max())
 
 
 def run_servo(spec, q0, command, duration, **options):
@@ -187,6 +187,6 @@ def test_both_dynamic_loops_agree_where_the_coriolis_terms_are_small(arm):
     a, b = runs["dynamic"], runs["dynamic-python"]
     assert np.abs(a.theta - b.theta).max() < 5e-5
     np.testing.assert_allclose(
-        a.summary["torque_max_over_limit"], b.summary["torque_max_over_limit"], atol=3e-3
+        a.summary.saturation.max_over_limit, b.summary.saturation.max_over_limit, atol=3e-3
     )
     assert a.saturation.steps == b.saturation.steps == 1000

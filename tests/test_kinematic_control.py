@@ -152,7 +152,7 @@ def test_bounded_law_stays_bounded_at_a_gain_where_the_papers_law_diverges(arm):
     assert np.abs(bounded.theta_dot_d).max() <= bound * (1 + 1e-12)
     assert s["tracking_error_max_m"] < 1e-3
     assert s["constraint_violation_max"] < 1e-6
-    assert s["W_r"] > run(arm, duration=3.0).summary["W_r"]
+    assert s["W_r"] > run(arm, duration=3.0).summary.W_r
     # It settles: the self-motion slows to the path's pace instead of chattering.
     assert np.abs(bounded.theta_dot_d[-50:]).max() < 0.2 * bound
 
@@ -226,7 +226,7 @@ def test_bounded_law_meets_the_requirements_in_the_dynamic_loop(arm):
     assert s["joint_speed_max"] <= bound * (1 + 1e-3)  # the arm's, not the command's
     assert s["tracking_error_max_m"] < 1e-3
     assert s["constraint_violation_max"] < 1e-6
-    assert s["W_r"] > run(arm, **dynamic).summary["W_r"]
+    assert s["W_r"] > run(arm, **dynamic).summary.W_r
     without = run(arm, **gains, **{"controller.servo_feedforward": False}).summary
     assert without["constraint_violation_max"] > 1e-6
     assert without["torque_saturation_fraction"] == 0.0

@@ -374,10 +374,10 @@ def test_mpc_is_feasible_and_below_the_horizon_optimum(horizon):
     assert np.abs(mpc.p_e - mpc.p_d).max() <= delta * (1 + 1e-6)
     assert np.abs(mpc.f).max() <= 1e-6
     assert np.abs(mpc.theta_dot_d).max() <= scenario.controller.velocity_bound * (1 + 1e-6)
-    assert mpc.summary["solver_failures"] == 0
+    assert mpc.summary.solver_failures == 0
     task = HorizonTask.from_scenario(scenario)
     best = optimise(task, simulate(scenario=scenario).theta)
-    J = 0.5 * mpc.summary["W_k"] + 0.5 * mpc.summary["W_r"]
+    J = 0.5 * mpc.summary.W_k + 0.5 * mpc.summary.W_r
     assert J <= best.objective * (1 + 1e-9)  # a per-step method never beats the optimum
     sqp = simulate(scenario=scenario).summary
     assert J >= (0.5 * sqp["W_k"] + 0.5 * sqp["W_r"]) * (1 - 1e-5)

@@ -102,11 +102,11 @@ def test_a_users_controller_runs_like_ours(arm):
         ),
         arm=arm,
     )
-    assert plugin.summary["controller"] == kind(NullSpaceBlend)
+    assert plugin.summary.controller == kind(NullSpaceBlend)
     # The same law through the same harness: the same numbers, bit for bit.
     np.testing.assert_array_equal(plugin.theta, ours.theta)
-    assert plugin.summary["W_k"] == ours.summary["W_k"]
-    assert np.isfinite(plugin.summary["solve_time_ms_median"])
+    assert plugin.summary.W_k == ours.summary.W_k
+    assert np.isfinite(plugin.summary.solve_time_ms_median)
 
 
 def test_a_bare_leaf_system_runs_untimed(arm):
@@ -115,8 +115,8 @@ def test_a_bare_leaf_system_runs_untimed(arm):
         arm=arm,
     )
     np.testing.assert_array_equal(result.theta, np.tile(result.theta[0], (31, 1)))
-    assert np.isnan(result.summary["solve_time_ms_median"])  # it keeps no solve_times
-    assert result.summary["solver_failures"] == 0
+    assert np.isnan(result.summary.solve_time_ms_median)  # it keeps no solve_times
+    assert result.summary.solver_failures == 0
 
 
 @pytest.mark.parametrize(

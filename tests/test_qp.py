@@ -270,8 +270,8 @@ def test_full_horizon_case1(arm):
     at_zero = run(arm, "case1", 40.0, alpha=0.0)
     for result in (at_one, at_zero):
         check_closed_loop(result)
-    assert at_one.summary["W_k"] > 10 * kinematic["W_k"]
-    assert at_zero.summary["W_r"] > 1.05 * kinematic["W_r"]
+    assert at_one.summary.W_k > 10 * kinematic["W_k"]
+    assert at_zero.summary.W_r > 1.05 * kinematic["W_r"]
 
 
 @pytest.mark.long
@@ -292,7 +292,7 @@ def test_full_horizon_case2(arm):
     kinematic = run_kinematic(arm, "case2", 40.0).summary
     at_zero = run(arm, "case2", 40.0, alpha=0.0)
     check_closed_loop(at_zero)
-    assert at_zero.summary["W_r"] > kinematic["W_r"]
+    assert at_zero.summary.W_r > kinematic["W_r"]
 
 
 def test_osqp_non_convergence_is_retried_with_clarabel_not_failed():

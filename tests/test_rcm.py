@@ -35,14 +35,14 @@ def test_rcm_keeps_the_shaft_through_the_port_while_it_slides(controller):
     # The residual f is that distance (two components across the shaft).
     np.testing.assert_allclose(np.linalg.norm(result.f, axis=1), distance, atol=1e-12)
     assert distance.max() < (5e-6 if controller == "qp" else 1e-6)
-    assert result.summary["solver_failures"] == 0
-    assert result.summary["tracking_error_max_axis_m"] < scenario.controller.delta + 2e-5
+    assert result.summary.solver_failures == 0
+    assert result.summary.tracking_error_max_axis_m < scenario.controller.delta + 2e-5
 
 
 def test_the_point_kind_is_not_a_remote_centre_of_motion():
     """Holding a material point on a line lets the shaft miss the port by slide x tilt."""
     scenario = load_scenario("panda_surgery", {"duration": 6.0})
     result = simulate(scenario=scenario)
-    assert result.summary["constraint_violation_max"] < 1e-6  # what the point kind holds
+    assert result.summary.constraint_violation_max < 1e-6  # what the point kind holds
     distance, _ = port_distance_and_slide(scenario, result.theta)
     assert distance.max() > 2e-5

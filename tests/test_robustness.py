@@ -152,8 +152,8 @@ def test_kinematic_gradient_gains_from_theta0_stay_finite():
     """Table 2's experiment 4 (K_k = 5, K_r = 0.5) starts on the kink of w_k."""
     result = run({"controller.K_k": 5.0, "controller.K_r": 0.5}, 1.0)
     assert_ran_to_the_end_finite(result)
-    assert result.summary["degraded"] is False
-    assert result.summary["tracking_error_max_m"] < 1e-3
+    assert result.summary.degraded is False
+    assert result.summary.tracking_error_max_m < 1e-3
 
 
 # --- the optimising controllers: infeasible steps, counted, with the fallback ---
@@ -215,7 +215,7 @@ def test_infeasible_steps_are_counted_and_fall_back(arm, kind, overrides):
     # The fallback stays inside the bounds the solver was given.
     bound = result.scenario.controller.velocity_bound
     assert np.abs(result.theta_dot_d).max() <= bound * (1 + 1e-9)
-    assert result.summary["joint_limit_violations"] == 0
+    assert result.summary.joint_limit_violations == 0
 
 
 @pytest.mark.parametrize("kind", ["sqp", "qp"])
@@ -241,11 +241,11 @@ def test_a_tiny_delta_alone_is_not_infeasible(kind):
 
 def test_sqp_fallback_keeps_the_constraint_out_of_reach():
     result = run({"controller.kind": optimiser("sqp"), **OUT_OF_REACH}, 0.5)
-    assert result.summary["solver_failures"] > 0
-    assert result.summary["constraint_violation_max"] < 1e-3
+    assert result.summary.solver_failures > 0
+    assert result.summary.constraint_violation_max < 1e-3
 
 
 def test_qp_fallback_keeps_the_constraint_out_of_reach():
     result = run({"controller.kind": optimiser("qp"), **OUT_OF_REACH}, 0.5)
-    assert result.summary["solver_failures"] > 0
-    assert result.summary["constraint_violation_max"] < 1e-3
+    assert result.summary.solver_failures > 0
+    assert result.summary.constraint_violation_max < 1e-3

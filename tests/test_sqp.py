@@ -180,8 +180,8 @@ def test_full_horizon_every_step_solves_inside_the_tube(case, alpha):
 @pytest.mark.parametrize("case", CASES)
 def test_full_horizon_optimising_beats_kinematic_control(case):
     kinematic = cached_run(case, FULL, kind="kinematic").summary
-    assert cached_run(case, FULL, kind="sqp", alpha=1.0).summary["W_k"] > (10 * kinematic["W_k"])
-    assert cached_run(case, FULL, kind="sqp", alpha=0.0).summary["W_r"] > (1.03 * kinematic["W_r"])
+    assert cached_run(case, FULL, kind="sqp", alpha=1.0).summary.W_k > (10 * kinematic["W_k"])
+    assert cached_run(case, FULL, kind="sqp", alpha=0.0).summary.W_r > (1.03 * kinematic["W_r"])
 
 
 def test_ipopt_is_selectable_and_solves(arm):
@@ -208,10 +208,10 @@ def test_body_kind_holds_the_velocity_constraint():
             "case1", {"duration": 0.5, "controller.kind": "sqp", "constraint.kind": "body"}
         )
     )
-    assert result.summary["solver_failures"] == 0
+    assert result.summary.solver_failures == 0
     # A(theta~) x = 0 at theta~; at theta(t) the residual is O(T |dA| |x|^2).
-    assert result.summary["constraint_violation_max"] < 1e-3
-    assert result.summary["tracking_error_max_axis_m"] <= 1e-3 + TUBE_SLACK
+    assert result.summary.constraint_violation_max < 1e-3
+    assert result.summary.tracking_error_max_axis_m <= 1e-3 + TUBE_SLACK
 
 
 def test_infeasible_steps_fall_back_and_are_counted():

@@ -48,7 +48,7 @@ def test_the_default_snopt_options_give_plain_successes(arm):
     result = simulate(
         scenario=load_scenario("case1", {"duration": 0.2, "controller.kind": "sqp"}), arm=arm
     )
-    assert result.summary["inaccurate_steps"] == 0
+    assert result.summary.inaccurate_steps == 0
     assert set(result.status[:, 1].astype(int)) == {1}
 
 
@@ -96,8 +96,8 @@ def test_body_kind_reports_what_each_controller_enforces(arm, body_runs):
         other = "theta_n" if kind == "sqp" else "predicted"
         assert s[f"body_residual_at_{other}_max"] > 1e-4
     assert (
-        body_runs["sqp"].summary["constraint_violation_kind"]
-        != body_runs["qp"].summary["constraint_violation_kind"]
+        body_runs["sqp"].summary.constraint_violation_kind
+        != body_runs["qp"].summary.constraint_violation_kind
     )
 
 

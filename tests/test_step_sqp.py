@@ -186,9 +186,9 @@ def test_an_indefinite_bfgs_matrix_is_reset_not_retried_by_snopt():
         }
     )
     run = simulate(scenario=scenario)
-    assert run.summary["solver_failures"] == 0
-    assert run.summary["retried_steps"] == 0
-    assert run.summary["tracking_error_max_axis_m"] <= 1e-4 + 1e-9
+    assert run.summary.solver_failures == 0
+    assert run.summary.retried_steps == 0
+    assert run.summary.tracking_error_max_axis_m <= 1e-4 + 1e-9
 
 
 def test_a_1khz_run_reports_its_deadline_misses():
@@ -201,9 +201,9 @@ def test_a_1khz_run_reports_its_deadline_misses():
         }
     )
     run = simulate(scenario=scenario)
-    assert run.summary["steps"] == 50
-    assert run.summary["solver_failures"] == 0
-    missed = run.summary["deadline_miss_fraction"]
+    assert run.summary.steps == 50
+    assert run.summary.solver_failures == 0
+    missed = run.summary.deadline_miss_fraction
     assert missed == np.mean(run.status[:, 2] > 0.001)
     assert 0.0 <= missed <= 1.0
 
@@ -221,8 +221,8 @@ def test_fast_solver_closed_loop_needs_no_fallback(case):
         }
     )
     run = simulate(scenario=scenario)
-    assert run.summary["solver_failures"] == 0
-    assert run.summary["constraint_violation_max"] <= FEASIBILITY
+    assert run.summary.solver_failures == 0
+    assert run.summary.constraint_violation_max <= FEASIBILITY
 
 
 @pytest.mark.long

@@ -105,7 +105,7 @@ def test_markers_follow_the_run(meshcat, arm):
     # One segment per trace period after the first sample: 2 s / 0.25 s.
     assert meshcat.HasPath(f"{TRACE_PATH}/00007")
     assert not meshcat.HasPath(f"{TRACE_PATH}/00008")
-    assert result.summary["steps"] == 200
+    assert result.summary.steps == 200
 
 
 def _marker_run(built, markers, theta_offset=None):
@@ -393,7 +393,7 @@ def test_replay_draws_the_arm_in_a_browser(meshcat, arm):
     # The arm and the path alone: the drawings of debug_view (test_debug_view.py)
     # would cover part of the red links this test counts.
     result = save_replay(scenario, html, arm=arm, meshcat=meshcat, debug=False)
-    assert result.summary["steps"] == 200
+    assert result.summary.steps == 200
     text = html.read_text(encoding="utf-8")
     assert "<script src=" not in text  # self-contained: three.js and the scene inline
     # The same scene without the arm, and with nothing of ours (the background).
@@ -506,7 +506,7 @@ def test_user_model_replay_draws_the_arm_in_a_browser(meshcat, tmp_path):
     scenario = from_dict(user_scenario(model, duration=1.0))
     html = ARTIFACTS / "user_model_replay.html"
     result = save_replay(scenario, html, meshcat=meshcat, debug=False)
-    assert result.summary["steps"] == 100
+    assert result.summary.steps == 100
     commands = embedded_commands(html.read_text(encoding="utf-8"))
     # The COLLADA files travel inside the page (Meshcat's viewer parses them).
     dae = [
