@@ -24,7 +24,7 @@ import numpy as np
 from drake_constrained.results import write_json
 from drake_constrained.scenario import load_scenario
 from drake_constrained.studies import search
-from drake_constrained.studies.sweep import _Executors
+from drake_constrained.studies.executors import _Executors
 
 
 def replay_feasibility(run) -> dict:

@@ -25,7 +25,8 @@ from drake_constrained.errors import OutputError, ValidationError
 from drake_constrained.run_plan import check_plan, numbers_per_step, plan_run
 from drake_constrained.scenario import load_scenario, parse_override, read_number
 from drake_constrained.simulation import simulate
-from drake_constrained.studies.sweep import make_run, run_sweep
+from drake_constrained.studies.records import make_run
+from drake_constrained.studies.sweep import run_sweep
 
 CLI = [sys.executable, "-m", "drake_constrained"]
 

@@ -19,7 +19,7 @@ from drake_constrained.simulation import BODY_VIOLATION_KINDS, simulate
 from drake_constrained.studies.front import study_runs
 from drake_constrained.studies.front_files import comparison_markdown, describe, write_study
 from drake_constrained.studies.front_summary import comparison_rows, pareto_summary
-from drake_constrained.studies.sweep import STATUS_DEGRADED, STATUS_OK
+from drake_constrained.studies.records import STATUS_DEGRADED, STATUS_OK
 
 
 def test_snopt_info_3_is_accepted_and_counted_as_inaccurate(monkeypatch, arm):

@@ -23,14 +23,14 @@ import drake_constrained.studies.claims as claims_module
 from drake_constrained.cli import run as cli_run
 from drake_constrained.scenario import load_scenario
 from drake_constrained.studies.claims import Claims, Owner
-from drake_constrained.studies.sweep import (
+from drake_constrained.studies.records import (
     arrays_path,
     load_record,
     make_run,
     record_path,
     run_id,
-    run_sweep,
 )
+from drake_constrained.studies.sweep import run_sweep
 from fault_injection import FAULT_ENV, fault_env
 
 CLI = [sys.executable, "-m", "drake_constrained"]
@@ -119,20 +119,21 @@ def test_on_start_is_called_once_before_the_runs_and_not_when_all_are_done(tmp_p
 
 
 def test_a_warm_up_leaves_a_stamp_and_the_next_sweep_skips_it(tmp_path, monkeypatch):
-    import drake_constrained.studies.sweep as sweep
+    from drake_constrained.studies.executors import _Executors
+    from drake_constrained.studies.warm_up import warm_stamp
 
     runs = sqp_runs([0.0, 1.0], duration=0.05)
-    stamp = sweep.warm_stamp(runs)
+    stamp = warm_stamp(runs)
     assert stamp is not None  # the kernels' cache folder exists (other tests ran)
     stamp.unlink(missing_ok=True)
     warms = []
-    made = sweep._Executors.__init__
+    made = _Executors.__init__
 
     def recording(self, workers, scheduler, robot_spec, warm=None):
         warms.append(warm)
         made(self, workers, scheduler, robot_spec, warm)
 
-    monkeypatch.setattr(sweep._Executors, "__init__", recording)
+    monkeypatch.setattr(_Executors, "__init__", recording)
     run_sweep(runs, tmp_path / "first", workers=2, quiet=True)
     assert warms[0] is not None and len(warms[0][0]) == 1  # one kind: the SQP
     assert stamp.exists()
@@ -146,7 +147,7 @@ def test_a_warm_up_leaves_a_stamp_and_the_next_sweep_skips_it(tmp_path, monkeypa
         )
         for r in runs
     ]
-    assert sweep.warm_stamp(kinematic) != stamp
+    assert warm_stamp(kinematic) != stamp
 
 
 @pytest.mark.long
@@ -312,7 +313,7 @@ def test_a_pool_broken_at_submit_loses_no_run(tmp_path, monkeypatch):
     import concurrent.futures as cf
     from concurrent.futures.process import BrokenProcessPool
 
-    import drake_constrained.studies.sweep as sweep
+    from drake_constrained.studies.executors import _Executors
 
     class BreaksOnce(cf.ThreadPoolExecutor):
         broke = False
@@ -327,7 +328,7 @@ def test_a_pool_broken_at_submit_loses_no_run(tmp_path, monkeypatch):
         self.executor = BreaksOnce(max_workers=self.workers)
         return self.executor
 
-    monkeypatch.setattr(sweep._Executors, "new", new)
+    monkeypatch.setattr(_Executors, "new", new)
     runs = sqp_runs([0.0, 1.0], duration=0.2)
     outcome = run_sweep(runs, tmp_path, workers=2, quiet=True)
     assert BreaksOnce.broke
@@ -999,7 +1000,7 @@ def test_a_tls_cluster_runs_the_sweep_and_refuses_plain_clients(tmp_path, tiny_r
 def test_the_warm_up_reads_a_users_controller_and_never_raises(tmp_path):
     """It runs in the workers' initializer: an exception there breaks the pool."""
     from drake_constrained.scenario_data import to_dict
-    from drake_constrained.studies.sweep import warm_up
+    from drake_constrained.studies.warm_up import warm_up
     from drake_constrained.systems.controllers import importing_allowed
 
     with importing_allowed():

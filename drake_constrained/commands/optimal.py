@@ -206,7 +206,7 @@ def run(args) -> int:
     executors = None
     map_fn = None
     if search == "global":
-        from drake_constrained.studies.sweep import _Executors
+        from drake_constrained.studies.executors import _Executors
 
         executors = _Executors(args.workers or 2, args.scheduler, scenario.robot)
         map_fn = executors.new().map

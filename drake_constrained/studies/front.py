@@ -29,7 +29,7 @@ from collections.abc import Iterable, Sequence
 from drake_constrained.errors import ValidationError
 from drake_constrained.laws.kinematic import TABLE2_GAINS
 from drake_constrained.scenario_data import Scenario, to_dict
-from drake_constrained.studies.sweep import Run, make_run
+from drake_constrained.studies.records import Run, make_run
 from drake_constrained.systems.controllers import controller_class, is_plugin
 
 #: Methods swept over alpha.

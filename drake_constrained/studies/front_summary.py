@@ -19,7 +19,7 @@ import numpy as np
 from drake_constrained.run_summary import RunSummary
 from drake_constrained.studies.dominance import dominated_by, non_dominated
 from drake_constrained.studies.front import METHODS, OPTIMAL, RECONFIGURING, is_swept
-from drake_constrained.studies.sweep import STATUS_DEGRADED, STATUS_FAILED, Run
+from drake_constrained.studies.records import STATUS_DEGRADED, STATUS_FAILED, Run
 from drake_constrained.systems.controllers import is_plugin
 
 #: Summary keys (:func:`~drake_constrained.simulation.summarize`) compared per method,

@@ -99,52 +99,18 @@ from drake_constrained.results import (
 )
 from drake_constrained.scenario_data import to_dict
 from drake_constrained.studies.claims import DEFAULT_STALE_AFTER_S, Claims
-from drake_constrained.studies.execution import _compute, _worker_arm, execute
-from drake_constrained.studies.executors import SCHEDULER_TIMEOUT_S, _Executors
+from drake_constrained.studies.execution import execute
+from drake_constrained.studies.executors import _Executors
 from drake_constrained.studies.records import (
-    SAVED_RATE_HZ,
-    STATUS_DEGRADED,
     STATUS_FAILED,
-    STATUS_OK,
     Run,
     arrays_path,
     check_record,
     is_done,
-    load_record,
-    make_run,
     record_path,
-    run_id,
     runs_dir,
 )
-from drake_constrained.studies.warm_up import warm_stamp, warm_up, warm_up_settings
-
-#: What other modules take from here (the sweep's public face; the pieces live in
-#: records, execution, warm_up and executors).
-__all__ = [
-    "SAVED_RATE_HZ",
-    "SCHEDULER_TIMEOUT_S",
-    "STATUS_DEGRADED",
-    "STATUS_FAILED",
-    "STATUS_OK",
-    "Run",
-    "SweepOutcome",
-    "_Executors",
-    "_compute",
-    "_worker_arm",
-    "arrays_path",
-    "check_record",
-    "execute",
-    "is_done",
-    "load_record",
-    "make_run",
-    "record_path",
-    "run_id",
-    "run_sweep",
-    "runs_dir",
-    "warm_stamp",
-    "warm_up",
-    "warm_up_settings",
-]
+from drake_constrained.studies.warm_up import warm_stamp, warm_up_settings
 
 #: How often a process waiting for runs claimed by others looks again [s].
 POLL_S = 0.5
