@@ -334,7 +334,7 @@ def simulate(
     stop = built.stop
     N = scenario.steps
     t_f = N * scenario.period
-    # This run's step times, on no system: the controller only adds to it.
+    # This run's step times and reports, on no system: the controller only adds to them.
     times = StepTimes()
     controller = built.wiring.controller
     timing = (
@@ -381,7 +381,7 @@ def simulate(
         )
         if getattr(controller, "reconfigure", "off") != "off":
             # The searches and decisions of controller.reconfigure (docs/reconfigure.md).
-            summary = summary.updated({"reconfigure": controller.reconfigure_log})
+            summary = summary.updated({"reconfigure": times.reports})
     result.summary = summary
     return result
 

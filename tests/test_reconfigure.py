@@ -26,6 +26,7 @@ from drake_constrained.laws.step_problem import StepBox, Tube
 from drake_constrained.scenario import load_scenario
 from drake_constrained.simulation import build_diagram, simulate
 from drake_constrained.systems.controllers import reconfigure as shell
+from drake_constrained.systems.step_times import StepTimes
 
 #: docs/optimal.md: the family the global search lands in (case I, t = 1 s) [rad].
 PAYING_FAMILY_AT_1S = {1: 0.45, 2: 2.72, 4: 1.97}
@@ -267,6 +268,32 @@ def test_a_cloned_context_carries_the_search_and_a_heading(arm):
     plan_a = a.get_abstract_state(c._plan_state).get_value()
     plan_b = b.get_abstract_state(c._plan_state).get_value()
     assert plan_a.predictions == plan_b.predictions
+
+
+def test_a_runs_recorder_takes_the_searches_reports_not_the_controller(arm):
+    # simulate() lends the controller a recorder per run (systems/step_times.py):
+    # the run's search goes there, and so into its summary; a Simulator of one's
+    # own leaves it on the controller (reconfigure_log).
+    scenario = load_scenario(
+        "case1",
+        {
+            "controller.kind": "sqp",
+            "controller.solver": "sqp-daqp",
+            "controller.reconfigure": "auto",
+            "duration": 0.5,
+        },
+    )
+    (search,) = simulate(scenario=scenario, arm=arm).summary["reconfigure"]
+    assert search["choice"] in search["families"]
+    built = build_diagram(scenario, arm=arm)
+    c = built.wiring.controller
+    times = StepTimes()
+    with c.timed_into(times):
+        Simulator(built.diagram).Initialize()
+    assert [r["choice"] for r in times.reports] == [search["choice"]]
+    assert c.reconfigure_log == []
+    Simulator(built.diagram).Initialize()
+    assert [r["choice"] for r in c.reconfigure_log] == [search["choice"]]
 
 
 def test_off_declares_nothing(arm):

@@ -1,5 +1,6 @@
-"""The wall-clock time of each control step: a measurement of one run, kept out
-of the Context and off the controller system.
+"""The wall-clock time of each control step, and what a controller reports of its
+steps: measurements of one run, kept out of the Context and off the controller
+system.
 
 Not simulation state: in the Context it would make the states of two identical
 runs differ, and a cloned Context would carry another run's measurement. A
@@ -19,12 +20,15 @@ import numpy as np
 
 class StepTimes:
     """Wall-clock seconds [s] of each ``compute()``, in the order the steps ran
-    (with one Context per diagram, entry i is step i)."""
+    (with one Context per diagram, entry i is step i), and ``reports``: what the
+    controller said of its steps, in the order it said it (``controller.reconfigure``'s
+    searches and revisits)."""
 
-    __slots__ = ("seconds",)
+    __slots__ = ("seconds", "reports")
 
     def __init__(self):
         self.seconds: list[float] = []
+        self.reports: list[dict] = []
 
     def __len__(self) -> int:
         return len(self.seconds)

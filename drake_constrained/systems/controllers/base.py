@@ -101,6 +101,7 @@ class ControllerSystem(LeafSystem):
         self.DeclarePeriodicDiscreteUpdateEvent(self.period, 0.0, self._update)
         self._own_times = StepTimes()
         self._add_time = self._own_times.seconds.append
+        self._report = self._own_times.reports.append
         #: gain name -> (optional input port, the constructor's value).
         self._gain_inputs: dict[str, tuple[object, float]] = {}
         #: The dynamic loop's servo the optimisers predict (:meth:`predict_servo`),
@@ -121,13 +122,14 @@ class ControllerSystem(LeafSystem):
 
     @contextlib.contextmanager
     def timed_into(self, times: StepTimes) -> Iterator[StepTimes]:
-        """Within the block, every step's time goes to ``times`` (one run's
-        recorder) instead of :attr:`solve_times`."""
-        previous, self._add_time = self._add_time, times.seconds.append
+        """Within the block, every step's time and report goes to ``times`` (one
+        run's recorder) instead of the controller's own (:attr:`solve_times`)."""
+        previous = self._add_time, self._report
+        self._add_time, self._report = times.seconds.append, times.reports.append
         try:
             yield times
         finally:
-            self._add_time = previous
+            self._add_time, self._report = previous
 
     def declare_gain_input(self, name: str):
         """An optional input port ``name`` (size 1) that sets the gain of that name

@@ -292,9 +292,14 @@ class Reconfiguring:
         self._plan_state = self.DeclareAbstractState(Value[object](None))
         self._decision_state = self.DeclareDiscreteState(DECISION_SIZE)
         self.DeclareInitializationUnrestrictedUpdateEvent(self._search)
-        #: Each search's plan, in call order (a side channel for reports, like
-        #: ``solve_times``: nothing reads it back).
-        self.reconfigure_log: list[dict] = []
+
+    @property
+    def reconfigure_log(self) -> list[dict]:
+        """Each search's plan and each revisit, in call order, of the runs outside
+        :meth:`timed_into` (a report, like ``solve_times``: nothing reads it back;
+        :func:`~drake_constrained.simulation.simulate` gets its run's in the
+        summary)."""
+        return self._own_times.reports
 
     _effort_bound = None
 
@@ -369,7 +374,7 @@ class Reconfiguring:
         state.get_mutable_discrete_state().get_mutable_vector(self._decision_state).SetFromVector(
             decision
         )
-        self.reconfigure_log.append({**plan.as_dict(), "choice": plan.families[choice].label})
+        self._report({**plan.as_dict(), "choice": plan.families[choice].label})
         return EventStatus.Succeeded()
 
     def _fresh_decision(self, t: float, offset: int) -> np.ndarray:
@@ -409,7 +414,7 @@ class Reconfiguring:
             d[:] = self._fresh_decision(t, offset)
             if choice != 0:
                 d[:2] = law.HEADING, choice
-            self.reconfigure_log.append(
+            self._report(
                 {
                     "revisit": t,
                     "choice": plan.families[choice].label,
