@@ -294,14 +294,7 @@ class QpLaw(StepProblemView, QpBehindServo):
                 self._dense_lower,
                 np.empty(n),
                 self._compiled_command,
-                b.problem,
-                b.settings,
-                b.result,
-                b.workspace,
-                b.sense_copy,
-                b.setup_time,
-                b.x,
-                b.lam,
+                *b.arguments,
             )
         self._solver = OsqpSolver() if qp_solver == "osqp" else ClarabelSolver()
         self._options = qp_solver_options(qp_solver)

@@ -129,6 +129,17 @@ class DaqpBuffers:
         self.setup_time = np.zeros(1)
         self.x = np.empty(n)
         self.lam = np.empty(m)
+        #: The buffers in the order :func:`quadprog` takes them, after its start flag.
+        self.arguments = (
+            self.problem,
+            self.settings,
+            self.result,
+            self.workspace,
+            self.sense_copy,
+            self.setup_time,
+            self.x,
+            self.lam,
+        )
 
 
 @njit(cache=True)
@@ -211,13 +222,6 @@ def solve(
         sense,
         start,
         warm,
-        buffers.problem,
-        buffers.settings,
-        buffers.result,
-        buffers.workspace,
-        buffers.sense_copy,
-        buffers.setup_time,
-        buffers.x,
-        buffers.lam,
+        *buffers.arguments,
     )
     return buffers.x, int(code), buffers.lam

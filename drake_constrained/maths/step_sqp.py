@@ -149,14 +149,7 @@ class SqpWorkspace:
             self.primal_start,
             self.restart_senses,
             self.answer,
-            b.problem,
-            b.settings,
-            b.result,
-            b.workspace,
-            b.sense_copy,
-            b.setup_time,
-            b.x,
-            b.lam,
+            *b.arguments,
         )
 
 

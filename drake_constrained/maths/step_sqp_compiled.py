@@ -66,16 +66,7 @@ def solve_world(
     scratch = w.kernel_arguments
     if options.qp_primal_tolerance != DEFAULT_OPTIONS.qp_primal_tolerance:
         buffers = daqp_native.DaqpBuffers(n, n + rows, options.qp_primal_tolerance)
-        scratch = scratch[:-8] + (
-            buffers.problem,
-            buffers.settings,
-            buffers.result,
-            buffers.workspace,
-            buffers.sense_copy,
-            buffers.setup_time,
-            buffers.x,
-            buffers.lam,
-        )
+        scratch = scratch[:-8] + buffers.arguments
     # The constant arguments come as tuples made once (the program's, the
     # workspace's): looking up ~40 attributes per call cost ~1 us.
     status, iterations, evaluations, qp_code = _solve_world(
