@@ -71,13 +71,13 @@ def main(argv=None) -> None:
             a, b = fast.summary, program.summary
             dx = np.max(np.abs(fast.theta_dot_d - program.theta_dot_d))
             print(
-                f"{case:6s} {alpha:5.2f} {a['W_k']:12.6e} "
-                f"{relative(a['W_k'], b['W_k']):9.1e} {a['W_r']:12.6e} "
-                f"{relative(a['W_r'], b['W_r']):9.1e} "
-                f"{relative(nudged['W_k'], b['W_k']):11.1e} "
-                f"{relative(nudged['W_r'], b['W_r']):11.1e} "
-                f"{a['constraint_violation_max']:11.2e} "
-                f"{b['constraint_violation_max']:11.2e} {dx:9.1e}"
+                f"{case:6s} {alpha:5.2f} {a.W_k:12.6e} "
+                f"{relative(a.W_k, b.W_k):9.1e} {a.W_r:12.6e} "
+                f"{relative(a.W_r, b.W_r):9.1e} "
+                f"{relative(nudged.W_k, b.W_k):11.1e} "
+                f"{relative(nudged.W_r, b.W_r):11.1e} "
+                f"{a.constraint_violation_max:11.2e} "
+                f"{b.constraint_violation_max:11.2e} {dx:9.1e}"
             )
 
 

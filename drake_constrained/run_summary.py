@@ -20,9 +20,8 @@ Plain data: no Drake, no I/O.
 from __future__ import annotations
 
 import dataclasses
-from collections.abc import Iterator, Mapping
+from collections.abc import Mapping
 from dataclasses import dataclass, field
-from functools import cached_property
 from typing import Any
 
 from drake_constrained.errors import ValidationError
@@ -253,37 +252,6 @@ class RunSummary:
     def stopped(self) -> bool:
         """The divergence monitor stopped the run before its end."""
         return self.stop is not None and self.stop.stopped
-
-    # Transitional: a mapping of the keys of :meth:`to_json`, for the readers still on
-    # string keys (kinematic_reach, sweep, experiments/, benchmarks/, some tests).
-    # To be removed once they read fields.
-    @cached_property
-    def _flat(self) -> dict:
-        return self.to_json()
-
-    def __getitem__(self, key: str) -> Any:
-        return self._flat[key]
-
-    def get(self, key: str, default: Any = None) -> Any:
-        return self._flat.get(key, default)
-
-    def __contains__(self, key: object) -> bool:
-        return key in self._flat
-
-    def __iter__(self) -> Iterator[str]:
-        return iter(self._flat)
-
-    def __len__(self) -> int:
-        return len(self._flat)
-
-    def keys(self):
-        return self._flat.keys()
-
-    def items(self):
-        return self._flat.items()
-
-    def values(self):
-        return self._flat.values()
 
 
 #: The type each required key must have (``None`` allowed where listed).

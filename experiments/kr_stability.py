@@ -90,19 +90,20 @@ def main():
         )
         result = simulate(scenario=scenario, arm=arm)
         s = result.summary
+        sat = s.saturation
         print(
-            f"K_r = {K_r:8.1f}: err after 1 s {1e3 * s['tracking_error_max_after_1s_m']:10.4f} mm"
-            f", constraint max {s['constraint_violation_max']:.2e} m, W_r {s['W_r']:.4f}, "
+            f"K_r = {K_r:8.1f}: err after 1 s {1e3 * s.tracking_error_max_after_1s_m:10.4f} mm"
+            f", constraint max {s.constraint_violation_max:.2e} m, W_r {s.W_r:.4f}, "
             f"max |theta_dot_d| {np.abs(result.theta_dot_d).max():.3f} rad/s"
-            f", tracking max {1e3 * s['tracking_error_max_m']:.4f} mm"
-            f", max |theta_dot| {s['joint_speed_max']:.3f} rad/s"
-            + (f", stopped at {s['stopped_at_s']:g} s" if s["stopped_at_s"] else "")
+            f", tracking max {1e3 * s.tracking_error_max_m:.4f} mm"
+            f", max |theta_dot| {s.joint_speed_max:.3f} rad/s"
+            + (f", stopped at {s.stop.at_s:g} s" if s.stopped else "")
             + (
                 ""
-                if s["torque_saturation_fraction"] is None
-                else f", max |tau|/limit {max(s['torque_max_over_limit']):.2f}"
-                f", saturated {100 * s['torque_saturation_fraction']:.2f} % of plant steps"
-                f" (first at t = {s['torque_saturation_first_s']} s)"
+                if sat is None
+                else f", max |tau|/limit {max(sat.max_over_limit):.2f}"
+                f", saturated {100 * sat.fraction:.2f} % of plant steps"
+                f" (first at t = {sat.first_s} s)"
             ),
             flush=True,
         )

@@ -27,7 +27,7 @@ def main(argv=None) -> int:
     base = load_scenario(args.scenario, {"controller.alpha": args.alpha, "duration": args.duration})
 
     def J(summary):
-        return args.alpha * summary["W_k"] + (1 - args.alpha) * summary["W_r"]
+        return args.alpha * summary.W_k + (1 - args.alpha) * summary.W_r
 
     sqp = simulate(scenario=base.with_overrides({"controller.kind": "sqp"})).summary
     print(
@@ -39,8 +39,8 @@ def main(argv=None) -> int:
         ).summary
         print(
             f"  mpc H={H:3d}: J={J(s):.12g} gain over SQP {J(s) / J(sqp) - 1:+.3e} "
-            f"failed steps {s['solver_failures']} step median "
-            f"{s['solve_time_ms_median']:.1f} ms",
+            f"failed steps {s.solver_failures} step median "
+            f"{s.solve_time_ms_median:.1f} ms",
             flush=True,
         )
     return 0

@@ -46,7 +46,7 @@ def method_objectives(scenario, task) -> dict[str, float]:
     out = {}
     for name, overrides in runs.items():
         s = simulate(scenario=scenario.with_overrides(overrides)).summary
-        out[name] = a_k * s["W_k"] + a_r * s["W_r"]
+        out[name] = a_k * s.W_k + a_r * s.W_r
     return out
 
 
@@ -87,19 +87,19 @@ def main(argv=None) -> int:
                     "alpha": alpha,
                     "start": start,
                     "duration": args.duration,
-                    "objective": s["objective"],
-                    "sqp_objective": s["sqp_objective"],
-                    "gain_over_sqp": s["gain_over_sqp"],
-                    "start_objective": s["start_objective"],
-                    "W_k": s["W_k"],
-                    "W_r": s["W_r"],
-                    "sqp_W_k": s["sqp_W_k"],
-                    "sqp_W_r": s["sqp_W_r"],
-                    "status": s["solver_status"],
-                    "feasible": s["feasibility"]["ok"],
-                    "solve_s": s["optimal_wall_time_s"],
+                    "objective": s.study["objective"],
+                    "sqp_objective": s.study["sqp_objective"],
+                    "gain_over_sqp": s.study["gain_over_sqp"],
+                    "start_objective": s.study["start_objective"],
+                    "W_k": s.W_k,
+                    "W_r": s.W_r,
+                    "sqp_W_k": s.study["sqp_W_k"],
+                    "sqp_W_r": s.study["sqp_W_r"],
+                    "status": s.study["solver_status"],
+                    "feasible": s.study["feasibility"]["ok"],
+                    "solve_s": s.study["optimal_wall_time_s"],
                     "total_s": time.perf_counter() - began,
-                    "evaluations": s["solver_evaluations"],
+                    "evaluations": s.study["solver_evaluations"],
                     "settings": overrides,
                 }
                 rows.append(row)

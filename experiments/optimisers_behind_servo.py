@@ -55,20 +55,22 @@ def run(case: str, alpha: float, method: str, duration: float, extra: dict) -> d
     start = time.perf_counter()
     s = simulate(scenario=scenario).summary
     delta = scenario.controller.delta
+    bound = s.acceleration_bound
     return {
         "case": case,
         "alpha": alpha,
         "method": method,
-        "tracking_max_axis_over_delta": s["tracking_error_max_axis_m"] / delta,
-        "f_max_m": s["constraint_violation_max"],
-        "saturation_fraction": s["torque_saturation_fraction"],
-        "torque_max_over_limit": max(s["torque_max_over_limit"]),
-        "speed_max_over_bound": s["joint_speed_max_over_bound"],
-        "fallback_steps": s["solver_failures"],
-        "retried_steps": s.get("retried_steps"),
-        "acceleration_bound_used": s.get("acceleration_bound_used"),
-        "W_k": s["W_k"],
-        "W_r": s["W_r"],
+        "tracking_max_axis_over_delta": s.tracking_error_max_axis_m / delta,
+        "f_max_m": s.constraint_violation_max,
+        # the dynamic loop: the servo's counters are always there
+        "saturation_fraction": s.saturation.fraction,
+        "torque_max_over_limit": max(s.saturation.max_over_limit),
+        "speed_max_over_bound": s.joint_speed_max_over_bound,
+        "fallback_steps": s.solver_failures,
+        "retried_steps": s.retried_steps,
+        "acceleration_bound_used": None if bound is None else bound.used,
+        "W_k": s.W_k,
+        "W_r": s.W_r,
         "wall_s": time.perf_counter() - start,
     }
 

@@ -44,10 +44,10 @@ def main():
                 s = simulate(scenario=scenario).summary
                 print(
                     f"{name:20s} {scenario.constraint.kind.value:6s} {duration:4g} "
-                    f"{level:9s} {s['constraint_violation_max']:11.2e} "
-                    f"{s['tracking_error_max_axis_m']:12.4e} {s['W_k']:10.4e} "
-                    f"{s['W_r']:8.4f} {s['solve_time_ms_median']:8.3f} "
-                    f"{s['solve_time_ms_p95']:8.3f} {s['solver_failures']}",
+                    f"{level:9s} {s.constraint_violation_max:11.2e} "
+                    f"{s.tracking_error_max_axis_m:12.4e} {s.W_k:10.4e} "
+                    f"{s.W_r:8.4f} {s.solve_time_ms_median:8.3f} "
+                    f"{s.solve_time_ms_p95:8.3f} {s.solver_failures}",
                     flush=True,
                 )
 

@@ -58,8 +58,9 @@ def run(
     scenario = load_scenario(case, overrides)
     start = time.perf_counter()
     s = simulate(scenario=scenario).summary
-    J = alpha * s["W_k"] + (1.0 - alpha) * s["W_r"]
-    decisions = s.get("reconfigure") or []
+    J = alpha * s.W_k + (1.0 - alpha) * s.W_r
+    decisions = s.study.get("reconfigure") or []
+    sat = s.saturation  # None on the ideal loop
     return {
         "case": case,
         "alpha": alpha,
@@ -68,14 +69,14 @@ def run(
         "reconfigure": mode,
         "effort_limit_scale": scale,
         "J": J,
-        "W_k": s["W_k"],
-        "W_r": s["W_r"],
-        "tube_over_delta": s["tracking_error_max_axis_m"] / scenario.controller.delta,
-        "residual_max_m": s["constraint_violation_max"],
-        "speed_over_bound": s["joint_speed_max_over_bound"],
-        "torque_saturation_fraction": s.get("torque_saturation_fraction"),
-        "solver_failures": s["solver_failures"],
-        "solve_time_ms_median": s["solve_time_ms_median"],
+        "W_k": s.W_k,
+        "W_r": s.W_r,
+        "tube_over_delta": s.tracking_error_max_axis_m / scenario.controller.delta,
+        "residual_max_m": s.constraint_violation_max,
+        "speed_over_bound": s.joint_speed_max_over_bound,
+        "torque_saturation_fraction": None if sat is None else sat.fraction,
+        "solver_failures": s.solver_failures,
+        "solve_time_ms_median": s.solve_time_ms_median,
         "wall_s": time.perf_counter() - start,
         "search_wall_s": decisions[0]["search_wall_time_s"] if decisions else None,
         "search_cpu_s": decisions[0].get("search_cpu_time_s") if decisions else None,

@@ -24,6 +24,7 @@ from pathlib import Path
 import numpy as np
 
 from drake_constrained.results import write_json
+from drake_constrained.run_summary import RunSummary
 from drake_constrained.scenario import load_scenario
 from drake_constrained.simulation import build_diagram, simulate
 from drake_constrained.systems.controllers.reconfigure import Reconfiguring
@@ -73,15 +74,16 @@ def gravity_shares(case: str, alpha: float, duration: float, labels: list[str]) 
     return out
 
 
-def figures(case: str, alpha: float, summary: dict, delta: float) -> dict:
-    J = alpha * summary["W_k"] + (1.0 - alpha) * summary["W_r"]
+def figures(case: str, alpha: float, summary: RunSummary, delta: float) -> dict:
+    sat = summary.saturation
+    J = alpha * summary.W_k + (1.0 - alpha) * summary.W_r
     return {
         "J": J,
-        "tube_over_delta": summary["tracking_error_max_axis_m"] / delta,
-        "residual_max_m": summary["constraint_violation_max"],
-        "speed_over_bound": summary["joint_speed_max_over_bound"],
-        "torque_saturation_fraction": summary.get("torque_saturation_fraction"),
-        "solver_failures": summary["solver_failures"],
+        "tube_over_delta": summary.tracking_error_max_axis_m / delta,
+        "residual_max_m": summary.constraint_violation_max,
+        "speed_over_bound": summary.joint_speed_max_over_bound,
+        "torque_saturation_fraction": None if sat is None else sat.fraction,
+        "solver_failures": summary.solver_failures,
     }
 
 
@@ -131,7 +133,7 @@ def main(argv=None) -> int:
                     s = simulate(scenario=scenario).summary
                 finally:
                     Reconfiguring.reconfigure_forced = None
-                choice = s["reconfigure"][0]["choice"]
+                choice = s.study["reconfigure"][0]["choice"]
                 r = figures(case, alpha, s, delta)
                 rows.append(
                     {

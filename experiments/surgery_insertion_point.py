@@ -67,11 +67,11 @@ def main(argv=None):
         tracking = np.linalg.norm(result.p_d - result.p_e, axis=1)
         s = result.summary
         print(
-            f"{kind:10s} tracking max {1e3 * s['tracking_error_max_m']:.4f} mm, "
-            f"|f| max {1e6 * s['constraint_violation_max']:.3f} um, "
+            f"{kind:10s} tracking max {1e3 * s.tracking_error_max_m:.4f} mm, "
+            f"|f| max {1e6 * s.constraint_violation_max:.3f} um, "
             f"RCM distance max {1e6 * distance.max():.3f} um, "
             f"slide {1e3 * slide.min():+.2f}..{1e3 * slide.max():+.2f} mm, "
-            f"W_r {s['W_r']:.4f} m^3 s, failed steps {s['solver_failures']}"
+            f"W_r {s.W_r:.4f} m^3 s, failed steps {s.solver_failures}"
         )
         t = result.t
         axes[0].plot(t, 1e3 * tracking, label=kind)

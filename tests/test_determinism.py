@@ -41,7 +41,7 @@ CASES = [
 
 
 def figures(summary: dict) -> dict:
-    """The summary without its timings."""
+    """The summary (the keys of summary.json) without its timings."""
     return {
         key: value
         for key, value in summary.items()
@@ -59,8 +59,8 @@ def require_controller(kind: str):
 def test_same_figures_twice_in_one_process(tmp_path, argv, overrides):
     require_controller(overrides["controller.kind"])
     scenario = load_scenario("case1", overrides)
-    first = simulate(scenario=scenario).summary
-    second = simulate(scenario=scenario).summary
+    first = simulate(scenario=scenario).summary.to_json()
+    second = simulate(scenario=scenario).summary.to_json()
     assert figures(first) == figures(second)
     # Through JSON as summary.json stores them, text equal too.
     texts = []

@@ -97,21 +97,21 @@ def test_short_horizon_plain_leaves_the_plane_constrained_holds_it(arm, case):
     plain = run(arm, "diffik", case, 4.0).summary
     held = run(arm, "diffik-constrained", case, 4.0).summary
     for s in (plain, held):
-        assert s["solver_failures"] == 0
-        assert s["tracking_error_max_axis_m"] < TRACKING
-        assert s["joint_limit_violations"] == 0
+        assert s.solver_failures == 0
+        assert s.tracking_error_max_axis_m < TRACKING
+        assert s.joint_limit_violations == 0
     # Measured after 4 s: 1.2 mm (case I), 2.8 mm (case II).
-    assert plain["constraint_violation_max"] > 5e-4
-    assert held["constraint_violation_max"] < HELD
+    assert plain.constraint_violation_max > 5e-4
+    assert held.constraint_violation_max < HELD
 
 
 def test_unreachable_speed_bound_is_counted(arm):
     result = run(arm, "diffik-constrained", "case1", 0.5, velocity_bound=1e-4)
     s = result.summary
-    assert s["solver_failures"] == len(result.status) == 50
+    assert s.solver_failures == len(result.status) == 50
     # The documented fallback: hold still.
     np.testing.assert_array_equal(result.theta_dot_d, 0.0)
-    assert {f["solver_code"] for f in s["failed_steps"]} <= {1, 2}
+    assert {f.solver_code for f in s.failed_steps} <= {1, 2}
 
 
 @pytest.mark.long
@@ -119,7 +119,7 @@ def test_full_horizon_case1(arm):
     plain = run(arm, "diffik", "case1", 40.0).summary
     held = run(arm, "diffik-constrained", "case1", 40.0).summary
     for s in (plain, held):
-        assert s["solver_failures"] == 0
-        assert s["tracking_error_max_axis_m"] < TRACKING
-    assert plain["constraint_violation_max"] > 1e-2  # measured 23.2 mm
-    assert held["constraint_violation_max"] < HELD
+        assert s.solver_failures == 0
+        assert s.tracking_error_max_axis_m < TRACKING
+    assert plain.constraint_violation_max > 1e-2  # measured 23.2 mm
+    assert held.constraint_violation_max < HELD

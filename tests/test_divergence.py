@@ -133,7 +133,7 @@ def test_the_watch_in_the_diagram_stops_where_the_simulator_monitor_stops(loop, 
         "case1", {"controller.K_r": K_r, "duration": duration, "internal_loop.kind": loop}
     )
     watched = simulate(scenario=scenario)
-    assert watched.summary["stopped_at_s"] is not None
+    assert watched.summary.stop.at_s is not None
     built = build_diagram(scenario)
     assert built.stop is None  # build_diagram alone adds no watch
     stop = DivergenceStop(
@@ -151,8 +151,8 @@ def test_the_watch_in_the_diagram_stops_where_the_simulator_monitor_stops(loop, 
     with pytest.raises(RuntimeError):
         simulator.AdvanceTo(duration)
     context = simulator.get_context()
-    assert stop.stopped_at_s == watched.summary["stopped_at_s"]
-    assert stop.reason == watched.summary["stop_reason"]
+    assert stop.stopped_at_s == watched.summary.stop.at_s
+    assert stop.reason == watched.summary.stop.reason
     assert context.get_time() == pytest.approx(stop.stopped_at_s, abs=1e-12)
     theta = built.loggers["theta"].FindLog(context).data().T
     np.testing.assert_array_equal(theta, watched.theta)

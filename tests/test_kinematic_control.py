@@ -30,14 +30,14 @@ def test_table2_gains_track_and_hold_the_plane_for_40_s(arm, experiment):
     K_k, K_r = TABLE2_GAINS[experiment]
     result = run(arm, **{"controller.K_k": K_k, "controller.K_r": K_r})
     s = result.summary
-    assert s["steps"] == 4000
-    assert s["tracking_error_max_after_1s_m"] < 1e-3
-    assert s["constraint_violation_max"] < 1e-6
-    assert s["solver_failures"] == 0
-    assert s["joint_limit_violations"] == 0
+    assert s.steps == 4000
+    assert s.tracking_error_max_after_1s_m < 1e-3
+    assert s.constraint_violation_max < 1e-6
+    assert s.solver_failures == 0
+    assert s.joint_limit_violations == 0
     # The integral is of the logged samples, over the whole 40 s.
     assert result.t[-1] == pytest.approx(40.0)
-    assert s["W_r"] == pytest.approx(np.trapezoid(result.w_r, result.t))
+    assert s.W_r == pytest.approx(np.trapezoid(result.w_r, result.t))
 
 
 def test_gradient_gains_raise_the_indices(arm):
@@ -45,8 +45,8 @@ def test_gradient_gains_raise_the_indices(arm):
     k_gain = run(arm, duration=10.0, **{"controller.K_k": 5.0}).summary
     r_gain = run(arm, duration=10.0, **{"controller.K_r": 0.5}).summary
     # The paper: "increasing K_k does not change significantly the manipulability".
-    assert k_gain["W_k"] > 1.001 * plain["W_k"]
-    assert r_gain["W_r"] > plain["W_r"]
+    assert k_gain.W_k > 1.001 * plain.W_k
+    assert r_gain.W_r > plain.W_r
 
 
 def test_command_meets_the_constraint_and_the_task_exactly(arm, q0):
@@ -69,18 +69,18 @@ def test_command_meets_the_constraint_and_the_task_exactly(arm, q0):
 def test_body_kind_keeps_the_velocity_residual_zero(arm):
     result = run(arm, duration=5.0, **{"constraint.kind": "body"})
     s = result.summary
-    assert s["constraint_violation_kind"] == "velocity A(theta_n) theta_dot_d [m/s]"
-    assert s["constraint_violation_max"] < 1e-12
-    assert s["tracking_error_max_after_1s_m"] < 1e-3
+    assert s.constraint_violation_kind == "velocity A(theta_n) theta_dot_d [m/s]"
+    assert s.constraint_violation_max < 1e-12
+    assert s.tracking_error_max_after_1s_m < 1e-3
 
 
 def test_dynamic_internal_loop_tracks_with_a_lag(arm):
     ideal = run(arm, duration=5.0).summary
     dynamic = run(arm, duration=5.0, **{"internal_loop.kind": "dynamic"}).summary
-    assert dynamic["tracking_error_max_after_1s_m"] < 1e-3
-    assert dynamic["constraint_violation_max"] < 1e-6
+    assert dynamic.tracking_error_max_after_1s_m < 1e-3
+    assert dynamic.constraint_violation_max < 1e-6
     # What the ideal loop hides: the servo's lag shows as extra tracking error.
-    assert dynamic["tracking_error_rms_m"] > 1.5 * ideal["tracking_error_rms_m"]
+    assert dynamic.tracking_error_rms_m > 1.5 * ideal.tracking_error_rms_m
 
 
 def test_kr_stability_boundary_matches_the_linearised_prediction(arm):
@@ -92,8 +92,8 @@ def test_kr_stability_boundary_matches_the_linearised_prediction(arm):
     assert 3000 < K_star < 15000  # measured here: ~7000 for T = 0.01 s
     below = run(arm, duration=10.0, **{"controller.K_r": 0.6 * K_star}).summary
     above = run(arm, duration=10.0, **{"controller.K_r": 1.3 * K_star}).summary
-    assert below["tracking_error_max_after_1s_m"] < 1e-3
-    assert above["tracking_error_max_after_1s_m"] > 0.1
+    assert below.tracking_error_max_after_1s_m < 1e-3
+    assert above.tracking_error_max_after_1s_m > 0.1
 
 
 def test_kr_stability_boundary_of_the_dynamic_loop_is_torque_saturation(arm):
@@ -102,13 +102,13 @@ def test_kr_stability_boundary_of_the_dynamic_loop_is_torque_saturation(arm):
     few mm with the limits lifted (the same servo, the same lag, no saturation)."""
     loop = {"internal_loop.kind": "dynamic", "duration": 10.0, "controller.K_r": 3000.0}
     stable = run(arm, **{**loop, "controller.K_r": 300.0}).summary
-    assert stable["tracking_error_max_after_1s_m"] < 1e-3
+    assert stable.tracking_error_max_after_1s_m < 1e-3
     limited = run(arm, **loop).summary
-    assert limited["tracking_error_max_after_1s_m"] > 0.1
-    assert limited["torque_saturation_fraction"] > 0.5
+    assert limited.tracking_error_max_after_1s_m > 0.1
+    assert limited.saturation.fraction > 0.5
     lifted = run(arm, **loop, **{"internal_loop.effort_limit_scale": 1000.0}).summary
-    assert lifted["torque_saturation_fraction"] == 0.0
-    assert lifted["tracking_error_max_after_1s_m"] < 0.01
+    assert lifted.saturation.fraction == 0.0
+    assert lifted.tracking_error_max_after_1s_m < 0.01
 
 
 def test_servo_lag_map_matches_the_servo_stepped_by_hand():
@@ -145,14 +145,14 @@ def test_bounded_law_stays_bounded_at_a_gain_where_the_papers_law_diverges(arm):
     bounded step holds every requirement of issue 13 (speeds, tracking, plane, W_r)."""
     gains = {"controller.K_r": 1e5, "duration": 3.0}
     paper = run(arm, **gains).summary
-    assert paper["tracking_error_max_m"] > 0.01 or not np.isfinite(paper["W_r"])
+    assert paper.tracking_error_max_m > 0.01 or not np.isfinite(paper.W_r)
     bounded = run(arm, **gains, **{"controller.null_space": "bounded"})
     s = bounded.summary
     bound = bounded.scenario.controller.velocity_bound
     assert np.abs(bounded.theta_dot_d).max() <= bound * (1 + 1e-12)
-    assert s["tracking_error_max_m"] < 1e-3
-    assert s["constraint_violation_max"] < 1e-6
-    assert s["W_r"] > run(arm, duration=3.0).summary.W_r
+    assert s.tracking_error_max_m < 1e-3
+    assert s.constraint_violation_max < 1e-6
+    assert s.W_r > run(arm, duration=3.0).summary.W_r
     # It settles: the self-motion slows to the path's pace instead of chattering.
     assert np.abs(bounded.theta_dot_d[-50:]).max() < 0.2 * bound
 
@@ -220,16 +220,16 @@ def test_bounded_law_meets_the_requirements_in_the_dynamic_loop(arm):
     gains = {"controller.K_r": 1e5, "controller.null_space": "bounded", **dynamic}
     result = run(arm, **gains)
     s = result.summary
-    assert s["torque_saturation_fraction"] == 0.0
-    assert max(s["torque_max_over_limit"]) < 1.0
+    assert s.saturation.fraction == 0.0
+    assert max(s.saturation.max_over_limit) < 1.0
     bound = result.scenario.controller.velocity_bound
-    assert s["joint_speed_max"] <= bound * (1 + 1e-3)  # the arm's, not the command's
-    assert s["tracking_error_max_m"] < 1e-3
-    assert s["constraint_violation_max"] < 1e-6
-    assert s["W_r"] > run(arm, **dynamic).summary.W_r
+    assert s.joint_speed_max <= bound * (1 + 1e-3)  # the arm's, not the command's
+    assert s.tracking_error_max_m < 1e-3
+    assert s.constraint_violation_max < 1e-6
+    assert s.W_r > run(arm, **dynamic).summary.W_r
     without = run(arm, **gains, **{"controller.servo_feedforward": False}).summary
-    assert without["constraint_violation_max"] > 1e-6
-    assert without["torque_saturation_fraction"] == 0.0
+    assert without.constraint_violation_max > 1e-6
+    assert without.saturation.fraction == 0.0
 
 
 @pytest.mark.parametrize("scale, saturates", [(1.0, False), (1.3, True)])
@@ -262,7 +262,7 @@ def test_servo_acceleration_bound_is_what_the_effort_limits_allow(arm, scale, sa
     result = simulate(
         scenario=scenario, arm=arm, controller_factory=lambda problem, T: Ramp(problem, T)
     )
-    s1 = result.summary["torque_max_over_limit"][1]
+    s1 = result.summary.saturation.max_over_limit[1]
     assert (s1 > 1.0) == saturates
     assert s1 > 0.9  # the bound is not loose either
 
@@ -287,7 +287,7 @@ def test_summary_reports_the_acceleration_bound_the_law_ran_with():
         period=dynamic.period,
         coriolis_speeds=speed_limit(arm, dynamic.controller.velocity_bound),
     )
-    assert simulate(scenario=dynamic).summary["acceleration_bound_used"] == expected > 0
+    assert simulate(scenario=dynamic).summary.acceleration_bound.used == expected > 0
     python = load_scenario("case1", {**base, "internal_loop.kind": "dynamic-python"})
     before = servo_acceleration_bound(
         arm,
@@ -296,11 +296,11 @@ def test_summary_reports_the_acceleration_bound_the_law_ran_with():
         time_step=loop.time_step,
         period=python.period,
     )
-    assert simulate(scenario=python).summary["acceleration_bound_used"] == before > expected
+    assert simulate(scenario=python).summary.acceleration_bound.used == before > expected
     ideal = simulate(scenario=load_scenario("case1", base)).summary
-    assert ideal["acceleration_bound_used"] is None
+    assert ideal.acceleration_bound is None  # the key absent: unbounded
     chosen = load_scenario("case1", {**base, "controller.acceleration_bound": 0.7})
-    assert simulate(scenario=chosen).summary["acceleration_bound_used"] == 0.7
+    assert simulate(scenario=chosen).summary.acceleration_bound.used == 0.7
 
 
 def test_coriolis_torque_bound_covers_every_speed_within_the_box(arm):

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import pytest
 
+from drake_constrained.run_summary import RunSummary
 from drake_constrained.scenario import load_scenario
 from drake_constrained.studies import kinematic_reach as reach
 
@@ -15,18 +16,39 @@ def runs():
 
 
 def summary_of(W_k=1e-4, W_r=0.7, error=1e-5, after=None, constraint=1e-9, speed=0.5, limits=0):
-    return {
-        "W_k": W_k,
-        "W_r": W_r,
-        "tracking_error_max_m": error,
-        "tracking_error_max_after_1s_m": error if after is None else after,
-        "constraint_violation_max": constraint,
-        "joint_speed_max": speed,
-        "joint_speed_max_over_bound": speed / 0.5,
-        "torque_saturation_fraction": None,
-        "solver_failures": 0,
-        "joint_limit_violations": limits,
-    }
+    """A run's record, made up: the figures the verdict reads, the rest neutral."""
+    return RunSummary(
+        scenario="case1",
+        controller="kinematic",
+        W_k=W_k,
+        W_r=W_r,
+        tracking_error_max_m=error,
+        tracking_error_rms_m=error,
+        tracking_error_max_after_1s_m=error if after is None else after,
+        tracking_error_max_axis_m=error,
+        constraint_violation_max=constraint,
+        constraint_violation_kind="position [m]",
+        steps=100,
+        solver_failures=0,
+        retried_steps=0,
+        inaccurate_steps=0,
+        failed_steps=(),
+        degraded=False,
+        joint_limit_violations=limits,
+        solve_time_ms_median=0.1,
+        solve_time_ms_p95=0.1,
+        solve_time_ms_p99=0.1,
+        deadline_miss_fraction=0.0,
+        wall_time_s=1.0,
+        kink_branch=1,
+        theta_change_first_second=(0.0,) * 7,
+        w_k_mean=W_k,
+        w_r_mean=W_r,
+        theta_final=(0.0,) * 7,
+        joint_speed_max=speed,
+        joint_speed_max_over_bound=speed / 0.5,
+        settings={},
+    )
 
 
 def test_quick_runs_cover_both_laws_loops_and_deltas(runs):
@@ -87,7 +109,7 @@ def test_dominance_and_answers_follow_the_numbers(runs):
             )
         else:
             s = summary_of(W_k=1e-4 + 1e-3 * label["alpha"], W_r=0.75 - 0.1 * label["alpha"])
-        records[run.id] = {"status": "ok", "summary": s}
+        records[run.id] = {"status": "ok", "summary": s.to_json()}  # as read from disk
     summary = reach.summarize(runs, records)
     wide, tight = summary["dominance"]["0.001"], summary["dominance"]["1e-05"]
     assert all(wide["kinematic_front_dominated"])

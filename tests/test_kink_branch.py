@@ -28,17 +28,17 @@ def branches(arm):
 
 def test_the_branch_is_reported_and_sets_which_way_theta3_leaves_pi_over_2(branches):
     up, down = branches[1], branches[-1]
-    assert up["kink_branch"] == 1 and down["kink_branch"] == -1
+    assert up.kink_branch == 1 and down.kink_branch == -1
     # theta3 goes towards 3 pi / 4 on branch +1 and towards pi / 4 on branch -1.
-    assert up["theta_change_first_second"][2] > 0.3
-    assert down["theta_change_first_second"][2] < -0.3
+    assert up.theta_change_first_second[2] > 0.3
+    assert down.theta_change_first_second[2] < -0.3
 
 
 def test_both_branches_reach_the_same_w_k_peak_but_not_the_same_w_r(branches):
     up, down = branches[1], branches[-1]
     # w_k depends on theta3 alone and is symmetric about pi / 2 ...
-    assert up["W_k"] == pytest.approx(down["W_k"], rel=1e-3)
+    assert up.W_k == pytest.approx(down.W_k, rel=1e-3)
     # ... the rest of the arm is not: the choice changes W_r noticeably.
-    assert abs(up["W_r"] - down["W_r"]) > 0.01 * up["W_r"]
+    assert abs(up.W_r - down.W_r) > 0.01 * up.W_r
     for run in (up, down):
-        assert run["solver_failures"] == 0
+        assert run.solver_failures == 0

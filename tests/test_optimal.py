@@ -49,19 +49,19 @@ def test_replay_is_feasible_on_the_full_grid(solved):
     assert np.all(r.theta >= arm.q_lower) and np.all(r.theta <= arm.q_upper)
     # The replay reproduces the optimiser's trajectory, so its W is the objective.
     assert np.abs(r.theta - solved.solution.theta).max() < 1e-12
-    J = 0.5 * s["W_k"] + 0.5 * s["W_r"]
-    assert J == pytest.approx(s["objective"], rel=1e-12)
-    assert s["feasibility"]["ok"] and s["solver_status"] == "converged"
+    J = 0.5 * s.W_k + 0.5 * s.W_r
+    assert J == pytest.approx(s.study["objective"], rel=1e-12)
+    assert s.study["feasibility"]["ok"] and s.study["solver_status"] == "converged"
 
 
 def test_optimum_is_at_least_the_sqp(solved):
     s = solved.result.summary
     sqp = solved.sqp.summary
     # The SQP's own J from its own logs (the monitor's w_k, w_r).
-    J_sqp = 0.5 * sqp["W_k"] + 0.5 * sqp["W_r"]
-    assert s["sqp_objective"] == pytest.approx(J_sqp, rel=1e-12)
-    assert s["objective"] >= J_sqp * (1 - 1e-9)
-    assert s["gain_over_sqp"] == pytest.approx((s["objective"] - J_sqp) / J_sqp)
+    J_sqp = 0.5 * sqp.W_k + 0.5 * sqp.W_r
+    assert s.study["sqp_objective"] == pytest.approx(J_sqp, rel=1e-12)
+    assert s.study["objective"] >= J_sqp * (1 - 1e-9)
+    assert s.study["gain_over_sqp"] == pytest.approx((s.study["objective"] - J_sqp) / J_sqp)
 
 
 def test_snopt_and_ipopt_reach_the_same_optimum():
@@ -145,7 +145,8 @@ def test_replay_of_an_sqp_run_gives_its_summary():
     )
     assert np.abs(replay.theta - sqp.theta).max() < 1e-13
     for key in ("W_k", "W_r", "tracking_error_max_m", "constraint_violation_max"):
-        assert replay.summary[key] == pytest.approx(sqp.summary[key], rel=1e-9, abs=1e-15)
+        ours, theirs = getattr(replay.summary, key), getattr(sqp.summary, key)
+        assert ours == pytest.approx(theirs, rel=1e-9, abs=1e-15)
 
 
 def test_checkpoint_is_written_atomically_and_resumed(tmp_path, capsys, monkeypatch):
@@ -242,8 +243,8 @@ def test_bad_input_one_line_exit_2(tmp_path, capsys, argv, field):
 def test_forty_seconds_optimum_is_feasible_and_at_least_the_sqp(case):
     done = optimal.solve_scenario(_scenario(case, 0.5, 40.0), window=400, time_limit=1800)
     s = done.result.summary
-    assert s["feasibility"]["ok"]
-    assert s["objective"] >= s["sqp_objective"] * (1 - 1e-9)
+    assert s.study["feasibility"]["ok"]
+    assert s.study["objective"] >= s.study["sqp_objective"] * (1 - 1e-9)
 
 
 def test_pareto_methods_optimal_adds_the_optimum_and_its_gap(tmp_path, capsys):
@@ -380,7 +381,7 @@ def test_mpc_is_feasible_and_below_the_horizon_optimum(horizon):
     J = 0.5 * mpc.summary.W_k + 0.5 * mpc.summary.W_r
     assert J <= best.objective * (1 + 1e-9)  # a per-step method never beats the optimum
     sqp = simulate(scenario=scenario).summary
-    assert J >= (0.5 * sqp["W_k"] + 0.5 * sqp["W_r"]) * (1 - 1e-5)
+    assert J >= (0.5 * sqp.W_k + 0.5 * sqp.W_r) * (1 - 1e-5)
 
 
 def test_mpc_horizon_is_validated():

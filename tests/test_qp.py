@@ -156,9 +156,9 @@ def test_closed_loop_holds_every_holonomic_kind_to_a_micrometre(case, duration):
             {"controller.kind": "qp", "duration": duration, "controller.qp_constraint": "velocity"},
         )
     ).summary
-    assert position["solver_failures"] == 0
-    assert position["constraint_violation_max"] <= CONSTRAINT_ALLOWANCE
-    assert velocity["constraint_violation_max"] > 10 * position["constraint_violation_max"]
+    assert position.solver_failures == 0
+    assert position.constraint_violation_max <= CONSTRAINT_ALLOWANCE
+    assert velocity.constraint_violation_max > 10 * position.constraint_violation_max
 
 
 def test_feedback_tracking_is_an_equality(problem, step):
@@ -219,11 +219,11 @@ def test_registry_builds_the_qp_from_settings(problem):
 
 def check_closed_loop(result, velocity_bound=0.5):
     s = result.summary
-    assert s["solver_failures"] == 0
+    assert s.solver_failures == 0
     assert set(result.status[:, 1].astype(int)) == {OSQP_SOLVED}
-    assert s["tracking_error_max_axis_m"] <= DELTA + LINEARISATION_ALLOWANCE
-    assert s["constraint_violation_max"] < CONSTRAINT_ALLOWANCE
-    assert s["joint_limit_violations"] == 0
+    assert s.tracking_error_max_axis_m <= DELTA + LINEARISATION_ALLOWANCE
+    assert s.constraint_violation_max < CONSTRAINT_ALLOWANCE
+    assert s.joint_limit_violations == 0
     assert np.abs(result.theta_dot_d).max() <= velocity_bound + 1e-6
 
 
@@ -235,12 +235,12 @@ def test_closed_loop_tracks_in_the_tube_and_holds_the_plane(arm, case):
 def test_alpha_one_beats_kinematic_on_w_k(arm, kinematic_short):
     qp = run(arm, "case1", SHORT, alpha=1.0).summary
     # Measured over 4 s: 5.6e-4 against 5.4e-6 (the kinematic run sits on w_k's zero).
-    assert qp["W_k"] > 10 * kinematic_short["W_k"]
+    assert qp.W_k > 10 * kinematic_short.W_k
 
 
 def test_alpha_zero_beats_kinematic_on_w_r(arm, kinematic_short):
     qp = run(arm, "case1", SHORT, alpha=0.0).summary
-    assert qp["W_r"] > kinematic_short["W_r"] * 1.02
+    assert qp.W_r > kinematic_short.W_r * 1.02
 
 
 def test_infeasible_setting_counts_failures_and_stays_in_bounds(arm):
@@ -249,9 +249,9 @@ def test_infeasible_setting_counts_failures_and_stays_in_bounds(arm):
     result = run(arm, "case1", 1.0, velocity_bound=bound)
     s = result.summary
     failed = result.status[:, 0] == StepStatus.FALLBACK
-    assert s["solver_failures"] == int(failed.sum()) > 50
-    assert s["degraded"]
-    assert {f["solver_code"] for f in s["failed_steps"]} == {DAQP_INFEASIBLE}
+    assert s.solver_failures == int(failed.sum()) > 50
+    assert s.degraded
+    assert {f.solver_code for f in s.failed_steps} == {DAQP_INFEASIBLE}
     # The fallback is brought inside the speed bound.
     assert np.abs(result.theta_dot_d[failed]).max() <= bound + 1e-12
 
@@ -259,8 +259,8 @@ def test_infeasible_setting_counts_failures_and_stays_in_bounds(arm):
 def test_clarabel_closed_loop_matches_osqp(arm):
     osqp = run(arm, "case1", 2.0, alpha=0.0, qp_solver="osqp").summary
     clarabel = run(arm, "case1", 2.0, alpha=0.0, qp_solver="clarabel").summary
-    assert clarabel["solver_failures"] == 0
-    assert clarabel["W_r"] == pytest.approx(osqp["W_r"], rel=1e-4)
+    assert clarabel.solver_failures == 0
+    assert clarabel.W_r == pytest.approx(osqp.W_r, rel=1e-4)
 
 
 @pytest.mark.long
@@ -270,8 +270,8 @@ def test_full_horizon_case1(arm):
     at_zero = run(arm, "case1", 40.0, alpha=0.0)
     for result in (at_one, at_zero):
         check_closed_loop(result)
-    assert at_one.summary.W_k > 10 * kinematic["W_k"]
-    assert at_zero.summary.W_r > 1.05 * kinematic["W_r"]
+    assert at_one.summary.W_k > 10 * kinematic.W_k
+    assert at_zero.summary.W_r > 1.05 * kinematic.W_r
 
 
 @pytest.mark.long
@@ -283,8 +283,8 @@ def test_full_horizon_holds_the_constraint_on_every_scenario(case):
     summary = simulate(
         scenario=load_scenario(case, {"controller.kind": "qp", "duration": 40.0})
     ).summary
-    assert summary["solver_failures"] == 0
-    assert summary["constraint_violation_max"] <= CONSTRAINT_ALLOWANCE
+    assert summary.solver_failures == 0
+    assert summary.constraint_violation_max <= CONSTRAINT_ALLOWANCE
 
 
 @pytest.mark.long
@@ -292,7 +292,7 @@ def test_full_horizon_case2(arm):
     kinematic = run_kinematic(arm, "case2", 40.0).summary
     at_zero = run(arm, "case2", 40.0, alpha=0.0)
     check_closed_loop(at_zero)
-    assert at_zero.summary.W_r > kinematic["W_r"]
+    assert at_zero.summary.W_r > kinematic.W_r
 
 
 def test_osqp_non_convergence_is_retried_with_clarabel_not_failed():
@@ -305,7 +305,7 @@ def test_osqp_non_convergence_is_retried_with_clarabel_not_failed():
         "robot.constraint_offset": [0.04, 0.03, 0.05],
     }
     summary = simulate(scenario=load_scenario("panda_case1", overrides=overrides)).summary
-    assert summary["retried_steps"] > 0
-    assert summary["solver_failures"] == 0 and not summary["degraded"]
-    assert summary["constraint_violation_max"] < 1e-5
-    assert summary["tracking_error_max_axis_m"] < 1e-3 + 2e-5
+    assert summary.retried_steps > 0
+    assert summary.solver_failures == 0 and not summary.degraded
+    assert summary.constraint_violation_max < 1e-5
+    assert summary.tracking_error_max_axis_m < 1e-3 + 2e-5

@@ -283,7 +283,7 @@ def test_a_runs_recorder_takes_the_searches_reports_not_the_controller(arm):
             "duration": 0.5,
         },
     )
-    (search,) = simulate(scenario=scenario, arm=arm).summary["reconfigure"]
+    (search,) = simulate(scenario=scenario, arm=arm).summary.study["reconfigure"]
     assert search["choice"] in search["families"]
     built = build_diagram(scenario, arm=arm)
     c = built.wiring.controller
@@ -361,11 +361,11 @@ def test_forty_seconds_reach_the_global_optimum(case, optimum):
         },
     )
     s = simulate(scenario=scenario).summary
-    J = 0.5 * s["W_k"] + 0.5 * s["W_r"]
+    J = 0.5 * s.W_k + 0.5 * s.W_r
     assert J >= 0.99 * optimum
-    assert s["tracking_error_max_axis_m"] <= 1e-3 * (1 + 1e-6)
-    assert s["constraint_violation_max"] <= 1e-6
-    assert s["joint_speed_max_over_bound"] <= 1 + 1e-6
+    assert s.tracking_error_max_axis_m <= 1e-3 * (1 + 1e-6)
+    assert s.constraint_violation_max <= 1e-6
+    assert s.joint_speed_max_over_bound <= 1 + 1e-6
 
 
 def test_pareto_sweeps_the_reconfiguring_methods_as_their_controllers():

@@ -48,13 +48,13 @@ def assert_failures_reported(result):
     """Every FALLBACK step is in the summary with its solver code; degraded is set."""
     s = result.summary
     failed = np.flatnonzero(result.status[:, 0] == StepStatus.FALLBACK)
-    assert s["solver_failures"] == failed.size > 0
-    assert s["degraded"] is True
-    listed = s["failed_steps"]
-    assert [entry["step"] for entry in listed] == failed[: len(listed)].tolist()
+    assert s.solver_failures == failed.size > 0
+    assert s.degraded is True
+    listed = s.failed_steps
+    assert [entry.step for entry in listed] == failed[: len(listed)].tolist()
     for entry in listed:
-        assert entry["solver_code"] == int(result.status[entry["step"], 1])
-        assert entry["t"] == pytest.approx(entry["step"] * result.scenario.period)
+        assert entry.solver_code == int(result.status[entry.step, 1])
+        assert entry.t == pytest.approx(entry.step * result.scenario.period)
 
 
 # --- the kinematic controller: no solver, so no failed steps; it must stay finite ---
@@ -65,10 +65,10 @@ def test_kinematic_out_of_reach_stays_finite_and_says_how_badly_it_tracks(kind):
     result = run({**OUT_OF_REACH, "constraint.kind": kind, "constraint.H": None}, 2.0)
     assert_ran_to_the_end_finite(result)
     s = result.summary
-    assert s["solver_failures"] == 0 and s["failed_steps"] == []
+    assert s.solver_failures == 0 and s.failed_steps == ()
     # Not silent: the summary shows the path was not followed.
-    assert s["tracking_error_max_m"] > 1.0
-    assert s["joint_limit_violations"] > 0
+    assert s.tracking_error_max_m > 1.0
+    assert s.joint_limit_violations > 0
 
 
 def test_kinematic_command_at_a_stretched_arm_is_finite_but_unbounded(arm):
@@ -232,11 +232,11 @@ def test_a_tiny_delta_alone_is_not_infeasible(kind):
     )
     assert_ran_to_the_end_finite(result)
     s = result.summary
-    assert s["solver_failures"] == 0 and s["degraded"] is False
+    assert s.solver_failures == 0 and s.degraded is False
     if kind == "sqp":
-        assert s["tracking_error_max_axis_m"] < 5e-9
+        assert s.tracking_error_max_axis_m < 5e-9
     else:
-        assert 1e-8 < s["tracking_error_max_axis_m"] < 1e-4
+        assert 1e-8 < s.tracking_error_max_axis_m < 1e-4
 
 
 def test_sqp_fallback_keeps_the_constraint_out_of_reach():

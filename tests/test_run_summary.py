@@ -43,7 +43,7 @@ def summaries(tmp_path_factory) -> list[tuple[str, str]]:
     out = []
     for i, (name, overrides) in enumerate(RUNS):
         result = simulate(scenario=load_scenario(name, {"duration": 0.3, **overrides}))
-        path = write_json(folder / f"{i}.json", dict(result.summary))
+        path = write_json(folder / f"{i}.json", result.summary.to_json())
         out.append((f"{name} {overrides}", path.read_text()))
     return out
 
@@ -83,7 +83,7 @@ def test_optimal_run_round_trip(tmp_path):
 
     scenario = load_scenario("case1", {"controller.alpha": 0.5, "duration": 0.4})
     run = solve_scenario(scenario, start="sqp", horizon=0.2)
-    path = write_json(tmp_path / "summary.json", dict(run.result.summary))
+    path = write_json(tmp_path / "summary.json", run.result.summary.to_json())
     text = path.read_text()
     data = json.loads(text)
     record = RunSummary.from_json(data)

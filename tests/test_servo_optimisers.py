@@ -103,12 +103,12 @@ def test_behind_the_servo_the_optimisers_keep_tube_plane_limits_and_rate(method,
     scenario, result = _run(method, alpha, 2.0, **{"internal_loop.kind": "dynamic"})
     s = result.summary
     delta = scenario.controller.delta
-    assert s["solver_failures"] == 0
-    assert s["tracking_error_max_axis_m"] <= 1.1 * delta
-    assert s["constraint_violation_max"] <= 1e-6
-    assert s["torque_saturation_fraction"] == 0.0
-    assert s["joint_speed_max_over_bound"] <= 1.0 + 1e-3
-    a_max = s["acceleration_bound_used"]
+    assert s.solver_failures == 0
+    assert s.tracking_error_max_axis_m <= 1.1 * delta
+    assert s.constraint_violation_max <= 1e-6
+    assert s.saturation.fraction == 0.0
+    assert s.joint_speed_max_over_bound <= 1.0 + 1e-3
+    a_max = s.acceleration_bound.used
     assert a_max is not None and 0.5 < a_max < 5.0
     # Every command inside the rate-limited step box (from rest at t = 0).
     commands = np.vstack([np.zeros(7), result.theta_dot_d])
@@ -131,15 +131,15 @@ def test_without_the_rate_limit_and_feed_forward_the_sqp_saturates_the_servo():
         },
     )
     s = result.summary
-    assert s["torque_saturation_fraction"] > 0.0
-    assert s["joint_speed_max_over_bound"] > 1.1
+    assert s.saturation.fraction > 0.0
+    assert s.joint_speed_max_over_bound > 1.1
 
 
 @pytest.mark.parametrize("method", [SQP_DAQP, QP, {"controller.kind": "sqp"}])
 def test_an_explicit_rate_limit_holds_in_the_ideal_loop_infeasible_steps_inside_it(method):
     a_max = 0.05  # too slow to keep up with the path: some steps are infeasible
     scenario, result = _run(method, 0.5, 0.6, **{"controller.acceleration_bound": a_max})
-    assert result.summary["acceleration_bound_used"] == a_max
+    assert result.summary.acceleration_bound.used == a_max
     commands = np.vstack([np.zeros(7), result.theta_dot_d])
     assert np.abs(np.diff(commands, axis=0)).max() <= a_max * T * (1 + 1e-9)
     status = np.asarray(result.status)[:, 0]
@@ -372,13 +372,13 @@ def _case2_alpha1(method, duration):
 
 
 def _assert_meets(scenario, s):
-    assert s["solver_failures"] == 0
-    assert s["tracking_error_max_axis_m"] <= 1.1 * scenario.controller.delta
-    assert s["constraint_violation_max"] <= 1e-6
-    assert s["torque_saturation_fraction"] == 0.0
+    assert s.solver_failures == 0
+    assert s.tracking_error_max_axis_m <= 1.1 * scenario.controller.delta
+    assert s.constraint_violation_max <= 1e-6
+    assert s.saturation.fraction == 0.0
     # The rows hold the request within 0.995 of every limit (laws/servo_torque.py).
-    assert max(s["torque_max_over_limit"]) <= 0.995 + 1e-6
-    assert s["joint_speed_max_over_bound"] <= 1.0 + 1e-3
+    assert max(s.saturation.max_over_limit) <= 0.995 + 1e-6
+    assert s.joint_speed_max_over_bound <= 1.0 + 1e-3
 
 
 def test_through_case_twos_first_corner_at_alpha_one_the_qp_keeps_every_limit():

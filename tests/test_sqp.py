@@ -139,15 +139,15 @@ def test_bad_settings_are_refused_with_the_field_named(arm, field, value):
 
 def check_run_properties(result, delta: float = 1e-3) -> None:
     s = result.summary
-    assert s["solver_failures"] == 0, s["failed_steps"][:5]
+    assert s.solver_failures == 0, s.failed_steps[:5]
     # Every step solved: OK, or SNOPT's info 3 (accepted, counted apart: a handful of
     # 4000 steps at alpha = 1), and the tube and plane below hold at those steps too.
     statuses = result.status[:, 0]
     assert np.all((statuses == StepStatus.OK) | (statuses == StepStatus.INACCURATE))
-    assert s["inaccurate_steps"] == int(np.sum(statuses == StepStatus.INACCURATE)) <= 10
-    assert s["tracking_error_max_axis_m"] <= delta + TUBE_SLACK
-    assert s["constraint_violation_max"] < 1e-8  # [m], the plane
-    assert s["joint_limit_violations"] == 0
+    assert s.inaccurate_steps == int(np.sum(statuses == StepStatus.INACCURATE)) <= 10
+    assert s.tracking_error_max_axis_m <= delta + TUBE_SLACK
+    assert s.constraint_violation_max < 1e-8  # [m], the plane
+    assert s.joint_limit_violations == 0
     assert np.all(np.abs(result.theta_dot_d) <= 0.5 + 1e-9)
 
 
@@ -162,11 +162,11 @@ def test_optimising_beats_kinematic_control_on_its_index(case):
     kinematic = cached_run(case, SHORT, kind="kinematic").summary
     for_w_k = cached_run(case, SHORT, kind="sqp", alpha=1.0).summary
     for_w_r = cached_run(case, SHORT, kind="sqp", alpha=0.0).summary
-    assert for_w_k["W_k"] > 10 * kinematic["W_k"]
-    assert for_w_r["W_r"] > 1.03 * kinematic["W_r"]
+    assert for_w_k.W_k > 10 * kinematic.W_k
+    assert for_w_r.W_r > 1.03 * kinematic.W_r
     # alpha trades one index for the other.
-    assert for_w_k["W_k"] > for_w_r["W_k"]
-    assert for_w_r["W_r"] > for_w_k["W_r"]
+    assert for_w_k.W_k > for_w_r.W_k
+    assert for_w_r.W_r > for_w_k.W_r
 
 
 @pytest.mark.long
@@ -180,8 +180,8 @@ def test_full_horizon_every_step_solves_inside_the_tube(case, alpha):
 @pytest.mark.parametrize("case", CASES)
 def test_full_horizon_optimising_beats_kinematic_control(case):
     kinematic = cached_run(case, FULL, kind="kinematic").summary
-    assert cached_run(case, FULL, kind="sqp", alpha=1.0).summary.W_k > (10 * kinematic["W_k"])
-    assert cached_run(case, FULL, kind="sqp", alpha=0.0).summary.W_r > (1.03 * kinematic["W_r"])
+    assert cached_run(case, FULL, kind="sqp", alpha=1.0).summary.W_k > (10 * kinematic.W_k)
+    assert cached_run(case, FULL, kind="sqp", alpha=0.0).summary.W_r > (1.03 * kinematic.W_r)
 
 
 def test_ipopt_is_selectable_and_solves(arm):
@@ -219,8 +219,8 @@ def test_infeasible_steps_fall_back_and_are_counted():
     result = run("case1", 1.0, kind="sqp", velocity_bound=1e-4)
     s = result.summary
     failed = result.status[:, 0] == StepStatus.FALLBACK
-    assert s["solver_failures"] == int(failed.sum()) > 0
-    assert s["degraded"]
+    assert s.solver_failures == int(failed.sum()) > 0
+    assert s.degraded
     assert np.all(np.isfinite(result.theta))
     # The fallback is clipped to the box: never faster than the bound.
     assert np.all(np.abs(result.theta_dot_d[failed]) <= 1e-4 + 1e-12)

@@ -37,11 +37,11 @@ def test_snopt_info_3_is_accepted_and_counted_as_inaccurate(monkeypatch, arm):
     # Exactly the steps whose SNOPT info is 3, and only those.
     np.testing.assert_array_equal(inaccurate, code == solvers.SNOPT_INACCURATE)
     s = result.summary
-    assert s["inaccurate_steps"] == int(inaccurate.sum())
-    assert s["solver_failures"] == int(np.count_nonzero(status == StepStatus.FALLBACK))
+    assert s.inaccurate_steps == int(inaccurate.sum())
+    assert s.solver_failures == int(np.count_nonzero(status == StepStatus.FALLBACK))
     from drake_constrained.figures.simulation import _title
 
-    assert f"{s['inaccurate_steps']} inaccurate" in _title(result)
+    assert f"{s.inaccurate_steps} inaccurate" in _title(result)
 
 
 def test_the_default_snopt_options_give_plain_successes(arm):
@@ -80,21 +80,20 @@ def test_body_kind_reports_what_each_controller_enforces(arm, body_runs):
             at_predicted.append(
                 problem.constraint.jacobian(kinematics.at(q + T * qd)) @ qd[: arm.k]
             )
-        assert s["body_residual_at_theta_n_max"] == pytest.approx(
-            np.abs(at_start).max(), rel=1e-9, abs=1e-15
-        )
-        assert s["body_residual_at_predicted_max"] == pytest.approx(
+        assert s.body.at_theta_n_max == pytest.approx(np.abs(at_start).max(), rel=1e-9, abs=1e-15)
+        assert s.body.at_predicted_max == pytest.approx(
             np.abs(at_predicted).max(), rel=1e-9, abs=1e-15
         )
         enforced = "predicted" if kind == "sqp" else "theta_n"
-        assert s["constraint_enforced_at"] == enforced
-        assert s["constraint_violation_kind"] == BODY_VIOLATION_KINDS[enforced]
+        assert s.body.constraint_enforced_at == enforced
+        assert s.constraint_violation_kind == BODY_VIOLATION_KINDS[enforced]
         # What the controller holds is held; the other point is the evaluation gap
         # (measured 5.2e-4 m/s for the SQP at theta_n over 2 s).
-        key = f"body_residual_at_{enforced}_max"
-        assert s["constraint_violation_max"] == s[key] < 1e-8
-        other = "theta_n" if kind == "sqp" else "predicted"
-        assert s[f"body_residual_at_{other}_max"] > 1e-4
+        held, other = (s.body.at_predicted_max, s.body.at_theta_n_max)
+        if enforced == "theta_n":
+            held, other = other, held
+        assert s.constraint_violation_max == held < 1e-8
+        assert other > 1e-4
     assert (
         body_runs["sqp"].summary.constraint_violation_kind
         != body_runs["qp"].summary.constraint_violation_kind

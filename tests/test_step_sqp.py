@@ -240,14 +240,15 @@ def test_fast_solver_gives_snopts_W_k_and_W_r_over_40_s(case, alpha):
             }
         )
         figures[solver] = simulate(scenario=scenario).summary
-    assert figures["sqp-daqp"]["solver_failures"] == 0
+    assert figures["sqp-daqp"].solver_failures == 0
     # 1e-3, not the 1e-4: measured 6e-8 to 5.2e-4 (benchmarks/README.md),
     # always on the index the objective ignores at that alpha (W_k at 0, W_r at 1).
     # SNOPT against itself moves by 3.7e-4 there under 1e-13 of gradient round-off
     # (numpy against compiled indices, case II at alpha = 0): the steps are nearly
     # degenerate, and SNOPT stops within its 1e-6 optimality tolerance on them.
-    for key in ("W_k", "W_r"):
-        assert figures["sqp-daqp"][key] == pytest.approx(figures["snopt"][key], rel=1e-3)
+    daqp, snopt = figures["sqp-daqp"], figures["snopt"]
+    assert daqp.W_k == pytest.approx(snopt.W_k, rel=1e-3)
+    assert daqp.W_r == pytest.approx(snopt.W_r, rel=1e-3)
 
 
 def test_a_step_the_fast_solver_does_not_converge_on_is_solved_by_snopt(monkeypatch):

@@ -61,7 +61,7 @@ def test_simulate_reports_its_own_run_only():
     step = result.status[:, 2]
     assert step.shape == (scenario.steps,) and np.all(step > 0)
     assert step.sum() < result.wall_time_s
-    assert result.summary["solve_time_ms_median"] == np.median(1e3 * step)
+    assert result.summary.solve_time_ms_median == np.median(1e3 * step)
 
 
 def test_fewer_times_than_steps_are_nan():

@@ -64,8 +64,8 @@ def execute(rid: str, settings: dict, label: dict, compute: Callable | None = No
         record["traceback"] = traceback.format_exc()
         return record
     summary = result.summary
-    finite = np.isfinite(summary["W_k"]) and np.isfinite(summary["W_r"])
-    record["status"] = STATUS_DEGRADED if summary["degraded"] or not finite else STATUS_OK
+    finite = np.isfinite(summary.W_k) and np.isfinite(summary.W_r)
+    record["status"] = STATUS_DEGRADED if summary.degraded or not finite else STATUS_OK
     record["summary"] = summary
     stride = max(1, int(round(1.0 / (SAVED_RATE_HZ * scenario.period))))
     record["_arrays"] = {

@@ -19,7 +19,7 @@ import numpy as np
 from drake_constrained.run_summary import RunSummary
 from drake_constrained.studies.dominance import dominated_by, non_dominated
 from drake_constrained.studies.front import METHODS, OPTIMAL, RECONFIGURING, is_swept
-from drake_constrained.studies.records import STATUS_DEGRADED, STATUS_FAILED, Run
+from drake_constrained.studies.records import STATUS_DEGRADED, Run, record_summary
 from drake_constrained.systems.controllers import is_plugin
 
 #: Summary keys (:func:`~drake_constrained.simulation.summarize`) compared per method,
@@ -50,19 +50,10 @@ _AGGREGATE = {
 }
 
 
-def _summary(record: dict | None) -> RunSummary | None:
-    """A sweep record's run summary (a record read from disk holds its JSON data),
-    ``None`` for a failed or missing run."""
-    if record is None or record.get("status") == STATUS_FAILED or not record.get("summary"):
-        return None
-    summary = record["summary"]
-    return summary if isinstance(summary, RunSummary) else RunSummary.from_json(summary)
-
-
 def _point(record: dict | None, exclude_degraded: bool = False) -> tuple[float, float]:
     """(W_k, W_r) of a record, NaN for a failed or missing run (and for a degraded
     one when ``exclude_degraded``: it then takes no part in any dominance)."""
-    summary = _summary(record)
+    summary = record_summary(record)
     if summary is None or (exclude_degraded and _degraded(record)):
         return (float("nan"), float("nan"))
     return (float(summary.W_k), float(summary.W_r))
@@ -73,7 +64,7 @@ def _degraded(record: dict | None) -> bool:
     its point is not the method's own result everywhere."""
     if record is None:
         return False
-    summary = _summary(record)
+    summary = record_summary(record)
     return record.get("status") == STATUS_DEGRADED or (summary is not None and summary.degraded)
 
 
@@ -242,7 +233,7 @@ def _optimal_entries(runs: Sequence[Run], records: dict[str, dict], settings: di
     entries = _alpha_entries(runs, records, OPTIMAL)
     duration = settings.get("scenario", {}).get("duration")
     for entry in entries:
-        s = _summary(records.get(entry["id"]))
+        s = record_summary(records.get(entry["id"]))
         keys = (
             "objective",
             "sqp_objective",
@@ -341,7 +332,7 @@ def _alpha_ranges(alphas: list[float]) -> str:
 
 
 def _row(method: str, variant: str, records: Sequence[dict | None]) -> dict:
-    done = [s for s in map(_summary, records) if s is not None]
+    done = [s for s in map(record_summary, records) if s is not None]
     row = {
         "method": method,
         "variant": variant,
@@ -407,7 +398,7 @@ def paired_by_alpha(
 
     def by_alpha(method: str) -> dict[float, RunSummary]:
         summaries = {
-            r.label["alpha"]: _summary(records.get(r.id))
+            r.label["alpha"]: record_summary(records.get(r.id))
             for r in runs
             if r.label["method"] == method
         }

@@ -29,9 +29,10 @@ from pathlib import Path
 
 import numpy as np
 
+from drake_constrained.run_summary import RunSummary
 from drake_constrained.scenario_data import Scenario
 from drake_constrained.studies.dominance import dominated_by
-from drake_constrained.studies.records import STATUS_FAILED, Run, make_run
+from drake_constrained.studies.records import Run, make_run, record_summary
 
 #: K_r of the gain sweep (K_r = 0 is added as the reference).
 GAINS = (0.3, 1.0, 3.0, 10.0, 30.0, 100.0, 300.0, 1e3, 2e3, 3e3, 5e3, 1e4, 3e4, 1e5)
@@ -128,50 +129,51 @@ def study_runs(base: Scenario, *, quick: bool = False) -> list[Run]:
     return runs
 
 
-def verdict(summary: dict | None) -> str:
+def verdict(summary: RunSummary | None) -> str:
     """``meets`` issue 13's requirements (tracking <= 1 mm, constraint <= 1e-6 m,
     every joint within the speed bound) and stays within the joint limits (as the
     SQP does by construction), ``misses`` (stable, misses one),
     ``diverged`` (tracking error after 1 s > 0.1 m or not finite, or stopped by
     the simulator's divergence monitor), ``failed``."""
-    if not summary:
+    if summary is None:
         return "failed"
-    after = summary["tracking_error_max_after_1s_m"]
+    after = summary.tracking_error_max_after_1s_m
     if (
-        not (np.isfinite(after) and np.isfinite(summary["W_r"]))
+        not (np.isfinite(after) and np.isfinite(summary.W_r))
         or after > DIVERGED_M
-        or summary.get("stop_reason")
+        or (summary.stop is not None and summary.stop.reason)
     ):
         return "diverged"
     if (
-        summary["tracking_error_max_m"] <= TRACKING_LIMIT_M
-        and summary["constraint_violation_max"] <= CONSTRAINT_LIMIT_M
-        and summary["joint_speed_max_over_bound"] <= 1.0 + 1e-9
-        and summary["joint_limit_violations"] == 0
+        summary.tracking_error_max_m <= TRACKING_LIMIT_M
+        and summary.constraint_violation_max <= CONSTRAINT_LIMIT_M
+        and summary.joint_speed_max_over_bound <= 1.0 + 1e-9
+        and summary.joint_limit_violations == 0
     ):
         return "meets"
     return "misses"
 
 
-_ROW_KEYS = (
-    "W_k",
-    "W_r",
-    "tracking_error_max_m",
-    "tracking_error_max_after_1s_m",
-    "constraint_violation_max",
-    "joint_speed_max",
-    "joint_speed_max_over_bound",
-    "torque_saturation_fraction",
-    "solver_failures",
-    "joint_limit_violations",
-)
+#: The row's figures, each read from a run's summary (``None``: not there).
+_ROW_FIGURES = {
+    "W_k": lambda s: s.W_k,
+    "W_r": lambda s: s.W_r,
+    "tracking_error_max_m": lambda s: s.tracking_error_max_m,
+    "tracking_error_max_after_1s_m": lambda s: s.tracking_error_max_after_1s_m,
+    "constraint_violation_max": lambda s: s.constraint_violation_max,
+    "joint_speed_max": lambda s: s.joint_speed_max,
+    "joint_speed_max_over_bound": lambda s: s.joint_speed_max_over_bound,
+    "torque_saturation_fraction": lambda s: None if s.saturation is None else s.saturation.fraction,
+    "solver_failures": lambda s: s.solver_failures,
+    "joint_limit_violations": lambda s: s.joint_limit_violations,
+}
 
 
 def _row(run: Run, record: dict | None) -> dict:
-    summary = record.get("summary") if record and record["status"] != STATUS_FAILED else None
+    summary = record_summary(record)
     row = {**run.label, "id": run.id, "verdict": verdict(summary)}
-    for key in _ROW_KEYS:
-        value = summary.get(key) if summary else None
+    for key, read in _ROW_FIGURES.items():
+        value = read(summary) if summary is not None else None
         row[key] = None if value is None or not np.isfinite(value) else float(value)
     return row
 

@@ -11,6 +11,7 @@ from pathlib import Path
 from typing import NamedTuple
 
 from drake_constrained.results import file_sha256, json_sha256
+from drake_constrained.run_summary import RunSummary
 from drake_constrained.scenario_data import Scenario, to_dict
 
 #: Sample rate of the arrays saved beside each record [Hz].
@@ -101,6 +102,16 @@ def check_record(directory: str | Path, run: Run) -> tuple[dict | None, str | No
     except FileNotFoundError:
         return None, f"{path.parent.name}/{arrays.name} is missing"
     return record, None
+
+
+def record_summary(record: dict | None) -> RunSummary | None:
+    """A record's run summary as a :class:`~drake_constrained.run_summary.RunSummary`
+    (a record read from disk holds its JSON data; a fresh one may hold the record),
+    ``None`` for a failed or missing run."""
+    if record is None or record.get("status") == STATUS_FAILED or not record.get("summary"):
+        return None
+    summary = record["summary"]
+    return summary if isinstance(summary, RunSummary) else RunSummary.from_json(summary)
 
 
 def load_record(directory: str | Path, run: Run) -> dict | None:
