@@ -103,7 +103,7 @@ class SqpResult(NamedTuple):
 
 
 #: daqp's constraint types: inequality, equality; active flags for a warm start.
-_INEQUALITY, _EQUALITY = 0, 5
+INEQUALITY, EQUALITY = 0, 5
 _ACTIVE_UPPER, _ACTIVE_LOWER = 1, 3
 
 
@@ -187,7 +187,7 @@ def solve(
     J, trial_J = w.jacobians
     sense, new_sense = w.senses
     B, H, equality = w.B, w.H, w.equality
-    _begin(
+    begin(
         x0,
         lower,
         upper,
@@ -203,7 +203,7 @@ def solve(
     )
     phi = evaluate(x, grad, c, J)
     evaluations = 1
-    value = _objective_terms(phi, grad, x, rho, gradient)
+    value = objective_terms(phi, grad, x, rho, gradient)
     mu = 0.0
     # The first QP's active set: the constraints active at x0 (daqp reads them off
     # primal_start = 0, i.e. d = 0); later QPs start from the one before.
@@ -214,7 +214,7 @@ def solve(
     # The loop's small vector algebra is compiled (numba helpers below): as numpy
     # calls of ~1 us each it cost more than the evaluations and the QPs together.
     for iteration in range(1, options.max_iterations + 1):
-        _qp_bounds(x, lower, upper, c, row_lower, row_upper, upper_bounds, lower_bounds)
+        qp_bounds(x, lower, upper, c, row_lower, row_upper, upper_bounds, lower_bounds)
         d, _, qp_code, info = daqp.solve(
             H,
             gradient,
@@ -225,7 +225,7 @@ def solve(
             primal_tol=options.qp_primal_tolerance,
             primal_start=primal_start,
         )
-        if B.any() and (qp_code <= 0 or _curvature_along(d, H) < 0.0):
+        if B.any() and (qp_code <= 0 or curvature_along(d, H) < 0.0):
             # A BFGS matrix gone indefinite (rounding in the rank-two updates, carried
             # from step to step in the Context) makes H indefinite: daqp fails, or
             # solves a model that is not convex, whose long step promises a decrease
@@ -240,14 +240,14 @@ def solve(
                 J,
                 upper_bounds,
                 lower_bounds,
-                np.where(sense == _EQUALITY, _EQUALITY, _INEQUALITY).astype(np.int32),
+                np.where(sense == EQUALITY, EQUALITY, INEQUALITY).astype(np.int32),
                 primal_tol=options.qp_primal_tolerance,
             )
         primal_start = None
         if qp_code <= 0:
             return _result(x, SqpStatus.QP_FAILED, iteration, evaluations, qp_code, B)
         lam = info["lam"]
-        step, predicted, linear, violation, lam_max, same_active = _after_qp(
+        step, predicted, linear, violation, lam_max, same_active = after_qp(
             d,
             lam,
             gradient,
@@ -263,7 +263,7 @@ def solve(
         sense, new_sense = new_sense, sense
         previous_active = True
         if step <= options.step_tolerance and same_active:
-            _clipped_step(x, d, 1.0, lower, upper, x_trial)
+            clipped_step(x, d, 1.0, lower, upper, x_trial)
             return _result(x_trial, SqpStatus.CONVERGED, iteration, evaluations, qp_code, B)
         # The QP model's decrease (``predicted``): on a flat face of the objective
         # (theta7, or alpha = 1 away from theta3) d can be long while gaining nothing.
@@ -278,10 +278,10 @@ def solve(
         slope = linear - mu * violation
         alpha = 1.0
         for _ in range(options.max_backtracks):
-            _clipped_step(x, d, alpha, lower, upper, x_trial)
+            clipped_step(x, d, alpha, lower, upper, x_trial)
             phi_trial = evaluate(x_trial, trial_grad, trial_c, trial_J)
             evaluations += 1
-            value_trial, merit_trial = _merit(
+            value_trial, merit_trial = merit_terms(
                 phi_trial, x_trial, rho, mu, trial_c, row_lower, row_upper
             )
             if merit_trial <= merit + 1e-4 * alpha * min(slope, 0.0) or (
@@ -293,7 +293,7 @@ def solve(
             return _result(x, SqpStatus.LINE_SEARCH_FAILED, iteration, evaluations, qp_code, B)
         # BFGS on the Lagrangian's Hessian less the regulariser (this QP's
         # multipliers): y is the change of grad phi + J^T lam.
-        _bfgs_step(
+        bfgs_step(
             B,
             x,
             x_trial,
@@ -322,25 +322,23 @@ def _result(x, status, iterations, evaluations, qp_code, B) -> SqpResult:
 
 
 @njit(cache=True)
-def _begin(
-    x0, lower, upper, row_lower, row_upper, curvature, regularizer, x, B, H, sense, equality
-):
+def begin(x0, lower, upper, row_lower, row_upper, curvature, regularizer, x, B, H, sense, equality):
     """x = x0 clipped to the box, B = curvature, H = B + regularizer I, and daqp's
     senses (the box, then the rows: equality where row_lower == row_upper)."""
     n = x.size
     for i in range(n):
         x[i] = min(max(x0[i], lower[i]), upper[i])
-        sense[i] = _INEQUALITY
+        sense[i] = INEQUALITY
         for j in range(n):
             B[i, j] = curvature[i, j]
             H[i, j] = B[i, j] + (regularizer if i == j else 0.0)
     for r in range(row_lower.size):
         equality[r] = row_lower[r] == row_upper[r]
-        sense[n + r] = _EQUALITY if equality[r] else _INEQUALITY
+        sense[n + r] = EQUALITY if equality[r] else INEQUALITY
 
 
 @njit(cache=True)
-def _objective_terms(phi, grad, x, rho, gradient):
+def objective_terms(phi, grad, x, rho, gradient):
     """phi + rho |x|^2, and its gradient grad + 2 rho x into ``gradient``."""
     value = phi
     for i in range(x.size):
@@ -350,7 +348,7 @@ def _objective_terms(phi, grad, x, rho, gradient):
 
 
 @njit(cache=True)
-def _qp_bounds(x, lower, upper, c, row_lower, row_upper, ub, lb):
+def qp_bounds(x, lower, upper, c, row_lower, row_upper, ub, lb):
     """The QP's bounds on d: the box less x, then the rows' bounds less c."""
     n = x.size
     for i in range(n):
@@ -362,7 +360,7 @@ def _qp_bounds(x, lower, upper, c, row_lower, row_upper, ub, lb):
 
 
 @njit(cache=True)
-def _after_qp(
+def after_qp(
     d, lam, gradient, H, c, row_lower, row_upper, equality, sense, has_previous, new_sense
 ):
     """(|d|_inf, the QP model's decrease, grad . d, the rows' l1 violation,
@@ -372,9 +370,9 @@ def _after_qp(
     n = d.size
     same = has_previous
     for i in range(lam.size):
-        flag = _ACTIVE_UPPER if lam[i] > 0.0 else (_ACTIVE_LOWER if lam[i] < 0.0 else _INEQUALITY)
+        flag = _ACTIVE_UPPER if lam[i] > 0.0 else (_ACTIVE_LOWER if lam[i] < 0.0 else INEQUALITY)
         if i >= n and equality[i - n]:
-            flag = _EQUALITY
+            flag = EQUALITY
         new_sense[i] = flag
         if flag != sense[i]:
             same = False
@@ -395,7 +393,7 @@ def _after_qp(
 
 
 @njit(cache=True)
-def _curvature_along(d, H):
+def curvature_along(d, H):
     """d' H d."""
     total = 0.0
     for i in range(d.size):
@@ -405,13 +403,14 @@ def _curvature_along(d, H):
 
 
 @njit(cache=True)
-def _clipped_step(x, d, alpha, lower, upper, out):
+def clipped_step(x, d, alpha, lower, upper, out):
+    """x + alpha d clipped to the box [lower, upper], into ``out``."""
     for i in range(x.size):
         out[i] = min(max(x[i] + alpha * d[i], lower[i]), upper[i])
 
 
 @njit(cache=True)
-def _merit(phi, x, rho, mu, c, row_lower, row_upper):
+def merit_terms(phi, x, rho, mu, c, row_lower, row_upper):
     """(phi + rho |x|^2, that + mu * the rows' l1 violation)."""
     value = phi
     for i in range(x.size):
@@ -423,7 +422,7 @@ def _merit(phi, x, rho, mu, c, row_lower, row_upper):
 
 
 @njit(cache=True)
-def _bfgs_step(
+def bfgs_step(
     B, x, x_trial, grad, trial_grad, J, trial_J, lam_rows, rho, regularizer, H, gradient_trial
 ):
     """B (in place) by :func:`_bfgs` along s = x_trial - x, y = d(grad phi + J^T

@@ -18,21 +18,21 @@ from numba import njit
 
 from drake_constrained.maths import daqp_native
 from drake_constrained.maths.step_sqp import (
-    _EQUALITY,
-    _INEQUALITY,
     DEFAULT_OPTIONS,
+    EQUALITY,
+    INEQUALITY,
     SqpOptions,
     SqpResult,
     SqpStatus,
     SqpWorkspace,
-    _after_qp,
-    _begin,
-    _bfgs_step,
-    _clipped_step,
-    _curvature_along,
-    _merit,
-    _objective_terms,
-    _qp_bounds,
+    after_qp,
+    begin,
+    bfgs_step,
+    clipped_step,
+    curvature_along,
+    merit_terms,
+    objective_terms,
+    qp_bounds,
 )
 from drake_constrained.maths.step_terms import (
     WorldStepProgram,
@@ -177,7 +177,7 @@ def _solve_world(
     c, trial_c = values[0], values[1]
     J, trial_J = jacobians[0], jacobians[1]
     sense, new_sense = senses[0], senses[1]
-    _begin(x0, lower, upper, row_lower, row_upper, curvature, regularizer, x, B, H, sense, equality)
+    begin(x0, lower, upper, row_lower, row_upper, curvature, regularizer, x, B, H, sense, equality)
     phi = world_step_terms(
         x,
         theta,
@@ -202,13 +202,13 @@ def _solve_world(
     if linear_rows.shape[0]:
         linear_rows_into(x, linear_rows, c, J)
     evaluations = 1
-    value = _objective_terms(phi, grad, x, rho, gradient)
+    value = objective_terms(phi, grad, x, rho, gradient)
     mu = 0.0
     warm = True  # the first QP starts from the constraints active at x0
     previous_active = False
     qp_code = 0
     for iteration in range(1, max_iterations + 1):
-        _qp_bounds(x, lower, upper, c, row_lower, row_upper, upper_bounds, lower_bounds)
+        qp_bounds(x, lower, upper, c, row_lower, row_upper, upper_bounds, lower_bounds)
         qp_code = daqp_native.quadprog(
             H,
             gradient,
@@ -227,14 +227,14 @@ def _solve_world(
             d,
             lam,
         )
-        if _any_nonzero(B) and (qp_code <= 0 or _curvature_along(d, H) < 0.0):
+        if _any_nonzero(B) and (qp_code <= 0 or curvature_along(d, H) < 0.0):
             # B gone indefinite: start it afresh and solve again (solve()).
             for i in range(n):
                 for j in range(n):
                     B[i, j] = 0.0
                     H[i, j] = regularizer if i == j else 0.0
             for i in range(sense.size):
-                restart_senses[i] = _EQUALITY if sense[i] == _EQUALITY else _INEQUALITY
+                restart_senses[i] = EQUALITY if sense[i] == EQUALITY else INEQUALITY
             qp_code = daqp_native.quadprog(
                 H,
                 gradient,
@@ -257,7 +257,7 @@ def _solve_world(
         if qp_code <= 0:
             _copy(x, answer)
             return _QP_FAILED, iteration, evaluations, qp_code
-        step, predicted, linear, violation, lam_max, same_active = _after_qp(
+        step, predicted, linear, violation, lam_max, same_active = after_qp(
             d,
             lam,
             gradient,
@@ -273,7 +273,7 @@ def _solve_world(
         sense, new_sense = new_sense, sense
         previous_active = True
         if step <= step_tolerance and same_active:
-            _clipped_step(x, d, 1.0, lower, upper, x_trial)
+            clipped_step(x, d, 1.0, lower, upper, x_trial)
             _copy(x_trial, answer)
             return _CONVERGED, iteration, evaluations, qp_code
         if (
@@ -289,7 +289,7 @@ def _solve_world(
         accepted = False
         value_trial = 0.0
         for _ in range(max_backtracks):
-            _clipped_step(x, d, alpha, lower, upper, x_trial)
+            clipped_step(x, d, alpha, lower, upper, x_trial)
             phi_trial = world_step_terms(
                 x_trial,
                 theta,
@@ -314,7 +314,7 @@ def _solve_world(
             if linear_rows.shape[0]:
                 linear_rows_into(x_trial, linear_rows, trial_c, trial_J)
             evaluations += 1
-            value_trial, merit_trial = _merit(
+            value_trial, merit_trial = merit_terms(
                 phi_trial, x_trial, rho, mu, trial_c, row_lower, row_upper
             )
             if merit_trial <= merit + 1e-4 * alpha * min(slope, 0.0) or (
@@ -326,7 +326,7 @@ def _solve_world(
         if not accepted:
             _copy(x, answer)
             return _LINE_SEARCH_FAILED, iteration, evaluations, qp_code
-        _bfgs_step(
+        bfgs_step(
             B,
             x,
             x_trial,
