@@ -45,7 +45,7 @@ def match(found: list, against: list, distance: float = 0.1) -> list[dict]:
             common, i, j = np.intersect1d(f.knots, g.knots, return_indices=True)
             if not len(common):
                 continue
-            d = families._distance(f.ridge[i], g.ridge[j], f.active)
+            d = families.ridge_distance(f.ridge[i], g.ridge[j], f.active)
             if best is None or d < best[1]:
                 best = (g, d)
         g, d = best if best is not None else (None, np.inf)

@@ -24,7 +24,7 @@ import numpy as np
 from drake_constrained.results import write_json
 from drake_constrained.scenario import load_scenario
 from drake_constrained.studies import search
-from drake_constrained.studies.executors import _Executors
+from drake_constrained.studies.executors import Executors
 
 
 def replay_feasibility(run) -> dict:
@@ -86,7 +86,7 @@ def main(argv=None) -> int:
         if args.duration:
             overrides["duration"] = args.duration
         base = load_scenario(case, overrides)
-        executors = _Executors(args.workers, None, base.robot)
+        executors = Executors(args.workers, None, base.robot)
         try:
             for alpha in (float(a) for a in args.alphas.split(",")):
                 scenario = base.with_overrides({"controller.alpha": alpha})

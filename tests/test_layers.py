@@ -170,3 +170,135 @@ def test_the_check_lets_a_downward_import_through():
         "drake_constrained.studies.bound",
     }
     assert climbs({module: imports_of(source, module)}) == []
+
+
+# --- no private name taken from another module -------------------------------------
+
+ROOT = PACKAGE.parent
+
+#: The trees whose modules are read: the package and the scripts beside it.
+SCRIPT_TREES = ("drake_constrained", "experiments", "benchmarks", "tools")
+
+
+def _private(name: str) -> bool:
+    return name.startswith("_") and not name.startswith("__")
+
+
+def _package_module(dotted: str) -> bool:
+    """``dotted`` (``drake_constrained.maths._linalg``) names a module of the package."""
+    path = ROOT.joinpath(*dotted.split("."))
+    return path.is_dir() or path.with_suffix(".py").is_file()
+
+
+def _from_target(node: ast.ImportFrom, module: str, is_package: bool) -> str:
+    """The module a ``from ... import`` reads, relative imports resolved."""
+    if not node.level:
+        return node.module or ""
+    base = module.split(".")
+    base = base[: len(base) - node.level + (1 if is_package else 0)]
+    return ".".join(base + ([node.module] if node.module else []))
+
+
+def _bound(node: ast.Import | ast.ImportFrom, module: str, is_package: bool):
+    """(what the statement says, the module it reads, the name it imports, the name
+    it binds, whether that is a module of the package), per name imported."""
+    for a in node.names:
+        if isinstance(node, ast.Import):
+            bound = a.asname or a.name.split(".")[0]
+            yield f"import {a.name}", a.name, a.name, bound, a.name.startswith("drake_constrained")
+        else:
+            target = _from_target(node, module, is_package)
+            dotted = f"{target}.{a.name}"
+            is_module = target.startswith("drake_constrained") and _package_module(dotted)
+            yield f"from {target} import {a.name}", target, a.name, a.asname or a.name, is_module
+
+
+def private_imports(source: str, module: str, is_package: bool = False) -> list[str]:
+    """The private names ``source`` (the text of ``module``) takes from another
+    module: ``from X import _y``, a name bound as a private alias (``import X as _y``,
+    ``from X import y as _y``), and ``m._y`` on a module ``m`` of the package it
+    imported. A private *module* (``maths/_linalg.py``, ``commands/_scenario_args.py``)
+    is the package's own: any module of the package may import it and its public
+    names, nothing outside the package may."""
+    inside = module.startswith("drake_constrained")
+    found, modules = [], set()
+    tree = ast.parse(source)
+    for node in ast.walk(tree):
+        if not isinstance(node, (ast.Import, ast.ImportFrom)):
+            continue
+        for where, target, name, bound, is_module in _bound(node, module, is_package):
+            if is_module:
+                modules.add(bound)
+            path = target.split(".") + ([name] if isinstance(node, ast.ImportFrom) else [])
+            if not inside and target.startswith("drake_constrained") and any(map(_private, path)):
+                found.append(where)  # the package's own modules, from outside
+            elif isinstance(node, ast.ImportFrom) and _private(name) and not is_module:
+                found.append(where)
+            elif bound != name.split(".")[0] and _private(bound):
+                found.append(f"{where} as {bound}")
+    found += [
+        f"{node.value.id}.{node.attr} (line {node.lineno})"
+        for node in ast.walk(tree)
+        if isinstance(node, ast.Attribute)
+        and _private(node.attr)
+        and isinstance(node.value, ast.Name)
+        and node.value.id in modules
+    ]
+    return found
+
+
+def _script_modules():
+    for tree in SCRIPT_TREES:
+        for path in sorted((ROOT / tree).rglob("*.py")):
+            name = _module_name(path) if tree == "drake_constrained" else f"{tree}.{path.stem}"
+            yield path, name
+
+
+def test_no_private_name_is_imported_from_another_module():
+    bad = [
+        f"{path.relative_to(ROOT)}: {what}"
+        for path, name in _script_modules()
+        for what in private_imports(path.read_text(), name, path.name == "__init__.py")
+    ]
+    assert bad == []
+
+
+@pytest.mark.parametrize(
+    "source, module",
+    [
+        (
+            "from drake_constrained.studies.execution import _worker_arm\n",
+            "drake_constrained.studies.sweep",
+        ),
+        ("from .step_sqp import _merit\n", "drake_constrained.maths.step_sqp_compiled"),
+        (
+            "from drake_constrained.horizon.task import restrict as _piece\n",
+            "drake_constrained.studies.bound",
+        ),
+        (
+            "def f():\n    from drake_constrained.commands.pareto import _count\n",
+            "drake_constrained.commands.optimal",
+        ),
+        (
+            "from drake_constrained.horizon import families\nfamilies._distance(1, 2)\n",
+            "benchmarks.family_search",
+        ),
+        ("from drake_constrained.maths._linalg import svd\n", "tools.same_numbers"),
+        ("from reconfigure import _OPTIMUM\n", "experiments.reconfigure_behind_servo"),
+    ],
+)
+def test_the_check_sees_a_private_import(source, module):
+    assert private_imports(source, module) != []
+
+
+def test_the_check_lets_public_names_and_the_package_s_own_modules_through():
+    module = "drake_constrained.maths.indices"
+    source = (
+        "from drake_constrained.maths._linalg import svd\n"
+        "from drake_constrained.maths import _linalg\n"
+        "from . import step_sqp\n"
+        "from __future__ import annotations\n"
+        "import os\nos._exit\n"
+        "_linalg.svd\nstep_sqp.SqpResult\n"
+    )
+    assert private_imports(source, module) == []

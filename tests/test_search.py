@@ -72,7 +72,7 @@ def test_families_are_distinct_and_keep_the_reference_family():
     active = families.active_joints(task, sqp[::50])
     for i, a in enumerate(found):
         for b in found[i + 1 :]:
-            assert families._distance(a.ridge, b.ridge, active) >= 0.1
+            assert families.ridge_distance(a.ridge, b.ridge, active) >= 0.1
     # The reference's family's ridge is at least the reference at its grid knots.
     g = bound.slice_values(task, sqp)
     known = np.isfinite(found[0].values)

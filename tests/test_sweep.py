@@ -119,7 +119,7 @@ def test_on_start_is_called_once_before_the_runs_and_not_when_all_are_done(tmp_p
 
 
 def test_a_warm_up_leaves_a_stamp_and_the_next_sweep_skips_it(tmp_path, monkeypatch):
-    from drake_constrained.studies.executors import _Executors
+    from drake_constrained.studies.executors import Executors
     from drake_constrained.studies.warm_up import warm_stamp
 
     runs = sqp_runs([0.0, 1.0], duration=0.05)
@@ -127,13 +127,13 @@ def test_a_warm_up_leaves_a_stamp_and_the_next_sweep_skips_it(tmp_path, monkeypa
     assert stamp is not None  # the kernels' cache folder exists (other tests ran)
     stamp.unlink(missing_ok=True)
     warms = []
-    made = _Executors.__init__
+    made = Executors.__init__
 
     def recording(self, workers, scheduler, robot_spec, warm=None):
         warms.append(warm)
         made(self, workers, scheduler, robot_spec, warm)
 
-    monkeypatch.setattr(_Executors, "__init__", recording)
+    monkeypatch.setattr(Executors, "__init__", recording)
     run_sweep(runs, tmp_path / "first", workers=2, quiet=True)
     assert warms[0] is not None and len(warms[0][0]) == 1  # one kind: the SQP
     assert stamp.exists()
@@ -313,7 +313,7 @@ def test_a_pool_broken_at_submit_loses_no_run(tmp_path, monkeypatch):
     import concurrent.futures as cf
     from concurrent.futures.process import BrokenProcessPool
 
-    from drake_constrained.studies.executors import _Executors
+    from drake_constrained.studies.executors import Executors
 
     class BreaksOnce(cf.ThreadPoolExecutor):
         broke = False
@@ -328,7 +328,7 @@ def test_a_pool_broken_at_submit_loses_no_run(tmp_path, monkeypatch):
         self.executor = BreaksOnce(max_workers=self.workers)
         return self.executor
 
-    monkeypatch.setattr(_Executors, "new", new)
+    monkeypatch.setattr(Executors, "new", new)
     runs = sqp_runs([0.0, 1.0], duration=0.2)
     outcome = run_sweep(runs, tmp_path, workers=2, quiet=True)
     assert BreaksOnce.broke

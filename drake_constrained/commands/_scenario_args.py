@@ -38,11 +38,31 @@ def number(text: str) -> float:
     return read_number(text)
 
 
-def _number(text: str) -> float:
+def any_number(text: str) -> float:
+    """An argparse type: a finite number (:func:`number`), anything else refused."""
     try:
         return number(text)
     except ValueError:
         raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
+
+
+def positive_count(text: str) -> int:
+    """An argparse type: an integer >= 1 (workers, starts, families)."""
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected an integer, got {text!r}") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"expected an integer >= 1, got {value}")
+    return value
+
+
+def alpha_count(text: str) -> int:
+    """An argparse type: a number of alpha values, at least 2 (the grid's two ends)."""
+    value = positive_count(text)
+    if value < 2:
+        raise argparse.ArgumentTypeError(f"expected at least 2 alpha values, got {value}")
+    return value
 
 
 def finite_number(what: str, *, minimum: float = 0.0, strict: bool = True):
@@ -94,10 +114,10 @@ def add_scenario_arguments(parser: argparse.ArgumentParser, *, controller: bool 
             metavar="N",
             help="the paper's Table 2 gains, experiment 1..4",
         )
-        parser.add_argument("--alpha", type=_number, help="weight of w_k, in [0, 1]")
+        parser.add_argument("--alpha", type=any_number, help="weight of w_k, in [0, 1]")
     parser.add_argument("--constraint", choices=["plane", "body", "point", "rcm"])
     parser.add_argument("--internal-loop", choices=["ideal", "dynamic", "dynamic-python"])
-    parser.add_argument("--duration", type=_number, metavar="S", help="t_f [s]")
+    parser.add_argument("--duration", type=any_number, metavar="S", help="t_f [s]")
     parser.add_argument(
         "--set",
         action="append",

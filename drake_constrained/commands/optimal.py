@@ -19,13 +19,13 @@ import sys
 from pathlib import Path
 
 from drake_constrained.commands._scenario_args import (
-    _number,
     add_output_folder,
     add_scenario_arguments,
+    any_number,
     check_memory,
+    positive_count,
     scenario_from_args,
 )
-from drake_constrained.commands.pareto import _count
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -33,10 +33,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     from drake_constrained.studies.optimal import STARTS
 
     add_scenario_arguments(parser, controller=False)
-    parser.add_argument("--alpha", type=_number, help="weight of w_k, in [0, 1]")
+    parser.add_argument("--alpha", type=any_number, help="weight of w_k, in [0, 1]")
     parser.add_argument(
         "--horizon",
-        type=_number,
+        type=any_number,
         metavar="S",
         help="optimise over [0, S] (default: the task's duration)",
     )
@@ -57,7 +57,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument(
         "--workers",
-        type=_count,
+        type=positive_count,
         metavar="N",
         help="global: local processes for the starts (default 2)",
     )
@@ -69,7 +69,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--solver", choices=HORIZON_SOLVERS, default="ipopt")
     parser.add_argument(
         "--window",
-        type=_count,
+        type=positive_count,
         metavar="KNOTS",
         help="overlapping sub-horizons of KNOTS steps swept to "
         "convergence (default: local one program over the horizon, "
@@ -77,7 +77,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument(
         "--time-limit",
-        type=_number,
+        type=any_number,
         metavar="S",
         help="stop the solve (global: the polish, default 300 s) "
         "after S seconds (the best feasible trajectory so far is "
@@ -88,7 +88,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument(
         "--target-time",
-        type=_number,
+        type=any_number,
         default=1.0,
         metavar="S",
         help="the reconfigured start heads for the best configuration found at t = S (default 1 s)",
@@ -206,9 +206,9 @@ def run(args) -> int:
     executors = None
     map_fn = None
     if search == "global":
-        from drake_constrained.studies.executors import _Executors
+        from drake_constrained.studies.executors import Executors
 
-        executors = _Executors(args.workers or 2, args.scheduler, scenario.robot)
+        executors = Executors(args.workers or 2, args.scheduler, scenario.robot)
         map_fn = executors.new().map
     try:
         done = solve(

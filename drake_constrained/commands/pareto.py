@@ -34,29 +34,13 @@ from drake_constrained.commands._scenario_args import (
     RESUMABLE_OUT,
     add_output_folder,
     add_scenario_arguments,
+    alpha_count,
     check_memory,
     finite_number,
     number,
+    positive_count,
     scenario_from_args,
 )
-
-
-def _count(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected an integer, got {text!r}") from None
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"expected an integer >= 1, got {value}")
-    return value
-
-
-def _alphas(text: str) -> int:
-    value = _count(text)
-    if value < 2:
-        raise argparse.ArgumentTypeError(f"expected at least 2 alpha values, got {value}")
-    return value
-
 
 _seconds = finite_number("number of seconds")
 _positive = finite_number("number")
@@ -78,7 +62,7 @@ def add_execution_arguments(parser: argparse.ArgumentParser) -> None:
 
     parser.add_argument(
         "--workers",
-        type=_count,
+        type=positive_count,
         metavar="N",
         help="local worker processes (default: all cores); with --scheduler, runs kept in flight",
     )
@@ -131,7 +115,7 @@ def add_optimal_arguments(parser: argparse.ArgumentParser) -> None:
     )
     group.add_argument(
         "--optimal-window",
-        type=_count,
+        type=positive_count,
         metavar="KNOTS",
         help="overlapping sub-horizons of KNOTS steps (default one program)",
     )
@@ -173,7 +157,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     add_scenario_arguments(parser, controller=False)
     parser.add_argument(
         "--alphas",
-        type=_alphas,
+        type=alpha_count,
         default=101,
         metavar="N",
         help="number of alpha values in [0, 1] (default 101)",

@@ -15,8 +15,9 @@ from drake_constrained.commands._scenario_args import (
     RESUMABLE_OUT,
     add_allow_import,
     add_output_folder,
+    alpha_count,
 )
-from drake_constrained.commands.pareto import _alphas, add_execution_arguments
+from drake_constrained.commands.pareto import add_execution_arguments
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -27,7 +28,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument(
         "--alphas",
-        type=_alphas,
+        type=alpha_count,
         metavar="N",
         help="number of alpha values (default 101, or 11 with --quick)",
     )

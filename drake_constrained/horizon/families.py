@@ -32,8 +32,7 @@ import numpy as np
 
 from drake_constrained.errors import ValidationError
 from drake_constrained.horizon.program import WindowProgram
-from drake_constrained.horizon.task import HorizonTask, check_feasibility, index_values
-from drake_constrained.horizon.task import restrict as _piece
+from drake_constrained.horizon.task import HorizonTask, check_feasibility, index_values, restrict
 from drake_constrained.solvers import CHEAP_SLICE_SNOPT_OPTIONS
 
 #: The ridges' grid [s]: the full search's, and the cheap one's (a controller's
@@ -97,7 +96,7 @@ def _slice_max(
     program = WindowProgram(task, scratch, knot, knot, coupled=False)
     x, result = program.solve(solver, options=options)
     q = np.asarray(x, dtype=float).reshape(-1)
-    piece = _piece(task, knot, knot)
+    piece = restrict(task, knot, knot)
     if not (
         result.is_success() and np.all(np.isfinite(q)) and check_feasibility(piece, q[None, :]).ok
     ):
@@ -127,7 +126,7 @@ def _follow(
     values = np.full(len(grid), np.nan)
     ridge[start_index] = q
     a_k, a_r = task.weights
-    piece = _piece(task, int(grid[start_index]), int(grid[start_index]))
+    piece = restrict(task, int(grid[start_index]), int(grid[start_index]))
     wk, wr = index_values(piece, q[None, :])
     values[start_index] = a_k * wk[0] + a_r * wr[0]
     for order in (range(start_index + 1, len(grid)), range(start_index - 1, -1, -1)):
@@ -162,7 +161,7 @@ def _halved(task, known: int, knot: int, q, scratch, solver, options):
     return None if step is None else _slice_max(task, knot, step[1], scratch, solver, options)
 
 
-def _distance(a: np.ndarray, b: np.ndarray, active: np.ndarray) -> float:
+def ridge_distance(a: np.ndarray, b: np.ndarray, active: np.ndarray) -> float:
     """Median over the grid (where both are known) of the max distance [rad] of the
     ``active`` joints."""
     both = np.all(np.isfinite(a), axis=1) & np.all(np.isfinite(b), axis=1)
@@ -252,7 +251,7 @@ class _Ridges:
         """Follow the maximum ``q`` at grid[i]; a new family unless its ridge is a
         known one's twin (then ``knot`` counts as a landing on that one)."""
         ridge, values = self.follow(i, q)
-        twin = [f for f in self.found if _distance(f[0], ridge, self.active) < self.distance]
+        twin = [f for f in self.found if ridge_distance(f[0], ridge, self.active) < self.distance]
         if twin:
             twin[0][2].append(knot)
         else:

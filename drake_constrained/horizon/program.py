@@ -20,8 +20,7 @@ from pydrake.autodiffutils import AutoDiffXd, ExtractGradient, ExtractValue, Ini
 from pydrake.solvers import IpoptSolver, MathematicalProgram, SnoptSolver
 
 from drake_constrained.errors import ValidationError
-from drake_constrained.horizon.task import HorizonTask, check_feasibility, index_values
-from drake_constrained.horizon.task import restrict as _piece
+from drake_constrained.horizon.task import HorizonTask, check_feasibility, index_values, restrict
 from drake_constrained.maths.indices import evaluate_indices
 from drake_constrained.solvers import (
     HORIZON_IPOPT_OPTIONS,
@@ -310,7 +309,7 @@ def receding_first_step(
         return None, 0, False
     if (
         np.all(np.isfinite(x))
-        and check_feasibility(_piece(task, 0, 1), np.vstack([theta, x[0]])).ok
+        and check_feasibility(restrict(task, 0, 1), np.vstack([theta, x[0]])).ok
     ):
         return x[0], solver_code(result), True
     return None, solver_code(result), True

@@ -26,8 +26,7 @@ import numpy as np
 from drake_constrained.errors import ValidationError
 from drake_constrained.horizon.families import Family
 from drake_constrained.horizon.program import START_TUBE_MARGIN, WindowProgram
-from drake_constrained.horizon.task import HorizonTask, check_feasibility, index_values
-from drake_constrained.horizon.task import restrict as _piece
+from drake_constrained.horizon.task import HorizonTask, check_feasibility, index_values, restrict
 from drake_constrained.solvers import solver_code
 
 
@@ -91,7 +90,7 @@ def reconfiguring_start(
             # its target is arbitrary and would only delay the greedy climb.
             target = np.where(family.active, target, theta[n - 1])
         program = WindowProgram(
-            _piece(task, 0, n),
+            restrict(task, 0, n),
             theta[: n + 1],
             n,
             n,
@@ -147,13 +146,13 @@ def _feasible_step(
 ) -> np.ndarray:
     x, result = program.solve(solver)
     q = np.asarray(x, dtype=float).reshape(-1)
-    if check_feasibility(_piece(task, n - 1, n), np.vstack([previous, q])).ok:
+    if check_feasibility(restrict(task, n - 1, n), np.vstack([previous, q])).ok:
         return q
     # SNOPT's "cannot be improved" often stops at a fine point and a "success" can
     # sit a tolerance outside the tube: the other solver, once.
     x, result = program.solve("ipopt" if solver == "snopt" else "snopt")
     q = np.asarray(x, dtype=float).reshape(-1)
-    if check_feasibility(_piece(task, n - 1, n), np.vstack([previous, q])).ok:
+    if check_feasibility(restrict(task, n - 1, n), np.vstack([previous, q])).ok:
         return q
     raise ValidationError(
         "start",
@@ -190,7 +189,7 @@ def reconfigured_start(
     reaching = True
     for n in range(1, N + 1):
         theta[n] = theta[n - 1]
-        piece = _piece(task, 0, n)
+        piece = restrict(task, 0, n)
         program = WindowProgram(
             piece,
             theta[: n + 1],
@@ -205,11 +204,11 @@ def reconfigured_start(
         # Whatever the solver says, a step is kept only if it is feasible: SNOPT's
         # "cannot be improved" (41) often stops at a fine point, and a "success" can
         # sit a feasibility tolerance outside the tube; else the other solver, once.
-        if not check_feasibility(_piece(task, n - 1, n), step).ok:
+        if not check_feasibility(restrict(task, n - 1, n), step).ok:
             x, result = program.solve("ipopt" if solver == "snopt" else "snopt")
             q = x.reshape(-1)
             step = np.vstack([theta[n - 1], q])
-            if not check_feasibility(_piece(task, n - 1, n), step).ok:
+            if not check_feasibility(restrict(task, n - 1, n), step).ok:
                 raise ValidationError(
                     "start",
                     "reconfigured",

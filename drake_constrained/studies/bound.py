@@ -49,8 +49,8 @@ from drake_constrained.horizon.task import (
     HorizonTask,
     check_feasibility,
     index_values,
+    restrict,
 )
-from drake_constrained.horizon.task import restrict as _piece
 
 #: A restart "reached" the slice maximum when within this (relative) of it.
 REACHED_TOLERANCE = 1e-6
@@ -221,7 +221,7 @@ class SliceSolver:
             return None
         if np.any(q < lower - 1e-12) or np.any(q > upper + 1e-12):
             return None
-        piece = _piece(self.relaxed, knot, knot)
+        piece = restrict(self.relaxed, knot, knot)
         if not check_feasibility(piece, q[None, :]).ok:
             return None
         a_k, a_r = self.task.weights
@@ -254,12 +254,12 @@ def follow_both_ways(
     values[n], maximisers[n] = value, q
     on_track[n] = True
     for knots in (range(n + 1, last + 1), range(n - 1, first - 1, -1)):
-        _tracks(
+        follow_tracks(
             slices, values, maximisers, knots, [q], [None], refresh, on_track, stop_on_known=True
         )
 
 
-def _tracks(
+def follow_tracks(
     slices: SliceSolver,
     values: np.ndarray,
     maximisers: np.ndarray,
@@ -359,7 +359,7 @@ def upper_bound(
         values[better], maximisers[better] = own[better], g[better]
     values[0], maximisers[0] = slice_values(task, task.q0[None, :])[0], task.q0
     on_track = np.zeros(N + 1, dtype=bool)
-    _tracks(
+    follow_tracks(
         slices,
         values,
         maximisers,
@@ -446,7 +446,7 @@ def upper_bound(
         free = SliceSolver(task, reach=False, solver=solver)
         plain_values = values.copy()
         plain_max = maximisers.copy()
-        _tracks(
+        follow_tracks(
             free, plain_values, plain_max, range(1, N + 1), [maximisers[1]], [maximisers], refresh
         )
         plain = float(task.knot_weights() @ plain_values)
@@ -533,7 +533,7 @@ def decoupled_bound(
         program = WindowProgram(task, trial, n, n, coupled=False)
         x, result = program.solve(solver)
         q = x.reshape(-1)
-        piece = _piece(task, n, n)
+        piece = restrict(task, n, n)
         if not (result.is_success() and check_feasibility(piece, q[None, :]).ok):
             return None
         k_value, r_value = index_values(piece, q[None, :])
@@ -581,7 +581,7 @@ def best_in_slice(
     and from ``reference[knot]`` [rad]."""
     arm = task.problem.arm
     rng = np.random.default_rng(seed)
-    piece = _piece(task, knot, knot)
+    piece = restrict(task, knot, knot)
     a_k, a_r = task.weights
     best, best_q = -math.inf, np.asarray(reference[knot], dtype=float)
     guesses = [best_q] + [

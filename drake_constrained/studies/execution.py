@@ -23,7 +23,7 @@ _ARM = None
 _ARM_SPEC = None
 
 
-def _worker_arm(robot_spec):
+def worker_arm(robot_spec):
     """The arm of ``robot_spec``, loaded once per worker process."""
     global _ARM, _ARM_SPEC
     if _ARM is None or _ARM_SPEC != robot_spec:
@@ -58,7 +58,7 @@ def execute(rid: str, settings: dict, label: dict, compute: Callable | None = No
         # user's controller; what it sends is its own.
         with importing_allowed():
             scenario = from_dict(settings)
-        result = _compute(rid, label, scenario, _worker_arm(scenario.robot), compute)
+        result = _compute(rid, label, scenario, worker_arm(scenario.robot), compute)
     except Exception as error:  # recorded, not lost: the sweep goes on
         record["error"] = f"{type(error).__name__}: {error}"
         record["traceback"] = traceback.format_exc()

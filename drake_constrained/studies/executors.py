@@ -17,7 +17,7 @@ from drake_constrained.studies import pool_worker
 SCHEDULER_TIMEOUT_S = 15.0
 
 
-class _Executors:
+class Executors:
     """Makes (and remakes, after a worker died) the executor a sweep submits to."""
 
     def __init__(

@@ -17,8 +17,8 @@ from drake_constrained.horizon.task import HorizonTask
 from drake_constrained.studies.bound import (
     REACHED_TOLERANCE,
     SliceSolver,
-    _tracks,
     follow_both_ways,
+    follow_tracks,
     slice_values,
 )
 from drake_constrained.studies.branch_parts import Part, part_box
@@ -78,7 +78,7 @@ def evaluate_part(
     on_track = np.zeros(N + 1, dtype=bool)
     runs = _runs(todo)
     for a, b in runs:
-        _tracks(
+        follow_tracks(
             slices,
             values,
             maximisers,
@@ -89,7 +89,7 @@ def evaluate_part(
             on_track,
         )
         if b < N:
-            _tracks(
+            follow_tracks(
                 slices,
                 values,
                 maximisers,

@@ -46,10 +46,10 @@ def init(robot_spec, warm=None) -> None:
     for name in COORDINATOR_SIGNALS:
         signal.signal(getattr(signal, name), signal.SIG_IGN)
     die_with_parent()
-    from drake_constrained.studies.execution import _worker_arm
+    from drake_constrained.studies.execution import worker_arm
     from drake_constrained.studies.warm_up import warm_up
 
-    _worker_arm(robot_spec)
+    worker_arm(robot_spec)
     if warm is not None:
         lock, done, settings, stamp = warm
         with lock:

@@ -12,10 +12,8 @@ from collections.abc import Callable
 import numpy as np
 
 from drake_constrained.horizon.optimiser import HorizonSolution, optimise
-from drake_constrained.horizon.program import WindowProgram, window_bounds
-from drake_constrained.horizon.program import window_objective as _window_objective
-from drake_constrained.horizon.task import HorizonTask, check_feasibility, objective
-from drake_constrained.horizon.task import restrict as _piece
+from drake_constrained.horizon.program import WindowProgram, window_bounds, window_objective
+from drake_constrained.horizon.task import HorizonTask, check_feasibility, objective, restrict
 from drake_constrained.solvers import solver_code
 from drake_constrained.studies import bound as bounds
 
@@ -84,10 +82,13 @@ def polish(
                 candidate = theta.copy()
                 candidate[first : last + 1] = x
                 lo, hi = first - 1, min(N, last + 1)
-                gain = _window_objective(task, candidate, first, last) - _window_objective(
+                gain = window_objective(task, candidate, first, last) - window_objective(
                     task, theta, first, last
                 )
-                if gain > 0 and check_feasibility(_piece(task, lo, hi), candidate[lo : hi + 1]).ok:
+                if (
+                    gain > 0
+                    and check_feasibility(restrict(task, lo, hi), candidate[lo : hi + 1]).ok
+                ):
                     theta, current = candidate, current + gain
                     if checkpoint is not None:
                         checkpoint(

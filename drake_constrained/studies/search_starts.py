@@ -60,12 +60,12 @@ def _task_for(settings: dict, steps: int) -> HorizonTask:
     """The task of a scenario (a worker builds it once per scenario and horizon)."""
     from drake_constrained.laws.problem import ControlProblem
     from drake_constrained.scenario_data import from_dict
-    from drake_constrained.studies.execution import _worker_arm
+    from drake_constrained.studies.execution import worker_arm
 
     key = json.dumps([settings, steps], sort_keys=True)
     if key not in _TASKS:
         scenario = from_dict(settings)
-        arm = _worker_arm(scenario.robot)
+        arm = worker_arm(scenario.robot)
         _TASKS.clear()
         _TASKS[key] = HorizonTask.from_scenario(
             scenario, ControlProblem.create(arm, scenario.constraint, scenario.q0), steps

@@ -100,7 +100,7 @@ from drake_constrained.results import (
 from drake_constrained.scenario_data import to_dict
 from drake_constrained.studies.claims import DEFAULT_STALE_AFTER_S, Claims
 from drake_constrained.studies.execution import execute
-from drake_constrained.studies.executors import _Executors
+from drake_constrained.studies.executors import Executors
 from drake_constrained.studies.records import (
     STATUS_FAILED,
     Run,
@@ -250,7 +250,7 @@ def run_sweep(
         stamp = warm_stamp(pending)
         if stamp is None or not stamp.exists():
             warm = (warm_up_settings(pending), stamp)
-    executors = _Executors(workers, scheduler, next(iter(robot_specs)), warm)
+    executors = Executors(workers, scheduler, next(iter(robot_specs)), warm)
     bar = _progress(len(unique), reused, quiet, description)
     sweep = _Sweep(
         directory,
@@ -302,7 +302,7 @@ class _Sweep:
         pending: deque[Run],
         found: dict[str, str | None],
         claims: Claims,
-        executors: _Executors,
+        executors: Executors,
         bar,
         *,
         quiet: bool,

@@ -12,7 +12,7 @@ from collections.abc import Sequence
 from pathlib import Path
 
 from drake_constrained.scenario_data import from_dict, to_dict
-from drake_constrained.studies.execution import _worker_arm
+from drake_constrained.studies.execution import worker_arm
 from drake_constrained.studies.records import Run
 
 
@@ -44,7 +44,7 @@ def warm_up(settings: list[dict], stamp: Path | None = None) -> None:
                 scenario = from_dict(one)
             simulate(
                 scenario=scenario.with_overrides({"duration": 2 * scenario.period}),
-                arm=_worker_arm(scenario.robot),
+                arm=worker_arm(scenario.robot),
             )
         except Exception:  # never fails the worker: the run itself says what is wrong
             ok = False
