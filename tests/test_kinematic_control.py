@@ -298,7 +298,7 @@ def test_summary_reports_the_acceleration_bound_the_law_ran_with():
     )
     assert simulate(scenario=python).summary.acceleration_bound.used == before > expected
     ideal = simulate(scenario=load_scenario("case1", base)).summary
-    assert ideal.acceleration_bound is None  # the key absent: unbounded
+    assert ideal.acceleration_bound.used is None  # the key there, null: unbounded
     chosen = load_scenario("case1", {**base, "controller.acceleration_bound": 0.7})
     assert simulate(scenario=chosen).summary.acceleration_bound.used == 0.7
 
