@@ -24,7 +24,7 @@ import numpy as np
 from drake_constrained.results import write_json
 from drake_constrained.scenario import load_scenario
 from drake_constrained.studies import search
-from drake_constrained.studies.executors import _Executors
+from drake_constrained.studies.executors import Executors
 
 
 def replay_feasibility(run) -> dict:
@@ -86,7 +86,7 @@ def main(argv=None) -> int:
         if args.duration:
             overrides["duration"] = args.duration
         base = load_scenario(case, overrides)
-        executors = _Executors(args.workers, None, base.robot)
+        executors = Executors(args.workers, None, base.robot)
         try:
             for alpha in (float(a) for a in args.alphas.split(",")):
                 scenario = base.with_overrides({"controller.alpha": alpha})
@@ -102,22 +102,22 @@ def main(argv=None) -> int:
                     "case": case,
                     "alpha": alpha,
                     "duration": scenario.duration,
-                    "objective": s["objective"],
-                    "sqp_objective": s["sqp_objective"],
-                    "gain_over_sqp": s["gain_over_sqp"],
-                    "upper_bound": s["upper_bound"],
-                    "gap_to_bound": s["gap_to_bound"],
-                    "start": s["start"],
-                    "W_k": s["W_k"],
-                    "W_r": s["W_r"],
-                    "solver_status": s["solver_status"],
+                    "objective": s.study["objective"],
+                    "sqp_objective": s.study["sqp_objective"],
+                    "gain_over_sqp": s.study["gain_over_sqp"],
+                    "upper_bound": s.study["upper_bound"],
+                    "gap_to_bound": s.study["gap_to_bound"],
+                    "start": s.study["start"],
+                    "W_k": s.W_k,
+                    "W_r": s.W_r,
+                    "solver_status": s.study["solver_status"],
                     "replay": replay_feasibility(run),
                     "families": [
                         {k: f[k] for k in ("label", "objective", "gain_over_sqp")}
-                        for f in s["families"]
+                        for f in s.study["families"]
                     ],
-                    "bound": {k: v for k, v in s["bound"].items() if k != "evidence"},
-                    "timings_s": s["search_timings_s"],
+                    "bound": {k: v for k, v in s.study["bound"].items() if k != "evidence"},
+                    "timings_s": s.study["search_timings_s"],
                     "wall_time_s": time.perf_counter() - started,
                     "load_average": os.getloadavg(),
                 }
