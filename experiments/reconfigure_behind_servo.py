@@ -46,7 +46,7 @@ def overrides(alpha: float, duration: float, mode: str) -> dict:
 def gravity_shares(case: str, alpha: float, duration: float, labels: list[str]) -> dict:
     """label -> max over the family's ridge of |tau_g| / effort limit on each joint."""
     from drake_constrained.horizon.families import find_families
-    from drake_constrained.systems.controllers.reconfigure import horizon_task
+    from drake_constrained.systems.controllers.reconfigure_plan import horizon_task
 
     c = build_diagram(load_scenario(case, overrides(alpha, duration, "auto"))).wiring.controller
     steps = int(round(c.task_duration / c.period))

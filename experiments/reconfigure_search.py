@@ -24,7 +24,7 @@ from drake_constrained.laws.reconfigure import decide
 from drake_constrained.results import write_json
 from drake_constrained.scenario import load_scenario
 from drake_constrained.simulation import build_diagram
-from drake_constrained.systems.controllers.reconfigure import plan_reconfiguration
+from drake_constrained.systems.controllers.reconfigure_plan import plan_reconfiguration
 
 
 def run(case: str, alpha: float) -> dict:

@@ -19,13 +19,14 @@ import pytest
 from pydrake.systems.analysis import InitializeParams, ResetIntegratorFromFlags, Simulator
 
 from drake_constrained.errors import ValidationError
+from drake_constrained.horizon.starts import estimate_start
 from drake_constrained.horizon.task import check_feasibility, restrict
 from drake_constrained.laws import reconfigure as law
 from drake_constrained.laws.reconfigure import Prediction, decide
 from drake_constrained.laws.step_problem import StepBox, Tube
 from drake_constrained.scenario import load_scenario
 from drake_constrained.simulation import build_diagram, simulate
-from drake_constrained.systems.controllers import reconfigure as shell
+from drake_constrained.systems.controllers import reconfigure_plan as planning
 from drake_constrained.systems.step_times import StepTimes
 
 #: docs/optimal.md: the family the global search lands in (case I, t = 1 s) [rad].
@@ -50,7 +51,7 @@ def plan_half():
     """The search and the first decision of case I, alpha 0.5, over the whole task."""
     c = controller()
     steps = int(round(c.task_duration / c.period))
-    plan = shell.plan_reconfiguration(
+    plan = planning.plan_reconfiguration(
         c.step_problem, c._heading, c.path_preview, 0.0, c.problem.q0, steps
     )
     return c, plan
@@ -80,7 +81,7 @@ def test_a_journey_keeps_every_constraint_at_every_knot(plan_half):
     choice = decide(plan.predictions, 0)
     family = plan.families[choice]
     steps = int(round(c.task_duration / c.period))
-    task = shell.horizon_task(c.step_problem, c.path_preview, 0.0, c.problem.q0, steps)
+    task = planning.horizon_task(c.step_problem, c.path_preview, 0.0, c.problem.q0, steps)
     target = np.where(family.active, family.at(100), task.q0)
     journey = law.rollout(c._heading, task, target, family.active)
     assert journey is not None and len(journey) > 100
@@ -89,6 +90,40 @@ def test_a_journey_keeps_every_constraint_at_every_knot(plan_half):
     assert feasibility.ok, feasibility
     # It moved a long way (docs/optimal.md: theta3 1.57 -> 2.9 rad in ~3 s).
     assert np.abs(journey[-1] - journey[0]).max() > 1.0
+
+
+def test_a_spread_revisit_predicts_what_the_whole_rollouts_predict(plan_half):
+    # The revisit spread over steps (a few rollout steps per call, its progress a
+    # plain vector) against the whole rollouts of the search (law.rollout's knots,
+    # starts.estimate_start's trapezoid): the same journeys, J to rounding, the
+    # same decision; a family whose ridge is below a prediction already made is
+    # not rolled out, and a journey whose J so far plus its ridge after falls
+    # below what it must beat is dropped (neither could be the best).
+    c, plan = plan_half
+    spread = planning.SpreadRevisit(c.step_problem, c._heading, c.path_preview)
+    r = spread.begin(plan, 0.0, c.problem.q0)
+    slices = 0
+    while not spread.done(r):
+        before = r.copy()
+        advanced = spread.advance(plan, r, 3)
+        np.testing.assert_array_equal(r, before)  # a new vector: the Context's own
+        r = advanced
+        slices += 1
+    assert slices > 100  # spread indeed: the journeys are hundreds of steps
+    predictions = spread.predictions(plan, r)
+    assert decide(predictions, 0) == decide(plan.predictions, 0) != 0
+    skipped = 0
+    for whole, part in zip(plan.predictions, predictions, strict=True):
+        if part.reason in ("ridge below a prediction", "cannot pay"):
+            # Not rolled out, or not to its end: the whole journey could not win.
+            skipped += 1
+            assert whole.value < max(p.value for p in predictions)
+            continue
+        assert part.reason == whole.reason
+        np.testing.assert_array_equal(part.arrival, whole.arrival)
+        if np.isfinite(whole.value):
+            assert abs(part.value / whole.value - 1) < 1e-12
+    assert skipped >= 1
 
 
 def test_a_heading_step_keeps_a_rate_limited_box_and_the_exact_tube(problem):
@@ -141,7 +176,7 @@ def behind_servo():
 
     c = controller(**{"internal_loop.kind": "dynamic"})
     steps = int(round(c.task_duration / c.period))
-    task = shell.horizon_task(c.reconfigure_problem, c.path_preview, 0.0, c.problem.q0, steps)
+    task = planning.horizon_task(c.reconfigure_problem, c.path_preview, 0.0, c.problem.q0, steps)
     reference = np.repeat(task.q0[None, :], task.N + 1, axis=0)
     families = find_families(task, reference, times=[1.0, 0.5 * task.N * task.period], cheap=True)
     return c, task, families
@@ -169,8 +204,8 @@ def test_behind_the_servo_the_effort_limits_stop_the_heading_to_the_paying_famil
         f
         for f in families[1:]
         if np.isfinite(f.values).any()
-        and shell.estimate_start(task, task.q0[None, :], f)
-        > 1.02 * shell.estimate_start(task, task.q0[None, :], families[0])
+        and estimate_start(task, task.q0[None, :], f)
+        > 1.02 * estimate_start(task, task.q0[None, :], families[0])
     ]
     assert paying
     for f in paying:
@@ -184,6 +219,47 @@ def test_behind_the_servo_the_effort_limits_stop_the_heading_to_the_paying_famil
         law.rollout(c._heading, task, target, f.active, None, servo)
     assert 0 < stop.value.time < 5.0
     assert _s1_gravity_share(c.problem.arm, stop.value.configuration) > 0.9
+
+
+def _gravity_shares(arm, q):
+    """|gravity's torque| / effort limit per actuator at q: Drake's
+    CalcGravityGeneralizedForces at each actuated joint's velocity index."""
+    plant = arm.plant
+    context = plant.CreateDefaultContext()
+    plant.SetPositions(context, arm.full_positions(q))
+    tau_g = plant.CalcGravityGeneralizedForces(context)
+    shares = []
+    for i in plant.GetJointActuatorIndices():
+        actuator = plant.get_joint_actuator(i)
+        if actuator.effort_limit() > 0 and np.isfinite(actuator.effort_limit()):
+            shares.append(abs(tau_g[actuator.joint().velocity_start()]) / actuator.effort_limit())
+    return np.array(shares)
+
+
+def test_behind_the_servo_the_search_returns_only_families_gravity_allows(behind_servo):
+    # find_families with gravity as a constraint of its slices (the servo's
+    # ServoTorque gravity, 0.95 of each limit): every ridge point of every family
+    # returned keeps it (checked on Drake's plant, not through ServoTorque), where
+    # the search without it returns families that do not.
+    from drake_constrained.horizon.families import find_families
+    from drake_constrained.laws.servo_torque import GRAVITY_MARGIN
+
+    c, task, unconstrained = behind_servo
+    arm = c.problem.arm
+
+    def worst(family):
+        ridge = family.ridge[np.all(np.isfinite(family.ridge), axis=1)]
+        return max(_gravity_shares(arm, q).max() for q in ridge)
+
+    assert max(worst(f) for f in unconstrained) > 1.0 - GRAVITY_MARGIN
+    load = planning.gravity_load(c._servo_torque())
+    reference = np.repeat(task.q0[None, :], task.N + 1, axis=0)
+    families = find_families(
+        task, reference, times=[1.0, 0.5 * task.N * task.period], cheap=True, load=load
+    )
+    assert families[0].label == "sqp" and np.isfinite(families[0].values).any()
+    for f in families:
+        assert worst(f) <= (1.0 - GRAVITY_MARGIN) * (1 + 1e-6), f.label
 
 
 def test_a_heading_step_behind_the_servo_keeps_its_torque_rows(behind_servo):
@@ -221,7 +297,7 @@ def test_decide_stays_unless_a_family_pays_by_the_margin():
 def test_the_decision_stays_where_no_family_pays():
     c = controller(alpha=1.0)
     steps = int(round(c.task_duration / c.period))
-    plan = shell.plan_reconfiguration(
+    plan = planning.plan_reconfiguration(
         c.step_problem, c._heading, c.path_preview, 0.0, c.problem.q0, steps
     )
     assert decide(plan.predictions, 0) == 0
@@ -268,6 +344,80 @@ def test_a_cloned_context_carries_the_search_and_a_heading(arm):
     plan_a = a.get_abstract_state(c._plan_state).get_value()
     plan_b = b.get_abstract_state(c._plan_state).get_value()
     assert plan_a.predictions == plan_b.predictions
+
+
+def staying_then_revisiting(arm, duration, **more):
+    """Case I, alpha 0.5 (a family pays), the search told to stay (margin inf:
+    every ridge below) and the revisits, every 0.5 s, with the real margin."""
+    scenario = load_scenario(
+        "case1",
+        {
+            "controller.kind": "sqp",
+            "controller.solver": "sqp-daqp",
+            "controller.alpha": 0.5,
+            "controller.reconfigure": "auto",
+            "controller.reconfigure_period": 0.5,
+            "duration": duration,
+            **more,
+        },
+    )
+    built = build_diagram(scenario, arm=arm)
+    c = built.wiring.controller
+
+    def sim(context=None, initialise=True):
+        s = Simulator(built.diagram, context or built.diagram.CreateDefaultContext())
+        ResetIntegratorFromFlags(s, "explicit_euler", scenario.period)
+        c.reconfigure_margin = np.inf
+        if initialise:
+            s.Initialize()
+        else:
+            s.Initialize(InitializeParams(suppress_initialization_events=True))
+        c.reconfigure_margin = law.MARGIN
+        return s
+
+    return built, c, sim
+
+
+def test_a_context_cloned_mid_revisit_continues_bit_for_bit(arm):
+    built, c, sim = staying_then_revisiting(arm, 2.0)
+    c.revisit_budget = 2  # a slow revisit: under way from 0.5 s to past 1.2 s
+    first = sim()
+    first.AdvanceTo(0.8)  # the revisit of 0.5 s is under way (hundreds of steps)
+    mine = c.GetMyContextFromRoot(first.get_context())
+    revisit = mine.get_discrete_state(c._revisit_state).value()
+    assert revisit[planning.R_ACTIVE] == 1.0 and revisit[planning.R_START] == 0.5
+    clone = first.get_context().Clone()
+    first.AdvanceTo(1.2)
+    resumed = sim(clone, initialise=False)
+    resumed.AdvanceTo(1.2)
+    a = c.GetMyContextFromRoot(first.get_context())
+    b = c.GetMyContextFromRoot(resumed.get_context())
+    assert a.get_discrete_state(c._revisit_state).value()[planning.R_ACTIVE] == 1.0
+    c.revisit_budget = None
+    for i in range(a.get_discrete_state().num_groups()):
+        np.testing.assert_array_equal(
+            a.get_discrete_state(i).value(), b.get_discrete_state(i).value()
+        )
+
+
+def test_a_spread_revisit_heads_for_the_family_a_whole_one_does(arm):
+    # The same revisit whole (its first step) and spread: the same family, decided
+    # later by the steps it took; both head from the step they decide at.
+    choices = {}
+    for budget in (np.inf, None):
+        built, c, sim = staying_then_revisiting(arm, 12.0)
+        c.revisit_budget = budget
+        times = StepTimes()
+        with c.timed_into(times):
+            s = sim()
+            s.AdvanceTo(12.0)
+        revisits = [r for r in times.reports if "revisit" in r]
+        choices[budget] = revisits[0]
+        c.revisit_budget = None
+    whole, spread = choices[np.inf], choices[None]
+    assert whole["revisit"] == spread["revisit"] == 0.5
+    assert whole["decided_at"] == 0.5 and spread["decided_at"] > 0.6
+    assert spread["choice"] == whole["choice"] != "sqp"
 
 
 def test_a_runs_recorder_takes_the_searches_reports_not_the_controller(arm):

@@ -27,8 +27,10 @@ from __future__ import annotations
 import math
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
+from pydrake.autodiffutils import ExtractGradient, ExtractValue, InitializeAutoDiff
 
 from drake_constrained.errors import ValidationError
 from drake_constrained.horizon.program import WindowProgram
@@ -85,6 +87,47 @@ class Family:
         }
 
 
+class SliceLoad(NamedTuple):
+    """A load every slice's configuration must keep: |load(q)| <= bound per row.
+    ``load(q)`` -> (values (r,), their derivative (r, n)) in the bound's units
+    (behind the servo: gravity's torque [N m] on the limited actuators, bound
+    (1 - GRAVITY_MARGIN) of their effort limits)."""
+
+    load: Callable[[np.ndarray], tuple[np.ndarray, np.ndarray]]
+    bound: np.ndarray
+    #: The last (q bytes, values, gradient): the solver asks the same point for
+    #: values and for gradients.
+    last: list | None = None
+
+    def at(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(values, gradient) at q, the last point's reused."""
+        key = np.asarray(q, dtype=float).tobytes()
+        if self.last is not None and self.last[0] == key:
+            return self.last[1], self.last[2]
+        values, gradient = self.load(np.asarray(q, dtype=float))
+        if self.last is not None:
+            self.last[:] = key, values, gradient
+        return values, gradient
+
+    def rows(self, x):
+        """The load at x as a Drake constraint's function (floats or AutoDiffXd)."""
+        autodiff = x.dtype == object
+        q = ExtractValue(x).reshape(-1) if autodiff else np.asarray(x, dtype=float)
+        values, gradient = self.at(q)
+        if not autodiff:
+            return values
+        return InitializeAutoDiff(values, gradient @ ExtractGradient(x))
+
+    def holds(self, q: np.ndarray) -> bool:
+        """Whether q keeps the bound (to :data:`LOAD_TOLERANCE` of it)."""
+        return bool(np.all(np.abs(self.at(q)[0]) <= self.bound * (1.0 + LOAD_TOLERANCE)))
+
+
+#: Relative slack on a :class:`SliceLoad`'s bound in the check after a slice's solve
+#: (the solver's feasibility tolerance).
+LOAD_TOLERANCE = 1e-6
+
+
 def _slice_max(
     task: HorizonTask,
     knot: int,
@@ -92,15 +135,22 @@ def _slice_max(
     scratch: np.ndarray,
     solver: str,
     options: Mapping | None = None,
+    load: SliceLoad | None = None,
 ) -> tuple[float, np.ndarray] | None:
     scratch[knot] = np.clip(guess, task.problem.arm.q_lower, task.problem.arm.q_upper)
     program = WindowProgram(task, scratch, knot, knot, coupled=False)
+    if load is not None:
+        program.program.AddConstraint(
+            load.rows, -load.bound, load.bound, program.X[0], description=f"load_{knot}"
+        )
     x, result = program.solve(solver, options=options)
     q = np.asarray(x, dtype=float).reshape(-1)
     piece = _piece(task, knot, knot)
     if not (
         result.is_success() and np.all(np.isfinite(q)) and check_feasibility(piece, q[None, :]).ok
     ):
+        return None
+    if load is not None and not load.holds(q):
         return None
     a_k, a_r = task.weights
     wk, wr = index_values(piece, q[None, :])
@@ -117,6 +167,7 @@ def _follow(
     max_misses: int = 8,
     options: Mapping | None = None,
     halve: bool = False,
+    load: SliceLoad | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Continuation of a maximum found at grid[start_index] both ways over ``grid``.
     ``halve``: a failed knot is tried once more from the maximum of the knot halfway
@@ -134,10 +185,10 @@ def _follow(
         previous, previous_knot = q, int(grid[start_index])
         misses = 0
         for i in order:
-            found = _slice_max(task, int(grid[i]), previous, scratch, solver, options)
+            found = _slice_max(task, int(grid[i]), previous, scratch, solver, options, load)
             if found is None and halve:
                 found = _halved(
-                    task, previous_knot, int(grid[i]), previous, scratch, solver, options
+                    task, previous_knot, int(grid[i]), previous, scratch, solver, options, load
                 )
             if found is None:
                 # A failed solve (a corner of the path, a solver stop) is skipped: the
@@ -152,14 +203,16 @@ def _follow(
     return ridge, values
 
 
-def _halved(task, known: int, knot: int, q, scratch, solver, options):
+def _halved(task, known: int, knot: int, q, scratch, solver, options, load=None):
     """The slice maximum at ``knot`` continued from ``q`` (the maximum at knot
     ``known``) through the knot halfway between (None: either solve failed)."""
     middle = (known + knot) // 2
     if middle in (known, knot):
         return None
-    step = _slice_max(task, middle, q, scratch, solver, options)
-    return None if step is None else _slice_max(task, knot, step[1], scratch, solver, options)
+    step = _slice_max(task, middle, q, scratch, solver, options, load)
+    if step is None:
+        return None
+    return _slice_max(task, knot, step[1], scratch, solver, options, load)
 
 
 def _distance(a: np.ndarray, b: np.ndarray, active: np.ndarray) -> float:
@@ -217,14 +270,18 @@ class _Ridges:
     """The ridges found so far over ``grid`` (each: ridge, values, the sample knots
     restarts landed on it at), and how a new maximum joins them."""
 
-    def __init__(self, task, grid, scratch, solver, active, distance, options=None, halve=False):
+    def __init__(
+        self, task, grid, scratch, solver, active, distance, options=None, halve=False, load=None
+    ):
         self.task, self.grid, self.scratch, self.solver = task, grid, scratch, solver
         self.active, self.distance, self.options = active, distance, options
-        self.halve = halve
+        self.halve, self.load = halve, load
         self.found: list[tuple[np.ndarray, np.ndarray, list[int]]] = []
 
     def slice_max(self, knot: int, guess: np.ndarray):
-        return _slice_max(self.task, knot, guess, self.scratch, self.solver, self.options)
+        return _slice_max(
+            self.task, knot, guess, self.scratch, self.solver, self.options, self.load
+        )
 
     def known_at(self, i: int, q: np.ndarray):
         """The first ridge within ``distance`` of ``q`` at grid[i] (None: none)."""
@@ -246,6 +303,7 @@ class _Ridges:
             self.solver,
             options=self.options,
             halve=self.halve,
+            load=self.load,
         )
 
     def add(self, i: int, q: np.ndarray, knot: int) -> None:
@@ -302,6 +360,7 @@ def find_families(
     follows: int | None = None,
     solver: str = "snopt",
     progress: Callable[[dict], None] | None = None,
+    load: SliceLoad | None = None,
 ) -> list[Family]:
     """The families of ``task`` (see the module), best ridge first, the reference's
     own (``sqp``) always among them; at most ``max_families`` others.
@@ -314,7 +373,10 @@ def find_families(
     ``follows``: follow only that many new maxima per sample knot, the best by g
     there, after all its restarts (default: every one as it is found;
     ``cheap``: :data:`CHEAP_FOLLOWS`). ``cheap`` also solves the slices to
-    :data:`~drake_constrained.solvers.CHEAP_SLICE_SNOPT_OPTIONS`.
+    :data:`~drake_constrained.solvers.CHEAP_SLICE_SNOPT_OPTIONS`. ``load``: a
+    constraint of every slice (:class:`SliceLoad`; behind the servo, gravity within
+    its margin of the effort limits), so every ridge point keeps it and a family
+    whose configurations cannot is not returned (``None``: the slices as they were).
     """
     N, T, arm = task.N, task.period, task.problem.arm
     reference = np.asarray(reference, dtype=float)
@@ -344,7 +406,7 @@ def find_families(
         task, np.vstack([picks, arm.q_lower + rng.random((3, arm.n)) * (arm.q_upper - arm.q_lower)])
     )
     options = CHEAP_SLICE_SNOPT_OPTIONS if cheap and solver == "snopt" else None
-    ridges = _Ridges(task, grid, scratch, solver, active, distance, options, halve=cheap)
+    ridges = _Ridges(task, grid, scratch, solver, active, distance, options, cheap, load)
     # The reference's family: its ridge from the reference's own configuration.
     first = int(np.searchsorted(grid, sample_knots[0]))
     own = ridges.slice_max(int(grid[first]), reference[grid[first]])

@@ -131,6 +131,13 @@ def estimate_start(task: HorizonTask, prefix: np.ndarray, family: Family) -> flo
     value = float(head @ (a_k * wk + a_r * wr))
     if M >= task.N:
         return value
+    return value + ridge_after(task, M, family)
+
+
+def ridge_after(task: HorizonTask, M: int, family: Family) -> float:
+    """The ridge's part of :func:`estimate_start`: sum over knots M..N of T_n g on
+    the family's ridge (its first knot's weight T/2: the junction's other half)."""
+    weights = task.knot_weights()
     known = np.isfinite(family.values)
     ridge = (
         np.interp(np.arange(M, task.N + 1), family.knots[known], family.values[known])
@@ -139,7 +146,7 @@ def estimate_start(task: HorizonTask, prefix: np.ndarray, family: Family) -> flo
     )
     tail = weights[M:].copy()
     tail[0] = task.period * 0.5
-    return value + float(tail @ ridge)
+    return float(tail @ ridge)
 
 
 def _feasible_step(

@@ -195,6 +195,162 @@ class EffortLimited(Exception):
         self.configuration = configuration
 
 
+#: The journey's progress vector (:class:`JourneyStepper`): these entries, then
+#: theta (n) [rad], then the previous command (n) [rad/s]. Plain floats, so a
+#: rollout spread over control steps is held in the Context's discrete state.
+PHASE, KNOTS, CLOSEST, SINCE, CLIMBED, HEAD_SUM, LAST_G, REACHED = range(8)
+JOURNEY_FIXED = 8
+#: Its phases: heading, climbing, and the three ends (arrived or ran to the end
+#: of the task; a step failed or took too long; the servo's torque rows stopped it).
+HEADING_PHASE, CLIMBING_PHASE, ENDED, FAILED, EFFORT_STOPPED = 0.0, 1.0, 2.0, 3.0, 4.0
+
+
+class JourneyStepper:
+    """:func:`rollout` one step at a time: :meth:`advance` takes a progress vector
+    (module constants; :meth:`start` makes the first) and does at most ``budget``
+    heading or climbing steps, so a revisit can spread its rollouts over control
+    steps and hold their progress in the Context. ``score(q)`` (optional): g
+    [m^3] at a knot, summed by the trapezoid as the journey goes (:meth:`head_value`,
+    its J without the knots kept); ``check(q)`` (optional): whether the servo's
+    effort limits allow the controller there, asked at every ``stride``-th knot
+    (the progress's REACHED entry)."""
+
+    def __init__(
+        self,
+        heading,
+        task,
+        target,
+        active,
+        climb=None,
+        servo=None,
+        score=None,
+        check=None,
+        stride: int = 10,
+    ):
+        self.heading, self.task, self.target, self.active = heading, task, target, active
+        self.climb, self.servo, self.score, self.check = climb, servo, score, check
+        self.stride = int(stride)
+        T = task.period
+        self.torque, a_max, self.tube = (
+            servo if servo is not None else (None, np.inf, Tube(task.delta))
+        )
+        self.box = StepBox(task.problem.arm, T, task.speed, a_max)
+        self.ahead = int(round(self.tube.lookahead / T))
+        self.limit = min(task.N, int(round(MAX_JOURNEY / T)))
+        self.climb_steps = int(round(CLIMB / T)) if climb is not None else 0
+
+    def start(self) -> np.ndarray:
+        """The progress at the journey's start (theta = task.q0, at rest)."""
+        q0 = np.array(self.task.q0, dtype=float)
+        progress = np.zeros(JOURNEY_FIXED + 2 * q0.size)
+        progress[CLOSEST] = math.inf
+        progress[LAST_G] = self.score(q0) if self.score is not None else math.nan
+        progress[REACHED] = 1.0 if self.check is None else float(self.check(q0))
+        progress[JOURNEY_FIXED : JOURNEY_FIXED + q0.size] = q0
+        return progress
+
+    @staticmethod
+    def theta(progress: np.ndarray) -> np.ndarray:
+        """The journey's last knot [rad]."""
+        n = (progress.size - JOURNEY_FIXED) // 2
+        return progress[JOURNEY_FIXED : JOURNEY_FIXED + n]
+
+    def head_value(self, progress: np.ndarray) -> float:
+        """The journey's own trapezoid of g (the last knot's half included)."""
+        return float(progress[HEAD_SUM] + 0.5 * self.task.period * progress[LAST_G])
+
+    def advance(self, progress: np.ndarray, budget: float, record: list | None = None):
+        """(the progress after at most ``budget`` steps, how many were done);
+        ``record``: a list each new knot is appended to."""
+        p = progress.copy()
+        n = self.task.problem.arm.n
+        done = 0
+        while p[PHASE] in (HEADING_PHASE, CLIMBING_PHASE) and done < budget:
+            if p[PHASE] == CLIMBING_PHASE and (
+                p[CLIMBED] >= self.climb_steps or p[KNOTS] >= self.task.N
+            ):
+                p[PHASE] = ENDED
+                break
+            q = p[JOURNEY_FIXED : JOURNEY_FIXED + n].copy()
+            previous = p[JOURNEY_FIXED + n :].copy()
+            if p[PHASE] == HEADING_PHASE:
+                x = self._heading(p, q, previous)
+            else:
+                x = self._climb(p, q, None if p[CLIMBED] == 0 else previous)
+                p[CLIMBED] += 1
+            done += 1
+            if x is None:
+                break
+            p[JOURNEY_FIXED + n :] = x
+            self._append(p, q + self.task.period * x, record)
+        return p, done
+
+    def _heading(self, p, q, previous):
+        task, T, heading = self.task, self.task.period, self.heading
+        k = int(p[KNOTS])
+        servo_previous = previous if self.servo is not None else None
+        lower, upper, empty = self.box.bounds(q, T, servo_previous)
+        if empty:
+            p[PHASE] = FAILED
+            return None
+        tube = self.tube
+        if tube.lookahead > 0.0:
+            p_d_dot = (task.p_d[k + 1] - task.p_d[k]) / T
+            p_e = heading.problem.kinematics.at(q).p_WE
+            p_ahead = task.p_d[min(task.N, k + 1 + self.ahead)]
+            tube_n = tube.position_bounds(p_e, task.p_d[k + 1], p_d_dot, T, p_ahead)
+        else:
+            tube_n = tube.plain(task.p_d[k + 1])
+        box = (lower, upper)
+        if self.torque is None:
+            x = heading.step(q, T, self.target, self.active, tube_n, box)
+        else:
+            rows = self.torque.rows_for(q, servo_previous, q, T)
+            x = heading.step(q, T, self.target, self.active, tube_n, box, rows)
+            if x is None and heading.step(q, T, self.target, self.active, tube_n, box) is not None:
+                p[PHASE] = EFFORT_STOPPED
+                return None
+        if x is None:
+            p[PHASE] = FAILED
+        return x
+
+    def _climb(self, p, q, previous):
+        task, T = self.task, self.task.period
+        k = int(p[KNOTS])
+        p_d_next = task.p_d[k + 1]
+        step = self.climb.step(
+            q, q, T, task.p_d[k], (p_d_next - task.p_d[k]) / T, p_d_next, previous
+        )
+        return step.theta_dot
+
+    def _append(self, p, q, record):
+        """A new knot: the trapezoid, the effort check, the stall and the ends."""
+        n = q.size
+        k = int(p[KNOTS]) + 1
+        p[KNOTS] = k
+        p[JOURNEY_FIXED : JOURNEY_FIXED + n] = q
+        if record is not None:
+            record.append(q)
+        if self.score is not None:
+            # The previous knot's weight: T/2 at the first, T after.
+            p[HEAD_SUM] += (0.5 if k == 1 else 1.0) * self.task.period * p[LAST_G]
+            p[LAST_G] = self.score(q)
+        if self.check is not None and p[REACHED] and k % self.stride == 0:
+            p[REACHED] = float(self.check(q))
+        if p[PHASE] != HEADING_PHASE:
+            return
+        distance = float(np.linalg.norm((q - self.target)[self.active]))
+        if distance < p[CLOSEST] - 1e-4:
+            p[CLOSEST], p[SINCE] = distance, 0.0
+        else:
+            p[SINCE] += 1.0
+            if p[SINCE] >= STALL_STEPS:
+                p[PHASE] = CLIMBING_PHASE
+                return
+        if k >= self.limit:
+            p[PHASE] = ENDED if k == self.task.N else FAILED
+
+
 def rollout(
     heading: HeadingStep,
     task,
@@ -208,7 +364,7 @@ def rollout(
     stalls (:data:`STALL_STEPS`), then :data:`CLIMB` s of ``climb`` (a
     :class:`~drake_constrained.laws.qp.QpLaw`'s step) if given: its knots
     (M + 1, n) [rad], ``None`` if a step fails or it has not arrived after
-    :data:`MAX_JOURNEY` s.
+    :data:`MAX_JOURNEY` s. The whole of :class:`JourneyStepper` in one call.
 
     ``servo`` (a :class:`~drake_constrained.laws.servo_torque.ServoTorque`, the
     controller's rate limit a_max [rad/s^2] and its :class:`Tube` with the
@@ -217,59 +373,14 @@ def rollout(
     the previewed p_d), within the servo's torque rows, gravity's included (the
     servo's velocity taken as the previous command); :class:`EffortLimited` when
     only the rows stop it (the same step without them exists)."""
-    T, N = task.period, task.N
-    torque, a_max, tube = servo if servo is not None else (None, np.inf, Tube(task.delta))
-    box = StepBox(task.problem.arm, T, task.speed, a_max)
-    ahead = int(round(tube.lookahead / T))
-    theta = [np.array(task.q0, dtype=float)]
-    previous = np.zeros_like(theta[0]) if servo is not None else None
-    closest, since = math.inf, 0
-    for n in range(min(N, int(round(MAX_JOURNEY / T)))):
-        q = theta[-1]
-        lower, upper, empty = box.bounds(q, T, previous)
-        if empty:
-            return None
-        if tube.lookahead > 0.0:
-            p_d_dot = (task.p_d[n + 1] - task.p_d[n]) / T
-            p_e = heading.problem.kinematics.at(q).p_WE
-            p_ahead = task.p_d[min(N, n + 1 + ahead)]
-            tube_n = tube.position_bounds(p_e, task.p_d[n + 1], p_d_dot, T, p_ahead)
-        else:
-            tube_n = tube.plain(task.p_d[n + 1])
-        if torque is None:
-            x = heading.step(q, T, target, active, tube_n, (lower, upper))
-        else:
-            rows = torque.rows_for(q, previous, q, T)
-            x = heading.step(q, T, target, active, tube_n, (lower, upper), rows)
-            if x is None and heading.step(q, T, target, active, tube_n, (lower, upper)) is not None:
-                raise EffortLimited(n * T, q)
-            previous = x
-        if x is None:
-            return None
-        theta.append(q + T * x)
-        distance = float(np.linalg.norm((theta[-1] - target)[active]))
-        if distance < closest - 1e-4:
-            closest, since = distance, 0
-        else:
-            since += 1
-            if since >= STALL_STEPS:
-                return _climbed(climb, task, theta)
-    return np.array(theta) if len(theta) - 1 == N else None
-
-
-def _climbed(climb, task, theta: list) -> np.ndarray:
-    T = task.period
-    previous = None
-    for _ in range(int(round(CLIMB / T)) if climb is not None else 0):
-        n = len(theta) - 1
-        if n >= task.N:
-            break
-        q = theta[-1]
-        p_d_next = task.p_d[n + 1]
-        step = climb.step(q, q, T, task.p_d[n], (p_d_next - task.p_d[n]) / T, p_d_next, previous)
-        previous = step.theta_dot
-        theta.append(q + T * previous)
-    return np.array(theta)
+    stepper = JourneyStepper(heading, task, target, active, climb, servo)
+    knots = [np.array(task.q0, dtype=float)]
+    progress, _ = stepper.advance(stepper.start(), math.inf, knots)
+    if progress[PHASE] == EFFORT_STOPPED:
+        raise EffortLimited(progress[KNOTS] * task.period, stepper.theta(progress).copy())
+    if progress[PHASE] == FAILED:
+        return None
+    return np.array(knots)
 
 
 def climbing_law(step_problem: StepProblem):

@@ -1,17 +1,20 @@
 """The Drake shell of ``controller.reconfigure: auto`` (:mod:`~drake_constrained.laws.reconfigure`).
 
 :class:`Reconfiguring` is mixed into the SQP's, the QP's and the kinematic shells
-(the search, :func:`plan_reconfiguration`, is here: it is the horizon layer's,
-above the laws). With ``reconfigure: off`` (the default) it declares nothing and
-every step is the controller's own, bit for bit. With ``auto`` it declares, in the
-Context:
+(the search and the revisits, :mod:`~drake_constrained.systems.controllers.
+reconfigure_plan`, are the horizon layer's, above the laws). With
+``reconfigure: off`` (the default) it declares nothing and every step is the
+controller's own, bit for bit. With ``auto`` it declares, in the Context:
 
-- an abstract state holding the search's :class:`ReconfigurationPlan` (plain
+- an abstract state holding the search's :class:`~.reconfigure_plan.ReconfigurationPlan` (plain
   arrays), written by a Drake initialisation event (an unrestricted update: it
   reads theta(t0) from the input port and searches the previewed path);
 - a discrete state, the decision: [mode (staying, heading, arrived), the family
   headed for, the closest distance to its target [rad], steps since it shrank,
-  the next revisit time [s], the target's knot (counted from the search)].
+  the next revisit time [s], the target's knot (counted from the search)];
+- a discrete state, the revisit in progress (:class:`~drake_constrained.systems.
+  controllers.reconfigure_plan.SpreadRevisit`: its start, the predictions made so
+  far, the journey being rolled out), advanced a bounded slice per control step.
 
 So a cloned, interleaved or re-initialised Context carries its own search and
 decision; the Python attributes hold only the step in progress (set by
@@ -21,225 +24,27 @@ velocity).
 
 from __future__ import annotations
 
-import dataclasses
 import math
-import time
 from collections.abc import Callable
-from dataclasses import dataclass
 
 import numpy as np
 from pydrake.common.value import Value
 from pydrake.systems.framework import EventStatus
 
 from drake_constrained.errors import ValidationError
-from drake_constrained.horizon.families import Family, find_families
-from drake_constrained.horizon.starts import estimate_start
-from drake_constrained.horizon.task import HorizonTask
 from drake_constrained.laws import reconfigure as law
 from drake_constrained.laws.problem import StepResult, StepStatus
-from drake_constrained.laws.reconfigure import (
-    ARRIVAL_DISTANCE,
-    MARGIN,
-    TARGET_AFTER,
-    HeadingStep,
-    Prediction,
-    climbing_law,
-    rollout,
-)
 from drake_constrained.laws.step_problem import StepProblem
-
-
-@dataclass(frozen=True)
-class ReconfigurationPlan:
-    """The search's result, held in the Context (plain arrays: it is copied with
-    every cloned Context). ``start`` [s]: the search's time; ``families``: as
-    :func:`find_families` found them (knots counted from ``start``);
-    ``predictions``: the decision at ``start`` (one per family, ``sqp`` first: the
-    stay). The times [s]: the whole search's wall and CPU (this process) time, and
-    the wall time of its two parts, ``find_families`` and the rollouts."""
-
-    start: float
-    theta_start: np.ndarray
-    horizon_steps: int
-    families: tuple[Family, ...]
-    predictions: tuple[Prediction, ...]
-    search_wall_time_s: float
-    search_cpu_time_s: float = math.nan
-    families_wall_time_s: float = math.nan
-    rollouts_wall_time_s: float = math.nan
-
-    def as_dict(self) -> dict:
-        return {
-            "start": self.start,
-            "families": [f.label for f in self.families],
-            "predictions": [dataclasses.asdict(p) for p in self.predictions],
-            "search_wall_time_s": self.search_wall_time_s,
-            "search_cpu_time_s": self.search_cpu_time_s,
-            "families_wall_time_s": self.families_wall_time_s,
-            "rollouts_wall_time_s": self.rollouts_wall_time_s,
-        }
-
-
-def horizon_task(step_problem: StepProblem, path, start: float, theta: np.ndarray, steps: int):
-    """The :class:`HorizonTask` of ``path`` (p_d(t) in W [m]) over ``steps`` periods
-    from ``start`` [s], its theta_0 = ``theta`` [rad]; the controller's own tube,
-    speeds and weights."""
-    T = step_problem.period
-    problem = dataclasses.replace(step_problem.problem, q0=np.array(theta, dtype=float))
-    p_d = np.array([path.evaluate(start + n * T)[0] for n in range(steps + 1)])
-    objective = step_problem.objective
-    return HorizonTask(
-        problem=problem,
-        period=T,
-        p_d=p_d,
-        alpha=float(objective.alpha),
-        weights=objective.index_weights,
-        delta=float(step_problem.tube.delta),
-        speed=np.asarray(step_problem.box.speed_limit, dtype=float),
-        kink_branch=int(objective.kink_branch),
-        objective_scale=float(objective.scale),
-    )
-
-
-def target_of(family: Family, knot: int) -> np.ndarray:
-    """The configuration [rad] a journey heads for: the ridge at ``knot``."""
-    return family.at(knot)
-
-
-def shifted(family: Family, knots: int) -> Family:
-    """``family`` with its knots counted ``knots`` later (a task starting then)."""
-    keep = family.knots >= knots
-    return dataclasses.replace(
-        family,
-        knots=family.knots[keep] - knots,
-        ridge=family.ridge[keep],
-        values=family.values[keep],
-    )
-
-
-def predict(
-    heading: HeadingStep,
-    task: HorizonTask,
-    families: tuple[Family, ...],
-    current: int,
-    climb=None,
-    reachable: Callable[[np.ndarray], bool] | None = None,
-    margin: float = MARGIN,
-    servo=None,
-) -> tuple[Prediction, ...]:
-    """Each family's prediction over ``task`` (from its q0): ``current`` (index in
-    ``families``) by staying on its ridge, every other by a rollout to its ridge
-    configuration :data:`TARGET_AFTER` s in and then its ridge (module docstring).
-    ``reachable(configurations)``: whether the loop can follow the controller
-    through those (k, n) [rad] (behind the servo: its effort limits), else
-    everywhere. ``servo``: the rollouts head as behind the servo (its torque rows
-    and the rate limit, :func:`~drake_constrained.laws.reconfigure.rollout`). A
-    family whose ridge alone does not beat staying by ``margin`` is not rolled out
-    (``ridge below``)."""
-    target_knot = min(task.N, int(round(TARGET_AFTER / task.period)))
-    stay = estimate_start(task, task.q0[None, :], families[current])
-    out = []
-    for i, family in enumerate(families):
-        if not np.isfinite(family.values).any():
-            out.append(Prediction(family.label, -math.inf, math.nan, "no ridge"))
-            continue
-        if i == current:
-            value = estimate_start(task, task.q0[None, :], family)
-            out.append(Prediction(family.label, value, 0.0))
-            continue
-        # Its ridge from now on is the most it could pay (the journey only costs):
-        # no rollout for a family that could not pay even so.
-        ceiling = estimate_start(task, task.q0[None, :], family)
-        if ceiling <= stay + margin * abs(stay):
-            out.append(Prediction(family.label, -math.inf, math.nan, "ridge below"))
-            continue
-        active = family.active if family.active is not None else np.ones(task.q0.size, bool)
-        target = np.where(active, target_of(family, target_knot), task.q0)
-        try:
-            journey = rollout(heading, task, target, active, climb, servo)
-        except law.EffortLimited as stop:
-            out.append(Prediction(family.label, -math.inf, stop.time, "effort limits"))
-            continue
-        if journey is None:
-            out.append(Prediction(family.label, -math.inf, math.nan, "no journey"))
-            continue
-        arrival = (len(journey) - 1) * task.period
-        if np.abs(journey[-1] - family.at(len(journey) - 1))[active].max() > ARRIVAL_DISTANCE:
-            out.append(Prediction(family.label, -math.inf, arrival, "not arrived"))
-            continue
-        ridge = family.ridge[np.all(np.isfinite(family.ridge), axis=1)]
-        if reachable is not None and not reachable(np.vstack([journey[::EFFORT_STRIDE], ridge])):
-            out.append(Prediction(family.label, -math.inf, arrival, "effort limits"))
-            continue
-        value = estimate_start(task, journey, family)
-        out.append(Prediction(family.label, value, arrival))
-    return tuple(out)
-
-
-def plan_reconfiguration(
-    step_problem: StepProblem,
-    heading: HeadingStep,
-    path,
-    start: float,
-    theta: np.ndarray,
-    steps: int,
-    reachable: Callable[[np.ndarray], bool] | None = None,
-    margin: float = MARGIN,
-    servo=None,
-) -> ReconfigurationPlan:
-    """The search at ``start`` [s] from theta [rad] over ``steps`` periods of
-    ``path`` and the first decision (module docstring)."""
-    begin, begin_cpu = time.perf_counter(), time.process_time()
-    task = horizon_task(step_problem, path, start, theta, steps)
-    reference = np.repeat(task.q0[None, :], task.N + 1, axis=0)
-    # find_families' cheap mode as it is (its own restarts, ridge grid and SNOPT
-    # table): on cases I and II it finds the family that pays (docs/reconfigure.md).
-    families = tuple(
-        find_families(task, reference, times=[TARGET_AFTER, 0.5 * task.N * task.period], cheap=True)
-    )
-    found = time.perf_counter()
-    climb = climbing_law(step_problem)
-    predictions = predict(heading, task, families, 0, climb, reachable, margin, servo)
-    end = time.perf_counter()
-    return ReconfigurationPlan(
-        start=float(start),
-        theta_start=np.array(theta, dtype=float),
-        horizon_steps=int(steps),
-        families=families,
-        predictions=predictions,
-        search_wall_time_s=end - begin,
-        search_cpu_time_s=time.process_time() - begin_cpu,
-        families_wall_time_s=found - begin,
-        rollouts_wall_time_s=end - found,
-    )
-
-
-def revisit(
-    plan: ReconfigurationPlan,
-    step_problem: StepProblem,
-    heading: HeadingStep,
-    path,
-    t: float,
-    theta: np.ndarray,
-    reachable: Callable[[np.ndarray], bool] | None = None,
-    margin: float = MARGIN,
-    servo=None,
-) -> tuple[Prediction, ...]:
-    """The decision again at ``t`` [s] from theta [rad] over the rest of the
-    preview, with the families the search found (the ``sqp`` one the current)."""
-    T = step_problem.period
-    offset = int(round((t - plan.start) / T))
-    steps = plan.horizon_steps - offset
-    if steps < 1:
-        return tuple(Prediction(f.label, -math.inf, math.nan) for f in plan.families)
-    task = horizon_task(step_problem, path, t, theta, steps)
-    families = tuple(shifted(f, offset) for f in plan.families)
-    climb = climbing_law(step_problem)
-    return predict(heading, task, families, 0, climb, reachable, margin, servo)
-
-
-#: Every how many knots of a journey the effort limits are checked.
-EFFORT_STRIDE = 10
+from drake_constrained.systems.controllers.reconfigure_plan import (
+    R_ACTIVE,
+    R_START,
+    REVISIT_BUDGET,
+    REVISIT_BUDGET_BEHIND_SERVO,
+    SpreadRevisit,
+    gravity_load,
+    plan_reconfiguration,
+    revisit_size,
+)
 
 #: The decision vector's size (module docstring).
 DECISION_SIZE = 6
@@ -291,6 +96,7 @@ class Reconfiguring:
         self._heading = law.HeadingStep(self.reconfigure_problem)
         self._plan_state = self.DeclareAbstractState(Value[object](None))
         self._decision_state = self.DeclareDiscreteState(DECISION_SIZE)
+        self._revisit_state = self.DeclareDiscreteState(revisit_size(self.problem.arm.n))
         self.DeclareInitializationUnrestrictedUpdateEvent(self._search)
 
     @property
@@ -335,6 +141,17 @@ class Reconfiguring:
             return None
         return getattr(getattr(self, "law", None), "servo_torque", None)
 
+    #: Behind the servo with its torque rows: search only the families whose
+    #: ridges gravity leaves within the rows' margin (:func:`~.reconfigure_plan.
+    #: gravity_load`). A test or experiment may turn it off to compare.
+    reconfigure_gravity_search = True
+
+    def _search_load(self):
+        torque = self._servo_torque()
+        if torque is None or not self.reconfigure_gravity_search:
+            return None
+        return gravity_load(torque)
+
     def _servo_model(self):
         torque = self._servo_torque()
         if torque is None:
@@ -362,6 +179,7 @@ class Reconfiguring:
             self._reachability(),
             self.reconfigure_margin,
             self._servo_model(),
+            self._search_load(),
         )
         choice = law.decide(plan.predictions, 0, self.reconfigure_margin)
         labels = [f.label for f in plan.families]
@@ -371,9 +189,10 @@ class Reconfiguring:
         if choice != 0:
             decision[:2] = law.HEADING, choice
         state.get_mutable_abstract_state(self._plan_state).set_value(plan)
-        state.get_mutable_discrete_state().get_mutable_vector(self._decision_state).SetFromVector(
-            decision
-        )
+        discrete = state.get_mutable_discrete_state()
+        discrete.get_mutable_vector(self._decision_state).SetFromVector(decision)
+        # No revisit under way (a re-initialised Context may hold one).
+        discrete.get_mutable_vector(self._revisit_state).SetZero()
         self._report({**plan.as_dict(), "choice": plan.families[choice].label})
         return EventStatus.Succeeded()
 
@@ -386,9 +205,72 @@ class Reconfiguring:
             return super()._update(context, discrete_state)
         self._step_plan = context.get_abstract_state(self._plan_state).get_value()
         self._step_decision = context.get_discrete_state(self._decision_state).value().copy()
+        self._step_revisit = context.get_discrete_state(self._revisit_state).value().copy()
         super()._update(context, discrete_state)
         discrete_state.get_mutable_vector(self._decision_state).SetFromVector(self._step_decision)
-        self._step_plan = self._step_decision = None
+        discrete_state.get_mutable_vector(self._revisit_state).SetFromVector(self._step_revisit)
+        self._step_plan = self._step_decision = self._step_revisit = None
+
+    #: Rollout steps a revisit does per control step; ``None``:
+    #: :data:`~.reconfigure_plan.REVISIT_BUDGET`, or behind the servo with its
+    #: torque rows :data:`~.reconfigure_plan.REVISIT_BUDGET_BEHIND_SERVO`. A test
+    #: or experiment may set it (``math.inf``: the whole revisit in its first step).
+    revisit_budget: float | None = None
+
+    def _revisit_budget(self) -> float:
+        if self.revisit_budget is not None:
+            return self.revisit_budget
+        return REVISIT_BUDGET if self._servo_model() is None else REVISIT_BUDGET_BEHIND_SERVO
+
+    _step_revisit = None
+    _spread = None
+
+    def _spread_revisit(self) -> SpreadRevisit:
+        if self._spread is None:
+            self._spread = SpreadRevisit(
+                self.reconfigure_problem,
+                self._heading,
+                self.path_preview,
+                self._reachability(),
+                self.reconfigure_margin,
+                self._servo_model(),
+            )
+        return self._spread
+
+    def _revisit_slice(self, plan, d: np.ndarray, t: float, theta: np.ndarray) -> None:
+        """One control step's share of a revisit (while staying): it starts when
+        due (from this step's theta), does :attr:`revisit_budget` rollout steps,
+        and once its last journey has ended decides (``d`` updated in place)."""
+        r = self._step_revisit
+        spread = self._spread_revisit()
+        if not r[R_ACTIVE]:
+            if t < d[4] - 1e-9:
+                return
+            r = spread.begin(plan, t, theta)
+        r = spread.advance(plan, r, self._revisit_budget())
+        if not spread.done(r):
+            self._step_revisit[:] = r
+            return
+        predictions = spread.predictions(plan, r)
+        start = float(r[R_START])
+        self._step_revisit[:] = 0.0
+        # Decided now, from the predictions of t_r: the heading starts from this
+        # step's theta for the ridge TARGET_AFTER s ahead of now.
+        offset = int(round((t - plan.start) / self.period))
+        choice = law.decide(predictions, 0, self.reconfigure_margin)
+        d[:] = self._fresh_decision(t, offset)
+        d[4] = start + self.reconfigure_period
+        if choice != 0:
+            d[:2] = law.HEADING, choice
+        self._report(
+            {
+                "revisit": start,
+                "decided_at": t,
+                "choice": plan.families[choice].label,
+                "predictions": [p.value for p in predictions],
+                "reasons": [p.reason for p in predictions],
+            }
+        )
 
     def reconfigured_step(self, t, theta, p_d_next, p_d_dot, previous) -> StepResult | None:
         """The heading step when the decision says so, else ``None`` (the
@@ -396,33 +278,8 @@ class Reconfiguring:
         plan, d = self._step_plan, self._step_decision
         if plan is None:
             return None
-        if d[0] == law.STAYING and t >= d[4] - 1e-9:
-            begin = time.process_time()
-            predictions = revisit(
-                plan,
-                self.reconfigure_problem,
-                self._heading,
-                self.path_preview,
-                t,
-                theta,
-                self._reachability(),
-                self.reconfigure_margin,
-                self._servo_model(),
-            )
-            offset = int(round((t - plan.start) / self.period))
-            choice = law.decide(predictions, 0, self.reconfigure_margin)
-            d[:] = self._fresh_decision(t, offset)
-            if choice != 0:
-                d[:2] = law.HEADING, choice
-            self._report(
-                {
-                    "revisit": t,
-                    "choice": plan.families[choice].label,
-                    "predictions": [p.value for p in predictions],
-                    # Inside this one control step: the real-time spike it costs.
-                    "revisit_cpu_time_s": time.process_time() - begin,
-                }
-            )
+        if d[0] == law.STAYING:
+            self._revisit_slice(plan, d, t, theta)
         if d[0] != law.HEADING:
             return None
         family = plan.families[int(d[1])]
