@@ -54,6 +54,9 @@ class ReconfigurationPlan:
     search_cpu_time_s: float = math.nan
     families_wall_time_s: float = math.nan
     rollouts_wall_time_s: float = math.nan
+    #: The previewed p_d of the search's task ((horizon_steps + 1, 3) [m] in W):
+    #: a revisit's task is its rest (no path evaluated inside a control step).
+    p_d: np.ndarray | None = None
 
     def as_dict(self) -> dict:
         return {
@@ -83,8 +86,15 @@ def horizon_task(step_problem: StepProblem, path, start: float, theta: np.ndarra
     from ``start`` [s], its theta_0 = ``theta`` [rad]; the controller's own tube,
     speeds and weights."""
     T = step_problem.period
-    problem = dataclasses.replace(step_problem.problem, q0=np.array(theta, dtype=float))
     p_d = np.array([path.evaluate(start + n * T)[0] for n in range(steps + 1)])
+    return task_along(step_problem, p_d, theta)
+
+
+def task_along(step_problem: StepProblem, p_d: np.ndarray, theta: np.ndarray):
+    """The :class:`HorizonTask` along ``p_d`` ((N + 1, 3) [m] in W, one per period)
+    from theta [rad]: :func:`horizon_task` with its p_d given."""
+    T = step_problem.period
+    problem = dataclasses.replace(step_problem.problem, q0=np.array(theta, dtype=float))
     objective = step_problem.objective
     return HorizonTask(
         problem=problem,
@@ -218,6 +228,7 @@ def plan_reconfiguration(
         search_cpu_time_s=time.process_time() - begin_cpu,
         families_wall_time_s=found - begin,
         rollouts_wall_time_s=end - found,
+        p_d=task.p_d,
     )
 
 
@@ -289,8 +300,11 @@ class SpreadRevisit:
             offset = int(round((t - plan.start) / self.step_problem.period))
             steps = plan.horizon_steps - offset
             made = None
-            if steps >= 1:
+            if steps >= 1 and plan.p_d is not None:
+                task = task_along(self.step_problem, plan.p_d[offset:], theta)
+            elif steps >= 1:
                 task = horizon_task(self.step_problem, self.path, t, theta, steps)
+            if steps >= 1:
                 made = task, tuple(shifted(f, offset) for f in plan.families)
             self._cached = key, made, {}
         return self._cached[1]
