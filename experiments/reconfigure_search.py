@@ -71,17 +71,19 @@ def run(case: str, alpha: float, loop: str = "ideal", gravity: bool = True) -> d
 def text_table(rows: list[dict]) -> str:
     head = (
         "| case | alpha | loop | gravity in the search | families | choice | prediction / stay"
-        " | search wall [s] | search CPU [s] | find_families wall [s] | rollouts wall [s]"
-        " | load |\n"
-        "|---|---:|---|---|---:|---|---:|---:|---:|---:|---:|---|\n"
+        " | search wall [s] | search CPU [s] | find_families wall [s] | find_families CPU [s]"
+        " | rollouts wall [s] | load | reasons |\n"
+        "|---|---:|---|---|---:|---|---:|---:|---:|---:|---:|---:|---|---|\n"
     )
     lines = [
         f"| {r['case']} | {r['alpha']:g} | {r.get('loop', 'ideal')} | "
         f"{'yes' if r.get('gravity_search') else 'no'} | {len(r['families'])} | {r['choice']} | "
         f"{r['gain_over_stay']:.4f} | {r['search_wall_time_s']:.2f} | "
         f"{r['search_cpu_time_s']:.2f} | {r['families_wall_time_s']:.2f} | "
+        f"{r.get('families_cpu_time_s', float('nan')):.2f} | "
         f"{r['rollouts_wall_time_s']:.2f} | "
-        f"{r['load_average'][0]:.1f}-{r['load_average'][1]:.1f} |"
+        f"{r['load_average'][0]:.1f}-{r['load_average'][1]:.1f} | "
+        f"{', '.join(x or 'counts' for x in r.get('reasons', []))} |"
         for r in rows
     ]
     return head + "\n".join(lines) + "\n"

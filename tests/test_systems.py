@@ -47,9 +47,10 @@ KINDS = {
         "controller.alpha": 0.5,
         "internal_loop.kind": "dynamic",
     },
-    # controller.reconfigure: the search (an abstract state, at initialisation) and
-    # the decision (a discrete state), revisited every 0.1 s (a 2 s preview keeps
-    # the search short).
+    # controller.reconfigure: the search (an abstract state, at initialisation),
+    # the decision and the revisit under way (discrete states: a revisit is
+    # spread over control steps), revisited every 0.1 s (a 2 s preview keeps the
+    # search short).
     "sqp-daqp-reconfigure": {
         "controller.kind": "sqp",
         "controller.solver": "sqp-daqp",

@@ -42,8 +42,9 @@ class ReconfigurationPlan:
     every cloned Context). ``start`` [s]: the search's time; ``families``: as
     :func:`find_families` found them (knots counted from ``start``);
     ``predictions``: the decision at ``start`` (one per family, ``sqp`` first: the
-    stay). The times [s]: the whole search's wall and CPU (this process) time, and
-    the wall time of its two parts, ``find_families`` and the rollouts."""
+    stay). The times [s]: the whole search's wall and CPU (this process) time, the
+    wall time of its two parts, ``find_families`` and the rollouts, and the CPU
+    time of ``find_families``."""
 
     start: float
     theta_start: np.ndarray
@@ -54,6 +55,7 @@ class ReconfigurationPlan:
     search_cpu_time_s: float = math.nan
     families_wall_time_s: float = math.nan
     rollouts_wall_time_s: float = math.nan
+    families_cpu_time_s: float = math.nan
     #: The previewed p_d of the search's task ((horizon_steps + 1, 3) [m] in W):
     #: a revisit's task is its rest (no path evaluated inside a control step).
     p_d: np.ndarray | None = None
@@ -67,6 +69,7 @@ class ReconfigurationPlan:
             "search_cpu_time_s": self.search_cpu_time_s,
             "families_wall_time_s": self.families_wall_time_s,
             "rollouts_wall_time_s": self.rollouts_wall_time_s,
+            "families_cpu_time_s": self.families_cpu_time_s,
         }
 
 
@@ -214,7 +217,7 @@ def plan_reconfiguration(
             load=load,
         )
     )
-    found = time.perf_counter()
+    found, found_cpu = time.perf_counter(), time.process_time()
     climb = climbing_law(step_problem)
     predictions = predict(heading, task, families, 0, climb, reachable, margin, servo)
     end = time.perf_counter()
@@ -228,6 +231,7 @@ def plan_reconfiguration(
         search_cpu_time_s=time.process_time() - begin_cpu,
         families_wall_time_s=found - begin,
         rollouts_wall_time_s=end - found,
+        families_cpu_time_s=found_cpu - begin_cpu,
         p_d=task.p_d,
     )
 
@@ -254,11 +258,12 @@ R_ACTIVE, R_START, R_FAMILY = range(3)
 R_FIXED = 3
 #: Rollout steps (heading or climbing) a revisit does per control step, in the
 #: ideal loop's rollouts and in those behind the servo with its torque rows (each
-#: ~4x costlier: the mass matrix and gravity's derivative per step): ~2 ms CPU
-#: per control step either way on this project's loaded 2-core machine, a fifth
-#: of the 10 ms period, and a revisit of ~1000 rollout steps decided within ~1-5 s
-#: (docs/reconfigure.md: the budgets measured against each other).
-REVISIT_BUDGET = 8
+#: ~4x costlier: the mass matrix and gravity's derivative per step). Measured
+#: (docs/reconfigure.md, load ~20 on 2 cores): 16 ideal steps keep a revisit's
+#: step at p99 ~5 ms CPU, under the 10 ms period, and decide ~0.5 s after the
+#: revisit's start (J within 1e-3 of the whole revisit's on panda_case1, where a
+#: revisit heads); behind the servo 2 steps, ~3.5 ms at p99, decided in 3-6 s.
+REVISIT_BUDGET = 16
 REVISIT_BUDGET_BEHIND_SERVO = 2
 
 
