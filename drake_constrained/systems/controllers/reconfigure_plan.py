@@ -280,7 +280,10 @@ class SpreadRevisit:
     Context: :meth:`begin` makes it at t_r (the stay and every ridge's ceiling:
     cheap), :meth:`advance` does at most ``budget`` rollout steps, and once
     :meth:`done`, :meth:`predictions` are those of the whole revisit at t_r (each
-    journey's J summed as it goes, the same terms as ``estimate_start``'s).
+    journey's J summed as it goes, the same terms as ``estimate_start``'s), but
+    for the families it did not need to finish (rolled out best ceiling first; a
+    ceiling below a prediction made, or a journey that cannot pay, is dropped:
+    the decision, the best prediction, is the whole revisit's).
     The object keeps only what is a function of the vector (the task of t_r,
     rebuilt when it is not the one cached)."""
 
