@@ -289,8 +289,12 @@ def test_a_step_the_fast_solver_does_not_converge_on_is_solved_by_snopt(monkeypa
 )
 def test_the_compiled_loop_is_the_python_loop_bit_for_bit(case, alpha, bound):
     """On every state of a closed-loop run, from the same warm start and the same
-    carried BFGS matrix, solve_world (daqp's C calls from numba) and solve (the
-    Python loop, daqp.solve) give the same bits: command, B, counts, flags."""
+    carried BFGS matrix, solve_world (the loop compiled, daqp's C calls from numba)
+    and solve (the same source interpreted, daqp.solve) give the same bits:
+    command, B, counts, flags. The loop has one source (step_sqp.sqp_loop), so
+    this checks its compilation and the two daqp bindings; whether the loop finds
+    the program's optimum is checked against SNOPT's
+    (test_fast_solver_reaches_snopts_optimum_step_by_step)."""
     scenario = load_scenario(case).with_overrides(
         {
             "duration": 1.0,

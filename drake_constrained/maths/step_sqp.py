@@ -52,6 +52,7 @@ bit for bit, without Python per iterate.
 from __future__ import annotations
 
 import enum
+import types
 from typing import NamedTuple
 
 import daqp
@@ -126,15 +127,14 @@ class SqpWorkspace:
         self.upper_bounds, self.lower_bounds = np.empty(n + rows), np.empty(n + rows)
         self.no_curvature = np.zeros((n, n))
         self.primal_start = np.zeros(n)
-        # For the compiled loop (:func:`~.step_sqp_compiled.solve_world`): daqp's
-        # structs and scratch, the senses of a QP solved again after a restart of B,
-        # the answer.
+        # daqp's structs and scratch (the compiled loop's C calls; d and lam for
+        # both loops), the senses of a QP solved again after a restart of B, the
+        # answer.
         self.daqp = daqp_native.DaqpBuffers(n, n + rows, DEFAULT_OPTIONS.qp_primal_tolerance)
         self.restart_senses = np.empty(n + rows, dtype=np.int32)
         self.answer = np.empty(n)
-        b = self.daqp
-        #: :func:`~.step_sqp_compiled.solve_world`'s scratch arguments, in its kernel's order.
-        self.kernel_arguments = (
+        #: :func:`sqp_loop`'s scratch arguments, in its order (d and lam: daqp's).
+        self.loop_arguments = (
             self.points,
             self.gradients,
             self.full_gradients,
@@ -149,7 +149,8 @@ class SqpWorkspace:
             self.primal_start,
             self.restart_senses,
             self.answer,
-            *b.arguments,
+            self.daqp.x,
+            self.daqp.lam,
         )
 
 
@@ -173,80 +174,179 @@ def solve(
     problem moves by O(T) between steps, and a B learned there saves iterations
     (from zeros a step takes ~3x as many on case I). ``workspace`` (made here if
     ``None``) holds the scratch arrays; the result's arrays are copies.
+
+    :func:`sqp_loop` run by the interpreter, calling ``evaluate`` and
+    ``daqp.solve`` (daqp's Python binding) for each QP.
     """
-    n, rows = x0.size, row_lower.size
-    w = workspace if workspace is not None else SqpWorkspace(n, rows)
-    if (w.n, w.rows) != (n, rows):
-        raise ValueError(f"a workspace for {w.n} variables and {w.rows} rows, not {n} and {rows}")
-    rho = float(regularization)
-    regularizer = max(2.0 * rho, 1e-8)  # on H's diagonal: daqp needs H > 0
-    x, x_trial = w.points
-    grad, trial_grad = w.gradients
-    gradient, gradient_trial = w.full_gradients
-    c, trial_c = w.values
-    J, trial_J = w.jacobians
-    sense, new_sense = w.senses
-    B, H, equality = w.B, w.H, w.equality
-    _begin(
+    w = checked_workspace(workspace, x0, row_lower)
+    qp_buffers = (options.qp_primal_tolerance, w.daqp.x, w.daqp.lam)
+    scratch = w.loop_arguments
+    return run_loop(
+        _python_loop,
+        evaluate,
+        qp_buffers,
+        scratch,
         x0,
         lower,
         upper,
         row_lower,
         row_upper,
-        w.no_curvature if curvature is None else curvature,
-        regularizer,
-        x,
-        B,
-        H,
-        sense,
-        equality,
+        regularization,
+        curvature,
+        options,
+        w,
     )
-    phi = evaluate(x, grad, c, J)
+
+
+def checked_workspace(workspace: SqpWorkspace | None, x0, row_lower) -> SqpWorkspace:
+    """``workspace``, or a new one, for x0's variables and row_lower's rows."""
+    n, rows = x0.size, row_lower.size
+    w = workspace if workspace is not None else SqpWorkspace(n, rows)
+    if (w.n, w.rows) != (n, rows):
+        raise ValueError(f"a workspace for {w.n} variables and {w.rows} rows, not {n} and {rows}")
+    return w
+
+
+def run_loop(
+    loop,
+    evaluation,
+    qp_buffers,
+    scratch,
+    x0,
+    lower,
+    upper,
+    row_lower,
+    row_upper,
+    regularization,
+    curvature,
+    options: SqpOptions,
+    w: SqpWorkspace,
+) -> SqpResult:
+    """``loop`` (a copy of :func:`sqp_loop`: :func:`loop_with`) on the workspace's
+    ``scratch``; the result's x and B are copies (the workspace's are overwritten by
+    the next call)."""
+    status, iterations, evaluations, qp_code = loop(
+        evaluation,
+        qp_buffers,
+        x0,
+        lower,
+        upper,
+        row_lower,
+        row_upper,
+        float(regularization),
+        w.no_curvature if curvature is None else curvature,
+        options.step_tolerance,
+        options.feasibility_tolerance,
+        options.optimality_tolerance,
+        options.max_iterations,
+        options.max_backtracks,
+        *scratch,
+    )
+    return SqpResult(
+        w.answer.copy(), SqpStatus(status), iterations, evaluations, qp_code, w.B.copy()
+    )
+
+
+#: SqpStatus as the loop returns it (an int: the compiled copy returns no enum).
+_CONVERGED, _QP_FAILED = int(SqpStatus.CONVERGED), int(SqpStatus.QP_FAILED)
+_LINE_SEARCH_FAILED = int(SqpStatus.LINE_SEARCH_FAILED)
+_ITERATION_LIMIT = int(SqpStatus.ITERATION_LIMIT)
+
+
+def sqp_loop(
+    evaluation,
+    qp_buffers,
+    x0,
+    lower,
+    upper,
+    row_lower,
+    row_upper,
+    rho,
+    curvature,
+    step_tolerance,
+    feasibility_tolerance,
+    optimality_tolerance,
+    max_iterations,
+    max_backtracks,
+    points,
+    gradients,
+    full_gradients,
+    values,
+    jacobians,
+    senses,
+    B,
+    H,
+    equality,
+    upper_bounds,
+    lower_bounds,
+    primal_start,
+    restart_senses,
+    answer,
+    d,
+    lam,
+):
+    """The SQP's loop (the module docstring), written once: :func:`solve` runs it
+    interpreted, :func:`~drake_constrained.maths.step_sqp_compiled.solve_world`
+    compiled. It calls two functions by the global names ``evaluate`` and
+    ``quadprog``, which each copy binds (:func:`loop_with`):
+
+    - ``evaluate(x, grad, rows, jacobian, evaluation) -> phi`` fills grad, rows
+      and jacobian at x;
+    - ``quadprog(H, f, A, upper, lower, sense, primal_start, warm, qp_buffers) ->
+      daqp's flag`` solves the QP into d and lam (``warm``: from ``primal_start``'s
+      active set).
+
+    On the arrays of an :class:`SqpWorkspace` (:attr:`SqpWorkspace.loop_arguments`);
+    the answer into ``answer``, B stays in ``B``. Returns (status, iterations,
+    evaluations, daqp's last flag). The small vector algebra is in the compiled
+    helpers below: as numpy calls of ~1 us each it cost the interpreted copy
+    more than the evaluations and the QPs together."""
+    n = x0.size
+    regularizer = max(2.0 * rho, 1e-8)  # on H's diagonal: daqp needs H > 0
+    x, x_trial = points[0], points[1]
+    grad, trial_grad = gradients[0], gradients[1]
+    gradient, gradient_trial = full_gradients[0], full_gradients[1]
+    c, trial_c = values[0], values[1]
+    J, trial_J = jacobians[0], jacobians[1]
+    sense, new_sense = senses[0], senses[1]
+    _begin(x0, lower, upper, row_lower, row_upper, curvature, regularizer, x, B, H, sense, equality)
+    phi = evaluate(x, grad, c, J, evaluation)  # noqa: F821 (bound by loop_with)
     evaluations = 1
     value = _objective_terms(phi, grad, x, rho, gradient)
     mu = 0.0
     # The first QP's active set: the constraints active at x0 (daqp reads them off
     # primal_start = 0, i.e. d = 0); later QPs start from the one before.
-    primal_start = w.primal_start
+    warm = True
     previous_active = False  # no QP before the first
-    upper_bounds, lower_bounds = w.upper_bounds, w.lower_bounds
     qp_code = 0
-    # The loop's small vector algebra is compiled (numba helpers below): as numpy
-    # calls of ~1 us each it cost more than the evaluations and the QPs together.
-    for iteration in range(1, options.max_iterations + 1):
+    for iteration in range(1, max_iterations + 1):
         _qp_bounds(x, lower, upper, c, row_lower, row_upper, upper_bounds, lower_bounds)
-        d, _, qp_code, info = daqp.solve(
-            H,
-            gradient,
-            J,
-            upper_bounds,
-            lower_bounds,
-            sense,
-            primal_tol=options.qp_primal_tolerance,
-            primal_start=primal_start,
+        qp_code = quadprog(  # noqa: F821 (bound by loop_with)
+            H, gradient, J, upper_bounds, lower_bounds, sense, primal_start, warm, qp_buffers
         )
-        if B.any() and (qp_code <= 0 or _curvature_along(d, H) < 0.0):
+        if _any_nonzero(B) and (qp_code <= 0 or _curvature_along(d, H) < 0.0):
             # A BFGS matrix gone indefinite (rounding in the rank-two updates, carried
             # from step to step in the Context) makes H indefinite: daqp fails, or
             # solves a model that is not convex, whose long step promises a decrease
             # the function does not give (d'Hd < 0; the line search then fails:
             # 668 of 4000 steps on case I at alpha = 0.995, delta = 0.1 mm, before
-            # this check). Start B afresh and solve again.
-            B[:] = 0.0
-            H[:] = regularizer * np.eye(n)
-            d, _, qp_code, info = daqp.solve(
+            # this check). Start B afresh and solve again, from no active set.
+            _restart(B, H, regularizer, sense, restart_senses)
+            qp_code = quadprog(  # noqa: F821 (bound by loop_with)
                 H,
                 gradient,
                 J,
                 upper_bounds,
                 lower_bounds,
-                np.where(sense == _EQUALITY, _EQUALITY, _INEQUALITY).astype(np.int32),
-                primal_tol=options.qp_primal_tolerance,
+                restart_senses,
+                primal_start,
+                False,
+                qp_buffers,
             )
-        primal_start = None
+        warm = False
         if qp_code <= 0:
-            return _result(x, SqpStatus.QP_FAILED, iteration, evaluations, qp_code, B)
-        lam = info["lam"]
+            _copy(x, answer)
+            return _QP_FAILED, iteration, evaluations, qp_code
         step, predicted, linear, violation, lam_max, same_active = _after_qp(
             d,
             lam,
@@ -262,35 +362,41 @@ def solve(
         )
         sense, new_sense = new_sense, sense
         previous_active = True
-        if step <= options.step_tolerance and same_active:
+        if step <= step_tolerance and same_active:
             _clipped_step(x, d, 1.0, lower, upper, x_trial)
-            return _result(x_trial, SqpStatus.CONVERGED, iteration, evaluations, qp_code, B)
+            _copy(x_trial, answer)
+            return _CONVERGED, iteration, evaluations, qp_code
         # The QP model's decrease (``predicted``): on a flat face of the objective
         # (theta7, or alpha = 1 away from theta3) d can be long while gaining nothing.
         if (
-            predicted <= options.optimality_tolerance * (1.0 + abs(value))
-            and violation <= options.feasibility_tolerance
+            predicted <= optimality_tolerance * (1.0 + abs(value))
+            and violation <= feasibility_tolerance
         ):
-            return _result(x, SqpStatus.CONVERGED, iteration, evaluations, qp_code, B)
+            _copy(x, answer)
+            return _CONVERGED, iteration, evaluations, qp_code
         mu = max(mu, 1.5 * lam_max)
         merit = value + mu * violation
         # Directional derivative of the merit along d (d meets the linearised rows).
         slope = linear - mu * violation
         alpha = 1.0
-        for _ in range(options.max_backtracks):
+        accepted = False
+        value_trial = 0.0
+        for _ in range(max_backtracks):
             _clipped_step(x, d, alpha, lower, upper, x_trial)
-            phi_trial = evaluate(x_trial, trial_grad, trial_c, trial_J)
+            phi_trial = evaluate(x_trial, trial_grad, trial_c, trial_J, evaluation)  # noqa: F821
             evaluations += 1
             value_trial, merit_trial = _merit(
                 phi_trial, x_trial, rho, mu, trial_c, row_lower, row_upper
             )
             if merit_trial <= merit + 1e-4 * alpha * min(slope, 0.0) or (
-                alpha == 1.0 and step <= options.step_tolerance
+                alpha == 1.0 and step <= step_tolerance
             ):
+                accepted = True
                 break
             alpha *= 0.5
-        else:
-            return _result(x, SqpStatus.LINE_SEARCH_FAILED, iteration, evaluations, qp_code, B)
+        if not accepted:
+            _copy(x, answer)
+            return _LINE_SEARCH_FAILED, iteration, evaluations, qp_code
         # BFGS on the Lagrangian's Hessian less the regulariser (this QP's
         # multipliers): y is the change of grad phi + J^T lam.
         _bfgs_step(
@@ -313,12 +419,71 @@ def solve(
         grad, trial_grad = trial_grad, grad
         c, trial_c = trial_c, c
         J, trial_J = trial_J, J
-    return _result(x, SqpStatus.ITERATION_LIMIT, options.max_iterations, evaluations, qp_code, B)
+    _copy(x, answer)
+    return _ITERATION_LIMIT, max_iterations, evaluations, qp_code
 
 
-def _result(x, status, iterations, evaluations, qp_code, B) -> SqpResult:
-    # Copies: x and B live in the workspace the next call overwrites.
-    return SqpResult(x.copy(), status, iterations, evaluations, qp_code, B.copy())
+def loop_with(evaluate, quadprog):
+    """A copy of :func:`sqp_loop` whose global names ``evaluate`` and ``quadprog``
+    are these functions (the one source, bound to an evaluation and a QP solver:
+    numba compiles such a copy to one kernel, and caches it, where a function
+    passed as an argument costs ~10 us a call and cannot be cached)."""
+    # A copy of the module's globals as they stand: call once the module is loaded.
+    namespace = {**sqp_loop.__globals__, "evaluate": evaluate, "quadprog": quadprog}
+    return types.FunctionType(sqp_loop.__code__, namespace, sqp_loop.__name__)
+
+
+def _evaluate_python(x, grad, rows, jacobian, evaluate):
+    """The interpreted loop's evaluation: ``evaluate`` (:func:`solve`'s) itself."""
+    return evaluate(x, grad, rows, jacobian)
+
+
+def _quadprog_python(H, f, A, upper, lower, sense, primal_start, warm, qp_buffers):
+    """The interpreted loop's QP: ``daqp.solve`` into d and lam (``qp_buffers`` =
+    (daqp's primal tolerance, d, lam))."""
+    tolerance, d, lam = qp_buffers
+    x, _, code, info = daqp.solve(
+        H,
+        f,
+        A,
+        upper,
+        lower,
+        sense,
+        primal_tol=tolerance,
+        primal_start=primal_start if warm else None,
+    )
+    d[:] = x
+    lam[:] = info["lam"]
+    return code
+
+
+@njit(cache=True)
+def _copy(source, out):
+    for i in range(source.size):
+        out[i] = source[i]
+
+
+@njit(cache=True)
+def _any_nonzero(B):
+    """B.any() (NaN counts, as there)."""
+    for i in range(B.shape[0]):
+        for j in range(B.shape[1]):
+            if B[i, j] != 0.0:
+                return True
+    return False
+
+
+@njit(cache=True)
+def _restart(B, H, regularizer, sense, restart_senses):
+    """B = 0, H = regularizer I, and the senses without their active flags (the
+    box and the inequality rows inactive, the equality rows kept)."""
+    n = B.shape[0]
+    for i in range(n):
+        for j in range(n):
+            B[i, j] = 0.0
+            H[i, j] = regularizer if i == j else 0.0
+    for i in range(sense.size):
+        restart_senses[i] = _EQUALITY if sense[i] == _EQUALITY else _INEQUALITY
 
 
 @njit(cache=True)
@@ -460,3 +625,7 @@ def _bfgs(B, s, y):
     if sBs > 0.0:
         B -= np.outer(Bs, Bs) / sBs
     return B
+
+
+# Last: the copy takes the module's globals as they stand (the helpers above).
+_python_loop = loop_with(_evaluate_python, _quadprog_python)

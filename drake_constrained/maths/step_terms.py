@@ -97,6 +97,20 @@ def linear_rows_into(x, matrix, rows, jacobian):
         rows[start + r] = value
 
 
+@njit(cache=True)
+def program_terms(x, grad, rows, jacobian, evaluation):
+    """:class:`WorldStepProgram`'s evaluation at x [rad/s] (phi; grad, rows and
+    jacobian filled), the SQP loop's ``evaluate``: :func:`world_step_terms`, then
+    the linear rows (:func:`linear_rows_into`). ``evaluation`` = (theta [rad],
+    world_step_terms' constants from T to p_WC0, its Hessians' buffer, the linear
+    rows' matrix): :attr:`WorldStepProgram.evaluation`."""
+    theta, constants, hessians, linear_rows = evaluation
+    value = world_step_terms(x, theta, *constants, grad, rows, jacobian, hessians)
+    if linear_rows.shape[0]:
+        linear_rows_into(x, linear_rows, rows, jacobian)
+    return value
+
+
 class WorldStepProgram:
     """The per-step evaluation for the ``plane`` and ``point`` kinds, compiled.
 
@@ -148,8 +162,7 @@ class WorldStepProgram:
     def _refresh_arguments(self) -> None:
         c = self.chain
         # world_step_terms' constant arguments after theta, made again only when a
-        # weight or the period changes; :func:`solve_world`'s are the same and the
-        # (empty) Hessians.
+        # weight or the period changes.
         self._term_arguments = (
             self.period,
             self.weight_k,
@@ -165,20 +178,18 @@ class WorldStepProgram:
             self.D_W,
             self.p_WC0,
         )
-        #: The compiled loop's constant arguments after theta (:func:`solve_world`).
-        self.kernel_arguments = (*self._term_arguments, self._no_hessians, self.linear_rows)
 
     @property
     def rows(self) -> int:
         return 3 + self.D_W.shape[1] + self.linear_rows.shape[0]
 
+    @property
+    def evaluation(self) -> tuple:
+        """:func:`program_terms`' ``evaluation`` at this step's theta."""
+        return self.theta, self._term_arguments, self._no_hessians, self.linear_rows
+
     def __call__(self, x, grad, rows, jacobian) -> float:
-        value = world_step_terms(
-            x, self.theta, *self._term_arguments, grad, rows, jacobian, self._no_hessians
-        )
-        if self.linear_rows.shape[0]:
-            linear_rows_into(x, self.linear_rows, rows, jacobian)
-        return value
+        return program_terms(x, grad, rows, jacobian, self.evaluation)
 
 
 @njit(cache=True)
