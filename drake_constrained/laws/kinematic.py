@@ -76,6 +76,12 @@ class LawParts(NamedTuple):
     J: np.ndarray
     J_pinv: np.ndarray
 
+    @property
+    def command(self) -> np.ndarray:
+        """The paper's command [rad/s]: theta_c + S (z_p + z_n)."""
+        z = self.z_p + self.z_n if self.z_n is not None else self.z_p
+        return self.theta_c + self.S @ z
+
     def null_space_part(self, z: np.ndarray) -> np.ndarray:
         """(I - J^+ J) z: the part of z in reduced coordinates that moves neither
         the task nor the constraint."""
@@ -114,21 +120,11 @@ def law_parts(
     return LawParts(cfg, theta_c, cj.S, z_p, z_n, mu, J, J_pinv)
 
 
-def kinematic_command(
-    problem: ControlProblem,
-    theta: np.ndarray,
-    p_d: np.ndarray,
-    p_d_dot: np.ndarray,
-    K_p: np.ndarray,
-    K_k: float = 0.0,
-    K_r: float = 0.0,
-    kink_branch: int = 1,
-) -> np.ndarray:
-    """theta_dot_d [rad/s] of eqs. 22-32 (module docstring) at theta [rad] for the
-    desired p_d [m], p_d_dot [m/s] (W), gains K_p [1/s], K_k, K_r."""
-    parts = law_parts(problem, theta, p_d, p_d_dot, K_p, K_k, K_r, kink_branch)
-    z = parts.z_p + parts.z_n if parts.z_n is not None else parts.z_p
-    return parts.theta_c + parts.S @ z
+def kinematic_command(*arguments, **keywords) -> np.ndarray:
+    """theta_dot_d [rad/s] of eqs. 22-32 (module docstring): the command of
+    :func:`law_parts` (its arguments: the problem, theta [rad], the desired p_d
+    [m], p_d_dot [m/s] (W), gains K_p [1/s], K_k, K_r, the kink branch)."""
+    return law_parts(*arguments, **keywords).command
 
 
 @dataclass(frozen=True)
@@ -186,23 +182,22 @@ def command(
     the law ``law.null_space`` names, the paper's (``gradient``) or
     :func:`bounded_command` (``bounded``, which alone reads ``previous``, the
     command held over the last step [rad/s])."""
+    parts = law_parts(problem, theta, p_d, p_d_dot, law.K_p, law.K_k, law.K_r, law.kink_branch)
     if law.null_space == "bounded":
-        return bounded_command(problem, law, theta, p_d, p_d_dot, previous, scratch)
-    return kinematic_command(
-        problem, theta, p_d, p_d_dot, law.K_p, law.K_k, law.K_r, law.kink_branch
-    )
+        return bounded_command(problem, law, theta, parts, previous, scratch)
+    return parts.command
 
 
 def bounded_command(
     problem: ControlProblem,
     law: KinematicLaw,
     theta: np.ndarray,
-    p_d: np.ndarray,
-    p_d_dot: np.ndarray,
-    previous: np.ndarray | None = None,
-    scratch: BiasScratch | None = None,
+    parts: LawParts,
+    previous: np.ndarray | None,
+    scratch: BiasScratch | None,
 ) -> np.ndarray:
-    """The ``bounded`` law: theta_dot_d [rad/s] = a + sigma b + c.
+    """The ``bounded`` law from :func:`law_parts`' ``parts`` at theta [rad]:
+    theta_dot_d [rad/s] = a + sigma b + c.
 
     a = theta_c + S z_p is the paper's tracking and drift-correction command,
     b = S z_n its null-space motion at the full gains (ascent of
@@ -245,7 +240,6 @@ def bounded_command(
     constraint = problem.constraint
     kinematics = problem.kinematics
     T = law.period
-    parts = law_parts(problem, theta, p_d, p_d_dot, law.K_p, law.K_k, law.K_r, law.kink_branch)
     S, z_n, mu = parts.S, parts.z_n, parts.mu
     a = parts.theta_c + S @ parts.z_p
     command = a

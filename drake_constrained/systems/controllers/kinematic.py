@@ -178,15 +178,3 @@ class KinematicController(Reconfiguring, BuiltFromSettings, ControllerSystem):
         :func:`~drake_constrained.laws.kinematic.command` (``previous``, the command
         held over the last step [rad/s], is read by the ``bounded`` law alone)."""
         return law.command(self.problem, self.law, theta, p_d, p_d_dot, previous, self._scratch)
-
-    def bounded_null_space_command(
-        self,
-        theta: np.ndarray,
-        p_d: np.ndarray,
-        p_d_dot: np.ndarray,
-        previous: np.ndarray | None = None,
-    ) -> np.ndarray:
-        """The ``bounded`` law (:func:`~drake_constrained.laws.kinematic.bounded_command`)."""
-        return law.bounded_command(
-            self.problem, self.law, theta, p_d, p_d_dot, previous, self._scratch
-        )
