@@ -27,6 +27,8 @@ class _DiffIkBase(BuiltFromSettings, ControllerSystem):
 
     LAW: type = DiffIkLaw
     settings_kind = "diffik"
+    #: The system's name unless ``name`` says otherwise.
+    DEFAULT_NAME = "diffik_controller"
 
     def __init__(
         self,
@@ -35,9 +37,9 @@ class _DiffIkBase(BuiltFromSettings, ControllerSystem):
         *,
         K_p=PAPER_KP,
         velocity_bound: float = 0.5,
-        name: str,
+        name: str | None = None,
     ):
-        super().__init__(problem, period, name)
+        super().__init__(problem, period, self.DEFAULT_NAME if name is None else name)
         self.K_p = check_gains(K_p)
         self.speed_limit = speed_limit(problem.arm, velocity_bound)
         self.law = self.LAW(problem, self.period, self.K_p, self.speed_limit)
@@ -54,30 +56,9 @@ class _DiffIkBase(BuiltFromSettings, ControllerSystem):
 class DiffIkController(_DiffIkBase):
     """Drake's frame-E differential IK on the end-effector position only."""
 
-    def __init__(
-        self,
-        problem: ControlProblem,
-        period: float,
-        *,
-        K_p=PAPER_KP,
-        velocity_bound: float = 0.5,
-        name: str = "diffik_controller",
-    ):
-        super().__init__(problem, period, K_p=K_p, velocity_bound=velocity_bound, name=name)
-
 
 class ConstrainedDiffIkController(_DiffIkBase):
     """Drake's differential IK with the constraint rows stacked under the task."""
 
     LAW = ConstrainedDiffIkLaw
-
-    def __init__(
-        self,
-        problem: ControlProblem,
-        period: float,
-        *,
-        K_p=PAPER_KP,
-        velocity_bound: float = 0.5,
-        name: str = "constrained_diffik_controller",
-    ):
-        super().__init__(problem, period, K_p=K_p, velocity_bound=velocity_bound, name=name)
+    DEFAULT_NAME = "constrained_diffik_controller"
