@@ -144,11 +144,10 @@ class _Optimising(_Checked):
 
 
 @dataclass(frozen=True)
-class SqpSettings(_Optimising):
-    """The per-step program's (eqs. 33-42) on SNOPT, IPOPT or our SQP."""
+class _PerStep(_Optimising):
+    """What the per-step optimisers (SQP, QP) add: the regulariser rho, the rate
+    limit, controller.reconfigure's settings."""
 
-    KIND = "sqp"
-    solver: str = "snopt"
     regularization: float = 1e-4
     acceleration_bound: float | None = None
     reconfigure: str = "off"
@@ -157,18 +156,21 @@ class SqpSettings(_Optimising):
 
 
 @dataclass(frozen=True)
-class QpSettings(_Optimising):
+class SqpSettings(_PerStep):
+    """The per-step program's (eqs. 33-42) on SNOPT, IPOPT or our SQP."""
+
+    KIND = "sqp"
+    solver: str = "snopt"
+
+
+@dataclass(frozen=True)
+class QpSettings(_PerStep):
     """The linearised per-step problem's, one QP per step."""
 
     KIND = "qp"
-    regularization: float = 1e-4
     qp_solver: str = "daqp"
     qp_tracking: str = "tube"
     qp_constraint: str = "position"
-    acceleration_bound: float | None = None
-    reconfigure: str = "off"
-    reconfigure_period: float = 10.0
-    preview: float | None = None
 
 
 @dataclass(frozen=True)
