@@ -403,7 +403,7 @@ def test_case_two_at_alpha_one_over_the_whole_task_behind_the_servo(method):
 def test_with_the_torque_rows_the_compiled_sqp_loop_is_the_python_loop_bit_for_bit():
     """sqp-daqp behind the servo with the torque rows (tight limits: a scale of 0.95,
     so s1 has 12 % of its limit to spare and its rows bind): the compiled loop
-    (solve_world with the extra linear rows) and the Python reference loop give
+    (step_sqp.solve compiled, with the extra linear rows) and the interpreted loop give
     the same bits on a sequence of states, and each solved command meets its rows."""
     from drake_constrained.maths.robot import load_arm
     from drake_constrained.simulation import make_path

@@ -13,7 +13,7 @@ import pytest
 
 from drake_constrained.errors import ValidationError
 from drake_constrained.laws.problem import StepStatus
-from drake_constrained.maths import daqp_native, step_sqp, step_sqp_compiled, step_terms
+from drake_constrained.maths import daqp_native, step_sqp, step_terms
 from drake_constrained.maths.constraint import ConstraintSpec
 from drake_constrained.maths.robot import load_arm
 from drake_constrained.scenario import load_scenario
@@ -255,14 +255,12 @@ def test_a_step_the_fast_solver_does_not_converge_on_is_solved_by_snopt(monkeypa
     of reproduce --quick): such a step is re-solved by SNOPT, RETRIED, not a fallback."""
     (result, _, _, theta, p_next, fast, reference), *_ = replay("case1", 0.5, 0.01)
     assert fast.compiled_loop == daqp_native.AVAILABLE
-    name = "solve_world" if fast.compiled_loop else "solve"
-    module = step_sqp_compiled if fast.compiled_loop else step_sqp
-    real = getattr(module, name)
+    real = step_sqp.solve
 
     def not_converging(*args, **kwargs):
         return real(*args, **kwargs)._replace(status=step_sqp.SqpStatus.LINE_SEARCH_FAILED)
 
-    monkeypatch.setattr(module, name, not_converging)
+    monkeypatch.setattr(step_sqp, "solve", not_converging)
     path = make_path(load_scenario("case1"), fast.problem)
     p_d, p_d_dot = path.evaluate(0.0)
     previous = np.zeros(theta.size)
@@ -289,9 +287,9 @@ def test_a_step_the_fast_solver_does_not_converge_on_is_solved_by_snopt(monkeypa
 )
 def test_the_compiled_loop_is_the_python_loop_bit_for_bit(case, alpha, bound):
     """On every state of a closed-loop run, from the same warm start and the same
-    carried BFGS matrix, solve_world (the loop compiled, daqp's C calls from numba)
-    and solve (the same source interpreted, daqp.solve) give the same bits:
-    command, B, counts, flags. The loop has one source (step_sqp.sqp_loop), so
+    carried BFGS matrix, solve compiled (daqp's C calls from numba) and
+    interpreted (daqp.solve) give the same bits: command, B, counts, flags. The
+    loop has one source (sqp_loop.sqp_loop), so
     this checks its compilation and the two daqp bindings; whether the loop finds
     the program's optimum is checked against SNOPT's
     (test_fast_solver_reaches_snopts_optimum_step_by_step)."""
@@ -323,7 +321,7 @@ def test_the_compiled_loop_is_the_python_loop_bit_for_bit(case, alpha, bound):
         row_upper = np.concatenate([p_next + controller.delta, np.zeros(rows - 3)])
         controller.law._fast.theta = theta
         results = [
-            solve(
+            step_sqp.solve(
                 controller.law._fast,
                 previous,
                 lower,
@@ -333,10 +331,9 @@ def test_the_compiled_loop_is_the_python_loop_bit_for_bit(case, alpha, bound):
                 controller.regularization,
                 curvature=B,
                 workspace=w,
+                compiled=compiled,
             )
-            for solve, B, w in zip(
-                (step_sqp.solve, step_sqp_compiled.solve_world), curvature, workspaces, strict=True
-            )
+            for compiled, B, w in zip((False, True), curvature, workspaces, strict=True)
         ]
         python, compiled = results
         assert python.status is compiled.status

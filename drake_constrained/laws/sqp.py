@@ -45,7 +45,7 @@ the same program (objective, tube, constraint, box, rho, s, kink branch) with
 compiled kinematics and indices (:class:`~drake_constrained.maths.step_sqp.
 WorldStepProgram`), from the same warm start; its BFGS matrix is a discrete state
 of the Context (zeroed by the initialisation event). The SQP's loop runs
-compiled (:func:`~drake_constrained.maths.step_sqp_compiled.solve_world`: the evaluations
+compiled (:func:`~drake_constrained.maths.step_sqp.solve`, ``compiled=True``: the evaluations
 and daqp's C interface from numba, no Python per QP), bit for bit the Python loop
 :func:`~drake_constrained.maths.step_sqp.solve` that ``fast_path=False`` keeps as
 its reference (tests/test_step_sqp.py). Per step it is never worse
@@ -111,7 +111,7 @@ from drake_constrained.laws.fallback import fallback_command, tracking_fallback
 from drake_constrained.laws.problem import StepResult, StepStatus
 from drake_constrained.laws.servo_torque import ServoTorque, TorqueRows
 from drake_constrained.laws.step_problem import StepProblem, StepProblemView
-from drake_constrained.maths import daqp_native, step_sqp, step_sqp_compiled
+from drake_constrained.maths import daqp_native, step_sqp
 from drake_constrained.maths.indices import evaluate_indices, manipulability, w_r
 from drake_constrained.maths.step_sqp import SqpStatus
 from drake_constrained.maths.step_terms import WorldStepProgram
@@ -150,7 +150,7 @@ class SqpLaw(StepProblemView):
         solver: ``snopt``, ``ipopt`` or ``sqp-daqp`` (``plane`` and ``point``).
         K_p: the fallback's Cartesian gains [1/s].
         fast_path: with ``sqp-daqp``, run the SQP's loop compiled
-            (:func:`~drake_constrained.maths.step_sqp_compiled.solve_world`, where
+            (:func:`~drake_constrained.maths.step_sqp.solve`, ``compiled=True``, where
             :data:`~drake_constrained.maths.daqp_native.AVAILABLE`); ``False``
             keeps the Python loop, the reference it equals bit for bit.
 
@@ -499,12 +499,11 @@ class SqpLaw(StepProblemView):
         ``curvature`` (a view of the Context's copy, updated in place; ``None``
         outside a simulation: zeros) is the law's state."""
         self._fast.theta = theta_0
-        solve = step_sqp_compiled.solve_world if self.compiled_loop else step_sqp.solve
         row_lower, row_upper = self._lower_rows, self._upper_rows
         if self._torque_rows is not None:
             row_lower = np.concatenate([row_lower, self._torque_rows.lower])
             row_upper = np.concatenate([row_upper, self._torque_rows.upper])
-        result = solve(
+        result = step_sqp.solve(
             self._fast,
             start,
             lower,
@@ -514,6 +513,7 @@ class SqpLaw(StepProblemView):
             self.regularization,
             curvature=curvature,
             workspace=self._workspace,
+            compiled=self.compiled_loop,
         )
         if curvature is not None:
             curvature[:] = result.curvature
