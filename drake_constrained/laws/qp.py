@@ -256,22 +256,13 @@ class QpLaw(StepProblemView, QpBehindServo):
         )
         if self.compiled_step:
             b = daqp_native.DaqpBuffers(n, n + 3 + m, DAQP_PRIMAL_TOLERANCE)
-            terms, c = self._terms, self._terms.chain
+            terms = self._terms
             self._compiled_command = np.empty(n)
             self._no_previous = np.zeros(n)
             # tube_step's arguments but theta, p_d_next and the warm start, as two
             # tuples made once (~40 attribute look-ups per step cost ~1 us).
             self._step_constants = (
-                terms.weight_k,
-                terms.weight_r,
-                terms.kink_branch,
-                c.R_pre,
-                c.p_pre,
-                c.axes,
-                c.k,
-                c.p_KC,
-                terms.D_W,
-                terms.p_WC0,
+                terms.constants,
                 arm.q_lower,
                 arm.q_upper,
                 self.speed_limit,
@@ -316,13 +307,10 @@ class QpLaw(StepProblemView, QpBehindServo):
         """alpha in [0, 1] (checked by the caller), from the next step on."""
         self.step_problem = self.step_problem.with_alpha(alpha)
         if self._terms is not None:
-            self._terms.weight_k, self._terms.weight_r = self.step_problem.objective.index_weights
+            self._terms.set_weights(*self.step_problem.objective.index_weights)
         if self.compiled_step:
-            # The compiled step reads its weights from the constants' first two.
-            self._step_constants = (
-                self._terms.weight_k,
-                self._terms.weight_r,
-            ) + self._step_constants[2:]
+            # The compiled step reads its weights from the terms' constants, first.
+            self._step_constants = (self._terms.constants,) + self._step_constants[1:]
 
     def behind_servo(self, lead: float, lookahead: float) -> None:
         """Solve each step where the servo takes the arm: braking delayed by its lead

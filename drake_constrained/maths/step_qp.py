@@ -32,7 +32,7 @@ from numba import njit
 
 from drake_constrained.maths import daqp_native
 from drake_constrained.maths.chain import ChainData
-from drake_constrained.maths.step_terms import world_step_terms
+from drake_constrained.maths.step_terms import term_constants, world_step_terms
 
 
 @njit(cache=True)
@@ -105,8 +105,8 @@ class WorldQpTerms:
         self.chain = chain
         self.D_W = np.ascontiguousarray(D_W, dtype=float)
         self.p_WC0 = np.ascontiguousarray(p_WC0, dtype=float)
-        self.weight_k, self.weight_r = float(weight_k), float(weight_r)
         self.kink_branch = int(kink_branch)
+        self.set_weights(weight_k, weight_r)
         n, k, m = chain.axes.shape[0], chain.k, self.D_W.shape[1]
         self._x = np.zeros(n)  # the step kernel's x: theta~ = theta
         self.gradient = np.empty(n)
@@ -115,25 +115,21 @@ class WorldQpTerms:
         self.rows = np.empty((3 + m, n))
         self.F = np.empty((m, k, k))
 
+    def set_weights(self, weight_k: float, weight_r: float) -> None:
+        """The weights of w_k and w_r (e.g. a tuned alpha's), from the next call on."""
+        self.weight_k, self.weight_r = float(weight_k), float(weight_r)
+        #: world_step_terms' constants after theta, at a unit period
+        #: (:func:`~drake_constrained.maths.step_terms.term_constants`).
+        self.constants = term_constants(
+            self.chain, self.D_W, self.p_WC0, 1.0, self.weight_k, self.weight_r, self.kink_branch
+        )
+
     def evaluate(self, theta: np.ndarray) -> float:
         """Fill the buffers at theta [rad]; returns w_k' w_k + w_r' w_r [m^3]."""
-        c = self.chain
         return world_step_terms(
             self._x,
             np.ascontiguousarray(theta, dtype=float),
-            1.0,
-            self.weight_k,
-            self.weight_r,
-            self.weight_k != 0.0,
-            self.weight_r != 0.0,
-            self.kink_branch,
-            c.R_pre,
-            c.p_pre,
-            c.axes,
-            c.k,
-            c.p_KC,
-            self.D_W,
-            self.p_WC0,
+            *self.constants,
             self.gradient,
             self._values,
             self.rows,
@@ -154,16 +150,7 @@ def _clip(x, lo, hi, out):
 def tube_step(
     theta,
     p_d_next,
-    weight_k,
-    weight_r,
-    kink_branch,
-    R_pre,
-    p_pre,
-    axes,
-    k,
-    p_KC,
-    D_W,
-    p_WC0,
+    constants,
     q_lower,
     q_upper,
     speed_limit,
@@ -202,33 +189,15 @@ def tube_step(
     (:mod:`~drake_constrained.maths.daqp_native`), the row rebuilt at each
     solution while its model's residual exceeds ``tolerance`` [m] (at most
     ``max_relinearisations`` more solves). The same operations in the same order
-    as the controller's Python fast path, so the same bits.
+    as the controller's Python fast path, so the same bits. ``constants``:
+    world_step_terms' arguments after theta (:attr:`WorldQpTerms.constants`, a
+    unit period).
 
     Returns (daqp's last flag, solves, whether the box is empty); the command
     [rad/s] is in ``command`` when the flag is > 0 (nothing is solved on an empty
     box, flag 0)."""
     n = theta.size
-    world_step_terms(
-        zero,
-        theta,
-        1.0,
-        weight_k,
-        weight_r,
-        weight_k != 0.0,
-        weight_r != 0.0,
-        kink_branch,
-        R_pre,
-        p_pre,
-        axes,
-        k,
-        p_KC,
-        D_W,
-        p_WC0,
-        gradient,
-        values,
-        rows,
-        F,
-    )
+    world_step_terms(zero, theta, *constants, gradient, values, rows, F)
     centre = np.empty(3)
     for i in range(3):
         centre[i] = (p_d_next[i] - values[i]) / T

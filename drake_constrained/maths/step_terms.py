@@ -97,6 +97,35 @@ def linear_rows_into(x, matrix, rows, jacobian):
         rows[start + r] = value
 
 
+def term_constants(
+    chain: ChainData,
+    D_W: np.ndarray,
+    p_WC0: np.ndarray,
+    period: float,
+    weight_k: float,
+    weight_r: float,
+    kink_branch: int,
+) -> tuple:
+    """:func:`world_step_terms`' arguments from T [s] to p_WC0 [m] (those after
+    theta), for one arm's chain, constraint and weights: made once, not per call (a
+    zero weight skips that index's gradient)."""
+    return (
+        period,
+        weight_k,
+        weight_r,
+        weight_k != 0.0,
+        weight_r != 0.0,
+        kink_branch,
+        chain.R_pre,
+        chain.p_pre,
+        chain.axes,
+        chain.k,
+        chain.p_KC,
+        D_W,
+        p_WC0,
+    )
+
+
 @njit(cache=True)
 def program_terms(x, grad, rows, jacobian, evaluation):
     """:class:`WorldStepProgram`'s evaluation at x [rad/s] (phi; grad, rows and
@@ -160,23 +189,15 @@ class WorldStepProgram:
             self._refresh_arguments()
 
     def _refresh_arguments(self) -> None:
-        c = self.chain
-        # world_step_terms' constant arguments after theta, made again only when a
-        # weight or the period changes.
-        self._term_arguments = (
+        # Made again only when a weight or the period changes.
+        self._term_arguments = term_constants(
+            self.chain,
+            self.D_W,
+            self.p_WC0,
             self.period,
             self.weight_k,
             self.weight_r,
-            self.weight_k != 0.0,
-            self.weight_r != 0.0,
             self.kink_branch,
-            c.R_pre,
-            c.p_pre,
-            c.axes,
-            c.k,
-            c.p_KC,
-            self.D_W,
-            self.p_WC0,
         )
 
     @property
