@@ -285,7 +285,7 @@ class QpLaw(StepProblemView, QpBehindServo):
                 self._dense_lower,
                 np.empty(n),
                 self._compiled_command,
-                *b.arguments,
+                b.arguments,
             )
         self._solver = OsqpSolver() if qp_solver == "osqp" else ClarabelSolver()
         self._options = qp_solver_options(qp_solver)

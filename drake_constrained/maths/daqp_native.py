@@ -121,22 +121,16 @@ class DaqpBuffers:
     programs of ``n`` variables and ``m`` bounds (box and rows), made once."""
 
     def __init__(self, n: int, m: int, primal_tol: float):
-        self.settings = settings(primal_tol)
-        self.problem = np.zeros(_PROBLEM_WORDS, dtype=np.int64)
-        self.result = np.zeros(_RESULT_WORDS, dtype=np.int64)
-        self.workspace = np.zeros(_WORKSPACE_WORDS, dtype=np.int64)
-        self.sense_copy = np.zeros(m, dtype=np.int32)
-        self.setup_time = np.zeros(1)
-        self.x = np.empty(n)
-        self.lam = np.empty(m)
+        #: The solution x (n) and the multipliers lam (m) of the last call.
+        self.x, self.lam = np.empty(n), np.empty(m)
         #: The buffers in the order :func:`quadprog` takes them, after its start flag.
         self.arguments = (
-            self.problem,
-            self.settings,
-            self.result,
-            self.workspace,
-            self.sense_copy,
-            self.setup_time,
+            np.zeros(_PROBLEM_WORDS, dtype=np.int64),  # daqp's problem struct
+            settings(primal_tol),
+            np.zeros(_RESULT_WORDS, dtype=np.int64),  # its result struct
+            np.zeros(_WORKSPACE_WORDS, dtype=np.int64),  # its workspace struct
+            np.zeros(m, dtype=np.int32),  # the senses of a warm start
+            np.zeros(1),  # its setup time
             self.x,
             self.lam,
         )

@@ -31,8 +31,7 @@ import numpy as np
 from numba import njit
 
 from drake_constrained.maths import daqp_native
-from drake_constrained.maths.chain import ChainData
-from drake_constrained.maths.step_terms import term_constants, world_step_terms
+from drake_constrained.maths.step_terms import WorldTerms, world_step_terms
 
 
 @njit(cache=True)
@@ -83,31 +82,20 @@ def qp_bounds(theta, q_lower, q_upper, speed_limit, T, centre, half_width, upper
     return empty
 
 
-class WorldQpTerms:
+class WorldQpTerms(WorldTerms):
     """The module docstring's terms for one arm and constraint, into buffers of its
     own that every :meth:`evaluate` overwrites (nothing carries between calls).
 
-    Attributes (after :meth:`evaluate`): gradient g (n,); p_WE (3,); f (m,); rows
-    (3 + m, n), the QP's row matrix: Jv_WE in rows 0..2, then A in columns 0..k-1
-    of rows 3.. (the rest zero); F (m, k, k). A zero weight skips that index's
-    gradient.
+    Built from :class:`~drake_constrained.maths.step_terms.WorldTerms`' arguments
+    (chain, D_W, p_WC0, weight_k, weight_r, kink_branch). Attributes (after
+    :meth:`evaluate`): gradient g (n,); p_WE (3,); f (m,); rows (3 + m, n), the
+    QP's row matrix: Jv_WE in rows 0..2, then A in columns 0..k-1 of rows 3.. (the
+    rest zero); F (m, k, k).
     """
 
-    def __init__(
-        self,
-        chain: ChainData,
-        D_W: np.ndarray,
-        p_WC0: np.ndarray,
-        weight_k: float,
-        weight_r: float,
-        kink_branch: int,
-    ):
-        self.chain = chain
-        self.D_W = np.ascontiguousarray(D_W, dtype=float)
-        self.p_WC0 = np.ascontiguousarray(p_WC0, dtype=float)
-        self.kink_branch = int(kink_branch)
-        self.set_weights(weight_k, weight_r)
-        n, k, m = chain.axes.shape[0], chain.k, self.D_W.shape[1]
+    def __init__(self, *terms):
+        super().__init__(*terms)
+        n, k, m = self.chain.axes.shape[0], self.chain.k, self.D_W.shape[1]
         self._x = np.zeros(n)  # the step kernel's x: theta~ = theta
         self.gradient = np.empty(n)
         self._values = np.empty(3 + m)  # [p_WE; f]
@@ -115,14 +103,9 @@ class WorldQpTerms:
         self.rows = np.empty((3 + m, n))
         self.F = np.empty((m, k, k))
 
-    def set_weights(self, weight_k: float, weight_r: float) -> None:
-        """The weights of w_k and w_r (e.g. a tuned alpha's), from the next call on."""
-        self.weight_k, self.weight_r = float(weight_k), float(weight_r)
-        #: world_step_terms' constants after theta, at a unit period
-        #: (:func:`~drake_constrained.maths.step_terms.term_constants`).
-        self.constants = term_constants(
-            self.chain, self.D_W, self.p_WC0, 1.0, self.weight_k, self.weight_r, self.kink_branch
-        )
+    def _refresh_arguments(self) -> None:
+        #: world_step_terms' constants after theta, at a unit period.
+        self.constants = self.term_constants(1.0)
 
     def evaluate(self, theta: np.ndarray) -> float:
         """Fill the buffers at theta [rad]; returns w_k' w_k + w_r' w_r [m^3]."""
@@ -173,14 +156,7 @@ def tube_step(
     lower,
     x_hat,
     command,
-    problem,
-    settings,
-    result,
-    daqp_workspace,
-    sense_copy,
-    setup_time,
-    x,
-    lam,
+    qp_buffers,
 ):
     """The QP controller's step for ``plane`` and ``point`` on daqp with the tube
     and the position-level row, compiled end to end: the terms at theta
@@ -191,12 +167,14 @@ def tube_step(
     ``max_relinearisations`` more solves). The same operations in the same order
     as the controller's Python fast path, so the same bits. ``constants``:
     world_step_terms' arguments after theta (:attr:`WorldQpTerms.constants`, a
-    unit period).
+    unit period); ``qp_buffers``: :attr:`~drake_constrained.maths.daqp_native.
+    DaqpBuffers.arguments`.
 
     Returns (daqp's last flag, solves, whether the box is empty); the command
     [rad/s] is in ``command`` when the flag is > 0 (nothing is solved on an empty
     box, flag 0)."""
     n = theta.size
+    x = qp_buffers[6]  # the QP's solution (DaqpBuffers.x)
     world_step_terms(zero, theta, *constants, gradient, values, rows, F)
     centre = np.empty(3)
     for i in range(3):
@@ -223,14 +201,7 @@ def tube_step(
             sense,
             x_hat,
             False,
-            problem,
-            settings,
-            result,
-            daqp_workspace,
-            sense_copy,
-            setup_time,
-            x,
-            lam,
+            *qp_buffers,
         )
         solves += 1
         if code <= 0:

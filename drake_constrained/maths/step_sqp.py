@@ -113,39 +113,29 @@ class SqpWorkspace:
 
     def __init__(self, n: int, rows: int):
         self.n, self.rows = n, rows
-        self.points = np.empty((2, n))  # x and the trial point
-        self.gradients = np.empty((2, n))  # grad phi at each
-        self.full_gradients = np.empty((2, n))  # grad (phi + rho |x|^2) at each
-        self.values = np.empty((2, rows))  # the rows c(x)
-        self.jacobians = np.empty((2, rows, n))
-        self.senses = np.empty((2, n + rows), dtype=np.int32)  # daqp's, per QP
-        self.B, self.H = np.empty((n, n)), np.empty((n, n))
-        self.equality = np.empty(rows, dtype=np.bool_)
-        self.upper_bounds, self.lower_bounds = np.empty(n + rows), np.empty(n + rows)
+        self.B = np.empty((n, n))  # the BFGS matrix, read back after each solve
         self.no_curvature = np.zeros((n, n))
-        self.primal_start = np.zeros(n)
         # daqp's structs and scratch (the compiled loop's C calls; d and lam for
-        # both loops), the senses of a QP solved again after a restart of B, the
-        # answer.
+        # both loops).
         self.daqp = daqp_native.DaqpBuffers(n, n + rows, DEFAULT_OPTIONS.qp_primal_tolerance)
-        self.restart_senses = np.empty(n + rows, dtype=np.int32)
         self.answer = np.empty(n)
+        self.points = np.empty((2, n))  # x and the trial point
         #: The loop's scratch arguments, in its order
         #: (:func:`~drake_constrained.maths.sqp_loop.sqp_loop`; then daqp's d and lam).
         self.loop_arguments = (
             self.points,
-            self.gradients,
-            self.full_gradients,
-            self.values,
-            self.jacobians,
-            self.senses,
+            np.empty((2, n)),  # grad phi at each point
+            np.empty((2, n)),  # grad (phi + rho |x|^2) at each
+            np.empty((2, rows)),  # the rows c(x) at each
+            np.empty((2, rows, n)),  # their Jacobians
+            np.empty((2, n + rows), dtype=np.int32),  # daqp's senses, per QP
             self.B,
-            self.H,
-            self.equality,
-            self.upper_bounds,
-            self.lower_bounds,
-            self.primal_start,
-            self.restart_senses,
+            np.empty((n, n)),  # H
+            np.empty(rows, dtype=np.bool_),  # which rows are equalities
+            np.empty(n + rows),  # the QP's upper bounds
+            np.empty(n + rows),  # and lower ones
+            np.zeros(n),  # the first QP's primal start (d = 0)
+            np.empty(n + rows, dtype=np.int32),  # a QP's senses after a restart of B
             self.answer,
         )
 
@@ -191,24 +181,12 @@ def solve(
     else:
         loop, evaluation = _python_loop, evaluate
         qp_buffers = (options.qp_primal_tolerance, buffers.x, buffers.lam)
+    start = w.no_curvature if curvature is None else curvature
+    program = (x0, lower, upper, row_lower, row_upper, float(regularization), start)
+    # The loop takes the options but daqp's tolerance, in their order.
+    tolerances = options[:-1]
     status, iterations, evaluations, qp_code = loop(
-        evaluation,
-        qp_buffers,
-        x0,
-        lower,
-        upper,
-        row_lower,
-        row_upper,
-        float(regularization),
-        w.no_curvature if curvature is None else curvature,
-        options.step_tolerance,
-        options.feasibility_tolerance,
-        options.optimality_tolerance,
-        options.max_iterations,
-        options.max_backtracks,
-        *w.loop_arguments,
-        buffers.x,
-        buffers.lam,
+        evaluation, qp_buffers, *program, *tolerances, *w.loop_arguments, buffers.x, buffers.lam
     )
     # Copies: the workspace's arrays are overwritten by the next call.
     return SqpResult(

@@ -97,35 +97,6 @@ def linear_rows_into(x, matrix, rows, jacobian):
         rows[start + r] = value
 
 
-def term_constants(
-    chain: ChainData,
-    D_W: np.ndarray,
-    p_WC0: np.ndarray,
-    period: float,
-    weight_k: float,
-    weight_r: float,
-    kink_branch: int,
-) -> tuple:
-    """:func:`world_step_terms`' arguments from T [s] to p_WC0 [m] (those after
-    theta), for one arm's chain, constraint and weights: made once, not per call (a
-    zero weight skips that index's gradient)."""
-    return (
-        period,
-        weight_k,
-        weight_r,
-        weight_k != 0.0,
-        weight_r != 0.0,
-        kink_branch,
-        chain.R_pre,
-        chain.p_pre,
-        chain.axes,
-        chain.k,
-        chain.p_KC,
-        D_W,
-        p_WC0,
-    )
-
-
 @njit(cache=True)
 def program_terms(x, grad, rows, jacobian, evaluation):
     """:class:`WorldStepProgram`'s evaluation at x [rad/s] (phi; grad, rows and
@@ -140,12 +111,61 @@ def program_terms(x, grad, rows, jacobian, evaluation):
     return value
 
 
-class WorldStepProgram:
+class WorldTerms:
+    """One arm's chain, a world-direction constraint (D_W [-], p_WC0 [m] in W) and
+    the objective's weights: what :func:`world_step_terms` reads besides theta, x
+    and the period. A zero weight skips that index's gradient."""
+
+    def __init__(
+        self,
+        chain: ChainData,
+        D_W: np.ndarray,
+        p_WC0: np.ndarray,
+        weight_k: float,
+        weight_r: float,
+        kink_branch: int,
+    ):
+        self.chain = chain
+        self.D_W = np.ascontiguousarray(D_W, dtype=float)
+        self.p_WC0 = np.ascontiguousarray(p_WC0, dtype=float)
+        self.kink_branch = int(kink_branch)
+        self.set_weights(weight_k, weight_r)
+
+    def set_weights(self, weight_k: float, weight_r: float) -> None:
+        """The objective's weights on w_k and w_r (e.g. a tuned alpha's)."""
+        self.weight_k, self.weight_r = float(weight_k), float(weight_r)
+        self._refresh_arguments()
+
+    def _refresh_arguments(self) -> None:
+        """Remake what holds the weights (subclasses' argument tuples)."""
+
+    def term_constants(self, period: float) -> tuple:
+        """:func:`world_step_terms`' arguments from T = ``period`` [s] to p_WC0 (those
+        after theta), made once, not per call."""
+        c = self.chain
+        return (
+            period,
+            self.weight_k,
+            self.weight_r,
+            self.weight_k != 0.0,
+            self.weight_r != 0.0,
+            self.kink_branch,
+            c.R_pre,
+            c.p_pre,
+            c.axes,
+            c.k,
+            c.p_KC,
+            self.D_W,
+            self.p_WC0,
+        )
+
+
+class WorldStepProgram(WorldTerms):
     """The per-step evaluation for the ``plane`` and ``point`` kinds, compiled.
 
     Rows are [p_e(theta~) [m]; f(theta~) = D_W^T (p_WC - p_WC0) [m]], theta~ =
     theta + T x; ``theta`` is set per step. Weights are the objective's (negative:
-    it is minimised), a zero weight skips that index's gradient.
+    it is minimised).
     """
 
     def __init__(
@@ -158,27 +178,18 @@ class WorldStepProgram:
         weight_r: float,
         kink_branch: int,
     ):
-        self.chain = chain
-        self.D_W = np.ascontiguousarray(D_W, dtype=float)
-        self.p_WC0 = np.ascontiguousarray(p_WC0, dtype=float)
         self.period = float(period)
-        self.kink_branch = int(kink_branch)
         self.theta = np.zeros(chain.axes.shape[0])
         self._no_hessians = np.empty((0, 0, 0))
         #: Linear rows (r, n) on x after the 3 + m (the servo's torque rows,
         #: :mod:`~drake_constrained.laws.servo_torque`); none: the plain program.
         self.linear_rows = np.zeros((0, chain.axes.shape[0]))
-        self.set_weights(weight_k, weight_r)
+        super().__init__(chain, D_W, p_WC0, weight_k, weight_r, kink_branch)
 
     def set_linear_rows(self, matrix: np.ndarray) -> None:
         """Linear rows (r, n) after the 3 + m (e.g. a buffer rewritten every step);
         the rows' count is :attr:`rows` from then on."""
         self.linear_rows = matrix
-        self._refresh_arguments()
-
-    def set_weights(self, weight_k: float, weight_r: float) -> None:
-        """The objective's weights on w_k and w_r (e.g. a tuned alpha's)."""
-        self.weight_k, self.weight_r = float(weight_k), float(weight_r)
         self._refresh_arguments()
 
     def set_period(self, period: float) -> None:
@@ -190,15 +201,7 @@ class WorldStepProgram:
 
     def _refresh_arguments(self) -> None:
         # Made again only when a weight or the period changes.
-        self._term_arguments = term_constants(
-            self.chain,
-            self.D_W,
-            self.p_WC0,
-            self.period,
-            self.weight_k,
-            self.weight_r,
-            self.kink_branch,
-        )
+        self._term_arguments = self.term_constants(self.period)
 
     @property
     def rows(self) -> int:
