@@ -102,7 +102,7 @@ def time_evaluation(scenario, arm) -> dict:
     kinematics (a new q each call), and the compiled chain + kernel. Thread CPU
     time, so that a shared machine's preemption does not count."""
     from drake_constrained.maths.chain import CompiledChain
-    from drake_constrained.maths.indices import evaluate_indices, evaluate_indices_compiled
+    from drake_constrained.maths.indices import evaluate_indices
     from drake_constrained.maths.step_terms import WorldStepProgram
     from drake_constrained.systems.controllers import ControlProblem
 
@@ -120,8 +120,8 @@ def time_evaluation(scenario, arm) -> dict:
     xs = [(q - problem.q0) / scenario.period for q in qs]
     cases = {
         "numpy_us": lambda i: evaluate_indices(kinematics.at(qs[i]), constraint),
-        "compiled_on_drake_us": lambda i: evaluate_indices_compiled(
-            kinematics.at(qs[i]), constraint
+        "compiled_on_drake_us": lambda i: evaluate_indices(
+            kinematics.at(qs[i]), constraint, compiled=True
         ),
         "drake_kinematics_only_us": lambda i: kinematics.at(qs[i]),
         "compiled_chain_program_us": lambda i: program(xs[i], grad, rows, jacobian),

@@ -1,6 +1,6 @@
 """The compiled evaluation against the numpy one and against Drake.
 
-evaluate_indices_compiled (the kernel for plane and point) must give the values
+evaluate_indices(compiled=True) (the kernel for plane and point) must give the values
 and gradients of evaluate_indices (numpy: the implementation of before, still the
 default and the path of the body and rcm kinds) to 1e-12, and gradients that
 match central differences of the values; CompiledChain must give Drake's frames
@@ -15,7 +15,7 @@ import pytest
 from drake_constrained.maths import _compiled_indices, indices
 from drake_constrained.maths.chain import CompiledChain
 from drake_constrained.maths.constraint import Constraint, ConstraintSpec
-from drake_constrained.maths.indices import evaluate_indices, evaluate_indices_compiled
+from drake_constrained.maths.indices import evaluate_indices
 
 #: Relative agreement asked of the compiled kernel (the issue's 1e-12).
 AGREEMENT = 1e-12
@@ -42,7 +42,7 @@ def test_compiled_indices_equal_the_numpy_implementation(arm, kin, q0, kind, kin
     assert constraint.world_directions  # the kernel's domain
     for q in configurations(arm, q0, seed=7):
         cfg = kin.at(q)
-        fast = evaluate_indices_compiled(cfg, constraint, kink_branch=kink_branch)
+        fast = evaluate_indices(cfg, constraint, kink_branch=kink_branch, compiled=True)
         reference = evaluate_indices(cfg, constraint, kink_branch=kink_branch)
         for got, want in zip(fast, reference, strict=True):
             assert_close(got, want)
@@ -53,7 +53,7 @@ def test_compiled_which_matches_the_numpy_implementation(arm, kin, q0, which):
     constraint = Constraint(ConstraintSpec(), kin.at(q0))
     for q in configurations(arm, q0, seed=8)[:6]:
         cfg = kin.at(q)
-        fast = evaluate_indices_compiled(cfg, constraint, which=which)
+        fast = evaluate_indices(cfg, constraint, which=which, compiled=True)
         reference = evaluate_indices(cfg, constraint, which=which)
         for got, want in zip(fast, reference, strict=True):
             assert_close(got, want)
@@ -65,12 +65,12 @@ def test_compiled_gradients_match_central_differences(arm, kin, q0, kind):
     rng = np.random.default_rng(11)
     step = 1e-6
     for q in [rng.uniform(arm.q_lower, arm.q_upper) for _ in range(4)]:
-        fast = evaluate_indices_compiled(kin.at(q), constraint)
+        fast = evaluate_indices(kin.at(q), constraint, compiled=True)
         for i in range(arm.n):
             dq = np.zeros(arm.n)
             dq[i] = step
-            plus = evaluate_indices_compiled(kin.at(q + dq), constraint)
-            minus = evaluate_indices_compiled(kin.at(q - dq), constraint)
+            plus = evaluate_indices(kin.at(q + dq), constraint, compiled=True)
+            minus = evaluate_indices(kin.at(q - dq), constraint, compiled=True)
             assert fast.grad_w_k[i] == pytest.approx((plus.w_k - minus.w_k) / (2 * step), abs=1e-9)
             assert fast.grad_w_r[i] == pytest.approx(
                 (plus.w_r - minus.w_r) / (2 * step), rel=1e-5, abs=1e-8

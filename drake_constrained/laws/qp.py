@@ -123,7 +123,7 @@ from drake_constrained.laws.servo_torque import ServoTorque, TorqueRows
 from drake_constrained.laws.settings import ConstraintLevel, Tracking
 from drake_constrained.laws.step_problem import StepProblem, StepProblemView
 from drake_constrained.maths import daqp_native
-from drake_constrained.maths.indices import evaluate_indices, evaluate_indices_compiled
+from drake_constrained.maths.indices import evaluate_indices
 from drake_constrained.maths.step_qp import (
     WorldQpTerms,
     qp_bounds,
@@ -353,8 +353,9 @@ class QpLaw(StepProblemView, QpBehindServo):
         lo, hi = box.limit(theta_0, lo, hi, previous)
 
         # The dense path is the fast one; OSQP's and Clarabel's keep their numbers.
-        evaluate = evaluate_indices_compiled if self.qp_solver == "daqp" else evaluate_indices
-        ind = evaluate(cfg, constraint, kink_branch=self.kink_branch)
+        ind = evaluate_indices(
+            cfg, constraint, kink_branch=self.kink_branch, compiled=self.qp_solver == "daqp"
+        )
         weight_k, weight_r = self.step_problem.objective.index_weights
         g = weight_k * ind.grad_w_k + weight_r * ind.grad_w_r
         self._cost.UpdateCoefficients(-self.objective_scale * T * g)

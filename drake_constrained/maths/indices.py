@@ -184,14 +184,15 @@ def evaluate_indices(
     kink_branch: int = 1,
     jacobian: ConstrainedJacobian | None = None,
     which: tuple[str, ...] = INDEX_NAMES,
+    compiled: bool = False,
 ) -> Indices:
     """Both indices and their gradients at ``cfg`` (numpy, every constraint kind).
 
     Pass ``jacobian`` when the caller already has :func:`constrained_jacobian`.
     ``which`` names the gradients wanted (default both); an index left out still
     has its value, and its gradient is returned as zeros (a caller that weighs it
-    by 0, e.g. the SQP at alpha = 0 or 1, skips its cost).
-    :func:`evaluate_indices_compiled` is the same in compiled code.
+    by 0, e.g. the SQP at alpha = 0 or 1, skips its cost). ``compiled``: the same
+    by the compiled kernel where it applies (:func:`_indices_compiled`).
 
     Implementation: dw = sum_i c_i u_i^T dJ v_i is a contraction of dJ with
     M_i = u_i v_i^T, so the (3, n - m, n) dJ_rp and the (k, k - m, n) dN are never
@@ -206,6 +207,8 @@ def evaluate_indices(
     for w_r the two contractions are one product with stacked weights.
     """
     want_k, want_r = _wanted(which)
+    if compiled and jacobian is None and constraint.world_directions:
+        return _indices_compiled(cfg, constraint, kink_branch, want_k, want_r)
     n, k, m = cfg.n, cfg.k, constraint.m
     if jacobian is not None:
         A, N, J_rp = jacobian.A, jacobian.N, jacobian.J_rp
@@ -263,19 +266,14 @@ def evaluate_indices(
     return Indices(w_k=wk, w_r=wr, grad_w_k=grad_wk, grad_w_r=grad_wr)
 
 
-def evaluate_indices_compiled(
-    cfg: Configuration,
-    constraint: Constraint,
-    *,
-    kink_branch: int = 1,
-    jacobian: ConstrainedJacobian | None = None,
-    which: tuple[str, ...] = INDEX_NAMES,
+def _indices_compiled(
+    cfg: Configuration, constraint: Constraint, kink_branch: int, want_k: bool, want_r: bool
 ) -> Indices:
     """:func:`evaluate_indices` by the compiled kernel
     :func:`~drake_constrained.maths._compiled_indices.world_indices` for the
-    world-direction kinds (``plane``, ``point``): ~12 us instead of ~45-70, the
-    same values to 1e-12 (tests). Other kinds, or ``jacobian`` given, take
-    :func:`evaluate_indices`.
+    world-direction kinds (``plane``, ``point``; its ``compiled=True``, which
+    other kinds, or a ``jacobian`` given, leave on numpy): ~12 us instead of
+    ~45-70, the same values to 1e-12 (tests).
 
     Not the default of the SNOPT and OSQP controllers: their per-step problems
     are so nearly degenerate that round-off differences of 1e-13 in a gradient
@@ -283,26 +281,21 @@ def evaluate_indices_compiled(
     ``benchmarks/README.md``), so they keep the numpy path and the numbers they
     have always given; the fast solvers (``sqp-daqp``, ``qp_solver=daqp``) use this.
     """
-    want_k, want_r = _wanted(which)
-    if jacobian is None and constraint.world_directions:
-        n, k = cfg.n, cfg.k
-        grad_k, grad_r = np.empty(n), np.empty(n)
-        wk, wr = world_indices(
-            _contiguous(cfg.Jw_WE),
-            _contiguous(cfg.Jv_WE),
-            _contiguous(cfg.Jv_WK[:, :k]),
-            _contiguous(cfg.Jv_WC[:, :k]),
-            constraint.D_W_contiguous,
-            want_k,
-            want_r,
-            int(kink_branch),
-            grad_k,
-            grad_r,
-        )
-        return Indices(w_k=wk, w_r=wr, grad_w_k=grad_k, grad_w_r=grad_r)
-    return evaluate_indices(
-        cfg, constraint, kink_branch=kink_branch, jacobian=jacobian, which=which
+    n, k = cfg.n, cfg.k
+    grad_k, grad_r = np.empty(n), np.empty(n)
+    wk, wr = world_indices(
+        _contiguous(cfg.Jw_WE),
+        _contiguous(cfg.Jv_WE),
+        _contiguous(cfg.Jv_WK[:, :k]),
+        _contiguous(cfg.Jv_WC[:, :k]),
+        constraint.D_W_contiguous,
+        want_k,
+        want_r,
+        int(kink_branch),
+        grad_k,
+        grad_r,
     )
+    return Indices(w_k=wk, w_r=wr, grad_w_k=grad_k, grad_w_r=grad_r)
 
 
 def _contiguous(array: np.ndarray) -> np.ndarray:
