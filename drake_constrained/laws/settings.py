@@ -113,7 +113,18 @@ class _Checked:
 
 
 @dataclass(frozen=True)
-class KinematicSettings(_Checked):
+class _Reconfiguring(_Checked):
+    """What the laws that reconfigure share (kinematic, SQP, QP): the rate limit
+    and controller.reconfigure's settings."""
+
+    acceleration_bound: float | None = None
+    reconfigure: str = "off"
+    reconfigure_period: float = 10.0
+    preview: float | None = None
+
+
+@dataclass(frozen=True)
+class KinematicSettings(_Reconfiguring):
     """The kinematic controller's (eqs. 22-32 and the ``bounded`` law)."""
 
     KIND = "kinematic"
@@ -123,10 +134,6 @@ class KinematicSettings(_Checked):
     null_space: str = "gradient"
     kink_branch: int = 1
     velocity_bound: float = 0.5
-    acceleration_bound: float | None = None
-    reconfigure: str = "off"
-    reconfigure_period: float = 10.0
-    preview: float | None = None
 
 
 @dataclass(frozen=True)
@@ -144,15 +151,11 @@ class _Optimising(_Checked):
 
 
 @dataclass(frozen=True)
-class _PerStep(_Optimising):
-    """What the per-step optimisers (SQP, QP) add: the regulariser rho, the rate
-    limit, controller.reconfigure's settings."""
+class _PerStep(_Reconfiguring, _Optimising):
+    """What the per-step optimisers (SQP, QP) add to the optimisers': the
+    regulariser rho, and the reconfiguring laws' settings."""
 
     regularization: float = 1e-4
-    acceleration_bound: float | None = None
-    reconfigure: str = "off"
-    reconfigure_period: float = 10.0
-    preview: float | None = None
 
 
 @dataclass(frozen=True)
