@@ -102,6 +102,17 @@ def plot_gains(summary: dict, path: Path | str) -> Path:
     return save_figure(fig, path)
 
 
+def _plot_points(ax, rows, fmt: str, **style) -> None:
+    """The rows' (W_k, W_r) [m^3 s] as one line (matplotlib's ``fmt`` and style)."""
+    rows = list(rows)
+    ax.plot([r["W_k"] for r in rows], [r["W_r"] for r in rows], fmt, **style)
+
+
+def _by_alpha(rows) -> list[dict]:
+    """The rows with a W_k, in order of alpha (a front's points along it)."""
+    return sorted((r for r in rows if r["W_k"] is not None), key=lambda r: r["alpha"])
+
+
 def plot_fronts(summary: dict, path: Path | str) -> Path:
     fig = Figure(figsize=(8, 6))
     FigureCanvasAgg(fig)
@@ -109,25 +120,11 @@ def plot_fronts(summary: dict, path: Path | str) -> Path:
     sqp = summary["fronts"]["sqp"]
     deltas = sorted({r["delta"] for r in sqp})
     for delta, colour in zip(deltas, _DELTA_COLOURS, strict=False):
-        chosen = sorted(
-            (r for r in sqp if r["delta"] == delta and r["W_k"] is not None),
-            key=lambda r: r["alpha"],
-        )
-        ax.plot(
-            [r["W_k"] for r in chosen],
-            [r["W_r"] for r in chosen],
-            "-o",
-            ms=4,
-            color=colour,
-            label=f"SQP, delta = {delta:g} m",
-        )
-    kin = sorted(
-        (r for r in summary["fronts"]["kinematic"] if r["W_k"] is not None),
-        key=lambda r: r["alpha"],
-    )
-    ax.plot(
-        [r["W_k"] for r in kin],
-        [r["W_r"] for r in kin],
+        chosen = _by_alpha(r for r in sqp if r["delta"] == delta)
+        _plot_points(ax, chosen, "-o", ms=4, color=colour, label=f"SQP, delta = {delta:g} m")
+    _plot_points(
+        ax,
+        _by_alpha(summary["fronts"]["kinematic"]),
         "--s",
         ms=5,
         color="tab:green",
@@ -141,14 +138,8 @@ def plot_fronts(summary: dict, path: Path | str) -> Path:
     ]
     for law, marker in (("gradient", "^"), ("bounded", "v")):
         chosen = [r for r in sweep if r["law"] == law]
-        ax.plot(
-            [r["W_k"] for r in chosen],
-            [r["W_r"] for r in chosen],
-            marker,
-            ms=5,
-            color="tab:gray",
-            label=f"kinematic K_r sweep, {law} (not diverged)",
-        )
+        label = f"kinematic K_r sweep, {law} (not diverged)"
+        _plot_points(ax, chosen, marker, ms=5, color="tab:gray", label=label)
     ax.set_xlabel("W_k [m^3 s]")
     ax.set_ylabel("W_r [m^3 s]")
     ax.grid(True, alpha=0.3)
