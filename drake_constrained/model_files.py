@@ -36,8 +36,10 @@ import logging
 import math
 import re
 import xml.etree.ElementTree as ET
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import NamedTuple
 from urllib.parse import unquote, urlparse
 
 import numpy as np
@@ -244,17 +246,10 @@ def fix_geometry(
             children.setdefault(parent.get("link"), []).append(_xyz(joint.find("origin")))
     notes: list[str] = []
     rewritten_uris: list[tuple[ET.Element, Path]] = []
+    rewrite = _Rewrite(model_dir, packages, known, notes, rewritten_uris)
     for link in root.findall("link"):
-        _fix_collisions(link, model_dir, packages, known, notes, rewritten_uris)
-        _fix_visuals(
-            link,
-            children.get(link.get("name"), []),
-            model_dir,
-            packages,
-            known,
-            notes,
-            rewritten_uris,
-        )
+        _fix_collisions(link, rewrite)
+        _fix_visuals(link, children.get(link.get("name"), []), rewrite)
     if not notes:
         return None, []
     for mesh, path in rewritten_uris:
@@ -262,16 +257,22 @@ def fix_geometry(
     return ET.tostring(root, encoding="unicode"), notes
 
 
-def _fix_collisions(
-    link: ET.Element,
-    model_dir: Path,
-    packages: dict[str, Path],
-    known,
-    notes: list[str],
-    rewritten_uris: list,
-) -> None:
+class _Rewrite(NamedTuple):
+    """One document's rewrite: where its meshes are found (the model's folder, the
+    packages, ``known``: :func:`fix_geometry`'s) and what it gathers (the notes;
+    every mesh kept or copied with its file, ``rewritten_uris``)."""
+
+    model_dir: Path
+    packages: dict[str, Path]
+    known: Callable[[str], bool]
+    notes: list[str]
+    rewritten_uris: list[tuple[ET.Element, Path]]
+
+
+def _fix_collisions(link: ET.Element, rewrite: _Rewrite) -> None:
     """Leave out ``link``'s collision meshes Drake cannot use (a note each); the
     usable ones' (mesh, file) go to ``rewritten_uris``."""
+    model_dir, packages, known, notes, rewritten_uris = rewrite
     name = link.get("name")
     for collision in link.findall("collision"):
         checked = _check_mesh(collision, model_dir, packages, known, COLLISION_MESH_SUFFIXES)
@@ -290,18 +291,11 @@ def _fix_collisions(
             rewritten_uris.append((mesh, path))
 
 
-def _fix_visuals(
-    link: ET.Element,
-    child_origins: list[np.ndarray],
-    model_dir: Path,
-    packages: dict[str, Path],
-    known,
-    notes: list[str],
-    rewritten_uris: list,
-) -> None:
+def _fix_visuals(link: ET.Element, child_origins: list[np.ndarray], rewrite: _Rewrite) -> None:
     """Replace ``link``'s visual meshes Drake cannot show by its (kept) collision
     geometry, else by a stand-in (a note each); every mesh kept or copied goes to
     ``rewritten_uris`` with its file."""
+    model_dir, packages, known, notes, rewritten_uris = rewrite
     name = link.get("name")
     usable = next(
         (c for c in link.findall("collision") if _showable_collision(c, model_dir, packages)), None
