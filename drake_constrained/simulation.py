@@ -421,16 +421,11 @@ def _collect(
         # One compiled pass over the run (Drake's kinematics per sample took longer
         # than the rest of the summary). Writable copies: the logs are read-only, and
         # a read-only array is another signature to compile.
-        chain = problem.chain
         velocity_residual = np.empty((len(theta_dot_d), constraint.m))
         world_velocity_residuals(
             np.array(theta),
             np.array(theta_dot_d),
-            chain.R_pre,
-            chain.p_pre,
-            chain.axes,
-            chain.k,
-            chain.p_KC,
+            *problem.chain,  # R_pre, p_pre, axes, k, p_KC: the kernels' order
             constraint.D_W_contiguous,
             velocity_residual,
         )

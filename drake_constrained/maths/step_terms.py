@@ -142,7 +142,6 @@ class WorldTerms:
     def term_constants(self, period: float) -> tuple:
         """:func:`world_step_terms`' arguments from T = ``period`` [s] to p_WC0 (those
         after theta), made once, not per call."""
-        c = self.chain
         return (
             period,
             self.weight_k,
@@ -150,11 +149,7 @@ class WorldTerms:
             self.weight_k != 0.0,
             self.weight_r != 0.0,
             self.kink_branch,
-            c.R_pre,
-            c.p_pre,
-            c.axes,
-            c.k,
-            c.p_KC,
+            *self.chain,  # R_pre, p_pre, axes, k, p_KC: the kernel's order
             self.D_W,
             self.p_WC0,
         )

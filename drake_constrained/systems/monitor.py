@@ -39,11 +39,7 @@ class Monitor(LeafSystem):
             None
             if chain is None
             else (
-                chain.R_pre,
-                chain.p_pre,
-                chain.axes,
-                chain.k,
-                chain.p_KC,
+                *chain,  # R_pre, p_pre, axes, k, p_KC: the kernels' order
                 constraint.D_W_contiguous,
                 constraint.p_WC0,
                 False,
