@@ -110,18 +110,22 @@ def _alpha_entries(
     front = non_dominated(points)
     entries = []
     for run, on_front in zip(chosen, front, strict=True):
-        record = records.get(run.id)
-        W_k, W_r = _values(record)
-        entries.append(
-            {
-                "alpha": run.label["alpha"],
-                "W_k": W_k,
-                "W_r": W_r,
-                "non_dominated": bool(on_front),
-                **_run_fields(run, record),
-            }
-        )
+        entries.append(_entry(run, records.get(run.id), "alpha", "non_dominated", bool(on_front)))
     return entries
+
+
+def _entry(run: Run, record: dict | None, label: str, flag: str, flagged: bool) -> dict:
+    """One run's entry: its label's ``label`` (alpha, or the method), W_k and W_r
+    [m^3 s], ``flag`` = ``flagged`` (on the front, or dominated), then the run's
+    fields (:func:`_run_fields`), in that order."""
+    W_k, W_r = _values(record)
+    return {
+        label: run.label[label],
+        "W_k": W_k,
+        "W_r": W_r,
+        flag: flagged,
+        **_run_fields(run, record),
+    }
 
 
 def _counts(entries: list[dict], exclude_degraded: bool = False) -> dict:
@@ -209,17 +213,7 @@ def pareto_summary(
         or (is_plugin(r.label["method"]) and not is_swept(r.label["method"]))
     ]
     for run, dominated in zip(chosen, dominance([r.id for r in chosen]), strict=True):
-        record = records.get(run.id)
-        W_k, W_r = _values(record)
-        baselines.append(
-            {
-                "method": run.label["method"],
-                "W_k": W_k,
-                "W_r": W_r,
-                "dominated": dominated,
-                **_run_fields(run, record),
-            }
-        )
+        baselines.append(_entry(run, records.get(run.id), "method", "dominated", dominated))
     summary = {"runs": sqp, "kinematic": kinematic, **_counts(sqp, exclude_degraded)}
     summary["exclude_degraded"] = bool(exclude_degraded)
     optimum = _optimal_entries(runs, records, settings)
