@@ -62,21 +62,14 @@ def plot_gains(summary: dict, path: Path | str) -> Path:
         ax.set_ylabel(label)
         ax.grid(True, which="both", alpha=0.3)
     ends = summary["sqp_ends"]
+    # Each end of the SQP's front, as a line on the index it maximises.
+    end_lines = (("0", "W_r", axes[0, 0]), ("1", "W_k", axes[0, 1]))
     for (delta, end), colour in zip(ends.items(), _DELTA_COLOURS, strict=False):
-        if end.get("alpha=0") and end["alpha=0"]["W_r"] is not None:
-            axes[0, 0].axhline(
-                end["alpha=0"]["W_r"],
-                color=colour,
-                ls=":",
-                label=f"SQP alpha = 0, delta = {delta} m",
-            )
-        if end.get("alpha=1") and end["alpha=1"]["W_k"] is not None:
-            axes[0, 1].axhline(
-                end["alpha=1"]["W_k"],
-                color=colour,
-                ls=":",
-                label=f"SQP alpha = 1, delta = {delta} m",
-            )
+        for alpha, index, ax in end_lines:
+            point = end.get(f"alpha={alpha}")
+            if point and point[index] is not None:
+                label = f"SQP alpha = {alpha}, delta = {delta} m"
+                ax.axhline(point[index], color=colour, ls=":", label=label)
     zero = next(
         (
             r
