@@ -359,21 +359,27 @@ class OptimiserSystem(StepProblemView, ControllerSystem):
 
     def make_step_problem(
         self,
-        alpha: float,
-        delta: float,
-        velocity_bound: float,
-        objective_scale: float,
-        normalize_indices: bool,
-        regularization: float,
-        kink_branch: int,
+        *,
+        alpha: float = 0.5,
+        delta: float = 1e-3,
+        velocity_bound: float = 0.5,
+        kink_branch: int = 1,
+        objective_scale: float = 1000.0,
+        normalize_indices: bool = False,
+        regularization: float = 1e-4,
         acceleration_bound: float = np.inf,
     ) -> StepProblem:
-        """The constructor's settings checked (field-named ValidationErrors) and
-        stated as one :class:`~drake_constrained.laws.step_problem.StepProblem`
-        (eqs. 33-42): the box (the speed bound capped by the arm's, eq. 42; a finite
-        ``acceleration_bound`` rate-limits it), the tube (its look-ahead set by
-        :meth:`~ControllerSystem.predict_servo`), the objective's weights (the
-        index scales when ``normalize_indices``)."""
+        """The per-step problem's settings, the one place of their defaults (the
+        shells' constructors pass theirs on), checked (field-named
+        ValidationErrors) and stated as one
+        :class:`~drake_constrained.laws.step_problem.StepProblem` (eqs. 33-42): the
+        box (the speed bound [rad/s] capped by the arm's, eq. 42; a finite
+        ``acceleration_bound`` [rad/s^2] rate-limits it), the tube (half-width
+        ``delta`` [m]; its look-ahead set by :meth:`~ControllerSystem.predict_servo`),
+        the objective's weights (alpha, the scale s, rho; the index scales when
+        ``normalize_indices``, kept as :attr:`normalize_indices`)."""
+        if kink_branch not in (-1, 0, 1):
+            raise ValidationError("kink_branch", kink_branch, "-1, 0 or 1")
         check_alpha(alpha)
         if not (np.isfinite(regularization) and regularization >= 0):
             raise ValidationError("regularization", regularization, "a weight >= 0")
@@ -382,6 +388,8 @@ class OptimiserSystem(StepProblemView, ControllerSystem):
                 "acceleration_bound", acceleration_bound, "a bound > 0 [rad/s^2] (inf: none)"
             )
         problem = self.problem
+        #: Whether the objective divides each index by its scale (a different problem).
+        self.normalize_indices = bool(normalize_indices)
         return StepProblem.create(
             problem,
             self.period,
@@ -389,7 +397,7 @@ class OptimiserSystem(StepProblemView, ControllerSystem):
             check_positive("delta", delta),
             StepObjective(
                 float(alpha),
-                index_scales(problem) if normalize_indices else IndexScales(1.0, 1.0),
+                index_scales(problem) if self.normalize_indices else IndexScales(1.0, 1.0),
                 check_positive("objective_scale", objective_scale),
                 float(regularization),
                 int(kink_branch),

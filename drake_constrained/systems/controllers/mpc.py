@@ -50,7 +50,13 @@ class MpcController(BuiltFromSettings, OptimiserSystem):
         check_settings(horizon, solver)
         # Each knot's problem is the per-step one without its regulariser.
         step_problem = self.make_step_problem(
-            alpha, delta, velocity_bound, objective_scale, normalize_indices, 0.0, kink_branch
+            alpha=alpha,
+            delta=delta,
+            velocity_bound=velocity_bound,
+            kink_branch=kink_branch,
+            objective_scale=objective_scale,
+            normalize_indices=normalize_indices,
+            regularization=0.0,
         )
         self.law = MpcLaw(
             step_problem,

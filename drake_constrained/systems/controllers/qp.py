@@ -9,8 +9,6 @@ See ``docs/qp_and_diffik.md``.
 
 from __future__ import annotations
 
-import numpy as np
-
 from drake_constrained.errors import ValidationError
 from drake_constrained.laws.kinematic import PAPER_KP
 from drake_constrained.laws.problem import (
@@ -34,7 +32,9 @@ from drake_constrained.systems.controllers.reconfigure import Reconfiguring
 class QpController(Reconfiguring, BuiltFromSettings, OptimiserSystem):
     """The linearised per-step problem, one QP every ``period`` T [s].
 
-    Args (besides the base class's):
+    Args (besides the base class's; alpha to regularization and
+    acceleration_bound are the per-step problem's, as
+    :meth:`~.base.OptimiserSystem.make_step_problem` takes them):
         alpha: weight of w_k against w_r, in [0, 1].
         delta: tube half-width per axis [m].
         velocity_bound: |theta_dot_i| bound [rad/s] (also capped by the arm's v_max).
@@ -66,24 +66,17 @@ class QpController(Reconfiguring, BuiltFromSettings, OptimiserSystem):
         problem: ControlProblem,
         period: float,
         *,
-        alpha: float = 0.5,
-        delta: float = 0.001,
-        velocity_bound: float = 0.5,
         K_p=PAPER_KP,
-        kink_branch: int = 1,
-        objective_scale: float = 1000.0,
-        normalize_indices: bool = False,
-        regularization: float = 1e-4,
         qp_solver: str = "daqp",
         tracking: str = "tube",
         constraint_level: str = "position",
         fast_path: bool = True,
         compiled: bool = True,
-        acceleration_bound: float = np.inf,
         reconfigure: str = "off",
         reconfigure_period: float = 10.0,
         preview: float | None = None,
         name: str = "qp_controller",
+        **step,
     ):
         super().__init__(problem, period, name)
         if qp_solver not in QP_SOLVERS:
@@ -99,19 +92,10 @@ class QpController(Reconfiguring, BuiltFromSettings, OptimiserSystem):
             raise ValidationError(
                 "constraint_level", constraint_level, "'position' or 'velocity'"
             ) from error
-        self.normalize_indices = bool(normalize_indices)
         self.K_p = check_gains(K_p)
-        # The law linearises it (laws/qp.py).
-        step_problem = self.make_step_problem(
-            alpha,
-            delta,
-            velocity_bound,
-            objective_scale,
-            self.normalize_indices,
-            regularization,
-            kink_branch,
-            acceleration_bound,
-        )
+        # The law linearises it (laws/qp.py); alpha, delta, ...: the per-step
+        # problem's settings (their defaults in make_step_problem).
+        step_problem = self.make_step_problem(**step)
         self.law = QpLaw(
             step_problem,
             K_p=self.K_p,

@@ -18,7 +18,6 @@ from drake_constrained.laws.problem import (
     ControlProblem,
     StepResult,
     check_gains,
-    check_positive,
 )
 from drake_constrained.laws.sqp import SqpLaw
 from drake_constrained.solvers import STEP_SOLVERS
@@ -36,7 +35,8 @@ class SqpController(Reconfiguring, BuiltFromSettings, OptimiserSystem):
     For ``body`` the constraint is A(theta~) x = 0 at theta~ = theta + T x (eq. 40):
     ``body_constraint_at = "predicted"``.
 
-    Args:
+    Args (the per-step problem's, alpha to acceleration_bound, as
+    :meth:`~.base.OptimiserSystem.make_step_problem` takes them):
         problem: the arm, its kinematics and the constraint anchored at theta(0).
         period: T [s].
         alpha: weight of w_k against w_r, in [0, 1].
@@ -65,41 +65,23 @@ class SqpController(Reconfiguring, BuiltFromSettings, OptimiserSystem):
         problem: ControlProblem,
         period: float,
         *,
-        alpha: float = 0.5,
-        delta: float = 1e-3,
-        velocity_bound: float = 0.5,
         solver: str = "snopt",
-        kink_branch: int = 1,
-        objective_scale: float = 1000.0,
-        normalize_indices: bool = False,
-        regularization: float = 1e-4,
         K_p=PAPER_KP,
-        acceleration_bound: float = np.inf,
         fast_path: bool = True,
         reconfigure: str = "off",
         reconfigure_period: float = 10.0,
         preview: float | None = None,
         name: str = "sqp_controller",
+        **step,
     ):
         super().__init__(problem, period, name)
         if solver not in STEP_SOLVERS:
             raise ValidationError("solver", solver, f"one of {list(STEP_SOLVERS)}")
-        if kink_branch not in (-1, 0, 1):
-            raise ValidationError("kink_branch", kink_branch, "-1, 0 or 1")
-        self.velocity_bound = check_positive("velocity_bound", velocity_bound)
-        self.normalize_indices = bool(normalize_indices)
         self.solver_name = solver
         self.K_p = check_gains(K_p)
-        step_problem = self.make_step_problem(
-            alpha,
-            delta,
-            velocity_bound,
-            objective_scale,
-            self.normalize_indices,
-            regularization,
-            kink_branch,
-            acceleration_bound,
-        )
+        # alpha, delta, velocity_bound, ...: the per-step problem's (their defaults
+        # in make_step_problem, one place for the SQP, the QP and the MPC).
+        step_problem = self.make_step_problem(**step)
         self.law = SqpLaw(step_problem, solver=solver, K_p=self.K_p, fast_path=fast_path)
         if self.law.state_size:
             self.declare_law_state(self.law.state_size)
