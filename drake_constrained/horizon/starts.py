@@ -54,6 +54,15 @@ def plans(duration: float, *, cheap: bool = False) -> list[Plan]:
     return [Plan(0.0, t) for t in targets]
 
 
+def _approach(q, target, closest: float, since: int) -> tuple[float, float, int]:
+    """(|q - target| [rad], the closest so far, the steps since it last shrank by
+    0.1 mrad) after the step to q: how both starts tell a stalled approach."""
+    distance = float(np.linalg.norm(q - target))
+    if distance < closest - 1e-4:
+        return distance, distance, 0
+    return distance, closest, since + 1
+
+
 def reconfiguring_start(
     task: HorizonTask,
     reference: np.ndarray,
@@ -101,11 +110,7 @@ def reconfiguring_start(
         q = _feasible_step(task, program, theta[n - 1], n, solver)
         theta[n] = q
         if reaching:
-            distance = float(np.linalg.norm(q - target))
-            if distance < closest - 1e-4:
-                closest, since = distance, 0
-            else:
-                since += 1
+            distance, closest, since = _approach(q, target, closest, since)
             # A moving target (the ridge) is reached when the step sits on it.
             reaching = since < stall_steps and not (fixed is None and distance < 1e-3)
             if not reaching and until_arrival:
@@ -219,11 +224,7 @@ def reconfigured_start(
                 )
         theta[n] = q
         if reaching:
-            distance = float(np.linalg.norm(q - target))
-            if distance < closest - 1e-4:
-                closest, since = distance, 0
-            else:
-                since += 1
+            _, closest, since = _approach(q, target, closest, since)
             reaching = since < stall_steps
         if progress is not None and n % 200 == 0:
             progress(
