@@ -171,38 +171,36 @@ def _distance(a: np.ndarray, b: np.ndarray, active: np.ndarray) -> float:
     return float(np.median(np.abs(a[both][:, active] - b[both][:, active]).max(axis=1)))
 
 
+def _moved_quantities(task: HorizonTask, q: np.ndarray) -> np.ndarray:
+    """What a joint can move at q [rad]: p_WE [m], the constraint's residual (the
+    holonomic kinds) [m], w_k and w_r."""
+    kin, constraint = task.problem.kinematics, task.problem.constraint
+    cfg = kin.at(q)
+    return np.concatenate(
+        [
+            cfg.p_WE,
+            constraint.residual(cfg) if constraint.holonomic else [],
+            index_values(task, q[None, :])[0],
+            index_values(task, q[None, :])[1],
+        ]
+    )
+
+
 def active_joints(task: HorizonTask, configurations: np.ndarray) -> np.ndarray:
     """(n,) bool: the joints that move the end effector, the constraint or the indices
     at some of ``configurations`` (e.g. a last joint turning a flange on its axis
     moves none: two maxima differing only there are one family)."""
-    kin, constraint = task.problem.kinematics, task.problem.constraint
     n = task.problem.arm.n
     active = np.zeros(n, dtype=bool)
     h = 1e-4
     for q in configurations:
-        base = kin.at(q)
-        values = np.concatenate(
-            [
-                base.p_WE,
-                constraint.residual(base) if constraint.holonomic else [],
-                index_values(task, q[None, :])[0],
-                index_values(task, q[None, :])[1],
-            ]
-        )
+        values = _moved_quantities(task, q)
         for j in range(n):
             if active[j]:
                 continue
             moved = q.copy()
             moved[j] += h
-            cfg = kin.at(moved)
-            other = np.concatenate(
-                [
-                    cfg.p_WE,
-                    constraint.residual(cfg) if constraint.holonomic else [],
-                    index_values(task, moved[None, :])[0],
-                    index_values(task, moved[None, :])[1],
-                ]
-            )
+            other = _moved_quantities(task, moved)
             active[j] = np.abs(other - values).max() > 1e-10
     return active
 
