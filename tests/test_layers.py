@@ -270,7 +270,7 @@ def test_no_private_name_is_imported_from_another_module():
             "from drake_constrained.studies.execution import _worker_arm\n",
             "drake_constrained.studies.sweep",
         ),
-        ("from .step_sqp import _merit\n", "drake_constrained.maths.step_sqp_compiled"),
+        ("from .step_sqp import _merit\n", "drake_constrained.maths.sqp_loop"),
         (
             "from drake_constrained.horizon.task import restrict as _piece\n",
             "drake_constrained.studies.bound",

@@ -42,10 +42,12 @@ The evaluation is a callable ``evaluate(x, grad, rows, jacobian) -> phi`` that
 fills grad (n), rows (3 + m) and jacobian (3 + m, n) in place;
 :class:`~drake_constrained.maths.step_terms.WorldStepProgram` is the compiled one
 for the ``plane`` and ``point`` kinds (kinematics, indices and rows in one numba
-call, ~12 us), and
-:func:`~drake_constrained.maths.step_sqp_compiled.solve_world` runs this loop
-with it compiled end to end (each QP by daqp's C interface,
-:mod:`~drake_constrained.maths.daqp_native`): the same numbers as :func:`solve`,
+call, ~12 us). The loop itself is written once
+(:func:`~drake_constrained.maths.sqp_loop.sqp_loop`); :func:`solve` runs it
+interpreted (the given ``evaluate``, ``daqp.solve`` per QP) or, with
+``compiled=True`` on a WorldStepProgram, compiled end to end (its evaluations
+and each QP by daqp's C interface, :mod:`~drake_constrained.maths.daqp_native`):
+the same operations in the same order on the same arrays, so the same numbers
 bit for bit, without Python per iterate.
 """
 
@@ -58,18 +60,19 @@ import daqp
 import numpy as np
 from numba import njit
 
-from drake_constrained.maths import daqp_native
+from drake_constrained.maths import daqp_native, sqp_loop
+from drake_constrained.maths.step_terms import program_terms
 
 
 class SqpStatus(enum.IntEnum):
     """How :func:`solve` ended (its ``code``; daqp's exit flag is in ``qp_code``)."""
 
-    CONVERGED = 0
+    CONVERGED = sqp_loop.CONVERGED
     #: The QP subproblem had no solution (daqp's exit flag <= 0).
-    QP_FAILED = 1
+    QP_FAILED = sqp_loop.QP_FAILED
     #: No step length lowered the merit function.
-    LINE_SEARCH_FAILED = 2
-    ITERATION_LIMIT = 3
+    LINE_SEARCH_FAILED = sqp_loop.LINE_SEARCH_FAILED
+    ITERATION_LIMIT = sqp_loop.ITERATION_LIMIT
 
 
 class SqpOptions(NamedTuple):
@@ -102,11 +105,6 @@ class SqpResult(NamedTuple):
     curvature: np.ndarray
 
 
-#: daqp's constraint types: inequality, equality; active flags for a warm start.
-INEQUALITY, EQUALITY = 0, 5
-_ACTIVE_UPPER, _ACTIVE_LOWER = 1, 3
-
-
 class SqpWorkspace:
     """The scratch arrays of :func:`solve` for programs of ``n`` variables and
     ``rows`` rows, made once and reused (e.g. one per controller): each call
@@ -115,41 +113,30 @@ class SqpWorkspace:
 
     def __init__(self, n: int, rows: int):
         self.n, self.rows = n, rows
-        self.points = np.empty((2, n))  # x and the trial point
-        self.gradients = np.empty((2, n))  # grad phi at each
-        self.full_gradients = np.empty((2, n))  # grad (phi + rho |x|^2) at each
-        self.values = np.empty((2, rows))  # the rows c(x)
-        self.jacobians = np.empty((2, rows, n))
-        self.senses = np.empty((2, n + rows), dtype=np.int32)  # daqp's, per QP
-        self.B, self.H = np.empty((n, n)), np.empty((n, n))
-        self.equality = np.empty(rows, dtype=np.bool_)
-        self.upper_bounds, self.lower_bounds = np.empty(n + rows), np.empty(n + rows)
+        self.B = np.empty((n, n))  # the BFGS matrix, read back after each solve
         self.no_curvature = np.zeros((n, n))
-        self.primal_start = np.zeros(n)
-        # For the compiled loop (:func:`~.step_sqp_compiled.solve_world`): daqp's
-        # structs and scratch, the senses of a QP solved again after a restart of B,
-        # the answer.
+        # daqp's structs and scratch (the compiled loop's C calls; d and lam for
+        # both loops).
         self.daqp = daqp_native.DaqpBuffers(n, n + rows, DEFAULT_OPTIONS.qp_primal_tolerance)
-        self.restart_senses = np.empty(n + rows, dtype=np.int32)
         self.answer = np.empty(n)
-        b = self.daqp
-        #: :func:`~.step_sqp_compiled.solve_world`'s scratch arguments, in its kernel's order.
-        self.kernel_arguments = (
+        self.points = np.empty((2, n))  # x and the trial point
+        #: The loop's scratch arguments, in its order
+        #: (:func:`~drake_constrained.maths.sqp_loop.sqp_loop`; then daqp's d and lam).
+        self.loop_arguments = (
             self.points,
-            self.gradients,
-            self.full_gradients,
-            self.values,
-            self.jacobians,
-            self.senses,
+            np.empty((2, n)),  # grad phi at each point
+            np.empty((2, n)),  # grad (phi + rho |x|^2) at each
+            np.empty((2, rows)),  # the rows c(x) at each
+            np.empty((2, rows, n)),  # their Jacobians
+            np.empty((2, n + rows), dtype=np.int32),  # daqp's senses, per QP
             self.B,
-            self.H,
-            self.equality,
-            self.upper_bounds,
-            self.lower_bounds,
-            self.primal_start,
-            self.restart_senses,
+            np.empty((n, n)),  # H
+            np.empty(rows, dtype=np.bool_),  # which rows are equalities
+            np.empty(n + rows),  # the QP's upper bounds
+            np.empty(n + rows),  # and lower ones
+            np.zeros(n),  # the first QP's primal start (d = 0)
+            np.empty(n + rows, dtype=np.int32),  # a QP's senses after a restart of B
             self.answer,
-            *b.arguments,
         )
 
 
@@ -164,6 +151,7 @@ def solve(
     curvature: np.ndarray | None = None,
     options: SqpOptions = DEFAULT_OPTIONS,
     workspace: SqpWorkspace | None = None,
+    compiled: bool = False,
 ) -> SqpResult:
     """A local minimiser of the program in the module docstring, from ``x0``.
 
@@ -173,289 +161,71 @@ def solve(
     problem moves by O(T) between steps, and a B learned there saves iterations
     (from zeros a step takes ~3x as many on case I). ``workspace`` (made here if
     ``None``) holds the scratch arrays; the result's arrays are copies.
+
+    The loop (:func:`~drake_constrained.maths.sqp_loop.sqp_loop`) runs interpreted,
+    calling ``evaluate`` and ``daqp.solve`` (daqp's Python binding) for each QP;
+    ``compiled``: compiled end to end, ``evaluate`` a
+    :class:`~drake_constrained.maths.step_terms.WorldStepProgram` (its
+    :func:`~drake_constrained.maths.step_terms.program_terms`) and each QP daqp's
+    C call (needs :data:`~drake_constrained.maths.daqp_native.AVAILABLE`).
     """
     n, rows = x0.size, row_lower.size
     w = workspace if workspace is not None else SqpWorkspace(n, rows)
     if (w.n, w.rows) != (n, rows):
         raise ValueError(f"a workspace for {w.n} variables and {w.rows} rows, not {n} and {rows}")
-    rho = float(regularization)
-    regularizer = max(2.0 * rho, 1e-8)  # on H's diagonal: daqp needs H > 0
-    x, x_trial = w.points
-    grad, trial_grad = w.gradients
-    gradient, gradient_trial = w.full_gradients
-    c, trial_c = w.values
-    J, trial_J = w.jacobians
-    sense, new_sense = w.senses
-    B, H, equality = w.B, w.H, w.equality
-    begin(
-        x0,
-        lower,
-        upper,
-        row_lower,
-        row_upper,
-        w.no_curvature if curvature is None else curvature,
-        regularizer,
-        x,
-        B,
-        H,
-        sense,
-        equality,
+    buffers = w.daqp
+    if compiled and options.qp_primal_tolerance != DEFAULT_OPTIONS.qp_primal_tolerance:
+        buffers = daqp_native.DaqpBuffers(n, n + rows, options.qp_primal_tolerance)
+    if compiled:
+        loop, evaluation, qp_buffers = _compiled_loop, evaluate.evaluation, buffers.arguments
+    else:
+        loop, evaluation = _python_loop, evaluate
+        qp_buffers = (options.qp_primal_tolerance, buffers.x, buffers.lam)
+    start = w.no_curvature if curvature is None else curvature
+    program = (x0, lower, upper, row_lower, row_upper, float(regularization), start)
+    # The loop takes the options but daqp's tolerance, in their order.
+    tolerances = options[:-1]
+    status, iterations, evaluations, qp_code = loop(
+        evaluation, qp_buffers, *program, *tolerances, *w.loop_arguments, buffers.x, buffers.lam
     )
-    phi = evaluate(x, grad, c, J)
-    evaluations = 1
-    value = objective_terms(phi, grad, x, rho, gradient)
-    mu = 0.0
-    # The first QP's active set: the constraints active at x0 (daqp reads them off
-    # primal_start = 0, i.e. d = 0); later QPs start from the one before.
-    primal_start = w.primal_start
-    previous_active = False  # no QP before the first
-    upper_bounds, lower_bounds = w.upper_bounds, w.lower_bounds
-    qp_code = 0
-    # The loop's small vector algebra is compiled (numba helpers below): as numpy
-    # calls of ~1 us each it cost more than the evaluations and the QPs together.
-    for iteration in range(1, options.max_iterations + 1):
-        qp_bounds(x, lower, upper, c, row_lower, row_upper, upper_bounds, lower_bounds)
-        d, _, qp_code, info = daqp.solve(
-            H,
-            gradient,
-            J,
-            upper_bounds,
-            lower_bounds,
-            sense,
-            primal_tol=options.qp_primal_tolerance,
-            primal_start=primal_start,
-        )
-        if B.any() and (qp_code <= 0 or curvature_along(d, H) < 0.0):
-            # A BFGS matrix gone indefinite (rounding in the rank-two updates, carried
-            # from step to step in the Context) makes H indefinite: daqp fails, or
-            # solves a model that is not convex, whose long step promises a decrease
-            # the function does not give (d'Hd < 0; the line search then fails:
-            # 668 of 4000 steps on case I at alpha = 0.995, delta = 0.1 mm, before
-            # this check). Start B afresh and solve again.
-            B[:] = 0.0
-            H[:] = regularizer * np.eye(n)
-            d, _, qp_code, info = daqp.solve(
-                H,
-                gradient,
-                J,
-                upper_bounds,
-                lower_bounds,
-                np.where(sense == EQUALITY, EQUALITY, INEQUALITY).astype(np.int32),
-                primal_tol=options.qp_primal_tolerance,
-            )
-        primal_start = None
-        if qp_code <= 0:
-            return _result(x, SqpStatus.QP_FAILED, iteration, evaluations, qp_code, B)
-        lam = info["lam"]
-        step, predicted, linear, violation, lam_max, same_active = after_qp(
-            d,
-            lam,
-            gradient,
-            H,
-            c,
-            row_lower,
-            row_upper,
-            equality,
-            sense,
-            previous_active,
-            new_sense,
-        )
-        sense, new_sense = new_sense, sense
-        previous_active = True
-        if step <= options.step_tolerance and same_active:
-            clipped_step(x, d, 1.0, lower, upper, x_trial)
-            return _result(x_trial, SqpStatus.CONVERGED, iteration, evaluations, qp_code, B)
-        # The QP model's decrease (``predicted``): on a flat face of the objective
-        # (theta7, or alpha = 1 away from theta3) d can be long while gaining nothing.
-        if (
-            predicted <= options.optimality_tolerance * (1.0 + abs(value))
-            and violation <= options.feasibility_tolerance
-        ):
-            return _result(x, SqpStatus.CONVERGED, iteration, evaluations, qp_code, B)
-        mu = max(mu, 1.5 * lam_max)
-        merit = value + mu * violation
-        # Directional derivative of the merit along d (d meets the linearised rows).
-        slope = linear - mu * violation
-        alpha = 1.0
-        for _ in range(options.max_backtracks):
-            clipped_step(x, d, alpha, lower, upper, x_trial)
-            phi_trial = evaluate(x_trial, trial_grad, trial_c, trial_J)
-            evaluations += 1
-            value_trial, merit_trial = merit_terms(
-                phi_trial, x_trial, rho, mu, trial_c, row_lower, row_upper
-            )
-            if merit_trial <= merit + 1e-4 * alpha * min(slope, 0.0) or (
-                alpha == 1.0 and step <= options.step_tolerance
-            ):
-                break
-            alpha *= 0.5
-        else:
-            return _result(x, SqpStatus.LINE_SEARCH_FAILED, iteration, evaluations, qp_code, B)
-        # BFGS on the Lagrangian's Hessian less the regulariser (this QP's
-        # multipliers): y is the change of grad phi + J^T lam.
-        bfgs_step(
-            B,
-            x,
-            x_trial,
-            grad,
-            trial_grad,
-            J,
-            trial_J,
-            lam[n:],
-            rho,
-            regularizer,
-            H,
-            gradient_trial,
-        )
-        x, x_trial = x_trial, x
-        gradient, gradient_trial = gradient_trial, gradient
-        value = value_trial
-        grad, trial_grad = trial_grad, grad
-        c, trial_c = trial_c, c
-        J, trial_J = trial_J, J
-    return _result(x, SqpStatus.ITERATION_LIMIT, options.max_iterations, evaluations, qp_code, B)
+    # Copies: the workspace's arrays are overwritten by the next call.
+    return SqpResult(
+        w.answer.copy(), SqpStatus(status), iterations, evaluations, qp_code, w.B.copy()
+    )
 
 
-def _result(x, status, iterations, evaluations, qp_code, B) -> SqpResult:
-    # Copies: x and B live in the workspace the next call overwrites.
-    return SqpResult(x.copy(), status, iterations, evaluations, qp_code, B.copy())
+def _evaluate_python(x, grad, rows, jacobian, evaluate):
+    """The interpreted loop's evaluation: ``evaluate`` (:func:`solve`'s) itself."""
+    return evaluate(x, grad, rows, jacobian)
+
+
+def _quadprog_python(H, f, A, upper, lower, sense, primal_start, warm, qp_buffers):
+    """The interpreted loop's QP: ``daqp.solve`` into d and lam (``qp_buffers`` =
+    (daqp's primal tolerance, d, lam))."""
+    tolerance, d, lam = qp_buffers
+    x, _, code, info = daqp.solve(
+        H,
+        f,
+        A,
+        upper,
+        lower,
+        sense,
+        primal_tol=tolerance,
+        primal_start=primal_start if warm else None,
+    )
+    d[:] = x
+    lam[:] = info["lam"]
+    return code
 
 
 @njit(cache=True)
-def begin(x0, lower, upper, row_lower, row_upper, curvature, regularizer, x, B, H, sense, equality):
-    """x = x0 clipped to the box, B = curvature, H = B + regularizer I, and daqp's
-    senses (the box, then the rows: equality where row_lower == row_upper)."""
-    n = x.size
-    for i in range(n):
-        x[i] = min(max(x0[i], lower[i]), upper[i])
-        sense[i] = INEQUALITY
-        for j in range(n):
-            B[i, j] = curvature[i, j]
-            H[i, j] = B[i, j] + (regularizer if i == j else 0.0)
-    for r in range(row_lower.size):
-        equality[r] = row_lower[r] == row_upper[r]
-        sense[n + r] = EQUALITY if equality[r] else INEQUALITY
+def _quadprog_native(H, f, A, upper, lower, sense, primal_start, warm, qp_buffers):
+    """The compiled loop's QP: daqp's C call into the buffers' x and lam
+    (``qp_buffers``: :attr:`~drake_constrained.maths.daqp_native.DaqpBuffers.arguments`)."""
+    return daqp_native.quadprog(H, f, A, upper, lower, sense, primal_start, warm, *qp_buffers)
 
 
-@njit(cache=True)
-def objective_terms(phi, grad, x, rho, gradient):
-    """phi + rho |x|^2, and its gradient grad + 2 rho x into ``gradient``."""
-    value = phi
-    for i in range(x.size):
-        value += rho * x[i] * x[i]
-        gradient[i] = grad[i] + 2.0 * rho * x[i]
-    return value
-
-
-@njit(cache=True)
-def qp_bounds(x, lower, upper, c, row_lower, row_upper, ub, lb):
-    """The QP's bounds on d: the box less x, then the rows' bounds less c."""
-    n = x.size
-    for i in range(n):
-        ub[i] = upper[i] - x[i]
-        lb[i] = lower[i] - x[i]
-    for r in range(c.size):
-        ub[n + r] = row_upper[r] - c[r]
-        lb[n + r] = row_lower[r] - c[r]
-
-
-@njit(cache=True)
-def after_qp(
-    d, lam, gradient, H, c, row_lower, row_upper, equality, sense, has_previous, new_sense
-):
-    """(|d|_inf, the QP model's decrease, grad . d, the rows' l1 violation,
-    max |row lam|, whether the active set is unchanged), and the new active set into
-    new_sense
-    (daqp's sign convention: lam > 0 at an upper bound, < 0 at a lower one)."""
-    n = d.size
-    same = has_previous
-    for i in range(lam.size):
-        flag = _ACTIVE_UPPER if lam[i] > 0.0 else (_ACTIVE_LOWER if lam[i] < 0.0 else INEQUALITY)
-        if i >= n and equality[i - n]:
-            flag = EQUALITY
-        new_sense[i] = flag
-        if flag != sense[i]:
-            same = False
-    step = 0.0
-    linear = 0.0
-    quadratic = 0.0
-    for i in range(n):
-        step = max(step, abs(d[i]))
-        linear += gradient[i] * d[i]
-        for j in range(n):
-            quadratic += d[i] * H[i, j] * d[j]
-    violation = 0.0
-    lam_max = 0.0
-    for r in range(c.size):
-        violation += max(c[r] - row_upper[r], 0.0) + max(row_lower[r] - c[r], 0.0)
-        lam_max = max(lam_max, abs(lam[n + r]))
-    return step, -(linear + 0.5 * quadratic), linear, violation, lam_max, same
-
-
-@njit(cache=True)
-def curvature_along(d, H):
-    """d' H d."""
-    total = 0.0
-    for i in range(d.size):
-        for j in range(d.size):
-            total += d[i] * H[i, j] * d[j]
-    return total
-
-
-@njit(cache=True)
-def clipped_step(x, d, alpha, lower, upper, out):
-    """x + alpha d clipped to the box [lower, upper], into ``out``."""
-    for i in range(x.size):
-        out[i] = min(max(x[i] + alpha * d[i], lower[i]), upper[i])
-
-
-@njit(cache=True)
-def merit_terms(phi, x, rho, mu, c, row_lower, row_upper):
-    """(phi + rho |x|^2, that + mu * the rows' l1 violation)."""
-    value = phi
-    for i in range(x.size):
-        value += rho * x[i] * x[i]
-    violation = 0.0
-    for r in range(c.size):
-        violation += max(c[r] - row_upper[r], 0.0) + max(row_lower[r] - c[r], 0.0)
-    return value, value + mu * violation
-
-
-@njit(cache=True)
-def bfgs_step(
-    B, x, x_trial, grad, trial_grad, J, trial_J, lam_rows, rho, regularizer, H, gradient_trial
-):
-    """B (in place) by :func:`_bfgs` along s = x_trial - x, y = d(grad phi + J^T
-    lam); H = B + regularizer I and the trial point's full gradient (into H,
-    gradient_trial)."""
-    n = x.size
-    s = x_trial - x
-    y = trial_grad - grad
-    for r in range(lam_rows.size):
-        for i in range(n):
-            y[i] += (trial_J[r, i] - J[r, i]) * lam_rows[r]
-    updated = _bfgs(B, s, y)
-    # Element loops, not B[:] = ...: numba compiles an array-to-array slice
-    # assignment with its shape-check error path, seconds of a fresh process.
-    for i in range(n):
-        gradient_trial[i] = trial_grad[i] + 2.0 * rho * x_trial[i]
-        for j in range(n):
-            B[i, j] = updated[i, j]
-            H[i, j] = B[i, j] + (regularizer if i == j else 0.0)
-
-
-@njit(cache=True)
-def _bfgs(B, s, y):
-    """BFGS update of the curvature B of the non-quadratic part (positive
-    semidefinite), skipped where that part curves down along s (the index terms
-    are not convex): H = 2 rho I + B then stays at least 2 rho I, which daqp
-    needs (a damped update of H itself drifted to eigenvalues of 1e-16)."""
-    sy = s @ y
-    if sy <= 1e-12 * (s @ s):
-        return B.copy()
-    Bs = B @ s
-    sBs = s @ Bs
-    B = B + np.outer(y, y) / sy
-    if sBs > 0.0:
-        B -= np.outer(Bs, Bs) / sBs
-    return B
+#: The loop interpreted (solve's evaluate, daqp.solve) and compiled
+#: (program_terms, daqp's C call; numba compiles it at its first call).
+_python_loop = sqp_loop.loop_with(_evaluate_python, _quadprog_python)
+_compiled_loop = njit(cache=True)(sqp_loop.loop_with(program_terms, _quadprog_native))
