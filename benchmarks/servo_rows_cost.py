@@ -8,7 +8,10 @@ and ``sqp-daqp`` with the torque rows (laws/servo_torque.py: as ``simulate`` run
 them) and without (the prediction, rate limit, braking and look-ahead only, as
 before them), as medians [us] and their ratio, in rotation within one process
 (``--rounds``), so the machine's drift hits both alike. The machine is shared:
-the ratios mean more than the times.
+the ratios mean more than the times. ``--before`` adds a third column: the rows as
+they were built until issue 24's seventh session (gravity's derivative by forward
+differences, n + 1 calls of Drake's gravity term, and M, C v, tau_g from three
+Drake calls), monkeypatched in, so before and after come from one run.
 """
 
 from __future__ import annotations
@@ -19,6 +22,7 @@ import sys
 
 import numpy as np
 
+from drake_constrained.laws.servo_torque import ServoTorque
 from drake_constrained.scenario import load_scenario
 from drake_constrained.simulation import simulate
 from drake_constrained.systems.controllers.base import OptimiserSystem
@@ -29,7 +33,34 @@ METHODS = {
 }
 
 
-def median_step_us(method: str, duration: float, rows: bool) -> float:
+def _old_gravity_and_derivative(self, q):
+    """The rows' gravity before: forward differences of Drake's term (1e-6 rad)."""
+
+    def gravity(q):
+        self._plant.SetPositions(self._context, self.arm.full_positions(np.asarray(q, float)))
+        return -(self._to_actuation @ self._plant.CalcGravityGeneralizedForces(self._context))
+
+    g = gravity(q)
+    dg = np.empty((g.size, q.size))
+    for j in range(q.size):
+        shifted = np.array(q, dtype=float)
+        shifted[j] += 1e-6
+        dg[:, j] = (gravity(shifted) - g) / 1e-6
+    return g, dg
+
+
+def _old_dynamics(self, q, v):
+    """M and C v - tau_g before: three Drake calls."""
+    plant, context, arm = self._plant, self._context, self.arm
+    plant.SetPositions(context, arm.full_positions(np.asarray(q, dtype=float)))
+    v_full = self._v_full
+    v_full[arm.v_indices] = v
+    plant.SetVelocities(context, v_full)
+    M = plant.CalcMassMatrix(context)
+    return M, plant.CalcBiasTerm(context) - plant.CalcGravityGeneralizedForces(context)
+
+
+def median_step_us(method: str, duration: float, rows: bool, before: bool = False) -> float:
     overrides = {
         **METHODS[method],
         "controller.alpha": 0.5,
@@ -42,12 +73,17 @@ def median_step_us(method: str, duration: float, rows: bool) -> float:
     def without_rows(self, servo_gain, time_step, effort_limit_scale=None):
         original(self, servo_gain, time_step)
 
+    new = ServoTorque._gravity_and_derivative, ServoTorque._dynamics
     if not rows:
         OptimiserSystem.predict_servo = without_rows
+    if before:
+        ServoTorque._gravity_and_derivative = _old_gravity_and_derivative
+        ServoTorque._dynamics = _old_dynamics
     try:
         result = simulate(scenario=scenario)
     finally:
         OptimiserSystem.predict_servo = original
+        ServoTorque._gravity_and_derivative, ServoTorque._dynamics = new
     return 1e6 * float(np.median(np.asarray(result.status)[:, 2]))
 
 
@@ -55,21 +91,28 @@ def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--duration", type=float, default=5.0)
     parser.add_argument("--rounds", type=int, default=3)
+    parser.add_argument("--before", action="store_true", help="also the rows as built before")
     args = parser.parse_args(argv)
-    print("method     with rows [us]  without [us]  ratio", flush=True)
+    header = "method     with rows [us]  without [us]  ratio"
+    print(header + ("  before [us]  ratio" if args.before else ""), flush=True)
     for method in METHODS:
-        ratios, with_, without = [], [], []
+        ratios, with_, without, old, old_ratios = [], [], [], [], []
         for _ in range(args.rounds):
             a = median_step_us(method, args.duration, True)
             b = median_step_us(method, args.duration, False)
             with_.append(a)
             without.append(b)
             ratios.append(a / b)
-        print(
+            if args.before:
+                old.append(median_step_us(method, args.duration, True, before=True))
+                old_ratios.append(old[-1] / b)
+        line = (
             f"{method:10} {statistics.median(with_):14.0f} {statistics.median(without):13.0f}"
-            f"  {statistics.median(ratios):5.2f}",
-            flush=True,
+            f"  {statistics.median(ratios):5.2f}"
         )
+        if args.before:
+            line += f"  {statistics.median(old):11.0f}  {statistics.median(old_ratios):5.2f}"
+        print(line, flush=True)
     return 0
 
 

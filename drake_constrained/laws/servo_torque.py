@@ -32,7 +32,9 @@ bounded too, with a look-ahead as the tube has: gravity at the step's end held
 
     tau_g(theta_0) + dtau_g/dq (T' + h) x  within  +-(1 - gravity_margin) limit,
 
-(dtau_g/dq by forward differences at theta_0), relaxed where the load is already
+(tau_g and dtau_g/dq at theta_0 in closed form, one compiled call:
+:mod:`~drake_constrained.maths.gravity`; forward differences of Drake's gravity
+term until issue 24's seventh session), relaxed where the load is already
 past that to "no further" (the rows then hold 0), so x = 0 always meets them. A
 step whose tube and constraint cannot meet gravity's rows is solved again
 without them (:meth:`TorqueRows.without_gravity`): they are a margin, the
@@ -48,6 +50,7 @@ from typing import NamedTuple
 import numpy as np
 
 from drake_constrained.errors import ValidationError
+from drake_constrained.maths.gravity import CompiledGravity
 from drake_constrained.maths.robot import Arm
 
 #: Fraction of each effort limit the predicted request keeps free (module docstring).
@@ -132,7 +135,23 @@ class ServoTorque:
         self._bound = (1.0 - float(margin)) * self.limits
         self._gravity_bound = (1.0 - float(gravity_margin)) * self.limits
         self._to_actuation = np.linalg.pinv(plant.MakeActuationMatrix())[self.rows]
+        others = np.setdiff1d(np.arange(plant.num_velocities()), arm.v_indices)
+        if np.any(self._to_actuation[:, others]):
+            # Gravity comes from the arm's chain (maths/gravity.py): a limited
+            # actuator on another joint would need that joint's share too.
+            raise ValidationError(
+                "robot", arm.spec.name, "effort-limited actuators on the arm's joints only"
+            )
+        #: B^+ on the arm's joints (the columns the gravity kernel fills).
+        self._arm_actuation = np.ascontiguousarray(self._to_actuation[:, arm.v_indices])
+        self._gravity_kernel = CompiledGravity(arm)
         self._v_full = np.zeros(plant.num_velocities())
+        self._g_full = np.zeros(plant.num_velocities())
+        # full_positions is the identity on an arm that is the whole plant: skip its
+        # checks on the per-step path.
+        self._positions_are_q = plant.num_positions() == arm.n and np.array_equal(
+            arm.q_indices, np.arange(arm.n)
+        )
 
     @property
     def size(self) -> int:
@@ -168,33 +187,23 @@ class ServoTorque:
             L.shape[0],
         )
 
-    #: Forward-difference step [rad] of dtau_g/dq (its error ~1e-6 relative).
-    DIFFERENCE = 1e-6
-
     def _gravity_and_derivative(self, q) -> tuple[np.ndarray, np.ndarray]:
         """(the servo's gravity term -tau_g(q) on the limited actuators [N m], its
-        derivative in the arm's q (rows, n) [N m/rad])."""
-        g = self._gravity(q)
-        dg = np.empty((g.size, q.size))
-        for j in range(q.size):
-            shifted = np.array(q, dtype=float)
-            shifted[j] += self.DIFFERENCE
-            dg[:, j] = (self._gravity(shifted) - g) / self.DIFFERENCE
-        return g, dg
-
-    def _gravity(self, q) -> np.ndarray:
-        plant, context = self._plant, self._context
-        plant.SetPositions(context, self.arm.full_positions(np.asarray(q, dtype=float)))
-        return -(self._to_actuation @ plant.CalcGravityGeneralizedForces(context))
+        derivative in the arm's q (rows, n) [N m/rad]): one compiled call."""
+        tau, dtau = self._gravity_kernel.at(q)
+        return -(self._arm_actuation @ tau), -(self._arm_actuation @ dtau)
 
     def _dynamics(self, q, v) -> tuple[np.ndarray, np.ndarray]:
         """(M(q), C(q, v) v - tau_g(q)) in the plant's velocities (the arm's joints at
-        (q, v), any other at rest, as the servo holds them)."""
+        (q, v), any other at rest, as the servo holds them): M and C v from Drake,
+        tau_g on the arm's joints from the chain (the only ones B^+ reads)."""
         plant, context, arm = self._plant, self._context, self.arm
-        plant.SetPositions(context, arm.full_positions(np.asarray(q, dtype=float)))
+        q = np.asarray(q, dtype=float)
+        plant.SetPositions(context, q if self._positions_are_q else arm.full_positions(q))
         v_full = self._v_full
         v_full[arm.v_indices] = v
         plant.SetVelocities(context, v_full)
         M = plant.CalcMassMatrix(context)
-        bias = plant.CalcBiasTerm(context) - plant.CalcGravityGeneralizedForces(context)
-        return M, bias
+        g_full = self._g_full
+        g_full[arm.v_indices] = self._gravity_kernel.at(q)[0]
+        return M, plant.CalcBiasTerm(context) - g_full
