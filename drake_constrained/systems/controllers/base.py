@@ -242,42 +242,45 @@ class ControllerSystem(LeafSystem):
             discrete_state.get_mutable_vector(self._law_state).SetZero()
 
     def _update(self, context, discrete_state):
+        # Per-step Python kept to one pybind call per value where Drake offers it
+        # (DiscreteValues.get_value / set_value: the numbers are the same); the
+        # law gets copies of the Context's vectors, never views into it.
         if self._gain_inputs:
             self._read_gains(context)
+        values = context.get_discrete_state()
+        previous = values.get_value(self._command).copy()
         inputs = (
             self.theta_input.Eval(context),
             self.p_d_input.Eval(context),
             self.p_d_dot_input.Eval(context),
             self.p_d_next_input.Eval(context),
-            context.get_discrete_state(self._command).CopyToVector(),
+            previous,
         )
         if self._servo_state is not None:
-            self._servo_velocity = context.get_discrete_state(self._servo_state).CopyToVector()
+            self._servo_velocity = values.get_value(self._servo_state).copy()
         if self._law_state is None:
             start = time.perf_counter()
             result = self.compute(context.get_time(), *inputs)
         else:
-            state = context.get_discrete_state(self._law_state).CopyToVector()
+            state = values.get_value(self._law_state).copy()
             start = time.perf_counter()
             result = self.compute(context.get_time(), *inputs, state=state)
         self._add_time(time.perf_counter() - start)
         if self._law_state is not None and result.state is not None:
-            discrete_state.get_mutable_vector(self._law_state).SetFromVector(result.state)
+            discrete_state.set_value(self._law_state, result.state)
         command = result.theta_dot
-        if not np.all(np.isfinite(command)):
+        if not np.isfinite(command).all():
             # Never let NaN reach the state: hold still and say so.
             command = np.zeros_like(command)
             result = result._replace(status=StepStatus.FALLBACK)
         if self._servo_state is not None:
             lag = self.servo_lag
-            v1 = lag.first_velocity(self._servo_velocity, inputs[4])
-            discrete_state.get_mutable_vector(self._servo_state).SetFromVector(
-                lag.end_velocity(v1, command)
-            )
+            v1 = lag.first_velocity(self._servo_velocity, previous)
+            discrete_state.set_value(self._servo_state, lag.end_velocity(v1, command))
             self._servo_velocity = None
-        discrete_state.get_mutable_vector(self._command).SetFromVector(command)
-        discrete_state.get_mutable_vector(self._status).SetFromVector(
-            [float(result.status), float(result.solver_code)]
+        discrete_state.set_value(self._command, command)
+        discrete_state.set_value(
+            self._status, np.array((float(result.status), float(result.solver_code)))
         )
 
 
