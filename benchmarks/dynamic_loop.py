@@ -16,9 +16,11 @@ read against it.
 Part 2, the loop alone (no controller; a constant command of 0.05 rad/s per
 joint from theta(0), 5 s): the cost of one plant step [us] of the dynamic loop as
 built (no SceneGraph, SAP, unsampled output ports), with each of Drake's
-other defaults put back, on TAMSI, without its three loggers, of the plant alone (no servo;
-gravity off, so the arm stays at rest off its limits), of a trivial discrete
-system at 1 kHz (the Simulator's own cost per step), and at a 2 ms plant step.
+other defaults put back, on TAMSI, without its two loggers, as built before
+issue 24's seventh session (a third logger, of the applied torque, and B^+ = I as
+a gain), of the plant alone (no servo; gravity off, so the arm stays at rest off
+its limits), of a trivial discrete system at 1 kHz (the Simulator's own cost
+per step), and at a 2 ms plant step.
 Variants in rotation, best of ``--rounds``.
 
 Part 3, the plant's step broken down (the plant alone, no servo, a zero torque,
@@ -69,6 +71,7 @@ VARIANTS = {
     "TAMSI": {"discrete_approximation": "tamsi"},
     "Drake's defaults (SceneGraph, sampled)": {"scene_graph": True, "sampled_output_ports": True},
     "as built, no loggers": {"_loggers": False},
+    "as built, 3 loggers and B^+ (before)": {"_before": True},
     "as built, dt = 2 ms": {"_time_step": 0.002},
 }
 
@@ -136,14 +139,26 @@ def loop_alone(options: dict, seconds: float = 5.0) -> float:
 
     options = dict(options)
     loggers = options.pop("_loggers", True)
+    before = options.pop("_before", False)
     dt = options.pop("_time_step", 0.001)
     builder = DiagramBuilder()
     loop = add_dynamic_loop(
         builder, BAXTER_RIGHT_ARM, np.array(PAPER_THETA0), time_step=dt, servo_gain=100.0, **options
     )
     if not loggers:
-        for logger in loop.servo[:3]:
+        for logger in loop.servo[:2]:
             builder.RemoveSystem(logger)
+    if before:  # the loop as built before: B^+ = I as a gain, the applied torque logged
+        from pydrake.systems.primitives import LogVectorOutput, MatrixGain
+
+        systems = {system.get_name(): system for system in builder.GetSystems()}
+        gain = builder.AddSystem(MatrixGain(np.eye(7)))
+        builder.Connect(
+            systems["servo_inverse_dynamics"].get_output_port_generalized_force(),
+            gain.get_input_port(),
+        )
+        LogVectorOutput(gain.get_output_port(), builder, dt)
+        LogVectorOutput(systems["servo_saturation"].get_output_port(), builder, dt)
     command = builder.AddSystem(ConstantVectorSource(np.full(7, 0.05)))
     builder.Connect(command.get_output_port(), loop.theta_dot_d)
     return _per_step(builder.Build(), seconds, dt)

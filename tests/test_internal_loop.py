@@ -173,6 +173,38 @@ def test_the_dynamic_loops_plant_has_no_scene_graph_and_unsampled_ports(arm):
         assert {"servo_inverse_dynamics", "servo_saturation"} <= names
 
 
+def test_the_applied_torque_is_what_the_saturation_gave_the_plant(arm):
+    """The loop logs the request only; the applied torque of its logs (the request
+    clipped) against a logger on the Saturation system's own output, bit for bit,
+    on a run that clips (0.05 rad/s from rest)."""
+    from pydrake.systems.analysis import Simulator
+    from pydrake.systems.framework import DiagramBuilder
+    from pydrake.systems.primitives import ConstantVectorSource, LogVectorOutput
+
+    from drake_constrained.systems.internal_loop import add_dynamic_loop
+
+    q0 = np.asarray(load_scenario("case1").q0)
+    builder = DiagramBuilder()
+    loop = add_dynamic_loop(builder, arm.spec, q0, time_step=0.001, servo_gain=100.0)
+    systems = {system.get_name(): system for system in builder.GetSystems()}
+    applied = LogVectorOutput(systems["servo_saturation"].get_output_port(), builder, 0.001)
+    plant = arm.plant
+    ctx = plant.CreateDefaultContext()
+    plant.SetPositions(ctx, arm.full_positions(q0))
+    # The signs that load s1 against gravity the most (as the test above).
+    direction = np.sign(gravity_torque(arm, q0)[1]) * np.sign(plant.CalcMassMatrix(ctx)[1])
+    source = builder.AddSystem(ConstantVectorSource(0.05 * direction))
+    builder.Connect(source.get_output_port(), loop.theta_dot_d)
+    assert sum(isinstance(s, type(applied)) for s in builder.GetSystems()) == 3
+    simulator = Simulator(builder.Build())
+    simulator.AdvanceTo(0.2)
+    context = simulator.get_context()
+    logs = loop.servo.logs(context)
+    logged = applied.FindLog(context).data()[:, : len(logs["t"])].T
+    np.testing.assert_array_equal(logs["applied"], logged)
+    assert np.any(logs["applied"] != logs["requested"])  # it clipped
+
+
 def test_both_dynamic_loops_agree_where_the_coriolis_terms_are_small(arm):
     """The Drake servo and the Python one differ by the Coriolis terms only (the
     former compensates them): on a slow run (0.03 rad/s) their theta agree to

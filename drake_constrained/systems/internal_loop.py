@@ -10,9 +10,10 @@
     systems (:func:`add_dynamic_loop`): Drake's ``InverseDynamics`` asked for the
     acceleration K_v (theta_dot_d - v), i.e. tau = M(q) K_v (theta_dot_d - v) +
     C(q, v) v - tau_g(q), then a ``Saturation`` at the actuators' effort limits.
-    The requested and the applied torque and the plant's state are logged at every
-    plant step (``LogVectorOutput``), and the saturation figures are read from the
-    logs (:class:`DrakeServo`). No Python system is evaluated at the plant's step.
+    The requested torque and the plant's state are logged at every plant step
+    (``LogVectorOutput``; the applied torque is the request clipped, recovered from
+    it bit for bit), and the saturation figures are read from the logs
+    (:class:`DrakeServo`). No Python system is evaluated at the plant's step.
     It shows what the ideal loop hides: velocity lag after every command step and
     torque saturation (Baxter's gravity takes 84 % of s1's 50 N m at theta(0)).
 ``dynamic-python``
@@ -312,9 +313,13 @@ class DrakeServo(NamedTuple):
     sample k is what the plant received over [t_k, t_k+1]; the sample at the final
     time is no step and is dropped.
 
+    What the plant received is the request clipped at ``limits`` (the
+    ``Saturation`` system's min(max(u, -limit), limit), exact in floating point):
+    :meth:`logs` recomputes it from the request rather than logging it too (a
+    third 1 kHz logger).
+
     Attributes:
         requested: the logger of the request B^+ (M K_v e + C v - tau_g) [N m].
-        applied: the logger of what the plant received (the request clipped).
         state: the logger of the plant's state [q; v].
         limits: (nu,) the clip [N m] (inf: none).
         actuator_of_joint: (n,) arm joint -> actuator (-1: none, reported as 0).
@@ -324,7 +329,6 @@ class DrakeServo(NamedTuple):
     """
 
     requested: object
-    applied: object
     state: object
     limits: np.ndarray
     actuator_of_joint: np.ndarray
@@ -344,10 +348,11 @@ class DrakeServo(NamedTuple):
         t = log.sample_times()
         t = t[t < root_context.get_time() - 0.5 * self.time_step]
         state = self._steps(root_context, self.state)
+        requested = self._steps(root_context, self.requested).T
         return {
             "t": t,
-            "requested": self._steps(root_context, self.requested).T,
-            "applied": self._steps(root_context, self.applied).T,
+            "requested": requested,
+            "applied": np.clip(requested, -self.limits, self.limits),
             "v": state[self.num_positions :][self.v_indices].T,
         }
 
@@ -438,9 +443,6 @@ def add_dynamic_loop(
         "servo_inverse_dynamics",
         InverseDynamics(plant, InverseDynamics.InverseDynamicsMode.kInverseDynamics),
     )
-    to_actuation = builder.AddNamedSystem(
-        "servo_requested_actuation", MatrixGain(np.linalg.pinv(plant.MakeActuationMatrix()))
-    )
     clip = builder.AddNamedSystem("servo_saturation", SaturationSystem(-limits, limits))
     state = plant.get_state_output_port()
     builder.Connect(state, command.get_input_port(1))
@@ -449,17 +451,20 @@ def add_dynamic_loop(
         acceleration.get_output_port(), inverse_dynamics.get_input_port_desired_acceleration()
     )
     builder.Connect(state, inverse_dynamics.get_input_port_estimated_state())
-    builder.Connect(
-        inverse_dynamics.get_output_port_generalized_force(), to_actuation.get_input_port()
-    )
-    builder.Connect(to_actuation.get_output_port(), clip.get_input_port())
+    requested = inverse_dynamics.get_output_port_generalized_force()
+    to_actuation = np.linalg.pinv(plant.MakeActuationMatrix())
+    # One actuator per velocity in order (Baxter's arm): B^+ = I exactly, and a
+    # gain of I changes no finite value (x 1 + 0 y + ...), so the generalised force
+    # is the request itself, one system fewer evaluated per plant step; otherwise
+    # B^+ as a gain.
+    if not np.array_equal(to_actuation, np.eye(plant.num_velocities())):
+        gain = builder.AddNamedSystem("servo_requested_actuation", MatrixGain(to_actuation))
+        builder.Connect(requested, gain.get_input_port())
+        requested = gain.get_output_port()
+    builder.Connect(requested, clip.get_input_port())
     builder.Connect(clip.get_output_port(), plant.get_actuation_input_port())
     loggers = []
-    for name, port in (
-        ("requested", to_actuation.get_output_port()),
-        ("applied", clip.get_output_port()),
-        ("state", state),
-    ):
+    for name, port in (("requested", requested), ("state", state)):
         logger = LogVectorOutput(port, builder, time_step)
         logger.set_name(f"log_servo_{name}")
         loggers.append(logger)
