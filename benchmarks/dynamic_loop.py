@@ -30,11 +30,19 @@ limits (set to +-inf before the plant is finalised: SAP then has no limit
 constraint), with gravity (the arm falls onto its limits: SAP's limit
 constraints become active), with sampled output ports; and what the closed loop
 adds per plant step beside it: the servo's ``InverseDynamics`` (its own
-plant context, one inverse-dynamics pass per step), the three 1 kHz loggers,
+plant context, one inverse-dynamics pass per step), the loop's two 1 kHz loggers
+(three before issue 24's seventh session),
 and a Python ``Simulator`` monitor that returns at once (what
 ``DivergenceStop`` cost between control samples while it was the Simulator's
 monitor; ``simulate`` now checks at the control samples only, a publish event
 at T: systems/divergence.py).
+
+Part 4 (``--approximations``): what each discrete approximation would change in
+the closed loop (case I, ``--duration``, kinematic exp. 1 and ``sqp-daqp``, the
+plant built by ``simulate`` with each approximation in turn: Baxter's arm has no
+collision geometry and no SceneGraph, so only the joint limits are constraints):
+the run's CPU time (best of ``--rounds``), the largest |theta - theta_lagged|
+[rad] against the run as built, tracking and saturation figures.
 
 The machine is shared: the load average before and after is printed.
 """
@@ -221,7 +229,7 @@ def plant_alone(
         builder.Connect(plant.get_state_output_port(), dynamics.get_input_port_estimated_state())
         LogVectorOutput(dynamics.get_output_port_generalized_force(), builder, 0.001)
     if loggers:
-        for port in (zero.get_output_port(), zero.get_output_port(), plant.get_state_output_port()):
+        for port in (zero.get_output_port(), plant.get_state_output_port()):
             LogVectorOutput(port, builder, 0.001)
     monitor = None
     if python_monitor:
@@ -245,9 +253,54 @@ PLANT_VARIANTS = {
     "  gravity on (falls onto its limits)": {"gravity": True},
     "  sampled output ports": {"sampled": True},
     "  + the servo's InverseDynamics": {"inverse_dynamics": True},
-    "  + three 1 kHz loggers": {"loggers": True},
+    "  + the loop's two 1 kHz loggers": {"loggers": True},
     "  + a Python Simulator monitor": {"python_monitor": True},
 }
+
+
+def approximations(duration: float, rounds: int) -> dict:
+    """Part 4: each discrete approximation in the closed loop, against ``lagged``."""
+    from functools import partial
+
+    from drake_constrained import simulation
+    from drake_constrained.maths.robot import load_arm
+    from drake_constrained.scenario import load_scenario
+    from drake_constrained.systems.internal_loop import DISCRETE_APPROXIMATIONS
+
+    base = load_scenario("case1", {"duration": duration, "internal_loop.kind": "dynamic"})
+    arm = load_arm(base.robot)
+    built = simulation.add_dynamic_loop
+    rows = {}
+    try:
+        for name, overrides in CONTROLLERS.items():
+            scenario = base.with_overrides(overrides)
+            reference = None
+            # The first run compiles the kernels: a warm-up, then lagged (the loop as
+            # built, the reference), then the others.
+            simulation.simulate(scenario=scenario.with_overrides({"duration": 0.1}), arm=arm)
+            order = ["lagged", *(a for a in DISCRETE_APPROXIMATIONS if a != "lagged")]
+            for approximation in order:
+                simulation.add_dynamic_loop = partial(built, discrete_approximation=approximation)
+                cpu = []
+                for _ in range(rounds):
+                    start = time.process_time()
+                    result = simulation.simulate(scenario=scenario, arm=arm)
+                    cpu.append(time.process_time() - start)
+                if approximation == "lagged":
+                    reference = result.theta
+                s = result.summary
+                rows[f"{name} / {approximation}"] = {
+                    "cpu_s_best": min(cpu),
+                    "theta_change_vs_lagged_rad": float(np.abs(result.theta - reference).max())
+                    if reference is not None and result.theta.shape == reference.shape
+                    else None,
+                    "tracking_error_max_m": s["tracking_error_max_m"],
+                    "constraint_violation_max": s["constraint_violation_max"],
+                    "torque_saturation_fraction": s["torque_saturation_fraction"],
+                }
+    finally:
+        simulation.add_dynamic_loop = built
+    return rows
 
 
 def trivial(seconds: float = 5.0) -> float:
@@ -275,6 +328,19 @@ def _per_step(diagram, seconds: float, dt: float, monitor=None) -> float:
     return 1e6 * (time.perf_counter() - start) / round(seconds / dt)
 
 
+def plant_part(report: dict, rounds: int) -> None:
+    """Part 3 into ``report``, printed."""
+    plant = {name: [] for name in [*PLANT_VARIANTS, "trivial discrete system"]}
+    for _ in range(rounds):
+        for name, options in PLANT_VARIANTS.items():
+            plant[name].append(plant_alone(**options))
+        plant["trivial discrete system"].append(trivial())
+    report["plant_step_us"] = {name: float(min(v)) for name, v in plant.items()}
+    print(f"\nthe plant's step broken down, zero torque, 5 s: us per plant step (best of {rounds})")
+    for name, us in report["plant_step_us"].items():
+        print(f"  {name:<48}{us:8.1f}")
+
+
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--duration", type=float, default=40.0, help="t_f [s] (40)")
@@ -282,6 +348,8 @@ def main(argv=None) -> int:
     parser.add_argument("--json", type=Path, metavar="FILE", help="write the figures")
     parser.add_argument("--skip-closed-loop", action="store_true")
     parser.add_argument("--skip-loop-alone", action="store_true", help="skip part 2")
+    parser.add_argument("--skip-plant", action="store_true", help="skip part 3")
+    parser.add_argument("--approximations", action="store_true", help="part 4")
     args = parser.parse_args(argv)
     report = {"load_start": list(os.getloadavg()), "cores": len(os.sched_getaffinity(0))}
     print(f"load average {report['load_start']} on {report['cores']} cores", flush=True)
@@ -323,18 +391,28 @@ def main(argv=None) -> int:
         )
         for name, us in report["per_plant_step_us"].items():
             print(f"  {name:<40}{us:8.1f}")
-    plant = {name: [] for name in [*PLANT_VARIANTS, "trivial discrete system"]}
-    for _ in range(args.rounds):
-        for name, options in PLANT_VARIANTS.items():
-            plant[name].append(plant_alone(**options))
-        plant["trivial discrete system"].append(trivial())
-    report["plant_step_us"] = {name: float(min(v)) for name, v in plant.items()}
-    print(
-        f"\nthe plant's step broken down, zero torque, 5 s: us per plant step (best of "
-        f"{args.rounds})"
-    )
-    for name, us in report["plant_step_us"].items():
-        print(f"  {name:<48}{us:8.1f}")
+    if not args.skip_plant:
+        plant_part(report, args.rounds)
+    if args.approximations:
+        rows = approximations(args.duration, args.rounds)
+        report["approximations"] = rows
+        print(
+            f"\neach discrete approximation in the closed loop, case I, {args.duration:g} s"
+            f" (CPU best of {args.rounds})"
+        )
+        print(
+            f"{'controller / approximation':<40}{'CPU [s]':>9}{'|dtheta| [rad]':>16}"
+            f"{'track [mm]':>11}{'plane [m]':>11}{'sat.':>8}"
+        )
+        for name, row in rows.items():
+            change = row["theta_change_vs_lagged_rad"]
+            print(
+                f"{name:<40}{row['cpu_s_best']:9.3f}"
+                + (f"{change:16.2e}" if change is not None else f"{'-':>16}")
+                + f"{1e3 * row['tracking_error_max_m']:11.4f}"
+                f"{row['constraint_violation_max']:11.2e}"
+                f"{100 * row['torque_saturation_fraction']:7.2f}%"
+            )
     report["load_end"] = list(os.getloadavg())
     print(f"\nload average at end: {report['load_end']}")
     if args.json:
