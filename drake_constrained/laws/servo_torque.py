@@ -147,10 +147,12 @@ class ServoTorque:
         self._gravity_kernel = CompiledGravity(arm)
         self._v_full = np.zeros(plant.num_velocities())
         self._g_full = np.zeros(plant.num_velocities())
-        # full_positions is the identity on an arm that is the whole plant: skip its
-        # checks on the per-step path.
-        self._positions_are_q = plant.num_positions() == arm.n and np.array_equal(
-            arm.q_indices, np.arange(arm.n)
+        # An arm that is the whole plant (q, v in order): its state is set in one
+        # call, without full_positions' checks, on the per-step path.
+        self._state_is_arm = (
+            plant.num_positions() == plant.num_velocities() == arm.n
+            and np.array_equal(arm.q_indices, np.arange(arm.n))
+            and np.array_equal(arm.v_indices, np.arange(arm.n))
         )
 
     @property
@@ -199,10 +201,13 @@ class ServoTorque:
         tau_g on the arm's joints from the chain (the only ones B^+ reads)."""
         plant, context, arm = self._plant, self._context, self.arm
         q = np.asarray(q, dtype=float)
-        plant.SetPositions(context, q if self._positions_are_q else arm.full_positions(q))
         v_full = self._v_full
         v_full[arm.v_indices] = v
-        plant.SetVelocities(context, v_full)
+        if self._state_is_arm:  # one pybind call for the state
+            plant.SetPositionsAndVelocities(context, np.concatenate((q, v_full)))
+        else:
+            plant.SetPositions(context, arm.full_positions(q))
+            plant.SetVelocities(context, v_full)
         M = plant.CalcMassMatrix(context)
         g_full = self._g_full
         g_full[arm.v_indices] = self._gravity_kernel.at(q)[0]
