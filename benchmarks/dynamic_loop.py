@@ -2,9 +2,9 @@
 
     .venv/bin/python benchmarks/dynamic_loop.py [--duration S] [--rounds N] [--json FILE]
 
-Part 1, closed loop (case I, ``--duration`` 40 s): ``simulate()``'s ``wall_time_s``
-(building the diagram included) of the kinematic controller (Table 2 exp. 1) and
-of the SQP on ``sqp-daqp``, each with the ``ideal``, ``dynamic`` (Drake's servo)
+Part 1, closed loop (case I, ``--duration`` 40 s): the CPU time of ``simulate()``
+(``time.process_time``) and its ``wall_time_s`` (building the diagram included)
+of the kinematic controller (Table 2 exp. 1) and of the SQP on ``sqp-daqp``, each with the ``ideal``, ``dynamic`` (Drake's servo)
 and ``dynamic-python`` (the Python servo before) loop, in rotation over
 ``--rounds`` rounds; the table shows medians over rounds, each dynamic run's
 ratio to the ideal run of the same round, and "rest": the wall time less the sum
@@ -44,7 +44,9 @@ collision geometry and no SceneGraph, so only the joint limits are constraints):
 the run's CPU time (best of ``--rounds``), the largest |theta - theta_lagged|
 [rad] against the run as built, tracking and saturation figures.
 
-The machine is shared: the load average before and after is printed.
+Parts 2 and 3 give CPU time per plant step (``time.process_time`` around
+``AdvanceTo``; wall time before issue 24's seventh session). The machine is
+shared: the load average before and after is printed.
 """
 
 from __future__ import annotations
@@ -100,13 +102,16 @@ def closed_loop(duration: float, rounds: int) -> dict:
         simulate(scenario=base.with_overrides({**overrides, "duration": 0.1}), arm=arm)
     walls = {(c, loop): [] for c in CONTROLLERS for loop in LOOPS}
     rests = {(c, loop): [] for c in CONTROLLERS for loop in LOOPS}
+    cpus = {(c, loop): [] for c in CONTROLLERS for loop in LOOPS}
     summaries = {}
     bare = []
     for round_ in range(rounds):
         for name, overrides in CONTROLLERS.items():
             for loop in LOOPS:
                 scenario = base.with_overrides({**overrides, "internal_loop.kind": loop})
+                start = time.process_time()
                 result = simulate(scenario=scenario, arm=arm)
+                cpus[(name, loop)].append(time.process_time() - start)
                 walls[(name, loop)].append(result.wall_time_s)
                 # What is not the controller's compute(): the loop, monitor, loggers,
                 # the Simulator, building the diagram.
@@ -118,10 +123,14 @@ def closed_loop(duration: float, rounds: int) -> dict:
     rows = {}
     for name in CONTROLLERS:
         ideal = np.array(walls[(name, "ideal")])
+        ideal_cpu = np.array(cpus[(name, "ideal")])
         for loop in LOOPS:
             w = np.array(walls[(name, loop)])
+            c = np.array(cpus[(name, loop)])
             s = summaries[(name, loop)]
             rows[f"{name} / {loop}"] = {
+                "cpu_s_median": float(np.median(c)),
+                "cpu_ratio_to_ideal_median": float(np.median(c / ideal_cpu)),
                 "wall_s_median": float(np.median(w)),
                 "rest_s_median": float(np.median(rests[(name, loop)])),
                 "ratio_to_ideal_median": float(np.median(w / ideal)),
@@ -323,9 +332,11 @@ def _per_step(diagram, seconds: float, dt: float, monitor=None) -> float:
     if monitor is not None:
         simulator.set_monitor(monitor)
     simulator.Initialize()
-    start = time.perf_counter()
+    # CPU time of the process (Drake steps these diagrams on one thread): on a
+    # shared machine far less inflated than the wall time.
+    start = time.process_time()
     simulator.AdvanceTo(seconds)
-    return 1e6 * (time.perf_counter() - start) / round(seconds / dt)
+    return 1e6 * (time.process_time() - start) / round(seconds / dt)
 
 
 def plant_part(report: dict, rounds: int) -> None:
@@ -362,13 +373,15 @@ def main(argv=None) -> int:
             f"{closed['bare_diffik_median_ms']:.3f} ms (median)"
         )
         print(
-            f"{'controller / loop':<46}{'wall [s]':>9}{'x ideal':>9}{'rest [s]':>9}"
+            f"{'controller / loop':<46}{'CPU [s]':>9}{'x ideal':>9}{'wall [s]':>9}"
+            f"{'x ideal':>9}{'rest [s]':>9}"
             f"{'track [mm]':>11}{'plane [m]':>11}{'sat.':>8}"
         )
         for name, row in closed["rows"].items():
             sat = row["torque_saturation_fraction"]
             print(
-                f"{name:<46}{row['wall_s_median']:9.3f}"
+                f"{name:<46}{row['cpu_s_median']:9.3f}{row['cpu_ratio_to_ideal_median']:9.2f}"
+                f"{row['wall_s_median']:9.3f}"
                 f"{row['ratio_to_ideal_median']:9.2f}{row['rest_s_median']:9.3f}"
                 f"{1e3 * row['tracking_error_max_m']:11.4f}"
                 f"{row['constraint_violation_max']:11.2e}"
