@@ -4,14 +4,14 @@
 
 Part 1, closed loop (case I, ``--duration`` 40 s): the CPU time of ``simulate()``
 (``time.process_time``) and its ``wall_time_s`` (building the diagram included)
-of the kinematic controller (Table 2 exp. 1) and of the SQP on ``sqp-daqp``, each with the ``ideal``, ``dynamic`` (Drake's servo)
-and ``dynamic-python`` (the Python servo before) loop, in rotation over
-``--rounds`` rounds; the table shows medians over rounds, each dynamic run's
-ratio to the ideal run of the same round, and "rest": the wall time less the sum
-of the controller's step times (the loop, monitor, loggers, Simulator and the
-diagram's building). A bare ``DoDifferentialInverseKinematics``
-call is timed after each round (benchmarks/step_time.py), so the figures can be
-read against it.
+of the kinematic controller (Table 2 exp. 1) and of the SQP on ``sqp-daqp``,
+each with the ``ideal``, ``dynamic`` (Drake's servo) and ``dynamic-python``
+(the Python servo before) loop, in rotation over ``--rounds`` rounds; the table
+shows medians over rounds, each dynamic run's ratio to the ideal run of the same
+round, and "rest": the wall time less the sum of the controller's step times
+(the loop, monitor, loggers, Simulator and the diagram's building). A bare
+``DoDifferentialInverseKinematics`` call is timed after each round
+(benchmarks/step_time.py), so the figures can be read against it.
 
 Part 2, the loop alone (no controller; a constant command of 0.05 rad/s per
 joint from theta(0), 5 s): the cost of one plant step [us] of the dynamic loop as
