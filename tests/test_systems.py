@@ -16,15 +16,12 @@ the QP also run behind the dynamic loop's servo, whose predicted arm velocity
 
 from __future__ import annotations
 
-import math
-
 import numpy as np
 import pytest
 from pydrake.systems.analysis import InitializeParams, ResetIntegratorFromFlags, Simulator
 
 from drake_constrained.scenario import load_scenario
 from drake_constrained.simulation import build_diagram
-from drake_constrained.systems.trajectory import next_sample_time
 
 KINDS = {
     "kinematic": {"controller.K_k": 5.0, "controller.K_r": 0.5},
@@ -186,11 +183,7 @@ def test_the_controller_previews_the_path_its_source_outputs(built):
     source = built.diagram.GetSubsystemByName("trajectory")
     context = source.CreateDefaultContext()
     for t in (0.0, 3.7, controller.task_duration):
-        # The source's ports are state: initialised at t, they hold the path at
-        # t's first sample (systems/trajectory.py).
         context.SetTime(t)
-        source.ExecuteInitializationEvents(context)
-        t = next_sample_time(controller.period, math.nextafter(t, -math.inf))
         p_d, p_d_dot = controller.path_preview.evaluate(t)
         np.testing.assert_array_equal(p_d, source.GetOutputPort("p_d").Eval(context))
         np.testing.assert_array_equal(p_d_dot, source.GetOutputPort("p_d_dot").Eval(context))

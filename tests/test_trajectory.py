@@ -54,106 +54,24 @@ def test_case2_is_piecewise_linear_with_corners_and_right_derivatives():
     assert path.evaluate(5.0)[1][2] == pytest.approx(-0.030 / 5.0)
 
 
-def _probe_diagram(path, T):
-    """The source wired to a probe with the controllers' periodic update (T, 0) that
-    records its time and the three ports, and to a logger publishing every T."""
-    from pydrake.systems.framework import DiagramBuilder, LeafSystem
-    from pydrake.systems.primitives import LogVectorOutput
-
+def test_the_source_gives_each_context_the_path_at_its_own_time():
+    # The source keeps its last evaluations (one step reads p_d, p_d_dot and
+    # p_d(t + T)): two Contexts at different times, read in turns, each get the
+    # path's own numbers bit for bit.
     from drake_constrained.systems.trajectory import TrajectorySource
 
-    class Probe(LeafSystem):
-        def __init__(self):
-            super().__init__()
-            self.ports = [self.DeclareVectorInputPort(name, 3) for name in NAMES]
-            self.seen = []
-            self.DeclareDiscreteState(1)
-            self.DeclarePeriodicDiscreteUpdateEvent(T, 0.0, self._update)
-
-        def _update(self, context, discrete_state):
-            values = [port.Eval(context).copy() for port in self.ports]
-            self.seen.append((context.get_time(), values))
-
-    builder = DiagramBuilder()
-    source = builder.AddSystem(TrajectorySource(path, T))
-    probe = builder.AddSystem(Probe())
-    for name, port in zip(NAMES, probe.ports, strict=True):
-        builder.Connect(source.GetOutputPort(name), port)
-    logger = LogVectorOutput(source.GetOutputPort("p_d"), builder, T)
-    return builder.Build(), probe, logger
-
-
-NAMES = ("p_d", "p_d_dot", "p_d_next")
-
-
-def _expected(path, t, T):
-    return path.evaluate(t)[0], path.evaluate(t)[1], path.evaluate(t + T)[0]
-
-
-@pytest.mark.parametrize("T", [0.01, 0.003])
-def test_the_source_gives_each_sample_the_path_at_that_very_time(T):
-    # The ports are state (read without a Python call): at every periodic update of
-    # a controller, and at every logger sample, they hold the path at the event's
-    # own time bit for bit, as ports that evaluate p_d(t) at each read did. Two
-    # Simulators advanced interleaved, started at a sample, between samples, just
-    # past one (0.1 + 0.2), and one re-initialised at another time.
-    from pydrake.systems.analysis import Simulator
-
     path = PaperPath(p0=P0, shape=PathShape.TRIANGLE)
-    diagram, probe, logger = _probe_diagram(path, T)
-    for starts in ((0.0, 0.5), (0.0123, 0.1 + 0.2), (7.0, 3.7)):
-        sims = []
-        for t0 in starts:
-            sim = Simulator(diagram)
-            sim.get_mutable_context().SetTime(t0)
-            sim.Initialize()
-            sims.append(sim)
-        seen = {id(sim): [] for sim in sims}
-        for step in range(1, 40):
-            for t0, sim in zip(starts, sims, strict=True):
-                probe.seen.clear()
-                sim.AdvanceTo(t0 + step * T / 3.0)
-                seen[id(sim)] += probe.seen
-        for t0, sim in zip(starts, sims, strict=True):
-            times = [t for t, _ in seen[id(sim)]]
-            assert len(times) >= 10 and times[0] >= t0
-            for t, values in seen[id(sim)]:
-                for name, value, expected in zip(NAMES, values, _expected(path, t, T), strict=True):
-                    assert np.array_equal(value, expected), (name, t0, t)
-            log = logger.FindLog(sim.get_context())
-            for k, t in enumerate(log.sample_times()):
-                assert np.array_equal(log.data()[:, k], path.evaluate(t)[0]), (t0, t)
-
-
-def test_next_sample_time_is_drakes_event_time():
-    # The times a periodic event fires at, from a Simulator, against
-    # next_sample_time from the previous one (the source's prediction).
-    from pydrake.systems.analysis import Simulator
-
-    from drake_constrained.systems.trajectory import next_sample_time
-
-    path = PaperPath(p0=P0, shape=PathShape.SMOOTH)
-    for T in (0.01, 0.003, 0.007):
-        diagram, probe, _ = _probe_diagram(path, T)
-        sim = Simulator(diagram)
-        sim.Initialize()
-        sim.AdvanceTo(2000 * T)
-        times = [t for t, _ in probe.seen]
-        assert len(times) == 2000  # 0 .. 1999 T: AdvanceTo stops before the updates at its end
-        assert all(next_sample_time(T, a) == b for a, b in zip(times, times[1:], strict=False))
-        # At least one sample where t + T is not the next sample (why the source
-        # evaluates p_d(t + T) and p_d(t_next) separately).
-        assert any(a + T != b for a, b in zip(times, times[1:], strict=False))
-
-
-def test_a_context_moved_without_initialising_is_refused():
-    from pydrake.systems.analysis import Simulator
-
-    path = PaperPath(p0=P0, shape=PathShape.TRIANGLE)
-    diagram, _, _ = _probe_diagram(path, 0.01)
-    sim = Simulator(diagram)
-    sim.Initialize()
-    sim.AdvanceTo(0.05)
-    sim.get_mutable_context().SetTime(1.0)
-    with pytest.raises(RuntimeError, match="[Ii]nitiali[sz]e"):
-        sim.AdvanceTo(1.05)
+    T = 0.01
+    source = TrajectorySource(path, T)
+    contexts = [source.CreateDefaultContext() for _ in range(2)]
+    for t in (0.0, 3.7, 0.01, 3.71, 9.995, 0.0, 3.7, 10.005):
+        for i, context in enumerate(contexts):
+            time = t + 5.0 * i
+            context.SetTime(time)
+            for name, expected in (
+                ("p_d", path.evaluate(time)[0]),
+                ("p_d_dot", path.evaluate(time)[1]),
+                ("p_d_next", path.evaluate(time + T)[0]),
+            ):
+                value = source.GetOutputPort(name).Eval(context)
+                assert np.array_equal(value, expected), (name, time)
