@@ -81,7 +81,7 @@ def gravity_load(torque) -> SliceLoad:
     plant), so the ridges are configurations the step's gravity rows allow."""
     # ServoTorque's own gravity term and derivative (private: read, not changed).
     bound = (1.0 - GRAVITY_MARGIN) * torque.limits
-    return SliceLoad(torque._gravity_and_derivative, bound, [None, None, None])
+    return SliceLoad(torque.gravity_and_derivative, bound, [None, None, None])
 
 
 def horizon_task(step_problem: StepProblem, path, start: float, theta: np.ndarray, steps: int):
