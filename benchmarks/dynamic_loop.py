@@ -135,9 +135,11 @@ def closed_loop(duration: float, rounds: int) -> dict:
                 "rest_s_median": float(np.median(rests[(name, loop)])),
                 "ratio_to_ideal_median": float(np.median(w / ideal)),
                 "walls_s": w.tolist(),
-                "tracking_error_max_m": s["tracking_error_max_m"],
-                "constraint_violation_max": s["constraint_violation_max"],
-                "torque_saturation_fraction": s["torque_saturation_fraction"],
+                "tracking_error_max_m": s.tracking_error_max_m,
+                "constraint_violation_max": s.constraint_violation_max,
+                "torque_saturation_fraction": None
+                if s.saturation is None
+                else s.saturation.fraction,
             }
     return {
         "rows": rows,
@@ -303,9 +305,11 @@ def approximations(duration: float, rounds: int) -> dict:
                     "theta_change_vs_lagged_rad": float(np.abs(result.theta - reference).max())
                     if reference is not None and result.theta.shape == reference.shape
                     else None,
-                    "tracking_error_max_m": s["tracking_error_max_m"],
-                    "constraint_violation_max": s["constraint_violation_max"],
-                    "torque_saturation_fraction": s["torque_saturation_fraction"],
+                    "tracking_error_max_m": s.tracking_error_max_m,
+                    "constraint_violation_max": s.constraint_violation_max,
+                    "torque_saturation_fraction": None
+                    if s.saturation is None
+                    else s.saturation.fraction,
                 }
     finally:
         simulation.add_dynamic_loop = built
