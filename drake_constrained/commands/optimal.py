@@ -93,6 +93,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         metavar="S",
         help="the reconfigured start heads for the best configuration found at t = S (default 1 s)",
     )
+    parser.add_argument(
+        "--torque",
+        metavar="KIND",
+        help="off (default: the kinematic program), gravity (gravity's load within "
+        "0.95 of each effort limit at every knot) or servo (gravity and the servo's "
+        "request within 0.995 of them): the optimum the dynamic loop can follow; "
+        "with servo or gravity --internal-loop dynamic replays it behind the servo",
+    )
     add_output_folder(parser, "output folder (a checkpoint there is resumed)")
     parser.add_argument("--no-plots", action="store_true", help="skip the figures")
     parser.add_argument("--quiet", action="store_true", help="no progress output")
@@ -159,6 +167,7 @@ def _show_progress(info: dict) -> None:
 def run(args) -> int:
     from drake_constrained.commands.simulate import figure_writer
     from drake_constrained.errors import ValidationError
+    from drake_constrained.horizon.torque import TORQUE_KINDS
     from drake_constrained.results import check_output_folder, write_npz, write_simulation
     from drake_constrained.scenario import check_scenario
     from drake_constrained.scenario_data import to_dict
@@ -172,6 +181,9 @@ def run(args) -> int:
     check_memory(args, scenario)  # the SQP warm start's logs, at least
     if args.time_limit is not None and not args.time_limit > 0:
         raise ValidationError("--time-limit", args.time_limit, "a time > 0 [s]")
+    torque = args.torque or "off"
+    if torque not in TORQUE_KINDS:
+        raise ValidationError("--torque", torque, f"one of {', '.join(TORQUE_KINDS)}")
     search = args.search or ("local" if args.start else "global")
     if search not in SEARCHES:
         raise ValidationError("--search", search, f"one of {', '.join(SEARCHES)}")
@@ -190,6 +202,7 @@ def run(args) -> int:
             "start": args.start,
             "seed": args.seed,
             "target_time": args.target_time,
+            **({} if torque == "off" else {"torque": torque}),
         },
         sort_keys=True,
     )
@@ -228,6 +241,7 @@ def run(args) -> int:
             checkpoint=checkpoint,
             progress=progress,
             arm=arm,
+            torque=torque,
         )
     finally:
         if executors is not None:
@@ -245,6 +259,12 @@ def run(args) -> int:
         f"{100 * o['gap_to_bound']:.2f} %), W_k = {s.W_k:.4e} m^3 s, W_r = "
         f"{s.W_r:.4f} m^3 s, {o['start']}, {o['solver']} {o['solver_status']}, "
         f"{o['optimal_wall_time_s']:.1f} s"
+        + (
+            ""
+            if torque == "off"
+            else f", torque {torque} (gravity {o['torque_ratios']['gravity']:.4f}, "
+            f"request {o['torque_ratios']['request']:.4f} of their bounds)"
+        )
     )
     print(f"wrote {written['summary'].parent}")
     return 0

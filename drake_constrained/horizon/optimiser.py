@@ -256,8 +256,10 @@ class _Run:
         candidate = self.theta.copy()
         candidate[first : last + 1] = x
         if self.feasible:
-            # Only the window's knots and its two junctions changed.
-            lo, hi = first - 1, min(task.N, last + 1)
+            # Only the window's knots and its two junctions changed (and, with the
+            # servo's request rows, the commands one knot further out).
+            reach = 2 if task.torque is not None and task.torque.request else 1
+            lo, hi = max(0, first - reach), min(task.N, last + reach)
             gain = window_objective(task, candidate, first, last) - window_objective(
                 task, self.theta, first, last
             )

@@ -22,6 +22,7 @@ from pydrake.solvers import IpoptSolver, MathematicalProgram, SnoptSolver
 from drake_constrained.errors import ValidationError
 from drake_constrained.horizon.task import HorizonTask, check_feasibility, index_values
 from drake_constrained.horizon.task import restrict as _piece
+from drake_constrained.horizon.torque import knot_rows
 from drake_constrained.maths.indices import evaluate_indices
 from drake_constrained.solvers import (
     HORIZON_IPOPT_OPTIONS,
@@ -161,6 +162,8 @@ class WindowProgram:
                 prog.AddLinearConstraint(difference, -step, step, np.concatenate([X[i - 1], X[i]]))
         if not constraint.holonomic and last < task.N:
             self._add_body_row(prog, last + 1, X[-1], None, k)
+        if task.torque is not None:
+            self._add_torque_rows(prog, X, coupled)
         prog.AddBoundingBoxConstraint(lower.reshape(-1), upper.reshape(-1), X.reshape(-1))
         self.program, self.X = prog, X
         self.lower, self.upper = lower, upper
@@ -259,6 +262,77 @@ class WindowProgram:
         prog.AddConstraint(
             row, np.zeros(m), np.zeros(m), np.concatenate(variables), description=f"body_{knot}"
         )
+
+    def _add_torque_rows(self, prog, X, coupled: bool) -> None:
+        """Gravity's rows at every knot of the window and (``servo``, coupled) the
+        request's of every command k = first - 1 .. last (the knots around the window
+        held at the trajectory), as ratios within [-1, 1]
+        (:mod:`~drake_constrained.horizon.torque`)."""
+        task, first, last = self.task, self.first, self.last
+        rows = knot_rows(task.problem.arm, task.torque, task.period)
+        ones = np.ones(rows.size)
+        for i in range(last - first + 1):
+            prog.AddConstraint(
+                self._gravity_rows(rows, first + i),
+                -ones,
+                ones,
+                X[i],
+                description=f"gravity_{first + i}",
+            )
+        if not (coupled and task.torque.request):
+            return
+        start = 0 if task.torque.from_rest else 1
+        for k in range(max(start, first - 1), min(last, task.N - 1) + 1):
+            knots = [j for j in (k - 1, k, k + 1) if j >= 0]
+            free = [j for j in knots if first <= j <= last]
+            prog.AddConstraint(
+                self._request_rows(rows, k, free),
+                -ones,
+                ones,
+                np.concatenate([X[j - first] for j in free]),
+                description=f"request_{k}",
+            )
+
+    def _gravity_rows(self, rows, knot: int):
+        memo = {}
+
+        def gravity(x):
+            autodiff = x.dtype == object
+            q = ExtractValue(x).reshape(-1) if autodiff else np.asarray(x, dtype=float)
+            key = q.tobytes()
+            if memo.get("key") != key:
+                memo["key"], memo["value"] = key, rows.gravity(q)
+            value, gradient = memo["value"]
+            if not autodiff:
+                return value
+            return InitializeAutoDiff(value, gradient @ ExtractGradient(x))
+
+        return gravity
+
+    def _request_rows(self, rows, k: int, free: list[int]):
+        """The request of command k over the free knots among k - 1, k, k + 1 (the
+        others held at the trajectory; k = 0: from rest)."""
+        theta, n = self._theta, self.task.problem.arm.n
+        memo = {}
+        slots = [j - (k - 1) for j in free]  # 0, 1, 2: theta_k-1, theta_k, theta_k+1
+        columns = np.concatenate([np.arange(s * n, (s + 1) * n) for s in slots])
+
+        def request(x):
+            autodiff = x.dtype == object
+            values = ExtractValue(x).reshape(-1) if autodiff else np.asarray(x, dtype=float)
+            key = values.tobytes()
+            if memo.get("key") != key:
+                knots = {j: theta[j] for j in (k - 1, k, k + 1) if j >= 0}
+                for i, j in enumerate(free):
+                    knots[j] = values[i * n : (i + 1) * n]
+                memo["key"] = key
+                memo["value"] = rows.request(knots.get(k - 1), knots[k], knots[k + 1])
+            value, gradient = memo["value"]
+            if not autodiff:
+                return value
+            return InitializeAutoDiff(value, gradient[:, columns] @ ExtractGradient(x))
+
+        return request
 
     def solve(
         self,

@@ -25,12 +25,14 @@ tolerances the tests use; the program over a window of knots is
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass
 
 import numpy as np
 
 from drake_constrained.errors import ValidationError
+from drake_constrained.horizon.torque import KnotTorque, knot_rows
 from drake_constrained.laws.problem import ControlProblem, IndexScales, index_scales, speed_limit
 from drake_constrained.laws.step_problem import StepBox, StepObjective, Tube
 from drake_constrained.maths.indices import manipulability, w_r
@@ -42,6 +44,8 @@ TUBE_TOLERANCE = 1e-6
 SPEED_TOLERANCE = 1e-6
 RESIDUAL_TOLERANCE = 1e-6
 LIMIT_TOLERANCE = 1e-12
+#: Relative slack of the torque rows' check (``--torque``): ratio <= 1 + 1e-6.
+TORQUE_TOLERANCE = 1e-6
 
 
 @dataclass(frozen=True)
@@ -59,6 +63,8 @@ class HorizonTask:
         kink_branch: the subgradient at a zero of an index (as the SQP's).
         objective_scale: the solver sees s J (w_k ~1e-4 m^3 is below tolerances
             otherwise, as for the SQP).
+        torque: the torque rows behind the servo (:mod:`~drake_constrained.horizon.
+            torque`; None: the kinematic program, the default).
     """
 
     problem: ControlProblem
@@ -70,6 +76,7 @@ class HorizonTask:
     speed: np.ndarray
     kink_branch: int = 1
     objective_scale: float = 1000.0
+    torque: KnotTorque | None = None
 
     @property
     def N(self) -> int:
@@ -118,10 +125,16 @@ class HorizonTask:
 
     @classmethod
     def from_scenario(
-        cls, scenario, problem: ControlProblem | None = None, horizon_steps: int | None = None
+        cls,
+        scenario,
+        problem: ControlProblem | None = None,
+        horizon_steps: int | None = None,
+        torque: str = "off",
     ) -> HorizonTask:
         """The task of ``scenario`` (the SQP's settings) over its first
-        ``horizon_steps`` steps (default: all of it)."""
+        ``horizon_steps`` steps (default: all of it); ``torque`` one of
+        :data:`~drake_constrained.horizon.torque.TORQUE_KINDS` (the rows' servo
+        from the scenario's ``internal_loop`` settings)."""
         from drake_constrained.maths.robot import load_arm
 
         if problem is None:
@@ -154,6 +167,7 @@ class HorizonTask:
             speed=speed_limit(problem.arm, c.velocity_bound),
             kink_branch=int(c.kink_branch),
             objective_scale=float(c.objective_scale),
+            torque=KnotTorque.from_settings(torque, scenario.internal_loop),
         )
 
 
@@ -187,6 +201,9 @@ class Feasibility:
         speed: max_n,i |theta_n - theta_n-1| / (T v_i).
         limits: max overshoot of the joint limits [rad] (0 inside).
         worst_knot: the knot of the largest tube ratio.
+        gravity, request: with the task's torque rows, max_n,actuator |g| /
+            ((1 - GRAVITY_MARGIN) limit) and |tau| / ((1 - TORQUE_MARGIN) limit)
+            (:mod:`~drake_constrained.horizon.torque`; 0 without them).
     """
 
     tube: float
@@ -194,6 +211,8 @@ class Feasibility:
     speed: float
     limits: float
     worst_knot: int
+    gravity: float = 0.0
+    request: float = 0.0
 
     @property
     def ok(self) -> bool:
@@ -202,7 +221,12 @@ class Feasibility:
             and self.residual <= RESIDUAL_TOLERANCE
             and self.speed <= 1.0 + SPEED_TOLERANCE
             and self.limits <= LIMIT_TOLERANCE
-            and all(math.isfinite(v) for v in (self.tube, self.residual, self.speed))
+            and self.gravity <= 1.0 + TORQUE_TOLERANCE
+            and self.request <= 1.0 + TORQUE_TOLERANCE
+            and all(
+                math.isfinite(v)
+                for v in (self.tube, self.residual, self.speed, self.gravity, self.request)
+            )
         )
 
 
@@ -228,17 +252,42 @@ def check_feasibility(task: HorizonTask, theta: np.ndarray) -> Feasibility:
         residual = max(residual, float(np.abs(r).max()))
     steps = np.abs(np.diff(theta, axis=0)) / (task.period * task.speed)
     limits = max(0.0, float((arm.q_lower - theta).max()), float((theta - arm.q_upper).max()))
+    gravity, request = torque_ratios(task, theta)
     return Feasibility(
         tube=float(tube.max()),
         residual=residual,
         speed=float(steps.max()) if len(steps) else 0.0,
         limits=limits,
         worst_knot=int(tube.argmax()),
+        gravity=gravity,
+        request=request,
     )
 
 
+def torque_ratios(task: HorizonTask, theta: np.ndarray) -> tuple[float, float]:
+    """(max |g| / gravity bound over knots 1..N, max |tau| / request bound over the
+    commands k = 0..N-1; k = 0 only from rest) of ``theta`` (N + 1, n); (0, 0)
+    without torque rows (:mod:`~drake_constrained.horizon.torque`)."""
+    model = task.torque
+    if model is None:
+        return 0.0, 0.0
+    rows = knot_rows(task.problem.arm, model, task.period)
+    gravity = max((float(np.abs(rows.gravity(q)[0]).max()) for q in theta[1:]), default=0.0)
+    request = 0.0
+    if model.request:
+        for k in range(0 if model.from_rest else 1, len(theta) - 1):
+            before = theta[k - 1] if k > 0 else None
+            value = rows.request(before, theta[k], theta[k + 1])[0]
+            request = max(request, float(np.abs(value).max()))
+    return gravity, request
+
+
 def restrict(task: HorizonTask, lo: int, hi: int) -> HorizonTask:
-    """The task restricted to knots lo..hi (for the local feasibility check)."""
+    """The task restricted to knots lo..hi (for the local feasibility check; its
+    torque rows start from rest only when lo = 0)."""
+    torque = task.torque
+    if torque is not None and lo > 0:
+        torque = dataclasses.replace(torque, from_rest=False)
     return HorizonTask(
         task.problem,
         task.period,
@@ -249,4 +298,5 @@ def restrict(task: HorizonTask, lo: int, hi: int) -> HorizonTask:
         task.speed,
         task.kink_branch,
         task.objective_scale,
+        torque,
     )

@@ -26,6 +26,7 @@ from drake_constrained.errors import ValidationError
 from drake_constrained.horizon.optimiser import HorizonSolution, optimise
 from drake_constrained.horizon.starts import reconfigured_start
 from drake_constrained.horizon.task import HorizonTask, objective
+from drake_constrained.horizon.torque import TORQUE_KINDS
 from drake_constrained.laws.problem import ControlProblem
 from drake_constrained.solvers import HORIZON_SOLVERS
 from drake_constrained.studies.bound import best_in_slice
@@ -58,14 +59,26 @@ def _start_scenario(scenario, start: str):
     return scenario.with_overrides({"controller.kind": start})
 
 
-def check_optimal_scenario(scenario, horizon: float | None = None) -> int:
+def ideal_loop() -> dict:
+    """The override that runs a reference or a start in the ideal loop."""
+    return {"internal_loop.kind": "ideal"}
+
+
+def check_optimal_scenario(scenario, horizon: float | None = None, torque: str = "off") -> int:
     """The number of knots N of the horizon, or :class:`ValidationError` for what the
-    horizon program cannot take (the tube is checked once the SQP has run)."""
-    if scenario.internal_loop.kind != "ideal":
+    horizon program cannot take (the tube is checked once the SQP has run). With
+    ``torque`` (:data:`~drake_constrained.horizon.torque.TORQUE_KINDS`) the loop may
+    be ``dynamic`` too: the optimum is replayed behind Drake's servo."""
+    if torque not in TORQUE_KINDS:
+        raise ValidationError("torque", torque, f"one of {', '.join(TORQUE_KINDS)}")
+    loops = ("ideal",) if torque == "off" else ("ideal", "dynamic")
+    if scenario.internal_loop.kind not in loops:
         raise ValidationError(
             "internal_loop.kind",
             scenario.internal_loop.kind,
-            "ideal (the horizon program is kinematic: theta_dot = theta_dot_d)",
+            "ideal (the horizon program is kinematic: theta_dot = theta_dot_d)"
+            if torque == "off"
+            else "ideal or dynamic (the torque rows model Drake's servo)",
         )
     alpha = scenario.controller.alpha
     if not (math.isfinite(alpha) and 0.0 <= alpha <= 1.0):
@@ -86,19 +99,22 @@ def check_optimal_scenario(scenario, horizon: float | None = None) -> int:
     return steps
 
 
-def prepare_task(scenario, horizon: float | None = None, arm=None):
+def prepare_task(scenario, horizon: float | None = None, arm=None, torque: str = "off"):
     """(scenario cut to ``horizon`` [s], its arm, the per-step SQP run over it, the
     :class:`HorizonTask`): what every horizon solve of a scenario starts from.
+    ``torque``: the task's torque rows (the SQP reference then runs in the ideal
+    loop whatever the scenario's, its knots being the program's kind of point).
 
     Raises :class:`ValidationError` as :func:`check_optimal_scenario` does, and for a
     tube the arm cannot keep (the per-step SQP needed its fallback)."""
     from drake_constrained.maths.robot import load_arm
     from drake_constrained.simulation import simulate
 
-    steps = check_optimal_scenario(scenario, horizon)
+    steps = check_optimal_scenario(scenario, horizon, torque)
     scenario = scenario.with_overrides({"duration": steps * scenario.period})
     arm = arm if arm is not None else load_arm(scenario.robot)
-    sqp = simulate(scenario=scenario.with_overrides({"controller.kind": "sqp"}), arm=arm)
+    reference = {"controller.kind": "sqp", **({} if torque == "off" else ideal_loop())}
+    sqp = simulate(scenario=scenario.with_overrides(reference), arm=arm)
     failed = sqp.summary.failed_steps
     if failed:
         raise ValidationError(
@@ -110,7 +126,7 @@ def prepare_task(scenario, horizon: float | None = None, arm=None):
             f"{failed[0].t:g} s)",
         )
     task = HorizonTask.from_scenario(
-        scenario, ControlProblem.create(arm, scenario.constraint, scenario.q0)
+        scenario, ControlProblem.create(arm, scenario.constraint, scenario.q0), torque=torque
     )
     return scenario, arm, sqp, task
 
@@ -130,6 +146,7 @@ def solve_scenario(
     checkpoint: Callable[[np.ndarray, dict], None] | None = None,
     progress: Callable[[dict], None] | None = None,
     arm=None,
+    torque: str = "off",
 ) -> OptimalRun:
     """The horizon optimum of ``scenario`` (its SQP settings and alpha), replayed.
 
@@ -139,7 +156,8 @@ def solve_scenario(
     from instead (a checkpoint). ``horizon`` [s] <= the task's duration (the
     scenario is cut to it). Raises :class:`ValidationError` for an internal loop
     other than ideal, alpha outside [0, 1], a horizon longer than the task, and a
-    tube the arm cannot keep (the per-step SQP needed its fallback).
+    tube the arm cannot keep (the per-step SQP needed its fallback). ``torque``:
+    the program's torque rows (:mod:`~drake_constrained.horizon.torque`).
     """
     from drake_constrained.simulation import simulate
     from drake_constrained.systems.replay import TrajectoryReplay
@@ -148,7 +166,7 @@ def solve_scenario(
         raise ValidationError("start", start, f"one of {list(STARTS)}")
     if solver not in HORIZON_SOLVERS:
         raise ValidationError("solver", solver, f"one of {list(HORIZON_SOLVERS)}")
-    scenario, arm, sqp, task = prepare_task(scenario, horizon, arm)
+    scenario, arm, sqp, task = prepare_task(scenario, horizon, arm, torque)
     if resume is not None:
         initial = np.asarray(resume, dtype=float)
     elif start == "sqp":
@@ -160,7 +178,9 @@ def solve_scenario(
         target = best_in_slice(task, sqp.theta, knot, seed=seed)
         initial = reconfigured_start(task, target, progress=progress)
     else:
-        initial = simulate(scenario=_start_scenario(scenario, start), arm=arm).theta
+        # The starts are kinematic runs: the ideal loop's, as the SQP reference.
+        base = scenario if torque == "off" else scenario.with_overrides(ideal_loop())
+        initial = simulate(scenario=_start_scenario(base, start), arm=arm).theta
         if start == "perturbed":
             noise = np.random.default_rng(seed).uniform(-perturbation, perturbation, initial.shape)
             noise[0] = 0.0
@@ -206,6 +226,12 @@ def optimal_summary(task: HorizonTask, solution: HorizonSolution, sqp, start: st
     """The keys ``optimal`` adds to a replay's summary (J in the SQP's weights)."""
     sqp_objective = objective(task, sqp.theta)
     f = solution.feasibility
+    torque = {}
+    if task.torque is not None:
+        torque = {
+            "torque": task.torque.kind,
+            "torque_ratios": {"gravity": f.gravity, "request": f.request},
+        }
     return {
         "controller": "optimal",
         "alpha": task.alpha,
@@ -234,4 +260,5 @@ def optimal_summary(task: HorizonTask, solution: HorizonSolution, sqp, start: st
             "limit_overshoot_rad": f.limits,
             "ok": f.ok,
         },
+        **torque,
     }

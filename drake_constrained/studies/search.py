@@ -157,7 +157,8 @@ def global_search(
 ) -> SearchOutcome:
     """The best trajectory over the families of ``task`` (see the module).
 
-    ``settings`` (the scenario as a dict) lets ``map_fn`` (e.g. an executor's
+    ``settings`` (the scenario as a dict, or (that dict, the torque rows' kind))
+    lets ``map_fn`` (e.g. an executor's
     ``map``) run the starts in other processes; without it they run here.
     ``store`` (a mapping, e.g. a folder of files) keeps each start's outcome by
     :meth:`StartOutcome.key`: those already in it are not recomputed;
@@ -296,10 +297,14 @@ def solve(
     checkpoint: Callable[[np.ndarray, dict], None] | None = None,
     progress: Callable[[dict], None] | None = None,
     arm=None,
+    torque: str = "off",
 ):
     """``optimal``'s solve of ``scenario`` by ``search`` (see the module), replayed;
     returns :class:`~drake_constrained.studies.optimal.OptimalRun` whose summary
-    has the bound's keys and, for the global search, ``families``."""
+    has the bound's keys and, for the global search, ``families``. ``torque``
+    (``gravity``, ``servo``): every program of the search, its families, starts,
+    polish and bound, with the torque rows (:mod:`~drake_constrained.horizon.
+    torque`); the replay then may run behind the dynamic loop."""
     from drake_constrained.scenario_data import to_dict
     from drake_constrained.simulation import simulate
     from drake_constrained.studies import optimal
@@ -328,6 +333,7 @@ def solve(
             checkpoint=checkpoint,
             progress=progress,
             arm=arm,
+            torque=torque,
         )
         found, timings = certified_bound(
             run.task,
@@ -350,7 +356,7 @@ def solve(
         return run
     if solver not in HORIZON_SOLVERS:
         raise ValidationError("solver", solver, f"one of {list(HORIZON_SOLVERS)}")
-    scenario, arm, sqp, task = optimal.prepare_task(scenario, horizon, arm)
+    scenario, arm, sqp, task = optimal.prepare_task(scenario, horizon, arm, torque)
     extra = []
     if (
         resume is not None
@@ -369,7 +375,7 @@ def solve(
     outcome = global_search(
         task,
         sqp.theta,
-        settings=to_dict(scenario),
+        settings=to_dict(scenario) if torque == "off" else (to_dict(scenario), torque),
         cheap=cheap,
         seed=seed,
         window=window or DEFAULT_WINDOW,

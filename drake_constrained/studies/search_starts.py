@@ -56,19 +56,21 @@ class StartOutcome:
 _TASKS: dict[str, HorizonTask] = {}
 
 
-def _task_for(settings: dict, steps: int) -> HorizonTask:
-    """The task of a scenario (a worker builds it once per scenario and horizon)."""
+def _task_for(settings: dict | tuple, steps: int) -> HorizonTask:
+    """The task of a scenario (a worker builds it once per scenario and horizon);
+    ``settings`` the scenario as a dict, or (that dict, the torque rows' kind)."""
     from drake_constrained.laws.problem import ControlProblem
     from drake_constrained.scenario_data import from_dict
     from drake_constrained.studies.execution import _worker_arm
 
     key = json.dumps([settings, steps], sort_keys=True)
     if key not in _TASKS:
+        settings, torque = settings if isinstance(settings, (tuple, list)) else (settings, "off")
         scenario = from_dict(settings)
         arm = _worker_arm(scenario.robot)
         _TASKS.clear()
         _TASKS[key] = HorizonTask.from_scenario(
-            scenario, ControlProblem.create(arm, scenario.constraint, scenario.q0), steps
+            scenario, ControlProblem.create(arm, scenario.constraint, scenario.q0), steps, torque
         )
     return _TASKS[key]
 
