@@ -201,3 +201,27 @@ def test_bad_torque_settings_one_line_exit_2(tmp_path, capsys, argv, field):
     err = capsys.readouterr().err.strip()
     assert len(err.splitlines()) == 1 and field in err
     assert not (tmp_path / "x" / "summary.json").exists()
+
+
+@pytest.mark.long
+@pytest.mark.parametrize("case", ["case1", "case2"])
+def test_ten_seconds_torque_optimum_keeps_every_row(case):
+    """10 s from the SQP run (infeasible for the request rows from rest), windows of
+    400 knots: feasible on the full grid, the rows checked again through Drake's
+    double plant at every knot, J below the kinematic program's bound."""
+    from drake_constrained.studies import optimal
+
+    scenario = load_scenario(
+        case, {"controller.kind": "sqp", "controller.alpha": 0.5, "duration": 10.0}
+    )
+    done = optimal.solve_scenario(scenario, window=400, time_limit=1800, torque="servo")
+    s = done.result.summary
+    assert s["feasibility"]["ok"] and s["torque"] == "servo"
+    theta, arm = done.solution.theta, done.task.problem.arm
+    limits = TorqueRows(arm, done.task.torque, T).limits
+    r = (1 - GAIN * DT) ** (T / DT)
+    for k in range(1, len(theta) - 1):
+        u, u_prev = (theta[k + 1] - theta[k]) / T, (theta[k] - theta[k - 1]) / T
+        g, tau = _drake(arm, theta[k], u_prev, GAIN * (u - u_prev) / (1 - r))
+        assert np.all(np.abs(g) <= (1 - GRAVITY_MARGIN) * limits * (1 + 1e-6))
+        assert np.all(np.abs(tau) <= (1 - TORQUE_MARGIN) * limits * (1 + 1e-6))
