@@ -129,20 +129,22 @@ def row(runs: Path, case: str, alpha: float, servo: dict) -> dict | None:
     )
     arm = load_arm(scenario.robot)
     J = summary["objective"]
+    full = abs(settings["duration"] - 40.0) < 1e-9  # the references are 40 s runs
     out = {
         "case": case,
         "alpha": alpha,
         "torque": summary.get("torque"),
         "J_torque": J,
         "checkpoint_J": float(np.load(folder / "checkpoint.npz")["objective"]),
-        "J_kinematic_optimum": OPTIMUM.get((case, alpha)),
+        "duration": settings["duration"],
+        "J_kinematic_optimum": OPTIMUM.get((case, alpha)) if full else None,
         "start": summary["start"],
         "feasibility": summary["feasibility"],
         "torque_ratios": summary.get("torque_ratios"),
         "search_wall_time_s": summary.get("search_wall_time_s"),
         "drake_check": drake_check(arm, theta, scenario.internal_loop),
         "dynamic": {
-            f"{m} {mode}": servo.get((case, alpha, m, mode))
+            f"{m} {mode}": servo.get((case, alpha, m, mode)) if full else None
             for m in ("sqp-daqp", "qp")
             for mode in ("off", "auto")
         },
@@ -154,11 +156,11 @@ def row(runs: Path, case: str, alpha: float, servo: dict) -> dict | None:
 
 def text_table(rows: list[dict]) -> str:
     lines = [
-        "| case | alpha | J torque-feasible | / kinematic optimum | sqp-daqp auto / it "
-        "| qp auto / it | sqp-daqp off / it | Drake: gravity, request / bound "
+        "| case | alpha | duration [s] | J torque-feasible | / kinematic optimum "
+        "| sqp-daqp auto / it | qp auto / it | sqp-daqp off / it | Drake: gravity, request / bound "
         "| replay fed forward: saturation, tube / delta | replay closed: saturation, "
         "max tau / limit |",
-        "|---|---:|---:|---:|---:|---:|---:|---|---|---|",
+        "|---|---:|---:|---:|---:|---:|---:|---:|---|---|---|",
     ]
     for r in rows:
         J, d = r["J_torque"], r["dynamic"]
@@ -169,7 +171,7 @@ def text_table(rows: list[dict]) -> str:
         opt = r["J_kinematic_optimum"]
         c, f, k = r["drake_check"], r["replay_feedforward"], r["replay_closed"]
         lines.append(
-            f"| {r['case']} | {r['alpha']:g} | {J:.6g} | "
+            f"| {r['case']} | {r['alpha']:g} | {r['duration']:g} | {J:.6g} | "
             f"{'-' if opt is None else f'{J / opt:.4f}'} | {frac('sqp-daqp auto')} | "
             f"{frac('qp auto')} | {frac('sqp-daqp off')} | "
             f"{c['gravity_ratio']:.4f}, {c['request_ratio']:.4f} | "
