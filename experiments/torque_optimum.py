@@ -56,29 +56,31 @@ class KnotVelocities(ControllerSystem):
         return StepResult(self._u[n] if n < len(self._u) else np.zeros(self.problem.arm.n))
 
 
-def drake_check(arm, theta: np.ndarray, loop) -> dict:
+def drake_check(arm, theta: np.ndarray, loop, T: float) -> dict:
     """Gravity's and the request's largest ratio to their bounds over the knots, from
     Drake's double plant (the rows' model: v_k = u_k-1, vd = K_v (u_k - u_k-1) /
     (1 - r), from rest at k = 0)."""
     plant = arm.plant
     context = plant.CreateDefaultContext()
     B = np.linalg.pinv(plant.MakeActuationMatrix())
-    limits = TorqueRows(arm, KnotTorque("servo", loop.servo_gain, loop.time_step), 0.01).limits
-    T = 0.01
+    limits = TorqueRows(arm, KnotTorque("servo", loop.servo_gain, loop.time_step), T).limits
     r = (1 - loop.servo_gain * loop.time_step) ** (T / loop.time_step)
     scale = loop.effort_limit_scale
     gravity = request = 0.0
     for k in range(len(theta)):
-        plant.SetPositions(context, theta[k])
+        plant.SetPositions(context, arm.full_positions(theta[k]))
         u_prev = (theta[k] - theta[k - 1]) / T if k else np.zeros(arm.n)
-        plant.SetVelocities(context, u_prev)
+        v = np.zeros(plant.num_velocities())
+        v[arm.v_indices] = u_prev
+        plant.SetVelocities(context, v)
         tau_g = plant.CalcGravityGeneralizedForces(context)
         if k:
             g = np.abs(B @ tau_g) / ((1 - GRAVITY_MARGIN) * scale * limits)
             gravity = max(gravity, float(g.max()))
         if k + 1 < len(theta):
             u = (theta[k + 1] - theta[k]) / T
-            vd = loop.servo_gain * (u - u_prev) / (1 - r)
+            vd = np.zeros(plant.num_velocities())
+            vd[arm.v_indices] = loop.servo_gain * (u - u_prev) / (1 - r)
             tau = plant.CalcInverseDynamics(context, vd, MultibodyForces(plant)) - tau_g
             ratio = np.abs(B @ tau) / ((1 - TORQUE_MARGIN) * scale * limits)
             request = max(request, float(ratio.max()))
@@ -142,7 +144,7 @@ def row(runs: Path, case: str, alpha: float, servo: dict) -> dict | None:
         "feasibility": summary["feasibility"],
         "torque_ratios": summary.get("torque_ratios"),
         "search_wall_time_s": summary.get("search_wall_time_s"),
-        "drake_check": drake_check(arm, theta, scenario.internal_loop),
+        "drake_check": drake_check(arm, theta, scenario.internal_loop, scenario.period),
         "dynamic": {
             f"{m} {mode}": servo.get((case, alpha, m, mode)) if full else None
             for m in ("sqp-daqp", "qp")
