@@ -33,7 +33,7 @@ METHODS = {
 }
 
 
-def _old_gravity_and_derivative(self, q):
+def _oldgravity_and_derivative(self, q):
     """The rows' gravity before: forward differences of Drake's term (1e-6 rad)."""
 
     def gravity(q):
@@ -73,17 +73,17 @@ def median_step_us(method: str, duration: float, rows: bool, before: bool = Fals
     def without_rows(self, servo_gain, time_step, effort_limit_scale=None):
         original(self, servo_gain, time_step)
 
-    new = ServoTorque._gravity_and_derivative, ServoTorque._dynamics
+    new = ServoTorque.gravity_and_derivative, ServoTorque._dynamics
     if not rows:
         OptimiserSystem.predict_servo = without_rows
     if before:
-        ServoTorque._gravity_and_derivative = _old_gravity_and_derivative
+        ServoTorque.gravity_and_derivative = _oldgravity_and_derivative
         ServoTorque._dynamics = _old_dynamics
     try:
         result = simulate(scenario=scenario)
     finally:
         OptimiserSystem.predict_servo = original
-        ServoTorque._gravity_and_derivative, ServoTorque._dynamics = new
+        ServoTorque.gravity_and_derivative, ServoTorque._dynamics = new
     return 1e6 * float(np.median(np.asarray(result.status)[:, 2]))
 
 

@@ -60,7 +60,7 @@ def test_the_derivative_is_the_old_forward_difference_within_its_error(arm):
                 for e in np.eye(arm.n)
             ]
         )
-        g, dg = torque._gravity_and_derivative(q)
+        g, dg = torque.gravity_and_derivative(q)
         np.testing.assert_allclose(g, base, rtol=0, atol=1e-12)
         np.testing.assert_allclose(dg, forward, rtol=0, atol=1e-4)
         assert np.max(np.abs(dg - forward)) > 0.0  # they are different computations

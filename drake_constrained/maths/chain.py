@@ -66,7 +66,7 @@ def chain_data(arm: Arm) -> ChainData:
 
 
 @njit(cache=True)
-def _rotation(a, angle):
+def axis_rotation(a, angle):
     """Rot(a, angle) for a unit axis, in Eigen's AngleAxis::toRotationMatrix order
     (the one Drake's RevoluteJoint uses), so the products round alike."""
     s = np.sin(angle)
@@ -90,7 +90,7 @@ def _rotation(a, angle):
 
 
 @njit(cache=True)
-def _compose(R, p, R_b, p_b):
+def compose(R, p, R_b, p_b):
     """X_a X_b for X = (R, p): (R R_b, p + R p_b)."""
     R_out = np.zeros((3, 3))
     p_out = p.copy()
@@ -122,15 +122,15 @@ def chain_kinematics(q, R_pre, p_pre, axes, k, p_KC):
     R_K = np.eye(3)
     p_K = np.zeros(3)
     for i in range(n):
-        R, p = _compose(R, p, R_pre[i], p_pre[i])
+        R, p = compose(R, p, R_pre[i], p_pre[i])
         for x in range(3):
             Z[x, i] = R[x, 0] * axes[i, 0] + R[x, 1] * axes[i, 1] + R[x, 2] * axes[i, 2]
             O[x, i] = p[x]
-        R, _ = _compose(R, p, _rotation(axes[i], q[i]), np.zeros(3))
+        R, _ = compose(R, p, axis_rotation(axes[i], q[i]), np.zeros(3))
         if i == k - 1:
             R_K = R.copy()
             p_K = p.copy()
-    _, p_E = _compose(R, p, R_pre[n], p_pre[n])
+    _, p_E = compose(R, p, R_pre[n], p_pre[n])
     p_C = p_K.copy()
     for x in range(3):
         p_C[x] += R_K[x, 0] * p_KC[0] + R_K[x, 1] * p_KC[1] + R_K[x, 2] * p_KC[2]

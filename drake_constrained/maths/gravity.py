@@ -30,7 +30,7 @@ import numpy as np
 from numba import njit
 from pydrake.multibody.tree import BodyIndex
 
-from drake_constrained.maths.chain import _compose, _rotation, chain_data
+from drake_constrained.maths.chain import axis_rotation, chain_data, compose
 from drake_constrained.maths.robot import Arm
 
 
@@ -112,8 +112,8 @@ def chain_gravity(q, R_pre, p_pre, axes, masses, moments, gravity):
     p = np.zeros(3)
     origin = np.zeros(3)
     for i in range(n):
-        R, p = _compose(R, p, R_pre[i], p_pre[i])
-        R, _ = _compose(R, p, _rotation(axes[i], q[i]), origin)
+        R, p = compose(R, p, R_pre[i], p_pre[i])
+        R, _ = compose(R, p, axis_rotation(axes[i], q[i]), origin)
         for x in range(3):
             # R_WM_i a_i = R_WF_i a_i: the axis is fixed by its own rotation.
             Z[i, x] = R[x, 0] * axes[i, 0] + R[x, 1] * axes[i, 1] + R[x, 2] * axes[i, 2]
