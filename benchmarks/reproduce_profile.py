@@ -1,7 +1,7 @@
 """Where ``reproduce``'s time goes: wall, CPU, memory, per kind of run, per phase.
 
     .venv/bin/python benchmarks/reproduce_profile.py [--full] [--set KEY=VALUE ...]
-        [--spy] [--fresh] [--out DIR] [--json FILE]
+        [--spy] [--timeline] [--fresh] [--out DIR] [--json FILE]
 
 Runs ``drake-constrained reproduce [--quick] --set ... --out DIR --quiet`` in a
 subprocess (``--quick`` unless ``--full``; ``--set controller.solver=sqp-daqp`` is
@@ -21,6 +21,11 @@ the issue-24 timing; no ``--set`` the default, SNOPT) and prints:
   Simulator's own C++ (the plant's step on the dynamic loop), building, the summary).
   Sampled seconds of threads that are on a core or waiting for one: under load
   they exceed the CPU time; read the shares.
+
+``--timeline`` samples every process's CPU time every 0.25 s (psutil) and prints,
+per second, each one's share of a core (the coordinator, the two workers, the
+auxiliary process of the maps and replays) beside the runs each worker is in and
+the files written then (``benchmarks/_timeline.py``): the critical path.
 
 ``--fresh`` first clones this repository's HEAD into a temporary folder, makes a
 venv there (``pip install -e .``: ~1 min, not timed) and times the clone's command:
@@ -44,7 +49,7 @@ ROOT = Path(__file__).resolve().parent.parent
 
 #: Phases of a sampled stack, first match wins: (name, a frame it holds).
 PHASES = (
-    ("worker: warm-up (kernels)", "_warm ("),
+    ("worker: warm-up (kernels)", "warm_up ("),
     ("aux: index maps", "_maps_of ("),
     ("aux: replays", "_write_replay ("),
     ("worker: runs", "execute (drake_constrained/studies/execution.py"),
@@ -165,6 +170,9 @@ def main(argv=None) -> int:
     )
     parser.add_argument("--spy", action="store_true", help="sample it with py-spy")
     parser.add_argument(
+        "--timeline", action="store_true", help="print who is on a core when (psutil)"
+    )
+    parser.add_argument(
         "--fresh",
         action="store_true",
         help="time a fresh clone of HEAD (new venv, empty numba cache)",
@@ -212,8 +220,24 @@ def main(argv=None) -> int:
         print(f"load average {report['load_start']} on {report['cores']} cores", flush=True)
         before = resource.getrusage(resource.RUSAGE_CHILDREN)
         start = time.perf_counter()
-        done = subprocess.run(command, capture_output=True, text=True)
+        process = subprocess.Popen(
+            command, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True
+        )
+        sampler = None
+        if args.timeline:
+            sys.path.insert(0, str(Path(__file__).resolve().parent))
+            from _timeline import Sampler
+
+            sampler = Sampler(process.pid)
+            sampler.start()
+        stdout, stderr = process.communicate()
+        done = subprocess.CompletedProcess(command, process.returncode, stdout, stderr)
         report["wall_s"] = time.perf_counter() - start
+        if sampler is not None:
+            from _timeline import timeline
+
+            sampler.stop()
+            report["timeline"] = timeline(sampler, out)
         after = resource.getrusage(resource.RUSAGE_CHILDREN)
         report["load_end"] = list(os.getloadavg())
         report["exit_code"] = done.returncode
@@ -243,6 +267,10 @@ def main(argv=None) -> int:
             print(f"\n{title}")
             for name, seconds in report["samples"][key].items():
                 print(f"  {name:<48}{seconds:8.1f}")
+    if "timeline" in report:
+        from _timeline import print_timeline
+
+        print_timeline(report["timeline"])
     if args.json:
         args.json.parent.mkdir(parents=True, exist_ok=True)
         args.json.write_text(json.dumps(report, indent=2) + "\n")
