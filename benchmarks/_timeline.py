@@ -73,9 +73,9 @@ def _short(label: dict) -> str:
     return method
 
 
-def events(out: Path, start_wall: float) -> tuple[list[dict], list[tuple[float, str, str]]]:
+def events(out: Path, start_wall: float) -> tuple[list[dict], list[tuple[float, str]]]:
     """The runs (worker pid, start, end [s from the start], label) and the other
-    files' times (t, who, file)."""
+    files' times (t, file)."""
     runs = []
     for path in sorted((out / "runs").glob("*.json")):
         record = json.loads(path.read_text())
@@ -94,9 +94,7 @@ def events(out: Path, start_wall: float) -> tuple[list[dict], list[tuple[float, 
     files = []
     for path in out.rglob("*"):
         if path.is_file() and path.parent.name not in ("runs", "claims"):
-            name = str(path.relative_to(out))
-            who = "aux" if name.startswith("fig") or name.endswith("replay.html") else "coord"
-            files.append((path.stat().st_mtime - start_wall, who, name))
+            files.append((path.stat().st_mtime - start_wall, str(path.relative_to(out))))
     return runs, sorted(files)
 
 
@@ -146,9 +144,7 @@ def timeline(sampler: Sampler, out: Path, step: float = 1.0) -> dict:
                 if r["pid"] == pid and r["start"] < b["t"] + step and r["end"] > b["t"]
             ]
             b[f"{w}_runs"] = ", ".join(active)
-        b["files"] = ", ".join(
-            f"{who}:{name}" for t, who, name in files if b["t"] <= t < b["t"] + step
-        )
+        b["files"] = ", ".join(name for t, name in files if b["t"] <= t < b["t"] + step)
     totals = {n: sum(b[n] for b in bins) * step for n in names}
     first_run = min((r["start"] for r in runs), default=0.0)
     last_run = max((r["end"] for r in runs), default=0.0)

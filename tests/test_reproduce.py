@@ -229,3 +229,48 @@ def test_the_report_has_kinematic_controls_reach(reproduced):
     report = (out / "report.md").read_text()
     assert "## Kinematic control's reach" in report
     assert "](kinematic_reach/kr_sweep.png)" in report
+
+
+def _fake_replays(monkeypatch, written: list):
+    """``_write_replay`` writing a stub file (no simulation), noting its scenario."""
+    from drake_constrained.studies import reproduction
+
+    def write(path, scenario):
+        path.parent.mkdir(parents=True, exist_ok=True)
+        path.write_text(f"replay of {scenario}")
+        written.append((path.name, scenario))
+        return {"status": "written", "path": path}
+
+    monkeypatch.setattr(reproduction, "_write_replay", write)
+    return reproduction
+
+
+@pytest.mark.parametrize("shown_id", ["likely", "other", None])
+def test_the_early_replay_is_kept_only_when_it_is_of_the_run_shown(tmp_path, monkeypatch, shown_id):
+    import concurrent.futures as cf
+    from types import SimpleNamespace
+
+    written = []
+    reproduction = _fake_replays(monkeypatch, written)
+    runs = [SimpleNamespace(id=i, scenario=f"scenario {i}") for i in ("likely", "other")]
+    likely = runs[0]
+    with cf.ThreadPoolExecutor(1) as pool:
+        early = pool.submit(
+            reproduction._write_replay,
+            reproduction._early_replay_path(tmp_path, likely),
+            likely.scenario,
+        )
+        shown = None if shown_id is None else {"id": shown_id}
+        status = reproduction._case_replay(tmp_path, shown, runs, likely, early, pool, True)
+    # No early file is left behind, whichever run is shown.
+    assert not list(tmp_path.glob(".replay-*"))
+    if shown_id is None:
+        assert status == {"status": "no finished run to replay", "path": None}
+        assert not (tmp_path / "replay.html").exists()
+        return
+    assert status == {"status": "written", "path": tmp_path / "replay.html"}
+    assert (tmp_path / "replay.html").read_text() == f"replay of scenario {shown_id}"
+    # The likely run's replay was simulated once; another run's only when shown.
+    assert [s for _, s in written] == ["scenario likely"] + (
+        ["scenario other"] if shown_id == "other" else []
+    )

@@ -118,6 +118,24 @@ def test_on_start_is_called_once_before_the_runs_and_not_when_all_are_done(tmp_p
     assert calls == [0]
 
 
+def test_on_record_gives_each_run_once_as_stored_the_reused_ones_too(tmp_path):
+    runs = sqp_runs([0.0, 1.0], duration=0.05)
+    seen = []
+
+    def on_record(rid, record):
+        # Called once the record is on disk: what a reader of the file gets.
+        seen.append((rid, record, json.loads(record_path(tmp_path, rid).read_text())))
+
+    run_sweep(runs + runs[:1], tmp_path, workers=2, quiet=True, on_record=on_record)
+    assert sorted(rid for rid, _, _ in seen) == sorted(r.id for r in runs)
+    assert all(record == on_disk for _, record, on_disk in seen)
+    seen.clear()
+    extra = sqp_runs([0.5], duration=0.05)
+    outcome = run_sweep(runs + extra, tmp_path, workers=2, quiet=True, on_record=on_record)
+    assert sorted(rid for rid, _, _ in seen) == sorted(r.id for r in runs + extra)
+    assert {rid: record for rid, record, _ in seen} == outcome.records
+
+
 def test_a_warm_up_leaves_a_stamp_and_the_next_sweep_skips_it(tmp_path, monkeypatch):
     from drake_constrained.studies.executors import _Executors
     from drake_constrained.studies.warm_up import warm_stamp

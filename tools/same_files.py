@@ -3,7 +3,7 @@
     .venv/bin/python tools/same_files.py BEFORE AFTER
 
 Compares, by name, every ``runs/*.json`` (without the timing and process keys:
-``solve_time_ms_*``, ``deadline_miss_fraction``, ``wall_time_s``, ``worker``,
+``solve_time_ms_*``, ``*step_ms*``, ``deadline_miss_fraction``, ``wall_time_s``, ``worker``,
 ``claimed_by``, ``checksum``, and ``arrays``' SHA-256 only through the ``.npz``
 itself), every ``runs/*.npz`` (each array, bit for bit), ``case*/pareto.json``,
 ``case*/comparison.json`` (without the solve times) and
@@ -20,7 +20,7 @@ from pathlib import Path
 import numpy as np
 
 #: Keys that carry the machine's timing or the process that wrote a file.
-TIMING = ("solve_time_ms", "deadline_miss_fraction", "wall_time_s", "step_time")
+TIMING = ("solve_time_ms", "deadline_miss_fraction", "wall_time_s", "step_time", "step_ms")
 PROCESS = ("worker", "claimed_by", "checksum")
 
 

@@ -17,10 +17,15 @@
 - ``report.md``: the paper's reported numbers (:data:`PAPER`) beside ours, case by
   case, and where and why they differ.
 
-What does not need the sweep's runs is done beside it, in one process of its own:
-the index maps while the sweep runs, then the two replays (one simulation each,
-with a recording Meshcat) while this one writes the fronts, the figures and the
-reach study.
+The sweep runs study by study (the reach study, case I, case II) and everything
+else is done beside it, in one helper process of its own, so that little is left
+once the last run is in: the index maps and the replays of the runs most likely
+shown (each case's SQP run at the highest alpha: a replay is one simulation of
+the run's settings with a recording Meshcat, it needs no record) while the sweep
+runs, and each study's files (fronts, comparison tables, the path figure, the
+reach study's tables and figures) as soon as its last run is in
+(``run_sweep``'s ``on_record``). Left after the sweep: case II's files, a replay
+of another run when the shown one was not the likely one, and ``report.md``.
 """
 
 from __future__ import annotations
@@ -36,10 +41,10 @@ from typing import NamedTuple
 import numpy as np
 
 from drake_constrained.maths.kinematics import Kinematics
-from drake_constrained.maths.robot import load_arm
 from drake_constrained.scenario import load_scenario
 from drake_constrained.studies import kinematic_reach
 from drake_constrained.studies.claims import DEFAULT_STALE_AFTER_S
+from drake_constrained.studies.execution import _worker_arm
 from drake_constrained.studies.front import alpha_grid, study_runs, study_settings
 from drake_constrained.studies.front_files import write_study
 from drake_constrained.studies.report import write_report
@@ -90,8 +95,8 @@ def _note(message: str, quiet: bool = False) -> None:
 
 
 def _maps_of(out: Path, robot, resolution: int) -> dict:
-    """:func:`_maps` in a process of its own (the arm loaded there)."""
-    return _maps(out, load_arm(robot), resolution)
+    """:func:`_maps` in the helper process (the arm loaded there once)."""
+    return _maps(out, _worker_arm(robot), resolution)
 
 
 def _maps(out: Path, arm, resolution: int) -> dict:
@@ -160,9 +165,32 @@ def _path_figure(
     )
 
 
-def _replay(case_dir: Path, scenario, pool: cf.Executor, quiet: bool):
-    """A Meshcat replay of ``scenario`` if the visualization module exists: its
-    status now (skipped), or a future of it (run in ``pool``)."""
+def _case_files(out: Path, name: str, runs, records: dict, settings: dict, base) -> dict:
+    """In the helper process: a case's study files (:func:`write_study`), its path
+    figure and p(0) (the arm loaded there once)."""
+    title, stem = CASES[name]
+    arm = _worker_arm(base.robot)
+    case_dir = out / name
+    files = write_study(case_dir, runs, records, settings, f"{name}: {title}")
+    shown = _shown_run(files.summary)
+    return {
+        "title": title,
+        "summary": files.summary,
+        "rows": files.rows,
+        "p0_mm": (1e3 * Kinematics(arm).at(np.asarray(base.q0)).p_WE).tolist(),
+        "path_figure": _path_figure(out, case_dir, stem, title, shown, base, arm),
+        "shown": shown,
+    }
+
+
+def _reach_files(out: Path, runs, records: dict) -> dict:
+    """In the helper process: the reach study's files."""
+    return kinematic_reach.write_study(out / "kinematic_reach", runs, records, report_dir=out)
+
+
+def _visualization_absent(quiet: bool) -> dict | None:
+    """The replay's status when the visualization module is absent (a note said),
+    else None."""
     try:
         importlib.import_module("drake_constrained.systems.visualization")
     except ModuleNotFoundError as error:
@@ -170,31 +198,41 @@ def _replay(case_dir: Path, scenario, pool: cf.Executor, quiet: bool):
             raise
         _note("note: drake_constrained.systems.visualization is absent: no replay written", quiet)
         return {"status": "skipped (visualization module absent)", "path": None}
-    return pool.submit(_write_replay, case_dir / "replay.html", scenario)
+    return None
 
 
 def _write_replay(path: Path, scenario) -> dict:
-    """Simulate ``scenario`` with a recording Meshcat view into ``path`` (in a worker
-    process: the arm is loaded there)."""
+    """Simulate ``scenario`` with a recording Meshcat view into ``path`` (in the
+    helper process: the arm loaded there once)."""
     from drake_constrained.meshcat_replay import save_replay
 
     try:
-        save_replay(scenario, path, arm=load_arm(scenario.robot))
+        path.parent.mkdir(parents=True, exist_ok=True)
+        save_replay(scenario, path, arm=_worker_arm(scenario.robot))
     except Exception as error:  # reported, not hidden: exit code 1
         print(f"replay of {scenario.name} failed: {type(error).__name__}: {error}", file=sys.stderr)
         return {"status": f"failed: {type(error).__name__}: {error}", "path": None}
     return {"status": "written", "path": path}
 
 
-def _replay_status(replay) -> dict:
-    """The status of a replay from :func:`_replay` (waiting for it if it runs)."""
-    if not isinstance(replay, cf.Future):
-        return replay
+def _outcome(future: cf.Future) -> dict:
+    """The status of a replay run in the helper process (waiting for it)."""
     try:
-        return replay.result()
+        return future.result()
     except Exception as error:  # the process died (e.g. BrokenProcessPool)
         print(f"replay failed: {type(error).__name__}: {error}", file=sys.stderr)
         return {"status": f"failed: {type(error).__name__}: {error}", "path": None}
+
+
+def _likely_shown(runs) -> object | None:
+    """The run :func:`_shown_run` will most likely pick, known before the sweep:
+    the SQP run of the highest alpha (the front's high end in both cases)."""
+    sqp = [r for r in runs if r.label["method"] == "sqp" and "alpha" in r.label]
+    return max(sqp, key=lambda r: r.label["alpha"]) if sqp else None
+
+
+def _early_replay_path(case_dir: Path, run) -> Path:
+    return case_dir / f".replay-{run.id}.html"
 
 
 def reproduce(
@@ -247,15 +285,22 @@ def reproduce(
     }
     # The reach study is full only in a full reproduce (101 alphas, not --quick).
     reach_runs = kinematic_reach.study_runs(bases["case1"], quick=quick or n_alphas < 101)
-    all_runs = [run for runs in runs_by_case.values() for run in runs] + reach_runs
-    # The longest runs start first (optimal, then SQP and QP), the short ones fill
+    # Study by study (the reach study's short runs, then case I, then case II), so
+    # that each study's files are written while the next one's runs run and only
+    # case II's are left after the sweep; the horizon optimum's long runs first of
+    # all, and in each study the longest (SQP, QP) first, the short ones filling
     # the gaps.
-    all_runs.sort(
-        key=lambda r: (r.label["method"] != "optimal", r.label["method"] not in ("sqp", "qp"))
-    )
-    # One process beside this one (spawn: clean Drake): the maps while the sweep
-    # runs, then the two replays while the fronts and figures are written here (a
-    # second process would cost its start-up, ~1.5 s of CPU, to save less).
+    studies = [reach_runs, runs_by_case["case1"], runs_by_case["case2"]]
+    all_runs = [r for runs in studies for r in runs if r.label["method"] == "optimal"] + [
+        r
+        for runs in studies
+        for r in sorted(runs, key=lambda r: r.label["method"] not in ("sqp", "qp"))
+        if r.label["method"] != "optimal"
+    ]
+    # One process beside this one (spawn: clean Drake) for what needs no worker's
+    # slot: the maps and the likely replays while the sweep runs, each study's
+    # files as soon as its runs are in (a second process would cost its start-up,
+    # ~1.5 s of CPU, to save less).
     pool = cf.ProcessPoolExecutor(max_workers=1, mp_context=multiprocessing.get_context("spawn"))
     try:
         done = _reproduce(
@@ -306,10 +351,49 @@ def _reproduce(
     start,
 ) -> Reproduction:
     robot = bases["case1"].robot
-    maps_future = []
+    absent = _visualization_absent(quiet=True)
+    likely = {name: _likely_shown(runs) for name, runs in runs_by_case.items()}
+    maps_future, early = [], {}
 
-    def start_maps() -> None:  # after the sweep has warmed the compiled kernels
+    def start_helper() -> None:
+        # After the sweep has warmed the compiled kernels: the maps, then the
+        # likely replays (a replay is a simulation of the run's settings, not of
+        # its record, so it can run before the run itself).
         maps_future.append(pool.submit(_maps_of, out, robot, 51 if quick else 101))
+        for name, run in likely.items():
+            if run is not None and absent is None:
+                early[name] = pool.submit(
+                    _write_replay, _early_replay_path(out / name, run), run.scenario
+                )
+
+    # Each study's files in the helper process as soon as its last run is in.
+    studies = {
+        **{
+            name: (
+                runs,
+                _case_files,
+                (name,),
+                {"settings": study_settings(bases[name], grid, methods), "base": bases[name]},
+            )
+            for name, runs in runs_by_case.items()
+        },
+        "kinematic_reach": (reach_runs, _reach_files, (), {}),
+    }
+    waiting = {name: {r.id for r in runs} for name, (runs, *_) in studies.items()}
+    settled: dict[str, dict] = {}
+    written: dict[str, cf.Future] = {}
+
+    def submit_study(name: str, records: dict) -> None:
+        runs, task, args, kwargs = studies[name]
+        mine = {r.id: records[r.id] for r in runs if r.id in records}
+        written[name] = pool.submit(task, out, *args, runs, mine, **kwargs)
+
+    def on_record(rid: str, record: dict) -> None:
+        settled[rid] = record
+        for name, ids in waiting.items():
+            ids.discard(rid)
+            if not ids and name not in written:
+                submit_study(name, settled)
 
     outcome = run_sweep(
         all_runs,
@@ -319,45 +403,33 @@ def _reproduce(
         quiet=quiet,
         description="reproduce",
         stale_after=stale_after,
-        on_start=start_maps,
+        on_start=start_helper,
+        on_record=on_record,
     )
     if not maps_future:  # every run was done already
-        start_maps()
+        start_helper()
+    for name in studies:  # a study some of whose runs were not settled (none here)
+        if name not in written:
+            submit_study(name, outcome.records)
     sweep_time = time.perf_counter() - start
 
-    arm = load_arm(robot)
-    kinematics = Kinematics(arm)
     cases = {}
     failed = outcome.failed > 0 or any(r["status"] == "failed" for r in outcome.records.values())
-    for name, (title, stem) in CASES.items():
-        base = bases[name]
-        case_dir = out / name
-        settings = study_settings(base, grid, methods)
-        files = write_study(
-            case_dir, runs_by_case[name], outcome.records, settings, f"{name}: {title}"
+    for name in CASES:
+        case = written[name].result()
+        case["replay"] = _case_replay(
+            out / name,
+            case["shown"],
+            runs_by_case[name],
+            likely[name],
+            early.get(name),
+            pool,
+            quiet,
         )
-        shown = _shown_run(files.summary)
-        figure = _path_figure(out, case_dir, stem, title, shown, base, arm)
-        replay = {"status": "no finished run to replay", "path": None}
-        if shown is not None:
-            scenario = next(r.scenario for r in runs_by_case[name] if r.id == shown["id"])
-            replay = _replay(case_dir, scenario, pool, quiet)
-        cases[name] = {
-            "title": title,
-            "summary": files.summary,
-            "rows": files.rows,
-            "p0_mm": (1e3 * kinematics.at(np.asarray(base.q0)).p_WE).tolist(),
-            "path_figure": figure,
-            "shown": shown,
-            "replay": replay,
-            "scenario": base,
-        }
-    reach = kinematic_reach.write_study(
-        out / "kinematic_reach", reach_runs, outcome.records, report_dir=out
-    )
-    for case in cases.values():
-        case["replay"] = _replay_status(case["replay"])
+        case["scenario"] = bases[name]
         failed |= case["replay"]["status"].startswith("failed")
+        cases[name] = case
+    reach = written["kinematic_reach"].result()
     maps = maps_future[0].result()
     report = write_report(
         out / "report.md",
@@ -383,3 +455,24 @@ def _reproduce(
         failed=failed,
         wall_time_s=time.perf_counter() - start,
     )
+
+
+def _case_replay(case_dir: Path, shown, runs, likely, early, pool, quiet: bool) -> dict:
+    """The replay of the case's shown run: the early one if it was of that run (moved
+    into place), else one simulated now in the helper process."""
+    if shown is None:
+        status = {"status": "no finished run to replay", "path": None}
+    else:
+        status = _visualization_absent(quiet)
+    if status is None and early is not None and likely.id == shown["id"]:
+        status = _outcome(early)
+        if status["path"] is not None:
+            status = {"status": "written", "path": status["path"].replace(case_dir / "replay.html")}
+        early = None
+    if status is None:
+        scenario = next(r.scenario for r in runs if r.id == shown["id"])
+        status = _outcome(pool.submit(_write_replay, case_dir / "replay.html", scenario))
+    if early is not None:  # of another run: not shown
+        _outcome(early)
+        _early_replay_path(case_dir, likely).unlink(missing_ok=True)
+    return status

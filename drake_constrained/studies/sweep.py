@@ -203,6 +203,7 @@ def run_sweep(
     description: str = "runs",
     stale_after: float = DEFAULT_STALE_AFTER_S,
     on_start: Callable[[], None] | None = None,
+    on_record: Callable[[str, dict], None] | None = None,
 ) -> SweepOutcome:
     """Execute the runs not yet done under ``directory`` and return every record.
 
@@ -223,6 +224,10 @@ def run_sweep(
         on_start: called once the kernels are warm (the workers' warm-up done),
             before the first record is written (not called when every run is done
             already).
+        on_record: called with each run's id and record as soon as it is settled
+            (found done at the start, computed here or by another process), in
+            the coordinating process, so that a caller can use a group of runs
+            as soon as the last of them is in.
 
     Raises:
         KeyboardInterrupt: after cancelling and stopping the workers.
@@ -240,6 +245,9 @@ def run_sweep(
         unique.setdefault(run.id, run)
     records, pending, found = _scan(directory, unique)
     reused = len(records)
+    if on_record is not None:
+        for rid, record in list(records.items()):
+            on_record(rid, record)
     if not pending:
         return SweepOutcome(records, reused, 0, 0, time.perf_counter() - start)
 
@@ -264,6 +272,7 @@ def run_sweep(
         quiet=quiet,
         description=description,
         on_start=on_start,
+        on_record=on_record,
     )
     sweep.run()
     return SweepOutcome(
@@ -308,6 +317,7 @@ class _Sweep:
         quiet: bool,
         description: str,
         on_start: Callable[[], None] | None = None,
+        on_record: Callable[[str, dict], None] | None = None,
     ):
         self.directory = directory
         self.unique = unique
@@ -326,6 +336,13 @@ class _Sweep:
         self.waiting: list[Run] = []  # claimed by other live processes
         self.said_waiting = False
         self.on_start = on_start  # None once called
+        self.on_record = on_record
+
+    def _settled(self, rid: str, record: dict) -> None:
+        """``record`` is the run's result in this sweep."""
+        self.records[rid] = record
+        if self.on_record is not None:
+            self.on_record(rid, record)
 
     def note(self, message: str) -> None:
         self.bar.write(message, file=sys.stderr)
@@ -474,7 +491,7 @@ class _Sweep:
         failed in another process during this sweep (not the failure found at start)."""
         if record is None or not (is_done(record) or _token(record) != self.found[run.id]):
             return False
-        self.records[run.id] = record
+        self._settled(run.id, record)
         self.shared += 1
         self.bar.update(1)
         return True
@@ -507,12 +524,12 @@ class _Sweep:
             # result if it is already there.
             theirs, _ = check_record(self.directory, run)
             if is_done(theirs):
-                self.records[rid] = theirs
+                self._settled(rid, theirs)
                 self.shared += 1
                 self.claims.release(rid)
                 self.bar.update(1)
                 return
-        self.records[rid] = _save(self.directory, record, self.claims.owner_of(rid))
+        self._settled(rid, _save(self.directory, record, self.claims.owner_of(rid)))
         self.claims.release(rid)
         self.computed += 1
         if record["status"] == STATUS_FAILED:
