@@ -8,6 +8,7 @@ running.
 
 from __future__ import annotations
 
+import atexit
 import os
 import signal
 import sys
@@ -34,6 +35,31 @@ def die_with_parent() -> None:
         os._exit(1)
 
 
+def _exit_now() -> None:
+    os._exit(0)
+
+
+def exit_fast() -> None:
+    """Skip the interpreter's teardown when this pool process ends (~0.3-0.5 s of
+    CPU with Drake, numba and matplotlib loaded, on the reproduction's critical
+    path for its helper process): at the first exit handler, stdout and stderr
+    flushed, the process ends at once. By then the pool's worker loop has returned
+    (its last result sent: the pool reads no exit code of its processes) and
+    multiprocessing has run its own exit function (``_bootstrap``'s ``finally``);
+    nothing of a pool process is left to write."""
+
+    def flush_and_exit() -> None:
+        for stream in (sys.stdout, sys.stderr):
+            try:
+                stream.flush()
+            except (OSError, ValueError, AttributeError):
+                pass
+        _exit_now()
+
+    # atexit runs the last registered first: this one before any registered earlier.
+    atexit.register(flush_and_exit)
+
+
 def init(robot_spec, warm=None) -> None:
     """Leave the signals to the coordinator, die with it, then load the arm once.
 
@@ -46,6 +72,7 @@ def init(robot_spec, warm=None) -> None:
     for name in COORDINATOR_SIGNALS:
         signal.signal(getattr(signal, name), signal.SIG_IGN)
     die_with_parent()
+    exit_fast()
     from drake_constrained.studies.execution import _worker_arm
     from drake_constrained.studies.warm_up import warm_up
 

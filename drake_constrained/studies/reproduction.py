@@ -42,7 +42,7 @@ import numpy as np
 
 from drake_constrained.maths.kinematics import Kinematics
 from drake_constrained.scenario import load_scenario
-from drake_constrained.studies import kinematic_reach
+from drake_constrained.studies import kinematic_reach, pool_worker
 from drake_constrained.studies.claims import DEFAULT_STALE_AFTER_S
 from drake_constrained.studies.execution import _worker_arm
 from drake_constrained.studies.front import alpha_grid, study_runs, study_settings
@@ -301,7 +301,11 @@ def reproduce(
     # slot: the maps and the likely replays while the sweep runs, each study's
     # files as soon as its runs are in (a second process would cost its start-up,
     # ~1.5 s of CPU, to save less).
-    pool = cf.ProcessPoolExecutor(max_workers=1, mp_context=multiprocessing.get_context("spawn"))
+    pool = cf.ProcessPoolExecutor(
+        max_workers=1,
+        mp_context=multiprocessing.get_context("spawn"),
+        initializer=pool_worker.exit_fast,
+    )
     try:
         done = _reproduce(
             out,
