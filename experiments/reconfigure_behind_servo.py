@@ -53,7 +53,15 @@ def gravity_shares(case: str, alpha: float, duration: float, labels: list[str]) 
     steps = int(round(c.task_duration / c.period))
     task = horizon_task(c.reconfigure_problem, c.path_preview, 0.0, c.problem.q0, steps)
     reference = np.repeat(task.q0[None, :], task.N + 1, axis=0)
-    families = find_families(task, reference, times=[1.0, 0.5 * task.N * task.period], cheap=True)
+    # The controller's own search (behind the servo: gravity in the slices), so the
+    # labels are those its decision and the forced choice use.
+    families = find_families(
+        task,
+        reference,
+        times=[1.0, 0.5 * task.N * task.period],
+        cheap=True,
+        load=c._search_load(),
+    )
     arm = c.problem.arm
     plant = arm.plant
     context = plant.CreateDefaultContext()
@@ -133,7 +141,8 @@ def main(argv=None) -> int:
                     s = simulate(scenario=scenario).summary
                 finally:
                     Reconfiguring.reconfigure_forced = None
-                choice = s.study["reconfigure"][0]["choice"]
+                search = s.study["reconfigure"][0]
+                choice = search["choice"]
                 r = figures(case, alpha, s, delta)
                 rows.append(
                     {
@@ -144,6 +153,10 @@ def main(argv=None) -> int:
                         "J_over_off": r["J"] / off["J"],
                         "gravity_share_max": shares.get(label),
                         "s1_gravity_share": shares[label][1] if label in shares else None,
+                        # The search's families and its own decision's predictions
+                        # (value, arrival, reason), which the forced choice overrode.
+                        "families": search["families"],
+                        "predictions": search["predictions"],
                     }
                 )
                 print(
