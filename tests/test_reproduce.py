@@ -274,3 +274,44 @@ def test_the_early_replay_is_kept_only_when_it_is_of_the_run_shown(tmp_path, mon
     assert [s for _, s in written] == ["scenario likely"] + (
         ["scenario other"] if shown_id == "other" else []
     )
+
+
+@pytest.mark.parametrize("solver", ["snopt", "sqp-daqp"])
+def test_the_runs_go_study_by_study_the_dearest_first(solver):
+    from drake_constrained.studies import kinematic_reach
+    from drake_constrained.studies.front import alpha_grid, study_runs
+    from drake_constrained.studies.reproduction import ALL_METHODS, expected_cost, run_order
+
+    bases = {n: load_scenario(n, {"controller.solver": solver}) for n in ("case1", "case2")}
+    cases = [
+        study_runs(
+            base,
+            alpha_grid(3),
+            (*ALL_METHODS, "optimal"),
+            optimal_alphas=(0.0, 1.0),
+            optimal_options={"horizon": 1.0, "cheap": True},
+        )
+        for base in bases.values()
+    ]
+    studies = [kinematic_reach.study_runs(bases["case1"], quick=True), *cases]
+    order = run_order(studies)
+    assert sorted(r.id for r in order) == sorted(r.id for runs in studies for r in runs)
+    n_optimal = sum(r.label["method"] == "optimal" for runs in studies for r in runs)
+    assert n_optimal == 4
+    assert all(r.label["method"] == "optimal" for r in order[:n_optimal])
+    rest = order[n_optimal:]
+    start = 0
+    for runs in studies:  # contiguous, in the order given, each the dearest first
+        mine = [r for r in runs if r.label["method"] != "optimal"]
+        block = rest[start : start + len(mine)]
+        assert {r.id for r in block} == {r.id for r in mine}
+        costs = [expected_cost(r) for r in block]
+        assert costs == sorted(costs, reverse=True)
+        start += len(mine)
+    # What the records say (benchmarks/README.md): the dynamic loop's runs are the
+    # reach study's dearest, SNOPT's SQP the dearest of a case, with sqp-daqp the QP
+    # runs the cheapest, so that they end the sweep.
+    assert rest[0].scenario.internal_loop.kind != "ideal"
+    case1 = rest[len(studies[0]) : len(studies[0]) + len(cases[0]) - 2]
+    assert (case1[0].label["method"] == "sqp") == (solver == "snopt")
+    assert rest[-1].label["method"] == "qp"

@@ -80,6 +80,54 @@ OPTIMAL_QUICK = ((0.0, 0.5, 1.0), {"horizon": 4.0, "cheap": True})
 OPTIMAL_FULL = (tuple(round(0.1 * i, 1) for i in range(11)), {})
 
 
+#: A run's expected cost, for the order only (never measured at run time): seconds of
+#: one core per simulated second on the ideal loop, by controller kind (the SQP by its
+#: step solver), from the quick reproduce's records with ``sqp-daqp`` (2026-12-24:
+#: per 40 s run ~3.0 s SQP, ~1.3 s QP, ~3.6 s kinematic, ~3.3 s diffik, ~3.1 s
+#: diffik-constrained, ~1 s of it set-up) and SNOPT's SQP ~6x ``sqp-daqp``'s (the full
+#: reproduce, benchmarks/README.md); an unknown kind counts as the dearest.
+STEP_COST_S = {
+    "snopt": 0.30,
+    "ipopt": 0.30,
+    "sqp-daqp": 0.05,
+    "qp": 0.01,
+    "kinematic": 0.065,
+    "diffik": 0.06,
+    "diffik-constrained": 0.055,
+}
+#: A run's set-up [s] (the diagram, the first steps) and the dynamic loop's factor on
+#: the per-second cost (its 1 kHz plant step: ~8x the ideal loop's in the reach study).
+RUN_SETUP_S = 1.0
+DYNAMIC_FACTOR = 8.0
+
+
+def expected_cost(run) -> float:
+    """A run's expected CPU time [s] from its settings (:data:`STEP_COST_S`)."""
+    scenario = run.scenario
+    kind = scenario.controller.kind
+    key = scenario.controller.solver if kind == "sqp" else kind
+    rate = STEP_COST_S.get(key, max(STEP_COST_S.values()))
+    if scenario.internal_loop.kind != "ideal":
+        rate *= DYNAMIC_FACTOR
+    return RUN_SETUP_S + rate * scenario.duration
+
+
+def run_order(studies: list) -> list:
+    """The sweep's order: the horizon optimum's long runs first of all, then study by
+    study as given (the reach study's short runs, case I, case II: each study's files
+    are written while the next one's runs run, only the last one's are left after the
+    sweep), in each the dearest first (:func:`expected_cost`; ties as given), so that
+    the short ones fill the gaps and end the sweep on both cores (with ``sqp-daqp`` the
+    kinematic and diffik runs are dearer than the SQP, the QP the cheapest)."""
+    first = [r for runs in studies for r in runs if r.label["method"] == "optimal"]
+    return first + [
+        r
+        for runs in studies
+        for r in sorted(runs, key=lambda r: -expected_cost(r))
+        if r.label["method"] != "optimal"
+    ]
+
+
 class Reproduction(NamedTuple):
     report: Path
     cases: dict  # per case: title, pareto summary, comparison rows, figures, replay
@@ -285,18 +333,7 @@ def reproduce(
     }
     # The reach study is full only in a full reproduce (101 alphas, not --quick).
     reach_runs = kinematic_reach.study_runs(bases["case1"], quick=quick or n_alphas < 101)
-    # Study by study (the reach study's short runs, then case I, then case II), so
-    # that each study's files are written while the next one's runs run and only
-    # case II's are left after the sweep; the horizon optimum's long runs first of
-    # all, and in each study the longest (SQP, QP) first, the short ones filling
-    # the gaps.
-    studies = [reach_runs, runs_by_case["case1"], runs_by_case["case2"]]
-    all_runs = [r for runs in studies for r in runs if r.label["method"] == "optimal"] + [
-        r
-        for runs in studies
-        for r in sorted(runs, key=lambda r: r.label["method"] not in ("sqp", "qp"))
-        if r.label["method"] != "optimal"
-    ]
+    all_runs = run_order([reach_runs, runs_by_case["case1"], runs_by_case["case2"]])
     # One process beside this one (spawn: clean Drake) for what needs no worker's
     # slot: the maps and the likely replays while the sweep runs, each study's
     # files as soon as its runs are in (a second process would cost its start-up,
