@@ -8,7 +8,8 @@ import sys
 def main(argv: list[str] | None = None) -> int:
     from drake_constrained.cli import run
 
-    return run(argv)
+    # The process's own entry (the console script, ``python -m``): argv from sys.argv.
+    return run(argv, process=argv is None)
 
 
 if __name__ == "__main__":

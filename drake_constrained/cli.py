@@ -160,15 +160,50 @@ def _interrupted(command: str, error: KeyboardInterrupt) -> int:
     return code
 
 
-def run(argv: list[str] | None = None) -> int:
-    from drake_constrained.systems.controllers import importing_allowed
+#: The commands whose process ends without the interpreter's teardown once they have
+#: returned normally (exit code 0 or 1), when the CLI is the process (:func:`run`'s
+#: ``process``): every file is written by then (atomically, closed), the pools shut
+#: down; the teardown of a process with Drake, numba and matplotlib loaded is ~0.3 s
+#: of CPU on the command's critical path (issue 24).
+EXIT_FAST = frozenset({"reproduce"})
 
+
+def _exit_now(code: int) -> None:
+    """End the process with ``code``: multiprocessing's exit function (it unlinks
+    the pools' semaphores: else the resource tracker warns of leaked ones), the
+    logging handlers and stdout/stderr flushed, then no teardown."""
+    import os
+    from multiprocessing import util
+
+    util._exit_function()
+    logging.shutdown()
+    for stream in (sys.stdout, sys.stderr):
+        with contextlib.suppress(OSError, ValueError, AttributeError):
+            stream.flush()
+    os._exit(code)
+
+
+def run(argv: list[str] | None = None, *, process: bool = False) -> int:
+    """Run one command; its exit code. ``process``: the CLI is the process
+    (:mod:`drake_constrained.__main__`), so that a command of :data:`EXIT_FAST` may
+    end it at once."""
     try:
         parser = build_parser()
     except CommandImportError as error:
         print(f"drake-constrained: error: {error}", file=sys.stderr)
         return EXIT_BROKEN
     args = parser.parse_args(argv)
+    code = _dispatch(args)
+    # Not with a dask scheduler: its client's own exit handler closes the connection.
+    fast = process and args.command in EXIT_FAST and getattr(args, "scheduler", None) is None
+    if fast and code in (0, 1):
+        _exit_now(code)
+    return code
+
+
+def _dispatch(args) -> int:
+    from drake_constrained.systems.controllers import importing_allowed
+
     _show_warnings(args.command)
     try:
         with _signals_as_interrupts(), importing_allowed(getattr(args, "allow_import", False)):

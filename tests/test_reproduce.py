@@ -315,3 +315,34 @@ def test_the_runs_go_study_by_study_the_dearest_first(solver):
     case1 = rest[len(studies[0]) : len(studies[0]) + len(cases[0]) - 2]
     assert (case1[0].label["method"] == "sqp") == (solver == "snopt")
     assert rest[-1].label["method"] == "qp"
+
+
+def test_the_cli_process_ends_without_teardown_once_every_file_is_written(tmp_path):
+    """The console script's process skips the interpreter's teardown after
+    ``reproduce`` (an exit handler registered before it never runs), with the
+    command's exit code, every file written and no leaked-semaphore warning."""
+    import subprocess
+
+    out = tmp_path / "out"
+    script = (
+        "import atexit, sys\n"
+        "atexit.register(lambda: print('TEARDOWN', flush=True))\n"
+        "from drake_constrained.__main__ import main\n"
+        f"sys.argv = ['drake-constrained', 'reproduce', *{SMALL!r}, '--out', {str(out)!r}]\n"
+        "sys.exit(main())\n"
+    )
+    done = subprocess.run(
+        [sys.executable, "-c", script], capture_output=True, text=True, timeout=900
+    )
+    assert done.returncode == 0, done.stderr
+    assert "TEARDOWN" not in done.stdout
+    assert "leaked" not in done.stderr, done.stderr
+    for name in ("report.md", "case2/pareto.json", "case2/comparison.md", "fig6_w_r.png"):
+        assert (out / name).stat().st_size > 0
+    # In-process (argv given, as the tests call it) the interpreter goes on.
+    script = script.replace("sys.exit(main())", "sys.exit(main(sys.argv[1:]))")
+    again = subprocess.run(
+        [sys.executable, "-c", script], capture_output=True, text=True, timeout=900
+    )
+    assert again.returncode == 0, again.stderr
+    assert "TEARDOWN" in again.stdout
