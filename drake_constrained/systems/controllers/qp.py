@@ -26,7 +26,7 @@ from drake_constrained.systems.controllers.base import (
     OptimiserSystem,
     law_attribute,
 )
-from drake_constrained.systems.controllers.reconfigure import Reconfiguring
+from drake_constrained.systems.controllers.reconfigure import Reconfiguring, take_reconfigure
 
 
 class QpController(Reconfiguring, BuiltFromSettings, OptimiserSystem):
@@ -72,13 +72,12 @@ class QpController(Reconfiguring, BuiltFromSettings, OptimiserSystem):
         constraint_level: str = "position",
         fast_path: bool = True,
         compiled: bool = True,
-        reconfigure: str = "off",
-        reconfigure_period: float = 10.0,
-        preview: float | None = None,
         name: str = "qp_controller",
         **step,
     ):
         super().__init__(problem, period, name)
+        # reconfigure, reconfigure_period, preview: the mixin's (reconfigure.py).
+        reconfigure = take_reconfigure(step)
         if qp_solver not in QP_SOLVERS:
             raise ValidationError("qp_solver", qp_solver, "'osqp', 'clarabel' or 'daqp'")
         self.qp_solver = qp_solver
@@ -107,7 +106,7 @@ class QpController(Reconfiguring, BuiltFromSettings, OptimiserSystem):
         )
         self.alpha_input = self.declare_gain_input("alpha")
         # controller.reconfigure (systems/controllers/reconfigure.py): off declares nothing.
-        self.enable_reconfigure(reconfigure, reconfigure_period, preview)
+        self.enable_reconfigure(**reconfigure)
 
     compiled_step = law_attribute(
         "compiled_step", "Whether the law runs the step compiled (``compiled``)."

@@ -63,6 +63,19 @@ def check_reconfigure(mode: str, period: float, preview: float | None) -> None:
         )
 
 
+#: The shells' keywords of the three settings (``controller.reconfigure``,
+#: ``controller.reconfigure_period``, ``controller.preview``), read by
+#: :meth:`Reconfiguring.enable_reconfigure`.
+RECONFIGURE_KEYWORDS = ("reconfigure", "reconfigure_period", "preview")
+
+
+def take_reconfigure(keywords: dict) -> dict:
+    """The reconfigure settings among a shell's ``keywords``, removed from it (the
+    rest are the per-step problem's): what :meth:`Reconfiguring.enable_reconfigure`
+    takes as keywords."""
+    return {key: keywords.pop(key) for key in RECONFIGURE_KEYWORDS if key in keywords}
+
+
 class Reconfiguring:
     """Mixin of a :class:`~.base.OptimiserSystem` (before it in the bases): the
     module docstring. The shell calls :meth:`enable_reconfigure` at the end of its
@@ -86,7 +99,16 @@ class Reconfiguring:
         search uses: the optimiser's own (the kinematic shell states one)."""
         return self.step_problem
 
-    def enable_reconfigure(self, mode: str, period: float, preview: float | None) -> None:
+    def enable_reconfigure(
+        self,
+        reconfigure: str = "off",
+        reconfigure_period: float = 10.0,
+        preview: float | None = None,
+    ) -> None:
+        """The three settings (``controller.reconfigure`` [off|auto],
+        ``reconfigure_period`` [s], ``preview`` [s] or ``None``), checked; ``auto``
+        declares the Context's states (module docstring)."""
+        mode, period = reconfigure, reconfigure_period
         check_reconfigure(mode, period, preview)
         self.reconfigure = mode
         self.reconfigure_period = float(period)

@@ -26,7 +26,7 @@ from drake_constrained.systems.controllers.base import (
     OptimiserSystem,
     law_attribute,
 )
-from drake_constrained.systems.controllers.reconfigure import Reconfiguring
+from drake_constrained.systems.controllers.reconfigure import Reconfiguring, take_reconfigure
 
 
 class SqpController(Reconfiguring, BuiltFromSettings, OptimiserSystem):
@@ -68,13 +68,12 @@ class SqpController(Reconfiguring, BuiltFromSettings, OptimiserSystem):
         solver: str = "snopt",
         K_p=PAPER_KP,
         fast_path: bool = True,
-        reconfigure: str = "off",
-        reconfigure_period: float = 10.0,
-        preview: float | None = None,
         name: str = "sqp_controller",
         **step,
     ):
         super().__init__(problem, period, name)
+        # reconfigure, reconfigure_period, preview: the mixin's (reconfigure.py).
+        reconfigure = take_reconfigure(step)
         if solver not in STEP_SOLVERS:
             raise ValidationError("solver", solver, f"one of {list(STEP_SOLVERS)}")
         self.solver_name = solver
@@ -87,7 +86,7 @@ class SqpController(Reconfiguring, BuiltFromSettings, OptimiserSystem):
             self.declare_law_state(self.law.state_size)
         self.alpha_input = self.declare_gain_input("alpha")
         # controller.reconfigure (systems/controllers/reconfigure.py): off declares nothing.
-        self.enable_reconfigure(reconfigure, reconfigure_period, preview)
+        self.enable_reconfigure(**reconfigure)
 
     compiled_loop = law_attribute(
         "compiled_loop", "Whether the law runs the SQP's loop compiled (``fast_path``)."
