@@ -387,6 +387,25 @@ DISCRETE_APPROXIMATIONS = {
 }
 
 
+def _lift_effort_limits(plant: MultibodyPlant) -> None:
+    """No effort limit on any actuator of ``plant``: both dynamic loops' servos
+    clip at the limits themselves (times ``effort_limit_scale``), and the plant's
+    own clamp would apply the model's again, silently, whatever the scale."""
+    for index in plant.GetJointActuatorIndices():
+        plant.get_joint_actuator(index).set_effort_limit(np.inf)
+
+
+def _joint_angles(builder: DiagramBuilder, arm, plant: MultibodyPlant):
+    """The output port of theta [rad], the arm's joint angles selected from the
+    plant's state [q; v] by a ``joint_angles`` MatrixGain added to ``builder``:
+    both dynamic loops' theta."""
+    select = np.zeros((arm.n, plant.num_multibody_states()))
+    select[np.arange(arm.n), arm.q_indices] = 1.0
+    theta = builder.AddNamedSystem("joint_angles", MatrixGain(select))
+    builder.Connect(plant.get_state_output_port(), theta.get_input_port())
+    return theta.get_output_port()
+
+
 def add_dynamic_loop(
     builder: DiagramBuilder,
     spec: ArmSpec,
@@ -428,8 +447,7 @@ def add_dynamic_loop(
     arm = load_arm(spec, plant=plant)
     plant.SetDefaultPositions(arm.full_positions(q0))
     limits = _actuation_limits(plant, effort_limit_scale)
-    for index in plant.GetJointActuatorIndices():
-        plant.get_joint_actuator(index).set_effort_limit(np.inf)
+    _lift_effort_limits(plant)
     n, nq, nv = arm.n, plant.num_positions(), plant.num_velocities()
     K_v = float(servo_gain)
     command = builder.AddNamedSystem("servo_input", Multiplexer([n, nq + nv]))
@@ -468,14 +486,11 @@ def add_dynamic_loop(
         logger = LogVectorOutput(port, builder, time_step)
         logger.set_name(f"log_servo_{name}")
         loggers.append(logger)
-    select = np.zeros((n, nq + nv))
-    select[np.arange(n), arm.q_indices] = 1.0
-    theta = builder.AddNamedSystem("joint_angles", MatrixGain(select))
-    builder.Connect(state, theta.get_input_port())
     servo = DrakeServo(
         *loggers, limits, _actuator_of_joint(arm), arm.v_indices, nq, float(time_step)
     )
-    return InternalLoop(theta.get_output_port(), command.get_input_port(0), arm, None, servo)
+    theta = _joint_angles(builder, arm, plant)
+    return InternalLoop(theta, command.get_input_port(0), arm, None, servo)
 
 
 def add_python_dynamic_loop(
@@ -498,12 +513,8 @@ def add_python_dynamic_loop(
     )
     # The servo clips (and counts) at its limits; the plant's clamp would otherwise
     # apply the model's limits again, silently, whatever the scale.
-    for index in plant.GetJointActuatorIndices():
-        plant.get_joint_actuator(index).set_effort_limit(np.inf)
+    _lift_effort_limits(plant)
     builder.Connect(plant.get_state_output_port(), servo.state_input)
     builder.Connect(servo.actuation_output, plant.get_actuation_input_port())
-    select = np.zeros((arm.n, plant.num_multibody_states()))
-    select[np.arange(arm.n), arm.q_indices] = 1.0
-    theta = builder.AddNamedSystem("joint_angles", MatrixGain(select))
-    builder.Connect(plant.get_state_output_port(), theta.get_input_port())
-    return InternalLoop(theta.get_output_port(), servo.theta_dot_d_input, arm, None, servo)
+    theta = _joint_angles(builder, arm, plant)
+    return InternalLoop(theta, servo.theta_dot_d_input, arm, None, servo)
