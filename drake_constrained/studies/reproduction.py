@@ -307,23 +307,26 @@ def reproduce(
         initializer=pool_worker.exit_fast,
     )
     try:
-        done = _reproduce(
-            out,
-            pool,
+        plan = _Plan(
             bases,
             runs_by_case,
             reach_runs,
             all_runs,
             grid,
             methods,
-            quick=quick,
-            n_alphas=n_alphas,
-            overrides=overrides,
+            quick,
+            n_alphas,
+            overrides,
+            start,
+        )
+        done = _reproduce(
+            out,
+            pool,
+            plan,
             workers=workers,
             scheduler=scheduler,
             quiet=quiet,
             stale_after=stale_after,
-            start=start,
         )
     except BaseException:  # Ctrl-C or an error: stop the maps or replays at once
         # (the pool has no public way to stop a running task; its processes are ours)
@@ -335,35 +338,37 @@ def reproduce(
     return done
 
 
+class _Plan(NamedTuple):
+    """What :func:`reproduce` planned, for :func:`_reproduce`: the cases' base
+    scenarios, their runs, the reach study's, all of them in the sweep's order,
+    the alpha grid, the methods, the settings of the report, and when it started
+    (``time.perf_counter()`` [s])."""
+
+    bases: dict
+    runs_by_case: dict
+    reach_runs: list
+    all_runs: list
+    grid: np.ndarray
+    methods: tuple
+    quick: bool
+    n_alphas: int
+    overrides: dict
+    started: float
+
+
 def _reproduce(
-    out: Path,
-    pool,
-    bases,
-    runs_by_case,
-    reach_runs,
-    all_runs,
-    grid,
-    methods,
-    *,
-    quick,
-    n_alphas,
-    overrides,
-    workers,
-    scheduler,
-    quiet,
-    stale_after,
-    start,
+    out: Path, pool, plan: _Plan, *, workers, scheduler, quiet, stale_after
 ) -> Reproduction:
-    robot = bases["case1"].robot
+    robot = plan.bases["case1"].robot
     absent = _visualization_absent(quiet=True)
-    likely = {name: _likely_shown(runs) for name, runs in runs_by_case.items()}
+    likely = {name: _likely_shown(runs) for name, runs in plan.runs_by_case.items()}
     maps_future, early = [], {}
 
     def start_helper() -> None:
         # After the sweep has warmed the compiled kernels: the maps, then the
         # likely replays (a replay is a simulation of the run's settings, not of
         # its record, so it can run before the run itself).
-        maps_future.append(pool.submit(_maps_of, out, robot, 51 if quick else 101))
+        maps_future.append(pool.submit(_maps_of, out, robot, 51 if plan.quick else 101))
         for name, run in likely.items():
             if run is not None and absent is None:
                 early[name] = pool.submit(
@@ -377,11 +382,14 @@ def _reproduce(
                 runs,
                 _case_files,
                 (name,),
-                {"settings": study_settings(bases[name], grid, methods), "base": bases[name]},
+                {
+                    "settings": study_settings(plan.bases[name], plan.grid, plan.methods),
+                    "base": plan.bases[name],
+                },
             )
-            for name, runs in runs_by_case.items()
+            for name, runs in plan.runs_by_case.items()
         },
-        "kinematic_reach": (reach_runs, _reach_files, (), {}),
+        "kinematic_reach": (plan.reach_runs, _reach_files, (), {}),
     }
     waiting = {name: {r.id for r in runs} for name, (runs, *_) in studies.items()}
     settled: dict[str, dict] = {}
@@ -400,7 +408,7 @@ def _reproduce(
                 submit_study(name, settled)
 
     outcome = run_sweep(
-        all_runs,
+        plan.all_runs,
         out,
         workers=workers,
         scheduler=scheduler,
@@ -415,7 +423,7 @@ def _reproduce(
     for name in studies:  # a study some of whose runs were not settled (none here)
         if name not in written:
             submit_study(name, outcome.records)
-    sweep_time = time.perf_counter() - start
+    sweep_time = time.perf_counter() - plan.started
 
     cases = {}
     failed = outcome.failed > 0 or any(r["status"] == "failed" for r in outcome.records.values())
@@ -424,13 +432,13 @@ def _reproduce(
         case["replay"] = _case_replay(
             out / name,
             case["shown"],
-            runs_by_case[name],
+            plan.runs_by_case[name],
             likely[name],
             early.get(name),
             pool,
             quiet,
         )
-        case["scenario"] = bases[name]
+        case["scenario"] = plan.bases[name]
         failed |= case["replay"]["status"].startswith("failed")
         cases[name] = case
     reach = written["kinematic_reach"].result()
@@ -441,12 +449,12 @@ def _reproduce(
         maps=maps,
         paper=PAPER,
         sections=reach["markdown"],
-        quick=quick,
-        n_alphas=n_alphas,
-        overrides=overrides,
+        quick=plan.quick,
+        n_alphas=plan.n_alphas,
+        overrides=plan.overrides,
         timing={
             "sweep_s": sweep_time,
-            "total_s": time.perf_counter() - start,
+            "total_s": time.perf_counter() - plan.started,
             "computed": outcome.computed,
             "reused": outcome.reused,
         },
@@ -457,7 +465,7 @@ def _reproduce(
         computed=outcome.computed,
         reused=outcome.reused,
         failed=failed,
-        wall_time_s=time.perf_counter() - start,
+        wall_time_s=time.perf_counter() - plan.started,
     )
 
 
