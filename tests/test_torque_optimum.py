@@ -216,7 +216,7 @@ def test_ten_seconds_torque_optimum_keeps_every_row(case):
     )
     done = optimal.solve_scenario(scenario, window=400, time_limit=1800, torque="servo")
     s = done.result.summary
-    assert s["feasibility"]["ok"] and s["torque"] == "servo"
+    assert s.study["feasibility"]["ok"] and s.study["torque"] == "servo"
     theta, arm = done.solution.theta, done.task.problem.arm
     limits = TorqueRows(arm, done.task.torque, T).limits
     r = (1 - GAIN * DT) ** (T / DT)
