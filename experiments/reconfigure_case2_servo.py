@@ -33,7 +33,6 @@ from drake_constrained.scenario import load_scenario
 from drake_constrained.simulation import build_diagram
 from drake_constrained.systems.controllers.reconfigure_plan import (
     horizon_task,
-    plan_reconfiguration,
     target_of,
 )
 
@@ -95,18 +94,7 @@ def main(argv=None) -> int:
     c = build_diagram(scenario).wiring.controller
     steps = int(round(c.task_duration / c.period))
     load0, cpu0, wall0 = os.getloadavg()[0], time.process_time(), time.perf_counter()
-    plan = plan_reconfiguration(
-        c.reconfigure_problem,
-        c._heading,
-        c.path_preview,
-        0.0,
-        c.problem.q0,
-        steps,
-        c._reachability(),
-        c.reconfigure_margin,
-        c._servo_model(),
-        c._search_load(),
-    )
+    plan = c.search_plan(0.0, c.problem.q0, steps)
     task = horizon_task(c.reconfigure_problem, c.path_preview, 0.0, c.problem.q0, steps)
     rows = []
     for family, p in zip(plan.families, plan.predictions, strict=True):

@@ -6,7 +6,7 @@
 
 For each case and alpha: the SQP (``sqp-daqp``) controller with
 ``controller.reconfigure: auto``, its search over the whole task from theta(0)
-(``plan_reconfiguration``, as the initialisation event calls it), timed: wall and
+(the controller's ``search_plan``, as the initialisation event calls it), timed: wall and
 CPU time of the whole search, the wall time of ``find_families`` and of the
 rollouts, the load average before and after (the machine is shared: CPU time is
 the figure to compare), the families found, every prediction and the decision.
@@ -25,7 +25,6 @@ from drake_constrained.laws.reconfigure import decide
 from drake_constrained.results import write_json
 from drake_constrained.scenario import load_scenario
 from drake_constrained.simulation import build_diagram
-from drake_constrained.systems.controllers.reconfigure_plan import plan_reconfiguration
 
 
 def run(case: str, alpha: float, loop: str = "ideal", gravity: bool = True) -> dict:
@@ -42,18 +41,7 @@ def run(case: str, alpha: float, loop: str = "ideal", gravity: bool = True) -> d
     # As the initialisation event searches (behind the servo: its rollouts, and
     # gravity as a constraint of the slices unless --gravity off).
     c.reconfigure_gravity_search = gravity
-    plan = plan_reconfiguration(
-        c.reconfigure_problem,
-        c._heading,
-        c.path_preview,
-        0.0,
-        c.problem.q0,
-        steps,
-        c._reachability(),
-        c.reconfigure_margin,
-        c._servo_model(),
-        c._search_load(),
-    )
+    plan = c.search_plan(0.0, c.problem.q0, steps)
     choice = decide(plan.predictions, 0, c.reconfigure_margin)
     return {
         "case": case,

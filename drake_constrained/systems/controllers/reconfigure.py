@@ -40,6 +40,7 @@ from drake_constrained.systems.controllers.reconfigure_plan import (
     R_START,
     REVISIT_BUDGET,
     REVISIT_BUDGET_BEHIND_SERVO,
+    ReconfigurationPlan,
     SpreadRevisit,
     gravity_load,
     plan_reconfiguration,
@@ -181,17 +182,12 @@ class Reconfiguring:
         problem = self.reconfigure_problem
         return torque, float(problem.box.acceleration_bound), problem.tube
 
-    def _search(self, context, state):
-        if self.path_preview is None:
-            raise ValidationError(
-                "controller.reconfigure", "auto", "off outside a diagram with a path preview"
-            )
-        t = context.get_time()
-        theta = np.array(self.theta_input.Eval(context), dtype=float)
-        remaining = self.task_duration - t
-        horizon = remaining if self.preview is None else min(self.preview, remaining)
-        steps = max(1, int(round(horizon / self.period)))
-        plan = plan_reconfiguration(
+    def search_plan(self, t: float, theta: np.ndarray, steps: int) -> ReconfigurationPlan:
+        """The search the initialisation event runs, from ``theta`` [rad] at ``t`` [s]
+        over ``steps`` control steps of the previewed path: this controller's families,
+        rollouts and predictions (behind the servo, within its torque rows and
+        gravity's margin). Public for the experiments that study the search."""
+        return plan_reconfiguration(
             self.reconfigure_problem,
             self._heading,
             self.path_preview,
@@ -203,6 +199,18 @@ class Reconfiguring:
             self._servo_model(),
             self._search_load(),
         )
+
+    def _search(self, context, state):
+        if self.path_preview is None:
+            raise ValidationError(
+                "controller.reconfigure", "auto", "off outside a diagram with a path preview"
+            )
+        t = context.get_time()
+        theta = np.array(self.theta_input.Eval(context), dtype=float)
+        remaining = self.task_duration - t
+        horizon = remaining if self.preview is None else min(self.preview, remaining)
+        steps = max(1, int(round(horizon / self.period)))
+        plan = self.search_plan(t, theta, steps)
         choice = law.decide(plan.predictions, 0, self.reconfigure_margin)
         labels = [f.label for f in plan.families]
         if self.reconfigure_forced in labels:
