@@ -168,6 +168,46 @@ def test_a_heading_step_keeps_a_rate_limited_box_and_the_exact_tube(problem):
     )
 
 
+def test_the_compiled_heading_step_is_the_numpy_loop_to_round_off(problem):
+    # maths/heading_qp.heading_step against HeadingStep's numpy loop (daqp.solve,
+    # numpy's products): the same command at every step of a journey in the plain
+    # tube, and each kept step inside the tube and on the plane by Drake's own
+    # kinematics.
+    from drake_constrained.laws.problem import IndexScales
+    from drake_constrained.laws.step_problem import StepObjective, StepProblem
+
+    T, delta = 0.01, 1e-3
+    step_problem = StepProblem.create(
+        problem, T, np.full(7, 0.5), delta, StepObjective(0.5, IndexScales(1.0, 1.0))
+    )
+    compiled, numpy_loop = law.HeadingStep(step_problem), law.HeadingStep(step_problem)
+    if not compiled.compiled:
+        pytest.skip("daqp's C interface is not available")
+    numpy_loop.compiled = False
+    kin = problem.kinematics
+    q = problem.q0.copy()
+    target = q + np.array([0.5, 1.0, 1.2, 0.1, 3.0, -0.5, 0.0])
+    active = np.array([True] * 6 + [False])
+    p_d = kin.at(q).p_WE.copy()
+    box = StepBox(problem.arm, T, np.full(7, 0.5))
+    steps = 0
+    for _ in range(150):
+        lower, upper, _ = box.bounds(q, T)
+        bounds = Tube(delta).plain(p_d)
+        x = compiled.step(q, T, target, active, bounds, (lower, upper))
+        reference = numpy_loop.step(q, T, target, active, bounds, (lower, upper))
+        assert (x is None) == (reference is None)
+        if x is None:
+            break
+        np.testing.assert_allclose(x, reference, rtol=0, atol=1e-12)
+        q = q + T * x
+        cfg = kin.at(q)
+        assert np.abs(cfg.p_WE - p_d).max() <= delta
+        assert np.abs(problem.constraint.residual(cfg)).max() <= law.RESIDUAL_LIMIT
+        steps += 1
+    assert steps == 150
+
+
 @pytest.fixture(scope="module")
 def behind_servo():
     """The controller behind Drake's servo (its torque rows), case I, alpha 0.5, and

@@ -49,6 +49,7 @@ import numpy as np
 
 from drake_constrained.errors import ValidationError
 from drake_constrained.laws.step_problem import StepBox, StepProblem, Tube
+from drake_constrained.maths import daqp_native, heading_qp
 from drake_constrained.maths.step_qp import WorldQpTerms
 from drake_constrained.solvers import DAQP_PRIMAL_TOLERANCE
 
@@ -102,6 +103,24 @@ class HeadingStep:
         )
         self._sense = np.array([0] * n + [0] * 3 + [5] * m, dtype=np.int32)
         self.n, self.m = n, m
+        #: Without torque rows, the whole step is one compiled call
+        #: (:func:`~drake_constrained.maths.heading_qp.heading_step`, the numbers of
+        #: the numpy loop to round-off); ``False``: the numpy loop (a test compares).
+        self.compiled = heading_qp.AVAILABLE
+        self._scratch = heading_qp.heading_scratch(n, m)
+        self._daqp = daqp_native.DaqpBuffers(n, n + 3 + m, DAQP_PRIMAL_TOLERANCE)
+        self._command = np.empty(n)
+        self._weights = None  # (active's bytes, weight, H): the last mask's
+        #: The daqp solves of the last compiled step (a report, for benchmarks).
+        self.last_solves = 0
+
+    def _weighted(self, active: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(weight (n,), H = diag(2 weight)) of the ``active`` mask, the last kept."""
+        key = np.asarray(active, dtype=bool).tobytes()
+        if self._weights is None or self._weights[0] != key:
+            weight = np.where(active, 1.0, 1e-6)
+            self._weights = key, weight, np.diag(2.0 * weight)
+        return self._weights[1], self._weights[2]
 
     def step(
         self,
@@ -122,6 +141,29 @@ class HeadingStep:
         step holds them (the caller takes its own law's step)."""
         n, m = self.n, self.m
         lower_box, upper_box = box
+        if torque is None and self.compiled:
+            weight, H = self._weighted(active)
+            solves = heading_qp.heading_step(
+                np.ascontiguousarray(theta_0, dtype=float),
+                float(T),
+                H,
+                weight,
+                np.ascontiguousarray(target, dtype=float),
+                np.ascontiguousarray(tube_bounds[0], dtype=float),
+                np.ascontiguousarray(tube_bounds[1], dtype=float),
+                np.ascontiguousarray(lower_box, dtype=float),
+                np.ascontiguousarray(upper_box, dtype=float),
+                TUBE_MARGIN,
+                RESIDUAL_LIMIT,
+                CORRECTIONS,
+                self._terms.constants,
+                self._sense,
+                self._scratch,
+                self._daqp.arguments,
+                self._command,
+            )
+            self.last_solves = abs(int(solves))
+            return self._command.copy() if solves > 0 else None
         if np.any(lower_box > upper_box):
             return None
         terms = self._terms
@@ -134,8 +176,7 @@ class HeadingStep:
             sense = np.concatenate([sense, np.zeros(torque.matrix.shape[0], dtype=np.int32)])
         # |theta_0 + T x - target|^2 / T^2 = |x - (target - theta_0)/T|^2 on the
         # active joints; the others only by a tiny weight (they move nothing).
-        weight = np.where(active, 1.0, 1e-6)
-        H = np.diag(2.0 * weight)
+        weight, H = self._weighted(active)
         cost = -2.0 * weight * (target - theta_0) / T
         lo_p, hi_p = tube_bounds
         slack = 0.5 * TUBE_MARGIN * (hi_p - lo_p)

@@ -312,10 +312,12 @@ class Reconfiguring:
             self._revisit_slice(plan, d, t, theta)
         if d[0] != law.HEADING:
             return None
-        family = plan.families[int(d[1])]
-        active = family.active if family.active is not None else np.ones(theta.size, bool)
-        target = np.where(active, family.at(int(d[5])), theta)
-        distance = float(np.linalg.norm((theta - target)[active]))
+        ridge, active, where = self._heading_target(plan, int(d[1]), int(d[5]))
+        # The target: the ridge on the joints that move anything, theta elsewhere.
+        target = theta.copy()
+        target[where] = ridge[where]
+        gap = theta[where] - ridge[where]
+        distance = math.sqrt(float(gap @ gap))
         if distance < d[2] - 1e-4:
             d[2], d[3] = distance, 0.0
         else:
@@ -323,21 +325,48 @@ class Reconfiguring:
         if d[3] >= law.STALL_STEPS:
             d[0] = law.ARRIVED
             return None
+        problem = self.reconfigure_problem
         theta_0, T = self.predicted_step(theta, previous)
-        lower, upper, _ = self.reconfigure_problem.box.bounds(theta_0, T, previous)
-        p_e0 = self.problem.kinematics.at(theta_0).p_WE
-        tube = self.reconfigure_problem.tube.position_bounds(p_e0, p_d_next, p_d_dot, T)
-        box = (lower, upper)
+        box = self._heading_box(problem.box, theta_0, T, previous)
+        tube = problem.tube
+        # The plain tube needs no p_e(theta_0) (its look-ahead does).
+        p_e0 = self.problem.kinematics.at(theta_0).p_WE if tube.lookahead > 0.0 else None
+        tube_bounds = tube.position_bounds(p_e0, p_d_next, p_d_dot, T)
         torque = self._servo_torque()
         if torque is None:
-            x = self._heading.step(theta_0, T, target, active, tube, box)
+            x = self._heading.step(theta_0, T, target, active, tube_bounds, box)
         else:
             # The servo's v_1: predicted_step moved theta by lead v_1.
-            lead = self.reconfigure_problem.box.lead
-            rows = torque.rows_for(theta, (theta_0 - theta) / lead, theta_0, T)
+            rows = torque.rows_for(theta, (theta_0 - theta) / problem.box.lead, theta_0, T)
             # Gravity's rows are kept: a heading that only the relaxed rows allow
             # goes where gravity takes the limits; the controller's own step then.
-            x = self._heading.step(theta_0, T, target, active, tube, box, rows)
+            x = self._heading.step(theta_0, T, target, active, tube_bounds, box, rows)
         if x is None:
             return None
         return StepResult(x, StepStatus.OK, 0)
+
+    _targets = None
+
+    def _heading_target(self, plan, family: int, knot: int):
+        """(the ridge configuration [rad] headed for, the active mask, its indices)
+        of ``family`` at ``knot`` of ``plan``: a function of the Context's plan and
+        decision, kept for the plan object it was made from (held, so never
+        confused with a later one)."""
+        cached = self._targets
+        if cached is None or cached[0] is not plan or cached[1] != (family, knot):
+            chosen = plan.families[family]
+            n = plan.theta_start.size
+            active = chosen.active if chosen.active is not None else np.ones(n, bool)
+            ridge = np.asarray(chosen.at(knot), dtype=float)
+            cached = self._targets = plan, (family, knot), (ridge, active, np.flatnonzero(active))
+        return cached[2]
+
+    def _heading_box(self, box, theta_0, T, previous):
+        """The step box (lower, upper) [rad/s]: :meth:`StepBox.bounds`, by its one
+        compiled call where it is the plain box over T (the same numbers)."""
+        if not box.rate_limited and T == box.period:
+            lower, upper = np.empty(theta_0.size), np.empty(theta_0.size)
+            box.bounds_into(theta_0, lower, upper)
+            return lower, upper
+        lower, upper, _ = box.bounds(theta_0, T, previous)
+        return lower, upper

@@ -1,0 +1,149 @@
+"""The reconfiguring controller's heading step, compiled (``plane`` and ``point``).
+
+:class:`~drake_constrained.laws.reconfigure.HeadingStep` solves, per control step
+from theta_0 [rad] over T' [s] (theta~ = theta_0 + T' x),
+
+    minimise    sum_i w_i (x_i - (target_i - theta_0,i) / T')^2      (w_i 1 or 1e-6)
+    subject to  lower_box <= x <= upper_box                            [rad/s]
+                the tube, linearised at theta_0 and pulled in:  lo <= p_e + T' Jv x + e_p <= hi
+                the constraint row:                             f + T' A x + e_f = 0
+
+on daqp, the rows' right-hand sides corrected by what they miss of the exact p_e and
+f at each solution (e_p, e_f), until p_e(theta~) is inside the unpulled tube and
+|f(theta~)| <= the residual limit. :func:`heading_step` is that loop in one numba
+call: the chain's kinematics and the constraint rows
+(:func:`~drake_constrained.maths.step_terms.world_step_terms` at x = 0 for a unit
+period, no index weights, no second derivatives) and daqp's C call
+(:func:`~drake_constrained.maths.daqp_native.quadprog`, the numbers of
+``daqp.solve``), with the operations of the law's numpy loop in its order; the
+products Jv x, A x are summed in index order where numpy calls BLAS (the same to
+round-off). Without the servo's torque rows only (the law keeps its numpy loop
+for those).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import njit
+
+from drake_constrained.maths import daqp_native
+from drake_constrained.maths.step_terms import world_step_terms
+
+
+@njit(cache=True)
+def _row_bounds(lo_p, hi_p, values, e_p, e_f, T, n, upper, lower):
+    """The tube's and the constraint's rows' bounds [m/s] into upper, lower after
+    the box's n entries: (lo - p_e - e_p) / T, (hi - p_e - e_p) / T, (-f - e_f) / T."""
+    for i in range(3):
+        lower[n + i] = (lo_p[i] - values[i] - e_p[i]) / T
+        upper[n + i] = (hi_p[i] - values[i] - e_p[i]) / T
+    for i in range(e_f.size):
+        bound = (-values[3 + i] - e_f[i]) / T
+        upper[n + 3 + i] = bound
+        lower[n + 3 + i] = bound
+
+
+@njit(cache=True)
+def _misses(rows, command, values, exact_values, T, tube_lower, tube_upper, e_p, e_f):
+    """What the linear rows miss at the command (exact - linear) into e_p, e_f;
+    returns whether p_e there is inside the tube and max |f| there [m]."""
+    inside = True
+    worst = 0.0
+    for i in range(rows.shape[0]):
+        product = 0.0
+        for j in range(command.size):
+            product += rows[i, j] * command[j]
+        miss = exact_values[i] - values[i] - T * product
+        if i < 3:
+            e_p[i] = miss
+            inside = inside and tube_lower[i] <= exact_values[i] <= tube_upper[i]
+        else:
+            e_f[i - 3] = miss
+            worst = max(worst, abs(exact_values[i]))
+    return inside, worst
+
+
+@njit(cache=True)
+def heading_step(
+    theta_0,
+    T,
+    H,
+    weight,
+    target,
+    tube_lower,
+    tube_upper,
+    lower_box,
+    upper_box,
+    tube_margin,
+    residual_limit,
+    corrections,
+    constants,
+    sense,
+    scratch,
+    qp_buffers,
+    command,
+):
+    """The module docstring's step into ``command`` (n) [rad/s]; returns the daqp
+    solves it took, negated when no step holds (a solve failed or no correction
+    held: the caller takes its own step; 0: an empty box). ``H`` (n, n) =
+    diag(2 w); ``constants``: world_step_terms' arguments after theta
+    (:attr:`~drake_constrained.maths.step_qp.WorldQpTerms.constants`, a unit
+    period, zero weights); ``scratch``: :func:`heading_scratch`'s arrays;
+    ``qp_buffers``: a :class:`~drake_constrained.maths.daqp_native.DaqpBuffers`'
+    ``arguments`` for n variables and n + 3 + m bounds."""
+    zero, gradient, values, rows, exact_values, exact_rows, hessians, cost, upper, lower = scratch
+    n = theta_0.size
+    for i in range(n):
+        if lower_box[i] > upper_box[i]:
+            return 0
+    world_step_terms(zero, theta_0, *constants, gradient, values, rows, hessians)
+    lo_p, hi_p = np.empty(3), np.empty(3)
+    share = 0.5 * tube_margin
+    for i in range(3):
+        slack = share * (tube_upper[i] - tube_lower[i])
+        lo_p[i] = tube_lower[i] + slack
+        hi_p[i] = tube_upper[i] - slack
+    for i in range(n):
+        cost[i] = -2.0 * weight[i] * (target[i] - theta_0[i]) / T
+    e_p, e_f = np.zeros(3), np.zeros(values.size - 3)
+    theta = np.empty(n)
+    x = qp_buffers[6]  # the solution (DaqpBuffers.x)
+    for solves in range(1, corrections + 1):
+        # Every bound written before each solve, as the numpy loop does.
+        for i in range(n):
+            lower[i] = lower_box[i]
+            upper[i] = upper_box[i]
+        _row_bounds(lo_p, hi_p, values, e_p, e_f, T, n, upper, lower)
+        code = daqp_native.quadprog(H, cost, rows, upper, lower, sense, x, False, *qp_buffers)
+        if code <= 0:
+            return -solves
+        for i in range(n):
+            v = x[i] if (x[i] >= lower_box[i] or x[i] != x[i]) else lower_box[i]
+            command[i] = v if (v <= upper_box[i] or v != v) else upper_box[i]
+            theta[i] = theta_0[i] + T * command[i]
+        world_step_terms(zero, theta, *constants, gradient, exact_values, exact_rows, hessians)
+        inside, worst = _misses(
+            rows, command, values, exact_values, T, tube_lower, tube_upper, e_p, e_f
+        )
+        if inside and worst <= residual_limit:
+            return solves
+    return -corrections
+
+
+def heading_scratch(n: int, m: int) -> tuple:
+    """The buffers :func:`heading_step` overwrites, for n joints and m rows."""
+    return (
+        np.zeros(n),  # world_step_terms' x: theta~ = theta
+        np.empty(n),  # its gradient (zero weights: unused)
+        np.empty(3 + m),  # [p_WE; f] at theta_0
+        np.empty((3 + m, n)),  # their rows at theta_0: the QP's row matrix
+        np.empty(3 + m),  # [p_WE; f] at the solution
+        np.empty((3 + m, n)),  # their rows there (unused)
+        np.empty((0, 0, 0)),  # no second derivatives
+        np.empty(n),  # the cost
+        np.empty(n + 3 + m),  # the bounds
+        np.empty(n + 3 + m),
+    )
+
+
+AVAILABLE = daqp_native.AVAILABLE
