@@ -68,7 +68,10 @@ class _PhaseSpy:
                 return solve(*args, **kwargs)
             finally:
                 daqp.solve = original
-                self.solves.append(counter["n"])
+                # The compiled step calls daqp's C interface: it reports its solves.
+                compiled = kwargs.get("torque", args[6] if len(args) > 6 else None) is None
+                compiled = compiled and heading.compiled
+                self.solves.append(heading.last_solves if compiled else counter["n"])
 
         def spied(*args, **kwargs):
             d = controller._step_decision

@@ -168,11 +168,13 @@ def test_a_heading_step_keeps_a_rate_limited_box_and_the_exact_tube(problem):
     )
 
 
-def test_the_compiled_heading_step_is_the_numpy_loop_to_round_off(problem):
+@pytest.mark.parametrize("with_guess", [False, True])
+def test_the_compiled_heading_step_is_the_numpy_loop_to_round_off(problem, with_guess):
     # maths/heading_qp.heading_step against HeadingStep's numpy loop (daqp.solve,
-    # numpy's products): the same command at every step of a journey in the plain
-    # tube, and each kept step inside the tube and on the plane by Drake's own
-    # kinematics.
+    # numpy's products and einsum): the same command at every step of a journey in
+    # the plain tube, with and without the previous command as the guess of the
+    # first solve's second-order row, and each kept step inside the tube and on
+    # the plane by Drake's own kinematics.
     from drake_constrained.laws.problem import IndexScales
     from drake_constrained.laws.step_problem import StepObjective, StepProblem
 
@@ -190,17 +192,18 @@ def test_the_compiled_heading_step_is_the_numpy_loop_to_round_off(problem):
     active = np.array([True] * 6 + [False])
     p_d = kin.at(q).p_WE.copy()
     box = StepBox(problem.arm, T, np.full(7, 0.5))
-    steps = 0
+    steps, previous = 0, np.zeros(7)
     for _ in range(150):
         lower, upper, _ = box.bounds(q, T)
         bounds = Tube(delta).plain(p_d)
-        x = compiled.step(q, T, target, active, bounds, (lower, upper))
-        reference = numpy_loop.step(q, T, target, active, bounds, (lower, upper))
+        guess = previous if with_guess else None
+        x = compiled.step(q, T, target, active, bounds, (lower, upper), guess=guess)
+        reference = numpy_loop.step(q, T, target, active, bounds, (lower, upper), guess=guess)
         assert (x is None) == (reference is None)
         if x is None:
             break
         np.testing.assert_allclose(x, reference, rtol=0, atol=1e-12)
-        q = q + T * x
+        q, previous = q + T * x, x
         cfg = kin.at(q)
         assert np.abs(cfg.p_WE - p_d).max() <= delta
         assert np.abs(problem.constraint.residual(cfg)).max() <= law.RESIDUAL_LIMIT

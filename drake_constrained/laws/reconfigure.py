@@ -107,9 +107,9 @@ class HeadingStep:
         #: (:func:`~drake_constrained.maths.heading_qp.heading_step`, the numbers of
         #: the numpy loop to round-off); ``False``: the numpy loop (a test compares).
         self.compiled = heading_qp.AVAILABLE
-        self._scratch = heading_qp.heading_scratch(n, m)
+        self._scratch = heading_qp.heading_scratch(n, m, problem.chain.k)
         self._daqp = daqp_native.DaqpBuffers(n, n + 3 + m, DAQP_PRIMAL_TOLERANCE)
-        self._command = np.empty(n)
+        self._command, self._guess = np.empty(n), np.zeros(n)
         self._weights = None  # (active's bytes, weight, H): the last mask's
         #: The daqp solves of the last compiled step (a report, for benchmarks).
         self.last_solves = 0
@@ -131,14 +131,17 @@ class HeadingStep:
         tube_bounds: tuple[np.ndarray, np.ndarray],
         box: tuple[np.ndarray, np.ndarray],
         torque=None,
+        guess: np.ndarray | None = None,
     ) -> np.ndarray | None:
         """The command x [rad/s] towards ``target`` [rad] over the ``active`` joints
         from theta_0 [rad] with theta~ = theta_0 + T x (T [s]); ``tube_bounds``
         (lower, upper) [m] on p_e(theta~) in W, ``box`` (lower, upper) [rad/s] on x;
         ``torque``: behind the servo, its :class:`~drake_constrained.laws.
         servo_torque.TorqueRows` (the predicted request and gravity within the
-        effort limits, exact linear rows on x, so not corrected). ``None`` when no
-        step holds them (the caller takes its own law's step)."""
+        effort limits, exact linear rows on x, so not corrected); ``guess``
+        [rad/s]: the previous command, where the first solve's constraint row is
+        second order (the QP's row: most steps then hold at the first solve).
+        ``None`` when no step holds them (the caller takes its own law's step)."""
         n, m = self.n, self.m
         lower_box, upper_box = box
         if torque is None and self.compiled:
@@ -161,6 +164,8 @@ class HeadingStep:
                 self._scratch,
                 self._daqp.arguments,
                 self._command,
+                self._guess if guess is None else np.ascontiguousarray(guess, dtype=float),
+                guess is not None,
             )
             self.last_solves = abs(int(solves))
             return self._command.copy() if solves > 0 else None
@@ -191,6 +196,12 @@ class HeadingStep:
             lower[n : n + 3] = (lo_p - p_e0 - e_p) / T
             upper[n : n + 3] = (hi_p - p_e0 - e_p) / T
             upper[n + 3 : n + 3 + m] = lower[n + 3 : n + 3 + m] = (-f0 - e_f) / T
+            if x is None and guess is not None:
+                # The first solve: f's second-order term at the guess (the QP's row).
+                k = terms.F.shape[1]
+                x_hat = np.minimum(np.maximum(guess, lower_box), upper_box)[:k]
+                quadratic = np.einsum("ijl,j,l->i", terms.F, x_hat, x_hat)
+                upper[n + 3 : n + 3 + m] = lower[n + 3 : n + 3 + m] = -f0 / T - 0.5 * T * quadratic
             solution, _, code, _ = daqp.solve(
                 H, cost, rows, upper, lower, sense, primal_tol=DAQP_PRIMAL_TOLERANCE
             )
@@ -343,12 +354,17 @@ class JourneyStepper:
         else:
             tube_n = tube.plain(task.p_d[k + 1])
         box = (lower, upper)
+        # The previous command as the guess, as the controller's heading has it.
         if self.torque is None:
-            x = heading.step(q, T, self.target, self.active, tube_n, box)
+            x = heading.step(q, T, self.target, self.active, tube_n, box, guess=previous)
         else:
             rows = self.torque.rows_for(q, servo_previous, q, T)
-            x = heading.step(q, T, self.target, self.active, tube_n, box, rows)
-            if x is None and heading.step(q, T, self.target, self.active, tube_n, box) is not None:
+            x = heading.step(q, T, self.target, self.active, tube_n, box, rows, guess=previous)
+            if (
+                x is None
+                and heading.step(q, T, self.target, self.active, tube_n, box, guess=previous)
+                is not None
+            ):
                 p[PHASE] = EFFORT_STOPPED
                 return None
         if x is None:

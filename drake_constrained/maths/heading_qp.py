@@ -27,7 +27,16 @@ import numpy as np
 from numba import njit
 
 from drake_constrained.maths import daqp_native
+from drake_constrained.maths.step_qp import second_order_row
 from drake_constrained.maths.step_terms import world_step_terms
+
+
+@njit(cache=True)
+def _clip_into(x, lo, hi, out):
+    """np.minimum(np.maximum(x, lo), hi) into out, numpy's choices at ties and NaN."""
+    for i in range(x.size):
+        v = x[i] if (x[i] >= lo[i] or x[i] != x[i]) else lo[i]
+        out[i] = v if (v <= hi[i] or v != v) else hi[i]
 
 
 @njit(cache=True)
@@ -82,6 +91,8 @@ def heading_step(
     scratch,
     qp_buffers,
     command,
+    guess,
+    has_guess,
 ):
     """The module docstring's step into ``command`` (n) [rad/s]; returns the daqp
     solves it took, negated when no step holds (a solve failed or no correction
@@ -90,13 +101,17 @@ def heading_step(
     (:attr:`~drake_constrained.maths.step_qp.WorldQpTerms.constants`, a unit
     period, zero weights); ``scratch``: :func:`heading_scratch`'s arrays;
     ``qp_buffers``: a :class:`~drake_constrained.maths.daqp_native.DaqpBuffers`'
-    ``arguments`` for n variables and n + 3 + m bounds."""
-    zero, gradient, values, rows, exact_values, exact_rows, hessians, cost, upper, lower = scratch
+    ``arguments`` for n variables and n + 3 + m bounds. ``guess`` (n) [rad/s] if
+    ``has_guess`` (the previous command): the first solve's constraint row is
+    second order at it (:func:`~drake_constrained.maths.step_qp.second_order_row`,
+    the QP's row), so that it mostly holds without a correction."""
+    zero, gradient, values, rows, exact_values, exact_rows, F, none, cost, upper, lower = scratch
     n = theta_0.size
     for i in range(n):
         if lower_box[i] > upper_box[i]:
             return 0
-    world_step_terms(zero, theta_0, *constants, gradient, values, rows, hessians)
+    second = F if has_guess else none
+    world_step_terms(zero, theta_0, *constants, gradient, values, rows, second)
     lo_p, hi_p = np.empty(3), np.empty(3)
     share = 0.5 * tube_margin
     for i in range(3):
@@ -114,14 +129,16 @@ def heading_step(
             lower[i] = lower_box[i]
             upper[i] = upper_box[i]
         _row_bounds(lo_p, hi_p, values, e_p, e_f, T, n, upper, lower)
+        if solves == 1 and has_guess:
+            _clip_into(guess, lower_box, upper_box, theta)
+            second_order_row(values[3:], rows, F, theta, T, upper, lower)
         code = daqp_native.quadprog(H, cost, rows, upper, lower, sense, x, False, *qp_buffers)
         if code <= 0:
             return -solves
+        _clip_into(x, lower_box, upper_box, command)
         for i in range(n):
-            v = x[i] if (x[i] >= lower_box[i] or x[i] != x[i]) else lower_box[i]
-            command[i] = v if (v <= upper_box[i] or v != v) else upper_box[i]
             theta[i] = theta_0[i] + T * command[i]
-        world_step_terms(zero, theta, *constants, gradient, exact_values, exact_rows, hessians)
+        world_step_terms(zero, theta, *constants, gradient, exact_values, exact_rows, none)
         inside, worst = _misses(
             rows, command, values, exact_values, T, tube_lower, tube_upper, e_p, e_f
         )
@@ -130,8 +147,9 @@ def heading_step(
     return -corrections
 
 
-def heading_scratch(n: int, m: int) -> tuple:
-    """The buffers :func:`heading_step` overwrites, for n joints and m rows."""
+def heading_scratch(n: int, m: int, k: int) -> tuple:
+    """The buffers :func:`heading_step` overwrites, for n joints, m rows and a
+    constraint point moved by k joints."""
     return (
         np.zeros(n),  # world_step_terms' x: theta~ = theta
         np.empty(n),  # its gradient (zero weights: unused)
@@ -139,7 +157,8 @@ def heading_scratch(n: int, m: int) -> tuple:
         np.empty((3 + m, n)),  # their rows at theta_0: the QP's row matrix
         np.empty(3 + m),  # [p_WE; f] at the solution
         np.empty((3 + m, n)),  # their rows there (unused)
-        np.empty((0, 0, 0)),  # no second derivatives
+        np.empty((m, k, k)),  # f's second derivatives at theta_0 (with a guess)
+        np.empty((0, 0, 0)),  # none (at the solutions)
         np.empty(n),  # the cost
         np.empty(n + 3 + m),  # the bounds
         np.empty(n + 3 + m),

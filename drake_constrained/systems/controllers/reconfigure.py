@@ -334,13 +334,15 @@ class Reconfiguring:
         tube_bounds = tube.position_bounds(p_e0, p_d_next, p_d_dot, T)
         torque = self._servo_torque()
         if torque is None:
-            x = self._heading.step(theta_0, T, target, active, tube_bounds, box)
+            x = self._heading.step(theta_0, T, target, active, tube_bounds, box, guess=previous)
         else:
             # The servo's v_1: predicted_step moved theta by lead v_1.
             rows = torque.rows_for(theta, (theta_0 - theta) / problem.box.lead, theta_0, T)
             # Gravity's rows are kept: a heading that only the relaxed rows allow
             # goes where gravity takes the limits; the controller's own step then.
-            x = self._heading.step(theta_0, T, target, active, tube_bounds, box, rows)
+            x = self._heading.step(
+                theta_0, T, target, active, tube_bounds, box, rows, guess=previous
+            )
         if x is None:
             return None
         return StepResult(x, StepStatus.OK, 0)
