@@ -7,7 +7,9 @@ feasible trajectories the horizon optimiser polishes.
   constraint, the speed bound and the limits let it, and once that distance stops
   shrinking climbs the indices greedily (:func:`reconfigured_start`, generalised).
 - :func:`plans`: the arrival plans tried per family; :func:`estimate_start`: a
-  start's J once it sits on the family's ridge (a ranking figure).
+  start's J once it sits on the family's ridge (a ranking figure), and
+  :func:`screening_estimate`: the same only for a start that arrived (within
+  0.15 rad of the ridge, the controller's threshold).
 - :func:`reconfigured_start`: the `reconfigured` start of ``optimal --start``.
 
 No file I/O here: a caller evaluates the starts where it likes (the command: on
@@ -27,6 +29,7 @@ from drake_constrained.errors import ValidationError
 from drake_constrained.horizon.families import Family
 from drake_constrained.horizon.program import START_TUBE_MARGIN, WindowProgram
 from drake_constrained.horizon.task import HorizonTask, check_feasibility, index_values, restrict
+from drake_constrained.laws.reconfigure import ARRIVAL_DISTANCE
 from drake_constrained.solvers import solver_code
 
 
@@ -136,6 +139,32 @@ def estimate_start(task: HorizonTask, prefix: np.ndarray, family: Family) -> flo
     if M >= task.N:
         return value
     return value + ridge_after(task, M, family)
+
+
+def arrival_distance(theta: np.ndarray, family: Family, knot: int) -> float:
+    """How far ``theta`` (n,) [rad], a start's or a journey's knot ``knot``, is
+    from ``family``'s ridge there: the largest joint distance [rad] over the
+    joints that move anything (``family.active``; all without it). It has arrived
+    within :data:`~drake_constrained.laws.reconfigure.ARRIVAL_DISTANCE` (0.15
+    rad), the controller's threshold."""
+    active = family.active if family.active is not None else np.ones(theta.size, bool)
+    return float(np.abs(theta - family.at(knot))[active].max())
+
+
+def screening_estimate(
+    task: HorizonTask, prefix: np.ndarray, family: Family, limit: float = ARRIVAL_DISTANCE
+) -> tuple[float | None, float]:
+    """(the :func:`estimate_start` of a start screened up to its arrival, the
+    :func:`arrival_distance` [rad] of its last knot): the estimate only when the
+    start arrived (within ``limit`` [rad] of the ridge), else ``None``. A start
+    that stalled away from its family's ridge (the tube or the limits in the way:
+    its greedy climb then goes elsewhere) is not credited with that ridge; a
+    start that ran to the end of the task (M = N) is its own J whatever the
+    distance."""
+    distance = arrival_distance(prefix[-1], family, len(prefix) - 1)
+    if len(prefix) - 1 < task.N and not distance <= limit:
+        return None, distance
+    return estimate_start(task, prefix, family), distance
 
 
 def ridge_after(task: HorizonTask, M: int, family: Family) -> float:

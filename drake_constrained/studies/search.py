@@ -196,9 +196,12 @@ def global_search(
     if not sqp_feasible:
         chosen.append((found[0], starts.Plan(0.0, None)))
     full = run(chosen, screen=False) if chosen else []
-    estimates = {(o.family, o.plan): o.estimate for o in screened}
+    estimates = {(o.family, o.plan): o for o in screened}
     for outcome in full:
-        outcome.estimate = estimates.get((outcome.family, outcome.plan), outcome.estimate)
+        screening = estimates.get((outcome.family, outcome.plan))
+        if screening is not None:
+            outcome.estimate = screening.estimate
+            outcome.arrival_distance = screening.arrival_distance
     outcomes += full
     outcomes += [
         o for o in screened if (o.family, o.plan) not in {(f.family, f.plan) for f in full}

@@ -33,6 +33,9 @@ class StartOutcome:
     error: str | None = None
     theta: np.ndarray | None = None
     estimate: float | None = None  # of the screening (arrival, then the ridge)
+    #: The screened start's last knot's distance to its family's ridge [rad]
+    #: (horizon.starts.arrival_distance); beyond 0.15 rad it has no estimate.
+    arrival_distance: float | None = None
 
     def key(self) -> str:
         return f"{self.family}|{self.plan}"
@@ -43,6 +46,7 @@ class StartOutcome:
             "plan": self.plan,
             "objective": self.objective,
             "estimate": self.estimate,
+            "arrival_distance": self.arrival_distance,
             "wall_time_s": self.wall_time_s,
             "error": self.error,
         }
@@ -91,8 +95,10 @@ def evaluate_start(
     screen: bool = False,
 ) -> StartOutcome:
     """The start of ``family`` by ``plan`` and its J; ``screen``: only up to its
-    arrival, with :func:`~drake_constrained.horizon.starts.estimate_start`'s
-    figure (``objective`` None)."""
+    arrival, with :func:`~drake_constrained.horizon.starts.screening_estimate`'s
+    figure (``objective`` None): a start that did not arrive within 0.15 rad of
+    the ridge has none (``error`` says how far it stalled, and when), so it is
+    not chosen for a whole start by its family's ridge."""
     started = time.perf_counter()
     try:
         theta = starts.reconfiguring_start(task, reference, family, plan, until_arrival=screen)
@@ -101,12 +107,21 @@ def evaluate_start(
             family.label, plan.label, None, time.perf_counter() - started, str(error)
         )
     if screen:
+        # Scored by its family's ridge only if it got there: a start stalled away
+        # from it climbs elsewhere (docs/reconfigure.md, case II behind the servo).
+        estimate, distance = starts.screening_estimate(task, theta, family)
+        error = None
+        if estimate is None:
+            stalled = (len(theta) - 1) * task.period
+            error = f"not arrived: {distance:.3g} rad from the ridge at {stalled:g} s"
         return StartOutcome(
             family.label,
             plan.label,
             None,
             time.perf_counter() - started,
-            estimate=starts.estimate_start(task, theta, family),
+            error,
+            estimate=estimate,
+            arrival_distance=distance,
         )
     if not check_feasibility(task, theta).ok:
         return StartOutcome(

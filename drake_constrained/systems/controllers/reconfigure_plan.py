@@ -20,7 +20,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from drake_constrained.horizon.families import Family, SliceLoad, find_families
-from drake_constrained.horizon.starts import estimate_start, ridge_after
+from drake_constrained.horizon.starts import arrival_distance, estimate_start, ridge_after
 from drake_constrained.horizon.task import HorizonTask, index_values
 from drake_constrained.laws import reconfigure as law
 from drake_constrained.laws.reconfigure import (
@@ -175,7 +175,7 @@ def predict(
             out.append(Prediction(family.label, -math.inf, math.nan, "no journey"))
             continue
         arrival = (len(journey) - 1) * task.period
-        if np.abs(journey[-1] - family.at(len(journey) - 1))[active].max() > ARRIVAL_DISTANCE:
+        if arrival_distance(journey[-1], family, len(journey) - 1) > ARRIVAL_DISTANCE:
             out.append(Prediction(family.label, -math.inf, arrival, "not arrived"))
             continue
         ridge = family.ridge[np.all(np.isfinite(family.ridge), axis=1)]
@@ -450,8 +450,7 @@ class SpreadRevisit:
             return -math.inf, arrival, REASONS.index("effort limits")
         if progress[law.PHASE] == law.FAILED:
             return -math.inf, math.nan, REASONS.index("no journey")
-        active = stepper.active
-        if np.abs(stepper.theta(progress) - family.at(M))[active].max() > ARRIVAL_DISTANCE:
+        if arrival_distance(stepper.theta(progress), family, M) > ARRIVAL_DISTANCE:
             return -math.inf, arrival, REASONS.index("not arrived")
         if self.reachable is not None:
             ridge = family.ridge[np.all(np.isfinite(family.ridge), axis=1)]
