@@ -1,10 +1,11 @@
 """Per-step cost of ``controller.reconfigure: auto`` by phase, against the plain step.
 
     .venv/bin/python benchmarks/reconfigure_phases.py [--duration 10,40] [--alpha 0.5]
-        [--controllers sqp-daqp,qp-daqp] [--scenario case1] [--rounds 2] [--json FILE]
+        [--controllers sqp-daqp,qp-daqp] [--scenario case1] [--loop ideal] [--rounds 2]
+        [--json FILE]
 
 For each controller, the same run with ``reconfigure: off`` and ``auto`` (case I,
-the ideal loop), each ``compute()`` timed (thread CPU time) and, with ``auto``,
+the ideal loop by default), each ``compute()`` timed (thread CPU time) and, with ``auto``,
 each step classified by what the reconfiguring shell did in it
 (``Reconfiguring.reconfigured_step``, wrapped):
 
@@ -96,22 +97,26 @@ class _PhaseSpy:
 
 
 def timed_run(scenario, arm, spy: bool):
-    holder = {}
-    if spy:
+    """run_closed_loop, with the controller spied on (:class:`_PhaseSpy`) when
+    ``spy``: the scenario's own controller as simulation.build_diagram makes it
+    (its dynamic-loop settings included), wrapped once made."""
+    from drake_constrained import simulation
 
-        def factory(problem, period):
-            from drake_constrained.systems.controllers.qp import QpController
-            from drake_constrained.systems.controllers.sqp import SqpController
+    if not spy:
+        return run_closed_loop(scenario, arm)
+    holder, make = {}, simulation.make_controller
 
-            cls = SqpController if scenario.controller.kind == "sqp" else QpController
-            controller = cls.from_settings(problem, period, scenario.controller)
-            holder["spy"] = _PhaseSpy(controller)
-            return controller
+    def spied(*args, **kwargs):
+        controller = make(*args, **kwargs)
+        holder["spy"] = _PhaseSpy(controller)
+        return controller
 
-        run = run_closed_loop(scenario, arm, controller_factory=factory)
-        run["spy"] = holder["spy"]
-    else:
+    simulation.make_controller = spied
+    try:
         run = run_closed_loop(scenario, arm)
+    finally:
+        simulation.make_controller = make
+    run["spy"] = holder["spy"]
     return run
 
 
@@ -154,6 +159,7 @@ def main(argv=None) -> int:
     parser.add_argument("--scenario", default="case1")
     parser.add_argument("--controllers", default="sqp-daqp,qp-daqp")
     parser.add_argument("--rounds", type=int, default=2)
+    parser.add_argument("--loop", default="ideal", help="internal_loop.kind (ideal)")
     parser.add_argument("--json", type=Path)
     args = parser.parse_args(argv)
 
@@ -165,7 +171,11 @@ def main(argv=None) -> int:
     cpu_start, wall_start = time.process_time(), time.perf_counter()
     for duration in [float(d) for d in args.duration.split(",")]:
         base = load_scenario(args.scenario).with_overrides(
-            {"duration": duration, "controller.alpha": args.alpha}
+            {
+                "duration": duration,
+                "controller.alpha": args.alpha,
+                "internal_loop.kind": args.loop,
+            }
         )
         arm = load_arm(base.robot)
         for kind in args.controllers.split(","):

@@ -197,12 +197,18 @@ def test_the_compiled_heading_step_is_the_numpy_loop_to_round_off(problem, with_
         lower, upper, _ = box.bounds(q, T)
         bounds = Tube(delta).plain(p_d)
         guess = previous if with_guess else None
-        x = compiled.step(q, T, target, active, bounds, (lower, upper), guess=guess)
-        reference = numpy_loop.step(q, T, target, active, bounds, (lower, upper), guess=guess)
+        aimed = np.where(active, target, q)  # as the controller aims: theta where inactive
+        x = compiled.step(q, T, aimed, active, bounds, (lower, upper), guess=guess)
+        reference = numpy_loop.step(q, T, aimed, active, bounds, (lower, upper), guess=guess)
         assert (x is None) == (reference is None)
         if x is None:
             break
         np.testing.assert_allclose(x, reference, rtol=0, atol=1e-12)
+        # The ideal loop's whole heading in one call: the box, tube and target made
+        # inside it, and the distance to the target.
+        plain, distance = compiled.plain_step(q, box, target, active, p_d, delta, guess)
+        np.testing.assert_allclose(plain, reference, rtol=0, atol=1e-12)
+        assert distance == pytest.approx(np.linalg.norm((q - target)[active]), rel=1e-12)
         q, previous = q + T * x, x
         cfg = kin.at(q)
         assert np.abs(cfg.p_WE - p_d).max() <= delta

@@ -110,6 +110,10 @@ class HeadingStep:
         self._scratch = heading_qp.heading_scratch(n, m, problem.chain.k)
         self._daqp = daqp_native.DaqpBuffers(n, n + 3 + m, DAQP_PRIMAL_TOLERANCE)
         self._command, self._guess = np.empty(n), np.zeros(n)
+        terms = self._terms
+        #: heading_terms' constants: the chain's, then D_W, p_WC0.
+        self._constants = (*terms.chain, terms.D_W, terms.p_WC0)
+        self._boxes = np.empty((4, n))  # plain_step's box, target and a spare row
         self._weights = None  # (active's bytes, weight, H): the last mask's
         #: The daqp solves of the last compiled step (a report, for benchmarks).
         self.last_solves = 0
@@ -121,6 +125,49 @@ class HeadingStep:
             weight = np.where(active, 1.0, 1e-6)
             self._weights = key, weight, np.diag(2.0 * weight)
         return self._weights[1], self._weights[2]
+
+    def plain_step(
+        self,
+        theta: np.ndarray,
+        box: StepBox,
+        ridge: np.ndarray,
+        active: np.ndarray,
+        p_d_next: np.ndarray,
+        delta: float,
+        guess: np.ndarray | None,
+    ) -> tuple[np.ndarray | None, float]:
+        """:meth:`step` in the ideal loop, by one compiled call (:attr:`compiled`
+        only): from theta [rad] over ``box``'s T, its plain box (no rate limit), the
+        plain tube p_d(t+T) +- ``delta`` [m], the target ``ridge`` [rad] on the
+        ``active`` joints (theta on the others). Returns (the command [rad/s] or
+        ``None``, the distance |theta - ridge| over the active joints [rad])."""
+        weight, H = self._weighted(active)
+        solves, distance = heading_qp.plain_heading_step(
+            theta,
+            box.period,
+            H,
+            weight,
+            ridge,
+            active,
+            p_d_next,
+            delta,
+            box.arm.q_lower,
+            box.arm.q_upper,
+            box.speed_limit,
+            TUBE_MARGIN,
+            RESIDUAL_LIMIT,
+            CORRECTIONS,
+            self._constants,
+            self._sense,
+            self._scratch,
+            self._daqp.arguments,
+            self._command,
+            self._guess if guess is None else guess,
+            guess is not None,
+            self._boxes,
+        )
+        self.last_solves = abs(int(solves))
+        return (self._command.copy() if solves > 0 else None), float(distance)
 
     def step(
         self,
@@ -159,7 +206,7 @@ class HeadingStep:
                 TUBE_MARGIN,
                 RESIDUAL_LIMIT,
                 CORRECTIONS,
-                self._terms.constants,
+                self._constants,
                 self._sense,
                 self._scratch,
                 self._daqp.arguments,

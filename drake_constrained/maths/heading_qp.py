@@ -11,9 +11,9 @@ from theta_0 [rad] over T' [s] (theta~ = theta_0 + T' x),
 on daqp, the rows' right-hand sides corrected by what they miss of the exact p_e and
 f at each solution (e_p, e_f), until p_e(theta~) is inside the unpulled tube and
 |f(theta~)| <= the residual limit. :func:`heading_step` is that loop in one numba
-call: the chain's kinematics and the constraint rows
-(:func:`~drake_constrained.maths.step_terms.world_step_terms` at x = 0 for a unit
-period, no index weights, no second derivatives) and daqp's C call
+call: the chain's kinematics and the constraint rows (:func:`heading_terms`:
+:func:`~drake_constrained.maths.step_terms.world_step_terms` at x = 0 for a unit
+period without the indices) and daqp's C call
 (:func:`~drake_constrained.maths.daqp_native.quadprog`, the numbers of
 ``daqp.solve``), with the operations of the law's numpy loop in its order; the
 products Jv x, A x are summed in index order where numpy calls BLAS (the same to
@@ -27,8 +27,38 @@ import numpy as np
 from numba import njit
 
 from drake_constrained.maths import daqp_native
+from drake_constrained.maths._compiled_indices import constraint_hessians
+from drake_constrained.maths.chain import chain_kinematics
 from drake_constrained.maths.step_qp import second_order_row
-from drake_constrained.maths.step_terms import world_step_terms
+
+
+@njit(cache=True)
+def heading_terms(theta, R_pre, p_pre, axes, k, p_KC, D_W, p_WC0, values, rows, hessians):
+    """[p_WE; f] (3 + m) [m] at theta [rad] into ``values``, their rows [Jv_WE; A]
+    (3 + m, n) into ``rows`` and f's second derivatives (m, k, k) into ``hessians``
+    unless it is empty: :func:`~drake_constrained.maths.step_terms.world_step_terms`
+    at x = 0 for a unit period, the same operations, without the indices (the
+    heading step weighs them by 0)."""
+    n = theta.size
+    m = D_W.shape[1]
+    Z, p_E, Jv_E, J_kp, p_C, Jv_C = chain_kinematics(theta, R_pre, p_pre, axes, k, p_KC)
+    for x_ in range(3):
+        values[x_] = p_E[x_]
+        for i in range(n):
+            rows[x_, i] = 1.0 * Jv_E[x_, i]
+    for r in range(m):
+        f = 0.0
+        for x_ in range(3):
+            f += D_W[x_, r] * (p_C[x_] - p_WC0[x_])
+        values[3 + r] = f
+        for i in range(n):
+            a = 0.0
+            if i < k:
+                for x_ in range(3):
+                    a += D_W[x_, r] * Jv_C[x_, i]
+            rows[3 + r, i] = 1.0 * a
+    if hessians.size:
+        constraint_hessians(Z, Jv_C, D_W, hessians)
 
 
 @njit(cache=True)
@@ -97,21 +127,21 @@ def heading_step(
     """The module docstring's step into ``command`` (n) [rad/s]; returns the daqp
     solves it took, negated when no step holds (a solve failed or no correction
     held: the caller takes its own step; 0: an empty box). ``H`` (n, n) =
-    diag(2 w); ``constants``: world_step_terms' arguments after theta
-    (:attr:`~drake_constrained.maths.step_qp.WorldQpTerms.constants`, a unit
-    period, zero weights); ``scratch``: :func:`heading_scratch`'s arrays;
+    diag(2 w); ``constants``: :func:`heading_terms`' arguments after theta (the
+    chain's R_pre, p_pre, axes, k, p_KC, then D_W, p_WC0); ``scratch``:
+    :func:`heading_scratch`'s arrays;
     ``qp_buffers``: a :class:`~drake_constrained.maths.daqp_native.DaqpBuffers`'
     ``arguments`` for n variables and n + 3 + m bounds. ``guess`` (n) [rad/s] if
     ``has_guess`` (the previous command): the first solve's constraint row is
     second order at it (:func:`~drake_constrained.maths.step_qp.second_order_row`,
     the QP's row), so that it mostly holds without a correction."""
-    zero, gradient, values, rows, exact_values, exact_rows, F, none, cost, upper, lower = scratch
+    values, rows, exact_values, exact_rows, F, none, cost, upper, lower = scratch
     n = theta_0.size
     for i in range(n):
         if lower_box[i] > upper_box[i]:
             return 0
     second = F if has_guess else none
-    world_step_terms(zero, theta_0, *constants, gradient, values, rows, second)
+    heading_terms(theta_0, *constants, values, rows, second)
     lo_p, hi_p = np.empty(3), np.empty(3)
     share = 0.5 * tube_margin
     for i in range(3):
@@ -138,7 +168,7 @@ def heading_step(
         _clip_into(x, lower_box, upper_box, command)
         for i in range(n):
             theta[i] = theta_0[i] + T * command[i]
-        world_step_terms(zero, theta, *constants, gradient, exact_values, exact_rows, none)
+        heading_terms(theta, *constants, exact_values, exact_rows, none)
         inside, worst = _misses(
             rows, command, values, exact_values, T, tube_lower, tube_upper, e_p, e_f
         )
@@ -147,12 +177,81 @@ def heading_step(
     return -corrections
 
 
+@njit(cache=True)
+def plain_heading_step(
+    theta,
+    T,
+    H,
+    weight,
+    ridge,
+    active,
+    p_d_next,
+    delta,
+    q_lower,
+    q_upper,
+    speed_limit,
+    tube_margin,
+    residual_limit,
+    corrections,
+    constants,
+    sense,
+    scratch,
+    qp_buffers,
+    command,
+    guess,
+    has_guess,
+    boxes,
+):
+    """:func:`heading_step` in the ideal loop (theta_0 = theta, the plain box over
+    T and the plain tube p_d(t+T) +- delta), its inputs made here: the target
+    (``ridge`` [rad] on the ``active`` joints, theta elsewhere), the box
+    (:func:`~drake_constrained.maths.step_terms.step_box`'s numbers, into
+    ``boxes`` (4, n): lower, upper, the target, spare) and the tube. Returns
+    (its return, the distance |theta - ridge| over the active joints [rad])."""
+    n = theta.size
+    lower_box, upper_box, target = boxes[0], boxes[1], boxes[2]
+    squares = 0.0
+    for i in range(n):
+        if active[i]:
+            target[i] = ridge[i]
+            squares += (theta[i] - ridge[i]) ** 2
+        else:
+            target[i] = theta[i]
+        a, b = -speed_limit[i], (q_lower[i] - theta[i]) / T
+        lo = a if (a >= b or a != a) else b
+        a, b = speed_limit[i], (q_upper[i] - theta[i]) / T
+        hi = a if (a <= b or a != a) else b
+        lower_box[i] = lo if (lo <= hi or lo != lo) else hi
+        upper_box[i] = hi
+    tube_lower, tube_upper = p_d_next - delta, p_d_next + delta
+    solves = heading_step(
+        theta,
+        T,
+        H,
+        weight,
+        target,
+        tube_lower,
+        tube_upper,
+        lower_box,
+        upper_box,
+        tube_margin,
+        residual_limit,
+        corrections,
+        constants,
+        sense,
+        scratch,
+        qp_buffers,
+        command,
+        guess,
+        has_guess,
+    )
+    return solves, np.sqrt(squares)
+
+
 def heading_scratch(n: int, m: int, k: int) -> tuple:
     """The buffers :func:`heading_step` overwrites, for n joints, m rows and a
     constraint point moved by k joints."""
     return (
-        np.zeros(n),  # world_step_terms' x: theta~ = theta
-        np.empty(n),  # its gradient (zero weights: unused)
         np.empty(3 + m),  # [p_WE; f] at theta_0
         np.empty((3 + m, n)),  # their rows at theta_0: the QP's row matrix
         np.empty(3 + m),  # [p_WE; f] at the solution

@@ -313,19 +313,21 @@ class Reconfiguring:
         if d[0] != law.HEADING:
             return None
         ridge, active, where = self._heading_target(plan, int(d[1]), int(d[5]))
+        problem = self.reconfigure_problem
+        if self._plain_heading(problem):
+            # The ideal loop's heading by one compiled call (the same step as below).
+            x, distance = self._heading.plain_step(
+                theta, problem.box, ridge, active, p_d_next, problem.tube.delta, previous
+            )
+            if not self._heading_on(d, distance):
+                return None
+            return None if x is None else StepResult(x, StepStatus.OK, 0)
         # The target: the ridge on the joints that move anything, theta elsewhere.
         target = theta.copy()
         target[where] = ridge[where]
         gap = theta[where] - ridge[where]
-        distance = math.sqrt(float(gap @ gap))
-        if distance < d[2] - 1e-4:
-            d[2], d[3] = distance, 0.0
-        else:
-            d[3] += 1.0
-        if d[3] >= law.STALL_STEPS:
-            d[0] = law.ARRIVED
+        if not self._heading_on(d, math.sqrt(float(gap @ gap))):
             return None
-        problem = self.reconfigure_problem
         theta_0, T = self.predicted_step(theta, previous)
         box = self._heading_box(problem.box, theta_0, T, previous)
         tube = problem.tube
@@ -346,6 +348,31 @@ class Reconfiguring:
         if x is None:
             return None
         return StepResult(x, StepStatus.OK, 0)
+
+    @staticmethod
+    def _heading_on(d: np.ndarray, distance: float) -> bool:
+        """The decision ``d`` after a heading step's ``distance`` [rad] to its target
+        (in place): whether the heading goes on (else it has arrived: stalled for
+        :data:`~drake_constrained.laws.reconfigure.STALL_STEPS` steps)."""
+        if distance < d[2] - 1e-4:
+            d[2], d[3] = distance, 0.0
+        else:
+            d[3] += 1.0
+        if d[3] >= law.STALL_STEPS:
+            d[0] = law.ARRIVED
+            return False
+        return True
+
+    def _plain_heading(self, problem) -> bool:
+        """Whether this step's heading is the ideal loop's plain one (no servo lag,
+        no rate limit, no look-ahead, no torque rows), compiled end to end."""
+        return (
+            self._heading.compiled
+            and self.servo_lag is None
+            and problem.tube.lookahead == 0.0
+            and math.isinf(problem.box.acceleration_bound)
+            and self._servo_torque() is None
+        )
 
     _targets = None
 
