@@ -77,6 +77,7 @@ class _PhaseSpy:
         def spied(*args, **kwargs):
             d = controller._step_decision
             mode = None if d is None else d[0]
+            due = None if d is None else d[4]  # the next revisit's time
             revisit = controller._step_revisit
             was_active = revisit is not None and revisit[R_ACTIVE]
             result = step(*args, **kwargs)
@@ -85,7 +86,7 @@ class _PhaseSpy:
                 label = "heading" if result is not None else "heading, own step"
             elif mode == law.HEADING or mode == law.ARRIVED:
                 label = "arrived"
-            elif was_active or now_active or (mode == law.STAYING and d[0] != law.STAYING):
+            elif was_active or now_active or (mode == law.STAYING and d[4] != due):
                 label = "revisit"
             else:
                 label = "staying"

@@ -85,3 +85,13 @@ def test_the_distance_counts_only_the_joints_that_move_anything(task):
     quiet = Family(family.label, family.knots, family.ridge, family.values, 0.0, [], active)
     estimate, distance = starts.screening_estimate(task, prefix, quiet)
     assert distance == 0.0 and estimate is not None
+
+
+def test_the_ridges_from_one_knot_are_estimate_start_s_numbers(task):
+    # starts.estimates_from (g at theta once, then each ridge): staying's and every
+    # ceiling of the controller's decision, the numbers of estimate_start per family.
+    families = [planted(task, offset)[1] for offset in (0.0, 0.05, 1.0)]
+    lost = Family("lost", families[0].knots, families[0].ridge, np.full(21, np.nan), 0.0, [])
+    families.append(lost)
+    expected = [starts.estimate_start(task, task.q0[None, :], f) for f in families]
+    assert starts.estimates_from(task, task.q0, families) == expected

@@ -141,6 +141,19 @@ def estimate_start(task: HorizonTask, prefix: np.ndarray, family: Family) -> flo
     return value + ridge_after(task, M, family)
 
 
+def estimates_from(task: HorizonTask, theta: np.ndarray, families) -> list[float]:
+    """:func:`estimate_start` of the one-knot prefix ``theta`` (n,) [rad] for each
+    of ``families`` (a family's ridge from theta on: staying's prediction and
+    every ceiling), g(theta) computed once: the same numbers, the head T/2 g(theta)
+    then each ridge's :func:`ridge_after`."""
+    wk, wr = index_values(task, np.asarray(theta, dtype=float)[None, :])
+    a_k, a_r = task.weights
+    value = float(np.array([task.period * 0.5]) @ (a_k * wk + a_r * wr))
+    if task.N == 0:
+        return [value for _ in families]
+    return [value + ridge_after(task, 0, family) for family in families]
+
+
 def arrival_distance(theta: np.ndarray, family: Family, knot: int) -> float:
     """How far ``theta`` (n,) [rad], a start's or a journey's knot ``knot``, is
     from ``family``'s ridge there: the largest joint distance [rad] over the

@@ -20,7 +20,12 @@ from dataclasses import dataclass
 import numpy as np
 
 from drake_constrained.horizon.families import Family, SliceLoad, find_families
-from drake_constrained.horizon.starts import arrival_distance, estimate_start, ridge_after
+from drake_constrained.horizon.starts import (
+    arrival_distance,
+    estimate_start,
+    estimates_from,
+    ridge_after,
+)
 from drake_constrained.horizon.task import HorizonTask, index_values
 from drake_constrained.laws import reconfigure as law
 from drake_constrained.laws.reconfigure import (
@@ -148,19 +153,19 @@ def predict(
     family whose ridge alone does not beat staying by ``margin`` is not rolled out
     (``ridge below``)."""
     target_knot = min(task.N, int(round(TARGET_AFTER / task.period)))
-    stay = estimate_start(task, task.q0[None, :], families[current])
+    # Each family's ridge from theta(t) on (g there once): staying's and the ceilings.
+    ceilings = estimates_from(task, task.q0, families)
+    stay = ceilings[current]
     out = []
-    for i, family in enumerate(families):
+    for i, (family, ceiling) in enumerate(zip(families, ceilings, strict=True)):
         if not np.isfinite(family.values).any():
             out.append(Prediction(family.label, -math.inf, math.nan, "no ridge"))
             continue
         if i == current:
-            value = estimate_start(task, task.q0[None, :], family)
-            out.append(Prediction(family.label, value, 0.0))
+            out.append(Prediction(family.label, ceiling, 0.0))
             continue
         # Its ridge from now on is the most it could pay (the journey only costs):
         # no rollout for a family that could not pay even so.
-        ceiling = estimate_start(task, task.q0[None, :], family)
         if ceiling <= stay + margin * abs(stay):
             out.append(Prediction(family.label, -math.inf, math.nan, "ridge below"))
             continue
@@ -329,15 +334,15 @@ class SpreadRevisit:
         if made is None:
             return r
         task, families = made
-        stay = estimate_start(task, task.q0[None, :], families[0])
-        for i, family in enumerate(families):
+        # Staying and every ceiling: each ridge from theta(t_r), g there once.
+        ceilings = estimates_from(task, task.q0, families)
+        stay = ceilings[0]
+        for i, (family, ceiling) in enumerate(zip(families, ceilings, strict=True)):
             if not np.isfinite(family.values).any():
                 values[i] = -math.inf, math.nan, REASONS.index("no ridge")
             elif i == 0:
                 values[i] = stay, 0.0, 0.0
-            elif (ceiling := estimate_start(task, task.q0[None, :], family)) <= (
-                stay + self.margin * abs(stay)
-            ):
+            elif ceiling <= stay + self.margin * abs(stay):
                 values[i] = -math.inf, math.nan, REASONS.index("ridge below")
             else:
                 # Pending: its ceiling held in the value's place until it is rolled out.
