@@ -308,9 +308,14 @@ class Reconfiguring:
         plan, d = self._step_plan, self._step_decision
         if plan is None:
             return None
-        if d[0] == law.STAYING:
+        mode = float(d[0])
+        if mode == law.STAYING:
+            # Most staying steps: no revisit under way nor due (the slice's own test).
+            if not self._step_revisit[R_ACTIVE] and t < float(d[4]) - 1e-9:
+                return None
             self._revisit_slice(plan, d, t, theta)
-        if d[0] != law.HEADING:
+            mode = float(d[0])
+        if mode != law.HEADING:
             return None
         ridge, active, where = self._heading_target(plan, int(d[1]), int(d[5]))
         problem = self.reconfigure_problem
