@@ -29,7 +29,9 @@ module is that as a control law, wrapped around a controller's own law (SQP, QP)
   again (the rows' right-hand sides only), and a step is kept only once
   p_e(theta~) is inside the tube and |f(theta~)| <= :data:`RESIDUAL_LIMIT`
   (:data:`CORRECTIONS` solves at most); otherwise the controller's own step is
-  taken.
+  taken. The first solve's constraint row is second order at the previous command
+  (the QP's row), so most steps hold at once; without the servo's torque rows the
+  whole step is one compiled call (:mod:`~drake_constrained.maths.heading_qp`).
   Once the distance to the target has not shrunk by 1e-4 rad for
   :data:`STALL_STEPS` steps the controller's own objective takes over.
 
