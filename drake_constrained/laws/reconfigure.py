@@ -29,7 +29,9 @@ module is that as a control law, wrapped around a controller's own law (SQP, QP)
   again (the rows' right-hand sides only), and a step is kept only once
   p_e(theta~) is inside the tube and |f(theta~)| <= :data:`RESIDUAL_LIMIT`
   (:data:`CORRECTIONS` solves at most); otherwise the controller's own step is
-  taken.
+  taken. The first solve's constraint row is second order at the previous command
+  (the QP's row), so most steps hold at once; without the servo's torque rows the
+  whole step is one compiled call (:mod:`~drake_constrained.maths.heading_qp`).
   Once the distance to the target has not shrunk by 1e-4 rad for
   :data:`STALL_STEPS` steps the controller's own objective takes over.
 
@@ -49,6 +51,7 @@ import numpy as np
 
 from drake_constrained.errors import ValidationError
 from drake_constrained.laws.step_problem import StepBox, StepProblem, Tube
+from drake_constrained.maths import daqp_native, heading_qp
 from drake_constrained.maths.step_qp import WorldQpTerms
 from drake_constrained.solvers import DAQP_PRIMAL_TOLERANCE
 
@@ -102,6 +105,71 @@ class HeadingStep:
         )
         self._sense = np.array([0] * n + [0] * 3 + [5] * m, dtype=np.int32)
         self.n, self.m = n, m
+        #: Without torque rows, the whole step is one compiled call
+        #: (:func:`~drake_constrained.maths.heading_qp.heading_step`, the numbers of
+        #: the numpy loop to round-off); ``False``: the numpy loop (a test compares).
+        self.compiled = heading_qp.AVAILABLE
+        self._scratch = heading_qp.heading_scratch(n, m, problem.chain.k)
+        self._daqp = daqp_native.DaqpBuffers(n, n + 3 + m, DAQP_PRIMAL_TOLERANCE)
+        self._command, self._guess = np.empty(n), np.zeros(n)
+        terms = self._terms
+        #: heading_terms' constants: the chain's, then D_W, p_WC0.
+        self._constants = (*terms.chain, terms.D_W, terms.p_WC0)
+        self._boxes = np.empty((4, n))  # plain_step's box, target and a spare row
+        self._weights = None  # (active's bytes, weight, H): the last mask's
+        #: The daqp solves of the last compiled step (a report, for benchmarks).
+        self.last_solves = 0
+
+    def _weighted(self, active: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(weight (n,), H = diag(2 weight)) of the ``active`` mask, the last kept."""
+        key = np.asarray(active, dtype=bool).tobytes()
+        if self._weights is None or self._weights[0] != key:
+            weight = np.where(active, 1.0, 1e-6)
+            self._weights = key, weight, np.diag(2.0 * weight)
+        return self._weights[1], self._weights[2]
+
+    def plain_step(
+        self,
+        theta: np.ndarray,
+        box: StepBox,
+        ridge: np.ndarray,
+        active: np.ndarray,
+        p_d_next: np.ndarray,
+        delta: float,
+        guess: np.ndarray | None,
+    ) -> tuple[np.ndarray | None, float]:
+        """:meth:`step` in the ideal loop, by one compiled call (:attr:`compiled`
+        only): from theta [rad] over ``box``'s T, its plain box (no rate limit), the
+        plain tube p_d(t+T) +- ``delta`` [m], the target ``ridge`` [rad] on the
+        ``active`` joints (theta on the others). Returns (the command [rad/s] or
+        ``None``, the distance |theta - ridge| over the active joints [rad])."""
+        weight, H = self._weighted(active)
+        solves, distance = heading_qp.plain_heading_step(
+            theta,
+            box.period,
+            H,
+            weight,
+            ridge,
+            active,
+            p_d_next,
+            delta,
+            box.arm.q_lower,
+            box.arm.q_upper,
+            box.speed_limit,
+            TUBE_MARGIN,
+            RESIDUAL_LIMIT,
+            CORRECTIONS,
+            self._constants,
+            self._sense,
+            self._scratch,
+            self._daqp.arguments,
+            self._command,
+            self._guess if guess is None else guess,
+            guess is not None,
+            self._boxes,
+        )
+        self.last_solves = abs(int(solves))
+        return (self._command.copy() if solves > 0 else None), float(distance)
 
     def step(
         self,
@@ -112,16 +180,44 @@ class HeadingStep:
         tube_bounds: tuple[np.ndarray, np.ndarray],
         box: tuple[np.ndarray, np.ndarray],
         torque=None,
+        guess: np.ndarray | None = None,
     ) -> np.ndarray | None:
         """The command x [rad/s] towards ``target`` [rad] over the ``active`` joints
         from theta_0 [rad] with theta~ = theta_0 + T x (T [s]); ``tube_bounds``
         (lower, upper) [m] on p_e(theta~) in W, ``box`` (lower, upper) [rad/s] on x;
         ``torque``: behind the servo, its :class:`~drake_constrained.laws.
         servo_torque.TorqueRows` (the predicted request and gravity within the
-        effort limits, exact linear rows on x, so not corrected). ``None`` when no
-        step holds them (the caller takes its own law's step)."""
+        effort limits, exact linear rows on x, so not corrected); ``guess``
+        [rad/s]: the previous command, where the first solve's constraint row is
+        second order (the QP's row: most steps then hold at the first solve).
+        ``None`` when no step holds them (the caller takes its own law's step)."""
         n, m = self.n, self.m
         lower_box, upper_box = box
+        if torque is None and self.compiled:
+            weight, H = self._weighted(active)
+            solves = heading_qp.heading_step(
+                np.ascontiguousarray(theta_0, dtype=float),
+                float(T),
+                H,
+                weight,
+                np.ascontiguousarray(target, dtype=float),
+                np.ascontiguousarray(tube_bounds[0], dtype=float),
+                np.ascontiguousarray(tube_bounds[1], dtype=float),
+                np.ascontiguousarray(lower_box, dtype=float),
+                np.ascontiguousarray(upper_box, dtype=float),
+                TUBE_MARGIN,
+                RESIDUAL_LIMIT,
+                CORRECTIONS,
+                self._constants,
+                self._sense,
+                self._scratch,
+                self._daqp.arguments,
+                self._command,
+                self._guess if guess is None else np.ascontiguousarray(guess, dtype=float),
+                guess is not None,
+            )
+            self.last_solves = abs(int(solves))
+            return self._command.copy() if solves > 0 else None
         if np.any(lower_box > upper_box):
             return None
         terms = self._terms
@@ -134,8 +230,7 @@ class HeadingStep:
             sense = np.concatenate([sense, np.zeros(torque.matrix.shape[0], dtype=np.int32)])
         # |theta_0 + T x - target|^2 / T^2 = |x - (target - theta_0)/T|^2 on the
         # active joints; the others only by a tiny weight (they move nothing).
-        weight = np.where(active, 1.0, 1e-6)
-        H = np.diag(2.0 * weight)
+        weight, H = self._weighted(active)
         cost = -2.0 * weight * (target - theta_0) / T
         lo_p, hi_p = tube_bounds
         slack = 0.5 * TUBE_MARGIN * (hi_p - lo_p)
@@ -150,6 +245,12 @@ class HeadingStep:
             lower[n : n + 3] = (lo_p - p_e0 - e_p) / T
             upper[n : n + 3] = (hi_p - p_e0 - e_p) / T
             upper[n + 3 : n + 3 + m] = lower[n + 3 : n + 3 + m] = (-f0 - e_f) / T
+            if x is None and guess is not None:
+                # The first solve: f's second-order term at the guess (the QP's row).
+                k = terms.F.shape[1]
+                x_hat = np.minimum(np.maximum(guess, lower_box), upper_box)[:k]
+                quadratic = np.einsum("ijl,j,l->i", terms.F, x_hat, x_hat)
+                upper[n + 3 : n + 3 + m] = lower[n + 3 : n + 3 + m] = -f0 / T - 0.5 * T * quadratic
             solution, _, code, _ = daqp.solve(
                 H, cost, rows, upper, lower, sense, primal_tol=DAQP_PRIMAL_TOLERANCE
             )
@@ -302,12 +403,17 @@ class JourneyStepper:
         else:
             tube_n = tube.plain(task.p_d[k + 1])
         box = (lower, upper)
+        # The previous command as the guess, as the controller's heading has it.
         if self.torque is None:
-            x = heading.step(q, T, self.target, self.active, tube_n, box)
+            x = heading.step(q, T, self.target, self.active, tube_n, box, guess=previous)
         else:
             rows = self.torque.rows_for(q, servo_previous, q, T)
-            x = heading.step(q, T, self.target, self.active, tube_n, box, rows)
-            if x is None and heading.step(q, T, self.target, self.active, tube_n, box) is not None:
+            x = heading.step(q, T, self.target, self.active, tube_n, box, rows, guess=previous)
+            if (
+                x is None
+                and heading.step(q, T, self.target, self.active, tube_n, box, guess=previous)
+                is not None
+            ):
                 p[PHASE] = EFFORT_STOPPED
                 return None
         if x is None:

@@ -308,36 +308,99 @@ class Reconfiguring:
         plan, d = self._step_plan, self._step_decision
         if plan is None:
             return None
-        if d[0] == law.STAYING:
+        mode = float(d[0])
+        if mode == law.STAYING:
+            # Most staying steps: no revisit under way nor due (the slice's own test).
+            if not self._step_revisit[R_ACTIVE] and t < float(d[4]) - 1e-9:
+                return None
             self._revisit_slice(plan, d, t, theta)
-        if d[0] != law.HEADING:
+            mode = float(d[0])
+        if mode != law.HEADING:
             return None
-        family = plan.families[int(d[1])]
-        active = family.active if family.active is not None else np.ones(theta.size, bool)
-        target = np.where(active, family.at(int(d[5])), theta)
-        distance = float(np.linalg.norm((theta - target)[active]))
+        ridge, active, where = self._heading_target(plan, int(d[1]), int(d[5]))
+        problem = self.reconfigure_problem
+        if self._plain_heading(problem):
+            # The ideal loop's heading by one compiled call (the same step as below).
+            x, distance = self._heading.plain_step(
+                theta, problem.box, ridge, active, p_d_next, problem.tube.delta, previous
+            )
+            if not self._heading_on(d, distance):
+                return None
+            return None if x is None else StepResult(x, StepStatus.OK, 0)
+        # The target: the ridge on the joints that move anything, theta elsewhere.
+        target = theta.copy()
+        target[where] = ridge[where]
+        gap = theta[where] - ridge[where]
+        if not self._heading_on(d, math.sqrt(float(gap @ gap))):
+            return None
+        theta_0, T = self.predicted_step(theta, previous)
+        box = self._heading_box(problem.box, theta_0, T, previous)
+        tube = problem.tube
+        # The plain tube needs no p_e(theta_0) (its look-ahead does).
+        p_e0 = self.problem.kinematics.at(theta_0).p_WE if tube.lookahead > 0.0 else None
+        tube_bounds = tube.position_bounds(p_e0, p_d_next, p_d_dot, T)
+        torque = self._servo_torque()
+        if torque is None:
+            x = self._heading.step(theta_0, T, target, active, tube_bounds, box, guess=previous)
+        else:
+            # The servo's v_1: predicted_step moved theta by lead v_1.
+            rows = torque.rows_for(theta, (theta_0 - theta) / problem.box.lead, theta_0, T)
+            # Gravity's rows are kept: a heading that only the relaxed rows allow
+            # goes where gravity takes the limits; the controller's own step then.
+            x = self._heading.step(
+                theta_0, T, target, active, tube_bounds, box, rows, guess=previous
+            )
+        if x is None:
+            return None
+        return StepResult(x, StepStatus.OK, 0)
+
+    @staticmethod
+    def _heading_on(d: np.ndarray, distance: float) -> bool:
+        """The decision ``d`` after a heading step's ``distance`` [rad] to its target
+        (in place): whether the heading goes on (else it has arrived: stalled for
+        :data:`~drake_constrained.laws.reconfigure.STALL_STEPS` steps)."""
         if distance < d[2] - 1e-4:
             d[2], d[3] = distance, 0.0
         else:
             d[3] += 1.0
         if d[3] >= law.STALL_STEPS:
             d[0] = law.ARRIVED
-            return None
-        theta_0, T = self.predicted_step(theta, previous)
-        lower, upper, _ = self.reconfigure_problem.box.bounds(theta_0, T, previous)
-        p_e0 = self.problem.kinematics.at(theta_0).p_WE
-        tube = self.reconfigure_problem.tube.position_bounds(p_e0, p_d_next, p_d_dot, T)
-        box = (lower, upper)
-        torque = self._servo_torque()
-        if torque is None:
-            x = self._heading.step(theta_0, T, target, active, tube, box)
-        else:
-            # The servo's v_1: predicted_step moved theta by lead v_1.
-            lead = self.reconfigure_problem.box.lead
-            rows = torque.rows_for(theta, (theta_0 - theta) / lead, theta_0, T)
-            # Gravity's rows are kept: a heading that only the relaxed rows allow
-            # goes where gravity takes the limits; the controller's own step then.
-            x = self._heading.step(theta_0, T, target, active, tube, box, rows)
-        if x is None:
-            return None
-        return StepResult(x, StepStatus.OK, 0)
+            return False
+        return True
+
+    def _plain_heading(self, problem) -> bool:
+        """Whether this step's heading is the ideal loop's plain one (no servo lag,
+        no rate limit, no look-ahead, no torque rows), compiled end to end."""
+        return (
+            self._heading.compiled
+            and self.servo_lag is None
+            and problem.tube.lookahead == 0.0
+            and math.isinf(problem.box.acceleration_bound)
+            and self._servo_torque() is None
+        )
+
+    _targets = None
+
+    def _heading_target(self, plan, family: int, knot: int):
+        """(the ridge configuration [rad] headed for, the active mask, its indices)
+        of ``family`` at ``knot`` of ``plan``: a function of the Context's plan and
+        decision, kept for the plan object it was made from (held, so never
+        confused with a later one)."""
+        cached = self._targets
+        if cached is None or cached[0] is not plan or cached[1] != (family, knot):
+            chosen = plan.families[family]
+            n = plan.theta_start.size
+            active = chosen.active if chosen.active is not None else np.ones(n, bool)
+            ridge = np.asarray(chosen.at(knot), dtype=float)
+            cached = self._targets = plan, (family, knot), (ridge, active, np.flatnonzero(active))
+        return cached[2]
+
+    def _heading_box(self, box, theta_0, T, previous):
+        """The step box (lower, upper) [rad/s]: :meth:`StepBox.bounds`, by its one
+        compiled call where it is the plain box over T (the same numbers)."""
+        if not box.rate_limited and T == box.period:
+            lower, upper = np.empty(theta_0.size), np.empty(theta_0.size)
+            box.bounds_into(theta_0, lower, upper)
+            return lower, upper
+        lower, upper, _ = box.bounds(theta_0, T, previous)
+        return lower, upper
