@@ -9,9 +9,9 @@ them) and without (the prediction, rate limit, braking and look-ahead only, as
 before them), as medians [us] and their ratio, in rotation within one process
 (``--rounds``), so the machine's drift hits both alike. The machine is shared:
 the ratios mean more than the times. ``--before`` adds a third column: the rows as
-they were built until issue 24's seventh session (gravity's derivative by forward
-differences, n + 1 calls of Drake's gravity term, and M, C v, tau_g from three
-Drake calls), monkeypatched in, so before and after come from one run.
+they were built until issue 24's eighth session (M and C v from Drake through
+pybind, the gravity kernel twice, numpy products; now one compiled call,
+maths/dynamics.py), monkeypatched in, so before and after come from one run.
 """
 
 from __future__ import annotations
@@ -22,7 +22,7 @@ import sys
 
 import numpy as np
 
-from drake_constrained.laws.servo_torque import ServoTorque
+from drake_constrained.laws.servo_torque import ServoTorque, TorqueRows
 from drake_constrained.scenario import load_scenario
 from drake_constrained.simulation import simulate
 from drake_constrained.systems.controllers.base import OptimiserSystem
@@ -33,31 +33,23 @@ METHODS = {
 }
 
 
-def _oldgravity_and_derivative(self, q):
-    """The rows' gravity before: forward differences of Drake's term (1e-6 rad)."""
-
-    def gravity(q):
-        self._plant.SetPositions(self._context, self.arm.full_positions(np.asarray(q, float)))
-        return -(self._to_actuation @ self._plant.CalcGravityGeneralizedForces(self._context))
-
-    g = gravity(q)
-    dg = np.empty((g.size, q.size))
-    for j in range(q.size):
-        shifted = np.array(q, dtype=float)
-        shifted[j] += 1e-6
-        dg[:, j] = (gravity(shifted) - g) / 1e-6
-    return g, dg
-
-
-def _old_dynamics(self, q, v):
-    """M and C v - tau_g before: three Drake calls."""
-    plant, context, arm = self._plant, self._context, self.arm
-    plant.SetPositions(context, arm.full_positions(np.asarray(q, dtype=float)))
-    v_full = self._v_full
-    v_full[arm.v_indices] = v
-    plant.SetVelocities(context, v_full)
-    M = plant.CalcMassMatrix(context)
-    return M, plant.CalcBiasTerm(context) - plant.CalcGravityGeneralizedForces(context)
+def _old_rows_for(self, theta, v1, theta_0, period):
+    """The rows before issue 24's eighth session: M and C v from Drake (the state
+    set, two pybind calls), the gravity kernel twice, numpy products."""
+    q1 = theta + self.time_step * v1
+    M, bias = self._dynamics(q1, v1)
+    L = self.gain * (self._to_actuation @ M[:, self.arm.v_indices])
+    b = self._to_actuation @ bias - L @ v1
+    g, dg = self.gravity_and_derivative(theta_0)
+    G = (period + self.horizon) * dg
+    g_lower = np.minimum(-self._gravity_bound - g, 0.0)
+    g_upper = np.maximum(self._gravity_bound - g, 0.0)
+    return TorqueRows(
+        np.vstack([L, G]),
+        np.concatenate([-self._bound - b, g_lower]),
+        np.concatenate([self._bound - b, g_upper]),
+        L.shape[0],
+    )
 
 
 def median_step_us(method: str, duration: float, rows: bool, before: bool = False) -> float:
@@ -73,17 +65,16 @@ def median_step_us(method: str, duration: float, rows: bool, before: bool = Fals
     def without_rows(self, servo_gain, time_step, effort_limit_scale=None):
         original(self, servo_gain, time_step)
 
-    new = ServoTorque.gravity_and_derivative, ServoTorque._dynamics
+    new = ServoTorque.rows_for
     if not rows:
         OptimiserSystem.predict_servo = without_rows
     if before:
-        ServoTorque.gravity_and_derivative = _oldgravity_and_derivative
-        ServoTorque._dynamics = _old_dynamics
+        ServoTorque.rows_for = _old_rows_for
     try:
         result = simulate(scenario=scenario)
     finally:
         OptimiserSystem.predict_servo = original
-        ServoTorque.gravity_and_derivative, ServoTorque._dynamics = new
+        ServoTorque.rows_for = new
     return 1e6 * float(np.median(np.asarray(result.status)[:, 2]))
 
 

@@ -50,6 +50,7 @@ from typing import NamedTuple
 import numpy as np
 
 from drake_constrained.errors import ValidationError
+from drake_constrained.maths.dynamics import CompiledDynamics, servo_rows
 from drake_constrained.maths.gravity import CompiledGravity
 from drake_constrained.maths.robot import Arm
 
@@ -145,6 +146,8 @@ class ServoTorque:
         #: B^+ on the arm's joints (the columns the gravity kernel fills).
         self._arm_actuation = np.ascontiguousarray(self._to_actuation[:, arm.v_indices])
         self._gravity_kernel = CompiledGravity(arm)
+        # M, C v and tau_g on the chain for the rows (maths/dynamics.py: one call).
+        self._dynamics_kernel = CompiledDynamics(arm)
         self._v_full = np.zeros(plant.num_velocities())
         self._g_full = np.zeros(plant.num_velocities())
         # An arm that is the whole plant (q, v in order): its state is set in one
@@ -174,20 +177,26 @@ class ServoTorque:
         [rad/s], the velocity after the plant's step at t_n (q_1 = theta + dt v_1):
         the first request's (module docstring), then gravity's at theta~ = theta_0
         + T' x, T' = ``period`` [s], held :attr:`horizon` longer."""
-        q1 = theta + self.time_step * v1
-        M, bias = self._dynamics(q1, v1)
-        L = self.gain * (self._to_actuation @ M[:, self.arm.v_indices])
-        b = self._to_actuation @ bias - L @ v1
-        g, dg = self.gravity_and_derivative(theta_0)
-        G = (period + self.horizon) * dg
-        g_lower = np.minimum(-self._gravity_bound - g, 0.0)
-        g_upper = np.maximum(self._gravity_bound - g, 0.0)
-        return TorqueRows(
-            np.vstack([L, G]),
-            np.concatenate([-self._bound - b, g_lower]),
-            np.concatenate([self._bound - b, g_upper]),
-            L.shape[0],
+        d = self._dynamics_kernel.data
+        matrix, lower, upper = servo_rows(
+            np.ascontiguousarray(theta, dtype=float),
+            np.ascontiguousarray(v1, dtype=float),
+            np.ascontiguousarray(theta_0, dtype=float),
+            self.time_step,
+            self.gain,
+            period + self.horizon,
+            self._arm_actuation,
+            self._bound,
+            self._gravity_bound,
+            d.R_pre,
+            d.p_pre,
+            d.axes,
+            d.masses,
+            d.moments,
+            d.inertias,
+            d.gravity,
         )
+        return TorqueRows(matrix, lower, upper, self.rows.size)
 
     def gravity_and_derivative(self, q) -> tuple[np.ndarray, np.ndarray]:
         """(the servo's gravity term -tau_g(q) on the limited actuators [N m], its

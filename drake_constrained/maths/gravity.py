@@ -52,25 +52,34 @@ class GravityData(NamedTuple):
     gravity: np.ndarray
 
 
+def lumped_bodies(arm: Arm, context) -> list[tuple[int, object, object]]:
+    """(j, X_MB, body) for every body an arm joint moves: j the last arm joint that
+    moves it (0-based; a body no arm joint moves is the base's, which nothing
+    turns), X_MB its body frame's pose in M_j (joint j's child frame) at the
+    plant's positions in ``context``."""
+    plant = arm.plant
+    moved = [set(plant.GetBodiesKinematicallyAffectedBy([joint.index()])) for joint in arm.joints]
+    bodies = []
+    for index in range(plant.num_bodies()):
+        body = plant.get_body(BodyIndex(index))
+        owners = [i for i, moves in enumerate(moved) if body.index() in moves]
+        if owners:
+            j = max(owners)
+            frame = arm.joints[j].frame_on_child()
+            bodies.append((j, plant.CalcRelativeTransform(context, frame, body.body_frame()), body))
+    return bodies
+
+
 def gravity_data(arm: Arm) -> GravityData:
     """The masses and first moments per arm joint, read from the plant at its
-    defaults: a body belongs to the last arm joint that moves it (none: the base's,
-    which gravity cannot turn)."""
+    defaults (:func:`lumped_bodies`)."""
     plant = arm.plant
     context = plant.CreateDefaultContext()
     plant.SetPositions(context, arm.full_positions(np.zeros(arm.n)))
     chain = chain_data(arm)
-    moved = [set(plant.GetBodiesKinematicallyAffectedBy([joint.index()])) for joint in arm.joints]
     masses = np.zeros(arm.n)
     moments = np.zeros((arm.n, 3))
-    for index in range(plant.num_bodies()):
-        body = plant.get_body(BodyIndex(index))
-        owners = [i for i, bodies in enumerate(moved) if body.index() in bodies]
-        if not owners:
-            continue
-        j = max(owners)
-        frame = arm.joints[j].frame_on_child()
-        X_MB = plant.CalcRelativeTransform(context, frame, body.body_frame())
+    for j, X_MB, body in lumped_bodies(arm, context):
         mass = body.default_mass()
         masses[j] += mass
         moments[j] += mass * (X_MB @ np.asarray(body.default_com()))
