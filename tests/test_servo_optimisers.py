@@ -278,7 +278,8 @@ def test_servo_torque_is_drakes_servo_request_plant_step_by_plant_step():
     # A command far past what the limits allow violates its rows by the excess.
     fast = command * 20.0
     excess = np.max(np.abs(rows.matrix[:r] @ fast - (bound + rows.lower[:r])) - bound)
-    assert rows.violation(fast) >= excess > 0.0
+    # (to round-off: b enters as upper = bound - b there, as bound + lower here)
+    assert rows.violation(fast) >= excess - 1e-12 * np.max(bound) and excess > 0.0
 
 
 def test_servo_torque_gravity_rows_are_gravity_at_the_step_end_held_the_horizon():

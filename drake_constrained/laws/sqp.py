@@ -112,6 +112,7 @@ from drake_constrained.laws.problem import StepResult, StepStatus
 from drake_constrained.laws.servo_torque import ServoTorque, TorqueRows
 from drake_constrained.laws.step_problem import StepProblem, StepProblemView
 from drake_constrained.maths import daqp_native, step_sqp
+from drake_constrained.maths.chain import chain_kinematics
 from drake_constrained.maths.indices import evaluate_indices, manipulability, w_r
 from drake_constrained.maths.step_sqp import SqpStatus
 from drake_constrained.maths.step_terms import WorldStepProgram
@@ -415,7 +416,7 @@ class SqpLaw(StepProblemView):
         tube = self.step_problem.tube
         if tube.lookahead > 0.0:
             self._tube_centre = np.array(p_d_next, dtype=float)
-            p_e0 = self.problem.kinematics.at(theta_0).p_WE
+            p_e0 = self._end_effector(theta_0)
         else:
             p_e0 = None
         self._lower_rows[:3], self._upper_rows[:3] = tube.position_bounds(
@@ -461,6 +462,14 @@ class SqpLaw(StepProblemView):
             )
             return result._replace(theta_dot=command)
         return result
+
+    def _end_effector(self, theta) -> np.ndarray:
+        """p_e(theta) [m] in W: the compiled chain's on ``sqp-daqp`` (its step's own
+        kinematics; Drake's to round-off, one call, not five), Drake's for SNOPT/IPOPT."""
+        if self._fast is None:
+            return self.problem.kinematics.at(theta).p_WE
+        d = self.problem.chain
+        return chain_kinematics(theta, d.R_pre, d.p_pre, d.axes, d.k, d.p_KC)[1]
 
     def _solve_program(self, guess, lower, upper) -> StepResult:
         """The step's MathematicalProgram by SNOPT or IPOPT from ``guess``: OK,

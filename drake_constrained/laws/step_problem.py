@@ -17,10 +17,11 @@ each built once per controller from its settings and evaluated per step:
 - :class:`StepBox`: eqs. 41-42 (:func:`~drake_constrained.laws.problem.step_box`),
   behind a rate-limited servo also cut to brake before the joint limits and to
   |x - previous| <= a_max T (:func:`~drake_constrained.laws.problem.braking_box`,
-  :func:`~drake_constrained.laws.problem.rate_limited_box`); a numpy evaluation
-  (:meth:`StepBox.bounds`) and a compiled one into buffers for the plain box
-  (:meth:`StepBox.bounds_into`, :func:`~drake_constrained.maths.step_terms.step_box`),
-  the same numbers;
+  :func:`~drake_constrained.laws.problem.rate_limited_box`; those two as one
+  compiled call, :func:`~drake_constrained.maths.step_terms.braking_rate_limit`,
+  their numbers); a numpy evaluation (:meth:`StepBox.bounds`) and a compiled one
+  into buffers for the plain box (:meth:`StepBox.bounds_into`,
+  :func:`~drake_constrained.maths.step_terms.step_box`), the same numbers;
 - :class:`Tube`: p_d(t+T) +- delta, with the look-ahead tau behind the servo
   (:func:`~drake_constrained.laws.problem.lookahead_tube`), as position bounds on
   p_e(theta~) [m] (the SQP) or as velocity rows on Jv_WE x [m/s] (the QP);
@@ -47,7 +48,6 @@ from drake_constrained.laws.problem import (
     IndexScales,
     braking_box,
     lookahead_tube,
-    rate_limited_box,
     step_box,
 )
 from drake_constrained.maths import step_terms
@@ -99,12 +99,7 @@ class StepBox:
         empty = bool(np.any(lower > upper))
         lower = np.minimum(lower, upper)
         if previous is not None and self.rate_limited:
-            lower, upper = braking_box(
-                self.arm, theta, lower, upper, self.acceleration_bound, self.braking_delay
-            )
-            lower, upper = rate_limited_box(
-                lower, upper, previous, self.acceleration_bound * self.period
-            )
+            self._brake_and_rate_limit(theta, previous, lower, upper)
         return lower, upper, empty
 
     def limit(
@@ -114,10 +109,24 @@ class StepBox:
         :meth:`bounds` (unchanged without ``previous`` or a finite a_max)."""
         if previous is None or not self.rate_limited:
             return lower, upper
-        lower, upper = braking_box(
-            self.arm, theta, lower, upper, self.acceleration_bound, self.braking_delay
+        lower, upper = np.array(lower, dtype=float), np.array(upper, dtype=float)
+        self._brake_and_rate_limit(theta, previous, lower, upper)
+        return lower, upper
+
+    def _brake_and_rate_limit(self, theta, previous, lower, upper) -> None:
+        # braking_box then rate_limited_box (laws/problem.py) in one compiled call,
+        # in place: their numbers, without numpy's per-call cost on the servo's path.
+        step_terms.braking_rate_limit(
+            np.ascontiguousarray(theta, dtype=float),
+            self.arm.q_lower,
+            self.arm.q_upper,
+            float(self.acceleration_bound),
+            float(self.braking_delay),
+            np.ascontiguousarray(previous, dtype=float),
+            float(self.acceleration_bound * self.period),
+            lower,
+            upper,
         )
-        return rate_limited_box(lower, upper, previous, self.acceleration_bound * self.period)
 
     def position_bounds(self, neighbour: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Eqs. 41-42 on a configuration [rad] one step from ``neighbour`` [rad] (a

@@ -224,3 +224,33 @@ def step_box(theta, q_lower, q_upper, speed_limit, T, lower, upper):
         hi = a if (a <= b or a != a) else b
         lower[i] = lo if (lo <= hi or lo != lo) else hi
         upper[i] = hi
+
+
+@njit(cache=True)
+def _maximum(a, b):
+    """np.maximum's choice: the first argument at ties and where it is NaN."""
+    return a if (a >= b or a != a) else b
+
+
+@njit(cache=True)
+def _minimum(a, b):
+    """np.minimum's choice: the first argument at ties and where it is NaN."""
+    return a if (a <= b or a != a) else b
+
+
+@njit(cache=True)
+def braking_rate_limit(theta, q_lower, q_upper, a_max, delay, previous, change, lower, upper):
+    """The box [lower, upper] [rad/s] at theta [rad] cut to brake, then rate-limited
+    around ``previous`` by ``change`` = a_max T, in place: laws/problem.py
+    ``braking_box`` then ``rate_limited_box`` (their numpy operations in their
+    order, numpy's choices at ties), without numpy's per-call cost."""
+    delay2 = delay * delay
+    for i in range(theta.size):
+        to_upper = _maximum(q_upper[i] - theta[i], 0.0)
+        to_lower = _maximum(theta[i] - q_lower[i], 0.0)
+        up = a_max * (np.sqrt(delay2 + 2.0 * to_upper / a_max) - delay)
+        down = a_max * (np.sqrt(delay2 + 2.0 * to_lower / a_max) - delay)
+        hi = _maximum(_minimum(upper[i], up), lower[i])
+        lo = _minimum(_maximum(lower[i], -down), hi)
+        lower[i] = _minimum(_maximum(previous[i] - change, lo), hi)
+        upper[i] = _minimum(_maximum(previous[i] + change, lo), hi)
