@@ -526,7 +526,7 @@ class SqpLaw(StepProblemView):
         )
         if curvature is not None:
             curvature[:] = result.curvature
-        if result.status is SqpStatus.CONVERGED and np.all(np.isfinite(result.x)):
+        if result.status is SqpStatus.CONVERGED and np.isfinite(result.x).all():
             return StepResult(result.x, StepStatus.OK, int(result.status))
         if self._relax_gravity():
             step = self._compute_fast(theta, theta_0, p_d, p_d_dot, start, lower, upper, curvature)

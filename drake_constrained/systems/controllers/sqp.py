@@ -109,7 +109,11 @@ class SqpController(Reconfiguring, BuiltFromSettings, OptimiserSystem):
             heading = self.reconfigured_step(t, theta, p_d_next, p_d_dot, previous)
             if heading is not None:
                 return heading._replace(state=state)
-        # theta~ = theta_0 + T' x: (theta, T), or where the servo takes the arm.
+        if self.servo_lag is None:
+            # The ideal loop: theta~ = theta + T x, no look-ahead (predicted_step's
+            # (theta, T) and previewed_target's None, without their calls).
+            return self.law.step(theta, theta, self.period, p_d, p_d_dot, p_d_next, previous, state)
+        # theta~ = theta_0 + T' x where the servo takes the arm.
         theta_0, T = self.predicted_step(theta, previous)
         return self.law.step(
             theta, theta_0, T, p_d, p_d_dot, p_d_next, previous, state, self.previewed_target(t)
