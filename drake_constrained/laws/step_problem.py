@@ -47,8 +47,6 @@ from drake_constrained.laws.problem import (
     ControlProblem,
     IndexScales,
     braking_box,
-    lookahead_tube,
-    step_box,
 )
 from drake_constrained.maths import step_terms
 from drake_constrained.maths.robot import Arm
@@ -95,9 +93,17 @@ class StepBox:
         limits and rate-limited around ``previous``.
         """
         T = self.period if period is None else period
-        lower, upper = step_box(self.arm, theta, T, self.speed_limit)
-        empty = bool(np.any(lower > upper))
-        lower = np.minimum(lower, upper)
+        # step_box, its emptiness and the cut as one compiled call (their numbers).
+        lower, upper = np.empty(theta.size), np.empty(theta.size)
+        empty = step_terms.checked_step_box(
+            np.ascontiguousarray(theta, dtype=float),
+            self.arm.q_lower,
+            self.arm.q_upper,
+            self.speed_limit,
+            float(T),
+            lower,
+            upper,
+        )
         if previous is not None and self.rate_limited:
             self._brake_and_rate_limit(theta, previous, lower, upper)
         return lower, upper, empty
@@ -183,10 +189,26 @@ class Tube:
         from p_e0 = p_e(theta_0) [m] over T' = ``period`` [s] (aimed at
         ``p_d_ahead`` = p_d(t + T + tau) from the path's preview if given)."""
         if self.lookahead > 0.0:
-            return lookahead_tube(
-                p_e0, p_d_next, p_d_dot, self.delta, period, self.lookahead, p_d_ahead
-            )
+            return self._lookahead_tube(p_e0, p_d_next, p_d_dot, period, p_d_ahead)
         return self.plain(p_d_next)
+
+    def _lookahead_tube(self, p_e0, p_d_next, p_d_dot, period, p_d_ahead):
+        # lookahead_tube (laws/problem.py) as one compiled call: its numbers.
+        lo, hi = np.empty(3), np.empty(3)
+        aimed = p_d_ahead is not None
+        step_terms.lookahead_tube_into(
+            np.ascontiguousarray(p_e0, dtype=float),
+            np.ascontiguousarray(p_d_next, dtype=float),
+            np.ascontiguousarray(p_d_dot, dtype=float),
+            np.ascontiguousarray(p_d_ahead if aimed else p_d_next, dtype=float),
+            aimed,
+            float(self.delta),
+            float(period),
+            float(self.lookahead),
+            lo,
+            hi,
+        )
+        return lo, hi
 
     def velocity_rows(
         self,
@@ -199,9 +221,7 @@ class Tube:
         """(lower, upper) [m/s] on Jv_WE x: the tube linearised at p_e0 = p_e(theta_0)
         and divided by T' = ``period`` (the QP's rows (39'))."""
         if self.lookahead > 0.0:
-            lo, hi = lookahead_tube(
-                p_e0, p_d_next, p_d_dot, self.delta, period, self.lookahead, p_d_ahead
-            )
+            lo, hi = self._lookahead_tube(p_e0, p_d_next, p_d_dot, period, p_d_ahead)
             return (lo - p_e0) / period, (hi - p_e0) / period
         centre, slack = (p_d_next - p_e0) / period, self.delta / period
         return centre - slack, centre + slack

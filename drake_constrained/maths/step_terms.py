@@ -254,3 +254,33 @@ def braking_rate_limit(theta, q_lower, q_upper, a_max, delay, previous, change, 
         lo = _minimum(_maximum(lower[i], -down), hi)
         lower[i] = _minimum(_maximum(previous[i] - change, lo), hi)
         upper[i] = _minimum(_maximum(previous[i] + change, lo), hi)
+
+
+@njit(cache=True)
+def checked_step_box(theta, q_lower, q_upper, speed_limit, T, lower, upper):
+    """:func:`step_box` into lower, upper, and whether the joint-limit box was
+    empty before the cut lower = min(lower, upper) (``StepBox.bounds``'s flag)."""
+    empty = False
+    for i in range(theta.size):
+        lo = _maximum(-speed_limit[i], (q_lower[i] - theta[i]) / T)
+        hi = _minimum(speed_limit[i], (q_upper[i] - theta[i]) / T)
+        empty = empty or lo > hi
+        lower[i] = _minimum(lo, hi)
+        upper[i] = hi
+    return empty
+
+
+@njit(cache=True)
+def lookahead_tube_into(p_e0, p_d_next, p_d_dot, p_d_ahead, aimed, delta, period, tau, lo, hi):
+    """laws/problem.py ``lookahead_tube`` into lo, hi [m] (its numpy operations in
+    their order, numpy's choices at ties): aimed at ``p_d_ahead`` where ``aimed``,
+    else extrapolated along p_d_dot."""
+    share = period / (period + tau)
+    for i in range(3):
+        lower, upper = p_d_next[i] - delta, p_d_next[i] + delta
+        if aimed:
+            ahead = p_d_ahead[i] - p_e0[i]
+        else:
+            ahead = p_d_next[i] + tau * p_d_dot[i] - p_e0[i]
+        lo[i] = _minimum(_maximum(p_e0[i] + share * (ahead - delta), lower), upper)
+        hi[i] = _minimum(_maximum(p_e0[i] + share * (ahead + delta), lower), upper)
