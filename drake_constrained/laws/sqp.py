@@ -172,6 +172,7 @@ class SqpLaw(StepProblemView):
         #: The servo's torque rows (:meth:`limit_torque`), or ``None``.
         self.servo_torque: ServoTorque | None = None
         self._torque_rows: TorqueRows | None = None  # this step's
+        self._torque_binding_stale = False  # the program's rows are not this step's
         self._wide_box = False  # in the step's retry without the rate limit
         arm, constraint = problem.arm, problem.constraint
         n, m = arm.n, constraint.m
@@ -292,9 +293,11 @@ class SqpLaw(StepProblemView):
             theta, (theta_0 - theta) / lead, theta_0, self._step.period
         )
         self._torque_rows = rows
-        self._torque_binding.evaluator().UpdateCoefficients(rows.matrix, rows.lower, rows.upper)
         if self._fast is not None:
             self._torque_matrix[:] = rows.matrix
+        # SNOPT's program gets them when it is solved (_solve_program): on sqp-daqp
+        # only a retry's, not one pybind copy every step.
+        self._torque_binding_stale = True
 
     def _relax_gravity(self) -> bool:
         """This step's torque rows without gravity's (:meth:`~drake_constrained.laws.
@@ -302,8 +305,8 @@ class SqpLaw(StepProblemView):
         rows = self._torque_rows
         if rows is None or not rows.has_gravity:
             return False
-        self._torque_rows = rows = rows.without_gravity()
-        self._torque_binding.evaluator().set_bounds(rows.lower, rows.upper)
+        self._torque_rows = rows.without_gravity()
+        self._torque_binding_stale = True
         return True
 
     @property
@@ -476,6 +479,10 @@ class SqpLaw(StepProblemView):
         INACCURATE (SNOPT's info 3) or FALLBACK (``theta_dot`` then unusable)."""
         self._rows.evaluator().set_bounds(self._lower_rows, self._upper_rows)
         self._box.evaluator().set_bounds(lower, upper)
+        if self._torque_binding_stale:
+            rows = self._torque_rows
+            self._torque_binding.evaluator().UpdateCoefficients(rows.matrix, rows.lower, rows.upper)
+            self._torque_binding_stale = False
         result = self._solver.Solve(self._prog, guess, self._options)
         code = solver_code(result)
         # x is the program's only variable vector, in order: get_x_val() is
