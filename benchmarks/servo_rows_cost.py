@@ -12,6 +12,12 @@ the ratios mean more than the times. ``--before`` adds a third column: the rows 
 they were built until issue 24's eighth session (M and C v from Drake through
 pybind, the gravity kernel twice, numpy products; now one compiled call,
 maths/dynamics.py), monkeypatched in, so before and after come from one run.
+
+``--profile`` instead: the median wall time [us] of each piece of a step (case I,
+alpha 0.5, ``--duration``; the ideal and the dynamic loop), each piece's function
+wrapped by a timer (~0.3 us each), and the share of the step they leave (the
+law's own Python, the SQP kernel). Pieces the package does not have are skipped,
+so the script also profiles an older tree (``PYTHONPATH=<its root>``).
 """
 
 from __future__ import annotations
@@ -78,12 +84,68 @@ def median_step_us(method: str, duration: float, rows: bool, before: bool = Fals
     return 1e6 * float(np.median(np.asarray(result.status)[:, 2]))
 
 
+#: (module, class, method) of each piece --profile times.
+PIECES = (
+    ("drake_constrained.systems.controllers.base", "ControllerSystem", "predicted_step"),
+    ("drake_constrained.systems.controllers.base", "ControllerSystem", "previewed_target"),
+    ("drake_constrained.laws.servo_torque", "ServoTorque", "rows_for"),
+    ("drake_constrained.laws.step_problem", "StepBox", "bounds"),
+    ("drake_constrained.laws.step_problem", "StepBox", "limit"),
+    ("drake_constrained.laws.step_problem", "Tube", "position_bounds"),
+    ("drake_constrained.laws.step_problem", "Tube", "velocity_rows"),
+    ("drake_constrained.maths.kinematics", "Kinematics", "at"),
+    ("drake_constrained.laws.sqp", "SqpLaw", "_end_effector"),
+    ("drake_constrained.laws.sqp", "SqpLaw", "_compute_fast"),
+    ("drake_constrained.laws.qp", "QpLaw", "_solve_direct"),
+    ("drake_constrained.laws.qp", "QpLaw", "step"),
+    ("drake_constrained.laws.sqp", "SqpLaw", "step"),
+)
+
+
+def profile(duration: float) -> None:
+    """Print the pieces of one step (module docstring, ``--profile``)."""
+    import importlib
+    import time
+
+    times: dict[str, list[float]] = {}
+
+    def timed(function, key):
+        def wrapper(*args, **kwargs):
+            start = time.perf_counter()
+            value = function(*args, **kwargs)
+            times.setdefault(key, []).append(time.perf_counter() - start)
+            return value
+
+        return wrapper
+
+    for module, owner, name in PIECES:
+        cls = getattr(importlib.import_module(module), owner)
+        if name in vars(cls):
+            setattr(cls, name, timed(vars(cls)[name], f"{owner}.{name}"))
+    for method in METHODS:
+        for loop in ("ideal", "dynamic"):
+            times.clear()
+            overrides = {**METHODS[method], "controller.alpha": 0.5, "duration": duration}
+            overrides["internal_loop.kind"] = loop
+            result = simulate(scenario=load_scenario("case1", overrides))
+            steps = np.asarray(result.status)[:, 2]
+            pieces = "; ".join(
+                f"{key} {1e6 * np.median(value):.1f} (x{len(value) / steps.size:.2f})"
+                for key, value in times.items()
+            )
+            print(f"{method} / {loop}: step {1e6 * np.median(steps):.1f} us; {pieces}", flush=True)
+
+
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--duration", type=float, default=5.0)
     parser.add_argument("--rounds", type=int, default=3)
     parser.add_argument("--before", action="store_true", help="also the rows as built before")
+    parser.add_argument("--profile", action="store_true", help="the pieces of a step instead")
     args = parser.parse_args(argv)
+    if args.profile:
+        profile(args.duration)
+        return 0
     header = "method     with rows [us]  without [us]  ratio"
     print(header + ("  before [us]  ratio" if args.before else ""), flush=True)
     for method in METHODS:
