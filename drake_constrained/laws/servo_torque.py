@@ -40,6 +40,13 @@ step whose tube and constraint cannot meet gravity's rows is solved again
 without them (:meth:`TorqueRows.without_gravity`): they are a margin, the
 request's rows are the limits.
 
+:meth:`ServoTorque.rows_for` builds both in one compiled call
+(:func:`~drake_constrained.maths.dynamics.servo_rows`: M and C v - tau_g at q_1 by
+recursive Newton-Euler on the chain, gravity at theta_0, B^+ and the bounds;
+Drake's M and C v through pybind until issue 24's eighth session);
+:meth:`ServoTorque.request` stays Drake's (the check the tests and the horizon
+code read).
+
 Units: N m, rad, rad/s; the plant's generalised coordinates.
 """
 
