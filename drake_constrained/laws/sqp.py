@@ -112,6 +112,7 @@ from drake_constrained.laws.problem import StepResult, StepStatus
 from drake_constrained.laws.servo_torque import ServoTorque, TorqueRows
 from drake_constrained.laws.step_problem import StepProblem, StepProblemView
 from drake_constrained.maths import daqp_native, step_sqp
+from drake_constrained.maths.chain import chain_kinematics
 from drake_constrained.maths.indices import evaluate_indices, manipulability, w_r
 from drake_constrained.maths.step_sqp import SqpStatus
 from drake_constrained.maths.step_terms import WorldStepProgram
@@ -171,6 +172,7 @@ class SqpLaw(StepProblemView):
         #: The servo's torque rows (:meth:`limit_torque`), or ``None``.
         self.servo_torque: ServoTorque | None = None
         self._torque_rows: TorqueRows | None = None  # this step's
+        self._torque_binding_stale = False  # the program's rows are not this step's
         self._wide_box = False  # in the step's retry without the rate limit
         arm, constraint = problem.arm, problem.constraint
         n, m = arm.n, constraint.m
@@ -291,9 +293,11 @@ class SqpLaw(StepProblemView):
             theta, (theta_0 - theta) / lead, theta_0, self._step.period
         )
         self._torque_rows = rows
-        self._torque_binding.evaluator().UpdateCoefficients(rows.matrix, rows.lower, rows.upper)
         if self._fast is not None:
             self._torque_matrix[:] = rows.matrix
+        # SNOPT's program gets them when it is solved (_solve_program): on sqp-daqp
+        # only a retry's, not one pybind copy every step.
+        self._torque_binding_stale = True
 
     def _relax_gravity(self) -> bool:
         """This step's torque rows without gravity's (:meth:`~drake_constrained.laws.
@@ -301,8 +305,8 @@ class SqpLaw(StepProblemView):
         rows = self._torque_rows
         if rows is None or not rows.has_gravity:
             return False
-        self._torque_rows = rows = rows.without_gravity()
-        self._torque_binding.evaluator().set_bounds(rows.lower, rows.upper)
+        self._torque_rows = rows.without_gravity()
+        self._torque_binding_stale = True
         return True
 
     @property
@@ -415,7 +419,7 @@ class SqpLaw(StepProblemView):
         tube = self.step_problem.tube
         if tube.lookahead > 0.0:
             self._tube_centre = np.array(p_d_next, dtype=float)
-            p_e0 = self.problem.kinematics.at(theta_0).p_WE
+            p_e0 = self._end_effector(theta_0)
         else:
             p_e0 = None
         self._lower_rows[:3], self._upper_rows[:3] = tube.position_bounds(
@@ -462,11 +466,23 @@ class SqpLaw(StepProblemView):
             return result._replace(theta_dot=command)
         return result
 
+    def _end_effector(self, theta) -> np.ndarray:
+        """p_e(theta) [m] in W: the compiled chain's on ``sqp-daqp`` (its step's own
+        kinematics; Drake's to round-off, one call, not five), Drake's for SNOPT/IPOPT."""
+        if self._fast is None:
+            return self.problem.kinematics.at(theta).p_WE
+        d = self.problem.chain
+        return chain_kinematics(theta, d.R_pre, d.p_pre, d.axes, d.k, d.p_KC)[1]
+
     def _solve_program(self, guess, lower, upper) -> StepResult:
         """The step's MathematicalProgram by SNOPT or IPOPT from ``guess``: OK,
         INACCURATE (SNOPT's info 3) or FALLBACK (``theta_dot`` then unusable)."""
         self._rows.evaluator().set_bounds(self._lower_rows, self._upper_rows)
         self._box.evaluator().set_bounds(lower, upper)
+        if self._torque_binding_stale:
+            rows = self._torque_rows
+            self._torque_binding.evaluator().UpdateCoefficients(rows.matrix, rows.lower, rows.upper)
+            self._torque_binding_stale = False
         result = self._solver.Solve(self._prog, guess, self._options)
         code = solver_code(result)
         # x is the program's only variable vector, in order: get_x_val() is
@@ -517,7 +533,7 @@ class SqpLaw(StepProblemView):
         )
         if curvature is not None:
             curvature[:] = result.curvature
-        if result.status is SqpStatus.CONVERGED and np.all(np.isfinite(result.x)):
+        if result.status is SqpStatus.CONVERGED and np.isfinite(result.x).all():
             return StepResult(result.x, StepStatus.OK, int(result.status))
         if self._relax_gravity():
             step = self._compute_fast(theta, theta_0, p_d, p_d_dot, start, lower, upper, curvature)

@@ -17,10 +17,11 @@ each built once per controller from its settings and evaluated per step:
 - :class:`StepBox`: eqs. 41-42 (:func:`~drake_constrained.laws.problem.step_box`),
   behind a rate-limited servo also cut to brake before the joint limits and to
   |x - previous| <= a_max T (:func:`~drake_constrained.laws.problem.braking_box`,
-  :func:`~drake_constrained.laws.problem.rate_limited_box`); a numpy evaluation
-  (:meth:`StepBox.bounds`) and a compiled one into buffers for the plain box
-  (:meth:`StepBox.bounds_into`, :func:`~drake_constrained.maths.step_terms.step_box`),
-  the same numbers;
+  :func:`~drake_constrained.laws.problem.rate_limited_box`; those two as one
+  compiled call, :func:`~drake_constrained.maths.step_terms.braking_rate_limit`,
+  their numbers); a numpy evaluation (:meth:`StepBox.bounds`) and a compiled one
+  into buffers for the plain box (:meth:`StepBox.bounds_into`,
+  :func:`~drake_constrained.maths.step_terms.step_box`), the same numbers;
 - :class:`Tube`: p_d(t+T) +- delta, with the look-ahead tau behind the servo
   (:func:`~drake_constrained.laws.problem.lookahead_tube`), as position bounds on
   p_e(theta~) [m] (the SQP) or as velocity rows on Jv_WE x [m/s] (the QP);
@@ -46,9 +47,6 @@ from drake_constrained.laws.problem import (
     ControlProblem,
     IndexScales,
     braking_box,
-    lookahead_tube,
-    rate_limited_box,
-    step_box,
 )
 from drake_constrained.maths import step_terms
 from drake_constrained.maths.robot import Arm
@@ -95,16 +93,19 @@ class StepBox:
         limits and rate-limited around ``previous``.
         """
         T = self.period if period is None else period
-        lower, upper = step_box(self.arm, theta, T, self.speed_limit)
-        empty = bool(np.any(lower > upper))
-        lower = np.minimum(lower, upper)
+        # step_box, its emptiness and the cut as one compiled call (their numbers).
+        lower, upper = np.empty(theta.size), np.empty(theta.size)
+        empty = step_terms.checked_step_box(
+            np.ascontiguousarray(theta, dtype=float),
+            self.arm.q_lower,
+            self.arm.q_upper,
+            self.speed_limit,
+            float(T),
+            lower,
+            upper,
+        )
         if previous is not None and self.rate_limited:
-            lower, upper = braking_box(
-                self.arm, theta, lower, upper, self.acceleration_bound, self.braking_delay
-            )
-            lower, upper = rate_limited_box(
-                lower, upper, previous, self.acceleration_bound * self.period
-            )
+            self._brake_and_rate_limit(theta, previous, lower, upper)
         return lower, upper, empty
 
     def limit(
@@ -114,10 +115,24 @@ class StepBox:
         :meth:`bounds` (unchanged without ``previous`` or a finite a_max)."""
         if previous is None or not self.rate_limited:
             return lower, upper
-        lower, upper = braking_box(
-            self.arm, theta, lower, upper, self.acceleration_bound, self.braking_delay
+        lower, upper = np.array(lower, dtype=float), np.array(upper, dtype=float)
+        self._brake_and_rate_limit(theta, previous, lower, upper)
+        return lower, upper
+
+    def _brake_and_rate_limit(self, theta, previous, lower, upper) -> None:
+        # braking_box then rate_limited_box (laws/problem.py) in one compiled call,
+        # in place: their numbers, without numpy's per-call cost on the servo's path.
+        step_terms.braking_rate_limit(
+            np.ascontiguousarray(theta, dtype=float),
+            self.arm.q_lower,
+            self.arm.q_upper,
+            float(self.acceleration_bound),
+            float(self.braking_delay),
+            np.ascontiguousarray(previous, dtype=float),
+            float(self.acceleration_bound * self.period),
+            lower,
+            upper,
         )
-        return rate_limited_box(lower, upper, previous, self.acceleration_bound * self.period)
 
     def position_bounds(self, neighbour: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Eqs. 41-42 on a configuration [rad] one step from ``neighbour`` [rad] (a
@@ -174,10 +189,26 @@ class Tube:
         from p_e0 = p_e(theta_0) [m] over T' = ``period`` [s] (aimed at
         ``p_d_ahead`` = p_d(t + T + tau) from the path's preview if given)."""
         if self.lookahead > 0.0:
-            return lookahead_tube(
-                p_e0, p_d_next, p_d_dot, self.delta, period, self.lookahead, p_d_ahead
-            )
+            return self._lookahead_tube(p_e0, p_d_next, p_d_dot, period, p_d_ahead)
         return self.plain(p_d_next)
+
+    def _lookahead_tube(self, p_e0, p_d_next, p_d_dot, period, p_d_ahead):
+        # lookahead_tube (laws/problem.py) as one compiled call: its numbers.
+        lo, hi = np.empty(3), np.empty(3)
+        aimed = p_d_ahead is not None
+        step_terms.lookahead_tube_into(
+            np.ascontiguousarray(p_e0, dtype=float),
+            np.ascontiguousarray(p_d_next, dtype=float),
+            np.ascontiguousarray(p_d_dot, dtype=float),
+            np.ascontiguousarray(p_d_ahead if aimed else p_d_next, dtype=float),
+            aimed,
+            float(self.delta),
+            float(period),
+            float(self.lookahead),
+            lo,
+            hi,
+        )
+        return lo, hi
 
     def velocity_rows(
         self,
@@ -190,9 +221,7 @@ class Tube:
         """(lower, upper) [m/s] on Jv_WE x: the tube linearised at p_e0 = p_e(theta_0)
         and divided by T' = ``period`` (the QP's rows (39'))."""
         if self.lookahead > 0.0:
-            lo, hi = lookahead_tube(
-                p_e0, p_d_next, p_d_dot, self.delta, period, self.lookahead, p_d_ahead
-            )
+            lo, hi = self._lookahead_tube(p_e0, p_d_next, p_d_dot, period, p_d_ahead)
             return (lo - p_e0) / period, (hi - p_e0) / period
         centre, slack = (p_d_next - p_e0) / period, self.delta / period
         return centre - slack, centre + slack
