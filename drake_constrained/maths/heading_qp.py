@@ -27,38 +27,20 @@ import numpy as np
 from numba import njit
 
 from drake_constrained.maths import daqp_native
-from drake_constrained.maths._compiled_indices import constraint_hessians
 from drake_constrained.maths.chain import chain_kinematics
 from drake_constrained.maths.step_qp import second_order_row
+from drake_constrained.maths.step_terms import task_rows
 
 
 @njit(cache=True)
 def heading_terms(theta, R_pre, p_pre, axes, k, p_KC, D_W, p_WC0, values, rows, hessians):
     """[p_WE; f] (3 + m) [m] at theta [rad] into ``values``, their rows [Jv_WE; A]
     (3 + m, n) into ``rows`` and f's second derivatives (m, k, k) into ``hessians``
-    unless it is empty: :func:`~drake_constrained.maths.step_terms.world_step_terms`
-    at x = 0 for a unit period, the same operations, without the indices (the
-    heading step weighs them by 0)."""
-    n = theta.size
-    m = D_W.shape[1]
+    unless it is empty: :func:`~drake_constrained.maths.step_terms.task_rows` with a
+    unit scale, as :func:`~drake_constrained.maths.step_terms.world_step_terms` at
+    x = 0 for a unit period without the indices (the heading step weighs them by 0)."""
     Z, p_E, Jv_E, J_kp, p_C, Jv_C = chain_kinematics(theta, R_pre, p_pre, axes, k, p_KC)
-    for x_ in range(3):
-        values[x_] = p_E[x_]
-        for i in range(n):
-            rows[x_, i] = 1.0 * Jv_E[x_, i]
-    for r in range(m):
-        f = 0.0
-        for x_ in range(3):
-            f += D_W[x_, r] * (p_C[x_] - p_WC0[x_])
-        values[3 + r] = f
-        for i in range(n):
-            a = 0.0
-            if i < k:
-                for x_ in range(3):
-                    a += D_W[x_, r] * Jv_C[x_, i]
-            rows[3 + r, i] = 1.0 * a
-    if hessians.size:
-        constraint_hessians(Z, Jv_C, D_W, hessians)
+    task_rows(Z, p_E, Jv_E, p_C, Jv_C, k, D_W, p_WC0, 1.0, values, rows, hessians)
 
 
 @njit(cache=True)

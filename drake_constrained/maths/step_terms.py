@@ -20,6 +20,34 @@ from drake_constrained.maths.chain import ChainData, chain_kinematics
 
 
 @njit(cache=True)
+def task_rows(Z, p_E, Jv_E, p_C, Jv_C, k, D_W, p_WC0, scale, rows, jacobian, hessians):
+    """The rows [p_e; f = D_W^T (p_WC - p_WC0)] (3 + m) [m] into ``rows``, their
+    Jacobian [Jv_WE; A] times ``scale`` (3 + m, n) into ``jacobian`` (scale T [s]
+    for a Jacobian in x [rad/s], 1 for one in theta), and f's second derivatives
+    (m, k, k) [m/rad^2] into ``hessians`` unless it is empty, from the chain's
+    kinematics at one configuration (:func:`~.chain.chain_kinematics`' outputs)."""
+    n = Jv_E.shape[1]
+    m = D_W.shape[1]
+    for x_ in range(3):
+        rows[x_] = p_E[x_]
+        for i in range(n):
+            jacobian[x_, i] = scale * Jv_E[x_, i]
+    for r in range(m):
+        f = 0.0
+        for x_ in range(3):
+            f += D_W[x_, r] * (p_C[x_] - p_WC0[x_])
+        rows[3 + r] = f
+        for i in range(n):
+            a = 0.0
+            if i < k:
+                for x_ in range(3):
+                    a += D_W[x_, r] * Jv_C[x_, i]
+            jacobian[3 + r, i] = scale * a
+    if hessians.size:
+        constraint_hessians(Z, Jv_C, D_W, hessians)
+
+
+@njit(cache=True)
 def world_step_terms(
     x,
     theta,
@@ -45,7 +73,6 @@ def world_step_terms(
     and f's second derivatives in theta~ (m, k, k) [m/rad^2] into ``hessians``
     unless it is empty (:func:`~._compiled_indices.constraint_hessians`)."""
     n = x.size
-    m = D_W.shape[1]
     q = theta + T * x
     Z, p_E, Jv_E, J_kp, p_C, Jv_C = chain_kinematics(q, R_pre, p_pre, axes, k, p_KC)
     grad_k = np.empty(n)
@@ -58,23 +85,7 @@ def world_step_terms(
         if want_r:
             g += weight_r * grad_r[i]
         grad[i] = T * g
-    for x_ in range(3):
-        rows[x_] = p_E[x_]
-        for i in range(n):
-            jacobian[x_, i] = T * Jv_E[x_, i]
-    for r in range(m):
-        f = 0.0
-        for x_ in range(3):
-            f += D_W[x_, r] * (p_C[x_] - p_WC0[x_])
-        rows[3 + r] = f
-        for i in range(n):
-            a = 0.0
-            if i < k:
-                for x_ in range(3):
-                    a += D_W[x_, r] * Jv_C[x_, i]
-            jacobian[3 + r, i] = T * a
-    if hessians.size:
-        constraint_hessians(Z, Jv_C, D_W, hessians)
+    task_rows(Z, p_E, Jv_E, p_C, Jv_C, k, D_W, p_WC0, T, rows, jacobian, hessians)
     value = 0.0
     if weight_k != 0.0:
         value += weight_k * wk
