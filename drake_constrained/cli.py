@@ -11,9 +11,11 @@ on SIGTERM (143) or SIGHUP (129), which are handled like Ctrl-C.
 from __future__ import annotations
 
 import argparse
+import atexit
 import contextlib
 import importlib
 import logging
+import os
 import signal
 import sys
 import threading
@@ -168,25 +170,45 @@ def _interrupted(command: str, error: KeyboardInterrupt) -> int:
 EXIT_FAST = frozenset({"reproduce"})
 
 
-def _exit_now(code: int) -> None:
-    """End the process with ``code``: multiprocessing's exit function (it unlinks
-    the pools' semaphores: else the resource tracker warns of leaked ones), the
-    logging handlers and stdout/stderr flushed, then no teardown."""
-    import os
-    from multiprocessing import util
+#: The exit code :func:`_end_now` ends the process with (set once a command of
+#: :data:`EXIT_FAST` has returned it; empty: the interpreter's usual end).
+_fast_end: list[int] = []
 
-    util._exit_function()
-    logging.shutdown()
+
+def _end_now() -> None:
+    """The process's last exit handler: once every other one has run (among them
+    multiprocessing's, which unlinks the pools' semaphores: else the resource
+    tracker warns of leaked ones; dask's, any a command registered), the logging
+    handlers and stdout/stderr flushed, the process ends with the command's code
+    and without the teardown of its modules (:data:`EXIT_FAST`). Nothing to do when
+    no such code was set."""
+    if not _fast_end:
+        return
+    logging.shutdown()  # registered before this handler (cli imports logging): run here
     for stream in (sys.stdout, sys.stderr):
         with contextlib.suppress(OSError, ValueError, AttributeError):
             stream.flush()
-    os._exit(code)
+    os._exit(_fast_end[-1])
+
+
+def _arm_end_now() -> bool:
+    """Register :func:`_end_now` before anything registers its own exit handler
+    (atexit runs the last registered first: this one runs last); ``False`` (no
+    fast end) when multiprocessing's is registered already, as it would then run
+    after the process had ended."""
+    if "multiprocessing.util" in sys.modules:
+        return False
+    atexit.unregister(_end_now)
+    atexit.register(_end_now)
+    return True
 
 
 def run(argv: list[str] | None = None, *, process: bool = False) -> int:
     """Run one command; its exit code. ``process``: the CLI is the process
     (:mod:`drake_constrained.__main__`), so that a command of :data:`EXIT_FAST` may
     end it at once."""
+    # Before the commands' modules are imported (they import multiprocessing).
+    armed = process and _arm_end_now()
     try:
         parser = build_parser()
     except CommandImportError as error:
@@ -195,9 +217,9 @@ def run(argv: list[str] | None = None, *, process: bool = False) -> int:
     args = parser.parse_args(argv)
     code = _dispatch(args)
     # Not with a dask scheduler: its client's own exit handler closes the connection.
-    fast = process and args.command in EXIT_FAST and getattr(args, "scheduler", None) is None
+    fast = armed and args.command in EXIT_FAST and getattr(args, "scheduler", None) is None
     if fast and code in (0, 1):
-        _exit_now(code)
+        _fast_end.append(code)  # the caller's sys.exit(code) ends at _end_now
     return code
 
 
