@@ -32,7 +32,6 @@ from __future__ import annotations
 
 import concurrent.futures as cf
 import importlib
-import multiprocessing
 import sys
 import time
 from pathlib import Path
@@ -295,6 +294,7 @@ def reproduce(
     stale_after: float = DEFAULT_STALE_AFTER_S,
     optimal: bool = False,
     reconfigure: bool = False,
+    helper: cf.ProcessPoolExecutor | None = None,
 ) -> Reproduction:
     """Run both cases (11 alphas and 51 x 51 maps with ``quick``, else 101 and 101).
 
@@ -303,6 +303,9 @@ def reproduce(
     :func:`~drake_constrained.studies.sweep.run_sweep`. ``optimal`` adds the horizon
     optimum (:data:`OPTIMAL_QUICK` or :data:`OPTIMAL_FULL`); ``reconfigure`` the
     SQP with ``controller.reconfigure: auto`` at every alpha (docs/reconfigure.md).
+    ``helper``: the helper process's pool
+    (:func:`~drake_constrained.studies.pool_worker.start_helper`), started by the
+    caller before its own imports, else here; shut down by this function either way.
     """
     overrides = dict(overrides or {})
     out = Path(out)
@@ -338,11 +341,7 @@ def reproduce(
     # slot: the maps and the likely replays while the sweep runs, each study's
     # files as soon as its runs are in (a second process would cost its start-up,
     # ~1.5 s of CPU, to save less).
-    pool = cf.ProcessPoolExecutor(
-        max_workers=1,
-        mp_context=multiprocessing.get_context("spawn"),
-        initializer=pool_worker.exit_fast,
-    )
+    pool = helper if helper is not None else pool_worker.start_helper()
     try:
         plan = _Plan(
             bases,
@@ -366,10 +365,7 @@ def reproduce(
             stale_after=stale_after,
         )
     except BaseException:  # Ctrl-C or an error: stop the maps or replays at once
-        # (the pool has no public way to stop a running task; its processes are ours)
-        for process in list(getattr(pool, "_processes", {}).values()):
-            process.terminate()
-        pool.shutdown(wait=False, cancel_futures=True)
+        pool_worker.stop_helper(pool)
         raise
     pool.shutdown(wait=True)
     return done
