@@ -1,4 +1,5 @@
-"""The start of a sweep's local worker process (the process pool's initializer).
+"""The start of a sweep's local worker process (the process pool's initializer),
+and of the reproduction's helper process (:func:`start_helper`).
 
 Kept free of heavy imports (numpy, Drake): unpickling the initializer imports this
 module first, and the protection below must be in place before the seconds the

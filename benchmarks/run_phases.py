@@ -1,0 +1,82 @@
+"""Per kind of run of a reproduce folder: building the diagram against the rest.
+
+    .venv/bin/python benchmarks/run_phases.py DIR [--per-kind 3]
+
+Reads the settings of ``DIR/runs/*.json`` (a ``reproduce`` output), groups them by
+kind (controller, its SQP solver, the loop, the duration), and for up to
+``--per-kind`` runs of each, in this one process (the arm loaded once, as in a
+sweep's worker; the kernels loaded by a short run of each kind first), prints the
+thread CPU time [s] of: building the closed loop's diagram alone
+(``build_diagram``: the plant for the dynamic loop, the systems, ``Build``), the
+whole ``simulate`` (the build, the Simulator, ``Initialize``, ``AdvanceTo``, the
+logs and the summary) and, of that, the summary alone (``summarize`` on the
+result), and the runs' total weighted by their count in the folder. What a worker
+could save by reusing a built diagram is at most the build column.
+"""
+
+from __future__ import annotations
+
+import argparse
+import collections
+import json
+import time
+from pathlib import Path
+
+from drake_constrained.scenario_data import from_dict
+from drake_constrained.simulation import build_diagram, simulate, summarize
+from drake_constrained.studies.execution import worker_arm
+
+
+def _kind(settings: dict) -> tuple:
+    c = settings["controller"]
+    solver = c["solver"] if c["kind"] == "sqp" else ""
+    return (c["kind"], solver, settings["internal_loop"]["kind"], settings["duration"])
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("folder", type=Path, help="a reproduce output folder")
+    parser.add_argument("--per-kind", type=int, default=3, help="runs timed per kind")
+    args = parser.parse_args(argv)
+    by_kind = collections.defaultdict(list)
+    for path in sorted((args.folder / "runs").glob("*.json")):
+        settings = json.loads(path.read_text())["settings"]
+        by_kind[_kind(settings)].append(settings)
+    print(f"{'kind (controller, solver, loop, duration)':46s} runs  build   simulate  summary")
+    totals = collections.Counter()
+    for kind, runs in by_kind.items():
+        scenario = from_dict(runs[0])
+        arm = worker_arm(scenario.robot)
+        simulate(scenario=scenario.with_overrides({"duration": 2 * scenario.period}), arm=arm)
+        sums = collections.Counter()
+        timed = runs[: args.per_kind]
+        for settings in timed:
+            scenario = from_dict(settings)
+            start = time.thread_time()
+            build_diagram(scenario, arm=arm, watch_divergence=True)
+            sums["build"] += time.thread_time() - start
+            start = time.thread_time()
+            result = simulate(scenario=scenario, arm=arm)
+            sums["simulate"] += time.thread_time() - start
+            start = time.thread_time()
+            summarize(result, arm)
+            sums["summary"] += time.thread_time() - start
+        n = len(timed)
+        per_run = {name: value / n for name, value in sums.items()}
+        for name, value in per_run.items():
+            totals[name] += value * len(runs)
+        print(
+            f"{str(kind):46s} {len(runs):4d} {per_run['build']:6.3f} {per_run['simulate']:9.3f} "
+            f"{per_run['summary']:8.3f}"
+        )
+    print(
+        f"\nall {sum(len(r) for r in by_kind.values())} runs (per-run means x counts): "
+        f"simulate {totals['simulate']:.1f} s, of it building {totals['build']:.2f} s "
+        f"({100 * totals['build'] / totals['simulate']:.1f} %) and the summary "
+        f"{totals['summary']:.2f} s ({100 * totals['summary'] / totals['simulate']:.1f} %)"
+    )
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
