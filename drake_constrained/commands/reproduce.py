@@ -59,35 +59,25 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args) -> int:
-    from drake_constrained.studies.pool_worker import start_helper, stop_helper
-
-    # Before the heavy imports below (~1 s, one core idle): the helper's own.
-    helper = start_helper()
-    try:
-        from drake_constrained.results import check_output_folder
-        from drake_constrained.scenario import parse_override
-        from drake_constrained.studies.reproduction import reproduce
-
-        overrides = dict(parse_override(text) for text in args.set)
-        check_output_folder(args.out)
-        done = reproduce(
-            args.out,
-            quick=args.quick,
-            alphas=args.alphas,
-            overrides=overrides,
-            workers=args.workers,
-            scheduler=args.scheduler,
-            quiet=args.quiet,
-            stale_after=args.claim_timeout,
-            optimal=args.optimal,
-            reconfigure=args.reconfigure,
-            helper=helper,
-        )
-    except BaseException:  # a wrong argument, an error, Ctrl-C: the helper with it
-        stop_helper(helper)
-        raise
+    from drake_constrained.results import check_output_folder
+    from drake_constrained.scenario import parse_override
     from drake_constrained.studies.front_files import describe
+    from drake_constrained.studies.reproduction import reproduce
 
+    overrides = dict(parse_override(text) for text in args.set)
+    check_output_folder(args.out)
+    done = reproduce(
+        args.out,
+        quick=args.quick,
+        alphas=args.alphas,
+        overrides=overrides,
+        workers=args.workers,
+        scheduler=args.scheduler,
+        quiet=args.quiet,
+        stale_after=args.claim_timeout,
+        optimal=args.optimal,
+        reconfigure=args.reconfigure,
+    )
     for name, case in done.cases.items():
         print(f"{name}: {describe(case['summary'])}")
     print(

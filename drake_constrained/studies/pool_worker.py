@@ -1,5 +1,4 @@
-"""The start of a sweep's local worker process (the process pool's initializer),
-and of the reproduction's helper process (:func:`start_helper`).
+"""The start of a sweep's local worker process (the process pool's initializer).
 
 Kept free of heavy imports (numpy, Drake): unpickling the initializer imports this
 module first, and the protection below must be in place before the seconds the
@@ -59,37 +58,6 @@ def exit_fast() -> None:
 
     # atexit runs the last registered first: this one before any registered earlier.
     atexit.register(flush_and_exit)
-
-
-def start_helper():
-    """The reproduction's helper process (a pool of one, spawned: clean Drake), set
-    to skip its teardown (:func:`exit_fast`) and already importing what its tasks
-    need (:func:`preload`): the caller starts it before its own imports (~1 s of
-    CPU, one core idle until the sweep's workers start), so that the helper's
-    imports run beside them rather than beside the workers'."""
-    import concurrent.futures as cf
-    import multiprocessing
-
-    pool = cf.ProcessPoolExecutor(
-        max_workers=1, mp_context=multiprocessing.get_context("spawn"), initializer=exit_fast
-    )
-    pool.submit(preload)  # the pool spawns its process at the first submit
-    return pool
-
-
-def stop_helper(pool) -> None:
-    """Stop the helper process at once (an error or Ctrl-C before or during the
-    reproduction): the pool has no public way to stop a running task, and its
-    process is ours."""
-    for process in list((getattr(pool, "_processes", None) or {}).values()):
-        process.terminate()
-    pool.shutdown(wait=False, cancel_futures=True)
-
-
-def preload() -> None:
-    """Import the modules of the helper's tasks (the first task of
-    :func:`start_helper`'s pool)."""
-    import drake_constrained.studies.reproduction  # noqa: F401
 
 
 def init(robot_spec, warm=None) -> None:

@@ -32,6 +32,7 @@ from __future__ import annotations
 
 import concurrent.futures as cf
 import importlib
+import multiprocessing
 import sys
 import time
 from pathlib import Path
@@ -294,7 +295,6 @@ def reproduce(
     stale_after: float = DEFAULT_STALE_AFTER_S,
     optimal: bool = False,
     reconfigure: bool = False,
-    helper: cf.ProcessPoolExecutor | None = None,
 ) -> Reproduction:
     """Run both cases (11 alphas and 51 x 51 maps with ``quick``, else 101 and 101).
 
@@ -303,9 +303,6 @@ def reproduce(
     :func:`~drake_constrained.studies.sweep.run_sweep`. ``optimal`` adds the horizon
     optimum (:data:`OPTIMAL_QUICK` or :data:`OPTIMAL_FULL`); ``reconfigure`` the
     SQP with ``controller.reconfigure: auto`` at every alpha (docs/reconfigure.md).
-    ``helper``: the helper process's pool
-    (:func:`~drake_constrained.studies.pool_worker.start_helper`), started by the
-    caller before its own imports, else here; shut down by this function either way.
     """
     overrides = dict(overrides or {})
     out = Path(out)
@@ -341,7 +338,11 @@ def reproduce(
     # slot: the maps and the likely replays while the sweep runs, each study's
     # files as soon as its runs are in (a second process would cost its start-up,
     # ~1.5 s of CPU, to save less).
-    pool = helper if helper is not None else pool_worker.start_helper()
+    pool = cf.ProcessPoolExecutor(
+        max_workers=1,
+        mp_context=multiprocessing.get_context("spawn"),
+        initializer=pool_worker.exit_fast,
+    )
     try:
         plan = _Plan(
             bases,
@@ -365,7 +366,10 @@ def reproduce(
             stale_after=stale_after,
         )
     except BaseException:  # Ctrl-C or an error: stop the maps or replays at once
-        pool_worker.stop_helper(pool)
+        # (the pool has no public way to stop a running task; its processes are ours)
+        for process in list(getattr(pool, "_processes", {}).values()):
+            process.terminate()
+        pool.shutdown(wait=False, cancel_futures=True)
         raise
     pool.shutdown(wait=True)
     return done
