@@ -95,12 +95,12 @@ def replay(scenario, arm, theta, factory) -> dict:
     ).summary
     alpha = scenario.controller.alpha
     return {
-        "J": alpha * s["W_k"] + (1 - alpha) * s["W_r"],
-        "saturation": s["torque_saturation_fraction"],
-        "torque_max_over_limit": max(s["torque_max_over_limit"]),
-        "tube_over_delta": s["tracking_error_max_axis_m"] / scenario.controller.delta,
-        "residual_max_m": s["constraint_violation_max"],
-        "speed_over_bound": s["joint_speed_max_over_bound"],
+        "J": alpha * s.W_k + (1 - alpha) * s.W_r,
+        "saturation": s.saturation.fraction,
+        "torque_max_over_limit": max(s.saturation.max_over_limit),
+        "tube_over_delta": s.tracking_error_max_axis_m / scenario.controller.delta,
+        "residual_max_m": s.constraint_violation_max,
+        "speed_over_bound": s.joint_speed_max_over_bound,
     }
 
 
