@@ -115,6 +115,17 @@ class HeadingStep:
         terms = self._terms
         #: heading_terms' constants: the chain's, then D_W, p_WC0.
         self._constants = (*terms.chain, terms.D_W, terms.p_WC0)
+        #: heading_step's setup: what stays from step to step, the buffers included.
+        self._setup = (
+            TUBE_MARGIN,
+            RESIDUAL_LIMIT,
+            CORRECTIONS,
+            self._constants,
+            self._sense,
+            self._scratch,
+            self._daqp.arguments,
+            self._command,
+        )
         self._boxes = np.empty((4, n))  # plain_step's box, target and a spare row
         self._weights = None  # (active's bytes, weight, H): the last mask's
         #: The daqp solves of the last compiled step (a report, for benchmarks).
@@ -156,14 +167,7 @@ class HeadingStep:
             box.arm.q_lower,
             box.arm.q_upper,
             box.speed_limit,
-            TUBE_MARGIN,
-            RESIDUAL_LIMIT,
-            CORRECTIONS,
-            self._constants,
-            self._sense,
-            self._scratch,
-            self._daqp.arguments,
-            self._command,
+            self._setup,
             self._guess if guess is None else guess,
             guess is not None,
             self._boxes,
@@ -205,14 +209,7 @@ class HeadingStep:
                 np.ascontiguousarray(tube_bounds[1], dtype=float),
                 np.ascontiguousarray(lower_box, dtype=float),
                 np.ascontiguousarray(upper_box, dtype=float),
-                TUBE_MARGIN,
-                RESIDUAL_LIMIT,
-                CORRECTIONS,
-                self._constants,
-                self._sense,
-                self._scratch,
-                self._daqp.arguments,
-                self._command,
+                self._setup,
                 self._guess if guess is None else np.ascontiguousarray(guess, dtype=float),
                 guess is not None,
             )

@@ -95,28 +95,24 @@ def heading_step(
     tube_upper,
     lower_box,
     upper_box,
-    tube_margin,
-    residual_limit,
-    corrections,
-    constants,
-    sense,
-    scratch,
-    qp_buffers,
-    command,
+    setup,
     guess,
     has_guess,
 ):
-    """The module docstring's step into ``command`` (n) [rad/s]; returns the daqp
-    solves it took, negated when no step holds (a solve failed or no correction
-    held: the caller takes its own step; 0: an empty box). ``H`` (n, n) =
-    diag(2 w); ``constants``: :func:`heading_terms`' arguments after theta (the
-    chain's R_pre, p_pre, axes, k, p_KC, then D_W, p_WC0); ``scratch``:
-    :func:`heading_scratch`'s arrays;
-    ``qp_buffers``: a :class:`~drake_constrained.maths.daqp_native.DaqpBuffers`'
-    ``arguments`` for n variables and n + 3 + m bounds. ``guess`` (n) [rad/s] if
+    """The module docstring's step into ``setup``'s ``command`` (n) [rad/s]; returns
+    the daqp solves it took, negated when no step holds (a solve failed or no
+    correction held: the caller takes its own step; 0: an empty box). ``H`` (n, n)
+    = diag(2 w); ``setup``: what stays from step to step, (tube_margin,
+    residual_limit [m], corrections, constants, sense, scratch, qp_buffers,
+    command), with ``constants`` :func:`heading_terms`' arguments after theta (the
+    chain's R_pre, p_pre, axes, k, p_KC, then D_W, p_WC0), ``scratch``
+    :func:`heading_scratch`'s arrays, ``qp_buffers`` a
+    :class:`~drake_constrained.maths.daqp_native.DaqpBuffers`' ``arguments`` for n
+    variables and n + 3 + m bounds, ``command`` the output buffer. ``guess`` (n) [rad/s] if
     ``has_guess`` (the previous command): the first solve's constraint row is
     second order at it (:func:`~drake_constrained.maths.step_qp.second_order_row`,
     the QP's row), so that it mostly holds without a correction."""
+    tube_margin, residual_limit, corrections, constants, sense, scratch, qp_buffers, command = setup
     values, rows, exact_values, exact_rows, F, none, cost, upper, lower = scratch
     n = theta_0.size
     for i in range(n):
@@ -172,14 +168,7 @@ def plain_heading_step(
     q_lower,
     q_upper,
     speed_limit,
-    tube_margin,
-    residual_limit,
-    corrections,
-    constants,
-    sense,
-    scratch,
-    qp_buffers,
-    command,
+    setup,
     guess,
     has_guess,
     boxes,
@@ -216,14 +205,7 @@ def plain_heading_step(
         tube_upper,
         lower_box,
         upper_box,
-        tube_margin,
-        residual_limit,
-        corrections,
-        constants,
-        sense,
-        scratch,
-        qp_buffers,
-        command,
+        setup,
         guess,
         has_guess,
     )
