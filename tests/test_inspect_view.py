@@ -98,6 +98,7 @@ def test_inspect_meshcat_wait_must_be_seconds(capsys):
 
 
 def test_ctrl_c_ends_inspect_meshcat():
+    import os
     import signal
     import subprocess
     import sys
@@ -108,6 +109,8 @@ def test_ctrl_c_ends_inspect_meshcat():
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
         text=True,
+        # faulthandler prints every thread's stack on SIGABRT: what a hang was doing.
+        env={**os.environ, "PYTHONFAULTHANDLER": "1"},
     )
     try:
         deadline = time.monotonic() + 120
@@ -116,7 +119,13 @@ def test_ctrl_c_ends_inspect_meshcat():
                 break
         first = process.stdout.readline()  # the values at the start
         process.send_signal(signal.SIGINT)
-        out, err = process.communicate(timeout=60)
+        try:
+            out, err = process.communicate(timeout=60)
+        except subprocess.TimeoutExpired:
+            # Seen once in CI (2026-12-24), never reproduced: keep where it hung.
+            process.send_signal(signal.SIGABRT)
+            _, stacks = process.communicate(timeout=30)
+            raise AssertionError(f"no end 60 s after SIGINT; its threads:\n{stacks}") from None
     finally:
         if process.poll() is None:
             process.kill()
