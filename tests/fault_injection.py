@@ -13,7 +13,10 @@ environment that does: ``tests/faults`` on ``PYTHONPATH``, whose
   ``kill:alpha=0.5,raise:experiment=2``; ACTION ``hold`` makes it wait until the
   file named by :data:`GATE_ENV` exists (with ``<gate>.held.<pid>`` beside it while
   it waits);
-- :data:`COUNT_ENV` = a file: each run that passes the hook appends ``<id> <pid>``.
+- :data:`COUNT_ENV` = a file: each run that passes the hook appends ``<id> <pid>``;
+- :data:`SIGINT_ENV` = ``default``: SIGINT raises KeyboardInterrupt in the process
+  even when it inherited SIGINT ignored (Python then keeps it ignored: a shell's
+  background job, ``nohup ... &``, starts so), for the tests that send Ctrl-C.
 """
 
 from __future__ import annotations
@@ -24,6 +27,7 @@ from pathlib import Path
 FAULT_ENV = "DRAKE_CONSTRAINED_TEST_FAULT"
 GATE_ENV = "DRAKE_CONSTRAINED_TEST_GATE"
 COUNT_ENV = "DRAKE_CONSTRAINED_TEST_COUNT"
+SIGINT_ENV = "DRAKE_CONSTRAINED_TEST_SIGINT"
 
 #: The folder of the hook's sitecustomize.py.
 HOOK_DIR = Path(__file__).resolve().parent / "faults"
@@ -36,12 +40,23 @@ def python_path() -> str:
 
 
 def fault_env(
-    fault: str | None = None, *, gate: Path | None = None, count: Path | None = None
+    fault: str | None = None,
+    *,
+    gate: Path | None = None,
+    count: Path | None = None,
+    ctrl_c: bool = False,
 ) -> dict:
     """The variables that inject ``fault`` (and the gate and the counter) into the
-    processes started with them (merge into ``os.environ``)."""
+    processes started with them (merge into ``os.environ``); ``ctrl_c``: SIGINT as
+    Python's default there, whatever the test process inherited."""
     env = {"PYTHONPATH": python_path()}
-    for name, value in ((FAULT_ENV, fault), (GATE_ENV, gate), (COUNT_ENV, count)):
+    sigint = "default" if ctrl_c else None
+    for name, value in (
+        (FAULT_ENV, fault),
+        (GATE_ENV, gate),
+        (COUNT_ENV, count),
+        (SIGINT_ENV, sigint),
+    ):
         if value is not None:
             env[name] = str(value)
     return env

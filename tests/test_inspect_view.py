@@ -18,6 +18,7 @@ from drake_constrained.systems.inspect_view import (
     report_line,
     value_slider_name,
 )
+from fault_injection import fault_env
 
 
 @pytest.fixture(scope="module")
@@ -109,8 +110,10 @@ def test_ctrl_c_ends_inspect_meshcat():
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
         text=True,
+        # Ctrl-C as Python's default even from a background job (it inherits SIGINT
+        # ignored: the hang of 2026-12-24's CI runs started with `nohup ... &`);
         # faulthandler prints every thread's stack on SIGABRT: what a hang was doing.
-        env={**os.environ, "PYTHONFAULTHANDLER": "1"},
+        env={**os.environ, **fault_env(ctrl_c=True), "PYTHONFAULTHANDLER": "1"},
     )
     try:
         deadline = time.monotonic() + 120

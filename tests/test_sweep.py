@@ -255,7 +255,7 @@ def _start_cli(out: Path, **kwargs) -> subprocess.Popen:
     """The sweep in its own process group; every SQP run made 1 s slower, so that a
     signal sent after the first records lands before the last (on any machine)."""
     args = pareto_args(out, **kwargs)
-    env = {**os.environ, **fault_env("slow:method=sqp")}
+    env = {**os.environ, **fault_env("slow:method=sqp", ctrl_c=True)}
     return subprocess.Popen(
         CLI + args,
         start_new_session=True,

@@ -1,6 +1,7 @@
 """The tests' fault hook (tests/fault_injection.py): imported first by every Python
 process started with this folder on PYTHONPATH; wraps the sweep's ``_compute``
-when a fault, gate or counter variable is set, and does nothing otherwise."""
+when a fault, gate or counter variable is set, makes SIGINT Python's default when
+the Ctrl-C variable says so, and does nothing otherwise."""
 
 from __future__ import annotations
 
@@ -65,3 +66,8 @@ def _install() -> None:
 
 if any(os.environ.get(name) for name in _NAMES):
     _install()
+if os.environ.get("DRAKE_CONSTRAINED_TEST_SIGINT") == "default":
+    import signal
+
+    # Inherited SIG_IGN (a background job) survives Python's start: undo it here.
+    signal.signal(signal.SIGINT, signal.default_int_handler)
