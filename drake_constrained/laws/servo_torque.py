@@ -184,7 +184,6 @@ class ServoTorque:
         [rad/s], the velocity after the plant's step at t_n (q_1 = theta + dt v_1):
         the first request's (module docstring), then gravity's at theta~ = theta_0
         + T' x, T' = ``period`` [s], held :attr:`horizon` longer."""
-        d = self._dynamics_kernel.data
         matrix, lower, upper = servo_rows(
             np.ascontiguousarray(theta, dtype=float),
             np.ascontiguousarray(v1, dtype=float),
@@ -195,13 +194,7 @@ class ServoTorque:
             self._arm_actuation,
             self._bound,
             self._gravity_bound,
-            d.R_pre,
-            d.p_pre,
-            d.axes,
-            d.masses,
-            d.moments,
-            d.inertias,
-            d.gravity,
+            *self._dynamics_kernel.data,
         )
         return TorqueRows(matrix, lower, upper, self.rows.size)
 

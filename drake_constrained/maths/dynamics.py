@@ -44,7 +44,8 @@ from drake_constrained.maths.robot import Arm
 
 
 class DynamicsData(NamedTuple):
-    """The chain's constants for :func:`chain_inverse_dynamics` (W, m, kg).
+    """The chain's constants for :func:`chain_inverse_dynamics` (W, m, kg), in the
+    order of its arguments after q, v (and of :func:`servo_rows`' last ones).
 
     Attributes:
         R_pre, p_pre, axes: :class:`~drake_constrained.maths.chain.ChainData`'s.
@@ -281,15 +282,6 @@ class CompiledDynamics:
 
     def at(self, q: np.ndarray, v: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(M [kg m^2], C v - tau_g [N m]) at the arm's q [rad], v [rad/s]."""
-        d = self.data
         return chain_inverse_dynamics(
-            np.ascontiguousarray(q, dtype=float),
-            np.ascontiguousarray(v, dtype=float),
-            d.R_pre,
-            d.p_pre,
-            d.axes,
-            d.masses,
-            d.moments,
-            d.inertias,
-            d.gravity,
+            np.ascontiguousarray(q, dtype=float), np.ascontiguousarray(v, dtype=float), *self.data
         )

@@ -35,7 +35,8 @@ from drake_constrained.maths.robot import Arm
 
 
 class GravityData(NamedTuple):
-    """The chain's constants for :func:`chain_gravity` (W, metres, kilograms).
+    """The chain's constants for :func:`chain_gravity` (W, metres, kilograms), in
+    the order of its arguments after q (so ``chain_gravity(q, *data)``).
 
     Attributes:
         R_pre, p_pre, axes: :class:`~drake_constrained.maths.chain.ChainData`'s.
@@ -164,13 +165,4 @@ class CompiledGravity:
 
     def at(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(tau_g [N m], d tau_g / dq [N m/rad]) at the arm's q [rad]."""
-        d = self.data
-        return chain_gravity(
-            np.ascontiguousarray(q, dtype=float),
-            d.R_pre,
-            d.p_pre,
-            d.axes,
-            d.masses,
-            d.moments,
-            d.gravity,
-        )
+        return chain_gravity(np.ascontiguousarray(q, dtype=float), *self.data)
