@@ -29,7 +29,7 @@ from numba import njit
 from drake_constrained.maths import daqp_native
 from drake_constrained.maths.chain import chain_kinematics
 from drake_constrained.maths.step_qp import second_order_row
-from drake_constrained.maths.step_terms import task_rows
+from drake_constrained.maths.step_terms import step_box, task_rows
 
 
 @njit(cache=True)
@@ -188,12 +188,7 @@ def plain_heading_step(
             squares += (theta[i] - ridge[i]) ** 2
         else:
             target[i] = theta[i]
-        a, b = -speed_limit[i], (q_lower[i] - theta[i]) / T
-        lo = a if (a >= b or a != a) else b
-        a, b = speed_limit[i], (q_upper[i] - theta[i]) / T
-        hi = a if (a <= b or a != a) else b
-        lower_box[i] = lo if (lo <= hi or lo != lo) else hi
-        upper_box[i] = hi
+    step_box(theta, q_lower, q_upper, speed_limit, T, lower_box, upper_box)
     tube_lower, tube_upper = p_d_next - delta, p_d_next + delta
     solves = heading_step(
         theta,
