@@ -1,5 +1,5 @@
 """The compiled box and tube of a step behind the servo (maths/step_terms.py
-checked_step_box, braking_rate_limit, lookahead_tube_into, as StepBox and Tube call
+step_box, braking_rate_limit, lookahead_tube_into, as StepBox and Tube call
 them) against laws/problem.py's numpy functions, byte for byte (the dynamic loop's
 numbers must not move by them)."""
 

@@ -95,7 +95,7 @@ class StepBox:
         T = self.period if period is None else period
         # step_box, its emptiness and the cut as one compiled call (their numbers).
         lower, upper = np.empty(theta.size), np.empty(theta.size)
-        empty = step_terms.checked_step_box(
+        empty = step_terms.step_box(
             np.ascontiguousarray(theta, dtype=float),
             self.arm.q_lower,
             self.arm.q_upper,

@@ -227,14 +227,17 @@ def step_box(theta, q_lower, q_upper, speed_limit, T, lower, upper):
     """The SQP's box on x [rad/s] into lower, upper: np.maximum(-v, (q_lower -
     theta) / T), np.minimum(v, (q_upper - theta) / T), then lower =
     np.minimum(lower, upper) (``SqpController.step_bounds``; numpy's choices at
-    ties and NaN: the first argument), without numpy's per-call cost."""
+    ties and NaN: the first argument), without numpy's per-call cost. Returns
+    whether the joint-limit box was empty before that cut (``StepBox.bounds``'
+    flag)."""
+    empty = False
     for i in range(theta.size):
-        a, b = -speed_limit[i], (q_lower[i] - theta[i]) / T
-        lo = a if (a >= b or a != a) else b
-        a, b = speed_limit[i], (q_upper[i] - theta[i]) / T
-        hi = a if (a <= b or a != a) else b
-        lower[i] = lo if (lo <= hi or lo != lo) else hi
+        lo = _maximum(-speed_limit[i], (q_lower[i] - theta[i]) / T)
+        hi = _minimum(speed_limit[i], (q_upper[i] - theta[i]) / T)
+        empty = empty or lo > hi
+        lower[i] = _minimum(lo, hi)
         upper[i] = hi
+    return empty
 
 
 @njit(cache=True)
@@ -265,20 +268,6 @@ def braking_rate_limit(theta, q_lower, q_upper, a_max, delay, previous, change, 
         lo = _minimum(_maximum(lower[i], -down), hi)
         lower[i] = _minimum(_maximum(previous[i] - change, lo), hi)
         upper[i] = _minimum(_maximum(previous[i] + change, lo), hi)
-
-
-@njit(cache=True)
-def checked_step_box(theta, q_lower, q_upper, speed_limit, T, lower, upper):
-    """:func:`step_box` into lower, upper, and whether the joint-limit box was
-    empty before the cut lower = min(lower, upper) (``StepBox.bounds``'s flag)."""
-    empty = False
-    for i in range(theta.size):
-        lo = _maximum(-speed_limit[i], (q_lower[i] - theta[i]) / T)
-        hi = _minimum(speed_limit[i], (q_upper[i] - theta[i]) / T)
-        empty = empty or lo > hi
-        lower[i] = _minimum(lo, hi)
-        upper[i] = hi
-    return empty
 
 
 @njit(cache=True)
