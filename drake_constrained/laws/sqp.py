@@ -471,8 +471,7 @@ class SqpLaw(StepProblemView):
         kinematics; Drake's to round-off, one call, not five), Drake's for SNOPT/IPOPT."""
         if self._fast is None:
             return self.problem.kinematics.at(theta).p_WE
-        d = self.problem.chain
-        return chain_kinematics(theta, d.R_pre, d.p_pre, d.axes, d.k, d.p_KC)[1]
+        return chain_kinematics(theta, *self.problem.chain)[1]
 
     def _solve_program(self, guess, lower, upper) -> StepResult:
         """The step's MathematicalProgram by SNOPT or IPOPT from ``guess``: OK,

@@ -25,7 +25,8 @@ from drake_constrained.maths.robot import Arm
 
 
 class ChainData(NamedTuple):
-    """The constants of the chain (world frame W, metres).
+    """The constants of the chain (world frame W, metres), in the order of
+    :func:`chain_kinematics`' arguments after q (so ``chain_kinematics(q, *data)``).
 
     Attributes:
         R_pre, p_pre: (n + 1, 3, 3), (n + 1, 3): X_W,F1, X_M1,F2, ..., X_Mn,E.
@@ -153,7 +154,4 @@ class CompiledChain:
 
     def at(self, q: np.ndarray):
         """(Z, p_WE, Jv_WE, J_kp, p_WC, Jv_WC) at q [rad]; see :func:`chain_kinematics`."""
-        d = self.data
-        return chain_kinematics(
-            np.ascontiguousarray(q, dtype=float), d.R_pre, d.p_pre, d.axes, d.k, d.p_KC
-        )
+        return chain_kinematics(np.ascontiguousarray(q, dtype=float), *self.data)
