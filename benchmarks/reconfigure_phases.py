@@ -16,7 +16,9 @@ each step classified by what the reconfiguring shell did in it
 - ``revisit``: a revisit's slice (``SpreadRevisit``) in this step, then the own step.
 
 Printed per phase: steps, median / p99 / mean [ms] of the step's CPU time and the
-median's ratio to the plain run's median (same round); the heading steps' daqp
+median's ratio to the plain run's median (same round, ``x off``) and to the plain
+run's median over the same step indices (``x same``: the same states, as both runs
+visit them while the reconfiguring run stays); the heading steps' daqp
 solves per step (``HeadingStep``'s corrections). The whole run's median and the
 ratio the issue's target is about (auto's median over off's) per duration. Rounds
 alternate off / auto; figures are medians over rounds. The load average is printed:
@@ -140,8 +142,13 @@ def one_round(base, arm, kind: str) -> dict:
     labels = np.array(on["spy"].labels)
     cpu = on["step_cpu_s"]
     out = {"off": figures(off["step_cpu_s"]), "auto": figures(cpu), "phases": {}}
+    off_cpu = off["step_cpu_s"]
     for phase in PHASES:
         out["phases"][phase] = figures(cpu[labels == phase])
+        # The off run's steps at the same indices: both runs visit the same states
+        # (reconfigure auto that stays is the controller's own step by step), so
+        # this is the phase's cost against the plain step on the same states.
+        out["phases"][phase]["off_same_steps"] = figures(off_cpu[labels == phase])
     solves = np.array(on["spy"].solves)
     out["heading_solves_per_call"] = float(solves.mean()) if solves.size else float("nan")
     out["heading_calls"] = int(solves.size)
@@ -192,7 +199,10 @@ def main(argv=None) -> int:
                 f"{ratio:.2f}x (mean {mean_ratio:.2f}x); heading "
                 f"{rounds[0]['heading_solves_per_call']:.2f} daqp solves per call"
             )
-            print(f"  {'phase':<19}{'steps':>7}{'median':>9}{'p99':>9}{'mean':>9}{'x off':>8}")
+            print(
+                f"  {'phase':<19}{'steps':>7}{'median':>9}{'p99':>9}{'mean':>9}{'x off':>8}"
+                f"{'x same':>8}"
+            )
             for phase in PHASES:
                 steps = rounds[0]["phases"][phase]["steps"]
                 if steps == 0:
@@ -205,9 +215,16 @@ def main(argv=None) -> int:
                     rounds,
                     lambda r, phase=phase: r["phases"][phase]["median_ms"] / r["off"]["median_ms"],
                 )
+                same = median_over(
+                    rounds,
+                    lambda r, phase=phase: (
+                        r["phases"][phase]["median_ms"]
+                        / r["phases"][phase]["off_same_steps"]["median_ms"]
+                    ),
+                )
                 print(
                     f"  {phase:<19}{steps:7d}{get('median_ms'):9.4f}{get('p99_ms'):9.4f}"
-                    f"{get('mean_ms'):9.4f}{x:8.2f}"
+                    f"{get('mean_ms'):9.4f}{x:8.2f}{same:8.2f}"
                 )
     report["load_end"] = list(os.getloadavg())
     report["cpu_s"] = time.process_time() - cpu_start
