@@ -335,6 +335,148 @@ def test_a_heading_step_behind_the_servo_keeps_its_torque_rows(behind_servo):
     assert np.linalg.norm((q - target)[f.active]) < np.linalg.norm((task.q0 - target)[f.active])
 
 
+def _recorded_torque_steps(c, run):
+    """The heading steps with torque rows that ``run()`` makes ``c``'s HeadingStep
+    take: (theta, v1) of the rows (ServoTorque.rows_for's), the step's arguments,
+    its command or None."""
+    torque, heading = c._servo_torque(), c._heading
+    rows_for, step = torque.rows_for, heading.step
+    made, calls = {}, []
+
+    def recording_rows(theta, v1, theta_0, period):
+        rows = rows_for(theta, v1, theta_0, period)
+        made[id(rows)] = rows, np.array(theta, dtype=float), np.array(v1, dtype=float)
+        return rows
+
+    def recording_step(*args, **kwargs):
+        x = step(*args, **kwargs)
+        if len(args) > 6 and args[6] is not None:
+            rows, theta, v1 = made.pop(id(args[6]))
+            copied = [np.array(a, dtype=float) if isinstance(a, np.ndarray) else a for a in args]
+            copied[4] = tuple(np.array(b, dtype=float) for b in args[4])
+            copied[5] = tuple(np.array(b, dtype=float) for b in args[5])
+            guess = kwargs.get("guess")
+            calls.append((theta, v1, copied, None if guess is None else guess.copy(), x))
+        return x
+
+    torque.rows_for, heading.step = recording_rows, recording_step
+    try:
+        run()
+    finally:
+        del torque.rows_for, heading.step
+    return calls
+
+
+def _drake_request(arm, torque, q1, v1, x):
+    """The servo's first request [N m] on the limited actuators for the command x
+    from (q1, v1): B^+ (M vd + C v - tau_g), vd = K_v (x - v1), by Drake's
+    CalcInverseDynamics with gravity as the applied force elements."""
+    from pydrake.multibody.tree import MultibodyForces
+
+    plant = arm.plant
+    context = plant.CreateDefaultContext()
+    plant.SetPositions(context, arm.full_positions(q1))
+    v_full = np.zeros(plant.num_velocities())
+    v_full[arm.v_indices] = v1
+    plant.SetVelocities(context, v_full)
+    vd = np.zeros(plant.num_velocities())
+    vd[arm.v_indices] = torque.gain * (x - v1)
+    forces = MultibodyForces(plant)
+    plant.CalcForceElementsContribution(context, forces)
+    return torque._to_actuation @ plant.CalcInverseDynamics(context, vd, forces)
+
+
+def _drake_gravity(arm, torque, q):
+    """-B^+ tau_g(q) [N m] on the limited actuators, from Drake's plant."""
+    plant = arm.plant
+    context = plant.CreateDefaultContext()
+    plant.SetPositions(context, arm.full_positions(q))
+    return -(torque._to_actuation @ plant.CalcGravityGeneralizedForces(context))
+
+
+def test_the_compiled_heading_step_with_torque_rows_is_the_numpy_loop(behind_servo):
+    # maths/heading_qp.heading_step with the servo's torque rows against
+    # HeadingStep's numpy loop (daqp.solve, numpy's products) on the states of two
+    # runs behind Drake's servo: the search's rollout towards the paying family
+    # (case I, alpha 0.5, the model's limits: gravity's rows stop it, so it ends
+    # on a step without a solution) and a 2 s run at 3x the limits whose decision
+    # is forced to head (the controller's own heading: the servo's lag, the rate
+    # limit, the look-ahead tube). The same command to 1e-12 rad/s or None at every
+    # step; the servo's request for it by Drake's CalcInverseDynamics within the
+    # limits, and gravity at the step's end (Drake's, by central differences)
+    # within the gravity rows' bound.
+    from drake_constrained.laws.servo_torque import GRAVITY_MARGIN, TORQUE_MARGIN
+
+    c, task, families = behind_servo
+    servo = c._servo_model()
+    f = families[1]
+    target = np.where(f.active, f.at(100), task.q0)
+
+    def stopped_rollout():
+        with pytest.raises(law.EffortLimited):
+            law.rollout(c._heading, task, target, f.active, None, servo)
+
+    scenario = load_scenario(
+        "case1",
+        {
+            "controller.kind": "sqp",
+            "controller.solver": "sqp-daqp",
+            "controller.alpha": 0.5,
+            "controller.reconfigure": "auto",
+            "internal_loop.kind": "dynamic",
+            "internal_loop.effort_limit_scale": 3.0,
+            "duration": 2.0,
+        },
+    )
+    built = build_diagram(scenario)
+    forced = built.wiring.controller
+    forced.reconfigure_forced = "family-1"
+
+    def forced_run():
+        simulator = Simulator(built.diagram)
+        ResetIntegratorFromFlags(simulator, "explicit_euler", scenario.period)
+        simulator.Initialize()
+        simulator.AdvanceTo(scenario.duration)
+
+    for owner, run, heads in ((c, stopped_rollout, False), (forced, forced_run, True)):
+        if not owner._heading.compiled:
+            pytest.skip("daqp's C interface is not available")
+        calls = _recorded_torque_steps(owner, run)
+        torque = owner._servo_torque()
+        arm = owner.problem.arm
+        numpy_loop = law.HeadingStep(owner.reconfigure_problem)
+        numpy_loop.compiled = False
+        assert len(calls) >= 50
+        assert (calls[-1][-1] is None) != heads  # the rollout ends on a failed step
+        for index, (theta, v1, args, guess, x) in enumerate(calls):
+            reference = numpy_loop.step(*args, guess=guess)
+            assert (x is None) == (reference is None), index
+            if x is None:
+                continue
+            np.testing.assert_allclose(x, reference, rtol=0, atol=1e-12)
+            if index % 10:
+                continue
+            request = _drake_request(arm, torque, theta + torque.time_step * v1, v1, x)
+            bound = (1.0 - TORQUE_MARGIN) * torque.limits
+            assert np.all(np.abs(request) <= bound + 1e-6), index
+            theta_0, T = args[0], args[1]
+            h = 1e-6
+            central = np.column_stack(
+                [
+                    (
+                        _drake_gravity(arm, torque, theta_0 + h * e)
+                        - _drake_gravity(arm, torque, theta_0 - h * e)
+                    )
+                    / (2 * h)
+                    for e in np.eye(arm.n)
+                ]
+            )
+            gravity = _drake_gravity(arm, torque, theta_0)
+            ahead = gravity + (T + torque.horizon) * central @ x
+            relaxed = np.maximum((1.0 - GRAVITY_MARGIN) * torque.limits, np.abs(gravity))
+            assert np.all(np.abs(ahead) <= relaxed + 1e-5), index
+
+
 def test_decide_stays_unless_a_family_pays_by_the_margin():
     stay = Prediction("sqp", 1.0, 0.0)
     assert decide((stay, Prediction("a", 1.01, 2.0)), 0) == 0

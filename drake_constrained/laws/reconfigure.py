@@ -30,8 +30,9 @@ module is that as a control law, wrapped around a controller's own law (SQP, QP)
   p_e(theta~) is inside the tube and |f(theta~)| <= :data:`RESIDUAL_LIMIT`
   (:data:`CORRECTIONS` solves at most); otherwise the controller's own step is
   taken. The first solve's constraint row is second order at the previous command
-  (the QP's row), so most steps hold at once; without the servo's torque rows the
-  whole step is one compiled call (:mod:`~drake_constrained.maths.heading_qp`).
+  (the QP's row), so most steps hold at once; the whole step, behind the servo
+  with its torque rows too, is one compiled call
+  (:mod:`~drake_constrained.maths.heading_qp`).
   Once the distance to the target has not shrunk by 1e-4 rad for
   :data:`STALL_STEPS` steps the controller's own objective takes over.
 
@@ -105,9 +106,10 @@ class HeadingStep:
         )
         self._sense = np.array([0] * n + [0] * 3 + [5] * m, dtype=np.int32)
         self.n, self.m = n, m
-        #: Without torque rows, the whole step is one compiled call
-        #: (:func:`~drake_constrained.maths.heading_qp.heading_step`, the numbers of
-        #: the numpy loop to round-off); ``False``: the numpy loop (a test compares).
+        #: The whole step is one compiled call, with or without the servo's torque
+        #: rows (:func:`~drake_constrained.maths.heading_qp.heading_step`, the
+        #: numbers of the numpy loop to round-off); ``False``: the numpy loop (a
+        #: test compares).
         self.compiled = heading_qp.AVAILABLE
         self._scratch = heading_qp.heading_scratch(n, m, problem.chain.k)
         self._daqp = daqp_native.DaqpBuffers(n, n + 3 + m, DAQP_PRIMAL_TOLERANCE)
@@ -127,9 +129,28 @@ class HeadingStep:
             self._command,
         )
         self._boxes = np.empty((4, n))  # plain_step's box, target and a spare row
+        #: No torque rows (the ideal loop's and kinematic control's steps).
+        self._no_rows = (np.empty((0, n)), np.empty(0), np.empty(0))
+        #: heading_step's setups with r torque rows, by r (made at the first such step).
+        self._torque_setups: dict[int, tuple] = {}
         self._weights = None  # (active's bytes, weight, H): the last mask's
         #: The daqp solves of the last compiled step (a report, for benchmarks).
         self.last_solves = 0
+
+    def _torque_setup(self, r: int) -> tuple:
+        """:attr:`_setup` for a step with r torque rows: their senses (inequalities),
+        the scratch and daqp's buffers sized for them; the tolerances, constants
+        and the command buffer shared."""
+        setup = self._torque_setups.get(r)
+        if setup is None:
+            n, m = self.n, self.m
+            problem = self.problem
+            sense = np.concatenate([self._sense, np.zeros(r, dtype=np.int32)])
+            scratch = heading_qp.heading_scratch(n, m, problem.chain.k, r)
+            buffers = daqp_native.DaqpBuffers(n, n + 3 + m + r, DAQP_PRIMAL_TOLERANCE)
+            setup = (*self._setup[:4], sense, scratch, buffers.arguments, self._command)
+            self._torque_setups[r] = setup
+        return setup
 
     def _weighted(self, active: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(weight (n,), H = diag(2 weight)) of the ``active`` mask, the last kept."""
@@ -197,8 +218,17 @@ class HeadingStep:
         ``None`` when no step holds them (the caller takes its own law's step)."""
         n, m = self.n, self.m
         lower_box, upper_box = box
-        if torque is None and self.compiled:
+        if self.compiled:
             weight, H = self._weighted(active)
+            if torque is None:
+                setup, rows = self._setup, self._no_rows
+            else:
+                setup = self._torque_setup(torque.matrix.shape[0])
+                rows = (
+                    np.ascontiguousarray(torque.matrix, dtype=float),
+                    np.ascontiguousarray(torque.lower, dtype=float),
+                    np.ascontiguousarray(torque.upper, dtype=float),
+                )
             solves = heading_qp.heading_step(
                 np.ascontiguousarray(theta_0, dtype=float),
                 float(T),
@@ -209,9 +239,10 @@ class HeadingStep:
                 np.ascontiguousarray(tube_bounds[1], dtype=float),
                 np.ascontiguousarray(lower_box, dtype=float),
                 np.ascontiguousarray(upper_box, dtype=float),
-                self._setup,
+                setup,
                 self._guess if guess is None else np.ascontiguousarray(guess, dtype=float),
                 guess is not None,
+                *rows,
             )
             self.last_solves = abs(int(solves))
             return self._command.copy() if solves > 0 else None

@@ -17,8 +17,14 @@ period without the indices) and daqp's C call
 (:func:`~drake_constrained.maths.daqp_native.quadprog`, the numbers of
 ``daqp.solve``), with the operations of the law's numpy loop in its order; the
 products Jv x, A x are summed in index order where numpy calls BLAS (the same to
-round-off). Without the servo's torque rows only (the law keeps its numpy loop
-for those).
+round-off). Behind the servo the step's torque rows
+(:meth:`~drake_constrained.laws.servo_torque.ServoTorque.rows_for`: exact linear
+rows on x, so never corrected) are appended below the constraint row,
+
+                lower_tau <= L_tau x <= upper_tau                       [N m]
+
+(:func:`heading_step`'s ``torque_*`` arguments; none in the ideal loop, where the
+operations are those without them).
 """
 
 from __future__ import annotations
@@ -66,11 +72,12 @@ def _row_bounds(lo_p, hi_p, values, e_p, e_f, T, n, upper, lower):
 
 @njit(cache=True)
 def _misses(rows, command, values, exact_values, T, tube_lower, tube_upper, e_p, e_f):
-    """What the linear rows miss at the command (exact - linear) into e_p, e_f;
-    returns whether p_e there is inside the tube and max |f| there [m]."""
+    """What the linear rows miss at the command (exact - linear) into e_p, e_f (the
+    first 3 + m rows of ``rows``, the kinematic ones); returns whether p_e there is
+    inside the tube and max |f| there [m]."""
     inside = True
     worst = 0.0
-    for i in range(rows.shape[0]):
+    for i in range(values.size):
         product = 0.0
         for j in range(command.size):
             product += rows[i, j] * command[j]
@@ -98,6 +105,9 @@ def heading_step(
     setup,
     guess,
     has_guess,
+    torque_matrix,
+    torque_lower,
+    torque_upper,
 ):
     """The module docstring's step into ``setup``'s ``command`` (n) [rad/s]; returns
     the daqp solves it took, negated when no step holds (a solve failed or no
@@ -106,12 +116,15 @@ def heading_step(
     residual_limit [m], corrections, constants, sense, scratch, qp_buffers,
     command), with ``constants`` :func:`heading_terms`' arguments after theta (the
     chain's R_pre, p_pre, axes, k, p_KC, then D_W, p_WC0), ``scratch``
-    :func:`heading_scratch`'s arrays, ``qp_buffers`` a
+    :func:`heading_scratch`'s arrays for r torque rows, ``qp_buffers`` a
     :class:`~drake_constrained.maths.daqp_native.DaqpBuffers`' ``arguments`` for n
-    variables and n + 3 + m bounds, ``command`` the output buffer. ``guess`` (n) [rad/s] if
+    variables and n + 3 + m + r bounds, ``sense`` (n + 3 + m + r) daqp's senses,
+    ``command`` the output buffer. ``guess`` (n) [rad/s] if
     ``has_guess`` (the previous command): the first solve's constraint row is
     second order at it (:func:`~drake_constrained.maths.step_qp.second_order_row`,
-    the QP's row), so that it mostly holds without a correction."""
+    the QP's row), so that it mostly holds without a correction. ``torque_matrix``
+    (r, n) [N m s/rad], ``torque_lower``, ``torque_upper`` (r) [N m]: the servo's
+    rows on x (r = 0: none)."""
     tube_margin, residual_limit, corrections, constants, sense, scratch, qp_buffers, command = setup
     values, rows, exact_values, exact_rows, F, none, cost, upper, lower = scratch
     n = theta_0.size
@@ -120,6 +133,12 @@ def heading_step(
             return 0
     second = F if has_guess else none
     heading_terms(theta_0, *constants, values, rows, second)
+    # The torque rows below the kinematic ones (3 + m), their bounds after theirs.
+    kinematic = values.size
+    for a in range(torque_matrix.shape[0]):
+        for j in range(n):
+            rows[kinematic + a, j] = torque_matrix[a, j]
+    rows_end = n + kinematic  # the bounds' entries up to the constraint row's
     lo_p, hi_p = np.empty(3), np.empty(3)
     share = 0.5 * tube_margin
     for i in range(3):
@@ -137,9 +156,13 @@ def heading_step(
             lower[i] = lower_box[i]
             upper[i] = upper_box[i]
         _row_bounds(lo_p, hi_p, values, e_p, e_f, T, n, upper, lower)
+        for a in range(torque_lower.size):
+            lower[rows_end + a] = torque_lower[a]
+            upper[rows_end + a] = torque_upper[a]
         if solves == 1 and has_guess:
             _clip_into(guess, lower_box, upper_box, theta)
-            second_order_row(values[3:], rows, F, theta, T, upper, lower)
+            # second_order_row writes the last m bounds: the constraint row's.
+            second_order_row(values[3:], rows, F, theta, T, upper[:rows_end], lower[:rows_end])
         code = daqp_native.quadprog(H, cost, rows, upper, lower, sense, x, False, *qp_buffers)
         if code <= 0:
             return -solves
@@ -203,23 +226,26 @@ def plain_heading_step(
         setup,
         guess,
         has_guess,
+        np.empty((0, n)),
+        np.empty(0),
+        np.empty(0),
     )
     return solves, np.sqrt(squares)
 
 
-def heading_scratch(n: int, m: int, k: int) -> tuple:
-    """The buffers :func:`heading_step` overwrites, for n joints, m rows and a
-    constraint point moved by k joints."""
+def heading_scratch(n: int, m: int, k: int, r: int = 0) -> tuple:
+    """The buffers :func:`heading_step` overwrites, for n joints, m rows, a
+    constraint point moved by k joints and r torque rows."""
     return (
         np.empty(3 + m),  # [p_WE; f] at theta_0
-        np.empty((3 + m, n)),  # their rows at theta_0: the QP's row matrix
+        np.empty((3 + m + r, n)),  # their rows at theta_0, then the torque rows: the QP's
         np.empty(3 + m),  # [p_WE; f] at the solution
         np.empty((3 + m, n)),  # their rows there (unused)
         np.empty((m, k, k)),  # f's second derivatives at theta_0 (with a guess)
         np.empty((0, 0, 0)),  # none (at the solutions)
         np.empty(n),  # the cost
-        np.empty(n + 3 + m),  # the bounds
-        np.empty(n + 3 + m),
+        np.empty(n + 3 + m + r),  # the bounds
+        np.empty(n + 3 + m + r),
     )
 
 
