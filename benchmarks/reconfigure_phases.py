@@ -5,9 +5,11 @@
         [--json FILE]
 
 For each controller, the same run with ``reconfigure: off`` and ``auto`` (case I,
-the ideal loop by default), each ``compute()`` timed (thread CPU time) and, with ``auto``,
-each step classified by what the reconfiguring shell did in it
-(``Reconfiguring.reconfigured_step``, wrapped):
+the ideal loop by default), **interleaved** in one process (each advanced
+:data:`CHUNK` s in turn, so both see the machine's slow and fast phases alike),
+each ``compute()`` timed (thread CPU time) and, with ``auto``, each step labelled
+by what the reconfiguring shell did in it (read from the Context's decision and
+revisit vectors before and after ``compute()``, outside the timed window):
 
 - ``heading``: the heading step taken (the controller's own step not computed);
 - ``heading, own step``: heading, but no heading step held (the controller's own step);
@@ -15,14 +17,14 @@ each step classified by what the reconfiguring shell did in it
 - ``staying``: no heading, no revisit under way: the controller's own step;
 - ``revisit``: a revisit's slice (``SpreadRevisit``) in this step, then the own step.
 
-Printed per phase: steps, median / p99 / mean [ms] of the step's CPU time and the
-median's ratio to the plain run's median (same round, ``x off``) and to the plain
-run's median over the same step indices (``x same``: the same states, as both runs
-visit them while the reconfiguring run stays); the heading steps' daqp
-solves per step (``HeadingStep``'s corrections). The whole run's median and the
-ratio the issue's target is about (auto's median over off's) per duration. Rounds
-alternate off / auto; figures are medians over rounds. The load average is printed:
-quote it beside every figure.
+Printed per phase: steps, median / p99 / mean [ms] of the step's CPU time, the
+median's ratio to the plain run's median (``x off``), to the plain run's median
+over the same step indices (``x same``: the same states, as both runs visit them
+while the reconfiguring run stays) and the median of the per-step ratios on those
+steps (``paired``); the heading steps' daqp solves per call (``HeadingStep``'s
+corrections, the rollouts' included). The whole run's median and the ratio the
+issue's target is about (auto's median over off's) per duration; figures are
+medians over rounds. The load average is printed: quote it beside every figure.
 """
 
 from __future__ import annotations
@@ -38,89 +40,124 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from step_time import CONTROLLERS, run_closed_loop  # noqa: E402
+from step_time import CONTROLLERS  # noqa: E402
 
 PHASES = ("heading", "heading, own step", "arrived", "staying", "revisit")
 
 
 class _PhaseSpy:
-    """Wraps a controller's ``reconfigured_step`` and ``HeadingStep.step`` to label
-    each step and count the heading's daqp solves; ``labels`` in call order."""
+    """Labels each step of a reconfiguring controller (``labels``, in step order)
+    and counts the heading step's daqp solves per call (``solves``). The label is
+    read from the Context's decision and revisit vectors just before and after
+    ``compute()``, outside the timed window (:meth:`before`, :meth:`after`); inside
+    it only a record of whether the heading step was taken (a wrapper of
+    ``reconfigured_step``) and of the compiled heading's solves."""
 
     def __init__(self, controller):
         from drake_constrained.laws import reconfigure as law
         from drake_constrained.systems.controllers.reconfigure_plan import R_ACTIVE
 
+        self.law, self.active_entry = law, R_ACTIVE
+        self.controller = controller
         self.labels, self.solves = [], []
+        self._taken = None
         step = controller.reconfigured_step
         heading = controller._heading
         solve = heading.step
-        import daqp
 
-        counter = {"n": 0}
-        original = daqp.solve
-
-        def counted(*args, **kwargs):
-            counter["n"] += 1
-            return original(*args, **kwargs)
+        def spied(*args, **kwargs):
+            result = step(*args, **kwargs)
+            self._taken = result is not None
+            return result
 
         def spied_solve(*args, **kwargs):
-            counter["n"] = 0
-            daqp.solve = counted
             try:
                 return solve(*args, **kwargs)
             finally:
-                daqp.solve = original
-                # The compiled step calls daqp's C interface: it reports its solves.
-                compiled = kwargs.get("torque", args[6] if len(args) > 6 else None) is None
-                compiled = compiled and heading.compiled
-                self.solves.append(heading.last_solves if compiled else counter["n"])
-
-        def spied(*args, **kwargs):
-            d = controller._step_decision
-            mode = None if d is None else d[0]
-            due = None if d is None else d[4]  # the next revisit's time
-            revisit = controller._step_revisit
-            was_active = revisit is not None and revisit[R_ACTIVE]
-            result = step(*args, **kwargs)
-            now_active = revisit is not None and controller._step_revisit[R_ACTIVE]
-            if mode == law.HEADING and controller._step_decision[0] == law.HEADING:
-                label = "heading" if result is not None else "heading, own step"
-            elif mode == law.HEADING or mode == law.ARRIVED:
-                label = "arrived"
-            elif was_active or now_active or (mode == law.STAYING and d[4] != due):
-                label = "revisit"
-            else:
-                label = "staying"
-            self.labels.append(label)
-            return result
+                self.solves.append(heading.last_solves if heading.compiled else -1)
 
         controller.reconfigured_step = spied
         heading.step = spied_solve
 
+    def before(self) -> None:
+        c = self.controller
+        d, r = c._step_decision, c._step_revisit
+        self._before = (float(d[0]), float(d[4]), bool(r[self.active_entry]))
+        self._taken = None
 
-def timed_run(scenario, arm, spy: bool):
-    """run_closed_loop, with the controller spied on (:class:`_PhaseSpy`) when
-    ``spy``: the scenario's own controller as simulation.build_diagram makes it
-    (its dynamic-loop settings included), wrapped once made."""
-    from drake_constrained import simulation
+    def after(self) -> None:
+        law = self.law
+        c = self.controller
+        mode, due, was_active = self._before
+        d, r = c._step_decision, c._step_revisit
+        if mode == law.HEADING and d[0] == law.HEADING:
+            label = "heading" if self._taken else "heading, own step"
+        elif mode in (law.HEADING, law.ARRIVED):
+            label = "arrived"
+        elif was_active or r[self.active_entry] or (mode == law.STAYING and d[4] != due):
+            label = "revisit"
+        else:
+            label = "staying"
+        self.labels.append(label)
 
-    if not spy:
-        return run_closed_loop(scenario, arm)
-    holder, make = {}, simulation.make_controller
 
-    def spied(*args, **kwargs):
-        controller = make(*args, **kwargs)
-        holder["spy"] = _PhaseSpy(controller)
-        return controller
+class _Run:
+    """One closed-loop run of ``scenario`` (as simulation.build_diagram makes it, the
+    dynamic loop's settings included), advanced by :meth:`advance_to`: each
+    ``compute()``'s thread CPU time in ``cpu``, and with ``spy`` each step's label
+    (:class:`_PhaseSpy`, read outside the timed window)."""
 
-    simulation.make_controller = spied
-    try:
-        run = run_closed_loop(scenario, arm)
-    finally:
-        simulation.make_controller = make
-    run["spy"] = holder["spy"]
-    return run
+    def __init__(self, scenario, arm, spy: bool):
+        from pydrake.systems.analysis import ResetIntegratorFromFlags, Simulator
+
+        from drake_constrained.simulation import build_diagram
+
+        built = build_diagram(scenario, arm=arm)
+        controller = built.wiring.controller
+        self.spy = _PhaseSpy(controller) if spy else None
+        self.cpu = []
+        compute, clock, spying = controller.compute, time.thread_time, self.spy
+
+        def timed_compute(*args, **kwargs):
+            if spying is not None:
+                spying.before()
+            start = clock()
+            result = compute(*args, **kwargs)
+            self.cpu.append(clock() - start)
+            if spying is not None:
+                spying.after()
+            return result
+
+        controller.compute = timed_compute
+        self.simulator = Simulator(built.diagram)
+        ResetIntegratorFromFlags(self.simulator, "explicit_euler", scenario.period)
+        self.simulator.Initialize()  # the search (not a compute() call)
+        self.steps = scenario.steps
+        self.period = scenario.period
+
+    def advance_to(self, t: float) -> None:
+        self.simulator.AdvanceTo(min(t, self.steps * self.period))
+
+    @property
+    def step_cpu_s(self) -> np.ndarray:
+        return np.asarray(self.cpu[-self.steps :])
+
+
+#: The interleaved runs advance by this much each before the other does [s]: the
+#: off and auto runs then share the machine's slow and fast phases (on a shared
+#: 2-core machine a run's median moved 0.10 -> 0.19 ms within one run).
+CHUNK = 0.1
+
+
+def interleaved(plain, auto, arm) -> tuple[_Run, _Run]:
+    """The off and auto runs made, then advanced :data:`CHUNK` s at a time in turns."""
+    off, on = _Run(plain, arm, spy=False), _Run(auto, arm, spy=True)
+    t, end = 0.0, plain.steps * plain.period
+    while t < end - 1e-9:
+        t += CHUNK
+        off.advance_to(t)
+        on.advance_to(t)
+    return off, on
 
 
 def figures(cpu: np.ndarray) -> dict:
@@ -137,19 +174,21 @@ def figures(cpu: np.ndarray) -> dict:
 def one_round(base, arm, kind: str) -> dict:
     plain = base.with_overrides(CONTROLLERS[kind])
     auto = base.with_overrides(CONTROLLERS[f"{kind}-reconfigure"])
-    off = timed_run(plain, arm, spy=False)
-    on = timed_run(auto, arm, spy=True)
-    labels = np.array(on["spy"].labels)
-    cpu = on["step_cpu_s"]
-    out = {"off": figures(off["step_cpu_s"]), "auto": figures(cpu), "phases": {}}
-    off_cpu = off["step_cpu_s"]
+    off, on = interleaved(plain, auto, arm)
+    labels = np.array(on.spy.labels)
+    cpu, off_cpu = on.step_cpu_s, off.step_cpu_s
+    out = {"off": figures(off_cpu), "auto": figures(cpu), "phases": {}}
     for phase in PHASES:
         out["phases"][phase] = figures(cpu[labels == phase])
         # The off run's steps at the same indices: both runs visit the same states
         # (reconfigure auto that stays is the controller's own step by step), so
         # this is the phase's cost against the plain step on the same states.
         out["phases"][phase]["off_same_steps"] = figures(off_cpu[labels == phase])
-    solves = np.array(on["spy"].solves)
+        paired = cpu[labels == phase] / off_cpu[labels == phase]
+        out["phases"][phase]["median_paired_ratio"] = (
+            float(np.median(paired)) if paired.size else float("nan")
+        )
+    solves = np.array(on.spy.solves)
     out["heading_solves_per_call"] = float(solves.mean()) if solves.size else float("nan")
     out["heading_calls"] = int(solves.size)
     return out
@@ -201,7 +240,7 @@ def main(argv=None) -> int:
             )
             print(
                 f"  {'phase':<19}{'steps':>7}{'median':>9}{'p99':>9}{'mean':>9}{'x off':>8}"
-                f"{'x same':>8}"
+                f"{'x same':>8}{'paired':>8}"
             )
             for phase in PHASES:
                 steps = rounds[0]["phases"][phase]["steps"]
@@ -222,9 +261,10 @@ def main(argv=None) -> int:
                         / r["phases"][phase]["off_same_steps"]["median_ms"]
                     ),
                 )
+                paired = get("median_paired_ratio")
                 print(
                     f"  {phase:<19}{steps:7d}{get('median_ms'):9.4f}{get('p99_ms'):9.4f}"
-                    f"{get('mean_ms'):9.4f}{x:8.2f}{same:8.2f}"
+                    f"{get('mean_ms'):9.4f}{x:8.2f}{same:8.2f}{paired:8.2f}"
                 )
     report["load_end"] = list(os.getloadavg())
     report["cpu_s"] = time.process_time() - cpu_start
