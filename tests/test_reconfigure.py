@@ -126,6 +126,35 @@ def test_a_spread_revisit_predicts_what_the_whole_rollouts_predict(plan_half):
     assert skipped >= 1
 
 
+@pytest.mark.parametrize("alpha", [0.0, 0.5, 1.0])
+def test_the_revisits_index_score_and_end_effector_are_the_numpy_ones(plan_half, alpha):
+    # What a spread revisit's journeys evaluate per knot, compiled: g = a_k w_k +
+    # a_r w_r against horizon.task.index_values (Drake's kinematics, numpy's SVDs),
+    # and the look-ahead tube's p_WE against Drake's kinematics, on configurations
+    # around theta(0).
+    import dataclasses
+
+    from drake_constrained.horizon.task import index_values
+
+    c, plan = plan_half
+    task = dataclasses.replace(
+        planning.horizon_task(c.step_problem, c.path_preview, 0.0, c.problem.q0, 10),
+        alpha=alpha,
+        weights=(alpha, 1.0 - alpha),
+    )
+    score = law.IndexScore(task.problem, task.weights, task.kink_branch)
+    rng = np.random.default_rng(3)
+    for _ in range(50):
+        q = c.problem.q0 + rng.uniform(-0.6, 0.6, c.problem.arm.n)
+        wk, wr = index_values(task, q[None, :])
+        expected = alpha * wk[0] + (1.0 - alpha) * wr[0]
+        assert expected > 0
+        assert score(q) == pytest.approx(expected, rel=1e-10)
+        np.testing.assert_allclose(
+            c._heading.end_effector(q), c.problem.kinematics.at(q).p_WE, rtol=0, atol=1e-14
+        )
+
+
 def test_a_heading_step_keeps_a_rate_limited_box_and_the_exact_tube(problem):
     # As behind the dynamic loop's servo: the rate limit a_max T per step, and the
     # look-ahead tube that lets a rate-limited arm stop at the tube's wall.

@@ -53,6 +53,7 @@ import numpy as np
 from drake_constrained.errors import ValidationError
 from drake_constrained.laws.step_problem import StepBox, StepProblem, Tube
 from drake_constrained.maths import daqp_native, heading_qp
+from drake_constrained.maths.chain import chain_kinematics
 from drake_constrained.maths.step_qp import WorldQpTerms
 from drake_constrained.solvers import DAQP_PRIMAL_TOLERANCE
 
@@ -136,6 +137,11 @@ class HeadingStep:
         self._weights = None  # (active's bytes, weight, H): the last mask's
         #: The daqp solves of the last compiled step (a report, for benchmarks).
         self.last_solves = 0
+
+    def end_effector(self, theta: np.ndarray) -> np.ndarray:
+        """p_WE(theta) [m] in W by the compiled chain (Drake's kinematics to
+        round-off, without its per-call cost: the rollouts' look-ahead tube)."""
+        return chain_kinematics(np.ascontiguousarray(theta, dtype=float), *self._terms.chain)[1]
 
     def _torque_setup(self, r: int) -> tuple:
         """:attr:`_setup` for a step with r torque rows: their senses (inequalities),
@@ -324,6 +330,24 @@ class EffortLimited(Exception):
         self.configuration = configuration
 
 
+class IndexScore:
+    """g(q) = a_k w_k(q) + a_r w_r(q) [m^3] at one configuration, the objective's
+    integrand (``weights`` (a_k, a_r), ``kink_branch`` the indices'), by one
+    compiled call (:class:`~drake_constrained.maths.step_qp.WorldQpTerms`: the SQP's
+    terms on the chain): horizon.task.index_values' numbers to round-off, ~3x
+    cheaper per knot (a revisit's journeys score every knot)."""
+
+    def __init__(self, problem, weights: tuple[float, float], kink_branch: int):
+        a_k, a_r = weights
+        constraint = problem.constraint
+        self._terms = WorldQpTerms(
+            problem.chain, constraint.D_W, constraint.p_WC0, float(a_k), float(a_r), kink_branch
+        )
+
+    def __call__(self, q: np.ndarray) -> float:
+        return float(self._terms.evaluate(q))
+
+
 #: The journey's progress vector (:class:`JourneyStepper`): these entries, then
 #: theta (n) [rad], then the previous command (n) [rad/s]. Plain floats, so a
 #: rollout spread over control steps is held in the Context's discrete state.
@@ -425,7 +449,7 @@ class JourneyStepper:
         tube = self.tube
         if tube.lookahead > 0.0:
             p_d_dot = (task.p_d[k + 1] - task.p_d[k]) / T
-            p_e = heading.problem.kinematics.at(q).p_WE
+            p_e = heading.end_effector(q)
             p_ahead = task.p_d[min(task.N, k + 1 + self.ahead)]
             tube_n = tube.position_bounds(p_e, task.p_d[k + 1], p_d_dot, T, p_ahead)
         else:

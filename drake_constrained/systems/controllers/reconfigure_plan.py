@@ -26,7 +26,7 @@ from drake_constrained.horizon.starts import (
     estimates_from,
     ridge_after,
 )
-from drake_constrained.horizon.task import HorizonTask, index_values
+from drake_constrained.horizon.task import HorizonTask
 from drake_constrained.laws import reconfigure as law
 from drake_constrained.laws.reconfigure import (
     ARRIVAL_DISTANCE,
@@ -363,11 +363,8 @@ class SpreadRevisit:
         active = family.active if family.active is not None else np.ones(self.n, bool)
         target_knot = min(task.N, int(round(TARGET_AFTER / task.period)))
         target = np.where(active, target_of(family, target_knot), task.q0)
-        a_k, a_r = task.weights
-
-        def score(q):
-            wk, wr = index_values(task, q[None, :])
-            return float(a_k * wk[0] + a_r * wr[0])
+        # g per knot as index_values has it (to round-off), compiled.
+        score = law.IndexScore(task.problem, task.weights, task.kink_branch)
 
         check = None
         if self.reachable is not None:
