@@ -126,6 +126,27 @@ def test_a_spread_revisit_predicts_what_the_whole_rollouts_predict(plan_half):
     assert skipped >= 1
 
 
+def test_a_revisits_ridge_tails_are_ridge_after(plan_half):
+    # The journeys' bound (SpreadRevisit._cannot_pay) takes each family's ridge
+    # from knot M on from suffix sums made once: horizon.starts.ridge_after's
+    # interpolation and trapezoid, asked at every M.
+    from drake_constrained.horizon.starts import ridge_after
+
+    c, plan = plan_half
+    spread = planning.SpreadRevisit(c.step_problem, c._heading, c.path_preview)
+    r = spread.begin(plan, 0.0, c.problem.q0)
+    task, families = spread._task(plan, r)
+    checked = 0
+    for i, family in enumerate(families):
+        if not np.isfinite(family.values).any():
+            continue
+        for M in (1, 7, 100, task.N // 2, task.N - 1):
+            expected = ridge_after(task, M, family)
+            assert spread._ridge_tail(task, families, i, M) == pytest.approx(expected, rel=1e-12)
+            checked += 1
+    assert checked >= 10
+
+
 @pytest.mark.parametrize("alpha", [0.0, 0.5, 1.0])
 def test_the_revisits_index_score_and_end_effector_are_the_numpy_ones(plan_half, alpha):
     # What a spread revisit's journeys evaluate per knot, compiled: g = a_k w_k +

@@ -233,13 +233,35 @@ class Reconfiguring:
     def _update(self, context, discrete_state):
         if self._heading is None:
             return super()._update(context, discrete_state)
-        self._step_plan = context.get_abstract_state(self._plan_state).get_value()
-        self._step_decision = context.get_discrete_state(self._decision_state).value().copy()
-        self._step_revisit = context.get_discrete_state(self._revisit_state).value().copy()
+        # The decision and revisit vectors as views into the Context (read only),
+        # copied, the plan read and both written back only by a step that goes
+        # past the staying test (:meth:`_touch`): Drake's discrete update starts
+        # ``discrete_state`` at the Context's values, so a step that changes
+        # neither leaves them as they are (a staying step: ~6 us of pybind calls
+        # and copies fewer).
+        values = context.get_discrete_state()
+        self._step_context = context
+        self._step_decision = values.get_value(self._decision_state)
+        self._step_revisit = values.get_value(self._revisit_state)
+        self._step_touched = False
         super()._update(context, discrete_state)
-        discrete_state.get_mutable_vector(self._decision_state).SetFromVector(self._step_decision)
-        discrete_state.get_mutable_vector(self._revisit_state).SetFromVector(self._step_revisit)
-        self._step_plan = self._step_decision = self._step_revisit = None
+        if self._step_touched:
+            discrete_state.set_value(self._decision_state, self._step_decision)
+            discrete_state.set_value(self._revisit_state, self._step_revisit)
+        self._step_context = self._step_plan = None
+        self._step_decision = self._step_revisit = None
+
+    _step_context = None
+    _step_touched = False
+
+    def _touch(self) -> np.ndarray:
+        """This step's own copies of the decision and revisit vectors (written back
+        after it) and the plan; returns the decision."""
+        self._step_decision = self._step_decision.copy()
+        self._step_revisit = self._step_revisit.copy()
+        self._step_plan = self._step_context.get_abstract_state(self._plan_state).get_value()
+        self._step_touched = True
+        return self._step_decision
 
     #: Rollout steps a revisit does per control step; ``None``:
     #: :data:`~.reconfigure_plan.REVISIT_BUDGET`, or behind the servo with its
@@ -305,18 +327,24 @@ class Reconfiguring:
     def reconfigured_step(self, t, theta, p_d_next, p_d_dot, previous) -> StepResult | None:
         """The heading step when the decision says so, else ``None`` (the
         controller's own step); revisits the decision when it is due."""
-        plan, d = self._step_plan, self._step_decision
-        if plan is None:
+        d = self._step_decision
+        if d is None:
             return None
         mode = float(d[0])
         if mode == law.STAYING:
             # Most staying steps: no revisit under way nor due (the slice's own test).
             if not self._step_revisit[R_ACTIVE] and t < float(d[4]) - 1e-9:
                 return None
-            self._revisit_slice(plan, d, t, theta)
+            d = self._touch()
+            self._revisit_slice(self._step_plan, d, t, theta)
             mode = float(d[0])
-        if mode != law.HEADING:
-            return None
+            if mode != law.HEADING:
+                return None
+        elif mode != law.HEADING:
+            return None  # arrived: the choice is final, nothing changes
+        else:
+            d = self._touch()
+        plan = self._step_plan
         ridge, active, where = self._heading_target(plan, int(d[1]), int(d[5]))
         problem = self.reconfigure_problem
         if self._plain_heading(problem):

@@ -439,8 +439,30 @@ class SpreadRevisit:
         M = int(progress[law.KNOTS])
         bound = stepper.head_value(progress)
         if M < task.N:
-            bound += ridge_after(task, M, families[i])
+            bound += self._ridge_tail(task, families, i, M)
         return bound <= bar
+
+    def _ridge_tail(self, task, families, i: int, M: int) -> float:
+        """:func:`~drake_constrained.horizon.starts.ridge_after` (task, M, family i)
+        to round-off, from suffix sums made once per task of t_r: the bound of
+        :meth:`_cannot_pay` is asked every control step of a journey, and
+        ridge_after interpolates the ridge over the rest of the task each time.
+        :meth:`_ended`'s value keeps ridge_after itself."""
+        cache = self._cached[2]  # the task's: its steppers, and these by ("tails", i)
+        tails = cache.get(("tails", i))
+        if tails is None:
+            family = families[i]
+            known = np.isfinite(family.values)
+            g = (
+                np.interp(np.arange(task.N + 1), family.knots[known], family.values[known])
+                if known.any()
+                else np.zeros(task.N + 1)
+            )
+            weighted = task.knot_weights() * g
+            suffix = np.cumsum(weighted[::-1])[::-1]
+            # ridge_after's first knot weighs T/2 (the junction's other half).
+            tails = cache["tails", i] = suffix - weighted + 0.5 * task.period * g
+        return float(tails[M])
 
     def _ended(self, plan, r, stepper, progress, i) -> tuple[float, float, float]:
         """(value, arrival, reason) of family i's ended journey (:func:`predict`'s)."""
