@@ -263,13 +263,16 @@ R_ACTIVE, R_START, R_FAMILY = range(3)
 R_FIXED = 3
 #: Rollout steps (heading or climbing) a revisit does per control step, in the
 #: ideal loop's rollouts and in those behind the servo with its torque rows (each
-#: ~4x costlier: the mass matrix and gravity's derivative per step). Measured
+#: costlier: the servo's rows, the rate-limited box, the look-ahead tube). Measured
 #: (docs/reconfigure.md, load ~20 on 2 cores): 16 ideal steps keep a revisit's
 #: step at p99 ~5 ms CPU, under the 10 ms period, and decide ~0.5 s after the
 #: revisit's start (J within 1e-3 of the whole revisit's on panda_case1, where a
-#: revisit heads); behind the servo 2 steps, ~3.5 ms at p99, decided in 3-6 s.
+#: revisit heads). Behind the servo 4 (2 while the torque-row heading step ran
+#: its numpy loop): a revisit's step costs what 2 did before (~0.5 ms CPU at load
+#: 4), decided in ~1.7-2.8 s instead of 3.4-5.6 s, and half as many control steps
+#: carry one (~670 of 4000 on case I over 40 s, the median then a staying step's).
 REVISIT_BUDGET = 16
-REVISIT_BUDGET_BEHIND_SERVO = 2
+REVISIT_BUDGET_BEHIND_SERVO = 4
 
 
 def revisit_size(n: int) -> int:
