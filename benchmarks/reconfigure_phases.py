@@ -17,6 +17,10 @@ revisit vectors before and after ``compute()``, outside the timed window):
 - ``staying``: no heading, no revisit under way: the controller's own step;
 - ``revisit``: a revisit's slice (``SpreadRevisit``) in this step, then the own step.
 
+The shell's own cost outside ``compute()`` (the discrete update's Context reads and
+writes, which the step times above do not see) is timed with ``compute`` stubbed
+on a staying Context, off and auto (:func:`shell_update_us`).
+
 Printed per phase: steps, median / p99 / mean [ms] of the step's CPU time, the
 median's ratio to the plain run's median (``x off``), to the plain run's median
 over the same step indices (``x same``: the same states, as both runs visit them
@@ -31,6 +35,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import os
 import sys
 import time
@@ -194,6 +199,40 @@ def one_round(base, arm, kind: str) -> dict:
     return out
 
 
+def shell_update_us(base, arm, kind: str, repeats: int = 5, calls: int = 2000) -> dict:
+    """The shell's own cost per step outside ``compute()`` [us of thread CPU time]:
+    the controller's discrete update with ``compute`` stubbed (a fixed command), on
+    the Context of a run 0.5 s in (staying, no revisit due), off and auto; the
+    best of ``repeats`` means over ``calls`` updates each."""
+    from pydrake.systems.analysis import ResetIntegratorFromFlags, Simulator
+
+    from drake_constrained.laws.problem import StepResult, StepStatus
+    from drake_constrained.simulation import build_diagram
+
+    out = {}
+    for mode, name in (("off", kind), ("auto", f"{kind}-reconfigure")):
+        scenario = base.with_overrides({**CONTROLLERS[name], "duration": 2.0})
+        built = build_diagram(scenario, arm=arm)
+        controller = built.wiring.controller
+        simulator = Simulator(built.diagram)
+        ResetIntegratorFromFlags(simulator, "explicit_euler", scenario.period)
+        simulator.Initialize()
+        simulator.AdvanceTo(0.5)
+        context = controller.GetMyContextFromRoot(simulator.get_context())
+        values = controller.AllocateDiscreteVariables()
+        fixed = StepResult(np.zeros(arm.n), StepStatus.OK, 0)
+        controller.compute = lambda *args, fixed=fixed, **kwargs: fixed
+        update = controller._update
+        best = math.inf
+        for _ in range(repeats):
+            start = time.thread_time()
+            for _ in range(calls):
+                update(context, values)
+            best = min(best, (time.thread_time() - start) / calls)
+        out[mode] = 1e6 * best
+    return out
+
+
 def median_over(rounds, where):
     values = [where(r) for r in rounds]
     return float(np.median(values))
@@ -229,6 +268,8 @@ def main(argv=None) -> int:
             rounds = [one_round(base, arm, kind) for _ in range(args.rounds)]
             key = f"{kind} {duration:g} s"
             report["runs"][key] = rounds
+            shell = shell_update_us(base, arm, kind)
+            report.setdefault("shell_update_us", {})[kind] = shell
             off = median_over(rounds, lambda r: r["off"]["median_ms"])
             auto = median_over(rounds, lambda r: r["auto"]["median_ms"])
             ratio = median_over(rounds, lambda r: r["auto"]["median_ms"] / r["off"]["median_ms"])
@@ -237,6 +278,10 @@ def main(argv=None) -> int:
                 f"\n{key}: off median {off:.4f} ms, auto median {auto:.4f} ms: "
                 f"{ratio:.2f}x (mean {mean_ratio:.2f}x); heading "
                 f"{rounds[0]['heading_solves_per_call']:.2f} daqp solves per call"
+            )
+            print(
+                f"  the shell's update outside compute() (compute stubbed, staying): "
+                f"off {shell['off']:.1f} us, auto {shell['auto']:.1f} us"
             )
             print(
                 f"  {'phase':<19}{'steps':>7}{'median':>9}{'p99':>9}{'mean':>9}{'x off':>8}"
