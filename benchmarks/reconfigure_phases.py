@@ -199,17 +199,18 @@ def one_round(base, arm, kind: str) -> dict:
     return out
 
 
-def shell_update_us(base, arm, kind: str, repeats: int = 5, calls: int = 2000) -> dict:
+def shell_update_us(base, arm, kind: str, repeats: int = 10, calls: int = 2000) -> dict:
     """The shell's own cost per step outside ``compute()`` [us of thread CPU time]:
     the controller's discrete update with ``compute`` stubbed (a fixed command), on
     the Context of a run 0.5 s in (staying, no revisit due), off and auto; the
-    best of ``repeats`` means over ``calls`` updates each."""
+    best of ``repeats`` means over ``calls`` updates each, off and auto in turns."""
     from pydrake.systems.analysis import ResetIntegratorFromFlags, Simulator
 
     from drake_constrained.laws.problem import StepResult, StepStatus
     from drake_constrained.simulation import build_diagram
 
-    out = {}
+    fixed = StepResult(np.zeros(arm.n), StepStatus.OK, 0)
+    made = {}
     for mode, name in (("off", kind), ("auto", f"{kind}-reconfigure")):
         scenario = base.with_overrides({**CONTROLLERS[name], "duration": 2.0})
         built = build_diagram(scenario, arm=arm)
@@ -219,18 +220,22 @@ def shell_update_us(base, arm, kind: str, repeats: int = 5, calls: int = 2000) -
         simulator.Initialize()
         simulator.AdvanceTo(0.5)
         context = controller.GetMyContextFromRoot(simulator.get_context())
-        values = controller.AllocateDiscreteVariables()
-        fixed = StepResult(np.zeros(arm.n), StepStatus.OK, 0)
-        controller.compute = lambda *args, fixed=fixed, **kwargs: fixed
-        update = controller._update
-        best = math.inf
-        for _ in range(repeats):
+        controller.compute = lambda *args, **kwargs: fixed
+        # The simulator is kept: the Context belongs to it.
+        made[mode] = (
+            controller._update,
+            context,
+            controller.AllocateDiscreteVariables(),
+            simulator,
+        )
+    best = dict.fromkeys(made, math.inf)
+    for _ in range(repeats):
+        for mode, (update, context, values, _) in made.items():
             start = time.thread_time()
             for _ in range(calls):
                 update(context, values)
-            best = min(best, (time.thread_time() - start) / calls)
-        out[mode] = 1e6 * best
-    return out
+            best[mode] = min(best[mode], (time.thread_time() - start) / calls)
+    return {mode: 1e6 * value for mode, value in best.items()}
 
 
 def median_over(rounds, where):
