@@ -492,6 +492,8 @@ def test_the_compiled_heading_step_with_torque_rows_is_the_numpy_loop(behind_ser
         if not owner._heading.compiled:
             pytest.skip("daqp's C interface is not available")
         calls = _recorded_torque_steps(owner, run)
+        if heads:  # the controller's own heading steps are among them
+            assert owner.reconfigure_log[0]["choice"] == "family-1"
         torque = owner._servo_torque()
         arm = owner.problem.arm
         numpy_loop = law.HeadingStep(owner.reconfigure_problem)
