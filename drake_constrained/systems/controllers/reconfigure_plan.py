@@ -26,7 +26,7 @@ from drake_constrained.horizon.starts import (
     estimates_from,
     ridge_after,
 )
-from drake_constrained.horizon.task import HorizonTask, index_values
+from drake_constrained.horizon.task import HorizonTask
 from drake_constrained.laws import reconfigure as law
 from drake_constrained.laws.reconfigure import (
     ARRIVAL_DISTANCE,
@@ -263,13 +263,16 @@ R_ACTIVE, R_START, R_FAMILY = range(3)
 R_FIXED = 3
 #: Rollout steps (heading or climbing) a revisit does per control step, in the
 #: ideal loop's rollouts and in those behind the servo with its torque rows (each
-#: ~4x costlier: the mass matrix and gravity's derivative per step). Measured
+#: costlier: the servo's rows, the rate-limited box, the look-ahead tube). Measured
 #: (docs/reconfigure.md, load ~20 on 2 cores): 16 ideal steps keep a revisit's
 #: step at p99 ~5 ms CPU, under the 10 ms period, and decide ~0.5 s after the
 #: revisit's start (J within 1e-3 of the whole revisit's on panda_case1, where a
-#: revisit heads); behind the servo 2 steps, ~3.5 ms at p99, decided in 3-6 s.
+#: revisit heads). Behind the servo 4 (2 while the torque-row heading step ran
+#: its numpy loop): a revisit's step costs what 2 did before (~0.5 ms CPU at load
+#: 4), decided in ~1.7-2.8 s instead of 3.4-5.6 s, and half as many control steps
+#: carry one (~670 of 4000 on case I over 40 s, the median then a staying step's).
 REVISIT_BUDGET = 16
-REVISIT_BUDGET_BEHIND_SERVO = 2
+REVISIT_BUDGET_BEHIND_SERVO = 4
 
 
 def revisit_size(n: int) -> int:
@@ -363,11 +366,8 @@ class SpreadRevisit:
         active = family.active if family.active is not None else np.ones(self.n, bool)
         target_knot = min(task.N, int(round(TARGET_AFTER / task.period)))
         target = np.where(active, target_of(family, target_knot), task.q0)
-        a_k, a_r = task.weights
-
-        def score(q):
-            wk, wr = index_values(task, q[None, :])
-            return float(a_k * wk[0] + a_r * wr[0])
+        # g per knot as index_values has it (to round-off), compiled.
+        score = law.IndexScore(task.problem, task.weights, task.kink_branch)
 
         check = None
         if self.reachable is not None:
@@ -442,8 +442,30 @@ class SpreadRevisit:
         M = int(progress[law.KNOTS])
         bound = stepper.head_value(progress)
         if M < task.N:
-            bound += ridge_after(task, M, families[i])
+            bound += self._ridge_tail(task, families, i, M)
         return bound <= bar
+
+    def _ridge_tail(self, task, families, i: int, M: int) -> float:
+        """:func:`~drake_constrained.horizon.starts.ridge_after` (task, M, family i)
+        to round-off, from suffix sums made once per task of t_r: the bound of
+        :meth:`_cannot_pay` is asked every control step of a journey, and
+        ridge_after interpolates the ridge over the rest of the task each time.
+        :meth:`_ended`'s value keeps ridge_after itself."""
+        cache = self._cached[2]  # the task's: its steppers, and these by ("tails", i)
+        tails = cache.get(("tails", i))
+        if tails is None:
+            family = families[i]
+            known = np.isfinite(family.values)
+            g = (
+                np.interp(np.arange(task.N + 1), family.knots[known], family.values[known])
+                if known.any()
+                else np.zeros(task.N + 1)
+            )
+            weighted = task.knot_weights() * g
+            suffix = np.cumsum(weighted[::-1])[::-1]
+            # ridge_after's first knot weighs T/2 (the junction's other half).
+            tails = cache["tails", i] = suffix - weighted + 0.5 * task.period * g
+        return float(tails[M])
 
     def _ended(self, plan, r, stepper, progress, i) -> tuple[float, float, float]:
         """(value, arrival, reason) of family i's ended journey (:func:`predict`'s)."""
