@@ -3,7 +3,7 @@
     trajectory --p_d, p_d_dot, p_d_next--> controller --theta_dot_d--> internal loop
         ^                                      ^                             |
         |                                      +----------- theta -----------+
-    monitor(theta) -> [p_e, w_k, w_r, f]      loggers every T
+    theta, p_d, theta_dot_d, status: loggers every T; monitor(theta) -> [p_e, w_k, w_r, f]
 
 :func:`build_diagram` wires it; :func:`simulate` runs it and returns a
 :class:`SimulationResult` with the logs and the summary figures. No file I/O here
@@ -87,6 +87,8 @@ class SimulationDiagram:
     diagram: Diagram
     wiring: Wiring
     loggers: dict[str, object]
+    #: The metrics of the run, from its logged theta (:meth:`Monitor.series`).
+    monitor: Monitor
     #: The run's divergence stop when the diagram watches it (``watch_divergence``).
     stop: DivergenceStop | None = None
 
@@ -226,7 +228,6 @@ def build_diagram(
     loggers = {
         "theta": LogVectorOutput(loop.theta, builder, T),
         "p_d": LogVectorOutput(source.GetOutputPort("p_d"), builder, T),
-        "metrics": LogVectorOutput(monitor.metrics_output, builder, T),
         "theta_dot_d": LogVectorOutput(controller.GetOutputPort("theta_dot_d"), builder, T),
         "status": LogVectorOutput(controller.GetOutputPort("status"), builder, T),
     }
@@ -238,8 +239,8 @@ def build_diagram(
             scenario.stop, T, monitor, source, holonomic=problem.constraint.holonomic
         )
         if stop.active:
-            watch = builder.AddSystem(DivergenceWatch(stop, monitor.metrics_output.size()))
-            builder.Connect(monitor.metrics_output, watch.metrics_input)
+            watch = builder.AddSystem(DivergenceWatch(stop, monitor))
+            builder.Connect(loop.theta, watch.theta_input)
             builder.Connect(source.GetOutputPort("p_d"), watch.p_d_input)
     wiring = Wiring(
         builder, scenario, problem, loop.theta, source, controller, loop.arm, loop.servo
@@ -248,7 +249,7 @@ def build_diagram(
         extra(wiring)
     diagram = builder.Build()
     diagram.set_name(f"closed_loop_{scenario.controller.kind}")
-    return SimulationDiagram(diagram, wiring, loggers, stop)
+    return SimulationDiagram(diagram, wiring, loggers, monitor, stop)
 
 
 @dataclass
@@ -360,11 +361,14 @@ def simulate(
     logs = {name: logger.FindLog(context) for name, logger in built.loggers.items()}
     servo = built.wiring.servo
     saturation = servo.saturation_in(context) if servo is not None else None
+    # The metrics once, from the logged theta (the monitor only observes).
+    metrics = built.monitor.series(logs["theta"].data().T[: N + 1])
     wall = time.perf_counter() - start
     result = _collect(
         scenario,
         built.wiring.problem,
         logs,
+        metrics,
         N,
         wall,
         times.last(N) if isinstance(controller, ControllerSystem) else solve_times(controller, N),
@@ -403,6 +407,7 @@ def _collect(
     scenario: Scenario,
     problem: ControlProblem,
     logs,
+    metrics: np.ndarray,
     N: int,
     wall: float,
     step_times: np.ndarray,
@@ -410,7 +415,6 @@ def _collect(
 ) -> SimulationResult:
     t = logs["theta"].sample_times()[: N + 1]
     theta = logs["theta"].data().T[: N + 1]
-    metrics = logs["metrics"].data().T[: N + 1]
     # The controller's held state logged at t_n+1 is the command computed at t_n.
     theta_dot_d = logs["theta_dot_d"].data().T[1 : N + 1]
     # [status, solver code] from the Context; the solve time from the side channel.

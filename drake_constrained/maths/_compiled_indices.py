@@ -427,3 +427,46 @@ def world_velocity_residuals(theta, theta_dot, R_pre, p_pre, axes, k, p_KC, D_W,
                     a += D_W[x, r] * Jv_C[x, i]
                 acc += a * theta_dot[s, i]
             out[s, r] = acc
+
+
+@njit(cache=True)
+def world_metrics_series(
+    theta, R_pre, p_pre, axes, k, p_KC, D_W, p_WC0, no_gradient, kink_branch, out
+):
+    """:func:`world_metrics` at every row of ``theta`` (S, n) [rad] into ``out``
+    (S, 5 + m): a run's metrics from its logged joint angles in one call, the same
+    kernel as per sample (the same numbers)."""
+    for s in range(theta.shape[0]):
+        world_metrics(
+            theta[s], R_pre, p_pre, axes, k, p_KC, D_W, p_WC0, no_gradient, kink_branch, out[s]
+        )
+
+
+@njit(cache=True)
+def world_may_stop(q, p_d, R_pre, p_pre, axes, k, p_KC, D_W, p_WC0, error_bound, residual_bound):
+    """Whether the divergence check could fail at q [rad] with the target p_d [m]:
+    q, p_d, p_WE or f not finite, |p_d - p_WE| above ``error_bound`` [m] (with a
+    1e-9 relative margin: Python's ``math.dist`` may round otherwise) or max |f_r|
+    above ``residual_bound`` [m] (``inf``: not checked). The chain's positions only,
+    the same numbers as :func:`world_metrics`' (no singular values: finite
+    Jacobians give finite indices); ``False`` means the check passes."""
+    _, p_E, _, _, p_C, _ = chain_kinematics(q, R_pre, p_pre, axes, k, p_KC)
+    total = 0.0
+    error2 = 0.0
+    for x in range(3):
+        d = p_d[x] - p_E[x]
+        error2 += d * d
+        total += abs(p_d[x]) + abs(p_E[x])
+    for i in range(q.size):
+        total += abs(q[i])
+    worst = 0.0
+    for r in range(D_W.shape[1]):
+        f = 0.0
+        for x in range(3):
+            f += D_W[x, r] * (p_C[x] - p_WC0[x])
+        total += abs(f)
+        worst = max(worst, abs(f))
+    if not np.isfinite(total):
+        return True
+    margin = error_bound * (1.0 - 1e-9)
+    return error2 > margin * margin or worst > residual_bound

@@ -3,8 +3,8 @@ sample.
 
 :class:`DivergenceStop` holds the check. At every control sample t_n = n T it
 reads the tracking error |p_d - p_e| [m] and the holonomic residual f [m] (the
-monitor system's ``metrics`` and the trajectory's ``p_d``, the values the loggers
-record at that sample, so nothing extra is computed) and returns a failed
+monitor's metrics at that sample's theta, those the run's logs hold, and the
+trajectory's ``p_d``) and returns a failed
 ``EventStatus`` when one passes its threshold of
 :class:`~drake_constrained.scenario_data.StopSettings` or is not finite. The Simulator
 then stops (``AdvanceTo`` raises); the stop's time and reason stay on the stop
@@ -43,6 +43,7 @@ class DivergenceStop:
         holonomic: whether f is a position residual (not the ``body`` kind's zeros).
 
     Attributes:
+        holonomic: as given.
         stopped_at_s: the sample time [s] the run stopped at, or ``None``.
         reason: one line saying which threshold was passed and by how much.
     """
@@ -53,7 +54,7 @@ class DivergenceStop:
         self._monitor = monitor
         self._p_d = trajectory.GetOutputPort("p_d")
         self._source = trajectory
-        self._holonomic = holonomic
+        self.holonomic = holonomic
         self.stopped_at_s: float | None = None
         self.reason: str | None = None
         self._contexts = None  # (root, monitor's, trajectory's): bind()
@@ -108,7 +109,7 @@ class DivergenceStop:
                     f"{s.tracking_error:g} m at t = {t:.4f} s"
                 )
         f = values[5:]
-        if s.constraint_residual is not None and self._holonomic and f:
+        if s.constraint_residual is not None and self.holonomic and f:
             worst = max(map(abs, f))
             if worst > s.constraint_residual:
                 return (
@@ -154,19 +155,35 @@ class DivergenceWatch(LeafSystem):
     """A :class:`DivergenceStop` as a system: its check as a periodic publish
     event at every control sample t_n = n T.
 
-    Input ports ``metrics`` (5 + m: the monitor's [p_e, w_k, w_r, f]) and ``p_d``
-    (3) [m, W] (attributes ``metrics_input``, ``p_d_input``); no output, no state.
+    Input ports ``theta`` (n) [rad] (the loop's, as the monitor reads it) and
+    ``p_d`` (3) [m, W] (attributes ``theta_input``, ``p_d_input``); no output, no
+    state. Each sample asks the monitor first whether the check could fail
+    (:meth:`~drake_constrained.systems.monitor.Monitor.may_stop`: the compiled
+    chain's p_e and f, no singular values), and only then computes the metrics
+    and runs the check on them: the same verdict, at the same sample, with the same
+    reason as the check on every sample's metrics (tests/test_divergence.py).
     """
 
-    def __init__(self, stop: DivergenceStop, metrics_size: int):
+    def __init__(self, stop: DivergenceStop, monitor):
         super().__init__()
         self.set_name("divergence_stop")
         self.stop = stop
-        self.metrics_input = self.DeclareVectorInputPort("metrics", metrics_size)
+        self._monitor = monitor
+        s = stop.settings
+        # The screen's bounds [m]: inf where a threshold is off (or f is no residual).
+        self._bounds = (
+            math.inf if s.tracking_error is None else float(s.tracking_error),
+            math.inf
+            if s.constraint_residual is None or not stop.holonomic
+            else float(s.constraint_residual),
+        )
+        self.theta_input = self.DeclareVectorInputPort("theta", monitor.theta_input.size())
         self.p_d_input = self.DeclareVectorInputPort("p_d", 3)
         self.DeclarePeriodicPublishEvent(stop.period, 0.0, self._publish)
 
     def _publish(self, context) -> EventStatus:
-        return self.stop.observe(
-            context.get_time(), self.metrics_input.Eval(context), self.p_d_input.Eval(context)
-        )
+        theta = self.theta_input.Eval(context)
+        p_d = self.p_d_input.Eval(context)
+        if not self._monitor.may_stop(theta, p_d, *self._bounds):
+            return EventStatus.DidNothing()
+        return self.stop.observe(context.get_time(), self._monitor.values(theta), p_d)
