@@ -166,3 +166,36 @@ def test_the_watch_in_the_diagram_stops_where_the_simulator_monitor_stops(loop, 
         assert mine.first_saturated_s == theirs.first_saturated_s
         np.testing.assert_array_equal(mine.torque_over_limit, theirs.torque_over_limit)
         np.testing.assert_array_equal(mine.speed_max, theirs.speed_max)
+
+
+def test_the_watchs_screen_passes_no_sample_the_check_would_stop(arm):
+    # The watch skips the check where the monitor's screen (the compiled chain's
+    # p_e and f) says it passes: at thresholds right at a sample's error or residual
+    # (from Drake's kinematics, not the kernels), and with NaN, the screen must say
+    # "could fail" wherever the check on the full metrics fails.
+    from drake_constrained.systems.controllers import ControlProblem
+    from drake_constrained.systems.monitor import Monitor
+
+    scenario = load_scenario("case1")
+    problem = ControlProblem.create(arm, scenario.constraint, scenario.q0)
+    monitor = Monitor(problem)
+    rng = np.random.default_rng(3)
+    checked = failing = 0
+    for _ in range(40):
+        theta = np.asarray(scenario.q0) + rng.normal(scale=0.3, size=problem.arm.n)
+        cfg = problem.kinematics.at(theta)
+        p_d = cfg.p_WE + rng.normal(scale=0.05, size=3)
+        error = float(np.linalg.norm(p_d - cfg.p_WE))
+        worst = float(np.abs(problem.constraint.residual(cfg)).max())
+        for scale in (1 - 1e-12, 1.0, 1 + 1e-12):
+            settings = StopSettings(error * scale, worst * scale, True)
+            stop = DivergenceStop(settings, 0.01, None, _NoPort(), holonomic=True)
+            fails = stop.check(1.0, monitor.values(theta), p_d) is not None
+            screened = monitor.may_stop(theta, p_d, error * scale, worst * scale)
+            assert screened or not fails
+            checked += 1
+            failing += fails
+    assert 0 < failing < checked  # both verdicts were tried
+    nan = np.full(problem.arm.n, np.nan)
+    assert monitor.may_stop(nan, np.zeros(3), np.inf, np.inf)
+    assert monitor.may_stop(np.asarray(scenario.q0, float), np.full(3, np.nan), np.inf, np.inf)
