@@ -29,7 +29,6 @@ from pydrake.systems.framework import Diagram, DiagramBuilder, LeafSystem
 from pydrake.systems.primitives import LogVectorOutput
 
 from drake_constrained.laws.problem import StepStatus, speed_limit
-from drake_constrained.maths._compiled_indices import world_velocity_residuals
 from drake_constrained.maths.path import PaperPath, PathShape
 from drake_constrained.maths.robot import Arm, load_arm
 from drake_constrained.run_summary import (
@@ -50,7 +49,11 @@ from drake_constrained.systems.controllers import (
 from drake_constrained.systems.controllers.kinematic import KinematicController
 from drake_constrained.systems.controllers.qp import QpController
 from drake_constrained.systems.controllers.sqp import SqpController
-from drake_constrained.systems.divergence import DivergenceStop, DivergenceWatch
+from drake_constrained.systems.divergence import (
+    DivergenceStop,
+    DivergenceWatch,
+    advance_screened,
+)
 from drake_constrained.systems.internal_loop import (
     DrakeServo,
     Saturation,
@@ -91,6 +94,9 @@ class SimulationDiagram:
     monitor: Monitor
     #: The run's divergence stop when the diagram watches it (``watch_divergence``).
     stop: DivergenceStop | None = None
+    #: No watch in the diagram: the logs are screened (systems/divergence.py
+    #: advance_screened), and a run that could fail is run again with the watch.
+    screened: bool = False
 
 
 def make_path(scenario: Scenario, problem: ControlProblem) -> PaperPath:
@@ -111,12 +117,15 @@ def build_diagram(
     extras: Sequence[Extra] = (),
     controller_factory: ControllerFactory | None = None,
     watch_divergence: bool = False,
+    screen: bool = False,
 ) -> SimulationDiagram:
     """Wire the closed loop of ``scenario``; ``arm`` reuses an already loaded model,
     ``controller_factory`` replaces the scenario's controller; ``watch_divergence``
     adds the scenario's ``stop`` checks (when any is on) as a
     :class:`~drake_constrained.systems.divergence.DivergenceWatch` (the diagram's
-    Simulator then stops at the sample that fails them: :func:`simulate`)."""
+    Simulator then stops at the sample that fails them: :func:`simulate`); with
+    ``screen`` not where the monitor screens the logs instead
+    (:attr:`SimulationDiagram.screened`)."""
     arm = arm if arm is not None else load_arm(scenario.robot)
     problem = ControlProblem.create(arm, scenario.constraint, scenario.q0)
     T = scenario.period
@@ -234,11 +243,13 @@ def build_diagram(
     for name, logger in loggers.items():
         logger.set_name(f"log_{name}")
     stop = None
+    screened = False
     if watch_divergence:
         stop = DivergenceStop(
             scenario.stop, T, monitor, source, holonomic=problem.constraint.holonomic
         )
-        if stop.active:
+        screened = screen and stop.active and monitor.screens
+        if stop.active and not screened:
             watch = builder.AddSystem(DivergenceWatch(stop, monitor))
             builder.Connect(loop.theta, watch.theta_input)
             builder.Connect(source.GetOutputPort("p_d"), watch.p_d_input)
@@ -249,7 +260,7 @@ def build_diagram(
         extra(wiring)
     diagram = builder.Build()
     diagram.set_name(f"closed_loop_{scenario.controller.kind}")
-    return SimulationDiagram(diagram, wiring, loggers, monitor, stop)
+    return SimulationDiagram(diagram, wiring, loggers, monitor, stop, screened)
 
 
 @dataclass
@@ -283,19 +294,8 @@ class SimulationResult:
     velocity_residual_predicted: np.ndarray | None = None
 
     def arrays(self) -> dict[str, np.ndarray]:
-        names = (
-            "t",
-            "theta",
-            "p_d",
-            "p_e",
-            "w_k",
-            "w_r",
-            "f",
-            "theta_dot_d",
-            "status",
-            "velocity_residual",
-            "velocity_residual_predicted",
-        )
+        names = "t theta p_d p_e w_k w_r f theta_dot_d status velocity_residual".split()
+        names.append("velocity_residual_predicted")
         return {name: getattr(self, name) for name in names if getattr(self, name) is not None}
 
 
@@ -317,46 +317,14 @@ def simulate(
     """
     start = time.perf_counter()
     from_dict(to_dict(scenario))  # a scenario built in Python gets the file's data checks
-    built = build_diagram(
-        scenario,
-        arm=arm,
-        extras=extras,
-        controller_factory=controller_factory,
-        watch_divergence=True,
-    )
-    simulator = Simulator(built.diagram)
-    # The command is constant over each period: explicit Euler at T is exact for the
-    # ideal loop, and the dynamic loop has only discrete state.
-    ResetIntegratorFromFlags(simulator, "explicit_euler", scenario.period)
-    if realtime_rate > 0:
-        simulator.set_target_realtime_rate(realtime_rate)
-    # The stop's checks run in the diagram, at the control samples only
-    # (systems/divergence.py).
-    stop = built.stop
-    N = scenario.steps
-    t_f = N * scenario.period
-    # This run's step times and reports, on no system: the controller only adds to them.
-    times = StepTimes()
-    controller = built.wiring.controller
-    timing = (
-        controller.timed_into(times)
-        if isinstance(controller, ControllerSystem)
-        else contextlib.nullcontext()
-    )
-    with timing:
-        simulator.Initialize()
-        try:
-            if progress is None:
-                simulator.AdvanceTo(t_f)
-            else:
-                chunks = 20
-                for i in range(1, chunks + 1):
-                    simulator.AdvanceTo(t_f * i / chunks)
-                    progress(i / chunks)
-        except RuntimeError:
-            if stop.stopped_at_s is None:
-                raise
-            N = stop.steps()  # the logs end at the sample that failed
+    # Without extras, progress or pacing the stop's checks screen the logs (the
+    # same runs, less Python a step); a run that could fail runs again, watched.
+    screen = not extras and progress is None and realtime_rate <= 0 and not controller_factory
+    run = _advance(scenario, arm, extras, progress, controller_factory, realtime_rate, screen)
+    if run is None:
+        run = _advance(scenario, arm, extras, progress, controller_factory, realtime_rate, False)
+    built, simulator, N, times = run
+    stop, controller = built.stop, built.wiring.controller
     context = simulator.get_context()
     logs = {name: logger.FindLog(context) for name, logger in built.loggers.items()}
     servo = built.wiring.servo
@@ -367,6 +335,7 @@ def simulate(
     result = _collect(
         scenario,
         built.wiring.problem,
+        built.monitor,
         logs,
         metrics,
         N,
@@ -390,6 +359,60 @@ def simulate(
     return result
 
 
+def _advance(scenario, arm, extras, progress, controller_factory, realtime_rate, screen):
+    """The run of :func:`simulate` to its end or its stop: (the diagram, its
+    Simulator, the control steps done, their times); ``None`` where the screened
+    logs (``screen``: :func:`~drake_constrained.systems.divergence.advance_screened`)
+    say a sample could fail the stop's checks."""
+    built = build_diagram(
+        scenario,
+        arm=arm,
+        extras=extras,
+        controller_factory=controller_factory,
+        watch_divergence=True,
+        screen=screen,
+    )
+    simulator = Simulator(built.diagram)
+    # The command is constant over each period: explicit Euler at T is exact for the
+    # ideal loop, and the dynamic loop has only discrete state.
+    ResetIntegratorFromFlags(simulator, "explicit_euler", scenario.period)
+    if realtime_rate > 0:
+        simulator.set_target_realtime_rate(realtime_rate)
+    # The stop's checks run in the diagram, at the control samples only
+    # (systems/divergence.py), or on the logs (screened).
+    stop = built.stop
+    N = scenario.steps
+    t_f = N * scenario.period
+    # This run's step times and reports, on no system: the controller only adds to them.
+    times = StepTimes()
+    controller = built.wiring.controller
+    timing = (
+        controller.timed_into(times)
+        if isinstance(controller, ControllerSystem)
+        else contextlib.nullcontext()
+    )
+    with timing:
+        simulator.Initialize()
+        if built.screened:
+            passed = advance_screened(
+                simulator, N, scenario.period, built.loggers, built.monitor, stop
+            )
+            return (built, simulator, N, times) if passed else None
+        try:
+            if progress is None:
+                simulator.AdvanceTo(t_f)
+            else:
+                chunks = 20
+                for i in range(1, chunks + 1):
+                    simulator.AdvanceTo(t_f * i / chunks)
+                    progress(i / chunks)
+        except RuntimeError:
+            if stop.stopped_at_s is None:
+                raise
+            N = stop.steps()  # the logs end at the sample that failed
+    return built, simulator, N, times
+
+
 def solve_times(controller, steps: int) -> np.ndarray:
     """The wall-clock time [s] of each of the last ``steps`` control steps of a
     diagram run outside :func:`simulate` (a Simulator of one's own: the
@@ -406,6 +429,7 @@ def solve_times(controller, steps: int) -> np.ndarray:
 def _collect(
     scenario: Scenario,
     problem: ControlProblem,
+    monitor: Monitor,
     logs,
     metrics: np.ndarray,
     N: int,
@@ -419,36 +443,8 @@ def _collect(
     theta_dot_d = logs["theta_dot_d"].data().T[1 : N + 1]
     # [status, solver code] from the Context; the solve time from the side channel.
     status = np.column_stack([logs["status"].data().T[1 : N + 1, :2], step_times])
-    constraint = problem.constraint
-    k = problem.arm.k
-    if constraint.world_directions:
-        # One compiled pass over the run (Drake's kinematics per sample took longer
-        # than the rest of the summary). Writable copies: the logs are read-only, and
-        # a read-only array is another signature to compile.
-        velocity_residual = np.empty((len(theta_dot_d), constraint.m))
-        world_velocity_residuals(
-            np.array(theta),
-            np.array(theta_dot_d),
-            *problem.chain,  # R_pre, p_pre, axes, k, p_KC: the kernels' order
-            constraint.D_W_contiguous,
-            velocity_residual,
-        )
-    else:
-        velocity_residual = np.array(
-            [
-                constraint.jacobian(problem.kinematics.at(q)) @ qd[:k]
-                for q, qd in zip(theta[:-1], theta_dot_d, strict=True)
-            ]
-        ).reshape(len(theta_dot_d), constraint.m)
-    predicted = None
-    if not constraint.holonomic:
-        T = scenario.period
-        predicted = np.array(
-            [
-                constraint.jacobian(problem.kinematics.at(q + T * qd)) @ qd[:k]
-                for q, qd in zip(theta[:-1], theta_dot_d, strict=True)
-            ]
-        ).reshape(len(theta_dot_d), constraint.m)
+    # A(theta_n) theta_dot_d[n][:k], and for the body kind also at the predicted theta.
+    velocity_residual, predicted = monitor.velocity_residuals(theta, theta_dot_d, scenario.period)
     result = SimulationResult(
         scenario=scenario,
         t=t,

@@ -199,3 +199,38 @@ def test_the_watchs_screen_passes_no_sample_the_check_would_stop(arm):
     nan = np.full(problem.arm.n, np.nan)
     assert monitor.may_stop(nan, np.zeros(3), np.inf, np.inf)
     assert monitor.may_stop(np.asarray(scenario.q0, float), np.full(3, np.nan), np.inf, np.inf)
+
+
+@pytest.mark.parametrize("loop", ["ideal", "dynamic"])
+def test_a_screened_run_is_the_watched_run(loop):
+    # simulate() screens the logs in stretches of steps (no watch in the diagram);
+    # the same scenario with the watch, advanced in one AdvanceTo, logs the same.
+    from pydrake.systems.analysis import ResetIntegratorFromFlags, Simulator
+
+    from drake_constrained.simulation import build_diagram
+
+    scenario = load_scenario(
+        "case1", {"controller.kind": "sqp", "duration": 1.33, "internal_loop.kind": loop}
+    )
+    screened = simulate(scenario=scenario)
+    assert not screened.summary.stopped
+    built = build_diagram(scenario, watch_divergence=True)
+    assert not built.screened
+    assert built.diagram.HasSubsystemNamed("divergence_stop")
+    simulator = Simulator(built.diagram)
+    ResetIntegratorFromFlags(simulator, "explicit_euler", scenario.period)
+    simulator.Initialize()
+    simulator.AdvanceTo(scenario.steps * scenario.period)
+    context = simulator.get_context()
+    for name, expected in (
+        ("theta", screened.theta),
+        ("p_d", screened.p_d),
+        ("theta_dot_d", np.vstack([np.zeros((1, 7)), screened.theta_dot_d])),
+    ):
+        np.testing.assert_array_equal(built.loggers[name].FindLog(context).data().T, expected)
+    # The metrics computed at the end from the logs are the monitor's port's values.
+    monitor = built.monitor
+    last = monitor.metrics_output.Eval(monitor.GetMyContextFromRoot(context))
+    np.testing.assert_array_equal(last[:3], screened.p_e[-1])
+    np.testing.assert_array_equal(last[3:5], [screened.w_k[-1], screened.w_r[-1]])
+    np.testing.assert_array_equal(last[5:], screened.f[-1])

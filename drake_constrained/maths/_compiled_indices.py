@@ -470,3 +470,17 @@ def world_may_stop(q, p_d, R_pre, p_pre, axes, k, p_KC, D_W, p_WC0, error_bound,
         return True
     margin = error_bound * (1.0 - 1e-9)
     return error2 > margin * margin or worst > residual_bound
+
+
+@njit(cache=True)
+def world_first_may_stop(
+    theta, p_d, start, R_pre, p_pre, axes, k, p_KC, D_W, p_WC0, error_bound, residual_bound
+):
+    """The first row s >= ``start`` of ``theta`` (S, n) [rad] and ``p_d`` (S, 3) [m]
+    where :func:`world_may_stop` says the divergence check could fail, or -1."""
+    for s in range(start, theta.shape[0]):
+        if world_may_stop(
+            theta[s], p_d[s], R_pre, p_pre, axes, k, p_KC, D_W, p_WC0, error_bound, residual_bound
+        ):
+            return s
+    return -1

@@ -70,6 +70,19 @@ class DivergenceStop:
         )
 
     @property
+    def bounds(self) -> tuple[float, float]:
+        """The screen's bounds [m] (:meth:`~drake_constrained.systems.monitor.Monitor.
+        may_stop`): the tracking error's and the residual's thresholds, ``inf``
+        where one is off (or f is no position residual)."""
+        s = self.settings
+        return (
+            math.inf if s.tracking_error is None else float(s.tracking_error),
+            math.inf
+            if s.constraint_residual is None or not self.holonomic
+            else float(s.constraint_residual),
+        )
+
+    @property
     def active(self) -> bool:
         """Whether any check is on (otherwise the monitor need not be set)."""
         s = self.settings
@@ -169,14 +182,7 @@ class DivergenceWatch(LeafSystem):
         self.set_name("divergence_stop")
         self.stop = stop
         self._monitor = monitor
-        s = stop.settings
-        # The screen's bounds [m]: inf where a threshold is off (or f is no residual).
-        self._bounds = (
-            math.inf if s.tracking_error is None else float(s.tracking_error),
-            math.inf
-            if s.constraint_residual is None or not stop.holonomic
-            else float(s.constraint_residual),
-        )
+        self._bounds = stop.bounds
         self.theta_input = self.DeclareVectorInputPort("theta", monitor.theta_input.size())
         self.p_d_input = self.DeclareVectorInputPort("p_d", 3)
         self.DeclarePeriodicPublishEvent(stop.period, 0.0, self._publish)
@@ -187,3 +193,34 @@ class DivergenceWatch(LeafSystem):
         if not self._monitor.may_stop(theta, p_d, *self._bounds):
             return EventStatus.DidNothing()
         return self.stop.observe(context.get_time(), self._monitor.values(theta), p_d)
+
+
+def advance_screened(simulator, steps: int, period: float, logs, monitor, stop) -> bool:
+    """Advance ``simulator`` (initialised, its diagram without a
+    :class:`DivergenceWatch`) to t = ``steps`` T [s] in stretches of 8, 16, 32, ...
+    control steps, ending at control samples, and after each screen the samples
+    logged since (``logs``: the ``theta`` and ``p_d`` loggers; the monitor's
+    :meth:`~drake_constrained.systems.monitor.Monitor.first_may_stop` with
+    ``stop``'s bounds, one compiled call a stretch instead of a Python event a step).
+
+    ``True``: every sample passes the check, so the run is the one a watch would
+    have let through, bit for bit (the check only reads). ``False``: a sample could
+    fail, or the run raised: the caller runs it again with the watch, which stops
+    at the sample that fails (the stretch run past it is discarded)."""
+    context = simulator.get_context()
+    done = screened = 0
+    stretch = 8
+    try:
+        while done < steps:
+            done = min(steps, done + stretch)
+            stretch *= 2
+            # done * T: the control sample's time as Drake's periodic events have it.
+            simulator.AdvanceTo(done * period)
+            theta = logs["theta"].FindLog(context).data().T
+            p_d = logs["p_d"].FindLog(context).data().T
+            if monitor.first_may_stop(theta, p_d, screened, *stop.bounds) is not None:
+                return False
+            screened = theta.shape[0]
+    except Exception:  # e.g. a diverged run's NaN: the watched run says what happened
+        return False
+    return True

@@ -6,9 +6,11 @@ import numpy as np
 from pydrake.systems.framework import LeafSystem
 
 from drake_constrained.maths._compiled_indices import (
+    world_first_may_stop,
     world_may_stop,
     world_metrics,
     world_metrics_series,
+    world_velocity_residuals,
 )
 from drake_constrained.maths.indices import constrained_jacobian, manipulability
 from drake_constrained.systems.controllers import ControlProblem
@@ -99,3 +101,68 @@ class Monitor(LeafSystem):
         if arguments is None:
             return True
         return world_may_stop(theta, p_d, *arguments, error_bound, residual_bound)
+
+    @property
+    def screens(self) -> bool:
+        """Whether :meth:`may_stop` and :meth:`first_may_stop` screen (the kinds with
+        the compiled chain) rather than always answer ``True``."""
+        return self._chain_arguments is not None
+
+    def first_may_stop(
+        self,
+        theta: np.ndarray,
+        p_d: np.ndarray,
+        start: int,
+        error_bound: float,
+        residual_bound: float,
+    ) -> int | None:
+        """The first sample s >= ``start`` of the series ``theta`` (S, n) [rad] and
+        ``p_d`` (S, 3) [m] where :meth:`may_stop` is ``True``, or ``None``: one
+        compiled call over the samples."""
+        arguments = self._chain_arguments
+        if arguments is None:
+            return start if start < len(theta) else None
+        s = world_first_may_stop(
+            np.array(theta, dtype=float, order="C"),
+            np.array(p_d, dtype=float, order="C"),
+            start,
+            *arguments,
+            error_bound,
+            residual_bound,
+        )
+        return None if s < 0 else int(s)
+
+    def velocity_residuals(
+        self, theta: np.ndarray, theta_dot_d: np.ndarray, period: float
+    ) -> tuple[np.ndarray, np.ndarray | None]:
+        """A(theta_n) theta_dot_d[n][:k] [m/s] (N, m) over a run's logs, ``theta``
+        (N + 1, n) [rad] and ``theta_dot_d`` (N, n) [rad/s]; for the ``body`` kind
+        also A(theta_n + T theta_dot_d[n]) theta_dot_d[n][:k] at the configuration
+        the step is predicted to reach (T = ``period`` [s]), else ``None``."""
+        problem = self._problem
+        constraint = problem.constraint
+        k, m = problem.arm.k, self.m
+        if self._chain_arguments is not None:
+            # One compiled pass over the run (Drake's kinematics per sample took
+            # longer than the rest of the summary). Writable copies: the logs are
+            # read-only, and a read-only array is another signature to compile.
+            residual = np.empty((len(theta_dot_d), m))
+            world_velocity_residuals(
+                np.array(theta), np.array(theta_dot_d), *self._chain_arguments[:-1], residual
+            )
+        else:
+            residual = np.array(
+                [
+                    constraint.jacobian(problem.kinematics.at(q)) @ qd[:k]
+                    for q, qd in zip(theta[:-1], theta_dot_d, strict=True)
+                ]
+            ).reshape(len(theta_dot_d), m)
+        if constraint.holonomic:
+            return residual, None
+        predicted = np.array(
+            [
+                constraint.jacobian(problem.kinematics.at(q + period * qd)) @ qd[:k]
+                for q, qd in zip(theta[:-1], theta_dot_d, strict=True)
+            ]
+        ).reshape(len(theta_dot_d), m)
+        return residual, predicted
