@@ -90,7 +90,7 @@ class SimulationDiagram:
     diagram: Diagram
     wiring: Wiring
     loggers: dict[str, object]
-    #: The metrics of the run, from its logged theta (:meth:`Monitor.series`).
+    #: The run's metrics from its logs (:meth:`Monitor.fill`).
     monitor: Monitor
     #: The run's divergence stop when the diagram watches it (``watch_divergence``).
     stop: DivergenceStop | None = None
@@ -248,7 +248,7 @@ def build_diagram(
         stop = DivergenceStop(
             scenario.stop, T, monitor, source, holonomic=problem.constraint.holonomic
         )
-        screened = screen and stop.active and monitor.screens
+        screened = screen and stop.active and monitor.compiled
         if stop.active and not screened:
             watch = builder.AddSystem(DivergenceWatch(stop, monitor))
             builder.Connect(loop.theta, watch.theta_input)
@@ -323,21 +323,24 @@ def simulate(
     run = _advance(scenario, arm, extras, progress, controller_factory, realtime_rate, screen)
     if run is None:
         run = _advance(scenario, arm, extras, progress, controller_factory, realtime_rate, False)
-    built, simulator, N, times = run
+    built, simulator, N, times, series = run
     stop, controller = built.stop, built.wiring.controller
     context = simulator.get_context()
     logs = {name: logger.FindLog(context) for name, logger in built.loggers.items()}
     servo = built.wiring.servo
     saturation = servo.saturation_in(context) if servo is not None else None
-    # The metrics once, from the logged theta (the monitor only observes).
-    metrics = built.monitor.series(logs["theta"].data().T[: N + 1])
+    if series is None:  # the metrics once, from the logs (the monitor only observes)
+        m = built.monitor.m
+        series = np.empty((N + 1, 5 + m)), np.empty((N, m))
+        theta, theta_dot_d = (logs[name].data().T[: N + 1] for name in ("theta", "theta_dot_d"))
+        built.monitor.fill(theta, theta_dot_d[1:], 0, 0, *series)
     wall = time.perf_counter() - start
     result = _collect(
         scenario,
         built.wiring.problem,
         built.monitor,
         logs,
-        metrics,
+        series,
         N,
         wall,
         times.last(N) if isinstance(controller, ControllerSystem) else solve_times(controller, N),
@@ -361,7 +364,8 @@ def simulate(
 
 def _advance(scenario, arm, extras, progress, controller_factory, realtime_rate, screen):
     """The run of :func:`simulate` to its end or its stop: (the diagram, its
-    Simulator, the control steps done, their times); ``None`` where the screened
+    Simulator, the control steps done, their times, the metrics and velocity
+    residuals where the screen computed them, else ``None``); ``None`` where the screened
     logs (``screen``: :func:`~drake_constrained.systems.divergence.advance_screened`)
     say a sample could fail the stop's checks."""
     built = build_diagram(
@@ -394,10 +398,10 @@ def _advance(scenario, arm, extras, progress, controller_factory, realtime_rate,
     with timing:
         simulator.Initialize()
         if built.screened:
-            passed = advance_screened(
+            series = advance_screened(
                 simulator, N, scenario.period, built.loggers, built.monitor, stop
             )
-            return (built, simulator, N, times) if passed else None
+            return None if series is None else (built, simulator, N, times, series)
         try:
             if progress is None:
                 simulator.AdvanceTo(t_f)
@@ -410,7 +414,7 @@ def _advance(scenario, arm, extras, progress, controller_factory, realtime_rate,
             if stop.stopped_at_s is None:
                 raise
             N = stop.steps()  # the logs end at the sample that failed
-    return built, simulator, N, times
+    return built, simulator, N, times, None
 
 
 def solve_times(controller, steps: int) -> np.ndarray:
@@ -431,7 +435,7 @@ def _collect(
     problem: ControlProblem,
     monitor: Monitor,
     logs,
-    metrics: np.ndarray,
+    series: tuple[np.ndarray, np.ndarray],
     N: int,
     wall: float,
     step_times: np.ndarray,
@@ -444,7 +448,8 @@ def _collect(
     # [status, solver code] from the Context; the solve time from the side channel.
     status = np.column_stack([logs["status"].data().T[1 : N + 1, :2], step_times])
     # A(theta_n) theta_dot_d[n][:k], and for the body kind also at the predicted theta.
-    velocity_residual, predicted = monitor.velocity_residuals(theta, theta_dot_d, scenario.period)
+    metrics, velocity_residual = series
+    predicted = monitor.predicted_residuals(theta, theta_dot_d, scenario.period)
     result = SimulationResult(
         scenario=scenario,
         t=t,

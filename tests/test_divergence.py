@@ -168,11 +168,11 @@ def test_the_watch_in_the_diagram_stops_where_the_simulator_monitor_stops(loop, 
         np.testing.assert_array_equal(mine.speed_max, theirs.speed_max)
 
 
-def test_the_watchs_screen_passes_no_sample_the_check_would_stop(arm):
-    # The watch skips the check where the monitor's screen (the compiled chain's
-    # p_e and f) says it passes: at thresholds right at a sample's error or residual
-    # (from Drake's kinematics, not the kernels), and with NaN, the screen must say
-    # "could fail" wherever the check on the full metrics fails.
+def test_the_screen_passes_no_sample_the_check_would_stop(arm):
+    # simulate() skips the check where the monitor's screen of the logged metrics
+    # (Monitor.first_may_stop) says it passes: at thresholds right at a sample's
+    # error or residual (from Drake's kinematics, not the kernels), and with NaN, the
+    # screen must flag every sample where the check on its metrics fails.
     from drake_constrained.systems.controllers import ControlProblem
     from drake_constrained.systems.monitor import Monitor
 
@@ -187,18 +187,27 @@ def test_the_watchs_screen_passes_no_sample_the_check_would_stop(arm):
         p_d = cfg.p_WE + rng.normal(scale=0.05, size=3)
         error = float(np.linalg.norm(p_d - cfg.p_WE))
         worst = float(np.abs(problem.constraint.residual(cfg)).max())
+        values = monitor.values(theta)
+        # The sample among passing neighbours: the screen names its row or none.
+        calm = values.copy()
+        calm[5:] = 0.0
+        metrics = np.vstack([calm, values, calm])
+        targets = np.vstack([values[:3], p_d, values[:3]])
         for scale in (1 - 1e-12, 1.0, 1 + 1e-12):
             settings = StopSettings(error * scale, worst * scale, True)
             stop = DivergenceStop(settings, 0.01, None, _NoPort(), holonomic=True)
-            fails = stop.check(1.0, monitor.values(theta), p_d) is not None
-            screened = monitor.may_stop(theta, p_d, error * scale, worst * scale)
-            assert screened or not fails
+            fails = stop.check(1.0, values, p_d) is not None
+            first = monitor.first_may_stop(metrics, targets, 0, *stop.bounds)
+            assert first == 1 or (first is None and not fails)
+            assert monitor.first_may_stop(metrics, targets, 2, *stop.bounds) is None
             checked += 1
             failing += fails
     assert 0 < failing < checked  # both verdicts were tried
-    nan = np.full(problem.arm.n, np.nan)
-    assert monitor.may_stop(nan, np.zeros(3), np.inf, np.inf)
-    assert monitor.may_stop(np.asarray(scenario.q0, float), np.full(3, np.nan), np.inf, np.inf)
+    nan = np.full((1, 5 + monitor.m), np.nan)
+    assert monitor.first_may_stop(nan, np.zeros((1, 3)), 0, np.inf, np.inf) == 0
+    finite = monitor.values(np.asarray(scenario.q0, float))[None]
+    assert monitor.first_may_stop(finite, np.full((1, 3), np.nan), 0, np.inf, np.inf) == 0
+    assert monitor.first_may_stop(finite, finite[:, :3], 0, np.inf, np.inf) is None
 
 
 @pytest.mark.parametrize("loop", ["ideal", "dynamic"])

@@ -412,75 +412,54 @@ def world_metrics(q, R_pre, p_pre, axes, k, p_KC, D_W, p_WC0, no_gradient, kink_
 
 
 @njit(cache=True)
-def world_velocity_residuals(theta, theta_dot, R_pre, p_pre, axes, k, p_KC, D_W, out):
-    """A(theta_s) theta_dot_s[:k] [m/s] for each sample s into ``out`` (S, m), with
-    A = D_W^T Jv_WC (W) from the compiled chain: theta (>= S, n) [rad], theta_dot
-    (S, n) [rad/s]."""
+def world_run_series(
+    theta,
+    theta_dot,
+    start,
+    residual_start,
+    R_pre,
+    p_pre,
+    axes,
+    k,
+    p_KC,
+    D_W,
+    p_WC0,
+    no_gradient,
+    kink_branch,
+    metrics,
+    residual,
+):
+    """A run's metrics and velocity residuals from its logs, the chain evaluated
+    once a sample: ``metrics[s]`` (5 + m) as :func:`world_metrics` at ``theta[s]``
+    (S, n) [rad] for ``start`` <= s < S, and ``residual[s]`` (m) = A(theta_s)
+    theta_dot_s[:k] [m/s] with A = D_W^T Jv_WC (W) for ``residual_start`` <= s <
+    len(theta_dot) (``theta_dot`` (<= S, n) [rad/s]). The same numbers as
+    :func:`world_metrics` per sample (the same kernels, the same order)."""
+    n = theta.shape[1]
     m = D_W.shape[1]
-    for s in range(theta_dot.shape[0]):
-        Jv_C = chain_kinematics(theta[s], R_pre, p_pre, axes, k, p_KC)[5]
-        for r in range(m):
-            acc = 0.0
-            for i in range(k):
-                a = 0.0
-                for x in range(3):
-                    a += D_W[x, r] * Jv_C[x, i]
-                acc += a * theta_dot[s, i]
-            out[s, r] = acc
-
-
-@njit(cache=True)
-def world_metrics_series(
-    theta, R_pre, p_pre, axes, k, p_KC, D_W, p_WC0, no_gradient, kink_branch, out
-):
-    """:func:`world_metrics` at every row of ``theta`` (S, n) [rad] into ``out``
-    (S, 5 + m): a run's metrics from its logged joint angles in one call, the same
-    kernel as per sample (the same numbers)."""
-    for s in range(theta.shape[0]):
-        world_metrics(
-            theta[s], R_pre, p_pre, axes, k, p_KC, D_W, p_WC0, no_gradient, kink_branch, out[s]
+    unused = np.empty(n)
+    for s in range(min(start, residual_start), theta.shape[0]):
+        Z, p_E, Jv_E, J_kp, p_C, Jv_C = chain_kinematics(theta[s], R_pre, p_pre, axes, k, p_KC)
+        if residual_start <= s < theta_dot.shape[0]:
+            for r in range(m):
+                acc = 0.0
+                for i in range(k):
+                    a = 0.0
+                    for x in range(3):
+                        a += D_W[x, r] * Jv_C[x, i]
+                    acc += a * theta_dot[s, i]
+                residual[s, r] = acc
+        if s < start:
+            continue
+        wk, wr = world_indices(
+            Z, Jv_E, J_kp, Jv_C, D_W, no_gradient, no_gradient, kink_branch, unused, unused
         )
-
-
-@njit(cache=True)
-def world_may_stop(q, p_d, R_pre, p_pre, axes, k, p_KC, D_W, p_WC0, error_bound, residual_bound):
-    """Whether the divergence check could fail at q [rad] with the target p_d [m]:
-    q, p_d, p_WE or f not finite, |p_d - p_WE| above ``error_bound`` [m] (with a
-    1e-9 relative margin: Python's ``math.dist`` may round otherwise) or max |f_r|
-    above ``residual_bound`` [m] (``inf``: not checked). The chain's positions only,
-    the same numbers as :func:`world_metrics`' (no singular values: finite
-    Jacobians give finite indices); ``False`` means the check passes."""
-    _, p_E, _, _, p_C, _ = chain_kinematics(q, R_pre, p_pre, axes, k, p_KC)
-    total = 0.0
-    error2 = 0.0
-    for x in range(3):
-        d = p_d[x] - p_E[x]
-        error2 += d * d
-        total += abs(p_d[x]) + abs(p_E[x])
-    for i in range(q.size):
-        total += abs(q[i])
-    worst = 0.0
-    for r in range(D_W.shape[1]):
-        f = 0.0
         for x in range(3):
-            f += D_W[x, r] * (p_C[x] - p_WC0[x])
-        total += abs(f)
-        worst = max(worst, abs(f))
-    if not np.isfinite(total):
-        return True
-    margin = error_bound * (1.0 - 1e-9)
-    return error2 > margin * margin or worst > residual_bound
-
-
-@njit(cache=True)
-def world_first_may_stop(
-    theta, p_d, start, R_pre, p_pre, axes, k, p_KC, D_W, p_WC0, error_bound, residual_bound
-):
-    """The first row s >= ``start`` of ``theta`` (S, n) [rad] and ``p_d`` (S, 3) [m]
-    where :func:`world_may_stop` says the divergence check could fail, or -1."""
-    for s in range(start, theta.shape[0]):
-        if world_may_stop(
-            theta[s], p_d[s], R_pre, p_pre, axes, k, p_KC, D_W, p_WC0, error_bound, residual_bound
-        ):
-            return s
-    return -1
+            metrics[s, x] = p_E[x]
+        metrics[s, 3] = wk
+        metrics[s, 4] = wr
+        for r in range(m):
+            f = 0.0
+            for x in range(3):
+                f += D_W[x, r] * (p_C[x] - p_WC0[x])
+            metrics[s, 5 + r] = f

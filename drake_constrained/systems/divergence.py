@@ -170,11 +170,8 @@ class DivergenceWatch(LeafSystem):
 
     Input ports ``theta`` (n) [rad] (the loop's, as the monitor reads it) and
     ``p_d`` (3) [m, W] (attributes ``theta_input``, ``p_d_input``); no output, no
-    state. Each sample asks the monitor first whether the check could fail
-    (:meth:`~drake_constrained.systems.monitor.Monitor.may_stop`: the compiled
-    chain's p_e and f, no singular values), and only then computes the metrics
-    and runs the check on them: the same verdict, at the same sample, with the same
-    reason as the check on every sample's metrics (tests/test_divergence.py).
+    state. The check reads the monitor's metrics at theta
+    (:meth:`~drake_constrained.systems.monitor.Monitor.values`).
     """
 
     def __init__(self, stop: DivergenceStop, monitor):
@@ -182,33 +179,35 @@ class DivergenceWatch(LeafSystem):
         self.set_name("divergence_stop")
         self.stop = stop
         self._monitor = monitor
-        self._bounds = stop.bounds
         self.theta_input = self.DeclareVectorInputPort("theta", monitor.theta_input.size())
         self.p_d_input = self.DeclareVectorInputPort("p_d", 3)
         self.DeclarePeriodicPublishEvent(stop.period, 0.0, self._publish)
 
     def _publish(self, context) -> EventStatus:
-        theta = self.theta_input.Eval(context)
-        p_d = self.p_d_input.Eval(context)
-        if not self._monitor.may_stop(theta, p_d, *self._bounds):
-            return EventStatus.DidNothing()
-        return self.stop.observe(context.get_time(), self._monitor.values(theta), p_d)
+        metrics = self._monitor.values(self.theta_input.Eval(context))
+        return self.stop.observe(context.get_time(), metrics, self.p_d_input.Eval(context))
 
 
-def advance_screened(simulator, steps: int, period: float, logs, monitor, stop) -> bool:
+def advance_screened(simulator, steps: int, period: float, logs, monitor, stop):
     """Advance ``simulator`` (initialised, its diagram without a
     :class:`DivergenceWatch`) to t = ``steps`` T [s] in stretches of 8, 16, 32, ...
-    control steps, ending at control samples, and after each screen the samples
-    logged since (``logs``: the ``theta`` and ``p_d`` loggers; the monitor's
-    :meth:`~drake_constrained.systems.monitor.Monitor.first_may_stop` with
-    ``stop``'s bounds, one compiled call a stretch instead of a Python event a step).
+    control steps, ending at control samples; after each, the monitor computes the
+    metrics and velocity residuals of the samples logged since
+    (:meth:`~drake_constrained.systems.monitor.Monitor.fill`; ``logs``: the
+    ``theta``, ``p_d`` and ``theta_dot_d`` loggers) and screens them against
+    ``stop``'s thresholds (:meth:`~drake_constrained.systems.monitor.Monitor.
+    first_may_stop`): a few compiled and numpy calls a stretch instead of a Python
+    event a step, and the run's metrics computed once.
 
-    ``True``: every sample passes the check, so the run is the one a watch would
-    have let through, bit for bit (the check only reads). ``False``: a sample could
+    Returns the run's (metrics (steps + 1, 5 + m), velocity residuals (steps, m))
+    where every sample passes the check: the run is the one a watch would have let
+    through, bit for bit (the check only reads). ``None`` where a sample could
     fail, or the run raised: the caller runs it again with the watch, which stops
     at the sample that fails (the stretch run past it is discarded)."""
     context = simulator.get_context()
-    done = screened = 0
+    metrics = np.empty((steps + 1, 5 + monitor.m))
+    residual = np.empty((steps, monitor.m))
+    done = screened = residual_done = 0
     stretch = 8
     try:
         while done < steps:
@@ -217,10 +216,14 @@ def advance_screened(simulator, steps: int, period: float, logs, monitor, stop) 
             # done * T: the control sample's time as Drake's periodic events have it.
             simulator.AdvanceTo(done * period)
             theta = logs["theta"].FindLog(context).data().T
+            # The command logged at t_s+1 is the one computed at t_s.
+            theta_dot_d = logs["theta_dot_d"].FindLog(context).data().T[1:]
+            monitor.fill(theta, theta_dot_d, screened, residual_done, metrics, residual)
             p_d = logs["p_d"].FindLog(context).data().T
-            if monitor.first_may_stop(theta, p_d, screened, *stop.bounds) is not None:
-                return False
-            screened = theta.shape[0]
+            suspect = monitor.first_may_stop(metrics[: len(theta)], p_d, screened, *stop.bounds)
+            if suspect is not None:
+                return None
+            screened, residual_done = len(theta), len(theta_dot_d)
     except Exception:  # e.g. a diverged run's NaN: the watched run says what happened
-        return False
-    return True
+        return None
+    return metrics, residual
