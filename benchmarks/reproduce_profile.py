@@ -62,6 +62,8 @@ PHASES = (
 )
 
 SIMULATE = "simulate (drake_constrained/simulation.py"
+#: Frames between simulate() and what it runs: a run's advance, screened or watched.
+ADVANCE_FRAMES = {"_advance", "advance_screened"}
 
 #: Inside simulate(): the Python frame right below it (C++ in between is not seen).
 RUN_PARTS = {
@@ -69,6 +71,8 @@ RUN_PARTS = {
     "QpController._update": "QP step",
     "ControllerSystem._update": "controller step (kinematic, QP, diffik)",
     "Monitor._calc": "monitor (p_e, w_k, w_r, f)",
+    "Monitor.fill": "monitor (p_e, w_k, w_r, f, the velocity residuals: from the logs)",
+    "Monitor.first_may_stop": "divergence stop (the screen of the logs)",
     "DivergenceWatch._publish": "divergence stop (a publish event at T)",
     "DivergenceStop.__call__": "divergence stop (Simulator monitor)",
     "TrajectorySource._calc_p_d": "trajectory",
@@ -104,7 +108,11 @@ def split_samples(raw: Path, rate: float = 100.0) -> dict:
         phases[_phase(stack, _process_of(frames))] += seconds
         below = [i for i, f in enumerate(frames) if f.startswith(SIMULATE)]
         if below:
-            child = frames[below[-1] + 1].split(" (")[0] if below[-1] + 1 < len(frames) else ""
+            # The first frame below simulate that is not its advance (the screened
+            # stretches, simulation._advance, divergence.advance_screened).
+            inner = [f.split(" (")[0] for f in frames[below[-1] + 1 :]]
+            inner = [name for name in inner if name not in ADVANCE_FRAMES]
+            child = inner[0] if inner else ""
             parts[RUN_PARTS.get(child, "other" if child else RUN_PARTS[""])] += seconds
             for name in (
                 "KinematicController",
