@@ -11,7 +11,10 @@ thread CPU time [s] of: building the closed loop's diagram alone
 whole ``simulate`` (the build, the Simulator, ``Initialize``, ``AdvanceTo``, the
 logs and the summary) and, of that, the summary alone (``summarize`` on the
 result), and the runs' total weighted by their count in the folder. What a worker
-could save by reusing a built diagram is at most the build column.
+could save by reusing a built diagram is at most the build column. ``law`` and
+``rest`` split a run's wall time per control step [us]: the steps' ``compute()``
+(the law, from the run's step times) and everything else (the shell, the
+trajectory, the monitor, the stop's screen, Drake's loop, the logs).
 """
 
 from __future__ import annotations
@@ -42,7 +45,10 @@ def main(argv=None) -> int:
     for path in sorted((args.folder / "runs").glob("*.json")):
         settings = json.loads(path.read_text())["settings"]
         by_kind[_kind(settings)].append(settings)
-    print(f"{'kind (controller, solver, loop, duration)':46s} runs  build   simulate  summary")
+    print(
+        f"{'kind (controller, solver, loop, duration)':46s} runs  build   simulate  summary"
+        "  law/step rest/step"
+    )
     totals = collections.Counter()
     for kind, runs in by_kind.items():
         scenario = from_dict(runs[0])
@@ -55,19 +61,23 @@ def main(argv=None) -> int:
             start = time.thread_time()
             build_diagram(scenario, arm=arm, watch_divergence=True)
             sums["build"] += time.thread_time() - start
-            start = time.thread_time()
+            start, wall = time.thread_time(), time.perf_counter()
             result = simulate(scenario=scenario, arm=arm)
             sums["simulate"] += time.thread_time() - start
+            wall = time.perf_counter() - wall
+            law, steps = float(result.status[:, 2].sum()), max(1, len(result.status))
+            sums["law"] += 1e6 * law / steps
+            sums["rest"] += 1e6 * (wall - law) / steps
             start = time.thread_time()
             summarize(result, arm)
             sums["summary"] += time.thread_time() - start
         n = len(timed)
         per_run = {name: value / n for name, value in sums.items()}
-        for name, value in per_run.items():
-            totals[name] += value * len(runs)
+        for name in ("build", "simulate", "summary"):
+            totals[name] += per_run[name] * len(runs)
         print(
             f"{str(kind):46s} {len(runs):4d} {per_run['build']:6.3f} {per_run['simulate']:9.3f} "
-            f"{per_run['summary']:8.3f}"
+            f"{per_run['summary']:8.3f} {per_run['law']:9.1f} {per_run['rest']:9.1f}"
         )
     print(
         f"\nall {sum(len(r) for r in by_kind.values())} runs (per-run means x counts): "
