@@ -72,7 +72,7 @@ class DivergenceStop:
     @property
     def bounds(self) -> tuple[float, float]:
         """The screen's bounds [m] (:meth:`~drake_constrained.systems.monitor.Monitor.
-        may_stop`): the tracking error's and the residual's thresholds, ``inf``
+        first_may_stop`): the tracking error's and the residual's thresholds, ``inf``
         where one is off (or f is no position residual)."""
         s = self.settings
         return (
