@@ -166,3 +166,80 @@ def test_the_watch_in_the_diagram_stops_where_the_simulator_monitor_stops(loop, 
         assert mine.first_saturated_s == theirs.first_saturated_s
         np.testing.assert_array_equal(mine.torque_over_limit, theirs.torque_over_limit)
         np.testing.assert_array_equal(mine.speed_max, theirs.speed_max)
+
+
+def test_the_screen_passes_no_sample_the_check_would_stop(arm):
+    # simulate() skips the check where the monitor's screen of the logged metrics
+    # (Monitor.first_may_stop) says it passes: at thresholds right at a sample's
+    # error or residual (from Drake's kinematics, not the kernels), and with NaN, the
+    # screen must flag every sample where the check on its metrics fails.
+    from drake_constrained.systems.controllers import ControlProblem
+    from drake_constrained.systems.monitor import Monitor
+
+    scenario = load_scenario("case1")
+    problem = ControlProblem.create(arm, scenario.constraint, scenario.q0)
+    monitor = Monitor(problem)
+    rng = np.random.default_rng(3)
+    checked = failing = 0
+    for _ in range(40):
+        theta = np.asarray(scenario.q0) + rng.normal(scale=0.3, size=problem.arm.n)
+        cfg = problem.kinematics.at(theta)
+        p_d = cfg.p_WE + rng.normal(scale=0.05, size=3)
+        error = float(np.linalg.norm(p_d - cfg.p_WE))
+        worst = float(np.abs(problem.constraint.residual(cfg)).max())
+        values = monitor.values(theta)
+        # The sample among passing neighbours: the screen names its row or none.
+        calm = values.copy()
+        calm[5:] = 0.0
+        metrics = np.vstack([calm, values, calm])
+        targets = np.vstack([values[:3], p_d, values[:3]])
+        for scale in (1 - 1e-12, 1.0, 1 + 1e-12):
+            settings = StopSettings(error * scale, worst * scale, True)
+            stop = DivergenceStop(settings, 0.01, None, _NoPort(), holonomic=True)
+            fails = stop.check(1.0, values, p_d) is not None
+            first = monitor.first_may_stop(metrics, targets, 0, *stop.bounds)
+            assert first == 1 or (first is None and not fails)
+            assert monitor.first_may_stop(metrics, targets, 2, *stop.bounds) is None
+            checked += 1
+            failing += fails
+    assert 0 < failing < checked  # both verdicts were tried
+    nan = np.full((1, 5 + monitor.m), np.nan)
+    assert monitor.first_may_stop(nan, np.zeros((1, 3)), 0, np.inf, np.inf) == 0
+    finite = monitor.values(np.asarray(scenario.q0, float))[None]
+    assert monitor.first_may_stop(finite, np.full((1, 3), np.nan), 0, np.inf, np.inf) == 0
+    assert monitor.first_may_stop(finite, finite[:, :3], 0, np.inf, np.inf) is None
+
+
+@pytest.mark.parametrize("loop", ["ideal", "dynamic"])
+def test_a_screened_run_is_the_watched_run(loop):
+    # simulate() screens the logs in stretches of steps (no watch in the diagram);
+    # the same scenario with the watch, advanced in one AdvanceTo, logs the same.
+    from pydrake.systems.analysis import ResetIntegratorFromFlags, Simulator
+
+    from drake_constrained.simulation import build_diagram
+
+    scenario = load_scenario(
+        "case1", {"controller.kind": "sqp", "duration": 1.33, "internal_loop.kind": loop}
+    )
+    screened = simulate(scenario=scenario)
+    assert not screened.summary.stopped
+    built = build_diagram(scenario, watch_divergence=True)
+    assert not built.screened
+    assert built.diagram.HasSubsystemNamed("divergence_stop")
+    simulator = Simulator(built.diagram)
+    ResetIntegratorFromFlags(simulator, "explicit_euler", scenario.period)
+    simulator.Initialize()
+    simulator.AdvanceTo(scenario.steps * scenario.period)
+    context = simulator.get_context()
+    for name, expected in (
+        ("theta", screened.theta),
+        ("p_d", screened.p_d),
+        ("theta_dot_d", np.vstack([np.zeros((1, 7)), screened.theta_dot_d])),
+    ):
+        np.testing.assert_array_equal(built.loggers[name].FindLog(context).data().T, expected)
+    # The metrics computed at the end from the logs are the monitor's port's values.
+    monitor = built.monitor
+    last = monitor.metrics_output.Eval(monitor.GetMyContextFromRoot(context))
+    np.testing.assert_array_equal(last[:3], screened.p_e[-1])
+    np.testing.assert_array_equal(last[3:5], [screened.w_k[-1], screened.w_r[-1]])
+    np.testing.assert_array_equal(last[5:], screened.f[-1])

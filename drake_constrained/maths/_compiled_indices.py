@@ -412,18 +412,54 @@ def world_metrics(q, R_pre, p_pre, axes, k, p_KC, D_W, p_WC0, no_gradient, kink_
 
 
 @njit(cache=True)
-def world_velocity_residuals(theta, theta_dot, R_pre, p_pre, axes, k, p_KC, D_W, out):
-    """A(theta_s) theta_dot_s[:k] [m/s] for each sample s into ``out`` (S, m), with
-    A = D_W^T Jv_WC (W) from the compiled chain: theta (>= S, n) [rad], theta_dot
-    (S, n) [rad/s]."""
+def world_run_series(
+    theta,
+    theta_dot,
+    start,
+    residual_start,
+    R_pre,
+    p_pre,
+    axes,
+    k,
+    p_KC,
+    D_W,
+    p_WC0,
+    no_gradient,
+    kink_branch,
+    metrics,
+    residual,
+):
+    """A run's metrics and velocity residuals from its logs, the chain evaluated
+    once a sample: ``metrics[s]`` (5 + m) as :func:`world_metrics` at ``theta[s]``
+    (S, n) [rad] for ``start`` <= s < S, and ``residual[s]`` (m) = A(theta_s)
+    theta_dot_s[:k] [m/s] with A = D_W^T Jv_WC (W) for ``residual_start`` <= s <
+    len(theta_dot) (``theta_dot`` (<= S, n) [rad/s]). The same numbers as
+    :func:`world_metrics` per sample (the same kernels, the same order)."""
+    n = theta.shape[1]
     m = D_W.shape[1]
-    for s in range(theta_dot.shape[0]):
-        Jv_C = chain_kinematics(theta[s], R_pre, p_pre, axes, k, p_KC)[5]
+    unused = np.empty(n)
+    for s in range(min(start, residual_start), theta.shape[0]):
+        Z, p_E, Jv_E, J_kp, p_C, Jv_C = chain_kinematics(theta[s], R_pre, p_pre, axes, k, p_KC)
+        if residual_start <= s < theta_dot.shape[0]:
+            for r in range(m):
+                acc = 0.0
+                for i in range(k):
+                    a = 0.0
+                    for x in range(3):
+                        a += D_W[x, r] * Jv_C[x, i]
+                    acc += a * theta_dot[s, i]
+                residual[s, r] = acc
+        if s < start:
+            continue
+        wk, wr = world_indices(
+            Z, Jv_E, J_kp, Jv_C, D_W, no_gradient, no_gradient, kink_branch, unused, unused
+        )
+        for x in range(3):
+            metrics[s, x] = p_E[x]
+        metrics[s, 3] = wk
+        metrics[s, 4] = wr
         for r in range(m):
-            acc = 0.0
-            for i in range(k):
-                a = 0.0
-                for x in range(3):
-                    a += D_W[x, r] * Jv_C[x, i]
-                acc += a * theta_dot[s, i]
-            out[s, r] = acc
+            f = 0.0
+            for x in range(3):
+                f += D_W[x, r] * (p_C[x] - p_WC0[x])
+            metrics[s, 5 + r] = f

@@ -3,8 +3,8 @@ sample.
 
 :class:`DivergenceStop` holds the check. At every control sample t_n = n T it
 reads the tracking error |p_d - p_e| [m] and the holonomic residual f [m] (the
-monitor system's ``metrics`` and the trajectory's ``p_d``, the values the loggers
-record at that sample, so nothing extra is computed) and returns a failed
+monitor's metrics at that sample's theta, those the run's logs hold, and the
+trajectory's ``p_d``) and returns a failed
 ``EventStatus`` when one passes its threshold of
 :class:`~drake_constrained.scenario_data.StopSettings` or is not finite. The Simulator
 then stops (``AdvanceTo`` raises); the stop's time and reason stay on the stop
@@ -43,6 +43,7 @@ class DivergenceStop:
         holonomic: whether f is a position residual (not the ``body`` kind's zeros).
 
     Attributes:
+        holonomic: as given.
         stopped_at_s: the sample time [s] the run stopped at, or ``None``.
         reason: one line saying which threshold was passed and by how much.
     """
@@ -53,7 +54,7 @@ class DivergenceStop:
         self._monitor = monitor
         self._p_d = trajectory.GetOutputPort("p_d")
         self._source = trajectory
-        self._holonomic = holonomic
+        self.holonomic = holonomic
         self.stopped_at_s: float | None = None
         self.reason: str | None = None
         self._contexts = None  # (root, monitor's, trajectory's): bind()
@@ -66,6 +67,19 @@ class DivergenceStop:
             root_context,
             self._monitor.GetMyContextFromRoot(root_context),
             self._source.GetMyContextFromRoot(root_context),
+        )
+
+    @property
+    def bounds(self) -> tuple[float, float]:
+        """The screen's bounds [m] (:meth:`~drake_constrained.systems.monitor.Monitor.
+        first_may_stop`): the tracking error's and the residual's thresholds, ``inf``
+        where one is off (or f is no position residual)."""
+        s = self.settings
+        return (
+            math.inf if s.tracking_error is None else float(s.tracking_error),
+            math.inf
+            if s.constraint_residual is None or not self.holonomic
+            else float(s.constraint_residual),
         )
 
     @property
@@ -108,7 +122,7 @@ class DivergenceStop:
                     f"{s.tracking_error:g} m at t = {t:.4f} s"
                 )
         f = values[5:]
-        if s.constraint_residual is not None and self._holonomic and f:
+        if s.constraint_residual is not None and self.holonomic and f:
             worst = max(map(abs, f))
             if worst > s.constraint_residual:
                 return (
@@ -154,19 +168,62 @@ class DivergenceWatch(LeafSystem):
     """A :class:`DivergenceStop` as a system: its check as a periodic publish
     event at every control sample t_n = n T.
 
-    Input ports ``metrics`` (5 + m: the monitor's [p_e, w_k, w_r, f]) and ``p_d``
-    (3) [m, W] (attributes ``metrics_input``, ``p_d_input``); no output, no state.
+    Input ports ``theta`` (n) [rad] (the loop's, as the monitor reads it) and
+    ``p_d`` (3) [m, W] (attributes ``theta_input``, ``p_d_input``); no output, no
+    state. The check reads the monitor's metrics at theta
+    (:meth:`~drake_constrained.systems.monitor.Monitor.values`).
     """
 
-    def __init__(self, stop: DivergenceStop, metrics_size: int):
+    def __init__(self, stop: DivergenceStop, monitor):
         super().__init__()
         self.set_name("divergence_stop")
         self.stop = stop
-        self.metrics_input = self.DeclareVectorInputPort("metrics", metrics_size)
+        self._monitor = monitor
+        self.theta_input = self.DeclareVectorInputPort("theta", monitor.theta_input.size())
         self.p_d_input = self.DeclareVectorInputPort("p_d", 3)
         self.DeclarePeriodicPublishEvent(stop.period, 0.0, self._publish)
 
     def _publish(self, context) -> EventStatus:
-        return self.stop.observe(
-            context.get_time(), self.metrics_input.Eval(context), self.p_d_input.Eval(context)
-        )
+        metrics = self._monitor.values(self.theta_input.Eval(context))
+        return self.stop.observe(context.get_time(), metrics, self.p_d_input.Eval(context))
+
+
+def advance_screened(simulator, steps: int, period: float, logs, monitor, stop):
+    """Advance ``simulator`` (initialised, its diagram without a
+    :class:`DivergenceWatch`) to t = ``steps`` T [s] in stretches of 8, 16, 32, ...
+    control steps, ending at control samples; after each, the monitor computes the
+    metrics and velocity residuals of the samples logged since
+    (:meth:`~drake_constrained.systems.monitor.Monitor.fill`; ``logs``: the
+    ``theta``, ``p_d`` and ``theta_dot_d`` loggers) and screens them against
+    ``stop``'s thresholds (:meth:`~drake_constrained.systems.monitor.Monitor.
+    first_may_stop`): a few compiled and numpy calls a stretch instead of a Python
+    event a step, and the run's metrics computed once.
+
+    Returns the run's (metrics (steps + 1, 5 + m), velocity residuals (steps, m))
+    where every sample passes the check: the run is the one a watch would have let
+    through, bit for bit (the check only reads). ``None`` where a sample could
+    fail, or the run raised: the caller runs it again with the watch, which stops
+    at the sample that fails (the stretch run past it is discarded)."""
+    context = simulator.get_context()
+    metrics = np.empty((steps + 1, 5 + monitor.m))
+    residual = np.empty((steps, monitor.m))
+    done = screened = residual_done = 0
+    stretch = 8
+    try:
+        while done < steps:
+            done = min(steps, done + stretch)
+            stretch *= 2
+            # done * T: the control sample's time as Drake's periodic events have it.
+            simulator.AdvanceTo(done * period)
+            theta = logs["theta"].FindLog(context).data().T
+            # The command logged at t_s+1 is the one computed at t_s.
+            theta_dot_d = logs["theta_dot_d"].FindLog(context).data().T[1:]
+            monitor.fill(theta, theta_dot_d, screened, residual_done, metrics, residual)
+            p_d = logs["p_d"].FindLog(context).data().T
+            suspect = monitor.first_may_stop(metrics[: len(theta)], p_d, screened, *stop.bounds)
+            if suspect is not None:
+                return None
+            screened, residual_done = len(theta), len(theta_dot_d)
+    except Exception:  # e.g. a diverged run's NaN: the watched run says what happened
+        return None
+    return metrics, residual
