@@ -74,8 +74,9 @@ class WindowProgram:
     tube, constraint and limits, the relaxation of
     :func:`~drake_constrained.studies.bound.decoupled_bound` (holonomic kinds only).
     ``pull_to`` (n,) replaces the indices by |theta - pull_to|^2 [rad^2] (the steps of
-    the starts of :mod:`~drake_constrained.horizon.families`); ``tube_margin`` shrinks
-    the tube by that fraction of delta."""
+    the starts of :mod:`~drake_constrained.horizon.families`), with
+    ``pull_last_only`` on the last knot only (the other knots free: a journey to
+    it); ``tube_margin`` shrinks the tube by that fraction of delta."""
 
     def __init__(
         self,
@@ -86,6 +87,7 @@ class WindowProgram:
         coupled: bool = True,
         pull_to: np.ndarray | None = None,
         tube_margin: float = 0.0,
+        pull_last_only: bool = False,
     ):
         self.task = task
         self.first, self.last = first, last
@@ -134,7 +136,7 @@ class WindowProgram:
                     X[i],
                     description=f"indices_{knot}",
                 )
-            else:
+            elif knot == last or not pull_last_only:
                 prog.AddQuadraticErrorCost(np.eye(n), np.asarray(pull_to, dtype=float), X[i])
             tube_lower, tube_upper = tube.plain(task.p_d[knot])
             rows_lower = np.concatenate([tube_lower, np.zeros(m)])

@@ -19,6 +19,7 @@ the process pool or a Dask cluster) and polishes the promising ones with
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -29,31 +30,100 @@ from drake_constrained.errors import ValidationError
 from drake_constrained.horizon.families import Family
 from drake_constrained.horizon.program import START_TUBE_MARGIN, WindowProgram
 from drake_constrained.horizon.task import HorizonTask, check_feasibility, index_values, restrict
+from drake_constrained.horizon.torque import knot_rows
 from drake_constrained.laws.reconfigure import ARRIVAL_DISTANCE
 from drake_constrained.solvers import solver_code
+
+
+@dataclass(frozen=True)
+class Braking:
+    """A start's pull that can brake (behind the servo: ``--torque servo``).
+
+    The plain pull minimises |theta_n - target|^2, so from rest it heads at the
+    speed bound, and two steps later the servo's request rows leave no step (case
+    I: s1 at 0.5 rad/s, its request at the bound after one step). With braking,
+    each step is pulled to theta_n-1 + T u_n instead, per joint
+
+        u_goal = sign(d) min(speed bound, sqrt(2 a |d|)),  d = target - theta_n-1,
+        u_n = u_n-1 + clip(u_goal - u_n-1, -a T, a T)
+
+    (u_n-1 the last command, 0 from rest): a trapezoidal approach at most ``a``
+    [rad/s^2] that slows down in time to stop at the target. ``a`` per joint:
+    ``acceleration`` if given, else :meth:`~drake_constrained.horizon.torque.
+    TorqueRows.acceleration_caps` at theta_n-1 with ``fraction`` of what gravity
+    leaves of the request bound (the task's torque rows), never below ``floor``.
+    The step keeps every row as the plain one; a step the pull cannot get is
+    retried pulled to theta_n-1 + T u_n-1 (the command held); a step with no
+    feasible point at all backs up ``backtrack`` knots and brakes harder
+    (:func:`reconfiguring_start`), ``retries`` times in all."""
+
+    fraction: float = 0.5
+    floor: float = 0.02
+    acceleration: float | None = None
+    backtrack: int = 20
+    retries: int = 8
+
+    def label(self) -> str:
+        if self.acceleration is not None:
+            return f"braking {self.acceleration:g} rad/s^2"
+        return f"braking {self.fraction:g} of the margin"
+
+    def caps(self, task: HorizonTask, q: np.ndarray) -> np.ndarray:
+        """(n,) the acceleration caps a [rad/s^2] at ``q`` [rad]."""
+        n = task.problem.arm.n
+        if self.acceleration is not None:
+            return np.full(n, float(self.acceleration))
+        if task.torque is None:
+            raise ValidationError("start", self.label(), "a task with torque rows (--torque)")
+        rows = knot_rows(task.problem.arm, task.torque, task.period)
+        return np.maximum(rows.acceleration_caps(q, self.fraction), self.floor)
+
+    def pull(
+        self, task: HorizonTask, theta: np.ndarray, n: int, target: np.ndarray, scale: float = 1.0
+    ):
+        """(the point [rad] the step to knot ``n`` is pulled to, the held
+        command's point) from the knots ``theta`` [: n] and ``target``, the caps
+        times ``scale``."""
+        T = task.period
+        q = theta[n - 1]
+        u_prev = (q - theta[n - 2]) / T if n >= 2 else np.zeros_like(q)
+        a = scale * self.caps(task, q)
+        d = np.asarray(target, dtype=float) - q
+        goal = np.sign(d) * np.minimum(task.box.speed_limit, np.sqrt(2.0 * a * np.abs(d)))
+        u = u_prev + np.clip(goal - u_prev, -a * T, a * T)
+        return q + T * u, q + T * u_prev
 
 
 @dataclass(frozen=True)
 class Plan:
     """How a start heads for a family: it follows the reference run up to
     ``depart`` [s], then moves towards the family's ridge at ``target`` [s] (a
-    fixed configuration) or, with ``target`` None, towards the ridge knot by knot."""
+    fixed configuration) or, with ``target`` None, towards the ridge knot by knot;
+    with ``braking`` (:class:`Braking`) its approach brakes in time."""
 
     depart: float = 0.0
     target: float | None = 1.0
+    braking: Braking | None = None
 
     @property
     def label(self) -> str:
         aim = "ridge" if self.target is None else f"target {self.target:g} s"
-        return f"depart {self.depart:g} s, {aim}"
+        tail = "" if self.braking is None else f", {self.braking.label()}"
+        return f"depart {self.depart:g} s, {aim}{tail}"
 
 
-def plans(duration: float, *, cheap: bool = False) -> list[Plan]:
-    """The arrival plans tried per family over a task of ``duration`` [s]."""
+def plans(duration: float, *, cheap: bool = False, braking: bool = False) -> list[Plan]:
+    """The arrival plans tried per family over a task of ``duration`` [s];
+    ``braking`` (behind the servo: the task's request rows) adds each plan with
+    the default :class:`Braking`."""
     if cheap:
-        return [Plan(0.0, min(1.0, duration))]
-    targets = [t for t in (1.0, 3.0) if t <= duration] or [duration]
-    return [Plan(0.0, t) for t in targets]
+        found = [Plan(0.0, min(1.0, duration))]
+    else:
+        targets = [t for t in (1.0, 3.0) if t <= duration] or [duration]
+        found = [Plan(0.0, t) for t in targets]
+    if braking:
+        found += [dataclasses.replace(p, braking=Braking()) for p in found]
+    return found
 
 
 def _approach(q, target, closest: float, since: int) -> tuple[float, float, int]:
@@ -74,6 +144,7 @@ def reconfiguring_start(
     stall_steps: int = 50,
     solver: str = "snopt",
     until_arrival: bool = False,
+    braking: Braking | None = None,
     progress: Callable[[dict], None] | None = None,
 ) -> np.ndarray:
     """A feasible trajectory (N + 1, n) [rad] into ``family`` by ``plan`` (see
@@ -84,7 +155,9 @@ def reconfiguring_start(
     ``stall_steps`` steps, each step maximises g (the greedy step). Raises
     :class:`ValidationError` when a step cannot be solved feasibly.
     ``until_arrival``: stop there, returning the knots 0 .. arrival only (for
-    :func:`estimate_start`)."""
+    :func:`estimate_start`). ``braking`` (:class:`Braking`; default the plan's):
+    the approach's pull brakes in time, for the servo's request rows."""
+    braking = braking if braking is not None else plan.braking
     N = task.N
     reference = np.asarray(reference, dtype=float)
     depart = min(N, max(0, int(round(plan.depart / task.period))))
@@ -94,13 +167,15 @@ def reconfiguring_start(
     fixed = None if plan.target is None else family.at(int(round(plan.target / task.period)))
     closest, since = math.inf, 0
     reaching = True
-    for n in range(depart + 1, N + 1):
+    first = depart + 1
+    if braking is not None and depart < N:
+        last = _braking_approach(task, theta, depart, family, fixed, braking, stall_steps, solver)
+        if until_arrival:
+            return theta[: last + 1]
+        first, reaching = last + 1, False
+    for n in range(first, N + 1):
         theta[n] = theta[n - 1]
-        target = fixed if fixed is not None else family.at(n)
-        if family.active is not None:
-            # A joint that moves nothing is not pulled (nor counted in the distance):
-            # its target is arbitrary and would only delay the greedy climb.
-            target = np.where(family.active, target, theta[n - 1])
+        target = _target(family, fixed, theta, n)
         program = WindowProgram(
             restrict(task, 0, n),
             theta[: n + 1],
@@ -120,6 +195,61 @@ def reconfiguring_start(
         if progress is not None and n % 500 == 0:
             progress({"start": family.label, "plan": plan.label, "knot": n})
     return theta
+
+
+def _target(family: Family, fixed, theta: np.ndarray, n: int) -> np.ndarray:
+    """The step to knot ``n``'s target: ``fixed`` or the ridge at n, a joint that
+    moves nothing held at theta_n-1 (it is not pulled, nor counted in the
+    distance: its target is arbitrary and would only delay the greedy climb)."""
+    target = fixed if fixed is not None else family.at(n)
+    if family.active is not None:
+        target = np.where(family.active, target, theta[n - 1])
+    return target
+
+
+def _braking_approach(
+    task: HorizonTask,
+    theta: np.ndarray,
+    depart: int,
+    family: Family,
+    fixed,
+    braking: Braking,
+    stall_steps: int,
+    solver: str,
+) -> int:
+    """The approach of :func:`reconfiguring_start` with ``braking``: fills
+    ``theta`` [depart + 1 .. last] and returns last, the knot where the approach
+    ended (stalled, or on a moving target's ridge). A step with no feasible
+    point backs up ``braking.backtrack`` knots and takes them again with half the
+    caps (the stretch up to that many knots past it), ``braking.retries`` times
+    in all before the start fails (:class:`ValidationError`)."""
+    N = task.N
+    scale = np.ones(N + 1)
+    states = {depart: (math.inf, 0)}  # (closest, since) after each knot
+    retries, n = 0, depart + 1
+    while n <= N:
+        theta[n] = theta[n - 1]  # the step's guess
+        target = _target(family, fixed, theta, n)
+        try:
+            q = _braking_step(
+                task, theta, n, braking.pull(task, theta, n, target, scale[n]), solver
+            )
+        except ValidationError:
+            retries += 1
+            if retries > braking.retries:
+                raise
+            back = max(depart + 1, n - braking.backtrack)
+            scale[back : n + braking.backtrack] *= 0.5
+            n = back
+            continue
+        theta[n] = q
+        closest, since = states[n - 1]
+        distance, closest, since = _approach(q, target, closest, since)
+        states[n] = (closest, since)
+        if since >= stall_steps or (fixed is None and distance < 1e-3):
+            return n
+        n += 1
+    return N
 
 
 def estimate_start(task: HorizonTask, prefix: np.ndarray, family: Family) -> float:
@@ -214,6 +344,36 @@ def _feasible_step(
         f"a start whose step {n} (t = "
         f"{n * task.period:g} s) solves ({solver} code "
         f"{solver_code(result)})",
+    )
+
+
+def _braking_step(task: HorizonTask, theta: np.ndarray, n: int, pulls, solver: str) -> np.ndarray:
+    """The step to knot ``n`` pulled to each of ``pulls`` in turn (the braking
+    pull, then the held command's point), kept only when its rows hold, the
+    request of the command that reaches it included (knots n - 2 .. n); raises
+    :class:`ValidationError` when none does."""
+    lo = max(0, n - 2)
+    error = None
+    for pull in pulls:
+        program = WindowProgram(
+            restrict(task, 0, n),
+            theta[: n + 1],
+            n,
+            n,
+            pull_to=pull,
+            tube_margin=START_TUBE_MARGIN,
+        )
+        for name in (solver, "ipopt" if solver == "snopt" else "snopt"):
+            x, result = program.solve(name)
+            q = np.asarray(x, dtype=float).reshape(-1)
+            if check_feasibility(restrict(task, lo, n), np.vstack([theta[lo:n], q])).ok:
+                return q
+            error = result
+    raise ValidationError(
+        "start",
+        "braking",
+        f"a start whose step {n} (t = {n * task.period:g} s) solves "
+        f"({solver} code {solver_code(error)})",
     )
 
 

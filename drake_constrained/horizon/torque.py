@@ -198,6 +198,28 @@ class TorqueRows:
             gradient[:, n : 2 * n] = d_q + d_v / T - 2 * a * d_vd
         return ExtractValue(r).reshape(-1), gradient
 
+    def acceleration_caps(self, q: np.ndarray, fraction: float) -> np.ndarray:
+        """(n,) [rad/s^2]: per joint, the change of its command per period over T
+        that takes ``fraction`` of what gravity leaves of its actuator's request
+        bound at ``q``, by the request's acceleration term alone: a_j = fraction
+        (bound_i - |g_i(q)|) / (|(B^+ M(q))_ij| K_v / (1 - r) T), i the actuator
+        that drives joint j most (Baxter's: its own). The braking start's cap
+        (:class:`~drake_constrained.horizon.starts.Braking`); joints no limited
+        actuator drives get no cap (inf)."""
+        arm = self.arm
+        q = np.asarray(q, dtype=float)
+        load = np.abs(self.gravity(q)[0]) * self.gravity_bound
+        margin = np.maximum(self.request_bound - load, 0.0)
+        arm.plant.SetPositions(self._double, arm.full_positions(q))
+        M = arm.plant.CalcMassMatrix(self._double)[:, arm.v_indices]
+        effect = np.abs(self._to_actuation @ M)  # (rows, n)
+        caps = np.full(arm.n, np.inf)
+        for j in range(arm.n):
+            i = int(np.argmax(effect[:, j]))
+            if effect[i, j] > 0:
+                caps[j] = fraction * margin[i] / (effect[i, j] * self._gain * self.period)
+        return caps
+
 
 _ROWS: dict = {}
 

@@ -172,7 +172,10 @@ def global_search(
     sqp_objective = objective(task, sqp_theta)
     found = fam.find_families(task, sqp_theta, cheap=cheap, seed=seed, progress=progress)
     timings["families_s"] = time.perf_counter() - started
-    plans = starts.plans(task.N * task.period, cheap=cheap)
+    # Behind the servo the plain approach heads at the speed bound and can find no
+    # step within the request rows soon after: each plan is tried braking too.
+    braking = task.torque is not None and task.torque.request
+    plans = starts.plans(task.N * task.period, cheap=cheap, braking=braking)
     sqp_feasible = check_feasibility(task, sqp_theta).ok
     # An SQP run a solver tolerance outside the tube (SNOPT's 1e-6) is no candidate:
     # its family then gets a start of its own (the greedy climb along its ridge).
