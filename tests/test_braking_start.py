@@ -55,12 +55,20 @@ def _drake(arm, q, v, vd):
     return -(B @ tau_g), B @ tau
 
 
-def test_plain_start_fails_braking_start_keeps_every_row(task):
+@pytest.mark.parametrize(
+    "braking",
+    [
+        starts.Braking(),
+        starts.Braking(margin=0.02, gravity_time=0.5, weights=(1.0, 3.0, 1.0, 1.0, 1.0, 1.0, 1.0)),
+    ],
+    ids=["default", "margin-gravity-cut-weights"],
+)
+def test_plain_start_fails_braking_start_keeps_every_row(task, braking):
     family, plan = _family(FAMILY_1), starts.Plan(0.0, 1.0)
     reference = np.repeat(task.q0[None, :], task.N + 1, axis=0)
     with pytest.raises(ValidationError, match="step"):
         starts.reconfiguring_start(task, reference, family, plan)
-    theta = starts.reconfiguring_start(task, reference, family, plan, braking=starts.Braking())
+    theta = starts.reconfiguring_start(task, reference, family, plan, braking=braking)
     assert theta.shape == (task.N + 1, task.problem.arm.n)
     # It did head for the target: the distance shrank.
     distance = np.linalg.norm(theta[:, :-1] - np.asarray(FAMILY_1)[:-1], axis=1)

@@ -74,9 +74,10 @@ class WindowProgram:
     tube, constraint and limits, the relaxation of
     :func:`~drake_constrained.studies.bound.decoupled_bound` (holonomic kinds only).
     ``pull_to`` (n,) replaces the indices by |theta - pull_to|^2 [rad^2] (the steps of
-    the starts of :mod:`~drake_constrained.horizon.families`), with
-    ``pull_last_only`` on the last knot only (the other knots free: a journey to
-    it); ``tube_margin`` shrinks the tube by that fraction of delta."""
+    the starts of :mod:`~drake_constrained.horizon.families`),
+    ``pull_weights`` (n,) its metric's diagonal (default 1); ``tube_margin``
+    shrinks the tube by that fraction of delta, ``torque_margin`` the torque rows'
+    bounds by that fraction (the braking start's steps keep room to brake)."""
 
     def __init__(
         self,
@@ -87,7 +88,8 @@ class WindowProgram:
         coupled: bool = True,
         pull_to: np.ndarray | None = None,
         tube_margin: float = 0.0,
-        pull_last_only: bool = False,
+        pull_weights: np.ndarray | None = None,
+        torque_margin: float = 0.0,
     ):
         self.task = task
         self.first, self.last = first, last
@@ -136,8 +138,9 @@ class WindowProgram:
                     X[i],
                     description=f"indices_{knot}",
                 )
-            elif knot == last or not pull_last_only:
-                prog.AddQuadraticErrorCost(np.eye(n), np.asarray(pull_to, dtype=float), X[i])
+            else:
+                metric = np.eye(n) if pull_weights is None else np.diag(pull_weights)
+                prog.AddQuadraticErrorCost(metric, np.asarray(pull_to, dtype=float), X[i])
             tube_lower, tube_upper = tube.plain(task.p_d[knot])
             rows_lower = np.concatenate([tube_lower, np.zeros(m)])
             rows_upper = np.concatenate([tube_upper, np.zeros(m)])
@@ -164,7 +167,7 @@ class WindowProgram:
         if not constraint.holonomic and last < task.N:
             self._add_body_row(prog, last + 1, X[-1], None, k)
         if task.torque is not None:
-            self._add_torque_rows(prog, X, coupled)
+            self._add_torque_rows(prog, X, coupled, 1.0 - torque_margin)
         prog.AddBoundingBoxConstraint(lower.reshape(-1), upper.reshape(-1), X.reshape(-1))
         self.program, self.X = prog, X
         self.lower, self.upper = lower, upper
@@ -264,14 +267,14 @@ class WindowProgram:
             row, np.zeros(m), np.zeros(m), np.concatenate(variables), description=f"body_{knot}"
         )
 
-    def _add_torque_rows(self, prog, X, coupled: bool) -> None:
+    def _add_torque_rows(self, prog, X, coupled: bool, bound: float = 1.0) -> None:
         """Gravity's rows at every knot of the window and (``servo``, coupled) the
         request's of every command k = first - 1 .. last (the knots around the window
         held at the trajectory), as ratios within [-1, 1]
         (:mod:`~drake_constrained.horizon.torque`)."""
         task, first, last = self.task, self.first, self.last
         rows = knot_rows(task.problem.arm, task.torque, task.period)
-        ones = np.ones(rows.size)
+        ones = np.full(rows.size, bound)
         for i in range(last - first + 1):
             prog.AddConstraint(
                 self._gravity_rows(rows, first + i),

@@ -62,6 +62,17 @@ class Braking:
     acceleration: float | None = None
     backtrack: int = 20
     retries: int = 8
+    #: (n,) the pull's metric's diagonal (default 1: joint distance), a tuple.
+    weights: tuple | None = None
+    #: The torque rows' bounds of the pulled steps are pulled in by this fraction
+    #: (room to brake when a row's boundary turns); the held command's last try
+    #: has the full rows. 0 (default): the full rows throughout.
+    margin: float = 0.0
+    #: The pull's approach to gravity's bound: the rate of each gravity ratio rho
+    #: (|g| / bound) the pulled command asks for is cut to (1 - |rho|) / this [s],
+    #: so it slows down before the bound (whose turns the request rows could not
+    #: follow at speed); None: no cut.
+    gravity_time: float | None = None
 
     def label(self) -> str:
         if self.acceleration is not None:
@@ -91,7 +102,22 @@ class Braking:
         d = np.asarray(target, dtype=float) - q
         goal = np.sign(d) * np.minimum(task.box.speed_limit, np.sqrt(2.0 * a * np.abs(d)))
         u = u_prev + np.clip(goal - u_prev, -a * T, a * T)
+        if self.gravity_time is not None and task.torque is not None:
+            u = self._gravity_cut(task, q, u)
         return q + T * u, q + T * u_prev
+
+    def _gravity_cut(self, task: HorizonTask, q: np.ndarray, u: np.ndarray) -> np.ndarray:
+        """``u`` [rad/s] less, per gravity row in turn, what makes its ratio rho
+        approach its bound faster than (1 - |rho|) / gravity_time (along the
+        row's gradient G: d|rho|/dt = sign(rho) G u)."""
+        rho, G = knot_rows(task.problem.arm, task.torque, task.period).gravity(q)
+        for i in np.argsort(-np.abs(rho)):
+            towards = np.sign(rho[i]) * G[i]
+            rate, allowed = float(towards @ u), (1.0 - abs(rho[i])) / self.gravity_time
+            norm = float(towards @ towards)
+            if rate > allowed and norm > 0:
+                u = u - (rate - max(allowed, 0.0)) * towards / norm
+        return u
 
 
 @dataclass(frozen=True)
@@ -231,9 +257,8 @@ def _braking_approach(
         theta[n] = theta[n - 1]  # the step's guess
         target = _target(family, fixed, theta, n)
         try:
-            q = _braking_step(
-                task, theta, n, braking.pull(task, theta, n, target, scale[n]), solver
-            )
+            pulls = braking.pull(task, theta, n, target, scale[n])
+            q = _braking_step(task, theta, n, pulls, solver, braking)
         except ValidationError:
             retries += 1
             if retries > braking.retries:
@@ -347,21 +372,28 @@ def _feasible_step(
     )
 
 
-def _braking_step(task: HorizonTask, theta: np.ndarray, n: int, pulls, solver: str) -> np.ndarray:
+def _braking_step(
+    task: HorizonTask, theta: np.ndarray, n: int, pulls, solver: str, braking: Braking
+) -> np.ndarray:
     """The step to knot ``n`` pulled to each of ``pulls`` in turn (the braking
-    pull, then the held command's point), kept only when its rows hold, the
+    pull, then the held command's point; the torque rows pulled in by
+    ``braking.margin``, then the held point's with the full rows), kept only when its rows hold, the
     request of the command that reaches it included (knots n - 2 .. n); raises
     :class:`ValidationError` when none does."""
     lo = max(0, n - 2)
     error = None
-    for pull in pulls:
+    pull, held = pulls
+    tries = [(pull, braking.margin), (held, braking.margin), (held, 0.0)]
+    for point, margin in tries[:2] if braking.margin == 0 else tries:
         program = WindowProgram(
             restrict(task, 0, n),
             theta[: n + 1],
             n,
             n,
-            pull_to=pull,
+            pull_to=point,
             tube_margin=START_TUBE_MARGIN,
+            pull_weights=braking.weights,
+            torque_margin=margin,
         )
         for name in (solver, "ipopt" if solver == "snopt" else "snopt"):
             x, result = program.solve(name)
