@@ -150,10 +150,54 @@ def row(runs: Path, case: str, alpha: float, servo: dict) -> dict | None:
             for m in ("sqp-daqp", "qp")
             for mode in ("off", "auto")
         },
+        "families": family_starts(summary),
         "replay_feedforward": replay(scenario, arm, theta, KnotVelocities),
         "replay_closed": replay(scenario, arm, theta, TrajectoryReplay),
     }
     return out
+
+
+def family_starts(summary: dict) -> list[dict]:
+    """Per family of the search: its ridge integral and each start's outcome (plain
+    or braking: J of a whole start, the screening's estimate, how far from the
+    ridge it ended [rad], or why it failed)."""
+    return [
+        {
+            "family": f["label"],
+            "ridge_objective": f["ridge_objective"],
+            "objective": f["objective"],
+            "starts": [
+                {
+                    k: s.get(k)
+                    for k in ("plan", "objective", "estimate", "arrival_distance", "error")
+                }
+                for s in f["starts"]
+            ],
+        }
+        for f in summary.get("families", [])
+    ]
+
+
+def starts_table(rows: list[dict]) -> str:
+    """One line per start of each search: family, ridge integral, plan, outcome."""
+    lines = [
+        "| case | alpha | family | ridge integral | plan | outcome |",
+        "|---|---:|---|---:|---|---|",
+    ]
+    for r in rows:
+        for f in r.get("families", []):
+            for s in f["starts"]:
+                if s["objective"] is not None:
+                    outcome = f"J = {s['objective']:.6g}"
+                elif s["estimate"] is not None:
+                    outcome = f"arrived, estimate {s['estimate']:.6g}"
+                else:
+                    outcome = s["error"] or "-"
+                lines.append(
+                    f"| {r['case']} | {r['alpha']:g} | {f['family']} | "
+                    f"{f['ridge_objective']:.6g} | {s['plan']} | {outcome} |"
+                )
+    return "\n".join(lines) + "\n"
 
 
 def text_table(rows: list[dict]) -> str:
@@ -206,7 +250,7 @@ def main(argv=None) -> int:
             rows.append(r)
             print(text_table([r]).splitlines()[-1], flush=True)
             write_json(args.json, {"rows": rows})
-            args.json.with_suffix(".txt").write_text(text_table(rows))
+            args.json.with_suffix(".txt").write_text(text_table(rows) + "\n" + starts_table(rows))
     return 0
 
 
