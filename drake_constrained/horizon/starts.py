@@ -377,9 +377,9 @@ def _braking_step(
 ) -> np.ndarray:
     """The step to knot ``n`` pulled to each of ``pulls`` in turn (the braking
     pull, then the held command's point; the torque rows pulled in by
-    ``braking.margin``, then the held point's with the full rows), kept only when its rows hold, the
-    request of the command that reaches it included (knots n - 2 .. n); raises
-    :class:`ValidationError` when none does."""
+    ``braking.margin``, then the held point's with the full rows), kept only
+    when its rows hold, the request of the command that reaches it included
+    (knots n - 2 .. n); raises :class:`ValidationError` when none does."""
     lo = max(0, n - 2)
     error = None
     pull, held = pulls
