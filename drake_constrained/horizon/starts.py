@@ -210,7 +210,7 @@ def reconfiguring_start(
             pull_to=target if reaching else None,
             tube_margin=START_TUBE_MARGIN,
         )
-        q = _feasible_step(task, program, theta[n - 1], n, solver)
+        q = _feasible_step(task, program, theta, n, solver, "reconfiguring")
         theta[n] = q
         if reaching:
             distance, closest, since = _approach(q, target, closest, since)
@@ -350,26 +350,40 @@ def ridge_after(task: HorizonTask, M: int, family: Family) -> float:
     return float(tail @ ridge)
 
 
-def _feasible_step(
-    task: HorizonTask, program: WindowProgram, previous: np.ndarray, n: int, solver: str
-) -> np.ndarray:
-    x, result = program.solve(solver)
-    q = np.asarray(x, dtype=float).reshape(-1)
-    if check_feasibility(restrict(task, n - 1, n), np.vstack([previous, q])).ok:
-        return q
-    # SNOPT's "cannot be improved" often stops at a fine point and a "success" can
-    # sit a tolerance outside the tube: the other solver, once.
-    x, result = program.solve("ipopt" if solver == "snopt" else "snopt")
-    q = np.asarray(x, dtype=float).reshape(-1)
-    if check_feasibility(restrict(task, n - 1, n), np.vstack([previous, q])).ok:
-        return q
-    raise ValidationError(
+def _solved_step(
+    task: HorizonTask, program: WindowProgram, theta: np.ndarray, lo: int, n: int, solver: str
+):
+    """(knot ``n`` [rad] from ``program``, the last solver result): by ``solver``,
+    then the other once, kept only when the knots ``theta`` [lo:n] with it are
+    feasible; ``None`` for the knot when neither solution is. Whatever a solver
+    says: SNOPT's "cannot be improved" often stops at a fine point, and a "success"
+    can sit a tolerance outside the tube."""
+    for name in (solver, "ipopt" if solver == "snopt" else "snopt"):
+        x, result = program.solve(name)
+        q = np.asarray(x, dtype=float).reshape(-1)
+        if check_feasibility(restrict(task, lo, n), np.vstack([theta[lo:n], q])).ok:
+            return q, result
+    return None, result
+
+
+def _unsolved(start: str, task: HorizonTask, n: int, solver: str, result) -> ValidationError:
+    return ValidationError(
         "start",
-        "reconfiguring",
-        f"a start whose step {n} (t = "
-        f"{n * task.period:g} s) solves ({solver} code "
-        f"{solver_code(result)})",
+        start,
+        f"a start whose step {n} (t = {n * task.period:g} s) solves "
+        f"({solver} code {solver_code(result)})",
     )
+
+
+def _feasible_step(
+    task: HorizonTask, program: WindowProgram, theta: np.ndarray, n: int, solver: str, start: str
+) -> np.ndarray:
+    """The step to knot ``n`` after ``theta`` [n - 1] (:func:`_solved_step`); raises
+    :class:`ValidationError` (``start``: the start's name) when it has none."""
+    q, result = _solved_step(task, program, theta, n - 1, n, solver)
+    if q is None:
+        raise _unsolved(start, task, n, solver, result)
+    return q
 
 
 def _braking_step(
@@ -380,8 +394,6 @@ def _braking_step(
     ``braking.margin``, then the held point's with the full rows), kept only
     when its rows hold, the request of the command that reaches it included
     (knots n - 2 .. n); raises :class:`ValidationError` when none does."""
-    lo = max(0, n - 2)
-    error = None
     pull, held = pulls
     tries = [(pull, braking.margin), (held, braking.margin), (held, 0.0)]
     for point, margin in tries[:2] if braking.margin == 0 else tries:
@@ -395,18 +407,10 @@ def _braking_step(
             pull_weights=braking.weights,
             torque_margin=margin,
         )
-        for name in (solver, "ipopt" if solver == "snopt" else "snopt"):
-            x, result = program.solve(name)
-            q = np.asarray(x, dtype=float).reshape(-1)
-            if check_feasibility(restrict(task, lo, n), np.vstack([theta[lo:n], q])).ok:
-                return q
-            error = result
-    raise ValidationError(
-        "start",
-        "braking",
-        f"a start whose step {n} (t = {n * task.period:g} s) solves "
-        f"({solver} code {solver_code(error)})",
-    )
+        q, result = _solved_step(task, program, theta, max(0, n - 2), n, solver)
+        if q is not None:
+            return q
+    raise _unsolved("braking", task, n, solver, result)
 
 
 def reconfigured_start(
@@ -444,24 +448,7 @@ def reconfigured_start(
             pull_to=target if reaching else None,
             tube_margin=START_TUBE_MARGIN,
         )
-        x, result = program.solve(solver)
-        q = x.reshape(-1)
-        step = np.vstack([theta[n - 1], q])
-        # Whatever the solver says, a step is kept only if it is feasible: SNOPT's
-        # "cannot be improved" (41) often stops at a fine point, and a "success" can
-        # sit a feasibility tolerance outside the tube; else the other solver, once.
-        if not check_feasibility(restrict(task, n - 1, n), step).ok:
-            x, result = program.solve("ipopt" if solver == "snopt" else "snopt")
-            q = x.reshape(-1)
-            step = np.vstack([theta[n - 1], q])
-            if not check_feasibility(restrict(task, n - 1, n), step).ok:
-                raise ValidationError(
-                    "start",
-                    "reconfigured",
-                    f"a start whose step {n} (t = "
-                    f"{n * task.period:g} s) solves ({solver} code "
-                    f"{solver_code(result)})",
-                )
+        q = _feasible_step(task, program, theta, n, solver, "reconfigured")
         theta[n] = q
         if reaching:
             _, closest, since = _approach(q, target, closest, since)
