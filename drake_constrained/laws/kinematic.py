@@ -39,6 +39,7 @@ from drake_constrained.errors import ValidationError
 from drake_constrained.laws.problem import ControlProblem, step_box, task_velocity
 from drake_constrained.maths import _linalg
 from drake_constrained.maths.indices import constrained_jacobian, evaluate_indices
+from drake_constrained.maths.kinematic_step import kinematic_step
 from drake_constrained.maths.kinematics import Configuration
 
 #: The paper's K_p = diag(2.5, 3, 3.75) [1/s].
@@ -142,6 +143,9 @@ class KinematicLaw:
         servo: (K_v [1/s], dt [s]) of the velocity servo whose error the
             ``bounded`` law feeds forward, or ``None`` (the ideal loop).
         servo_compensates_coriolis: that servo asks for C(q, v) v itself.
+        compiled: run the step as one compiled call where it applies
+            (:func:`compiled_applies`; :mod:`~drake_constrained.maths.kinematic_step`),
+            ``False``: the numpy path, the reference.
     """
 
     period: float
@@ -154,6 +158,7 @@ class KinematicLaw:
     acceleration_bound: float = np.inf
     servo: tuple[float, float] | None = None
     servo_compensates_coriolis: bool = True
+    compiled: bool = True
 
     @property
     def which(self) -> tuple[str, ...]:
@@ -181,11 +186,64 @@ def command(
     """theta_dot_d [rad/s] at theta [rad] for the desired p_d [m], p_d_dot [m/s] (W):
     the law ``law.null_space`` names, the paper's (``gradient``) or
     :func:`bounded_command` (``bounded``, which alone reads ``previous``, the
-    command held over the last step [rad/s])."""
+    command held over the last step [rad/s]). With ``law.compiled``, where
+    :func:`compiled_applies`, the same by :func:`compiled_command`."""
+    if law.compiled and compiled_applies(problem, law):
+        return compiled_command(problem, law, theta, p_d, p_d_dot, previous)
     parts = law_parts(problem, theta, p_d, p_d_dot, law.K_p, law.K_k, law.K_r, law.kink_branch)
     if law.null_space == "bounded":
         return bounded_command(problem, law, theta, parts, previous, scratch)
     return parts.command
+
+
+def compiled_applies(problem: ControlProblem, law: KinematicLaw) -> bool:
+    """Whether :func:`compiled_command` covers this step: the world-direction kinds
+    (``plane``, ``point``: the compiled chain's constraint), behind the ideal loop
+    or a servo that compensates C(q, v) v (the ``dynamic`` loop's Drake servo; the
+    ``dynamic-python`` servo's Coriolis feed-forward needs Drake's plant)."""
+    return problem.constraint.world_directions and (
+        law.servo is None or law.servo_compensates_coriolis
+    )
+
+
+_NO_PREVIOUS = np.empty(0)
+
+
+def compiled_command(
+    problem: ControlProblem,
+    law: KinematicLaw,
+    theta: np.ndarray,
+    p_d: np.ndarray,
+    p_d_dot: np.ndarray,
+    previous: np.ndarray | None = None,
+) -> np.ndarray:
+    """:func:`command` [rad/s] by one compiled call,
+    :func:`~drake_constrained.maths.kinematic_step.kinematic_step` (only where
+    :func:`compiled_applies`; the numpy path's numbers to round-off, tests)."""
+    constraint, arm = problem.constraint, problem.arm
+    lag_rotation = 0.0 if law.servo is None else 1.0 / law.servo[0] - law.servo[1]
+    return kinematic_step(
+        np.ascontiguousarray(theta, dtype=float),
+        np.ascontiguousarray(p_d, dtype=float),
+        np.ascontiguousarray(p_d_dot, dtype=float),
+        np.ascontiguousarray(law.K_p, dtype=float),
+        float(law.K_k),
+        float(law.K_r),
+        int(law.kink_branch),
+        law.null_space == "bounded",
+        float(law.period),
+        np.ascontiguousarray(law.speed_limit, dtype=float),
+        arm.q_lower,
+        arm.q_upper,
+        float(law.acceleration_bound),
+        _NO_PREVIOUS if previous is None else np.ascontiguousarray(previous, dtype=float),
+        law.servo is not None,
+        lag_rotation,
+        constraint.gain,
+        *problem.chain,
+        constraint.D_W_contiguous,
+        constraint.p_WC0,
+    )
 
 
 def bounded_command(

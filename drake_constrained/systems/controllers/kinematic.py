@@ -82,6 +82,11 @@ class KinematicController(Reconfiguring, BuiltFromSettings, ControllerSystem):
         #: Whether that servo compensates C(q, v) v itself (no Coriolis error).
         self.servo_compensates_coriolis = True
         self._scratch = law.BiasScratch()  # a plant Context for the servo's bias terms
+        #: Run the law's step as one compiled call where it applies (``plane``,
+        #: ``point``; not behind the ``dynamic-python`` servo:
+        #: :func:`~drake_constrained.laws.kinematic.compiled_applies`); ``False``:
+        #: the numpy path, the reference.
+        self.compiled = True
         self.K_k_input = self.declare_gain_input("K_k")
         self.K_r_input = self.declare_gain_input("K_r")
         self._reconfigure_problem = None
@@ -165,6 +170,7 @@ class KinematicController(Reconfiguring, BuiltFromSettings, ControllerSystem):
             acceleration_bound=self.acceleration_bound,
             servo=self.servo,
             servo_compensates_coriolis=self.servo_compensates_coriolis,
+            compiled=self.compiled,
         )
 
     def command(
