@@ -62,15 +62,27 @@ def relative_difference(a, b):
     return np.max(np.abs(a - b)) / max(np.max(np.abs(b)), 1e-300)
 
 
-def condition(problem, theta):
-    """cond(J_rp) at theta: what round-off in the pseudo-inverse is multiplied by."""
-    from drake_constrained.maths.indices import constrained_jacobian
-
-    sigma = np.linalg.svd(
-        constrained_jacobian(problem.kinematics.at(theta), problem.constraint).J_rp,
-        compute_uv=False,
+def own_round_off(problem, reference, theta, p_d, p_d_dot, previous, expected, rng):
+    """How far the numpy law's command moves [rad/s] when theta moves by round-off
+    (a few ulps, three draws): the size of a difference that is round-off. The
+    command is often small against its parts (theta_c, the position correction,
+    u_p through J_rp^+ cancel to ~0.02 rad/s near theta(0)), so ~1e-12 of it."""
+    return max(
+        np.max(
+            np.abs(
+                law.command(
+                    problem,
+                    reference,
+                    theta * (1.0 + 4e-16 * rng.standard_normal(theta.size)),
+                    p_d,
+                    p_d_dot,
+                    previous,
+                )
+                - expected
+            )
+        )
+        for _ in range(3)
     )
-    return sigma[0] / sigma[-1]
 
 
 #: (K_k, K_r): the paper's Table 2 and a large K_r (the bounded law's domain).
@@ -92,7 +104,6 @@ def test_compiled_command_is_the_numpy_law(problems, kind, null_space, rate_limi
     problem = problems[kind]
     rng = np.random.default_rng(11)
     limit = speed_limit(problem.arm, 0.5)
-    worst = 0.0
     for theta in configurations(problem, rng, 12):
         p_d, p_d_dot = desired(problem, theta, rng)
         previous = 0.2 * rng.standard_normal(problem.arm.n) if rate_limit else None
@@ -111,11 +122,11 @@ def test_compiled_command_is_the_numpy_law(problems, kind, null_space, rate_limi
             fast = replace(reference, compiled=True)
             expected = law.command(problem, reference, theta, p_d, p_d_dot, previous)
             got = law.command(problem, fast, theta, p_d, p_d_dot, previous)
-            # Round-off of the kinematics (~1e-16 relative), amplified at most by
-            # the pseudo-inverse's condition number and the gains' weights.
-            difference = relative_difference(got, expected)
-            worst = max(worst, difference / max(1.0, condition(problem, theta) / 100.0))
-    assert worst < 1e-12
+            # 1e-12 of the command, or within 10x of what round-off in theta
+            # alone does to the numpy law (measured: the differences are 0.1-3x it).
+            spread = own_round_off(problem, reference, theta, p_d, p_d_dot, previous, expected, rng)
+            tolerance = max(1e-12 * np.max(np.abs(expected)), 10.0 * spread)
+            assert np.max(np.abs(got - expected)) <= tolerance, (theta, K_k, K_r)
 
 
 def test_pieces_agree_with_numpy():
