@@ -27,9 +27,8 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-from drake_constrained.maths._compiled_indices import _mm, null_basis, svd3, world_indices
+from drake_constrained.maths._compiled_indices import null_basis, svd3, world_indices
 from drake_constrained.maths.chain import chain_kinematics
-from drake_constrained.maths.step_terms import _maximum, _minimum
 
 
 @njit(cache=True)
@@ -154,13 +153,32 @@ def _null_part(J, J_pinv, z):
 def _world_rows(p_C, Jv_C, D_W, p_WC0):
     """(f (m,) [m], A (m, k)) of the world-direction constraint."""
     m = D_W.shape[1]
+    k = Jv_C.shape[1]
     f = np.empty(m)
+    A = np.zeros((m, k))
     for r in range(m):
         acc = 0.0
         for x in range(3):
             acc += D_W[x, r] * (p_C[x] - p_WC0[x])
+            for j in range(k):
+                A[r, j] += D_W[x, r] * Jv_C[x, j]
         f[r] = acc
-    return f, _mm(D_W.T, Jv_C)
+    return f, A
+
+
+@njit(cache=True)
+def _reduced_jacobian(Jv_E, N):
+    """J_rp = Jv_WE S = [Jv_WE[:, :k] N | Jv_WE[:, k:]] (3, n - m)."""
+    n = Jv_E.shape[1]
+    k, d = N.shape
+    J = np.zeros((3, d + n - k))
+    for x in range(3):
+        for j in range(d):
+            for i in range(k):
+                J[x, j] += Jv_E[x, i] * N[i, j]
+        for j in range(k, n):
+            J[x, d + j - k] = Jv_E[x, j]
+    return J
 
 
 @njit(cache=True)
@@ -245,16 +263,8 @@ def kinematic_step(
     n = theta.size
     Z, p_E, Jv_E, J_kp, p_C, Jv_C = chain_kinematics(theta, R_pre, p_pre, axes, k, p_KC)
     f, A = _world_rows(p_C, Jv_C, D_W, p_WC0)
-    m = f.size
     N = null_basis(A)
-    # J_rp = [Jv_WE[:, :k] N | Jv_WE[:, k:]].
-    J = np.empty((3, n - m))
-    J_EN = _mm(np.ascontiguousarray(Jv_E[:, :k]), N)
-    for x in range(3):
-        for j in range(k - m):
-            J[x, j] = J_EN[x, j]
-        for j in range(k, n):
-            J[x, j - m] = Jv_E[x, j]
+    J = _reduced_jacobian(Jv_E, N)
     J_pinv = pseudo_inverse(J)
     # theta_c = [-k_c A^+ f; 0], z_p = J^+ (u_p - Jv_WE theta_c).
     theta_c = np.zeros(n)
@@ -318,9 +328,10 @@ def _bounded_motion(
         slope_0 += mu[j] * z_n[j]
     lower = np.empty(n)
     upper = np.empty(n)
-    for i in range(n):  # laws/problem.py step_box
-        lower[i] = _maximum(-speed_limit[i], (q_lower[i] - theta[i]) / T)
-        upper[i] = _minimum(speed_limit[i], (q_upper[i] - theta[i]) / T)
+    for i in range(n):  # laws/problem.py step_box (np.maximum, np.minimum)
+        below, above = (q_lower[i] - theta[i]) / T, (q_upper[i] - theta[i]) / T
+        lower[i] = below if (below > -speed_limit[i] or below != below) else -speed_limit[i]
+        upper[i] = above if (above < speed_limit[i] or above != above) else speed_limit[i]
     sigma = _share_within(a, b, lower, upper)
     to_maximum = np.inf
     if sigma > 0.0 and slope_0 > 0.0:
