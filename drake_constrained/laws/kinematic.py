@@ -223,20 +223,20 @@ def compiled_command(
     constraint, arm = problem.constraint, problem.arm
     lag_rotation = 0.0 if law.servo is None else 1.0 / law.servo[0] - law.servo[1]
     return kinematic_step(
-        np.ascontiguousarray(theta, dtype=float),
-        np.ascontiguousarray(p_d, dtype=float),
-        np.ascontiguousarray(p_d_dot, dtype=float),
-        np.ascontiguousarray(law.K_p, dtype=float),
+        _kernel_array(theta),
+        _kernel_array(p_d),
+        _kernel_array(p_d_dot),
+        _kernel_array(law.K_p),
         float(law.K_k),
         float(law.K_r),
         int(law.kink_branch),
         law.null_space == "bounded",
         float(law.period),
-        np.ascontiguousarray(law.speed_limit, dtype=float),
+        _kernel_array(law.speed_limit),
         arm.q_lower,
         arm.q_upper,
         float(law.acceleration_bound),
-        _NO_PREVIOUS if previous is None else np.ascontiguousarray(previous, dtype=float),
+        _NO_PREVIOUS if previous is None else _kernel_array(previous),
         law.servo is not None,
         lag_rotation,
         constraint.gain,
@@ -244,6 +244,20 @@ def compiled_command(
         constraint.D_W_contiguous,
         constraint.p_WC0,
     )
+
+
+def _kernel_array(array) -> np.ndarray:
+    """``array`` as the kernel's one argument type, a writable C-order float64 array:
+    a read-only one (Drake's input ports give those) would be another numba
+    signature, another ~50 s compilation and another cache to load."""
+    if (
+        isinstance(array, np.ndarray)
+        and array.dtype == np.float64
+        and array.flags.c_contiguous
+        and array.flags.writeable
+    ):
+        return array
+    return np.array(array, dtype=float)
 
 
 def bounded_command(
