@@ -24,6 +24,12 @@ torque-limited servo it also limits how fast the null-space motion changes
 (:class:`KinematicLaw`), and keep nothing between calls. The Drake shell is
 :class:`~drake_constrained.systems.controllers.kinematic.KinematicController`.
 
+For the ``plane`` and ``point`` kinds (behind the ideal loop or the ``dynamic``
+loop's Drake servo) :func:`command` runs the step as one compiled call,
+:func:`compiled_command` (:mod:`~drake_constrained.maths.kinematic_step`; the same
+numbers to round-off); ``KinematicLaw.compiled = False`` keeps the numpy path
+here, the reference, which the other kinds always take.
+
 Gains: K_p [1/s] (3 diagonal entries), K_k and K_r [rad/s per m^3/rad]; positions
 in the base frame W [m], joint angles [rad].
 """
