@@ -39,9 +39,9 @@ def problems(arm, scenario):
 
 
 def configurations(problem, rng, count):
-    """theta [rad]: theta(0) (a kink of w_k, the paper's start), near it, a
-    straightened elbow (theta_4 ~ 0: w_r near its singular set) and draws well
-    inside the limits."""
+    """theta [rad]: theta(0) (a kink of w_k: J_kp singular, the paper's start),
+    1e-6 rad from it (the kink branch's tolerance), a straightened elbow (theta_4
+    ~ 0) and draws well inside the limits."""
     arm, q0 = problem.arm, problem.q0
     out = [q0.copy(), q0 + 1e-6 * rng.standard_normal(arm.n)]
     elbow = q0.copy()
