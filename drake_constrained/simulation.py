@@ -65,7 +65,7 @@ from drake_constrained.systems.internal_loop import (
 )
 from drake_constrained.systems.monitor import Monitor
 from drake_constrained.systems.step_times import StepTimes
-from drake_constrained.systems.trajectory import TrajectorySource
+from drake_constrained.systems.trajectory import TrajectorySource, add_trajectory
 
 
 class Wiring(NamedTuple):
@@ -130,7 +130,8 @@ def build_diagram(
     problem = ControlProblem.create(arm, scenario.constraint, scenario.q0)
     T = scenario.period
     builder = DiagramBuilder()
-    source = builder.AddSystem(TrajectorySource(make_path(scenario, problem), T))
+    path = add_trajectory(builder, make_path(scenario, problem), T)
+    source = path.source
     loop_settings = scenario.internal_loop
     controller_settings = scenario.controller
     dynamic = loop_settings.kind != "ideal"
@@ -225,8 +226,8 @@ def build_diagram(
             servo_gain=loop_settings.servo_gain,
             effort_limit_scale=loop_settings.effort_limit_scale,
         )
-    for name in ("p_d", "p_d_dot", "p_d_next"):
-        builder.Connect(source.GetOutputPort(name), controller.GetInputPort(name))
+    for name in ("p_d", "p_d_dot", "p_d_next"):  # one Python call a step for the three
+        builder.Connect(getattr(path, name), controller.GetInputPort(name))
     builder.Connect(loop.theta, controller.GetInputPort("theta"))
     builder.Connect(controller.GetOutputPort("theta_dot_d"), loop.theta_dot_d)
     # The monitor shares the controller's kinematics for the kinds it evaluates with
@@ -236,7 +237,7 @@ def build_diagram(
     builder.Connect(loop.theta, monitor.theta_input)
     loggers = {
         "theta": LogVectorOutput(loop.theta, builder, T),
-        "p_d": LogVectorOutput(source.GetOutputPort("p_d"), builder, T),
+        "p_d": LogVectorOutput(path.p_d, builder, T),
         "theta_dot_d": LogVectorOutput(controller.GetOutputPort("theta_dot_d"), builder, T),
         "status": LogVectorOutput(controller.GetOutputPort("status"), builder, T),
     }
@@ -252,7 +253,7 @@ def build_diagram(
         if stop.active and not screened:
             watch = builder.AddSystem(DivergenceWatch(stop, monitor))
             builder.Connect(loop.theta, watch.theta_input)
-            builder.Connect(source.GetOutputPort("p_d"), watch.p_d_input)
+            builder.Connect(path.p_d, watch.p_d_input)
     wiring = Wiring(
         builder, scenario, problem, loop.theta, source, controller, loop.arm, loop.servo
     )

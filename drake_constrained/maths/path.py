@@ -54,24 +54,32 @@ class PaperPath:
     def __post_init__(self):
         if not (self.period > 0 and math.isfinite(self.period)):
             raise ValidationError("trajectory.period", self.period, "a positive time [s]")
+        # What every evaluation reads, computed once (the same operations as in
+        # each call: the same numbers): omega [rad/s], p0 as floats [m], the shape.
+        # evaluate() runs ~1.3 times per control step.
+        object.__setattr__(self, "_omega", 2.0 * math.pi / self.period)
+        object.__setattr__(self, "_origin", tuple(float(x) for x in np.asarray(self.p0)))
+        object.__setattr__(self, "_smooth", PathShape(self.shape) is PathShape.SMOOTH)
 
     def evaluate(self, t: float) -> tuple[np.ndarray, np.ndarray]:
         """(p_d(t), p_d_dot(t)) in W, [m] and [m/s]."""
-        w = 2.0 * math.pi / self.period
+        w = self._omega
         ax, ay, az = self.amplitude
-        if PathShape(self.shape) is PathShape.SMOOTH:
+        x0, y0, z0 = self._origin
+        # p0 + p component by component: the IEEE sums numpy's p0 + p would give.
+        if self._smooth:
             s1, c1 = math.sin(w * t), math.cos(w * t)
             s2, c2 = math.sin(2 * w * t), math.cos(2 * w * t)
-            p = (ax * s1, ay * (c2 - 1.0), az * s2)
+            p = (x0 + ax * s1, y0 + ay * (c2 - 1.0), z0 + az * s2)
             v = (ax * w * c1, -2 * ay * w * s2, 2 * az * w * c2)
         else:
             f1, df1 = _tri_sin(w * t)
             f2, df2 = _tri_sin(2 * w * t)
             # tri_cos(x) = tri_sin(x + pi/2).
             g2, dg2 = _tri_sin(2 * w * t + math.pi / 2)
-            p = (ax * f1, ay * (g2 - 1.0), az * f2)
+            p = (x0 + ax * f1, y0 + ay * (g2 - 1.0), z0 + az * f2)
             v = (ax * w * df1, 2 * ay * w * dg2, 2 * az * w * df2)
-        return np.asarray(self.p0) + np.array(p), np.array(v)
+        return np.array(p), np.array(v)
 
     @classmethod
     def from_settings(cls, settings, p0) -> PaperPath:

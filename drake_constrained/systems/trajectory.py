@@ -4,19 +4,28 @@ rate and the one-step preview as output ports, in the base frame W [m], [m/s].
 
 from __future__ import annotations
 
+from typing import NamedTuple
+
 import numpy as np
-from pydrake.systems.framework import BasicVector, LeafSystem
+from pydrake.systems.framework import BasicVector, DiagramBuilder, LeafSystem
+from pydrake.systems.primitives import Demultiplexer
 
 from drake_constrained.maths.path import PaperPath
 
-__all__ = ["TrajectorySource"]
+__all__ = ["PathPorts", "TrajectorySource", "add_trajectory"]
+
+#: The path's parts, in the order of the source's ``path`` port.
+NAMES = ("p_d", "p_d_dot", "p_d_next")
 
 
 class TrajectorySource(LeafSystem):
     """Outputs p_d(t), p_d_dot(t) and the one-step preview p_d(t + T), all in W.
 
     Output ports: ``p_d`` [m], ``p_d_dot`` [m/s], ``p_d_next`` [m] (for the per-step
-    optimisers, which aim at where the path will be after one control period T).
+    optimisers, which aim at where the path will be after one control period T),
+    and the three in one, ``path`` (9) = [p_d, p_d_dot, p_d_next]: one Python
+    call a step for a controller that reads all three (:func:`add_trajectory`
+    splits it in C++). Every port is the same pure function of the Context's time.
     """
 
     def __init__(self, path: PaperPath, period: float):
@@ -32,6 +41,7 @@ class TrajectorySource(LeafSystem):
         self.DeclareVectorOutputPort("p_d", 3, self._calc_p_d)
         self.DeclareVectorOutputPort("p_d_dot", 3, self._calc_p_d_dot)
         self.DeclareVectorOutputPort("p_d_next", 3, self._calc_p_d_next)
+        self.DeclareVectorOutputPort("path", 9, self._calc_path)
 
     @property
     def path(self) -> PaperPath:
@@ -55,3 +65,30 @@ class TrajectorySource(LeafSystem):
 
     def _calc_p_d_next(self, context, output: BasicVector):
         output.SetFromVector(self._evaluate(context.get_time() + self._T)[0])
+
+    def _calc_path(self, context, output: BasicVector):
+        t = context.get_time()
+        p_d, p_d_dot = self._evaluate(t)
+        output.SetFromVector(np.concatenate((p_d, p_d_dot, self._evaluate(t + self._T)[0])))
+
+
+class PathPorts(NamedTuple):
+    """What :func:`add_trajectory` added: the source, and p_d [m], p_d_dot [m/s] and
+    p_d(t + T) [m] as the output ports of the C++ split of its ``path`` port."""
+
+    source: TrajectorySource
+    p_d: object
+    p_d_dot: object
+    p_d_next: object
+
+
+def add_trajectory(builder: DiagramBuilder, path: PaperPath, period: float) -> PathPorts:
+    """The source of ``path`` with the control period T = ``period`` [s], and a
+    ``Demultiplexer`` that splits its ``path`` port into the three ports a
+    controller reads: one Python call a step (the source's, cached by Drake for
+    every reader at that time) where the three ports took three, the same
+    numbers."""
+    source = builder.AddSystem(TrajectorySource(path, period))
+    split = builder.AddNamedSystem("trajectory_split", Demultiplexer(9, 3))
+    builder.Connect(source.GetOutputPort("path"), split.get_input_port())
+    return PathPorts(source, *(split.get_output_port(i) for i in range(3)))

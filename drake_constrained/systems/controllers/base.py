@@ -40,6 +40,7 @@ Subclasses implement :meth:`ControllerSystem.compute`.
 from __future__ import annotations
 
 import contextlib
+import math
 import time
 from collections.abc import Iterator
 
@@ -269,7 +270,10 @@ class ControllerSystem(LeafSystem):
         if self._law_state is not None and result.state is not None:
             discrete_state.set_value(self._law_state, result.state)
         command = result.theta_dot
-        if not np.isfinite(command).all():
+        # A finite sum has finite terms; only a sum that is not (NaN, inf, or an
+        # overflow of finite terms) needs the check term by term (a few us fewer).
+        finite = isinstance(command, np.ndarray) and math.isfinite(sum(command.tolist()))
+        if not finite and not np.isfinite(command).all():
             # Never let NaN reach the state: hold still and say so.
             command = np.zeros_like(command)
             result = result._replace(status=StepStatus.FALLBACK)
