@@ -106,6 +106,51 @@ def test_a_nan_command_is_replaced_by_zero_and_counted(monkeypatch):
     np.testing.assert_array_equal(result.theta_dot_d[bad], 0.0)
 
 
+@pytest.mark.parametrize(
+    "command, kept",
+    [
+        ([1e308] * 7, True),  # finite, though its sum overflows: kept
+        ([-1e308, -1e308] + [0.0] * 5, True),
+        ([0.1] * 6 + [math.nan], False),
+        ([math.inf, -math.inf] + [0.0] * 5, False),  # a NaN sum
+        ([0.0] * 6 + [-math.inf], False),
+    ],
+)
+@pytest.mark.parametrize("as_list", [False, True])
+def test_the_finite_guard_holds_exactly_the_commands_with_a_non_finite_entry(
+    monkeypatch, arm, command, kept, as_list
+):
+    # The guard checks the command's sum first, term by term only where the sum is
+    # not finite: a command is held iff every entry is finite (also a law that
+    # returns a list).
+    scenario = load_scenario("case1", {"controller.kind": "kinematic"})
+    problem = ControlProblem.create(arm, scenario.constraint, scenario.q0)
+    controller = KinematicController(problem, scenario.period)
+    returned = list(command) if as_list else np.array(command)
+    monkeypatch.setattr(
+        controller, "compute", lambda *args, **kwargs: StepResult(returned, StepStatus.OK, 4)
+    )
+    context = controller.CreateDefaultContext()
+    for port, value in (
+        (controller.theta_input, scenario.q0),
+        (controller.p_d_input, np.zeros(3)),
+        (controller.p_d_dot_input, np.zeros(3)),
+        (controller.p_d_next_input, np.zeros(3)),
+    ):
+        port.FixValue(context, np.asarray(value, dtype=float))
+    context.get_mutable_discrete_state().SetFrom(
+        controller.EvalUniquePeriodicDiscreteUpdate(context)
+    )
+    held = controller.theta_dot_d_output.Eval(context)
+    status = controller.status_output.Eval(context)
+    if kept:
+        np.testing.assert_array_equal(held, command)
+        assert status.tolist() == [float(StepStatus.OK), 4.0]
+    else:
+        np.testing.assert_array_equal(held, 0.0)
+        assert status.tolist() == [float(StepStatus.FALLBACK), 4.0]
+
+
 # --- singular configurations: the gradients stay finite ---
 
 SINGULAR = {

@@ -54,6 +54,49 @@ def test_case2_is_piecewise_linear_with_corners_and_right_derivatives():
     assert path.evaluate(5.0)[1][2] == pytest.approx(-0.030 / 5.0)
 
 
+def _paper_path_as_written(path, t):
+    # Eq. 47 and case II as the path computed them before their constants were
+    # computed once (700a7f2's PaperPath.evaluate): the numbers to keep.
+    w = 2.0 * math.pi / path.period
+    ax, ay, az = path.amplitude
+    if PathShape(path.shape) is PathShape.SMOOTH:
+        s1, c1 = math.sin(w * t), math.cos(w * t)
+        s2, c2 = math.sin(2 * w * t), math.cos(2 * w * t)
+        p = (ax * s1, ay * (c2 - 1.0), az * s2)
+        v = (ax * w * c1, -2 * ay * w * s2, 2 * az * w * c2)
+    else:
+        tri = [
+            (2.0 / math.pi) * math.asin(max(-1.0, min(1.0, math.sin(x))))
+            for x in (w * t, 2 * w * t, 2 * w * t + math.pi / 2)
+        ]
+        slope = []
+        for x in (w * t, 2 * w * t, 2 * w * t + math.pi / 2):
+            c = math.cos(x)
+            if abs(c) < 1e-12:
+                c = -math.sin(x)
+            slope.append(math.copysign(2.0 / math.pi, c))
+        p = (ax * tri[0], ay * (tri[2] - 1.0), az * tri[1])
+        v = (ax * w * slope[0], 2 * ay * w * slope[2], 2 * az * w * slope[1])
+    return np.asarray(path.p0) + np.array(p), np.array(v)
+
+
+@pytest.mark.parametrize("shape", list(PathShape))
+def test_the_path_gives_the_numbers_of_its_formula_bit_for_bit(shape):
+    # evaluate() reads omega, p0 and the shape computed once: the same operations
+    # in the same order as the formula evaluated whole, so the same bits, at the
+    # control samples, a step after them (an ulp apart), corners and odd times.
+    rng = np.random.default_rng(7)
+    for period, p0 in ((40.0, P0), (7.3, (0, 1, -2)), (40.0, tuple(np.array(P0) * 1.1))):
+        path = PaperPath(p0, shape, period=period)
+        samples = [n * 0.01 for n in range(0, 4001, 37)] + [n * 0.01 + 0.01 for n in range(200)]
+        samples += [5.0, 10.0, 20.0, -3.0, 1e4] + list(rng.uniform(-50.0, 100.0, 200))
+        for t in samples:
+            mine, expected = path.evaluate(t), _paper_path_as_written(path, t)
+            for a, b in zip(mine, expected, strict=True):
+                assert a.dtype == b.dtype and a.shape == b.shape == (3,)
+                assert a.tobytes() == b.tobytes(), (shape, period, t)
+
+
 def test_the_source_gives_each_context_the_path_at_its_own_time():
     # The source keeps its last evaluations (one step reads p_d, p_d_dot and
     # p_d(t + T)): two Contexts at different times, read in turns, each get the
@@ -75,3 +118,29 @@ def test_the_source_gives_each_context_the_path_at_its_own_time():
             ):
                 value = source.GetOutputPort(name).Eval(context)
                 assert np.array_equal(value, expected), (name, time)
+            # The three in one port (what the closed loop's controller reads).
+            joined = source.GetOutputPort("path").Eval(context)
+            expected = np.concatenate((*path.evaluate(time), path.evaluate(time + T)[0]))
+            assert joined.tobytes() == expected.tobytes(), time
+
+
+def test_the_split_path_ports_give_the_source_s_numbers():
+    # add_trajectory: the controller's three inputs from the C++ split of the
+    # source's path port, the same bits as the three Python ports at any time.
+    from pydrake.systems.framework import DiagramBuilder
+
+    from drake_constrained.systems.trajectory import NAMES, add_trajectory
+
+    builder = DiagramBuilder()
+    path = PaperPath(p0=P0, shape=PathShape.SMOOTH)
+    ports = add_trajectory(builder, path, 0.01)
+    diagram = builder.Build()
+    context = diagram.CreateDefaultContext()
+    for time in (0.0, 0.01, 0.03, 0.1 + 0.2, 39.99, 12.345):
+        context.SetTime(time)
+        source_context = ports.source.GetMyContextFromRoot(context)
+        for name in NAMES:
+            port = getattr(ports, name)
+            split = port.Eval(port.get_system().GetMyContextFromRoot(context))
+            own = ports.source.GetOutputPort(name).Eval(source_context)
+            assert split.tobytes() == own.tobytes(), (name, time)

@@ -248,8 +248,9 @@ class ControllerSystem(LeafSystem):
         # law gets copies of the Context's vectors, never views into it.
         if self._gain_inputs:
             self._read_gains(context)
-        values = context.get_discrete_state()
-        previous = values.get_value(self._command).copy()
+        # The held command as the state output port gives it: a copy of the state
+        # in one call (cached: the loop read it since the last update).
+        previous = self.theta_dot_d_output.Eval(context)
         inputs = (
             self.theta_input.Eval(context),
             self.p_d_input.Eval(context),
@@ -258,12 +259,13 @@ class ControllerSystem(LeafSystem):
             previous,
         )
         if self._servo_state is not None:
+            values = context.get_discrete_state()
             self._servo_velocity = values.get_value(self._servo_state).copy()
         if self._law_state is None:
             start = time.perf_counter()
             result = self.compute(context.get_time(), *inputs)
         else:
-            state = values.get_value(self._law_state).copy()
+            state = context.get_discrete_state().get_value(self._law_state).copy()
             start = time.perf_counter()
             result = self.compute(context.get_time(), *inputs, state=state)
         self._add_time(time.perf_counter() - start)
