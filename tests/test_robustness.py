@@ -138,9 +138,10 @@ def test_the_finite_guard_holds_exactly_the_commands_with_a_non_finite_entry(
         (controller.p_d_next_input, np.zeros(3)),
     ):
         port.FixValue(context, np.asarray(value, dtype=float))
-    context.get_mutable_discrete_state().SetFrom(
-        controller.EvalUniquePeriodicDiscreteUpdate(context)
-    )
+    # The update first, then the Context's state (get_mutable_discrete_state()
+    # marks what depends on it out of date when called: after the update).
+    update = controller.EvalUniquePeriodicDiscreteUpdate(context)
+    context.get_mutable_discrete_state().SetFrom(update)
     held = controller.theta_dot_d_output.Eval(context)
     status = controller.status_output.Eval(context)
     if kept:

@@ -144,3 +144,32 @@ def test_the_split_path_ports_give_the_source_s_numbers():
             split = port.Eval(port.get_system().GetMyContextFromRoot(context))
             own = ports.source.GetOutputPort(name).Eval(source_context)
             assert split.tobytes() == own.tobytes(), (name, time)
+
+
+@pytest.mark.parametrize(
+    "overrides",
+    [
+        {"controller.kind": "sqp", "controller.solver": "sqp-daqp", "duration": 0.5},
+        {"controller.kind": "qp", "internal_loop.kind": "dynamic", "duration": 0.2},
+        # The watch stops this one early (tests/test_divergence.py): run twice,
+        # screened then watched, its logs end at the failing sample.
+        {"controller.K_r": 7500.0, "duration": 3.0},
+    ],
+    ids=["ideal", "dynamic", "stopped"],
+)
+def test_a_run_logs_the_path_at_its_sample_times_bit_for_bit(overrides):
+    # The closed loop reads the path through the source's one port and its C++
+    # split (add_trajectory); the p_d log is the path at the logged times.
+    from drake_constrained.maths.robot import load_arm
+    from drake_constrained.scenario import load_scenario
+    from drake_constrained.simulation import make_path, simulate
+    from drake_constrained.systems.controllers import ControlProblem
+
+    scenario = load_scenario("case1", overrides)
+    result = simulate(scenario=scenario)
+    assert result.summary.stopped == ("controller.K_r" in overrides)
+    assert len(result.t) == len(result.status) + 1
+    problem = ControlProblem.create(load_arm(scenario.robot), scenario.constraint, scenario.q0)
+    path = make_path(scenario, problem)
+    expected = np.array([path.evaluate(t)[0] for t in result.t])
+    assert result.p_d.tobytes() == expected.tobytes()
