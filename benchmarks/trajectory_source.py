@@ -12,7 +12,9 @@ step for the path instead of three, bit for bit at every sample: the next sample
 time as Drake's ``GetNextSampleTime`` computes it) and measured them slower: a
 Python discrete update costs more than three Python output ports (load 27: 19.1
 against 13.9 us per step, the probe's own update included), so the source kept
-its ports.
+its ports. Since i26s the closed loop reads the source's ``path`` port (the three
+in one Python call) through a C++ ``Demultiplexer`` (``add_trajectory``): the
+first variant, timed against the other two.
 """
 
 from __future__ import annotations
@@ -28,7 +30,7 @@ from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import DiagramBuilder, LeafSystem
 
 from drake_constrained.maths.path import PaperPath, PathShape
-from drake_constrained.systems.trajectory import TrajectorySource
+from drake_constrained.systems.trajectory import TrajectorySource, add_trajectory
 
 NAMES = ("p_d", "p_d_dot", "p_d_next")
 
@@ -121,10 +123,14 @@ class Probe(LeafSystem):
 def per_step_us(source_class, seconds: float, period: float) -> tuple[float, list]:
     path = PaperPath(p0=(0.9, -0.4, 0.6), shape=PathShape.SMOOTH)
     builder = DiagramBuilder()
-    source = builder.AddSystem(source_class(path, period))
     probe = builder.AddSystem(Probe(period))
-    for name, port in zip(NAMES, probe.ports, strict=True):
-        builder.Connect(source.GetOutputPort(name), port)
+    if source_class is add_trajectory:  # the path port split in C++ (as built since i26s)
+        outputs = add_trajectory(builder, path, period)[1:]
+    else:
+        source = builder.AddSystem(source_class(path, period))
+        outputs = [source.GetOutputPort(name) for name in NAMES]
+    for output, port in zip(outputs, probe.ports, strict=True):
+        builder.Connect(output, port)
     simulator = Simulator(builder.Build())
     simulator.Initialize()
     start = time.process_time()
@@ -139,7 +145,8 @@ def main(argv=None) -> int:
     args = parser.parse_args(argv)
     print(f"load average {os.getloadavg()}", flush=True)
     variants = {
-        "Python output ports (as built)": TrajectorySource,
+        "path port split in C++ (as built)": add_trajectory,
+        "three Python output ports": TrajectorySource,
         "state output ports": StatePortsSource,
     }
     figures = {name: [] for name in variants}
@@ -148,10 +155,15 @@ def main(argv=None) -> int:
         for name, source in variants.items():
             us, seen[name] = per_step_us(source, args.seconds, 0.01)
             figures[name].append(us)
+    first, *others = seen.values()
     same = all(
-        np.array_equal(a, b)
-        for x, y in zip(*seen.values(), strict=True)
-        for a, b in zip(x, y, strict=True)
+        len(other) == len(first)
+        and all(
+            np.array_equal(a, b)
+            for x, y in zip(first, other, strict=True)
+            for a, b in zip(x, y, strict=True)
+        )
+        for other in others
     )
     for name, values in figures.items():
         print(f"  {name:<34}{min(values):8.1f} us CPU per control step (best of {args.rounds})")
