@@ -40,6 +40,7 @@ Subclasses implement :meth:`ControllerSystem.compute`.
 from __future__ import annotations
 
 import contextlib
+import math
 import time
 from collections.abc import Iterator
 
@@ -247,8 +248,9 @@ class ControllerSystem(LeafSystem):
         # law gets copies of the Context's vectors, never views into it.
         if self._gain_inputs:
             self._read_gains(context)
-        values = context.get_discrete_state()
-        previous = values.get_value(self._command).copy()
+        # The held command as the state output port gives it: a copy of the state
+        # in one call (cached: the loop read it since the last update).
+        previous = self.theta_dot_d_output.Eval(context)
         inputs = (
             self.theta_input.Eval(context),
             self.p_d_input.Eval(context),
@@ -257,19 +259,23 @@ class ControllerSystem(LeafSystem):
             previous,
         )
         if self._servo_state is not None:
+            values = context.get_discrete_state()
             self._servo_velocity = values.get_value(self._servo_state).copy()
         if self._law_state is None:
             start = time.perf_counter()
             result = self.compute(context.get_time(), *inputs)
         else:
-            state = values.get_value(self._law_state).copy()
+            state = context.get_discrete_state().get_value(self._law_state).copy()
             start = time.perf_counter()
             result = self.compute(context.get_time(), *inputs, state=state)
         self._add_time(time.perf_counter() - start)
         if self._law_state is not None and result.state is not None:
             discrete_state.set_value(self._law_state, result.state)
         command = result.theta_dot
-        if not np.isfinite(command).all():
+        # A finite sum has finite terms; only a sum that is not (NaN, inf, or an
+        # overflow of finite terms) needs the check term by term (a few us fewer).
+        finite = isinstance(command, np.ndarray) and math.isfinite(sum(command.tolist()))
+        if not finite and not np.isfinite(command).all():
             # Never let NaN reach the state: hold still and say so.
             command = np.zeros_like(command)
             result = result._replace(status=StepStatus.FALLBACK)
