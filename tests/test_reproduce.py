@@ -276,6 +276,48 @@ def test_the_early_replay_is_kept_only_when_it_is_of_the_run_shown(tmp_path, mon
     )
 
 
+def test_a_likely_run_computed_here_is_replayed_from_its_logs_others_simulated(
+    tmp_path, monkeypatch
+):
+    import concurrent.futures as cf
+    from types import SimpleNamespace
+
+    written = []
+    reproduction = _fake_replays(monkeypatch, written)
+
+    def logged(path, scenario, logs):
+        written.append(("logged", scenario, logs))
+        return {"status": "written", "path": path}
+
+    monkeypatch.setattr(reproduction, "_write_logged_replay", logged)
+
+    def run(rid, loop="ideal"):
+        return SimpleNamespace(
+            id=rid, scenario=SimpleNamespace(internal_loop=SimpleNamespace(kind=loop))
+        )
+
+    likely = {"a": run("ra"), "b": run("rb"), "c": run("rc"), "d": run("rd", "dynamic"), "e": None}
+    ok, failed = {"status": "ok"}, {"status": "failed"}
+    with cf.ThreadPoolExecutor(1) as pool:
+        early = reproduction._EarlyReplays(tmp_path, pool, likely)
+        # The dynamic loop's run is simulated again (its logs are not the view's).
+        assert early.logged_ids() == {"ra", "rb", "rc"}
+        early.settled("rb", dict(ok))  # found done on disk: no logs
+        early.settled("other", {**ok, "_logs": {"t": 0}})
+        assert written == [] and early.futures == {}  # nothing before the kernels are warm
+        early.warmed()
+        record = {**ok, "_logs": {"t": 1}}
+        early.settled("ra", record)
+        assert "_logs" not in record  # taken out: the record goes on as stored
+        early.settled("rc", dict(failed))  # failed: not shown, not replayed
+        early.settled("rd", dict(ok))
+        for future in early.futures.values():
+            future.result()
+    assert sorted(early.futures) == ["a", "b", "d"]
+    assert [w[0] for w in written] == [".replay-rb.html", "logged", ".replay-rd.html"]
+    assert written[1][2] == {"t": 1}
+
+
 @pytest.mark.parametrize("solver", ["snopt", "sqp-daqp"])
 def test_the_runs_go_study_by_study_the_dearest_first(solver):
     from drake_constrained.studies import kinematic_reach

@@ -136,6 +136,31 @@ def test_on_record_gives_each_run_once_as_stored_the_reused_ones_too(tmp_path):
     assert {rid: record for rid, record, _ in seen} == outcome.records
 
 
+def test_keep_logs_gives_on_record_the_runs_theta_and_never_saves_it(tmp_path):
+    from drake_constrained.simulation import simulate
+
+    runs = sqp_runs([0.0, 1.0], duration=0.05)
+    seen = {}
+    outcome = run_sweep(
+        runs,
+        tmp_path,
+        workers=2,
+        quiet=True,
+        keep_logs={runs[1].id},
+        on_record=lambda rid, record: seen.setdefault(rid, record),
+    )
+    assert "_logs" not in seen[runs[0].id]
+    logs = seen[runs[1].id].pop("_logs")
+    # The worker's logs are the run's: the same simulation here, bit for bit.
+    result = simulate(scenario=runs[1].scenario)
+    assert np.array_equal(logs["t"], result.t) and np.array_equal(logs["theta"], result.theta)
+    assert logs["theta"].shape == (runs[1].scenario.steps + 1, 7)
+    # Neither the file nor the returned records carry them.
+    on_disk = json.loads(record_path(tmp_path, runs[1].id).read_text())
+    assert "_logs" not in on_disk and seen[runs[1].id] == on_disk
+    assert all("_logs" not in record for record in outcome.records.values())
+
+
 def test_a_warm_up_leaves_a_stamp_and_the_next_sweep_skips_it(tmp_path, monkeypatch):
     from drake_constrained.studies.executors import Executors
     from drake_constrained.studies.warm_up import warm_stamp

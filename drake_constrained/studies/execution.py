@@ -34,12 +34,16 @@ def worker_arm(robot_spec):
     return _ARM
 
 
-def execute(rid: str, settings: dict, label: dict, compute: Callable | None = None) -> dict:
+def execute(
+    rid: str, settings: dict, label: dict, compute: Callable | None = None, logs: bool = False
+) -> dict:
     """Run one simulation (in a worker) and return its record, with ``_arrays``.
 
     ``compute``: the run's own (``Run.compute``), else the scenario is simulated.
-    Never raises for a failure of the run itself: the record then has status
-    ``failed``, the error and its traceback.
+    ``logs``: also return the run's ``t`` and ``theta`` at every sample (t_n = n T)
+    as ``_logs`` (a replay from the logs; never saved: the sweep gives them to its
+    ``on_record`` only). Never raises for a failure of the run itself: the record
+    then has status ``failed``, the error and its traceback.
     """
     record = {
         "id": rid,
@@ -71,6 +75,8 @@ def execute(rid: str, settings: dict, label: dict, compute: Callable | None = No
     record["_arrays"] = {
         name: getattr(result, name)[::stride] for name in ("t", "p_d", "p_e", "w_k", "w_r")
     }
+    if logs:
+        record["_logs"] = {"t": result.t, "theta": result.theta}
     return record
 
 

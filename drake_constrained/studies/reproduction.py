@@ -26,6 +26,12 @@ runs, and each study's files (fronts, comparison tables, the path figure, the
 reach study's tables and figures) as soon as its last run is in
 (``run_sweep``'s ``on_record``). Left after the sweep: case II's files, a replay
 of another run when the shown one was not the likely one, and ``report.md``.
+
+A likely run computed by this sweep is replayed from its own logs (its theta at
+every sample comes back with its record: ``run_sweep``'s ``keep_logs``;
+:func:`~drake_constrained.meshcat_replay.save_logged_replay`), ~1/4 of the CPU
+of simulating it again with the view; one found done on disk, computed by
+another process or shown instead of the likely one is simulated again.
 """
 
 from __future__ import annotations
@@ -47,6 +53,7 @@ from drake_constrained.studies.claims import DEFAULT_STALE_AFTER_S
 from drake_constrained.studies.execution import worker_arm
 from drake_constrained.studies.front import alpha_grid, study_runs, study_settings
 from drake_constrained.studies.front_files import write_study
+from drake_constrained.studies.records import is_done
 from drake_constrained.studies.report import write_report
 from drake_constrained.studies.sweep import run_sweep
 
@@ -263,6 +270,20 @@ def _write_replay(path: Path, scenario) -> dict:
     return {"status": "written", "path": path}
 
 
+def _write_logged_replay(path: Path, scenario, logs: dict) -> dict:
+    """:func:`_write_replay` of a run from its own logs (``t``, ``theta``: the
+    record's ``_logs``) instead of a simulation."""
+    from drake_constrained.meshcat_replay import save_logged_replay
+
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        save_logged_replay(scenario, logs["t"], logs["theta"], path, arm=worker_arm(scenario.robot))
+    except Exception as error:  # reported, not hidden: exit code 1
+        print(f"replay of {scenario.name} failed: {type(error).__name__}: {error}", file=sys.stderr)
+        return {"status": f"failed: {type(error).__name__}: {error}", "path": None}
+    return {"status": "written", "path": path}
+
+
 def _outcome(future: cf.Future) -> dict:
     """The status of a replay run in the helper process (waiting for it)."""
     try:
@@ -281,6 +302,54 @@ def _likely_shown(runs) -> object | None:
 
 def _early_replay_path(case_dir: Path, run) -> Path:
     return case_dir / f".replay-{run.id}.html"
+
+
+class _EarlyReplays:
+    """The replays of the likely shown runs (:func:`_likely_shown`, per case) in the
+    helper process ``pool``, each started as its run's record comes in (the
+    sweep's ``on_record``): from the run's own logs when it was computed here on
+    the ideal loop (``keep_logs``), else simulated (a run found done, another
+    process's, the dynamic loop), those not before the kernels are warm
+    (:meth:`warmed`). ``futures``: case -> the replay's future (a failed run: none,
+    it is not shown)."""
+
+    def __init__(self, out: Path, pool, likely: dict):
+        self.out = out
+        self.pool = pool
+        self.unsettled = {name: run for name, run in likely.items() if run is not None}
+        self.to_simulate: dict = {}
+        self.futures: dict[str, cf.Future] = {}
+        self.warm = False
+
+    def logged_ids(self) -> set[str]:
+        """The runs whose logs the sweep is to return (``keep_logs``)."""
+        return {
+            run.id for run in self.unsettled.values() if run.scenario.internal_loop.kind == "ideal"
+        }
+
+    def settled(self, rid: str, record: dict) -> None:
+        """A run's record is in (its ``_logs`` taken out of it)."""
+        logs = record.pop("_logs", None)
+        for name, run in list(self.unsettled.items()):
+            if run.id != rid:
+                continue
+            del self.unsettled[name]
+            path = _early_replay_path(self.out / name, run)
+            if logs is not None:
+                self.futures[name] = self.pool.submit(
+                    _write_logged_replay, path, run.scenario, logs
+                )
+            elif is_done(record):  # a failed run is not shown
+                self.to_simulate[name] = (path, run)
+        if self.warm:
+            self.warmed()
+
+    def warmed(self) -> None:
+        """The kernels are warm: simulate the replays of runs settled without logs."""
+        self.warm = True
+        for name, (path, run) in self.to_simulate.items():
+            self.futures[name] = self.pool.submit(_write_replay, path, run.scenario)
+        self.to_simulate.clear()
 
 
 def reproduce(
@@ -399,18 +468,14 @@ def _reproduce(
     robot = plan.bases["case1"].robot
     absent = _visualization_absent(quiet=True)
     likely = {name: _likely_shown(runs) for name, runs in plan.runs_by_case.items()}
-    maps_future, early = [], {}
+    early = _EarlyReplays(out, pool, likely if absent is None else {})
+    maps_future = []
 
     def start_helper() -> None:
         # After the sweep has warmed the compiled kernels: the maps, then the
-        # likely replays (a replay is a simulation of the run's settings, not of
-        # its record, so it can run before the run itself).
+        # likely replays of runs found done.
         maps_future.append(pool.submit(_maps_of, out, robot, 51 if plan.quick else 101))
-        for name, run in likely.items():
-            if run is not None and absent is None:
-                early[name] = pool.submit(
-                    _write_replay, _early_replay_path(out / name, run), run.scenario
-                )
+        early.warmed()
 
     # Each study's files in the helper process as soon as its last run is in.
     studies = {
@@ -438,6 +503,7 @@ def _reproduce(
         written[name] = pool.submit(task, out, *args, runs, mine, **kwargs)
 
     def on_record(rid: str, record: dict) -> None:
+        early.settled(rid, record)
         settled[rid] = record
         for name, ids in waiting.items():
             ids.discard(rid)
@@ -454,9 +520,11 @@ def _reproduce(
         stale_after=stale_after,
         on_start=start_helper,
         on_record=on_record,
+        keep_logs=early.logged_ids(),
     )
     if not maps_future:  # every run was done already
         start_helper()
+    early.warmed()  # likely runs settled without their logs after on_start
     for name in studies:  # a study some of whose runs were not settled (none here)
         if name not in written:
             submit_study(name, outcome.records)
@@ -471,7 +539,7 @@ def _reproduce(
             case["shown"],
             plan.runs_by_case[name],
             likely[name],
-            early.get(name),
+            early.futures.get(name),
             pool,
             quiet,
         )

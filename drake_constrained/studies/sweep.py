@@ -80,7 +80,7 @@ import concurrent.futures as cf
 import sys
 import time
 from collections import deque
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Collection, Sequence
 from concurrent.futures.process import BrokenProcessPool
 from pathlib import Path
 from typing import NamedTuple
@@ -204,6 +204,7 @@ def run_sweep(
     stale_after: float = DEFAULT_STALE_AFTER_S,
     on_start: Callable[[], None] | None = None,
     on_record: Callable[[str, dict], None] | None = None,
+    keep_logs: Collection[str] = (),
 ) -> SweepOutcome:
     """Execute the runs not yet done under ``directory`` and return every record.
 
@@ -228,6 +229,10 @@ def run_sweep(
             (found done at the start, computed here or by another process), in
             the coordinating process, so that a caller can use a group of runs
             as soon as the last of them is in.
+        keep_logs: ids of runs whose record, when computed here, comes to
+            ``on_record`` with the run's ``t`` and ``theta`` at every sample under
+            ``_logs`` (:func:`~drake_constrained.studies.execution.execute`; e.g. a
+            replay from the run's own logs). Never saved nor in the returned records.
 
     Raises:
         KeyboardInterrupt: after cancelling and stopping the workers.
@@ -273,6 +278,7 @@ def run_sweep(
         description=description,
         on_start=on_start,
         on_record=on_record,
+        keep_logs=keep_logs,
     )
     sweep.run()
     return SweepOutcome(
@@ -318,6 +324,7 @@ class _Sweep:
         description: str,
         on_start: Callable[[], None] | None = None,
         on_record: Callable[[str, dict], None] | None = None,
+        keep_logs: Collection[str] = (),
     ):
         self.directory = directory
         self.unique = unique
@@ -337,12 +344,14 @@ class _Sweep:
         self.said_waiting = False
         self.on_start = on_start  # None once called
         self.on_record = on_record
+        self.keep_logs = frozenset(keep_logs)
 
-    def _settled(self, rid: str, record: dict) -> None:
-        """``record`` is the run's result in this sweep."""
+    def _settled(self, rid: str, record: dict, logs: dict | None = None) -> None:
+        """``record`` is the run's result in this sweep (``logs``: its ``_logs``,
+        for ``on_record`` only)."""
         self.records[rid] = record
         if self.on_record is not None:
-            self.on_record(rid, record)
+            self.on_record(rid, record if logs is None else {**record, "_logs": logs})
 
     def note(self, message: str) -> None:
         self.bar.write(message, file=sys.stderr)
@@ -414,8 +423,9 @@ class _Sweep:
 
     def _submit(self, queue: deque[Run]) -> None:
         run = queue[0]
+        logs = (True,) if run.id in self.keep_logs else ()
         future = self.executor.submit(
-            execute, run.id, to_dict(run.scenario), run.label, run.compute
+            execute, run.id, to_dict(run.scenario), run.label, run.compute, *logs
         )
         self.in_flight[future] = queue.popleft()  # only once submitted
 
@@ -518,6 +528,7 @@ class _Sweep:
 
     def _finish(self, record: dict) -> None:
         rid = record["id"]
+        logs = record.pop("_logs", None)  # never saved
         run = self.unique[rid]
         if self.claims.lost(rid):
             # Our claim was taken over (we were silent too long): keep the taker's
@@ -529,7 +540,7 @@ class _Sweep:
                 self.claims.release(rid)
                 self.bar.update(1)
                 return
-        self._settled(rid, _save(self.directory, record, self.claims.owner_of(rid)))
+        self._settled(rid, _save(self.directory, record, self.claims.owner_of(rid)), logs)
         self.claims.release(rid)
         self.computed += 1
         if record["status"] == STATUS_FAILED:
