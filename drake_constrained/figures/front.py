@@ -76,7 +76,7 @@ def _spans(summary: dict) -> tuple[float, float]:
 
 def plot_front(summary: dict, path: Path | str, title: str = "") -> Path:
     """Draw (W_k, W_r) of every run in ``summary`` (``pareto.json``) to ``path``."""
-    fig = Figure(figsize=(8.0, 6.0))
+    fig = Figure(figsize=(8.0, 6.0), dpi=150)
     FigureCanvasAgg(fig)
     ax = fig.add_subplot()
     runs = summary.get("runs", [])

@@ -27,7 +27,7 @@ _DELTA_COLOURS = ("tab:purple", "tab:orange", "tab:red")
 
 
 def plot_gains(summary: dict, path: Path | str) -> Path:
-    fig = Figure(figsize=(11, 8))
+    fig = Figure(figsize=(11, 8), dpi=120)
     FigureCanvasAgg(fig)
     axes = fig.subplots(2, 2, sharex=True)
     panels = [
@@ -107,7 +107,7 @@ def _by_alpha(rows) -> list[dict]:
 
 
 def plot_fronts(summary: dict, path: Path | str) -> Path:
-    fig = Figure(figsize=(8, 6))
+    fig = Figure(figsize=(8, 6), dpi=120)
     FigureCanvasAgg(fig)
     ax = fig.subplots()
     sqp = summary["fronts"]["sqp"]

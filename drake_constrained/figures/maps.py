@@ -30,7 +30,7 @@ def plot_w_k_surface(index_map: IndexMap, path: Path | str) -> Path:
     """Figure 5: 3D surface of w_k x 10^3 over (theta2, theta3); writes a PNG."""
     X, Y = np.meshgrid(index_map.x, index_map.y, indexing="ij")
     Z = index_map.values * 1e3  # [10^-3 m^3]
-    fig = Figure(figsize=(7.5, 5.5))
+    fig = Figure(figsize=(7.5, 5.5), dpi=_DPI)
     FigureCanvasAgg(fig)
     ax = fig.add_subplot(projection="3d")
     surface = ax.plot_surface(
@@ -73,7 +73,7 @@ def plot_w_r_map(index_map: IndexMap, path: Path | str) -> Path:
 
     Dark blue is low (near a singular configuration), dark red high (jet).
     """
-    fig = Figure(figsize=(7.0, 5.5))
+    fig = Figure(figsize=(7.0, 5.5), dpi=_DPI)
     FigureCanvasAgg(fig)
     ax = fig.add_subplot()
     mesh = ax.pcolormesh(index_map.x, index_map.y, index_map.values.T, cmap="jet", shading="auto")

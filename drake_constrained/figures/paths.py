@@ -27,7 +27,7 @@ def plot_desired_path(
     """3D plot of ``p_d`` (N, 3) [m] and optionally ``p_e`` (M, 3) [m]; writes ``path``."""
     p0 = np.asarray(p_d[0])
     desired = 1e3 * (np.asarray(p_d) - p0)  # [mm]
-    fig = Figure(figsize=(7.0, 5.8))
+    fig = Figure(figsize=(7.0, 5.8), dpi=150)
     FigureCanvasAgg(fig)
     ax = fig.add_subplot(projection="3d")
     ax.plot(desired[:, 0], desired[:, 1], desired[:, 2], "b-", lw=1.6, label=r"desired $p_d$")
