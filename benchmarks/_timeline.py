@@ -12,6 +12,7 @@ reach study, the report) write.
 from __future__ import annotations
 
 import json
+import os
 import threading
 import time
 from pathlib import Path
@@ -148,6 +149,19 @@ def timeline(sampler: Sampler, out: Path, step: float = 1.0) -> dict:
     totals = {n: sum(b[n] for b in bins) * step for n in names}
     first_run = min((r["start"] for r in runs), default=0.0)
     last_run = max((r["end"] for r in runs), default=0.0)
+    cores = len(os.sched_getaffinity(0))
+
+    def unused(lo: float, hi: float) -> float:
+        # Core-seconds the command's processes left unused over [lo, hi) (on an idle
+        # machine: idle cores; under load, others may have used them).
+        total = 0.0
+        for b in bins:
+            overlap = min(hi, b["t"] + step) - max(lo, b["t"])
+            if overlap > 0:
+                busy = sum(b[n] for n in names)
+                total += max(0.0, cores - busy) * overlap
+        return total
+
     return {
         "bins": bins,
         "cpu_s": totals,
@@ -155,6 +169,9 @@ def timeline(sampler: Sampler, out: Path, step: float = 1.0) -> dict:
         "last_run_end_s": last_run,
         "end_s": end,
         "files": files,
+        "cores": cores,
+        "unused_start_core_s": unused(0.0, first_run),
+        "unused_tail_core_s": unused(last_run, end),
     }
 
 
@@ -164,6 +181,12 @@ def print_timeline(line: dict) -> None:
         f"{line['last_run_end_s']:.1f} s, the command ends at {line['end_s']:.1f} s; CPU "
         + ", ".join(f"{k} {v:.1f} s" for k, v in line["cpu_s"].items())
     )
+    if "unused_start_core_s" in line:
+        print(
+            f"core-seconds unused by the command ({line['cores']} cores): before the first "
+            f"run {line['unused_start_core_s']:.1f}, after the last "
+            f"{line['unused_tail_core_s']:.1f}"
+        )
     print("   t  coord  wrk1  wrk2   aux other | worker1 runs | worker2 runs | files written")
     for b in line["bins"]:
         print(
