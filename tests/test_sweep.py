@@ -172,9 +172,9 @@ def test_a_warm_up_leaves_a_stamp_and_the_next_sweep_skips_it(tmp_path, monkeypa
     warms = []
     made = Executors.__init__
 
-    def recording(self, workers, scheduler, robot_spec, warm=None, pool=None):
+    def recording(self, workers, scheduler, robot_spec, warm=None):
         warms.append(warm)
-        made(self, workers, scheduler, robot_spec, warm, pool=pool)
+        made(self, workers, scheduler, robot_spec, warm)
 
     monkeypatch.setattr(Executors, "__init__", recording)
     run_sweep(runs, tmp_path / "first", workers=2, quiet=True)
@@ -191,33 +191,6 @@ def test_a_warm_up_leaves_a_stamp_and_the_next_sweep_skips_it(tmp_path, monkeypa
         for r in runs
     ]
     assert warm_stamp(kinematic) != stamp
-
-
-@pytest.mark.parametrize("warm", [False, True])
-def test_a_pool_started_ahead_runs_the_sweep_unless_it_must_warm_up(tmp_path, monkeypatch, warm):
-    import drake_constrained.studies.sweep as sweep_module
-    from drake_constrained.studies.pool_worker import start_pool
-
-    runs = sqp_runs([0.0, 1.0], duration=0.05)
-    stamp = tmp_path / "warm.stamp"
-    if not warm:
-        stamp.touch()  # the kernels are said to be cached: no warm-up
-    monkeypatch.setattr(sweep_module, "warm_stamp", lambda pending: stamp)
-    pool = start_pool(2)
-    ahead = set(pool._processes)
-    assert len(ahead) == 2  # both started at once, before any run is known
-    outcome = run_sweep(runs, tmp_path / "out", workers=2, quiet=True, pool=pool)
-    assert outcome.computed == 2 and outcome.failed == 0
-    pids = {r["worker"]["pid"] for r in outcome.records.values()}
-    if warm:
-        # Its processes warm no kernels: the sweep's own pool did, and left the stamp.
-        assert not pids & ahead and stamp.exists()
-    else:
-        assert pids <= ahead
-    # Either way it is shut down: no process of it is left.
-    for process in list((pool._processes or {}).values()):
-        process.join(timeout=30)
-        assert not process.is_alive()
 
 
 @pytest.mark.long

@@ -59,20 +59,6 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args) -> int:
-    # The sweep's workers first: their imports run beside this process's own and
-    # its planning (one core idle otherwise); a sweep that cannot use them (a
-    # scheduler, a warm-up to do) shuts them down.
-    from drake_constrained.studies.pool_worker import start_pool
-
-    pool = None if args.scheduler else start_pool(args.workers)
-    try:
-        return _run(args, pool)
-    finally:
-        if pool is not None:  # a no-op once the sweep has shut it down
-            pool.shutdown(wait=False, cancel_futures=True)
-
-
-def _run(args, pool) -> int:
     from drake_constrained.results import check_output_folder
     from drake_constrained.scenario import parse_override
     from drake_constrained.studies.front_files import describe
@@ -91,7 +77,6 @@ def _run(args, pool) -> int:
         stale_after=args.claim_timeout,
         optimal=args.optimal,
         reconfigure=args.reconfigure,
-        sweep_pool=pool,
     )
     for name, case in done.cases.items():
         print(f"{name}: {describe(case['summary'])}")

@@ -26,7 +26,6 @@ class Executors:
         scheduler: str | None,
         robot_spec,
         warm: tuple[list[dict], Path | None] | None = None,
-        pool: cf.ProcessPoolExecutor | None = None,
     ):
         self.scheduler = scheduler
         self.robot_spec = robot_spec
@@ -68,15 +67,6 @@ class Executors:
             if warm and warm[0] and self.workers > 1:
                 context = multiprocessing.get_context("spawn")
                 self.warm_state = (context.Lock(), context.Value("b", 0), *warm)
-        #: ``pool``: a local pool started ahead (pool_worker.start_pool), the first
-        #: executor when it fits (the same workers, no warm-up), else shut down.
-        self.started = None
-        if pool is not None:
-            fits = self.client is None and self.warm_state is None
-            if fits and getattr(pool, "_max_workers", None) == self.workers:
-                self.started = pool
-            else:
-                pool.shutdown(wait=False, cancel_futures=True)
         self.executor = None
 
     def kernels_warm(self) -> bool:
@@ -86,8 +76,6 @@ class Executors:
     def new(self):
         if self.client is not None:
             self.executor = self.client.get_executor(pure=False)
-        elif self.started is not None:
-            self.executor, self.started = self.started, None
         else:
             # spawn: workers start clean (no inherited threads or Drake state).
             self.executor = cf.ProcessPoolExecutor(

@@ -60,36 +60,8 @@ def exit_fast() -> None:
     atexit.register(flush_and_exit)
 
 
-def ready() -> None:
-    """A task that does nothing (:func:`start_pool` submits one per process)."""
-
-
-def start_pool(workers: int | None):
-    """A local sweep's process pool, its processes started now (one :func:`ready`
-    task each): a coordinator that starts it before its own imports and planning
-    (~1 s of CPU, one core idle otherwise) has its workers' imports run beside
-    them. Its processes load no arm (each run's, at its first run) and warm no
-    kernels: a sweep that needs the warm-up makes its own pool
-    (:class:`~drake_constrained.studies.executors.Executors`)."""
-    import concurrent.futures as cf
-    import multiprocessing
-
-    count = workers or os.cpu_count() or 1
-    pool = cf.ProcessPoolExecutor(
-        max_workers=count,
-        mp_context=multiprocessing.get_context("spawn"),
-        initializer=init,
-        initargs=(None, None),
-    )
-    for _ in range(count):  # one process spawned per task submitted while none is idle
-        pool.submit(ready)
-    return pool
-
-
 def init(robot_spec, warm=None) -> None:
-    """Leave the signals to the coordinator, die with it, then load the arm once
-    (``robot_spec`` ``None``: the runs' modules imported, the arm left to the first
-    run).
+    """Leave the signals to the coordinator, die with it, then load the arm once.
 
     ``warm``: ``(lock, done, settings, stamp)`` (a lock and a flag shared by the
     pool's workers, the settings of one run of each kind, the stamp to leave): the
@@ -104,10 +76,7 @@ def init(robot_spec, warm=None) -> None:
     from drake_constrained.studies.execution import worker_arm
     from drake_constrained.studies.warm_up import warm_up
 
-    if robot_spec is None:
-        import drake_constrained.simulation  # noqa: F401  (what every run needs)
-    else:
-        worker_arm(robot_spec)
+    worker_arm(robot_spec)
     if warm is not None:
         lock, done, settings, stamp = warm
         with lock:

@@ -364,7 +364,6 @@ def reproduce(
     stale_after: float = DEFAULT_STALE_AFTER_S,
     optimal: bool = False,
     reconfigure: bool = False,
-    sweep_pool=None,
 ) -> Reproduction:
     """Run both cases (11 alphas and 51 x 51 maps with ``quick``, else 101 and 101).
 
@@ -372,8 +371,7 @@ def reproduce(
     ``workers``, ``scheduler``, ``quiet``, ``stale_after``: as for
     :func:`~drake_constrained.studies.sweep.run_sweep`. ``optimal`` adds the horizon
     optimum (:data:`OPTIMAL_QUICK` or :data:`OPTIMAL_FULL`); ``reconfigure`` the
-    SQP with ``controller.reconfigure: auto`` at every alpha (docs/reconfigure.md);
-    ``sweep_pool``: the sweep's local pool started ahead (``run_sweep``'s ``pool``).
+    SQP with ``controller.reconfigure: auto`` at every alpha (docs/reconfigure.md).
     """
     overrides = dict(overrides or {})
     out = Path(out)
@@ -435,7 +433,6 @@ def reproduce(
             scheduler=scheduler,
             quiet=quiet,
             stale_after=stale_after,
-            sweep_pool=sweep_pool,
         )
     except BaseException:  # Ctrl-C or an error: stop the maps or replays at once
         # (the pool has no public way to stop a running task; its processes are ours)
@@ -466,7 +463,7 @@ class _Plan(NamedTuple):
 
 
 def _reproduce(
-    out: Path, pool, plan: _Plan, *, workers, scheduler, quiet, stale_after, sweep_pool=None
+    out: Path, pool, plan: _Plan, *, workers, scheduler, quiet, stale_after
 ) -> Reproduction:
     robot = plan.bases["case1"].robot
     absent = _visualization_absent(quiet=True)
@@ -524,7 +521,6 @@ def _reproduce(
         on_start=start_helper,
         on_record=on_record,
         keep_logs=early.logged_ids(),
-        pool=sweep_pool,
     )
     if not maps_future:  # every run was done already
         start_helper()

@@ -205,7 +205,6 @@ def run_sweep(
     on_start: Callable[[], None] | None = None,
     on_record: Callable[[str, dict], None] | None = None,
     keep_logs: Collection[str] = (),
-    pool=None,
 ) -> SweepOutcome:
     """Execute the runs not yet done under ``directory`` and return every record.
 
@@ -234,10 +233,6 @@ def run_sweep(
             ``on_record`` with the run's ``t`` and ``theta`` at every sample under
             ``_logs`` (:func:`~drake_constrained.studies.execution.execute`; e.g. a
             replay from the run's own logs). Never saved nor in the returned records.
-        pool: a local process pool started ahead
-            (:func:`~drake_constrained.studies.pool_worker.start_pool`), used when
-            it fits (no scheduler, the same workers, no warm-up needed), else (and
-            when every run is done) shut down.
 
     Raises:
         KeyboardInterrupt: after cancelling and stopping the workers.
@@ -259,8 +254,6 @@ def run_sweep(
         for rid, record in list(records.items()):
             on_record(rid, record)
     if not pending:
-        if pool is not None:
-            pool.shutdown(wait=False, cancel_futures=True)
         return SweepOutcome(records, reused, 0, 0, time.perf_counter() - start)
 
     claims = Claims(directory, stale_after)
@@ -270,7 +263,7 @@ def run_sweep(
         stamp = warm_stamp(pending)
         if stamp is None or not stamp.exists():
             warm = (warm_up_settings(pending), stamp)
-    executors = Executors(workers, scheduler, next(iter(robot_specs)), warm, pool=pool)
+    executors = Executors(workers, scheduler, next(iter(robot_specs)), warm)
     bar = _progress(len(unique), reused, quiet, description)
     sweep = _Sweep(
         directory,
