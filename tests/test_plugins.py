@@ -23,7 +23,8 @@ from pydrake.systems.framework import LeafSystem
 
 from drake_constrained.cli import run as cli_run
 from drake_constrained.errors import ValidationError
-from drake_constrained.laws.kinematic import kinematic_command
+from drake_constrained.laws.kinematic import KinematicLaw
+from drake_constrained.laws.kinematic import command as kinematic_law_command
 from drake_constrained.scenario import load_scenario
 from drake_constrained.simulation import simulate
 from drake_constrained.systems.controllers import ControllerSystem, StepResult
@@ -40,17 +41,16 @@ class NullSpaceBlend(ControllerSystem):
         self.alpha, self.K_p = alpha, np.asarray(K_p, dtype=float)
 
     def compute(self, t, theta, p_d, p_d_dot, p_d_next, previous=None):
-        return StepResult(
-            kinematic_command(
-                self.problem,
-                theta,
-                p_d,
-                p_d_dot,
-                self.K_p,
-                5.0 * self.alpha,
-                0.5 * (1.0 - self.alpha),
-            )
+        # The package's law as a function of its constants: the paper's gradient
+        # law (no speed bound), compiled for plane and point as our controller is.
+        law = KinematicLaw(
+            period=self.period,
+            K_p=self.K_p,
+            speed_limit=np.full(self.problem.arm.n, np.inf),
+            K_k=5.0 * self.alpha,
+            K_r=0.5 * (1.0 - self.alpha),
         )
+        return StepResult(kinematic_law_command(self.problem, law, theta, p_d, p_d_dot))
 
     @classmethod
     def from_settings(cls, problem, period, settings):

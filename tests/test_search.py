@@ -94,15 +94,12 @@ def test_cheap_search_from_theta0_finds_the_reconfigured_targets_family():
     held as the reference. The family the ``reconfigured`` start heads for (the
     best of 30 restarts in the slice at 1 s, found independently of the families)
     is among the cheap search's, and it is the best ridge."""
-    import time
-
     scenario = load_scenario("case1", {"controller.kind": "sqp", "controller.alpha": 0.5})
     task = HorizonTask.from_scenario(scenario)
     held = np.repeat(task.q0[None, :], task.N + 1, axis=0)
-    cpu = time.process_time()
+    # Its cost is benchmarks/family_search.py's to measure, not a timed assertion:
+    # the same search took 0.7-0.9 s of CPU on one machine and 2.9 s on another.
     found = families.find_families(task, held, cheap=True)
-    cpu = time.process_time() - cpu
-    assert cpu < 2.0  # 0.7-0.9 s measured (benchmarks/family_search.py)
     target = bound.best_in_slice(task, held, 100)
     on = [f for f in found if np.abs(f.at(100) - target)[f.active].max() < 0.1]
     assert len(on) == 1 and on[0].label != "sqp"
