@@ -12,6 +12,8 @@ Gains: K_p [1/s] (3 diagonal entries), K_k and K_r [rad/s per m^3/rad].
 
 from __future__ import annotations
 
+import operator
+
 import numpy as np
 
 from drake_constrained.errors import ValidationError
@@ -158,7 +160,35 @@ class KinematicController(Reconfiguring, BuiltFromSettings, ControllerSystem):
     @property
     def law(self) -> KinematicLaw:
         """The law's constants as they stand (the gains may change between steps:
-        :meth:`set_gain`)."""
+        :meth:`set_gain`): built again only when one of them is not the very object
+        the last law was built from (a cache keyed by its exact inputs, compared by
+        identity: a gain set again, even to an equal value, builds a new law; ~1 us
+        where a build is ~6)."""
+        constants = (
+            self.period,
+            self.K_p,
+            self._speed_limit,
+            self.K_k,
+            self.K_r,
+            self.kink_branch,
+            self.null_space,
+            self.acceleration_bound,
+            self.servo,
+            self.servo_compensates_coriolis,
+            self.compiled,
+        )
+        memo = self._law_memo
+        if memo is not None and all(map(operator.is_, memo[0], constants)):
+            return memo[1]
+        built = self._build_law()
+        self._law_memo = constants, built
+        return built
+
+    #: (the constants, the law) of the last :attr:`law` built; the tuple holds the
+    #: objects it compares by identity.
+    _law_memo: tuple | None = None
+
+    def _build_law(self) -> KinematicLaw:
         return KinematicLaw(
             period=self.period,
             K_p=self.K_p,
