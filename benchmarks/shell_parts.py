@@ -33,7 +33,7 @@ KINDS = {
     "qp": {"controller.kind": "qp"},
     "kinematic": {"controller.kind": "kinematic", "controller.K_k": 5.0, "controller.K_r": 0.5},
 }
-PARTS = "between gains previous has_stacked eval_stacked views compute finite set".split()
+PARTS = "between gains previous theta p_d p_d_dot+p_d_next compute finite set".split()
 _rows: list = []
 _last = [None]
 
@@ -48,19 +48,11 @@ def _timed_update(self, context, discrete_state):
     c1 = clock()
     previous = self.theta_dot_d_output.Eval(context)
     c2 = clock()
-    # The step's reads (base.ControllerSystem.step_values): the stacked port's
-    # HasValue, its one Eval (or the four ports'), the views.
-    port = self.step_inputs_input
-    stacked = port.HasValue(context)
+    theta = self.theta_input.Eval(context)
     c3 = clock()
-    values = port.Eval(context) if stacked else None
+    p_d = self.p_d_input.Eval(context)
     c4 = clock()
-    if stacked:
-        n = self._n
-        theta, p_d = values[:n], values[n : n + 3]
-        p_d_dot, p_d_next = values[n + 3 : n + 6], values[n + 6 :]
-    else:
-        theta, p_d, p_d_dot, p_d_next = self.step_values(context)
+    p_d_dot, p_d_next = self.p_d_dot_input.Eval(context), self.p_d_next_input.Eval(context)
     c5 = clock()
     result = self.compute(context.get_time(), theta, p_d, p_d_dot, p_d_next, previous)
     c6 = clock()

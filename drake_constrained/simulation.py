@@ -46,7 +46,6 @@ from drake_constrained.systems.controllers import (
     controller_class,
     make_controller,
 )
-from drake_constrained.systems.controllers.base import connect_inputs
 from drake_constrained.systems.controllers.kinematic import KinematicController
 from drake_constrained.systems.controllers.qp import QpController
 from drake_constrained.systems.controllers.sqp import SqpController
@@ -227,7 +226,9 @@ def build_diagram(
             servo_gain=loop_settings.servo_gain,
             effort_limit_scale=loop_settings.effort_limit_scale,
         )
-    connect_inputs(builder, controller, loop.theta, path)
+    for name in ("p_d", "p_d_dot", "p_d_next"):  # one Python call a step for the three
+        builder.Connect(getattr(path, name), controller.GetInputPort(name))
+    builder.Connect(loop.theta, controller.GetInputPort("theta"))
     builder.Connect(controller.GetOutputPort("theta_dot_d"), loop.theta_dot_d)
     # The monitor shares the controller's kinematics for the kinds it evaluates with
     # Drake's (body, rcm: the controllers that read the kinematics at theta itself

@@ -8,13 +8,6 @@ theta_dot_d, and holds it (zero-order hold) until the next update.
 Ports (all vectors; held as attributes of the same names, e.g. ``theta_input``):
     inputs  ``theta`` (n) [rad], ``p_d`` (3) [m], ``p_d_dot`` (3) [m/s],
             ``p_d_next`` (3) [m] = p_d(t + T), every position in the base frame W.
-    optional input ``step_inputs`` (n + 9) = [theta, p_d, p_d_dot, p_d_next]: the
-            four in one vector; when it has a value (connected or fixed in the
-            Context) a step reads it instead of the four (one ``Eval`` where there
-            were four). :func:`~drake_constrained.simulation.build_diagram` feeds it
-            from a C++ ``Multiplexer`` of theta and the trajectory's ``path`` port
-            and connects the four as well; a controller wired by hand through the
-            four alone runs as it always did.
     optional inputs, one per tunable gain (``alpha`` of the SQP and the QP, ``K_k``
             and ``K_r`` of the kinematic law), size 1: unconnected, the gain is
             the one the controller was built with (:meth:`ControllerSystem.declare_gain_input`);
@@ -53,7 +46,6 @@ from collections.abc import Iterator
 
 import numpy as np
 from pydrake.systems.framework import LeafSystem
-from pydrake.systems.primitives import Multiplexer
 
 from drake_constrained.errors import ValidationError
 from drake_constrained.laws.problem import (
@@ -102,10 +94,6 @@ class ControllerSystem(LeafSystem):
         self.p_d_input = self.DeclareVectorInputPort("p_d", 3)
         self.p_d_dot_input = self.DeclareVectorInputPort("p_d_dot", 3)
         self.p_d_next_input = self.DeclareVectorInputPort("p_d_next", 3)
-        #: theta, p_d, p_d_dot, p_d_next stacked (module docstring): the diagram's
-        #: way in, one Eval a step; the four ports above stay the public ones.
-        self.step_inputs_input = self.DeclareVectorInputPort("step_inputs", n + 9)
-        self._n = n
         self._command = self.DeclareDiscreteState(n)
         self._status = self.DeclareDiscreteState(2)
         self.theta_dot_d_output = self.DeclareStateOutputPort("theta_dot_d", self._command)
@@ -245,22 +233,6 @@ class ControllerSystem(LeafSystem):
         """
         raise NotImplementedError
 
-    def step_values(self, context) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-        """(theta [rad], p_d [m], p_d_dot [m/s], p_d_next [m]) in this Context: from
-        ``step_inputs`` when it has a value (one ``Eval``, a copy, cut into four
-        disjoint views: the same numbers), else from the four ports."""
-        port = self.step_inputs_input
-        if port.HasValue(context):
-            values = port.Eval(context)
-            n = self._n
-            return values[:n], values[n : n + 3], values[n + 3 : n + 6], values[n + 6 :]
-        return (
-            self.theta_input.Eval(context),
-            self.p_d_input.Eval(context),
-            self.p_d_dot_input.Eval(context),
-            self.p_d_next_input.Eval(context),
-        )
-
     def _start(self, context, discrete_state):
         # A run starts with no previous command (nor warm start) and status OK.
         discrete_state.get_mutable_vector(self._command).SetZero()
@@ -279,7 +251,13 @@ class ControllerSystem(LeafSystem):
         # The held command as the state output port gives it: a copy of the state
         # in one call (cached: the loop read it since the last update).
         previous = self.theta_dot_d_output.Eval(context)
-        inputs = (*self.step_values(context), previous)
+        inputs = (
+            self.theta_input.Eval(context),
+            self.p_d_input.Eval(context),
+            self.p_d_dot_input.Eval(context),
+            self.p_d_next_input.Eval(context),
+            previous,
+        )
         if self._servo_state is not None:
             values = context.get_discrete_state()
             self._servo_velocity = values.get_value(self._servo_state).copy()
@@ -310,24 +288,6 @@ class ControllerSystem(LeafSystem):
         discrete_state.set_value(
             self._status, np.array((float(result.status), float(result.solver_code)))
         )
-
-
-def connect_inputs(builder, controller, theta, path) -> None:
-    """Wire a controller's inputs in ``builder``: ``theta`` (an output port, [rad])
-    and the trajectory's ports ``path`` (:class:`~drake_constrained.systems.
-    trajectory.PathPorts`) to its ``theta``, ``p_d``, ``p_d_dot`` and ``p_d_next``
-    ports (any controller: a user's LeafSystem with those ports too) and, for a
-    :class:`ControllerSystem`, the four stacked by a C++ ``Multiplexer`` (theta and
-    the source's ``path`` port, [p_d, p_d_dot, p_d_next]) to its ``step_inputs``:
-    the numbers the four give, in the one ``Eval`` a step reads."""
-    for name in ("p_d", "p_d_dot", "p_d_next"):
-        builder.Connect(getattr(path, name), controller.GetInputPort(name))
-    builder.Connect(theta, controller.GetInputPort("theta"))
-    if isinstance(controller, ControllerSystem):
-        stacked = builder.AddNamedSystem("step_inputs", Multiplexer([theta.size(), 9]))
-        builder.Connect(theta, stacked.get_input_port(0))
-        builder.Connect(path.source.GetOutputPort("path"), stacked.get_input_port(1))
-        builder.Connect(stacked.get_output_port(), controller.step_inputs_input)
 
 
 class BuiltFromSettings:

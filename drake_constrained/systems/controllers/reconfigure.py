@@ -206,7 +206,7 @@ class Reconfiguring:
                 "controller.reconfigure", "auto", "off outside a diagram with a path preview"
             )
         t = context.get_time()
-        theta = np.array(self.step_values(context)[0], dtype=float)
+        theta = np.array(self.theta_input.Eval(context), dtype=float)
         remaining = self.task_duration - t
         horizon = remaining if self.preview is None else min(self.preview, remaining)
         steps = max(1, int(round(horizon / self.period)))
