@@ -48,11 +48,12 @@ of the Context (zeroed by the initialisation event). The SQP's loop runs
 compiled (:func:`~drake_constrained.maths.step_sqp.solve`, ``compiled=True``: the evaluations
 and daqp's C interface from numba, no Python per QP), bit for bit the Python loop
 :func:`~drake_constrained.maths.step_sqp.solve` that ``fast_path=False`` keeps as
-its reference (tests/test_step_sqp.py). Per step it is never worse
-than SNOPT's objective by 1e-6 relative (tests/test_step_sqp.py). A step it does
-not converge on is solved again by SNOPT from the same guess
-(``StepStatus.RETRIED``, our code; counted in ``retried_steps``), and falls back
-only if SNOPT fails too.
+its reference (tests/test_step_sqp.py); in the ideal loop the whole step is one
+compiled call (:class:`~drake_constrained.maths.step_sqp.PlainStep`: the box, the
+tube, the loop; the same numbers). Per step it is never worse than SNOPT's objective
+by 1e-6 relative (tests/test_step_sqp.py). A step it does not converge on is solved
+again by SNOPT from the same guess (``StepStatus.RETRIED``, our code; counted in
+``retried_steps``), and falls back only if SNOPT fails too.
 
 Behind the dynamic loop's servo (:meth:`predict_servo`, called by
 ``build_diagram``): theta~ = theta_0 + T' x with theta_0 and T' from the servo's
@@ -219,6 +220,9 @@ class SqpLaw(StepProblemView):
                 self.kink_branch,
             )
             self._workspace = step_sqp.SqpWorkspace(n, 3 + m)
+            box = (arm.q_lower, arm.q_upper, self.speed_limit, self.period)
+            rows, settings = (self._lower_rows, self._upper_rows), (self.delta, self.regularization)
+            self._plain = step_sqp.PlainStep(self._fast, self._workspace, *rows, box, *settings)
             # The SQP's BFGS matrix carries from step to step: the law's state
             # (the shell keeps it in the Context).
             self.state_size = n * n
@@ -244,6 +248,9 @@ class SqpLaw(StepProblemView):
         self._plain_compiled_box = bool(
             self.compiled_loop and not self._behind_servo and not self.step_problem.box.rate_limited
         )
+        # The whole step as one compiled call (step_sqp.PlainStep): no look-ahead,
+        # no torque rows either (those need the servo's lag: not plain).
+        self._plain_step = self._plain_compiled_box and self.step_problem.tube.lookahead == 0.0
 
     def _set_weights(self) -> None:
         # Objective weights on w_k and w_r (negative: the program minimises).
@@ -413,6 +420,11 @@ class SqpLaw(StepProblemView):
         from the Context; ``None``: zeros, not carried), which the result carries
         on. ``p_d_ahead`` [m]: p_d(t + T + tau) from the path's preview, where the
         look-ahead tube aims (``None``: extrapolated from p_d_dot)."""
+        plain = self._plain_step and theta_0 is theta and T == self.period == self._fast.period
+        if plain and previous is not None and state is not None:
+            x = self._plain(theta, previous, p_d_next, state)
+            if x is not None:  # else the general path below, the same numbers
+                return StepResult(x, StepStatus.OK, int(SqpStatus.CONVERGED), state=state)
         self._step.theta = theta_0
         self._step.period = T
         self._step.rows = None

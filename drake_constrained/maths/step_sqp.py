@@ -61,7 +61,7 @@ import numpy as np
 from numba import njit
 
 from drake_constrained.maths import daqp_native, sqp_loop
-from drake_constrained.maths.step_terms import program_terms
+from drake_constrained.maths.step_terms import program_terms, step_box
 
 
 class SqpStatus(enum.IntEnum):
@@ -229,3 +229,111 @@ def _quadprog_native(H, f, A, upper, lower, sense, primal_start, warm, qp_buffer
 #: (program_terms, daqp's C call; numba compiles it at its first call).
 _python_loop = sqp_loop.loop_with(_evaluate_python, _quadprog_python)
 _compiled_loop = njit(cache=True)(sqp_loop.loop_with(program_terms, _quadprog_native))
+
+
+@njit(cache=True)
+def _plain_step(
+    theta,
+    previous,
+    p_d_next,
+    delta,
+    state,
+    box,
+    row_lower,
+    row_upper,
+    terms,
+    qp_buffers,
+    rho,
+    tolerances,
+    scratch,
+    d,
+    lam,
+):
+    """:class:`PlainStep`'s one compiled call: the tube's rows p_d(t+T) -+ delta
+    into row_lower[:3], row_upper[:3] (``Tube.plain``'s subtractions), the box
+    (:func:`~drake_constrained.maths.step_terms.step_box` on ``box`` = (q_lower,
+    q_upper, v, T, lower, upper)), the compiled loop from ``previous`` with the
+    BFGS matrix ``state`` (n * n), and, where it converged to a finite answer, the
+    matrix it reached back into ``state``. Returns (that success, status,
+    iterations, evaluations, daqp's last flag)."""
+    q_lower, q_upper, speed_limit, period, lower, upper = box
+    for i in range(3):
+        row_lower[i] = p_d_next[i] - delta
+        row_upper[i] = p_d_next[i] + delta
+    step_box(theta, q_lower, q_upper, speed_limit, period, lower, upper)
+    n = theta.size
+    constants, hessians, linear_rows = terms
+    status, iterations, evaluations, qp_code = _compiled_loop(
+        (theta, constants, hessians, linear_rows),
+        qp_buffers,
+        previous,
+        lower,
+        upper,
+        row_lower,
+        row_upper,
+        rho,
+        state.reshape((n, n)),
+        *tolerances,
+        *scratch,
+        d,
+        lam,
+    )
+    answer, B = scratch[-1], scratch[6]
+    ok = status == sqp_loop.CONVERGED
+    for i in range(n):
+        ok = ok and np.isfinite(answer[i])
+    if ok:
+        for i in range(n):
+            for j in range(n):
+                state[i * n + j] = B[i, j]
+    return ok, status, iterations, evaluations, qp_code
+
+
+class PlainStep:
+    """The ``sqp-daqp`` law's step in its plain setting (the ideal loop: the box
+    over T without a rate limit, the tube p_d(t+T) +- delta without a look-ahead,
+    no linear rows), compiled as one call (:func:`_plain_step`): the numbers of
+    the law's general path (its ``step_box``, ``Tube.plain``, :func:`solve`
+    compiled) without its Python per step (the tuples of :func:`solve`, its
+    result's copies, the box's and the tube's calls: ~40 % of the law's step,
+    ``benchmarks/sqp_profile.py``).
+
+    ``program`` a :class:`~drake_constrained.maths.step_terms.WorldStepProgram`
+    (its weights read at each call), ``workspace`` its
+    :class:`SqpWorkspace`; ``row_lower``, ``row_upper`` (3 + m) the law's row
+    bounds (the last m zero, the first 3 written here); ``box`` = (q_lower,
+    q_upper [rad], v [rad/s], T [s]).
+    """
+
+    def __init__(self, program, workspace: SqpWorkspace, row_lower, row_upper, box, delta, rho):
+        self.program, self.workspace = program, workspace
+        self.lower, self.upper = np.empty(workspace.n), np.empty(workspace.n)
+        self._box = (*box[:3], float(box[3]), self.lower, self.upper)
+        self._rows = (row_lower, row_upper)
+        self._delta, self._rho = float(delta), float(rho)
+        self._tolerances = tuple(DEFAULT_OPTIONS[:-1])
+        w = workspace
+        self._qp = (w.daqp.arguments, self._rho, self._tolerances, w.loop_arguments)
+        self._daqp = (w.daqp.x, w.daqp.lam)
+
+    def __call__(self, theta, previous, p_d_next, state):
+        """The step's command x [rad/s] from theta [rad], the warm start
+        ``previous`` [rad/s], p_d(t+T) [m] and the carried BFGS matrix ``state``
+        (n * n, float64, updated in place); ``None`` where the loop did not converge
+        to a finite x (``state`` then untouched: the caller's general path solves
+        the step again, the same numbers, and retries)."""
+        program = self.program
+        program.theta = theta
+        ok = _plain_step(
+            theta,
+            previous,
+            p_d_next,
+            self._delta,
+            state,
+            self._box,
+            *self._rows,
+            (program._term_arguments, program._no_hessians, program.linear_rows),
+            *self._qp,
+            *self._daqp,
+        )[0]
+        return self.workspace.answer.copy() if ok else None
