@@ -106,7 +106,8 @@ def loops():
     from drake_constrained.maths import sqp_loop, step_sqp
     from drake_constrained.maths.step_terms import program_terms
 
-    quadprog = step_sqp._quadprog_native
+    # (names before this branch: a leading underscore; the same functions)
+    quadprog = getattr(step_sqp, "quadprog_native", None) or vars(step_sqp)["_quadprog_native"]
 
     @njit
     def evaluate_twice(x, grad, rows, jacobian, evaluation):
@@ -118,7 +119,7 @@ def loops():
         quadprog(H, f, A, upper, lower, sense, primal_start, warm, qp_buffers)
         return quadprog(H, f, A, upper, lower, sense, primal_start, warm, qp_buffers)
 
-    plain = step_sqp._compiled_loop
+    plain = getattr(step_sqp, "compiled_sqp_loop", None) or vars(step_sqp)["_compiled_loop"]
     variants = {
         "loop in numba": plain,
         "evaluations twice": njit(sqp_loop.loop_with(evaluate_twice, quadprog)),
@@ -172,8 +173,8 @@ def loop_arguments(law, solve_args, keywords):
 def part_times(times, law, solve_args, repeats: int) -> None:
     """One evaluation (program_terms) at the step's start, its chain kinematics and
     its indices (world_indices), each best of ``repeats``, into ``times``."""
-    from drake_constrained.maths._compiled_indices import world_indices
     from drake_constrained.maths.chain import chain_kinematics
+    from drake_constrained.maths.indices import world_indices
     from drake_constrained.maths.step_terms import program_terms
 
     fast, w = law._fast, law._workspace

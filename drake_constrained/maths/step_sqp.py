@@ -177,7 +177,7 @@ def solve(
     if compiled and options.qp_primal_tolerance != DEFAULT_OPTIONS.qp_primal_tolerance:
         buffers = daqp_native.DaqpBuffers(n, n + rows, options.qp_primal_tolerance)
     if compiled:
-        loop, evaluation, qp_buffers = _compiled_loop, evaluate.evaluation, buffers.arguments
+        loop, evaluation, qp_buffers = compiled_sqp_loop, evaluate.evaluation, buffers.arguments
     else:
         loop, evaluation = _python_loop, evaluate
         qp_buffers = (options.qp_primal_tolerance, buffers.x, buffers.lam)
@@ -219,7 +219,7 @@ def _quadprog_python(H, f, A, upper, lower, sense, primal_start, warm, qp_buffer
 
 
 @njit(cache=True)
-def _quadprog_native(H, f, A, upper, lower, sense, primal_start, warm, qp_buffers):
+def quadprog_native(H, f, A, upper, lower, sense, primal_start, warm, qp_buffers):
     """The compiled loop's QP: daqp's C call into the buffers' x and lam
     (``qp_buffers``: :attr:`~drake_constrained.maths.daqp_native.DaqpBuffers.arguments`)."""
     return daqp_native.quadprog(H, f, A, upper, lower, sense, primal_start, warm, *qp_buffers)
@@ -228,7 +228,7 @@ def _quadprog_native(H, f, A, upper, lower, sense, primal_start, warm, qp_buffer
 #: The loop interpreted (solve's evaluate, daqp.solve) and compiled
 #: (program_terms, daqp's C call; numba compiles it at its first call).
 _python_loop = sqp_loop.loop_with(_evaluate_python, _quadprog_python)
-_compiled_loop = njit(cache=True)(sqp_loop.loop_with(program_terms, _quadprog_native))
+compiled_sqp_loop = njit(cache=True)(sqp_loop.loop_with(program_terms, quadprog_native))
 
 
 @njit(cache=True)
@@ -263,7 +263,7 @@ def _plain_step(
     step_box(theta, q_lower, q_upper, speed_limit, period, lower, upper)
     n = theta.size
     constants, hessians, linear_rows = terms
-    status, iterations, evaluations, qp_code = _compiled_loop(
+    status, iterations, evaluations, qp_code = compiled_sqp_loop(
         (theta, constants, hessians, linear_rows),
         qp_buffers,
         previous,
