@@ -68,6 +68,8 @@ def record(alpha: float, duration: float, arm):
         if not laws:
             laws.append(self)
         frozen = [np.copy(a) if isinstance(a, np.ndarray) else a for a in args]
+        if args[1] is args[0]:
+            frozen[1] = frozen[0]  # theta_0 is theta (the ideal loop), as the law checks
         result = original_step(self, *args, **kwargs)
         steps.append((frozen, result.theta_dot.copy()))
         return result

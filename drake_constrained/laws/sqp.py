@@ -49,7 +49,7 @@ compiled (:func:`~drake_constrained.maths.step_sqp.solve`, ``compiled=True``: th
 and daqp's C interface from numba, no Python per QP), bit for bit the Python loop
 :func:`~drake_constrained.maths.step_sqp.solve` that ``fast_path=False`` keeps as
 its reference (tests/test_step_sqp.py); in the ideal loop the whole step is one
-compiled call (:class:`~drake_constrained.maths.step_sqp.PlainStep`: the box, the
+compiled call (:class:`~drake_constrained.maths.plain_step.PlainStep`: the box, the
 tube, the loop; the same numbers). Per step it is never worse than SNOPT's objective
 by 1e-6 relative (tests/test_step_sqp.py). A step it does not converge on is solved
 again by SNOPT from the same guess (``StepStatus.RETRIED``, our code; counted in
@@ -115,6 +115,7 @@ from drake_constrained.laws.step_problem import StepProblem, StepProblemView
 from drake_constrained.maths import daqp_native, step_sqp
 from drake_constrained.maths.chain import chain_kinematics
 from drake_constrained.maths.indices import evaluate_indices, manipulability, w_r
+from drake_constrained.maths.plain_step import PlainStep
 from drake_constrained.maths.step_sqp import SqpStatus
 from drake_constrained.maths.step_terms import WorldStepProgram
 from drake_constrained.solvers import (
@@ -221,8 +222,7 @@ class SqpLaw(StepProblemView):
             )
             self._workspace = step_sqp.SqpWorkspace(n, 3 + m)
             box = (arm.q_lower, arm.q_upper, self.speed_limit, self.period)
-            rows, settings = (self._lower_rows, self._upper_rows), (self.delta, self.regularization)
-            self._plain = step_sqp.PlainStep(self._fast, self._workspace, *rows, box, *settings)
+            self._plain = PlainStep(self._fast, box, self.delta, self.regularization)
             # The SQP's BFGS matrix carries from step to step: the law's state
             # (the shell keeps it in the Context).
             self.state_size = n * n
@@ -248,7 +248,7 @@ class SqpLaw(StepProblemView):
         self._plain_compiled_box = bool(
             self.compiled_loop and not self._behind_servo and not self.step_problem.box.rate_limited
         )
-        # The whole step as one compiled call (step_sqp.PlainStep): no look-ahead,
+        # The whole step as one compiled call (maths/plain_step.py): no look-ahead,
         # no torque rows either (those need the servo's lag: not plain).
         self._plain_step = self._plain_compiled_box and self.step_problem.tube.lookahead == 0.0
 
