@@ -70,9 +70,16 @@ def chain_data(arm: Arm) -> ChainData:
 def axis_rotation(a, angle):
     """Rot(a, angle) for a unit axis, in Eigen's AngleAxis::toRotationMatrix order
     (the one Drake's RevoluteJoint uses), so the products round alike."""
+    R = np.empty((3, 3))
+    axis_rotation_into(a, angle, R)
+    return R
+
+
+@njit(cache=True)
+def axis_rotation_into(a, angle, R):
+    """:func:`axis_rotation` into R (3, 3)."""
     s = np.sin(angle)
     c = np.cos(angle)
-    R = np.empty((3, 3))
     sx, sy, sz = s * a[0], s * a[1], s * a[2]
     cx, cy, cz = (1.0 - c) * a[0], (1.0 - c) * a[1], (1.0 - c) * a[2]
     t = cx * a[1]
@@ -87,7 +94,6 @@ def axis_rotation(a, angle):
     R[0, 0] = cx * a[0] + c
     R[1, 1] = cy * a[1] + c
     R[2, 2] = cz * a[2] + c
-    return R
 
 
 @njit(cache=True)
@@ -104,6 +110,28 @@ def compose(R, p, R_b, p_b):
 
 
 @njit(cache=True)
+def _rotate_into(R, R_b, out):
+    """out = R R_b, each entry summed as :func:`compose` sums it (from 0.0, m = 0,
+    1, 2), without its allocations."""
+    for i in range(3):
+        for j in range(3):
+            acc = 0.0
+            for m in range(3):
+                acc += R[i, m] * R_b[m, j]
+            out[i, j] = acc
+
+
+@njit(cache=True)
+def _translate_into(R, p, p_b, out):
+    """out = p + R p_b, summed as :func:`compose` sums it (from p, j = 0, 1, 2)."""
+    for i in range(3):
+        acc = p[i]
+        for j in range(3):
+            acc += R[i, j] * p_b[j]
+        out[i] = acc
+
+
+@njit(cache=True)
 def _cross_column(z, p, o, J, column):
     d0, d1, d2 = p[0] - o[0], p[1] - o[1], p[2] - o[2]
     J[0, column] = z[1] * d2 - z[2] * d1
@@ -114,27 +142,42 @@ def _cross_column(z, p, o, J, column):
 @njit(cache=True)
 def chain_kinematics(q, R_pre, p_pre, axes, k, p_KC):
     """(Z, p_WE, Jv_WE, J_kp, p_WC, Jv_WC) at q [rad], all in W [m]:
-    Z (3, n) joint axes, Jv_WE (3, n), J_kp and Jv_WC (3, k) over theta_1..k."""
+    Z (3, n) joint axes, Jv_WE (3, n), J_kp and Jv_WC (3, k) over theta_1..k.
+
+    :func:`compose`'s sums in its order, on a few buffers swapped from joint to
+    joint (its allocations, ~6 a joint, were half of this kernel's time)."""
     n = q.size
     Z = np.empty((3, n))
     O = np.empty((3, n))
-    R = np.eye(3)
-    p = np.zeros(3)
-    R_K = np.eye(3)
-    p_K = np.zeros(3)
+    frames = np.empty((4, 3, 3))  # X_W of the current frame, the next, Rot(a_i, q_i), R_K
+    points = np.zeros((3, 3))  # p of the current frame, the next, p_K
+    R, R_next, turn, R_K = frames[0], frames[1], frames[2], frames[3]
+    p, p_next, p_K = points[0], points[1], points[2]
+    for i in range(3):
+        for j in range(3):
+            R[i, j] = 1.0 if i == j else 0.0
+            R_K[i, j] = R[i, j]
     for i in range(n):
-        R, p = compose(R, p, R_pre[i], p_pre[i])
+        _rotate_into(R, R_pre[i], R_next)
+        _translate_into(R, p, p_pre[i], p_next)
+        R, R_next = R_next, R
+        p, p_next = p_next, p
         for x in range(3):
             Z[x, i] = R[x, 0] * axes[i, 0] + R[x, 1] * axes[i, 1] + R[x, 2] * axes[i, 2]
             O[x, i] = p[x]
-        R, _ = compose(R, p, axis_rotation(axes[i], q[i]), np.zeros(3))
+        axis_rotation_into(axes[i], q[i], turn)
+        _rotate_into(R, turn, R_next)
+        R, R_next = R_next, R
         if i == k - 1:
-            R_K = R.copy()
-            p_K = p.copy()
-    _, p_E = compose(R, p, R_pre[n], p_pre[n])
-    p_C = p_K.copy()
+            for x in range(3):
+                p_K[x] = p[x]
+                for y in range(3):
+                    R_K[x, y] = R[x, y]
+    p_E = np.empty(3)
+    _translate_into(R, p, p_pre[n], p_E)
+    p_C = np.empty(3)
     for x in range(3):
-        p_C[x] += R_K[x, 0] * p_KC[0] + R_K[x, 1] * p_KC[1] + R_K[x, 2] * p_KC[2]
+        p_C[x] = p_K[x] + (R_K[x, 0] * p_KC[0] + R_K[x, 1] * p_KC[1] + R_K[x, 2] * p_KC[2])
     Jv_E = np.empty((3, n))
     J_kp = np.empty((3, k))
     Jv_C = np.empty((3, k))
