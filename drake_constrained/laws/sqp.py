@@ -40,20 +40,19 @@ Jacobians. :meth:`Kinematics.at` caches the last q, so cost and constraints at
 the same theta~ share one evaluation.
 
 ``solver="sqp-daqp"`` (``plane`` and ``point`` kinds) skips the
-MathematicalProgram: :func:`~drake_constrained.maths.step_sqp.solve` minimises
-the same program (objective, tube, constraint, box, rho, s, kink branch) with
-compiled kinematics and indices (:class:`~drake_constrained.maths.step_sqp.
-WorldStepProgram`), from the same warm start; its BFGS matrix is a discrete state
-of the Context (zeroed by the initialisation event). The SQP's loop runs
-compiled (:func:`~drake_constrained.maths.step_sqp.solve`, ``compiled=True``: the evaluations
-and daqp's C interface from numba, no Python per QP), bit for bit the Python loop
-:func:`~drake_constrained.maths.step_sqp.solve` that ``fast_path=False`` keeps as
-its reference (tests/test_step_sqp.py); in the ideal loop the whole step is one
-compiled call (:class:`~drake_constrained.maths.plain_step.PlainStep`: the box, the
-tube, the loop; the same numbers). Per step it is never worse than SNOPT's objective
-by 1e-6 relative (tests/test_step_sqp.py). A step it does not converge on is solved
-again by SNOPT from the same guess (``StepStatus.RETRIED``, our code; counted in
-``retried_steps``), and falls back only if SNOPT fails too.
+MathematicalProgram: :func:`~drake_constrained.maths.step_sqp.solve` minimises the
+same program (objective, tube, constraint, box, rho, s, kink branch) with compiled
+kinematics and indices (:class:`~drake_constrained.maths.step_terms.WorldStepProgram`),
+from the same warm start; its BFGS matrix is a discrete state of the Context
+(zeroed by the initialisation event). The SQP's loop runs compiled (``compiled=True``:
+the evaluations and daqp's C interface from numba, no Python per QP), bit for bit
+the Python loop that ``fast_path=False`` keeps as its reference
+(tests/test_step_sqp.py); in the ideal loop the whole step is one compiled call
+(:class:`~drake_constrained.maths.plain_step.PlainStep`, the same numbers). Per
+step it is never worse than SNOPT's objective by 1e-6 relative. A step it does
+not converge on is solved again by SNOPT from the same guess
+(``StepStatus.RETRIED``, our code; in ``retried_steps``), falling back only if
+SNOPT fails too.
 
 Behind the dynamic loop's servo (:meth:`predict_servo`, called by
 ``build_diagram``): theta~ = theta_0 + T' x with theta_0 and T' from the servo's
@@ -126,6 +125,8 @@ from drake_constrained.solvers import (
     solver_code,
     solver_options,
 )
+
+_CONVERGED = int(SqpStatus.CONVERGED)  # the plain step's solver code, made once
 
 
 @dataclass
@@ -248,8 +249,7 @@ class SqpLaw(StepProblemView):
         self._plain_compiled_box = bool(
             self.compiled_loop and not self._behind_servo and not self.step_problem.box.rate_limited
         )
-        # The whole step as one compiled call (maths/plain_step.py): no look-ahead,
-        # no torque rows either (those need the servo's lag: not plain).
+        # One compiled call (maths/plain_step.py) without a look-ahead (or torque rows).
         self._plain_step = self._plain_compiled_box and self.step_problem.tube.lookahead == 0.0
 
     def _set_weights(self) -> None:
@@ -424,7 +424,7 @@ class SqpLaw(StepProblemView):
         if plain and previous is not None and state is not None:
             x = self._plain(theta, previous, p_d_next, state)
             if x is not None:  # else the general path below, the same numbers
-                return StepResult(x, StepStatus.OK, int(SqpStatus.CONVERGED), state=state)
+                return StepResult(x, StepStatus.OK, _CONVERGED, 1, state)
         self._step.theta = theta_0
         self._step.period = T
         self._step.rows = None

@@ -229,16 +229,7 @@ class PlainStep:
             self._seen = terms
             scalars = (*terms[:6], terms[9])  # T, weights, flags, kink branch; k
             self._scalars = (*self._fixed, scalars, self._tolerances)
-        ok = _plain_step(
-            theta,
-            previous,
-            p_d_next,
-            state,
-            self.f64,
-            self.i32,
-            self.i64,
-            self.flags,
-            self.sizes,
-            self._scalars,
-        )[0]
-        return self.answer.copy() if ok else None
+            self._buffers = (self.f64, self.i32, self.i64, self.flags, self.sizes, self._scalars)
+        if _plain_step(theta, previous, p_d_next, state, *self._buffers)[0]:
+            return self.answer.copy()
+        return None
