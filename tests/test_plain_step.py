@@ -100,3 +100,72 @@ def test_the_packed_buffers_hold_the_constants_and_do_not_overlap():
                 start = offset // buffer.itemsize
                 marks[start : start + item.size] += 1
         assert (marks == 1).all()
+
+
+def test_the_packed_tube_step_is_tube_step_on_the_laws_buffers():
+    """The QP's step on TubeStep's packed buffers (maths/step_qp.py) gives
+    tube_step's bits on separate buffers (the law's before i27o): command, flag,
+    solves, box; from held commands, from none, on a box left empty."""
+    from drake_constrained.laws.qp import MAX_RELINEARISATIONS, SECOND_ORDER_TOLERANCE
+    from drake_constrained.maths import daqp_native
+    from drake_constrained.maths.step_qp import tube_step
+    from drake_constrained.solvers import DAQP_PRIMAL_TOLERANCE
+    from drake_constrained.systems.controllers import ControlProblem, make_controller
+
+    scenario = load_scenario("case1").with_overrides({"duration": 0.5, "controller.kind": "qp"})
+    arm = load_arm(scenario.robot)
+    run = simulate(scenario=scenario, arm=arm)
+    problem = ControlProblem.create(arm, scenario.constraint, scenario.q0)
+    law = make_controller(problem, scenario.period, scenario.controller).law
+    tube, terms = law._tube, law._terms
+    n, m, k = tube.sizes
+    sense = law._dense_sense.copy()  # daqp's senses carry: each path its own copy
+    tube._sense[:] = sense
+    separate = (
+        SECOND_ORDER_TOLERANCE,
+        MAX_RELINEARISATIONS,
+        np.zeros(n),
+        np.empty(n),
+        np.empty(3 + m),
+        np.empty((3 + m, n)),
+        np.empty((m, k, k)),
+        np.empty(n),
+        np.empty(n + 3 + m),
+        np.empty(n + 3 + m),
+        np.empty(n),
+        np.empty(n),
+        daqp_native.DaqpBuffers(n, n + 3 + m, DAQP_PRIMAL_TOLERANCE).arguments,
+    )
+    rng = np.random.default_rng(5)
+    outcomes = set()
+    for i in range(len(run.t) - 1):
+        theta = run.theta[i].copy()
+        if i % 7 == 3:  # beyond a joint limit: the box may be empty
+            theta[1] = arm.q_upper[1] + rng.uniform(0.0, 0.1)
+        p_next = run.p_e[i] + rng.normal(0.0, 1e-4, 3)
+        previous = None if i % 5 == 0 else run.theta_dot_d[i]
+        ours = tube(theta, p_next, previous)
+        theirs = tube_step(
+            theta,
+            p_next,
+            terms.constants,
+            arm.q_lower,
+            arm.q_upper,
+            law.speed_limit,
+            law.period,
+            law.delta,
+            law._cost_scale,
+            law._dense_hessian,
+            sense,
+            np.zeros(n) if previous is None else previous,
+            previous is not None,
+            *separate,
+        )
+        assert tuple(ours) == tuple(theirs), i
+        outcomes.add((bool(theirs[2]), theirs[0] > 0))
+        assert tube.box_lower.tobytes() == separate[9][:n].tobytes()
+        assert tube.box_upper.tobytes() == separate[8][:n].tobytes()
+        if theirs[0] > 0:
+            assert tube.command.tobytes() == separate[11].tobytes(), i
+        assert tube._sense.tobytes() == sense.tobytes()
+    assert {(True, False), (False, True)} <= outcomes  # empty boxes and solves

@@ -125,10 +125,10 @@ from drake_constrained.laws.step_problem import StepProblem, StepProblemView
 from drake_constrained.maths import daqp_native
 from drake_constrained.maths.indices import evaluate_indices
 from drake_constrained.maths.step_qp import (
+    TubeStep,
     WorldQpTerms,
     qp_bounds,
     second_order_row,
-    tube_step,
 )
 from drake_constrained.solvers import DAQP_PRIMAL_TOLERANCE, qp_solver_options
 
@@ -255,37 +255,17 @@ class QpLaw(StepProblemView, QpBehindServo):
             and self.constraint_level is ConstraintLevel.POSITION
         )
         if self.compiled_step:
-            b = daqp_native.DaqpBuffers(n, n + 3 + m, DAQP_PRIMAL_TOLERANCE)
-            terms = self._terms
-            self._compiled_command = np.empty(n)
-            self._no_previous = np.zeros(n)
-            # tube_step's arguments but theta, p_d_next and the warm start, as two
-            # tuples made once (~40 attribute look-ups per step cost ~1 us).
-            self._step_constants = (
-                terms.constants,
-                arm.q_lower,
-                arm.q_upper,
-                self.speed_limit,
-                self.period,
+            # tube_step on packed buffers, one call (maths/step_qp.py's TubeStep).
+            self._tube = TubeStep(
+                self._terms,
+                (arm.q_lower, arm.q_upper, self.speed_limit, self.period),
                 self.delta,
                 self._cost_scale,
                 self._dense_hessian,
                 self._dense_sense,
-            )
-            self._step_buffers = (
+                DAQP_PRIMAL_TOLERANCE,
                 SECOND_ORDER_TOLERANCE,
                 MAX_RELINEARISATIONS,
-                terms._x,
-                terms.gradient,
-                terms._values,
-                terms.rows,
-                terms.F,
-                self._dense_cost,
-                self._dense_upper,
-                self._dense_lower,
-                np.empty(n),
-                self._compiled_command,
-                b.arguments,
             )
         self._solver = OsqpSolver() if qp_solver == "osqp" else ClarabelSolver()
         self._options = qp_solver_options(qp_solver)
@@ -308,9 +288,6 @@ class QpLaw(StepProblemView, QpBehindServo):
         self.step_problem = self.step_problem.with_alpha(alpha)
         if self._terms is not None:
             self._terms.set_weights(*self.step_problem.objective.index_weights)
-        if self.compiled_step:
-            # The compiled step reads its weights from the terms' constants, first.
-            self._step_constants = (self._terms.constants,) + self._step_constants[1:]
 
     def behind_servo(self, lead: float, lookahead: float) -> None:
         """Solve each step where the servo takes the arm: braking delayed by its lead
@@ -449,26 +426,19 @@ class QpLaw(StepProblemView, QpBehindServo):
 
     def _compute_compiled(self, theta, p_d, p_d_dot, p_d_next, previous) -> StepResult:
         """:meth:`_compute_world` with the tube and the position-level row as one
-        compiled call (:func:`~drake_constrained.maths.step_qp.tube_step`)."""
-        has_previous = previous is not None
-        code, solves, empty = tube_step(
-            np.ascontiguousarray(theta, dtype=float),
-            np.ascontiguousarray(p_d_next, dtype=float),
-            *self._step_constants,
-            np.ascontiguousarray(previous, dtype=float) if has_previous else self._no_previous,
-            has_previous,
-            *self._step_buffers,
-        )
-        n = self.problem.arm.n
+        compiled call (:func:`~drake_constrained.maths.step_qp.tube_step`, on the
+        packed buffers of :class:`~drake_constrained.maths.step_qp.TubeStep`)."""
+        tube = self._tube
+        code, solves, empty = tube(theta, p_d_next, previous)
         if empty:
             return self._fall_back(
-                theta, p_d, p_d_dot, self._dense_lower[:n], self._dense_upper[:n], EMPTY_BOX_CODE
+                theta, p_d, p_d_dot, tube.box_lower, tube.box_upper, EMPTY_BOX_CODE
             )
         if code <= 0:
             return self._fall_back(
-                theta, p_d, p_d_dot, self._dense_lower[:n], self._dense_upper[:n], int(code)
+                theta, p_d, p_d_dot, tube.box_lower, tube.box_upper, int(code)
             )._replace(solves=solves)
-        return StepResult(self._compiled_command.copy(), StepStatus.OK, int(code), solves)
+        return StepResult(tube.command.copy(), StepStatus.OK, int(code), solves)
 
     def _first_guess(self, previous, lo, hi) -> np.ndarray:
         """x^ of the first solve [rad/s]: the held command inside the box, or zeros."""

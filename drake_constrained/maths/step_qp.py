@@ -22,7 +22,9 @@ symmetric by construction, as a Hessian is
 (:func:`~drake_constrained.maths._compiled_indices.constraint_hessians`; it is
 :meth:`~drake_constrained.maths.constraint.Constraint.jacobian_derivative`'s
 first k columns). :func:`qp_bounds` and :func:`second_order_row` then fill the
-QP's bounds without leaving compiled code.
+QP's bounds without leaving compiled code; :func:`tube_step` is the whole step,
+and :class:`TubeStep` calls it on packed buffers (a few arrays for numba's
+dispatch to unbox, not ~33).
 """
 
 from __future__ import annotations
@@ -212,3 +214,208 @@ def tube_step(
             return code, solves, False
         for i in range(n):
             x_hat[i] = command[i]
+
+
+@njit(cache=True)
+def _take(flat, start, size):
+    """flat[start:start + size] and the next start."""
+    return flat[start : start + size], start + size
+
+
+@njit(cache=True)
+def _cut(f64, i32, i64, n, m, k):
+    """:class:`TubeStep`'s views of its packed buffers, in one order: (the chain's
+    and the constraint's constants, the box's, :func:`tube_step`'s scratch from
+    ``zero`` to ``command``, daqp's buffers in
+    :func:`~.daqp_native.quadprog`'s order, the sizes used)."""
+    rows = 3 + m
+    o = 0
+    R_pre, o = _take(f64, o, (n + 1) * 9)
+    p_pre, o = _take(f64, o, (n + 1) * 3)
+    axes, o = _take(f64, o, n * 3)
+    p_KC, o = _take(f64, o, 3)
+    D_W, o = _take(f64, o, 3 * m)
+    p_WC0, o = _take(f64, o, 3)
+    chain = (R_pre.reshape((n + 1, 3, 3)), p_pre.reshape((n + 1, 3)), axes.reshape((n, 3)), p_KC)
+    q_lower, o = _take(f64, o, n)
+    q_upper, o = _take(f64, o, n)
+    speed_limit, o = _take(f64, o, n)
+    zero, o = _take(f64, o, n)  # never written: theta~ = theta
+    gradient, o = _take(f64, o, n)
+    values, o = _take(f64, o, rows)
+    jacobian, o = _take(f64, o, rows * n)
+    F, o = _take(f64, o, m * k * k)
+    cost, o = _take(f64, o, n)
+    upper, o = _take(f64, o, n + rows)
+    lower, o = _take(f64, o, n + rows)
+    x_hat, o = _take(f64, o, n)
+    command, o = _take(f64, o, n)
+    setup_time, o = _take(f64, o, 1)
+    x, o = _take(f64, o, n)
+    lam, o = _take(f64, o, n + rows)
+    sense_copy, s = _take(i32, 0, n + rows)
+    w = 0
+    problem, w = _take(i64, w, 10)
+    settings, w = _take(i64, w, 17)
+    result, w = _take(i64, w, 8)
+    workspace, w = _take(i64, w, 41)
+    scratch = (
+        zero,
+        gradient,
+        values,
+        jacobian.reshape((rows, n)),
+        F.reshape((m, k, k)),
+        cost,
+        upper,
+        lower,
+        x_hat,
+        command,
+    )
+    qp_buffers = (problem, settings, result, workspace, sense_copy, setup_time, x, lam)
+    return (
+        (chain, D_W.reshape((3, m)), p_WC0),
+        (q_lower, q_upper, speed_limit),
+        scratch,
+        qp_buffers,
+        (o, s, w),
+    )
+
+
+@njit(cache=True)
+def _packed_tube_step(
+    theta, p_d_next, previous, has_previous, H, sense, f64, i32, i64, sizes, scalars
+):
+    """:func:`tube_step` on :class:`TubeStep`'s packed buffers (``sizes`` = (n, m,
+    k); ``scalars`` = (T, delta, the cost's scale, the row's tolerance, the
+    relinearisations, world_step_terms' scalars: its unit period, the weights,
+    their flags, the kink branch, k))."""
+    n, m, k = sizes
+    period, delta, cost_scale, tolerance, relinearisations, terms = scalars
+    constants, box, scratch, qp_buffers, _ = _cut(f64, i32, i64, n, m, k)
+    (R_pre, p_pre, axes, p_KC), D_W, p_WC0 = constants
+    unit, weight_k, weight_r, want_k, want_r, kink_branch, k_ = terms
+    term_constants = (
+        unit,
+        weight_k,
+        weight_r,
+        want_k,
+        want_r,
+        kink_branch,
+        R_pre,
+        p_pre,
+        axes,
+        k_,
+        p_KC,
+        D_W,
+        p_WC0,
+    )
+    zero, gradient, values, rows, F, cost, upper, lower, x_hat, command = scratch
+    return tube_step(
+        theta,
+        p_d_next,
+        term_constants,
+        *box,
+        period,
+        delta,
+        cost_scale,
+        H,
+        sense,
+        previous,
+        has_previous,
+        tolerance,
+        relinearisations,
+        zero,
+        gradient,
+        values,
+        rows,
+        F,
+        cost,
+        upper,
+        lower,
+        x_hat,
+        command,
+        qp_buffers,
+    )
+
+
+class TubeStep:
+    """:func:`tube_step` for one law as one call on packed buffers (numba's dispatch
+    unboxes every array argument, ~0.2 us each on the machine of
+    benchmarks/README.md's i27o section, and tube_step takes ~33): the buffers
+    are views of three (float64, int32, int64) of its own, but daqp's Hessian H
+    and senses ``sense``, which stay the caller's (daqp leaves its active set in
+    the senses, and the caller's other paths solve on the same ones).
+
+    ``terms`` a :class:`WorldQpTerms` (its weights read at each call), ``box`` =
+    (q_lower, q_upper [rad], v [rad/s], T [s]), the tube's half-width ``delta``
+    [m], the cost's scale (-s T), and the second-order row's ``tolerance`` [m]
+    and ``relinearisations``. Attributes: ``command`` (n) the last step's command
+    [rad/s], ``box_lower`` and ``box_upper`` its box (the views tube_step fills).
+    """
+
+    def __init__(
+        self, terms, box, delta, cost_scale, H, sense, primal_tol, tolerance, relinearisations
+    ):
+        chain = terms.chain
+        n, m, k = chain.axes.shape[0], terms.D_W.shape[1], int(chain.k)
+        self.sizes = (n, m, k)
+        self.i32 = np.zeros(n + 3 + m, dtype=np.int32)
+        self.i64 = np.zeros(76, dtype=np.int64)
+        bound = 16 * (n + m + 5) ** 2 + m * k * k  # larger than any layout of these sizes
+        size = _cut(np.zeros(bound), self.i32, self.i64, n, m, k)[-1][0]
+        self.f64 = np.zeros(size)
+        constants, limits, scratch, qp_buffers, _ = _cut(self.f64, self.i32, self.i64, n, m, k)
+        (R_pre, p_pre, axes, p_KC), D_W, p_WC0 = constants
+        for target, source in (
+            (R_pre, chain.R_pre),
+            (p_pre, chain.p_pre),
+            (axes, chain.axes),
+            (p_KC, chain.p_KC),
+            (D_W, terms.D_W),
+            (p_WC0, terms.p_WC0),
+            (limits[0], box[0]),
+            (limits[1], box[1]),
+            (limits[2], box[2]),
+        ):
+            target[...] = source
+        qp_buffers[1][:] = daqp_native.settings(primal_tol)
+        self.command = scratch[-1]
+        self.box_upper, self.box_lower = scratch[6][:n], scratch[7][:n]
+        self._fixed = (
+            float(box[3]),
+            float(delta),
+            float(cost_scale),
+            float(tolerance),
+            int(relinearisations),
+        )
+        self._H, self._sense = H, sense
+        self._no_previous = np.zeros(n)
+        self.terms = terms
+        self._seen = None
+        self._buffers = None
+
+    def __call__(self, theta, p_d_next, previous):
+        """(daqp's last flag, solves, whether the box is empty) of tube_step at
+        theta [rad], p_d(t+T) [m] and the held command ``previous`` [rad/s] (``None``:
+        a cold start); the command in :attr:`command` when the flag is > 0."""
+        constants = self.terms.constants
+        if constants is not self._seen:  # the weights changed
+            self._seen = constants
+            scalars = (*self._fixed, (*constants[:6], constants[9]))
+            self._buffers = (
+                self._H,
+                self._sense,
+                self.f64,
+                self.i32,
+                self.i64,
+                self.sizes,
+                scalars,
+            )
+        has_previous = previous is not None
+        return _packed_tube_step(
+            np.ascontiguousarray(theta, dtype=float),
+            np.ascontiguousarray(p_d_next, dtype=float),
+            np.ascontiguousarray(previous, dtype=float) if has_previous else self._no_previous,
+            has_previous,
+            *self._buffers,
+        )
