@@ -40,19 +40,19 @@ Jacobians. :meth:`Kinematics.at` caches the last q, so cost and constraints at
 the same theta~ share one evaluation.
 
 ``solver="sqp-daqp"`` (``plane`` and ``point`` kinds) skips the
-MathematicalProgram: :func:`~drake_constrained.maths.step_sqp.solve` minimises
-the same program (objective, tube, constraint, box, rho, s, kink branch) with
-compiled kinematics and indices (:class:`~drake_constrained.maths.step_sqp.
-WorldStepProgram`), from the same warm start; its BFGS matrix is a discrete state
-of the Context (zeroed by the initialisation event). The SQP's loop runs
-compiled (:func:`~drake_constrained.maths.step_sqp.solve`, ``compiled=True``: the evaluations
-and daqp's C interface from numba, no Python per QP), bit for bit the Python loop
-:func:`~drake_constrained.maths.step_sqp.solve` that ``fast_path=False`` keeps as
-its reference (tests/test_step_sqp.py). Per step it is never worse
-than SNOPT's objective by 1e-6 relative (tests/test_step_sqp.py). A step it does
+MathematicalProgram: :func:`~drake_constrained.maths.step_sqp.solve` minimises the
+same program (objective, tube, constraint, box, rho, s, kink branch) with compiled
+kinematics and indices (:class:`~drake_constrained.maths.step_terms.WorldStepProgram`),
+from the same warm start; its BFGS matrix is a discrete state of the Context
+(zeroed by the initialisation event). The SQP's loop runs compiled (``compiled=True``:
+the evaluations and daqp's C interface from numba, no Python per QP), bit for bit
+the Python loop that ``fast_path=False`` keeps as its reference
+(tests/test_step_sqp.py); in the ideal loop the whole step is one compiled call
+(:class:`~drake_constrained.maths.plain_step.PlainStep`, the same numbers). Per
+step it is never worse than SNOPT's objective by 1e-6 relative. A step it does
 not converge on is solved again by SNOPT from the same guess
-(``StepStatus.RETRIED``, our code; counted in ``retried_steps``), and falls back
-only if SNOPT fails too.
+(``StepStatus.RETRIED``, our code; in ``retried_steps``), falling back only if
+SNOPT fails too.
 
 Behind the dynamic loop's servo (:meth:`predict_servo`, called by
 ``build_diagram``): theta~ = theta_0 + T' x with theta_0 and T' from the servo's
@@ -114,6 +114,7 @@ from drake_constrained.laws.step_problem import StepProblem, StepProblemView
 from drake_constrained.maths import daqp_native, step_sqp
 from drake_constrained.maths.chain import chain_kinematics
 from drake_constrained.maths.indices import evaluate_indices, manipulability, w_r
+from drake_constrained.maths.plain_step import PlainStep
 from drake_constrained.maths.step_sqp import SqpStatus
 from drake_constrained.maths.step_terms import WorldStepProgram
 from drake_constrained.solvers import (
@@ -124,6 +125,8 @@ from drake_constrained.solvers import (
     solver_code,
     solver_options,
 )
+
+_CONVERGED = int(SqpStatus.CONVERGED)  # the plain step's solver code, made once
 
 
 @dataclass
@@ -219,6 +222,8 @@ class SqpLaw(StepProblemView):
                 self.kink_branch,
             )
             self._workspace = step_sqp.SqpWorkspace(n, 3 + m)
+            box = (arm.q_lower, arm.q_upper, self.speed_limit, self.period)
+            self._plain = PlainStep(self._fast, box, self.delta, self.regularization)
             # The SQP's BFGS matrix carries from step to step: the law's state
             # (the shell keeps it in the Context).
             self.state_size = n * n
@@ -244,6 +249,8 @@ class SqpLaw(StepProblemView):
         self._plain_compiled_box = bool(
             self.compiled_loop and not self._behind_servo and not self.step_problem.box.rate_limited
         )
+        # One compiled call (maths/plain_step.py) without a look-ahead (or torque rows).
+        self._plain_step = self._plain_compiled_box and self.step_problem.tube.lookahead == 0.0
 
     def _set_weights(self) -> None:
         # Objective weights on w_k and w_r (negative: the program minimises).
@@ -413,6 +420,11 @@ class SqpLaw(StepProblemView):
         from the Context; ``None``: zeros, not carried), which the result carries
         on. ``p_d_ahead`` [m]: p_d(t + T + tau) from the path's preview, where the
         look-ahead tube aims (``None``: extrapolated from p_d_dot)."""
+        plain = self._plain_step and theta_0 is theta and T == self.period == self._fast.period
+        if plain and previous is not None and state is not None:
+            x = self._plain(theta, previous, p_d_next, state)
+            if x is not None:  # else the general path below, the same numbers
+                return StepResult(x, StepStatus.OK, _CONVERGED, 1, state)
         self._step.theta = theta_0
         self._step.period = T
         self._step.rows = None
