@@ -2,6 +2,10 @@
 
 from __future__ import annotations
 
+import subprocess
+import sys
+from pathlib import Path
+
 import numpy as np
 import pytest
 
@@ -10,6 +14,31 @@ from drake_constrained.maths.constraint import ConstraintSpec
 from drake_constrained.maths.kinematics import Kinematics
 from drake_constrained.maths.robot import PAPER_THETA0, Arm, load_arm
 from fault_injection import fault_env
+
+WARM_KERNELS = Path(__file__).with_name("warm_kernels.py")
+
+
+def pytest_configure(config: pytest.Config) -> None:
+    """In the xdist controller of a whole-suite run (``pytest -n 2``, no paths
+    given), compile the package's numba kernels into the on-disk cache first, one
+    process per group of tests/warm_kernels.py, in parallel, before the workers
+    start: else on a fresh clone both workers and the processes the tests start
+    compile the same kernels at the same time (tests/warm_kernels.py). A run of a
+    few files, or without xdist, compiles what it needs as before."""
+    if hasattr(config, "workerinput") or not getattr(config.option, "numprocesses", None):
+        return
+    if config.option.collectonly:
+        return
+    if config.args_source != pytest.Config.ArgsSource.TESTPATHS:
+        return
+    from warm_kernels import GROUPS
+
+    processes = [
+        subprocess.Popen([sys.executable, str(WARM_KERNELS), str(group)], stdout=subprocess.DEVNULL)
+        for group in range(len(GROUPS))
+    ]
+    for process in processes:
+        process.wait()
 
 
 @pytest.fixture(scope="session")

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import shutil
 import subprocess
 import sys
 import zipfile
@@ -46,9 +47,28 @@ def test_the_wheel_holds_every_subpackage_the_models_and_the_scenarios(wheel):
         assert f"drake_constrained/sims/{sim.name}" in names
 
 
+def _seed_numba_cache(site: Path) -> int:
+    """Copy the repository's numba cache files beside the unpacked sources.
+
+    numba (>= 0.59) keys a cached kernel by the sha256 of its source file, not by
+    its path or mtime, so a kernel the suite has already compiled from the same
+    source loads here instead of compiling again (~50 s of CPU for the case1 run on
+    a cold cache); a kernel whose source differs, or one not compiled yet, compiles
+    as before. Returns the number of files copied."""
+    copied = 0
+    for cached in (REPO / "drake_constrained").rglob("__pycache__/*.nb[ic]"):
+        target = site / cached.relative_to(REPO)
+        if target.parent.parent.is_dir():  # the wheel has the module's folder
+            target.parent.mkdir(exist_ok=True)
+            shutil.copy2(cached, target)
+            copied += 1
+    return copied
+
+
 def test_the_unpacked_wheel_finds_its_own_models_and_runs_a_step(wheel, tmp_path):
     site = tmp_path / "site"
     zipfile.ZipFile(wheel).extractall(site)
+    _seed_numba_cache(site)
     script = (
         "import drake_constrained.maths.robot as robot\n"
         "from drake_constrained.scenario import load_scenario\n"
