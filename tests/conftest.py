@@ -41,35 +41,6 @@ def pytest_configure(config: pytest.Config) -> None:
         process.wait()
 
 
-#: The files whose tests take longest (summed test time of the whole suite, -n 2, on
-#: 2026-12-25's slow machine with the kernels cached: test_sweep 421 s, test_optimal
-#: 172 s, test_search 157 s, test_branch_bound 149 s, test_reproduce 108 s,
-#: test_systems 90 s, test_reconfigure 65 s, test_visualization 48 s, test_step_sqp
-#: 46 s; the suite's total 1776 s), run first, longest first: xdist's ``load``
-#: scheduling hands out the tests in this order, so that the run ends on short tests
-#: on both workers instead of one worker on a long test while the other has none
-#: left. Each file keeps its own order (its module-scoped fixtures are built once).
-FIRST = (
-    "test_sweep.py",
-    "test_optimal.py",
-    "test_search.py",
-    "test_branch_bound.py",
-    "test_reproduce.py",
-    "test_systems.py",
-    "test_reconfigure.py",
-    "test_visualization.py",
-    "test_step_sqp.py",
-)
-
-
-@pytest.hookimpl(trylast=True)
-def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
-    """The files of :data:`FIRST` first, in its order; the others after, as collected
-    (a stable sort: the order within a file is kept)."""
-    rank = {name: i for i, name in enumerate(FIRST)}
-    items.sort(key=lambda item: rank.get(item.path.name, len(FIRST)))
-
-
 @pytest.fixture(scope="session")
 def arm() -> Arm:
     """The Baxter right arm (loaded once per session; do not mutate)."""
