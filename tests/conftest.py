@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import numpy as np
@@ -16,6 +17,8 @@ from drake_constrained.maths.robot import PAPER_THETA0, Arm, load_arm
 from fault_injection import fault_env
 
 WARM_KERNELS = Path(__file__).with_name("warm_kernels.py")
+#: [s] at most for the warm-up's processes (~200 s cold at load 5 on today's machine).
+WARM_TIMEOUT = 900.0
 
 
 def pytest_configure(config: pytest.Config) -> None:
@@ -33,12 +36,19 @@ def pytest_configure(config: pytest.Config) -> None:
         return
     from warm_kernels import GROUPS
 
+    start = time.monotonic()
     processes = [
         subprocess.Popen([sys.executable, str(WARM_KERNELS), str(group)], stdout=subprocess.DEVNULL)
         for group in range(len(GROUPS))
     ]
     for process in processes:
-        process.wait()
+        try:
+            process.wait(timeout=WARM_TIMEOUT)
+        except subprocess.TimeoutExpired:  # the tests compile what is missing
+            process.kill()
+            process.wait()
+    # Before pytest's own clock starts: its "passed in ..." leaves this out.
+    print(f"tests/warm_kernels.py: {time.monotonic() - start:.0f} s", file=sys.stderr)
 
 
 @pytest.fixture(scope="session")
