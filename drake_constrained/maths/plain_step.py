@@ -25,18 +25,15 @@ import numpy as np
 from numba import njit
 
 from drake_constrained.maths import daqp_native, sqp_loop
+from drake_constrained.maths.packed import (
+    DAQP_STRUCT_WORDS,
+    cut_constants,
+    cut_daqp_structs,
+    fill_constants,
+    take,
+)
 from drake_constrained.maths.step_sqp import DEFAULT_OPTIONS, compiled_sqp_loop
 from drake_constrained.maths.step_terms import step_box
-
-#: daqp's struct sizes in 8-byte words (:class:`~.daqp_native.DaqpBuffers`' order:
-#: the problem, the settings, the result, the workspace).
-_STRUCT_WORDS = (10, 17, 8, 41)
-
-
-@njit(cache=True)
-def _take(flat, start, size):
-    """flat[start:start + size] and the next start."""
-    return flat[start : start + size], start + size
 
 
 @njit(cache=True)
@@ -46,44 +43,30 @@ def _cut(f64, i32, i64, flags, n, rows, m):
     loop's scratch in :func:`~.sqp_loop.sqp_loop`'s order, daqp's buffers in
     :func:`~.daqp_native.quadprog`'s, the empty Hessians' and linear rows'
     arrays). n variables, ``rows`` = 3 + m rows."""
-    o = 0
-    R_pre, o = _take(f64, o, (n + 1) * 9)
-    p_pre, o = _take(f64, o, (n + 1) * 3)
-    axes, o = _take(f64, o, n * 3)
-    p_KC, o = _take(f64, o, 3)
-    D_W, o = _take(f64, o, 3 * m)
-    p_WC0, o = _take(f64, o, 3)
-    chain = (R_pre.reshape((n + 1, 3, 3)), p_pre.reshape((n + 1, 3)), axes.reshape((n, 3)), p_KC)
-    q_lower, o = _take(f64, o, n)
-    q_upper, o = _take(f64, o, n)
-    speed_limit, o = _take(f64, o, n)
-    lower, o = _take(f64, o, n)
-    upper, o = _take(f64, o, n)
-    row_lower, o = _take(f64, o, rows)
-    row_upper, o = _take(f64, o, rows)
-    points, o = _take(f64, o, 2 * n)
-    gradients, o = _take(f64, o, 2 * n)
-    full_gradients, o = _take(f64, o, 2 * n)
-    values, o = _take(f64, o, 2 * rows)
-    jacobians, o = _take(f64, o, 2 * rows * n)
-    B, o = _take(f64, o, n * n)
-    H, o = _take(f64, o, n * n)
-    upper_bounds, o = _take(f64, o, n + rows)
-    lower_bounds, o = _take(f64, o, n + rows)
-    primal_start, o = _take(f64, o, n)
-    answer, o = _take(f64, o, n)
-    d, o = _take(f64, o, n)
-    lam, o = _take(f64, o, n + rows)
-    setup_time, o = _take(f64, o, 1)
+    constants, (q_lower, q_upper, speed_limit), o = cut_constants(f64, n, m)
+    lower, o = take(f64, o, n)
+    upper, o = take(f64, o, n)
+    row_lower, o = take(f64, o, rows)
+    row_upper, o = take(f64, o, rows)
+    points, o = take(f64, o, 2 * n)
+    gradients, o = take(f64, o, 2 * n)
+    full_gradients, o = take(f64, o, 2 * n)
+    values, o = take(f64, o, 2 * rows)
+    jacobians, o = take(f64, o, 2 * rows * n)
+    B, o = take(f64, o, n * n)
+    H, o = take(f64, o, n * n)
+    upper_bounds, o = take(f64, o, n + rows)
+    lower_bounds, o = take(f64, o, n + rows)
+    primal_start, o = take(f64, o, n)
+    answer, o = take(f64, o, n)
+    d, o = take(f64, o, n)
+    lam, o = take(f64, o, n + rows)
+    setup_time, o = take(f64, o, 1)
     s = 0
-    senses, s = _take(i32, s, 2 * (n + rows))
-    restart_senses, s = _take(i32, s, n + rows)
-    sense_copy, s = _take(i32, s, n + rows)
-    w = 0
-    problem, w = _take(i64, w, 10)
-    settings, w = _take(i64, w, 17)
-    result, w = _take(i64, w, 8)
-    workspace, w = _take(i64, w, 41)
+    senses, s = take(i32, s, 2 * (n + rows))
+    restart_senses, s = take(i32, s, n + rows)
+    sense_copy, s = take(i32, s, n + rows)
+    (problem, settings, result, workspace), w = cut_daqp_structs(i64)
     scratch = (
         points.reshape((2, n)),
         gradients.reshape((2, n)),
@@ -103,7 +86,7 @@ def _cut(f64, i32, i64, flags, n, rows, m):
     qp_buffers = (problem, settings, result, workspace, sense_copy, setup_time, d, lam)
     empty = f64[:0]
     return (
-        (chain, D_W.reshape((3, m)), p_WC0),
+        constants,
         (q_lower, q_upper, speed_limit, lower, upper),
         (row_lower, row_upper),
         scratch,
@@ -189,7 +172,7 @@ class PlainStep:
         self.sizes = (n, rows, m)
         self.f64 = np.zeros(0)
         self.i32 = np.zeros(4 * (n + rows), dtype=np.int32)
-        self.i64 = np.zeros(sum(_STRUCT_WORDS), dtype=np.int64)
+        self.i64 = np.zeros(sum(DAQP_STRUCT_WORDS), dtype=np.int64)
         self.flags = np.zeros(rows, dtype=np.bool_)
         # The float buffer's size from the layout itself, cut from a buffer larger
         # than any layout of these sizes (one source for the offsets).
@@ -197,18 +180,7 @@ class PlainStep:
         size = _cut(np.zeros(bound), self.i32, self.i64, self.flags, n, rows, m)[-1][0]
         self.f64 = np.zeros(size)
         views = _cut(self.f64, self.i32, self.i64, self.flags, n, rows, m)
-        (R_pre, p_pre, axes, p_KC), D_W, p_WC0 = views[0]
-        for target, source in (
-            (R_pre, chain.R_pre),
-            (p_pre, chain.p_pre),
-            (axes, chain.axes),
-            (p_KC, chain.p_KC),
-            (D_W, program.D_W),
-            (p_WC0, program.p_WC0),
-        ):
-            target[...] = source
-        q_lower, q_upper, speed_limit = views[1][:3]
-        q_lower[:], q_upper[:], speed_limit[:] = box[0], box[1], box[2]
+        fill_constants(views[0], views[1][:3], chain, program.D_W, program.p_WC0, box)
         views[4][1][:] = daqp_native.settings(DEFAULT_OPTIONS.qp_primal_tolerance)
         #: The answer's view (the loop's ``answer``).
         self.answer = views[3][-1]

@@ -33,6 +33,13 @@ import numpy as np
 from numba import njit
 
 from drake_constrained.maths import daqp_native
+from drake_constrained.maths.packed import (
+    DAQP_STRUCT_WORDS,
+    cut_constants,
+    cut_daqp_structs,
+    fill_constants,
+    take,
+)
 from drake_constrained.maths.step_terms import WorldTerms, world_step_terms
 
 
@@ -217,48 +224,28 @@ def tube_step(
 
 
 @njit(cache=True)
-def _take(flat, start, size):
-    """flat[start:start + size] and the next start."""
-    return flat[start : start + size], start + size
-
-
-@njit(cache=True)
 def _cut(f64, i32, i64, n, m, k):
     """:class:`TubeStep`'s views of its packed buffers, in one order: (the chain's
     and the constraint's constants, the box's, :func:`tube_step`'s scratch from
     ``zero`` to ``command``, daqp's buffers in
     :func:`~.daqp_native.quadprog`'s order, the sizes used)."""
     rows = 3 + m
-    o = 0
-    R_pre, o = _take(f64, o, (n + 1) * 9)
-    p_pre, o = _take(f64, o, (n + 1) * 3)
-    axes, o = _take(f64, o, n * 3)
-    p_KC, o = _take(f64, o, 3)
-    D_W, o = _take(f64, o, 3 * m)
-    p_WC0, o = _take(f64, o, 3)
-    chain = (R_pre.reshape((n + 1, 3, 3)), p_pre.reshape((n + 1, 3)), axes.reshape((n, 3)), p_KC)
-    q_lower, o = _take(f64, o, n)
-    q_upper, o = _take(f64, o, n)
-    speed_limit, o = _take(f64, o, n)
-    zero, o = _take(f64, o, n)  # never written: theta~ = theta
-    gradient, o = _take(f64, o, n)
-    values, o = _take(f64, o, rows)
-    jacobian, o = _take(f64, o, rows * n)
-    F, o = _take(f64, o, m * k * k)
-    cost, o = _take(f64, o, n)
-    upper, o = _take(f64, o, n + rows)
-    lower, o = _take(f64, o, n + rows)
-    x_hat, o = _take(f64, o, n)
-    command, o = _take(f64, o, n)
-    setup_time, o = _take(f64, o, 1)
-    x, o = _take(f64, o, n)
-    lam, o = _take(f64, o, n + rows)
-    sense_copy, s = _take(i32, 0, n + rows)
-    w = 0
-    problem, w = _take(i64, w, 10)
-    settings, w = _take(i64, w, 17)
-    result, w = _take(i64, w, 8)
-    workspace, w = _take(i64, w, 41)
+    constants, limits, o = cut_constants(f64, n, m)
+    zero, o = take(f64, o, n)  # never written: theta~ = theta
+    gradient, o = take(f64, o, n)
+    values, o = take(f64, o, rows)
+    jacobian, o = take(f64, o, rows * n)
+    F, o = take(f64, o, m * k * k)
+    cost, o = take(f64, o, n)
+    upper, o = take(f64, o, n + rows)
+    lower, o = take(f64, o, n + rows)
+    x_hat, o = take(f64, o, n)
+    command, o = take(f64, o, n)
+    setup_time, o = take(f64, o, 1)
+    x, o = take(f64, o, n)
+    lam, o = take(f64, o, n + rows)
+    sense_copy, s = take(i32, 0, n + rows)
+    (problem, settings, result, workspace), w = cut_daqp_structs(i64)
     scratch = (
         zero,
         gradient,
@@ -273,8 +260,8 @@ def _cut(f64, i32, i64, n, m, k):
     )
     qp_buffers = (problem, settings, result, workspace, sense_copy, setup_time, x, lam)
     return (
-        (chain, D_W.reshape((3, m)), p_WC0),
-        (q_lower, q_upper, speed_limit),
+        constants,
+        limits,
         scratch,
         qp_buffers,
         (o, s, w),
@@ -360,24 +347,12 @@ class TubeStep:
         n, m, k = chain.axes.shape[0], terms.D_W.shape[1], int(chain.k)
         self.sizes = (n, m, k)
         self.i32 = np.zeros(n + 3 + m, dtype=np.int32)
-        self.i64 = np.zeros(76, dtype=np.int64)
+        self.i64 = np.zeros(sum(DAQP_STRUCT_WORDS), dtype=np.int64)
         bound = 16 * (n + m + 5) ** 2 + m * k * k  # larger than any layout of these sizes
         size = _cut(np.zeros(bound), self.i32, self.i64, n, m, k)[-1][0]
         self.f64 = np.zeros(size)
         constants, limits, scratch, qp_buffers, _ = _cut(self.f64, self.i32, self.i64, n, m, k)
-        (R_pre, p_pre, axes, p_KC), D_W, p_WC0 = constants
-        for target, source in (
-            (R_pre, chain.R_pre),
-            (p_pre, chain.p_pre),
-            (axes, chain.axes),
-            (p_KC, chain.p_KC),
-            (D_W, terms.D_W),
-            (p_WC0, terms.p_WC0),
-            (limits[0], box[0]),
-            (limits[1], box[1]),
-            (limits[2], box[2]),
-        ):
-            target[...] = source
+        fill_constants(constants, limits, chain, terms.D_W, terms.p_WC0, box)
         qp_buffers[1][:] = daqp_native.settings(primal_tol)
         self.command = scratch[-1]
         self.box_upper, self.box_lower = scratch[6][:n], scratch[7][:n]
