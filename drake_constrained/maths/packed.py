@@ -6,7 +6,8 @@ machine of benchmarks/README.md's i27o section), so a compiled step's arrays are
 views of a few flat buffers (one per dtype), cut in the kernel by one layout
 function per step. Both layouts begin alike, and that beginning is cut and filled
 here once: the float64 buffer's head (the chain's and the constraint's constants,
-the box's limits) and daqp's structs in the int64 buffer.
+the box's limits) and daqp's structs in the int64 buffer, and the order of
+:func:`~.step_terms.world_step_terms`' constants rebuilt from those views.
 """
 
 from __future__ import annotations
@@ -55,6 +56,37 @@ def cut_daqp_structs(i64):
     result, w = take(i64, w, DAQP_STRUCT_WORDS[2])
     workspace, w = take(i64, w, DAQP_STRUCT_WORDS[3])
     return (problem, settings, result, workspace), w
+
+
+def term_scalars(term_constants: tuple) -> tuple:
+    """The scalars of :func:`~.step_terms.world_step_terms`' constants (a
+    :meth:`~.step_terms.WorldTerms.term_constants` tuple): (T, weight_k, weight_r,
+    want_k, want_r, kink_branch, k), what a packed step passes beside its buffers;
+    :func:`term_constants` puts them back in the kernel's order."""
+    return (*term_constants[:6], term_constants[9])
+
+
+@njit(cache=True)
+def term_constants(scalars, constants):
+    """:func:`~.step_terms.world_step_terms`' constants in its order from
+    :func:`term_scalars`' tuple and :func:`cut_constants`' views."""
+    T, weight_k, weight_r, want_k, want_r, kink_branch, k = scalars
+    (R_pre, p_pre, axes, p_KC), D_W, p_WC0 = constants
+    return (
+        T,
+        weight_k,
+        weight_r,
+        want_k,
+        want_r,
+        kink_branch,
+        R_pre,
+        p_pre,
+        axes,
+        k,
+        p_KC,
+        D_W,
+        p_WC0,
+    )
 
 
 def fill_constants(constants, limits, chain, D_W, p_WC0, box) -> None:

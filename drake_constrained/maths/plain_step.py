@@ -31,6 +31,8 @@ from drake_constrained.maths.packed import (
     cut_daqp_structs,
     fill_constants,
     take,
+    term_constants,
+    term_scalars,
 )
 from drake_constrained.maths.step_sqp import DEFAULT_OPTIONS, compiled_sqp_loop
 from drake_constrained.maths.step_terms import step_box
@@ -109,31 +111,14 @@ def _plain_step(theta, previous, p_d_next, state, f64, i32, i64, flags, sizes, s
     n, rows, m = sizes
     delta, period, rho, terms, tolerances = scalars
     constants, box, bounds, scratch, qp_buffers, empties, _ = _cut(f64, i32, i64, flags, n, rows, m)
-    (R_pre, p_pre, axes, p_KC), D_W, p_WC0 = constants
     q_lower, q_upper, speed_limit, lower, upper = box
     row_lower, row_upper = bounds
-    T, weight_k, weight_r, want_k, want_r, kink_branch, k = terms
     for i in range(3):
         row_lower[i] = p_d_next[i] - delta
         row_upper[i] = p_d_next[i] + delta
     step_box(theta, q_lower, q_upper, speed_limit, period, lower, upper)
-    term_constants = (
-        T,
-        weight_k,
-        weight_r,
-        want_k,
-        want_r,
-        kink_branch,
-        R_pre,
-        p_pre,
-        axes,
-        k,
-        p_KC,
-        D_W,
-        p_WC0,
-    )
     status, iterations, evaluations, qp_code = compiled_sqp_loop(
-        (theta, term_constants, empties[0], empties[1]),
+        (theta, term_constants(terms, constants), empties[0], empties[1]),
         qp_buffers,
         previous,
         lower,
@@ -199,8 +184,7 @@ class PlainStep:
         terms = self.program._term_arguments
         if terms is not self._seen:  # the weights or the period changed
             self._seen = terms
-            scalars = (*terms[:6], terms[9])  # T, weights, flags, kink branch; k
-            self._scalars = (*self._fixed, scalars, self._tolerances)
+            self._scalars = (*self._fixed, term_scalars(terms), self._tolerances)
             self._buffers = (self.f64, self.i32, self.i64, self.flags, self.sizes, self._scalars)
         if _plain_step(theta, previous, p_d_next, state, *self._buffers)[0]:
             return self.answer.copy()

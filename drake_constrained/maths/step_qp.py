@@ -39,6 +39,8 @@ from drake_constrained.maths.packed import (
     cut_daqp_structs,
     fill_constants,
     take,
+    term_constants,
+    term_scalars,
 )
 from drake_constrained.maths.step_terms import WorldTerms, world_step_terms
 
@@ -279,28 +281,11 @@ def _packed_tube_step(
     n, m, k = sizes
     period, delta, cost_scale, tolerance, relinearisations, terms = scalars
     constants, box, scratch, qp_buffers, _ = _cut(f64, i32, i64, n, m, k)
-    (R_pre, p_pre, axes, p_KC), D_W, p_WC0 = constants
-    unit, weight_k, weight_r, want_k, want_r, kink_branch, k_ = terms
-    term_constants = (
-        unit,
-        weight_k,
-        weight_r,
-        want_k,
-        want_r,
-        kink_branch,
-        R_pre,
-        p_pre,
-        axes,
-        k_,
-        p_KC,
-        D_W,
-        p_WC0,
-    )
     zero, gradient, values, rows, F, cost, upper, lower, x_hat, command = scratch
     return tube_step(
         theta,
         p_d_next,
-        term_constants,
+        term_constants(terms, constants),
         *box,
         period,
         delta,
@@ -376,7 +361,7 @@ class TubeStep:
         constants = self.terms.constants
         if constants is not self._seen:  # the weights changed
             self._seen = constants
-            scalars = (*self._fixed, (*constants[:6], constants[9]))
+            scalars = (*self._fixed, term_scalars(constants))
             self._buffers = (
                 self._H,
                 self._sense,
