@@ -12,6 +12,7 @@ from pathlib import Path
 
 from drake_constrained.errors import ValidationError
 from drake_constrained.studies import pool_worker
+from drake_constrained.studies.warm_up import split_settings
 
 #: How long to try to reach a dask scheduler [s].
 SCHEDULER_TIMEOUT_S = 15.0
@@ -30,8 +31,8 @@ class Executors:
         self.scheduler = scheduler
         self.robot_spec = robot_spec
         self.client = None
-        #: (lock, done, settings, stamp) of the local workers' warm-up
-        #: (pool_worker.init); ``warm`` is (settings, stamp).
+        #: The local workers' warm-up (pool_worker.SharedWarmUp), ``warm``'s
+        #: (settings, stamp) split between the workers.
         self.warm_state = None
         if scheduler:
             from dask.distributed import Client
@@ -65,18 +66,26 @@ class Executors:
         else:
             self.workers = workers or os.cpu_count() or 1
             if warm and warm[0] and self.workers > 1:
-                context = multiprocessing.get_context("spawn")
-                self.warm_state = (context.Lock(), context.Value("b", 0), *warm)
+                settings, stamp = warm
+                self.warm_state = pool_worker.SharedWarmUp(
+                    multiprocessing.get_context("spawn"),
+                    split_settings(settings),
+                    stamp,
+                )
         self.executor = None
+        self.made = False
 
     def kernels_warm(self) -> bool:
-        """Whether the workers' warm-up is done (or there is none)."""
-        return self.warm_state is None or bool(self.warm_state[1].value)
+        """Whether the workers' warm-up is over (or there is none)."""
+        return self.warm_state is None or self.warm_state.done()
 
     def new(self):
         if self.client is not None:
             self.executor = self.client.get_executor(pure=False)
         else:
+            if self.made and self.warm_state is not None:
+                self.warm_state.abandon()  # a renewed pool: see SharedWarmUp
+            self.made = True
             # spawn: workers start clean (no inherited threads or Drake state).
             self.executor = cf.ProcessPoolExecutor(
                 max_workers=self.workers,

@@ -12,10 +12,14 @@ import atexit
 import os
 import signal
 import sys
+import time
 
 #: Signals a pool worker leaves to its coordinator (a Ctrl-C, a batch scheduler's
 #: SIGTERM to the whole job, a closed terminal): the coordinator stops the workers.
 COORDINATOR_SIGNALS = ("SIGINT", "SIGTERM", "SIGHUP")
+
+#: How often a worker done with its part of the warm-up looks at the others' [s].
+WAIT_S = 0.05
 
 
 def die_with_parent() -> None:
@@ -60,26 +64,72 @@ def exit_fast() -> None:
     atexit.register(flush_and_exit)
 
 
-def init(robot_spec, warm=None) -> None:
-    """Leave the signals to the coordinator, die with it, then load the arm once.
+class SharedWarmUp:
+    """The warm-up of a local pool's workers, shared between them: ``parts`` (lists
+    of settings, the most costly first:
+    :func:`~drake_constrained.studies.warm_up.split_settings`), a lock and four
+    counters shared by the workers (made by the coordinator in ``context``, passed
+    to each worker at its start).
 
-    ``warm``: ``(lock, done, settings, stamp)`` (a lock and a flag shared by the
-    pool's workers, the settings of one run of each kind, the stamp to leave): the
-    first worker to take the lock compiles (or loads) the kernels of each kind while
-    the others wait for it, then load them from the cache
-    (:func:`~drake_constrained.studies.warm_up.warm_up`).
+    Each worker takes the next part nobody has taken, warms it
+    (:func:`~drake_constrained.studies.warm_up.warm_up`: compiles or loads its
+    kernels), and so on until none is left, then waits until every part has ended
+    (a run started earlier would compile a kind another worker is compiling, a
+    second time): the parts compile at once, one per worker, however many workers
+    the pool starts. The last part to end leaves ``stamp`` if every part went
+    through. A renewed pool (a worker died, maybe in its part, which then never
+    ends) abandons what is left (:meth:`abandon`): its workers start at once and
+    compile where a run needs to.
     """
+
+    def __init__(self, context, parts: list[list[dict]], stamp):
+        self.parts = parts
+        self.stamp = stamp
+        self.lock = context.Lock()
+        # [parts taken, parts ended, parts that did not go through, abandoned]
+        self.counts = context.Array("i", 4, lock=False)
+
+    def done(self) -> bool:
+        """Whether the warm-up is over: every part ended, or abandoned."""
+        return self.counts[1] >= len(self.parts) or bool(self.counts[3])
+
+    def abandon(self) -> None:
+        """In the coordinator, before a pool is renewed (its workers all gone)."""
+        self.counts[3] = 1
+
+    def run(self) -> None:
+        """In a worker: warm the parts left, one at a time, then wait for the others."""
+        from drake_constrained.studies.warm_up import warm_up
+
+        while True:
+            with self.lock:
+                part = self.counts[0]
+                if part >= len(self.parts) or self.counts[3]:
+                    break
+                self.counts[0] += 1
+            ok = warm_up(self.parts[part])
+            with self.lock:
+                self.counts[1] += 1
+                self.counts[2] += not ok
+                if self.counts[1] == len(self.parts) and not self.counts[2]:
+                    if self.stamp is not None:
+                        try:
+                            self.stamp.touch()
+                        except OSError:  # no stamp: the next sweep warms up again
+                            pass
+        while not self.done():
+            time.sleep(WAIT_S)
+
+
+def init(robot_spec, warm: SharedWarmUp | None = None) -> None:
+    """Leave the signals to the coordinator, die with it, then load the arm once
+    and take the workers' warm-up's share of this worker (:class:`SharedWarmUp`)."""
     for name in COORDINATOR_SIGNALS:
         signal.signal(getattr(signal, name), signal.SIG_IGN)
     die_with_parent()
     exit_fast()
     from drake_constrained.studies.execution import worker_arm
-    from drake_constrained.studies.warm_up import warm_up
 
     worker_arm(robot_spec)
     if warm is not None:
-        lock, done, settings, stamp = warm
-        with lock:
-            if not done.value:
-                warm_up(settings, stamp)
-                done.value = 1
+        warm.run()

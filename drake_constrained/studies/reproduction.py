@@ -373,36 +373,12 @@ def reproduce(
     optimum (:data:`OPTIMAL_QUICK` or :data:`OPTIMAL_FULL`); ``reconfigure`` the
     SQP with ``controller.reconfigure: auto`` at every alpha (docs/reconfigure.md).
     """
-    overrides = dict(overrides or {})
     out = Path(out)
     start = time.perf_counter()
     out.mkdir(parents=True, exist_ok=True)
-    n_alphas = alphas or (11 if quick else 101)
-    grid = alpha_grid(n_alphas)
-    bases = {name: load_scenario(name, overrides) for name in CASES}
-    methods = (
-        ALL_METHODS
-        + (("sqp-reconfigure",) if reconfigure else ())
-        + (("optimal",) if optimal else ())
-    )
-    optimal_alphas, optimal_options = OPTIMAL_QUICK if quick else OPTIMAL_FULL
-
-    def options_for(base) -> dict:
-        # The quick horizon never exceeds a (shortened) task.
-        horizon = optimal_options.get("horizon")
-        if horizon is None:
-            return dict(optimal_options)
-        return {**optimal_options, "horizon": min(horizon, base.duration)}
-
-    runs_by_case = {
-        name: study_runs(
-            base, grid, methods, optimal_alphas=optimal_alphas, optimal_options=options_for(base)
-        )
-        for name, base in bases.items()
-    }
-    # The reach study is full only in a full reproduce (101 alphas, not --quick).
-    reach_runs = kinematic_reach.study_runs(bases["case1"], quick=quick or n_alphas < 101)
-    all_runs = run_order([reach_runs, runs_by_case["case1"], runs_by_case["case2"]])
+    planned = plan(
+        quick=quick, alphas=alphas, overrides=overrides, optimal=optimal, reconfigure=reconfigure
+    )._replace(started=start)
     # One process beside this one (spawn: clean Drake) for what needs no worker's
     # slot: the maps and the likely replays while the sweep runs, each study's
     # files as soon as its runs are in (a second process would cost its start-up,
@@ -413,22 +389,10 @@ def reproduce(
         initializer=pool_worker.exit_fast,
     )
     try:
-        plan = _Plan(
-            bases,
-            runs_by_case,
-            reach_runs,
-            all_runs,
-            grid,
-            methods,
-            quick,
-            n_alphas,
-            overrides,
-            start,
-        )
         done = _reproduce(
             out,
             pool,
-            plan,
+            planned,
             workers=workers,
             scheduler=scheduler,
             quiet=quiet,
@@ -460,6 +424,46 @@ class _Plan(NamedTuple):
     n_alphas: int
     overrides: dict
     started: float
+
+
+def plan(
+    *,
+    quick: bool = False,
+    alphas: int | None = None,
+    overrides: dict | None = None,
+    optimal: bool = False,
+    reconfigure: bool = False,
+) -> _Plan:
+    """What :func:`reproduce` runs, with the same arguments (``started``: now)."""
+    overrides = dict(overrides or {})
+    n_alphas = alphas or (11 if quick else 101)
+    grid = alpha_grid(n_alphas)
+    bases = {name: load_scenario(name, overrides) for name in CASES}
+    methods = (
+        ALL_METHODS
+        + (("sqp-reconfigure",) if reconfigure else ())
+        + (("optimal",) if optimal else ())
+    )
+    optimal_alphas, optimal_options = OPTIMAL_QUICK if quick else OPTIMAL_FULL
+
+    def options_for(base) -> dict:
+        # The quick horizon never exceeds a (shortened) task.
+        horizon = optimal_options.get("horizon")
+        if horizon is None:
+            return dict(optimal_options)
+        return {**optimal_options, "horizon": min(horizon, base.duration)}
+
+    runs_by_case = {
+        name: study_runs(
+            base, grid, methods, optimal_alphas=optimal_alphas, optimal_options=options_for(base)
+        )
+        for name, base in bases.items()
+    }
+    # The reach study is full only in a full reproduce (101 alphas, not --quick).
+    reach_runs = kinematic_reach.study_runs(bases["case1"], quick=quick or n_alphas < 101)
+    all_runs = run_order([reach_runs, runs_by_case["case1"], runs_by_case["case2"]])
+    parts = (bases, runs_by_case, reach_runs, all_runs, grid, methods, quick, n_alphas)
+    return _Plan(*parts, overrides, time.perf_counter())
 
 
 def _reproduce(

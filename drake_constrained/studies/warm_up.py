@@ -29,9 +29,9 @@ def _kernel_key(run: Run) -> tuple:
     )
 
 
-def warm_up(settings: list[dict], stamp: Path | None = None) -> None:
-    """Two control steps of each scenario (in a worker, before its first run); if
-    all went through, ``stamp`` is written (:func:`warm_stamp`)."""
+def warm_up(settings: list[dict], stamp: Path | None = None) -> bool:
+    """Two control steps of each scenario (in a worker, before its first run);
+    whether all went through (then ``stamp`` is written: :func:`warm_stamp`)."""
     from drake_constrained.simulation import simulate
     from drake_constrained.systems.controllers import importing_allowed
 
@@ -53,6 +53,7 @@ def warm_up(settings: list[dict], stamp: Path | None = None) -> None:
             stamp.touch()
         except OSError:  # no stamp: the next sweep warms up again
             pass
+    return ok
 
 
 def warm_stamp(runs: Sequence[Run]) -> Path | None:
@@ -86,6 +87,50 @@ def warm_stamp(runs: Sequence[Run]) -> Path | None:
             f"{source.relative_to(package)} {status.st_mtime_ns} {status.st_size}\0".encode()
         )
     return folder / f"warm-{digest.hexdigest()[:16]}.stamp"
+
+
+#: What each kind's kernels cost to compile on an empty cache, by controller kind
+#: and internal loop, after those of the kinds before it in its family
+#: (:data:`FAMILIES`) [s of numba's compile events, benchmarks/compile_profile.py
+#: on the slow machine of benchmarks/README.md's i28w section]: the warm-up's
+#: parts are balanced with it. A kind not listed costs :data:`UNKNOWN_COST_S`.
+COMPILE_COST_S = {
+    ("kinematic", "ideal"): 38.0,
+    ("kinematic", "dynamic"): 10.0,
+    ("sqp", "ideal"): 45.0,
+    ("sqp", "dynamic"): 10.0,
+    ("qp", "ideal"): 25.0,
+    ("qp", "dynamic"): 10.0,
+    ("diffik", "ideal"): 1.0,
+    ("diffik-constrained", "ideal"): 1.0,
+}
+
+#: The cost of a kind :data:`COMPILE_COST_S` does not list [s].
+UNKNOWN_COST_S = 10.0
+
+#: Controller kinds whose kernels are mostly the same: warmed in one part, by one
+#: worker (in two at once, the shared kernels would compile twice).
+FAMILIES = {"kinematic": "kinematic", "sqp": "sqp", "qp": "qp"}
+
+
+def _cost(one: dict) -> float:
+    key = (one["controller"]["kind"], one["internal_loop"]["kind"])
+    return COMPILE_COST_S.get(key, UNKNOWN_COST_S)
+
+
+def split_settings(settings: list[dict]) -> list[list[dict]]:
+    """``settings`` (:func:`warm_up_settings`) in parts for the pool's workers to
+    take one at a time (:class:`~drake_constrained.studies.pool_worker.SharedWarmUp`):
+    one part per family of controller kinds (:data:`FAMILIES`; every other kind a
+    part of its own), each kind in exactly one, the most costly part first
+    (:data:`COMPILE_COST_S`: the longest start while the others are free, the
+    cheap ones fill in after), in a part the kinds in ``settings``' order. Workers
+    taking parts as they end balance the compile between them."""
+    parts: dict[object, list[dict]] = {}
+    for i, one in enumerate(settings):
+        kind = one["controller"]["kind"]
+        parts.setdefault(FAMILIES.get(kind, (kind, i)), []).append(one)
+    return sorted(parts.values(), key=lambda part: -sum(_cost(one) for one in part))
 
 
 def warm_up_settings(runs: Sequence[Run]) -> list[dict]:
