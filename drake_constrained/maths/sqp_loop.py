@@ -115,7 +115,7 @@ def sqp_loop(
                 lower_bounds,
                 restart_senses,
                 primal_start,
-                False,
+                np.bool_(False),  # not a literal: it would compile quadprog again
                 qp_buffers,
             )
         warm = False

@@ -95,14 +95,14 @@ def warm_stamp(runs: Sequence[Run]) -> Path | None:
 #: on the slow machine of benchmarks/README.md's i28w section]: the warm-up's
 #: parts are balanced with it. A kind not listed costs :data:`UNKNOWN_COST_S`.
 COMPILE_COST_S = {
-    ("kinematic", "ideal"): 38.0,
-    ("kinematic", "dynamic"): 10.0,
-    ("sqp", "ideal"): 45.0,
+    ("kinematic", "ideal"): 40.0,
+    ("kinematic", "dynamic"): 1.0,  # after the ideal loop's, of which it has all
+    ("sqp", "ideal"): 60.0,
     ("sqp", "dynamic"): 10.0,
-    ("qp", "ideal"): 25.0,
+    ("qp", "ideal"): 20.0,
     ("qp", "dynamic"): 10.0,
-    ("diffik", "ideal"): 1.0,
-    ("diffik-constrained", "ideal"): 1.0,
+    ("diffik", "ideal"): 0.5,
+    ("diffik-constrained", "ideal"): 0.5,
 }
 
 #: The cost of a kind :data:`COMPILE_COST_S` does not list [s].
