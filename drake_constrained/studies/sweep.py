@@ -58,14 +58,19 @@ SIGKILLed by the kernel when the coordinator dies.
 
 Compiled kernels: numba compiles them in the first process that needs them and
 caches them on disk; a fresh install's workers, started together, would each
-compile the same kernels (~27 s of CPU each for the kinematic, QP and SQP ones).
-The workers of a local sweep of several therefore warm up in turn: the first to
-start runs two control steps of each kind of pending run (:func:`warm_up`) while
-the others wait for it, then they load the cache (~0.4 s). A warm-up that went
-through leaves a stamp in numba's cache (:func:`warm_stamp`: named after the
-package's sources, numba, Python, the CPU and the kinds warmed); while it is there
-the workers skip the warm-up and start at once (a stamp that lies costs time, not
-results: both workers would compile).
+compile the same kernels when their first runs need them (~40-60 s of CPU each for
+the kinematic law's and the SQP's on the slow machine). The workers of a local
+sweep of several therefore share a warm-up before their first runs
+(:class:`~drake_constrained.studies.pool_worker.SharedWarmUp`): the kinds of pending
+run in parts, one per family of controller kinds, the most costly first
+(:func:`~drake_constrained.studies.warm_up.split_settings`); each worker takes the
+next part nobody has taken and runs two control steps of each of its kinds
+(:func:`warm_up`), so that the parts compile at once, one per core, and all wait
+until every part has ended, then load the kernels of the others' parts from the
+cache (~0.4 s). A warm-up that went through leaves a stamp in numba's cache
+(:func:`warm_stamp`: named after the package's sources, numba, Python, the CPU and
+the kinds warmed); while it is there the workers skip the warm-up and start at once
+(a stamp that lies costs time, not results: both workers would compile).
 
 How a run is computed: :func:`~drake_constrained.simulation.simulate` of its
 scenario, unless the run names its own ``compute`` function (``Run.compute``: a

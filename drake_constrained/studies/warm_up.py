@@ -1,5 +1,6 @@
 """The workers' warm-up: the compiled kernels of each kind of run compiled (or
-loaded) once before a local sweep's first run, and the stamp that says they are in
+loaded) once before a local sweep's first run, the kinds in parts for the workers
+to warm at once (:func:`split_settings`), and the stamp that says they are in
 numba's cache (why: :mod:`~drake_constrained.studies.sweep`'s docstring,
 "Compiled kernels")."""
 
