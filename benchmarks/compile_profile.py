@@ -25,7 +25,9 @@ written), so every kernel is compiled as on a fresh clone.
 - ``--reproduce``: ``drake-constrained reproduce --quick --quiet`` (with the
   overrides) in a subprocess, first on an empty cache, then again on the cache it
   left (a new output folder each time): wall, CPU (user + sys of the process tree)
-  and peak RSS (``ru_maxrss``: the largest single process) of each.
+  and peak RSS (``ru_maxrss``: the largest single process) of each, and how many
+  of numba's cache files each wrote (the warm run's should be 0: a kernel
+  compiled again, e.g. an index entry lost to two workers writing at once).
 
 Runs against the venv's package: the same script times a before and an after (the
 modes that need the warm-up's split need a package that has it). Nothing is kept:
@@ -167,6 +169,11 @@ def run_child(argv: list[str], cache: str | None) -> tuple[dict, float, float, i
     return data, wall, usage.ru_utime + usage.ru_stime, usage.ru_maxrss // 1024
 
 
+def _cache_files(folder: str) -> dict[str, int]:
+    """numba's cache files under ``folder`` and their mtimes [ns]."""
+    return {str(path): path.stat().st_mtime_ns for path in Path(folder).rglob("*.nb[ic]")}
+
+
 def reproduce(sets: list[str]) -> list[dict]:
     """The quick reproduce on an empty cache, then on the cache it left."""
     cli = str(Path(sys.executable).with_name("drake-constrained"))
@@ -178,10 +185,25 @@ def reproduce(sets: list[str]) -> list[dict]:
             argv = [cli, "reproduce", "--quick", "--quiet", "--out", out]
             for item in sets:
                 argv += ["--set", item]
+            before = _cache_files(cache)
             _, wall, cpu, rss = run_child(argv, cache)
             shutil.rmtree(out, ignore_errors=True)
-            rows.append({"run": label, "wall_s": wall, "cpu_s": cpu, "peak_rss_mb": rss})
-            print(f"reproduce --quick, {label}: {wall:.1f} s wall, {cpu:.1f} s CPU, {rss} MB")
+            after = _cache_files(cache)
+            written = sum(1 for path, stamp in after.items() if before.get(path) != stamp)
+            rows.append(
+                {
+                    "run": label,
+                    "wall_s": wall,
+                    "cpu_s": cpu,
+                    "peak_rss_mb": rss,
+                    "cache_files_written": written,
+                }
+            )
+            print(
+                f"reproduce --quick, {label}: {wall:.1f} s wall, {cpu:.1f} s CPU, {rss} MB, "
+                f"{written} cache files written",
+                flush=True,
+            )
     finally:
         shutil.rmtree(cache, ignore_errors=True)
     return rows
@@ -225,6 +247,19 @@ def parts(sets: list[str], n: int) -> list[dict]:
     return rows
 
 
+def _shared_kernels(rows: list[dict]) -> None:
+    """Per pair of kinds warmed alone, the exclusive compile time of the kernels both
+    compile (the top ``--top`` of each): what two workers compiling them at once
+    would both pay."""
+    times = [{k["kernel"]: k["exclusive_s"] for k in row["kernels"]} for row in rows]
+    for i, a in enumerate(rows):
+        for j in range(i + 1, len(rows)):
+            both = set(times[i]) & set(times[j])
+            shared = sum(min(times[i][k], times[j][k]) for k in both)
+            if shared >= 0.5:
+                print(f"shared by {a['kind']} and {rows[j]['kind']}: {shared:.1f} s")
+
+
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
@@ -247,14 +282,20 @@ def main() -> int:
         me = [sys.executable, __file__, *(f"--set={s}" for s in args.set), "--child"]
         result = {"isolated": []}
         for i in range(len(kinds(parse_sets(args.set)))):
-            data, wall, cpu, _ = run_child([*me, "--top", "0", "--kinds", str(i)], None)
-            row = {**data["kinds"][0], "process_wall_s": wall, "process_cpu_s": cpu}
+            data, wall, cpu, _ = run_child([*me, "--top", str(args.top), "--kinds", str(i)], None)
+            row = {
+                **data["kinds"][0],
+                "process_wall_s": wall,
+                "process_cpu_s": cpu,
+                "kernels": data["kernels"],
+            }
             result["isolated"].append(row)
             print(
                 f"{row['kind']:28s} alone: compile {row['compile_s']:5.1f} s, "
                 f"warm-up {row['wall_s']:5.1f} s wall; process {wall:5.1f} s, {cpu:5.1f} s CPU",
                 flush=True,
             )
+        _shared_kernels(result["isolated"])
     else:
         if not args.child:  # a new empty cache before numba is imported
             os.environ["NUMBA_CACHE_DIR"] = tempfile.mkdtemp(prefix="numba-")

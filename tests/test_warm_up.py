@@ -5,6 +5,7 @@ left only when every part went through, a renewed pool not held by it."""
 from __future__ import annotations
 
 import multiprocessing
+import threading
 from collections import Counter
 
 import pytest
@@ -18,6 +19,7 @@ from drake_constrained.studies.reproduction import plan
 from drake_constrained.studies.sweep import run_sweep
 from drake_constrained.studies.warm_up import (
     FAMILIES,
+    common_first,
     split_settings,
     warm_stamp,
     warm_up_settings,
@@ -55,13 +57,13 @@ def test_the_parts_hold_every_kind_of_the_reproduce_once_by_family(overrides):
         "ideal": 1,
         "dynamic": 1,
     }
-    # The most costly first: two workers start on the SQP and the kinematic law.
-    costs = [_cost(part) for part in parts]
+    # The kinds whose kernels every kind compiles too (diffik's: the chain, the
+    # indices, the run's series) first, alone; then the most costly first.
+    assert common_first(parts)
+    assert {one["controller"]["kind"] for one in parts[0]} == {"diffik", "diffik-constrained"}
+    costs = [_cost(part) for part in parts[1:]]
     assert costs == sorted(costs, reverse=True)
-    assert {parts[0][0]["controller"]["kind"], parts[1][0]["controller"]["kind"]} == {
-        "sqp",
-        "kinematic",
-    }
+    assert parts[1][0]["controller"]["kind"] == "sqp"
 
 
 def test_an_unknown_kind_is_a_part_of_its_own():
@@ -83,10 +85,10 @@ class _Recorder:
         return not any(one["name"] in self.failing for one in settings)
 
 
-def _shared(tmp_path, parts):
+def _shared(tmp_path, parts, first_alone=False):
     context = multiprocessing.get_context("spawn")
     named = [[{"name": name} for name in part] for part in parts]
-    return pool_worker.SharedWarmUp(context, named, tmp_path / "warm.stamp")
+    return pool_worker.SharedWarmUp(context, named, tmp_path / "warm.stamp", first_alone)
 
 
 def test_one_worker_alone_warms_every_part_then_leaves_the_stamp(tmp_path, monkeypatch):
@@ -111,6 +113,25 @@ def test_a_part_that_fails_leaves_no_stamp_but_ends_the_warm_up(tmp_path, monkey
     assert len(recorder.calls) == 3  # the parts after it warmed all the same
     assert shared.done() and not shared.stamp.exists()
     assert list(shared.counts)[:3] == [3, 3, 1]
+
+
+def test_the_common_part_ends_before_another_starts(tmp_path, monkeypatch):
+    """Another worker holds the first part (every kind's kernels): this one waits
+    for it to end, then takes the rest (not the first again)."""
+    recorder = _Recorder()
+    monkeypatch.setattr(warm_up_module, "warm_up", recorder)
+    shared = _shared(tmp_path, [["diffik"], ["sqp"], ["kinematic"]], first_alone=True)
+    shared.counts[0] = 1  # taken by the other worker, not ended
+    worker = threading.Thread(target=shared.run)
+    worker.start()
+    worker.join(timeout=0.5)
+    assert worker.is_alive() and recorder.calls == []  # held
+    with shared.lock:  # the other worker ends the first part
+        shared.counts[1] += 1
+    worker.join(timeout=30)
+    assert not worker.is_alive()
+    assert recorder.calls == [["sqp"], ["kinematic"]]
+    assert shared.done() and shared.stamp.exists()
 
 
 def test_a_renewed_pool_abandons_what_is_left(tmp_path, monkeypatch):

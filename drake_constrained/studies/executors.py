@@ -12,7 +12,7 @@ from pathlib import Path
 
 from drake_constrained.errors import ValidationError
 from drake_constrained.studies import pool_worker
-from drake_constrained.studies.warm_up import split_settings
+from drake_constrained.studies.warm_up import common_first, split_settings
 
 #: How long to try to reach a dask scheduler [s].
 SCHEDULER_TIMEOUT_S = 15.0
@@ -67,10 +67,9 @@ class Executors:
             self.workers = workers or os.cpu_count() or 1
             if warm and warm[0] and self.workers > 1:
                 settings, stamp = warm
+                parts = split_settings(settings)
                 self.warm_state = pool_worker.SharedWarmUp(
-                    multiprocessing.get_context("spawn"),
-                    split_settings(settings),
-                    stamp,
+                    multiprocessing.get_context("spawn"), parts, stamp, common_first(parts)
                 )
         self.executor = None
         self.made = False

@@ -9,6 +9,7 @@ running.
 from __future__ import annotations
 
 import atexit
+import contextlib
 import os
 import signal
 import sys
@@ -66,10 +67,11 @@ def exit_fast() -> None:
 
 class SharedWarmUp:
     """The warm-up of a local pool's workers, shared between them: ``parts`` (lists
-    of settings, the most costly first:
-    :func:`~drake_constrained.studies.warm_up.split_settings`), a lock and four
-    counters shared by the workers (made by the coordinator in ``context``, passed
-    to each worker at its start).
+    of settings: :func:`~drake_constrained.studies.warm_up.split_settings`), whether
+    the first is to end before any other starts (``first_alone``: its kernels are
+    every part's, :func:`~drake_constrained.studies.warm_up.common_first`), locks
+    and four counters shared by the workers (made by the coordinator in
+    ``context``, passed to each worker at its start).
 
     Each worker takes the next part nobody has taken, warms it
     (:func:`~drake_constrained.studies.warm_up.warm_up`: compiles or loads its
@@ -82,10 +84,13 @@ class SharedWarmUp:
     compile where a run needs to.
     """
 
-    def __init__(self, context, parts: list[list[dict]], stamp):
+    def __init__(self, context, parts: list[list[dict]], stamp, first_alone: bool = False):
         self.parts = parts
         self.stamp = stamp
+        self.first_alone = first_alone
         self.lock = context.Lock()
+        #: Held while a worker writes a kernel to numba's cache (:func:`_saving_under`).
+        self.saving = context.Lock()
         # [parts taken, parts ended, parts that did not go through, abandoned]
         self.counts = context.Array("i", 4, lock=False)
 
@@ -101,12 +106,24 @@ class SharedWarmUp:
         """In a worker: warm the parts left, one at a time, then wait for the others."""
         from drake_constrained.studies.warm_up import warm_up
 
+        with _saving_under(self.saving):
+            self._warm_parts(warm_up)
+        while not self.done():
+            time.sleep(WAIT_S)
+
+    def _warm_parts(self, warm_up) -> None:
         while True:
             with self.lock:
                 part = self.counts[0]
                 if part >= len(self.parts) or self.counts[3]:
                     break
-                self.counts[0] += 1
+                # The first part's kernels are every part's: wait until they are in.
+                held = part > 0 and self.first_alone and not self.counts[1]
+                if not held:
+                    self.counts[0] += 1
+            if held:
+                time.sleep(WAIT_S)
+                continue
             ok = warm_up(self.parts[part])
             with self.lock:
                 self.counts[1] += 1
@@ -117,8 +134,29 @@ class SharedWarmUp:
                             self.stamp.touch()
                         except OSError:  # no stamp: the next sweep warms up again
                             pass
-        while not self.done():
-            time.sleep(WAIT_S)
+
+
+@contextlib.contextmanager
+def _saving_under(lock):
+    """numba's writes of a kernel to its on-disk cache made under ``lock`` (shared
+    by the pool's workers). A write reads the kernel's index, adds its signature
+    under the first free data file's name, and writes both back, with no lock of
+    its own: two workers writing signatures of one kernel at once (a kernel both
+    their parts compile) could each take the same name, one index then naming
+    the other's machine code."""
+    from numba.core import caching
+
+    save = caching.IndexDataCacheFile.save
+
+    def locked(cache_file, key, data):
+        with lock:
+            save(cache_file, key, data)
+
+    caching.IndexDataCacheFile.save = locked
+    try:
+        yield
+    finally:
+        caching.IndexDataCacheFile.save = save
 
 
 def init(robot_spec, warm: SharedWarmUp | None = None) -> None:

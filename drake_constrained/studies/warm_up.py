@@ -91,19 +91,18 @@ def warm_stamp(runs: Sequence[Run]) -> Path | None:
 
 
 #: What each kind's kernels cost to compile on an empty cache, by controller kind
-#: and internal loop, after those of the kinds before it in its family
-#: (:data:`FAMILIES`) [s of numba's compile events, benchmarks/compile_profile.py
-#: on the slow machine of benchmarks/README.md's i28w section]: the warm-up's
-#: parts are balanced with it. A kind not listed costs :data:`UNKNOWN_COST_S`.
+#: and internal loop, with those of :data:`COMMON` (~22 s, every kind's) and of the
+#: kinds before it in its family (:data:`FAMILIES`) compiled already [s of numba's
+#: compile events, ``benchmarks/compile_profile.py --isolated`` on the slow machine
+#: of benchmarks/README.md's i28w section]: the warm-up's parts are ordered by it.
+#: A kind not listed costs :data:`UNKNOWN_COST_S`.
 COMPILE_COST_S = {
-    ("kinematic", "ideal"): 40.0,
+    ("kinematic", "ideal"): 18.0,
     ("kinematic", "dynamic"): 1.0,  # after the ideal loop's, of which it has all
-    ("sqp", "ideal"): 60.0,
+    ("sqp", "ideal"): 45.0,
     ("sqp", "dynamic"): 10.0,
-    ("qp", "ideal"): 20.0,
+    ("qp", "ideal"): 30.0,
     ("qp", "dynamic"): 10.0,
-    ("diffik", "ideal"): 0.5,
-    ("diffik-constrained", "ideal"): 0.5,
 }
 
 #: The cost of a kind :data:`COMPILE_COST_S` does not list [s].
@@ -111,7 +110,19 @@ UNKNOWN_COST_S = 10.0
 
 #: Controller kinds whose kernels are mostly the same: warmed in one part, by one
 #: worker (in two at once, the shared kernels would compile twice).
-FAMILIES = {"kinematic": "kinematic", "sqp": "sqp", "qp": "qp"}
+FAMILIES = {
+    "kinematic": "kinematic",
+    "sqp": "sqp",
+    "qp": "qp",
+    "diffik": "common",
+    "diffik-constrained": "common",
+}
+
+#: The family whose kernels every kind compiles too (the chain's kinematics, both
+#: indices, the run's series of them: 22-25 s of diffik's 25 s alone are every other
+#: kind's): its part goes first, alone (:func:`common_first`), so that the others
+#: do not compile those kernels in each worker at once.
+COMMON = "common"
 
 
 def _cost(one: dict) -> float:
@@ -119,19 +130,31 @@ def _cost(one: dict) -> float:
     return COMPILE_COST_S.get(key, UNKNOWN_COST_S)
 
 
+def _family(one: dict, i: int) -> object:
+    kind = one["controller"]["kind"]
+    return FAMILIES.get(kind, (kind, i))
+
+
 def split_settings(settings: list[dict]) -> list[list[dict]]:
     """``settings`` (:func:`warm_up_settings`) in parts for the pool's workers to
     take one at a time (:class:`~drake_constrained.studies.pool_worker.SharedWarmUp`):
     one part per family of controller kinds (:data:`FAMILIES`; every other kind a
-    part of its own), each kind in exactly one, the most costly part first
+    part of its own), each kind in exactly one, in a part in ``settings``' order.
+    :data:`COMMON`'s part first, then the most costly first
     (:data:`COMPILE_COST_S`: the longest start while the others are free, the
-    cheap ones fill in after), in a part the kinds in ``settings``' order. Workers
-    taking parts as they end balance the compile between them."""
+    cheap ones fill in after): workers taking parts as they end balance the
+    compile between them."""
     parts: dict[object, list[dict]] = {}
     for i, one in enumerate(settings):
-        kind = one["controller"]["kind"]
-        parts.setdefault(FAMILIES.get(kind, (kind, i)), []).append(one)
-    return sorted(parts.values(), key=lambda part: -sum(_cost(one) for one in part))
+        parts.setdefault(_family(one, i), []).append(one)
+    common = parts.pop(COMMON, None)
+    rest = sorted(parts.values(), key=lambda part: -sum(_cost(one) for one in part))
+    return [common, *rest] if common else rest
+
+
+def common_first(parts: list[list[dict]]) -> bool:
+    """Whether ``parts``' first is :data:`COMMON`'s, to be warmed before the others."""
+    return bool(parts) and len(parts) > 1 and _family(parts[0][0], 0) == COMMON
 
 
 def warm_up_settings(runs: Sequence[Run]) -> list[dict]:
