@@ -12,25 +12,16 @@ the box's limits) and daqp's structs in the int64 buffer, and the order of
 
 from __future__ import annotations
 
-from numba import njit, types
+from numba import njit
 
 #: daqp's struct sizes in 8-byte words (:class:`~.daqp_native.DaqpBuffers`' order:
 #: the problem, the settings, the result, the workspace).
 DAQP_STRUCT_WORDS = (10, 17, 8, 41)
 
 
-def _take_signature(dtype):
-    flat = types.Array(dtype, 1, "C")
-    return types.Tuple((flat, types.int64))(flat, types.int64, types.int64)
-
-
-# The signatures given: a literal start or size (``take(f64, 0, n)``, ``take(i64, w,
-# DAQP_STRUCT_WORDS[0])``) would otherwise compile a signature of its own (10 on a
-# fresh cache, ~2.5 s on the slow machine); the same machine code for each.
-@njit([_take_signature(dtype) for dtype in (types.float64, types.int64, types.int32)], cache=True)
+@njit(cache=True)
 def take(flat, start, size):
-    """flat[start:start + size] and the next start (a C-contiguous float64, int64 or
-    int32 ``flat``)."""
+    """flat[start:start + size] and the next start."""
     return flat[start : start + size], start + size
 
 
