@@ -9,13 +9,18 @@ running.
 from __future__ import annotations
 
 import atexit
+import contextlib
 import os
 import signal
 import sys
+import time
 
 #: Signals a pool worker leaves to its coordinator (a Ctrl-C, a batch scheduler's
 #: SIGTERM to the whole job, a closed terminal): the coordinator stops the workers.
 COORDINATOR_SIGNALS = ("SIGINT", "SIGTERM", "SIGHUP")
+
+#: How often a worker done with its part of the warm-up looks at the others' [s].
+WAIT_S = 0.05
 
 
 def die_with_parent() -> None:
@@ -60,26 +65,109 @@ def exit_fast() -> None:
     atexit.register(flush_and_exit)
 
 
-def init(robot_spec, warm=None) -> None:
-    """Leave the signals to the coordinator, die with it, then load the arm once.
+class SharedWarmUp:
+    """The warm-up of a local pool's workers, shared between them: ``parts`` (lists
+    of settings: :func:`~drake_constrained.studies.warm_up.split_settings`), whether
+    the first is to end before any other starts (``first_alone``: its kernels are
+    every part's, :func:`~drake_constrained.studies.warm_up.common_first`), locks
+    and four counters shared by the workers (made by the coordinator in
+    ``context``, passed to each worker at its start).
 
-    ``warm``: ``(lock, done, settings, stamp)`` (a lock and a flag shared by the
-    pool's workers, the settings of one run of each kind, the stamp to leave): the
-    first worker to take the lock compiles (or loads) the kernels of each kind while
-    the others wait for it, then load them from the cache
-    (:func:`~drake_constrained.studies.warm_up.warm_up`).
+    Each worker takes the next part nobody has taken, warms it
+    (:func:`~drake_constrained.studies.warm_up.warm_up`: compiles or loads its
+    kernels), and so on until none is left, then waits until every part has ended
+    (a run started earlier would compile a kind another worker is compiling, a
+    second time): the parts compile at once, one per worker, however many workers
+    the pool starts. The last part to end leaves ``stamp`` if every part went
+    through. A renewed pool (a worker died, maybe in its part, which then never
+    ends) abandons what is left (:meth:`abandon`): its workers start at once and
+    compile where a run needs to.
     """
+
+    def __init__(self, context, parts: list[list[dict]], stamp, first_alone: bool = False):
+        self.parts = parts
+        self.stamp = stamp
+        self.first_alone = first_alone
+        self.lock = context.Lock()
+        #: Held while a worker writes a kernel to numba's cache (:func:`_saving_under`).
+        self.saving = context.Lock()
+        # [parts taken, parts ended, parts that did not go through, abandoned]
+        self.counts = context.Array("i", 4, lock=False)
+
+    def done(self) -> bool:
+        """Whether the warm-up is over: every part ended, or abandoned."""
+        return self.counts[1] >= len(self.parts) or bool(self.counts[3])
+
+    def abandon(self) -> None:
+        """In the coordinator, before a pool is renewed (its workers all gone)."""
+        self.counts[3] = 1
+
+    def run(self) -> None:
+        """In a worker: warm the parts left, one at a time, then wait for the others."""
+        from drake_constrained.studies.warm_up import warm_up
+
+        with _saving_under(self.saving):
+            self._warm_parts(warm_up)
+        while not self.done():
+            time.sleep(WAIT_S)
+
+    def _warm_parts(self, warm_up) -> None:
+        while True:
+            with self.lock:
+                part = self.counts[0]
+                if part >= len(self.parts) or self.counts[3]:
+                    break
+                # The first part's kernels are every part's: wait until they are in.
+                held = part > 0 and self.first_alone and not self.counts[1]
+                if not held:
+                    self.counts[0] += 1
+            if held:
+                time.sleep(WAIT_S)
+                continue
+            ok = warm_up(self.parts[part])
+            with self.lock:
+                self.counts[1] += 1
+                self.counts[2] += not ok
+                if self.counts[1] == len(self.parts) and not self.counts[2]:
+                    if self.stamp is not None:
+                        try:
+                            self.stamp.touch()
+                        except OSError:  # no stamp: the next sweep warms up again
+                            pass
+
+
+@contextlib.contextmanager
+def _saving_under(lock):
+    """numba's writes of a kernel to its on-disk cache made under ``lock`` (shared
+    by the pool's workers). A write reads the kernel's index, adds its signature
+    under the first free data file's name, and writes both back, with no lock of
+    its own: two workers writing signatures of one kernel at once (a kernel both
+    their parts compile) could each take the same name, one index then naming
+    the other's machine code."""
+    from numba.core import caching
+
+    save = caching.IndexDataCacheFile.save
+
+    def locked(cache_file, key, data):
+        with lock:
+            save(cache_file, key, data)
+
+    caching.IndexDataCacheFile.save = locked
+    try:
+        yield
+    finally:
+        caching.IndexDataCacheFile.save = save
+
+
+def init(robot_spec, warm: SharedWarmUp | None = None) -> None:
+    """Leave the signals to the coordinator, die with it, then load the arm once
+    and take the workers' warm-up's share of this worker (:class:`SharedWarmUp`)."""
     for name in COORDINATOR_SIGNALS:
         signal.signal(getattr(signal, name), signal.SIG_IGN)
     die_with_parent()
     exit_fast()
     from drake_constrained.studies.execution import worker_arm
-    from drake_constrained.studies.warm_up import warm_up
 
     worker_arm(robot_spec)
     if warm is not None:
-        lock, done, settings, stamp = warm
-        with lock:
-            if not done.value:
-                warm_up(settings, stamp)
-                done.value = 1
+        warm.run()
