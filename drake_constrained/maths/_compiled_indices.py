@@ -21,6 +21,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
+from drake_constrained.maths._linalg import gesdd_into
 from drake_constrained.maths.chain import chain_kinematics
 
 #: Mirrors :data:`drake_constrained.maths.indices.KINK_TOLERANCE` (checked by a test).
@@ -78,30 +79,37 @@ def combine(sigma, dsigma, kink_branch, grad):
     w = 1.0
     for i in range(r):
         w *= sigma[i]
-    cofactor = np.empty(r)
-    for i in range(r):
-        c = 1.0
-        for j in range(r):
-            if j != i:
-                c *= sigma[j]
-        cofactor[i] = c
     for l in range(n):  # noqa: E741
         grad[l] = 0.0
     kink = sigma[r - 1] <= KINK_TOLERANCE * max(sigma[0], 1e-300)
     last = r - 1 if kink else r
     for i in range(last):
+        cofactor = _cofactor(sigma, i)
         for l in range(n):  # noqa: E741
-            grad[l] += cofactor[i] * dsigma[i, l]
+            grad[l] += cofactor * dsigma[i, l]
     if kink and kink_branch != 0:
-        one_sided = cofactor[r - 1] * dsigma[r - 1]
+        # One-sided term cofactor_last * dsigma[r - 1], recomputed where used (the
+        # same products): no array.
+        cofactor = _cofactor(sigma, r - 1)
         lead = 0.0
         for l in range(n):  # noqa: E741  (first largest |.|, as np.argmax)
-            if abs(one_sided[l]) > abs(lead):
-                lead = one_sided[l]
+            if abs(cofactor * dsigma[r - 1, l]) > abs(lead):
+                lead = cofactor * dsigma[r - 1, l]
         flip = lead != 0.0 and np.sign(lead) != np.sign(kink_branch)
         for l in range(n):  # noqa: E741
-            grad[l] += -one_sided[l] if flip else one_sided[l]
+            one_sided = cofactor * dsigma[r - 1, l]
+            grad[l] += -one_sided if flip else one_sided
     return w
+
+
+@njit(cache=True, inline="always")
+def _cofactor(sigma, i):
+    """prod_{j != i} sigma_j, in increasing j from 1.0."""
+    c = 1.0
+    for j in range(sigma.size):
+        if j != i:
+            c *= sigma[j]
+    return c
 
 
 #: Below this ratio of the smallest to the largest singular value, :func:`svd3`
@@ -124,8 +132,9 @@ def _row_ratio(R):
 
 @njit(cache=True)
 def _descending3(values):
-    """The indices that sort three values in descending order (np.argsort(-values)
-    up to ties; a sorting network: numba's argsort alone costs ~3 s to compile)."""
+    """The indices (a, b, c) that sort three values in descending order
+    (np.argsort(-values) up to ties; a sorting network: numba's argsort alone costs
+    ~3 s to compile)."""
     a, b, c = 0, 1, 2
     if values[a] < values[b]:
         a, b = b, a
@@ -133,9 +142,7 @@ def _descending3(values):
         b, c = c, b
     if values[a] < values[b]:
         a, b = b, a
-    order = np.empty(3, dtype=np.int64)
-    order[0], order[1], order[2] = a, b, c
-    return order
+    return a, b, c
 
 
 @njit(cache=True)
@@ -168,16 +175,29 @@ def _gram_solve(A):
 
 @njit(cache=True)
 def svd3(J):
-    """(U (3, 3), sigma (3,), Vt (3, c)) of J (3, c), c >= 3, sigma descending.
+    """(U (3, 3), sigma (3,), Vt (3, c)) of J (3, c), c >= 3, sigma descending:
+    :func:`svd3_into` on new arrays."""
+    c = J.shape[1]
+    U, s, Vt = np.empty((3, 3)), np.empty(3), np.empty((3, c))
+    svd3_into(J, np.empty((3, c)), np.empty((3, 3)), U, s, Vt)
+    return U, s, Vt
+
+
+@njit(cache=True)
+def svd3_into(J, R, U, U_out, s_out, Vt_out):
+    """U_out (3, 3), s_out (3,), Vt_out (3, c) of J (3, c), c >= 3, sigma
+    descending; R (3, c) and U (3, 3) are scratch.
 
     One-sided Jacobi on J's rows (rotations from the left until the rows are
     orthogonal: J = U R, sigma_i = |R_i|, Vt_i = R_i / sigma_i). A 3 x c matrix
-    takes ~2 sweeps of 3 rotations; LAPACK's dgesdd through numba costs ~5 us of
-    setup for the same answer to round-off. Near rank deficiency it returns
-    LAPACK's (:data:`JACOBI_MIN_RATIO`)."""
+    takes ~2 sweeps of 3 rotations; LAPACK's dgesdd costs ~6 us (this machine,
+    benchmarks/README.md) for the same answer to round-off. Near rank deficiency
+    the answer is LAPACK's (:data:`JACOBI_MIN_RATIO`, :func:`_linalg.gesdd`)."""
     c = J.shape[1]
-    R = J.copy()
-    U = np.eye(3)
+    for x in range(3):
+        for j in range(c):
+            R[x, j] = J[x, j]
+    _identity(U)
     converged = False
     for sweep in range(8):  # quadratic convergence: 3-4 sweeps at most in practice
         rotated = False
@@ -213,52 +233,74 @@ def svd3(J):
         if sweep == 0 and _row_ratio(R) <= 0.5 * JACOBI_MIN_RATIO:
             break  # clearly near rank deficiency: LAPACK's answer, without more sweeps
     if not converged:
-        return np.linalg.svd(np.ascontiguousarray(J), full_matrices=False)
-    return _sorted_svd(J, R, U)
+        gesdd_into(J, U_out, s_out, Vt_out)
+    else:
+        _sorted_svd(J, R, U, U_out, s_out, Vt_out)
 
 
-# Inlined into svd3 (numba IR): a call there costs ~10 % of its time.
+# Inlined into svd3_into (numba IR): a call there costs ~10 % of its time.
 @njit(cache=True, inline="always")
-def _sorted_svd(J, R, U):
-    """svd3's answer from its converged rotation J = U R (rows of R orthogonal):
-    sigma the row norms, descending; LAPACK's when sigma_3 / sigma_1 is too small
-    (:data:`JACOBI_MIN_RATIO`)."""
+def _sorted_svd(J, R, U, U_out, s_out, Vt_out):
+    """svd3_into's answer from its converged rotation J = U R (rows of R
+    orthogonal): sigma the row norms, descending; LAPACK's when sigma_3 / sigma_1 is
+    too small (:data:`JACOBI_MIN_RATIO`)."""
     c = J.shape[1]
-    norms = np.empty(3)
-    for i in range(3):
+    for i in range(3):  # the row norms, in s_out until sorted
         acc = 0.0
         for j in range(c):
             acc += R[i, j] * R[i, j]
-        norms[i] = np.sqrt(acc)
-    order = _descending3(norms)
-    sigma = np.empty(3)
-    for i in range(3):
-        sigma[i] = norms[order[i]]
-    if sigma[2] <= JACOBI_MIN_RATIO * sigma[0]:
-        return np.linalg.svd(np.ascontiguousarray(J), full_matrices=False)
-    U_sorted = np.empty((3, 3))
-    Vt = np.empty((3, c))
+        s_out[i] = np.sqrt(acc)
+    a, b, d = _descending3(s_out)
+    s_out[0], s_out[1], s_out[2] = s_out[a], s_out[b], s_out[d]
+    if s_out[2] <= JACOBI_MIN_RATIO * s_out[0]:
+        gesdd_into(J, U_out, s_out, Vt_out)
+        return
     # Element loops, not slice assignments, here and below: numba compiles each
     # array-to-array slice assignment with its shape-check error path (~7 s of a
     # fresh process's compilation, benchmarks/README.md).
     for i in range(3):
-        o = order[i]
+        o = a if i == 0 else (b if i == 1 else d)
         for x in range(3):
-            U_sorted[x, i] = U[x, o]
+            U_out[x, i] = U[x, o]
         for j in range(c):
-            Vt[i, j] = R[o, j] / sigma[i]
-    return U_sorted, sigma, Vt
+            Vt_out[i, j] = R[o, j] / s_out[i]
+
+
+@njit(cache=True)
+def _identity(Q):
+    """Q (k, k) = I, as np.eye."""
+    for i in range(Q.shape[0]):
+        for j in range(Q.shape[1]):
+            Q[i, j] = 1.0 if i == j else 0.0
+
+
+@njit(cache=True)
+def _copy(X, out):
+    """out = X, (rows, cols), by elements (a slice assignment compiles its
+    shape check: seconds, see _sorted_svd)."""
+    for i in range(X.shape[0]):
+        for j in range(X.shape[1]):
+            out[i, j] = X[i, j]
 
 
 @njit(cache=True)
 def null_basis(A):
     """An orthonormal basis (k, k - m) of null(A), A (m, k) of full row rank:
-    the last k - m columns of Q in A^T = Q R (Householder). w_r does not depend on
-    which basis (a test checks)."""
+    :func:`null_basis_into` on new arrays."""
     m, k = A.shape
-    Q = np.eye(k)
-    X = A.T.copy()  # (k, m), reduced in place
-    v = np.empty(k)
+    N = np.empty((k, k - m))
+    null_basis_into(A, np.empty((k, k)), np.empty((k, m)), np.empty(k), N)
+    return N
+
+
+@njit(cache=True)
+def null_basis_into(A, Q, X, v, N):
+    """N (k, k - m), an orthonormal basis of null(A), A (m, k) of full row rank:
+    the last k - m columns of Q in A^T = Q R (Householder). Q (k, k), X (k, m),
+    v (k,) are scratch. w_r does not depend on which basis (a test checks)."""
+    m, k = A.shape
+    _identity(Q)
+    _copy(A.T, X)  # A^T, reduced in place
     for col in range(m):
         norm = 0.0
         for i in range(col, k):
@@ -287,14 +329,24 @@ def null_basis(A):
             d *= 2.0 / vv
             for i in range(col, k):
                 Q[row, i] -= d * v[i]
-    return np.ascontiguousarray(Q[:, m:])
+    _copy(Q[:, m:], N)
 
 
 @njit(cache=True)
 def _mm(X, Y):
     """X @ Y as loops: BLAS's per-call cost dominates at these sizes (3 x 7)."""
+    out = np.empty((X.shape[0], Y.shape[1]))
+    _mm_into(X, Y, out)
+    return out
+
+
+@njit(cache=True)
+def _mm_into(X, Y, out):
+    """out = X @ Y: for each entry, 0.0 plus the products in increasing p."""
     rows, inner, cols = X.shape[0], X.shape[1], Y.shape[1]
-    out = np.zeros((rows, cols))
+    for i in range(rows):
+        for j in range(cols):
+            out[i, j] = 0.0
     for i in range(rows):
         for p in range(inner):
             x = X[i, p]
@@ -304,15 +356,92 @@ def _mm(X, Y):
 
 
 @njit(cache=True)
-def _weights(U, Vt, r):
-    """M[i] = u_i v_i^T, shape (r, rows, cols)."""
-    rows, cols = U.shape[0], Vt.shape[1]
-    M = np.empty((r, rows, cols))
+def _weights_into(U, Vt, M):
+    """M[i] = u_i v_i^T into M (r, rows, cols)."""
+    r, rows, cols = M.shape
     for i in range(r):
         for x in range(rows):
             for j in range(cols):
                 M[i, x, j] = U[x, i] * Vt[i, j]
-    return M
+
+
+@njit(cache=True, inline="always")
+def _part(buffer, start, rows, cols):
+    """The (rows, cols) view of buffer[start:] (C order), and where it ends."""
+    end = start + rows * cols
+    return buffer[start:end].reshape((rows, cols)), end
+
+
+@njit(cache=True, inline="always")
+def _part3(buffer, start, r, rows, cols):
+    """The (r, rows, cols) view of buffer[start:] (C order), and where it ends."""
+    end = start + r * rows * cols
+    return buffer[start:end].reshape((r, rows, cols)), end
+
+
+@njit(cache=True)
+def _zero(X):
+    """X (rows, cols) = 0, as np.zeros."""
+    for i in range(X.shape[0]):
+        for j in range(X.shape[1]):
+            X[i, j] = 0.0
+
+
+@njit(cache=True)
+def _svd_parts(J, buffer, o):
+    """(U (3, r), sigma (r,), Vt (r, c), end) of J (3, c), r = min(3, c), as views
+    of buffer[o:]: :func:`svd3_into` (c >= 3) or LAPACK's."""
+    c = J.shape[1]
+    r = min(3, c)
+    U, o = _part(buffer, o, 3, r)
+    s, o = _part(buffer, o, 1, r)
+    Vt, o = _part(buffer, o, r, c)
+    if c >= 3:
+        R, o = _part(buffer, o, 3, c)
+        U_rotation, o = _part(buffer, o, 3, 3)
+        svd3_into(J, R, U_rotation, U, s[0], Vt)
+    else:
+        gesdd_into(J, U, s[0], Vt)
+    return U, s[0], Vt, o
+
+
+@njit(cache=True)
+def _reduced_weights(M, N, A, J_E1, D_W, n, buffer, o):
+    """(W_E (r, 3, n), W_C (r, 3, k), end): the weights on Jv_E and Jv_C of
+    d sigma_i(J_rp), from M[i] = u_i v_i^T (r, 3, n - m), N (k, k - m), A (m, k),
+    J_E1 = Jv_E[:, :k]; views of buffer[o:]."""
+    r = M.shape[0]
+    m, k = A.shape
+    W_E, o = _part3(buffer, o, r, 3, n)
+    W_C, o = _part3(buffer, o, r, 3, k)
+    # (A^+)^T = (A A^T)^-1 A.
+    pinv_T, o = _part(buffer, o, m, k)
+    if m == 1:
+        gram = 0.0  # (A A^T)[0, 0], summed as _mm_into sums it
+        for p in range(k):
+            gram += A[0, p] * A[0, p]
+        for j in range(k):
+            pinv_T[0, j] = A[0, j] / gram
+    else:
+        _copy(_gram_solve(A), pinv_T)  # (m, k)
+    P, o = _part(buffer, o, m, 3)
+    _mm_into(pinv_T, J_E1.T, P)  # (m, 3)
+    M_N, o = _part(buffer, o, 3, k)
+    PM, o = _part(buffer, o, m, k)
+    D_B, o = _part(buffer, o, 3, k)
+    for i in range(r):
+        _mm_into(M[i, :, : k - m], N.T, M_N)  # (3, k)
+        for x in range(3):
+            for j in range(k):
+                W_E[i, x, j] = M_N[x, j]
+            for j in range(n - k):
+                W_E[i, x, k + j] = M[i, x, k - m + j]
+        _mm_into(P, M_N, PM)  # P M_N = P W_E[i, :, :k], (m, k)
+        _mm_into(D_W, PM, D_B)  # (3, k)
+        for x in range(3):
+            for j in range(k):
+                W_C[i, x, j] = -D_B[x, j]
+    return W_E, W_C, o
 
 
 @njit(cache=True)
@@ -321,64 +450,60 @@ def world_indices(Z, Jv_E, J_kp, Jv_C, D_W, want_k, want_r, kink_branch, grad_k,
 
     Z, Jv_E (3, n); J_kp, Jv_C (3, k) (columns 1..k); D_W (3, m). A gradient not
     wanted is left zero. See :func:`~drake_constrained.maths.indices.evaluate_indices`
-    for the formulas (dN = -A^+ dA N, dA = D^T dJv_C)."""
+    for the formulas (dN = -A^+ dA N, dA = D^T dJv_C). Every intermediate is a
+    view of one scratch array (one allocation a call, where there were ~40); the
+    same sums in the same order."""
     n = Z.shape[1]
     k = J_kp.shape[1]
     m = D_W.shape[1]
+    c = n - m  # J_rp's columns
     grad_k[:] = 0.0
     grad_r[:] = 0.0
+    # Every part's size, bounded with r <= 3: both SVDs, w_k's dsigma and M, A, Q,
+    # X, v, N, J_rp, J_EN, w_r's M, W_E, W_C, pinv_T, P, M_N, PM, D_B, dsigma.
+    size = 42 + 6 * k + 6 * c + (3 * n + 9 * k) + (2 * m * k + 2 * k * k + k + 3 * c + 3 * k)
+    buffer = np.empty(size + 9 * c + 9 * n + 9 * k + 2 * m * k + 3 * m + 6 * k + 3 * n)
     # w_k
-    U, s, Vt = (
-        svd3(J_kp) if k >= 3 else np.linalg.svd(np.ascontiguousarray(J_kp), full_matrices=False)
-    )
+    U, s, Vt, o = _svd_parts(J_kp, buffer, 0)
     if want_k:
-        r = s.size
-        dsigma = np.zeros((r, n))
-        contract(Z, J_kp, k, _weights(U, Vt, r), dsigma)
+        dsigma, o = _part(buffer, o, s.size, n)
+        M, o = _part3(buffer, o, s.size, 3, k)
+        _zero(dsigma)
+        _weights_into(U, Vt, M)
+        contract(Z, J_kp, k, M, dsigma)
         wk = combine(s, dsigma, kink_branch, grad_k)
     else:
         wk = 1.0
         for value in s:
             wk *= value
     # w_r: J_rp = [Jv_E[:, :k] N | Jv_E[:, k:]], N an orthonormal basis of null(A).
-    A = _mm(D_W.T, Jv_C)  # (m, k)
-    N = null_basis(A)  # (k, k - m)
+    A, o = _part(buffer, o, m, k)
+    _mm_into(D_W.T, Jv_C, A)  # (m, k)
+    Q, o = _part(buffer, o, k, k)
+    X, o = _part(buffer, o, k, m)
+    v, o = _part(buffer, o, 1, k)
+    N, o = _part(buffer, o, k, k - m)
+    null_basis_into(A, Q, X, v[0], N)
     J_E1 = Jv_E[:, :k]
-    J_rp = np.empty((3, n - m))
-    J_EN = _mm(J_E1, N)
+    J_rp, o = _part(buffer, o, 3, c)
+    J_EN, o = _part(buffer, o, 3, k - m)
+    _mm_into(J_E1, N, J_EN)
     for x in range(3):
         for j in range(k - m):
             J_rp[x, j] = J_EN[x, j]
         for j in range(n - k):
             J_rp[x, k - m + j] = Jv_E[x, k + j]
-    U, s, Vt = svd3(J_rp) if n - m >= 3 else np.linalg.svd(J_rp, full_matrices=False)
+    U, s, Vt, o = _svd_parts(J_rp, buffer, o)
     if not want_r:
         wr = 1.0
         for value in s:
             wr *= value
         return wk, wr
-    r = s.size
-    M = _weights(U, Vt, r)
-    W_E = np.empty((r, 3, n))
-    W_C = np.empty((r, 3, k))
-    # (A^+)^T = (A A^T)^-1 A.
-    if m == 1:
-        pinv_T = A / _mm(A, A.T)[0, 0]
-    else:
-        pinv_T = _gram_solve(A)  # (m, k)
-    P = _mm(pinv_T, J_E1.T)  # (m, 3)
-    for i in range(r):
-        M_N = _mm(M[i, :, : k - m], N.T)  # (3, k)
-        for x in range(3):
-            for j in range(k):
-                W_E[i, x, j] = M_N[x, j]
-            for j in range(n - k):
-                W_E[i, x, k + j] = M[i, x, k - m + j]
-        D_B = _mm(D_W, _mm(P, M_N))  # (3, k); P M_N = P W_E[i, :, :k], (m, k)
-        for x in range(3):
-            for j in range(k):
-                W_C[i, x, j] = -D_B[x, j]
-    dsigma = np.zeros((r, n))
+    M, o = _part3(buffer, o, s.size, 3, c)
+    _weights_into(U, Vt, M)
+    W_E, W_C, o = _reduced_weights(M, N, A, J_E1, D_W, n, buffer, o)
+    dsigma, o = _part(buffer, o, s.size, n)
+    _zero(dsigma)
     contract(Z, Jv_E, n, W_E, dsigma)
     contract(Z, Jv_C, k, W_C, dsigma)
     wr = combine(s, dsigma, kink_branch, grad_r)

@@ -5,11 +5,23 @@ handling; LAPACK's ``dgesdd`` (the routine numpy calls) takes ~3 us. The
 per-step controllers evaluate several such decompositions per solver iterate,
 so the indices and the constraint call these instead. Results are numpy's: same
 routine, and a failure falls back to numpy, which raises ``LinAlgError``.
+
+In compiled code, :func:`gesdd` is numba's ``np.linalg.svd`` without its
+per-call workspace query and its two mallocs: the same ``dgesdd`` (SciPy's, the
+one numba calls), the same arguments, the workspace size the query returns
+asked once per shape and kept.
 """
 
 from __future__ import annotations
 
+import sys
+
+import llvmlite.binding as llvm
 import numpy as np
+from llvmlite import ir
+from numba import njit, types
+from numba.core import cgutils
+from numba.core.extending import get_cython_function_address, intrinsic
 from scipy.linalg.lapack import dgelsd, dgelsd_lwork, dgesdd
 
 #: skew(z) = z . EPSILON_SKEW reshaped: skew(z)[x, y] = sum_m eps[x, m, y] z_m.
@@ -85,3 +97,157 @@ def lstsq(A: np.ndarray, b: np.ndarray) -> np.ndarray:
 def skew_stack(z: np.ndarray) -> np.ndarray:
     """(c, 3, 3) stack of [z_a]x for the columns z_a of a (3, c) array."""
     return (z.T @ SKEW_BASIS).reshape(-1, 3, 3)
+
+
+# --- dgesdd from compiled code ------------------------------------------------
+#
+# numba's np.linalg.svd (numba/np/linalg.py, numba/_lapack.c numba_ez_rgesdd) copies
+# the matrix to Fortran order, allocates U^T, sigma, V (C order: U and Vt in
+# Fortran order), then calls dgesdd twice: a workspace query (lwork = -1) and the
+# decomposition with lwork = the query's answer (truncated to an int) and
+# 8 min(m, n) ints of iwork, both malloc'ed and freed. :func:`gesdd` passes the same
+# routine the same arguments; only the query is made once per (m, n) and the
+# scratch is one array of each kind.
+
+#: The symbol compiled code calls: SciPy's ``cython_lapack.dgesdd``, the function
+#: numba's own svd calls. A symbol (not a ctypes pointer, which numba bakes into
+#: the code as an address) keeps the kernels cacheable; it is registered at import,
+#: before any kernel of this package is loaded from the cache.
+_DGESDD = "drake_constrained_dgesdd"
+llvm.add_symbol(_DGESDD, get_cython_function_address("scipy.linalg.cython_lapack", "dgesdd"))
+
+# void dgesdd(char *jobz, int *m, int *n, double *a, int *lda, double *s, double *u,
+#             int *ldu, double *vt, int *ldvt, double *work, int *lwork, int *iwork,
+#             int *info): LP64 ints, as numba's wrappers (which refuse an ILP64 SciPy).
+_dgesdd = types.ExternalFunction(_DGESDD, types.void(*([types.voidptr] * 14)))
+
+#: Kept workspace sizes for m < _KEPT_ROWS and n < _KEPT_COLUMNS (0: not queried yet).
+_KEPT_ROWS, _KEPT_COLUMNS = 8, 64
+
+#: Positions in gesdd's int32 scratch (iwork follows).
+_M, _N, _LDA, _LDU, _LDVT, _LWORK, _INFO, _JOBZ, _IWORK = range(9)
+
+
+@intrinsic
+def _address(typingctx, array, index):
+    """void* to element ``index`` of a C-contiguous array (its flat buffer)."""
+    signature = types.voidptr(array, index)
+
+    def codegen(context, builder, sig, args):
+        view = context.make_array(sig.args[0])(context, builder, args[0])
+        pointer = builder.gep(view.data, [args[1]])
+        return builder.bitcast(pointer, cgutils.voidptr_t)
+
+    return signature, codegen
+
+
+@intrinsic
+def _kept_lwork_table(typingctx):
+    """int32* to this module's table of kept workspace sizes, an LLVM global
+    (zero at load, per compiled library: each kernel queries once per shape). Not
+    a numpy global, which numba would freeze into a constant."""
+    signature = types.CPointer(types.int32)()
+
+    def codegen(context, builder, sig, args):
+        table_type = ir.ArrayType(ir.IntType(32), _KEPT_ROWS * _KEPT_COLUMNS)
+        module = builder.module
+        table = module.globals.get("drake_constrained_gesdd_lwork")
+        if table is None:
+            table = ir.GlobalVariable(module, table_type, "drake_constrained_gesdd_lwork")
+            table.linkage = "internal"
+            table.initializer = ir.Constant(table_type, None)
+        return builder.bitcast(table, ir.IntType(32).as_pointer())
+
+    return signature, codegen
+
+
+#: jobz = 'S' (U and Vt of r = min(m, n) vectors) as the int32 whose first byte is
+#: 'S': gesdd passes that element's address as the char*.
+_JOBZ_S = int.from_bytes(b"S\0\0\0", sys.byteorder)
+
+
+@njit(cache=True)
+def _finite(J):
+    """Whether every entry of J is finite (numba's svd refuses the others)."""
+    for i in range(J.shape[0]):
+        for j in range(J.shape[1]):
+            if not np.isfinite(J[i, j]):
+                return False
+    return True
+
+
+@njit(cache=True)
+def _call(ints, a, s, u, vt, work):
+    """One dgesdd on the buffers, its arguments read from ``ints``."""
+    _dgesdd(
+        _address(ints, _JOBZ),
+        _address(ints, _M),
+        _address(ints, _N),
+        _address(a, 0),
+        _address(ints, _LDA),
+        _address(s, 0),
+        _address(u, 0),
+        _address(ints, _LDU),
+        _address(vt, 0),
+        _address(ints, _LDVT),
+        _address(work, 0),
+        _address(ints, _LWORK),
+        _address(ints, _IWORK),
+        _address(ints, _INFO),
+    )
+
+
+@njit(cache=True)
+def gesdd(J):
+    """(U (m, r), sigma (r,), Vt (r, n)), r = min(m, n), of J (m, n): numba's
+    ``np.linalg.svd(J, full_matrices=False)``, the same numbers (the same dgesdd
+    call: jobz 'S', J copied to Fortran order, lda = ldu = m, ldvt = r, lwork
+    the workspace query's, 8 r ints of iwork), without the query after the
+    first call of a shape. A non-finite J or a failure goes to numba's svd,
+    which raises its error."""
+    m, n = J.shape
+    r = min(m, n)
+    if m == 0 or n == 0 or not _finite(J):
+        return np.linalg.svd(np.ascontiguousarray(J), full_matrices=False)
+    ints = np.empty(_IWORK + 8 * r, dtype=np.int32)
+    ints[_M], ints[_N], ints[_LDA], ints[_LDU], ints[_LDVT] = m, n, m, m, r
+    ints[_INFO] = 0
+    ints[_JOBZ] = _JOBZ_S
+    a = np.empty((n, m))  # J in Fortran order (its transpose in C order)
+    for i in range(m):
+        for j in range(n):
+            a[j, i] = J[i, j]
+    u = np.empty((r, m))  # U in Fortran order
+    s = np.empty(r)
+    vt = np.empty((n, r))  # Vt in Fortran order
+    kept = m < _KEPT_ROWS and n < _KEPT_COLUMNS
+    table = _kept_lwork_table()
+    lwork = table[m * _KEPT_COLUMNS + n] if kept else 0
+    if lwork <= 0:
+        query = np.empty(1)
+        ints[_LWORK] = -1
+        _call(ints, a, s, u, vt, query)
+        if ints[_INFO] != 0:
+            return np.linalg.svd(np.ascontiguousarray(J), full_matrices=False)
+        lwork = np.int32(query[0])  # numba's cast: (F_INT) of the double
+        if kept:
+            table[m * _KEPT_COLUMNS + n] = lwork
+    work = np.empty(lwork)
+    ints[_LWORK] = lwork
+    _call(ints, a, s, u, vt, work)
+    if ints[_INFO] != 0:
+        return np.linalg.svd(np.ascontiguousarray(J), full_matrices=False)
+    return u.T, s, vt.T
+
+
+@njit(cache=True)
+def gesdd_into(J, U_out, s_out, Vt_out):
+    """:func:`gesdd`'s (U, sigma, Vt) of J (m, n) copied into U_out (m, r), s_out
+    (r,), Vt_out (r, n), r = min(m, n)."""
+    U, s, Vt = gesdd(J)
+    for i in range(s.size):
+        s_out[i] = s[i]
+        for x in range(U.shape[0]):
+            U_out[x, i] = U[x, i]
+        for j in range(Vt.shape[1]):
+            Vt_out[i, j] = Vt[i, j]
