@@ -14,8 +14,8 @@ import numpy as np
 import pytest
 from numba import njit
 
-from drake_constrained.maths import _compiled_indices
-from drake_constrained.maths._linalg import gesdd, gesdd_into
+from drake_constrained.maths import _compiled_indices, _linalg
+from drake_constrained.maths._linalg import gesdd, gesdd_into, gesdd_scratch_size
 from drake_constrained.maths.constraint import Constraint, ConstraintSpec
 from drake_constrained.maths.indices import evaluate_indices
 
@@ -78,11 +78,15 @@ def test_gesdd_reads_any_layout():
 
 
 def test_gesdd_into_copies_the_decomposition():
-    J = matrices(seed=4)[2]  # 3 x 7, sigma_3 / sigma_1 ~ 6e-5
-    U, s, Vt = np.empty((3, 3)), np.empty(3), np.empty((3, 7))
-    gesdd_into(J, U, s, Vt)
-    for g, w in zip((U, s, Vt), numba_svd(J), strict=True):
-        assert bits(g) == bits(w)
+    """On a scratch large enough (no allocation) and on too small a one."""
+    for J in matrices(seed=4)[:40]:
+        rows, cols = J.shape
+        r = min(rows, cols)
+        for scratch in (np.empty(gesdd_scratch_size(rows, cols)), np.empty(0)):
+            U, s, Vt = np.empty((rows, r)), np.empty(r), np.empty((r, cols))
+            gesdd_into(J, U, s, Vt, scratch)
+            for g, w in zip((U, s, Vt), numba_svd(J), strict=True):
+                assert bits(g) == bits(w)
 
 
 def test_gesdd_refuses_what_numba_refuses():
@@ -99,7 +103,7 @@ def test_svd3_near_rank_deficiency_is_lapacks_bit_for_bit():
         if J.shape[0] != 3 or J.shape[1] < 3:
             continue
         sigma = np.linalg.svd(J, compute_uv=False)
-        if not sigma[2] <= 0.5 * _compiled_indices.JACOBI_MIN_RATIO * max(sigma[0], 1e-300):
+        if not sigma[2] <= 0.5 * _linalg.JACOBI_MIN_RATIO * max(sigma[0], 1e-300):
             continue
         for g, w in zip(_compiled_indices.svd3(J), numba_svd(J), strict=True):
             assert bits(g) == bits(w)

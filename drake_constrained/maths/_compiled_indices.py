@@ -21,7 +21,9 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-from drake_constrained.maths._linalg import gesdd_into
+from drake_constrained.maths._linalg import JACOBI_MIN_RATIO as JACOBI_MIN_RATIO
+from drake_constrained.maths._linalg import gesdd_into, gesdd_scratch_size, set_identity, svd3_into
+from drake_constrained.maths._linalg import svd3 as svd3  # for kinematic_step
 from drake_constrained.maths.chain import chain_kinematics
 
 #: Mirrors :data:`drake_constrained.maths.indices.KINK_TOLERANCE` (checked by a test).
@@ -112,39 +114,6 @@ def _cofactor(sigma, i):
     return c
 
 
-#: Below this ratio of the smallest to the largest singular value, :func:`svd3`
-#: defers to LAPACK (numpy's routine), so that at and near a kink the values and the
-#: kink branch are exactly those of the numpy path.
-JACOBI_MIN_RATIO = 0.05
-
-
-@njit(cache=True)
-def _row_ratio(R):
-    """Smallest over largest row norm of R (3, c)."""
-    smallest, largest = np.inf, 0.0
-    for i in range(3):
-        acc = 0.0
-        for j in range(R.shape[1]):
-            acc += R[i, j] * R[i, j]
-        smallest, largest = min(smallest, acc), max(largest, acc)
-    return np.sqrt(smallest / largest) if largest > 0.0 else 0.0
-
-
-@njit(cache=True)
-def _descending3(values):
-    """The indices (a, b, c) that sort three values in descending order
-    (np.argsort(-values) up to ties; a sorting network: numba's argsort alone costs
-    ~3 s to compile)."""
-    a, b, c = 0, 1, 2
-    if values[a] < values[b]:
-        a, b = b, a
-    if values[b] < values[c]:
-        b, c = c, b
-    if values[a] < values[b]:
-        a, b = b, a
-    return a, b, c
-
-
 @njit(cache=True)
 def _gram_solve(A):
     """(A A^T)^-1 A for A (m, k) of full row rank, by Cholesky of the m x m Gram
@@ -174,107 +143,6 @@ def _gram_solve(A):
 
 
 @njit(cache=True)
-def svd3(J):
-    """(U (3, 3), sigma (3,), Vt (3, c)) of J (3, c), c >= 3, sigma descending:
-    :func:`svd3_into` on new arrays."""
-    c = J.shape[1]
-    U, s, Vt = np.empty((3, 3)), np.empty(3), np.empty((3, c))
-    svd3_into(J, np.empty((3, c)), np.empty((3, 3)), U, s, Vt)
-    return U, s, Vt
-
-
-@njit(cache=True)
-def svd3_into(J, R, U, U_out, s_out, Vt_out):
-    """U_out (3, 3), s_out (3,), Vt_out (3, c) of J (3, c), c >= 3, sigma
-    descending; R (3, c) and U (3, 3) are scratch.
-
-    One-sided Jacobi on J's rows (rotations from the left until the rows are
-    orthogonal: J = U R, sigma_i = |R_i|, Vt_i = R_i / sigma_i). A 3 x c matrix
-    takes ~2 sweeps of 3 rotations; LAPACK's dgesdd costs ~6 us (this machine,
-    benchmarks/README.md) for the same answer to round-off. Near rank deficiency
-    the answer is LAPACK's (:data:`JACOBI_MIN_RATIO`, :func:`_linalg.gesdd`)."""
-    c = J.shape[1]
-    for x in range(3):
-        for j in range(c):
-            R[x, j] = J[x, j]
-    _identity(U)
-    converged = False
-    for sweep in range(8):  # quadratic convergence: 3-4 sweeps at most in practice
-        rotated = False
-        for p in range(2):
-            for q in range(p + 1, 3):
-                alpha = 0.0
-                beta = 0.0
-                gamma = 0.0
-                for j in range(c):
-                    alpha += R[p, j] * R[p, j]
-                    beta += R[q, j] * R[q, j]
-                    gamma += R[p, j] * R[q, j]
-                if abs(gamma) <= 1e-15 * np.sqrt(alpha * beta) or gamma == 0.0:
-                    continue
-                rotated = True
-                zeta = (beta - alpha) / (2.0 * gamma)
-                t = np.sign(zeta) / (abs(zeta) + np.sqrt(1.0 + zeta * zeta))
-                if zeta == 0.0:
-                    t = 1.0
-                cs = 1.0 / np.sqrt(1.0 + t * t)
-                sn = cs * t
-                for j in range(c):
-                    rp, rq = R[p, j], R[q, j]
-                    R[p, j] = cs * rp - sn * rq
-                    R[q, j] = sn * rp + cs * rq
-                for x in range(3):
-                    up, uq = U[x, p], U[x, q]
-                    U[x, p] = cs * up - sn * uq
-                    U[x, q] = sn * up + cs * uq
-        if not rotated:
-            converged = True
-            break
-        if sweep == 0 and _row_ratio(R) <= 0.5 * JACOBI_MIN_RATIO:
-            break  # clearly near rank deficiency: LAPACK's answer, without more sweeps
-    if not converged:
-        gesdd_into(J, U_out, s_out, Vt_out)
-    else:
-        _sorted_svd(J, R, U, U_out, s_out, Vt_out)
-
-
-# Inlined into svd3_into (numba IR): a call there costs ~10 % of its time.
-@njit(cache=True, inline="always")
-def _sorted_svd(J, R, U, U_out, s_out, Vt_out):
-    """svd3_into's answer from its converged rotation J = U R (rows of R
-    orthogonal): sigma the row norms, descending; LAPACK's when sigma_3 / sigma_1 is
-    too small (:data:`JACOBI_MIN_RATIO`)."""
-    c = J.shape[1]
-    for i in range(3):  # the row norms, in s_out until sorted
-        acc = 0.0
-        for j in range(c):
-            acc += R[i, j] * R[i, j]
-        s_out[i] = np.sqrt(acc)
-    a, b, d = _descending3(s_out)
-    s_out[0], s_out[1], s_out[2] = s_out[a], s_out[b], s_out[d]
-    if s_out[2] <= JACOBI_MIN_RATIO * s_out[0]:
-        gesdd_into(J, U_out, s_out, Vt_out)
-        return
-    # Element loops, not slice assignments, here and below: numba compiles each
-    # array-to-array slice assignment with its shape-check error path (~7 s of a
-    # fresh process's compilation, benchmarks/README.md).
-    for i in range(3):
-        o = a if i == 0 else (b if i == 1 else d)
-        for x in range(3):
-            U_out[x, i] = U[x, o]
-        for j in range(c):
-            Vt_out[i, j] = R[o, j] / s_out[i]
-
-
-@njit(cache=True)
-def _identity(Q):
-    """Q (k, k) = I, as np.eye."""
-    for i in range(Q.shape[0]):
-        for j in range(Q.shape[1]):
-            Q[i, j] = 1.0 if i == j else 0.0
-
-
-@njit(cache=True)
 def _copy(X, out):
     """out = X, (rows, cols), by elements (a slice assignment compiles its
     shape check: seconds, see _sorted_svd)."""
@@ -299,7 +167,7 @@ def null_basis_into(A, Q, X, v, N):
     the last k - m columns of Q in A^T = Q R (Householder). Q (k, k), X (k, m),
     v (k,) are scratch. w_r does not depend on which basis (a test checks)."""
     m, k = A.shape
-    _identity(Q)
+    set_identity(Q)
     _copy(A.T, X)  # A^T, reduced in place
     for col in range(m):
         norm = 0.0
@@ -388,9 +256,9 @@ def _zero(X):
 
 
 @njit(cache=True)
-def _svd_parts(J, buffer, o):
+def _svd_parts(J, buffer, o, lapack):
     """(U (3, r), sigma (r,), Vt (r, c), end) of J (3, c), r = min(3, c), as views
-    of buffer[o:]: :func:`svd3_into` (c >= 3) or LAPACK's."""
+    of buffer[o:]: :func:`svd3_into` (c >= 3) or LAPACK's (its scratch ``lapack``)."""
     c = J.shape[1]
     r = min(3, c)
     U, o = _part(buffer, o, 3, r)
@@ -399,9 +267,9 @@ def _svd_parts(J, buffer, o):
     if c >= 3:
         R, o = _part(buffer, o, 3, c)
         U_rotation, o = _part(buffer, o, 3, 3)
-        svd3_into(J, R, U_rotation, U, s[0], Vt)
+        svd3_into(J, R, U_rotation, U, s[0], Vt, lapack)
     else:
-        gesdd_into(J, U, s[0], Vt)
+        gesdd_into(J, U, s[0], Vt, lapack)
     return U, s[0], Vt, o
 
 
@@ -462,9 +330,12 @@ def world_indices(Z, Jv_E, J_kp, Jv_C, D_W, want_k, want_r, kink_branch, grad_k,
     # Every part's size, bounded with r <= 3: both SVDs, w_k's dsigma and M, A, Q,
     # X, v, N, J_rp, J_EN, w_r's M, W_E, W_C, pinv_T, P, M_N, PM, D_B, dsigma.
     size = 42 + 6 * k + 6 * c + (3 * n + 9 * k) + (2 * m * k + 2 * k * k + k + 3 * c + 3 * k)
-    buffer = np.empty(size + 9 * c + 9 * n + 9 * k + 2 * m * k + 3 * m + 6 * k + 3 * n)
+    size += 9 * c + 9 * n + 9 * k + 2 * m * k + 3 * m + 6 * k + 3 * n
+    size = (size + 7) // 8 * 8  # LAPACK's part as aligned as an array
+    buffer = np.empty(size + gesdd_scratch_size(3, max(k, c)))
+    lapack = buffer[size:]  # both SVDs' (one after the other)
     # w_k
-    U, s, Vt, o = _svd_parts(J_kp, buffer, 0)
+    U, s, Vt, o = _svd_parts(J_kp, buffer, 0, lapack)
     if want_k:
         dsigma, o = _part(buffer, o, s.size, n)
         M, o = _part3(buffer, o, s.size, 3, k)
@@ -493,7 +364,7 @@ def world_indices(Z, Jv_E, J_kp, Jv_C, D_W, want_k, want_r, kink_branch, grad_k,
             J_rp[x, j] = J_EN[x, j]
         for j in range(n - k):
             J_rp[x, k - m + j] = Jv_E[x, k + j]
-    U, s, Vt, o = _svd_parts(J_rp, buffer, o)
+    U, s, Vt, o = _svd_parts(J_rp, buffer, o, lapack)
     if not want_r:
         wr = 1.0
         for value in s:
