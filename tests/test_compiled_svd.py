@@ -109,6 +109,26 @@ def test_svd3_near_rank_deficiency_is_lapacks_bit_for_bit():
             assert bits(g) == bits(w)
 
 
+def test_surely_deficient_bounds_the_ratio():
+    """(27 det G / tr(G)^3)^(1/4) >= sigma_3 / sigma_1 (numpy's SVD): svd3 skips
+    its rotations only where they would have ended in LAPACK's answer."""
+    for J in matrices(seed=8) + [
+        np.random.default_rng(i).standard_normal((3, 7)) for i in range(50)
+    ]:
+        if J.shape[0] != 3 or J.shape[1] < 3:
+            continue
+        sigma = np.linalg.svd(J, compute_uv=False)
+        ratio = sigma[2] / sigma[0] if sigma[0] > 0 else 0.0
+        if _linalg._surely_deficient(J):
+            assert ratio < _linalg.SURELY_DEFICIENT
+            assert ratio <= 0.5 * _linalg.JACOBI_MIN_RATIO
+        elif 1e-90 < np.trace(J @ J.T) < 1e90:  # (else the kernel does not test it)
+            G = J @ J.T
+            bound = (27 * max(np.linalg.det(G), 0.0) / np.trace(G) ** 3) ** 0.25
+            assert bound >= ratio * (1 - 1e-9)
+            assert bound >= 0.9 * _linalg.SURELY_DEFICIENT
+
+
 def test_svd3_and_null_basis_keep_their_answers(arm, kin, q0):
     """The allocating wrappers of the *_into kernels: svd3 against numpy's SVD and
     null_basis's columns orthonormal and in null(A)."""

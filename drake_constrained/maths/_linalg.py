@@ -373,8 +373,8 @@ def _surely_deficient(J):
     trace = g00 + g11 + g22
     det = g00 * (g11 * g22 - g12 * g12) - g01 * (g01 * g22 - g12 * g02)
     det += g02 * (g01 * g12 - g11 * g02)
-    if not trace > 0.0:  # J = 0 (or not finite): the rotations' path
-        return False
+    if not 1e-90 < trace < 1e90:  # J ~ 0, huge, or not finite: the rotations' path
+        return False  # (else tr^3 and det neither overflow nor wrongly underflow)
     return 27.0 * max(det, 0.0) / trace**3 < SURELY_DEFICIENT**4
 
 
