@@ -110,23 +110,30 @@ def test_svd3_near_rank_deficiency_is_lapacks_bit_for_bit():
 
 
 def test_surely_deficient_bounds_the_ratio():
-    """(27 det G / tr(G)^3)^(1/4) >= sigma_3 / sigma_1 (numpy's SVD): svd3 skips
+    """sqrt(9 det G / (e2 tr G)) >= sigma_3 / sigma_1 (numpy's SVD): svd3 skips
     its rotations only where they would have ended in LAPACK's answer."""
-    for J in matrices(seed=8) + [
-        np.random.default_rng(i).standard_normal((3, 7)) for i in range(50)
-    ]:
+    rng = np.random.default_rng(10)
+    for J in matrices(seed=8) + [rng.standard_normal((3, 7)) for i in range(50)]:
         if J.shape[0] != 3 or J.shape[1] < 3:
             continue
         sigma = np.linalg.svd(J, compute_uv=False)
         ratio = sigma[2] / sigma[0] if sigma[0] > 0 else 0.0
+        G = J @ J.T
         if _linalg._surely_deficient(J):
             assert ratio < _linalg.SURELY_DEFICIENT
             assert ratio <= 0.5 * _linalg.JACOBI_MIN_RATIO
-        elif 1e-90 < np.trace(J @ J.T) < 1e90:  # (else the kernel does not test it)
-            G = J @ J.T
-            bound = (27 * max(np.linalg.det(G), 0.0) / np.trace(G) ** 3) ** 0.25
+        elif 1e-90 < np.trace(G) < 1e90:  # (else the kernel does not test it)
+            minors = sum(np.linalg.det(G[np.ix_(p, p)]) for p in ([0, 1], [0, 2], [1, 2]))
+            bound = np.sqrt(9 * max(np.linalg.det(G), 0.0) / (minors * np.trace(G)))
             assert bound >= ratio * (1 - 1e-9)
             assert bound >= 0.9 * _linalg.SURELY_DEFICIENT
+
+
+def test_svd3_skips_its_rotations_on_case_one(kin, q0):
+    """At and near theta(0) (case I's start: J_kp 3 x 4, sigma_3 / sigma_1 ~ 1e-4)."""
+    rng = np.random.default_rng(13)
+    for q in [q0] + [q0 + rng.normal(scale=1e-2, size=q0.size) for _ in range(20)]:
+        assert _linalg._surely_deficient(np.ascontiguousarray(kin.at(q).J_kp))
 
 
 def test_svd3_and_null_basis_keep_their_answers(arm, kin, q0):

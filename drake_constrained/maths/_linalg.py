@@ -351,16 +351,21 @@ def _descending3(values):
 
 #: Below this bound on sigma_3 / sigma_1, svd3 goes to LAPACK without rotating:
 #: every path of the rotations would end there (their ratio is the true one to
-#: round-off, ~1e-15, against JACOBI_MIN_RATIO = 0.05; the bound's own error is
-#: < 1e-3), so the answer is the same, bit for bit.
+#: round-off, ~1e-15, against JACOBI_MIN_RATIO = 0.05), so the answer is the same,
+#: bit for bit. Case I's J_kp: bound <= 0.003 at every state (ratio <= 0.0012).
 SURELY_DEFICIENT = 0.02
 
 
 @njit(cache=True)
 def _surely_deficient(J):
-    """Whether sigma_3 / sigma_1 of J (3, c) is surely below SURELY_DEFICIENT:
-    with G = J J^T (eigenvalues l1 >= l2 >= l3 = sigma^2), det G >= l1 l3^2 and
-    l1 >= tr G / 3, so (sigma_3 / sigma_1)^4 = l3^2 / l1^2 <= 27 det G / tr(G)^3."""
+    """Whether sigma_3 / sigma_1 of J (3, c) is surely below SURELY_DEFICIENT.
+
+    With G = J J^T (eigenvalues l1 >= l2 >= l3, l = sigma^2; e2 the sum of its
+    principal 2 x 2 minors, l1 l2 + l1 l3 + l2 l3 <= 3 l1 l2): l1 >= tr G / 3 and
+    l3 = det G / (l1 l2) <= 3 det G / e2, so (sigma_3 / sigma_1)^2 = l3 / l1 <=
+    9 det G / (e2 tr G). Round-off: where the ratio is >= 0.05, l2 >= 0.0025 l1,
+    so e2 >= 0.0025 (tr G / 3)^2 and det's error (~1e-15 tr^3) moves the bound by
+    < 1e-10: no false answer. False (the rotations' path) where unsure."""
     g00 = g01 = g02 = g11 = g12 = g22 = 0.0
     for j in range(J.shape[1]):
         a, b, c = J[0, j], J[1, j], J[2, j]
@@ -371,11 +376,12 @@ def _surely_deficient(J):
         g12 += b * c
         g22 += c * c
     trace = g00 + g11 + g22
-    det = g00 * (g11 * g22 - g12 * g12) - g01 * (g01 * g22 - g12 * g02)
-    det += g02 * (g01 * g12 - g11 * g02)
     if not 1e-90 < trace < 1e90:  # J ~ 0, huge, or not finite: the rotations' path
         return False  # (else tr^3 and det neither overflow nor wrongly underflow)
-    return 27.0 * max(det, 0.0) / trace**3 < SURELY_DEFICIENT**4
+    minors = (g00 * g11 - g01 * g01) + (g00 * g22 - g02 * g02) + (g11 * g22 - g12 * g12)
+    det = g00 * (g11 * g22 - g12 * g12) - g01 * (g01 * g22 - g12 * g02)
+    det += g02 * (g01 * g12 - g11 * g02)
+    return 9.0 * max(det, 0.0) < SURELY_DEFICIENT**2 * minors * trace
 
 
 @njit(cache=True)
