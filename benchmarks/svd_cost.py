@@ -10,9 +10,9 @@ compiled loop (no dispatch), the best thread CPU time of ``--batches`` batches k
 the medians over the states are printed [us a call]:
 
 - numba's ``np.linalg.svd`` of J_kp (dgesdd with its workspace query and mallocs:
-  what svd3 called there before ``_linalg.gesdd_into``);
-- ``svd3`` of J_kp (rotations, then LAPACK's; after ``_surely_deficient``: LAPACK's
-  at once, the same dgesdd on a kept workspace) and of J_rp (3 x 6 on the plane);
+  what svd3 called there before ``_linalg.gesdd``);
+- ``svd3`` of J_kp (before: rotations, then numba's svd; since i28l: LAPACK's at once,
+  the same dgesdd with its workspace size kept) and of J_rp (3 x 6 on the plane);
 - ``world_indices`` with both gradients.
 
 Runs against any checkout's package (the venv's or ``PYTHONPATH``'s). ``--against

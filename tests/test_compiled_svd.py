@@ -1,10 +1,10 @@
-"""The compiled dgesdd (maths/_linalg.gesdd) and the indices' kernel on its scratch.
+"""The compiled dgesdd (maths/_linalg.gesdd), svd3's LAPACK path, the indices' kernel.
 
 ``gesdd`` must give numba's ``np.linalg.svd(J, full_matrices=False)`` bit for bit
 (the same LAPACK routine with the same arguments, the workspace query kept): on
-matrices like case I's J_kp (sigma_3 / sigma_1 ~ 6e-5, where svd3 defers to LAPACK),
-rank-deficient, exactly singular and zero ones, both orientations. world_indices
-(one scratch array instead of ~40) must still agree with the numpy reference
+matrices like case I's J_kp (sigma_3 / sigma_1 ~ 1e-4, where svd3 defers to LAPACK,
+now without rotating first), rank-deficient, exactly singular and zero ones, both
+orientations. world_indices must still agree with the numpy reference
 (maths/indices.py) on random configurations and on those a run visits.
 """
 
@@ -14,15 +14,15 @@ import numpy as np
 import pytest
 from numba import njit
 
-from drake_constrained.maths import _compiled_indices, _linalg
-from drake_constrained.maths._linalg import gesdd, gesdd_into, gesdd_scratch_size
+from drake_constrained.maths import _compiled_indices
+from drake_constrained.maths._linalg import gesdd
 from drake_constrained.maths.constraint import Constraint, ConstraintSpec
 from drake_constrained.maths.indices import evaluate_indices
 
 #: The compiled kernel against numpy's, relative to the largest entry: 1e-12 as
 #: tests/test_fast_evaluation.py, but a state of the run with the point kind has a
-#: gradient entry 1.7e-12 off (cancellation near a kink; the kernel before the
-#: scratch array gave the same bits there, as everywhere: benchmarks/README.md).
+#: gradient entry 1.7e-12 off (cancellation near a kink; dd145f4's kernel gave the
+#: same bits there, as everywhere: benchmarks/README.md).
 AGREEMENT = 1e-11
 
 
@@ -77,18 +77,6 @@ def test_gesdd_reads_any_layout():
             assert bits(g) == bits(w)
 
 
-def test_gesdd_into_copies_the_decomposition():
-    """On a scratch large enough (no allocation) and on too small a one."""
-    for J in matrices(seed=4)[:40]:
-        rows, cols = J.shape
-        r = min(rows, cols)
-        for scratch in (np.empty(gesdd_scratch_size(rows, cols)), np.empty(0)):
-            U, s, Vt = np.empty((rows, r)), np.empty(r), np.empty((r, cols))
-            gesdd_into(J, U, s, Vt, scratch)
-            for g, w in zip((U, s, Vt), numba_svd(J), strict=True):
-                assert bits(g) == bits(w)
-
-
 def test_gesdd_refuses_what_numba_refuses():
     J = np.ones((3, 7))
     J[1, 2] = np.nan
@@ -103,7 +91,7 @@ def test_svd3_near_rank_deficiency_is_lapacks_bit_for_bit():
         if J.shape[0] != 3 or J.shape[1] < 3:
             continue
         sigma = np.linalg.svd(J, compute_uv=False)
-        if not sigma[2] <= 0.5 * _linalg.JACOBI_MIN_RATIO * max(sigma[0], 1e-300):
+        if not sigma[2] <= 0.5 * _compiled_indices.JACOBI_MIN_RATIO * max(sigma[0], 1e-300):
             continue
         for g, w in zip(_compiled_indices.svd3(J), numba_svd(J), strict=True):
             assert bits(g) == bits(w)
@@ -119,21 +107,21 @@ def test_surely_deficient_bounds_the_ratio():
         sigma = np.linalg.svd(J, compute_uv=False)
         ratio = sigma[2] / sigma[0] if sigma[0] > 0 else 0.0
         G = J @ J.T
-        if _linalg._surely_deficient(J):
-            assert ratio < _linalg.SURELY_DEFICIENT
-            assert ratio <= 0.5 * _linalg.JACOBI_MIN_RATIO
+        if _compiled_indices._surely_deficient(J):
+            assert ratio < _compiled_indices.SURELY_DEFICIENT
+            assert ratio <= 0.5 * _compiled_indices.JACOBI_MIN_RATIO
         elif 1e-90 < np.trace(G) < 1e90:  # (else the kernel does not test it)
             minors = sum(np.linalg.det(G[np.ix_(p, p)]) for p in ([0, 1], [0, 2], [1, 2]))
             bound = np.sqrt(9 * max(np.linalg.det(G), 0.0) / (minors * np.trace(G)))
             assert bound >= ratio * (1 - 1e-9)
-            assert bound >= 0.9 * _linalg.SURELY_DEFICIENT
+            assert bound >= 0.9 * _compiled_indices.SURELY_DEFICIENT
 
 
 def test_svd3_skips_its_rotations_on_case_one(kin, q0):
     """At and near theta(0) (case I's start: J_kp 3 x 4, sigma_3 / sigma_1 ~ 1e-4)."""
     rng = np.random.default_rng(13)
     for q in [q0] + [q0 + rng.normal(scale=1e-2, size=q0.size) for _ in range(20)]:
-        assert _linalg._surely_deficient(np.ascontiguousarray(kin.at(q).J_kp))
+        assert _compiled_indices._surely_deficient(np.ascontiguousarray(kin.at(q).J_kp))
 
 
 def test_svd3_and_null_basis_keep_their_answers(arm, kin, q0):

@@ -21,9 +21,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-from drake_constrained.maths._linalg import JACOBI_MIN_RATIO as JACOBI_MIN_RATIO
-from drake_constrained.maths._linalg import gesdd_into, gesdd_scratch_size, set_identity, svd3_into
-from drake_constrained.maths._linalg import svd3 as svd3  # for kinematic_step
+from drake_constrained.maths._linalg import gesdd
 from drake_constrained.maths.chain import chain_kinematics
 
 #: Mirrors :data:`drake_constrained.maths.indices.KINK_TOLERANCE` (checked by a test).
@@ -81,37 +79,64 @@ def combine(sigma, dsigma, kink_branch, grad):
     w = 1.0
     for i in range(r):
         w *= sigma[i]
+    cofactor = np.empty(r)
+    for i in range(r):
+        c = 1.0
+        for j in range(r):
+            if j != i:
+                c *= sigma[j]
+        cofactor[i] = c
     for l in range(n):  # noqa: E741
         grad[l] = 0.0
     kink = sigma[r - 1] <= KINK_TOLERANCE * max(sigma[0], 1e-300)
     last = r - 1 if kink else r
     for i in range(last):
-        cofactor = _cofactor(sigma, i)
         for l in range(n):  # noqa: E741
-            grad[l] += cofactor * dsigma[i, l]
+            grad[l] += cofactor[i] * dsigma[i, l]
     if kink and kink_branch != 0:
-        # One-sided term cofactor_last * dsigma[r - 1], recomputed where used (the
-        # same products): no array.
-        cofactor = _cofactor(sigma, r - 1)
+        one_sided = cofactor[r - 1] * dsigma[r - 1]
         lead = 0.0
         for l in range(n):  # noqa: E741  (first largest |.|, as np.argmax)
-            if abs(cofactor * dsigma[r - 1, l]) > abs(lead):
-                lead = cofactor * dsigma[r - 1, l]
+            if abs(one_sided[l]) > abs(lead):
+                lead = one_sided[l]
         flip = lead != 0.0 and np.sign(lead) != np.sign(kink_branch)
         for l in range(n):  # noqa: E741
-            one_sided = cofactor * dsigma[r - 1, l]
-            grad[l] += -one_sided if flip else one_sided
+            grad[l] += -one_sided[l] if flip else one_sided[l]
     return w
 
 
-@njit(cache=True, inline="always")
-def _cofactor(sigma, i):
-    """prod_{j != i} sigma_j, in increasing j from 1.0."""
-    c = 1.0
-    for j in range(sigma.size):
-        if j != i:
-            c *= sigma[j]
-    return c
+#: Below this ratio of the smallest to the largest singular value, :func:`svd3`
+#: defers to LAPACK (numpy's routine), so that at and near a kink the values and the
+#: kink branch are exactly those of the numpy path.
+JACOBI_MIN_RATIO = 0.05
+
+
+@njit(cache=True)
+def _row_ratio(R):
+    """Smallest over largest row norm of R (3, c)."""
+    smallest, largest = np.inf, 0.0
+    for i in range(3):
+        acc = 0.0
+        for j in range(R.shape[1]):
+            acc += R[i, j] * R[i, j]
+        smallest, largest = min(smallest, acc), max(largest, acc)
+    return np.sqrt(smallest / largest) if largest > 0.0 else 0.0
+
+
+@njit(cache=True)
+def _descending3(values):
+    """The indices that sort three values in descending order (np.argsort(-values)
+    up to ties; a sorting network: numba's argsort alone costs ~3 s to compile)."""
+    a, b, c = 0, 1, 2
+    if values[a] < values[b]:
+        a, b = b, a
+    if values[b] < values[c]:
+        b, c = c, b
+    if values[a] < values[b]:
+        a, b = b, a
+    order = np.empty(3, dtype=np.int64)
+    order[0], order[1], order[2] = a, b, c
+    return order
 
 
 @njit(cache=True)
@@ -142,33 +167,137 @@ def _gram_solve(A):
     return X
 
 
+#: Below this bound on sigma_3 / sigma_1, svd3 goes to LAPACK without rotating:
+#: every path of the rotations would end there (their ratio is the true one to
+#: round-off, ~1e-15, against JACOBI_MIN_RATIO = 0.05), so the answer is the same,
+#: bit for bit. Case I's J_kp: bound <= 0.003 at every state (ratio <= 0.0012).
+SURELY_DEFICIENT = 0.02
+
+
 @njit(cache=True)
-def _copy(X, out):
-    """out = X, (rows, cols), by elements (a slice assignment compiles its
-    shape check: seconds, see _sorted_svd)."""
-    for i in range(X.shape[0]):
-        for j in range(X.shape[1]):
-            out[i, j] = X[i, j]
+def _surely_deficient(J):
+    """Whether sigma_3 / sigma_1 of J (3, c) is surely below SURELY_DEFICIENT.
+
+    With G = J J^T (eigenvalues l1 >= l2 >= l3, l = sigma^2; e2 the sum of its
+    principal 2 x 2 minors, l1 l2 + l1 l3 + l2 l3 <= 3 l1 l2): l1 >= tr G / 3 and
+    l3 = det G / (l1 l2) <= 3 det G / e2, so (sigma_3 / sigma_1)^2 = l3 / l1 <=
+    9 det G / (e2 tr G). Round-off: where the ratio is >= 0.05, l2 >= 0.0025 l1,
+    so e2 >= 0.0025 (tr G / 3)^2 and det's error (~1e-15 tr^3) moves the bound by
+    < 1e-10: no false answer. False (the rotations' path) where unsure."""
+    g00 = g01 = g02 = g11 = g12 = g22 = 0.0
+    for j in range(J.shape[1]):
+        a, b, c = J[0, j], J[1, j], J[2, j]
+        g00 += a * a
+        g01 += a * b
+        g02 += a * c
+        g11 += b * b
+        g12 += b * c
+        g22 += c * c
+    trace = g00 + g11 + g22
+    if not 1e-90 < trace < 1e90:  # J ~ 0, huge, or not finite: the rotations' path
+        return False  # (else tr^3 and det neither overflow nor wrongly underflow)
+    minors = (g00 * g11 - g01 * g01) + (g00 * g22 - g02 * g02) + (g11 * g22 - g12 * g12)
+    det = g00 * (g11 * g22 - g12 * g12) - g01 * (g01 * g22 - g12 * g02)
+    det += g02 * (g01 * g12 - g11 * g02)
+    return 9.0 * max(det, 0.0) < SURELY_DEFICIENT**2 * minors * trace
+
+
+@njit(cache=True)
+def svd3(J):
+    """(U (3, 3), sigma (3,), Vt (3, c)) of J (3, c), c >= 3, sigma descending.
+
+    One-sided Jacobi on J's rows (rotations from the left until the rows are
+    orthogonal: J = U R, sigma_i = |R_i|, Vt_i = R_i / sigma_i). A 3 x c matrix
+    takes ~2 sweeps of 3 rotations, ~1 us; LAPACK's dgesdd ~4 us (3 x 4, this
+    machine: benchmarks/svd_cost.py) for the same answer to round-off. Near rank
+    deficiency it returns LAPACK's (:data:`JACOBI_MIN_RATIO`), at once where that
+    is sure (:func:`_surely_deficient`)."""
+    if _surely_deficient(J):  # case I's J_kp, at every state: no rotations
+        return gesdd(J)
+    c = J.shape[1]
+    R = J.copy()
+    U = np.eye(3)
+    converged = False
+    for sweep in range(8):  # quadratic convergence: 3-4 sweeps at most in practice
+        rotated = False
+        for p in range(2):
+            for q in range(p + 1, 3):
+                alpha = 0.0
+                beta = 0.0
+                gamma = 0.0
+                for j in range(c):
+                    alpha += R[p, j] * R[p, j]
+                    beta += R[q, j] * R[q, j]
+                    gamma += R[p, j] * R[q, j]
+                if abs(gamma) <= 1e-15 * np.sqrt(alpha * beta) or gamma == 0.0:
+                    continue
+                rotated = True
+                zeta = (beta - alpha) / (2.0 * gamma)
+                t = np.sign(zeta) / (abs(zeta) + np.sqrt(1.0 + zeta * zeta))
+                if zeta == 0.0:
+                    t = 1.0
+                cs = 1.0 / np.sqrt(1.0 + t * t)
+                sn = cs * t
+                for j in range(c):
+                    rp, rq = R[p, j], R[q, j]
+                    R[p, j] = cs * rp - sn * rq
+                    R[q, j] = sn * rp + cs * rq
+                for x in range(3):
+                    up, uq = U[x, p], U[x, q]
+                    U[x, p] = cs * up - sn * uq
+                    U[x, q] = sn * up + cs * uq
+        if not rotated:
+            converged = True
+            break
+        if sweep == 0 and _row_ratio(R) <= 0.5 * JACOBI_MIN_RATIO:
+            break  # clearly near rank deficiency: LAPACK's answer, without more sweeps
+    if not converged:
+        return gesdd(J)
+    return _sorted_svd(J, R, U)
+
+
+# Inlined into svd3 (numba IR): a call there costs ~10 % of its time.
+@njit(cache=True, inline="always")
+def _sorted_svd(J, R, U):
+    """svd3's answer from its converged rotation J = U R (rows of R orthogonal):
+    sigma the row norms, descending; LAPACK's when sigma_3 / sigma_1 is too small
+    (:data:`JACOBI_MIN_RATIO`)."""
+    c = J.shape[1]
+    norms = np.empty(3)
+    for i in range(3):
+        acc = 0.0
+        for j in range(c):
+            acc += R[i, j] * R[i, j]
+        norms[i] = np.sqrt(acc)
+    order = _descending3(norms)
+    sigma = np.empty(3)
+    for i in range(3):
+        sigma[i] = norms[order[i]]
+    if sigma[2] <= JACOBI_MIN_RATIO * sigma[0]:
+        return gesdd(J)
+    U_sorted = np.empty((3, 3))
+    Vt = np.empty((3, c))
+    # Element loops, not slice assignments, here and below: numba compiles each
+    # array-to-array slice assignment with its shape-check error path (~7 s of a
+    # fresh process's compilation, benchmarks/README.md).
+    for i in range(3):
+        o = order[i]
+        for x in range(3):
+            U_sorted[x, i] = U[x, o]
+        for j in range(c):
+            Vt[i, j] = R[o, j] / sigma[i]
+    return U_sorted, sigma, Vt
 
 
 @njit(cache=True)
 def null_basis(A):
     """An orthonormal basis (k, k - m) of null(A), A (m, k) of full row rank:
-    :func:`null_basis_into` on new arrays."""
+    the last k - m columns of Q in A^T = Q R (Householder). w_r does not depend on
+    which basis (a test checks)."""
     m, k = A.shape
-    N = np.empty((k, k - m))
-    null_basis_into(A, np.empty((k, k)), np.empty((k, m)), np.empty(k), N)
-    return N
-
-
-@njit(cache=True)
-def null_basis_into(A, Q, X, v, N):
-    """N (k, k - m), an orthonormal basis of null(A), A (m, k) of full row rank:
-    the last k - m columns of Q in A^T = Q R (Householder). Q (k, k), X (k, m),
-    v (k,) are scratch. w_r does not depend on which basis (a test checks)."""
-    m, k = A.shape
-    set_identity(Q)
-    _copy(A.T, X)  # A^T, reduced in place
+    Q = np.eye(k)
+    X = A.T.copy()  # (k, m), reduced in place
+    v = np.empty(k)
     for col in range(m):
         norm = 0.0
         for i in range(col, k):
@@ -197,24 +326,14 @@ def null_basis_into(A, Q, X, v, N):
             d *= 2.0 / vv
             for i in range(col, k):
                 Q[row, i] -= d * v[i]
-    _copy(Q[:, m:], N)
+    return np.ascontiguousarray(Q[:, m:])
 
 
 @njit(cache=True)
 def _mm(X, Y):
     """X @ Y as loops: BLAS's per-call cost dominates at these sizes (3 x 7)."""
-    out = np.empty((X.shape[0], Y.shape[1]))
-    _mm_into(X, Y, out)
-    return out
-
-
-@njit(cache=True)
-def _mm_into(X, Y, out):
-    """out = X @ Y: for each entry, 0.0 plus the products in increasing p."""
     rows, inner, cols = X.shape[0], X.shape[1], Y.shape[1]
-    for i in range(rows):
-        for j in range(cols):
-            out[i, j] = 0.0
+    out = np.zeros((rows, cols))
     for i in range(rows):
         for p in range(inner):
             x = X[i, p]
@@ -224,92 +343,15 @@ def _mm_into(X, Y, out):
 
 
 @njit(cache=True)
-def _weights_into(U, Vt, M):
-    """M[i] = u_i v_i^T into M (r, rows, cols)."""
-    r, rows, cols = M.shape
+def _weights(U, Vt, r):
+    """M[i] = u_i v_i^T, shape (r, rows, cols)."""
+    rows, cols = U.shape[0], Vt.shape[1]
+    M = np.empty((r, rows, cols))
     for i in range(r):
         for x in range(rows):
             for j in range(cols):
                 M[i, x, j] = U[x, i] * Vt[i, j]
-
-
-@njit(cache=True, inline="always")
-def _part(buffer, start, rows, cols):
-    """The (rows, cols) view of buffer[start:] (C order), and where it ends."""
-    end = start + rows * cols
-    return buffer[start:end].reshape((rows, cols)), end
-
-
-@njit(cache=True, inline="always")
-def _part3(buffer, start, r, rows, cols):
-    """The (r, rows, cols) view of buffer[start:] (C order), and where it ends."""
-    end = start + r * rows * cols
-    return buffer[start:end].reshape((r, rows, cols)), end
-
-
-@njit(cache=True)
-def _zero(X):
-    """X (rows, cols) = 0, as np.zeros."""
-    for i in range(X.shape[0]):
-        for j in range(X.shape[1]):
-            X[i, j] = 0.0
-
-
-@njit(cache=True)
-def _svd_parts(J, buffer, o, lapack):
-    """(U (3, r), sigma (r,), Vt (r, c), end) of J (3, c), r = min(3, c), as views
-    of buffer[o:]: :func:`svd3_into` (c >= 3) or LAPACK's (its scratch ``lapack``)."""
-    c = J.shape[1]
-    r = min(3, c)
-    U, o = _part(buffer, o, 3, r)
-    s, o = _part(buffer, o, 1, r)
-    Vt, o = _part(buffer, o, r, c)
-    if c >= 3:
-        R, o = _part(buffer, o, 3, c)
-        U_rotation, o = _part(buffer, o, 3, 3)
-        svd3_into(J, R, U_rotation, U, s[0], Vt, lapack)
-    else:
-        gesdd_into(J, U, s[0], Vt, lapack)
-    return U, s[0], Vt, o
-
-
-@njit(cache=True)
-def _reduced_weights(M, N, A, J_E1, D_W, n, buffer, o):
-    """(W_E (r, 3, n), W_C (r, 3, k), end): the weights on Jv_E and Jv_C of
-    d sigma_i(J_rp), from M[i] = u_i v_i^T (r, 3, n - m), N (k, k - m), A (m, k),
-    J_E1 = Jv_E[:, :k]; views of buffer[o:]."""
-    r = M.shape[0]
-    m, k = A.shape
-    W_E, o = _part3(buffer, o, r, 3, n)
-    W_C, o = _part3(buffer, o, r, 3, k)
-    # (A^+)^T = (A A^T)^-1 A.
-    pinv_T, o = _part(buffer, o, m, k)
-    if m == 1:
-        gram = 0.0  # (A A^T)[0, 0], summed as _mm_into sums it
-        for p in range(k):
-            gram += A[0, p] * A[0, p]
-        for j in range(k):
-            pinv_T[0, j] = A[0, j] / gram
-    else:
-        _copy(_gram_solve(A), pinv_T)  # (m, k)
-    P, o = _part(buffer, o, m, 3)
-    _mm_into(pinv_T, J_E1.T, P)  # (m, 3)
-    M_N, o = _part(buffer, o, 3, k)
-    PM, o = _part(buffer, o, m, k)
-    D_B, o = _part(buffer, o, 3, k)
-    for i in range(r):
-        _mm_into(M[i, :, : k - m], N.T, M_N)  # (3, k)
-        for x in range(3):
-            for j in range(k):
-                W_E[i, x, j] = M_N[x, j]
-            for j in range(n - k):
-                W_E[i, x, k + j] = M[i, x, k - m + j]
-        _mm_into(P, M_N, PM)  # P M_N = P W_E[i, :, :k], (m, k)
-        _mm_into(D_W, PM, D_B)  # (3, k)
-        for x in range(3):
-            for j in range(k):
-                W_C[i, x, j] = -D_B[x, j]
-    return W_E, W_C, o
+    return M
 
 
 @njit(cache=True)
@@ -318,63 +360,62 @@ def world_indices(Z, Jv_E, J_kp, Jv_C, D_W, want_k, want_r, kink_branch, grad_k,
 
     Z, Jv_E (3, n); J_kp, Jv_C (3, k) (columns 1..k); D_W (3, m). A gradient not
     wanted is left zero. See :func:`~drake_constrained.maths.indices.evaluate_indices`
-    for the formulas (dN = -A^+ dA N, dA = D^T dJv_C). Every intermediate is a
-    view of one scratch array (one allocation a call, where there were ~40); the
-    same sums in the same order."""
+    for the formulas (dN = -A^+ dA N, dA = D^T dJv_C)."""
     n = Z.shape[1]
     k = J_kp.shape[1]
     m = D_W.shape[1]
-    c = n - m  # J_rp's columns
     grad_k[:] = 0.0
     grad_r[:] = 0.0
-    # Every part's size, bounded with r <= 3: both SVDs, w_k's dsigma and M, A, Q,
-    # X, v, N, J_rp, J_EN, w_r's M, W_E, W_C, pinv_T, P, M_N, PM, D_B, dsigma.
-    size = 42 + 6 * k + 6 * c + (3 * n + 9 * k) + (2 * m * k + 2 * k * k + k + 3 * c + 3 * k)
-    size += 9 * c + 9 * n + 9 * k + 2 * m * k + 3 * m + 6 * k + 3 * n
-    size = (size + 7) // 8 * 8  # LAPACK's part as aligned as an array
-    buffer = np.empty(size + gesdd_scratch_size(3, max(k, c)))
-    lapack = buffer[size:]  # both SVDs' (one after the other)
     # w_k
-    U, s, Vt, o = _svd_parts(J_kp, buffer, 0, lapack)
+    U, s, Vt = svd3(J_kp) if k >= 3 else gesdd(J_kp)
     if want_k:
-        dsigma, o = _part(buffer, o, s.size, n)
-        M, o = _part3(buffer, o, s.size, 3, k)
-        _zero(dsigma)
-        _weights_into(U, Vt, M)
-        contract(Z, J_kp, k, M, dsigma)
+        r = s.size
+        dsigma = np.zeros((r, n))
+        contract(Z, J_kp, k, _weights(U, Vt, r), dsigma)
         wk = combine(s, dsigma, kink_branch, grad_k)
     else:
         wk = 1.0
         for value in s:
             wk *= value
     # w_r: J_rp = [Jv_E[:, :k] N | Jv_E[:, k:]], N an orthonormal basis of null(A).
-    A, o = _part(buffer, o, m, k)
-    _mm_into(D_W.T, Jv_C, A)  # (m, k)
-    Q, o = _part(buffer, o, k, k)
-    X, o = _part(buffer, o, k, m)
-    v, o = _part(buffer, o, 1, k)
-    N, o = _part(buffer, o, k, k - m)
-    null_basis_into(A, Q, X, v[0], N)
+    A = _mm(D_W.T, Jv_C)  # (m, k)
+    N = null_basis(A)  # (k, k - m)
     J_E1 = Jv_E[:, :k]
-    J_rp, o = _part(buffer, o, 3, c)
-    J_EN, o = _part(buffer, o, 3, k - m)
-    _mm_into(J_E1, N, J_EN)
+    J_rp = np.empty((3, n - m))
+    J_EN = _mm(J_E1, N)
     for x in range(3):
         for j in range(k - m):
             J_rp[x, j] = J_EN[x, j]
         for j in range(n - k):
             J_rp[x, k - m + j] = Jv_E[x, k + j]
-    U, s, Vt, o = _svd_parts(J_rp, buffer, o, lapack)
+    U, s, Vt = svd3(J_rp) if n - m >= 3 else gesdd(J_rp)
     if not want_r:
         wr = 1.0
         for value in s:
             wr *= value
         return wk, wr
-    M, o = _part3(buffer, o, s.size, 3, c)
-    _weights_into(U, Vt, M)
-    W_E, W_C, o = _reduced_weights(M, N, A, J_E1, D_W, n, buffer, o)
-    dsigma, o = _part(buffer, o, s.size, n)
-    _zero(dsigma)
+    r = s.size
+    M = _weights(U, Vt, r)
+    W_E = np.empty((r, 3, n))
+    W_C = np.empty((r, 3, k))
+    # (A^+)^T = (A A^T)^-1 A.
+    if m == 1:
+        pinv_T = A / _mm(A, A.T)[0, 0]
+    else:
+        pinv_T = _gram_solve(A)  # (m, k)
+    P = _mm(pinv_T, J_E1.T)  # (m, 3)
+    for i in range(r):
+        M_N = _mm(M[i, :, : k - m], N.T)  # (3, k)
+        for x in range(3):
+            for j in range(k):
+                W_E[i, x, j] = M_N[x, j]
+            for j in range(n - k):
+                W_E[i, x, k + j] = M[i, x, k - m + j]
+        D_B = _mm(D_W, _mm(P, M_N))  # (3, k); P M_N = P W_E[i, :, :k], (m, k)
+        for x in range(3):
+            for j in range(k):
+                W_C[i, x, j] = -D_B[x, j]
+    dsigma = np.zeros((r, n))
     contract(Z, Jv_E, n, W_E, dsigma)
     contract(Z, Jv_C, k, W_C, dsigma)
     wr = combine(s, dsigma, kink_branch, grad_r)
