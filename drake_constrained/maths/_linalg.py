@@ -116,6 +116,21 @@ def skew_stack(z: np.ndarray) -> np.ndarray:
 _DGESDD = "drake_constrained_dgesdd"
 llvm.add_symbol(_DGESDD, get_cython_function_address("scipy.linalg.cython_lapack", "dgesdd"))
 
+
+def _scipy_lapack_is_ilp64() -> bool:
+    """Whether SciPy's cython_lapack takes 64-bit ints (numba's own test, in
+    numba/np/linalg.py: such a SciPy records it in its build config)."""
+    try:
+        from scipy.__config__ import CONFIG
+
+        return bool(CONFIG["Build Dependencies"]["blas"]["cython blas ilp64"])
+    except (ImportError, KeyError, TypeError):
+        return False
+
+
+if _scipy_lapack_is_ilp64():  # gesdd passes int32s (as numba's wrappers, which refuse too)
+    raise ImportError("drake_constrained needs SciPy's LP64 (32-bit int) cython_lapack")
+
 # void dgesdd(char *jobz, int *m, int *n, double *a, int *lda, double *s, double *u,
 #             int *ldu, double *vt, int *ldvt, double *work, int *lwork, int *iwork,
 #             int *info): LP64 ints, as numba's wrappers (which refuse an ILP64 SciPy).
