@@ -21,6 +21,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
+from drake_constrained.maths._linalg import gesdd
 from drake_constrained.maths.chain import chain_kinematics
 
 #: Mirrors :data:`drake_constrained.maths.indices.KINK_TOLERANCE` (checked by a test).
@@ -166,15 +167,53 @@ def _gram_solve(A):
     return X
 
 
+#: Below this bound on sigma_3 / sigma_1, svd3 goes to LAPACK without rotating:
+#: every path of the rotations would end there (their ratio is the true one to
+#: round-off, ~1e-15, against JACOBI_MIN_RATIO = 0.05), so the answer is the same,
+#: bit for bit. Case I's J_kp: bound <= 0.003 at every state (ratio <= 0.0012).
+SURELY_DEFICIENT = 0.02
+
+
+@njit(cache=True)
+def _surely_deficient(J):
+    """Whether sigma_3 / sigma_1 of J (3, c) is surely below SURELY_DEFICIENT.
+
+    With G = J J^T (eigenvalues l1 >= l2 >= l3, l = sigma^2; e2 the sum of its
+    principal 2 x 2 minors, l1 l2 + l1 l3 + l2 l3 <= 3 l1 l2): l1 >= tr G / 3 and
+    l3 = det G / (l1 l2) <= 3 det G / e2, so (sigma_3 / sigma_1)^2 = l3 / l1 <=
+    9 det G / (e2 tr G). Round-off: where the ratio is >= 0.05, l2 >= 0.0025 l1,
+    so e2 >= 0.0025 (tr G / 3)^2 and det's error (~1e-15 tr^3) moves the bound by
+    < 1e-10: no false answer. False (the rotations' path) where unsure."""
+    g00 = g01 = g02 = g11 = g12 = g22 = 0.0
+    for j in range(J.shape[1]):
+        a, b, c = J[0, j], J[1, j], J[2, j]
+        g00 += a * a
+        g01 += a * b
+        g02 += a * c
+        g11 += b * b
+        g12 += b * c
+        g22 += c * c
+    trace = g00 + g11 + g22
+    if not 1e-90 < trace < 1e90:  # J ~ 0, huge, or not finite: the rotations' path
+        return False  # (else tr^3 and det neither overflow nor wrongly underflow)
+    minors = (g00 * g11 - g01 * g01) + (g00 * g22 - g02 * g02) + (g11 * g22 - g12 * g12)
+    det = g00 * (g11 * g22 - g12 * g12) - g01 * (g01 * g22 - g12 * g02)
+    det += g02 * (g01 * g12 - g11 * g02)
+    return 9.0 * max(det, 0.0) < SURELY_DEFICIENT**2 * minors * trace
+
+
 @njit(cache=True)
 def svd3(J):
     """(U (3, 3), sigma (3,), Vt (3, c)) of J (3, c), c >= 3, sigma descending.
 
     One-sided Jacobi on J's rows (rotations from the left until the rows are
     orthogonal: J = U R, sigma_i = |R_i|, Vt_i = R_i / sigma_i). A 3 x c matrix
-    takes ~2 sweeps of 3 rotations; LAPACK's dgesdd through numba costs ~5 us of
-    setup for the same answer to round-off. Near rank deficiency it returns
-    LAPACK's (:data:`JACOBI_MIN_RATIO`)."""
+    takes ~2 sweeps of 3 rotations, ~1 us; LAPACK's dgesdd ~4 us (3 x 4, this
+    machine: benchmarks/svd_cost.py) for the same answer to round-off. Near rank
+    deficiency it returns LAPACK's (:data:`JACOBI_MIN_RATIO`), at once where that
+    is sure (:func:`_surely_deficient`)."""
+    if _surely_deficient(J):  # case I's J_kp, at every state: no rotations
+        return gesdd(J)
     c = J.shape[1]
     R = J.copy()
     U = np.eye(3)
@@ -213,7 +252,7 @@ def svd3(J):
         if sweep == 0 and _row_ratio(R) <= 0.5 * JACOBI_MIN_RATIO:
             break  # clearly near rank deficiency: LAPACK's answer, without more sweeps
     if not converged:
-        return np.linalg.svd(np.ascontiguousarray(J), full_matrices=False)
+        return gesdd(J)
     return _sorted_svd(J, R, U)
 
 
@@ -235,7 +274,7 @@ def _sorted_svd(J, R, U):
     for i in range(3):
         sigma[i] = norms[order[i]]
     if sigma[2] <= JACOBI_MIN_RATIO * sigma[0]:
-        return np.linalg.svd(np.ascontiguousarray(J), full_matrices=False)
+        return gesdd(J)
     U_sorted = np.empty((3, 3))
     Vt = np.empty((3, c))
     # Element loops, not slice assignments, here and below: numba compiles each
@@ -328,9 +367,7 @@ def world_indices(Z, Jv_E, J_kp, Jv_C, D_W, want_k, want_r, kink_branch, grad_k,
     grad_k[:] = 0.0
     grad_r[:] = 0.0
     # w_k
-    U, s, Vt = (
-        svd3(J_kp) if k >= 3 else np.linalg.svd(np.ascontiguousarray(J_kp), full_matrices=False)
-    )
+    U, s, Vt = svd3(J_kp) if k >= 3 else gesdd(J_kp)
     if want_k:
         r = s.size
         dsigma = np.zeros((r, n))
@@ -351,7 +388,7 @@ def world_indices(Z, Jv_E, J_kp, Jv_C, D_W, want_k, want_r, kink_branch, grad_k,
             J_rp[x, j] = J_EN[x, j]
         for j in range(n - k):
             J_rp[x, k - m + j] = Jv_E[x, k + j]
-    U, s, Vt = svd3(J_rp) if n - m >= 3 else np.linalg.svd(J_rp, full_matrices=False)
+    U, s, Vt = svd3(J_rp) if n - m >= 3 else gesdd(J_rp)
     if not want_r:
         wr = 1.0
         for value in s:
