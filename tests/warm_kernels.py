@@ -9,11 +9,20 @@ tests start) would otherwise each compile the same kernels when they first need 
 at the same time (~50 s of CPU for the kinematic law of case1 alone on today's
 machine). On a warm cache each process only loads the kernels (~5 s). Nothing here
 asserts anything: a scenario that fails is left to the tests that run it.
+
+The groups' processes write numba's cache at the same time, so their writes go under
+an advisory file lock (numba's index update has none of its own: the race of
+:func:`drake_constrained.studies.pool_worker._saving_under`).
 """
 
 from __future__ import annotations
 
+import contextlib
+import fcntl
+import hashlib
 import sys
+import tempfile
+from pathlib import Path
 
 #: Overrides of the scenario files, grouped so that the two processes compile mostly
 #: different kernels (the SQP's loop and daqp; the QP, the servo and the heading).
@@ -44,16 +53,42 @@ GROUPS: tuple[tuple[tuple[str, dict], ...], ...] = (
 )
 
 
+class _FileLock:
+    """An exclusive ``flock`` on an open file, as a context manager."""
+
+    def __init__(self, handle):
+        self.handle = handle
+
+    def __enter__(self):
+        fcntl.flock(self.handle, fcntl.LOCK_EX)
+
+    def __exit__(self, *exc):
+        fcntl.flock(self.handle, fcntl.LOCK_UN)
+
+
+@contextlib.contextmanager
+def _cache_writes_locked():
+    """numba's cache writes of this process under a lock file shared by the groups'
+    processes of this checkout."""
+    from drake_constrained.studies.pool_worker import _saving_under
+
+    checkout = hashlib.sha256(str(Path(__file__).resolve().parent).encode()).hexdigest()[:12]
+    path = Path(tempfile.gettempdir()) / f"drake_constrained_warm_kernels_{checkout}.lock"
+    with open(path, "a") as handle, _saving_under(_FileLock(handle)):
+        yield
+
+
 def main(group: int) -> int:
     from drake_constrained.scenario import load_scenario
     from drake_constrained.simulation import simulate
 
-    for name, overrides in GROUPS[group]:
-        try:
-            scenario = load_scenario(name, overrides)
-            simulate(scenario=scenario.with_overrides({"duration": 2 * scenario.period}))
-        except Exception as error:  # the tests of that kind of run say what is wrong
-            print(f"warm_kernels: {name} {overrides}: {error!r}", file=sys.stderr)
+    with _cache_writes_locked():
+        for name, overrides in GROUPS[group]:
+            try:
+                scenario = load_scenario(name, overrides)
+                simulate(scenario=scenario.with_overrides({"duration": 2 * scenario.period}))
+            except Exception as error:  # the tests of that kind of run say what is wrong
+                print(f"warm_kernels: {name} {overrides}: {error!r}", file=sys.stderr)
     return 0
 
 
