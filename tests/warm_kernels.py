@@ -12,7 +12,7 @@ asserts anything: a scenario that fails is left to the tests that run it.
 
 The groups' processes write numba's cache at the same time, so their writes go under
 an advisory file lock (numba's index update has none of its own: the race of
-:func:`drake_constrained.studies.pool_worker._saving_under`).
+:func:`drake_constrained.studies.pool_worker.saving_under`).
 """
 
 from __future__ import annotations
@@ -70,11 +70,11 @@ class _FileLock:
 def _cache_writes_locked():
     """numba's cache writes of this process under a lock file shared by the groups'
     processes of this checkout."""
-    from drake_constrained.studies.pool_worker import _saving_under
+    from drake_constrained.studies.pool_worker import saving_under
 
     checkout = hashlib.sha256(str(Path(__file__).resolve().parent).encode()).hexdigest()[:12]
     path = Path(tempfile.gettempdir()) / f"drake_constrained_warm_kernels_{checkout}.lock"
-    with open(path, "a") as handle, _saving_under(_FileLock(handle)):
+    with open(path, "a") as handle, saving_under(_FileLock(handle)):
         yield
 
 

@@ -89,7 +89,7 @@ class SharedWarmUp:
         self.stamp = stamp
         self.first_alone = first_alone
         self.lock = context.Lock()
-        #: Held while a worker writes a kernel to numba's cache (:func:`_saving_under`).
+        #: Held while a worker writes a kernel to numba's cache (:func:`saving_under`).
         self.saving = context.Lock()
         # [parts taken, parts ended, parts that did not go through, abandoned]
         self.counts = context.Array("i", 4, lock=False)
@@ -104,14 +104,14 @@ class SharedWarmUp:
 
     def run(self) -> None:
         """In a worker: warm the parts left, one at a time, then wait for the others."""
-        from drake_constrained.studies.warm_up import warm_up
-
-        with _saving_under(self.saving):
-            self._warm_parts(warm_up)
+        with saving_under(self.saving):
+            self._warm_parts()
         while not self.done():
             time.sleep(WAIT_S)
 
-    def _warm_parts(self, warm_up) -> None:
+    def _warm_parts(self) -> None:
+        from drake_constrained.studies.warm_up import leave_stamp, warm_up
+
         while True:
             with self.lock:
                 part = self.counts[0]
@@ -129,15 +129,11 @@ class SharedWarmUp:
                 self.counts[1] += 1
                 self.counts[2] += not ok
                 if self.counts[1] == len(self.parts) and not self.counts[2]:
-                    if self.stamp is not None:
-                        try:
-                            self.stamp.touch()
-                        except OSError:  # no stamp: the next sweep warms up again
-                            pass
+                    leave_stamp(self.stamp)
 
 
 @contextlib.contextmanager
-def _saving_under(lock):
+def saving_under(lock):
     """numba's writes of a kernel to its on-disk cache made under ``lock`` (shared
     by the pool's workers). A write reads the kernel's index, adds its signature
     under the first free data file's name, and writes both back, with no lock of

@@ -49,12 +49,19 @@ def warm_up(settings: list[dict], stamp: Path | None = None) -> bool:
             )
         except Exception:  # never fails the worker: the run itself says what is wrong
             ok = False
-    if ok and stamp is not None:
-        try:
-            stamp.touch()
-        except OSError:  # no stamp: the next sweep warms up again
-            pass
+    if ok:
+        leave_stamp(stamp)
     return ok
+
+
+def leave_stamp(stamp: Path | None) -> None:
+    """Write ``stamp`` (:func:`warm_stamp`), if there is one and it can be written."""
+    if stamp is None:
+        return
+    try:
+        stamp.touch()
+    except OSError:  # no stamp: the next sweep warms up again
+        pass
 
 
 def warm_stamp(runs: Sequence[Run]) -> Path | None:
