@@ -1,13 +1,17 @@
-"""The global search's screening scores a start by its family's ridge only if it arrived.
+"""The global search's screening: a start ranked by its family's ridge, arrived or not.
 
 A start screened up to its arrival (studies/search_starts.evaluate_start with
-``screen``) used to be credited with its family's ridge from its last knot on,
-wherever that knot was: docs/reconfigure.md's case II behind the servo, a start
-stalled 3.43 rad from its ridge estimated +3.2 % over staying. Planted here: a
-start that stalls 1 rad from a ridge (no estimate, the distance reported) and one
-that ends 0.05 rad from it (the estimate, checked against the trapezoid in closed
-form: a constant prefix and a constant ridge, g from Drake's kinematics by the
-numpy indices).
+``screen``) is credited with its family's ridge from its last knot on. Where that
+knot is far from the ridge the figure is optimistic (docs/reconfigure.md's case II
+behind the servo: a start stalled 3.43 rad from its ridge estimated +3.2 % over
+staying), so the outcome says whether it arrived, and how far it stalled. It is
+ranked by the figure all the same (``choose_full``): the whole start's own J is
+what counts, and case I's kinematic ``family-1``, the global optimum's, stalls
+0.3 rad short of its ridge before its greedy climb gets there (refusing it lost
+the +13 %). Planted here: a start that stalls 1 rad from a ridge and one that ends
+0.05 rad from it (the estimate checked against the trapezoid in closed form: a
+constant prefix and a constant ridge, g from Drake's kinematics by the numpy
+indices).
 """
 
 from __future__ import annotations
@@ -53,29 +57,53 @@ def screened(task, prefix, family, monkeypatch):
     return search_starts.evaluate_start(task, prefix, family, starts.Plan(), screen=True)
 
 
-def test_a_start_stalled_away_from_its_ridge_is_not_scored_as_arrived(task, monkeypatch):
+def test_a_start_stalled_away_from_its_ridge_is_marked_and_its_figure_kept(task, monkeypatch):
     prefix, family = planted(task, 1.0)
     outcome = screened(task, prefix, family, monkeypatch)
-    assert outcome.estimate is None and outcome.objective is None
+    assert outcome.objective is None and outcome.error is None
+    assert outcome.arrived is False
     assert outcome.arrival_distance == pytest.approx(1.0, abs=1e-12)
-    assert "not arrived" in outcome.error and "0.5 s" in outcome.error
-    # What the screening used to credit it with: its family's ridge from there on.
-    assert starts.estimate_start(task, prefix, family) > 0.0
+    assert "not arrived" in outcome.note and "0.5 s" in outcome.note
+    # The figure credits the ridge it did not reach: the same trapezoid as arrived.
+    assert outcome.estimate == pytest.approx(closed_form(task), rel=1e-9)
+
+
+def closed_form(task) -> float:
+    """The trapezoid of a planted start: g(q0) over [0, M T], the ridge's g over
+    [M T, N T]."""
+    indices = evaluate_indices(task.problem.kinematics.at(task.q0), task.problem.constraint)
+    a_k, a_r = task.weights
+    g0 = a_k * indices.w_k + a_r * indices.w_r
+    T = task.period
+    return g0 * STALL_KNOT * T + RIDGE_G * (N - STALL_KNOT) * T
 
 
 def test_a_start_that_arrived_is_scored_by_its_ridge(task, monkeypatch):
     prefix, family = planted(task, 0.05)
     outcome = screened(task, prefix, family, monkeypatch)
-    assert outcome.error is None
+    assert outcome.error is None and outcome.note is None and outcome.arrived is True
     assert outcome.arrival_distance == pytest.approx(0.05, abs=1e-12)
     assert outcome.arrival_distance < ARRIVAL_DISTANCE
-    # The trapezoid in closed form: g(q0) over [0, M T], the ridge's g over [M T, N T].
-    indices = evaluate_indices(task.problem.kinematics.at(task.q0), task.problem.constraint)
-    a_k, a_r = task.weights
-    g0 = a_k * indices.w_k + a_r * indices.w_r
-    T = task.period
-    expected = g0 * STALL_KNOT * T + RIDGE_G * (N - STALL_KNOT) * T
-    assert outcome.estimate == pytest.approx(expected, rel=1e-9)
+    assert outcome.estimate == pytest.approx(closed_form(task), rel=1e-9)
+
+
+def test_whole_starts_go_to_the_best_figures_arrived_or_not():
+    def outcome(label, estimate, arrived):
+        return search_starts.StartOutcome(label, "p", None, 0.0, estimate=estimate, arrived=arrived)
+
+    families = [
+        Family(f"family-{i}", np.arange(2), np.zeros((2, 7)), np.zeros(2), 0.0, [])
+        for i in range(4)
+    ]
+    pairs = [(f, starts.Plan()) for f in families]
+    screened = [
+        outcome("family-0", 1.63, True),
+        outcome("family-1", 1.90, False),  # short of its ridge, the best figure
+        outcome("family-2", None, None),  # failed: no figure
+        outcome("family-3", 1.70, True),
+    ]
+    chosen = search_starts.choose_full(pairs, screened, 2)
+    assert [f.label for f, _ in chosen] == ["family-1", "family-3"]
 
 
 def test_the_distance_counts_only_the_joints_that_move_anything(task):
@@ -83,8 +111,8 @@ def test_the_distance_counts_only_the_joints_that_move_anything(task):
     active = np.ones(task.q0.size, bool)
     active[1] = False  # the joint that is off the ridge moves nothing here
     quiet = Family(family.label, family.knots, family.ridge, family.values, 0.0, [], active)
-    estimate, distance = starts.screening_estimate(task, prefix, quiet)
-    assert distance == 0.0 and estimate is not None
+    estimate, distance, arrived = starts.screening_estimate(task, prefix, quiet)
+    assert distance == 0.0 and arrived and estimate == starts.estimate_start(task, prefix, quiet)
 
 
 def test_the_ridges_from_one_knot_are_estimate_start_s_numbers(task):

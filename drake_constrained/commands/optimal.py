@@ -145,6 +145,8 @@ def _show_progress(info: dict) -> None:
         value = info["objective"] if info["objective"] is not None else info["estimate"]
         what = "estimate" if info["objective"] is None else "J"
         shown = f"{what} = {value:.10g}" if value is not None else "failed"
+        if info.get("note"):
+            shown += f" ({info['note']}: optimistic)"
         print(
             f"optimal: start {info['start']} ({info['plan']}): {shown} "
             f"({info['wall_time_s']:.0f} s)",

@@ -8,8 +8,9 @@ feasible trajectories the horizon optimiser polishes.
   shrinking climbs the indices greedily (:func:`reconfigured_start`, generalised).
 - :func:`plans`: the arrival plans tried per family; :func:`estimate_start`: a
   start's J once it sits on the family's ridge (a ranking figure), and
-  :func:`screening_estimate`: the same only for a start that arrived (within
-  0.15 rad of the ridge, the controller's threshold).
+  :func:`screening_estimate`: that figure and whether the start arrived (within
+  0.15 rad of the ridge, the controller's threshold; if not, the figure is
+  optimistic).
 - :func:`reconfigured_start`: the `reconfigured` start of ``optimal --start``.
 
 No file I/O here: a caller evaluates the starts where it likes (the command: on
@@ -321,18 +322,16 @@ def arrival_distance(theta: np.ndarray, family: Family, knot: int) -> float:
 
 def screening_estimate(
     task: HorizonTask, prefix: np.ndarray, family: Family, limit: float = ARRIVAL_DISTANCE
-) -> tuple[float | None, float]:
+) -> tuple[float, float, bool]:
     """(the :func:`estimate_start` of a start screened up to its arrival, the
-    :func:`arrival_distance` [rad] of its last knot): the estimate only when the
-    start arrived (within ``limit`` [rad] of the ridge), else ``None``. A start
-    that stalled away from its family's ridge (the tube or the limits in the way:
-    its greedy climb then goes elsewhere) is not credited with that ridge; a
-    start that ran to the end of the task (M = N) is its own J whatever the
-    distance."""
+    :func:`arrival_distance` [rad] of its last knot, whether it arrived: within
+    ``limit`` [rad] of the ridge, or ran to the end of the task, M = N, where the
+    figure is its own J). For a start that stalled away from the ridge (the tube,
+    the limits or the torque rows in the way) the figure credits a ridge it did not
+    reach: an optimistic rank, which only the whole start can confirm."""
     distance = arrival_distance(prefix[-1], family, len(prefix) - 1)
-    if len(prefix) - 1 < task.N and not distance <= limit:
-        return None, distance
-    return estimate_start(task, prefix, family), distance
+    arrived = len(prefix) - 1 >= task.N or distance <= limit
+    return estimate_start(task, prefix, family), distance, arrived
 
 
 def ridge_after(task: HorizonTask, M: int, family: Family) -> float:

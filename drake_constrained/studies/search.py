@@ -205,6 +205,7 @@ def global_search(
         if screening is not None:
             outcome.estimate = screening.estimate
             outcome.arrival_distance = screening.arrival_distance
+            outcome.arrived, outcome.note = screening.arrived, screening.note
     outcomes += full
     outcomes += [
         o for o in screened if (o.family, o.plan) not in {(f.family, f.plan) for f in full}

@@ -34,8 +34,11 @@ class StartOutcome:
     theta: np.ndarray | None = None
     estimate: float | None = None  # of the screening (arrival, then the ridge)
     #: The screened start's last knot's distance to its family's ridge [rad]
-    #: (horizon.starts.arrival_distance); beyond 0.15 rad it has no estimate.
+    #: (horizon.starts.arrival_distance); beyond 0.15 rad it did not arrive and its
+    #: estimate credits a ridge it never reached.
     arrival_distance: float | None = None
+    arrived: bool | None = None
+    note: str | None = None  # what the screening saw (a stall short of the ridge)
 
     def key(self) -> str:
         return f"{self.family}|{self.plan}"
@@ -47,8 +50,10 @@ class StartOutcome:
             "objective": self.objective,
             "estimate": self.estimate,
             "arrival_distance": self.arrival_distance,
+            "arrived": self.arrived,
             "wall_time_s": self.wall_time_s,
             "error": self.error,
+            "note": self.note,
         }
         if sqp_objective and self.objective is not None:
             out["gain_over_sqp"] = self.objective / sqp_objective - 1.0
@@ -96,9 +101,8 @@ def evaluate_start(
 ) -> StartOutcome:
     """The start of ``family`` by ``plan`` and its J; ``screen``: only up to its
     arrival, with :func:`~drake_constrained.horizon.starts.screening_estimate`'s
-    figure (``objective`` None): a start that did not arrive within 0.15 rad of
-    the ridge has none (``error`` says how far it stalled, and when), so it is
-    not chosen for a whole start by its family's ridge."""
+    figure (``objective`` None) and whether it arrived within 0.15 rad of the ridge
+    (``note`` says how far it stalled, and when, if not)."""
     started = time.perf_counter()
     try:
         theta = starts.reconfiguring_start(task, reference, family, plan, until_arrival=screen)
@@ -107,21 +111,19 @@ def evaluate_start(
             family.label, plan.label, None, time.perf_counter() - started, str(error)
         )
     if screen:
-        # Scored by its family's ridge only if it got there: a start stalled away
-        # from it climbs elsewhere (docs/reconfigure.md, case II behind the servo).
-        estimate, distance = starts.screening_estimate(task, theta, family)
-        error = None
-        if estimate is None:
-            stalled = (len(theta) - 1) * task.period
-            error = f"not arrived: {distance:.3g} rad from the ridge at {stalled:g} s"
+        estimate, distance, arrived = starts.screening_estimate(task, theta, family)
+        stalled = (len(theta) - 1) * task.period
         return StartOutcome(
             family.label,
             plan.label,
             None,
             time.perf_counter() - started,
-            error,
             estimate=estimate,
             arrival_distance=distance,
+            arrived=arrived,
+            note=None
+            if arrived
+            else f"not arrived: {distance:.3g} rad from the ridge at {stalled:g} s",
         )
     if not check_feasibility(task, theta).ok:
         return StartOutcome(
@@ -138,7 +140,11 @@ def evaluate_start(
 
 def choose_full(pairs: list, screened: list[StartOutcome], full_starts: int) -> list:
     """The best plan of each of the ``full_starts`` families with the best screening
-    estimates (an estimate ranks families well, plans less so)."""
+    estimates (an estimate ranks families well, plans less so). A start that did not
+    arrive is ranked by its optimistic figure all the same: the whole start's own J
+    is what counts, and a stall short of a ridge the greedy climb then reaches (case
+    I's kinematic ``family-1``, 0.3 rad short at 6.6 s) is the global optimum's
+    family."""
     order = sorted(
         (i for i, o in enumerate(screened) if o.estimate is not None),
         key=lambda i: -screened[i].estimate,
@@ -176,6 +182,7 @@ def run_starts(task, sqp_theta, settings, map_fn, store, started, progress):
                         "screen": screen,
                         "objective": outcome.objective,
                         "estimate": outcome.estimate,
+                        "note": outcome.note,
                         "wall_time_s": time.perf_counter() - started,
                     }
                 )
