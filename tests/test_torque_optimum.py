@@ -16,6 +16,7 @@ from pydrake.autodiffutils import ExtractGradient, ExtractValue, InitializeAutoD
 from pydrake.multibody.tree import MultibodyForces
 
 from drake_constrained.cli import run
+from drake_constrained.errors import ValidationError
 from drake_constrained.horizon.optimiser import optimise
 from drake_constrained.horizon.program import WindowProgram
 from drake_constrained.horizon.task import HorizonTask, check_feasibility, objective
@@ -182,6 +183,37 @@ def test_short_window_servo_rows_hold_the_request_where_the_sqp_breaks_it():
         _, tau = _drake(arm, theta[k], u_prev, GAIN * (u - u_prev) / (1 - r))
         assert np.all(np.abs(tau) <= (1 - TORQUE_MARGIN) * limits * (1 + 1e-6))
     assert objective(task, theta) <= objective(dataclasses.replace(task, torque=None), theta)
+
+
+def test_without_gravity_rows_only_the_request_binds(arm):
+    """``gravity_margin=None`` (experiments/torque_continuation.py's ``request``
+    levels): no gravity rows in a window, gravity read against the limits themselves,
+    the request's rows as with them; a margin of 0 reads gravity against the limits
+    (Drake's double plant) and the bad margins are refused."""
+    scenario, task = _task(0.05)
+    theta = simulate(scenario=scenario).theta
+    model = dataclasses.replace(task.torque, gravity_margin=None)
+    bare = dataclasses.replace(task, torque=model)
+
+    def rows_named(t, prefix):
+        program = WindowProgram(t, theta, 1, t.N).program
+        return sum(
+            c.evaluator().get_description().startswith(prefix) for c in program.GetAllConstraints()
+        )
+
+    assert rows_named(task, "gravity_") == task.N and rows_named(bare, "gravity_") == 0
+    assert rows_named(bare, "request_") == rows_named(task, "request_") > 0
+    with_rows, without = check_feasibility(task, theta), check_feasibility(bare, theta)
+    assert with_rows.gravity > 0 and without.gravity == 0.0
+    assert without.request == with_rows.request
+    at_limit = TorqueRows(arm, KnotTorque("servo", GAIN, DT, gravity_margin=0.0), T)
+    for seed in range(2):
+        q = _knots(arm, seed)[1]
+        g, _ = _drake(arm, q, np.zeros(arm.n), np.zeros(arm.n))
+        assert at_limit.gravity(q)[0] == pytest.approx(g / at_limit.limits, abs=1e-12)
+    for kind, margin in (("gravity", None), ("servo", 1.0), ("servo", -0.1)):
+        with pytest.raises(ValidationError, match="gravity_margin"):
+            KnotTorque(kind, GAIN, DT, gravity_margin=margin)
 
 
 @pytest.mark.parametrize(

@@ -268,14 +268,14 @@ class WindowProgram:
         )
 
     def _add_torque_rows(self, prog, X, coupled: bool, bound: float = 1.0) -> None:
-        """Gravity's rows at every knot of the window and (``servo``, coupled) the
-        request's of every command k = first - 1 .. last (the knots around the window
-        held at the trajectory), as ratios within [-1, 1]
+        """Gravity's rows at every knot of the window (unless the model has none) and
+        (``servo``, coupled) the request's of every command k = first - 1 .. last (the
+        knots around the window held at the trajectory), as ratios within [-1, 1]
         (:mod:`~drake_constrained.horizon.torque`)."""
         task, first, last = self.task, self.first, self.last
         rows = knot_rows(task.problem.arm, task.torque, task.period)
         ones = np.full(rows.size, bound)
-        for i in range(last - first + 1):
+        for i in range(last - first + 1 if task.torque.gravity_rows else 0):
             prog.AddConstraint(
                 self._gravity_rows(rows, first + i),
                 -ones,

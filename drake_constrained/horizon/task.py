@@ -267,12 +267,15 @@ def check_feasibility(task: HorizonTask, theta: np.ndarray) -> Feasibility:
 def torque_ratios(task: HorizonTask, theta: np.ndarray) -> tuple[float, float]:
     """(max |g| / gravity bound over knots 1..N, max |tau| / request bound over the
     commands k = 0..N-1; k = 0 only from rest) of ``theta`` (N + 1, n); (0, 0)
-    without torque rows (:mod:`~drake_constrained.horizon.torque`)."""
+    without torque rows, gravity's 0 without its rows
+    (:mod:`~drake_constrained.horizon.torque`)."""
     model = task.torque
     if model is None:
         return 0.0, 0.0
     rows = knot_rows(task.problem.arm, model, task.period)
-    gravity = max((float(np.abs(rows.gravity(q)[0]).max()) for q in theta[1:]), default=0.0)
+    gravity = 0.0
+    if model.gravity_rows:
+        gravity = max((float(np.abs(rows.gravity(q)[0]).max()) for q in theta[1:]), default=0.0)
     request = 0.0
     if model.request:
         for k in range(0 if model.from_rest else 1, len(theta) - 1):

@@ -57,6 +57,10 @@ class KnotTorque:
         effort_limit_scale: the scale the loop applies to the model's limits.
         from_rest: the task's knot 0 is the run's start (v = 0 before it); False for
             a piece of a task (its knot 0's request needs the knot before it: skipped).
+        gravity_margin: the fraction of each limit gravity's rows leave free (the
+            per-step controllers' :data:`GRAVITY_MARGIN`); None: no gravity rows,
+            the request's alone (``servo`` only: what the plant itself needs, since
+            gravity may pass a limit in a transient the request stays within).
     """
 
     kind: str
@@ -64,6 +68,7 @@ class KnotTorque:
     time_step: float
     effort_limit_scale: float = 1.0
     from_rest: bool = True
+    gravity_margin: float | None = GRAVITY_MARGIN
 
     def __post_init__(self):
         if self.kind not in TORQUE_KINDS[1:]:
@@ -74,6 +79,18 @@ class KnotTorque:
             raise ValidationError(
                 "internal_loop.effort_limit_scale", self.effort_limit_scale, "a scale > 0"
             )
+        if self.gravity_margin is None:
+            if self.kind != "servo":
+                raise ValidationError(
+                    "gravity_margin", None, "a fraction in [0, 1) (None only with servo)"
+                )
+        elif not 0.0 <= self.gravity_margin < 1.0:
+            raise ValidationError("gravity_margin", self.gravity_margin, "a fraction in [0, 1)")
+
+    @property
+    def gravity_rows(self) -> bool:
+        """Whether gravity's rows are on (every kind but ``servo`` without them)."""
+        return self.gravity_margin is not None
 
     @property
     def request(self) -> bool:
@@ -116,7 +133,8 @@ class TorqueRows:
         #: The limited actuators and their limits [N m].
         self.rows = np.flatnonzero(np.isfinite(limits))
         self.limits = limits[self.rows]
-        self.gravity_bound = (1.0 - GRAVITY_MARGIN) * self.limits
+        # Without gravity's rows its ratios are read against the limits themselves.
+        self.gravity_bound = (1.0 - (model.gravity_margin or 0.0)) * self.limits
         self.request_bound = (1.0 - TORQUE_MARGIN) * self.limits
         self._to_actuation = np.linalg.pinv(plant.MakeActuationMatrix())[self.rows]
         self._plant = plant.ToAutoDiffXd()
@@ -149,7 +167,8 @@ class TorqueRows:
 
     def gravity(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(g(q) / gravity bound, its gradient in q (rows, n)): the servo's gravity
-        term -B^+ tau_g(q) [N m] over (1 - GRAVITY_MARGIN) limit."""
+        term -B^+ tau_g(q) [N m] over (1 - gravity_margin) limit (the limit
+        itself without gravity's rows)."""
         q = np.asarray(q, dtype=float)
         self._state(InitializeAutoDiff(q).reshape(-1), q.size)
         tau_g = self._plant.CalcGravityGeneralizedForces(self._context)

@@ -1,0 +1,219 @@
+"""The kinematic global optimum carried into the torque rows, one level at a time.
+
+    nice .venv/bin/drake-constrained optimal --scenario CASE --alpha A --workers 2 \
+        --no-plots --out RUNS/kin_CASE_aA
+    nice .venv/bin/python experiments/torque_continuation.py --scenario CASE --alpha A \
+        --start RUNS/kin_CASE_aA/checkpoint.npz \
+        --levels request@1.5,request@1.2,request@1,0@1,0.05@1 \
+        --out experiments/results/torque_continuation_CASE_aA
+
+The global search under ``--torque servo`` builds its starts greedily, step by step,
+and none of them reaches the families the kinematic optimum uses
+(docs/reconfigure.md, "With the braking start"). This asks the other way round:
+start from the kinematic optimum itself and deform it into the torque rows by
+continuation, so that the journey is planned over the whole task at once. A level
+``M@S`` is the torque program (horizon/torque.py) with gravity's margin M
+(``request``: no gravity rows, only the servo's request within 0.995 of each limit,
+what the plant itself needs) and the effort limits scaled by S. Each level is
+:func:`~drake_constrained.horizon.optimiser.optimise` (overlapping IPOPT windows,
+the polish's) from the previous level's trajectory, feasible or not, the first from
+``--start``.
+
+Per level: whether a feasible trajectory was found, its J and J over the kinematic
+optimum's (``--start``'s), the worst of every row on the full grid, gravity and the
+request as ratios of the unscaled limits from Drake's double plant
+(experiments/torque_optimum.py's ``drake_check``, independent of horizon/torque.py),
+and the largest joint distance to the kinematic optimum at a few times (does it
+keep the family?). Each level's trajectory goes to ``OUT/level_K.npz`` and the
+table to ``OUT.json`` / ``OUT.txt`` as soon as the level ends.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+from drake_constrained.horizon.optimiser import optimise
+from drake_constrained.horizon.task import HorizonTask, check_feasibility, objective
+from drake_constrained.horizon.torque import KnotTorque
+from drake_constrained.laws.problem import ControlProblem
+from drake_constrained.laws.servo_torque import GRAVITY_MARGIN, TORQUE_MARGIN
+from drake_constrained.maths.robot import load_arm
+from drake_constrained.results import write_json, write_npz
+from drake_constrained.scenario import load_scenario
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from torque_optimum import drake_check  # noqa: E402  (Drake's double plant, not horizon/torque.py)
+
+#: Times [s] at which the distance to the kinematic optimum is reported.
+DISTANCE_TIMES = (2.0, 5.0, 10.0, 20.0, 40.0)
+
+
+@dataclasses.dataclass(frozen=True)
+class Level:
+    """Gravity's margin (None: no gravity rows) and the effort limits' scale."""
+
+    gravity_margin: float | None
+    scale: float
+
+    @classmethod
+    def parse(cls, text: str) -> Level:
+        margin, _, scale = text.partition("@")
+        try:
+            level = cls(None if margin == "request" else float(margin), float(scale or 1.0))
+        except ValueError:
+            raise SystemExit(
+                f"--levels: {text!r} is not MARGIN@SCALE (MARGIN a number or request)"
+            ) from None
+        if not level.scale > 0:
+            raise SystemExit(f"--levels: {text!r}: the scale must be > 0")
+        return level
+
+    @property
+    def label(self) -> str:
+        margin = "request" if self.gravity_margin is None else f"{self.gravity_margin:g}"
+        return f"{margin}@{self.scale:g}"
+
+
+def level_task(base: HorizonTask, loop, level: Level) -> HorizonTask:
+    model = KnotTorque(
+        "servo",
+        float(loop.servo_gain),
+        float(loop.time_step),
+        level.scale,
+        gravity_margin=level.gravity_margin,
+    )
+    return dataclasses.replace(base, torque=model)
+
+
+def physical_ratios(arm, theta, loop, period: float, scale: float) -> dict:
+    """Gravity's and the request's largest share of the *unscaled* limits (Drake's
+    double plant): ``drake_check`` reads them against (1 - margin) scale limit."""
+    scaled = dataclasses.replace(loop, effort_limit_scale=scale)
+    check = drake_check(arm, theta, scaled, period)
+    return {
+        "gravity_of_limit": check["gravity_ratio"] * (1 - GRAVITY_MARGIN) * scale,
+        "request_of_limit": check["request_ratio"] * (1 - TORQUE_MARGIN) * scale,
+    }
+
+
+def distances(theta: np.ndarray, reference: np.ndarray, period: float) -> dict:
+    """The largest joint distance [rad] to ``reference`` at :data:`DISTANCE_TIMES`."""
+    out = {}
+    for t in DISTANCE_TIMES:
+        n = int(round(t / period))
+        if n < len(theta):
+            out[f"{t:g}"] = float(np.abs(theta[n] - reference[n]).max())
+    return out
+
+
+def table(rows: list[dict]) -> str:
+    lines = [
+        "| level | feasible | J | / kinematic | tube | speed | gravity / limit | request / limit "
+        "| distance at 2, 5, 10, 20, 40 s [rad] | wall [s] |",
+        "|---|---|---:|---:|---:|---:|---:|---:|---|---:|",
+    ]
+    for r in rows:
+        d = ", ".join(f"{v:.3g}" for v in r["distance_to_kinematic"].values())
+        lines.append(
+            f"| {r['level']} | {r['feasible']} | {r['objective']:.6f} | {r['of_kinematic']:.4f} "
+            f"| {r['tube']:.6f} | {r['speed']:.6f} | {r['gravity_of_limit']:.4f} "
+            f"| {r['request_of_limit']:.4f} | {d} | {r['wall_time_s']:.0f} |"
+        )
+    return "\n".join(lines)
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--scenario", default="case1")
+    parser.add_argument("--alpha", type=float, default=0.5)
+    parser.add_argument("--duration", type=float, help="[s] (default: the scenario's)")
+    parser.add_argument("--start", type=Path, required=True, help="a checkpoint.npz (theta)")
+    parser.add_argument("--levels", required=True, help="MARGIN@SCALE,... (MARGIN or request)")
+    parser.add_argument("--window", type=int, default=300, help="knots per IPOPT window")
+    parser.add_argument("--time-limit", type=float, default=900.0, help="per level [s]")
+    parser.add_argument("--out", type=Path, required=True, help="OUT.json, OUT.txt, OUT/")
+    args = parser.parse_args(argv)
+    levels = [Level.parse(text) for text in args.levels.split(",") if text]
+
+    overrides = {"controller.kind": "sqp", "controller.alpha": args.alpha}
+    if args.duration is not None:
+        overrides["duration"] = args.duration
+    scenario = load_scenario(args.scenario, overrides)
+    arm = load_arm(scenario.robot)
+    problem = ControlProblem.create(arm, scenario.constraint, scenario.q0)
+    base = HorizonTask.from_scenario(scenario, problem)
+    reference = np.load(args.start)["theta"]
+    if reference.shape != (base.N + 1, arm.n):
+        raise SystemExit(
+            f"--start: theta of shape {reference.shape}, the task needs ({base.N + 1}, {arm.n})"
+        )
+    kinematic = objective(base, reference)
+    loop = scenario.internal_loop
+    args.out.mkdir(parents=True, exist_ok=True)
+    print(f"kinematic J = {kinematic:.7f} ({args.start})", flush=True)
+
+    rows, theta = [], reference
+    for k, level in enumerate(levels):
+        task = level_task(base, loop, level)
+        started = time.perf_counter()
+
+        def progress(info, label=level.label, started=started):
+            if "sweep" in info:
+                print(
+                    f"  {label}: sweep {info['sweep']} window {info['window']} "
+                    f"code {info['solver_code']} feasible {info['feasible']} "
+                    f"J {info['objective']} ({time.perf_counter() - started:.0f} s)",
+                    flush=True,
+                )
+
+        solution = optimise(
+            task, theta, window=args.window, time_limit=args.time_limit, progress=progress
+        )
+        theta = solution.theta
+        feasible = solution.status != "failed"
+        check = check_feasibility(task, theta)
+        row = {
+            "level": level.label,
+            "gravity_margin": level.gravity_margin,
+            "scale": level.scale,
+            "feasible": feasible,
+            "status": solution.status,
+            "objective": objective(task, theta),
+            "of_kinematic": objective(task, theta) / kinematic,
+            "tube": check.tube,
+            "residual_m": check.residual,
+            "speed": check.speed,
+            "limits_rad": check.limits,
+            "gravity_rows": check.gravity,
+            "request_rows": check.request,
+            **physical_ratios(arm, theta, loop, task.period, level.scale),
+            "distance_to_kinematic": distances(theta, reference, task.period),
+            "sweeps": solution.sweeps,
+            "windows": solution.windows,
+            "wall_time_s": time.perf_counter() - started,
+        }
+        rows.append(row)
+        write_npz(args.out / f"level_{k}.npz", {"theta": theta, "level": level.label})
+        summary = {
+            "scenario": args.scenario,
+            "alpha": args.alpha,
+            "start": str(args.start),
+            "kinematic_objective": kinematic,
+            "levels": rows,
+        }
+        write_json(args.out.with_suffix(".json"), summary)
+        args.out.with_suffix(".txt").write_text(table(rows) + "\n")
+        print(json.dumps(row), flush=True)
+    print(table(rows))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
