@@ -25,6 +25,7 @@ from drake_constrained.laws.servo_torque import GRAVITY_MARGIN, TORQUE_MARGIN, S
 from drake_constrained.maths.robot import load_arm
 from drake_constrained.scenario import load_scenario
 from drake_constrained.simulation import simulate
+from drake_constrained.studies.search_polish import polish
 
 GAIN, DT, T = 100.0, 0.001, 0.01
 
@@ -183,6 +184,22 @@ def test_short_window_servo_rows_hold_the_request_where_the_sqp_breaks_it():
         _, tau = _drake(arm, theta[k], u_prev, GAIN * (u - u_prev) / (1 - r))
         assert np.all(np.abs(tau) <= (1 - TORQUE_MARGIN) * limits * (1 + 1e-6))
     assert objective(task, theta) <= objective(dataclasses.replace(task, torque=None), theta)
+
+
+def test_polish_keeps_the_requests_at_its_windows_junctions():
+    """A window's knots are read by the commands one knot outside it: the program
+    holds the request of command last + 1 and the polish checks the junctions that
+    far. 0.4 s of case I at alpha = 1, 16-knot windows: the polish used to accept a
+    window whose next command asked 1.21 of its bound."""
+    scenario, task = _task(0.4, alpha=1.0)
+    start = optimise(task, simulate(scenario=scenario).theta, window=40)
+    assert start.feasibility.ok
+    program = WindowProgram(task, start.theta, 10, 20).program
+    names = {c.evaluator().get_description() for c in program.GetAllConstraints()}
+    assert {"request_9", "request_21"} <= names and "request_22" not in names
+    solution = polish(task, start.theta, window=16, max_sweeps=3)
+    assert check_feasibility(task, solution.theta).ok
+    assert solution.objective >= start.objective
 
 
 def test_without_gravity_rows_only_the_request_binds(arm):

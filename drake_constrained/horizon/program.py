@@ -269,9 +269,9 @@ class WindowProgram:
 
     def _add_torque_rows(self, prog, X, coupled: bool, bound: float = 1.0) -> None:
         """Gravity's rows at every knot of the window (unless the model has none) and
-        (``servo``, coupled) the request's of every command k = first - 1 .. last (the
-        knots around the window held at the trajectory), as ratios within [-1, 1]
-        (:mod:`~drake_constrained.horizon.torque`)."""
+        (``servo``, coupled) the request's of every command that involves one of its
+        knots, k = first - 1 .. last + 1 (the knots around the window held at the
+        trajectory), as ratios within [-1, 1] (:mod:`~drake_constrained.horizon.torque`)."""
         task, first, last = self.task, self.first, self.last
         rows = knot_rows(task.problem.arm, task.torque, task.period)
         ones = np.full(rows.size, bound)
@@ -286,7 +286,9 @@ class WindowProgram:
         if not (coupled and task.torque.request):
             return
         start = 0 if task.torque.from_rest else 1
-        for k in range(max(start, first - 1), min(last, task.N - 1) + 1):
+        # Command k reads knots k - 1, k and k + 1, so last + 1's reads the window's
+        # last knot too.
+        for k in range(max(start, first - 1), min(last + 1, task.N - 1) + 1):
             knots = [j for j in (k - 1, k, k + 1) if j >= 0]
             free = [j for j in knots if first <= j <= last]
             prog.AddConstraint(

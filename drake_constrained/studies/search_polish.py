@@ -81,7 +81,10 @@ def polish(
             if np.all(np.isfinite(x)):
                 candidate = theta.copy()
                 candidate[first : last + 1] = x
-                lo, hi = first - 1, min(N, last + 1)
+                # The junctions: a step on either side, and with the servo's
+                # request rows the commands one knot further out (optimise's reach).
+                reach = 2 if task.torque is not None and task.torque.request else 1
+                lo, hi = max(0, first - reach), min(N, last + reach)
                 gain = window_objective(task, candidate, first, last) - window_objective(
                     task, theta, first, last
                 )
