@@ -148,12 +148,17 @@ class InternalLoopSettings:
             tau_g(q) (``dynamic``; ``dynamic-python`` without C(q, v) v).
         effort_limit_scale: the servo clips tau at this multiple of the model's
             effort limits (1: the real arm's; a large value, e.g. 1000, lifts them).
+        gravity_margin: behind Drake's servo, the fraction of each (scaled) effort
+            limit that gravity alone leaves free in the per-step optimisers' gravity
+            rows, their family search's slices and ``optimal --torque``'s knots
+            (:mod:`~.laws.servo_torque`; the request's own margin stays 0.005).
     """
 
     kind: str = "ideal"
     time_step: float = 0.001
     servo_gain: float = 100.0
     effort_limit_scale: float = 1.0
+    gravity_margin: float = 0.05
 
 
 @dataclass(frozen=True)
@@ -445,6 +450,12 @@ def validate(s: Scenario) -> None:
         "internal_loop.effort_limit_scale",
         loop.effort_limit_scale,
         "a factor > 0 on the model's effort limits",
+    )
+    _require(
+        0.0 <= loop.gravity_margin < 1.0,
+        "internal_loop.gravity_margin",
+        loop.gravity_margin,
+        "a fraction in [0, 1) of each effort limit",
     )
     for name in ("tracking_error", "constraint_residual"):
         value = getattr(s.stop, name)

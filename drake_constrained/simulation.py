@@ -193,6 +193,7 @@ def build_diagram(
             loop_settings.servo_gain,
             loop_settings.time_step,
             effort_limit_scale=loop_settings.effort_limit_scale,
+            gravity_margin=loop_settings.gravity_margin,
         )
     if (
         dynamic

@@ -2,7 +2,8 @@
 
     nice .venv/bin/python experiments/reconfigure.py [--cases case1,case2] \
         [--alphas 0,0.5,1] [--loops ideal,dynamic] [--methods sqp-daqp,qp] \
-        [--duration 40] [--effort-limit-scale 1] [--json experiments/results/reconfigure.json]
+        [--duration 40] [--effort-limit-scale 1] [--gravity-margin 0.05] \
+        [--modes off,auto] [--json experiments/results/reconfigure.json]
 
 For each case, alpha, internal loop and method (``sqp-daqp``: the SQP on our
 daqp SQP, ``sqp``: SNOPT, ``qp``): the run with ``controller.reconfigure: off``
@@ -44,7 +45,14 @@ METHODS = {
 
 
 def run(
-    case: str, alpha: float, loop: str, method: str, mode: str, duration: float, scale: float = 1.0
+    case: str,
+    alpha: float,
+    loop: str,
+    method: str,
+    mode: str,
+    duration: float,
+    scale: float = 1.0,
+    gravity_margin: float | None = None,
 ) -> dict:
     overrides = {
         **METHODS[method],
@@ -55,6 +63,8 @@ def run(
     }
     if scale != 1.0:
         overrides["internal_loop.effort_limit_scale"] = scale
+    if gravity_margin is not None:
+        overrides["internal_loop.gravity_margin"] = gravity_margin
     scenario = load_scenario(case, overrides)
     start = time.perf_counter()
     s = simulate(scenario=scenario).summary
@@ -68,6 +78,7 @@ def run(
         "method": method,
         "reconfigure": mode,
         "effort_limit_scale": scale,
+        "gravity_margin": scenario.internal_loop.gravity_margin,
         "J": J,
         "W_k": s.W_k,
         "W_r": s.W_r,
@@ -127,6 +138,12 @@ def main(argv=None) -> int:
     parser.add_argument(
         "--effort-limit-scale", type=float, default=1.0, help="internal_loop.effort_limit_scale"
     )
+    parser.add_argument(
+        "--gravity-margin",
+        type=float,
+        help="internal_loop.gravity_margin (default the scenario's, 0.05)",
+    )
+    parser.add_argument("--modes", default="off,auto", help="controller.reconfigure values")
     parser.add_argument("--json", default="experiments/results/reconfigure.json")
     args = parser.parse_args(argv)
     for method in args.methods.split(","):
@@ -139,7 +156,7 @@ def main(argv=None) -> int:
         for alpha in (float(a) for a in args.alphas.split(",")):
             for loop in args.loops.split(","):
                 for method in args.methods.split(","):
-                    for mode in ("off", "auto"):
+                    for mode in args.modes.split(","):
                         rows.append(
                             run(
                                 case,
@@ -149,6 +166,7 @@ def main(argv=None) -> int:
                                 mode,
                                 args.duration,
                                 args.effort_limit_scale,
+                                args.gravity_margin,
                             )
                         )
                         r = rows[-1]

@@ -40,13 +40,23 @@ from pathlib import Path
 import numpy as np
 
 from drake_constrained.horizon.optimiser import optimise
-from drake_constrained.horizon.task import HorizonTask, check_feasibility, objective
-from drake_constrained.horizon.torque import KnotTorque
+from drake_constrained.horizon.program import WindowProgram, window_bounds
+from drake_constrained.horizon.task import (
+    SPEED_TOLERANCE,
+    TORQUE_TOLERANCE,
+    HorizonTask,
+    check_feasibility,
+    objective,
+    restrict,
+)
+from drake_constrained.horizon.torque import KnotTorque, knot_rows
 from drake_constrained.laws.problem import ControlProblem
 from drake_constrained.laws.servo_torque import GRAVITY_MARGIN, TORQUE_MARGIN
 from drake_constrained.maths.robot import load_arm
 from drake_constrained.results import write_json, write_npz
 from drake_constrained.scenario import load_scenario
+from drake_constrained.solvers import solver_code
+from drake_constrained.studies.search_polish import polish
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from torque_optimum import drake_check  # noqa: E402  (Drake's double plant, not horizon/torque.py)
@@ -90,6 +100,66 @@ def level_task(base: HorizonTask, loop, level: Level) -> HorizonTask:
         gravity_margin=level.gravity_margin,
     )
     return dataclasses.replace(base, torque=model)
+
+
+def violated(task: HorizonTask, theta: np.ndarray) -> np.ndarray:
+    """(N + 1,) bool: the knots where a row of the program is broken (tube, plane,
+    limits or gravity at the knot; the speed of a step, or the request of a
+    command, that starts or ends there), by check_feasibility's tolerances."""
+    rows = knot_rows(task.problem.arm, task.torque, task.period)
+    bad = np.zeros(len(theta), bool)
+    for n in range(1, len(theta)):
+        bad[n] = not check_feasibility(restrict(task, n, n), theta[n : n + 1]).ok
+    steps = np.abs(np.diff(theta, axis=0)) / (task.period * task.speed)
+    fast = np.flatnonzero(steps.max(axis=1) > 1 + SPEED_TOLERANCE)
+    bad[fast] = bad[fast + 1] = True
+    for k in range(len(theta) - 1):
+        before = theta[k - 1] if k else None
+        if np.abs(rows.request(before, theta[k], theta[k + 1])[0]).max() > 1 + TORQUE_TOLERANCE:
+            bad[max(k - 1, 0) : k + 2] = True
+    return bad
+
+
+def repair(task: HorizonTask, theta: np.ndarray, window: int, time_limit: float, progress):
+    """Windows only where the rows are broken (and one window's reach around), each
+    solve taken, until the whole grid is feasible; then :func:`polish` over the same
+    windows. The rest of the trajectory is held: it is the kinematic optimum's
+    where the rows hold, which no torque row can improve on."""
+    started = time.perf_counter()
+    theta = np.array(theta, dtype=float)
+    N = task.N
+    windows = window_bounds(N, window, window // 4)
+    touched = np.zeros(N + 1, bool)
+    for sweep in range(1, 50):
+        bad = violated(task, theta)
+        if not bad.any():
+            break
+        todo = [(a, b) for a, b in windows if bad[max(0, a - 2) : b + 3].any()]
+        for first, last in todo:
+            left = time_limit - (time.perf_counter() - started)
+            if left <= 0:
+                return theta, touched, "time_limit"
+            x, result = WindowProgram(task, theta, first, last).solve("ipopt", time_limit=left)
+            touched[first : last + 1] = True
+            if np.all(np.isfinite(x)):
+                theta[first : last + 1] = x
+            progress(
+                {
+                    "sweep": sweep,
+                    "window": [first, last],
+                    "solver_code": solver_code(result),
+                    "feasible": None,
+                    "objective": None,
+                }
+            )
+    if not check_feasibility(task, theta).ok:
+        return theta, touched, "failed"
+    left = time_limit - (time.perf_counter() - started)
+    if left > 0 and touched.any():
+        theta = polish(
+            task, theta, window=window, only=touched, time_limit=left, progress=progress
+        ).theta
+    return theta, touched, "repaired"
 
 
 def physical_ratios(arm, theta, loop, period: float, scale: float) -> dict:
@@ -138,6 +208,12 @@ def main(argv=None) -> int:
     parser.add_argument("--levels", required=True, help="MARGIN@SCALE,... (MARGIN or request)")
     parser.add_argument("--window", type=int, default=300, help="knots per IPOPT window")
     parser.add_argument("--time-limit", type=float, default=900.0, help="per level [s]")
+    parser.add_argument(
+        "--repair",
+        action="store_true",
+        help="solve only the windows where a row is broken, then polish them "
+        "(default: optimise's sweeps over the whole task)",
+    )
     parser.add_argument("--out", type=Path, required=True, help="OUT.json, OUT.txt, OUT/")
     args = parser.parse_args(argv)
     levels = [Level.parse(text) for text in args.levels.split(",") if text]
@@ -173,18 +249,24 @@ def main(argv=None) -> int:
                     flush=True,
                 )
 
-        solution = optimise(
-            task, theta, window=args.window, time_limit=args.time_limit, progress=progress
-        )
-        theta = solution.theta
-        feasible = solution.status != "failed"
+        if args.repair:
+            theta, touched, status = repair(task, theta, args.window, args.time_limit, progress)
+            sweeps = windows = None
+            feasible = status == "repaired"
+        else:
+            solution = optimise(
+                task, theta, window=args.window, time_limit=args.time_limit, progress=progress
+            )
+            theta, status = solution.theta, solution.status
+            sweeps, windows = solution.sweeps, solution.windows
+            feasible = status != "failed"
         check = check_feasibility(task, theta)
         row = {
             "level": level.label,
             "gravity_margin": level.gravity_margin,
             "scale": level.scale,
             "feasible": feasible,
-            "status": solution.status,
+            "status": status,
             "objective": objective(task, theta),
             "of_kinematic": objective(task, theta) / kinematic,
             "tube": check.tube,
@@ -195,8 +277,8 @@ def main(argv=None) -> int:
             "request_rows": check.request,
             **physical_ratios(arm, theta, loop, task.period, level.scale),
             "distance_to_kinematic": distances(theta, reference, task.period),
-            "sweeps": solution.sweeps,
-            "windows": solution.windows,
+            "sweeps": sweeps,
+            "windows": windows,
             "wall_time_s": time.perf_counter() - started,
         }
         rows.append(row)

@@ -233,12 +233,35 @@ def test_without_gravity_rows_only_the_request_binds(arm):
             KnotTorque(kind, GAIN, DT, gravity_margin=margin)
 
 
+def test_the_loops_gravity_margin_reaches_every_gravity_row(arm):
+    """``internal_loop.gravity_margin``: the per-step SQP's gravity rows, its family
+    search's slices and the horizon program's knots all read it (default 0.05)."""
+    from drake_constrained.simulation import build_diagram
+    from drake_constrained.systems.controllers.reconfigure_plan import gravity_load
+
+    overrides = {
+        "controller.kind": "sqp",
+        "controller.solver": "sqp-daqp",
+        "internal_loop.kind": "dynamic",
+        "duration": 0.1,
+    }
+    for margin in (0.05, 0.01):
+        scenario = load_scenario("case1", {**overrides, "internal_loop.gravity_margin": margin})
+        torque = build_diagram(scenario).wiring.controller.law.servo_torque
+        assert torque.gravity_margin == margin
+        assert gravity_load(torque).bound == pytest.approx((1 - margin) * torque.limits)
+        model = HorizonTask.from_scenario(scenario, torque="servo").torque
+        rows = TorqueRows(arm, model, T)
+        assert rows.gravity_bound == pytest.approx((1 - margin) * rows.limits)
+
+
 @pytest.mark.parametrize(
     "argv, field",
     [
         (["--torque", "all"], "--torque"),
         (["--torque", "servo", "--internal-loop", "dynamic-python"], "internal_loop.kind"),
         (["--torque", "servo", "--set", "internal_loop.servo_gain=-1"], "servo_gain"),
+        (["--torque", "servo", "--set", "internal_loop.gravity_margin=1"], "gravity_margin"),
     ],
 )
 def test_bad_torque_settings_one_line_exit_2(tmp_path, capsys, argv, field):

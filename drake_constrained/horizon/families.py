@@ -90,7 +90,7 @@ class SliceLoad(NamedTuple):
     """A load every slice's configuration must keep: |load(q)| <= bound per row.
     ``load(q)`` -> (values (r,), their derivative (r, n)) in the bound's units
     (behind the servo: gravity's torque [N m] on the limited actuators, bound
-    (1 - GRAVITY_MARGIN) of their effort limits)."""
+    (1 - gravity_margin) of their effort limits)."""
 
     load: Callable[[np.ndarray], tuple[np.ndarray, np.ndarray]]
     bound: np.ndarray

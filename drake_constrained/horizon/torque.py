@@ -104,7 +104,8 @@ class KnotTorque:
     @classmethod
     def from_settings(cls, kind: str, internal_loop) -> KnotTorque | None:
         """The model of ``kind`` (None for ``off``) from the scenario's
-        ``internal_loop`` settings (its servo gain, step and effort-limit scale)."""
+        ``internal_loop`` settings (its servo gain, step, effort-limit scale and
+        gravity margin)."""
         if kind == "off":
             return None
         return cls(
@@ -112,6 +113,7 @@ class KnotTorque:
             float(internal_loop.servo_gain),
             float(internal_loop.time_step),
             float(internal_loop.effort_limit_scale),
+            gravity_margin=float(internal_loop.gravity_margin),
         )
 
 

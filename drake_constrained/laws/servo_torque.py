@@ -141,7 +141,11 @@ class ServoTorque:
         self.rows = np.flatnonzero(np.isfinite(limits))
         self.limits = limits[self.rows]
         self._bound = (1.0 - float(margin)) * self.limits
-        self._gravity_bound = (1.0 - float(gravity_margin)) * self.limits
+        #: The fraction of each limit gravity alone leaves free (the family search's
+        #: slices read it too: :func:`~drake_constrained.systems.controllers.
+        #: reconfigure_plan.gravity_load`).
+        self.gravity_margin = float(gravity_margin)
+        self._gravity_bound = (1.0 - self.gravity_margin) * self.limits
         self._to_actuation = np.linalg.pinv(plant.MakeActuationMatrix())[self.rows]
         others = np.setdiff1d(np.arange(plant.num_velocities()), arm.v_indices)
         if np.any(self._to_actuation[:, others]):

@@ -60,7 +60,7 @@ from drake_constrained.laws.problem import (
     lookahead_time,
     speed_limit,
 )
-from drake_constrained.laws.servo_torque import ServoTorque
+from drake_constrained.laws.servo_torque import GRAVITY_MARGIN, ServoTorque
 from drake_constrained.laws.settings import constructor_arguments, settings_for
 from drake_constrained.laws.step_problem import StepObjective, StepProblem, StepProblemView
 from drake_constrained.maths.path import PaperPath
@@ -337,7 +337,11 @@ class OptimiserSystem(StepProblemView, ControllerSystem):
     has_tube = True
 
     def predict_servo(
-        self, servo_gain: float, time_step: float, effort_limit_scale: float | None = None
+        self,
+        servo_gain: float,
+        time_step: float,
+        effort_limit_scale: float | None = None,
+        gravity_margin: float = GRAVITY_MARGIN,
     ) -> None:
         """Solve each step where the dynamic loop's servo takes the arm
         (:meth:`ControllerSystem.predict_servo`), with the look-ahead tube of
@@ -345,7 +349,8 @@ class OptimiserSystem(StepProblemView, ControllerSystem):
         is finite (and the law has a tube); with ``effort_limit_scale`` (the loop's
         scale on the model's limits) also the servo's request within those limits
         in every step (:mod:`~drake_constrained.laws.servo_torque`, laws that have
-        ``limit_torque``)."""
+        ``limit_torque``), gravity's static load within (1 - ``gravity_margin``) of
+        them."""
         super().predict_servo(servo_gain, time_step)
         lookahead = (
             lookahead_time(
@@ -362,6 +367,7 @@ class OptimiserSystem(StepProblemView, ControllerSystem):
                     servo_gain,
                     time_step,
                     effort_limit_scale,
+                    gravity_margin=gravity_margin,
                     horizon=lookahead,
                 )
             )

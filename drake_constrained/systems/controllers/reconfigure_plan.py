@@ -37,7 +37,6 @@ from drake_constrained.laws.reconfigure import (
     climbing_law,
     rollout,
 )
-from drake_constrained.laws.servo_torque import GRAVITY_MARGIN
 from drake_constrained.laws.step_problem import StepProblem
 
 
@@ -80,12 +79,12 @@ class ReconfigurationPlan:
 
 def gravity_load(torque) -> SliceLoad:
     """Gravity's torque within the servo's margin, as a constraint of the search's
-    slices: |tau_g(q)| <= (1 - GRAVITY_MARGIN) limit on each limited actuator [N m],
+    slices: |tau_g(q)| <= (1 - gravity_margin) limit on each limited actuator [N m],
     tau_g and its derivative as ``torque`` (a :class:`~drake_constrained.laws.
     servo_torque.ServoTorque`) computes them for its gravity rows (from Drake's
     plant), so the ridges are configurations the step's gravity rows allow."""
     # ServoTorque's own gravity term and derivative (private: read, not changed).
-    bound = (1.0 - GRAVITY_MARGIN) * torque.limits
+    bound = (1.0 - torque.gravity_margin) * torque.limits
     return SliceLoad(torque.gravity_and_derivative, bound, [None, None, None])
 
 
