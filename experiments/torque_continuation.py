@@ -244,7 +244,7 @@ def main(argv=None) -> int:
             if "sweep" in info:
                 print(
                     f"  {label}: sweep {info['sweep']} window {info['window']} "
-                    f"code {info['solver_code']} feasible {info['feasible']} "
+                    f"code {info.get('solver_code')} feasible {info.get('feasible')} "
                     f"J {info['objective']} ({time.perf_counter() - started:.0f} s)",
                     flush=True,
                 )
