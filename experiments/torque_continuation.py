@@ -59,7 +59,11 @@ from drake_constrained.solvers import solver_code
 from drake_constrained.studies.search_polish import polish
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from torque_optimum import drake_check  # noqa: E402  (Drake's double plant, not horizon/torque.py)
+from torque_optimum import (  # noqa: E402  (Drake's double plant, not horizon/torque.py)
+    KnotVelocities,
+    drake_check,
+    replay,
+)
 
 #: Times [s] at which the distance to the kinematic optimum is reported.
 DISTANCE_TIMES = (2.0, 5.0, 10.0, 20.0, 40.0)
@@ -120,7 +124,14 @@ def violated(task: HorizonTask, theta: np.ndarray) -> np.ndarray:
     return bad
 
 
-def repair(task: HorizonTask, theta: np.ndarray, window: int, time_limit: float, progress):
+def repair(
+    task: HorizonTask,
+    theta: np.ndarray,
+    window: int,
+    time_limit: float,
+    progress,
+    polished: bool = True,
+):
     """Windows only where the rows are broken (and one window's reach around), each
     solve taken, until the whole grid is feasible; then :func:`polish` over the same
     windows. The rest of the trajectory is held: it is the kinematic optimum's
@@ -155,7 +166,7 @@ def repair(task: HorizonTask, theta: np.ndarray, window: int, time_limit: float,
     if not check_feasibility(task, theta).ok:
         return theta, touched, "failed"
     left = time_limit - (time.perf_counter() - started)
-    if left > 0 and touched.any():
+    if polished and left > 0 and touched.any():
         theta = polish(
             task, theta, window=window, only=touched, time_limit=left, progress=progress
         ).theta
@@ -183,6 +194,13 @@ def distances(theta: np.ndarray, reference: np.ndarray, period: float) -> dict:
     return out
 
 
+def load_theta(path: Path, knots: int, n: int) -> np.ndarray:
+    theta = np.load(path)["theta"]
+    if theta.shape != (knots, n):
+        raise SystemExit(f"{path}: theta of shape {theta.shape}, the task needs ({knots}, {n})")
+    return theta
+
+
 def table(rows: list[dict]) -> str:
     lines = [
         "| level | feasible | J | / kinematic | tube | speed | gravity / limit | request / limit "
@@ -205,6 +223,12 @@ def main(argv=None) -> int:
     parser.add_argument("--alpha", type=float, default=0.5)
     parser.add_argument("--duration", type=float, help="[s] (default: the scenario's)")
     parser.add_argument("--start", type=Path, required=True, help="a checkpoint.npz (theta)")
+    parser.add_argument(
+        "--reference",
+        type=Path,
+        help="the kinematic optimum's checkpoint.npz J and distances are read against "
+        "(default --start)",
+    )
     parser.add_argument("--levels", required=True, help="MARGIN@SCALE,... (MARGIN or request)")
     parser.add_argument("--window", type=int, default=300, help="knots per IPOPT window")
     parser.add_argument("--time-limit", type=float, default=900.0, help="per level [s]")
@@ -213,6 +237,15 @@ def main(argv=None) -> int:
         action="store_true",
         help="solve only the windows where a row is broken, then polish them "
         "(default: optimise's sweeps over the whole task)",
+    )
+    parser.add_argument(
+        "--no-polish", action="store_true", help="--repair: stop once every row holds"
+    )
+    parser.add_argument(
+        "--replay",
+        action="store_true",
+        help="each feasible level at scale 1: its knots' velocities fed forward behind "
+        "Drake's servo (internal_loop.kind=dynamic), J, saturation, tube, speeds",
     )
     parser.add_argument("--out", type=Path, required=True, help="OUT.json, OUT.txt, OUT/")
     args = parser.parse_args(argv)
@@ -225,17 +258,14 @@ def main(argv=None) -> int:
     arm = load_arm(scenario.robot)
     problem = ControlProblem.create(arm, scenario.constraint, scenario.q0)
     base = HorizonTask.from_scenario(scenario, problem)
-    reference = np.load(args.start)["theta"]
-    if reference.shape != (base.N + 1, arm.n):
-        raise SystemExit(
-            f"--start: theta of shape {reference.shape}, the task needs ({base.N + 1}, {arm.n})"
-        )
+    reference = load_theta(args.reference or args.start, base.N + 1, arm.n)
+    start = load_theta(args.start, base.N + 1, arm.n)
     kinematic = objective(base, reference)
     loop = scenario.internal_loop
     args.out.mkdir(parents=True, exist_ok=True)
-    print(f"kinematic J = {kinematic:.7f} ({args.start})", flush=True)
+    print(f"kinematic J = {kinematic:.7f} ({args.reference or args.start})", flush=True)
 
-    rows, theta = [], reference
+    rows, theta = [], start
     for k, level in enumerate(levels):
         task = level_task(base, loop, level)
         started = time.perf_counter()
@@ -250,7 +280,9 @@ def main(argv=None) -> int:
                 )
 
         if args.repair:
-            theta, touched, status = repair(task, theta, args.window, args.time_limit, progress)
+            theta, touched, status = repair(
+                task, theta, args.window, args.time_limit, progress, not args.no_polish
+            )
             sweeps = windows = None
             feasible = status == "repaired"
         else:
@@ -281,6 +313,8 @@ def main(argv=None) -> int:
             "windows": windows,
             "wall_time_s": time.perf_counter() - started,
         }
+        if args.replay and feasible and level.scale == 1.0:
+            row["replay_feedforward"] = replay(scenario, arm, theta, KnotVelocities)
         rows.append(row)
         write_npz(args.out / f"level_{k}.npz", {"theta": theta, "level": level.label})
         summary = {
