@@ -22,6 +22,7 @@ import numpy as np
 
 from drake_constrained.controller_kinds import KINDS, is_plugin, plugin_class
 from drake_constrained.errors import ValidationError
+from drake_constrained.laws.servo_torque import GRAVITY_MARGIN
 from drake_constrained.laws.settings import SETTINGS, check_section, settings_for
 from drake_constrained.maths.constraint import ConstraintKind, ConstraintSpec, check_H
 from drake_constrained.maths.robot import BAXTER_RIGHT_ARM, PAPER_THETA0, ArmSpec
@@ -158,7 +159,7 @@ class InternalLoopSettings:
     time_step: float = 0.001
     servo_gain: float = 100.0
     effort_limit_scale: float = 1.0
-    gravity_margin: float = 0.05
+    gravity_margin: float = GRAVITY_MARGIN
 
 
 @dataclass(frozen=True)

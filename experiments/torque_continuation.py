@@ -22,7 +22,7 @@ the polish's) from the previous level's trajectory, feasible or not, the first f
 Per level: whether a feasible trajectory was found, its J and J over the kinematic
 optimum's (``--start``'s), the worst of every row on the full grid, gravity and the
 request as ratios of the unscaled limits from Drake's double plant
-(experiments/torque_optimum.py's ``drake_check``, independent of horizon/torque.py),
+(experiments/torque_optimum.py's ``drake_shares``, independent of horizon/torque.py),
 and the largest joint distance to the kinematic optimum at a few times (does it
 keep the family?). Each level's trajectory goes to ``OUT/level_K.npz`` and the
 table to ``OUT.json`` / ``OUT.txt`` as soon as the level ends.
@@ -51,7 +51,7 @@ from drake_constrained.horizon.task import (
 )
 from drake_constrained.horizon.torque import KnotTorque, knot_rows
 from drake_constrained.laws.problem import ControlProblem
-from drake_constrained.laws.servo_torque import GRAVITY_MARGIN, TORQUE_MARGIN
+from drake_constrained.laws.servo_torque import TORQUE_MARGIN
 from drake_constrained.maths.robot import load_arm
 from drake_constrained.results import write_json, write_npz
 from drake_constrained.scenario import load_scenario
@@ -61,7 +61,7 @@ from drake_constrained.studies.search_polish import polish
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from torque_optimum import (  # noqa: E402  (Drake's double plant, not horizon/torque.py)
     KnotVelocities,
-    drake_check,
+    drake_shares,
     replay,
 )
 
@@ -149,7 +149,7 @@ def repair(
         for first, last in todo:
             left = time_limit - (time.perf_counter() - started)
             if left <= 0:
-                return theta, touched, "time_limit"
+                return theta, "time_limit"
             x, result = WindowProgram(task, theta, first, last).solve("ipopt", time_limit=left)
             touched[first : last + 1] = True
             if np.all(np.isfinite(x)):
@@ -164,23 +164,23 @@ def repair(
                 }
             )
     if not check_feasibility(task, theta).ok:
-        return theta, touched, "failed"
+        return theta, "failed"
     left = time_limit - (time.perf_counter() - started)
     if polished and left > 0 and touched.any():
         theta = polish(
             task, theta, window=window, only=touched, time_limit=left, progress=progress
         ).theta
-    return theta, touched, "repaired"
+    return theta, "repaired"
 
 
 def physical_ratios(arm, theta, loop, period: float, scale: float) -> dict:
-    """Gravity's and the request's largest share of the *unscaled* limits (Drake's
-    double plant): ``drake_check`` reads them against (1 - margin) scale limit."""
+    """Gravity's (knots 1..N) and the request's largest share of the *unscaled*
+    limits, from Drake's double plant (``drake_shares``)."""
     scaled = dataclasses.replace(loop, effort_limit_scale=scale)
-    check = drake_check(arm, theta, scaled, period)
+    gravity, request = drake_shares(arm, theta, scaled, period)
     return {
-        "gravity_of_limit": check["gravity_ratio"] * (1 - GRAVITY_MARGIN) * scale,
-        "request_of_limit": check["request_ratio"] * (1 - TORQUE_MARGIN) * scale,
+        "gravity_of_limit": float(gravity[1:].max()) * scale,
+        "request_of_limit": float(request.max()) * (1 - TORQUE_MARGIN) * scale,
     }
 
 
@@ -280,7 +280,7 @@ def main(argv=None) -> int:
                 )
 
         if args.repair:
-            theta, touched, status = repair(
+            theta, status = repair(
                 task, theta, args.window, args.time_limit, progress, not args.no_polish
             )
             sweeps = windows = None

@@ -56,35 +56,45 @@ class KnotVelocities(ControllerSystem):
         return StepResult(self._u[n] if n < len(self._u) else np.zeros(self.problem.arm.n))
 
 
-def drake_check(arm, theta: np.ndarray, loop, T: float) -> dict:
-    """Gravity's and the request's largest ratio to their bounds over the knots, from
-    Drake's double plant (the rows' model: v_k = u_k-1, vd = K_v (u_k - u_k-1) /
-    (1 - r), from rest at k = 0)."""
+def drake_shares(arm, theta: np.ndarray, loop, T: float) -> tuple[np.ndarray, np.ndarray]:
+    """((N + 1, actuators) |gravity| / limit at each knot, (N, actuators) |request| /
+    (0.995 limit) at each command) from Drake's double plant, the limits scaled by
+    the loop's ``effort_limit_scale``; the request as the rows model it (v_k = u_k-1,
+    vd = K_v (u_k - u_k-1) / (1 - r), from rest at k = 0)."""
     plant = arm.plant
     context = plant.CreateDefaultContext()
-    B = np.linalg.pinv(plant.MakeActuationMatrix())
-    limits = TorqueRows(arm, KnotTorque("servo", loop.servo_gain, loop.time_step), T).limits
+    rows = TorqueRows(arm, KnotTorque("servo", loop.servo_gain, loop.time_step), T)
+    B = np.linalg.pinv(plant.MakeActuationMatrix())[rows.rows]
+    limits = loop.effort_limit_scale * rows.limits
     r = (1 - loop.servo_gain * loop.time_step) ** (T / loop.time_step)
-    scale = loop.effort_limit_scale
-    gravity = request = 0.0
-    for k in range(len(theta)):
-        plant.SetPositions(context, arm.full_positions(theta[k]))
-        u_prev = (theta[k] - theta[k - 1]) / T if k else np.zeros(arm.n)
+    forces = MultibodyForces(plant)
+    gravity = np.zeros((len(theta), limits.size))
+    request = np.zeros((len(theta) - 1, limits.size))
+    for k, q in enumerate(theta):
+        plant.SetPositions(context, arm.full_positions(q))
+        u_prev = (q - theta[k - 1]) / T if k else np.zeros(arm.n)
         v = np.zeros(plant.num_velocities())
         v[arm.v_indices] = u_prev
         plant.SetVelocities(context, v)
         tau_g = plant.CalcGravityGeneralizedForces(context)
-        if k:
-            g = np.abs(B @ tau_g) / ((1 - GRAVITY_MARGIN) * scale * limits)
-            gravity = max(gravity, float(g.max()))
+        gravity[k] = np.abs(B @ tau_g) / limits
         if k + 1 < len(theta):
-            u = (theta[k + 1] - theta[k]) / T
+            u = (theta[k + 1] - q) / T
             vd = np.zeros(plant.num_velocities())
             vd[arm.v_indices] = loop.servo_gain * (u - u_prev) / (1 - r)
-            tau = plant.CalcInverseDynamics(context, vd, MultibodyForces(plant)) - tau_g
-            ratio = np.abs(B @ tau) / ((1 - TORQUE_MARGIN) * scale * limits)
-            request = max(request, float(ratio.max()))
-    return {"gravity_ratio": gravity, "request_ratio": request}
+            tau = plant.CalcInverseDynamics(context, vd, forces) - tau_g
+            request[k] = np.abs(B @ tau) / ((1 - TORQUE_MARGIN) * limits)
+    return gravity, request
+
+
+def drake_check(arm, theta: np.ndarray, loop, T: float) -> dict:
+    """Gravity's (knots 1..N) and the request's largest ratio to their bounds, from
+    Drake's double plant (:func:`drake_shares`)."""
+    gravity, request = drake_shares(arm, theta, loop, T)
+    return {
+        "gravity_ratio": float(gravity[1:].max()) / (1 - GRAVITY_MARGIN),
+        "request_ratio": float(request.max()),
+    }
 
 
 def replay(scenario, arm, theta, factory) -> dict:

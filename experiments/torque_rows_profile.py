@@ -8,7 +8,7 @@ gravity's share of each effort limit at every knot, the request's share of its
 bound (0.995 of the limit) at every command (horizon/torque.py's model: v_k =
 u_k-1, the steady ramp's servo error, from rest), and the stretches of time where
 each passes 1 (and gravity 0.95, the per-step controllers' margin), by Drake's
-double plant (experiments/torque_optimum.py's rows, independent of
+double plant (experiments/torque_optimum.py's ``drake_shares``, independent of
 horizon/torque.py). The question it answers: which rows keep the dynamic loop off
 the kinematic optimum, and where.
 """
@@ -16,46 +16,17 @@ the kinematic optimum, and where.
 from __future__ import annotations
 
 import argparse
+import sys
 from pathlib import Path
 
 import numpy as np
-from pydrake.multibody.tree import MultibodyForces
 
-from drake_constrained.horizon.torque import KnotTorque, TorqueRows
-from drake_constrained.laws.servo_torque import TORQUE_MARGIN
 from drake_constrained.maths.robot import load_arm
 from drake_constrained.results import write_json
 from drake_constrained.scenario import load_scenario
 
-
-def shares(arm, theta: np.ndarray, loop, period: float) -> tuple[np.ndarray, np.ndarray]:
-    """((N + 1, actuators) |gravity| / limit at each knot, (N, actuators) |request| /
-    (0.995 limit) at each command), Drake's double plant, the loop's scaled limits."""
-    plant = arm.plant
-    context = plant.CreateDefaultContext()
-    B = np.linalg.pinv(plant.MakeActuationMatrix())
-    rows = TorqueRows(arm, KnotTorque("servo", loop.servo_gain, loop.time_step), period)
-    limits = loop.effort_limit_scale * rows.limits
-    B = B[rows.rows]
-    r = (1 - loop.servo_gain * loop.time_step) ** (period / loop.time_step)
-    gravity = np.zeros((len(theta), limits.size))
-    request = np.zeros((len(theta) - 1, limits.size))
-    forces = MultibodyForces(plant)
-    for k, q in enumerate(theta):
-        plant.SetPositions(context, arm.full_positions(q))
-        u_prev = (q - theta[k - 1]) / period if k else np.zeros(arm.n)
-        v = np.zeros(plant.num_velocities())
-        v[arm.v_indices] = u_prev
-        plant.SetVelocities(context, v)
-        tau_g = plant.CalcGravityGeneralizedForces(context)
-        gravity[k] = np.abs(B @ tau_g) / limits
-        if k + 1 < len(theta):
-            u = (theta[k + 1] - q) / period
-            vd = np.zeros(plant.num_velocities())
-            vd[arm.v_indices] = loop.servo_gain * (u - u_prev) / (1 - r)
-            tau = plant.CalcInverseDynamics(context, vd, forces) - tau_g
-            request[k] = np.abs(B @ tau) / ((1 - TORQUE_MARGIN) * limits)
-    return gravity, request
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from torque_optimum import drake_shares  # noqa: E402  (Drake's double plant)
 
 
 def stretches(worst: np.ndarray, threshold: float, period: float) -> dict:
@@ -79,7 +50,7 @@ def main(argv=None) -> int:
     scenario = load_scenario(args.scenario, {"controller.alpha": args.alpha})
     arm = load_arm(scenario.robot)
     theta = np.load(args.theta)["theta"]
-    gravity, request = shares(arm, theta, scenario.internal_loop, scenario.period)
+    gravity, request = drake_shares(arm, theta, scenario.internal_loop, scenario.period)
     T = scenario.period
     g_worst, r_worst = gravity[1:].max(axis=1), request.max(axis=1)
     out = {
