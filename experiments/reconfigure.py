@@ -2,7 +2,7 @@
 
     nice .venv/bin/python experiments/reconfigure.py [--cases case1,case2] \
         [--alphas 0,0.5,1] [--loops ideal,dynamic] [--methods sqp-daqp,qp] \
-        [--duration 40] [--effort-limit-scale 1] [--gravity-margin 0.05] \
+        [--duration 40] [--effort-limit-scale 1,1.25] [--gravity-margin 0.05,0.01] \
         [--modes off,auto] [--json experiments/results/reconfigure.json]
 
 For each case, alpha, internal loop and method (``sqp-daqp``: the SQP on our
@@ -18,6 +18,7 @@ it, ``.txt``) is rewritten after every row, so an interrupted table keeps its ro
 from __future__ import annotations
 
 import argparse
+import itertools
 import sys
 import time
 from pathlib import Path
@@ -97,18 +98,18 @@ def run(
 
 def text_table(rows: list[dict]) -> str:
     head = (
-        "| case | alpha | loop | method | reconfigure | J | J / optimum | J / off | tube / delta"
+        "| case | alpha | loop | method | effort limits | gravity margin | reconfigure | J"
+        " | J / optimum | J / off | tube / delta"
         " | max abs f [m] | speed / v | saturation | search [s] | search CPU [s] | choices |\n"
-        "|---|---:|---|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---|\n"
+        "|---|---:|---|---|---:|---:|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---|\n"
     )
     lines = []
+    same = ("case", "alpha", "loop", "method", "effort_limit_scale", "gravity_margin")
     for r in rows:
         off = [
             o["J"]
             for o in rows
-            if o["reconfigure"] == "off"
-            and (o["case"], o["alpha"], o["loop"], o["method"])
-            == (r["case"], r["alpha"], r["loop"], r["method"])
+            if o["reconfigure"] == "off" and all(o.get(k) == r.get(k) for k in same)
         ]
         optimum = OPTIMUM.get((r["case"], r["alpha"]))
         sat = r["torque_saturation_fraction"]
@@ -116,7 +117,9 @@ def text_table(rows: list[dict]) -> str:
         cpu = r.get("search_cpu_s")
         of_optimum = "-" if optimum is None else f"{r['J'] / optimum:.4f}"
         lines.append(
-            f"| {r['case']} | {r['alpha']:g} | {r['loop']} | {r['method']} | {r['reconfigure']} "
+            f"| {r['case']} | {r['alpha']:g} | {r['loop']} | {r['method']} "
+            f"| {r.get('effort_limit_scale', 1.0):g}x | {r.get('gravity_margin', 0.05):g} "
+            f"| {r['reconfigure']} "
             f"| {r['J']:.6g} | {of_optimum} | "
             f"{(r['J'] / off[0]) if off else float('nan'):.4f} | {r['tube_over_delta']:.6f} | "
             f"{r['residual_max_m']:.1e} | {r['speed_over_bound']:.6f} | "
@@ -136,12 +139,10 @@ def main(argv=None) -> int:
     parser.add_argument("--methods", default="sqp-daqp")
     parser.add_argument("--duration", type=float, default=40.0)
     parser.add_argument(
-        "--effort-limit-scale", type=float, default=1.0, help="internal_loop.effort_limit_scale"
+        "--effort-limit-scale", default="1", help="internal_loop.effort_limit_scale values"
     )
     parser.add_argument(
-        "--gravity-margin",
-        type=float,
-        help="internal_loop.gravity_margin (default the scenario's, 0.05)",
+        "--gravity-margin", help="internal_loop.gravity_margin values (default the scenario's)"
     )
     parser.add_argument("--modes", default="off,auto", help="controller.reconfigure values")
     parser.add_argument("--json", default="experiments/results/reconfigure.json")
@@ -152,34 +153,28 @@ def main(argv=None) -> int:
             return 2
     rows: list[dict] = []
     out = Path(args.json)
-    for case in args.cases.split(","):
-        for alpha in (float(a) for a in args.alphas.split(",")):
-            for loop in args.loops.split(","):
-                for method in args.methods.split(","):
-                    for mode in args.modes.split(","):
-                        rows.append(
-                            run(
-                                case,
-                                alpha,
-                                loop,
-                                method,
-                                mode,
-                                args.duration,
-                                args.effort_limit_scale,
-                                args.gravity_margin,
-                            )
-                        )
-                        r = rows[-1]
-                        print(
-                            f"{case} alpha {alpha:g} {loop} {method} {mode}: J {r['J']:.6g} "
-                            f"tube {r['tube_over_delta']:.6f} f {r['residual_max_m']:.1e} "
-                            f"speed {r['speed_over_bound']:.6f} "
-                            f"sat {r['torque_saturation_fraction']} {r['choices']} "
-                            f"({r['wall_s']:.0f} s)",
-                            flush=True,
-                        )
-                        write_json(out, {"duration": args.duration, "rows": rows})
-                        out.with_suffix(".txt").write_text(text_table(rows))
+    margins = [None] if args.gravity_margin is None else args.gravity_margin.split(",")
+    grid = itertools.product(
+        args.cases.split(","),
+        (float(a) for a in args.alphas.split(",")),
+        args.loops.split(","),
+        args.methods.split(","),
+        (float(s) for s in args.effort_limit_scale.split(",")),
+        (None if m is None else float(m) for m in margins),
+        args.modes.split(","),
+    )
+    for case, alpha, loop, method, scale, margin, mode in grid:
+        r = run(case, alpha, loop, method, mode, args.duration, scale, margin)
+        rows.append(r)
+        print(
+            f"{case} alpha {alpha:g} {loop} {method} x{scale:g} margin {r['gravity_margin']:g} "
+            f"{mode}: J {r['J']:.6g} tube {r['tube_over_delta']:.6f} "
+            f"f {r['residual_max_m']:.1e} speed {r['speed_over_bound']:.6f} "
+            f"sat {r['torque_saturation_fraction']} {r['choices']} ({r['wall_s']:.0f} s)",
+            flush=True,
+        )
+        write_json(out, {"duration": args.duration, "rows": rows})
+        out.with_suffix(".txt").write_text(text_table(rows))
     return 0
 
 
