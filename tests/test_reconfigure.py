@@ -19,7 +19,7 @@ import pytest
 from pydrake.systems.analysis import InitializeParams, ResetIntegratorFromFlags, Simulator
 
 from drake_constrained.errors import ValidationError
-from drake_constrained.horizon.starts import estimate_start
+from drake_constrained.horizon.starts import arrival_distance, estimate_start
 from drake_constrained.horizon.task import check_feasibility, restrict
 from drake_constrained.laws import reconfigure as law
 from drake_constrained.laws.reconfigure import Prediction, decide
@@ -385,18 +385,68 @@ def test_a_heading_step_behind_the_servo_keeps_its_torque_rows(behind_servo):
     assert np.linalg.norm((q - target)[f.active]) < np.linalg.norm((task.q0 - target)[f.active])
 
 
+def test_the_rollouts_keep_a_torque_reserve_where_the_step_margin_alone_passes():
+    # Case I, alpha 0.5, 1.03x Baxter's limits, gravity's margin 0.01: the journey
+    # to family-1 passes the rows at the step's own margin (0.005) with the request
+    # at its bound for seconds; the real loop then fell back for 5.8 s and left the
+    # tube by 65 delta. The rollouts' model keeps ROLLOUT_TORQUE_MARGIN and refuses
+    # it, so the decision stays.
+    from drake_constrained.laws.servo_torque import TORQUE_MARGIN
+
+    c = controller(
+        **{
+            "internal_loop.kind": "dynamic",
+            "internal_loop.effort_limit_scale": 1.03,
+            "internal_loop.gravity_margin": 0.01,
+        }
+    )
+    steps = int(round(c.task_duration / c.period))
+    plan = c.search_plan(0.0, c.problem.q0, steps)
+    labels = [f.label for f in plan.families]
+    family = plan.families[labels.index("family-1")]
+    by_label = {p.label: p for p in plan.predictions}
+    assert by_label["family-1"].reason == "effort limits"
+    assert law.decide(plan.predictions, 0, c.reconfigure_margin) == 0
+
+    torque, a_max, tube = c._servo_model()
+    own = c._servo_torque()
+    assert own.margin == TORQUE_MARGIN and torque.margin == law.ROLLOUT_TORQUE_MARGIN
+    q, v = c.problem.q0, np.full(c.problem.arm.n, 0.1)
+    own_rows, reserved = own.rows_for(q, v, q, c.period), torque.rows_for(q, v, q, c.period)
+    r = own.rows.size
+    shift = (law.ROLLOUT_TORQUE_MARGIN - TORQUE_MARGIN) * own.limits
+    np.testing.assert_allclose(reserved.upper[:r], own_rows.upper[:r] - shift, atol=1e-9)
+    np.testing.assert_allclose(reserved.lower[:r], own_rows.lower[:r] + shift, atol=1e-9)
+    np.testing.assert_array_equal(reserved.upper[r:], own_rows.upper[r:])
+
+    task = planning.horizon_task(c.reconfigure_problem, c.path_preview, 0.0, c.problem.q0, steps)
+    target = np.where(family.active, family.at(100), task.q0)
+    climb = law.climbing_law(c.reconfigure_problem)
+    journey = law.rollout(c._heading, task, target, family.active, climb, (own, a_max, tube))
+    assert journey is not None
+    assert arrival_distance(journey[-1], family, len(journey) - 1) <= law.ARRIVAL_DISTANCE
+    with pytest.raises(law.EffortLimited):
+        law.rollout(c._heading, task, target, family.active, climb, (torque, a_max, tube))
+
+
 def _recorded_torque_steps(c, run):
     """The heading steps with torque rows that ``run()`` makes ``c``'s HeadingStep
-    take: (theta, v1) of the rows (ServoTorque.rows_for's), the step's arguments,
-    its command or None."""
-    torque, heading = c._servo_torque(), c._heading
-    rows_for, step = torque.rows_for, heading.step
+    take: (theta, v1) of the rows (ServoTorque.rows_for's: the law's, which the
+    controller's own heading steps read, and the rollouts' stricter model), the
+    step's arguments, its command or None."""
+    heading, step = c._heading, c._heading.step
+    torques = {id(t): t for t in (c._servo_torque(), c._servo_model()[0])}.values()
     made, calls = {}, []
 
-    def recording_rows(theta, v1, theta_0, period):
-        rows = rows_for(theta, v1, theta_0, period)
-        made[id(rows)] = rows, np.array(theta, dtype=float), np.array(v1, dtype=float)
-        return rows
+    def recording(torque):
+        rows_for = torque.rows_for
+
+        def recording_rows(theta, v1, theta_0, period):
+            rows = rows_for(theta, v1, theta_0, period)
+            made[id(rows)] = rows, np.array(theta, dtype=float), np.array(v1, dtype=float)
+            return rows
+
+        return recording_rows
 
     def recording_step(*args, **kwargs):
         x = step(*args, **kwargs)
@@ -409,11 +459,15 @@ def _recorded_torque_steps(c, run):
             calls.append((theta, v1, copied, None if guess is None else guess.copy(), x))
         return x
 
-    torque.rows_for, heading.step = recording_rows, recording_step
+    for torque in torques:
+        torque.rows_for = recording(torque)
+    heading.step = recording_step
     try:
         run()
     finally:
-        del torque.rows_for, heading.step
+        for torque in torques:
+            del torque.rows_for
+        del heading.step
     return calls
 
 

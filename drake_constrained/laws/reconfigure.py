@@ -77,6 +77,13 @@ CORRECTIONS = 4
 #: from its target (the tube in the way) climbs into another family.
 ARRIVAL_DISTANCE = 0.15
 CLIMB = 2.0
+#: Behind the servo the rollouts hold the request within (1 - this) of each effort
+#: limit, twice the step's own :data:`~drake_constrained.laws.servo_torque.
+#: TORQUE_MARGIN`: a journey the model passes only at the step's margin leaves the
+#: real loop no room for the model's error (case I, alpha 0.5, 1.03x Baxter's
+#: limits: with the step's margin the decision headed for ``family-1``, and the run
+#: fell back for 5.8 s and left the tube by 65 delta; docs/reconfigure.md).
+ROLLOUT_TORQUE_MARGIN = 0.01
 
 #: Decision modes (the first entry of the Context's decision vector).
 STAYING, HEADING, ARRIVED = 0.0, 1.0, 2.0

@@ -52,6 +52,7 @@ Units: N m, rad, rad/s; the plant's generalised coordinates.
 
 from __future__ import annotations
 
+import copy
 from typing import NamedTuple
 
 import numpy as np
@@ -140,7 +141,9 @@ class ServoTorque:
         #: The actuators whose limit binds (finite), and their limits [N m].
         self.rows = np.flatnonzero(np.isfinite(limits))
         self.limits = limits[self.rows]
-        self._bound = (1.0 - float(margin)) * self.limits
+        #: The fraction of each limit the request's rows keep free.
+        self.margin = float(margin)
+        self._bound = (1.0 - self.margin) * self.limits
         #: The fraction of each limit gravity alone leaves free (the family search's
         #: slices read it too: :func:`~drake_constrained.systems.controllers.
         #: reconfigure_plan.gravity_load`).
@@ -168,6 +171,18 @@ class ServoTorque:
             and np.array_equal(arm.q_indices, np.arange(arm.n))
             and np.array_equal(arm.v_indices, np.arange(arm.n))
         )
+
+    def with_margin(self, margin: float) -> ServoTorque:
+        """This model with the request's rows at (1 - ``margin``) of each limit,
+        everything else (gravity's rows, the plant, the kernels) shared: the
+        reconfiguring rollouts' stricter model
+        (:data:`~drake_constrained.laws.reconfigure.ROLLOUT_TORQUE_MARGIN`)."""
+        if not (0.0 <= margin < 1.0):
+            raise ValidationError("margin", margin, "a fraction in [0, 1)")
+        other = copy.copy(self)
+        other.margin = float(margin)
+        other._bound = (1.0 - other.margin) * self.limits
+        return other
 
     @property
     def size(self) -> int:

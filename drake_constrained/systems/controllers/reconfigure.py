@@ -176,11 +176,20 @@ class Reconfiguring:
         return gravity_load(torque)
 
     def _servo_model(self):
+        """The rollouts' model of the servo (``None``: not behind it with torque
+        rows): (its :class:`~drake_constrained.laws.servo_torque.ServoTorque` with
+        the request within :data:`~drake_constrained.laws.reconfigure.
+        ROLLOUT_TORQUE_MARGIN`, the rate limit a_max [rad/s^2], the look-ahead
+        tube). The controller's own heading steps keep the law's rows."""
         torque = self._servo_torque()
         if torque is None:
             return None
+        if self._rollout_torque is None or self._rollout_torque[0] is not torque:
+            self._rollout_torque = torque, torque.with_margin(law.ROLLOUT_TORQUE_MARGIN)
         problem = self.reconfigure_problem
-        return torque, float(problem.box.acceleration_bound), problem.tube
+        return self._rollout_torque[1], float(problem.box.acceleration_bound), problem.tube
+
+    _rollout_torque = None
 
     def search_plan(self, t: float, theta: np.ndarray, steps: int) -> ReconfigurationPlan:
         """The search the initialisation event runs, from ``theta`` [rad] at ``t`` [s]
