@@ -135,6 +135,31 @@ def test_program_gradients_match_finite_differences(case, kind):
         assert gradient == pytest.approx(numeric, rel=1e-5, abs=1e-7 * scale)
 
 
+@pytest.mark.parametrize("alpha", [0.0, 0.5, 1.0])
+def test_compiled_knots_are_drakes_kinematics_and_the_numpy_indices(alpha):
+    """The horizon program's compiled knot evaluation (the chain's, for ``plane``
+    and ``point``) against Drake's kinematics and evaluate_indices on random
+    configurations; a constraint whose directions are not fixed in W keeps Drake's."""
+    from drake_constrained.horizon.program import _KnotCache, knot_terms
+
+    task = HorizonTask.from_scenario(_scenario("case1", alpha, 0.05))
+    compiled, drake = _KnotCache(knot_terms(task)), _KnotCache()
+    assert compiled.terms is not None
+    rng = np.random.default_rng(7)
+    for _ in range(50):
+        q = task.q0 + rng.normal(0.0, 0.6, task.q0.size)
+        a, b = compiled.at(task, 1, q), drake.at(task, 1, q)
+        assert a.cfg is None and b.cfg is not None
+        np.testing.assert_allclose(a.p_WE, b.p_WE, rtol=0, atol=1e-14)
+        np.testing.assert_allclose(a.Jv_WE, b.Jv_WE, rtol=0, atol=1e-13)
+        np.testing.assert_allclose(a.f, b.f, rtol=0, atol=1e-14)
+        np.testing.assert_allclose(a.A, b.A, rtol=0, atol=1e-13)
+        assert a.value == pytest.approx(b.value, rel=1e-11, abs=1e-16)
+        np.testing.assert_allclose(a.grad, b.grad, rtol=1e-9, atol=1e-12 * np.abs(b.grad).max())
+    rcm = HorizonTask.from_scenario(_scenario("case1", alpha, 0.05, **{"constraint.kind": "rcm"}))
+    assert knot_terms(rcm) is None
+
+
 def test_replay_of_an_sqp_run_gives_its_summary():
     """The replay source through the same diagram: an SQP run replayed has the SQP's W."""
     scenario = _scenario("case2", 0.3, 0.3)

@@ -3,17 +3,21 @@
 One cost and one constraint per knot (tube and f of theta_n: 3 + m rows over 7
 variables; the speed rows are one linear constraint per knot over
 (theta_n-1, theta_n)), so the solver sees the banded sparsity. Costs and constraints
-are Python callables returning AutoDiffXd from value and analytic gradient
-(:func:`~drake_constrained.maths.indices.evaluate_indices`, the
-:class:`~drake_constrained.maths.kinematics.Configuration` Jacobians); each knot's
-kinematics and indices are evaluated once per iterate and shared by its cost and its
-constraint (:class:`_KnotCache`). The task is :mod:`~drake_constrained.horizon.task`.
+are Python callables returning AutoDiffXd from value and analytic gradient; each
+knot's kinematics and indices are evaluated once per iterate and shared by its cost
+and its constraint (:class:`_KnotCache`): for ``plane`` and ``point`` by one compiled
+call on the chain (:func:`knot_terms`, the SQP's terms: 6-8x cheaper per knot, the
+families' search behind the servo ~1.5x faster), else by Drake's
+:class:`~drake_constrained.maths.kinematics.Configuration` and
+:func:`~drake_constrained.maths.indices.evaluate_indices`. The task is
+:mod:`~drake_constrained.horizon.task`.
 """
 
 from __future__ import annotations
 
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
+from typing import NamedTuple
 
 import numpy as np
 from pydrake.autodiffutils import AutoDiffXd, ExtractGradient, ExtractValue, InitializeAutoDiff
@@ -23,6 +27,7 @@ from drake_constrained.errors import ValidationError
 from drake_constrained.horizon.task import HorizonTask, check_feasibility, index_values, restrict
 from drake_constrained.horizon.torque import knot_rows
 from drake_constrained.maths.indices import evaluate_indices
+from drake_constrained.maths.step_qp import WorldQpTerms
 from drake_constrained.solvers import (
     HORIZON_IPOPT_OPTIONS,
     HORIZON_SNOPT_OPTIONS,
@@ -38,29 +43,85 @@ from drake_constrained.solvers import (
 START_TUBE_MARGIN = 5e-7
 
 
+class KnotEntry(NamedTuple):
+    """One knot's evaluation at theta_n [rad]: p_WE [m] and Jv_WE (3, n) in W, the
+    constraint's f [m] and A (m, k), g = a_k w_k + a_r w_r [m^3] and its gradient
+    (n,); ``cfg`` the Drake :class:`~drake_constrained.maths.kinematics.Configuration`
+    (``None`` on the compiled path, which the non-holonomic rows do not take)."""
+
+    p_WE: np.ndarray
+    Jv_WE: np.ndarray
+    f: np.ndarray
+    value: float
+    grad: np.ndarray
+    A: np.ndarray
+    cfg: object = None
+
+
+#: Whether :func:`knot_terms` gives the compiled terms where they apply (a test or
+#: benchmark turns it off to compare: benchmarks/knot_terms.py).
+COMPILED_KNOTS = True
+
+
+def knot_terms(task: HorizonTask) -> WorldQpTerms | None:
+    """The compiled per-knot terms of ``task`` (the SQP's, on the chain: one call for
+    p_WE, its Jacobian, f, A, g and its gradient, Drake's and
+    :func:`~drake_constrained.maths.indices.evaluate_indices`' numbers to round-off)
+    where its constraint's directions are fixed in W (``plane``, ``point``), else
+    ``None`` (Drake's kinematics and the indices in numpy)."""
+    constraint = task.problem.constraint
+    if not (COMPILED_KNOTS and constraint.world_directions):
+        return None
+    a_k, a_r = task.weights
+    return WorldQpTerms(
+        task.problem.chain, constraint.D_W, constraint.p_WC0, a_k, a_r, task.kink_branch
+    )
+
+
 @dataclass
 class _KnotCache:
     """Per knot: the last theta_n evaluated and everything its cost and constraint need
-    (Drake evaluates all costs, then all constraints: one kinematics per knot)."""
+    (Drake evaluates all costs, then all constraints: one evaluation per knot).
+    ``terms``: :func:`knot_terms` (``None``: Drake's kinematics and the indices)."""
 
+    terms: WorldQpTerms | None = None
     entries: dict = field(default_factory=dict)
     evaluations: int = 0
 
-    def at(self, task: HorizonTask, knot: int, q: np.ndarray):
+    def at(self, task: HorizonTask, knot: int, q: np.ndarray) -> KnotEntry:
         key = q.tobytes()
         hit = self.entries.get(knot)
         if hit is not None and hit[0] == key:
             return hit[1]
-        problem = task.problem
-        cfg = problem.kinematics.at(q)
-        constraint = problem.constraint
-        a_k, a_r = task.weights
-        wanted = tuple(name for name, a in (("w_k", a_k), ("w_r", a_r)) if a)
-        ind = evaluate_indices(cfg, constraint, kink_branch=task.kink_branch, which=wanted)
-        value = a_k * ind.w_k + a_r * ind.w_r
-        grad = a_k * ind.grad_w_k + a_r * ind.grad_w_r
-        A = constraint.jacobian(cfg)
-        entry = (cfg, value, grad, A)
+        terms = self.terms
+        if terms is not None:
+            value = terms.evaluate(q)
+            k = task.problem.constraint.k
+            # Copies: the terms' buffers are overwritten by the next knot's call.
+            entry = KnotEntry(
+                terms.p_WE.copy(),
+                terms.rows[:3].copy(),
+                terms.f.copy(),
+                float(value),
+                terms.gradient.copy(),
+                terms.rows[3:, :k].copy(),
+            )
+        else:
+            problem = task.problem
+            cfg = problem.kinematics.at(q)
+            constraint = problem.constraint
+            a_k, a_r = task.weights
+            wanted = tuple(name for name, a in (("w_k", a_k), ("w_r", a_r)) if a)
+            ind = evaluate_indices(cfg, constraint, kink_branch=task.kink_branch, which=wanted)
+            entry = KnotEntry(
+                cfg.p_WE,
+                cfg.Jv_WE,
+                constraint.residual(cfg),
+                a_k * ind.w_k + a_r * ind.w_r,
+                a_k * ind.grad_w_k + a_r * ind.grad_w_r,
+                constraint.jacobian(cfg),
+                cfg,
+            )
         self.entries[knot] = (key, entry)
         self.evaluations += 1
         return entry
@@ -97,7 +158,7 @@ class WindowProgram:
         arm, constraint = problem.arm, problem.constraint
         n, m, k = arm.n, constraint.m, constraint.k
         L = last - first + 1
-        self._cache = _KnotCache()
+        self._cache = _KnotCache(knot_terms(task))
         self._theta = theta  # read for the fixed neighbours only
         prog = MathematicalProgram()
         X = prog.NewContinuousVariables(L, n, "theta")
@@ -184,10 +245,9 @@ class WindowProgram:
 
         def cost(x):
             if x.dtype != object:
-                _, value, _, _ = cache.at(task, knot, np.asarray(x, dtype=float))
-                return factor * value
-            _, value, grad, _ = cache.at(task, knot, ExtractValue(x).reshape(-1))
-            return AutoDiffXd(factor * value, (factor * grad) @ ExtractGradient(x))
+                return factor * cache.at(task, knot, np.asarray(x, dtype=float)).value
+            entry = cache.at(task, knot, ExtractValue(x).reshape(-1))
+            return AutoDiffXd(factor * entry.value, (factor * entry.grad) @ ExtractGradient(x))
 
         return cost
 
@@ -199,13 +259,13 @@ class WindowProgram:
         def rows(x):
             autodiff = x.dtype == object
             q = ExtractValue(x).reshape(-1) if autodiff else np.asarray(x, dtype=float)
-            cfg, _, _, A = cache.at(task, knot, q)
-            values = np.concatenate([cfg.p_WE, constraint.residual(cfg)])
+            entry = cache.at(task, knot, q)
+            values = np.concatenate([entry.p_WE, entry.f])
             if not autodiff:
                 return values
             gradient = np.zeros((3 + m, q.size))
-            gradient[:3] = cfg.Jv_WE
-            gradient[3:, :k] = A  # df/dtheta = A for the holonomic kinds
+            gradient[:3] = entry.Jv_WE
+            gradient[3:, :k] = entry.A  # df/dtheta = A for the holonomic kinds
             return InitializeAutoDiff(values, gradient @ ExtractGradient(x))
 
         return rows
@@ -216,10 +276,10 @@ class WindowProgram:
         def rows(x):
             autodiff = x.dtype == object
             q = ExtractValue(x).reshape(-1) if autodiff else np.asarray(x, dtype=float)
-            cfg = cache.at(task, knot, q)[0]
+            entry = cache.at(task, knot, q)
             if not autodiff:
-                return cfg.p_WE.copy()
-            return InitializeAutoDiff(cfg.p_WE, cfg.Jv_WE @ ExtractGradient(x))
+                return entry.p_WE.copy()
+            return InitializeAutoDiff(entry.p_WE, entry.Jv_WE @ ExtractGradient(x))
 
         return rows
 
@@ -243,7 +303,8 @@ class WindowProgram:
             autodiff = x.dtype == object
             values = ExtractValue(x).reshape(-1) if autodiff else np.asarray(x, dtype=float)
             q_prev, q_cur, both = split(values)
-            cfg, _, _, A = cache.at(task, knot, q_cur)
+            entry = cache.at(task, knot, q_cur)
+            cfg, A = entry.cfg, entry.A
             dq = q_cur[:k] - q_prev[:k]
             value = A @ dq
             if not autodiff:
