@@ -30,7 +30,6 @@ from dataclasses import dataclass
 from typing import NamedTuple
 
 import numpy as np
-from pydrake.autodiffutils import ExtractGradient, ExtractValue, InitializeAutoDiff
 
 from drake_constrained.errors import ValidationError
 from drake_constrained.horizon.program import WindowProgram
@@ -108,15 +107,6 @@ class SliceLoad(NamedTuple):
             self.last[:] = key, values, gradient
         return values, gradient
 
-    def rows(self, x):
-        """The load at x as a Drake constraint's function (floats or AutoDiffXd)."""
-        autodiff = x.dtype == object
-        q = ExtractValue(x).reshape(-1) if autodiff else np.asarray(x, dtype=float)
-        values, gradient = self.at(q)
-        if not autodiff:
-            return values
-        return InitializeAutoDiff(values, gradient @ ExtractGradient(x))
-
     def holds(self, q: np.ndarray) -> bool:
         """Whether q keeps the bound (to :data:`LOAD_TOLERANCE` of it)."""
         return bool(np.all(np.abs(self.at(q)[0]) <= self.bound * (1.0 + LOAD_TOLERANCE)))
@@ -137,11 +127,7 @@ def _slice_max(
     load: SliceLoad | None = None,
 ) -> tuple[float, np.ndarray] | None:
     scratch[knot] = np.clip(guess, task.problem.arm.q_lower, task.problem.arm.q_upper)
-    program = WindowProgram(task, scratch, knot, knot, coupled=False)
-    if load is not None:
-        program.program.AddConstraint(
-            load.rows, -load.bound, load.bound, program.X[0], description=f"load_{knot}"
-        )
+    program = WindowProgram(task, scratch, knot, knot, coupled=False, load=load)
     x, result = program.solve(solver, options=options)
     q = np.asarray(x, dtype=float).reshape(-1)
     piece = restrict(task, knot, knot)

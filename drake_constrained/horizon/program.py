@@ -138,7 +138,11 @@ class WindowProgram:
     the starts of :mod:`~drake_constrained.horizon.families`),
     ``pull_weights`` (n,) its metric's diagonal (default 1); ``tube_margin``
     shrinks the tube by that fraction of delta, ``torque_margin`` the torque rows'
-    bounds by that fraction (the braking start's steps keep room to brake)."""
+    bounds by that fraction (the braking start's steps keep room to brake).
+    ``load`` (holonomic kinds): a per-knot load every knot keeps within +-``load.
+    bound``, its ``load.at(q)`` -> (values (r,), derivative (r, n)) appended to the
+    knot's tube and f rows (one callback per knot: the families' slices behind the
+    servo, :class:`~drake_constrained.horizon.families.SliceLoad`)."""
 
     def __init__(
         self,
@@ -151,6 +155,7 @@ class WindowProgram:
         tube_margin: float = 0.0,
         pull_weights: np.ndarray | None = None,
         torque_margin: float = 0.0,
+        load=None,
     ):
         self.task = task
         self.first, self.last = first, last
@@ -206,14 +211,21 @@ class WindowProgram:
             rows_lower = np.concatenate([tube_lower, np.zeros(m)])
             rows_upper = np.concatenate([tube_upper, np.zeros(m)])
             if constraint.holonomic:
+                if load is not None:
+                    rows_lower = np.concatenate([rows_lower, -load.bound])
+                    rows_upper = np.concatenate([rows_upper, load.bound])
                 prog.AddConstraint(
-                    self._holonomic_rows(knot),
+                    self._holonomic_rows(knot, load),
                     rows_lower,
                     rows_upper,
                     X[i],
                     description=f"tube_f_{knot}",
                 )
             else:
+                if load is not None:
+                    raise ValidationError(
+                        "constraint.kind", constraint.kind.value, "a holonomic kind for a load"
+                    )
                 prog.AddConstraint(
                     self._tube_rows(knot),
                     rows_lower[:3],
@@ -251,7 +263,7 @@ class WindowProgram:
 
         return cost
 
-    def _holonomic_rows(self, knot: int):
+    def _holonomic_rows(self, knot: int, load=None):
         task, cache = self.task, self._cache
         constraint = task.problem.constraint
         m, k = constraint.m, constraint.k
@@ -260,12 +272,18 @@ class WindowProgram:
             autodiff = x.dtype == object
             q = ExtractValue(x).reshape(-1) if autodiff else np.asarray(x, dtype=float)
             entry = cache.at(task, knot, q)
-            values = np.concatenate([entry.p_WE, entry.f])
+            if load is None:
+                values = np.concatenate([entry.p_WE, entry.f])
+            else:
+                load_values, load_gradient = load.at(q)
+                values = np.concatenate([entry.p_WE, entry.f, load_values])
             if not autodiff:
                 return values
-            gradient = np.zeros((3 + m, q.size))
+            gradient = np.zeros((values.size, q.size))
             gradient[:3] = entry.Jv_WE
-            gradient[3:, :k] = entry.A  # df/dtheta = A for the holonomic kinds
+            gradient[3 : 3 + m, :k] = entry.A  # df/dtheta = A for the holonomic kinds
+            if load is not None:
+                gradient[3 + m :] = load_gradient
             return InitializeAutoDiff(values, gradient @ ExtractGradient(x))
 
         return rows
