@@ -97,16 +97,36 @@ def test_window_bounds_cover_every_knot_once_at_least():
     assert window_bounds(100, 200, 10) == [(1, 100)]
 
 
-@pytest.mark.parametrize("case, kind", [("case1", "plane"), ("case1", "body")])
-def test_program_gradients_match_finite_differences(case, kind):
-    """Every binding's AutoDiff gradient against central differences of its values."""
+@pytest.mark.parametrize(
+    "case, kind, load",
+    [("case1", "plane", False), ("case1", "body", False), ("case1", "plane", True)],
+)
+def test_program_gradients_match_finite_differences(case, kind, load):
+    """Every binding's AutoDiff gradient against central differences of its values
+    (with ``load``: gravity's torque on the limited actuators in each knot's rows,
+    as the families' slices behind the servo have it)."""
     scenario = _scenario(case, 0.7, 0.05, **{"constraint.kind": kind})
     task = HorizonTask.from_scenario(scenario)
     theta = simulate(scenario=scenario).theta.copy()
     rng = np.random.default_rng(1)
     theta[1:] += rng.uniform(-0.05, 0.05, theta[1:].shape)
-    program = WindowProgram(task, theta, 2, 4)  # fixed knots on both sides
+    slice_load = None
+    if load:
+        from drake_constrained.horizon.families import SliceLoad
+        from drake_constrained.laws.servo_torque import ServoTorque
+
+        torque = ServoTorque(task.problem.arm, 100.0, 1e-3)
+        bound = 0.95 * torque.limits
+        slice_load = SliceLoad(torque.gravity_and_derivative, bound)
+    program = WindowProgram(task, theta, 2, 4, load=slice_load)  # fixed knots on both sides
     prog = program.program
+    if load:
+        rows = [
+            b for b in prog.generic_constraints() if "tube_f" in b.evaluator().get_description()
+        ]
+        r, m = slice_load.bound.size, task.problem.constraint.m
+        assert rows and all(b.evaluator().num_constraints() == 3 + m + r for b in rows)
+        np.testing.assert_array_equal(rows[0].evaluator().upper_bound()[3 + m :], bound)
     bindings = list(prog.GetAllCosts()) + list(prog.generic_constraints())
     assert len(bindings) >= 6
     # Variable id -> its value in the window (knots 2..4, row-major like X).
