@@ -815,6 +815,50 @@ def test_forty_seconds_reach_the_global_optimum(case, optimum):
     assert s.joint_speed_max_over_bound <= 1 + 1e-6
 
 
+def _behind_servo_run(case: str, scale: float):
+    scenario = load_scenario(
+        case,
+        {
+            "controller.kind": "sqp",
+            "controller.solver": "sqp-daqp",
+            "controller.alpha": 0.5,
+            "controller.reconfigure": "auto",
+            "internal_loop.kind": "dynamic",
+            "internal_loop.effort_limit_scale": scale,
+            "internal_loop.gravity_margin": 0.01,
+        },
+    )
+    s = simulate(scenario=scenario).summary
+    figures_held = (
+        s.tracking_error_max_axis_m <= 1.1e-3
+        and s.constraint_violation_max <= 1e-6
+        and s.joint_speed_max_over_bound <= 1 + 1e-3
+        and s.saturation.fraction == 0.0
+    )
+    return 0.5 * s.W_k + 0.5 * s.W_r, s.study["reconfigure"][0]["choice"], figures_held
+
+
+@pytest.mark.parametrize(
+    "case, optimum, scale",
+    [
+        ("case1", 1.901747, 1.05),
+        pytest.param("case2", 1.910267, 1.05, marks=pytest.mark.long),
+        # Where the journey passes the rows only at the step's own margin (the
+        # rollouts' reserve refuses it; before it, the run left the tube by 65 delta).
+        pytest.param("case1", 1.901747, 1.03, marks=pytest.mark.long),
+    ],
+)
+def test_behind_the_servo_with_a_little_more_effort_it_earns_the_optimum(case, optimum, scale):
+    # docs/reconfigure.md, "With a little more effort": 40 s behind Drake's servo,
+    # the effort limits scaled, gravity's margin 0.01.
+    J, choice, figures_held = _behind_servo_run(case, scale)
+    assert figures_held
+    if scale >= 1.05:
+        assert choice == "family-1" and J >= 0.98 * optimum
+    else:
+        assert choice == "sqp" and J < 0.9 * optimum
+
+
 def test_pareto_sweeps_the_reconfiguring_methods_as_their_controllers():
     from drake_constrained.studies.front import is_swept, parse_methods, study_runs
 
