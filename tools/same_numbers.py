@@ -173,26 +173,34 @@ def fingerprint(duration: float) -> dict:
     return out
 
 
-def _differences(before: dict, after: dict) -> list[str]:
+def _differences(before: dict, after: dict, new_settings: list | None = None) -> list[str]:
+    """The differing fields of every run; ``new_settings`` (a list) collects the
+    settings the recording did not have (not differences: see below)."""
     lines = []
     for key in sorted(set(before) | set(after)):
         if key not in before or key not in after:
             lines.append(f"{key}: only in {'after' if key in after else 'before'}")
             continue
         for part in ("summary", "arrays"):
-            lines += _field_differences(f"{key}: {part}", before[key][part], after[key][part])
+            lines += _field_differences(
+                f"{key}: {part}", before[key][part], after[key][part], new_settings
+            )
     return lines
 
 
-def _field_differences(where: str, b: dict, a: dict) -> list[str]:
+def _field_differences(where: str, b: dict, a: dict, new_settings: list | None = None) -> list[str]:
     """Differing fields, nested mappings (``settings``) by their dotted path; a
     missing field equals null (a new summary key that is null in every run
-    compares equal)."""
+    compares equal). A setting the recording's echo does not have at all is a
+    setting added since, at the value this run resolves it to (no run here sets
+    one the recording lacked): it goes to ``new_settings``, not the differences."""
     lines = []
     for field in sorted(set(b) | set(a)):
         old, new = b.get(field), a.get(field)
         if isinstance(old, dict) and isinstance(new, dict):
-            lines += _field_differences(f"{where}.{field}", old, new)
+            lines += _field_differences(f"{where}.{field}", old, new, new_settings)
+        elif field not in b and ".settings" in where and new_settings is not None:
+            new_settings.append(f"{where}.{field}: new, {new!r}")
         elif old != new:
             lines.append(f"{where}.{field}: {old!r} -> {new!r}")
     return lines
@@ -215,9 +223,14 @@ def main(argv=None) -> int:
         recorded = json.load(f)
     if recorded["duration"] != args.duration:
         current = fingerprint(recorded["duration"])
-    lines = _differences(recorded["runs"], current)
+    new_settings: list[str] = []
+    lines = _differences(recorded["runs"], current, new_settings)
     for line in lines:
         print(line)
+    if new_settings:
+        # One line per setting, not per run: they repeat across the runs.
+        names = sorted({line.split(": summary.", 1)[1] for line in new_settings})
+        print(f"settings the recording did not have (in every run's echo): {', '.join(names)}")
     print(f"{len(current)} runs: {'identical' if not lines else f'{len(lines)} differences'}")
     return 1 if lines else 0
 
