@@ -48,8 +48,8 @@ def _old_rows_for(self, theta, v1, theta_0, period):
     b = self._to_actuation @ bias - L @ v1
     g, dg = self.gravity_and_derivative(theta_0)
     G = (period + self.horizon) * dg
-    g_lower = np.minimum(-self._gravity_bound - g, 0.0)
-    g_upper = np.maximum(self._gravity_bound - g, 0.0)
+    g_lower = np.minimum(-self.gravity_bound - g, 0.0)
+    g_upper = np.maximum(self.gravity_bound - g, 0.0)
     return TorqueRows(
         np.vstack([L, G]),
         np.concatenate([-self._bound - b, g_lower]),
@@ -68,7 +68,8 @@ def median_step_us(method: str, duration: float, rows: bool, before: bool = Fals
     scenario = load_scenario("case1", overrides)
     original = OptimiserSystem.predict_servo
 
-    def without_rows(self, servo_gain, time_step, effort_limit_scale=None):
+    def without_rows(self, servo_gain, time_step, effort_limit_scale=None, **rows_settings):
+        # The prediction without the torque rows (nor their gravity margin).
         original(self, servo_gain, time_step)
 
     new = ServoTorque.rows_for

@@ -44,7 +44,7 @@ from drake_constrained.laws.step_problem import Tube
 from drake_constrained.results import write_json
 from drake_constrained.scenario import load_scenario
 from drake_constrained.simulation import build_diagram
-from drake_constrained.systems.controllers.reconfigure_plan import horizon_task, target_of
+from drake_constrained.systems.controllers.reconfigure_plan import heading_target, horizon_task
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from torque_optimum import drake_shares  # noqa: E402  (Drake's double plant)
@@ -76,9 +76,7 @@ class GravityRows:
 def journey(controller, task, family, servo) -> tuple[np.ndarray, float]:
     """(the heading's knots (M + 1, n) [rad], its end phase) towards ``family``'s
     ridge :data:`~law.TARGET_AFTER` s in, as the controller's rollout heads."""
-    active = family.active if family.active is not None else np.ones(task.q0.size, bool)
-    knot = min(task.N, int(round(law.TARGET_AFTER / task.period)))
-    target = np.where(active, target_of(family, knot), task.q0)
+    target, active = heading_target(task, family)
     stepper = law.JourneyStepper(controller._heading, task, target, active, None, servo)
     knots = [np.array(task.q0, dtype=float)]
     progress, _ = stepper.advance(stepper.start(), np.inf, knots)

@@ -32,8 +32,8 @@ from drake_constrained.results import write_json
 from drake_constrained.scenario import load_scenario
 from drake_constrained.simulation import build_diagram
 from drake_constrained.systems.controllers.reconfigure_plan import (
+    heading_target,
     horizon_task,
-    target_of,
 )
 
 
@@ -54,9 +54,7 @@ def gravity_share(c, ridge: np.ndarray) -> float:
 
 def journey_detail(c, task, family) -> dict:
     """Where the heading towards ``family`` ends (the rollout's own stepper)."""
-    active = family.active if family.active is not None else np.ones(task.q0.size, bool)
-    target_knot = min(task.N, int(round(law.TARGET_AFTER / task.period)))
-    target = np.where(active, target_of(family, target_knot), task.q0)
+    target, active = heading_target(task, family)
     from drake_constrained.laws.reconfigure import climbing_law
 
     stepper = law.JourneyStepper(

@@ -35,7 +35,8 @@ PAYING_FAMILY_AT_1S = {1: 0.45, 2: 2.72, 4: 1.97}
 SQP_J_CASE1_HALF = 1.682411
 
 
-def controller(case="case1", alpha=0.5, **more):
+def reconfiguring(case="case1", alpha=0.5, **more):
+    """The scenario of the reconfiguring SQP on daqp, ``more`` overrides on top."""
     overrides = {
         "controller.kind": "sqp",
         "controller.solver": "sqp-daqp",
@@ -43,7 +44,11 @@ def controller(case="case1", alpha=0.5, **more):
         "controller.reconfigure": "auto",
         **more,
     }
-    return build_diagram(load_scenario(case, overrides)).wiring.controller
+    return load_scenario(case, overrides)
+
+
+def controller(case="case1", alpha=0.5, **more):
+    return build_diagram(reconfiguring(case, alpha, **more)).wiring.controller
 
 
 @pytest.fixture(scope="module")
@@ -420,13 +425,13 @@ def test_the_rollouts_keep_a_torque_reserve_where_the_step_margin_alone_passes()
     np.testing.assert_array_equal(reserved.upper[r:], own_rows.upper[r:])
 
     task = planning.horizon_task(c.reconfigure_problem, c.path_preview, 0.0, c.problem.q0, steps)
-    target = np.where(family.active, family.at(100), task.q0)
+    target, active = planning.heading_target(task, family)
     climb = law.climbing_law(c.reconfigure_problem)
-    journey = law.rollout(c._heading, task, target, family.active, climb, (own, a_max, tube))
+    journey = law.rollout(c._heading, task, target, active, climb, (own, a_max, tube))
     assert journey is not None
     assert arrival_distance(journey[-1], family, len(journey) - 1) <= law.ARRIVAL_DISTANCE
     with pytest.raises(law.EffortLimited):
-        law.rollout(c._heading, task, target, family.active, climb, (torque, a_max, tube))
+        law.rollout(c._heading, task, target, active, climb, (torque, a_max, tube))
 
 
 def _recorded_torque_steps(c, run):
@@ -798,44 +803,12 @@ def test_a_bad_setting_exits_2_with_one_line(tmp_path, setting, value):
 @pytest.mark.long
 @pytest.mark.parametrize("case, optimum", [("case1", 1.901747), ("case2", 1.910267)])
 def test_forty_seconds_reach_the_global_optimum(case, optimum):
-    scenario = load_scenario(
-        case,
-        {
-            "controller.kind": "sqp",
-            "controller.solver": "sqp-daqp",
-            "controller.alpha": 0.5,
-            "controller.reconfigure": "auto",
-        },
-    )
-    s = simulate(scenario=scenario).summary
+    s = simulate(scenario=reconfiguring(case)).summary
     J = 0.5 * s.W_k + 0.5 * s.W_r
     assert J >= 0.99 * optimum
     assert s.tracking_error_max_axis_m <= 1e-3 * (1 + 1e-6)
     assert s.constraint_violation_max <= 1e-6
     assert s.joint_speed_max_over_bound <= 1 + 1e-6
-
-
-def _behind_servo_run(case: str, scale: float):
-    scenario = load_scenario(
-        case,
-        {
-            "controller.kind": "sqp",
-            "controller.solver": "sqp-daqp",
-            "controller.alpha": 0.5,
-            "controller.reconfigure": "auto",
-            "internal_loop.kind": "dynamic",
-            "internal_loop.effort_limit_scale": scale,
-            "internal_loop.gravity_margin": 0.01,
-        },
-    )
-    s = simulate(scenario=scenario).summary
-    figures_held = (
-        s.tracking_error_max_axis_m <= 1.1e-3
-        and s.constraint_violation_max <= 1e-6
-        and s.joint_speed_max_over_bound <= 1 + 1e-3
-        and s.saturation.fraction == 0.0
-    )
-    return 0.5 * s.W_k + 0.5 * s.W_r, s.study["reconfigure"][0]["choice"], figures_held
 
 
 @pytest.mark.parametrize(
@@ -851,8 +824,20 @@ def _behind_servo_run(case: str, scale: float):
 def test_behind_the_servo_with_a_little_more_effort_it_earns_the_optimum(case, optimum, scale):
     # docs/reconfigure.md, "With a little more effort": 40 s behind Drake's servo,
     # the effort limits scaled, gravity's margin 0.01.
-    J, choice, figures_held = _behind_servo_run(case, scale)
-    assert figures_held
+    scenario = reconfiguring(
+        case,
+        **{
+            "internal_loop.kind": "dynamic",
+            "internal_loop.effort_limit_scale": scale,
+            "internal_loop.gravity_margin": 0.01,
+        },
+    )
+    s = simulate(scenario=scenario).summary
+    assert s.tracking_error_max_axis_m <= 1.1e-3
+    assert s.constraint_violation_max <= 1e-6
+    assert s.joint_speed_max_over_bound <= 1 + 1e-3
+    assert s.saturation.fraction == 0.0
+    J, choice = 0.5 * s.W_k + 0.5 * s.W_r, s.study["reconfigure"][0]["choice"]
     if scale >= 1.05:
         assert choice == "family-1" and J >= 0.98 * optimum
     else:

@@ -183,6 +183,10 @@ class WindowProgram:
             raise ValidationError(
                 "constraint.kind", constraint.kind.value, "a holonomic kind for the decoupled bound"
             )
+        if load is not None and not constraint.holonomic:
+            raise ValidationError(
+                "constraint.kind", constraint.kind.value, "a holonomic kind for a load"
+            )
         if coupled:
             lower[0], upper[0] = box.position_bounds(before)
         if last < task.N and coupled:
@@ -222,10 +226,6 @@ class WindowProgram:
                     description=f"tube_f_{knot}",
                 )
             else:
-                if load is not None:
-                    raise ValidationError(
-                        "constraint.kind", constraint.kind.value, "a holonomic kind for a load"
-                    )
                 prog.AddConstraint(
                     self._tube_rows(knot),
                     rows_lower[:3],

@@ -101,6 +101,11 @@ class TorqueRows(NamedTuple):
         )
 
 
+def _check_fraction(name: str, value: float) -> None:
+    if not (0.0 <= value < 1.0):
+        raise ValidationError(name, value, "a fraction in [0, 1)")
+
+
 class ServoTorque:
     """The servo's predicted request (module docstring) for one arm, gain and limits.
 
@@ -124,10 +129,8 @@ class ServoTorque:
         gravity_margin: float = GRAVITY_MARGIN,
         horizon: float = 0.0,
     ):
-        if not (0.0 <= margin < 1.0):
-            raise ValidationError("margin", margin, "a fraction in [0, 1)")
-        if not (0.0 <= gravity_margin < 1.0):
-            raise ValidationError("gravity_margin", gravity_margin, "a fraction in [0, 1)")
+        _check_fraction("margin", margin)
+        _check_fraction("gravity_margin", gravity_margin)
         self.horizon = float(horizon)
         self.arm = arm
         self.gain = float(servo_gain)
@@ -148,7 +151,8 @@ class ServoTorque:
         #: slices read it too: :func:`~drake_constrained.systems.controllers.
         #: reconfigure_plan.gravity_load`).
         self.gravity_margin = float(gravity_margin)
-        self._gravity_bound = (1.0 - self.gravity_margin) * self.limits
+        #: What gravity alone may take of each limit [N m]: (1 - gravity_margin) limits.
+        self.gravity_bound = (1.0 - self.gravity_margin) * self.limits
         self._to_actuation = np.linalg.pinv(plant.MakeActuationMatrix())[self.rows]
         others = np.setdiff1d(np.arange(plant.num_velocities()), arm.v_indices)
         if np.any(self._to_actuation[:, others]):
@@ -177,8 +181,7 @@ class ServoTorque:
         everything else (gravity's rows, the plant, the kernels) shared: the
         reconfiguring rollouts' stricter model
         (:data:`~drake_constrained.laws.reconfigure.ROLLOUT_TORQUE_MARGIN`)."""
-        if not (0.0 <= margin < 1.0):
-            raise ValidationError("margin", margin, "a fraction in [0, 1)")
+        _check_fraction("margin", margin)
         other = copy.copy(self)
         other.margin = float(margin)
         other._bound = (1.0 - other.margin) * self.limits
@@ -212,7 +215,7 @@ class ServoTorque:
             period + self.horizon,
             self._arm_actuation,
             self._bound,
-            self._gravity_bound,
+            self.gravity_bound,
             *self._dynamics_kernel.data,
         )
         return TorqueRows(matrix, lower, upper, self.rows.size)

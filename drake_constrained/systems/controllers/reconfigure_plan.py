@@ -83,9 +83,7 @@ def gravity_load(torque) -> SliceLoad:
     tau_g and its derivative as ``torque`` (a :class:`~drake_constrained.laws.
     servo_torque.ServoTorque`) computes them for its gravity rows (from Drake's
     plant), so the ridges are configurations the step's gravity rows allow."""
-    # ServoTorque's own gravity term and derivative (private: read, not changed).
-    bound = (1.0 - torque.gravity_margin) * torque.limits
-    return SliceLoad(torque.gravity_and_derivative, bound, [None, None, None])
+    return SliceLoad(torque.gravity_and_derivative, torque.gravity_bound, [None, None, None])
 
 
 def horizon_task(step_problem: StepProblem, path, start: float, theta: np.ndarray, steps: int):
@@ -116,9 +114,13 @@ def task_along(step_problem: StepProblem, p_d: np.ndarray, theta: np.ndarray):
     )
 
 
-def target_of(family: Family, knot: int) -> np.ndarray:
-    """The configuration [rad] a journey heads for: the ridge at ``knot``."""
-    return family.at(knot)
+def heading_target(task: HorizonTask, family: Family) -> tuple[np.ndarray, np.ndarray]:
+    """(the configuration [rad] a journey over ``task`` heads for, the joints it
+    moves): ``family``'s ridge :data:`TARGET_AFTER` s in on the joints that move
+    anything (``family.active``; all without it), task.q0 on the others."""
+    active = family.active if family.active is not None else np.ones(task.q0.size, bool)
+    knot = min(task.N, int(round(TARGET_AFTER / task.period)))
+    return np.where(active, family.at(knot), task.q0), active
 
 
 def shifted(family: Family, knots: int) -> Family:
@@ -151,7 +153,6 @@ def predict(
     and the rate limit, :func:`~drake_constrained.laws.reconfigure.rollout`). A
     family whose ridge alone does not beat staying by ``margin`` is not rolled out
     (``ridge below``)."""
-    target_knot = min(task.N, int(round(TARGET_AFTER / task.period)))
     # Each family's ridge from theta(t) on (g there once): staying's and the ceilings.
     ceilings = estimates_from(task, task.q0, families)
     stay = ceilings[current]
@@ -168,8 +169,7 @@ def predict(
         if ceiling <= stay + margin * abs(stay):
             out.append(Prediction(family.label, -math.inf, math.nan, "ridge below"))
             continue
-        active = family.active if family.active is not None else np.ones(task.q0.size, bool)
-        target = np.where(active, target_of(family, target_knot), task.q0)
+        target, active = heading_target(task, family)
         try:
             journey = rollout(heading, task, target, active, climb, servo)
         except law.EffortLimited as stop:
@@ -362,9 +362,7 @@ class SpreadRevisit:
     def _make_stepper(self, made, i: int) -> law.JourneyStepper:
         task, families = made
         family = families[i]
-        active = family.active if family.active is not None else np.ones(self.n, bool)
-        target_knot = min(task.N, int(round(TARGET_AFTER / task.period)))
-        target = np.where(active, target_of(family, target_knot), task.q0)
+        target, active = heading_target(task, family)
         # g per knot as index_values has it (to round-off), compiled.
         score = law.IndexScore(task.problem, task.weights, task.kink_branch)
 
